@@ -1,0 +1,12 @@
+"""Shared fixtures. Tests use the real model, real loopback sockets and real clients."""
+
+from __future__ import annotations
+
+import pytest
+
+from atdm_sitl.vehicle.config import VehicleConfig, load_vehicle
+
+
+@pytest.fixture(scope="session")
+def vehicle() -> VehicleConfig:
+    return load_vehicle()
