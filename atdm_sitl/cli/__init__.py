@@ -19,6 +19,7 @@ from atdm_sitl.errors import UsageError
 COMMANDS: dict[str, str] = {
     "model": "model:model",
     "kinematics": "kinematics:kinematics",
+    "design": "design:design",
 }
 
 
