@@ -1,0 +1,156 @@
+"""Pure builders and readers of PX4's simulator (HIL) messages: typed values in, pymavlink messages out.
+
+Facts restated from PX4 ``src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp``
+(see shared/docs/px4-hil-protocol.md):
+
+- HIL_SENSOR ``fields_updated`` groups count only when *all* their bits are set (``(f & G) == G``):
+  accel 0b111, gyro 0b111000, mag 0b111000000, baro 512 | 2048 | 4096. ``abs_pressure`` is hPa
+  (PX4 multiplies by 100), ``temperature`` degC. Sensor id 0 drives PX4's lockstep clock.
+- HIL_GPS: lat/lon degE7, alt mm, eph/epv **cm** (PX4: ``eph * 1e-2f``), vel/vn/ve/vd cm/s,
+  cog cdeg (65535 = unknown).
+- HIL_STATE_QUATERNION: attitude (w, x, y, z) FRD->NED, rates rad/s, lat/lon degE7, alt mm,
+  velocity cm/s, acceleration mG (we send the NED kinematic acceleration).
+- HIL_ACTUATOR_CONTROLS: ``mode`` = 1 (custom) | 128 (armed); ``flags`` bit 0 = lockstep;
+  controls are all zero while disarmed.
+
+Every message is built with keyword arguments: pymavlink's HIL_SENSOR constructor is positional and
+``temperature`` precedes ``fields_updated`` (a known simulator shipped GPS altitude as temperature).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from atdm_sitl.errors import ProtocolError
+from atdm_sitl.mavlink.codec import mavlink
+from atdm_sitl.plant.state import VehicleTruth
+from atdm_sitl.sensors.geodetic import Geodetic
+from atdm_sitl.sensors.gps import GpsSample
+from atdm_sitl.sensors.suite import SensorFrame
+
+FIELDS_ACCEL = 0b111
+FIELDS_GYRO = 0b111000
+FIELDS_MAG = 0b111000000
+FIELDS_BARO = 512 | 2048 | 4096  # abs_pressure | pressure_alt | temperature
+FIELDS_DIFF_PRESSURE = 1024
+MODE_FLAG_CUSTOM = 1
+MODE_FLAG_ARMED = 128
+FLAG_LOCKSTEP = 1
+#: Standard gravity for the mG unit of HIL_STATE_QUATERNION.
+_G0_M_S2 = 9.80665
+_INT16_MAX = 32767
+
+
+def hil_sensor(frame: SensorFrame, sensor_id: int = 0) -> mavlink.MAVLink_hil_sensor_message:
+    """HIL_SENSOR for one tick: IMU always, mag and baro only when they updated this tick."""
+    if frame.time_us <= 0:
+        raise ProtocolError(f"HIL_SENSOR time_usec must be > 0 (it is PX4's clock), got {frame.time_us}")
+    fields = FIELDS_ACCEL | FIELDS_GYRO
+    acc, gyr = frame.imu.accel_frd_m_s2, frame.imu.gyro_frd_rad_s
+    xmag = ymag = zmag = 0.0
+    abs_pressure = pressure_alt = temperature = 0.0
+    if frame.mag is not None:
+        fields |= FIELDS_MAG
+        xmag, ymag, zmag = (float(v) for v in frame.mag.field_frd_gauss)
+    if frame.baro is not None:
+        fields |= FIELDS_BARO
+        abs_pressure = float(frame.baro.pressure_hpa)
+        pressure_alt = float(frame.baro.pressure_altitude_m)
+        temperature = float(frame.baro.temperature_degc)
+    return mavlink.MAVLink_hil_sensor_message(
+        time_usec=int(frame.time_us),
+        xacc=float(acc[0]), yacc=float(acc[1]), zacc=float(acc[2]),
+        xgyro=float(gyr[0]), ygyro=float(gyr[1]), zgyro=float(gyr[2]),
+        xmag=xmag, ymag=ymag, zmag=zmag,
+        abs_pressure=abs_pressure, diff_pressure=0.0, pressure_alt=pressure_alt, temperature=temperature,
+        fields_updated=fields, id=sensor_id,
+    )
+
+
+def _clip_int(value: float, limit: int = _INT16_MAX) -> int:
+    return int(max(-limit, min(limit, round(value))))
+
+
+def hil_gps(sample: GpsSample, gps_id: int = 0) -> mavlink.MAVLink_hil_gps_message:
+    """HIL_GPS in PX4's units (eph/epv in cm, velocities in cm/s, course in cdeg)."""
+    vn, ve, vd = (float(v) for v in sample.velocity_ned_m_s)
+    ground_speed = math.hypot(vn, ve)
+    cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
+    return mavlink.MAVLink_hil_gps_message(
+        time_usec=int(sample.time_us), fix_type=int(sample.fix_type),
+        lat=int(round(sample.lat_deg * 1e7)), lon=int(round(sample.lon_deg * 1e7)),
+        alt=int(round(sample.alt_m * 1000.0)),
+        eph=min(65534, max(1, int(round(sample.eph_m * 100.0)))),
+        epv=min(65534, max(1, int(round(sample.epv_m * 100.0)))),
+        vel=min(65534, int(round(ground_speed * 100.0))),
+        vn=_clip_int(vn * 100.0), ve=_clip_int(ve * 100.0), vd=_clip_int(vd * 100.0),
+        cog=cog_cdeg, satellites_visible=int(sample.satellites_visible), id=gps_id, yaw=0,
+    )
+
+
+def hil_state_quaternion(truth: VehicleTruth, position: Geodetic) -> mavlink.MAVLink_hil_state_quaternion_message:
+    """Ground truth: attitude, rates, WGS-84 position, NED velocity (cm/s) and acceleration (mG)."""
+    q = [float(v) for v in truth.quat_ned_frd]
+    p, q_rate, r = (float(v) for v in truth.angular_velocity_frd_rad_s)
+    vel_cm_s = [_clip_int(v * 100.0) for v in truth.velocity_ned_m_s]
+    acc_mg = [_clip_int(a / _G0_M_S2 * 1000.0) for a in truth.acceleration_ned_m_s2]
+    airspeed_cm_s = min(65535, int(round(float(np.linalg.norm(truth.velocity_ned_m_s)) * 100.0)))
+    return mavlink.MAVLink_hil_state_quaternion_message(
+        time_usec=int(truth.time_us), attitude_quaternion=q, rollspeed=p, pitchspeed=q_rate, yawspeed=r,
+        lat=int(round(position.lat_deg * 1e7)), lon=int(round(position.lon_deg * 1e7)),
+        alt=int(round(position.alt_m * 1000.0)),
+        vx=vel_cm_s[0], vy=vel_cm_s[1], vz=vel_cm_s[2],
+        ind_airspeed=airspeed_cm_s, true_airspeed=airspeed_cm_s,
+        xacc=acc_mg[0], yacc=acc_mg[1], zacc=acc_mg[2],
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorControls:
+    """One HIL_ACTUATOR_CONTROLS from the flight stack.
+
+    ``controls`` are the 16 output channels as PX4 sends them: motors in [0, 1], servos and
+    offboard actuators in [-1, 1], NaN possible for unassigned outputs. ``time_us`` equals the
+    HIL_SENSOR time PX4 last consumed (its clock) when lockstep is on.
+    """
+
+    time_us: int
+    controls: np.ndarray
+    armed: bool
+    lockstep: bool
+    mode: int
+    flags: int
+
+
+def actuator_controls(msg: mavlink.MAVLink_hil_actuator_controls_message) -> ActuatorControls:
+    controls = np.asarray(msg.controls, dtype=float)
+    if controls.shape != (16,):
+        raise ProtocolError(f"HIL_ACTUATOR_CONTROLS carries 16 controls, got {controls.shape}")
+    return ActuatorControls(
+        time_us=int(msg.time_usec), controls=controls, armed=bool(msg.mode & MODE_FLAG_ARMED),
+        lockstep=bool(msg.flags & FLAG_LOCKSTEP), mode=int(msg.mode), flags=int(msg.flags),
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class MessageIntervalRequest:
+    """MAV_CMD_SET_MESSAGE_INTERVAL: ``interval_us`` > 0 a period, -1 disable, 0 default rate."""
+
+    message_id: int
+    interval_us: int
+
+
+def message_interval_request(msg: mavlink.MAVLink_message) -> MessageIntervalRequest | None:
+    """The request carried by a COMMAND_LONG, or None if it is another command."""
+    if msg.get_type() != "COMMAND_LONG" or msg.command != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+        return None
+    return MessageIntervalRequest(message_id=int(msg.param1), interval_us=int(msg.param2))
+
+
+def command_ack(command: int, accepted: bool, target_system: int, target_component: int) -> mavlink.MAVLink_command_ack_message:
+    result = mavlink.MAV_RESULT_ACCEPTED if accepted else mavlink.MAV_RESULT_UNSUPPORTED
+    return mavlink.MAVLink_command_ack_message(command=command, result=result, progress=0, result_param2=0,
+                                               target_system=target_system, target_component=target_component)

@@ -1,0 +1,1 @@
+"""The simulation session: lockstep step order, pacing, arm channel mapping, runner and summary."""

@@ -1,0 +1,328 @@
+"""THE step order of a HIL session, written once.
+
+One tick = one IMU period (4 ms at 250 Hz = 4 physics steps at 1 kHz)::
+
+    truth  = plant.truth()                      # state at sim time t
+    frame  = sensors.sample(truth)              # IMU always; mag / baro / GPS when due
+    send HIL_SENSOR(t) [+ HIL_GPS] [+ HIL_STATE_QUATERNION at the interval PX4 asked for]
+    lockstep: wait (deadline) for HIL_ACTUATOR_CONTROLS with time_usec >= t; free-run: poll
+    plant.set_*(latest controls); plant.step(n)  # advance to t + tick
+    pacer.wait(t + tick)
+
+Phases of a connection:
+
+- **free-run** from connect until the first HIL_ACTUATOR_CONTROLS: PX4's startup script blocks until
+  the first HIL_SENSOR, so sensors go out without waiting, paced at real time (x ``--speed``; 1x when
+  unpaced: PX4 boots in wall time and its boot-time timeouts are in sim time). Silence is normal here.
+- **lockstep** once controls arrive with the lockstep flag (``flags & 1``): the plant advances only
+  after the reply for the current time. Each wait has a deadline (``reply_deadline_s``); a miss is
+  counted (``lockstep_timeouts``), logged, and the plant advances with the last controls, so a stalled
+  peer never deadlocks the simulation. After ``peer_lost_after_s`` without a byte the peer is
+  reported lost and dropped. A flight stack built without lockstep (flag clear) stays paced.
+- **disconnected**: the peer closed or was dropped. Rotor commands go to zero (ESCs lose their
+  signal) and the plant *pauses* (nothing to simulate against); the server listens again.
+
+PX4's clock is ``HIL_SENSOR.time_usec`` and must be non-zero and strictly increasing. The plant starts
+at t = 0, so the session first advances one tick. A restarted PX4 sets its clock from the first
+HIL_SENSOR it receives (``px4_clock_settime`` in ``SimulatorMavlink::handle_message_hil_sensor``), so
+the sim clock simply **continues** across reconnects: the new PX4 boots at, say, t = 73.2 s and its
+clock is strictly increasing from there. Resetting the plant to t = 0 under a running PX4 would stall
+it; a plant reset therefore means restarting the flight stack.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from atdm_sitl.errors import DeadlineError
+from atdm_sitl.mavlink import hil_messages as hm
+from atdm_sitl.mavlink.codec import CodecStats, MavCodec, mavlink
+from atdm_sitl.mavlink.hil_server import HilServer
+from atdm_sitl.plant.state import VehicleTruth
+from atdm_sitl.sensors.cadence import Cadence
+from atdm_sitl.sensors.suite import SensorSuite
+from atdm_sitl.sim.arm_channels import ArmChannelMap
+from atdm_sitl.sim.pacing import Pacer
+
+
+class PlantLike(Protocol):
+    """What the loop needs of :class:`atdm_sitl.plant.plant.Plant`."""
+
+    physics_dt_s: float
+
+    @property
+    def time_us(self) -> int: ...
+    def set_rotor_commands(self, u: np.ndarray) -> None: ...
+    def set_arm_targets(self, angles_rad: np.ndarray, gripper_opening: float) -> None: ...
+    def step(self, n: int = 1) -> None: ...
+    def truth(self) -> VehicleTruth: ...
+
+
+@dataclass(frozen=True, slots=True)
+class LockstepConfig:
+    """Deadlines (wall seconds) of the loop. Defaults are our choice, explained per field."""
+
+    #: Wait for PX4's reply to one HIL_SENSOR. PX4 normally answers within ~1 ms; 250 ms leaves room
+    #: for a loaded 2-core machine while a dead peer costs only 4 ticks per second of silence.
+    reply_deadline_s: float = 0.25
+    #: Silence in lockstep after which the peer is reported lost and dropped (PX4 logs its own
+    #: "poll timeout" after 1 s without sensors).
+    peer_lost_after_s: float = 5.0
+    #: How long the session waits for a flight stack to connect (first or again) before giving up.
+    connect_timeout_s: float = 120.0
+    #: A send that cannot complete within this drops the connection (never a half frame).
+    send_timeout_s: float = 1.0
+    #: PX4 system/component ids of the simulator end (PX4's own simulator uses sysid 1, comp 51?
+    #: any id works: simulator_mavlink does not filter by source).
+    system_id: int = 1
+    component_id: int = 200
+
+
+@dataclass(slots=True)
+class LinkCounters:
+    """What summary.json reports about the link."""
+
+    ticks: int = 0
+    free_run_ticks: int = 0
+    lockstep_ticks: int = 0
+    lockstep_timeouts: int = 0
+    connections: int = 0
+    reconnects: int = 0
+    disconnects: int = 0
+    peers_lost: int = 0
+    heartbeats: int = 0
+    actuator_controls: int = 0
+    stale_replies: int = 0
+    ground_truth_interval_us: int = 0
+    messages_in: dict[str, int] = field(default_factory=dict)
+    messages_out: dict[str, int] = field(default_factory=dict)
+    bad_crc: int = 0
+    bad_bytes: int = 0
+
+    def absorb(self, stats: CodecStats) -> None:
+        for name, n in stats.by_type_in.items():
+            self.messages_in[name] = self.messages_in.get(name, 0) + n
+        for name, n in stats.by_type_out.items():
+            self.messages_out[name] = self.messages_out.get(name, 0) + n
+        self.bad_crc += stats.bad_crc
+        self.bad_bytes += stats.bad_bytes
+
+
+class LockstepLoop:
+    """Runs the plant against one flight stack at a time over a :class:`HilServer`."""
+
+    def __init__(self, plant: PlantLike, sensors: SensorSuite, server: HilServer, channels: ArmChannelMap,
+                 *, speed: float | None = None, config: LockstepConfig | None = None,
+                 log: logging.Logger | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+        self.plant, self.sensors, self.server, self.channels = plant, sensors, server, channels
+        self.config = config or LockstepConfig()
+        self.log = log or logging.getLogger("atdm_sitl.lockstep")
+        self._clock = clock
+        self.tick_us = sensors.tick_us
+        steps = self.tick_us * 1e-6 / plant.physics_dt_s
+        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+            raise ValueError(f"the sensor tick ({self.tick_us} us) must be a whole number of physics steps "
+                             f"({plant.physics_dt_s} s)")
+        self.steps_per_tick = int(round(steps))
+        self.counters = LinkCounters()
+        self._lockstep_pacer = Pacer(speed)
+        self._free_run_pacer = Pacer(speed if speed is not None else 1.0)
+        self._codec: MavCodec | None = None
+        self._lockstep = False
+        self._controls: hm.ActuatorControls | None = None
+        self._gt_cadence: Cadence | None = None
+        self._last_rx_wall = 0.0
+        self._ever_connected = False
+        self._apply_idle()
+
+    # -- public -----------------------------------------------------------------------------------
+
+    @property
+    def lockstep(self) -> bool:
+        return self._lockstep
+
+    @property
+    def latest_controls(self) -> hm.ActuatorControls | None:
+        return self._controls
+
+    def run(self, duration_s: float, should_stop: Callable[[], bool] = lambda: False) -> LinkCounters:
+        """Simulate ``duration_s`` of simulation time (or until ``should_stop()``); returns counters.
+
+        Raises :class:`DeadlineError` if no flight stack connects within ``connect_timeout_s``.
+        """
+        if self.plant.time_us == 0:
+            self.plant.step(self.steps_per_tick)  # PX4's clock must start above zero
+        end_us = self.plant.time_us + int(round(duration_s * 1e6))
+        try:
+            while self.plant.time_us < end_us and not should_stop():
+                if not self.server.connected and not self._wait_for_peer(should_stop):
+                    break
+                self.tick()
+        finally:
+            if self._codec is not None:
+                self.counters.absorb(self._codec.stats)
+                self._codec = None
+        return self.counters
+
+    def tick(self) -> None:
+        """One sensor period: sense, send, (wait for) reply, actuate, step, pace."""
+        truth = self.plant.truth()
+        frame = self.sensors.sample(truth)
+        assert self._codec is not None
+        out = [self._codec.encode(hm.hil_sensor(frame))]
+        if frame.gps is not None:
+            out.append(self._codec.encode(hm.hil_gps(frame.gps)))
+        if self._gt_cadence is not None and self._gt_cadence.due(truth.time_us):
+            out.append(self._codec.encode(hm.hil_state_quaternion(truth, self.sensors.geodetic.linear(truth.position_ned_m))))
+        self.server.send(b"".join(out), self.config.send_timeout_s)
+        if self._lockstep:
+            self._await_reply(truth.time_us)
+        else:
+            self._handle(self.server.receive(0.0))
+        if not self.server.connected:
+            self._on_disconnect()
+            return
+        self._apply_controls()
+        self.plant.step(self.steps_per_tick)
+        self.counters.ticks += 1
+        if self._lockstep:
+            self.counters.lockstep_ticks += 1
+            self._lockstep_pacer.wait(self.plant.time_us)
+        else:
+            self.counters.free_run_ticks += 1
+            self._free_run_pacer.wait(self.plant.time_us)
+
+    # -- connection lifecycle ---------------------------------------------------------------------
+
+    def _wait_for_peer(self, should_stop: Callable[[], bool]) -> bool:
+        deadline = self._clock() + self.config.connect_timeout_s
+        self.log.info("listening for a flight stack on %s:%d (sim time %.3f s)", self.server.host,
+                      self.server.port, self.plant.time_us * 1e-6)
+        while not should_stop():
+            remaining = deadline - self._clock()
+            if remaining <= 0:
+                raise DeadlineError(f"no flight stack connected to {self.server.host}:{self.server.port} "
+                                    f"within {self.config.connect_timeout_s:g} s")
+            if self.server.accept(min(0.2, remaining)):
+                self._on_connect()
+                return True
+        return False
+
+    def _on_connect(self) -> None:
+        self.counters.connections += 1
+        if self._ever_connected:
+            self.counters.reconnects += 1
+        self._ever_connected = True
+        self._codec = MavCodec(self.config.system_id, self.config.component_id)
+        self._lockstep = False
+        self._controls = None
+        self._gt_cadence = None
+        self._last_rx_wall = self._clock()
+        self._free_run_pacer.reset(self.plant.time_us)
+        self.log.info("flight stack connected from %s at sim time %.3f s: free-running until its first "
+                      "HIL_ACTUATOR_CONTROLS", self.server.peer, self.plant.time_us * 1e-6)
+
+    def _on_disconnect(self) -> None:
+        self.counters.disconnects += 1
+        if self._codec is not None:
+            self.counters.absorb(self._codec.stats)
+            self._codec = None
+        self._lockstep = False
+        self._controls = None
+        self._gt_cadence = None
+        self._apply_idle()
+        self.log.warning("flight stack disconnected at sim time %.3f s; rotors off, plant paused, listening again",
+                         self.plant.time_us * 1e-6)
+
+    # -- receiving --------------------------------------------------------------------------------
+
+    def _await_reply(self, time_us: int) -> None:
+        deadline = self._clock() + self.config.reply_deadline_s
+        while self.server.connected:
+            if self._controls is not None and self._controls.time_us >= time_us:
+                return
+            remaining = deadline - self._clock()
+            if remaining <= 0:
+                break
+            self._handle(self.server.receive(remaining))
+        if not self.server.connected:
+            return
+        self.counters.lockstep_timeouts += 1
+        n = self.counters.lockstep_timeouts
+        if n <= 10 or n % 100 == 0:
+            self.log.warning("lockstep timeout #%d: no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s; "
+                             "advancing with the last controls", n, time_us, self.config.reply_deadline_s)
+        silence = self._clock() - self._last_rx_wall
+        if silence > self.config.peer_lost_after_s:
+            self.counters.peers_lost += 1
+            self.log.error("flight stack lost: silent for %.1f s in lockstep; dropping it", silence)
+            self.server.disconnect()
+
+    def _handle(self, data: bytes) -> None:
+        if not data or self._codec is None:
+            return
+        self._last_rx_wall = self._clock()
+        for msg in self._codec.decode(data):
+            kind = msg.get_type()
+            if kind == "HIL_ACTUATOR_CONTROLS":
+                self._on_controls(hm.actuator_controls(msg))
+            elif kind == "HEARTBEAT":
+                self.counters.heartbeats += 1
+            elif kind == "COMMAND_LONG":
+                self._on_command(msg)
+
+    def _on_controls(self, controls: hm.ActuatorControls) -> None:
+        self.counters.actuator_controls += 1
+        if self._controls is not None and controls.time_us < self._controls.time_us:
+            self.counters.stale_replies += 1
+            return
+        first = self._controls is None
+        self._controls = controls
+        if first:
+            if controls.lockstep:
+                self._lockstep = True
+                self._lockstep_pacer.reset(self.plant.time_us)
+                self.log.info("first HIL_ACTUATOR_CONTROLS at sim time %.3f s: lockstep engaged",
+                              self.plant.time_us * 1e-6)
+            else:
+                self.log.info("first HIL_ACTUATOR_CONTROLS without the lockstep flag: staying paced")
+
+    def _on_command(self, msg: mavlink.MAVLink_command_long_message) -> None:
+        request = hm.message_interval_request(msg)
+        accepted = False
+        if request is not None and request.message_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+            accepted = True
+            if request.interval_us > 0:
+                self._gt_cadence = Cadence(request.interval_us, self.plant.time_us)
+                self.counters.ground_truth_interval_us = request.interval_us
+            elif request.interval_us < 0:
+                self._gt_cadence = None
+                self.counters.ground_truth_interval_us = 0
+            else:  # 0 = "default rate": ours is every tick
+                self._gt_cadence = Cadence(self.tick_us, self.plant.time_us)
+                self.counters.ground_truth_interval_us = self.tick_us
+            self.log.info("HIL_STATE_QUATERNION interval set to %d us", request.interval_us)
+        assert self._codec is not None
+        ack = hm.command_ack(msg.command, accepted, msg.get_srcSystem(), msg.get_srcComponent())
+        self.server.send(self._codec.encode(ack), self.config.send_timeout_s)
+
+    # -- actuation --------------------------------------------------------------------------------
+
+    def _apply_controls(self) -> None:
+        if self._controls is None:
+            self._apply_idle()
+            return
+        cmd = self.channels.command(self._controls.controls, self._controls.armed)
+        self.plant.set_rotor_commands(cmd.rotor_commands)
+        self.plant.set_arm_targets(cmd.joint_targets_rad, cmd.gripper_opening)
+
+    def _apply_idle(self) -> None:
+        cmd = self.channels.command(np.zeros(16), armed=False)
+        self.plant.set_rotor_commands(cmd.rotor_commands)
+        self.plant.set_arm_targets(cmd.joint_targets_rad, cmd.gripper_opening)

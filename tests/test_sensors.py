@@ -1,0 +1,164 @@
+"""Sensor models: signs, units, rates, noise statistics, delays, WMM and ISA reference values."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from atdm_sitl.frames import matrix_from_euler_zyx, matrix_to_quat_wxyz
+from atdm_sitl.plant.state import VehicleTruth
+from atdm_sitl.sensors.baro import isa_pressure_altitude_m, isa_pressure_hpa, isa_temperature_degc
+from atdm_sitl.sensors.geodetic import GeodeticFrame
+from atdm_sitl.sensors.imu import ImuConfig
+from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
+
+G = 9.80665
+
+
+def truth_at(time_us: int, *, position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0),
+             rates=(0.0, 0.0, 0.0)) -> VehicleTruth:
+    rot = matrix_from_euler_zyx(*rpy)
+    specific_force = rot.T @ np.array([0.0, 0.0, -G])  # at rest: minus gravity, in the body
+    return VehicleTruth(time_us, np.array(position, float), np.array(velocity, float), np.zeros(3),
+                        matrix_to_quat_wxyz(rot), np.array(rates, float), specific_force, True)
+
+
+def run(suite: SensorSuite, seconds: float, start_s: float = 0.0, **kw) -> list:
+    tick = suite.tick_us
+    k0 = int(round(start_s * 1e6 / tick))
+    return [suite.sample(truth_at((k0 + k) * tick, **kw)) for k in range(1, int(seconds * 1e6 / tick) + 1)]
+
+
+@pytest.fixture
+def suite(vehicle) -> SensorSuite:
+    return SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(7))
+
+
+def test_accelerometer_reads_minus_gravity_at_rest_level_and_rolled(vehicle):
+    level = run(SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(1)), 2.0)
+    mean = np.mean([f.imu.accel_frd_m_s2 for f in level], axis=0)
+    np.testing.assert_allclose(mean, [0.0, 0.0, -G], atol=0.02)
+    # Rolled right by 90 deg, body +y points down: the accelerometer reads -g along +y.
+    rolled = run(SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(2)), 1.0,
+                 rpy=(math.pi / 2, 0.0, 0.0))
+    mean = np.mean([f.imu.accel_frd_m_s2 for f in rolled], axis=0)
+    np.testing.assert_allclose(mean, [0.0, -G, 0.0], atol=0.03)
+
+
+def test_gyro_reads_body_rates(vehicle):
+    frames = run(SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(3)), 2.0,
+                 rates=(0.1, -0.2, 0.3))
+    np.testing.assert_allclose(np.mean([f.imu.gyro_frd_rad_s for f in frames], axis=0), [0.1, -0.2, 0.3], atol=2e-3)
+
+
+def test_imu_white_noise_matches_the_density(vehicle):
+    cfg = SensorsConfig(imu=ImuConfig(accel_bias_random_walk_m_s3_rt_hz=0.0, gyro_bias_random_walk_rad_s2_rt_hz=0.0))
+    frames = run(SensorSuite(cfg, vehicle.environment, np.random.default_rng(4)), 8.0)
+    acc = np.array([f.imu.accel_frd_m_s2 for f in frames])
+    gyr = np.array([f.imu.gyro_frd_rad_s for f in frames])
+    # sigma = density * sqrt(rate): 0.004 * sqrt(250) = 0.0632 m/s^2; 3.394e-4 * sqrt(250) = 5.37e-3 rad/s
+    np.testing.assert_allclose(acc.std(axis=0), 0.004 * math.sqrt(250.0), rtol=0.06)
+    np.testing.assert_allclose(gyr.std(axis=0), 3.394e-4 * math.sqrt(250.0), rtol=0.06)
+
+
+def test_bias_random_walk_drifts(vehicle):
+    cfg = SensorsConfig(imu=ImuConfig(accel_noise_density_m_s2_rt_hz=0.0, gyro_noise_density_rad_s_rt_hz=0.0,
+                                      gyro_bias_random_walk_rad_s2_rt_hz=1e-2, gyro_bias_correlation_time_s=math.inf))
+    frames = run(SensorSuite(cfg, vehicle.environment, np.random.default_rng(5)), 4.0)
+    gyr = np.array([f.imu.gyro_frd_rad_s for f in frames])
+    # A random walk of 1e-2 rad/s/sqrt(s) over 4 s ends ~0.02 rad/s away; the first sample is ~6e-4 off.
+    assert np.abs(gyr[-1]).max() > 3 * np.abs(gyr[0]).max()
+    steps = np.diff(gyr, axis=0)
+    np.testing.assert_allclose(steps.std(), 1e-2 * math.sqrt(0.004), rtol=0.1)
+
+
+def test_rates_follow_simulation_time(suite):
+    frames = run(suite, 2.0)
+    assert len(frames) == 500  # IMU 250 Hz
+    assert sum(f.mag is not None for f in frames) == pytest.approx(200, abs=1)
+    assert sum(f.baro is not None for f in frames) == pytest.approx(100, abs=1)
+    assert sum(f.gps is not None for f in frames) == pytest.approx(20 - 1, abs=1)  # the first is 120 ms late
+
+
+def test_wmm_field_at_zurich(suite, vehicle):
+    field = suite.mag.field_ned_gauss
+    # WMM2025 at 47.40 N 8.55 E: total ~0.484 G, inclination ~63.5 deg, declination ~3.7 deg east.
+    assert 0.47 < np.linalg.norm(field) < 0.50
+    assert math.degrees(math.atan2(field[2], math.hypot(field[0], field[1]))) == pytest.approx(63.5, abs=1.0)
+    assert math.degrees(math.atan2(field[1], field[0])) == pytest.approx(3.7, abs=1.0)
+
+
+def test_magnetometer_rotates_the_field_into_the_body(vehicle):
+    s = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(8))
+    b = s.mag.field_ned_gauss
+    frames = run(s, 1.0, rpy=(0.0, 0.0, math.pi / 2))  # nose east: body x = east, body y = south
+    mean = np.mean([f.mag.field_frd_gauss for f in frames if f.mag is not None], axis=0)
+    np.testing.assert_allclose(mean, [b[1], -b[0], b[2]], atol=2e-3)
+
+
+def test_isa_reference_values():
+    # ICAO standard atmosphere table: 0 m 1013.25 hPa 15 degC; 1000 m 898.76 hPa 8.5 degC; 11000 m 226.32 hPa.
+    assert isa_pressure_hpa(0.0) == pytest.approx(1013.25)
+    assert isa_pressure_hpa(1000.0) == pytest.approx(898.76, abs=0.05)
+    assert isa_temperature_degc(1000.0) == pytest.approx(8.5)
+    assert isa_pressure_hpa(11000.0) == pytest.approx(226.32, abs=0.1)
+    assert isa_pressure_altitude_m(isa_pressure_hpa(488.0)) == pytest.approx(488.0, abs=1e-6)
+
+
+def test_barometer_at_home_altitude_and_climbing(vehicle):
+    s = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(9))
+    ground = [f.baro for f in run(s, 2.0) if f.baro is not None]
+    assert np.mean([b.pressure_hpa for b in ground]) == pytest.approx(955.98, abs=0.02)
+    assert np.mean([b.temperature_degc for b in ground]) == pytest.approx(11.83, abs=0.01)
+    assert np.mean([b.pressure_altitude_m for b in ground]) == pytest.approx(488.0, abs=0.2)
+    up = [f.baro for f in run(s, 1.0, start_s=2.0, position=(0.0, 0.0, -10.0)) if f.baro is not None]
+    # 10 m up: about 1.13 hPa less (dp/dh = -rho g = -1.13 hPa per 10 m at 488 m).
+    assert np.mean([b.pressure_hpa for b in up]) == pytest.approx(955.98 - 1.13, abs=0.03)
+    assert np.mean([b.pressure_altitude_m for b in up]) == pytest.approx(498.0, abs=0.2)
+
+
+def test_gps_is_delayed_and_tracks_position(vehicle):
+    s = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(10))
+    frame = GeodeticFrame(vehicle.environment)
+    fixes = []
+    for k in range(1, 40 * 250):
+        t_us = k * s.tick_us
+        north = 2.0 * t_us * 1e-6  # flying north at 2 m/s
+        f = s.sample(truth_at(t_us, position=(north, 0.0, -5.0), velocity=(2.0, 0.0, 0.0)))
+        if f.gps is not None:
+            fixes.append(f.gps)
+    assert all(g.time_us - g.measured_time_us == pytest.approx(120_000, abs=4000) for g in fixes)
+    late = fixes[-50:]  # converged: error within a few decimetres of the truth at the *measured* time
+    for g in late:
+        want = frame.exact(np.array([2.0 * g.measured_time_us * 1e-6, 0.0, -5.0]))
+        north_err = (g.lat_deg - want.lat_deg) * 111_200.0
+        assert abs(north_err) < 1.0
+        assert abs(g.alt_m - want.alt_m) < 1.5
+        assert g.velocity_ned_m_s[0] == pytest.approx(2.0, abs=0.25)
+
+
+def test_gps_accuracy_converges_from_large_to_about_one_metre(vehicle):
+    s = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(11))
+    fixes = [f.gps for f in run(s, 30.0) if f.gps is not None]
+    assert fixes[0].eph_m > 15.0 and fixes[0].epv_m > 25.0
+    assert 0.6 < fixes[-1].eph_m < 1.0 and fixes[-1].epv_m < 1.5
+    assert all(b.eph_m <= a.eph_m * 1.1 for a, b in zip(fixes, fixes[1:]))
+
+
+def test_linear_geodetic_agrees_with_pymap3d(vehicle):
+    frame = GeodeticFrame(vehicle.environment)
+    p = np.array([300.0, -200.0, -50.0])
+    exact, lin = frame.exact(p), frame.linear(p)
+    assert abs(exact.lat_deg - lin.lat_deg) * 111_200 < 0.01
+    assert abs(exact.lon_deg - lin.lon_deg) * 111_200 * math.cos(math.radians(47.4)) < 0.01
+    assert abs(exact.alt_m - lin.alt_m) < 0.02
+
+
+def test_same_seed_same_samples_other_seed_differs(vehicle):
+    a = run(SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(5)), 0.2)
+    b = run(SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(5)), 0.2)
+    c = run(SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(6)), 0.2)
+    assert all(np.array_equal(x.imu.accel_frd_m_s2, y.imu.accel_frd_m_s2) for x, y in zip(a, b))
+    assert not np.array_equal(a[-1].imu.accel_frd_m_s2, c[-1].imu.accel_frd_m_s2)
