@@ -58,3 +58,49 @@ def _tendons_json(a) -> dict:
         "joints": {j.tat.joint: {"motors": list(j.motors), "tat": transmission(j.tat),
                                  "baseline": transmission(j.baseline)} for j in a.joints},
     }
+
+
+@design.command("antiparallelogram")
+@click.option("--rc", "r_c_mm", type=float, default=40.0, show_default=True, metavar="MM",
+              help="Radius of the circle the centrode arc must match (mm).")
+@click.option("--w", "w_mm", type=float, default=12.0, show_default=True, metavar="MM",
+              help="Half the ground/coupler link length, AC = BD = 2w (mm).")
+@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("."),
+              show_default=True, metavar="DIR", help="Directory for antiparallelogram_error.png.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
+def antiparallelogram(r_c_mm: float, w_mm: float, out_dir: Path, as_json: bool) -> None:
+    """Fit h and l of the crossed four-bar so its elliptic centrode matches a circle (reference §6).
+
+    Minimises the integral of |r_e(t) - r_c| over the arc -pi/4 < t < pi/4 and reports the maximum
+    error; the minimax fit (least maximum error) is printed beside it for comparison.
+    """
+    import math
+
+    from atdm_sitl.design.antiparallelogram import fit, plot_error
+
+    primary = fit(r_c_mm, w_mm, objective="l1")
+    minimax = fit(r_c_mm, w_mm, objective="minimax")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    png = out_dir / "antiparallelogram_error.png"
+    plot_error([primary, minimax], png)
+
+    def summary(f) -> dict:
+        return {"h_mm": f.h_mm, "l_mm": f.l_mm, "max_error_mm": f.max_error_mm,
+                "mean_abs_error_mm": f.mean_abs_error_mm}
+
+    if as_json:
+        click.echo(json.dumps({
+            **summary(primary), "rc_mm": r_c_mm, "w_mm": w_mm, "objective": "integral |r_e - r_c| dt",
+            "arc_half_angle_rad": primary.arc_half_angle_rad,
+            "arc_at_rolling_limits_rad": list(primary.arc_at_rolling_limits_rad),
+            "minimax": summary(minimax), "png": str(png)}))
+        return
+    lo, hi = (math.degrees(a) for a in primary.arc_at_rolling_limits_rad)
+    click.echo(f"circle r_c = {r_c_mm:g} mm, w = {w_mm:g} mm, arc |t| < {math.degrees(primary.arc_half_angle_rad):g} deg")
+    click.echo(f"h_mm = {primary.h_mm:.4f}")
+    click.echo(f"l_mm = {primary.l_mm:.4f}")
+    click.echo(f"max_error_mm = {primary.max_error_mm:.4f}  (mean |error| {primary.mean_abs_error_mm:.4f} mm)")
+    click.echo(f"minimax fit: h = {minimax.h_mm:.4f} mm, l = {minimax.l_mm:.4f} mm, "
+               f"max error {minimax.max_error_mm:.4f} mm")
+    click.echo(f"rolling range [-90, 90] deg covers t from {lo:+.2f} to {hi:+.2f} deg")
+    click.echo(f"wrote {png}")

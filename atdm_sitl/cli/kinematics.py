@@ -10,10 +10,6 @@ import click
 from atdm_sitl.errors import UsageError
 
 
-class JointAngleError(UsageError):
-    """A joint angle given on the command line is not a number or lies outside the joint's limits."""
-
-
 @click.group()
 def kinematics() -> None:
     """Forward kinematics of the ATDM arm (modified D-H, Craig convention)."""
@@ -52,14 +48,14 @@ def fk(obj, angles: tuple[str, str, str, str], as_json: bool) -> None:
 
 
 def parse_joint_angles(texts: tuple[str, ...], joints) -> tuple[float, ...]:
-    """Parse the four angles and check them against ``joints`` (a JointsConfig); JointAngleError if not."""
+    """Parse the four angles and check them against ``joints`` (a JointsConfig); UsageError if not."""
     out = []
     for name, text, lo, hi in zip(joints.names, texts, joints.lower_rad, joints.upper_rad):
         try:
             value = float(text)
         except ValueError:
-            raise JointAngleError(f"{name}: {text!r} is not a number (angles are in radians)") from None
+            raise UsageError(f"{name}: {text!r} is not a number (angles are in radians)") from None
         if not math.isfinite(value) or not lo <= value <= hi:
-            raise JointAngleError(f"{name} = {text} rad is outside the joint limits [{lo:.6g}, {hi:.6g}]")
+            raise UsageError(f"{name} = {text} rad is outside the joint limits [{lo:.6g}, {hi:.6g}]")
         out.append(value)
     return tuple(out)
