@@ -1,0 +1,493 @@
+"""The commander: arming, flight modes, landed state, landing detection, auto-disarm, failsafes and
+the handling of MAVLink commands that change what the vehicle does.
+
+Threads: the flight core calls :meth:`Commander.step` once per sensor frame (SIMULATION time, the
+estimator's ``time_us``); the ground link calls :meth:`Commander.handle_command`,
+:meth:`load_mission` etc. from its own thread (wall clock) and must get an answer at once even
+while the simulation stalls. Every public method therefore takes one lock, held only for a short
+computation, and decisions use the state of the latest step. The ground link reads
+:meth:`status` (a frozen :class:`VehicleStatus` snapshot) and drains :meth:`drain_events`
+(STATUSTEXTs and MISSION_ITEM_REACHED to send).
+
+Behaviour follows PX4's commander where MAVSDK can observe it (``src/modules/commander``):
+- Arming needs a converged estimator (local + global position, attitude) and the vehicle on the
+  ground; otherwise MAV_RESULT_TEMPORARILY_REJECTED and a STATUSTEXT with the estimator's reason
+  ("Arming denied: ..."). Arming an armed vehicle is ACCEPTED (MAVSDK retries commands).
+  Arming in Land/RTL switches to Hold first.
+- Disarm is allowed on the ground; in the air only with param2 = 21196 (force), else DENIED.
+- Auto-disarm COM_DISARM_LAND s after touchdown and COM_DISARM_PRFLT s after arming without
+  taking off.
+- Landed state: ON_GROUND -> TAKEOFF (take-off started) -> IN_AIR (take-off altitude reached) ->
+  LANDING (Land / RTL descent) -> ON_GROUND (landing detector: descending commanded, |vz| <
+  LNDMC_Z_VEL_MAX and |v_xy| < LNDMC_XY_VEL_MAX for LNDMC_TRIG_TIME; PX4's multicopter land
+  detector without its thrust criterion, which needs hover-thrust knowledge we leave to control).
+- Failsafe: local position or attitude invalid for COM_POS_FS_DELAY while in the air -> Land.
+- Home: set at the first converged estimate on the ground and again at every arming.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from atdm_sitl.autopilot import mission as ms
+from atdm_sitl.autopilot import navigator as nv
+from atdm_sitl.autopilot.geo import geo_to_ned, ned_to_geo
+from atdm_sitl.autopilot.interfaces import AUX_COUNT, EstimatorOutput, ParamReader, Setpoint
+from atdm_sitl.autopilot.px4_modes import FlightMode, UnsupportedModeError, decode_do_set_mode
+
+# MAV_RESULT
+RESULT_ACCEPTED = 0
+RESULT_TEMPORARILY_REJECTED = 1
+RESULT_DENIED = 2
+RESULT_UNSUPPORTED = 3
+RESULT_FAILED = 4
+# MAV_SEVERITY
+SEVERITY_CRITICAL = 2
+SEVERITY_WARNING = 4
+SEVERITY_NOTICE = 5
+SEVERITY_INFO = 6
+# MAV_CMD
+CMD_NAV_RETURN_TO_LAUNCH = 20
+CMD_NAV_LAND = 21
+CMD_NAV_TAKEOFF = 22
+CMD_DO_SET_MODE = 176
+CMD_DO_CHANGE_SPEED = 178
+CMD_DO_SET_ACTUATOR = 187
+CMD_DO_REPOSITION = 192
+CMD_DO_SET_MISSION_CURRENT = 224
+CMD_MISSION_START = 300
+CMD_COMPONENT_ARM_DISARM = 400
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (dis)arming (MAVSDK ActionImpl::kill / disarm).
+FORCE_MAGIC = 21196.0
+#: MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+REPOSITION_CHANGE_MODE = 1
+#: Modes armed vehicles may be in on the ground waiting (Takeoff/Mission leave the ground).
+ARMABLE_MODES = (FlightMode.HOLD, FlightMode.POSCTL, FlightMode.TAKEOFF, FlightMode.MISSION, FlightMode.OFFBOARD)
+#: Offboard has no take-off phase of its own: above this height over home it counts as in the air (m).
+OFFBOARD_IN_AIR_ALT_M = 1.0
+#: Events kept for the ground link (older ones are dropped if nobody drains).
+MAX_EVENTS = 64
+
+
+class LandedState(enum.IntEnum):
+    """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)."""
+
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+@dataclass(frozen=True, slots=True)
+class CommandRequest:
+    """A COMMAND_LONG or COMMAND_INT, decoded. For COMMAND_INT x/y are lat/lon deg*1e7 and
+    ``param5``/``param6`` hold them as ints; ``frame`` is the COMMAND_INT frame (None for LONG)."""
+
+    command: int
+    param1: float = math.nan
+    param2: float = math.nan
+    param3: float = math.nan
+    param4: float = math.nan
+    param5: float = math.nan
+    param6: float = math.nan
+    param7: float = math.nan
+    frame: int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class CommandResult:
+    result: int
+    text: str = ""  # a STATUSTEXT to send along (refusals), empty for none
+    severity: int = SEVERITY_WARNING
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    severity: int
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItemReached:
+    seq: int
+
+
+CommanderEvent = StatusText | MissionItemReached
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleStatus:
+    """What the ground link reports, as one consistent snapshot."""
+
+    time_us: int
+    armed: bool
+    mode: FlightMode
+    landed_state: LandedState
+    estimate: EstimatorOutput | None
+    home: nv.HomePosition | None
+    mission: nv.MissionProgress
+    ready_to_arm: bool
+    not_ready_reason: str
+    aux: tuple[float, ...]
+    setpoint: Setpoint | None
+
+
+class Commander:
+    """See the module docstring. ``params`` must hold :data:`params.NAVIGATION_PARAMS`."""
+
+    def __init__(self, params: ParamReader) -> None:
+        self._params = params
+        self._lock = threading.Lock()
+        self._nav = nv.Navigator(params)
+        self._armed = False
+        self._mode = FlightMode.HOLD
+        self._landed = LandedState.ON_GROUND
+        self._est: EstimatorOutput | None = None
+        self._home: nv.HomePosition | None = None
+        self._events: deque[CommanderEvent] = deque(maxlen=MAX_EVENTS)
+        self._aux = [0.0] * AUX_COUNT
+        self._time_us = 0
+        self._armed_at_us = 0
+        self._landed_since_us: int | None = None
+        self._land_candidate_since_us: int | None = None
+        self._estimate_bad_since_us: int | None = None
+        self._failsafe_active = False
+        self._pending_mode: tuple[FlightMode, dict] | None = None
+        self._offboard_target: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._setpoint: Setpoint | None = None
+        self._mission_plan_id = 0
+
+    # ================================================================= flight core side (sim time)
+    def step(self, est: EstimatorOutput) -> Setpoint:
+        """One step on the estimator's clock; returns the setpoint for the controller."""
+        with self._lock:
+            self._est = est
+            self._time_us = est.time_us
+            if self._home is None and est.converged and est.origin is not None and not self._armed:
+                self._set_home(est)
+            if self._pending_mode is not None:
+                mode, kwargs = self._pending_mode
+                self._pending_mode = None
+                self._enter(mode, **kwargs)
+            self._failsafe_check(est)
+            if self._mode is FlightMode.OFFBOARD and self._landed is LandedState.TAKEOFF and self._home is not None \
+                    and float(self._home.position_ned_m[2] - est.position_ned_m[2]) > OFFBOARD_IN_AIR_ALT_M:
+                self._landed = LandedState.IN_AIR
+            idle = not self._armed or self._landed is LandedState.ON_GROUND
+            if self._mode is FlightMode.OFFBOARD and self._offboard_target is not None and not idle:
+                setpoint = self._offboard_setpoint(est)
+                events: tuple = ()
+            else:
+                nav_step = self._nav.step(est, self._home, idle=idle)
+                setpoint, events = nav_step.setpoint, nav_step.events
+            for event in events:
+                self._on_nav_event(event)
+            self._landing_detector(est, setpoint)
+            self._auto_disarm()
+            self._setpoint = setpoint
+            return setpoint
+
+    # ================================================================= ground link side (wall clock)
+    def status(self) -> VehicleStatus:
+        with self._lock:
+            ready, reason = self._arming_check()
+            return VehicleStatus(
+                self._time_us, self._armed, self._mode, self._landed, self._est, self._home,
+                self._nav.mission_progress(self._mode), ready, reason, tuple(self._aux), self._setpoint)
+
+    def drain_events(self) -> list[CommanderEvent]:
+        with self._lock:
+            out = list(self._events)
+            self._events.clear()
+            return out
+
+    def load_mission(self, plan: ms.MissionPlan) -> None:
+        with self._lock:
+            self._mission_plan_id = plan.plan_id
+            self._nav.set_mission(plan)
+
+    def set_mission_current(self, seq: int) -> bool:
+        with self._lock:
+            return self._nav.set_mission_current(seq)
+
+    def set_offboard_target(self, position_ned_m: np.ndarray, velocity_ned_m_s: np.ndarray, yaw_rad: float) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED content (NaN = not controlled); needed before Offboard."""
+        with self._lock:
+            self._offboard_target = (np.asarray(position_ned_m, dtype=float).copy(),
+                                     np.asarray(velocity_ned_m_s, dtype=float).copy(), float(yaw_rad))
+
+    def handle_command(self, cmd: CommandRequest) -> CommandResult:
+        """Decide at once; idempotent (the same command twice leaves the same state)."""
+        with self._lock:
+            handler = _HANDLERS.get(cmd.command)
+            if handler is None:
+                return CommandResult(RESULT_UNSUPPORTED)
+            return handler(self, cmd)
+
+    # ================================================================= command handlers
+    def _cmd_arm_disarm(self, cmd: CommandRequest) -> CommandResult:
+        force = cmd.param2 == FORCE_MAGIC
+        if cmd.param1 >= 0.5:
+            if self._armed:
+                return CommandResult(RESULT_ACCEPTED)
+            ready, reason = self._arming_check()
+            if not ready and not force:
+                return CommandResult(RESULT_TEMPORARILY_REJECTED, f"Arming denied: {reason}", SEVERITY_CRITICAL)
+            if self._landed is not LandedState.ON_GROUND:
+                return CommandResult(RESULT_DENIED, "Arming denied: not landed", SEVERITY_CRITICAL)
+            self._arm()
+            return CommandResult(RESULT_ACCEPTED)
+        if not self._armed:
+            return CommandResult(RESULT_ACCEPTED)
+        if self._landed is not LandedState.ON_GROUND and not force:
+            return CommandResult(RESULT_DENIED, "Disarming denied: not landed", SEVERITY_CRITICAL)
+        self._disarm("Disarmed by command")
+        return CommandResult(RESULT_ACCEPTED)
+
+    def _cmd_takeoff(self, cmd: CommandRequest) -> CommandResult:
+        if not self._armed:
+            return CommandResult(RESULT_TEMPORARILY_REJECTED, "Takeoff denied: disarmed", SEVERITY_CRITICAL)
+        if self._mode is FlightMode.TAKEOFF and self._landed in (LandedState.TAKEOFF, LandedState.ON_GROUND):
+            return CommandResult(RESULT_ACCEPTED)  # a retry of the same take-off
+        # param7 is the altitude AMSL (MAVLink MAV_CMD_NAV_TAKEOFF); NaN = MIS_TAKEOFF_ALT above home.
+        alt_rel = None
+        if math.isfinite(cmd.param7) and self._home is not None:
+            alt_rel = max(0.5, cmd.param7 - self._home.alt_msl_m)
+        self._request_mode(FlightMode.TAKEOFF, takeoff_alt_rel_m=alt_rel)
+        return CommandResult(RESULT_ACCEPTED)
+
+    def _cmd_land(self, cmd: CommandRequest) -> CommandResult:
+        self._request_mode(FlightMode.LAND)
+        return CommandResult(RESULT_ACCEPTED)
+
+    def _cmd_rtl(self, cmd: CommandRequest) -> CommandResult:
+        if self._home is None:
+            return CommandResult(RESULT_TEMPORARILY_REJECTED, "RTL denied: no home position", SEVERITY_CRITICAL)
+        self._request_mode(FlightMode.RTL)
+        return CommandResult(RESULT_ACCEPTED)
+
+    def _cmd_set_mode(self, cmd: CommandRequest) -> CommandResult:
+        try:
+            mode = decode_do_set_mode(cmd.param1, cmd.param2, cmd.param3)
+        except UnsupportedModeError as exc:
+            return CommandResult(RESULT_UNSUPPORTED, f"Mode change denied: {exc}")
+        return self._change_mode(mode)
+
+    def _change_mode(self, mode: FlightMode) -> CommandResult:
+        if mode is self._mode and self._pending_mode is None:
+            return CommandResult(RESULT_ACCEPTED)
+        if mode is FlightMode.MISSION and not self._nav.has_mission:
+            return CommandResult(RESULT_DENIED, "Mission denied: no valid mission", SEVERITY_CRITICAL)
+        if mode is FlightMode.OFFBOARD and self._offboard_target is None:
+            return CommandResult(RESULT_TEMPORARILY_REJECTED, "Offboard denied: no setpoint received", SEVERITY_CRITICAL)
+        if mode is FlightMode.RTL and self._home is None:
+            return CommandResult(RESULT_TEMPORARILY_REJECTED, "RTL denied: no home position", SEVERITY_CRITICAL)
+        if mode in (FlightMode.MISSION, FlightMode.TAKEOFF) and self._armed and (
+                self._est is None or not self._est.converged):
+            return CommandResult(RESULT_TEMPORARILY_REJECTED, "Mode change denied: no position estimate",
+                                 SEVERITY_CRITICAL)
+        self._request_mode(mode)
+        return CommandResult(RESULT_ACCEPTED)
+
+    def _cmd_mission_start(self, cmd: CommandRequest) -> CommandResult:
+        if math.isfinite(cmd.param1) and cmd.param1 >= 0 and not self._nav.set_mission_current(int(cmd.param1)):
+            return CommandResult(RESULT_DENIED, "Mission start denied: invalid item")
+        return self._change_mode(FlightMode.MISSION)
+
+    def _cmd_set_mission_current(self, cmd: CommandRequest) -> CommandResult:
+        if not math.isfinite(cmd.param1) or not self._nav.set_mission_current(int(cmd.param1)):
+            return CommandResult(RESULT_DENIED, "Set mission current denied: invalid item")
+        return CommandResult(RESULT_ACCEPTED)
+
+    def _cmd_change_speed(self, cmd: CommandRequest) -> CommandResult:
+        self._nav.set_cruise_speed(cmd.param2)
+        return CommandResult(RESULT_ACCEPTED)
+
+    def _cmd_set_actuator(self, cmd: CommandRequest) -> CommandResult:
+        # param1..6 = actuators 1..6 of set param7 (0 only), NaN = unchanged; values in [-1, 1].
+        if math.isfinite(cmd.param7) and int(cmd.param7) != 0:
+            return CommandResult(RESULT_DENIED, "DO_SET_ACTUATOR: only index 0 exists")
+        values = (cmd.param1, cmd.param2, cmd.param3, cmd.param4, cmd.param5, cmd.param6)
+        for i, v in enumerate(values[:AUX_COUNT]):
+            if math.isfinite(v):
+                self._aux[i] = max(-1.0, min(1.0, float(v)))
+        return CommandResult(RESULT_ACCEPTED)
+
+    def _cmd_reposition(self, cmd: CommandRequest) -> CommandResult:
+        est = self._est
+        if est is None or est.origin is None or not est.converged:
+            return CommandResult(RESULT_TEMPORARILY_REJECTED, "Reposition denied: no position estimate")
+        if not self._armed or self._landed is LandedState.ON_GROUND:
+            return CommandResult(RESULT_TEMPORARILY_REJECTED, "Reposition denied: not flying")
+        pos = np.asarray(est.position_ned_m, dtype=float)
+        target = pos.copy()
+        lat, lon = cmd.param5, cmd.param6
+        if cmd.frame is not None:  # COMMAND_INT: x, y in deg*1e7
+            lat, lon = lat * 1e-7, lon * 1e-7
+        if math.isfinite(lat) and math.isfinite(lon) and not (lat == 0 and lon == 0):
+            target[0], target[1] = geo_to_ned(est.origin.lat_deg, est.origin.lon_deg, lat, lon)
+        if math.isfinite(cmd.param7):
+            target[2] = -(cmd.param7 - est.origin.alt_msl_m)  # AMSL (MAVSDK goto_location)
+        if math.isfinite(cmd.param1) and cmd.param1 > 0:
+            self._nav.set_cruise_speed(cmd.param1)
+        self._request_mode(FlightMode.HOLD, target_ned_m=target, yaw_rad=cmd.param4, force_reenter=True)
+        return CommandResult(RESULT_ACCEPTED)
+
+    # ================================================================= internals (lock held)
+    def _arming_check(self) -> tuple[bool, str]:
+        est = self._est
+        if est is None:
+            return False, "no sensor data yet"
+        if not est.converged:
+            return False, est.reason or "estimator not converged"
+        h = est.health
+        for ok, what in ((h.gyro_ok, "gyro"), (h.accel_ok, "accelerometer"), (h.mag_ok, "magnetometer"),
+                         (h.attitude_ok, "attitude estimate"), (h.local_position_ok, "local position"),
+                         (h.global_position_ok, "global position")):
+            if not ok:
+                return False, f"{what} not ok"
+        if self._home is None:
+            return False, "no home position"
+        return True, ""
+
+    def _arm(self) -> None:
+        self._armed = True
+        self._armed_at_us = self._time_us
+        self._landed = LandedState.ON_GROUND
+        self._landed_since_us = None
+        self._failsafe_active = False
+        if self._est is not None and self._est.origin is not None:
+            self._set_home(self._est)
+        if self._mode in (FlightMode.LAND, FlightMode.RTL):
+            self._request_mode(FlightMode.HOLD)
+        elif self._mode in (FlightMode.MISSION, FlightMode.TAKEOFF, FlightMode.OFFBOARD):
+            # PX4: arming in an auto mode that leaves the ground starts it (take-off first).
+            self._request_mode(self._mode, force_reenter=True)
+        self._events.append(StatusText(SEVERITY_INFO, "Armed"))
+
+    def _disarm(self, why: str) -> None:
+        self._armed = False
+        self._landed = LandedState.ON_GROUND
+        self._landed_since_us = None
+        self._events.append(StatusText(SEVERITY_INFO, why))
+
+    def _set_home(self, est: EstimatorOutput) -> None:
+        pos = np.asarray(est.position_ned_m, dtype=float).copy()
+        lat, lon = ned_to_geo(est.origin.lat_deg, est.origin.lon_deg, float(pos[0]), float(pos[1]))
+        self._home = nv.HomePosition(pos, lat, lon, est.origin.alt_msl_m - float(pos[2]), est.yaw_rad)
+
+    def _request_mode(self, mode: FlightMode, force_reenter: bool = False, **kwargs) -> None:
+        """Mode changes take effect at the next step (with the freshest estimate)."""
+        if mode is self._mode and not force_reenter and not kwargs:
+            return  # already in (or already switching to) this mode: a retry changes nothing
+        self._pending_mode = (mode, kwargs)
+        # Report the new mode at once: the ground station sees it in the next heartbeat.
+        self._mode = mode
+
+    def _enter(self, mode: FlightMode, **kwargs) -> None:
+        est = self._est
+        self._mode = mode
+        if est is None:
+            return
+        on_ground = self._landed is LandedState.ON_GROUND
+        if self._armed and on_ground and mode in (FlightMode.TAKEOFF, FlightMode.MISSION, FlightMode.OFFBOARD):
+            self._landed = LandedState.TAKEOFF
+        if self._armed and mode is FlightMode.LAND and not on_ground:
+            self._landed = LandedState.LANDING
+        self._nav.enter(mode, est, self._home, on_ground=on_ground and self._armed, **kwargs)
+
+    def _on_nav_event(self, event: nv.NavEvent) -> None:
+        if isinstance(event, nv.TakeoffDone):
+            if self._landed is LandedState.TAKEOFF:
+                self._landed = LandedState.IN_AIR
+            if self._mode is FlightMode.TAKEOFF:
+                self._mode = FlightMode.HOLD  # PX4: Takeoff ends in Hold (loiter)
+                self._nav.enter(FlightMode.HOLD, self._est, self._home, on_ground=False,
+                                target_ned_m=self._setpoint_position_or_none())
+        elif isinstance(event, nv.ItemReached):
+            self._events.append(MissionItemReached(event.seq))
+        elif isinstance(event, nv.MissionFinished):
+            self._events.append(StatusText(SEVERITY_INFO, "Mission finished"))
+            if event.then_rtl:
+                self._enter(FlightMode.RTL)
+
+    def _setpoint_position_or_none(self) -> np.ndarray | None:
+        sp = self._setpoint
+        if sp is None or not np.all(np.isfinite(sp.position_ned_m)):
+            return None
+        return sp.position_ned_m
+
+    def _offboard_setpoint(self, est: EstimatorOutput) -> Setpoint:
+        pos, vel, yaw = self._offboard_target
+        return Setpoint(est.time_us, pos.copy(), np.where(np.isfinite(vel), vel, np.nan), yaw)
+
+    def _failsafe_check(self, est: EstimatorOutput) -> None:
+        healthy = est.health.local_position_ok and est.health.attitude_ok
+        if healthy:
+            self._estimate_bad_since_us = None
+            return
+        if self._estimate_bad_since_us is None:
+            self._estimate_bad_since_us = est.time_us
+        flying = self._armed and self._landed is not LandedState.ON_GROUND
+        lost_for_s = (est.time_us - self._estimate_bad_since_us) * 1e-6
+        if flying and not self._failsafe_active and lost_for_s >= self._params.get("COM_POS_FS_DELAY"):
+            self._failsafe_active = True
+            self._events.append(StatusText(SEVERITY_CRITICAL, "Failsafe: position estimate lost, landing"))
+            self._pending_mode = None
+            self._enter(FlightMode.LAND)
+
+    def _landing_detector(self, est: EstimatorOutput, setpoint: Setpoint) -> None:
+        if self._mode in (FlightMode.LAND, FlightMode.RTL) and setpoint.landing and \
+                self._landed in (LandedState.IN_AIR, LandedState.TAKEOFF):
+            self._landed = LandedState.LANDING
+        if not self._armed or self._landed is LandedState.ON_GROUND or not setpoint.landing:
+            self._land_candidate_since_us = None
+            return
+        v = np.asarray(est.velocity_ned_m_s, dtype=float)
+        still = abs(float(v[2])) < self._params.get("LNDMC_Z_VEL_MAX") and \
+            float(np.hypot(v[0], v[1])) < self._params.get("LNDMC_XY_VEL_MAX")
+        if not still:
+            self._land_candidate_since_us = None
+            return
+        if self._land_candidate_since_us is None:
+            self._land_candidate_since_us = est.time_us
+        if (est.time_us - self._land_candidate_since_us) * 1e-6 >= self._params.get("LNDMC_TRIG_TIME"):
+            self._landed = LandedState.ON_GROUND
+            self._landed_since_us = est.time_us
+            self._land_candidate_since_us = None
+            self._events.append(StatusText(SEVERITY_INFO, "Landing detected"))
+            for event in self._nav.on_landed():
+                self._on_nav_event(event)
+
+    def _auto_disarm(self) -> None:
+        if not self._armed:
+            return
+        if self._landed_since_us is not None:
+            delay = self._params.get("COM_DISARM_LAND")
+            if delay >= 0 and (self._time_us - self._landed_since_us) * 1e-6 >= delay:
+                self._disarm("Disarmed after landing")
+            return
+        if self._landed is LandedState.ON_GROUND:
+            delay = self._params.get("COM_DISARM_PRFLT")
+            if delay >= 0 and (self._time_us - self._armed_at_us) * 1e-6 >= delay:
+                self._disarm("Disarmed: no take-off after arming")
+
+
+_HANDLERS = {
+    CMD_COMPONENT_ARM_DISARM: Commander._cmd_arm_disarm,
+    CMD_NAV_TAKEOFF: Commander._cmd_takeoff,
+    CMD_NAV_LAND: Commander._cmd_land,
+    CMD_NAV_RETURN_TO_LAUNCH: Commander._cmd_rtl,
+    CMD_DO_SET_MODE: Commander._cmd_set_mode,
+    CMD_MISSION_START: Commander._cmd_mission_start,
+    CMD_DO_SET_MISSION_CURRENT: Commander._cmd_set_mission_current,
+    CMD_DO_CHANGE_SPEED: Commander._cmd_change_speed,
+    CMD_DO_SET_ACTUATOR: Commander._cmd_set_actuator,
+    CMD_DO_REPOSITION: Commander._cmd_reposition,
+}

@@ -1,0 +1,212 @@
+"""Commander + navigator state machines on simulation time.
+
+The only fake is at the lowest seam: an estimate produced by an ideal point-mass follower of the
+navigator's setpoints (no plant, estimator or controller), which is enough to exercise arming,
+modes, missions, landing detection, auto-disarm and the failsafe.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from atdm_sitl.autopilot import commander as cm
+from atdm_sitl.autopilot import mission as ms
+from atdm_sitl.autopilot.geo import ned_to_geo
+from atdm_sitl.autopilot.interfaces import EstimatorHealth, EstimatorOutput, GeoOrigin
+from atdm_sitl.autopilot.navigator import MissionState
+from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
+from atdm_sitl.autopilot.px4_modes import FlightMode
+
+ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
+GOOD = EstimatorHealth(*(True,) * 8)
+DT_US = 20_000
+
+
+class Follower:
+    """Ideal vehicle: tracks position with gain 2/s plus the velocity feed-forward; the ground stops it."""
+
+    def __init__(self) -> None:
+        self.t_us = 1_000_000
+        self.pos = np.zeros(3)
+        self.vel = np.zeros(3)
+        self.yaw = 0.0
+        self.converged = False
+        self.health = GOOD
+
+    def estimate(self) -> EstimatorOutput:
+        return EstimatorOutput(
+            self.t_us, self.pos.copy(), self.vel.copy(), np.array([math.cos(self.yaw / 2), 0, 0, math.sin(self.yaw / 2)]),
+            np.zeros(3), np.zeros(3), ORIGIN if self.converged else None,
+            self.health if self.converged else EstimatorHealth(gyro_ok=True, accel_ok=True),
+            self.converged, "" if self.converged else "gps: eph 5.0 m > 1.0 m")
+
+    def advance(self, sp) -> None:
+        dt = DT_US * 1e-6
+        if sp.idle_on_ground:
+            self.vel = np.zeros(3)
+        else:
+            for i in range(3):
+                ff = sp.velocity_ned_m_s[i] if math.isfinite(sp.velocity_ned_m_s[i]) else 0.0
+                fb = 2.0 * (sp.position_ned_m[i] - self.pos[i]) if math.isfinite(sp.position_ned_m[i]) else 0.0
+                self.vel[i] = ff + fb
+            if math.isfinite(sp.yaw_rad):
+                self.yaw = sp.yaw_rad
+        self.pos = self.pos + self.vel * dt
+        if self.pos[2] > 0.0:  # the ground
+            self.pos[2] = 0.0
+            self.vel = np.zeros(3)
+        self.t_us += DT_US
+
+
+def make():
+    params = ParamStore(NAVIGATION_PARAMS)
+    return cm.Commander(params), Follower(), params
+
+
+def run(commander, vehicle, seconds, until=None):
+    for _ in range(int(seconds * 1e6 / DT_US)):
+        sp = commander.step(vehicle.estimate())
+        vehicle.advance(sp)
+        if until is not None and until(commander.status()):
+            return True
+    return False
+
+
+def arm(commander):
+    return commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
+
+
+def set_mode(commander, mode: FlightMode):
+    main, sub = mode.value
+    return commander.handle_command(cm.CommandRequest(cm.CMD_DO_SET_MODE, 1.0, float(main), float(sub)))
+
+
+def test_arming_refused_with_reason_before_convergence_then_accepted():
+    commander, vehicle, _ = make()
+    run(commander, vehicle, 0.2)
+    result = arm(commander)
+    assert result.result == cm.RESULT_TEMPORARILY_REJECTED and "eph" in result.text
+    status = commander.status()
+    assert not status.armed and not status.ready_to_arm and status.home is None
+    vehicle.converged = True
+    run(commander, vehicle, 0.1)
+    assert commander.status().ready_to_arm and commander.status().home is not None
+    assert arm(commander).result == cm.RESULT_ACCEPTED
+    assert arm(commander).result == cm.RESULT_ACCEPTED  # MAVSDK retry: idempotent
+    assert commander.status().armed
+
+
+def test_takeoff_to_mis_takeoff_alt_then_hold_then_land_and_auto_disarm():
+    commander, vehicle, params = make()
+    vehicle.converged = True
+    run(commander, vehicle, 0.1)
+    arm(commander)
+    takeoff = cm.CommandRequest(cm.CMD_NAV_TAKEOFF)  # NaN altitude, as MAVSDK sends for PX4
+    assert commander.handle_command(takeoff).result == cm.RESULT_ACCEPTED
+    assert commander.handle_command(takeoff).result == cm.RESULT_ACCEPTED
+    run(commander, vehicle, 0.1)
+    assert commander.status().landed_state is cm.LandedState.TAKEOFF
+    assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
+    status = commander.status()
+    assert status.landed_state is cm.LandedState.IN_AIR
+    assert -vehicle.pos[2] == pytest.approx(params.get("MIS_TAKEOFF_ALT"), abs=params.get("NAV_MC_ALT_RAD"))
+    # Disarm in the air is denied without force.
+    denied = commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 0.0, 0.0))
+    assert denied.result == cm.RESULT_DENIED and denied.text
+    assert commander.handle_command(cm.CommandRequest(cm.CMD_NAV_LAND)).result == cm.RESULT_ACCEPTED
+    assert run(commander, vehicle, 20, until=lambda s: s.landed_state is cm.LandedState.ON_GROUND)
+    assert commander.status().armed  # COM_DISARM_LAND not over yet
+    assert run(commander, vehicle, params.get("COM_DISARM_LAND") + 1.0, until=lambda s: not s.armed)
+    texts = [e.text for e in commander.drain_events() if isinstance(e, cm.StatusText)]
+    assert "Landing detected" in texts and "Disarmed after landing" in texts
+
+
+def square_plan():
+    d = 20.0
+    items = []
+    for seq, (n, e) in enumerate([(d, 0), (d, d), (0, d), (0, 0)]):
+        lat, lon = ned_to_geo(ORIGIN.lat_deg, ORIGIN.lon_deg, n, e)
+        items.append(ms.MissionItem(seq, ms.FRAME_GLOBAL_RELATIVE_ALT_INT, ms.CMD_NAV_WAYPOINT, int(seq == 0), 1,
+                                    0.0, 1.0, 0.0, math.nan, round(lat * 1e7), round(lon * 1e7), 10.0))
+    items.insert(1, ms.MissionItem(1, ms.FRAME_MISSION, ms.CMD_DO_CHANGE_SPEED, 0, 1, 1.0, 4.0, -1, 0, 0, 0, 0))
+    items = [ms.MissionItem(i, *(getattr(it, f) for f in ms.MissionItem.__slots__[1:])) for i, it in enumerate(items)]
+    items.append(ms.MissionItem(len(items), ms.FRAME_MISSION, ms.CMD_NAV_RETURN_TO_LAUNCH, 0, 1, 0, 0, 0, 0, 0, 0, 0))
+    return ms.MissionPlan(tuple(items), 1)
+
+
+def test_mission_from_ground_takes_off_flies_square_rtl_lands_home_disarms():
+    commander, vehicle, _ = make()
+    vehicle.converged = True
+    run(commander, vehicle, 0.1)
+    assert set_mode(commander, FlightMode.MISSION).result == cm.RESULT_DENIED  # no mission yet
+    plan = square_plan()
+    commander.load_mission(plan)
+    assert commander.status().mission.state is MissionState.NOT_STARTED
+    arm(commander)
+    assert set_mode(commander, FlightMode.MISSION).result == cm.RESULT_ACCEPTED
+    assert set_mode(commander, FlightMode.MISSION).result == cm.RESULT_ACCEPTED
+    run(commander, vehicle, 0.1)
+    assert commander.status().landed_state is cm.LandedState.TAKEOFF
+    corners = []
+
+    def watch(s):
+        for e in commander.drain_events():
+            if isinstance(e, cm.MissionItemReached):
+                corners.append((e.seq, vehicle.pos.copy()))
+        return s.mission.state is MissionState.COMPLETE
+
+    assert run(commander, vehicle, 120, until=watch)
+    assert [seq for seq, _ in corners] == list(range(len(plan.items)))
+    # The first corner was reached at 20 m north, 10 m up (acceptance 1 m).
+    first = corners[0][1]
+    assert first[0] == pytest.approx(20.0, abs=1.0) and -first[2] == pytest.approx(10.0, abs=1.0)
+    assert commander.status().mode is FlightMode.RTL
+    assert run(commander, vehicle, 120, until=lambda s: not s.armed)
+    home = commander.status().home.position_ned_m
+    assert float(np.hypot(*(vehicle.pos[:2] - home[:2]))) < 1.0 and vehicle.pos[2] == 0.0
+
+
+def test_estimator_loss_in_air_triggers_failsafe_land():
+    commander, vehicle, params = make()
+    vehicle.converged = True
+    run(commander, vehicle, 0.1)
+    arm(commander)
+    commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF))
+    assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
+    vehicle.health = EstimatorHealth(gyro_ok=True, accel_ok=True, mag_ok=True, baro_ok=True, attitude_ok=True)
+    run(commander, vehicle, params.get("COM_POS_FS_DELAY") - 0.2)
+    assert commander.status().mode is FlightMode.HOLD
+    run(commander, vehicle, 0.5)
+    assert commander.status().mode is FlightMode.LAND
+    assert any("Failsafe" in e.text for e in commander.drain_events() if isinstance(e, cm.StatusText))
+    assert run(commander, vehicle, 30, until=lambda s: s.landed_state is cm.LandedState.ON_GROUND)
+
+
+def test_preflight_auto_disarm_unknown_commands_and_actuators():
+    commander, vehicle, params = make()
+    vehicle.converged = True
+    run(commander, vehicle, 0.1)
+    arm(commander)
+    assert commander.handle_command(cm.CommandRequest(31337)).result == cm.RESULT_UNSUPPORTED
+    act = cm.CommandRequest(cm.CMD_DO_SET_ACTUATOR, 0.5, math.nan, -2.0, math.nan, math.nan, math.nan, 0.0)
+    assert commander.handle_command(act).result == cm.RESULT_ACCEPTED
+    assert commander.status().aux[:3] == (0.5, 0.0, -1.0)
+    assert run(commander, vehicle, params.get("COM_DISARM_PRFLT") + 1.0, until=lambda s: not s.armed)
+
+
+def test_reposition_moves_hold_target():
+    commander, vehicle, _ = make()
+    vehicle.converged = True
+    run(commander, vehicle, 0.1)
+    arm(commander)
+    commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF))
+    assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
+    lat, lon = ned_to_geo(ORIGIN.lat_deg, ORIGIN.lon_deg, 5.0, -5.0)
+    goto = cm.CommandRequest(cm.CMD_DO_REPOSITION, -1.0, 1.0, 0.0, math.nan, round(lat * 1e7), round(lon * 1e7),
+                             ORIGIN.alt_msl_m + 4.0, frame=6)
+    assert commander.handle_command(goto).result == cm.RESULT_ACCEPTED
+    run(commander, vehicle, 15)
+    assert vehicle.pos == pytest.approx([5.0, -5.0, -4.0], abs=0.05)
