@@ -1,0 +1,389 @@
+"""The plant: MuJoCo physics of the ATDM (or serial-arm) hexrotor, stepped on the simulation clock.
+
+One physics step, in order (the only place this order is written)::
+
+    rotor lag -> rotor thrusts into the actuators
+    arm: shaft state -> drive torques; (atdm) cable tensions -> joint + capstan forces
+    mj_step
+
+The plant knows nothing of MAVLink, CAN or wall time. Everything it hands out is NED/FRD
+(:mod:`atdm_sitl.plant.state`); MJCF names are resolved once here and fail fast with the valid names.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from atdm_sitl.errors import ModelError
+from atdm_sitl.frames import flu_to_frd, nwu_to_ned, quat_nwu_flu_to_ned_frd
+from atdm_sitl.plant.drives import ArmDrive, ServoDrive, ServoGains
+from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, SceneOptions, build_mjcf
+from atdm_sitl.plant.rotors import RotorModel
+from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTruth
+from atdm_sitl.plant.tendons import CABLE_NAMES, TendonTransmission
+from atdm_sitl.vehicle.config import VehicleConfig
+
+#: Serial variant: shaft angle = ratio * independent angle (elbow and wrist bend are pairs of
+#: virtual joints each carrying half the physical angle).
+SERIAL_SHAFT_RATIO = np.array([2.0, 1.0, 2.0, 1.0])
+SERIAL_SHAFT_RATIO_LIST = SERIAL_SHAFT_RATIO.tolist()
+#: Ideal-servo bandwidth (Hz): our choice, a typical position-loop bandwidth of such drives.
+SERVO_BANDWIDTH_HZ = 20.0
+
+
+@dataclass(frozen=True, slots=True)
+class TendonState:
+    names: tuple[str, ...]
+    tensions_n: np.ndarray
+    broken: tuple[bool, ...]
+    capstan_angles_rad: np.ndarray
+
+
+def _resolve(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
+    idx = mujoco.mj_name2id(model, obj, name)
+    if idx < 0:
+        count = {mujoco.mjtObj.mjOBJ_BODY: model.nbody, mujoco.mjtObj.mjOBJ_JOINT: model.njnt,
+                 mujoco.mjtObj.mjOBJ_SITE: model.nsite, mujoco.mjtObj.mjOBJ_ACTUATOR: model.nu,
+                 mujoco.mjtObj.mjOBJ_SENSOR: model.nsensor, mujoco.mjtObj.mjOBJ_GEOM: model.ngeom}[obj]
+        names = [mujoco.mj_id2name(model, obj, i) for i in range(count)]
+        raise ModelError(f"no {obj.name.removeprefix('mjOBJ_').lower()} named {name!r}; valid: {', '.join(n for n in names if n)}")
+    return idx
+
+
+class Plant:
+    """MuJoCo physics of the vehicle. Not thread-safe: step it from one thread."""
+
+    def __init__(self, vehicle: VehicleConfig, variant: str = "atdm", *, physics_dt_s: float = 0.001,
+                 fix_uav: bool = False, scene: SceneOptions | None = None, drive: ArmDrive | None = None) -> None:
+        if scene is None:
+            scene = SceneOptions(variant=variant, physics_dt_s=physics_dt_s, fix_uav=fix_uav)  # type: ignore[arg-type]
+        self.vehicle = vehicle
+        self.scene = scene
+        self.variant = scene.variant
+        self.physics_dt_s = scene.physics_dt_s
+        self._dt_us = round(scene.physics_dt_s * 1e6)
+        if abs(self._dt_us - scene.physics_dt_s * 1e6) > 1e-6:
+            raise ValueError(f"physics_dt_s must be a whole number of microseconds, got {scene.physics_dt_s}")
+        self.xml = build_mjcf(vehicle, scene)
+        try:
+            self.model = mujoco.MjModel.from_xml_string(self.xml)
+        except ValueError as exc:
+            raise ModelError(f"MuJoCo rejected the generated model: {exc}") from exc
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        J, B, S, A, SE = (mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_SITE,
+                          mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_SENSOR)
+        self._uav_body = _resolve(m, B, "uav")
+        self._imu_site = _resolve(m, S, "imu")
+        self._mount_site = _resolve(m, S, "arm_mount")
+        self._rotor_act = np.array([_resolve(m, A, f"rotor{i}") for i in range(vehicle.rotors.count)])
+        self._gripper_act = _resolve(m, A, "gripper")
+        self._hinges = [_resolve(m, J, f"j{i}") for i in range(1, 8)]
+        self._hinge_qpos = np.array([m.jnt_qposadr[j] for j in self._hinges])
+        self._hinge_dof = np.array([m.jnt_dofadr[j] for j in self._hinges])
+        self._finger_qpos = m.jnt_qposadr[_resolve(m, J, "finger_left")]
+        self._free_qpos = None if scene.fix_uav else m.jnt_qposadr[_resolve(m, J, "uav_free")]
+        self._free_dof = None if scene.fix_uav else m.jnt_dofadr[_resolve(m, J, "uav_free")]
+        adr = lambda name: m.sensor_adr[_resolve(m, SE, name)]  # noqa: E731 - local shorthand
+        self._s_force, self._s_torque, self._s_acc, self._s_gyro = (adr("mount_force"), adr("mount_torque"),
+                                                                     adr("imu_accel"), adr("imu_gyro"))
+        self._foot_geoms = {_resolve(m, mujoco.mjtObj.mjOBJ_GEOM, f"gear_foot{i}")
+                            for i in range(len(vehicle.uav.gear_foot_positions_m))}
+        self._ground_geom = _resolve(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+        links = vehicle.arm.links
+        # Spread a generalised force on th_k over the hinges that carry it: Q_i = sign_i Q / count.
+        self._spread = np.zeros((7, 4))
+        for i, lk in enumerate(links):
+            self._spread[i, lk.theta_source] = lk.theta_sign
+        self._spread /= np.abs(self._spread).sum(axis=0, keepdims=True)
+        self._independent = [next(i for i, lk in enumerate(links) if lk.theta_source == k) for k in range(4)]
+        self._independent_sign = np.array([links[i].theta_sign for i in self._independent], dtype=float)
+        # Plain-int views for the per-step hot path.
+        self._ind_q = [int(self._hinge_qpos[i]) for i in self._independent]
+        self._ind_v = [int(self._hinge_dof[i]) for i in self._independent]
+        self._ind_sign = self._independent_sign.tolist()
+        self._spread_list = [(int(self._hinge_dof[i]), lk.theta_source, float(self._spread[i, lk.theta_source]))
+                             for i, lk in enumerate(links)]
+
+        self.rotors = RotorModel(vehicle.rotors)
+        self._step_count = 0
+        self._forward_fresh = False
+        self.transmission: TendonTransmission | None = None
+        if self.variant == "atdm":
+            self.transmission = TendonTransmission(vehicle)
+            caps = [_resolve(m, J, f"capstan_{r}") for r in CAPSTAN_ROLES]
+            self._cap_qpos = np.array([m.jnt_qposadr[j] for j in caps])
+            self._cap_dof = np.array([m.jnt_dofadr[j] for j in caps])
+        else:
+            self._cap_qpos = self._cap_dof = np.zeros(0, dtype=int)
+            self._apply_serial_armature()
+        self._cap_q = self._cap_qpos.tolist()
+        self._cap_v = self._cap_dof.tolist()
+        self.drive: ArmDrive = drive if drive is not None else self._default_drive()
+        self.reset()
+
+    # ---- construction helpers ----------------------------------------------------------------
+
+    def _drive_model(self, role: str):
+        return self.vehicle.qdd if self.vehicle.actuator(role).kind == "qdd_ne30_36" else self.vehicle.xm430
+
+    def _reflected_inertia(self, role: str) -> float:
+        mdl = self._drive_model(role)
+        return mdl.rotor_inertia_kg_m2 * mdl.gear_ratio**2
+
+    def _apply_serial_armature(self) -> None:
+        """Serial arm: the joint drives' rotor inertia, reflected, sits on the joints (J G^2)."""
+        for k, role in enumerate(CAPSTAN_ROLES):
+            j_th = self._reflected_inertia(role) * SERIAL_SHAFT_RATIO[k] ** 2
+            hinges = np.nonzero(self._spread[:, k])[0]
+            for i in hinges:
+                self.model.dof_armature[self._hinge_dof[i]] += j_th / len(hinges)
+
+    def _default_drive(self) -> ServoDrive:
+        v = self.vehicle
+        inertia = []
+        limits = []
+        for k, role in enumerate(CAPSTAN_ROLES):
+            mdl = self._drive_model(role)
+            j = self._reflected_inertia(role)
+            if self.variant == "atdm":
+                # Torque limit from the cable working load: tension per strand = tau / r_capstan.
+                limit = v.cable.working_load_n * self.transmission.capstan_radii_m[k]
+                load = 0.0
+            else:
+                limit = mdl.peak_torque_n_m if hasattr(mdl, "peak_torque_n_m") else mdl.stall_torque_n_m
+                # The arm beyond the joint, seen at the shaft (conservative 0.1 kg m^2 for the elbow).
+                load = (0.1, 0.01, 0.01, 0.001)[k]
+            inertia.append(j + load)
+            limits.append(limit)
+        return ServoDrive(ServoGains.for_inertia(np.array(inertia), SERVO_BANDWIDTH_HZ, np.array(limits)),
+                          np.zeros(4))
+
+    # ---- state --------------------------------------------------------------------------------
+
+    @property
+    def time_us(self) -> int:
+        return self._step_count * self._dt_us
+
+    @property
+    def time_s(self) -> float:
+        return self.time_us * 1e-6
+
+    def reset(self, angles_rad: Sequence[float] | None = None) -> None:
+        """Back to the start pose (UAV on its gear or where the scene put it, arm in ``angles_rad``
+        or the scene's start angles or the stow pose); the clock restarts at 0."""
+        mujoco.mj_resetData(self.model, self.data)
+        th = np.asarray(angles_rad if angles_rad is not None else
+                        (self.scene.start_angles_rad or self.vehicle.arm.stow_angles_rad), dtype=float)
+        self.set_arm_angles(th)
+        self.rotors = RotorModel(self.vehicle.rotors)
+        if self.transmission is not None:
+            self.transmission.reset()
+        self.drive.set_shaft_targets(self._shaft_targets(th))
+        self._step_count = 0
+        mujoco.mj_forward(self.model, self.data)
+        self._forward_fresh = True
+
+    def set_arm_angles(self, th: np.ndarray) -> None:
+        """Place the arm (and the capstans, cables at pretension) at th, at rest. For set-up only."""
+        d = self.data
+        for i, lk in enumerate(self.vehicle.arm.links):
+            d.qpos[self._hinge_qpos[i]] = lk.theta_sign * th[lk.theta_source]
+            d.qvel[self._hinge_dof[i]] = 0.0
+        if self.transmission is not None:
+            d.qpos[self._cap_qpos] = self.transmission.capstan_angles_for(th)
+            d.qvel[self._cap_dof] = 0.0
+        self._forward_fresh = False
+
+    def _shaft_targets(self, th: np.ndarray) -> np.ndarray:
+        if self.transmission is not None:
+            return self.transmission.capstan_angles_for(th)
+        return SERIAL_SHAFT_RATIO * th
+
+    def shaft_targets_for(self, angles_rad: np.ndarray) -> np.ndarray:
+        """Drive shaft angles (capstans in atdm, joints in serial) that put the arm at angles_rad."""
+        return self._shaft_targets(np.asarray(angles_rad, dtype=float))
+
+    # ---- inputs -------------------------------------------------------------------------------
+
+    def set_rotor_commands(self, commands: np.ndarray) -> None:
+        """Motor commands in [0, 1], PX4 motor order. All zeros (disarmed) spins the rotors down."""
+        self.rotors.set_commands(commands)
+
+    def set_arm_targets(self, angles_rad: np.ndarray, gripper_opening: float | None = None) -> None:
+        """Joint targets for the four independent angles (clamped to the joint limits) and the gripper
+        opening in [0, 1] (None leaves it)."""
+        lo = np.asarray(self.vehicle.arm.joints.lower_rad)
+        hi = np.asarray(self.vehicle.arm.joints.upper_rad)
+        th = np.clip(np.asarray(angles_rad, dtype=float), lo, hi)
+        self.drive.set_shaft_targets(self._shaft_targets(th))
+        if gripper_opening is not None:
+            travel = self.vehicle.gripper.finger_travel_m / 2
+            self.data.ctrl[self._gripper_act] = float(np.clip(gripper_opening, 0.0, 1.0)) * travel
+
+    # ---- stepping -----------------------------------------------------------------------------
+
+    def step(self, n: int = 1) -> None:
+        m, d, dt = self.model, self.data, self.physics_dt_s
+        for _ in range(n):
+            d.ctrl[self._rotor_act] = self.rotors.advance(dt)
+            self._apply_arm_forces(dt)
+            mujoco.mj_step(m, d)
+            self._step_count += 1
+        self._forward_fresh = False
+
+    def _apply_arm_forces(self, dt: float) -> None:
+        # Scalar Python on purpose: this runs every physics step, on a handful of values.
+        d = self.data
+        qpos, qvel = d.qpos.tolist(), d.qvel.tolist()  # plain floats: faster scalar math below
+        sg = self._ind_sign
+        th = [qpos[a] * sg[k] for k, a in enumerate(self._ind_q)]
+        th_dot = [qvel[a] * sg[k] for k, a in enumerate(self._ind_v)]
+        frc = [0.0] * self.model.nv
+        if self.transmission is not None:
+            psi = [qpos[a] for a in self._cap_q]
+            psi_dot = [qvel[a] for a in self._cap_v]
+            motor = self.drive.output_torques_n_m(dt, psi, psi_dot)
+            f = self.transmission.forces(th, th_dot, psi, psi_dot)
+            q_th = f.joint_n_m
+            for k, a in enumerate(self._cap_v):
+                frc[a] = motor[k] + f.capstan_n_m[k]
+        else:
+            ratio = SERIAL_SHAFT_RATIO_LIST
+            motor = self.drive.output_torques_n_m(dt, [ratio[k] * th[k] for k in range(4)],
+                                                  [ratio[k] * th_dot[k] for k in range(4)])
+            q_th = [ratio[k] * motor[k] for k in range(4)]
+        for dof, k, weight in self._spread_list:
+            frc[dof] = weight * q_th[k]
+        d.qfrc_applied[:] = frc
+
+    def apply_joint_torques(self, torques_n_m: np.ndarray) -> None:
+        """Add external generalised forces on th1..th4 (N m) for the next step (tests, studies).
+
+        Must be called after each step's arm forces are known, i.e. use :meth:`step_with_joint_torques`.
+        """
+        self.data.qfrc_applied[self._hinge_dof] += self._spread @ np.asarray(torques_n_m, dtype=float)
+
+    def step_with_joint_torques(self, torques_n_m: np.ndarray, n: int = 1) -> None:
+        """Like :meth:`step`, with an external generalised force on th1..th4 held during the steps."""
+        m, d, dt = self.model, self.data, self.physics_dt_s
+        for _ in range(n):
+            d.ctrl[self._rotor_act] = self.rotors.advance(dt)
+            self._apply_arm_forces(dt)
+            self.apply_joint_torques(torques_n_m)
+            mujoco.mj_step(m, d)
+            self._step_count += 1
+        self._forward_fresh = False
+
+    def _forward(self) -> None:
+        # After mj_step, sensordata and accelerations describe the state BEFORE the step; refresh them
+        # for the current state (controls held) so every readout is of one instant.
+        if not self._forward_fresh:
+            mujoco.mj_forward(self.model, self.data)
+            self._forward_fresh = True
+
+    # ---- readouts -----------------------------------------------------------------------------
+
+    def truth(self) -> VehicleTruth:
+        self._forward()
+        d = self.data
+        pos_nwu = d.site_xpos[self._imu_site]
+        if self._free_qpos is not None:
+            vel_nwu = d.qvel[self._free_dof:self._free_dof + 3]
+            acc_nwu = d.qacc[self._free_dof:self._free_dof + 3]
+            w_flu = d.qvel[self._free_dof + 3:self._free_dof + 6]
+        else:
+            vel_nwu = acc_nwu = w_flu = np.zeros(3)
+        return VehicleTruth(
+            time_us=self.time_us,
+            position_ned_m=nwu_to_ned(pos_nwu),
+            velocity_ned_m_s=nwu_to_ned(vel_nwu),
+            acceleration_ned_m_s2=nwu_to_ned(acc_nwu),
+            quat_ned_frd=quat_nwu_flu_to_ned_frd(d.xquat[self._uav_body]),
+            angular_velocity_frd_rad_s=flu_to_frd(w_flu),
+            specific_force_frd_m_s2=flu_to_frd(d.sensordata[self._s_acc:self._s_acc + 3]),
+            on_ground=self._feet_on_ground(),
+        )
+
+    def _feet_on_ground(self) -> bool:
+        d = self.data
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if (c.geom1 == self._ground_geom and c.geom2 in self._foot_geoms) or (
+                    c.geom2 == self._ground_geom and c.geom1 in self._foot_geoms):
+                return True
+        return False
+
+    def mount_wrench(self) -> MountWrench:
+        """The wrench the arm (base included) exerts on the UAV, in FRD about the UAV COM."""
+        self._forward()
+        d = self.data
+        f_site = d.sensordata[self._s_force:self._s_force + 3]
+        t_site = d.sensordata[self._s_torque:self._s_torque + 3]
+        # Site frame = UAV body frame (the base is welded without rotation); sensors give the wrench
+        # the UAV exerts on the arm subtree, about the site. The UAV feels the opposite.
+        r_flu = d.site_xpos[self._mount_site] - d.xpos[self._uav_body]
+        r_flu = d.xmat[self._uav_body].reshape(3, 3).T @ r_flu
+        force_flu = -f_site
+        torque_flu = -(t_site + np.cross(r_flu, f_site))
+        return MountWrench(self.time_us, flu_to_frd(force_flu), flu_to_frd(torque_flu))
+
+    def arm_state(self) -> ArmState:
+        d = self.data
+        th = d.qpos[self._hinge_qpos[self._independent]] * self._independent_sign
+        th_dot = d.qvel[self._hinge_dof[self._independent]] * self._independent_sign
+        travel = self.vehicle.gripper.finger_travel_m / 2
+        return ArmState(th.copy(), th_dot.copy(), float(d.qpos[self._finger_qpos] / travel))
+
+    def coupling_error_rad(self) -> float:
+        """Largest violation of the virtual-joint couplings (q2 = q1, q5 = q4, q6 = -q3)."""
+        q = self.data.qpos[self._hinge_qpos]
+        links = self.vehicle.arm.links
+        err = 0.0
+        for i, lk in enumerate(links):
+            j = self._independent[lk.theta_source]
+            err = max(err, abs(q[i] * lk.theta_sign - q[j] * links[j].theta_sign))
+        return err
+
+    def rotor_state(self) -> RotorState:
+        return RotorState(self.rotors.omega_rad_s.copy(), self.rotors.thrust_n(), self.rotors.yaw_moment_frd_n_m())
+
+    def tendon_state(self) -> TendonState | None:
+        if self.transmission is None:
+            return None
+        d = self.data
+        th = d.qpos[self._hinge_qpos[self._independent]] * self._independent_sign
+        th_dot = d.qvel[self._hinge_dof[self._independent]] * self._independent_sign
+        psi, psi_dot = d.qpos[self._cap_qpos], d.qvel[self._cap_dof]
+        saved = list(self.transmission.broken)
+        f = self.transmission.forces(th, th_dot, psi, psi_dot)
+        self.transmission.broken = saved  # a readout never latches a break; only stepping does
+        return TendonState(CABLE_NAMES, np.asarray(f.tensions_n), tuple(saved), psi.copy())
+
+    def shaft_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """Drive shaft angles and rates (capstans in atdm; joint shafts in serial)."""
+        d = self.data
+        if self.transmission is not None:
+            return d.qpos[self._cap_qpos].copy(), d.qvel[self._cap_dof].copy()
+        st = self.arm_state()
+        return SERIAL_SHAFT_RATIO * st.angles_rad, SERIAL_SHAFT_RATIO * st.rates_rad_s
+
+    def hover_command(self) -> float:
+        """The rotor command that holds the whole vehicle in a level hover."""
+        return self.rotors.hover_command(float(np.sum(self.model.body_mass)) - self._world_object_mass(),
+                                         self.vehicle.environment.gravity_m_s2)
+
+    def _world_object_mass(self) -> float:
+        return float(sum(mass for *_, mass in self.scene.objects))
+
+    def warnings(self) -> dict[str, int]:
+        """MuJoCo warnings raised so far (name -> count); a healthy run has none."""
+        out = {}
+        for i, w in enumerate(self.data.warning):
+            if w.number:
+                out[mujoco.mjtWarning(i).name] = int(w.number)
+        return out

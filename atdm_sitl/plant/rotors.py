@@ -1,0 +1,71 @@
+"""Hexa-X rotor model: [0, 1] command -> first-order motor lag -> thrust k_f omega^2 and yaw moment.
+
+The command maps linearly onto the commanded rotor speed, omega_ref = u * omega_max (like Gazebo's
+motor model without its offset), and the motor follows with a first-order lag that is faster
+spinning up than down (Gazebo's typhoon: 12.5 ms / 25 ms). Thrust k_f omega^2 with
+k_f = max_thrust / omega_max^2; reaction yaw moment = km * thrust (sign per rotor direction, applied
+through the actuator gear in the MJCF). Constants and their sources: ``[rotors]`` in atdm.toml.
+
+Stepped with the physics clock every step, so :meth:`RotorModel.advance` is scalar Python (six
+floats; numpy's per-call overhead would cost more than the arithmetic). No MuJoCo here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from atdm_sitl.vehicle.config import RotorConfig
+
+
+class RotorModel:
+    def __init__(self, config: RotorConfig) -> None:
+        self._cfg = config
+        self._k_f = config.thrust_coefficient_n_s2
+        self._omega = [0.0] * config.count
+        self._target = [0.0] * config.count
+        self._alpha_dt = -1.0
+        self._alpha_up = self._alpha_down = 0.0
+
+    @property
+    def omega_rad_s(self) -> np.ndarray:
+        return np.array(self._omega)
+
+    def set_commands(self, commands: np.ndarray) -> None:
+        """Normalised commands in [0, 1] (PX4 motor outputs); out-of-range values are a bug upstream."""
+        u = np.asarray(commands, dtype=float)
+        if u.shape != (self._cfg.count,):
+            raise ValueError(f"expected {self._cfg.count} rotor commands, got shape {u.shape}")
+        if not np.all(np.isfinite(u)):
+            raise ValueError(f"rotor commands must be finite, got {u}")
+        self._target = (np.clip(u, 0.0, 1.0) * self._cfg.max_omega_rad_s).tolist()
+
+    def advance(self, dt_s: float) -> list[float]:
+        """Advance the motor lag by dt_s and return the thrusts (N), one per rotor."""
+        if dt_s != self._alpha_dt:
+            # Exact discretisation of the first-order lag (stable for any dt), cached per dt.
+            self._alpha_up = 1.0 - math.exp(-dt_s / self._cfg.time_constant_up_s)
+            self._alpha_down = 1.0 - math.exp(-dt_s / self._cfg.time_constant_down_s)
+            self._alpha_dt = dt_s
+        up, down, k_f = self._alpha_up, self._alpha_down, self._k_f
+        omega = self._omega
+        thrust = []
+        for i, target in enumerate(self._target):
+            w = omega[i]
+            w += (target - w) * (up if target > w else down)
+            omega[i] = w
+            thrust.append(k_f * w * w)
+        return thrust
+
+    def thrust_n(self) -> np.ndarray:
+        return self._k_f * np.square(self._omega)
+
+    def yaw_moment_frd_n_m(self) -> np.ndarray:
+        """Per-rotor reaction moment about body z (FRD): a CCW rotor (+1) yaws the body clockwise."""
+        return np.asarray(self._cfg.directions) * self._cfg.moment_coefficient_m * self.thrust_n()
+
+    def hover_command(self, mass_kg: float, gravity_m_s2: float) -> float:
+        """The command that holds mass_kg in a level hover (all rotors equal)."""
+        per_rotor = mass_kg * gravity_m_s2 / self._cfg.count
+        return float(np.sqrt(per_rotor / self._k_f) / self._cfg.max_omega_rad_s)
