@@ -17,14 +17,11 @@ sits where the capstan puts it. Tension = pretension + k stretch + c stretch_rat
 (a cable cannot push: it goes slack), and a cable whose tension exceeds the breaking load is cut for
 good (latched: that cable carries nothing from then on, the joint loses that direction of actuation).
 
-**Stiffness.** Each cable's spring rate is chosen so that the small-deflection joint stiffness is
-exactly the reference's formula (tested against the simulation within 3 %):
-
-- elbow: k_elbow = (N_e d_e cos(theta/2))^2 k_cable R / (4R^2 - d_e^2 sin^2(theta/2)). Its units
-  work out only with k_cable an axial rigidity EA (N); rates k_cable / (2R -/+ d_e sin(theta/2)) on
-  the two cables (the cable segments between the rolling pulleys shorten and lengthen) add up to it.
-- wrist: k_wrist2 = 2 N_w^2 w^2 cos^2(theta/2) k_cable and roll: k_roll = 2 (N_r R_roll)^2 k_cable,
-  with k_cable a spring rate (N/m) = EA / free length of that tendon (vehicle file).
+**Stiffness.** One cable model for every joint, the one :mod:`atdm_sitl.design.tendons` documents
+and the design tool reports: k_cable = EA / free length of that tendon (vehicle file). Wrist and roll
+cables have the rate k_cable; an elbow cable's rate is inversely proportional to its length inside
+the rolling joint, k_cable * 2R / (2R -/+ d_e sin(theta/2)). The small-deflection joint stiffness of
+the simulation is then exactly the design module's formulas (tested within 3 % across the range).
 
 The elbow rolling radius R = 45 mm enters only these tendon equations; the kinematics use the
 80 mm axis spacing of the D-H table, as published (reference §9).
@@ -70,7 +67,7 @@ class TendonTransmission:
         self.n_e, self.r_e, self.d_e, self.rc_e = t.elbow.windings, t.elbow.rolling_radius_m, t.elbow.offset_m, t.elbow.capstan_radius_m
         self.n_w, self.w, self.rc_w = t.wrist.windings, t.wrist.offset_m, t.wrist.capstan_radius_m
         self.n_r, self.r_roll, self.rc_r = t.roll.planetary_ratio, t.roll.capstan_radius_m, t.roll.drive_capstan_radius_m
-        self.ea_n = c.axial_rigidity_n
+        self.k_elbow_n_m = c.axial_rigidity_n / t.elbow.free_length_m
         self.k_wrist_n_m = c.axial_rigidity_n / t.wrist.free_length_m
         self.k_roll_n_m = c.axial_rigidity_n / t.roll.free_length_m
         self.pretension_n = c.pretension_n
@@ -114,18 +111,6 @@ class TendonTransmission:
         th4 = lp[3] / (self.n_r * self.r_roll)
         return np.array([th1, th2, th3, th4])
 
-    # ---- analytic stiffness (the reference formulas, about the physical joint angles) -----------
-
-    def elbow_stiffness_n_m_rad(self, elbow_angle_rad: float) -> float:
-        s = self.d_e * math.sin(elbow_angle_rad / 2)
-        return (self.n_e * self.d_e * math.cos(elbow_angle_rad / 2)) ** 2 * self.ea_n * self.r_e / (4 * self.r_e**2 - s**2)
-
-    def wrist_stiffness_n_m_rad(self, bend_angle_rad: float) -> float:
-        return 2 * self.n_w**2 * self.w**2 * math.cos(bend_angle_rad / 2) ** 2 * self.k_wrist_n_m
-
-    def roll_stiffness_n_m_rad(self) -> float:
-        return 2 * (self.n_r * self.r_roll) ** 2 * self.k_roll_n_m
-
     # ---- forces (hot path) ------------------------------------------------------------------------
 
     def forces(self, th, th_dot, psi, psi_dot) -> TendonForces:
@@ -146,8 +131,9 @@ class TendonTransmission:
 
         # Per-cable rates: elbow segments between the rolling pulleys shorten/lengthen with the bend.
         s_half = self.d_e * s1  # d_e sin(theta/2), theta = 2 th1
-        k_e_plus = self.ea_n / (2 * self.r_e - s_half)
-        k_e_minus = self.ea_n / (2 * self.r_e + s_half)
+        two_r = 2 * self.r_e
+        k_e_plus = self.k_elbow_n_m * two_r / (two_r - s_half)
+        k_e_minus = self.k_elbow_n_m * two_r / (two_r + s_half)
         stretch = (
             self.rc_e * psi[0] - dl_e,
             self.rc_w * psi[1] - dl_p,
