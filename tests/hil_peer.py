@@ -50,18 +50,23 @@ class ScriptedPeer(threading.Thread):
     def __init__(self, port: int, policy: Callable[[int, object], str], *,
                  controls: Callable[[int, object], np.ndarray] = lambda i, m: hover_controls(),
                  armed: bool = True, lockstep_flag: bool = True, garbage_every: int = 0,
-                 max_sensors: int = 10**9, seed: int = 0, connect_timeout_s: float = 5.0) -> None:
+                 max_sensors: int = 10**9, seed: int = 0, connect_timeout_s: float = 5.0,
+                 start_delay_s: float = 0.0) -> None:
         super().__init__(daemon=True)
         self.port, self.policy, self.controls = port, policy, controls
         self.armed, self.lockstep_flag, self.garbage_every = armed, lockstep_flag, garbage_every
         self.max_sensors = max_sensors
         self.connect_timeout_s = connect_timeout_s
+        self.start_delay_s = start_delay_s
         self.codec = MavCodec(system_id=1, component_id=1)
         self.log = PeerLog()
         self.error: BaseException | None = None
         self._stop_event = threading.Event()
         self._rng = np.random.default_rng(seed)
         self.garbage_bytes_sent = 0
+        #: time_usec of HIL_SENSORs that arrived before this peer had answered the previous one. Legit
+        #: in free-run (before the simulator has seen the first reply); a breach of lockstep after.
+        self.early_times_us: list[int] = []
 
     def stop(self) -> None:
         self._stop_event.set()
@@ -85,6 +90,8 @@ class ScriptedPeer(threading.Thread):
                 time.sleep(0.01)
 
     def _run(self) -> None:
+        if self._stop_event.wait(self.start_delay_s):
+            return
         sock = self._connect()
         sock.settimeout(0.05)
         try:
@@ -103,6 +110,7 @@ class ScriptedPeer(threading.Thread):
                     continue
                 if not data:
                     return
+                answered_in_batch = False
                 for msg in self.codec.decode(data):
                     kind = msg.get_type()
                     if kind == "HIL_GPS":
@@ -113,11 +121,14 @@ class ScriptedPeer(threading.Thread):
                         self.log.acks.append(msg)
                     elif kind == "HIL_SENSOR":
                         self.log.sensors.append(msg)
+                        if answered_in_batch:
+                            self.early_times_us.append(msg.time_usec)
                         action = self.policy(index, msg)
                         if action == HANG_UP:
                             return
                         if action == REPLY:
                             self._reply(sock, index, msg)
+                            answered_in_batch = True
                         index += 1
         finally:
             sock.close()

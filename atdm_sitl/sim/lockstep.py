@@ -99,6 +99,8 @@ class LinkCounters:
     heartbeats: int = 0
     actuator_controls: int = 0
     stale_replies: int = 0
+    #: Sim time of the first tick of the latest connection's lockstep phase (0: never engaged).
+    lockstep_since_us: int = 0
     ground_truth_interval_us: int = 0
     messages_in: dict[str, int] = field(default_factory=dict)
     messages_out: dict[str, int] = field(default_factory=dict)
@@ -186,7 +188,11 @@ class LockstepLoop:
         else:
             self._handle(self.server.receive(0.0))
         if not self.server.connected:
+            # Finish this tick with the rotors off, so the sensor grid and PX4's clock stay strictly
+            # increasing for the next peer; then the plant pauses until someone connects.
             self._on_disconnect()
+            self.plant.step(self.steps_per_tick)
+            self.counters.ticks += 1
             return
         self._apply_controls()
         self.plant.step(self.steps_per_tick)
@@ -287,6 +293,7 @@ class LockstepLoop:
         if first:
             if controls.lockstep:
                 self._lockstep = True
+                self.counters.lockstep_since_us = self.plant.time_us + self.tick_us
                 self._lockstep_pacer.reset(self.plant.time_us)
                 self.log.info("first HIL_ACTUATOR_CONTROLS at sim time %.3f s: lockstep engaged",
                               self.plant.time_us * 1e-6)
