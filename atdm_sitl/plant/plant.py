@@ -25,7 +25,7 @@ from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, SceneOptions, build_mjcf
 from atdm_sitl.plant.rotors import RotorModel
 from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTruth
 from atdm_sitl.plant.tendons import CABLE_NAMES, TendonTransmission
-from atdm_sitl.vehicle.config import VehicleConfig
+from atdm_sitl.vehicle.config import QddModelConfig, VehicleConfig
 
 #: Serial variant: shaft angle = ratio * independent angle (elbow and wrist bend are pairs of
 #: virtual joints each carrying half the physical angle).
@@ -155,7 +155,7 @@ class Plant:
                 limit = v.cable.working_load_n * self.transmission.capstan_radii_m[k]
                 load = 0.0
             else:
-                limit = mdl.peak_torque_n_m if hasattr(mdl, "peak_torque_n_m") else mdl.stall_torque_n_m
+                limit = mdl.peak_torque_n_m if isinstance(mdl, QddModelConfig) else mdl.stall_torque_n_m
                 # The arm beyond the joint, seen at the shaft (conservative 0.1 kg m^2 for the elbow).
                 load = (0.1, 0.01, 0.01, 0.001)[k]
             inertia.append(j + load)
