@@ -1,0 +1,1 @@
+"""Host-side drivers: what would run on the arm's computer against the real actuators."""

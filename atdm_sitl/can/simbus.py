@@ -1,0 +1,585 @@
+"""A simulated CAN 2.0A bus: a medium stepped in simulation time, and python-can handles on it.
+
+The :class:`CanMedium` is the wire. It is single-threaded and owned by the simulation: the
+simulation calls :meth:`CanMedium.step_to` with the simulation time, and every event up to it —
+arbitration, transmission, delivery, error frames, retransmissions, bus-off recovery — happens at
+its exact instant in integer nanoseconds. Nothing here reads a wall clock.
+
+A node attaches through :class:`SimCanBus`, a :class:`can.BusABC` registered as the python-can
+interface ``atdm_sim`` (entry point in pyproject.toml), so a host driver written for hardware
+runs on it unchanged::
+
+    medium = CanMedium("can0", rng=np.random.default_rng(1))
+    host = can.Bus(interface="atdm_sim", channel="can0", medium=medium)
+    drive = can.Bus(interface="atdm_sim", channel="can0", medium=medium, node_name="qdd1")
+    drive.set_listener(on_frame)   # a device model answers at the instant a frame completes
+
+Wire model (ISO 11898-1, see :mod:`.bitstuff`):
+
+- Each frame occupies the bus for its exact stuffed bit count (intermission included) at the
+  bitrate (1 Mbit/s: 1 bit = 1000 ns). A frame is delivered at the end of its EOF to every other
+  attached node — never to its sender (INNFOS requests and replies share one ID) unless the
+  handle asked for ``receive_own_messages``.
+- When the bus goes idle every pending frame whose node is ready competes: the lowest ID wins
+  (equal IDs: the earlier queued frame; real controllers would collide in the data field).
+- Error counters per node: a transmit error adds 8 to TEC, a success subtracts 1; a receive error
+  adds 1 to REC, a good reception subtracts 1. TEC or REC > 127: error passive (the node then waits
+  8 "suspend transmission" bits after each frame it sent); TEC > 255: bus-off — the node neither
+  sends nor receives until it has seen 128 x 11 recessive bits (auto recovery, the default) or is
+  restarted with :meth:`SimCanBus.restart`.
+- A corrupted frame is never delivered: receivers flag a CRC error after the ACK delimiter, an
+  error frame follows, and the transmitter retries automatically (unless it went bus-off).
+
+Faults (:class:`FaultPlan`, drawn from the seeded ``rng`` in event order, so a run is reproducible):
+``drop`` (lost in the sender's driver, never on the wire), ``corrupt`` (error frame +
+retransmission), ``delay`` (held back in the sender before arbitration) and a babbling node
+(:meth:`CanMedium.add_babbler`) that floods the bus with a high-priority ID.
+
+Blocking receives: a host driver written for hardware calls ``bus.recv(timeout)``. On this bus the
+timeout is simulation time. With ``advance=None`` the medium advances itself (event by event) until a
+frame arrives or the deadline passes — for device-protocol tests and benches with no physics. With
+``advance=fn`` the medium calls ``fn(deadline_ns)`` instead, so the whole simulation (physics and
+devices) steps while the host waits — the lockstep the plant glue uses.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+from collections import deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from atdm_sitl.can.bitstuff import (
+    ERROR_FRAME_BITS,
+    SUSPEND_TRANSMISSION_BITS,
+    bits_before_ack_delimiter,
+    frame_bit_count,
+)
+from atdm_sitl.can.errors import BusOffError, InvalidFrameError, TxBufferFullError
+from atdm_sitl.errors import DeadlineError, UsageError
+
+DEFAULT_BITRATE_BIT_S = 1_000_000
+ERROR_PASSIVE_LIMIT = 127
+BUS_OFF_LIMIT = 255
+#: Bus-off recovery: 128 occurrences of 11 consecutive recessive bits.
+RECOVERY_SEQUENCES = 128
+#: Per-node transmit queue depth (a SocketCAN txqueuelen is 10..1000; a bxCAN has 3 mailboxes plus a
+#: driver ring). Our choice: 64 frames; full -> TxBufferFullError, like ENOBUFS.
+DEFAULT_TX_QUEUE = 64
+
+
+class ErrorState:
+    ACTIVE = "error_active"
+    PASSIVE = "error_passive"
+    BUS_OFF = "bus_off"
+
+
+@dataclass(frozen=True, slots=True)
+class FaultPlan:
+    """Probabilities per transmission attempt, optionally restricted to some IDs and/or senders."""
+
+    drop_probability: float = 0.0
+    corrupt_probability: float = 0.0
+    delay_probability: float = 0.0
+    delay_ns: int = 0
+    ids: frozenset[int] | None = None
+    senders: frozenset[str] | None = None
+
+    def applies(self, arbitration_id: int, sender: str) -> bool:
+        return (self.ids is None or arbitration_id in self.ids) and (self.senders is None or sender in self.senders)
+
+
+@dataclass(frozen=True, slots=True)
+class BusStats:
+    """Cumulative counters of a medium at ``time_ns`` (diff two to get rates over a window)."""
+
+    time_ns: int
+    busy_ns: int
+    frames: int
+    error_frames: int
+    dropped: int
+    max_queue_latency_ns: int
+
+    def load_since(self, earlier: BusStats) -> float:
+        """Fraction of time the wire was busy between ``earlier`` and this snapshot."""
+        dt = self.time_ns - earlier.time_ns
+        return (self.busy_ns - earlier.busy_ns) / dt if dt > 0 else 0.0
+
+
+@dataclass(slots=True)
+class _Tx:
+    msg: can.Message
+    ready_ns: int
+    queued_ns: int
+    seq: int
+
+
+@dataclass(slots=True, eq=False)
+class Node:
+    """One controller on the medium (a host handle, a device, the socketcand bridge, a babbler)."""
+
+    name: str
+    tx_queue_len: int = DEFAULT_TX_QUEUE
+    auto_recover: bool = True
+    receive_own: bool = False
+    listener: Callable[[can.Message], None] | None = None
+    rx: deque = field(default_factory=deque)
+    tx: list = field(default_factory=list)  # heap of (arbitration_id, seq, _Tx) when ready
+    tec: int = 0
+    rec: int = 0
+    bus_off_since_ns: int | None = None
+    recovery_sequences: int = 0
+    suspend_until_ns: int = 0
+    attached: bool = True
+    tx_ok: int = 0
+    tx_errors: int = 0
+    rx_ok: int = 0
+
+    @property
+    def state(self) -> str:
+        if self.bus_off_since_ns is not None:
+            return ErrorState.BUS_OFF
+        if self.tec > ERROR_PASSIVE_LIMIT or self.rec > ERROR_PASSIVE_LIMIT:
+            return ErrorState.PASSIVE
+        return ErrorState.ACTIVE
+
+
+def validate_frame(msg: can.Message) -> None:
+    """What a CAN 2.0A controller accepts; raises :class:`InvalidFrameError` otherwise."""
+    if msg.is_fd:
+        raise InvalidFrameError("CAN FD frame on a classic CAN 2.0A bus")
+    if msg.is_error_frame:
+        raise InvalidFrameError("error frames are generated by controllers, not sent")
+    if msg.is_extended_id:
+        raise InvalidFrameError(f"29-bit ID 0x{msg.arbitration_id:08X} on a CAN 2.0A (11-bit) bus")
+    if not 0 <= msg.arbitration_id <= 0x7FF:
+        raise InvalidFrameError(f"ID 0x{msg.arbitration_id:X} does not fit 11 bits")
+    if not 0 <= msg.dlc <= 8:
+        raise InvalidFrameError(f"DLC {msg.dlc} > 8 on classic CAN")
+    if len(msg.data) > 8:
+        raise InvalidFrameError(f"{len(msg.data)} data bytes > 8 on classic CAN")
+    if not msg.is_remote_frame and len(msg.data) != msg.dlc:
+        raise InvalidFrameError(f"DLC {msg.dlc} does not match {len(msg.data)} data bytes")
+
+
+class CanMedium:
+    """The wire of one CAN bus, in simulation time (integer ns). See the module docstring."""
+
+    def __init__(self, channel: str, *, rng: np.random.Generator | None = None,
+                 bitrate_bit_s: int = DEFAULT_BITRATE_BIT_S, faults: FaultPlan | None = None,
+                 advance: Callable[[int], None] | None = None, start_ns: int = 0) -> None:
+        if faults is not None and rng is None:
+            raise UsageError("a FaultPlan needs a seeded rng (numpy Generator)")
+        self.channel = channel
+        self.bitrate_bit_s = bitrate_bit_s
+        self.bit_ns = 1e9 / bitrate_bit_s
+        self.rng = rng
+        self.faults = faults
+        self.advance = advance
+        self.now_ns = start_ns
+        self.nodes: list[Node] = []
+        self._seq = itertools.count()
+        self._pending_delayed: list[tuple[int, int, Node, _Tx]] = []  # (ready_ns, seq, node, tx)
+        self._idle_since_ns = start_ns  # bus free from this instant
+        self._busy_ns = 0
+        self._frames = 0
+        self._error_frames = 0
+        self._dropped = 0
+        self._max_latency_ns = 0
+        self._babblers: list[tuple[Node, int, int, int]] = []  # (node, id, start, stop)
+        self._taps: list[Callable[[can.Message], None]] = []
+        self._inflight: tuple[Node, _Tx, int, int, bool] | None = None
+        self._gap_bits = 0  # idle bits counted in the current gap (bus-off recovery)
+        self._gap_accounted_ns = start_ns
+
+    # ------------------------------------------------------------------ nodes
+    def attach(self, name: str, **kwargs) -> Node:
+        if any(n.name == name and n.attached for n in self.nodes):
+            raise UsageError(f"{self.channel}: a node named {name!r} is already attached")
+        node = Node(name, **kwargs)
+        self.nodes.append(node)
+        return node
+
+    def detach(self, node: Node) -> None:
+        node.attached = False
+        node.tx.clear()
+        if node in self.nodes:
+            self.nodes.remove(node)
+
+    def add_tap(self, fn: Callable[[can.Message], None]) -> None:
+        """Called with every frame and error frame on the wire (loggers, the monitor)."""
+        self._taps.append(fn)
+
+    def add_babbler(self, arbitration_id: int, start_ns: int, stop_ns: int, name: str = "babbler") -> Node:
+        """A node that transmits ``arbitration_id`` back-to-back from ``start_ns`` to ``stop_ns``."""
+        node = self.attach(name, tx_queue_len=1)
+        self._babblers.append((node, arbitration_id, start_ns, stop_ns))
+        return node
+
+    # ------------------------------------------------------------------ transmit
+    def bits_to_ns(self, bits: int) -> int:
+        return round(bits * self.bit_ns)
+
+    def frame_time_ns(self, msg: can.Message) -> int:
+        return self.bits_to_ns(frame_bit_count(msg.arbitration_id, bytes(msg.data), msg.is_remote_frame,
+                                               msg.dlc if msg.is_remote_frame else None))
+
+    def submit(self, node: Node, msg: can.Message, at_ns: int | None = None) -> None:
+        """Queue ``msg`` for transmission by ``node`` at ``at_ns`` (default: now)."""
+        validate_frame(msg)
+        if node.state == ErrorState.BUS_OFF:
+            raise BusOffError(f"{self.channel}/{node.name}: bus-off (TEC {node.tec}); no transmission until recovery")
+        if self._queued(node) >= node.tx_queue_len:
+            raise TxBufferFullError(f"{self.channel}/{node.name}: transmit queue full ({node.tx_queue_len} frames)")
+        t = self.now_ns if at_ns is None else max(at_ns, self.now_ns)
+        frame = can.Message(arbitration_id=msg.arbitration_id, data=bytes(msg.data), dlc=msg.dlc,
+                            is_extended_id=False, is_remote_frame=msg.is_remote_frame, channel=self.channel)
+        tx = _Tx(frame, t, t, next(self._seq))
+        f = self.faults
+        if f is not None and f.applies(frame.arbitration_id, node.name):
+            assert self.rng is not None
+            if f.drop_probability and self.rng.random() < f.drop_probability:
+                self._dropped += 1
+                return
+            if f.delay_probability and self.rng.random() < f.delay_probability:
+                tx.ready_ns += f.delay_ns
+        heapq.heappush(self._pending_delayed, (tx.ready_ns, tx.seq, node, tx))
+
+    def _queued(self, node: Node) -> int:
+        return len(node.tx) + sum(1 for _, _, n, _ in self._pending_delayed if n is node)
+
+    # ------------------------------------------------------------------ time
+    def stats(self) -> BusStats:
+        return BusStats(self.now_ns, self._busy_ns, self._frames, self._error_frames, self._dropped,
+                        self._max_latency_ns)
+
+    def _release_until(self, t_ns: int) -> None:
+        """Move frames whose ready time has come into their node's arbitration heap."""
+        while self._pending_delayed and self._pending_delayed[0][0] <= t_ns:
+            _, seq, node, tx = heapq.heappop(self._pending_delayed)
+            if node.attached:
+                heapq.heappush(node.tx, (tx.msg.arbitration_id, seq, tx))
+
+    def _babble(self, t_ns: int) -> None:
+        for node, arb_id, start, stop in self._babblers:
+            if start <= t_ns < stop and not node.tx and node.state != ErrorState.BUS_OFF:
+                tx = _Tx(can.Message(arbitration_id=arb_id, data=b"\x00" * 8, is_extended_id=False),
+                         t_ns, t_ns, next(self._seq))
+                heapq.heappush(node.tx, (arb_id, tx.seq, tx))
+
+    def _next_start_ns(self) -> int | None:
+        """Earliest instant a transmission could start, or None."""
+        floor = max(self.now_ns, self._idle_since_ns)
+        cands = [max(floor, n.suspend_until_ns) for n in self.nodes if n.tx and n.state != ErrorState.BUS_OFF]
+        if self._pending_delayed:
+            cands.append(max(floor, self._pending_delayed[0][0]))
+        for node, _, start, stop in self._babblers:
+            if max(start, floor) < stop and node.state != ErrorState.BUS_OFF:
+                cands.append(max(start, floor))
+        return min(cands) if cands else None
+
+    def next_event_ns(self) -> int | None:
+        """When something next happens on the wire (frame end, frame start, bus-off recovery)."""
+        if self._inflight is not None:
+            return self._inflight[3]
+        cands = []
+        s = self._next_start_ns()
+        if s is not None:
+            cands.append(s)
+        for n in self.nodes:
+            if n.bus_off_since_ns is not None and n.auto_recover:
+                cands.append(self._recovery_due_ns(n))
+        return min(cands) if cands else None
+
+    def _recovery_due_ns(self, n: Node) -> int:
+        missing = max(RECOVERY_SEQUENCES - n.recovery_sequences, 0)
+        # Full sequences of the current idle gap are already in recovery_sequences; its partial
+        # sequence (gap_bits % 11) counts toward the next one.
+        return self._gap_accounted_ns + self.bits_to_ns(max(11 * missing - self._gap_bits % 11, 0))
+
+    def step_to(self, t_ns: int) -> None:
+        """Simulate the wire up to ``t_ns``; events completing exactly at ``t_ns`` happen now."""
+        if t_ns < self.now_ns:
+            raise ValueError(f"{self.channel}: time runs forward (now {self.now_ns} ns, asked {t_ns} ns)")
+        stalled_at = None
+        while True:
+            if self._inflight is not None:
+                if self._inflight[3] > t_ns:
+                    break
+                self._complete()
+                continue
+            nxt = self.next_event_ns()
+            if nxt is None or nxt > t_ns or nxt == stalled_at:
+                break
+            self._account_idle(nxt)
+            self.now_ns = nxt
+            self._recover_due()
+            self._release_until(nxt)
+            self._babble(nxt)
+            if not self._start_transmission():
+                stalled_at = nxt  # only a recovery or a release happened: look again, once
+        if self._inflight is None:
+            self._account_idle(t_ns)
+        self.now_ns = t_ns
+        self._recover_due()
+        self._release_until(t_ns)
+
+    def _account_idle(self, until_ns: int) -> None:
+        """Bus-off nodes count 11-bit recessive sequences while the bus is idle."""
+        start = max(self._idle_since_ns, self._gap_accounted_ns)
+        if until_ns <= start:
+            return
+        bits = int((until_ns - start) / self.bit_ns + 1e-9)
+        before = self._gap_bits // 11
+        self._gap_bits += bits
+        self._gap_accounted_ns = start + self.bits_to_ns(bits)
+        seqs = self._gap_bits // 11 - before
+        if seqs:
+            for n in self.nodes:
+                if n.bus_off_since_ns is not None:
+                    n.recovery_sequences += seqs
+
+    def _recover_due(self) -> None:
+        for n in self.nodes:
+            if n.bus_off_since_ns is not None and n.auto_recover and n.recovery_sequences >= RECOVERY_SEQUENCES:
+                self._restart(n)
+
+    @staticmethod
+    def _restart(n: Node) -> None:
+        n.bus_off_since_ns = None
+        n.tec = n.rec = 0
+        n.recovery_sequences = 0
+
+    def restart(self, node: Node) -> None:
+        """Manual restart of a bus-off controller (like ``ip link set can0 type can restart``)."""
+        if node.bus_off_since_ns is not None:
+            self._restart(node)
+
+    def _start_transmission(self) -> bool:
+        start = self.now_ns
+        contenders = [n for n in self.nodes if n.tx and n.state != ErrorState.BUS_OFF and n.suspend_until_ns <= start]
+        if not contenders:
+            return False
+        # Arbitration: lowest ID wins; equal IDs -> the earlier queued frame.
+        winner = min(contenders, key=lambda n: (n.tx[0][0], n.tx[0][1]))
+        tx = winner.tx[0][2]
+        msg = tx.msg
+        self._max_latency_ns = max(self._max_latency_ns, start - tx.queued_ns)
+        f = self.faults
+        corrupt = False
+        if f is not None and f.corrupt_probability and f.applies(msg.arbitration_id, winner.name):
+            assert self.rng is not None
+            corrupt = bool(self.rng.random() < f.corrupt_probability)
+        if corrupt:
+            bits = bits_before_ack_delimiter(msg.arbitration_id, bytes(msg.data), msg.is_remote_frame) + ERROR_FRAME_BITS
+            end = start + self.bits_to_ns(bits)
+        else:
+            end = start + self.frame_time_ns(msg)
+        self._gap_bits = 0
+        self._inflight = (winner, tx, start, end, corrupt)
+        return True
+
+    def _complete(self) -> None:
+        assert self._inflight is not None
+        winner, tx, start, end, corrupt = self._inflight
+        self._inflight = None
+        self.now_ns = end
+        self._busy_ns += end - start
+        msg = tx.msg
+        receivers = [n for n in self.nodes if n is not winner and n.state != ErrorState.BUS_OFF]
+        if corrupt:
+            # The frame stays queued: automatic retransmission (unless the sender is now bus-off).
+            self._error_frames += 1
+            winner.tec += 8
+            winner.tx_errors += 1
+            for r in receivers:
+                r.rec = min(r.rec + 1, 255)
+            if winner.tec > BUS_OFF_LIMIT:
+                winner.bus_off_since_ns = end
+                winner.recovery_sequences = 0
+            self._finish_frame(winner, end)
+            self._tap(can.Message(timestamp=end / 1e9, arbitration_id=0x20000004, is_error_frame=True,
+                                  is_extended_id=True, data=bytes(8), channel=self.channel))
+            return
+        if winner.tx and winner.tx[0][2] is tx:
+            heapq.heappop(winner.tx)
+        self._frames += 1
+        winner.tec = max(winner.tec - 1, 0)
+        winner.tx_ok += 1
+        self._finish_frame(winner, end)
+        stamped = can.Message(timestamp=end / 1e9, arbitration_id=msg.arbitration_id, data=msg.data, dlc=msg.dlc,
+                              is_extended_id=False, is_remote_frame=msg.is_remote_frame, channel=self.channel,
+                              is_rx=True)
+        self._tap(stamped)
+        for r in receivers:
+            r.rec = max(r.rec - 1, 0)
+            r.rx_ok += 1
+            self._deliver(r, stamped)
+        if winner.receive_own:
+            self._deliver(winner, can.Message(timestamp=stamped.timestamp, arbitration_id=msg.arbitration_id,
+                                              data=msg.data, dlc=msg.dlc, is_extended_id=False,
+                                              channel=self.channel, is_rx=False))
+
+    def _finish_frame(self, sender: Node, end_ns: int) -> None:
+        self._idle_since_ns = end_ns
+        self._gap_accounted_ns = end_ns
+        self._gap_bits = 0
+        # Every bus-off node sees the frame's 11 trailing recessive bits (ACK delim + EOF + IFS).
+        for n in self.nodes:
+            if n.bus_off_since_ns is not None and n is not sender:
+                n.recovery_sequences += 1
+        if sender.state == ErrorState.PASSIVE:
+            sender.suspend_until_ns = end_ns + self.bits_to_ns(SUSPEND_TRANSMISSION_BITS)
+
+    @staticmethod
+    def _deliver(node: Node, msg: can.Message) -> None:
+        if node.listener is not None:
+            node.listener(msg)
+        else:
+            node.rx.append(msg)
+
+    def _tap(self, msg: can.Message) -> None:
+        for fn in self._taps:
+            fn(msg)
+
+    # ------------------------------------------------------------------ waiting
+    def wait_for(self, node: Node, deadline_ns: int) -> None:
+        """Advance time until ``node`` has a frame to read or ``deadline_ns`` (see module docstring)."""
+        guard = 0
+        while not node.rx and self.now_ns < deadline_ns:
+            before = self.now_ns
+            if self.advance is not None:
+                self.advance(deadline_ns)
+            else:
+                nxt = self.next_event_ns()
+                self.step_to(deadline_ns if nxt is None or nxt > deadline_ns else max(nxt, self.now_ns))
+            if self.now_ns == before:
+                guard += 1
+                if guard > 1000:
+                    raise DeadlineError(f"{self.channel}: the simulation does not advance (stuck at {before} ns)")
+
+
+class CanNetwork:
+    """The media of one vehicle by channel name (``can0``, ``can1``), so a handle can name its bus."""
+
+    def __init__(self, media: Iterable[CanMedium]) -> None:
+        self.media = {m.channel: m for m in media}
+
+    def __getitem__(self, channel: str) -> CanMedium:
+        try:
+            return self.media[channel]
+        except KeyError:
+            raise UsageError(f"no CAN channel {channel!r} (channels: {', '.join(sorted(self.media))})") from None
+
+    def step_to(self, t_ns: int) -> None:
+        for m in self.media.values():
+            m.step_to(t_ns)
+
+
+class SimCanBus(can.BusABC):
+    """python-can handle on a :class:`CanMedium` (``can.Bus(interface="atdm_sim", ...)``).
+
+    Keyword arguments: ``medium`` (a :class:`CanMedium`) or ``network`` (a :class:`CanNetwork`,
+    the channel picks the medium); ``node_name`` (default: ``host-<n>``); ``receive_own_messages``
+    (default False, like SocketCAN); ``tx_queue_len``; ``auto_recover`` (bus-off recovery, default
+    True). Timestamps and timeouts are simulation time.
+    """
+
+    _names = itertools.count()
+
+    def __init__(self, channel: str | None = None, can_filters=None, *, medium: CanMedium | None = None,
+                 network: CanNetwork | None = None, node_name: str | None = None,
+                 receive_own_messages: bool = False, tx_queue_len: int = DEFAULT_TX_QUEUE,
+                 auto_recover: bool = True, **kwargs) -> None:
+        if (medium is None) == (network is None):
+            raise UsageError("SimCanBus needs exactly one of medium= (a CanMedium) or network= (a CanNetwork)")
+        if network is not None:
+            if channel is None:
+                raise UsageError("SimCanBus(network=...) needs a channel")
+            medium = network[channel]
+        assert medium is not None
+        if channel is not None and channel != medium.channel:
+            raise UsageError(f"channel {channel!r} does not match the medium's channel {medium.channel!r}")
+        self.medium = medium
+        self.node = medium.attach(node_name or f"host-{next(self._names)}", tx_queue_len=tx_queue_len,
+                                  auto_recover=auto_recover, receive_own=receive_own_messages)
+        self.channel_info = f"atdm_sim {medium.channel} node {self.node.name}"
+        super().__init__(channel=medium.channel, can_filters=can_filters, **kwargs)
+        self._is_shutdown = False
+
+    # Simulation time, for drivers that measure deadlines (see drivers.innfos).
+    def sim_clock(self) -> float:
+        return self.medium.now_ns / 1e9
+
+    def set_listener(self, fn: Callable[[can.Message], None] | None) -> None:
+        """Deliver frames to ``fn`` at their completion instant instead of queueing them (device side)."""
+        self.node.listener = fn
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._is_shutdown:
+            raise can.CanOperationError("bus is shut down")
+        self.medium.submit(self.node, msg)
+
+    def send_at(self, msg: can.Message, at_ns: int) -> None:
+        """Queue ``msg`` to become ready at ``at_ns`` (a device's response latency)."""
+        self.medium.submit(self.node, msg, at_ns)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """Like :meth:`can.BusABC.recv`, but ``timeout`` is simulation seconds (None: wait forever,
+        which only a self-advancing medium with traffic pending can satisfy; prefer a timeout)."""
+        deadline = None if timeout is None else self.medium.now_ns + round(timeout * 1e9)
+        while True:
+            while self.node.rx:
+                msg = self.node.rx.popleft()
+                if self._matches_filters(msg):
+                    return msg
+            if deadline is None:
+                nxt = self.medium.next_event_ns()
+                if nxt is None and self.medium.advance is None:
+                    raise DeadlineError(f"{self.medium.channel}: recv(timeout=None) with nothing on the bus")
+                self.medium.wait_for(self.node, (nxt or self.medium.now_ns) + 1_000_000)
+                continue
+            if self.medium.now_ns >= deadline:
+                return None
+            self.medium.wait_for(self.node, deadline)
+            if not self.node.rx and self.medium.now_ns >= deadline:
+                return None
+
+    def _recv_internal(self, timeout: float | None):  # pragma: no cover - recv() is overridden
+        msg = self.recv(timeout)
+        return msg, True
+
+    @property
+    def state(self) -> can.BusState:
+        s = self.node.state
+        return {ErrorState.ACTIVE: can.BusState.ACTIVE, ErrorState.PASSIVE: can.BusState.PASSIVE}.get(
+            s, can.BusState.ERROR)
+
+    @property
+    def error_state(self) -> str:
+        return self.node.state
+
+    @property
+    def tec(self) -> int:
+        return self.node.tec
+
+    @property
+    def rec(self) -> int:
+        return self.node.rec
+
+    def restart(self) -> None:
+        self.medium.restart(self.node)
+
+    def flush_tx_buffer(self) -> None:
+        self.node.tx.clear()
+
+    def shutdown(self) -> None:
+        if self._is_shutdown:
+            return
+        self._is_shutdown = True
+        self.medium.detach(self.node)
+        super().shutdown()
