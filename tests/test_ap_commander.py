@@ -15,51 +15,11 @@ import pytest
 from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot import mission as ms
 from atdm_sitl.autopilot.geo import ned_to_geo
-from atdm_sitl.autopilot.interfaces import EstimatorHealth, EstimatorOutput, GeoOrigin
+from atdm_sitl.autopilot.interfaces import EstimatorHealth
 from atdm_sitl.autopilot.navigator import MissionState
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.autopilot.px4_modes import FlightMode
-
-ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
-GOOD = EstimatorHealth(*(True,) * 8)
-DT_US = 20_000
-
-
-class Follower:
-    """Ideal vehicle: tracks position with gain 2/s plus the velocity feed-forward; the ground stops it."""
-
-    def __init__(self) -> None:
-        self.t_us = 1_000_000
-        self.pos = np.zeros(3)
-        self.vel = np.zeros(3)
-        self.yaw = 0.0
-        self.converged = False
-        self.health = GOOD
-
-    def estimate(self) -> EstimatorOutput:
-        return EstimatorOutput(
-            self.t_us, self.pos.copy(), self.vel.copy(), np.array([math.cos(self.yaw / 2), 0, 0, math.sin(self.yaw / 2)]),
-            np.zeros(3), np.zeros(3), ORIGIN if self.converged else None,
-            self.health if self.converged else EstimatorHealth(gyro_ok=True, accel_ok=True),
-            self.converged, "" if self.converged else "gps: eph 5.0 m > 1.0 m")
-
-    def advance(self, sp) -> None:
-        dt = DT_US * 1e-6
-        if sp.idle_on_ground:
-            self.vel = np.zeros(3)
-        else:
-            for i in range(3):
-                ff = sp.velocity_ned_m_s[i] if math.isfinite(sp.velocity_ned_m_s[i]) else 0.0
-                fb = 2.0 * (sp.position_ned_m[i] - self.pos[i]) if math.isfinite(sp.position_ned_m[i]) else 0.0
-                self.vel[i] = ff + fb
-            if math.isfinite(sp.yaw_rad):
-                self.yaw = sp.yaw_rad
-        self.pos = self.pos + self.vel * dt
-        if self.pos[2] > 0.0:  # the ground
-            self.pos[2] = 0.0
-            self.vel = np.zeros(3)
-        self.t_us += DT_US
-
+from ap_follower import DT_US, ORIGIN, Follower
 
 def make():
     params = ParamStore(NAVIGATION_PARAMS)

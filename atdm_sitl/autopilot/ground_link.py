@@ -1,0 +1,512 @@
+"""The ground link: MAVLink 2 over UDP toward MAVSDK (API, 14540+N) and a ground station (14550+N).
+
+Runs in its own thread on the WALL clock: MAVSDK's timeouts (heartbeat loss after 3 s, command
+retries, mission re-requests) are wall-clock, so heartbeats and answers must keep coming while
+the simulation is paused or slow. The flight core is reached only through thread-safe calls that
+return at once (:class:`~atdm_sitl.autopilot.commander.Commander`, :class:`ParamStore`) and
+through :class:`FlightTelemetry` snapshots the app publishes.
+
+Identity and facts (shared/docs/mavsdk-autopilot-checklist.md, checked in MAVSDK's
+``core/system_impl.cpp``, ``plugins/telemetry/telemetry_impl.cpp``, ``core/mavlink_parameter_client.cpp``):
+- sysid N+1, compid 1 (MAVSDK only treats compid 1 as the autopilot); our socket is bound to
+  127.0.0.1 on an ephemeral port; we send to 127.0.0.1:14540+N and :14550+N and to every peer
+  that has sent us something (MAVSDK ``udpin`` answers the source address).
+- HEARTBEAT 1 Hz: MAV_TYPE_HEXAROTOR, MAV_AUTOPILOT_PX4 (MAVSDK decodes flight modes only for
+  PX4/ArduPilot), base_mode custom | armed, PX4 custom_mode.
+- SYS_STATUS: MAVSDK's health: gyro/accel/mag from the sensor bits, global AND local position
+  from the GPS bit (present & enabled & healthy), "armable" from PREARM_CHECK; receiving
+  LOCAL_POSITION_NED also sets local-position health, so it is sent only while valid.
+- COMMAND_ACK from 1/1 at once; commands are idempotent (MAVSDK retries); unknown ->
+  UNSUPPORTED; refusals come with a STATUSTEXT.
+- Parameters use PX4's bytewise encoding (see :mod:`atdm_sitl.autopilot.params`).
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from atdm_sitl.autopilot import commander as cm
+from atdm_sitl.autopilot.geo import ned_to_geo
+from atdm_sitl.autopilot.interfaces import ControlOutput, GpsSample
+from atdm_sitl.autopilot.mission import MissionServer
+from atdm_sitl.autopilot.navigator import MissionProgress
+from atdm_sitl.autopilot.params import ParamStore, decode_wire_value
+from atdm_sitl.autopilot.px4_modes import heartbeat_base_mode
+from atdm_sitl.errors import LinkError
+from atdm_sitl.frames import euler_zyx_from_matrix, quat_wxyz_to_matrix
+from atdm_sitl.mavlink.codec import MavCodec, mavlink
+
+API_BASE_PORT = 14540
+GCS_BASE_PORT = 14550
+AUTOPILOT_COMPONENT_ID = 1
+
+# MAV_PROTOCOL_CAPABILITY bits (common.xml). No MISSION_FLOAT: uploads must use MISSION_ITEM_INT.
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+# MAV_SYS_STATUS_SENSOR bits we have.
+SENSOR_GYRO = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+SENSOR_ACCEL = mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+SENSOR_MAG = mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+SENSOR_BARO = mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+SENSOR_GPS = mavlink.MAV_SYS_STATUS_SENSOR_GPS
+PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+SENSORS_PRESENT = SENSOR_GYRO | SENSOR_ACCEL | SENSOR_MAG | SENSOR_BARO | SENSOR_GPS | PREARM_CHECK
+
+# Commands the link answers itself.
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+CMD_GET_HOME_POSITION = 410
+CMD_GET_MESSAGE_INTERVAL = 510
+CMD_SET_MESSAGE_INTERVAL = 511
+CMD_REQUEST_MESSAGE = 512
+
+#: Default stream rates (Hz) of the messages sent unasked: PX4's "normal" UDP profile magnitudes.
+DEFAULT_RATES_HZ: dict[int, float] = {
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+    mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 20.0,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 20.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 20.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
+    mavlink.MAVLINK_MSG_ID_GPS_RAW_INT: 2.0,
+    mavlink.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    mavlink.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    mavlink.MAVLINK_MSG_ID_ALTITUDE: 5.0,
+}
+#: Loop period bound: how late a due stream or a re-request may be (s).
+TICK_S = 0.01
+#: Peers silent for this long are no longer sent to (s).
+PEER_TIMEOUT_S = 10.0
+#: STATUSTEXT.text length (MAVLink).
+STATUSTEXT_LEN = 50
+
+
+@dataclass(frozen=True, slots=True)
+class FlightTelemetry:
+    """What the app publishes besides the commander's status: the latest raw GPS sample and the
+    latest actuator command (for GPS_RAW_INT and VFR_HUD throttle)."""
+
+    gps: GpsSample | None = None
+    control: ControlOutput | None = None
+
+
+@dataclass(slots=True)
+class LinkStats:
+    messages_in: int = 0
+    messages_out: int = 0
+    send_errors: int = 0
+    commands: dict[int, int] = field(default_factory=dict)
+
+
+def flight_sw_version() -> int:
+    """PX4 encoding of AUTOPILOT_VERSION.flight_sw_version: major<<24 | minor<<16 | patch<<8 | 255
+    (255 = FIRMWARE_VERSION_TYPE_OFFICIAL), from our package version."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        parts = [int(p) for p in version("atdm-sitl").split(".")[:3] if p.isdigit()]
+    except PackageNotFoundError:
+        parts = []
+    parts += [0] * (3 - len(parts))
+    return (parts[0] << 24) | (parts[1] << 16) | (parts[2] << 8) | 255
+
+
+class GroundLink:
+    """One vehicle's MAVLink ground link. ``start()`` spawns the thread; ``close()`` stops it.
+
+    ``telemetry`` is called from the link thread and must return the latest FlightTelemetry
+    without blocking (the app stores a frozen snapshot in an attribute).
+    """
+
+    def __init__(self, instance: int, commander: cm.Commander, params: ParamStore, *,
+                 telemetry: Callable[[], FlightTelemetry] = FlightTelemetry,
+                 host: str = "127.0.0.1", clock: Callable[[], float] = time.monotonic) -> None:
+        if not 0 <= instance <= 253:
+            raise LinkError(f"instance must be 0..253 (sysid = instance + 1), got {instance}")
+        self.instance = instance
+        self.system_id = instance + 1
+        self._commander = commander
+        self._params = params
+        self._telemetry = telemetry
+        self._clock = clock
+        self._codec = MavCodec(self.system_id, AUTOPILOT_COMPONENT_ID)
+        self._mission = MissionServer(self.system_id, AUTOPILOT_COMPONENT_ID)
+        self._destinations = [(host, API_BASE_PORT + instance), (host, GCS_BASE_PORT + instance)]
+        self._peers: dict[tuple[str, int], float] = {}
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._sock.bind((host, 0))
+        self._sock.setblocking(False)
+        self._intervals_s = {mid: 1.0 / hz for mid, hz in DEFAULT_RATES_HZ.items()}
+        self._next_due = {mid: 0.0 for mid in self._intervals_s}
+        self._last_mission_current: tuple[int, int, int] | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.stats = LinkStats()
+        self._boot_wall = clock()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self._sock.getsockname()
+
+    # ---- lifecycle -------------------------------------------------------------------------------
+    def start(self) -> GroundLink:
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name=f"ground-link-{self.instance}", daemon=True)
+            self._thread.start()
+        return self
+
+    def close(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=timeout_s)
+            if self._thread.is_alive():
+                raise LinkError(f"ground link thread did not stop within {timeout_s} s")
+            self._thread = None
+        self._sock.close()
+
+    def __enter__(self) -> GroundLink:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---- the loop --------------------------------------------------------------------------------
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            now = self._clock()
+            wait = max(0.0, min(TICK_S, min(self._next_due.values(), default=now + TICK_S) - now))
+            readable, _, _ = select.select([self._sock], [], [], wait)
+            if readable:
+                self._receive_all()
+            self.tick(self._clock())
+
+    def _receive_all(self) -> None:
+        while True:
+            try:
+                data, addr = self._sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except ConnectionRefusedError:
+                # ICMP port unreachable from a destination nobody listens on (e.g. no GCS on
+                # 14550+N): harmless for UDP, keep reading.
+                continue
+            now = self._clock()
+            self._peers[addr] = now
+            for msg in self._codec.decode(data):
+                self.stats.messages_in += 1
+                for reply in self.handle(msg, now):
+                    self._send(reply, addr)
+
+    def tick(self, now: float) -> None:
+        """Periodic work: streams due, mission re-requests, commander events."""
+        for reply in self._mission.poll(now):
+            self._send_to_partner(reply)
+        status = self._commander.status()
+        for event in self._commander.drain_events():
+            if isinstance(event, cm.MissionItemReached):
+                self._broadcast(mavlink.MAVLink_mission_item_reached_message(event.seq))
+            elif isinstance(event, cm.StatusText):
+                self._broadcast(self._statustext(event.severity, event.text))
+        progress = status.mission
+        key = (progress.seq, progress.total, int(progress.state))
+        if key != self._last_mission_current:
+            # On change, at once (MAVSDK's progress and "finished" come from MISSION_CURRENT).
+            self._last_mission_current = key
+            self._broadcast(self._mission_current(progress))
+            self._next_due[mavlink.MAVLINK_MSG_ID_MISSION_CURRENT] = now + self._intervals_s.get(
+                mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0)
+        telemetry = None
+        for mid, due in list(self._next_due.items()):
+            if now < due:
+                continue
+            interval = self._intervals_s.get(mid)
+            if interval is None:
+                del self._next_due[mid]
+                continue
+            self._next_due[mid] = max(due + interval, now)  # no catch-up bursts after a stall
+            if telemetry is None:
+                telemetry = self._telemetry()
+            msg = self._stream_message(mid, status, telemetry)
+            if msg is not None:
+                self._broadcast(msg)
+        cutoff = now - PEER_TIMEOUT_S
+        for addr in [a for a, seen in self._peers.items() if seen < cutoff]:
+            del self._peers[addr]
+
+    # ---- incoming --------------------------------------------------------------------------------
+    def handle(self, msg, now: float) -> list:
+        """Replies to one decoded message (sent back to its sender); side effects on the flight core."""
+        name = msg.get_type()
+        if name.startswith("MISSION_"):
+            replies = self._mission.handle(msg, now)
+            plan = self._mission.take_new_plan()
+            if plan is not None:
+                self._commander.load_mission(plan)
+            seq = self._mission.take_set_current()
+            if seq is not None and self._commander.set_mission_current(seq):
+                replies.append(self._mission_current(self._commander.status().mission))
+            return replies
+        if name in ("COMMAND_LONG", "COMMAND_INT"):
+            return self._on_command(msg)
+        if name == "PARAM_REQUEST_READ" and self._for_us(msg):
+            name_id = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+            wire = self._params.wire_at(msg.param_index) if msg.param_index >= 0 else self._params.wire(name_id.rstrip("\0"))
+            return [] if wire is None else [self._param_value(wire)]
+        if name == "PARAM_REQUEST_LIST" and self._for_us(msg):
+            return [self._param_value(self._params.wire_at(i)) for i in range(self._params.count)]
+        if name == "PARAM_SET" and self._for_us(msg):
+            return self._on_param_set(msg)
+        if name == "SET_POSITION_TARGET_LOCAL_NED" and self._for_us(msg):
+            self._on_position_target(msg)
+            return []
+        if name == "TIMESYNC" and msg.tc1 == 0:
+            # PX4 answers a time-sync request with its own time in tc1 and the requester's ts1.
+            return [mavlink.MAVLink_timesync_message(int((self._clock() - self._boot_wall) * 1e9) + 1, msg.ts1)]
+        return []
+
+    def _for_us(self, msg) -> bool:
+        return msg.target_system in (0, self.system_id) and msg.target_component in (0, AUTOPILOT_COMPONENT_ID)
+
+    def _on_command(self, msg) -> list:
+        if not self._for_us(msg):
+            return []
+        self.stats.commands[msg.command] = self.stats.commands.get(msg.command, 0) + 1
+        is_int = msg.get_type() == "COMMAND_INT"
+        p5 = float(msg.x) if is_int else msg.param5
+        p6 = float(msg.y) if is_int else msg.param6
+        p7 = msg.z if is_int else msg.param7
+        request = cm.CommandRequest(msg.command, msg.param1, msg.param2, msg.param3, msg.param4, p5, p6, p7,
+                                    frame=msg.frame if is_int else None)
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        extra: list = []
+        if msg.command == CMD_SET_MESSAGE_INTERVAL:
+            result = self._set_interval(int(request.param1), request.param2)
+        elif msg.command == CMD_GET_MESSAGE_INTERVAL:
+            mid = int(request.param1)
+            interval = self._intervals_s.get(mid)
+            extra.append(mavlink.MAVLink_message_interval_message(mid, -1 if interval is None else int(interval * 1e6)))
+            result = cm.CommandResult(cm.RESULT_ACCEPTED)
+        elif msg.command == CMD_REQUEST_MESSAGE:
+            reply = self._requested_message(int(request.param1))
+            result = cm.CommandResult(cm.RESULT_ACCEPTED if reply is not None else cm.RESULT_DENIED)
+            if reply is not None:
+                extra.append(reply)
+        elif msg.command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            extra.append(self._autopilot_version())
+            result = cm.CommandResult(cm.RESULT_ACCEPTED)
+        elif msg.command == CMD_GET_HOME_POSITION:
+            reply = self._requested_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+            result = cm.CommandResult(cm.RESULT_ACCEPTED if reply is not None else cm.RESULT_TEMPORARILY_REJECTED)
+            if reply is not None:
+                extra.append(reply)
+        else:
+            result = self._commander.handle_command(request)
+        out = [mavlink.MAVLink_command_ack_message(msg.command, result.result, 0, 0, src[0], src[1])]
+        if result.text:
+            out.append(self._statustext(result.severity, result.text))
+        return out + extra
+
+    def _set_interval(self, mid: int, interval_us: float) -> cm.CommandResult:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 off, 0 default, > 0 that interval."""
+        if mid not in DEFAULT_RATES_HZ and mid not in (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,):
+            return cm.CommandResult(cm.RESULT_UNSUPPORTED)
+        if not math.isfinite(interval_us):
+            return cm.CommandResult(cm.RESULT_DENIED)
+        if interval_us < 0:
+            self._intervals_s.pop(mid, None)
+            self._next_due.pop(mid, None)
+        else:
+            interval_s = 1.0 / DEFAULT_RATES_HZ.get(mid, 1.0) if interval_us == 0 else interval_us * 1e-6
+            self._intervals_s[mid] = max(interval_s, 0.001)
+            self._next_due[mid] = self._clock()
+        return cm.CommandResult(cm.RESULT_ACCEPTED)
+
+    def _requested_message(self, mid: int):
+        if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return self._autopilot_version()
+        return self._stream_message(mid, self._commander.status(), self._telemetry())
+
+    def _on_param_set(self, msg) -> list:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+        name = name.rstrip("\0")
+        wire = self._params.wire(name)
+        if wire is None:
+            return [self._statustext(cm.SEVERITY_WARNING, f"Parameter {name} unknown")]
+        if msg.param_type == wire.param_type:
+            value = decode_wire_value(msg.param_value, msg.param_type)
+            if not self._params.set(name, value):
+                spec = self._params.spec(name)
+                return [self._param_value(self._params.wire(name)),
+                        self._statustext(cm.SEVERITY_WARNING,
+                                         f"{name}: {value:g} outside [{spec.min_value:g}, {spec.max_value:g}]")]
+        # A wrong type is answered with the current value and type (MAVSDK reports WrongType).
+        return [self._param_value(self._params.wire(name))]
+
+    def _on_position_target(self, msg) -> None:
+        mask = int(msg.type_mask)
+        pos = np.array([msg.x, msg.y, msg.z], dtype=float)
+        vel = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        for i in range(3):
+            if mask & (1 << i):
+                pos[i] = np.nan
+            if mask & (1 << (3 + i)):
+                vel[i] = np.nan
+        yaw = math.nan if mask & 1024 else float(msg.yaw)
+        self._commander.set_offboard_target(pos, vel, yaw)
+
+    # ---- outgoing --------------------------------------------------------------------------------
+    def _send(self, msg, addr) -> None:
+        try:
+            self._sock.sendto(self._codec.encode(msg), addr)
+            self.stats.messages_out += 1
+        except OSError:
+            self.stats.send_errors += 1
+
+    def _send_to_partner(self, msg) -> None:
+        # Mission re-requests go to the transfer partner's address(es): every known peer.
+        for addr in list(self._peers) or self._destinations:
+            self._send(msg, addr)
+
+    def _broadcast(self, msg) -> None:
+        data = self._codec.encode(msg)
+        targets = set(self._destinations) | set(self._peers)
+        for addr in targets:
+            try:
+                self._sock.sendto(data, addr)
+                self.stats.messages_out += 1
+            except OSError:
+                self.stats.send_errors += 1
+
+    def _statustext(self, severity: int, text: str):
+        return mavlink.MAVLink_statustext_message(severity, text[:STATUSTEXT_LEN].encode())
+
+    def _param_value(self, wire):
+        return mavlink.MAVLink_param_value_message(wire.name.encode(), wire.value_field, wire.param_type,
+                                                   wire.count, wire.index)
+
+    def _mission_current(self, progress: MissionProgress):
+        return mavlink.MAVLink_mission_current_message(progress.seq, progress.total, int(progress.state), 0)
+
+    def _autopilot_version(self):
+        uid = (0x4154444D << 16) | self.system_id  # "ATDM" + sysid: unique per instance
+        return mavlink.MAVLink_autopilot_version_message(
+            CAPABILITIES, flight_sw_version(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid)
+
+    def _stream_message(self, mid: int, status: cm.VehicleStatus, telemetry: FlightTelemetry):
+        """The message ``mid`` built from the snapshot, or None if there is nothing valid to say."""
+        est = status.estimate
+        time_boot_ms = (status.time_us // 1000) & 0xFFFFFFFF
+        if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            if status.armed:
+                state = mavlink.MAV_STATE_CRITICAL if status.estimate is not None and not \
+                    status.estimate.health.local_position_ok else mavlink.MAV_STATE_ACTIVE
+            else:
+                state = mavlink.MAV_STATE_STANDBY
+            return mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, heartbeat_base_mode(status.armed),
+                status.mode.custom_mode, state, 3)
+        if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            health = 0
+            if est is not None:
+                h = est.health
+                health |= (SENSOR_GYRO if h.gyro_ok else 0) | (SENSOR_ACCEL if h.accel_ok else 0)
+                health |= (SENSOR_MAG if h.mag_ok else 0) | (SENSOR_BARO if h.baro_ok else 0)
+                health |= SENSOR_GPS if (h.gps_ok and h.global_position_ok and h.local_position_ok) else 0
+            if status.ready_to_arm:
+                health |= PREARM_CHECK
+            # No battery model: voltage UINT16_MAX, current -1, remaining -1 = "not sent" (MAVLink).
+            return mavlink.MAVLink_sys_status_message(SENSORS_PRESENT, SENSORS_PRESENT, health, 0, 0xFFFF, -1, -1,
+                                                      0, 0, 0, 0, 0, 0)
+        if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, int(status.landed_state))
+        if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return self._mission_current(status.mission)
+        if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+            home = status.home
+            if home is None:
+                return None
+            p = home.position_ned_m
+            q = [math.cos(home.yaw_rad / 2), 0.0, 0.0, math.sin(home.yaw_rad / 2)]
+            return mavlink.MAVLink_home_position_message(
+                round(home.lat_deg * 1e7), round(home.lon_deg * 1e7), round(home.alt_msl_m * 1e3),
+                float(p[0]), float(p[1]), float(p[2]), q, 0.0, 0.0, 0.0, status.time_us)
+        if mid == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
+            gps = telemetry.gps
+            if gps is None:
+                return mavlink.MAVLink_gps_raw_int_message(status.time_us, mavlink.GPS_FIX_TYPE_NO_GPS, 0, 0, 0,
+                                                           0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF, 0)
+            vn, ve = float(gps.velocity_ned_m_s[0]), float(gps.velocity_ned_m_s[1])
+            speed = math.hypot(vn, ve)
+            cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100) % 36000 if speed > 0.2 else 0xFFFF
+            return mavlink.MAVLink_gps_raw_int_message(
+                gps.time_us, gps.fix_type, round(gps.lat_deg * 1e7), round(gps.lon_deg * 1e7),
+                round(gps.alt_msl_m * 1e3), _u16(gps.eph_m * 100), _u16(gps.epv_m * 100), _u16(speed * 100), cog,
+                min(gps.satellites_visible, 255), 0, _u32(gps.eph_m * 1e3), _u32(gps.epv_m * 1e3))
+        if est is None:
+            return None
+        pos, vel = est.position_ned_m, est.velocity_ned_m_s
+        if mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
+            if not est.health.attitude_ok:
+                return None
+            w = est.angular_velocity_frd_rad_s
+            if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+                q = [float(c) for c in est.quat_ned_frd]
+                return mavlink.MAVLink_attitude_quaternion_message(time_boot_ms, *q, float(w[0]), float(w[1]),
+                                                                   float(w[2]), [0.0] * 4)
+            roll, pitch, yaw = euler_zyx_from_matrix(quat_wxyz_to_matrix(est.quat_ned_frd))
+            return mavlink.MAVLink_attitude_message(time_boot_ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2]))
+        if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if not est.health.local_position_ok:
+                return None
+            return mavlink.MAVLink_local_position_ned_message(time_boot_ms, *(float(v) for v in pos),
+                                                              *(float(v) for v in vel))
+        home_z = float(status.home.position_ned_m[2]) if status.home is not None else 0.0
+        if mid == mavlink.MAVLINK_MSG_ID_VFR_HUD:
+            throttle = 0
+            if telemetry.control is not None and status.armed:
+                throttle = round(100 * float(np.mean(telemetry.control.motors)))
+            heading = round(math.degrees(est.yaw_rad) % 360.0) % 360
+            speed = float(math.hypot(vel[0], vel[1]))
+            return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, throttle,
+                                                   float(est.origin.alt_msl_m - pos[2]) if est.origin else float(-pos[2]),
+                                                   float(-vel[2]))
+        if est.origin is None or not est.health.global_position_ok:
+            return None
+        lat, lon = ned_to_geo(est.origin.lat_deg, est.origin.lon_deg, float(pos[0]), float(pos[1]))
+        alt_msl = est.origin.alt_msl_m - float(pos[2])
+        if mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            hdg = round(math.degrees(est.yaw_rad) % 360.0 * 100) % 36000
+            return mavlink.MAVLink_global_position_int_message(
+                time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt_msl * 1e3),
+                round((home_z - float(pos[2])) * 1e3), _i16(vel[0] * 100), _i16(vel[1] * 100), _i16(vel[2] * 100), hdg)
+        if mid == mavlink.MAVLINK_MSG_ID_ALTITUDE:
+            return mavlink.MAVLink_altitude_message(status.time_us, alt_msl, alt_msl, float(-pos[2]),
+                                                    home_z - float(pos[2]), math.nan, math.nan)
+        return None
+
+
+def _u16(v: float) -> int:
+    return int(min(max(round(v), 0), 0xFFFE))
+
+
+def _u32(v: float) -> int:
+    return int(min(max(round(v), 0), 0xFFFFFFFE))
+
+
+def _i16(v: float) -> int:
+    return int(min(max(round(float(v)), -32767), 32767))

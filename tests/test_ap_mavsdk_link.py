@@ -1,0 +1,214 @@
+"""The ground link against REAL MAVSDK 4.x (native binding): connection, heartbeat flight modes,
+health, arming refusal with a reason, parameters, mission upload/download/clear, and a mission
+flown end to end by the commander/navigator.
+
+The flight dynamics are replaced at the lowest seam by an ideal setpoint follower (tests/ap_follower.py)
+stepping the real Commander in a thread; the ground link runs in its own thread, as in the app.
+Each test uses its own instance number (UDP 14540+N) so tests never share ports.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import pytest
+
+from ap_follower import ORIGIN, FlightCoreThread, Follower
+from atdm_sitl.autopilot.commander import Commander
+from atdm_sitl.autopilot.geo import ned_to_geo
+from atdm_sitl.autopilot.ground_link import API_BASE_PORT, GroundLink
+from atdm_sitl.autopilot.interfaces import ParamSpec
+from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
+
+mavsdk = pytest.importorskip("mavsdk.asyncio")
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
+from mavsdk.plugins.action import ActionError, ActionResult  # noqa: E402
+from mavsdk.plugins.telemetry import FlightMode, LandedState  # noqa: E402
+
+#: A contributed integer parameter, as the control package would declare one.
+EXTRA = (ParamSpec("MC_AIRMODE", 0, kind="int", min_value=0, max_value=2, description="test int"),)
+
+
+class Vehicle:
+    """Commander + follower + ground link for one instance."""
+
+    def __init__(self, instance: int, speedup: float = 10.0) -> None:
+        self.instance = instance
+        self.params = ParamStore(NAVIGATION_PARAMS + EXTRA)
+        self.commander = Commander(self.params)
+        self.follower = Follower()
+        self.core = FlightCoreThread(self.commander, self.follower, speedup)
+        self.link = GroundLink(instance, self.commander, self.params)
+
+    def __enter__(self):
+        self.core.__enter__()
+        self.link.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.link.close()
+        self.core.__exit__()
+
+
+async def first_value(gen, predicate=lambda v: True, timeout_s: float = 10.0):
+    async def scan():
+        async for value in gen:
+            if predicate(value):
+                return value
+    return await asyncio.wait_for(scan(), timeout_s)
+
+
+async def connect(instance: int, mav: Mavsdk):
+    await mav.add_any_connection(f"udpin://127.0.0.1:{API_BASE_PORT + instance}")
+    system = await mav.first_autopilot(timeout_s=10.0)
+    assert system is not None, "no autopilot within 10 s"
+    return system
+
+
+def gcs_config():
+    return Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+
+
+def run(coro, timeout_s: float = 60.0):
+    return asyncio.run(asyncio.wait_for(coro, timeout_s))
+
+
+def test_connect_health_arming_refused_then_takeoff_land_disarm():
+    async def scenario(vehicle: Vehicle):
+        async with Mavsdk(gcs_config()) as mav:
+            system = await connect(vehicle.instance, mav)
+            telemetry, action = TelemetryAsync(system), ActionAsync(system)
+            assert await first_value(telemetry.subscribe_flight_mode()) == FlightMode.HOLD
+            health = await first_value(telemetry.subscribe_health())
+            assert health.is_gyrometer_calibration_ok and not health.is_armable
+            assert not health.is_global_position_ok
+            # Subscribe before arming: the STATUSTEXT comes with the refusal.
+            text_task = asyncio.create_task(first_value(telemetry.subscribe_status_text(),
+                                                        lambda t: "Arming denied" in t.text))
+            await asyncio.sleep(0.5)
+            with pytest.raises(ActionError) as refused:
+                await action.arm()
+            assert refused.value.result == ActionResult.COMMAND_DENIED
+            text = await text_task
+            assert "eph" in text.text  # the estimator's reason, verbatim
+
+            vehicle.follower.converged = True
+            assert await first_value(telemetry.subscribe_health_all_ok(), bool)
+            assert (await first_value(telemetry.subscribe_health(), lambda h: h.is_armable)).is_home_position_ok
+            await action.arm()
+            assert await first_value(telemetry.subscribe_armed(), bool)
+            assert await action.get_takeoff_altitude() == pytest.approx(2.5)
+            taking_off = asyncio.create_task(first_value(telemetry.subscribe_landed_state(),
+                                                         lambda s: s == LandedState.TAKING_OFF))
+            await asyncio.sleep(0.3)
+            await action.takeoff()
+            await taking_off
+            await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 20)
+            assert await first_value(telemetry.subscribe_in_air())
+            pos = await first_value(telemetry.subscribe_position())
+            assert pos.relative_altitude_m == pytest.approx(2.5, abs=0.8)
+            assert pos.latitude_deg == pytest.approx(ORIGIN.lat_deg, abs=1e-6)
+            with pytest.raises(ActionError) as denied:
+                await action.disarm()
+            assert denied.value.result == ActionResult.COMMAND_DENIED
+            await action.land()
+            await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.LAND)
+            await first_value(telemetry.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 20)
+            await first_value(telemetry.subscribe_armed(), lambda a: not a, 20)
+
+    with Vehicle(21, speedup=3.0) as vehicle:
+        run(scenario(vehicle))
+        assert vehicle.link.stats.commands.get(400, 0) >= 2
+
+
+def test_param_get_set_round_trip_float_and_int():
+    async def scenario(vehicle: Vehicle):
+        async with Mavsdk(gcs_config()) as mav:
+            system = await connect(vehicle.instance, mav)
+            param = ParamAsync(system)
+            assert await param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(2.5)
+            await param.set_param_float("MIS_TAKEOFF_ALT", 4.0)
+            assert await param.get_param_float("MIS_TAKEOFF_ALT") == pytest.approx(4.0)
+            assert vehicle.params.get("MIS_TAKEOFF_ALT") == pytest.approx(4.0)
+            await param.set_param_int("MC_AIRMODE", 2)  # bytewise INT32
+            assert await param.get_param_int("MC_AIRMODE") == 2
+            assert vehicle.params.get("MC_AIRMODE") == 2.0
+            all_params = await param.get_all_params()
+            names = {p.name for p in all_params.float_params} | {p.name for p in all_params.int_params}
+            assert names == set(vehicle.params.names())
+            with pytest.raises(Exception):
+                await param.get_param_int("MIS_TAKEOFF_ALT")  # wrong type is reported, not coerced
+            action = ActionAsync(system)
+            await action.set_takeoff_altitude(3.5)
+            assert vehicle.params.get("MIS_TAKEOFF_ALT") == pytest.approx(3.5)
+
+    with Vehicle(22) as vehicle:
+        run(scenario(vehicle))
+
+
+def square_items(side_m: float = 20.0, alt_m: float = 10.0):
+    items = []
+    for n, e in [(side_m, 0.0), (side_m, side_m), (0.0, side_m), (0.0, 0.0)]:
+        lat, lon = ned_to_geo(ORIGIN.lat_deg, ORIGIN.lon_deg, n, e)
+        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=alt_m, speed_m_s=5.0,
+                                 is_fly_through=False, acceptance_radius_m=1.0, loiter_time_s=0.0,
+                                 yaw_deg=math.nan))
+    return items
+
+
+def test_mission_upload_download_clear_round_trip():
+    async def scenario(vehicle: Vehicle):
+        async with Mavsdk(gcs_config()) as mav:
+            system = await connect(vehicle.instance, mav)
+            mission = MissionAsync(system)
+            await mission.set_return_to_launch_after_mission(True)
+            items = square_items()
+            await mission.upload_mission(MissionPlan(items))
+            plan = vehicle.link._mission.plan
+            commands = [i.command for i in plan.items]
+            assert commands.count(16) == 4 and commands[-1] == 20
+            downloaded = await mission.download_mission()
+            assert len(downloaded.mission_items) == 4
+            for sent, got in zip(items, downloaded.mission_items):
+                assert got.latitude_deg == pytest.approx(sent.latitude_deg, abs=1e-7)
+                assert got.longitude_deg == pytest.approx(sent.longitude_deg, abs=1e-7)
+                assert got.relative_altitude_m == pytest.approx(10.0)
+            progress = await first_value(mission.subscribe_mission_progress())
+            assert progress.total == 4
+            await mission.clear_mission()
+            assert vehicle.link._mission.plan.items == ()
+            assert len((await mission.download_mission()).mission_items) == 0
+
+    with Vehicle(23) as vehicle:
+        run(scenario(vehicle))
+
+
+def test_mission_flown_to_completion_then_rtl_lands_home_and_disarms():
+    async def scenario(vehicle: Vehicle):
+        async with Mavsdk(gcs_config()) as mav:
+            system = await connect(vehicle.instance, mav)
+            telemetry, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
+            vehicle.follower.converged = True
+            await first_value(telemetry.subscribe_health_all_ok(), bool)
+            await mission.set_return_to_launch_after_mission(True)
+            await mission.upload_mission(MissionPlan(square_items()))
+            await action.arm()
+            await mission.start_mission()
+            await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION)
+            last = await first_value(mission.subscribe_mission_progress(), lambda p: p.current == p.total, 40)
+            assert last.total == 4 and await mission.is_mission_finished()
+            await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH)
+            await first_value(telemetry.subscribe_armed(), lambda a: not a, 40)
+            home = await first_value(telemetry.subscribe_home())
+            pos = await first_value(telemetry.subscribe_position())
+            north, east = (vehicle.follower.pos[0], vehicle.follower.pos[1])
+            assert math.hypot(north, east) < 1.0
+            assert pos.latitude_deg == pytest.approx(home.latitude_deg, abs=1e-5)
+
+    with Vehicle(24, speedup=20.0) as vehicle:
+        run(scenario(vehicle), timeout_s=120)
