@@ -20,6 +20,7 @@ COMMANDS: dict[str, str] = {
     "model": "model:model",
     "kinematics": "kinematics:kinematics",
     "design": "design:design",
+    "workspace": "workspace:workspace",
 }
 
 
