@@ -5,13 +5,15 @@ torques, the interface a real servo drive has. For the atdm variant the shafts a
 for the serial variant they are the joints themselves (elbow = full elbow angle 2 th1, wrist
 direction th2, wrist bend 2 th3, roll th4).
 
-:class:`ServoDrive` is the ideal drive used until the CAN device models are attached: a PID
-position servo per shaft with the drive's torque limit. The CAN layer supplies a drive with the
+:class:`ServoDrive` is the ideal drive used until the CAN device models are attached: a cascaded
+position/velocity servo per shaft with the drive's torque limit and no speed limit (an ideal torque
+source, as the issue asks for until the device models replace it). The CAN layer supplies a drive with the
 same interface, backed by the byte-faithful INNFOS and Dynamixel device models.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -31,31 +33,40 @@ class ArmDrive(Protocol):
 
 @dataclass(frozen=True, slots=True)
 class ServoGains:
-    """PID position loop per shaft; torque_limit_n_m is the drive's (or the cable's) output limit."""
+    """Cascaded position -> velocity servo per shaft.
 
-    kp_n_m_rad: np.ndarray
-    ki_n_m_rad_s: np.ndarray
-    kd_n_m_s_rad: np.ndarray
+    ``position_gain_1_s`` (rad/s per rad) turns the position error into a velocity command; the
+    velocity loop (``inertia_kg_m2`` x ``velocity_bandwidth_rad_s``, plus an integrator for steady
+    loads such as gravity) turns it into torque, limited to ``torque_limit_n_m``. The velocity command
+    is also limited to what the torque limit can stop within the remaining error,
+    v <= sqrt(2 a |e|) with a = half the torque-limited deceleration: a saturated move then arrives
+    without overshoot, as a drive's profile generator would make it.
+    """
+
+    position_gain_1_s: np.ndarray
+    velocity_bandwidth_rad_s: np.ndarray
+    inertia_kg_m2: np.ndarray
     torque_limit_n_m: np.ndarray
 
     @classmethod
     def for_inertia(cls, inertia_kg_m2: np.ndarray, bandwidth_hz: float, torque_limit_n_m: np.ndarray) -> ServoGains:
-        """Critically damped PD at the given bandwidth plus a slow integrator (a fifth of it)."""
+        """Velocity loop at ``bandwidth_hz``, position loop a quarter of it (well damped cascade)."""
         w = 2 * np.pi * bandwidth_hz
         j = np.asarray(inertia_kg_m2, dtype=float)
-        return cls(j * w**2, j * w**3 / 5, 2 * j * w, np.asarray(torque_limit_n_m, dtype=float))
+        return cls(np.full_like(j, w / 4), np.full_like(j, w), j, np.asarray(torque_limit_n_m, dtype=float))
 
 
 class ServoDrive:
-    """Ideal position servos: torque = clip(kp e + ki int(e) - kd rate), with anti-windup."""
+    """Ideal position servos (see :class:`ServoGains`), evaluated every physics step."""
 
     def __init__(self, gains: ServoGains, initial_targets_rad: Sequence[float]) -> None:
         self.gains = gains
         # Scalar lists: evaluated every physics step for four shafts.
-        self._kp = gains.kp_n_m_rad.tolist()
-        self._ki = gains.ki_n_m_rad_s.tolist()
-        self._kd = gains.kd_n_m_s_rad.tolist()
+        self._kp = gains.position_gain_1_s.tolist()
+        self._kv = (gains.inertia_kg_m2 * gains.velocity_bandwidth_rad_s).tolist()
+        self._ki = (gains.inertia_kg_m2 * gains.velocity_bandwidth_rad_s**2 / 4).tolist()
         self._limit = gains.torque_limit_n_m.tolist()
+        self._decel = (0.5 * gains.torque_limit_n_m / gains.inertia_kg_m2).tolist()
         self._targets = [float(x) for x in initial_targets_rad]
         self._integral = [0.0] * len(self._targets)
 
@@ -72,13 +83,20 @@ class ServoDrive:
         integral = self._integral
         for i, target in enumerate(self._targets):
             err = target - shaft_angles_rad[i]
-            raw = self._kp[i] * err + self._ki[i] * integral[i] - self._kd[i] * shaft_rates_rad_s[i]
+            v_cmd = self._kp[i] * err
+            v_stop = math.sqrt(2.0 * self._decel[i] * abs(err))
+            if v_cmd > v_stop:
+                v_cmd = v_stop
+            elif v_cmd < -v_stop:
+                v_cmd = -v_stop
+            v_err = v_cmd - shaft_rates_rad_s[i]
+            raw = self._kv[i] * v_err + self._ki[i] * integral[i]
             lim = self._limit[i]
             if raw > lim:
                 raw = lim
             elif raw < -lim:
                 raw = -lim
             else:
-                integral[i] += err * dt_s  # conditional anti-windup: integrate only while unsaturated
+                integral[i] += v_err * dt_s  # conditional anti-windup: integrate only while unsaturated
             out.append(raw)
         return out

@@ -308,7 +308,9 @@ def _build_chain(frame0: ET.Element, v: VehicleConfig, placements: dict[str, tup
                                             np.diag(v.actuator_inertia_kg_m2(role)))
         _inertial_full(body, c, mass, inertia)
         far = 2 * link_com_in_frame_midpoint(v, i)
-        if np.linalg.norm(far) > 1e-6:
+        # Link 7 is the hand: its palm and fingers are drawn by _build_gripper, and a capsule along the
+        # fingers would fill the space where a grasped object goes.
+        if np.linalg.norm(far) > 1e-6 and i < len(arm.links) - 1:
             _sub(body, "geom", name=f"{lk.name}_geom", type="capsule", fromto=_fmt([0, 0, 0, *far]),
                  size="0.015" if i in (1, 6) else "0.012", rgba=".75 .75 .8 1", mass="0", **_VEHICLE)
         parent = body
@@ -363,8 +365,10 @@ def _build_equalities_actuators_sensors(root: ET.Element, v: VehicleConfig, opt:
         _sub(act, "general", name=f"rotor{i}", site=f"thrust{i}", gear=_fmt([0, 0, 1, 0, 0, -d * km]),
              ctrlrange=f"0 {v.rotors.max_thrust_n * 1.05:.6g}")
     # Gripper: a position servo on the fingers' opening, force-limited to the gripper's grip force.
+    # kp = 3000 N/m saturates the 30 N limit once the fingers are 1 cm short of their target, so a
+    # closed gripper squeezes an object with the full grip force (kv is integrated implicitly).
     travel = v.gripper.finger_travel_m / 2
-    _sub(act, "position", name="gripper", joint="finger_left", kp="400", kv="10", ctrlrange=f"0 {travel:.6g}",
+    _sub(act, "position", name="gripper", joint="finger_left", kp="3000", kv="20", ctrlrange=f"0 {travel:.6g}",
          forcerange=f"{-v.gripper.max_force_n:.6g} {v.gripper.max_force_n:.6g}")
 
     sens = ET.SubElement(root, "sensor")

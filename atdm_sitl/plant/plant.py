@@ -180,6 +180,7 @@ class Plant:
         th = np.asarray(angles_rad if angles_rad is not None else
                         (self.scene.start_angles_rad or self.vehicle.arm.stow_angles_rad), dtype=float)
         self.set_arm_angles(th)
+        self.set_gripper_opening(1.0)  # start open, so nothing placed between the fingers is crushed
         self.rotors = RotorModel(self.vehicle.rotors)
         if self.transmission is not None:
             self.transmission.reset()
@@ -197,6 +198,17 @@ class Plant:
         if self.transmission is not None:
             d.qpos[self._cap_qpos] = self.transmission.capstan_angles_for(th)
             d.qvel[self._cap_dof] = 0.0
+        self._forward_fresh = False
+
+    def set_gripper_opening(self, opening: float) -> None:
+        """Place the fingers at ``opening`` in [0, 1] (at rest) and command them to stay. Set-up only."""
+        travel = self.vehicle.gripper.finger_travel_m / 2
+        q = float(np.clip(opening, 0.0, 1.0)) * travel
+        for name in ("finger_left", "finger_right"):
+            j = self.model.joint(name)
+            self.data.qpos[j.qposadr[0]] = q
+            self.data.qvel[j.dofadr[0]] = 0.0
+        self.data.ctrl[self._gripper_act] = q
         self._forward_fresh = False
 
     def _shaft_targets(self, th: np.ndarray) -> np.ndarray:
