@@ -172,3 +172,21 @@ def test_cli_fk_bad_angle_is_a_usage_error(angles, message):
     assert result.exit_code == 2
     assert message in result.stderr
     assert "Traceback" not in result.stderr
+
+
+@pytest.mark.parametrize("args", [["kinematics", "--help"], ["kinematics", "fk", "--help"], ["design", "--help"],
+                                  ["design", "tendons", "--help"], ["design", "antiparallelogram", "--help"],
+                                  ["workspace", "--help"]])
+def test_cli_help_of_kinematics_design_and_workspace(args):
+    result = _run(args)
+    assert result.exit_code == 0, result.stderr
+    assert "Usage:" in result.stdout
+
+
+def test_cli_fk_json_flag_before_negative_angles(vehicle):
+    result = _run(["kinematics", "fk", "--json", "-0.5", "-0.2", "-0.1", "-1"])
+    assert result.exit_code == 0, result.stderr
+    import json
+
+    pos = json.loads(result.stdout)["position_m"]
+    np.testing.assert_allclose(pos, kin.forward(vehicle.arm, np.array([-0.5, -0.2, -0.1, -1.0]))[:3, 3], atol=1e-15)
