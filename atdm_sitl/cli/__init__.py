@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "kinematics": "kinematics:kinematics",
     "design": "design:design",
     "workspace": "workspace:workspace",
+    "run": "run:run",
 }
 
 

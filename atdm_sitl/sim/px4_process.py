@@ -1,0 +1,133 @@
+"""Start, supervise and stop a PX4 v1.16 SITL binary flying the ATDM airframe.
+
+How PX4 SITL boots (PX4 ``platforms/posix/src/px4/common/main.cpp`` and
+``ROMFS/px4fmu_common/init.d-posix/rcS``)::
+
+    px4 -d -i N -w WORKDIR -s etc/init.d-posix/rcS DATA_DIR
+
+``-w`` changes into WORKDIR (created if missing); if ``WORKDIR/etc`` is not already a directory, PX4
+symlinks it to DATA_DIR (normally ``build/px4_sitl_default/etc``, the ROMFS). rcS then takes the
+airframe ``etc/init.d-posix/airframes/${PX4_SYS_AUTOSTART}_*`` (or the one named ``*_${PX4_SIM_MODEL}``),
+sources ``px4-rc.params`` from its PATH, and, for a model that is neither SIH nor Gazebo, starts
+``simulator_mavlink start -c $((4560 + px4_instance))``: the TCP client of our HIL server.
+
+To fly our airframe without modifying the user's PX4 tree, each run gets a **fresh working directory**
+holding a private *copy* of the build's ``etc/`` (a few MB) with ``firmware_cfg/airframes/*`` added to
+``etc/init.d-posix/airframes/`` and ``firmware_cfg/px4-rc.params`` replacing the copy's (empty)
+``px4-rc.params``. Because ``WORKDIR/etc`` is then a real directory, PX4 leaves it alone. Parameters
+(``parameters.bson``), logs and ``px4.log`` (its console) stay in the working directory.
+
+PX4 runs in daemon mode (``-d``: no interactive pxh shell, which spins without a TTY) and in its own
+session, so a Ctrl-C at the terminal reaches us and we shut it down in order: SIGINT (PX4's clean
+shutdown), then SIGTERM, then SIGKILL, each with a deadline.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import shutil
+import signal
+import subprocess
+from pathlib import Path
+
+from atdm_sitl.errors import UsageError
+
+#: Our airframe's SYS_AUTOSTART id: 22000-22999 is PX4's range for custom airframes.
+AIRFRAME_ID = 22071
+SIM_MODEL = "atdm_hexa"
+AIRFRAME_NAME = f"{AIRFRAME_ID}_{SIM_MODEL}"
+
+
+def firmware_cfg_dir() -> Path:
+    """The repository's ``firmware_cfg/`` (airframe, params, README)."""
+    return Path(__file__).resolve().parents[2] / "firmware_cfg"
+
+
+class Px4BinaryError(UsageError):
+    """The given PX4 binary is missing or is not part of a PX4 SITL build."""
+
+
+def px4_data_dir(px4_bin: Path) -> Path:
+    """``build/px4_sitl_default/etc`` of ``build/px4_sitl_default/bin/px4``."""
+    binary = Path(px4_bin)
+    if not binary.is_file() or not os.access(binary, os.X_OK):
+        raise Px4BinaryError(f"--px4-bin {binary}: not an executable file")
+    etc = binary.resolve().parent.parent / "etc"
+    if not (etc / "init.d-posix" / "rcS").is_file():
+        raise Px4BinaryError(f"--px4-bin {binary}: no PX4 SITL ROMFS at {etc} "
+                             "(expected build/px4_sitl_default/bin/px4 next to build/px4_sitl_default/etc)")
+    return etc
+
+
+def prepare_workdir(px4_bin: Path, workdir: Path, firmware_dir: Path | None = None) -> Path:
+    """Create ``workdir`` with a private ROMFS copy carrying the ATDM airframe; returns ``workdir/etc``."""
+    firmware_dir = firmware_dir or firmware_cfg_dir()
+    airframe = firmware_dir / "airframes" / AIRFRAME_NAME
+    params = firmware_dir / "px4-rc.params"
+    for f in (airframe, params):
+        if not f.is_file():
+            raise UsageError(f"missing PX4 configuration file {f}")
+    data_dir = px4_data_dir(px4_bin)
+    workdir.mkdir(parents=True, exist_ok=True)
+    etc = workdir / "etc"
+    if etc.exists():
+        raise UsageError(f"{workdir} already holds a PX4 etc/; use a fresh --out directory")
+    shutil.copytree(data_dir, etc, symlinks=False)
+    shutil.copy2(airframe, etc / "init.d-posix" / "airframes" / AIRFRAME_NAME)
+    shutil.copy2(params, etc / "init.d-posix" / "px4-rc.params")
+    return etc
+
+
+class Px4Process:
+    """One PX4 SITL process; implements the runner's autopilot contract (start / poll / stop)."""
+
+    name = "px4"
+
+    def __init__(self, px4_bin: Path, instance: int, workdir: Path, *, firmware_dir: Path | None = None,
+                 extra_env: dict[str, str] | None = None) -> None:
+        self.px4_bin = Path(px4_bin)
+        self.instance = instance
+        self.workdir = Path(workdir)
+        self.firmware_dir = firmware_dir
+        self.extra_env = dict(extra_env or {})
+        self.console_log = self.workdir / "px4.log"
+        self._proc: subprocess.Popen[bytes] | None = None
+
+    def command(self) -> list[str]:
+        return [str(self.px4_bin.resolve()), "-d", "-i", str(self.instance), "-w", str(self.workdir.resolve()),
+                "-s", "etc/init.d-posix/rcS", str((self.workdir / "etc").resolve())]
+
+    def start(self, log: logging.Logger) -> None:
+        prepare_workdir(self.px4_bin, self.workdir, self.firmware_dir)
+        env = {**os.environ, "PX4_SYS_AUTOSTART": str(AIRFRAME_ID), "PX4_SIM_MODEL": SIM_MODEL, **self.extra_env}
+        env.pop("PX4_SIMULATOR", None)  # sihsim/gz would replace simulator_mavlink
+        cmd = self.command()
+        log.info("starting PX4: %s (cwd %s, console %s)", " ".join(cmd), self.workdir, self.console_log)
+        with open(self.console_log, "wb") as out:
+            self._proc = subprocess.Popen(cmd, cwd=self.workdir, env=env, stdin=subprocess.DEVNULL, stdout=out,
+                                          stderr=subprocess.STDOUT, start_new_session=True)
+
+    def poll(self) -> int | None:
+        """PX4's exit code if it has exited, else None."""
+        return None if self._proc is None else self._proc.poll()
+
+    def stop(self, timeout_s: float = 10.0, log: logging.Logger | None = None) -> int | None:
+        """Shut PX4 down (SIGINT, then SIGTERM, then SIGKILL), each step bounded; returns its exit code."""
+        proc = self._proc
+        if proc is None:
+            return None
+        for sig, share in ((signal.SIGINT, 0.6), (signal.SIGTERM, 0.3), (signal.SIGKILL, 0.1)):
+            if proc.poll() is not None:
+                break
+            if log:
+                log.info("stopping PX4 (pid %d) with %s", proc.pid, sig.name)
+            try:
+                os.killpg(proc.pid, sig)  # its own session: only PX4 and anything it spawned
+            except ProcessLookupError:
+                break
+            try:
+                proc.wait(timeout=max(0.5, timeout_s * share))
+            except subprocess.TimeoutExpired:
+                continue
+        return proc.poll()

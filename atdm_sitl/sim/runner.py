@@ -1,0 +1,185 @@
+"""One simulation session: plant + sensors + HIL server + a flight stack, then summary.json and a log.
+
+The flight stack is chosen from :data:`AUTOPILOTS`, a small registry of factories; every entry
+speaks the same contract (:class:`Autopilot`) and reaches the plant the same way, as a TCP client of
+the HIL server on 127.0.0.1:4560+instance:
+
+- ``external``: start nothing; wait for any flight stack (a PX4 started by hand, a test peer).
+- ``px4``: start the given PX4 SITL binary with the ATDM airframe (:mod:`atdm_sitl.sim.px4_process`).
+
+Another engineer adds ``embedded`` (the in-house autopilot, started as a separate process that
+connects like PX4 does) by writing a factory and adding one line to :data:`AUTOPILOTS`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+from typing import Protocol
+
+import numpy as np
+
+from atdm_sitl.errors import DeadlineError, UsageError
+from atdm_sitl.mavlink.hil_server import HilServer, port_for_instance
+from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
+from atdm_sitl.sim.arm_channels import ArmChannelMap
+from atdm_sitl.sim.lockstep import LinkCounters, LockstepConfig, LockstepLoop
+from atdm_sitl.sim.summary import RunSummary
+from atdm_sitl.vehicle.config import VehicleConfig
+
+
+@dataclass(frozen=True, slots=True)
+class RunOptions:
+    autopilot: str
+    out_dir: Path
+    instance: int = 0
+    speed: float | None = None
+    duration_s: float = 60.0
+    px4_bin: Path | None = None
+    seed: int = 0
+    variant: str = "atdm"
+    physics_dt_s: float = 0.001
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    lockstep: LockstepConfig = field(default_factory=LockstepConfig)
+
+
+class Autopilot(Protocol):
+    """A flight stack the runner starts before the loop and stops after it."""
+
+    name: str
+
+    def start(self, log: logging.Logger) -> None: ...
+    def poll(self) -> int | None: ...  # exit code once it has exited
+    def stop(self, timeout_s: float = 10.0, log: logging.Logger | None = None) -> int | None: ...
+
+
+class ExternalAutopilot:
+    """Nothing to start: any flight stack may connect to the HIL port."""
+
+    name = "external"
+
+    def start(self, log: logging.Logger) -> None:
+        log.info("autopilot 'external': start your flight stack; it must connect to the HIL port")
+
+    def poll(self) -> int | None:
+        return None
+
+    def stop(self, timeout_s: float = 10.0, log: logging.Logger | None = None) -> int | None:
+        return None
+
+
+def _px4(options: RunOptions) -> Autopilot:
+    from atdm_sitl.sim.px4_process import Px4Process
+
+    if options.px4_bin is None:
+        raise UsageError("--autopilot px4 needs --px4-bin PATH (build/px4_sitl_default/bin/px4)")
+    return Px4Process(options.px4_bin, options.instance, options.out_dir / "px4")
+
+
+#: name -> factory. Immutable at run time; a new flight stack is one more line here.
+AUTOPILOTS: Mapping[str, Callable[[RunOptions], Autopilot]] = MappingProxyType({
+    "external": lambda options: ExternalAutopilot(),
+    "px4": _px4,
+})
+
+
+def make_autopilot(options: RunOptions) -> Autopilot:
+    try:
+        factory = AUTOPILOTS[options.autopilot]
+    except KeyError:
+        raise UsageError(f"unknown autopilot {options.autopilot!r}; choose one of {', '.join(AUTOPILOTS)}") from None
+    return factory(options)
+
+
+def _session_logger(log_file: Path) -> logging.Logger:
+    log = logging.getLogger(f"atdm_sitl.run.{id(log_file):x}")
+    log.setLevel(logging.INFO)
+    log.propagate = False
+    handler = logging.FileHandler(log_file, encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    log.addHandler(handler)
+    return log
+
+
+def run_session(options: RunOptions, vehicle: VehicleConfig, *,
+                on_log: Callable[[logging.Logger], None] | None = None) -> RunSummary:
+    """Run one session and write ``out_dir/summary.json`` and ``out_dir/run.log``.
+
+    The HIL port is bound before the flight stack starts, so a taken port fails fast
+    (:class:`PortInUseError`, exit code 2) without a PX4 left behind. Ends after ``duration_s`` of
+    simulation time, on Ctrl-C, when the flight stack process exits, or when no flight stack
+    connects within the connect deadline; the summary says which.
+    """
+    if not options.duration_s > 0:
+        raise UsageError(f"--duration must be > 0 s, got {options.duration_s}")
+    if options.speed is not None and not options.speed > 0:
+        raise UsageError(f"--speed must be > 0, got {options.speed}")
+    from atdm_sitl.plant.plant import Plant
+
+    out = Path(options.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    log_file = out / "run.log"
+    log = _session_logger(log_file)
+    if on_log is not None:
+        on_log(log)
+    port = port_for_instance(options.instance)
+    server = HilServer(port)
+    autopilot: Autopilot | None = None
+    counters = LinkCounters()
+    ended_by = "duration"
+    exit_code: int | None = None
+    wall0 = time.monotonic()
+    sim0_us = 0
+    plant = None
+    try:
+        autopilot = make_autopilot(options)
+        plant = Plant(vehicle, variant=options.variant, physics_dt_s=options.physics_dt_s)
+        sim0_us = plant.time_us
+        sensors = SensorSuite(options.sensors, vehicle.environment, np.random.default_rng(options.seed))
+        loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), speed=options.speed,
+                            config=options.lockstep, log=log)
+        log.info("session: autopilot=%s instance=%d port=%d speed=%s duration=%g s", options.autopilot,
+                 options.instance, port, options.speed, options.duration_s)
+        autopilot.start(log)
+        wall0 = time.monotonic()
+        ap = autopilot
+        checks = {"n": 0}
+
+        def should_stop() -> bool:
+            checks["n"] += 1  # a waitpid per tick is cheap, but once per 50 ticks is plenty
+            return checks["n"] % 50 == 0 and ap.poll() is not None
+
+        try:
+            counters = loop.run(options.duration_s, should_stop)
+            if ap.poll() is not None:
+                ended_by = "autopilot_exited"
+        except DeadlineError as exc:
+            ended_by = "no_peer"
+            counters = loop.counters
+            log.error("%s", exc)
+        except KeyboardInterrupt:
+            ended_by = "interrupted"
+            counters = loop.counters
+            log.warning("interrupted")
+    finally:
+        wall_s = time.monotonic() - wall0
+        if autopilot is not None:
+            exit_code = autopilot.stop(10.0, log)
+        server.close()
+        sim_s = ((plant.time_us if plant is not None else 0) - sim0_us) * 1e-6
+        summary = RunSummary.from_counters(
+            counters, autopilot=options.autopilot, instance=options.instance, port=port, speed=options.speed,
+            requested_duration_s=options.duration_s, ended_by=ended_by, sim_time_s=sim_s, wall_time_s=wall_s,
+            autopilot_exit_code=exit_code, log_file=log_file)
+        summary.write(out / "summary.json")
+        log.info("summary: sim %.3f s, wall %.3f s, %.1fx real time, %d lockstep timeouts, %d reconnects, ended by %s",
+                 summary.sim_time_s, summary.wall_time_s, summary.real_time_factor, summary.lockstep_timeouts,
+                 summary.reconnects, summary.ended_by)
+        for h in list(log.handlers):  # the file handler and whatever on_log added
+            log.removeHandler(h)
+            h.close()
+    return summary

@@ -1,0 +1,64 @@
+"""What a run reports: ``DIR/summary.json`` (machine-readable) next to ``DIR/run.log``."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from atdm_sitl.sim.lockstep import LinkCounters
+
+
+@dataclass(frozen=True, slots=True)
+class RunSummary:
+    """One HIL session. Times in seconds; ``real_time_factor`` = sim time / wall time."""
+
+    autopilot: str
+    instance: int
+    port: int
+    speed: float | None  # None = as fast as lockstep allows
+    requested_duration_s: float
+    ended_by: str  # "duration" | "interrupted" | "no_peer" | "autopilot_exited"
+    sim_time_s: float
+    wall_time_s: float
+    real_time_factor: float
+    ticks: int
+    free_run_ticks: int
+    lockstep_ticks: int
+    lockstep_timeouts: int
+    connections: int
+    reconnects: int
+    disconnects: int
+    peers_lost: int
+    ground_truth_interval_us: int
+    messages_in: dict[str, int]
+    messages_out: dict[str, int]
+    bad_crc: int
+    bad_bytes: int
+    autopilot_exit_code: int | None
+    log_file: str
+
+    @classmethod
+    def from_counters(cls, counters: LinkCounters, *, autopilot: str, instance: int, port: int,
+                      speed: float | None, requested_duration_s: float, ended_by: str, sim_time_s: float,
+                      wall_time_s: float, autopilot_exit_code: int | None, log_file: Path) -> RunSummary:
+        return cls(
+            autopilot=autopilot, instance=instance, port=port, speed=speed,
+            requested_duration_s=requested_duration_s, ended_by=ended_by, sim_time_s=sim_time_s,
+            wall_time_s=wall_time_s, real_time_factor=sim_time_s / wall_time_s if wall_time_s > 0 else 0.0,
+            ticks=counters.ticks, free_run_ticks=counters.free_run_ticks, lockstep_ticks=counters.lockstep_ticks,
+            lockstep_timeouts=counters.lockstep_timeouts, connections=counters.connections,
+            reconnects=counters.reconnects, disconnects=counters.disconnects, peers_lost=counters.peers_lost,
+            ground_truth_interval_us=counters.ground_truth_interval_us,
+            messages_in=dict(sorted(counters.messages_in.items())),
+            messages_out=dict(sorted(counters.messages_out.items())),
+            bad_crc=counters.bad_crc, bad_bytes=counters.bad_bytes,
+            autopilot_exit_code=autopilot_exit_code, log_file=str(log_file),
+        )
+
+    def write(self, path: Path) -> None:
+        path.write_text(json.dumps(asdict(self), indent=2) + "\n", encoding="utf-8")
+
+
+def read_summary(path: Path) -> RunSummary:
+    return RunSummary(**json.loads(path.read_text(encoding="utf-8")))

@@ -1,0 +1,128 @@
+"""`atdm-sitl run`: the CLI, the runner's summary.json and log, and its user-facing errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import stat
+
+import pytest
+from click.testing import CliRunner
+
+from atdm_sitl.cli import main
+from atdm_sitl.mavlink.hil_server import BASE_PORT, HilServer
+from atdm_sitl.sim import px4_process
+from hil_peer import REPLY, SILENT, ScriptedPeer
+
+
+def free_instance() -> int:
+    """An instance number whose HIL port is free right now (other tests and helpers share the host)."""
+    for instance in range(60, 100):
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", BASE_PORT + instance))
+                return instance
+            except OSError:
+                continue
+    pytest.skip("no free HIL port in 4620..4659")
+
+
+@pytest.fixture
+def cli() -> CliRunner:
+    return CliRunner(env={"PX4_SITL_BIN": None, "ATDM_VEHICLE": None})
+
+
+def test_help(cli):
+    result = cli.invoke(main, ["run", "--help"])
+    assert result.exit_code == 0
+    for opt in ("--autopilot", "--px4-bin", "--instance", "--speed", "--duration", "--out"):
+        assert opt in result.stdout
+
+
+def test_external_run_writes_summary_and_log(cli, tmp_path):
+    instance = free_instance()
+    peer = ScriptedPeer(BASE_PORT + instance, lambda i, m: SILENT if i < 25 else REPLY, connect_timeout_s=30.0)
+    peer.start()
+    out = tmp_path / "run"
+    result = cli.invoke(main, ["run", "--autopilot", "external", "--instance", str(instance),
+                               "--duration", "2", "--out", str(out)])
+    peer.stop()
+    peer.join(5.0)
+    assert result.exit_code == 0, result.output
+    assert peer.error is None
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["autopilot"] == "external" and summary["port"] == BASE_PORT + instance
+    assert summary["ended_by"] == "duration"
+    assert summary["sim_time_s"] >= 2.0
+    assert summary["wall_time_s"] > 0 and summary["real_time_factor"] == pytest.approx(
+        summary["sim_time_s"] / summary["wall_time_s"])
+    assert summary["lockstep_timeouts"] == 0 and summary["reconnects"] == 0
+    assert summary["messages_out"]["HIL_SENSOR"] == summary["ticks"] == len(peer.log.sensors)
+    assert summary["messages_in"]["HIL_ACTUATOR_CONTROLS"] == peer.log.replies
+    assert summary["messages_in"]["HEARTBEAT"] == 1
+    log = (out / "run.log").read_text()
+    assert "lockstep engaged" in log and "summary:" in log
+
+
+def test_port_in_use_exits_2_with_a_clear_message(cli, tmp_path):
+    instance = free_instance()
+    with HilServer(BASE_PORT + instance):
+        result = cli.invoke(main, ["run", "--autopilot", "external", "--instance", str(instance),
+                                   "--duration", "1", "--out", str(tmp_path / "r")])
+    assert result.exit_code == 2
+    assert "already in use" in result.stderr
+    assert "Traceback" not in result.output
+
+
+def test_no_peer_is_reported(cli, tmp_path):
+    instance = free_instance()
+    result = cli.invoke(main, ["run", "--autopilot", "external", "--instance", str(instance), "--duration", "1",
+                               "--peer-timeout", "0.3", "--out", str(tmp_path / "r")])
+    assert result.exit_code == 1
+    assert "no flight stack connected" in result.stderr
+    assert json.loads((tmp_path / "r" / "summary.json").read_text())["ended_by"] == "no_peer"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--autopilot", "nope"], "is not one of"),
+    (["--autopilot", "px4"], "needs --px4-bin"),
+    (["--autopilot", "px4", "--px4-bin", "/nonexistent/px4"], "not an executable file"),
+    (["--autopilot", "external", "--speed", "0"], "--speed must be > 0"),
+    (["--autopilot", "external", "--duration", "-1"], "--duration must be > 0"),
+])
+def test_bad_input_exits_2(cli, tmp_path, args, message):
+    result = cli.invoke(main, ["run", *args, "--instance", str(free_instance()), "--out", str(tmp_path / "r")])
+    assert result.exit_code == 2, result.output
+    assert message in result.stderr
+
+
+def fake_px4_build(root):
+    """The directory layout of build/px4_sitl_default (not PX4 itself: only the files we copy)."""
+    (root / "bin").mkdir(parents=True)
+    binary = root / "bin" / "px4"
+    binary.write_text("#!/bin/sh\nexit 0\n")
+    binary.chmod(binary.stat().st_mode | stat.S_IXUSR)
+    airframes = root / "etc" / "init.d-posix" / "airframes"
+    airframes.mkdir(parents=True)
+    (root / "etc" / "init.d-posix" / "rcS").write_text("# rcS\n")
+    (root / "etc" / "init.d-posix" / "px4-rc.params").write_text("#!/bin/sh\n")
+    (airframes / "10040_sihsim_quadx").write_text("# stock\n")
+    return binary
+
+
+def test_px4_workdir_is_a_private_copy_with_our_airframe(tmp_path):
+    binary = fake_px4_build(tmp_path / "build" / "px4_sitl_default")
+    before = sorted(p.relative_to(tmp_path / "build") for p in (tmp_path / "build").rglob("*"))
+    etc = px4_process.prepare_workdir(binary, tmp_path / "work")
+    after = sorted(p.relative_to(tmp_path / "build") for p in (tmp_path / "build").rglob("*"))
+    assert before == after  # the user's tree is untouched
+    assert not etc.is_symlink() and etc.is_dir()  # PX4 leaves a real etc/ alone (no symlink to the tree)
+    airframe = etc / "init.d-posix" / "airframes" / px4_process.AIRFRAME_NAME
+    assert airframe.read_text() == (px4_process.firmware_cfg_dir() / "airframes" / px4_process.AIRFRAME_NAME).read_text()
+    assert (etc / "init.d-posix" / "airframes" / "10040_sihsim_quadx").is_file()
+    assert "ATDM" in (etc / "init.d-posix" / "px4-rc.params").read_text()
+    proc = px4_process.Px4Process(binary, 3, tmp_path / "work2")
+    cmd = proc.command()
+    assert cmd[1:5] == ["-d", "-i", "3", "-w"] and cmd[-3:-1] == ["-s", "etc/init.d-posix/rcS"]
+    assert os.path.basename(cmd[-1]) == "etc"
