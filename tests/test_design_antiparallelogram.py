@@ -109,3 +109,13 @@ def test_cli_antiparallelogram_json_and_png(tmp_path):
 
     bad = CliRunner().invoke(main, ["design", "antiparallelogram", "--rc", "5", "--w", "12", "-o", str(tmp_path)])
     assert bad.exit_code == 2 and "rc >= 2 w" in bad.stderr
+
+
+def test_rolling_range_uses_slightly_less_than_the_fitted_arc():
+    f = ap.fit(40.0, W)
+    lo, hi = f.arc_at_rolling_limits_rad
+    assert lo == pytest.approx(-hi)
+    assert math.radians(40) < abs(hi) <= math.pi / 4
+    used = np.abs(f.t_rad) <= abs(hi)
+    assert f.max_error_rolling_range_mm == pytest.approx(np.abs(f.error_mm[used]).max())
+    assert f.max_error_rolling_range_mm <= f.max_error_mm

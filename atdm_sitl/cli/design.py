@@ -93,6 +93,7 @@ def antiparallelogram(r_c_mm: float, w_mm: float, out_dir: Path, as_json: bool) 
             **summary(primary), "rc_mm": r_c_mm, "w_mm": w_mm, "objective": "integral |r_e - r_c| dt",
             "arc_half_angle_rad": primary.arc_half_angle_rad,
             "arc_at_rolling_limits_rad": list(primary.arc_at_rolling_limits_rad),
+            "max_error_rolling_range_mm": primary.max_error_rolling_range_mm,
             "minimax": summary(minimax), "png": str(png)}))
         return
     lo, hi = (math.degrees(a) for a in primary.arc_at_rolling_limits_rad)
@@ -102,5 +103,6 @@ def antiparallelogram(r_c_mm: float, w_mm: float, out_dir: Path, as_json: bool) 
     click.echo(f"max_error_mm = {primary.max_error_mm:.4f}  (mean |error| {primary.mean_abs_error_mm:.4f} mm)")
     click.echo(f"minimax fit: h = {minimax.h_mm:.4f} mm, l = {minimax.l_mm:.4f} mm, "
                f"max error {minimax.max_error_mm:.4f} mm")
-    click.echo(f"rolling range [-90, 90] deg covers t from {lo:+.2f} to {hi:+.2f} deg")
+    click.echo(f"rolling range [-90, 90] deg covers t from {lo:+.2f} to {hi:+.2f} deg; "
+               f"max error there {primary.max_error_rolling_range_mm:.4f} mm")
     click.echo(f"wrote {png}")

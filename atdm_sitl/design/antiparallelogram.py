@@ -132,6 +132,8 @@ class AntiparallelogramFit:
     error_mm: np.ndarray
     #: polar angle t of the crossing point at the rolling limits -pi/2 and +pi/2
     arc_at_rolling_limits_rad: tuple[float, float]
+    #: maximum error over the part of the arc the rolling range [-pi/2, pi/2] actually uses
+    max_error_rolling_range_mm: float
 
 
 def initial_guess(r_c_mm: float, w_mm: float) -> tuple[float, float]:
@@ -168,11 +170,13 @@ def fit(r_c_mm: float, w_mm: float, *, objective: Objective = "l1",
     t = np.linspace(-arc_half_angle_rad, arc_half_angle_rad, _REPORT_POINTS)
     err = ellipse_polar_radius_mm(t, h, l, w_mm) - r_c_mm
     limits = tuple(float(math.atan2(*crossing_point_mm(s * math.pi / 2, h, l, w_mm).p_mm)) for s in (-1, 1))
+    used = np.abs(t) <= max(abs(a) for a in limits)
     return AntiparallelogramFit(
         circle_radius_mm=r_c_mm, half_width_mm=w_mm, objective=objective, h_mm=h, l_mm=l,
         arc_half_angle_rad=arc_half_angle_rad, max_error_mm=float(np.abs(err).max()),
         mean_abs_error_mm=float(np.trapezoid(np.abs(err), t) / (2 * arc_half_angle_rad)),
-        t_rad=t, error_mm=err, arc_at_rolling_limits_rad=(limits[0], limits[1]))
+        t_rad=t, error_mm=err, arc_at_rolling_limits_rad=(limits[0], limits[1]),
+        max_error_rolling_range_mm=float(np.abs(err[used]).max()))
 
 
 def plot_error(fits: list[AntiparallelogramFit], path) -> None:
