@@ -52,11 +52,15 @@ class ArmChannelMap:
         self.upper_rad = np.asarray(joints.upper_rad, dtype=float)
         self.stow_rad = np.asarray(vehicle.arm.stow_angles_rad, dtype=float)
         self.rotor_count = vehicle.rotors.count
+        self._span_up = self.upper_rad - self.stow_rad
+        self._span_down = self.stow_rad - self.lower_rad
 
     def joint_targets(self, u: np.ndarray) -> np.ndarray:
-        u = np.clip(np.nan_to_num(np.asarray(u, dtype=float), nan=0.0, posinf=0.0, neginf=0.0), -1.0, 1.0)
-        span = np.where(u >= 0, self.upper_rad - self.stow_rad, self.stow_rad - self.lower_rad)
-        return self.stow_rad + u * span
+        u = np.asarray(u, dtype=float)
+        if not np.isfinite(u).all():
+            u = np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0)
+        u = np.clip(u, -1.0, 1.0)
+        return self.stow_rad + u * np.where(u >= 0, self._span_up, self._span_down)
 
     def channels_for(self, joint_targets_rad: np.ndarray, gripper_opening: float) -> np.ndarray:
         """The inverse: channel values (6..10) that command the given targets (for peers and tests)."""
@@ -68,7 +72,9 @@ class ArmChannelMap:
         return np.concatenate([u, [2.0 * float(np.clip(gripper_opening, 0.0, 1.0)) - 1.0]])
 
     def command(self, controls: np.ndarray, armed: bool) -> PlantCommand:
-        c = np.nan_to_num(np.asarray(controls, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
+        c = np.asarray(controls, dtype=float)
+        if not np.isfinite(c).all():  # rare: unassigned outputs; the common path skips the copy
+            c = np.nan_to_num(c, nan=0.0, posinf=0.0, neginf=0.0)
         rotors = np.clip(c[MOTOR_CHANNELS], 0.0, 1.0) if armed else np.zeros(self.rotor_count)
-        grip = float(np.clip((np.clip(c[GRIPPER_CHANNEL], -1.0, 1.0) + 1.0) / 2.0, 0.0, 1.0))
+        grip = (min(1.0, max(-1.0, float(c[GRIPPER_CHANNEL]))) + 1.0) / 2.0
         return PlantCommand(rotors, self.joint_targets(c[JOINT_CHANNELS]), grip)

@@ -32,6 +32,7 @@ it; a plant reset therefore means restarting the flight stack.
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from collections.abc import Callable
@@ -141,6 +142,7 @@ class LockstepLoop:
         self._gt_cadence: Cadence | None = None
         self._last_rx_wall = 0.0
         self._ever_connected = False
+        self._arm_key = b""
         self._apply_idle()
 
     # -- public -----------------------------------------------------------------------------------
@@ -161,16 +163,18 @@ class LockstepLoop:
         if self.plant.time_us == 0:
             self.plant.step(self.steps_per_tick)  # PX4's clock must start above zero
         end_us = self.plant.time_us + int(round(duration_s * 1e6))
-        try:
-            while self.plant.time_us < end_us and not should_stop():
-                if not self.server.connected and not self._wait_for_peer(should_stop):
-                    break
-                self.tick()
-        finally:
-            if self._codec is not None:
-                self.counters.absorb(self._codec.stats)
-                self._codec = None
-        return self.counters
+        while self.plant.time_us < end_us and not should_stop():
+            if not self.server.connected and not self._wait_for_peer(should_stop):
+                break
+            self.tick()
+        return self.report()
+
+    def report(self) -> LinkCounters:
+        """A copy of the counters including the current connection's message counts."""
+        snap = copy.deepcopy(self.counters)
+        if self._codec is not None:
+            snap.absorb(self._codec.stats)
+        return snap
 
     def tick(self) -> None:
         """One sensor period: sense, send, (wait for) reply, actuate, step, pace."""
@@ -327,9 +331,17 @@ class LockstepLoop:
             return
         cmd = self.channels.command(self._controls.controls, self._controls.armed)
         self.plant.set_rotor_commands(cmd.rotor_commands)
-        self.plant.set_arm_targets(cmd.joint_targets_rad, cmd.gripper_opening)
+        self._set_arm(cmd.joint_targets_rad, cmd.gripper_opening)
 
     def _apply_idle(self) -> None:
         cmd = self.channels.command(np.zeros(16), armed=False)
         self.plant.set_rotor_commands(cmd.rotor_commands)
-        self.plant.set_arm_targets(cmd.joint_targets_rad, cmd.gripper_opening)
+        self._set_arm(cmd.joint_targets_rad, cmd.gripper_opening)
+
+    def _set_arm(self, targets_rad: np.ndarray, gripper_opening: float) -> None:
+        # The arm channels change rarely (a script's set_actuator), the motors every tick: skip the
+        # plant's target update when nothing changed (~10 us a tick).
+        key = targets_rad.tobytes() + np.float64(gripper_opening).tobytes()
+        if key != self._arm_key:
+            self._arm_key = key
+            self.plant.set_arm_targets(targets_rad, gripper_opening)

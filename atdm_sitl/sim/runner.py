@@ -159,11 +159,11 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
                 ended_by = "autopilot_exited"
         except DeadlineError as exc:
             ended_by = "no_peer"
-            counters = loop.counters
+            counters = loop.report()
             log.error("%s", exc)
         except KeyboardInterrupt:
             ended_by = "interrupted"
-            counters = loop.counters
+            counters = loop.report()
             log.warning("interrupted")
     finally:
         wall_s = time.monotonic() - wall0
