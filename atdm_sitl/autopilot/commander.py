@@ -193,6 +193,32 @@ class Commander:
             self._setpoint = setpoint
             return setpoint
 
+    @property
+    def armed(self) -> bool:
+        """Lock-free read of one bool (atomic in CPython): the flight core asks every step."""
+        return self._armed
+
+    @property
+    def aux(self) -> tuple[float, ...]:
+        """The DO_SET_ACTUATOR channels (a copy; read without the lock like ``armed``)."""
+        return tuple(self._aux)
+
+    def restart_clock(self) -> None:
+        """The simulator restarted its clock (a new plant): like a reboot of the flight core's
+        timing — disarm, on the ground, all sim-time timers cleared. Mission and params stay."""
+        with self._lock:
+            if self._armed:
+                self._disarm("Disarmed: simulator clock restarted")
+            self._landed = LandedState.ON_GROUND
+            self._est = None
+            self._home = None
+            self._time_us = 0
+            self._estimate_bad_since_us = None
+            self._land_candidate_since_us = None
+            self._pending_mode = None
+            self._mode = FlightMode.HOLD
+            self._nav.restart_clock()
+
     # ================================================================= ground link side (wall clock)
     def status(self) -> VehicleStatus:
         with self._lock:

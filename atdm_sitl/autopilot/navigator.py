@@ -229,6 +229,16 @@ class Navigator:
                 self._task = _TakeoffTask(self, pos, self._home_z(home, pos) - self._params.get("MIS_TAKEOFF_ALT"),
                                           implicit=True)
 
+    def restart_clock(self) -> None:
+        self._last_time_us = None
+        self._last_pos_sp = None
+        self._task = None
+        self._mode = None
+        self._yaw_sp = math.nan
+        if self._mission_state in (MissionState.ACTIVE, MissionState.COMPLETE):
+            self._mission_state = MissionState.NOT_STARTED
+            self._mission_seq = 0
+
     def on_landed(self) -> tuple[NavEvent, ...]:
         """The commander detected touchdown: a mission ending in NAV_LAND completes now."""
         if self._mode is FlightMode.MISSION and isinstance(self._task, _LandTask) and \

@@ -22,6 +22,7 @@ COMMANDS: dict[str, str] = {
     "design": "design:design",
     "workspace": "workspace:workspace",
     "run": "run:run",
+    "autopilot": "autopilot:autopilot",
 }
 
 

@@ -1,0 +1,149 @@
+"""The autopilot process: the flight core loop (simulation time) plus the ground link (its own thread).
+
+The step order, written once (see :mod:`atdm_sitl.autopilot.interfaces`)::
+
+    for frame in hil.receive(...):                    # HIL_SENSOR (+ HIL_GPS), the clock
+        est = estimator.update(frame)
+        setpoint = commander.step(est)                # navigator inside
+        out = controller.update(est, setpoint, dt) if armed else zeros
+        hil.reply(frame.time_us, out, armed)          # exactly one HIL_ACTUATOR_CONTROLS
+
+The estimator and controller come from ``atdm_sitl.autopilot.estimation`` / ``.control`` (imported
+when the app is built; each package exports its class and ``PARAMS``), or are passed in. The
+ground link reads the commander's snapshot and a :class:`FlightTelemetry` the loop publishes by
+plain attribute assignment (atomic in CPython), so a stalled simulation never stalls MAVLink.
+A simulator that goes away is reconnected; a simulator clock that jumps backwards (a new plant)
+restarts the estimator, controller and the commander's timers, as a PX4 reboot would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import logging
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from atdm_sitl.autopilot.commander import Commander
+from atdm_sitl.autopilot.ground_link import FlightTelemetry, GroundLink
+from atdm_sitl.autopilot.hil_client import HilClient
+from atdm_sitl.autopilot.interfaces import MOTOR_COUNT, ControlOutput, Controller, Estimator, ParamSpec, SensorFrame
+from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
+from atdm_sitl.errors import AtdmError
+
+log = logging.getLogger(__name__)
+
+EstimatorFactory = Callable[[object, ParamStore], Estimator]
+ControllerFactory = Callable[[object, ParamStore], Controller]
+
+
+@dataclass(frozen=True, slots=True)
+class AppStats:
+    frames: int
+    replies: int
+    connects: int
+    disconnects: int
+    clock_restarts: int
+    sim_time_s: float
+
+
+def _component(module: str, cls: str) -> tuple[Callable, tuple[ParamSpec, ...]]:
+    try:
+        mod = importlib.import_module(module)
+        return getattr(mod, cls), tuple(getattr(mod, "PARAMS", ()))
+    except (ImportError, AttributeError) as exc:
+        raise AtdmError(f"the embedded autopilot needs {module}.{cls} (and {module}.PARAMS): {exc}") from exc
+
+
+class AutopilotApp:
+    """One embedded autopilot instance (see the module docstring)."""
+
+    def __init__(self, vehicle, instance: int = 0, *, estimator_factory: EstimatorFactory | None = None,
+                 controller_factory: ControllerFactory | None = None,
+                 extra_params: Sequence[ParamSpec] = (), host: str = "127.0.0.1") -> None:
+        specs: list[ParamSpec] = list(NAVIGATION_PARAMS)
+        if estimator_factory is None:
+            estimator_factory, est_params = _component("atdm_sitl.autopilot.estimation", "Estimator")
+            specs += est_params
+        if controller_factory is None:
+            controller_factory, ctl_params = _component("atdm_sitl.autopilot.control", "Controller")
+            specs += ctl_params
+        specs += list(extra_params)
+        self.vehicle = vehicle
+        self.instance = instance
+        self.params = ParamStore(specs)
+        self.commander = Commander(self.params)
+        self._estimator_factory = estimator_factory
+        self._controller_factory = controller_factory
+        self.estimator = estimator_factory(vehicle, self.params)
+        self.controller = controller_factory(vehicle, self.params)
+        self.hil = HilClient(instance, host)
+        self.telemetry = FlightTelemetry()
+        self.link = GroundLink(instance, self.commander, self.params, telemetry=lambda: self.telemetry, host=host)
+        self._last_time_us: int | None = None
+        self._was_armed = False
+        self._last_gps = None
+        self._clock_restarts = 0
+        self._zeros = ControlOutput(np.zeros(MOTOR_COUNT))
+
+    # ---- one step ----------------------------------------------------------------------------------
+    def step(self, frame: SensorFrame) -> tuple[ControlOutput, bool]:
+        """Run the flight core for one sensor frame: (actuator command, armed)."""
+        if self._last_time_us is not None and frame.time_us <= self._last_time_us:
+            self._restart(frame)
+        dt_s = 0.0 if self._last_time_us is None else (frame.time_us - self._last_time_us) * 1e-6
+        self._last_time_us = frame.time_us
+        est = self.estimator.update(frame)
+        setpoint = self.commander.step(est)
+        armed = self.commander.armed
+        if armed and not self._was_armed:
+            self.controller.reset()
+        self._was_armed = armed
+        if armed:
+            # The controller flies the motors; the arm/gripper channels are DO_SET_ACTUATOR's.
+            out = dataclasses.replace(self.controller.update(est, setpoint, dt_s),
+                                      aux=np.asarray(self.commander.aux, dtype=float))
+        else:
+            out = self._zeros
+        if frame.gps is not None:
+            self._last_gps = frame.gps
+        self.telemetry = FlightTelemetry(gps=self._last_gps, control=out)
+        return out, armed
+
+    def _restart(self, frame: SensorFrame) -> None:
+        log.warning("simulator clock went back to %d us: restarting estimator, controller and timers", frame.time_us)
+        self._clock_restarts += 1
+        self.estimator = self._estimator_factory(self.vehicle, self.params)
+        self.controller = self._controller_factory(self.vehicle, self.params)
+        self.commander.restart_clock()
+        self._last_time_us = None
+        self._was_armed = False
+
+    # ---- the process loop --------------------------------------------------------------------------
+    def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> AppStats:
+        """Run until ``stop`` is set or ``duration_s`` of wall time passed. Starts the ground link."""
+        stop = stop or threading.Event()
+        end = None if duration_s is None else time.monotonic() + duration_s
+        self.link.start()
+        try:
+            while not stop.is_set() and (end is None or time.monotonic() < end):
+                if not self.hil.connected:
+                    deadline = time.monotonic() + 1.0 if end is None else min(end, time.monotonic() + 1.0)
+                    if self.hil.connect(deadline):
+                        log.info("connected to the simulator at %s:%d", *self.hil.address)
+                    continue
+                for frame in self.hil.receive(timeout_s=0.05):
+                    out, armed = self.step(frame)
+                    self.hil.reply(frame.time_us, out, armed)
+        finally:
+            self.hil.close()
+            self.link.close()
+        return self.stats()
+
+    def stats(self) -> AppStats:
+        return AppStats(self.hil.frames_in, self.hil.replies_out, self.hil.connects, self.hil.disconnects,
+                        self._clock_restarts, (self._last_time_us or 0) * 1e-6)

@@ -1,0 +1,39 @@
+"""``atdm-sitl autopilot``: run the embedded autopilot (our PX4-like flight stack) as a process."""
+
+from __future__ import annotations
+
+import click
+
+from atdm_sitl.errors import UsageError
+
+
+@click.command("autopilot")
+@click.option("--instance", type=click.IntRange(0, 99), default=0, show_default=True,
+              help="Vehicle instance: simulator TCP 4560+N, MAVLink UDP 14540+N (API) and 14550+N (GCS), sysid N+1.")
+@click.option("--duration", "duration_s", type=float, default=None, metavar="S",
+              help="Stop after S wall seconds. Default: run until interrupted.")
+@click.option("-v", "--verbose", is_flag=True, help="Log connection events to stderr.")
+@click.pass_obj
+def autopilot(obj, instance: int, duration_s: float | None, verbose: bool) -> None:
+    """Fly the simulated vehicle: connect to the simulator like PX4 and serve MAVLink to MAVSDK."""
+    import logging
+    import signal
+    import threading
+
+    from atdm_sitl.autopilot.app import AutopilotApp
+
+    if duration_s is not None and not duration_s > 0:
+        raise UsageError(f"--duration must be > 0, got {duration_s}")
+    if verbose:
+        logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    app = AutopilotApp(obj.vehicle(), instance)
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        stats = app.run(stop, duration_s)
+    except KeyboardInterrupt:
+        stats = app.stats()
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    click.echo(f"autopilot {instance}: {stats.frames} sensor frames, {stats.replies} replies, "
+               f"sim {stats.sim_time_s:.2f} s, {stats.connects} connects, {stats.clock_restarts} clock restarts")

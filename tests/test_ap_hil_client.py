@@ -1,0 +1,178 @@
+"""The autopilot's HIL client and the app loop over real loopback TCP against the simulator's real
+HilServer transport: handshake, decoding, one reply per HIL_SENSOR, arming flags, reconnects."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from ap_follower import GOOD, ORIGIN
+from atdm_sitl.autopilot import commander as cm
+from atdm_sitl.autopilot.app import AutopilotApp
+from atdm_sitl.autopilot.hil_client import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, HilClient
+from atdm_sitl.autopilot.interfaces import ControlOutput, EstimatorOutput
+from atdm_sitl.mavlink.codec import MavCodec, mavlink
+from atdm_sitl.mavlink.hil_server import HilServer
+
+
+def hil_sensor(time_us, fields):
+    return mavlink.MAVLink_hil_sensor_message(
+        time_usec=time_us, xacc=0.1, yacc=-0.2, zacc=-9.8, xgyro=0.01, ygyro=0.02, zgyro=-0.03,
+        xmag=0.21, ymag=0.02, zmag=0.43, abs_pressure=955.5, diff_pressure=0.0, pressure_alt=488.2,
+        temperature=21.5, fields_updated=fields, id=0)
+
+
+def hil_gps(time_us):
+    return mavlink.MAVLink_hil_gps_message(
+        time_usec=time_us, fix_type=3, lat=473977420, lon=85455940, alt=488000, eph=150, epv=250, vel=100,
+        vn=100, ve=-50, vd=10, cog=0, satellites_visible=12, id=0, yaw=0)
+
+
+def pump(server: HilServer, codec: MavCodec, timeout_s: float = 2.0, want: str | None = None):
+    """Messages from the client until one of type ``want`` (or the timeout)."""
+    got = []
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        got += codec.decode(server.receive(0.05))
+        if want is None or any(m.get_type() == want for m in got):
+            break
+    return got
+
+
+@pytest.fixture()
+def server():
+    with HilServer(0) as s:
+        yield s
+
+
+def test_handshake_decoding_and_replies(server):
+    sim = MavCodec(1, 51)
+    client = HilClient(0, port=server.port)
+    assert client.connect(time.monotonic() + 2.0)
+    assert server.accept(2.0)
+    hello = pump(server, sim, want="COMMAND_LONG")
+    assert [m.get_type() for m in hello] == ["HEARTBEAT", "COMMAND_LONG"]
+    assert hello[1].command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+    assert (hello[1].param1, hello[1].param2) == (115.0, 5000.0)
+
+    all_fields = FIELDS_ACCEL | FIELDS_GYRO | FIELDS_MAG | FIELDS_BARO
+    server.send(sim.encode(hil_sensor(4000, all_fields)) + sim.encode(hil_gps(4000))
+                + sim.encode(hil_sensor(8000, FIELDS_ACCEL | FIELDS_GYRO | 512)), 1.0)
+    frames = []
+    end = time.monotonic() + 2.0
+    while len(frames) < 2 and time.monotonic() < end:
+        frames += client.receive(0.1)
+    first, second = frames
+    assert first.time_us == 4000 and first.accel_frd_m_s2 == pytest.approx([0.1, -0.2, -9.8])
+    assert first.mag_frd_gauss == pytest.approx([0.21, 0.02, 0.43])
+    assert first.baro_pressure_hpa == pytest.approx(955.5) and first.baro_temperature_c == pytest.approx(21.5)
+    assert first.gps is not None and first.gps.eph_m == pytest.approx(1.5) and first.gps.epv_m == pytest.approx(2.5)
+    assert first.gps.velocity_ned_m_s == pytest.approx([1.0, -0.5, 0.1])
+    assert first.gps.lat_deg == pytest.approx(ORIGIN.lat_deg, abs=1e-7)
+    # Only 512 of the baro group set: the baro is ignored (PX4 needs the whole group); no mag, no GPS.
+    assert second.baro_pressure_hpa is None and second.mag_frd_gauss is None and second.gps is None
+
+    motors = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
+    aux = np.array([0.5, -0.5, 0, 0, 1.0, 0])
+    assert client.reply(4000, ControlOutput(motors, aux), armed=True)
+    assert client.reply(8000, ControlOutput(motors, aux), armed=False)
+    replies = [m for m in pump(server, sim, want=None, timeout_s=1.0) if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+    while len(replies) < 2:
+        replies += [m for m in pump(server, sim, timeout_s=1.0) if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+    armed, disarmed = replies
+    assert armed.time_usec == 4000 and armed.mode == 129 and armed.flags & 1
+    assert list(armed.controls[:6]) == pytest.approx(motors) and list(armed.controls[6:12]) == pytest.approx(aux)
+    assert disarmed.time_usec == 8000 and disarmed.mode == 1 and not any(disarmed.controls)
+
+    server.disconnect()
+    end = time.monotonic() + 2.0
+    while client.connected and time.monotonic() < end:
+        client.receive(0.1)
+    assert not client.connected
+    assert client.connect(time.monotonic() + 2.0) and server.accept(2.0)
+    client.close()
+
+
+def test_connect_retries_until_the_simulator_listens_and_respects_its_deadline():
+    probe = HilServer(0)
+    port = probe.port
+    probe.close()  # nobody listens on `port` now
+    client = HilClient(0, port=port, retry_interval_s=0.05)
+    t0 = time.monotonic()
+    assert not client.connect(t0 + 0.3)
+    assert time.monotonic() - t0 < 2.0
+    result = {}
+
+    def later():
+        time.sleep(0.3)
+        result["server"] = HilServer(port)
+
+    t = threading.Thread(target=later)
+    t.start()
+    assert client.connect(time.monotonic() + 5.0)
+    t.join()
+    result["server"].close()
+    client.close()
+
+
+class StillEstimator:
+    """Lowest-seam stand-in: a converged estimate of a vehicle at rest at the origin."""
+
+    def __init__(self, vehicle, params) -> None:
+        self.updates = 0
+
+    def update(self, frame) -> EstimatorOutput:
+        self.updates += 1
+        return EstimatorOutput(frame.time_us, np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3),
+                               np.zeros(3), ORIGIN, GOOD, True)
+
+
+class ConstantController:
+    def __init__(self, vehicle, params) -> None:
+        self.resets = 0
+
+    def update(self, est, setpoint, dt_s) -> ControlOutput:
+        return ControlOutput(np.full(6, 0.3))
+
+    def reset(self) -> None:
+        self.resets += 1
+
+
+def test_app_replies_once_per_sensor_with_its_time_and_restarts_on_clock_reset(server, vehicle):
+    app = AutopilotApp(vehicle, instance=40, estimator_factory=StillEstimator, controller_factory=ConstantController)
+    app.hil = HilClient(40, port=server.port)
+    stop = threading.Event()
+    runner = threading.Thread(target=app.run, args=(stop,), daemon=True)
+    runner.start()
+    sim = MavCodec(41, 51)
+    try:
+        assert server.accept(5.0)
+        pump(server, sim, want="COMMAND_LONG")
+        times = list(range(4000, 4000 * 41, 4000))
+        replies = []
+        for i, t in enumerate(times):
+            if i == 10:
+                assert app.commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result \
+                    == cm.RESULT_ACCEPTED
+                app.commander.handle_command(cm.CommandRequest(cm.CMD_DO_SET_ACTUATOR, 0.25, math.nan, math.nan,
+                                                               math.nan, math.nan, math.nan, 0.0))
+            server.send(sim.encode(hil_sensor(t, FIELDS_ACCEL | FIELDS_GYRO)), 1.0)
+            got = [m for m in pump(server, sim, want="HIL_ACTUATOR_CONTROLS") if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+            assert len(got) == 1  # exactly one reply per sensor frame (lockstep)
+            replies.append(got[0])
+        assert [r.time_usec for r in replies] == times
+        assert all(r.mode == 1 for r in replies[:10]) and all(r.mode == 129 for r in replies[11:])
+        assert replies[-1].controls[0] == pytest.approx(0.3) and replies[-1].controls[6] == pytest.approx(0.25)
+        # A new plant starts its clock again: the flight core restarts (disarmed, fresh estimator).
+        server.send(sim.encode(hil_sensor(4000, FIELDS_ACCEL | FIELDS_GYRO)), 1.0)
+        got = [m for m in pump(server, sim, want="HIL_ACTUATOR_CONTROLS") if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+        assert got[0].time_usec == 4000 and got[0].mode == 1
+        assert app.stats().clock_restarts == 1 and not app.commander.armed
+    finally:
+        stop.set()
+        runner.join(timeout=5)
+    assert not runner.is_alive()
