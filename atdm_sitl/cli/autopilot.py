@@ -21,12 +21,18 @@ def autopilot(obj, instance: int, duration_s: float | None, verbose: bool) -> No
     import threading
 
     from atdm_sitl.autopilot.app import AutopilotApp
+    from atdm_sitl.errors import AtdmError
 
     if duration_s is not None and not duration_s > 0:
         raise UsageError(f"--duration must be > 0, got {duration_s}")
     if verbose:
         logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    app = AutopilotApp(obj.vehicle(), instance)
+    try:
+        app = AutopilotApp(obj.vehicle(), instance)
+    except UsageError:
+        raise
+    except AtdmError as exc:  # e.g. the estimation/control packages are missing: say so, no traceback
+        raise click.ClickException(str(exc)) from exc
     stop = threading.Event()
     previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:

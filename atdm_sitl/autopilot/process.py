@@ -1,0 +1,64 @@
+"""The embedded autopilot as a separate process, for the session runner (``atdm-sitl run``).
+
+Implements the runner's ``Autopilot`` contract (``name``, ``start(log)``, ``poll()``, ``stop(timeout_s,
+log)``, see :mod:`atdm_sitl.sim.runner`): it starts ``atdm-sitl autopilot --instance N`` with the same
+Python interpreter (so the same installed package), which then connects to the HIL server exactly as
+PX4 would. The child runs in its own session and is stopped in order: SIGINT (its clean shutdown:
+the CLI catches KeyboardInterrupt), SIGTERM, SIGKILL, each with a deadline. Its console goes to
+``console_log``.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+
+class EmbeddedAutopilotProcess:
+    name = "embedded"
+
+    def __init__(self, instance: int, console_log: Path, *, vehicle_path: Path | None = None) -> None:
+        self.instance = instance
+        self.console_log = Path(console_log)
+        self.vehicle_path = vehicle_path
+        self._proc: subprocess.Popen[bytes] | None = None
+
+    def command(self) -> list[str]:
+        cmd = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
+        if self.vehicle_path is not None:
+            cmd += ["--vehicle", str(self.vehicle_path)]
+        return cmd + ["autopilot", "--instance", str(self.instance), "--verbose"]
+
+    def start(self, log: logging.Logger) -> None:
+        self.console_log.parent.mkdir(parents=True, exist_ok=True)
+        cmd = self.command()
+        log.info("starting the embedded autopilot: %s (console %s)", " ".join(cmd), self.console_log)
+        with open(self.console_log, "wb") as out:
+            self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                          start_new_session=True)
+
+    def poll(self) -> int | None:
+        return None if self._proc is None else self._proc.poll()
+
+    def stop(self, timeout_s: float = 10.0, log: logging.Logger | None = None) -> int | None:
+        proc = self._proc
+        if proc is None:
+            return None
+        for sig, share in ((signal.SIGINT, 0.6), (signal.SIGTERM, 0.3), (signal.SIGKILL, 0.1)):
+            if proc.poll() is not None:
+                break
+            if log:
+                log.info("stopping the embedded autopilot (pid %d) with %s", proc.pid, sig.name)
+            try:
+                os.killpg(proc.pid, sig)  # its own session: only the autopilot
+            except ProcessLookupError:
+                break
+            try:
+                proc.wait(timeout=max(0.5, timeout_s * share))
+            except subprocess.TimeoutExpired:
+                continue
+        return proc.poll()
