@@ -23,6 +23,7 @@ COMMANDS: dict[str, str] = {
     "workspace": "workspace:workspace",
     "run": "run:run",
     "autopilot": "autopilot:autopilot",
+    "review": "review:review",
 }
 
 

@@ -1,0 +1,453 @@
+"""The flight recorder: the plant and its surroundings, logged to Rerun on the simulation clock.
+
+Contract for whoever owns the loop (the sim runner, the studies, the demo)::
+
+    target = RecordTarget(path=Path("flight.rrd"))            # --record FILE.rrd
+    # RecordTarget(viewer="spawn") / RecordTarget(viewer="web") # --spawn / --web (127.0.0.1 only)
+    with sigterm_as_interrupt(), FlightRecorder(plant, target) as rec:
+        while running:
+            plant.step()
+            rec.sample(plant)                 # cheap when not due: one integer compare
+            rec.log_arm_targets(plant.time_us, angles_rad)     # whenever the arm is commanded
+            rec.log_actuators(time_us, [ActuatorSample(...)])  # the CAN layer, at its own rate
+            rec.log_bus(time_us, load_fraction, errors)        # CAN bus load
+            rec.log_link(time_us, real_time_factor, timeouts)  # lockstep metrics
+            rec.log_event(time_us, "INFO", "armed")            # modes, arming, mission events
+    # leaving the block (normally, Ctrl-C, or SIGTERM under sigterm_as_interrupt) flushes and closes:
+    # the .rrd is complete and passes `rerun rrd verify`.
+
+* :meth:`FlightRecorder.sample` may be called every physics step: it records only when
+  ``options.sample_rate_hz`` of sim time says a sample is due (default 50 Hz, the issue's minimum for
+  poses) and otherwise returns at once. A due sample reads the plant (truth, mount wrench, rotors, arm,
+  tendons and MuJoCo's body poses) into preallocated buffers; nothing reaches Rerun then.
+* Every series is buffered and written with ``send_columns`` in batches (every
+  ``flush_interval_s`` of sim time or ``flush_rows`` samples): ``rr.log`` costs ~75 us per call,
+  a batch costs about that per entity for hundreds of rows. Static geometry is logged once, at
+  construction; events (rare) are logged directly.
+* Times are ``time_us`` of simulation time, logged on the ``sim_time`` duration timeline. Log-time
+  and log-tick timelines are off: wall time is not part of a recording.
+* Frames: the 3D scene is MuJoCo's NWU world (z up) with FLU bodies; plotted vectors keep the frame in
+  their name (``force_frd_n``, ``position_ned_m``), as the plant reports them.
+
+Not thread-safe: call it from the loop's thread.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import mujoco
+import numpy as np
+
+from atdm_sitl.errors import UsageError
+from atdm_sitl.frames import euler_zyx_from_matrix, frd_to_flu, quat_wxyz_to_matrix
+from atdm_sitl.recording import blueprint as bp
+from atdm_sitl.recording.samples import ActuatorSample
+from atdm_sitl.recording.scene import SceneTree, build_tree, log_static_scene, relative_poses
+from atdm_sitl.recording.signals import signals_deferred
+from atdm_sitl.recording.viewer import ViewerProcess, WebPorts, grpc_url, start_native_viewer, start_web_viewer
+
+Viewer = Literal["none", "spawn", "web"]
+TEXT_LOG_LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
+
+
+@dataclass(frozen=True, slots=True)
+class RecordTarget:
+    """Where the recording goes: a file, a viewer, or both (a file and a live viewer at once).
+
+    ``viewer="spawn"`` starts a native viewer window, its gRPC server on 127.0.0.1:``spawn_port``
+    (0: a free port); the window stays open after the run (the user closes it);
+    ``viewer="web"`` starts our own ``rerun`` web viewer bound to 127.0.0.1 on ``grpc_port`` /
+    ``web_port`` (0: free ports); it lives as long as the recorder (record to a file as well to look at
+    the flight afterwards with ``atdm-sitl review``).
+    """
+
+    path: Path | None = None
+    viewer: Viewer = "none"
+    grpc_port: int = 0
+    web_port: int = 0
+    spawn_port: int = 0
+    open_browser: bool = False
+
+    def __post_init__(self) -> None:
+        if self.viewer not in ("none", "spawn", "web"):
+            raise UsageError(f"viewer must be one of none, spawn, web; got {self.viewer!r}")
+        if self.path is None and self.viewer == "none":
+            raise UsageError("a recording needs a file (--record FILE.rrd), --spawn or --web")
+        if self.path is not None and Path(self.path).suffix != ".rrd":
+            raise UsageError(f"recording file must end in .rrd: {self.path}")
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderOptions:
+    """Rates and drawing scales. Defaults are our choice, explained per field."""
+
+    #: Samples per second of sim time; the issue asks poses at >= 50 Hz.
+    sample_rate_hz: float = 50.0
+    #: Batches go out every this much sim time (a viewer attached live lags by at most this) ...
+    flush_interval_s: float = 0.5
+    #: ... or after this many samples, whichever comes first (bounds the buffers' memory).
+    flush_rows: int = 512
+    #: Thrust arrow length per newton; None: max thrust draws 0.3 m, about a rotor-arm length.
+    thrust_arrow_m_per_n: float | None = None
+    #: The arm's force on the UAV: 0.02 m/N draws the static arm+base weight (~15 N) as ~0.3 m.
+    force_arrow_m_per_n: float = 0.02
+    #: Its moment about the UAV COM (N m are small: ~1 N m when the arm swings): 0.3 m/(N m).
+    torque_arrow_m_per_n_m: float = 0.3
+    application_id: str = "atdm_sitl"
+    recording_name: str | None = None
+    #: Deadline (wall s) for draining the stream into its sinks on close.
+    close_timeout_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not self.sample_rate_hz > 0:
+            raise UsageError(f"sample_rate_hz must be > 0, got {self.sample_rate_hz}")
+        if not self.flush_interval_s > 0 or self.flush_rows < 1:
+            raise UsageError("flush_interval_s must be > 0 and flush_rows >= 1")
+
+
+class _Block:
+    """Rows of one width with their sim times, preallocated and growable (side channels may burst)."""
+
+    __slots__ = ("times_us", "values", "n")
+
+    def __init__(self, width: int, capacity: int) -> None:
+        self.times_us = np.empty(capacity, dtype=np.int64)
+        self.values = np.empty((capacity, width))
+        self.n = 0
+
+    def append(self, time_us: int, row) -> None:
+        if self.n == len(self.times_us):
+            self.times_us = np.concatenate([self.times_us, np.empty_like(self.times_us)])
+            self.values = np.concatenate([self.values, np.empty_like(self.values)])
+        self.times_us[self.n] = time_us
+        self.values[self.n] = row
+        self.n += 1
+
+    def take(self) -> tuple[np.ndarray, np.ndarray]:
+        out = self.times_us[:self.n].astype("timedelta64[us]"), self.values[:self.n].copy()
+        self.n = 0
+        return out
+
+
+class FlightRecorder:
+    """Owns one explicit :class:`rerun.RecordingStream` (never the global ``rr.init`` one)."""
+
+    def __init__(self, plant, target: RecordTarget, options: RecorderOptions = RecorderOptions()) -> None:
+        import rerun as rr
+
+        self._rr = rr
+        self.target = target
+        self.options = options
+        self._period_us = max(1, round(1e6 / options.sample_rate_hz))
+        self._flush_us = round(options.flush_interval_s * 1e6)
+        self._next_sample_us = 0
+        self._last_flush_us = 0
+        self._closed = False
+        self.samples = 0
+        self.viewer: ViewerProcess | None = None  # our web viewer, stopped on close
+        self.viewer_pid: int | None = None  # the spawned native window (left open on close)
+        self.viewer_url: str | None = None
+
+        model = plant.model
+        vehicle = plant.vehicle
+        self.tree: SceneTree = build_tree(model)
+        self._joint_names = tuple(vehicle.arm.joints.names)
+        self._moving = self.tree.moving
+        self._child_ids = np.array([b.body_id for b in self._moving], dtype=int)
+        self._parent_ids = np.array([b.parent_id for b in self._moving], dtype=int)
+        self._nbody = model.nbody
+        self._n_rotors = len(self.tree.rotor_paths)
+        self._thrust_scale = (options.thrust_arrow_m_per_n if options.thrust_arrow_m_per_n is not None
+                              else 0.3 / vehicle.rotors.max_thrust_n)
+        # The mount site in the UAV frame (constant: the base is welded to the UAV).
+        site = model.site("arm_mount")
+        base = int(site.bodyid[0])
+        self._mount_in_uav = np.zeros(3)
+        mujoco.mju_rotVecQuat(self._mount_in_uav, np.asarray(site.pos, dtype=float), model.body_quat[base])
+        self._mount_in_uav += model.body_pos[base]
+        tendons = plant.tendon_state()
+        self._cable_names = tuple(tendons.names) if tendons is not None else ()
+        self._broken = tuple(tendons.broken) if tendons is not None else ()
+
+        cap = options.flush_rows
+        self._xpos = np.empty((cap, self._nbody, 3))
+        self._xquat = np.empty((cap, self._nbody, 4))
+        self._main = _Block(6 + 6 + 3 + 3 + 4 + 1 + len(self._cable_names) + 3 + 4, cap)
+        self._targets = _Block(4, 64)
+        self._actuators: dict[str, _Block] = {}
+        self._alarm_bits: dict[str, int] = {}
+        self._buses: dict[str, _Block] = {}
+        self._link = _Block(2, 64)
+
+        self.stream = rr.RecordingStream(options.application_id, recording_id=uuid.uuid4())
+        try:
+            self._connect(target)
+            self.stream.set_log_time_enabled(False)
+            self.stream.set_log_tick_enabled(False)
+            if options.recording_name:
+                self.stream.send_recording_name(options.recording_name)
+            self._log_static(plant)
+        except BaseException:
+            self._shutdown_sinks()
+            raise
+
+    # ---- set-up --------------------------------------------------------------------------------
+
+    def _connect(self, target: RecordTarget) -> None:
+        rr = self._rr
+        sinks = []
+        if target.path is not None:
+            path = Path(target.path)
+            if not path.parent.is_dir():
+                raise UsageError(f"recording directory does not exist: {path.parent}")
+            sinks.append(rr.FileSink(str(path)))
+        if target.viewer == "web":
+            ports = WebPorts.pick(target.grpc_port, target.web_port)
+            self.viewer = start_web_viewer(ports, open_browser=target.open_browser)
+            self.viewer_url = ports.url
+            sinks.append(rr.GrpcSink(grpc_url(ports.grpc_port)))
+        elif target.viewer == "spawn":
+            # Not rr.spawn: its viewer's gRPC server binds 0.0.0.0. The window belongs to the user, so it
+            # is left open on close (its PID stays in self.viewer_pid); only a failed start stops it.
+            viewer = start_native_viewer(port=target.spawn_port, expect_data=True)
+            self.viewer_pid = viewer.pid
+            self.viewer_url = grpc_url(viewer.grpc_port)
+            sinks.append(rr.GrpcSink(self.viewer_url))
+        self.stream.set_sinks(*sinks, default_blueprint=bp.build_blueprint(self._joint_names))
+
+    def _log_static(self, plant) -> None:
+        rr, s = self._rr, self.stream
+        log_static_scene(s, plant.model, self.tree)
+        axes = ["x", "y", "z"]
+        s.log(bp.UAV_POSITION, rr.SeriesLines(names=["north", "east", "down"]), static=True)
+        s.log(bp.UAV_ATTITUDE, rr.SeriesLines(names=["roll", "pitch", "yaw"]), static=True)
+        rotors = [f"rotor{i}" for i in range(self._n_rotors)]
+        s.log(bp.ROTOR_THRUST, rr.SeriesLines(names=rotors), static=True)
+        s.log(bp.ROTOR_SPEED, rr.SeriesLines(names=rotors), static=True)
+        s.log(bp.DIST_FORCE, rr.SeriesLines(names=[f"F{a} (FRD)" for a in axes]), static=True)
+        s.log(bp.DIST_TORQUE, rr.SeriesLines(names=[f"M{a} (FRD)" for a in axes]), static=True)
+        for j in self._joint_names:
+            s.log(bp.joint_path(j, "actual"), rr.SeriesLines(names=["actual"], widths=[2.0]), static=True)
+            s.log(bp.joint_path(j, "target"), rr.SeriesLines(names=["target"], widths=[1.0], colors=[[230, 120, 30]]),
+                  static=True)
+        s.log(bp.GRIPPER, rr.SeriesLines(names=["opening (0..1)"]), static=True)
+        if self._cable_names:
+            s.log(bp.TENDONS, rr.SeriesLines(names=list(self._cable_names)), static=True)
+        s.log(bp.LINK_RTF, rr.SeriesLines(names=["real-time factor"]), static=True)
+        s.log(bp.LINK_TIMEOUTS, rr.SeriesLines(names=["timeouts (cumulative)"]), static=True)
+        # Only the arrows' styling is static: a static component would hide the temporal vectors.
+        for i, rotor in enumerate(self.tree.rotor_paths):
+            color = [60, 150, 230] if plant.vehicle.rotors.directions[i] > 0 else [230, 150, 60]
+            s.log(f"{rotor}/thrust", rr.Arrows3D.from_fields(colors=[color], radii=[0.006]), static=True)
+        uav = self.tree.uav_path
+        s.log(f"{uav}/disturbance/force", rr.Arrows3D.from_fields(colors=[[220, 40, 40]], radii=[0.008],
+                                                                   labels=["arm force"]), static=True)
+        s.log(f"{uav}/disturbance/torque", rr.Arrows3D.from_fields(colors=[[150, 40, 220]], radii=[0.008],
+                                                                    labels=["arm torque"]), static=True)
+        self._next_sample_us = self._last_flush_us = self._latest_us = plant.time_us
+
+    # ---- sampling ------------------------------------------------------------------------------
+
+    def sample(self, plant) -> bool:
+        """Record the plant now if a sample is due (see the module docstring). Returns whether it did."""
+        t = plant.time_us
+        if t < self._next_sample_us or self._closed:
+            return False
+        # Next due time on the fixed grid (robust to callers that skip steps).
+        self._next_sample_us = t - (t - self._next_sample_us) % self._period_us + self._period_us
+        truth = plant.truth()  # refreshes MuJoCo's kinematics for the current state (see Plant._forward)
+        wrench = plant.mount_wrench()
+        rotors = plant.rotor_state()
+        arm = plant.arm_state()
+        tendons = plant.tendon_state()
+        d = plant.data
+        self._latest_us = max(self._latest_us, t)
+        i = self._main.n
+        if i == len(self._xpos):  # the flush below keeps this from happening; guard anyway
+            self._flush_all()
+            i = 0
+        self._xpos[i] = d.xpos
+        self._xquat[i] = d.xquat
+        row = [rotors.thrust_n, rotors.omega_rad_s, wrench.force_frd_n, wrench.torque_frd_n_m, arm.angles_rad,
+               (arm.gripper_opening,)]
+        if tendons is not None:
+            row.append(tendons.tensions_n)
+            if tendons.broken != self._broken:
+                self._tendon_events(t, tendons.broken)
+        row.append(truth.position_ned_m)
+        row.append(truth.quat_ned_frd)
+        self._main.append(t, np.concatenate(row))
+        self.samples += 1
+        if self._main.n >= len(self._xpos) or t - self._last_flush_us >= self._flush_us:
+            self._flush_all(t)
+        return True
+
+    def _tendon_events(self, time_us: int, broken: tuple[bool, ...]) -> None:
+        for name, was, now in zip(self._cable_names, self._broken, broken):
+            if now != was:
+                self.log_event(time_us, "ERROR" if now else "INFO", f"tendon {name} {'broke' if now else 'restored'}")
+        self._broken = broken
+
+    def log_arm_targets(self, time_us: int, angles_rad: Sequence[float]) -> None:
+        """The four joint targets (rad, th1..th4 in the vehicle's joint order) commanded at ``time_us``."""
+        self._targets.append(time_us, np.asarray(angles_rad, dtype=float)[:4])
+        self._maybe_flush(time_us)
+
+    def log_actuators(self, time_us: int, samples: Sequence[ActuatorSample]) -> None:
+        """Currents, temperatures and alarm words of the arm's actuators; an alarm change is also an event."""
+        for s in samples:
+            block = self._actuators.get(s.name)
+            if block is None:
+                block = self._actuators[s.name] = _Block(3, 64)
+                self._alarm_bits[s.name] = 0
+            block.append(time_us, (s.current_a, s.temperature_c, s.alarm_bits))
+            if s.alarm_bits != self._alarm_bits[s.name]:
+                text = s.alarm_text or f"0x{s.alarm_bits:04x}"
+                if s.alarm_bits:
+                    self.log_event(time_us, "WARN", f"actuator {s.name}: alarm {text}")
+                else:
+                    self.log_event(time_us, "INFO", f"actuator {s.name}: alarms cleared")
+                self._alarm_bits[s.name] = s.alarm_bits
+        self._maybe_flush(time_us)
+
+    def log_bus(self, time_us: int, load_fraction: float, errors: int, bus: str = "can0") -> None:
+        """A CAN bus's load (0..1 of its bit rate) and cumulative error-frame count."""
+        block = self._buses.get(bus)
+        if block is None:
+            block = self._buses[bus] = _Block(2, 64)
+            rr = self._rr
+            self.stream.log(f"{bp.CAN}/{bus}/load_fraction", rr.SeriesLines(names=[f"{bus} load"]), static=True)
+            self.stream.log(f"{bp.CAN}/{bus}/errors", rr.SeriesLines(names=[f"{bus} errors"]), static=True)
+        block.append(time_us, (load_fraction, errors))
+        self._maybe_flush(time_us)
+
+    def log_link(self, time_us: int, real_time_factor: float, timeouts: int) -> None:
+        """Lockstep metrics: sim time over wall time, and the cumulative count of reply timeouts."""
+        self._link.append(time_us, (real_time_factor, timeouts))
+        self._maybe_flush(time_us)
+
+    def log_event(self, time_us: int, level: str, text: str) -> None:
+        """A flight-mode change, arming, a mission event ...: one line in the text log, at once."""
+        level = level.upper()
+        if level not in TEXT_LOG_LEVELS:
+            raise UsageError(f"event level must be one of {', '.join(TEXT_LOG_LEVELS)}, got {level!r}")
+        if self._closed:
+            return
+        self.stream.set_time(bp.TIMELINE, duration=np.timedelta64(int(time_us), "us"))
+        self.stream.log(bp.EVENTS, self._rr.TextLog(text, level=level))
+
+    def _maybe_flush(self, time_us: int) -> None:
+        self._latest_us = max(self._latest_us, time_us)
+        if time_us - self._last_flush_us >= self._flush_us:
+            self._flush_all(time_us)
+
+    # ---- batching ------------------------------------------------------------------------------
+
+    def _send(self, path: str, times, columns) -> None:
+        self.stream.send_columns(path, indexes=[self._rr.TimeColumn(bp.TIMELINE, duration=times)], columns=columns)
+
+    def _flush_all(self, time_us: int | None = None) -> None:
+        rr = self._rr
+        if time_us is not None:
+            self._last_flush_us = time_us
+        if self._main.n:
+            n = self._main.n
+            xpos, xquat = self._xpos[:n], self._xquat[:n]
+            times, v = self._main.take()
+            trans, quats = relative_poses(xpos, xquat, self._child_ids, self._parent_ids)
+            for k, body in enumerate(self._moving):
+                self._send(body.path, times, rr.Transform3D.columns(translation=trans[:, k], quaternion=quats[:, k]))
+            nr = self._n_rotors
+            thrust, omega = v[:, :nr], v[:, nr:2 * nr]
+            o = 12
+            force, torque = v[:, o:o + 3], v[:, o + 3:o + 6]
+            angles, gripper = v[:, o + 6:o + 10], v[:, o + 10]
+            o += 11
+            nc = len(self._cable_names)
+            tensions = v[:, o:o + nc]
+            pos_ned, q_ned = v[:, o + nc:o + nc + 3], v[:, o + nc + 3:o + nc + 7]
+            for i, rotor in enumerate(self.tree.rotor_paths):
+                vec = np.zeros((n, 3))
+                vec[:, 2] = thrust[:, i] * self._thrust_scale
+                self._send(f"{rotor}/thrust", times, rr.Arrows3D.columns(vectors=vec))
+            uav = self.tree.uav_path
+            self._send(f"{uav}/disturbance/force", times, rr.Arrows3D.columns(
+                vectors=frd_to_flu(force) * self.options.force_arrow_m_per_n,
+                origins=np.broadcast_to(self._mount_in_uav, (n, 3))))
+            self._send(f"{uav}/disturbance/torque", times, rr.Arrows3D.columns(
+                vectors=frd_to_flu(torque) * self.options.torque_arrow_m_per_n_m))
+            self._send(bp.ROTOR_THRUST, times, rr.Scalars.columns(scalars=thrust))
+            self._send(bp.ROTOR_SPEED, times, rr.Scalars.columns(scalars=omega))
+            self._send(bp.DIST_FORCE, times, rr.Scalars.columns(scalars=force))
+            self._send(bp.DIST_TORQUE, times, rr.Scalars.columns(scalars=torque))
+            for k, j in enumerate(self._joint_names):
+                self._send(bp.joint_path(j, "actual"), times, rr.Scalars.columns(scalars=angles[:, k]))
+            self._send(bp.GRIPPER, times, rr.Scalars.columns(scalars=gripper))
+            if nc:
+                self._send(bp.TENDONS, times, rr.Scalars.columns(scalars=tensions))
+            self._send(bp.UAV_POSITION, times, rr.Scalars.columns(scalars=pos_ned))
+            rpy = np.degrees([euler_zyx_from_matrix(quat_wxyz_to_matrix(q)) for q in q_ned])
+            self._send(bp.UAV_ATTITUDE, times, rr.Scalars.columns(scalars=rpy))
+        if self._targets.n:
+            times, v = self._targets.take()
+            for k, j in enumerate(self._joint_names):
+                self._send(bp.joint_path(j, "target"), times, rr.Scalars.columns(scalars=v[:, k]))
+        for name, block in self._actuators.items():
+            if block.n:
+                times, v = block.take()
+                self._send(f"{bp.ACT_CURRENT}/{name}", times, rr.Scalars.columns(scalars=v[:, 0]))
+                self._send(f"{bp.ACT_TEMPERATURE}/{name}", times, rr.Scalars.columns(scalars=v[:, 1]))
+                self._send(f"{bp.ACT_ALARMS}/{name}", times, rr.Scalars.columns(scalars=v[:, 2]))
+        for bus, block in self._buses.items():
+            if block.n:
+                times, v = block.take()
+                self._send(f"{bp.CAN}/{bus}/load_fraction", times, rr.Scalars.columns(scalars=v[:, 0]))
+                self._send(f"{bp.CAN}/{bus}/errors", times, rr.Scalars.columns(scalars=v[:, 1]))
+        if self._link.n:
+            times, v = self._link.take()
+            self._send(bp.LINK_RTF, times, rr.Scalars.columns(scalars=v[:, 0]))
+            self._send(bp.LINK_TIMEOUTS, times, rr.Scalars.columns(scalars=v[:, 1]))
+
+    # ---- shutdown ------------------------------------------------------------------------------
+
+    def flush(self) -> None:
+        """Write every pending batch now (the stream still batches internally; close() drains it)."""
+        if not self._closed:
+            self._flush_all()
+
+    def close(self, time_us: int | None = None) -> None:
+        """Write pending batches, drain the stream into its sinks (deadline ``close_timeout_s``), finish
+        the file (footer) and stop our web viewer. Idempotent; SIGINT/SIGTERM are held back meanwhile
+        so a second Ctrl-C cannot leave a truncated file."""
+        if self._closed:
+            return
+        with signals_deferred():
+            try:
+                self._flush_all()
+                last = time_us if time_us is not None else self._latest_us
+                self.log_event(last, "INFO", f"recording closed after {self.samples} samples")
+                self._closed = True
+            finally:
+                self._closed = True
+                self._shutdown_sinks()
+
+    def _shutdown_sinks(self) -> None:
+        try:
+            self.stream.flush(timeout_sec=self.options.close_timeout_s)
+        finally:
+            try:
+                self.stream.disconnect()  # closes the file sink: writes the footer
+            finally:
+                if self.viewer is not None:
+                    self.viewer.stop()
+
+    def __enter__(self) -> FlightRecorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
