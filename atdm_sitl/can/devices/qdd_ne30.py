@@ -85,9 +85,10 @@ class QddParams:
     inverter_thermal_capacity_j_k: float = 30.0
     # Control loops (our gains, tuned for ~1.6e-3 kg m^2 at the output: the rotor through 36:1).
     current_time_constant_s: float = 0.3e-3
-    velocity_kp_a_s_rad: float = 0.25
-    velocity_ki_a_rad: float = 5.0
-    position_kp_1_s: float = 30.0
+    # Velocity loop ~500 rad/s, position loop 100 1/s: the lag at 100 R/s stays under the 1 R step rule.
+    velocity_kp_a_s_rad: float = 0.8
+    velocity_ki_a_rad: float = 40.0
+    position_kp_1_s: float = 100.0
     # Profile modes defaults (motor side).
     profile_velocity_rpm: float = 3000.0
     profile_acceleration_rpm_s: float = 20000.0

@@ -124,26 +124,37 @@ class InnfosDriver:
             if msg is not None:
                 self._route(msg)
 
-    def transact(self, requests: list[tuple[int, bytes]]) -> dict[tuple[int, int], ic.Reply]:
-        """Send every request, then collect every reply, retrying the missing ones.
-
-        ``requests``: (device ID, frame data) of commands that HAVE replies. Raises
-        :class:`ReplyTimeoutError` naming what stayed unanswered after ``retries``.
-        """
+    def begin(self, requests: list[tuple[int, bytes]]) -> list[tuple[int, bytes]]:
+        """Register and send requests that HAVE replies, without waiting (see :meth:`finish`)."""
         keys = [(i, d[0]) for i, d in requests]
         if len(set(keys)) != len(keys):
             raise ValueError("one outstanding request per (device, command)")
         for k in keys:
             if ic.COMMANDS[k[1]].no_reply:
                 raise ValueError(f"{ic.COMMANDS[k[1]].name} gets no reply; use the setpoint methods")
+            if k in self._pending:
+                raise ValueError(f"a request 0x{k[0]:03X}:{ic.COMMANDS[k[1]].name} is already outstanding")
             self._pending[k] = None
+        try:
+            for device_id, data in requests:
+                self._send(device_id, data)
+        except BaseException:
+            for k in keys:
+                self._pending.pop(k, None)
+            raise
+        return list(requests)
+
+    def finish(self, requests: list[tuple[int, bytes]]) -> dict[tuple[int, int], ic.Reply]:
+        """Collect the replies of :meth:`begin`, retrying the missing ones; raises
+        :class:`ReplyTimeoutError` naming what stayed unanswered after ``retries``."""
+        keys = [(i, d[0]) for i, d in requests]
         try:
             todo = list(requests)
             for attempt in range(self.retries + 1):
                 if attempt:
                     self.retransmissions += len(todo)
-                for device_id, data in todo:
-                    self._send(device_id, data)
+                    for device_id, data in todo:
+                        self._send(device_id, data)
                 self._wait([(i, d[0]) for i, d in todo], self.clock() + self.timeout_s)
                 todo = [(i, d) for i, d in todo if self._pending[(i, d[0])] is None]
                 if not todo:
@@ -156,6 +167,10 @@ class InnfosDriver:
         finally:
             for k in keys:
                 self._pending.pop(k, None)
+
+    def transact(self, requests: list[tuple[int, bytes]]) -> dict[tuple[int, int], ic.Reply]:
+        """Send every request, then collect every reply (:meth:`begin` + :meth:`finish`)."""
+        return self.finish(self.begin(requests))
 
     def request(self, device_id: int, data: bytes) -> ic.Reply:
         return self.transact([(device_id, data)])[(device_id, data[0])]
@@ -230,9 +245,17 @@ class InnfosDriver:
 
     def cycle(self, positions_r: dict[int, float]) -> dict[int, MotorState]:
         """One control cycle: a position setpoint to each drive, then every drive's CVP."""
+        return self.cycle_finish(self.cycle_begin(positions_r))
+
+    def cycle_begin(self, positions_r: dict[int, float]) -> list[tuple[int, bytes]]:
+        """Send the setpoints and CVP requests; several buses' cycles can then overlap."""
         for i, pos in positions_r.items():
             self.set_position(i, pos)
-        return self.read_cvps(positions_r)
+        return self.begin([(i, ic.make_read(Cmd.READ_CVP)) for i in positions_r])
+
+    def cycle_finish(self, pending: list[tuple[int, bytes]]) -> dict[int, MotorState]:
+        replies = self.finish(pending)
+        return {i: self._state(i, replies[(i, Cmd.READ_CVP)]) for i, _ in pending}
 
     def read_alarms(self, device_id: int) -> Alarm:
         r = self.request(device_id, ic.make_read(Cmd.READ_ALARM))

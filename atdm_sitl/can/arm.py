@@ -1,0 +1,148 @@
+"""The arm controller API: joint targets in radians -> motor setpoints through the tendons; joint states back.
+
+It runs on the host, over the host drivers (so over any python-can bus, or the real hardware):
+elbow, wrist pitch and wrist yaw on INNFOS drives (position mode, motor revolutions), roll and
+gripper on XM430 servos (extended position mode, ticks) through a
+:class:`atdm_sitl.can.drivers.dynamixel.DynamixelDriver` when one is given.
+
+Refusals are errors (:class:`atdm_sitl.errors.LimitError`), never silent clips: a target outside
+the reachable range (:meth:`Transmission.check_reachable`), or one whose motor position is more
+than :data:`MAX_STEP_R` from the present one (the drive would ignore it and alarm 0x0200: send a
+trajectory, not a jump).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from atdm_sitl.can.drivers.innfos import InnfosDriver, MotorState, TensionLimit
+from atdm_sitl.can.dynamixel_codec import TICKS_PER_REV
+from atdm_sitl.can.innfos_codec import Mode
+from atdm_sitl.can.transmission import ROLES, Transmission
+from atdm_sitl.errors import LimitError
+
+#: Largest position step the controller sends to an INNFOS drive in position mode (the drive's rule
+#: is 1 R; our margin 0.9 R).
+MAX_STEP_R = 0.9
+INNFOS_ROLES = ("elbow", "wrist_pitch", "wrist_yaw")
+SERVO_ROLES = ("wrist_roll", "gripper")
+
+
+@dataclass(frozen=True, slots=True)
+class ArmJointState:
+    """q = (th1..th4) in rad, gripper opening in [0, 1], rates, generalised forces, and the bus time."""
+
+    time_s: float
+    angles_rad: np.ndarray
+    rates_rad_s: np.ndarray
+    gripper_opening: float
+    joint_forces: np.ndarray  # J^T tau_shaft over the five coordinates
+    strand_tension_n: np.ndarray  # per actuator, in ROLES order
+
+
+def tension_limits(vehicle, transmission: Transmission) -> dict[str, TensionLimit]:
+    kt = vehicle.qdd.torque_constant_n_m_a
+    return {role: TensionLimit(transmission.capstan_radius_m[ROLES.index(role)], vehicle.cable.working_load_n, kt)
+            for role in INNFOS_ROLES}
+
+
+class ArmController:
+    def __init__(self, vehicle, innfos: dict[str, InnfosDriver], dynamixel=None) -> None:
+        """``innfos``: role -> the driver of the bus that role's drive is on (several roles may share one)."""
+        self.tr = Transmission.from_vehicle(vehicle)
+        self.gear = vehicle.qdd.gear_ratio
+        self.ids = {a.role: a.device_id for a in vehicle.actuators}
+        self.innfos = innfos
+        self.dynamixel = dynamixel
+        limits = tension_limits(vehicle, self.tr)
+        for role in INNFOS_ROLES:
+            innfos[role].tension_limits[self.ids[role]] = limits[role]
+        self._last: dict[str, MotorState] = {}
+        self._servo_ticks: dict[str, int] = {}
+
+    def _buses(self) -> dict[int, tuple[InnfosDriver, list[str]]]:
+        out: dict[int, tuple[InnfosDriver, list[str]]] = {}
+        for role in INNFOS_ROLES:
+            drv = self.innfos[role]
+            out.setdefault(id(drv), (drv, []))[1].append(role)
+        return out
+
+    def configure(self) -> None:
+        for role in INNFOS_ROLES:
+            self.innfos[role].configure(self.ids[role], Mode.POSITION)
+        if self.dynamixel is not None:
+            self.dynamixel.configure([self.ids[r] for r in SERVO_ROLES])
+        self.read()
+
+    # ------------------------------------------------------------------ units
+    def motor_r(self, phi_rad: float) -> float:
+        return phi_rad * self.gear / (2 * math.pi)
+
+    def _phi_from_motor(self, s: MotorState) -> tuple[float, float]:
+        k = 2 * math.pi / self.gear
+        return s.position_r * k, s.velocity_rpm / 60.0 * k
+
+    # ------------------------------------------------------------------ commands
+    def command(self, q) -> ArmJointState:
+        """Send joint targets (th1..th4, gripper opening) and return the joint state read in the same cycle."""
+        q = np.asarray(q, dtype=float)
+        why = self.tr.check_reachable(q)
+        if why is not None:
+            raise LimitError(f"arm target refused: {why}")
+        phi = self.tr.capstan_angles(q)
+        targets = {role: self.motor_r(phi[ROLES.index(role)]) for role in INNFOS_ROLES}
+        for role, r in targets.items():
+            last = self._last.get(role)
+            if last is not None and abs(r - last.position_r) > MAX_STEP_R:
+                raise LimitError(f"arm target refused: {role} would step {r - last.position_r:+.2f} motor "
+                                 f"revolutions (> {MAX_STEP_R} R; the drive ignores steps > 1 R): send a trajectory")
+        if self.dynamixel is not None:
+            ticks = {self.ids[r]: round(phi[ROLES.index(r)] * TICKS_PER_REV / (2 * math.pi)) for r in SERVO_ROLES}
+            self.dynamixel.set_positions(ticks)
+        # Start every bus's cycle before waiting on any, so the buses run in parallel.
+        started = [(drv, roles, drv.cycle_begin({self.ids[r]: targets[r] for r in roles}))
+                   for drv, roles in self._buses().values()]
+        for drv, roles, pending in started:
+            states = drv.cycle_finish(pending)
+            for r in roles:
+                self._last[r] = states[self.ids[r]]
+        return self._state()
+
+    def read(self) -> ArmJointState:
+        for drv, roles in self._buses().values():
+            states = drv.read_cvps([self.ids[r] for r in roles])
+            for r in roles:
+                self._last[r] = states[self.ids[r]]
+        return self._state()
+
+    def _state(self) -> ArmJointState:
+        phi = np.zeros(5)
+        phi_dot = np.zeros(5)
+        tau = np.zeros(5)
+        t = 0.0
+        kt = None
+        for role in INNFOS_ROLES:
+            s = self._last[role]
+            i = ROLES.index(role)
+            phi[i], phi_dot[i] = self._phi_from_motor(s)
+            drv = self.innfos[role]
+            kt = drv.tension_limits[self.ids[role]].torque_constant_n_m_a
+            tau[i] = s.current_a * kt
+            t = max(t, s.time_s)
+        if self.dynamixel is not None:
+            servo = self.dynamixel.read_states([self.ids[r] for r in SERVO_ROLES])
+            for r in SERVO_ROLES:
+                i = ROLES.index(r)
+                st = servo[self.ids[r]]
+                phi[i] = st.position_ticks * 2 * math.pi / TICKS_PER_REV
+                phi_dot[i] = st.velocity_rad_s
+                tau[i] = st.torque_n_m
+        else:
+            phi[3:] = -np.asarray(self.tr.zero_offset_rad)[3:]
+        q = self.tr.joint_angles(phi)
+        qd = self.tr.joint_rates(q, phi_dot)
+        return ArmJointState(t, q[:4], qd[:4], float(q[4]), self.tr.joint_forces(q, tau),
+                             self.tr.strand_tension_n(tau))

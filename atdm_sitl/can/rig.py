@@ -1,0 +1,120 @@
+"""The arm's actuator rig: every bus and device of the vehicle file, stepped in lockstep.
+
+This is the device side the plant glue will drive. One physics step, written once::
+
+    rig.network.step_to(t + dt)            # CAN wire events up to the step's end (replies included)
+    rig.ttl_step_to(t + dt)                # TTL wire events
+    torques = rig.step_devices(dt, shaft)  # every device's loops and thermal state -> output torques
+    shaft = load.integrate(dt, torques)    # the plant (here: a rigid capstan model; later MuJoCo)
+
+:class:`RigidCapstanLoad` is the stand-in load used by ``atdm-sitl can serve``, the closed-loop test
+and the benchmark: per actuator a capstan inertia (rotor reflected through the gearbox plus an
+equivalent link inertia) on a torsion spring with viscous damping — a rigid joint, no MuJoCo.
+The MuJoCo plant replaces it through the same ``integrate(dt, torques) -> shaft`` shape.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from atdm_sitl.can.bus_layout import BusLayout
+from atdm_sitl.can.devices.qdd_ne30 import QddNe30, QddParams
+from atdm_sitl.can.devices.xm430 import Xm430
+from atdm_sitl.can.isotp_gateway import DynamixelGateway
+from atdm_sitl.can.nodes import InnfosNode
+from atdm_sitl.can.simbus import CanMedium, CanNetwork
+from atdm_sitl.can.transmission import ROLES
+from atdm_sitl.can.ttlbus import TtlBus
+
+
+@dataclass(slots=True)
+class RigidCapstanLoad:
+    """Independent capstans: J phi'' = tau - k phi - c phi' (semi-implicit Euler)."""
+
+    inertia_kg_m2: np.ndarray
+    stiffness_n_m_rad: np.ndarray
+    damping_n_m_s_rad: np.ndarray
+    phi: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    phi_dot: np.ndarray = field(default_factory=lambda: np.zeros(5))
+
+    @classmethod
+    def for_vehicle(cls, vehicle) -> RigidCapstanLoad:
+        g_q, g_x = vehicle.qdd.gear_ratio, vehicle.xm430.gear_ratio
+        rot_q = vehicle.qdd.rotor_inertia_kg_m2 * g_q ** 2
+        rot_x = vehicle.xm430.rotor_inertia_kg_m2 * g_x ** 2
+        # Our stand-in link inertias seen at the capstans (order of magnitude of the arm's links
+        # through the tendon ratios) and a gentle spring like gravity about the hanging pose.
+        J = np.array([rot_q + 4e-4, rot_q + 5e-5, rot_q + 5e-5, rot_x + 1e-5, rot_x + 1e-5])
+        return cls(J, np.array([0.05, 0.01, 0.01, 0.0, 0.0]), np.full(5, 2e-3))
+
+    def integrate(self, dt_s: float, torque_n_m: np.ndarray) -> None:
+        acc = (torque_n_m - self.stiffness_n_m_rad * self.phi - self.damping_n_m_s_rad * self.phi_dot) / self.inertia_kg_m2
+        self.phi_dot = self.phi_dot + acc * dt_s
+        self.phi = self.phi + self.phi_dot * dt_s
+
+
+class ActuatorRig:
+    """Buses, devices and nodes of one vehicle. Time is integer ns, owned by :meth:`step`."""
+
+    def __init__(self, vehicle, *, rng: np.random.Generator, physics_dt_s: float = 1e-3,
+                 load: RigidCapstanLoad | None = None, ttl_baud_bit_s: int = 1_000_000) -> None:
+        self.vehicle = vehicle
+        self.layout = BusLayout.from_vehicle(vehicle)
+        self.dt_ns = round(physics_dt_s * 1e9)
+        self.now_ns = 0
+        self.load = load or RigidCapstanLoad.for_vehicle(vehicle)
+        self.network = CanNetwork([CanMedium(ch, rng=rng, advance=self.advance) for ch in self.layout.can])
+        params = QddParams.from_config(vehicle.qdd)
+        self.devices: dict[str, QddNe30 | Xm430] = {}
+        self.nodes: list[InnfosNode] = []
+        for ch, devs in self.layout.can.items():
+            for d in devs:
+                drive = QddNe30(d.device_id, params)
+                self.devices[d.role] = drive
+                self.nodes.append(InnfosNode(drive, self.network[ch]))
+        self.ttl: dict[str, TtlBus] = {}
+        for ch, devs in self.layout.ttl.items():
+            servos = []
+            for d in devs:
+                s = Xm430(d.device_id, stall_torque_n_m=vehicle.xm430.stall_torque_n_m)
+                s.table.set("baud_rate", {57600: 1, 1_000_000: 3}.get(ttl_baud_bit_s, 3))
+                self.devices[d.role] = s
+                servos.append(s)
+            self.ttl[ch] = TtlBus(ch, servos, baud_bit_s=ttl_baud_bit_s)
+        self.gateway: DynamixelGateway | None = None
+        if self.layout.gateway_can is not None and self.layout.gateway_ttl is not None:
+            self.gateway = DynamixelGateway(self.network[self.layout.gateway_can], self.ttl[self.layout.gateway_ttl])
+        self._io: list = []  # transports polled at each step (socketcand bridges, ptys)
+
+    def add_io(self, transport) -> None:
+        """A transport with ``pump(now_ns)`` (called at the start of every step, in the sim thread)."""
+        self._io.append(transport)
+
+    def step(self) -> None:
+        """One physics step of ``physics_dt_s``: wire, devices, load (the order of the module docstring)."""
+        t = self.now_ns + self.dt_ns
+        for io in self._io:
+            io.pump(self.now_ns)
+        self.network.step_to(t)
+        for bus in self.ttl.values():
+            bus.step_to(t)
+        if self.gateway is not None:
+            self.gateway.pump(t)
+        dt = self.dt_ns / 1e9
+        tau = np.zeros(5)
+        for i, role in enumerate(ROLES):
+            tau[i] = self.devices[role].step(dt, float(self.load.phi[i]), float(self.load.phi_dot[i]))
+        self.load.integrate(dt, tau)
+        self.now_ns = t
+
+    def advance(self, deadline_ns: int) -> None:
+        """The media's hook while a host handle waits: the whole rig steps (one physics step)."""
+        self.step()
+
+    def close(self) -> None:
+        for n in self.nodes:
+            n.close()
+        if self.gateway is not None:
+            self.gateway.close()

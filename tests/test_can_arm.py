@@ -1,0 +1,103 @@
+"""Transmission, arm controller, bus layout, and the closed loop over CAN with a rigid capstan load."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from atdm_sitl.can.arm import ArmController
+from atdm_sitl.can.bus_layout import BusLayout, load_report, max_innfos_per_bus
+from atdm_sitl.can.drivers.innfos import InnfosDriver
+from atdm_sitl.can.rig import ActuatorRig
+from atdm_sitl.can.simbus import SimCanBus
+from atdm_sitl.can.transmission import Transmission
+from atdm_sitl.errors import LimitError
+
+
+def test_transmission_round_trip_and_jacobian(vehicle):
+    tr = Transmission.from_vehicle(vehicle)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        q = np.array([rng.uniform(tr.reachable_lower_rad[0], tr.reachable_upper_rad[0]),
+                      rng.uniform(-0.78, 0.78), rng.uniform(0.01, 0.78), rng.uniform(-3, 3), rng.uniform(0, 1)])
+        assert np.allclose(tr.joint_angles(tr.capstan_angles(q)), q, atol=1e-9)
+        J = tr.jacobian(q)
+        eps = 1e-6
+        num = np.column_stack([(tr.capstan_angles(q + eps * e) - tr.capstan_angles(q - eps * e)) / (2 * eps)
+                               for e in np.eye(5)])
+        assert np.allclose(J, num, atol=1e-5)
+
+
+def test_elbow_ratio_and_counter_fit(vehicle):
+    tr = Transmission.from_vehicle(vehicle)
+    # dl/dtheta = (N_e d_e / 2) cos(theta/2) with theta = 2 th1; capstan = dl / 11 mm.
+    assert tr.jacobian([0, 0, 0, 0, 0])[0, 0] == pytest.approx(6 * 0.048 * math.sqrt(2) / 0.011)
+    span = 127 * 2 * math.pi / 36
+    for th1 in np.linspace(tr.reachable_lower_rad[0], tr.reachable_upper_rad[0], 50):
+        assert abs(tr.capstan_angles([th1, 0, 0, 0, 0])[0]) <= span + 1e-9
+    assert tr.reachable_upper_rad[0] == pytest.approx(math.pi / 4)  # the stowed pose stays reachable
+    assert -0.6 < tr.reachable_lower_rad[0] < -0.4
+    assert tr.check_reachable([-0.7, 0, 0, 0, 0]) is not None
+
+
+def test_default_layout_fits_and_one_bus_does_not(vehicle):
+    layout = BusLayout.from_vehicle(vehicle)
+    assert layout.gateway_can == "can1" and layout.gateway_ttl == "ttl0"
+    rows = load_report(layout)
+    by = {r.bus: r for r in rows}
+    assert by["can0"].fits and by["can1"].fits
+    assert not by["(one bus)"].fits and by["(one bus)"].load > 0.85
+    assert max_innfos_per_bus() == 2
+
+
+def make_arm(vehicle):
+    rig = ActuatorRig(vehicle, rng=np.random.default_rng(0))
+    drivers = {ch: InnfosDriver(SimCanBus(medium=m, node_name="host")) for ch, m in rig.network.media.items()}
+    ids = {a.role: a for a in vehicle.actuators}
+    arm = ArmController(vehicle, {r: drivers[ids[r].bus] for r in ("elbow", "wrist_pitch", "wrist_yaw")})
+    return rig, drivers, arm
+
+
+def test_closed_loop_tracks_a_joint_trajectory(vehicle):
+    """Host driver -> CAN -> QddNe30 loops -> rigid capstan load -> CVP -> joint state, at 1 kHz."""
+    rig, drivers, arm = make_arm(vehicle)
+    try:
+        rig.load.phi = arm.tr.capstan_angles([0.0, 0.0, 0.2, 0.0, 0.0])  # the plant starts at q(0)
+        arm.configure()
+        t0 = rig.now_ns
+        errs, t = [], 0.0
+        # Joint rates stay within the drives' 6000 rpm: th1 <= 0.47 rad/s through the elbow's 37:1 tendon.
+        while t < 3.0:
+            q = np.array([0.2 * math.sin(2 * math.pi * t / 4.0), 0.2 * math.sin(2 * math.pi * t / 3.0),
+                          0.2 + 0.1 * math.sin(2 * math.pi * t / 3.0), 0.0, 0.0])
+            st = arm.command(q)
+            t = (rig.now_ns - t0) / 1e9
+            if t > 1.0:
+                errs.append(np.abs(st.angles_rad[:3] - q[:3]))
+        errs = np.array(errs)
+        # Stated tracking error: below 0.02 rad (1.1 deg) on every INNFOS joint after 1 s; the
+        # measurement is one control cycle old, which is most of it at 1 kHz.
+        assert errs.max() < 0.02, errs.max(axis=0)
+        assert np.all(st.strand_tension_n < vehicle.cable.working_load_n)
+        assert 1.7 < len(errs) / 1000 < 2.1  # ~1 kHz control
+    finally:
+        for d in drivers.values():
+            d.bus.shutdown()
+        rig.close()
+
+
+def test_arm_refuses_jumps_and_unreachable_targets(vehicle):
+    rig, drivers, arm = make_arm(vehicle)
+    try:
+        rig.load.phi = arm.tr.capstan_angles([0.0, 0.0, 0.0, 0.0, 0.0])
+        arm.configure()
+        with pytest.raises(LimitError, match="trajectory"):
+            arm.command([0.3, 0, 0, 0, 0])
+        with pytest.raises(LimitError, match="counter"):
+            arm.command([-0.7, 0, 0, 0, 0])
+    finally:
+        for d in drivers.values():
+            d.bus.shutdown()
+        rig.close()
