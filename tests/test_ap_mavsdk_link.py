@@ -212,3 +212,32 @@ def test_mission_flown_to_completion_then_rtl_lands_home_and_disarms():
 
     with Vehicle(24, speedup=20.0) as vehicle:
         run(scenario(vehicle), timeout_s=120)
+
+
+def test_offboard_position_then_body_velocity():
+    from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, VelocityBodyYawspeed
+
+    async def scenario(vehicle: Vehicle):
+        async with Mavsdk(gcs_config()) as mav:
+            system = await connect(vehicle.instance, mav)
+            telemetry, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+            vehicle.follower.converged = True
+            await first_value(telemetry.subscribe_health_all_ok(), bool)
+            await action.arm()
+            await offboard.set_position_ned(PositionNedYaw(2.0, 1.0, -3.0, 90.0))
+            await offboard.start()
+            await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD)
+            await first_value(telemetry.subscribe_position_velocity_ned(),
+                              lambda pv: abs(pv.position.down_m + 3.0) < 0.1 and abs(pv.position.north_m - 2.0) < 0.1)
+            assert await first_value(telemetry.subscribe_in_air())
+            heading = await first_value(telemetry.subscribe_heading())
+            assert heading.heading_deg == pytest.approx(90.0, abs=1.0)
+            # Forward at 1 m/s while facing east = east in NED.
+            await offboard.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 0.0))
+            pv = await first_value(telemetry.subscribe_position_velocity_ned(), lambda pv: pv.velocity.east_m_s > 0.9)
+            assert abs(pv.velocity.north_m_s) < 0.1
+            await offboard.stop()
+            await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD)
+
+    with Vehicle(25, speedup=5.0) as vehicle:
+        run(scenario(vehicle))

@@ -242,11 +242,19 @@ class Commander:
         with self._lock:
             return self._nav.set_mission_current(seq)
 
-    def set_offboard_target(self, position_ned_m: np.ndarray, velocity_ned_m_s: np.ndarray, yaw_rad: float) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED content (NaN = not controlled); needed before Offboard."""
+    def set_offboard_target(self, position_ned_m: np.ndarray, velocity_ned_m_s: np.ndarray, yaw_rad: float,
+                            *, body_velocity: bool = False) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED content (NaN = not controlled); needed before Offboard.
+
+        ``body_velocity``: the velocity is in MAV_FRAME_BODY_NED (MAVSDK ``set_velocity_body``):
+        forward/right/down about the current heading; it is turned into NED with the latest yaw.
+        """
         with self._lock:
-            self._offboard_target = (np.asarray(position_ned_m, dtype=float).copy(),
-                                     np.asarray(velocity_ned_m_s, dtype=float).copy(), float(yaw_rad))
+            vel = np.asarray(velocity_ned_m_s, dtype=float).copy()
+            if body_velocity and self._est is not None:
+                c, s = math.cos(self._est.yaw_rad), math.sin(self._est.yaw_rad)
+                vel[0], vel[1] = c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]
+            self._offboard_target = (np.asarray(position_ned_m, dtype=float).copy(), vel, float(yaw_rad))
 
     def handle_command(self, cmd: CommandRequest) -> CommandResult:
         """Decide at once; idempotent (the same command twice leaves the same state)."""

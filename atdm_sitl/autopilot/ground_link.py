@@ -154,6 +154,7 @@ class GroundLink:
         self._intervals_s = {mid: 1.0 / hz for mid, hz in DEFAULT_RATES_HZ.items()}
         self._next_due = {mid: 0.0 for mid in self._intervals_s}
         self._last_mission_current: tuple[int, int, int] | None = None
+        self._last_home = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.stats = LinkStats()
@@ -222,6 +223,12 @@ class GroundLink:
                 self._broadcast(mavlink.MAVLink_mission_item_reached_message(event.seq))
             elif isinstance(event, cm.StatusText):
                 self._broadcast(self._statustext(event.severity, event.text))
+        if status.home is not None and status.home is not self._last_home:
+            # A new home (first fix, every arming): at once, MAVSDK's "home ok" health waits for it.
+            self._last_home = status.home
+            msg = self._stream_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION, status, FlightTelemetry())
+            if msg is not None:
+                self._broadcast(msg)
         progress = status.mission
         key = (progress.seq, progress.total, int(progress.state))
         if key != self._last_mission_current:
@@ -367,7 +374,13 @@ class GroundLink:
             if mask & (1 << (3 + i)):
                 vel[i] = np.nan
         yaw = math.nan if mask & 1024 else float(msg.yaw)
-        self._commander.set_offboard_target(pos, vel, yaw)
+        frame = int(msg.coordinate_frame)
+        if frame not in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_FRD):
+            return  # PX4 also ignores offset frames for offboard setpoints
+        body = frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_FRD)
+        if body:
+            pos[:] = np.nan  # body-frame positions are not supported (PX4 rejects them too)
+        self._commander.set_offboard_target(pos, vel, yaw, body_velocity=body)
 
     # ---- outgoing --------------------------------------------------------------------------------
     def _send(self, msg, addr) -> None:
