@@ -71,5 +71,7 @@ def record_plant_run(plant, duration_s: float, target: RecordTarget | Path, *, a
             if recorder_hook is not None:
                 recorder_hook(rec)
             plant.step(steps)
-        rec.sample(plant)
+        rec.sample(plant)  # the end instant
+        if recorder_hook is not None:
+            recorder_hook(rec)
         return RecordedRun(target.path, rec.samples, plant.time_us)
