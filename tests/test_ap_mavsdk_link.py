@@ -241,3 +241,44 @@ def test_offboard_position_then_body_velocity():
 
     with Vehicle(25, speedup=5.0) as vehicle:
         run(scenario(vehicle))
+
+
+def test_posctl_sticks_take_off_fly_forward_hold_and_land():
+    from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
+
+    async def scenario(vehicle: Vehicle):
+        async with Mavsdk(gcs_config()) as mav:
+            system = await connect(vehicle.instance, mav)
+            telemetry, action, manual = TelemetryAsync(system), ActionAsync(system), ManualControlAsync(system)
+            vehicle.follower.converged = True
+            await first_value(telemetry.subscribe_health_all_ok(), bool)
+            sticks = [0.0, 0.0, 0.5, 0.0]
+
+            async def stream():  # MANUAL_CONTROL at 20 Hz, as a joystick would send it
+                while True:
+                    await manual.set_manual_control_input(*sticks)
+                    await asyncio.sleep(0.05)
+
+            streamer = asyncio.create_task(stream())
+            try:
+                await asyncio.sleep(0.3)
+                await action.arm()
+                await manual.start_position_control()
+                await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.POSCTL)
+                sticks[2] = 0.9  # throttle up: take off and climb
+                await first_value(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 3.0)
+                assert await first_value(telemetry.subscribe_in_air())
+                sticks[2], sticks[0] = 0.5, 1.0  # hold altitude, full forward (heading north)
+                pv = await first_value(telemetry.subscribe_position_velocity_ned(), lambda pv: pv.velocity.north_m_s > 4.0)
+                assert abs(pv.velocity.down_m_s) < 0.2
+                sticks[0] = 0.0  # centred: stop and hold
+                await first_value(telemetry.subscribe_position_velocity_ned(),
+                                  lambda pv: math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s) < 0.05)
+                sticks[2] = 0.1  # throttle down: descend, touch down, auto-disarm
+                await first_value(telemetry.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 30)
+                await first_value(telemetry.subscribe_armed(), lambda a: not a, 30)
+            finally:
+                streamer.cancel()
+
+    with Vehicle(26, speedup=5.0) as vehicle:
+        run(scenario(vehicle))

@@ -69,7 +69,8 @@ FORCE_MAGIC = 21196.0
 REPOSITION_CHANGE_MODE = 1
 #: Modes armed vehicles may be in on the ground waiting (Takeoff/Mission leave the ground).
 ARMABLE_MODES = (FlightMode.HOLD, FlightMode.POSCTL, FlightMode.TAKEOFF, FlightMode.MISSION, FlightMode.OFFBOARD)
-#: Offboard has no take-off phase of its own: above this height over home it counts as in the air (m).
+#: Offboard and Posctl have no take-off phase of their own: above this height over home the vehicle
+#: counts as in the air (m).
 OFFBOARD_IN_AIR_ALT_M = 1.0
 #: Events kept for the ground link (older ones are dropped if nobody drains).
 MAX_EVENTS = 64
@@ -176,7 +177,9 @@ class Commander:
                 self._pending_mode = None
                 self._enter(mode, **kwargs)
             self._failsafe_check(est)
-            if self._mode is FlightMode.OFFBOARD and self._landed is LandedState.TAKEOFF and self._home is not None \
+            self._manual_takeoff()
+            if self._mode in (FlightMode.OFFBOARD, FlightMode.POSCTL) and self._landed is LandedState.TAKEOFF \
+                    and self._home is not None \
                     and float(self._home.position_ned_m[2] - est.position_ned_m[2]) > OFFBOARD_IN_AIR_ALT_M:
                 self._landed = LandedState.IN_AIR
             idle = not self._armed or self._landed is LandedState.ON_GROUND
@@ -255,6 +258,11 @@ class Commander:
                 c, s = math.cos(self._est.yaw_rad), math.sin(self._est.yaw_rad)
                 vel[0], vel[1] = c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]
             self._offboard_target = (np.asarray(position_ned_m, dtype=float).copy(), vel, float(yaw_rad))
+
+    def set_manual_input(self, sticks: nv.ManualInput | None) -> None:
+        """MANUAL_CONTROL from the ground link (None when it went stale: sticks centred)."""
+        with self._lock:
+            self._nav.manual = sticks
 
     def handle_command(self, cmd: CommandRequest) -> CommandResult:
         """Decide at once; idempotent (the same command twice leaves the same state)."""
@@ -461,6 +469,14 @@ class Commander:
         pos, vel, yaw = self._offboard_target
         return Setpoint(est.time_us, pos.copy(), np.where(np.isfinite(vel), vel, np.nan), yaw)
 
+    def _manual_takeoff(self) -> None:
+        """Posctl on the ground: throttle above STICK_TAKEOFF takes off (PX4's manual take-off)."""
+        sticks = self._nav.manual
+        if self._mode is FlightMode.POSCTL and self._armed and self._landed is LandedState.ON_GROUND \
+                and self._landed_since_us is None and sticks is not None and sticks.z > nv.STICK_TAKEOFF:
+            self._landed = LandedState.TAKEOFF
+            self._nav.enter(FlightMode.POSCTL, self._est, self._home, on_ground=False)
+
     def _failsafe_check(self, est: EstimatorOutput) -> None:
         healthy = est.health.local_position_ok and est.health.attitude_ok
         if healthy:
@@ -477,7 +493,7 @@ class Commander:
             self._enter(FlightMode.LAND)
 
     def _landing_detector(self, est: EstimatorOutput, setpoint: Setpoint) -> None:
-        if self._mode in (FlightMode.LAND, FlightMode.RTL) and setpoint.landing and \
+        if self._mode in (FlightMode.LAND, FlightMode.RTL, FlightMode.POSCTL) and setpoint.landing and \
                 self._landed in (LandedState.IN_AIR, LandedState.TAKEOFF):
             self._landed = LandedState.LANDING
         if not self._armed or self._landed is LandedState.ON_GROUND or not setpoint.landing:

@@ -37,7 +37,7 @@ from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot.geo import ned_to_geo
 from atdm_sitl.autopilot.interfaces import ControlOutput, GpsSample
 from atdm_sitl.autopilot.mission import MissionServer
-from atdm_sitl.autopilot.navigator import MissionProgress
+from atdm_sitl.autopilot.navigator import ManualInput, MissionProgress
 from atdm_sitl.autopilot.params import ParamStore, decode_wire_value
 from atdm_sitl.autopilot.px4_modes import heartbeat_base_mode
 from atdm_sitl.errors import LinkError
@@ -92,6 +92,8 @@ DEFAULT_RATES_HZ: dict[int, float] = {
 TICK_S = 0.01
 #: Peers silent for this long are no longer sent to (s).
 PEER_TIMEOUT_S = 10.0
+#: MANUAL_CONTROL older than this counts as lost (s, wall clock; PX4 COM_RC_LOSS_T default 0.5 s).
+MANUAL_TIMEOUT_S = 0.5
 #: STATUSTEXT.text length (MAVLink).
 STATUSTEXT_LEN = 50
 
@@ -155,6 +157,7 @@ class GroundLink:
         self._next_due = {mid: 0.0 for mid in self._intervals_s}
         self._last_mission_current: tuple[int, int, int] | None = None
         self._last_home = None
+        self._manual_at: float | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.stats = LinkStats()
@@ -215,6 +218,9 @@ class GroundLink:
 
     def tick(self, now: float) -> None:
         """Periodic work: streams due, mission re-requests, commander events."""
+        if self._manual_at is not None and now - self._manual_at > MANUAL_TIMEOUT_S:
+            self._manual_at = None
+            self._commander.set_manual_input(None)  # sticks lost: centred, i.e. hold
         for reply in self._mission.poll(now):
             self._send_to_partner(reply)
         status = self._commander.status()
@@ -280,6 +286,12 @@ class GroundLink:
             return self._on_param_set(msg)
         if name == "SET_POSITION_TARGET_LOCAL_NED" and self._for_us(msg):
             self._on_position_target(msg)
+            return []
+        if name == "MANUAL_CONTROL" and msg.target in (0, self.system_id):
+            # x/y/r in [-1000, 1000], z in [0, 1000] (MAVSDK ManualControl: z 0..1 scaled by 1000).
+            self._commander.set_manual_input(
+                ManualInput(msg.x / 1000.0, msg.y / 1000.0, msg.z / 1000.0, msg.r / 1000.0))
+            self._manual_at = now
             return []
         if name == "TIMESYNC" and msg.tc1 == 0:
             # PX4 answers a time-sync request with its own time in tc1 and the requester's ts1.

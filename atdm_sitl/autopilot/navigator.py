@@ -64,6 +64,23 @@ class MissionState(enum.IntEnum):
 
 
 @dataclass(frozen=True, slots=True)
+class ManualInput:
+    """MANUAL_CONTROL sticks, normalised: ``x`` forward, ``y`` right, ``r`` yaw right in [-1, 1];
+    ``z`` throttle in [0, 1] (0.5 = hold altitude), as MAVSDK's ManualControl plugin sends them."""
+
+    x: float
+    y: float
+    z: float
+    r: float
+
+
+#: Stick deadband around centre (PX4 MAN_DEADZONE 0.1).
+STICK_DEADBAND = 0.1
+#: Posctl: throttle above this on the ground takes off (PX4 "MPC_TKO_RAMP" start at 65 % stick).
+STICK_TAKEOFF = 0.65
+
+
+@dataclass(frozen=True, slots=True)
 class MissionProgress:
     seq: int
     total: int
@@ -161,6 +178,7 @@ class Navigator:
         self._yaw_sp = math.nan
         self._last_time_us: int | None = None
         self._last_pos_sp: np.ndarray | None = None
+        self.manual: ManualInput | None = None
 
     # ---- mission ---------------------------------------------------------------------------------
     def set_mission(self, plan: ms.MissionPlan) -> None:
@@ -208,7 +226,9 @@ class Navigator:
         if not math.isfinite(self._yaw_sp):
             self._yaw_sp = est.yaw_rad
         pos = np.asarray(est.position_ned_m, dtype=float)
-        if mode in (FlightMode.HOLD, FlightMode.POSCTL, FlightMode.OFFBOARD):
+        if mode is FlightMode.POSCTL:
+            self._task = _PosctlTask(self, pos.copy(), self._yaw_sp)
+        elif mode in (FlightMode.HOLD, FlightMode.OFFBOARD):
             target = pos.copy() if target_ned_m is None else np.asarray(target_ned_m, dtype=float).copy()
             target = np.where(np.isfinite(target), target, pos)
             self._task = _GotoTask(self, target, yaw_rad, hold_forever=True)
@@ -506,3 +526,47 @@ class _RtlTask(_Task):
             if float(np.hypot(*leg)) >= MIN_LEG_FOR_YAW_M:
                 yaw = math.atan2(leg[1], leg[0])
         return pos_sp, vel_sp, yaw, False, False
+
+
+def _deadband(v: float) -> float:
+    """Stick value with the centre deadband removed and rescaled to [-1, 1]."""
+    if abs(v) <= STICK_DEADBAND:
+        return 0.0
+    return math.copysign((abs(v) - STICK_DEADBAND) / (1.0 - STICK_DEADBAND), v)
+
+
+class _PosctlTask(_Task):
+    """Position control with sticks (PX4 Posctl): sticks command body-frame velocity, climb rate and
+    yaw; centred sticks hold position, altitude and heading. No sticks (no MANUAL_CONTROL) = hold."""
+
+    def __init__(self, nav: Navigator, hold: np.ndarray, yaw: float) -> None:
+        self.nav = nav
+        self.hold = np.asarray(hold, dtype=float)
+        self.yaw = yaw
+
+    def step(self, est, dt):
+        p = self.nav._params
+        pos = np.asarray(est.position_ned_m, dtype=float)
+        sticks = self.nav.manual or ManualInput(0.0, 0.0, 0.5, 0.0)
+        fwd, right = _deadband(sticks.x), _deadband(sticks.y)
+        climb = _deadband(2.0 * sticks.z - 1.0)
+        yaw_rate = _deadband(sticks.r) * math.radians(p.get("MPC_YAWRAUTO_MAX"))
+        if not math.isfinite(self.yaw):
+            self.yaw = est.yaw_rad
+        self.yaw = _wrap_pi(self.yaw + yaw_rate * dt)
+        pos_sp = self.hold.copy()
+        vel_sp = np.zeros(3)
+        if fwd or right:
+            c, s = math.cos(est.yaw_rad), math.sin(est.yaw_rad)
+            v = p.get("MPC_VEL_MANUAL")
+            vel_sp[0], vel_sp[1] = v * (c * fwd - s * right), v * (s * fwd + c * right)
+            pos_sp[:2] = np.nan
+            self.hold[:2] = pos[:2]
+        if climb:
+            vel_sp[2] = -climb * (p.get("MPC_Z_VEL_MAX_UP") if climb > 0 else p.get("MPC_Z_VEL_MAX_DN"))
+            pos_sp[2] = np.nan
+            self.hold[2] = pos[2]
+        home = self.nav._ctx_home
+        near_ground = home is not None and float(home.position_ned_m[2]) - float(pos[2]) < 1.0
+        landing = climb < 0 and near_ground
+        return pos_sp, vel_sp, self.yaw, landing, False

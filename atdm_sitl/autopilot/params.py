@@ -58,6 +58,8 @@ NAVIGATION_PARAMS: tuple[ParamSpec, ...] = (
               description="Landing descent speed below MPC_LAND_ALT1 (m/s)"),
     ParamSpec("MPC_LAND_ALT1", 10.0, min_value=0.0, max_value=122.0,
               description="Below this altitude above home descend at MPC_LAND_SPEED (m)"),
+    ParamSpec("MPC_VEL_MANUAL", 5.0, min_value=1.0, max_value=20.0,
+              description="Posctl: horizontal speed at full stick (m/s); PX4 10, ours 5 for a vehicle with an arm"),
     ParamSpec("MPC_YAWRAUTO_MAX", 45.0, min_value=5.0, max_value=360.0,
               description="Yaw rate limit of auto modes (deg/s)"),
     ParamSpec("NAV_ACC_RAD", 2.0, min_value=0.05, max_value=200.0,
