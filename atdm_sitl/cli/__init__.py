@@ -24,6 +24,7 @@ COMMANDS: dict[str, str] = {
     "run": "run:run",
     "autopilot": "autopilot:autopilot",
     "review": "review:review",
+    "experiment": "experiment:experiment",
 }
 
 
