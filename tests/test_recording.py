@@ -33,6 +33,7 @@ from atdm_sitl.recording.viewer import WebPorts
 RERUN = Path(sys.executable).parent / "rerun"
 REPO = Path(__file__).resolve().parents[1]
 DURATION_S = 2.0
+THRUST_ARROW_M_PER_N = 0.015
 
 
 def verify(path: Path) -> subprocess.CompletedProcess:
@@ -106,7 +107,9 @@ def recorded(tmp_path_factory, vehicle):
 
     run = record_plant_run(plant, DURATION_S, path, arm_motion=sine_sweep(),
                            rotor_commands=lambda t_s: np.full(6, 1.05 * hover),
-                           options=RecorderOptions(sample_rate_hz=50.0, flush_interval_s=0.5), recorder_hook=hook)
+                           options=RecorderOptions(sample_rate_hz=50.0, flush_interval_s=0.5,
+                                                   thrust_arrow_m_per_n=THRUST_ARROW_M_PER_N),
+                           recorder_hook=hook)
     return path, read_chunks(path), truth, run, plant
 
 
@@ -123,7 +126,7 @@ def test_entity_tree_mirrors_the_vehicle(recorded):
     chain = [arm + "".join(f"/link{k}" for k in range(1, i + 1)) for i in range(1, 8)]
     expected = {"/world", "/world/ground", "/world/uav", "/world/uav/base", arm, *chain,
                 chain[-1] + "/end_effector", chain[-1] + "/finger_left", "/world/objects/crate",
-                *(f"/world/uav/rotors/rotor{i}" for i in range(6)), *(f"/world/uav/rotors/rotor{i}/thrust" for i in range(6)),
+                *(f"/world/uav/rotors/rotor{i}" for i in range(6)), "/world/uav/rotors/thrust", "/" + bp.SHAFTS,
                 "/world/uav/base/capstans/elbow", "/world/uav/disturbance/force", "/world/uav/disturbance/torque",
                 "/" + bp.ROTOR_THRUST, "/" + bp.DIST_FORCE, "/" + bp.DIST_TORQUE, "/" + bp.TENDONS,
                 "/" + bp.joint_path("elbow", "actual"), "/" + bp.joint_path("elbow", "target"),
@@ -153,6 +156,10 @@ def test_uav_pose_and_thrust_match_the_plant(recorded):
     for t, row in zip(times, thrust):
         np.testing.assert_allclose(row, truth[t][1], rtol=1e-12)
     assert max(max(r) for r in thrust) > 1.0
+    times, arrows = column(chunks, "world/uav/rotors/thrust", "Arrows3D:vectors")
+    for t, row in zip(times, arrows):  # six arrows per sample, along the rotor axes, scaled
+        np.testing.assert_allclose(np.asarray(row), np.outer(truth[t][1] * THRUST_ARROW_M_PER_N, [0, 0, 1]),
+                                   rtol=1e-6, atol=1e-7)
     times, force = column(chunks, bp.DIST_FORCE, "Scalars:scalars")
     for t, row in zip(times, force):
         np.testing.assert_allclose(row, truth[t][3], rtol=1e-12)

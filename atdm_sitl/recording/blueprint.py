@@ -18,6 +18,7 @@ DIST_FORCE = f"{SERIES}/disturbance/force_frd_n"
 DIST_TORQUE = f"{SERIES}/disturbance/torque_frd_n_m"
 ARM = f"{SERIES}/arm"
 GRIPPER = f"{ARM}/gripper_opening"
+SHAFTS = f"{ARM}/shaft_rad"
 TENDONS = f"{SERIES}/tendons/tension_n"
 ACT_CURRENT = f"{SERIES}/actuators/current_a"
 ACT_TEMPERATURE = f"{SERIES}/actuators/temperature_c"
@@ -48,7 +49,8 @@ def build_blueprint(joint_names: Sequence[str]):
                                plot(DIST_TORQUE, "Arm torque on UAV about COM (FRD, N m)"),
                                plot(UAV_ATTITUDE, "UAV attitude (deg)"), name="Disturbance")
     arm = rrb.Vertical(rrb.Grid(*(plot(f"{ARM}/{j}", f"{j}: target vs actual (rad)") for j in joint_names)),
-                       rrb.Horizontal(plot(TENDONS, "Tendon tensions (N)"), plot(GRIPPER, "Gripper opening")),
+                       rrb.Horizontal(plot(TENDONS, "Tendon tensions (N)"), plot(SHAFTS, "Drive shaft angles (rad)"),
+                                      plot(GRIPPER, "Gripper opening")),
                        row_shares=[3, 1], name="Arm tracking")
     motors = rrb.Vertical(plot(ROTOR_THRUST, "Rotor thrust (N)"), plot(ACT_CURRENT, "Actuator current (A)"),
                           plot(ACT_TEMPERATURE, "Actuator temperature (C)"), plot(ACT_ALARMS, "Actuator alarm word"),

@@ -20,10 +20,10 @@ Contract for whoever owns the loop (the sim runner, the studies, the demo)::
   ``options.sample_rate_hz`` of sim time says a sample is due (default 50 Hz, the issue's minimum for
   poses) and otherwise returns at once. A due sample reads the plant (truth, mount wrench, rotors, arm,
   tendons and MuJoCo's body poses) into preallocated buffers; nothing reaches Rerun then.
-* Every series is buffered and written with ``send_columns`` in batches (every
-  ``flush_interval_s`` of sim time or ``flush_rows`` samples): ``rr.log`` costs ~75 us per call,
-  a batch costs about that per entity for hundreds of rows. Static geometry is logged once, at
-  construction; events (rare) are logged directly.
+* Every series is buffered and written with ``send_columns`` in batches (every ``flush_interval_s``
+  of sim time or ``flush_rows`` samples): ``rr.log`` costs ~75 us per call, ``send_columns`` ~40 us
+  per entity whatever its number of rows, and a flush covers ~30 entities. Static geometry is
+  logged once, at construction; events (rare) are logged directly.
 * Times are ``time_us`` of simulation time, logged on the ``sim_time`` duration timeline. Log-time
   and log-tick timelines are off: wall time is not part of a recording.
 * Frames: the 3D scene is MuJoCo's NWU world (z up) with FLU bodies; plotted vectors keep the frame in
@@ -89,6 +89,8 @@ class RecorderOptions:
     #: Samples per second of sim time; the issue asks poses at >= 50 Hz.
     sample_rate_hz: float = 50.0
     #: Batches go out every this much sim time (a viewer attached live lags by at most this) ...
+    #: A flush costs ~1-2 ms whatever its length (bench/bench_recording.py): at 0.5 s (25 rows at
+    #: 50 Hz) that is ~40-80 us per sample, beside ~150 us of plant readouts.
     flush_interval_s: float = 0.5
     #: ... or after this many samples, whichever comes first (bounds the buffers' memory).
     flush_rows: int = 512
@@ -164,6 +166,9 @@ class FlightRecorder:
         self._n_rotors = len(self.tree.rotor_paths)
         self._thrust_scale = (options.thrust_arrow_m_per_n if options.thrust_arrow_m_per_n is not None
                               else 0.3 / vehicle.rotors.max_thrust_n)
+        # Thrust arrows start at the rotor centres (the prop geoms), along the UAV's z (FLU up).
+        props = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"prop{i}") for i in range(self._n_rotors)]
+        self._rotor_origins = np.array([model.geom_pos[g] for g in props]).reshape(-1, 3)
         # The mount site in the UAV frame (constant: the base is welded to the UAV).
         site = model.site("arm_mount")
         base = int(site.bodyid[0])
@@ -177,7 +182,7 @@ class FlightRecorder:
         cap = options.flush_rows
         self._xpos = np.empty((cap, self._nbody, 3))
         self._xquat = np.empty((cap, self._nbody, 4))
-        self._main = _Block(6 + 6 + 3 + 3 + 4 + 1 + len(self._cable_names) + 3 + 4, cap)
+        self._main = _Block(6 + 6 + 3 + 3 + 4 + 1 + len(self._cable_names) + 3 + 4 + 4, cap)
         self._targets = _Block(4, 64)
         self._actuators: dict[str, _Block] = {}
         self._alarm_bits: dict[str, int] = {}
@@ -241,9 +246,9 @@ class FlightRecorder:
         s.log(bp.LINK_RTF, rr.SeriesLines(names=["real-time factor"]), static=True)
         s.log(bp.LINK_TIMEOUTS, rr.SeriesLines(names=["timeouts (cumulative)"]), static=True)
         # Only the arrows' styling is static: a static component would hide the temporal vectors.
-        for i, rotor in enumerate(self.tree.rotor_paths):
-            color = [60, 150, 230] if plant.vehicle.rotors.directions[i] > 0 else [230, 150, 60]
-            s.log(f"{rotor}/thrust", rr.Arrows3D.from_fields(colors=[color], radii=[0.006]), static=True)
+        colors = [[60, 150, 230] if d > 0 else [230, 150, 60] for d in plant.vehicle.rotors.directions]
+        s.log(self.tree.thrust_path, rr.Arrows3D.from_fields(colors=colors, radii=[0.006]), static=True)
+        s.log(bp.SHAFTS, rr.SeriesLines(names=list(self._joint_names)), static=True)
         uav = self.tree.uav_path
         s.log(f"{uav}/disturbance/force", rr.Arrows3D.from_fields(colors=[[220, 40, 40]], radii=[0.008],
                                                                    labels=["arm force"]), static=True)
@@ -281,6 +286,7 @@ class FlightRecorder:
                 self._tendon_events(t, tendons.broken)
         row.append(truth.position_ned_m)
         row.append(truth.quat_ned_frd)
+        row.append(plant.shaft_state()[0])
         self._main.append(t, np.concatenate(row))
         self.samples += 1
         if self._main.n >= len(self._xpos) or t - self._last_flush_us >= self._flush_us:
@@ -348,10 +354,15 @@ class FlightRecorder:
 
     # ---- batching ------------------------------------------------------------------------------
 
-    def _send(self, path: str, times, columns) -> None:
+    def _send(self, path: str, times: np.ndarray, columns) -> None:
         self.stream.send_columns(path, indexes=[self._rr.TimeColumn(bp.TIMELINE, duration=times)], columns=columns)
 
+    def _scalars(self, path: str, times: np.ndarray, values: np.ndarray) -> None:
+        # (N,) or (N, k): k series of one entity, one row per time.
+        self._send(path, times, self._rr.Scalars.columns(scalars=values))
+
     def _flush_all(self, time_us: int | None = None) -> None:
+        """Every pending block, one ``send_columns`` per entity (~40 us each, whatever the rows)."""
         rr = self._rr
         if time_us is not None:
             self._last_flush_us = time_us
@@ -364,54 +375,57 @@ class FlightRecorder:
                 self._send(body.path, times, rr.Transform3D.columns(translation=trans[:, k], quaternion=quats[:, k]))
             nr = self._n_rotors
             thrust, omega = v[:, :nr], v[:, nr:2 * nr]
-            o = 12
+            o = 2 * nr
             force, torque = v[:, o:o + 3], v[:, o + 3:o + 6]
             angles, gripper = v[:, o + 6:o + 10], v[:, o + 10]
             o += 11
             nc = len(self._cable_names)
             tensions = v[:, o:o + nc]
             pos_ned, q_ned = v[:, o + nc:o + nc + 3], v[:, o + nc + 3:o + nc + 7]
-            for i, rotor in enumerate(self.tree.rotor_paths):
-                vec = np.zeros((n, 3))
-                vec[:, 2] = thrust[:, i] * self._thrust_scale
-                self._send(f"{rotor}/thrust", times, rr.Arrows3D.columns(vectors=vec))
+            shafts = v[:, o + nc + 7:o + nc + 11]
+            # Six thrust arrows per row, from the rotor centres along the UAV's z (FLU up).
+            vec = np.zeros((n * nr, 3))
+            vec[:, 2] = thrust.ravel() * self._thrust_scale
+            self._send(self.tree.thrust_path, times, rr.Arrows3D.columns(
+                vectors=vec, origins=np.tile(self._rotor_origins, (n, 1))).partition(np.full(n, nr)))
             uav = self.tree.uav_path
             self._send(f"{uav}/disturbance/force", times, rr.Arrows3D.columns(
                 vectors=frd_to_flu(force) * self.options.force_arrow_m_per_n,
                 origins=np.broadcast_to(self._mount_in_uav, (n, 3))))
             self._send(f"{uav}/disturbance/torque", times, rr.Arrows3D.columns(
                 vectors=frd_to_flu(torque) * self.options.torque_arrow_m_per_n_m))
-            self._send(bp.ROTOR_THRUST, times, rr.Scalars.columns(scalars=thrust))
-            self._send(bp.ROTOR_SPEED, times, rr.Scalars.columns(scalars=omega))
-            self._send(bp.DIST_FORCE, times, rr.Scalars.columns(scalars=force))
-            self._send(bp.DIST_TORQUE, times, rr.Scalars.columns(scalars=torque))
+            self._scalars(bp.ROTOR_THRUST, times, thrust)
+            self._scalars(bp.ROTOR_SPEED, times, omega)
+            self._scalars(bp.DIST_FORCE, times, force)
+            self._scalars(bp.DIST_TORQUE, times, torque)
             for k, j in enumerate(self._joint_names):
-                self._send(bp.joint_path(j, "actual"), times, rr.Scalars.columns(scalars=angles[:, k]))
-            self._send(bp.GRIPPER, times, rr.Scalars.columns(scalars=gripper))
+                self._scalars(bp.joint_path(j, "actual"), times, angles[:, k])
+            self._scalars(bp.GRIPPER, times, gripper)
+            self._scalars(bp.SHAFTS, times, shafts)
             if nc:
-                self._send(bp.TENDONS, times, rr.Scalars.columns(scalars=tensions))
-            self._send(bp.UAV_POSITION, times, rr.Scalars.columns(scalars=pos_ned))
-            rpy = np.degrees([euler_zyx_from_matrix(quat_wxyz_to_matrix(q)) for q in q_ned])
-            self._send(bp.UAV_ATTITUDE, times, rr.Scalars.columns(scalars=rpy))
+                self._scalars(bp.TENDONS, times, tensions)
+            self._scalars(bp.UAV_POSITION, times, pos_ned)
+            self._scalars(bp.UAV_ATTITUDE, times,
+                          np.degrees([euler_zyx_from_matrix(quat_wxyz_to_matrix(q)) for q in q_ned]))
         if self._targets.n:
             times, v = self._targets.take()
             for k, j in enumerate(self._joint_names):
-                self._send(bp.joint_path(j, "target"), times, rr.Scalars.columns(scalars=v[:, k]))
+                self._scalars(bp.joint_path(j, "target"), times, v[:, k])
         for name, block in self._actuators.items():
             if block.n:
                 times, v = block.take()
-                self._send(f"{bp.ACT_CURRENT}/{name}", times, rr.Scalars.columns(scalars=v[:, 0]))
-                self._send(f"{bp.ACT_TEMPERATURE}/{name}", times, rr.Scalars.columns(scalars=v[:, 1]))
-                self._send(f"{bp.ACT_ALARMS}/{name}", times, rr.Scalars.columns(scalars=v[:, 2]))
+                self._scalars(f"{bp.ACT_CURRENT}/{name}", times, v[:, 0])
+                self._scalars(f"{bp.ACT_TEMPERATURE}/{name}", times, v[:, 1])
+                self._scalars(f"{bp.ACT_ALARMS}/{name}", times, v[:, 2])
         for bus, block in self._buses.items():
             if block.n:
                 times, v = block.take()
-                self._send(f"{bp.CAN}/{bus}/load_fraction", times, rr.Scalars.columns(scalars=v[:, 0]))
-                self._send(f"{bp.CAN}/{bus}/errors", times, rr.Scalars.columns(scalars=v[:, 1]))
+                self._scalars(f"{bp.CAN}/{bus}/load_fraction", times, v[:, 0])
+                self._scalars(f"{bp.CAN}/{bus}/errors", times, v[:, 1])
         if self._link.n:
             times, v = self._link.take()
-            self._send(bp.LINK_RTF, times, rr.Scalars.columns(scalars=v[:, 0]))
-            self._send(bp.LINK_TIMEOUTS, times, rr.Scalars.columns(scalars=v[:, 1]))
+            self._scalars(bp.LINK_RTF, times, v[:, 0])
+            self._scalars(bp.LINK_TIMEOUTS, times, v[:, 1])
 
     # ---- shutdown ------------------------------------------------------------------------------
 

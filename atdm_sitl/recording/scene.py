@@ -5,7 +5,8 @@ the chain exactly as MuJoCo does (``world/uav/base/arm/link1/link2/.../link7``).
 
     world (NWU, z up)           body 0; the ground plane is world/ground, fixtures world/fixtures/<name>
     world/objects/<name>        free bodies other than the UAV (grasp targets)
-    world/uav                   the UAV body (FLU); rotors under world/uav/rotors/rotor<i>
+    world/uav                   the UAV body (FLU); rotor frames world/uav/rotors/rotor<i>, their thrust
+                                arrows (one entity, six arrows) world/uav/rotors/thrust
     world/uav/base              the base, welded to the UAV
     world/uav/base/capstans/<role>   the capstan hinges (atdm variant)
     world/uav/base/arm          MD-H frame 0 (body arm_frame0)
@@ -41,7 +42,7 @@ class BodyEntity:
     body_id: int
     parent_id: int
     path: str
-    moving: bool  # has a joint: its transform relative to the parent changes over time
+    moving: bool  # its transform relative to the parent is logged over time (else once, static)
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,6 +53,10 @@ class SceneTree:
     uav_path: str
     rotor_paths: tuple[str, ...]
     end_effector_path: str | None
+
+    @property
+    def thrust_path(self) -> str:
+        return f"{self.uav_path}/rotors/thrust"
 
     @property
     def moving(self) -> tuple[BodyEntity, ...]:
@@ -86,7 +91,10 @@ def build_tree(model: mujoco.MjModel) -> SceneTree:
     for b in range(1, model.nbody):  # MuJoCo orders bodies parents-first
         parent = int(model.body_parentid[b])
         paths[b] = f"{paths[parent]}/{_segment(model, b, uav_id)}"
-        bodies.append(BodyEntity(b, parent, paths[b], moving=int(model.body_jntnum[b]) > 0))
+        # A capstan is a cylinder spinning about its own axis: the pose change is invisible, so it is
+        # drawn at its reference pose and its angle is plotted instead (series/arm/shaft_rad).
+        posed = int(model.body_jntnum[b]) > 0 and not model.body(b).name.startswith("capstan_")
+        bodies.append(BodyEntity(b, parent, paths[b], moving=posed))
     n_rotors = sum(1 for g in range(model.ngeom) if _ROTOR_PROP.match(model.geom(g).name or ""))
     ee = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "end_effector")
     ee_path = None if ee < 0 else f"{paths[int(model.site_bodyid[ee])]}/end_effector"
