@@ -143,6 +143,7 @@ async def fly(system, *, check_refusal: bool) -> None:
     await first_value(telemetry.subscribe_armed(), lambda a: not a, timeout_s=300)
     pos = await first_value(telemetry.subscribe_position())
     north, east = geo_to_ned(home.latitude_deg, home.longitude_deg, pos.latitude_deg, pos.longitude_deg)
+    print(f"landed {math.hypot(north, east):.2f} m from home")
     assert math.hypot(north, east) < 1.0, f"landed {math.hypot(north, east):.2f} m from home"
 
 

@@ -122,6 +122,8 @@ class HilClient:
                 time.sleep(self._retry_interval_s)
                 continue
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            # From now on the timeout bounds every send (recv only runs after select said readable).
+            sock.settimeout(self._send_timeout_s)
             self._sock = sock
             self.connects += 1
             self._codec = MavCodec(self._codec.system_id, self._codec.component_id)  # fresh parser state
@@ -205,7 +207,6 @@ class HilClient:
         sock = self._sock
         if sock is None:
             return False
-        sock.settimeout(self._send_timeout_s)
         try:
             sock.sendall(data)
         except OSError:
