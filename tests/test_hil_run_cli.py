@@ -106,7 +106,8 @@ def fake_px4_build(root):
     airframes = root / "etc" / "init.d-posix" / "airframes"
     airframes.mkdir(parents=True)
     (root / "etc" / "init.d-posix" / "rcS").write_text("# rcS\n")
-    (root / "etc" / "init.d-posix" / "px4-rc.params").write_text("#!/bin/sh\n")
+    (root / "etc" / "init.d-posix" / "px4-rc.mavlinksim").write_text(
+        "param set-default EKF2_GPS_DELAY 10\nsimulator_mavlink start -c $simulator_tcp_port\n")
     (airframes / "10040_sihsim_quadx").write_text("# stock\n")
     return binary
 
@@ -121,7 +122,11 @@ def test_px4_workdir_is_a_private_copy_with_our_airframe(tmp_path):
     airframe = etc / "init.d-posix" / "airframes" / px4_process.AIRFRAME_NAME
     assert airframe.read_text() == (px4_process.firmware_cfg_dir() / "airframes" / px4_process.AIRFRAME_NAME).read_text()
     assert (etc / "init.d-posix" / "airframes" / "10040_sihsim_quadx").is_file()
-    assert "ATDM" in (etc / "init.d-posix" / "px4-rc.params").read_text()
+    rc = (etc / "init.d-posix" / "px4-rc.mavlinksim").read_text()
+    # Our simulator parameters come after PX4's simulator defaults, so they win.
+    assert rc.index("EKF2_GPS_DELAY 10") < rc.index("EKF2_GPS_DELAY 120")
+    assert (tmp_path / "build" / "px4_sitl_default" / "etc" / "init.d-posix" / "px4-rc.mavlinksim").read_text().count(
+        "EKF2_GPS_DELAY") == 1
     proc = px4_process.Px4Process(binary, 3, tmp_path / "work2")
     cmd = proc.command()
     assert cmd[1:5] == ["-d", "-i", "3", "-w"] and cmd[-3:-1] == ["-s", "etc/init.d-posix/rcS"]

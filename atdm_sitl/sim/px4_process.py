@@ -8,14 +8,17 @@ How PX4 SITL boots (PX4 ``platforms/posix/src/px4/common/main.cpp`` and
 ``-w`` changes into WORKDIR (created if missing); if ``WORKDIR/etc`` is not already a directory, PX4
 symlinks it to DATA_DIR (normally ``build/px4_sitl_default/etc``, the ROMFS). rcS then takes the
 airframe ``etc/init.d-posix/airframes/${PX4_SYS_AUTOSTART}_*`` (or the one named ``*_${PX4_SIM_MODEL}``),
-sources ``px4-rc.params`` from its PATH, and, for a model that is neither SIH nor Gazebo, starts
-``simulator_mavlink start -c $((4560 + px4_instance))``: the TCP client of our HIL server.
+then ``px4-rc.simulator``, which for a model that is neither SIH, Gazebo nor jMAVSim sources
+``px4-rc.mavlinksim``: it sets SITL defaults (``EKF2_GPS_DELAY 10``, multi-EKF) and runs
+``simulator_mavlink start -c $((4560 + px4_instance))``, the TCP client of our HIL server. The
+estimator and controllers start after it.
 
 To fly our airframe without modifying the user's PX4 tree, each run gets a **fresh working directory**
-holding a private *copy* of the build's ``etc/`` (a few MB) with ``firmware_cfg/airframes/*`` added to
-``etc/init.d-posix/airframes/`` and ``firmware_cfg/px4-rc.params`` replacing the copy's (empty)
-``px4-rc.params``. Because ``WORKDIR/etc`` is then a real directory, PX4 leaves it alone. Parameters
-(``parameters.bson``), logs and ``px4.log`` (its console) stay in the working directory.
+holding a private *copy* of the build's ``etc/`` (a few MB): ``firmware_cfg/airframes/*`` is added to
+``etc/init.d-posix/airframes/`` and ``firmware_cfg/px4-rc.params`` (what our simulator needs, e.g. its
+GPS delay) is appended to the copy's ``px4-rc.mavlinksim``, after PX4's simulator defaults and before
+EKF2 starts, so our values win. Because ``WORKDIR/etc`` is then a real directory, PX4 leaves it alone.
+Parameters (``parameters.bson``), logs and ``px4.log`` (its console) stay in the working directory.
 
 PX4 runs in daemon mode (``-d``: no interactive pxh shell, which spins without a TTY) and in its own
 session, so a Ctrl-C at the terminal reaches us and we shut it down in order: SIGINT (PX4's clean
@@ -73,9 +76,14 @@ def prepare_workdir(px4_bin: Path, workdir: Path, firmware_dir: Path | None = No
     etc = workdir / "etc"
     if etc.exists():
         raise UsageError(f"{workdir} already holds a PX4 etc/; use a fresh --out directory")
+    simulator_rc = data_dir / "init.d-posix" / "px4-rc.mavlinksim"
+    if not simulator_rc.is_file():
+        raise Px4BinaryError(f"{simulator_rc} is missing: PX4 v1.14 or newer (px4-rc.mavlinksim) is needed")
     shutil.copytree(data_dir, etc, symlinks=False)
     shutil.copy2(airframe, etc / "init.d-posix" / "airframes" / AIRFRAME_NAME)
-    shutil.copy2(params, etc / "init.d-posix" / "px4-rc.params")
+    with open(etc / "init.d-posix" / "px4-rc.mavlinksim", "a", encoding="utf-8") as rc:
+        rc.write(f"\n# ---- appended by atdm-sitl from {params} ----\n")
+        rc.write(params.read_text(encoding="utf-8"))
     return etc
 
 
