@@ -318,7 +318,7 @@ class GroundLink:
         elif msg.command == CMD_GET_MESSAGE_INTERVAL:
             mid = int(request.param1)
             interval = self._intervals_s.get(mid)
-            extra.append(mavlink.MAVLink_message_interval_message(mid, -1 if interval is None else int(interval * 1e6)))
+            extra.append(mavlink.MAVLink_message_interval_message(mid, -1 if interval is None else round(interval * 1e6)))
             result = cm.CommandResult(cm.RESULT_ACCEPTED)
         elif msg.command == CMD_REQUEST_MESSAGE:
             reply = self._requested_message(int(request.param1))

@@ -1,0 +1,128 @@
+"""The ground link at the MAVLink level over real UDP sockets (what MAVSDK does not exercise):
+identity, both destinations, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE, capabilities, unknown commands,
+retried commands, parameter list."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+import pytest
+
+from ap_follower import Follower
+from atdm_sitl.autopilot.commander import Commander
+from atdm_sitl.autopilot.ground_link import API_BASE_PORT, CAPABILITIES, GCS_BASE_PORT, GroundLink
+from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
+from atdm_sitl.mavlink.codec import MavCodec, mavlink
+
+
+class Gcs:
+    """A bare MAVLink ground station on a real UDP port."""
+
+    def __init__(self, port: int) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.codec = MavCodec(255, 190)
+        self.peer = None
+
+    def recv(self, timeout_s: float):
+        self.sock.settimeout(timeout_s)
+        try:
+            data, self.peer = self.sock.recvfrom(65535)
+        except TimeoutError:
+            return []
+        return self.codec.decode(data)
+
+    def wait_for(self, name: str, timeout_s: float = 3.0, predicate=lambda m: True):
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            for m in self.recv(max(0.01, end - time.monotonic())):
+                if m.get_type() == name and predicate(m):
+                    return m
+        return None
+
+    def send(self, msg) -> None:
+        self.sock.sendto(self.codec.encode(msg), self.peer)
+
+    def command(self, sysid: int, command: int, *params: float):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(mavlink.MAVLink_command_long_message(sysid, 1, command, 0, *p))
+        return self.wait_for("COMMAND_ACK", predicate=lambda m: m.command == command)
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+@pytest.fixture()
+def link():
+    instance = 31
+    params = ParamStore(NAVIGATION_PARAMS)
+    commander = Commander(params)
+    vehicle = Follower()
+    commander.step(vehicle.estimate())
+    api, gcs = Gcs(API_BASE_PORT + instance), Gcs(GCS_BASE_PORT + instance)
+    gl = GroundLink(instance, commander, params).start()
+    yield gl, api, gcs, params
+    gl.close()
+    api.close()
+    gcs.close()
+
+
+def test_identity_and_both_destinations(link):
+    gl, api, gcs, _ = link
+    for station in (api, gcs):
+        hb = station.wait_for("HEARTBEAT")
+        assert hb is not None
+        assert (hb.get_srcSystem(), hb.get_srcComponent()) == (32, 1)
+        assert (hb.type, hb.autopilot) == (mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4)
+        assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and hb.custom_mode == 0x03040000
+        assert station.peer[0] == "127.0.0.1" and station.peer == gl.address
+
+
+def test_commands_capabilities_intervals_and_params(link):
+    gl, api, _, params = link
+    api.wait_for("HEARTBEAT")
+    ack = api.command(32, mavlink.MAV_CMD_REQUEST_MESSAGE, float(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION))
+    assert ack.result == mavlink.MAV_RESULT_ACCEPTED and (ack.get_srcSystem(), ack.get_srcComponent()) == (32, 1)
+    assert (ack.target_system, ack.target_component) == (255, 190)
+    version = api.wait_for("AUTOPILOT_VERSION")
+    assert version.capabilities == CAPABILITIES
+    assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    api.command(32, mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1.0)
+    assert api.wait_for("AUTOPILOT_VERSION") is not None
+    assert api.command(32, 31000).result == mavlink.MAV_RESULT_UNSUPPORTED  # unknown command
+    # Retried arm refusals are identical (idempotent) and come with a STATUSTEXT.
+    for _ in range(2):
+        assert api.command(32, 400, 1.0).result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    assert "Arming denied" in api.wait_for("STATUSTEXT").text
+    # Commands for another system are not ours to answer.
+    api.send(mavlink.MAVLink_command_long_message(99, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+    assert api.wait_for("COMMAND_ACK", timeout_s=0.5) is None
+
+    # SET_MESSAGE_INTERVAL: off, then back to a fast rate.
+    att_q = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+    sys_status = mavlink.MAVLINK_MSG_ID_SYS_STATUS
+    assert api.command(32, 511, float(sys_status), -1.0).result == mavlink.MAV_RESULT_ACCEPTED
+    api.recv(0.2)
+    assert api.wait_for("SYS_STATUS", timeout_s=1.5) is None
+    assert api.command(32, 511, float(sys_status), 100_000.0).result == mavlink.MAV_RESULT_ACCEPTED
+    assert api.wait_for("SYS_STATUS", timeout_s=1.0) is not None
+    api.send(mavlink.MAVLink_command_long_message(32, 1, 510, 0, float(sys_status), 0, 0, 0, 0, 0, 0))
+    interval = api.wait_for("MESSAGE_INTERVAL", predicate=lambda m: m.message_id == sys_status)
+    assert interval.interval_us == 100_000
+    assert api.command(32, 511, float(att_q), 0.0).result == mavlink.MAV_RESULT_ACCEPTED  # default
+
+    # The whole parameter list, each with its index and the count.
+    api.send(mavlink.MAVLink_param_request_list_message(32, 1))
+    seen = {}
+    end = time.monotonic() + 3.0
+    while len(seen) < params.count and time.monotonic() < end:
+        for m in api.recv(0.2):
+            if m.get_type() == "PARAM_VALUE":
+                assert m.param_count == params.count
+                seen[m.param_index] = m.param_id
+    assert sorted(seen) == list(range(params.count)) and set(seen.values()) == set(params.names())
+    # A set outside the range is refused: the current value comes back, plus a STATUSTEXT.
+    api.send(mavlink.MAVLink_param_set_message(32, 1, b"MIS_TAKEOFF_ALT", -5.0, mavlink.MAV_PARAM_TYPE_REAL32))
+    value = api.wait_for("PARAM_VALUE", predicate=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
+    assert value.param_value == pytest.approx(2.5) and params.get("MIS_TAKEOFF_ALT") == 2.5
