@@ -134,11 +134,9 @@ def test_entity_tree_mirrors_the_vehicle(recorded):
                 "/" + bp.CAN + "/can0/load_fraction", "/" + bp.LINK_RTF, "/" + bp.LINK_TIMEOUTS, "/" + bp.EVENTS}
     assert expected <= paths, sorted(expected - paths)
     # Every geom of the model is drawn, once, statically.
-    shapes = [c for c in chunks if c.is_static and any(n.split(":")[0] in ("Boxes3D", "Capsules3D", "Cylinders3D",
-                                                                            "Ellipsoids3D") and n.endswith("half_sizes")
-                                                                            or n.endswith(":lengths")
-                                                                            for n in c.to_record_batch().schema.names)]
-    assert sum(c.num_rows for c in shapes) == plant.model.ngeom
+    shape_components = {"Boxes3D:half_sizes", "Ellipsoids3D:half_sizes", "Capsules3D:lengths", "Cylinders3D:lengths"}
+    shapes = [c.entity_path for c in chunks if c.is_static and shape_components & set(c.to_record_batch().schema.names)]
+    assert len(shapes) == len(set(shapes)) == plant.model.ngeom
     # One timeline, simulation time; no wall-clock timelines.
     assert {name for c in chunks for name in c.timeline_names} == {"sim_time"}
 
@@ -204,6 +202,69 @@ def test_transform_chain_composes_to_mujoco_end_effector(recorded):
             pos = pos + rot @ np.asarray(tr)
             rot = rot @ _quat_xyzw_to_matrix(q)
         np.testing.assert_allclose(pos, truth[t][2], atol=2e-5)
+
+
+class _Poses:
+    """The recording's transforms, composed down entity paths as the viewer does."""
+
+    def __init__(self, chunks):
+        self.static, self.temporal = {}, {}
+        for c in chunks:
+            rb = c.to_record_batch()
+            if "Transform3D:translation" not in rb.schema.names:
+                continue
+            path = c.entity_path.lstrip("/")
+            if c.is_static:
+                self.static[path] = (rb.column("Transform3D:translation").to_pylist()[-1][0],
+                                     rb.column("Transform3D:quaternion").to_pylist()[-1][0])
+        for path in {c.entity_path.lstrip("/") for c in chunks if not c.is_static}:
+            times, tr = column(chunks, path, "Transform3D:translation")
+            if len(times):
+                self.temporal[path] = (times, tr, column(chunks, path, "Transform3D:quaternion")[1])
+
+    def world(self, path: str, t: int) -> tuple[np.ndarray, np.ndarray]:
+        parts = path.split("/")
+        rot, pos = np.eye(3), np.zeros(3)
+        for i in range(1, len(parts) + 1):
+            prefix = "/".join(parts[:i])
+            if prefix in self.temporal:
+                times, trs, qs = self.temporal[prefix]
+                k = int(np.searchsorted(times, t))
+                assert times[k] == t
+                tr, q = trs[k][0], qs[k][0]
+            elif prefix in self.static:
+                tr, q = self.static[prefix]
+            else:
+                continue  # a grouping entity (rotors, geoms, capstans): identity
+            pos = pos + rot @ np.asarray(tr)
+            rot = rot @ _quat_xyzw_to_matrix(q)
+        return pos, rot
+
+
+def test_every_geom_is_drawn_where_mujoco_has_it(recorded):
+    """The last sample is the plant's final state: compose each geom entity's transforms to the world
+    and compare with MuJoCo's geom_xpos / geom_xmat."""
+    _, chunks, _, run, plant = recorded
+    poses = _Poses(chunks)
+    m, d = plant.model, plant.data
+    mujoco.mj_forward(m, d)
+    shape_components = {"Boxes3D:half_sizes", "Ellipsoids3D:half_sizes", "Capsules3D:lengths", "Cylinders3D:lengths"}
+    geom_paths = {}
+    for c in chunks:
+        if c.is_static and shape_components & set(c.to_record_batch().schema.names):
+            geom_paths[c.entity_path.lstrip("/")] = c
+    checked = 0
+    for g in range(m.ngeom):
+        name = m.geom(g).name
+        matches = [p for p in geom_paths if p.endswith("/" + name) or (name.startswith("prop") and p.endswith(
+            f"rotor{name.removeprefix('prop')}/prop")) or (name == "ground" and p == "world/ground")]
+        assert len(matches) == 1, (name, matches)
+        pos, rot = poses.world(matches[0], run.sim_time_us)
+        np.testing.assert_allclose(pos, d.geom_xpos[g], atol=3e-5, err_msg=name)
+        if not name.startswith("capstan_"):  # capstans spin about their own axis: drawn at rest
+            np.testing.assert_allclose(rot, d.geom_xmat[g].reshape(3, 3), atol=1e-4, err_msg=name)
+        checked += 1
+    assert checked == m.ngeom
 
 
 def test_side_channels_and_events(recorded):
@@ -368,3 +429,14 @@ def test_review_web_serves_the_file_on_loopback_then_stops(recorded):
     assert proc.returncode == 0, err
     assert "viewer stopped." in out
     assert not Path(f"/proc/{viewer_pid}").exists() or "zombie" in Path(f"/proc/{viewer_pid}/status").read_text()
+
+
+def test_without_a_display_native_viewers_fail_as_usage_errors(tmp_path, vehicle, recorded, monkeypatch):
+    """No DISPLAY here (CI): --spawn and native review must fail with a clear exit-2 message, no hang."""
+    for var in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(var, raising=False)
+    plant = Plant(vehicle, fix_uav=True)
+    with pytest.raises(UsageError, match="no display"):
+        FlightRecorder(plant, RecordTarget(path=tmp_path / "x.rrd", viewer="spawn"))
+    result = CliRunner().invoke(main, ["review", str(recorded[0])])
+    assert result.exit_code == 2 and "no display" in result.output

@@ -14,12 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from atdm_sitl.errors import UsageError
-from atdm_sitl.recording.viewer import ViewerError, WebPorts, start_native_viewer, start_web_viewer
+from atdm_sitl.recording.viewer import WebPorts, start_native_viewer, start_web_viewer
 
 #: The first bytes of every .rrd (Rerun's stream header: "RRF2" + version + options).
 RRD_MAGIC = b"RRF2"
-#: A native viewer that dies within this long failed to start (typically: no display).
-NATIVE_START_CHECK_S = 2.0
 
 
 class RecordingFileError(UsageError):
@@ -67,12 +65,6 @@ def review(path: Path, *, web: bool = False, grpc_port: int = 0, web_port: int =
         viewer = start_native_viewer([path])
         url = None
     with viewer:
-        if not web:
-            code = viewer.wait(NATIVE_START_CHECK_S if duration_s is None else min(duration_s, NATIVE_START_CHECK_S))
-            if code not in (None, 0):
-                raise ViewerError(f"the rerun viewer exited with code {code} (no display? try --web)")
-            if code == 0:
-                return 0
         on_ready(ReviewSession(viewer.pid, url))
         started = time.monotonic()
         remaining = None if duration_s is None else max(0.0, duration_s - (time.monotonic() - started))

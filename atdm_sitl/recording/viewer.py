@@ -27,6 +27,9 @@ from atdm_sitl.errors import DeadlineError, UsageError
 LOOPBACK = "127.0.0.1"
 #: The viewer opens both ports within ~0.1 s on this machine; 15 s leaves room for a loaded 2-core box.
 START_DEADLINE_S = 15.0
+#: How long a native viewer must stay up after listening to count as started (a missing display
+#: kills it within ~10 ms of listening; 1 s is ample and paid once per run).
+NATIVE_SETTLE_S = 1.0
 #: SIGTERM grace before SIGKILL; the viewer exits in well under a second on SIGTERM.
 STOP_GRACE_S = 5.0
 
@@ -188,15 +191,21 @@ def start_native_viewer(inputs: Sequence[str | Path] = (), *, port: int = 0, exp
     """The native viewer window (it needs a display), optionally on files.
 
     The native viewer also runs a gRPC server, by default on 0.0.0.0:9876: we bind it to 127.0.0.1 on
-    ``port`` (0: a free one) and return once it listens (for a live recording to connect), or at once
-    when there is nothing to connect.
+    ``port`` (0: a free one) and return once it listens and has survived NATIVE_SETTLE_S (so a live
+    recording can connect; ``expect_data`` fades the welcome screen in for it).
     """
     port = port or free_loopback_port()
     args = ["--bind", LOOPBACK, "--port", str(port), *(["--expect-data-soon"] if expect_data else []),
             *map(str, inputs)]
+    hint = "no display? DISPLAY/WAYLAND_DISPLAY must be set; or use the web viewer"
     try:
-        viewer = ViewerProcess(args, wait_ports=(port,) if expect_data else ())
+        viewer = ViewerProcess(args, wait_ports=(port,))
     except ViewerError as exc:
-        raise ViewerError(f"{exc} (no display? DISPLAY/WAYLAND_DISPLAY must be set; or use the web viewer)") from exc
+        raise ViewerError(f"{exc} ({hint})") from exc
+    # The viewer listens before it opens its window, and without a display dies just after (~10 ms
+    # here): give it NATIVE_SETTLE_S to fail before anything is sent to it.
+    code = viewer.wait(NATIVE_SETTLE_S)
+    if code not in (None, 0):
+        raise ViewerError(f"the rerun viewer exited with code {code} ({hint})")
     viewer.grpc_port = port
     return viewer
