@@ -292,13 +292,13 @@ class MissionServer:
     # ---- upload -----------------------------------------------------------------------------------
     def _on_mission_count(self, msg, src, now_s):
         count = int(msg.count)
-        if self._transfer is not None and self._transfer.kind == "upload" and (
-            self._transfer.partner_sysid, self._transfer.partner_compid) == src and self._transfer.next_seq == 0 \
-                and self._transfer.count == count:
-            # A retried MISSION_COUNT before we got item 0: answer it again, same transfer.
-            self._transfer.last_rx_s = now_s
-            self._transfer.last_tx_s = now_s
-            return [self._request(self._transfer)]
+        t = self._transfer
+        retried = (t is not None and t.kind == "upload" and (t.partner_sysid, t.partner_compid) == src
+                   and t.next_seq == 0 and t.count == count)
+        if retried:
+            # MAVSDK re-sends MISSION_COUNT until item 0 is requested: same transfer, ask again.
+            t.last_rx_s = t.last_tx_s = now_s
+            return [self._request(t)]
         if count > MAX_ITEMS:
             self._transfer = None
             return [self._ack(src, mavlink.MAV_MISSION_NO_SPACE)]
