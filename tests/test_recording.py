@@ -408,7 +408,8 @@ def test_review_cli_usage_errors(tmp_path):
 def test_review_web_serves_the_file_on_loopback_then_stops(recorded):
     path, *_ = recorded
     ports = WebPorts.pick()
-    proc = subprocess.Popen([str(Path(sys.executable).parent / "atdm-sitl"), "review", str(path), "--web", "--duration", "30",
+    cli = str(Path(sys.executable).parent / "atdm-sitl")
+    proc = subprocess.Popen([cli, "review", str(path), "--web", "--duration", "30",
                              "--web-port", str(ports.web_port), "--grpc-port", str(ports.grpc_port)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     try:

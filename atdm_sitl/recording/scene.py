@@ -62,13 +62,6 @@ class SceneTree:
     def moving(self) -> tuple[BodyEntity, ...]:
         return tuple(b for b in self.bodies if b.moving)
 
-    def path_of(self, body_name: str, model: mujoco.MjModel) -> str:
-        bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body_name)
-        for b in self.bodies:
-            if b.body_id == bid:
-                return b.path
-        raise ModelError(f"no body named {body_name!r}; valid: {', '.join(model.body(b.body_id).name for b in self.bodies)}")
-
 
 def _segment(model: mujoco.MjModel, body_id: int, uav_id: int) -> str:
     name = model.body(body_id).name
@@ -108,6 +101,11 @@ def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
     return np.concatenate([q[..., 1:], q[..., :1]], axis=-1)
 
 
+def _pose(rr, pos: np.ndarray, quat_wxyz: np.ndarray):
+    """A parent-from-child Transform3D from a MuJoCo position and (w, x, y, z) quaternion."""
+    return rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=wxyz_to_xyzw(quat_wxyz)))
+
+
 def _rgba(model: mujoco.MjModel, g: int) -> list[int]:
     return [int(round(255 * float(c))) for c in model.geom_rgba[g]]
 
@@ -122,9 +120,7 @@ def log_static_scene(stream, model: mujoco.MjModel, tree: SceneTree) -> int:
     stream.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # MuJoCo's NWU world: z up
     for b in tree.bodies:
         if not b.moving:  # welded: the MJCF pose relative to the parent never changes
-            stream.log(b.path, rr.Transform3D(translation=model.body_pos[b.body_id],
-                                              quaternion=rr.Quaternion(xyzw=wxyz_to_xyzw(model.body_quat[b.body_id]))),
-                       static=True)
+            stream.log(b.path, _pose(rr, model.body_pos[b.body_id], model.body_quat[b.body_id]), static=True)
     count = 0
     for g in range(model.ngeom):
         name = model.geom(g).name or f"geom{g}"
@@ -134,7 +130,6 @@ def log_static_scene(stream, model: mujoco.MjModel, tree: SceneTree) -> int:
         color = _rgba(model, g)
         prop = _ROTOR_PROP.match(name)
         if kind == G.mjGEOM_PLANE:
-            path = "world/ground" if body == 0 else f"{paths[body]}/geoms/{name}"
             half = [GROUND_HALF_EXTENT_M if s <= 0 else min(float(s), GROUND_HALF_EXTENT_M) for s in size[:2]]
             shape = rr.Boxes3D(half_sizes=[[*half, GROUND_THICKNESS_M / 2]], centers=[[0, 0, -GROUND_THICKNESS_M / 2]],
                                colors=[color], fill_mode="solid")
@@ -152,26 +147,20 @@ def log_static_scene(stream, model: mujoco.MjModel, tree: SceneTree) -> int:
             shape = rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], colors=[color], fill_mode="solid")
         else:
             raise ModelError(f"geom {name!r}: type {G(kind).name} has no Rerun shape here (meshes are not used)")
-        if kind != G.mjGEOM_PLANE:
-            if prop and paths[body] == tree.uav_path:
-                # The rotor frame sits at the prop's centre; the prop shape is at the frame's origin.
-                rotor = f"{tree.uav_path}/rotors/rotor{prop.group(1)}"
-                stream.log(rotor, rr.Transform3D(translation=model.geom_pos[g],
-                                                 quaternion=rr.Quaternion(xyzw=wxyz_to_xyzw(model.geom_quat[g]))),
-                           static=True)
-                path = f"{rotor}/prop"
-            else:
-                path = f"{paths[body]}/geoms/{name}"
-                stream.log(path, rr.Transform3D(translation=model.geom_pos[g],
-                                                quaternion=rr.Quaternion(xyzw=wxyz_to_xyzw(model.geom_quat[g]))),
-                           static=True)
+        if prop and paths[body] == tree.uav_path:
+            # The rotor frame sits at the prop's centre; the prop shape is at the frame's origin.
+            frame = f"{tree.uav_path}/rotors/rotor{prop.group(1)}"
+            path = f"{frame}/prop"
+        elif kind == G.mjGEOM_PLANE and body == 0:
+            frame = path = "world/ground"
+        else:
+            frame = path = f"{paths[body]}/geoms/{name}"
+        stream.log(frame, _pose(rr, model.geom_pos[g], model.geom_quat[g]), static=True)
         stream.log(path, shape, static=True)
         count += 1
     if tree.end_effector_path is not None:
         ee = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "end_effector")
-        stream.log(tree.end_effector_path, rr.Transform3D(translation=model.site_pos[ee],
-                                                          quaternion=rr.Quaternion(xyzw=wxyz_to_xyzw(model.site_quat[ee]))),
-                   static=True)
+        stream.log(tree.end_effector_path, _pose(rr, model.site_pos[ee], model.site_quat[ee]), static=True)
         stream.log(tree.end_effector_path, rr.Points3D([[0, 0, 0]], radii=[0.012], colors=[[255, 60, 60]],
                                                        labels=["end-effector"]), static=True)
     return count
