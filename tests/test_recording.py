@@ -441,3 +441,37 @@ def test_without_a_display_native_viewers_fail_as_usage_errors(tmp_path, vehicle
         FlightRecorder(plant, RecordTarget(path=tmp_path / "x.rrd", viewer="spawn"))
     result = CliRunner().invoke(main, ["review", str(recorded[0])])
     assert result.exit_code == 2 and "no display" in result.output
+
+
+def test_blueprint_travels_with_the_file_and_every_view_shows_recorded_data(recorded):
+    from rerun.chunk import RrdReader
+
+    path, chunks, *_ = recorded
+    reader = RrdReader(path)
+    (store,) = reader.blueprints()
+    origins, names = [], set()
+    for c in reader.stream(store=store).to_chunks():
+        rb = c.to_record_batch()
+        if "ViewBlueprint:space_origin" in rb.schema.names:
+            origins.append(rb.column("ViewBlueprint:space_origin").to_pylist()[-1][0])
+        for col in ("ViewBlueprint:display_name", "ContainerBlueprint:display_name"):
+            if col in rb.schema.names:
+                names.add(rb.column(col).to_pylist()[-1][0])
+    assert {"Disturbance", "Arm tracking", "Motors", "Bus & link", "Events"} <= names
+    assert "world" in origins
+    recorded_paths = {c.entity_path.lstrip("/") for c in chunks}
+    stale = [o for o in origins if not any(p == o or p.startswith(o + "/") for p in recorded_paths)]
+    assert not stale, stale
+
+
+def test_serial_variant_records_without_tendons(tmp_path, vehicle):
+    plant = Plant(vehicle, "serial", fix_uav=True)
+    path = tmp_path / "serial.rrd"
+    run = record_plant_run(plant, 0.4, path, arm_motion=sine_sweep())
+    assert verify(path).returncode == 0
+    chunks = read_chunks(path)
+    paths = {c.entity_path for c in chunks}
+    assert "/" + bp.TENDONS not in paths and "/world/uav/base/capstans/elbow" not in paths
+    times, angles = column(chunks, bp.joint_path("elbow", "actual"), "Scalars:scalars")
+    assert len(times) == run.samples
+    assert angles[-1][0] == pytest.approx(plant.arm_state().angles_rad[0], abs=1e-12)

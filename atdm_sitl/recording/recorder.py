@@ -182,8 +182,15 @@ class FlightRecorder:
         cap = options.flush_rows
         self._xpos = np.empty((cap, self._nbody, 3))
         self._xquat = np.empty((cap, self._nbody, 4))
-        self._main = _Block(6 + 6 + 3 + 3 + 4 + 1 + len(self._cable_names) + 3 + 4 + 4, cap)
-        self._targets = _Block(4, 64)
+        # One row per sample: the plant's readouts side by side; _cols names the slices.
+        nj = len(self._joint_names)
+        widths = (("thrust_n", self._n_rotors), ("omega_rad_s", self._n_rotors), ("force_frd_n", 3),
+                  ("torque_frd_n_m", 3), ("angles_rad", nj), ("gripper", 1), ("tensions_n", len(self._cable_names)),
+                  ("position_ned_m", 3), ("quat_ned_frd", 4), ("shaft_rad", nj))
+        edges = np.cumsum([0, *(w for _, w in widths)])
+        self._cols = {name: slice(int(a), int(b)) for (name, _), a, b in zip(widths, edges[:-1], edges[1:])}
+        self._main = _Block(int(edges[-1]), cap)
+        self._targets = _Block(nj, 64)
         self._actuators: dict[str, _Block] = {}
         self._alarm_bits: dict[str, int] = {}
         self._buses: dict[str, _Block] = {}
@@ -278,16 +285,15 @@ class FlightRecorder:
             i = 0
         self._xpos[i] = d.xpos
         self._xquat[i] = d.xquat
-        row = [rotors.thrust_n, rotors.omega_rad_s, wrench.force_frd_n, wrench.torque_frd_n_m, arm.angles_rad,
-               (arm.gripper_opening,)]
+        tensions = ()
         if tendons is not None:
-            row.append(tendons.tensions_n)
+            tensions = tendons.tensions_n
             if tendons.broken != self._broken:
                 self._tendon_events(t, tendons.broken)
-        row.append(truth.position_ned_m)
-        row.append(truth.quat_ned_frd)
-        row.append(plant.shaft_state()[0])
-        self._main.append(t, np.concatenate(row))
+        # In the order of self._cols.
+        self._main.append(t, np.concatenate([
+            rotors.thrust_n, rotors.omega_rad_s, wrench.force_frd_n, wrench.torque_frd_n_m, arm.angles_rad,
+            (arm.gripper_opening,), tensions, truth.position_ned_m, truth.quat_ned_frd, plant.shaft_state()[0]]))
         self.samples += 1
         if self._main.n >= len(self._xpos) or t - self._last_flush_us >= self._flush_us:
             self._flush_all(t)
@@ -300,8 +306,11 @@ class FlightRecorder:
         self._broken = broken
 
     def log_arm_targets(self, time_us: int, angles_rad: Sequence[float]) -> None:
-        """The four joint targets (rad, th1..th4 in the vehicle's joint order) commanded at ``time_us``."""
-        self._targets.append(time_us, np.asarray(angles_rad, dtype=float)[:4])
+        """The joint targets (rad, th1..th4 in the vehicle's joint order) commanded at ``time_us``."""
+        angles = np.asarray(angles_rad, dtype=float)
+        if angles.shape != (len(self._joint_names),):
+            raise ValueError(f"expected {len(self._joint_names)} joint targets, got shape {angles.shape}")
+        self._targets.append(time_us, angles)
         self._maybe_flush(time_us)
 
     def log_actuators(self, time_us: int, samples: Sequence[ActuatorSample]) -> None:
@@ -373,16 +382,9 @@ class FlightRecorder:
             trans, quats = relative_poses(xpos, xquat, self._child_ids, self._parent_ids)
             for k, body in enumerate(self._moving):
                 self._send(body.path, times, rr.Transform3D.columns(translation=trans[:, k], quaternion=quats[:, k]))
+            c = {name: v[:, sl] for name, sl in self._cols.items()}
             nr = self._n_rotors
-            thrust, omega = v[:, :nr], v[:, nr:2 * nr]
-            o = 2 * nr
-            force, torque = v[:, o:o + 3], v[:, o + 3:o + 6]
-            angles, gripper = v[:, o + 6:o + 10], v[:, o + 10]
-            o += 11
-            nc = len(self._cable_names)
-            tensions = v[:, o:o + nc]
-            pos_ned, q_ned = v[:, o + nc:o + nc + 3], v[:, o + nc + 3:o + nc + 7]
-            shafts = v[:, o + nc + 7:o + nc + 11]
+            thrust, force, torque = c["thrust_n"], c["force_frd_n"], c["torque_frd_n_m"]
             # Six thrust arrows per row, from the rotor centres along the UAV's z (FLU up).
             vec = np.zeros((n * nr, 3))
             vec[:, 2] = thrust.ravel() * self._thrust_scale
@@ -395,18 +397,18 @@ class FlightRecorder:
             self._send(f"{uav}/disturbance/torque", times, rr.Arrows3D.columns(
                 vectors=frd_to_flu(torque) * self.options.torque_arrow_m_per_n_m))
             self._scalars(bp.ROTOR_THRUST, times, thrust)
-            self._scalars(bp.ROTOR_SPEED, times, omega)
+            self._scalars(bp.ROTOR_SPEED, times, c["omega_rad_s"])
             self._scalars(bp.DIST_FORCE, times, force)
             self._scalars(bp.DIST_TORQUE, times, torque)
             for k, j in enumerate(self._joint_names):
-                self._scalars(bp.joint_path(j, "actual"), times, angles[:, k])
-            self._scalars(bp.GRIPPER, times, gripper)
-            self._scalars(bp.SHAFTS, times, shafts)
-            if nc:
-                self._scalars(bp.TENDONS, times, tensions)
-            self._scalars(bp.UAV_POSITION, times, pos_ned)
+                self._scalars(bp.joint_path(j, "actual"), times, c["angles_rad"][:, k])
+            self._scalars(bp.GRIPPER, times, c["gripper"][:, 0])
+            self._scalars(bp.SHAFTS, times, c["shaft_rad"])
+            if self._cable_names:
+                self._scalars(bp.TENDONS, times, c["tensions_n"])
+            self._scalars(bp.UAV_POSITION, times, c["position_ned_m"])
             self._scalars(bp.UAV_ATTITUDE, times,
-                          np.degrees([euler_zyx_from_matrix(quat_wxyz_to_matrix(q)) for q in q_ned]))
+                          np.degrees([euler_zyx_from_matrix(quat_wxyz_to_matrix(q)) for q in c["quat_ned_frd"]]))
         if self._targets.n:
             times, v = self._targets.take()
             for k, j in enumerate(self._joint_names):
