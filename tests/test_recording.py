@@ -475,3 +475,24 @@ def test_serial_variant_records_without_tendons(tmp_path, vehicle):
     times, angles = column(chunks, bp.joint_path("elbow", "actual"), "Scalars:scalars")
     assert len(times) == run.samples
     assert angles[-1][0] == pytest.approx(plant.arm_state().angles_rad[0], abs=1e-12)
+
+
+def test_recording_does_not_perturb_the_physics(tmp_path, vehicle):
+    """Sampling refreshes MuJoCo's derived quantities (mj_forward through the plant's readouts) but
+    must leave the trajectory bit-identical: a study may record without changing its results."""
+    def controls(plant):
+        hover = plant.hover_command()
+        return (lambda t_s: np.full(6, 1.05 * hover)), sine_sweep()
+
+    plain = Plant(vehicle)
+    rotors, arm = controls(plain)
+    while plain.time_us < 1_000_000:
+        plain.set_rotor_commands(rotors(plain.time_s))
+        plain.set_arm_targets(arm(plain.time_s))
+        plain.step(20)  # the control period record_plant_run uses at 50 Hz
+    recorded = Plant(vehicle)
+    rotors, arm = controls(recorded)
+    record_plant_run(recorded, 1.0, tmp_path / "same.rrd", arm_motion=arm, rotor_commands=rotors)
+    assert recorded.time_us == plain.time_us
+    assert np.array_equal(recorded.data.qpos, plain.data.qpos)
+    assert np.array_equal(recorded.data.qvel, plain.data.qvel)

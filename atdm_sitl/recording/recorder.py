@@ -24,6 +24,11 @@ Contract for whoever owns the loop (the sim runner, the studies, the demo)::
   of sim time or ``flush_rows`` samples): ``rr.log`` costs ~75 us per call, ``send_columns`` ~40 us
   per entity whatever its number of rows, and a flush covers ~30 entities. Static geometry is
   logged once, at construction; events (rare) are logged directly.
+* A due sample goes through the plant's readouts, which run ``mj_forward`` for the current state:
+  MuJoCo's derived quantities (``qacc``, ``sensordata``, ``cfrc_*``) then describe the state after
+  the last step, not the one before it. The trajectory itself is unchanged (bit-identical, tested);
+  a loop that reads ``data.qacc``/``data.sensordata`` directly after ``mj_step`` must do so before
+  calling ``sample``.
 * Times are ``time_us`` of simulation time, logged on the ``sim_time`` duration timeline. Log-time
   and log-tick timelines are off: wall time is not part of a recording.
 * Frames: the 3D scene is MuJoCo's NWU world (z up) with FLU bodies; plotted vectors keep the frame in
