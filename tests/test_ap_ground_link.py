@@ -126,3 +126,28 @@ def test_commands_capabilities_intervals_and_params(link):
     api.send(mavlink.MAVLink_param_set_message(32, 1, b"MIS_TAKEOFF_ALT", -5.0, mavlink.MAV_PARAM_TYPE_REAL32))
     value = api.wait_for("PARAM_VALUE", predicate=lambda m: m.param_id == "MIS_TAKEOFF_ALT")
     assert value.param_value == pytest.approx(2.5) and params.get("MIS_TAKEOFF_ALT") == 2.5
+
+
+def test_sys_status_health_follows_the_estimate_and_goes_stale_without_sensors():
+    instance = 32
+    params = ParamStore(NAVIGATION_PARAMS)
+    commander = Commander(params)
+    vehicle = Follower()
+    vehicle.converged = True
+    api = Gcs(API_BASE_PORT + instance)
+    with GroundLink(instance, commander, params):
+        healthy = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_GPS | \
+            mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        end = time.monotonic() + 3.0
+        status = None
+        while time.monotonic() < end:  # a live flight core: steps keep the sim clock moving
+            commander.step(vehicle.estimate())
+            vehicle.t_us += 20_000
+            status = api.wait_for("SYS_STATUS", timeout_s=0.05)
+            if status is not None and status.onboard_control_sensors_health & healthy == healthy:
+                break
+        assert status is not None and status.onboard_control_sensors_health & healthy == healthy
+        # The flight core stops (no more sensor frames): health drops after the timeout.
+        stale = api.wait_for("SYS_STATUS", timeout_s=4.0, predicate=lambda m: m.onboard_control_sensors_health == 0)
+        assert stale is not None and stale.onboard_control_sensors_present & healthy == healthy
+    api.close()

@@ -92,6 +92,8 @@ DEFAULT_RATES_HZ: dict[int, float] = {
 TICK_S = 0.01
 #: Peers silent for this long are no longer sent to (s).
 PEER_TIMEOUT_S = 10.0
+#: Without a new sensor frame for this long (wall clock) SYS_STATUS reports nothing healthy (s).
+SENSOR_TIMEOUT_S = 2.0
 #: MANUAL_CONTROL older than this counts as lost (s, wall clock; PX4 COM_RC_LOSS_T default 0.5 s).
 MANUAL_TIMEOUT_S = 0.5
 #: STATUSTEXT.text length (MAVLink).
@@ -158,6 +160,8 @@ class GroundLink:
         self._last_mission_current: tuple[int, int, int] | None = None
         self._last_home = None
         self._manual_at: float | None = None
+        self._last_sim_time_us = -1
+        self._sim_time_moved_at = clock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.stats = LinkStats()
@@ -224,6 +228,8 @@ class GroundLink:
         for reply in self._mission.poll(now):
             self._send_to_partner(reply)
         status = self._commander.status()
+        if status.time_us != self._last_sim_time_us:
+            self._last_sim_time_us, self._sim_time_moved_at = status.time_us, now
         for event in self._commander.drain_events():
             if isinstance(event, cm.MissionItemReached):
                 self._broadcast(mavlink.MAVLink_mission_item_reached_message(event.seq))
@@ -447,12 +453,15 @@ class GroundLink:
                 status.mode.custom_mode, state, 3)
         if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             health = 0
-            if est is not None:
+            # No sensor frame for SENSOR_TIMEOUT_S of wall time (simulator gone or stalled): nothing
+            # is known to be healthy any more (PX4 reports sensor timeouts the same way).
+            stale = self._clock() - self._sim_time_moved_at > SENSOR_TIMEOUT_S
+            if est is not None and not stale:
                 h = est.health
                 health |= (SENSOR_GYRO if h.gyro_ok else 0) | (SENSOR_ACCEL if h.accel_ok else 0)
                 health |= (SENSOR_MAG if h.mag_ok else 0) | (SENSOR_BARO if h.baro_ok else 0)
                 health |= SENSOR_GPS if (h.gps_ok and h.global_position_ok and h.local_position_ok) else 0
-            if status.ready_to_arm:
+            if status.ready_to_arm and not stale:
                 health |= PREARM_CHECK
             # No battery model: voltage UINT16_MAX, current -1, remaining -1 = "not sent" (MAVLink).
             return mavlink.MAVLink_sys_status_message(SENSORS_PRESENT, SENSORS_PRESENT, health, 0, 0xFFFF, -1, -1,
