@@ -14,7 +14,7 @@ import click
 @click.option("--web-port", type=click.IntRange(0, 65535), default=0, show_default="a free port", metavar="PORT",
               help="HTTP port of the web viewer (with --web).")
 @click.option("--grpc-port", type=click.IntRange(0, 65535), default=0, show_default="a free port", metavar="PORT",
-              help="Port of the viewer's gRPC server (with --web).")
+              help="Port of the viewer's own gRPC server (127.0.0.1).")
 @click.option("--open-browser", is_flag=True, help="With --web, also open the page in the default browser.")
 @click.option("--duration", "duration_s", type=click.FloatRange(min=0.0, min_open=True), default=None,
               metavar="SECONDS", help="Stop the viewer after this long (default: until it is closed or Ctrl-C).")

@@ -34,6 +34,11 @@ Contract for whoever owns the loop (the sim runner, the studies, the demo)::
 * Frames: the 3D scene is MuJoCo's NWU world (z up) with FLU bodies; plotted vectors keep the frame in
   their name (``force_frd_n``, ``position_ned_m``), as the plant reports them.
 
+* One recorder per run: sample times must not go back (a ``plant.reset()`` starts a new recorder).
+* ``--web``: print ``rec.viewer_url`` for the user; the viewer is ours and stops on close, so record
+  to a file as well (``RecordTarget(path=..., viewer="web")``) to look again later with
+  ``atdm-sitl review``. ``--spawn``: a native window (needs a display; otherwise a UsageError).
+
 Not thread-safe: call it from the loop's thread.
 """
 
@@ -158,6 +163,7 @@ class FlightRecorder:
         self.samples = 0
         self.viewer: ViewerProcess | None = None  # our web viewer, stopped on close
         self.viewer_pid: int | None = None  # the spawned native window (left open on close)
+        self._window: ViewerProcess | None = None
         self.viewer_url: str | None = None
 
         model = plant.model
@@ -232,6 +238,7 @@ class FlightRecorder:
             # Not rr.spawn: its viewer's gRPC server binds 0.0.0.0. The window belongs to the user, so it
             # is left open on close (its PID stays in self.viewer_pid); only a failed start stops it.
             viewer = start_native_viewer(port=target.spawn_port, expect_data=True)
+            self._window = viewer  # held, never stopped by us
             self.viewer_pid = viewer.pid
             self.viewer_url = grpc_url(viewer.grpc_port)
             sinks.append(rr.GrpcSink(self.viewer_url))

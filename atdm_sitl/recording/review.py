@@ -62,7 +62,7 @@ def review(path: Path, *, web: bool = False, grpc_port: int = 0, web_port: int =
         viewer = start_web_viewer(ports, [path], open_browser=open_browser)
         url: str | None = ports.url
     else:
-        viewer = start_native_viewer([path])
+        viewer = start_native_viewer([path], port=grpc_port)
         url = None
     with viewer:
         on_ready(ReviewSession(viewer.pid, url))
