@@ -282,3 +282,27 @@ def test_posctl_sticks_take_off_fly_forward_hold_and_land():
 
     with Vehicle(26, speedup=5.0) as vehicle:
         run(scenario(vehicle))
+
+
+def test_goto_location_then_return_to_launch():
+    async def scenario(vehicle: Vehicle):
+        async with Mavsdk(gcs_config()) as mav:
+            system = await connect(vehicle.instance, mav)
+            telemetry, action = TelemetryAsync(system), ActionAsync(system)
+            vehicle.follower.converged = True
+            await first_value(telemetry.subscribe_health_all_ok(), bool)
+            await action.arm()
+            await action.takeoff()
+            await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 20)
+            lat, lon = ned_to_geo(ORIGIN.lat_deg, ORIGIN.lon_deg, 8.0, -6.0)
+            await action.goto_location(lat, lon, ORIGIN.alt_msl_m + 5.0, 0.0)
+            await first_value(telemetry.subscribe_position_velocity_ned(),
+                              lambda pv: math.hypot(pv.position.north_m - 8.0, pv.position.east_m + 6.0) < 0.1
+                              and abs(pv.position.down_m + 5.0) < 0.1, 30)
+            await action.return_to_launch()
+            await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH)
+            await first_value(telemetry.subscribe_armed(), lambda a: not a, 60)
+            assert math.hypot(vehicle.follower.pos[0], vehicle.follower.pos[1]) < 1.0
+
+    with Vehicle(27, speedup=20.0) as vehicle:
+        run(scenario(vehicle), timeout_s=90)
