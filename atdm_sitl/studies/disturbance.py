@@ -214,13 +214,13 @@ def hinge_motion_from_angles(model: ArmMassModel, th: np.ndarray, th_dot: np.nda
                              th_ddot: np.ndarray) -> HingeMotion:
     """Hinge motion of a perfectly coupled arm moving the independent angles th (n x 4) — e.g. the
     commanded trajectory — with the capstans where the tendon geometry puts them."""
-    s = _coupling(model.links)
+    s = _coupling_matrix(model.links)
     caps = capstan_motion(model.tendons, th, th_dot, th_ddot) if model.capstan_inertias_kg_m2 else None
     return HingeMotion(th @ s.T, th_dot @ s.T, th_ddot @ s.T,
                        None if caps is None else caps[1], None if caps is None else caps[2])
 
 
-def _coupling(links: tuple[LinkConfig, ...]) -> np.ndarray:
+def _coupling_matrix(links: tuple[LinkConfig, ...]) -> np.ndarray:
     # d(hinge q) / d(th): the same map as kinematics.coupling_matrix, on the model's own links.
     s = np.zeros((len(links), 4))
     for i, lk in enumerate(links):
@@ -270,9 +270,14 @@ class _BodyKinematics:
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise cross product of (n x 3) arrays (np.cross is several times slower on these shapes)."""
+    a, b = np.broadcast_arrays(a, b)
+    out = np.empty(a.shape)
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
 
 
 def _mdh_batch(alpha: float, a: float, theta: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray]:
@@ -343,10 +348,22 @@ class CouplingWrench:
 
 def coupling_wrench(model: ArmMassModel, motion: HingeMotion, uav: UavMotion) -> CouplingWrench:
     """The wrench the arm subtree exerts on the UAV (FRD, about the UAV COM): the complete model."""
+    return _coupling(model, motion, uav, _kinematics(model, motion))
+
+
+def coupling_and_reference(model: ArmMassModel, motion: HingeMotion,
+                           uav: UavMotion) -> tuple[CouplingWrench, ReferenceDisturbance]:
+    """:func:`coupling_wrench` and :func:`reference_disturbance` of one motion (kinematics computed once)."""
+    kin = _kinematics(model, motion)
+    return _coupling(model, motion, uav, kin), _reference(model, motion, uav, kin)
+
+
+def _coupling(model: ArmMassModel, motion: HingeMotion, uav: UavMotion,
+              kin: list[_BodyKinematics]) -> CouplingWrench:
     w, dw, a_b, g = uav.omega_flu_rad_s, uav.omega_dot_flu_rad_s2, uav.accel_flu_m_s2, uav.gravity_flu_m_s2
     force, torque = np.zeros_like(g), np.zeros_like(g)
     f_weight, t_weight = np.zeros_like(g), np.zeros_like(g)
-    for k in _kinematics(model, motion):
+    for k in kin:
         a_in = a_b + _cross(dw, k.r) + _cross(w, _cross(w, k.r)) + 2 * _cross(w, k.v) + k.a
         f = -k.mass_kg * a_in
         big_omega = w + k.omega
@@ -407,7 +424,11 @@ def reference_disturbance(model: ArmMassModel, motion: HingeMotion, uav: UavMoti
     result stays in body axes, where the mount sensor measures); R_B^T (g e3 - vdot_b) is the gravity
     minus the UAV's inertial acceleration in body axes; R_B pdot_B is the UAV's velocity in body axes.
     """
-    kin = _kinematics(model, motion)
+    return _reference(model, motion, uav, _kinematics(model, motion))
+
+
+def _reference(model: ArmMassModel, motion: HingeMotion, uav: UavMotion,
+               kin: list[_BodyKinematics]) -> ReferenceDisturbance:
     m_man = model.mass_kg
     m = model.uav_mass_kg + m_man
     r_oc = sum(k.mass_kg * k.r for k in kin) / m
@@ -447,5 +468,5 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 
 __all__ = ["ArmMassModel", "CouplingWrench", "HingeMotion", "ReferenceDisturbance", "RigidBody", "UavMotion", "WrenchSeries",
-           "arm_mass_model", "capstan_motion", "capstan_reaction_share", "coupling_wrench",
+           "arm_mass_model", "capstan_motion", "capstan_reaction_share", "coupling_and_reference", "coupling_wrench",
            "hinge_motion_from_angles", "reference_disturbance"]

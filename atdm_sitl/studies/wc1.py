@@ -56,6 +56,7 @@ from atdm_sitl.studies.disturbance import (
     arm_mass_model,
     capstan_motion,
     capstan_reaction_share,
+    coupling_and_reference,
     coupling_wrench,
     hinge_motion_from_angles,
     reference_disturbance,
@@ -213,9 +214,9 @@ def simulate_arm(vehicle: VehicleConfig, variant: str, motion: motions.ArmMotion
     zero = np.zeros((1, 4))
     rest = hinge_motion_from_angles(mass_model, zero, zero, zero)
     window = t >= -0.5 * dt
+    model_actual, reference_actual = coupling_and_reference(mass_model, actual, uav_still)
     return ArmRun(variant, mass_model, t, window, cmd, th, actual, measured, weight_at(com), weight_at(com_rest),
-                  coupling_wrench(mass_model, actual, uav_still), coupling_wrench(mass_model, commanded, uav_still),
-                  reference_disturbance(mass_model, actual, uav_still),
+                  model_actual, coupling_wrench(mass_model, commanded, uav_still), reference_actual,
                   coupling_wrench(mass_model, rest, UavMotion.fixed(1, g)).weight,
                   reference_disturbance(mass_model, rest, UavMotion.fixed(1, g)),
                   _coupling_error(vehicle, q), float(np.abs(th - cmd.angles_rad)[window].max()))
