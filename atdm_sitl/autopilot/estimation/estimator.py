@@ -1,0 +1,413 @@
+"""The estimator: sensors in (SensorFrame), state estimate and health out (EstimatorOutput).
+
+Design (PX4 EKF2's structure, simplified; see :mod:`.ekf` for the filter):
+
+1. **Alignment** at rest: the first ``ATDM_EKF_ALIGN`` seconds of accelerometer and magnetometer
+   samples are averaged; tilt comes from the specific force (at rest it is -g in body axes), heading
+   from the tilt-compensated magnetic field plus the World Magnetic Model declination at the
+   vehicle's home (what PX4 stores as EKF2_MAG_DECL). The baro height reference is averaged too.
+2. **Inertial prediction** at every HIL_SENSOR (250 Hz) with the IMU's specific force and rate.
+3. **Corrections**: baro height (50 Hz, height reference: PX4's EKF2_HGT_REF = baro), magnetic
+   heading only (100 Hz; the magnetometer never tilts the attitude), and, once the GPS checks have
+   passed for EKF2_REQ_GPS_H, GPS horizontal position and 3-D velocity. Tilt is observable through
+   the velocity corrections (a tilt error makes the predicted velocity drift as g * tilt).
+   Before GPS is used the vehicle is on the ground and a fake position fusion at the start point
+   (EKF2's "no aiding" mode) keeps the horizontal solution bounded.
+4. **GPS delay**: a fix arrives EKF2_GPS_DELAY after it was true. The filter keeps a 0.3 s ring
+   buffer of its past position/velocity; an innovation compares the fix with the buffered state at
+   the measurement time, and every correction is applied to the current state AND to the buffered
+   states (so the next fix is not compared with a state that lacks the previous correction).
+   Compared with EKF2's delayed-horizon filter, this neglects how a correction would have
+   propagated over the 110 ms; for position and velocity offsets that is exact to first order.
+5. **Origin**: lat/lon/alt of the first fix after the checks passed; local NED about it
+   (PX4's azimuthal equidistant projection, :mod:`atdm_sitl.autopilot.geo`).
+
+``converged`` needs every sensor healthy, the attitude converged (tilt and yaw standard deviations
+under ATDM_EKF_TILT_SD / ATDM_EKF_YAW_SD), the origin set, GPS fused within EKF2_NOAID_TOUT and the
+latest fix passing the GPS checks. ``reason`` names the first unmet condition with its numbers.
+
+Simulation time only (frame.time_us); no randomness.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pygeomag import GeoMag
+
+from atdm_sitl.autopilot.estimation import quaternion as quat
+from atdm_sitl.autopilot.estimation.ekf import IDX_POS, IDX_VEL, N_STATES, ErrorStateKalmanFilter, ProcessNoise
+from atdm_sitl.autopilot.estimation.parameters import PARAMS
+from atdm_sitl.autopilot.geo import geo_to_ned
+from atdm_sitl.autopilot.interfaces import (
+    EstimatorHealth,
+    EstimatorOutput,
+    GeoOrigin,
+    GpsSample,
+    ParamReader,
+    SensorFrame,
+)
+from atdm_sitl.frames import matrix_from_euler_zyx
+from atdm_sitl.vehicle.config import VehicleConfig
+
+#: The date the World Magnetic Model is evaluated at (decimal year). The simulation has no calendar;
+#: 2026.0 is the simulated date of the magnetometer model too (sensors/mag.py), so the declination
+#: the estimator assumes is the one the simulated field has, as with a correctly set EKF2_MAG_DECL.
+WMM_DECIMAL_YEAR = 2026.0
+#: The past states kept for delayed measurements: 0.3 s at up to 400 Hz (covers EKF2_GPS_DELAY max).
+BUFFER_LENGTH = 128
+#: A sensor counts as updating if its last sample is younger than this (s): ~10 periods of the mag
+#: (100 Hz) and baro (50 Hz), 5 periods of a 10 Hz GPS.
+MAG_TIMEOUT_S = 0.2
+BARO_TIMEOUT_S = 0.2
+GPS_TIMEOUT_S = 0.5
+#: Plausibility bounds: the IMU's range (ADIS16448: 18 g, 1000 deg/s) and the Earth's field (0.25-0.65 G).
+ACCEL_RANGE_M_S2 = 18 * 9.80665
+GYRO_RANGE_RAD_S = math.radians(1000.0)
+MAG_RANGE_GAUSS = (0.1, 1.5)
+#: Fake position fusion before GPS is used: every 5th IMU sample (50 Hz), 0.5 m sigma (EKF2 uses
+#: its last position with EKF2_NOAID_NOISE-like sigma while static on the ground).
+FAKE_POS_DECIMATION = 5
+FAKE_POS_SIGMA_M = 0.5
+FAKE_POS_GATE = 10.0
+#: Initial standard deviations: position/velocity at rest 0.5 m, 0.5 m/s; tilt 0.03 rad (an
+#: accelerometer bias of 0.2 m/s^2 — EKF2_ABIAS_INIT — tilts the gravity alignment by 0.02 rad);
+#: yaw 0.2 rad before the first heading fusion; gyro bias 0.01 rad/s, accel bias 0.2 m/s^2.
+INITIAL_SIGMAS = np.array([0.5] * 3 + [0.5] * 3 + [0.03, 0.03, 0.2] + [0.01] * 3 + [0.2] * 3)
+#: A nominal step for the first frame and a cap for stalls (s).
+NOMINAL_DT_S = 0.004
+MAX_DT_S = 0.05
+
+
+@dataclass(frozen=True, slots=True)
+class _Settings:
+    gps_delay_us: int
+    req_eph_m: float
+    req_epv_m: float
+    req_nsats: int
+    req_gps_hold_s: float
+    gps_pos_noise_m: float
+    gps_vel_noise_m_s: float
+    gps_pos_gate: float
+    gps_vel_gate: float
+    baro_noise_m: float
+    baro_gate: float
+    head_noise_rad: float
+    noise: ProcessNoise
+    noaid_timeout_us: int
+    align_s: float
+    tilt_sd_max_rad: float
+    yaw_sd_max_rad: float
+
+    @classmethod
+    def read(cls, p: ParamReader) -> _Settings:
+        return cls(
+            gps_delay_us=int(round(p.get("EKF2_GPS_DELAY") * 1000.0)),
+            req_eph_m=p.get("EKF2_REQ_EPH"), req_epv_m=p.get("EKF2_REQ_EPV"), req_nsats=int(p.get("EKF2_REQ_NSATS")),
+            req_gps_hold_s=p.get("EKF2_REQ_GPS_H"),
+            gps_pos_noise_m=p.get("EKF2_GPS_P_NOISE"), gps_vel_noise_m_s=p.get("EKF2_GPS_V_NOISE"),
+            gps_pos_gate=p.get("EKF2_GPS_P_GATE"), gps_vel_gate=p.get("EKF2_GPS_V_GATE"),
+            baro_noise_m=p.get("EKF2_BARO_NOISE"), baro_gate=p.get("EKF2_BARO_GATE"),
+            head_noise_rad=p.get("EKF2_HEAD_NOISE"),
+            noise=ProcessNoise(p.get("EKF2_ACC_NOISE"), p.get("EKF2_GYR_NOISE"), p.get("EKF2_ACC_B_NOISE"),
+                               p.get("EKF2_GYR_B_NOISE")),
+            noaid_timeout_us=int(p.get("EKF2_NOAID_TOUT")),
+            align_s=p.get("ATDM_EKF_ALIGN"),
+            tilt_sd_max_rad=math.radians(p.get("ATDM_EKF_TILT_SD")),
+            yaw_sd_max_rad=math.radians(p.get("ATDM_EKF_YAW_SD")),
+        )
+
+
+def magnetic_declination_rad(lat_deg: float, lon_deg: float, alt_msl_m: float) -> float:
+    """WMM declination (east of true north positive) at a place, on :data:`WMM_DECIMAL_YEAR`."""
+    result = GeoMag().calculate(glat=lat_deg, glon=lon_deg, alt=alt_msl_m / 1000.0, time=WMM_DECIMAL_YEAR)
+    return math.radians(result.d)
+
+
+def _wrap_pi(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+class Estimator:
+    """Implements :class:`atdm_sitl.autopilot.interfaces.Estimator`. ``params`` must hold
+    :data:`atdm_sitl.autopilot.estimation.PARAMS`. Single-threaded; feed every SensorFrame in order."""
+
+    def __init__(self, vehicle: VehicleConfig, params: ParamReader) -> None:
+        missing = [s.name for s in PARAMS if not _has(params, s.name)]
+        if missing:
+            raise KeyError(f"estimator parameters missing from the store: {', '.join(missing)}")
+        self._params = params
+        self._param_version = params.version
+        self._cfg = _Settings.read(params)
+        env = vehicle.environment
+        self._declination_rad = magnetic_declination_rad(env.home_lat_deg, env.home_lon_deg, env.home_alt_m)
+        self._ekf = ErrorStateKalmanFilter(env.gravity_m_s2)
+        self._gravity = env.gravity_m_s2
+        self._last_time_us: int | None = None
+        self._frames = 0
+        # alignment
+        self._aligned = False
+        self._align_start_us: int | None = None
+        self._accel_sum = np.zeros(3)
+        self._accel_n = 0
+        self._mag_sum = np.zeros(3)
+        self._mag_n = 0
+        self._baro_sum = 0.0
+        self._baro_n = 0
+        self._baro_ref_m = 0.0
+        # sensor bookkeeping
+        self._last_mag_us: int | None = None
+        self._last_baro_us: int | None = None
+        self._last_gps_us: int | None = None
+        self._last_gps: GpsSample | None = None
+        self._mag_plausible = False
+        self._imu_plausible = False
+        self._gps_checks_since_us: int | None = None
+        self._gps_check_reason = "gps: no fix received"
+        self._last_gps_fusion_us: int | None = None
+        self._origin: GeoOrigin | None = None
+        # delayed-state buffer: times and [p, v] rows
+        self._buf_t = np.full(BUFFER_LENGTH, -1, dtype=np.int64)
+        self._buf_x = np.zeros((BUFFER_LENGTH, 6))
+        self._buf_i = 0
+
+    # ------------------------------------------------------------------------------------ public
+    @property
+    def origin(self) -> GeoOrigin | None:
+        return self._origin
+
+    def update(self, frame: SensorFrame) -> EstimatorOutput:
+        if self._params.version != self._param_version:
+            self._param_version = self._params.version
+            self._cfg = _Settings.read(self._params)
+        t = frame.time_us
+        dt = NOMINAL_DT_S if self._last_time_us is None else (t - self._last_time_us) * 1e-6
+        if dt <= 0.0:
+            raise ValueError(f"SensorFrame time must increase: {t} us after {self._last_time_us} us")
+        dt = min(dt, MAX_DT_S)
+        self._last_time_us = t
+        self._frames += 1
+        accel, gyro = frame.accel_frd_m_s2, frame.gyro_frd_rad_s
+        self._imu_plausible = bool(np.all(np.isfinite(accel)) and np.all(np.isfinite(gyro))
+                                   and np.linalg.norm(accel) < ACCEL_RANGE_M_S2
+                                   and np.linalg.norm(gyro) < GYRO_RANGE_RAD_S)
+        if frame.mag_frd_gauss is not None:
+            norm = float(np.linalg.norm(frame.mag_frd_gauss))
+            self._mag_plausible = bool(np.isfinite(norm) and MAG_RANGE_GAUSS[0] <= norm <= MAG_RANGE_GAUSS[1])
+            self._last_mag_us = t
+        if frame.baro_pressure_alt_m is not None and math.isfinite(frame.baro_pressure_alt_m):
+            self._last_baro_us = t
+        if frame.gps is not None:
+            self._on_gps_checks(frame.gps, t)
+
+        if not self._aligned:
+            self._align(frame, t)
+        elif self._imu_plausible:
+            self._ekf.predict(accel, gyro, dt, self._cfg.noise)
+            self._push_buffer(t)
+            if frame.baro_pressure_alt_m is not None and math.isfinite(frame.baro_pressure_alt_m):
+                self._fuse_baro(frame.baro_pressure_alt_m)
+            if frame.mag_frd_gauss is not None and self._mag_plausible:
+                self._fuse_heading(frame.mag_frd_gauss)
+            if frame.gps is not None:
+                self._on_gps_fusion(frame.gps, t)
+            if self._origin is None and self._frames % FAKE_POS_DECIMATION == 0:
+                self._fuse_fake_position()
+        return self._output(t)
+
+    # ------------------------------------------------------------------------------------ alignment
+    def _align(self, frame: SensorFrame, t: int) -> None:
+        if self._align_start_us is None:
+            self._align_start_us = t
+        if self._imu_plausible:
+            self._accel_sum += frame.accel_frd_m_s2
+            self._accel_n += 1
+        if frame.mag_frd_gauss is not None and self._mag_plausible:
+            self._mag_sum += frame.mag_frd_gauss
+            self._mag_n += 1
+        if frame.baro_pressure_alt_m is not None and math.isfinite(frame.baro_pressure_alt_m):
+            self._baro_sum += frame.baro_pressure_alt_m
+            self._baro_n += 1
+        if (t - self._align_start_us) * 1e-6 < self._cfg.align_s or not (self._accel_n and self._mag_n and self._baro_n):
+            return
+        f = self._accel_sum / self._accel_n
+        # At rest the specific force is -g along body "up": f_frd = R^T (0, 0, -g).
+        roll = math.atan2(-f[1], -f[2])
+        pitch = math.atan2(f[0], math.hypot(f[1], f[2]))
+        level = matrix_from_euler_zyx(roll, pitch, 0.0)
+        m = level @ (self._mag_sum / self._mag_n)
+        yaw = math.atan2(-m[1], m[0]) + self._declination_rad
+        q0 = quat.from_matrix(matrix_from_euler_zyx(roll, pitch, yaw))
+        self._ekf.initialise(q0, INITIAL_SIGMAS)
+        self._baro_ref_m = self._baro_sum / self._baro_n
+        self._aligned = True
+        self._push_buffer(t)
+
+    # ------------------------------------------------------------------------------------ fusion
+    def _fuse_and_shift(self, h: np.ndarray, innovation: np.ndarray, variance: np.ndarray, gate: float) -> bool:
+        ekf = self._ekf
+        p0, v0 = ekf.position_ned_m, ekf.velocity_ned_m_s
+        result = ekf.fuse(h, innovation, variance, gate)
+        if result.accepted:
+            # Carry the correction into the past states the next delayed measurement is compared with.
+            self._buf_x[:, 0:3] += ekf.position_ned_m - p0
+            self._buf_x[:, 3:6] += ekf.velocity_ned_m_s - v0
+        return result.accepted
+
+    def _fuse_baro(self, pressure_alt_m: float) -> None:
+        h = np.zeros((1, N_STATES))
+        h[0, IDX_POS + 2] = 1.0
+        z = -(pressure_alt_m - self._baro_ref_m)
+        self._fuse_and_shift(h, np.array([z - self._ekf.position_ned_m[2]]),
+                             np.array([self._cfg.baro_noise_m**2]), self._cfg.baro_gate)
+
+    def _fuse_heading(self, mag_frd_gauss: np.ndarray) -> None:
+        m_ned = self._ekf.rotation_ned_frd @ mag_frd_gauss
+        if math.hypot(m_ned[0], m_ned[1]) < 0.05:
+            return  # no usable horizontal component
+        innovation = _wrap_pi(self._declination_rad - math.atan2(m_ned[1], m_ned[0]))
+        # 5-sigma-of-innovation gate is generous for heading; a wrong alignment would need a reset
+        # rather than a rejection, so the gate is wide (PX4 EKF2_HDG_GATE default 2.6 on 0.3 rad).
+        self._fuse_and_shift(self._ekf.yaw_jacobian(), np.array([innovation]),
+                             np.array([self._cfg.head_noise_rad**2]), 10.0)
+
+    def _fuse_fake_position(self) -> None:
+        h = np.zeros((2, N_STATES))
+        h[0, IDX_POS] = h[1, IDX_POS + 1] = 1.0
+        self._fuse_and_shift(h, -self._ekf.position_ned_m[:2], np.full(2, FAKE_POS_SIGMA_M**2), FAKE_POS_GATE)
+
+    def _on_gps_checks(self, gps: GpsSample, t: int) -> None:
+        c = self._cfg
+        self._last_gps_us = t
+        self._last_gps = gps
+        if gps.fix_type < 3:
+            reason = f"gps: no 3D fix (fix type {gps.fix_type})"
+        elif gps.satellites_visible < c.req_nsats:
+            reason = f"gps: {gps.satellites_visible} satellites < {c.req_nsats}"
+        elif gps.eph_m > c.req_eph_m:
+            reason = f"gps: eph {gps.eph_m:.1f} m > {c.req_eph_m:.1f} m"
+        elif gps.epv_m > c.req_epv_m:
+            reason = f"gps: epv {gps.epv_m:.1f} m > {c.req_epv_m:.1f} m"
+        else:
+            reason = ""
+        if reason:
+            self._gps_checks_since_us = None
+        elif self._gps_checks_since_us is None:
+            self._gps_checks_since_us = t
+        self._gps_check_reason = reason
+
+    def _gps_checks_held_s(self, t: int) -> float:
+        return 0.0 if self._gps_checks_since_us is None else (t - self._gps_checks_since_us) * 1e-6
+
+    def _buffered_state(self, t_us: int) -> np.ndarray:
+        """Position/velocity (6) at the buffered time closest to t_us (the oldest if older)."""
+        valid = self._buf_t >= 0
+        idx = int(np.argmin(np.where(valid, np.abs(self._buf_t - t_us), np.iinfo(np.int64).max)))
+        return self._buf_x[idx].copy()
+
+    def _on_gps_fusion(self, gps: GpsSample, t: int) -> None:
+        c = self._cfg
+        ekf = self._ekf
+        if gps.fix_type < 3:
+            return
+        if self._origin is None:
+            if self._gps_check_reason or self._gps_checks_held_s(t) < c.req_gps_hold_s:
+                return
+            # Origin: the point where the vehicle was when this fix was measured, so the local
+            # position continues (the horizontal position is reset onto the fix below).
+            past = self._buffered_state(t - c.gps_delay_us)
+            self._origin = GeoOrigin(gps.lat_deg, gps.lon_deg, gps.alt_msl_m + float(past[2]))
+            self._declination_rad = magnetic_declination_rad(gps.lat_deg, gps.lon_deg, gps.alt_msl_m)
+            offset = ekf.position_ned_m[:2] - past[:2]
+            p_before = ekf.position_ned_m.copy()
+            ekf.reset_horizontal_position(offset, max(gps.eph_m, c.gps_pos_noise_m))
+            self._buf_x[:, 0:2] += ekf.position_ned_m[:2] - p_before[:2]
+        o = self._origin
+        north, east = geo_to_ned(o.lat_deg, o.lon_deg, gps.lat_deg, gps.lon_deg)
+        past = self._buffered_state(t - c.gps_delay_us)
+        lag = np.concatenate([ekf.position_ned_m, ekf.velocity_ned_m_s]) - past
+        h = np.zeros((2, N_STATES))
+        h[0, IDX_POS] = h[1, IDX_POS + 1] = 1.0
+        predicted_ne = ekf.position_ned_m[:2] - lag[:2]
+        pos_ok = self._fuse_and_shift(h, np.array([north, east]) - predicted_ne,
+                                      np.full(2, max(gps.eph_m, c.gps_pos_noise_m) ** 2), c.gps_pos_gate)
+        hv = np.zeros((3, N_STATES))
+        hv[0, IDX_VEL], hv[1, IDX_VEL + 1], hv[2, IDX_VEL + 2] = 1.0, 1.0, 1.0
+        predicted_v = ekf.velocity_ned_m_s - lag[3:6]
+        vel_ok = self._fuse_and_shift(hv, np.asarray(gps.velocity_ned_m_s, dtype=float) - predicted_v,
+                                      np.full(3, c.gps_vel_noise_m_s**2), c.gps_vel_gate)
+        if pos_ok or vel_ok:
+            self._last_gps_fusion_us = t
+
+    def _push_buffer(self, t: int) -> None:
+        i = self._buf_i
+        self._buf_t[i] = t
+        self._buf_x[i, 0:3] = self._ekf.position_ned_m
+        self._buf_x[i, 3:6] = self._ekf.velocity_ned_m_s
+        self._buf_i = (i + 1) % BUFFER_LENGTH
+
+    # ------------------------------------------------------------------------------------ output
+    def _output(self, t: int) -> EstimatorOutput:
+        c = self._cfg
+        ekf = self._ekf
+
+        def fresh(last: int | None, timeout_s: float) -> bool:
+            return last is not None and (t - last) * 1e-6 <= timeout_s
+
+        imu_ok = self._imu_plausible
+        mag_ok = self._mag_plausible and fresh(self._last_mag_us, MAG_TIMEOUT_S)
+        baro_ok = fresh(self._last_baro_us, BARO_TIMEOUT_S)
+        gps_ok = (fresh(self._last_gps_us, GPS_TIMEOUT_S) and self._last_gps is not None
+                  and self._last_gps.fix_type >= 3)
+        tilt_sd = ekf.tilt_sigma_rad() if self._aligned else math.inf
+        yaw_sd = ekf.yaw_sigma_rad() if self._aligned else math.inf
+        attitude_ok = self._aligned and imu_ok and tilt_sd < c.tilt_sd_max_rad and yaw_sd < c.yaw_sd_max_rad
+        local_ok = (attitude_ok and self._origin is not None and self._last_gps_fusion_us is not None
+                    and t - self._last_gps_fusion_us <= c.noaid_timeout_us)
+        global_ok = local_ok and self._origin is not None
+        health = EstimatorHealth(gyro_ok=imu_ok, accel_ok=imu_ok, mag_ok=mag_ok, baro_ok=baro_ok, gps_ok=gps_ok,
+                                 attitude_ok=attitude_ok, local_position_ok=local_ok, global_position_ok=global_ok)
+        reason = self._reason(t, health, tilt_sd, yaw_sd)
+        if self._aligned:
+            return EstimatorOutput(t, ekf.position_ned_m.copy(), ekf.velocity_ned_m_s.copy(), ekf.quat_ned_frd.copy(),
+                                   ekf.angular_velocity_frd_rad_s.copy(), ekf.acceleration_ned_m_s2.copy(),
+                                   self._origin, health, not reason, reason)
+        return EstimatorOutput(t, np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3),
+                               None, health, False, reason)
+
+    def _reason(self, t: int, h: EstimatorHealth, tilt_sd: float, yaw_sd: float) -> str:
+        c = self._cfg
+        if not h.accel_ok:
+            return "imu: no plausible accelerometer/gyro data"
+        if not self._aligned:
+            if not self._mag_n:
+                return "attitude not converged: waiting for magnetometer"
+            if not self._baro_n:
+                return "attitude not converged: waiting for barometer"
+            return "attitude not converged: aligning"
+        if not h.mag_ok:
+            return "magnetometer: no plausible data"
+        if not h.baro_ok:
+            return "barometer: no data"
+        if not h.attitude_ok:
+            return (f"attitude not converged: tilt sd {math.degrees(tilt_sd):.1f} deg, "
+                    f"yaw sd {math.degrees(yaw_sd):.1f} deg")
+        if not h.gps_ok:
+            return "gps: no fix" if self._last_gps is None else "gps: no recent 3D fix"
+        if self._gps_check_reason:
+            return self._gps_check_reason
+        if self._origin is None:
+            return f"gps: checks passing for {self._gps_checks_held_s(t):.1f} s < {c.req_gps_hold_s:.1f} s"
+        if not h.local_position_ok:
+            return "local position not valid: gps not fused recently"
+        return ""
+
+
+def _has(params: ParamReader, name: str) -> bool:
+    try:
+        params.get(name)
+    except KeyError:
+        return False
+    return True

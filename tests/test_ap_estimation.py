@@ -1,0 +1,114 @@
+"""Estimation on the REAL sensor models fed by the REAL plant (vehicle at rest on its gear, motors
+off): alignment, convergence with reasons, and tracking of the ground truth. In-flight tracking is
+checked in test_ap_closed_loop.py."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ap_harness import ClosedLoop, decode_frame
+from atdm_sitl.autopilot import estimation
+from atdm_sitl.autopilot.estimation import quaternion as quat
+from atdm_sitl.autopilot.estimation.estimator import magnetic_declination_rad
+from atdm_sitl.autopilot.interfaces import SensorFrame
+from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
+
+#: The simulated receiver reaches EKF2_REQ_EPH = 3 m after 4 s * ln(24.2 / 2.2) = 9.6 s (sensors/gps.py);
+#: the checks must then hold for EKF2_REQ_GPS_H = 10 s: convergence at ~20 s, asserted by 23 s.
+CONVERGED_BY_S = 23.0
+
+
+@pytest.fixture(scope="module")
+def ground_run(vehicle):
+    loop = ClosedLoop(vehicle, seed=7)
+    reasons: list[tuple[float, str]] = []
+
+    def record(cl: ClosedLoop) -> None:
+        reasons.append((cl.est.time_us * 1e-6, cl.est.reason))
+
+    loop.run(26.0, on_tick=record)
+    return loop, reasons
+
+
+def test_refuses_with_reasons_until_converged(ground_run):
+    loop, reasons = ground_run
+    texts = [r for _, r in reasons]
+    assert texts[0].startswith("attitude not converged")
+    assert any(r.startswith("gps: eph") and "> 3.0 m" in r for r in texts)
+    assert any(r.startswith("gps: checks passing for") for r in texts)
+    converged = np.asarray(loop.log.converged)
+    first = int(np.argmax(converged))
+    assert converged[first]
+    t_first = loop.log.time_s[first]
+    assert 15.0 < t_first < CONVERGED_BY_S
+    assert not any(converged[:first])
+    assert all(r == "" for t, r in reasons if t > t_first)  # stays converged at rest
+    h = loop.est.health
+    assert all((h.gyro_ok, h.accel_ok, h.mag_ok, h.baro_ok, h.gps_ok, h.attitude_ok, h.local_position_ok,
+                h.global_position_ok))
+
+
+def test_tracks_truth_at_rest(ground_run):
+    loop, _ = ground_run
+    lg = loop.log.arrays()
+    after_align = lg["time_s"] > 1.0
+    att_err = np.degrees([quat.rotation_angle_rad(a, b) for a, b in
+                          zip(lg["est_quat"][after_align], lg["truth_quat"][after_align])])
+    assert att_err.max() < 2.0
+    conv = lg["converged"]
+    pos_err = np.linalg.norm(lg["est_pos"][conv] - lg["truth_pos_local"][conv], axis=1)
+    assert pos_err.max() < 0.5
+    vel_err = np.linalg.norm(lg["est_vel"][conv] - lg["truth_vel"][conv], axis=1)
+    assert vel_err.max() < 0.1
+
+
+def test_origin_is_where_the_vehicle_stands(ground_run, vehicle):
+    loop, _ = ground_run
+    o = loop.est.origin
+    assert o is not None
+    env = vehicle.environment
+    truth = loop.sensors.geodetic.exact(loop.truth.position_ned_m)
+    # The origin is one GPS fix: within a few of its eph of the truth when it was taken.
+    assert abs(o.lat_deg - truth.lat_deg) * 111_000 < 1.0
+    assert abs(o.lon_deg - truth.lon_deg) * 111_000 * math.cos(math.radians(env.home_lat_deg)) < 1.0
+    assert abs(o.alt_msl_m - truth.alt_m) < 1.5
+
+
+def test_declination_is_the_wmm_value_at_home(vehicle):
+    env = vehicle.environment
+    # WMM2025 at Zurich for 2026.0: about 3.5 deg east (NOAA's calculator gives 3 deg 33').
+    assert math.degrees(magnetic_declination_rad(env.home_lat_deg, env.home_lon_deg, env.home_alt_m)) == \
+        pytest.approx(3.55, abs=0.1)
+
+
+def test_without_gps_the_estimator_never_converges(vehicle):
+    """Drop every GPS sample: attitude converges, position never does, and the reason says GPS."""
+    loop = ClosedLoop(vehicle, seed=3)
+    est = estimation.Estimator(vehicle, loop.params)  # a second estimator that never sees GPS
+    last = None
+    for _ in range(int(3.0 / loop.dt_s)):
+        truth = loop.plant.truth()
+        f = decode_frame(loop.sensors.sample(truth))
+        last = est.update(SensorFrame(f.time_us, f.accel_frd_m_s2, f.gyro_frd_rad_s, f.mag_frd_gauss,
+                                      f.baro_pressure_hpa, f.baro_temperature_c, f.baro_pressure_alt_m, None))
+        loop.plant.step(loop.steps_per_tick)
+    assert last is not None and not last.converged
+    assert last.health.attitude_ok and not last.health.local_position_ok
+    assert last.reason == "gps: no fix"
+    assert last.origin is None
+
+
+def test_time_must_increase(vehicle):
+    est = estimation.Estimator(vehicle, ParamStore((*NAVIGATION_PARAMS, *estimation.PARAMS)))
+    frame = SensorFrame(1000, np.array([0.0, 0.0, -9.8]), np.zeros(3))
+    est.update(frame)
+    with pytest.raises(ValueError, match="increase"):
+        est.update(frame)
+
+
+def test_missing_parameters_fail_fast(vehicle):
+    with pytest.raises(KeyError, match="EKF2_GPS_DELAY"):
+        estimation.Estimator(vehicle, ParamStore(NAVIGATION_PARAMS))
