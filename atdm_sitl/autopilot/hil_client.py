@@ -17,6 +17,7 @@ MSL, eph/epv cm, velocities cm/s NED.
 
 from __future__ import annotations
 
+import math
 import select
 import socket
 import time
@@ -71,14 +72,17 @@ def gps_sample(msg) -> GpsSample:
 
 
 def actuator_controls_message(time_us: int, control: ControlOutput | None, armed: bool):
-    """HIL_ACTUATOR_CONTROLS: motors in channels 0..5, aux from 6; zeros when disarmed (PX4)."""
+    """HIL_ACTUATOR_CONTROLS: motors in channels 0..5, aux from 6; zeros when disarmed (PX4).
+
+    Non-finite values become 0; motors are clipped to [0, 1], aux to [-1, 1]. Plain floats instead
+    of numpy here: this runs once per sensor tick and numpy's per-call overhead would dominate.
+    """
     controls = [0.0] * CONTROL_CHANNELS
     if armed and control is not None:
-        motors = np.clip(np.nan_to_num(np.asarray(control.motors, dtype=float)), 0.0, 1.0)
-        aux = np.clip(np.nan_to_num(np.asarray(control.aux, dtype=float)), -1.0, 1.0)
-        controls[:MOTOR_COUNT] = [float(v) for v in motors[:MOTOR_COUNT]]
-        for i, v in enumerate(aux[: CONTROL_CHANNELS - AUX_FIRST_CHANNEL]):
-            controls[AUX_FIRST_CHANNEL + i] = float(v)
+        for i, v in enumerate(np.asarray(control.motors, dtype=float).tolist()[:MOTOR_COUNT]):
+            controls[i] = min(1.0, max(0.0, v)) if math.isfinite(v) else 0.0
+        for i, v in enumerate(np.asarray(control.aux, dtype=float).tolist()[: CONTROL_CHANNELS - AUX_FIRST_CHANNEL]):
+            controls[AUX_FIRST_CHANNEL + i] = min(1.0, max(-1.0, v)) if math.isfinite(v) else 0.0
     mode = MODE_FLAG_CUSTOM_MODE_ENABLED | (MODE_FLAG_SAFETY_ARMED if armed else 0)
     return mavlink.MAVLink_hil_actuator_controls_message(time_usec=int(time_us), controls=controls, mode=mode,
                                                          flags=FLAG_LOCKSTEP)
