@@ -2,7 +2,7 @@
 
 Layers (one module per concept): ``interfaces`` (the typed seams), ``hil_client`` (TCP to the
 plant, like PX4), ``estimation/`` and ``control/`` (state estimate, control cascade), ``commander`` and
-``navigator`` (modes, arming, missions), ``mission``/``params``/``px4_modes`` (pure protocol state),
-``ground_link`` (MAVLink toward MAVSDK / ground stations, wall clock, own thread) and ``app`` (the
-process main loop).
+``navigator`` (arming, modes, missions), ``mission``/``params``/``px4_modes``/``geo`` (pure protocol
+state and conversions), ``ground_link`` (MAVLink toward MAVSDK / ground stations, wall clock, own
+thread), ``app`` (the process main loop) and ``process`` (the app as a child process for the runner).
 """
