@@ -37,9 +37,9 @@ from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot.geo import ned_to_geo
 from atdm_sitl.autopilot.interfaces import ControlOutput, GpsSample
 from atdm_sitl.autopilot.mission import MissionServer
-from atdm_sitl.autopilot.navigator import ManualInput, MissionProgress
+from atdm_sitl.autopilot.navigator import ManualInput
 from atdm_sitl.autopilot.params import ParamStore, decode_wire_value
-from atdm_sitl.autopilot.px4_modes import heartbeat_base_mode
+from atdm_sitl.autopilot.px4_modes import FlightMode, heartbeat_base_mode
 from atdm_sitl.errors import LinkError
 from atdm_sitl.frames import euler_zyx_from_matrix, quat_wxyz_to_matrix
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
@@ -246,7 +246,7 @@ class GroundLink:
         if key != self._last_mission_current:
             # On change, at once (MAVSDK's progress and "finished" come from MISSION_CURRENT).
             self._last_mission_current = key
-            self._broadcast(self._mission_current(progress))
+            self._broadcast(self._mission_current(status))
             self._next_due[mavlink.MAVLINK_MSG_ID_MISSION_CURRENT] = now + self._intervals_s.get(
                 mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0)
         telemetry = None
@@ -278,7 +278,7 @@ class GroundLink:
                 self._commander.load_mission(plan)
             seq = self._mission.take_set_current()
             if seq is not None and self._commander.set_mission_current(seq):
-                replies.append(self._mission_current(self._commander.status().mission))
+                replies.append(self._mission_current(self._commander.status()))
             return replies
         if name in ("COMMAND_LONG", "COMMAND_INT"):
             return self._on_command(msg)
@@ -430,8 +430,13 @@ class GroundLink:
         return mavlink.MAVLink_param_value_message(wire.name.encode(), wire.value_field, wire.param_type,
                                                    wire.count, wire.index)
 
-    def _mission_current(self, progress: MissionProgress):
-        return mavlink.MAVLink_mission_current_message(progress.seq, progress.total, int(progress.state), 0)
+    def _mission_current(self, status: cm.VehicleStatus):
+        """MISSION_CURRENT as PX4 fills it (``MavlinkMissionManager::send_mission_current``): total
+        UINT16_MAX without a mission; mission_mode 1 in Mission mode, 2 suspended."""
+        progress = status.mission
+        total = progress.total if progress.total > 0 else 0xFFFF
+        mission_mode = 1 if status.mode is FlightMode.MISSION else 2
+        return mavlink.MAVLink_mission_current_message(progress.seq, total, int(progress.state), mission_mode)
 
     def _autopilot_version(self):
         uid = (0x4154444D << 16) | self.system_id  # "ATDM" + sysid: unique per instance
@@ -469,7 +474,7 @@ class GroundLink:
         if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, int(status.landed_state))
         if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
-            return self._mission_current(status.mission)
+            return self._mission_current(status)
         if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
             home = status.home
             if home is None:
