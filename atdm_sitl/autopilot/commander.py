@@ -67,8 +67,6 @@ CMD_COMPONENT_ARM_DISARM = 400
 FORCE_MAGIC = 21196.0
 #: MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
 REPOSITION_CHANGE_MODE = 1
-#: Modes armed vehicles may be in on the ground waiting (Takeoff/Mission leave the ground).
-ARMABLE_MODES = (FlightMode.HOLD, FlightMode.POSCTL, FlightMode.TAKEOFF, FlightMode.MISSION, FlightMode.OFFBOARD)
 #: Offboard and Posctl have no take-off phase of their own: above this height over home the vehicle
 #: counts as in the air (m).
 OFFBOARD_IN_AIR_ALT_M = 1.0
@@ -162,7 +160,6 @@ class Commander:
         self._pending_mode: tuple[FlightMode, dict] | None = None
         self._offboard_target: tuple[np.ndarray, np.ndarray, float] | None = None
         self._setpoint: Setpoint | None = None
-        self._mission_plan_id = 0
 
     # ================================================================= flight core side (sim time)
     def step(self, est: EstimatorOutput) -> Setpoint:
@@ -238,7 +235,6 @@ class Commander:
 
     def load_mission(self, plan: ms.MissionPlan) -> None:
         with self._lock:
-            self._mission_plan_id = plan.plan_id
             self._nav.set_mission(plan)
 
     def set_mission_current(self, seq: int) -> bool:
