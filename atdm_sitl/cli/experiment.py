@@ -27,9 +27,10 @@ def _fmt(x: float) -> str:
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               metavar="DIR", help="Write time-series CSV and PNG plots (and the sweep CSV) to DIR.")
 @click.option("--sweep", is_flag=True,
-              help="Run the study over the choices the paper leaves open and print one table of ratios.")
+              help="Run the study over the choices the paper leaves open and print one table of ratios "
+                   "(with --json: {\"cases\": [...], \"assumptions\": {...}}).")
 @click.option("--duration", "duration_s", type=click.FloatRange(min=0.0, min_open=True, max=3600.0), default=20.0,
-              show_default=True, metavar="S", help="Simulated seconds of motion the metrics cover (after a 1 s lead-in).")
+              show_default=True, metavar="S", help="Seconds of motion the metrics cover (after a 1.5 s smooth start).")
 @click.option("--gravity", type=click.Choice(["rest", "inertial", "total"]), default="rest", show_default=True,
               help="rest: gravity in, the rest pose's static wrench subtracted; inertial: gravity out; "
                    "total: the raw mount wrench, weight included. (The sweep shows rest and inertial.)")

@@ -467,10 +467,7 @@ def write_outputs(result: Wc1Result, out_dir: Path) -> list[Path]:
             mod.force_frd_n, mod.torque_frd_n_m, cmd_model.force_frd_n, cmd_model.torque_frd_n_m,
             ref.force_completed_frd_n, ref.torque_printed_frd_n_m, meas.force_magnitude_n,
             meas.torque_magnitude_n_m, run.window.astype(float)])
-        with path.open("w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh)
-            w.writerow(cols)
-            w.writerows([f"{x:.9g}" for x in row] for row in data)
+        np.savetxt(path, data, fmt="%.9g", delimiter=",", header=",".join(cols), comments="")
         paths.append(path)
     paths.extend(_plots(result, out_dir))
     return paths
