@@ -173,16 +173,18 @@ def simulate_arm(vehicle: VehicleConfig, variant: str, motion: motions.ArmMotion
     qpos, qvel, qacc = np.empty((n, m.nq)), np.empty((n, m.nv)), np.empty((n, m.nv))
     sens, com = np.empty((n, m.nsensordata)), np.empty((n, 3))
     shafts = shaft_targets(plant, cmd.angles_rad).tolist()
-    set_shafts = plant.drive.set_shaft_targets
+    set_shafts, step = plant.drive.set_shaft_targets, plant.step
+    # MjData's arrays are views of its buffers for its lifetime: resolve them once.
+    d_qpos, d_qvel, d_qacc, d_sens, d_com = d.qpos, d.qvel, d.qacc, d.sensordata, d.subtree_com
     for k in range(n):
         set_shafts(shafts[k])  # = plant.set_arm_targets(cmd.angles_rad[k]), precomputed for speed
-        qpos[k] = d.qpos
-        qvel[k] = d.qvel
-        plant.step()
+        qpos[k] = d_qpos
+        qvel[k] = d_qvel
+        step()
         # mj_step's forward pass was evaluated at the state saved above (see module docstring).
-        qacc[k] = d.qacc
-        sens[k] = d.sensordata
-        com[k] = d.subtree_com[base]
+        qacc[k] = d_qacc
+        sens[k] = d_sens
+        com[k] = d_com[base]
 
     # Welded UAV: the site and body frames are constant; take them from the last forward pass.
     r_uav = d.xmat[uav].reshape(3, 3)
