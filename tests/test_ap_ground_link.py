@@ -151,3 +151,13 @@ def test_sys_status_health_follows_the_estimate_and_goes_stale_without_sensors()
         stale = api.wait_for("SYS_STATUS", timeout_s=4.0, predicate=lambda m: m.onboard_control_sensors_health == 0)
         assert stale is not None and stale.onboard_control_sensors_present & healthy == healthy
     api.close()
+
+
+def test_malformed_commands_are_answered_and_the_link_survives(link):
+    gl, api, _, _ = link
+    api.wait_for("HEARTBEAT")
+    nan = float("nan")
+    for command in (511, 510, 512):
+        assert api.command(32, command, nan, 1000.0).result == mavlink.MAV_RESULT_DENIED
+    assert api.command(32, mavlink.MAV_CMD_DO_SET_MODE, nan, nan, nan).result == mavlink.MAV_RESULT_UNSUPPORTED
+    assert api.wait_for("HEARTBEAT") is not None and gl.stats.errors == 0

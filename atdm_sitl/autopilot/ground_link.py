@@ -23,6 +23,7 @@ Identity and facts (shared/docs/mavsdk-autopilot-checklist.md, checked in MAVSDK
 
 from __future__ import annotations
 
+import logging
 import math
 import select
 import socket
@@ -43,6 +44,8 @@ from atdm_sitl.autopilot.px4_modes import FlightMode, heartbeat_base_mode
 from atdm_sitl.errors import LinkError
 from atdm_sitl.frames import euler_zyx_from_matrix, quat_wxyz_to_matrix
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
+
+log = logging.getLogger(__name__)
 
 API_BASE_PORT = 14540
 GCS_BASE_PORT = 14550
@@ -114,6 +117,7 @@ class LinkStats:
     messages_in: int = 0
     messages_out: int = 0
     send_errors: int = 0
+    errors: int = 0
     commands: dict[int, int] = field(default_factory=dict)
 
 
@@ -199,9 +203,15 @@ class GroundLink:
             now = self._clock()
             wait = max(0.0, min(TICK_S, min(self._next_due.values(), default=now + TICK_S) - now))
             readable, _, _ = select.select([self._sock], [], [], wait)
-            if readable:
-                self._receive_all()
-            self.tick(self._clock())
+            try:
+                if readable:
+                    self._receive_all()
+                self.tick(self._clock())
+            except Exception:  # noqa: BLE001 - the thread boundary: a bug must not silence the link
+                # A dead link thread would look like a lost vehicle to MAVSDK (no heartbeats); log
+                # the bug with its traceback, count it, and keep serving.
+                self.stats.errors += 1
+                log.exception("ground link %d: error while handling MAVLink", self.instance)
 
     def _receive_all(self) -> None:
         while True:
@@ -319,7 +329,10 @@ class GroundLink:
                                     frame=msg.frame if is_int else None)
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         extra: list = []
-        if msg.command == CMD_SET_MESSAGE_INTERVAL:
+        link_commands = (CMD_SET_MESSAGE_INTERVAL, CMD_GET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE)
+        if msg.command in link_commands and not (math.isfinite(request.param1) and 0 <= request.param1 < 2**24):
+            result = cm.CommandResult(cm.RESULT_DENIED)  # param1 must be a message id
+        elif msg.command == CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(int(request.param1), request.param2)
         elif msg.command == CMD_GET_MESSAGE_INTERVAL:
             mid = int(request.param1)
