@@ -22,9 +22,11 @@ Mass properties come from the vehicle file (:func:`arm_mass_model`), not from th
 the comparison with the measured mount wrench also checks the generated MJCF:
 
 * links: mass and diagonal inertia of the vehicle file, COM per ``arm.link_com``
-  (:func:`atdm_sitl.plant.mjcf.link_com_in_frame`); link 7 includes the gripper (the plant splits two
-  10 g fingers off it; their offset from the link COM is below 3 cm, a difference far below the
-  2 % agreement the tests ask for);
+  (:func:`atdm_sitl.plant.mjcf.link_com_in_frame`); link 7 includes the gripper, as in the paper's
+  mass table. The plant splits two 10 g fingers off it and places them 4.5 cm beyond frame 7, 2.6 cm
+  apart from the axis when open; that is the model's only approximation (measured in working
+  condition 1: 0.06 % RMS with midpoint COMs, up to 1.4 % with COMs at the frame origins, where the
+  fingers sit farthest from the lumped COM; with the fingers placed as the MJCF does, 1e-4);
 * ``serial``: each actuator's mass and inertia at the point
   :func:`atdm_sitl.plant.mjcf.serial_actuator_sites` names; the rest of the base static;
 * ``atdm``: the whole base (1.899 kg, every actuator) static at ``base.com_m``, plus the four
