@@ -66,6 +66,10 @@ VEL_INTEGRATOR_LIMIT_XY = 3.0
 #: Observer output limits: rotational (rad/s^2) as the integrator; translational (m/s^2) as above.
 ESO_ROT_LIMIT = 30.0
 ESO_TRANS_LIMIT = 3.0
+#: The step used when the caller's dt is not usable (the app's first frame reports 0) and the cap for
+#: stalls (s): one IMU period, and the estimator's own cap.
+NOMINAL_DT_S = 0.004
+MAX_DT_S = 0.05
 
 
 @dataclass(frozen=True, slots=True)
@@ -266,6 +270,7 @@ class Controller:
             self._version = self._params.version
             self._g = _Gains.read(self._params)
         g = self._g
+        dt_s = NOMINAL_DT_S if not dt_s > 0.0 else min(dt_s, MAX_DT_S)
         yaw = est.yaw_rad
         if math.isfinite(setpoint.yaw_rad):
             self._yaw_hold = float(setpoint.yaw_rad)

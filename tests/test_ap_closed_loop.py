@@ -1,0 +1,228 @@
+"""Closed loop, in process: the REAL MuJoCo plant (1 kHz) -> the REAL sensor models -> HIL message
+builders -> Estimator -> Controller (250 Hz, lockstep like PX4 SITL) -> rotor commands. Every figure
+is measured against the plant's ground truth (or, where stated, in the estimator's frame), never fed
+back. See tests/ap_harness.py for the loop.
+
+Flights (module fixtures, each simulated once):
+
+* ``flight``: default sensors (GPS with its start-up error and 0.02 m/sqrt(s) random walk) and default
+  parameters. Converge on the ground, take off to 5 m at MPC_TKO_SPEED, hover, step 2 m north,
+  then move the three wrist joints (wc2-like: sin, amplitude pi/2 clamped to the joint limits,
+  period 10 s) while hovering.
+* ``still_air``: a GPS without random walk (white noise only, eph at its final 0.8 m from power-on),
+  so the hold measures the flight control rather than the receiver's wander; with and without the
+  disturbance observers.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from ap_harness import ClosedLoop
+from atdm_sitl.autopilot.estimation import quaternion as quat
+from atdm_sitl.autopilot.interfaces import EstimatorOutput, Setpoint
+from atdm_sitl.sensors.gps import GpsConfig
+from atdm_sitl.sensors.suite import SensorsConfig
+
+HOVER_ALT_M = 5.0
+STEP_NORTH_M = 2.0
+WRIST_PERIOD_S = 10.0
+WRIST_AMPLITUDE_RAD = math.pi / 2
+
+
+class Profile:
+    """Scripted setpoints in the estimator's frame: a take-off ramp at ``climb_m_s`` (position moving
+    with velocity feed-forward, as the navigator does) to HOVER_ALT_M above where it armed, then
+    whatever position :attr:`target` is set to."""
+
+    def __init__(self, armed_at: EstimatorOutput, climb_m_s: float) -> None:
+        self.t0_us = armed_at.time_us
+        self.start = armed_at.position_ned_m.copy()
+        self.climb = climb_m_s
+        self.target = self.start + np.array([0.0, 0.0, -HOVER_ALT_M])
+
+    def __call__(self, est: EstimatorOutput) -> Setpoint:
+        t = (est.time_us - self.t0_us) * 1e-6
+        z = max(self.target[2], self.start[2] - self.climb * t)
+        vz = -self.climb if z > self.target[2] else 0.0
+        return Setpoint(est.time_us, np.array([self.target[0], self.target[1], z]), np.array([np.nan, np.nan, vz]))
+
+
+@dataclass
+class Phase:
+    start: int
+    stop: int
+
+    @property
+    def s(self) -> slice:
+        return slice(self.start, self.stop)
+
+
+def _converge(loop: ClosedLoop, limit_s: float) -> None:
+    steps = 0
+    while loop.est is None or not loop.est.converged:
+        loop.run(0.1)
+        steps += 1
+        assert steps * 0.1 < limit_s, f"estimator not converged after {limit_s} s: {loop.est.reason}"
+
+
+def _mark(loop: ClosedLoop) -> int:
+    return len(loop.log.time_s)
+
+
+def _wrist(loop: ClosedLoop, t0_s: float):
+    stow = np.asarray(loop.vehicle.arm.stow_angles_rad)
+
+    def move(cl: ClosedLoop) -> None:
+        s = WRIST_AMPLITUDE_RAD * math.sin(2.0 * math.pi * (cl.plant.time_s - t0_s) / WRIST_PERIOD_S)
+        cl.plant.set_arm_targets(stow + np.array([0.0, s, s, s]))
+
+    return move
+
+
+@pytest.fixture(scope="module")
+def flight(vehicle):
+    loop = ClosedLoop(vehicle, seed=11)
+    _converge(loop, 25.0)
+    loop.armed = True
+    profile = Profile(loop.est, loop.params.get("MPC_TKO_SPEED"))
+    phases = {}
+    a = _mark(loop)
+    loop.run(8.0, profile)
+    phases["takeoff"] = Phase(a, _mark(loop))
+    a = _mark(loop)
+    loop.run(8.0, profile)
+    phases["hover"] = Phase(a, _mark(loop))
+    profile.target = profile.target + np.array([STEP_NORTH_M, 0.0, 0.0])
+    a = _mark(loop)
+    loop.run(7.0, profile)
+    phases["step"] = Phase(a, _mark(loop))
+    a = _mark(loop)
+    loop.run(15.0, profile, on_tick=_wrist(loop, loop.plant.time_s))
+    phases["wrist"] = Phase(a, _mark(loop))
+    return loop, profile, phases
+
+
+def _alt_gain_truth(loop: ClosedLoop, ph: Phase, start_index: int) -> np.ndarray:
+    z = loop.log.arrays()["truth_pos_local"][:, 2]
+    return -(z[ph.s] - z[start_index])
+
+
+def test_takes_off_to_5_m(flight):
+    loop, profile, ph = flight
+    start = ph["takeoff"].start
+    gain = _alt_gain_truth(loop, ph["takeoff"], start)
+    t = np.asarray(loop.log.time_s)[ph["takeoff"].s] - loop.log.time_s[start]
+    # 5 m at 1.5 m/s is 3.3 s of climb; within 0.2 m of 5 m (truth) 6 s after arming and after.
+    settled = t > 6.0
+    assert np.abs(gain[settled] - HOVER_ALT_M).max() < 0.2
+    assert gain.max() < HOVER_ALT_M + 0.4  # overshoot
+    hover_gain = _alt_gain_truth(loop, ph["hover"], start)
+    assert np.abs(hover_gain - HOVER_ALT_M).max() < 0.2
+
+
+def test_estimator_tracks_truth_in_flight(flight):
+    loop, _, ph = flight
+    lg = loop.log.arrays()
+    s = slice(ph["takeoff"].start, ph["wrist"].stop)
+    att_err = np.degrees([quat.rotation_angle_rad(a, b) for a, b in zip(lg["est_quat"][s], lg["truth_quat"][s])])
+    assert att_err.max() < 2.0
+    pos_err = np.linalg.norm(lg["est_pos"][s] - lg["truth_pos_local"][s], axis=1)
+    assert pos_err.max() < 0.5
+    assert all(lg["converged"][s])
+
+
+def test_hover_holds_position(flight):
+    """Arm at rest, still air. In the estimator's frame (what the controller can act on) the vehicle
+    stays within 0.1 m of the setpoint; against truth it also follows the GPS receiver's wander
+    (random walk 0.02 m/sqrt(s)), so the truth bound here is looser; the 0.1 m truth hold is
+    test_still_air_hold_within_0_1_m."""
+    loop, profile, ph = flight
+    lg = loop.log.arrays()
+    s = ph["hover"].s
+    est_dev = lg["est_pos"][s] - profile.start - np.array([0.0, 0.0, -HOVER_ALT_M])
+    assert np.linalg.norm(est_dev[:, :2], axis=1).max() < 0.1
+    assert np.abs(est_dev[:, 2]).max() < 0.1
+    truth = lg["truth_pos_local"][s]
+    dev = np.linalg.norm(truth - truth.mean(axis=0), axis=1)
+    assert math.sqrt(float(np.mean(dev**2))) < 0.06
+    assert dev.max() < 0.15
+
+
+def test_step_response_north(flight):
+    loop, profile, ph = flight
+    lg = loop.log.arrays()
+    s = ph["step"].s
+    x0 = lg["est_pos"][ph["step"].start - 1, 0]
+    x = lg["est_pos"][s, 0] - x0
+    t = lg["time_s"][s] - lg["time_s"][ph["step"].start]
+    rise = t[np.argmax(x >= 0.9 * STEP_NORTH_M)]
+    assert x.max() >= 0.9 * STEP_NORTH_M
+    assert rise < 4.0
+    # A raw 2 m step (the navigator never sends one: it slides the setpoint): overshoot < 25 %.
+    assert x.max() < 1.25 * STEP_NORTH_M
+    assert np.abs(x[t > 5.0] - STEP_NORTH_M).max() < 0.1
+    # No cross-coupling into east or height worth the name.
+    assert np.abs(lg["est_pos"][s, 1] - lg["est_pos"][ph["step"].start - 1, 1]).max() < 0.1
+    assert np.abs(lg["est_pos"][s, 2] - profile.target[2]).max() < 0.1
+
+
+def _tilt_deg(quats: np.ndarray) -> np.ndarray:
+    return np.degrees(np.arccos(np.clip([quat.to_matrix(q)[2, 2] for q in quats], -1.0, 1.0)))
+
+
+def test_hover_with_moving_wrist_stays_stable(flight):
+    loop, profile, ph = flight
+    lg = loop.log.arrays()
+    s = ph["wrist"].s
+    dev = np.linalg.norm(lg["est_pos"][s] - profile.target, axis=1)
+    truth_dev = np.linalg.norm(lg["truth_pos_local"][s] - lg["truth_pos_local"][s].mean(axis=0), axis=1)
+    tilt = _tilt_deg(lg["truth_quat"][s])
+    assert dev.max() < 0.4
+    assert truth_dev.max() < 0.5
+    assert tilt.max() < 5.0
+    # No growth: the second period is not worse than the first by more than half.
+    half = len(dev) // 2
+    assert dev[half:].max() < 1.5 * dev[:half].max() + 0.02
+    assert loop.plant.warnings() == {}
+
+
+@pytest.fixture(scope="module", params=[0, 1], ids=["pid", "eso"])
+def still_air(request, vehicle):
+    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0,
+                    vertical_random_walk_m_rt_s=0.0)
+    loop = ClosedLoop(vehicle, seed=5, sensors=SensorsConfig(gps=gps),
+                      overrides={"ATDM_ESO_EN": float(request.param), "EKF2_REQ_GPS_H": 2.0})
+    _converge(loop, 6.0)
+    loop.armed = True
+    profile = Profile(loop.est, loop.params.get("MPC_TKO_SPEED"))
+    loop.run(8.0, profile)
+    a = _mark(loop)
+    loop.run(8.0, profile)
+    hover = Phase(a, _mark(loop))
+    a = _mark(loop)
+    loop.run(10.0, profile, on_tick=_wrist(loop, loop.plant.time_s))
+    wrist = Phase(a, _mark(loop))
+    return request.param, loop, hover, wrist
+
+
+def test_still_air_hold_within_0_1_m(still_air):
+    """The issue's requirement, against TRUTH: arm at rest, still air, the vehicle stays within 0.1 m
+    of where it hovers (the truth's mean position over the 8 s window)."""
+    _, loop, hover, _ = still_air
+    truth = loop.log.arrays()["truth_pos_local"][hover.s]
+    dev = np.linalg.norm(truth - truth.mean(axis=0), axis=1)
+    assert dev.max() < 0.1
+
+
+def test_still_air_wrist_motion_bounded(still_air):
+    _, loop, _, wrist = still_air
+    lg = loop.log.arrays()
+    truth = lg["truth_pos_local"][wrist.s]
+    dev = np.linalg.norm(truth - truth.mean(axis=0), axis=1)
+    assert dev.max() < 0.4
+    assert _tilt_deg(lg["truth_quat"][wrist.s]).max() < 5.0
