@@ -35,9 +35,12 @@ the comparison with the measured mount wrench also checks the generated MJCF:
   plant (MuJoCo's capstan qvel/qacc) or, for a commanded trajectory, from the tendon geometry
   (:func:`capstan_motion`, reference §5; cable stretch neglected). The geometry applied to the ACTUAL
   joint accelerations is not good enough: they carry the cable-mode vibration the capstans on their
-  servos do not follow, and the torque would be off by 5 % RMS (33 % without gravity). Note that a geared motor's housing physically feels the rotor's momentum rate
-  J_rotor G psi_ddot, not J_rotor G^2 psi_ddot: the plant (and hence this model) overstates that
-  term by the gear ratio; :func:`capstan_reaction_share` reports its size.
+  servos do not follow, and the torque would be off by 5 % RMS (33 % without gravity).
+  Note that a geared motor's housing physically feels the rotor's momentum rate J_rotor G psi_ddot,
+  not J_rotor G^2 psi_ddot: the plant (and hence this model) overstates that term by the gear ratio,
+  and the sign of the capstans' sense relative to the links is the plant's free choice.
+  :func:`capstan_reaction_share` reports its size (working condition 1: ~1/3 of the atdm's inertial
+  torque).
 * the serial arm's rotor inertia is a MuJoCo joint armature in the plant: it has no body and
   exerts no reaction on the UAV, so it is not in this model either.
 
