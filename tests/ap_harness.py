@@ -92,6 +92,9 @@ class ClosedLoop:
         self.est: EstimatorOutput | None = None
         self.truth: VehicleTruth = self.plant.truth()
         self.armed = False
+        #: Set to a Commander to let it decide arming and setpoints each tick (as the app does).
+        self.commander = None
+        self._was_armed = False
         self.log = Log()
 
     def truth_local(self, truth: VehicleTruth) -> np.ndarray:
@@ -106,7 +109,8 @@ class ClosedLoop:
 
     def run(self, duration_s: float, setpoint: SetpointFn | None = None,
             on_tick: Callable[[ClosedLoop], None] | None = None) -> None:
-        """Simulate ``duration_s``; motors off unless ``armed`` (then the controller flies ``setpoint``)."""
+        """Simulate ``duration_s``; motors off unless ``armed`` (then the controller flies ``setpoint``).
+        With :attr:`commander` set, the commander's output is the setpoint and it decides ``armed``."""
         ticks = int(round(duration_s / self.dt_s))
         for _ in range(ticks):
             truth = self.plant.truth()
@@ -115,6 +119,13 @@ class ClosedLoop:
             self.frame = frame
             est = self.estimator.update(frame)
             self.est = est
+            if self.commander is not None:
+                sp = self.commander.step(est)
+                self.armed = self.commander.armed
+                if self.armed and not self._was_armed:
+                    self.controller.reset()
+                self._was_armed = self.armed
+                setpoint = lambda _est, _sp=sp: _sp  # noqa: E731 - this tick's commander output
             if self.armed and setpoint is not None:
                 motors = self.controller.update(est, setpoint(est), self.dt_s).motors
             else:
