@@ -112,3 +112,56 @@ def test_time_must_increase(vehicle):
 def test_missing_parameters_fail_fast(vehicle):
     with pytest.raises(KeyError, match="EKF2_GPS_DELAY"):
         estimation.Estimator(vehicle, ParamStore(NAVIGATION_PARAMS))
+
+
+def _synthetic_run(vehicle, delay_ms: float) -> tuple[float, float]:
+    """A noise-free vehicle at the lowest seam (SensorFrames built here): level, at rest 3 s, then
+    1 m/s^2 north for 2 s and 2 m/s north for 4 s. The GPS reports each position 120 ms late.
+    Returns the largest |estimated - true| north position error over the last 2 s, and the same
+    for velocity."""
+    from atdm_sitl.autopilot.geo import ned_to_geo
+    from atdm_sitl.autopilot.interfaces import GpsSample
+    from atdm_sitl.sensors.mag import earth_field_ned_gauss
+
+    store = ParamStore((*NAVIGATION_PARAMS, *estimation.PARAMS))
+    assert store.set("EKF2_GPS_DELAY", delay_ms) and store.set("EKF2_REQ_GPS_H", 0.5)
+    est = estimation.Estimator(vehicle, store)
+    env = vehicle.environment
+    field = earth_field_ned_gauss(env, 2026.0)
+    g = env.gravity_m_s2
+    dt_us, gps_every, lag_us = 4000, 25, 120_000
+
+    def truth(t_us: int) -> tuple[float, float, float]:
+        t = t_us * 1e-6
+        if t < 3.0:
+            return 0.0, 0.0, 0.0
+        if t < 5.0:
+            return 0.5 * (t - 3.0) ** 2, t - 3.0, 1.0
+        return 2.0 + 2.0 * (t - 5.0), 2.0, 0.0
+
+    errors_p, errors_v = [], []
+    for k in range(1, int(9.0e6 / dt_us) + 1):
+        t_us = k * dt_us
+        x, v, a = truth(t_us)
+        gps = None
+        if k % gps_every == 0 and t_us > lag_us:
+            xm, vm, _ = truth(t_us - lag_us)
+            lat, lon = ned_to_geo(env.home_lat_deg, env.home_lon_deg, xm, 0.0)
+            gps = GpsSample(t_us, lat, lon, env.home_alt_m, np.array([vm, 0.0, 0.0]), 0.8, 1.2, 3, 12)
+        frame = SensorFrame(t_us, np.array([a, 0.0, -g]), np.zeros(3), field if k % 2 == 0 else None,
+                            955.7, 11.8, env.home_alt_m, gps)
+        out = est.update(frame)
+        if t_us > 7.0e6:
+            errors_p.append(abs(out.position_ned_m[0] - x))
+            errors_v.append(abs(out.velocity_ned_m_s[0] - v))
+    assert out.converged, out.reason
+    return max(errors_p), max(errors_v)
+
+
+def test_gps_delay_is_compensated(vehicle):
+    """With EKF2_GPS_DELAY matching the receiver the estimate is the CURRENT position; ignoring the
+    delay it lags by about speed x delay (2 m/s x 0.12 s = 0.24 m)."""
+    pos_err, vel_err = _synthetic_run(vehicle, 120.0)
+    assert pos_err < 0.03 and vel_err < 0.02
+    pos_err_ignored, _ = _synthetic_run(vehicle, 0.0)
+    assert pos_err_ignored > 0.15

@@ -13,7 +13,7 @@ Design (PX4 EKF2's structure, simplified; see :mod:`.ekf` for the filter):
    the velocity corrections (a tilt error makes the predicted velocity drift as g * tilt).
    Before GPS is used the vehicle is on the ground and a fake position fusion at the start point
    (EKF2's "no aiding" mode) keeps the horizontal solution bounded.
-4. **GPS delay**: a fix arrives EKF2_GPS_DELAY after it was true. The filter keeps a 0.3 s ring
+4. **GPS delay**: a fix arrives EKF2_GPS_DELAY after it was true. The filter keeps a 0.5 s ring
    buffer of its past position/velocity; an innovation compares the fix with the buffered state at
    the measurement time, and every correction is applied to the current state AND to the buffered
    states (so the next fix is not compared with a state that lacks the previous correction).
@@ -56,7 +56,7 @@ from atdm_sitl.vehicle.config import VehicleConfig
 #: 2026.0 is the simulated date of the magnetometer model too (sensors/mag.py), so the declination
 #: the estimator assumes is the one the simulated field has, as with a correctly set EKF2_MAG_DECL.
 WMM_DECIMAL_YEAR = 2026.0
-#: The past states kept for delayed measurements: 0.3 s at up to 400 Hz (covers EKF2_GPS_DELAY max).
+#: The past states kept for delayed measurements: 0.51 s at 250 Hz (covers EKF2_GPS_DELAY max, 300 ms).
 BUFFER_LENGTH = 128
 #: A sensor counts as updating if its last sample is younger than this (s): ~10 periods of the mag
 #: (100 Hz) and baro (50 Hz), 5 periods of a 10 Hz GPS.
