@@ -182,3 +182,19 @@ def test_parameters_fit_mavlink_and_do_not_collide():
     assert store.count == len(NAVIGATION_PARAMS) + len(estimation.PARAMS) + len(control.PARAMS)
     for spec in (*estimation.PARAMS, *control.PARAMS):
         assert len(spec.name) <= 16 and spec.description
+
+
+def test_touchdown_while_landing_stops_the_integrators(vehicle):
+    """Landing (velocity control down), held by the ground: after 0.5 s the controller counts it as
+    ground contact and clears its integrators, so nothing winds up until the commander disarms."""
+    ctl = control.Controller(vehicle, _store())
+    climb = Setpoint(1_000_000, np.array([0.0, 0.0, -5.0]))
+    ctl.update(_estimate(pos=(0, 0, -1.0), vel=(0, 0, -1.0)), climb, 0.004)  # airborne
+    land = Setpoint(1_000_000, np.array([0.0, 0.0, np.nan]), np.array([np.nan, np.nan, 0.7]), landing=True)
+    for _ in range(100):  # 0.4 s on the ground with a small roll-rate error: integrators run
+        ctl.update(_estimate(pos=(0, 0, -0.5), rate=(0.05, 0.0, 0.0)), land, 0.004)
+    assert abs(ctl.rate_integrator[0]) > 0.0
+    for _ in range(50):
+        ctl.update(_estimate(pos=(0, 0, -0.5), rate=(0.05, 0.0, 0.0)), land, 0.004)
+    np.testing.assert_allclose(ctl.rate_integrator, 0.0)
+    np.testing.assert_allclose(ctl.velocity_integrator, 0.0)

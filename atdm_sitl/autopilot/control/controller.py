@@ -21,7 +21,8 @@ ATDM_MOT_IDLE and every integrator/observer reset. ``landing``: the vertical int
 vertical disturbance estimate are frozen (no wind-up against the ground).
 
 Integrators and observers only run once the vehicle is AIRBORNE (risen 0.2 m above where it was
-when the controller last idled, or climbing faster than 0.3 m/s): on the ground the ground's
+when the controller last idled, or climbing faster than 0.3 m/s), and stop again at touchdown
+(landing, descending at under 30 % of the commanded speed for 0.5 s): on the ground the ground's
 reaction would wind them up (PX4 freezes them while its land detector says "maybe landed").
 
 Disturbance observers (ATDM_ESO_EN = 1), linear extended state observers (Han; Gao 2003, bandwidth
@@ -55,6 +56,11 @@ NAVIGATION_LIMITS = ("MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN")
 #: Airborne detection (see the module docstring).
 AIRBORNE_RISE_M = 0.2
 AIRBORNE_CLIMB_M_S = 0.3
+#: Touchdown while landing: descending at under 30 % of the commanded speed for 0.5 s means the
+#: ground holds the vehicle (PX4's land detector "ground contact" stage); integrators and observers
+#: then stop, as before take-off, so they do not wind up during the commander's landing detection.
+GROUND_CONTACT_SPEED_FRACTION = 0.3
+GROUND_CONTACT_TIME_S = 0.5
 #: PX4 MPC_THR_XY_MARG: horizontal thrust kept in reserve when the vertical axis saturates.
 THR_XY_MARGIN = 0.3
 #: Rate integrator limit (rad/s^2): about a third of the roll authority of the hexa
@@ -241,6 +247,22 @@ class Controller:
         self._eso_trans = _Eso()
         self.reset()
 
+    # ------------------------------------------------------------------------------------ readouts
+    @property
+    def velocity_integrator(self) -> np.ndarray:
+        """The velocity loop's integral term (m/s^2, NED)."""
+        return self._vel_int.copy()
+
+    @property
+    def rate_integrator(self) -> np.ndarray:
+        """The rate loop's integral term (rad/s^2, FRD)."""
+        return self._rate_int.copy()
+
+    @property
+    def disturbance_estimates(self) -> tuple[np.ndarray, np.ndarray]:
+        """The observers' (rotational rad/s^2 FRD, translational m/s^2 NED) estimates; zero when off."""
+        return self._eso_rot.d.copy(), self._eso_trans.d.copy()
+
     # ------------------------------------------------------------------------------------ protocol
     def reset(self) -> None:
         self._vel_int = np.zeros(3)
@@ -251,6 +273,7 @@ class Controller:
         self._yaw_hold: float | None = None
         self._ground_z: float | None = None
         self._airborne = False
+        self._contact_s = 0.0
         self._eso_rot.reset()
         self._eso_trans.reset()
         self._last_alpha_applied = np.zeros(3)
@@ -290,8 +313,9 @@ class Controller:
         rate = np.asarray(est.angular_velocity_frd_rad_s, dtype=float)
         rot = quat.to_matrix(est.quat_ned_frd)
 
-        self._update_observers(vel, rate, rot, dt_s, setpoint.landing)
         vel_sp = self._velocity_setpoint(pos, setpoint)
+        self._ground_contact(pos, vel, vel_sp, setpoint.landing, dt_s)
+        self._update_observers(vel, rate, rot, dt_s, setpoint.landing)
         thr_sp = self._velocity_control(vel, vel_sp, np.asarray(est.acceleration_ned_m_s2, dtype=float),
                                         dt_s, setpoint.landing)
         thrust_norm = float(np.linalg.norm(thr_sp))
@@ -317,6 +341,18 @@ class Controller:
         return ControlOutput(motors, np.zeros(AUX_COUNT))
 
     # ------------------------------------------------------------------------------------ loops
+    def _ground_contact(self, pos: np.ndarray, vel: np.ndarray, vel_sp: np.ndarray, landing: bool, dt: float) -> None:
+        if landing and self._airborne and vel_sp[2] > 0.0 and vel[2] < GROUND_CONTACT_SPEED_FRACTION * vel_sp[2]:
+            self._contact_s += dt
+        else:
+            self._contact_s = 0.0
+        if self._contact_s >= GROUND_CONTACT_TIME_S:
+            self._airborne = False
+            self._ground_z = float(pos[2])
+            self._vel_int = np.zeros(3)
+            self._rate_int = np.zeros(3)
+            self._contact_s = 0.0
+
     def _update_observers(self, vel: np.ndarray, rate: np.ndarray, rot: np.ndarray, dt: float, landing: bool) -> None:
         g = self._g
         if not (g.eso and self._airborne) or self._last_accel_applied is None:
