@@ -52,7 +52,10 @@ def test_gravity_modes_differ_only_by_the_arms_weight(result, vehicle):
         assert np.abs(rest.force_frd_n - inertial.force_frd_n).max() < 1e-9
         assert np.mean(total.force_frd_n[:, 2]) == pytest.approx(run.mass_model.mass_kg * g, rel=1e-3)
         # but the torque keeps the moment of the moving weight in "rest", and it dominates at WC1's pace
-        assert np.abs(rest.torque_frd_n_m).max() > 3 * np.abs(inertial.torque_frd_n_m).max()
+        # (compared as RMS magnitudes, the metric the study reports: the peaks of the two coincide in
+        # time only by chance of the capstans' reaction sense)
+        rms = lambda x: float(np.sqrt(np.mean(np.sum(x**2, axis=1))))  # noqa: E731
+        assert rms(rest.torque_frd_n_m) > 3 * rms(inertial.torque_frd_n_m)
 
 
 def test_reference_formula_force_is_zero_and_its_completion_matches_the_sensor(result):

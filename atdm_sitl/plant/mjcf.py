@@ -5,8 +5,8 @@ Two variants share every link (reference §8):
 ``atdm``
     Every arm and gripper actuator sits on the base, fixed to the UAV. The joints are moved only
     through tendons: four capstan hinges on the base (elbow, wrist pitch, wrist yaw, roll) carry the
-    motors' rotor inertia reflected through their gearboxes (J_rotor G^2), so spinning them up reacts
-    on the UAV. The cable forces themselves are computed by :mod:`atdm_sitl.plant.tendons` and applied
+    motors' rotor inertia reflected through their gearboxes (J_rotor G^2), of which the rotor's own
+    angular momentum (J_rotor G psi_dot) reacts on the UAV. The cable forces themselves are computed by :mod:`atdm_sitl.plant.tendons` and applied
     as generalised forces each step (MuJoCo's tendons are linear in joint space; these are not).
 ``serial``
     The conventional arm: the mass and inertia of each joint's actuator, and of the gripper's,
@@ -271,14 +271,17 @@ def _build_capstans(base: ET.Element, v: VehicleConfig, base_com: np.ndarray) ->
     the reaction torque on the UAV is about that axis, as on the real base where the motor shafts
     lie in the base plane)."""
     for k, role in enumerate(CAPSTAN_ROLES):
-        a = v.actuator(role)
-        model = v.qdd if a.kind == "qdd_ne30_36" else v.xm430
-        # Motor rotor inertia reflected to the output shaft: J_rotor * G^2 (QDD: 1.2e-6 * 36^2 = 1.6e-3).
-        j_out = model.rotor_inertia_kg_m2 * model.gear_ratio**2
+        # The capstan shaft must accelerate the rotor reflected through the gearbox, J_rotor G^2 (QDD:
+        # 1.2e-6 * 36^2 = 1.6e-3 kg m^2), but the rotor's angular momentum, what reacts on the base,
+        # is only J_rotor G psi_dot (it spins G times faster). So the body carries J_rotor G and the
+        # hinge's armature (pure joint-space inertia, no reaction) the remaining J_rotor (G^2 - G).
+        j_body = v.drive_reaction_inertia_kg_m2(role)
+        j_armature = v.reflected_inertia_kg_m2(role) - j_body
         pos = base_com + np.array([-0.05 + 0.033 * k, 0.0, -0.01])
         cb = _sub(base, "body", name=f"capstan_{role}", pos=_fmt(pos))
-        _inertial(cb, (0, 0, 0), _CAPSTAN_MASS_KG, (j_out, j_out, j_out))
-        _sub(cb, "joint", name=f"capstan_{role}", type="hinge", axis="0 1 0", damping="0", armature="0")
+        _inertial(cb, (0, 0, 0), _CAPSTAN_MASS_KG, (j_body, j_body, j_body))
+        _sub(cb, "joint", name=f"capstan_{role}", type="hinge", axis="0 1 0", damping="0",
+             armature=f"{j_armature:.10g}")
         _sub(cb, "geom", name=f"capstan_{role}_geom", type="cylinder", size="0.011 0.006", zaxis="0 1 0",
              rgba=".8 .7 .2 1", mass="0", contype="0", conaffinity="0")
 
@@ -335,7 +338,10 @@ def _build_gripper(hand: ET.Element, v: VehicleConfig) -> None:
     for side, sign in (("left", 1.0), ("right", -1.0)):
         fb = _sub(hand, "body", name=f"finger_{side}", pos=_fmt([sign * 0.006, 0, 0.02]))
         _inertial(fb, (0, 0, 0.025), v.gripper.finger_mass_kg, (2e-6, 2e-6, 5e-7))
-        _sub(fb, "joint", name=f"finger_{side}", type="slide", axis=_fmt([sign, 0, 0]), range=f"0 {travel:.6g}",
+        # The end stops sit 2 mm beyond the servo's range, so a fully open or closed finger is held by its
+        # servo, not rattling against a stop while the arm swings.
+        _sub(fb, "joint", name=f"finger_{side}", type="slide", axis=_fmt([sign, 0, 0]),
+             range=f"-0.002 {travel + 0.002:.6g}",
              damping="1")
         _sub(fb, "geom", name=f"finger_{side}_pad", type="box", pos=_fmt([sign * 0.004, 0, 0.035]),
              size="0.004 0.012 0.025", rgba=".2 .2 .2 1", mass="0", condim="4", friction="2 0.05 0.001",

@@ -128,17 +128,13 @@ class Plant:
 
     # ---- construction helpers ----------------------------------------------------------------
 
-    def _drive_model(self, role: str):
-        return self.vehicle.qdd if self.vehicle.actuator(role).kind == "qdd_ne30_36" else self.vehicle.xm430
-
-    def _reflected_inertia(self, role: str) -> float:
-        mdl = self._drive_model(role)
-        return mdl.rotor_inertia_kg_m2 * mdl.gear_ratio**2
-
     def _apply_serial_armature(self) -> None:
-        """Serial arm: the joint drives' rotor inertia, reflected, sits on the joints (J G^2)."""
+        """Serial arm: the joint drives' rotor inertia, reflected, sits on the joints (J G^2) as armature.
+
+        The rotor's own spin momentum (J G psi_dot, ~4e-5 kg m^2 x rate) is not reacted on the link that
+        carries the stator: at WC1 rates it is ~2e-3 N m against a ~2.5 N m disturbance."""
         for k, role in enumerate(CAPSTAN_ROLES):
-            j_th = self._reflected_inertia(role) * SERIAL_SHAFT_RATIO[k] ** 2
+            j_th = self.vehicle.reflected_inertia_kg_m2(role) * SERIAL_SHAFT_RATIO[k] ** 2
             hinges = np.nonzero(self._spread[:, k])[0]
             for i in hinges:
                 self.model.dof_armature[self._hinge_dof[i]] += j_th / len(hinges)
@@ -148,8 +144,8 @@ class Plant:
         inertia = []
         limits = []
         for k, role in enumerate(CAPSTAN_ROLES):
-            mdl = self._drive_model(role)
-            j = self._reflected_inertia(role)
+            mdl = self.vehicle.drive_model(role)
+            j = self.vehicle.reflected_inertia_kg_m2(role)
             if self.variant == "atdm":
                 # Torque limit from the cable working load: tension per strand = tau / r_capstan.
                 limit = v.cable.working_load_n * self.transmission.capstan_radii_m[k]

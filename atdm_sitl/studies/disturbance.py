@@ -30,8 +30,9 @@ the comparison with the measured mount wrench also checks the generated MJCF:
 * ``serial``: each actuator's mass and inertia at the point
   :func:`atdm_sitl.plant.mjcf.serial_actuator_sites` names; the rest of the base static;
 * ``atdm``: the whole base (1.899 kg, every actuator) static at ``base.com_m``, plus the four
-  capstans whose reflected rotor inertia J_out = J_rotor G^2 turns with the capstan angle psi about
-  body y (the plant's capstan axis): dH/dt = J_out psi_ddot y. The capstan motion is read from the
+  capstans, whose drives' angular momentum J_rotor G psi_dot (the rotor spins G times the capstan;
+  the rest of the reflected inertia J_rotor G^2 is joint-space armature that reacts nothing) turns
+  about body y (the plant's capstan axis): dH/dt = J_rotor G psi_ddot y. The capstan motion is read from the
   plant (MuJoCo's capstan qvel/qacc) or, for a commanded trajectory, from the tendon geometry
   (:func:`capstan_motion`, reference §5; cable stretch neglected). The geometry applied to the ACTUAL
   joint accelerations is not good enough: they carry the cable-mode vibration the capstans on their
@@ -95,7 +96,7 @@ class ArmMassModel:
     mount_position_flu_m: np.ndarray
     mount_rotation_flu: np.ndarray
     bodies: tuple[RigidBody, ...]
-    #: Reflected rotor inertia of the elbow, pitch, yaw, roll capstans (atdm), else ().
+    #: Reacting drive inertia J_rotor G of the elbow, pitch, yaw, roll capstans (atdm), else ().
     capstan_inertias_kg_m2: tuple[float, ...]
     tendons: TendonsConfig
     uav_mass_kg: float
@@ -109,11 +110,6 @@ class ArmMassModel:
     @property
     def moving_mass_kg(self) -> float:
         return float(sum(b.mass_kg for b in self.bodies if b.link >= 0))
-
-
-def _reflected_inertia(vehicle: VehicleConfig, role: str) -> float:
-    mdl = vehicle.qdd if vehicle.actuator(role).kind == "qdd_ne30_36" else vehicle.xm430
-    return mdl.rotor_inertia_kg_m2 * mdl.gear_ratio**2
 
 
 def arm_mass_model(vehicle: VehicleConfig, variant: str) -> ArmMassModel:
@@ -137,7 +133,7 @@ def arm_mass_model(vehicle: VehicleConfig, variant: str) -> ArmMassModel:
             else:
                 bodies.append(RigidBody(f"{role}_actuator", link, m_a, np.asarray(point, dtype=float), i_a))
     else:
-        caps = tuple(_reflected_inertia(vehicle, role) for role in CAPSTAN_ROLES)
+        caps = tuple(vehicle.drive_reaction_inertia_kg_m2(role) for role in CAPSTAN_ROLES)
     bodies.append(RigidBody("base", -1, base_mass, np.asarray(vehicle.base.com_m, dtype=float),
                             np.diag(vehicle.base.inertia_kg_m2) * (base_mass / vehicle.base.mass_kg)))
     return ArmMassModel(variant, arm.links, p0, r0, tuple(bodies), caps, vehicle.tendons,

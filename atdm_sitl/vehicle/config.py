@@ -232,6 +232,21 @@ class VehicleConfig:
                 return a
         raise KeyError(f"no actuator role {role!r}; roles: {', '.join(ACTUATOR_ROLES)}")
 
+    def drive_model(self, role: str) -> QddModelConfig | Xm430ModelConfig:
+        """The actuator model (QDD or XM430) that drives ``role``."""
+        return self.qdd if self.actuator(role).kind == "qdd_ne30_36" else self.xm430
+
+    def reflected_inertia_kg_m2(self, role: str) -> float:
+        """Rotor inertia seen at the output shaft, J_rotor G^2: what the driven shaft must accelerate."""
+        mdl = self.drive_model(role)
+        return mdl.rotor_inertia_kg_m2 * mdl.gear_ratio**2
+
+    def drive_reaction_inertia_kg_m2(self, role: str) -> float:
+        """J_rotor G: the rotor's angular momentum per unit output rate (it spins G times faster than the
+        output). Accelerating the drive reacts J_rotor G psi_ddot on the housing, not J_rotor G^2."""
+        mdl = self.drive_model(role)
+        return mdl.rotor_inertia_kg_m2 * mdl.gear_ratio
+
     def actuator_mass_kg(self, role: str) -> float:
         return self.qdd.mass_kg if self.actuator(role).kind == "qdd_ne30_36" else self.xm430.mass_kg
 
