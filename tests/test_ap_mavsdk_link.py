@@ -121,7 +121,7 @@ def test_connect_health_arming_refused_then_takeoff_land_disarm():
             await first_value(telemetry.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 20)
             await first_value(telemetry.subscribe_armed(), lambda a: not a, 20)
 
-    with Vehicle(21, speedup=3.0) as vehicle:
+    with Vehicle(21, speedup=3.0) as vehicle:  # COM_DISARM_PRFLT (10 s sim) must outlast the MAVSDK calls
         run(scenario(vehicle))
         assert vehicle.link.stats.commands.get(400, 0) >= 2
 
