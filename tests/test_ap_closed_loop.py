@@ -259,3 +259,31 @@ def test_commander_takeoff_land_and_auto_disarm(vehicle):
     assert not commander.armed
     assert loop.truth.on_ground
     assert np.linalg.norm(loop.truth.position_ned_m[:2] - start[:2]) < 1.0
+
+
+def _elbow_step_deviation(vehicle, eso: int) -> tuple[float, float]:
+    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0,
+                    vertical_random_walk_m_rt_s=0.0)
+    loop = ClosedLoop(vehicle, seed=5, sensors=SensorsConfig(gps=gps),
+                      overrides={"ATDM_ESO_EN": float(eso), "EKF2_REQ_GPS_H": 2.0})
+    _converge(loop, 6.0)
+    loop.armed = True
+    profile = Profile(loop.est, loop.params.get("MPC_TKO_SPEED"))
+    loop.run(8.0, profile)
+    a = _mark(loop)
+    elbow_min = loop.vehicle.arm.joints.lower_rad[0]
+    loop.plant.set_arm_targets(np.array([elbow_min, 0.0, 0.0, 0.0]))  # elbow from stowed (pi/4) to -pi/4
+    loop.run(5.0, profile)
+    lg = loop.log.arrays()
+    dev = np.linalg.norm(lg["est_pos"][a:] - profile.target, axis=1)
+    return float(dev.max()), float(_tilt_deg(lg["truth_quat"][a:]).max())
+
+
+def test_disturbance_observer_rejects_the_arms_elbow_step(vehicle):
+    """The elbow swings 90 deg (through the tendons) while hovering: the system COM moves and the arm's
+    reaction hits the UAV. The observers cancel it much better than the PID cascade's integrators."""
+    dev_pid, tilt_pid = _elbow_step_deviation(vehicle, 0)
+    dev_eso, tilt_eso = _elbow_step_deviation(vehicle, 1)
+    assert dev_eso < 0.15
+    assert dev_eso < 0.5 * dev_pid
+    assert tilt_eso < 10.0 and tilt_pid < 15.0

@@ -64,10 +64,10 @@ PARAMS: tuple[ParamSpec, ...] = (
               description="Low-pass cutoff of the rate derivative for the D term (Hz); 0 disables the filter"),
     ParamSpec("ATDM_MOT_IDLE", 0.15, min_value=0.0, max_value=0.4,
               description="Motor command while armed on the ground (idle; 2 % of full thrust at 0.15)"),
-    # Off by default: in our in-process hover runs with the wrist moving it did not beat the PID
-    # cascade (the position error there is dominated by estimation, not by the arm's wrench); the
-    # hover studies compare both.
-    ParamSpec("ATDM_ESO_EN", 0.0, kind="int", min_value=0.0, max_value=1.0,
+    # On by default: an elbow step (pi/4 -> -pi/4, the system COM moves 6 cm) displaces the hovering vehicle
+    # by 0.08 m with the observers and 0.35 m without (tests/test_ap_closed_loop.py); the hover
+    # studies compare both.
+    ParamSpec("ATDM_ESO_EN", 1.0, kind="int", min_value=0.0, max_value=1.0,
               description="1: extended state observers estimate and cancel the translational and rotational "
                           "disturbances (e.g. the arm's reaction); 0: plain PX4-like PID cascade"),
     ParamSpec("ATDM_ESO_ATT_W", 12.0, min_value=1.0, max_value=60.0,
