@@ -184,17 +184,25 @@ def test_parameters_fit_mavlink_and_do_not_collide():
         assert len(spec.name) <= 16 and spec.description
 
 
-def test_touchdown_while_landing_stops_the_integrators(vehicle):
+@pytest.mark.parametrize("eso", [0, 1])
+def test_touchdown_while_landing_stops_the_integrators(vehicle, eso):
     """Landing (velocity control down), held by the ground: after 0.5 s the controller counts it as
-    ground contact and clears its integrators, so nothing winds up until the commander disarms."""
-    ctl = control.Controller(vehicle, _store())
+    ground contact and clears its integrators (PID) / disturbance estimates (ESO), so nothing winds
+    up until the commander disarms."""
+    ctl = control.Controller(vehicle, _store(ATDM_ESO_EN=eso))
     climb = Setpoint(1_000_000, np.array([0.0, 0.0, -5.0]))
     ctl.update(_estimate(pos=(0, 0, -1.0), vel=(0, 0, -1.0)), climb, 0.004)  # airborne
     land = Setpoint(1_000_000, np.array([0.0, 0.0, np.nan]), np.array([np.nan, np.nan, 0.7]), landing=True)
+
+    def winding() -> float:
+        return float(abs(ctl.disturbance_estimates[0][0]) if eso else abs(ctl.rate_integrator[0]))
+
     for _ in range(100):  # 0.4 s on the ground with a small roll-rate error: integrators run
         ctl.update(_estimate(pos=(0, 0, -0.5), rate=(0.05, 0.0, 0.0)), land, 0.004)
-    assert abs(ctl.rate_integrator[0]) > 0.0
+    assert winding() > 0.0
     for _ in range(50):
         ctl.update(_estimate(pos=(0, 0, -0.5), rate=(0.05, 0.0, 0.0)), land, 0.004)
+    assert winding() == 0.0
     np.testing.assert_allclose(ctl.rate_integrator, 0.0)
     np.testing.assert_allclose(ctl.velocity_integrator, 0.0)
+    np.testing.assert_allclose(ctl.disturbance_estimates[1], 0.0)
