@@ -126,8 +126,7 @@ def load_report(layout: BusLayout, *, bitrate_bit_s: int = 1_000_000, innfos_rat
         rows.append(row(name, len(devs), gw, label, "layout"))
     n_all = sum(len(v) for v in layout.can.values())
     if n_all > 1:
-        rows.append(row("(one bus)", n_all, bool(n_servos), f"all {n_all} INNFOS drives"
-                        + (" + gateway" if n_servos else ""), "what if: everything on one bus"))
+        rows.append(row("(one bus)", n_all, False, f"all {n_all} INNFOS drives", "what if: every drive on one bus"))
     return rows
 
 

@@ -36,7 +36,7 @@ class PtyBus:
         pending = b""
         while not self._stop.is_set():
             try:
-                r, w, _ = select.select([self._master], [self._master] if pending else [], [], 0.002)
+                r, w, _ = select.select([self._master], [self._master] if pending else [], [], 0.0005)
             except (OSError, ValueError):
                 return
             if r:

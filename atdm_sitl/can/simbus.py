@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -531,7 +532,8 @@ class SimCanBus(can.BusABC):
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """Like :meth:`can.BusABC.recv`, but ``timeout`` is simulation seconds (None: wait forever,
         which only a self-advancing medium with traffic pending can satisfy; prefer a timeout)."""
-        deadline = None if timeout is None else self.medium.now_ns + round(timeout * 1e9)
+        # A positive timeout waits at least 1 ns, so a caller looping on "time left" always progresses.
+        deadline = None if timeout is None else self.medium.now_ns + (max(1, math.ceil(timeout * 1e9)) if timeout > 0 else 0)
         while True:
             while self.node.rx:
                 msg = self.node.rx.popleft()

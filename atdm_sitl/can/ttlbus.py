@@ -1,6 +1,7 @@
 """A half-duplex Dynamixel TTL bus in simulation time: bytes at the baud rate, servos answering in turn.
 
-A host attaches with :meth:`TtlBus.open_port`; ``port.write(data)`` puts host bytes on the line at the bus's time; each byte takes 10 bit times (8N1).
+A host attaches with :meth:`TtlBus.open_port` (the pty, the CAN gateway); status packets go back to
+the port whose instruction they answer (a gateway forwards only its own replies). ``port.write(data)`` puts host bytes on the line at the bus's time; each byte takes 10 bit times (8N1).
 A packet is parsed when its last byte has arrived (with resynchronisation on garbage: a CRC-bad
 packet is dropped, as the servo's receiver drops it), handed to every servo, and each status packet
 is sent after the servo's Return Delay Time, when the line is free — so a broadcast PING or a
@@ -24,9 +25,10 @@ class TtlBus:
         self.baud_bit_s = baud_bit_s
         self.now_ns = start_ns
         self._line_free_ns = start_ns
-        self._parser = dc.PacketParser()
-        self._incoming: list[tuple[int, int, bytes]] = []  # (complete_ns, seq, bytes) host -> servos
-        self._outgoing: list[tuple[int, int, bytes]] = []  # (complete_ns, seq, bytes) servos -> host
+        # (complete_ns, seq, bytes, port): host -> servos, and servos -> the port that asked.
+        self._incoming: list[tuple[int, int, bytes, TtlPort | None]] = []
+        self._outgoing: list[tuple[int, int, bytes, TtlPort | None]] = []
+        self._parsers: dict[int, dc.PacketParser] = {}
         self._seq = itertools.count()
         self._ports: list[TtlPort] = []
         self.crc_errors = 0
@@ -36,12 +38,12 @@ class TtlBus:
     def byte_ns(self, n: int = 1) -> int:
         return round(n * 10 * 1e9 / self.baud_bit_s)
 
-    def write(self, data: bytes, at_ns: int | None = None) -> None:
+    def write(self, data: bytes, at_ns: int | None = None, source: TtlPort | None = None) -> None:
         t = max(self.now_ns if at_ns is None else at_ns, self._line_free_ns)
         done = t + self.byte_ns(len(data))
         self._line_free_ns = done
         self.bytes_on_wire += len(data)
-        heapq.heappush(self._incoming, (done, next(self._seq), bytes(data)))
+        heapq.heappush(self._incoming, (done, next(self._seq), bytes(data), source))
 
     def open_port(self) -> TtlPort:
         """A host-side attachment (the pty, the CAN gateway, a test): it hears every status byte."""
@@ -60,23 +62,24 @@ class TtlBus:
                 break
             self.now_ns = max(self.now_ns, nxt)
             if self._incoming and self._incoming[0][0] == nxt:
-                _, _, data = heapq.heappop(self._incoming)
-                self._receive(data, nxt)
+                _, _, data, source = heapq.heappop(self._incoming)
+                self._receive(data, nxt, source)
             else:
-                _, _, data = heapq.heappop(self._outgoing)
-                for port in self._ports:
+                _, _, data, source = heapq.heappop(self._outgoing)
+                for port in self._ports if source is None else [source]:
                     port.buffer += data
         self.now_ns = max(self.now_ns, t_ns)
 
-    def _receive(self, data: bytes, end_ns: int) -> None:
-        for item in self._parser.feed(data):
+    def _receive(self, data: bytes, end_ns: int, source: TtlPort | None) -> None:
+        parser = self._parsers.setdefault(id(source), dc.PacketParser())  # one UART state per host
+        for item in parser.feed(data):
             if isinstance(item, dc.DynamixelDecodeError):
                 self.crc_errors += isinstance(item, dc.CrcError)
                 continue
             if item.is_status:
                 continue  # another servo's status (not modelled as an input)
             self.packets += 1
-            self._dispatch(item, end_ns)
+            self._dispatch(item, end_ns, source)
 
     def _order(self, pkt: dc.Packet) -> list[Xm430]:
         """Servos in the order their statuses go out: the list order of SYNC/BULK_READ, ID order for PING."""
@@ -89,7 +92,7 @@ class TtlBus:
         by_id = {s.device_id: s for s in self.servos}
         return [by_id[i] for i in ids if i in by_id] + [s for s in self.servos if s.device_id not in ids]
 
-    def _dispatch(self, pkt: dc.Packet, end_ns: int) -> None:
+    def _dispatch(self, pkt: dc.Packet, end_ns: int, source: TtlPort | None = None) -> None:
         t = end_ns
         for servo in self._order(pkt):
             reply = servo.handle_packet(pkt)
@@ -99,7 +102,7 @@ class TtlBus:
             done = start + self.byte_ns(len(reply))
             self._line_free_ns = done
             self.bytes_on_wire += len(reply)
-            heapq.heappush(self._outgoing, (done, next(self._seq), reply))
+            heapq.heappush(self._outgoing, (done, next(self._seq), reply, source))
             t = done
 
     def step_servos(self, dt_s: float, shaft: dict[int, tuple[float, float]]) -> dict[int, float]:
@@ -113,7 +116,7 @@ class TtlPort:
         self.buffer = bytearray()
 
     def write(self, data: bytes, at_ns: int | None = None) -> None:
-        self.bus.write(data, at_ns)
+        self.bus.write(data, at_ns, source=self)
 
     def read(self) -> bytes:
         out = bytes(self.buffer)

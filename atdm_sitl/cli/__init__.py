@@ -25,6 +25,7 @@ COMMANDS: dict[str, str] = {
     "autopilot": "autopilot:autopilot",
     "review": "review:review",
     "experiment": "experiment:experiment",
+    "can": "can:can",
 }
 
 

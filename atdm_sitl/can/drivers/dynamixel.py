@@ -33,7 +33,10 @@ class ServoState:
 
 class DynamixelDriver:
     def __init__(self, port, *, baud_bit_s: int = 1_000_000, capstan_radius_m: float = 0.011,
-                 working_load_n: float | None = None, torque_constant_n_m_a: float = 4.1 / 2.3) -> None:
+                 working_load_n: float | None = None, torque_constant_n_m_a: float = 4.1 / 2.3,
+                 retries: int = 2) -> None:
+        self.retries = retries
+        self.retransmissions = 0
         self.port = sdk.PortHandler(port) if isinstance(port, str) else port
         self.ph = sdk.PacketHandler(2.0)
         self.kt = torque_constant_n_m_a
@@ -62,16 +65,26 @@ class DynamixelDriver:
             return None
         return math.floor(self.working_load_n * self.capstan_radius_m / self.kt / dc.CURRENT_UNIT_A)
 
+    def _txrx(self, fn, *args):
+        """Call an SDK TxRx function; retry a lost or corrupt status (every access here is idempotent)."""
+        for attempt in range(self.retries + 1):
+            result = fn(self.port, *args)
+            comm = result[-2]
+            if comm not in (sdk.COMM_RX_TIMEOUT, sdk.COMM_RX_CORRUPT):
+                return result
+            self.retransmissions += 1
+        return result
+
     # ------------------------------------------------------------------ register access
     def ping(self, dxl_id: int) -> int:
-        model, comm, err = self.ph.ping(self.port, dxl_id)
+        model, comm, err = self._txrx(self.ph.ping, dxl_id)
         self._check("ping", dxl_id, comm, err & 0x7F)
         return model
 
     def read(self, dxl_id: int, name: str) -> int:
         it = dc.XM430_CONTROL_TABLE[ADDR[name]]
         fn = {1: self.ph.read1ByteTxRx, 2: self.ph.read2ByteTxRx, 4: self.ph.read4ByteTxRx}[it.size]
-        value, comm, err = fn(self.port, dxl_id, it.address)
+        value, comm, err = self._txrx(fn, dxl_id, it.address)
         if comm != sdk.COMM_SUCCESS or err & 0x7F:
             self._check(f"read {name}", dxl_id, comm, err & 0x7F)
         if it.signed and value >= 1 << (8 * it.size - 1):
@@ -87,7 +100,7 @@ class DynamixelDriver:
                              f"above the cable working load {self.working_load_n:.0f} N; refused, not clipped")
         raw = value & ((1 << (8 * it.size)) - 1)
         fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}[it.size]
-        comm, err = fn(self.port, dxl_id, it.address, raw)
+        comm, err = self._txrx(fn, dxl_id, it.address, raw)
         self._check(f"write {name}={value}", dxl_id, comm, err)
 
     def reboot(self, dxl_id: int) -> None:
@@ -119,7 +132,11 @@ class DynamixelDriver:
         gr = sdk.GroupSyncRead(self.port, self.ph, *PRESENT_BLOCK)
         for i in ids:
             gr.addParam(i)
-        comm = gr.txRxPacket()
+        for _ in range(self.retries + 1):
+            comm = gr.txRxPacket()
+            if comm == sdk.COMM_SUCCESS:
+                break
+            self.retransmissions += 1
         if comm != sdk.COMM_SUCCESS:
             raise ReplyTimeoutError(f"sync read {ids}: {self.ph.getTxRxResult(comm)}")
         out = {}

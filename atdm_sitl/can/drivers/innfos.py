@@ -118,7 +118,7 @@ class InnfosDriver:
         keys = list(keys)
         while any(self._pending[k] is None for k in keys):
             left = deadline - self.clock()
-            if left <= 0:
+            if left <= 1e-9:
                 return
             msg = self.bus.recv(timeout=left)
             if msg is not None:
