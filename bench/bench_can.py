@@ -1,0 +1,95 @@
+"""CAN layer benchmark: host round trip over the in-process bus, and device+bus cost per physics step.
+
+    .venv/bin/python bench/bench_can.py
+
+Prints wall-clock figures (this machine) next to the simulation-time figures they stand for.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from atdm_sitl.can.drivers.innfos import InnfosDriver
+from atdm_sitl.can.innfos_codec import Mode
+from atdm_sitl.can.rig import ActuatorRig
+from atdm_sitl.can.simbus import SimCanBus
+from atdm_sitl.vehicle.config import load_vehicle
+
+
+def run() -> dict:
+    vehicle = load_vehicle()
+    out = {}
+    # 1. Host driver round trip (CVP request -> reply) over the in-process simulated bus.
+    rig = ActuatorRig(vehicle, rng=np.random.default_rng(0))
+    m = rig.network["can0"]
+    host = SimCanBus(medium=m, node_name="bench-host")
+    m.advance = None  # self-clocked: time the bus + driver + device, no physics
+    drv = InnfosDriver(host)
+    drv.configure(1, Mode.POSITION)
+    n = 5000
+    t0 = time.perf_counter()
+    s0 = m.now_ns
+    for _ in range(n):
+        drv.read_cvp(1)
+    wall = (time.perf_counter() - t0) / n
+    out["round_trip_wall_us"] = wall * 1e6
+    out["round_trip_sim_us"] = (m.now_ns - s0) / n / 1e3
+    host.shutdown()
+    rig.close()
+
+    # 2. Device + bus cost per physics step, all five devices attached, 1 kHz INNFOS traffic on both buses.
+    rig = ActuatorRig(vehicle, rng=np.random.default_rng(0))
+    hosts = {ch: SimCanBus(medium=med, node_name="bench-host") for ch, med in rig.network.media.items()}
+    drivers = {ch: InnfosDriver(h) for ch, h in hosts.items()}
+    for a in vehicle.actuators:
+        if a.kind == "qdd_ne30_36":
+            drivers[a.bus].configure(a.device_id)
+    ids = {ch: [d.device_id for d in devs] for ch, devs in rig.layout.can.items()}
+    steps = 3000
+    pending = {}
+    t0 = time.perf_counter()
+    for k in range(steps):
+        for ch, drv in drivers.items():
+            pend = drv.cycle_begin({i: 0.0 for i in ids[ch]})
+            pending[ch] = pend
+        rig.step()  # the replies arrive inside the step: cycle_finish does not wait
+        for ch, drv in drivers.items():
+            drv.cycle_finish(pending[ch])
+    per_step = (time.perf_counter() - t0) / steps
+    out["step_with_traffic_us"] = per_step * 1e6
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        rig.step()
+    out["step_idle_us"] = (time.perf_counter() - t0) / steps * 1e6
+    for h in hosts.values():
+        h.shutdown()
+    rig.close()
+
+    try:
+        import mujoco
+        xml = """<mujoco><option timestep="0.001"/><worldbody>
+          <body><freejoint/><geom size="0.1"/></body>
+          <body pos="0 0 1"><joint type="hinge"/><geom type="capsule" size="0.05" fromto="0 0 0 0.3 0 0"/>
+            <body pos="0.3 0 0"><joint type="hinge"/><geom type="capsule" size="0.05" fromto="0 0 0 0.3 0 0"/></body></body>
+        </worldbody></mujoco>"""
+        model = mujoco.MjModel.from_xml_string(xml)
+        data = mujoco.MjData(model)
+        t0 = time.perf_counter()
+        for _ in range(20000):
+            mujoco.mj_step(model, data)
+        out["mj_step_simple_us"] = (time.perf_counter() - t0) / 20000 * 1e6
+    except ImportError:
+        pass
+    return out
+
+
+if __name__ == "__main__":
+    r = run()
+    print(f"host round trip (CVP read) : {r['round_trip_wall_us']:8.1f} us wall, {r['round_trip_sim_us']:.1f} us of bus time")
+    print(f"rig step, 5 devices, idle  : {r['step_idle_us']:8.1f} us wall per 1 ms physics step")
+    print(f"rig step + 1 kHz CAN cycles: {r['step_with_traffic_us']:8.1f} us wall per step (driver included)")
+    if "mj_step_simple_us" in r:
+        print(f"bare mj_step (simple model): {r['mj_step_simple_us']:8.1f} us  -> devices+bus / mj_step = "
+              f"{r['step_idle_us'] / r['mj_step_simple_us']:.0f}x idle, {r['step_with_traffic_us'] / r['mj_step_simple_us']:.0f}x with traffic")
