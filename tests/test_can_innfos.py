@@ -255,3 +255,20 @@ def test_three_drives_one_cycle_timing():
         assert 700 < dt_us < 1000
     finally:
         r.close()
+
+
+def test_bus_overload_four_drives_cannot_hold_1khz():
+    """Four drives' cycles need ~1.2 ms of wire time: a 1 kHz loop overruns and the bus is saturated."""
+    r = Rig(ids=(1, 2, 3, 4))
+    try:
+        for i in (1, 2, 3, 4):
+            r.driver.configure(i)
+        s0 = r.medium.stats()
+        t0 = r.medium.now_ns
+        for k in range(50):
+            r.driver.cycle({i: 0.001 * k for i in (1, 2, 3, 4)})
+        period_ms = (r.medium.now_ns - t0) / 50 / 1e6
+        load = r.medium.stats().load_since(s0)
+        assert period_ms > 1.0 and load > 0.9
+    finally:
+        r.close()
