@@ -69,11 +69,13 @@ class Allocator:
         # The collective direction of a symmetric rotor set is uniform: a shift moves every rotor equally.
         base = base + shift
         yaw = self._yaw * float(torque_frd_n_m[2])
+        # Largest fraction of the yaw demand every rotor can take (scalar loop over six rotors).
         yaw_scale = 1.0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            room = np.where(yaw > 0, (t_max - base) / yaw, np.where(yaw < 0, -base / yaw, np.inf))
-        limit = float(np.min(room)) if room.size else np.inf
-        if limit < 1.0:
-            yaw_scale = max(0.0, limit)
+        for b, y in zip(base.tolist(), yaw.tolist()):
+            if y > 0.0:
+                yaw_scale = min(yaw_scale, (t_max - b) / y)
+            elif y < 0.0:
+                yaw_scale = min(yaw_scale, -b / y)
+        yaw_scale = max(0.0, yaw_scale)
         thrusts = np.clip(base + yaw_scale * yaw, 0.0, t_max)
         return Allocation(thrusts, rp_scale, yaw_scale, shift)

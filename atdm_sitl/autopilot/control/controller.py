@@ -147,7 +147,7 @@ def limit_tilt(body_z: np.ndarray, max_angle_rad: float) -> np.ndarray:
     if angle <= max_angle_rad:
         return body_z
     rejection = body_z - dot * np.array([0.0, 0.0, 1.0])
-    norm = float(np.linalg.norm(rejection))
+    norm = float(quat.norm(rejection))
     if norm < 1e-9:
         return np.array([0.0, 0.0, 1.0])
     return math.cos(max_angle_rad) * np.array([0.0, 0.0, 1.0]) + math.sin(max_angle_rad) * rejection / norm
@@ -155,23 +155,27 @@ def limit_tilt(body_z: np.ndarray, max_angle_rad: float) -> np.ndarray:
 
 def body_z_to_attitude(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
     """PX4 ``ControlMath::bodyzToAttitude``: the attitude (quaternion) with this body z axis and yaw."""
-    bz = body_z / np.linalg.norm(body_z)
+    bz = body_z / quat.norm(body_z)
     y_c = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
-    bx = np.cross(y_c, bz)
+    bx = quat.cross(y_c, bz)
     if bz[2] < 0.0:
         bx = -bx
     if abs(bz[2]) < 1e-6:
         bx = np.array([0.0, 0.0, 1.0])
-    bx /= np.linalg.norm(bx)
-    by = np.cross(bz, bx)
+    bx /= quat.norm(bx)
+    by = quat.cross(bz, bx)
     return quat.from_matrix(np.column_stack([bx, by, bz]))
 
 
-def attitude_rate_setpoint(q: np.ndarray, q_sp: np.ndarray, gains: np.ndarray, yaw_weight: float) -> np.ndarray:
+def attitude_rate_setpoint(q: np.ndarray, q_sp: np.ndarray, gains: np.ndarray, yaw_weight: float,
+                           e_z: np.ndarray | None = None, e_z_d: np.ndarray | None = None) -> np.ndarray:
     """PX4 ``AttitudeControl::update``: body rate setpoint (rad/s) from the attitude error, correcting
-    the thrust direction first and the heading with weight ``yaw_weight``."""
-    e_z = quat.to_matrix(q)[:, 2]
-    e_z_d = quat.to_matrix(q_sp)[:, 2]
+    the thrust direction first and the heading with weight ``yaw_weight``. ``e_z``/``e_z_d`` (the body
+    z axes of q and q_sp in NED) may be passed when the caller has them."""
+    if e_z is None:
+        e_z = quat.to_matrix(q)[:, 2]
+    if e_z_d is None:
+        e_z_d = quat.to_matrix(q_sp)[:, 2]
     qd_red = quat.from_two_vectors(e_z, e_z_d)
     if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
         # Thrust directions exactly opposite: the reduced attitude is ill-defined; use the full one.
@@ -318,11 +322,11 @@ class Controller:
         self._update_observers(vel, rate, rot, dt_s, setpoint.landing)
         thr_sp = self._velocity_control(vel, vel_sp, np.asarray(est.acceleration_ned_m_s2, dtype=float),
                                         dt_s, setpoint.landing)
-        thrust_norm = float(np.linalg.norm(thr_sp))
+        thrust_norm = float(quat.norm(thr_sp))
         body_z = -thr_sp / thrust_norm if thrust_norm > 1e-6 else np.array([0.0, 0.0, 1.0])
         q_sp = body_z_to_attitude(body_z, self._yaw_hold)
         rate_sp = np.clip(attitude_rate_setpoint(np.asarray(est.quat_ned_frd, dtype=float), q_sp, g.att_p,
-                                                 g.yaw_weight), -g.rate_max, g.rate_max)
+                                                 g.yaw_weight, rot[:, 2], body_z), -g.rate_max, g.rate_max)
         torque = self._rate_control(rate, rate_sp, dt_s)
         thrust_n = thrust_norm * self._full_thrust_n
         alloc = self.allocator.allocate(torque, thrust_n)
@@ -330,7 +334,7 @@ class Controller:
         self._last_alloc_yaw_sat = alloc.yaw_scale < 1.0
         achieved = self.allocator.effectiveness @ alloc.thrusts_n
         # What the observers will see as the model input until the next update.
-        self._last_alpha_applied = self._inertia_inv @ (achieved[0:3] - np.cross(rate, self._inertia @ rate))
+        self._last_alpha_applied = self._inertia_inv @ (achieved[0:3] - quat.cross(rate, self._inertia @ rate))
         mass = g.thr_hover * self._full_thrust_n / self._gravity  # the mass the thrust mapping assumes
         self._last_accel_applied = rot @ np.array([0.0, 0.0, -achieved[3] / mass]) + np.array([0.0, 0.0, self._gravity])
         self.last_attitude_setpoint = q_sp
@@ -390,7 +394,7 @@ class Controller:
             acc_sp = acc_sp - self._eso_trans.d
         # _accelerationControl
         body_z = np.array([-acc_sp[0], -acc_sp[1], self._gravity])
-        body_z /= np.linalg.norm(body_z)
+        body_z /= quat.norm(body_z)
         body_z = limit_tilt(body_z, g.tilt_max_rad)
         collective = acc_sp[2] * (g.thr_hover / self._gravity) - g.thr_hover
         collective /= float(body_z[2])
@@ -398,7 +402,7 @@ class Controller:
         thr_sp = body_z * collective
         # Saturation: vertical first, keeping THR_XY_MARGIN of horizontal thrust (PX4).
         thr_xy = thr_sp[0:2].copy()
-        xy_norm = float(np.linalg.norm(thr_xy))
+        xy_norm = float(quat.norm(thr_xy))
         allocated_xy = min(xy_norm, THR_XY_MARGIN)
         z_max = math.sqrt(max(0.0, g.thr_max**2 - allocated_xy**2))
         sat_z = 0
@@ -444,4 +448,4 @@ class Controller:
             if self._last_alloc_yaw_sat:
                 e[2] = 0.0
             self._rate_int = np.clip(self._rate_int + g.rate_i * e * dt, -RATE_INTEGRATOR_LIMIT, RATE_INTEGRATOR_LIMIT)
-        return self._inertia @ alpha + np.cross(rate, self._inertia @ rate)
+        return self._inertia @ alpha + quat.cross(rate, self._inertia @ rate)

@@ -71,6 +71,9 @@ class ErrorStateKalmanFilter:
         self.acceleration_ned_m_s2 = np.zeros(3)
         self.angular_velocity_frd_rad_s = np.zeros(3)
         self._eye = np.eye(N_STATES)
+        self._phi_key: tuple | None = None
+        self._phi = np.eye(N_STATES)
+        self._q_diag = np.zeros(N_STATES)
 
     def initialise(self, quat_ned_frd: np.ndarray, sigmas: np.ndarray) -> None:
         """Start at rest at the origin with attitude ``quat_ned_frd`` and a diagonal covariance of the
@@ -98,21 +101,33 @@ class ErrorStateKalmanFilter:
         self.acceleration_ned_m_s2 = acc
         self.angular_velocity_frd_rad_s = w
 
-        phi = self._eye.copy()
-        phi[P_, V_] = np.eye(3) * dt_s
-        phi[V_, TH_] = -r @ skew(f) * dt_s
+        phi, q_diag = self._transition(dt_s, noise)
+        # The attitude-dependent blocks; the constant ones (I dt) are cached per dt.
+        phi[V_, TH_] = -(r @ skew(f)) * dt_s
         phi[V_, BA_] = -r * dt_s
-        phi[TH_, TH_] = np.eye(3) - skew(w) * dt_s
-        phi[TH_, BG_] = -np.eye(3) * dt_s
+        wx, wy, wz = w * dt_s
+        phi[6, 7], phi[6, 8], phi[7, 6], phi[7, 8], phi[8, 6], phi[8, 7] = wz, -wy, -wz, wx, wy, -wx
         p = phi @ self.covariance @ phi.T
-        q_diag = np.empty(N_STATES)
-        q_diag[P_] = 0.0
-        q_diag[V_] = (noise.accel_m_s2 * dt_s) ** 2
-        q_diag[TH_] = (noise.gyro_rad_s * dt_s) ** 2
-        q_diag[BG_] = (noise.gyro_bias_rad_s2 * dt_s) ** 2
-        q_diag[BA_] = (noise.accel_bias_m_s3 * dt_s) ** 2
-        p[np.diag_indices(N_STATES)] += q_diag
+        p.flat[:: N_STATES + 1] += q_diag
         self.covariance = 0.5 * (p + p.T)
+
+    def _transition(self, dt_s: float, noise: ProcessNoise) -> tuple[np.ndarray, np.ndarray]:
+        """The transition matrix with its constant blocks for this dt, and the process noise diagonal
+        (cached: the IMU interval is constant in lockstep)."""
+        key = (dt_s, noise)
+        if key != self._phi_key:
+            phi = np.eye(N_STATES)
+            phi[P_, V_] = np.eye(3) * dt_s
+            phi[TH_, BG_] = -np.eye(3) * dt_s
+            self._phi = phi
+            q = np.zeros(N_STATES)
+            q[V_] = (noise.accel_m_s2 * dt_s) ** 2
+            q[TH_] = (noise.gyro_rad_s * dt_s) ** 2
+            q[BG_] = (noise.gyro_bias_rad_s2 * dt_s) ** 2
+            q[BA_] = (noise.accel_bias_m_s3 * dt_s) ** 2
+            self._q_diag = q
+            self._phi_key = key
+        return self._phi, self._q_diag
 
     def fuse(self, h: np.ndarray, innovation: np.ndarray, variance: np.ndarray, gate_sigma: float) -> FusionResult:
         """Kalman update with measurement Jacobian ``h`` (m x 15), innovation z - h(x) (m) and
@@ -124,11 +139,11 @@ class ErrorStateKalmanFilter:
         ratio = float(np.max(innovation * innovation / (np.diag(s) * gate_sigma * gate_sigma)))
         if ratio > 1.0:
             return FusionResult(False, ratio)
-        k = np.linalg.solve(s, ph_t.T).T
+        k = ph_t / s[0, 0] if len(innovation) == 1 else np.linalg.solve(s, ph_t.T).T
         dx = k @ innovation
-        i_kh = self._eye - k @ h
-        # Joseph form: stays symmetric positive definite in float64 through many updates.
-        p = i_kh @ p @ i_kh.T + (k * variance) @ k.T
+        # P - K H P (H P = ph_t^T), re-symmetrised; the Joseph form costs three 15x15 products more
+        # per update for no difference we could measure in float64 at these update rates.
+        p = p - k @ ph_t.T
         self.covariance = 0.5 * (p + p.T)
         self._inject(dx)
         return FusionResult(True, ratio)

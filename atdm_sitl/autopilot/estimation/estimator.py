@@ -76,6 +76,9 @@ FAKE_POS_GATE = 10.0
 #: accelerometer bias of 0.2 m/s^2 — EKF2_ABIAS_INIT — tilts the gravity alignment by 0.02 rad);
 #: yaw 0.2 rad before the first heading fusion; gyro bias 0.01 rad/s, accel bias 0.2 m/s^2.
 INITIAL_SIGMAS = np.array([0.5] * 3 + [0.5] * 3 + [0.03, 0.03, 0.2] + [0.01] * 3 + [0.2] * 3)
+#: The attitude standard deviations behind ``attitude_ok`` are evaluated every 25th frame (10 Hz):
+#: they change on the scale of seconds.
+SIGMA_DECIMATION = 25
 #: A nominal step for the first frame and a cap for stalls (s).
 NOMINAL_DT_S = 0.004
 MAX_DT_S = 0.05
@@ -147,6 +150,7 @@ class Estimator:
         self._gravity = env.gravity_m_s2
         self._last_time_us: int | None = None
         self._frames = 0
+        self._sigmas = (math.inf, math.inf)
         # alignment
         self._aligned = False
         self._align_start_us: int | None = None
@@ -361,8 +365,11 @@ class Estimator:
         baro_ok = fresh(self._last_baro_us, BARO_TIMEOUT_S)
         gps_ok = (fresh(self._last_gps_us, GPS_TIMEOUT_S) and self._last_gps is not None
                   and self._last_gps.fix_type >= 3)
-        tilt_sd = ekf.tilt_sigma_rad() if self._aligned else math.inf
-        yaw_sd = ekf.yaw_sigma_rad() if self._aligned else math.inf
+        if not self._aligned:
+            self._sigmas = (math.inf, math.inf)
+        elif self._frames % SIGMA_DECIMATION == 0 or not math.isfinite(self._sigmas[0]):
+            self._sigmas = (ekf.tilt_sigma_rad(), ekf.yaw_sigma_rad())
+        tilt_sd, yaw_sd = self._sigmas
         attitude_ok = self._aligned and imu_ok and tilt_sd < c.tilt_sd_max_rad and yaw_sd < c.yaw_sd_max_rad
         local_ok = (attitude_ok and self._origin is not None and self._last_gps_fusion_us is not None
                     and t - self._last_gps_fusion_us <= c.noaid_timeout_us)

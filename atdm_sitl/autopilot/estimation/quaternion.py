@@ -9,19 +9,60 @@ import math
 
 import numpy as np
 
-from atdm_sitl.frames import matrix_to_quat_wxyz, quat_wxyz_to_matrix
-
-__all__ = ["multiply", "conjugate", "exp_map", "from_two_vectors", "yaw_of", "from_yaw", "to_matrix",
+__all__ = ["cross", "norm", "multiply", "conjugate", "exp_map", "from_two_vectors", "yaw_of", "from_yaw", "to_matrix",
            "from_matrix", "canonical", "rotation_angle_rad"]
 
-to_matrix = quat_wxyz_to_matrix
-from_matrix = matrix_to_quat_wxyz
+def from_matrix(rot: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w >= 0) of a rotation matrix: :func:`atdm_sitl.frames.matrix_to_quat_wxyz`
+    (Shepperd's method) in scalar arithmetic."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = rot.tolist()
+    tr = m00 + m11 + m22
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    n = math.sqrt(sum(c * c for c in q))
+    sign = 1.0 if q[0] >= 0 else -1.0
+    return np.array([sign * c / n for c in q])
+
+
+def to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a quaternion (normalised here), the same as
+    :func:`atdm_sitl.frames.quat_wxyz_to_matrix` in scalar arithmetic (this runs several times a tick)."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for 3-vectors; scalar arithmetic (``np.cross`` costs ~20 us a call in the 250 Hz loop)."""
+    ax, ay, az = a.tolist()
+    bx, by, bz = b.tolist()
+    return np.array([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
+
+
+def norm(v: np.ndarray) -> float:
+    """Euclidean norm of a short vector (``math.hypot``: no numpy dispatch)."""
+    return math.hypot(*v)
 
 
 def multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product p (x) q (apply q first, then p)."""
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
+    pw, px, py, pz = p.tolist()
+    qw, qx, qy, qz = q.tolist()
     return np.array([
         pw * qw - px * qx - py * qy - pz * qz,
         pw * qx + px * qw + py * qz - pz * qy,
@@ -52,19 +93,19 @@ def exp_map(rotation_vector: np.ndarray) -> np.ndarray:
 
 def from_two_vectors(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """The shortest rotation taking direction ``src`` onto direction ``dst`` (PX4 ``Quatf(src, dst)``)."""
-    a = src / np.linalg.norm(src)
-    b = dst / np.linalg.norm(dst)
-    cr = np.cross(a, b)
+    a = src / norm(src)
+    b = dst / norm(dst)
+    cr = cross(a, b)
     dt = float(a @ b)
     if dt < -1.0 + 1e-9:
         # Opposite vectors: half a turn about any axis perpendicular to src.
-        axis = np.cross(a, [1.0, 0.0, 0.0])
-        if np.linalg.norm(axis) < 1e-6:
-            axis = np.cross(a, [0.0, 1.0, 0.0])
-        axis /= np.linalg.norm(axis)
+        axis = cross(a, np.array([1.0, 0.0, 0.0]))
+        if norm(axis) < 1e-6:
+            axis = cross(a, np.array([0.0, 1.0, 0.0]))
+        axis /= norm(axis)
         return np.array([0.0, *axis])
     q = np.array([1.0 + dt, *cr])
-    return q / np.linalg.norm(q)
+    return q / norm(q)
 
 
 def yaw_of(q: np.ndarray) -> float:
