@@ -89,10 +89,8 @@ def recorded(tmp_path_factory, vehicle):
     uav_body = mujoco.mj_name2id(plant.model, mujoco.mjtObj.mjOBJ_BODY, "uav")
     hover = plant.hover_command()
 
-    def hook(rec: FlightRecorder) -> None:
-        t = plant.time_us
-        if t in truth:
-            return
+    def source(rec: FlightRecorder, t: int) -> None:  # polled by the recorder on every sample
+        assert t == plant.time_us and t not in truth
         truth[t] = (plant.data.xpos[uav_body].copy(), plant.rotor_state().thrust_n.copy(),
                     plant.data.site_xpos[ee_site].copy(), plant.mount_wrench().force_frd_n.copy())
         if t % 100_000 == 0:
@@ -109,7 +107,7 @@ def recorded(tmp_path_factory, vehicle):
                            rotor_commands=lambda t_s: np.full(6, 1.05 * hover),
                            options=RecorderOptions(sample_rate_hz=50.0, flush_interval_s=0.5,
                                                    thrust_arrow_m_per_n=THRUST_ARROW_M_PER_N),
-                           recorder_hook=hook)
+                           sources=[source])
     return path, read_chunks(path), truth, run, plant
 
 

@@ -13,6 +13,8 @@ Contract for whoever owns the loop (the sim runner, the studies, the demo)::
             rec.log_bus(time_us, load_fraction, errors)        # CAN bus load
             rec.log_link(time_us, real_time_factor, timeouts)  # lockstep metrics
             rec.log_event(time_us, "INFO", "armed")            # modes, arming, mission events
+    # or poll side channels at recording rate: FlightRecorder(plant, target, sources=[
+    #     lambda rec, t: rec.log_bus(t, bus.load_fraction(), bus.error_count())])
     # leaving the block (normally, Ctrl-C, or SIGTERM under sigterm_as_interrupt) flushes and closes:
     # the .rrd is complete and passes `rerun rrd verify`.
 
@@ -45,21 +47,23 @@ Not thread-safe: call it from the loop's thread.
 from __future__ import annotations
 
 import uuid
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Protocol
 
 import mujoco
 import numpy as np
 
 from atdm_sitl.errors import UsageError
 from atdm_sitl.frames import euler_zyx_from_matrix, frd_to_flu, quat_wxyz_to_matrix
+from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTruth
 from atdm_sitl.recording import blueprint as bp
 from atdm_sitl.recording.samples import ActuatorSample
 from atdm_sitl.recording.scene import SceneTree, build_tree, log_static_scene, relative_poses
 from atdm_sitl.recording.signals import signals_deferred
 from atdm_sitl.recording.viewer import ViewerProcess, WebPorts, grpc_url, start_native_viewer, start_web_viewer
+from atdm_sitl.vehicle.config import VehicleConfig
 
 Viewer = Literal["none", "spawn", "web"]
 TEXT_LOG_LEVELS = ("TRACE", "DEBUG", "INFO", "WARN", "ERROR", "CRITICAL")
@@ -146,13 +150,37 @@ class _Block:
         return out
 
 
+class RecordablePlant(Protocol):
+    """What the recorder reads (:class:`atdm_sitl.plant.plant.Plant` satisfies it)."""
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    vehicle: VehicleConfig
+
+    @property
+    def time_us(self) -> int: ...
+    def truth(self) -> VehicleTruth: ...
+    def mount_wrench(self) -> MountWrench: ...
+    def rotor_state(self) -> RotorState: ...
+    def arm_state(self) -> ArmState: ...
+    def tendon_state(self): ...  # TendonState | None (None: serial arm)
+    def shaft_state(self) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+#: An extra source polled on every due sample: ``source(recorder, time_us)`` logs through the
+#: recorder's ``log_*`` methods (e.g. the CAN layer's bus load, read at recording rate).
+Source = Callable[["FlightRecorder", int], None]
+
+
 class FlightRecorder:
     """Owns one explicit :class:`rerun.RecordingStream` (never the global ``rr.init`` one)."""
 
-    def __init__(self, plant, target: RecordTarget, options: RecorderOptions = RecorderOptions()) -> None:
+    def __init__(self, plant: RecordablePlant, target: RecordTarget, options: RecorderOptions = RecorderOptions(),
+                 *, sources: Sequence[Source] = ()) -> None:
         import rerun as rr
 
         self._rr = rr
+        self._sources = tuple(sources)
         self.target = target
         self.options = options
         self._period_us = max(1, round(1e6 / options.sample_rate_hz))
@@ -277,7 +305,7 @@ class FlightRecorder:
 
     # ---- sampling ------------------------------------------------------------------------------
 
-    def sample(self, plant) -> bool:
+    def sample(self, plant: RecordablePlant) -> bool:
         """Record the plant now if a sample is due (see the module docstring). Returns whether it did."""
         t = plant.time_us
         if t < self._next_sample_us or self._closed:
@@ -307,6 +335,8 @@ class FlightRecorder:
             rotors.thrust_n, rotors.omega_rad_s, wrench.force_frd_n, wrench.torque_frd_n_m, arm.angles_rad,
             (arm.gripper_opening,), tensions, truth.position_ned_m, truth.quat_ned_frd, plant.shaft_state()[0]]))
         self.samples += 1
+        for source in self._sources:
+            source(self, t)
         if self._main.n >= len(self._xpos) or t - self._last_flush_us >= self._flush_us:
             self._flush_all(t)
         return True

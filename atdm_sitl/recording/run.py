@@ -7,13 +7,13 @@ the same way (see that module's docstring for the contract).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from atdm_sitl.recording.recorder import FlightRecorder, RecorderOptions, RecordTarget
+from atdm_sitl.recording.recorder import FlightRecorder, RecorderOptions, RecordTarget, Source
 
 #: (sim time s) -> the four joint targets (rad).
 ArmMotion = Callable[[float], np.ndarray]
@@ -40,13 +40,13 @@ def sine_sweep(amplitude_rad: float = 0.5, period_s: float = 2.0) -> ArmMotion:
 
 def record_plant_run(plant, duration_s: float, target: RecordTarget | Path, *, arm_motion: ArmMotion | None = None,
                      rotor_commands: RotorCommands | None = None, options: RecorderOptions = RecorderOptions(),
-                     recorder_hook: Callable[[FlightRecorder], None] | None = None) -> RecordedRun:
+                     sources: Sequence[Source] = ()) -> RecordedRun:
     """Step ``plant`` for ``duration_s`` of sim time and record it.
 
     Controls are updated once per recorder sample period (arm targets are logged as they are set).
     ``rotor_commands`` defaults to the plant's level-hover command on every rotor (open loop: the
-    vehicle lifts off its gear and hangs there until the arm's motion tips it). ``recorder_hook`` is
-    called after each sample (tests use it to log side channels). The recording is closed, complete,
+    vehicle lifts off its gear and hangs there until the arm's motion tips it). ``sources`` are passed
+    to the recorder (polled on every sample; tests use them to log side channels). The recording is closed, complete,
     on return and on any exception (KeyboardInterrupt included).
     """
     if isinstance(target, Path):
@@ -58,7 +58,7 @@ def record_plant_run(plant, duration_s: float, target: RecordTarget | Path, *, a
             return np.full(n_rotors, hover)
 
     end_us = plant.time_us + round(duration_s * 1e6)
-    with FlightRecorder(plant, target, options) as rec:
+    with FlightRecorder(plant, target, options, sources=sources) as rec:
         steps = max(1, round(1.0 / (options.sample_rate_hz * plant.physics_dt_s)))
         while plant.time_us < end_us:
             t_s = plant.time_s
@@ -68,10 +68,6 @@ def record_plant_run(plant, duration_s: float, target: RecordTarget | Path, *, a
                 plant.set_arm_targets(angles)
                 rec.log_arm_targets(plant.time_us, angles)
             rec.sample(plant)
-            if recorder_hook is not None:
-                recorder_hook(rec)
             plant.step(steps)
         rec.sample(plant)  # the end instant
-        if recorder_hook is not None:
-            recorder_hook(rec)
         return RecordedRun(target.path, rec.samples, plant.time_us)
