@@ -23,8 +23,8 @@ Contract for whoever owns the loop (the sim runner, the studies, the demo)::
   poses) and otherwise returns at once. A due sample reads the plant (truth, mount wrench, rotors, arm,
   tendons and MuJoCo's body poses) into preallocated buffers; nothing reaches Rerun then.
 * Every series is buffered and written with ``send_columns`` in batches (every ``flush_interval_s``
-  of sim time or ``flush_rows`` samples): ``rr.log`` costs ~75 us per call, ``send_columns`` ~40 us
-  per entity whatever its number of rows, and a flush covers ~30 entities. Static geometry is
+  of sim time or ``flush_rows`` samples): ``rr.log`` costs ~75 us per call; a ``send_columns`` costs
+  about that per entity whatever its number of rows, and a flush covers ~30 entities. Static geometry is
   logged once, at construction; events (rare) are logged directly.
 * A due sample goes through the plant's readouts, which run ``mj_forward`` for the current state:
   MuJoCo's derived quantities (``qacc``, ``sensordata``, ``cfrc_*``) then describe the state after
@@ -56,7 +56,7 @@ import mujoco
 import numpy as np
 
 from atdm_sitl.errors import UsageError
-from atdm_sitl.frames import euler_zyx_from_matrix, frd_to_flu, quat_wxyz_to_matrix
+from atdm_sitl.frames import frd_to_flu
 from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTruth
 from atdm_sitl.recording import blueprint as bp
 from atdm_sitl.recording.samples import ActuatorSample
@@ -103,9 +103,9 @@ class RecorderOptions:
     #: Samples per second of sim time; the issue asks poses at >= 50 Hz.
     sample_rate_hz: float = 50.0
     #: Batches go out every this much sim time (a viewer attached live lags by at most this) ...
-    #: A flush costs ~1-2 ms whatever its length (bench/bench_recording.py): at 0.5 s (25 rows at
-    #: 50 Hz) that is ~40-80 us per sample, beside ~150 us of plant readouts.
-    flush_interval_s: float = 0.5
+    #: A flush costs a few ms whatever its length (~30 entities; bench/bench_recording.py), so the
+    #: interval sets the per-sample share: 1 s = 50 rows at 50 Hz, ~100 us per sample on this machine.
+    flush_interval_s: float = 1.0
     #: ... or after this many samples, whichever comes first (bounds the buffers' memory).
     flush_rows: int = 512
     #: Thrust arrow length per newton; None: max thrust draws 0.3 m, about a rotor-arm length.
@@ -124,6 +124,16 @@ class RecorderOptions:
             raise UsageError(f"sample_rate_hz must be > 0, got {self.sample_rate_hz}")
         if not self.flush_interval_s > 0 or self.flush_rows < 1:
             raise UsageError("flush_interval_s must be > 0 and flush_rows >= 1")
+
+
+def _euler_zyx(q_wxyz: np.ndarray) -> np.ndarray:
+    """(roll, pitch, yaw) rad of a stack of unit quaternions (N, 4; w x y z): the same ZYX angles as
+    :func:`atdm_sitl.frames.euler_zyx_from_matrix` of their matrices, vectorised for a whole batch."""
+    w, x, y, z = np.moveaxis(np.asarray(q_wxyz, dtype=float), -1, 0)
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - x * z), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=-1)
 
 
 class _Block:
@@ -449,8 +459,7 @@ class FlightRecorder:
             if self._cable_names:
                 self._scalars(bp.TENDONS, times, c["tensions_n"])
             self._scalars(bp.UAV_POSITION, times, c["position_ned_m"])
-            self._scalars(bp.UAV_ATTITUDE, times,
-                          np.degrees([euler_zyx_from_matrix(quat_wxyz_to_matrix(q)) for q in c["quat_ned_frd"]]))
+            self._scalars(bp.UAV_ATTITUDE, times, np.degrees(_euler_zyx(c["quat_ned_frd"])))
         if self._targets.n:
             times, v = self._targets.take()
             for k, j in enumerate(self._joint_names):
