@@ -415,12 +415,17 @@ class FlightRecorder:
 
     # ---- batching ------------------------------------------------------------------------------
 
-    def _send(self, path: str, times: np.ndarray, columns) -> None:
-        self.stream.send_columns(path, indexes=[self._rr.TimeColumn(bp.TIMELINE, duration=times)], columns=columns)
+    def _take(self, block: _Block) -> tuple[list, np.ndarray]:
+        """A block's rows and their time index, built once for all the entities that share it."""
+        times, values = block.take()
+        return [self._rr.TimeColumn(bp.TIMELINE, duration=times)], values
 
-    def _scalars(self, path: str, times: np.ndarray, values: np.ndarray) -> None:
+    def _send(self, path: str, index: list, columns) -> None:
+        self.stream.send_columns(path, indexes=index, columns=columns)
+
+    def _scalars(self, path: str, index: list, values: np.ndarray) -> None:
         # (N,) or (N, k): k series of one entity, one row per time.
-        self._send(path, times, self._rr.Scalars.columns(scalars=values))
+        self._send(path, index, self._rr.Scalars.columns(scalars=values))
 
     def _flush_all(self, time_us: int | None = None) -> None:
         """Every pending block, one ``send_columns`` per entity (~40 us each, whatever the rows)."""
@@ -430,55 +435,55 @@ class FlightRecorder:
         if self._main.n:
             n = self._main.n
             xpos, xquat = self._xpos[:n], self._xquat[:n]
-            times, v = self._main.take()
+            index, v = self._take(self._main)
             trans, quats = relative_poses(xpos, xquat, self._child_ids, self._parent_ids)
             for k, body in enumerate(self._moving):
-                self._send(body.path, times, rr.Transform3D.columns(translation=trans[:, k], quaternion=quats[:, k]))
+                self._send(body.path, index, rr.Transform3D.columns(translation=trans[:, k], quaternion=quats[:, k]))
             c = {name: v[:, sl] for name, sl in self._cols.items()}
             nr = self._n_rotors
             thrust, force, torque = c["thrust_n"], c["force_frd_n"], c["torque_frd_n_m"]
             # Six thrust arrows per row, from the rotor centres along the UAV's z (FLU up).
             vec = np.zeros((n * nr, 3))
             vec[:, 2] = thrust.ravel() * self._thrust_scale
-            self._send(self.tree.thrust_path, times, rr.Arrows3D.columns(
+            self._send(self.tree.thrust_path, index, rr.Arrows3D.columns(
                 vectors=vec, origins=np.tile(self._rotor_origins, (n, 1))).partition(np.full(n, nr)))
             uav = self.tree.uav_path
-            self._send(f"{uav}/disturbance/force", times, rr.Arrows3D.columns(
+            self._send(f"{uav}/disturbance/force", index, rr.Arrows3D.columns(
                 vectors=frd_to_flu(force) * self.options.force_arrow_m_per_n,
                 origins=np.broadcast_to(self._mount_in_uav, (n, 3))))
-            self._send(f"{uav}/disturbance/torque", times, rr.Arrows3D.columns(
+            self._send(f"{uav}/disturbance/torque", index, rr.Arrows3D.columns(
                 vectors=frd_to_flu(torque) * self.options.torque_arrow_m_per_n_m))
-            self._scalars(bp.ROTOR_THRUST, times, thrust)
-            self._scalars(bp.ROTOR_SPEED, times, c["omega_rad_s"])
-            self._scalars(bp.DIST_FORCE, times, force)
-            self._scalars(bp.DIST_TORQUE, times, torque)
+            self._scalars(bp.ROTOR_THRUST, index, thrust)
+            self._scalars(bp.ROTOR_SPEED, index, c["omega_rad_s"])
+            self._scalars(bp.DIST_FORCE, index, force)
+            self._scalars(bp.DIST_TORQUE, index, torque)
             for k, j in enumerate(self._joint_names):
-                self._scalars(bp.joint_path(j, "actual"), times, c["angles_rad"][:, k])
-            self._scalars(bp.GRIPPER, times, c["gripper"][:, 0])
-            self._scalars(bp.SHAFTS, times, c["shaft_rad"])
+                self._scalars(bp.joint_path(j, "actual"), index, c["angles_rad"][:, k])
+            self._scalars(bp.GRIPPER, index, c["gripper"][:, 0])
+            self._scalars(bp.SHAFTS, index, c["shaft_rad"])
             if self._cable_names:
-                self._scalars(bp.TENDONS, times, c["tensions_n"])
-            self._scalars(bp.UAV_POSITION, times, c["position_ned_m"])
-            self._scalars(bp.UAV_ATTITUDE, times, np.degrees(_euler_zyx(c["quat_ned_frd"])))
+                self._scalars(bp.TENDONS, index, c["tensions_n"])
+            self._scalars(bp.UAV_POSITION, index, c["position_ned_m"])
+            self._scalars(bp.UAV_ATTITUDE, index, np.degrees(_euler_zyx(c["quat_ned_frd"])))
         if self._targets.n:
-            times, v = self._targets.take()
+            index, v = self._take(self._targets)
             for k, j in enumerate(self._joint_names):
-                self._scalars(bp.joint_path(j, "target"), times, v[:, k])
+                self._scalars(bp.joint_path(j, "target"), index, v[:, k])
         for name, block in self._actuators.items():
             if block.n:
-                times, v = block.take()
-                self._scalars(f"{bp.ACT_CURRENT}/{name}", times, v[:, 0])
-                self._scalars(f"{bp.ACT_TEMPERATURE}/{name}", times, v[:, 1])
-                self._scalars(f"{bp.ACT_ALARMS}/{name}", times, v[:, 2])
+                index, v = self._take(block)
+                self._scalars(f"{bp.ACT_CURRENT}/{name}", index, v[:, 0])
+                self._scalars(f"{bp.ACT_TEMPERATURE}/{name}", index, v[:, 1])
+                self._scalars(f"{bp.ACT_ALARMS}/{name}", index, v[:, 2])
         for bus, block in self._buses.items():
             if block.n:
-                times, v = block.take()
-                self._scalars(f"{bp.CAN}/{bus}/load_fraction", times, v[:, 0])
-                self._scalars(f"{bp.CAN}/{bus}/errors", times, v[:, 1])
+                index, v = self._take(block)
+                self._scalars(f"{bp.CAN}/{bus}/load_fraction", index, v[:, 0])
+                self._scalars(f"{bp.CAN}/{bus}/errors", index, v[:, 1])
         if self._link.n:
-            times, v = self._link.take()
-            self._scalars(bp.LINK_RTF, times, v[:, 0])
-            self._scalars(bp.LINK_TIMEOUTS, times, v[:, 1])
+            index, v = self._take(self._link)
+            self._scalars(bp.LINK_RTF, index, v[:, 0])
+            self._scalars(bp.LINK_TIMEOUTS, index, v[:, 1])
 
     # ---- shutdown ------------------------------------------------------------------------------
 
