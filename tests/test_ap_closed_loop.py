@@ -245,7 +245,8 @@ def test_commander_takeoff_land_and_auto_disarm(vehicle):
     _converge(loop, 6.0)
     loop.run(0.2)  # the commander sets home on a converged estimate
     start = loop.truth.position_ned_m.copy()
-    assert commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result == cm.RESULT_ACCEPTED
+    arm = cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
+    assert commander.handle_command(arm).result == cm.RESULT_ACCEPTED
     assert commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF)).result == cm.RESULT_ACCEPTED
     loop.run(6.0)
     climbed = -(loop.truth.position_ned_m[2] - start[2])

@@ -22,7 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def effectiveness_matrix(positions_frd_m: np.ndarray, directions: np.ndarray, moment_coefficient_m: float) -> np.ndarray:
+def effectiveness_matrix(positions_frd_m: np.ndarray, directions: np.ndarray,
+                         moment_coefficient_m: float) -> np.ndarray:
     """B (4 x n): [tau_x, tau_y, tau_z, T] = B @ rotor thrusts."""
     p = np.asarray(positions_frd_m, dtype=float)
     return np.vstack([-p[:, 1], p[:, 0], np.asarray(directions, dtype=float) * moment_coefficient_m,

@@ -234,7 +234,8 @@ class Estimator:
         if frame.baro_pressure_alt_m is not None and math.isfinite(frame.baro_pressure_alt_m):
             self._baro_sum += frame.baro_pressure_alt_m
             self._baro_n += 1
-        if (t - self._align_start_us) * 1e-6 < self._cfg.align_s or not (self._accel_n and self._mag_n and self._baro_n):
+        waiting = (t - self._align_start_us) * 1e-6 < self._cfg.align_s
+        if waiting or not (self._accel_n and self._mag_n and self._baro_n):
             return
         f = self._accel_sum / self._accel_n
         # At rest the specific force is -g along body "up": f_frd = R^T (0, 0, -g).
