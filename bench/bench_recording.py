@@ -97,9 +97,11 @@ def main() -> None:
     sim = args.sim_seconds
     print(f"{sim:g} sim s, physics dt {plant.physics_dt_s * 1e3:g} ms, samples at {args.rate_hz:g} Hz, "
           f"best of {args.repeats}")
-    print(f"plant alone:        wall {plain[0]:6.2f} s  cpu {plain[1]:6.2f} s   ({plain[0] / n_steps * 1e6:.1f} us/step)")
+    wall_pct, cpu_pct = (rec["wall"] / plain[0] - 1) * 100, (rec["cpu"] / plain[1] - 1) * 100
+    print(f"plant alone:        wall {plain[0]:6.2f} s  cpu {plain[1]:6.2f} s   "
+          f"({plain[0] / n_steps * 1e6:.1f} us/step)")
     print(f"plant + recorder:   wall {rec['wall']:6.2f} s  cpu {rec['cpu']:6.2f} s   (incl. close)")
-    print(f"recording overhead: wall {(rec['wall'] / plain[0] - 1) * 100:+6.1f} %   cpu {(rec['cpu'] / plain[1] - 1) * 100:+6.1f} %"
+    print(f"recording overhead: wall {wall_pct:+6.1f} %   cpu {cpu_pct:+6.1f} %"
           f"   ({(rec['cpu'] - plain[1]) / sim * 1e3:.1f} ms CPU per sim s)")
     print(f"due sample:         {rec['per_sample'] * 1e6:7.1f} us in the loop's thread ({rec['due']} samples)")
     print(f"  batched writes:   {rec['flush_per_sample'] * 1e6:7.1f} us per sample "
