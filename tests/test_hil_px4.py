@@ -132,4 +132,7 @@ def test_px4_arms_takes_off_and_holds_5m(vehicle, tmp_path: Path):
     hold = np.array([z for t, z in samples if h0 <= t <= h0 + HOLD_S * 1e6])
     assert len(hold) >= HOLD_S * 10 - 2
     altitude = z0 - hold  # metres above the take-off point, from ground truth
+    print(f"hold over {HOLD_S:g} s: altitude {altitude.min():.3f}..{altitude.max():.3f} m, "
+          f"rms error {np.sqrt(np.mean((altitude - TAKEOFF_M) ** 2)):.3f} m; "
+          f"lockstep timeouts {loop.counters.lockstep_timeouts}")
     assert np.all(np.abs(altitude - TAKEOFF_M) <= 0.3), (altitude.min(), altitude.max())
