@@ -147,12 +147,14 @@ def test_dynamixel_watchdog_and_shutdown_until_reboot(running_sim, vehicle):
             drv.write(2, "goal_position", 100)
         drv.write(2, "bus_watchdog", 0)
         drv.write(2, "goal_position", 100)
-        servo.temp_c = 99.0  # overheat -> shutdown (bit in Shutdown 0x34)
+        # Device state changes go through the simulation thread (no race with the step's thermal update).
+        running_sim.rig.call_soon(lambda: setattr(servo, "temp_c", 99.0))  # overheat -> shutdown (0x34)
         time.sleep(0.05)
         with pytest.raises(AlarmError, match="OVERHEATING"):
             drv.write(2, "led", 1)
         assert servo.table.get("torque_enable") == 0
-        servo.temp_c = 30.0
+        running_sim.rig.call_soon(lambda: setattr(servo, "temp_c", 30.0))
+        time.sleep(0.05)
         drv.reboot(2)
         time.sleep(0.05)
         assert drv.read(2, "hardware_error_status") == 0

@@ -15,6 +15,8 @@ The MuJoCo plant replaces it through the same ``integrate(dt, torques) -> shaft`
 
 from __future__ import annotations
 
+import queue
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -87,14 +89,31 @@ class ActuatorRig:
         if self.layout.gateway_can is not None and self.layout.gateway_ttl is not None:
             self.gateway = DynamixelGateway(self.network[self.layout.gateway_can], self.ttl[self.layout.gateway_ttl])
         self._io: list = []  # transports polled at each step (socketcand bridges, ptys)
+        self._calls: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
 
     def add_io(self, transport) -> None:
         """A transport with ``pump(now_ns)`` (called at the start of every step, in the sim thread)."""
         self._io.append(transport)
 
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run ``fn()`` in the simulation thread at the start of the next step (thread-safe).
+
+        The way another thread (a test, a UI) changes device state — a fault, a temperature —
+        without racing the step's read-modify-write of the same attributes."""
+        self._calls.put(fn)
+
+    def _run_calls(self) -> None:
+        while True:
+            try:
+                fn = self._calls.get_nowait()
+            except queue.Empty:
+                return
+            fn()
+
     def step(self) -> None:
         """One physics step of ``physics_dt_s``: wire, devices, load (the order of the module docstring)."""
         t = self.now_ns + self.dt_ns
+        self._run_calls()
         for io in self._io:
             io.pump(self.now_ns)
         self.network.step_to(t)

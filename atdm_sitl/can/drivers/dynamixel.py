@@ -10,6 +10,7 @@ Current Limit) whose strand tension would exceed the cable working load raise ``
 from __future__ import annotations
 
 import math
+import select
 from dataclasses import dataclass
 
 import dynamixel_sdk as sdk
@@ -20,6 +21,36 @@ from atdm_sitl.can.errors import AlarmError, CommandRejectedError, ReplyTimeoutE
 from atdm_sitl.errors import LimitError
 
 PRESENT_BLOCK = (ADDR["present_current"], 10)  # current(2) velocity(4) position(4), contiguous
+
+
+#: Longest single wait for status bytes inside :meth:`WaitingPortHandler.readPort` (s). The SDK
+#: re-checks its own packet timeout between reads, so this only bounds one wait.
+MAX_READ_WAIT_S = 0.01
+
+
+class WaitingPortHandler(sdk.PortHandler):
+    """The SDK's ``PortHandler`` whose ``readPort`` waits for bytes instead of spinning.
+
+    The stock ``readPort`` is pyserial with ``timeout=0`` and the ``PacketHandler`` calls it in a
+    tight loop until its packet timeout. Each call releases and re-takes the GIL around a zero-timeout
+    ``select``; CPython's GIL then never forces a switch (bpo-7946: the switch counter keeps moving, so
+    a waiting thread never sets the drop request) and every other thread of the process — the
+    simulation's, when the driver runs inside the simulator — gets the GIL only when it happens to win
+    a race, which on this machine took 30-90 ms, beyond the SDK's 34 ms status timeout. Here an empty
+    read blocks in ``select`` (GIL released) until a byte arrives or the SDK's packet timeout is due,
+    then reads; the bytes returned and the SDK's timeout logic are unchanged. On hardware it simply
+    stops the busy loop.
+    """
+
+    def readPort(self, length):
+        data = self.ser.read(length)
+        if data or length <= 0:
+            return data
+        left_s = (self.packet_timeout - self.getTimeSinceStart()) / 1e3
+        if left_s > 0:
+            select.select([self.ser.fileno()], [], [], min(left_s, MAX_READ_WAIT_S))
+            data = self.ser.read(length)
+        return data
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,7 +68,7 @@ class DynamixelDriver:
                  retries: int = 2) -> None:
         self.retries = retries
         self.retransmissions = 0
-        self.port = sdk.PortHandler(port) if isinstance(port, str) else port
+        self.port = WaitingPortHandler(port) if isinstance(port, str) else port
         self.ph = sdk.PacketHandler(2.0)
         self.kt = torque_constant_n_m_a
         self.capstan_radius_m = capstan_radius_m
@@ -104,7 +135,7 @@ class DynamixelDriver:
         self._check(f"write {name}={value}", dxl_id, comm, err)
 
     def reboot(self, dxl_id: int) -> None:
-        comm, err = self.ph.reboot(self.port, dxl_id)
+        comm, err = self._txrx(self.ph.reboot, dxl_id)  # rebooting twice is harmless: retried like a read
         self._check("reboot", dxl_id, comm, err & 0x7F)
 
     # ------------------------------------------------------------------ arm use
