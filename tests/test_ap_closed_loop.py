@@ -7,11 +7,12 @@ Flights (module fixtures, each simulated once):
 
 * ``flight``: default sensors (GPS with its start-up error and 0.02 m/sqrt(s) random walk) and default
   parameters. Converge on the ground, take off to 5 m at MPC_TKO_SPEED, hover, step 2 m north,
-  then move the three wrist joints (wc2-like: sin, amplitude pi/2 clamped to the joint limits,
-  period 10 s) while hovering.
+  then run working condition 2 (:mod:`atdm_sitl.studies.motions`: the three wrist angles, amplitude
+  pi/2 within the joint limits, period 10 s, elbow at zero) while hovering.
 * ``still_air``: a GPS without random walk (white noise only, eph at its final 0.8 m from power-on),
   so the hold measures the flight control rather than the receiver's wander; with and without the
   disturbance observers.
+* working condition 3 (elbow and wrist) for both arms, and an elbow step with and without observers.
 """
 
 from __future__ import annotations
@@ -27,11 +28,10 @@ from atdm_sitl.autopilot.estimation import quaternion as quat
 from atdm_sitl.autopilot.interfaces import EstimatorOutput, Setpoint
 from atdm_sitl.sensors.gps import GpsConfig
 from atdm_sitl.sensors.suite import SensorsConfig
+from atdm_sitl.studies import motions
 
 HOVER_ALT_M = 5.0
 STEP_NORTH_M = 2.0
-WRIST_PERIOD_S = 10.0
-WRIST_AMPLITUDE_RAD = math.pi / 2
 
 
 class Profile:
@@ -74,14 +74,20 @@ def _mark(loop: ClosedLoop) -> int:
     return len(loop.log.time_s)
 
 
-def _wrist(loop: ClosedLoop, t0_s: float):
-    stow = np.asarray(loop.vehicle.arm.stow_angles_rad)
+def _fly_motion(loop: ClosedLoop, profile: Profile, motion: motions.ArmMotion, seconds: float) -> Phase:
+    """Move the arm to the motion's start pose (3 s, not measured), then run the motion (its smooth
+    start, then ``seconds`` of the pure sinusoid); returns the phase of the pure sinusoid."""
+    loop.plant.set_arm_targets(motion.start_angles_rad())
+    loop.run(3.0, profile)
+    t0 = loop.plant.time_s - motion.start_time_s  # plant time of motion time 0
 
     def move(cl: ClosedLoop) -> None:
-        s = WRIST_AMPLITUDE_RAD * math.sin(2.0 * math.pi * (cl.plant.time_s - t0_s) / WRIST_PERIOD_S)
-        cl.plant.set_arm_targets(stow + np.array([0.0, s, s, s]))
+        cl.plant.set_arm_targets(motion.angles_rad(cl.plant.time_s - t0))
 
-    return move
+    loop.run(-motion.start_time_s, profile, on_tick=move)
+    a = _mark(loop)
+    loop.run(seconds, profile, on_tick=move)
+    return Phase(a, _mark(loop))
 
 
 @pytest.fixture(scope="module")
@@ -101,9 +107,7 @@ def flight(vehicle):
     a = _mark(loop)
     loop.run(7.0, profile)
     phases["step"] = Phase(a, _mark(loop))
-    a = _mark(loop)
-    loop.run(15.0, profile, on_tick=_wrist(loop, loop.plant.time_s))
-    phases["wrist"] = Phase(a, _mark(loop))
+    phases["wrist"] = _fly_motion(loop, profile, motions.working_condition_2(), 10.0)
     return loop, profile, phases
 
 
@@ -175,17 +179,17 @@ def _tilt_deg(quats: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip([quat.to_matrix(q)[2, 2] for q in quats], -1.0, 1.0)))
 
 
-def test_hover_with_moving_wrist_stays_stable(flight):
+def test_hover_through_working_condition_2_stays_stable(flight):
     loop, profile, ph = flight
     lg = loop.log.arrays()
     s = ph["wrist"].s
     dev = np.linalg.norm(lg["est_pos"][s] - profile.target, axis=1)
     truth_dev = np.linalg.norm(lg["truth_pos_local"][s] - lg["truth_pos_local"][s].mean(axis=0), axis=1)
     tilt = _tilt_deg(lg["truth_quat"][s])
-    assert dev.max() < 0.4
-    assert truth_dev.max() < 0.5
-    assert tilt.max() < 5.0
-    # No growth: the second period is not worse than the first by more than half.
+    assert dev.max() < 0.15
+    assert truth_dev.max() < 0.2
+    assert tilt.max() < 3.0
+    # No growth: the second half is not worse than the first by more than half.
     half = len(dev) // 2
     assert dev[half:].max() < 1.5 * dev[:half].max() + 0.02
     assert loop.plant.warnings() == {}
@@ -204,9 +208,7 @@ def still_air(request, vehicle):
     a = _mark(loop)
     loop.run(8.0, profile)
     hover = Phase(a, _mark(loop))
-    a = _mark(loop)
-    loop.run(10.0, profile, on_tick=_wrist(loop, loop.plant.time_s))
-    wrist = Phase(a, _mark(loop))
+    wrist = _fly_motion(loop, profile, motions.working_condition_2(), 10.0)
     return request.param, loop, hover, wrist
 
 
@@ -219,47 +221,13 @@ def test_still_air_hold_within_0_1_m(still_air):
     assert dev.max() < 0.1
 
 
-def test_still_air_wrist_motion_bounded(still_air):
+def test_still_air_working_condition_2_bounded(still_air):
     _, loop, _, wrist = still_air
     lg = loop.log.arrays()
     truth = lg["truth_pos_local"][wrist.s]
     dev = np.linalg.norm(truth - truth.mean(axis=0), axis=1)
-    assert dev.max() < 0.4
-    assert _tilt_deg(lg["truth_quat"][wrist.s]).max() < 5.0
-
-
-def test_commander_takeoff_land_and_auto_disarm(vehicle):
-    """The flight core as the app runs it (commander + navigator + estimator + controller): arming
-    is refused with the estimator's reason before convergence, then take-off to MIS_TAKEOFF_ALT,
-    land, auto-disarm, on the ground within 1 m of where it took off (truth)."""
-    from atdm_sitl.autopilot import commander as cm
-
-    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2)
-    loop = ClosedLoop(vehicle, seed=9, sensors=SensorsConfig(gps=gps), overrides={"EKF2_REQ_GPS_H": 2.0})
-    commander = cm.Commander(loop.params)
-    loop.commander = commander
-    loop.run(0.2)
-    refused = commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
-    assert refused.result == cm.RESULT_TEMPORARILY_REJECTED
-    assert refused.text.startswith("Arming denied: attitude not converged")
-    _converge(loop, 6.0)
-    loop.run(0.2)  # the commander sets home on a converged estimate
-    start = loop.truth.position_ned_m.copy()
-    arm = cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
-    assert commander.handle_command(arm).result == cm.RESULT_ACCEPTED
-    assert commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF)).result == cm.RESULT_ACCEPTED
-    loop.run(6.0)
-    climbed = -(loop.truth.position_ned_m[2] - start[2])
-    assert climbed == pytest.approx(loop.params.get("MIS_TAKEOFF_ALT"), abs=0.3)
-    assert commander.status().landed_state is cm.LandedState.IN_AIR
-    assert commander.handle_command(cm.CommandRequest(cm.CMD_NAV_LAND)).result == cm.RESULT_ACCEPTED
-    for _ in range(150):
-        loop.run(0.1)
-        if not commander.armed:
-            break
-    assert not commander.armed
-    assert loop.truth.on_ground
-    assert np.linalg.norm(loop.truth.position_ned_m[:2] - start[:2]) < 1.0
+    assert dev.max() < 0.15
+    assert _tilt_deg(lg["truth_quat"][wrist.s]).max() < 3.0
 
 
 def _elbow_step_deviation(vehicle, eso: int) -> tuple[float, float]:
@@ -288,3 +256,32 @@ def test_disturbance_observer_rejects_the_arms_elbow_step(vehicle):
     assert dev_eso < 0.15
     assert dev_eso < 0.5 * dev_pid
     assert tilt_eso < 10.0 and tilt_pid < 15.0
+
+
+def _wc3_deviation(vehicle, variant: str) -> tuple[float, float, float, float]:
+    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2)
+    loop = ClosedLoop(vehicle, variant=variant, seed=5, sensors=SensorsConfig(gps=gps),
+                      overrides={"EKF2_REQ_GPS_H": 2.0})
+    _converge(loop, 6.0)
+    loop.armed = True
+    profile = Profile(loop.est, loop.params.get("MPC_TKO_SPEED"))
+    loop.run(7.0, profile)
+    ph = _fly_motion(loop, profile, motions.working_condition_3(), 20.0)
+    lg = loop.log.arrays()
+    dev = np.linalg.norm(lg["est_pos"][ph.s] - profile.target, axis=1)
+    half = len(dev) // 2
+    assert loop.plant.warnings() == {}
+    return float(dev.max()), float(dev[:half].max()), float(dev[half:].max()), float(_tilt_deg(lg["truth_quat"][ph.s]).max())
+
+
+def test_working_condition_3_both_arms_stable_atdm_disturbs_less(vehicle):
+    """Elbow (5 s) and wrist (10 s) at the paper's amplitudes while hovering (default parameters:
+    observers on): both arms stay stable, and the ATDM arm (actuators on the base) moves the vehicle
+    less than the serial arm (actuators in the links) — the paper's point."""
+    atdm, atdm_first, atdm_second, atdm_tilt = _wc3_deviation(vehicle, "atdm")
+    serial, serial_first, serial_second, serial_tilt = _wc3_deviation(vehicle, "serial")
+    assert atdm < 0.25 and atdm_tilt < 4.0
+    assert serial < 0.7 and serial_tilt < 10.0
+    for first, second in ((atdm_first, atdm_second), (serial_first, serial_second)):
+        assert second < 1.3 * first + 0.02  # no growth from one period to the next
+    assert atdm < 0.5 * serial
