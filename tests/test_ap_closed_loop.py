@@ -230,6 +230,40 @@ def test_still_air_working_condition_2_bounded(still_air):
     assert _tilt_deg(lg["truth_quat"][wrist.s]).max() < 3.0
 
 
+def test_commander_takeoff_land_and_auto_disarm(vehicle):
+    """The flight core as the app runs it (commander + navigator + estimator + controller): arming
+    is refused with the estimator's reason before convergence, then take-off to MIS_TAKEOFF_ALT,
+    land, auto-disarm, on the ground within 1 m of where it took off (truth)."""
+    from atdm_sitl.autopilot import commander as cm
+
+    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2)
+    loop = ClosedLoop(vehicle, seed=9, sensors=SensorsConfig(gps=gps), overrides={"EKF2_REQ_GPS_H": 2.0})
+    commander = cm.Commander(loop.params)
+    loop.commander = commander
+    loop.run(0.2)
+    refused = commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
+    assert refused.result == cm.RESULT_TEMPORARILY_REJECTED
+    assert refused.text.startswith("Arming denied: attitude not converged")
+    _converge(loop, 6.0)
+    loop.run(0.2)  # the commander sets home on a converged estimate
+    start = loop.truth.position_ned_m.copy()
+    arm = cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
+    assert commander.handle_command(arm).result == cm.RESULT_ACCEPTED
+    assert commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF)).result == cm.RESULT_ACCEPTED
+    loop.run(6.0)
+    climbed = -(loop.truth.position_ned_m[2] - start[2])
+    assert climbed == pytest.approx(loop.params.get("MIS_TAKEOFF_ALT"), abs=0.3)
+    assert commander.status().landed_state is cm.LandedState.IN_AIR
+    assert commander.handle_command(cm.CommandRequest(cm.CMD_NAV_LAND)).result == cm.RESULT_ACCEPTED
+    for _ in range(150):
+        loop.run(0.1)
+        if not commander.armed:
+            break
+    assert not commander.armed
+    assert loop.truth.on_ground
+    assert np.linalg.norm(loop.truth.position_ned_m[:2] - start[:2]) < 1.0
+
+
 def _elbow_step_deviation(vehicle, eso: int) -> tuple[float, float]:
     gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0,
                     vertical_random_walk_m_rt_s=0.0)
