@@ -11,6 +11,7 @@ import logging
 import os
 import socket
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -80,7 +81,10 @@ async def fly(instance: int, reached: threading.Event, done: threading.Event) ->
         await asyncio.wait_for(asyncio.to_thread(done.wait), SETTLE_S + HOLD_S + 60.0)
 
 
-def test_px4_arms_takes_off_and_holds_5m(vehicle, tmp_path: Path):
+@pytest.mark.parametrize("restart", [False, True], ids=["fresh", "after_px4_restart"])
+def test_px4_arms_takes_off_and_holds_5m(vehicle, tmp_path: Path, restart: bool):
+    """``after_px4_restart``: a first PX4 boots into lockstep and is stopped; a second PX4 connects to
+    the same, still running plant (whose clock simply continues) and flies."""
     instance = free_px4_instance()
     log = logging.getLogger("test.px4")
     plant = Plant(vehicle, variant="atdm", physics_dt_s=0.001)
@@ -118,6 +122,16 @@ def test_px4_arms_takes_off_and_holds_5m(vehicle, tmp_path: Path):
     thread = threading.Thread(target=run_loop, daemon=True)
     thread.start()
     try:
+        if restart:
+            first = Px4Process(Path(PX4_BIN), instance, tmp_path / "px4_first")
+            first.start(log)
+            deadline = time.monotonic() + 60.0
+            while loop.counters.lockstep_since_us == 0 and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert loop.counters.lockstep_since_us > 0, "the first PX4 never reached lockstep"
+            time.sleep(5.0)
+            assert first.stop(15.0, log) is not None
+            state["first_stopped_us"] = samples[-1][0]
         px4.start(log)
         asyncio.run(fly(instance, reached, done))
     finally:
@@ -128,6 +142,9 @@ def test_px4_arms_takes_off_and_holds_5m(vehicle, tmp_path: Path):
         print(f"PX4 exit code {code}; console log {px4.console_log}")
     assert not errors, errors
     assert loop.counters.lockstep_ticks > 0
+    if restart:
+        assert loop.counters.connections == 2 and loop.counters.reconnects == 1
+        assert loop.counters.lockstep_since_us > state["first_stopped_us"]  # the clock continued
     z0, h0 = state["z0"], state["hold_from_us"]
     hold = np.array([z for t, z in samples if h0 <= t <= h0 + HOLD_S * 1e6])
     assert len(hold) >= HOLD_S * 10 - 2
