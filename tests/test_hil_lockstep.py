@@ -25,8 +25,8 @@ def session(vehicle):
     """Factory of (loop, plant); closes every server it opened."""
     servers: list[HilServer] = []
 
-    def make(**config) -> tuple[LockstepLoop, Plant]:
-        plant = Plant(vehicle, variant="atdm", physics_dt_s=0.001)
+    def make(fix_uav: bool = False, **config) -> tuple[LockstepLoop, Plant]:
+        plant = Plant(vehicle, variant="atdm", physics_dt_s=0.001, fix_uav=fix_uav)
         server = HilServer(0)
         servers.append(server)
         cfg = LockstepConfig(**{"reply_deadline_s": 0.5, "connect_timeout_s": 5.0, **config})
@@ -275,3 +275,16 @@ def test_server_survives_a_peer_that_connects_and_leaves(session):
     finish(peer)
     assert counters.connections == 2 and counters.reconnects == 1
     assert counters.lockstep_ticks > 0
+
+
+def test_arm_channels_drive_the_plant_arm(session, vehicle):
+    # The UAV is welded in the air: landed, a straighter elbow puts the gripper on the ground.
+    loop, plant = session(fix_uav=True)
+    target = np.array([0.3, 0.2, -0.2, 0.5])
+    arm_u = ArmChannelMap(vehicle).channels_for(target, 0.8)
+    peer = start_peer(loop, free_run_then_reply, controls=lambda i, m: hover_controls(0.0, arm_u))
+    loop.run(3.0)
+    finish(peer)
+    state = plant.arm_state()
+    np.testing.assert_allclose(state.angles_rad, target, atol=0.05)
+    assert state.gripper_opening == pytest.approx(0.8, abs=0.05)

@@ -71,10 +71,22 @@ class ArmChannelMap:
                          np.where(down > 0, (th - self.stow_rad) / down, 0.0))
         return np.concatenate([u, [2.0 * float(np.clip(gripper_opening, 0.0, 1.0)) - 1.0]])
 
+    def rotor_commands(self, controls: np.ndarray, armed: bool) -> np.ndarray:
+        """Channels 0..5 clipped to [0, 1]; zeros while disarmed or where not finite."""
+        if not armed:
+            return np.zeros(self.rotor_count)
+        u = np.asarray(controls[MOTOR_CHANNELS], dtype=float)
+        if not np.isfinite(u).all():
+            u = np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0)
+        return np.clip(u, 0.0, 1.0)
+
+    def arm_command(self, controls: np.ndarray) -> tuple[np.ndarray, float]:
+        """(joint targets in rad, gripper opening in [0, 1]) from channels 6..10."""
+        g = float(controls[GRIPPER_CHANNEL])
+        grip = (min(1.0, max(-1.0, g)) + 1.0) / 2.0 if np.isfinite(g) else 0.5
+        return self.joint_targets(controls[JOINT_CHANNELS]), grip
+
     def command(self, controls: np.ndarray, armed: bool) -> PlantCommand:
         c = np.asarray(controls, dtype=float)
-        if not np.isfinite(c).all():  # rare: unassigned outputs; the common path skips the copy
-            c = np.nan_to_num(c, nan=0.0, posinf=0.0, neginf=0.0)
-        rotors = np.clip(c[MOTOR_CHANNELS], 0.0, 1.0) if armed else np.zeros(self.rotor_count)
-        grip = (min(1.0, max(-1.0, float(c[GRIPPER_CHANNEL]))) + 1.0) / 2.0
-        return PlantCommand(rotors, self.joint_targets(c[JOINT_CHANNELS]), grip)
+        targets, grip = self.arm_command(c)
+        return PlantCommand(self.rotor_commands(c, armed), targets, grip)

@@ -48,7 +48,7 @@ from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.cadence import Cadence
 from atdm_sitl.sensors.suite import SensorSuite
-from atdm_sitl.sim.arm_channels import ArmChannelMap
+from atdm_sitl.sim.arm_channels import GRIPPER_CHANNEL, JOINT_CHANNELS, ArmChannelMap
 from atdm_sitl.sim.pacing import Pacer
 
 
@@ -329,19 +329,16 @@ class LockstepLoop:
         if self._controls is None:
             self._apply_idle()
             return
-        cmd = self.channels.command(self._controls.controls, self._controls.armed)
-        self.plant.set_rotor_commands(cmd.rotor_commands)
-        self._set_arm(cmd.joint_targets_rad, cmd.gripper_opening)
+        self._actuate(self._controls.controls, self._controls.armed)
 
     def _apply_idle(self) -> None:
-        cmd = self.channels.command(np.zeros(16), armed=False)
-        self.plant.set_rotor_commands(cmd.rotor_commands)
-        self._set_arm(cmd.joint_targets_rad, cmd.gripper_opening)
+        self._actuate(np.zeros(16), armed=False)
 
-    def _set_arm(self, targets_rad: np.ndarray, gripper_opening: float) -> None:
-        # The arm channels change rarely (a script's set_actuator), the motors every tick: skip the
-        # plant's target update when nothing changed (~10 us a tick).
-        key = targets_rad.tobytes() + np.float64(gripper_opening).tobytes()
+    def _actuate(self, controls: np.ndarray, armed: bool) -> None:
+        self.plant.set_rotor_commands(self.channels.rotor_commands(controls, armed))
+        # The arm channels change rarely (a script's set_actuator), the motors every tick: map them
+        # and update the plant's targets only when they changed (~20 us a tick).
+        key = controls[JOINT_CHANNELS.start:GRIPPER_CHANNEL + 1].tobytes()
         if key != self._arm_key:
             self._arm_key = key
-            self.plant.set_arm_targets(targets_rad, gripper_opening)
+            self.plant.set_arm_targets(*self.channels.arm_command(controls))
