@@ -32,6 +32,7 @@ from atdm_sitl.studies import motions
 
 HOVER_ALT_M = 5.0
 STEP_NORTH_M = 2.0
+YAW_STEP_DEG = 90.0
 
 
 class Profile:
@@ -44,12 +45,14 @@ class Profile:
         self.start = armed_at.position_ned_m.copy()
         self.climb = climb_m_s
         self.target = self.start + np.array([0.0, 0.0, -HOVER_ALT_M])
+        self.yaw_rad = math.nan
 
     def __call__(self, est: EstimatorOutput) -> Setpoint:
         t = (est.time_us - self.t0_us) * 1e-6
         z = max(self.target[2], self.start[2] - self.climb * t)
         vz = -self.climb if z > self.target[2] else 0.0
-        return Setpoint(est.time_us, np.array([self.target[0], self.target[1], z]), np.array([np.nan, np.nan, vz]))
+        return Setpoint(est.time_us, np.array([self.target[0], self.target[1], z]), np.array([np.nan, np.nan, vz]),
+                        self.yaw_rad)
 
 
 @dataclass
@@ -108,6 +111,10 @@ def flight(vehicle):
     loop.run(7.0, profile)
     phases["step"] = Phase(a, _mark(loop))
     phases["wrist"] = _fly_motion(loop, profile, motions.working_condition_2(), 10.0)
+    profile.yaw_rad = math.radians(YAW_STEP_DEG)
+    a = _mark(loop)
+    loop.run(6.0, profile)
+    phases["yaw"] = Phase(a, _mark(loop))
     return loop, profile, phases
 
 
@@ -132,7 +139,7 @@ def test_takes_off_to_5_m(flight):
 def test_estimator_tracks_truth_in_flight(flight):
     loop, _, ph = flight
     lg = loop.log.arrays()
-    s = slice(ph["takeoff"].start, ph["wrist"].stop)
+    s = slice(ph["takeoff"].start, ph["yaw"].stop)
     att_err = np.degrees([quat.rotation_angle_rad(a, b) for a, b in zip(lg["est_quat"][s], lg["truth_quat"][s])])
     assert att_err.max() < 2.0
     pos_err = np.linalg.norm(lg["est_pos"][s] - lg["truth_pos_local"][s], axis=1)
@@ -173,6 +180,19 @@ def test_step_response_north(flight):
     # No cross-coupling into east or height worth the name.
     assert np.abs(lg["est_pos"][s, 1] - lg["est_pos"][ph["step"].start - 1, 1]).max() < 0.1
     assert np.abs(lg["est_pos"][s, 2] - profile.target[2]).max() < 0.1
+
+
+def test_yaw_step_90_deg(flight):
+    """Heading 0 -> 90 deg (east): reached within 3 deg in 3 s without losing the position (the
+    estimator's heading is checked with the whole attitude in test_estimator_tracks_truth_in_flight)."""
+    loop, profile, ph = flight
+    lg = loop.log.arrays()
+    s = ph["yaw"].s
+    yaw = np.degrees([quat.yaw_of(q) for q in lg["truth_quat"][s]])
+    t = lg["time_s"][s] - lg["time_s"][ph["yaw"].start]
+    assert np.abs(yaw[t > 3.0] - YAW_STEP_DEG).max() < 3.0
+    assert yaw.max() < YAW_STEP_DEG + 5.0
+    assert np.linalg.norm(lg["est_pos"][s] - profile.target, axis=1).max() < 0.2
 
 
 def _tilt_deg(quats: np.ndarray) -> np.ndarray:
