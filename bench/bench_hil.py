@@ -4,11 +4,15 @@ The peer (a separate process, so it does not share our GIL) answers every HIL_SE
 HIL_ACTUATOR_CONTROLS at hover, as fast as it can: what remains is the cost of our side. Printed:
 
 - bare ``mujoco.mj_step`` of the plant's own model (the physics floor),
-- ``Plant.step`` (physics + rotor lag + tendon transmission + drives),
+- ``Plant.step`` + ``Plant.truth`` (physics + rotor lag + tendon transmission + drives, and the
+  one truth read per tick the loop needs),
 - the full lockstep loop (sensors, MAVLink encode/decode, TCP, plant) at 250 Hz sensors / 1 kHz physics,
 
-as real-time factors, and the loop's cost as a multiple of the physics. Targets (issue 3): >= 40x
-real time and a bridge costing at most 3x the physics.
+as real-time factors, and the bridge's cost as a multiple of the plant's: in wall time (includes
+the round trip to the peer process, which suffers most when other jobs share the 2 cores) and in
+CPU time of our process. Targets (issue 3): >= 40x real time and a bridge costing at most 3x the
+physics. The plant alone runs at ~20-37x real time on this machine, so 40x is out of reach for the
+loop whatever the bridge costs.
 
     .venv/bin/python bench/bench_hil.py [--seconds 20]
 """
@@ -75,10 +79,12 @@ def run(seconds: float = 20.0) -> dict[str, float]:
 
     plant_only = Plant(vehicle, physics_dt_s=0.001)
     plant_only.set_rotor_commands(np.full(6, plant_only.hover_command()))
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     for _ in range(steps // 4):
         plant_only.step(4)
+        plant_only.truth()  # the loop reads the truth once per tick too
     t_plant = time.perf_counter() - t
+    cpu_plant = time.process_time() - cpu
 
     plant = Plant(vehicle, physics_dt_s=0.001)
     hover = plant.hover_command()
@@ -95,9 +101,10 @@ def run(seconds: float = 20.0) -> dict[str, float]:
             loop.run(0.5)
         assert loop.lockstep, "the echo peer never engaged lockstep"
         before = loop.counters.lockstep_timeouts
-        t = time.perf_counter()
+        t, cpu = time.perf_counter(), time.process_time()
         loop.run(seconds)
         t_hil = time.perf_counter() - t
+        cpu_hil = time.process_time() - cpu  # our process only: excludes waiting for the peer
         timeouts = loop.counters.lockstep_timeouts - before
         server.disconnect()
         peer.join(5.0)
@@ -111,6 +118,8 @@ def run(seconds: float = 20.0) -> dict[str, float]:
         "hil_over_mj_step": t_hil / t_bare,
         "hil_over_plant_step": t_hil / t_plant,
         "bridge_over_plant": (t_hil - t_plant) / t_plant,
+        "bridge_cpu_over_plant_cpu": (cpu_hil - cpu_plant) / cpu_plant,
+        "us_cpu_per_tick_hil": cpu_hil / (seconds * 250) * 1e6,
         "us_per_tick_hil": t_hil / (seconds * 250) * 1e6,
         "lockstep_timeouts": timeouts,
     }
@@ -124,13 +133,16 @@ def main() -> None:
     f = run(args.seconds)
     print(f"simulated {f['sim_s']:g} s per measurement (250 Hz sensors, 1 kHz physics)")
     print(f"  bare mj_step         {f['bare_mj_step_rtf']:8.1f}x real time")
-    print(f"  Plant.step           {f['plant_step_rtf']:8.1f}x real time")
+    print(f"  Plant.step + truth   {f['plant_step_rtf']:8.1f}x real time")
     print(f"  HIL lockstep loop    {f['hil_lockstep_rtf']:8.1f}x real time   ({f['us_per_tick_hil']:.0f} us per 4 ms tick, "
           f"{f['lockstep_timeouts']} timeouts)")
     print(f"  loop / bare mj_step  {f['hil_over_mj_step']:8.2f}   loop / Plant.step {f['hil_over_plant_step']:.2f}   "
-          f"bridge / Plant.step {f['bridge_over_plant']:.2f}")
+          f"bridge (wall) / Plant.step {f['bridge_over_plant']:.2f}")
+    print(f"  loop CPU {f['us_cpu_per_tick_hil']:.0f} us per tick; bridge CPU / Plant CPU "
+          f"{f['bridge_cpu_over_plant_cpu']:.2f} (our process only, without the peer's turnaround)")
     print(f"  targets: >= 40x real time -> {'met' if f['hil_lockstep_rtf'] >= 40 else 'NOT met'}; "
-          f"bridge <= 3x physics -> {'met' if f['bridge_over_plant'] <= 3 else 'NOT met'}")
+          f"bridge <= 3x physics -> wall {'met' if f['bridge_over_plant'] <= 3 else 'NOT met'}, "
+          f"CPU {'met' if f['bridge_cpu_over_plant_cpu'] <= 3 else 'NOT met'}")
 
 
 if __name__ == "__main__":
