@@ -25,16 +25,17 @@ when the controller last idled, or climbing faster than 0.3 m/s), and stop again
 (landing, descending at under 30 % of the commanded speed for 0.5 s): on the ground the ground's
 reaction would wind them up (PX4 freezes them while its land detector says "maybe landed").
 
-Disturbance observers (ATDM_ESO_EN = 1), linear extended state observers (Han; Gao 2003, bandwidth
-parameterisation: gains 2 w, w^2) on the two double-integrator layers:
+Disturbance observers (ATDM_ESO_EN = 1, the default): linear extended state observers (Han's ADRC;
+Gao 2003's bandwidth parameterisation: both observer poles at -w, gains 2 w and w^2) on the two
+first-order layers the cascade closes, each extended by a disturbance state:
 
     rotational:    dw/dt = J^-1 (tau - w x J w) + d_rot      (tau: the allocated torque)
     translational: dv/dt = R (0, 0, -T / m) + g + d_trans     (T: the allocated collective thrust)
 
 The estimates d_rot and d_trans are subtracted from the rate and velocity loops' outputs (and replace
 the loops' integrators, which are off while the observers run); the arm's reaction wrench on the
-UAV is exactly such a disturbance. The observers use the commanded (allocated)
-rotor thrusts, so the 12.5 ms motor lag appears to them as a small transient disturbance.
+UAV is exactly such a disturbance. The observers use the commanded (allocated) rotor thrusts, so
+the 12.5 ms motor lag appears to them as a small transient disturbance.
 """
 
 from __future__ import annotations
