@@ -67,21 +67,16 @@ def run() -> dict:
         h.shutdown()
     rig.close()
 
-    try:
-        import mujoco
-        xml = """<mujoco><option timestep="0.001"/><worldbody>
-          <body><freejoint/><geom size="0.1"/></body>
-          <body pos="0 0 1"><joint type="hinge"/><geom type="capsule" size="0.05" fromto="0 0 0 0.3 0 0"/>
-            <body pos="0.3 0 0"><joint type="hinge"/><geom type="capsule" size="0.05" fromto="0 0 0 0.3 0 0"/></body></body>
-        </worldbody></mujoco>"""
-        model = mujoco.MjModel.from_xml_string(xml)
-        data = mujoco.MjData(model)
-        t0 = time.perf_counter()
-        for _ in range(20000):
-            mujoco.mj_step(model, data)
-        out["mj_step_simple_us"] = (time.perf_counter() - t0) / 20000 * 1e6
-    except ImportError:
-        pass
+    # 3. Bare mj_step of the REAL atdm model (what the devices + bus must cost less than).
+    import mujoco
+
+    from atdm_sitl.plant.plant import Plant
+    plant = Plant(vehicle, "atdm")
+    n = 5000
+    t0 = time.perf_counter()
+    for _ in range(n):
+        mujoco.mj_step(plant.model, plant.data)
+    out["mj_step_atdm_us"] = (time.perf_counter() - t0) / n * 1e6
     return out
 
 
@@ -90,6 +85,6 @@ if __name__ == "__main__":
     print(f"host round trip (CVP read) : {r['round_trip_wall_us']:8.1f} us wall, {r['round_trip_sim_us']:.1f} us of bus time")
     print(f"rig step, 5 devices, idle  : {r['step_idle_us']:8.1f} us wall per 1 ms physics step")
     print(f"rig step + 1 kHz CAN cycles: {r['step_with_traffic_us']:8.1f} us wall per step (driver included)")
-    if "mj_step_simple_us" in r:
-        print(f"bare mj_step (simple model): {r['mj_step_simple_us']:8.1f} us  -> devices+bus / mj_step = "
-              f"{r['step_idle_us'] / r['mj_step_simple_us']:.0f}x idle, {r['step_with_traffic_us'] / r['mj_step_simple_us']:.0f}x with traffic")
+    mj = r["mj_step_atdm_us"]
+    print(f"bare mj_step (atdm model)  : {mj:8.1f} us  -> devices+bus / mj_step = "
+          f"{r['step_idle_us'] / mj:.2f}x idle, {r['step_with_traffic_us'] / mj:.2f}x with traffic")

@@ -64,7 +64,7 @@ def test_closed_loop_tracks_a_joint_trajectory(vehicle):
     """Host driver -> CAN -> QddNe30 loops -> rigid capstan load -> CVP -> joint state, at 1 kHz."""
     rig, drivers, arm = make_arm(vehicle)
     try:
-        rig.load.phi = arm.tr.capstan_angles([0.0, 0.0, 0.2, 0.0, 0.0])  # the plant starts at q(0)
+        rig.load.phi = arm.tr.capstan_angles([0.0, 0.0, 0.2, 0.0, 0.0]).tolist()  # the plant starts at q(0)
         arm.configure()
         t0 = rig.now_ns
         errs, t = [], 0.0
@@ -91,7 +91,7 @@ def test_closed_loop_tracks_a_joint_trajectory(vehicle):
 def test_arm_refuses_jumps_and_unreachable_targets(vehicle):
     rig, drivers, arm = make_arm(vehicle)
     try:
-        rig.load.phi = arm.tr.capstan_angles([0.0, 0.0, 0.0, 0.0, 0.0])
+        rig.load.phi = arm.tr.capstan_angles([0.0, 0.0, 0.0, 0.0, 0.0]).tolist()
         arm.configure()
         with pytest.raises(LimitError, match="trajectory"):
             arm.command([0.3, 0, 0, 0, 0])

@@ -393,11 +393,20 @@ def decode_value(item: Item, data: bytes) -> int:
     return int.from_bytes(data, "little", signed=item.signed)
 
 
+#: name -> (address, size, signed): the control table's hot-path lookups, resolved once.
+_LAYOUT = {it.name: (it.address, it.size, it.signed) for it in XM430_CONTROL_TABLE.values()}
+
+
 @dataclass(slots=True)
 class ControlTable:
-    """A byte image of the control table, initialised with the factory defaults."""
+    """A byte image of the control table, initialised with the factory defaults.
+
+    ``generation`` counts every change made through :meth:`set`, :meth:`write` and
+    :meth:`factory_reset`, so a servo model can cache decoded items between changes (change the
+    image only through these)."""
 
     image: bytearray = field(default_factory=lambda: bytearray(XM430_TABLE_SIZE))
+    generation: int = 0
 
     def __post_init__(self) -> None:
         if not any(self.image):
@@ -412,14 +421,21 @@ class ControlTable:
             self.image[7] = old_id
         if keep_baud:
             self.image[8] = old_baud
+        self.generation += 1
 
     def get(self, name: str) -> int:
-        it = XM430_CONTROL_TABLE[ADDR[name]]
-        return decode_value(it, bytes(self.image[it.address: it.address + it.size]))
+        a, n, signed = _LAYOUT[name]
+        return int.from_bytes(self.image[a: a + n], "little", signed=signed)
 
     def set(self, name: str, value: int) -> None:
-        it = XM430_CONTROL_TABLE[ADDR[name]]
-        self.image[it.address: it.address + it.size] = encode_value(it, value)
+        a, n, signed = _LAYOUT[name]
+        self.image[a: a + n] = int(value).to_bytes(n, "little", signed=signed)
+        self.generation += 1
+
+    def write(self, address: int, data: bytes) -> None:
+        """Raw bytes at ``address`` (a WRITE packet's payload, already validated by the servo)."""
+        self.image[address: address + len(data)] = data
+        self.generation += 1
 
     def read(self, address: int, length: int) -> bytes:
         return bytes(self.image[address: address + length])

@@ -53,17 +53,20 @@ class DynamixelGateway:
         self._parser = dc.PacketParser()
         self.tunnelled_in = 0
         self.tunnelled_out = 0
+        self._active = False
 
     def _rxfn(self) -> isotp.CanMessage | None:
         return self._frames.popleft() if self._frames else None
 
     def _txfn(self, msg: isotp.CanMessage) -> None:
-        self.bus.send(_to_can(msg))
+        self.bus.send_frame_at(msg.arbitration_id, bytes(msg.data))
 
-    def _on_frame(self, msg: can.Message) -> None:
+    def _on_frame(self, msg) -> None:
+        """A frame on the wire (:class:`atdm_sitl.can.simbus.WireFrame`)."""
         if msg.arbitration_id != self.rx_id or msg.is_remote_frame:
             return
         self._frames.append(_to_isotp(msg))
+        self._active = True
         self._process()
 
     def _process(self) -> None:
@@ -81,7 +84,10 @@ class DynamixelGateway:
                 if isinstance(item, dc.Packet):
                     self.tp.send(item.encode())
                     self.tunnelled_out += 1
-        self.tp.process()
+        # Idle (nothing sent or received since the state machine was last idle): skip its pass.
+        if data or self._active:
+            self.tp.process()
+            self._active = self.tp.transmitting() or self.tp.is_rx_active()
 
     def close(self) -> None:
         self.bus.shutdown()

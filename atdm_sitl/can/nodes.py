@@ -10,7 +10,7 @@ from __future__ import annotations
 import can
 
 from atdm_sitl.can.devices.qdd_ne30 import QddNe30
-from atdm_sitl.can.simbus import CanMedium, SimCanBus
+from atdm_sitl.can.simbus import CanMedium, SimCanBus, WireFrame
 
 #: INNFOS broadcast address (wiki: "0x00 is the broadcast address"): obeyed, never answered.
 INNFOS_BROADCAST_ID = 0x00
@@ -30,15 +30,15 @@ class InnfosNode:
         self.bus.set_listener(self._on_frame)
         self.replies_lost = 0
 
-    def _on_frame(self, msg: can.Message) -> None:
-        if msg.is_remote_frame or msg.arbitration_id not in (self.drive.device_id, INNFOS_BROADCAST_ID):
+    def _on_frame(self, frame: WireFrame) -> None:
+        arb = frame.arbitration_id
+        if (arb != self.drive.device_id and arb != INNFOS_BROADCAST_ID) or frame.is_remote_frame:
             return
-        reply = self.drive.handle_request(bytes(msg.data), broadcast=msg.arbitration_id == INNFOS_BROADCAST_ID)
+        reply = self.drive.handle_request(frame.data, broadcast=arb == INNFOS_BROADCAST_ID)
         if reply is None:
             return
-        out = can.Message(arbitration_id=self.drive.device_id, data=reply, is_extended_id=False)
         try:
-            self.bus.send_at(out, round(msg.timestamp * 1e9) + self.response_latency_ns)
+            self.bus.send_frame_at(self.drive.device_id, reply, frame.timestamp_ns + self.response_latency_ns)
         except can.CanError:
             self.replies_lost += 1  # bus-off or queue full: the drive's reply is lost, like on hardware
 

@@ -38,8 +38,11 @@ class RigidCapstanLoad:
     inertia_kg_m2: np.ndarray
     stiffness_n_m_rad: np.ndarray
     damping_n_m_s_rad: np.ndarray
-    phi: np.ndarray = field(default_factory=lambda: np.zeros(5))
-    phi_dot: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    phi: list = field(default_factory=lambda: [0.0] * 5)
+    phi_dot: list = field(default_factory=lambda: [0.0] * 5)
+    _j: list = field(default_factory=list, repr=False)
+    _k: list = field(default_factory=list, repr=False)
+    _c: list = field(default_factory=list, repr=False)
 
     @classmethod
     def for_vehicle(cls, vehicle) -> RigidCapstanLoad:
@@ -51,10 +54,20 @@ class RigidCapstanLoad:
         J = np.array([rot_q + 4e-4, rot_q + 5e-5, rot_q + 5e-5, rot_x + 1e-5, rot_x + 1e-5])
         return cls(J, np.array([0.05, 0.01, 0.01, 0.0, 0.0]), np.full(5, 2e-3))
 
-    def integrate(self, dt_s: float, torque_n_m: np.ndarray) -> None:
-        acc = (torque_n_m - self.stiffness_n_m_rad * self.phi - self.damping_n_m_s_rad * self.phi_dot) / self.inertia_kg_m2
-        self.phi_dot = self.phi_dot + acc * dt_s
-        self.phi = self.phi + self.phi_dot * dt_s
+    def integrate(self, dt_s: float, torque_n_m) -> None:
+        # Scalar on purpose (five values every step: numpy's per-call overhead would dominate).
+        J, k, c = self._j, self._k, self._c
+        phi, phi_dot = self.phi, self.phi_dot
+        for i in range(len(phi)):
+            phi_dot[i] += (torque_n_m[i] - k[i] * phi[i] - c[i] * phi_dot[i]) / J[i] * dt_s
+            phi[i] += phi_dot[i] * dt_s
+
+    def __post_init__(self) -> None:
+        self._j = [float(x) for x in self.inertia_kg_m2]
+        self._k = [float(x) for x in self.stiffness_n_m_rad]
+        self._c = [float(x) for x in self.damping_n_m_s_rad]
+        self.phi = [float(x) for x in self.phi]
+        self.phi_dot = [float(x) for x in self.phi_dot]
 
 
 class ActuatorRig:
@@ -88,6 +101,7 @@ class ActuatorRig:
         self.gateway: DynamixelGateway | None = None
         if self.layout.gateway_can is not None and self.layout.gateway_ttl is not None:
             self.gateway = DynamixelGateway(self.network[self.layout.gateway_can], self.ttl[self.layout.gateway_ttl])
+        self._ordered = [self.devices[role] for role in ROLES]
         self._io: list = []  # transports polled at each step (socketcand bridges, ptys)
         self._calls: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
 
@@ -122,9 +136,8 @@ class ActuatorRig:
         if self.gateway is not None:
             self.gateway.pump(t)
         dt = self.dt_ns / 1e9
-        tau = np.zeros(5)
-        for i, role in enumerate(ROLES):
-            tau[i] = self.devices[role].step(dt, float(self.load.phi[i]), float(self.load.phi_dot[i]))
+        phi, phi_dot = self.load.phi, self.load.phi_dot
+        tau = [dev.step(dt, phi[i], phi_dot[i]) for i, dev in enumerate(self._ordered)]
         self.load.integrate(dt, tau)
         self.now_ns = t
 

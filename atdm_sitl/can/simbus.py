@@ -111,9 +111,46 @@ class BusStats:
         return (self.busy_ns - earlier.busy_ns) / dt if dt > 0 else 0.0
 
 
-@dataclass(slots=True)
+class WireFrame:
+    """A data frame as the medium carries it: the simulation core's type, cheaper than a
+    :class:`can.Message` (python-can objects are built only at the edges: a host handle's ``recv``,
+    the taps that loggers use). Read-only by contract. Its attribute names are
+    :class:`can.Message`'s, so a listener (a device node, the socketcand bridge, the ISO-TP gateway)
+    reads either alike."""
+
+    __slots__ = ("arbitration_id", "data", "dlc", "is_remote_frame", "timestamp_ns", "channel", "is_rx")
+    is_extended_id = False
+    is_error_frame = False
+    is_fd = False
+
+    def __init__(self, arbitration_id: int, data: bytes, dlc: int, is_remote_frame: bool, timestamp_ns: int,
+                 channel: str, is_rx: bool = True) -> None:
+        self.arbitration_id = arbitration_id
+        self.data = data
+        self.dlc = dlc
+        self.is_remote_frame = is_remote_frame
+        self.timestamp_ns = timestamp_ns
+        self.channel = channel
+        self.is_rx = is_rx
+
+    @property
+    def timestamp(self) -> float:
+        """Simulation seconds, like :attr:`can.Message.timestamp`."""
+        return self.timestamp_ns / 1e9
+
+    def to_message(self) -> can.Message:
+        return can.Message(timestamp=self.timestamp_ns / 1e9, arbitration_id=self.arbitration_id, data=self.data,
+                           dlc=self.dlc, is_extended_id=False, is_remote_frame=self.is_remote_frame,
+                           channel=self.channel, is_rx=self.is_rx, check=False)
+
+
+@dataclass(slots=True, eq=False)
 class _Tx:
-    msg: can.Message
+    arbitration_id: int
+    data: bytes
+    dlc: int
+    remote: bool
+    bits: int  # on-wire length, stuffing and intermission included (computed once, at submit)
     ready_ns: int
     queued_ns: int
     seq: int
@@ -127,9 +164,10 @@ class Node:
     tx_queue_len: int = DEFAULT_TX_QUEUE
     auto_recover: bool = True
     receive_own: bool = False
-    listener: Callable[[can.Message], None] | None = None
+    listener: Callable[[WireFrame], None] | None = None
     rx: deque = field(default_factory=deque)
     tx: list = field(default_factory=list)  # heap of (arbitration_id, seq, _Tx) when ready
+    delayed: int = 0  # this node's frames still in the medium's not-yet-ready heap
     tec: int = 0
     rec: int = 0
     bus_off_since_ns: int | None = None
@@ -193,6 +231,7 @@ class CanMedium:
         self._max_latency_ns = 0
         self._babblers: list[tuple[Node, int, int, int]] = []  # (node, id, start, stop)
         self._taps: list[Callable[[can.Message], None]] = []
+        self._error_taps: list[Callable[[can.Message], None]] = []
         self._inflight: tuple[Node, _Tx, int, int, bool] | None = None
         self._gap_bits = 0  # idle bits counted in the current gap (bus-off recovery)
         self._gap_accounted_ns = start_ns
@@ -211,9 +250,10 @@ class CanMedium:
         if node in self.nodes:
             self.nodes.remove(node)
 
-    def add_tap(self, fn: Callable[[can.Message], None]) -> None:
-        """Called with every frame and error frame on the wire (loggers, the monitor)."""
-        self._taps.append(fn)
+    def add_tap(self, fn: Callable[[can.Message], None], *, errors_only: bool = False) -> None:
+        """Called with every frame and error frame on the wire as a :class:`can.Message` (loggers, the
+        monitor), or with error frames only (``errors_only``: no Message is built for ordinary frames)."""
+        (self._error_taps if errors_only else self._taps).append(fn)
 
     def add_babbler(self, arbitration_id: int, start_ns: int, stop_ns: int, name: str = "babbler") -> Node:
         """A node that transmits ``arbitration_id`` back-to-back from ``start_ns`` to ``stop_ns``."""
@@ -230,28 +270,45 @@ class CanMedium:
                                                msg.dlc if msg.is_remote_frame else None))
 
     def submit(self, node: Node, msg: can.Message, at_ns: int | None = None) -> None:
-        """Queue ``msg`` for transmission by ``node`` at ``at_ns`` (default: now)."""
+        """Queue ``msg`` for transmission by ``node`` at ``at_ns`` (default: now). The host edge:
+        the frame is validated like a CAN 2.0A controller would."""
         validate_frame(msg)
-        if node.state == ErrorState.BUS_OFF:
+        self._enqueue(node, msg.arbitration_id, bytes(msg.data), msg.dlc, msg.is_remote_frame, at_ns)
+
+    def submit_frame(self, node: Node, arbitration_id: int, data: bytes, at_ns: int | None = None) -> None:
+        """Queue a data frame from a simulated device (no :class:`can.Message`; same checks)."""
+        if not 0 <= arbitration_id <= 0x7FF:
+            raise InvalidFrameError(f"ID 0x{arbitration_id:X} does not fit 11 bits")
+        if len(data) > 8:
+            raise InvalidFrameError(f"{len(data)} data bytes > 8 on classic CAN")
+        self._enqueue(node, arbitration_id, data, len(data), False, at_ns)
+
+    def _enqueue(self, node: Node, arb: int, data: bytes, dlc: int, remote: bool, at_ns: int | None) -> None:
+        if node.bus_off_since_ns is not None:
             raise BusOffError(f"{self.channel}/{node.name}: bus-off (TEC {node.tec}); no transmission until recovery")
-        if self._queued(node) >= node.tx_queue_len:
+        if len(node.tx) + node.delayed >= node.tx_queue_len:
             raise TxBufferFullError(f"{self.channel}/{node.name}: transmit queue full ({node.tx_queue_len} frames)")
-        t = self.now_ns if at_ns is None else max(at_ns, self.now_ns)
-        frame = can.Message(arbitration_id=msg.arbitration_id, data=bytes(msg.data), dlc=msg.dlc,
-                            is_extended_id=False, is_remote_frame=msg.is_remote_frame, channel=self.channel)
-        tx = _Tx(frame, t, t, next(self._seq))
+        now = self.now_ns
+        t = now if at_ns is None or at_ns < now else at_ns
+        bits = frame_bit_count(arb, data, remote, dlc if remote else None)
+        seq = next(self._seq)
+        tx = _Tx(arb, data, dlc, remote, bits, t, t, seq)
         f = self.faults
-        if f is not None and f.applies(frame.arbitration_id, node.name):
+        if f is not None and f.applies(arb, node.name):
             assert self.rng is not None
             if f.drop_probability and self.rng.random() < f.drop_probability:
                 self._dropped += 1
                 return
             if f.delay_probability and self.rng.random() < f.delay_probability:
                 tx.ready_ns += f.delay_ns
-        heapq.heappush(self._pending_delayed, (tx.ready_ns, tx.seq, node, tx))
+        if tx.ready_ns <= now and node.attached:
+            heapq.heappush(node.tx, (arb, seq, tx))  # ready now: straight to arbitration
+        else:
+            node.delayed += 1
+            heapq.heappush(self._pending_delayed, (tx.ready_ns, seq, node, tx))
 
     def _queued(self, node: Node) -> int:
-        return len(node.tx) + sum(1 for _, _, n, _ in self._pending_delayed if n is node)
+        return len(node.tx) + node.delayed
 
     # ------------------------------------------------------------------ time
     def stats(self) -> BusStats:
@@ -262,24 +319,25 @@ class CanMedium:
         """Move frames whose ready time has come into their node's arbitration heap."""
         while self._pending_delayed and self._pending_delayed[0][0] <= t_ns:
             _, seq, node, tx = heapq.heappop(self._pending_delayed)
+            node.delayed -= 1
             if node.attached:
-                heapq.heappush(node.tx, (tx.msg.arbitration_id, seq, tx))
+                heapq.heappush(node.tx, (tx.arbitration_id, seq, tx))
 
     def _babble(self, t_ns: int) -> None:
         for node, arb_id, start, stop in self._babblers:
-            if start <= t_ns < stop and not node.tx and node.state != ErrorState.BUS_OFF:
-                tx = _Tx(can.Message(arbitration_id=arb_id, data=b"\x00" * 8, is_extended_id=False),
-                         t_ns, t_ns, next(self._seq))
+            if start <= t_ns < stop and not node.tx and node.bus_off_since_ns is None:
+                data = bytes(8)
+                tx = _Tx(arb_id, data, 8, False, frame_bit_count(arb_id, data), t_ns, t_ns, next(self._seq))
                 heapq.heappush(node.tx, (arb_id, tx.seq, tx))
 
     def _next_start_ns(self) -> int | None:
         """Earliest instant a transmission could start, or None."""
         floor = max(self.now_ns, self._idle_since_ns)
-        cands = [max(floor, n.suspend_until_ns) for n in self.nodes if n.tx and n.state != ErrorState.BUS_OFF]
+        cands = [max(floor, n.suspend_until_ns) for n in self.nodes if n.tx and n.bus_off_since_ns is None]
         if self._pending_delayed:
             cands.append(max(floor, self._pending_delayed[0][0]))
         for node, _, start, stop in self._babblers:
-            if max(start, floor) < stop and node.state != ErrorState.BUS_OFF:
+            if max(start, floor) < stop and node.bus_off_since_ns is None:
                 cands.append(max(start, floor))
         return min(cands) if cands else None
 
@@ -306,6 +364,11 @@ class CanMedium:
         """Simulate the wire up to ``t_ns``; events completing exactly at ``t_ns`` happen now."""
         if t_ns < self.now_ns:
             raise ValueError(f"{self.channel}: time runs forward (now {self.now_ns} ns, asked {t_ns} ns)")
+        if self._idle():
+            # Nothing queued, in flight or recovering: time just passes. (The idle-gap accounting only
+            # matters to bus-off nodes, and a node goes bus-off only at a frame's end, which restarts it.)
+            self.now_ns = t_ns
+            return
         stalled_at = None
         while True:
             if self._inflight is not None:
@@ -328,6 +391,14 @@ class CanMedium:
         self.now_ns = t_ns
         self._recover_due()
         self._release_until(t_ns)
+
+    def _idle(self) -> bool:
+        if self._inflight is not None or self._pending_delayed or self._babblers:
+            return False
+        for n in self.nodes:
+            if n.tx or n.bus_off_since_ns is not None:
+                return False
+        return True
 
     def _account_idle(self, until_ns: int) -> None:
         """Bus-off nodes count 11-bit recessive sequences while the bus is idle."""
@@ -362,24 +433,23 @@ class CanMedium:
 
     def _start_transmission(self) -> bool:
         start = self.now_ns
-        contenders = [n for n in self.nodes if n.tx and n.state != ErrorState.BUS_OFF and n.suspend_until_ns <= start]
+        contenders = [n for n in self.nodes if n.tx and n.bus_off_since_ns is None and n.suspend_until_ns <= start]
         if not contenders:
             return False
         # Arbitration: lowest ID wins; equal IDs -> the earlier queued frame.
         winner = min(contenders, key=lambda n: (n.tx[0][0], n.tx[0][1]))
         tx = winner.tx[0][2]
-        msg = tx.msg
         self._max_latency_ns = max(self._max_latency_ns, start - tx.queued_ns)
         f = self.faults
         corrupt = False
-        if f is not None and f.corrupt_probability and f.applies(msg.arbitration_id, winner.name):
+        if f is not None and f.corrupt_probability and f.applies(tx.arbitration_id, winner.name):
             assert self.rng is not None
             corrupt = bool(self.rng.random() < f.corrupt_probability)
         if corrupt:
-            bits = bits_before_ack_delimiter(msg.arbitration_id, bytes(msg.data), msg.is_remote_frame) + ERROR_FRAME_BITS
+            bits = bits_before_ack_delimiter(tx.arbitration_id, tx.data, tx.remote) + ERROR_FRAME_BITS
             end = start + self.bits_to_ns(bits)
         else:
-            end = start + self.frame_time_ns(msg)
+            end = start + self.bits_to_ns(tx.bits)
         self._gap_bits = 0
         self._inflight = (winner, tx, start, end, corrupt)
         return True
@@ -390,8 +460,7 @@ class CanMedium:
         self._inflight = None
         self.now_ns = end
         self._busy_ns += end - start
-        msg = tx.msg
-        receivers = [n for n in self.nodes if n is not winner and n.state != ErrorState.BUS_OFF]
+        receivers = [n for n in self.nodes if n is not winner and n.bus_off_since_ns is None]
         if corrupt:
             # The frame stays queued: automatic retransmission (unless the sender is now bus-off).
             self._error_frames += 1
@@ -403,27 +472,40 @@ class CanMedium:
                 winner.bus_off_since_ns = end
                 winner.recovery_sequences = 0
             self._finish_frame(winner, end)
-            self._tap(can.Message(timestamp=end / 1e9, arbitration_id=0x20000004, is_error_frame=True,
-                                  is_extended_id=True, data=bytes(8), channel=self.channel))
+            if self._taps or self._error_taps:
+                err = can.Message(timestamp=end / 1e9, arbitration_id=0x20000004, is_error_frame=True,
+                                  is_extended_id=True, data=bytes(8), channel=self.channel)
+                for fn in self._taps:
+                    fn(err)
+                for fn in self._error_taps:
+                    fn(err)
             return
         if winner.tx and winner.tx[0][2] is tx:
             heapq.heappop(winner.tx)
         self._frames += 1
-        winner.tec = max(winner.tec - 1, 0)
+        if winner.tec:
+            winner.tec -= 1
         winner.tx_ok += 1
         self._finish_frame(winner, end)
-        stamped = can.Message(timestamp=end / 1e9, arbitration_id=msg.arbitration_id, data=msg.data, dlc=msg.dlc,
-                              is_extended_id=False, is_remote_frame=msg.is_remote_frame, channel=self.channel,
-                              is_rx=True)
-        self._tap(stamped)
+        frame = WireFrame(tx.arbitration_id, tx.data, tx.dlc, tx.remote, end, self.channel)
+        if self._taps:
+            msg = frame.to_message()
+            for fn in self._taps:
+                fn(msg)
         for r in receivers:
-            r.rec = max(r.rec - 1, 0)
+            if r.rec:
+                r.rec -= 1
             r.rx_ok += 1
-            self._deliver(r, stamped)
+            if r.listener is not None:
+                r.listener(frame)
+            else:
+                r.rx.append(frame)
         if winner.receive_own:
-            self._deliver(winner, can.Message(timestamp=stamped.timestamp, arbitration_id=msg.arbitration_id,
-                                              data=msg.data, dlc=msg.dlc, is_extended_id=False,
-                                              channel=self.channel, is_rx=False))
+            own = WireFrame(tx.arbitration_id, tx.data, tx.dlc, tx.remote, end, self.channel, is_rx=False)
+            if winner.listener is not None:
+                winner.listener(own)
+            else:
+                winner.rx.append(own)
 
     def _finish_frame(self, sender: Node, end_ns: int) -> None:
         self._idle_since_ns = end_ns
@@ -433,19 +515,8 @@ class CanMedium:
         for n in self.nodes:
             if n.bus_off_since_ns is not None and n is not sender:
                 n.recovery_sequences += 1
-        if sender.state == ErrorState.PASSIVE:
+        if sender.tec > ERROR_PASSIVE_LIMIT or sender.rec > ERROR_PASSIVE_LIMIT:
             sender.suspend_until_ns = end_ns + self.bits_to_ns(SUSPEND_TRANSMISSION_BITS)
-
-    @staticmethod
-    def _deliver(node: Node, msg: can.Message) -> None:
-        if node.listener is not None:
-            node.listener(msg)
-        else:
-            node.rx.append(msg)
-
-    def _tap(self, msg: can.Message) -> None:
-        for fn in self._taps:
-            fn(msg)
 
     # ------------------------------------------------------------------ waiting
     def wait_for(self, node: Node, deadline_ns: int) -> None:
@@ -516,8 +587,9 @@ class SimCanBus(can.BusABC):
     def sim_clock(self) -> float:
         return self.medium.now_ns / 1e9
 
-    def set_listener(self, fn: Callable[[can.Message], None] | None) -> None:
-        """Deliver frames to ``fn`` at their completion instant instead of queueing them (device side)."""
+    def set_listener(self, fn: Callable[[WireFrame], None] | None) -> None:
+        """Deliver frames (:class:`WireFrame`) to ``fn`` at their completion instant instead of queueing
+        them (device side)."""
         self.node.listener = fn
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -529,6 +601,10 @@ class SimCanBus(can.BusABC):
         """Queue ``msg`` to become ready at ``at_ns`` (a device's response latency)."""
         self.medium.submit(self.node, msg, at_ns)
 
+    def send_frame_at(self, arbitration_id: int, data: bytes, at_ns: int | None = None) -> None:
+        """A simulated device's data frame, without a :class:`can.Message` (see :meth:`CanMedium.submit_frame`)."""
+        self.medium.submit_frame(self.node, arbitration_id, data, at_ns)
+
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """Like :meth:`can.BusABC.recv`, but ``timeout`` is simulation seconds (None: wait forever,
         which only a self-advancing medium with traffic pending can satisfy; prefer a timeout)."""
@@ -536,7 +612,7 @@ class SimCanBus(can.BusABC):
         deadline = None if timeout is None else self.medium.now_ns + (max(1, math.ceil(timeout * 1e9)) if timeout > 0 else 0)
         while True:
             while self.node.rx:
-                msg = self.node.rx.popleft()
+                msg = self.node.rx.popleft().to_message()  # python-can at the edge
                 if self._matches_filters(msg):
                     return msg
             if deadline is None:

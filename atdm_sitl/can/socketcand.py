@@ -36,7 +36,8 @@ RAW_MODE_SETTLE_S = 0.05
 SEND_TIMEOUT_S = 2.0
 
 
-def format_frame(msg: can.Message) -> str:
+def format_frame(msg) -> str:
+    """A :class:`can.Message` or a :class:`atdm_sitl.can.simbus.WireFrame` as a socketcand line."""
     ts = f"{msg.timestamp:.6f}"
     if msg.is_error_frame:
         return f"< error {msg.arbitration_id & 0x1FFFFFFF:08X} {ts} >"
@@ -84,7 +85,7 @@ class SocketcandServer:
         self._threads: list[threading.Thread] = []
         self.rejected = 0
         for medium in network.media.values():
-            medium.add_tap(self._on_wire)
+            medium.add_tap(self._on_wire, errors_only=True)
         t = threading.Thread(target=self._accept, name="socketcand-accept", daemon=True)
         t.start()
         self._threads.append(t)

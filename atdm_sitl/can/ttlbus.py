@@ -56,6 +56,10 @@ class TtlBus:
         return min(c) if c else None
 
     def step_to(self, t_ns: int) -> None:
+        if not self._incoming and not self._outgoing:  # idle line: time just passes
+            if t_ns > self.now_ns:
+                self.now_ns = t_ns
+            return
         while True:
             nxt = self.next_event_ns()
             if nxt is None or nxt > t_ns:

@@ -153,6 +153,7 @@ class QddNe30:
         self.ignored_frames = 0
         self.unknown_commands = 0
         self.ignored_setpoints = 0
+        self._lag_dt_s, self._lag_a = 0.0, 0.0  # current-loop lag factor, cached per dt
 
     # ------------------------------------------------------------------ measurements
     @property
@@ -363,22 +364,30 @@ class QddNe30:
 
     # ------------------------------------------------------------------ physics
     def step(self, dt_s: float, shaft_angle_rad: float, shaft_velocity_rad_s: float) -> float:
-        """Advance ``dt_s``; shaft = output side (capstan). Returns the output torque (N m)."""
+        """Advance ``dt_s``; shaft = output side (capstan). Returns the output torque (N m).
+
+        Scalar math every physics step; an unpowered drive at rest and at ambient temperature does
+        no loop or thermal work (its state cannot change)."""
         p = self.p
         g = p.gear_ratio
         self.position_r = shaft_angle_rad * g / TWO_PI
         self.velocity_rpm = shaft_velocity_rad_s * g * 60.0 / TWO_PI
-        self._check_voltage()
+        if not 24.0 <= self.supply_voltage_v <= 45.0:
+            self._check_voltage()
         current_cmd = 0.0
-        if self.operable:
+        if self.powered and self.alarm_word == 0:
             current_cmd = self._loops(dt_s, shaft_velocity_rad_s)
+            limit = self.current_limit_a if self.current_limit_a < p.max_current_a else p.max_current_a
+            current_cmd = max(-limit, min(limit, current_cmd))
         else:
             self._vel_integral_a = 0.0
-        limit = min(self.current_limit_a, p.max_current_a)
-        current_cmd = max(-limit, min(limit, current_cmd))
-        a = 1.0 - math.exp(-dt_s / p.current_time_constant_s)
-        self.current_a += a * (current_cmd - self.current_a)
-        self._thermal(dt_s)
+        if current_cmd != 0.0 or self.current_a != 0.0:
+            if dt_s != self._lag_dt_s:
+                self._lag_dt_s, self._lag_a = dt_s, 1.0 - math.exp(-dt_s / p.current_time_constant_s)
+            self.current_a += self._lag_a * (current_cmd - self.current_a)
+        amb = p.ambient_temp_c
+        if self.current_a != 0.0 or self.motor_temp_c != amb or self.inverter_temp_c != amb:
+            self._thermal(dt_s)
         return p.torque_constant_n_m_a * self.current_a
 
     def _loops(self, dt_s: float, vel_out_rad_s: float) -> float:

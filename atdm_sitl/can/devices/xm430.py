@@ -34,6 +34,7 @@ current-based position mode, by Goal Current.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 from atdm_sitl.can import dynamixel_codec as dc
 from atdm_sitl.can.dynamixel_codec import ADDR, BROADCAST_ID, HardwareError, Instruction, StatusError
@@ -44,6 +45,35 @@ STALL_CURRENT_A = 2.3
 NO_LOAD_RPM = 46.0
 GOAL_ITEMS = {ADDR[n] for n in ("goal_pwm", "goal_current", "goal_velocity", "goal_position")}
 CLEAR_MAGIC = b"\x01\x44\x58\x4C\x22"
+_RPM_TO_RAD_S = TWO_PI / 60.0
+_PRESENT = {n: (dc.ADDR[n], dc.XM430_CONTROL_TABLE[dc.ADDR[n]].size, dc.XM430_CONTROL_TABLE[dc.ADDR[n]].signed) for n in
+            ("present_position", "present_velocity", "present_current", "present_temperature", "moving")}
+
+
+@dataclass(frozen=True, slots=True)
+class _StepConfig:
+    """The control-table items :meth:`Xm430.step` reads, decoded once per table change (scalar SI)."""
+
+    torque_on: bool
+    bus_watchdog: int
+    current_limit_a: float
+    operating_mode: int
+    velocity_limit_rad_s: float
+    goal_position: int
+    goal_velocity_rad_s: float
+    goal_current_a: float
+    goal_pwm: int
+    homing_offset: int
+    temperature_limit_c: int
+    moving_threshold: int
+
+    @classmethod
+    def of(cls, t: dc.ControlTable) -> _StepConfig:
+        return cls(t.get("torque_enable") == 1, t.get("bus_watchdog"), t.get("current_limit") * dc.CURRENT_UNIT_A,
+                   t.get("operating_mode"), t.get("velocity_limit") * dc.VELOCITY_UNIT_RPM * _RPM_TO_RAD_S,
+                   t.get("goal_position"), t.get("goal_velocity") * dc.VELOCITY_UNIT_RPM * _RPM_TO_RAD_S,
+                   t.get("goal_current") * dc.CURRENT_UNIT_A, t.get("goal_pwm"), t.get("homing_offset"),
+                   t.get("temperature_limit"), t.get("moving_threshold"))
 
 
 class Xm430:
@@ -67,6 +97,9 @@ class Xm430:
         self.load_lost = False
         self.reboots = 0
         self.crc_errors = 0
+        self._lag_dt_s, self._lag_a = 0.0, 0.0
+        self._cfg = _StepConfig.of(self.table)
+        self._cfg_generation = self.table.generation
 
     @property
     def device_id(self) -> int:
@@ -108,6 +141,7 @@ class Xm430:
 
     def handle_packet(self, pkt: dc.Packet) -> bytes | None:
         """An instruction packet seen on the bus -> this servo's status bytes, or None."""
+        self._refresh_present()  # the present items as of the last step (they change only in step())
         me = self.device_id
         inst = pkt.instruction
         broadcast = pkt.device_id == BROADCAST_ID
@@ -254,7 +288,7 @@ class Xm430:
 
     def _apply_write(self, addr: int, data: bytes) -> None:
         was_on = self.torque_on
-        self.table.image[addr: addr + len(data)] = data
+        self.table.write(addr, data)
         if addr <= ADDR["bus_watchdog"] < addr + len(data) and self.table.get("bus_watchdog") == 0:
             self.watchdog_tripped = False
         if self.torque_on and not was_on:
@@ -267,7 +301,7 @@ class Xm430:
         """REBOOT: RAM back to defaults (EEPROM kept), errors cleared, torque off."""
         keep = bytes(self.table.image[:64])
         self.table.factory_reset()
-        self.table.image[:64] = keep
+        self.table.write(0, keep)
         self.watchdog_tripped = False
         self.registered = None
         self.current_a = 0.0
@@ -278,71 +312,89 @@ class Xm430:
         self._refresh_present()
 
     # ------------------------------------------------------------------ physics
+    def _config(self) -> _StepConfig:
+        t = self.table
+        if self._cfg_generation != t.generation:
+            self._cfg = _StepConfig.of(t)
+            self._cfg_generation = t.generation
+        return self._cfg
+
     def _ticks(self, angle_rad: float) -> int:
-        return math.floor(angle_rad * dc.TICKS_PER_REV / TWO_PI) + self.table.get("homing_offset")
+        return math.floor(angle_rad * dc.TICKS_PER_REV / TWO_PI) + self._config().homing_offset
 
     def _refresh_present(self) -> None:
-        t = self.table
-        t.set("present_position", self._ticks(self.angle_rad))
-        t.set("present_velocity", round(self.velocity_rad_s * 60 / TWO_PI / dc.VELOCITY_UNIT_RPM))
-        t.set("present_current", round(self.current_a / dc.CURRENT_UNIT_A))
-        t.set("present_temperature", max(0, min(255, round(self.temp_c))))
-        t.set("moving", int(abs(self.velocity_rad_s) * 60 / TWO_PI / dc.VELOCITY_UNIT_RPM > t.get("moving_threshold")))
+        """Write the present items into the image. Raw writes (no ``generation`` bump): the step's
+        cached configuration does not depend on them. Called before every packet is handled, so a
+        host always reads the state of the last step."""
+        img = self.table.image
+        v_units = self.velocity_rad_s / _RPM_TO_RAD_S / dc.VELOCITY_UNIT_RPM
+        values = (("present_position", self._ticks(self.angle_rad)), ("present_velocity", round(v_units)),
+                  ("present_current", round(self.current_a / dc.CURRENT_UNIT_A)),
+                  ("present_temperature", max(0, min(255, round(self.temp_c)))),
+                  ("moving", int(abs(v_units) > self._config().moving_threshold)))
+        for name, v in values:
+            a, n, signed = _PRESENT[name]
+            img[a: a + n] = int(v).to_bytes(n, "little", signed=signed)
 
     def step(self, dt_s: float, shaft_angle_rad: float, shaft_velocity_rad_s: float) -> float:
-        t = self.table
+        """Scalar math on a cached, decoded view of the control table (see :class:`_StepConfig`)."""
         self.angle_rad, self.velocity_rad_s = shaft_angle_rad, shaft_velocity_rad_s
         self._since_packet_s += dt_s
-        wd = t.get("bus_watchdog")
-        if self.torque_on and 0 < wd < 128 and not self.watchdog_tripped and self._since_packet_s > wd * 0.020:
+        c = self._config()
+        wd = c.bus_watchdog
+        if c.torque_on and 0 < wd < 128 and not self.watchdog_tripped and self._since_packet_s > wd * 0.020:
+            t = self.table
             self.watchdog_tripped = True
             t.set("bus_watchdog", 255)  # e-manual: the item reads -1 (255) after a watchdog error
             t.set("goal_position", self._ticks(self.angle_rad))
             t.set("goal_velocity", 0)
-        limit_a = t.get("current_limit") * dc.CURRENT_UNIT_A
+            c = self._config()
+        limit_a = c.current_limit_a
         cmd = 0.0
-        if self.torque_on:
-            cmd = self._loops(dt_s, limit_a)
+        if c.torque_on:
+            cmd = self._loops(dt_s, limit_a, c)
         else:
             self._vel_i = 0.0
         cmd = max(-limit_a, min(limit_a, cmd))
         # Back-EMF: the torque available in the direction of motion falls to zero at no-load speed.
         w = shaft_velocity_rad_s
-        avail = self.stall_torque_n_m * max(0.0, 1.0 - abs(w) / self.no_load_rad_s) / self.kt
         if cmd * w > 0:
+            avail = self.stall_torque_n_m * max(0.0, 1.0 - abs(w) / self.no_load_rad_s) / self.kt
             cmd = max(-avail, min(avail, cmd))
-        self.current_a += (1.0 - math.exp(-dt_s / 0.5e-3)) * (cmd - self.current_a)
-        self._thermal(dt_s)
-        stalled = self.torque_on and abs(self.current_a) >= 0.95 * limit_a and abs(w) < 0.05
+        if cmd != 0.0 or self.current_a != 0.0:
+            if dt_s != self._lag_dt_s:
+                self._lag_dt_s, self._lag_a = dt_s, 1.0 - math.exp(-dt_s / 0.5e-3)
+            self.current_a += self._lag_a * (cmd - self.current_a)
+        self._thermal(dt_s, c.temperature_limit_c)
+        stalled = c.torque_on and abs(self.current_a) >= 0.95 * limit_a and abs(w) < 0.05
         self._stall_s = self._stall_s + dt_s if stalled else 0.0
         if self._stall_s > 1.0:
             self._hw_error(HardwareError.OVERLOAD)
-        self._refresh_present()
         return self.kt * self.current_a
 
-    def _loops(self, dt_s: float, limit_a: float) -> float:
-        t = self.table
-        mode = t.get("operating_mode")
+    def _loops(self, dt_s: float, limit_a: float, c: _StepConfig) -> float:
+        mode = c.operating_mode
         if mode == dc.MODE_CURRENT:
-            return t.get("goal_current") * dc.CURRENT_UNIT_A
+            return c.goal_current_a
         if mode == dc.MODE_PWM:
-            return t.get("goal_pwm") / 885.0 * STALL_CURRENT_A
-        vmax = t.get("velocity_limit") * dc.VELOCITY_UNIT_RPM * TWO_PI / 60.0
+            return c.goal_pwm / 885.0 * STALL_CURRENT_A
+        vmax = c.velocity_limit_rad_s
         if mode == dc.MODE_VELOCITY and not self.watchdog_tripped:
-            v_cmd = t.get("goal_velocity") * dc.VELOCITY_UNIT_RPM * TWO_PI / 60.0
+            v_cmd = c.goal_velocity_rad_s
         else:
-            err = (t.get("goal_position") - self._ticks(self.angle_rad)) * TWO_PI / dc.TICKS_PER_REV
-            v_cmd = 20.0 * err
+            ticks = math.floor(self.angle_rad * dc.TICKS_PER_REV / TWO_PI) + c.homing_offset
+            v_cmd = 20.0 * (c.goal_position - ticks) * TWO_PI / dc.TICKS_PER_REV
         v_cmd = max(-vmax, min(vmax, v_cmd))
         e = v_cmd - self.velocity_rad_s
         lim = limit_a
         if mode == dc.MODE_CURRENT_POSITION:
-            lim = min(lim, abs(t.get("goal_current")) * dc.CURRENT_UNIT_A)
+            lim = min(lim, abs(c.goal_current_a))
         self._vel_i = max(-lim, min(lim, self._vel_i + 20.0 * e * dt_s))
         return max(-lim, min(lim, 0.7 * e + self._vel_i))
 
-    def _thermal(self, dt_s: float) -> None:
+    def _thermal(self, dt_s: float, limit_c: int) -> None:
         # Our estimate: 1.5 ohm winding, 8 K/W, 20 J/K (tau 160 s); ~60 K rise at 2.3 A stall.
-        self.temp_c += dt_s * (1.5 * self.current_a ** 2 - (self.temp_c - self.ambient_c) / 8.0) / 20.0
-        if self.temp_c >= self.table.get("temperature_limit"):
+        if self.current_a != 0.0 or self.temp_c != self.ambient_c:
+            self.temp_c += dt_s * (1.5 * self.current_a * self.current_a - (self.temp_c - self.ambient_c) / 8.0) / 20.0
+        if self.temp_c >= limit_c:
             self._hw_error(HardwareError.OVERHEATING)
