@@ -49,16 +49,21 @@ def run() -> dict:
     ids = {ch: [d.device_id for d in devs] for ch, devs in rig.layout.can.items()}
     steps = 3000
     pending = {}
+    in_rig = 0.0
     t0 = time.perf_counter()
     for k in range(steps):
         for ch, drv in drivers.items():
             pend = drv.cycle_begin({i: 0.0 for i in ids[ch]})
             pending[ch] = pend
+        t1 = time.perf_counter()
         rig.step()  # the replies arrive inside the step: cycle_finish does not wait
+        in_rig += time.perf_counter() - t1
         for ch, drv in drivers.items():
             drv.cycle_finish(pending[ch])
     per_step = (time.perf_counter() - t0) / steps
     out["step_with_traffic_us"] = per_step * 1e6
+    out["rig_step_with_traffic_us"] = in_rig / steps * 1e6
+    out["frames_per_step"] = sum(m.stats().frames for m in rig.network.media.values()) / steps
     t0 = time.perf_counter()
     for _ in range(steps):
         rig.step()
@@ -84,7 +89,10 @@ if __name__ == "__main__":
     r = run()
     print(f"host round trip (CVP read) : {r['round_trip_wall_us']:8.1f} us wall, {r['round_trip_sim_us']:.1f} us of bus time")
     print(f"rig step, 5 devices, idle  : {r['step_idle_us']:8.1f} us wall per 1 ms physics step")
-    print(f"rig step + 1 kHz CAN cycles: {r['step_with_traffic_us']:8.1f} us wall per step (driver included)")
+    print(f"rig step + 1 kHz CAN cycles: {r['step_with_traffic_us']:8.1f} us wall per step (host drivers included), "
+          f"{r['rig_step_with_traffic_us']:.1f} us of it in the rig (devices + buses, "
+          f"{r['frames_per_step']:.1f} frames per step)")
     mj = r["mj_step_atdm_us"]
     print(f"bare mj_step (atdm model)  : {mj:8.1f} us  -> devices+bus / mj_step = "
-          f"{r['step_idle_us'] / mj:.2f}x idle, {r['step_with_traffic_us'] / mj:.2f}x with traffic")
+          f"{r['step_idle_us'] / mj:.2f}x idle, {r['rig_step_with_traffic_us'] / mj:.2f}x with traffic "
+          f"({r['step_with_traffic_us'] / mj:.2f}x with the host drivers)")

@@ -232,6 +232,7 @@ class CanMedium:
         self._babblers: list[tuple[Node, int, int, int]] = []  # (node, id, start, stop)
         self._taps: list[Callable[[can.Message], None]] = []
         self._error_taps: list[Callable[[can.Message], None]] = []
+        self._n_bus_off = 0  # nodes in bus-off (idle-gap accounting and recovery only matter then)
         self._inflight: tuple[Node, _Tx, int, int, bool] | None = None
         self._gap_bits = 0  # idle bits counted in the current gap (bus-off recovery)
         self._gap_accounted_ns = start_ns
@@ -248,6 +249,8 @@ class CanMedium:
         node.attached = False
         node.tx.clear()
         if node in self.nodes:
+            if node.bus_off_since_ns is not None:
+                self._n_bus_off -= 1
             self.nodes.remove(node)
 
     def add_tap(self, fn: Callable[[can.Message], None], *, errors_only: bool = False) -> None:
@@ -345,10 +348,10 @@ class CanMedium:
         """When something next happens on the wire (frame end, frame start, bus-off recovery)."""
         if self._inflight is not None:
             return self._inflight[3]
-        cands = []
         s = self._next_start_ns()
-        if s is not None:
-            cands.append(s)
+        if not self._n_bus_off:
+            return s
+        cands = [] if s is None else [s]
         for n in self.nodes:
             if n.bus_off_since_ns is not None and n.auto_recover:
                 cands.append(self._recovery_due_ns(n))
@@ -379,17 +382,22 @@ class CanMedium:
             nxt = self.next_event_ns()
             if nxt is None or nxt > t_ns or nxt == stalled_at:
                 break
-            self._account_idle(nxt)
+            if self._n_bus_off:
+                self._account_idle(nxt)
             self.now_ns = nxt
-            self._recover_due()
-            self._release_until(nxt)
-            self._babble(nxt)
+            if self._n_bus_off:
+                self._recover_due()
+            if self._pending_delayed:
+                self._release_until(nxt)
+            if self._babblers:
+                self._babble(nxt)
             if not self._start_transmission():
                 stalled_at = nxt  # only a recovery or a release happened: look again, once
-        if self._inflight is None:
+        if self._inflight is None and self._n_bus_off:
             self._account_idle(t_ns)
         self.now_ns = t_ns
-        self._recover_due()
+        if self._n_bus_off:
+            self._recover_due()
         self._release_until(t_ns)
 
     def _idle(self) -> bool:
@@ -420,8 +428,9 @@ class CanMedium:
             if n.bus_off_since_ns is not None and n.auto_recover and n.recovery_sequences >= RECOVERY_SEQUENCES:
                 self._restart(n)
 
-    @staticmethod
-    def _restart(n: Node) -> None:
+    def _restart(self, n: Node) -> None:
+        if n.bus_off_since_ns is not None:
+            self._n_bus_off -= 1
         n.bus_off_since_ns = None
         n.tec = n.rec = 0
         n.recovery_sequences = 0
@@ -470,6 +479,7 @@ class CanMedium:
                 r.rec = min(r.rec + 1, 255)
             if winner.tec > BUS_OFF_LIMIT:
                 winner.bus_off_since_ns = end
+                self._n_bus_off += 1
                 winner.recovery_sequences = 0
             self._finish_frame(winner, end)
             if self._taps or self._error_taps:
