@@ -164,3 +164,16 @@ def test_stuff_count_rule():
     assert bs.stuff_count([0] * 10) == 2
     assert bs.stuff_count([0] * 5 + [1] * 4) == 2  # 00000 s(1) 1111: the stuff bit starts the next run
     assert bs.stuff_count([0, 1] * 20) == 0
+
+
+def test_fast_paths_match_the_typed_codec():
+    from atdm_sitl.can import innfos_codec as ic
+    # The worked CVP frame (motors-can.md): 10.5 R, raw velocity 0x0333, raw current 0x07C2 at 16.5 A.
+    args = (10.5, 0x0333 / 16384 * 6000, 0x07C2 / 16384 * 16.5, 16.5)
+    assert ic.encode_cvp(*args) == bytes.fromhex("940A8000033307C2") == ic.CvpReply.from_values(*args).encode()
+    for args in [(-3.25, -7000.0, 20.0, 16.5), (0.0, 1e-3, -1e-3, 16.5), (127.9, 6000.0, -16.5, 16.5)]:
+        assert ic.encode_cvp(*args) == ic.CvpReply.from_values(*args).encode()
+    for data in [ic.make_position(60.0), ic.make_position(-0.3), ic.make_velocity(100.0), ic.make_current(2.0, 16.5)]:
+        assert ic.decode_setpoint(data) == (data[0], ic.decode_request(data).value)
+    assert ic.decode_setpoint(b"\x0A\x3C\x00\x00") is None  # wrong DLC: the typed path rejects it
+    assert ic.decode_setpoint(ic.make_read(ic.Cmd.READ_CVP)) is None

@@ -403,6 +403,29 @@ class CvpReply:
 
 Reply = ValueReply | WriteAck | AlarmReply | SerialReply | CvpReply
 
+# Fast paths for the frames of every 1 kHz cycle (a drive model answers them every physics step).
+# Byte-identical to the typed classes (tested): ``encode_cvp(...) == CvpReply.from_values(...).encode()``
+# and ``decode_setpoint(d) == (cmd, decode_request(d).value)``.
+_SETPOINT_CMDS = frozenset({0x08, 0x09, 0x0A})
+_TWO_I16 = struct.Struct(">hh")
+_IQ24 = float(1 << 24)
+
+
+def encode_cvp(position_r: float, velocity_rpm: float, current_a: float, full_scale_a: float) -> bytes:
+    """The 0x94 reply's 8 bytes, saturating like :meth:`CvpReply.from_values`."""
+    vel = max(-1.0, min(velocity_rpm / VELOCITY_FULL_SCALE_RPM, 32767 / 16384))
+    cur = max(-1.0, min(current_a / full_scale_a, 32767 / 16384))
+    p = to_fixed(position_r, 16, 24) & 0xFFFFFF
+    return bytes((0x94, p >> 16, (p >> 8) & 0xFF, p & 0xFF)) + _TWO_I16.pack(round(vel * 16384), round(cur * 16384))
+
+
+def decode_setpoint(data: bytes) -> tuple[int, float] | None:
+    """(command, IQ24 value) when ``data`` is a well-formed 0x08/0x09/0x0A setpoint, else None."""
+    if len(data) == 5 and data[0] in _SETPOINT_CMDS:
+        return data[0], int.from_bytes(data[1:5], "big", signed=True) / _IQ24
+    return None
+
+
 
 def _spec_for(data: bytes) -> CommandSpec:
     if len(data) == 0:

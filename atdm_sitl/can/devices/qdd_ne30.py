@@ -197,6 +197,14 @@ class QddNe30:
     # ------------------------------------------------------------------ protocol
     def handle_request(self, data: bytes, broadcast: bool = False) -> bytes | None:
         """One request frame's data -> the reply's data, or None (no reply)."""
+        # The 1 kHz cycle's frames first (codec fast paths, byte-identical to the typed path).
+        if len(data) == 1 and data[0] == Cmd.READ_CVP:
+            return None if broadcast else ic.encode_cvp(self.measured_position_r, self.velocity_rpm, self.current_a,
+                                                        self.p.current_full_scale_a)
+        sp = ic.decode_setpoint(data)
+        if sp is not None:
+            self._setpoint(*sp)
+            return None
         try:
             req = ic.decode_request(data)
         except ic.UnknownCommandError:
