@@ -156,16 +156,19 @@ def limit_tilt(body_z: np.ndarray, max_angle_rad: float) -> np.ndarray:
 
 def body_z_to_attitude(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
     """PX4 ``ControlMath::bodyzToAttitude``: the attitude (quaternion) with this body z axis and yaw."""
-    bz = body_z / quat.norm(body_z)
-    y_c = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
-    bx = quat.cross(y_c, bz)
-    if bz[2] < 0.0:
-        bx = -bx
-    if abs(bz[2]) < 1e-6:
-        bx = np.array([0.0, 0.0, 1.0])
-    bx /= quat.norm(bx)
-    by = quat.cross(bz, bx)
-    return quat.from_matrix(np.column_stack([bx, by, bz]))
+    zx, zy, zz = body_z.tolist()
+    n = math.sqrt(zx * zx + zy * zy + zz * zz)
+    zx, zy, zz = zx / n, zy / n, zz / n
+    cx, cy = -math.sin(yaw_rad), math.cos(yaw_rad)  # y_C = (-sin yaw, cos yaw, 0)
+    xx, xy, xz = cy * zz, -cx * zz, cx * zy - cy * zx  # y_C x body_z
+    if zz < 0.0:
+        xx, xy, xz = -xx, -xy, -xz
+    if abs(zz) < 1e-6:
+        xx, xy, xz = 0.0, 0.0, 1.0
+    n = math.sqrt(xx * xx + xy * xy + xz * xz)
+    xx, xy, xz = xx / n, xy / n, xz / n
+    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx  # body_z x body_x
+    return quat.from_matrix(np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]]))
 
 
 def attitude_rate_setpoint(q: np.ndarray, q_sp: np.ndarray, gains: np.ndarray, yaw_weight: float,
@@ -218,7 +221,7 @@ class _Eso:
             return
         e = measured - self.x
         self.x = self.x + dt * (model_input + self.d + 2.0 * w * e)
-        d_new = np.clip(self.d + dt * w * w * e, -limit, limit)
+        d_new = np.minimum(np.maximum(self.d + dt * w * w * e, -limit), limit)
         if frozen is not None:
             d_new = np.where(frozen, self.d, d_new)
         self.d = d_new
@@ -326,8 +329,9 @@ class Controller:
         thrust_norm = float(quat.norm(thr_sp))
         body_z = -thr_sp / thrust_norm if thrust_norm > 1e-6 else np.array([0.0, 0.0, 1.0])
         q_sp = body_z_to_attitude(body_z, self._yaw_hold)
-        rate_sp = np.clip(attitude_rate_setpoint(np.asarray(est.quat_ned_frd, dtype=float), q_sp, g.att_p,
-                                                 g.yaw_weight, rot[:, 2], body_z), -g.rate_max, g.rate_max)
+        rate_sp = np.minimum(np.maximum(attitude_rate_setpoint(np.asarray(est.quat_ned_frd, dtype=float), q_sp,
+                                                               g.att_p, g.yaw_weight, rot[:, 2], body_z),
+                                        -g.rate_max), g.rate_max)
         torque = self._rate_control(rate, rate_sp, dt_s)
         thrust_n = thrust_norm * self._full_thrust_n
         alloc = self.allocator.allocate(torque, thrust_n)
@@ -370,16 +374,17 @@ class Controller:
 
     def _velocity_setpoint(self, pos: np.ndarray, sp: Setpoint) -> np.ndarray:
         g = self._g
-        p_sp = np.asarray(sp.position_ned_m, dtype=float)
-        v_ff = np.asarray(sp.velocity_ned_m_s, dtype=float)
-        has_p = np.isfinite(p_sp)
-        has_v = np.isfinite(v_ff)
-        v_sp = np.where(has_p, g.pos_p * (np.where(has_p, p_sp, 0.0) - pos), 0.0) + np.where(has_v, v_ff, 0.0)
-        speed_xy = math.hypot(v_sp[0], v_sp[1])
+        out = []
+        for p_sp, v_ff, p, k in zip(sp.position_ned_m.tolist(), sp.velocity_ned_m_s.tolist(), pos.tolist(),
+                                    g.pos_p.tolist()):
+            v = k * (p_sp - p) if math.isfinite(p_sp) else 0.0
+            out.append(v + v_ff if math.isfinite(v_ff) else v)
+        speed_xy = math.hypot(out[0], out[1])
         if speed_xy > g.xy_vel_max:
-            v_sp[0:2] *= g.xy_vel_max / speed_xy
-        v_sp[2] = min(max(v_sp[2], -g.z_vel_max_up), g.z_vel_max_dn)
-        return v_sp
+            out[0] *= g.xy_vel_max / speed_xy
+            out[1] *= g.xy_vel_max / speed_xy
+        out[2] = min(max(out[2], -g.z_vel_max_up), g.z_vel_max_dn)
+        return np.array(out)
 
     def _velocity_control(self, vel: np.ndarray, vel_sp: np.ndarray, acc_est: np.ndarray, dt: float,
                           landing: bool) -> np.ndarray:
