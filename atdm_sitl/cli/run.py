@@ -22,9 +22,32 @@ class _AutopilotChoice(click.ParamType):
         return value
 
 
+def record_options(f):
+    """--record/--spawn/--web, shared by every command that can record a flight."""
+    f = click.option("--web", is_flag=True, help="Serve a Rerun web viewer on 127.0.0.1 and print its address.")(f)
+    f = click.option("--spawn", is_flag=True, help="Open a native Rerun viewer window (needs a display).")(f)
+    f = click.option("--record", "record_path", type=click.Path(dir_okay=False, path_type=Path), metavar="FILE.rrd",
+                     envvar="ATDM_RECORD", help="Record the flight to a Rerun file. Env: ATDM_RECORD.")(f)
+    return f
+
+
+def record_target(record_path: Path | None, spawn: bool, web: bool):
+    """The RecordTarget of those options, or None when nothing is to be recorded."""
+    from atdm_sitl.recording.recorder import RecordTarget
+
+    if spawn and web:
+        raise UsageError("--spawn and --web are exclusive: pick one viewer")
+    if record_path is None and not (spawn or web):
+        return None
+    return RecordTarget(path=record_path, viewer="spawn" if spawn else "web" if web else "none")
+
+
 @click.command("run")
-@click.option("--autopilot", type=_AutopilotChoice(), required=True, metavar="NAME",
-              help="Flight stack: 'external' waits for any stack on 127.0.0.1:4560+N; 'px4' starts --px4-bin.")
+@click.option("--autopilot", type=_AutopilotChoice(), default="embedded", show_default=True, metavar="NAME",
+              help="Flight stack: 'embedded' starts ours (MAVSDK on udp 14540+N); 'external' waits for any "
+                   "stack on 127.0.0.1:4560+N; 'px4' starts --px4-bin.")
+@click.option("--variant", type=click.Choice(["atdm", "serial"]), default="atdm", show_default=True,
+              help="The arm: atdm (tendon-driven, actuators on the base) or the serial comparison arm.")
 @click.option("--px4-bin", type=click.Path(dir_okay=False, path_type=Path), envvar="PX4_SITL_BIN",
               metavar="PATH", help="PX4 SITL binary (build/px4_sitl_default/bin/px4). Env: PX4_SITL_BIN.")
 @click.option("--instance", type=click.IntRange(0, 99), default=0, show_default=True,
@@ -38,9 +61,11 @@ class _AutopilotChoice(click.ParamType):
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of every sensor noise source.")
 @click.option("--peer-timeout", "peer_timeout_s", type=float, default=120.0, show_default=True, metavar="S",
               help="Wall seconds to wait for the flight stack to connect (and to reconnect).")
+@record_options
 @click.pass_obj
-def run(obj, autopilot: str, px4_bin: Path | None, instance: int, speed: float | None, duration_s: float,
-        out_dir: Path, seed: int, peer_timeout_s: float) -> None:
+def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, speed: float | None,
+        duration_s: float, out_dir: Path, seed: int, peer_timeout_s: float, record_path: Path | None,
+        spawn: bool, web: bool) -> None:
     """Run a HIL session and write DIR/summary.json and DIR/run.log."""
     import logging
 
@@ -55,15 +80,19 @@ def run(obj, autopilot: str, px4_bin: Path | None, instance: int, speed: float |
             "px4_bin") == click.core.ParameterSource.COMMANDLINE:
         raise UsageError("--px4-bin only applies to --autopilot px4")
     options = RunOptions(autopilot=autopilot, out_dir=out_dir, instance=instance, speed=speed,
-                         duration_s=duration_s, px4_bin=px4_bin, seed=seed,
-                         lockstep=LockstepConfig(connect_timeout_s=peer_timeout_s))
+                         duration_s=duration_s, px4_bin=px4_bin, seed=seed, variant=variant,
+                         lockstep=LockstepConfig(connect_timeout_s=peer_timeout_s),
+                         vehicle_path=obj.vehicle_path, record=record_target(record_path, spawn, web))
 
     def echo_to_terminal(log: logging.Logger) -> None:
         h = logging.StreamHandler()
         h.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
         log.addHandler(h)
 
-    summary = run_session(options, obj.vehicle(), on_log=echo_to_terminal)
+    from atdm_sitl.recording.signals import sigterm_as_interrupt
+
+    with sigterm_as_interrupt():  # SIGTERM ends the run like Ctrl-C: summary and recording complete
+        summary = run_session(options, obj.vehicle(), on_log=echo_to_terminal)
     if summary.ended_by == "no_peer":
         raise click.ClickException(f"no flight stack connected to 127.0.0.1:{summary.port} within "
                                    f"{peer_timeout_s:g} s (summary in {out_dir / 'summary.json'})")

@@ -155,10 +155,13 @@ class LockstepLoop:
     def latest_controls(self) -> hm.ActuatorControls | None:
         return self._controls
 
-    def run(self, duration_s: float, should_stop: Callable[[], bool] = lambda: False) -> LinkCounters:
+    def run(self, duration_s: float, should_stop: Callable[[], bool] = lambda: False,
+            after_tick: Callable[[], None] | None = None) -> LinkCounters:
         """Simulate ``duration_s`` of simulation time (or until ``should_stop()``); returns counters.
 
-        Raises :class:`DeadlineError` if no flight stack connects within ``connect_timeout_s``.
+        ``after_tick`` runs after every tick, on the simulation thread (recording, studies that move
+        the arm on the plant side). Raises :class:`DeadlineError` if no flight stack connects within
+        ``connect_timeout_s``.
         """
         if self.plant.time_us == 0:
             self.plant.step(self.steps_per_tick)  # PX4's clock must start above zero
@@ -167,6 +170,8 @@ class LockstepLoop:
             if not self.server.connected and not self._wait_for_peer(should_stop):
                 break
             self.tick()
+            if after_tick is not None:
+                after_tick()
         return self.report()
 
     def report(self) -> LinkCounters:

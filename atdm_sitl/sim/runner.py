@@ -4,11 +4,14 @@ The flight stack is chosen from :data:`AUTOPILOTS`, a small registry of factorie
 speaks the same contract (:class:`Autopilot`) and reaches the plant the same way, as a TCP client of
 the HIL server on 127.0.0.1:4560+instance:
 
+- ``embedded``: our own flight stack (:mod:`atdm_sitl.autopilot`), started as a separate process
+  that connects like PX4 does; MAVSDK reaches it on UDP 14540+N. The default.
 - ``external``: start nothing; wait for any flight stack (a PX4 started by hand, a test peer).
 - ``px4``: start the given PX4 SITL binary with the ATDM airframe (:mod:`atdm_sitl.sim.px4_process`).
 
-Another engineer adds ``embedded`` (the in-house autopilot, started as a separate process that
-connects like PX4 does) by writing a factory and adding one line to :data:`AUTOPILOTS`.
+A session may also record the flight to Rerun (``RunOptions.record``) and place objects in the
+scene (``RunOptions.scene``); callers that need the simulation thread (studies that move the arm on
+the plant side, the demo's progress) pass ``on_tick``, which runs after every sensor tick.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from typing import Protocol
 import numpy as np
 
 from atdm_sitl.errors import DeadlineError, UsageError
+from atdm_sitl.recording.recorder import RecordTarget
 from atdm_sitl.mavlink.hil_server import HilServer, port_for_instance
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.sim.arm_channels import ArmChannelMap
@@ -45,6 +49,13 @@ class RunOptions:
     physics_dt_s: float = 0.001
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
     lockstep: LockstepConfig = field(default_factory=LockstepConfig)
+    #: The vehicle file the session was loaded from (handed to a flight stack we start); None = packaged.
+    vehicle_path: Path | None = None
+    #: Record the flight to Rerun (file, native viewer or web viewer); None = no recording.
+    record: RecordTarget | None = None
+    #: Objects and fixtures in the world (variant and physics_dt_s come from these options).
+    objects: tuple = ()
+    fixtures: tuple = ()
 
 
 class Autopilot(Protocol):
@@ -80,11 +91,20 @@ def _px4(options: RunOptions) -> Autopilot:
     return Px4Process(options.px4_bin, options.instance, options.out_dir / "px4")
 
 
+def _embedded(options: RunOptions) -> Autopilot:
+    from atdm_sitl.autopilot.process import EmbeddedAutopilotProcess
+
+    return EmbeddedAutopilotProcess(options.instance, options.out_dir / "autopilot.log",
+                                    vehicle_path=options.vehicle_path)
+
+
 #: name -> factory. Immutable at run time; a new flight stack is one more line here.
 AUTOPILOTS: Mapping[str, Callable[[RunOptions], Autopilot]] = MappingProxyType({
+    "embedded": _embedded,
     "external": lambda options: ExternalAutopilot(),
     "px4": _px4,
 })
+DEFAULT_AUTOPILOT = "embedded"
 
 
 def make_autopilot(options: RunOptions) -> Autopilot:
@@ -105,19 +125,49 @@ def _session_logger(log_file: Path) -> logging.Logger:
     return log
 
 
+class _SessionRecording:
+    """The recorder of a session and what it learns from the link: arming changes and lockstep metrics."""
+
+    def __init__(self, recorder, loop: LockstepLoop, wall0: Callable[[], float]) -> None:
+        self.rec, self.loop, self._wall0 = recorder, loop, wall0
+        self._armed: bool | None = None
+        self._next_link_us = 0
+
+    def after_tick(self, plant) -> None:
+        rec, t = self.rec, plant.time_us
+        rec.sample(plant)
+        controls = self.loop.latest_controls
+        armed = None if controls is None else controls.armed
+        if armed != self._armed:
+            if armed is not None:
+                rec.log_event(t, "INFO", "armed" if armed else "disarmed")
+            self._armed = armed
+        if t >= self._next_link_us:  # lockstep metrics once per sim second
+            wall = time.monotonic() - self._wall0()
+            c = self.loop.counters
+            rec.log_link(t, (t * 1e-6) / wall if wall > 0 else 0.0, c.lockstep_timeouts)
+            self._next_link_us = t + 1_000_000
+
+
 def run_session(options: RunOptions, vehicle: VehicleConfig, *,
-                on_log: Callable[[logging.Logger], None] | None = None) -> RunSummary:
+                on_log: Callable[[logging.Logger], None] | None = None,
+                on_tick: Callable[[object], None] | None = None,
+                stop_when: Callable[[], bool] | None = None,
+                on_start: Callable[[object], None] | None = None) -> RunSummary:
     """Run one session and write ``out_dir/summary.json`` and ``out_dir/run.log``.
 
     The HIL port is bound before the flight stack starts, so a taken port fails fast
     (:class:`PortInUseError`, exit code 2) without a PX4 left behind. Ends after ``duration_s`` of
-    simulation time, on Ctrl-C, when the flight stack process exits, or when no flight stack
-    connects within the connect deadline; the summary says which.
+    simulation time, on Ctrl-C, when the flight stack process exits, when ``stop_when()`` says so
+    (checked every tick), or when no flight stack connects within the connect deadline; the summary
+    says which. ``on_start(plant)`` runs once the plant exists (and its recorder, if any), ``on_tick(plant)``
+    after every sensor tick.
     """
     if not options.duration_s > 0:
         raise UsageError(f"--duration must be > 0 s, got {options.duration_s}")
     if options.speed is not None and not options.speed > 0:
         raise UsageError(f"--speed must be > 0, got {options.speed}")
+    from atdm_sitl.plant.mjcf import SceneOptions
     from atdm_sitl.plant.plant import Plant
 
     out = Path(options.out_dir)
@@ -135,15 +185,28 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
     wall0 = time.monotonic()
     sim0_us = 0
     plant = None
+    recording = None
+    recorder = None
     try:
         autopilot = make_autopilot(options)
-        plant = Plant(vehicle, variant=options.variant, physics_dt_s=options.physics_dt_s)
+        scene = SceneOptions(variant=options.variant, physics_dt_s=options.physics_dt_s,  # type: ignore[arg-type]
+                             objects=tuple(options.objects), fixtures=tuple(options.fixtures))
+        plant = Plant(vehicle, scene=scene)
         sim0_us = plant.time_us
         sensors = SensorSuite(options.sensors, vehicle.environment, np.random.default_rng(options.seed))
         loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), speed=options.speed,
                             config=options.lockstep, log=log)
         log.info("session: autopilot=%s instance=%d port=%d speed=%s duration=%g s", options.autopilot,
                  options.instance, port, options.speed, options.duration_s)
+        if options.record is not None:
+            from atdm_sitl.recording.recorder import FlightRecorder
+
+            recorder = FlightRecorder(plant, options.record)
+            if recorder.viewer_url:
+                log.info("Rerun viewer: %s", recorder.viewer_url)
+            recording = _SessionRecording(recorder, loop, lambda: wall0)
+        if on_start is not None:
+            on_start(plant)
         autopilot.start(log)
         wall0 = time.monotonic()
         ap = autopilot
@@ -151,12 +214,23 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
 
         def should_stop() -> bool:
             checks["n"] += 1  # a waitpid per tick is cheap, but once per 50 ticks is plenty
+            if stop_when is not None and stop_when():
+                return True
             return checks["n"] % 50 == 0 and ap.poll() is not None
 
+        hooks = [h for h in ((recording.after_tick if recording else None), on_tick) if h is not None]
+        live_plant = plant
+
+        def after_tick() -> None:
+            for hook in hooks:
+                hook(live_plant)
+
         try:
-            counters = loop.run(options.duration_s, should_stop)
+            counters = loop.run(options.duration_s, should_stop, after_tick if hooks else None)
             if ap.poll() is not None:
                 ended_by = "autopilot_exited"
+            elif stop_when is not None and stop_when():
+                ended_by = "done"
         except DeadlineError as exc:
             ended_by = "no_peer"
             counters = loop.report()
@@ -170,6 +244,12 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
         if autopilot is not None:
             exit_code = autopilot.stop(10.0, log)
         server.close()
+        if recorder is not None:
+            recorder.log_event(plant.time_us, "INFO", f"session ended: {ended_by}")
+            recorder.close()
+            if options.record is not None and options.record.path is not None:
+                log.info("recording: %s (open it with: atdm-sitl review %s)", options.record.path,
+                         options.record.path)
         sim_s = ((plant.time_us if plant is not None else 0) - sim0_us) * 1e-6
         summary = RunSummary.from_counters(
             counters, autopilot=options.autopilot, instance=options.instance, port=port, speed=options.speed,

@@ -18,7 +18,7 @@ class RunSummary:
     port: int
     speed: float | None  # None = as fast as lockstep allows
     requested_duration_s: float
-    ended_by: str  # "duration" | "interrupted" | "no_peer" | "autopilot_exited"
+    ended_by: str  # "duration" | "done" (the caller's stop_when) | "interrupted" | "no_peer" | "autopilot_exited"
     sim_time_s: float
     wall_time_s: float
     real_time_factor: float
