@@ -1,16 +1,16 @@
 """The arm's actuator rig: every bus and device of the vehicle file, stepped in lockstep.
 
-This is the device side the plant glue will drive. One physics step, written once::
+The device side of the plant. One physics step, written once::
 
-    rig.network.step_to(t + dt)            # CAN wire events up to the step's end (replies included)
-    rig.ttl_step_to(t + dt)                # TTL wire events
-    torques = rig.step_devices(dt, shaft)  # every device's loops and thermal state -> output torques
-    shaft = load.integrate(dt, torques)    # the plant (here: a rigid capstan model; later MuJoCo)
+    rig.advance_buses(t + dt)                        # calls, transports, CAN and TTL wire events
+    torques = rig.step_devices(dt, shaft, shaft_dot)  # every device's loops and thermal state
+    load.integrate(dt, torques)                       # the plant: MuJoCo (plant_drive) or a stand-in
 
 :class:`RigidCapstanLoad` is the stand-in load used by ``atdm-sitl can serve``, the closed-loop test
 and the benchmark: per actuator a capstan inertia (rotor reflected through the gearbox plus an
 equivalent link inertia) on a torsion spring with viscous damping — a rigid joint, no MuJoCo.
-The MuJoCo plant replaces it through the same ``integrate(dt, torques) -> shaft`` shape.
+In MuJoCo, :class:`atdm_sitl.can.plant_drive.CanArmDrive` runs the same two halves from the
+plant's drive call.
 """
 
 from __future__ import annotations
@@ -74,7 +74,10 @@ class ActuatorRig:
     """Buses, devices and nodes of one vehicle. Time is integer ns, owned by :meth:`step`."""
 
     def __init__(self, vehicle, *, rng: np.random.Generator, physics_dt_s: float = 1e-3,
-                 load: RigidCapstanLoad | None = None, ttl_baud_bit_s: int = 1_000_000) -> None:
+                 load: RigidCapstanLoad | None = None, ttl_baud_bit_s: int = 1_000_000,
+                 qdd_params: dict[str, QddParams] | None = None) -> None:
+        """``qdd_params``: per-role drive parameters instead of the vehicle file's (a drive tuned for
+        another load, e.g. :func:`atdm_sitl.can.plant_drive.serial_qdd_params`)."""
         self.vehicle = vehicle
         self.layout = BusLayout.from_vehicle(vehicle)
         self.dt_ns = round(physics_dt_s * 1e9)
@@ -86,7 +89,7 @@ class ActuatorRig:
         self.nodes: list[InnfosNode] = []
         for ch, devs in self.layout.can.items():
             for d in devs:
-                drive = QddNe30(d.device_id, params)
+                drive = QddNe30(d.device_id, (qdd_params or {}).get(d.role, params))
                 self.devices[d.role] = drive
                 self.nodes.append(InnfosNode(drive, self.network[ch]))
         self.ttl: dict[str, TtlBus] = {}
@@ -124,20 +127,29 @@ class ActuatorRig:
                 return
             fn()
 
-    def step(self) -> None:
-        """One physics step of ``physics_dt_s``: wire, devices, load (the order of the module docstring)."""
-        t = self.now_ns + self.dt_ns
+    def advance_buses(self, t_ns: int) -> None:
+        """First half of a step: queued calls, transports, then every wire event up to ``t_ns``
+        (requests reach the devices, replies the hosts). Does not move :attr:`now_ns`."""
         self._run_calls()
         for io in self._io:
             io.pump(self.now_ns)
-        self.network.step_to(t)
+        self.network.step_to(t_ns)
         for bus in self.ttl.values():
-            bus.step_to(t)
+            bus.step_to(t_ns)
         if self.gateway is not None:
-            self.gateway.pump(t)
+            self.gateway.pump(t_ns)
+
+    def step_devices(self, dt_s: float, shaft_angles_rad, shaft_rates_rad_s) -> list[float]:
+        """Second half: every device's loops and thermal state over ``dt_s``, given its output shaft
+        (in :data:`ROLES` order, device zero applied) -> output torques in the same order."""
+        return [dev.step(dt_s, shaft_angles_rad[i], shaft_rates_rad_s[i]) for i, dev in enumerate(self._ordered)]
+
+    def step(self) -> None:
+        """One physics step of ``physics_dt_s`` on the stand-in load: wire, devices, load."""
+        t = self.now_ns + self.dt_ns
+        self.advance_buses(t)
         dt = self.dt_ns / 1e9
-        phi, phi_dot = self.load.phi, self.load.phi_dot
-        tau = [dev.step(dt, phi[i], phi_dot[i]) for i, dev in enumerate(self._ordered)]
+        tau = self.step_devices(dt, self.load.phi, self.load.phi_dot)
         self.load.integrate(dt, tau)
         self.now_ns = t
 

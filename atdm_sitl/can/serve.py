@@ -14,9 +14,49 @@ from pathlib import Path
 
 import numpy as np
 
+from atdm_sitl.can.bus_layout import GATEWAY_RX_ID, GATEWAY_TX_ID
 from atdm_sitl.can.pty_bus import PtyBus
 from atdm_sitl.can.rig import ActuatorRig
+from atdm_sitl.can.simbus import CanNetwork
 from atdm_sitl.can.socketcand import SocketcandServer
+from atdm_sitl.errors import UsageError
+
+
+#: CAN log formats (python-can writers, chosen by the file's suffix).
+LOG_SUFFIXES = (".blf", ".asc", ".log")
+
+
+def open_can_log(path: Path, network: CanNetwork):
+    """A python-can writer for ``path`` (.blf, .asc or .log by suffix) tapping every medium of
+    ``network``; the caller stops it. Another suffix is a :class:`UsageError`."""
+    import can
+
+    if path.suffix.lower() not in LOG_SUFFIXES:
+        raise UsageError(f"CAN log {path}: unsupported format {path.suffix or '(no suffix)'!r}; "
+                         f"use one of {', '.join(LOG_SUFFIXES)}")
+    logger = can.Logger(str(path))
+    for m in network.media.values():
+        m.add_tap(logger.on_message_received)
+    return logger
+
+
+def bus_endpoints(rig: ActuatorRig, server: SocketcandServer, ptys: dict[str, PtyBus]) -> dict:
+    """What ``buses.json`` holds: the socketcand endpoint, each TTL bus's pty, the gateway, device IDs."""
+    devices = {}
+    for ch, devs in rig.layout.can.items():
+        for d in devs:
+            devices[d.role] = {"kind": d.kind, "bus": ch, "device_id": d.device_id}
+    for ch, devs in rig.layout.ttl.items():
+        for d in devs:
+            devices[d.role] = {"kind": d.kind, "bus": ch, "device_id": d.device_id}
+    return {
+        "socketcand": server.endpoint(),
+        "ptys": {ch: p.path for ch, p in ptys.items()},
+        "dynamixel_gateway": None if rig.gateway is None else {
+            "can": rig.layout.gateway_can, "ttl": rig.layout.gateway_ttl,
+            "host_to_gateway_id": GATEWAY_RX_ID, "gateway_to_host_id": GATEWAY_TX_ID},
+        "devices": devices,
+    }
 
 
 class CanSimulator:
@@ -30,31 +70,11 @@ class CanSimulator:
         self.ptys = {ch: PtyBus(ttl) for ch, ttl in self.rig.ttl.items()}
         for p in self.ptys.values():
             self.rig.add_io(p)
-        self.logger = None
-        if log_path is not None:
-            import can
-            self.logger = can.Logger(str(log_path))
-            for m in self.rig.network.media.values():
-                m.add_tap(self.logger.on_message_received)
+        self.logger = None if log_path is None else open_can_log(log_path, self.rig.network)
         self._stop = threading.Event()
 
     def endpoints(self) -> dict:
-        devices = {}
-        for ch, devs in self.rig.layout.can.items():
-            for d in devs:
-                devices[d.role] = {"kind": d.kind, "bus": ch, "device_id": d.device_id}
-        for ch, devs in self.rig.layout.ttl.items():
-            for d in devs:
-                devices[d.role] = {"kind": d.kind, "bus": ch, "device_id": d.device_id}
-        from atdm_sitl.can.bus_layout import GATEWAY_RX_ID, GATEWAY_TX_ID
-        return {
-            "socketcand": self.server.endpoint(),
-            "ptys": {ch: p.path for ch, p in self.ptys.items()},
-            "dynamixel_gateway": None if self.rig.gateway is None else {
-                "can": self.rig.layout.gateway_can, "ttl": self.rig.layout.gateway_ttl,
-                "host_to_gateway_id": GATEWAY_RX_ID, "gateway_to_host_id": GATEWAY_TX_ID},
-            "devices": devices,
-        }
+        return bus_endpoints(self.rig, self.server, self.ptys)
 
     def write_buses_json(self, path: Path) -> None:
         path.write_text(json.dumps(self.endpoints(), indent=2) + "\n", encoding="utf-8")
