@@ -61,11 +61,19 @@ def record_target(record_path: Path | None, spawn: bool, web: bool):
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of every sensor noise source.")
 @click.option("--peer-timeout", "peer_timeout_s", type=float, default=120.0, show_default=True, metavar="S",
               help="Wall seconds to wait for the flight stack to connect (and to reconnect).")
+@click.option("--scenario", metavar="FILE|NAME", envvar="ATDM_SCENARIO",
+              help="Objects, fixtures and sensor overrides from a scenario TOML file, or a packaged one "
+                   "('grasp'). Env: ATDM_SCENARIO.")
+@click.option("--can", "can", is_flag=True,
+              help="Drive the arm through the simulated CAN/TTL devices, served on socketcand (127.0.0.1) "
+                   "and ptys; endpoints in DIR/buses.json.")
+@click.option("--can-log", type=click.Path(dir_okay=False, path_type=Path), metavar="FILE",
+              help="Log every CAN frame to FILE (.blf, .asc or .log); needs --can.")
 @record_options
 @click.pass_obj
 def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, speed: float | None,
-        duration_s: float, out_dir: Path, seed: int, peer_timeout_s: float, record_path: Path | None,
-        spawn: bool, web: bool) -> None:
+        duration_s: float, out_dir: Path, seed: int, peer_timeout_s: float, scenario: str | None, can: bool,
+        can_log: Path | None, record_path: Path | None, spawn: bool, web: bool) -> None:
     """Run a HIL session and write DIR/summary.json and DIR/run.log."""
     import logging
 
@@ -79,10 +87,19 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
     if autopilot != "px4" and px4_bin is not None and click.get_current_context().get_parameter_source(
             "px4_bin") == click.core.ParameterSource.COMMANDLINE:
         raise UsageError("--px4-bin only applies to --autopilot px4")
+    if can_log is not None and not can:
+        raise UsageError("--can-log needs --can")
+    world = {}
+    if scenario is not None:
+        from atdm_sitl.scenarios.scenario import load_scenario
+
+        sc = load_scenario(scenario)
+        world = {"objects": sc.scene_objects(), "fixtures": sc.scene_fixtures(), "sensors": sc.sensors}
     options = RunOptions(autopilot=autopilot, out_dir=out_dir, instance=instance, speed=speed,
                          duration_s=duration_s, px4_bin=px4_bin, seed=seed, variant=variant,
                          lockstep=LockstepConfig(connect_timeout_s=peer_timeout_s),
-                         vehicle_path=obj.vehicle_path, record=record_target(record_path, spawn, web))
+                         vehicle_path=obj.vehicle_path, record=record_target(record_path, spawn, web),
+                         can=can, can_log=can_log, **world)
 
     def echo_to_terminal(log: logging.Logger) -> None:
         h = logging.StreamHandler()

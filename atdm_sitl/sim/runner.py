@@ -10,7 +10,8 @@ the HIL server on 127.0.0.1:4560+instance:
 - ``px4``: start the given PX4 SITL binary with the ATDM airframe (:mod:`atdm_sitl.sim.px4_process`).
 
 A session may also record the flight to Rerun (``RunOptions.record``) and place objects in the
-scene (``RunOptions.scene``); callers that need the simulation thread (studies that move the arm on
+scene (``RunOptions.objects``/``fixtures``; their final poses go to ``out_dir/objects.json``), and
+drive the arm over the simulated CAN buses (``RunOptions.can``); callers that need the simulation thread (studies that move the arm on
 the plant side, the demo's progress) pass ``on_tick``, which runs after every sensor tick.
 """
 
@@ -56,6 +57,11 @@ class RunOptions:
     #: Objects and fixtures in the world (variant and physics_dt_s come from these options).
     objects: tuple = ()
     fixtures: tuple = ()
+    #: Drive the arm through the simulated CAN/TTL devices, served on socketcand + ptys
+    #: (:class:`atdm_sitl.can.session.CanSession`; endpoints in ``out_dir/buses.json``).
+    can: bool = False
+    #: Log every CAN frame to this file (.blf/.asc/.log); needs ``can``.
+    can_log: Path | None = None
 
 
 class Autopilot(Protocol):
@@ -149,11 +155,30 @@ class _SessionRecording:
             self._next_link_us = t + 1_000_000
 
 
+OBJECTS_JSON = "objects.json"
+
+
+def write_object_poses(plant, names: list[str], path: Path) -> None:
+    """``{name: {"position_ned_m": [n, e, d], "quat_wxyz_nwu": [...]}}`` of the scene's free objects,
+    read from MuJoCo (local NED relative to home, like the scenario's poses)."""
+    import json
+
+    from atdm_sitl.frames import nwu_to_ned
+
+    out = {}
+    for name in names:
+        body = plant.data.body(name)
+        out[name] = {"position_ned_m": [float(v) for v in nwu_to_ned(body.xpos)],
+                     "quat_wxyz_nwu": [float(v) for v in body.xquat]}
+    path.write_text(json.dumps({"time_s": plant.time_s, "objects": out}, indent=2) + "\n", encoding="utf-8")
+
+
 def run_session(options: RunOptions, vehicle: VehicleConfig, *,
                 on_log: Callable[[logging.Logger], None] | None = None,
                 on_tick: Callable[[object], None] | None = None,
                 stop_when: Callable[[], bool] | None = None,
-                on_start: Callable[[object], None] | None = None) -> RunSummary:
+                on_start: Callable[[object], None] | None = None,
+                on_recorder: Callable[[object], None] | None = None) -> RunSummary:
     """Run one session and write ``out_dir/summary.json`` and ``out_dir/run.log``.
 
     The HIL port is bound before the flight stack starts, so a taken port fails fast
@@ -161,7 +186,8 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
     simulation time, on Ctrl-C, when the flight stack process exits, when ``stop_when()`` says so
     (checked every tick), or when no flight stack connects within the connect deadline; the summary
     says which. ``on_start(plant)`` runs once the plant exists (and its recorder, if any), ``on_tick(plant)``
-    after every sensor tick.
+    after every sensor tick, ``on_recorder(recorder)`` once when the session records (to log events
+    from the caller's side on the simulation thread).
     """
     if not options.duration_s > 0:
         raise UsageError(f"--duration must be > 0 s, got {options.duration_s}")
@@ -187,12 +213,20 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
     plant = None
     recording = None
     recorder = None
+    can_session = None
+    if options.can_log is not None and not options.can:
+        raise UsageError("--can-log needs --can")
     try:
         autopilot = make_autopilot(options)
         scene = SceneOptions(variant=options.variant, physics_dt_s=options.physics_dt_s,  # type: ignore[arg-type]
                              objects=tuple(options.objects), fixtures=tuple(options.fixtures))
         plant = Plant(vehicle, scene=scene)
         sim0_us = plant.time_us
+        if options.can:
+            from atdm_sitl.can.session import CanSession
+
+            can_session = CanSession(plant, vehicle, out, can_log=options.can_log, seed=options.seed)
+            log.info("CAN: arm driven over the simulated buses; endpoints in %s", can_session.buses_json)
         sensors = SensorSuite(options.sensors, vehicle.environment, np.random.default_rng(options.seed))
         loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), speed=options.speed,
                             config=options.lockstep, log=log)
@@ -205,6 +239,8 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
             if recorder.viewer_url:
                 log.info("Rerun viewer: %s", recorder.viewer_url)
             recording = _SessionRecording(recorder, loop, lambda: wall0)
+            if on_recorder is not None:
+                on_recorder(recorder)
         if on_start is not None:
             on_start(plant)
         autopilot.start(log)
@@ -244,6 +280,10 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
         if autopilot is not None:
             exit_code = autopilot.stop(10.0, log)
         server.close()
+        if can_session is not None:
+            can_session.close()
+        if plant is not None and options.objects:
+            write_object_poses(plant, [o[0] for o in options.objects], out / OBJECTS_JSON)
         if recorder is not None:
             recorder.log_event(plant.time_us, "INFO", f"session ended: {ended_by}")
             recorder.close()
