@@ -26,6 +26,7 @@ COMMANDS: dict[str, str] = {
     "review": "review:review",
     "experiment": "experiment:experiment",
     "can": "can:can",
+    "demo": "demo:demo",
 }
 
 

@@ -1,0 +1,119 @@
+"""What every mission script needs: connect, wait for a condition with a deadline, a few geodesy
+helpers. MAVSDK's own timeouts run on wall clock; so do these."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import AsyncIterator, Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+from atdm_sitl.errors import AtdmError
+
+T = TypeVar("T")
+
+#: MAVSDK's usual connection URL for instance N of a SITL (PX4 sends to 14540 + N).
+DEFAULT_URL = "udpin://127.0.0.1:14540"
+
+
+class MissionError(AtdmError):
+    """A mission script could not complete a step (refused command, deadline, lost vehicle)."""
+
+
+def url_for_instance(instance: int) -> str:
+    return f"udpin://127.0.0.1:{14540 + instance}"
+
+
+async def first_value(gen: AsyncIterator[T], predicate: Callable[[T], bool] = lambda v: True, *,
+                      timeout_s: float, what: str) -> T:
+    """The first item of an async stream that satisfies predicate, or MissionError after timeout_s."""
+    async def scan() -> T:
+        async for value in gen:
+            if predicate(value):
+                return value
+        raise MissionError(f"stream ended while waiting for {what}")
+
+    try:
+        return await asyncio.wait_for(scan(), timeout_s)
+    except TimeoutError as exc:
+        raise MissionError(f"timed out after {timeout_s:g} s waiting for {what}") from exc
+
+
+@contextlib.asynccontextmanager
+async def connected(url: str, timeout_s: float = 20.0) -> AsyncIterator[Any]:
+    """A MAVSDK ground-station instance connected to the first autopilot on ``url``."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as mav:
+        await mav.add_any_connection(url)
+        system = await mav.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            raise MissionError(f"no autopilot on {url} within {timeout_s:g} s")
+        yield system
+
+
+@dataclass(frozen=True, slots=True)
+class GeoPoint:
+    lat_deg: float
+    lon_deg: float
+    relative_alt_m: float
+
+
+def offset(home_lat_deg: float, home_lon_deg: float, north_m: float, east_m: float) -> tuple[float, float]:
+    """(lat, lon) of a local offset, with PX4's projection (so distances match what PX4 reports)."""
+    from atdm_sitl.autopilot.geo import ned_to_geo
+
+    return ned_to_geo(home_lat_deg, home_lon_deg, north_m, east_m)
+
+
+def distance_m(home_lat_deg: float, home_lon_deg: float, lat_deg: float, lon_deg: float) -> float:
+    from atdm_sitl.autopilot.geo import geo_to_ned
+
+    north, east = geo_to_ned(home_lat_deg, home_lon_deg, lat_deg, lon_deg)
+    return math.hypot(north, east)
+
+
+async def wait_ready(system: Any, timeout_s: float) -> None:
+    """Until MAVSDK reports health all OK and the vehicle armable (estimator converged)."""
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    telemetry = TelemetryAsync(system)
+    await first_value(telemetry.subscribe_health_all_ok(), bool, timeout_s=timeout_s, what="health all OK")
+    await first_value(telemetry.subscribe_health(), lambda h: h.is_armable, timeout_s=timeout_s, what="armable")
+
+
+async def wait_landed_and_disarmed(system: Any, timeout_s: float) -> None:
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    telemetry = TelemetryAsync(system)
+    await first_value(telemetry.subscribe_armed(), lambda a: not a, timeout_s=timeout_s, what="auto-disarm")
+
+
+@contextlib.contextmanager
+def mavsdk_log_to(path: Path):
+    """Send MAVSDK's console log (debug chatter from its C++ core) to a file instead of the terminal.
+
+    MAVSDK's log subscription is process-wide, so only command-line entry points use this, around
+    their whole run; warnings and errors still reach the file, with their level."""
+    import threading
+
+    from mavsdk.logging import log_subscribe, log_unsubscribe
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lock = threading.Lock()
+    with open(path, "a", encoding="utf-8") as out:
+        def handler(level, message, file, line) -> bool:
+            with lock:  # called from MAVSDK's own threads
+                out.write(f"{level.name} {message}\n")
+            return True  # handled: keep it off the terminal
+
+        log_subscribe(handler)
+        try:
+            yield path
+        finally:
+            log_unsubscribe()

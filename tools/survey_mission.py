@@ -1,0 +1,41 @@
+#!/usr/bin/env python3
+"""Fly a survey mission (waypoints from a CSV file or a square of a given side), then return to
+launch — MAVSDK 4 (native API). Works unchanged against the embedded autopilot and real PX4 SITL:
+
+    python tools/survey_mission.py --url udpin://127.0.0.1:14540 --square 20 --altitude 10
+    python tools/survey_mission.py --waypoints my_survey.csv     # header: north_m,east_m,altitude_m
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from atdm_sitl.missions.common import DEFAULT_URL
+from atdm_sitl.missions.survey import SurveyResult, Waypoint, read_waypoints, square
+from atdm_sitl.missions.survey import run as _run
+
+
+def run(url: str = DEFAULT_URL, waypoints: list[Waypoint] | None = None, speed_m_s: float = 5.0,
+        timeout_s: float = 600.0) -> SurveyResult:
+    return _run(url, waypoints, speed_m_s=speed_m_s, timeout_s=timeout_s)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--url", default=DEFAULT_URL, help="MAVSDK connection URL (default %(default)s)")
+    src = ap.add_mutually_exclusive_group()
+    src.add_argument("--waypoints", type=Path, help="CSV file with north_m,east_m,altitude_m (relative to home)")
+    src.add_argument("--square", type=float, default=20.0, help="side of a square survey in m (default %(default)s)")
+    ap.add_argument("--altitude", type=float, default=10.0, help="altitude of the square in m (default %(default)s)")
+    ap.add_argument("--speed", type=float, default=5.0, help="cruise speed in m/s (default %(default)s)")
+    ap.add_argument("--timeout", type=float, default=600.0, help="deadline of the mission in s (default %(default)s)")
+    args = ap.parse_args(argv)
+    waypoints = read_waypoints(args.waypoints) if args.waypoints else square(args.square, args.altitude)
+    result = run(args.url, waypoints, args.speed, args.timeout)
+    print(f"flew {result.reached}/{result.waypoints} waypoints, landed {result.landed_distance_from_home_m:.2f} m from home")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
