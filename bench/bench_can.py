@@ -7,6 +7,7 @@ Prints wall-clock figures (this machine) next to the simulation-time figures the
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -16,6 +17,20 @@ from atdm_sitl.can.innfos_codec import Mode
 from atdm_sitl.can.rig import ActuatorRig
 from atdm_sitl.can.simbus import SimCanBus
 from atdm_sitl.vehicle.config import load_vehicle
+
+
+def best_of(fn, repeats: int = 3, timer: bool = True) -> float:
+    """Least of ``repeats`` runs (this machine is shared: the minimum is the least disturbed figure).
+    ``timer``: time ``fn()`` here; else ``fn()`` returns its own seconds."""
+    best = math.inf
+    for _ in range(repeats):
+        if timer:
+            t0 = time.perf_counter()
+            fn()
+            best = min(best, time.perf_counter() - t0)
+        else:
+            best = min(best, fn())
+    return best
 
 
 def run() -> dict:
@@ -75,13 +90,55 @@ def run() -> dict:
     # 3. Bare mj_step of the REAL atdm model (what the devices + bus must cost less than).
     import mujoco
 
+    from atdm_sitl.can.plant_drive import CanArmDrive
     from atdm_sitl.plant.plant import Plant
     plant = Plant(vehicle, "atdm")
     n = 5000
-    t0 = time.perf_counter()
-    for _ in range(n):
-        mujoco.mj_step(plant.model, plant.data)
-    out["mj_step_atdm_us"] = (time.perf_counter() - t0) / n * 1e6
+    out["mj_step_atdm_us"] = best_of(lambda: [mujoco.mj_step(plant.model, plant.data) for _ in range(n)]) / n * 1e6
+
+    # 4. The same inside the MuJoCo plant: the CanArmDrive's call per physics step (buses + devices),
+    #    drives powered and holding, idle bus and 1 kHz CVP cycles on both CAN buses.
+    plant = Plant(vehicle, "atdm", fix_uav=True)
+    rig = ActuatorRig(vehicle, rng=np.random.default_rng(0))
+    drive = CanArmDrive(plant, rig)
+    hosts = {ch: SimCanBus(medium=med, node_name="bench-host") for ch, med in rig.network.media.items()}
+    drivers = {ch: InnfosDriver(h) for ch, h in hosts.items()}
+    for a in vehicle.actuators:
+        if a.kind == "qdd_ne30_36":
+            drivers[a.bus].configure(a.device_id)
+    inside = {"s": 0.0}
+    call = drive.output_torques_n_m
+
+    def timed(dt_s, angles, rates):
+        t1 = time.perf_counter()
+        tau = call(dt_s, angles, rates)
+        inside["s"] += time.perf_counter() - t1
+        return tau
+    drive.output_torques_n_m = timed
+    steps = 2000
+
+    def idle():
+        inside["s"] = 0.0
+        plant.step(steps)
+        return inside["s"]
+    out["plant_drive_idle_us"] = best_of(idle, timer=False) / steps * 1e6
+    states = {ch: drv.read_cvps(ids[ch]) for ch, drv in drivers.items()}
+    t_plant = best_of(lambda: plant.step(steps)) / steps * 1e6
+    out["plant_step_can_idle_us"] = t_plant
+
+    def traffic():
+        inside["s"] = 0.0
+        for _ in range(steps):
+            pend = {ch: drv.cycle_begin({i: states[ch][i].position_r for i in ids[ch]}) for ch, drv in drivers.items()}
+            plant.step()
+            for ch, drv in drivers.items():
+                drv.cycle_finish(pend[ch])
+        return inside["s"]
+    out["plant_drive_traffic_us"] = best_of(traffic, timer=False) / steps * 1e6
+    for h in hosts.values():
+        h.shutdown()
+    drive.close()
+    rig.close()
     return out
 
 
@@ -93,6 +150,10 @@ if __name__ == "__main__":
           f"{r['rig_step_with_traffic_us']:.1f} us of it in the rig (devices + buses, "
           f"{r['frames_per_step']:.1f} frames per step)")
     mj = r["mj_step_atdm_us"]
-    print(f"bare mj_step (atdm model)  : {mj:8.1f} us  -> devices+bus / mj_step = "
+    print(f"bare mj_step (atdm model)  : {mj:8.1f} us  -> rig / mj_step = "
           f"{r['step_idle_us'] / mj:.2f}x idle, {r['rig_step_with_traffic_us'] / mj:.2f}x with traffic "
           f"({r['step_with_traffic_us'] / mj:.2f}x with the host drivers)")
+    print(f"MuJoCo plant + CanArmDrive : {r['plant_step_can_idle_us']:8.1f} us per plant.step (idle bus); in the drive "
+          f"(buses + 5 devices): {r['plant_drive_idle_us']:.1f} us idle = {r['plant_drive_idle_us'] / mj:.2f}x mj_step, "
+          f"{r['plant_drive_traffic_us']:.1f} us with 1 kHz cycles on both buses = "
+          f"{r['plant_drive_traffic_us'] / mj:.2f}x mj_step")

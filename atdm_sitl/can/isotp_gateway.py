@@ -78,7 +78,7 @@ class DynamixelGateway:
 
     def pump(self, now_ns: int) -> None:
         """Forward status packets that reached the gateway by ``now_ns`` (called once per step)."""
-        data = self.ttl.read()
+        data = self.ttl.read() if self.ttl.buffer else b""
         if data:
             for item in self._parser.feed(data):
                 if isinstance(item, dc.Packet):

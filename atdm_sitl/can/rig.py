@@ -120,6 +120,8 @@ class ActuatorRig:
         self._calls.put(fn)
 
     def _run_calls(self) -> None:
+        if self._calls.empty():
+            return
         while True:
             try:
                 fn = self._calls.get_nowait()

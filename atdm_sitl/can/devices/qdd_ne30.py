@@ -42,6 +42,10 @@ from atdm_sitl.can.innfos_codec import Alarm, Cmd, Mode
 from atdm_sitl.errors import VehicleConfigError
 
 TWO_PI = 2.0 * math.pi
+# Plain ints for the per-step mode tests (an Enum member lookup costs more than the comparison).
+_CURRENT, _POSITION, _PROFILE_POSITION, _PROFILE_VELOCITY = (int(Mode.CURRENT), int(Mode.POSITION),
+                                                             int(Mode.PROFILE_POSITION), int(Mode.PROFILE_VELOCITY))
+_RPM_TO_RAD_S = TWO_PI / 60.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,6 +158,7 @@ class QddNe30:
         self.unknown_commands = 0
         self.ignored_setpoints = 0
         self._lag_dt_s, self._lag_a = 0.0, 0.0  # current-loop lag factor, cached per dt
+        self._max_current_a = self.p.max_current_a  # a property of frozen params: computed once
 
     # ------------------------------------------------------------------ measurements
     @property
@@ -385,7 +390,7 @@ class QddNe30:
         current_cmd = 0.0
         if self.powered and self.alarm_word == 0:
             current_cmd = self._loops(dt_s, shaft_velocity_rad_s)
-            limit = self.current_limit_a if self.current_limit_a < p.max_current_a else p.max_current_a
+            limit = self.current_limit_a if self.current_limit_a < self._max_current_a else self._max_current_a
             current_cmd = max(-limit, min(limit, current_cmd))
         else:
             self._vel_integral_a = 0.0
@@ -402,26 +407,29 @@ class QddNe30:
         p = self.p
         g = p.gear_ratio
         mode = self.mode
-        if mode == Mode.CURRENT:
+        if mode == _CURRENT:
             return self.target_current_a
-        if mode in (Mode.POSITION, Mode.PROFILE_POSITION):
+        if mode == _POSITION or mode == _PROFILE_POSITION:
             target = self.target_position_r
-            if mode == Mode.PROFILE_POSITION:
+            if mode == _PROFILE_POSITION:
                 target = self._profile_position(dt_s)
-            err_out_rad = (target - self.position_r) * TWO_PI / g
-            vel_cmd_out = p.position_kp_1_s * err_out_rad
+            vel_cmd_out = p.position_kp_1_s * (target - self.position_r) * TWO_PI / g
         else:
             vel_rpm = self.target_velocity_rpm
-            if mode == Mode.PROFILE_VELOCITY:
+            if mode == _PROFILE_VELOCITY:
                 step = p.profile_acceleration_rpm_s * dt_s
                 self._profile_vel_rpm += max(-step, min(step, vel_rpm - self._profile_vel_rpm))
                 vel_rpm = self._profile_vel_rpm
-            vel_cmd_out = vel_rpm * TWO_PI / 60.0 / g
-        vmax_out = self.velocity_limit_rpm * TWO_PI / 60.0 / g
-        vel_cmd_out = max(-vmax_out, min(vmax_out, vel_cmd_out))
+            vel_cmd_out = vel_rpm * _RPM_TO_RAD_S / g
+        vmax_out = self.velocity_limit_rpm * _RPM_TO_RAD_S / g
+        if vel_cmd_out > vmax_out:
+            vel_cmd_out = vmax_out
+        elif vel_cmd_out < -vmax_out:
+            vel_cmd_out = -vmax_out
         err = vel_cmd_out - vel_out_rad_s
-        limit = min(self.current_limit_a, p.max_current_a)
-        self._vel_integral_a = max(-limit, min(limit, self._vel_integral_a + p.velocity_ki_a_rad * err * dt_s))
+        limit = self.current_limit_a if self.current_limit_a < self._max_current_a else self._max_current_a
+        i = self._vel_integral_a + p.velocity_ki_a_rad * err * dt_s
+        self._vel_integral_a = limit if i > limit else (-limit if i < -limit else i)
         return p.velocity_kp_a_s_rad * err + self._vel_integral_a
 
     def _profile_position(self, dt_s: float) -> float:
