@@ -335,14 +335,23 @@ class CanMedium:
 
     def _next_start_ns(self) -> int | None:
         """Earliest instant a transmission could start, or None."""
-        floor = max(self.now_ns, self._idle_since_ns)
-        cands = [max(floor, n.suspend_until_ns) for n in self.nodes if n.tx and n.bus_off_since_ns is None]
+        floor = self.now_ns if self.now_ns > self._idle_since_ns else self._idle_since_ns
+        best = None
+        for n in self.nodes:  # one pass, no temporaries: this runs at every wire event
+            if n.tx and n.bus_off_since_ns is None:
+                t = n.suspend_until_ns if n.suspend_until_ns > floor else floor
+                if best is None or t < best:
+                    best = t
         if self._pending_delayed:
-            cands.append(max(floor, self._pending_delayed[0][0]))
+            t = max(floor, self._pending_delayed[0][0])
+            if best is None or t < best:
+                best = t
         for node, _, start, stop in self._babblers:
             if max(start, floor) < stop and node.bus_off_since_ns is None:
-                cands.append(max(start, floor))
-        return min(cands) if cands else None
+                t = max(start, floor)
+                if best is None or t < best:
+                    best = t
+        return best
 
     def next_event_ns(self) -> int | None:
         """When something next happens on the wire (frame end, frame start, bus-off recovery)."""
@@ -442,11 +451,15 @@ class CanMedium:
 
     def _start_transmission(self) -> bool:
         start = self.now_ns
-        contenders = [n for n in self.nodes if n.tx and n.bus_off_since_ns is None and n.suspend_until_ns <= start]
-        if not contenders:
+        # Arbitration: lowest ID wins; equal IDs -> the earlier queued frame (each node offers its
+        # heap's head, i.e. its own (ID, seq) minimum).
+        winner = None
+        for n in self.nodes:
+            if n.tx and n.bus_off_since_ns is None and n.suspend_until_ns <= start:
+                if winner is None or n.tx[0] < winner.tx[0]:
+                    winner = n
+        if winner is None:
             return False
-        # Arbitration: lowest ID wins; equal IDs -> the earlier queued frame.
-        winner = min(contenders, key=lambda n: (n.tx[0][0], n.tx[0][1]))
         tx = winner.tx[0][2]
         self._max_latency_ns = max(self._max_latency_ns, start - tx.queued_ns)
         f = self.faults
@@ -469,7 +482,10 @@ class CanMedium:
         self._inflight = None
         self.now_ns = end
         self._busy_ns += end - start
-        receivers = [n for n in self.nodes if n is not winner and n.bus_off_since_ns is None]
+        if self._n_bus_off:
+            receivers = [n for n in self.nodes if n is not winner and n.bus_off_since_ns is None]
+        else:
+            receivers = [n for n in self.nodes if n is not winner]
         if corrupt:
             # The frame stays queued: automatic retransmission (unless the sender is now bus-off).
             self._error_frames += 1
@@ -522,9 +538,10 @@ class CanMedium:
         self._gap_accounted_ns = end_ns
         self._gap_bits = 0
         # Every bus-off node sees the frame's 11 trailing recessive bits (ACK delim + EOF + IFS).
-        for n in self.nodes:
-            if n.bus_off_since_ns is not None and n is not sender:
-                n.recovery_sequences += 1
+        if self._n_bus_off:
+            for n in self.nodes:
+                if n.bus_off_since_ns is not None and n is not sender:
+                    n.recovery_sequences += 1
         if sender.tec > ERROR_PASSIVE_LIMIT or sender.rec > ERROR_PASSIVE_LIMIT:
             sender.suspend_until_ns = end_ns + self.bits_to_ns(SUSPEND_TRANSMISSION_BITS)
 
