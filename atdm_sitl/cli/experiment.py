@@ -7,6 +7,7 @@ writes the files); this module only parses options and prints. To add working co
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -124,3 +125,122 @@ def _print_sweep(result) -> None:
     con.print(t)
     con.print("first row = the packaged vehicle's defaults; model err = worst relative RMS error of the complete "
               "analytic model against the mount sensor over the four series of that row")
+
+
+# ---- working conditions 2 and 3: hovering under a flight stack (atdm_sitl.studies.hover) --------------
+
+
+def _hover_options(f):
+    """The options wc2 and wc3 share."""
+    options = [
+        click.option("--json", "as_json", is_flag=True, help="Print one JSON object (stdout) instead of tables."),
+        click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+                     metavar="DIR", help="Write CSV, PNG plots, one Rerun recording per arm (DIR/<arm>.rrd) and "
+                                         "the sessions' logs (DIR/<arm>/) to DIR."),
+        click.option("--autopilot", type=click.Choice(["embedded", "px4"]), default="embedded", show_default=True,
+                     help="Flight stack: our embedded autopilot, or a real PX4 SITL binary (--px4-bin)."),
+        click.option("--px4-bin", type=click.Path(dir_okay=False, path_type=Path), envvar="PX4_SITL_BIN",
+                     default=None, metavar="PATH", help="PX4 SITL binary (build/px4_sitl_default/bin/px4) "
+                                                        "[env PX4_SITL_BIN]."),
+        click.option("--duration", "duration_s", type=float, default=30.0, show_default=True, metavar="S",
+                     help="Seconds of arm motion the metrics cover (whole 10 s periods recommended), after "
+                          "a 10 s settle with the arm at rest and a 1.5 s smooth start."),
+        click.option("--instance", type=int, default=0, show_default=True, metavar="N",
+                     help="SITL instance: HIL port 4560+N, MAVSDK on UDP 14540+N."),
+        click.option("--no-record", is_flag=True, help="Do not write the Rerun recordings."),
+    ]
+    for option in reversed(options):
+        f = option(f)
+    return f
+
+
+def _run_hover(obj, condition: str, as_json: bool, out_dir: Path | None, autopilot: str, px4_bin: Path | None,
+               duration_s: float, instance: int, no_record: bool) -> None:
+    import tempfile
+
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from atdm_sitl.studies import hover as study
+
+    options = study.HoverOptions(condition=condition, duration_s=duration_s, autopilot=autopilot,  # type: ignore[arg-type]
+                                 px4_bin=px4_bin if autopilot == "px4" else None, instance=instance)
+    vehicle = obj.vehicle()
+    err = Console(stderr=True, highlight=False)
+    with contextlib.ExitStack() as stack:
+        work = out_dir if out_dir is not None else Path(stack.enter_context(tempfile.TemporaryDirectory()))
+        progress = stack.enter_context(Progress(
+            TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
+            console=err, transient=False))
+        tasks: dict[str, int] = {}
+
+        def on_progress(p) -> None:
+            if p.arm not in tasks:
+                tasks[p.arm] = progress.add_task(f"{condition} {p.arm}", total=options.duration_s, info="")
+            info = f"{p.phase}  sim {p.sim_time_s:6.1f} s  {p.real_time_factor:4.1f}x real time"
+            if p.motion_time_s is not None:
+                info += f"  motion t {p.motion_time_s:5.1f} s"
+            done = options.duration_s if p.phase == "landing" else max(0.0, p.motion_time_s or 0.0)
+            progress.update(tasks[p.arm], completed=min(done, options.duration_s), info=info)
+
+        result = study.run_hover(vehicle, options, work, record=out_dir is not None and not no_record,
+                                 progress=on_progress)
+        paths = study.write_outputs(result, out_dir) if out_dir is not None else []
+    if as_json:
+        click.echo(json.dumps(result.to_json()))
+        return
+    _print_hover(result)
+    for p in paths + [r.recording for r in result.runs if r.recording is not None]:
+        click.echo(f"wrote {p}")
+
+
+def _print_hover(result) -> None:
+    import math
+
+    from rich.table import Table
+
+    o = result.options
+    t = Table(title=f"Working condition {o.condition[-1]}, hovering ({o.autopilot} autopilot, "
+                    f"{o.duration_s:g} s of motion) — deviation from the settled hover (truth)")
+    for col in ("arm", "|dp| MAV [m]", "|dp| RMSV [m]", "|dp| max [m]", "att MAV [deg]", "att RMSV [deg]",
+                "att max [deg]", "unstable", "real time"):
+        t.add_column(col, justify="left" if col == "arm" else "right")
+    deg = math.degrees
+    for r, run in zip((result.atdm, result.serial), result.runs):
+        t.add_row(r.arm, _fmt(r.position.mav), _fmt(r.position.rmsv), _fmt(r.position_max_m),
+                  _fmt(deg(r.attitude.mav)), _fmt(deg(r.attitude.rmsv)), _fmt(deg(r.attitude_max_rad)),
+                  "YES" if r.stability.unstable else "no", f"{run.session['real_time_factor']:.1f}x")
+    t.add_row("ATDM/serial", _fmt(result.position_ratio.mav), _fmt(result.position_ratio.rmsv), "",
+              _fmt(result.attitude_ratio.mav), _fmt(result.attitude_ratio.rmsv), "", "", "", style="bold")
+    con = _console()
+    con.print(t)
+    a = result.assumptions
+    con.print(f"position: {a['position_deviation']}; attitude: {a['attitude_deviation']}")
+    con.print(f"instability: {a['instability']}")
+    con.print(f"metrics over {a['metrics_window']}; sensors: {a['sensors']}")
+
+
+@experiment.command("wc2")
+@_hover_options
+@click.pass_obj
+def wc2(obj, **kwargs) -> None:
+    """Working condition 2: hovering under the flight controller; the three wrist joints swing
+    (amplitude pi/2, period 10 s; studies/motions.py). Both arms, one full SITL session each.
+
+    Prints MAV and RMSV of the true position deviation and of the attitude deviation per arm, the
+    ATDM/serial ratios and an instability flag per arm.
+    """
+    _run_hover(obj, "wc2", **kwargs)
+
+
+@experiment.command("wc3")
+@_hover_options
+@click.pass_obj
+def wc3(obj, **kwargs) -> None:
+    """Working condition 3: hovering under the flight controller; the arm moves as in working
+    condition 1 (elbow 5 s, wrist 10 s, amplitude pi/2). Both arms, one full SITL session each.
+
+    Prints MAV and RMSV of the true position deviation and of the attitude deviation per arm, the
+    ATDM/serial ratios and an instability flag per arm.
+    """
+    _run_hover(obj, "wc3", **kwargs)
