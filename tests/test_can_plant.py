@@ -15,6 +15,7 @@ import can
 import numpy as np
 import pytest
 
+from atdm_sitl.can import dynamixel_codec as dc
 from atdm_sitl.can import innfos_codec as ic
 from atdm_sitl.can.arm import ArmController
 from atdm_sitl.can.drivers.dynamixel import DynamixelDriver
@@ -214,3 +215,21 @@ def test_session_refuses_an_unknown_log_format(vehicle, tmp_path):
     with pytest.raises(UsageError, match=r"\.blf"):
         CanSession(plant, vehicle, tmp_path, can_log=tmp_path / "can.txt")
     assert not (tmp_path / "buses.json").exists()
+
+
+def test_roll_cable_break_reaches_the_dynamixel_driver_as_a_hardware_alert(arm, vehicle):
+    """A roll cable cut in the plant (its latched break flag: the lowest seam; a real break by
+    over-tension is the elbow test above) reaches the host through the gateway as an XM430 hardware
+    alert, and it stays while the cable is broken, even across a REBOOT."""
+    dxl = DynamixelDriver(IsotpPortHandler(arm.hosts[arm.rig.layout.gateway_can]),
+                          working_load_n=vehicle.cable.working_load_n)
+    rid = arm.ids["wrist_roll"]
+    dxl.configure([rid])
+    assert dxl.read(rid, "hardware_error_status") == 0
+    arm.plant.transmission.broken[6] = True  # roll+
+    arm.plant.step()
+    with pytest.raises(AlarmError, match="SIM_LOAD_LOST"):
+        dxl.write(rid, "led", 1)  # any write's status carries the alert
+    dxl.reboot(rid)  # clears hardware errors, but the cause persists
+    assert dxl.read(rid, "hardware_error_status") & dc.HardwareError.SIM_LOAD_LOST
+    assert arm.rig.devices["gripper"].hardware_error == 0  # only the roll servo lost its load
