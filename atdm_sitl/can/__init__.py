@@ -11,4 +11,13 @@ Layers (one module per concept, the lower never imports the upper):
 - :mod:`.drivers` (host side, would run against hardware), :mod:`.transmission` (joint <-> capstan
   mapping, shared with the plant), :mod:`.arm` (joint-space controller API).
 - :mod:`.bus_layout` — buses and devices from the vehicle file, and the bus-load report.
+- :mod:`.rig` — every bus and device of the vehicle, the step order written once;
+  :mod:`.plant_drive` — ``CanArmDrive``, the MuJoCo plant's arm drive backed by the rig;
+  :mod:`.session` — ``CanSession``, what ``atdm-sitl run --can`` builds (transports, buses.json, log);
+  :mod:`.serve` — the rig standalone on a stand-in load (``atdm-sitl can serve``).
+
+Hot path: inside the medium a frame is a :class:`.simbus.WireFrame` (python-can ``Message`` objects
+only at the edges: a host handle's ``recv``, the logging taps, socketcand), its stuffed bit count is
+computed once at submit, idle media and TTL lines skip their event loop, and the devices step in
+scalar math (``bench/bench_can.py`` prints the cost per physics step against ``mj_step``).
 """
