@@ -194,3 +194,18 @@ def test_network_by_channel():
     b.shutdown()
     with pytest.raises(AtdmError, match="channels: can0, can1"):
         net["can7"]
+
+
+def test_acceptance_filter_delivers_only_its_ids_and_still_counts_receptions(medium):
+    tx, rx = bus(medium, "tx"), bus(medium, "rx")
+    rx.set_acceptance({0x12})
+    for arb in (0x11, 0x12, 0x13):
+        tx.send(msg(arb, b"\x01"))
+    medium.step_to(medium.now_ns + 2_000_000)
+    got = rx.recv(timeout=0.0)
+    assert got is not None and got.arbitration_id == 0x12 and rx.recv(timeout=0.0) is None
+    assert rx.node.rx_ok == 3  # the controller received all three; the filter passed one
+    rx.set_acceptance(None)
+    tx.send(msg(0x13, b"\x02"))
+    medium.step_to(medium.now_ns + 1_000_000)
+    assert rx.recv(timeout=0.0).arbitration_id == 0x13

@@ -47,6 +47,7 @@ class DynamixelGateway:
         self.bus = SimCanBus(medium=medium, node_name=f"dxl-gateway-{ttl.channel}")
         self.channel = ttl.channel
         self.bus.set_listener(self._on_frame)
+        self.bus.set_acceptance({rx_id})
         self._frames: deque[isotp.CanMessage] = deque()
         addr = isotp.Address(isotp.AddressingMode.Normal_11bits, rxid=rx_id, txid=tx_id)
         self.tp = isotp.TransportLayerLogic(rxfn=self._rxfn, txfn=self._txfn, address=addr, params=ISOTP_PARAMS)

@@ -28,6 +28,7 @@ class InnfosNode:
         self.response_latency_ns = response_latency_ns
         self.bus = SimCanBus(medium=medium, node_name=f"innfos-{drive.device_id}")
         self.bus.set_listener(self._on_frame)
+        self.bus.set_acceptance({drive.device_id, INNFOS_BROADCAST_ID})
         self.replies_lost = 0
 
     def _on_frame(self, frame: WireFrame) -> None:

@@ -165,6 +165,9 @@ class Node:
     auto_recover: bool = True
     receive_own: bool = False
     listener: Callable[[WireFrame], None] | None = None
+    #: Hardware acceptance filter: only these IDs reach ``listener``/``rx`` (None: every frame). The
+    #: controller still receives (and counts) every frame; the filter saves the host the interrupt.
+    accept_ids: frozenset[int] | None = None
     rx: deque = field(default_factory=deque)
     tx: list = field(default_factory=list)  # heap of (arbitration_id, seq, _Tx) when ready
     delayed: int = 0  # this node's frames still in the medium's not-yet-ready heap
@@ -518,10 +521,13 @@ class CanMedium:
             msg = frame.to_message()
             for fn in self._taps:
                 fn(msg)
+        arb = tx.arbitration_id
         for r in receivers:
             if r.rec:
                 r.rec -= 1
             r.rx_ok += 1
+            if r.accept_ids is not None and arb not in r.accept_ids:
+                continue
             if r.listener is not None:
                 r.listener(frame)
             else:
@@ -613,6 +619,10 @@ class SimCanBus(can.BusABC):
     # Simulation time, for drivers that measure deadlines (see drivers.innfos).
     def sim_clock(self) -> float:
         return self.medium.now_ns / 1e9
+
+    def set_acceptance(self, ids: Iterable[int] | None) -> None:
+        """Deliver only frames with these IDs (a controller's acceptance filter; None: all)."""
+        self.node.accept_ids = None if ids is None else frozenset(ids)
 
     def set_listener(self, fn: Callable[[WireFrame], None] | None) -> None:
         """Deliver frames (:class:`WireFrame`) to ``fn`` at their completion instant instead of queueing
