@@ -36,6 +36,9 @@ def _check_shape(doc: dict) -> None:
             assert 0 < m["mav"] <= m["rmsv"]  # RMS >= mean of a magnitude
         assert isinstance(doc["instability"][arm], bool)
         assert doc["sessions"][arm]["ended_by"] == "done"
+        # landed with the arm stowed: on its feet and upright, not tipped over by the arm
+        assert doc["sessions"][arm]["final_on_ground"] is True
+        assert doc["sessions"][arm]["final_tilt_deg"] < 10.0
     for key in ("position", "attitude"):
         r = doc["ratio"][key]
         assert r["rmsv"] == pytest.approx(doc["atdm"][key]["rmsv"] / doc["serial"][key]["rmsv"])
@@ -81,6 +84,7 @@ def test_wc3_atdm_displaces_the_hover_less_than_serial(wc3_cli):
     """The paper's point, in the condition where it is robust (elbow and wrist moving): with the
     actuators on the base the vehicle deviates less, in position and in attitude, and stays stable."""
     doc, _, _ = wc3_cli
+    print(json.dumps({k: doc[k] for k in ("atdm", "serial", "ratio", "instability")}, indent=1))
     assert doc["ratio"]["position"]["rmsv"] < 0.8
     assert doc["ratio"]["attitude"]["rmsv"] < 1.0
     assert doc["instability"]["atdm"] is False
@@ -111,7 +115,9 @@ def test_wc3_with_px4(vehicle, tmp_path):
     options = hover.HoverOptions(condition="wc3", duration_s=10.0, settle_s=5.0, instance=74, autopilot="px4",
                                  px4_bin=Path(os.environ["PX4_SITL_BIN"]))
     result = hover.run_hover(vehicle, options, tmp_path, record=True)
-    _check_shape(result.to_json())
+    doc = result.to_json()
+    print(json.dumps({k: doc[k] for k in ("atdm", "serial", "ratio", "instability")}, indent=1))
+    _check_shape(doc)
     _verify_rrd(tmp_path / "atdm.rrd")
     assert result.position_ratio.rmsv < 1.0
 

@@ -180,7 +180,7 @@ def _run_hover(obj, condition: str, as_json: bool, out_dir: Path | None, autopil
             info = f"{p.phase}  sim {p.sim_time_s:6.1f} s  {p.real_time_factor:4.1f}x real time"
             if p.motion_time_s is not None:
                 info += f"  motion t {p.motion_time_s:5.1f} s"
-            done = options.duration_s if p.phase == "landing" else max(0.0, p.motion_time_s or 0.0)
+            done = options.duration_s if p.phase in ("stow", "landing") else max(0.0, p.motion_time_s or 0.0)
             progress.update(tasks[p.arm], completed=min(done, options.duration_s), info=info)
 
         result = study.run_hover(vehicle, options, work, record=out_dir is not None and not no_record,

@@ -13,7 +13,7 @@ Phases on the plant side (simulation time)::
 
     hold reached -> pose (arm to the motion's start pose, pose_s) -> settle (settle_s, arm at rest:
     the hover reference) -> motion: rest + smooth lead-in (motions.py), then duration_s of the pure
-    sinusoid (the metrics window) -> arm held, land
+    sinusoid (the metrics window) -> stow (arm back to its stowed pose, pose_s) -> land
 
 **Deviations** (TRUE state, the plant's ground truth at the IMU site, NED/FRD, every 4 ms tick):
 
@@ -93,7 +93,7 @@ class HoverOptions:
     px4_bin: Path | None = None
     instance: int = 0
     altitude_m: float = 5.0
-    pose_s: float = 3.0  # arm from its stowed pose to the motion's start pose (not measured)
+    pose_s: float = 3.0  # arm from its stowed pose to the motion's start pose, and back after it (not measured)
     settle_s: float = 10.0  # hover with the arm at rest: the reference position and attitude
     land: bool = True
     seed: int = 0
@@ -125,11 +125,18 @@ class HoverOptions:
     def motion(self) -> motions.ArmMotion:
         return CONDITIONS[self.condition]()
 
+    def api_url(self) -> str:
+        """Where MAVSDK listens: 14540+N. PX4 sends its offboard (API) link there only for instances
+        0..9; above 9 every instance sends to 14549 (PX4 ROMFS init.d-posix/px4-rc.mavlink:
+        ``[ "$px4_instance" -gt 9 ] && udp_offboard_port_remote=14549``). Ours always uses 14540+N."""
+        n = min(self.instance, 9) if self.autopilot == "px4" else self.instance
+        return f"udpin://127.0.0.1:{14540 + n}"
+
     def session_cap_s(self) -> float:
         """Simulation seconds after which a session is given up (start-up, take-off and landing
         allowance of 300 s on top of the study's own phases)."""
         m = self.motion()
-        return 300.0 + self.pose_s + self.settle_s - m.start_time_s + self.duration_s
+        return 300.0 + 2 * self.pose_s + self.settle_s - m.start_time_s + self.duration_s
 
 
 def sensors_config():
@@ -150,7 +157,7 @@ class Progress:
     """What a progress display gets about once per simulated second (from the simulation thread)."""
 
     arm: str
-    phase: str  # "flight stack" | "pose" | "settle" | "motion" | "landing"
+    phase: str  # "flight stack" | "pose" | "settle" | "motion" | "stow" | "landing"
     sim_time_s: float  # since the session started
     real_time_factor: float
     motion_time_s: float | None  # motion time (the metrics window is [0, duration)), in phase motion
@@ -178,6 +185,7 @@ class _PlantSide:
         self.settle: list[tuple[float, np.ndarray, np.ndarray]] = []
         self.samples: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self._p_hover: np.ndarray | None = None
+        self.last_truth = None
         self._r_hover_inv: Rotation | None = None
 
     def on_tick(self, plant) -> None:
@@ -214,8 +222,16 @@ class _PlantSide:
             if dev > DIVERGED_M or tilt > DIVERGED_DEG:
                 self.diverged = True
             if t_us >= self._end_us or self.diverged:
+                # Back to the stow pose before landing: the motion ends near th = 0, the arm hanging
+                # straight down, which would touch the ground first and tip the vehicle over.
+                plant.set_arm_targets(np.asarray(plant.vehicle.arm.stow_angles_rad, dtype=float))
+                self._enter("stow", t_us)
+        elif phase == "stow":
+            if t_us - self._t_phase_us >= self.options.pose_s * 1e6:
                 self._enter("landing", t_us)
                 self.motion_done.set()
+        elif phase == "landing":
+            self.last_truth = plant.truth()  # how the session ended: on the ground, upright?
         if self.progress is not None and t_us >= self._next_progress_us:
             self._next_progress_us = t_us + 1_000_000
             sim_s = (t_us - self._t_session_us) * 1e-6
@@ -294,7 +310,7 @@ class _GroundStation:
         from mavsdk.plugins.telemetry import FlightMode
 
         o = self.options
-        url = f"udpin://127.0.0.1:{14540 + o.instance}"
+        url = o.api_url()
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(config) as mav:
             await mav.add_any_connection(url)
@@ -319,7 +335,7 @@ class _GroundStation:
             m = o.motion()
             # The plant side runs pose + settle + motion in simulation time; at >= 1x real time this
             # wall deadline is generous (and a slower machine still gets 3x the sim seconds).
-            budget = 3.0 * (o.pose_s + o.settle_s - m.start_time_s + o.duration_s) + 60.0
+            budget = 3.0 * (2 * o.pose_s + o.settle_s - m.start_time_s + o.duration_s) + 60.0
             deadline = time.monotonic() + budget
             while not self.motion_done.is_set():
                 if time.monotonic() > deadline:
@@ -434,6 +450,11 @@ def fly_arm(vehicle: VehicleConfig, arm: str, options: HoverOptions, session_dir
     session = {"ended_by": summary.ended_by, "sim_time_s": summary.sim_time_s, "wall_time_s": summary.wall_time_s,
                "real_time_factor": summary.real_time_factor, "lockstep_timeouts": summary.lockstep_timeouts,
                "landed": options.land and summary.ended_by == "done", "dir": str(session_dir)}
+    last = plant_side.last_truth
+    if last is not None:  # the vehicle's state at the end: the landing left it upright on its feet?
+        r = last.rotation_ned_frd
+        session.update(final_on_ground=bool(last.on_ground),
+                       final_tilt_deg=math.degrees(math.acos(max(-1.0, min(1.0, float(r[2, 2]))))))
     return HoverRun(arm, t, window, pos, p_hover, pos - p_hover, rot.magnitude(), rpy,
                     np.array([s[3] for s in plant_side.samples]), np.array([s[4] for s in plant_side.samples]),
                     plant_side.diverged, session, recording if recording is not None and recording.exists() else None)
