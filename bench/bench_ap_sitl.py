@@ -7,7 +7,13 @@ station port 14550+N while the vehicle hovers for ``--hover`` simulated seconds.
 real-time factor of the hover (target >= 20x), the estimated horizontal drift, and the machine load
 (the figure depends on it: 2 shared cores here).
 
-    .venv/bin/python bench/bench_ap_sitl.py [--hover 60] [--instance 12]
+Where the time goes: the CPU time (user + system, from /proc/PID/stat) each process spent during the
+hover, per 4 ms sensor tick, beside the wall time per tick (lockstep is a strict ping-pong, so wall
+~= plant CPU + autopilot CPU + the socket round trips + scheduling). ``--profile DIR`` runs both
+processes under cProfile (which slows them ~1.5-2x; use it for the distribution, not the total) and
+prints each one's top functions in microseconds of own time per tick; the .prof files stay in DIR.
+
+    .venv/bin/python bench/bench_ap_sitl.py [--hover 60] [--instance 12] [--profile DIR]
 """
 
 from __future__ import annotations
@@ -25,11 +31,23 @@ import time
 from pathlib import Path
 
 CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
+#: The console script (a Python file), so cProfile can run it as a script.
+CLI_SCRIPT = Path(sys.executable).with_name("atdm-sitl")
+TARGET_X = 20.0
+TICK_S = 0.004  # one IMU period: one HIL_SENSOR / HIL_ACTUATOR_CONTROLS round trip
 
 
-def start(args: list[str], log: Path) -> subprocess.Popen:
-    return subprocess.Popen(CLI + args, stdin=subprocess.DEVNULL, stdout=open(log, "wb"), stderr=subprocess.STDOUT,
+def start(args: list[str], log: Path, profile: Path | None = None) -> subprocess.Popen:
+    cmd = CLI + args if profile is None else [sys.executable, "-m", "cProfile", "-o", str(profile),
+                                               str(CLI_SCRIPT), *args]
+    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=open(log, "wb"), stderr=subprocess.STDOUT,
                             start_new_session=True)
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (all its threads) so far."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def stop(proc: subprocess.Popen) -> None:
@@ -43,8 +61,10 @@ def stop(proc: subprocess.Popen) -> None:
             continue
 
 
-def hover_clock(instance: int, hover_s: float, deadline_s: float) -> tuple[float, float, float]:
-    """(sim seconds, wall seconds, max horizontal drift of the estimate in m) over the hover."""
+def hover_clock(instance: int, hover_s: float, deadline_s: float,
+                on_edge=lambda: None) -> tuple[float, float, float]:
+    """(sim seconds, wall seconds, max horizontal drift of the estimate in m) over the hover;
+    ``on_edge()`` runs at its start and at its end (CPU snapshots)."""
     from atdm_sitl.mavlink.codec import MavCodec
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -71,8 +91,10 @@ def hover_clock(instance: int, hover_s: float, deadline_s: float) -> tuple[float
                     continue
                 t_sim = msg.time_boot_ms * 1e-3
                 if first is None:
+                    on_edge()
                     first = (t_sim, now)
                 elif t_sim - first[0] >= hover_s:
+                    on_edge()
                     return t_sim - first[0], now - first[1], drift
     finally:
         sock.close()
@@ -101,26 +123,63 @@ async def take_off(instance: int) -> None:
         await asyncio.wait_for(first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD), 120)
 
 
+def print_profile(path: Path, name: str, ticks: int, top: int = 18) -> None:
+    import pstats
+
+    if not path.exists():
+        print(f"  ({name}: no profile written)")
+        return
+    st = pstats.Stats(str(path))
+    total = st.total_tt
+    rows = sorted(st.stats.items(), key=lambda kv: kv[1][2], reverse=True)[:top]
+    print(f"{name}: cProfile, whole process life, {total:.1f} s own time; top by own time "
+          f"(us per hover tick is total / {ticks} ticks, indicative):")
+    for (file, line, func), (cc, nc, tt, ct, _) in rows:
+        where = f"{Path(file).name}:{line}" if line else file
+        print(f"  {tt / ticks * 1e6:8.1f} us/tick own  {ct / ticks * 1e6:8.1f} cum  {nc:>9}  {func}  ({where})")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hover", type=float, default=60.0, help="simulated seconds of hover to time")
     parser.add_argument("--instance", type=int, default=12)
+    parser.add_argument("--profile", type=Path, default=None, metavar="DIR",
+                        help="run both processes under cProfile and print their top functions")
     args = parser.parse_args()
+    if args.profile is not None:
+        args.profile.mkdir(parents=True, exist_ok=True)
+    prof = (lambda name: None) if args.profile is None else (lambda name: args.profile / f"{name}.prof")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        autopilot = start(["autopilot", "--instance", str(args.instance)], tmp / "autopilot.log")
+        autopilot = start(["autopilot", "--instance", str(args.instance)], tmp / "autopilot.log", prof("autopilot"))
         plant = start(["run", "--autopilot", "external", "--instance", str(args.instance), "--duration", "100000",
-                       "--out", str(tmp / "run")], tmp / "plant.log")
+                       "--out", str(tmp / "run")], tmp / "plant.log", prof("plant"))
+        snaps: list[tuple[float, float]] = []
         try:
             asyncio.run(take_off(args.instance))
-            sim_s, wall_s, drift_m = hover_clock(args.instance, args.hover, deadline_s=args.hover * 10 + 60)
+            sim_s, wall_s, drift_m = hover_clock(
+                args.instance, args.hover, deadline_s=args.hover * 10 + 60,
+                on_edge=lambda: snaps.append((cpu_s(plant.pid), cpu_s(autopilot.pid))))
         finally:
             stop(plant)
             stop(autopilot)
     load1, _, _ = os.getloadavg()
-    print(f"hover: {sim_s:.1f} sim s in {wall_s:.1f} wall s = {sim_s / wall_s:.2f}x real time (target >= 20x)")
+    ticks = round(sim_s / TICK_S)
+    x = sim_s / wall_s
+    print(f"hover: {sim_s:.1f} sim s in {wall_s:.1f} wall s = {x:.2f}x real time "
+          f"(target >= {TARGET_X:g}x: {'met' if x >= TARGET_X else f'NOT met, {TARGET_X / x:.1f}x short'})")
+    (p0, a0), (p1, a1) = snaps
+    plant_us, ap_us, wall_us = (p1 - p0) / ticks * 1e6, (a1 - a0) / ticks * 1e6, wall_s / ticks * 1e6
+    print(f"per 4 ms tick ({ticks} ticks): wall {wall_us:.0f} us = plant process CPU {plant_us:.0f} us + "
+          f"autopilot process CPU {ap_us:.0f} us + {wall_us - plant_us - ap_us:.0f} us neither "
+          f"(socket round trips, scheduling, the other jobs on the machine)")
+    print(f"  ceiling if the other process cost nothing: plant alone {TICK_S * 1e6 / plant_us:.1f}x, "
+          f"autopilot alone {TICK_S * 1e6 / ap_us:.1f}x real time")
     print(f"estimated horizontal drift during the hover: {drift_m:.3f} m")
     print(f"load average {load1:.2f} on {os.cpu_count()} cores")
+    if args.profile is not None:
+        for name in ("plant", "autopilot"):
+            print_profile(prof(name), name, ticks)
 
 
 if __name__ == "__main__":
