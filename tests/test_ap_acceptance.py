@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 
 from atdm_sitl.autopilot.geo import geo_to_ned, ned_to_geo
+from atdm_sitl.missions.common import start_mission
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
@@ -130,7 +131,7 @@ async def fly(system, *, check_refusal: bool) -> None:
 
     await mission.set_return_to_launch_after_mission(True)
     await mission.upload_mission(MissionPlan(square_plan(home.latitude_deg, home.longitude_deg)))
-    await mission.start_mission()
+    await start_mission(mission)  # PX4 validates an upload asynchronously: retry until it accepts
     last = await first_value(mission.subscribe_mission_progress(), lambda p: p.total > 0 and p.current >= p.total - 1,
                              timeout_s=300)
     assert last.total == 4

@@ -11,11 +11,11 @@ the CLI catches KeyboardInterrupt), SIGTERM, SIGKILL, each with a deadline. Its 
 from __future__ import annotations
 
 import logging
-import os
-import signal
 import subprocess
 import sys
 from pathlib import Path
+
+from atdm_sitl.sim.child import stop_process_group
 
 
 class EmbeddedAutopilotProcess:
@@ -48,17 +48,4 @@ class EmbeddedAutopilotProcess:
         proc = self._proc
         if proc is None:
             return None
-        for sig, share in ((signal.SIGINT, 0.6), (signal.SIGTERM, 0.3), (signal.SIGKILL, 0.1)):
-            if proc.poll() is not None:
-                break
-            if log:
-                log.info("stopping the embedded autopilot (pid %d) with %s", proc.pid, sig.name)
-            try:
-                os.killpg(proc.pid, sig)  # its own session: only the autopilot
-            except ProcessLookupError:
-                break
-            try:
-                proc.wait(timeout=max(0.5, timeout_s * share))
-            except subprocess.TimeoutExpired:
-                continue
-        return proc.poll()
+        return stop_process_group(proc, "the embedded autopilot", timeout_s, log)

@@ -117,3 +117,24 @@ def mavsdk_log_to(path: Path):
             yield path
         finally:
             log_unsubscribe()
+
+
+async def start_mission(mission: Any, timeout_s: float = 10.0) -> None:
+    """Start the uploaded mission, retrying while the autopilot is not ready to take it.
+
+    PX4's navigator validates an uploaded mission asynchronously (feasibility checks on its own loop),
+    and refuses Mission mode until it has ("Switching to Mission is currently not available"). A
+    script that starts right after the upload ACK can beat it, most easily in lockstep SITL running
+    faster than real time; a ground station simply tries again."""
+    from mavsdk.plugins.mission import MissionError as MavsdkMissionError
+
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while True:
+        try:
+            await mission.start_mission()
+            return
+        except MavsdkMissionError as exc:
+            if loop.time() > deadline:
+                raise MissionError(f"the autopilot refused to start the mission for {timeout_s:g} s: {exc}") from exc
+            await asyncio.sleep(0.5)

@@ -21,6 +21,7 @@ from atdm_sitl.missions.common import (
     distance_m,
     first_value,
     offset,
+    start_mission,
     wait_landed_and_disarmed,
     wait_ready,
 )
@@ -75,7 +76,7 @@ async def fly(url: str = DEFAULT_URL, waypoints: list[Waypoint] | None = None, *
     """Fly the survey; ``on_event(text)`` (optional, called from this coroutine's loop) hears each phase,
     flight-mode change and reached waypoint, e.g. to log them into a recording."""
     from mavsdk.asyncio.plugins.action import ActionAsync
-    from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
+    from mavsdk.asyncio.plugins.mission import MissionAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
     waypoints = waypoints or square()
@@ -119,7 +120,7 @@ async def _fly(system, telemetry, action, mission, waypoints: list[Waypoint], sp
     say(f"mission of {len(items)} waypoints uploaded")
     await action.arm()
     say("armed")
-    await mission.start_mission()  # PX4 takes off first when the mission starts on the ground
+    await start_mission(mission)  # PX4 takes off first when the mission starts on the ground
     seen = {"current": -1}
 
     def reached_last(p) -> bool:

@@ -30,11 +30,11 @@ from __future__ import annotations
 import logging
 import os
 import shutil
-import signal
 import subprocess
 from pathlib import Path
 
 from atdm_sitl.errors import UsageError
+from atdm_sitl.sim.child import stop_process_group
 
 #: Our airframe's SYS_AUTOSTART id: 22000-22999 is PX4's range for custom airframes.
 AIRFRAME_ID = 22071
@@ -125,17 +125,4 @@ class Px4Process:
         proc = self._proc
         if proc is None:
             return None
-        for sig, share in ((signal.SIGINT, 0.6), (signal.SIGTERM, 0.3), (signal.SIGKILL, 0.1)):
-            if proc.poll() is not None:
-                break
-            if log:
-                log.info("stopping PX4 (pid %d) with %s", proc.pid, sig.name)
-            try:
-                os.killpg(proc.pid, sig)  # its own session: only PX4 and anything it spawned
-            except ProcessLookupError:
-                break
-            try:
-                proc.wait(timeout=max(0.5, timeout_s * share))
-            except subprocess.TimeoutExpired:
-                continue
-        return proc.poll()
+        return stop_process_group(proc, "PX4", timeout_s, log)
