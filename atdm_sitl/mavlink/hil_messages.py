@@ -147,6 +147,8 @@ def message_interval_request(msg: mavlink.MAVLink_message) -> MessageIntervalReq
     """The request carried by a COMMAND_LONG, or None if it is another command."""
     if msg.get_type() != "COMMAND_LONG" or msg.command != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
         return None
+    if not (math.isfinite(msg.param1) and math.isfinite(msg.param2)):
+        return None  # NaN/inf from a hostile or broken peer: no request (answered UNSUPPORTED), not a crash
     return MessageIntervalRequest(message_id=int(msg.param1), interval_us=int(msg.param2))
 
 

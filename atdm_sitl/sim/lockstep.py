@@ -294,7 +294,9 @@ class LockstepLoop:
 
     def _on_controls(self, controls: hm.ActuatorControls) -> None:
         self.counters.actuator_controls += 1
-        if self._controls is not None and controls.time_us < self._controls.time_us:
+        # A reply from the future (time_usec beyond the plant's clock: no honest peer sends one) would
+        # satisfy every later lockstep wait at once, so the loop would stop reading the peer: refused.
+        if controls.time_us > self.plant.time_us or (self._controls is not None and controls.time_us < self._controls.time_us):
             self.counters.stale_replies += 1
             return
         first = self._controls is None
