@@ -46,7 +46,22 @@ def start(args: list[str], log: Path, profile: Path | None = None) -> subprocess
 
 def cpu_s(pid: int) -> float:
     """User + system CPU seconds of a process (all its threads) so far."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return _stat_cpu_s(Path(f"/proc/{pid}/stat"))
+
+
+def thread_cpu_s(pid: int) -> dict[int, float]:
+    """CPU seconds per thread id of a process (/proc/PID/task/TID/stat)."""
+    out = {}
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out[int(task.name)] = _stat_cpu_s(task / "stat")
+        except (FileNotFoundError, ProcessLookupError):
+            continue  # the thread ended meanwhile
+    return out
+
+
+def _stat_cpu_s(path: Path) -> float:
+    fields = path.read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
@@ -123,6 +138,44 @@ async def take_off(instance: int) -> None:
         await asyncio.wait_for(first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD), 120)
 
 
+def codec_cost_per_tick_us(ticks: int = 5000) -> dict[str, float]:
+    """CPU us per tick of the HIL frames both ends handle (pymavlink pack + parse), per CRC implementation.
+
+    Per 4 ms tick the plant encodes a HIL_SENSOR, 0.8 HIL_STATE_QUATERNION (PX4 asks for one every
+    5000 us) and 0.04 HIL_GPS (10 Hz), and decodes one HIL_ACTUATOR_CONTROLS; the autopilot does the
+    converse. pymavlink computes its CRC with ``fastcrc`` when installed, else in pure Python per byte.
+    """
+    from pymavlink.dialects.v20 import development as dialect
+
+    from atdm_sitl.mavlink.codec import MavCodec, mavlink
+
+    sensor = mavlink.MAVLink_hil_sensor_message(
+        time_usec=1, xacc=0.1, yacc=-0.2, zacc=-9.8, xgyro=0.01, ygyro=0.02, zgyro=0.03, xmag=0.2, ymag=0.01,
+        zmag=0.4, abs_pressure=1013.2, diff_pressure=0.0, pressure_alt=5.1, temperature=20.0, fields_updated=4095, id=0)
+    quat = mavlink.MAVLink_hil_state_quaternion_message(1, [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3, 473977000, 85456000,
+                                                        488000, 1, 2, 3, 4, 5, 6, 7, 8)
+    gps = mavlink.MAVLink_hil_gps_message(1, 3, 473977000, 85456000, 488000, 80, 120, 5, 1, 2, 3, 0, 14, 0, 0)
+    controls = mavlink.MAVLink_hil_actuator_controls_message(1, [0.5] * 6 + [0.0] * 10, 129, 1)
+    out = {}
+    original = dialect.x25crc
+    impls = [("pure Python", getattr(dialect, "_x25crc_slow", None)), ("fastcrc", getattr(dialect, "_x25crc_fast", None))]
+    try:
+        for name, impl in impls:
+            if impl is None or (name == "fastcrc" and original is not impl):
+                continue  # fastcrc not installed
+            dialect.x25crc = impl  # looked up at call time by pack and decode
+            plant, ap = MavCodec(1, 200), MavCodec(13, 1)
+            t = time.process_time()
+            for k in range(ticks):
+                wire = plant.encode(sensor) + (plant.encode(quat) if k % 5 else b"") + (plant.encode(gps) if k % 25 == 0 else b"")
+                ap.decode(wire)
+                plant.decode(ap.encode(controls))
+            out[name] = (time.process_time() - t) / ticks * 1e6
+    finally:
+        dialect.x25crc = original
+    return out
+
+
 def print_profile(path: Path, name: str, ticks: int, top: int = 18) -> None:
     import pstats
 
@@ -154,12 +207,12 @@ def main() -> None:
         autopilot = start(["autopilot", "--instance", str(args.instance)], tmp / "autopilot.log", prof("autopilot"))
         plant = start(["run", "--autopilot", "external", "--instance", str(args.instance), "--duration", "100000",
                        "--out", str(tmp / "run")], tmp / "plant.log", prof("plant"))
-        snaps: list[tuple[float, float]] = []
+        snaps: list[tuple[float, float, dict[int, float]]] = []
         try:
             asyncio.run(take_off(args.instance))
             sim_s, wall_s, drift_m = hover_clock(
                 args.instance, args.hover, deadline_s=args.hover * 10 + 60,
-                on_edge=lambda: snaps.append((cpu_s(plant.pid), cpu_s(autopilot.pid))))
+                on_edge=lambda: snaps.append((cpu_s(plant.pid), cpu_s(autopilot.pid), thread_cpu_s(autopilot.pid))))
         finally:
             stop(plant)
             stop(autopilot)
@@ -168,13 +221,21 @@ def main() -> None:
     x = sim_s / wall_s
     print(f"hover: {sim_s:.1f} sim s in {wall_s:.1f} wall s = {x:.2f}x real time "
           f"(target >= {TARGET_X:g}x: {'met' if x >= TARGET_X else f'NOT met, {TARGET_X / x:.1f}x short'})")
-    (p0, a0), (p1, a1) = snaps
+    (p0, a0, th0), (p1, a1, th1) = snaps
     plant_us, ap_us, wall_us = (p1 - p0) / ticks * 1e6, (a1 - a0) / ticks * 1e6, wall_s / ticks * 1e6
+    # The main thread (tid = pid) runs the flight core; the others are the ground link (wall-clock
+    # timers: a cost per wall second, so per tick it shrinks as the simulation gets faster).
+    core_us = (th1.get(autopilot.pid, 0.0) - th0.get(autopilot.pid, 0.0)) / ticks * 1e6
     print(f"per 4 ms tick ({ticks} ticks): wall {wall_us:.0f} us = plant process CPU {plant_us:.0f} us + "
           f"autopilot process CPU {ap_us:.0f} us + {wall_us - plant_us - ap_us:.0f} us neither "
           f"(socket round trips, scheduling, the other jobs on the machine)")
+    print(f"  autopilot: flight-core thread {core_us:.0f} us, ground-link and other threads {ap_us - core_us:.0f} us")
     print(f"  ceiling if the other process cost nothing: plant alone {TICK_S * 1e6 / plant_us:.1f}x, "
           f"autopilot alone {TICK_S * 1e6 / ap_us:.1f}x real time")
+    costs = codec_cost_per_tick_us()
+    print("HIL frames per tick, both ends together (pack + parse, CPU): "
+          + ", ".join(f"CRC {k} {v:.0f} us" for k, v in costs.items())
+          + ("" if "fastcrc" in costs else "  (install fastcrc: pymavlink uses it when present)"))
     print(f"estimated horizontal drift during the hover: {drift_m:.3f} m")
     print(f"load average {load1:.2f} on {os.cpu_count()} cores")
     if args.profile is not None:

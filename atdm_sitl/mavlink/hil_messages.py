@@ -93,10 +93,13 @@ def hil_gps(sample: GpsSample, gps_id: int = 0) -> mavlink.MAVLink_hil_gps_messa
 
 def hil_state_quaternion(truth: VehicleTruth, position: Geodetic) -> mavlink.MAVLink_hil_state_quaternion_message:
     """Ground truth: attitude, rates, WGS-84 position, NED velocity (cm/s) and acceleration (mG)."""
-    q = [float(v) for v in truth.quat_ned_frd]
-    p, q_rate, r = (float(v) for v in truth.angular_velocity_frd_rad_s)
-    vel_cm_s = [_clip_int(v * 100.0) for v in truth.velocity_ned_m_s]
-    acc_mg = [_clip_int(a / _G0_M_S2 * 1000.0) for a in truth.acceleration_ned_m_s2]
+    # tolist(): plain Python floats. round() of a numpy float64 costs ~3 us (numpy's __round__), ten of
+    # them per message made this builder ~90 us; the arithmetic is unchanged (same bytes on the wire).
+    q = truth.quat_ned_frd.tolist()
+    p, q_rate, r = truth.angular_velocity_frd_rad_s.tolist()
+    vel = truth.velocity_ned_m_s.tolist()
+    vel_cm_s = [_clip_int(v * 100.0) for v in vel]
+    acc_mg = [_clip_int(a / _G0_M_S2 * 1000.0) for a in truth.acceleration_ned_m_s2.tolist()]
     airspeed_cm_s = min(65535, int(round(float(np.linalg.norm(truth.velocity_ned_m_s)) * 100.0)))
     return mavlink.MAVLink_hil_state_quaternion_message(
         time_usec=int(truth.time_us), attitude_quaternion=q, rollspeed=p, pitchspeed=q_rate, yawspeed=r,
