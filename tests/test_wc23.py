@@ -140,7 +140,8 @@ def _synthetic_run(growth_1_s: float, duration_s: float = 30.0) -> hover.HoverRu
     dp = np.column_stack([env * np.sin(2 * np.pi * t / 5), env * np.cos(2 * np.pi * t / 10), 0 * t])
     att = 0.01 * np.exp(growth_1_s * np.clip(t, 0, None)) * (1.1 + np.sin(2 * np.pi * t / 10))
     n = len(t)
-    return hover.HoverRun("atdm", t, (t >= 0) & (t < duration_s), dp, np.zeros(3), dp, att, np.zeros((n, 3)),
+    rpy = np.column_stack([att, 0 * t, 0.001 * t])  # tilt = att, plus a steady heading drift of 0.057 deg/s
+    return hover.HoverRun("atdm", t, (t >= 0) & (t < duration_s), dp, np.zeros(3), dp, att, rpy, att,
                           np.zeros((n, 4)), np.zeros((n, 4)), False, {}, None)
 
 
@@ -149,6 +150,7 @@ def test_instability_flags_growth_not_a_steady_oscillation():
     steady = hover.stability(_synthetic_run(0.0), motion, 30.0)
     assert not steady.unstable and steady.segment_s == 10.0
     assert abs(steady.position_growth_rate_1_s) < 0.01
+    assert steady.heading_drift_deg_s == pytest.approx(math.degrees(0.001), rel=1e-6)  # reported, not flagged
     growing = hover.stability(_synthetic_run(0.05), motion, 30.0)  # x2.7 over 20 s
     assert growing.unstable and not growing.diverged
     assert growing.position_growth_rate_1_s == pytest.approx(0.05, rel=0.1)

@@ -29,11 +29,15 @@ periods of the pure sinusoid after the smooth start.
 
 **Instability** (documented criterion, our choice): the metrics window is cut into segments of the
 longest swinging period T (10 s in both conditions); with fewer than two segments, into halves of T.
-An arm is flagged unstable if the vehicle diverged (|position deviation| > ``DIVERGED_M`` or tilt
+An arm is flagged unstable if the vehicle diverged (|position deviation| > ``DIVERGED_M`` or attitude
 deviation > ``DIVERGED_DEG``, which also ends the motion) or if the RMS of the last segment exceeds
 ``GROWTH_FACTOR`` x the first segment's RMS plus a floor (``POSITION_FLOOR_M``, ``ATTITUDE_FLOOR_RAD``)
-for either deviation. The exponential growth rate fitted to the segments' RMS (log-linear) is
-reported beside it.
+for the position deviation or for the **tilt** deviation (the angle between the settled and the
+current body z axes: roll and pitch, not heading). A slow steady heading drift (seen with the
+embedded autopilot: a linear ramp of a few degrees over 30 s, larger with the ATDM arm) is a
+heading-hold matter, not a growing response to the arm: it is reported as ``heading_drift_deg_s``
+(slope of the yaw deviation over the window) and stays in the attitude metrics, but does not set the
+flag. The exponential growth rates fitted to the segments' RMS (log-linear) are reported beside it.
 
 **Sensors** (our choice): the default sensor models except the GPS receiver's random walk (0.02
 m/sqrt(s) horizontally), which is switched off and its start-up error set to its final value: the
@@ -187,6 +191,7 @@ class _PlantSide:
         self._p_hover: np.ndarray | None = None
         self.last_truth = None
         self._r_hover_inv: Rotation | None = None
+        self._q_hover = np.array([1.0, 0.0, 0.0, 0.0])
 
     def on_tick(self, plant) -> None:
         t_us = plant.time_us
@@ -206,7 +211,9 @@ class _PlantSide:
             if t_us - self._t_phase_us >= self.options.settle_s * 1e6:
                 pos = np.array([s[1] for s in self.settle])
                 self._p_hover = pos.mean(axis=0)
-                self._r_hover_inv = _rotations(np.array([s[2] for s in self.settle])).mean().inv()
+                mean = _rotations(np.array([s[2] for s in self.settle])).mean()
+                self._r_hover_inv = mean.inv()
+                self._q_hover = mean.as_quat()[[3, 0, 1, 2]]  # w, x, y, z
                 self._t0_us = t_us - round(self.motion.start_time_s * 1e6)
                 self._end_us = self._t0_us + round(self.options.duration_s * 1e6)
                 self._enter("motion", t_us)
@@ -218,7 +225,8 @@ class _PlantSide:
             q = truth.quat_ned_frd
             self.samples.append((tm, truth.position_ned_m.copy(), q.copy(), target, plant.arm_state().angles_rad.copy()))
             dev = np.linalg.norm(truth.position_ned_m - self._p_hover)
-            tilt = math.degrees((self._r_hover_inv * _rotations(q[None])).magnitude()[0])
+            # Rotation angle between unit quaternions, 2 acos |<q_hover, q>| (cheap enough per tick).
+            tilt = math.degrees(2.0 * math.acos(min(1.0, abs(float(np.dot(self._q_hover, q))))))
             if dev > DIVERGED_M or tilt > DIVERGED_DEG:
                 self.diverged = True
             if t_us >= self._end_us or self.diverged:
@@ -399,6 +407,7 @@ class HoverRun:
     position_deviation_ned_m: np.ndarray
     attitude_deviation_rad: np.ndarray  # rotation angle of R_settled^T R
     attitude_deviation_rpy_rad: np.ndarray  # (n, 3) ZYX roll, pitch, yaw of R_settled^T R
+    tilt_deviation_rad: np.ndarray  # angle between the settled and the current body z axes
     commanded_angles_rad: np.ndarray
     angles_rad: np.ndarray
     diverged: bool
@@ -455,7 +464,8 @@ def fly_arm(vehicle: VehicleConfig, arm: str, options: HoverOptions, session_dir
         r = last.rotation_ned_frd
         session.update(final_on_ground=bool(last.on_ground),
                        final_tilt_deg=math.degrees(math.acos(max(-1.0, min(1.0, float(r[2, 2]))))))
-    return HoverRun(arm, t, window, pos, p_hover, pos - p_hover, rot.magnitude(), rpy,
+    tilt = np.arccos(np.clip(rot.as_matrix()[:, 2, 2], -1.0, 1.0))
+    return HoverRun(arm, t, window, pos, p_hover, pos - p_hover, rot.magnitude(), rpy, tilt,
                     np.array([s[3] for s in plant_side.samples]), np.array([s[4] for s in plant_side.samples]),
                     plant_side.diverged, session, recording if recording is not None and recording.exists() else None)
 
@@ -472,10 +482,11 @@ class Stability:
     segment_s: float
     position_rms_first_m: float
     position_rms_last_m: float
-    attitude_rms_first_rad: float
-    attitude_rms_last_rad: float
+    tilt_rms_first_rad: float
+    tilt_rms_last_rad: float
     position_growth_rate_1_s: float  # fitted exponential rate of the segments' RMS; nan with < 2 segments
-    attitude_growth_rate_1_s: float
+    tilt_growth_rate_1_s: float
+    heading_drift_deg_s: float  # slope of the yaw deviation over the metrics window
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -501,13 +512,15 @@ def stability(run: HoverRun, motion: motions.ArmMotion, duration_s: float) -> St
         centres = (np.arange(n_seg) + 0.5) * segment
         return float(np.polyfit(centres[ok], np.log(rms[ok]), 1)[0])
 
-    p, a = seg_rms(run.position_deviation_m), seg_rms(run.attitude_deviation_rad)
+    p, a = seg_rms(run.position_deviation_m), seg_rms(run.tilt_deviation_rad)
     if n_seg < 2:
         growing = False  # a window shorter than one half period cannot show growth
     else:
         growing = bool(p[-1] > GROWTH_FACTOR * p[0] + POSITION_FLOOR_M or a[-1] > GROWTH_FACTOR * a[0] + ATTITUDE_FLOOR_RAD)
+    w = run.window
+    drift = float(np.polyfit(t[w], np.degrees(run.attitude_deviation_rpy_rad[w, 2]), 1)[0]) if w.sum() > 1 else math.nan
     return Stability(growing or run.diverged, run.diverged, segment, float(p[0]), float(p[-1]), float(a[0]),
-                     float(a[-1]), rate(p), rate(a))
+                     float(a[-1]), rate(p), rate(a), drift)
 
 
 @dataclass(frozen=True, slots=True)
@@ -573,8 +586,9 @@ def assumptions(options: HoverOptions, motion: motions.ArmMotion) -> dict:
                               "the settle window; per-axis ZYX roll/pitch/yaw in the CSV",
         "instability": f"diverged (|dp| > {DIVERGED_M:g} m or attitude > {DIVERGED_DEG:g} deg), or the RMS over the "
                        f"last segment (one longest period; half of it if the window is shorter than two) > "
-                       f"{GROWTH_FACTOR:g} x the first segment's RMS + {POSITION_FLOOR_M:g} m "
-                       f"(attitude: + {math.degrees(ATTITUDE_FLOOR_RAD):g} deg)",
+                       f"{GROWTH_FACTOR:g} x the first segment's RMS + {POSITION_FLOOR_M:g} m for |dp|, or "
+                       f"+ {math.degrees(ATTITUDE_FLOOR_RAD):g} deg for the tilt (roll/pitch; a steady heading drift "
+                       f"is reported as heading_drift_deg_s, not flagged)",
         "sensors": "default models; GPS without random walk, start-up error at its final value",
         "arm_motion": "moved on the plant side (servo targets from atdm_sitl.studies.motions every 4 ms tick); "
                       "the flight stack is not told",
@@ -611,10 +625,10 @@ def write_outputs(result: HoverResult, out_dir: Path) -> list[Path]:
         path = out_dir / f"{wc}_{run.arm}.csv"
         cols = (["time_s"] + [f"th{k}_cmd_rad" for k in range(1, 5)] + [f"th{k}_rad" for k in range(1, 5)]
                 + [f"p{a}_ned_m" for a in "xyz"] + [f"dp{a}_ned_m" for a in "xyz"] + ["dp_abs_m"]
-                + ["droll_rad", "dpitch_rad", "dyaw_rad", "dattitude_rad", "in_metrics_window"])
+                + ["droll_rad", "dpitch_rad", "dyaw_rad", "dattitude_rad", "dtilt_rad", "in_metrics_window"])
         data = np.column_stack([run.time_s, run.commanded_angles_rad, run.angles_rad, run.position_ned_m,
                                 run.position_deviation_ned_m, run.position_deviation_m, run.attitude_deviation_rpy_rad,
-                                run.attitude_deviation_rad, run.window.astype(float)])
+                                run.attitude_deviation_rad, run.tilt_deviation_rad, run.window.astype(float)])
         np.savetxt(path, data, fmt="%.9g", delimiter=",", header=",".join(cols), comments="")
         paths.append(path)
     paths.extend(_plots(result, out_dir))
