@@ -67,6 +67,12 @@ LIFT_HEIGHT_M = 0.08
 #: a flatter pose (0.6 rad) left 6 cm, which the hover's vertical wander used up (a flight knocked
 #: the box over with the arm straight and the wrist direction at its limit).
 NOMINAL_ANGLES_RAD = np.array([0.5, 0.0, -0.5, 0.0])
+#: Weight of the sideways tip error in the IK (see ArmGeometry.solve): the box's 8 cm length that
+#: way tolerates +-2.8 cm, the fingers' closing axis only +-1.1 cm.
+LATERAL_WEIGHT = 0.5
+#: The arm moves the tips down to the box only while the vehicle is this close (horizontally) to
+#: its hover point (m): beyond it the arm would run out of reach. Our choice.
+DESCEND_WITHIN_M = 0.04
 #: Our choice: the box is let go this far above its resting height on the place pedestal, so an
 #: estimate a little low does not press it into the pedestal through stiff tendons (m).
 PLACE_DROP_M = 0.01
@@ -132,22 +138,31 @@ class ArmGeometry:
         return np.asarray(vehicle_ned_m) + r_ned_frd @ self.tip_body_frd(th)
 
     def solve(self, target_ned_m: np.ndarray, vehicle_ned_m: np.ndarray, r_ned_frd: np.ndarray,
-              seed_rad: np.ndarray, *, iterations: int = 30, damping: float = 0.03,
-              tolerance_m: float = 1e-4) -> tuple[np.ndarray, float]:
+              seed_rad: np.ndarray, *, iterations: int = 30, damping: float = 0.03, posture: float = 0.01,
+              lateral_weight: float = LATERAL_WEIGHT, tolerance_m: float = 1e-4) -> tuple[np.ndarray, float]:
         """Joint angles (th1..th4, within the limits) putting the tips on ``target_ned_m``, and the
-        residual (m). Damped least squares, position only: dth = J^T (J J^T + lambda^2 I)^-1 e on the
-        linear 3x4 Jacobian in frame 0, clipped to the limits every iteration; th4 (roll about the
-        fingers' axis) does not move the tips and stays at the seed."""
+        residual (m).
+
+        Damped least squares, position only, on the linear 3x4 Jacobian in frame 0, each iteration
+        minimising |W (e - J d)|^2 + damping^2 |d|^2 + posture^2 |th + d - nominal|^2, i.e.
+        d = (J^T W J + (damping^2 + posture^2) I)^-1 (J^T W e + posture^2 (nominal - th)), clipped to
+        the joint limits. The posture term keeps the redundant arm near NOMINAL_ANGLES_RAD (the
+        wrist bent, the elbow with room to extend) instead of drifting to a straight, singular arm;
+        W weights the sideways error (along z0, the elbow axis) by ``lateral_weight``: only the
+        wrist's bending direction moves the tips that way, weakly, and the box is long that way."""
         r_0_ned = (r_ned_frd @ self.r_frd_0).T
         target_0 = r_0_ned @ (np.asarray(target_ned_m) - np.asarray(vehicle_ned_m) - r_ned_frd @ self.mount_frd)
         th = np.clip(np.asarray(seed_rad, dtype=float), self.lower, self.upper)
-        lam2 = damping * damping
+        w = np.diag([1.0, 1.0, lateral_weight * lateral_weight])
+        reg = (damping * damping + posture * posture) * np.eye(4)
+        p2 = posture * posture
         err = target_0 - self.tip_in_frame0(th)
         for _ in range(iterations):
             if float(np.linalg.norm(err)) < tolerance_m:
                 break
             j = kinematics.jacobian(self.arm, th, TIP_IN_FRAME7_M)[:3]
-            th = np.clip(th + j.T @ np.linalg.solve(j @ j.T + lam2 * np.eye(3), err), self.lower, self.upper)
+            d = np.linalg.solve(j.T @ w @ j + reg, j.T @ w @ err + p2 * (NOMINAL_ANGLES_RAD - th))
+            th = np.clip(th + d, self.lower, self.upper)
             err = target_0 - self.tip_in_frame0(th)
         return th, float(np.linalg.norm(err))
 
@@ -336,17 +351,28 @@ async def _goto(action, feed: PoseFeed, home, point_ned: np.ndarray, yaw_deg: fl
 
 
 async def _track(arm: CanArm, geo: ArmGeometry, feed: PoseFeed, start_ned: np.ndarray, end_ned: np.ndarray,
-                 gripper: float, duration_s: float) -> float:
+                 gripper: float, duration_s: float, hover_ned: np.ndarray | None = None,
+                 timeout_s: float = 60.0) -> float:
     """Move the tips from start to end (scenario frame) in duration_s while compensating the vehicle's
     motion by IK at ARM_RATE_HZ; returns the final IK residual + the tip-to-target distance estimate."""
     period = 1.0 / ARM_RATE_HZ
-    t0 = time.monotonic()
+    last = time.monotonic()
+    deadline = last + timeout_s
+    progress_s = 0.0
     seed = arm.q[:4]
     residual = 0.0
     log.info("arm: tips %s -> %s in %.1f s, gripper %.1f; vehicle at %s", np.round(start_ned, 3).tolist(),
              np.round(end_ned, 3).tolist(), duration_s, gripper, np.round(feed.position_ned_m, 3).tolist())
     while True:
-        s = min(1.0, (time.monotonic() - t0) / duration_s) if duration_s > 0 else 1.0
+        now = time.monotonic()
+        if now > deadline:
+            raise MissionError(f"the vehicle did not stay within {DESCEND_WITHIN_M} m of its hover point "
+                               f"long enough to move the arm in {timeout_s:g} s")
+        off = 0.0 if hover_ned is None else float(np.linalg.norm((feed.position_ned_m - hover_ned)[:2]))
+        if off < DESCEND_WITHIN_M:  # the target advances only while the hover is good enough
+            progress_s += now - last
+        last = now
+        s = min(1.0, progress_s / duration_s) if duration_s > 0 else 1.0
         target = start_ned + (end_ned - start_ned) * s
         th, residual = geo.solve(target, feed.position_ned_m, feed.r_ned_frd, seed)
         await asyncio.to_thread(arm.command, th, gripper)
@@ -395,11 +421,14 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
     hover_place = geo.hover_point_ned(place_tip, yaw)
     stow = np.array(vehicle.arm.stow_angles_rad, dtype=float)
 
-    arm = await asyncio.to_thread(CanArm, vehicle, buses_json)
+    arm = None
     try:
         async with connected(url) as system:
             telemetry, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
             await wait_ready(system, timeout_s)
+            # The arm's buses after the autopilot: the simulator steps (and its drives answer) only
+            # once a flight stack is in lockstep with it.
+            arm = await asyncio.to_thread(CanArm, vehicle, buses_json)
             home = await first_value(telemetry.subscribe_home(), timeout_s=timeout_s, what="home position")
             feed = PoseFeed(telemetry, home, h0)
             feed.start()
@@ -419,7 +448,7 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 th, _ = geo.solve(above, feed.position_ned_m, feed.r_ned_frd, NOMINAL_ANGLES_RAD)
                 await _joint_move(arm, th, OPEN, 3.0)
                 await _track(arm, geo, feed, above, above, OPEN, 2.0)
-                await _track(arm, geo, feed, above, grasp_tip, OPEN, 3.0)
+                await _track(arm, geo, feed, above, grasp_tip, OPEN, 3.0, hover_pick)
                 await _track(arm, geo, feed, grasp_tip, grasp_tip, OPEN, 1.0)
                 grasp_error = float(np.linalg.norm(
                     geo.tip_ned(arm.q[:4], feed.position_ned_m, feed.r_ned_frd) - grasp_tip))
@@ -431,7 +460,7 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                             settle_s=2.0)
                 above_place = place_tip + LIFT_HEIGHT_M * up
                 await _track(arm, geo, feed, above_place, above_place, CLOSED, 2.0)
-                await _track(arm, geo, feed, above_place, place_tip, CLOSED, 3.0)
+                await _track(arm, geo, feed, above_place, place_tip, CLOSED, 3.0, hover_place)
                 place_error = float(np.linalg.norm(
                     geo.tip_ned(arm.q[:4], feed.position_ned_m, feed.r_ned_frd) - place_tip))
                 await _joint_move(arm, arm.q[:4], OPEN, 1.0)
@@ -449,7 +478,8 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
     except LimitError as exc:
         raise MissionError(f"the arm refused a target: {exc}") from exc
     finally:
-        arm.close()
+        if arm is not None:
+            arm.close()
     return GraspResult(box.name, grasp_error, place_error,
                        distance_m(home.latitude_deg, home.longitude_deg, end.latitude_deg, end.longitude_deg))
 

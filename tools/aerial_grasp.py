@@ -1,0 +1,50 @@
+#!/usr/bin/env python3
+"""Aerial grasp: take off, grasp the scenario's object with the arm over CAN, carry it to the place
+point, put it down, return and land — MAVSDK 4 (native API) for the flight, python-can socketcand
+and dynamixel-sdk for the arm (endpoints from the run's buses.json).
+
+    atdm-sitl run --scenario grasp --can --out runs/grasp --duration 300 &
+    python tools/aerial_grasp.py --scenario grasp --buses runs/grasp/buses.json
+
+Works unchanged against real PX4 SITL (the flight) with the arm's buses served by `atdm-sitl run --can`.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from atdm_sitl.missions.aerial_grasp import GraspResult
+from atdm_sitl.missions.aerial_grasp import run as _run
+from atdm_sitl.missions.common import DEFAULT_URL
+
+
+def run(scenario: str | Path = "grasp", buses_json: Path = Path("runs/latest/buses.json"), url: str = DEFAULT_URL,
+        timeout_s: float = 120.0) -> GraspResult:
+    from atdm_sitl.scenarios.scenario import load_scenario
+
+    return _run(load_scenario(scenario), Path(buses_json), url, timeout_s=timeout_s)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--url", default=DEFAULT_URL, help="MAVSDK connection URL (default %(default)s)")
+    ap.add_argument("--scenario", default="grasp", help="scenario TOML file or packaged name (default %(default)s)")
+    ap.add_argument("--buses", type=Path, default=Path("runs/latest/buses.json"),
+                    help="buses.json of `atdm-sitl run --can` (default %(default)s)")
+    ap.add_argument("--timeout", type=float, default=120.0, help="deadline of each step in s (default %(default)s)")
+    ap.add_argument("-v", "--verbose", action="store_true", help="log each step")
+    args = ap.parse_args(argv)
+    if args.verbose:
+        import logging
+
+        logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
+    result = run(args.scenario, args.buses, args.url, args.timeout)
+    print(f"carried {result.picked}: tips {result.grasp_error_m * 100:.1f} cm from the grasp point, "
+          f"{result.place_error_m * 100:.1f} cm from the place point; landed "
+          f"{result.landed_distance_from_home_m:.2f} m from home")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
