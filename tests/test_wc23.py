@@ -29,7 +29,7 @@ CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
 
 def _check_shape(doc: dict) -> None:
     for arm in ("atdm", "serial"):
-        for key in ("position", "attitude"):
+        for key in ("position", "attitude", "tilt", "heading"):
             m = doc[arm][key]
             assert set(m) == {"mav", "rmsv"}
             assert math.isfinite(m["mav"]) and math.isfinite(m["rmsv"])
@@ -39,7 +39,7 @@ def _check_shape(doc: dict) -> None:
         # landed with the arm stowed: on its feet and upright, not tipped over by the arm
         assert doc["sessions"][arm]["final_on_ground"] is True
         assert doc["sessions"][arm]["final_tilt_deg"] < 10.0
-    for key in ("position", "attitude"):
+    for key in ("position", "attitude", "tilt", "heading"):
         r = doc["ratio"][key]
         assert r["rmsv"] == pytest.approx(doc["atdm"][key]["rmsv"] / doc["serial"][key]["rmsv"])
     assert doc["assumptions"]["instability"] == doc["instability"]["criterion"]
@@ -86,7 +86,7 @@ def test_wc3_atdm_displaces_the_hover_less_than_serial(wc3_cli):
     doc, _, _ = wc3_cli
     print(json.dumps({k: doc[k] for k in ("atdm", "serial", "ratio", "instability")}, indent=1))
     assert doc["ratio"]["position"]["rmsv"] < 0.8
-    assert doc["ratio"]["attitude"]["rmsv"] < 1.0
+    assert doc["ratio"]["tilt"]["rmsv"] < 1.0  # (the heading part carries the autopilot's heading drift)
     assert doc["instability"]["atdm"] is False
     assert doc["atdm"]["position_max_m"] < 0.5
 

@@ -203,15 +203,20 @@ def _print_hover(result) -> None:
     t = Table(title=f"Working condition {o.condition[-1]}, hovering ({o.autopilot} autopilot, "
                     f"{o.duration_s:g} s of motion) — deviation from the settled hover (truth)")
     for col in ("arm", "|dp| MAV [m]", "|dp| RMSV [m]", "|dp| max [m]", "att MAV [deg]", "att RMSV [deg]",
-                "att max [deg]", "unstable", "real time"):
+                "att max [deg]", "tilt RMSV [deg]", "heading RMSV [deg]", "unstable", "real time"):
         t.add_column(col, justify="left" if col == "arm" else "right")
     deg = math.degrees
     for r, run in zip((result.atdm, result.serial), result.runs):
         t.add_row(r.arm, _fmt(r.position.mav), _fmt(r.position.rmsv), _fmt(r.position_max_m),
                   _fmt(deg(r.attitude.mav)), _fmt(deg(r.attitude.rmsv)), _fmt(deg(r.attitude_max_rad)),
+                  _fmt(deg(r.tilt.rmsv)), _fmt(deg(r.heading.rmsv)),
                   "YES" if r.stability.unstable else "no", f"{run.session['real_time_factor']:.1f}x")
     t.add_row("ATDM/serial", _fmt(result.position_ratio.mav), _fmt(result.position_ratio.rmsv), "",
-              _fmt(result.attitude_ratio.mav), _fmt(result.attitude_ratio.rmsv), "", "", "", style="bold")
+              _fmt(result.attitude_ratio.mav), _fmt(result.attitude_ratio.rmsv), "", _fmt(result.tilt_ratio.rmsv),
+              _fmt(result.heading_ratio.rmsv), "", "", style="bold")
+    for r in (result.atdm, result.serial):
+        con_note = f"{r.arm}: heading drift {r.stability.heading_drift_deg_s:+.3f} deg/s over the window"
+        t.caption = (t.caption + "; " if t.caption else "") + con_note
     con = _console()
     con.print(t)
     a = result.assumptions

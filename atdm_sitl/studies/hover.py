@@ -531,6 +531,10 @@ class ArmHoverResult:
     position_max_m: float
     attitude_max_rad: float
     stability: Stability
+    #: The attitude deviation split: tilt (roll/pitch: angle between the body z axes) and heading
+    #: (|yaw| of R_settled^T R). The heading part carries the flight stack's heading hold and drift.
+    tilt: Metrics
+    heading: Metrics
 
 
 @dataclass(frozen=True, slots=True)
@@ -540,6 +544,8 @@ class HoverResult:
     serial: ArmHoverResult
     position_ratio: Metrics  # ATDM / serial
     attitude_ratio: Metrics
+    tilt_ratio: Metrics
+    heading_ratio: Metrics
     assumptions: dict
     runs: tuple[HoverRun, HoverRun]
 
@@ -548,11 +554,13 @@ class HoverResult:
         "assumptions": .., "instability": {"atdm": bool, "serial": bool, "criterion": str, "details": ..},
         "sessions": {arm: ..}}``."""
         arm = lambda r: {"position": r.position.as_dict(), "attitude": r.attitude.as_dict(),  # noqa: E731
+                         "tilt": r.tilt.as_dict(), "heading": r.heading.as_dict(),
                          "position_max_m": r.position_max_m, "attitude_max_rad": r.attitude_max_rad}
         return {
             "condition": self.options.condition,
             "atdm": arm(self.atdm), "serial": arm(self.serial),
-            "ratio": {"position": self.position_ratio.as_dict(), "attitude": self.attitude_ratio.as_dict()},
+            "ratio": {"position": self.position_ratio.as_dict(), "attitude": self.attitude_ratio.as_dict(),
+                      "tilt": self.tilt_ratio.as_dict(), "heading": self.heading_ratio.as_dict()},
             "assumptions": self.assumptions,
             "instability": {"atdm": self.atdm.stability.unstable, "serial": self.serial.stability.unstable,
                             "criterion": self.assumptions["instability"],
@@ -566,7 +574,8 @@ def summarize(run: HoverRun, motion: motions.ArmMotion, duration_s: float) -> Ar
     w = run.window
     pos, att = run.position_deviation_m[w], run.attitude_deviation_rad[w]
     return ArmHoverResult(run.arm, metrics(pos), metrics(att), float(pos.max()), float(att.max()),
-                          stability(run, motion, duration_s))
+                          stability(run, motion, duration_s), metrics(run.tilt_deviation_rad[w]),
+                          metrics(np.abs(run.attitude_deviation_rpy_rad[w, 2])))
 
 
 def assumptions(options: HoverOptions, motion: motions.ArmMotion) -> dict:
@@ -583,7 +592,9 @@ def assumptions(options: HoverOptions, motion: motions.ArmMotion) -> dict:
         "position_deviation": "|p_true(t) - p_hover|, p_hover = mean true position (IMU site, NED) over the settle "
                               "window with the arm at rest at the motion's start pose",
         "attitude_deviation": "rotation angle of R_settled^T R_true(t) (rad), R_settled = chordal mean attitude of "
-                              "the settle window; per-axis ZYX roll/pitch/yaw in the CSV",
+                              "the settle window; per-axis ZYX roll/pitch/yaw in the CSV; split into 'tilt' (angle "
+                              "between the settled and current body z axes) and 'heading' (|yaw| of R_settled^T R), "
+                              "the latter carrying the flight stack's heading hold and drift",
         "instability": f"diverged (|dp| > {DIVERGED_M:g} m or attitude > {DIVERGED_DEG:g} deg), or the RMS over the "
                        f"last segment (one longest period; half of it if the window is shorter than two) > "
                        f"{GROWTH_FACTOR:g} x the first segment's RMS + {POSITION_FLOOR_M:g} m for |dp|, or "
@@ -610,6 +621,7 @@ def run_hover(vehicle: VehicleConfig, options: HoverOptions, out_dir: Path, *, r
                  for arm in ARMS)
     a, s = (summarize(r, motion, options.duration_s) for r in runs)
     return HoverResult(options, a, s, a.position.ratio_to(s.position), a.attitude.ratio_to(s.attitude),
+                       a.tilt.ratio_to(s.tilt), a.heading.ratio_to(s.heading),
                        assumptions(options, motion), runs)  # type: ignore[arg-type]
 
 
