@@ -131,7 +131,7 @@ async def fly(system, *, check_refusal: bool) -> None:
 
     await mission.set_return_to_launch_after_mission(True)
     await mission.upload_mission(MissionPlan(square_plan(home.latitude_deg, home.longitude_deg)))
-    await start_mission(mission)  # PX4 validates an upload asynchronously: retry until it accepts
+    await start_mission(system)  # PX4 validates an upload asynchronously: retry until it is in Mission
     last = await first_value(mission.subscribe_mission_progress(), lambda p: p.total > 0 and p.current >= p.total - 1,
                              timeout_s=300)
     assert last.total == 4

@@ -119,22 +119,34 @@ def mavsdk_log_to(path: Path):
             log_unsubscribe()
 
 
-async def start_mission(mission: Any, timeout_s: float = 10.0) -> None:
-    """Start the uploaded mission, retrying while the autopilot is not ready to take it.
+async def start_mission(system: Any, timeout_s: float = 30.0) -> None:
+    """Start the uploaded mission and wait until the autopilot is in Mission mode, retrying.
 
-    PX4's navigator validates an uploaded mission asynchronously (feasibility checks on its own loop),
-    and refuses Mission mode until it has ("Switching to Mission is currently not available"). A
-    script that starts right after the upload ACK can beat it, most easily in lockstep SITL running
-    faster than real time; a ground station simply tries again."""
+    PX4's navigator validates an uploaded mission asynchronously (feasibility checks on its own loop)
+    and its commander refuses Mission mode until it has ("Switching to Mission is currently not
+    available"), sometimes after ACKing the mode command. A script that starts right after the upload
+    can beat it, most easily in lockstep SITL faster than real time; a ground station simply tries
+    again once the mode did not change."""
+    from mavsdk.asyncio.plugins.mission import MissionAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
     from mavsdk.plugins.mission import MissionError as MavsdkMissionError
+    from mavsdk.plugins.telemetry import FlightMode
 
+    mission, telemetry = MissionAsync(system), TelemetryAsync(system)
     loop = asyncio.get_running_loop()
     deadline = loop.time() + timeout_s
-    while True:
+    last_error = "the flight mode did not change to MISSION"
+    while loop.time() < deadline:
         try:
             await mission.start_mission()
-            return
         except MavsdkMissionError as exc:
-            if loop.time() > deadline:
-                raise MissionError(f"the autopilot refused to start the mission for {timeout_s:g} s: {exc}") from exc
+            last_error = str(exc)
             await asyncio.sleep(0.5)
+            continue
+        try:
+            await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION,
+                              timeout_s=2.0, what="Mission mode")
+            return
+        except MissionError:
+            continue
+    raise MissionError(f"the autopilot did not start the mission within {timeout_s:g} s: {last_error}")

@@ -120,7 +120,7 @@ async def _fly(system, telemetry, action, mission, waypoints: list[Waypoint], sp
     say(f"mission of {len(items)} waypoints uploaded")
     await action.arm()
     say("armed")
-    await start_mission(mission)  # PX4 takes off first when the mission starts on the ground
+    await start_mission(system)  # PX4 takes off first when the mission starts on the ground
     seen = {"current": -1}
 
     def reached_last(p) -> bool:
