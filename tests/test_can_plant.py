@@ -157,8 +157,9 @@ CLIENT = textwrap.dedent("""
                 if time.monotonic() > deadline:
                     raise SystemExit(f"the elbow did not reach {target} R: alarms {drv.read_alarms(i)!r}")
                 time.sleep(0.005)
-        time.sleep(0.3)
-        r1 = drv.read_cvp(i).position_r
+        deadline = time.monotonic() + 5.0   # settle (wall time: the simulation may run behind it)
+        while abs((r1 := drv.read_cvp(i).position_r) - target) > 0.02 and time.monotonic() < deadline:
+            time.sleep(0.01)
     finally:
         bus.shutdown()
     print(json.dumps({"r0": r0, "r1": r1}))

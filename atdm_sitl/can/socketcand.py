@@ -12,8 +12,9 @@ another process then drives the simulated devices. The protocol, as python-can's
   ``< error 20000004 12.000345 >`` for error frames; ``< echo >`` is answered ``< echo >``.
 
 Each client is its own node on the medium (like a socketcand raw socket): it never receives its own
-frames, it receives every other node's. Threads: one acceptor, one per client; frames cross to the
-single-threaded simulation through queues, drained by :meth:`SocketcandServer.pump` in the sim thread.
+frames, it receives every other node's. Threads: one acceptor, and one per client until its raw mode
+is negotiated (that may happen before the simulation steps); from then on the client's socket is
+served, non-blocking, by :meth:`SocketcandServer.pump` in the simulation thread (see the class).
 """
 
 from __future__ import annotations
@@ -58,6 +59,10 @@ def parse_send(body: str) -> can.Message:
     return can.Message(arbitration_id=arb, data=data, dlc=dlc, is_extended_id=len(parts[1]) > 3, check=False)
 
 
+#: Output held for a client that does not read, before it is dropped as a dead link (bytes).
+MAX_PENDING_OUTPUT = 1 << 20
+
+
 @dataclass(eq=False)
 class _Client:
     sock: socket.socket
@@ -65,12 +70,36 @@ class _Client:
     cid: int
     channel: str | None = None
     raw_since: float | None = None
-    out: queue.SimpleQueue = field(default_factory=queue.SimpleQueue)
+    buf: str = ""  # received text not yet parsed (handed from the negotiating thread to the sim thread)
+    out: list = field(default_factory=list)  # frames for the client (simulation thread only)
+    pending: bytes = b""  # formatted bytes not yet accepted by the socket
     bus: SimCanBus | None = None  # created and used in the simulation thread only
     closed: bool = False
 
 
+def _commands(buf: str) -> tuple[list[str], str]:
+    """Split complete ``< ... >`` commands off ``buf``; returns (bodies, rest)."""
+    bodies = []
+    while "<" in buf and ">" in buf[buf.index("<"):]:
+        start = buf.index("<")
+        end = buf.index(">", start)
+        bodies.append(buf[start + 1:end].strip())
+        buf = buf[end + 1:]
+    if len(buf) > 4096:
+        buf = ""  # garbage without a closing '>'
+    return bodies, buf
+
+
 class SocketcandServer:
+    """Threads only where no simulation step may be running yet: accepting and the ``hi`` /
+    ``open`` / ``rawmode`` negotiation. From raw mode on, the client's socket is non-blocking and
+    served by :meth:`pump` in the simulation thread (frames both ways, ``echo``).
+
+    Why: the simulation thread is CPU-bound Python that releases the GIL only briefly (around
+    ``mj_step``); a transport thread waiting for the GIL then rarely wins it (bpo-7946, the same
+    starvation as :class:`atdm_sitl.can.drivers.dynamixel.WaitingPortHandler` works around), so a
+    frame crossing a thread could wait hundreds of ms whenever the simulation ran behind real time."""
+
     def __init__(self, network: CanNetwork, host: str = "127.0.0.1", port: int = DEFAULT_PORT) -> None:
         self.network = network
         try:
@@ -79,7 +108,8 @@ class SocketcandServer:
             raise PortInUseError(f"socketcand: cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
         self.host, self.port = self._sock.getsockname()[:2]
         self._events: queue.SimpleQueue = queue.SimpleQueue()
-        self._clients: list[_Client] = []
+        self._clients: list[_Client] = []  # with a bus (simulation thread)
+        self._raw: list[_Client] = []  # in raw mode, served by pump (simulation thread)
         self._ids = itertools.count(1)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -108,35 +138,29 @@ class SocketcandServer:
             self._threads.append(t)
 
     def _serve(self, c: _Client) -> None:
+        """Negotiation thread: ``< hi >``, then commands until raw mode; then hand over and exit."""
         buf = ""
         try:
             c.sock.sendall(b"< hi >")
-            while not self._stop.is_set():
-                r, _, _ = select.select([c.sock], [], [], 0.002)
-                if r:
-                    chunk = c.sock.recv(4096)
-                    if not chunk:
+            while not self._stop.is_set() and c.raw_since is None:
+                r, _, _ = select.select([c.sock], [], [], 0.05)
+                if not r:
+                    continue
+                chunk = c.sock.recv(4096)
+                if not chunk:
+                    raise ConnectionResetError("client closed during negotiation")
+                bodies, buf = _commands(buf + chunk.decode("ascii", "replace"))
+                for i, body in enumerate(bodies):
+                    self._command(c, body, negotiating=True)
+                    if c.raw_since is not None:  # anything after rawmode is the sim thread's
+                        buf = "".join(f"< {b} >" for b in bodies[i + 1:]) + buf
                         break
-                    buf += chunk.decode("ascii", "replace")
-                    while "<" in buf and ">" in buf[buf.index("<"):]:
-                        start = buf.index("<")
-                        end = buf.index(">", start)
-                        self._command(c, buf[start + 1:end].strip())
-                        buf = buf[end + 1:]
-                    if len(buf) > 4096:
-                        buf = ""  # garbage without a closing '>'
-                if c.raw_since is not None and time.monotonic() - c.raw_since >= RAW_MODE_SETTLE_S:
-                    lines = []
-                    while True:
-                        try:
-                            lines.append(format_frame(c.out.get_nowait()))
-                        except queue.Empty:
-                            break
-                    if lines:
-                        c.sock.sendall("".join(lines).encode("ascii"))  # whole frames, or the link is dead
+            if c.raw_since is None:
+                raise ConnectionAbortedError("server stopping")
+            c.buf = buf
+            c.sock.setblocking(False)
+            self._events.put(("raw", c, None))
         except OSError:
-            pass
-        finally:
             c.closed = True
             self._events.put(("close", c, None))
             try:
@@ -144,35 +168,86 @@ class SocketcandServer:
             except OSError:
                 pass
 
-    def _command(self, c: _Client, body: str) -> None:
+    def _send_text(self, c: _Client, text: bytes, negotiating: bool) -> None:
+        if negotiating:
+            c.sock.sendall(text)  # blocking socket, SEND_TIMEOUT_S deadline
+        else:
+            c.pending += text
+
+    def _command(self, c: _Client, body: str, negotiating: bool = False) -> None:
         word = body.split(" ", 1)[0]
         if word == "open":
             ch = body.split()[1] if len(body.split()) > 1 else ""
             if ch not in self.network.media:
-                c.sock.sendall(b"< error could not open bus >")
+                self._send_text(c, b"< error could not open bus >", negotiating)
                 return
             c.channel = ch
             self._events.put(("open", c, None))
-            c.sock.sendall(b"< ok >")
+            self._send_text(c, b"< ok >", negotiating)
         elif word == "rawmode":
             if c.channel is None:
-                c.sock.sendall(b"< error no bus open >")
+                self._send_text(c, b"< error no bus open >", negotiating)
                 return
-            c.sock.sendall(b"< ok >")
+            self._send_text(c, b"< ok >", negotiating)
             c.raw_since = time.monotonic()
         elif word == "send":
             try:
-                self._events.put(("frame", c, parse_send(body)))
+                msg = parse_send(body)
             except ValueError:
                 self.rejected += 1
+                return
+            if negotiating:
+                self._events.put(("frame", c, msg))
+            else:
+                self._transmit(c, msg)
         elif word == "echo":
-            c.sock.sendall(b"< echo >")
+            self._send_text(c, b"< echo >", negotiating)
         else:
-            c.sock.sendall(b"< error unknown command >")
+            self._send_text(c, b"< error unknown command >", negotiating)
+
+    def _transmit(self, c: _Client, msg: can.Message) -> None:
+        if c.bus is None:
+            return
+        try:
+            c.bus.send(msg)
+        except can.CanError:
+            self.rejected += 1  # invalid frame, bus-off, queue full: dropped like a failed write()
 
     # ------------------------------------------------------------------ simulation thread
     def pump(self, now_ns: int) -> None:
-        """Apply what the clients sent since the last step (call from the simulation thread)."""
+        """Simulation thread: new clients, their commands since the last step, frames out."""
+        if not self._events.empty():
+            self._take_events()
+        if not self._raw:
+            return
+        try:
+            readable, _, _ = select.select([c.sock for c in self._raw], [], [], 0.0)
+        except (OSError, ValueError):
+            readable = [c.sock for c in self._raw]  # a closed socket: let recv tell which
+        now = time.monotonic()
+        for c in list(self._raw):
+            try:
+                if c.sock in readable:
+                    chunk = c.sock.recv(65536)
+                    if not chunk:
+                        raise ConnectionResetError("client closed")
+                    bodies, c.buf = _commands(c.buf + chunk.decode("ascii", "replace"))
+                    for body in bodies:
+                        self._command(c, body)
+                if c.out and now - c.raw_since >= RAW_MODE_SETTLE_S:
+                    c.pending += "".join(format_frame(m) for m in c.out).encode("ascii")
+                    c.out.clear()
+                if c.pending:
+                    n = c.sock.send(c.pending)
+                    c.pending = c.pending[n:]
+                    if len(c.pending) > MAX_PENDING_OUTPUT:
+                        raise ConnectionAbortedError("client does not read")
+            except BlockingIOError:
+                pass
+            except OSError:
+                self._drop(c)
+
+    def _take_events(self) -> None:
         while True:
             try:
                 kind, c, msg = self._events.get_nowait()
@@ -180,29 +255,44 @@ class SocketcandServer:
                 return
             if kind == "open" and c.bus is None:
                 c.bus = SimCanBus(medium=self.network[c.channel], node_name=f"socketcand-{c.cid}")
-                c.bus.set_listener(c.out.put)
+                c.bus.set_listener(c.out.append)
                 self._clients.append(c)
-            elif kind == "frame" and c.bus is not None:
-                try:
-                    c.bus.send(msg)
-                except can.CanError:
-                    self.rejected += 1  # invalid frame, bus-off, queue full: dropped like a failed write()
-            elif kind == "close" and c.bus is not None:
-                c.bus.shutdown()
-                c.bus = None
-                self._clients.remove(c)
+            elif kind == "frame":
+                self._transmit(c, msg)
+            elif kind == "raw" and not c.closed:
+                self._raw.append(c)
+                bodies, c.buf = _commands(c.buf)
+                for body in bodies:
+                    self._command(c, body)
+            elif kind == "close":
+                self._drop(c)
+
+    def _drop(self, c: _Client) -> None:
+        c.closed = True
+        if c in self._raw:
+            self._raw.remove(c)
+        if c.bus is not None:
+            c.bus.shutdown()
+            c.bus = None
+        if c in self._clients:
+            self._clients.remove(c)
+        try:
+            c.sock.close()
+        except OSError:
+            pass
 
     def _on_wire(self, msg: can.Message) -> None:
         if msg.is_error_frame:
             for c in self._clients:
                 if c.channel == msg.channel:
-                    c.out.put(msg)
+                    c.out.append(msg)
 
     def endpoint(self) -> dict:
         return {"interface": "socketcand", "host": self.host, "port": self.port,
                 "channels": sorted(self.network.media)}
 
     def close(self) -> None:
+        """Stop accepting, join the threads (2 s deadline each), close every client."""
         self._stop.set()
         try:
             self._sock.close()
@@ -210,7 +300,7 @@ class SocketcandServer:
             pass
         for t in self._threads:
             t.join(timeout=2.0)
-        for c in list(self._clients):
-            if c.bus is not None:
-                c.bus.shutdown()
+        self._take_events()
+        for c in list(self._clients) + list(self._raw):
+            self._drop(c)
         self._clients.clear()
