@@ -24,6 +24,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import select
 import socket
 import struct
 import threading
@@ -384,3 +385,262 @@ def test_ground_link_keeps_flying_and_answering_under_hostile_udp(vehicle, tmp_p
     assert summary.reconnects == 0, ctx  # (a lockstep timeout or two is load on a shared machine)
     console = (run_dir / "autopilot.log").read_text(errors="replace")
     assert "Traceback" not in console, f"{ctx}: the autopilot logged an exception:\n{console[-3000:]}"
+
+
+# ---------------------------------------------------------------------------------------------------
+# (c) CAN: malformed frames onto the simulated bus, and through socketcand
+
+def hostile_can_frames(rng: np.random.Generator, n: int, device_ids: list[int]):
+    """``n`` frames a broken or hostile host could hand a controller: bad DLC, unknown IDs and
+    commands, truncated INNFOS commands, extended/FD/error/remote frames. Yields can.Message."""
+    from atdm_sitl.can.innfos_codec import Cmd
+
+    commands = [int(c) for c in Cmd]
+    for _ in range(n):
+        kind = int(rng.integers(0, 9))
+        arb = int(rng.choice(device_ids)) if rng.random() < 0.6 else int(rng.integers(0, 0x800))
+        size = int(rng.integers(0, 9))
+        data = bytearray(rng.integers(0, 256, size, dtype=np.uint8).tobytes())
+        if kind <= 2 and data:  # a known command byte with a random (often wrong-length) payload
+            data[0] = int(rng.choice(commands))
+        elif kind == 3 and data:  # an unknown command byte
+            data[0] = int(rng.integers(0, 256))
+        kw: dict = dict(arbitration_id=arb, data=bytes(data), check=False)
+        if kind == 4:
+            kw["dlc"] = int(rng.integers(0, 16))  # DLC that disagrees with the data (or > 8)
+        elif kind == 5:
+            kw.update(is_extended_id=True, arbitration_id=int(rng.integers(0, 2**29)))
+        elif kind == 6:
+            kw.update(is_error_frame=True)
+        elif kind == 7:
+            kw.update(is_remote_frame=True, data=b"", dlc=int(rng.integers(0, 9)))
+        elif kind == 8:
+            kw.update(is_fd=True, data=bytes(rng.integers(0, 256, int(rng.integers(9, 65)), dtype=np.uint8)))
+        else:
+            kw["is_extended_id"] = False
+        kw.setdefault("is_extended_id", False)
+        yield can.Message(**kw)
+
+
+def _check_drives_answer(driver, device_ids: list[int]) -> None:
+    from atdm_sitl.can.innfos_codec import Mode
+
+    for i in device_ids:
+        driver.clear_alarms(i)
+        assert driver.handshake(i), f"device {i} no longer answers"
+        driver.configure(i, Mode.POSITION)
+        s0 = driver.read_cvp(i)
+        assert np.isfinite(s0.position_r) and np.isfinite(s0.current_a)
+
+
+def test_simulated_can_bus_survives_malformed_frames_floods_and_error_frames(vehicle):
+    from atdm_sitl.can.drivers.innfos import InnfosDriver
+    from atdm_sitl.can.rig import ActuatorRig
+    from atdm_sitl.can.simbus import FaultPlan, SimCanBus
+
+    rng = np.random.default_rng(SEED)
+    rig = ActuatorRig(vehicle, rng=np.random.default_rng(SEED + 1))
+    ids = {ch: [d.device_id for d in devs] for ch, devs in rig.layout.can.items()}
+    fuzz = {ch: SimCanBus(network=rig.network, channel=ch, node_name=f"fuzz-{ch}") for ch in ids}
+    hosts = {ch: SimCanBus(network=rig.network, channel=ch, node_name=f"host-{ch}") for ch in ids}
+    rejected, sent = 0, 0
+    try:
+        media = list(rig.network.media.values())
+        for k, msg in enumerate(hostile_can_frames(rng, FUZZ_FRAMES, sorted({i for v in ids.values() for i in v}))):
+            ch = list(ids)[k % len(ids)]
+            try:
+                fuzz[ch].send(msg)
+                sent += 1
+            except can.CanError:
+                rejected += 1  # refused at the controller: invalid frame, tx queue full (a flood)
+            if k % 97 == 0:
+                # Corrupted transmissions now and then: error frames on the wire, error counters move.
+                for m in media:
+                    m.faults = FaultPlan(corrupt_probability=0.3) if rng.random() < 0.3 else None
+            if k % int(rng.integers(1, 40)) == 0:  # bursts between steps: floods fill the tx queue
+                rig.step()
+        for m in media:
+            m.faults = None
+        babbler = media[0].add_babbler(0x000, rig.now_ns, rig.now_ns + 50_000_000)  # 50 ms top-priority flood
+        for _ in range(60):
+            rig.step()
+        media[0].detach(babbler)
+        for _ in range(200):  # quiet time: bus-off recoveries, replies drained
+            rig.step()
+        assert rejected > 0 and sent > 0, (rejected, sent)
+        error_frames = sum(m.stats().error_frames for m in media)
+        assert error_frames > 0, "no error frame was produced"
+        for ch, dev_ids in ids.items():
+            for _ in range(3):
+                while hosts[ch].recv(0.0) is not None:
+                    pass  # whatever the storm left in the host's queue
+            _check_drives_answer(InnfosDriver(hosts[ch], timeout_s=0.01, retries=3), dev_ids)
+    finally:
+        for b in (*fuzz.values(), *hosts.values()):
+            b.shutdown()
+        rig.close()
+
+
+@pytest.fixture
+def running_can_sim(vehicle):
+    from atdm_sitl.can.serve import CanSimulator
+
+    sim = CanSimulator(vehicle, port=0, seed=SEED)
+    t = threading.Thread(target=sim.run, name="sim", daemon=True)
+    t.start()
+    yield sim
+    sim.stop()
+    t.join(timeout=5)
+    sim.close()
+    assert not t.is_alive()
+
+
+def hostile_socketcand_lines(rng: np.random.Generator, n: int) -> list[bytes]:
+    """Protocol lines a broken client could send: malformed sends (bad hex, DLC mismatch, 9+ bytes,
+    huge IDs, missing fields), unknown commands, stray brackets, non-ASCII, a long unterminated run."""
+    out = []
+    for _ in range(n):
+        kind = int(rng.integers(0, 10))
+        arb = int(rng.integers(0, 0x800)) if rng.random() < 0.8 else int(rng.integers(0, 2**32))
+        data = rng.integers(0, 256, int(rng.integers(0, 12)), dtype=np.uint8)
+        hexes = " ".join(f"{b:x}" for b in data)
+        if kind == 0:
+            line = f"< send {arb:03x} {len(data):x} {hexes} >"
+        elif kind == 1:
+            line = f"< send {arb:03x} {int(rng.integers(0, 16)):x} {hexes} >"
+        elif kind == 2:
+            line = f"< send {arb:08x} {len(data) % 9:x} {hexes} >"
+        elif kind == 3:
+            line = f"< send zz{arb:x} 2 g1 0 >"
+        elif kind == 4:
+            line = "< send >" if rng.random() < 0.5 else f"< send {arb:x} >"
+        elif kind == 5:
+            line = "< " + rng.choice(["bogus", "open", "open canX", "rawmode", "bcmmode", "echo", ""]) + " >"
+        elif kind == 6:
+            line = "<<< send 1 1 1 >>>" if rng.random() < 0.5 else "> < >"
+        elif kind == 7:
+            out.append(bytes(rng.integers(0, 256, int(rng.integers(1, 200)), dtype=np.uint8)))
+            continue
+        elif kind == 8:
+            line = "< send " + "1" * int(rng.integers(100, 5000))
+        else:
+            line = f"< send {arb:03x} -1 >"
+        out.append(line.encode("ascii"))
+    return out
+
+
+def test_socketcand_survives_malformed_lines_and_a_real_client_still_drives(running_can_sim):
+    from atdm_sitl.can.drivers.innfos import InnfosDriver
+
+    sim = running_can_sim
+    rng = np.random.default_rng(SEED)
+    lines = hostile_socketcand_lines(rng, FUZZ_FRAMES)
+    raw = socket.create_connection(("127.0.0.1", sim.server.port), timeout=5)
+    try:
+        assert raw.recv(64) == b"< hi >"
+        raw.sendall(b"< open can0 >")
+        assert raw.recv(64) == b"< ok >"
+        raw.sendall(b"< rawmode >")
+        assert raw.recv(64) == b"< ok >"
+        for k in range(0, len(lines), 50):
+            raw.sendall(b"".join(lines[k:k + 50]))
+            while select.select([raw], [], [], 0.0)[0] and raw.recv(65536):
+                pass  # replies and frames: read so the server never blocks on us
+        raw.sendall(b"< echo >")
+        end = time.monotonic() + 5
+        seen = b""
+        raw.settimeout(0.2)
+        while b"< echo >" not in seen and time.monotonic() < end:
+            try:
+                seen = (seen + raw.recv(65536))[-100_000:]
+            except TimeoutError:
+                pass
+        assert b"< echo >" in seen, "the fuzzed connection stopped answering"
+    finally:
+        raw.close()
+    assert sim.server.rejected > 0
+    # A real python-can client on a fresh connection still drives the drives.
+    bus = can.Bus(interface="socketcand", host="127.0.0.1", port=sim.server.port, channel="can0")
+    try:
+        ids = [d.device_id for d in sim.rig.layout.can["can0"]]
+        _check_drives_answer(InnfosDriver(bus, timeout_s=0.1, retries=3), ids)
+    finally:
+        bus.shutdown()
+
+
+# ---------------------------------------------------------------------------------------------------
+# (d) Dynamixel: garbage and truncated packets onto the ptys
+
+def hostile_dynamixel(rng: np.random.Generator, budget: int):
+    """Chunks of garbage and mutated Dynamixel 2.0 packets (never a valid write of ID or baud: the
+    servos must still be reachable at their address afterwards)."""
+    from atdm_sitl.can import dynamixel_codec as dc
+
+    def packets() -> list[bytes]:
+        return [p.encode() if hasattr(p, "encode") else bytes(p) for p in (
+            dc.ping(int(rng.integers(0, 256)) % 0xFD), dc.read(1, 132, 4), dc.read(2, int(rng.integers(0, 700)), 4),
+            dc.write(1, 65, b"\x01"), dc.write(2, 116, int(rng.integers(0, 4096)).to_bytes(4, "little")),
+            dc.sync_read(132, 4, [1, 2]), dc.action(),
+        )]
+
+    sent = 0
+    while sent < budget:
+        pk = bytearray(packets()[int(rng.integers(0, 7))])
+        kind = int(rng.integers(0, 5))
+        if kind == 0:
+            pk = pk[:int(rng.integers(1, len(pk)))]  # truncated
+        elif kind == 1:
+            for i in rng.integers(0, len(pk), int(rng.integers(1, 4))):
+                pk[i] ^= int(rng.integers(1, 256))  # corrupted (CRC fails)
+        elif kind == 2:
+            pk[5:7] = int(rng.integers(0, 65536)).to_bytes(2, "little")  # bogus length
+        elif kind == 3:
+            pk = bytearray(rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes())
+        chunk = bytes(pk)
+        sent += len(chunk)
+        yield chunk
+
+
+def test_ptys_survive_garbage_and_truncated_dynamixel_packets(running_can_sim, vehicle):
+    from atdm_sitl.can import dynamixel_codec as dc
+    from atdm_sitl.can.drivers.dynamixel import DynamixelDriver
+
+    sim = running_can_sim
+    rng = np.random.default_rng(SEED)
+    for ch, pty in sim.ptys.items():
+        fd = os.open(pty.path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        got = 0
+        try:
+            import tty
+
+            tty.setraw(fd)
+            for chunk in hostile_dynamixel(rng, FUZZ_BYTES):
+                view = memoryview(chunk)
+                while view:
+                    try:
+                        view = view[os.write(fd, view):]
+                    except BlockingIOError:
+                        time.sleep(0.001)  # the simulated line drains at the servo's baud
+                    try:
+                        got += len(os.read(fd, 65536))
+                    except BlockingIOError:
+                        pass
+            # The simulated line still carries the burst (1 Mbit/s): read until it has been quiet for
+            # 0.3 s, so no late status of the storm is taken for the next request's answer.
+            quiet_since, end = time.monotonic(), time.monotonic() + 20
+            while time.monotonic() - quiet_since < 0.3 and time.monotonic() < end:
+                try:
+                    got += len(os.read(fd, 65536))
+                    quiet_since = time.monotonic()
+                except BlockingIOError:
+                    time.sleep(0.01)
+        finally:
+            os.close(fd)
+        # (Few or no status packets come back during the storm: the TTL line is half duplex and the
+        # host never stops talking. What matters is that the servos answer once it does.)
+        drv = DynamixelDriver(pty.path, working_load_n=vehicle.cable.working_load_n)
+        try:
+            for d in sim.rig.layout.ttl[ch]:
+                assert drv.ping(d.device_id) == dc.XM430_MODEL_NUMBER, f"{ch}: servo {d.device_id} lost"
+        finally:
+            drv.close()
