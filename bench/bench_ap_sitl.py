@@ -176,7 +176,49 @@ def codec_cost_per_tick_us(ticks: int = 5000) -> dict[str, float]:
     return out
 
 
-def print_profile(path: Path, name: str, ticks: int, top: int = 18) -> None:
+#: The function each process runs once per tick (its call count is the process's tick count).
+TICK_FUNCTIONS = {"plant": ("lockstep.py", "tick"), "autopilot": ("app.py", "step")}
+
+
+#: Per-tick layers, as (file suffix, function, line or 0) whose cumulative time is summed. Waiting for
+#: the peer shows up inside select/send (lockstep is a ping-pong), so it is listed apart.
+LAYERS = {
+    "plant": {
+        "physics (Plant.step: rotors, tendons, drives, 4 x mj_step)": [("plant/plant.py", "step", 238)],
+        "truth (mj_forward + readouts)": [("plant/plant.py", "truth", 0)],
+        "sensors (IMU, mag, baro, GPS models)": [("sensors/suite.py", "sample", 0)],
+        "HIL frames: build (hil_messages)": [("mavlink/hil_messages.py", "hil_sensor", 0),
+                                             ("mavlink/hil_messages.py", "hil_gps", 0),
+                                             ("mavlink/hil_messages.py", "hil_state_quaternion", 0)],
+        "HIL frames: pack + parse (codec)": [("mavlink/codec.py", "encode", 0), ("mavlink/codec.py", "decode", 0)],
+        "actuation (controls -> rotors/arm)": [("sim/lockstep.py", "_apply_controls", 0)],
+        "socket wait + syscalls (select, send)": [("~", "<built-in method select.select>", 0),
+                                                  ("~", "<method 'send' of '_socket.socket' objects>", 0)],
+    },
+    "autopilot": {
+        "estimator (EKF)": [("estimation/estimator.py", "update", 0)],
+        "controller (cascade, observers, allocation)": [("control/controller.py", "update", 299)],
+        "commander + navigator": [("autopilot/commander.py", "step", 0)],
+        "HIL frames: parse (codec) + unpack": [("mavlink/codec.py", "decode", 0),
+                                               ("autopilot/hil_client.py", "sensor_frame", 0)],
+        "HIL reply: build + pack": [("autopilot/hil_client.py", "actuator_controls_message", 0),
+                                    ("mavlink/codec.py", "encode", 0)],
+        "socket wait + syscalls (select, sendall)": [("~", "<built-in method select.select>", 0),
+                                                     ("~", "<method 'sendall' of '_socket.socket' objects>", 0)],
+    },
+}
+
+
+def _layer_us(stats: dict, keys, ticks: int) -> float:
+    total = 0.0
+    for (file, line, func), v in stats.items():
+        for suffix, name, want_line in keys:
+            if func == name and file.endswith(suffix) and (want_line == 0 or line == want_line):
+                total += v[3]
+    return total / ticks * 1e6
+
+
+def print_profile(path: Path, name: str, top: int = 18) -> None:
     import pstats
 
     if not path.exists():
@@ -184,12 +226,17 @@ def print_profile(path: Path, name: str, ticks: int, top: int = 18) -> None:
         return
     st = pstats.Stats(str(path))
     total = st.total_tt
+    file_end, func_name = TICK_FUNCTIONS[name]
+    ticks = max((v[1] for k, v in st.stats.items() if k[0].endswith(file_end) and k[2] == func_name), default=1)
     rows = sorted(st.stats.items(), key=lambda kv: kv[1][2], reverse=True)[:top]
-    print(f"{name}: cProfile, whole process life, {total:.1f} s own time; top by own time "
-          f"(us per hover tick is total / {ticks} ticks, indicative):")
+    print(f"{name}: cProfile over the whole process life ({ticks} ticks, {total:.1f} s own time; cProfile "
+          f"inflates every Python call, so read the split, not the totals); top by own time, us per tick:")
     for (file, line, func), (cc, nc, tt, ct, _) in rows:
         where = f"{Path(file).name}:{line}" if line else file
         print(f"  {tt / ticks * 1e6:8.1f} us/tick own  {ct / ticks * 1e6:8.1f} cum  {nc:>9}  {func}  ({where})")
+    print(f"{name}: by layer (cumulative us per tick under cProfile):")
+    for layer, keys in LAYERS[name].items():
+        print(f"  {_layer_us(st.stats, keys, ticks):8.1f}  {layer}")
 
 
 def main() -> None:
@@ -240,7 +287,7 @@ def main() -> None:
     print(f"load average {load1:.2f} on {os.cpu_count()} cores")
     if args.profile is not None:
         for name in ("plant", "autopilot"):
-            print_profile(prof(name), name, ticks)
+            print_profile(prof(name), name)
 
 
 if __name__ == "__main__":
