@@ -1,8 +1,9 @@
 """Run the actuator rig standalone (no MuJoCo): socketcand on 127.0.0.1, a pty per TTL bus, paced in real time.
 
-For humans (``atdm-sitl can serve``), for the cross-process tests and until the plant glue lands.
+For humans (``atdm-sitl can serve``) and the cross-process tests, on the rig's stand-in load; with
+MuJoCo, ``atdm-sitl run --can`` uses :class:`atdm_sitl.can.session.CanSession` instead.
 Wall time is used only for pacing; the devices, buses and timestamps run on simulation time.
-``buses.json`` (the same shape ``atdm-sitl run`` will write) tells clients where to connect.
+``buses.json`` (:func:`bus_endpoints`, the shape both write) tells clients where to connect.
 """
 
 from __future__ import annotations
