@@ -27,6 +27,7 @@ COMMANDS: dict[str, str] = {
     "experiment": "experiment:experiment",
     "can": "can:can",
     "demo": "demo:demo",
+    "bench": "bench:bench",
 }
 
 
