@@ -138,3 +138,19 @@ def test_sweep_varies_the_open_choices_and_reuses_runs(vehicle):
     case = cases[3].vehicle(vehicle)
     assert case.actuator("wrist_pitch").kind == "xm430_w350" and case.arm.link_com == "origin"
     assert set(res.to_json()) == {"cases", "assumptions"}
+
+
+def test_wc1_writes_one_verified_recording_per_arm_without_changing_the_result(vehicle, tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    plain = wc1.run_wc1(vehicle, wc1.Wc1Options(duration_s=2.0))
+    recorded = wc1.run_wc1(vehicle, wc1.Wc1Options(duration_s=2.0, record_dir=tmp_path))
+    assert recorded.force_ratio.rmsv == plain.force_ratio.rmsv
+    assert recorded.torque_ratio.rmsv == plain.torque_ratio.rmsv
+    rerun = Path(sys.executable).with_name("rerun")
+    for arm in ("atdm", "serial"):
+        rrd = tmp_path / f"wc1_{arm}.rrd"
+        verify = subprocess.run([str(rerun), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=60)
+        assert verify.returncode == 0, verify.stderr

@@ -26,7 +26,7 @@ def _fmt(x: float) -> str:
 @experiment.command("wc1")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
 @click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              metavar="DIR", help="Write time-series CSV and PNG plots (and the sweep CSV) to DIR.")
+              metavar="DIR", help="Write time-series CSV, PNG plots and one Rerun recording per arm (or the sweep CSV) to DIR.")
 @click.option("--sweep", is_flag=True,
               help="Run the study over the choices the paper leaves open and print one table of ratios "
                    "(with --json: {\"cases\": [...], \"assumptions\": {...}}).")
@@ -35,8 +35,10 @@ def _fmt(x: float) -> str:
 @click.option("--gravity", type=click.Choice(["rest", "inertial", "total"]), default="rest", show_default=True,
               help="rest: gravity in, the rest pose's static wrench subtracted; inertial: gravity out; "
                    "total: the raw mount wrench, weight included. (The sweep shows rest and inertial.)")
+@click.option("--no-record", is_flag=True, help="With -o DIR: skip the Rerun recordings (DIR/wc1_<arm>.rrd).")
 @click.pass_obj
-def wc1(obj, as_json: bool, out_dir: Path | None, sweep: bool, duration_s: float, gravity: str) -> None:
+def wc1(obj, as_json: bool, out_dir: Path | None, sweep: bool, duration_s: float, gravity: str,
+        no_record: bool) -> None:
     """Working condition 1: UAV held fixed, elbow (5 s) and wrist (10 s) sinusoids of amplitude pi/2.
 
     Both arms; the disturbance is the wrench the mount force/torque sensor measures, with the
@@ -46,7 +48,8 @@ def wc1(obj, as_json: bool, out_dir: Path | None, sweep: bool, duration_s: float
     from atdm_sitl.studies import wc1 as study
 
     vehicle = obj.vehicle()
-    options = study.Wc1Options(duration_s=duration_s, gravity=gravity)  # type: ignore[arg-type]
+    record_dir = None if (out_dir is None or no_record or sweep) else out_dir
+    options = study.Wc1Options(duration_s=duration_s, gravity=gravity, record_dir=record_dir)  # type: ignore[arg-type]
     if sweep:
         result = study.run_sweep(vehicle, options)
         paths = [study.write_sweep_csv(result, out_dir)] if out_dir is not None else []
@@ -57,6 +60,8 @@ def wc1(obj, as_json: bool, out_dir: Path | None, sweep: bool, duration_s: float
     else:
         result = study.run_wc1(vehicle, options)
         paths = study.write_outputs(result, out_dir) if out_dir is not None else []
+        if record_dir is not None:
+            paths += [record_dir / f"wc1_{v}.rrd" for v in ("atdm", "serial")]
         if as_json:
             click.echo(json.dumps(result.to_json()))
             return

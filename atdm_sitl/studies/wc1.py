@@ -80,6 +80,8 @@ class Wc1Options:
     lead_in_s: float = motions.DEFAULT_LEAD_IN_S
     settle_s: float = motions.DEFAULT_SETTLE_S
     gravity: GravityMode = "rest"
+    #: Write one Rerun recording per arm here (``wc1_atdm.rrd``, ``wc1_serial.rrd``); None = none.
+    record_dir: Path | None = None
 
     def __post_init__(self) -> None:
         if not self.duration_s > 0:
@@ -176,15 +178,20 @@ def simulate_arm(vehicle: VehicleConfig, variant: str, motion: motions.ArmMotion
     set_shafts, step = plant.drive.set_shaft_targets, plant.step
     # MjData's arrays are views of its buffers for its lifetime: resolve them once.
     d_qpos, d_qvel, d_qacc, d_sens, d_com = d.qpos, d.qvel, d.qacc, d.sensordata, d.subtree_com
-    for k in range(n):
-        set_shafts(shafts[k])  # = plant.set_arm_targets(cmd.angles_rad[k]), precomputed for speed
-        qpos[k] = d_qpos
-        qvel[k] = d_qvel
-        step()
-        # mj_step's forward pass was evaluated at the state saved above (see module docstring).
-        qacc[k] = d_qacc
-        sens[k] = d_sens
-        com[k] = d_com[base]
+    with _recorder(plant, options, variant) as rec:
+        for k in range(n):
+            set_shafts(shafts[k])  # = plant.set_arm_targets(cmd.angles_rad[k]), precomputed for speed
+            qpos[k] = d_qpos
+            qvel[k] = d_qvel
+            step()
+            # mj_step's forward pass was evaluated at the state saved above (see module docstring).
+            qacc[k] = d_qacc
+            sens[k] = d_sens
+            com[k] = d_com[base]
+            # After this step's reads: a due sample refreshes MuJoCo's derived quantities (it does not
+            # change the trajectory, recording/recorder.py), which the next step recomputes anyway.
+            if rec is not None and rec.sample(plant):
+                rec.log_arm_targets(plant.time_us, cmd.angles_rad[k])
 
     # Welded UAV: the site and body frames are constant; take them from the last forward pass.
     r_uav = d.xmat[uav].reshape(3, 3)
@@ -348,6 +355,19 @@ def assumptions(vehicle: VehicleConfig, motion: motions.ArmMotion, options: Wc1O
                               "th4 (roll) pi/2; th_k = A_k sin(2 pi t / T_k), all in phase"},
         "drives": "ideal position servos (20 Hz) on the capstans (atdm) or the joints (serial)",
     }
+
+
+def _recorder(plant: Plant, options: Wc1Options, variant: str):
+    """A FlightRecorder of this arm's run when ``options.record_dir`` asks for one, else a null context."""
+    import contextlib
+
+    if options.record_dir is None:
+        return contextlib.nullcontext(None)
+    from atdm_sitl.recording.recorder import FlightRecorder, RecorderOptions, RecordTarget
+
+    path = Path(options.record_dir) / f"wc1_{variant}.rrd"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return FlightRecorder(plant, RecordTarget(path=path), RecorderOptions(recording_name=f"wc1 {variant}"))
 
 
 def run_wc1(vehicle: VehicleConfig, options: Wc1Options = Wc1Options()) -> Wc1Result:
