@@ -55,7 +55,7 @@ def _verify_rrd(path: Path) -> None:
 def wc3_cli(tmp_path_factory):
     out = tmp_path_factory.mktemp("wc3")
     proc = subprocess.run(CLI + ["experiment", "wc3", "--json", "-o", str(out), "--duration", "10",
-                                 "--instance", "72"], capture_output=True, text=True, timeout=400)
+                                 "--instance", "86"], capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout), out, proc.stderr
 
@@ -93,7 +93,7 @@ def test_wc3_atdm_displaces_the_hover_less_than_serial(wc3_cli):
 
 @pytest.mark.slow
 def test_wc2_library_both_arms_bounded(vehicle, tmp_path):
-    options = hover.HoverOptions(condition="wc2", duration_s=10.0, settle_s=5.0, instance=73)
+    options = hover.HoverOptions(condition="wc2", duration_s=10.0, settle_s=5.0, instance=87)
     result = hover.run_hover(vehicle, options, tmp_path, record=False)
     doc = result.to_json()
     _check_shape(doc)
@@ -134,10 +134,10 @@ def test_bad_values_are_usage_errors(args, monkeypatch):
         assert result.exit_code == 2, result.output
 
 
-def _synthetic_run(growth_1_s: float, duration_s: float = 30.0) -> hover.HoverRun:
+def _synthetic_run(growth_1_s: float, duration_s: float = 30.0, climb_m_s: float = 0.0) -> hover.HoverRun:
     t = np.arange(-1.5, duration_s, 0.004)
     env = 0.05 * np.exp(growth_1_s * np.clip(t, 0, None))
-    dp = np.column_stack([env * np.sin(2 * np.pi * t / 5), env * np.cos(2 * np.pi * t / 10), 0 * t])
+    dp = np.column_stack([env * np.sin(2 * np.pi * t / 5), env * np.cos(2 * np.pi * t / 10), -climb_m_s * t])
     att = 0.01 * np.exp(growth_1_s * np.clip(t, 0, None)) * (1.1 + np.sin(2 * np.pi * t / 10))
     n = len(t)
     rpy = np.column_stack([att, 0 * t, 0.001 * t])  # tilt = att, plus a steady heading drift of 0.057 deg/s
@@ -154,6 +154,9 @@ def test_instability_flags_growth_not_a_steady_oscillation():
     growing = hover.stability(_synthetic_run(0.05), motion, 30.0)  # x2.7 over 20 s
     assert growing.unstable and not growing.diverged
     assert growing.position_growth_rate_1_s == pytest.approx(0.05, rel=0.1)
+    # A slow climb of the hover point (0.5 m over the run) is drift, not a growing oscillation.
+    climbing = hover.stability(_synthetic_run(0.0, climb_m_s=0.5 / 30), motion, 30.0)
+    assert not climbing.unstable and climbing.position_drift_m == pytest.approx(0.5 * 20 / 30, rel=0.01)
     # One period only: halves of it are compared.
     short = hover.stability(_synthetic_run(0.15, 10.0), motion, 10.0)
     assert short.segment_s == 5.0 and short.unstable

@@ -32,8 +32,10 @@ longest swinging period T (10 s in both conditions); with fewer than two segment
 An arm is flagged unstable if the vehicle diverged (|position deviation| > ``DIVERGED_M`` or attitude
 deviation > ``DIVERGED_DEG``, which also ends the motion) or if the RMS of the last segment exceeds
 ``GROWTH_FACTOR`` x the first segment's RMS plus a floor (``POSITION_FLOOR_M``, ``ATTITUDE_FLOOR_RAD``)
-for the position deviation or for the **tilt** deviation (the angle between the settled and the
-current body z axes: roll and pitch, not heading). A slow steady heading drift (seen with the
+for the position deviation or for the **tilt** deviation (roll and pitch, not heading), each RMS
+taken about its segment's mean: the growth of the *oscillation* the arm excites. A slow drift of the
+hover point (PX4 was seen climbing ~0.3 m over 30 s after its take-off, both arms alike) moves the
+segment means, not the oscillation; it stays in the metrics and is reported as ``position_drift_m``. A slow steady heading drift (seen with the
 embedded autopilot: a linear ramp of a few degrees over 30 s, larger with the ATDM arm) is a
 heading-hold matter, not a growing response to the arm: it is reported as ``heading_drift_deg_s``
 (slope of the yaw deviation over the window) and stays in the attitude metrics, but does not set the
@@ -480,6 +482,7 @@ class Stability:
     unstable: bool
     diverged: bool
     segment_s: float
+    #: RMS of the oscillation about each segment's mean (position: the NED vector; tilt: roll, pitch).
     position_rms_first_m: float
     position_rms_last_m: float
     tilt_rms_first_rad: float
@@ -487,6 +490,7 @@ class Stability:
     position_growth_rate_1_s: float  # fitted exponential rate of the segments' RMS; nan with < 2 segments
     tilt_growth_rate_1_s: float
     heading_drift_deg_s: float  # slope of the yaw deviation over the metrics window
+    position_drift_m: float  # |mean deviation of the last segment - that of the first|
 
     def as_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -498,12 +502,12 @@ def stability(run: HoverRun, motion: motions.ArmMotion, duration_s: float) -> St
     n_seg = max(1, int(math.floor(duration_s / segment + 1e-9)))
     t = run.time_s
 
+    sels = [(t >= k * segment) & (t < (k + 1) * segment) & run.window for k in range(n_seg)]
+
     def seg_rms(y: np.ndarray) -> np.ndarray:
-        out = []
-        for k in range(n_seg):
-            sel = (t >= k * segment) & (t < (k + 1) * segment) & run.window
-            out.append(float(np.sqrt(np.mean(y[sel] ** 2))) if sel.any() else math.nan)
-        return np.array(out)
+        """RMS of |y - segment mean| per segment (y: n x k): the oscillation, not the offset or drift."""
+        return np.array([float(np.sqrt(np.mean(np.sum((y[sel] - y[sel].mean(axis=0)) ** 2, axis=1))))
+                         if sel.any() else math.nan for sel in sels])
 
     def rate(rms: np.ndarray) -> float:
         ok = np.isfinite(rms) & (rms > 0)
@@ -512,7 +516,10 @@ def stability(run: HoverRun, motion: motions.ArmMotion, duration_s: float) -> St
         centres = (np.arange(n_seg) + 0.5) * segment
         return float(np.polyfit(centres[ok], np.log(rms[ok]), 1)[0])
 
-    p, a = seg_rms(run.position_deviation_m), seg_rms(run.tilt_deviation_rad)
+    p, a = seg_rms(run.position_deviation_ned_m), seg_rms(run.attitude_deviation_rpy_rad[:, :2])
+    drift_m = (float(np.linalg.norm(run.position_deviation_ned_m[sels[-1]].mean(axis=0)
+                                    - run.position_deviation_ned_m[sels[0]].mean(axis=0)))
+               if sels[0].any() and sels[-1].any() else math.nan)
     if n_seg < 2:
         growing = False  # a window shorter than one half period cannot show growth
     else:
@@ -520,7 +527,7 @@ def stability(run: HoverRun, motion: motions.ArmMotion, duration_s: float) -> St
     w = run.window
     drift = float(np.polyfit(t[w], np.degrees(run.attitude_deviation_rpy_rad[w, 2]), 1)[0]) if w.sum() > 1 else math.nan
     return Stability(growing or run.diverged, run.diverged, segment, float(p[0]), float(p[-1]), float(a[0]),
-                     float(a[-1]), rate(p), rate(a), drift)
+                     float(a[-1]), rate(p), rate(a), drift, drift_m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -597,9 +604,10 @@ def assumptions(options: HoverOptions, motion: motions.ArmMotion) -> dict:
                               "the latter carrying the flight stack's heading hold and drift",
         "instability": f"diverged (|dp| > {DIVERGED_M:g} m or attitude > {DIVERGED_DEG:g} deg), or the RMS over the "
                        f"last segment (one longest period; half of it if the window is shorter than two) > "
-                       f"{GROWTH_FACTOR:g} x the first segment's RMS + {POSITION_FLOOR_M:g} m for |dp|, or "
-                       f"+ {math.degrees(ATTITUDE_FLOOR_RAD):g} deg for the tilt (roll/pitch; a steady heading drift "
-                       f"is reported as heading_drift_deg_s, not flagged)",
+                       f"{GROWTH_FACTOR:g} x the first segment's RMS + {POSITION_FLOOR_M:g} m for the position, or "
+                       f"+ {math.degrees(ATTITUDE_FLOOR_RAD):g} deg for the tilt (roll/pitch), each RMS about its "
+                       f"segment's mean (the oscillation; slow drifts are reported as position_drift_m and "
+                       f"heading_drift_deg_s, not flagged)",
         "sensors": "default models; GPS without random walk, start-up error at its final value",
         "arm_motion": "moved on the plant side (servo targets from atdm_sitl.studies.motions every 4 ms tick); "
                       "the flight stack is not told",
