@@ -15,7 +15,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from atdm_sitl.sim.child import stop_process_group
+from atdm_sitl.sim.child import die_with_parent, stop_process_group
 
 
 class EmbeddedAutopilotProcess:
@@ -39,7 +39,7 @@ class EmbeddedAutopilotProcess:
         log.info("starting the embedded autopilot: %s (console %s)", " ".join(cmd), self.console_log)
         with open(self.console_log, "wb") as out:
             self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                          start_new_session=True)
+                                          start_new_session=True, preexec_fn=die_with_parent)
 
     def poll(self) -> int | None:
         return None if self._proc is None else self._proc.poll()

@@ -6,10 +6,25 @@ reaches it and whatever it spawned, and nothing else.
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import signal
 import subprocess
+import sys
+
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+
+
+def die_with_parent() -> None:
+    """``preexec_fn`` for a supervised child: the kernel sends it SIGTERM when the simulator dies.
+
+    A child in its own session survives a simulator killed with SIGKILL (or by ``timeout``); an
+    orphaned flight stack would then keep reconnecting to the next simulator on its port. Linux
+    only (prctl PR_SET_PDEATHSIG); elsewhere a no-op."""
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+
 
 #: Escalation: SIGINT (clean shutdown), SIGTERM, SIGKILL; each gets this share of the deadline.
 _ESCALATION = ((signal.SIGINT, 0.6), (signal.SIGTERM, 0.3), (signal.SIGKILL, 0.1))

@@ -34,7 +34,7 @@ import subprocess
 from pathlib import Path
 
 from atdm_sitl.errors import UsageError
-from atdm_sitl.sim.child import stop_process_group
+from atdm_sitl.sim.child import die_with_parent, stop_process_group
 
 #: Our airframe's SYS_AUTOSTART id: 22000-22999 is PX4's range for custom airframes.
 AIRFRAME_ID = 22071
@@ -114,7 +114,8 @@ class Px4Process:
         log.info("starting PX4: %s (cwd %s, console %s)", " ".join(cmd), self.workdir, self.console_log)
         with open(self.console_log, "wb") as out:
             self._proc = subprocess.Popen(cmd, cwd=self.workdir, env=env, stdin=subprocess.DEVNULL, stdout=out,
-                                          stderr=subprocess.STDOUT, start_new_session=True)
+                                          stderr=subprocess.STDOUT, start_new_session=True,
+                                          preexec_fn=die_with_parent)
 
     def poll(self) -> int | None:
         """PX4's exit code if it has exited, else None."""
