@@ -275,6 +275,9 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
             ended_by = "interrupted"
             counters = loop.report()
             log.warning("interrupted")
+    except KeyboardInterrupt:  # Ctrl-C/SIGTERM while starting up (recorder, flight stack): same clean end
+        ended_by = "interrupted"
+        log.warning("interrupted before the loop started")
     finally:
         wall_s = time.monotonic() - wall0
         if autopilot is not None:

@@ -1,0 +1,430 @@
+"""Faults: what a flight, a recording and the command line do when things go wrong.
+
+- The embedded flight stack SIGKILLed in the air and restarted, again and again, on ONE running
+  plant (``autopilot="external"``; we start/kill ``atdm-sitl autopilot`` ourselves and MAVSDK arms
+  and takes off each time). ``ATDM_FAULT_CYCLES`` sets the number of cycles (2 in CI; 10 on demand:
+  ``ATDM_FAULT_CYCLES=10 .venv/bin/python -m pytest -q tests/test_faults.py -k restart -s``).
+- A peer that stops answering in lockstep: bounded waits, counted, the peer dropped, the summary says so.
+- SIGINT and SIGTERM at seeded random moments during ``atdm-sitl run --record`` (with ``--can-log``
+  on every other run): the .rrd passes ``rerun rrd verify``, the CAN log reads back, no traceback.
+  ``ATDM_FAULT_SIGNALS`` sets the number of runs (4 in CI).
+- Bad vehicle files, bad CLI values, ports in use: one clear line, exit code 2, no traceback.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import click
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from hil_peer import REPLY, SILENT, ScriptedPeer
+from atdm_sitl.cli import main
+from atdm_sitl.mavlink.hil_server import port_for_instance
+from atdm_sitl.sim.lockstep import LockstepConfig
+from atdm_sitl.sim.runner import RunOptions, run_session
+
+CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
+CYCLES = int(os.environ.get("ATDM_FAULT_CYCLES", "2"))
+SIGNAL_RUNS = int(os.environ.get("ATDM_FAULT_SIGNALS", "4"))
+SEED = int(os.environ.get("ATDM_FAULT_SEED", "11"))
+RERUN = Path(sys.executable).with_name("rerun")
+#: Take-off altitude of the kill/restart cycles. Low on purpose: the killed stack's rotors stop and
+#: the vehicle drops; from 3 m it lands on its side (and the next stack cannot fly it, see the
+#: report), from ~1 m it lands on its legs.
+ALTITUDE_M = float(os.environ.get("ATDM_FAULT_ALT_M", "0.6"))
+
+
+def _kill_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)
+    except ProcessLookupError:
+        pass
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    for sig, wait_s in ((signal.SIGINT, 10.0), (signal.SIGKILL, 5.0)):
+        if proc.poll() is not None:
+            return
+        _kill_group(proc, sig)
+        try:
+            proc.wait(timeout=wait_s)
+        except subprocess.TimeoutExpired:
+            continue
+
+
+# ---------------------------------------------------------------------------------------------------
+# The flight stack killed in the air and restarted, CYCLES times, on one plant
+
+mavsdk = pytest.importorskip("mavsdk.asyncio")
+
+
+async def _first(gen, predicate, timeout_s: float):
+    async def scan():
+        async for value in gen:
+            if predicate(value):
+                return value
+    return await asyncio.wait_for(scan(), timeout_s)
+
+
+async def _arm_and_take_off(instance: int, altitude_m: float) -> float:
+    """MAVSDK: connect, wait armable, set the take-off altitude, arm, take off; returns the altitude
+    reached (m above home)."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.param import ParamAsync
+    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as mav:
+        await mav.add_any_connection(f"udpin://127.0.0.1:{14540 + instance}")
+        system = await mav.first_autopilot(timeout_s=30.0)
+        assert system is not None, "no autopilot heartbeat within 30 s"
+        telemetry, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
+        await _first(telemetry.subscribe_health(), lambda h: h.is_armable, 120)
+        await param.set_param_float("MIS_TAKEOFF_ALT", altitude_m)
+        await action.arm()
+        await action.takeoff()
+        pos = await _first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 0.8 * altitude_m, 90)
+        return pos.relative_altitude_m
+
+
+def _pose(plant) -> str:
+    """Where the vehicle is and how far it is tilted (deg from upright), for failure messages."""
+    t = plant.truth()
+    w, x, y, z = t.quat_ned_frd
+    tilt = np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1, 1)))
+    return f"vehicle at NED {np.round(t.position_ned_m, 2).tolist()} m, tilted {tilt:.0f} deg, sim t {plant.time_s:.1f} s"
+
+
+def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_path):
+    instance = 83
+    stop = threading.Event()
+    box: dict = {}
+
+    def session() -> None:
+        try:
+            box["summary"] = run_session(
+                RunOptions(autopilot="external", out_dir=tmp_path / "run", instance=instance, duration_s=36000,
+                           lockstep=LockstepConfig(connect_timeout_s=120)),
+                vehicle, stop_when=stop.is_set, on_start=lambda plant: box.setdefault("plant", plant))
+        except BaseException as exc:  # noqa: BLE001 - surfaced to the test
+            box["error"] = exc
+
+    plant = threading.Thread(target=session, name="plant", daemon=True)
+    plant.start()
+    reached, walls = [], []
+    try:
+        for cycle in range(CYCLES):
+            t0 = time.monotonic()
+            log = open(tmp_path / f"autopilot{cycle}.log", "wb")
+            ap = subprocess.Popen(CLI + ["autopilot", "--instance", str(instance), "--verbose"],
+                                  stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                                  start_new_session=True)
+            try:
+                try:
+                    alt = asyncio.run(asyncio.wait_for(_arm_and_take_off(instance, ALTITUDE_M), 240))
+                except Exception as exc:  # noqa: BLE001 - re-raised with the vehicle pose
+                    raise AssertionError(f"cycle {cycle}: the new stack did not fly ({exc!r}); "
+                                         f"{_pose(box['plant'])}") from exc
+                assert ap.poll() is None, f"cycle {cycle}: the autopilot exited by itself"
+                reached.append(alt)
+            finally:
+                _kill_group(ap, signal.SIGKILL)  # mid-flight, no clean shutdown
+                ap.wait(10)
+                log.close()
+            walls.append(time.monotonic() - t0)
+            assert "error" not in box, box.get("error")
+            assert plant.is_alive(), f"cycle {cycle}: the plant stopped"
+    finally:
+        stop.set()
+        plant.join(60)
+    print(f"\n{CYCLES} kill/restart cycles: altitudes {[round(a, 2) for a in reached]}, "
+          f"wall s per cycle {[round(w, 1) for w in walls]}")
+    assert "error" not in box, box.get("error")
+    summary = box["summary"]
+    assert len(reached) == CYCLES and all(a > 0.7 * ALTITUDE_M for a in reached)
+    assert summary.connections == CYCLES and summary.reconnects == CYCLES - 1, summary
+    assert summary.disconnects >= CYCLES - 1 and summary.ended_by == "done", summary
+    log = (tmp_path / "run" / "run.log").read_text()
+    assert log.count("flight stack disconnected") >= CYCLES - 1
+
+
+# ---------------------------------------------------------------------------------------------------
+# A peer that stops answering in lockstep
+
+def test_silent_peer_in_lockstep_is_bounded_counted_and_reported(vehicle, tmp_path):
+    instance = 84
+    answered = 100
+    peer = ScriptedPeer(port_for_instance(instance), lambda i, m: REPLY if i < answered else SILENT)
+    peer.start()
+    config = LockstepConfig(reply_deadline_s=0.05, peer_lost_after_s=1.0, connect_timeout_s=2.0)
+    t0 = time.monotonic()
+    summary = run_session(RunOptions(autopilot="external", out_dir=tmp_path / "run", instance=instance,
+                                     duration_s=3600, lockstep=config), vehicle)
+    wall = time.monotonic() - t0
+    peer.stop()
+    peer.join(5)
+    assert peer.error is None, peer.error
+    # No deadlock: the plant went on with the last controls at one bounded wait per tick, dropped
+    # the peer after its silence, then gave up waiting for a new one. All in the summary.
+    assert summary.lockstep_timeouts >= 10, summary
+    assert summary.peers_lost == 1 and summary.ended_by == "no_peer", summary
+    assert summary.lockstep_ticks > answered, summary
+    on_disk = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert on_disk["lockstep_timeouts"] == summary.lockstep_timeouts and on_disk["peers_lost"] == 1
+    log = (tmp_path / "run" / "run.log").read_text()
+    assert "lockstep timeout #1" in log and "flight stack lost" in log
+    # Bounded: timeouts x deadline + the silence + the connect deadline, with slack for a loaded box.
+    assert wall < 30, wall
+
+
+# ---------------------------------------------------------------------------------------------------
+# SIGINT / SIGTERM at random moments during a recorded run
+
+def _wait_for(path: Path, text: str, timeout_s: float) -> bool:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _talk_can(buses_json: Path, seconds: float) -> None:
+    """Handshake the elbow drive over socketcand (buses.json) for ``seconds``."""
+    import can
+
+    from atdm_sitl.can.drivers.innfos import InnfosDriver
+    from atdm_sitl.can.errors import ReplyTimeoutError
+
+    end = time.monotonic() + seconds
+    assert _wait_for(buses_json, "socketcand", 30)
+    sc = json.loads(buses_json.read_text())["socketcand"]
+    bus = can.Bus(interface="socketcand", host=sc["host"], port=sc["port"], channel="can0")
+    try:
+        drv = InnfosDriver(bus, timeout_s=0.1, retries=1)
+        while True:
+            try:
+                drv.handshake(1)
+            except ReplyTimeoutError:
+                pass  # the plant is busy booting the autopilot; the request is on the wire anyway
+            if time.monotonic() >= end:
+                return
+            time.sleep(0.05)
+    finally:
+        bus.shutdown()
+
+
+def test_sigint_and_sigterm_at_random_moments_leave_verified_recordings(tmp_path):
+    import can
+
+    rng = np.random.default_rng(SEED)
+    for k in range(SIGNAL_RUNS):
+        sig = (signal.SIGINT, signal.SIGTERM)[k % 2]
+        out, rrd = tmp_path / f"run{k}", tmp_path / f"run{k}.rrd"
+        can_log = tmp_path / f"can{k}.blf" if k % 4 >= 2 else None
+        args = CLI + ["run", "--instance", str(85), "--duration", "600", "--out", str(out), "--record", str(rrd)]
+        if can_log is not None:
+            args += ["--can", "--can-log", str(can_log)]
+        stderr_path = tmp_path / f"stderr{k}.txt"
+        with open(stderr_path, "wb") as err:
+            proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
+                                    start_new_session=True)
+            try:
+                # The moment: from just after the session started (recorder open) into the flight.
+                assert _wait_for(stderr_path, "session:", 60), stderr_path.read_text()
+                delay = float(rng.uniform(0.0, 4.0))
+                if can_log is not None:  # a host on the bus meanwhile, so the log has frames to keep
+                    _talk_can(out / "buses.json", delay)
+                else:
+                    time.sleep(delay)
+                proc.send_signal(sig)  # the run itself; it stops its autopilot child
+                rc = proc.wait(60)
+            finally:
+                _stop(proc)
+        stderr = stderr_path.read_text(errors="replace")
+        ctx = f"run {k}: {sig.name} after {delay:.2f} s"
+        assert "Traceback" not in stderr, f"{ctx}\n{stderr[-3000:]}"
+        assert rc == 0, f"{ctx}: exit {rc}\n{stderr[-2000:]}"
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["ended_by"] == "interrupted", ctx
+        if not rrd.exists():  # stopped before the recorder had opened its file: nothing was recorded
+            assert summary["sim_time_s"] == 0.0, f"{ctx}: simulated {summary['sim_time_s']} s, no recording"
+            continue
+        verify = subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+        assert verify.returncode == 0, f"{ctx}: {verify.stderr[-2000:]}"
+        if can_log is not None:
+            frames = list(can.BLFReader(str(can_log)))
+            assert len(frames) >= 2, f"{ctx}: the CAN log lost the host's frames"
+            assert all(b.timestamp >= a.timestamp for a, b in zip(frames, frames[1:])), ctx
+
+
+# ---------------------------------------------------------------------------------------------------
+# Bad vehicle files
+
+def _packaged_toml() -> str:
+    from importlib.resources import files
+
+    return files("atdm_sitl.vehicle").joinpath("atdm.toml").read_text(encoding="utf-8")
+
+
+def _bad_vehicles(text: str) -> dict[str, str]:
+    mass = re.search(r"^mass_kg\s*=\s*([0-9.]+)", text, re.M)
+    assert mass, "the packaged vehicle file has no mass_kg line"
+    line = mass.group(0)
+    return {
+        "syntax error": text.replace(line, "mass_kg = = 2.7", 1),
+        "missing key": text.replace(line + "\n", "", 1),
+        "wrong type": text.replace(line, 'mass_kg = "heavy"', 1),
+        "unknown key": text.replace(line, line + "\nmass_typo_kg = 2.7", 1),
+        "negative mass": text.replace(line, "mass_kg = -2.7", 1),
+        "not a table": "uav = 3\n",
+        "empty": "",
+    }
+
+
+@pytest.mark.parametrize("case", list(_bad_vehicles(_packaged_toml())))
+def test_bad_vehicle_file_is_one_clear_line_and_exit_2(tmp_path, case):
+    path = tmp_path / "vehicle.toml"
+    path.write_text(_bad_vehicles(_packaged_toml())[case], encoding="utf-8")
+    result = CliRunner().invoke(main, ["--vehicle", str(path), "design", "tendons", "--json"])
+    assert result.exit_code == 2, f"{case}: exit {result.exit_code}\n{result.output}"
+    assert isinstance(result.exception, SystemExit), f"{case}: {result.exception!r}"
+    assert "Traceback" not in result.output
+    lines = [ln for ln in result.output.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("Error:") and "vehicle.toml" in lines[0], result.output
+
+
+def test_bad_vehicle_file_through_the_real_process_has_no_traceback(tmp_path):
+    path = tmp_path / "vehicle.toml"
+    path.write_text(_bad_vehicles(_packaged_toml())["negative mass"], encoding="utf-8")
+    for args in (["run", "--duration", "1", "--out", str(tmp_path / "o")], ["autopilot", "--duration", "1"]):
+        r = subprocess.run(CLI + ["--vehicle", str(path), *args], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2, (args, r.stderr)
+        assert "Traceback" not in r.stderr and "mass_kg" in r.stderr, (args, r.stderr)
+
+
+# ---------------------------------------------------------------------------------------------------
+# Bad CLI values
+
+def _every_command():
+    ctx = click.Context(main, info_name="atdm-sitl")
+
+    def walk(group, gctx, prefix):
+        for name in group.list_commands(gctx):
+            cmd = group.get_command(gctx, name)
+            if isinstance(cmd, click.Group):
+                yield from walk(cmd, click.Context(cmd, info_name=name, parent=gctx), prefix + [name])
+            else:
+                yield prefix + [name], cmd
+
+    return list(walk(main, ctx, []))
+
+
+def _malformed(param: click.Option) -> str | None:
+    """A value the option's type must refuse at parse time, or None for free-form types."""
+    t = param.type
+    if isinstance(t, click.Choice):
+        return "no-such-choice"
+    if isinstance(t, (click.IntRange, click.FloatRange)):
+        if t.max is not None:
+            return str(t.max + 1)
+        if t.min is not None:
+            return str(t.min - 1)
+        return "not-a-number"
+    if isinstance(t, (click.types.IntParamType, click.types.FloatParamType)):
+        return "not-a-number"
+    return None
+
+
+def test_every_typed_option_of_every_command_refuses_a_malformed_value():
+    runner = CliRunner()
+    checked = 0
+    for path, cmd in _every_command():
+        for param in cmd.params:
+            if not isinstance(param, click.Option) or param.is_flag:
+                continue
+            bad = _malformed(param)
+            if bad is None:
+                continue
+            result = runner.invoke(main, [*path, param.opts[0], bad])
+            where = f"atdm-sitl {' '.join(path)} {param.opts[0]} {bad}"
+            assert result.exit_code == 2, f"{where}: exit {result.exit_code}\n{result.output}"
+            assert isinstance(result.exception, SystemExit), f"{where}: {result.exception!r}"
+            assert "Traceback" not in result.output, where
+            checked += 1
+    assert checked > 20, checked
+
+
+#: Values of the right type that the commands themselves must refuse (UsageError -> exit 2).
+OUT_OF_RANGE = [
+    ["run", "--speed", "-1"],
+    ["run", "--speed", "0"],
+    ["run", "--duration", "0"],
+    ["run", "--duration", "nan"],
+    ["run", "--spawn", "--web"],
+    ["run", "--can-log", "x.blf"],
+    ["run", "--autopilot", "px4"],
+    ["run", "--scenario", "no-such-scenario"],
+    ["autopilot", "--duration", "-5"],
+    ["kinematics", "fk", "0", "0", "0"],
+    ["kinematics", "fk", "a", "0", "0", "0"],
+    ["design", "antiparallelogram", "--rc", "-40", "--w", "12"],
+    ["design", "antiparallelogram", "--rc", "40", "--w", "0"],
+    ["workspace", "--case", "hover"],
+    ["review", "no-such-file.rrd"],
+    ["model", "export", "--variant", "atdm"],
+]
+
+
+@pytest.mark.parametrize("args", OUT_OF_RANGE, ids=lambda a: " ".join(a))
+def test_out_of_range_values_are_one_clear_line_and_exit_2(args, tmp_path):
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 2, f"{args}: exit {result.exit_code}\n{result.output}"
+    assert isinstance(result.exception, SystemExit), f"{args}: {result.exception!r}"
+    assert "Traceback" not in result.output
+    assert result.output.strip().splitlines()[-1].startswith("Error:"), result.output
+
+
+# ---------------------------------------------------------------------------------------------------
+# Ports already in use
+
+def _occupy(port: int) -> socket.socket:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", port))
+    s.listen(1)
+    return s
+
+
+@pytest.mark.parametrize("what", ["hil", "socketcand"])
+def test_port_in_use_is_one_clear_line_and_exit_2(what, tmp_path):
+    if what == "hil":
+        instance = 86
+        held = _occupy(port_for_instance(instance))
+        args = ["run", "--autopilot", "external", "--instance", str(instance), "--duration", "1",
+                "--out", str(tmp_path / "o")]
+    else:
+        held = _occupy(0)
+        args = ["can", "serve", "--port", str(held.getsockname()[1]), "--duration", "1",
+                "--buses-json", str(tmp_path / "b.json")]
+    try:
+        r = subprocess.run(CLI + args, capture_output=True, text=True, timeout=60)
+    finally:
+        held.close()
+    assert r.returncode == 2, (args, r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    errors = [ln for ln in r.stderr.splitlines() if ln.startswith("Error:")]
+    assert len(errors) == 1 and "in use" in errors[0].lower() or "cannot listen" in errors[0], r.stderr
