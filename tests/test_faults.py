@@ -412,7 +412,7 @@ def _occupy(port: int) -> socket.socket:
 @pytest.mark.parametrize("what", ["hil", "socketcand"])
 def test_port_in_use_is_one_clear_line_and_exit_2(what, tmp_path):
     if what == "hil":
-        instance = 86
+        instance = 93
         held = _occupy(port_for_instance(instance))
         args = ["run", "--autopilot", "external", "--instance", str(instance), "--duration", "1",
                 "--out", str(tmp_path / "o")]
