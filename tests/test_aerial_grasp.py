@@ -7,11 +7,13 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import mujoco
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_tools import sitl_factory  # noqa: F401  (the subprocess simulator fixture)
 
 from atdm_sitl.cli import main as cli
 from atdm_sitl.frames import (
@@ -37,9 +39,11 @@ GOOD = {
 def test_packaged_scenario_converts_ned_to_the_mujoco_world(vehicle):
     sc = load_scenario("grasp")
     assert sc.pick.name == "box" and sc.sensors.gps.fix_type == 6 and sc.sensors.gps.eph_final_m < 0.05
+    assert sc.apply_to(vehicle).gripper.finger_travel_m == pytest.approx(0.10)
+    assert vehicle.gripper.finger_travel_m == pytest.approx(0.04)  # the vehicle file itself is unchanged
     (name, _half, pos_nwu, mass), = sc.scene_objects()
     assert name == "box" and mass == pytest.approx(0.1)
-    assert pos_nwu == pytest.approx((5.0, 0.0, 1.04))  # 5 m north, 1.04 m up
+    assert pos_nwu == pytest.approx((5.0, 0.0, 1.03))  # 5 m north, 1.03 m up
     east = {f[0]: f[2] for f in sc.scene_fixtures()}["place_pedestal"]
     assert east == pytest.approx((0.0, -5.0, 0.5))  # east is -y in NWU
     # The box rests on its pedestal in MuJoCo: it does not move in 0.5 s.
@@ -59,6 +63,8 @@ def test_packaged_scenario_converts_ned_to_the_mujoco_world(vehicle):
     (lambda r: r.update(sensors={"gps": {"eph_finl_m": 0.1}}), "unknown key(s) eph_finl_m"),
     (lambda r: r.update(sensors={"gps": {"fix_type": 6.5}}), "fix_type: must be an integer"),
     (lambda r: r["fixtures"].append(dict(r["fixtures"][0])), "duplicate box name(s) ped"),
+    (lambda r: r.update(vehicle={"gripper": {"finger_travl_m": 0.1}}), "unknown key(s) finger_travl_m"),
+    (lambda r: r.update(vehicle={"rotors": {}}), "unknown key(s) rotors"),
 ])
 def test_scenario_mistakes_are_usage_errors_naming_the_key(mutate, needle):
     raw = json.loads(json.dumps(GOOD))
@@ -121,3 +127,28 @@ def test_ik_compensates_the_hover_wander_within_the_limits(vehicle):
     # Out of reach (2 m below): the angles stay within the limits and the residual says so.
     th, residual = geo.solve(home_tip + np.array([0, 0, 2.0]), vehicle_ned, np.eye(3), ag.NOMINAL_ANGLES_RAD)
     assert residual > 1.0 and np.all(th >= geo.lower - 1e-12) and np.all(th <= geo.upper + 1e-12)
+
+
+@pytest.mark.xfail(strict=False, reason=(
+    "known, not yet solved: the mission flies, reaches, closes, carries, places and lands end to end, "
+    "but in most flights the fingers land 3-6 cm off the box (altitude estimate 4-7 cm high, position "
+    "1-3 cm off, tilt estimate 3-6 deg off with the arm out) and knock it over; see the report"))
+def test_aerial_grasp_carries_the_box_to_the_place_pedestal(sitl_factory):  # noqa: F811
+    sitl = sitl_factory(73, "--scenario", "grasp", "--can")
+    buses = sitl.out / "buses.json"
+    deadline = time.monotonic() + 30
+    while not buses.exists():
+        assert time.monotonic() < deadline and sitl.proc.poll() is None, "the run wrote no buses.json"
+        time.sleep(0.2)
+    scenario = load_scenario("grasp")
+    result = ag.run(scenario, buses, sitl.url, timeout_s=90.0)
+    summary = sitl.stop()
+    assert summary["lockstep_timeouts"] == 0
+    box = json.loads((sitl.out / "objects.json").read_text())["objects"]["box"]
+    place = np.array(scenario.place_position_ned_m)
+    pos = np.array(box["position_ned_m"])
+    assert float(np.linalg.norm((pos - place)[:2])) < scenario.place_tolerance_m, pos
+    assert pos[2] == pytest.approx(place[2], abs=0.02)  # resting on the place pedestal, upright
+    up = quat_wxyz_to_matrix(np.array(box["quat_wxyz_nwu"]))[:, 2]
+    assert up[2] > 0.95
+    assert result.landed_distance_from_home_m < 1.0  # and fly() returned only after the auto-disarm

@@ -90,11 +90,13 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
     if can_log is not None and not can:
         raise UsageError("--can-log needs --can")
     world = {}
+    vehicle = obj.vehicle()
     if scenario is not None:
         from atdm_sitl.scenarios.scenario import load_scenario
 
         sc = load_scenario(scenario)
         world = {"objects": sc.scene_objects(), "fixtures": sc.scene_fixtures(), "sensors": sc.sensors}
+        vehicle = sc.apply_to(vehicle)  # the plant's gripper (the flight stack needs none of it)
     options = RunOptions(autopilot=autopilot, out_dir=out_dir, instance=instance, speed=speed,
                          duration_s=duration_s, px4_bin=px4_bin, seed=seed, variant=variant,
                          lockstep=LockstepConfig(connect_timeout_s=peer_timeout_s),
@@ -109,7 +111,7 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
     from atdm_sitl.recording.signals import sigterm_as_interrupt
 
     with sigterm_as_interrupt():  # SIGTERM ends the run like Ctrl-C: summary and recording complete
-        summary = run_session(options, obj.vehicle(), on_log=echo_to_terminal)
+        summary = run_session(options, vehicle, on_log=echo_to_terminal)
     if summary.ended_by == "no_peer":
         raise click.ClickException(f"no flight stack connected to 127.0.0.1:{summary.port} within "
                                    f"{peer_timeout_s:g} s (summary in {out_dir / 'summary.json'})")

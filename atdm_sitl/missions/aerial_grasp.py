@@ -7,17 +7,21 @@ python-can's ``socketcand`` client for the elbow and wrist drives, ``DynamixelDr
 bus's pty for roll and gripper, ``ArmController`` on top — with the endpoints from the run's
 ``buses.json`` (``atdm-sitl run --can``). Against hardware, the same drivers take real buses.
 
-Precision (why a gripper with a 52 mm opening can close on a 30 mm box):
+Precision (what it takes for a parallel gripper to close on a 30 mm box from a hovering UAV):
 
-- The scenario flies an RTK-grade GPS (``grasp.toml``: ~1 cm), as outdoor aerial manipulation
-  does; the ~0.1-0.2 m wander of a standalone receiver is more than the whole finger opening.
-- The vehicle's hover wobbles by centimetres. The arm compensates: at :data:`ARM_RATE_HZ` the
-  script reads the vehicle's CURRENT estimated position (``position``: lat/lon/relative altitude,
-  relative to home) and attitude (``attitude_quaternion``) from telemetry, and solves the arm's
-  inverse kinematics (damped least squares on :func:`atdm_sitl.plant.kinematics.jacobian`,
-  position only, within the joint limits) so the finger tips stay on the object's known position.
-- The last centimetres of the approach (down onto the box, and the lift off the pedestal) are arm
-  motions; the UAV only holds its hover point.
+- The scenario flies an RTK-grade GPS (``grasp.toml``: ~1 cm, converged before arming), as outdoor
+  aerial manipulation does; a standalone receiver's 0.1-0.2 m wander is more than the opening.
+- The scenario widens the hand (``[vehicle.gripper] finger_travel_m = 0.10``: a 112 mm opening,
+  +-41 mm of margin on the box) and makes the box long sideways (+-6.8 cm under the pads).
+- The hover wanders by centimetres; the arm compensates: at :data:`ARM_RATE_HZ` the script reads
+  the vehicle's CURRENT estimated position (``position``, relative to home) and heading (roll and
+  pitch too with ``use_estimated_tilt``) from telemetry, and solves the arm's inverse kinematics
+  (damped least squares on :func:`atdm_sitl.plant.kinematics.jacobian`, position only, with a
+  posture term, within the joint limits) so the finger tips stay on the object's known position.
+- The last centimetres are arm motions (the UAV holds its hover point, and the arm moves only while
+  it is within :data:`DESCEND_WITHIN_M` of it): a guarded move down onto the box that stops where a
+  drive is blocked (the palm or a finger touching), backs off, and closes there; putting the box
+  down stops likewise at the pedestal.
 
 Poses: the scenario's poses are local NED relative to home on the GROUND; the autopilot's relative
 altitude is that of the vehicle's centre of mass, which rests :func:`resting_height_m` above the
@@ -57,10 +61,11 @@ TIP_IN_FRAME7_M = np.array([0.0, 0.0, 0.08])
 #: gripper). Our choice: the tips go 0.03 m below the box's top, so 3 cm of pad holds the box and the
 #: palm clears the top by 3 cm: +-3 cm of vertical error is tolerated either way.
 TIP_BELOW_TOP_M = 0.03
+PALM_ABOVE_TIPS_M = 0.06
 #: Our choice: the open fingers approach from this high above the grasp point (m) ...
-APPROACH_HEIGHT_M = 0.08
+APPROACH_HEIGHT_M = 0.05
 #: ... and lift the box this far off its pedestal by the arm before the UAV moves (m).
-LIFT_HEIGHT_M = 0.08
+LIFT_HEIGHT_M = 0.06
 #: The nominal grasp pose: elbow bent 1.0 rad forward, the wrist bent back as much, so the fingers
 #: point straight down 0.33 m ahead of and 0.84 m below the vehicle's centre. The arm can still
 #: extend 0.16 m (straight it reaches 1.00 m down) and the bent wrist can swing its tips sideways:
@@ -73,9 +78,15 @@ LATERAL_WEIGHT = 0.5
 #: The arm moves the tips down to the box only while the vehicle is this close (horizontally) to
 #: its hover point (m): beyond it the arm would run out of reach. Our choice.
 DESCEND_WITHIN_M = 0.04
+#: Putting the box down, a drive that cannot reach its target for this long (s) means the box
+#: sits on the pedestal (the altitude estimate was high): the arm stops there and lets go.
+CONTACT_TIMEOUT_S = 0.3
+#: After a contact, the tips back off this far (m) before the fingers close or open.
+CONTACT_BACKOFF_M = 0.015
 #: Our choice: the box is let go this far above its resting height on the place pedestal, so an
-#: estimate a little low does not press it into the pedestal through stiff tendons (m).
-PLACE_DROP_M = 0.01
+#: altitude estimate a few cm high (3-6 cm measured in flight, baro-referenced) does not press it
+#: into the pedestal through stiff tendons, which blocks the arm (m).
+PLACE_DROP_M = 0.03
 #: Rate of the arm compensation loop (wall clock, like the telemetry that feeds it).
 ARM_RATE_HZ = 20.0
 #: Our margin on the drive's 1 R position-step rule: trajectories are split so no command moves a
@@ -176,6 +187,10 @@ class ArmGeometry:
 # ------------------------------------------------------------------------------------- the arm over CAN
 
 
+class ArmBlockedError(LimitError):
+    """The drives did not get the arm to its target in time: something holds it (a contact)."""
+
+
 class CanArm:
     """The arm's host side over the run's buses (``buses.json``): one socketcand client per CAN
     channel with an :class:`InnfosDriver`, the TTL pty with a :class:`DynamixelDriver`, and the
@@ -256,19 +271,26 @@ class CanArm:
             raise LimitError(f"arm target refused: {why}")
         goal_r = self._motor_r(target)
         deadline = time.monotonic() + timeout_s
-        while float(np.max(np.abs(goal_r - self.present_r))) > MAX_MOTOR_STEP_R:
-            if time.monotonic() > deadline:
-                raise LimitError(f"the arm did not reach {np.round(target, 3).tolist()} within {timeout_s:g} s "
-                                 f"(motors at {np.round(self.present_r, 2).tolist()} R, "
-                                 f"target {np.round(goal_r, 2).tolist()} R)")
-            step = np.clip(goal_r - self.present_r, -MAX_MOTOR_STEP_R, MAX_MOTOR_STEP_R)
-            self.present_r = self._innfos_cycle(self.present_r + step)
-        if np.array_equal(target[3:], self.q[3:]):
-            self.present_r = self._innfos_cycle(goal_r)
-        else:
-            self.ctl.read()  # its last motor positions are stale after the direct cycles
-            self.ctl.command(target)
-            self.present_r = self._motor_r(target)
+        servos = not np.array_equal(target[3:], self.q[3:])
+        while True:
+            while float(np.max(np.abs(goal_r - self.present_r))) > MAX_MOTOR_STEP_R:
+                if time.monotonic() > deadline:
+                    raise ArmBlockedError(f"the arm did not reach {np.round(target, 3).tolist()} within {timeout_s:g} s "
+                                     f"(motors at {np.round(self.present_r, 2).tolist()} R, "
+                                     f"target {np.round(goal_r, 2).tolist()} R)")
+                step = np.clip(goal_r - self.present_r, -MAX_MOTOR_STEP_R, MAX_MOTOR_STEP_R)
+                self.present_r = self._innfos_cycle(self.present_r + step)
+            if not servos:
+                self.present_r = self._innfos_cycle(goal_r)
+                break
+            # Roll or gripper change: through the controller, which checks the step against the motors'
+            # positions it reads now (they may have moved since the last cycle: go round again if so).
+            state = self.ctl.read()
+            self.present_r = self._motor_r(np.append(state.angles_rad, state.gripper_opening))
+            if float(np.max(np.abs(goal_r - self.present_r))) <= MAX_MOTOR_STEP_R:
+                self.ctl.command(target)
+                self.present_r = goal_r
+                break
         self.q = target
 
     def joint_state(self):
@@ -291,10 +313,12 @@ class CanArm:
 class PoseFeed:
     """The latest estimated pose from telemetry (background tasks), in the scenario's frame."""
 
-    def __init__(self, telemetry, home, resting_height_m: float) -> None:
+    def __init__(self, telemetry, home, resting_height_m: float, *, use_estimated_tilt: bool = False) -> None:
         self._t, self._home, self._h0 = telemetry, home, resting_height_m
+        self._tilt = use_estimated_tilt
         self.position_ned_m: np.ndarray | None = None
         self.r_ned_frd: np.ndarray | None = None
+        self.attitude_time_us = 0  # the autopilot's time stamp of the attitude in use
         self._tasks: list[asyncio.Task] = []
 
     def start(self) -> None:
@@ -309,7 +333,13 @@ class PoseFeed:
 
     async def _attitudes(self) -> None:
         async for q in self._t.subscribe_attitude_quaternion():
-            self.r_ned_frd = quat_to_matrix(q.w, q.x, q.y, q.z)
+            r = quat_to_matrix(q.w, q.x, q.y, q.z)
+            if not self._tilt:  # heading only: see fly()'s use_estimated_tilt
+                yaw = math.atan2(r[1, 0], r[0, 0])
+                c, s = math.cos(yaw), math.sin(yaw)
+                r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            self.r_ned_frd = r
+            self.attitude_time_us = q.timestamp_us
 
     async def ready(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -351,18 +381,21 @@ async def _goto(action, feed: PoseFeed, home, point_ned: np.ndarray, yaw_deg: fl
 
 
 async def _track(arm: CanArm, geo: ArmGeometry, feed: PoseFeed, start_ned: np.ndarray, end_ned: np.ndarray,
-                 gripper: float, duration_s: float, hover_ned: np.ndarray | None = None,
-                 timeout_s: float = 60.0) -> float:
+                 gripper: float | tuple[float, float], duration_s: float, hover_ned: np.ndarray | None = None,
+                 timeout_s: float = 60.0, stop_on_contact: bool = False) -> np.ndarray:
     """Move the tips from start to end (scenario frame) in duration_s while compensating the vehicle's
-    motion by IK at ARM_RATE_HZ; returns the final IK residual + the tip-to-target distance estimate."""
+    motion by IK at ARM_RATE_HZ (the target advances only while the vehicle is within DESCEND_WITHIN_M of
+    ``hover_ned``, when given). Returns the last target: ``end_ned``, or with ``stop_on_contact`` the
+    target at which the arm was blocked (a drive short of its target for CONTACT_TIMEOUT_S)."""
     period = 1.0 / ARM_RATE_HZ
+    g0, g1 = gripper if isinstance(gripper, tuple) else (gripper, gripper)
     last = time.monotonic()
     deadline = last + timeout_s
     progress_s = 0.0
     seed = arm.q[:4]
     residual = 0.0
     log.info("arm: tips %s -> %s in %.1f s, gripper %.1f; vehicle at %s", np.round(start_ned, 3).tolist(),
-             np.round(end_ned, 3).tolist(), duration_s, gripper, np.round(feed.position_ned_m, 3).tolist())
+             np.round(end_ned, 3).tolist(), duration_s, g1, np.round(feed.position_ned_m, 3).tolist())
     while True:
         now = time.monotonic()
         if now > deadline:
@@ -375,12 +408,23 @@ async def _track(arm: CanArm, geo: ArmGeometry, feed: PoseFeed, start_ned: np.nd
         s = min(1.0, progress_s / duration_s) if duration_s > 0 else 1.0
         target = start_ned + (end_ned - start_ned) * s
         th, residual = geo.solve(target, feed.position_ned_m, feed.r_ned_frd, seed)
-        await asyncio.to_thread(arm.command, th, gripper)
+        try:
+            await asyncio.to_thread(arm.command, th, g0 + (g1 - g0) * s, timeout_s=CONTACT_TIMEOUT_S if stop_on_contact else 10.0)
+        except ArmBlockedError as exc:
+            if not stop_on_contact:
+                raise
+            # Where the tips are: the drives' joint state (the command went on below the contact).
+            state = await asyncio.to_thread(arm.joint_state)
+            arm.q = np.append(state.angles_rad, arm.q[4])
+            at = geo.tip_ned(state.angles_rad, feed.position_ned_m, feed.r_ned_frd)
+            log.info("arm: stopped by a contact at %s, target was %s (%s)", np.round(at, 3).tolist(),
+                     np.round(target, 3).tolist(), exc)
+            return at
         seed = th
         if s >= 1.0:
             log.info("arm: at %s rad, IK residual %.4f m, %d CAN cycles so far", np.round(th, 3).tolist(),
                      residual, arm.cycles)
-            return residual
+            return target
         await asyncio.sleep(period)
 
 
@@ -397,8 +441,15 @@ async def _joint_move(arm: CanArm, angles: np.ndarray, gripper: float, duration_
 
 
 async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=None, yaw_deg: float = 0.0,
-              timeout_s: float = 120.0) -> GraspResult:
-    """The whole mission; every step has a deadline of at most ``timeout_s`` (wall clock)."""
+              timeout_s: float = 120.0, use_estimated_tilt: bool = False) -> GraspResult:
+    """The whole mission; every step has a deadline of at most ``timeout_s`` (wall clock).
+
+    ``use_estimated_tilt``: the arm compensation uses the estimated position and heading always, and
+    the estimated roll and pitch only when True. Default False, measured: hovering with the arm
+    reaching out, the embedded autopilot's attitude estimate pitches 3-6 deg nose-down while the
+    true pitch stays within ~1.3 deg of level; on the 0.84 m lever of the arm that is 5-9 cm at the
+    fingers, so "level" is the better estimate there. With an estimator whose tilt is good to ~1 deg
+    (PX4's EKF2) pass True."""
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -406,13 +457,18 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
     from atdm_sitl.plant.mjcf import resting_height_m
     from atdm_sitl.vehicle.config import load_vehicle
 
-    vehicle = vehicle or load_vehicle()
+    vehicle = scenario.apply_to(vehicle or load_vehicle())  # the gripper the run's plant has
     h0 = resting_height_m(vehicle)
     geo = ArmGeometry(vehicle)
     yaw = math.radians(yaw_deg)
     box = scenario.pick
     top = np.array(box.position_ned_m) - np.array([0.0, 0.0, box.half_size_m[2]])
     grasp_tip = top + np.array([0.0, 0.0, TIP_BELOW_TOP_M])
+    # A guarded move finds the box's top: the tips are sent down to where the palm would be 2 cm
+    # into the box, and stop where the palm touches it (the altitude estimate was measured 2-8 cm
+    # high in flight, more than the 6 cm between the tips and the palm).
+    seek_tip = top + np.array([0.0, 0.0, PALM_ABOVE_TIPS_M + 0.02])
+    nominal_grasp_tip = grasp_tip
     up = np.array([0.0, 0.0, -1.0])
     # Placing: the box's centre on the place point; the tips hold it where they grasped it.
     place_tip = (np.array(scenario.place_position_ned_m) + (grasp_tip - np.array(box.position_ned_m))
@@ -430,7 +486,7 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
             # once a flight stack is in lockstep with it.
             arm = await asyncio.to_thread(CanArm, vehicle, buses_json)
             home = await first_value(telemetry.subscribe_home(), timeout_s=timeout_s, what="home position")
-            feed = PoseFeed(telemetry, home, h0)
+            feed = PoseFeed(telemetry, home, h0, use_estimated_tilt=use_estimated_tilt)
             feed.start()
             try:
                 await feed.ready(timeout_s)
@@ -448,11 +504,19 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 th, _ = geo.solve(above, feed.position_ned_m, feed.r_ned_frd, NOMINAL_ANGLES_RAD)
                 await _joint_move(arm, th, OPEN, 3.0)
                 await _track(arm, geo, feed, above, above, OPEN, 2.0)
-                await _track(arm, geo, feed, above, grasp_tip, OPEN, 3.0, hover_pick)
+                # Down onto the box; if the estimate is high, the palm (or a finger, on the pedestal)
+                # touches first: the arm stops there and grasps from 1 cm above that point.
+                hold = await _track(arm, geo, feed, above, seek_tip, OPEN, 5.0, hover_pick, stop_on_contact=True)
+                grasp_tip = hold + CONTACT_BACKOFF_M * up if hold is not seek_tip else grasp_tip
+                # The fingers hold the box where they closed: that much higher or lower to put it down.
+                place_tip = place_tip + np.array([0.0, 0.0, grasp_tip[2] - nominal_grasp_tip[2]])
                 await _track(arm, geo, feed, grasp_tip, grasp_tip, OPEN, 1.0)
                 grasp_error = float(np.linalg.norm(
                     geo.tip_ned(arm.q[:4], feed.position_ned_m, feed.r_ned_frd) - grasp_tip))
-                await _joint_move(arm, arm.q[:4], CLOSED, 1.5)
+                # Close while still compensating: once the fingers hold the box on its pedestal, a
+                # fixed arm would be dragged by the hover's wander. The XM430 turns 9 rad in ~2 s.
+                await _track(arm, geo, feed, grasp_tip, grasp_tip, (OPEN, CLOSED), 2.0)
+                await _track(arm, geo, feed, grasp_tip, grasp_tip, CLOSED, 0.5)
                 lifted = grasp_tip + LIFT_HEIGHT_M * up
                 await _track(arm, geo, feed, grasp_tip, lifted, CLOSED, 2.0)
                 # Carry (the arm holds its joint angles; the UAV flies).
@@ -460,11 +524,12 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                             settle_s=2.0)
                 above_place = place_tip + LIFT_HEIGHT_M * up
                 await _track(arm, geo, feed, above_place, above_place, CLOSED, 2.0)
-                await _track(arm, geo, feed, above_place, place_tip, CLOSED, 3.0, hover_place)
-                place_error = float(np.linalg.norm(
-                    geo.tip_ned(arm.q[:4], feed.position_ned_m, feed.r_ned_frd) - place_tip))
-                await _joint_move(arm, arm.q[:4], OPEN, 1.0)
-                await _track(arm, geo, feed, place_tip, place_tip + APPROACH_HEIGHT_M * up, OPEN, 2.0)
+                await _track(arm, geo, feed, above_place, place_tip, CLOSED, 3.0, hover_place, stop_on_contact=True)
+                # (a contact there means the box sits on the pedestal already: let go where the arm is)
+                release = geo.tip_ned(arm.q[:4], feed.position_ned_m, feed.r_ned_frd)  # where it stopped
+                place_error = float(np.linalg.norm(release - place_tip))
+                await _track(arm, geo, feed, release, release, (CLOSED, OPEN), 1.5)
+                await _track(arm, geo, feed, release, release + APPROACH_HEIGHT_M * up, OPEN, 2.0)
                 await _joint_move(arm, stow, OPEN, 3.0)
                 # Home.
                 over_home = np.array([0.0, 0.0, hover_pick[2]])

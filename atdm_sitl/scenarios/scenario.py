@@ -5,6 +5,8 @@ MuJoCo origin on the ground), a box's position being its centre::
 
     [sensors.gps]            # optional: any GpsConfig field (likewise [sensors.baro] etc.)
     fix_type = 6
+    [vehicle.gripper]        # optional: any GripperConfig field (the run and the script both apply it)
+    finger_travel_m = 0.10
     [[fixtures]]             # static boxes
     name = "pick_pedestal"; half_size_m = [..3]; position_ned_m = [..3]
     [[objects]]              # free boxes
@@ -61,6 +63,14 @@ class Scenario:
     place_position_ned_m: tuple[float, float, float]
     place_tolerance_m: float
     sensors: SensorsConfig
+    #: GripperConfig fields this scenario's vehicle changes (name, value); empty = the vehicle file's.
+    gripper_overrides: tuple[tuple[str, float], ...] = ()
+
+    def apply_to(self, vehicle):
+        """The vehicle with this scenario's gripper overrides (a new frozen VehicleConfig)."""
+        if not self.gripper_overrides:
+            return vehicle
+        return replace(vehicle, gripper=replace(vehicle.gripper, **dict(self.gripper_overrides)))
 
     def object(self, name: str) -> SceneBox:
         for ob in self.objects:
@@ -167,8 +177,19 @@ def _sensors(where: str, table: object) -> SensorsConfig:
     return replace(base, **chosen)
 
 
+def _gripper(where: str, table: object) -> tuple[tuple[str, float], ...]:
+    from atdm_sitl.vehicle.config import GripperConfig
+
+    t = _keys(where, table, set(), {"gripper"})
+    if "gripper" not in t:
+        return ()
+    valid = {f.name for f in fields(GripperConfig)}
+    g = _keys(f"{where}.gripper", t["gripper"], set(), valid)
+    return tuple((k, _number(f"{where}.gripper.{k}", v, positive=True)) for k, v in sorted(g.items()))
+
+
 def parse_scenario(raw: dict, name: str) -> Scenario:
-    t = _keys(name, raw, {"objects", "pick", "place"}, {"fixtures", "sensors"})
+    t = _keys(name, raw, {"objects", "pick", "place"}, {"fixtures", "sensors", "vehicle"})
     for key in ("objects", "fixtures"):
         if key in t and not isinstance(t[key], list):
             raise ScenarioError(f"{name}: {key} must be an array of tables ([[{key}]])")
@@ -184,6 +205,7 @@ def parse_scenario(raw: dict, name: str) -> Scenario:
         name=name, objects=objects, fixtures=fixtures, pick_object=str(pick["object"]),
         place_position_ned_m=_vec3(f"{name}: place.position_ned_m", place["position_ned_m"]),
         place_tolerance_m=_number(f"{name}: place.tolerance_m", place.get("tolerance_m", 0.1), positive=True),
-        sensors=_sensors(f"{name}: sensors", t.get("sensors", {})))
+        sensors=_sensors(f"{name}: sensors", t.get("sensors", {})),
+        gripper_overrides=_gripper(f"{name}: vehicle", t.get("vehicle", {})))
     scenario.object(scenario.pick_object)  # raises, listing the objects, when the pick object is missing
     return scenario
