@@ -87,6 +87,8 @@ CONTACT_BACKOFF_M = 0.015
 #: altitude estimate a few cm high (3-6 cm measured in flight, baro-referenced) does not press it
 #: into the pedestal through stiff tendons, which blocks the arm (m).
 PLACE_DROP_M = 0.03
+#: Largest change of any joint target per compensation tick (rad): 0.6 rad/s at ARM_RATE_HZ.
+MAX_JOINT_STEP_RAD = 0.03
 #: Rate of the arm compensation loop (wall clock, like the telemetry that feeds it).
 ARM_RATE_HZ = 20.0
 #: Our margin on the drive's 1 R position-step rule: trajectories are split so no command moves a
@@ -408,6 +410,9 @@ async def _track(arm: CanArm, geo: ArmGeometry, feed: PoseFeed, start_ned: np.nd
         s = min(1.0, progress_s / duration_s) if duration_s > 0 else 1.0
         target = start_ned + (end_ned - start_ned) * s
         th, residual = geo.solve(target, feed.position_ned_m, feed.r_ned_frd, seed)
+        # No jumps: near full extension the IK can switch to another branch (the wrist unbending),
+        # which the drives take long to follow and a guarded move would mistake for a contact.
+        th = seed + np.clip(th - seed, -MAX_JOINT_STEP_RAD, MAX_JOINT_STEP_RAD)
         try:
             await asyncio.to_thread(arm.command, th, g0 + (g1 - g0) * s, timeout_s=CONTACT_TIMEOUT_S if stop_on_contact else 10.0)
         except ArmBlockedError as exc:
@@ -464,10 +469,10 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
     box = scenario.pick
     top = np.array(box.position_ned_m) - np.array([0.0, 0.0, box.half_size_m[2]])
     grasp_tip = top + np.array([0.0, 0.0, TIP_BELOW_TOP_M])
-    # A guarded move finds the box's top: the tips are sent down to where the palm would be 2 cm
+    # A guarded move finds the box's top: the tips are sent down to where the palm would be 1 cm
     # into the box, and stop where the palm touches it (the altitude estimate was measured 2-8 cm
     # high in flight, more than the 6 cm between the tips and the palm).
-    seek_tip = top + np.array([0.0, 0.0, PALM_ABOVE_TIPS_M + 0.02])
+    seek_tip = top + np.array([0.0, 0.0, PALM_ABOVE_TIPS_M + 0.01])
     nominal_grasp_tip = grasp_tip
     up = np.array([0.0, 0.0, -1.0])
     # Placing: the box's centre on the place point; the tips hold it where they grasped it.
