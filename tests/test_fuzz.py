@@ -356,9 +356,15 @@ def test_ground_link_keeps_flying_and_answering_under_hostile_udp(vehicle, tmp_p
             state["armed_after"] = bool(gcs.heartbeats[-1][1] & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             state["alt_after"] = gcs.relative_alt_m
             # Still answers a well-formed request after the storm.
+            # (Retried like MAVSDK retries a command: UDP is lossy, and a hostile SET_MESSAGE_INTERVAL
+            # may have left a stream running fast enough to overflow our receive buffer.)
             gcs.acks.clear()
-            gcs.command(sysid, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-            state["ack_after"] = gcs.wait_ack(mavlink.MAV_CMD_REQUEST_MESSAGE, 5)
+            for attempt in range(3):
+                gcs.command(sysid, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+                state["ack_after"] = gcs.wait_ack(mavlink.MAV_CMD_REQUEST_MESSAGE, 3)
+                if state["ack_after"] is not None:
+                    break
+            state["command_attempts"] = attempt + 1
             gaps = np.diff([t for t, _ in gcs.heartbeats[hb_before - 1:]])
             state["max_heartbeat_gap_s"] = float(gaps.max()) if gaps.size else float("inf")
         except BaseException as exc:  # noqa: BLE001 - surfaced to the test
@@ -627,8 +633,11 @@ def test_ptys_survive_garbage_and_truncated_dynamixel_packets(running_can_sim, v
                         pass
             # The simulated line still carries the burst (1 Mbit/s): read until it has been quiet for
             # 0.3 s, so no late status of the storm is taken for the next request's answer.
-            quiet_since, end = time.monotonic(), time.monotonic() + 20
-            while time.monotonic() - quiet_since < 0.3 and time.monotonic() < end:
+            # The bytes cross the line at 10 bits each at 1 Mbit/s, in real time (the simulator is paced).
+            line_s = FUZZ_BYTES * 10 / 1e6
+            drained_at, end = time.monotonic() + line_s, time.monotonic() + line_s + 20
+            quiet_since = time.monotonic()
+            while (time.monotonic() < drained_at or time.monotonic() - quiet_since < 0.3) and time.monotonic() < end:
                 try:
                     got += len(os.read(fd, 65536))
                     quiet_since = time.monotonic()
