@@ -49,7 +49,6 @@ study measures how the flight control rejects the arm's coupling, not how a rece
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import dataclasses
 import math
 import threading
@@ -63,6 +62,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from atdm_sitl.errors import AtdmError, UsageError
+from atdm_sitl.missions.common import mavsdk_log_to
 from atdm_sitl.studies import motions
 from atdm_sitl.studies.metrics import Metrics, metrics
 from atdm_sitl.vehicle.config import VehicleConfig
@@ -373,27 +373,6 @@ class _GroundStation:
                 await asyncio.sleep(1.0)
 
 
-@contextlib.contextmanager
-def _mavsdk_log_to(path: Path):
-    """MAVSDK's C++ core logs to stdout (which ``--json`` keeps clean): send it to a file meanwhile.
-    The subscription is process-wide; the study holds it for the length of one session."""
-    from mavsdk.logging import log_subscribe, log_unsubscribe
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    lock = threading.Lock()
-    with open(path, "a", encoding="utf-8") as out:
-        def handler(level, message, file, line) -> bool:
-            with lock:  # called from MAVSDK's own threads
-                out.write(f"{level.name} {message}\n")
-            return True  # handled: keep it off the terminal
-
-        log_subscribe(handler)
-        try:
-            yield path
-        finally:
-            log_unsubscribe()
-
-
 # ---- one arm ------------------------------------------------------------------------------------------
 
 
@@ -439,7 +418,7 @@ def fly_arm(vehicle: VehicleConfig, arm: str, options: HoverOptions, session_dir
                              variant=arm, sensors=sensors_config(),
                              record=RecordTarget(path=recording) if recording is not None else None)
     try:
-        with _mavsdk_log_to(Path(session_dir) / "mavsdk.log"):
+        with mavsdk_log_to(Path(session_dir) / "mavsdk.log"):
             summary = run_session(run_options, vehicle, on_tick=plant_side.on_tick,
                                   stop_when=station.finished.is_set, on_start=lambda plant: station.start())
     finally:
