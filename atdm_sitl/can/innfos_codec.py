@@ -287,10 +287,11 @@ def _unpack(layout: Layout, body: bytes) -> int | bytes:
 # --------------------------------------------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
-class Request:
-    """A host -> drive frame. ``raw`` is the parameter as sent (0 when the command has none)."""
+class _CommandValue:
+    """What a frame carrying one parameter of command ``cmd`` knows about it (``cmd``/``raw`` fields
+    come from the dataclass that mixes this in)."""
 
+    __slots__ = ()
     cmd: int
     raw: int
 
@@ -304,25 +305,24 @@ class Request:
         q = self.spec.q
         return float(self.raw) if q is None else from_fixed(self.raw, q)
 
+
+@dataclass(frozen=True, slots=True)
+class Request(_CommandValue):
+    """A host -> drive frame. ``raw`` is the parameter as sent (0 when the command has none)."""
+
+    cmd: int
+    raw: int
+
     def encode(self) -> bytes:
         return bytes([self.cmd]) + _pack(self.spec.request, self.raw)
 
 
 @dataclass(frozen=True, slots=True)
-class ValueReply:
+class ValueReply(_CommandValue):
     """Reply to a read of class 1-3: ``raw`` as received, ``value`` IQ-decoded."""
 
     cmd: int
     raw: int
-
-    @property
-    def spec(self) -> CommandSpec:
-        return COMMANDS[self.cmd]
-
-    @property
-    def value(self) -> float:
-        q = self.spec.q
-        return float(self.raw) if q is None else from_fixed(self.raw, q)
 
     def encode(self) -> bytes:
         return bytes([self.cmd]) + _pack(self.spec.reply, self.raw)
