@@ -252,3 +252,14 @@ def test_elbow_motion_leaves_wrist_and_roll_tendon_lengths_unchanged(plant, vehi
     # i.e. tens of newtons; what is left is the hand's weight acting on a tilted forearm (< 1 N).
     assert np.abs(after.tensions_n[2:] - before.tensions_n[2:]).max() < 1.0
     assert np.abs(plant.arm_state().angles_rad[1:] - wrist_before).max() < 1e-3
+
+
+def test_capstan_ratios_are_the_simulated_transmission(vehicle):
+    from atdm_sitl.plant.tendons import capstan_ratios
+
+    k_e, k_w, k_r = capstan_ratios(vehicle.tendons)
+    th = np.array([0.3, -0.4, 0.5, 1.2])
+    psi = TendonTransmission(vehicle).capstan_angles_for(th)
+    expected = [k_e * math.sin(th[0]), k_w * math.cos(th[1]) * math.sin(th[2]),
+                k_w * math.sin(th[1]) * math.sin(th[2]), k_r * th[3]]
+    assert np.allclose(psi, expected, rtol=1e-12, atol=0)

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from atdm_sitl.plant.tendons import capstan_ratios
+
 ROLES = ("elbow", "wrist_pitch", "wrist_yaw", "wrist_roll", "gripper")
 #: OUR CHOICE: the gripper's cable capstan radius (same 11 mm as every drive capstan).
 GRIPPER_CAPSTAN_RADIUS_M = 0.011
@@ -54,11 +56,8 @@ class Transmission:
 
     @classmethod
     def from_vehicle(cls, vehicle) -> Transmission:
-        t = vehicle.tendons
-        e, w, r = t.elbow, t.wrist, t.roll
-        k_e = e.windings * e.offset_m / e.capstan_radius_m
-        k_w = 2 * w.windings * w.offset_m / w.capstan_radius_m
-        k_r = r.planetary_ratio * r.capstan_radius_m / r.drive_capstan_radius_m
+        e, w, r = vehicle.tendons.elbow, vehicle.tendons.wrist, vehicle.tendons.roll
+        k_e, k_w, k_r = capstan_ratios(vehicle.tendons)
         k_g = vehicle.gripper.finger_travel_m / GRIPPER_CAPSTAN_RADIUS_M
         lo = tuple(vehicle.arm.joints.lower_rad) + (0.0,)
         hi = tuple(vehicle.arm.joints.upper_rad) + (1.0,)

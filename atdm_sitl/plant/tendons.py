@@ -44,10 +44,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atdm_sitl.vehicle.config import VehicleConfig
+from atdm_sitl.vehicle.config import TendonsConfig, VehicleConfig
 
 CABLE_NAMES = ("elbow+", "elbow-", "pitch+", "pitch-", "yaw+", "yaw-", "roll+", "roll-")
 _LOSS_TIME_CONSTANT_S = 5e-4
+
+
+def capstan_ratios(tendons: TendonsConfig) -> tuple[float, float, float]:
+    """(k_elbow, k_wrist, k_roll): capstan radians per unit of the joint functions that the cables follow,
+
+    psi_elbow = k_elbow sin(th1), psi_pitch = k_wrist cos(th2) sin(th3), psi_yaw = k_wrist sin(th2) sin(th3),
+    psi_roll = k_roll th4 — i.e. N_e d_e / r_e, 2 N_w w / r_w and N_r R_roll / r_drive (reference §5).
+    Formed once, here, from the same factors :class:`TendonTransmission` simulates with, for the CAN arm
+    controller and the studies (tested equal to ``capstan_angles_for``).
+    """
+    e, w, r = tendons.elbow, tendons.wrist, tendons.roll
+    return (e.windings * e.offset_m / e.capstan_radius_m,
+            2 * w.windings * w.offset_m / w.capstan_radius_m,
+            r.planetary_ratio * r.capstan_radius_m / r.drive_capstan_radius_m)
 
 
 @dataclass(frozen=True, slots=True)

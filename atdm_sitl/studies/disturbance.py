@@ -66,6 +66,7 @@ import numpy as np
 
 from atdm_sitl.frames import flu_to_frd
 from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, link_com_in_frame, serial_actuator_sites
+from atdm_sitl.plant.tendons import capstan_ratios
 from atdm_sitl.vehicle.config import LinkConfig, TendonsConfig, VehicleConfig
 
 #: The atdm plant's capstans turn about body y (FLU) (:func:`atdm_sitl.plant.mjcf._build_capstans`).
@@ -188,11 +189,8 @@ def capstan_motion(tendons: TendonsConfig, th: np.ndarray, th_dot: np.ndarray,
     psi_e = N_e d_e sin(th1) / r_e;  psi_p = 2 N_w w cos(th2) sin(th3) / r_w;
     psi_y = 2 N_w w sin(th2) sin(th3) / r_w;  psi_r = N_r R_roll th4 / r_r.
     """
-    e, w, r = tendons.elbow, tendons.wrist, tendons.roll
     th, th_dot, th_ddot = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (th, th_dot, th_ddot))
-    k_e = e.windings * e.offset_m / e.capstan_radius_m
-    k_w = 2 * w.windings * w.offset_m / w.capstan_radius_m
-    k_r = r.planetary_ratio * r.capstan_radius_m / r.drive_capstan_radius_m
+    k_e, k_w, k_r = capstan_ratios(tendons)
     t1, t2, t3, t4 = th.T
     d1, d2, d3, d4 = th_dot.T
     a1, a2, a3, a4 = th_ddot.T
