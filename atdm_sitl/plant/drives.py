@@ -9,6 +9,10 @@ direction th2, wrist bend 2 th3, roll th4).
 position/velocity servo per shaft with the drive's torque limit and no speed limit (an ideal torque
 source, as the issue asks for until the device models replace it). The CAN layer supplies a drive with the
 same interface, backed by the byte-faithful INNFOS and Dynamixel device models.
+
+The servo law is one compiled function (:func:`servo_torques_n_m`, numba, ``cache=True``) on the drive's
+gain and state arrays: the plant's per-step kernel calls it directly for a :class:`ServoDrive`, and
+:meth:`ServoDrive.output_torques_n_m` (the :class:`ArmDrive` interface) calls the same function.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
+from numba import njit
 
 
 class ArmDrive(Protocol):
@@ -56,47 +61,63 @@ class ServoGains:
         return cls(np.full_like(j, w / 4), np.full_like(j, w), j, np.asarray(torque_limit_n_m, dtype=float))
 
 
+#: Rows of :attr:`ServoDrive.params`: position gain (1/s), velocity-loop P (N m s), its I (N m), torque
+#: limit (N m), profile deceleration (rad/s^2, half the torque-limited one; see :class:`ServoGains`).
+KP, KV, KI, LIMIT, DECEL = range(5)
+#: Rows of :attr:`ServoDrive.state`: shaft targets (rad), velocity-error integrals (rad).
+TARGET, INTEGRAL = range(2)
+
+
+@njit(cache=True)
+def servo_torques_n_m(params, state, dt_s, shaft_angles_rad, shaft_rates_rad_s):
+    """One evaluation of the cascaded servos (see :class:`ServoGains`): output torques (N m) for the
+    next step of dt_s; advances the integrals in ``state`` in place (only while unsaturated)."""
+    n = state.shape[1]
+    out = np.empty(n)
+    for i in range(n):
+        err = state[TARGET, i] - shaft_angles_rad[i]
+        v_cmd = params[KP, i] * err
+        v_stop = math.sqrt(2.0 * params[DECEL, i] * abs(err))
+        if v_cmd > v_stop:
+            v_cmd = v_stop
+        elif v_cmd < -v_stop:
+            v_cmd = -v_stop
+        v_err = v_cmd - shaft_rates_rad_s[i]
+        raw = params[KV, i] * v_err + params[KI, i] * state[INTEGRAL, i]
+        lim = params[LIMIT, i]
+        if raw > lim:
+            raw = lim
+        elif raw < -lim:
+            raw = -lim
+        else:
+            state[INTEGRAL, i] += v_err * dt_s  # conditional anti-windup: integrate only while unsaturated
+        out[i] = raw
+    return out
+
+
 class ServoDrive:
-    """Ideal position servos (see :class:`ServoGains`), evaluated every physics step."""
+    """Ideal position servos (see :class:`ServoGains`), evaluated every physics step.
+
+    ``params`` (rows :data:`KP` .. :data:`DECEL`) and ``state`` (rows :data:`TARGET`, :data:`INTEGRAL`)
+    are the arrays :func:`servo_torques_n_m` works on; the plant passes them to its compiled step."""
 
     def __init__(self, gains: ServoGains, initial_targets_rad: Sequence[float]) -> None:
         self.gains = gains
-        # Scalar lists: evaluated every physics step for four shafts.
-        self._kp = gains.position_gain_1_s.tolist()
-        self._kv = (gains.inertia_kg_m2 * gains.velocity_bandwidth_rad_s).tolist()
-        self._ki = (gains.inertia_kg_m2 * gains.velocity_bandwidth_rad_s**2 / 4).tolist()
-        self._limit = gains.torque_limit_n_m.tolist()
-        self._decel = (0.5 * gains.torque_limit_n_m / gains.inertia_kg_m2).tolist()
-        self._targets = [float(x) for x in initial_targets_rad]
-        self._integral = [0.0] * len(self._targets)
+        g = gains
+        self.params = np.array([g.position_gain_1_s, g.inertia_kg_m2 * g.velocity_bandwidth_rad_s,
+                                g.inertia_kg_m2 * g.velocity_bandwidth_rad_s**2 / 4, g.torque_limit_n_m,
+                                0.5 * g.torque_limit_n_m / g.inertia_kg_m2], dtype=float)
+        self.state = np.zeros((2, len(g.position_gain_1_s)))
+        self.set_shaft_targets(initial_targets_rad)
 
     @property
     def targets_rad(self) -> np.ndarray:
-        return np.array(self._targets)
+        return self.state[TARGET].copy()
 
     def set_shaft_targets(self, shaft_angles_rad: Sequence[float]) -> None:
-        self._targets = [float(x) for x in shaft_angles_rad]
+        self.state[TARGET] = shaft_angles_rad
 
     def output_torques_n_m(self, dt_s: float, shaft_angles_rad: Sequence[float],
                            shaft_rates_rad_s: Sequence[float]) -> list[float]:
-        out = []
-        integral = self._integral
-        for i, target in enumerate(self._targets):
-            err = target - shaft_angles_rad[i]
-            v_cmd = self._kp[i] * err
-            v_stop = math.sqrt(2.0 * self._decel[i] * abs(err))
-            if v_cmd > v_stop:
-                v_cmd = v_stop
-            elif v_cmd < -v_stop:
-                v_cmd = -v_stop
-            v_err = v_cmd - shaft_rates_rad_s[i]
-            raw = self._kv[i] * v_err + self._ki[i] * integral[i]
-            lim = self._limit[i]
-            if raw > lim:
-                raw = lim
-            elif raw < -lim:
-                raw = -lim
-            else:
-                integral[i] += v_err * dt_s  # conditional anti-windup: integrate only while unsaturated
-            out.append(raw)
-        return out
+        return servo_torques_n_m(self.params, self.state, dt_s, np.asarray(shaft_angles_rad, dtype=float),
+                                 np.asarray(shaft_rates_rad_s, dtype=float)).tolist()

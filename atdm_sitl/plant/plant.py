@@ -6,6 +6,12 @@ One physics step, in order (the only place this order is written)::
     arm: shaft state -> drive torques; (atdm) cable tensions -> joint + capstan forces
     mj_step
 
+``Plant.step(n)`` holds the rotor commands and arm targets for its n steps, so the rotor lag of all n
+steps is advanced first in closed form (:meth:`RotorModel.advance`, exact); then each step sets its
+thrusts and arm forces in one compiled call (:mod:`atdm_sitl.plant.step_kernel`; a drive other than
+the built-in :class:`ServoDrive`, e.g. the CAN device models, is asked for its torques in Python
+between the two) and calls ``mj_step``.
+
 The plant knows nothing of MAVLink, CAN or wall time. Everything it hands out is NED/FRD
 (:mod:`atdm_sitl.plant.state`); MJCF names are resolved once here and fail fast with the valid names.
 """
@@ -20,6 +26,7 @@ import numpy as np
 
 from atdm_sitl.errors import ModelError
 from atdm_sitl.frames import flu_to_frd, nwu_to_ned, quat_nwu_flu_to_ned_frd
+from atdm_sitl.plant import step_kernel as kernel
 from atdm_sitl.plant.drives import ArmDrive, ServoDrive, ServoGains
 from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, SceneOptions, build_mjcf
 from atdm_sitl.plant.rotors import RotorModel
@@ -30,7 +37,6 @@ from atdm_sitl.vehicle.config import QddModelConfig, VehicleConfig
 #: Serial variant: shaft angle = ratio * independent angle (elbow and wrist bend are pairs of
 #: virtual joints each carrying half the physical angle).
 SERIAL_SHAFT_RATIO = np.array([2.0, 1.0, 2.0, 1.0])
-SERIAL_SHAFT_RATIO_LIST = SERIAL_SHAFT_RATIO.tolist()
 #: Ideal-servo bandwidth (Hz): our choice, a typical position-loop bandwidth of such drives.
 SERVO_BANDWIDTH_HZ = 20.0
 
@@ -102,12 +108,6 @@ class Plant:
         self._spread /= np.abs(self._spread).sum(axis=0, keepdims=True)
         self._independent = [next(i for i, lk in enumerate(links) if lk.theta_source == k) for k in range(4)]
         self._independent_sign = np.array([links[i].theta_sign for i in self._independent], dtype=float)
-        # Plain-int views for the per-step hot path.
-        self._ind_q = [int(self._hinge_qpos[i]) for i in self._independent]
-        self._ind_v = [int(self._hinge_dof[i]) for i in self._independent]
-        self._ind_sign = self._independent_sign.tolist()
-        self._spread_list = [(int(self._hinge_dof[i]), lk.theta_source, float(self._spread[i, lk.theta_source]))
-                             for i, lk in enumerate(links)]
 
         self.rotors = RotorModel(vehicle.rotors)
         self._step_count = 0
@@ -121,8 +121,16 @@ class Plant:
         else:
             self._cap_qpos = self._cap_dof = np.zeros(0, dtype=int)
             self._apply_serial_armature()
-        self._cap_q = self._cap_qpos.tolist()
-        self._cap_v = self._cap_dof.tolist()
+        ints = lambda a: np.ascontiguousarray(a, dtype=np.int64)  # noqa: E731 - the kernels' index type
+        self._layout = kernel.ArmLayout(
+            ind_q=ints(self._hinge_qpos[self._independent]), ind_v=ints(self._hinge_dof[self._independent]),
+            ind_sign=self._independent_sign.copy(), cap_q=ints(self._cap_qpos), cap_v=ints(self._cap_dof),
+            spread_dof=ints(self._hinge_dof), spread_src=ints([lk.theta_source for lk in links]),
+            spread_w=np.array([self._spread[i, lk.theta_source] for i, lk in enumerate(links)]))
+        self._rotor_act_i64 = ints(self._rotor_act)
+        self._no_torques = np.zeros(4)
+        # MjData's arrays keep their memory for the data's lifetime: views taken once for the hot path.
+        self._views = (self.data.qpos, self.data.qvel, self.data.qfrc_applied)
         self.drive: ArmDrive = drive if drive is not None else self._default_drive()
         self.reset()
 
@@ -236,38 +244,9 @@ class Plant:
     # ---- stepping -----------------------------------------------------------------------------
 
     def step(self, n: int = 1) -> None:
-        m, d, dt = self.model, self.data, self.physics_dt_s
-        for _ in range(n):
-            d.ctrl[self._rotor_act] = self.rotors.advance(dt)
-            self._apply_arm_forces(dt)
-            mujoco.mj_step(m, d)
-            self._step_count += 1
-        self._forward_fresh = False
-
-    def _apply_arm_forces(self, dt: float) -> None:
-        # Scalar Python on purpose: this runs every physics step, on a handful of values.
-        d = self.data
-        qpos, qvel = d.qpos.tolist(), d.qvel.tolist()  # plain floats: faster scalar math below
-        sg = self._ind_sign
-        th = [qpos[a] * sg[k] for k, a in enumerate(self._ind_q)]
-        th_dot = [qvel[a] * sg[k] for k, a in enumerate(self._ind_v)]
-        frc = [0.0] * self.model.nv
-        if self.transmission is not None:
-            psi = [qpos[a] for a in self._cap_q]
-            psi_dot = [qvel[a] for a in self._cap_v]
-            motor = self.drive.output_torques_n_m(dt, psi, psi_dot)
-            f = self.transmission.forces(th, th_dot, psi, psi_dot)
-            q_th = f.joint_n_m
-            for k, a in enumerate(self._cap_v):
-                frc[a] = motor[k] + f.capstan_n_m[k]
-        else:
-            ratio = SERIAL_SHAFT_RATIO_LIST
-            motor = self.drive.output_torques_n_m(dt, [ratio[k] * th[k] for k in range(4)],
-                                                  [ratio[k] * th_dot[k] for k in range(4)])
-            q_th = [ratio[k] * motor[k] for k in range(4)]
-        for dof, k, weight in self._spread_list:
-            frc[dof] = weight * q_th[k]
-        d.qfrc_applied[:] = frc
+        """Advance n physics steps with the present rotor commands and arm targets (see the module
+        docstring for what one step does)."""
+        self._advance(n, self._no_torques)
 
     def apply_joint_torques(self, torques_n_m: np.ndarray) -> None:
         """Add external generalised forces on th1..th4 (N m) for the next step (tests, studies).
@@ -278,14 +257,46 @@ class Plant:
 
     def step_with_joint_torques(self, torques_n_m: np.ndarray, n: int = 1) -> None:
         """Like :meth:`step`, with an external generalised force on th1..th4 held during the steps."""
+        ext = np.array(torques_n_m, dtype=float)
+        if ext.shape != (4,):
+            raise ValueError(f"expected 4 joint torques (th1..th4), got shape {ext.shape}")
+        self._advance(n, ext)
+
+    def _advance(self, n: int, ext_n_m: np.ndarray) -> None:
         m, d, dt = self.model, self.data, self.physics_dt_s
-        for _ in range(n):
-            d.ctrl[self._rotor_act] = self.rotors.advance(dt)
-            self._apply_arm_forces(dt)
-            self.apply_joint_torques(torques_n_m)
-            mujoco.mj_step(m, d)
-            self._step_count += 1
         self._forward_fresh = False
+        if n < 1:
+            return
+        thrusts = self.rotors.advance(n, dt)
+        joints = self._views + self._layout.joints()
+        ctrl, rotor_act = d.ctrl, self._rotor_act_i64
+        drive, tr = self.drive, self.transmission
+        mj_step = mujoco.mj_step
+        if type(drive) is ServoDrive:
+            sp, ss = drive.params, drive.state
+            if tr is not None:
+                tp, broken = tr.params, tr.broken_flags
+                substep = kernel.servo_tendon_substep
+                for k in range(n):
+                    substep(*joints, ctrl, rotor_act, thrusts, k, ext_n_m, sp, ss, dt, tp, broken)
+                    mj_step(m, d)
+            else:
+                substep = kernel.servo_serial_substep
+                for k in range(n):
+                    substep(*joints, ctrl, rotor_act, thrusts, k, ext_n_m, sp, ss, dt, SERIAL_SHAFT_RATIO)
+                    mj_step(m, d)
+        else:
+            # Any other ArmDrive (the CAN device models): its torques from Python, the rest compiled.
+            for k in range(n):
+                kernel.set_rotor_thrusts(ctrl, rotor_act, thrusts, k)
+                shafts, rates = self.shaft_state()
+                motor = np.asarray(drive.output_torques_n_m(dt, shafts.tolist(), rates.tolist()), dtype=float)
+                if tr is not None:
+                    kernel.tendon_arm_forces(*joints, motor, ext_n_m, tr.params, tr.broken_flags)
+                else:
+                    kernel.serial_arm_forces(*joints, motor, ext_n_m, SERIAL_SHAFT_RATIO)
+                mj_step(m, d)
+        self._step_count += n
 
     def _forward(self) -> None:
         # After mj_step, sensordata and accelerations describe the state BEFORE the step; refresh them
@@ -367,10 +378,9 @@ class Plant:
         th = d.qpos[self._hinge_qpos[self._independent]] * self._independent_sign
         th_dot = d.qvel[self._hinge_dof[self._independent]] * self._independent_sign
         psi, psi_dot = d.qpos[self._cap_qpos], d.qvel[self._cap_dof]
-        saved = list(self.transmission.broken)
-        f = self.transmission.forces(th, th_dot, psi, psi_dot)
-        self.transmission.broken = saved  # a readout never latches a break; only stepping does
-        return TendonState(CABLE_NAMES, np.asarray(f.tensions_n), tuple(saved), psi.copy())
+        broken = tuple(self.transmission.broken)
+        f = self.transmission.forces(th, th_dot, psi, psi_dot, latch=False)  # only stepping latches a break
+        return TendonState(CABLE_NAMES, np.asarray(f.tensions_n), broken, psi.copy())
 
     def shaft_state(self) -> tuple[np.ndarray, np.ndarray]:
         """Drive shaft angles and rates (capstans in atdm; joint shafts in serial)."""

@@ -6,8 +6,12 @@ spinning up than down (Gazebo's typhoon: 12.5 ms / 25 ms). Thrust k_f omega^2 wi
 k_f = max_thrust / omega_max^2; reaction yaw moment = km * thrust (sign per rotor direction, applied
 through the actuator gear in the MJCF). Constants and their sources: ``[rotors]`` in atdm.toml.
 
-Stepped with the physics clock every step, so :meth:`RotorModel.advance` is scalar Python (six
-floats; numpy's per-call overhead would cost more than the arithmetic). No MuJoCo here.
+Within one :meth:`RotorModel.advance` (one ``Plant.step(n)``) the commands are constant, so the lag
+is advanced in closed form: each rotor approaches its target monotonically, the up/down time constant
+cannot switch within the call, and omega after k steps of dt is
+``target + (omega_0 - target) (1 - alpha)^k`` with ``alpha = 1 - exp(-dt / tau)`` -- the exact
+discretisation of the first-order lag, the same numbers a step-by-step recursion gives (to rounding),
+for all n steps in one compiled call. No MuJoCo here.
 """
 
 from __future__ import annotations
@@ -15,22 +19,41 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import njit
 
 from atdm_sitl.vehicle.config import RotorConfig
+
+
+@njit(cache=True)
+def lag_thrusts_n(omega_rad_s, target_rad_s, alpha_up, alpha_down, k_f, out_n):
+    """Advance every rotor's lag by ``out_n.shape[0]`` steps (``omega_rad_s`` updated in place) and
+    write each step's thrust k_f omega^2 (N) into ``out_n[k, rotor]``.
+
+    ``alpha_*`` = 1 - exp(-dt / tau_*): the fraction of the remaining error closed per step, spinning
+    up (target above omega) or down.
+    """
+    for i in range(omega_rad_s.shape[0]):
+        w0, target = omega_rad_s[i], target_rad_s[i]
+        keep = 1.0 - (alpha_up if target > w0 else alpha_down)
+        w = w0
+        for k in range(out_n.shape[0]):
+            w = target + (w0 - target) * keep ** (k + 1)
+            out_n[k, i] = k_f * w * w
+        omega_rad_s[i] = w
 
 
 class RotorModel:
     def __init__(self, config: RotorConfig) -> None:
         self._cfg = config
         self._k_f = config.thrust_coefficient_n_s2
-        self._omega = [0.0] * config.count
-        self._target = [0.0] * config.count
+        self._omega = np.zeros(config.count)
+        self._target = np.zeros(config.count)
         self._alpha_dt = -1.0
         self._alpha_up = self._alpha_down = 0.0
 
     @property
     def omega_rad_s(self) -> np.ndarray:
-        return np.array(self._omega)
+        return self._omega.copy()
 
     def set_commands(self, commands: np.ndarray) -> None:
         """Normalised commands in [0, 1] (PX4 motor outputs); out-of-range values are a bug upstream."""
@@ -39,24 +62,18 @@ class RotorModel:
             raise ValueError(f"expected {self._cfg.count} rotor commands, got shape {u.shape}")
         if not np.all(np.isfinite(u)):
             raise ValueError(f"rotor commands must be finite, got {u}")
-        self._target = (np.clip(u, 0.0, 1.0) * self._cfg.max_omega_rad_s).tolist()
+        self._target = np.clip(u, 0.0, 1.0) * self._cfg.max_omega_rad_s
 
-    def advance(self, dt_s: float) -> list[float]:
-        """Advance the motor lag by dt_s and return the thrusts (N), one per rotor."""
+    def advance(self, n: int, dt_s: float) -> np.ndarray:
+        """Advance the motor lag by n steps of dt_s; returns each step's thrusts (N), shape (n, count)."""
         if dt_s != self._alpha_dt:
             # Exact discretisation of the first-order lag (stable for any dt), cached per dt.
             self._alpha_up = 1.0 - math.exp(-dt_s / self._cfg.time_constant_up_s)
             self._alpha_down = 1.0 - math.exp(-dt_s / self._cfg.time_constant_down_s)
             self._alpha_dt = dt_s
-        up, down, k_f = self._alpha_up, self._alpha_down, self._k_f
-        omega = self._omega
-        thrust = []
-        for i, target in enumerate(self._target):
-            w = omega[i]
-            w += (target - w) * (up if target > w else down)
-            omega[i] = w
-            thrust.append(k_f * w * w)
-        return thrust
+        out = np.empty((n, self._cfg.count))
+        lag_thrusts_n(self._omega, self._target, self._alpha_up, self._alpha_down, self._k_f, out)
+        return out
 
     def thrust_n(self) -> np.ndarray:
         return self._k_f * np.square(self._omega)

@@ -33,35 +33,130 @@ their path lengths do not depend on th1 at all: none of their functions below ta
 **Damping.** Steel cable has internal friction the paper does not give; our choice is a loss time
 constant of 0.5 ms (c = k * 0.5 ms), a damping ratio of roughly 0.2 at the elbow's ~110 Hz cable mode.
 
-Hot path: called every physics step, so it is written in scalar ``math`` (numpy's per-call overhead
-would dominate for eight cables).
+Hot path: :func:`tendon_forces` runs every physics step, compiled with numba (``cache=True``) on the
+transmission's parameter vector and its latched break flags; the plant's per-step kernel calls it
+directly and :meth:`TendonTransmission.forces` wraps it for everyone else. The geometry (path
+changes, their partials, capstan <-> joint angles) is :mod:`atdm_sitl.plant.tendon_geometry`.
 """
 
 from __future__ import annotations
 
-import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
+from atdm_sitl.plant.tendon_geometry import (
+    TendonGeometry,
+    elbow_path_change_m,
+    elbow_path_partial_m,
+    roll_path_change_m,
+    wrist_path_changes_m,
+    wrist_path_partials_m,
+)
 from atdm_sitl.vehicle.config import TendonsConfig, VehicleConfig
 
 CABLE_NAMES = ("elbow+", "elbow-", "pitch+", "pitch-", "yaw+", "yaw-", "roll+", "roll-")
 _LOSS_TIME_CONSTANT_S = 5e-4
+#: The entries of :attr:`TendonTransmission.params`, in order (what :func:`tendon_forces` reads).
+PARAM_NAMES = ("elbow_m", "wrist_m", "roll_m", "rc_e", "rc_w", "rc_r", "rolling_radius_m", "d_e",
+               "k_elbow_n_m", "k_wrist_n_m", "k_roll_n_m", "pretension_n", "breaking_load_n")
 
 
 def capstan_ratios(tendons: TendonsConfig) -> tuple[float, float, float]:
     """(k_elbow, k_wrist, k_roll): capstan radians per unit of the joint functions that the cables follow,
 
     psi_elbow = k_elbow sin(th1), psi_pitch = k_wrist cos(th2) sin(th3), psi_yaw = k_wrist sin(th2) sin(th3),
-    psi_roll = k_roll th4 — i.e. N_e d_e / r_e, 2 N_w w / r_w and N_r R_roll / r_drive (reference §5).
-    Formed once, here, from the same factors :class:`TendonTransmission` simulates with, for the CAN arm
-    controller and the studies (tested equal to ``capstan_angles_for``).
+    psi_roll = k_roll th4 -- i.e. N_e d_e / r_e, 2 N_w w / r_w and N_r R_roll / r_drive (reference §5),
+    from :class:`~atdm_sitl.plant.tendon_geometry.TendonGeometry`, the geometry the plant simulates.
     """
-    e, w, r = tendons.elbow, tendons.wrist, tendons.roll
-    return (e.windings * e.offset_m / e.capstan_radius_m,
-            2 * w.windings * w.offset_m / w.capstan_radius_m,
-            r.planetary_ratio * r.capstan_radius_m / r.drive_capstan_radius_m)
+    return TendonGeometry.from_tendons(tendons).capstan_ratios
+
+
+@njit(cache=True)
+def _cable_tension_n(raw_n, index, broken, breaking_load_n):
+    """One cable: nothing once broken; above the breaking load it breaks for good (latched in
+    ``broken``); below zero it is slack (a cable cannot push)."""
+    if broken[index]:
+        return 0.0
+    if raw_n > breaking_load_n:
+        broken[index] = True
+        return 0.0
+    if raw_n < 0.0:
+        return 0.0
+    return raw_n
+
+
+@njit(cache=True)
+def tendon_forces(params, broken, th, th_dot, psi, psi_dot):
+    """Cable tensions and the generalised forces they exert for joint state (th, th_dot) and capstan
+    state (psi, psi_dot), all length-4 arrays. Latches breaks into ``broken`` (8 flags, CABLE_NAMES
+    order). Returns (joint_n_m (4), capstan_n_m (4), tensions_n (8)) as arrays."""
+    elbow_m, wrist_m, roll_m = params[0], params[1], params[2]
+    rc_e, rc_w, rc_r, two_r, d_e = params[3], params[4], params[5], 2 * params[6], params[7]
+    k_elbow, k_wrist, k_roll, pre, brk = params[8], params[9], params[10], params[11], params[12]
+    th1, th2, th3, th4 = th[0], th[1], th[2], th[3]
+    # dL of each DOF and its partial derivatives w.r.t. (th1..th4).
+    dl_e, dle_d1 = elbow_path_change_m(elbow_m, th1), elbow_path_partial_m(elbow_m, th1)
+    dl_p, dl_y = wrist_path_changes_m(wrist_m, th2, th3)
+    dlp_d2, dlp_d3, dly_d2, dly_d3 = wrist_path_partials_m(wrist_m, th2, th3)
+    dl_r, dlr_d4 = roll_path_change_m(roll_m, th4), roll_m
+
+    # Per-cable rates: elbow segments between the rolling pulleys shorten/lengthen with the bend.
+    s_half = d_e * np.sin(th1)  # d_e sin(theta/2), theta = 2 th1
+    k_e_plus = k_elbow * two_r / (two_r - s_half)
+    k_e_minus = k_elbow * two_r / (two_r + s_half)
+    # Stretch of each DOF's '+' cable plus the loss time constant times its rate (the '-' cable: minus it).
+    tau = _LOSS_TIME_CONSTANT_S
+    x_e = (rc_e * psi[0] - dl_e) + tau * (rc_e * psi_dot[0] - dle_d1 * th_dot[0])
+    x_p = (rc_w * psi[1] - dl_p) + tau * (rc_w * psi_dot[1] - dlp_d2 * th_dot[1] - dlp_d3 * th_dot[2])
+    x_y = (rc_w * psi[2] - dl_y) + tau * (rc_w * psi_dot[2] - dly_d2 * th_dot[1] - dly_d3 * th_dot[2])
+    x_r = (rc_r * psi[3] - dl_r) + tau * (rc_r * psi_dot[3] - dlr_d4 * th_dot[3])
+    t = np.empty(8)
+    t[0] = _cable_tension_n(pre + k_e_plus * x_e, 0, broken, brk)
+    t[1] = _cable_tension_n(pre - k_e_minus * x_e, 1, broken, brk)
+    t[2] = _cable_tension_n(pre + k_wrist * x_p, 2, broken, brk)
+    t[3] = _cable_tension_n(pre - k_wrist * x_p, 3, broken, brk)
+    t[4] = _cable_tension_n(pre + k_wrist * x_y, 4, broken, brk)
+    t[5] = _cable_tension_n(pre - k_wrist * x_y, 5, broken, brk)
+    t[6] = _cable_tension_n(pre + k_roll * x_r, 6, broken, brk)
+    t[7] = _cable_tension_n(pre - k_roll * x_r, 7, broken, brk)
+    d_el, d_p, d_y, d_r = t[0] - t[1], t[2] - t[3], t[4] - t[5], t[6] - t[7]
+    joint = np.empty(4)
+    joint[0] = d_el * dle_d1
+    joint[1] = d_p * dlp_d2 + d_y * dly_d2
+    joint[2] = d_p * dlp_d3 + d_y * dly_d3
+    joint[3] = d_r * dlr_d4
+    capstan = np.empty(4)
+    capstan[0], capstan[1], capstan[2], capstan[3] = -d_el * rc_e, -d_p * rc_w, -d_y * rc_w, -d_r * rc_r
+    return joint, capstan, t
+
+
+class CableFlags(Sequence):
+    """The latched break flags, a live list-like view (index, slice, iterate, compare with a list)
+    of the bool array the compiled step writes; assigning an item cuts or mends a cable."""
+
+    __slots__ = ("_flags",)
+
+    def __init__(self, flags: np.ndarray) -> None:
+        self._flags = flags
+
+    def __len__(self) -> int:
+        return len(self._flags)
+
+    def __getitem__(self, index):
+        v = self._flags[index]
+        return v.tolist() if isinstance(index, slice) else bool(v)
+
+    def __setitem__(self, index, value) -> None:
+        self._flags[index] = value
+
+    def __eq__(self, other) -> bool:
+        return isinstance(other, Sequence) and list(self) == list(other)
+
+    def __repr__(self) -> str:
+        return repr(list(self))
 
 
 @dataclass(frozen=True, slots=True)
@@ -78,6 +173,7 @@ class TendonTransmission:
     def __init__(self, vehicle: VehicleConfig) -> None:
         t = vehicle.tendons
         c = vehicle.cable
+        self.geometry = TendonGeometry.from_tendons(t)
         self.n_e, self.r_e, self.d_e, self.rc_e = t.elbow.windings, t.elbow.rolling_radius_m, t.elbow.offset_m, t.elbow.capstan_radius_m
         self.n_w, self.w, self.rc_w = t.wrist.windings, t.wrist.offset_m, t.wrist.capstan_radius_m
         self.n_r, self.r_roll, self.rc_r = t.roll.planetary_ratio, t.roll.capstan_radius_m, t.roll.drive_capstan_radius_m
@@ -86,109 +182,49 @@ class TendonTransmission:
         self.k_roll_n_m = c.axial_rigidity_n / t.roll.free_length_m
         self.pretension_n = c.pretension_n
         self.breaking_load_n = c.breaking_load_n
-        self.capstan_radii_m = (self.rc_e, self.rc_w, self.rc_w, self.rc_r)
-        self.broken = [False] * len(CABLE_NAMES)
+        self.capstan_radii_m = self.geometry.capstan_radii_m
+        g = self.geometry
+        values = dict(elbow_m=g.elbow_m, wrist_m=g.wrist_m, roll_m=g.roll_m, rc_e=self.rc_e, rc_w=self.rc_w,
+                      rc_r=self.rc_r, rolling_radius_m=self.r_e, d_e=self.d_e, k_elbow_n_m=self.k_elbow_n_m,
+                      k_wrist_n_m=self.k_wrist_n_m, k_roll_n_m=self.k_roll_n_m, pretension_n=self.pretension_n,
+                      breaking_load_n=self.breaking_load_n)
+        #: What :func:`tendon_forces` reads (PARAM_NAMES order) and the flags it latches.
+        self.params = np.array([values[name] for name in PARAM_NAMES])
+        self.broken_flags = np.zeros(len(CABLE_NAMES), dtype=np.bool_)
+
+    @property
+    def broken(self) -> CableFlags:
+        """Latched break flags in CABLE_NAMES order (live: reflects every later step)."""
+        return CableFlags(self.broken_flags)
+
+    @broken.setter
+    def broken(self, flags: Sequence[bool]) -> None:
+        self.broken_flags[:] = flags
 
     # ---- geometry (pure functions of the joint angles) -------------------------------------------
 
     def path_changes_m(self, th: np.ndarray) -> np.ndarray:
         """Joint-side path change dL of the four DOFs (elbow, pitch, yaw, roll) at th (m)."""
-        th1, th2, th3, th4 = (float(x) for x in th)
-        s3 = math.sin(th3)
-        return np.array([
-            self.n_e * self.d_e * math.sin(th1),
-            2 * self.n_w * self.w * math.cos(th2) * s3,
-            2 * self.n_w * self.w * math.sin(th2) * s3,
-            self.n_r * self.r_roll * th4,
-        ])
+        return self.geometry.path_changes_m(th)
 
     def capstan_angles_for(self, th: np.ndarray) -> np.ndarray:
         """Capstan angles (rad) that leave every cable at pretension with the joint at th."""
-        return self.path_changes_m(th) / np.array(self.capstan_radii_m)
+        return self.geometry.capstan_angles(th)
 
     def joint_angles_for(self, psi: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`capstan_angles_for`: the joint angles the capstans put the arm at.
+        """Inverse of :meth:`capstan_angles_for` (:meth:`TendonGeometry.joint_angles`: th2 in [-pi/2, pi/2])."""
+        return self.geometry.joint_angles(psi)
 
-        Wrist: pitch/yaw path changes (p, y) are 2 N_w w sin(th3) (cos th2, sin th2); the bending
-        direction th2 is then only defined up to the sign of sin(th3), and we take the branch with
-        th2 in [-pi/2, pi/2] (the joint limit is +/- pi/4).
-        """
-        lp = np.asarray(psi, dtype=float) * np.array(self.capstan_radii_m)
-        th1 = math.asin(max(-1.0, min(1.0, lp[0] / (self.n_e * self.d_e))))
-        p, y = lp[1], lp[2]
-        r = math.hypot(p, y) / (2 * self.n_w * self.w)
-        if p < 0:
-            th2, s3 = math.atan2(-y, -p), -r
-        else:
-            th2, s3 = math.atan2(y, p), r
-        th3 = math.asin(max(-1.0, min(1.0, s3)))
-        th4 = lp[3] / (self.n_r * self.r_roll)
-        return np.array([th1, th2, th3, th4])
+    # ---- forces -----------------------------------------------------------------------------------
 
-    # ---- forces (hot path) ------------------------------------------------------------------------
-
-    def forces(self, th, th_dot, psi, psi_dot) -> TendonForces:
+    def forces(self, th, th_dot, psi, psi_dot, *, latch: bool = True) -> TendonForces:
         """Cable tensions and the generalised forces they exert, for joint state (th, th_dot) and
-        capstan state (psi, psi_dot). Latches breaks as a side effect."""
-        th1, th2, th3, th4 = th
-        w1, w2, w3, w4 = th_dot
-        n_e_d_e = self.n_e * self.d_e
-        s1, c1 = math.sin(th1), math.cos(th1)
-        s2, c2 = math.sin(th2), math.cos(th2)
-        s3, c3 = math.sin(th3), math.cos(th3)
-        nw2 = 2 * self.n_w * self.w
-        # dL of each DOF and its partial derivatives w.r.t. (th1..th4).
-        dl_e, dle_d1 = n_e_d_e * s1, n_e_d_e * c1
-        dl_p, dlp_d2, dlp_d3 = nw2 * c2 * s3, -nw2 * s2 * s3, nw2 * c2 * c3
-        dl_y, dly_d2, dly_d3 = nw2 * s2 * s3, nw2 * c2 * s3, nw2 * s2 * c3
-        dl_r, dlr_d4 = self.n_r * self.r_roll * th4, self.n_r * self.r_roll
-
-        # Per-cable rates: elbow segments between the rolling pulleys shorten/lengthen with the bend.
-        s_half = self.d_e * s1  # d_e sin(theta/2), theta = 2 th1
-        two_r = 2 * self.r_e
-        k_e_plus = self.k_elbow_n_m * two_r / (two_r - s_half)
-        k_e_minus = self.k_elbow_n_m * two_r / (two_r + s_half)
-        stretch = (
-            self.rc_e * psi[0] - dl_e,
-            self.rc_w * psi[1] - dl_p,
-            self.rc_w * psi[2] - dl_y,
-            self.rc_r * psi[3] - dl_r,
-        )
-        rate = (
-            self.rc_e * psi_dot[0] - dle_d1 * w1,
-            self.rc_w * psi_dot[1] - dlp_d2 * w2 - dlp_d3 * w3,
-            self.rc_w * psi_dot[2] - dly_d2 * w2 - dly_d3 * w3,
-            self.rc_r * psi_dot[3] - dlr_d4 * w4,
-        )
-        rates = ((k_e_plus, k_e_minus), (self.k_wrist_n_m,) * 2, (self.k_wrist_n_m,) * 2, (self.k_roll_n_m,) * 2)
-        tensions = []
-        diff = []
-        pre, brk, broken = self.pretension_n, self.breaking_load_n, self.broken
-        for dof in range(4):
-            k_plus, k_minus = rates[dof]
-            t_plus = pre + k_plus * (stretch[dof] + _LOSS_TIME_CONSTANT_S * rate[dof])
-            t_minus = pre - k_minus * (stretch[dof] + _LOSS_TIME_CONSTANT_S * rate[dof])
-            out = []
-            for idx, t in ((2 * dof, t_plus), (2 * dof + 1, t_minus)):
-                if broken[idx]:
-                    t = 0.0
-                elif t > brk:
-                    broken[idx] = True
-                    t = 0.0
-                elif t < 0.0:
-                    t = 0.0  # slack: a cable cannot push
-                out.append(t)
-            tensions.extend(out)
-            diff.append(out[0] - out[1])
-        d_e_, d_p, d_y, d_r = diff
-        joint = (
-            d_e_ * dle_d1,
-            d_p * dlp_d2 + d_y * dly_d2,
-            d_p * dlp_d3 + d_y * dly_d3,
-            d_r * dlr_d4,
-        )
-        capstan = (-d_e_ * self.rc_e, -d_p * self.rc_w, -d_y * self.rc_w, -d_r * self.rc_r)
-        return TendonForces(joint, capstan, tuple(tensions))
+        capstan state (psi, psi_dot). Latches breaks as a side effect unless ``latch`` is False
+        (a readout)."""
+        flags = self.broken_flags if latch else self.broken_flags.copy()
+        joint, capstan, tensions = tendon_forces(self.params, flags, *(np.asarray(v, dtype=float)
+                                                                        for v in (th, th_dot, psi, psi_dot)))
+        return TendonForces(tuple(joint.tolist()), tuple(capstan.tolist()), tuple(tensions.tolist()))
 
     def reset(self) -> None:
-        self.broken = [False] * len(CABLE_NAMES)
+        self.broken_flags[:] = False
