@@ -12,6 +12,8 @@ Each actuator's OUTPUT shaft carries a capstan; its angle ``phi`` (rad) pulls ca
   capstan's travel, ``phi = dL / R_capstan``.
 - Roll: tau_roll = N_r R_roll T, so the cable moves N_r R_roll per radian of th4 and the XM430's
   11 mm drive capstan turns ``phi_roll = N_r R_roll th4 / R_drive``.
+- The four tendon DOFs' formulas are :mod:`atdm_sitl.plant.tendon_geometry` (the plant simulates the
+  same geometry); only the motor zero and the gripper are added here.
 - Gripper: the fingers' cable over an 11 mm capstan (OUR CHOICE: the vehicle file has no gripper
   capstan yet); opening 1 = ``gripper.finger_travel_m`` of cable.
 
@@ -32,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atdm_sitl.plant.tendons import capstan_ratios
+from atdm_sitl.plant.tendon_geometry import TendonGeometry
 
 ROLES = ("elbow", "wrist_pitch", "wrist_yaw", "wrist_roll", "gripper")
 #: OUR CHOICE: the gripper's cable capstan radius (same 11 mm as every drive capstan).
@@ -53,11 +55,13 @@ class Transmission:
     upper_rad: tuple[float, float, float, float, float]
     reachable_lower_rad: tuple[float, float, float, float, float]
     reachable_upper_rad: tuple[float, float, float, float, float]
+    geometry: TendonGeometry
 
     @classmethod
     def from_vehicle(cls, vehicle) -> Transmission:
         e, w, r = vehicle.tendons.elbow, vehicle.tendons.wrist, vehicle.tendons.roll
-        k_e, k_w, k_r = capstan_ratios(vehicle.tendons)
+        geometry = TendonGeometry.from_tendons(vehicle.tendons)
+        k_e, k_w, k_r = geometry.capstan_ratios
         k_g = vehicle.gripper.finger_travel_m / GRIPPER_CAPSTAN_RADIUS_M
         lo = tuple(vehicle.arm.joints.lower_rad) + (0.0,)
         hi = tuple(vehicle.arm.joints.upper_rad) + (1.0,)
@@ -73,51 +77,27 @@ class Transmission:
         return cls(k_e, k_w, k_r, k_g,
                    (e.capstan_radius_m, w.capstan_radius_m, w.capstan_radius_m, r.drive_capstan_radius_m,
                     GRIPPER_CAPSTAN_RADIUS_M),
-                   (offset_e, 0.0, 0.0, 0.0, 0.0), lo, hi, tuple(reach_lo), tuple(reach_hi))  # type: ignore[arg-type]
+                   (offset_e, 0.0, 0.0, 0.0, 0.0), lo, hi, tuple(reach_lo), tuple(reach_hi),  # type: ignore[arg-type]
+                   geometry)
 
     # ------------------------------------------------------------------ positions
     def capstan_angles(self, q) -> np.ndarray:
         """q = (th1, th2, th3, th4, gripper opening) -> 5 output-shaft angles (rad), motor zero applied."""
-        th1, th2, th3, th4, g = (float(v) for v in q)
-        s3 = math.sin(th3)
-        phi = np.array([
-            self.k_elbow * math.sin(th1),
-            self.k_wrist * math.cos(th2) * s3,
-            self.k_wrist * math.sin(th2) * s3,
-            self.k_roll * th4,
-            self.k_gripper * g,
-        ])
+        q = np.asarray(q, dtype=float)
+        phi = np.append(self.geometry.capstan_angles(q[:4]), self.k_gripper * q[4])
         return phi - np.asarray(self.zero_offset_rad)
 
     def joint_angles(self, phi) -> np.ndarray:
         """Inverse of :meth:`capstan_angles` (th2 in [-pi/2, pi/2]; th2 = 0 when the wrist is straight)."""
         p = np.asarray(phi, dtype=float) + np.asarray(self.zero_offset_rad)
-        th1 = math.asin(max(-1.0, min(1.0, p[0] / self.k_elbow)))
-        lp, ly = p[1] / self.k_wrist, p[2] / self.k_wrist
-        s = math.hypot(lp, ly)
-        if s < 1e-12:
-            th2, th3 = 0.0, 0.0
-        else:
-            th2 = math.atan2(ly, lp)
-            th3 = math.asin(min(1.0, s))
-            if th2 > math.pi / 2:
-                th2, th3 = th2 - math.pi, -th3
-            elif th2 < -math.pi / 2:
-                th2, th3 = th2 + math.pi, -th3
-        return np.array([th1, th2, th3, p[3] / self.k_roll, p[4] / self.k_gripper])
+        return np.append(self.geometry.joint_angles(p[:4]), p[4] / self.k_gripper)
 
     # ------------------------------------------------------------------ rates and forces
     def jacobian(self, q) -> np.ndarray:
         """dphi/dq (5 x 5)."""
-        th1, th2, th3, _, _ = (float(v) for v in q)
-        kw = self.k_wrist
         J = np.zeros((5, 5))
-        J[0, 0] = self.k_elbow * math.cos(th1)
-        J[1, 1] = -kw * math.sin(th2) * math.sin(th3)
-        J[1, 2] = kw * math.cos(th2) * math.cos(th3)
-        J[2, 1] = kw * math.cos(th2) * math.sin(th3)
-        J[2, 2] = kw * math.sin(th2) * math.cos(th3)
-        J[3, 3] = self.k_roll
+        J[:4, :4] = self.geometry.path_change_jacobian_m(np.asarray(q, dtype=float)[:4]) / np.array(
+            self.geometry.capstan_radii_m)[:, None]
         J[4, 4] = self.k_gripper
         return J
 

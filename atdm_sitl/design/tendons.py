@@ -2,11 +2,13 @@
 
 Two kinds of functions live here:
 
-* **Geometry** the plant's tendon simulation imports: tendon lengths and their derivatives as
-  functions of the joint angles (:func:`elbow_tendon_lengths_m`, :func:`elbow_moment_arm_m`,
+* **Geometry** in the design's physical angles: tendon lengths and their derivatives as functions of
+  the joint angles (:func:`elbow_tendon_lengths_m`, :func:`elbow_moment_arm_m`,
   :func:`elbow_tendon_stiffnesses_n_m`, :func:`wrist_tendon_length_changes_m`,
-  :func:`wrist_tendon_jacobian_m`, :func:`roll_tendon_length_change_m`). Lengths already contain the
-  N windings, so a length change is what the cable between the base capstan and the joint sees.
+  :func:`wrist_tendon_jacobian_m`, :func:`roll_tendon_length_change_m`). The path-change formulas
+  are those of :mod:`atdm_sitl.plant.tendon_geometry` (the geometry the plant simulates), called with
+  the design's angles. Lengths already contain the N windings, so a length change is what the cable
+  between the base capstan and the joint sees.
 * **Analytics** for ``atdm-sitl design tendons``: per joint (elbow, 2-DOF wrist, roll) the
   amplification N, the torque limit (cable- or motor-limited), the stiffness across the joint range
   and the tension per strand, each beside the single-wrap (N = 1) baseline (:func:`analyse`).
@@ -49,6 +51,7 @@ from typing import Literal
 
 import numpy as np
 
+from atdm_sitl.plant import tendon_geometry as geo
 from atdm_sitl.vehicle.config import (
     ElbowTendonConfig,
     RollTendonConfig,
@@ -76,19 +79,27 @@ def wrist_bend(th2: ArrayLike, th3: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
 
 
 # --------------------------------------------------------------------------------------------------
-# Tendon geometry (imported by the plant's tendon simulation)
+# Tendon geometry in the design's physical angles (formulas: atdm_sitl.plant.tendon_geometry)
 # --------------------------------------------------------------------------------------------------
+
+
+def _half(theta_rad: ArrayLike) -> ArrayLike:
+    """theta / 2 (the independent angle of a doubled joint), a float for a scalar."""
+    half = np.asarray(theta_rad, dtype=float) / 2
+    return float(half) if half.ndim == 0 else half
 
 
 def elbow_tendon_lengths_m(theta_rad: ArrayLike, tendon: ElbowTendonConfig) -> tuple[ArrayLike, ArrayLike]:
     """In-joint lengths (L_ago, L_ant) of the elbow's antagonistic pair at elbow angle theta.
 
     ``L_ago = N_e (2R - d_e sin(theta/2))``, ``L_ant = N_e (2R + d_e sin(theta/2))`` (reference §5): a
-    positive elbow angle shortens the agonist. The changes cancel, so one capstan drives both.
+    positive elbow angle shortens the agonist by the path change N_e d_e sin(theta/2)
+    (:func:`~atdm_sitl.plant.tendon_geometry.elbow_path_change_m` at th1 = theta/2). The changes
+    cancel, so one capstan drives both.
     """
-    s = tendon.offset_m * np.sin(np.asarray(theta_rad, dtype=float) / 2)
-    two_r = 2 * tendon.rolling_radius_m
-    return tendon.windings * (two_r - s), tendon.windings * (two_r + s)
+    dl = geo.elbow_path_change_m(geo.elbow_factor_m(tendon), _half(theta_rad))
+    l_0 = tendon.windings * 2 * tendon.rolling_radius_m
+    return l_0 - dl, l_0 + dl
 
 
 def elbow_moment_arm_m(theta_rad: ArrayLike, tendon: ElbowTendonConfig) -> ArrayLike:
@@ -96,7 +107,7 @@ def elbow_moment_arm_m(theta_rad: ArrayLike, tendon: ElbowTendonConfig) -> Array
 
     Joint torque of the pair: ``tau = elbow_moment_arm_m * (T_ago - T_ant)`` (virtual work).
     """
-    return tendon.windings * tendon.offset_m / 2 * np.cos(np.asarray(theta_rad, dtype=float) / 2)
+    return geo.elbow_path_partial_m(geo.elbow_factor_m(tendon), _half(theta_rad)) / 2
 
 
 def elbow_tendon_stiffnesses_n_m(theta_rad: ArrayLike, tendon: ElbowTendonConfig,
@@ -115,26 +126,26 @@ def wrist_tendon_length_changes_m(phi_rad: ArrayLike, theta_rad: ArrayLike,
                                   tendon: WristTendonConfig) -> tuple[ArrayLike, ArrayLike]:
     """(dL_pitch, dL_yaw): length change of the pitch and yaw tendons for bend (phi, theta).
 
-    ``dL_pitch = 2 N_w w cos(phi) sin(theta/2)``, ``dL_yaw = 2 N_w w sin(phi) sin(theta/2)`` (reference §5).
+    ``dL_pitch = 2 N_w w cos(phi) sin(theta/2)``, ``dL_yaw = 2 N_w w sin(phi) sin(theta/2)`` (reference §5;
+    :func:`~atdm_sitl.plant.tendon_geometry.wrist_path_changes_m` at th2 = phi, th3 = theta/2).
     Each pair is antagonistic: one tendon shortens by dL, its partner on the opposite side lengthens
     by dL.
     """
     phi = np.asarray(phi_rad, dtype=float)
-    s = 2 * tendon.windings * tendon.offset_m * np.sin(np.asarray(theta_rad, dtype=float) / 2)
-    return np.cos(phi) * s, np.sin(phi) * s
+    return geo.wrist_path_changes_m(geo.wrist_factor_m(tendon), float(phi) if phi.ndim == 0 else phi,
+                                    _half(theta_rad))
 
 
 def wrist_tendon_jacobian_m(phi_rad: float, theta_rad: float, tendon: WristTendonConfig) -> np.ndarray:
     """d(dL_pitch, dL_yaw) / d(phi, theta) (2x2, rows pitch/yaw, columns phi/theta)."""
-    k = 2 * tendon.windings * tendon.offset_m
-    c, s = math.cos(phi_rad), math.sin(phi_rad)
-    sh, ch = math.sin(theta_rad / 2), math.cos(theta_rad / 2)
-    return np.array([[-k * s * sh, k * c * ch / 2], [k * c * sh, k * s * ch / 2]])
+    dp_d2, dp_d3, dy_d2, dy_d3 = geo.wrist_path_partials_m(geo.wrist_factor_m(tendon), float(phi_rad),
+                                                           float(theta_rad) / 2)
+    return np.array([[dp_d2, dp_d3 / 2], [dy_d2, dy_d3 / 2]])  # d/dtheta = (1/2) d/dth3
 
 
 def roll_tendon_length_change_m(roll_rad: ArrayLike, tendon: RollTendonConfig) -> ArrayLike:
     """Length change of the roll capstan's tendon: the capstan turns N_r times the joint (planetary)."""
-    return tendon.planetary_ratio * tendon.capstan_radius_m * np.asarray(roll_rad, dtype=float)
+    return geo.roll_path_change_m(geo.roll_factor_m(tendon), np.asarray(roll_rad, dtype=float))
 
 
 # --------------------------------------------------------------------------------------------------
