@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from atdm_sitl.mavlink import hil_messages as hm
-from atdm_sitl.mavlink.codec import MavCodec, mavlink
+from atdm_sitl.mavlink.codec import MavCodec, mavlink, pack_frame
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.geodetic import Geodetic
 
@@ -83,3 +83,114 @@ def test_fastcrc_frames_equal_pure_python_crc(monkeypatch):
     codec = MavCodec(2, 1)
     assert codec.decode(bytes(bad)) == [] and codec.stats.bad_crc == 1
     assert math.isfinite(parsed_fast[0].attitude_quaternion[0])
+
+
+# -- hand-packed per-tick frames (MavCodec.encode_values / FastDecoder) ------------------------------
+
+def _random_sensor_frame(rng: np.random.Generator, k: int):
+    from atdm_sitl.sensors.baro import BaroSample
+    from atdm_sitl.sensors.imu import ImuSample
+    from atdm_sitl.sensors.mag import MagSample
+    from atdm_sitl.sensors.suite import SensorFrame
+
+    t = 4000 * (k + 1)
+    acc = rng.normal(size=3) * 10.0
+    if k % 5 == 0:
+        acc[:] = 0.0  # zeros inside the payload are kept; only trailing ones are cut
+    mag = MagSample(t, rng.normal(size=3) * 0.5) if k % 2 else None
+    baro = BaroSample(t, 950 + rng.normal(), 11.0 + rng.normal(), 480 + rng.normal()) if k % 3 == 0 else None
+    return SensorFrame(t, ImuSample(t, acc, rng.normal(size=3)), mag, baro, None)
+
+
+def test_hil_sensor_hand_packed_frames_equal_pymavlink():
+    rng = np.random.default_rng(5)
+    fast, ref, rx = MavCodec(1, 200), MavCodec(1, 200), MavCodec(2, 1)
+    for k in range(600):  # > 256: sequence numbers wrap the same way
+        frame = _random_sensor_frame(rng, k)
+        sensor_id = k % 3 if k % 50 == 0 else 0  # id 0 is a trailing zero: MAVLink 2 cuts it
+        wire = fast.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame, sensor_id))
+        assert wire == ref.encode(hm.hil_sensor(frame, sensor_id))
+        (m,) = rx.decode(wire)
+        assert m.get_type() == "HIL_SENSOR" and m.time_usec == frame.time_us and m.id == sensor_id
+    assert fast.stats.by_type_out == ref.stats.by_type_out == {"HIL_SENSOR": 600}
+
+
+def test_hil_state_quaternion_hand_packed_frames_equal_pymavlink():
+    rng = np.random.default_rng(6)
+    fast, ref = MavCodec(1, 200), MavCodec(1, 200)
+    for k in range(1000):
+        truth = _random_truth(rng, k)
+        pos = Geodetic(47.0 + rng.uniform(-1, 1), 8.0 + rng.uniform(-1, 1), 400 + rng.uniform(-50, 50))
+        assert (fast.encode_values(hm.HIL_STATE_QUATERNION, hm.hil_state_quaternion_values(truth, pos))
+                == ref.encode(_reference_hil_state_quaternion(truth, pos)))
+
+
+def _random_controls(rng: np.random.Generator, k: int) -> list[float]:
+    c = rng.uniform(-1, 1, 16)
+    if k % 4 == 0:
+        c[6:] = 0.0  # idle aux outputs and mode 0 make a long run of trailing zeros (cut on the wire)
+    if k % 9 == 0:
+        c[7] = float("nan")
+    return c.tolist()
+
+
+def test_actuator_controls_hand_packed_and_fast_decoded_equal_pymavlink():
+    rng = np.random.default_rng(7)
+    tx, fast_rx, ref_rx = MavCodec(1, 1), MavCodec(2, 200, fast=(hm.ACTUATOR_CONTROLS_DECODER,)), MavCodec(2, 200)
+    for k in range(400):
+        controls, mode, flags = _random_controls(rng, k), (129, 0, 1)[k % 3], k % 2
+        msg = mavlink.MAVLink_hil_actuator_controls_message(k + 1, controls, mode, flags)
+        wire = tx.encode(msg)
+        assert wire == pack_frame(hm.HIL_ACTUATOR_CONTROLS, k % 256, 1, 1,
+                                  hm.actuator_controls_values(k + 1, controls, mode, flags))
+        (got,) = fast_rx.decode(wire)
+        (ref_msg,) = ref_rx.decode(wire)
+        want = hm.actuator_controls(ref_msg)
+        assert isinstance(got, hm.ActuatorControls)
+        assert (got.time_us, got.armed, got.lockstep, got.mode, got.flags) == (
+            want.time_us, want.armed, want.lockstep, want.mode, want.flags)
+        np.testing.assert_array_equal(got.controls, want.controls)  # NaN == NaN here; bitwise float32
+    assert fast_rx.stats.by_type_in == ref_rx.stats.by_type_in == {"HIL_ACTUATOR_CONTROLS": 400}
+
+
+def test_fast_decoder_in_a_hostile_stream_matches_pymavlink():
+    """Fast frames mixed with other messages, garbage, corrupt CRCs, signed-looking flags and
+    frames split at every possible chunk boundary: same messages in the same order, same counters."""
+    rng = np.random.default_rng(8)
+    tx = MavCodec(1, 1)
+    parts: list[bytes] = []
+    for k in range(300):
+        kind = k % 6
+        if kind == 0:
+            parts.append(tx.encode(mavlink.MAVLink_heartbeat_message(2, 0, 0, 0, 0, 3)))
+        elif kind == 1:
+            parts.append(bytes(rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8)))
+        elif kind == 2:
+            bad = bytearray(tx.encode(mavlink.MAVLink_hil_actuator_controls_message(k, _random_controls(rng, k), 129, 1)))
+            bad[int(rng.integers(10, len(bad) - 2))] ^= 0x40
+            parts.append(bytes(bad))
+        elif kind == 3:
+            odd = bytearray(tx.encode(mavlink.MAVLink_hil_actuator_controls_message(k, _random_controls(rng, k), 129, 1)))
+            odd[2] = 0x02  # an incompat flag we do not know: pymavlink's decision, not the fast path's
+            parts.append(bytes(odd))
+        else:
+            parts.append(tx.encode(mavlink.MAVLink_hil_actuator_controls_message(k, _random_controls(rng, k), 129, 1)))
+    stream = b"".join(parts)
+
+    def summary(msgs):
+        return [("HIL_ACTUATOR_CONTROLS", m.time_us) if isinstance(m, hm.ActuatorControls)
+                else (m.get_type(), m.time_usec if m.get_type() == "HIL_ACTUATOR_CONTROLS" else None) for m in msgs]
+
+    for chunk in (None, len(stream), 1, 7, 81, 93):  # None: one message per read, as a socket delivers
+        chunks = parts if chunk is None else [stream[i:i + chunk] for i in range(0, len(stream), chunk)]
+        fast, ref = MavCodec(2, 200, fast=(hm.ACTUATOR_CONTROLS_DECODER,)), MavCodec(2, 200)
+        got, want = [], []
+        for piece in chunks:
+            got += fast.decode(piece)
+            want += ref.decode(piece)
+        assert summary(got) == summary(want)
+        if chunk is None:  # the fast path really ran (it steps aside whenever pymavlink holds bytes)
+            assert sum(isinstance(m, hm.ActuatorControls) for m in got) >= 50
+        assert (fast.stats.messages_in, fast.stats.bad_crc, fast.stats.bad_bytes, fast.stats.by_type_in) == (
+            ref.stats.messages_in, ref.stats.bad_crc, ref.stats.bad_bytes, ref.stats.by_type_in)
+    assert sum(1 for name, _ in summary(got) if name == "HIL_ACTUATOR_CONTROLS") >= 100

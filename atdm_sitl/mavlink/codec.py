@@ -7,11 +7,65 @@ speak. ``pymavlink.mavutil`` is deliberately not used: it mutates process-global
 
 from __future__ import annotations
 
+import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import development as mavlink
 
-__all__ = ["mavlink", "MavCodec", "CodecStats"]
+__all__ = ["mavlink", "MavCodec", "CodecStats", "FrameSpec", "FastDecoder", "pack_frame", "frame_spec"]
+
+#: MAVLink 2 framing (mavlink.io/en/guide/serialization.html): magic 0xFD, payload length,
+#: incompat flags, compat flags, seq, sysid, compid, 24-bit message id, payload, CRC-16/MCRF4XX
+#: over everything after the magic plus the message's CRC_EXTRA byte.
+MAGIC_V2 = 0xFD
+HEADER_LEN_V2 = 10
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+@dataclass(frozen=True, slots=True)
+class FrameSpec:
+    """One message's wire layout: id, CRC_EXTRA and the payload struct in wire (sorted) field order.
+
+    Built from pymavlink's own message class by :func:`frame_spec`, so the layout has one source.
+    """
+
+    msg_id: int
+    name: str
+    crc_extra: int
+    payload: struct.Struct
+
+
+def frame_spec(cls: type) -> FrameSpec:
+    """The :class:`FrameSpec` of a pymavlink message class (e.g. ``mavlink.MAVLink_hil_sensor_message``)."""
+    return FrameSpec(cls.id, cls.msgname, cls.crc_extra, struct.Struct(cls.unpacker.format))
+
+
+def pack_frame(spec: FrameSpec, seq: int, system_id: int, component_id: int, values: tuple) -> bytes:
+    """A complete MAVLink 2 frame of ``values`` (wire order), byte for byte what pymavlink packs.
+
+    Like pymavlink (and the C library) the payload's trailing zero bytes are cut, keeping at least one.
+    """
+    payload = spec.payload.pack(*values)
+    n = len(payload)
+    while n > 1 and payload[n - 1] == 0:
+        n -= 1
+    body = _HEADER_V2.pack(MAGIC_V2, n, 0, 0, seq, system_id, component_id, spec.msg_id & 0xFFFF,
+                           spec.msg_id >> 16) + payload[:n]
+    crc = mcrf4xx(spec.crc_extra.to_bytes(1, "little"), mcrf4xx(memoryview(body)[1:]))
+    return body + _CRC.pack(crc)
+
+
+@dataclass(frozen=True, slots=True)
+class FastDecoder:
+    """Decode one message id without pymavlink: ``build`` turns the unpacked payload tuple (wire
+    order) into the caller's typed value. Frames it cannot take (signed, longer than the payload
+    struct, i.e. with extensions it does not know) go to pymavlink."""
+
+    spec: FrameSpec
+    build: Callable[[tuple], object]
 
 
 @dataclass(slots=True)
@@ -34,10 +88,11 @@ class MavCodec:
     CRC failures are counted in :attr:`stats`, never raised: a byte stream from a peer is untrusted.
     """
 
-    def __init__(self, system_id: int, component_id: int) -> None:
+    def __init__(self, system_id: int, component_id: int, *, fast: tuple[FastDecoder, ...] = ()) -> None:
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
         self.stats = CodecStats()
+        self._fast = {d.spec.msg_id: d for d in fast}
 
     @property
     def system_id(self) -> int:
@@ -55,8 +110,57 @@ class MavCodec:
         self.stats.by_type_out[name] = self.stats.by_type_out.get(name, 0) + 1
         return data
 
-    def decode(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        out: list[mavlink.MAVLink_message] = []
+    def encode_values(self, spec: FrameSpec, values: tuple) -> bytes:
+        """Like :meth:`encode` for a message given as its payload tuple in wire order (no pymavlink
+        object: ~3 us instead of ~12 us for HIL_SENSOR). Same bytes, same sequence numbers and counts."""
+        mav = self._mav
+        data = pack_frame(spec, mav.seq, mav.srcSystem, mav.srcComponent, values)
+        mav.seq = (mav.seq + 1) % 256
+        stats = self.stats
+        stats.messages_out += 1
+        stats.by_type_out[spec.name] = stats.by_type_out.get(spec.name, 0) + 1
+        return data
+
+    def _decode_fast(self, data: bytes) -> tuple[list, int]:
+        """Frames at the front of ``data`` that a :class:`FastDecoder` takes: (values, bytes used).
+
+        Only while pymavlink holds no partial frame (else byte order would break), only whole,
+        unsigned MAVLink 2 frames with a valid CRC; the first frame that is anything else, and all
+        after it, go to pymavlink, which keeps its robust handling (and counting) of garbage.
+        """
+        out: list = []
+        if self._mav.buf_len():
+            return out, 0
+        i, end, fast, view = 0, len(data), self._fast, memoryview(data)
+        # Incompat flags must be 0: signed frames (and flags we do not know) are pymavlink's.
+        while end - i >= HEADER_LEN_V2 + 2 and data[i] == MAGIC_V2 and data[i + 2] == 0:
+            decoder = fast.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+            n = data[i + 1]
+            stop = i + HEADER_LEN_V2 + n
+            if decoder is None or stop + 2 > end or n > decoder.spec.payload.size:
+                break
+            spec = decoder.spec
+            crc = mcrf4xx(spec.crc_extra.to_bytes(1, "little"), mcrf4xx(view[i + 1:stop]))
+            if crc != data[stop] | data[stop + 1] << 8:
+                break
+            payload = bytes(view[i + HEADER_LEN_V2:stop])
+            if n < spec.payload.size:  # MAVLink 2 cut trailing zeros: put them back
+                payload += bytes(spec.payload.size - n)
+            out.append(decoder.build(spec.payload.unpack(payload)))
+            self.stats.messages_in += 1
+            self.stats.by_type_in[spec.name] = self.stats.by_type_in.get(spec.name, 0) + 1
+            i = stop + 2
+        return out, i
+
+    def decode(self, data: bytes) -> list:
+        """Complete, CRC-valid messages in ``data``: pymavlink messages, or for the ids given as
+        ``fast`` decoders their typed values, in stream order."""
+        out: list = []
+        if self._fast and data:
+            out, used = self._decode_fast(data)
+            if used == len(data):
+                return out
+            data = data[used:]
         try:
             msgs = self._mav.parse_buffer(data) or []
         except mavlink.MAVError:

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atdm_sitl.errors import ProtocolError
-from atdm_sitl.mavlink.codec import mavlink
+from atdm_sitl.mavlink.codec import FastDecoder, frame_spec, mavlink
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.geodetic import Geodetic
 from atdm_sitl.sensors.gps import GpsSample
@@ -44,29 +44,45 @@ _G0_M_S2 = 9.80665
 _INT16_MAX = 32767
 
 
-def hil_sensor(frame: SensorFrame, sensor_id: int = 0) -> mavlink.MAVLink_hil_sensor_message:
-    """HIL_SENSOR for one tick: IMU always, mag and baro only when they updated this tick."""
+#: Wire layouts of the per-tick messages, taken from pymavlink's classes (one source for the layout).
+HIL_SENSOR = frame_spec(mavlink.MAVLink_hil_sensor_message)
+HIL_STATE_QUATERNION = frame_spec(mavlink.MAVLink_hil_state_quaternion_message)
+HIL_ACTUATOR_CONTROLS = frame_spec(mavlink.MAVLink_hil_actuator_controls_message)
+
+
+def hil_sensor_values(frame: SensorFrame, sensor_id: int = 0) -> tuple:
+    """HIL_SENSOR's payload in wire order, for :meth:`MavCodec.encode_values` (the per-tick fast path).
+
+    IMU always; mag and baro only when they updated this tick. Wire order (pymavlink's
+    ``ordered_fieldnames``): time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag,
+    abs_pressure, diff_pressure, pressure_alt, temperature, fields_updated, id.
+    """
     if frame.time_us <= 0:
         raise ProtocolError(f"HIL_SENSOR time_usec must be > 0 (it is PX4's clock), got {frame.time_us}")
     fields = FIELDS_ACCEL | FIELDS_GYRO
-    acc, gyr = frame.imu.accel_frd_m_s2, frame.imu.gyro_frd_rad_s
+    xacc, yacc, zacc = frame.imu.accel_frd_m_s2.tolist()
+    xgyro, ygyro, zgyro = frame.imu.gyro_frd_rad_s.tolist()
     xmag = ymag = zmag = 0.0
     abs_pressure = pressure_alt = temperature = 0.0
     if frame.mag is not None:
         fields |= FIELDS_MAG
-        xmag, ymag, zmag = (float(v) for v in frame.mag.field_frd_gauss)
+        xmag, ymag, zmag = frame.mag.field_frd_gauss.tolist()
     if frame.baro is not None:
         fields |= FIELDS_BARO
         abs_pressure = float(frame.baro.pressure_hpa)
         pressure_alt = float(frame.baro.pressure_altitude_m)
         temperature = float(frame.baro.temperature_degc)
+    return (int(frame.time_us), xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag,
+            abs_pressure, 0.0, pressure_alt, temperature, fields, sensor_id)
+
+
+def hil_sensor(frame: SensorFrame, sensor_id: int = 0) -> mavlink.MAVLink_hil_sensor_message:
+    """HIL_SENSOR for one tick as a pymavlink message (same values as :func:`hil_sensor_values`)."""
+    v = hil_sensor_values(frame, sensor_id)
     return mavlink.MAVLink_hil_sensor_message(
-        time_usec=int(frame.time_us),
-        xacc=float(acc[0]), yacc=float(acc[1]), zacc=float(acc[2]),
-        xgyro=float(gyr[0]), ygyro=float(gyr[1]), zgyro=float(gyr[2]),
-        xmag=xmag, ymag=ymag, zmag=zmag,
-        abs_pressure=abs_pressure, diff_pressure=0.0, pressure_alt=pressure_alt, temperature=temperature,
-        fields_updated=fields, id=sensor_id,
+        time_usec=v[0], xacc=v[1], yacc=v[2], zacc=v[3], xgyro=v[4], ygyro=v[5], zgyro=v[6],
+        xmag=v[7], ymag=v[8], zmag=v[9], abs_pressure=v[10], diff_pressure=v[11], pressure_alt=v[12],
+        temperature=v[13], fields_updated=v[14], id=v[15],
     )
 
 
@@ -91,23 +107,29 @@ def hil_gps(sample: GpsSample, gps_id: int = 0) -> mavlink.MAVLink_hil_gps_messa
     )
 
 
-def hil_state_quaternion(truth: VehicleTruth, position: Geodetic) -> mavlink.MAVLink_hil_state_quaternion_message:
-    """Ground truth: attitude, rates, WGS-84 position, NED velocity (cm/s) and acceleration (mG)."""
+def hil_state_quaternion_values(truth: VehicleTruth, position: Geodetic) -> tuple:
+    """Ground truth in HIL_STATE_QUATERNION's wire order: time_usec, attitude (w, x, y, z), roll/pitch/
+    yaw speed, lat, lon, alt, vx, vy, vz, ind_airspeed, true_airspeed, xacc, yacc, zacc."""
     # tolist(): plain Python floats. round() of a numpy float64 costs ~3 us (numpy's __round__), ten of
     # them per message made this builder ~90 us; the arithmetic is unchanged (same bytes on the wire).
     q = truth.quat_ned_frd.tolist()
     p, q_rate, r = truth.angular_velocity_frd_rad_s.tolist()
-    vel = truth.velocity_ned_m_s.tolist()
-    vel_cm_s = [_clip_int(v * 100.0) for v in vel]
-    acc_mg = [_clip_int(a / _G0_M_S2 * 1000.0) for a in truth.acceleration_ned_m_s2.tolist()]
+    vn, ve, vd = truth.velocity_ned_m_s.tolist()
+    an, ae, ad = truth.acceleration_ned_m_s2.tolist()
     airspeed_cm_s = min(65535, int(round(float(np.linalg.norm(truth.velocity_ned_m_s)) * 100.0)))
+    return (int(truth.time_us), q[0], q[1], q[2], q[3], p, q_rate, r,
+            int(round(position.lat_deg * 1e7)), int(round(position.lon_deg * 1e7)), int(round(position.alt_m * 1000.0)),
+            _clip_int(vn * 100.0), _clip_int(ve * 100.0), _clip_int(vd * 100.0), airspeed_cm_s, airspeed_cm_s,
+            _clip_int(an / _G0_M_S2 * 1000.0), _clip_int(ae / _G0_M_S2 * 1000.0), _clip_int(ad / _G0_M_S2 * 1000.0))
+
+
+def hil_state_quaternion(truth: VehicleTruth, position: Geodetic) -> mavlink.MAVLink_hil_state_quaternion_message:
+    """Ground truth: attitude, rates, WGS-84 position, NED velocity (cm/s) and acceleration (mG)."""
+    v = hil_state_quaternion_values(truth, position)
     return mavlink.MAVLink_hil_state_quaternion_message(
-        time_usec=int(truth.time_us), attitude_quaternion=q, rollspeed=p, pitchspeed=q_rate, yawspeed=r,
-        lat=int(round(position.lat_deg * 1e7)), lon=int(round(position.lon_deg * 1e7)),
-        alt=int(round(position.alt_m * 1000.0)),
-        vx=vel_cm_s[0], vy=vel_cm_s[1], vz=vel_cm_s[2],
-        ind_airspeed=airspeed_cm_s, true_airspeed=airspeed_cm_s,
-        xacc=acc_mg[0], yacc=acc_mg[1], zacc=acc_mg[2],
+        time_usec=v[0], attitude_quaternion=list(v[1:5]), rollspeed=v[5], pitchspeed=v[6], yawspeed=v[7],
+        lat=v[8], lon=v[9], alt=v[10], vx=v[11], vy=v[12], vz=v[13], ind_airspeed=v[14], true_airspeed=v[15],
+        xacc=v[16], yacc=v[17], zacc=v[18],
     )
 
 
@@ -126,6 +148,23 @@ class ActuatorControls:
     lockstep: bool
     mode: int
     flags: int
+
+
+def _actuator_controls_from_values(v: tuple) -> ActuatorControls:
+    # Wire order: time_usec, flags, controls[16], mode.
+    mode, flags = v[18], v[1]
+    return ActuatorControls(time_us=v[0], controls=np.array(v[2:18]), armed=bool(mode & MODE_FLAG_ARMED),
+                            lockstep=bool(flags & FLAG_LOCKSTEP), mode=mode, flags=flags)
+
+
+#: For ``MavCodec(..., fast=(ACTUATOR_CONTROLS_DECODER,))``: HIL_ACTUATOR_CONTROLS straight to
+#: :class:`ActuatorControls` (~3 us instead of ~12 us through pymavlink + :func:`actuator_controls`).
+ACTUATOR_CONTROLS_DECODER = FastDecoder(HIL_ACTUATOR_CONTROLS, _actuator_controls_from_values)
+
+
+def actuator_controls_values(time_us: int, controls, mode: int, flags: int) -> tuple:
+    """HIL_ACTUATOR_CONTROLS in wire order (for peers and tests that send one without pymavlink)."""
+    return (int(time_us), int(flags), *(float(c) for c in controls), int(mode))
 
 
 def actuator_controls(msg: mavlink.MAVLink_hil_actuator_controls_message) -> ActuatorControls:

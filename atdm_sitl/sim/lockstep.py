@@ -186,12 +186,15 @@ class LockstepLoop:
         truth = self.plant.truth()
         frame = self.sensors.sample(truth)
         assert self._codec is not None
-        out = [self._codec.encode(hm.hil_sensor(frame))]
+        codec = self._codec
+        # The per-tick messages are hand-packed (same bytes as pymavlink, tests/test_hil_fastpath.py).
+        out = codec.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
         if frame.gps is not None:
-            out.append(self._codec.encode(hm.hil_gps(frame.gps)))
+            out += codec.encode(hm.hil_gps(frame.gps))
         if self._gt_cadence is not None and self._gt_cadence.due(truth.time_us):
-            out.append(self._codec.encode(hm.hil_state_quaternion(truth, self.sensors.geodetic.linear(truth.position_ned_m))))
-        self.server.send(b"".join(out), self.config.send_timeout_s)
+            out += codec.encode_values(hm.HIL_STATE_QUATERNION, hm.hil_state_quaternion_values(
+                truth, self.sensors.geodetic.linear(truth.position_ned_m)))
+        self.server.send(out, self.config.send_timeout_s)
         if self._lockstep:
             self._await_reply(truth.time_us)
         else:
@@ -234,7 +237,8 @@ class LockstepLoop:
         if self._ever_connected:
             self.counters.reconnects += 1
         self._ever_connected = True
-        self._codec = MavCodec(self.config.system_id, self.config.component_id)
+        self._codec = MavCodec(self.config.system_id, self.config.component_id,
+                               fast=(hm.ACTUATOR_CONTROLS_DECODER,))
         self._lockstep = False
         self._controls = None
         self._gt_cadence = None
@@ -284,8 +288,11 @@ class LockstepLoop:
             return
         self._last_rx_wall = self._clock()
         for msg in self._codec.decode(data):
+            if isinstance(msg, hm.ActuatorControls):  # the codec's fast decoder (the per-tick reply)
+                self._on_controls(msg)
+                continue
             kind = msg.get_type()
-            if kind == "HIL_ACTUATOR_CONTROLS":
+            if kind == "HIL_ACTUATOR_CONTROLS":  # one the fast decoder left to pymavlink
                 self._on_controls(hm.actuator_controls(msg))
             elif kind == "HEARTBEAT":
                 self.counters.heartbeats += 1
