@@ -162,3 +162,72 @@ def test_same_seed_same_samples_other_seed_differs(vehicle):
     c = run(SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(6)), 0.2)
     assert all(np.array_equal(x.imu.accel_frd_m_s2, y.imu.accel_frd_m_s2) for x, y in zip(a, b))
     assert not np.array_equal(a[-1].imu.accel_frd_m_s2, c[-1].imu.accel_frd_m_s2)
+
+
+def _recursion(rng_seed: int, dim: int, n: int, dt: float, white, density, tau, initial) -> np.ndarray:
+    """The noise model sample by sample (b_k = phi b_(k-1) + s w_k), from the draws BlockNoise makes."""
+    from atdm_sitl.sensors.noise import GaussMarkov
+
+    rng = np.random.default_rng(rng_seed)
+    white, density, tau, initial = (np.broadcast_to(np.asarray(x, float), (dim,)) for x in (white, density, tau, initial))
+    b = initial * rng.standard_normal(dim) if np.any(initial > 0) else np.zeros(dim)
+    out = []
+    block = 250
+    while len(out) < n:
+        draws = rng.standard_normal((block, 2 * dim))
+        for row in draws:
+            for c in range(dim):  # the per-channel GaussMarkov coefficients, one step at a time
+                gm = GaussMarkov(np.random.default_rng(0), 1, float(density[c]), float(tau[c]), dt)
+                b[c] = gm._phi * b[c] + gm._sigma_d * row[dim + c]
+            out.append(b + white * row[:dim])
+    return np.array(out[:n])
+
+
+@pytest.mark.parametrize("tau", [math.inf, 300.0, 1.0, 0.01])  # 0.01 s < 250 samples: short sub-blocks
+def test_block_noise_is_the_gauss_markov_recursion(tau):
+    from atdm_sitl.sensors.noise import BlockNoise
+
+    dim, dt, n = 3, 0.004, 700  # across block boundaries
+    noise = BlockNoise(np.random.default_rng(11), dim, dt, white_sigma=[0.1, 0.0, 0.02],
+                       random_walk_density=[0.5, 0.05, 0.0], tau_s=tau, initial_sigma=[0.3, 0.0, 0.1])
+    got = np.array([noise.next().copy() for _ in range(n)])
+    want = _recursion(11, dim, n, dt, [0.1, 0.0, 0.02], [0.5, 0.05, 0.0], tau, [0.3, 0.0, 0.1])
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
+
+
+def test_no_sensor_channel_repeats_a_value_px4_would_call_stale(vehicle):
+    """PX4 flags a sensor stale when it repeats a bit-identical value (as sent: float32) for 100
+    samples; at constant truth every channel must keep changing."""
+    from atdm_sitl.mavlink import hil_messages as hm
+
+    s = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(12))
+    frames = run(s, 4.0)
+    channels = {"imu": [hm.hil_sensor_values(f)[1:7] for f in frames],
+                "mag": [hm.hil_sensor_values(f)[7:10] for f in frames if f.mag is not None],
+                "baro": [hm.hil_sensor_values(f)[10:14:2] for f in frames if f.baro is not None],
+                "gps": [(f.gps.lat_deg, f.gps.lon_deg, f.gps.alt_m, f.gps.eph_m) for f in frames if f.gps is not None]}
+    for name, rows in channels.items():
+        values = np.asarray(rows, dtype=np.float32 if name != "gps" else np.float64)
+        assert len(values) > 10, name
+        same = values[1:] == values[:-1]
+        longest = 0
+        for col in same.T:
+            run_len = 0
+            for eq in col:
+                run_len = run_len + 1 if eq else 0
+                longest = max(longest, run_len)
+        assert longest < 3, f"{name}: a channel repeated its value {longest + 1} times in a row"
+
+
+@pytest.mark.parametrize("north_m", [100.0, 2000.0])  # the linear conversion near home, pymap3d far away
+def test_gps_position_is_wgs84_near_and_far(vehicle, north_m):
+    from atdm_sitl.sensors.gps import LINEAR_GEODETIC_RADIUS_M
+
+    s = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(13))
+    frames = run(s, 30.0, position=(north_m, 0.0, -20.0))  # converged: eph ~0.8 m at the end
+    fix = [f.gps for f in frames if f.gps is not None][-1]
+    exact = GeodeticFrame(vehicle.environment).exact(np.array([north_m, 0.0, -20.0]))
+    assert (north_m <= LINEAR_GEODETIC_RADIUS_M) == (north_m == 100.0)
+    assert abs(fix.lat_deg - exact.lat_deg) * 111_200 < 1.0  # within the receiver's error, ~0.2 m here
+    assert abs(fix.lon_deg - exact.lon_deg) * 111_200 * math.cos(math.radians(47.4)) < 1.0
+    assert abs(fix.alt_m - exact.alt_m) < 1.5

@@ -18,7 +18,7 @@ import numpy as np
 
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.cadence import Cadence, period_us_from_rate
-from atdm_sitl.sensors.noise import GaussMarkov
+from atdm_sitl.sensors.noise import BlockNoise
 
 ISA_T0_K = 288.15
 ISA_LAPSE_K_M = 0.0065
@@ -64,16 +64,17 @@ class Barometer:
         self.config = config
         self.home_alt_m = home_alt_m
         self.period_us = period_us_from_rate(config.rate_hz)
-        self._rng = rng
         self._cadence = Cadence(self.period_us)
-        self._drift = GaussMarkov(rng, 1, config.pressure_drift_random_walk_hpa_rt_s, float("inf"),
-                                  self.period_us * 1e-6)
+        # Channel 0: pressure (white + drifting random walk), channel 1: temperature (white).
+        self._noise = BlockNoise(rng, 2, self.period_us * 1e-6,
+                                 white_sigma=[config.pressure_noise_sigma_hpa, config.temperature_noise_sigma_degc],
+                                 random_walk_density=[config.pressure_drift_random_walk_hpa_rt_s, 0.0])
 
     def sample(self, truth: VehicleTruth) -> BaroSample | None:
         if not self._cadence.due(truth.time_us):
             return None
         alt_m = self.home_alt_m - float(truth.position_ned_m[2])
-        noise = self._rng.standard_normal(2)
-        pressure = isa_pressure_hpa(alt_m) + float(self._drift.step()[0]) + self.config.pressure_noise_sigma_hpa * noise[0]
-        temperature = isa_temperature_degc(alt_m) + self.config.temperature_noise_sigma_degc * noise[1]
+        d_pressure, d_temperature = self._noise.next().tolist()
+        pressure = isa_pressure_hpa(alt_m) + d_pressure
+        temperature = isa_temperature_degc(alt_m) + d_temperature
         return BaroSample(truth.time_us, pressure, temperature, isa_pressure_altitude_m(pressure))

@@ -13,7 +13,11 @@ preflight checks are tuned for):
 - the measurement of time t is delivered at t + ``delay_s`` (120 ms, inside the 100-200 ms of real
   receivers; EKF2_GPS_DELAY defaults to 110 ms).
 
-"t" is the time since the first sample (receiver power-on). Positions are exact WGS-84 (pymap3d).
+"t" is the time since the first sample (receiver power-on). Positions are WGS-84: within
+``LINEAR_GEODETIC_RADIUS_M`` of home the tangent-plane linearisation (``GeodeticFrame.linear``,
+< 1 cm horizontally and < 2 cm vertically from the exact conversion there, far below the receiver's
+modelled noise), beyond it pymap3d's exact ``ned2geodetic`` (~90-150 us a call: at 10 Hz that alone
+was 4-6 us of every 4 ms sensor tick).
 """
 
 from __future__ import annotations
@@ -28,6 +32,11 @@ from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.cadence import Cadence, period_us_from_rate
 from atdm_sitl.sensors.geodetic import GeodeticFrame
 from atdm_sitl.sensors.noise import GaussMarkov
+
+
+#: Horizontal distance from home (m) within which the GPS uses the linear geodetic conversion
+#: (tests/test_sensors.py checks its agreement with pymap3d at this distance).
+LINEAR_GEODETIC_RADIUS_M = 300.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -98,7 +107,9 @@ class Gps:
         error = self._offset0 * decay + np.concatenate([self._walk_h.step(), self._walk_v.step()])
         error = error + noise[:3] * np.array([c.horizontal_noise_sigma_m, c.horizontal_noise_sigma_m,
                                               c.vertical_noise_sigma_m])
-        position = self.geodetic.exact(truth.position_ned_m + error)
+        measured_ned = truth.position_ned_m + error
+        near = math.hypot(measured_ned[0], measured_ned[1]) <= LINEAR_GEODETIC_RADIUS_M
+        position = self.geodetic.linear(measured_ned) if near else self.geodetic.exact(measured_ned)
         velocity = truth.velocity_ned_m_s + c.velocity_noise_sigma_m_s * noise[3:6]
         # A receiver's accuracy estimate itself fluctuates; 2 % keeps eph/epv from repeating.
         eph *= 1.0 + 0.02 * noise[6]

@@ -15,7 +15,7 @@ import numpy as np
 
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.cadence import Cadence, period_us_from_rate
-from atdm_sitl.sensors.noise import GaussMarkov, white_sigma
+from atdm_sitl.sensors.noise import BlockNoise, white_sigma
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,20 +47,21 @@ class Imu:
         self.config = config
         self.period_us = period_us_from_rate(config.rate_hz)
         dt = self.period_us * 1e-6
-        self._rng = rng
         self._cadence = Cadence(self.period_us)
-        self._accel_sigma = white_sigma(config.accel_noise_density_m_s2_rt_hz, dt)
-        self._gyro_sigma = white_sigma(config.gyro_noise_density_rad_s_rt_hz, dt)
-        self._accel_bias = GaussMarkov(rng, 3, config.accel_bias_random_walk_m_s3_rt_hz,
-                                       config.accel_bias_correlation_time_s, dt, config.accel_turn_on_bias_sigma_m_s2)
-        self._gyro_bias = GaussMarkov(rng, 3, config.gyro_bias_random_walk_rad_s2_rt_hz,
-                                      config.gyro_bias_correlation_time_s, dt, config.gyro_turn_on_bias_sigma_rad_s)
+        # Channels 0-2 accel, 3-5 gyro: white noise + Gauss-Markov bias, pre-drawn per block.
+        c = config
+        self._noise = BlockNoise(
+            rng, 6, dt,
+            white_sigma=[white_sigma(c.accel_noise_density_m_s2_rt_hz, dt)] * 3
+            + [white_sigma(c.gyro_noise_density_rad_s_rt_hz, dt)] * 3,
+            random_walk_density=[c.accel_bias_random_walk_m_s3_rt_hz] * 3 + [c.gyro_bias_random_walk_rad_s2_rt_hz] * 3,
+            tau_s=[c.accel_bias_correlation_time_s] * 3 + [c.gyro_bias_correlation_time_s] * 3,
+            initial_sigma=[c.accel_turn_on_bias_sigma_m_s2] * 3 + [c.gyro_turn_on_bias_sigma_rad_s] * 3)
 
     def sample(self, truth: VehicleTruth) -> ImuSample | None:
         """A noisy sample when due at ``truth.time_us``, else None."""
         if not self._cadence.due(truth.time_us):
             return None
-        noise = self._rng.standard_normal(6)
-        accel = truth.specific_force_frd_m_s2 + self._accel_bias.step() + self._accel_sigma * noise[:3]
-        gyro = truth.angular_velocity_frd_rad_s + self._gyro_bias.step() + self._gyro_sigma * noise[3:]
-        return ImuSample(truth.time_us, accel, gyro)
+        noise = self._noise.next()
+        return ImuSample(truth.time_us, truth.specific_force_frd_m_s2 + noise[:3],
+                         truth.angular_velocity_frd_rad_s + noise[3:])

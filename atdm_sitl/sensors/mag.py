@@ -17,7 +17,7 @@ from pygeomag import GeoMag
 
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.cadence import Cadence, period_us_from_rate
-from atdm_sitl.sensors.noise import GaussMarkov
+from atdm_sitl.sensors.noise import BlockNoise
 from atdm_sitl.vehicle.config import EnvironmentConfig
 
 #: 1 gauss = 1e-4 T = 1e5 nT (WMM reports nT).
@@ -53,14 +53,23 @@ class Magnetometer:
         self.config = config
         self.period_us = period_us_from_rate(config.rate_hz)
         self.field_ned_gauss = earth_field_ned_gauss(environment, config.decimal_year)
-        self._rng = rng
+        self._field = self.field_ned_gauss.tolist()
         self._cadence = Cadence(self.period_us)
-        self._bias = GaussMarkov(rng, 3, config.bias_random_walk_gauss_rt_s, config.bias_correlation_time_s,
-                                 self.period_us * 1e-6)
+        self._noise = BlockNoise(rng, 3, self.period_us * 1e-6, white_sigma=config.noise_sigma_gauss,
+                                 random_walk_density=config.bias_random_walk_gauss_rt_s,
+                                 tau_s=config.bias_correlation_time_s)
 
     def sample(self, truth: VehicleTruth) -> MagSample | None:
         if not self._cadence.due(truth.time_us):
             return None
-        field = truth.rotation_ned_frd.T @ self.field_ned_gauss
-        field = field + self._bias.step() + self.config.noise_sigma_gauss * self._rng.standard_normal(3)
+        # B_frd = R^T B_ned with R = R(q) written out in scalars (~1 us; building R through
+        # VehicleTruth.rotation_ned_frd and a matmul costs ~10 us, at 100 Hz in a ~100 us tick budget).
+        w, x, y, z = truth.quat_ned_frd.tolist()
+        s = 2.0 / (w * w + x * x + y * y + z * z)
+        bn, be, bd = self._field
+        field = np.array([
+            (1 - s * (y * y + z * z)) * bn + s * (x * y + w * z) * be + s * (x * z - w * y) * bd,
+            s * (x * y - w * z) * bn + (1 - s * (x * x + z * z)) * be + s * (y * z + w * x) * bd,
+            s * (x * z + w * y) * bn + s * (y * z - w * x) * be + (1 - s * (x * x + y * y)) * bd,
+        ]) + self._noise.next()
         return MagSample(truth.time_us, field)
