@@ -1,0 +1,171 @@
+"""The plant's compiled physics step against its contracts: the rotor lag's closed form equals the
+step-by-step recursion, Plant.step(n) equals n single steps, the fast (built-in servo) path equals the
+generic ArmDrive path, step_with_joint_torques adds exactly the spread external force, the servo's
+anti-windup and profile limit, and readouts that never latch a cable break. Real MuJoCo model."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from atdm_sitl.plant.drives import INTEGRAL, ServoDrive, ServoGains, servo_torques_n_m
+from atdm_sitl.plant.mjcf import SceneOptions
+from atdm_sitl.plant.plant import Plant
+from atdm_sitl.plant.rotors import RotorModel
+from atdm_sitl.plant.tendons import CABLE_NAMES
+
+
+def _recursion_thrusts(cfg, omega: list[float], target: list[float], dt: float, n: int) -> list[list[float]]:
+    """The reference: the first-order lag advanced one step at a time (the exact discretisation
+    w += (target - w) (1 - exp(-dt / tau)), tau switching with the sign of the error at every step)."""
+    up = 1.0 - math.exp(-dt / cfg.time_constant_up_s)
+    down = 1.0 - math.exp(-dt / cfg.time_constant_down_s)
+    out = []
+    for _ in range(n):
+        row = []
+        for i in range(len(omega)):
+            omega[i] += (target[i] - omega[i]) * (up if target[i] > omega[i] else down)
+            row.append(cfg.thrust_coefficient_n_s2 * omega[i] ** 2)
+        out.append(row)
+    return out
+
+
+def test_rotor_lag_closed_form_equals_the_step_by_step_recursion(vehicle):
+    cfg = vehicle.rotors
+    rotors = RotorModel(cfg)
+    omega, rng = [0.0] * cfg.count, np.random.default_rng(11)
+    for n in (1, 4, 7, 1, 40, 3, 4, 4):
+        u = rng.uniform(0.0, 1.0, cfg.count)
+        u[rng.integers(cfg.count)] = 0.0  # some rotor spinning down (disarmed) in every call
+        rotors.set_commands(u)
+        expected = _recursion_thrusts(cfg, omega, (u * cfg.max_omega_rad_s).tolist(), 1e-3, n)
+        got = rotors.advance(n, 1e-3)
+        assert got.shape == (n, cfg.count)
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(rotors.omega_rad_s, omega, rtol=1e-12, atol=1e-9)
+
+
+def _hover_plant(vehicle, variant: str, drive=None) -> Plant:
+    p = Plant(vehicle, variant, scene=SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 5.0)),  # type: ignore[arg-type]
+              drive=drive)
+    return p
+
+
+def _script(p: Plant) -> np.ndarray:
+    """Rotors spinning up and varied, the arm moving to a new pose under an external load, rotors cut."""
+    p.set_rotor_commands(np.full(6, 1.02 * p.hover_command()))
+    p.step(40)
+    p.set_arm_targets(np.array([0.3, 0.2, -0.3, 0.5]))
+    for i in range(30):
+        p.set_rotor_commands(np.full(6, p.hover_command() * (0.95 + 0.003 * i)))
+        p.step(4)
+    p.step_with_joint_torques(np.array([2.0, -0.5, 0.4, 0.1]), 25)
+    p.set_rotor_commands(np.zeros(6))
+    p.step(5)
+    return np.concatenate([p.data.qpos, p.data.qvel, p.rotors.omega_rad_s])
+
+
+@pytest.mark.parametrize("variant", ["atdm", "serial"])
+def test_step_n_equals_n_single_steps(vehicle, variant):
+    a, b = _hover_plant(vehicle, variant), _hover_plant(vehicle, variant)
+    for p, chunk in ((a, 8), (b, 1)):
+        p.set_rotor_commands(np.full(6, p.hover_command()))
+        p.set_arm_targets(np.array([0.2, -0.3, 0.4, -1.0]))
+        for _ in range(120 // chunk):
+            p.step(chunk)
+    assert a.time_us == b.time_us == 120_000
+    np.testing.assert_allclose(a.data.qpos, b.data.qpos, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(a.rotors.omega_rad_s, b.rotors.omega_rad_s, rtol=1e-12)
+
+
+class _PythonServo:
+    """The built-in servo seen through the generic ArmDrive interface (not a ServoDrive: the plant
+    takes its generic path, asking for torques in Python every step)."""
+
+    def __init__(self, servo: ServoDrive) -> None:
+        self.servo = servo
+        self.calls = 0
+
+    def set_shaft_targets(self, shaft_angles_rad) -> None:
+        self.servo.set_shaft_targets(shaft_angles_rad)
+
+    def output_torques_n_m(self, dt_s, shaft_angles_rad, shaft_rates_rad_s):
+        self.calls += 1
+        return self.servo.output_torques_n_m(dt_s, shaft_angles_rad, shaft_rates_rad_s)
+
+
+@pytest.mark.parametrize("variant", ["atdm", "serial"])
+def test_compiled_servo_path_equals_the_generic_arm_drive_path(vehicle, variant):
+    fast = _hover_plant(vehicle, variant)
+    generic = _hover_plant(vehicle, variant)
+    wrapper = _PythonServo(generic.drive)
+    generic.drive = wrapper
+    generic.reset()
+    a, b = _script(fast), _script(generic)
+    assert wrapper.calls == 40 + 30 * 4 + 25 + 5
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert fast.data.qpos[2] > 4.0  # still in the air: no contacts in either run
+
+
+@pytest.mark.parametrize("variant", ["atdm", "serial"])
+def test_step_with_joint_torques_adds_exactly_the_spread_external_force(vehicle, variant):
+    plain, loaded = _hover_plant(vehicle, variant), _hover_plant(vehicle, variant)
+    for p in (plain, loaded):
+        p.set_arm_targets(np.array([0.3, 0.2, -0.3, 0.5]))
+        p.step(30)
+    tq = np.array([1.5, -0.7, 0.3, 0.2])
+    plain.step()
+    loaded.step_with_joint_torques(tq)
+    expected = np.zeros(plain.model.nv)
+    expected[plain._hinge_dof] = plain._spread @ tq
+    np.testing.assert_allclose(loaded.data.qfrc_applied - plain.data.qfrc_applied, expected, atol=1e-12)
+    assert np.any(plain.data.qfrc_applied != 0.0)  # the arm forces themselves are there too
+    with pytest.raises(ValueError, match="4 joint torques"):
+        loaded.step_with_joint_torques(np.zeros(3))
+
+
+def test_servo_profile_limit_and_anti_windup():
+    """Unsaturated: the integral grows by the velocity error x dt and the velocity command is capped at
+    sqrt(2 a |e|); saturated: the torque is the limit and the integral stays (conditional anti-windup)."""
+    gains = ServoGains.for_inertia(np.full(4, 1e-3), 20.0, np.array([100.0, 1.0, 0.01, 0.01]))
+    drive = ServoDrive(gains, [1e-4, 2.0, 2.0, -2.0])
+    decel = 0.5 * gains.torque_limit_n_m / gains.inertia_kg_m2
+    kv = gains.inertia_kg_m2 * gains.velocity_bandwidth_rad_s
+    # shaft 0: small error, v = kp e (below the profile cap); shaft 1: the cap sqrt(2 a e) binds (the
+    # shaft already moving at nearly that speed, so the loop is not saturated)
+    v0 = gains.position_gain_1_s[0] * 1e-4
+    v1 = math.sqrt(2 * decel[1] * 2.0)
+    assert v1 < gains.position_gain_1_s[1] * 2.0
+    angles, rates = np.zeros(4), np.array([0.0, v1 - 1.0, 0.0, 0.0])
+    before = drive.state[INTEGRAL].copy()
+    tau = servo_torques_n_m(drive.params, drive.state, 1e-3, angles, rates)
+    assert tau[0] == pytest.approx(kv[0] * v0) and tau[1] == pytest.approx(kv[1] * 1.0)
+    np.testing.assert_allclose(drive.state[INTEGRAL][:2], before[:2] + np.array([v0, 1.0]) * 1e-3)
+    # shafts 2, 3: saturated either way, integrals held
+    assert tau[2] == 0.01 and tau[3] == -0.01
+    assert np.array_equal(drive.state[INTEGRAL][2:], before[2:])
+
+
+def test_a_readout_never_latches_a_break_and_a_set_flag_cuts_the_cable(vehicle):
+    p = Plant(vehicle, "atdm", fix_uav=True)
+    p.step(20)
+    # Turn the elbow capstan far enough that the '+' cable is way past its breaking load.
+    cap = p._cap_qpos[0]
+    over = 2 * vehicle.cable.breaking_load_n / p.transmission.k_elbow_n_m / p.transmission.rc_e
+    p.data.qpos[cap] += over
+    for _ in range(3):
+        st = p.tendon_state()
+        assert st.tensions_n[0] == 0.0 and not any(st.broken)  # reads as it would after the break...
+    assert not any(p.transmission.broken)  # ...but only stepping latches it
+    p.step()
+    assert p.tendon_state().broken == tuple(name == "elbow+" for name in CABLE_NAMES)
+    p.reset()
+    assert p.transmission.broken == [False] * 8
+    # The flags are a live view: cutting roll+ through it reaches the compiled step.
+    p.step(20)
+    assert p.tendon_state().tensions_n[6] > 0.0
+    p.transmission.broken[6] = True
+    p.step()
+    assert p.tendon_state().tensions_n[6] == 0.0 and p.transmission.broken[6:] == [True, False]
