@@ -194,3 +194,19 @@ def test_fast_decoder_in_a_hostile_stream_matches_pymavlink():
         assert (fast.stats.messages_in, fast.stats.bad_crc, fast.stats.bad_bytes, fast.stats.by_type_in) == (
             ref.stats.messages_in, ref.stats.bad_crc, ref.stats.bad_bytes, ref.stats.by_type_in)
     assert sum(1 for name, _ in summary(got) if name == "HIL_ACTUATOR_CONTROLS") >= 100
+
+
+def test_scalar_rotor_commands_equal_the_numpy_clip(vehicle):
+    from atdm_sitl.sim.arm_channels import ArmChannelMap
+
+    cmap = ArmChannelMap(vehicle)
+    rng = np.random.default_rng(9)
+    specials = [float("nan"), float("inf"), -float("inf"), 0.0, -0.0, 1.0, 1.0 + 1e-12, -1e-300]
+    for _ in range(2000):
+        c = rng.uniform(-0.5, 1.5, 16)
+        c[rng.integers(0, 6, 2)] = rng.choice(specials, 2)
+        u = np.nan_to_num(c[:6], nan=0.0, posinf=0.0, neginf=0.0)
+        want = np.clip(u, 0.0, 1.0)
+        got = cmap.rotor_commands(c, armed=True)
+        assert got.shape == (6,) and got.dtype == float
+        np.testing.assert_array_equal(got, want)

@@ -116,7 +116,7 @@ def hil_state_quaternion_values(truth: VehicleTruth, position: Geodetic) -> tupl
     p, q_rate, r = truth.angular_velocity_frd_rad_s.tolist()
     vn, ve, vd = truth.velocity_ned_m_s.tolist()
     an, ae, ad = truth.acceleration_ned_m_s2.tolist()
-    airspeed_cm_s = min(65535, int(round(float(np.linalg.norm(truth.velocity_ned_m_s)) * 100.0)))
+    airspeed_cm_s = min(65535, int(round(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0)))
     return (int(truth.time_us), q[0], q[1], q[2], q[3], p, q_rate, r,
             int(round(position.lat_deg * 1e7)), int(round(position.lon_deg * 1e7)), int(round(position.alt_m * 1000.0)),
             _clip_int(vn * 100.0), _clip_int(ve * 100.0), _clip_int(vd * 100.0), airspeed_cm_s, airspeed_cm_s,

@@ -136,13 +136,21 @@ class HilServer:
         conn = self._conn
         if conn is None:
             return b""
-        ready, _, _ = select.select([conn], [], [], max(0.0, timeout_s))
-        if not ready:
-            return b""
+        # Read first, wait only if nothing is there: in lockstep the reply has usually arrived by the
+        # time we look (always when both ends share a core), and select() would be a wasted syscall.
         try:
             data = conn.recv(65536)
         except BlockingIOError:
-            return b""
+            ready, _, _ = select.select([conn], [], [], max(0.0, timeout_s))
+            if not ready:
+                return b""
+            try:
+                data = conn.recv(65536)
+            except BlockingIOError:
+                return b""
+            except OSError:
+                self.disconnect()
+                return b""
         except OSError:
             self.disconnect()
             return b""

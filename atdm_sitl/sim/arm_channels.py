@@ -34,6 +34,7 @@ GRIPPER_CHANNEL = 10
 FIRST_ARM_OUTPUT = JOINT_CHANNELS.start + 1
 #: PX4 output functions of the arm channels: Offboard Actuator Set 1..5.
 ARM_OUTPUT_FUNCTIONS = (301, 302, 303, 304, 305)
+_INF = float("inf")
 
 
 @dataclass(frozen=True, slots=True)
@@ -75,10 +76,10 @@ class ArmChannelMap:
         """Channels 0..5 clipped to [0, 1]; zeros while disarmed or where not finite."""
         if not armed:
             return np.zeros(self.rotor_count)
-        u = np.asarray(controls[MOTOR_CHANNELS], dtype=float)
-        if not np.isfinite(u).all():
-            u = np.nan_to_num(u, nan=0.0, posinf=0.0, neginf=0.0)
-        return np.clip(u, 0.0, 1.0)
+        # Scalar Python on six values (once per tick): numpy's nan_to_num/clip cost more than the work.
+        # Finite values clip to [0, 1]; NaN and +-inf become 0 (an unassigned output is off).
+        return np.array([(v if v <= 1.0 else (1.0 if v != _INF else 0.0)) if v >= 0.0 else 0.0
+                         for v in controls[MOTOR_CHANNELS].tolist()])
 
     def arm_command(self, controls: np.ndarray) -> tuple[np.ndarray, float]:
         """(joint targets in rad, gripper opening in [0, 1]) from channels 6..10."""
