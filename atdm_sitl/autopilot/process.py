@@ -41,6 +41,11 @@ class EmbeddedAutopilotProcess:
             self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
                                           start_new_session=True, preexec_fn=die_with_parent)
 
+    @property
+    def pid(self) -> int | None:
+        """The child's pid (its main thread runs the HIL loop), or None before start."""
+        return None if self._proc is None else self._proc.pid
+
     def poll(self) -> int | None:
         return None if self._proc is None else self._proc.poll()
 

@@ -69,14 +69,21 @@ def record_target(record_path: Path | None, spawn: bool, web: bool):
                    "and ptys; endpoints in DIR/buses.json.")
 @click.option("--can-log", type=click.Path(dir_okay=False, path_type=Path), metavar="FILE",
               help="Log every CAN frame to FILE (.blf, .asc or .log); needs --can.")
+@click.option("--lockstep-cpu", "lockstep_cpu", default="auto", show_default=True, metavar="auto|none|N",
+              envvar="ATDM_LOCKSTEP_CPU",
+              help="Run the simulation thread and the flight stack's HIL thread on one CPU core (lockstep is "
+                   "sequential, so this only saves the cross-core wake-ups). 'auto': for the embedded "
+                   "autopilot; 'none': never; N: on core N, for any autopilot (PX4: all its threads). "
+                   "Env: ATDM_LOCKSTEP_CPU.")
 @record_options
 @click.pass_obj
 def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, speed: float | None,
         duration_s: float, out_dir: Path, seed: int, peer_timeout_s: float, scenario: str | None, can: bool,
-        can_log: Path | None, record_path: Path | None, spawn: bool, web: bool) -> None:
+        can_log: Path | None, lockstep_cpu: str, record_path: Path | None, spawn: bool, web: bool) -> None:
     """Run a HIL session and write DIR/summary.json and DIR/run.log."""
     import logging
 
+    from atdm_sitl.sim.affinity import parse_lockstep_cpu, resolve_lockstep_cpu
     from atdm_sitl.sim.lockstep import LockstepConfig
     from atdm_sitl.sim.runner import RunOptions, run_session
 
@@ -89,6 +96,8 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
         raise UsageError("--px4-bin only applies to --autopilot px4")
     if can_log is not None and not can:
         raise UsageError("--can-log needs --can")
+    cpu_policy = parse_lockstep_cpu(lockstep_cpu)
+    resolve_lockstep_cpu(cpu_policy, autopilot)  # a core this process may not use: exit 2 before anything starts
     world = {}
     vehicle = obj.vehicle()
     if scenario is not None:
@@ -101,7 +110,7 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
                          duration_s=duration_s, px4_bin=px4_bin, seed=seed, variant=variant,
                          lockstep=LockstepConfig(connect_timeout_s=peer_timeout_s),
                          vehicle_path=obj.vehicle_path, record=record_target(record_path, spawn, web),
-                         can=can, can_log=can_log, **world)
+                         can=can, can_log=can_log, lockstep_cpu=cpu_policy, **world)
 
     def echo_to_terminal(log: logging.Logger) -> None:
         h = logging.StreamHandler()

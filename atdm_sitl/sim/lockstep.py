@@ -122,8 +122,12 @@ class LockstepLoop:
 
     def __init__(self, plant: PlantLike, sensors: SensorSuite, server: HilServer, channels: ArmChannelMap,
                  *, speed: float | None = None, config: LockstepConfig | None = None,
-                 log: logging.Logger | None = None, clock: Callable[[], float] = time.monotonic) -> None:
+                 log: logging.Logger | None = None, clock: Callable[[], float] = time.monotonic,
+                 on_connect: Callable[[], None] | None = None) -> None:
+        """``on_connect`` runs on the simulation thread each time a flight stack connects (the runner
+        pins the flight stack's HIL thread there, :mod:`atdm_sitl.sim.affinity`)."""
         self.plant, self.sensors, self.server, self.channels = plant, sensors, server, channels
+        self._on_connect_hook = on_connect
         self.config = config or LockstepConfig()
         self.log = log or logging.getLogger("atdm_sitl.lockstep")
         self._clock = clock
@@ -246,6 +250,8 @@ class LockstepLoop:
         self._free_run_pacer.reset(self.plant.time_us)
         self.log.info("flight stack connected from %s at sim time %.3f s: free-running until its first "
                       "HIL_ACTUATOR_CONTROLS", self.server.peer, self.plant.time_us * 1e-6)
+        if self._on_connect_hook is not None:
+            self._on_connect_hook()
 
     def _on_disconnect(self) -> None:
         self.counters.disconnects += 1

@@ -117,6 +117,11 @@ class Px4Process:
                                           stderr=subprocess.STDOUT, start_new_session=True,
                                           preexec_fn=die_with_parent)
 
+    @property
+    def pid(self) -> int | None:
+        """PX4's pid, or None before start."""
+        return None if self._proc is None else self._proc.pid
+
     def poll(self) -> int | None:
         """PX4's exit code if it has exited, else None."""
         return None if self._proc is None else self._proc.poll()

@@ -31,6 +31,7 @@ from atdm_sitl.errors import DeadlineError, UsageError
 from atdm_sitl.recording.recorder import RecordTarget
 from atdm_sitl.mavlink.hil_server import HilServer, port_for_instance
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
+from atdm_sitl.sim import affinity
 from atdm_sitl.sim.arm_channels import ArmChannelMap
 from atdm_sitl.sim.lockstep import LinkCounters, LockstepConfig, LockstepLoop
 from atdm_sitl.sim.summary import RunSummary
@@ -62,6 +63,10 @@ class RunOptions:
     can: bool = False
     #: Log every CAN frame to this file (.blf/.asc/.log); needs ``can``.
     can_log: Path | None = None
+    #: Put the simulation thread and the flight stack's HIL thread on one core (``--lockstep-cpu``):
+    #: ``"auto"`` does it for the embedded autopilot only, ``"none"`` never, a core number always
+    #: (for PX4: all its threads). Why and how: :mod:`atdm_sitl.sim.affinity`.
+    lockstep_cpu: str | int = "auto"
 
 
 class Autopilot(Protocol):
@@ -173,6 +178,22 @@ def write_object_poses(plant, names: list[str], path: Path) -> None:
     path.write_text(json.dumps({"time_s": plant.time_s, "objects": out}, indent=2) + "\n", encoding="utf-8")
 
 
+def _pin_flight_stack(autopilot: Autopilot, name: str, cpu: int, log: logging.Logger) -> None:
+    """Put the flight stack's HIL end on ``cpu`` (called when it connects, so its helper threads,
+    started before, keep every core). Ours runs its HIL loop on its main thread (tid == pid); of
+    PX4 we pin every thread; an external stack we did not start cannot be pinned from here."""
+    pid = getattr(autopilot, "pid", None)
+    if pid is None:
+        log.info("lockstep cpu %d: simulation thread pinned; the flight stack is not ours to pin", cpu)
+        return
+    if name == "embedded":
+        pinned = int(affinity.pin_thread(pid, cpu))
+    else:
+        pinned = affinity.pin_process(pid, cpu)
+    log.info("lockstep cpu %d: simulation thread and %d thread(s) of the %s flight stack (pid %d) share it",
+             cpu, pinned, name, pid)
+
+
 def run_session(options: RunOptions, vehicle: VehicleConfig, *,
                 on_log: Callable[[logging.Logger], None] | None = None,
                 on_tick: Callable[[object], None] | None = None,
@@ -217,6 +238,7 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
     if options.can_log is not None and not options.can:
         raise UsageError("--can-log needs --can")
     try:
+        lockstep_cpu = affinity.resolve_lockstep_cpu(options.lockstep_cpu, options.autopilot)
         autopilot = make_autopilot(options)
         scene = SceneOptions(variant=options.variant, physics_dt_s=options.physics_dt_s,  # type: ignore[arg-type]
                              objects=tuple(options.objects), fixtures=tuple(options.fixtures))
@@ -228,8 +250,12 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
             can_session = CanSession(plant, vehicle, out, can_log=options.can_log, seed=options.seed)
             log.info("CAN: arm driven over the simulated buses; endpoints in %s", can_session.buses_json)
         sensors = SensorSuite(options.sensors, vehicle.environment, np.random.default_rng(options.seed))
+        pin_peer = None
+        if lockstep_cpu is not None:
+            cpu = lockstep_cpu
+            pin_peer = lambda: _pin_flight_stack(autopilot, options.autopilot, cpu, log)  # noqa: E731
         loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), speed=options.speed,
-                            config=options.lockstep, log=log)
+                            config=options.lockstep, log=log, on_connect=pin_peer)
         log.info("session: autopilot=%s instance=%d port=%d speed=%s duration=%g s", options.autopilot,
                  options.instance, port, options.speed, options.duration_s)
         if options.record is not None:
@@ -262,7 +288,10 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
                 hook(live_plant)
 
         try:
-            counters = loop.run(options.duration_s, should_stop, after_tick if hooks else None)
+            # Pinned only while the loop runs, after the recorder's and CAN servers' threads exist
+            # (they inherit nothing) and after the flight stack was spawned (it inherits nothing).
+            with affinity.ThreadPin(lockstep_cpu):
+                counters = loop.run(options.duration_s, should_stop, after_tick if hooks else None)
             if ap.poll() is not None:
                 ended_by = "autopilot_exited"
             elif stop_when is not None and stop_when():
