@@ -7,10 +7,13 @@ where there is one:
 ==========================  =================================================  ===========================
 row                         what                                               target (issue)
 ==========================  =================================================  ===========================
-``mj_step``                 bare ``mujoco.mj_step`` of the atdm model          (the physics floor)
-``plant_step``              ``Plant.step`` (rotor lag, tendons, drives) + truth
+``mj_step``                 bare ``mujoco.mj_step`` of the atdm model,         (the physics floor)
+                            hovering at 10 m (no contacts)
+``plant_step``              ``Plant.step`` (rotor lag, tendons, drives) +
+                            truth, hovering
 ``hil_echo``                plant + sensors + HIL server in lockstep against   >= 40x real time; bridge
-                            an echo peer process                               <= 3x the physics
+                            an echo peer process that keeps it hovering;       <= 3x the physics
+                            both on one core (``--lockstep-cpu auto``)
 ``sitl_embedded``           ``run_session`` with the embedded autopilot        >= 20x real time
                             (separate process, lockstep), vehicle on the
                             ground, disarmed
@@ -92,15 +95,96 @@ def machine() -> dict:
 
 # ---------------------------------------------------------------------------------------------------
 
-def _echo_peer(port: int, hover: float, ready) -> None:
-    """A minimal flight stack in its own process: replies to each HIL_SENSOR at once, exits on EOF."""
-    from atdm_sitl.mavlink.codec import MavCodec, mavlink
+#: Flight state of the HIL benchmark: the UAV starts this high (NWU z of its body) and hovers, so
+#: nothing touches the ground. A flight simulator spends its time in the air; on the ground the
+#: landing-gear contacts make mj_step ~3.5x dearer (31 vs 8.8 us measured here) and would hide the bridge.
+BENCH_ALTITUDE_M = 10.0
+#: Bare physics is restarted from the hover snapshot this often (sim steps) so an uncontrolled
+#: vehicle stays in the same flight state (level, no contacts) for the whole measurement.
+_RESTART_STEPS = 250
 
+
+@dataclass(frozen=True, slots=True)
+class EchoPeerParams:
+    """What the echo peer process needs (picklable: it is handed to a spawned process)."""
+
+    port: int
+    cpu: int | None
+    mass_kg: float
+    inertia_kg_m2: tuple[float, float, float]  # rotational diagonal of the vehicle's mass matrix
+    mixer: tuple[tuple[float, float, float, float], ...]  # rotor thrust = mixer @ (T, tau_x, tau_y, tau_z)
+    max_thrust_n: float
+    gravity_m_s2: float
+    #: HIL_STATE_QUATERNION interval the peer asks for; 5000 us is what PX4 asks for.
+    ground_truth_interval_us: int = 5000
+
+
+def echo_peer_params(plant, port: int, cpu: int | None) -> EchoPeerParams:
+    """Mass, inertia and mixer of ``plant``'s vehicle for the echo peer's hover controller."""
+    import mujoco
+
+    rotors = plant.vehicle.rotors
+    pos = rotors.positions_frd_m()
+    # Thrust along -z (FRD) at r gives the moment r x (0, 0, -T) = (-y T, x T, 0); the reaction yaw
+    # moment is +direction * km * T (RotorModel.yaw_moment_frd_n_m).
+    effect = np.vstack([np.ones(rotors.count), -pos[:, 1], pos[:, 0],
+                        np.asarray(rotors.directions, dtype=float) * rotors.moment_coefficient_m])
+    mixer = np.linalg.pinv(effect)
+    full = np.zeros((plant.model.nv, plant.model.nv))
+    mujoco.mj_fullM(plant.model, plant.data, full)
+    dof = int(plant.model.jnt_dofadr[plant.model.joint("uav_free").id])
+    inertia = tuple(float(full[dof + 3 + i, dof + 3 + i]) for i in range(3))
+    mass = float(np.sum(plant.model.body_mass))
+    return EchoPeerParams(port, cpu, mass, inertia, tuple(tuple(float(v) for v in row) for row in mixer),
+                          float(rotors.max_thrust_n), float(plant.vehicle.environment.gravity_m_s2))
+
+
+def _echo_peer(params: EchoPeerParams, ready) -> None:
+    """A minimal flight stack in its own process: a measuring instrument, not an autopilot.
+
+    Like PX4 it sends one HEARTBEAT and asks for HIL_STATE_QUATERNION (at 5 ms), then answers every
+    HIL_SENSOR at once with a valid HIL_ACTUATOR_CONTROLS (armed, lockstep flag) for that time. To
+    keep the vehicle in the air for the whole benchmark it runs a tiny PID hold of level attitude
+    (yaw 0) and of the first reported altitude on the ground truth, through a fixed pseudo-inverse
+    mixer: scalar Python, a few microseconds. It parses only what it needs: frames are split by their
+    length byte and only HIL_SENSOR's time_usec and HIL_STATE_QUATERNION's fields are read; CRCs are
+    not checked (the plant on loopback is trusted; the plant's own decoder is what is under test).
+    Exits on EOF.
+    """
+    import math
+    import struct
+
+    from atdm_sitl.mavlink import hil_messages as hm
+    from atdm_sitl.mavlink.codec import MavCodec, mavlink, pack_frame
+
+    if params.cpu is not None:
+        os.sched_setaffinity(0, {params.cpu})  # co-located with the plant's simulation thread
     codec = MavCodec(1, 1)
-    sock = socket.create_connection(("127.0.0.1", port), timeout=5.0)
+    sock = socket.create_connection(("127.0.0.1", params.port), timeout=5.0)
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    sock.sendall(codec.encode(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                                                0, 0, 0, 3))
+                 + codec.encode(mavlink.MAVLink_command_long_message(
+                     1, 200, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                     mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, params.ground_truth_interval_us, 0, 0, 0, 0, 0)))
+    sock.settimeout(None)
     ready.set()
-    controls = [hover] * 6 + [0.0] * 10
+    sensor_id, gt_id = mavlink.MAVLINK_MSG_ID_HIL_SENSOR, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+    gt = hm.HIL_STATE_QUATERNION.payload
+    time_usec = struct.Struct("<Q")
+    spec, mixer = hm.HIL_ACTUATOR_CONTROLS, params.mixer
+    ix, iy, iz = params.inertia_kg_m2
+    m, g, t_max = params.mass_kg, params.gravity_m_s2, params.max_thrust_n
+    # Gains as accelerations: attitude w_n 15 rad/s, zeta 0.8 (rotor lag 12.5/25 ms is well inside);
+    # altitude w_n 2 rad/s; integrators take out the arm's COM offset and the thrust error.
+    kp, kd, ki, kp_z, kd_z, ki_z = 225.0, 24.0, 150.0, 4.0, 3.2, 1.0
+    att = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]  # p, q, r, alt, climb, -, w, x, y, z
+    integ = [0.0, 0.0, 0.0, 0.0]
+    alt_ref: list[float] = []
+    controls = [0.0] * 16
+    last_gt_us = 0
+    buf = b""
+    seq = 0
     while True:
         try:
             data = sock.recv(65536)
@@ -108,71 +192,162 @@ def _echo_peer(port: int, hover: float, ready) -> None:
             return
         if not data:
             return
-        out = b"".join(codec.encode(mavlink.MAVLink_hil_actuator_controls_message(m.time_usec, controls, 129, 1))
-                       for m in codec.decode(data) if m.get_type() == "HIL_SENSOR")
-        if out:
+        buf += data
+        i, n, replies = 0, len(buf), []
+        while n - i >= 12:
+            length = buf[i + 1]
+            stop = i + 12 + length
+            if buf[i] != 0xFD or stop > n:
+                if buf[i] != 0xFD:
+                    i += 1  # not a frame start (cannot happen on this link; resynchronise anyway)
+                    continue
+                break
+            msg_id = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+            if msg_id == sensor_id:
+                replies.append(time_usec.unpack_from(buf, i + 10)[0])
+            elif msg_id == gt_id:
+                payload = buf[i + 10:i + 10 + length] + bytes(gt.size - length)
+                v = gt.unpack(payload)
+                dt = (v[0] - last_gt_us) * 1e-6 if last_gt_us else 0.0
+                last_gt_us = v[0]
+                att[6:10] = v[1:5]
+                att[0:3] = v[5:8]
+                att[3], att[4] = v[10] * 1e-3, -v[13] * 1e-2
+                if not alt_ref:
+                    alt_ref.append(att[3])
+                w, x, y, z = att[6:10]
+                sgn = 1.0 if w >= 0 else -1.0
+                e = (2 * sgn * x, 2 * sgn * y, 2 * sgn * z)  # small-angle error from level, yaw 0 (body)
+                for k in range(3):
+                    integ[k] += e[k] * dt
+                integ[3] += (alt_ref[0] - att[3]) * dt
+                tau = (ix * -(kp * e[0] + kd * att[0] + ki * integ[0]),
+                       iy * -(kp * e[1] + kd * att[1] + ki * integ[1]),
+                       iz * -(0.1 * kp * e[2] + 0.5 * kd * att[2]))
+                cos_tilt = max(0.5, 1.0 - 2.0 * (x * x + y * y))
+                thrust = m * (g + kp_z * (alt_ref[0] - att[3]) - kd_z * att[4] + ki_z * integ[3]) / cos_tilt
+                for r, row in enumerate(mixer):
+                    t = row[0] * thrust + row[1] * tau[0] + row[2] * tau[1] + row[3] * tau[2]
+                    controls[r] = math.sqrt(min(t_max, max(0.0, t)) / t_max)
+            i = stop
+        buf = buf[i:]
+        if replies:
+            out = b""
+            for t_us in replies:
+                out += pack_frame(spec, seq, 1, 1, (t_us, hm.FLAG_LOCKSTEP, *controls,
+                                                    hm.MODE_FLAG_CUSTOM | hm.MODE_FLAG_ARMED))
+                seq = (seq + 1) & 0xFF
             sock.sendall(out)
 
 
-def physics(vehicle, sim_s: float) -> tuple[Figure, Figure, float, float]:
-    """Bare mj_step and Plant.step + truth over ``sim_s``; also returns both wall times."""
+def _hovering_plant(vehicle):
+    """A plant in the benchmark's flight state: at BENCH_ALTITUDE_M, rotors spun up to hover, arm
+    forces of the stowed arm applied; returns (plant, its MuJoCo state snapshot)."""
     import mujoco
 
+    from atdm_sitl.plant.mjcf import SceneOptions
     from atdm_sitl.plant.plant import Plant
 
+    plant = Plant(vehicle, scene=SceneOptions(start_position_nwu_m=(0.0, 0.0, BENCH_ALTITUDE_M)))
+    plant.set_rotor_commands(np.full(plant.vehicle.rotors.count, plant.hover_command()))
+    plant.step(100)  # rotor lag (12.5 ms) long settled; the vehicle has dropped a few cm
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    snapshot = np.empty(mujoco.mj_stateSize(plant.model, spec))
+    mujoco.mj_getState(plant.model, plant.data, snapshot, spec)
+    return plant, snapshot
+
+
+def physics(vehicle, sim_s: float) -> tuple[Figure, Figure, float, float]:
+    """Bare mj_step and Plant.step + truth over ``sim_s``, both in the benchmark's flight state
+    (hovering at BENCH_ALTITUDE_M, no contacts); also returns both wall times per sim second.
+
+    Bare: ``mujoco.mj_step`` with the hover thrusts and the arm's forces held, restarted from the
+    hover snapshot every 250 steps (outside the timed region) so the uncontrolled vehicle never
+    leaves that state. Plant: ``Plant.step(4)`` + ``truth()`` (one sensor tick) the same way.
+    """
+    import mujoco
+
     steps = max(4, int(sim_s * 1000))
-    bare = Plant(vehicle, physics_dt_s=0.001)
-    bare.set_rotor_commands(np.full(6, bare.hover_command()))
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    bare, snapshot = _hovering_plant(vehicle)
     m, d = bare.model, bare.data
-    t = time.perf_counter()
-    for _ in range(steps):
-        mujoco.mj_step(m, d)
-    t_bare = time.perf_counter() - t
-    plant = Plant(vehicle, physics_dt_s=0.001)
-    plant.set_rotor_commands(np.full(6, plant.hover_command()))
-    t = time.perf_counter()
-    for _ in range(steps // 4):
-        plant.step(4)
-        plant.truth()
-    t_plant = time.perf_counter() - t
+    t_bare, done, contacts = 0.0, 0, 0
+    while done < steps:
+        mujoco.mj_setState(m, d, snapshot, spec)
+        chunk = min(_RESTART_STEPS, steps - done)
+        t = time.perf_counter()
+        for _ in range(chunk):
+            mujoco.mj_step(m, d)
+        t_bare += time.perf_counter() - t
+        contacts = max(contacts, d.ncon)
+        done += chunk
+    plant, snapshot = _hovering_plant(vehicle)
+    t_plant, done = 0.0, 0
+    while done < steps:
+        mujoco.mj_setState(plant.model, plant.data, snapshot, spec)
+        chunk = min(_RESTART_STEPS, steps - done) // 4 or 1
+        t = time.perf_counter()
+        for _ in range(chunk):
+            plant.step(4)
+            plant.truth()
+        t_plant += time.perf_counter() - t
+        contacts = max(contacts, plant.data.ncon)
+        done += 4 * chunk
     sim = steps * 1e-3
-    return (Figure("mj_step", "bare mujoco.mj_step, atdm model", sim / t_bare, "x real time"),
-            Figure("plant_step", "Plant.step + truth (rotors, tendons, drives)", sim / t_plant, "x real time"),
+    where = f"hovering at {BENCH_ALTITUDE_M:g} m" + (f", {contacts} contacts!" if contacts else ", no contacts")
+    return (Figure("mj_step", f"bare mujoco.mj_step, atdm model, {where}", sim / t_bare, "x real time"),
+            Figure("plant_step", f"Plant.step + truth (rotors, tendons, drives), {where}", sim / t_plant, "x real time"),
             t_bare / sim, t_plant / sim)
 
 
-def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float) -> list[Figure]:
-    """Plant + HIL server in lockstep against the echo peer; real-time factor and ratio to bare physics."""
+def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str | int = "auto") -> list[Figure]:
+    """Plant + HIL server in lockstep against the echo peer, the vehicle hovering (the flight state of
+    :func:`physics`); real-time factor and ratio to bare physics.
+
+    ``lockstep_cpu`` (:mod:`atdm_sitl.sim.affinity`): ``auto`` puts the simulation thread and the peer
+    on one core for the measured run, ``none`` leaves both to the scheduler. If the vehicle does not
+    stay airborne (a broken controller or plant) the figures are NaN, not a ground figure.
+    """
     from atdm_sitl.mavlink.hil_server import HilServer
-    from atdm_sitl.plant.plant import Plant
     from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
+    from atdm_sitl.sim.affinity import ThreadPin, resolve_lockstep_cpu
     from atdm_sitl.sim.arm_channels import ArmChannelMap
     from atdm_sitl.sim.lockstep import LockstepConfig, LockstepLoop
 
-    plant = Plant(vehicle, physics_dt_s=0.001)
+    cpu = resolve_lockstep_cpu(lockstep_cpu, "echo")
+    plant, _ = _hovering_plant(vehicle)
     with HilServer(0) as server:
         sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(0))
         loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), config=LockstepConfig(connect_timeout_s=20))
         ctx = mp.get_context("spawn")
         ready = ctx.Event()
-        peer = ctx.Process(target=_echo_peer, args=(server.port, plant.hover_command(), ready), daemon=True)
+        peer = ctx.Process(target=_echo_peer, args=(echo_peer_params(plant, server.port, cpu), ready), daemon=True)
         peer.start()
         try:
             loop.run(0.05)  # connect; the free-run phase is paced at real time, not measured
             if not loop.lockstep:
                 loop.run(0.5)
-            t = time.perf_counter()
-            loop.run(sim_s)
-            wall = time.perf_counter() - t
+            with ThreadPin(cpu):
+                t = time.perf_counter()
+                loop.run(sim_s)
+                wall = time.perf_counter() - t
+            truth = plant.truth()
         finally:
             server.disconnect()
             peer.join(5.0)
             if peer.is_alive():
                 peer.terminate()
     per_sim = wall / sim_s
-    return [Figure("hil_echo", "plant + HIL server, lockstep vs echo peer", 1 / per_sim, "x real time", 40.0, "min"),
-            Figure("hil_over_mj_step", "HIL loop wall / bare mj_step wall", per_sim / bare_s_per_sim_s, "x",
-                   3.0, "max")]
+    height_m = -float(truth.position_ned_m[2])
+    pin = f"co-located on cpu {cpu}" if cpu is not None else "not pinned"
+    what = f"plant + HIL server, lockstep vs echo peer, hovering, {pin}"
+    if truth.on_ground or height_m < BENCH_ALTITUDE_M / 2 or loop.counters.lockstep_timeouts:
+        what += (f" -- INVALID: height {height_m:.1f} m, on_ground {truth.on_ground}, "
+                 f"{loop.counters.lockstep_timeouts} lockstep timeouts")
+        per_sim = float("nan")
+    return [Figure("hil_echo", what, 1 / per_sim, "x real time", 40.0, "min"),
+            Figure("hil_over_mj_step", "HIL loop wall / bare mj_step wall (same flight state)",
+                   per_sim / bare_s_per_sim_s, "x", 3.0, "max")]
 
 
 def sitl_embedded(vehicle, sim_s: float, instance: int) -> Figure:
