@@ -15,8 +15,8 @@ row                         what                                               t
                             an echo peer process that keeps it hovering;       <= 3x the physics
                             both on one core (``--lockstep-cpu auto``)
 ``sitl_embedded``           ``run_session`` with the embedded autopilot        >= 20x real time
-                            (separate process, lockstep), vehicle on the
-                            ground, disarmed
+                            (separate process, lockstep) in a hover (armed
+                            and taken off by a tiny ground station)
 ``wc1_both_arms``           working condition 1, both arms                     < 2 s wall
 ``wc1_sweep``               the WC1 sweep                                      < 30 s wall
 ``can_round_trip``          InnfosDriver CVP request -> reply on the simulated
@@ -139,8 +139,9 @@ def echo_peer_params(plant, port: int, cpu: int | None) -> EchoPeerParams:
                           float(rotors.max_thrust_n), float(plant.vehicle.environment.gravity_m_s2))
 
 
-def _echo_peer(params: EchoPeerParams, ready) -> None:
-    """A minimal flight stack in its own process: a measuring instrument, not an autopilot.
+class EchoFlightStack:
+    """The echo peer's protocol end, sans I/O: :meth:`handshake` and :meth:`feed` return the bytes to
+    send. A measuring instrument, not an autopilot.
 
     Like PX4 it sends one HEARTBEAT and asks for HIL_STATE_QUATERNION (at 5 ms), then answers every
     HIL_SENSOR at once with a valid HIL_ACTUATOR_CONTROLS (armed, lockstep flag) for that time. To
@@ -149,42 +150,111 @@ def _echo_peer(params: EchoPeerParams, ready) -> None:
     mixer: scalar Python, a few microseconds. It parses only what it needs: frames are split by their
     length byte and only HIL_SENSOR's time_usec and HIL_STATE_QUATERNION's fields are read; CRCs are
     not checked (the plant on loopback is trusted; the plant's own decoder is what is under test).
-    Exits on EOF.
     """
-    import math
-    import struct
 
-    from atdm_sitl.mavlink import hil_messages as hm
-    from atdm_sitl.mavlink.codec import MavCodec, mavlink, pack_frame
+    # Gains as accelerations: attitude w_n 15 rad/s, zeta 0.8 (the rotor lag, 12.5/25 ms, is well
+    # inside); yaw softer (the reaction moment is small); altitude w_n 2 rad/s; the integrators take
+    # out the arm's COM offset and the thrust error.
+    KP, KD, KI = 225.0, 24.0, 150.0
+    KP_YAW, KD_YAW = 22.5, 12.0
+    KP_Z, KD_Z, KI_Z = 4.0, 3.2, 1.0
 
+    def __init__(self, params: EchoPeerParams) -> None:
+        import struct
+
+        from atdm_sitl.mavlink import hil_messages as hm
+        from atdm_sitl.mavlink.codec import mavlink, pack_frame
+
+        self.params = params
+        self._pack_frame = pack_frame
+        self._sensor_id = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
+        self._gt_id = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+        self._gt = hm.HIL_STATE_QUATERNION.payload
+        self._time_usec = struct.Struct("<Q")
+        self._reply = hm.HIL_ACTUATOR_CONTROLS
+        self._mode, self._flags = hm.MODE_FLAG_CUSTOM | hm.MODE_FLAG_ARMED, hm.FLAG_LOCKSTEP
+        self.controls = [0.0] * 16
+        self._integ = [0.0, 0.0, 0.0, 0.0]
+        self._alt_ref: float | None = None
+        self._last_gt_us = 0
+        self._buf = b""
+        self._seq = 0
+        self.replies = 0
+
+    def handshake(self) -> bytes:
+        from atdm_sitl.mavlink.codec import MavCodec, mavlink
+
+        codec = MavCodec(1, 1)
+        return (codec.encode(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                                               0, 0, 0, 3))
+                + codec.encode(mavlink.MAVLink_command_long_message(
+                    1, 200, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+                    self.params.ground_truth_interval_us, 0, 0, 0, 0, 0)))
+
+    def feed(self, data: bytes) -> bytes:
+        """Bytes from the plant in; one HIL_ACTUATOR_CONTROLS per complete HIL_SENSOR out."""
+        buf = self._buf + data if self._buf else data
+        i, n, times = 0, len(buf), []
+        while n - i >= 12:
+            if buf[i] != 0xFD:
+                i += 1  # not a frame start (not on this link); resynchronise anyway
+                continue
+            length = buf[i + 1]
+            stop = i + 12 + length
+            if stop > n:
+                break
+            msg_id = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
+            if msg_id == self._sensor_id:
+                times.append(self._time_usec.unpack_from(buf, i + 10)[0])
+            elif msg_id == self._gt_id:
+                self._control(self._gt.unpack(buf[i + 10:i + 10 + length] + bytes(self._gt.size - length)))
+            i = stop
+        self._buf = buf[i:]
+        out = b""
+        for t_us in times:
+            out += self._pack_frame(self._reply, self._seq, 1, 1, (t_us, self._flags, *self.controls, self._mode))
+            self._seq = (self._seq + 1) & 0xFF
+        self.replies += len(times)
+        return out
+
+    def _control(self, v: tuple) -> None:
+        """PID on one HIL_STATE_QUATERNION (wire order: time, q wxyz, p q r, lat lon alt, vx vy vz, ...)."""
+        t_us, w, x, y, z, p, q, r = v[:8]
+        alt_m, climb_m_s = v[10] * 1e-3, -v[13] * 1e-2
+        dt = (t_us - self._last_gt_us) * 1e-6 if self._last_gt_us else 0.0
+        self._last_gt_us = t_us
+        if self._alt_ref is None:
+            self._alt_ref = alt_m
+        sgn = 2.0 if w >= 0 else -2.0
+        ex, ey, ez = sgn * x, sgn * y, sgn * z  # small-angle error from level, yaw 0 (body axes)
+        integ = self._integ
+        integ[0] += ex * dt
+        integ[1] += ey * dt
+        integ[3] += (self._alt_ref - alt_m) * dt
+        ix, iy, iz = self.params.inertia_kg_m2
+        tau_x = -ix * (self.KP * ex + self.KD * p + self.KI * integ[0])
+        tau_y = -iy * (self.KP * ey + self.KD * q + self.KI * integ[1])
+        tau_z = -iz * (self.KP_YAW * ez + self.KD_YAW * r)
+        cos_tilt = max(0.5, 1.0 - 2.0 * (x * x + y * y))
+        prm = self.params
+        thrust = prm.mass_kg * (prm.gravity_m_s2 + self.KP_Z * (self._alt_ref - alt_m) - self.KD_Z * climb_m_s
+                                + self.KI_Z * integ[3]) / cos_tilt
+        t_max = prm.max_thrust_n
+        for k, (a, b, c, d) in enumerate(prm.mixer):
+            t = a * thrust + b * tau_x + c * tau_y + d * tau_z
+            self.controls[k] = math.sqrt(min(t_max, max(0.0, t)) / t_max)  # thrust ~ u^2
+
+
+def _echo_peer(params: EchoPeerParams, ready) -> None:
+    """The echo peer process: :class:`EchoFlightStack` on a TCP client socket; exits on EOF."""
     if params.cpu is not None:
         os.sched_setaffinity(0, {params.cpu})  # co-located with the plant's simulation thread
-    codec = MavCodec(1, 1)
+    stack = EchoFlightStack(params)
     sock = socket.create_connection(("127.0.0.1", params.port), timeout=5.0)
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    sock.sendall(codec.encode(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                                                0, 0, 0, 3))
-                 + codec.encode(mavlink.MAVLink_command_long_message(
-                     1, 200, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                     mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, params.ground_truth_interval_us, 0, 0, 0, 0, 0)))
-    sock.settimeout(None)
+    sock.sendall(stack.handshake())
+    sock.settimeout(None)  # lockstep: the plant is silent only while it computes; EOF ends the run
     ready.set()
-    sensor_id, gt_id = mavlink.MAVLINK_MSG_ID_HIL_SENSOR, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
-    gt = hm.HIL_STATE_QUATERNION.payload
-    time_usec = struct.Struct("<Q")
-    spec, mixer = hm.HIL_ACTUATOR_CONTROLS, params.mixer
-    ix, iy, iz = params.inertia_kg_m2
-    m, g, t_max = params.mass_kg, params.gravity_m_s2, params.max_thrust_n
-    # Gains as accelerations: attitude w_n 15 rad/s, zeta 0.8 (rotor lag 12.5/25 ms is well inside);
-    # altitude w_n 2 rad/s; integrators take out the arm's COM offset and the thrust error.
-    kp, kd, ki, kp_z, kd_z, ki_z = 225.0, 24.0, 150.0, 4.0, 3.2, 1.0
-    att = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0]  # p, q, r, alt, climb, -, w, x, y, z
-    integ = [0.0, 0.0, 0.0, 0.0]
-    alt_ref: list[float] = []
-    controls = [0.0] * 16
-    last_gt_us = 0
-    buf = b""
-    seq = 0
     while True:
         try:
             data = sock.recv(65536)
@@ -192,51 +262,8 @@ def _echo_peer(params: EchoPeerParams, ready) -> None:
             return
         if not data:
             return
-        buf += data
-        i, n, replies = 0, len(buf), []
-        while n - i >= 12:
-            length = buf[i + 1]
-            stop = i + 12 + length
-            if buf[i] != 0xFD or stop > n:
-                if buf[i] != 0xFD:
-                    i += 1  # not a frame start (cannot happen on this link; resynchronise anyway)
-                    continue
-                break
-            msg_id = buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16
-            if msg_id == sensor_id:
-                replies.append(time_usec.unpack_from(buf, i + 10)[0])
-            elif msg_id == gt_id:
-                payload = buf[i + 10:i + 10 + length] + bytes(gt.size - length)
-                v = gt.unpack(payload)
-                dt = (v[0] - last_gt_us) * 1e-6 if last_gt_us else 0.0
-                last_gt_us = v[0]
-                att[6:10] = v[1:5]
-                att[0:3] = v[5:8]
-                att[3], att[4] = v[10] * 1e-3, -v[13] * 1e-2
-                if not alt_ref:
-                    alt_ref.append(att[3])
-                w, x, y, z = att[6:10]
-                sgn = 1.0 if w >= 0 else -1.0
-                e = (2 * sgn * x, 2 * sgn * y, 2 * sgn * z)  # small-angle error from level, yaw 0 (body)
-                for k in range(3):
-                    integ[k] += e[k] * dt
-                integ[3] += (alt_ref[0] - att[3]) * dt
-                tau = (ix * -(kp * e[0] + kd * att[0] + ki * integ[0]),
-                       iy * -(kp * e[1] + kd * att[1] + ki * integ[1]),
-                       iz * -(0.1 * kp * e[2] + 0.5 * kd * att[2]))
-                cos_tilt = max(0.5, 1.0 - 2.0 * (x * x + y * y))
-                thrust = m * (g + kp_z * (alt_ref[0] - att[3]) - kd_z * att[4] + ki_z * integ[3]) / cos_tilt
-                for r, row in enumerate(mixer):
-                    t = row[0] * thrust + row[1] * tau[0] + row[2] * tau[1] + row[3] * tau[2]
-                    controls[r] = math.sqrt(min(t_max, max(0.0, t)) / t_max)
-            i = stop
-        buf = buf[i:]
-        if replies:
-            out = b""
-            for t_us in replies:
-                out += pack_frame(spec, seq, 1, 1, (t_us, hm.FLAG_LOCKSTEP, *controls,
-                                                    hm.MODE_FLAG_CUSTOM | hm.MODE_FLAG_ARMED))
-                seq = (seq + 1) & 0xFF
+        out = stack.feed(data)
+        if out:
             sock.sendall(out)
 
 
@@ -350,22 +377,137 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
                    per_sim / bare_s_per_sim_s, "x", 3.0, "max")]
 
 
+class _HoverClient:
+    """A tiny MAVSDK-free ground station for the benchmark (its own thread, wall clock): on the API
+    port 14540+N it shortens EKF2_REQ_GPS_H (PARAM_SET), arms (400) and takes off (22) with
+    retries until ACKed, then sets :attr:`hovering` once the HEARTBEAT reports Hold after the
+    take-off (the navigator switches to Hold at MIS_TAKEOFF_ALT). Every wait has a deadline."""
+
+    def __init__(self, instance: int, deadline_s: float) -> None:
+        import threading
+
+        self.instance = instance
+        self.deadline_s = deadline_s
+        self.hovering = threading.Event()
+        self.stop = threading.Event()
+        self.error: str | None = None
+        self._thread = threading.Thread(target=self._run, name="bench-hover-client", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        self.stop.set()
+        self._thread.join(5.0)
+
+    def _run(self) -> None:
+        from atdm_sitl.autopilot.px4_modes import FlightMode
+        from atdm_sitl.mavlink.codec import MavCodec, mavlink
+
+        codec = MavCodec(255, 190)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", 14540 + self.instance))
+        sock.settimeout(0.2)
+        end = time.monotonic() + self.deadline_s
+        peer = None
+        stage = "param"  # param -> arm -> takeoff -> climb
+        last_send = 0.0
+        sysid = self.instance + 1
+        try:
+            while not self.stop.is_set() and time.monotonic() < end and not self.hovering.is_set():
+                try:
+                    data, peer = sock.recvfrom(65535)
+                    msgs = codec.decode(data)
+                except TimeoutError:
+                    msgs = []
+                for m in msgs:
+                    kind = m.get_type()
+                    if kind == "PARAM_VALUE" and stage == "param":
+                        stage = "arm"
+                    elif kind == "COMMAND_ACK" and m.result == mavlink.MAV_RESULT_ACCEPTED:
+                        if stage == "arm" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+                            stage = "takeoff"
+                        elif stage == "takeoff" and m.command == mavlink.MAV_CMD_NAV_TAKEOFF:
+                            stage = "climb"
+                    elif kind == "HEARTBEAT" and stage == "climb" and m.custom_mode == FlightMode.HOLD.custom_mode:
+                        self.hovering.set()
+                now = time.monotonic()
+                if peer is None or now - last_send < 0.5 or stage == "climb":
+                    continue
+                last_send = now
+                if stage == "param":  # GPS checks held 2 s instead of 10 before the origin is set
+                    msg = mavlink.MAVLink_param_set_message(sysid, 1, b"EKF2_REQ_GPS_H", 2.0,
+                                                            mavlink.MAV_PARAM_TYPE_REAL32)
+                elif stage == "arm":  # refused (with a reason) until the estimator has converged
+                    msg = mavlink.MAVLink_command_long_message(sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                               1, 0, 0, 0, 0, 0, 0)
+                else:
+                    nan = float("nan")
+                    msg = mavlink.MAVLink_command_long_message(sysid, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0,
+                                                               nan, 0, 0, nan, nan, nan, nan)
+                sock.sendto(codec.encode(msg), peer)
+            if not self.hovering.is_set() and not self.stop.is_set():
+                self.error = f"no hover within {self.deadline_s:g} s (stage {stage})"
+        finally:
+            sock.close()
+
+
 def sitl_embedded(vehicle, sim_s: float, instance: int) -> Figure:
-    """The whole SITL (plant process + embedded autopilot process in lockstep), on the ground."""
+    """The whole SITL (plant process + embedded autopilot process, lockstep, real sockets) in a
+    HOVER: a tiny ground station arms and takes off through the ground link; from the moment the
+    autopilot reports Hold, ``sim_s`` of simulated hover are timed on the simulation thread (sim
+    seconds per wall second). Bare ``mj_step`` is timed in the same call, and the ratio (full SITL
+    wall per sim second / bare physics wall per sim second) goes into the figure's text.
+
+    The GPS starts converged (eph 0.8 m) so the session reaches the hover after ~15 s of sim time
+    instead of ~40 s; the hover itself is what any session flies."""
+    import mujoco
+
+    from atdm_sitl.plant.plant import Plant
+    from atdm_sitl.sensors.gps import GpsConfig
+    from atdm_sitl.sensors.suite import SensorsConfig
     from atdm_sitl.sim.runner import RunOptions, run_session
 
-    with tempfile.TemporaryDirectory() as tmp:
-        summary = run_session(RunOptions(autopilot="embedded", out_dir=Path(tmp), instance=instance,
-                                         duration_s=sim_s), vehicle)
-    if summary.ended_by != "duration":
-        return Figure("sitl_embedded", f"full SITL, embedded autopilot (ended by {summary.ended_by})",
-                      float("nan"), "x real time", 20.0, "min")
-    # Exclude the free-run phase (paced at 1x while the autopilot boots): lockstep ticks only.
-    lockstep_sim_s = summary.lockstep_ticks * 0.004
-    free_s = summary.free_run_ticks * 0.004
-    rtf = lockstep_sim_s / max(1e-9, summary.wall_time_s - free_s)
-    return Figure("sitl_embedded", "full SITL, embedded autopilot process, lockstep (landed)", rtf,
-                  "x real time", 20.0, "min")
+    bare = Plant(vehicle, physics_dt_s=0.001)
+    bare.set_rotor_commands(np.full(6, bare.hover_command()))
+    steps = max(200, int(min(sim_s, 5.0) * 1000))
+    t = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(bare.model, bare.data)
+    bare_wall_per_sim = (time.perf_counter() - t) / (steps * 1e-3)
+
+    marks: dict[str, tuple[float, float]] = {}
+    client = _HoverClient(instance, deadline_s=120.0)
+
+    def on_tick(plant) -> None:
+        if not client.hovering.is_set():
+            return
+        now = (plant.time_s, time.perf_counter())
+        if "start" not in marks:
+            marks["start"] = now
+        elif "end" not in marks and now[0] - marks["start"][0] >= sim_s:
+            marks["end"] = now
+
+    sensors = SensorsConfig(gps=GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2))
+    client.start()
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            options = RunOptions(autopilot="embedded", out_dir=Path(tmp), instance=instance,
+                                 duration_s=150.0 + sim_s, sensors=sensors)
+            summary = run_session(options, vehicle, on_tick=on_tick,
+                                  stop_when=lambda: "end" in marks or client.error is not None)
+    finally:
+        client.close()
+    if "end" not in marks:
+        why = client.error or f"ended by {summary.ended_by}"
+        return Figure("sitl_embedded", f"full SITL hover, embedded autopilot ({why})", float("nan"),
+                      "x real time", 20.0, "min")
+    (s0, w0), (s1, w1) = marks["start"], marks["end"]
+    rtf = (s1 - s0) / max(1e-9, w1 - w0)
+    return Figure("sitl_embedded",
+                  f"full SITL, embedded autopilot process, lockstep, {s1 - s0:.0f} s hover "
+                  f"({1.0 / rtf / bare_wall_per_sim:.1f}x the wall of bare mj_step, {1.0 / bare_wall_per_sim:.0f}x "
+                  f"real time, in the same run)", rtf, "x real time", 20.0, "min")
 
 
 def wc1_figures(vehicle, duration_s: float, sweep: bool) -> list[Figure]:

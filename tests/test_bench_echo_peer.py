@@ -1,0 +1,56 @@
+"""The benchmark's echo peer (atdm_sitl.bench.EchoFlightStack), sans I/O against the real plant,
+sensors and codec: it speaks valid MAVLink back and really keeps the vehicle hovering."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from atdm_sitl import bench
+from atdm_sitl.mavlink import hil_messages as hm
+from atdm_sitl.mavlink.codec import MavCodec, mavlink
+from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
+from atdm_sitl.sim.arm_channels import ArmChannelMap
+
+
+def test_handshake_is_px4s_heartbeat_and_ground_truth_request(vehicle):
+    plant, _ = bench._hovering_plant(vehicle)
+    stack = bench.EchoFlightStack(bench.echo_peer_params(plant, 0, None))
+    hb, cmd = MavCodec(1, 200).decode(stack.handshake())
+    assert hb.get_type() == "HEARTBEAT"
+    request = hm.message_interval_request(cmd)
+    assert request == hm.MessageIntervalRequest(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 5000)
+
+
+def test_echo_peer_replies_to_every_sensor_frame_and_holds_a_hover(vehicle):
+    """Closed loop without sockets: plant -> sensors -> HIL frames -> peer -> HIL_ACTUATOR_CONTROLS
+    (decoded by pymavlink) -> rotors, for 3 s of simulation starting at BENCH_ALTITUDE_M."""
+    plant, _ = bench._hovering_plant(vehicle)
+    stack = bench.EchoFlightStack(bench.echo_peer_params(plant, 0, None))
+    sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(0))
+    tx, rx, channels = MavCodec(1, 200), MavCodec(2, 1), ArmChannelMap(vehicle)
+    start_m = -float(plant.truth().position_ned_m[2])
+    heights, tilts = [], []
+    steps = plant.physics_dt_s
+    for k in range(750):
+        truth = plant.truth()
+        if truth.time_us % 4000:  # align to the 4 ms sensor grid once
+            plant.step(1)
+            continue
+        frame = sensors.sample(truth)
+        out = tx.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
+        if k % 5:  # ~HIL_STATE_QUATERNION at 5 ms against 4 ms ticks
+            out += tx.encode_values(hm.HIL_STATE_QUATERNION,
+                                    hm.hil_state_quaternion_values(truth, sensors.geodetic.linear(truth.position_ned_m)))
+        (reply,) = rx.decode(stack.feed(out[:17]) + stack.feed(out[17:]))  # a frame split across reads
+        assert reply.get_type() == "HIL_ACTUATOR_CONTROLS" and reply.time_usec == truth.time_us
+        controls = hm.actuator_controls(reply)
+        assert controls.armed and controls.lockstep
+        plant.set_rotor_commands(channels.rotor_commands(controls.controls, controls.armed))
+        plant.step(int(round(0.004 / steps)))
+        heights.append(-float(truth.position_ned_m[2]))
+        w, x, y, z = truth.quat_ned_frd
+        tilts.append(2.0 * float(np.hypot(x, y)))
+    assert stack.replies == len(heights) > 700
+    assert max(abs(h - start_m) for h in heights) < 0.5
+    assert max(tilts[100:]) < 0.1  # rad: level after the first 0.4 s
+    assert not plant.truth().on_ground
