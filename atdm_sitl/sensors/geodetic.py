@@ -46,12 +46,12 @@ class GeodeticFrame:
         self._deg_per_east_m = math.degrees(1.0 / (prime_vertical_m * math.cos(lat)))
 
     def exact(self, position_ned_m: np.ndarray) -> Geodetic:
-        n, e, d = (float(v) for v in position_ned_m)
+        n, e, d = np.asarray(position_ned_m, dtype=float).tolist()
         lat, lon, alt = pymap3d.ned2geodetic(n, e, d, self.home_lat_deg, self.home_lon_deg, self.home_alt_m)
         return Geodetic(float(lat), float(lon), float(alt))
 
     def linear(self, position_ned_m: np.ndarray) -> Geodetic:
-        n, e, d = (float(v) for v in position_ned_m)
+        n, e, d = np.asarray(position_ned_m, dtype=float).tolist()
         return Geodetic(self.home_lat_deg + n * self._deg_per_north_m,
                         self.home_lon_deg + e * self._deg_per_east_m,
                         self.home_alt_m - d)
