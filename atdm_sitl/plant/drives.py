@@ -10,8 +10,8 @@ position/velocity servo per shaft with the drive's torque limit and no speed lim
 source, as the issue asks for until the device models replace it). The CAN layer supplies a drive with the
 same interface, backed by the byte-faithful INNFOS and Dynamixel device models.
 
-The servo law is one compiled function (:func:`servo_torques_n_m`, numba, ``cache=True``) on the drive's
-gain and state arrays: the plant's per-step kernel calls it directly for a :class:`ServoDrive`, and
+The servo law is one compiled function (:func:`atdm_sitl.plant.step_kernel.servo_torques_n_m`) on the
+drive's gain and state arrays: the plant's per-step kernel calls it directly for a :class:`ServoDrive`, and
 :meth:`ServoDrive.output_torques_n_m` (the :class:`ArmDrive` interface) calls the same function.
 """
 
@@ -23,7 +23,8 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from numba import njit
+
+from atdm_sitl.plant.step_kernel import DECEL, INTEGRAL, KI, KP, KV, LIMIT, TARGET, servo_torques_n_m
 
 
 class ArmDrive(Protocol):
@@ -59,40 +60,6 @@ class ServoGains:
         w = 2 * np.pi * bandwidth_hz
         j = np.asarray(inertia_kg_m2, dtype=float)
         return cls(np.full_like(j, w / 4), np.full_like(j, w), j, np.asarray(torque_limit_n_m, dtype=float))
-
-
-#: Rows of :attr:`ServoDrive.params`: position gain (1/s), velocity-loop P (N m s), its I (N m), torque
-#: limit (N m), profile deceleration (rad/s^2, half the torque-limited one; see :class:`ServoGains`).
-KP, KV, KI, LIMIT, DECEL = range(5)
-#: Rows of :attr:`ServoDrive.state`: shaft targets (rad), velocity-error integrals (rad).
-TARGET, INTEGRAL = range(2)
-
-
-@njit(cache=True)
-def servo_torques_n_m(params, state, dt_s, shaft_angles_rad, shaft_rates_rad_s):
-    """One evaluation of the cascaded servos (see :class:`ServoGains`): output torques (N m) for the
-    next step of dt_s; advances the integrals in ``state`` in place (only while unsaturated)."""
-    n = state.shape[1]
-    out = np.empty(n)
-    for i in range(n):
-        err = state[TARGET, i] - shaft_angles_rad[i]
-        v_cmd = params[KP, i] * err
-        v_stop = math.sqrt(2.0 * params[DECEL, i] * abs(err))
-        if v_cmd > v_stop:
-            v_cmd = v_stop
-        elif v_cmd < -v_stop:
-            v_cmd = -v_stop
-        v_err = v_cmd - shaft_rates_rad_s[i]
-        raw = params[KV, i] * v_err + params[KI, i] * state[INTEGRAL, i]
-        lim = params[LIMIT, i]
-        if raw > lim:
-            raw = lim
-        elif raw < -lim:
-            raw = -lim
-        else:
-            state[INTEGRAL, i] += v_err * dt_s  # conditional anti-windup: integrate only while unsaturated
-        out[i] = raw
-    return out
 
 
 class ServoDrive:

@@ -122,11 +122,12 @@ class Plant:
             self._cap_qpos = self._cap_dof = np.zeros(0, dtype=int)
             self._apply_serial_armature()
         ints = lambda a: np.ascontiguousarray(a, dtype=np.int64)  # noqa: E731 - the kernels' index type
-        self._layout = kernel.ArmLayout(
-            ind_q=ints(self._hinge_qpos[self._independent]), ind_v=ints(self._hinge_dof[self._independent]),
-            ind_sign=self._independent_sign.copy(), cap_q=ints(self._cap_qpos), cap_v=ints(self._cap_dof),
-            spread_dof=ints(self._hinge_dof), spread_src=ints([lk.theta_source for lk in links]),
-            spread_w=np.array([self._spread[i, lk.theta_source] for i, lk in enumerate(links)]))
+        ind_q, ind_v = self._hinge_qpos[self._independent], self._hinge_dof[self._independent]
+        caps = (self._cap_qpos, self._cap_dof) if self.transmission is not None else (np.full(4, -1),) * 2
+        self._layout = kernel.ArmLayout(  # rows as step_kernel's IND_Q, IND_V, CAP_Q, CAP_V and DOF, SRC
+            joint_idx=ints([ind_q, ind_v, *caps]), ind_sign=self._independent_sign.copy(),
+            hinge_idx=ints([self._hinge_dof, [lk.theta_source for lk in links]]),
+            hinge_w=np.array([self._spread[i, lk.theta_source] for i, lk in enumerate(links)]))
         self._rotor_act_i64 = ints(self._rotor_act)
         self._no_torques = np.zeros(4)
         # MjData's arrays keep their memory for the data's lifetime: views taken once for the hot path.
@@ -268,7 +269,7 @@ class Plant:
         if n < 1:
             return
         thrusts = self.rotors.advance(n, dt)
-        joints = self._views + self._layout.joints()
+        joints = self._views + self._layout.args()
         ctrl, rotor_act = d.ctrl, self._rotor_act_i64
         drive, tr = self.drive, self.transmission
         mj_step = mujoco.mj_step

@@ -11,7 +11,7 @@ is advanced in closed form: each rotor approaches its target monotonically, the 
 cannot switch within the call, and omega after k steps of dt is
 ``target + (omega_0 - target) (1 - alpha)^k`` with ``alpha = 1 - exp(-dt / tau)`` -- the exact
 discretisation of the first-order lag, the same numbers a step-by-step recursion gives (to rounding),
-for all n steps in one compiled call. No MuJoCo here.
+for all n steps in one compiled call (:func:`atdm_sitl.plant.step_kernel.lag_thrusts_n`). No MuJoCo here.
 """
 
 from __future__ import annotations
@@ -19,27 +19,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
 
+from atdm_sitl.plant.step_kernel import lag_thrusts_n
 from atdm_sitl.vehicle.config import RotorConfig
-
-
-@njit(cache=True)
-def lag_thrusts_n(omega_rad_s, target_rad_s, alpha_up, alpha_down, k_f, out_n):
-    """Advance every rotor's lag by ``out_n.shape[0]`` steps (``omega_rad_s`` updated in place) and
-    write each step's thrust k_f omega^2 (N) into ``out_n[k, rotor]``.
-
-    ``alpha_*`` = 1 - exp(-dt / tau_*): the fraction of the remaining error closed per step, spinning
-    up (target above omega) or down.
-    """
-    for i in range(omega_rad_s.shape[0]):
-        w0, target = omega_rad_s[i], target_rad_s[i]
-        keep = 1.0 - (alpha_up if target > w0 else alpha_down)
-        w = w0
-        for k in range(out_n.shape[0]):
-            w = target + (w0 - target) * keep ** (k + 1)
-            out_n[k, i] = k_f * w * w
-        omega_rad_s[i] = w
 
 
 class RotorModel:

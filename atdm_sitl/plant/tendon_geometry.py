@@ -21,9 +21,10 @@ A positive dL shortens the DOF's '+' cable and lengthens its '-' cable by as muc
 (output-shaft) angle that reels exactly that in is ``psi = dL / r_capstan`` (elbow and wrist: their
 base capstans; roll: the XM430's drive capstan).
 
-The elementwise functions are compiled with numba (``cache=True``: later processes load them from
-``__pycache__``) because the plant's per-step kernel calls them; they take floats or numpy arrays
-(the design tool evaluates them over grids) and are plain-callable from Python.
+The elementwise functions take floats or numpy arrays (the design tool evaluates them over grids) and
+use only what numba compiles too: the plant's per-step kernel (:mod:`atdm_sitl.plant.step_kernel`)
+compiles these very functions, so this module itself needs no numba (the CAN host side and the design
+tool import it without paying numba's start-up).
 """
 
 from __future__ import annotations
@@ -32,7 +33,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from atdm_sitl.vehicle.config import ElbowTendonConfig, RollTendonConfig, TendonsConfig, WristTendonConfig
 
@@ -52,33 +52,28 @@ def roll_factor_m(tendon: RollTendonConfig) -> float:
     return tendon.planetary_ratio * tendon.capstan_radius_m
 
 
-@njit(cache=True)
 def elbow_path_change_m(elbow_m, th1):
     """dL_elbow = E sin(th1)."""
     return elbow_m * np.sin(th1)
 
 
-@njit(cache=True)
 def elbow_path_partial_m(elbow_m, th1):
     """d(dL_elbow)/d(th1) = E cos(th1)."""
     return elbow_m * np.cos(th1)
 
 
-@njit(cache=True)
 def wrist_path_changes_m(wrist_m, th2, th3):
     """(dL_pitch, dL_yaw) = W sin(th3) (cos th2, sin th2)."""
     s3 = np.sin(th3)
     return wrist_m * np.cos(th2) * s3, wrist_m * np.sin(th2) * s3
 
 
-@njit(cache=True)
 def wrist_path_partials_m(wrist_m, th2, th3):
     """(dpitch/dth2, dpitch/dth3, dyaw/dth2, dyaw/dth3) of :func:`wrist_path_changes_m`."""
     s2, c2, s3, c3 = np.sin(th2), np.cos(th2), np.sin(th3), np.cos(th3)
     return -wrist_m * s2 * s3, wrist_m * c2 * c3, wrist_m * c2 * s3, wrist_m * s2 * c3
 
 
-@njit(cache=True)
 def roll_path_change_m(roll_m, th4):
     """dL_roll = R th4 (its partial is the constant R)."""
     return roll_m * th4

@@ -33,9 +33,10 @@ their path lengths do not depend on th1 at all: none of their functions below ta
 **Damping.** Steel cable has internal friction the paper does not give; our choice is a loss time
 constant of 0.5 ms (c = k * 0.5 ms), a damping ratio of roughly 0.2 at the elbow's ~110 Hz cable mode.
 
-Hot path: :func:`tendon_forces` runs every physics step, compiled with numba (``cache=True``) on the
-transmission's parameter vector and its latched break flags; the plant's per-step kernel calls it
-directly and :meth:`TendonTransmission.forces` wraps it for everyone else. The geometry (path
+Hot path: :func:`atdm_sitl.plant.step_kernel.tendon_forces` runs every physics step, compiled, on the
+transmission's parameter vector (:attr:`TendonTransmission.params`) and its latched break flags; the
+plant's per-step kernel calls it directly and :meth:`TendonTransmission.forces` wraps it for everyone
+else. The geometry (path
 changes, their partials, capstan <-> joint angles) is :mod:`atdm_sitl.plant.tendon_geometry`.
 """
 
@@ -45,23 +46,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
-from atdm_sitl.plant.tendon_geometry import (
-    TendonGeometry,
-    elbow_path_change_m,
-    elbow_path_partial_m,
-    roll_path_change_m,
-    wrist_path_changes_m,
-    wrist_path_partials_m,
-)
+from atdm_sitl.plant.step_kernel import PARAM_NAMES, tendon_forces
+from atdm_sitl.plant.tendon_geometry import TendonGeometry
 from atdm_sitl.vehicle.config import TendonsConfig, VehicleConfig
 
 CABLE_NAMES = ("elbow+", "elbow-", "pitch+", "pitch-", "yaw+", "yaw-", "roll+", "roll-")
-_LOSS_TIME_CONSTANT_S = 5e-4
-#: The entries of :attr:`TendonTransmission.params`, in order (what :func:`tendon_forces` reads).
-PARAM_NAMES = ("elbow_m", "wrist_m", "roll_m", "rc_e", "rc_w", "rc_r", "rolling_radius_m", "d_e",
-               "k_elbow_n_m", "k_wrist_n_m", "k_roll_n_m", "pretension_n", "breaking_load_n")
 
 
 def capstan_ratios(tendons: TendonsConfig) -> tuple[float, float, float]:
@@ -72,65 +62,6 @@ def capstan_ratios(tendons: TendonsConfig) -> tuple[float, float, float]:
     from :class:`~atdm_sitl.plant.tendon_geometry.TendonGeometry`, the geometry the plant simulates.
     """
     return TendonGeometry.from_tendons(tendons).capstan_ratios
-
-
-@njit(cache=True)
-def _cable_tension_n(raw_n, index, broken, breaking_load_n):
-    """One cable: nothing once broken; above the breaking load it breaks for good (latched in
-    ``broken``); below zero it is slack (a cable cannot push)."""
-    if broken[index]:
-        return 0.0
-    if raw_n > breaking_load_n:
-        broken[index] = True
-        return 0.0
-    if raw_n < 0.0:
-        return 0.0
-    return raw_n
-
-
-@njit(cache=True)
-def tendon_forces(params, broken, th, th_dot, psi, psi_dot):
-    """Cable tensions and the generalised forces they exert for joint state (th, th_dot) and capstan
-    state (psi, psi_dot), all length-4 arrays. Latches breaks into ``broken`` (8 flags, CABLE_NAMES
-    order). Returns (joint_n_m (4), capstan_n_m (4), tensions_n (8)) as arrays."""
-    elbow_m, wrist_m, roll_m = params[0], params[1], params[2]
-    rc_e, rc_w, rc_r, two_r, d_e = params[3], params[4], params[5], 2 * params[6], params[7]
-    k_elbow, k_wrist, k_roll, pre, brk = params[8], params[9], params[10], params[11], params[12]
-    th1, th2, th3, th4 = th[0], th[1], th[2], th[3]
-    # dL of each DOF and its partial derivatives w.r.t. (th1..th4).
-    dl_e, dle_d1 = elbow_path_change_m(elbow_m, th1), elbow_path_partial_m(elbow_m, th1)
-    dl_p, dl_y = wrist_path_changes_m(wrist_m, th2, th3)
-    dlp_d2, dlp_d3, dly_d2, dly_d3 = wrist_path_partials_m(wrist_m, th2, th3)
-    dl_r, dlr_d4 = roll_path_change_m(roll_m, th4), roll_m
-
-    # Per-cable rates: elbow segments between the rolling pulleys shorten/lengthen with the bend.
-    s_half = d_e * np.sin(th1)  # d_e sin(theta/2), theta = 2 th1
-    k_e_plus = k_elbow * two_r / (two_r - s_half)
-    k_e_minus = k_elbow * two_r / (two_r + s_half)
-    # Stretch of each DOF's '+' cable plus the loss time constant times its rate (the '-' cable: minus it).
-    tau = _LOSS_TIME_CONSTANT_S
-    x_e = (rc_e * psi[0] - dl_e) + tau * (rc_e * psi_dot[0] - dle_d1 * th_dot[0])
-    x_p = (rc_w * psi[1] - dl_p) + tau * (rc_w * psi_dot[1] - dlp_d2 * th_dot[1] - dlp_d3 * th_dot[2])
-    x_y = (rc_w * psi[2] - dl_y) + tau * (rc_w * psi_dot[2] - dly_d2 * th_dot[1] - dly_d3 * th_dot[2])
-    x_r = (rc_r * psi[3] - dl_r) + tau * (rc_r * psi_dot[3] - dlr_d4 * th_dot[3])
-    t = np.empty(8)
-    t[0] = _cable_tension_n(pre + k_e_plus * x_e, 0, broken, brk)
-    t[1] = _cable_tension_n(pre - k_e_minus * x_e, 1, broken, brk)
-    t[2] = _cable_tension_n(pre + k_wrist * x_p, 2, broken, brk)
-    t[3] = _cable_tension_n(pre - k_wrist * x_p, 3, broken, brk)
-    t[4] = _cable_tension_n(pre + k_wrist * x_y, 4, broken, brk)
-    t[5] = _cable_tension_n(pre - k_wrist * x_y, 5, broken, brk)
-    t[6] = _cable_tension_n(pre + k_roll * x_r, 6, broken, brk)
-    t[7] = _cable_tension_n(pre - k_roll * x_r, 7, broken, brk)
-    d_el, d_p, d_y, d_r = t[0] - t[1], t[2] - t[3], t[4] - t[5], t[6] - t[7]
-    joint = np.empty(4)
-    joint[0] = d_el * dle_d1
-    joint[1] = d_p * dlp_d2 + d_y * dly_d2
-    joint[2] = d_p * dlp_d3 + d_y * dly_d3
-    joint[3] = d_r * dlr_d4
-    capstan = np.empty(4)
-    capstan[0], capstan[1], capstan[2], capstan[3] = -d_el * rc_e, -d_p * rc_w, -d_y * rc_w, -d_r * rc_r
-    return joint, capstan, t
 
 
 class CableFlags(Sequence):
