@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from atdm_sitl.can.arm import ArmController
+from atdm_sitl.can.arm import MAX_STEP_R, ArmBlockedError, ArmController
 from atdm_sitl.can.bus_layout import BusLayout, load_report, max_innfos_per_bus
 from atdm_sitl.can.drivers.innfos import InnfosDriver
 from atdm_sitl.can.rig import ActuatorRig
@@ -97,6 +97,35 @@ def test_arm_refuses_jumps_and_unreachable_targets(vehicle):
             arm.command([0.3, 0, 0, 0, 0])
         with pytest.raises(LimitError, match="counter"):
             arm.command([-0.7, 0, 0, 0, 0])
+    finally:
+        for d in drivers.values():
+            d.bus.shutdown()
+        rig.close()
+
+
+def test_approach_brings_back_a_sagged_arm_that_command_refuses(vehicle):
+    """The drives were off and the arm hung 0.3 rad away from its last command: command() refuses the
+    jump (> MAX_STEP_R), approach() steps there from the drives' present positions."""
+    rig, drivers, arm = make_arm(vehicle)
+    try:
+        rig.load.phi = arm.tr.capstan_angles([0.3, 0.0, -0.3, 0.0, 0.0]).tolist()  # sagged, far from q = 0
+        arm.configure()
+        target = np.zeros(5)
+        with pytest.raises(LimitError, match="trajectory"):
+            arm.command(target)
+        st = arm.approach(target, timeout_s=5.0)
+        assert np.all(np.abs(st.angles_rad[:3] - target[:3]) < 0.05), st.angles_rad
+        st = arm.command(target)  # now within the step rule
+        for _ in range(200):
+            st = arm.command(target)
+        assert np.all(np.abs(st.angles_rad[:3]) < 0.01), st.angles_rad
+        with pytest.raises(LimitError, match="counter|limit"):
+            arm.approach([-0.7, 0, 0, 0, 0], timeout_s=1.0)
+        with pytest.raises(ValueError):
+            arm.approach(target, timeout_s=1.0, step_r=MAX_STEP_R + 0.1)
+        # A drive that cannot follow (here: no time at all to do so) is reported, not waited on forever.
+        with pytest.raises(ArmBlockedError, match="did not reach"):
+            arm.approach([0.3, 0.0, -0.3, 0.0, 0.0], timeout_s=0.0)
     finally:
         for d in drivers.values():
             d.bus.shutdown()

@@ -8,12 +8,15 @@ gripper on XM430 servos (extended position mode, ticks) through a
 Refusals are errors (:class:`atdm_sitl.errors.LimitError`), never silent clips: a target outside
 the reachable range (:meth:`Transmission.check_reachable`), or one whose motor position is more
 than :data:`MAX_STEP_R` from the present one (the drive would ignore it and alarm 0x0200: send a
-trajectory, not a jump).
+trajectory, not a jump). :meth:`ArmController.approach` is that trajectory for a far target: it
+steps each drive from its PRESENT position, so it also brings back an arm that sagged or hung
+outside its last command while the drives were off.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,8 +30,16 @@ from atdm_sitl.errors import LimitError
 #: Largest position step the controller sends to an INNFOS drive in position mode (the drive's rule
 #: is 1 R; our margin 0.9 R).
 MAX_STEP_R = 0.9
+#: Step of :meth:`ArmController.approach` (R): ahead of the present position by at most this, so a
+#: drive that moved a little between the reply and the setpoint is still well inside the 1 R rule.
+APPROACH_STEP_R = 0.7
 INNFOS_ROLES = ("elbow", "wrist_pitch", "wrist_yaw")
 SERVO_ROLES = ("wrist_roll", "gripper")
+
+
+class ArmBlockedError(LimitError):
+    """The drives did not bring the arm to its target in time: something holds it (a contact, a
+    load beyond the current limit)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,6 +72,7 @@ class ArmController:
         for role in INNFOS_ROLES:
             innfos[role].tension_limits[self.ids[role]] = limits[role]
         self._last: dict[str, MotorState] = {}
+        self._sent: dict[str, float] = {}  # the last position setpoint per drive (R)
         self._servo_ticks: dict[str, int] = {}
 
     def _buses(self) -> dict[int, tuple[InnfosDriver, list[str]]]:
@@ -71,6 +83,7 @@ class ArmController:
         return out
 
     def configure(self) -> None:
+        self._sent.clear()  # the drives start from where they are
         for role in INNFOS_ROLES:
             self.innfos[role].configure(self.ids[role], Mode.POSITION)
         if self.dynamixel is not None:
@@ -89,19 +102,83 @@ class ArmController:
     def command(self, q) -> ArmJointState:
         """Send joint targets (th1..th4, gripper opening) and return the joint state read in the same cycle."""
         q = np.asarray(q, dtype=float)
-        why = self.tr.check_reachable(q)
-        if why is not None:
-            raise LimitError(f"arm target refused: {why}")
-        phi = self.tr.capstan_angles(q)
-        targets = {role: self.motor_r(phi[ROLES.index(role)]) for role in INNFOS_ROLES}
+        targets, phi = self._targets(q)
         for role, r in targets.items():
             last = self._last.get(role)
             if last is not None and abs(r - last.position_r) > MAX_STEP_R:
                 raise LimitError(f"arm target refused: {role} would step {r - last.position_r:+.2f} motor "
                                  f"revolutions (> {MAX_STEP_R} R; the drive ignores steps > 1 R): send a trajectory")
+        self._set_servos(phi)
+        self._cycle(targets)
+        return self._state()
+
+    def approach(self, q, *, timeout_s: float, step_r: float = APPROACH_STEP_R) -> ArmJointState:
+        """Bring the arm to q however far its drives are from it; the joint state at the end.
+
+        The servos (roll, gripper) get their target at once (they have no step rule). Each INNFOS
+        drive is sent at most ``step_r`` ahead of its PRESENT position (from the previous cycle's
+        reply; read first when none), cycle after cycle (the CAN round trip paces them), until every
+        drive's target is safe; then the target itself. So a far target (a recovered, sagged arm; a
+        branch change) is a trajectory, never a refused jump.
+
+        Safe: between the reply and the setpoint's arrival the drive keeps moving towards its
+        previous setpoint, so it may be anywhere between its reported position and that setpoint. A
+        setpoint counts as safe only within MAX_STEP_R of both ends; a setpoint 0.9 R from the
+        reported position but against the motion ended > 1 R away, the drive latched alarm 0x0200
+        and went limp (measured in flight: the arm sagged onto the object).
+        :class:`ArmBlockedError` when that takes longer than ``timeout_s`` (wall clock: something
+        holds the arm); LimitError for an unreachable target."""
+        if not 0 < step_r <= MAX_STEP_R:
+            raise ValueError(f"step_r must be in (0, {MAX_STEP_R}], got {step_r}")
+        q = np.asarray(q, dtype=float)
+        targets, phi = self._targets(q)
+        self._set_servos(phi)
+        if any(r not in self._last for r in INNFOS_ROLES):
+            self.read()
+        deadline = time.monotonic() + timeout_s
+        while True:
+            window = {r: self._safe_window(r) for r in INNFOS_ROLES}
+            if all(lo <= targets[r] <= hi for r, (lo, hi) in window.items()):
+                break
+            if time.monotonic() > deadline:
+                raise ArmBlockedError(
+                    f"the arm did not reach {np.round(q, 3).tolist()} within {timeout_s:g} s (motors at "
+                    f"{[round(self._last[r].position_r, 2) for r in INNFOS_ROLES]} R, targets "
+                    f"{[round(targets[r], 2) for r in INNFOS_ROLES]} R)")
+            steps = {}
+            for r, (lo, hi) in window.items():
+                present = self._last[r].position_r
+                step = present + max(-step_r, min(step_r, targets[r] - present))
+                steps[r] = max(lo, min(hi, step))
+            self._cycle(steps)
+        self._cycle(targets)
+        return self._state()
+
+    def _safe_window(self, role: str) -> tuple[float, float]:
+        """Setpoints (R) within MAX_STEP_R of the drive's reported position AND of its last setpoint
+        (it is somewhere between the two when the next setpoint arrives)."""
+        present = self._last[role].position_r
+        sent = self._sent.get(role, present)
+        return max(present, sent) - MAX_STEP_R, min(present, sent) + MAX_STEP_R
+
+    def lag_r(self, q) -> float:
+        """How far (motor R) the INNFOS drive furthest from q's motor positions is, per the last replies."""
+        targets, _ = self._targets(np.asarray(q, dtype=float))
+        return max(abs(targets[r] - self._last[r].position_r) for r in INNFOS_ROLES)
+
+    def _targets(self, q: np.ndarray) -> tuple[dict[str, float], np.ndarray]:
+        why = self.tr.check_reachable(q)
+        if why is not None:
+            raise LimitError(f"arm target refused: {why}")
+        phi = self.tr.capstan_angles(q)
+        return {role: self.motor_r(phi[ROLES.index(role)]) for role in INNFOS_ROLES}, phi
+
+    def _set_servos(self, phi: np.ndarray) -> None:
         if self.dynamixel is not None:
             ticks = {self.ids[r]: round(phi[ROLES.index(r)] * TICKS_PER_REV / (2 * math.pi)) for r in SERVO_ROLES}
             self.dynamixel.set_positions(ticks)
+
+    def _cycle(self, targets: dict[str, float]) -> None:
         # Start every bus's cycle before waiting on any, so the buses run in parallel.
         started = [(drv, roles, drv.cycle_begin({self.ids[r]: targets[r] for r in roles}))
                    for drv, roles in self._buses().values()]
@@ -109,7 +186,7 @@ class ArmController:
             states = drv.cycle_finish(pending)
             for r in roles:
                 self._last[r] = states[self.ids[r]]
-        return self._state()
+                self._sent[r] = targets[r]
 
     def read(self) -> ArmJointState:
         for drv, roles in self._buses().values():
