@@ -1,19 +1,23 @@
 """Aerial grasp: the scenario file, the arm geometry and IK against the MuJoCo model, and the whole
-mission end to end: ``atdm-sitl run --autopilot embedded --scenario grasp --can`` in a subprocess,
+mission end to end: the session of ``atdm-sitl run --autopilot embedded --scenario grasp --can`` in a
+subprocess (tests/grasp_session.py, which also records the box's true pose from MuJoCo),
 ``missions.aerial_grasp.run`` in this process (MAVSDK for the flight, python-can socketcand and
-dynamixel-sdk on the pty for the arm), the box's final pose read from the run's objects.json."""
+dynamixel-sdk on the pty for the arm)."""
 
 from __future__ import annotations
 
 import json
 import math
+import signal
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import mujoco
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from test_tools import sitl_factory  # noqa: F401  (the subprocess simulator fixture)
 
 from atdm_sitl.cli import main as cli
 from atdm_sitl.frames import (
@@ -23,6 +27,7 @@ from atdm_sitl.frames import (
     rot_nwu_flu_to_ned_frd,
 )
 from atdm_sitl.missions import aerial_grasp as ag
+from atdm_sitl.missions.common import url_for_instance
 from atdm_sitl.plant.mjcf import SceneOptions
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.scenarios.scenario import ScenarioError, load_scenario, parse_scenario
@@ -43,7 +48,7 @@ def test_packaged_scenario_converts_ned_to_the_mujoco_world(vehicle):
     assert vehicle.gripper.finger_travel_m == pytest.approx(0.04)  # the vehicle file itself is unchanged
     (name, _half, pos_nwu, mass), = sc.scene_objects()
     assert name == "box" and mass == pytest.approx(0.1)
-    assert pos_nwu == pytest.approx((5.0, 0.0, 1.03))  # 5 m north, 1.03 m up
+    assert pos_nwu == pytest.approx((5.0, 0.0, 1.025))  # 5 m north, 1.025 m up
     east = {f[0]: f[2] for f in sc.scene_fixtures()}["place_pedestal"]
     assert east == pytest.approx((0.0, -5.0, 0.5))  # east is -y in NWU
     # The box rests on its pedestal in MuJoCo: it does not move in 0.5 s.
@@ -51,6 +56,13 @@ def test_packaged_scenario_converts_ned_to_the_mujoco_world(vehicle):
     z0 = float(p.data.body("box").xpos[2])
     p.step(500)
     assert float(p.data.body("box").xpos[2]) == pytest.approx(z0, abs=1e-3)
+    # The pedestals' friction governs their contacts (priority), so the box slides when a finger pushes it.
+    ped = p.model.geom("pick_pedestal")
+    assert float(ped.friction[0]) == pytest.approx(0.3) and int(ped.priority[0]) == 1
+    assert ag.expected_grip_opening(2 * sc.pick.half_size_m[0], sc.apply_to(vehicle)) == pytest.approx(0.18)
+    ag.check_graspable(sc.pick, sc.apply_to(vehicle))
+    with pytest.raises(ag.MissionError, match="margin"):  # the vehicle file's 52 mm hand and a 30 mm box
+        ag.check_graspable(sc.pick, vehicle)
 
 
 @pytest.mark.parametrize("mutate, needle", [
@@ -65,6 +77,8 @@ def test_packaged_scenario_converts_ned_to_the_mujoco_world(vehicle):
     (lambda r: r["fixtures"].append(dict(r["fixtures"][0])), "duplicate box name(s) ped"),
     (lambda r: r.update(vehicle={"gripper": {"finger_travl_m": 0.1}}), "unknown key(s) finger_travl_m"),
     (lambda r: r.update(vehicle={"rotors": {}}), "unknown key(s) rotors"),
+    (lambda r: r["objects"][0].update(friction=0.5), "unknown key(s) friction"),
+    (lambda r: r["fixtures"][0].update(friction=-0.5), "friction: must be > 0"),
 ])
 def test_scenario_mistakes_are_usage_errors_naming_the_key(mutate, needle):
     raw = json.loads(json.dumps(GOOD))
@@ -129,26 +143,66 @@ def test_ik_compensates_the_hover_wander_within_the_limits(vehicle):
     assert residual > 1.0 and np.all(th >= geo.lower - 1e-12) and np.all(th <= geo.upper + 1e-12)
 
 
+def _start_session(tmp_path, instance: int, seed: int):
+    """The simulator with the plant's truth recorded (tests/grasp_session.py) in its own process."""
+    out = tmp_path / f"run{instance}"
+    proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("grasp_session.py")), "--instance",
+                             str(instance), "--out", str(out), "--seed", str(seed)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    return out, proc
+
+
+def _stop_session(proc, timeout_s: float = 30.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=10)
+        raise
+
+
 @pytest.mark.xfail(strict=False, reason=(
-    "known, not yet solved: the mission flies, reaches, closes, carries, places and lands end to end, "
-    "but in most flights the fingers land 3-6 cm off the box (altitude estimate 4-7 cm high, position "
-    "1-3 cm off, tilt estimate 3-6 deg off with the arm out) and knock it over; see the report"))
-def test_aerial_grasp_carries_the_box_to_the_place_pedestal(sitl_factory):  # noqa: F811
-    sitl = sitl_factory(73, "--scenario", "grasp", "--can")
-    buses = sitl.out / "buses.json"
-    deadline = time.monotonic() + 30
-    while not buses.exists():
-        assert time.monotonic() < deadline and sitl.proc.poll() is None, "the run wrote no buses.json"
-        time.sleep(0.2)
-    scenario = load_scenario("grasp")
-    result = ag.run(scenario, buses, sitl.url, timeout_s=90.0)
-    summary = sitl.stop()
+    "known, not yet solved: the mission finds the pick surface by touch and verifies the hold over the TTL "
+    "bus, but the tips land 4-5 cm behind (south of) where the estimate puts them (arm sag under gravity or "
+    "tilt, not modelled by the script), more than the hand's +-41 mm margin: the gripper closes on nothing "
+    "(the script then stops with 'missed it'); see the report"))
+@pytest.mark.parametrize("seed", [0])
+def test_aerial_grasp_carries_the_box_to_the_place_pedestal(tmp_path, seed):
+    """Ground truth from MuJoCo (the plant side records the box, not the script): the box rose off the
+    pick pedestal, was in the air between the pedestals, ended upright on the place pedestal within
+    the scenario's tolerance, and the vehicle landed near home and disarmed (fly() returns only then)."""
+    out, proc = _start_session(tmp_path, 73, seed)
+    try:
+        buses = out / "buses.json"
+        deadline = time.monotonic() + 30
+        while not buses.exists():
+            assert time.monotonic() < deadline and proc.poll() is None, "the run wrote no buses.json"
+            time.sleep(0.2)
+        scenario = load_scenario("grasp")
+        result = ag.run(scenario, buses, url_for_instance(73), timeout_s=90.0)
+    finally:
+        _stop_session(proc)
+    summary = json.loads((out / "summary.json").read_text())
     assert summary["lockstep_timeouts"] == 0
-    box = json.loads((sitl.out / "objects.json").read_text())["objects"]["box"]
+    truth = np.load(out / "truth.npz")
+    box, uav = truth["object_ned_m"], truth["uav_ned_m"]
+    start = np.array(scenario.pick.position_ned_m)
     place = np.array(scenario.place_position_ned_m)
-    pos = np.array(box["position_ned_m"])
-    assert float(np.linalg.norm((pos - place)[:2])) < scenario.place_tolerance_m, pos
-    assert pos[2] == pytest.approx(place[2], abs=0.02)  # resting on the place pedestal, upright
-    up = quat_wxyz_to_matrix(np.array(box["quat_wxyz_nwu"]))[:, 2]
+    assert box[0] == pytest.approx(start, abs=2e-3)
+    # Lifted: while the box is more than 1 m from both pedestals it is in the hand, > 0.3 m off the
+    # ground (dropped, it would lie at 0.015-0.025 m).
+    away = (np.linalg.norm((box - start)[:, :2], axis=1) > 1.0) & (np.linalg.norm((box - place)[:, :2], axis=1) > 1.0)
+    assert away.sum() > 10, "the box never left the pick pedestal"
+    assert float(np.min(-box[away, 2])) > 0.3
+    assert float(np.max(start[2] - box[:, 2])) > ag.LIFT_HEIGHT_M * 0.8  # raised off the pick pedestal
+    # Placed: on the place pedestal, within the tolerance, upright.
+    assert float(np.linalg.norm((box[-1] - place)[:2])) < scenario.place_tolerance_m, box[-1]
+    assert box[-1][2] == pytest.approx(place[2], abs=0.01)
+    up = quat_wxyz_to_matrix(truth["object_quat_wxyz_nwu"][-1])[:, 2]
     assert up[2] > 0.95
-    assert result.landed_distance_from_home_m < 1.0  # and fly() returned only after the auto-disarm
+    # Landed near home (true position; the script's own figure too) and on its gear.
+    assert float(np.linalg.norm(uav[-1][:2])) < 1.0
+    assert result.landed_distance_from_home_m < 1.0
+    assert abs(result.grip_opening - result.expected_grip_opening) < ag.HOLD_TOLERANCE

@@ -40,8 +40,9 @@ def main(argv: list[str] | None = None) -> int:
 
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     result = run(args.scenario, args.buses, args.url, args.timeout)
-    print(f"carried {result.picked}: tips {result.grasp_error_m * 100:.1f} cm from the grasp point, "
-          f"{result.place_error_m * 100:.1f} cm from the place point; landed "
+    print(f"carried {result.picked}: pick surface found {result.pick_surface_offset_m * 100:+.1f} cm off the "
+          f"scenario's, held at opening {result.grip_opening:.3f} (expected {result.expected_grip_opening:.3f}), "
+          f"place surface {result.place_surface_offset_m * 100:+.1f} cm off; landed "
           f"{result.landed_distance_from_home_m:.2f} m from home")
     return 0
 

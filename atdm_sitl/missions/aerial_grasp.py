@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from atdm_sitl.can.arm import INNFOS_ROLES
+from atdm_sitl.can.arm import INNFOS_ROLES, ArmBlockedError
 from atdm_sitl.errors import LimitError, UsageError
 from atdm_sitl.missions.common import (
     DEFAULT_URL,
@@ -57,43 +57,60 @@ from atdm_sitl.plant import kinematics
 #: The finger tips (the ``end_effector`` site) in MD-H frame 7: the gripper is 0.08 m long along z7
 #: (``atdm_sitl.plant.mjcf._GRIPPER_LENGTH_M``; a test checks this against the MuJoCo model).
 TIP_IN_FRAME7_M = np.array([0.0, 0.0, 0.08])
-#: The finger pads span 0..0.05 m above the tips and the palm starts 0.06 m above them (mjcf's
-#: gripper). Our choice: the tips go 0.03 m below the box's top, so 3 cm of pad holds the box and the
-#: palm clears the top by 3 cm: +-3 cm of vertical error is tolerated either way.
-TIP_BELOW_TOP_M = 0.03
+#: mjcf's gripper: the pads span 0..0.05 m above the tips, the palm starts 0.06 m above them, and a
+#: closed finger's pad face sits 6 mm from the hand's centre line (finger at +-6 mm, pad 0..8 mm out).
+PAD_HEIGHT_M = 0.05
 PALM_ABOVE_TIPS_M = 0.06
-#: Our choice: the open fingers approach from this high above the grasp point (m) ...
-APPROACH_HEIGHT_M = 0.05
-#: ... and lift the box this far off its pedestal by the arm before the UAV moves (m).
-LIFT_HEIGHT_M = 0.06
-#: The nominal grasp pose: elbow bent 1.0 rad forward, the wrist bent back as much, so the fingers
-#: point straight down 0.33 m ahead of and 0.84 m below the vehicle's centre. The arm can still
-#: extend 0.16 m (straight it reaches 1.00 m down) and the bent wrist can swing its tips sideways:
-#: a flatter pose (0.6 rad) left 6 cm, which the hover's vertical wander used up (a flight knocked
-#: the box over with the arm straight and the wrist direction at its limit).
-NOMINAL_ANGLES_RAD = np.array([0.5, 0.0, -0.5, 0.0])
-#: Weight of the sideways tip error in the IK (see ArmGeometry.solve): the box's 8 cm length that
-#: way tolerates +-2.8 cm, the fingers' closing axis only +-1.1 cm.
+PAD_FACE_AT_CLOSED_M = 0.006
+#: Our choice: the tips grasp this far above the surface the object stands on (found by touch): the
+#: pads then cover the object from 12 mm up, and the push of the first finger to touch acts low
+#: enough that the object slides to the hand's centre instead of tipping (see grasp.toml).
+GRASP_ABOVE_SURFACE_M = 0.012
+#: The open fingers come down to the object from this high above its top (tips, m): more than the
+#: altitude estimate's error (4-7 cm measured), so they arrive above it whatever that error.
+APPROACH_ABOVE_TOP_M = 0.10
+#: The guarded moves: the tips go this deep below the nominal surface at most (m; the altitude
+#: estimate was measured 4-7 cm HIGH, which makes the contact come earlier, not later), at this speed
+#: (m/s of wall clock), and stop at the first contact.
+SEEK_BELOW_SURFACE_M = 0.06
+SEEK_SPEED_M_S = 0.02
+#: A contact: the tips as the drives report them (motor positions through the tendons, FK) stay
+#: this far (m) above where they were sent. The drives' currents were tried first: during a move
+#: their dynamics swing the force they imply by +-50-100 N, far more than a touch (measured).
+CONTACT_LAG_M = 0.012
+#: ... or a drive still short of its target after ArmController.approach's deadline (blocked).
+#: After the lift by the arm, the UAV climbs this much before it flies (m): the object clears the
+#: pedestals' edges with room to swing.
+CARRY_CLIMB_M = 0.3
+#: The carry: cruise speed (MPC_XY_CRUISE, m/s) while the object hangs in the hand: a moderate pace
+#: keeps the tilt (and so the swing of the arm) to a few degrees.
+CARRY_SPEED_M_S = 1.5
+#: The object is lifted off its pedestal by the arm this far before the UAV moves (m) ...
+LIFT_HEIGHT_M = 0.05
+#: ... and the hold counts as verified when the gripper stops within this of the object's thickness
+#: (fraction of the opening; the fingers squeeze a little into the pads' soft contact).
+HOLD_TOLERANCE = 0.12
+#: The nominal grasp pose: elbow bent 1.1 rad forward, the wrist bent back as much, so the fingers
+#: point straight down 0.36 m ahead of and 0.81 m below the vehicle's centre. At a fixed hover the
+#: tips go only ~+-5 cm up or down with the hand within ~12 deg of vertical (the arm has no
+#: redundancy in its plane: depth tilts the hand), so the vertical search by touch is done by the arm
+#: and the grasp itself from a hover corrected by what the touch found. The elbow keeps 0.24 rad
+#: from its limit and 0.4 rad from the branch near the straight (singular) arm.
+NOMINAL_ANGLES_RAD = np.array([0.55, 0.0, -0.55, 0.0])
+#: The IK's accepted branch: the elbow bent at least this much (rad; th1, half the elbow angle)
+#: and the wrist bent backwards (th3 < 0). Near full extension a second solution (elbow straight,
+#: wrist unbent) exists; following it swings the hand through the object.
+MIN_ELBOW_RAD = 0.15
+MIN_WRIST_BEND_RAD = 0.2
+#: Weight of the sideways tip error in the IK (see ArmGeometry.solve): the object is long that way.
 LATERAL_WEIGHT = 0.5
-#: The arm moves the tips down to the box only while the vehicle is this close (horizontally) to
+#: The arm moves the tips towards the object only while the vehicle is this close (horizontally) to
 #: its hover point (m): beyond it the arm would run out of reach. Our choice.
-DESCEND_WITHIN_M = 0.04
-#: Putting the box down, a drive that cannot reach its target for this long (s) means the box
-#: sits on the pedestal (the altitude estimate was high): the arm stops there and lets go.
-CONTACT_TIMEOUT_S = 0.3
-#: After a contact, the tips back off this far (m) before the fingers close or open.
-CONTACT_BACKOFF_M = 0.015
-#: Our choice: the box is let go this far above its resting height on the place pedestal, so an
-#: altitude estimate a few cm high (3-6 cm measured in flight, baro-referenced) does not press it
-#: into the pedestal through stiff tendons, which blocks the arm (m).
-PLACE_DROP_M = 0.03
+DESCEND_WITHIN_M = 0.05
 #: Largest change of any joint target per compensation tick (rad): 0.6 rad/s at ARM_RATE_HZ.
 MAX_JOINT_STEP_RAD = 0.03
 #: Rate of the arm compensation loop (wall clock, like the telemetry that feeds it).
 ARM_RATE_HZ = 20.0
-#: Our margin on the drive's 1 R position-step rule: trajectories are split so no command moves a
-#: motor more than this (revolutions).
-MAX_MOTOR_STEP_R = 0.7
 #: Gripper openings (0 closed .. 1 = finger_travel_m).
 OPEN, CLOSED = 1.0, 0.0
 
@@ -102,9 +119,18 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, slots=True)
 class GraspResult:
+    """What the script measured (estimates and CAN feedback; the plant's truth is not visible to it)."""
+
     picked: str
-    grasp_error_m: float  # tip-to-target distance (estimate) when the gripper closed
-    place_error_m: float  # tip-to-target distance (estimate) when the gripper opened
+    #: Where the touch put the pick surface relative to the scenario's (m, + = lower): the altitude
+    #: estimate's error plus the hover's vertical wander at that moment.
+    pick_surface_offset_m: float
+    #: Gripper opening (fraction) after closing and after the lift, vs the one the object's
+    #: thickness predicts: the hold verified over the TTL bus.
+    grip_opening: float
+    expected_grip_opening: float
+    #: Where the touch put the place surface relative to the scenario's (m, + = lower).
+    place_surface_offset_m: float
     landed_distance_from_home_m: float
 
 
@@ -185,18 +211,22 @@ class ArmGeometry:
         r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return np.asarray(tip_target_ned_m) - r @ self.tip_body_frd(NOMINAL_ANGLES_RAD)
 
+    @staticmethod
+    def comfortable(th: np.ndarray) -> bool:
+        """The branch we accept: elbow bent by at least MIN_ELBOW_RAD, wrist bent backwards by at
+        least MIN_WRIST_BEND_RAD (a straight wrist is singular: its bending direction th2 is then
+        undefined and the IK swings it, measured 0.48 rad with the wrist at -0.1 rad)."""
+        return bool(th[0] >= MIN_ELBOW_RAD and th[2] <= -MIN_WRIST_BEND_RAD)
+
 
 # ------------------------------------------------------------------------------------- the arm over CAN
-
-
-class ArmBlockedError(LimitError):
-    """The drives did not get the arm to its target in time: something holds it (a contact)."""
 
 
 class CanArm:
     """The arm's host side over the run's buses (``buses.json``): one socketcand client per CAN
     channel with an :class:`InnfosDriver`, the TTL pty with a :class:`DynamixelDriver`, and the
-    :class:`ArmController`. Trajectories are split so no motor steps more than MAX_MOTOR_STEP_R."""
+    :class:`ArmController` on top (its ``approach`` turns every target into a trajectory that
+    respects the drives' 1 R step rule from their PRESENT positions)."""
 
     def __init__(self, vehicle, buses_json: Path, *, timeout_s: float = 0.1) -> None:
         import can
@@ -213,7 +243,6 @@ class CanArm:
             raise UsageError(f"{buses_json}: not a buses.json of atdm-sitl run --can ({exc})") from exc
         self._buses: list = []
         self.dxl = None
-        self.cycles = 0  # CAN cycles of the step-limited approach (a figure for the report)
         try:
             drivers = {}
             for role in INNFOS_ROLES:
@@ -229,77 +258,23 @@ class CanArm:
             innfos = {r: drivers[devices[r]["bus"]] for r in INNFOS_ROLES}
             self.ctl = ArmController(vehicle, innfos, self.dxl)
             self.ctl.configure()
-            state = self.ctl.read()
-            self.q = np.append(state.angles_rad, state.gripper_opening)  # the last command (or reading)
-            self.present_r = self._motor_r(self.q)  # the drives' positions in the last reply (R)
+            self.state = self.ctl.read()  # the last joint state the drives and servos reported
+            self.q = np.append(self.state.angles_rad, self.state.gripper_opening)  # the last command
         except BaseException:
             self.close()
             raise
 
-    def _motor_r(self, q: np.ndarray) -> np.ndarray:
-        from atdm_sitl.can.transmission import ROLES
-
-        phi = self.ctl.tr.capstan_angles(q)
-        return np.array([self.ctl.motor_r(phi[ROLES.index(r)]) for r in INNFOS_ROLES])
-
-    def _innfos_cycle(self, positions_r: np.ndarray) -> np.ndarray:
-        """One position cycle on every CAN bus (started together, like ArmController's); the motors'
-        present positions (R) from the replies."""
-        ids = self.ctl.ids
-        per_bus: dict[int, tuple] = {}
-        for role, r in zip(INNFOS_ROLES, positions_r):
-            drv = self.ctl.innfos[role]
-            per_bus.setdefault(id(drv), (drv, {}))[1][ids[role]] = float(r)
-        started = [(drv, drv.cycle_begin(targets)) for drv, targets in per_bus.values()]
-        states = {}
-        for drv, pending in started:
-            states.update(drv.cycle_finish(pending))
-        self.cycles += 1
-        return np.array([states[ids[r]].position_r for r in INNFOS_ROLES])
-
-    def command(self, angles_rad: np.ndarray, gripper_opening: float, *, timeout_s: float = 10.0) -> None:
-        """Move to the joint target (th1..th4, gripper opening).
-
-        The drive ignores a position target more than 1 R from its PRESENT position, so a far target
-        is approached in motor space, each drive at most MAX_MOTOR_STEP_R ahead of its position
-        in the previous cycle's reply, back to back (the CAN round trip paces them). This runs on
-        the INNFOS drivers directly, so it also brings back an arm that hung outside its joint range
-        while the drives were off (the controller refuses such targets, rightly). The final command,
-        and any change of roll or gripper, goes through :class:`ArmController`. LimitError when the
-        target is not reachable or not reached within ``timeout_s``."""
+    def command(self, angles_rad: np.ndarray, gripper_opening: float, *, timeout_s: float = 10.0):
+        """Move to (th1..th4, gripper opening); the joint state read in the last cycle. LimitError when
+        the target is not reachable, ArmBlockedError when not reached within ``timeout_s``."""
         target = np.append(np.asarray(angles_rad, dtype=float), gripper_opening)
-        why = self.ctl.tr.check_reachable(target)
-        if why is not None:
-            raise LimitError(f"arm target refused: {why}")
-        goal_r = self._motor_r(target)
-        deadline = time.monotonic() + timeout_s
-        servos = not np.array_equal(target[3:], self.q[3:])
-        while True:
-            while float(np.max(np.abs(goal_r - self.present_r))) > MAX_MOTOR_STEP_R:
-                if time.monotonic() > deadline:
-                    raise ArmBlockedError(f"the arm did not reach {np.round(target, 3).tolist()} within {timeout_s:g} s "
-                                     f"(motors at {np.round(self.present_r, 2).tolist()} R, "
-                                     f"target {np.round(goal_r, 2).tolist()} R)")
-                step = np.clip(goal_r - self.present_r, -MAX_MOTOR_STEP_R, MAX_MOTOR_STEP_R)
-                self.present_r = self._innfos_cycle(self.present_r + step)
-            if not servos:
-                self.present_r = self._innfos_cycle(goal_r)
-                break
-            # Roll or gripper change: through the controller, which checks the step against the motors'
-            # positions it reads now (they may have moved since the last cycle: go round again if so).
-            state = self.ctl.read()
-            self.present_r = self._motor_r(np.append(state.angles_rad, state.gripper_opening))
-            if float(np.max(np.abs(goal_r - self.present_r))) <= MAX_MOTOR_STEP_R:
-                self.ctl.command(target)
-                self.present_r = goal_r
-                break
+        self.state = self.ctl.approach(target, timeout_s=timeout_s)
         self.q = target
+        return self.state
 
-    def joint_state(self):
-        """The arm's joint state as the drives and servos report it."""
-        state = self.ctl.read()
-        self.present_r = self._motor_r(np.append(state.angles_rad, state.gripper_opening))
-        return state
+    def drive_lag_r(self) -> float:
+        """How far the drive furthest behind the last target is (motor R), from the last replies."""
+        return self.ctl.lag_r(self.q)
 
     def close(self) -> None:
         if self.dxl is not None:
@@ -382,59 +357,99 @@ async def _goto(action, feed: PoseFeed, home, point_ned: np.ndarray, yaw_deg: fl
         await asyncio.sleep(0.05)
 
 
-async def _track(arm: CanArm, geo: ArmGeometry, feed: PoseFeed, start_ned: np.ndarray, end_ned: np.ndarray,
-                 gripper: float | tuple[float, float], duration_s: float, hover_ned: np.ndarray | None = None,
-                 timeout_s: float = 60.0, stop_on_contact: bool = False) -> np.ndarray:
-    """Move the tips from start to end (scenario frame) in duration_s while compensating the vehicle's
-    motion by IK at ARM_RATE_HZ (the target advances only while the vehicle is within DESCEND_WITHIN_M of
-    ``hover_ned``, when given). Returns the last target: ``end_ned``, or with ``stop_on_contact`` the
-    target at which the arm was blocked (a drive short of its target for CONTACT_TIMEOUT_S)."""
-    period = 1.0 / ARM_RATE_HZ
-    g0, g1 = gripper if isinstance(gripper, tuple) else (gripper, gripper)
-    last = time.monotonic()
-    deadline = last + timeout_s
-    progress_s = 0.0
-    seed = arm.q[:4]
-    residual = 0.0
-    log.info("arm: tips %s -> %s in %.1f s, gripper %.1f; vehicle at %s", np.round(start_ned, 3).tolist(),
-             np.round(end_ned, 3).tolist(), duration_s, g1, np.round(feed.position_ned_m, 3).tolist())
-    while True:
-        now = time.monotonic()
-        if now > deadline:
-            raise MissionError(f"the vehicle did not stay within {DESCEND_WITHIN_M} m of its hover point "
-                               f"long enough to move the arm in {timeout_s:g} s")
-        off = 0.0 if hover_ned is None else float(np.linalg.norm((feed.position_ned_m - hover_ned)[:2]))
-        if off < DESCEND_WITHIN_M:  # the target advances only while the hover is good enough
-            progress_s += now - last
-        last = now
-        s = min(1.0, progress_s / duration_s) if duration_s > 0 else 1.0
-        target = start_ned + (end_ned - start_ned) * s
-        th, residual = geo.solve(target, feed.position_ned_m, feed.r_ned_frd, seed)
-        # No jumps: near full extension the IK can switch to another branch (the wrist unbending),
-        # which the drives take long to follow and a guarded move would mistake for a contact.
-        th = seed + np.clip(th - seed, -MAX_JOINT_STEP_RAD, MAX_JOINT_STEP_RAD)
-        try:
-            await asyncio.to_thread(arm.command, th, g0 + (g1 - g0) * s, timeout_s=CONTACT_TIMEOUT_S if stop_on_contact else 10.0)
-        except ArmBlockedError as exc:
-            if not stop_on_contact:
-                raise
-            # Where the tips are: the drives' joint state (the command went on below the contact).
-            state = await asyncio.to_thread(arm.joint_state)
-            arm.q = np.append(state.angles_rad, arm.q[4])
-            at = geo.tip_ned(state.angles_rad, feed.position_ned_m, feed.r_ned_frd)
-            log.info("arm: stopped by a contact at %s, target was %s (%s)", np.round(at, 3).tolist(),
-                     np.round(target, 3).tolist(), exc)
-            return at
-        seed = th
-        if s >= 1.0:
-            log.info("arm: at %s rad, IK residual %.4f m, %d CAN cycles so far", np.round(th, 3).tolist(),
-                     residual, arm.cycles)
-            return target
-        await asyncio.sleep(period)
+class ArmTracker:
+    """The arm compensation loop: keeps the finger tips on a target in the scenario's frame while the
+    vehicle hovers, by IK on the estimated pose at ARM_RATE_HZ, through the CAN arm."""
+
+    def __init__(self, arm: CanArm, geo: ArmGeometry, feed: PoseFeed) -> None:
+        self.arm, self.geo, self.feed = arm, geo, feed
+
+    def tips_ned(self) -> np.ndarray:
+        """Where the tips are: the drives' joint state and the estimated pose."""
+        return self.geo.tip_ned(self.arm.state.angles_rad, self.feed.position_ned_m, self.feed.r_ned_frd)
+
+    def _solve(self, target: np.ndarray, seed: np.ndarray) -> np.ndarray:
+        th, _ = self.geo.solve(target, self.feed.position_ned_m, self.feed.r_ned_frd, seed)
+        if not self.geo.comfortable(th):
+            # The other branch (near the straight arm): start again from the nominal posture; if that
+            # too lands there, hold the previous angles rather than swing the hand through the object.
+            th, _ = self.geo.solve(target, self.feed.position_ned_m, self.feed.r_ned_frd, NOMINAL_ANGLES_RAD)
+            if not self.geo.comfortable(th):
+                return seed
+        # No jumps: the drives follow at most 0.6 rad/s of any joint.
+        return seed + np.clip(th - seed, -MAX_JOINT_STEP_RAD, MAX_JOINT_STEP_RAD)
+
+    async def move(self, start_ned: np.ndarray, end_ned: np.ndarray, gripper: float | tuple[float, float],
+                   duration_s: float, *, hover_ned: np.ndarray | None = None, timeout_s: float = 60.0,
+                   guarded: bool = False) -> np.ndarray | None:
+        """Move the tips from start to end (scenario frame) in duration_s of progress, compensating the
+        vehicle's motion. Progress advances only while the vehicle is within DESCEND_WITHIN_M of
+        ``hover_ned`` (when given). ``guarded``: stop at the first contact (see CONTACT_LAG_M) and
+        return where the tips are then; None when the move ended without one."""
+        period = 1.0 / ARM_RATE_HZ
+        g0, g1 = gripper if isinstance(gripper, tuple) else (gripper, gripper)
+        last = time.monotonic()
+        deadline = last + timeout_s
+        progress_s = 0.0
+        seed = self.arm.q[:4].copy()
+        log.info("arm: tips %s -> %s in %.1f s, gripper %.2f; vehicle at %s (autopilot time %.2f s)",
+                 np.round(start_ned, 3).tolist(), np.round(end_ned, 3).tolist(), duration_s, g1,
+                 np.round(self.feed.position_ned_m, 3).tolist(), self.feed.attitude_time_us * 1e-6)
+        while True:
+            now = time.monotonic()
+            if now > deadline:
+                raise MissionError(f"the vehicle did not stay within {DESCEND_WITHIN_M} m of its hover point "
+                                   f"long enough to move the arm in {timeout_s:g} s")
+            off = 0.0 if hover_ned is None else float(np.linalg.norm((self.feed.position_ned_m - hover_ned)[:2]))
+            if off < DESCEND_WITHIN_M:
+                progress_s += now - last
+            last = now
+            s = min(1.0, progress_s / duration_s) if duration_s > 0 else 1.0
+            target = start_ned + (end_ned - start_ned) * s
+            th = self._solve(target, seed)
+            try:
+                state = await asyncio.to_thread(self.arm.command, th, g0 + (g1 - g0) * s, timeout_s=2.0)
+            except ArmBlockedError:
+                if not guarded:
+                    raise
+                state = await asyncio.to_thread(self.arm.ctl.read)
+                self.arm.state = state
+                at = self.tips_ned()
+                log.info("arm: blocked at %s, target was %s", np.round(at, 3).tolist(), np.round(target, 3).tolist())
+                self.arm.q[:4] = state.angles_rad
+                return at
+            seed = th
+            if guarded:
+                at = self.tips_ned()
+                short = float(target[2] - at[2])  # how far the tips stay above their target (m)
+                log.debug("guarded: t %.2f target %.3f tips %.3f short %.3f m", self.feed.attitude_time_us * 1e-6,
+                          target[2], at[2], short)
+                if short > CONTACT_LAG_M:
+                    log.info("arm: contact at %s (%.1f cm short), target was %s", np.round(at, 3).tolist(),
+                             short * 100, np.round(target, 3).tolist())
+                    self.arm.q[:4] = state.angles_rad  # hold where the arm is, not where it was sent
+                    return at
+            if s >= 1.0:
+                return None
+            await asyncio.sleep(period)
+
+    async def hold(self, tip_ned: np.ndarray, gripper: float | tuple[float, float], duration_s: float) -> None:
+        await self.move(tip_ned, tip_ned, gripper, duration_s)
+
+
+async def _goto_tracking(goto_step, tracker: ArmTracker, tip_ned: np.ndarray, gripper: float) -> None:
+    """Run a goto while the arm keeps the tips on ``tip_ned`` (a small hover change next to the object)."""
+    task = asyncio.create_task(goto_step)
+    try:
+        while not task.done():
+            await tracker.move(tip_ned, tip_ned, gripper, 0.25)
+        await task  # its MissionError, if any
+    finally:
+        task.cancel()
 
 
 async def _joint_move(arm: CanArm, angles: np.ndarray, gripper: float, duration_s: float) -> None:
-    """A straight joint-space move (no compensation): stow and unstow, open and close."""
+    """A straight joint-space move (no compensation): stow and unstow."""
     period = 1.0 / ARM_RATE_HZ
     start = arm.q.copy()
     goal = np.append(np.asarray(angles, dtype=float), gripper)
@@ -445,14 +460,33 @@ async def _joint_move(arm: CanArm, angles: np.ndarray, gripper: float, duration_
         await asyncio.sleep(period)
 
 
+def expected_grip_opening(thickness_m: float, vehicle) -> float:
+    """The gripper opening (fraction of finger_travel_m) at which the pads touch an object this thick."""
+    return max(0.0, (thickness_m / 2 - PAD_FACE_AT_CLOSED_M) / (vehicle.gripper.finger_travel_m / 2))
+
+
+def check_graspable(box, vehicle) -> None:
+    """The object fits the hand: thinner than the opening with room for the hover's error, and short
+    enough that the palm stays above it at the grasp height (MissionError says which not)."""
+    thickness = 2 * box.half_size_m[0]
+    opening = vehicle.gripper.finger_travel_m + 2 * PAD_FACE_AT_CLOSED_M
+    if thickness > opening - 0.04:
+        raise MissionError(f"{box.name}: {thickness * 1000:.0f} mm thick, the open hand is {opening * 1000:.0f} mm: "
+                           "less than 2 cm of margin each side")
+    if thickness < 2 * PAD_FACE_AT_CLOSED_M + 0.004:
+        raise MissionError(f"{box.name}: {thickness * 1000:.0f} mm thick: the closed fingers would not grip it")
+    if 2 * box.half_size_m[2] > PALM_ABOVE_TIPS_M + GRASP_ABOVE_SURFACE_M - 0.005:
+        raise MissionError(f"{box.name}: {2 * box.half_size_m[2] * 1000:.0f} mm tall: the palm would press on it")
+
+
 async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=None, yaw_deg: float = 0.0,
               timeout_s: float = 120.0, use_estimated_tilt: bool = False) -> GraspResult:
     """The whole mission; every step has a deadline of at most ``timeout_s`` (wall clock).
 
     ``use_estimated_tilt``: the arm compensation uses the estimated position and heading always, and
     the estimated roll and pitch only when True. Default False, measured: hovering with the arm
-    reaching out, the embedded autopilot's attitude estimate pitches 3-6 deg nose-down while the
-    true pitch stays within ~1.3 deg of level; on the 0.84 m lever of the arm that is 5-9 cm at the
+    reaching out, the embedded autopilot's attitude estimate pitched 3-6 deg nose-down while the
+    true pitch stayed within ~1.3 deg of level; on the 0.84 m lever of the arm that is 5-9 cm at the
     fingers, so "level" is the better estimate there. With an estimator whose tilt is good to ~1 deg
     (PX4's EKF2) pass True."""
     from mavsdk.asyncio.plugins.action import ActionAsync
@@ -467,20 +501,23 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
     geo = ArmGeometry(vehicle)
     yaw = math.radians(yaw_deg)
     box = scenario.pick
-    top = np.array(box.position_ned_m) - np.array([0.0, 0.0, box.half_size_m[2]])
-    grasp_tip = top + np.array([0.0, 0.0, TIP_BELOW_TOP_M])
-    # A guarded move finds the box's top: the tips are sent down to where the palm would be 1 cm
-    # into the box, and stop where the palm touches it (the altitude estimate was measured 2-8 cm
-    # high in flight, more than the 6 cm between the tips and the palm).
-    seek_tip = top + np.array([0.0, 0.0, PALM_ABOVE_TIPS_M + 0.01])
-    nominal_grasp_tip = grasp_tip
+    check_graspable(box, vehicle)
     up = np.array([0.0, 0.0, -1.0])
-    # Placing: the box's centre on the place point; the tips hold it where they grasped it.
-    place_tip = (np.array(scenario.place_position_ned_m) + (grasp_tip - np.array(box.position_ned_m))
-                 + PLACE_DROP_M * np.array([0.0, 0.0, -1.0]))
-    hover_pick = geo.hover_point_ned(grasp_tip, yaw)
-    hover_place = geo.hover_point_ned(place_tip, yaw)
+    heading = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    centre = np.array(box.position_ned_m)
+    half_h = box.half_size_m[2]
+    pick_surface = centre + half_h * -up  # the pedestal's top under the box's centre
+    place_surface = np.array(scenario.place_position_ned_m) + half_h * -up
+    grasp_nominal = pick_surface + GRASP_ABOVE_SURFACE_M * up
+    hover_pick = geo.hover_point_ned(grasp_nominal, yaw)
+    # Placing: the box's bottom touches the place surface with the tips where they hold it.
+    hover_place = geo.hover_point_ned(place_surface + GRASP_ABOVE_SURFACE_M * up, yaw)
+    clear = CARRY_CLIMB_M * up
     stow = np.array(vehicle.arm.stow_angles_rad, dtype=float)
+    expected_opening = expected_grip_opening(2 * box.half_size_m[0], vehicle)
+
+    def holding(state) -> bool:
+        return abs(state.gripper_opening - expected_opening) < HOLD_TOLERANCE
 
     arm = None
     try:
@@ -493,53 +530,93 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
             home = await first_value(telemetry.subscribe_home(), timeout_s=timeout_s, what="home position")
             feed = PoseFeed(telemetry, home, h0, use_estimated_tilt=use_estimated_tilt)
             feed.start()
+            tracker = ArmTracker(arm, geo, feed)
+
+            async def goto(point: np.ndarray, tolerance_m: float = 0.05, settle_s: float = 2.0) -> None:
+                await _goto(action, feed, home, point, yaw_deg, h0, tolerance_m=tolerance_m, timeout_s=timeout_s,
+                            settle_s=settle_s)
+
             try:
                 await feed.ready(timeout_s)
                 await _joint_move(arm, stow, OPEN, 0.5)
-                await param.set_param_float("MIS_TAKEOFF_ALT", float(-hover_pick[2] - h0))
+                await param.set_param_float("MPC_XY_CRUISE", CARRY_SPEED_M_S)
+                await param.set_param_float("MIS_TAKEOFF_ALT", float(-(hover_pick + clear)[2] - h0))
                 await action.arm()
                 await action.takeoff()
                 await first_value(telemetry.subscribe_position(),
-                                  lambda p: p.relative_altitude_m > -hover_pick[2] - h0 - 0.3,
+                                  lambda p: p.relative_altitude_m > -(hover_pick + clear)[2] - h0 - 0.3,
                                   timeout_s=timeout_s, what="take-off")
-                # Pick.
-                await _goto(action, feed, home, hover_pick, yaw_deg, h0, tolerance_m=0.05, timeout_s=timeout_s,
-                            settle_s=2.0)
-                above = grasp_tip + APPROACH_HEIGHT_M * up
+                # Pick: from behind and above (the stowed arm points forward), then down to the hover.
+                await goto(hover_pick + clear - 0.5 * heading, tolerance_m=0.2, settle_s=0.5)
+                await goto(hover_pick + clear, tolerance_m=0.1, settle_s=0.5)
+                await goto(hover_pick)
+                above = centre + (half_h + APPROACH_ABOVE_TOP_M) * up
                 th, _ = geo.solve(above, feed.position_ned_m, feed.r_ned_frd, NOMINAL_ANGLES_RAD)
                 await _joint_move(arm, th, OPEN, 3.0)
-                await _track(arm, geo, feed, above, above, OPEN, 2.0)
-                # Down onto the box; if the estimate is high, the palm (or a finger, on the pedestal)
-                # touches first: the arm stops there and grasps from 1 cm above that point.
-                hold = await _track(arm, geo, feed, above, seek_tip, OPEN, 5.0, hover_pick, stop_on_contact=True)
-                grasp_tip = hold + CONTACT_BACKOFF_M * up if hold is not seek_tip else grasp_tip
-                # The fingers hold the box where they closed: that much higher or lower to put it down.
-                place_tip = place_tip + np.array([0.0, 0.0, grasp_tip[2] - nominal_grasp_tip[2]])
-                await _track(arm, geo, feed, grasp_tip, grasp_tip, OPEN, 1.0)
-                grasp_error = float(np.linalg.norm(
-                    geo.tip_ned(arm.q[:4], feed.position_ned_m, feed.r_ned_frd) - grasp_tip))
-                # Close while still compensating: once the fingers hold the box on its pedestal, a
-                # fixed arm would be dragged by the hover's wander. The XM430 turns 9 rad in ~2 s.
-                await _track(arm, geo, feed, grasp_tip, grasp_tip, (OPEN, CLOSED), 2.0)
-                await _track(arm, geo, feed, grasp_tip, grasp_tip, CLOSED, 0.5)
-                lifted = grasp_tip + LIFT_HEIGHT_M * up
-                await _track(arm, geo, feed, grasp_tip, lifted, CLOSED, 2.0)
-                # Carry (the arm holds its joint angles; the UAV flies).
-                await _goto(action, feed, home, hover_place, yaw_deg, h0, tolerance_m=0.05, timeout_s=timeout_s,
-                            settle_s=2.0)
-                above_place = place_tip + LIFT_HEIGHT_M * up
-                await _track(arm, geo, feed, above_place, above_place, CLOSED, 2.0)
-                await _track(arm, geo, feed, above_place, place_tip, CLOSED, 3.0, hover_place, stop_on_contact=True)
-                # (a contact there means the box sits on the pedestal already: let go where the arm is)
-                release = geo.tip_ned(arm.q[:4], feed.position_ned_m, feed.r_ned_frd)  # where it stopped
-                place_error = float(np.linalg.norm(release - place_tip))
-                await _track(arm, geo, feed, release, release, (CLOSED, OPEN), 1.5)
-                await _track(arm, geo, feed, release, release + APPROACH_HEIGHT_M * up, OPEN, 2.0)
+                await tracker.hold(above, OPEN, 1.5)
+                # Quickly to just above the top, then a guarded move down until the pads touch the
+                # pedestal beside the box (the fingers straddle it: +-56 mm open, a 40 mm box).
+                near = pick_surface + (2 * half_h + 0.01) * up
+                await tracker.move(above, near, OPEN, 2.0, hover_ned=hover_pick)
+                deep = pick_surface + SEEK_BELOW_SURFACE_M * -up
+                touch = await tracker.move(near, deep, OPEN, float(np.linalg.norm(deep - near)) / SEEK_SPEED_M_S,
+                                           hover_ned=hover_pick, guarded=True)
+                if touch is None:
+                    raise MissionError(f"no contact down to {np.round(deep, 3).tolist()}: the pick surface is not where "
+                                       "the scenario says (or the altitude estimate is off by more than "
+                                       f"{SEEK_BELOW_SURFACE_M} m)")
+                # The surface as the estimate sees it: hover that much lower or higher, so the grasp
+                # is made in the nominal posture (the hand vertical) and the tips rise as it moves.
+                pick_offset = float(touch[2] - pick_surface[2])
+                grasp = np.array([centre[0], centre[1], touch[2]]) + GRASP_ABOVE_SURFACE_M * up
+                hover_pick = hover_pick + np.array([0.0, 0.0, pick_offset])
+                await tracker.move(touch, grasp, OPEN, 0.5)
+                await _goto_tracking(goto(hover_pick, settle_s=1.0), tracker, grasp, OPEN)
+                await tracker.hold(grasp, OPEN, 0.5)
+                # Close while still compensating: a fixed arm would be dragged by the hover's wander.
+                await tracker.move(grasp, grasp, (OPEN, CLOSED), 2.0)
+                await tracker.hold(grasp, CLOSED, 0.5)
+                state = await asyncio.to_thread(arm.ctl.read)
+                if not holding(state):
+                    raise MissionError(f"the gripper closed to {state.gripper_opening:.3f}, not on the {box.name} "
+                                       f"(expected {expected_opening:.3f}): missed it")
+                lifted = grasp + LIFT_HEIGHT_M * up
+                await tracker.move(grasp, lifted, CLOSED, 2.0)
+                await tracker.hold(lifted, CLOSED, 0.5)
+                state = await asyncio.to_thread(arm.ctl.read)
+                grip = state.gripper_opening
+                if not holding(state):
+                    raise MissionError(f"the {box.name} slipped out while lifting (gripper at {grip:.3f})")
+                # Carry: the arm holds its joint angles; the UAV climbs, flies, comes down.
+                # The altitude estimate's error found at the pick is the estimator's, so it holds at
+                # the place too (mostly): the box then comes down to LIFT_HEIGHT_M above the surface.
+                hover_place = hover_place + np.array([0.0, 0.0, pick_offset])
+                carry_offset = lifted - hover_pick  # the tips relative to the vehicle while carrying
+                await goto(hover_pick + clear, tolerance_m=0.1, settle_s=0.5)
+                await goto(hover_place + clear, tolerance_m=0.1, settle_s=1.0)
+                await goto(hover_place)
+                state = await asyncio.to_thread(arm.ctl.read)
+                if not holding(state):
+                    raise MissionError(f"the {box.name} was lost during the carry (gripper at {state.gripper_opening:.3f})")
+                # Put it down: a guarded move until the box's bottom touches the place surface.
+                start = tracker.tips_ned()
+                carry_target = hover_place + carry_offset
+                release_nominal = (np.array(scenario.place_position_ned_m) + (grasp - centre)
+                                   + np.array([0.0, 0.0, pick_offset]))
+                await tracker.move(start, carry_target, CLOSED, 1.0)
+                deep = release_nominal + SEEK_BELOW_SURFACE_M * -up
+                touch = await tracker.move(carry_target, deep, CLOSED,
+                                           float(np.linalg.norm(deep - carry_target)) / SEEK_SPEED_M_S,
+                                           hover_ned=hover_place, guarded=True)
+                if touch is None:
+                    raise MissionError(f"the {box.name} touched nothing down to {np.round(deep, 3).tolist()}")
+                place_offset = float(touch[2] - release_nominal[2]) + pick_offset
+                await tracker.hold(touch, (CLOSED, OPEN), 1.5)
+                await tracker.move(touch, touch + APPROACH_ABOVE_TOP_M * up, OPEN, 2.0)
                 await _joint_move(arm, stow, OPEN, 3.0)
                 # Home.
-                over_home = np.array([0.0, 0.0, hover_pick[2]])
-                await _goto(action, feed, home, over_home, yaw_deg, h0, tolerance_m=0.3, timeout_s=timeout_s,
-                            settle_s=1.0)
+                await goto(hover_place + clear, tolerance_m=0.2, settle_s=0.5)
+                await goto(np.array([0.0, 0.0, (hover_pick + clear)[2]]), tolerance_m=0.3, settle_s=1.0)
                 await action.land()
                 await wait_landed_and_disarmed(system, timeout_s)
                 end = await first_value(telemetry.subscribe_position(), timeout_s=10, what="position")
@@ -550,7 +627,7 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
     finally:
         if arm is not None:
             arm.close()
-    return GraspResult(box.name, grasp_error, place_error,
+    return GraspResult(box.name, pick_offset, grip, expected_opening, place_offset,
                        distance_m(home.latitude_deg, home.longitude_deg, end.latitude_deg, end.longitude_deg))
 
 

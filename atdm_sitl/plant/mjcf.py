@@ -77,8 +77,10 @@ class SceneOptions:
     start_angles_rad: tuple[float, float, float, float] | None = None  # None = the stow pose
     #: (name, size_m (half extents), position_nwu_m, mass_kg) of free boxes to grasp.
     objects: tuple[tuple[str, tuple[float, float, float], tuple[float, float, float], float], ...] = ()
-    #: (name, size_m (half extents), position_nwu_m) of static boxes (tables, pedestals).
-    fixtures: tuple[tuple[str, tuple[float, float, float], tuple[float, float, float]], ...] = ()
+    #: (name, size_m (half extents), position_nwu_m[, friction]) of static boxes (tables, pedestals).
+    #: The optional sliding friction governs every contact with the fixture (geom priority 1; MuJoCo
+    #: otherwise takes the larger of the two geoms' coefficients); without it, the default 1.0.
+    fixtures: tuple[tuple, ...] = ()
 
 
 def _fmt(values) -> str:
@@ -184,8 +186,10 @@ def build_mjcf(vehicle: VehicleConfig, options: SceneOptions = SceneOptions()) -
     world = ET.SubElement(root, "worldbody")
     _sub(world, "light", pos="0 0 6", dir="0 0 -1", directional="true")
     _sub(world, "geom", name="ground", type="plane", size="50 50 0.1", material="grid", **_WORLD)
-    for name, half, pos in options.fixtures:
-        _sub(world, "geom", name=name, type="box", size=_fmt(half), pos=_fmt(pos), rgba=".6 .5 .4 1", **_WORLD)
+    for name, half, pos, *friction in options.fixtures:
+        mu = {"friction": f"{friction[0]:.6g} 0.02 0.001", "priority": "1"} if friction else {}
+        _sub(world, "geom", name=name, type="box", size=_fmt(half), pos=_fmt(pos), rgba=".6 .5 .4 1", **mu,
+             **_WORLD)
     for name, half, pos, mass in options.objects:
         ob = _sub(world, "body", name=name, pos=_fmt(pos))
         _sub(ob, "freejoint", name=f"{name}_free")

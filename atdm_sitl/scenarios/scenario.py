@@ -7,8 +7,8 @@ MuJoCo origin on the ground), a box's position being its centre::
     fix_type = 6
     [vehicle.gripper]        # optional: any GripperConfig field (the run and the script both apply it)
     finger_travel_m = 0.10
-    [[fixtures]]             # static boxes
-    name = "pick_pedestal"; half_size_m = [..3]; position_ned_m = [..3]
+    [[fixtures]]             # static boxes; friction optional (governs contacts with the fixture)
+    name = "pick_pedestal"; half_size_m = [..3]; position_ned_m = [..3]; friction = 0.4
     [[objects]]              # free boxes
     name = "box"; half_size_m = [..3]; position_ned_m = [..3]; mass_kg = 0.1
     [pick]
@@ -41,12 +41,14 @@ class ScenarioError(UsageError):
 
 @dataclass(frozen=True, slots=True)
 class SceneBox:
-    """A box in the world. ``mass_kg`` is None for a fixture (static)."""
+    """A box in the world. ``mass_kg`` is None for a fixture (static). ``friction``: a fixture's
+    sliding friction coefficient for every contact with it (None = MuJoCo's default)."""
 
     name: str
     half_size_m: tuple[float, float, float]
     position_ned_m: tuple[float, float, float]
     mass_kg: float | None = None
+    friction: float | None = None
 
     @property
     def position_nwu_m(self) -> tuple[float, float, float]:
@@ -88,8 +90,9 @@ class Scenario:
         return tuple((o.name, o.half_size_m, o.position_nwu_m, o.mass_kg) for o in self.objects)
 
     def scene_fixtures(self) -> tuple:
-        """``RunOptions.fixtures``: (name, half_size_m, position_nwu_m)."""
-        return tuple((f.name, f.half_size_m, f.position_nwu_m) for f in self.fixtures)
+        """``RunOptions.fixtures``: (name, half_size_m, position_nwu_m[, friction])."""
+        return tuple((f.name, f.half_size_m, f.position_nwu_m) + (() if f.friction is None else (f.friction,))
+                     for f in self.fixtures)
 
 
 def resolve(spec: str | Path) -> Path:
@@ -144,7 +147,7 @@ def _vec3(where: str, value: object, *, positive: bool = False) -> tuple[float, 
 
 def _box(where: str, table: object, *, free: bool) -> SceneBox:
     req = {"name", "half_size_m", "position_ned_m"} | ({"mass_kg"} if free else set())
-    t = _keys(where, table, req)
+    t = _keys(where, table, req, set() if free else {"friction"})
     if not isinstance(t["name"], str) or not t["name"].isidentifier():
         raise ScenarioError(f"{where}.name: must be an identifier-like string, got {t['name']!r}")
     half = _vec3(f"{where}.half_size_m", t["half_size_m"], positive=True)
@@ -152,7 +155,8 @@ def _box(where: str, table: object, *, free: bool) -> SceneBox:
     if -pos[2] - half[2] < -1e-9:
         raise ScenarioError(f"{where}: {t['name']} reaches {(-pos[2] - half[2]):.3f} m below the ground")
     mass = _number(f"{where}.mass_kg", t["mass_kg"], positive=True) if free else None
-    return SceneBox(t["name"], half, pos, mass)
+    friction = _number(f"{where}.friction", t["friction"], positive=True) if "friction" in t else None
+    return SceneBox(t["name"], half, pos, mass, friction)
 
 
 def _sensors(where: str, table: object) -> SensorsConfig:
