@@ -10,10 +10,11 @@ import math
 import numpy as np
 import pytest
 
-from atdm_sitl.plant.drives import INTEGRAL, ServoDrive, ServoGains, servo_torques_n_m
+from atdm_sitl.plant.drives import ServoDrive, ServoGains
 from atdm_sitl.plant.mjcf import SceneOptions
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.plant.rotors import RotorModel
+from atdm_sitl.plant.step_kernel import INTEGRAL, servo_torques_n_m
 from atdm_sitl.plant.tendons import CABLE_NAMES
 
 

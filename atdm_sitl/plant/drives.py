@@ -17,14 +17,13 @@ drive's gain and state arrays: the plant's per-step kernel calls it directly for
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
-from atdm_sitl.plant.step_kernel import DECEL, INTEGRAL, KI, KP, KV, LIMIT, TARGET, servo_torques_n_m
+from atdm_sitl.plant.step_kernel import TARGET, servo_torques_n_m
 
 
 class ArmDrive(Protocol):
@@ -65,7 +64,7 @@ class ServoGains:
 class ServoDrive:
     """Ideal position servos (see :class:`ServoGains`), evaluated every physics step.
 
-    ``params`` (rows :data:`KP` .. :data:`DECEL`) and ``state`` (rows :data:`TARGET`, :data:`INTEGRAL`)
+    ``params`` (rows ``step_kernel.KP`` .. ``DECEL``) and ``state`` (rows ``step_kernel.TARGET``, ``INTEGRAL``)
     are the arrays :func:`servo_torques_n_m` works on; the plant passes them to its compiled step."""
 
     def __init__(self, gains: ServoGains, initial_targets_rad: Sequence[float]) -> None:

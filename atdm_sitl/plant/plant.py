@@ -121,7 +121,7 @@ class Plant:
         else:
             self._cap_qpos = self._cap_dof = np.zeros(0, dtype=int)
             self._apply_serial_armature()
-        ints = lambda a: np.ascontiguousarray(a, dtype=np.int64)  # noqa: E731 - the kernels' index type
+        ints = lambda a: np.ascontiguousarray(a, dtype=np.int64)  # the kernels' index type
         ind_q, ind_v = self._hinge_qpos[self._independent], self._hinge_dof[self._independent]
         caps = (self._cap_qpos, self._cap_dof) if self.transmission is not None else (np.full(4, -1),) * 2
         self._layout = kernel.ArmLayout(  # rows as step_kernel's IND_Q, IND_V, CAP_Q, CAP_V and DOF, SRC

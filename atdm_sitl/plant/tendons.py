@@ -115,10 +115,10 @@ class TendonTransmission:
         self.breaking_load_n = c.breaking_load_n
         self.capstan_radii_m = self.geometry.capstan_radii_m
         g = self.geometry
-        values = dict(elbow_m=g.elbow_m, wrist_m=g.wrist_m, roll_m=g.roll_m, rc_e=self.rc_e, rc_w=self.rc_w,
-                      rc_r=self.rc_r, rolling_radius_m=self.r_e, d_e=self.d_e, k_elbow_n_m=self.k_elbow_n_m,
-                      k_wrist_n_m=self.k_wrist_n_m, k_roll_n_m=self.k_roll_n_m, pretension_n=self.pretension_n,
-                      breaking_load_n=self.breaking_load_n)
+        values = {"elbow_m": g.elbow_m, "wrist_m": g.wrist_m, "roll_m": g.roll_m, "rc_e": self.rc_e,
+                  "rc_w": self.rc_w, "rc_r": self.rc_r, "rolling_radius_m": self.r_e, "d_e": self.d_e,
+                  "k_elbow_n_m": self.k_elbow_n_m, "k_wrist_n_m": self.k_wrist_n_m, "k_roll_n_m": self.k_roll_n_m,
+                  "pretension_n": self.pretension_n, "breaking_load_n": self.breaking_load_n}
         #: What :func:`tendon_forces` reads (PARAM_NAMES order) and the flags it latches.
         self.params = np.array([values[name] for name in PARAM_NAMES])
         self.broken_flags = np.zeros(len(CABLE_NAMES), dtype=np.bool_)
