@@ -131,7 +131,8 @@ class Plant:
         self._rotor_act_i64 = ints(self._rotor_act)
         self._no_torques = np.zeros(4)
         # MjData's arrays keep their memory for the data's lifetime: views taken once for the hot path.
-        self._views = (self.data.qpos, self.data.qvel, self.data.qfrc_applied)
+        self._views = (self.data.qpos, self.data.qvel, self.data.qfrc_applied, self.data.ctrl)
+        self._layout_args = self._layout.args()
         self.drive: ArmDrive = drive if drive is not None else self._default_drive()
         self.reset()
 
@@ -269,33 +270,33 @@ class Plant:
         if n < 1:
             return
         thrusts = self.rotors.advance(n, dt)
-        joints = self._views + self._layout.args()
-        ctrl, rotor_act = d.ctrl, self._rotor_act_i64
-        drive, tr = self.drive, self.transmission
-        mj_step = mujoco.mj_step
+        qpos, qvel, qfrc, ctrl = self._views
+        ji, sg, hi, hw = self._layout_args
+        ra, drive, tr, mj_step = self._rotor_act_i64, self.drive, self.transmission, mujoco.mj_step
         if type(drive) is ServoDrive:
+            # Explicit arguments, not *args: this loop's Python cost is what the kernel left.
             sp, ss = drive.params, drive.state
             if tr is not None:
-                tp, broken = tr.params, tr.broken_flags
-                substep = kernel.servo_tendon_substep
+                tp, broken, substep = tr.params, tr.broken_flags, kernel.servo_tendon_substep
                 for k in range(n):
-                    substep(*joints, ctrl, rotor_act, thrusts, k, ext_n_m, sp, ss, dt, tp, broken)
+                    substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss, dt, tp, broken)
                     mj_step(m, d)
             else:
-                substep = kernel.servo_serial_substep
+                ratio, substep = SERIAL_SHAFT_RATIO, kernel.servo_serial_substep
                 for k in range(n):
-                    substep(*joints, ctrl, rotor_act, thrusts, k, ext_n_m, sp, ss, dt, SERIAL_SHAFT_RATIO)
+                    substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss, dt, ratio)
                     mj_step(m, d)
         else:
             # Any other ArmDrive (the CAN device models): its torques from Python, the rest compiled.
             for k in range(n):
-                kernel.set_rotor_thrusts(ctrl, rotor_act, thrusts, k)
+                kernel.set_rotor_thrusts(ctrl, ra, thrusts, k)
                 shafts, rates = self.shaft_state()
                 motor = np.asarray(drive.output_torques_n_m(dt, shafts.tolist(), rates.tolist()), dtype=float)
                 if tr is not None:
-                    kernel.tendon_arm_forces(*joints, motor, ext_n_m, tr.params, tr.broken_flags)
+                    kernel.tendon_arm_forces(qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, tr.params,
+                                             tr.broken_flags)
                 else:
-                    kernel.serial_arm_forces(*joints, motor, ext_n_m, SERIAL_SHAFT_RATIO)
+                    kernel.serial_arm_forces(qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, SERIAL_SHAFT_RATIO)
                 mj_step(m, d)
         self._step_count += n
 
