@@ -170,3 +170,26 @@ def test_a_readout_never_latches_a_break_and_a_set_flag_cuts_the_cable(vehicle):
     p.transmission.broken[6] = True
     p.step()
     assert p.tendon_state().tensions_n[6] == 0.0 and p.transmission.broken[6:] == [True, False]
+
+
+def test_compiled_cables_use_the_python_geometry(vehicle):
+    """Where the pure-Python geometry puts the capstans (psi = dL(th) / r, moving with the joint at
+    psi_dot = J th_dot / r), every cable of the compiled model sits exactly at pretension and pulls
+    nothing. Fails if the kernels' on-disk numba cache predates an edit of tendon_geometry.py."""
+    p = Plant(vehicle, "atdm", fix_uav=True)
+    tr, geo = p.transmission, p.transmission.geometry
+    rng = np.random.default_rng(7)
+    radii = np.array(geo.capstan_radii_m)
+    for _ in range(20):
+        th = rng.uniform(vehicle.arm.joints.lower_rad, vehicle.arm.joints.upper_rad)
+        th_dot = rng.uniform(-2.0, 2.0, 4)
+        psi, psi_dot = geo.capstan_angles(th), geo.path_change_jacobian_m(th) @ th_dot / radii
+        f = tr.forces(th, th_dot, psi, psi_dot, latch=False)
+        np.testing.assert_allclose(f.tensions_n, vehicle.cable.pretension_n, rtol=1e-9)
+        np.testing.assert_allclose(f.joint_n_m, 0.0, atol=1e-9)
+        # and a capstan turned off that pose loads its own DOF's pair only, in opposite senses
+        moved = psi.copy()
+        moved[1] += 1e-3
+        t = np.asarray(tr.forces(th, th_dot, moved, psi_dot, latch=False).tensions_n)
+        assert t[2] > vehicle.cable.pretension_n > t[3]
+        np.testing.assert_allclose(np.delete(t, [2, 3]), vehicle.cable.pretension_n, rtol=1e-9)

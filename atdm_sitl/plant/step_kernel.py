@@ -17,9 +17,11 @@ Why compiled: at 1 kHz physics the scalar Python of the rotor lag, eight cables 
 argument unboxing. What one step does, in order, is written once, in :mod:`atdm_sitl.plant.plant`.
 
 ``cache=True``: later processes load the machine code from ``__pycache__`` (start-up figures in
-bench/plant_step.py --compile). numba keys that cache on this file only: after editing
-:mod:`atdm_sitl.plant.tendon_geometry`, delete ``atdm_sitl/plant/__pycache__/*.nbi`` (or touch this file)
-so the kernels are rebuilt with the new geometry.
+bench/plant_step.py --compile). numba keys that cache on each function's own file, which is why every
+compiled function is in this one file; the exception is the geometry, compiled here from
+:mod:`atdm_sitl.plant.tendon_geometry`'s own functions: after editing that module, delete
+``atdm_sitl/plant/__pycache__/step_kernel.*`` (or touch this file) so the kernels are rebuilt with it
+(tests/test_plant_step.py::test_compiled_cables_use_the_python_geometry fails on a stale cache).
 
 The arm functions take MuJoCo's own arrays (``qpos``, ``qvel``, ``qfrc_applied``, ``ctrl`` views) and the
 plant's index arrays (:class:`ArmLayout`), resolved once from MJCF names:

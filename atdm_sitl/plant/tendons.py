@@ -27,7 +27,7 @@ The elbow rolling radius R = 45 mm enters only these tendon equations; the kinem
 80 mm axis spacing of the D-H table, as published (reference §9).
 
 **Decoupling.** The wrist and roll cables pass the elbow over the figure-8 decoupling pulley, so
-their path lengths do not depend on th1 at all: none of their functions below takes th1, and
+their path lengths do not depend on th1 at all: none of their geometry functions takes th1, and
 :meth:`TendonTransmission.path_changes_m` makes that testable.
 
 **Damping.** Steel cable has internal friction the paper does not give; our choice is a loss time
@@ -36,8 +36,8 @@ constant of 0.5 ms (c = k * 0.5 ms), a damping ratio of roughly 0.2 at the elbow
 Hot path: :func:`atdm_sitl.plant.step_kernel.tendon_forces` runs every physics step, compiled, on the
 transmission's parameter vector (:attr:`TendonTransmission.params`) and its latched break flags; the
 plant's per-step kernel calls it directly and :meth:`TendonTransmission.forces` wraps it for everyone
-else. The geometry (path
-changes, their partials, capstan <-> joint angles) is :mod:`atdm_sitl.plant.tendon_geometry`.
+else. The geometry (path changes, their partials, capstan <-> joint angles) is
+:mod:`atdm_sitl.plant.tendon_geometry`.
 """
 
 from __future__ import annotations
@@ -82,6 +82,9 @@ class CableFlags(Sequence):
 
     def __setitem__(self, index, value) -> None:
         self._flags[index] = value
+
+    def __iter__(self):
+        return iter(self._flags.tolist())
 
     def __eq__(self, other) -> bool:
         return isinstance(other, Sequence) and list(self) == list(other)
