@@ -1,7 +1,7 @@
 """Real PX4 v1.16 SITL flies the plant over the HIL link (needs PX4_SITL_BIN; skipped otherwise).
 
-PX4 boots with the ATDM airframe in a fresh working directory, reports ready (MAVSDK health all ok),
-arms, takes off to 5 m and must hold 5 m within 0.3 m of ground truth for 20 s.
+PX4 boots with the ATDM airframe in a fresh working directory, reports ready (MAVSDK health all ok,
+then armable), arms, takes off to 5 m and must hold 5 m within 0.3 m of ground truth for 20 s.
 """
 
 from __future__ import annotations
@@ -71,6 +71,10 @@ async def fly(instance: int, reached: threading.Event, done: threading.Event) ->
         assert system is not None, "PX4 never sent a heartbeat"
         telemetry, action = TelemetryAsync(system), ActionAsync(system)
         await first(telemetry.subscribe_health_all_ok(), bool, 180.0, "ready (health all ok)")
+        # health_all_ok covers sensors, estimates and home only; PX4's arming checks run on top (in
+        # v1.16 EKF2's on-ground GPS drift check passes ~35 s after the receiver's cold start, well
+        # after the position estimate is ok), so wait for PX4 to report the vehicle armable.
+        await first(telemetry.subscribe_health(), lambda h: h.is_armable, 120.0, "armable")
         await asyncio.wait_for(action.set_takeoff_altitude(TAKEOFF_M), 10.0)
         await asyncio.wait_for(action.arm(), 20.0)
         await asyncio.wait_for(action.takeoff(), 20.0)
