@@ -18,7 +18,6 @@ restarts the estimator, controller and the commander's timers, as a PX4 reboot w
 
 from __future__ import annotations
 
-import dataclasses
 import importlib
 import logging
 import threading
@@ -89,6 +88,8 @@ class AutopilotApp:
         self._last_gps = None
         self._clock_restarts = 0
         self._zeros = ControlOutput(np.zeros(MOTOR_COUNT))
+        self._aux_key: tuple | None = None
+        self._aux = np.zeros(0)
 
     # ---- one step ----------------------------------------------------------------------------------
     def step(self, frame: SensorFrame) -> tuple[ControlOutput, bool]:
@@ -105,8 +106,10 @@ class AutopilotApp:
         self._was_armed = armed
         if armed:
             # The controller flies the motors; the arm/gripper channels are DO_SET_ACTUATOR's.
-            out = dataclasses.replace(self.controller.update(est, setpoint, dt_s),
-                                      aux=np.asarray(self.commander.aux, dtype=float))
+            aux = self.commander.aux
+            if aux != self._aux_key:  # the array is rebuilt only when DO_SET_ACTUATOR changed it
+                self._aux_key, self._aux = aux, np.asarray(aux, dtype=float)
+            out = ControlOutput(self.controller.update(est, setpoint, dt_s).motors, self._aux)
         else:
             out = self._zeros
         if frame.gps is not None:

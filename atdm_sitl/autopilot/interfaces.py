@@ -158,7 +158,10 @@ class EstimatorOutput:
     STATUSTEXT. ``origin`` is None until the first good GPS fix. ``position_ned_m`` is relative to
     the origin (or to the start point before it is set). ``quat_ned_frd`` is (w, x, y, z).
     ``acceleration_ned_m_s2`` is the estimated kinematic acceleration (gravity removed), for the
-    landing detector and for feed-forward.
+    landing detector and for feed-forward. ``local_position_updated``: the filter ran on this frame
+    (PX4's vehicle_local_position publication, at the filter rate; the output-predicted state is
+    fresh on every frame): the position/velocity controller runs on these frames, as PX4's
+    mc_pos_control runs on vehicle_local_position updates.
     """
 
     time_us: int
@@ -171,6 +174,7 @@ class EstimatorOutput:
     health: EstimatorHealth
     converged: bool
     reason: str = ""
+    local_position_updated: bool = True
 
     @property
     def yaw_rad(self) -> float:

@@ -1,6 +1,10 @@
 """The flight controller: PX4's multicopter cascade, plus optional disturbance observers.
 
-One :meth:`Controller.update` (every sensor frame, 250 Hz)::
+One :meth:`Controller.update` per sensor frame (250 Hz). The position and velocity loops (down to
+the attitude setpoint) run only on frames where the estimator's filter updated
+(``EstimatorOutput.local_position_updated``, 125 Hz), as PX4's mc_pos_control runs on
+vehicle_local_position updates; attitude, rate, observers and allocation run on every frame (PX4's
+mc_att_control and mc_rate_control run on every vehicle_attitude / gyro update)::
 
     position P            v_sp = MPC_*_P (p_sp - p) + v_ff            (per axis; NaN rules below)
     velocity PID          a_sp = K_p e_v + int(K_i e_v) - K_d a_filtered  [- d_trans]
@@ -49,6 +53,7 @@ from atdm_sitl.autopilot.control.allocation import Allocator, effectiveness_matr
 from atdm_sitl.autopilot.control.model import VehicleModel
 from atdm_sitl.autopilot.control.parameters import PARAMS
 from atdm_sitl.autopilot.estimation import quaternion as quat
+from atdm_sitl.autopilot.estimation.ekf import quat_multiply, quat_to_rows
 from atdm_sitl.autopilot.interfaces import AUX_COUNT, ControlOutput, EstimatorOutput, ParamReader, Setpoint
 from atdm_sitl.vehicle.config import VehicleConfig
 
@@ -141,22 +146,24 @@ def _lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
     return dt_s / (dt_s + 1.0 / (2.0 * math.pi * cutoff_hz))
 
 
+
+def _limit_tilt(zx: float, zy: float, zz: float, max_angle_rad: float) -> tuple[float, float, float]:
+    angle = math.acos(min(1.0, max(-1.0, zz)))
+    if angle <= max_angle_rad:
+        return zx, zy, zz
+    n = math.hypot(zx, zy)
+    if n < 1e-9:
+        return 0.0, 0.0, 1.0
+    s = math.sin(max_angle_rad) / n
+    return zx * s, zy * s, math.cos(max_angle_rad)
+
+
 def limit_tilt(body_z: np.ndarray, max_angle_rad: float) -> np.ndarray:
     """PX4 ``ControlMath::limitTilt`` about world down (0, 0, 1): body z within max_angle of it."""
-    dot = float(body_z[2])
-    angle = math.acos(min(1.0, max(-1.0, dot)))
-    if angle <= max_angle_rad:
-        return body_z
-    rejection = body_z - dot * np.array([0.0, 0.0, 1.0])
-    norm = float(quat.norm(rejection))
-    if norm < 1e-9:
-        return np.array([0.0, 0.0, 1.0])
-    return math.cos(max_angle_rad) * np.array([0.0, 0.0, 1.0]) + math.sin(max_angle_rad) * rejection / norm
+    return np.array(_limit_tilt(*body_z.tolist(), max_angle_rad))
 
 
-def body_z_to_attitude(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
-    """PX4 ``ControlMath::bodyzToAttitude``: the attitude (quaternion) with this body z axis and yaw."""
-    zx, zy, zz = body_z.tolist()
+def _body_z_to_attitude(zx: float, zy: float, zz: float, yaw_rad: float) -> tuple:
     n = math.sqrt(zx * zx + zy * zy + zz * zz)
     zx, zy, zz = zx / n, zy / n, zz / n
     cx, cy = -math.sin(yaw_rad), math.cos(yaw_rad)  # y_C = (-sin yaw, cos yaw, 0)
@@ -168,7 +175,44 @@ def body_z_to_attitude(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
     n = math.sqrt(xx * xx + xy * xy + xz * xz)
     xx, xy, xz = xx / n, xy / n, xz / n
     yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx  # body_z x body_x
-    return quat.from_matrix(np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]]))
+    return tuple(quat.from_matrix(np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])).tolist())
+
+
+def body_z_to_attitude(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
+    """PX4 ``ControlMath::bodyzToAttitude``: the attitude (quaternion) with this body z axis and yaw."""
+    return np.array(_body_z_to_attitude(*body_z.tolist(), yaw_rad))
+
+
+def _from_two_vectors(a: tuple, b: tuple) -> tuple:
+    """quaternion.from_two_vectors in scalar arithmetic (unit inputs)."""
+    ax, ay, az = a
+    bx, by, bz = b
+    dot = ax * bx + ay * by + az * bz
+    if dot < -1.0 + 1e-9:
+        return tuple(quat.from_two_vectors(np.array(a), np.array(b)).tolist())
+    qw, qx, qy, qz = 1.0 + dot, ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return (qw / n, qx / n, qy / n, qz / n)
+
+
+def _attitude_rate_setpoint(q: tuple, q_sp: tuple, gains: tuple, yaw_weight: float, e_z: tuple,
+                            e_z_d: tuple) -> tuple[float, float, float]:
+    qd_red = _from_two_vectors(e_z, e_z_d)
+    if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
+        # Thrust directions exactly opposite: the reduced attitude is ill-defined; use the full one.
+        qd_red = q_sp
+    else:
+        qd_red = quat_multiply(qd_red, q)
+    mw, _, _, mz = quat_multiply((qd_red[0], -qd_red[1], -qd_red[2], -qd_red[3]), q_sp)
+    if mw < 0.0:
+        mw, mz = -mw, -mz
+    w = min(1.0, max(-1.0, mw))
+    z = min(1.0, max(-1.0, mz))
+    qd = quat_multiply(qd_red, (math.cos(yaw_weight * math.acos(w)), 0.0, 0.0, math.sin(yaw_weight * math.asin(z))))
+    ew, ex, ey, ez = quat_multiply((q[0], -q[1], -q[2], -q[3]), qd)
+    if ew < 0.0:
+        ex, ey, ez = -ex, -ey, -ez
+    return 2.0 * ex * gains[0], 2.0 * ey * gains[1], 2.0 * ez * gains[2]
 
 
 def attitude_rate_setpoint(q: np.ndarray, q_sp: np.ndarray, gains: np.ndarray, yaw_weight: float,
@@ -176,60 +220,53 @@ def attitude_rate_setpoint(q: np.ndarray, q_sp: np.ndarray, gains: np.ndarray, y
     """PX4 ``AttitudeControl::update``: body rate setpoint (rad/s) from the attitude error, correcting
     the thrust direction first and the heading with weight ``yaw_weight``. ``e_z``/``e_z_d`` (the body
     z axes of q and q_sp in NED) may be passed when the caller has them."""
+    q_t, qsp_t = tuple(np.asarray(q, dtype=float).tolist()), tuple(np.asarray(q_sp, dtype=float).tolist())
     if e_z is None:
         e_z = quat.to_matrix(q)[:, 2]
     if e_z_d is None:
         e_z_d = quat.to_matrix(q_sp)[:, 2]
-    qd_red = quat.from_two_vectors(e_z, e_z_d)
-    if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
-        # Thrust directions exactly opposite: the reduced attitude is ill-defined; use the full one.
-        qd_red = q_sp
-    else:
-        qd_red = quat.multiply(qd_red, q)
-    q_mix = quat.canonical(quat.multiply(quat.conjugate(qd_red), q_sp))
-    w = min(1.0, max(-1.0, float(q_mix[0])))
-    z = min(1.0, max(-1.0, float(q_mix[3])))
-    qd = quat.multiply(qd_red, np.array([math.cos(yaw_weight * math.acos(w)), 0.0, 0.0,
-                                         math.sin(yaw_weight * math.asin(z))]))
-    qe = quat.canonical(quat.multiply(quat.conjugate(q), qd))
-    return 2.0 * qe[1:] * gains
+    return np.array(_attitude_rate_setpoint(q_t, qsp_t, tuple(np.asarray(gains, dtype=float).tolist()), yaw_weight,
+                                            tuple(np.asarray(e_z).tolist()), tuple(np.asarray(e_z_d).tolist())))
 
 
 class _Eso:
-    """Per-axis linear extended state observer on dx/dt = u + d (bandwidth w: gains 2w, w^2)."""
+    """Per-axis linear extended state observer on dx/dt = u + d (bandwidth w: gains 2w, w^2), in
+    scalar arithmetic (lists of three floats)."""
 
     def __init__(self) -> None:
-        self.x = np.zeros(3)
-        self.d = np.zeros(3)
-        self.primed = False
+        self.reset()
 
     def reset(self) -> None:
-        self.x = np.zeros(3)
-        self.d = np.zeros(3)
+        self.x = [0.0, 0.0, 0.0]
+        self.d = [0.0, 0.0, 0.0]
         self.primed = False
 
-    def track(self, measured: np.ndarray) -> None:
+    def track(self, measured) -> None:
         """Follow the measurement without estimating a disturbance (on the ground)."""
-        self.x = measured.copy()
-        self.d = np.zeros(3)
+        self.x = list(measured)
+        self.d = [0.0, 0.0, 0.0]
         self.primed = True
 
-    def update(self, measured: np.ndarray, model_input: np.ndarray, w: float, dt: float, limit: float,
-               frozen: np.ndarray | None = None) -> None:
+    def update(self, measured, model_input, w: float, dt: float, limit: float,
+               frozen: tuple[bool, bool, bool] = (False, False, False)) -> None:
         if not self.primed:
             self.track(measured)
             return
-        e = measured - self.x
-        self.x = self.x + dt * (model_input + self.d + 2.0 * w * e)
-        d_new = np.minimum(np.maximum(self.d + dt * w * w * e, -limit), limit)
-        if frozen is not None:
-            d_new = np.where(frozen, self.d, d_new)
-        self.d = d_new
+        x, d = self.x, self.d
+        nx, nd = [0.0] * 3, [0.0] * 3
+        for i in range(3):
+            e = measured[i] - x[i]
+            nx[i] = x[i] + dt * (model_input[i] + d[i] + 2.0 * w * e)
+            nd[i] = d[i] if frozen[i] else min(max(d[i] + dt * w * w * e, -limit), limit)
+        self.x, self.d = nx, nd
 
 
 class Controller:
     """Implements :class:`atdm_sitl.autopilot.interfaces.Controller`. ``params`` must hold
-    :data:`atdm_sitl.autopilot.control.PARAMS` and the navigation limits (MPC_XY_VEL_MAX, ...)."""
+    :data:`atdm_sitl.autopilot.control.PARAMS` and the navigation limits (MPC_XY_VEL_MAX, ...).
+
+    The hot path (every frame) is scalar Python arithmetic on floats and tuples: the 3-vectors and the
+    6 x 4 allocation are too small for numpy's per-call cost (~1 us) to pay off."""
 
     def __init__(self, vehicle: VehicleConfig, params: ParamReader) -> None:
         missing = []
@@ -242,141 +279,206 @@ class Controller:
             raise KeyError(f"controller parameters missing from the store: {', '.join(missing)}")
         self._params = params
         self._version = params.version
-        self._g = _Gains.read(params)
+        self._read_gains()
         self.model = VehicleModel.from_vehicle(vehicle)
         m = self.model
         self.allocator = Allocator(effectiveness_matrix(m.rotor_positions_frd_m, m.rotor_directions,
                                                         m.moment_coefficient_m), m.max_thrust_n)
         self._inertia = m.inertia_frd_kg_m2
         self._inertia_inv = np.linalg.inv(m.inertia_frd_kg_m2)
+        self._j = tuple(tuple(r) for r in self._inertia.tolist())
+        self._j_inv = tuple(tuple(r) for r in self._inertia_inv.tolist())
+        self._eff = tuple(tuple(r) for r in self.allocator.effectiveness.tolist())
         self._full_thrust_n = m.rotor_count * m.max_thrust_n
         self._gravity = m.gravity_m_s2
         self._eso_rot = _Eso()
         self._eso_trans = _Eso()
+        self._no_aux = np.zeros(AUX_COUNT)
+        self._no_aux.flags.writeable = False  # shared by every output
         self.reset()
+
+    def _read_gains(self) -> None:
+        g = self._g = _Gains.read(self._params)
+        # Scalar copies for the hot path.
+        self._pos_p = tuple(g.pos_p.tolist())
+        self._vel_p = tuple(g.vel_p.tolist())
+        self._vel_i = tuple(g.vel_i.tolist())
+        self._vel_d = tuple(g.vel_d.tolist())
+        self._att_p = tuple(g.att_p.tolist())
+        self._rate_max = tuple(g.rate_max.tolist())
+        self._rate_p = tuple(g.rate_p.tolist())
+        self._rate_i = tuple(g.rate_i.tolist())
+        self._rate_d = tuple(g.rate_d.tolist())
 
     # ------------------------------------------------------------------------------------ readouts
     @property
     def velocity_integrator(self) -> np.ndarray:
         """The velocity loop's integral term (m/s^2, NED)."""
-        return self._vel_int.copy()
+        return np.array(self._vel_int)
 
     @property
     def rate_integrator(self) -> np.ndarray:
         """The rate loop's integral term (rad/s^2, FRD)."""
-        return self._rate_int.copy()
+        return np.array(self._rate_int)
 
     @property
     def disturbance_estimates(self) -> tuple[np.ndarray, np.ndarray]:
         """The observers' (rotational rad/s^2 FRD, translational m/s^2 NED) estimates; zero when off."""
-        return self._eso_rot.d.copy(), self._eso_trans.d.copy()
+        return np.array(self._eso_rot.d), np.array(self._eso_trans.d)
 
     # ------------------------------------------------------------------------------------ protocol
     def reset(self) -> None:
-        self._vel_int = np.zeros(3)
-        self._rate_int = np.zeros(3)
-        self._prev_rate: np.ndarray | None = None
-        self._rate_dot = np.zeros(3)
-        self._acc_filtered: np.ndarray | None = None
+        self._vel_int = [0.0, 0.0, 0.0]
+        self._rate_int = [0.0, 0.0, 0.0]
+        self._prev_rate: tuple | None = None
+        self._rate_dot = [0.0, 0.0, 0.0]
+        self._acc_filtered: list | None = None
         self._yaw_hold: float | None = None
         self._ground_z: float | None = None
         self._airborne = False
         self._contact_s = 0.0
         self._eso_rot.reset()
         self._eso_trans.reset()
-        self._last_alpha_applied = np.zeros(3)
-        self._last_accel_applied: np.ndarray | None = None
-        self._last_thr_saturated_z = 0  # +1 at max wanting more, -1 at min wanting less
-        self._last_xy_limited = False
+        self._last_alpha_applied = (0.0, 0.0, 0.0)
+        self._last_accel_applied: tuple | None = None
         self._last_alloc_rp_sat = False
         self._last_alloc_yaw_sat = False
-        # Read by tests and logs: the latest internals.
-        self.last_attitude_setpoint = np.array([1.0, 0.0, 0.0, 0.0])
-        self.last_rate_setpoint = np.zeros(3)
-        self.last_torque_frd_n_m = np.zeros(3)
-        self.last_thrust_n = 0.0
+        # The position loop's output, held between its updates, and when it last ran (us).
+        self._thr_sp: tuple | None = None
+        self._q_sp: tuple | None = None
+        self._body_z_sp = (0.0, 0.0, 1.0)
+        self._pos_dt_s = 0.0
+        self._last = ((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
 
     def update(self, est: EstimatorOutput, setpoint: Setpoint, dt_s: float) -> ControlOutput:
         if self._params.version != self._version:
             self._version = self._params.version
-            self._g = _Gains.read(self._params)
+            self._read_gains()
         g = self._g
         dt_s = NOMINAL_DT_S if not dt_s > 0.0 else min(dt_s, MAX_DT_S)
-        yaw = est.yaw_rad
-        if math.isfinite(setpoint.yaw_rad):
-            self._yaw_hold = float(setpoint.yaw_rad)
+        q = tuple(est.quat_ned_frd.tolist())
+        sp_yaw = setpoint.yaw_rad
+        yaw_changed = False
+        if math.isfinite(sp_yaw):
+            yaw_changed = sp_yaw != self._yaw_hold
+            self._yaw_hold = float(sp_yaw)
         elif self._yaw_hold is None:
-            self._yaw_hold = yaw
-        pos = np.asarray(est.position_ned_m, dtype=float)
+            self._yaw_hold = est.yaw_rad
+        pos = est.position_ned_m.tolist()
         if setpoint.idle_on_ground:
             self.reset()
-            self._yaw_hold = float(setpoint.yaw_rad) if math.isfinite(setpoint.yaw_rad) else yaw
-            self._ground_z = float(pos[2])
+            self._yaw_hold = float(sp_yaw) if math.isfinite(sp_yaw) else est.yaw_rad
+            self._ground_z = pos[2]
             return ControlOutput(np.full(self.model.rotor_count, g.idle), np.zeros(AUX_COUNT))
         if self._ground_z is None:
-            self._ground_z = float(pos[2])
-        vel = np.asarray(est.velocity_ned_m_s, dtype=float)
+            self._ground_z = pos[2]
+        vel = est.velocity_ned_m_s.tolist()
         if not self._airborne and (pos[2] < self._ground_z - AIRBORNE_RISE_M or vel[2] < -AIRBORNE_CLIMB_M_S):
             self._airborne = True
-        rate = np.asarray(est.angular_velocity_frd_rad_s, dtype=float)
-        rot = quat.to_matrix(est.quat_ned_frd)
+        rate = tuple(est.angular_velocity_frd_rad_s.tolist())
+        rot = quat_to_rows(q)
+        e_z = (rot[2], rot[5], rot[8])
 
-        vel_sp = self._velocity_setpoint(pos, setpoint)
-        self._ground_contact(pos, vel, vel_sp, setpoint.landing, dt_s)
-        self._update_observers(vel, rate, rot, dt_s, setpoint.landing)
-        thr_sp = self._velocity_control(vel, vel_sp, np.asarray(est.acceleration_ned_m_s2, dtype=float),
-                                        dt_s, setpoint.landing)
-        thrust_norm = float(quat.norm(thr_sp))
-        body_z = -thr_sp / thrust_norm if thrust_norm > 1e-6 else np.array([0.0, 0.0, 1.0])
-        q_sp = body_z_to_attitude(body_z, self._yaw_hold)
-        rate_sp = np.minimum(np.maximum(attitude_rate_setpoint(np.asarray(est.quat_ned_frd, dtype=float), q_sp,
-                                                               g.att_p, g.yaw_weight, rot[:, 2], body_z),
-                                        -g.rate_max), g.rate_max)
+        # Position and velocity loops: on the estimator's local-position updates (PX4 mc_pos_control).
+        # The loop's step is the sum of the frames' dt since it last ran (the callers' clock).
+        self._pos_dt_s = min(self._pos_dt_s + dt_s, MAX_DT_S)
+        if est.local_position_updated or self._thr_sp is None:
+            pos_dt = self._pos_dt_s
+            self._pos_dt_s = 0.0
+            vel_sp = self._velocity_setpoint(pos, setpoint)
+            self._ground_contact(pos, vel, vel_sp, setpoint.landing, pos_dt)
+            self._update_trans_observer(vel, pos_dt, setpoint.landing)
+            self._thr_sp = self._velocity_control(vel, vel_sp, est.acceleration_ned_m_s2.tolist(), pos_dt,
+                                                  setpoint.landing)
+            yaw_changed = True
+        if yaw_changed:
+            tx, ty, tz = self._thr_sp
+            n = math.sqrt(tx * tx + ty * ty + tz * tz)
+            self._thrust_norm = n
+            self._body_z_sp = (-tx / n, -ty / n, -tz / n) if n > 1e-6 else (0.0, 0.0, 1.0)
+            self._q_sp = _body_z_to_attitude(*self._body_z_sp, self._yaw_hold)
+        self._update_rot_observer(rate, dt_s)
+        rsp = _attitude_rate_setpoint(q, self._q_sp, self._att_p, g.yaw_weight, e_z, self._body_z_sp)
+        rm = self._rate_max
+        rate_sp = (min(max(rsp[0], -rm[0]), rm[0]), min(max(rsp[1], -rm[1]), rm[1]), min(max(rsp[2], -rm[2]), rm[2]))
         torque = self._rate_control(rate, rate_sp, dt_s)
-        thrust_n = thrust_norm * self._full_thrust_n
-        alloc = self.allocator.allocate(torque, thrust_n)
-        self._last_alloc_rp_sat = alloc.roll_pitch_scale < 1.0
-        self._last_alloc_yaw_sat = alloc.yaw_scale < 1.0
-        achieved = self.allocator.effectiveness @ alloc.thrusts_n
+        thrust_n = self._thrust_norm * self._full_thrust_n
+        alloc = self.allocator.allocate_scalar(torque, thrust_n)
+        thrusts, rp_scale, yaw_scale, _ = alloc
+        self._last_alloc_rp_sat = rp_scale < 1.0
+        self._last_alloc_yaw_sat = yaw_scale < 1.0
+        t0, t1, t2, t3, t4, t5 = thrusts
+        achieved = [e[0] * t0 + e[1] * t1 + e[2] * t2 + e[3] * t3 + e[4] * t4 + e[5] * t5 for e in self._eff]
         # What the observers will see as the model input until the next update.
-        self._last_alpha_applied = self._inertia_inv @ (achieved[0:3] - quat.cross(rate, self._inertia @ rate))
+        jw = self._mat3(self._j, rate)
+        gyro_torque = (rate[1] * jw[2] - rate[2] * jw[1], rate[2] * jw[0] - rate[0] * jw[2],
+                       rate[0] * jw[1] - rate[1] * jw[0])
+        self._last_alpha_applied = self._mat3(self._j_inv, (achieved[0] - gyro_torque[0], achieved[1] - gyro_torque[1],
+                                                            achieved[2] - gyro_torque[2]))
         mass = g.thr_hover * self._full_thrust_n / self._gravity  # the mass the thrust mapping assumes
-        self._last_accel_applied = rot @ np.array([0.0, 0.0, -achieved[3] / mass]) + np.array([0.0, 0.0, self._gravity])
-        self.last_attitude_setpoint = q_sp
-        self.last_rate_setpoint = rate_sp
-        self.last_torque_frd_n_m = torque
-        self.last_thrust_n = thrust_n
-        motors = np.sqrt(np.clip(alloc.thrusts_n / self.model.max_thrust_n, 0.0, 1.0))
-        return ControlOutput(motors, np.zeros(AUX_COUNT))
+        a_thrust = -achieved[3] / mass
+        self._last_accel_applied = (rot[2] * a_thrust, rot[5] * a_thrust, rot[8] * a_thrust + self._gravity)
+        self._last = (self._q_sp, rate_sp, torque, thrust_n)
+        t_max = self.model.max_thrust_n
+        motors = np.array([math.sqrt(min(1.0, max(0.0, t / t_max))) for t in thrusts])
+        return ControlOutput(motors, self._no_aux)
+
+    # Read by tests and logs: the latest internals (kept as floats on the hot path).
+    @property
+    def last_attitude_setpoint(self) -> np.ndarray:
+        return np.array(self._last[0])
+
+    @property
+    def last_rate_setpoint(self) -> np.ndarray:
+        return np.array(self._last[1])
+
+    @property
+    def last_torque_frd_n_m(self) -> np.ndarray:
+        return np.array(self._last[2])
+
+    @property
+    def last_thrust_n(self) -> float:
+        return self._last[3]
+
+    @staticmethod
+    def _mat3(m: tuple, v) -> tuple[float, float, float]:
+        return (m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
+                m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
+                m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2])
 
     # ------------------------------------------------------------------------------------ loops
-    def _ground_contact(self, pos: np.ndarray, vel: np.ndarray, vel_sp: np.ndarray, landing: bool, dt: float) -> None:
+    def _ground_contact(self, pos: list, vel: list, vel_sp: list, landing: bool, dt: float) -> None:
         if landing and self._airborne and vel_sp[2] > 0.0 and vel[2] < GROUND_CONTACT_SPEED_FRACTION * vel_sp[2]:
             self._contact_s += dt
         else:
             self._contact_s = 0.0
         if self._contact_s >= GROUND_CONTACT_TIME_S:
             self._airborne = False
-            self._ground_z = float(pos[2])
-            self._vel_int = np.zeros(3)
-            self._rate_int = np.zeros(3)
+            self._ground_z = pos[2]
+            self._vel_int = [0.0, 0.0, 0.0]
+            self._rate_int = [0.0, 0.0, 0.0]
             self._contact_s = 0.0
 
-    def _update_observers(self, vel: np.ndarray, rate: np.ndarray, rot: np.ndarray, dt: float, landing: bool) -> None:
-        g = self._g
-        if not (g.eso and self._airborne) or self._last_accel_applied is None:
-            self._eso_rot.track(rate)
+    def _observers_on(self) -> bool:
+        return self._g.eso and self._airborne and self._last_accel_applied is not None
+
+    def _update_trans_observer(self, vel: list, dt: float, landing: bool) -> None:
+        if not self._observers_on():
             self._eso_trans.track(vel)
             return
-        self._eso_rot.update(rate, self._last_alpha_applied, g.eso_att_w, dt, ESO_ROT_LIMIT)
-        frozen = np.array([False, False, landing])
-        self._eso_trans.update(vel, self._last_accel_applied, g.eso_pos_w, dt, ESO_TRANS_LIMIT, frozen)
+        self._eso_trans.update(vel, self._last_accel_applied, self._g.eso_pos_w, dt, ESO_TRANS_LIMIT,
+                               (False, False, landing))
 
-    def _velocity_setpoint(self, pos: np.ndarray, sp: Setpoint) -> np.ndarray:
+    def _update_rot_observer(self, rate: tuple, dt: float) -> None:
+        if not self._observers_on():
+            self._eso_rot.track(rate)
+            return
+        self._eso_rot.update(rate, self._last_alpha_applied, self._g.eso_att_w, dt, ESO_ROT_LIMIT)
+
+    def _velocity_setpoint(self, pos: list, sp: Setpoint) -> list:
         g = self._g
         out = []
-        for p_sp, v_ff, p, k in zip(sp.position_ned_m.tolist(), sp.velocity_ned_m_s.tolist(), pos.tolist(),
-                                    g.pos_p.tolist()):
+        for p_sp, v_ff, p, k in zip(sp.position_ned_m.tolist(), sp.velocity_ned_m_s.tolist(), pos, self._pos_p):
             v = k * (p_sp - p) if math.isfinite(p_sp) else 0.0
             out.append(v + v_ff if math.isfinite(v_ff) else v)
         speed_xy = math.hypot(out[0], out[1])
@@ -384,74 +486,85 @@ class Controller:
             out[0] *= g.xy_vel_max / speed_xy
             out[1] *= g.xy_vel_max / speed_xy
         out[2] = min(max(out[2], -g.z_vel_max_up), g.z_vel_max_dn)
-        return np.array(out)
+        return out
 
-    def _velocity_control(self, vel: np.ndarray, vel_sp: np.ndarray, acc_est: np.ndarray, dt: float,
-                          landing: bool) -> np.ndarray:
+    def _velocity_control(self, vel: list, vel_sp: list, acc_est: list, dt: float, landing: bool) -> tuple:
         """PX4 PositionControl::_velocityControl + _accelerationControl; returns the normalised thrust
         vector in NED (|.| = collective thrust / full thrust)."""
         g = self._g
         a_lp = _lowpass_alpha(g.veld_lp_hz, dt)
-        self._acc_filtered = acc_est.copy() if self._acc_filtered is None else \
-            self._acc_filtered + a_lp * (acc_est - self._acc_filtered)
-        vel_err = vel_sp - vel
-        acc_sp = g.vel_p * vel_err + self._vel_int - g.vel_d * self._acc_filtered
+        if self._acc_filtered is None:
+            self._acc_filtered = list(acc_est)
+        else:
+            af = self._acc_filtered
+            self._acc_filtered = [af[i] + a_lp * (acc_est[i] - af[i]) for i in range(3)]
+        af = self._acc_filtered
+        vel_err = [vel_sp[i] - vel[i] for i in range(3)]
+        acc_sp = [self._vel_p[i] * vel_err[i] + self._vel_int[i] - self._vel_d[i] * af[i] for i in range(3)]
         if g.eso and self._airborne:
-            acc_sp = acc_sp - self._eso_trans.d
+            d = self._eso_trans.d
+            acc_sp = [acc_sp[i] - d[i] for i in range(3)]
         # _accelerationControl
-        body_z = np.array([-acc_sp[0], -acc_sp[1], self._gravity])
-        body_z /= quat.norm(body_z)
-        body_z = limit_tilt(body_z, g.tilt_max_rad)
+        bx, by, bz = -acc_sp[0], -acc_sp[1], self._gravity
+        n = math.sqrt(bx * bx + by * by + bz * bz)
+        bx, by, bz = _limit_tilt(bx / n, by / n, bz / n, g.tilt_max_rad)
         collective = acc_sp[2] * (g.thr_hover / self._gravity) - g.thr_hover
-        collective /= float(body_z[2])
+        collective /= bz
         collective = min(collective, -g.thr_min)
-        thr_sp = body_z * collective
+        tx, ty, tz = bx * collective, by * collective, bz * collective
         # Saturation: vertical first, keeping THR_XY_MARGIN of horizontal thrust (PX4).
-        thr_xy = thr_sp[0:2].copy()
-        xy_norm = float(quat.norm(thr_xy))
+        xy_norm = math.hypot(tx, ty)
         allocated_xy = min(xy_norm, THR_XY_MARGIN)
         z_max = math.sqrt(max(0.0, g.thr_max**2 - allocated_xy**2))
         sat_z = 0
-        if thr_sp[2] < -z_max:
-            thr_sp[2] = -z_max
+        if tz < -z_max:
+            tz = -z_max
             sat_z = 1
-        elif -thr_sp[2] <= g.thr_min + 1e-9:
+        elif -tz <= g.thr_min + 1e-9:
             sat_z = -1
-        xy_max = math.sqrt(max(0.0, g.thr_max**2 - thr_sp[2] ** 2))
+        xy_max = math.sqrt(max(0.0, g.thr_max**2 - tz**2))
         xy_limited = False
         if xy_norm > xy_max:
-            thr_sp[0:2] = thr_xy * (xy_max / xy_norm)
+            tx, ty = tx * (xy_max / xy_norm), ty * (xy_max / xy_norm)
             xy_limited = True
         # Integrators (PX4: stop the vertical one while its output saturates in the error's direction).
         # With the observers on, their disturbance estimate is the integral action (ADRC); a second
         # integrator would only wind up during manoeuvres and unwind slowly afterwards.
         if self._airborne and not g.eso:
-            e = vel_err.copy()
+            e = list(vel_err)
             if (sat_z == 1 and e[2] <= 0.0) or (sat_z == -1 and e[2] >= 0.0) or landing:
                 e[2] = 0.0
-            if xy_limited or body_z[2] < math.cos(g.tilt_max_rad) + 1e-9:
-                e[0:2] = 0.0
-            self._vel_int = self._vel_int + e * g.vel_i * dt
-            self._vel_int[0:2] = np.clip(self._vel_int[0:2], -VEL_INTEGRATOR_LIMIT_XY, VEL_INTEGRATOR_LIMIT_XY)
-            self._vel_int[2] = min(max(self._vel_int[2], -self._gravity), self._gravity)
-        return thr_sp
+            if xy_limited or bz < math.cos(g.tilt_max_rad) + 1e-9:
+                e[0] = e[1] = 0.0
+            vi = [self._vel_int[i] + e[i] * self._vel_i[i] * dt for i in range(3)]
+            lim = VEL_INTEGRATOR_LIMIT_XY
+            self._vel_int = [min(max(vi[0], -lim), lim), min(max(vi[1], -lim), lim),
+                             min(max(vi[2], -self._gravity), self._gravity)]
+        return (tx, ty, tz)
 
-    def _rate_control(self, rate: np.ndarray, rate_sp: np.ndarray, dt: float) -> np.ndarray:
+    def _rate_control(self, rate: tuple, rate_sp: tuple, dt: float) -> tuple:
         g = self._g
-        if self._prev_rate is None:
-            self._prev_rate = rate.copy()
-        raw_dot = (rate - self._prev_rate) / dt
-        self._prev_rate = rate.copy()
-        self._rate_dot = self._rate_dot + _lowpass_alpha(g.dterm_hz, dt) * (raw_dot - self._rate_dot)
-        err = rate_sp - rate
-        alpha = g.rate_p * err + self._rate_int - g.rate_d * self._rate_dot
+        prev = rate if self._prev_rate is None else self._prev_rate
+        self._prev_rate = rate
+        a = _lowpass_alpha(g.dterm_hz, dt)
+        rd = self._rate_dot
+        rd = [rd[i] + a * ((rate[i] - prev[i]) / dt - rd[i]) for i in range(3)]
+        self._rate_dot = rd
+        err = [rate_sp[i] - rate[i] for i in range(3)]
+        ri = self._rate_int
+        alpha = [self._rate_p[i] * err[i] + ri[i] - self._rate_d[i] * rd[i] for i in range(3)]
         if g.eso and self._airborne:
-            alpha = alpha - self._eso_rot.d
+            d = self._eso_rot.d
+            alpha = [alpha[i] - d[i] for i in range(3)]
         if self._airborne and not g.eso:
-            e = err.copy()
+            e = err
             if self._last_alloc_rp_sat:
-                e[0:2] = 0.0
+                e = [0.0, 0.0, e[2]]
             if self._last_alloc_yaw_sat:
-                e[2] = 0.0
-            self._rate_int = np.clip(self._rate_int + g.rate_i * e * dt, -RATE_INTEGRATOR_LIMIT, RATE_INTEGRATOR_LIMIT)
-        return self._inertia @ alpha + quat.cross(rate, self._inertia @ rate)
+                e = [e[0], e[1], 0.0]
+            lim = RATE_INTEGRATOR_LIMIT
+            self._rate_int = [min(max(ri[i] + self._rate_i[i] * e[i] * dt, -lim), lim) for i in range(3)]
+        ja = self._mat3(self._j, alpha)
+        jw = self._mat3(self._j, rate)
+        return (ja[0] + rate[1] * jw[2] - rate[2] * jw[1], ja[1] + rate[2] * jw[0] - rate[0] * jw[2],
+                ja[2] + rate[0] * jw[1] - rate[1] * jw[0])

@@ -1,23 +1,35 @@
-"""An error-state (multiplicative) Kalman filter: inertial navigation driven by the IMU, corrected by
-position, velocity, height and heading measurements.
+"""An error-state (multiplicative) Kalman filter on down-sampled IMU data, PX4 EKF2's structure:
+the covariance is predicted and measurements fused at the FILTER rate (EKF2_PREDICT_US, 10 ms
+target) from accumulated delta angles and delta velocities; :mod:`.output_predictor` carries the
+state to every IMU sample for the controllers.
 
 Nominal state: position and velocity (NED, m and m/s), attitude quaternion q (FRD -> NED), gyro bias
-and accelerometer bias (FRD). The 15-element error state is [dp, dv, dtheta, dbg, dba] with the
-attitude error on the BODY side, q_true = q (x) Exp(dtheta) (Sola, "Quaternion kinematics for the
-error-state Kalman filter", 2017, sections 5 and 7, "local" angular error). After every update the
-error is injected into the nominal state and reset to zero.
+(rad/s) and accelerometer bias (m/s^2, FRD). The 15-element error state is [dp, dv, dtheta, dbg, dba]
+with the attitude error on the BODY side, q_true = q (x) Exp(dtheta) (Sola, "Quaternion kinematics
+for the error-state Kalman filter", 2017, sections 5 and 7, "local" angular error). After every
+update the error is injected into the nominal state and reset to zero.
 
-Error dynamics (Sola eq. 269, local error; f and w are bias-corrected IMU readings, R = R(q))::
+Prediction over one filter interval dt with the accumulated, bias-corrected delta angle da and delta
+velocity dv (dv expressed in the body frame at the END of the interval, as PX4's ImuDownSampler
+delivers it)::
 
-    dp' = dv
-    dv' = -R [f]x dtheta - R dba + w_a
-    dth' = -[w]x dtheta - dbg + w_g
-    dbg' = w_bg,  dba' = w_ba
+    q+ = q (x) Exp(da)         v+ = v + R(q+) dv + g dt        p+ = p + (v + v+) dt / 2
 
-discretised to first order (Phi = I + F dt) at the IMU rate: 250 Hz, where the neglected terms
-(|w| dt)^2 stay below 1e-4 for rates under 2.5 rad/s.
+Error transition (Sola eq. 269, local error, first order in dt; R = R(q+))::
 
-Pure numpy, no clock, no sensors: :mod:`estimator` decides what to fuse and when.
+    dp+ = dp + dv dt
+    dv+ = dv - R [dv]x dtheta - R dt dba
+    dth+ = (I - [da]x) dtheta - dt dbg
+
+Process noise: the white accelerometer/gyro noise of every IMU sample (EKF2_ACC_NOISE,
+EKF2_GYR_NOISE, sigma per sample as PX4 EKF2 applies them) summed over the samples of the interval,
+so the covariance grows at the same rate per second whatever the down-sampling; bias random walks
+likewise.
+
+Measurements are fused one scalar at a time (PX4 EKF2's sequential fusion) with sparse Jacobians,
+so an update costs a few vector operations instead of m x 15 matrix algebra.
+
+Pure numpy/math, no clock, no sensors: :mod:`estimator` decides what to fuse and when.
 """
 
 from __future__ import annotations
@@ -27,24 +39,22 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atdm_sitl.autopilot.estimation import quaternion as quat
-from atdm_sitl.frames import skew
-
 N_STATES = 15
-P_, V_, TH_, BG_, BA_ = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 #: Indices of the error state, for building measurement Jacobians.
 IDX_POS, IDX_VEL, IDX_ATT, IDX_BG, IDX_BA = 0, 3, 6, 9, 12
 
 
 @dataclass(frozen=True, slots=True)
 class ProcessNoise:
-    """Continuous-time noise sigmas: accelerometer (m/s^2) and gyro (rad/s) white noise taken per
-    IMU sample as PX4 EKF2 does (EKF2_ACC_NOISE, EKF2_GYR_NOISE), bias random walks (m/s^3, rad/s^2)."""
+    """Noise sigmas: accelerometer (m/s^2) and gyro (rad/s) white noise per IMU sample as PX4 EKF2
+    takes them (EKF2_ACC_NOISE, EKF2_GYR_NOISE), bias random walks (m/s^3, rad/s^2), and the IMU
+    sample interval (s) they are per."""
 
     accel_m_s2: float
     gyro_rad_s: float
     accel_bias_m_s3: float
     gyro_bias_rad_s2: float
+    imu_dt_s: float = 0.004
 
 
 @dataclass(frozen=True, slots=True)
@@ -56,122 +66,217 @@ class FusionResult:
     test_ratio: float
 
 
+def quat_multiply(p: tuple, q: tuple) -> tuple:
+    """Hamilton product of two (w, x, y, z) tuples (scalar arithmetic)."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return (pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw)
+
+
+def quat_exp(x: float, y: float, z: float) -> tuple:
+    """Unit quaternion of a rotation vector (rad)."""
+    angle = math.sqrt(x * x + y * y + z * z)
+    if angle < 1e-9:
+        n = math.sqrt(1.0 + 0.25 * angle * angle)
+        return (1.0 / n, 0.5 * x / n, 0.5 * y / n, 0.5 * z / n)
+    s = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), s * x, s * y, s * z)
+
+
+def quat_normalise(q: tuple) -> tuple:
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return (w / n, x / n, y / n, z / n)
+
+
+def quat_to_rows(q: tuple) -> tuple:
+    """The rotation matrix of a unit quaternion as a flat 9-tuple, row-major."""
+    w, x, y, z = q
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
+#: Flat indices (row * 15 + column) of the transition matrix entries predict() rewrites each step:
+#: the dv/dtheta and dv/dba blocks row by row, then the off-diagonal of dtheta/dtheta.
+_PHI_VARYING = np.array(
+    [r * N_STATES + c for r in range(3, 6) for c in range(6, 9)]
+    + [r * N_STATES + c for r in range(3, 6) for c in range(12, 15)]
+    + [6 * N_STATES + 7, 6 * N_STATES + 8, 7 * N_STATES + 6, 7 * N_STATES + 8, 8 * N_STATES + 6, 8 * N_STATES + 7])
+
+
 class ErrorStateKalmanFilter:
-    """See the module docstring. ``gravity_m_s2`` points down (+z NED)."""
+    """See the module docstring. ``gravity_m_s2`` points down (+z NED).
+
+    The nominal state is kept in Python floats (``pos``, ``vel``, ``quat`` tuples; ``gyro_bias``,
+    ``accel_bias`` lists); the covariance is a preallocated 15 x 15 numpy array."""
 
     def __init__(self, gravity_m_s2: float) -> None:
-        self.gravity_ned_m_s2 = np.array([0.0, 0.0, gravity_m_s2])
-        self.position_ned_m = np.zeros(3)
-        self.velocity_ned_m_s = np.zeros(3)
-        self.quat_ned_frd = np.array([1.0, 0.0, 0.0, 0.0])
-        self.gyro_bias_rad_s = np.zeros(3)
-        self.accel_bias_m_s2 = np.zeros(3)
+        self.gravity_m_s2 = float(gravity_m_s2)
+        self.pos = [0.0, 0.0, 0.0]
+        self.vel = [0.0, 0.0, 0.0]
+        self.quat = (1.0, 0.0, 0.0, 0.0)
+        self.rot = quat_to_rows(self.quat)
+        self.gyro_bias = [0.0, 0.0, 0.0]
+        self.accel_bias = [0.0, 0.0, 0.0]
         self.covariance = np.eye(N_STATES)
-        self.rotation_ned_frd = np.eye(3)
-        self.acceleration_ned_m_s2 = np.zeros(3)
-        self.angular_velocity_frd_rad_s = np.zeros(3)
-        self._eye = np.eye(N_STATES)
-        self._phi_key: tuple | None = None
         self._phi = np.eye(N_STATES)
         self._q_diag = np.zeros(N_STATES)
+        self._q_key: tuple | None = None
 
-    def initialise(self, quat_ned_frd: np.ndarray, sigmas: np.ndarray) -> None:
+    # ---- numpy views, for tests and logs ----------------------------------------------------------
+    @property
+    def position_ned_m(self) -> np.ndarray:
+        return np.array(self.pos)
+
+    @property
+    def velocity_ned_m_s(self) -> np.ndarray:
+        return np.array(self.vel)
+
+    @property
+    def quat_ned_frd(self) -> np.ndarray:
+        return np.array(self.quat)
+
+    @property
+    def rotation_ned_frd(self) -> np.ndarray:
+        return np.array(self.rot).reshape(3, 3)
+
+    @property
+    def gyro_bias_rad_s(self) -> np.ndarray:
+        return np.array(self.gyro_bias)
+
+    @property
+    def accel_bias_m_s2(self) -> np.ndarray:
+        return np.array(self.accel_bias)
+
+    def initialise(self, quat_ned_frd, sigmas) -> None:
         """Start at rest at the origin with attitude ``quat_ned_frd`` and a diagonal covariance of the
         15 standard deviations ``sigmas``."""
-        self.position_ned_m = np.zeros(3)
-        self.velocity_ned_m_s = np.zeros(3)
-        self.quat_ned_frd = np.asarray(quat_ned_frd, dtype=float) / np.linalg.norm(quat_ned_frd)
-        self.rotation_ned_frd = quat.to_matrix(self.quat_ned_frd)
-        self.gyro_bias_rad_s = np.zeros(3)
-        self.accel_bias_m_s2 = np.zeros(3)
+        self.pos = [0.0, 0.0, 0.0]
+        self.vel = [0.0, 0.0, 0.0]
+        self.quat = quat_normalise(tuple(float(c) for c in quat_ned_frd))
+        self.rot = quat_to_rows(self.quat)
+        self.gyro_bias = [0.0, 0.0, 0.0]
+        self.accel_bias = [0.0, 0.0, 0.0]
         self.covariance = np.diag(np.square(np.asarray(sigmas, dtype=float)))
 
-    def predict(self, accel_frd_m_s2: np.ndarray, gyro_frd_rad_s: np.ndarray, dt_s: float,
-                noise: ProcessNoise) -> None:
-        """Propagate the nominal state and the covariance over one IMU interval."""
-        f = accel_frd_m_s2 - self.accel_bias_m_s2
-        w = gyro_frd_rad_s - self.gyro_bias_rad_s
-        r = self.rotation_ned_frd
-        acc = r @ f + self.gravity_ned_m_s2
-        self.position_ned_m = self.position_ned_m + self.velocity_ned_m_s * dt_s + 0.5 * acc * dt_s * dt_s
-        self.velocity_ned_m_s = self.velocity_ned_m_s + acc * dt_s
-        self.quat_ned_frd = quat.multiply(self.quat_ned_frd, quat.exp_map(w * dt_s))
-        self.quat_ned_frd /= math.sqrt(float(self.quat_ned_frd @ self.quat_ned_frd))
-        self.rotation_ned_frd = quat.to_matrix(self.quat_ned_frd)
-        self.acceleration_ned_m_s2 = acc
-        self.angular_velocity_frd_rad_s = w
+    def predict(self, delta_angle: tuple, delta_velocity: tuple, dt_s: float, noise: ProcessNoise) -> None:
+        """Propagate the nominal state and the covariance over one filter interval of ``dt_s`` with
+        the RAW accumulated delta angle (rad) and delta velocity (m/s, body frame at the interval's
+        end); the bias estimates are removed here."""
+        bg, ba = self.gyro_bias, self.accel_bias
+        ax, ay, az = (delta_angle[0] - bg[0] * dt_s, delta_angle[1] - bg[1] * dt_s, delta_angle[2] - bg[2] * dt_s)
+        fx, fy, fz = (delta_velocity[0] - ba[0] * dt_s, delta_velocity[1] - ba[1] * dt_s,
+                      delta_velocity[2] - ba[2] * dt_s)
+        q = quat_normalise(quat_multiply(self.quat, quat_exp(ax, ay, az)))
+        r = quat_to_rows(q)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
+        dvn = r00 * fx + r01 * fy + r02 * fz
+        dve = r10 * fx + r11 * fy + r12 * fz
+        dvd = r20 * fx + r21 * fy + r22 * fz + self.gravity_m_s2 * dt_s
+        v0 = self.vel
+        v1 = [v0[0] + dvn, v0[1] + dve, v0[2] + dvd]
+        p = self.pos
+        h = 0.5 * dt_s
+        self.pos = [p[0] + (v0[0] + v1[0]) * h, p[1] + (v0[1] + v1[1]) * h, p[2] + (v0[2] + v1[2]) * h]
+        self.vel = v1
+        self.quat = q
+        self.rot = r
 
-        phi, q_diag = self._transition(dt_s, noise)
-        # The attitude-dependent blocks; the constant ones (I dt) are cached per dt.
-        phi[V_, TH_] = -(r @ skew(f)) * dt_s
-        phi[V_, BA_] = -r * dt_s
-        wx, wy, wz = w * dt_s
-        phi[6, 7], phi[6, 8], phi[7, 6], phi[7, 8], phi[8, 6], phi[8, 7] = wz, -wy, -wz, wx, wy, -wx
-        p = phi @ self.covariance @ phi.T
-        p.flat[:: N_STATES + 1] += q_diag
-        self.covariance = 0.5 * (p + p.T)
+        # The 27 attitude/rate-dependent entries of the transition matrix, written in one fancy-index
+        # assignment (the constant I dt blocks are set when dt changes, in _process_noise).
+        self._phi.flat[_PHI_VARYING] = (
+            # dv/dtheta = -R [dv]x, with [dv]x = [[0, -fz, fy], [fz, 0, -fx], [-fy, fx, 0]]
+            r02 * fy - r01 * fz, r00 * fz - r02 * fx, r01 * fx - r00 * fy,
+            r12 * fy - r11 * fz, r10 * fz - r12 * fx, r11 * fx - r10 * fy,
+            r22 * fy - r21 * fz, r20 * fz - r22 * fx, r21 * fx - r20 * fy,
+            # dv/dba = -R dt
+            -r00 * dt_s, -r01 * dt_s, -r02 * dt_s, -r10 * dt_s, -r11 * dt_s, -r12 * dt_s,
+            -r20 * dt_s, -r21 * dt_s, -r22 * dt_s,
+            # dtheta/dtheta = I - [da]x (off-diagonal part)
+            az, -ay, -az, ax, ay, -ax,
+        )
+        q_diag = self._process_noise(dt_s, noise)
+        phi = self._phi
+        pm = phi @ self.covariance @ phi.T
+        pm.flat[:: N_STATES + 1] += q_diag
+        self.covariance = 0.5 * (pm + pm.T)
 
-    def _transition(self, dt_s: float, noise: ProcessNoise) -> tuple[np.ndarray, np.ndarray]:
-        """The transition matrix with its constant blocks for this dt, and the process noise diagonal
-        (cached: the IMU interval is constant in lockstep)."""
+    def _process_noise(self, dt_s: float, noise: ProcessNoise) -> np.ndarray:
+        """Variance added over ``dt_s``: per-IMU-sample variances times the number of samples
+        (cached: the filter interval is constant in lockstep)."""
         key = (dt_s, noise)
-        if key != self._phi_key:
-            phi = np.eye(N_STATES)
-            phi[P_, V_] = np.eye(3) * dt_s
-            phi[TH_, BG_] = -np.eye(3) * dt_s
-            self._phi = phi
+        if key != self._q_key:
+            phi = self._phi
+            for i in range(3):
+                phi[i, 3 + i] = dt_s
+                phi[6 + i, 9 + i] = -dt_s
+            samples = dt_s / noise.imu_dt_s
+            t = noise.imu_dt_s
             q = np.zeros(N_STATES)
-            q[V_] = (noise.accel_m_s2 * dt_s) ** 2
-            q[TH_] = (noise.gyro_rad_s * dt_s) ** 2
-            q[BG_] = (noise.gyro_bias_rad_s2 * dt_s) ** 2
-            q[BA_] = (noise.accel_bias_m_s3 * dt_s) ** 2
+            q[3:6] = samples * (noise.accel_m_s2 * t) ** 2
+            q[6:9] = samples * (noise.gyro_rad_s * t) ** 2
+            q[9:12] = samples * (noise.gyro_bias_rad_s2 * t) ** 2
+            q[12:15] = samples * (noise.accel_bias_m_s3 * t) ** 2
             self._q_diag = q
-            self._phi_key = key
-        return self._phi, self._q_diag
+            self._q_key = key
+        return self._q_diag
 
-    def fuse(self, h: np.ndarray, innovation: np.ndarray, variance: np.ndarray, gate_sigma: float) -> FusionResult:
-        """Kalman update with measurement Jacobian ``h`` (m x 15), innovation z - h(x) (m) and
-        measurement variances (m). Rejected (no change) if any axis's innovation exceeds
-        ``gate_sigma`` standard deviations of its innovation variance."""
+    # ---- fusion ---------------------------------------------------------------------------------
+    def innovation_variance(self, index: int, variance: float) -> float:
+        """H P H^T + R for a measurement of one state component."""
+        return float(self.covariance[index, index]) + variance
+
+    def fuse_state(self, index: int, innovation: float, variance: float, gate_sigma: float) -> FusionResult:
+        """Scalar update of a direct measurement of error-state component ``index`` (H = e_index)."""
         p = self.covariance
-        ph_t = p @ h.T
-        s = h @ ph_t + np.diag(variance)
-        ratio = float(np.max(innovation * innovation / (np.diag(s) * gate_sigma * gate_sigma)))
-        if ratio > 1.0:
+        ph = p[:, index].copy()
+        s = float(ph[index]) + variance
+        return self._update(ph, s, innovation, gate_sigma)
+
+    def fuse_sparse(self, indices: tuple[int, ...], h: tuple[float, ...], innovation: float, variance: float,
+                    gate_sigma: float) -> FusionResult:
+        """Scalar update with a Jacobian whose only non-zero entries are ``h`` at ``indices``."""
+        p = self.covariance
+        ph = p[:, indices] @ np.asarray(h)
+        s = float(sum(hi * ph[i] for i, hi in zip(indices, h))) + variance
+        return self._update(ph, s, innovation, gate_sigma)
+
+    def _update(self, ph: np.ndarray, s: float, innovation: float, gate_sigma: float) -> FusionResult:
+        ratio = innovation * innovation / (s * gate_sigma * gate_sigma)
+        if not ratio <= 1.0:
             return FusionResult(False, ratio)
-        k = ph_t / s[0, 0] if len(innovation) == 1 else np.linalg.solve(s, ph_t.T).T
-        dx = k @ innovation
-        # P - K H P (H P = ph_t^T), re-symmetrised; the Joseph form costs three 15x15 products more
-        # per update for no difference we could measure in float64 at these update rates.
-        p = p - k @ ph_t.T
-        self.covariance = 0.5 * (p + p.T)
-        self._inject(dx)
+        k = ph / s
+        # P - K H P (H P = ph^T): symmetric by construction; predict() re-symmetrises. The Joseph form
+        # costs three 15x15 products more per update for no difference we could measure in float64.
+        self.covariance -= np.outer(k, ph)
+        self._inject((k * innovation).tolist())
         return FusionResult(True, ratio)
 
-    def _inject(self, dx: np.ndarray) -> None:
-        self.position_ned_m = self.position_ned_m + dx[P_]
-        self.velocity_ned_m_s = self.velocity_ned_m_s + dx[V_]
-        self.quat_ned_frd = quat.multiply(self.quat_ned_frd, quat.exp_map(dx[TH_]))
-        self.quat_ned_frd /= math.sqrt(float(self.quat_ned_frd @ self.quat_ned_frd))
-        self.rotation_ned_frd = quat.to_matrix(self.quat_ned_frd)
-        self.gyro_bias_rad_s = self.gyro_bias_rad_s + dx[BG_]
-        self.accel_bias_m_s2 = self.accel_bias_m_s2 + dx[BA_]
+    def _inject(self, dx: list[float]) -> None:
+        p, v, bg, ba = self.pos, self.vel, self.gyro_bias, self.accel_bias
+        self.pos = [p[0] + dx[0], p[1] + dx[1], p[2] + dx[2]]
+        self.vel = [v[0] + dx[3], v[1] + dx[4], v[2] + dx[5]]
+        self.quat = quat_normalise(quat_multiply(self.quat, quat_exp(dx[6], dx[7], dx[8])))
+        self.rot = quat_to_rows(self.quat)
+        self.gyro_bias = [bg[0] + dx[9], bg[1] + dx[10], bg[2] + dx[11]]
+        self.accel_bias = [ba[0] + dx[12], ba[1] + dx[13], ba[2] + dx[14]]
         # The reset Jacobian I - [dtheta/2]x is within 1e-3 of identity for the corrections seen
         # after alignment; PX4's EKF2 also leaves it out.
 
-    def yaw_jacobian(self) -> np.ndarray:
-        """d(yaw)/d(dtheta) for the body-side attitude error (1 x 15), exact for any tilt short of
-        vertical: yaw = atan2(R10, R00) and dR = R [dtheta]x."""
-        r = self.rotation_ned_frd
-        den = r[0, 0] ** 2 + r[1, 0] ** 2
-        h = np.zeros((1, N_STATES))
-        h[0, IDX_ATT + 1] = (r[1, 0] * r[0, 2] - r[0, 0] * r[1, 2]) / den
-        h[0, IDX_ATT + 2] = (r[0, 0] * r[1, 1] - r[1, 0] * r[0, 1]) / den
-        return h
+    def yaw_jacobian(self) -> tuple[tuple[int, int], tuple[float, float]]:
+        """d(yaw)/d(dtheta) for the body-side attitude error, exact for any tilt short of vertical:
+        yaw = atan2(R10, R00) and dR = R [dtheta]x; (indices, values) of its two non-zeros."""
+        r00, r01, r02, r10, r11, r12 = self.rot[:6]
+        den = r00 * r00 + r10 * r10
+        return (IDX_ATT + 1, IDX_ATT + 2), ((r10 * r02 - r00 * r12) / den, (r00 * r11 - r10 * r01) / den)
 
-    def reset_horizontal_position(self, position_ne_m: np.ndarray, sigma_m: float) -> None:
+    def reset_horizontal_position(self, north_m: float, east_m: float, sigma_m: float) -> None:
         """Jump the horizontal position (EKF2's position reset when GPS starts being used)."""
-        self.position_ned_m = np.array([position_ne_m[0], position_ne_m[1], self.position_ned_m[2]])
+        self.pos = [north_m, east_m, self.pos[2]]
         self.covariance[0:2, :] = 0.0
         self.covariance[:, 0:2] = 0.0
         self.covariance[0, 0] = self.covariance[1, 1] = sigma_m**2
@@ -179,9 +284,10 @@ class ErrorStateKalmanFilter:
     def tilt_sigma_rad(self) -> float:
         """Standard deviation of the tilt (roll/pitch) error, world-frame horizontal axes."""
         r = self.rotation_ned_frd
-        p_world = r @ self.covariance[TH_, TH_] @ r.T
+        p_world = r @ self.covariance[6:9, 6:9] @ r.T
         return math.sqrt(max(p_world[0, 0], p_world[1, 1]))
 
     def yaw_sigma_rad(self) -> float:
-        h = self.yaw_jacobian()
-        return math.sqrt(float((h @ self.covariance @ h.T)[0, 0]))
+        (i, j), (hi, hj) = self.yaw_jacobian()
+        p = self.covariance
+        return math.sqrt(max(0.0, hi * hi * p[i, i] + 2.0 * hi * hj * p[i, j] + hj * hj * p[j, j]))

@@ -6,8 +6,14 @@ Design (PX4 EKF2's structure, simplified; see :mod:`.ekf` for the filter):
    samples are averaged; tilt comes from the specific force (at rest it is -g in body axes), heading
    from the tilt-compensated magnetic field plus the World Magnetic Model declination at the
    vehicle's home (what PX4 stores as EKF2_MAG_DECL). The baro height reference is averaged too.
-2. **Inertial prediction** at every HIL_SENSOR (250 Hz) with the IMU's specific force and rate.
-3. **Corrections**: baro height (50 Hz, height reference: PX4's EKF2_HGT_REF = baro), magnetic
+2. **Inertial prediction** at the filter rate (PX4 EKF2_PREDICT_US, 10 ms target: every second
+   HIL_SENSOR, 125 Hz) from the IMU samples summed into a delta angle and a delta velocity; the
+   output predictor integrates every sample (250 Hz) for the controllers and tracks the filter
+   (:mod:`.output_predictor`). ``EstimatorOutput.local_position_updated`` marks the frames on which
+   the filter ran (PX4 publishes vehicle_local_position then, and mc_pos_control runs on it).
+3. **Corrections** at the first filter update after they arrive (at most one IMU period later), one
+   scalar at a time (PX4's sequential fusion): baro height (50 Hz, height reference: PX4's
+   EKF2_HGT_REF = baro), magnetic
    heading only (100 Hz; the magnetometer never tilts the attitude), and, once the GPS checks have
    passed for EKF2_REQ_GPS_H, GPS horizontal position and 3-D velocity. Tilt is observable through
    the velocity corrections (a tilt error makes the predicted velocity drift as g * tilt).
@@ -38,7 +44,8 @@ import numpy as np
 from pygeomag import GeoMag
 
 from atdm_sitl.autopilot.estimation import quaternion as quat
-from atdm_sitl.autopilot.estimation.ekf import IDX_POS, IDX_VEL, N_STATES, ErrorStateKalmanFilter, ProcessNoise
+from atdm_sitl.autopilot.estimation.ekf import IDX_POS, IDX_VEL, ErrorStateKalmanFilter, ProcessNoise
+from atdm_sitl.autopilot.estimation.output_predictor import ImuDownSampler, OutputPredictor
 from atdm_sitl.autopilot.estimation.parameters import PARAMS
 from atdm_sitl.autopilot.geo import geo_to_ned
 from atdm_sitl.autopilot.interfaces import (
@@ -56,7 +63,8 @@ from atdm_sitl.vehicle.config import VehicleConfig
 #: 2026.0 is the simulated date of the magnetometer model too (sensors/mag.py), so the declination
 #: the estimator assumes is the one the simulated field has, as with a correctly set EKF2_MAG_DECL.
 WMM_DECIMAL_YEAR = 2026.0
-#: The past states kept for delayed measurements: 0.51 s at 250 Hz (covers EKF2_GPS_DELAY max, 300 ms).
+#: The past filter states kept for delayed measurements: 1 s at the 125 Hz filter rate (covers
+#: EKF2_GPS_DELAY max, 300 ms).
 BUFFER_LENGTH = 128
 #: A sensor counts as updating if its last sample is younger than this (s): ~10 periods of the mag
 #: (100 Hz) and baro (50 Hz), 5 periods of a 10 Hz GPS.
@@ -67,7 +75,7 @@ GPS_TIMEOUT_S = 0.5
 ACCEL_RANGE_M_S2 = 18 * 9.80665
 GYRO_RANGE_RAD_S = math.radians(1000.0)
 MAG_RANGE_GAUSS = (0.1, 1.5)
-#: Fake position fusion before GPS is used: every 5th IMU sample (50 Hz), 0.5 m sigma (EKF2 uses
+#: Fake position fusion before GPS is used: every 5th filter update (25 Hz), 0.5 m sigma (EKF2 uses
 #: its last position with EKF2_NOAID_NOISE-like sigma while static on the ground).
 FAKE_POS_DECIMATION = 5
 FAKE_POS_SIGMA_M = 0.5
@@ -76,9 +84,9 @@ FAKE_POS_GATE = 10.0
 #: accelerometer bias of 0.2 m/s^2 — EKF2_ABIAS_INIT — tilts the gravity alignment by 0.02 rad);
 #: yaw 0.2 rad before the first heading fusion; gyro bias 0.01 rad/s, accel bias 0.2 m/s^2.
 INITIAL_SIGMAS = np.array([0.5] * 3 + [0.5] * 3 + [0.03, 0.03, 0.2] + [0.01] * 3 + [0.2] * 3)
-#: The attitude standard deviations behind ``attitude_ok`` are evaluated every 25th frame (10 Hz):
-#: they change on the scale of seconds.
-SIGMA_DECIMATION = 25
+#: The attitude standard deviations behind ``attitude_ok`` are evaluated every 12th filter update
+#: (~10 Hz): they change on the scale of seconds.
+SIGMA_DECIMATION = 12
 #: A nominal step for the first frame and a cap for stalls (s).
 NOMINAL_DT_S = 0.004
 MAX_DT_S = 0.05
@@ -100,6 +108,9 @@ class _Settings:
     head_noise_rad: float
     noise: ProcessNoise
     noaid_timeout_us: int
+    predict_dt_s: float
+    tau_vel_s: float
+    tau_pos_s: float
     align_s: float
     tilt_sd_max_rad: float
     yaw_sd_max_rad: float
@@ -115,8 +126,10 @@ class _Settings:
             baro_noise_m=p.get("EKF2_BARO_NOISE"), baro_gate=p.get("EKF2_BARO_GATE"),
             head_noise_rad=p.get("EKF2_HEAD_NOISE"),
             noise=ProcessNoise(p.get("EKF2_ACC_NOISE"), p.get("EKF2_GYR_NOISE"), p.get("EKF2_ACC_B_NOISE"),
-                               p.get("EKF2_GYR_B_NOISE")),
+                               p.get("EKF2_GYR_B_NOISE"), NOMINAL_DT_S),
             noaid_timeout_us=int(p.get("EKF2_NOAID_TOUT")),
+            predict_dt_s=p.get("EKF2_PREDICT_US") * 1e-6,
+            tau_vel_s=p.get("EKF2_TAU_VEL"), tau_pos_s=p.get("EKF2_TAU_POS"),
             align_s=p.get("ATDM_EKF_ALIGN"),
             tilt_sd_max_rad=math.radians(p.get("ATDM_EKF_TILT_SD")),
             yaw_sd_max_rad=math.radians(p.get("ATDM_EKF_YAW_SD")),
@@ -147,10 +160,18 @@ class Estimator:
         env = vehicle.environment
         self._declination_rad = magnetic_declination_rad(env.home_lat_deg, env.home_lon_deg, env.home_alt_m)
         self._ekf = ErrorStateKalmanFilter(env.gravity_m_s2)
+        self._out = OutputPredictor(env.gravity_m_s2, self._cfg.tau_vel_s, self._cfg.tau_pos_s)
+        self._downsampler = ImuDownSampler(self._cfg.predict_dt_s, NOMINAL_DT_S)
+        self._filter_updates = 0
+        # Measurements waiting for the next filter update (the latest of each kind).
+        self._pending_baro_m: float | None = None
+        self._pending_mag: tuple | None = None
+        self._pending_gps: GpsSample | None = None
         self._gravity = env.gravity_m_s2
         self._last_time_us: int | None = None
         self._frames = 0
         self._sigmas = (math.inf, math.inf)
+        self._health_cache: tuple[EstimatorHealth, str] | None = None
         # alignment
         self._aligned = False
         self._align_start_us: int | None = None
@@ -176,6 +197,7 @@ class Estimator:
         self._buf_t = np.full(BUFFER_LENGTH, -1, dtype=np.int64)
         self._buf_x = np.zeros((BUFFER_LENGTH, 6))
         self._buf_i = 0
+        self._buf_corr = [0.0] * 6  # the corrections made since the start (see _shift_buffer)
 
     # ------------------------------------------------------------------------------------ public
     @property
@@ -193,33 +215,64 @@ class Estimator:
         dt = min(dt, MAX_DT_S)
         self._last_time_us = t
         self._frames += 1
-        accel, gyro = frame.accel_frd_m_s2, frame.gyro_frd_rad_s
-        self._imu_plausible = bool(np.all(np.isfinite(accel)) and np.all(np.isfinite(gyro))
-                                   and np.linalg.norm(accel) < ACCEL_RANGE_M_S2
-                                   and np.linalg.norm(gyro) < GYRO_RANGE_RAD_S)
-        if frame.mag_frd_gauss is not None:
-            norm = float(np.linalg.norm(frame.mag_frd_gauss))
-            self._mag_plausible = bool(np.isfinite(norm) and MAG_RANGE_GAUSS[0] <= norm <= MAG_RANGE_GAUSS[1])
+        accel = frame.accel_frd_m_s2.tolist()
+        gyro = frame.gyro_frd_rad_s.tolist()
+        a2 = accel[0] * accel[0] + accel[1] * accel[1] + accel[2] * accel[2]
+        g2 = gyro[0] * gyro[0] + gyro[1] * gyro[1] + gyro[2] * gyro[2]
+        # (NaN fails both comparisons, inf the range.)
+        self._imu_plausible = a2 < ACCEL_RANGE_M_S2 ** 2 and g2 < GYRO_RANGE_RAD_S ** 2
+        mag = frame.mag_frd_gauss
+        if mag is not None:
+            mag = mag.tolist()
+            norm = math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
+            self._mag_plausible = MAG_RANGE_GAUSS[0] <= norm <= MAG_RANGE_GAUSS[1]
             self._last_mag_us = t
-        if frame.baro_pressure_alt_m is not None and math.isfinite(frame.baro_pressure_alt_m):
+        baro = frame.baro_pressure_alt_m
+        if baro is not None and math.isfinite(baro):
             self._last_baro_us = t
+        else:
+            baro = None
         if frame.gps is not None:
             self._on_gps_checks(frame.gps, t)
 
+        updated = False
         if not self._aligned:
             self._align(frame, t)
+            updated = self._aligned
         elif self._imu_plausible:
-            self._ekf.predict(accel, gyro, dt, self._cfg.noise)
-            self._push_buffer(t)
-            if frame.baro_pressure_alt_m is not None and math.isfinite(frame.baro_pressure_alt_m):
-                self._fuse_baro(frame.baro_pressure_alt_m)
-            if frame.mag_frd_gauss is not None and self._mag_plausible:
-                self._fuse_heading(frame.mag_frd_gauss)
+            ekf = self._ekf
+            self._out.update(gyro, accel, dt, ekf.gyro_bias, ekf.accel_bias)
+            if baro is not None:
+                self._pending_baro_m = baro
+            if mag is not None and self._mag_plausible:
+                self._pending_mag = mag
             if frame.gps is not None:
-                self._on_gps_fusion(frame.gps, t)
-            if self._origin is None and self._frames % FAKE_POS_DECIMATION == 0:
-                self._fuse_fake_position()
-        return self._output(t)
+                self._pending_gps = frame.gps
+            interval = self._downsampler.add(gyro, accel, dt)
+            if interval is not None:
+                self._filter_update(interval, t)
+                updated = True
+        return self._output(t, updated)
+
+    def _filter_update(self, interval: tuple, t: int) -> None:
+        """One filter step: predict over the summed interval, fuse what arrived, correct the output."""
+        ekf = self._ekf
+        delta_angle, delta_velocity, dt = interval
+        ekf.predict(delta_angle, delta_velocity, dt, self._cfg.noise)
+        self._filter_updates += 1
+        self._push_buffer(t)
+        if self._pending_baro_m is not None:
+            self._fuse_baro(self._pending_baro_m)
+            self._pending_baro_m = None
+        if self._pending_mag is not None:
+            self._fuse_heading(self._pending_mag)
+            self._pending_mag = None
+        if self._pending_gps is not None:
+            self._on_gps_fusion(self._pending_gps, t)
+            self._pending_gps = None
+        if self._origin is None and self._filter_updates % FAKE_POS_DECIMATION == 0:
+            self._fuse_fake_position()
+        self._out.correct(ekf.quat, ekf.vel, ekf.pos, dt)
 
     # ------------------------------------------------------------------------------------ alignment
     def _align(self, frame: SensorFrame, t: int) -> None:
@@ -246,42 +299,74 @@ class Estimator:
         yaw = math.atan2(-m[1], m[0]) + self._declination_rad
         q0 = quat.from_matrix(matrix_from_euler_zyx(roll, pitch, yaw))
         self._ekf.initialise(q0, INITIAL_SIGMAS)
+        self._out.reset(self._ekf.quat, self._ekf.vel, self._ekf.pos)
+        self._out.rate = tuple(frame.gyro_frd_rad_s.tolist())
+        self._downsampler.reset()
         self._baro_ref_m = self._baro_sum / self._baro_n
         self._aligned = True
         self._push_buffer(t)
 
     # ------------------------------------------------------------------------------------ fusion
-    def _fuse_and_shift(self, h: np.ndarray, innovation: np.ndarray, variance: np.ndarray, gate: float) -> bool:
+    def _shift_buffer(self, p0: list, v0: list) -> None:
+        """Carry a correction into the past states the next delayed measurement is compared with.
+
+        The buffer holds each state minus the corrections made before it was pushed; a read adds the
+        corrections made so far (:meth:`_buffered_state`), so a correction costs six additions."""
         ekf = self._ekf
-        p0, v0 = ekf.position_ned_m, ekf.velocity_ned_m_s
-        result = ekf.fuse(h, innovation, variance, gate)
-        if result.accepted:
-            # Carry the correction into the past states the next delayed measurement is compared with.
-            self._buf_x[:, 0:3] += ekf.position_ned_m - p0
-            self._buf_x[:, 3:6] += ekf.velocity_ned_m_s - v0
-        return result.accepted
+        c = self._buf_corr
+        pos, vel = ekf.pos, ekf.vel
+        self._buf_corr = [c[0] + pos[0] - p0[0], c[1] + pos[1] - p0[1], c[2] + pos[2] - p0[2],
+                          c[3] + vel[0] - v0[0], c[4] + vel[1] - v0[1], c[5] + vel[2] - v0[2]]
 
     def _fuse_baro(self, pressure_alt_m: float) -> None:
-        h = np.zeros((1, N_STATES))
-        h[0, IDX_POS + 2] = 1.0
+        ekf = self._ekf
+        p0, v0 = ekf.pos, ekf.vel
         z = -(pressure_alt_m - self._baro_ref_m)
-        self._fuse_and_shift(h, np.array([z - self._ekf.position_ned_m[2]]),
-                             np.array([self._cfg.baro_noise_m**2]), self._cfg.baro_gate)
+        if ekf.fuse_state(IDX_POS + 2, z - ekf.pos[2], self._cfg.baro_noise_m**2, self._cfg.baro_gate).accepted:
+            self._shift_buffer(p0, v0)
 
-    def _fuse_heading(self, mag_frd_gauss: np.ndarray) -> None:
-        m_ned = self._ekf.rotation_ned_frd @ mag_frd_gauss
-        if math.hypot(m_ned[0], m_ned[1]) < 0.05:
+    def _fuse_heading(self, mag_frd_gauss: list) -> None:
+        ekf = self._ekf
+        r = ekf.rot
+        mx, my, mz = mag_frd_gauss
+        mn = r[0] * mx + r[1] * my + r[2] * mz
+        me = r[3] * mx + r[4] * my + r[5] * mz
+        if math.hypot(mn, me) < 0.05:
             return  # no usable horizontal component
-        innovation = _wrap_pi(self._declination_rad - math.atan2(m_ned[1], m_ned[0]))
+        innovation = _wrap_pi(self._declination_rad - math.atan2(me, mn))
         # 5-sigma-of-innovation gate is generous for heading; a wrong alignment would need a reset
         # rather than a rejection, so the gate is wide (PX4 EKF2_HDG_GATE default 2.6 on 0.3 rad).
-        self._fuse_and_shift(self._ekf.yaw_jacobian(), np.array([innovation]),
-                             np.array([self._cfg.head_noise_rad**2]), 10.0)
+        p0, v0 = ekf.pos, ekf.vel
+        indices, h = ekf.yaw_jacobian()
+        if ekf.fuse_sparse(indices, h, innovation, self._cfg.head_noise_rad**2, 10.0).accepted:
+            self._shift_buffer(p0, v0)
 
     def _fuse_fake_position(self) -> None:
-        h = np.zeros((2, N_STATES))
-        h[0, IDX_POS] = h[1, IDX_POS + 1] = 1.0
-        self._fuse_and_shift(h, -self._ekf.position_ned_m[:2], np.full(2, FAKE_POS_SIGMA_M**2), FAKE_POS_GATE)
+        ekf = self._ekf
+        p0, v0 = ekf.pos, ekf.vel
+        var = FAKE_POS_SIGMA_M**2
+        # Both axes gated with the prior, then fused one after the other (PX4: all axes or none).
+        if all(ekf.pos[i] ** 2 <= ekf.innovation_variance(i, var) * FAKE_POS_GATE**2 for i in (0, 1)):
+            for i in (0, 1):
+                ekf.fuse_state(IDX_POS + i, -ekf.pos[i], var, math.inf)
+            self._shift_buffer(p0, v0)
+
+    def _fuse_axes(self, first_index: int, innovations: list, variance: float, gate: float) -> bool:
+        """Fuse direct measurements of consecutive states: gated together on the prior (all axes or
+        none, as EKF2 does for GPS), then fused sequentially."""
+        ekf = self._ekf
+        for i, innov in enumerate(innovations):
+            if not innov * innov <= ekf.innovation_variance(first_index + i, variance) * gate * gate:
+                return False
+        p0, v0 = ekf.pos, ekf.vel
+        for i, innov in enumerate(innovations):
+            # The innovation against the state as the previous axes left it (sequential fusion).
+            k = first_index + i
+            current = (ekf.pos + ekf.vel)[k]
+            before = (p0 + v0)[k]
+            ekf.fuse_state(k, innov - (current - before), variance, math.inf)
+        self._shift_buffer(p0, v0)
+        return True
 
     def _on_gps_checks(self, gps: GpsSample, t: int) -> None:
         c = self._cfg
@@ -307,10 +392,11 @@ class Estimator:
         return 0.0 if self._gps_checks_since_us is None else (t - self._gps_checks_since_us) * 1e-6
 
     def _buffered_state(self, t_us: int) -> np.ndarray:
-        """Position/velocity (6) at the buffered time closest to t_us (the oldest if older)."""
+        """Position/velocity (6) at the buffered time closest to t_us (the oldest if older), with the
+        corrections made since it was pushed."""
         valid = self._buf_t >= 0
         idx = int(np.argmin(np.where(valid, np.abs(self._buf_t - t_us), np.iinfo(np.int64).max)))
-        return self._buf_x[idx].copy()
+        return self._buf_x[idx] + self._buf_corr
 
     def _on_gps_fusion(self, gps: GpsSample, t: int) -> None:
         c = self._cfg
@@ -325,36 +411,48 @@ class Estimator:
             past = self._buffered_state(t - c.gps_delay_us)
             self._origin = GeoOrigin(gps.lat_deg, gps.lon_deg, gps.alt_msl_m + float(past[2]))
             self._declination_rad = magnetic_declination_rad(gps.lat_deg, gps.lon_deg, gps.alt_msl_m)
-            offset = ekf.position_ned_m[:2] - past[:2]
-            p_before = ekf.position_ned_m.copy()
-            ekf.reset_horizontal_position(offset, max(gps.eph_m, c.gps_pos_noise_m))
-            self._buf_x[:, 0:2] += ekf.position_ned_m[:2] - p_before[:2]
+            dn, de = ekf.pos[0] - float(past[0]), ekf.pos[1] - float(past[1])
+            n0, e0 = ekf.pos[0], ekf.pos[1]
+            ekf.reset_horizontal_position(dn, de, max(gps.eph_m, c.gps_pos_noise_m))
+            corr = self._buf_corr
+            self._buf_corr = [corr[0] + ekf.pos[0] - n0, corr[1] + ekf.pos[1] - e0, *corr[2:]]
+            self._out.shift_position(ekf.pos[0] - n0, ekf.pos[1] - e0, 0.0)
         o = self._origin
         north, east = geo_to_ned(o.lat_deg, o.lon_deg, gps.lat_deg, gps.lon_deg)
-        past = self._buffered_state(t - c.gps_delay_us)
-        lag = np.concatenate([ekf.position_ned_m, ekf.velocity_ned_m_s]) - past
-        h = np.zeros((2, N_STATES))
-        h[0, IDX_POS] = h[1, IDX_POS + 1] = 1.0
-        predicted_ne = ekf.position_ned_m[:2] - lag[:2]
-        pos_ok = self._fuse_and_shift(h, np.array([north, east]) - predicted_ne,
-                                      np.full(2, max(gps.eph_m, c.gps_pos_noise_m) ** 2), c.gps_pos_gate)
-        hv = np.zeros((3, N_STATES))
-        hv[0, IDX_VEL], hv[1, IDX_VEL + 1], hv[2, IDX_VEL + 2] = 1.0, 1.0, 1.0
-        predicted_v = ekf.velocity_ned_m_s - lag[3:6]
-        vel_ok = self._fuse_and_shift(hv, np.asarray(gps.velocity_ned_m_s, dtype=float) - predicted_v,
-                                      np.full(3, c.gps_vel_noise_m_s**2), c.gps_vel_gate)
+        past = self._buffered_state(t - c.gps_delay_us).tolist()
+        pos_ok = self._fuse_axes(IDX_POS, [north - past[0], east - past[1]],
+                                 max(gps.eph_m, c.gps_pos_noise_m) ** 2, c.gps_pos_gate)
+        vn, ve, vd = gps.velocity_ned_m_s.tolist()
+        # The velocity innovation against the past state as the position fusion left it.
+        past = self._buffered_state(t - c.gps_delay_us).tolist()
+        vel_ok = self._fuse_axes(IDX_VEL, [vn - past[3], ve - past[4], vd - past[5]],
+                                 c.gps_vel_noise_m_s**2, c.gps_vel_gate)
         if pos_ok or vel_ok:
             self._last_gps_fusion_us = t
 
     def _push_buffer(self, t: int) -> None:
         i = self._buf_i
         self._buf_t[i] = t
-        self._buf_x[i, 0:3] = self._ekf.position_ned_m
-        self._buf_x[i, 3:6] = self._ekf.velocity_ned_m_s
+        x, c = self._ekf.pos + self._ekf.vel, self._buf_corr
+        self._buf_x[i] = [x[k] - c[k] for k in range(6)]
         self._buf_i = (i + 1) % BUFFER_LENGTH
 
     # ------------------------------------------------------------------------------------ output
-    def _output(self, t: int) -> EstimatorOutput:
+    def _output(self, t: int, updated: bool) -> EstimatorOutput:
+        cached = self._health_cache
+        if updated or not self._aligned or cached is None or cached[0].accel_ok != self._imu_plausible:
+            cached = self._health_cache = self._health(t)
+        health, reason = cached
+        if self._aligned:
+            out = self._out
+            return EstimatorOutput(t, np.array(out.pos), np.array(out.vel), np.array(out.quat), np.array(out.rate),
+                                   np.array(out.accel_ned), self._origin, health, not reason, reason, updated)
+        return EstimatorOutput(t, np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3),
+                               None, health, False, reason, False)
+
+    def _health(self, t: int) -> tuple[EstimatorHealth, str]:
+        """Health flags and the first unmet condition. Evaluated on filter updates (125 Hz) and while
+        aligning; the frames between reuse them (timeouts are 0.2 s and longer)."""
         c = self._cfg
         ekf = self._ekf
 
@@ -368,7 +466,7 @@ class Estimator:
                   and self._last_gps.fix_type >= 3)
         if not self._aligned:
             self._sigmas = (math.inf, math.inf)
-        elif self._frames % SIGMA_DECIMATION == 0 or not math.isfinite(self._sigmas[0]):
+        elif self._filter_updates % SIGMA_DECIMATION == 0 or not math.isfinite(self._sigmas[0]):
             self._sigmas = (ekf.tilt_sigma_rad(), ekf.yaw_sigma_rad())
         tilt_sd, yaw_sd = self._sigmas
         attitude_ok = self._aligned and imu_ok and tilt_sd < c.tilt_sd_max_rad and yaw_sd < c.yaw_sd_max_rad
@@ -377,13 +475,7 @@ class Estimator:
         global_ok = local_ok and self._origin is not None
         health = EstimatorHealth(gyro_ok=imu_ok, accel_ok=imu_ok, mag_ok=mag_ok, baro_ok=baro_ok, gps_ok=gps_ok,
                                  attitude_ok=attitude_ok, local_position_ok=local_ok, global_position_ok=global_ok)
-        reason = self._reason(t, health, tilt_sd, yaw_sd)
-        if self._aligned:
-            return EstimatorOutput(t, ekf.position_ned_m.copy(), ekf.velocity_ned_m_s.copy(), ekf.quat_ned_frd.copy(),
-                                   ekf.angular_velocity_frd_rad_s.copy(), ekf.acceleration_ned_m_s2.copy(),
-                                   self._origin, health, not reason, reason)
-        return EstimatorOutput(t, np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3),
-                               None, health, False, reason)
+        return health, self._reason(t, health, tilt_sd, yaw_sd)
 
     def _reason(self, t: int, h: EstimatorHealth, tilt_sd: float, yaw_sd: float) -> str:
         c = self._cfg

@@ -50,6 +50,14 @@ PARAMS: tuple[ParamSpec, ...] = (
               description="Gyro bias random walk (rad/s^2)"),
     ParamSpec("EKF2_NOAID_TOUT", 5_000_000.0, kind="int", min_value=500_000.0, max_value=10_000_000.0,
               description="Local position is invalid this long after the last GPS fusion (us)"),
+    # PX4 defaults. The filter interval is a whole number of IMU samples near this target
+    # (output_predictor.ImuDownSampler): 8 ms at the 250 Hz HIL_SENSOR rate.
+    ParamSpec("EKF2_PREDICT_US", 10000.0, kind="int", min_value=1000.0, max_value=20000.0,
+              description="EKF prediction period target (us); the filter runs on summed IMU samples"),
+    ParamSpec("EKF2_TAU_VEL", 0.25, min_value=0.1, max_value=1.0,
+              description="Output predictor velocity time constant (s)"),
+    ParamSpec("EKF2_TAU_POS", 0.25, min_value=0.1, max_value=1.0,
+              description="Output predictor position time constant (s)"),
     ParamSpec("ATDM_EKF_ALIGN", 0.5, min_value=0.1, max_value=5.0,
               description="Initial alignment: average accelerometer and magnetometer this long at rest (s)"),
     ParamSpec("ATDM_EKF_TILT_SD", 3.0, min_value=0.1, max_value=30.0,
