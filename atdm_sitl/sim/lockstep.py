@@ -28,6 +28,12 @@ HIL_SENSOR it receives (``px4_clock_settime`` in ``SimulatorMavlink::handle_mess
 the sim clock simply **continues** across reconnects: the new PX4 boots at, say, t = 73.2 s and its
 clock is strictly increasing from there. Resetting the plant to t = 0 under a running PX4 would stall
 it; a plant reset therefore means restarting the flight stack.
+
+Cost: at 40x real time a tick has ~100 us of wall time, four mj_steps included. The per-tick frames
+(HIL_SENSOR, HIL_STATE_QUATERNION out, HIL_ACTUATOR_CONTROLS in) are therefore hand-packed by the
+codec (same bytes as pymavlink); everything else goes through pymavlink. The hand-off itself is
+cheapest with both lockstep ends on one core (:mod:`atdm_sitl.sim.affinity`; the runner's
+``on_connect`` hook pins the flight stack's HIL thread when it connects).
 """
 
 from __future__ import annotations
