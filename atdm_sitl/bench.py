@@ -366,7 +366,8 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
                 peer.terminate()
     per_sim = wall / sim_s
     height_m = -float(truth.position_ned_m[2])
-    pin = f"co-located on cpu {cpu}" if cpu is not None else "not pinned"
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    pin = f"co-located on cpu {cpu}" if cpu is not None else f"not pinned (policy {lockstep_cpu}, load {load:.1f})"
     what = f"plant + HIL server, lockstep vs echo peer, hovering, {pin}"
     if truth.on_ground or height_m < BENCH_ALTITUDE_M / 2 or loop.counters.lockstep_timeouts:
         what += (f" -- INVALID: height {height_m:.1f} m, on_ground {truth.on_ground}, "

@@ -16,14 +16,16 @@ pytestmark = pytest.mark.skipif(not affinity.supported() or len(os.sched_getaffi
                                 reason="needs sched_setaffinity and at least 2 usable CPUs")
 
 
-def test_policy_auto_co_locates_only_our_own_flight_stacks():
+def test_policy_auto_co_locates_only_our_own_flight_stacks_on_a_machine_with_room():
     allowed = sorted(os.sched_getaffinity(0))
-    assert affinity.resolve_lockstep_cpu("auto", "embedded") == allowed[-1]
-    assert affinity.resolve_lockstep_cpu("auto", "echo") == allowed[-1]
-    assert affinity.resolve_lockstep_cpu("auto", "px4") is None
-    assert affinity.resolve_lockstep_cpu("auto", "external") is None
-    assert affinity.resolve_lockstep_cpu("none", "embedded") is None
-    assert affinity.resolve_lockstep_cpu(allowed[0], "px4") == allowed[0]
+    quiet, busy = 0.2, len(allowed) + 3.0
+    assert affinity.resolve_lockstep_cpu("auto", "embedded", load_1min=quiet) == allowed[-1]
+    assert affinity.resolve_lockstep_cpu("auto", "echo", load_1min=quiet) == allowed[-1]
+    assert affinity.resolve_lockstep_cpu("auto", "px4", load_1min=quiet) is None
+    assert affinity.resolve_lockstep_cpu("auto", "external", load_1min=quiet) is None
+    assert affinity.resolve_lockstep_cpu("auto", "embedded", load_1min=busy) is None  # oversubscribed
+    assert affinity.resolve_lockstep_cpu("none", "embedded", load_1min=quiet) is None
+    assert affinity.resolve_lockstep_cpu(allowed[0], "px4", load_1min=busy) == allowed[0]  # explicit: always
     with pytest.raises(UsageError, match="may only use CPUs"):
         affinity.resolve_lockstep_cpu(max(allowed) + 1, "embedded")
 
@@ -87,8 +89,9 @@ def test_session_pins_the_simulation_thread_and_the_autopilots_hil_thread_only(t
             observed.append((affinity.thread_cpus(), pid,
                              {tid: affinity.thread_cpus(tid) for tid in tids}))
 
-    summary = run_session(RunOptions(autopilot="embedded", out_dir=tmp_path / "run", instance=47, duration_s=3.0),
-                          vehicle, on_start=on_start, on_tick=on_tick)
+    # An explicit core: "auto" would not pin on a loaded machine (the CI host may be one).
+    summary = run_session(RunOptions(autopilot="embedded", out_dir=tmp_path / "run", instance=47, duration_s=3.0,
+                                     lockstep_cpu=cpu), vehicle, on_start=on_start, on_tick=on_tick)
     assert summary.ended_by == "duration" and summary.lockstep_ticks > 100
     assert observed, "the session never reached 400 ticks"
     sim_thread, pid, threads = observed[0]

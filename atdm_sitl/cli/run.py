@@ -73,7 +73,8 @@ def record_target(record_path: Path | None, spawn: bool, web: bool):
               envvar="ATDM_LOCKSTEP_CPU",
               help="Run the simulation thread and the flight stack's HIL thread on one CPU core (lockstep is "
                    "sequential, so this only saves the cross-core wake-ups). 'auto': for the embedded "
-                   "autopilot; 'none': never; N: on core N, for any autopilot (PX4: all its threads). "
+                   "autopilot when the machine has a core to spare; 'none': never; N: on core N, for any "
+                   "autopilot (PX4: all its threads). "
                    "Env: ATDM_LOCKSTEP_CPU.")
 @record_options
 @click.pass_obj

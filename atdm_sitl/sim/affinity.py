@@ -17,8 +17,9 @@ exist (for the flight stack: when it connects to the HIL port) and the plant's m
 when the loop ends, so processes started afterwards are not confined.
 
 Policy (:func:`resolve_lockstep_cpu`): ``"none"`` never pins; an integer pins to that core; ``"auto"``
-co-locates when both ends are ours (the embedded autopilot, the benchmark's echo peer) and does
-nothing for PX4 or an external flight stack, whose threading we do not control (opt in with a
+co-locates when both ends are ours (the embedded autopilot, the benchmark's echo peer) and the
+machine has a core to spare (on an oversubscribed machine pinning measured slower, see there), and
+does nothing for PX4 or an external flight stack, whose threading we do not control (opt in with a
 core number). Where the platform has no ``sched_setaffinity``, or the process may use only one core,
 there is nothing to do and every function here is a no-op that says so.
 """
@@ -53,12 +54,17 @@ def parse_lockstep_cpu(text: str) -> str | int:
     return cpu
 
 
-def resolve_lockstep_cpu(policy: str | int, flight_stack: str) -> int | None:
+def resolve_lockstep_cpu(policy: str | int, flight_stack: str, *, load_1min: float | None = None) -> int | None:
     """The core both lockstep ends go to, or None (do not pin).
 
     ``auto``: the highest-numbered core this process may use (core 0 usually takes the most
-    interrupts), but only for our own flight stacks and only when more than one core is available.
-    An explicit core must be one this process may use (else UsageError).
+    interrupts), but only for our own flight stacks, only when more than one core is available and
+    only when the machine has about a core to spare (1-minute load average ``load_1min``, default
+    ``os.getloadavg()``, at most ``cores - 1``). On an oversubscribed machine a pinned pair cannot
+    escape to whichever core frees up first and gets less CPU than an unpinned one: measured on this
+    2-core VM at load ~6, the benchmark's loop ran at 4.6x/5.8x/3.2x real time pinned against
+    13.9x/8.0x/3.5x unpinned. An explicit core always pins (and must be one this process may use,
+    else UsageError).
     """
     if not supported():
         return None
@@ -67,6 +73,10 @@ def resolve_lockstep_cpu(policy: str | int, flight_stack: str) -> int | None:
         return None
     if policy == "auto":
         if flight_stack not in OWN_FLIGHT_STACKS or len(allowed) < 2:
+            return None
+        if load_1min is None:
+            load_1min = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+        if load_1min > len(allowed) - 1:
             return None
         return allowed[-1]
     if isinstance(policy, bool) or not isinstance(policy, int):

@@ -18,6 +18,7 @@ the plant side, the demo's progress) pass ``on_tick``, which runs after every se
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -178,6 +179,10 @@ def write_object_poses(plant, names: list[str], path: Path) -> None:
     path.write_text(json.dumps({"time_s": plant.time_s, "objects": out}, indent=2) + "\n", encoding="utf-8")
 
 
+def _load_1min() -> float:
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+
+
 def _pin_flight_stack(autopilot: Autopilot, name: str, cpu: int, log: logging.Logger) -> None:
     """Put the flight stack's HIL end on ``cpu`` (called when it connects, so its helper threads,
     started before, keep every core). Ours runs its HIL loop on its main thread (tid == pid); of
@@ -239,6 +244,9 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
         raise UsageError("--can-log needs --can")
     try:
         lockstep_cpu = affinity.resolve_lockstep_cpu(options.lockstep_cpu, options.autopilot)
+        log.info("lockstep cpu policy %r -> %s (1-min load %.1f on %d usable cores)", options.lockstep_cpu,
+                 "not pinned" if lockstep_cpu is None else f"core {lockstep_cpu}", _load_1min(),
+                 len(affinity.thread_cpus()))
         autopilot = make_autopilot(options)
         scene = SceneOptions(variant=options.variant, physics_dt_s=options.physics_dt_s,  # type: ignore[arg-type]
                              objects=tuple(options.objects), fixtures=tuple(options.fixtures))
