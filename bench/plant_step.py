@@ -19,7 +19,8 @@ the plant itself (``chunk`` = physics steps per call; 4 = one 250 Hz HIL tick). 
 so that time spent descheduled on a shared machine is not counted; still, only ratios taken within
 one run mean much. Every measurement runs in a fresh process; with ``--baseline DIR`` (a directory
 holding another ``atdm_sitl`` package, e.g. ``git archive <rev> atdm_sitl | tar -x -C DIR``) the same
-measurement of that code runs interleaved with ours, repeat by repeat. Figures are medians.
+measurement of that code runs interleaved with ours, repeat by repeat. Figures are medians over the
+processes; ``extra`` (Plant.step minus mj_step) and ``ratio`` are taken within each process first.
 
 ``--compile`` also times a process's import + construction + first steps of both variants with an
 empty numba cache (the first compile) and again with the cache filled (every later process).
@@ -127,13 +128,17 @@ def run(steps: int = 2000, repeats: int = 3, chunk: int = 4, baseline: str | Non
     print(head)
     table = {}
     for case in CASES:
+        # extra and ratio per process (bare and plant measured side by side in it), then medians
         bare = statistics.median(r["mj_step_us"] for name in versions for r in got[(*case, name)])
         row = f"{case[0]:7s} {case[1]:6s} {bare:8.2f}"
-        entry = {"mj_step_us": bare}
+        entry: dict = {"mj_step_us": bare}
         for name in versions:
-            p = statistics.median(r["plant_step_us"] for r in got[(*case, name)])
-            entry[name] = {"plant_step_us": p, "extra_us": p - bare, "ratio": p / bare}
-            row += f" {p:12.2f} {p - bare:7.2f} {p / bare:5.2f}x"
+            rs = got[(*case, name)]
+            p = statistics.median(r["plant_step_us"] for r in rs)
+            extra = statistics.median(r["plant_step_us"] - r["mj_step_us"] for r in rs)
+            ratio = statistics.median(r["plant_step_us"] / r["mj_step_us"] for r in rs)
+            entry[name] = {"plant_step_us": p, "extra_us": extra, "ratio": ratio}
+            row += f" {p:12.2f} {extra:7.2f} {ratio:5.2f}x"
         if baseline is not None:
             row += f" {entry['now']['extra_us'] / entry['before']['extra_us']:16.2f}x"
         table[f"{case[0]}/{case[1]}"] = entry
