@@ -288,9 +288,13 @@ class Plant:
                     mj_step(m, d)
         else:
             # Any other ArmDrive (the CAN device models): its torques from Python, the rest compiled.
+            cap_q, cap_v = self._cap_qpos, self._cap_dof
             for k in range(n):
                 kernel.set_rotor_thrusts(ctrl, ra, thrusts, k)
-                shafts, rates = self.shaft_state()
+                if tr is not None:
+                    shafts, rates = qpos[cap_q], qvel[cap_v]
+                else:
+                    shafts, rates = kernel.serial_shafts(qpos, qvel, ji, sg, SERIAL_SHAFT_RATIO)
                 motor = np.asarray(drive.output_torques_n_m(dt, shafts.tolist(), rates.tolist()), dtype=float)
                 if tr is not None:
                     kernel.tendon_arm_forces(qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, tr.params,
