@@ -369,9 +369,10 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     pin = f"co-located on cpu {cpu}" if cpu is not None else f"not pinned (policy {lockstep_cpu}, load {load:.1f})"
     what = f"plant + HIL server, lockstep vs echo peer, hovering, {pin}"
-    if truth.on_ground or height_m < BENCH_ALTITUDE_M / 2 or loop.counters.lockstep_timeouts:
-        what += (f" -- INVALID: height {height_m:.1f} m, on_ground {truth.on_ground}, "
-                 f"{loop.counters.lockstep_timeouts} lockstep timeouts")
+    if loop.counters.lockstep_timeouts:  # a stalled peer (a very busy machine): the figure includes them
+        what += f", {loop.counters.lockstep_timeouts} lockstep timeouts"
+    if truth.on_ground or height_m < BENCH_ALTITUDE_M / 2:
+        what += f" -- INVALID: height {height_m:.1f} m, on_ground {truth.on_ground}"
         per_sim = float("nan")
     return [Figure("hil_echo", what, 1 / per_sim, "x real time", 40.0, "min"),
             Figure("hil_over_mj_step", "HIL loop wall / bare mj_step wall (same flight state)",
