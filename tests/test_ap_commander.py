@@ -7,6 +7,7 @@ modes, missions, landing detection, auto-disarm and the failsafe.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -52,7 +53,7 @@ def test_arming_refused_with_reason_before_convergence_then_accepted():
     status = commander.status()
     assert not status.armed and not status.ready_to_arm and status.home is None
     vehicle.converged = True
-    run(commander, vehicle, 0.1)
+    run(commander, vehicle, 0.5)  # converged and at rest for LNDMC_TRIG_TIME / 3
     assert commander.status().ready_to_arm and commander.status().home is not None
     assert arm(commander).result == cm.RESULT_ACCEPTED
     assert arm(commander).result == cm.RESULT_ACCEPTED  # MAVSDK retry: idempotent
@@ -62,7 +63,7 @@ def test_arming_refused_with_reason_before_convergence_then_accepted():
 def test_takeoff_to_mis_takeoff_alt_then_hold_then_land_and_auto_disarm():
     commander, vehicle, params = make()
     vehicle.converged = True
-    run(commander, vehicle, 0.1)
+    run(commander, vehicle, 0.5)
     arm(commander)
     takeoff = cm.CommandRequest(cm.CMD_NAV_TAKEOFF)  # NaN altitude, as MAVSDK sends for PX4
     assert commander.handle_command(takeoff).result == cm.RESULT_ACCEPTED
@@ -100,7 +101,7 @@ def square_plan():
 def test_mission_from_ground_takes_off_flies_square_rtl_lands_home_disarms():
     commander, vehicle, _ = make()
     vehicle.converged = True
-    run(commander, vehicle, 0.1)
+    run(commander, vehicle, 0.5)
     assert set_mode(commander, FlightMode.MISSION).result == cm.RESULT_DENIED  # no mission yet
     plan = square_plan()
     commander.load_mission(plan)
@@ -132,7 +133,7 @@ def test_mission_from_ground_takes_off_flies_square_rtl_lands_home_disarms():
 def test_estimator_loss_in_air_triggers_failsafe_land():
     commander, vehicle, params = make()
     vehicle.converged = True
-    run(commander, vehicle, 0.1)
+    run(commander, vehicle, 0.5)
     arm(commander)
     commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF))
     assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
@@ -148,7 +149,7 @@ def test_estimator_loss_in_air_triggers_failsafe_land():
 def test_preflight_auto_disarm_unknown_commands_and_actuators():
     commander, vehicle, params = make()
     vehicle.converged = True
-    run(commander, vehicle, 0.1)
+    run(commander, vehicle, 0.5)
     arm(commander)
     assert commander.handle_command(cm.CommandRequest(31337)).result == cm.RESULT_UNSUPPORTED
     act = cm.CommandRequest(cm.CMD_DO_SET_ACTUATOR, 0.5, math.nan, -2.0, math.nan, math.nan, math.nan, 0.0)
@@ -160,7 +161,7 @@ def test_preflight_auto_disarm_unknown_commands_and_actuators():
 def test_reposition_moves_hold_target():
     commander, vehicle, _ = make()
     vehicle.converged = True
-    run(commander, vehicle, 0.1)
+    run(commander, vehicle, 0.5)
     arm(commander)
     commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF))
     assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
@@ -170,3 +171,80 @@ def test_reposition_moves_hold_target():
     assert commander.handle_command(goto).result == cm.RESULT_ACCEPTED
     run(commander, vehicle, 15)
     assert vehicle.pos == pytest.approx([5.0, -5.0, -4.0], abs=0.05)
+
+
+def _quat_roll_pitch(roll_deg: float, pitch_deg: float) -> np.ndarray:
+    r, p = math.radians(roll_deg) / 2, math.radians(pitch_deg) / 2
+    return np.array([math.cos(r) * math.cos(p), math.sin(r) * math.cos(p), math.cos(r) * math.sin(p),
+                     -math.sin(r) * math.sin(p)])
+
+
+def _hold(commander, vehicle, seconds, **estimate_fields):
+    """Step the commander with the follower's estimate, some fields replaced (a tilted or moving
+    vehicle the point-mass follower cannot produce)."""
+    for _ in range(int(seconds * 1e6 / DT_US)):
+        commander.step(dataclasses.replace(vehicle.estimate(), **estimate_fields))
+        vehicle.t_us += DT_US
+
+
+@pytest.mark.parametrize("axis, roll_deg, pitch_deg, limit", [
+    ("roll", 76.0, 0.0, "FD_FAIL_R"),     # on its side: two feet and the body edge (76 deg)
+    ("roll", -180.0, 0.0, "FD_FAIL_R"),   # inverted
+    ("pitch", 0.0, -65.0, "FD_FAIL_P"),
+])
+def test_arming_refused_while_tilted_with_a_reason(axis, roll_deg, pitch_deg, limit):
+    commander, vehicle, params = make()
+    vehicle.converged = True
+    quat = _quat_roll_pitch(roll_deg, pitch_deg)
+    _hold(commander, vehicle, 1.0, quat_ned_frd=quat)
+    status = commander.status()
+    assert not status.ready_to_arm and "tilted" in status.not_ready_reason and axis in status.not_ready_reason
+    result = arm(commander)
+    assert result.result == cm.RESULT_TEMPORARILY_REJECTED and not commander.status().armed
+    assert result.text.startswith("Arming denied: vehicle tilted") and len(result.text) <= 50, result.text
+    # The limit is the parameter: raised above the tilt (or 0 = check off), the same vehicle may arm.
+    assert params.set(limit, 0)
+    assert commander.status().ready_to_arm
+    assert params.set(limit, 60)
+    _hold(commander, vehicle, 0.1, quat_ned_frd=_quat_roll_pitch(roll_deg / 20, pitch_deg / 20))  # upright
+    assert commander.status().ready_to_arm
+    assert arm(commander).result == cm.RESULT_ACCEPTED
+
+
+@pytest.mark.parametrize("moving", [
+    {"velocity_ned_m_s": np.array([0.0, 0.0, 0.6])},     # still falling / bouncing
+    {"velocity_ned_m_s": np.array([2.0, 0.0, 0.0])},     # sliding
+    {"angular_velocity_frd_rad_s": np.array([0.0, 0.8, 0.0])},  # tumbling
+    {"velocity_ned_m_s": np.array([np.nan, 0.0, 0.0])},  # no velocity at all
+], ids=["vertical", "horizontal", "rotating", "nan"])
+def test_arming_refused_until_the_vehicle_has_been_at_rest(moving):
+    commander, vehicle, params = make()
+    vehicle.converged = True
+    _hold(commander, vehicle, 2.0, **moving)
+    result = arm(commander)
+    assert result.result == cm.RESULT_TEMPORARILY_REJECTED and result.text == "Arming denied: vehicle not at rest"
+    # Still, but not yet for the ground-contact hysteresis (LNDMC_TRIG_TIME / 3): still refused.
+    dwell = params.get("LNDMC_TRIG_TIME") / 3
+    run(commander, vehicle, dwell / 2)
+    assert not commander.status().ready_to_arm and arm(commander).result == cm.RESULT_TEMPORARILY_REJECTED
+    # One moving sample restarts the hold.
+    _hold(commander, vehicle, DT_US * 1e-6, **moving)
+    run(commander, vehicle, dwell * 0.8)
+    assert not commander.status().ready_to_arm
+    run(commander, vehicle, dwell * 0.4)
+    assert commander.status().ready_to_arm
+    assert arm(commander).result == cm.RESULT_ACCEPTED and commander.status().armed
+
+
+def test_reposition_yaw_is_in_degrees():
+    commander, vehicle, _ = make()
+    vehicle.converged = True
+    run(commander, vehicle, 0.5)
+    arm(commander)
+    commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF))
+    assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
+    # MAVSDK goto_location(lat, lon, alt, yaw_deg=90): param4 = 90 (degrees, MAV_CMD_DO_REPOSITION).
+    goto = cm.CommandRequest(cm.CMD_DO_REPOSITION, -1.0, 1.0, 0.0, 90.0, math.nan, math.nan, math.nan)
+    assert commander.handle_command(goto).result == cm.RESULT_ACCEPTED
+    run(commander, vehicle, 10)
+    assert vehicle.yaw == pytest.approx(math.pi / 2, abs=0.02)

@@ -10,10 +10,19 @@ computation, and decisions use the state of the latest step. The ground link rea
 (STATUSTEXTs and MISSION_ITEM_REACHED to send).
 
 Behaviour follows PX4's commander where MAVSDK can observe it (``src/modules/commander``):
-- Arming needs a converged estimator (local + global position, attitude) and the vehicle on the
-  ground; otherwise MAV_RESULT_TEMPORARILY_REJECTED and a STATUSTEXT with the estimator's reason
-  ("Arming denied: ..."). Arming an armed vehicle is ACCEPTED (MAVSDK retries commands).
+- Arming needs a converged estimator (local + global position, attitude), the vehicle on the
+  ground, upright and at rest; otherwise MAV_RESULT_TEMPORARILY_REJECTED and a STATUSTEXT with the
+  reason ("Arming denied: ..."). Arming an armed vehicle is ACCEPTED (MAVSDK retries commands).
   Arming in Land/RTL switches to Hold first.
+- Upright: |roll| <= FD_FAIL_R and |pitch| <= FD_FAIL_P (estimated Euler angles; PX4's failure
+  detector flag, which PX4 turns into "Preflight Fail: Attitude failure (roll)"). A vehicle that
+  fell on its side cannot take off; spinning up its rotors would only throw it across the ground.
+- At rest: estimated |v_z| < LNDMC_Z_VEL_MAX, |v_xy| < LNDMC_XY_VEL_MAX and body rate <
+  LNDMC_ROT_MAX, held for LNDMC_TRIG_TIME / 3 (PX4's land detector's ground-contact criteria and
+  hysteresis; any hold longer than a ballistic apex, 2 LNDMC_Z_VEL_MAX / g = 51 ms, rules out a
+  bounce).
+  PX4 has no such arming check (a disarmed PX4 counts as landed); ours exists because a flight stack
+  restarted while its vehicle is still falling or bouncing would otherwise arm in mid-air.
 - Disarm is allowed on the ground; in the air only with param2 = 21196 (force), else DENIED.
 - Auto-disarm COM_DISARM_LAND s after touchdown and COM_DISARM_PRFLT s after arming without
   taking off.
@@ -156,6 +165,7 @@ class Commander:
         self._landed_since_us: int | None = None
         self._land_candidate_since_us: int | None = None
         self._estimate_bad_since_us: int | None = None
+        self._at_rest_since_us: int | None = None
         self._failsafe_active = False
         self._pending_mode: tuple[FlightMode, dict] | None = None
         self._offboard_target: tuple[np.ndarray, np.ndarray, float] | None = None
@@ -167,6 +177,7 @@ class Commander:
         with self._lock:
             self._est = est
             self._time_us = est.time_us
+            self._rest_detector(est)
             if self._home is None and est.converged and est.origin is not None and not self._armed:
                 self._set_home(est)
             if self._pending_mode is not None:
@@ -215,6 +226,7 @@ class Commander:
             self._time_us = 0
             self._estimate_bad_since_us = None
             self._land_candidate_since_us = None
+            self._at_rest_since_us = None
             self._pending_mode = None
             self._mode = FlightMode.HOLD
             self._nav.restart_clock()
@@ -374,7 +386,10 @@ class Commander:
             target[2] = -(cmd.param7 - est.origin.alt_msl_m)  # AMSL (MAVSDK goto_location)
         if math.isfinite(cmd.param1) and cmd.param1 > 0:
             self._nav.set_cruise_speed(cmd.param1)
-        self._request_mode(FlightMode.HOLD, target_ned_m=target, yaw_rad=cmd.param4, force_reenter=True)
+        # param4 is the yaw in DEGREES (MAV_CMD_DO_REPOSITION; MAVSDK goto_location's yaw_deg); NaN keeps
+        # the current heading.
+        yaw_rad = math.radians(cmd.param4) if math.isfinite(cmd.param4) else math.nan
+        self._request_mode(FlightMode.HOLD, target_ned_m=target, yaw_rad=yaw_rad, force_reenter=True)
         return CommandResult(RESULT_ACCEPTED)
 
     # ================================================================= internals (lock held)
@@ -392,6 +407,14 @@ class Commander:
                 return False, f"{what} not ok"
         if self._home is None:
             return False, "no home position"
+        roll_deg, pitch_deg = (math.degrees(a) for a in _roll_pitch_rad(est.quat_ned_frd))
+        for angle, name, axis in ((roll_deg, "FD_FAIL_R", "roll"), (pitch_deg, "FD_FAIL_P", "pitch")):
+            limit = self._params.get(name)
+            if limit > 0 and not abs(angle) <= limit:  # NaN counts as tilted
+                return False, f"vehicle tilted, {axis} {angle:.0f} deg > {limit:.0f}"
+        if self._at_rest_since_us is None or \
+                (est.time_us - self._at_rest_since_us) * 1e-6 < self._params.get("LNDMC_TRIG_TIME") / 3:
+            return False, "vehicle not at rest"
         return True, ""
 
     def _arm(self) -> None:
@@ -488,6 +511,19 @@ class Commander:
             self._pending_mode = None
             self._enter(FlightMode.LAND)
 
+    def _rest_detector(self, est: EstimatorOutput) -> None:
+        """Track since when the estimate says the vehicle is still (for the arming check)."""
+        v = est.velocity_ned_m_s
+        rate = float(np.linalg.norm(est.angular_velocity_frd_rad_s))
+        # Written so that NaN anywhere counts as moving.
+        still = abs(float(v[2])) < self._params.get("LNDMC_Z_VEL_MAX") and \
+            math.hypot(float(v[0]), float(v[1])) < self._params.get("LNDMC_XY_VEL_MAX") and \
+            rate < math.radians(self._params.get("LNDMC_ROT_MAX"))
+        if not still:
+            self._at_rest_since_us = None
+        elif self._at_rest_since_us is None:
+            self._at_rest_since_us = est.time_us
+
     def _landing_detector(self, est: EstimatorOutput, setpoint: Setpoint) -> None:
         if self._mode in (FlightMode.LAND, FlightMode.RTL, FlightMode.POSCTL) and setpoint.landing and \
                 self._landed in (LandedState.IN_AIR, LandedState.TAKEOFF):
@@ -523,6 +559,14 @@ class Commander:
             delay = self._params.get("COM_DISARM_PRFLT")
             if delay >= 0 and (self._time_us - self._armed_at_us) * 1e-6 >= delay:
                 self._disarm("Disarmed: no take-off after arming")
+
+
+def _roll_pitch_rad(quat_ned_frd: np.ndarray) -> tuple[float, float]:
+    """Euler roll and pitch (ZYX, as PX4's matrix::Eulerf) of a (w, x, y, z) quaternion."""
+    w, x, y, z = (float(c) for c in quat_ned_frd)
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    return roll, pitch
 
 
 _HANDLERS = {

@@ -77,6 +77,16 @@ NAVIGATION_PARAMS: tuple[ParamSpec, ...] = (
               description="Landing detector: max horizontal speed on the ground (m/s)"),
     ParamSpec("LNDMC_TRIG_TIME", 1.0, min_value=0.1, max_value=10.0,
               description="Landing detector: conditions must hold this long (s)"),
+    ParamSpec("LNDMC_ROT_MAX", 20.0, min_value=5.0, max_value=360.0,
+              description="Arming check, at rest: max body rotation rate (deg/s); PX4's land detector "
+                          "limit"),
+    # PX4's arming refusal for a tilted vehicle is its failure detector's attitude flag ("Preflight
+    # Fail: Attitude failure (roll)", src/modules/commander/failure_detector). We implement only that
+    # arming part, not the in-flight termination the same parameters trigger in PX4.
+    ParamSpec("FD_FAIL_R", 60, kind="int", min_value=0, max_value=180,
+              description="Arming refused while |roll| exceeds this (deg); 0 disables"),
+    ParamSpec("FD_FAIL_P", 60, kind="int", min_value=0, max_value=180,
+              description="Arming refused while |pitch| exceeds this (deg); 0 disables"),
     ParamSpec("COM_POS_FS_DELAY", 1.0, min_value=0.0, max_value=100.0,
               description="Estimator loss must last this long before the failsafe lands (s)"),
 )
