@@ -59,6 +59,28 @@ _WORLD = {"contype": "1", "conaffinity": "2"}
 #: Free objects (grasp targets) collide with everything.
 OBJECT_COLLISION = {"contype": "1", "conaffinity": "3"}
 
+#: Landing gear: the feet's contact is a compliant, overdamped leg, not a rigid ball. MuJoCo solref
+#: (time constant 40 ms, damping ratio 2): stiffness 1/(0.04*2)^2 = 156 s^-2 (a ~2 Hz leg), damping
+#: 2/0.04 = 50 s^-1, so an impact is absorbed over ~8 cm of stroke at 4.4 m/s (a 1 m fall) and
+#: ~12 cm at 7 m/s (2.5 m) without a rebound; the statics are untouched (the impedance keeps it
+#: within 1 mm of its resting height). Why it matters: the vehicle stands tall on a narrow gear (COM
+#: 0.40 m above the feet and 4.7 cm ahead of their centre with the arm stowed: it tips over past
+#: ~27 deg forward, ~37 deg back). With the default stiff contact (5 ms, ratio 1) a fall with the
+#: rotors stopped lands on one pair of feet first (2 deg of pitch is 2 cm of height across the gear,
+#: 5 ms at 4 m/s), which stops that side within a few ms; the impulse, 0.2-0.3 m from the COM, spins
+#: the vehicle up to ~3 rad/s and rebounds it by up to 10-20 cm, more than the ~5 J that lift the
+#: COM over the rear feet. The hard stop also swings the stowed arm into the ground (its gripper
+#: hangs 6 cm above it), and the elbow cable snaps at its 270 N breaking load. Free fall itself adds
+#: no moment: spin-down scales all six thrusts and yaw reactions by the same factor, so the hover's
+#: zero net moment about the COM stays zero.
+#: Measured with tests/test_plant_gear.py's drops (2 deg tilt, 0.15 rad/s, 0.3 m/s drift, rotors
+#: stopped), 40 each: upright after a fall of 1 / 2 / 3 m in 12 / 4 / 3 with the stiff contact, 40 /
+#: 40 / 40 with this one (max rebound 101-195 mm vs 9-21 mm). From a hover (30 each): a cable broken
+#: after a 0.2 / 0.3 / 0.4 / 0.6 m fall in 27 / 29 / 29 / 30 with the stiff contact, 0 / 0 / 7 / 21
+#: with this one. priority 1: the feet's solref and friction govern their contacts (MuJoCo otherwise
+#: averages solref with the ground's).
+GEAR_SOLREF = "0.04 2"
+
 FIXED_UAV_HEIGHT_M = 3.0
 _CAPSTAN_MASS_KG = 1e-3  # capstan bodies carry inertia, not mass: the motor mass is in the base
 _GRIPPER_LENGTH_M = 0.08  # finger length beyond frame 7: our choice for a small parallel gripper
@@ -187,7 +209,8 @@ def build_mjcf(vehicle: VehicleConfig, options: SceneOptions = SceneOptions()) -
     _sub(world, "light", pos="0 0 6", dir="0 0 -1", directional="true")
     _sub(world, "geom", name="ground", type="plane", size="50 50 0.1", material="grid", **_WORLD)
     for name, half, pos, *friction in options.fixtures:
-        mu = {"friction": f"{friction[0]:.6g} 0.02 0.001", "priority": "1"} if friction else {}
+        # priority 2: above the finger pads' 1, so a pad on a fixture slides with the fixture's friction.
+        mu = {"friction": f"{friction[0]:.6g} 0.02 0.001", "priority": "2"} if friction else {}
         _sub(world, "geom", name=name, type="box", size=_fmt(half), pos=_fmt(pos), rgba=".6 .5 .4 1", **mu,
              **_WORLD)
     for name, half, pos, mass in options.objects:
@@ -231,7 +254,8 @@ def _build_vehicle(world: ET.Element, v: VehicleConfig, opt: SceneOptions) -> No
         _sub(uav, "geom", name=f"gear_leg{i}", type="capsule", fromto=_fmt([0, 0, -v.uav.body_half_size_m[2], *f]),
              size="0.008", rgba=".3 .3 .3 1", mass="0", contype="0", conaffinity="0")
         _sub(uav, "geom", name=f"gear_foot{i}", type="sphere", pos=_fmt(f), size=f"{v.uav.gear_foot_radius_m:.4g}",
-             rgba=".1 .1 .1 1", mass="0", condim="3", friction="1.2 0.02 0.001", **_VEHICLE)
+             rgba=".1 .1 .1 1", mass="0", condim="3", friction="1.2 0.02 0.001", priority="1",
+             solref=GEAR_SOLREF, **_VEHICLE)
 
     # The base hangs below the UAV; its top face is the arm mount (the F/T sensor site).
     mount_top = np.array(v.base.com_m) + np.array([0, 0, v.base.half_size_m[2]])
@@ -347,9 +371,15 @@ def _build_gripper(hand: ET.Element, v: VehicleConfig) -> None:
         _sub(fb, "joint", name=f"finger_{side}", type="slide", axis=_fmt([sign, 0, 0]),
              range=f"-0.002 {travel + 0.002:.6g}",
              damping="1")
+        # The pads' contact is harder than the default (solref 2 ms = 2 physics steps, MuJoCo's refsafe
+        # raises it to 2 dt for a longer step; impedance 0.99-0.999): MuJoCo's
+        # friction is soft, and with the defaults a squeezed 100 g box crept down through the pads at
+        # ~3-5 mm/s and turned ~1-2 deg/s about the closing axis, so it slid out during a carry
+        # (measured in flight and on a two-pad model; with these ~0.4 mm/s, ~0.1 deg/s). priority 1:
+        # these govern the pad-object contacts (objects have 0; fixtures 2, their friction governs).
         _sub(fb, "geom", name=f"finger_{side}_pad", type="box", pos=_fmt([sign * 0.004, 0, 0.035]),
              size="0.004 0.012 0.025", rgba=".2 .2 .2 1", mass="0", condim="4", friction="2 0.05 0.001",
-             **_VEHICLE)
+             priority="1", solref="0.002 1", solimp="0.99 0.999 0.001", **_VEHICLE)
 
 
 def _build_equalities_actuators_sensors(root: ET.Element, v: VehicleConfig, opt: SceneOptions) -> None:
