@@ -1,9 +1,11 @@
 """Faults: what a flight, a recording and the command line do when things go wrong.
 
-- The embedded flight stack SIGKILLed in the air and restarted, again and again, on ONE running
-  plant (``autopilot="external"``; we start/kill ``atdm-sitl autopilot`` ourselves and MAVSDK arms
-  and takes off each time). ``ATDM_FAULT_CYCLES`` sets the number of cycles (2 in CI; 10 on demand:
-  ``ATDM_FAULT_CYCLES=10 .venv/bin/python -m pytest -q tests/test_faults.py -k restart -s``).
+- The embedded flight stack SIGKILLed in the air and restarted, ten times in a row, on ONE running
+  plant (``autopilot="external"``; we start/kill ``atdm-sitl autopilot`` ourselves; MAVSDK waits
+  until the new stack is armable, arms, takes off to 2.5 m and comes down to the low hover where
+  the next kill happens). ``ATDM_FAULT_CYCLES`` sets the number of cycles (10 in CI, about 90 s;
+  more on demand: ``ATDM_FAULT_CYCLES=30 .venv/bin/python -m pytest -q tests/test_faults.py -k
+  restart -s``), ``ATDM_FAULT_ALT_M`` / ``ATDM_FAULT_KILL_M`` the take-off and kill heights.
 - A peer that stops answering in lockstep: bounded waits, counted, the peer dropped, the summary says so.
 - SIGINT and SIGTERM at seeded random moments during ``atdm-sitl run --record`` (with ``--can-log``
   on every other run): the .rrd passes ``rerun rrd verify``, the CAN log reads back, no traceback.
@@ -15,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import re
 import signal
@@ -37,14 +40,23 @@ from atdm_sitl.sim.lockstep import LockstepConfig
 from atdm_sitl.sim.runner import RunOptions, run_session
 
 CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
-CYCLES = int(os.environ.get("ATDM_FAULT_CYCLES", "2"))
+CYCLES = int(os.environ.get("ATDM_FAULT_CYCLES", "10"))
 SIGNAL_RUNS = int(os.environ.get("ATDM_FAULT_SIGNALS", "4"))
 SEED = int(os.environ.get("ATDM_FAULT_SEED", "11"))
 RERUN = Path(sys.executable).with_name("rerun")
-#: Take-off altitude of the kill/restart cycles. Low on purpose: the killed stack's rotors stop and
-#: the vehicle drops; from 3 m it lands on its side (and the next stack cannot fly it, see the
-#: report), from ~1 m it lands on its legs.
-ALTITUDE_M = float(os.environ.get("ATDM_FAULT_ALT_M", "0.6"))
+#: Each cycle takes off to ALTITUDE_M (MIS_TAKEOFF_ALT's default, a real first hover), comes down
+#: to a low hover at KILL_HEIGHT_M and is SIGKILLed there. Why so low: the vehicle then falls with
+#: its rotors stopped, and the stowed gripper hangs only 6 cm above the ground. A fall from 0.4 m
+#: or more often slams the gripper into the ground and snaps the elbow cable (tendons.py latches a
+#: break above its 270 N breaking load, as a real 0.6 mm cable would part); the limp arm then swings
+#: and the next fall lands on it and flips the vehicle. That is damage a real vehicle would suffer
+#: too, so the scenario avoids it rather than the simulation hiding it. Measured with seeded falls
+#: from a hover (plant.mjcf.GEAR_SOLREF's comment): a cable broken after 0.2 / 0.3 / 0.4 / 0.6 m in
+#: 0 / 0 / 7 / 21 of 30, the vehicle upright in all. (With the old stiff feet a cable broke in
+#: almost every fall, even from 0.2 m: why 10 cycles at a 0.6 m take-off passed about 1 in 5.)
+#: The gear itself keeps the vehicle on its feet from a few metres (test_plant_gear.py).
+ALTITUDE_M = float(os.environ.get("ATDM_FAULT_ALT_M", "2.5"))
+KILL_HEIGHT_M = float(os.environ.get("ATDM_FAULT_KILL_M", "0.25"))
 
 
 def _kill_group(proc: subprocess.Popen, sig: int) -> None:
@@ -79,26 +91,65 @@ async def _first(gen, predicate, timeout_s: float):
     return await asyncio.wait_for(scan(), timeout_s)
 
 
-async def _arm_and_take_off(instance: int, altitude_m: float) -> float:
-    """MAVSDK: connect, wait armable, set the take-off altitude, arm, take off; returns the altitude
-    reached (m above home)."""
+async def _our_autopilot(mav, instance: int, timeout_s: float):
+    """The system with OUR system id (instance + 1). Not ``first_autopilot``: on a shared machine an
+    autopilot of instance N - 10 sends its ground-station stream to 14550 + N - 10 = 14540 + N, our
+    API port, and MAVSDK would happily fly that one."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        for system in await mav.get_systems():
+            if await system.get_system_id() == instance + 1 and await system.has_autopilot():
+                return system
+        await asyncio.sleep(0.2)
+    raise AssertionError(f"no heartbeat from system {instance + 1} within {timeout_s} s")
+
+
+async def _fly_a_cycle(instance: int, altitude_m: float, kill_height_m: float) -> tuple[float, list[str]]:
+    """MAVSDK: connect, wait until the new stack reports armable (estimator converged, vehicle upright
+    and at rest), arm, take off past 80 % of ``altitude_m``, then hold a low hover at
+    ``kill_height_m`` above home. Returns the relative altitude reached and the STATUSTEXTs seen
+    (arming refusals etc.)."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    texts: list[str] = []
     async with Mavsdk(config) as mav:
         await mav.add_any_connection(f"udpin://127.0.0.1:{14540 + instance}")
-        system = await mav.first_autopilot(timeout_s=30.0)
-        assert system is not None, "no autopilot heartbeat within 30 s"
+        system = await _our_autopilot(mav, instance, 30.0)
         telemetry, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
-        await _first(telemetry.subscribe_health(), lambda h: h.is_armable, 120)
-        await param.set_param_float("MIS_TAKEOFF_ALT", altitude_m)
-        await action.arm()
-        await action.takeoff()
-        pos = await _first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 0.8 * altitude_m, 90)
-        return pos.relative_altitude_m
+
+        async def collect():
+            async for t in telemetry.subscribe_status_text():
+                texts.append(t.text)
+
+        collector = asyncio.create_task(collect())
+        try:
+            try:
+                await _first(telemetry.subscribe_health(), lambda h: h.is_armable, 120)
+            except TimeoutError:
+                try:  # say why: the refusal carries the reason
+                    await action.arm()
+                except Exception as exc:  # noqa: BLE001 - reported below
+                    texts.append(f"arm: {exc!r}")
+                await asyncio.sleep(0.5)
+                raise AssertionError(f"never armable; status texts {texts}") from None
+            await param.set_param_float("MIS_TAKEOFF_ALT", altitude_m)
+            await action.arm()
+            await _first(telemetry.subscribe_armed(), bool, 10)
+            await action.takeoff()
+            pos = await _first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 0.8 * altitude_m, 90)
+            home = await telemetry.home()
+            await action.goto_location(pos.latitude_deg, pos.longitude_deg,
+                                       home.absolute_altitude_m + kill_height_m, math.nan)
+            await _first(telemetry.subscribe_position(),
+                         lambda p: abs(p.relative_altitude_m - kill_height_m) < 0.05, 60)
+            await _first(telemetry.subscribe_velocity_ned(), lambda v: abs(v.down_m_s) < 0.05, 30)
+            return pos.relative_altitude_m, texts
+        finally:
+            collector.cancel()
 
 
 def _pose(plant) -> str:
@@ -109,10 +160,19 @@ def _pose(plant) -> str:
     return f"vehicle at NED {np.round(t.position_ned_m, 2).tolist()} m, tilted {tilt:.0f} deg, sim t {plant.time_s:.1f} s"
 
 
+def _log_count(path: Path, text: str) -> int:
+    return path.read_text(errors="replace").count(text) if path.exists() else 0
+
+
 def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_path):
+    """CYCLES times: start ``atdm-sitl autopilot``, wait until it is armable, arm, take off to
+    ALTITUDE_M, SIGKILL it while it climbs. The vehicle falls with its rotors stopped (the plant
+    pauses while no stack is connected and runs on when the next one connects); the next stack must
+    reconnect, converge on the ground, pass its arming checks and fly again."""
     instance = 83
     stop = threading.Event()
     box: dict = {}
+    run_log = tmp_path / "run" / "run.log"
 
     def session() -> None:
         try:
@@ -125,7 +185,7 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
 
     plant = threading.Thread(target=session, name="plant", daemon=True)
     plant.start()
-    reached, walls = [], []
+    reached, walls, tilts = [], [], []
     try:
         for cycle in range(CYCLES):
             t0 = time.monotonic()
@@ -135,11 +195,14 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
                                   start_new_session=True)
             try:
                 try:
-                    alt = asyncio.run(asyncio.wait_for(_arm_and_take_off(instance, ALTITUDE_M), 240))
+                    alt, texts = asyncio.run(asyncio.wait_for(_fly_a_cycle(instance, ALTITUDE_M, KILL_HEIGHT_M), 240))
                 except Exception as exc:  # noqa: BLE001 - re-raised with the vehicle pose
-                    raise AssertionError(f"cycle {cycle}: the new stack did not fly ({exc!r}); "
+                    raise AssertionError(f"cycle {cycle}: the new stack did not fly ({exc}); "
                                          f"{_pose(box['plant'])}") from exc
                 assert ap.poll() is None, f"cycle {cycle}: the autopilot exited by itself"
+                # This cycle's stack is a new connection (the first one, or a reconnect after a kill).
+                assert _log_count(run_log, "flight stack connected") == cycle + 1, f"cycle {cycle}"
+                assert "Armed" in texts, f"cycle {cycle}: {texts}"
                 reached.append(alt)
             finally:
                 _kill_group(ap, signal.SIGKILL)  # mid-flight, no clean shutdown
@@ -151,15 +214,17 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
     finally:
         stop.set()
         plant.join(60)
-    print(f"\n{CYCLES} kill/restart cycles: altitudes {[round(a, 2) for a in reached]}, "
-          f"wall s per cycle {[round(w, 1) for w in walls]}")
+    tendons = box["plant"].tendon_state()
+    broken = [n for n, b in zip(tendons.names, tendons.broken) if b] if tendons is not None else []
+    print(f"\n{CYCLES} kill/restart cycles (take-off to {ALTITUDE_M} m, killed in a hover at {KILL_HEIGHT_M} m): "
+          f"altitudes {[round(a, 2) for a in reached]}, wall s per cycle {[round(w, 1) for w in walls]}, "
+          f"broken cables {broken or 'none'}")
     assert "error" not in box, box.get("error")
     summary = box["summary"]
-    assert len(reached) == CYCLES and all(a > 0.7 * ALTITUDE_M for a in reached)
+    assert len(reached) == CYCLES and all(a > 0.8 * ALTITUDE_M for a in reached)
     assert summary.connections == CYCLES and summary.reconnects == CYCLES - 1, summary
     assert summary.disconnects >= CYCLES - 1 and summary.ended_by == "done", summary
-    log = (tmp_path / "run" / "run.log").read_text()
-    assert log.count("flight stack disconnected") >= CYCLES - 1
+    assert _log_count(run_log, "flight stack disconnected") >= CYCLES - 1
 
 
 # ---------------------------------------------------------------------------------------------------
