@@ -103,8 +103,9 @@ def startup_s(cache_dir: str, src: str | None = None) -> float:
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
     if src is not None:
         env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
+    # cwd outside the checkout: `python -c` puts the working directory first on sys.path
     out = subprocess.run([sys.executable, "-c", _STARTUP], env=env, capture_output=True, text=True, timeout=600,
-                         check=True)
+                         check=True, cwd=cache_dir)
     return float(out.stdout.strip().splitlines()[-1])
 
 
