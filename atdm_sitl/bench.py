@@ -99,6 +99,8 @@ def machine() -> dict:
 #: nothing touches the ground. A flight simulator spends its time in the air; on the ground the
 #: landing-gear contacts make mj_step ~3.5x dearer (31 vs 8.8 us measured here) and would hide the bridge.
 BENCH_ALTITUDE_M = 10.0
+#: hil_echo alternates this much simulation time of the loop with as much bare physics.
+_CHUNK_S = 0.2
 #: Bare physics is restarted from the hover snapshot this often (sim steps) so an uncontrolled
 #: vehicle stays in the same flight state (level, no contacts) for the whole measurement.
 _RESTART_STEPS = 250
@@ -284,6 +286,26 @@ def _hovering_plant(vehicle):
     return plant, snapshot
 
 
+def _bare_steps_wall(plant, snapshot, steps: int) -> tuple[float, int]:
+    """Wall time of ``steps`` bare mj_steps from the hover snapshot (restarted every _RESTART_STEPS,
+    outside the timed region) and the most contacts seen (0 in flight)."""
+    import mujoco
+
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    m, d = plant.model, plant.data
+    wall, done, contacts = 0.0, 0, 0
+    while done < steps:
+        mujoco.mj_setState(m, d, snapshot, spec)
+        chunk = min(_RESTART_STEPS, steps - done)
+        t = time.perf_counter()
+        for _ in range(chunk):
+            mujoco.mj_step(m, d)
+        wall += time.perf_counter() - t
+        contacts = max(contacts, d.ncon)
+        done += chunk
+    return wall, contacts
+
+
 def physics(vehicle, sim_s: float) -> tuple[Figure, Figure, float, float]:
     """Bare mj_step and Plant.step + truth over ``sim_s``, both in the benchmark's flight state
     (hovering at BENCH_ALTITUDE_M, no contacts); also returns both wall times per sim second.
@@ -297,17 +319,7 @@ def physics(vehicle, sim_s: float) -> tuple[Figure, Figure, float, float]:
     steps = max(4, int(sim_s * 1000))
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     bare, snapshot = _hovering_plant(vehicle)
-    m, d = bare.model, bare.data
-    t_bare, done, contacts = 0.0, 0, 0
-    while done < steps:
-        mujoco.mj_setState(m, d, snapshot, spec)
-        chunk = min(_RESTART_STEPS, steps - done)
-        t = time.perf_counter()
-        for _ in range(chunk):
-            mujoco.mj_step(m, d)
-        t_bare += time.perf_counter() - t
-        contacts = max(contacts, d.ncon)
-        done += chunk
+    t_bare, contacts = _bare_steps_wall(bare, snapshot, steps)
     plant, snapshot = _hovering_plant(vehicle)
     t_plant, done = 0.0, 0
     while done < steps:
@@ -332,8 +344,11 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
     :func:`physics`); real-time factor and ratio to bare physics.
 
     ``lockstep_cpu`` (:mod:`atdm_sitl.sim.affinity`): ``auto`` puts the simulation thread and the peer
-    on one core for the measured run, ``none`` leaves both to the scheduler. If the vehicle does not
-    stay airborne (a broken controller or plant) the figures are NaN, not a ground figure.
+    on one core for the measured run (when the machine has a core to spare), ``none`` leaves both to
+    the scheduler. The ratio to bare physics pairs each 0.2 s chunk of the loop with 0.2 s of bare
+    mj_step on the same thread right after it (median over the pairs): on a shared machine that is
+    far steadier than dividing by a figure measured seconds earlier (``bare_s_per_sim_s``, also
+    shown). If the vehicle does not stay airborne the figures are NaN, not a ground figure.
     """
     from atdm_sitl.mavlink.hil_server import HilServer
     from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
@@ -343,6 +358,7 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
 
     cpu = resolve_lockstep_cpu(lockstep_cpu, "echo")
     plant, _ = _hovering_plant(vehicle)
+    reference, snapshot = _hovering_plant(vehicle)  # bare mj_step, same model and flight state
     with HilServer(0) as server:
         sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(0))
         loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), config=LockstepConfig(connect_timeout_s=20))
@@ -354,10 +370,19 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
             loop.run(0.05)  # connect; the free-run phase is paced at real time, not measured
             if not loop.lockstep:
                 loop.run(0.5)
+            # The loop and its reference interleaved in short chunks on the same (pinned or not) thread,
+            # so a load spike from another process hits both alike; the ratio is the median of the
+            # per-chunk ratios. The peer is idle (blocked in recv) while the bare chunks run.
+            loop_walls, bare_walls, done_s = [], [], 0.0
             with ThreadPin(cpu):
-                t = time.perf_counter()
-                loop.run(sim_s)
-                wall = time.perf_counter() - t
+                while done_s < sim_s - 1e-9:
+                    chunk_s = min(_CHUNK_S, sim_s - done_s)
+                    t = time.perf_counter()
+                    loop.run(chunk_s)
+                    loop_walls.append(time.perf_counter() - t)
+                    bare_walls.append(_bare_steps_wall(reference, snapshot, max(1, round(chunk_s * 1000)))[0])
+                    done_s += chunk_s
+            wall = sum(loop_walls)
             truth = plant.truth()
         finally:
             server.disconnect()
@@ -374,9 +399,12 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
     if truth.on_ground or height_m < BENCH_ALTITUDE_M / 2:
         what += f" -- INVALID: height {height_m:.1f} m, on_ground {truth.on_ground}"
         per_sim = float("nan")
+    ratios = sorted(lw / bw for lw, bw in zip(loop_walls, bare_walls))
+    ratio = ratios[len(ratios) // 2] if math.isfinite(per_sim) else float("nan")
     return [Figure("hil_echo", what, 1 / per_sim, "x real time", 40.0, "min"),
-            Figure("hil_over_mj_step", "HIL loop wall / bare mj_step wall (same flight state)",
-                   per_sim / bare_s_per_sim_s, "x", 3.0, "max")]
+            Figure("hil_over_mj_step", f"HIL loop wall / bare mj_step wall, same flight state, median of "
+                   f"{len(ratios)} interleaved {_CHUNK_S:g} s chunks (vs the separate mj_step row: "
+                   f"{per_sim / bare_s_per_sim_s:.2f})", ratio, "x", 3.0, "max")]
 
 
 class _HoverClient:
