@@ -9,8 +9,9 @@ fraction of a hover mj_step (~9 us on this kind of machine).
 
 Scenes, per variant (atdm, serial):
 
-- ``hover``: the UAV placed at 50 m (no contacts), rotors at the hover command, arm stowed and held by
-  its drives; warmed up 300 steps so the rotors have spun up.
+- ``hover``: the UAV placed at 50 m with gravity off (open loop it would tilt and fall within a few
+  seconds), rotors at the hover command, arm stowed and held by its drives; warmed up 300 steps so the
+  rotors have spun up. No contacts: the flight case of issue 3's benchmark.
 - ``ground``: resting on the landing gear, rotors off (four foot contacts every step).
 
 Each measurement starts both loops from the same state: bare ``mj_step`` on a copy of the plant's
@@ -55,6 +56,8 @@ def measure_once(variant: str, scene_name: str, steps: int, chunk: int) -> dict[
     start = (0.0, 0.0, 50.0) if scene_name == "hover" else None
     plant = Plant(load_vehicle(), variant, scene=SceneOptions(variant=variant, start_position_nwu_m=start))  # type: ignore[arg-type]
     m = plant.model
+    if scene_name == "hover":
+        m.opt.gravity[:] = 0.0  # the flight without a controller: nothing to tip it over or bring it down
     plant.set_rotor_commands(np.full(6, plant.hover_command() if scene_name == "hover" else 0.0))
     plant.step(300)
     d = copy.copy(plant.data)
