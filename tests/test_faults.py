@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import math
 import os
 import re
@@ -104,15 +105,17 @@ async def _our_autopilot(mav, instance: int, timeout_s: float):
     raise AssertionError(f"no heartbeat from system {instance + 1} within {timeout_s} s")
 
 
-async def _fly_a_cycle(instance: int, altitude_m: float, kill_height_m: float) -> tuple[float, list[str]]:
+async def _fly_a_cycle(instance: int, altitude_m: float, kill_height_m: float,
+                       descend: str = "reposition") -> tuple[float, list[str]]:
     """MAVSDK: connect, wait until the new stack reports armable (estimator converged, vehicle upright
-    and at rest), arm, take off past 80 % of ``altitude_m``, then hold a low hover at
-    ``kill_height_m`` above home. Returns the relative altitude reached and the STATUSTEXTs seen
-    (arming refusals etc.)."""
+    and at rest), arm, take off past 80 % of ``altitude_m``, then come down to ``kill_height_m``
+    above home: ``descend="reposition"`` holds a hover there (goto_location), ``"land"`` returns as
+    the landing descent passes it (PX4 v1.16 refuses MAVSDK 4's goto_location: "frame invalid for
+    command 192"). Returns the relative altitude reached and the STATUSTEXTs seen."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
-    from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     texts: list[str] = []
@@ -141,12 +144,17 @@ async def _fly_a_cycle(instance: int, altitude_m: float, kill_height_m: float) -
             await _first(telemetry.subscribe_armed(), bool, 10)
             await action.takeoff()
             pos = await _first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 0.8 * altitude_m, 90)
-            home = await telemetry.home()
-            await action.goto_location(pos.latitude_deg, pos.longitude_deg,
-                                       home.absolute_altitude_m + kill_height_m, math.nan)
-            await _first(telemetry.subscribe_position(),
-                         lambda p: abs(p.relative_altitude_m - kill_height_m) < 0.05, 60)
-            await _first(telemetry.subscribe_velocity_ned(), lambda v: abs(v.down_m_s) < 0.05, 30)
+            await _first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 60)
+            if descend == "reposition":
+                home = await telemetry.home()
+                await action.goto_location(pos.latitude_deg, pos.longitude_deg,
+                                           home.absolute_altitude_m + kill_height_m, math.nan)
+                await _first(telemetry.subscribe_position(),
+                             lambda p: abs(p.relative_altitude_m - kill_height_m) < 0.05, 60)
+                await _first(telemetry.subscribe_velocity_ned(), lambda v: abs(v.down_m_s) < 0.05, 30)
+            else:  # on the landing approach (MPC_LAND_SPEED), killed as it passes kill_height_m
+                await action.land()
+                await _first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m < kill_height_m, 60)
             return pos.relative_altitude_m, texts
         finally:
             collector.cancel()
@@ -164,12 +172,61 @@ def _log_count(path: Path, text: str) -> int:
     return path.read_text(errors="replace").count(text) if path.exists() else 0
 
 
-def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_path):
-    """CYCLES times: start ``atdm-sitl autopilot``, wait until it is armable, arm, take off to
-    ALTITUDE_M, SIGKILL it while it climbs. The vehicle falls with its rotors stopped (the plant
-    pauses while no stack is connected and runs on when the next one connects); the next stack must
-    reconnect, converge on the ground, pass its arming checks and fly again."""
-    instance = 83
+class _EmbeddedStack:
+    """``atdm-sitl autopilot`` in its own session (so a SIGKILL takes its whole group)."""
+
+    def __init__(self, instance: int, log_path: Path) -> None:
+        self._log = open(log_path, "wb")
+        self._proc = subprocess.Popen(CLI + ["autopilot", "--instance", str(instance), "--verbose"],
+                                      stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT,
+                                      start_new_session=True)
+
+    def alive(self) -> bool:
+        return self._proc.poll() is None
+
+    def kill(self) -> None:
+        _kill_group(self._proc, signal.SIGKILL)  # mid-flight, no clean shutdown
+        self._proc.wait(10)
+        self._log.close()
+
+
+class _Px4Stack:
+    """A PX4 SITL binary flying our airframe (``PX4_SITL_BIN``), in a fresh working directory per
+    boot: PX4 keeps its parameters there, and the copy of its ROMFS must not exist yet."""
+
+    def __init__(self, instance: int, workdir: Path) -> None:
+        from atdm_sitl.sim.px4_process import Px4Process
+
+        self._px4 = Px4Process(Path(os.environ["PX4_SITL_BIN"]), instance, workdir)
+        self._px4.start(logging.getLogger("test_faults.px4"))
+
+    def alive(self) -> bool:
+        return self._px4.poll() is None
+
+    def kill(self) -> None:
+        if self._px4.pid is not None:
+            try:
+                os.killpg(self._px4.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        self._px4.stop(10.0)
+
+
+@pytest.mark.parametrize("stack", [
+    "embedded",
+    pytest.param("px4", marks=pytest.mark.skipif(not os.environ.get("PX4_SITL_BIN"), reason="PX4_SITL_BIN not set")),
+])
+def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_path, stack):
+    """CYCLES times: start the flight stack, wait until it is armable, arm, take off to ALTITUDE_M,
+    come down to a hover at KILL_HEIGHT_M and SIGKILL it there. The vehicle falls with its rotors
+    stopped (the plant pauses while no stack is connected and runs on when the next one connects);
+    the next stack must reconnect, converge on the ground, pass its arming checks and fly again.
+    With real PX4 (``PX4_SITL_BIN``): ``ATDM_FAULT_PX4_CYCLES`` cycles (3), killed on the landing
+    approach at KILL_HEIGHT_M (0.7 m/s down: a ~0.28 m fall's impact speed) instead of a hover."""
+    # PX4 sends its API stream to 14540 + N only for N <= 9 (px4-rc.mavlink: 14549 above).
+    instance = 83 if stack == "embedded" else 6
+    cycles = CYCLES if stack == "embedded" else int(os.environ.get("ATDM_FAULT_PX4_CYCLES", "3"))
+    descend = "reposition" if stack == "embedded" else "land"
     stop = threading.Event()
     box: dict = {}
     run_log = tmp_path / "run" / "run.log"
@@ -185,29 +242,25 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
 
     plant = threading.Thread(target=session, name="plant", daemon=True)
     plant.start()
-    reached, walls, tilts = [], [], []
+    reached, walls = [], []
     try:
-        for cycle in range(CYCLES):
+        for cycle in range(cycles):
             t0 = time.monotonic()
-            log = open(tmp_path / f"autopilot{cycle}.log", "wb")
-            ap = subprocess.Popen(CLI + ["autopilot", "--instance", str(instance), "--verbose"],
-                                  stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                  start_new_session=True)
+            ap = _EmbeddedStack(instance, tmp_path / f"autopilot{cycle}.log") if stack == "embedded" else \
+                _Px4Stack(instance, tmp_path / f"px4_{cycle}")
             try:
                 try:
-                    alt, texts = asyncio.run(asyncio.wait_for(_fly_a_cycle(instance, ALTITUDE_M, KILL_HEIGHT_M), 240))
+                    alt, texts = asyncio.run(asyncio.wait_for(_fly_a_cycle(instance, ALTITUDE_M, KILL_HEIGHT_M, descend), 240))
                 except Exception as exc:  # noqa: BLE001 - re-raised with the vehicle pose
                     raise AssertionError(f"cycle {cycle}: the new stack did not fly ({exc}); "
                                          f"{_pose(box['plant'])}") from exc
-                assert ap.poll() is None, f"cycle {cycle}: the autopilot exited by itself"
+                assert ap.alive(), f"cycle {cycle}: the flight stack exited by itself"
                 # This cycle's stack is a new connection (the first one, or a reconnect after a kill).
                 assert _log_count(run_log, "flight stack connected") == cycle + 1, f"cycle {cycle}"
-                assert "Armed" in texts, f"cycle {cycle}: {texts}"
+                assert stack != "embedded" or "Armed" in texts, f"cycle {cycle}: {texts}"  # PX4 words it its way
                 reached.append(alt)
             finally:
-                _kill_group(ap, signal.SIGKILL)  # mid-flight, no clean shutdown
-                ap.wait(10)
-                log.close()
+                ap.kill()
             walls.append(time.monotonic() - t0)
             assert "error" not in box, box.get("error")
             assert plant.is_alive(), f"cycle {cycle}: the plant stopped"
@@ -216,15 +269,15 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
         plant.join(60)
     tendons = box["plant"].tendon_state()
     broken = [n for n, b in zip(tendons.names, tendons.broken) if b] if tendons is not None else []
-    print(f"\n{CYCLES} kill/restart cycles (take-off to {ALTITUDE_M} m, killed in a hover at {KILL_HEIGHT_M} m): "
+    print(f"\n{stack}: {cycles} kill/restart cycles (take-off to {ALTITUDE_M} m, killed at {KILL_HEIGHT_M} m, {descend}): "
           f"altitudes {[round(a, 2) for a in reached]}, wall s per cycle {[round(w, 1) for w in walls]}, "
           f"broken cables {broken or 'none'}")
     assert "error" not in box, box.get("error")
     summary = box["summary"]
-    assert len(reached) == CYCLES and all(a > 0.8 * ALTITUDE_M for a in reached)
-    assert summary.connections == CYCLES and summary.reconnects == CYCLES - 1, summary
-    assert summary.disconnects >= CYCLES - 1 and summary.ended_by == "done", summary
-    assert _log_count(run_log, "flight stack disconnected") >= CYCLES - 1
+    assert len(reached) == cycles and all(a > 0.8 * ALTITUDE_M for a in reached)
+    assert summary.connections == cycles and summary.reconnects == cycles - 1, summary
+    assert summary.disconnects >= cycles - 1 and summary.ended_by == "done", summary
+    assert _log_count(run_log, "flight stack disconnected") >= cycles - 1
 
 
 # ---------------------------------------------------------------------------------------------------
