@@ -44,8 +44,17 @@ PARAMS: tuple[ParamSpec, ...] = (
               description="Accelerometer process noise (m/s^2)"),
     ParamSpec("EKF2_GYR_NOISE", 0.015, min_value=0.0001, max_value=0.1,
               description="Rate gyro process noise (rad/s)"),
-    ParamSpec("EKF2_ACC_B_NOISE", 0.003, min_value=0.0, max_value=0.01,
-              description="Accelerometer bias random walk (m/s^3)"),
+    # PX4 default 0.003, applied like PX4 (sigma dt per step, here per IMU sample). Ours 0.1 so the
+    # filter's bias random walk, 0.1 m/s^3 x sqrt(4 ms) = 6.3e-3 m/s^2/sqrt(s), matches the simulated
+    # IMU's bias instability (sensors/imu.py: ADIS16448, 0.006 m/s^3/sqrt(Hz)); with 0.003 it walked
+    # 30x slower than the sensor. Measured (hover, still air, IMU noise seed 0): the vertical bias
+    # estimate then lagged the sensor's by 0.05 m/s^2, the GPS vertical velocity innovation stayed at
+    # -0.05 m/s, and through the tilt-dependent coupling of the vertical and horizontal channels that
+    # persistent innovation drove the (unobservable in a level hover) tilt / horizontal-bias pair apart
+    # exponentially: tilt estimate 2-5 deg off after 30 s, with or without the arm out, the heading
+    # drifting along. PX4's code clamps this parameter to [0, 1] (its metadata stops at 0.01).
+    ParamSpec("EKF2_ACC_B_NOISE", 0.1, min_value=0.0, max_value=1.0,
+              description="Accelerometer bias random walk (m/s^3, applied per IMU sample as sigma * dt)"),
     ParamSpec("EKF2_GYR_B_NOISE", 0.001, min_value=0.0, max_value=0.01,
               description="Gyro bias random walk (rad/s^2)"),
     ParamSpec("EKF2_NOAID_TOUT", 5_000_000.0, kind="int", min_value=500_000.0, max_value=10_000_000.0,

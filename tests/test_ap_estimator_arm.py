@@ -1,0 +1,101 @@
+"""The embedded estimator's accuracy against TRUTH while hovering with the arm reaching out (the
+aerial grasp's pose), in still air: the real MuJoCo plant and sensor models, estimator and controller
+in process (tests/ap_harness.py); truth is only compared with, never fed back.
+
+Seed 0 is the IMU noise realisation whose accelerometer bias walks ~0.07 m/s^2 vertically within a
+minute: with the filter's bias random walk at PX4's 0.003 (30x slower than the simulated sensor's),
+the vertical bias lagged, and the persistent vertical velocity innovation drove the unobservable
+tilt / horizontal-bias pair apart exponentially (tilt estimate 2 deg off 35 s after the arm moved,
+5 deg with the yaw-coupled heading Jacobian; see estimation/parameters.py, EKF2_ACC_B_NOISE).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ap_harness import ClosedLoop
+from atdm_sitl.autopilot.interfaces import Setpoint
+from atdm_sitl.frames import quat_wxyz_to_matrix
+from atdm_sitl.sensors.gps import GpsConfig
+from atdm_sitl.sensors.suite import SensorsConfig
+
+#: The aerial grasp's nominal reach (missions/aerial_grasp.py NOMINAL_ANGLES_RAD): elbow 0.5 rad,
+#: wrist bent -0.5 rad; the tips 0.33 m ahead of and 0.84 m below the vehicle.
+REACH_RAD = np.array([0.5, 0.0, -0.5, 0.0])
+HOVER_M = 3.0
+MEASURE_S = 35.0
+
+
+def _tilt_error_deg(est_q: np.ndarray, truth_q: np.ndarray) -> np.ndarray:
+    """Angle between the estimated and the true body z axes (the tilt part of the attitude error)."""
+    ze = np.array([quat_wxyz_to_matrix(q)[:, 2] for q in est_q])
+    zt = np.array([quat_wxyz_to_matrix(q)[:, 2] for q in truth_q])
+    return np.degrees(np.arccos(np.clip(np.sum(ze * zt, axis=1), -1.0, 1.0)))
+
+
+@pytest.fixture(scope="module")
+def reach_hover(vehicle):
+    # GPS without random walk (white noise only, converged from power-on), as the still-air tests.
+    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0,
+                    vertical_random_walk_m_rt_s=0.0)
+    loop = ClosedLoop(vehicle, seed=0, sensors=SensorsConfig(gps=gps), overrides={"EKF2_REQ_GPS_H": 2.0})
+    while loop.est is None or not loop.est.converged:
+        loop.run(0.1)
+        assert loop.plant.time_s < 10.0, loop.est.reason
+    ground = len(loop.log.time_s) - 1
+    loop.armed = True
+    target = loop.est.position_ned_m + np.array([0.0, 0.0, -HOVER_M])
+    setpoint = lambda est: Setpoint(est.time_us, target)  # noqa: E731
+    loop.run(8.0, setpoint)
+    loop.plant.set_arm_targets(REACH_RAD)
+    loop.run(5.0, setpoint)
+    start = len(loop.log.time_s)
+    loop.run(MEASURE_S, setpoint)
+    assert loop.plant.warnings() == {}
+    return loop, ground, start
+
+
+def test_tilt_estimate_within_1_5_deg_with_the_arm_out(reach_hover):
+    loop, _, start = reach_hover
+    lg = loop.log.arrays()
+    assert np.allclose(loop.plant.arm_state().angles_rad, REACH_RAD, atol=0.02)  # the arm is out
+    err = _tilt_error_deg(lg["est_quat"][start:], lg["truth_quat"][start:])
+    # Measured 0.2 deg mean, 0.5 deg max over the 35 s (was 2 deg and growing with PX4's bias noise).
+    assert err.max() < 1.5
+    assert err.mean() < 0.75
+
+
+def test_altitude_estimate_with_the_arm_out(reach_hover):
+    """Height above the take-off point, estimate vs truth (the local frame's origin altitude comes
+    from a GPS fix and is not what the arm or the flight control see).
+
+    NOT the 3 cm we want: measured 5.5 cm high on average over the window, wandering between ~2 and
+    ~8 cm (the baro-referenced height; with PX4's slower accelerometer-bias walk it was within 3 cm
+    here, but the tilt diverged). The bound guards against it getting worse; fixing it needs better
+    height aiding (PX4: GPS height as reference with the baro bias estimated), not done yet."""
+    loop, ground, start = reach_hover
+    lg = loop.log.arrays()
+    est_up = -(lg["est_pos"][start:, 2] - lg["est_pos"][ground, 2])
+    truth_up = -(lg["truth_pos_local"][start:, 2] - lg["truth_pos_local"][ground, 2])
+    assert truth_up.mean() == pytest.approx(HOVER_M, abs=0.15)  # hovering where it was sent
+    err = est_up - truth_up
+    assert abs(err.mean()) < 0.08
+    assert np.abs(err).max() < 0.12
+
+
+def test_heading_estimate_holds_with_the_arm_out(reach_hover):
+    """No drift of the heading error over the window (it drifted with the tilt mode before)."""
+    loop, _, start = reach_hover
+    lg = loop.log.arrays()
+
+    def yaw(q: np.ndarray) -> float:
+        w, x, y, z = q
+        return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+    err = np.degrees(np.unwrap([yaw(a) - yaw(b) for a, b in zip(lg["est_quat"][start:], lg["truth_quat"][start:])]))
+    slope = np.polyfit(lg["time_s"][start:], err, 1)[0]
+    assert abs(slope) < 0.02  # deg/s
+    assert np.abs(err).max() < 2.0
