@@ -286,6 +286,15 @@ def _hovering_plant(vehicle):
     return plant, snapshot
 
 
+def _process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (Linux /proc; NaN elsewhere or if gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _bare_steps_wall(plant, snapshot, steps: int) -> tuple[float, int]:
     """Wall time of ``steps`` bare mj_steps from the hover snapshot (restarted every _RESTART_STEPS,
     outside the timed region) and the most contacts seen (0 in flight)."""
@@ -374,14 +383,20 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
             # so a load spike from another process hits both alike; the ratio is the median of the
             # per-chunk ratios. The peer is idle (blocked in recv) while the bare chunks run.
             loop_walls, bare_walls, done_s = [], [], 0.0
+            loop_cpu = bare_cpu = 0.0
+            peer_cpu0 = _process_cpu_s(peer.pid)
             with ThreadPin(cpu):
                 while done_s < sim_s - 1e-9:
                     chunk_s = min(_CHUNK_S, sim_s - done_s)
-                    t = time.perf_counter()
+                    t, c = time.perf_counter(), time.thread_time()
                     loop.run(chunk_s)
                     loop_walls.append(time.perf_counter() - t)
+                    loop_cpu += time.thread_time() - c
+                    c = time.thread_time()
                     bare_walls.append(_bare_steps_wall(reference, snapshot, max(1, round(chunk_s * 1000)))[0])
+                    bare_cpu += time.thread_time() - c
                     done_s += chunk_s
+            peer_cpu = _process_cpu_s(peer.pid) - peer_cpu0
             wall = sum(loop_walls)
             truth = plant.truth()
         finally:
@@ -399,12 +414,17 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
     if truth.on_ground or height_m < BENCH_ALTITUDE_M / 2:
         what += f" -- INVALID: height {height_m:.1f} m, on_ground {truth.on_ground}"
         per_sim = float("nan")
+    ticks = sim_s / 0.004
+    # CPU time is far less sensitive to other processes than wall time: the loop's CPU (simulation
+    # thread + echo peer process) over bare mj_step's CPU, and both per 4 ms tick.
+    cpu_note = (f"; CPU per tick: simulation thread {loop_cpu / ticks * 1e6:.0f} us + peer {peer_cpu / ticks * 1e6:.0f} us"
+                f" vs bare mj_step x4 {bare_cpu / ticks * 1e6:.0f} us = {(loop_cpu + peer_cpu) / max(bare_cpu, 1e-9):.2f}x")
     ratios = sorted(lw / bw for lw, bw in zip(loop_walls, bare_walls))
     ratio = ratios[len(ratios) // 2] if math.isfinite(per_sim) else float("nan")
     return [Figure("hil_echo", what, 1 / per_sim, "x real time", 40.0, "min"),
             Figure("hil_over_mj_step", f"HIL loop wall / bare mj_step wall, same flight state, median of "
                    f"{len(ratios)} interleaved {_CHUNK_S:g} s chunks (vs the separate mj_step row: "
-                   f"{per_sim / bare_s_per_sim_s:.2f})", ratio, "x", 3.0, "max")]
+                   f"{per_sim / bare_s_per_sim_s:.2f}){cpu_note}", ratio, "x", 3.0, "max")]
 
 
 class _HoverClient:
