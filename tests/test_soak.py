@@ -119,8 +119,9 @@ def test_soak_hover_with_arm_motion_rss_flat(vehicle, tmp_path):
     assert len(ours) > warm + 3, f"only {len(ours)} samples"
     g_ours, g_theirs = growth(ours, warm), growth(theirs, warm)
     print(f"\nsoak: {SOAK_S:g} sim s airborne in {wall:.0f} s wall ({summary.real_time_factor:.1f}x), "
-          f"altitude at end {gcs.relative_alt_m:.2f} m; RSS plant {ours[warm]} -> {ours[-1]} KiB "
-          f"({g_ours:+.1%}), autopilot {theirs[warm]} -> {theirs[-1]} KiB ({g_theirs:+.1%}); "
+          f"altitude at end {gcs.relative_alt_m:.2f} m; RSS plant {ours[0]} (airborne), {ours[warm]} (after "
+          f"warm-up) -> {ours[-1]} KiB ({g_ours:+.1%}), autopilot {theirs[0]}, {theirs[warm]} -> {theirs[-1]} KiB "
+          f"({g_theirs:+.1%}); "
           f"{summary.lockstep_timeouts} lockstep timeouts")
     assert gcs.relative_alt_m > 1.0, "the vehicle did not hold its hover"
     assert g_ours < 0.10 and g_theirs < 0.10, (ours, theirs)
