@@ -546,3 +546,39 @@ def test_port_in_use_is_one_clear_line_and_exit_2(what, tmp_path):
     assert "Traceback" not in r.stderr, r.stderr
     errors = [ln for ln in r.stderr.splitlines() if ln.startswith("Error:")]
     assert len(errors) == 1 and "in use" in errors[0].lower() or "cannot listen" in errors[0], r.stderr
+
+
+# ---------------------------------------------------------------------------------------------------
+# A stack that boots under a toppled vehicle
+
+def test_a_toppled_vehicle_is_refused_arming_by_the_real_flight_core(vehicle):
+    """The real plant lying on its side (what a hard fall leaves), the real sensors and estimator:
+    once the estimator has converged the commander still refuses to arm, saying why (an upright
+    vehicle arming through the same flight core: test_ap_closed_loop)."""
+    from ap_harness import ClosedLoop
+    from atdm_sitl.autopilot import commander as cm
+    from atdm_sitl.sensors.gps import GpsConfig
+    from atdm_sitl.sensors.suite import SensorsConfig
+
+    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2)
+    loop = ClosedLoop(vehicle, seed=4, sensors=SensorsConfig(gps=gps), overrides={"EKF2_REQ_GPS_H": 2.0})
+    commander = cm.Commander(loop.params)
+    loop.commander = commander
+    m, d = loop.plant.model, loop.plant.data
+    q0 = m.joint("uav_free").qposadr[0]
+    d.qpos[q0 + 2] = 0.4
+    d.qpos[q0 + 3:q0 + 7] = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]  # rolled 90 deg
+    arm = cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
+    for _ in range(300):  # it falls over onto its side and lies still; the estimator converges
+        loop.run(0.1)
+        if loop.est.converged and commander.status().not_ready_reason.startswith("vehicle tilted"):
+            break
+    w, x, y, z = loop.truth.quat_ned_frd
+    tilt_deg = math.degrees(math.acos(float(np.clip(1 - 2 * (x * x + y * y), -1, 1))))
+    assert tilt_deg > 60, f"the vehicle did not stay on its side ({tilt_deg:.0f} deg)"
+    assert loop.est.converged, loop.est.reason
+    refused = commander.handle_command(arm)
+    assert refused.result == cm.RESULT_TEMPORARILY_REJECTED, refused
+    assert refused.text.startswith("Arming denied: vehicle tilted, roll"), refused.text
+    assert not commander.armed
+    print(f"\n{refused.text} (truth: tilted {tilt_deg:.0f} deg)")
