@@ -17,12 +17,17 @@ import numpy as np
 
 #: The 180-degree rotation about x that maps NWU->NED and FLU->FRD (it is its own inverse).
 FLIP_YZ = np.diag([1.0, -1.0, -1.0])
+_FLIP_YZ_DIAG = np.array([1.0, -1.0, -1.0])
+_FLIP_YZ_DIAG.flags.writeable = False
+_QUAT_FLIP = np.array([1.0, 1.0, -1.0, -1.0])
+_QUAT_FLIP.flags.writeable = False
 
 
 def nwu_to_ned(v_nwu: np.ndarray) -> np.ndarray:
-    """A world vector (or stack of vectors, last axis 3) from MuJoCo NWU to NED."""
-    v = np.asarray(v_nwu, dtype=float)
-    return v * np.array([1.0, -1.0, -1.0])
+    """A world vector (or stack of vectors, last axis 3) from MuJoCo NWU to NED (a new array).
+
+    Called several times per sensor tick: one ufunc on a read-only constant, no intermediate arrays."""
+    return np.multiply(v_nwu, _FLIP_YZ_DIAG, dtype=float)
 
 
 ned_to_nwu = nwu_to_ned  # the map is an involution
@@ -72,8 +77,7 @@ def quat_nwu_flu_to_ned_frd(q_wxyz: np.ndarray) -> np.ndarray:
 
     Conjugating by a rotation of pi about x maps (w, x, y, z) to (w, x, -y, -z).
     """
-    w, x, y, z = np.asarray(q_wxyz, dtype=float)
-    return np.array([w, x, -y, -z])
+    return np.multiply(q_wxyz, _QUAT_FLIP, dtype=float)
 
 
 quat_ned_frd_to_nwu_flu = quat_nwu_flu_to_ned_frd  # also an involution

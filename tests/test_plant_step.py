@@ -193,3 +193,19 @@ def test_compiled_cables_use_the_python_geometry(vehicle):
         t = np.asarray(tr.forces(th, th_dot, moved, psi_dot, latch=False).tensions_n)
         assert t[2] > vehicle.cable.pretension_n > t[3]
         np.testing.assert_allclose(np.delete(t, [2, 3]), vehicle.cable.pretension_n, rtol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [np.zeros(5), np.zeros((6, 1)), np.zeros((2, 3)), [0.1] * 5 + [float("nan")],
+                                 [0.1] * 5 + [float("inf")]])
+def test_rotor_commands_of_the_wrong_shape_or_not_finite_are_refused(vehicle, bad):
+    rotors = RotorModel(vehicle.rotors)
+    rotors.set_commands(np.full(vehicle.rotors.count, 0.5))
+    with pytest.raises(ValueError):
+        rotors.set_commands(bad)
+    np.testing.assert_allclose(rotors.advance(1, 1e-3)[0] > 0, True)  # the last good command stands
+
+
+def test_rotor_commands_are_clipped_to_the_unit_interval(vehicle):
+    rotors = RotorModel(vehicle.rotors)
+    rotors.set_commands(np.array([-0.5, 0.0, 0.25, 1.0, 1.5, 0.75]))
+    np.testing.assert_array_equal(rotors._target, np.array([0.0, 0.0, 0.25, 1.0, 1.0, 0.75]) * vehicle.rotors.max_omega_rad_s)

@@ -39,12 +39,18 @@ class RotorModel:
 
     def set_commands(self, commands: np.ndarray) -> None:
         """Normalised commands in [0, 1] (PX4 motor outputs); out-of-range values are a bug upstream."""
-        u = np.asarray(commands, dtype=float)
-        if u.shape != (self._cfg.count,):
-            raise ValueError(f"expected {self._cfg.count} rotor commands, got shape {u.shape}")
-        if not np.all(np.isfinite(u)):
-            raise ValueError(f"rotor commands must be finite, got {u}")
-        self._target = np.clip(u, 0.0, 1.0) * self._cfg.max_omega_rad_s
+        # Every HIL tick: scalar checks on six floats (numpy's asarray/isfinite/clip cost ~5 us here).
+        values = commands.tolist() if isinstance(commands, np.ndarray) else list(commands)
+        if len(values) != self._cfg.count or (values and isinstance(values[0], list)):
+            raise ValueError(f"expected {self._cfg.count} rotor commands, got shape {np.shape(commands)}")
+        w_max = self._cfg.max_omega_rad_s
+        target = []
+        for u in values:
+            u = float(u)
+            if not math.isfinite(u):
+                raise ValueError(f"rotor commands must be finite, got {values}")
+            target.append(w_max * (0.0 if u < 0.0 else 1.0 if u > 1.0 else u))
+        self._target = np.array(target)
 
     def advance(self, n: int, dt_s: float) -> np.ndarray:
         """Advance the motor lag by n steps of dt_s; returns each step's thrusts (N), shape (n, count)."""
