@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -58,7 +60,7 @@ def test_packaged_scenario_converts_ned_to_the_mujoco_world(vehicle):
     assert float(p.data.body("box").xpos[2]) == pytest.approx(z0, abs=1e-3)
     # The pedestals' friction governs their contacts (priority), so the box slides when a finger pushes it.
     ped = p.model.geom("pick_pedestal")
-    assert float(ped.friction[0]) == pytest.approx(0.3) and int(ped.priority[0]) == 1
+    assert float(ped.friction[0]) == pytest.approx(0.3) and int(ped.priority[0]) == 2
     assert ag.expected_grip_opening(2 * sc.pick.half_size_m[0], sc.apply_to(vehicle)) == pytest.approx(0.18)
     ag.check_graspable(sc.pick, sc.apply_to(vehicle))
     with pytest.raises(ag.MissionError, match="margin"):  # the vehicle file's 52 mm hand and a 30 mm box
@@ -132,12 +134,14 @@ def test_ik_compensates_the_hover_wander_within_the_limits(vehicle):
         assert np.all(th >= geo.lower - 1e-12) and np.all(th <= geo.upper + 1e-12)
         assert residual < 2e-3
         assert float(np.linalg.norm(geo.tip_ned(th, vehicle_ned, r) - target)) == pytest.approx(residual, abs=1e-9)
-    for _ in range(10):  # sideways wander (roll, lateral offset): the error at least halves
+    for _ in range(10):  # sideways wander (roll, lateral offset): the error shrinks, the wrist's
+        # bending direction stays within the script's narrower limit (the hover does the rest)
         r = matrix_from_euler_zyx(rng.normal(0, math.radians(2)), 0.0, 0.0)
         target = home_tip + np.array([0.0, rng.uniform(-0.03, 0.03), 0.0])
         before = float(np.linalg.norm(geo.tip_ned(ag.NOMINAL_ANGLES_RAD, vehicle_ned, r) - target))
         th, residual = geo.solve(target, vehicle_ned, r, ag.NOMINAL_ANGLES_RAD, iterations=60)
-        assert residual < 0.5 * before + 1e-3
+        assert residual < 0.8 * before + 1e-3
+        assert abs(th[1]) <= ag.WRIST_DIRECTION_LIMIT_RAD + 1e-12
     # Out of reach (2 m below): the angles stay within the limits and the residual says so.
     th, residual = geo.solve(home_tip + np.array([0, 0, 2.0]), vehicle_ned, np.eye(3), ag.NOMINAL_ANGLES_RAD)
     assert residual > 1.0 and np.all(th >= geo.lower - 1e-12) and np.all(th <= geo.upper + 1e-12)
@@ -163,12 +167,17 @@ def _stop_session(proc, timeout_s: float = 30.0) -> None:
         raise
 
 
+#: Seeds of the end-to-end flight: one in CI (each flight takes ~1.5 min of wall time);
+#: ATDM_GRASP_SEEDS="0,1,2,3,4" for the repeatability runs.
+GRASP_SEEDS = [int(x) for x in os.environ.get("ATDM_GRASP_SEEDS", "0").split(",") if x.strip()]
+
+
 @pytest.mark.xfail(strict=False, reason=(
-    "known, not yet solved: the mission finds the pick surface by touch and verifies the hold over the TTL "
-    "bus, but the tips land 4-5 cm behind (south of) where the estimate puts them (arm sag under gravity or "
-    "tilt, not modelled by the script), more than the hand's +-41 mm margin: the gripper closes on nothing "
-    "(the script then stops with 'missed it'); see the report"))
-@pytest.mark.parametrize("seed", [0])
+    "passes in about half the flights on a loaded 2-core machine: the tips still land a few cm off "
+    "now and then (the arm loop runs at 4-8 Hz there, and the estimator's altitude error drifts by "
+    "2-3 cm within seconds), so a finger lands on the box and the gripper closes on nothing ('missed "
+    "it'); bench/grasp_decomposition.py --replay on the session directory says where the error came from"))
+@pytest.mark.parametrize("seed", GRASP_SEEDS)
 def test_aerial_grasp_carries_the_box_to_the_place_pedestal(tmp_path, seed):
     """Ground truth from MuJoCo (the plant side records the box, not the script): the box rose off the
     pick pedestal, was in the air between the pedestals, ended upright on the place pedestal within
@@ -181,7 +190,12 @@ def test_aerial_grasp_carries_the_box_to_the_place_pedestal(tmp_path, seed):
             assert time.monotonic() < deadline and proc.poll() is None, "the run wrote no buses.json"
             time.sleep(0.2)
         scenario = load_scenario("grasp")
-        result = ag.run(scenario, buses, url_for_instance(73), timeout_s=90.0)
+        trace: list = []
+        try:
+            result = ag.run(scenario, buses, url_for_instance(73), timeout_s=90.0, trace=trace)
+        finally:  # for bench/grasp_decomposition.py --replay DIR
+            with open(out / "trace.pkl", "wb") as f:
+                pickle.dump(trace, f)
     finally:
         _stop_session(proc)
     summary = json.loads((out / "summary.json").read_text())

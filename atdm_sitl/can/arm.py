@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atdm_sitl.can.drivers.innfos import InnfosDriver, MotorState, TensionLimit
-from atdm_sitl.can.dynamixel_codec import TICKS_PER_REV
+from atdm_sitl.can.dynamixel_codec import MODE_CURRENT_POSITION, TICKS_PER_REV
 from atdm_sitl.can.innfos_codec import Mode
 from atdm_sitl.can.transmission import ROLES, Transmission
 from atdm_sitl.errors import LimitError
@@ -33,6 +33,8 @@ MAX_STEP_R = 0.9
 #: Step of :meth:`ArmController.approach` (R): ahead of the present position by at most this, so a
 #: drive that moved a little between the reply and the setpoint is still well inside the 1 R rule.
 APPROACH_STEP_R = 0.7
+#: The gripper servo's Goal Current as a fraction of its Current Limit (see ArmController.configure).
+GRIPPER_STALL_CURRENT = 0.6
 INNFOS_ROLES = ("elbow", "wrist_pitch", "wrist_yaw")
 SERVO_ROLES = ("wrist_roll", "gripper")
 
@@ -87,7 +89,15 @@ class ArmController:
         for role in INNFOS_ROLES:
             self.innfos[role].configure(self.ids[role], Mode.POSITION)
         if self.dynamixel is not None:
-            self.dynamixel.configure([self.ids[r] for r in SERVO_ROLES])
+            self.dynamixel.configure([self.ids["wrist_roll"]])
+            # The gripper in current-based position mode (Robotis' mode for grippers): closed on an
+            # object it stalls at the object's width with at most GRIPPER_STALL_CURRENT of its
+            # current limit, below the XM430's overload threshold (current at the limit, stalled for
+            # 1 s), so it can hold for a whole carry and still open afterwards.
+            gid = self.ids["gripper"]
+            self.dynamixel.configure([gid], mode=MODE_CURRENT_POSITION)
+            limit = self.dynamixel.read(gid, "current_limit")
+            self.dynamixel.write(gid, "goal_current", max(1, math.floor(GRIPPER_STALL_CURRENT * limit)))
         self.read()
 
     # ------------------------------------------------------------------ units
@@ -141,10 +151,15 @@ class ArmController:
             if all(lo <= targets[r] <= hi for r, (lo, hi) in window.items()):
                 break
             if time.monotonic() > deadline:
+                # Name the alarms of the drives still outside their window: a blocked drive has none,
+                # one that alarmed (and so went limp) says why.
+                alarms = {r: self.innfos[r].read_alarms(self.ids[r]) for r, (lo, hi) in window.items()
+                          if not lo <= targets[r] <= hi}
                 raise ArmBlockedError(
                     f"the arm did not reach {np.round(q, 3).tolist()} within {timeout_s:g} s (motors at "
                     f"{[round(self._last[r].position_r, 2) for r in INNFOS_ROLES]} R, targets "
-                    f"{[round(targets[r], 2) for r in INNFOS_ROLES]} R)")
+                    f"{[round(targets[r], 2) for r in INNFOS_ROLES]} R; alarms "
+                    f"{ {r: repr(a) for r, a in alarms.items()} })")
             steps = {}
             for r, (lo, hi) in window.items():
                 present = self._last[r].position_r

@@ -13,9 +13,12 @@ the joint shafts 2 th1, th2, 2 th3, th4 in the serial variant), and the drive, i
 4. moves the gripper: the gripper XM430 turns a virtual capstan (rotor through 353.5:1 plus the
    fingers, seen at an 11 mm capstan — our model, the plant's fingers are a MuJoCo position
    actuator), and the plant's finger actuator is commanded to that capstan's opening
-   (``phi / k_gripper``, :class:`atdm_sitl.can.transmission.Transmission`). The servo reads its
-   own capstan back, so the host reads the opening it has driven; an object blocking the fingers is
-   not felt by the servo (a limitation of the position-actuated fingers).
+   (``phi / k_gripper``, :class:`atdm_sitl.can.transmission.Transmission`). The servo's shaft
+   reading is the fingers' actual opening (``k_gripper * opening``: servo and fingers are one cable
+   drive), so an object between the fingers is felt: the servo reads the opening the object leaves
+   and stalls there (what a host checks a grasp by); the squeeze itself comes from the finger
+   actuator (force-limited to the grip force). Without it the servo read its own free capstan, the
+   opening it had driven, and a host could not tell a held object from an empty hand.
 
 Device zero: the INNFOS counter spans +-22.2 rad of capstan, the elbow needs 26.2 rad; the elbow
 drive's zero is shifted by ``Transmission.zero_offset_rad`` (see :mod:`.transmission`). The drive
@@ -93,6 +96,7 @@ class CanArmDrive:
         model = plant.model
         self._grip_act = model.actuator("gripper").id
         self._finger_qpos = model.joint("finger_left").qposadr[0]
+        self._finger_dof = model.joint("finger_left").dofadr[0]
         self._finger_travel_m = vehicle.gripper.finger_travel_m / 2  # per finger (the plant's convention)
         finger_mass = vehicle.gripper.finger_mass_kg
         r_g = 0.011  # the gripper capstan radius of Transmission (GRIPPER_CAPSTAN_RADIUS_M)
@@ -120,10 +124,13 @@ class CanArmDrive:
         t_ns = rig.now_ns + round(dt_s * 1e9)
         rig.advance_buses(t_ns)
         z = self._zero
+        # The gripper servo reads the fingers (see the module docstring, step 4).
+        k_grip = self.tr.k_gripper / self._finger_travel_m
+        d = self.plant.data
         phi = [shaft_angles_rad[0] - z[0], shaft_angles_rad[1] - z[1], shaft_angles_rad[2] - z[2],
-               shaft_angles_rad[3] - z[3], self._grip_phi]
+               shaft_angles_rad[3] - z[3], k_grip * float(d.qpos[self._finger_qpos])]
         rates = [shaft_rates_rad_s[0], shaft_rates_rad_s[1], shaft_rates_rad_s[2], shaft_rates_rad_s[3],
-                 self._grip_phi_dot]
+                 k_grip * float(d.qvel[self._finger_dof])]
         tau = rig.step_devices(dt_s, phi, rates)
         rig.now_ns = t_ns
         self._move_gripper(dt_s, tau[4])
@@ -170,7 +177,7 @@ class CanArmDrive:
         """The shaft angle ``role``'s device sees (its zero applied), from the plant's present state."""
         k = ROLES.index(role)
         if k == 4:
-            return self._grip_phi
+            return self.tr.k_gripper * self.finger_opening()
         angles, _ = self.plant.shaft_state()
         return float(angles[k]) - self._zero[k]
 

@@ -18,10 +18,17 @@ Precision (what it takes for a parallel gripper to close on a 30 mm box from a h
   pitch too with ``use_estimated_tilt``) from telemetry, and solves the arm's inverse kinematics
   (damped least squares on :func:`atdm_sitl.plant.kinematics.jacobian`, position only, with a
   posture term, within the joint limits) so the finger tips stay on the object's known position.
-- The last centimetres are arm motions (the UAV holds its hover point, and the arm moves only while
-  it is within :data:`DESCEND_WITHIN_M` of it): a guarded move down onto the box that stops where a
-  drive is blocked (the palm or a finger touching), backs off, and closes there; putting the box
-  down stops likewise at the pedestal.
+- The vertical search is carried by the VEHICLE (:meth:`ArmTracker.descend`): from a hover where
+  the tips hang well above the object, the hover setpoint goes down at DESCENT_SPEED_M_S while the
+  arm keeps the tips over the object at its nominal posture, until the tips stand on the pedestal
+  beside the object (the open fingers straddle it); the gripper closes right there. From a fixed
+  hover the arm reaches only ~+-5 cm up or down with the hand vertical, less than the altitude
+  estimate's error (4-7 cm measured); an arm-only search saturated the IK at the wrist limit and put
+  the tips 3-8 cm short horizontally (bench/grasp_decomposition.py, which splits the tips' error
+  into position estimate, attitude, joint reports and kinematics against MuJoCo's truth). Putting
+  the object down is the same search until its bottom touches the place pedestal.
+- The hold is verified from the gripper servo's position over the TTL bus (it stalls at the
+  object's width, current-based position mode: ``ArmController.configure``).
 
 Poses: the scenario's poses are local NED relative to home on the GROUND; the autopilot's relative
 altitude is that of the vehicle's centre of mass, which rests :func:`resting_height_m` above the
@@ -62,31 +69,44 @@ TIP_IN_FRAME7_M = np.array([0.0, 0.0, 0.08])
 PAD_HEIGHT_M = 0.05
 PALM_ABOVE_TIPS_M = 0.06
 PAD_FACE_AT_CLOSED_M = 0.006
-#: Our choice: the tips grasp this far above the surface the object stands on (found by touch): the
-#: pads then cover the object from 12 mm up, and the push of the first finger to touch acts low
-#: enough that the object slides to the hand's centre instead of tipping (see grasp.toml).
-GRASP_ABOVE_SURFACE_M = 0.012
-#: The open fingers come down to the object from this high above its top (tips, m): more than the
-#: altitude estimate's error (4-7 cm measured), so they arrive above it whatever that error.
-APPROACH_ABOVE_TOP_M = 0.10
-#: The guarded moves: the tips go this deep below the nominal surface at most (m; the altitude
-#: estimate was measured 4-7 cm HIGH, which makes the contact come earlier, not later), at this speed
-#: (m/s of wall clock), and stop at the first contact.
+#: Our choice: the tips grasp this far above where they touched the surface the object stands on:
+#: on it (the pads cover the object's whole height and the push of the first finger to touch acts
+#: at its foot, so the object slides to the hand's centre instead of tipping; see grasp.toml).
+GRASP_ABOVE_SURFACE_M = 0.0
+#: The search by touch (ArmTracker.descend) starts with the tips this far above the nominal grasp
+#: height (m): 13 cm above the surface by the estimate, clear of the 5 cm object's top even with the
+#: altitude estimate 6 cm high (4-6 cm measured: the tips are then lower than the estimate says) ...
+APPROACH_ABOVE_GRASP_M = 0.12
+#: ... and ends this far below it (m; an estimate too LOW makes the contact come later) ...
 SEEK_BELOW_SURFACE_M = 0.06
-SEEK_SPEED_M_S = 0.02
-#: A contact: the tips as the drives report them (motor positions through the tendons, FK) stay
-#: this far (m) above where they were sent. The drives' currents were tried first: during a move
-#: their dynamics swing the force they imply by +-50-100 N, far more than a touch (measured).
-CONTACT_LAG_M = 0.012
-#: ... or a drive still short of its target after ArmController.approach's deadline (blocked).
+#: ... with the vehicle's hover setpoint going down at this speed (m/s; the arm compensates the
+#: vehicle's lag behind it), a new goto every HOVER_STEP_M.
+DESCENT_SPEED_M_S = 0.02
+HOVER_STEP_M = 0.005
+#: A contact: the tips as the drives report them (motor positions through the tendons, FK) stay this
+#: far (m) above the tips commanded, on CONTACT_TICKS arm ticks in a row (one tick of drive lag
+#: during a compensating move is not a contact), or a drive blocked (ArmController.approach's
+#: deadline). The drives' currents were tried first: during a move their dynamics swing the force
+#: they imply by +-50-100 N, far more than a touch (measured).
+CONTACT_LIFT_M = 0.008
+CONTACT_TICKS = 2
+#: ... or the tips this far (m) above their target: on the object's pedestal the stiff arm (tendons
+#: ~3000 N m/rad) props the vehicle up rather than bending, so the vehicle stops following its
+#: descending setpoint and the tips stop following the target (measured: the hand stood on the
+#: pedestal while the joints tracked their commands to 1 mm). The arm moves near its nominal posture
+#: here (within its reach), so the IK's own shortfall is small.
+CONTACT_SHORT_M = 0.010
+#: In the search, a drive that has not reached its target after this long (s) is held: a contact.
+BLOCKED_S = 0.5
 #: After the lift by the arm, the UAV climbs this much before it flies (m): the object clears the
 #: pedestals' edges with room to swing.
 CARRY_CLIMB_M = 0.3
 #: The carry: cruise speed (MPC_XY_CRUISE, m/s) while the object hangs in the hand: a moderate pace
 #: keeps the tilt (and so the swing of the arm) to a few degrees.
 CARRY_SPEED_M_S = 1.5
-#: The object is lifted off its pedestal by the arm this far before the UAV moves (m) ...
-LIFT_HEIGHT_M = 0.05
+#: The object is lifted off its pedestal by the arm this far before the UAV moves (m; within the
+#: arm's +-5 cm of vertical reach from a fixed hover, the grasp itself being ~1 cm above nominal) ...
+LIFT_HEIGHT_M = 0.03
 #: ... and the hold counts as verified when the gripper stops within this of the object's thickness
 #: (fraction of the opening; the fingers squeeze a little into the pads' soft contact).
 HOLD_TOLERANCE = 0.12
@@ -102,13 +122,19 @@ NOMINAL_ANGLES_RAD = np.array([0.55, 0.0, -0.55, 0.0])
 #: wrist unbent) exists; following it swings the hand through the object.
 MIN_ELBOW_RAD = 0.15
 MIN_WRIST_BEND_RAD = 0.2
+#: The IK's range of the wrist's bending direction th2 (rad; see ArmGeometry).
+WRIST_DIRECTION_LIMIT_RAD = 0.15
 #: Weight of the sideways tip error in the IK (see ArmGeometry.solve): the object is long that way.
 LATERAL_WEIGHT = 0.5
 #: The arm moves the tips towards the object only while the vehicle is this close (horizontally) to
 #: its hover point (m): beyond it the arm would run out of reach. Our choice.
 DESCEND_WITHIN_M = 0.05
-#: Largest change of any joint target per compensation tick (rad): 0.6 rad/s at ARM_RATE_HZ.
-MAX_JOINT_STEP_RAD = 0.03
+#: Largest rate of any joint target (rad/s), applied to the wall time since the previous tick (at
+#: most MAX_TICK_S of it). Per tick it was 0.03 rad, and the loop, paced by the CAN and TTL round
+#: trips on a loaded machine, ran at ~8 Hz rather than 20: 0.23 rad/s, too slow to follow the
+#: hover's wander, so the tips landed 4-6 cm off (measured, bench/grasp_decomposition.py).
+MAX_JOINT_RATE_RAD_S = 0.8
+MAX_TICK_S = 0.15
 #: Rate of the arm compensation loop (wall clock, like the telemetry that feeds it).
 ARM_RATE_HZ = 20.0
 #: Gripper openings (0 closed .. 1 = finger_travel_m).
@@ -132,6 +158,22 @@ class GraspResult:
     #: Where the touch put the place surface relative to the scenario's (m, + = lower).
     place_surface_offset_m: float
     landed_distance_from_home_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class TraceSample:
+    """One tick of the arm loop as the script saw it (for comparison with the plant's truth offline:
+    bench/grasp_decomposition.py). ``time_us``: the autopilot's time stamp of the attitude in use
+    (simulation time in lockstep)."""
+
+    time_us: int
+    event: str  # "track" every tick; "touch" where a search by touch stopped; "closed" after closing
+    position_ned_m: np.ndarray  # the estimate (scenario frame)
+    quat_wxyz_ned_frd: np.ndarray  # the estimated attitude as received (before use_estimated_tilt)
+    angles_rad: np.ndarray  # th1..th4 as the drives report them
+    command_rad: np.ndarray  # th1..th4 as last commanded (the IK's output)
+    gripper_opening: float
+    tip_target_ned_m: np.ndarray
 
 
 # ------------------------------------------------------------------------------------- geometry
@@ -163,6 +205,11 @@ class ArmGeometry:
         self.arm = arm
         self.lower = np.array(arm.joints.lower_rad, dtype=float)
         self.upper = np.array(arm.joints.upper_rad, dtype=float)
+        # The wrist's bending direction th2 moves the tips sideways only weakly; letting the IK use
+        # all of it (+-pi/4) for a few cm of lateral error swung the hand by 0.3-0.5 rad and bent it
+        # out of the closing plane (measured). Our limit: +-WRIST_DIRECTION_LIMIT_RAD.
+        self.lower[1] = max(self.lower[1], -WRIST_DIRECTION_LIMIT_RAD)
+        self.upper[1] = min(self.upper[1], WRIST_DIRECTION_LIMIT_RAD)
         self.mount_frd = _FLU_TO_FRD @ np.asarray(arm.mount_position_m, dtype=float)
         self.r_frd_0 = _FLU_TO_FRD @ arm.mount_rotation()
 
@@ -254,7 +301,9 @@ class CanArm:
                                   tcp_tune=True)
                     self._buses.append(bus)
                     drivers[ch] = InnfosDriver(bus, timeout_s=timeout_s, retries=3)
-            self.dxl = DynamixelDriver(tty)
+            # retries: the SDK waits 34 ms for a status; on a loaded machine the simulator (which
+            # answers in simulation time) stalls longer now and then (a flight ended on a lost status).
+            self.dxl = DynamixelDriver(tty, retries=8)
             innfos = {r: drivers[devices[r]["bus"]] for r in INNFOS_ROLES}
             self.ctl = ArmController(vehicle, innfos, self.dxl)
             self.ctl.configure()
@@ -295,6 +344,7 @@ class PoseFeed:
         self._tilt = use_estimated_tilt
         self.position_ned_m: np.ndarray | None = None
         self.r_ned_frd: np.ndarray | None = None
+        self.quat_wxyz: np.ndarray | None = None  # the estimated attitude as received (FRD -> NED)
         self.attitude_time_us = 0  # the autopilot's time stamp of the attitude in use
         self._tasks: list[asyncio.Task] = []
 
@@ -310,6 +360,7 @@ class PoseFeed:
 
     async def _attitudes(self) -> None:
         async for q in self._t.subscribe_attitude_quaternion():
+            self.quat_wxyz = np.array([q.w, q.x, q.y, q.z])
             r = quat_to_matrix(q.w, q.x, q.y, q.z)
             if not self._tilt:  # heading only: see fly()'s use_estimated_tilt
                 yaw = math.atan2(r[1, 0], r[0, 0])
@@ -334,13 +385,18 @@ class PoseFeed:
 # ------------------------------------------------------------------------------------- the mission
 
 
+async def _set_hover(action, home, point_ned: np.ndarray, yaw_deg: float, resting_height_m: float) -> None:
+    """goto_location to a scenario-frame point (the setpoint only: returns once it is accepted)."""
+    lat, lon = offset(home.latitude_deg, home.longitude_deg, float(point_ned[0]), float(point_ned[1]))
+    alt = home.absolute_altitude_m + (-float(point_ned[2]) - resting_height_m)
+    await action.goto_location(lat, lon, alt, yaw_deg)
+
+
 async def _goto(action, feed: PoseFeed, home, point_ned: np.ndarray, yaw_deg: float, resting_height_m: float,
                 *, tolerance_m: float, timeout_s: float, settle_s: float) -> None:
     """goto_location to a scenario-frame point, then wait until within tolerance for settle_s."""
-    lat, lon = offset(home.latitude_deg, home.longitude_deg, float(point_ned[0]), float(point_ned[1]))
-    alt = home.absolute_altitude_m + (-float(point_ned[2]) - resting_height_m)
     log.info("goto %s (scenario NED)", np.round(point_ned, 3).tolist())
-    await action.goto_location(lat, lon, alt, yaw_deg)
+    await _set_hover(action, home, point_ned, yaw_deg, resting_height_m)
     deadline = time.monotonic() + timeout_s
     inside_since = None
     while True:
@@ -361,14 +417,29 @@ class ArmTracker:
     """The arm compensation loop: keeps the finger tips on a target in the scenario's frame while the
     vehicle hovers, by IK on the estimated pose at ARM_RATE_HZ, through the CAN arm."""
 
-    def __init__(self, arm: CanArm, geo: ArmGeometry, feed: PoseFeed) -> None:
+    def __init__(self, arm: CanArm, geo: ArmGeometry, feed: PoseFeed, trace: list[TraceSample] | None = None) -> None:
         self.arm, self.geo, self.feed = arm, geo, feed
+        self.trace = trace
+        self._last_solve = time.monotonic()
+
+    def record(self, event: str, target_ned: np.ndarray) -> None:
+        """Append what the script sees now to the trace (when one was given)."""
+        if self.trace is None:
+            return
+        f, st = self.feed, self.arm.state
+        self.trace.append(TraceSample(int(f.attitude_time_us), event, f.position_ned_m.copy(), f.quat_wxyz.copy(),
+                                      np.array(st.angles_rad, dtype=float), self.arm.q[:4].copy(),
+                                      float(st.gripper_opening),
+                                      np.array(target_ned, dtype=float)))
 
     def tips_ned(self) -> np.ndarray:
         """Where the tips are: the drives' joint state and the estimated pose."""
         return self.geo.tip_ned(self.arm.state.angles_rad, self.feed.position_ned_m, self.feed.r_ned_frd)
 
     def _solve(self, target: np.ndarray, seed: np.ndarray) -> np.ndarray:
+        now = time.monotonic()
+        dt = min(MAX_TICK_S, now - self._last_solve)
+        self._last_solve = now
         th, _ = self.geo.solve(target, self.feed.position_ned_m, self.feed.r_ned_frd, seed)
         if not self.geo.comfortable(th):
             # The other branch (near the straight arm): start again from the nominal posture; if that
@@ -376,21 +447,21 @@ class ArmTracker:
             th, _ = self.geo.solve(target, self.feed.position_ned_m, self.feed.r_ned_frd, NOMINAL_ANGLES_RAD)
             if not self.geo.comfortable(th):
                 return seed
-        # No jumps: the drives follow at most 0.6 rad/s of any joint.
-        return seed + np.clip(th - seed, -MAX_JOINT_STEP_RAD, MAX_JOINT_STEP_RAD)
+        # No jumps: the drives follow at most MAX_JOINT_RATE_RAD_S of any joint.
+        step = MAX_JOINT_RATE_RAD_S * dt
+        return seed + np.clip(th - seed, -step, step)
 
     async def move(self, start_ned: np.ndarray, end_ned: np.ndarray, gripper: float | tuple[float, float],
-                   duration_s: float, *, hover_ned: np.ndarray | None = None, timeout_s: float = 60.0,
-                   guarded: bool = False) -> np.ndarray | None:
+                   duration_s: float, *, hover_ned: np.ndarray | None = None, timeout_s: float = 60.0) -> None:
         """Move the tips from start to end (scenario frame) in duration_s of progress, compensating the
         vehicle's motion. Progress advances only while the vehicle is within DESCEND_WITHIN_M of
-        ``hover_ned`` (when given). ``guarded``: stop at the first contact (see CONTACT_LAG_M) and
-        return where the tips are then; None when the move ended without one."""
+        ``hover_ned`` (when given). ArmBlockedError when the drives do not follow (a contact)."""
         period = 1.0 / ARM_RATE_HZ
         g0, g1 = gripper if isinstance(gripper, tuple) else (gripper, gripper)
         last = time.monotonic()
         deadline = last + timeout_s
         progress_s = 0.0
+        blocked = 0
         seed = self.arm.q[:4].copy()
         log.info("arm: tips %s -> %s in %.1f s, gripper %.2f; vehicle at %s (autopilot time %.2f s)",
                  np.round(start_ned, 3).tolist(), np.round(end_ned, 3).tolist(), duration_s, g1,
@@ -408,44 +479,96 @@ class ArmTracker:
             target = start_ned + (end_ned - start_ned) * s
             th = self._solve(target, seed)
             try:
-                state = await asyncio.to_thread(self.arm.command, th, g0 + (g1 - g0) * s, timeout_s=2.0)
+                await asyncio.to_thread(self.arm.command, th, g0 + (g1 - g0) * s, timeout_s=2.0)
+                blocked = 0
             except ArmBlockedError:
-                if not guarded:
+                # Behind (a fast wander) or held: read where it is and go on; three in a row is a fault.
+                blocked += 1
+                if blocked >= 3:
                     raise
-                state = await asyncio.to_thread(self.arm.ctl.read)
-                self.arm.state = state
-                at = self.tips_ned()
-                log.info("arm: blocked at %s, target was %s", np.round(at, 3).tolist(), np.round(target, 3).tolist())
-                self.arm.q[:4] = state.angles_rad
-                return at
+                self.arm.state = await asyncio.to_thread(self.arm.ctl.read)
             seed = th
-            if guarded:
-                at = self.tips_ned()
-                short = float(target[2] - at[2])  # how far the tips stay above their target (m)
-                log.debug("guarded: t %.2f target %.3f tips %.3f short %.3f m", self.feed.attitude_time_us * 1e-6,
-                          target[2], at[2], short)
-                if short > CONTACT_LAG_M:
-                    log.info("arm: contact at %s (%.1f cm short), target was %s", np.round(at, 3).tolist(),
-                             short * 100, np.round(target, 3).tolist())
-                    self.arm.q[:4] = state.angles_rad  # hold where the arm is, not where it was sent
-                    return at
+            self.record("track", target)
+            if s >= 1.0:
+                return
+            await asyncio.sleep(max(0.0, period - (time.monotonic() - now)))
+
+    def contact_lift_m(self, commanded_rad: np.ndarray) -> float:
+        """How far (m, up) the tips the drives report are above the tips they were commanded to: a
+        contact holds the hand up while the motors, behind their stiff tendons, stall short of their
+        targets. Unlike the distance to the IK's target it does not count the IK's own shortfall (a
+        target beyond the arm's reach from the present hover)."""
+        r, p = self.feed.r_ned_frd, self.feed.position_ned_m
+        return float(self.geo.tip_ned(commanded_rad, p, r)[2] - self.geo.tip_ned(self.arm.state.angles_rad, p, r)[2])
+
+    async def descend(self, set_hover, xy_ned: np.ndarray, tip_offset_ned: np.ndarray, start_hover: np.ndarray,
+                      end_hover: np.ndarray, gripper: float, *, speed_m_s: float = DESCENT_SPEED_M_S,
+                      timeout_s: float = 60.0) -> tuple[np.ndarray, np.ndarray] | None:
+        """The vertical search by touch, carried by the VEHICLE: its hover setpoint goes from
+        ``start_hover`` to ``end_hover`` at ``speed_m_s`` (a new goto every HOVER_STEP_M) while the arm
+        keeps the tips at ``tip_offset_ned`` below the setpoint, over ``xy_ned``, compensating the
+        hover's wander by IK on the estimated pose. The arm so stays near its nominal posture, inside
+        its reach (from a fixed hover the tips go only ~+-5 cm up or down: an arm-only search over
+        the altitude estimate's error saturated the IK at the wrist limit and put the tips 3-8 cm
+        short, measured with bench/grasp_decomposition.py). Stops at the first contact
+        (:meth:`contact_lift_m` > CONTACT_LIFT_M on CONTACT_TICKS ticks in a row): returns (tips
+        where the drives report them, the hover setpoint then); None when ``end_hover`` was reached."""
+        period = 1.0 / ARM_RATE_HZ
+        length = float(np.linalg.norm(end_hover - start_hover))
+        duration_s = max(length / speed_m_s, period)
+        t0 = time.monotonic()
+        deadline = t0 + max(timeout_s, 3 * duration_s)
+        seed = self.arm.q[:4].copy()
+        sent = start_hover.copy()
+        hits = 0
+        log.info("descent: hover %s -> %s in %.1f s, tips %s below it", np.round(start_hover, 3).tolist(),
+                 np.round(end_hover, 3).tolist(), duration_s, np.round(tip_offset_ned, 3).tolist())
+        await set_hover(sent)
+        progress_s, last = 0.0, t0
+        while True:
+            now = time.monotonic()
+            if now > deadline:
+                raise MissionError(f"the descent to {np.round(end_hover, 3).tolist()} did not finish in time")
+            off = float(np.linalg.norm((self.feed.position_ned_m - sent)[:2]))
+            if off < DESCEND_WITHIN_M:
+                progress_s += now - last
+            last = now
+            s = min(1.0, progress_s / duration_s)
+            hover = start_hover + (end_hover - start_hover) * s
+            if float(np.linalg.norm(hover - sent)) >= HOVER_STEP_M or (s >= 1.0 and not np.array_equal(hover, sent)):
+                sent = hover
+                await set_hover(sent)
+            target = np.array([xy_ned[0], xy_ned[1], (hover + tip_offset_ned)[2]])
+            th = self._solve(target, seed)
+            blocked = False
+            try:
+                await asyncio.to_thread(self.arm.command, th, gripper, timeout_s=BLOCKED_S)
+            except ArmBlockedError:
+                self.arm.state = await asyncio.to_thread(self.arm.ctl.read)
+                blocked = True
+            seed = th
+            lift = self.contact_lift_m(th)
+            at = self.tips_ned()
+            short = float(target[2] - at[2])
+            self.record("track", target)
+            hits = CONTACT_TICKS if blocked else hits + 1 if lift > CONTACT_LIFT_M or short > CONTACT_SHORT_M else 0
+            if hits >= CONTACT_TICKS:
+                log.info("descent: contact at %s (hand %.1f cm above its command, %.1f cm above its target), "
+                         "hover %s", np.round(at, 3).tolist(), lift * 100, short * 100, np.round(sent, 3).tolist())
+                self.arm.q[:4] = self.arm.state.angles_rad  # hold where the arm is, not where it was sent
+                # The vehicle hovers where it is now (propped by the arm, above its setpoint): left at
+                # the setpoint it sank onto the hand as the push eased, and the IK swung the arm to
+                # its limits to compensate (measured: tips 6 cm off, the grasp at the object's top).
+                sent = np.array([sent[0], sent[1], self.feed.position_ned_m[2]])
+                await set_hover(sent)
+                self.record("touch", target)
+                return at, sent
             if s >= 1.0:
                 return None
-            await asyncio.sleep(period)
+            await asyncio.sleep(max(0.0, period - (time.monotonic() - now)))
 
     async def hold(self, tip_ned: np.ndarray, gripper: float | tuple[float, float], duration_s: float) -> None:
         await self.move(tip_ned, tip_ned, gripper, duration_s)
-
-
-async def _goto_tracking(goto_step, tracker: ArmTracker, tip_ned: np.ndarray, gripper: float) -> None:
-    """Run a goto while the arm keeps the tips on ``tip_ned`` (a small hover change next to the object)."""
-    task = asyncio.create_task(goto_step)
-    try:
-        while not task.done():
-            await tracker.move(tip_ned, tip_ned, gripper, 0.25)
-        await task  # its MissionError, if any
-    finally:
-        task.cancel()
 
 
 async def _joint_move(arm: CanArm, angles: np.ndarray, gripper: float, duration_s: float) -> None:
@@ -480,7 +603,8 @@ def check_graspable(box, vehicle) -> None:
 
 
 async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=None, yaw_deg: float = 0.0,
-              timeout_s: float = 120.0, use_estimated_tilt: bool = False) -> GraspResult:
+              timeout_s: float = 120.0, use_estimated_tilt: bool = False,
+              trace: list[TraceSample] | None = None) -> GraspResult:
     """The whole mission; every step has a deadline of at most ``timeout_s`` (wall clock).
 
     ``use_estimated_tilt``: the arm compensation uses the estimated position and heading always, and
@@ -488,7 +612,10 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
     reaching out, the embedded autopilot's attitude estimate pitched 3-6 deg nose-down while the
     true pitch stayed within ~1.3 deg of level; on the 0.84 m lever of the arm that is 5-9 cm at the
     fingers, so "level" is the better estimate there. With an estimator whose tilt is good to ~1 deg
-    (PX4's EKF2) pass True."""
+    (PX4's EKF2) pass True.
+
+    ``trace``: when given, every tick of the arm loop is appended to it (:class:`TraceSample`), also
+    when the mission fails."""
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -510,6 +637,7 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
     place_surface = np.array(scenario.place_position_ned_m) + half_h * -up
     grasp_nominal = pick_surface + GRASP_ABOVE_SURFACE_M * up
     hover_pick = geo.hover_point_ned(grasp_nominal, yaw)
+    nominal_tip = grasp_nominal
     # Placing: the box's bottom touches the place surface with the tips where they hold it.
     hover_place = geo.hover_point_ned(place_surface + GRASP_ABOVE_SURFACE_M * up, yaw)
     clear = CARRY_CLIMB_M * up
@@ -530,7 +658,10 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
             home = await first_value(telemetry.subscribe_home(), timeout_s=timeout_s, what="home position")
             feed = PoseFeed(telemetry, home, h0, use_estimated_tilt=use_estimated_tilt)
             feed.start()
-            tracker = ArmTracker(arm, geo, feed)
+            tracker = ArmTracker(arm, geo, feed, trace)
+
+            async def set_hover(point: np.ndarray) -> None:
+                await _set_hover(action, home, point, yaw_deg, h0)
 
             async def goto(point: np.ndarray, tolerance_m: float = 0.05, settle_s: float = 2.0) -> None:
                 await _goto(action, feed, home, point, yaw_deg, h0, tolerance_m=tolerance_m, timeout_s=timeout_s,
@@ -546,73 +677,75 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 await first_value(telemetry.subscribe_position(),
                                   lambda p: p.relative_altitude_m > -(hover_pick + clear)[2] - h0 - 0.3,
                                   timeout_s=timeout_s, what="take-off")
-                # Pick: from behind and above (the stowed arm points forward), then down to the hover.
+                # Pick: from behind and above, the arm unstowed there into its nominal posture (the
+                # tips 0.5 m short of the object and CARRY_CLIMB_M above it), then over the object.
                 await goto(hover_pick + clear - 0.5 * heading, tolerance_m=0.2, settle_s=0.5)
+                await _joint_move(arm, NOMINAL_ANGLES_RAD, OPEN, 3.0)
                 await goto(hover_pick + clear, tolerance_m=0.1, settle_s=0.5)
-                await goto(hover_pick)
-                above = centre + (half_h + APPROACH_ABOVE_TOP_M) * up
-                th, _ = geo.solve(above, feed.position_ned_m, feed.r_ned_frd, NOMINAL_ANGLES_RAD)
-                await _joint_move(arm, th, OPEN, 3.0)
-                await tracker.hold(above, OPEN, 1.5)
-                # Quickly to just above the top, then a guarded move down until the pads touch the
-                # pedestal beside the box (the fingers straddle it: +-56 mm open, a 40 mm box).
-                near = pick_surface + (2 * half_h + 0.01) * up
-                await tracker.move(above, near, OPEN, 2.0, hover_ned=hover_pick)
-                deep = pick_surface + SEEK_BELOW_SURFACE_M * -up
-                touch = await tracker.move(near, deep, OPEN, float(np.linalg.norm(deep - near)) / SEEK_SPEED_M_S,
-                                           hover_ned=hover_pick, guarded=True)
-                if touch is None:
-                    raise MissionError(f"no contact down to {np.round(deep, 3).tolist()}: the pick surface is not where "
-                                       "the scenario says (or the altitude estimate is off by more than "
-                                       f"{SEEK_BELOW_SURFACE_M} m)")
-                # The surface as the estimate sees it: hover that much lower or higher, so the grasp
-                # is made in the nominal posture (the hand vertical) and the tips rise as it moves.
+                # Down to where the tips hang APPROACH_ABOVE_GRASP_M above the grasp height (clear of
+                # the object's top whatever the altitude estimate's error), then the search by touch.
+                tip_offset = nominal_tip - hover_pick  # the tips below the hover, nominal posture
+                start = hover_pick + APPROACH_ABOVE_GRASP_M * up
+                # (The arm holds its posture on the way: following a 0.3 m descent at the autopilot's
+                # pace by IK outran the drives.)
+                await goto(start, settle_s=1.0)
+                await tracker.hold(np.array([centre[0], centre[1], (start + tip_offset)[2]]), OPEN, 1.0)
+                found = await tracker.descend(set_hover, centre, tip_offset, start,
+                                              hover_pick + SEEK_BELOW_SURFACE_M * -up, OPEN)
+                if found is None:
+                    raise MissionError("no contact down to "
+                                       f"{np.round(pick_surface + SEEK_BELOW_SURFACE_M * -up, 3).tolist()}: the pick "
+                                       "surface is not where the scenario says (or the altitude estimate is off by more "
+                                       f"than {SEEK_BELOW_SURFACE_M} m)")
+                touch, hover_pick = found
+                # The surface as the estimate sees it (the tips stood on it beside the object).
                 pick_offset = float(touch[2] - pick_surface[2])
+                # Close at once, the tips where they touched: the altitude estimate's error drifts by
+                # 2-3 cm within the ~5 s a re-positioning took, and the grasp then held only the top
+                # few mm of the object (it slid out during the carry, measured). Close while still
+                # compensating: a fixed arm would be dragged by the hover's wander.
                 grasp = np.array([centre[0], centre[1], touch[2]]) + GRASP_ABOVE_SURFACE_M * up
-                hover_pick = hover_pick + np.array([0.0, 0.0, pick_offset])
-                await tracker.move(touch, grasp, OPEN, 0.5)
-                await _goto_tracking(goto(hover_pick, settle_s=1.0), tracker, grasp, OPEN)
-                await tracker.hold(grasp, OPEN, 0.5)
-                # Close while still compensating: a fixed arm would be dragged by the hover's wander.
-                await tracker.move(grasp, grasp, (OPEN, CLOSED), 2.0)
+                await tracker.move(grasp, grasp, (OPEN, CLOSED), 1.5)
                 await tracker.hold(grasp, CLOSED, 0.5)
-                state = await asyncio.to_thread(arm.ctl.read)
+                state = arm.state = await asyncio.to_thread(arm.ctl.read)
+                tracker.record("closed", grasp)
                 if not holding(state):
                     raise MissionError(f"the gripper closed to {state.gripper_opening:.3f}, not on the {box.name} "
                                        f"(expected {expected_opening:.3f}): missed it")
                 lifted = grasp + LIFT_HEIGHT_M * up
-                await tracker.move(grasp, lifted, CLOSED, 2.0)
+                await tracker.move(grasp, lifted, CLOSED, 1.5)
                 await tracker.hold(lifted, CLOSED, 0.5)
                 state = await asyncio.to_thread(arm.ctl.read)
                 grip = state.gripper_opening
                 if not holding(state):
                     raise MissionError(f"the {box.name} slipped out while lifting (gripper at {grip:.3f})")
                 # Carry: the arm holds its joint angles; the UAV climbs, flies, comes down.
-                # The altitude estimate's error found at the pick is the estimator's, so it holds at
-                # the place too (mostly): the box then comes down to LIFT_HEIGHT_M above the surface.
-                hover_place = hover_place + np.array([0.0, 0.0, pick_offset])
-                carry_offset = lifted - hover_pick  # the tips relative to the vehicle while carrying
                 await goto(hover_pick + clear, tolerance_m=0.1, settle_s=0.5)
-                await goto(hover_place + clear, tolerance_m=0.1, settle_s=1.0)
-                await goto(hover_place)
+                # The altitude estimate's error found at the pick is the estimator's, so it holds at the
+                # place too (mostly): the box comes down to APPROACH_ABOVE_GRASP_M above the surface.
+                place_xy = np.array(scenario.place_position_ned_m)
+                place_grasp = place_surface + GRASP_ABOVE_SURFACE_M * up + np.array([0.0, 0.0, pick_offset])
+                start = place_grasp + APPROACH_ABOVE_GRASP_M * up - tip_offset
+                await goto(start + clear, tolerance_m=0.1, settle_s=1.0)
+                await goto(start, settle_s=1.0)
                 state = await asyncio.to_thread(arm.ctl.read)
                 if not holding(state):
                     raise MissionError(f"the {box.name} was lost during the carry (gripper at {state.gripper_opening:.3f})")
-                # Put it down: a guarded move until the box's bottom touches the place surface.
-                start = tracker.tips_ned()
-                carry_target = hover_place + carry_offset
-                release_nominal = (np.array(scenario.place_position_ned_m) + (grasp - centre)
-                                   + np.array([0.0, 0.0, pick_offset]))
-                await tracker.move(start, carry_target, CLOSED, 1.0)
-                deep = release_nominal + SEEK_BELOW_SURFACE_M * -up
-                touch = await tracker.move(carry_target, deep, CLOSED,
-                                           float(np.linalg.norm(deep - carry_target)) / SEEK_SPEED_M_S,
-                                           hover_ned=hover_place, guarded=True)
-                if touch is None:
-                    raise MissionError(f"the {box.name} touched nothing down to {np.round(deep, 3).tolist()}")
-                place_offset = float(touch[2] - release_nominal[2]) + pick_offset
+                # Put it down: the vehicle-carried search again, until the box's bottom touches.
+                # The arm back to its nominal posture first (the box high above the place): moving
+                # there within the search, the IK's rate-limited catch-up looked like a contact.
+                await tracker.move(tracker.tips_ned(), np.append(place_xy[:2], (start + tip_offset)[2]), CLOSED, 1.5)
+                await tracker.hold(np.append(place_xy[:2], (start + tip_offset)[2]), CLOSED, 0.5)
+                found = await tracker.descend(set_hover, place_xy, tip_offset, start,
+                                              place_grasp + SEEK_BELOW_SURFACE_M * -up - tip_offset, CLOSED)
+                if found is None:
+                    raise MissionError(f"the {box.name} touched nothing down to {np.round(hover_place, 3).tolist()} "
+                                       "(hover)")
+                touch, hover_place = found
+                place_offset = float(touch[2] - place_grasp[2]) + pick_offset
                 await tracker.hold(touch, (CLOSED, OPEN), 1.5)
-                await tracker.move(touch, touch + APPROACH_ABOVE_TOP_M * up, OPEN, 2.0)
+                # Away: the open fingers straight up (the vehicle climbs), then stow.
+                await goto(hover_place + CARRY_CLIMB_M * up, tolerance_m=0.1, settle_s=0.5)
                 await _joint_move(arm, stow, OPEN, 3.0)
                 # Home.
                 await goto(hover_place + clear, tolerance_m=0.2, settle_s=0.5)

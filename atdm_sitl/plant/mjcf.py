@@ -209,7 +209,8 @@ def build_mjcf(vehicle: VehicleConfig, options: SceneOptions = SceneOptions()) -
     _sub(world, "light", pos="0 0 6", dir="0 0 -1", directional="true")
     _sub(world, "geom", name="ground", type="plane", size="50 50 0.1", material="grid", **_WORLD)
     for name, half, pos, *friction in options.fixtures:
-        mu = {"friction": f"{friction[0]:.6g} 0.02 0.001", "priority": "1"} if friction else {}
+        # priority 2: above the finger pads' 1, so a pad on a fixture slides with the fixture's friction.
+        mu = {"friction": f"{friction[0]:.6g} 0.02 0.001", "priority": "2"} if friction else {}
         _sub(world, "geom", name=name, type="box", size=_fmt(half), pos=_fmt(pos), rgba=".6 .5 .4 1", **mu,
              **_WORLD)
     for name, half, pos, mass in options.objects:
@@ -370,9 +371,15 @@ def _build_gripper(hand: ET.Element, v: VehicleConfig) -> None:
         _sub(fb, "joint", name=f"finger_{side}", type="slide", axis=_fmt([sign, 0, 0]),
              range=f"-0.002 {travel + 0.002:.6g}",
              damping="1")
+        # The pads' contact is harder than the default (solref 2 ms = 2 physics steps, MuJoCo's refsafe
+        # raises it to 2 dt for a longer step; impedance 0.99-0.999): MuJoCo's
+        # friction is soft, and with the defaults a squeezed 100 g box crept down through the pads at
+        # ~3-5 mm/s and turned ~1-2 deg/s about the closing axis, so it slid out during a carry
+        # (measured in flight and on a two-pad model; with these ~0.4 mm/s, ~0.1 deg/s). priority 1:
+        # these govern the pad-object contacts (objects have 0; fixtures 2, their friction governs).
         _sub(fb, "geom", name=f"finger_{side}_pad", type="box", pos=_fmt([sign * 0.004, 0, 0.035]),
              size="0.004 0.012 0.025", rgba=".2 .2 .2 1", mass="0", condim="4", friction="2 0.05 0.001",
-             **_VEHICLE)
+             priority="1", solref="0.002 1", solimp="0.99 0.999 0.001", **_VEHICLE)
 
 
 def _build_equalities_actuators_sensors(root: ET.Element, v: VehicleConfig, opt: SceneOptions) -> None:
