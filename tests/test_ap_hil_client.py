@@ -144,6 +144,9 @@ class ConstantController:
 
 def test_app_replies_once_per_sensor_with_its_time_and_restarts_on_clock_reset(server, vehicle):
     app = AutopilotApp(vehicle, instance=40, estimator_factory=StillEstimator, controller_factory=ConstantController)
+    # The commander arms only after LNDMC_TRIG_TIME / 3 at rest; at its minimum (0.1 s) the 36 ms of
+    # sensor frames sent before the arm command below are enough.
+    assert app.params.set("LNDMC_TRIG_TIME", 0.1)
     app.hil = HilClient(40, port=server.port)
     stop = threading.Event()
     runner = threading.Thread(target=app.run, args=(stop,), daemon=True)
