@@ -165,3 +165,23 @@ def test_gps_delay_is_compensated(vehicle):
     assert pos_err < 0.03 and vel_err < 0.02
     pos_err_ignored, _ = _synthetic_run(vehicle, 0.0)
     assert pos_err_ignored > 0.15
+
+
+def test_bias_estimator_learns_an_offset_and_gates_outliers():
+    """The one-state offset filter behind the secondary height source: a 0.5 m offset seen through
+    0.1 m white noise at 50 Hz is learnt within a few of its ~6 s time constants; a 5 m outlier is
+    refused and leaves the estimate alone; the variance never exceeds the measurement's."""
+    from atdm_sitl.autopilot.estimation.bias_estimator import BiasEstimator
+
+    rng = np.random.default_rng(3)
+    est = BiasEstimator()
+    est.reset(0.0, 0.01)
+    for _ in range(50 * 30):
+        est.predict(0.02, 0.01)
+        assert est.variance <= 0.01
+        est.fuse(0.5 + 0.1 * rng.standard_normal(), 0.01)
+    assert est.bias == pytest.approx(0.5, abs=0.05)
+    before = est.bias
+    assert not est.fuse(5.0, 0.01)
+    assert est.bias == before
+    assert est.last_test_ratio > 1.0

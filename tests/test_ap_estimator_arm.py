@@ -7,6 +7,11 @@ minute: with the filter's bias random walk at PX4's 0.003 (30x slower than the s
 the vertical bias lagged, and the persistent vertical velocity innovation drove the unobservable
 tilt / horizontal-bias pair apart exponentially (tilt estimate 2 deg off 35 s after the arm moved,
 5 deg with the yaw-coupled heading Jacobian; see estimation/parameters.py, EKF2_ACC_B_NOISE).
+
+Arming waits on the ground until ARM_AT_S, as the aerial grasp does (it arms ~10 s in): the height
+estimate settles on the ground for several seconds after convergence while the filter learns the
+IMU's ~0.09 m/s^2 vertical accelerometer bias (GPS velocity is only fused from convergence on); a
+reference taken at convergence (2.5 s in) made the hover height look 5.5 cm high.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import pytest
 from ap_harness import ClosedLoop
 from atdm_sitl.autopilot.interfaces import Setpoint
 from atdm_sitl.frames import quat_wxyz_to_matrix
+from atdm_sitl.scenarios.scenario import load_scenario
 from atdm_sitl.sensors.gps import GpsConfig
 from atdm_sitl.sensors.suite import SensorsConfig
 
@@ -27,6 +33,7 @@ from atdm_sitl.sensors.suite import SensorsConfig
 REACH_RAD = np.array([0.5, 0.0, -0.5, 0.0])
 HOVER_M = 3.0
 MEASURE_S = 35.0
+ARM_AT_S = 10.0
 
 
 def _tilt_error_deg(est_q: np.ndarray, truth_q: np.ndarray) -> np.ndarray:
@@ -36,15 +43,12 @@ def _tilt_error_deg(est_q: np.ndarray, truth_q: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(np.sum(ze * zt, axis=1), -1.0, 1.0)))
 
 
-@pytest.fixture(scope="module")
-def reach_hover(vehicle):
-    # GPS without random walk (white noise only, converged from power-on), as the still-air tests.
-    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0,
-                    vertical_random_walk_m_rt_s=0.0)
-    loop = ClosedLoop(vehicle, seed=0, sensors=SensorsConfig(gps=gps), overrides={"EKF2_REQ_GPS_H": 2.0})
+def _reach_hover(vehicle, sensors: SensorsConfig, overrides: dict[str, float]):
+    loop = ClosedLoop(vehicle, seed=0, sensors=sensors, overrides={"EKF2_REQ_GPS_H": 2.0, **overrides})
     while loop.est is None or not loop.est.converged:
         loop.run(0.1)
         assert loop.plant.time_s < 10.0, loop.est.reason
+    loop.run(ARM_AT_S - loop.plant.time_s)
     ground = len(loop.log.time_s) - 1
     loop.armed = True
     target = loop.est.position_ned_m + np.array([0.0, 0.0, -HOVER_M])
@@ -58,6 +62,34 @@ def reach_hover(vehicle):
     return loop, ground, start
 
 
+@pytest.fixture(scope="module")
+def reach_hover(vehicle):
+    # GPS without random walk (white noise only, converged from power-on), as the still-air tests;
+    # the default height reference (baro, GPS height fused with its offset estimated).
+    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0,
+                    vertical_random_walk_m_rt_s=0.0)
+    return _reach_hover(vehicle, SensorsConfig(gps=gps), {})
+
+
+@pytest.fixture(scope="module")
+def reach_hover_rtk(vehicle):
+    """The aerial grasp's RTK receiver with GPS as the height reference and the GPS noise floor
+    lowered to what the receiver reports (PX4 RTK practice), the baro's offset estimated."""
+    sensors = load_scenario("grasp").sensors
+    return _reach_hover(vehicle, sensors, {"EKF2_HGT_REF": 1.0, "EKF2_GPS_P_NOISE": 0.02})
+
+
+def _height_error_m(run) -> np.ndarray:
+    """Height above the arming point, estimate minus truth (the local frame's origin altitude comes
+    from a GPS fix and is not what the arm or the flight control see)."""
+    loop, ground, start = run
+    lg = loop.log.arrays()
+    est_up = -(lg["est_pos"][start:, 2] - lg["est_pos"][ground, 2])
+    truth_up = -(lg["truth_pos_local"][start:, 2] - lg["truth_pos_local"][ground, 2])
+    assert truth_up.mean() == pytest.approx(HOVER_M, abs=0.05)  # hovering where it was sent
+    return est_up - truth_up
+
+
 def test_tilt_estimate_within_1_5_deg_with_the_arm_out(reach_hover):
     loop, _, start = reach_hover
     lg = loop.log.arrays()
@@ -69,21 +101,20 @@ def test_tilt_estimate_within_1_5_deg_with_the_arm_out(reach_hover):
 
 
 def test_altitude_estimate_with_the_arm_out(reach_hover):
-    """Height above the take-off point, estimate vs truth (the local frame's origin altitude comes
-    from a GPS fix and is not what the arm or the flight control see).
+    """Baro-referenced height. Measured 0.1 cm mean, 4.3 cm max over the window (the baro's 10 cm
+    white noise and drift through the filter; stowed arm the same within 0.1 cm)."""
+    err = _height_error_m(reach_hover)
+    assert abs(err.mean()) < 0.01
+    assert np.abs(err).max() < 0.06
 
-    NOT the 3 cm we want: measured 5.5 cm high on average over the window, wandering between ~2 and
-    ~8 cm (the baro-referenced height; with PX4's slower accelerometer-bias walk it was within 3 cm
-    here, but the tilt diverged). The bound guards against it getting worse; fixing it needs better
-    height aiding (PX4: GPS height as reference with the baro bias estimated), not done yet."""
-    loop, ground, start = reach_hover
-    lg = loop.log.arrays()
-    est_up = -(lg["est_pos"][start:, 2] - lg["est_pos"][ground, 2])
-    truth_up = -(lg["truth_pos_local"][start:, 2] - lg["truth_pos_local"][ground, 2])
-    assert truth_up.mean() == pytest.approx(HOVER_M, abs=0.15)  # hovering where it was sent
-    err = est_up - truth_up
-    assert abs(err.mean()) < 0.08
-    assert np.abs(err).max() < 0.12
+
+def test_altitude_estimate_follows_rtk_height(reach_hover_rtk):
+    """GPS-referenced height on the grasp's RTK receiver: measured 0.3 cm mean, 2.2 cm max."""
+    loop, _, _ = reach_hover_rtk
+    assert np.allclose(loop.plant.arm_state().angles_rad, REACH_RAD, atol=0.02)
+    err = _height_error_m(reach_hover_rtk)
+    assert abs(err.mean()) < 0.01
+    assert np.abs(err).max() < 0.035
 
 
 def test_heading_estimate_holds_with_the_arm_out(reach_hover):
@@ -97,5 +128,8 @@ def test_heading_estimate_holds_with_the_arm_out(reach_hover):
 
     err = np.degrees(np.unwrap([yaw(a) - yaw(b) for a, b in zip(lg["est_quat"][start:], lg["truth_quat"][start:])]))
     slope = np.polyfit(lg["time_s"][start:], err, 1)[0]
-    assert abs(slope) < 0.02  # deg/s
-    assert np.abs(err).max() < 2.0
+    # Measured (arming at ARM_AT_S): a bounded wander within +-0.4 deg (70 s: slope -0.008 deg/s),
+    # -0.021 deg/s fitted over this 35 s window; the drift this guards against was 0.03 deg/s and
+    # growing, which the max bound (1.05 deg after 35 s) also catches.
+    assert abs(slope) < 0.025  # deg/s
+    assert np.abs(err).max() < 1.0

@@ -12,10 +12,13 @@ Design (PX4 EKF2's structure, simplified; see :mod:`.ekf` for the filter):
    (:mod:`.output_predictor`). ``EstimatorOutput.local_position_updated`` marks the frames on which
    the filter ran (PX4 publishes vehicle_local_position then, and mc_pos_control runs on it).
 3. **Corrections** at the first filter update after they arrive (at most one IMU period later), one
-   scalar at a time (PX4's sequential fusion): baro height (50 Hz, height reference: PX4's
-   EKF2_HGT_REF = baro), magnetic
+   scalar at a time (PX4's sequential fusion): baro height (50 Hz), magnetic
    heading only (100 Hz; the magnetometer never tilts the attitude), and, once the GPS checks have
-   passed for EKF2_REQ_GPS_H, GPS horizontal position and 3-D velocity. Tilt is observable through
+   passed for EKF2_REQ_GPS_H, GPS horizontal position, height and 3-D velocity (EKF2_GPS_CTRL bits).
+   Height as PX4 v1.16: one reference source (EKF2_HGT_REF, default GPS) is fused as it is; the
+   other has its offset estimated by a :class:`~.bias_estimator.BiasEstimator` and is fused with
+   the offset removed. Until GPS is used the baro is the reference (PX4's fallback), so the height
+   is continuous when GPS starts (the origin's altitude is chosen so that it is). Tilt is observable through
    the velocity corrections (a tilt error makes the predicted velocity drift as g * tilt).
    Before GPS is used the vehicle is on the ground and a fake position fusion at the start point
    (EKF2's "no aiding" mode) keeps the horizontal solution bounded.
@@ -44,6 +47,7 @@ import numpy as np
 from pygeomag import GeoMag
 
 from atdm_sitl.autopilot.estimation import quaternion as quat
+from atdm_sitl.autopilot.estimation.bias_estimator import BiasEstimator
 from atdm_sitl.autopilot.estimation.ekf import IDX_POS, IDX_VEL, ErrorStateKalmanFilter, ProcessNoise
 from atdm_sitl.autopilot.estimation.output_predictor import ImuDownSampler, OutputPredictor
 from atdm_sitl.autopilot.estimation.parameters import PARAMS
@@ -87,6 +91,11 @@ INITIAL_SIGMAS = np.array([0.5] * 3 + [0.5] * 3 + [0.03, 0.03, 0.2] + [0.01] * 3
 #: The attitude standard deviations behind ``attitude_ok`` are evaluated every 12th filter update
 #: (~10 Hz): they change on the scale of seconds.
 SIGMA_DECIMATION = 12
+#: PX4 gnss_height_control: the GPS height sigma is at least 1.5 x EKF2_GPS_P_NOISE ("a typical
+#: ratio of vacc/hacc") or the receiver's epv when larger.
+GPS_HGT_NOISE_SCALE = 1.5
+#: Bit of EKF2_GPS_CTRL (PX4: 0 lon/lat, 1 altitude, 2 3D velocity).
+GPS_CTRL_POS, GPS_CTRL_HGT, GPS_CTRL_VEL = 1, 2, 4
 #: A nominal step for the first frame and a cap for stalls (s).
 NOMINAL_DT_S = 0.004
 MAX_DT_S = 0.05
@@ -106,6 +115,9 @@ class _Settings:
     baro_noise_m: float
     baro_gate: float
     head_noise_rad: float
+    hgt_ref_gps: bool
+    gps_ctrl: int
+    baro_ctrl: bool
     noise: ProcessNoise
     noaid_timeout_us: int
     predict_dt_s: float
@@ -125,6 +137,8 @@ class _Settings:
             gps_pos_gate=p.get("EKF2_GPS_P_GATE"), gps_vel_gate=p.get("EKF2_GPS_V_GATE"),
             baro_noise_m=p.get("EKF2_BARO_NOISE"), baro_gate=p.get("EKF2_BARO_GATE"),
             head_noise_rad=p.get("EKF2_HEAD_NOISE"),
+            hgt_ref_gps=int(p.get("EKF2_HGT_REF")) == 1, gps_ctrl=int(p.get("EKF2_GPS_CTRL")),
+            baro_ctrl=int(p.get("EKF2_BARO_CTRL")) == 1,
             noise=ProcessNoise(p.get("EKF2_ACC_NOISE"), p.get("EKF2_GYR_NOISE"), p.get("EKF2_ACC_B_NOISE"),
                                p.get("EKF2_GYR_B_NOISE"), NOMINAL_DT_S),
             noaid_timeout_us=int(p.get("EKF2_NOAID_TOUT")),
@@ -182,6 +196,11 @@ class Estimator:
         self._baro_sum = 0.0
         self._baro_n = 0
         self._baro_ref_m = 0.0
+        # Offsets of the non-reference height source (only one is active, see EKF2_HGT_REF).
+        self._baro_bias = BiasEstimator()
+        self._gps_hgt_bias = BiasEstimator()
+        self._last_baro_fusion_t_us: int | None = None
+        self._last_gps_hgt_fusion_us: int | None = None
         # sensor bookkeeping
         self._last_mag_us: int | None = None
         self._last_baro_us: int | None = None
@@ -262,7 +281,7 @@ class Estimator:
         self._filter_updates += 1
         self._push_buffer(t)
         if self._pending_baro_m is not None:
-            self._fuse_baro(self._pending_baro_m)
+            self._fuse_baro(self._pending_baro_m, t)
             self._pending_baro_m = None
         if self._pending_mag is not None:
             self._fuse_heading(self._pending_mag)
@@ -318,12 +337,53 @@ class Estimator:
         self._buf_corr = [c[0] + pos[0] - p0[0], c[1] + pos[1] - p0[1], c[2] + pos[2] - p0[2],
                           c[3] + vel[0] - v0[0], c[4] + vel[1] - v0[1], c[5] + vel[2] - v0[2]]
 
-    def _fuse_baro(self, pressure_alt_m: float) -> None:
+    def _gps_height_active(self, t: int) -> bool:
+        """GPS height fused recently (within GPS_TIMEOUT_S): only then is GPS the height reference."""
+        last = self._last_gps_hgt_fusion_us
+        return last is not None and (t - last) * 1e-6 <= GPS_TIMEOUT_S
+
+    def _fuse_baro(self, pressure_alt_m: float, t: int) -> None:
+        c = self._cfg
+        if not c.baro_ctrl:
+            return
         ekf = self._ekf
         p0, v0 = ekf.pos, ekf.vel
-        z = -(pressure_alt_m - self._baro_ref_m)
-        if ekf.fuse_state(IDX_POS + 2, z - ekf.pos[2], self._cfg.baro_noise_m**2, self._cfg.baro_gate).accepted:
+        z = -(pressure_alt_m - self._baro_ref_m)  # baro height, down, about the alignment reference
+        var = c.baro_noise_m**2
+        bias = self._baro_bias
+        dt = 0.0 if self._last_baro_fusion_t_us is None else (t - self._last_baro_fusion_t_us) * 1e-6
+        self._last_baro_fusion_t_us = t
+        secondary = c.hgt_ref_gps and self._gps_height_active(t)
+        # The innovation with the current offset (none while the baro is the reference), then the
+        # offset updated from this sample (PX4's order), then the fusion. The offset is tracked while
+        # the baro is still the reference too, so when GPS takes over, the baro already agrees with
+        # the state instead of pulling it toward the alignment reference for seconds.
+        innovation = z - (bias.bias if secondary else 0.0) - ekf.pos[2]
+        if c.hgt_ref_gps:
+            bias.predict(dt, var)
+            bias.fuse(z - ekf.pos[2], var + float(ekf.covariance[IDX_POS + 2, IDX_POS + 2]))
+        if ekf.fuse_state(IDX_POS + 2, innovation, var, c.baro_gate).accepted:
             self._shift_buffer(p0, v0)
+
+    def _fuse_gps_height(self, gps: GpsSample, past_down_m: float, t: int) -> bool:
+        """GPS height (down about the origin) against the state at the measurement time."""
+        c = self._cfg
+        ekf = self._ekf
+        z = self._origin.alt_msl_m - gps.alt_msl_m
+        var = max(gps.epv_m, GPS_HGT_NOISE_SCALE * c.gps_pos_noise_m) ** 2
+        if c.hgt_ref_gps:
+            innovation = z - past_down_m
+        else:
+            # GPS as the secondary source, its offset against the baro-referenced height estimated.
+            bias = self._gps_hgt_bias
+            last = self._last_gps_hgt_fusion_us
+            innovation = z - bias.bias - past_down_m
+            bias.predict(0.0 if last is None else (t - last) * 1e-6, var)
+            bias.fuse(z - past_down_m, var + float(ekf.covariance[IDX_POS + 2, IDX_POS + 2]))
+        ok = self._fuse_axes(IDX_POS + 2, [innovation], var, c.gps_pos_gate)
+        if ok:
+            self._last_gps_hgt_fusion_us = t
+        return ok
 
     def _fuse_heading(self, mag_frd_gauss: list) -> None:
         ekf = self._ekf
@@ -420,14 +480,20 @@ class Estimator:
         o = self._origin
         north, east = geo_to_ned(o.lat_deg, o.lon_deg, gps.lat_deg, gps.lon_deg)
         past = self._buffered_state(t - c.gps_delay_us).tolist()
-        pos_ok = self._fuse_axes(IDX_POS, [north - past[0], east - past[1]],
-                                 max(gps.eph_m, c.gps_pos_noise_m) ** 2, c.gps_pos_gate)
-        vn, ve, vd = gps.velocity_ned_m_s.tolist()
-        # The velocity innovation against the past state as the position fusion left it.
-        past = self._buffered_state(t - c.gps_delay_us).tolist()
-        vel_ok = self._fuse_axes(IDX_VEL, [vn - past[3], ve - past[4], vd - past[5]],
-                                 c.gps_vel_noise_m_s**2, c.gps_vel_gate)
-        if pos_ok or vel_ok:
+        pos_ok = hgt_ok = vel_ok = False
+        if c.gps_ctrl & GPS_CTRL_POS:
+            pos_ok = self._fuse_axes(IDX_POS, [north - past[0], east - past[1]],
+                                     max(gps.eph_m, c.gps_pos_noise_m) ** 2, c.gps_pos_gate)
+            past = self._buffered_state(t - c.gps_delay_us).tolist()
+        if c.gps_ctrl & GPS_CTRL_HGT:
+            hgt_ok = self._fuse_gps_height(gps, past[2], t)
+            past = self._buffered_state(t - c.gps_delay_us).tolist()
+        if c.gps_ctrl & GPS_CTRL_VEL:
+            # The velocity innovation against the past state as the position fusion left it.
+            vn, ve, vd = gps.velocity_ned_m_s.tolist()
+            vel_ok = self._fuse_axes(IDX_VEL, [vn - past[3], ve - past[4], vd - past[5]],
+                                     c.gps_vel_noise_m_s**2, c.gps_vel_gate)
+        if pos_ok or hgt_ok or vel_ok:
             self._last_gps_fusion_us = t
 
     def _push_buffer(self, t: int) -> None:

@@ -129,8 +129,9 @@ class OutputPredictor:
             ep = pos[i] - p[i]
             vi[i] += ev
             pi_[i] += ep
-            # PX4: PD-like feedback "tuned to a 5 % overshoot" (velocity), integral weight 0.1 (position).
-            new_v[i] = v[i] + ev * vel_gain + vi[i] * vel_gain * vel_gain * 1.1
+            # PX4 OutputPredictor::correctOutputStates: proportional plus integral weight 0.1 on both
+            # (the 1.1 in PX4 belongs to its separate vertical-velocity-integral loop, not here).
+            new_v[i] = v[i] + ev * vel_gain + vi[i] * vel_gain * vel_gain * 0.1
             new_p[i] = p[i] + ep * pos_gain + pi_[i] * pos_gain * pos_gain * 0.1
         self.vel, self.pos = new_v, new_p
 

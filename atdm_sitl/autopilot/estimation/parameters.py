@@ -35,6 +35,21 @@ PARAMS: tuple[ParamSpec, ...] = (
     # (sensors/baro.py) and no propwash, so 0.3 m keeps the height filter honest without lagging.
     ParamSpec("EKF2_BARO_NOISE", 0.3, min_value=0.01, max_value=15.0,
               description="Barometric height measurement sigma (m)"),
+    # Height sources as PX4 v1.16: one reference fused as it is, the other source with its offset
+    # estimated (bias_estimator.py; PX4 _baro_b_est / _gps_hgt_b_est). Before GPS is used the baro is
+    # the reference whatever this says (PX4's fallback). PX4's default reference is GPS (1); ours is
+    # baro (0) because GPS height is weighted by max(epv, 1.5 EKF2_GPS_P_NOISE): with a standalone
+    # receiver (epv 1.2 m) the height then hangs on a weak GPS while the baro's offset absorbs the
+    # rest, and it wandered 8 cm mean / 20 cm max off truth in a 3 m hover (IMU seed 0), against
+    # 0.1 cm / 4 cm with the baro as the reference. With an RTK receiver (scenarios/grasp.toml) set
+    # EKF2_HGT_REF 1 and EKF2_GPS_P_NOISE 0.02: the height then follows the RTK height (0.3 cm mean,
+    # 2 cm max, same hover).
+    ParamSpec("EKF2_HGT_REF", 0.0, kind="int", min_value=0.0, max_value=1.0,
+              description="Height reference: 0 baro, 1 GPS (PX4's 2 range and 3 vision: no such sensors)"),
+    ParamSpec("EKF2_GPS_CTRL", 7.0, kind="int", min_value=0.0, max_value=7.0,
+              description="GPS fusion bitmask: 1 horizontal position, 2 height, 4 3D velocity"),
+    ParamSpec("EKF2_BARO_CTRL", 1.0, kind="int", min_value=0.0, max_value=1.0,
+              description="Barometric height fusion: 0 off, 1 on"),
     ParamSpec("EKF2_BARO_GATE", 5.0, min_value=1.0, max_value=50.0,
               description="Baro height innovation gate (standard deviations)"),
     # PX4 default 0.3 rad; the simulated magnetometer is clean (2 mG on a 216 mG horizontal field).
