@@ -8,10 +8,12 @@ the vertical bias lagged, and the persistent vertical velocity innovation drove 
 tilt / horizontal-bias pair apart exponentially (tilt estimate 2 deg off 35 s after the arm moved,
 5 deg with the yaw-coupled heading Jacobian; see estimation/parameters.py, EKF2_ACC_B_NOISE).
 
-Arming waits on the ground until ARM_AT_S, as the aerial grasp does (it arms ~10 s in): the height
-estimate settles on the ground for several seconds after convergence while the filter learns the
-IMU's ~0.09 m/s^2 vertical accelerometer bias (GPS velocity is only fused from convergence on); a
-reference taken at convergence (2.5 s in) made the hover height look 5.5 cm high.
+Arming waits on the ground until ARM_AT_S, as the aerial grasp does (it arms ~10 s in; home is the
+estimate at that instant). With the baro as the height reference the estimate carries the baro's
+noise (10 cm white, smoothed to +-2-4 cm) and drift, and the reference instant takes one sample of
+that: the hover height came out 5.5 cm high when armed at convergence (2.5 s in; the height estimate
+then sat 3.8 cm off the later ground average), 0.1 cm when armed at 10 s, -3.0 cm with IMU seed 1.
+GPS height as the reference on an RTK receiver takes that out (seeds 0-2: |mean| <= 0.6 cm, max 2.2 cm).
 """
 
 from __future__ import annotations
@@ -101,19 +103,21 @@ def test_tilt_estimate_within_1_5_deg_with_the_arm_out(reach_hover):
 
 
 def test_altitude_estimate_with_the_arm_out(reach_hover):
-    """Baro-referenced height. Measured 0.1 cm mean, 4.3 cm max over the window (the baro's 10 cm
-    white noise and drift through the filter; stowed arm the same within 0.1 cm)."""
+    """Baro-referenced height (the default). Measured 0.1 cm mean, 4.3 cm max over the window for
+    this seed (stowed arm the same within 0.1 cm); -3.0 / 6.0 cm with IMU seed 1: the bound is what
+    the baro's noise allows, not this realisation (see the module docstring)."""
     err = _height_error_m(reach_hover)
-    assert abs(err.mean()) < 0.01
-    assert np.abs(err).max() < 0.06
+    assert abs(err.mean()) < 0.04
+    assert np.abs(err).max() < 0.08
 
 
 def test_altitude_estimate_follows_rtk_height(reach_hover_rtk):
-    """GPS-referenced height on the grasp's RTK receiver: measured 0.3 cm mean, 2.2 cm max."""
+    """GPS-referenced height on the grasp's RTK receiver: measured 0.3 cm mean, 2.2 cm max (seeds 1
+    and 2: -0.0 / 1.7 cm and -0.6 / 2.0 cm)."""
     loop, _, _ = reach_hover_rtk
     assert np.allclose(loop.plant.arm_state().angles_rad, REACH_RAD, atol=0.02)
     err = _height_error_m(reach_hover_rtk)
-    assert abs(err.mean()) < 0.01
+    assert abs(err.mean()) < 0.015
     assert np.abs(err).max() < 0.035
 
 

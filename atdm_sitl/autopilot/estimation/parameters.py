@@ -41,9 +41,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     # baro (0) because GPS height is weighted by max(epv, 1.5 EKF2_GPS_P_NOISE): with a standalone
     # receiver (epv 1.2 m) the height then hangs on a weak GPS while the baro's offset absorbs the
     # rest, and it wandered 8 cm mean / 20 cm max off truth in a 3 m hover (IMU seed 0), against
-    # 0.1 cm / 4 cm with the baro as the reference. With an RTK receiver (scenarios/grasp.toml) set
-    # EKF2_HGT_REF 1 and EKF2_GPS_P_NOISE 0.02: the height then follows the RTK height (0.3 cm mean,
-    # 2 cm max, same hover).
+    # 0.1 cm / 4 cm with the baro as the reference (-3 / 6 cm with seed 1: the baro's noise). With an
+    # RTK receiver (scenarios/grasp.toml) set EKF2_HGT_REF 1 and EKF2_GPS_P_NOISE 0.02: the height
+    # then follows the RTK height (|mean| <= 0.6 cm, max 2.2 cm, same hover, seeds 0-2).
     ParamSpec("EKF2_HGT_REF", 0.0, kind="int", min_value=0.0, max_value=1.0,
               description="Height reference: 0 baro, 1 GPS (PX4's 2 range and 3 vision: no such sensors)"),
     ParamSpec("EKF2_GPS_CTRL", 7.0, kind="int", min_value=0.0, max_value=7.0,
