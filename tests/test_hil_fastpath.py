@@ -210,3 +210,112 @@ def test_scalar_rotor_commands_equal_the_numpy_clip(vehicle):
         got = cmap.rotor_commands(c, armed=True)
         assert got.shape == (6,) and got.dtype == float
         np.testing.assert_array_equal(got, want)
+
+
+# ---- the flight stack's fast path: HIL_SENSOR / HIL_GPS in, HIL_STATE_QUATERNION skipped, ------------
+# ---- HIL_ACTUATOR_CONTROLS out; every value compared with pymavlink's --------------------------------
+def _random_hil_sensor(rng: np.random.Generator, k: int):
+    fields = hm.FIELDS_ACCEL | hm.FIELDS_GYRO
+    fields |= hm.FIELDS_MAG if k % 2 else 0
+    fields |= hm.FIELDS_BARO if k % 3 == 0 else (512 if k % 5 == 0 else 0)  # partial baro group: not baro
+    v = rng.normal(size=13) * 10.0 ** rng.uniform(-3, 3)
+    if k % 11 == 0:
+        v[6:9] = 0.0  # trailing zeros inside the payload
+    return mavlink.MAVLink_hil_sensor_message(
+        time_usec=4000 * (k + 1), xacc=v[0], yacc=v[1], zacc=v[2], xgyro=v[3], ygyro=v[4], zgyro=v[5],
+        xmag=v[6], ymag=v[7], zmag=v[8], abs_pressure=v[9], diff_pressure=v[10], pressure_alt=v[11],
+        temperature=v[12], fields_updated=fields, id=k % 2 if k % 13 == 0 else 0)
+
+
+def _random_hil_gps(rng: np.random.Generator, k: int):
+    return mavlink.MAVLink_hil_gps_message(
+        time_usec=4000 * (k + 1), fix_type=int(rng.integers(0, 7)), lat=int(rng.integers(-900_000_000, 900_000_000)),
+        lon=int(rng.integers(-1_800_000_000, 1_800_000_000)), alt=int(rng.integers(-10_000, 9_000_000)),
+        eph=int(rng.integers(1, 65535)), epv=int(rng.integers(1, 65535)), vel=int(rng.integers(0, 65535)),
+        vn=int(rng.integers(-32767, 32767)), ve=int(rng.integers(-32767, 32767)), vd=int(rng.integers(-32767, 32767)),
+        cog=int(rng.integers(0, 36000)), satellites_visible=int(rng.integers(0, 30)), id=int(k % 3 == 0), yaw=k % 7)
+
+
+def test_hil_sensor_and_gps_fast_decoders_equal_pymavlink():
+    rng = np.random.default_rng(5)
+    msgs = []
+    for k in range(1500):
+        msgs.append(_random_hil_sensor(rng, k))
+        if k % 3 == 0:
+            msgs.append(_random_hil_gps(rng, k))
+    wire = b"".join(MavCodec(1, 200).encode(m) for m in msgs)
+    fast = MavCodec(2, 1, fast=(hm.HIL_SENSOR_DECODER, hm.HIL_GPS_DECODER)).decode(wire)
+    ref = MavCodec(2, 1).decode(wire)
+    assert len(fast) == len(ref) == len(msgs)
+    for f, r in zip(fast, ref):
+        if r.get_type() == "HIL_SENSOR":
+            assert isinstance(f, hm.HilSensor)
+            assert (f.time_us, f.fields_updated, f.sensor_id) == (r.time_usec, r.fields_updated, r.id)
+            assert f.accel_frd_m_s2 == (r.xacc, r.yacc, r.zacc)
+            assert f.gyro_frd_rad_s == (r.xgyro, r.ygyro, r.zgyro)
+            has_mag = r.fields_updated & hm.FIELDS_MAG == hm.FIELDS_MAG
+            assert f.mag_frd_gauss == ((r.xmag, r.ymag, r.zmag) if has_mag else None)
+            has_baro = r.fields_updated & hm.FIELDS_BARO == hm.FIELDS_BARO
+            assert f.baro == ((r.abs_pressure, r.temperature, r.pressure_alt) if has_baro else None)
+        else:
+            assert isinstance(f, hm.HilGps)
+            assert (f.time_us, f.lat_e7, f.lon_e7, f.alt_mm, f.eph_cm, f.epv_cm, f.vel_cm_s, f.vn_cm_s, f.ve_cm_s,
+                    f.vd_cm_s, f.cog_cdeg, f.fix_type, f.satellites_visible, f.gps_id, f.yaw_cdeg) == (
+                r.time_usec, r.lat, r.lon, r.alt, r.eph, r.epv, r.vel, r.vn, r.ve, r.vd, r.cog, r.fix_type,
+                r.satellites_visible, r.id, r.yaw)
+
+
+def test_autopilot_frames_from_the_fast_path_equal_the_pymavlink_path():
+    from atdm_sitl.autopilot import hil_client as hc
+
+    rng = np.random.default_rng(6)
+    codec = MavCodec(1, 200)
+    for k in range(300):
+        wire = codec.encode(_random_hil_sensor(rng, k)) + codec.encode(_random_hil_gps(rng, k))
+        fs, fg = MavCodec(2, 1, fast=(hm.HIL_SENSOR_DECODER, hm.HIL_GPS_DECODER)).decode(wire)
+        s, g = MavCodec(2, 1).decode(wire)
+        a, b = hc.sensor_frame_fast(fs, hc.gps_sample_fast(fg)), hc.sensor_frame(s, hc.gps_sample(g))
+        for name in ("time_us", "baro_pressure_hpa", "baro_temperature_c", "baro_pressure_alt_m"):
+            assert getattr(a, name) == getattr(b, name)
+        for name in ("accel_frd_m_s2", "gyro_frd_rad_s", "mag_frd_gauss"):
+            x, y = getattr(a, name), getattr(b, name)
+            assert (x is None and y is None) or np.array_equal(x, y)
+        for name in a.gps.__dataclass_fields__:
+            assert np.array_equal(getattr(a.gps, name), getattr(b.gps, name)), name
+
+
+def test_skipped_ground_truth_is_counted_not_decoded_and_a_corrupt_one_is_refused():
+    rng = np.random.default_rng(7)
+    tx = MavCodec(1, 200)
+    truth = [hm.hil_state_quaternion(_random_truth(rng, k), Geodetic(47.4, 8.5, 488.0)) for k in range(50)]
+    sensors = [_random_hil_sensor(rng, k) for k in range(50)]
+    wire = b"".join(tx.encode(q) + tx.encode(s) for q, s in zip(truth, sensors))
+    rx = MavCodec(2, 1, fast=(hm.HIL_SENSOR_DECODER,), skip=(hm.HIL_STATE_QUATERNION,))
+    got = rx.decode(wire)
+    assert [g.time_us for g in got] == [s.time_usec for s in sensors]
+    assert rx.stats.by_type_in == {"HIL_STATE_QUATERNION": 50, "HIL_SENSOR": 50}
+    # A corrupted ground-truth frame fails the CRC: pymavlink takes over and counts it.
+    bad = bytearray(tx.encode(truth[0]))
+    bad[12] ^= 0xFF
+    rx = MavCodec(2, 1, fast=(hm.HIL_SENSOR_DECODER,), skip=(hm.HIL_STATE_QUATERNION,))
+    got = rx.decode(bytes(bad) + tx.encode(sensors[0]))
+    assert rx.stats.bad_crc == 1
+    assert len(got) == 1 and got[0].get_type() == "HIL_SENSOR"  # after the fallback: pymavlink's
+
+
+def test_actuator_controls_values_pack_the_same_bytes_as_the_pymavlink_message():
+    from atdm_sitl.autopilot import hil_client as hc
+    from atdm_sitl.autopilot.interfaces import ControlOutput
+
+    rng = np.random.default_rng(8)
+    a, b = MavCodec(1, 1), MavCodec(1, 1)
+    for k in range(2000):
+        motors = rng.uniform(-0.5, 1.5, 6)
+        aux = rng.uniform(-1.5, 1.5, 6)
+        if k % 9 == 0:
+            motors[k % 6] = np.nan
+            aux[k % 6] = np.inf
+        control = None if k % 17 == 0 else ControlOutput(motors, aux)
+        armed = k % 4 != 0
+        assert (a.encode_values(hm.HIL_ACTUATOR_CONTROLS, hc.actuator_controls_values(4000 * k + 1, control, armed))
+                == b.encode(hc.actuator_controls_message(4000 * k + 1, control, armed)))

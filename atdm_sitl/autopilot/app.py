@@ -141,7 +141,8 @@ class AutopilotApp:
                     continue
                 for frame in self.hil.receive(timeout_s=0.05):
                     out, armed = self.step(frame)
-                    self.hil.reply(frame.time_us, out, armed)
+                    self.hil.queue_reply(frame.time_us, out, armed)
+                self.hil.flush()  # one write for the frames of one read
         finally:
             self.hil.close()
             self.link.close()

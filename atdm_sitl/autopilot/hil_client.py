@@ -13,6 +13,13 @@ PX4 ``src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp`` (shared/do
 Decoding (pure functions below): HIL_SENSOR ``fields_updated`` groups count only when all their bits
 are set; abs_pressure hPa, temperature degC, mag gauss, FRD body frame. HIL_GPS lat/lon degE7, alt mm
 MSL, eph/epv cm, velocities cm/s NED.
+
+Per-tick cost: HIL_SENSOR and HIL_GPS are unpacked by hand (:data:`hil_messages.HIL_SENSOR_DECODER`,
+``HIL_GPS_DECODER``; byte-for-byte the same fields as pymavlink, tests/test_hil_fastpath.py), the
+ground truth HIL_STATE_QUATERNION that we ask for like PX4 is dropped by message id after its CRC
+check, never decoded, and HIL_ACTUATOR_CONTROLS is packed from its wire-order tuple
+(:meth:`MavCodec.encode_values`). Replies to the frames of one read go out in one send
+(:meth:`HilClient.queue_reply` + :meth:`HilClient.flush`).
 """
 
 from __future__ import annotations
@@ -27,6 +34,7 @@ import numpy as np
 
 from atdm_sitl.autopilot.interfaces import MOTOR_COUNT, AUX_FIRST_CHANNEL, ControlOutput, GpsSample, SensorFrame
 from atdm_sitl.autopilot.px4_modes import MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_FLAG_SAFETY_ARMED
+from atdm_sitl.mavlink import hil_messages as hm
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
 
 BASE_PORT = 4560
@@ -61,6 +69,25 @@ def sensor_frame(msg, gps: GpsSample | None = None) -> SensorFrame:
     )
 
 
+def sensor_frame_fast(s: hm.HilSensor, gps: GpsSample | None = None) -> SensorFrame:
+    """SensorFrame of a hand-decoded HIL_SENSOR (same values as :func:`sensor_frame`)."""
+    baro = s.baro
+    mag = s.mag_frd_gauss
+    return SensorFrame(s.time_us, np.array(s.accel_frd_m_s2), np.array(s.gyro_frd_rad_s),
+                       None if mag is None else np.array(mag),
+                       None if baro is None else baro[0], None if baro is None else baro[1],
+                       None if baro is None else baro[2], gps)
+
+
+def gps_sample_fast(g: hm.HilGps) -> GpsSample:
+    """GpsSample of a hand-decoded HIL_GPS (same values as :func:`gps_sample`)."""
+    return GpsSample(
+        time_us=g.time_us, lat_deg=g.lat_e7 * 1e-7, lon_deg=g.lon_e7 * 1e-7, alt_msl_m=g.alt_mm * 1e-3,
+        velocity_ned_m_s=np.array([g.vn_cm_s, g.ve_cm_s, g.vd_cm_s], dtype=float) * 1e-2,
+        eph_m=g.eph_cm * 1e-2, epv_m=g.epv_cm * 1e-2, fix_type=g.fix_type, satellites_visible=g.satellites_visible,
+    )
+
+
 def gps_sample(msg) -> GpsSample:
     """GpsSample of one HIL_GPS (PX4 reads eph/epv as cm)."""
     return GpsSample(
@@ -88,6 +115,28 @@ def actuator_controls_message(time_us: int, control: ControlOutput | None, armed
                                                          flags=FLAG_LOCKSTEP)
 
 
+def actuator_controls_values(time_us: int, control: ControlOutput | None, armed: bool) -> tuple:
+    """:func:`actuator_controls_message`'s payload in wire order (time_usec, flags, controls[16],
+    mode), for :meth:`MavCodec.encode_values`: the same bytes without a pymavlink object."""
+    controls = [0.0] * CONTROL_CHANNELS
+    if armed and control is not None:
+        motors = control.motors.tolist() if isinstance(control.motors, np.ndarray) else list(control.motors)
+        for i, v in enumerate(motors[:MOTOR_COUNT]):
+            v = float(v)
+            controls[i] = min(1.0, max(0.0, v)) if math.isfinite(v) else 0.0
+        aux = control.aux.tolist() if isinstance(control.aux, np.ndarray) else list(control.aux)
+        for i, v in enumerate(aux[: CONTROL_CHANNELS - AUX_FIRST_CHANNEL]):
+            v = float(v)
+            controls[AUX_FIRST_CHANNEL + i] = min(1.0, max(-1.0, v)) if math.isfinite(v) else 0.0
+    mode = MODE_FLAG_CUSTOM_MODE_ENABLED | (MODE_FLAG_SAFETY_ARMED if armed else 0)
+    return (int(time_us), FLAG_LOCKSTEP, *controls, mode)
+
+
+def _codec(system_id: int, component_id: int) -> MavCodec:
+    return MavCodec(system_id, component_id, fast=(hm.HIL_SENSOR_DECODER, hm.HIL_GPS_DECODER),
+                    skip=(hm.HIL_STATE_QUATERNION,))
+
+
 class HilClient:
     """TCP client toward the simulator of instance ``instance``. Not thread-safe (the flight core's)."""
 
@@ -96,7 +145,8 @@ class HilClient:
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.instance = instance
         self.address = (host, BASE_PORT + instance if port is None else port)
-        self._codec = MavCodec(instance + 1, 1)
+        self._codec = _codec(instance + 1, 1)
+        self._out: list[bytes] = []
         self._attempt_timeout_s = attempt_timeout_s
         self._retry_interval_s = retry_interval_s
         self._send_timeout_s = send_timeout_s
@@ -130,8 +180,9 @@ class HilClient:
             sock.settimeout(self._send_timeout_s)
             self._sock = sock
             self.connects += 1
-            self._codec = MavCodec(self._codec.system_id, self._codec.component_id)  # fresh parser state
+            self._codec = _codec(self._codec.system_id, self._codec.component_id)  # fresh parser state
             self._pending_gps = None
+            self._out = []
             hello = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4,
                                                       MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink.MAV_STATE_STANDBY, 3)
             interval = mavlink.MAVLink_command_long_message(
@@ -179,32 +230,66 @@ class HilClient:
         msgs = self._codec.decode(data)
         frames: list[SensorFrame] = []
         consumed: set[int] = set()
+        sensor_t, gps_t = hm.HilSensor, hm.HilGps
         for i, msg in enumerate(msgs):
-            name = msg.get_type()
-            if name == "HIL_GPS" and getattr(msg, "id", 0) == 0 and i not in consumed:
-                self._pending_gps = gps_sample(msg)
-            elif name == "HIL_SENSOR" and getattr(msg, "id", 0) == 0:
+            t = type(msg)
+            if t is sensor_t:
+                if msg.sensor_id != 0:
+                    continue
                 # A GPS that follows this sensor in the same burst belongs to its tick.
                 for j in range(i + 1, len(msgs)):
                     nxt = msgs[j]
-                    if nxt.get_type() == "HIL_SENSOR":
+                    tn = type(nxt)
+                    if tn is sensor_t or _is_pymavlink(nxt, "HIL_SENSOR"):
                         break
-                    if nxt.get_type() == "HIL_GPS" and getattr(nxt, "id", 0) == 0:
-                        self._pending_gps = gps_sample(nxt)
+                    if (tn is gps_t and nxt.gps_id == 0) or _is_pymavlink(nxt, "HIL_GPS", gps_id=True):
+                        self._pending_gps = _gps_of(nxt)
                         consumed.add(j)
                 gps, self._pending_gps = self._pending_gps, None
-                frames.append(sensor_frame(msg, gps))
+                frames.append(sensor_frame_fast(msg, gps))
                 self.frames_in += 1
+            elif t is gps_t:
+                if msg.gps_id == 0 and i not in consumed:
+                    self._pending_gps = gps_sample_fast(msg)
+            else:
+                # pymavlink's (a frame the fast path did not take: split across reads, signed, ...).
+                name = msg.get_type()
+                if name == "HIL_GPS" and getattr(msg, "id", 0) == 0 and i not in consumed:
+                    self._pending_gps = gps_sample(msg)
+                elif name == "HIL_SENSOR" and getattr(msg, "id", 0) == 0:
+                    for j in range(i + 1, len(msgs)):
+                        nxt = msgs[j]
+                        if type(nxt) is sensor_t or _is_pymavlink(nxt, "HIL_SENSOR"):
+                            break
+                        if (type(nxt) is gps_t and nxt.gps_id == 0) or _is_pymavlink(nxt, "HIL_GPS", gps_id=True):
+                            self._pending_gps = _gps_of(nxt)
+                            consumed.add(j)
+                    gps, self._pending_gps = self._pending_gps, None
+                    frames.append(sensor_frame(msg, gps))
+                    self.frames_in += 1
             # HIL_STATE_QUATERNION (ground truth) and COMMAND_ACK are deliberately ignored.
         return frames
 
     def reply(self, time_us: int, control: ControlOutput | None, armed: bool) -> bool:
-        """Send the one HIL_ACTUATOR_CONTROLS for the HIL_SENSOR of ``time_us``."""
+        """Send the one HIL_ACTUATOR_CONTROLS for the HIL_SENSOR of ``time_us`` (with any queued)."""
+        return self.queue_reply(time_us, control, armed) and self.flush()
+
+    def queue_reply(self, time_us: int, control: ControlOutput | None, armed: bool) -> bool:
+        """Pack the HIL_ACTUATOR_CONTROLS for ``time_us``; it goes out with the next :meth:`flush`."""
         if self._sock is None:
             return False
-        ok = self._send(self._codec.encode(actuator_controls_message(time_us, control, armed)))
+        self._out.append(self._codec.encode_values(hm.HIL_ACTUATOR_CONTROLS,
+                                                   actuator_controls_values(time_us, control, armed)))
+        return True
+
+    def flush(self) -> bool:
+        """Send the queued replies in one write. False (and disconnected) if the write failed."""
+        out, self._out = self._out, []
+        if not out:
+            return self._sock is not None
+        ok = self._send(out[0] if len(out) == 1 else b"".join(out))
         if ok:
-            self.replies_out += 1
+            self.replies_out += len(out)
         return ok
 
     def _send(self, data: bytes) -> bool:
@@ -219,3 +304,13 @@ class HilClient:
             return False
         return True
 
+
+
+def _is_pymavlink(msg, name: str, *, gps_id: bool = False) -> bool:
+    """A pymavlink message of type ``name`` (with id 0 when ``gps_id``)."""
+    get_type = getattr(msg, "get_type", None)
+    return get_type is not None and get_type() == name and (not gps_id or getattr(msg, "id", 0) == 0)
+
+
+def _gps_of(msg) -> GpsSample:
+    return gps_sample_fast(msg) if type(msg) is hm.HilGps else gps_sample(msg)

@@ -61,11 +61,12 @@ def pack_frame(spec: FrameSpec, seq: int, system_id: int, component_id: int, val
 @dataclass(frozen=True, slots=True)
 class FastDecoder:
     """Decode one message id without pymavlink: ``build`` turns the unpacked payload tuple (wire
-    order) into the caller's typed value. Frames it cannot take (signed, longer than the payload
-    struct, i.e. with extensions it does not know) go to pymavlink."""
+    order) into the caller's typed value; ``build`` None drops the frames (``MavCodec``'s ``skip``).
+    Frames it cannot take (signed, longer than the payload struct, i.e. with extensions it does not
+    know) go to pymavlink."""
 
     spec: FrameSpec
-    build: Callable[[tuple], object]
+    build: Callable[[tuple], object] | None
 
 
 @dataclass(slots=True)
@@ -88,11 +89,16 @@ class MavCodec:
     CRC failures are counted in :attr:`stats`, never raised: a byte stream from a peer is untrusted.
     """
 
-    def __init__(self, system_id: int, component_id: int, *, fast: tuple[FastDecoder, ...] = ()) -> None:
+    def __init__(self, system_id: int, component_id: int, *, fast: tuple[FastDecoder, ...] = (),
+                 skip: tuple[FrameSpec, ...] = ()) -> None:
+        """``fast``: ids decoded by hand (see :class:`FastDecoder`). ``skip``: ids whose frames are
+        CRC-checked, counted and dropped without decoding (on the fast path, i.e. whole unsigned
+        MAVLink 2 frames while no partial frame is pending; otherwise pymavlink returns them)."""
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
         self.stats = CodecStats()
         self._fast = {d.spec.msg_id: d for d in fast}
+        self._fast.update({spec.msg_id: FastDecoder(spec, None) for spec in skip})
 
     @property
     def system_id(self) -> int:
@@ -143,10 +149,11 @@ class MavCodec:
             crc = mcrf4xx(spec.crc_extra.to_bytes(1, "little"), mcrf4xx(view[i + 1:stop]))
             if crc != data[stop] | data[stop + 1] << 8:
                 break
-            payload = bytes(view[i + HEADER_LEN_V2:stop])
-            if n < spec.payload.size:  # MAVLink 2 cut trailing zeros: put them back
-                payload += bytes(spec.payload.size - n)
-            out.append(decoder.build(spec.payload.unpack(payload)))
+            if decoder.build is not None:  # None: a skipped id
+                payload = bytes(view[i + HEADER_LEN_V2:stop])
+                if n < spec.payload.size:  # MAVLink 2 cut trailing zeros: put them back
+                    payload += bytes(spec.payload.size - n)
+                out.append(decoder.build(spec.payload.unpack(payload)))
             self.stats.messages_in += 1
             self.stats.by_type_in[spec.name] = self.stats.by_type_in.get(spec.name, 0) + 1
             i = stop + 2

@@ -198,3 +198,61 @@ def command_ack(command: int, accepted: bool, target_system: int, target_compone
     result = mavlink.MAV_RESULT_ACCEPTED if accepted else mavlink.MAV_RESULT_UNSUPPORTED
     return mavlink.MAVLink_command_ack_message(command=command, result=result, progress=0, result_param2=0,
                                                target_system=target_system, target_component=target_component)
+
+
+# ---- the flight stack's side: HIL_SENSOR and HIL_GPS without pymavlink (per-tick fast path) ----------
+HIL_GPS = frame_spec(mavlink.MAVLink_hil_gps_message)
+
+
+@dataclass(frozen=True, slots=True)
+class HilSensor:
+    """One HIL_SENSOR as it is on the wire (SI units and FRD as the message defines them: m/s^2,
+    rad/s, gauss, hPa, m, degC). ``mag_frd_gauss`` / ``baro`` are None unless ALL bits of their
+    ``fields_updated`` group are set (PX4's rule); ``baro`` = (abs_pressure_hpa, temperature_degc,
+    pressure_alt_m)."""
+
+    time_us: int
+    accel_frd_m_s2: tuple[float, float, float]
+    gyro_frd_rad_s: tuple[float, float, float]
+    mag_frd_gauss: tuple[float, float, float] | None
+    baro: tuple[float, float, float] | None
+    fields_updated: int
+    sensor_id: int
+
+
+def _hil_sensor_from_values(v: tuple) -> HilSensor:
+    # Wire order: see hil_sensor_values.
+    f = v[14]
+    return HilSensor(v[0], v[1:4], v[4:7], v[7:10] if f & FIELDS_MAG == FIELDS_MAG else None,
+                     (v[10], v[13], v[12]) if f & FIELDS_BARO == FIELDS_BARO else None, f, v[15])
+
+
+#: For ``MavCodec(..., fast=(HIL_SENSOR_DECODER, ...))``: HIL_SENSOR straight to :class:`HilSensor`.
+HIL_SENSOR_DECODER = FastDecoder(HIL_SENSOR, _hil_sensor_from_values)
+
+
+@dataclass(frozen=True, slots=True)
+class HilGps:
+    """One HIL_GPS in its wire units (lat/lon degE7, alt mm MSL, eph/epv cm, velocities cm/s NED,
+    cog cdeg); the reader converts (PX4 reads eph/epv as cm)."""
+
+    time_us: int
+    lat_e7: int
+    lon_e7: int
+    alt_mm: int
+    eph_cm: int
+    epv_cm: int
+    vel_cm_s: int
+    vn_cm_s: int
+    ve_cm_s: int
+    vd_cm_s: int
+    cog_cdeg: int
+    fix_type: int
+    satellites_visible: int
+    gps_id: int
+    yaw_cdeg: int
+
+
+#: For ``MavCodec(..., fast=(HIL_GPS_DECODER, ...))``: HIL_GPS straight to :class:`HilGps` (the
+#: dataclass takes the wire-order tuple as it is).
+HIL_GPS_DECODER = FastDecoder(HIL_GPS, lambda v: HilGps(*v))
