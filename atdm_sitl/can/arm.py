@@ -23,16 +23,19 @@ import numpy as np
 
 from atdm_sitl.can.drivers.innfos import InnfosDriver, MotorState, TensionLimit
 from atdm_sitl.can.dynamixel_codec import MODE_CURRENT_POSITION, TICKS_PER_REV
-from atdm_sitl.can.innfos_codec import Mode
+from atdm_sitl.can.innfos_codec import Alarm, Mode
 from atdm_sitl.can.transmission import ROLES, Transmission
 from atdm_sitl.errors import LimitError
 
 #: Largest position step the controller sends to an INNFOS drive in position mode (the drive's rule
 #: is 1 R; our margin 0.9 R).
 MAX_STEP_R = 0.9
+#: ... and the margin approach() keeps (R): an arm in contact is pushed between a reply and the next
+#: setpoint, and a 0.9 R step then ended > 1 R away (alarm 0x0200, measured in flight).
+APPROACH_WINDOW_R = 0.6
 #: Step of :meth:`ArmController.approach` (R): ahead of the present position by at most this, so a
 #: drive that moved a little between the reply and the setpoint is still well inside the 1 R rule.
-APPROACH_STEP_R = 0.7
+APPROACH_STEP_R = 0.45
 #: The gripper servo's Goal Current as a fraction of its Current Limit (see ArmController.configure).
 GRIPPER_STALL_CURRENT = 0.6
 INNFOS_ROLES = ("elbow", "wrist_pitch", "wrist_yaw")
@@ -133,7 +136,7 @@ class ArmController:
 
         Safe: between the reply and the setpoint's arrival the drive keeps moving towards its
         previous setpoint, so it may be anywhere between its reported position and that setpoint. A
-        setpoint counts as safe only within MAX_STEP_R of both ends; a setpoint 0.9 R from the
+        setpoint counts as safe only within APPROACH_WINDOW_R of both ends; a setpoint 0.9 R from the
         reported position but against the motion ended > 1 R away, the drive latched alarm 0x0200
         and went limp (measured in flight: the arm sagged onto the object).
         :class:`ArmBlockedError` when that takes longer than ``timeout_s`` (wall clock: something
@@ -146,10 +149,25 @@ class ArmController:
         if any(r not in self._last for r in INNFOS_ROLES):
             self.read()
         deadline = time.monotonic() + timeout_s
+        cleared = False
         while True:
             window = {r: self._safe_window(r) for r in INNFOS_ROLES}
             if all(lo <= targets[r] <= hi for r, (lo, hi) in window.items()):
                 break
+            if time.monotonic() > deadline and not cleared:
+                # A drive that latched "step too big" (it was pushed away from its setpoint between a
+                # reply and the next setpoint: an arm in contact, measured in flight) is limp: clear
+                # the alarm once (the drive then holds where it is) and go on from there.
+                cleared = True
+                stepped = [r for r in INNFOS_ROLES
+                           if self.innfos[r].read_alarms(self.ids[r]) == Alarm.POSITION_STEP]
+                for r in stepped:
+                    self.innfos[r].clear_alarms(self.ids[r])
+                    self._sent.pop(r, None)
+                if stepped:
+                    self.read()
+                    deadline = time.monotonic() + timeout_s
+                    continue
             if time.monotonic() > deadline:
                 # Name the alarms of the drives still outside their window: a blocked drive has none,
                 # one that alarmed (and so went limp) says why.
@@ -170,11 +188,11 @@ class ArmController:
         return self._state()
 
     def _safe_window(self, role: str) -> tuple[float, float]:
-        """Setpoints (R) within MAX_STEP_R of the drive's reported position AND of its last setpoint
+        """Setpoints (R) within APPROACH_WINDOW_R of the drive's reported position AND of its last setpoint
         (it is somewhere between the two when the next setpoint arrives)."""
         present = self._last[role].position_r
         sent = self._sent.get(role, present)
-        return max(present, sent) - MAX_STEP_R, min(present, sent) + MAX_STEP_R
+        return max(present, sent) - APPROACH_WINDOW_R, min(present, sent) + APPROACH_WINDOW_R
 
     def lag_r(self, q) -> float:
         """How far (motor R) the INNFOS drive furthest from q's motor positions is, per the last replies."""

@@ -85,9 +85,8 @@ DESCENT_SPEED_M_S = 0.02
 HOVER_STEP_M = 0.005
 #: A contact: the tips as the drives report them (motor positions through the tendons, FK) stay this
 #: far (m) above the tips commanded, on CONTACT_TICKS arm ticks in a row (one tick of drive lag
-#: during a compensating move is not a contact), or a drive blocked (ArmController.approach's
-#: deadline). The drives' currents were tried first: during a move their dynamics swing the force
-#: they imply by +-50-100 N, far more than a touch (measured).
+#: during a compensating move is not a contact). The drives' currents were tried first: during a
+#: move their dynamics swing the force they imply by +-50-100 N, far more than a touch (measured).
 CONTACT_LIFT_M = 0.008
 CONTACT_TICKS = 2
 #: ... or the tips this far (m) above their target: on the object's pedestal the stiff arm (tendons
@@ -96,8 +95,13 @@ CONTACT_TICKS = 2
 #: pedestal while the joints tracked their commands to 1 mm). The arm moves near its nominal posture
 #: here (within its reach), so the IK's own shortfall is small.
 CONTACT_SHORT_M = 0.010
-#: In the search, a drive that has not reached its target after this long (s) is held: a contact.
-BLOCKED_S = 0.5
+#: In the search, the arm's command gives up waiting for the drives after this long (s): held, that
+#: is a contact when the tips are also CONTACT_BLOCKED_M above their command or target (the hand
+#: on the pedestal props the vehicle and holds the drives back); else the loop goes on.
+BLOCKED_S = 1.0
+CONTACT_BLOCKED_M = 0.003
+#: Grasp attempts at the pick (a miss: the gripper closed on nothing; then the search again).
+PICK_ATTEMPTS = 2
 #: After the lift by the arm, the UAV climbs this much before it flies (m): the object clears the
 #: pedestals' edges with room to swing.
 CARRY_CLIMB_M = 0.3
@@ -511,7 +515,8 @@ class ArmTracker:
         its reach (from a fixed hover the tips go only ~+-5 cm up or down: an arm-only search over
         the altitude estimate's error saturated the IK at the wrist limit and put the tips 3-8 cm
         short, measured with bench/grasp_decomposition.py). Stops at the first contact
-        (:meth:`contact_lift_m` > CONTACT_LIFT_M on CONTACT_TICKS ticks in a row): returns (tips
+        (:meth:`contact_lift_m` > CONTACT_LIFT_M, or the tips CONTACT_SHORT_M above their target,
+        on CONTACT_TICKS ticks in a row): returns (tips
         where the drives report them, the hover setpoint then); None when ``end_hover`` was reached."""
         period = 1.0 / ARM_RATE_HZ
         length = float(np.linalg.norm(end_hover - start_hover))
@@ -551,7 +556,14 @@ class ArmTracker:
             at = self.tips_ned()
             short = float(target[2] - at[2])
             self.record("track", target)
-            hits = CONTACT_TICKS if blocked else hits + 1 if lift > CONTACT_LIFT_M or short > CONTACT_SHORT_M else 0
+            # A drive held (still behind after BLOCKED_S) is a contact when the tips are held up at
+            # all; alone it is not (on a loaded machine the drives lag that long now and then,
+            # measured: a false touch 10 cm above the pedestal, the tips 6 mm BELOW their target).
+            held = blocked and max(lift, short) > CONTACT_BLOCKED_M
+            hits = CONTACT_TICKS if held else hits + 1 if lift > CONTACT_LIFT_M or short > CONTACT_SHORT_M else 0
+            if blocked:
+                log.info("descent: a drive lagged %.1f s (tips %.1f cm above the command, %.1f cm above "
+                         "the target)", BLOCKED_S, lift * 100, short * 100)
             if hits >= CONTACT_TICKS:
                 log.info("descent: contact at %s (hand %.1f cm above its command, %.1f cm above its target), "
                          "hover %s", np.round(at, 3).tolist(), lift * 100, short * 100, np.round(sent, 3).tolist())
@@ -688,30 +700,40 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 start = hover_pick + APPROACH_ABOVE_GRASP_M * up
                 # (The arm holds its posture on the way: following a 0.3 m descent at the autopilot's
                 # pace by IK outran the drives.)
-                await goto(start, settle_s=1.0)
-                await tracker.hold(np.array([centre[0], centre[1], (start + tip_offset)[2]]), OPEN, 1.0)
-                found = await tracker.descend(set_hover, centre, tip_offset, start,
-                                              hover_pick + SEEK_BELOW_SURFACE_M * -up, OPEN)
-                if found is None:
-                    raise MissionError("no contact down to "
-                                       f"{np.round(pick_surface + SEEK_BELOW_SURFACE_M * -up, 3).tolist()}: the pick "
-                                       "surface is not where the scenario says (or the altitude estimate is off by more "
-                                       f"than {SEEK_BELOW_SURFACE_M} m)")
-                touch, hover_pick = found
-                # The surface as the estimate sees it (the tips stood on it beside the object).
-                pick_offset = float(touch[2] - pick_surface[2])
-                # Close at once, the tips where they touched: the altitude estimate's error drifts by
-                # 2-3 cm within the ~5 s a re-positioning took, and the grasp then held only the top
-                # few mm of the object (it slid out during the carry, measured). Close while still
-                # compensating: a fixed arm would be dragged by the hover's wander.
-                grasp = np.array([centre[0], centre[1], touch[2]]) + GRASP_ABOVE_SURFACE_M * up
-                await tracker.move(grasp, grasp, (OPEN, CLOSED), 1.5)
-                await tracker.hold(grasp, CLOSED, 0.5)
-                state = arm.state = await asyncio.to_thread(arm.ctl.read)
-                tracker.record("closed", grasp)
-                if not holding(state):
-                    raise MissionError(f"the gripper closed to {state.gripper_opening:.3f}, not on the {box.name} "
-                                       f"(expected {expected_opening:.3f}): missed it")
+                approach_tip = np.array([centre[0], centre[1], (start + tip_offset)[2]])
+                for attempt in range(1, PICK_ATTEMPTS + 1):
+                    await goto(start, settle_s=1.0)
+                    await tracker.hold(approach_tip, OPEN, 1.0)
+                    found = await tracker.descend(set_hover, centre, tip_offset, start,
+                                                  hover_pick + SEEK_BELOW_SURFACE_M * -up, OPEN)
+                    if found is None:
+                        raise MissionError("no contact down to "
+                                           f"{np.round(pick_surface + SEEK_BELOW_SURFACE_M * -up, 3).tolist()}: the "
+                                           "pick surface is not where the scenario says (or the altitude estimate is off "
+                                           f"by more than {SEEK_BELOW_SURFACE_M} m)")
+                    touch, hover_grasp = found
+                    # The surface as the estimate sees it (the tips stood on it beside the object).
+                    pick_offset = float(touch[2] - pick_surface[2])
+                    # Close at once, the tips where they touched: the altitude estimate's error drifts
+                    # by 2-3 cm within the ~5 s a re-positioning took, and the grasp then held only the
+                    # top few mm of the object (it slid out during the carry, measured). Close while
+                    # still compensating: a fixed arm would be dragged by the hover's wander.
+                    grasp = np.array([centre[0], centre[1], touch[2]]) + GRASP_ABOVE_SURFACE_M * up
+                    await tracker.move(grasp, grasp, (OPEN, CLOSED), 1.5)
+                    await tracker.hold(grasp, CLOSED, 0.5)
+                    state = arm.state = await asyncio.to_thread(arm.ctl.read)
+                    tracker.record("closed", grasp)
+                    if holding(state):
+                        break
+                    why = (f"the gripper closed to {state.gripper_opening:.3f}, not on the {box.name} "
+                           f"(expected {expected_opening:.3f}): missed it")
+                    if attempt == PICK_ATTEMPTS:
+                        raise MissionError(f"{why} ({attempt} attempts)")
+                    # Open, the tips up a little, and the whole search again from above (a touch that
+                    # was none, or a finger on the object: both measured).
+                    log.warning("%s; again from above", why)
+                    await tracker.move(grasp, grasp, (CLOSED, OPEN), 1.0)
+                    await tracker.move(grasp, grasp + 0.03 * up, OPEN, 0.5)
                 lifted = grasp + LIFT_HEIGHT_M * up
                 await tracker.move(grasp, lifted, CLOSED, 1.5)
                 await tracker.hold(lifted, CLOSED, 0.5)
@@ -720,7 +742,7 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 if not holding(state):
                     raise MissionError(f"the {box.name} slipped out while lifting (gripper at {grip:.3f})")
                 # Carry: the arm holds its joint angles; the UAV climbs, flies, comes down.
-                await goto(hover_pick + clear, tolerance_m=0.1, settle_s=0.5)
+                await goto(hover_grasp + clear, tolerance_m=0.1, settle_s=0.5)
                 # The altitude estimate's error found at the pick is the estimator's, so it holds at the
                 # place too (mostly): the box comes down to APPROACH_ABOVE_GRASP_M above the surface.
                 place_xy = np.array(scenario.place_position_ned_m)
