@@ -179,3 +179,49 @@ def test_app_replies_once_per_sensor_with_its_time_and_restarts_on_clock_reset(s
         stop.set()
         runner.join(timeout=5)
     assert not runner.is_alive()
+
+
+def test_ground_truth_skipped_split_frames_and_batched_replies(server):
+    """HIL_STATE_QUATERNION is dropped by id (counted, never a frame); a burst split mid-frame
+    across two reads (pymavlink's path for the rest) still gives each HIL_SENSOR its GPS; a second
+    IMU (id 1) is not the clock; replies queued for one read go out together."""
+    from atdm_sitl.mavlink import hil_messages as hm
+    from atdm_sitl.plant.state import VehicleTruth
+    from atdm_sitl.sensors.geodetic import Geodetic
+
+    sim = MavCodec(1, 51)
+    client = HilClient(0, port=server.port)
+    assert client.connect(time.monotonic() + 2.0) and server.accept(2.0)
+    pump(server, sim, want="COMMAND_LONG")
+    truth = VehicleTruth(time_us=4000, position_ned_m=np.zeros(3), velocity_ned_m_s=np.zeros(3),
+                         acceleration_ned_m_s2=np.zeros(3), quat_ned_frd=np.array([1.0, 0, 0, 0]),
+                         angular_velocity_frd_rad_s=np.zeros(3), specific_force_frd_m_s2=np.zeros(3), on_ground=True)
+    gt = sim.encode(hm.hil_state_quaternion(truth, Geodetic(47.4, 8.5, 488.0)))
+    imu1 = hil_sensor(4000, FIELDS_ACCEL | FIELDS_GYRO)
+    imu1.id = 1
+    fields = FIELDS_ACCEL | FIELDS_GYRO
+    head = gt + sim.encode(hil_sensor(4000, fields)) + sim.encode(hil_gps(4000)) + sim.encode(imu1) + gt
+    burst = head + sim.encode(hil_sensor(8000, fields)) + sim.encode(hil_gps(8000))
+    cut = len(head) + 20  # inside the second HIL_SENSOR: the second read starts with a partial frame
+    frames = []
+    for part in (burst[:cut], burst[cut:]):
+        server.send(part, 1.0)
+        end = time.monotonic() + 2.0
+        got = []
+        while not got and time.monotonic() < end:
+            got = client.receive(0.1)
+        frames += got
+        for f in got:
+            assert client.queue_reply(f.time_us, None, armed=False)
+        assert client.flush()
+    assert [f.time_us for f in frames] == [4000, 8000]
+    assert frames[0].gps is not None and frames[0].gps.time_us == 4000
+    assert frames[1].gps is not None and frames[1].gps.time_us == 8000  # via pymavlink's path
+    assert client._codec.stats.by_type_in["HIL_STATE_QUATERNION"] == 2
+    assert client.replies_out == 2
+    replies = []
+    end = time.monotonic() + 2.0
+    while len(replies) < 2 and time.monotonic() < end:
+        replies += [m for m in pump(server, sim, timeout_s=0.2) if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+    assert [r.time_usec for r in replies] == [4000, 8000]
+    client.close()
