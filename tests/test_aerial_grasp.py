@@ -173,10 +173,11 @@ GRASP_SEEDS = [int(x) for x in os.environ.get("ATDM_GRASP_SEEDS", "0").split(","
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "passes in most flights, not all (4 of 5 in the last batch of seeds on a loaded 2-core machine): "
-    "the search by touch now and then stops 10-15 cm above the pedestal without a contact (the tips "
-    "lag their target while the arm loop runs at 4-8 Hz), and both attempts close on nothing ('missed "
-    "it'); bench/grasp_decomposition.py --replay on the session directory shows where the error came from"))
+    "passes in most flights, not all (7 of 10 seeds on a loaded 2-core machine): now and then the "
+    "search by touch stops 10-15 cm above the pedestal without a contact (the tips lag their target "
+    "while the arm loop runs at 4-8 Hz), or the hand lands ~3 cm behind the box and, propped on the "
+    "pedestal, does not close on it; both attempts then close on nothing ('missed it'). "
+    "bench/grasp_decomposition.py --replay on the session directory shows where the error came from"))
 @pytest.mark.parametrize("seed", GRASP_SEEDS)
 def test_aerial_grasp_carries_the_box_to_the_place_pedestal(tmp_path, seed):
     """Ground truth from MuJoCo (the plant side records the box, not the script): the box rose off the
