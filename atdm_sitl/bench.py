@@ -640,7 +640,7 @@ def run_all(vehicle, *, quick: bool = False, instance: int = 90, sweep: bool = T
     mj, plant, bare_per_sim, _ = physics(vehicle, sim_s)
     figures = [mj, plant]
     figures += hil_echo(vehicle, sim_s, bare_per_sim)
-    figures.append(sitl_embedded(vehicle, 1.0 if quick else 30.0, instance))
+    figures.append(sitl_embedded(vehicle, 1.0 if quick else 60.0, instance))
     figures += wc1_figures(vehicle, 0.5 if quick else 20.0, sweep=sweep)
     figures += can_figures(vehicle, 50 if quick else 5000, bare_per_sim * 1e3)  # us per 1 ms step
     figures.append(recording_overhead(vehicle, sim_s))
