@@ -13,7 +13,7 @@ estimate at that instant). With the baro as the height reference the estimate ca
 noise (10 cm white, smoothed to +-2-4 cm) and drift, and the reference instant takes one sample of
 that: the hover height came out 5.5 cm high when armed at convergence (2.5 s in; the height estimate
 then sat 3.8 cm off the later ground average), 0.1 cm when armed at 10 s, -3.0 cm with IMU seed 1.
-GPS height as the reference on an RTK receiver takes that out (seeds 0-2: |mean| <= 0.6 cm, max 2.2 cm).
+GPS height as the reference on an RTK receiver takes that out (seeds 0-2: |mean| <= 0.6 cm, max 2.3 cm).
 """
 
 from __future__ import annotations
@@ -112,7 +112,7 @@ def test_altitude_estimate_with_the_arm_out(reach_hover):
 
 
 def test_altitude_estimate_follows_rtk_height(reach_hover_rtk):
-    """GPS-referenced height on the grasp's RTK receiver: measured 0.3 cm mean, 2.2 cm max (seeds 1
+    """GPS-referenced height on the grasp's RTK receiver: measured 0.4 cm mean, 2.3 cm max, stowed the same (seeds 1
     and 2: -0.0 / 1.7 cm and -0.6 / 2.0 cm)."""
     loop, _, _ = reach_hover_rtk
     assert np.allclose(loop.plant.arm_state().angles_rad, REACH_RAD, atol=0.02)

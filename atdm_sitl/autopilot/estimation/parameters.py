@@ -43,7 +43,7 @@ PARAMS: tuple[ParamSpec, ...] = (
     # rest, and it wandered 8 cm mean / 20 cm max off truth in a 3 m hover (IMU seed 0), against
     # 0.1 cm / 4 cm with the baro as the reference (-3 / 6 cm with seed 1: the baro's noise). With an
     # RTK receiver (scenarios/grasp.toml) set EKF2_HGT_REF 1 and EKF2_GPS_P_NOISE 0.02: the height
-    # then follows the RTK height (|mean| <= 0.6 cm, max 2.2 cm, same hover, seeds 0-2).
+    # then follows the RTK height (|mean| <= 0.6 cm, max 2.3 cm, same hover, seeds 0-2).
     ParamSpec("EKF2_HGT_REF", 0.0, kind="int", min_value=0.0, max_value=1.0,
               description="Height reference: 0 baro, 1 GPS (PX4's 2 range and 3 vision: no such sensors)"),
     ParamSpec("EKF2_GPS_CTRL", 7.0, kind="int", min_value=0.0, max_value=7.0,
