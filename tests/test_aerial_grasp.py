@@ -173,10 +173,9 @@ GRASP_SEEDS = [int(x) for x in os.environ.get("ATDM_GRASP_SEEDS", "0").split(","
 
 
 @pytest.mark.xfail(strict=False, reason=(
-    "passes in most flights, not all (7 of 10 seeds on a loaded 2-core machine): now and then the "
-    "search by touch stops 10-15 cm above the pedestal without a contact (the tips lag their target "
-    "while the arm loop runs at 4-8 Hz), or the hand lands ~3 cm behind the box and, propped on the "
-    "pedestal, does not close on it; both attempts then close on nothing ('missed it'). "
+    "passes in most flights, not all: 14 of 15 seeds (0-9, 20-24) with GPS as the height reference on "
+    "the RTK fix; seed 20 put the box down 1 cm high (resting on an edge). Before the RTK height "
+    "reference 7 of 10: false touches while the drives lag, or the hand ~3 cm behind the box. "
     "bench/grasp_decomposition.py --replay on the session directory shows where the error came from"))
 @pytest.mark.parametrize("seed", GRASP_SEEDS)
 def test_aerial_grasp_carries_the_box_to_the_place_pedestal(tmp_path, seed):

@@ -583,6 +583,26 @@ class ArmTracker:
         await self.move(tip_ned, tip_ned, gripper, duration_s)
 
 
+
+#: With an RTK fix, GPS height is better than the barometer by an order of magnitude: PX4's usual RTK
+#: set-up is GPS as the height reference (EKF2_HGT_REF 1) with EKF2_GPS_P_NOISE lowered to the
+#: receiver's few cm (measured with the embedded EKF2: height error 0.4 cm mean / 2.3 cm max, against
+#: ~4 cm max on the baro reference, tests/test_ap_estimator_arm.py).
+RTK_GPS_P_NOISE_M = 0.02
+RTK_SETTLE_S = 3.0
+
+
+async def _height_on_rtk(telemetry, param, timeout_s: float) -> None:
+    """Switch the height reference to GPS when the receiver reports an RTK fix (before arming)."""
+    from mavsdk.asyncio.plugins.telemetry import FixType
+
+    info = await first_value(telemetry.subscribe_gps_info(), timeout_s=timeout_s, what="GPS info")
+    if info.fix_type not in (FixType.RTK_FIXED, FixType.RTK_FLOAT):
+        return
+    await param.set_param_int("EKF2_HGT_REF", 1)
+    await param.set_param_float("EKF2_GPS_P_NOISE", RTK_GPS_P_NOISE_M)
+    await asyncio.sleep(RTK_SETTLE_S)  # the height settles on the new reference on the ground
+
 async def _joint_move(arm: CanArm, angles: np.ndarray, gripper: float, duration_s: float) -> None:
     """A straight joint-space move (no compensation): stow and unstow."""
     period = 1.0 / ARM_RATE_HZ
@@ -684,6 +704,7 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 await _joint_move(arm, stow, OPEN, 0.5)
                 await param.set_param_float("MPC_XY_CRUISE", CARRY_SPEED_M_S)
                 await param.set_param_float("MIS_TAKEOFF_ALT", float(-(hover_pick + clear)[2] - h0))
+                await _height_on_rtk(telemetry, param, timeout_s)
                 await action.arm()
                 await action.takeoff()
                 await first_value(telemetry.subscribe_position(),
