@@ -510,7 +510,9 @@ OUT_OF_RANGE = [
 
 @pytest.mark.parametrize("args", OUT_OF_RANGE, ids=lambda a: " ".join(a))
 def test_out_of_range_values_are_one_clear_line_and_exit_2(args, tmp_path):
-    result = CliRunner().invoke(main, args)
+    # Without the tester's PX4_SITL_BIN: it is --px4-bin's env fallback, and `run --autopilot px4`
+    # must be refused for want of a binary, not fly one.
+    result = CliRunner(env={"PX4_SITL_BIN": None}).invoke(main, args)
     assert result.exit_code == 2, f"{args}: exit {result.exit_code}\n{result.output}"
     assert isinstance(result.exception, SystemExit), f"{args}: {result.exception!r}"
     assert "Traceback" not in result.output
