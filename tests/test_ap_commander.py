@@ -40,6 +40,15 @@ def arm(commander):
     return commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
 
 
+def take_off_to_hold(commander, vehicle):
+    """Converged on the ground, armed, taken off: in Hold at the take-off altitude."""
+    vehicle.converged = True
+    run(commander, vehicle, 0.5)
+    arm(commander)
+    commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF))
+    assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
+
+
 def set_mode(commander, mode: FlightMode):
     main, sub = mode.value
     return commander.handle_command(cm.CommandRequest(cm.CMD_DO_SET_MODE, 1.0, float(main), float(sub)))
@@ -132,11 +141,7 @@ def test_mission_from_ground_takes_off_flies_square_rtl_lands_home_disarms():
 
 def test_estimator_loss_in_air_triggers_failsafe_land():
     commander, vehicle, params = make()
-    vehicle.converged = True
-    run(commander, vehicle, 0.5)
-    arm(commander)
-    commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF))
-    assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
+    take_off_to_hold(commander, vehicle)
     vehicle.health = EstimatorHealth(gyro_ok=True, accel_ok=True, mag_ok=True, baro_ok=True, attitude_ok=True)
     run(commander, vehicle, params.get("COM_POS_FS_DELAY") - 0.2)
     assert commander.status().mode is FlightMode.HOLD
@@ -160,11 +165,7 @@ def test_preflight_auto_disarm_unknown_commands_and_actuators():
 
 def test_reposition_moves_hold_target():
     commander, vehicle, _ = make()
-    vehicle.converged = True
-    run(commander, vehicle, 0.5)
-    arm(commander)
-    commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF))
-    assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
+    take_off_to_hold(commander, vehicle)
     lat, lon = ned_to_geo(ORIGIN.lat_deg, ORIGIN.lon_deg, 5.0, -5.0)
     goto = cm.CommandRequest(cm.CMD_DO_REPOSITION, -1.0, 1.0, 0.0, math.nan, round(lat * 1e7), round(lon * 1e7),
                              ORIGIN.alt_msl_m + 4.0, frame=6)
@@ -238,11 +239,7 @@ def test_arming_refused_until_the_vehicle_has_been_at_rest(moving):
 
 def test_reposition_yaw_is_in_degrees():
     commander, vehicle, _ = make()
-    vehicle.converged = True
-    run(commander, vehicle, 0.5)
-    arm(commander)
-    commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF))
-    assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
+    take_off_to_hold(commander, vehicle)
     # MAVSDK goto_location(lat, lon, alt, yaw_deg=90): param4 = 90 (degrees, MAV_CMD_DO_REPOSITION).
     goto = cm.CommandRequest(cm.CMD_DO_REPOSITION, -1.0, 1.0, 0.0, 90.0, math.nan, math.nan, math.nan)
     assert commander.handle_command(goto).result == cm.RESULT_ACCEPTED

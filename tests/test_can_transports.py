@@ -7,7 +7,6 @@ import json
 import subprocess
 import sys
 import textwrap
-import threading
 
 import can
 import numpy as np
@@ -18,23 +17,17 @@ from atdm_sitl.can.devices.xm430 import Xm430
 from atdm_sitl.can.drivers.dynamixel import DynamixelDriver
 from atdm_sitl.can.errors import AlarmError, CommandRejectedError
 from atdm_sitl.can.isotp_gateway import DynamixelGateway, IsotpPortHandler
-from atdm_sitl.can.serve import CanSimulator
 from atdm_sitl.can.simbus import CanMedium, SimCanBus
 from atdm_sitl.can.ttlbus import TtlBus
 from atdm_sitl.errors import LimitError
+from can_sim import running_can_simulator
 
 
 @pytest.fixture
 def running_sim(vehicle):
     """The rig served on 127.0.0.1 and on ptys, stepped in real time in its own (simulation) thread."""
-    sim = CanSimulator(vehicle, port=0)
-    t = threading.Thread(target=sim.run, name="sim", daemon=True)
-    t.start()
-    yield sim
-    sim.stop()
-    t.join(timeout=5)
-    sim.close()
-    assert not t.is_alive()
+    with running_can_simulator(vehicle) as sim:
+        yield sim
 
 
 CLIENT = textwrap.dedent("""

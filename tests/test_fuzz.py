@@ -489,16 +489,10 @@ def test_simulated_can_bus_survives_malformed_frames_floods_and_error_frames(veh
 
 @pytest.fixture
 def running_can_sim(vehicle):
-    from atdm_sitl.can.serve import CanSimulator
+    from can_sim import running_can_simulator
 
-    sim = CanSimulator(vehicle, port=0, seed=SEED)
-    t = threading.Thread(target=sim.run, name="sim", daemon=True)
-    t.start()
-    yield sim
-    sim.stop()
-    t.join(timeout=5)
-    sim.close()
-    assert not t.is_alive()
+    with running_can_simulator(vehicle, SEED) as sim:
+        yield sim
 
 
 def hostile_socketcand_lines(rng: np.random.Generator, n: int) -> list[bytes]:
