@@ -12,6 +12,7 @@ import pytest
 
 from atdm_sitl.plant.drives import ServoDrive, ServoGains
 from atdm_sitl.plant.mjcf import SceneOptions
+from atdm_sitl.plant.mujoco_c import mj_step_c
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.plant.rotors import RotorModel
 from atdm_sitl.plant.step_kernel import INTEGRAL, servo_torques_n_m
@@ -108,6 +109,29 @@ def test_compiled_servo_path_equals_the_generic_arm_drive_path(vehicle, variant)
     assert wrapper.calls == 40 + 30 * 4 + 25 + 5
     np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
     assert fast.data.qpos[2] > 4.0  # still in the air: no contacts in either run
+
+
+def test_mujoco_c_entry_point_is_the_bindings_library(vehicle):
+    """On this platform the compiled step loop is in use (a silent fall-back would only be slower)."""
+    c_step = mj_step_c()
+    assert c_step is not None
+    p = Plant(vehicle)
+    assert p._mj_step_c is c_step and p._data_ptr == p.data._address
+
+
+@pytest.mark.parametrize("variant", ["atdm", "serial"])
+def test_compiled_step_loop_equals_the_python_loop_bit_for_bit(vehicle, variant):
+    """mj_step called from the compiled loop through its C pointer is the bindings' mj_step: the same
+    flight (arm moving, external load, rotors cut, a fall onto the gear with contacts) bit for bit."""
+    compiled, python = _hover_plant(vehicle, variant), _hover_plant(vehicle, variant)
+    python._mj_step_c = None  # the plant's fall-back when the C entry point is unavailable
+    states = []
+    for p in (compiled, python):
+        _script(p)
+        p.step(1500)  # rotors off: falls 5 m and lands on its gear
+        assert p.data.ncon > 0
+        states.append(np.concatenate([p.data.qpos, p.data.qvel, p.data.qacc, p.rotors.omega_rad_s]))
+    assert np.array_equal(states[0], states[1])
 
 
 @pytest.mark.parametrize("variant", ["atdm", "serial"])

@@ -29,6 +29,7 @@ from atdm_sitl.frames import flu_to_frd, nwu_to_ned, quat_nwu_flu_to_ned_frd
 from atdm_sitl.plant import step_kernel as kernel
 from atdm_sitl.plant.drives import ArmDrive, ServoDrive, ServoGains
 from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, SceneOptions, build_mjcf
+from atdm_sitl.plant.mujoco_c import mj_step_c
 from atdm_sitl.plant.rotors import RotorModel
 from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTruth
 from atdm_sitl.plant.tendons import CABLE_NAMES, TendonTransmission
@@ -132,6 +133,12 @@ class Plant:
         self._no_torques = np.zeros(4)
         # MjData's arrays keep their memory for the data's lifetime: views taken once for the hot path.
         self._views = (self.data.qpos, self.data.qvel, self.data.qfrc_applied, self.data.ctrl)
+        # mj_step as a C pointer for the compiled step loop (None: the Python loop, same physics).
+        # The pointers stay valid as long as self.model / self.data, which the plant never replaces.
+        self._mj_step_c = mj_step_c()
+        self._model_ptr = self._data_ptr = 0
+        if self._mj_step_c is not None:
+            self._model_ptr, self._data_ptr = self.model._address, self.data._address
         self._layout_args = self._layout.args()
         self.drive: ArmDrive = drive if drive is not None else self._default_drive()
         self.reset()
@@ -273,19 +280,30 @@ class Plant:
         qpos, qvel, qfrc, ctrl = self._views
         ji, sg, hi, hw = self._layout_args
         ra, drive, tr, mj_step = self._rotor_act_i64, self.drive, self.transmission, mujoco.mj_step
+        c_step = self._mj_step_c
         if type(drive) is ServoDrive:
             # Explicit arguments, not *args: this loop's Python cost is what the kernel left.
             sp, ss = drive.params, drive.state
             if tr is not None:
-                tp, broken, substep = tr.params, tr.broken_flags, kernel.servo_tendon_substep
-                for k in range(n):
-                    substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss, dt, tp, broken)
-                    mj_step(m, d)
+                tp, broken = tr.params, tr.broken_flags
+                if c_step is not None:  # all n steps in one compiled call
+                    kernel.servo_tendon_steps(c_step, self._model_ptr, self._data_ptr, qpos, qvel, qfrc, ji, sg, hi,
+                                              hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt, tp, broken)
+                else:
+                    substep = kernel.servo_tendon_substep
+                    for k in range(n):
+                        substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss, dt, tp, broken)
+                        mj_step(m, d)
             else:
-                ratio, substep = SERIAL_SHAFT_RATIO, kernel.servo_serial_substep
-                for k in range(n):
-                    substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss, dt, ratio)
-                    mj_step(m, d)
+                ratio = SERIAL_SHAFT_RATIO
+                if c_step is not None:
+                    kernel.servo_serial_steps(c_step, self._model_ptr, self._data_ptr, qpos, qvel, qfrc, ji, sg, hi,
+                                              hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt, ratio)
+                else:
+                    substep = kernel.servo_serial_substep
+                    for k in range(n):
+                        substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss, dt, ratio)
+                        mj_step(m, d)
         else:
             # Any other ArmDrive (the CAN device models): its torques from Python, the rest compiled.
             cap_q, cap_v = self._cap_qpos, self._cap_dof

@@ -277,3 +277,28 @@ def servo_serial_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge
     shaft, shaft_rate = serial_shafts(qpos, qvel, joint_idx, ind_sign, shaft_ratio)
     motor = servo_torques_n_m(servo_params, servo_state, dt_s, shaft, shaft_rate)
     serial_arm_forces(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, motor, ext_n_m, shaft_ratio)
+
+
+# ---- n physics steps in one call (mj_step through its C pointer, atdm_sitl.plant.mujoco_c) ------
+
+
+@njit(cache=True)
+def servo_tendon_steps(mj_step, model_ptr, data_ptr, qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl,
+                       rotor_act, thrusts_n, ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken):
+    """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
+    :func:`servo_tendon_substep` then ``mj_step`` (the order of :mod:`atdm_sitl.plant.plant`)."""
+    for k in range(thrusts_n.shape[0]):
+        servo_tendon_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
+                             ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken)
+        mj_step(model_ptr, data_ptr)
+
+
+@njit(cache=True)
+def servo_serial_steps(mj_step, model_ptr, data_ptr, qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl,
+                       rotor_act, thrusts_n, ext_n_m, servo_params, servo_state, dt_s, shaft_ratio):
+    """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
+    :func:`servo_serial_substep` then ``mj_step``."""
+    for k in range(thrusts_n.shape[0]):
+        servo_serial_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
+                             ext_n_m, servo_params, servo_state, dt_s, shaft_ratio)
+        mj_step(model_ptr, data_ptr)
