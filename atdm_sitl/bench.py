@@ -333,6 +333,7 @@ def physics(vehicle, sim_s: float) -> tuple[Figure, Figure, float, float]:
     t_plant, done = 0.0, 0
     while done < steps:
         mujoco.mj_setState(plant.model, plant.data, snapshot, spec)
+        plant.state_changed()
         chunk = min(_RESTART_STEPS, steps - done) // 4 or 1
         t = time.perf_counter()
         for _ in range(chunk):

@@ -12,7 +12,7 @@ import pytest
 
 from atdm_sitl.plant.drives import ServoDrive, ServoGains
 from atdm_sitl.plant.mjcf import SceneOptions
-from atdm_sitl.plant.mujoco_c import mj_step_c
+from atdm_sitl.plant.mujoco_c import entry_points
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.plant.rotors import RotorModel
 from atdm_sitl.plant.step_kernel import INTEGRAL, servo_torques_n_m
@@ -111,27 +111,48 @@ def test_compiled_servo_path_equals_the_generic_arm_drive_path(vehicle, variant)
     assert fast.data.qpos[2] > 4.0  # still in the air: no contacts in either run
 
 
-def test_mujoco_c_entry_point_is_the_bindings_library(vehicle):
+def test_mujoco_c_entry_points_are_in_use(vehicle):
     """On this platform the compiled step loop is in use (a silent fall-back would only be slower)."""
-    c_step = mj_step_c()
-    assert c_step is not None
+    assert entry_points() is not None
     p = Plant(vehicle)
-    assert p._mj_step_c is c_step and p._data_ptr == p.data._address
+    assert p._mj_c is entry_points() and p._data_ptr == p.data._address
+
+
+def _ticks(p: Plant, *, reuse_readout: bool) -> np.ndarray:
+    """A lockstep-like session: a readout per tick, then new inputs and 4 steps. Rotors up, the arm
+    moving, an external load, rotors cut: the vehicle falls onto its gear (contacts)."""
+    for i in range(400):
+        if i == 0:
+            p.set_rotor_commands(np.full(6, 1.05 * p.hover_command()))
+        elif i == 40:
+            p.set_arm_targets(np.array([0.3, 0.2, -0.3, 0.5]), 0.2)
+        elif i == 150:
+            p.set_rotor_commands(np.zeros(6))
+        p.truth()
+        if not reuse_readout:
+            p.state_changed()  # every step a whole mj_step, as with no readout in between
+        if 60 <= i < 90:
+            p.step_with_joint_torques(np.array([2.0, -0.5, 0.4, 0.1]), 4)
+        else:
+            p.step(4)
+    d = p.data
+    return np.concatenate([d.qpos, d.qvel, d.qacc, d.sensordata, p.rotors.omega_rad_s, [d.ncon]])
 
 
 @pytest.mark.parametrize("variant", ["atdm", "serial"])
-def test_compiled_step_loop_equals_the_python_loop_bit_for_bit(vehicle, variant):
-    """mj_step called from the compiled loop through its C pointer is the bindings' mj_step: the same
-    flight (arm moving, external load, rotors cut, a fall onto the gear with contacts) bit for bit."""
-    compiled, python = _hover_plant(vehicle, variant), _hover_plant(vehicle, variant)
-    python._mj_step_c = None  # the plant's fall-back when the C entry point is unavailable
-    states = []
-    for p in (compiled, python):
-        _script(p)
-        p.step(1500)  # rotors off: falls 5 m and lands on its gear
-        assert p.data.ncon > 0
-        states.append(np.concatenate([p.data.qpos, p.data.qvel, p.data.qacc, p.rotors.omega_rad_s]))
-    assert np.array_equal(states[0], states[1])
+def test_compiled_loop_and_readout_reuse_equal_plain_mj_steps_bit_for_bit(vehicle, variant):
+    """The compiled loop (C mj_step/mj_step2) with the readout's stages reused for the next step, the
+    Python fall-back doing the same, and plain mujoco.mj_step every step: one flight, bit for bit."""
+    def plant(compiled: bool) -> Plant:
+        p = Plant(vehicle, variant, scene=SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 0.6)))  # type: ignore[arg-type]
+        if not compiled:
+            p._mj_c = None  # the plant's fall-back when the C entry points are unavailable
+        return p
+
+    reference = _ticks(plant(compiled=False), reuse_readout=False)
+    assert reference[-1] > 0  # landed: contacts in the run
+    for compiled in (True, False):
+        assert np.array_equal(_ticks(plant(compiled), reuse_readout=True), reference)
 
 
 @pytest.mark.parametrize("variant", ["atdm", "serial"])

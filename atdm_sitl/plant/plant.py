@@ -29,7 +29,7 @@ from atdm_sitl.frames import flu_to_frd, nwu_to_ned, quat_nwu_flu_to_ned_frd
 from atdm_sitl.plant import step_kernel as kernel
 from atdm_sitl.plant.drives import ArmDrive, ServoDrive, ServoGains
 from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, SceneOptions, build_mjcf
-from atdm_sitl.plant.mujoco_c import mj_step_c
+from atdm_sitl.plant.mujoco_c import entry_points
 from atdm_sitl.plant.rotors import RotorModel
 from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTruth
 from atdm_sitl.plant.tendons import CABLE_NAMES, TendonTransmission
@@ -133,11 +133,11 @@ class Plant:
         self._no_torques = np.zeros(4)
         # MjData's arrays keep their memory for the data's lifetime: views taken once for the hot path.
         self._views = (self.data.qpos, self.data.qvel, self.data.qfrc_applied, self.data.ctrl)
-        # mj_step as a C pointer for the compiled step loop (None: the Python loop, same physics).
-        # The pointers stay valid as long as self.model / self.data, which the plant never replaces.
-        self._mj_step_c = mj_step_c()
+        # MuJoCo's step functions as C addresses for the compiled step loop (None: the Python loop, same
+        # physics). The pointers stay valid as long as self.model / self.data, which the plant never replaces.
+        self._mj_c = entry_points()
         self._model_ptr = self._data_ptr = 0
-        if self._mj_step_c is not None:
+        if self._mj_c is not None:
             self._model_ptr, self._data_ptr = self.model._address, self.data._address
         self._layout_args = self._layout.args()
         self.drive: ArmDrive = drive if drive is not None else self._default_drive()
@@ -273,37 +273,36 @@ class Plant:
 
     def _advance(self, n: int, ext_n_m: np.ndarray) -> None:
         m, d, dt = self.model, self.data, self.physics_dt_s
-        self._forward_fresh = False
         if n < 1:
             return
+        # After a readout (truth, mount_wrench) the position and velocity stages of this very state are
+        # computed, and no input changes them: the first step only needs mj_step's second half.
+        first_is_step2 = self._forward_fresh
+        self._forward_fresh = False
         thrusts = self.rotors.advance(n, dt)
         qpos, qvel, qfrc, ctrl = self._views
         ji, sg, hi, hw = self._layout_args
-        ra, drive, tr, mj_step = self._rotor_act_i64, self.drive, self.transmission, mujoco.mj_step
-        c_step = self._mj_step_c
-        if type(drive) is ServoDrive:
-            # Explicit arguments, not *args: this loop's Python cost is what the kernel left.
-            sp, ss = drive.params, drive.state
+        ra, drive, tr, c = self._rotor_act_i64, self.drive, self.transmission, self._mj_c
+        if type(drive) is ServoDrive and c is not None:
+            # All n steps in one compiled call. Explicit arguments, not *args: the call's cost is Python's.
+            sp, ss, mp, dp = drive.params, drive.state, self._model_ptr, self._data_ptr
             if tr is not None:
-                tp, broken = tr.params, tr.broken_flags
-                if c_step is not None:  # all n steps in one compiled call
-                    kernel.servo_tendon_steps(c_step, self._model_ptr, self._data_ptr, qpos, qvel, qfrc, ji, sg, hi,
-                                              hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt, tp, broken)
-                else:
-                    substep = kernel.servo_tendon_substep
-                    for k in range(n):
-                        substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss, dt, tp, broken)
-                        mj_step(m, d)
+                kernel.servo_tendon_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, qpos, qvel, qfrc, ji, sg, hi,
+                                          hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt, tr.params, tr.broken_flags)
             else:
-                ratio = SERIAL_SHAFT_RATIO
-                if c_step is not None:
-                    kernel.servo_serial_steps(c_step, self._model_ptr, self._data_ptr, qpos, qvel, qfrc, ji, sg, hi,
-                                              hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt, ratio)
+                kernel.servo_serial_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, qpos, qvel, qfrc, ji, sg, hi,
+                                          hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt, SERIAL_SHAFT_RATIO)
+        elif type(drive) is ServoDrive:
+            # No C entry points on this platform: the same steps, one Python call each.
+            sp, ss = drive.params, drive.state
+            for k in range(n):
+                if tr is not None:
+                    kernel.servo_tendon_substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss,
+                                                dt, tr.params, tr.broken_flags)
                 else:
-                    substep = kernel.servo_serial_substep
-                    for k in range(n):
-                        substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss, dt, ratio)
-                        mj_step(m, d)
+                    kernel.servo_serial_substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss,
+                                                dt, SERIAL_SHAFT_RATIO)
+                (mujoco.mj_step2 if k == 0 and first_is_step2 else mujoco.mj_step)(m, d)
         else:
             # Any other ArmDrive (the CAN device models): its torques from Python, the rest compiled.
             cap_q, cap_v = self._cap_qpos, self._cap_dof
@@ -319,15 +318,24 @@ class Plant:
                                              tr.broken_flags)
                 else:
                     kernel.serial_arm_forces(qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, SERIAL_SHAFT_RATIO)
-                mj_step(m, d)
+                (mujoco.mj_step2 if k == 0 and first_is_step2 else mujoco.mj_step)(m, d)
         self._step_count += n
 
     def _forward(self) -> None:
         # After mj_step, sensordata and accelerations describe the state BEFORE the step; refresh them
-        # for the current state (controls held) so every readout is of one instant.
+        # for the current state (controls held) so every readout is of one instant. Exactly mj_step's
+        # first half (checks, then mj_forward), so the next step may run only its second half.
         if not self._forward_fresh:
-            mujoco.mj_forward(self.model, self.data)
+            m, d = self.model, self.data
+            mujoco.mj_checkPos(m, d)
+            mujoco.mj_checkVel(m, d)
+            mujoco.mj_forward(m, d)
             self._forward_fresh = True
+
+    def state_changed(self) -> None:
+        """Call after writing ``self.data``'s state directly (``mj_setState``, qpos/qvel): the next step
+        and readout then start from that state instead of reusing the last readout's stages."""
+        self._forward_fresh = False
 
     # ---- readouts -----------------------------------------------------------------------------
 

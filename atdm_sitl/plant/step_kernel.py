@@ -42,7 +42,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 from atdm_sitl.plant import tendon_geometry as _geo
 
@@ -279,26 +281,54 @@ def servo_serial_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge
     serial_arm_forces(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, motor, ext_n_m, shaft_ratio)
 
 
-# ---- n physics steps in one call (mj_step through its C pointer, atdm_sitl.plant.mujoco_c) ------
+
+# ---- n physics steps in one call (MuJoCo's C step functions, atdm_sitl.plant.mujoco_c) ----------
+
+
+@intrinsic
+def call_model_data(typingctx, fn_address, model_address, data_address):
+    """Call ``void f(const mjModel*, mjData*)`` at ``fn_address`` (all three plain integers)."""
+    if not all(isinstance(a, types.Integer) for a in (fn_address, model_address, data_address)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        ptr = ir.IntType(8).as_pointer()
+        fn = builder.inttoptr(args[0], ir.FunctionType(ir.VoidType(), [ptr, ptr]).as_pointer())
+        builder.call(fn, [builder.inttoptr(args[1], ptr), builder.inttoptr(args[2], ptr)])
+        return context.get_dummy_value()
+
+    return types.void(fn_address, model_address, data_address), codegen
 
 
 @njit(cache=True)
-def servo_tendon_steps(mj_step, model_ptr, data_ptr, qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl,
-                       rotor_act, thrusts_n, ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken):
+def _mj_step(k, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr):
+    """Step k of a loop: the second half of a step if the first one's position and velocity stages
+    are already computed (a readout's mj_forward of the same state), else the whole mj_step."""
+    if k == 0 and first_is_step2:
+        call_model_data(mj_step2, model_ptr, data_ptr)
+    else:
+        call_model_data(mj_step, model_ptr, data_ptr)
+
+
+@njit(cache=True)
+def servo_tendon_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, qpos, qvel, qfrc, joint_idx, ind_sign,
+                       hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m, servo_params, servo_state, dt_s,
+                       tendon_params, broken):
     """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
-    :func:`servo_tendon_substep` then ``mj_step`` (the order of :mod:`atdm_sitl.plant.plant`)."""
+    :func:`servo_tendon_substep` then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
     for k in range(thrusts_n.shape[0]):
         servo_tendon_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
                              ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken)
-        mj_step(model_ptr, data_ptr)
+        _mj_step(k, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr)
 
 
 @njit(cache=True)
-def servo_serial_steps(mj_step, model_ptr, data_ptr, qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl,
-                       rotor_act, thrusts_n, ext_n_m, servo_params, servo_state, dt_s, shaft_ratio):
+def servo_serial_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, qpos, qvel, qfrc, joint_idx, ind_sign,
+                       hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m, servo_params, servo_state, dt_s,
+                       shaft_ratio):
     """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
-    :func:`servo_serial_substep` then ``mj_step``."""
+    :func:`servo_serial_substep` then the step."""
     for k in range(thrusts_n.shape[0]):
         servo_serial_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
                              ext_n_m, servo_params, servo_state, dt_s, shaft_ratio)
-        mj_step(model_ptr, data_ptr)
+        _mj_step(k, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr)
