@@ -115,6 +115,41 @@ def test_hil_sensor_hand_packed_frames_equal_pymavlink():
     assert fast.stats.by_type_out == ref.stats.by_type_out == {"HIL_SENSOR": 600}
 
 
+def _reference_hil_gps(sample, gps_id: int = 0):
+    """The pymavlink-built HIL_GPS before the hand-packed path, verbatim."""
+    vn, ve, vd = (float(v) for v in sample.velocity_ned_m_s)
+    ground_speed = math.hypot(vn, ve)
+    cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
+    return mavlink.MAVLink_hil_gps_message(
+        time_usec=int(sample.time_us), fix_type=int(sample.fix_type),
+        lat=int(round(sample.lat_deg * 1e7)), lon=int(round(sample.lon_deg * 1e7)),
+        alt=int(round(sample.alt_m * 1000.0)),
+        eph=min(65534, max(1, int(round(sample.eph_m * 100.0)))),
+        epv=min(65534, max(1, int(round(sample.epv_m * 100.0)))),
+        vel=min(65534, int(round(ground_speed * 100.0))),
+        vn=int(max(-32767, min(32767, round(vn * 100.0)))), ve=int(max(-32767, min(32767, round(ve * 100.0)))),
+        vd=int(max(-32767, min(32767, round(vd * 100.0)))),
+        cog=cog_cdeg, satellites_visible=int(sample.satellites_visible), id=gps_id, yaw=0,
+    )
+
+
+def test_hil_gps_hand_packed_frames_equal_the_pymavlink_builder():
+    from atdm_sitl.sensors.gps import GpsSample
+
+    rng = np.random.default_rng(8)
+    fast, ref, builder = MavCodec(1, 200), MavCodec(1, 200), MavCodec(1, 200)
+    for k in range(600):
+        scale = 10.0 ** rng.uniform(-3, 3)  # up to 1 km/s: the int16 cm/s fields clip
+        vel = np.zeros(3) if k % 9 == 0 else rng.normal(size=3) * scale
+        g = GpsSample(4000 * (k + 1), 4000 * k, 47.4 + rng.uniform(-1, 1), 8.5 + rng.uniform(-1, 1),
+                      488.0 + rng.normal() * 100, vel, 10.0 ** rng.uniform(-3, 3), 10.0 ** rng.uniform(-3, 3),
+                      int(rng.integers(0, 30)), int(rng.integers(0, 7)))
+        gps_id = k % 2
+        wire = fast.encode_values(hm.HIL_GPS, hm.hil_gps_values(g, gps_id))
+        assert wire == ref.encode(_reference_hil_gps(g, gps_id)) == builder.encode(hm.hil_gps(g, gps_id))
+    assert fast.stats.by_type_out == ref.stats.by_type_out == {"HIL_GPS": 600}
+
+
 def test_hil_state_quaternion_hand_packed_frames_equal_pymavlink():
     rng = np.random.default_rng(6)
     fast, ref = MavCodec(1, 200), MavCodec(1, 200)

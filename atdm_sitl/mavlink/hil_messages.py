@@ -48,6 +48,7 @@ _INT16_MAX = 32767
 HIL_SENSOR = frame_spec(mavlink.MAVLink_hil_sensor_message)
 HIL_STATE_QUATERNION = frame_spec(mavlink.MAVLink_hil_state_quaternion_message)
 HIL_ACTUATOR_CONTROLS = frame_spec(mavlink.MAVLink_hil_actuator_controls_message)
+HIL_GPS = frame_spec(mavlink.MAVLink_hil_gps_message)
 
 
 def hil_sensor_values(frame: SensorFrame, sensor_id: int = 0) -> tuple:
@@ -87,24 +88,30 @@ def hil_sensor(frame: SensorFrame, sensor_id: int = 0) -> mavlink.MAVLink_hil_se
 
 
 def _clip_int(value: float, limit: int = _INT16_MAX) -> int:
-    return int(max(-limit, min(limit, round(value))))
+    v = round(value)  # an int (a NaN raises, as it must not reach the wire)
+    return limit if v > limit else -limit if v < -limit else v
+
+
+def hil_gps_values(sample: GpsSample, gps_id: int = 0) -> tuple:
+    """HIL_GPS's payload in wire order, in PX4's units (eph/epv in cm, velocities in cm/s, course in
+    cdeg), for :meth:`MavCodec.encode_values`: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd,
+    cog, fix_type, satellites_visible, id, yaw."""
+    vn, ve, vd = np.asarray(sample.velocity_ned_m_s, dtype=float).tolist()
+    ground_speed = math.hypot(vn, ve)
+    cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
+    return (int(sample.time_us), int(round(sample.lat_deg * 1e7)), int(round(sample.lon_deg * 1e7)),
+            int(round(sample.alt_m * 1000.0)), min(65534, max(1, int(round(sample.eph_m * 100.0)))),
+            min(65534, max(1, int(round(sample.epv_m * 100.0)))), min(65534, int(round(ground_speed * 100.0))),
+            _clip_int(vn * 100.0), _clip_int(ve * 100.0), _clip_int(vd * 100.0), cog_cdeg, int(sample.fix_type),
+            int(sample.satellites_visible), gps_id, 0)
 
 
 def hil_gps(sample: GpsSample, gps_id: int = 0) -> mavlink.MAVLink_hil_gps_message:
-    """HIL_GPS in PX4's units (eph/epv in cm, velocities in cm/s, course in cdeg)."""
-    vn, ve, vd = (float(v) for v in sample.velocity_ned_m_s)
-    ground_speed = math.hypot(vn, ve)
-    cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
+    """HIL_GPS as a pymavlink message (same values as :func:`hil_gps_values`)."""
+    v = hil_gps_values(sample, gps_id)
     return mavlink.MAVLink_hil_gps_message(
-        time_usec=int(sample.time_us), fix_type=int(sample.fix_type),
-        lat=int(round(sample.lat_deg * 1e7)), lon=int(round(sample.lon_deg * 1e7)),
-        alt=int(round(sample.alt_m * 1000.0)),
-        eph=min(65534, max(1, int(round(sample.eph_m * 100.0)))),
-        epv=min(65534, max(1, int(round(sample.epv_m * 100.0)))),
-        vel=min(65534, int(round(ground_speed * 100.0))),
-        vn=_clip_int(vn * 100.0), ve=_clip_int(ve * 100.0), vd=_clip_int(vd * 100.0),
-        cog=cog_cdeg, satellites_visible=int(sample.satellites_visible), id=gps_id, yaw=0,
-    )
+        time_usec=v[0], lat=v[1], lon=v[2], alt=v[3], eph=v[4], epv=v[5], vel=v[6], vn=v[7], ve=v[8], vd=v[9],
+        cog=v[10], fix_type=v[11], satellites_visible=v[12], id=v[13], yaw=v[14])
 
 
 def hil_state_quaternion_values(truth: VehicleTruth, position: Geodetic) -> tuple:
@@ -151,10 +158,10 @@ class ActuatorControls:
 
 
 def _actuator_controls_from_values(v: tuple) -> ActuatorControls:
-    # Wire order: time_usec, flags, controls[16], mode.
+    # Wire order: time_usec, flags, controls[16], mode. (Positional: the per-tick path.)
     mode, flags = v[18], v[1]
-    return ActuatorControls(time_us=v[0], controls=np.array(v[2:18]), armed=bool(mode & MODE_FLAG_ARMED),
-                            lockstep=bool(flags & FLAG_LOCKSTEP), mode=mode, flags=flags)
+    return ActuatorControls(v[0], np.array(v[2:18]), mode & MODE_FLAG_ARMED != 0, flags & FLAG_LOCKSTEP != 0, mode,
+                            flags)
 
 
 #: For ``MavCodec(..., fast=(ACTUATOR_CONTROLS_DECODER,))``: HIL_ACTUATOR_CONTROLS straight to
@@ -201,7 +208,6 @@ def command_ack(command: int, accepted: bool, target_system: int, target_compone
 
 
 # ---- the flight stack's side: HIL_SENSOR and HIL_GPS without pymavlink (per-tick fast path) ----------
-HIL_GPS = frame_spec(mavlink.MAVLink_hil_gps_message)
 
 
 @dataclass(frozen=True, slots=True)

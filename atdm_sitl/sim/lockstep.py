@@ -200,7 +200,7 @@ class LockstepLoop:
         # The per-tick messages are hand-packed (same bytes as pymavlink, tests/test_hil_fastpath.py).
         out = codec.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
         if frame.gps is not None:
-            out += codec.encode(hm.hil_gps(frame.gps))
+            out += codec.encode_values(hm.HIL_GPS, hm.hil_gps_values(frame.gps))
         if self._gt_cadence is not None and self._gt_cadence.due(truth.time_us):
             out += codec.encode_values(hm.HIL_STATE_QUATERNION, hm.hil_state_quaternion_values(
                 truth, self.sensors.geodetic.linear(truth.position_ned_m)))
