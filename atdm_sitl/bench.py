@@ -14,6 +14,8 @@ row                         what                                               t
 ``hil_echo``                plant + sensors + HIL server in lockstep against   >= 40x real time; bridge
                             an echo peer process that keeps it hovering;       <= 3x the physics
                             both on one core (``--lockstep-cpu auto``)
+``hil_floor``               4 bare mj_step + one lockstep round trip with the  (the ceiling of hil_echo)
+                            echo peer per tick, no bridge work
 ``sitl_embedded``           ``run_session`` with the embedded autopilot        >= 20x real time
                             (separate process, lockstep) in a hover (armed
                             and taken off by a tiny ground station)
@@ -428,6 +430,68 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
                    f"{per_sim / bare_s_per_sim_s:.2f}){cpu_note}", ratio, "x", 3.0, "max")]
 
 
+def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> Figure:
+    """What any bridge costs at the least against the echo peer: per tick four bare ``mj_step`` of
+    the hovering model plus one lockstep round trip (a HIL_SENSOR packed and sent, the peer's reply
+    read) -- no truth, sensors, decoding or actuation. Its real-time factor is the ceiling of the
+    ``hil_echo`` loop on this machine, whatever the bridge does; interleaved with bare physics in
+    chunks like :func:`hil_echo`, same pinning."""
+    import mujoco
+
+    from atdm_sitl.mavlink import hil_messages as hm
+    from atdm_sitl.mavlink.codec import HEADER_LEN_V2, pack_frame
+    from atdm_sitl.mavlink.hil_server import HilServer
+    from atdm_sitl.sim.affinity import ThreadPin, resolve_lockstep_cpu
+
+    cpu = resolve_lockstep_cpu(lockstep_cpu, "echo")
+    plant, snapshot = _hovering_plant(vehicle)
+    reference, _ = _hovering_plant(vehicle)
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    m, d = plant.model, plant.data
+    # A level IMU reading with mag and baro: the payload of a typical tick (the peer reads only the time).
+    values = (0, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 1013.0, 0.0, 10.0, 15.0,
+              hm.FIELDS_ACCEL | hm.FIELDS_GYRO | hm.FIELDS_MAG | hm.FIELDS_BARO, 0)
+    with HilServer(0) as server:
+        ctx = mp.get_context("spawn")
+        ready = ctx.Event()
+        peer = ctx.Process(target=_echo_peer, args=(echo_peer_params(plant, server.port, cpu), ready), daemon=True)
+        peer.start()
+        try:
+            if not server.accept(20.0):
+                return Figure("hil_floor", "echo peer did not connect", float("nan"), "x real time")
+            server.receive(1.0)  # its handshake
+            floor_walls, bare_walls, done_s, seq, t_us = [], [], 0.0, 0, 0
+            with ThreadPin(cpu):
+                while done_s < sim_s - 1e-9:
+                    ticks = max(1, round(min(_CHUNK_S, sim_s - done_s) / 0.004))
+                    start = time.perf_counter()
+                    for k in range(ticks):
+                        if k % (_RESTART_STEPS // 4) == 0:
+                            mujoco.mj_setState(m, d, snapshot, spec)  # stay in the hover state
+                        t_us += 4000
+                        server.send(pack_frame(hm.HIL_SENSOR, seq, 1, 200, (t_us, *values[1:])), 1.0)
+                        seq = (seq + 1) & 0xFF
+                        reply = server.receive(0.25)
+                        while server.connected and (len(reply) < HEADER_LEN_V2
+                                                    or len(reply) < HEADER_LEN_V2 + reply[1] + 2):
+                            reply += server.receive(0.25)
+                        for _ in range(4):
+                            mujoco.mj_step(m, d)
+                    floor_walls.append(time.perf_counter() - start)
+                    bare_walls.append(_bare_steps_wall(reference, snapshot, 4 * ticks)[0])
+                    done_s += ticks * 0.004
+        finally:
+            server.disconnect()
+            peer.join(5.0)
+            if peer.is_alive():
+                peer.terminate()
+    ratios = sorted(f / b for f, b in zip(floor_walls, bare_walls))
+    pin = f"co-located on cpu {cpu}" if cpu is not None else "not pinned"
+    return Figure("hil_floor", f"lower bound of any bridge vs the echo peer: 4 bare mj_step + one lockstep round "
+                  f"trip per tick, no bridge work, {pin}; {ratios[len(ratios) // 2]:.2f}x the wall of bare mj_step "
+                  f"(median of {len(ratios)} interleaved chunks)", done_s / sum(floor_walls), "x real time")
+
+
 class _HoverClient:
     """A tiny MAVSDK-free ground station for the benchmark (its own thread, wall clock): on the API
     port 14540+N it shortens EKF2_REQ_GPS_H (PARAM_SET), arms (400) and takes off (22) with
@@ -641,6 +705,7 @@ def run_all(vehicle, *, quick: bool = False, instance: int = 90, sweep: bool = T
     mj, plant, bare_per_sim, _ = physics(vehicle, sim_s)
     figures = [mj, plant]
     figures += hil_echo(vehicle, sim_s, bare_per_sim)
+    figures.append(lockstep_floor(vehicle, sim_s))
     figures.append(sitl_embedded(vehicle, 1.0 if quick else 60.0, instance))
     figures += wc1_figures(vehicle, 0.5 if quick else 20.0, sweep=sweep)
     figures += can_figures(vehicle, 50 if quick else 5000, bare_per_sim * 1e3)  # us per 1 ms step

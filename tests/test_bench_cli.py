@@ -11,7 +11,7 @@ from click.testing import CliRunner
 
 from atdm_sitl.cli import main
 
-EXPECTED = {"mj_step", "plant_step", "hil_echo", "hil_over_mj_step", "sitl_embedded", "wc1_both_arms", "wc1_sweep",
+EXPECTED = {"mj_step", "plant_step", "hil_echo", "hil_over_mj_step", "hil_floor", "sitl_embedded", "wc1_both_arms", "wc1_sweep",
             "can_round_trip", "can_devices_step", "recording_overhead"}
 TARGETS = {"hil_echo": 40.0, "hil_over_mj_step": 3.0, "sitl_embedded": 20.0, "wc1_both_arms": 2.0, "wc1_sweep": 30.0}
 
