@@ -13,7 +13,14 @@ hover, per 4 ms sensor tick, beside the wall time per tick (lockstep is a strict
 processes under cProfile (which slows them ~1.5-2x; use it for the distribution, not the total) and
 prints each one's top functions in microseconds of own time per tick; the .prof files stay in DIR.
 
-    .venv/bin/python bench/bench_ap_sitl.py [--hover 60] [--instance 12] [--profile DIR]
+Co-location (``--lockstep-cpu``, default ``auto`` as ``atdm-sitl run``): the two lockstep threads
+on one core, as the runner puts them for the embedded autopilot. It matters: with the plant's end
+in another process on the OTHER core, every hand-off is a cross-core wake-up and the autopilot's
+flight core measured ~215 us CPU per tick instead of ~120 us on the same recorded flight
+(bench/bench_ap_replay.py --separate, with and without --cpu). ``auto`` declines on a loaded
+machine (1-minute load above cores - 1), as the runner does; the last line says what was used.
+
+    .venv/bin/python bench/bench_ap_sitl.py [--hover 60] [--instance 12] [--profile DIR] [--lockstep-cpu auto|none|N]
 """
 
 from __future__ import annotations
@@ -61,8 +68,20 @@ def thread_cpu_s(pid: int) -> dict[int, float]:
 
 
 def _stat_cpu_s(path: Path) -> float:
+    user, system = _stat_user_sys_s(path)
+    return user + system
+
+
+def _stat_user_sys_s(path: Path) -> tuple[float, float]:
     fields = path.read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    tck = os.sysconf("SC_CLK_TCK")
+    return int(fields[11]) / tck, int(fields[12]) / tck
+
+
+def user_sys_s(pid: int) -> tuple[float, float]:
+    """(user, system) CPU seconds of a process so far: system time is the kernel's share (socket
+    syscalls, loopback TCP delivery, wake-ups)."""
+    return _stat_user_sys_s(Path(f"/proc/{pid}/stat"))
 
 
 def stop(proc: subprocess.Popen) -> None:
@@ -245,7 +264,17 @@ def main() -> None:
     parser.add_argument("--instance", type=int, default=12)
     parser.add_argument("--profile", type=Path, default=None, metavar="DIR",
                         help="run both processes under cProfile and print their top functions")
+    parser.add_argument("--lockstep-cpu", default="auto", metavar="auto|none|N",
+                        help="co-locate the plant's simulation thread and the autopilot's flight-core thread "
+                             "on one core, as `atdm-sitl run` does for the embedded autopilot (auto: the "
+                             "runner's policy for it; none: each process on any core)")
     args = parser.parse_args()
+    from atdm_sitl.sim import affinity
+
+    # The runner's policy for its own embedded autopilot. This bench starts the autopilot itself
+    # (--autopilot external, so it can run under cProfile), so it pins the autopilot's main thread
+    # (the flight core, tid == pid) itself, after its ground-link thread exists, as the runner does.
+    cpu = affinity.resolve_lockstep_cpu(affinity.parse_lockstep_cpu(args.lockstep_cpu), "embedded")
     if args.profile is not None:
         args.profile.mkdir(parents=True, exist_ok=True)
     prof = (lambda name: None) if args.profile is None else (lambda name: args.profile / f"{name}.prof")
@@ -253,13 +282,17 @@ def main() -> None:
         tmp = Path(tmp)
         autopilot = start(["autopilot", "--instance", str(args.instance)], tmp / "autopilot.log", prof("autopilot"))
         plant = start(["run", "--autopilot", "external", "--instance", str(args.instance), "--duration", "100000",
+                       "--lockstep-cpu", "none" if cpu is None else str(cpu),
                        "--out", str(tmp / "run")], tmp / "plant.log", prof("plant"))
         snaps: list[tuple[float, float, dict[int, float]]] = []
         try:
             asyncio.run(take_off(args.instance))
+            if cpu is not None and not affinity.pin_thread(autopilot.pid, cpu):
+                raise RuntimeError("the autopilot process went away")
             sim_s, wall_s, drift_m = hover_clock(
                 args.instance, args.hover, deadline_s=args.hover * 10 + 60,
-                on_edge=lambda: snaps.append((cpu_s(plant.pid), cpu_s(autopilot.pid), thread_cpu_s(autopilot.pid))))
+                on_edge=lambda: snaps.append((cpu_s(plant.pid), cpu_s(autopilot.pid), thread_cpu_s(autopilot.pid),
+                                              user_sys_s(plant.pid), user_sys_s(autopilot.pid))))
         finally:
             stop(plant)
             stop(autopilot)
@@ -268,7 +301,7 @@ def main() -> None:
     x = sim_s / wall_s
     print(f"hover: {sim_s:.1f} sim s in {wall_s:.1f} wall s = {x:.2f}x real time "
           f"(target >= {TARGET_X:g}x: {'met' if x >= TARGET_X else f'NOT met, {TARGET_X / x:.1f}x short'})")
-    (p0, a0, th0), (p1, a1, th1) = snaps
+    (p0, a0, th0, pus0, aus0), (p1, a1, th1, pus1, aus1) = snaps
     plant_us, ap_us, wall_us = (p1 - p0) / ticks * 1e6, (a1 - a0) / ticks * 1e6, wall_s / ticks * 1e6
     # The main thread (tid = pid) runs the flight core; the others are the ground link (wall-clock
     # timers: a cost per wall second, so per tick it shrinks as the simulation gets faster).
@@ -277,6 +310,9 @@ def main() -> None:
           f"autopilot process CPU {ap_us:.0f} us + {wall_us - plant_us - ap_us:.0f} us neither "
           f"(socket round trips, scheduling, the other jobs on the machine)")
     print(f"  autopilot: flight-core thread {core_us:.0f} us, ground-link and other threads {ap_us - core_us:.0f} us")
+    per_tick = lambda a, b: (b - a) / ticks * 1e6  # noqa: E731
+    print(f"  user / system CPU: plant {per_tick(pus0[0], pus1[0]):.0f} / {per_tick(pus0[1], pus1[1]):.0f} us, "
+          f"autopilot {per_tick(aus0[0], aus1[0]):.0f} / {per_tick(aus0[1], aus1[1]):.0f} us")
     print(f"  ceiling if the other process cost nothing: plant alone {TICK_S * 1e6 / plant_us:.1f}x, "
           f"autopilot alone {TICK_S * 1e6 / ap_us:.1f}x real time")
     costs = codec_cost_per_tick_us()
@@ -284,7 +320,8 @@ def main() -> None:
           + ", ".join(f"CRC {k} {v:.0f} us" for k, v in costs.items())
           + ("" if "fastcrc" in costs else "  (install fastcrc: pymavlink uses it when present)"))
     print(f"estimated horizontal drift during the hover: {drift_m:.3f} m")
-    print(f"load average {load1:.2f} on {os.cpu_count()} cores")
+    print(f"load average {load1:.2f} on {os.cpu_count()} cores; lockstep ends "
+          + ("not pinned" if cpu is None else f"co-located on core {cpu}"))
     if args.profile is not None:
         for name in ("plant", "autopilot"):
             print_profile(prof(name), name)

@@ -513,12 +513,13 @@ class Commander:
 
     def _rest_detector(self, est: EstimatorOutput) -> None:
         """Track since when the estimate says the vehicle is still (for the arming check)."""
-        v = est.velocity_ned_m_s
-        rate = float(np.linalg.norm(est.angular_velocity_frd_rad_s))
+        vn, ve, vd = est.velocity_ned_m_s.tolist()
+        wx, wy, wz = est.angular_velocity_frd_rad_s.tolist()
+        rate = math.sqrt(wx * wx + wy * wy + wz * wz)  # scalar: np.linalg.norm costs ~2 us per tick
+        get = self._params.get
         # Written so that NaN anywhere counts as moving.
-        still = abs(float(v[2])) < self._params.get("LNDMC_Z_VEL_MAX") and \
-            math.hypot(float(v[0]), float(v[1])) < self._params.get("LNDMC_XY_VEL_MAX") and \
-            rate < math.radians(self._params.get("LNDMC_ROT_MAX"))
+        still = abs(vd) < get("LNDMC_Z_VEL_MAX") and math.hypot(vn, ve) < get("LNDMC_XY_VEL_MAX") and \
+            rate < math.radians(get("LNDMC_ROT_MAX"))
         if not still:
             self._at_rest_since_us = None
         elif self._at_rest_since_us is None:

@@ -146,6 +146,7 @@ class _Segment:
         self.accel = accel
         self.s = 0.0
         self.v = 0.0
+        self._at_end: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
     def done(self) -> bool:
@@ -155,12 +156,18 @@ class _Segment:
         remaining = self.length - self.s
         if remaining <= 1e-6:
             self.s, self.v = self.length, 0.0
-        else:
-            v_stop = math.sqrt(2.0 * self.accel * remaining)
-            self.v = min(self.v + self.accel * dt, self.v_max, v_stop)
-            self.s = min(self.length, self.s + self.v * dt)
-            if self.s >= self.length:
-                self.v = 0.0
+            # At the end the setpoint no longer moves (a Hold sits here for minutes): the same two
+            # read-only arrays every step instead of two numpy operations per 4 ms tick.
+            if self._at_end is None:
+                pos, vel = self.start + self.unit * self.s, self.unit * self.v
+                pos.flags.writeable = vel.flags.writeable = False
+                self._at_end = (pos, vel)
+            return self._at_end
+        v_stop = math.sqrt(2.0 * self.accel * remaining)
+        self.v = min(self.v + self.accel * dt, self.v_max, v_stop)
+        self.s = min(self.length, self.s + self.v * dt)
+        if self.s >= self.length:
+            self.v = 0.0
         return self.start + self.unit * self.s, self.unit * self.v
 
 

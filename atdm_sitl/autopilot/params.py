@@ -139,8 +139,9 @@ class ParamStore:
         return self._version
 
     def get(self, name: str) -> float:
-        with self._lock:
-            return self._values[name]
+        # No lock: one dict read is atomic in CPython, and set() only replaces a float under its
+        # lock. The flight core calls this a few dozen times per 4 ms tick (0.2 us saved each).
+        return self._values[name]
 
     # ---- server side -----------------------------------------------------------------------------
     @property
