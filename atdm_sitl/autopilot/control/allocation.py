@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from atdm_sitl.autopilot.control import kernel as kn
+
 
 def effectiveness_matrix(positions_frd_m: np.ndarray, directions: np.ndarray,
                          moment_coefficient_m: float) -> np.ndarray:
@@ -50,9 +52,7 @@ class Allocator:
         self.effectiveness = np.asarray(effectiveness, dtype=float)
         self.allocation = np.linalg.pinv(self.effectiveness)
         self.max_thrust_n = float(max_thrust_n)
-        # Rows of the pseudo-inverse as float tuples: the 6 x 4 product is cheaper in scalar Python
-        # than one numpy call per vector (this runs every 4 ms).
-        self._rows = tuple(tuple(r) for r in self.allocation.tolist())
+        self._allocation_c = np.ascontiguousarray(self.allocation)
 
     def allocate(self, torque_frd_n_m: np.ndarray, thrust_n: float) -> Allocation:
         thrusts, rp_scale, yaw_scale, shift = self.allocate_scalar(tuple(np.asarray(torque_frd_n_m, dtype=float).tolist()),
@@ -61,29 +61,9 @@ class Allocator:
 
     def allocate_scalar(self, torque_frd_n_m: tuple, thrust_n: float) -> tuple[list, float, float, float]:
         """:meth:`allocate` on plain floats: (rotor thrusts, roll_pitch_scale, yaw_scale, thrust_shift_n)."""
-        t_max = self.max_thrust_n
-        tx, ty, tz = torque_frd_n_m
-        rows = self._rows
-        rp = [r[0] * tx + r[1] * ty for r in rows]
-        spread = max(rp) - min(rp)
-        rp_scale = 1.0 if spread <= t_max else t_max / spread
-        base = [r[3] * thrust_n + rp_scale * v for r, v in zip(rows, rp)]
-        lo, hi = min(base), max(base)
-        shift = 0.0
-        if lo < 0.0:
-            shift = -lo
-        elif hi > t_max:
-            shift = t_max - hi
-        # The collective direction of a symmetric rotor set is uniform: a shift moves every rotor equally.
-        base = [b + shift for b in base]
-        yaw = [r[2] * tz for r in rows]
-        # Largest fraction of the yaw demand every rotor can take.
-        yaw_scale = 1.0
-        for b, y in zip(base, yaw):
-            if y > 0.0:
-                yaw_scale = min(yaw_scale, (t_max - b) / y)
-            elif y < 0.0:
-                yaw_scale = min(yaw_scale, -b / y)
-        yaw_scale = max(0.0, yaw_scale)
-        thrusts = [min(max(b + yaw_scale * y, 0.0), t_max) for b, y in zip(base, yaw)]
-        return thrusts, rp_scale, yaw_scale, shift
+        # One implementation, compiled (the controller calls it from its per-frame kernel).
+        thrusts = np.empty(self.allocation.shape[0])
+        tx, ty, tz = (float(v) for v in torque_frd_n_m)
+        rp_scale, yaw_scale, shift = kn.allocate(self._allocation_c, self.max_thrust_n, tx, ty, tz, float(thrust_n),
+                                                 thrusts)
+        return thrusts.tolist(), rp_scale, yaw_scale, shift

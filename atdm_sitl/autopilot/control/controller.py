@@ -49,11 +49,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from atdm_sitl.autopilot.control import kernel as kn
 from atdm_sitl.autopilot.control.allocation import Allocator, effectiveness_matrix
 from atdm_sitl.autopilot.control.model import VehicleModel
 from atdm_sitl.autopilot.control.parameters import PARAMS
 from atdm_sitl.autopilot.estimation import quaternion as quat
-from atdm_sitl.autopilot.estimation.ekf import quat_multiply, quat_to_rows
 from atdm_sitl.autopilot.interfaces import AUX_COUNT, ControlOutput, EstimatorOutput, ParamReader, Setpoint
 from atdm_sitl.vehicle.config import VehicleConfig
 
@@ -183,50 +183,19 @@ def body_z_to_attitude(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
     return np.array(_body_z_to_attitude(*body_z.tolist(), yaw_rad))
 
 
-def _from_two_vectors(a: tuple, b: tuple) -> tuple:
-    """quaternion.from_two_vectors in scalar arithmetic (unit inputs)."""
-    ax, ay, az = a
-    bx, by, bz = b
-    dot = ax * bx + ay * by + az * bz
-    if dot < -1.0 + 1e-9:
-        return tuple(quat.from_two_vectors(np.array(a), np.array(b)).tolist())
-    qw, qx, qy, qz = 1.0 + dot, ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
-    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    return (qw / n, qx / n, qy / n, qz / n)
-
-
-def _attitude_rate_setpoint(q: tuple, q_sp: tuple, gains: tuple, yaw_weight: float, e_z: tuple,
-                            e_z_d: tuple) -> tuple[float, float, float]:
-    qd_red = _from_two_vectors(e_z, e_z_d)
-    if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
-        # Thrust directions exactly opposite: the reduced attitude is ill-defined; use the full one.
-        qd_red = q_sp
-    else:
-        qd_red = quat_multiply(qd_red, q)
-    mw, _, _, mz = quat_multiply((qd_red[0], -qd_red[1], -qd_red[2], -qd_red[3]), q_sp)
-    if mw < 0.0:
-        mw, mz = -mw, -mz
-    w = min(1.0, max(-1.0, mw))
-    z = min(1.0, max(-1.0, mz))
-    qd = quat_multiply(qd_red, (math.cos(yaw_weight * math.acos(w)), 0.0, 0.0, math.sin(yaw_weight * math.asin(z))))
-    ew, ex, ey, ez = quat_multiply((q[0], -q[1], -q[2], -q[3]), qd)
-    if ew < 0.0:
-        ex, ey, ez = -ex, -ey, -ez
-    return 2.0 * ex * gains[0], 2.0 * ey * gains[1], 2.0 * ez * gains[2]
-
-
 def attitude_rate_setpoint(q: np.ndarray, q_sp: np.ndarray, gains: np.ndarray, yaw_weight: float,
                            e_z: np.ndarray | None = None, e_z_d: np.ndarray | None = None) -> np.ndarray:
     """PX4 ``AttitudeControl::update``: body rate setpoint (rad/s) from the attitude error, correcting
     the thrust direction first and the heading with weight ``yaw_weight``. ``e_z``/``e_z_d`` (the body
     z axes of q and q_sp in NED) may be passed when the caller has them."""
-    q_t, qsp_t = tuple(np.asarray(q, dtype=float).tolist()), tuple(np.asarray(q_sp, dtype=float).tolist())
+    q_t, qsp_t = np.asarray(q, dtype=float).tolist(), np.asarray(q_sp, dtype=float).tolist()
     if e_z is None:
         e_z = quat.to_matrix(q)[:, 2]
     if e_z_d is None:
         e_z_d = quat.to_matrix(q_sp)[:, 2]
-    return np.array(_attitude_rate_setpoint(q_t, qsp_t, tuple(np.asarray(gains, dtype=float).tolist()), yaw_weight,
-                                            tuple(np.asarray(e_z).tolist()), tuple(np.asarray(e_z_d).tolist())))
+    return np.array(kn.attitude_rate_setpoint(*q_t, *qsp_t, *np.asarray(e_z, dtype=float).tolist(),
+                                              *np.asarray(e_z_d, dtype=float).tolist(),
+                                              *np.asarray(gains, dtype=float).tolist(), float(yaw_weight)))
 
 
 class _Eso:
@@ -279,22 +248,32 @@ class Controller:
             raise KeyError(f"controller parameters missing from the store: {', '.join(missing)}")
         self._params = params
         self._version = params.version
-        self._read_gains()
         self.model = VehicleModel.from_vehicle(vehicle)
         m = self.model
         self.allocator = Allocator(effectiveness_matrix(m.rotor_positions_frd_m, m.rotor_directions,
                                                         m.moment_coefficient_m), m.max_thrust_n)
         self._inertia = m.inertia_frd_kg_m2
         self._inertia_inv = np.linalg.inv(m.inertia_frd_kg_m2)
-        self._j = tuple(tuple(r) for r in self._inertia.tolist())
-        self._j_inv = tuple(tuple(r) for r in self._inertia_inv.tolist())
-        self._eff = tuple(tuple(r) for r in self.allocator.effectiveness.tolist())
         self._full_thrust_n = m.rotor_count * m.max_thrust_n
         self._gravity = m.gravity_m_s2
-        self._eso_rot = _Eso()
+        # The compiled per-frame path's constant arrays (:mod:`.kernel`), C-contiguous float64.
+        self._k_j = np.ascontiguousarray(self._inertia, dtype=float)
+        self._k_j_inv = np.ascontiguousarray(self._inertia_inv, dtype=float)
+        self._k_alloc = np.ascontiguousarray(self.allocator.allocation, dtype=float)
+        self._k_eff = np.ascontiguousarray(self.allocator.effectiveness, dtype=float)
+        self._k_state = np.zeros(kn.STATE_SIZE)
+        self._k_att_sp = np.zeros(kn.ATT_SP_SIZE)
+        self._k_out = np.zeros(kn.OUT_SIZE)
+        self._k_thrusts = np.zeros(m.rotor_count)
+        self._read_gains()
         self._eso_trans = _Eso()
         self._no_aux = np.zeros(AUX_COUNT)
         self._no_aux.flags.writeable = False  # shared by every output
+        # Compile (or load from numba's cache) now, not at the first armed frame, where it would
+        # stall the lockstep for up to seconds.
+        kn.attitude_rate_step(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), NOMINAL_DT_S, self._k_att_sp,
+                              self._k_gains, self._k_j, self._k_j_inv, self._k_alloc, self._k_eff, False, False,
+                              False, self._k_state, self._k_thrusts, np.empty(m.rotor_count), self._k_out)
         self.reset()
 
     def _read_gains(self) -> None:
@@ -304,11 +283,22 @@ class Controller:
         self._vel_p = tuple(g.vel_p.tolist())
         self._vel_i = tuple(g.vel_i.tolist())
         self._vel_d = tuple(g.vel_d.tolist())
-        self._att_p = tuple(g.att_p.tolist())
-        self._rate_max = tuple(g.rate_max.tolist())
-        self._rate_p = tuple(g.rate_p.tolist())
-        self._rate_i = tuple(g.rate_i.tolist())
-        self._rate_d = tuple(g.rate_d.tolist())
+        k = np.zeros(kn.GAINS_SIZE)
+        k[kn.G_ATT_P:kn.G_ATT_P + 3] = g.att_p
+        k[kn.G_YAW_WEIGHT] = g.yaw_weight
+        k[kn.G_RATE_MAX:kn.G_RATE_MAX + 3] = g.rate_max
+        k[kn.G_RATE_P:kn.G_RATE_P + 3] = g.rate_p
+        k[kn.G_RATE_I:kn.G_RATE_I + 3] = g.rate_i
+        k[kn.G_RATE_D:kn.G_RATE_D + 3] = g.rate_d
+        k[kn.G_DTERM_HZ] = g.dterm_hz
+        k[kn.G_ESO_W] = g.eso_att_w
+        k[kn.G_T_MAX] = self.model.max_thrust_n
+        k[kn.G_FULL_THRUST] = self._full_thrust_n
+        k[kn.G_MASS] = g.thr_hover * self._full_thrust_n / self._gravity  # the mass the thrust mapping assumes
+        k[kn.G_GRAVITY] = self._gravity
+        k[kn.G_ESO_LIMIT] = ESO_ROT_LIMIT
+        k[kn.G_RATE_INT_LIMIT] = RATE_INTEGRATOR_LIMIT
+        self._k_gains = k
 
     # ------------------------------------------------------------------------------------ readouts
     @property
@@ -319,36 +309,31 @@ class Controller:
     @property
     def rate_integrator(self) -> np.ndarray:
         """The rate loop's integral term (rad/s^2, FRD)."""
-        return np.array(self._rate_int)
+        return self._k_state[kn.S_RATE_INT:kn.S_RATE_INT + 3].copy()
 
     @property
     def disturbance_estimates(self) -> tuple[np.ndarray, np.ndarray]:
         """The observers' (rotational rad/s^2 FRD, translational m/s^2 NED) estimates; zero when off."""
-        return np.array(self._eso_rot.d), np.array(self._eso_trans.d)
+        return self._k_state[kn.S_ESO_D:kn.S_ESO_D + 3].copy(), np.array(self._eso_trans.d)
 
     # ------------------------------------------------------------------------------------ protocol
     def reset(self) -> None:
         self._vel_int = [0.0, 0.0, 0.0]
-        self._rate_int = [0.0, 0.0, 0.0]
-        self._prev_rate: tuple | None = None
-        self._rate_dot = [0.0, 0.0, 0.0]
         self._acc_filtered: list | None = None
         self._yaw_hold: float | None = None
         self._ground_z: float | None = None
         self._airborne = False
         self._contact_s = 0.0
-        self._eso_rot.reset()
         self._eso_trans.reset()
-        self._last_alpha_applied = (0.0, 0.0, 0.0)
-        self._last_accel_applied: tuple | None = None
-        self._last_alloc_rp_sat = False
-        self._last_alloc_yaw_sat = False
+        # The per-frame path's state (rotational observer, rate loop, the observers' model inputs,
+        # the last allocation's saturation), zero = reset; see :mod:`.kernel`.
+        self._k_state[:] = 0.0
+        self._k_out[:] = 0.0
         # The position loop's output, held between its updates, and when it last ran (us).
         self._thr_sp: tuple | None = None
-        self._q_sp: tuple | None = None
+        self._q_sp: tuple = (1.0, 0.0, 0.0, 0.0)
         self._body_z_sp = (0.0, 0.0, 1.0)
         self._pos_dt_s = 0.0
-        self._last = ((1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
 
     def update(self, est: EstimatorOutput, setpoint: Setpoint, dt_s: float) -> ControlOutput:
         if self._params.version != self._version:
@@ -356,7 +341,6 @@ class Controller:
             self._read_gains()
         g = self._g
         dt_s = NOMINAL_DT_S if not dt_s > 0.0 else min(dt_s, MAX_DT_S)
-        q = tuple(est.quat_ned_frd.tolist())
         sp_yaw = setpoint.yaw_rad
         yaw_changed = False
         if math.isfinite(sp_yaw):
@@ -375,9 +359,6 @@ class Controller:
         vel = est.velocity_ned_m_s.tolist()
         if not self._airborne and (pos[2] < self._ground_z - AIRBORNE_RISE_M or vel[2] < -AIRBORNE_CLIMB_M_S):
             self._airborne = True
-        rate = tuple(est.angular_velocity_frd_rad_s.tolist())
-        rot = quat_to_rows(q)
-        e_z = (rot[2], rot[5], rot[8])
 
         # Position and velocity loops: on the estimator's local-position updates (PX4 mc_pos_control).
         # The loop's step is the sum of the frames' dt since it last ran (the callers' clock).
@@ -394,57 +375,35 @@ class Controller:
         if yaw_changed:
             tx, ty, tz = self._thr_sp
             n = math.sqrt(tx * tx + ty * ty + tz * tz)
-            self._thrust_norm = n
             self._body_z_sp = (-tx / n, -ty / n, -tz / n) if n > 1e-6 else (0.0, 0.0, 1.0)
             self._q_sp = _body_z_to_attitude(*self._body_z_sp, self._yaw_hold)
-        self._update_rot_observer(rate, dt_s)
-        rsp = _attitude_rate_setpoint(q, self._q_sp, self._att_p, g.yaw_weight, e_z, self._body_z_sp)
-        rm = self._rate_max
-        rate_sp = (min(max(rsp[0], -rm[0]), rm[0]), min(max(rsp[1], -rm[1]), rm[1]), min(max(rsp[2], -rm[2]), rm[2]))
-        torque = self._rate_control(rate, rate_sp, dt_s)
-        thrust_n = self._thrust_norm * self._full_thrust_n
-        alloc = self.allocator.allocate_scalar(torque, thrust_n)
-        thrusts, rp_scale, yaw_scale, _ = alloc
-        self._last_alloc_rp_sat = rp_scale < 1.0
-        self._last_alloc_yaw_sat = yaw_scale < 1.0
-        t0, t1, t2, t3, t4, t5 = thrusts
-        achieved = [e[0] * t0 + e[1] * t1 + e[2] * t2 + e[3] * t3 + e[4] * t4 + e[5] * t5 for e in self._eff]
-        # What the observers will see as the model input until the next update.
-        jw = self._mat3(self._j, rate)
-        gyro_torque = (rate[1] * jw[2] - rate[2] * jw[1], rate[2] * jw[0] - rate[0] * jw[2],
-                       rate[0] * jw[1] - rate[1] * jw[0])
-        self._last_alpha_applied = self._mat3(self._j_inv, (achieved[0] - gyro_torque[0], achieved[1] - gyro_torque[1],
-                                                            achieved[2] - gyro_torque[2]))
-        mass = g.thr_hover * self._full_thrust_n / self._gravity  # the mass the thrust mapping assumes
-        a_thrust = -achieved[3] / mass
-        self._last_accel_applied = (rot[2] * a_thrust, rot[5] * a_thrust, rot[8] * a_thrust + self._gravity)
-        self._last = (self._q_sp, rate_sp, torque, thrust_n)
-        t_max = self.model.max_thrust_n
-        motors = np.array([math.sqrt(min(1.0, max(0.0, t / t_max))) for t in thrusts])
+            self._k_att_sp[:] = (*self._q_sp, *self._body_z_sp, n)
+        # Attitude and rate loops, observer, allocation, motors: compiled (:mod:`.kernel`).
+        airborne = self._airborne
+        state = self._k_state
+        motors = np.empty(self.model.rotor_count)
+        kn.attitude_rate_step(est.quat_ned_frd, est.angular_velocity_frd_rad_s, dt_s, self._k_att_sp, self._k_gains,
+                              self._k_j, self._k_j_inv, self._k_alloc, self._k_eff,
+                              g.eso and airborne and state[kn.S_ACCEL_VALID] != 0.0, g.eso and airborne,
+                              airborne and not g.eso, state, self._k_thrusts, motors, self._k_out)
         return ControlOutput(motors, self._no_aux)
 
-    # Read by tests and logs: the latest internals (kept as floats on the hot path).
+    # Read by tests and logs: the latest internals.
     @property
     def last_attitude_setpoint(self) -> np.ndarray:
-        return np.array(self._last[0])
+        return np.array(self._q_sp)
 
     @property
     def last_rate_setpoint(self) -> np.ndarray:
-        return np.array(self._last[1])
+        return self._k_out[kn.O_RATE_SP:kn.O_RATE_SP + 3].copy()
 
     @property
     def last_torque_frd_n_m(self) -> np.ndarray:
-        return np.array(self._last[2])
+        return self._k_out[kn.O_TORQUE:kn.O_TORQUE + 3].copy()
 
     @property
     def last_thrust_n(self) -> float:
-        return self._last[3]
-
-    @staticmethod
-    def _mat3(m: tuple, v) -> tuple[float, float, float]:
-        return (m[0][0] * v[0] + m[0][1] * v[1] + m[0][2] * v[2],
-                m[1][0] * v[0] + m[1][1] * v[1] + m[1][2] * v[2],
-                m[2][0] * v[0] + m[2][1] * v[1] + m[2][2] * v[2])
+        return float(self._k_out[kn.O_THRUST_N])
 
     # ------------------------------------------------------------------------------------ loops
     def _ground_contact(self, pos: list, vel: list, vel_sp: list, landing: bool, dt: float) -> None:
@@ -456,24 +415,16 @@ class Controller:
             self._airborne = False
             self._ground_z = pos[2]
             self._vel_int = [0.0, 0.0, 0.0]
-            self._rate_int = [0.0, 0.0, 0.0]
+            self._k_state[kn.S_RATE_INT:kn.S_RATE_INT + 3] = 0.0
             self._contact_s = 0.0
 
-    def _observers_on(self) -> bool:
-        return self._g.eso and self._airborne and self._last_accel_applied is not None
-
     def _update_trans_observer(self, vel: list, dt: float, landing: bool) -> None:
-        if not self._observers_on():
+        state = self._k_state
+        if not (self._g.eso and self._airborne and state[kn.S_ACCEL_VALID] != 0.0):
             self._eso_trans.track(vel)
             return
-        self._eso_trans.update(vel, self._last_accel_applied, self._g.eso_pos_w, dt, ESO_TRANS_LIMIT,
-                               (False, False, landing))
-
-    def _update_rot_observer(self, rate: tuple, dt: float) -> None:
-        if not self._observers_on():
-            self._eso_rot.track(rate)
-            return
-        self._eso_rot.update(rate, self._last_alpha_applied, self._g.eso_att_w, dt, ESO_ROT_LIMIT)
+        accel_applied = state[kn.S_ACCEL_APPLIED:kn.S_ACCEL_APPLIED + 3].tolist()
+        self._eso_trans.update(vel, accel_applied, self._g.eso_pos_w, dt, ESO_TRANS_LIMIT, (False, False, landing))
 
     def _velocity_setpoint(self, pos: list, sp: Setpoint) -> list:
         g = self._g
@@ -541,30 +492,3 @@ class Controller:
             self._vel_int = [min(max(vi[0], -lim), lim), min(max(vi[1], -lim), lim),
                              min(max(vi[2], -self._gravity), self._gravity)]
         return (tx, ty, tz)
-
-    def _rate_control(self, rate: tuple, rate_sp: tuple, dt: float) -> tuple:
-        g = self._g
-        prev = rate if self._prev_rate is None else self._prev_rate
-        self._prev_rate = rate
-        a = _lowpass_alpha(g.dterm_hz, dt)
-        rd = self._rate_dot
-        rd = [rd[i] + a * ((rate[i] - prev[i]) / dt - rd[i]) for i in range(3)]
-        self._rate_dot = rd
-        err = [rate_sp[i] - rate[i] for i in range(3)]
-        ri = self._rate_int
-        alpha = [self._rate_p[i] * err[i] + ri[i] - self._rate_d[i] * rd[i] for i in range(3)]
-        if g.eso and self._airborne:
-            d = self._eso_rot.d
-            alpha = [alpha[i] - d[i] for i in range(3)]
-        if self._airborne and not g.eso:
-            e = err
-            if self._last_alloc_rp_sat:
-                e = [0.0, 0.0, e[2]]
-            if self._last_alloc_yaw_sat:
-                e = [e[0], e[1], 0.0]
-            lim = RATE_INTEGRATOR_LIMIT
-            self._rate_int = [min(max(ri[i] + self._rate_i[i] * e[i] * dt, -lim), lim) for i in range(3)]
-        ja = self._mat3(self._j, alpha)
-        jw = self._mat3(self._j, rate)
-        return (ja[0] + rate[1] * jw[2] - rate[2] * jw[1], ja[1] + rate[2] * jw[0] - rate[0] * jw[2],
-                ja[2] + rate[0] * jw[1] - rate[1] * jw[0])
