@@ -35,6 +35,10 @@ class EntryPoints:
     #: The second half of a step (acceleration stage, checks, integration), for a state whose
     #: position and velocity stages are already computed (``mj_step1`` or ``mj_forward``).
     mj_step2: int
+    #: The first half of ``mj_step`` is these three: the state's checks, then ``mj_forward``.
+    mj_checkPos: int
+    mj_checkVel: int
+    mj_forward: int
 
 
 @cache
@@ -47,6 +51,6 @@ def entry_points() -> EntryPoints | None:
         return None
     try:
         lib = ctypes.CDLL(paths[0])
-        return EntryPoints(*(ctypes.cast(getattr(lib, name), ctypes.c_void_p).value for name in ("mj_step", "mj_step2")))
+        return EntryPoints(*(ctypes.cast(getattr(lib, name), ctypes.c_void_p).value for name in EntryPoints.__slots__))
     except (OSError, AttributeError):
         return None

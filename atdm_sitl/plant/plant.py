@@ -136,6 +136,11 @@ class Plant:
         # MuJoCo's step functions as C addresses for the compiled step loop (None: the Python loop, same
         # physics). The pointers stay valid as long as self.model / self.data, which the plant never replaces.
         self._mj_c = entry_points()
+        d, f = self.data, self._free_dof
+        fixed = np.zeros(3)  # a welded UAV neither moves nor turns
+        self._truth_views = (d.site_xpos[self._imu_site], fixed if f is None else d.qvel[f:f + 3],
+                             fixed if f is None else d.qacc[f:f + 3], d.xquat[self._uav_body],
+                             fixed if f is None else d.qvel[f + 3:f + 6], d.sensordata[self._s_acc:self._s_acc + 3])
         self._model_ptr = self._data_ptr = 0
         if self._mj_c is not None:
             self._model_ptr, self._data_ptr = self.model._address, self.data._address
@@ -326,10 +331,14 @@ class Plant:
         # for the current state (controls held) so every readout is of one instant. Exactly mj_step's
         # first half (checks, then mj_forward), so the next step may run only its second half.
         if not self._forward_fresh:
-            m, d = self.model, self.data
-            mujoco.mj_checkPos(m, d)
-            mujoco.mj_checkVel(m, d)
-            mujoco.mj_forward(m, d)
+            c = self._mj_c
+            if c is not None:
+                kernel.checked_forward(c.mj_checkPos, c.mj_checkVel, c.mj_forward, self._model_ptr, self._data_ptr)
+            else:
+                m, d = self.model, self.data
+                mujoco.mj_checkPos(m, d)
+                mujoco.mj_checkVel(m, d)
+                mujoco.mj_forward(m, d)
             self._forward_fresh = True
 
     def state_changed(self) -> None:
@@ -341,22 +350,15 @@ class Plant:
 
     def truth(self) -> VehicleTruth:
         self._forward()
-        d = self.data
-        pos_nwu = d.site_xpos[self._imu_site]
-        if self._free_qpos is not None:
-            vel_nwu = d.qvel[self._free_dof:self._free_dof + 3]
-            acc_nwu = d.qacc[self._free_dof:self._free_dof + 3]
-            w_flu = d.qvel[self._free_dof + 3:self._free_dof + 6]
-        else:
-            vel_nwu = acc_nwu = w_flu = np.zeros(3)
+        pos_nwu, vel_nwu, acc_nwu, quat, w_flu, sf_flu = self._truth_views
         return VehicleTruth(
-            time_us=self.time_us,
+            time_us=self._step_count * self._dt_us,
             position_ned_m=nwu_to_ned(pos_nwu),
             velocity_ned_m_s=nwu_to_ned(vel_nwu),
             acceleration_ned_m_s2=nwu_to_ned(acc_nwu),
-            quat_ned_frd=quat_nwu_flu_to_ned_frd(d.xquat[self._uav_body]),
+            quat_ned_frd=quat_nwu_flu_to_ned_frd(quat),
             angular_velocity_frd_rad_s=flu_to_frd(w_flu),
-            specific_force_frd_m_s2=flu_to_frd(d.sensordata[self._s_acc:self._s_acc + 3]),
+            specific_force_frd_m_s2=flu_to_frd(sf_flu),
             on_ground=self._feet_on_ground(),
         )
 

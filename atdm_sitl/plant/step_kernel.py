@@ -301,6 +301,14 @@ def call_model_data(typingctx, fn_address, model_address, data_address):
 
 
 @njit(cache=True)
+def checked_forward(mj_check_pos, mj_check_vel, mj_forward, model_ptr, data_ptr):
+    """mj_step's first half for a readout: the state's checks, then mj_forward."""
+    call_model_data(mj_check_pos, model_ptr, data_ptr)
+    call_model_data(mj_check_vel, model_ptr, data_ptr)
+    call_model_data(mj_forward, model_ptr, data_ptr)
+
+
+@njit(cache=True)
 def _mj_step(k, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr):
     """Step k of a loop: the second half of a step if the first one's position and velocity stages
     are already computed (a readout's mj_forward of the same state), else the whole mj_step."""
