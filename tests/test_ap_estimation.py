@@ -185,3 +185,64 @@ def test_bias_estimator_learns_an_offset_and_gates_outliers():
     assert not est.fuse(5.0, 0.01)
     assert est.bias == before
     assert est.last_test_ratio > 1.0
+
+
+def _random_covariance(rng) -> np.ndarray:
+    a = rng.normal(size=(15, 15))
+    return a @ a.T + 15 * np.eye(15)
+
+
+def test_compiled_covariance_prediction_is_the_dense_product():
+    """The compiled prediction (sparse over Phi's non-zero pattern) equals Phi P Phi^T + Q done
+    densely, for a random attitude, delta velocity and delta angle: a Phi entry outside the pattern
+    would be missed and show here."""
+    from atdm_sitl.autopilot.estimation.ekf import ErrorStateKalmanFilter, ProcessNoise, quat_to_rows
+
+    rng = np.random.default_rng(3)
+    ekf = ErrorStateKalmanFilter(9.81)
+    q = rng.normal(size=4)
+    ekf.initialise(q / np.linalg.norm(q), np.full(15, 0.1))
+    ekf.covariance[:] = _random_covariance(rng)
+    p0 = ekf.covariance.copy()
+    da, dv = tuple(rng.normal(scale=0.01, size=3)), tuple(rng.normal(scale=0.1, size=3))
+    ekf.predict(da, dv, 0.008, ProcessNoise(0.35, 0.015, 0.1, 0.001))
+    phi = ekf._phi.copy()
+    assert np.count_nonzero(phi) > 40  # the attitude-dependent entries were written
+    ptr, col = ekf._nz_ptr, ekf._nz_col
+    covered = np.zeros((15, 15), dtype=bool)
+    for i in range(15):
+        covered[i, col[ptr[i]:ptr[i + 1]]] = True
+    assert not np.any((phi != 0) & ~covered)
+    expected = phi @ p0 @ phi.T + np.diag(ekf._q_diag)
+    np.testing.assert_allclose(ekf.covariance, 0.5 * (expected + expected.T), rtol=1e-12, atol=1e-12)
+    assert np.array_equal(ekf.covariance, ekf.covariance.T)
+    assert quat_to_rows(ekf.quat) == ekf.rot
+
+
+def test_compiled_fusions_are_the_kalman_update():
+    """fuse_state / fuse_sparse against the textbook scalar update K = P H^T / (H P H^T + R),
+    P - K H P, dx = K innovation; and an innovation outside the gate changes nothing."""
+    from atdm_sitl.autopilot.estimation.ekf import ErrorStateKalmanFilter
+
+    rng = np.random.default_rng(4)
+    for h_entries in (((4,), (1.0,)), ((7, 8), (0.3, -1.2))):
+        ekf = ErrorStateKalmanFilter(9.81)
+        ekf.initialise((1.0, 0.0, 0.0, 0.0), np.full(15, 0.1))
+        ekf.covariance[:] = _random_covariance(rng)
+        p0 = ekf.covariance.copy()
+        h = np.zeros(15)
+        h[list(h_entries[0])] = h_entries[1]
+        innovation, variance = 0.7, 2.0
+        s = h @ p0 @ h + variance
+        k = p0 @ h / s
+        pos0 = list(ekf.pos)
+        if len(h_entries[0]) == 1:
+            res = ekf.fuse_state(h_entries[0][0], innovation, variance, 10.0)
+        else:
+            res = ekf.fuse_sparse(*h_entries, innovation, variance, 10.0)
+        assert res.accepted and res.test_ratio == pytest.approx(innovation**2 / (s * 100.0))
+        np.testing.assert_allclose(ekf.covariance, p0 - np.outer(k, h @ p0), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(np.array(ekf.pos) - pos0, (k * innovation)[:3], rtol=1e-12, atol=1e-15)
+        p1 = ekf.covariance.copy()
+        rejected = ekf.fuse_state(0, 1e3, 1e-6, 1.0)
+        assert not rejected.accepted and np.array_equal(ekf.covariance, p1)

@@ -39,6 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from atdm_sitl.autopilot.estimation import kernel as kn
+
 N_STATES = 15
 #: Indices of the error state, for building measurement Jacobians.
 IDX_POS, IDX_VEL, IDX_ATT, IDX_BG, IDX_BA = 0, 3, 6, 9, 12
@@ -100,12 +102,19 @@ def quat_to_rows(q: tuple) -> tuple:
             2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
 
 
-#: Flat indices (row * 15 + column) of the transition matrix entries predict() rewrites each step:
-#: the dv/dtheta and dv/dba blocks row by row, then the off-diagonal of dtheta/dtheta.
-_PHI_VARYING = np.array(
-    [r * N_STATES + c for r in range(3, 6) for c in range(6, 9)]
-    + [r * N_STATES + c for r in range(3, 6) for c in range(12, 15)]
-    + [6 * N_STATES + 7, 6 * N_STATES + 8, 7 * N_STATES + 6, 7 * N_STATES + 8, 8 * N_STATES + 6, 8 * N_STATES + 7])
+def _phi_pattern() -> np.ndarray:
+    """Where the transition matrix can be non-zero: identity, dp/dv = I dt, dv/dtheta, dv/dba,
+    dtheta/dtheta, dtheta/dbg = -I dt (see the module docstring)."""
+    m = np.eye(N_STATES)
+    m[IDX_POS:IDX_POS + 3, IDX_VEL:IDX_VEL + 3] = np.eye(3)
+    m[IDX_VEL:IDX_VEL + 3, IDX_ATT:IDX_ATT + 3] = 1.0
+    m[IDX_VEL:IDX_VEL + 3, IDX_BA:IDX_BA + 3] = 1.0
+    m[IDX_ATT:IDX_ATT + 3, IDX_ATT:IDX_ATT + 3] = 1.0
+    m[IDX_ATT:IDX_ATT + 3, IDX_BG:IDX_BG + 3] = np.eye(3)
+    return m
+
+
+_PHI_PATTERN = _phi_pattern()
 
 
 class ErrorStateKalmanFilter:
@@ -126,6 +135,18 @@ class ErrorStateKalmanFilter:
         self._phi = np.eye(N_STATES)
         self._q_diag = np.zeros(N_STATES)
         self._q_key: tuple | None = None
+        # Scratch for the compiled covariance algebra (:mod:`.kernel`), and Phi's non-zero pattern.
+        self._work = np.zeros((N_STATES, N_STATES))
+        self._nz_ptr, self._nz_col = kn.sparsity(_PHI_PATTERN)
+        self._ph = np.zeros(N_STATES)
+        self._dx = np.zeros(N_STATES)
+        # Compile (or load from numba's cache) now, on scratch arrays, not at the first filter
+        # update, where it would stall the lockstep for up to seconds.
+        p, phi = np.eye(N_STATES), np.eye(N_STATES)
+        kn.predict_covariance(p, phi, self._nz_ptr, self._nz_col, self._q_diag, self._work, quat_to_rows(self.quat),
+                              0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        kn.fuse_direct(p, self._ph, 0, 0.0, 1.0, 1.0, self._dx)
+        kn.fuse_two(p, self._ph, 7, 8, 1.0, 1.0, 0.0, 1.0, 1.0, self._dx)
 
     # ---- numpy views, for tests and logs ----------------------------------------------------------
     @property
@@ -161,7 +182,7 @@ class ErrorStateKalmanFilter:
         self.rot = quat_to_rows(self.quat)
         self.gyro_bias = [0.0, 0.0, 0.0]
         self.accel_bias = [0.0, 0.0, 0.0]
-        self.covariance = np.diag(np.square(np.asarray(sigmas, dtype=float)))
+        self.covariance = np.ascontiguousarray(np.diag(np.square(np.asarray(sigmas, dtype=float))))
 
     def predict(self, delta_angle: tuple, delta_velocity: tuple, dt_s: float, noise: ProcessNoise) -> None:
         """Propagate the nominal state and the covariance over one filter interval of ``dt_s`` with
@@ -186,24 +207,12 @@ class ErrorStateKalmanFilter:
         self.quat = q
         self.rot = r
 
-        # The 27 attitude/rate-dependent entries of the transition matrix, written in one fancy-index
-        # assignment (the constant I dt blocks are set when dt changes, in _process_noise).
-        self._phi.flat[_PHI_VARYING] = (
-            # dv/dtheta = -R [dv]x, with [dv]x = [[0, -fz, fy], [fz, 0, -fx], [-fy, fx, 0]]
-            r02 * fy - r01 * fz, r00 * fz - r02 * fx, r01 * fx - r00 * fy,
-            r12 * fy - r11 * fz, r10 * fz - r12 * fx, r11 * fx - r10 * fy,
-            r22 * fy - r21 * fz, r20 * fz - r22 * fx, r21 * fx - r20 * fy,
-            # dv/dba = -R dt
-            -r00 * dt_s, -r01 * dt_s, -r02 * dt_s, -r10 * dt_s, -r11 * dt_s, -r12 * dt_s,
-            -r20 * dt_s, -r21 * dt_s, -r22 * dt_s,
-            # dtheta/dtheta = I - [da]x (off-diagonal part)
-            az, -ay, -az, ax, ay, -ax,
-        )
+        # The transition matrix's 27 attitude-dependent entries (dv/dtheta = -R [dv]x, dv/dba = -R dt,
+        # the off-diagonal of dtheta/dtheta = I - [da]x) and P <- Phi P Phi^T + Q, in one compiled call;
+        # the constant I dt blocks are set when dt changes, in _process_noise.
         q_diag = self._process_noise(dt_s, noise)
-        phi = self._phi
-        pm = phi @ self.covariance @ phi.T
-        pm.flat[:: N_STATES + 1] += q_diag
-        self.covariance = 0.5 * (pm + pm.T)
+        kn.predict_covariance(self.covariance, self._phi, self._nz_ptr, self._nz_col, q_diag, self._work, r,
+                              fx, fy, fz, ax, ay, az, dt_s)
 
     def _process_noise(self, dt_s: float, noise: ProcessNoise) -> np.ndarray:
         """Variance added over ``dt_s``: per-IMU-sample variances times the number of samples
@@ -232,29 +241,27 @@ class ErrorStateKalmanFilter:
 
     def fuse_state(self, index: int, innovation: float, variance: float, gate_sigma: float) -> FusionResult:
         """Scalar update of a direct measurement of error-state component ``index`` (H = e_index)."""
-        p = self.covariance
-        ph = p[:, index].copy()
-        s = float(ph[index]) + variance
-        return self._update(ph, s, innovation, gate_sigma)
+        # P - K H P (H P = ph^T): symmetric by construction; predict() re-symmetrises. The Joseph form
+        # costs three 15x15 products more per update for no difference we could measure in float64.
+        accepted, ratio = kn.fuse_direct(self.covariance, self._ph, int(index), float(innovation), float(variance),
+                                         float(gate_sigma), self._dx)
+        return self._accepted(accepted, ratio)
 
     def fuse_sparse(self, indices: tuple[int, ...], h: tuple[float, ...], innovation: float, variance: float,
                     gate_sigma: float) -> FusionResult:
-        """Scalar update with a Jacobian whose only non-zero entries are ``h`` at ``indices``."""
-        p = self.covariance
-        ph = p[:, indices] @ np.asarray(h)
-        s = float(sum(hi * ph[i] for i, hi in zip(indices, h))) + variance
-        return self._update(ph, s, innovation, gate_sigma)
+        """Scalar update with a Jacobian whose only non-zero entries are ``h`` at ``indices`` (two of
+        them, as the heading's; a direct measurement is :meth:`fuse_state`)."""
+        if len(indices) != 2 or len(h) != 2:
+            raise ValueError(f"fuse_sparse takes two Jacobian entries, got {len(indices)} indices, {len(h)} values")
+        (i, j), (hi, hj) = indices, h
+        accepted, ratio = kn.fuse_two(self.covariance, self._ph, int(i), int(j), float(hi), float(hj),
+                                      float(innovation), float(variance), float(gate_sigma), self._dx)
+        return self._accepted(accepted, ratio)
 
-    def _update(self, ph: np.ndarray, s: float, innovation: float, gate_sigma: float) -> FusionResult:
-        ratio = innovation * innovation / (s * gate_sigma * gate_sigma)
-        if not ratio <= 1.0:
-            return FusionResult(False, ratio)
-        k = ph / s
-        # P - K H P (H P = ph^T): symmetric by construction; predict() re-symmetrises. The Joseph form
-        # costs three 15x15 products more per update for no difference we could measure in float64.
-        self.covariance -= np.outer(k, ph)
-        self._inject((k * innovation).tolist())
-        return FusionResult(True, ratio)
+    def _accepted(self, accepted: bool, ratio: float) -> FusionResult:
+        if accepted:
+            self._inject(self._dx.tolist())
+        return FusionResult(accepted, ratio)
 
     def _inject(self, dx: list[float]) -> None:
         p, v, bg, ba = self.pos, self.vel, self.gyro_bias, self.accel_bias

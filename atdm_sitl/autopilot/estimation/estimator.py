@@ -49,6 +49,7 @@ from pygeomag import GeoMag
 from atdm_sitl.autopilot.estimation import quaternion as quat
 from atdm_sitl.autopilot.estimation.bias_estimator import BiasEstimator
 from atdm_sitl.autopilot.estimation.ekf import IDX_POS, IDX_VEL, ErrorStateKalmanFilter, ProcessNoise
+from atdm_sitl.autopilot.estimation.kernel import X_ACCEL, X_POS, X_QUAT, X_RATE, X_VEL
 from atdm_sitl.autopilot.estimation.output_predictor import ImuDownSampler, OutputPredictor
 from atdm_sitl.autopilot.estimation.parameters import PARAMS
 from atdm_sitl.autopilot.geo import geo_to_ned
@@ -260,14 +261,15 @@ class Estimator:
             updated = self._aligned
         elif self._imu_plausible:
             ekf = self._ekf
-            self._out.update(gyro, accel, dt, ekf.gyro_bias, ekf.accel_bias)
+            gyro_a, accel_a = frame.gyro_frd_rad_s, frame.accel_frd_m_s2
+            self._out.update(gyro_a, accel_a, dt, ekf.gyro_bias, ekf.accel_bias)
             if baro is not None:
                 self._pending_baro_m = baro
             if mag is not None and self._mag_plausible:
                 self._pending_mag = mag
             if frame.gps is not None:
                 self._pending_gps = frame.gps
-            interval = self._downsampler.add(gyro, accel, dt)
+            interval = self._downsampler.add(gyro_a, accel_a, dt)
             if interval is not None:
                 self._filter_update(interval, t)
                 updated = True
@@ -510,9 +512,10 @@ class Estimator:
             cached = self._health_cache = self._health(t)
         health, reason = cached
         if self._aligned:
-            out = self._out
-            return EstimatorOutput(t, np.array(out.pos), np.array(out.vel), np.array(out.quat), np.array(out.rate),
-                                   np.array(out.accel_ned), self._origin, health, not reason, reason, updated)
+            x = self._out.state
+            return EstimatorOutput(t, x[X_POS:X_POS + 3].copy(), x[X_VEL:X_VEL + 3].copy(), x[X_QUAT:X_QUAT + 4].copy(),
+                                   x[X_RATE:X_RATE + 3].copy(), x[X_ACCEL:X_ACCEL + 3].copy(), self._origin, health,
+                                   not reason, reason, updated)
         return EstimatorOutput(t, np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3),
                                None, health, False, reason, False)
 
