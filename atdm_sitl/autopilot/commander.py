@@ -2,7 +2,8 @@
 the handling of MAVLink commands that change what the vehicle does.
 
 Threads: the flight core calls :meth:`Commander.step` once per sensor frame (SIMULATION time, the
-estimator's ``time_us``); the ground link calls :meth:`Commander.handle_command`,
+estimator's ``time_us``), which runs the commander and navigator on PX4's schedule and in between
+returns the setpoint it holds (see :meth:`Commander.step`); the ground link calls :meth:`Commander.handle_command`,
 :meth:`load_mission` etc. from its own thread (wall clock) and must get an answer at once even
 while the simulation stalls. Every public method therefore takes one lock, held only for a short
 computation, and decisions use the state of the latest step. The ground link reads
@@ -81,6 +82,9 @@ REPOSITION_CHANGE_MODE = 1
 OFFBOARD_IN_AIR_ALT_M = 1.0
 #: Events kept for the ground link (older ones are dropped if nobody drains).
 MAX_EVENTS = 64
+#: PX4 Commander.hpp COMMANDER_MONITORING_INTERVAL (10 ms): the commander's checks run at least this
+#: often (us of simulation time) when no local-position update comes (before the filter aligns).
+MONITORING_INTERVAL_US = 10_000
 
 
 class LandedState(enum.IntEnum):
@@ -170,11 +174,28 @@ class Commander:
         self._pending_mode: tuple[FlightMode, dict] | None = None
         self._offboard_target: tuple[np.ndarray, np.ndarray, float] | None = None
         self._setpoint: Setpoint | None = None
+        self._last_run_us: int | None = None
 
     # ================================================================= flight core side (sim time)
     def step(self, est: EstimatorOutput) -> Setpoint:
-        """One step on the estimator's clock; returns the setpoint for the controller."""
+        """One frame on the estimator's clock; returns the setpoint for the controller.
+
+        The checks, mode logic and navigator run on the frames with a local-position update
+        (``est.local_position_updated``, the filter rate, 125 Hz) and otherwise at least every
+        :data:`MONITORING_INTERVAL_US`; on the frames between, the setpoint of the last run is
+        returned as it is. That is PX4's schedule or faster: its commander checks every 10 ms, its
+        flight tasks (the setpoint trajectory, FlightModeManager) run on vehicle_local_position
+        updates limited to 16-20 ms, its navigator slower; mc_pos_control holds the setpoint between
+        them, as our controller reads position setpoints only on local-position updates (the frames
+        between use the held yaw and flags). A MAVLink command is acted on at the next run (within
+        8 ms of simulation time); arming and disarming themselves take effect at once (``armed``).
+        """
+        last = self._last_run_us
+        if last is not None and self._setpoint is not None and not est.local_position_updated \
+                and 0 <= est.time_us - last < MONITORING_INTERVAL_US:
+            return self._setpoint
         with self._lock:
+            self._last_run_us = est.time_us
             self._est = est
             self._time_us = est.time_us
             self._rest_detector(est)
@@ -229,6 +250,8 @@ class Commander:
             self._at_rest_since_us = None
             self._pending_mode = None
             self._mode = FlightMode.HOLD
+            self._last_run_us = None
+            self._setpoint = None
             self._nav.restart_clock()
 
     # ================================================================= ground link side (wall clock)

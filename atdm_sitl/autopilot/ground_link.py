@@ -11,8 +11,9 @@ Identity and facts (shared/docs/mavsdk-autopilot-checklist.md, checked in MAVSDK
 - sysid N+1, compid 1 (MAVSDK only treats compid 1 as the autopilot); our socket is bound to
   127.0.0.1 on an ephemeral port; we send to 127.0.0.1:14540+N and :14550+N and to every peer
   that has sent us something (MAVSDK ``udpin`` answers the source address).
-- HEARTBEAT 1 Hz: MAV_TYPE_HEXAROTOR, MAV_AUTOPILOT_PX4 (MAVSDK decodes flight modes only for
-  PX4/ArduPilot), base_mode custom | armed, PX4 custom_mode.
+- HEARTBEAT 1 Hz, and at once when the arming state or the mode changes: MAV_TYPE_HEXAROTOR,
+  MAV_AUTOPILOT_PX4 (MAVSDK decodes flight modes only for PX4/ArduPilot), base_mode custom | armed,
+  PX4 custom_mode.
 - SYS_STATUS: MAVSDK's health: gyro/accel/mag from the sensor bits, global AND local position
   from the GPS bit (present & enabled & healthy), "armable" from PREARM_CHECK; receiving
   LOCAL_POSITION_NED also sets local-position health, so it is sent only while valid.
@@ -162,6 +163,7 @@ class GroundLink:
         self._intervals_s = {mid: 1.0 / hz for mid, hz in DEFAULT_RATES_HZ.items()}
         self._next_due = {mid: 0.0 for mid in self._intervals_s}
         self._last_mission_current: tuple[int, int, int] | None = None
+        self._last_heartbeat_key: tuple | None = None
         self._last_home = None
         self._manual_at: float | None = None
         self._last_sim_time_us = -1
@@ -259,6 +261,14 @@ class GroundLink:
             self._broadcast(self._mission_current(status))
             self._next_due[mavlink.MAVLINK_MSG_ID_MISSION_CURRENT] = now + self._intervals_s.get(
                 mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0)
+        beat = (status.armed, status.mode)
+        if beat != self._last_heartbeat_key:
+            # Arming state or mode changed: a HEARTBEAT at once (then 1 Hz again). MAVSDK reads both
+            # from it only, and this link runs on the wall clock: at 20x real time a 1 Hz heartbeat is
+            # 20 s of simulation apart, longer than COM_DISARM_PRFLT, so without this a ground station
+            # that waits to see "armed" before sending the take-off could wait past the auto-disarm.
+            self._last_heartbeat_key = beat
+            self._next_due[mavlink.MAVLINK_MSG_ID_HEARTBEAT] = now
         telemetry = None
         for mid, due in list(self._next_due.items()):
             if now < due:
