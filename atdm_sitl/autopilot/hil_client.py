@@ -47,6 +47,7 @@ FLAG_LOCKSTEP = 1
 STATE_QUATERNION_INTERVAL_US = 5000
 #: HIL_ACTUATOR_CONTROLS.controls length.
 CONTROL_CHANNELS = 16
+_ZERO_CONTROLS = (0.0,) * CONTROL_CHANNELS
 
 
 def sensor_frame(msg, gps: GpsSample | None = None) -> SensorFrame:
@@ -118,18 +119,20 @@ def actuator_controls_message(time_us: int, control: ControlOutput | None, armed
 def actuator_controls_values(time_us: int, control: ControlOutput | None, armed: bool) -> tuple:
     """:func:`actuator_controls_message`'s payload in wire order (time_usec, flags, controls[16],
     mode), for :meth:`MavCodec.encode_values`: the same bytes without a pymavlink object."""
-    controls = [0.0] * CONTROL_CHANNELS
-    if armed and control is not None:
-        motors = control.motors.tolist() if isinstance(control.motors, np.ndarray) else list(control.motors)
-        for i, v in enumerate(motors[:MOTOR_COUNT]):
-            v = float(v)
-            controls[i] = min(1.0, max(0.0, v)) if math.isfinite(v) else 0.0
-        aux = control.aux.tolist() if isinstance(control.aux, np.ndarray) else list(control.aux)
-        for i, v in enumerate(aux[: CONTROL_CHANNELS - AUX_FIRST_CHANNEL]):
-            v = float(v)
-            controls[AUX_FIRST_CHANNEL + i] = min(1.0, max(-1.0, v)) if math.isfinite(v) else 0.0
     mode = MODE_FLAG_CUSTOM_MODE_ENABLED | (MODE_FLAG_SAFETY_ARMED if armed else 0)
-    return (int(time_us), FLAG_LOCKSTEP, *controls, mode)
+    if not armed or control is None:
+        return (int(time_us), FLAG_LOCKSTEP, *_ZERO_CONTROLS, mode)
+    m, a = control.motors, control.aux
+    motors = (m.tolist() if isinstance(m, np.ndarray) else [float(v) for v in m])[:MOTOR_COUNT]
+    aux = (a.tolist() if isinstance(a, np.ndarray) else [float(v) for v in a])[: CONTROL_CHANNELS - AUX_FIRST_CHANNEL]
+    # The clip of actuator_controls_message in comparisons only (a per-tick path): in range as it
+    # is, above the range (finite) to the top, below it (finite) to the bottom, NaN and inf to 0.
+    inf = math.inf
+    motors = [v if 0.0 < v <= 1.0 else (1.0 if 1.0 < v < inf else 0.0) for v in motors]  # -0.0 -> 0.0 as max(0.0, .)
+    aux = [v if -1.0 <= v <= 1.0 else (1.0 if 1.0 < v < inf else (-1.0 if -inf < v < -1.0 else 0.0)) for v in aux]
+    pad = CONTROL_CHANNELS - AUX_FIRST_CHANNEL - len(aux)
+    return (int(time_us), FLAG_LOCKSTEP, *motors, *([0.0] * (AUX_FIRST_CHANNEL - len(motors))), *aux, *([0.0] * pad),
+            mode)
 
 
 def _codec(system_id: int, component_id: int) -> MavCodec:
