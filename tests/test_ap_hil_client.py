@@ -225,3 +225,26 @@ def test_ground_truth_skipped_split_frames_and_batched_replies(server):
         replies += [m for m in pump(server, sim, timeout_s=0.2) if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
     assert [r.time_usec for r in replies] == [4000, 8000]
     client.close()
+
+
+def test_reply_values_clip_as_the_pymavlink_message_does():
+    """The per-tick HIL_ACTUATOR_CONTROLS payload (actuator_controls_values, comparisons only) equals
+    actuator_controls_message's (min/max/isfinite) for motors and aux with NaN, +-inf, out-of-range
+    values and -0.0 (its sign too: it is a different float32 on the wire), short and long vectors,
+    arrays and sequences, armed and disarmed."""
+    from atdm_sitl.autopilot import hil_client as hc
+
+    specials = [0.0, -0.0, 0.5, 1.0, 1.5, -0.5, -1.0, -1.5, 2.0, -2.0, 1e-300, math.nan, math.inf, -math.inf]
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        motors = rng.choice(specials, size=rng.integers(0, 8))
+        aux = rng.choice(specials, size=rng.integers(0, 12))
+        for control in (ControlOutput(motors, aux), ControlOutput(list(motors), tuple(aux)), None):
+            for armed in (True, False):
+                values = hc.actuator_controls_values(42, control, armed)
+                msg = hc.actuator_controls_message(42, control, armed)
+                assert values[:2] == (msg.time_usec, msg.flags) and values[-1] == msg.mode
+                got, want = values[2:-1], list(msg.controls)
+                assert len(got) == len(want) == hc.CONTROL_CHANNELS
+                assert all(g == w and math.copysign(1.0, g) == math.copysign(1.0, w) for g, w in zip(got, want)), \
+                    (motors, aux, armed, got, want)
