@@ -60,6 +60,15 @@ def _app(port: int):
 
     app = AutopilotApp(load_vehicle(), instance=0)
     app.hil = HilClient(0, port=port)
+    # The latest estimate, as the app's step got it (the commander's status holds the one of its
+    # last run, which need not be this frame's).
+    update = app.estimator.update
+
+    def capture(frame):
+        app.last_estimate = update(frame)
+        return app.last_estimate
+
+    app.estimator.update = capture
     return app
 
 
@@ -110,6 +119,7 @@ def record(path: Path, seconds: float) -> None:
     ticks: list[bytes] = []
     commands: list[tuple[int, tuple]] = []
     ready_at = armed_at = None
+    hover: list[tuple] = []  # (s since arming, truth NED position)
     schedule: list[tuple[float, tuple]] = []
     try:
         for k in range(int(round(seconds * 1e6 / TICK_US))):
@@ -143,6 +153,8 @@ def record(path: Path, seconds: float) -> None:
                 o, armed = app.step(f)
                 app.hil.queue_reply(f.time_us, o, armed)
             app.hil.flush()
+            if armed_at is not None:
+                hover.append((t_s - armed_at, *truth.position_ned_m.tolist()))
             ctl = _recv_reply(conn, rx, truth.time_us)
             armed = bool(ctl.mode & 128)
             plant.set_rotor_commands(np.asarray(ctl.controls[:6]) if armed else np.zeros(6))
@@ -155,6 +167,14 @@ def record(path: Path, seconds: float) -> None:
     st = app.commander.status()
     print(f"recorded {len(ticks)} ticks, {len(commands)} commands; end: armed {st.armed}, landed {st.landed_state!r}, "
           f"truth z {plant.truth().position_ned_m[2]:.3f} m")
+    h = np.array(hover)
+    for lo, hi, what in ((8.0, REPOSITION_AFTER_ARM_S, "hover after take-off"),
+                         (REPOSITION_AFTER_ARM_S + 8.0, LAND_AFTER_ARM_S, "hover after the reposition")):
+        seg = h[(h[:, 0] >= lo) & (h[:, 0] < hi), 1:]
+        if len(seg):
+            dev = seg - seg.mean(axis=0)
+            print(f"  {what} ({lo:g}-{hi:g} s after arming): truth within {np.hypot(dev[:, 0], dev[:, 1]).max():.4f} m "
+                  f"horizontally, {np.abs(dev[:, 2]).max():.4f} m vertically of its mean")
     path.write_bytes(pickle.dumps({"ticks": ticks, "commands": commands}))
 
 
@@ -257,7 +277,7 @@ def replay(path: Path, out: Path | None, *, separate: bool = False, cpu: int | N
             log["aux"][k] = np.asarray(o.aux, dtype=float)[:6]
             log["armed"][k] = armed
             st = app.commander.status()
-            sp, est = st.setpoint, st.estimate
+            sp, est = st.setpoint, app.last_estimate
             if sp is not None:
                 log["sp_pos"][k], log["sp_vel"][k], log["sp_yaw"][k] = sp.position_ned_m, sp.velocity_ned_m_s, sp.yaw_rad
             log["est_pos"][k], log["est_vel"][k], log["est_quat"][k] = (est.position_ned_m, est.velocity_ned_m_s,

@@ -199,8 +199,9 @@ def codec_cost_per_tick_us(ticks: int = 5000) -> dict[str, float]:
 TICK_FUNCTIONS = {"plant": ("lockstep.py", "tick"), "autopilot": ("app.py", "step")}
 
 
-#: Per-tick layers, as (file suffix, function, line or 0) whose cumulative time is summed. Waiting for
-#: the peer shows up inside select/send (lockstep is a ping-pong), so it is listed apart.
+#: Per-tick layers, as (file suffix, function, line; 0 = all, -1 = the largest) whose cumulative time
+#: is summed. Waiting for the peer shows up inside select/send (lockstep is a ping-pong), so it is
+#: listed apart.
 LAYERS = {
     "plant": {
         "physics (Plant.step: rotors, tendons, drives, 4 x mj_step)": [("plant/plant.py", "step", 238)],
@@ -216,12 +217,13 @@ LAYERS = {
     },
     "autopilot": {
         "estimator (EKF)": [("estimation/estimator.py", "update", 0)],
-        "controller (cascade, observers, allocation)": [("control/controller.py", "update", 299)],
+        "controller (cascade, observers, allocation)": [("control/controller.py", "update", -1)],
         "commander + navigator": [("autopilot/commander.py", "step", 0)],
         "HIL frames: parse (codec) + unpack": [("mavlink/codec.py", "decode", 0),
-                                               ("autopilot/hil_client.py", "sensor_frame", 0)],
-        "HIL reply: build + pack": [("autopilot/hil_client.py", "actuator_controls_message", 0),
-                                    ("mavlink/codec.py", "encode", 0)],
+                                               ("autopilot/hil_client.py", "sensor_frame_fast", 0),
+                                               ("autopilot/hil_client.py", "gps_sample_fast", 0)],
+        "HIL reply: build + pack": [("autopilot/hil_client.py", "actuator_controls_values", 0),
+                                    ("mavlink/codec.py", "encode_values", 0)],
         "socket wait + syscalls (select, sendall)": [("~", "<built-in method select.select>", 0),
                                                      ("~", "<method 'sendall' of '_socket.socket' objects>", 0)],
     },
@@ -229,11 +231,14 @@ LAYERS = {
 
 
 def _layer_us(stats: dict, keys, ticks: int) -> float:
+    """Cumulative time of the functions named by (file suffix, name, line): line 0 = every function
+    of that name in the file, -1 = the one with the most cumulative time (a method whose name other
+    classes of the file share, e.g. Controller.update around _Eso.update)."""
     total = 0.0
-    for (file, line, func), v in stats.items():
-        for suffix, name, want_line in keys:
-            if func == name and file.endswith(suffix) and (want_line == 0 or line == want_line):
-                total += v[3]
+    for suffix, name, want_line in keys:
+        found = [v[3] for (file, line, func), v in stats.items()
+                 if func == name and file.endswith(suffix) and want_line in (0, -1, line)]
+        total += (max(found, default=0.0) if want_line == -1 else sum(found))
     return total / ticks * 1e6
 
 
