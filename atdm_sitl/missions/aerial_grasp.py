@@ -25,8 +25,12 @@ Precision (what it takes for a parallel gripper to close on a 30 mm box from a h
   hover the arm reaches only ~+-5 cm up or down with the hand vertical, less than the altitude
   estimate's error (4-7 cm measured); an arm-only search saturated the IK at the wrist limit and put
   the tips 3-8 cm short horizontally (bench/grasp_decomposition.py, which splits the tips' error
-  into position estimate, attitude, joint reports and kinematics against MuJoCo's truth). Putting
-  the object down is the same search until its bottom touches the place pedestal.
+  into position estimate, attitude, joint reports and kinematics against MuJoCo's truth).
+- Putting the object down is guarded (:meth:`ArmTracker.put_down`): the arm holds its nominal
+  posture (hand, and so the held box, vertical) while the vehicle lowers it at a rate set in
+  simulation time; the touch is the vehicle stalling on it, then a press checks it is seated and the
+  drives' reports that the hand is level before the gripper opens. (The IK-compensated search of the
+  pick tilted the hand by up to 25 deg there, and a box released beyond 31 deg falls on its side.)
 - The hold is verified from the gripper servo's position over the TTL bus (it stalls at the
   object's width, current-based position mode: ``ArmController.configure``).
 
@@ -100,6 +104,70 @@ CONTACT_SHORT_M = 0.010
 #: on the pedestal props the vehicle and holds the drives back); else the loop goes on.
 BLOCKED_S = 1.0
 CONTACT_BLOCKED_M = 0.003
+#: The put-down (ArmTracker.put_down). The arm holds its NOMINAL posture (hand vertical) and the
+#: VEHICLE lowers the object. The search by touch with the arm compensating by IK (as at the pick)
+#: put the box down tilted: the IK is position only and the arm has no redundancy in its plane, so
+#: every cm the vehicle is off its nominal offset tilts the hand (and the held box with it, to
+#: 0.1 deg) by ~2.5-3 deg (ArmGeometry.solve: 6 cm of stretch = 16 deg, 3 cm forward = 9 deg). The
+#: wall-clock descent ran at ~7 cm/s of simulation time on a quiet machine (2 cm/s x the real-time
+#: factor) and the vehicle lagged its setpoint by 5-7 cm; after the touch the IK turned the push into
+#: more stretch (the arm on the pedestal props the vehicle up, the IK reaches further down: measured
+#: on seed 20, the vehicle rose 3.4 cm and the hand tilted from 12 to 19 deg in the 2 s before the
+#: touch was declared). A 30 x 50 mm cross-section released on its edge beyond atan(15/25) = 31 deg
+#: falls on its side.
+#:
+#: First the vehicle settles at the start: over SETTLE_S of simulation time its estimate moved less
+#: than SETTLE_DRIFT_M (after the arm's move to the nominal posture and a 0.3 m descent it hovered
+#: 3-7 cm off its setpoint, drifting ~0.5 cm/s for ~8 s: measured). At most SETTLE_MAX_S.
+SETTLE_S = 1.0
+SETTLE_DRIFT_M = 0.005
+SETTLE_MAX_S = 15.0
+#: Then the setpoint goes down at PUT_DOWN_SPEED_M_S of SIMULATION time, never more than
+#: PUT_DOWN_LEAD_M further below the estimate than it was at the start (a propped vehicle is pushed
+#: down by the position controller's few-cm error only, ~1 N) ...
+PUT_DOWN_SPEED_M_S = 0.015
+PUT_DOWN_LEAD_M = 0.03
+#: ... from this far above the expected touch (m; the pick's touch measured the altitude estimate's
+#: error, and the box may hang up to ~2 cm below the tips in the grip) ...
+PUT_DOWN_ABOVE_M = 0.08
+#: ... down to at most this far below it (m): the estimate drifts by ~1 cm within a press, and a
+#: seated box that a drift made look unseated lowers on (pressing no harder: PUT_DOWN_LEAD_M); with
+#: 6 cm the seek's end came first once (measured, seed 1).
+PUT_DOWN_BELOW_M = 0.12
+#: ... until the vehicle STALLS: over STALL_S of simulation time its estimate went down less than
+#: STALL_DESCENT_M while its setpoint stayed at least STALL_GAP_M further below it than at the start
+#: (following freely it goes down ~2 cm in that time; the estimate's vertical noise on RTK is a few
+#: mm, but the vehicle may also bob by +-1.5-2 cm with a 4-5 s period: measured, seed 0 — a stall
+#: is only a candidate, the press below decides). Simulation-time windows, not ticks: the script's loop runs at 4-8 Hz of wall clock
+#: whatever the simulation's speed, so a count of ticks is a different time span on a quiet and on
+#: a loaded machine.
+STALL_S = 1.5
+STALL_DESCENT_M = 0.005
+STALL_GAP_M = 0.01
+#: A stall is a seat only if the object holds the vehicle up: its setpoint at least SEAT_PRESS_M
+#: below it for SEAT_S of simulation time, the estimate went down less than SEAT_SINK_M (free, the
+#: autopilot brings its estimate onto the setpoint: 2-2.5 cm in that time, bobbing or not; the stalls
+#: in the air on a bobbing vehicle sank 0.8-2.4 cm in 2 s under a 1.5 cm press: measured); else it
+#: lowers on.
+#: (Not the arm reaching down as a probe: pushed up by the stiff arm, the vehicle's height estimate
+#: lagged the truth by 1-2 cm for 2-3 s, measured; the vehicle following its own setpoint is what
+#: the estimate tracks.)
+SEAT_PRESS_M = 0.025
+SEAT_S = 2.5
+SEAT_SINK_M = 0.01
+#: Level: the hand (the drives' reported angles) within this of the body's vertical before opening
+#: (rad; our margin: a sixth of the 31 deg at which the box would fall on its side).
+LEVEL_TOL_RAD = math.radians(5.0)
+#: Put-down attempts: stalls that are not seats before the mission gives up (each costs ~3 s of
+#: simulation time; the lowering goes on during the press).
+PUT_DOWN_ATTEMPTS = 8
+#: At the pick's touch the hover setpoint goes this far below the propped vehicle (m): the hand stays
+#: pressed on the pedestal (the stiff arm carries it) while the fingers close. After a touch the
+#: vehicle's height rang by +-2-3 cm with a ~4.5 s period (the arm's push before the touch kicks it;
+#: measured, seeds 0 and 6): with 1 cm of press it still rose 4 cm during the close and the fingers
+#: closed on the box's top 3 mm; with 3 cm the hand left the pedestal by 1.5-3 cm at the ringing's
+#: tops (the box then held by its top 3 cm). 4 cm: the controller's mean push (~1-2 N) on the hand.
+PICK_PRESS_M = 0.04
 #: Grasp attempts at the pick (a miss: the gripper closed on nothing; then the search again).
 PICK_ATTEMPTS = 2
 #: After the lift by the arm, the UAV climbs this much before it flies (m): the object clears the
@@ -159,7 +227,8 @@ class GraspResult:
     #: thickness predicts: the hold verified over the TTL bus.
     grip_opening: float
     expected_grip_opening: float
-    #: Where the touch put the place surface relative to the scenario's (m, + = lower).
+    #: Where the put-down's stall put the tips relative to the scenario's place surface (m, + = lower;
+    #: the altitude estimate's error, and the held box's bottom a little below the tips).
     place_surface_offset_m: float
     landed_distance_from_home_m: float
 
@@ -171,7 +240,9 @@ class TraceSample:
     (simulation time in lockstep)."""
 
     time_us: int
-    event: str  # "track" every tick; "touch" where a search by touch stopped; "closed" after closing
+    # "track" every tick; "touch" where a search by touch stopped; "closed" after closing; in the
+    # put-down "stall" (the vehicle stopped following), "seated", "opened"
+    event: str
     position_ned_m: np.ndarray  # the estimate (scenario frame)
     quat_wxyz_ned_frd: np.ndarray  # the estimated attitude as received (before use_estimated_tilt)
     angles_rad: np.ndarray  # th1..th4 as the drives report them
@@ -262,6 +333,13 @@ class ArmGeometry:
         r = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return np.asarray(tip_target_ned_m) - r @ self.tip_body_frd(NOMINAL_ANGLES_RAD)
 
+    def hand_tilt_rad(self, th: np.ndarray) -> float:
+        """How far (rad) the hand's axis (z7, mount to tips) is from the body's down axis at these joint
+        angles: the tilt of a held object's vertical on a level vehicle (the object turns with the hand,
+        measured: the box's tilt equals the hand's to 0.1 deg while held)."""
+        z7 = self.r_frd_0 @ kinematics.forward(self.arm, th)[:3, 2]
+        return math.acos(max(-1.0, min(1.0, float(z7[2]) / float(np.linalg.norm(z7)))))
+
     @staticmethod
     def comfortable(th: np.ndarray) -> bool:
         """The branch we accept: elbow bent by at least MIN_ELBOW_RAD, wrist bent backwards by at
@@ -350,6 +428,10 @@ class PoseFeed:
         self.r_ned_frd: np.ndarray | None = None
         self.quat_wxyz: np.ndarray | None = None  # the estimated attitude as received (FRD -> NED)
         self.attitude_time_us = 0  # the autopilot's time stamp of the attitude in use
+        #: Simulation time of the latest position (us): MAVSDK's Position carries no time stamp, so it is
+        #: the latest attitude's (that stream runs at 50 Hz, the position's at 20 Hz, both in wall time:
+        #: within ~20 ms of wall clock, a few tens of ms of simulation time at the usual 2-4x real time).
+        self.position_time_us = 0
         self._tasks: list[asyncio.Task] = []
 
     def start(self) -> None:
@@ -361,6 +443,7 @@ class PoseFeed:
         async for p in self._t.subscribe_position():
             n, e = geo_to_ned(self._home.latitude_deg, self._home.longitude_deg, p.latitude_deg, p.longitude_deg)
             self.position_ned_m = np.array([n, e, -(p.relative_altitude_m + self._h0)])
+            self.position_time_us = self.attitude_time_us
 
     async def _attitudes(self) -> None:
         async for q in self._t.subscribe_attitude_quaternion():
@@ -456,10 +539,18 @@ class ArmTracker:
         return seed + np.clip(th - seed, -step, step)
 
     async def move(self, start_ned: np.ndarray, end_ned: np.ndarray, gripper: float | tuple[float, float],
-                   duration_s: float, *, hover_ned: np.ndarray | None = None, timeout_s: float = 60.0) -> None:
+                   duration_s: float, *, hover_ned: np.ndarray | None = None, timeout_s: float = 60.0,
+                   vehicle_down_ref_m: float | None = None) -> None:
         """Move the tips from start to end (scenario frame) in duration_s of progress, compensating the
         vehicle's motion. Progress advances only while the vehicle is within DESCEND_WITHIN_M of
-        ``hover_ned`` (when given). ArmBlockedError when the drives do not follow (a contact)."""
+        ``hover_ned`` (when given). ArmBlockedError when the drives do not follow (a contact).
+
+        ``vehicle_down_ref_m``: the vehicle's estimated down when start/end were taken; the tips' height
+        then follows the vehicle's estimate (compensated horizontally only): on the pedestal the hand
+        props the vehicle, whose height estimate drifted 1.5-2 cm off the truth within the few seconds
+        of a close, and holding the tips at a height by that estimate lifted them 2-4.6 cm off the
+        pedestal while the fingers closed: they squeezed the box's top and pushed it out (measured,
+        seed 0)."""
         period = 1.0 / ARM_RATE_HZ
         g0, g1 = gripper if isinstance(gripper, tuple) else (gripper, gripper)
         last = time.monotonic()
@@ -481,6 +572,8 @@ class ArmTracker:
             last = now
             s = min(1.0, progress_s / duration_s) if duration_s > 0 else 1.0
             target = start_ned + (end_ned - start_ned) * s
+            if vehicle_down_ref_m is not None:
+                target = target + np.array([0.0, 0.0, float(self.feed.position_ned_m[2]) - vehicle_down_ref_m])
             th = self._solve(target, seed)
             try:
                 await asyncio.to_thread(self.arm.command, th, g0 + (g1 - g0) * s, timeout_s=2.0)
@@ -568,10 +661,13 @@ class ArmTracker:
                 log.info("descent: contact at %s (hand %.1f cm above its command, %.1f cm above its target), "
                          "hover %s", np.round(at, 3).tolist(), lift * 100, short * 100, np.round(sent, 3).tolist())
                 self.arm.q[:4] = self.arm.state.angles_rad  # hold where the arm is, not where it was sent
-                # The vehicle hovers where it is now (propped by the arm, above its setpoint): left at
-                # the setpoint it sank onto the hand as the push eased, and the IK swung the arm to
-                # its limits to compensate (measured: tips 6 cm off, the grasp at the object's top).
-                sent = np.array([sent[0], sent[1], self.feed.position_ned_m[2]])
+                # The vehicle hovers where it is now (propped by the arm, above its setpoint), pressing
+                # PICK_PRESS_M: left at the setpoint it sank onto the hand as the push eased, and the IK
+                # swung the arm to its limits to compensate (measured: tips 6 cm off, the grasp at the
+                # object's top); set exactly where it was, it climbed 4-6 cm past it while the fingers
+                # closed (its controller wound up while propped) and the hand, held at the vehicle's
+                # height (fly()), closed above the box (measured, seed 0).
+                sent = np.array([sent[0], sent[1], self.feed.position_ned_m[2] + PICK_PRESS_M])
                 await set_hover(sent)
                 self.record("touch", target)
                 return at, sent
@@ -579,8 +675,137 @@ class ArmTracker:
                 return None
             await asyncio.sleep(max(0.0, period - (time.monotonic() - now)))
 
-    async def hold(self, tip_ned: np.ndarray, gripper: float | tuple[float, float], duration_s: float) -> None:
-        await self.move(tip_ned, tip_ned, gripper, duration_s)
+    async def put_down(self, set_hover, start_hover: np.ndarray, end_hover: np.ndarray, *,
+                       timeout_s: float = 90.0) -> tuple[np.ndarray, np.ndarray] | None:
+        """Lower the held object onto the surface below it, check it is seated and the hand level,
+        open the gripper (the guarded put-down). The arm holds NOMINAL_ANGLES_RAD (hand vertical: the
+        object stands on its bottom, not on an edge); the VEHICLE settles at ``start_hover`` (SETTLE_S)
+        and goes down towards ``end_hover`` at PUT_DOWN_SPEED_M_S of simulation time (PUT_DOWN_LEAD_M)
+        until it stalls (STALL_S); a press (SEAT_PRESS_M) tells a seat from a stall in the air, which
+        lowers on (at most PUT_DOWN_ATTEMPTS). Level: the hand's tilt from the drives' reports within
+        LEVEL_TOL_RAD (else the posture is commanded again). The press is taken off and the gripper
+        opens. Every decision is on simulation-time-stamped telemetry
+        (:attr:`PoseFeed.position_time_us`), not on counts of this loop's ticks. Returns (the tips where
+        the drives and the estimate put them at the seat, the hover setpoint then); None when
+        ``end_hover`` was reached without a seat."""
+        feed, arm, geo = self.feed, self.arm, self.geo
+        period = 1.0 / ARM_RATE_HZ
+        deadline = time.monotonic() + timeout_s
+        await _joint_move(arm, NOMINAL_ANGLES_RAD, CLOSED, 0.2)
+        sp = np.array(start_hover, dtype=float)
+        await set_hover(sp)
+        sent_z = float(sp[2])
+
+        def tips_target() -> np.ndarray:
+            return geo.tip_ned(NOMINAL_ANGLES_RAD, sp, feed.r_ned_frd)
+
+        async def samples():
+            """(simulation time in s, estimated down in m) at every new position, until the deadline."""
+            last = feed.position_time_us
+            while True:
+                if time.monotonic() > deadline:
+                    raise MissionError(f"the put-down towards {np.round(end_hover, 3).tolist()} did not finish in "
+                                       f"{timeout_s:g} s")
+                await asyncio.sleep(period)
+                if feed.position_time_us != last:
+                    last = feed.position_time_us
+                    self.record("track", tips_target())
+                    yield last * 1e-6, float(feed.position_ned_m[2])
+
+        async def settle(span_s: float, drift_m: float, max_s: float) -> None:
+            """Until the estimate moved less than drift_m over span_s of simulation time (at most max_s)."""
+            window: list[tuple[float, float]] = []
+            first = None
+            async for t_s, z in samples():
+                first = t_s if first is None else first
+                window.append((t_s, z))
+                while len(window) > 2 and window[1][0] <= t_s - span_s:
+                    window.pop(0)
+                zs = [w[1] for w in window]
+                if window[0][0] <= t_s - span_s and max(zs) - min(zs) < drift_m:
+                    return
+                if t_s - first > max_s:
+                    log.warning("put-down: the vehicle did not settle within %.0f s (simulation time)", max_s)
+                    return
+
+        log.info("put-down: settle at %s, then down to %s at %.1f cm/s (simulation time), the arm at its "
+                 "nominal posture", np.round(start_hover, 3).tolist(), np.round(end_hover, 3).tolist(),
+                 PUT_DOWN_SPEED_M_S * 100)
+        await settle(SETTLE_S, SETTLE_DRIFT_M, SETTLE_MAX_S)
+        offset0 = float(sp[2] - feed.position_ned_m[2])  # the vehicle's own standing error
+        stalls = 0
+        while True:
+            window: list[tuple[float, float, float]] = []  # (t_s, estimate down, setpoint lead beyond offset0)
+            t_prev = None
+            stalled = False
+            async for t_s, z in samples():
+                if t_prev is not None:
+                    sp[2] = min(sp[2] + PUT_DOWN_SPEED_M_S * (t_s - t_prev), z + offset0 + PUT_DOWN_LEAD_M,
+                                end_hover[2])
+                t_prev = t_s
+                if abs(sp[2] - sent_z) >= HOVER_STEP_M or sp[2] >= end_hover[2] > sent_z:
+                    sent_z = float(sp[2])
+                    await set_hover(sp)
+                window.append((t_s, z, sp[2] - z - offset0))
+                while len(window) > 2 and window[1][0] <= t_s - STALL_S:
+                    window.pop(0)
+                if window[0][0] <= t_s - STALL_S and all(g >= STALL_GAP_M for _, _, g in window) \
+                        and z - window[0][1] < STALL_DESCENT_M:
+                    stalled = True
+                    break
+                if sp[2] >= end_hover[2] and z + offset0 >= end_hover[2] - STALL_GAP_M:
+                    break
+            if not stalled:
+                return None
+            stalls += 1
+            arm.state = await asyncio.to_thread(arm.ctl.read)
+            touch = self.tips_ned()
+            z_stall = float(feed.position_ned_m[2])
+            self.record("stall", tips_target())
+            # Seated? Press a little further: a seated object holds the vehicle up.
+            sp[2] = max(sp[2], z_stall + offset0 + SEAT_PRESS_M)
+            sent_z = float(sp[2])
+            await set_hover(sp)
+            t0 = None
+            z_max = z_stall
+            async for t_s, z in samples():
+                t0 = t_s if t0 is None else t0
+                z_max = max(z_max, z)
+                if t_s - t0 >= SEAT_S:
+                    break
+            if z_max - z_stall < SEAT_SINK_M:
+                log.info("put-down: seated at %s (pressed %.1f cm for %.1f s, the vehicle sank %.1f cm)",
+                         np.round(touch, 3).tolist(), (sp[2] - z_stall - offset0) * 100, SEAT_S, (z_max - z_stall) * 100)
+                break
+            log.warning("put-down: stalled but not seated (pressed, the vehicle sank %.1f cm); lowering on",
+                        (z_max - z_stall) * 100)
+            if stalls >= PUT_DOWN_ATTEMPTS:
+                raise MissionError(f"the put-down found no seat in {stalls} stalls")
+        # Level? The drives hold the nominal posture unless one was pushed off it or faulted.
+        for _ in range(3):
+            arm.state = await asyncio.to_thread(arm.ctl.read)
+            tilt = geo.hand_tilt_rad(np.asarray(arm.state.angles_rad, dtype=float))
+            if tilt <= LEVEL_TOL_RAD:
+                break
+            log.warning("put-down: the hand is %.1f deg off vertical; its posture again", math.degrees(tilt))
+            arm.state = await asyncio.to_thread(arm.command, NOMINAL_ANGLES_RAD, CLOSED, timeout_s=2.0)
+        else:
+            raise MissionError(f"the hand stays {math.degrees(tilt):.1f} deg off vertical: the object would be set "
+                               "down on its edge")
+        self.record("seated", tips_target())
+        log.info("put-down: level (hand %.1f deg off vertical); opening", math.degrees(tilt))
+        # The press off before the fingers let go (the vehicle holds where the seated object holds it):
+        # pressing on, it dropped 3.5 cm onto the open fingers' tips, 10-14 N on the pedestal (measured).
+        sp[2] = float(feed.position_ned_m[2]) + offset0
+        await set_hover(sp)
+        await _joint_move(arm, NOMINAL_ANGLES_RAD, OPEN, 1.5)
+        arm.state = await asyncio.to_thread(arm.ctl.read)
+        self.record("opened", tips_target())
+        return touch, sp.copy()
+
+    async def hold(self, tip_ned: np.ndarray, gripper: float | tuple[float, float], duration_s: float, *,
+                   vehicle_down_ref_m: float | None = None) -> None:
+        await self.move(tip_ned, tip_ned, gripper, duration_s, vehicle_down_ref_m=vehicle_down_ref_m)
 
 
 
@@ -739,9 +964,11 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                     # by 2-3 cm within the ~5 s a re-positioning took, and the grasp then held only the
                     # top few mm of the object (it slid out during the carry, measured). Close while
                     # still compensating: a fixed arm would be dragged by the hover's wander.
+                    # The tips' height follows the vehicle's from here (ArmTracker.move's vehicle_down_ref_m).
                     grasp = np.array([centre[0], centre[1], touch[2]]) + GRASP_ABOVE_SURFACE_M * up
-                    await tracker.move(grasp, grasp, (OPEN, CLOSED), 1.5)
-                    await tracker.hold(grasp, CLOSED, 0.5)
+                    ref = float(hover_grasp[2]) - PICK_PRESS_M  # the vehicle's estimated down at the touch
+                    await tracker.move(grasp, grasp, (OPEN, CLOSED), 1.5, vehicle_down_ref_m=ref)
+                    await tracker.hold(grasp, CLOSED, 0.5, vehicle_down_ref_m=ref)
                     state = arm.state = await asyncio.to_thread(arm.ctl.read)
                     tracker.record("closed", grasp)
                     if holding(state):
@@ -753,11 +980,13 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                     # Open, the tips up a little, and the whole search again from above (a touch that
                     # was none, or a finger on the object: both measured).
                     log.warning("%s; again from above", why)
-                    await tracker.move(grasp, grasp, (CLOSED, OPEN), 1.0)
-                    await tracker.move(grasp, grasp + 0.03 * up, OPEN, 0.5)
+                    await tracker.move(grasp, grasp, (CLOSED, OPEN), 1.0, vehicle_down_ref_m=ref)
+                    await tracker.move(grasp, grasp + 0.03 * up, OPEN, 0.5, vehicle_down_ref_m=ref)
+                # The press off (the vehicle holds where the hand holds it), then the arm lifts the box.
+                await set_hover(np.array([hover_grasp[0], hover_grasp[1], feed.position_ned_m[2]]))
                 lifted = grasp + LIFT_HEIGHT_M * up
-                await tracker.move(grasp, lifted, CLOSED, 1.5)
-                await tracker.hold(lifted, CLOSED, 0.5)
+                await tracker.move(grasp, lifted, CLOSED, 1.5, vehicle_down_ref_m=ref)
+                await tracker.hold(lifted, CLOSED, 0.5, vehicle_down_ref_m=ref)
                 state = await asyncio.to_thread(arm.ctl.read)
                 grip = state.gripper_opening
                 if not holding(state):
@@ -765,28 +994,24 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 # Carry: the arm holds its joint angles; the UAV climbs, flies, comes down.
                 await goto(hover_grasp + clear, tolerance_m=0.1, settle_s=0.5)
                 # The altitude estimate's error found at the pick is the estimator's, so it holds at the
-                # place too (mostly): the box comes down to APPROACH_ABOVE_GRASP_M above the surface.
-                place_xy = np.array(scenario.place_position_ned_m)
+                # place too (mostly): the box comes down to PUT_DOWN_ABOVE_M above the expected touch.
                 place_grasp = place_surface + GRASP_ABOVE_SURFACE_M * up + np.array([0.0, 0.0, pick_offset])
-                start = place_grasp + APPROACH_ABOVE_GRASP_M * up - tip_offset
-                await goto(start + clear, tolerance_m=0.1, settle_s=1.0)
+                start = place_grasp + PUT_DOWN_ABOVE_M * up - tip_offset
+                await goto(start + clear, tolerance_m=0.1, settle_s=0.5)
+                # The arm into its nominal posture (hand vertical) high above the place, then down to the start.
+                await _joint_move(arm, NOMINAL_ANGLES_RAD, CLOSED, 1.5)
                 await goto(start, settle_s=1.0)
-                state = await asyncio.to_thread(arm.ctl.read)
+                state = arm.state = await asyncio.to_thread(arm.ctl.read)
                 if not holding(state):
                     raise MissionError(f"the {box.name} was lost during the carry (gripper at {state.gripper_opening:.3f})")
-                # Put it down: the vehicle-carried search again, until the box's bottom touches.
-                # The arm back to its nominal posture first (the box high above the place): moving
-                # there within the search, the IK's rate-limited catch-up looked like a contact.
-                await tracker.move(tracker.tips_ned(), np.append(place_xy[:2], (start + tip_offset)[2]), CLOSED, 1.5)
-                await tracker.hold(np.append(place_xy[:2], (start + tip_offset)[2]), CLOSED, 0.5)
-                found = await tracker.descend(set_hover, place_xy, tip_offset, start,
-                                              place_grasp + SEEK_BELOW_SURFACE_M * -up - tip_offset, CLOSED)
+                # Put it down (ArmTracker.put_down): lowered by the vehicle with the hand vertical until the
+                # vehicle stalls on it, seated, level, released.
+                seek_end = place_grasp + PUT_DOWN_BELOW_M * -up - tip_offset
+                found = await tracker.put_down(set_hover, start, seek_end)
                 if found is None:
-                    raise MissionError(f"the {box.name} touched nothing down to {np.round(hover_place, 3).tolist()} "
-                                       "(hover)")
+                    raise MissionError(f"the {box.name} touched nothing down to {np.round(seek_end, 3).tolist()} (hover)")
                 touch, hover_place = found
                 place_offset = float(touch[2] - place_grasp[2]) + pick_offset
-                await tracker.hold(touch, (CLOSED, OPEN), 1.5)
                 # Away: the open fingers straight up (the vehicle climbs), then stow.
                 await goto(hover_place + CARRY_CLIMB_M * up, tolerance_m=0.1, settle_s=0.5)
                 await _joint_move(arm, stow, OPEN, 3.0)
