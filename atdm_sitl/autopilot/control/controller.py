@@ -175,7 +175,7 @@ def _body_z_to_attitude(zx: float, zy: float, zz: float, yaw_rad: float) -> tupl
     n = math.sqrt(xx * xx + xy * xy + xz * xz)
     xx, xy, xz = xx / n, xy / n, xz / n
     yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx  # body_z x body_x
-    return tuple(quat.from_matrix(np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])).tolist())
+    return quat.from_rows(xx, yx, zx, xy, yy, zy, xz, yz, zz)  # the matrix with columns x, y, z
 
 
 def body_z_to_attitude(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:

@@ -187,6 +187,7 @@ class Estimator:
         self._frames = 0
         self._sigmas = (math.inf, math.inf)
         self._health_cache: tuple[EstimatorHealth, str] | None = None
+        self._health_flags: tuple[tuple[bool, ...], EstimatorHealth] | None = None
         # alignment
         self._aligned = False
         self._align_start_us: int | None = None
@@ -542,8 +543,11 @@ class Estimator:
         local_ok = (attitude_ok and self._origin is not None and self._last_gps_fusion_us is not None
                     and t - self._last_gps_fusion_us <= c.noaid_timeout_us)
         global_ok = local_ok and self._origin is not None
-        health = EstimatorHealth(gyro_ok=imu_ok, accel_ok=imu_ok, mag_ok=mag_ok, baro_ok=baro_ok, gps_ok=gps_ok,
-                                 attitude_ok=attitude_ok, local_position_ok=local_ok, global_position_ok=global_ok)
+        # EstimatorHealth's field order; a new (frozen) object only when a flag changed.
+        flags = (imu_ok, imu_ok, mag_ok, baro_ok, gps_ok, attitude_ok, local_ok, global_ok)
+        if self._health_flags is None or self._health_flags[0] != flags:
+            self._health_flags = (flags, EstimatorHealth(*flags))
+        health = self._health_flags[1]
         return health, self._reason(t, health, tilt_sd, yaw_sd)
 
     def _reason(self, t: int, h: EstimatorHealth, tilt_sd: float, yaw_sd: float) -> str:

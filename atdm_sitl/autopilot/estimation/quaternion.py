@@ -10,12 +10,19 @@ import math
 import numpy as np
 
 __all__ = ["cross", "norm", "multiply", "conjugate", "exp_map", "from_two_vectors", "yaw_of", "from_yaw", "to_matrix",
-           "from_matrix", "canonical", "rotation_angle_rad"]
+           "from_matrix", "from_rows", "canonical", "rotation_angle_rad"]
 
 def from_matrix(rot: np.ndarray) -> np.ndarray:
     """Unit quaternion (w >= 0) of a rotation matrix: :func:`atdm_sitl.frames.matrix_to_quat_wxyz`
-    (Shepperd's method) in scalar arithmetic."""
+    (Shepperd's method) in scalar arithmetic (:func:`from_rows`)."""
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = rot.tolist()
+    return np.array(from_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22))
+
+
+def from_rows(m00: float, m01: float, m02: float, m10: float, m11: float, m12: float, m20: float, m21: float,
+              m22: float) -> tuple[float, float, float, float]:
+    """:func:`from_matrix` of the matrix given row by row as floats, as a (w, x, y, z) tuple (the
+    controller calls it on every position-loop update: no arrays)."""
     tr = m00 + m11 + m22
     if tr > 0:
         s = 2.0 * math.sqrt(tr + 1.0)
@@ -31,7 +38,7 @@ def from_matrix(rot: np.ndarray) -> np.ndarray:
         q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
     n = math.sqrt(sum(c * c for c in q))
     sign = 1.0 if q[0] >= 0 else -1.0
-    return np.array([sign * c / n for c in q])
+    return tuple(sign * c / n for c in q)
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
