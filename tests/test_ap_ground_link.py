@@ -10,7 +10,7 @@ import time
 import pytest
 
 from ap_follower import Follower
-from atdm_sitl.autopilot.commander import Commander
+from atdm_sitl.autopilot.commander import CommandRequest, Commander
 from atdm_sitl.autopilot.ground_link import API_BASE_PORT, CAPABILITIES, GCS_BASE_PORT, GroundLink
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
@@ -161,3 +161,42 @@ def test_malformed_commands_are_answered_and_the_link_survives(link):
         assert api.command(32, command, nan, 1000.0).result == mavlink.MAV_RESULT_DENIED
     assert api.command(32, mavlink.MAV_CMD_DO_SET_MODE, nan, nan, nan).result == mavlink.MAV_RESULT_UNSUPPORTED
     assert api.wait_for("HEARTBEAT") is not None and gl.stats.errors == 0
+
+
+def test_heartbeat_every_simulated_second_when_faster_than_real_time():
+    """A simulation at 20x real time: 5 s of simulation in 0.25 s of (the link's) wall clock. The
+    wall-clock 1 Hz alone would send one HEARTBEAT; PX4 in lockstep sends one per simulated second
+    (its clock is the simulator's), which MAVSDK needs to see arming before COM_DISARM_PRFLT (10 s
+    of simulation) runs out. A mode change goes out at once."""
+    instance = 32
+    params = ParamStore(NAVIGATION_PARAMS)
+    commander = Commander(params)
+    vehicle = Follower()
+    api = Gcs(API_BASE_PORT + instance)
+    wall = [100.0]
+    gl = GroundLink(instance, commander, params, clock=lambda: wall[0])  # ticked by hand, no thread
+    try:
+        beats = []
+        for _ in range(5_000_000 // DT_US_STEP):
+            vehicle.t_us += DT_US_STEP
+            commander.step(vehicle.estimate())
+            wall[0] += DT_US_STEP * 1e-6 / 20.0
+            gl.tick(wall[0])
+        while (msgs := api.recv(0.2)):
+            beats += [m for m in msgs if m.get_type() == "HEARTBEAT"]
+        assert 5 <= len(beats) <= 7, len(beats)  # the first, then one per simulated second
+        n = len(beats)
+        ack = commander.handle_command(CommandRequest(176, 1.0, 3.0, 0.0))  # DO_SET_MODE Posctl (from Hold)
+        vehicle.t_us += DT_US_STEP
+        commander.step(vehicle.estimate())
+        gl.tick(wall[0] + 0.001)
+        while (msgs := api.recv(0.2)):
+            beats += [m for m in msgs if m.get_type() == "HEARTBEAT"]
+        assert ack.result == 0 and len(beats) == n + 1 and beats[-1].custom_mode != beats[0].custom_mode
+    finally:
+        gl.close()
+        api.close()
+
+
+#: The test's frame period (us of simulation time).
+DT_US_STEP = 4000

@@ -11,9 +11,9 @@ Identity and facts (shared/docs/mavsdk-autopilot-checklist.md, checked in MAVSDK
 - sysid N+1, compid 1 (MAVSDK only treats compid 1 as the autopilot); our socket is bound to
   127.0.0.1 on an ephemeral port; we send to 127.0.0.1:14540+N and :14550+N and to every peer
   that has sent us something (MAVSDK ``udpin`` answers the source address).
-- HEARTBEAT 1 Hz, and at once when the arming state or the mode changes: MAV_TYPE_HEXAROTOR,
-  MAV_AUTOPILOT_PX4 (MAVSDK decodes flight modes only for PX4/ArduPilot), base_mode custom | armed,
-  PX4 custom_mode.
+- HEARTBEAT 1 Hz, also every second of simulation time (faster than real time) and at once when
+  the arming state or the mode changes: MAV_TYPE_HEXAROTOR, MAV_AUTOPILOT_PX4 (MAVSDK decodes
+  flight modes only for PX4/ArduPilot), base_mode custom | armed, PX4 custom_mode.
 - SYS_STATUS: MAVSDK's health: gyro/accel/mag from the sensor bits, global AND local position
   from the GPS bit (present & enabled & healthy), "armable" from PREARM_CHECK; receiving
   LOCAL_POSITION_NED also sets local-position health, so it is sent only while valid.
@@ -92,6 +92,8 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_VFR_HUD: 4.0,
     mavlink.MAVLINK_MSG_ID_ALTITUDE: 5.0,
 }
+#: HEARTBEAT also goes out after this much SIMULATION time (us; PX4's 1 Hz on its lockstep clock).
+HEARTBEAT_SIM_INTERVAL_US = 1_000_000
 #: Loop period bound: how late a due stream or a re-request may be (s).
 TICK_S = 0.01
 #: Peers silent for this long are no longer sent to (s).
@@ -164,6 +166,7 @@ class GroundLink:
         self._next_due = {mid: 0.0 for mid in self._intervals_s}
         self._last_mission_current: tuple[int, int, int] | None = None
         self._last_heartbeat_key: tuple | None = None
+        self._heartbeat_sim_us = 0
         self._last_home = None
         self._manual_at: float | None = None
         self._last_sim_time_us = -1
@@ -262,12 +265,16 @@ class GroundLink:
             self._next_due[mavlink.MAVLINK_MSG_ID_MISSION_CURRENT] = now + self._intervals_s.get(
                 mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0)
         beat = (status.armed, status.mode)
-        if beat != self._last_heartbeat_key:
-            # Arming state or mode changed: a HEARTBEAT at once (then 1 Hz again). MAVSDK reads both
-            # from it only, and this link runs on the wall clock: at 20x real time a 1 Hz heartbeat is
-            # 20 s of simulation apart, longer than COM_DISARM_PRFLT, so without this a ground station
-            # that waits to see "armed" before sending the take-off could wait past the auto-disarm.
+        sim_since_beat_us = status.time_us - self._heartbeat_sim_us
+        if beat != self._last_heartbeat_key or not 0 <= sim_since_beat_us < HEARTBEAT_SIM_INTERVAL_US:
+            # Arming state or mode changed, or a second of SIMULATION time passed: a HEARTBEAT now.
+            # MAVSDK reads both from it only, and this link's 1 Hz is wall-clock: at 20x real time
+            # that is 20 s of simulation apart, longer than COM_DISARM_PRFLT (10 s), so a ground
+            # station that waits to see "armed" before sending its take-off could see the vehicle
+            # only after the auto-disarm. PX4 in lockstep sends it per second of simulation time (its
+            # clock is the simulator's); the wall-clock 1 Hz stays the floor for a stalled simulation.
             self._last_heartbeat_key = beat
+            self._heartbeat_sim_us = status.time_us
             self._next_due[mavlink.MAVLINK_MSG_ID_HEARTBEAT] = now
         telemetry = None
         for mid, due in list(self._next_due.items()):
