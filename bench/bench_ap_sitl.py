@@ -20,7 +20,11 @@ flight core measured ~215 us CPU per tick instead of ~120 us on the same recorde
 (bench/bench_ap_replay.py --separate, with and without --cpu). ``auto`` declines on a loaded
 machine (1-minute load above cores - 1), as the runner does; the last line says what was used.
 
+``--autopilot-path DIR`` runs the autopilot from another checkout (e.g. a ``git worktree`` of an
+older commit) against this checkout's plant: an A/B of an autopilot change.
+
     .venv/bin/python bench/bench_ap_sitl.py [--hover 60] [--instance 12] [--profile DIR] [--lockstep-cpu auto|none|N]
+        [--autopilot-path DIR]
 """
 
 from __future__ import annotations
@@ -44,11 +48,16 @@ TARGET_X = 20.0
 TICK_S = 0.004  # one IMU period: one HIL_SENSOR / HIL_ACTUATOR_CONTROLS round trip
 
 
-def start(args: list[str], log: Path, profile: Path | None = None) -> subprocess.Popen:
+def start(args: list[str], log: Path, profile: Path | None = None, pythonpath: Path | None = None) -> subprocess.Popen:
     cmd = CLI + args if profile is None else [sys.executable, "-m", "cProfile", "-o", str(profile),
                                                str(CLI_SCRIPT), *args]
+    env = None
+    if pythonpath is not None:  # another checkout's atdm_sitl first on the path (A/B of a change)
+        paths = [str(pythonpath), os.environ.get("PYTHONPATH", "")]
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in paths if p))
+    # cwd outside any checkout: `python -c` puts the cwd first on sys.path, ahead of PYTHONPATH.
     return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=open(log, "wb"), stderr=subprocess.STDOUT,
-                            start_new_session=True)
+                            start_new_session=True, env=env, cwd=log.parent)
 
 
 def cpu_s(pid: int) -> float:
@@ -273,6 +282,9 @@ def main() -> None:
                         help="co-locate the plant's simulation thread and the autopilot's flight-core thread "
                              "on one core, as `atdm-sitl run` does for the embedded autopilot (auto: the "
                              "runner's policy for it; none: each process on any core)")
+    parser.add_argument("--autopilot-path", type=Path, default=None, metavar="DIR",
+                        help="run the autopilot from another checkout (its atdm_sitl first on PYTHONPATH), the "
+                             "plant from this one: an A/B of an autopilot change on the same plant")
     args = parser.parse_args()
     from atdm_sitl.sim import affinity
 
@@ -285,7 +297,8 @@ def main() -> None:
     prof = (lambda name: None) if args.profile is None else (lambda name: args.profile / f"{name}.prof")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        autopilot = start(["autopilot", "--instance", str(args.instance)], tmp / "autopilot.log", prof("autopilot"))
+        autopilot = start(["autopilot", "--instance", str(args.instance)], tmp / "autopilot.log", prof("autopilot"),
+                          args.autopilot_path)
         plant = start(["run", "--autopilot", "external", "--instance", str(args.instance), "--duration", "100000",
                        "--lockstep-cpu", "none" if cpu is None else str(cpu),
                        "--out", str(tmp / "run")], tmp / "plant.log", prof("plant"))
