@@ -298,6 +298,7 @@ def replay(path: Path, out: Path | None, *, separate: bool = False, cpu: int | N
     armed = log["armed"]
     res = {"ticks": n, "armed_ticks": int(armed.sum()),
            "core_mean_us": float(total.mean()), "core_median_us": float(np.median(total)),
+           "core_max_us": float(total.max()),  # a compile in flight would show here (ms)
            "armed_core_mean_us": float(total[armed].mean()) if armed.any() else float("nan"),
            "receive_mean_us": float(t_rx.mean() * 1e6), "step_mean_us": float(t_step.mean() * 1e6),
            "reply_mean_us": float(t_tx.mean() * 1e6),

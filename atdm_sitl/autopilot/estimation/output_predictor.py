@@ -38,6 +38,11 @@ class ImuDownSampler:
     def __init__(self, target_dt_s: float, nominal_imu_dt_s: float) -> None:
         self.target_dt_s = float(target_dt_s)
         self._d = np.zeros(kn.D_SIZE)
+        # Compile (or load from numba's cache) now, on scratch state, not at the first aligned frame,
+        # where it would stall the lockstep for up to seconds.
+        self._d[kn.D_AVG_DT] = nominal_imu_dt_s
+        kn.downsample_add(self._d, np.zeros(3), np.zeros(3), nominal_imu_dt_s, self.target_dt_s)
+        self._d[:] = 0.0
         self._d[kn.D_AVG_DT] = nominal_imu_dt_s
         self.reset()
 
@@ -71,6 +76,10 @@ class OutputPredictor:
         self.tau_vel_s = float(tau_vel_s)
         self.tau_pos_s = float(tau_pos_s)
         self.state = np.zeros(kn.X_SIZE)
+        self.reset((1.0, 0.0, 0.0, 0.0), [0.0] * 3, [0.0] * 3)
+        # Compile (or load from the cache) now, as ImuDownSampler does; then start over.
+        self.update(np.zeros(3), np.zeros(3), 0.004, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        self.correct((1.0, 0.0, 0.0, 0.0), [0.0] * 3, [0.0] * 3, 0.008)
         self.reset((1.0, 0.0, 0.0, 0.0), [0.0] * 3, [0.0] * 3)
 
     def reset(self, quat: tuple, vel: list, pos: list) -> None:
