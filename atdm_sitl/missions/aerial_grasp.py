@@ -158,6 +158,12 @@ SEAT_SINK_M = 0.01
 #: Level: the hand (the drives' reported angles) within this of the body's vertical before opening
 #: (rad; our margin: a sixth of the 31 deg at which the box would fall on its side).
 LEVEL_TOL_RAD = math.radians(5.0)
+#: Before opening, the vehicle settles this long (s of simulation time) with the press off; after
+#: opening, the arm raises the open hand this far (m, in the body frame: the hand tilts ~12 deg) above
+#: the object's top before the vehicle climbs (the box is 5 cm tall, the tips at most ~1 cm above
+#: its bottom once seated).
+RELEASE_SETTLE_S = 1.5
+RELEASE_CLEAR_M = 0.07
 #: Put-down attempts: stalls that are not seats before the mission gives up (each costs ~3 s of
 #: simulation time; the lowering goes on during the press).
 PUT_DOWN_ATTEMPTS = 8
@@ -168,6 +174,10 @@ PUT_DOWN_ATTEMPTS = 8
 #: closed on the box's top 3 mm; with 3 cm the hand left the pedestal by 1.5-3 cm at the ringing's
 #: tops (the box then held by its top 3 cm). 4 cm: the controller's mean push (~1-2 N) on the hand.
 PICK_PRESS_M = 0.04
+#: The close waits (ArmTracker.move tips_within_m) while the tips are further than CLOSE_WITHIN_M
+#: from the object horizontally (the fingers' margin is +-41 mm: half of it), at most GATE_MAX_S.
+CLOSE_WITHIN_M = 0.015
+GATE_MAX_S = 8.0
 #: Grasp attempts at the pick (a miss: the gripper closed on nothing; then the search again).
 PICK_ATTEMPTS = 2
 #: After the lift by the arm, the UAV climbs this much before it flies (m): the object clears the
@@ -540,7 +550,7 @@ class ArmTracker:
 
     async def move(self, start_ned: np.ndarray, end_ned: np.ndarray, gripper: float | tuple[float, float],
                    duration_s: float, *, hover_ned: np.ndarray | None = None, timeout_s: float = 60.0,
-                   vehicle_down_ref_m: float | None = None) -> None:
+                   vehicle_down_ref_m: float | None = None, tips_within_m: float | None = None) -> None:
         """Move the tips from start to end (scenario frame) in duration_s of progress, compensating the
         vehicle's motion. Progress advances only while the vehicle is within DESCEND_WITHIN_M of
         ``hover_ned`` (when given). ArmBlockedError when the drives do not follow (a contact).
@@ -550,7 +560,14 @@ class ArmTracker:
         props the vehicle, whose height estimate drifted 1.5-2 cm off the truth within the few seconds
         of a close, and holding the tips at a height by that estimate lifted them 2-4.6 cm off the
         pedestal while the fingers closed: they squeezed the box's top and pushed it out (measured,
-        seed 0)."""
+        seed 0).
+
+        ``tips_within_m``: progress also waits while the tips (the drives' reports and the estimate)
+        are further than this from the target horizontally, for at most GATE_MAX_S in all: the close
+        starts only with the hand over the object. (With the script's loop slowed by a loaded machine
+        the compensation lags the hover's wander: the hand stood 3-4 cm behind the box, as the script
+        saw, for the first 1.5 s of a close, and the finger pushed the box away: measured, seed 24
+        beside two busy processes.)"""
         period = 1.0 / ARM_RATE_HZ
         g0, g1 = gripper if isinstance(gripper, tuple) else (gripper, gripper)
         last = time.monotonic()
@@ -558,6 +575,7 @@ class ArmTracker:
         progress_s = 0.0
         blocked = 0
         seed = self.arm.q[:4].copy()
+        gated_s = 0.0
         log.info("arm: tips %s -> %s in %.1f s, gripper %.2f; vehicle at %s (autopilot time %.2f s)",
                  np.round(start_ned, 3).tolist(), np.round(end_ned, 3).tolist(), duration_s, g1,
                  np.round(self.feed.position_ned_m, 3).tolist(), self.feed.attitude_time_us * 1e-6)
@@ -567,8 +585,16 @@ class ArmTracker:
                 raise MissionError(f"the vehicle did not stay within {DESCEND_WITHIN_M} m of its hover point "
                                    f"long enough to move the arm in {timeout_s:g} s")
             off = 0.0 if hover_ned is None else float(np.linalg.norm((self.feed.position_ned_m - hover_ned)[:2]))
-            if off < DESCEND_WITHIN_M:
+            ahead = start_ned + (end_ned - start_ned) * (min(1.0, progress_s / duration_s) if duration_s > 0 else 1.0)
+            behind = 0.0 if tips_within_m is None else float(np.linalg.norm((self.tips_ned() - ahead)[:2]))
+            if off < DESCEND_WITHIN_M and (tips_within_m is None or behind < tips_within_m):
                 progress_s += now - last
+            elif off < DESCEND_WITHIN_M:
+                gated_s += now - last
+                if gated_s > GATE_MAX_S:
+                    log.warning("arm: the tips stayed %.1f cm from the target for %.0f s; going on", behind * 100,
+                                GATE_MAX_S)
+                    tips_within_m = None
             last = now
             s = min(1.0, progress_s / duration_s) if duration_s > 0 else 1.0
             target = start_ned + (end_ned - start_ned) * s
@@ -796,11 +822,19 @@ class ArmTracker:
         log.info("put-down: level (hand %.1f deg off vertical); opening", math.degrees(tilt))
         # The press off before the fingers let go (the vehicle holds where the seated object holds it):
         # pressing on, it dropped 3.5 cm onto the open fingers' tips, 10-14 N on the pedestal (measured).
+        # After several presses the controller had wound up to ~17 N on the hand: let it unwind.
         sp[2] = float(feed.position_ned_m[2]) + offset0
         await set_hover(sp)
+        await settle(RELEASE_SETTLE_S, SETTLE_DRIFT_M, 2 * RELEASE_SETTLE_S)
         await _joint_move(arm, NOMINAL_ANGLES_RAD, OPEN, 1.5)
         arm.state = await asyncio.to_thread(arm.ctl.read)
         self.record("opened", tips_target())
+        # The open hand up and clear of the object by the ARM before the vehicle moves: unloaded, the
+        # vehicle lurched 10 cm forward as it climbed and the low hand swept the box over (measured,
+        # seed 0 beside two busy processes).
+        clear_rad, _ = geo.solve(geo.tip_body_frd(NOMINAL_ANGLES_RAD) - np.array([0.0, 0.0, RELEASE_CLEAR_M]),
+                                 np.zeros(3), np.eye(3), NOMINAL_ANGLES_RAD, iterations=60)
+        await _joint_move(arm, clear_rad, OPEN, 1.0)
         return touch, sp.copy()
 
     async def hold(self, tip_ned: np.ndarray, gripper: float | tuple[float, float], duration_s: float, *,
@@ -967,7 +1001,8 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                     # The tips' height follows the vehicle's from here (ArmTracker.move's vehicle_down_ref_m).
                     grasp = np.array([centre[0], centre[1], touch[2]]) + GRASP_ABOVE_SURFACE_M * up
                     ref = float(hover_grasp[2]) - PICK_PRESS_M  # the vehicle's estimated down at the touch
-                    await tracker.move(grasp, grasp, (OPEN, CLOSED), 1.5, vehicle_down_ref_m=ref)
+                    await tracker.move(grasp, grasp, (OPEN, CLOSED), 1.5, vehicle_down_ref_m=ref,
+                                       tips_within_m=CLOSE_WITHIN_M)
                     await tracker.hold(grasp, CLOSED, 0.5, vehicle_down_ref_m=ref)
                     state = arm.state = await asyncio.to_thread(arm.ctl.read)
                     tracker.record("closed", grasp)
