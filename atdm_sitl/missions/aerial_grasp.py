@@ -21,7 +21,9 @@ Precision (what it takes for a parallel gripper to close on a 30 mm box from a h
 - The vertical search is carried by the VEHICLE (:meth:`ArmTracker.descend`): from a hover where
   the tips hang well above the object, the hover setpoint goes down at DESCENT_SPEED_M_S while the
   arm keeps the tips over the object at its nominal posture, until the tips stand on the pedestal
-  beside the object (the open fingers straddle it); the gripper closes right there. From a fixed
+  beside the object (the open fingers straddle it); the gripper closes right there, the vehicle
+  pressing the hand onto the pedestal (PICK_PRESS_M) and the tips' height held relative to the
+  vehicle, once the tips are over the object (CLOSE_WITHIN_M). From a fixed
   hover the arm reaches only ~+-5 cm up or down with the hand vertical, less than the altitude
   estimate's error (4-7 cm measured); an arm-only search saturated the IK at the wrist limit and put
   the tips 3-8 cm short horizontally (bench/grasp_decomposition.py, which splits the tips' error
@@ -137,10 +139,10 @@ PUT_DOWN_BELOW_M = 0.12
 #: ... until the vehicle STALLS: over STALL_S of simulation time its estimate went down less than
 #: STALL_DESCENT_M while its setpoint stayed at least STALL_GAP_M further below it than at the start
 #: (following freely it goes down ~2 cm in that time; the estimate's vertical noise on RTK is a few
-#: mm, but the vehicle may also bob by +-1.5-2 cm with a 4-5 s period: measured, seed 0 — a stall
-#: is only a candidate, the press below decides). Simulation-time windows, not ticks: the script's loop runs at 4-8 Hz of wall clock
-#: whatever the simulation's speed, so a count of ticks is a different time span on a quiet and on
-#: a loaded machine.
+#: mm, but the vehicle may also bob by +-1.5-2 cm with a 4-5 s period: measured, seed 0 -- a stall
+#: is only a candidate, the press below decides). Simulation-time windows, not ticks: the script's
+#: loop runs at 4-8 Hz of wall clock whatever the simulation's speed, so a count of ticks is a
+#: different time span on a quiet and on a loaded machine.
 STALL_S = 1.5
 STALL_DESCENT_M = 0.005
 STALL_GAP_M = 0.01
@@ -159,7 +161,7 @@ SEAT_SINK_M = 0.01
 #: (rad; our margin: a sixth of the 31 deg at which the box would fall on its side).
 LEVEL_TOL_RAD = math.radians(5.0)
 #: Before opening, the vehicle settles this long (s of simulation time) with the press off; after
-#: opening, the arm raises the open hand this far (m, in the body frame: the hand tilts ~12 deg) above
+#: opening, the arm raises the open hand this far (m, in the body frame: the hand tilts ~10 deg) above
 #: the object's top before the vehicle climbs (the box is 5 cm tall, the tips at most ~1 cm above
 #: its bottom once seated).
 RELEASE_SETTLE_S = 1.5
@@ -801,7 +803,8 @@ class ArmTracker:
                     break
             if z_max - z_stall < SEAT_SINK_M:
                 log.info("put-down: seated at %s (pressed %.1f cm for %.1f s, the vehicle sank %.1f cm)",
-                         np.round(touch, 3).tolist(), (sp[2] - z_stall - offset0) * 100, SEAT_S, (z_max - z_stall) * 100)
+                         np.round(touch, 3).tolist(), (sp[2] - z_stall - offset0) * 100, SEAT_S,
+                         (z_max - z_stall) * 100)
                 break
             log.warning("put-down: stalled but not seated (pressed, the vehicle sank %.1f cm); lowering on",
                         (z_max - z_stall) * 100)
@@ -1044,7 +1047,8 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 seek_end = place_grasp + PUT_DOWN_BELOW_M * -up - tip_offset
                 found = await tracker.put_down(set_hover, start, seek_end)
                 if found is None:
-                    raise MissionError(f"the {box.name} touched nothing down to {np.round(seek_end, 3).tolist()} (hover)")
+                    raise MissionError(f"the {box.name} touched nothing down to "
+                                       f"{np.round(seek_end, 3).tolist()} (hover)")
                 touch, hover_place = found
                 place_offset = float(touch[2] - place_grasp[2]) + pick_offset
                 # Away: the open fingers straight up (the vehicle climbs), then stow.
