@@ -116,6 +116,12 @@ def test_arm_geometry_matches_the_mujoco_end_effector(vehicle):
         r_ned_frd = rot_nwu_flu_to_ned_frd(quat_wxyz_to_matrix(d.body("uav").xquat))
         model_tip = geo.tip_ned(th, nwu_to_ned(d.body("uav").xpos), r_ned_frd)
         assert model_tip == pytest.approx(nwu_to_ned(d.site("end_effector").xpos), abs=1e-6)
+        # The put-down's level check: the hand's axis (palm to tips) against the body's down axis.
+        axis = d.site("end_effector").xpos - d.geom("palm").xpos
+        down = -d.body("uav").xmat.reshape(3, 3)[:, 2]
+        tilt = math.acos(float(axis @ down) / float(np.linalg.norm(axis)))
+        assert geo.hand_tilt_rad(th) == pytest.approx(tilt, abs=1e-6)
+    assert geo.hand_tilt_rad(ag.NOMINAL_ANGLES_RAD) == pytest.approx(0.0, abs=1e-6)  # the nominal hand: vertical
 
 
 def test_ik_compensates_the_hover_wander_within_the_limits(vehicle):
@@ -167,21 +173,18 @@ def _stop_session(proc, timeout_s: float = 30.0) -> None:
         raise
 
 
-#: Seeds of the end-to-end flight: one in CI (each flight takes ~1.5 min of wall time);
-#: ATDM_GRASP_SEEDS="0,1,2,3,4" for the repeatability runs.
+#: Seeds of the end-to-end flight: one in CI (a flight takes ~1 min of wall time on 2 cores);
+#: ATDM_GRASP_SEEDS="0,1,2,3,4" for the repeatability runs (README, Known limits: the measured set).
 GRASP_SEEDS = [int(x) for x in os.environ.get("ATDM_GRASP_SEEDS", "0").split(",") if x.strip()]
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "passes in most flights, not all: 14 of 15 seeds (0-9, 20-24) with GPS as the height reference on "
-    "the RTK fix; seed 20 put the box down 1 cm high (resting on an edge). Before the RTK height "
-    "reference 7 of 10: false touches while the drives lag, or the hand ~3 cm behind the box. "
-    "bench/grasp_decomposition.py --replay on the session directory shows where the error came from"))
 @pytest.mark.parametrize("seed", GRASP_SEEDS)
 def test_aerial_grasp_carries_the_box_to_the_place_pedestal(tmp_path, seed):
     """Ground truth from MuJoCo (the plant side records the box, not the script): the box rose off the
     pick pedestal, was in the air between the pedestals, ended upright on the place pedestal within
-    the scenario's tolerance, and the vehicle landed near home and disarmed (fly() returns only then)."""
+    the scenario's tolerance, and the vehicle landed near home and disarmed (fly() returns only then).
+    A failed flight keeps its session directory (truth.npz, trace.pkl) for
+    ``bench/grasp_decomposition.py --replay DIR``."""
     out, proc = _start_session(tmp_path, 73, seed)
     try:
         buses = out / "buses.json"
