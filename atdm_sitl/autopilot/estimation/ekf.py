@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atdm_sitl.autopilot.estimation import kernel as kn
+from atdm_sitl.autopilot.estimation.kernel import quat_exp
 
 N_STATES = 15
 #: Indices of the error state, for building measurement Jacobians.
@@ -76,16 +77,6 @@ def quat_multiply(p: tuple, q: tuple) -> tuple:
             pw * qx + px * qw + py * qz - pz * qy,
             pw * qy - px * qz + py * qw + pz * qx,
             pw * qz + px * qy - py * qx + pz * qw)
-
-
-def quat_exp(x: float, y: float, z: float) -> tuple:
-    """Unit quaternion of a rotation vector (rad)."""
-    angle = math.sqrt(x * x + y * y + z * z)
-    if angle < 1e-9:
-        n = math.sqrt(1.0 + 0.25 * angle * angle)
-        return (1.0 / n, 0.5 * x / n, 0.5 * y / n, 0.5 * z / n)
-    s = math.sin(0.5 * angle) / angle
-    return (math.cos(0.5 * angle), s * x, s * y, s * z)
 
 
 def quat_normalise(q: tuple) -> tuple:

@@ -121,7 +121,7 @@ def fuse_two(p, ph, i, j, hi, hj, innovation, variance, gate_sigma, dx):
 
 
 # ---- the output predictor and the IMU down-sampler, per IMU sample -----------------------------------
-# The quaternion helpers are :mod:`.ekf`'s scalar ones, restated here so that this module's cache
+# quat_exp lives here, not in :mod:`.ekf` (which uses it from Python too), so that this module's cache
 # depends on this file alone (numba keys a cache on the compiled function's own file).
 
 #: OutputPredictor state layout (one float64 array).
@@ -133,7 +133,8 @@ D_SIZE = 9
 
 
 @njit(cache=True)
-def _quat_exp(x, y, z):
+def quat_exp(x, y, z):
+    """Unit quaternion (w, x, y, z) of a rotation vector (rad)."""
     angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-9:
         n = math.sqrt(1.0 + 0.25 * angle * angle)
@@ -150,7 +151,7 @@ def output_update(x, gyro, accel, dt, bg0, bg1, bg2, ba0, ba1, ba2, gravity):
     wx, wy, wz = gyro[0] - bg0, gyro[1] - bg1, gyro[2] - bg2
     cx, cy, cz = x[X_ATT_CORR], x[X_ATT_CORR + 1], x[X_ATT_CORR + 2]
     pw, px, py, pz = x[X_QUAT], x[X_QUAT + 1], x[X_QUAT + 2], x[X_QUAT + 3]
-    qw, qx, qy, qz = _quat_exp(wx * dt + cx, wy * dt + cy, wz * dt + cz)
+    qw, qx, qy, qz = quat_exp(wx * dt + cx, wy * dt + cy, wz * dt + cz)
     # quat_normalise(quat_multiply(p, q))
     w = pw * qw - px * qx - py * qy - pz * qz
     i = pw * qx + px * qw + py * qz - pz * qy
