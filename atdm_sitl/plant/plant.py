@@ -93,7 +93,6 @@ class Plant:
         self._hinge_qpos = np.array([m.jnt_qposadr[j] for j in self._hinges])
         self._hinge_dof = np.array([m.jnt_dofadr[j] for j in self._hinges])
         self._finger_qpos = m.jnt_qposadr[_resolve(m, J, "finger_left")]
-        self._free_qpos = None if scene.fix_uav else m.jnt_qposadr[_resolve(m, J, "uav_free")]
         self._free_dof = None if scene.fix_uav else m.jnt_dofadr[_resolve(m, J, "uav_free")]
         adr = lambda name: m.sensor_adr[_resolve(m, SE, name)]  # noqa: E731 - local shorthand
         self._s_force, self._s_torque, self._s_acc, self._s_gyro = (adr("mount_force"), adr("mount_torque"),
@@ -352,7 +351,7 @@ class Plant:
         self._forward()
         pos_nwu, vel_nwu, acc_nwu, quat, w_flu, sf_flu = self._truth_views
         return VehicleTruth(
-            time_us=self._step_count * self._dt_us,
+            time_us=self.time_us,
             position_ned_m=nwu_to_ned(pos_nwu),
             velocity_ned_m_s=nwu_to_ned(vel_nwu),
             acceleration_ned_m_s2=nwu_to_ned(acc_nwu),

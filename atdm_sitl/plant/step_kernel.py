@@ -281,7 +281,6 @@ def servo_serial_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge
     serial_arm_forces(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, motor, ext_n_m, shaft_ratio)
 
 
-
 # ---- n physics steps in one call (MuJoCo's C step functions, atdm_sitl.plant.mujoco_c) ----------
 
 
