@@ -233,43 +233,23 @@ class HilClient:
         msgs = self._codec.decode(data)
         frames: list[SensorFrame] = []
         consumed: set[int] = set()
-        sensor_t, gps_t = hm.HilSensor, hm.HilGps
+        # Hand-decoded (hm.HilSensor / hm.HilGps) or pymavlink's (a frame the fast path did not take:
+        # split across reads, signed, ...), the same rules for both.
         for i, msg in enumerate(msgs):
-            t = type(msg)
-            if t is sensor_t:
-                if msg.sensor_id != 0:
-                    continue
+            if _is_sensor(msg, id_zero=True):
                 # A GPS that follows this sensor in the same burst belongs to its tick.
                 for j in range(i + 1, len(msgs)):
                     nxt = msgs[j]
-                    tn = type(nxt)
-                    if tn is sensor_t or _is_pymavlink(nxt, "HIL_SENSOR"):
+                    if _is_sensor(nxt):
                         break
-                    if (tn is gps_t and nxt.gps_id == 0) or _is_pymavlink(nxt, "HIL_GPS", gps_id=True):
+                    if _is_gps(nxt):
                         self._pending_gps = _gps_of(nxt)
                         consumed.add(j)
                 gps, self._pending_gps = self._pending_gps, None
-                frames.append(sensor_frame_fast(msg, gps))
+                frames.append(sensor_frame_fast(msg, gps) if type(msg) is hm.HilSensor else sensor_frame(msg, gps))
                 self.frames_in += 1
-            elif t is gps_t:
-                if msg.gps_id == 0 and i not in consumed:
-                    self._pending_gps = gps_sample_fast(msg)
-            else:
-                # pymavlink's (a frame the fast path did not take: split across reads, signed, ...).
-                name = msg.get_type()
-                if name == "HIL_GPS" and getattr(msg, "id", 0) == 0 and i not in consumed:
-                    self._pending_gps = gps_sample(msg)
-                elif name == "HIL_SENSOR" and getattr(msg, "id", 0) == 0:
-                    for j in range(i + 1, len(msgs)):
-                        nxt = msgs[j]
-                        if type(nxt) is sensor_t or _is_pymavlink(nxt, "HIL_SENSOR"):
-                            break
-                        if (type(nxt) is gps_t and nxt.gps_id == 0) or _is_pymavlink(nxt, "HIL_GPS", gps_id=True):
-                            self._pending_gps = _gps_of(nxt)
-                            consumed.add(j)
-                    gps, self._pending_gps = self._pending_gps, None
-                    frames.append(sensor_frame(msg, gps))
-                    self.frames_in += 1
+            elif i not in consumed and _is_gps(msg):
+                self._pending_gps = _gps_of(msg)
             # HIL_STATE_QUATERNION (ground truth) and COMMAND_ACK are deliberately ignored.
         return frames
 
@@ -308,11 +288,24 @@ class HilClient:
         return True
 
 
-
-def _is_pymavlink(msg, name: str, *, gps_id: bool = False) -> bool:
-    """A pymavlink message of type ``name`` (with id 0 when ``gps_id``)."""
+def _is_pymavlink(msg, name: str, *, id_zero: bool = False) -> bool:
+    """A pymavlink message of type ``name`` (with id 0 when ``id_zero``)."""
     get_type = getattr(msg, "get_type", None)
-    return get_type is not None and get_type() == name and (not gps_id or getattr(msg, "id", 0) == 0)
+    return get_type is not None and get_type() == name and (not id_zero or getattr(msg, "id", 0) == 0)
+
+
+def _is_sensor(msg, *, id_zero: bool = False) -> bool:
+    """A HIL_SENSOR, either decoding (of sensor id 0 when ``id_zero``)."""
+    if type(msg) is hm.HilSensor:
+        return not id_zero or msg.sensor_id == 0
+    return _is_pymavlink(msg, "HIL_SENSOR", id_zero=id_zero)
+
+
+def _is_gps(msg) -> bool:
+    """A HIL_GPS of receiver 0, either decoding."""
+    if type(msg) is hm.HilGps:
+        return msg.gps_id == 0
+    return _is_pymavlink(msg, "HIL_GPS", id_zero=True)
 
 
 def _gps_of(msg) -> GpsSample:
