@@ -40,6 +40,7 @@ import os
 import socket
 import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -271,6 +272,24 @@ def _echo_peer(params: EchoPeerParams, ready) -> None:
             sock.sendall(out)
 
 
+@contextmanager
+def _echo_peer_running(plant, server, cpu: int | None):
+    """The echo peer process (:func:`_echo_peer`, flying ``plant``'s vehicle) connecting to ``server``
+    for the with-block; afterwards the connection is closed (the peer exits on EOF) and the process
+    reaped, terminated if it did not exit."""
+    ctx = mp.get_context("spawn")
+    ready = ctx.Event()  # held here while the child starts: it unpickles the event's semaphore
+    peer = ctx.Process(target=_echo_peer, args=(echo_peer_params(plant, server.port, cpu), ready), daemon=True)
+    peer.start()
+    try:
+        yield peer
+    finally:
+        server.disconnect()
+        peer.join(5.0)
+        if peer.is_alive():
+            peer.terminate()
+
+
 def _hovering_plant(vehicle):
     """A plant in the benchmark's flight state: at BENCH_ALTITUDE_M, rotors spun up to hover, arm
     forces of the stowed arm applied; returns (plant, its MuJoCo state snapshot)."""
@@ -374,11 +393,7 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
     with HilServer(0) as server:
         sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(0))
         loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), config=LockstepConfig(connect_timeout_s=20))
-        ctx = mp.get_context("spawn")
-        ready = ctx.Event()
-        peer = ctx.Process(target=_echo_peer, args=(echo_peer_params(plant, server.port, cpu), ready), daemon=True)
-        peer.start()
-        try:
+        with _echo_peer_running(plant, server, cpu) as peer:
             loop.run(0.05)  # connect; the free-run phase is paced at real time, not measured
             if not loop.lockstep:
                 loop.run(0.5)
@@ -402,11 +417,6 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
             peer_cpu = _process_cpu_s(peer.pid) - peer_cpu0
             wall = sum(loop_walls)
             truth = plant.truth()
-        finally:
-            server.disconnect()
-            peer.join(5.0)
-            if peer.is_alive():
-                peer.terminate()
     per_sim = wall / sim_s
     height_m = -float(truth.position_ned_m[2])
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -451,40 +461,30 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
     # A level IMU reading with mag and baro: the payload of a typical tick (the peer reads only the time).
     values = (0, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 1013.0, 0.0, 10.0, 15.0,
               hm.FIELDS_ACCEL | hm.FIELDS_GYRO | hm.FIELDS_MAG | hm.FIELDS_BARO, 0)
-    with HilServer(0) as server:
-        ctx = mp.get_context("spawn")
-        ready = ctx.Event()
-        peer = ctx.Process(target=_echo_peer, args=(echo_peer_params(plant, server.port, cpu), ready), daemon=True)
-        peer.start()
-        try:
-            if not server.accept(20.0):
-                return Figure("hil_floor", "echo peer did not connect", float("nan"), "x real time")
-            server.receive(1.0)  # its handshake
-            floor_walls, bare_walls, done_s, seq, t_us = [], [], 0.0, 0, 0
-            with ThreadPin(cpu):
-                while done_s < sim_s - 1e-9:
-                    ticks = max(1, round(min(_CHUNK_S, sim_s - done_s) / 0.004))
-                    start = time.perf_counter()
-                    for k in range(ticks):
-                        if k % (_RESTART_STEPS // 4) == 0:
-                            mujoco.mj_setState(m, d, snapshot, spec)  # stay in the hover state
-                        t_us += 4000
-                        server.send(pack_frame(hm.HIL_SENSOR, seq, 1, 200, (t_us, *values[1:])), 1.0)
-                        seq = (seq + 1) & 0xFF
-                        reply = server.receive(0.25)
-                        while server.connected and (len(reply) < HEADER_LEN_V2
-                                                    or len(reply) < HEADER_LEN_V2 + reply[1] + 2):
-                            reply += server.receive(0.25)
-                        for _ in range(4):
-                            mujoco.mj_step(m, d)
-                    floor_walls.append(time.perf_counter() - start)
-                    bare_walls.append(_bare_steps_wall(reference, snapshot, 4 * ticks)[0])
-                    done_s += ticks * 0.004
-        finally:
-            server.disconnect()
-            peer.join(5.0)
-            if peer.is_alive():
-                peer.terminate()
+    with HilServer(0) as server, _echo_peer_running(plant, server, cpu):
+        if not server.accept(20.0):
+            return Figure("hil_floor", "echo peer did not connect", float("nan"), "x real time")
+        server.receive(1.0)  # its handshake
+        floor_walls, bare_walls, done_s, seq, t_us = [], [], 0.0, 0, 0
+        with ThreadPin(cpu):
+            while done_s < sim_s - 1e-9:
+                ticks = max(1, round(min(_CHUNK_S, sim_s - done_s) / 0.004))
+                start = time.perf_counter()
+                for k in range(ticks):
+                    if k % (_RESTART_STEPS // 4) == 0:
+                        mujoco.mj_setState(m, d, snapshot, spec)  # stay in the hover state
+                    t_us += 4000
+                    server.send(pack_frame(hm.HIL_SENSOR, seq, 1, 200, (t_us, *values[1:])), 1.0)
+                    seq = (seq + 1) & 0xFF
+                    reply = server.receive(0.25)
+                    while server.connected and (len(reply) < HEADER_LEN_V2
+                                                or len(reply) < HEADER_LEN_V2 + reply[1] + 2):
+                        reply += server.receive(0.25)
+                    for _ in range(4):
+                        mujoco.mj_step(m, d)
+                floor_walls.append(time.perf_counter() - start)
+                bare_walls.append(_bare_steps_wall(reference, snapshot, 4 * ticks)[0])
+                done_s += ticks * 0.004
     ratios = sorted(f / b for f, b in zip(floor_walls, bare_walls))
     pin = f"co-located on cpu {cpu}" if cpu is not None else "not pinned"
     return Figure("hil_floor", f"lower bound of any bridge vs the echo peer: 4 bare mj_step + one lockstep round "
