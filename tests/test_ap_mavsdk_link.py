@@ -103,6 +103,10 @@ def test_connect_health_arming_refused_then_takeoff_land_disarm():
             await action.arm()
             assert await first_value(telemetry.subscribe_armed(), bool)
             assert await action.get_takeoff_altitude() == pytest.approx(2.5)
+            # MAVSDK hands out landed-state updates at 1 Hz unless asked for more, and the take-off
+            # (2.5 m at 3x real time) can fall between two of them: ask for 10 Hz, as a ground station
+            # watching a short state does (SET_MESSAGE_INTERVAL on EXTENDED_SYS_STATE).
+            await telemetry.set_rate_landed_state(10.0)
             taking_off = asyncio.create_task(first_value(telemetry.subscribe_landed_state(),
                                                          lambda s: s == LandedState.TAKING_OFF))
             await asyncio.sleep(0.3)
