@@ -13,7 +13,8 @@ row                         what                                               t
                             truth, hovering
 ``hil_echo``                plant + sensors + HIL server in lockstep against   >= 40x real time; bridge
                             an echo peer process that keeps it hovering;       <= 3x the physics
-                            both on one core (``--lockstep-cpu auto``)
+                            placed like the embedded autopilot
+                            (``--lockstep-cpu auto``)
 ``hil_floor``               4 bare mj_step + one lockstep round trip with the  (the ceiling of hil_echo)
                             echo peer per tick, no bridge work
 ``sitl_embedded``           ``run_session`` with the embedded autopilot        >= 20x real time
@@ -115,6 +116,8 @@ class EchoPeerParams:
 
     port: int
     cpu: int | None
+    #: How long the peer polls for the next HIL_SENSOR before it sleeps (the spread placement).
+    busy_wait_s: float
     mass_kg: float
     inertia_kg_m2: tuple[float, float, float]  # rotational diagonal of the vehicle's mass matrix
     mixer: tuple[tuple[float, float, float, float], ...]  # rotor thrust = mixer @ (T, tau_x, tau_y, tau_z)
@@ -124,7 +127,7 @@ class EchoPeerParams:
     ground_truth_interval_us: int = 5000
 
 
-def echo_peer_params(plant, port: int, cpu: int | None) -> EchoPeerParams:
+def echo_peer_params(plant, port: int, cpu: int | None, busy_wait_s: float = 0.0) -> EchoPeerParams:
     """Mass, inertia and mixer of ``plant``'s vehicle for the echo peer's hover controller."""
     import mujoco
 
@@ -140,7 +143,7 @@ def echo_peer_params(plant, port: int, cpu: int | None) -> EchoPeerParams:
     dof = int(plant.model.jnt_dofadr[plant.model.joint("uav_free").id])
     inertia = tuple(float(full[dof + 3 + i, dof + 3 + i]) for i in range(3))
     mass = float(np.sum(plant.model.body_mass))
-    return EchoPeerParams(port, cpu, mass, inertia, tuple(tuple(float(v) for v in row) for row in mixer),
+    return EchoPeerParams(port, cpu, busy_wait_s, mass, inertia, tuple(tuple(float(v) for v in row) for row in mixer),
                           float(rotors.max_thrust_n), float(plant.vehicle.environment.gravity_m_s2))
 
 
@@ -252,34 +255,37 @@ class EchoFlightStack:
 
 def _echo_peer(params: EchoPeerParams, ready) -> None:
     """The echo peer process: :class:`EchoFlightStack` on a TCP client socket; exits on EOF."""
+    from atdm_sitl.mavlink.stream_io import BusyWait, send_all
+
     if params.cpu is not None:
-        os.sched_setaffinity(0, {params.cpu})  # co-located with the plant's simulation thread
+        os.sched_setaffinity(0, {params.cpu})  # the placement's flight-stack core
     stack = EchoFlightStack(params)
     sock = socket.create_connection(("127.0.0.1", params.port), timeout=5.0)
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     sock.sendall(stack.handshake())
-    sock.settimeout(None)  # lockstep: the plant is silent only while it computes; EOF ends the run
+    sock.setblocking(False)
+    wait = BusyWait(params.busy_wait_s)
     ready.set()
     while True:
-        try:
-            data = sock.recv(65536)
-        except OSError:
+        # Lockstep: the plant is silent only while it computes (or while the benchmark runs bare
+        # physics between chunks); EOF ends the run.
+        data = wait.receive(sock, 60.0)
+        if data is None:
             return
-        if not data:
+        out = stack.feed(data) if data else b""
+        if out and send_all(sock, out, 5.0) is None:
             return
-        out = stack.feed(data)
-        if out:
-            sock.sendall(out)
 
 
 @contextmanager
-def _echo_peer_running(plant, server, cpu: int | None):
+def _echo_peer_running(plant, server, placement):
     """The echo peer process (:func:`_echo_peer`, flying ``plant``'s vehicle) connecting to ``server``
     for the with-block; afterwards the connection is closed (the peer exits on EOF) and the process
     reaped, terminated if it did not exit."""
     ctx = mp.get_context("spawn")
     ready = ctx.Event()  # held here while the child starts: it unpickles the event's semaphore
-    peer = ctx.Process(target=_echo_peer, args=(echo_peer_params(plant, server.port, cpu), ready), daemon=True)
+    params = echo_peer_params(plant, server.port, placement.flight_stack_cpu, placement.busy_wait_s)
+    peer = ctx.Process(target=_echo_peer, args=(params, ready), daemon=True)
     peer.start()
     try:
         yield peer
@@ -374,36 +380,36 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
     """Plant + HIL server in lockstep against the echo peer, the vehicle hovering (the flight state of
     :func:`physics`); real-time factor and ratio to bare physics.
 
-    ``lockstep_cpu`` (:mod:`atdm_sitl.sim.affinity`): ``auto`` puts the simulation thread and the peer
-    on one core for the measured run (when the machine has a core to spare), ``none`` leaves both to
-    the scheduler. The ratio to bare physics pairs each 0.2 s chunk of the loop with 0.2 s of bare
+    ``lockstep_cpu`` (:mod:`atdm_sitl.sim.affinity`): where the simulation thread and the peer run and
+    how they wait, resolved as ``atdm-sitl run`` resolves it for the embedded autopilot (``auto``:
+    spread on an idle machine, paired with a core to spare, else left to the scheduler). The ratio to bare physics pairs each 0.2 s chunk of the loop with 0.2 s of bare
     mj_step on the same thread right after it (median over the pairs): on a shared machine that is
     far steadier than dividing by a figure measured seconds earlier (``bare_s_per_sim_s``, also
     shown). If the vehicle does not stay airborne the figures are NaN, not a ground figure.
     """
     from atdm_sitl.mavlink.hil_server import HilServer
     from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
-    from atdm_sitl.sim.affinity import ThreadPin, resolve_lockstep_cpu
+    from atdm_sitl.sim.affinity import ThreadPin, resolve_placement
     from atdm_sitl.sim.arm_channels import ArmChannelMap
     from atdm_sitl.sim.lockstep import LockstepConfig, LockstepLoop
 
-    cpu = resolve_lockstep_cpu(lockstep_cpu, "echo")
+    placement = resolve_placement(lockstep_cpu, "echo")
     plant, _ = _hovering_plant(vehicle)
     reference, snapshot = _hovering_plant(vehicle)  # bare mj_step, same model and flight state
-    with HilServer(0) as server:
+    with HilServer(0, busy_wait_s=placement.busy_wait_s) as server:
         sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(0))
         loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), config=LockstepConfig(connect_timeout_s=20))
-        with _echo_peer_running(plant, server, cpu) as peer:
+        with _echo_peer_running(plant, server, placement) as peer:
             loop.run(0.05)  # connect; the free-run phase is paced at real time, not measured
             if not loop.lockstep:
                 loop.run(0.5)
             # The loop and its reference interleaved in short chunks on the same (pinned or not) thread,
             # so a load spike from another process hits both alike; the ratio is the median of the
-            # per-chunk ratios. The peer is idle (blocked in recv) while the bare chunks run.
+            # per-chunk ratios. The peer is idle (asleep in its wait) while the bare chunks run.
             loop_walls, bare_walls, done_s = [], [], 0.0
             loop_cpu = bare_cpu = 0.0
             peer_cpu0 = _process_cpu_s(peer.pid)
-            with ThreadPin(cpu):
+            with ThreadPin(placement.plant_cpu):
                 while done_s < sim_s - 1e-9:
                     chunk_s = min(_CHUNK_S, sim_s - done_s)
                     t, c = time.perf_counter(), time.thread_time()
@@ -420,7 +426,7 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
     per_sim = wall / sim_s
     height_m = -float(truth.position_ned_m[2])
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    pin = f"co-located on cpu {cpu}" if cpu is not None else f"not pinned (policy {lockstep_cpu}, load {load:.1f})"
+    pin = f"{placement.name} (policy {lockstep_cpu}, load {load:.1f})"
     what = f"plant + HIL server, lockstep vs echo peer, hovering, {pin}"
     if loop.counters.lockstep_timeouts:  # a stalled peer (a very busy machine): the figure includes them
         what += f", {loop.counters.lockstep_timeouts} lockstep timeouts"
@@ -451,9 +457,9 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
     from atdm_sitl.mavlink import hil_messages as hm
     from atdm_sitl.mavlink.codec import HEADER_LEN_V2, pack_frame
     from atdm_sitl.mavlink.hil_server import HilServer
-    from atdm_sitl.sim.affinity import ThreadPin, resolve_lockstep_cpu
+    from atdm_sitl.sim.affinity import ThreadPin, resolve_placement
 
-    cpu = resolve_lockstep_cpu(lockstep_cpu, "echo")
+    placement = resolve_placement(lockstep_cpu, "echo")
     plant, snapshot = _hovering_plant(vehicle)
     reference, _ = _hovering_plant(vehicle)
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -461,12 +467,12 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
     # A level IMU reading with mag and baro: the payload of a typical tick (the peer reads only the time).
     values = (0, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 1013.0, 0.0, 10.0, 15.0,
               hm.FIELDS_ACCEL | hm.FIELDS_GYRO | hm.FIELDS_MAG | hm.FIELDS_BARO, 0)
-    with HilServer(0) as server, _echo_peer_running(plant, server, cpu):
+    with HilServer(0, busy_wait_s=placement.busy_wait_s) as server, _echo_peer_running(plant, server, placement):
         if not server.accept(20.0):
             return Figure("hil_floor", "echo peer did not connect", float("nan"), "x real time")
         server.receive(1.0)  # its handshake
         floor_walls, bare_walls, done_s, seq, t_us = [], [], 0.0, 0, 0
-        with ThreadPin(cpu):
+        with ThreadPin(placement.plant_cpu):
             while done_s < sim_s - 1e-9:
                 ticks = max(1, round(min(_CHUNK_S, sim_s - done_s) / 0.004))
                 start = time.perf_counter()
@@ -486,7 +492,7 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
                 bare_walls.append(_bare_steps_wall(reference, snapshot, 4 * ticks)[0])
                 done_s += ticks * 0.004
     ratios = sorted(f / b for f, b in zip(floor_walls, bare_walls))
-    pin = f"co-located on cpu {cpu}" if cpu is not None else "not pinned"
+    pin = placement.name
     return Figure("hil_floor", f"lower bound of any bridge vs the echo peer: 4 bare mj_step + one lockstep round "
                   f"trip per tick, no bridge work, {pin}; {ratios[len(ratios) // 2]:.2f}x the wall of bare mj_step "
                   f"(median of {len(ratios)} interleaved chunks)", done_s / sum(floor_walls), "x real time")

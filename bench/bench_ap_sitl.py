@@ -13,17 +13,19 @@ hover, per 4 ms sensor tick, beside the wall time per tick (lockstep is a strict
 processes under cProfile (which slows them ~1.5-2x; use it for the distribution, not the total) and
 prints each one's top functions in microseconds of own time per tick; the .prof files stay in DIR.
 
-Co-location (``--lockstep-cpu``, default ``auto`` as ``atdm-sitl run``): the two lockstep threads
-on one core, as the runner puts them for the embedded autopilot. It matters: with the plant's end
-in another process on the OTHER core, every hand-off is a cross-core wake-up and the autopilot's
-flight core measured ~215 us CPU per tick instead of ~120 us on the same recorded flight
-(bench/bench_ap_replay.py --separate, with and without --cpu). ``auto`` declines on a loaded
-machine (1-minute load above cores - 1), as the runner does; the last line says what was used.
+Placement (``--lockstep-cpu``, default ``auto``, resolved as ``atdm-sitl run`` resolves it for the
+embedded autopilot, :mod:`atdm_sitl.sim.affinity`): ``spread`` puts the two lockstep threads on
+two cores, each polling for the other's next message; ``pair`` on one core, sleeping in turn;
+``none`` leaves them to the scheduler. It matters: with the ends on different cores and sleeping,
+every hand-off is a cross-core wake-up and the autopilot's flight core measured ~215 us CPU per
+tick instead of ~120 us on the same recorded flight (bench/bench_ap_replay.py --separate, with and
+without --cpu). The last line says what was used.
 
 ``--autopilot-path DIR`` runs the autopilot from another checkout (e.g. a ``git worktree`` of an
 older commit) against this checkout's plant: an A/B of an autopilot change.
 
-    .venv/bin/python bench/bench_ap_sitl.py [--hover 60] [--instance 12] [--profile DIR] [--lockstep-cpu auto|none|N]
+    .venv/bin/python bench/bench_ap_sitl.py [--hover 60] [--instance 12] [--profile DIR]
+        [--lockstep-cpu auto|spread|pair|none|N]
         [--autopilot-path DIR]
 """
 
@@ -278,10 +280,10 @@ def main() -> None:
     parser.add_argument("--instance", type=int, default=12)
     parser.add_argument("--profile", type=Path, default=None, metavar="DIR",
                         help="run both processes under cProfile and print their top functions")
-    parser.add_argument("--lockstep-cpu", default="auto", metavar="auto|none|N",
-                        help="co-locate the plant's simulation thread and the autopilot's flight-core thread "
-                             "on one core, as `atdm-sitl run` does for the embedded autopilot (auto: the "
-                             "runner's policy for it; none: each process on any core)")
+    parser.add_argument("--lockstep-cpu", default="auto", metavar="auto|spread|pair|none|N",
+                        help="where the plant's simulation thread and the autopilot's flight-core thread run, "
+                             "as `atdm-sitl run` places them for the embedded autopilot (auto: the runner's "
+                             "policy for it)")
     parser.add_argument("--autopilot-path", type=Path, default=None, metavar="DIR",
                         help="run the autopilot from another checkout (its atdm_sitl first on PYTHONPATH), the "
                              "plant from this one: an A/B of an autopilot change on the same plant")
@@ -290,21 +292,27 @@ def main() -> None:
 
     # The runner's policy for its own embedded autopilot. This bench starts the autopilot itself
     # (--autopilot external, so it can run under cProfile), so it pins the autopilot's main thread
-    # (the flight core, tid == pid) itself, after its ground-link thread exists, as the runner does.
-    cpu = affinity.resolve_lockstep_cpu(affinity.parse_lockstep_cpu(args.lockstep_cpu), "embedded")
+    # (the flight core, tid == pid) itself, after its ground-link thread exists, as the runner does,
+    # and tells both ends how long to poll.
+    placement = affinity.resolve_placement(affinity.parse_lockstep_cpu(args.lockstep_cpu), "embedded")
+    plant_policy = ("none" if placement.plant_cpu is None else "spread" if placement.busy_wait_s > 0
+                    else str(placement.plant_cpu))
+    busy_wait_us = str(round(placement.busy_wait_s * 1e6))
     if args.profile is not None:
         args.profile.mkdir(parents=True, exist_ok=True)
     prof = (lambda name: None) if args.profile is None else (lambda name: args.profile / f"{name}.prof")
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        autopilot = start(["autopilot", "--instance", str(args.instance)], tmp / "autopilot.log", prof("autopilot"),
-                          args.autopilot_path)
+        poll = ["--busy-wait-us", busy_wait_us] if placement.busy_wait_s > 0 else []  # older checkouts lack it
+        autopilot = start(["autopilot", "--instance", str(args.instance), *poll],
+                          tmp / "autopilot.log", prof("autopilot"), args.autopilot_path)
         plant = start(["run", "--autopilot", "external", "--instance", str(args.instance), "--duration", "100000",
-                       "--lockstep-cpu", "none" if cpu is None else str(cpu),
+                       "--lockstep-cpu", plant_policy,
                        "--out", str(tmp / "run")], tmp / "plant.log", prof("plant"))
         snaps: list[tuple[float, float, dict[int, float]]] = []
         try:
             asyncio.run(take_off(args.instance))
+            cpu = placement.flight_stack_cpu
             if cpu is not None and not affinity.pin_thread(autopilot.pid, cpu):
                 raise RuntimeError("the autopilot process went away")
             sim_s, wall_s, drift_m = hover_clock(
@@ -338,8 +346,7 @@ def main() -> None:
           + ", ".join(f"CRC {k} {v:.0f} us" for k, v in costs.items())
           + ("" if "fastcrc" in costs else "  (install fastcrc: pymavlink uses it when present)"))
     print(f"estimated horizontal drift during the hover: {drift_m:.3f} m")
-    print(f"load average {load1:.2f} on {os.cpu_count()} cores; lockstep ends "
-          + ("not pinned" if cpu is None else f"co-located on core {cpu}"))
+    print(f"load average {load1:.2f} on {os.cpu_count()} cores; lockstep ends {placement.name}")
     if args.profile is not None:
         for name in ("plant", "autopilot"):
             print_profile(prof(name), name)

@@ -63,7 +63,7 @@ class AutopilotApp:
 
     def __init__(self, vehicle, instance: int = 0, *, estimator_factory: EstimatorFactory | None = None,
                  controller_factory: ControllerFactory | None = None,
-                 extra_params: Sequence[ParamSpec] = (), host: str = "127.0.0.1") -> None:
+                 extra_params: Sequence[ParamSpec] = (), host: str = "127.0.0.1", busy_wait_s: float = 0.0) -> None:
         specs: list[ParamSpec] = list(NAVIGATION_PARAMS)
         if estimator_factory is None:
             estimator_factory, est_params = _component("atdm_sitl.autopilot.estimation", "Estimator")
@@ -80,7 +80,7 @@ class AutopilotApp:
         self._controller_factory = controller_factory
         self.estimator = estimator_factory(vehicle, self.params)
         self.controller = controller_factory(vehicle, self.params)
-        self.hil = HilClient(instance, host)
+        self.hil = HilClient(instance, host, busy_wait_s=busy_wait_s)
         self.telemetry = FlightTelemetry()
         self.link = GroundLink(instance, self.commander, self.params, telemetry=lambda: self.telemetry, host=host)
         self._last_time_us: int | None = None

@@ -25,7 +25,6 @@ check, never decoded, and HIL_ACTUATOR_CONTROLS is packed from its wire-order tu
 from __future__ import annotations
 
 import math
-import select
 import socket
 import time
 from collections.abc import Callable
@@ -35,6 +34,7 @@ import numpy as np
 from atdm_sitl.autopilot.interfaces import MOTOR_COUNT, AUX_FIRST_CHANNEL, ControlOutput, GpsSample, SensorFrame
 from atdm_sitl.autopilot.px4_modes import MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_FLAG_SAFETY_ARMED
 from atdm_sitl.mavlink import hil_messages as hm
+from atdm_sitl.mavlink.stream_io import BusyWait, send_all
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
 
 BASE_PORT = 4560
@@ -145,7 +145,7 @@ class HilClient:
 
     def __init__(self, instance: int, host: str = "127.0.0.1", *, port: int | None = None,
                  attempt_timeout_s: float = 1.0, retry_interval_s: float = 0.2, send_timeout_s: float = 1.0,
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 busy_wait_s: float = 0.0, clock: Callable[[], float] = time.monotonic) -> None:
         self.instance = instance
         self.address = (host, BASE_PORT + instance if port is None else port)
         self._codec = _codec(instance + 1, 1)
@@ -153,6 +153,9 @@ class HilClient:
         self._attempt_timeout_s = attempt_timeout_s
         self._retry_interval_s = retry_interval_s
         self._send_timeout_s = send_timeout_s
+        # How receive() waits for the next HIL_SENSOR: polls up to busy_wait_s first (when the
+        # simulator runs on another core, see atdm_sitl.mavlink.stream_io), else sleeps in select.
+        self._wait = BusyWait(busy_wait_s)
         self._clock = clock
         self._sock: socket.socket | None = None
         self._pending_gps: GpsSample | None = None
@@ -179,8 +182,7 @@ class HilClient:
                 time.sleep(self._retry_interval_s)
                 continue
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            # From now on the timeout bounds every send (recv only runs after select said readable).
-            sock.settimeout(self._send_timeout_s)
+            sock.setblocking(False)  # from now on every wait has its own deadline (stream_io)
             self._sock = sock
             self.connects += 1
             self._codec = _codec(self._codec.system_id, self._codec.component_id)  # fresh parser state
@@ -217,18 +219,11 @@ class HilClient:
         sock = self._sock
         if sock is None:
             return []
-        ready, _, _ = select.select([sock], [], [], max(0.0, timeout_s))
-        if not ready:
-            return []
-        try:
-            data = sock.recv(65536)
-        except (BlockingIOError, InterruptedError, TimeoutError):
-            return []
-        except OSError:
+        data = self._wait.receive(sock, timeout_s)
+        if data is None:  # the simulator closed the stream
             self.close()
             return []
         if not data:
-            self.close()
             return []
         msgs = self._codec.decode(data)
         frames: list[SensorFrame] = []
@@ -279,9 +274,7 @@ class HilClient:
         sock = self._sock
         if sock is None:
             return False
-        try:
-            sock.sendall(data)
-        except OSError:
+        if send_all(sock, data, self._send_timeout_s) is None:
             # Possibly a partial frame on the wire: the stream is unusable, drop it.
             self.close()
             return False

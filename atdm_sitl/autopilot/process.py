@@ -21,8 +21,10 @@ from atdm_sitl.sim.child import die_with_parent, stop_process_group
 class EmbeddedAutopilotProcess:
     name = "embedded"
 
-    def __init__(self, instance: int, console_log: Path, *, vehicle_path: Path | None = None) -> None:
+    def __init__(self, instance: int, console_log: Path, *, vehicle_path: Path | None = None,
+                 busy_wait_s: float = 0.0) -> None:
         self.instance = instance
+        self.busy_wait_s = busy_wait_s
         self.console_log = Path(console_log)
         self.vehicle_path = vehicle_path
         self._proc: subprocess.Popen[bytes] | None = None
@@ -31,7 +33,10 @@ class EmbeddedAutopilotProcess:
         cmd = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
         if self.vehicle_path is not None:
             cmd += ["--vehicle", str(self.vehicle_path)]
-        return cmd + ["autopilot", "--instance", str(self.instance), "--verbose"]
+        cmd += ["autopilot", "--instance", str(self.instance), "--verbose"]
+        if self.busy_wait_s > 0:
+            cmd += ["--busy-wait-us", str(round(self.busy_wait_s * 1e6))]
+        return cmd
 
     def start(self, log: logging.Logger) -> None:
         self.console_log.parent.mkdir(parents=True, exist_ok=True)

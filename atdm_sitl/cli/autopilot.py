@@ -12,9 +12,13 @@ from atdm_sitl.errors import UsageError
               help="Vehicle instance: simulator TCP 4560+N, MAVLink UDP 14540+N (API) and 14550+N (GCS), sysid N+1.")
 @click.option("--duration", "duration_s", type=float, default=None, metavar="S",
               help="Stop after S wall seconds. Default: run until interrupted.")
+@click.option("--busy-wait-us", "busy_wait_us", type=click.IntRange(0, 100_000), default=0, show_default=True,
+              metavar="US", help="Poll up to US microseconds for the next HIL_SENSOR before sleeping: "
+              "faster lockstep when the simulator runs on another core (atdm-sitl run sets it under "
+              "--lockstep-cpu spread). 0 = always sleep.")
 @click.option("-v", "--verbose", is_flag=True, help="Log connection events to stderr.")
 @click.pass_obj
-def autopilot(obj, instance: int, duration_s: float | None, verbose: bool) -> None:
+def autopilot(obj, instance: int, duration_s: float | None, busy_wait_us: int, verbose: bool) -> None:
     """Fly the simulated vehicle: connect to the simulator like PX4 and serve MAVLink to MAVSDK."""
     import logging
     import signal
@@ -28,7 +32,7 @@ def autopilot(obj, instance: int, duration_s: float | None, verbose: bool) -> No
     if verbose:
         logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        app = AutopilotApp(obj.vehicle(), instance)
+        app = AutopilotApp(obj.vehicle(), instance, busy_wait_s=busy_wait_us * 1e-6)
     except UsageError:
         raise
     except AtdmError as exc:  # e.g. the estimation/control packages are missing: say so, no traceback

@@ -69,13 +69,14 @@ def record_target(record_path: Path | None, spawn: bool, web: bool):
                    "and ptys; endpoints in DIR/buses.json.")
 @click.option("--can-log", type=click.Path(dir_okay=False, path_type=Path), metavar="FILE",
               help="Log every CAN frame to FILE (.blf, .asc or .log); needs --can.")
-@click.option("--lockstep-cpu", "lockstep_cpu", default="auto", show_default=True, metavar="auto|none|N",
-              envvar="ATDM_LOCKSTEP_CPU",
-              help="Run the simulation thread and the flight stack's HIL thread on one CPU core (lockstep is "
-                   "sequential, so this only saves the cross-core wake-ups). 'auto': for the embedded "
-                   "autopilot when the machine has a core to spare; 'none': never; N: on core N, for any "
-                   "autopilot (PX4: all its threads). "
-                   "Env: ATDM_LOCKSTEP_CPU.")
+@click.option("--lockstep-cpu", "lockstep_cpu", default="auto", show_default=True,
+              metavar="auto|spread|pair|none|N", envvar="ATDM_LOCKSTEP_CPU",
+              help="Where the simulation thread and the flight stack's HIL thread run. 'spread': each on its "
+                   "own core, each polling for the other's next message before it sleeps (fastest; busy "
+                   "while the simulation runs flat out). 'pair': both on one core, sleeping in turn. "
+                   "'auto': spread or pair for the embedded autopilot, by how idle the machine is; "
+                   "nothing for other autopilots. 'none': never pin. N: pair on core N, for any autopilot "
+                   "(PX4: all its threads). Env: ATDM_LOCKSTEP_CPU.")
 @record_options
 @click.pass_obj
 def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, speed: float | None,
@@ -84,7 +85,7 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
     """Run a HIL session and write DIR/summary.json and DIR/run.log."""
     import logging
 
-    from atdm_sitl.sim.affinity import parse_lockstep_cpu, resolve_lockstep_cpu
+    from atdm_sitl.sim.affinity import parse_lockstep_cpu, resolve_placement
     from atdm_sitl.sim.lockstep import LockstepConfig
     from atdm_sitl.sim.runner import RunOptions, run_session
 
@@ -98,7 +99,7 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
     if can_log is not None and not can:
         raise UsageError("--can-log needs --can")
     cpu_policy = parse_lockstep_cpu(lockstep_cpu)
-    resolve_lockstep_cpu(cpu_policy, autopilot)  # a core this process may not use: exit 2 before anything starts
+    resolve_placement(cpu_policy, autopilot)  # a core this process may not use: exit 2 before anything starts
     world = {}
     vehicle = obj.vehicle()
     if scenario is not None:

@@ -19,6 +19,7 @@ import socket
 from dataclasses import dataclass
 
 from atdm_sitl.errors import LinkError, PortInUseError
+from atdm_sitl.mavlink.stream_io import BusyWait, send_all
 
 #: PX4's simulator TCP port for instance 0 (instance i uses 4560 + i).
 BASE_PORT = 4560
@@ -40,9 +41,10 @@ class TransportStats:
 
 
 class HilServer:
-    """Listens on ``host:port`` (loopback by default); ``port=0`` picks a free port (tests)."""
+    """Listens on ``host:port`` (loopback by default); ``port=0`` picks a free port (tests).
+    ``busy_wait_s``: how long :meth:`receive` polls before it sleeps (:mod:`.stream_io`)."""
 
-    def __init__(self, port: int, host: str = "127.0.0.1") -> None:
+    def __init__(self, port: int, host: str = "127.0.0.1", *, busy_wait_s: float = 0.0) -> None:
         self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         # SO_REUSEADDR only lets us rebind over TIME_WAIT after a restart; an active listener on the
         # port still makes bind() fail with EADDRINUSE, which is what we want to report.
@@ -62,6 +64,9 @@ class HilServer:
         self._conn: socket.socket | None = None
         self.peer: tuple[str, int] | None = None
         self.stats = TransportStats()
+        #: How :meth:`receive` waits: polls up to ``busy_wait_s`` first (:mod:`.stream_io`; for a flight
+        #: stack on another core), else sleeps in select.
+        self._wait = BusyWait(busy_wait_s)
 
     # -- connection -------------------------------------------------------------------------------
 
@@ -109,26 +114,14 @@ class HilServer:
         conn = self._conn
         if conn is None:
             return False
-        view = memoryview(data)
-        while view:
-            try:
-                n = conn.send(view)
-            except BlockingIOError:
-                n = 0
-            except OSError:
-                self.stats.send_failures += 1
-                self.disconnect()
-                return False
-            view = view[n:]
-            self.stats.bytes_out += n
-            if view:
-                _, writable, _ = select.select([], [conn], [], timeout_s)
-                if not writable:
-                    # The peer stopped reading. Abandoning the rest of a frame would corrupt the
-                    # stream, so the connection goes instead.
-                    self.stats.send_failures += 1
-                    self.disconnect()
-                    return False
+        written = send_all(conn, data, timeout_s)
+        if written is None:
+            # The peer stopped reading or the socket failed. Abandoning the rest of a frame would
+            # corrupt the stream, so the connection goes instead.
+            self.stats.send_failures += 1
+            self.disconnect()
+            return False
+        self.stats.bytes_out += written
         return True
 
     def receive(self, timeout_s: float) -> bytes:
@@ -136,25 +129,8 @@ class HilServer:
         conn = self._conn
         if conn is None:
             return b""
-        # Read first, wait only if nothing is there: in lockstep the reply has usually arrived by the
-        # time we look (always when both ends share a core), and select() would be a wasted syscall.
-        try:
-            data = conn.recv(65536)
-        except BlockingIOError:
-            ready, _, _ = select.select([conn], [], [], max(0.0, timeout_s))
-            if not ready:
-                return b""
-            try:
-                data = conn.recv(65536)
-            except BlockingIOError:
-                return b""
-            except OSError:
-                self.disconnect()
-                return b""
-        except OSError:
-            self.disconnect()
-            return b""
-        if not data:
+        data = self._wait.receive(conn, timeout_s)
+        if data is None:
             self.disconnect()
             return b""
         self.stats.bytes_in += len(data)

@@ -1,12 +1,20 @@
-"""Co-locating the two ends of the lockstep on one CPU core (optional, Linux).
+"""Where the two ends of the lockstep run, and how they wait for each other (optional, Linux).
 
-Why: lockstep is strictly sequential. The plant sends HIL_SENSOR and blocks until the flight stack's
-HIL_ACTUATOR_CONTROLS comes back; the flight stack blocks until the next HIL_SENSOR. Only one of the
-two ever computes, so putting both on one core loses no parallelism, and it removes the cross-core
-wake-up of each hand-off: a Python TCP ping-pong on loopback measured ~107-127 us round trip with
-the two processes on different cores of this 2-core VM and ~9.5 us with both pinned to the same
-core. At 250 ticks per simulated second and a 40x real-time target (100 us of wall time per tick),
-the cross-core hand-off alone would eat the budget.
+Lockstep is strictly sequential: the plant sends HIL_SENSOR and waits for the flight stack's
+HIL_ACTUATOR_CONTROLS; the flight stack waits for the next HIL_SENSOR. Only one end computes at a
+time, so the speed is set by the hand-off and by how warm each end's caches are. Two placements
+work well (``--lockstep-cpu``); measured on this 2-core VM (:mod:`atdm_sitl.mavlink.stream_io` has the
+ping-pong figures behind them):
+
+- ``spread``: each end on its own core, each **polling** for the other's next message for up to
+  :data:`BUSY_WAIT_S` before it sleeps. No core ever goes idle during a hand-off, so none has to be
+  woken (~90 us per wake-up here), and each end keeps its own caches. The fastest: the benchmark's
+  echo loop ~120 us per tick (33x real time) against ~160 us paired; the full SITL with the embedded
+  autopilot 17-20x against 13.6x paired. It occupies both cores while the simulation runs flat out.
+- ``pair``: both ends on one core, both sleeping while the other computes: a hand-off is a context
+  switch on that core (~8 us), the other cores stay free; the two ends evict each other's caches.
+- Not pinned, sleeping (``none``): every hand-off may cross cores and wake one (~100 us); the
+  slowest (the full SITL ran at 7.6x), but it never pins anything.
 
 What gets pinned: only the *threads* that take part in the hand-off, i.e. the simulation thread of
 the plant process and the HIL thread of the flight stack. Threads that really run in parallel (the
@@ -16,12 +24,14 @@ and threads created later inherit the creator's mask, so pinning happens *after*
 exist (for the flight stack: when it connects to the HIL port) and the plant's mask is restored
 when the loop ends, so processes started afterwards are not confined.
 
-Policy (:func:`resolve_lockstep_cpu`): ``"none"`` never pins; an integer pins to that core; ``"auto"``
-co-locates when both ends are ours (the embedded autopilot, the benchmark's echo peer) and the
-machine has a core to spare (on an oversubscribed machine pinning measured slower, see there), and
-does nothing for PX4 or an external flight stack, whose threading we do not control (opt in with a
-core number). Where the platform has no ``sched_setaffinity``, or the process may use only one core,
-there is nothing to do and every function here is a no-op that says so.
+Policy (:func:`resolve_placement`): ``"none"`` never pins or polls; ``"pair"`` and ``"spread"`` as above;
+an integer pairs both ends on that core; ``"auto"`` spreads when both ends are ours (the embedded
+autopilot, the benchmark's echo peer) and the machine has about two cores to give (1-minute load
+at most cores - 1.5; with one core to spare it pairs, on an oversubscribed machine it does nothing,
+see there), and does nothing for PX4 or an external flight stack, whose threading we do not control
+(opt in with ``pair``, ``spread`` or a core number; under ``spread`` only the plant's end polls and
+the other stack is not pinned). Where the platform has no ``sched_setaffinity``, or the process may
+use only one core, there is nothing to do and every function here is a no-op that says so.
 """
 
 from __future__ import annotations
@@ -32,8 +42,34 @@ from pathlib import Path
 
 from atdm_sitl.errors import UsageError
 
-#: Flight stacks whose HIL end is a single known thread we may pin under ``auto``.
+#: Flight stacks whose HIL end is a single known thread we may pin and make poll under ``auto``.
 OWN_FLIGHT_STACKS = frozenset({"embedded", "echo"})
+#: ``spread``: how long an end polls for the other's next message before it sleeps (s). A tick of
+#: either end takes ~50-250 us here; 1 ms covers a slow tick (a GPS fix, a garbage collection), and a
+#: longer wait (a paced run) turns polling off until the waits are short again (stream_io.BusyWait).
+BUSY_WAIT_S = 0.001
+POLICIES = ("auto", "pair", "spread", "none")
+#: ``auto`` spreads only when the 1-minute load leaves this many cores idle on average; a quiet
+#: machine reads 0.1-0.7 here (our own previous run still in the average).
+SPREAD_MIN_IDLE_CORES = 1.5
+
+
+@dataclass(frozen=True, slots=True)
+class LockstepPlacement:
+    """The resolved placement: each end's core (None = not pinned) and how long each polls."""
+
+    plant_cpu: int | None = None
+    flight_stack_cpu: int | None = None
+    busy_wait_s: float = 0.0
+
+    @property
+    def name(self) -> str:
+        if self.plant_cpu is None:
+            return "not pinned"
+        if self.flight_stack_cpu == self.plant_cpu:
+            return f"paired on core {self.plant_cpu}"
+        peer = "" if self.flight_stack_cpu is None else f", flight stack on core {self.flight_stack_cpu}"
+        return f"spread: plant on core {self.plant_cpu}{peer}, polling {self.busy_wait_s * 1e6:.0f} us"
 
 
 def supported() -> bool:
@@ -41,49 +77,59 @@ def supported() -> bool:
 
 
 def parse_lockstep_cpu(text: str) -> str | int:
-    """``auto`` | ``none`` | a core number, as typed on the command line (bad input: UsageError)."""
+    """``auto`` | ``pair`` | ``spread`` | ``none`` | a core number, as typed on the command line (bad
+    input: UsageError)."""
     value = text.strip().lower()
-    if value in ("auto", "none"):
+    if value in POLICIES:
         return value
     try:
         cpu = int(value)
     except ValueError:
-        raise UsageError(f"--lockstep-cpu must be 'auto', 'none' or a CPU number, got {text!r}") from None
+        raise UsageError(f"--lockstep-cpu must be one of {', '.join(POLICIES)} or a CPU number, got {text!r}") from None
     if cpu < 0:
         raise UsageError(f"--lockstep-cpu must be >= 0, got {cpu}")
     return cpu
 
 
-def resolve_lockstep_cpu(policy: str | int, flight_stack: str, *, load_1min: float | None = None) -> int | None:
-    """The core both lockstep ends go to, or None (do not pin).
+def resolve_placement(policy: str | int, flight_stack: str, *, load_1min: float | None = None) -> LockstepPlacement:
+    """Where both lockstep ends go (see the module docstring).
 
-    ``auto``: the highest-numbered core this process may use (core 0 usually takes the most
-    interrupts), but only for our own flight stacks, only when more than one core is available and
-    only when the machine has about a core to spare (1-minute load average ``load_1min``, default
-    ``os.getloadavg()``, at most ``cores - 1``). On an oversubscribed machine a pinned pair cannot
-    escape to whichever core frees up first and gets less CPU than an unpinned one: measured on this
-    2-core VM at load ~6, the benchmark's loop ran at 4.6x/5.8x/3.2x real time pinned against
+    ``auto``: only for our own flight stacks and only with two or more usable cores. With about two
+    cores to give (1-minute load ``load_1min``, default ``os.getloadavg()``, at most
+    :data:`SPREAD_MIN_IDLE_CORES` below the core count: two polling ends beside a job that takes a whole
+    core would each get two thirds of one) it spreads, with one it pairs on the highest-numbered core (core 0 usually takes the most
+    interrupts), with none it does nothing: on an oversubscribed machine a pinned pair cannot escape
+    to whichever core frees up first, and polling would take CPU from the other jobs. Measured on
+    this 2-core VM at load ~6, the benchmark's loop ran at 4.6x/5.8x/3.2x real time pinned against
     13.9x/8.0x/3.5x unpinned. An explicit core always pins (and must be one this process may use,
-    else UsageError).
-    """
-    if not supported():
-        return None
+    else UsageError); ``pair``/``spread`` need two usable cores (UsageError otherwise)."""
+    if isinstance(policy, bool) or not (isinstance(policy, int) or policy in POLICIES):
+        raise UsageError(f"lockstep cpu policy must be one of {', '.join(POLICIES)} or a CPU number, got {policy!r}")
+    if not supported() or policy == "none":
+        return LockstepPlacement()
     allowed = sorted(os.sched_getaffinity(0))
-    if policy == "none":
-        return None
+    own = flight_stack in OWN_FLIGHT_STACKS
+    if isinstance(policy, int):
+        if policy not in allowed:
+            raise UsageError(f"--lockstep-cpu {policy}: this process may only use CPUs {allowed}")
+        return LockstepPlacement(policy, policy)
     if policy == "auto":
-        if flight_stack not in OWN_FLIGHT_STACKS or len(allowed) < 2:
-            return None
+        if not own or len(allowed) < 2:
+            return LockstepPlacement()
         if load_1min is None:
             load_1min = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
-        if load_1min > len(allowed) - 1:
-            return None
-        return allowed[-1]
-    if isinstance(policy, bool) or not isinstance(policy, int):
-        raise UsageError(f"lockstep cpu policy must be 'auto', 'none' or a CPU number, got {policy!r}")
-    if policy not in allowed:
-        raise UsageError(f"--lockstep-cpu {policy}: this process may only use CPUs {allowed}")
-    return policy
+        if load_1min <= len(allowed) - SPREAD_MIN_IDLE_CORES:
+            policy = "spread"
+        elif load_1min <= len(allowed) - 1:
+            policy = "pair"
+        else:
+            return LockstepPlacement()
+    if len(allowed) < 2:
+        raise UsageError(f"--lockstep-cpu {policy} needs two usable CPUs; this process may only use {allowed}")
+    if policy == "pair":
+        return LockstepPlacement(allowed[-1], allowed[-1])
+    # spread: a stack that is not ours is left where the scheduler puts it, and does not poll.
+    return LockstepPlacement(allowed[-1], allowed[-2] if own else None, BUSY_WAIT_S)
 
 
 @dataclass(slots=True)

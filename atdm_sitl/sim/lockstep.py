@@ -32,7 +32,8 @@ it; a plant reset therefore means restarting the flight stack.
 Cost: at 40x real time a tick has ~100 us of wall time, four mj_steps included. The per-tick frames
 (HIL_SENSOR, HIL_STATE_QUATERNION out, HIL_ACTUATOR_CONTROLS in) are therefore hand-packed by the
 codec (same bytes as pymavlink); everything else goes through pymavlink. The hand-off itself is
-cheapest with both lockstep ends on one core (:mod:`atdm_sitl.sim.affinity`; the runner's
+cheapest with the two ends on their own cores, each polling for the other (the server's busy wait,
+:mod:`atdm_sitl.mavlink.stream_io`), or else on one core (:mod:`atdm_sitl.sim.affinity`; the runner's
 ``on_connect`` hook pins the flight stack's HIL thread when it connects).
 """
 

@@ -64,9 +64,10 @@ class RunOptions:
     can: bool = False
     #: Log every CAN frame to this file (.blf/.asc/.log); needs ``can``.
     can_log: Path | None = None
-    #: Put the simulation thread and the flight stack's HIL thread on one core (``--lockstep-cpu``):
-    #: ``"auto"`` does it for the embedded autopilot only, ``"none"`` never, a core number always
-    #: (for PX4: all its threads). Why and how: :mod:`atdm_sitl.sim.affinity`.
+    #: Where the simulation thread and the flight stack's HIL thread run and how they wait for each
+    #: other (``--lockstep-cpu``): ``"auto"`` (spread or pair for the embedded autopilot, nothing for
+    #: others), ``"spread"``, ``"pair"``, ``"none"``, or a core number for both (for PX4: all its
+    #: threads). Why and how: :mod:`atdm_sitl.sim.affinity`.
     lockstep_cpu: str | int = "auto"
 
 
@@ -95,7 +96,7 @@ class ExternalAutopilot:
         return None
 
 
-def _px4(options: RunOptions) -> Autopilot:
+def _px4(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
     from atdm_sitl.sim.px4_process import Px4Process
 
     if options.px4_bin is None:
@@ -103,28 +104,29 @@ def _px4(options: RunOptions) -> Autopilot:
     return Px4Process(options.px4_bin, options.instance, options.out_dir / "px4")
 
 
-def _embedded(options: RunOptions) -> Autopilot:
+def _embedded(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
     from atdm_sitl.autopilot.process import EmbeddedAutopilotProcess
 
+    # It polls for HIL_SENSOR exactly when the plant polls for its replies (spread placement).
     return EmbeddedAutopilotProcess(options.instance, options.out_dir / "autopilot.log",
-                                    vehicle_path=options.vehicle_path)
+                                    vehicle_path=options.vehicle_path, busy_wait_s=placement.busy_wait_s)
 
 
 #: name -> factory. Immutable at run time; a new flight stack is one more line here.
-AUTOPILOTS: Mapping[str, Callable[[RunOptions], Autopilot]] = MappingProxyType({
+AUTOPILOTS: Mapping[str, Callable[[RunOptions, affinity.LockstepPlacement], Autopilot]] = MappingProxyType({
     "embedded": _embedded,
-    "external": lambda options: ExternalAutopilot(),
+    "external": lambda options, placement: ExternalAutopilot(),
     "px4": _px4,
 })
 DEFAULT_AUTOPILOT = "embedded"
 
 
-def make_autopilot(options: RunOptions) -> Autopilot:
+def make_autopilot(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
     try:
         factory = AUTOPILOTS[options.autopilot]
     except KeyError:
         raise UsageError(f"unknown autopilot {options.autopilot!r}; choose one of {', '.join(AUTOPILOTS)}") from None
-    return factory(options)
+    return factory(options, placement)
 
 
 def _session_logger(log_file: Path) -> logging.Logger:
@@ -189,14 +191,13 @@ def _pin_flight_stack(autopilot: Autopilot, name: str, cpu: int, log: logging.Lo
     PX4 we pin every thread; an external stack we did not start cannot be pinned from here."""
     pid = getattr(autopilot, "pid", None)
     if pid is None:
-        log.info("lockstep cpu %d: simulation thread pinned; the flight stack is not ours to pin", cpu)
+        log.info("lockstep: the flight stack is not ours to pin (core %d asked for)", cpu)
         return
     if name == "embedded":
         pinned = int(affinity.pin_thread(pid, cpu))
     else:
         pinned = affinity.pin_process(pid, cpu)
-    log.info("lockstep cpu %d: simulation thread and %d thread(s) of the %s flight stack (pid %d) share it",
-             cpu, pinned, name, pid)
+    log.info("lockstep: %d thread(s) of the %s flight stack (pid %d) pinned to core %d", pinned, name, pid, cpu)
 
 
 def run_session(options: RunOptions, vehicle: VehicleConfig, *,
@@ -229,7 +230,8 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
     if on_log is not None:
         on_log(log)
     port = port_for_instance(options.instance)
-    server = HilServer(port)
+    placement = affinity.resolve_placement(options.lockstep_cpu, options.autopilot)
+    server = HilServer(port, busy_wait_s=placement.busy_wait_s)
     autopilot: Autopilot | None = None
     counters = LinkCounters()
     ended_by = "duration"
@@ -243,11 +245,9 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
     if options.can_log is not None and not options.can:
         raise UsageError("--can-log needs --can")
     try:
-        lockstep_cpu = affinity.resolve_lockstep_cpu(options.lockstep_cpu, options.autopilot)
         log.info("lockstep cpu policy %r -> %s (1-min load %.1f on %d usable cores)", options.lockstep_cpu,
-                 "not pinned" if lockstep_cpu is None else f"core {lockstep_cpu}", _load_1min(),
-                 len(affinity.thread_cpus()))
-        autopilot = make_autopilot(options)
+                 placement.name, _load_1min(), len(affinity.thread_cpus()))
+        autopilot = make_autopilot(options, placement)
         scene = SceneOptions(variant=options.variant, physics_dt_s=options.physics_dt_s,  # type: ignore[arg-type]
                              objects=tuple(options.objects), fixtures=tuple(options.fixtures))
         plant = Plant(vehicle, scene=scene)
@@ -259,8 +259,8 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
             log.info("CAN: arm driven over the simulated buses; endpoints in %s", can_session.buses_json)
         sensors = SensorSuite(options.sensors, vehicle.environment, np.random.default_rng(options.seed))
         pin_peer = None
-        if lockstep_cpu is not None:
-            cpu = lockstep_cpu
+        if placement.flight_stack_cpu is not None:
+            cpu = placement.flight_stack_cpu
             pin_peer = lambda: _pin_flight_stack(autopilot, options.autopilot, cpu, log)  # noqa: E731
         loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), speed=options.speed,
                             config=options.lockstep, log=log, on_connect=pin_peer)
@@ -298,7 +298,7 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
         try:
             # Pinned only while the loop runs, after the recorder's and CAN servers' threads exist
             # (they inherit nothing) and after the flight stack was spawned (it inherits nothing).
-            with affinity.ThreadPin(lockstep_cpu):
+            with affinity.ThreadPin(placement.plant_cpu):
                 counters = loop.run(options.duration_s, should_stop, after_tick if hooks else None)
             if ap.poll() is not None:
                 ended_by = "autopilot_exited"
