@@ -4,7 +4,8 @@ One tick = one IMU period (4 ms at 250 Hz = 4 physics steps at 1 kHz)::
 
     truth  = plant.truth()                      # state at sim time t
     frame  = sensors.sample(truth)              # IMU always; mag / baro / GPS when due
-    send HIL_SENSOR(t) [+ HIL_GPS] [+ HIL_STATE_QUATERNION at the interval PX4 asked for]
+    send HIL_SENSOR(t) [+ HIL_GPS]
+    send HIL_STATE_QUATERNION(t) at the interval PX4 asked for   # built while the flight stack computes
     lockstep: wait (deadline) for HIL_ACTUATOR_CONTROLS with time_usec >= t; free-run: poll
     plant.set_*(latest controls); plant.step(n)  # advance to t + tick
     pacer.wait(t + tick)
@@ -202,10 +203,12 @@ class LockstepLoop:
         out = codec.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
         if frame.gps is not None:
             out += codec.encode_values(hm.HIL_GPS, hm.hil_gps_values(frame.gps))
-        if self._gt_cadence is not None and self._gt_cadence.due(truth.time_us):
-            out += codec.encode_values(hm.HIL_STATE_QUATERNION, hm.hil_state_quaternion_values(
-                truth, self.sensors.geodetic.linear(truth.position_ned_m)))
         self.server.send(out, self.config.send_timeout_s)
+        if self._gt_cadence is not None and self._gt_cadence.due(truth.time_us):
+            # The ground truth is for the flight stack's log, not for its reply: sent second, it is
+            # built while the flight stack already works on the sensors (same order on the wire).
+            self.server.send(codec.encode_values(hm.HIL_STATE_QUATERNION, hm.hil_state_quaternion_values(
+                truth, self.sensors.geodetic.linear(truth.position_ned_m))), self.config.send_timeout_s)
         if self._lockstep:
             self._await_reply(truth.time_us)
         else:
