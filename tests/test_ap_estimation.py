@@ -101,6 +101,33 @@ def test_without_gps_the_estimator_never_converges(vehicle):
     assert last.origin is None
 
 
+def test_a_deferred_filter_step_reaches_the_output_one_frame_later_and_nothing_else_changes(vehicle):
+    """The app's order (update with defer_filter, reply, complete): the filter and the output predictor
+    are the same as with the fusion at once, seen one IMU period later. Real plant and sensors at rest."""
+    loop = ClosedLoop(vehicle, seed=4)
+    at_once = estimation.Estimator(vehicle, loop.params)
+    deferred = estimation.Estimator(vehicle, loop.params)
+    previous_updated = False
+    filter_frames = compared = 0
+    for k in range(int(4.0 / loop.dt_s)):
+        frame = decode_frame(loop.sensors.sample(loop.plant.truth()))
+        a = at_once.update(frame)
+        b = deferred.update(frame, defer_filter=True)
+        if k * loop.dt_s > 1.0:  # aligned (ATDM_EKF_ALIGN 0.5 s; the alignment itself is never deferred)
+            assert b.local_position_updated == previous_updated  # the flag follows the step, one frame late
+            if not a.local_position_updated:  # no step due now: both outputs carry the same corrections
+                for name in ("position_ned_m", "velocity_ned_m_s", "quat_ned_frd", "angular_velocity_frd_rad_s"):
+                    np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+                compared += 1
+            else:
+                filter_frames += 1
+        previous_updated = a.local_position_updated
+        deferred.complete()
+        deferred.complete()  # idempotent: nothing left
+        loop.plant.step(loop.steps_per_tick)
+    assert filter_frames > 300 and compared > 300
+
+
 def test_time_must_increase(vehicle):
     est = estimation.Estimator(vehicle, ParamStore((*NAVIGATION_PARAMS, *estimation.PARAMS)))
     frame = SensorFrame(1000, np.array([0.0, 0.0, -9.8]), np.zeros(3))

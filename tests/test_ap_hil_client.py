@@ -125,10 +125,48 @@ class StillEstimator:
     def __init__(self, vehicle, params) -> None:
         self.updates = 0
 
-    def update(self, frame) -> EstimatorOutput:
+    def update(self, frame, *, defer_filter: bool = False) -> EstimatorOutput:
         self.updates += 1
         return EstimatorOutput(frame.time_us, np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3),
                                np.zeros(3), ORIGIN, GOOD, True)
+
+    def complete(self) -> None:
+        pass
+
+
+class LoggingEstimator(StillEstimator):
+    """StillEstimator that logs the app's calls, in order, into the shared ``log``."""
+
+    log: list = []
+
+    def update(self, frame, *, defer_filter: bool = False) -> EstimatorOutput:
+        self.log.append(("update", frame.time_us, defer_filter))
+        return super().update(frame)
+
+    def complete(self) -> None:
+        self.log.append(("complete",))
+
+
+def test_app_replies_before_the_fusion_step_and_the_commander_which_run_after_it(vehicle, monkeypatch):
+    """step() is the reply's path only; after_reply() runs the deferred fusion step and then the
+    commander on that frame's estimate; a step() that finds them still pending runs them first."""
+    from atdm_sitl.autopilot.interfaces import SensorFrame
+
+    log = LoggingEstimator.log = []
+    app = AutopilotApp(vehicle, instance=42, estimator_factory=LoggingEstimator, controller_factory=ConstantController)
+    real_step = app.commander.step
+    monkeypatch.setattr(app.commander, "step", lambda est: log.append(("commander", est.time_us)) or real_step(est))
+    frame = lambda t: SensorFrame(t, np.array([0.0, 0.0, -9.81]), np.zeros(3))  # noqa: E731
+
+    out, armed = app.step(frame(4000))
+    assert not armed and not out.motors.any()  # nothing commanded yet: disarmed, zeros
+    assert log == [("update", 4000, True)]
+    app.after_reply()
+    app.after_reply()  # nothing left: no second commander step
+    assert log[1:] == [("complete",), ("commander", 4000)]
+    app.step(frame(8000))
+    app.step(frame(12000))  # no after_reply() in between: the 8 ms frame's work runs first
+    assert log[3:] == [("update", 8000, True), ("complete",), ("commander", 8000), ("update", 12000, True)]
 
 
 class ConstantController:

@@ -3,10 +3,18 @@
 The step order, written once (see :mod:`atdm_sitl.autopilot.interfaces`)::
 
     for frame in hil.receive(...):                    # HIL_SENSOR (+ HIL_GPS), the clock
-        est = estimator.update(frame)
-        setpoint = commander.step(est)                # navigator inside
-        out = controller.update(est, setpoint, dt) if armed else zeros
+        est = estimator.update(frame, defer_filter)   # the output predictor; the fusion step waits
+        out = controller.update(est, setpoint, dt) if armed else zeros   # setpoint, armed: last step's
         hil.reply(frame.time_us, out, armed)          # exactly one HIL_ACTUATOR_CONTROLS
+    # then, while the simulator steps its physics (AutopilotApp.after_reply):
+    estimator.complete()                              # the deferred fusion step
+    setpoint = commander.step(est)                    # navigator inside; for the next frame
+
+The reply waits only for what it needs, as in PX4, whose motor outputs come from the rate loop on
+the gyro sample while EKF2 and the commander/navigator run beside it: here the fusion step's
+correction and the commander's setpoint reach the controller one IMU period (4 ms) later, against
+EKF2_TAU_VEL/POS output tracking of 0.25 s and setpoints that change at 50-125 Hz. With the
+simulator on another core (the runner's ``spread`` placement) that work overlaps the physics.
 
 The estimator and controller come from ``atdm_sitl.autopilot.estimation`` / ``.control`` (imported
 when the app is built; each package exports its class and ``PARAMS``), or are passed in. The
@@ -30,7 +38,16 @@ import numpy as np
 from atdm_sitl.autopilot.commander import Commander
 from atdm_sitl.autopilot.ground_link import FlightTelemetry, GroundLink
 from atdm_sitl.autopilot.hil_client import HilClient
-from atdm_sitl.autopilot.interfaces import MOTOR_COUNT, ControlOutput, Controller, Estimator, ParamSpec, SensorFrame
+from atdm_sitl.autopilot.interfaces import (
+    MOTOR_COUNT,
+    ControlOutput,
+    Controller,
+    Estimator,
+    EstimatorOutput,
+    ParamSpec,
+    SensorFrame,
+    Setpoint,
+)
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.errors import AtdmError
 
@@ -84,6 +101,10 @@ class AutopilotApp:
         self.telemetry = FlightTelemetry()
         self.link = GroundLink(instance, self.commander, self.params, telemetry=lambda: self.telemetry, host=host)
         self._last_time_us: int | None = None
+        # What step() leaves for after_reply(), and what the last commander step decided.
+        self._pending: tuple[EstimatorOutput, ControlOutput] | None = None
+        self._setpoint: Setpoint | None = None
+        self._armed = False
         self._was_armed = False
         self._last_gps = None
         self._clock_restarts = 0
@@ -93,18 +114,19 @@ class AutopilotApp:
 
     # ---- one step ----------------------------------------------------------------------------------
     def step(self, frame: SensorFrame) -> tuple[ControlOutput, bool]:
-        """Run the flight core for one sensor frame: (actuator command, armed)."""
+        """The actuator command for one sensor frame, and whether armed: what the reply needs. The
+        rest of the frame's work waits for :meth:`after_reply` (run here first if still pending)."""
+        self.after_reply()
         if self._last_time_us is not None and frame.time_us <= self._last_time_us:
             self._restart(frame)
         dt_s = 0.0 if self._last_time_us is None else (frame.time_us - self._last_time_us) * 1e-6
         self._last_time_us = frame.time_us
-        est = self.estimator.update(frame)
-        setpoint = self.commander.step(est)
-        armed = self.commander.armed
+        est = self.estimator.update(frame, defer_filter=True)
+        armed, setpoint = self._armed, self._setpoint
         if armed and not self._was_armed:
             self.controller.reset()
         self._was_armed = armed
-        if armed:
+        if armed and setpoint is not None:
             # The controller flies the motors; the arm/gripper channels are DO_SET_ACTUATOR's.
             aux = self.commander.aux
             if aux != self._aux_key:  # the array is rebuilt only when DO_SET_ACTUATOR changed it
@@ -114,8 +136,19 @@ class AutopilotApp:
             out = self._zeros
         if frame.gps is not None:
             self._last_gps = frame.gps
-        self.telemetry = FlightTelemetry(gps=self._last_gps, control=out)
+        self._pending = (est, out)
         return out, armed
+
+    def after_reply(self) -> None:
+        """The last frame's work its reply did not wait for: the estimator's deferred fusion step, the
+        commander (its setpoint and arming state are for the next frame) and the telemetry."""
+        if self._pending is None:
+            return
+        (est, out), self._pending = self._pending, None
+        self.estimator.complete()
+        self._setpoint = self.commander.step(est)
+        self._armed = self.commander.armed
+        self.telemetry = FlightTelemetry(gps=self._last_gps, control=out)
 
     def _restart(self, frame: SensorFrame) -> None:
         log.warning("simulator clock went back to %d us: restarting estimator, controller and timers", frame.time_us)
@@ -124,6 +157,7 @@ class AutopilotApp:
         self.controller = self._controller_factory(self.vehicle, self.params)
         self.commander.restart_clock()
         self._last_time_us = None
+        self._setpoint, self._armed = None, False
         self._was_armed = False
 
     # ---- the process loop --------------------------------------------------------------------------
@@ -143,6 +177,7 @@ class AutopilotApp:
                     out, armed = self.step(frame)
                     self.hil.queue_reply(frame.time_us, out, armed)
                 self.hil.flush()  # one write for the frames of one read
+                self.after_reply()  # while the simulator steps
         finally:
             self.hil.close()
             self.link.close()

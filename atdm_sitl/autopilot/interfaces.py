@@ -221,9 +221,15 @@ class ControlOutput:
 
 class Estimator(Protocol):
     """Implemented by ``atdm_sitl.autopilot.estimation``; constructed as
-    ``Estimator(vehicle: VehicleConfig, params: ParamReader)``. Single-threaded, sim time only."""
+    ``Estimator(vehicle: VehicleConfig, params: ParamReader)``. Single-threaded, sim time only.
 
-    def update(self, frame: SensorFrame) -> EstimatorOutput: ...
+    ``update(frame, defer_filter=True)`` may leave work the output does not need at once (the
+    filter's fusion step) for ``complete()``, which the app calls after it has sent its reply;
+    ``update`` runs anything still pending first."""
+
+    def update(self, frame: SensorFrame, *, defer_filter: bool = False) -> EstimatorOutput: ...
+
+    def complete(self) -> None: ...
 
 
 class Controller(Protocol):

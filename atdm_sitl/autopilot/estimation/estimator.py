@@ -178,6 +178,10 @@ class Estimator:
         self._out = OutputPredictor(env.gravity_m_s2, self._cfg.tau_vel_s, self._cfg.tau_pos_s)
         self._downsampler = ImuDownSampler(self._cfg.predict_dt_s, NOMINAL_DT_S)
         self._filter_updates = 0
+        # A filter step update(defer_filter=True) left for complete(): (interval, time_us); and
+        # whether one ran since the last output (that output reports local_position_updated).
+        self._deferred: tuple | None = None
+        self._completed = False
         # Measurements waiting for the next filter update (the latest of each kind).
         self._pending_baro_m: float | None = None
         self._pending_mag: tuple | None = None
@@ -225,7 +229,14 @@ class Estimator:
     def origin(self) -> GeoOrigin | None:
         return self._origin
 
-    def update(self, frame: SensorFrame) -> EstimatorOutput:
+    def update(self, frame: SensorFrame, *, defer_filter: bool = False) -> EstimatorOutput:
+        """The estimate at ``frame``'s time. With ``defer_filter`` a filter step that this frame makes
+        due runs in :meth:`complete` instead (the app calls it after sending its reply, while the
+        simulator steps): the output then comes from the output predictor alone, and the correction
+        reaches the output, and ``local_position_updated``, from the next frame on, one IMU period
+        later. PX4 has no such wait in its reply either: its rate loop runs on the gyro sample beside
+        EKF2, not after it. A deferred step still pending when the next frame arrives runs first."""
+        self.complete()
         if self._params.version != self._param_version:
             self._param_version = self._params.version
             self._cfg = _Settings.read(self._params)
@@ -272,9 +283,20 @@ class Estimator:
                 self._pending_gps = frame.gps
             interval = self._downsampler.add(gyro_a, accel_a, dt)
             if interval is not None:
-                self._filter_update(interval, t)
-                updated = True
+                if defer_filter:
+                    self._deferred = (interval, t)
+                else:
+                    self._filter_update(interval, t)
+                    updated = True
+        updated, self._completed = updated or self._completed, False
         return self._output(t, updated)
+
+    def complete(self) -> None:
+        """Run the filter step :meth:`update` deferred, if any (see there)."""
+        if self._deferred is not None:
+            (interval, t), self._deferred = self._deferred, None
+            self._filter_update(interval, t)
+            self._completed = True
 
     def _filter_update(self, interval: tuple, t: int) -> None:
         """One filter step: predict over the summed interval, fuse what arrived, correct the output."""
