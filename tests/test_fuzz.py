@@ -26,10 +26,8 @@ import json
 import os
 import select
 import socket
-import struct
 import threading
 import time
-from pathlib import Path
 
 import can
 import numpy as np

@@ -24,29 +24,34 @@ def test_auto_spreads_our_own_flight_stacks_on_an_idle_machine_pairs_with_one_co
     spread = LockstepPlacement(allowed[-1], allowed[-2], BUSY_WAIT_S)
     paired = LockstepPlacement(allowed[-1], allowed[-1], 0.0)
     for stack in ("embedded", "echo"):
-        assert affinity.resolve_placement("auto", stack, load_1min=0.1) == spread
-        assert affinity.resolve_placement("auto", stack, load_1min=idle) == spread
-        assert affinity.resolve_placement("auto", stack, load_1min=idle + 0.01) == paired
-        assert affinity.resolve_placement("auto", stack, load_1min=one_spare) == paired
-        assert affinity.resolve_placement("auto", stack, load_1min=busy) == LockstepPlacement()  # oversubscribed
+        assert affinity.resolve_placement("auto", stack, busy=0.1) == spread
+        assert affinity.resolve_placement("auto", stack, busy=idle) == spread
+        assert affinity.resolve_placement("auto", stack, busy=idle + 0.01) == paired
+        assert affinity.resolve_placement("auto", stack, busy=one_spare) == paired
+        assert affinity.resolve_placement("auto", stack, busy=busy) == LockstepPlacement()  # oversubscribed
     for stack in ("px4", "external"):  # not ours: their threading is not ours to decide
-        assert affinity.resolve_placement("auto", stack, load_1min=0.1) == LockstepPlacement()
+        assert affinity.resolve_placement("auto", stack, busy=0.1) == LockstepPlacement()
 
 
 def test_explicit_policies_apply_whatever_the_load():
     allowed = sorted(os.sched_getaffinity(0))
     busy = len(allowed) + 3.0
-    assert affinity.resolve_placement("none", "embedded", load_1min=0.1) == LockstepPlacement()
-    assert affinity.resolve_placement("pair", "embedded", load_1min=busy) == LockstepPlacement(allowed[-1], allowed[-1])
-    assert affinity.resolve_placement("spread", "embedded", load_1min=busy) == LockstepPlacement(
+    assert affinity.resolve_placement("none", "embedded", busy=0.1) == LockstepPlacement()
+    assert affinity.resolve_placement("pair", "embedded", busy=busy) == LockstepPlacement(allowed[-1], allowed[-1])
+    assert affinity.resolve_placement("spread", "embedded", busy=busy) == LockstepPlacement(
         allowed[-1], allowed[-2], BUSY_WAIT_S)
     # Another flight stack under spread: only the plant's end is pinned and polls.
     assert affinity.resolve_placement("spread", "px4") == LockstepPlacement(allowed[-1], None, BUSY_WAIT_S)
-    assert affinity.resolve_placement(allowed[0], "px4", load_1min=busy) == LockstepPlacement(allowed[0], allowed[0])
+    assert affinity.resolve_placement(allowed[0], "px4", busy=busy) == LockstepPlacement(allowed[0], allowed[0])
     with pytest.raises(UsageError, match="may only use CPUs"):
         affinity.resolve_placement(max(allowed) + 1, "embedded")
     with pytest.raises(UsageError, match="must be one of"):
         affinity.resolve_placement("fast", "embedded")
+
+
+def test_busy_cores_is_a_share_of_the_usable_cores():
+    busy = affinity.busy_cores(0.05)
+    assert 0.0 <= busy <= len(os.sched_getaffinity(0))
 
 
 def test_placement_names_say_what_was_done():

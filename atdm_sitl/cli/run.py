@@ -99,7 +99,7 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
     if can_log is not None and not can:
         raise UsageError("--can-log needs --can")
     cpu_policy = parse_lockstep_cpu(lockstep_cpu)
-    resolve_placement(cpu_policy, autopilot)  # a core this process may not use: exit 2 before anything starts
+    resolve_placement(cpu_policy, autopilot, busy=0.0)  # a core this process may not use: exit 2 before anything starts
     world = {}
     vehicle = obj.vehicle()
     if scenario is not None:

@@ -26,9 +26,9 @@ when the loop ends, so processes started afterwards are not confined.
 
 Policy (:func:`resolve_placement`): ``"none"`` never pins or polls; ``"pair"`` and ``"spread"`` as above;
 an integer pairs both ends on that core; ``"auto"`` spreads when both ends are ours (the embedded
-autopilot, the benchmark's echo peer) and the machine has about two cores to give (1-minute load
-at most cores - 1.5; with one core to spare it pairs, on an oversubscribed machine it does nothing,
-see there), and does nothing for PX4 or an external flight stack, whose threading we do not control
+autopilot, the benchmark's echo peer) and the machine has about two cores to give (measured over
+0.1 s when the session starts; with one core to spare it pairs, on an oversubscribed machine it
+does nothing, see there), and does nothing for PX4 or an external flight stack, whose threading we do not control
 (opt in with ``pair``, ``spread`` or a core number; under ``spread`` only the plant's end polls and
 the other stack is not pinned). Where the platform has no ``sched_setaffinity``, or the process may
 use only one core, there is nothing to do and every function here is a no-op that says so.
@@ -49,9 +49,12 @@ OWN_FLIGHT_STACKS = frozenset({"embedded", "echo"})
 #: longer wait (a paced run) turns polling off until the waits are short again (stream_io.BusyWait).
 BUSY_WAIT_S = 0.001
 POLICIES = ("auto", "pair", "spread", "none")
-#: ``auto`` spreads only when the 1-minute load leaves this many cores idle on average; a quiet
-#: machine reads 0.1-0.7 here (our own previous run still in the average).
+#: ``auto`` spreads only when this many cores are idle: two polling ends beside a job that takes a
+#: whole core would each get two thirds of one.
 SPREAD_MIN_IDLE_CORES = 1.5
+#: How long ``auto`` watches the cores' use before it decides (s). The 1-minute load average is no
+#: guide here: on 2 cores it stays above 0.5 for a minute after any run of ours, ours included.
+BUSY_SAMPLE_S = 0.1
 
 
 @dataclass(frozen=True, slots=True)
@@ -91,13 +94,22 @@ def parse_lockstep_cpu(text: str) -> str | int:
     return cpu
 
 
-def resolve_placement(policy: str | int, flight_stack: str, *, load_1min: float | None = None) -> LockstepPlacement:
+def busy_cores(sample_s: float = BUSY_SAMPLE_S) -> float:
+    """How many of this process's usable cores' worth of work ran over the next ``sample_s`` (psutil,
+    per core, all processes)."""
+    import psutil
+
+    allowed = sorted(os.sched_getaffinity(0)) if supported() else list(range(psutil.cpu_count() or 1))
+    percent = psutil.cpu_percent(interval=sample_s, percpu=True)
+    return sum(percent[c] for c in allowed if c < len(percent)) / 100.0
+
+
+def resolve_placement(policy: str | int, flight_stack: str, *, busy: float | None = None) -> LockstepPlacement:
     """Where both lockstep ends go (see the module docstring).
 
-    ``auto``: only for our own flight stacks and only with two or more usable cores. With about two
-    cores to give (1-minute load ``load_1min``, default ``os.getloadavg()``, at most
-    :data:`SPREAD_MIN_IDLE_CORES` below the core count: two polling ends beside a job that takes a whole
-    core would each get two thirds of one) it spreads, with one it pairs on the highest-numbered core (core 0 usually takes the most
+    ``auto``: only for our own flight stacks and only with two or more usable cores. With at least
+    :data:`SPREAD_MIN_IDLE_CORES` idle (``busy``: cores' worth of work already running, default
+    :func:`busy_cores`) it spreads, with one it pairs on the highest-numbered core (core 0 usually takes the most
     interrupts), with none it does nothing: on an oversubscribed machine a pinned pair cannot escape
     to whichever core frees up first, and polling would take CPU from the other jobs. Measured on
     this 2-core VM at load ~6, the benchmark's loop ran at 4.6x/5.8x/3.2x real time pinned against
@@ -116,11 +128,11 @@ def resolve_placement(policy: str | int, flight_stack: str, *, load_1min: float 
     if policy == "auto":
         if not own or len(allowed) < 2:
             return LockstepPlacement()
-        if load_1min is None:
-            load_1min = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
-        if load_1min <= len(allowed) - SPREAD_MIN_IDLE_CORES:
+        if busy is None:
+            busy = busy_cores()
+        if busy <= len(allowed) - SPREAD_MIN_IDLE_CORES:
             policy = "spread"
-        elif load_1min <= len(allowed) - 1:
+        elif busy <= len(allowed) - 1:
             policy = "pair"
         else:
             return LockstepPlacement()

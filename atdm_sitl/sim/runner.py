@@ -18,7 +18,6 @@ the plant side, the demo's progress) pass ``on_tick``, which runs after every se
 from __future__ import annotations
 
 import logging
-import os
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -181,10 +180,6 @@ def write_object_poses(plant, names: list[str], path: Path) -> None:
     path.write_text(json.dumps({"time_s": plant.time_s, "objects": out}, indent=2) + "\n", encoding="utf-8")
 
 
-def _load_1min() -> float:
-    return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-
-
 def _pin_flight_stack(autopilot: Autopilot, name: str, cpu: int, log: logging.Logger) -> None:
     """Put the flight stack's HIL end on ``cpu`` (called when it connects, so its helper threads,
     started before, keep every core). Ours runs its HIL loop on its main thread (tid == pid); of
@@ -230,7 +225,8 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
     if on_log is not None:
         on_log(log)
     port = port_for_instance(options.instance)
-    placement = affinity.resolve_placement(options.lockstep_cpu, options.autopilot)
+    busy = affinity.busy_cores() if options.lockstep_cpu == "auto" else None
+    placement = affinity.resolve_placement(options.lockstep_cpu, options.autopilot, busy=busy)
     server = HilServer(port, busy_wait_s=placement.busy_wait_s)
     autopilot: Autopilot | None = None
     counters = LinkCounters()
@@ -245,8 +241,8 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
     if options.can_log is not None and not options.can:
         raise UsageError("--can-log needs --can")
     try:
-        log.info("lockstep cpu policy %r -> %s (1-min load %.1f on %d usable cores)", options.lockstep_cpu,
-                 placement.name, _load_1min(), len(affinity.thread_cpus()))
+        log.info("lockstep cpu policy %r -> %s (%s on %d usable cores)", options.lockstep_cpu, placement.name,
+                 "load not measured" if busy is None else f"{busy:.2f} cores busy", len(affinity.thread_cpus()))
         autopilot = make_autopilot(options, placement)
         scene = SceneOptions(variant=options.variant, physics_dt_s=options.physics_dt_s,  # type: ignore[arg-type]
                              objects=tuple(options.objects), fixtures=tuple(options.fixtures))
