@@ -8,8 +8,9 @@ real-time factor of the hover (target >= 20x), the estimated horizontal drift, a
 (the figure depends on it: 2 shared cores here).
 
 Where the time goes: the CPU time (user + system, from /proc/PID/stat) each process spent during the
-hover, per 4 ms sensor tick, beside the wall time per tick (lockstep is a strict ping-pong, so wall
-~= plant CPU + autopilot CPU + the socket round trips + scheduling). ``--profile DIR`` runs both
+hover, per 4 ms sensor tick, beside the wall time per tick (lockstep is a ping-pong, so with the
+ends sleeping in turn wall ~= plant CPU + autopilot CPU + the socket round trips + scheduling, less
+the autopilot's work after its reply; with the ends polling each one's CPU is about the wall). ``--profile DIR`` runs both
 processes under cProfile (which slows them ~1.5-2x; use it for the distribution, not the total) and
 prints each one's top functions in microseconds of own time per tick; the .prof files stay in DIR.
 
@@ -332,15 +333,22 @@ def main() -> None:
     # The main thread (tid = pid) runs the flight core; the others are the ground link (wall-clock
     # timers: a cost per wall second, so per tick it shrinks as the simulation gets faster).
     core_us = (th1.get(autopilot.pid, 0.0) - th0.get(autopilot.pid, 0.0)) / ticks * 1e6
-    print(f"per 4 ms tick ({ticks} ticks): wall {wall_us:.0f} us = plant process CPU {plant_us:.0f} us + "
-          f"autopilot process CPU {ap_us:.0f} us + {wall_us - plant_us - ap_us:.0f} us neither "
-          f"(socket round trips, scheduling, the other jobs on the machine)")
+    if placement.busy_wait_s > 0:
+        # Both ends poll while the other computes: each one's CPU is about the wall time, and the work
+        # overlaps (the autopilot's fusion step and commander run while the plant steps).
+        print(f"per 4 ms tick ({ticks} ticks): wall {wall_us:.0f} us; CPU, polling included: plant process "
+              f"{plant_us:.0f} us, autopilot process {ap_us:.0f} us")
+    else:
+        print(f"per 4 ms tick ({ticks} ticks): wall {wall_us:.0f} us = plant process CPU {plant_us:.0f} us + "
+              f"autopilot process CPU {ap_us:.0f} us + {wall_us - plant_us - ap_us:.0f} us neither "
+              f"(socket round trips, scheduling, the other jobs on the machine; minus the overlap)")
     print(f"  autopilot: flight-core thread {core_us:.0f} us, ground-link and other threads {ap_us - core_us:.0f} us")
     per_tick = lambda a, b: (b - a) / ticks * 1e6  # noqa: E731
     print(f"  user / system CPU: plant {per_tick(pus0[0], pus1[0]):.0f} / {per_tick(pus0[1], pus1[1]):.0f} us, "
           f"autopilot {per_tick(aus0[0], aus1[0]):.0f} / {per_tick(aus0[1], aus1[1]):.0f} us")
-    print(f"  ceiling if the other process cost nothing: plant alone {TICK_S * 1e6 / plant_us:.1f}x, "
-          f"autopilot alone {TICK_S * 1e6 / ap_us:.1f}x real time")
+    if placement.busy_wait_s == 0:
+        print(f"  ceiling if the other process cost nothing: plant alone {TICK_S * 1e6 / plant_us:.1f}x, "
+              f"autopilot alone {TICK_S * 1e6 / ap_us:.1f}x real time")
     costs = codec_cost_per_tick_us()
     print("HIL frames per tick, both ends together (pack + parse, CPU): "
           + ", ".join(f"CRC {k} {v:.0f} us" for k, v in costs.items())
