@@ -182,8 +182,9 @@ class ConstantController:
 
 def test_app_replies_once_per_sensor_with_its_time_and_restarts_on_clock_reset(server, vehicle):
     app = AutopilotApp(vehicle, instance=40, estimator_factory=StillEstimator, controller_factory=ConstantController)
-    # The commander arms only after LNDMC_TRIG_TIME / 3 at rest; at its minimum (0.1 s) the 36 ms of
-    # sensor frames sent before the arm command below are enough.
+    # The commander arms only after LNDMC_TRIG_TIME / 3 at rest; at its minimum (0.1 s) the 40 ms of
+    # sensor frames it has surely seen before the arm command below are enough (it steps on a frame
+    # after the reply to it, so the last frame's step may still be running when the command comes).
     assert app.params.set("LNDMC_TRIG_TIME", 0.1)
     app.hil = HilClient(40, port=server.port)
     stop = threading.Event()
@@ -196,7 +197,7 @@ def test_app_replies_once_per_sensor_with_its_time_and_restarts_on_clock_reset(s
         times = list(range(4000, 4000 * 41, 4000))
         replies = []
         for i, t in enumerate(times):
-            if i == 10:
+            if i == 12:
                 assert app.commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result \
                     == cm.RESULT_ACCEPTED
                 app.commander.handle_command(cm.CommandRequest(cm.CMD_DO_SET_ACTUATOR, 0.25, math.nan, math.nan,
@@ -206,7 +207,8 @@ def test_app_replies_once_per_sensor_with_its_time_and_restarts_on_clock_reset(s
             assert len(got) == 1  # exactly one reply per sensor frame (lockstep)
             replies.append(got[0])
         assert [r.time_usec for r in replies] == times
-        assert all(r.mode == 1 for r in replies[:10]) and all(r.mode == 129 for r in replies[11:])
+        # Reply 12 is armed or not, as the command raced the commander's step on frame 11.
+        assert all(r.mode == 1 for r in replies[:12]) and all(r.mode == 129 for r in replies[13:])
         assert replies[-1].controls[0] == pytest.approx(0.3) and replies[-1].controls[6] == pytest.approx(0.25)
         # A new plant starts its clock again: the flight core restarts (disarmed, fresh estimator).
         server.send(sim.encode(hil_sensor(4000, FIELDS_ACCEL | FIELDS_GYRO)), 1.0)
