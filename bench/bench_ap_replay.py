@@ -10,9 +10,9 @@ take off, a DO_REPOSITION 3 m north-east, land, auto-disarm. It saves the per-ti
 the command schedule (a pickle of plain values).
 
 ``replay`` feeds those bytes, open loop, to an :class:`AutopilotApp` (its real HilClient over a real
-loopback socket, the loop body of :meth:`AutopilotApp.run`: receive, step, queue_reply, flush) and
-issues the commands at the recorded ticks. It prints the flight core's thread CPU per tick (mean and
-median, split into the receive / step / reply phases) and saves the outputs per tick (motors, aux,
+loopback socket, the loop body of :meth:`AutopilotApp.run`: receive, step, queue_reply, flush,
+after_reply) and issues the commands at the recorded ticks. It prints the flight core's thread CPU per
+tick (mean and median, split into the receive / step / reply phases and the work after the reply) and saves the outputs per tick (motors, aux,
 armed, setpoint, estimate) to an .npz; ``compare`` prints the largest differences between two such
 files. To check a change against an older commit, replay the same recording with the old package
 first on the path::
@@ -64,8 +64,8 @@ def _app(port: int):
     # last run, which need not be this frame's).
     update = app.estimator.update
 
-    def capture(frame):
-        app.last_estimate = update(frame)
+    def capture(frame, **kwargs):
+        app.last_estimate = update(frame, **kwargs)
         return app.last_estimate
 
     app.estimator.update = capture
@@ -153,6 +153,7 @@ def record(path: Path, seconds: float) -> None:
                 o, armed = app.step(f)
                 app.hil.queue_reply(f.time_us, o, armed)
             app.hil.flush()
+            getattr(app, "after_reply", lambda: None)()
             if armed_at is not None:
                 hover.append((t_s - armed_at, *truth.position_ned_m.tolist()))
             ctl = _recv_reply(conn, rx, truth.time_us)
@@ -253,8 +254,10 @@ def replay(path: Path, out: Path | None, *, separate: bool = False, cpu: int | N
     log = {"motors": np.zeros((n, 6)), "aux": np.zeros((n, 6)), "armed": np.zeros(n, bool),
            "sp_pos": np.zeros((n, 3)), "sp_vel": np.zeros((n, 3)), "sp_yaw": np.zeros(n),
            "est_pos": np.zeros((n, 3)), "est_vel": np.zeros((n, 3)), "est_quat": np.zeros((n, 4))}
-    t_rx, t_step, t_tx = np.zeros(n), np.zeros(n), np.zeros(n)
+    t_rx, t_step, t_tx, t_after = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
     clock = time.thread_time
+    # The work the reply does not wait for (newer apps): the estimator's fusion step, the commander.
+    after_reply = getattr(app, "after_reply", lambda: None)
     try:
         for k, data in enumerate(ticks):
             for cmd in cmd_at.get(k, ()):
@@ -270,7 +273,8 @@ def replay(path: Path, out: Path | None, *, separate: bool = False, cpu: int | N
                 app.hil.queue_reply(f.time_us, o, armed)
             app.hil.flush()
             d = clock()
-            t_rx[k], t_step[k], t_tx[k] = b - a, c - b, d - c
+            after_reply()
+            t_rx[k], t_step[k], t_tx[k], t_after[k] = b - a, c - b, d - c, clock() - d
             if conn is not None:
                 _recv_reply(conn, rx, 0)
             log["motors"][k] = np.asarray(o.motors, dtype=float)[:6]
@@ -294,14 +298,15 @@ def replay(path: Path, out: Path | None, *, separate: bool = False, cpu: int | N
             os.sched_setaffinity(0, range(os.cpu_count() or 1))
     if out is not None:
         np.savez(out, **log)
-    total = (t_rx + t_step + t_tx) * 1e6
+    total = (t_rx + t_step + t_tx + t_after) * 1e6
     armed = log["armed"]
     res = {"ticks": n, "armed_ticks": int(armed.sum()),
            "core_mean_us": float(total.mean()), "core_median_us": float(np.median(total)),
            "core_max_us": float(total.max()),  # a compile in flight would show here (ms)
            "armed_core_mean_us": float(total[armed].mean()) if armed.any() else float("nan"),
            "receive_mean_us": float(t_rx.mean() * 1e6), "step_mean_us": float(t_step.mean() * 1e6),
-           "reply_mean_us": float(t_tx.mean() * 1e6),
+           "reply_mean_us": float(t_tx.mean() * 1e6), "after_reply_mean_us": float(t_after.mean() * 1e6),
+           "to_reply_mean_us": float((t_rx + t_step + t_tx).mean() * 1e6),
            "armed_step_mean_us": float(t_step[armed].mean() * 1e6) if armed.any() else float("nan")}
     return res
 
