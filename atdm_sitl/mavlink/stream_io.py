@@ -21,7 +21,7 @@ machine's inter-processor interrupt); an end that polls never lets its core go i
 separate cores also keeps each end's code and data in its own core's caches instead of the two
 evicting each other from one: the simulator's tick against the benchmark's echo peer measured
 ~120 us per tick on separate polling cores against ~160 us sharing one core, and the full SITL
-(plant + embedded autopilot) ~200-235 us against ~295 us.
+(plant + embedded autopilot) ~204-217 us against ~295 us (same host, back to back).
 
 Polling costs a core while it lasts, so :class:`BusyWait` polls only for ``budget_s`` and only while
 the other end keeps answering within that budget: a wait that outlasts it (a paced run, where the

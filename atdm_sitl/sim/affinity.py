@@ -10,7 +10,9 @@ ping-pong figures behind them):
   :data:`BUSY_WAIT_S` before it sleeps. No core ever goes idle during a hand-off, so none has to be
   woken (~90 us per wake-up here), and each end keeps its own caches. The fastest: the benchmark's
   echo loop ~120 us per tick (33x real time) against ~160 us paired; the full SITL with the embedded
-  autopilot 17-20x against 13.6x paired. It occupies both cores while the simulation runs flat out.
+  autopilot 18.5-19.6x against 13.6x paired, in back-to-back runs on a quiet host (before the
+  autopilot's reply-first order, which overlaps its work with the plant's only when spread). It
+  occupies both cores while the simulation runs flat out.
 - ``pair``: both ends on one core, both sleeping while the other computes: a hand-off is a context
   switch on that core (~8 us), the other cores stay free; the two ends evict each other's caches.
 - Not pinned, sleeping (``none``): every hand-off may cross cores and wake one (~100 us); the
