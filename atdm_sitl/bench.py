@@ -582,20 +582,14 @@ def sitl_embedded(vehicle, sim_s: float, instance: int) -> Figure:
 
     The GPS starts converged (eph 0.8 m) so the session reaches the hover after ~15 s of sim time
     instead of ~40 s; the hover itself is what any session flies."""
-    import mujoco
-
-    from atdm_sitl.plant.plant import Plant
     from atdm_sitl.sensors.gps import GpsConfig
     from atdm_sitl.sensors.suite import SensorsConfig
     from atdm_sitl.sim.runner import RunOptions, run_session
 
-    bare = Plant(vehicle, physics_dt_s=0.001)
-    bare.set_rotor_commands(np.full(6, bare.hover_command()))
+    # Bare physics in the benchmark's flight state (hovering, no contacts), as the other rows.
+    reference, snapshot = _hovering_plant(vehicle)
     steps = max(200, int(min(sim_s, 5.0) * 1000))
-    t = time.perf_counter()
-    for _ in range(steps):
-        mujoco.mj_step(bare.model, bare.data)
-    bare_wall_per_sim = (time.perf_counter() - t) / (steps * 1e-3)
+    bare_wall_per_sim = _bare_steps_wall(reference, snapshot, steps)[0] / (steps * 1e-3)
 
     marks: dict[str, tuple[float, float]] = {}
     client = _HoverClient(instance, deadline_s=120.0)
