@@ -34,8 +34,8 @@ import numpy as np
 from atdm_sitl.autopilot.interfaces import MOTOR_COUNT, AUX_FIRST_CHANNEL, ControlOutput, GpsSample, SensorFrame
 from atdm_sitl.autopilot.px4_modes import MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_FLAG_SAFETY_ARMED
 from atdm_sitl.mavlink import hil_messages as hm
-from atdm_sitl.mavlink.stream_io import BusyWait, send_all
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
+from atdm_sitl.mavlink.stream_io import BusyWait, send_all
 
 BASE_PORT = 4560
 FIELDS_ACCEL = 0b111
