@@ -33,7 +33,10 @@ autopilot, the benchmark's echo peer) and the machine has about two cores to giv
 does nothing, see there), and does nothing for PX4 or an external flight stack, whose threading we do not control
 (opt in with ``pair``, ``spread`` or a core number; under ``spread`` only the plant's end polls and
 the other stack is not pinned). Where the platform has no ``sched_setaffinity``, or the process may
-use only one core, there is nothing to do and every function here is a no-op that says so.
+use only one core, there is nothing to do and every function here is a no-op that says so. A CPU
+quota (a container's ``--cpus``) is invisible here: two polling ends under a one-core quota get
+throttled, which their adaptive wait only partly undoes (waits beyond the budget turn polling
+off), so choose ``pair`` there.
 """
 
 from __future__ import annotations
