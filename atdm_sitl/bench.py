@@ -382,10 +382,10 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
 
     ``lockstep_cpu`` (:mod:`atdm_sitl.sim.affinity`): where the simulation thread and the peer run and
     how they wait, resolved as ``atdm-sitl run`` resolves it for the embedded autopilot (``auto``:
-    spread on an idle machine, paired with a core to spare, else left to the scheduler). The ratio to bare physics pairs each 0.2 s chunk of the loop with 0.2 s of bare
-    mj_step on the same thread right after it (median over the pairs): on a shared machine that is
-    far steadier than dividing by a figure measured seconds earlier (``bare_s_per_sim_s``, also
-    shown). If the vehicle does not stay airborne the figures are NaN, not a ground figure.
+    spread on an idle machine, paired with a core to spare, else left to the scheduler). The ratio to
+    bare physics pairs each 0.2 s chunk of the loop with 0.2 s of bare mj_step on the same thread
+    right after it (median over the pairs): on a shared machine that is far steadier than dividing by
+    a figure measured seconds earlier (``bare_s_per_sim_s``, also shown). If the vehicle does not stay airborne the figures are NaN, not a ground figure.
     """
     from atdm_sitl.mavlink.hil_server import HilServer
     from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
@@ -492,9 +492,8 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
                 bare_walls.append(_bare_steps_wall(reference, snapshot, 4 * ticks)[0])
                 done_s += ticks * 0.004
     ratios = sorted(f / b for f, b in zip(floor_walls, bare_walls))
-    pin = placement.name
     return Figure("hil_floor", f"lower bound of any bridge vs the echo peer: 4 bare mj_step + one lockstep round "
-                  f"trip per tick, no bridge work, {pin}; {ratios[len(ratios) // 2]:.2f}x the wall of bare mj_step "
+                  f"trip per tick, no bridge work, {placement.name}; {ratios[len(ratios) // 2]:.2f}x the wall of bare mj_step "
                   f"(median of {len(ratios)} interleaved chunks)", done_s / sum(floor_walls), "x real time")
 
 

@@ -207,8 +207,8 @@ def test_app_replies_once_per_sensor_with_its_time_and_restarts_on_clock_reset(s
             assert len(got) == 1  # exactly one reply per sensor frame (lockstep)
             replies.append(got[0])
         assert [r.time_usec for r in replies] == times
-        # Reply 12 is armed or not, as the command raced the commander's step on frame 11.
-        assert all(r.mode == 1 for r in replies[:12]) and all(r.mode == 129 for r in replies[13:])
+        # Arming acts at once: the reply to the first frame after the command is armed.
+        assert all(r.mode == 1 for r in replies[:12]) and all(r.mode == 129 for r in replies[12:])
         assert replies[-1].controls[0] == pytest.approx(0.3) and replies[-1].controls[6] == pytest.approx(0.25)
         # A new plant starts its clock again: the flight core restarts (disarmed, fresh estimator).
         server.send(sim.encode(hil_sensor(4000, FIELDS_ACCEL | FIELDS_GYRO)), 1.0)

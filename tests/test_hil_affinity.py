@@ -49,6 +49,15 @@ def test_explicit_policies_apply_whatever_the_load():
         affinity.resolve_placement("fast", "embedded")
 
 
+def test_placement_carries_the_reading_auto_decided_on_and_others_need_none(monkeypatch):
+    readings = []
+    monkeypatch.setattr(affinity, "busy_cores", lambda: readings.append(0.2) or 0.2)
+    assert affinity.resolve_placement("auto", "embedded").busy == 0.2
+    assert affinity.resolve_placement("auto", "px4").busy is None  # not ours: nothing to decide on
+    assert affinity.resolve_placement("spread", "embedded").busy is None
+    assert readings == [0.2]
+
+
 def test_busy_cores_is_a_share_of_the_usable_cores():
     busy = affinity.busy_cores(0.05)
     assert 0.0 <= busy <= len(os.sched_getaffinity(0))

@@ -4,7 +4,7 @@ The step order, written once (see :mod:`atdm_sitl.autopilot.interfaces`)::
 
     for frame in hil.receive(...):                    # HIL_SENSOR (+ HIL_GPS), the clock
         est = estimator.update(frame, defer_filter)   # the output predictor; the fusion step waits
-        out = controller.update(est, setpoint, dt) if armed else zeros   # setpoint, armed: last step's
+        out = controller.update(est, setpoint, dt) if armed else zeros   # setpoint: the last step's
         hil.reply(frame.time_us, out, armed)          # exactly one HIL_ACTUATOR_CONTROLS
     # then, while the simulator steps its physics (AutopilotApp.after_reply):
     estimator.complete()                              # the deferred fusion step
@@ -101,10 +101,9 @@ class AutopilotApp:
         self.telemetry = FlightTelemetry()
         self.link = GroundLink(instance, self.commander, self.params, telemetry=lambda: self.telemetry, host=host)
         self._last_time_us: int | None = None
-        # What step() leaves for after_reply(), and what the last commander step decided.
+        # What step() leaves for after_reply(), and the setpoint of the last commander step.
         self._pending: tuple[EstimatorOutput, ControlOutput] | None = None
         self._setpoint: Setpoint | None = None
-        self._armed = False
         self._was_armed = False
         self._last_gps = None
         self._clock_restarts = 0
@@ -122,7 +121,8 @@ class AutopilotApp:
         dt_s = 0.0 if self._last_time_us is None else (frame.time_us - self._last_time_us) * 1e-6
         self._last_time_us = frame.time_us
         est = self.estimator.update(frame, defer_filter=True)
-        armed, setpoint = self._armed, self._setpoint
+        # Arming acts at once (the commander's own state); the setpoint is the last step's.
+        armed, setpoint = self.commander.armed, self._setpoint
         if armed and not self._was_armed:
             self.controller.reset()
         self._was_armed = armed
@@ -141,13 +141,12 @@ class AutopilotApp:
 
     def after_reply(self) -> None:
         """The last frame's work its reply did not wait for: the estimator's deferred fusion step, the
-        commander (its setpoint and arming state are for the next frame) and the telemetry."""
+        commander (its setpoint is for the next frame) and the telemetry."""
         if self._pending is None:
             return
         (est, out), self._pending = self._pending, None
         self.estimator.complete()
         self._setpoint = self.commander.step(est)
-        self._armed = self.commander.armed
         self.telemetry = FlightTelemetry(gps=self._last_gps, control=out)
 
     def _restart(self, frame: SensorFrame) -> None:
@@ -157,7 +156,7 @@ class AutopilotApp:
         self.controller = self._controller_factory(self.vehicle, self.params)
         self.commander.restart_clock()
         self._last_time_us = None
-        self._setpoint, self._armed = None, False
+        self._setpoint = None
         self._was_armed = False
 
     # ---- the process loop --------------------------------------------------------------------------

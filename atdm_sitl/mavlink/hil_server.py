@@ -64,8 +64,6 @@ class HilServer:
         self._conn: socket.socket | None = None
         self.peer: tuple[str, int] | None = None
         self.stats = TransportStats()
-        #: How :meth:`receive` waits: polls up to ``busy_wait_s`` first (:mod:`.stream_io`; for a flight
-        #: stack on another core), else sleeps in select.
         self._wait = BusyWait(busy_wait_s)
 
     # -- connection -------------------------------------------------------------------------------

@@ -42,7 +42,7 @@ off), so choose ``pair`` there.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from atdm_sitl.errors import UsageError
@@ -64,11 +64,13 @@ BUSY_SAMPLE_S = 0.1
 
 @dataclass(frozen=True, slots=True)
 class LockstepPlacement:
-    """The resolved placement: each end's core (None = not pinned) and how long each polls."""
+    """The resolved placement: each end's core (None = not pinned) and how long each polls; ``busy``:
+    the cores' worth of work ``auto`` decided on (None when it did not need to know), for the log."""
 
     plant_cpu: int | None = None
     flight_stack_cpu: int | None = None
     busy_wait_s: float = 0.0
+    busy: float | None = field(default=None, compare=False)
 
     @property
     def name(self) -> str:
@@ -135,18 +137,15 @@ def resolve_placement(policy: str | int, flight_stack: str, *, busy: float | Non
             return LockstepPlacement()
         if busy is None:
             busy = busy_cores()
-        if busy <= len(allowed) - SPREAD_MIN_IDLE_CORES:
-            policy = "spread"
-        elif busy <= len(allowed) - 1:
-            policy = "pair"
-        else:
-            return LockstepPlacement()
+        if busy > len(allowed) - 1:
+            return LockstepPlacement(busy=busy)
+        policy = "spread" if busy <= len(allowed) - SPREAD_MIN_IDLE_CORES else "pair"
     if len(allowed) < 2:
         raise UsageError(f"--lockstep-cpu {policy} needs two usable CPUs; this process may only use {allowed}")
     if policy == "pair":
-        return LockstepPlacement(allowed[-1], allowed[-1])
+        return LockstepPlacement(allowed[-1], allowed[-1], busy=busy)
     # spread: a stack that is not ours is left where the scheduler puts it, and does not poll.
-    return LockstepPlacement(allowed[-1], allowed[-2] if own else None, BUSY_WAIT_S)
+    return LockstepPlacement(allowed[-1], allowed[-2] if own else None, BUSY_WAIT_S, busy=busy)
 
 
 @dataclass(slots=True)

@@ -225,8 +225,7 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
     if on_log is not None:
         on_log(log)
     port = port_for_instance(options.instance)
-    busy = affinity.busy_cores() if options.lockstep_cpu == "auto" else None
-    placement = affinity.resolve_placement(options.lockstep_cpu, options.autopilot, busy=busy)
+    placement = affinity.resolve_placement(options.lockstep_cpu, options.autopilot)
     server = HilServer(port, busy_wait_s=placement.busy_wait_s)
     autopilot: Autopilot | None = None
     counters = LinkCounters()
@@ -242,7 +241,8 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
         raise UsageError("--can-log needs --can")
     try:
         log.info("lockstep cpu policy %r -> %s (%s on %d usable cores)", options.lockstep_cpu, placement.name,
-                 "load not measured" if busy is None else f"{busy:.2f} cores busy", len(affinity.thread_cpus()))
+                 "load not measured" if placement.busy is None else f"{placement.busy:.2f} cores busy",
+                 len(affinity.thread_cpus()))
         autopilot = make_autopilot(options, placement)
         scene = SceneOptions(variant=options.variant, physics_dt_s=options.physics_dt_s,  # type: ignore[arg-type]
                              objects=tuple(options.objects), fixtures=tuple(options.fixtures))
