@@ -500,7 +500,8 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
 class _HoverClient:
     """A tiny MAVSDK-free ground station for the benchmark (its own thread, wall clock): on the API
     port 14540+N it shortens EKF2_REQ_GPS_H (PARAM_SET), arms (400) and takes off (22) with
-    retries until ACKed, then sets :attr:`hovering` once the HEARTBEAT reports Hold after the
+    retries until ACKed (each step sent as soon as the last is ACKed; arming again if the vehicle
+    auto-disarmed first), then sets :attr:`hovering` once the HEARTBEAT reports Hold after the
     take-off (the navigator switches to Hold at MIS_TAKEOFF_ALT). Every wait has a deadline."""
 
     def __init__(self, instance: int, deadline_s: float) -> None:
@@ -540,6 +541,7 @@ class _HoverClient:
                     msgs = codec.decode(data)
                 except TimeoutError:
                     msgs = []
+                previous = stage
                 for m in msgs:
                     kind = m.get_type()
                     if kind == "PARAM_VALUE" and stage == "param":
@@ -549,10 +551,17 @@ class _HoverClient:
                             stage = "takeoff"
                         elif stage == "takeoff" and m.command == mavlink.MAV_CMD_NAV_TAKEOFF:
                             stage = "climb"
-                    elif kind == "HEARTBEAT" and stage == "climb" and m.custom_mode == FlightMode.HOLD.custom_mode:
-                        self.hovering.set()
+                    elif kind == "HEARTBEAT" and m.get_srcComponent() == 1:
+                        armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                        if stage in ("takeoff", "climb") and not armed:
+                            stage = "arm"  # auto-disarmed (COM_DISARM_PRFLT) before the take-off: again
+                        elif stage == "climb" and m.custom_mode == FlightMode.HOLD.custom_mode:
+                            self.hovering.set()
                 now = time.monotonic()
-                if peer is None or now - last_send < 0.5 or stage == "climb":
+                # The session runs many times faster than the wall: a step waits for no retry
+                # interval, or the preflight auto-disarm (10 s of sim time) fires between the arm
+                # and the take-off.
+                if peer is None or stage == "climb" or (stage == previous and now - last_send < 0.5):
                     continue
                 last_send = now
                 if stage == "param":  # GPS checks held 2 s instead of 10 before the origin is set
