@@ -230,8 +230,9 @@ class Estimator:
         return self._origin
 
     def update(self, frame: SensorFrame, *, defer_filter: bool = False) -> EstimatorOutput:
-        """The estimate at ``frame``'s time. With ``defer_filter`` a filter step that this frame makes
-        due runs in :meth:`complete` instead (the app calls it after sending its reply, while the
+        """The estimate at ``frame``'s time. With ``defer_filter`` the filter's part of the frame (the
+        IMU down-sampler, and the filter step and health evaluation when that completes an interval)
+        runs in :meth:`complete` instead (the app calls it after sending its reply, while the
         simulator steps): the output then comes from the output predictor alone, and the correction
         reaches the output, and ``local_position_updated``, from the next frame on, one IMU period
         later. PX4 has no such wait in its reply either: its rate loop runs on the gyro sample beside
@@ -271,6 +272,8 @@ class Estimator:
         if not self._aligned:
             self._align(frame, t)
             updated = self._aligned
+            if updated:
+                self._health_cache = None  # aligned now: evaluate it for this frame's output
         elif self._imu_plausible:
             ekf = self._ekf
             gyro_a, accel_a = frame.gyro_frd_rad_s, frame.accel_frd_m_s2
@@ -281,22 +284,27 @@ class Estimator:
                 self._pending_mag = mag
             if frame.gps is not None:
                 self._pending_gps = frame.gps
-            interval = self._downsampler.add(gyro_a, accel_a, dt)
-            if interval is not None:
-                if defer_filter:
-                    self._deferred = (interval, t)
-                else:
-                    self._filter_update(interval, t)
-                    updated = True
+            if defer_filter:
+                self._deferred = (gyro_a, accel_a, dt, t)
+            else:
+                updated = self._filter_sample(gyro_a, accel_a, dt, t)
         updated, self._completed = updated or self._completed, False
         return self._output(t, updated)
 
     def complete(self) -> None:
-        """Run the filter step :meth:`update` deferred, if any (see there)."""
+        """Run the filter's part of the frame :meth:`update` deferred, if any (see there)."""
         if self._deferred is not None:
-            (interval, t), self._deferred = self._deferred, None
-            self._filter_update(interval, t)
-            self._completed = True
+            args, self._deferred = self._deferred, None
+            self._completed = self._filter_sample(*args)
+
+    def _filter_sample(self, gyro: np.ndarray, accel: np.ndarray, dt: float, t: int) -> bool:
+        """The filter's side of one IMU sample: into the down-sampler, and a filter step when that
+        completes an interval (returns whether it did)."""
+        interval = self._downsampler.add(gyro, accel, dt)
+        if interval is None:
+            return False
+        self._filter_update(interval, t)
+        return True
 
     def _filter_update(self, interval: tuple, t: int) -> None:
         """One filter step: predict over the summed interval, fuse what arrived, correct the output."""
@@ -317,6 +325,9 @@ class Estimator:
         if self._origin is None and self._filter_updates % FAKE_POS_DECIMATION == 0:
             self._fuse_fake_position()
         self._out.correct(ekf.quat, ekf.vel, ekf.pos, dt)
+        # Health follows the filter: evaluated here, at the filter rate (deferred with it), and
+        # reused by the frames in between (its timeouts are 0.2 s and longer).
+        self._health_cache = self._health(t)
 
     # ------------------------------------------------------------------------------------ alignment
     def _align(self, frame: SensorFrame, t: int) -> None:
@@ -531,7 +542,7 @@ class Estimator:
     # ------------------------------------------------------------------------------------ output
     def _output(self, t: int, updated: bool) -> EstimatorOutput:
         cached = self._health_cache
-        if updated or not self._aligned or cached is None or cached[0].accel_ok != self._imu_plausible:
+        if not self._aligned or cached is None or cached[0].accel_ok != self._imu_plausible:
             cached = self._health_cache = self._health(t)
         health, reason = cached
         if self._aligned:
