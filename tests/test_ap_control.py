@@ -116,6 +116,24 @@ def test_idle_on_ground_spins_at_idle(vehicle):
     np.testing.assert_allclose(out.aux, 0.0)
 
 
+def test_the_cascade_split_in_two_halves_equals_update(vehicle):
+    """update == update_position + update_attitude, frame by frame; update_attitude alone after a
+    reset (no attitude setpoint yet) or toward an idle_on_ground setpoint gives idle motors."""
+    store = _store()
+    whole, halves = control.Controller(vehicle, store), control.Controller(vehicle, store)
+    idle = store.get("ATDM_MOT_IDLE")
+    np.testing.assert_allclose(halves.update_attitude(_estimate(), 0.004).motors, idle)
+    sp = Setpoint(1_000_000, np.array([2.0, -1.0, -5.0]), yaw_rad=0.3)
+    for k in range(50):
+        est = _estimate(pos=(0.01 * k, 0.0, -5.0 + 0.002 * k), vel=(0.1, 0.0, 0.05))
+        a = whole.update(est, sp, 0.004)
+        halves.update_position(est, sp, 0.004)
+        b = halves.update_attitude(est, 0.004)
+        np.testing.assert_array_equal(a.motors, b.motors)
+    halves.update_position(_estimate(pos=(0, 0, 0)), Setpoint(1_000_000, idle_on_ground=True), 0.004)
+    np.testing.assert_allclose(halves.update_attitude(_estimate(pos=(0, 0, 0)), 0.004).motors, idle)
+
+
 def test_position_error_tilts_toward_the_target(vehicle):
     ctl = control.Controller(vehicle, _store())
     ctl.update(_estimate(), Setpoint(1_000_000, np.array([10.0, 0.0, -5.0])), 0.004)

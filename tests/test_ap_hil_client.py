@@ -174,10 +174,67 @@ class ConstantController:
         self.resets = 0
 
     def update(self, est, setpoint, dt_s) -> ControlOutput:
+        self.update_position(est, setpoint, dt_s)
+        return self.update_attitude(est, dt_s)
+
+    def update_position(self, est, setpoint, dt_s) -> None:
+        pass
+
+    def update_attitude(self, est, dt_s) -> ControlOutput:
         return ControlOutput(np.full(6, 0.3))
 
     def reset(self) -> None:
         self.resets += 1
+
+
+class LoggingController(ConstantController):
+    """ConstantController that logs the app's calls, in order, into the shared ``log``."""
+
+    log: list = []
+
+    def update(self, est, setpoint, dt_s) -> ControlOutput:
+        self.log.append(("update", est.time_us))
+        return ControlOutput(np.full(6, 0.3))
+
+    def update_position(self, est, setpoint, dt_s) -> None:
+        self.log.append(("position", est.time_us, round(dt_s * 1e6)))
+
+    def update_attitude(self, est, dt_s) -> ControlOutput:
+        if self.log[-1:] != [("update", est.time_us)]:
+            self.log.append(("attitude", est.time_us))
+        return super().update_attitude(est, dt_s)
+
+    def reset(self) -> None:
+        self.log.append(("reset",))
+
+
+def test_app_runs_the_attitude_loops_before_the_reply_and_the_position_loops_after_it(vehicle, monkeypatch):
+    """Armed: the first frame after the arming's reset runs the whole cascade before its reply; from
+    the next frame on the reply waits only for update_attitude, and update_position runs after the
+    reply with the commander's new setpoint and that frame's dt. Disarmed: neither."""
+    from atdm_sitl.autopilot.interfaces import SensorFrame
+
+    log = LoggingController.log = []
+    app = AutopilotApp(vehicle, instance=43, estimator_factory=StillEstimator, controller_factory=LoggingController)
+    real_step = app.commander.step
+    monkeypatch.setattr(app.commander, "step", lambda est: log.append(("commander", est.time_us)) or real_step(est))
+    frame = lambda t: SensorFrame(t, np.array([0.0, 0.0, -9.81]), np.zeros(3))  # noqa: E731
+    assert app.params.set("LNDMC_TRIG_TIME", 0.1)
+    for t in range(4000, 4000 * 11, 4000):  # disarmed: 40 ms at rest, so the commander may arm
+        app.step(frame(t))
+        app.after_reply()
+    assert all(entry[0] == "commander" for entry in log)
+    log.clear()
+    assert app.commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result \
+        == cm.RESULT_ACCEPTED
+    for t in (44000, 48000, 56000):  # a dropped frame at 52 ms: the position loop gets its 8 ms
+        out, armed = app.step(frame(t))
+        assert armed and out.motors[0] == pytest.approx(0.3)
+        log.append(("reply", t))
+        app.after_reply()
+    assert log == [("reset",), ("update", 44000), ("reply", 44000), ("commander", 44000),
+                   ("attitude", 48000), ("reply", 48000), ("commander", 48000), ("position", 48000, 4000),
+                   ("attitude", 56000), ("reply", 56000), ("commander", 56000), ("position", 56000, 8000)]
 
 
 def test_app_replies_once_per_sensor_with_its_time_and_restarts_on_clock_reset(server, vehicle):

@@ -4,17 +4,20 @@ The step order, written once (see :mod:`atdm_sitl.autopilot.interfaces`)::
 
     for frame in hil.receive(...):                    # HIL_SENSOR (+ HIL_GPS), the clock
         est = estimator.update(frame, defer_filter)   # the output predictor; the fusion step waits
-        out = controller.update(est, setpoint, dt) if armed else zeros   # setpoint: the last step's
+        out = controller.update_attitude(est, dt) if armed else zeros   # toward the held setpoint
         hil.reply(frame.time_us, out, armed)          # exactly one HIL_ACTUATOR_CONTROLS
     # then, while the simulator steps its physics (AutopilotApp.after_reply):
     estimator.complete()                              # the deferred fusion step
-    setpoint = commander.step(est)                    # navigator inside; for the next frame
+    setpoint = commander.step(est)                    # navigator inside
+    controller.update_position(est, setpoint, dt)     # position/velocity loops: for the next frame
 
 The reply waits only for what it needs, as in PX4, whose motor outputs come from the rate loop on
-the gyro sample while EKF2 and the commander/navigator run beside it: here the fusion step's
-correction and the commander's setpoint reach the controller one IMU period (4 ms) later, against
-EKF2_TAU_VEL/POS output tracking of 0.25 s and setpoints that change at 50-125 Hz. With the
-simulator on another core (the runner's ``spread`` placement) that work overlaps the physics.
+the gyro sample while EKF2, the position controller and the commander/navigator run beside it:
+here the fusion step's correction, the commander's setpoint and the outer loops' attitude setpoint
+reach the motors one IMU period (4 ms) later, against EKF2_TAU_VEL/POS output tracking of 0.25 s,
+outer loops that run at 125 Hz and setpoints that change at 50-125 Hz. On the first armed frame the
+whole cascade runs before the reply (the outer loops have no setpoint yet after the reset). With
+the simulator on another core (the runner's ``spread`` placement) that work overlaps the physics.
 
 The estimator and controller come from ``atdm_sitl.autopilot.estimation`` / ``.control`` (imported
 when the app is built; each package exports its class and ``PARAMS``), or are passed in. The
@@ -102,9 +105,10 @@ class AutopilotApp:
         self.link = GroundLink(instance, self.commander, self.params, telemetry=lambda: self.telemetry, host=host)
         self._last_time_us: int | None = None
         # What step() leaves for after_reply(), and the setpoint of the last commander step.
-        self._pending: tuple[EstimatorOutput, ControlOutput] | None = None
+        self._pending: tuple[EstimatorOutput, ControlOutput, float | None] | None = None
         self._setpoint: Setpoint | None = None
         self._was_armed = False
+        self._outer_primed = False  # the controller's position loops ran since its last reset
         self._last_gps = None
         self._clock_restarts = 0
         self._zeros = ControlOutput(np.zeros(MOTOR_COUNT))
@@ -125,28 +129,39 @@ class AutopilotApp:
         armed, setpoint = self.commander.armed, self._setpoint
         if armed and not self._was_armed:
             self.controller.reset()
+            self._outer_primed = False
         self._was_armed = armed
+        outer_after = False  # whether after_reply runs this frame's position loops
         if armed and setpoint is not None:
             # The controller flies the motors; the arm/gripper channels are DO_SET_ACTUATOR's.
             aux = self.commander.aux
             if aux != self._aux_key:  # the array is rebuilt only when DO_SET_ACTUATOR changed it
                 self._aux_key, self._aux = aux, np.asarray(aux, dtype=float)
-            out = ControlOutput(self.controller.update(est, setpoint, dt_s).motors, self._aux)
+            if self._outer_primed:
+                motors = self.controller.update_attitude(est, dt_s).motors
+                outer_after = True
+            else:  # the first armed frame: no attitude setpoint since the reset, the whole cascade
+                motors = self.controller.update(est, setpoint, dt_s).motors
+                self._outer_primed = True
+            out = ControlOutput(motors, self._aux)
         else:
             out = self._zeros
         if frame.gps is not None:
             self._last_gps = frame.gps
-        self._pending = (est, out)
+        self._pending = (est, out, dt_s if outer_after else None)
         return out, armed
 
     def after_reply(self) -> None:
         """The last frame's work its reply did not wait for: the estimator's deferred fusion step, the
-        commander (its setpoint is for the next frame) and the telemetry."""
+        commander and the controller's position loops (their setpoints are for the next frame) and
+        the telemetry."""
         if self._pending is None:
             return
-        (est, out), self._pending = self._pending, None
+        (est, out, outer_dt_s), self._pending = self._pending, None
         self.estimator.complete()
-        self._setpoint = self.commander.step(est)
+        self._setpoint = setpoint = self.commander.step(est)
+        if outer_dt_s is not None and setpoint is not None:
+            self.controller.update_position(est, setpoint, outer_dt_s)
         self.telemetry = FlightTelemetry(gps=self._last_gps, control=out)
 
     def _restart(self, frame: SensorFrame) -> None:
@@ -158,6 +173,7 @@ class AutopilotApp:
         self._last_time_us = None
         self._setpoint = None
         self._was_armed = False
+        self._outer_primed = False
 
     # ---- the process loop --------------------------------------------------------------------------
     def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> AppStats:

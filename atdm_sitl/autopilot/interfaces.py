@@ -237,11 +237,19 @@ class Controller(Protocol):
     ``Controller(vehicle: VehicleConfig, params: ParamReader)``.
 
     ``update`` runs the cascade position -> velocity -> acceleration/thrust -> attitude -> rate ->
-    allocation for one step of ``dt_s`` seconds (sim time). ``reset`` clears integrators and
-    filter states; the app calls it on every arming and while disarmed (then it sends zeros itself
-    and does not call ``update``).
+    allocation for one step of ``dt_s`` seconds (sim time), and equals ``update_position`` (down to
+    the attitude and thrust setpoint, held) followed by ``update_attitude`` (the rest, toward the
+    held setpoint). The app calls ``update_attitude`` before its reply and ``update_position`` with
+    the next setpoint after it, so the outer loops' output reaches the motors one frame later, as
+    PX4's rate loop runs on the gyro sample toward the latest attitude setpoint. ``reset`` clears
+    integrators and filter states; the app calls it on every arming and while disarmed (then it
+    sends zeros itself and calls neither).
     """
 
     def update(self, est: EstimatorOutput, setpoint: Setpoint, dt_s: float) -> ControlOutput: ...
+
+    def update_position(self, est: EstimatorOutput, setpoint: Setpoint, dt_s: float) -> None: ...
+
+    def update_attitude(self, est: EstimatorOutput, dt_s: float) -> ControlOutput: ...
 
     def reset(self) -> None: ...

@@ -1,10 +1,12 @@
 """The flight controller: PX4's multicopter cascade, plus optional disturbance observers.
 
-One :meth:`Controller.update` per sensor frame (250 Hz). The position and velocity loops (down to
-the attitude setpoint) run only on frames where the estimator's filter updated
-(``EstimatorOutput.local_position_updated``, 125 Hz), as PX4's mc_pos_control runs on
+One :meth:`Controller.update` per sensor frame (250 Hz), or its two halves: :meth:`~Controller.update_position`
+and :meth:`~Controller.update_attitude`, which the app runs on either side of its reply. The position
+and velocity loops (down to the attitude setpoint) run only on frames where the estimator's filter
+updated (``EstimatorOutput.local_position_updated``, 125 Hz), as PX4's mc_pos_control runs on
 vehicle_local_position updates; attitude, rate, observers and allocation run on every frame (PX4's
-mc_att_control and mc_rate_control run on every vehicle_attitude / gyro update)::
+mc_att_control and mc_rate_control run on every vehicle_attitude / gyro update, toward the latest
+attitude setpoint)::
 
     position P            v_sp = MPC_*_P (p_sp - p) + v_ff            (per axis; NaN rules below)
     velocity PID          a_sp = K_p e_v + int(K_i e_v) - K_d a_filtered  [- d_trans]
@@ -334,12 +336,18 @@ class Controller:
         self._q_sp: tuple = (1.0, 0.0, 0.0, 0.0)
         self._body_z_sp = (0.0, 0.0, 1.0)
         self._pos_dt_s = 0.0
+        self._idle = False  # the last update_position's setpoint was idle_on_ground
 
     def update(self, est: EstimatorOutput, setpoint: Setpoint, dt_s: float) -> ControlOutput:
-        if self._params.version != self._version:
-            self._version = self._params.version
-            self._read_gains()
-        g = self._g
+        """One frame of the whole cascade: :meth:`update_position` then :meth:`update_attitude`."""
+        self.update_position(est, setpoint, dt_s)
+        return self.update_attitude(est, dt_s)
+
+    def update_position(self, est: EstimatorOutput, setpoint: Setpoint, dt_s: float) -> None:
+        """The frame's outer part: idle/airborne logic and, on local-position updates, the position and
+        velocity loops down to the attitude and thrust setpoint that :meth:`update_attitude` tracks
+        (PX4 mc_pos_control publishing vehicle_attitude_setpoint). Call once per frame."""
+        self._refresh_gains()
         dt_s = NOMINAL_DT_S if not dt_s > 0.0 else min(dt_s, MAX_DT_S)
         sp_yaw = setpoint.yaw_rad
         yaw_changed = False
@@ -353,7 +361,9 @@ class Controller:
             self.reset()
             self._yaw_hold = float(sp_yaw) if math.isfinite(sp_yaw) else est.yaw_rad
             self._ground_z = pos[2]
-            return ControlOutput(np.full(self.model.rotor_count, g.idle), np.zeros(AUX_COUNT))
+            self._idle = True
+            return
+        self._idle = False
         if self._ground_z is None:
             self._ground_z = pos[2]
         vel = est.velocity_ned_m_s.tolist()
@@ -378,6 +388,16 @@ class Controller:
             self._body_z_sp = (-tx / n, -ty / n, -tz / n) if n > 1e-6 else (0.0, 0.0, 1.0)
             self._q_sp = _body_z_to_attitude(*self._body_z_sp, self._yaw_hold)
             self._k_att_sp[:] = (*self._q_sp, *self._body_z_sp, n)
+
+    def update_attitude(self, est: EstimatorOutput, dt_s: float) -> ControlOutput:
+        """The frame's inner part, on the gyro sample: attitude and rate loops, rotational observer,
+        allocation and motors, toward the last :meth:`update_position`'s setpoint (PX4 mc_att_control
+        and mc_rate_control). Idle motors before the first :meth:`update_position` after a reset."""
+        self._refresh_gains()
+        g = self._g
+        if self._idle or self._thr_sp is None:
+            return ControlOutput(np.full(self.model.rotor_count, g.idle), np.zeros(AUX_COUNT))
+        dt_s = NOMINAL_DT_S if not dt_s > 0.0 else min(dt_s, MAX_DT_S)
         # Attitude and rate loops, observer, allocation, motors: compiled (:mod:`.kernel`).
         airborne = self._airborne
         state = self._k_state
@@ -387,6 +407,11 @@ class Controller:
                               g.eso and airborne and state[kn.S_ACCEL_VALID] != 0.0, g.eso and airborne,
                               airborne and not g.eso, state, self._k_thrusts, motors, self._k_out)
         return ControlOutput(motors, self._no_aux)
+
+    def _refresh_gains(self) -> None:
+        if self._params.version != self._version:
+            self._version = self._params.version
+            self._read_gains()
 
     # Read by tests and logs: the latest internals.
     @property
