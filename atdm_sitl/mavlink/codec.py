@@ -48,12 +48,9 @@ def pack_frame(spec: FrameSpec, seq: int, system_id: int, component_id: int, val
 
     Like pymavlink (and the C library) the payload's trailing zero bytes are cut, keeping at least one.
     """
-    payload = spec.payload.pack(*values)
-    n = len(payload)
-    while n > 1 and payload[n - 1] == 0:
-        n -= 1
-    body = _HEADER_V2.pack(MAGIC_V2, n, 0, 0, seq, system_id, component_id, spec.msg_id & 0xFFFF,
-                           spec.msg_id >> 16) + payload[:n]
+    payload = spec.payload.pack(*values).rstrip(b"\0") or b"\0"
+    body = _HEADER_V2.pack(MAGIC_V2, len(payload), 0, 0, seq, system_id, component_id, spec.msg_id & 0xFFFF,
+                           spec.msg_id >> 16) + payload
     crc = mcrf4xx(spec.crc_extra.to_bytes(1, "little"), mcrf4xx(memoryview(body)[1:]))
     return body + _CRC.pack(crc)
 
