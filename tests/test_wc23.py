@@ -8,6 +8,7 @@ with a shorter settle. A PX4 variant runs when ``PX4_SITL_BIN`` is set.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -54,7 +55,8 @@ def _verify_rrd(path: Path) -> None:
 @pytest.fixture(scope="module")
 def wc3_cli(tmp_path_factory):
     out = tmp_path_factory.mktemp("wc3")
-    proc = subprocess.run(CLI + ["experiment", "wc3", "--json", "-o", str(out), "--duration", "10",
+    # Two periods of the motion: the growth test compares whole periods (studies.hover, Instability).
+    proc = subprocess.run(CLI + ["experiment", "wc3", "--json", "-o", str(out), "--duration", "20",
                                  "--instance", "86"], capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout), out, proc.stderr
@@ -70,7 +72,7 @@ def test_wc3_cli_json_outputs_and_recordings(wc3_cli):
         assert (out / name).stat().st_size > 0
     csv = np.genfromtxt(out / "wc3_atdm.csv", delimiter=",", names=True)
     window = csv["in_metrics_window"] == 1
-    assert csv["time_s"][window].max() == pytest.approx(10.0, abs=0.01)  # one whole period, t in [0, 10)
+    assert csv["time_s"][window].max() == pytest.approx(20.0, abs=0.01)  # two whole periods, t in [0, 20)
     assert np.mean(csv["dp_abs_m"][window]) == pytest.approx(doc["atdm"]["position"]["mav"], rel=1e-6)
     # The arm really moved on the plant side: the elbow followed the commanded sinusoid.
     assert np.ptp(csv["th1_rad"][window]) > 1.2
@@ -93,7 +95,7 @@ def test_wc3_atdm_displaces_the_hover_less_than_serial(wc3_cli):
 
 @pytest.mark.slow
 def test_wc2_library_both_arms_bounded(vehicle, tmp_path):
-    options = hover.HoverOptions(condition="wc2", duration_s=10.0, settle_s=5.0, instance=87)
+    options = hover.HoverOptions(condition="wc2", duration_s=20.0, settle_s=5.0, instance=87)
     result = hover.run_hover(vehicle, options, tmp_path, record=False)
     doc = result.to_json()
     _check_shape(doc)
@@ -159,6 +161,11 @@ def test_instability_flags_growth_not_a_steady_oscillation():
     # A slow climb of the hover point (0.5 m over the run) is drift, not a growing oscillation.
     climbing = hover.stability(_synthetic_run(0.0, climb_m_s=0.5 / 30), motion, 30.0)
     assert not climbing.unstable and climbing.position_drift_m == pytest.approx(0.5 * 20 / 30, rel=0.01)
-    # One period only: halves of it are compared.
+    assert steady.growth_assessed and growing.growth_assessed
+    # One period only: no two segments of the same excitation, so divergence is all that is checked.
     short = hover.stability(_synthetic_run(0.15, 10.0), motion, 10.0)
-    assert short.segment_s == 5.0 and short.unstable
+    assert not short.growth_assessed and short.segment_s == 10.0 and not short.unstable
+    diverged = hover.stability(dataclasses.replace(_synthetic_run(0.15, 10.0), diverged=True), motion, 10.0)
+    assert diverged.unstable and diverged.diverged
+    # Two periods, the second's oscillation 2.1x the first's (a 0.075 1/s growth): flagged.
+    assert hover.stability(_synthetic_run(0.075, 20.0), motion, 20.0).unstable

@@ -28,9 +28,10 @@ MAV and RMSV (:mod:`atdm_sitl.studies.metrics`) are taken over motion time [0, d
 periods of the pure sinusoid after the smooth start.
 
 **Instability** (documented criterion, our choice): the metrics window is cut into segments of the
-longest swinging period T (10 s in both conditions); with fewer than two segments, into halves of T.
+longest swinging period T (10 s in both conditions), so that every segment sees the same excitation.
 An arm is flagged unstable if the vehicle diverged (|position deviation| > ``DIVERGED_M`` or attitude
-deviation > ``DIVERGED_DEG``, which also ends the motion) or if the RMS of the last segment exceeds
+deviation > ``DIVERGED_DEG``, which also ends the motion) or, in a window of two periods or more
+(``Stability.growth_assessed``; shorter windows are checked for divergence only), if the RMS of the last segment exceeds
 ``GROWTH_FACTOR`` x the first segment's RMS plus a floor (``POSITION_FLOOR_M``, ``ATTITUDE_FLOOR_RAD``)
 for the position deviation or for the **tilt** deviation (roll and pitch, not heading), each RMS
 taken about its segment's mean: the growth of the *oscillation* the arm excites. A slow drift of the
@@ -40,6 +41,9 @@ embedded autopilot: a linear ramp of a few degrees over 30 s, larger with the AT
 heading-hold matter, not a growing response to the arm: it is reported as ``heading_drift_deg_s``
 (slope of the yaw deviation over the window) and stays in the attitude metrics, but does not set the
 flag. The exponential growth rates fitted to the segments' RMS (log-linear) are reported beside it.
+Why whole periods: the two halves of one period are not the same excitation (the arm passes through
+other poses), and stable embedded-autopilot hovers under wc3 measured a second-half position RMS
+1.3-2.1x the first half's, which the growth test would read as growth.
 
 **Sensors** (our choice): the default sensor models except the GPS receiver's random walk (0.02
 m/sqrt(s) horizontally), which is switched off and its start-up error set to its final value: the
@@ -460,6 +464,8 @@ class Stability:
 
     unstable: bool
     diverged: bool
+    #: Whether the window held the two whole periods the growth test needs (else divergence only).
+    growth_assessed: bool
     segment_s: float
     #: RMS of the oscillation about each segment's mean (position: the NED vector; tilt: roll, pitch).
     position_rms_first_m: float
@@ -477,7 +483,8 @@ class Stability:
 
 def stability(run: HoverRun, motion: motions.ArmMotion, duration_s: float) -> Stability:
     period = max(p for a, p in zip(motion.amplitudes_rad, motion.periods_s) if a != 0)
-    segment = period if duration_s >= 2 * period - 1e-9 else period / 2
+    assessed = duration_s >= 2 * period - 1e-9
+    segment = period if assessed else duration_s
     n_seg = max(1, int(math.floor(duration_s / segment + 1e-9)))
     t = run.time_s
 
@@ -499,13 +506,13 @@ def stability(run: HoverRun, motion: motions.ArmMotion, duration_s: float) -> St
     drift_m = (float(np.linalg.norm(run.position_deviation_ned_m[sels[-1]].mean(axis=0)
                                     - run.position_deviation_ned_m[sels[0]].mean(axis=0)))
                if sels[0].any() and sels[-1].any() else math.nan)
-    if n_seg < 2:
-        growing = False  # a window shorter than one half period cannot show growth
+    if not assessed:
+        growing = False  # fewer than two whole periods: no two segments of the same excitation
     else:
         growing = bool(p[-1] > GROWTH_FACTOR * p[0] + POSITION_FLOOR_M or a[-1] > GROWTH_FACTOR * a[0] + ATTITUDE_FLOOR_RAD)
     w = run.window
     drift = float(np.polyfit(t[w], np.degrees(run.attitude_deviation_rpy_rad[w, 2]), 1)[0]) if w.sum() > 1 else math.nan
-    return Stability(growing or run.diverged, run.diverged, segment, float(p[0]), float(p[-1]), float(a[0]),
+    return Stability(growing or run.diverged, run.diverged, assessed, segment, float(p[0]), float(p[-1]), float(a[0]),
                      float(a[-1]), rate(p), rate(a), drift, drift_m)
 
 
@@ -581,11 +588,11 @@ def assumptions(options: HoverOptions, motion: motions.ArmMotion) -> dict:
                               "the settle window; per-axis ZYX roll/pitch/yaw in the CSV; split into 'tilt' (angle "
                               "between the settled and current body z axes) and 'heading' (|yaw| of R_settled^T R), "
                               "the latter carrying the flight stack's heading hold and drift",
-        "instability": f"diverged (|dp| > {DIVERGED_M:g} m or attitude > {DIVERGED_DEG:g} deg), or the RMS over the "
-                       f"last segment (one longest period; half of it if the window is shorter than two) > "
-                       f"{GROWTH_FACTOR:g} x the first segment's RMS + {POSITION_FLOOR_M:g} m for the position, or "
+        "instability": f"diverged (|dp| > {DIVERGED_M:g} m or attitude > {DIVERGED_DEG:g} deg), or, in a window of "
+                       f"two longest periods or more (growth_assessed), the RMS over the last period > "
+                       f"{GROWTH_FACTOR:g} x the first period's RMS + {POSITION_FLOOR_M:g} m for the position, or "
                        f"+ {math.degrees(ATTITUDE_FLOOR_RAD):g} deg for the tilt (roll/pitch), each RMS about its "
-                       f"segment's mean (the oscillation; slow drifts are reported as position_drift_m and "
+                       f"period's mean (the oscillation; slow drifts are reported as position_drift_m and "
                        f"heading_drift_deg_s, not flagged)",
         "sensors": "default models; GPS without random walk, start-up error at its final value",
         "arm_motion": "moved on the plant side (servo targets from atdm_sitl.studies.motions every 4 ms tick); "
