@@ -104,8 +104,11 @@ def test_lockstep_waits_for_a_slow_peer(session):
     finish(peer)
     assert counters.lockstep_timeouts == 0
     assert lockstep_breaches(peer, loop) == []
-    # One reply per lockstep tick (the first replies may answer free-run sensors).
-    assert peer.log.replies - 3 <= counters.lockstep_ticks <= peer.log.replies
+    # Exactly one reply per sensor from the peer's FREE_RUN-th on: every lockstep tick's, and those
+    # free-run sensors that were on the wire before the plant saw the first reply (how many depends
+    # on the host's scheduling, so only the total is exact).
+    assert counters.lockstep_ticks > 0
+    assert peer.log.replies == counters.ticks - FREE_RUN
 
 
 def test_fields_updated_groups_and_rates(session):
