@@ -106,12 +106,15 @@ async def _our_autopilot(mav, instance: int, timeout_s: float):
 
 
 async def _fly_a_cycle(instance: int, altitude_m: float, kill_height_m: float,
-                       descend: str = "reposition") -> tuple[float, list[str]]:
+                       descend: str = "reposition", true_height_m=None) -> tuple[float, list[str]]:
     """MAVSDK: connect, wait until the new stack reports armable (estimator converged, vehicle upright
     and at rest), arm, take off past 80 % of ``altitude_m``, then come down to ``kill_height_m``
     above home: ``descend="reposition"`` holds a hover there (goto_location), ``"land"`` returns as
     the landing descent passes it (PX4 v1.16 refuses MAVSDK 4's goto_location: "frame invalid for
-    command 192"). Returns the relative altitude reached and the STATUSTEXTs seen."""
+    command 192"), by the plant's truth (``true_height_m()``: height above the vehicle's rest on the
+    ground), not by the stack's estimate: PX4's relative altitude read 0.25 m with the vehicle still
+    0.51 m above its rest, a fall at 3.0 m/s instead of 2.3 that parts the arm's cables. Returns the
+    relative altitude reached and the STATUSTEXTs seen."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
@@ -154,7 +157,11 @@ async def _fly_a_cycle(instance: int, altitude_m: float, kill_height_m: float,
                 await _first(telemetry.subscribe_velocity_ned(), lambda v: abs(v.down_m_s) < 0.05, 30)
             else:  # on the landing approach (MPC_LAND_SPEED), killed as it passes kill_height_m
                 await action.land()
-                await _first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m < kill_height_m, 60)
+                end = time.monotonic() + 60
+                while true_height_m() >= kill_height_m:
+                    if time.monotonic() > end:
+                        raise TimeoutError(f"still {true_height_m():.2f} m up 60 s after the land command")
+                    await asyncio.sleep(0.002)
             return pos.relative_altitude_m, texts
         finally:
             collector.cancel()
@@ -222,7 +229,8 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
     stopped (the plant pauses while no stack is connected and runs on when the next one connects);
     the next stack must reconnect, converge on the ground, pass its arming checks and fly again.
     With real PX4 (``PX4_SITL_BIN``): ``ATDM_FAULT_PX4_CYCLES`` cycles (3), killed on the landing
-    approach at KILL_HEIGHT_M (0.7 m/s down: a ~0.28 m fall's impact speed) instead of a hover."""
+    approach as its true height above its rest passes KILL_HEIGHT_M (0.7 m/s down: a ~0.28 m fall's
+    impact speed) instead of a hover."""
     # PX4 sends its API stream to 14540 + N only for N <= 9 (px4-rc.mavlink: 14549 above).
     instance = 83 if stack == "embedded" else 6
     cycles = CYCLES if stack == "embedded" else int(os.environ.get("ATDM_FAULT_PX4_CYCLES", "3"))
@@ -230,13 +238,20 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
     stop = threading.Event()
     box: dict = {}
     run_log = tmp_path / "run" / "run.log"
+    heights: dict[str, float] = {}
+
+    def on_tick(plant) -> None:  # the simulation thread: the true height, for the kill on the approach
+        h = -float(plant.truth().position_ned_m[2])
+        heights.setdefault("rest", h)  # the plant starts at rest on its feet
+        heights["now"] = h
 
     def session() -> None:
         try:
             box["summary"] = run_session(
                 RunOptions(autopilot="external", out_dir=tmp_path / "run", instance=instance, duration_s=36000,
                            lockstep=LockstepConfig(connect_timeout_s=120)),
-                vehicle, stop_when=stop.is_set, on_start=lambda plant: box.setdefault("plant", plant))
+                vehicle, stop_when=stop.is_set, on_start=lambda plant: box.setdefault("plant", plant),
+                on_tick=on_tick)
         except BaseException as exc:  # noqa: BLE001 - surfaced to the test
             box["error"] = exc
 
@@ -250,7 +265,9 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
                 _Px4Stack(instance, tmp_path / f"px4_{cycle}")
             try:
                 try:
-                    alt, texts = asyncio.run(asyncio.wait_for(_fly_a_cycle(instance, ALTITUDE_M, KILL_HEIGHT_M, descend), 240))
+                    alt, texts = asyncio.run(asyncio.wait_for(_fly_a_cycle(
+                        instance, ALTITUDE_M, KILL_HEIGHT_M, descend,
+                        true_height_m=lambda: heights["now"] - heights["rest"]), 240))
                 except Exception as exc:  # noqa: BLE001 - re-raised with the vehicle pose
                     raise AssertionError(f"cycle {cycle}: the new stack did not fly ({exc}); "
                                          f"{_pose(box['plant'])}") from exc
