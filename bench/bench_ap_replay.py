@@ -256,7 +256,8 @@ def replay(path: Path, out: Path | None, *, separate: bool = False, cpu: int | N
            "est_pos": np.zeros((n, 3)), "est_vel": np.zeros((n, 3)), "est_quat": np.zeros((n, 4))}
     t_rx, t_step, t_tx, t_after = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
     clock = time.thread_time
-    # The work the reply does not wait for (newer apps): the estimator's fusion step, the commander.
+    # The work the reply does not wait for (newer apps): the estimator's filter side, the commander,
+    # the controller's position loops.
     after_reply = getattr(app, "after_reply", lambda: None)
     try:
         for k, data in enumerate(ticks):

@@ -224,7 +224,8 @@ class Estimator(Protocol):
     ``Estimator(vehicle: VehicleConfig, params: ParamReader)``. Single-threaded, sim time only.
 
     ``update(frame, defer_filter=True)`` may leave work the output does not need at once (the
-    filter's fusion step) for ``complete()``, which the app calls after it has sent its reply;
+    filter's side of the frame: down-sampling, the fusion step, health) for ``complete()``, which the
+    app calls after it has sent its reply;
     ``update`` runs anything still pending first."""
 
     def update(self, frame: SensorFrame, *, defer_filter: bool = False) -> EstimatorOutput: ...

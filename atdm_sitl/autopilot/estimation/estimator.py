@@ -178,8 +178,9 @@ class Estimator:
         self._out = OutputPredictor(env.gravity_m_s2, self._cfg.tau_vel_s, self._cfg.tau_pos_s)
         self._downsampler = ImuDownSampler(self._cfg.predict_dt_s, NOMINAL_DT_S)
         self._filter_updates = 0
-        # A filter step update(defer_filter=True) left for complete(): (interval, time_us); and
-        # whether one ran since the last output (that output reports local_position_updated).
+        # The filter side of a frame update(defer_filter=True) left for complete(): (gyro, accel,
+        # dt_s, time_us); and whether a filter step ran since the last output (that output reports
+        # local_position_updated).
         self._deferred: tuple | None = None
         self._completed = False
         # Measurements waiting for the next filter update (the latest of each kind).
