@@ -27,8 +27,8 @@ from atdm_sitl.recording.recorder import FlightRecorder, RecorderOptions, Record
 from atdm_sitl.recording.review import RecordingFileError, check_recording
 from atdm_sitl.recording.run import record_plant_run, sine_sweep
 from atdm_sitl.recording.samples import ActuatorSample
-from atdm_sitl.recording.signals import sigterm_as_interrupt
 from atdm_sitl.recording.viewer import WebPorts
+from atdm_sitl.signals import sigterm_as_interrupt
 
 RERUN = Path(sys.executable).parent / "rerun"
 REPO = Path(__file__).resolve().parents[1]
@@ -295,7 +295,7 @@ _CHILD = textwrap.dedent("""
     from atdm_sitl.vehicle.config import load_vehicle
     from atdm_sitl.plant.plant import Plant
     from atdm_sitl.recording.recorder import FlightRecorder, RecordTarget
-    from atdm_sitl.recording.signals import sigterm_as_interrupt
+    from atdm_sitl.signals import sigterm_as_interrupt
 
     plant = Plant(load_vehicle())
     plant.set_rotor_commands(np.full(6, plant.hover_command()))

@@ -30,7 +30,7 @@ def demo(obj, out_dir: Path, instance: int, speed: float | None, side_m: float, 
     from atdm_sitl.errors import UsageError
     from atdm_sitl.missions.common import mavsdk_log_to
     from atdm_sitl.missions.survey import square
-    from atdm_sitl.recording.signals import sigterm_as_interrupt
+    from atdm_sitl.signals import sigterm_as_interrupt
     from atdm_sitl.sim.demo import DemoProgress, run_demo
 
     if speed is not None and not speed > 0:

@@ -27,7 +27,7 @@ def review(recording: Path, web: bool, web_port: int, grpc_port: int, open_brows
     """
     from atdm_sitl.recording.review import ReviewSession
     from atdm_sitl.recording.review import review as open_review
-    from atdm_sitl.recording.signals import sigterm_as_interrupt
+    from atdm_sitl.signals import sigterm_as_interrupt
 
     def ready(session: ReviewSession) -> None:
         if session.url:

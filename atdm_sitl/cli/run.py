@@ -119,7 +119,7 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
         h.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
         log.addHandler(h)
 
-    from atdm_sitl.recording.signals import sigterm_as_interrupt
+    from atdm_sitl.signals import sigterm_as_interrupt
 
     with sigterm_as_interrupt():  # SIGTERM ends the run like Ctrl-C: summary and recording complete
         summary = run_session(options, vehicle, on_log=echo_to_terminal)

@@ -39,14 +39,47 @@ plant's index arrays (:class:`ArmLayout`), resolved once from MJCF names:
 from __future__ import annotations
 
 import math
+import threading
+from contextlib import ExitStack
 from dataclasses import dataclass
 
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
+from numba.core import event as numba_event
 from numba.extending import intrinsic
 
 from atdm_sitl.plant import tendon_geometry as _geo
+from atdm_sitl.signals import signals_deferred
+
+
+class _SignalsHeldWhileCompiling(numba_event.Listener):
+    """Hold Ctrl-C and SIGTERM while numba compiles or loads a kernel from its cache (the first call of
+    each kernel in a process, ~0.5 s at start-up): LLVM hands the object code over through ctypes
+    callbacks, and a KeyboardInterrupt raised inside one is printed and lost (see
+    :mod:`atdm_sitl.signals`). The signal is delivered when the outermost hold of numba's compiler lock
+    is released, in the main thread; other threads' compiles are left alone (they get no signals)."""
+
+    def __init__(self) -> None:
+        self._depth = 0  # the compiler lock is re-entrant: one hold from its first acquire to its last release
+        self._held = ExitStack()
+
+    def on_start(self, event: numba_event.Event) -> None:
+        if threading.current_thread() is threading.main_thread():
+            if self._depth == 0:
+                self._held.enter_context(signals_deferred())
+            self._depth += 1
+
+    def on_end(self, event: numba_event.Event) -> None:
+        if threading.current_thread() is threading.main_thread() and self._depth > 0:
+            self._depth -= 1
+            if self._depth == 0:
+                self._held.close()  # raises KeyboardInterrupt here if a Ctrl-C came meanwhile
+
+
+#: numba's compiler lock is process-wide, so is this hold: registered once, when the kernels are imported.
+SIGNALS_HELD_WHILE_COMPILING = _SignalsHeldWhileCompiling()
+numba_event.register("numba:compiler_lock", SIGNALS_HELD_WHILE_COMPILING)
 
 # Rows of ArmLayout.joint_idx and ArmLayout.hinge_idx.
 IND_Q, IND_V, CAP_Q, CAP_V = range(4)

@@ -61,8 +61,8 @@ from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTrut
 from atdm_sitl.recording import blueprint as bp
 from atdm_sitl.recording.samples import ActuatorSample
 from atdm_sitl.recording.scene import SceneTree, build_tree, log_static_scene, relative_poses
-from atdm_sitl.recording.signals import signals_deferred
 from atdm_sitl.recording.viewer import ViewerProcess, WebPorts, grpc_url, start_native_viewer, start_web_viewer
+from atdm_sitl.signals import signals_deferred
 from atdm_sitl.vehicle.config import VehicleConfig
 
 Viewer = Literal["none", "spawn", "web"]

@@ -3,7 +3,7 @@
 Library side of ``atdm-sitl review``. Checks the file before starting a viewer (a missing or non-Rerun
 file is the user's to fix: :class:`~atdm_sitl.errors.UsageError`), owns the viewer process and stops it
 with a deadline on the way out (Ctrl-C, SIGTERM under
-:func:`~atdm_sitl.recording.signals.sigterm_as_interrupt`, or ``duration_s`` elapsed).
+:func:`~atdm_sitl.signals.sigterm_as_interrupt`, or ``duration_s`` elapsed).
 """
 
 from __future__ import annotations
