@@ -17,6 +17,8 @@ row                         what                                               t
                             (``--lockstep-cpu auto``)
 ``hil_floor``               4 bare mj_step + one lockstep round trip with the  (the ceiling of hil_echo)
                             echo peer per tick, no bridge work
+``tick_*``                  each stage of a tick on its own (physics, readout,
+                            sensors, encode, decode, actuation), us per tick
 ``sitl_embedded``           ``run_session`` with the embedded autopilot        >= 20x real time
                             (separate process, lockstep) in a hover (armed
                             and taken off by a tiny ground station)
@@ -497,6 +499,79 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
                   f"(median of {len(ratios)} interleaved chunks)", done_s / sum(floor_walls), "x real time")
 
 
+def bridge_parts(vehicle, ticks: int) -> list[Figure]:
+    """What each stage of one lockstep tick costs on its own, in wall us per tick (median over
+    ``ticks`` hover ticks on this thread; the socket round trip is :func:`lockstep_floor`'s):
+
+    - ``tick_mj_step_x4``: four bare ``mj_step`` (the physics the tick must do at least);
+    - ``tick_plant_step``: ``Plant.step(4)`` after a readout (rotor lag, tendons, drives; its first
+      step reuses the readout's position and velocity stages);
+    - ``tick_truth``: ``Plant.truth()`` (the same-instant ``mj_forward`` and the frame conversions);
+    - ``tick_sensors``, ``tick_encode``: the sensor models and the HIL_SENSOR (+ HIL_GPS) frame;
+    - ``tick_decode``, ``tick_actuate``: the reply's HIL_ACTUATOR_CONTROLS decoded, then mapped onto
+      the rotors and the arm.
+
+    The loop runs these in this order per tick (:mod:`atdm_sitl.sim.lockstep`); their sum plus one
+    round trip is what :func:`hil_echo` should measure, give or take the caches a real loop shares
+    with the peer's process.
+    """
+    import mujoco
+
+    from atdm_sitl.autopilot.hil_client import actuator_controls_values
+    from atdm_sitl.autopilot.interfaces import ControlOutput
+    from atdm_sitl.mavlink import hil_messages as hm
+    from atdm_sitl.mavlink.codec import MavCodec
+    from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
+    from atdm_sitl.sim.arm_channels import ArmChannelMap
+
+    plant, snapshot = _hovering_plant(vehicle)
+    reference, _ = _hovering_plant(vehicle)
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(0))
+    ours, theirs = MavCodec(1, 200, fast=(hm.ACTUATOR_CONTROLS_DECODER,)), MavCodec(1, 1)
+    channels = ArmChannelMap(vehicle)
+    hover = ControlOutput(np.full(plant.vehicle.rotors.count, plant.hover_command()), np.zeros(0))
+    names = ("tick_mj_step_x4", "tick_plant_step", "tick_truth", "tick_sensors", "tick_encode", "tick_decode",
+             "tick_actuate")
+    samples = {name: [] for name in names}
+    clock = time.perf_counter
+    m, d = reference.model, reference.data
+    for k in range(max(1, ticks)):
+        if k % (_RESTART_STEPS // 4) == 0:  # both stay in the hover state (the plant's sensor grid goes on)
+            mujoco.mj_setState(m, d, snapshot, spec)
+            mujoco.mj_setState(plant.model, plant.data, snapshot, spec)
+            plant.state_changed()
+            plant.truth()  # the loop's step always follows a readout
+        t0 = clock()
+        for _ in range(4):
+            mujoco.mj_step(m, d)
+        t1 = clock()
+        plant.step(4)
+        t2 = clock()
+        truth = plant.truth()
+        t3 = clock()
+        frame = sensors.sample(truth)
+        t4 = clock()
+        out = ours.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
+        if frame.gps is not None:
+            out += ours.encode_values(hm.HIL_GPS, hm.hil_gps_values(frame.gps))
+        t5 = clock()
+        reply = theirs.encode_values(hm.HIL_ACTUATOR_CONTROLS, actuator_controls_values(truth.time_us, hover, True))
+        t6 = clock()
+        controls = ours.decode(reply)[0]
+        t7 = clock()
+        plant.set_rotor_commands(channels.rotor_commands(controls.controls, controls.armed))
+        t8 = clock()
+        for name, a, b in zip(names, (t0, t1, t2, t3, t4, t6, t7), (t1, t2, t3, t4, t5, t7, t8)):
+            samples[name].append(b - a)
+    what = {"tick_mj_step_x4": "4 bare mj_step (hover)", "tick_plant_step": "Plant.step(4) after a readout",
+            "tick_truth": "Plant.truth (same-instant mj_forward + frames)", "tick_sensors": "SensorSuite.sample",
+            "tick_encode": "HIL_SENSOR (+ HIL_GPS) frame", "tick_decode": "HIL_ACTUATOR_CONTROLS decoded",
+            "tick_actuate": "controls onto rotors and arm"}
+    return [Figure(name, what[name] + ", median wall per tick", float(np.median(samples[name])) * 1e6, "us")
+            for name in names]
+
+
 class _HoverClient:
     """A tiny MAVSDK-free ground station for the benchmark (its own thread, wall clock): on the API
     port 14540+N it shortens EKF2_REQ_GPS_H (PARAM_SET), arms (400) and takes off (22) with
@@ -714,6 +789,7 @@ def run_all(vehicle, *, quick: bool = False, instance: int = 90, sweep: bool = T
     figures = [mj, plant]
     figures += hil_echo(vehicle, sim_s, bare_per_sim)
     figures.append(lockstep_floor(vehicle, sim_s))
+    figures += bridge_parts(vehicle, 50 if quick else 5000)
     figures.append(sitl_embedded(vehicle, 1.0 if quick else 60.0, instance))
     figures += wc1_figures(vehicle, 0.5 if quick else 20.0, sweep=sweep)
     figures += can_figures(vehicle, 50 if quick else 5000, bare_per_sim * 1e3)  # us per 1 ms step

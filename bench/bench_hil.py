@@ -1,148 +1,62 @@
-"""Benchmark: the plant + HIL bridge in lockstep against a minimal echo peer.
+"""Benchmark: the plant + HIL bridge in lockstep against the echo peer, and where its tick goes.
 
-The peer (a separate process, so it does not share our GIL) answers every HIL_SENSOR with a
-HIL_ACTUATOR_CONTROLS at hover, as fast as it can: what remains is the cost of our side. Printed:
+Issue 3's targets: >= 40x real time at 250 Hz sensors / 1 kHz physics (a 4 ms tick in <= 100 us of
+wall time) and the bridge costing at most 3x the bare physics. Printed, all in one run on the same
+hover state (``atdm_sitl.bench``; ``atdm-sitl bench`` prints the same rows among the others):
 
-- bare ``mujoco.mj_step`` of the plant's own model (the physics floor),
-- ``Plant.step`` + ``Plant.truth`` (physics + rotor lag + tendon transmission + drives, and the
-  one truth read per tick the loop needs),
-- the full lockstep loop (sensors, MAVLink encode/decode, TCP, plant) at 250 Hz sensors / 1 kHz physics,
+- bare ``mujoco.mj_step`` and ``Plant.step`` + truth, as real-time factors;
+- the lockstep loop against the echo peer process (``hil_echo``) and its wall over bare physics,
+  interleaved in 0.2 s chunks (``hil_over_mj_step``);
+- the floor: four bare ``mj_step`` + one lockstep round trip with no bridge work (``hil_floor``);
+- each stage of a tick on its own (``tick_*``, median us), and what they add up to beside the
+  100 us a tick may take at 40x.
 
-as real-time factors, and the bridge's cost as a multiple of the plant's: in wall time (includes
-the round trip to the peer process, which suffers most when other jobs share the 2 cores) and in
-CPU time of our process. Targets (issue 3): >= 40x real time and a bridge costing at most 3x the
-physics. The plant alone runs at ~20-37x real time on this machine, so 40x is out of reach for the
-loop whatever the bridge costs.
-
-    .venv/bin/python bench/bench_hil.py [--seconds 20]
+    .venv/bin/python bench/bench_hil.py [--seconds 20] [--ticks 5000] [--lockstep-cpu auto]
 """
 
 from __future__ import annotations
 
 import argparse
-import multiprocessing as mp
-import socket
-import time
 
-import numpy as np
-
-
-def echo_peer(port: int, hover: float, ready) -> None:
-    """Connects, sends PX4's handshake, replies to every HIL_SENSOR at once; exits on EOF."""
-    from atdm_sitl.mavlink.codec import MavCodec, mavlink
-
-    codec = MavCodec(1, 1)
-    sock = socket.create_connection(("127.0.0.1", port), timeout=5.0)
-    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-    ready.set()
-    req = mavlink.MAVLink_command_long_message(0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                               115.0, 5000.0, 0, 0, 0, 0, 0)
-    sock.sendall(codec.encode(req))
-    controls = [hover] * 6 + [0.0] * 10
-    while True:
-        try:
-            data = sock.recv(65536)
-        except (TimeoutError, OSError):
-            return
-        if not data:
-            return
-        out = b"".join(codec.encode(mavlink.MAVLink_hil_actuator_controls_message(m.time_usec, controls, 129, 1))
-                       for m in codec.decode(data) if m.get_type() == "HIL_SENSOR")
-        if out:
-            sock.sendall(out)
-
-
-def bare_mj_step_s(model, data, steps: int) -> float:
-    import mujoco
-
-    t = time.perf_counter()
-    for _ in range(steps):
-        mujoco.mj_step(model, data)
-    return time.perf_counter() - t
-
-
-def run(seconds: float = 20.0) -> dict[str, float]:
-    """Run the three measurements for ``seconds`` of simulation time each; returns the figures."""
-    from atdm_sitl.mavlink.hil_server import HilServer
-    from atdm_sitl.plant.plant import Plant
-    from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
-    from atdm_sitl.sim.arm_channels import ArmChannelMap
-    from atdm_sitl.sim.lockstep import LockstepConfig, LockstepLoop
-    from atdm_sitl.vehicle.config import load_vehicle
-
-    vehicle = load_vehicle()
-    steps = int(seconds * 1000)
-
-    bare = Plant(vehicle, physics_dt_s=0.001)
-    bare.set_rotor_commands(np.full(6, bare.hover_command()))
-    t_bare = bare_mj_step_s(bare.model, bare.data, steps)
-
-    plant_only = Plant(vehicle, physics_dt_s=0.001)
-    plant_only.set_rotor_commands(np.full(6, plant_only.hover_command()))
-    t, cpu = time.perf_counter(), time.process_time()
-    for _ in range(steps // 4):
-        plant_only.step(4)
-        plant_only.truth()  # the loop reads the truth once per tick too
-    t_plant = time.perf_counter() - t
-    cpu_plant = time.process_time() - cpu
-
-    plant = Plant(vehicle, physics_dt_s=0.001)
-    hover = plant.hover_command()
-    with HilServer(0) as server:
-        sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(0))
-        loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), config=LockstepConfig(connect_timeout_s=10))
-        ctx = mp.get_context("spawn")
-        ready = ctx.Event()
-        peer = ctx.Process(target=echo_peer, args=(server.port, hover, ready), daemon=True)
-        peer.start()
-        # Connect and reach lockstep (the free-run phase is paced at real time), then time lockstep only.
-        loop.run(0.05)
-        if not loop.lockstep:
-            loop.run(0.5)
-        assert loop.lockstep, "the echo peer never engaged lockstep"
-        before = loop.counters.lockstep_timeouts
-        t, cpu = time.perf_counter(), time.process_time()
-        loop.run(seconds)
-        t_hil = time.perf_counter() - t
-        cpu_hil = time.process_time() - cpu  # our process only: excludes waiting for the peer
-        timeouts = loop.counters.lockstep_timeouts - before
-        server.disconnect()
-        peer.join(5.0)
-        if peer.is_alive():
-            peer.terminate()
-    figures = {
-        "sim_s": seconds,
-        "bare_mj_step_rtf": seconds / t_bare,
-        "plant_step_rtf": seconds / t_plant,
-        "hil_lockstep_rtf": seconds / t_hil,
-        "hil_over_mj_step": t_hil / t_bare,
-        "hil_over_plant_step": t_hil / t_plant,
-        "bridge_over_plant": (t_hil - t_plant) / t_plant,
-        "bridge_cpu_over_plant_cpu": (cpu_hil - cpu_plant) / cpu_plant,
-        "us_cpu_per_tick_hil": cpu_hil / (seconds * 250) * 1e6,
-        "us_per_tick_hil": t_hil / (seconds * 250) * 1e6,
-        "lockstep_timeouts": timeouts,
-    }
-    return figures
+TICK_BUDGET_US = 100.0  # 4 ms of simulation at 40x real time
 
 
 def main() -> None:
+    from atdm_sitl import bench
+    from atdm_sitl.vehicle.config import load_vehicle
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=20.0, help="simulation seconds per measurement")
+    parser.add_argument("--seconds", type=float, default=20.0, help="simulation seconds per loop measurement")
+    parser.add_argument("--ticks", type=int, default=5000, help="ticks for the per-stage figures")
+    parser.add_argument("--lockstep-cpu", default="auto", help="placement, as atdm-sitl run --lockstep-cpu")
     args = parser.parse_args()
-    f = run(args.seconds)
-    print(f"simulated {f['sim_s']:g} s per measurement (250 Hz sensors, 1 kHz physics)")
-    print(f"  bare mj_step         {f['bare_mj_step_rtf']:8.1f}x real time")
-    print(f"  Plant.step + truth   {f['plant_step_rtf']:8.1f}x real time")
-    print(f"  HIL lockstep loop    {f['hil_lockstep_rtf']:8.1f}x real time   ({f['us_per_tick_hil']:.0f} us per 4 ms tick, "
-          f"{f['lockstep_timeouts']} timeouts)")
-    print(f"  loop / bare mj_step  {f['hil_over_mj_step']:8.2f}   loop / Plant.step {f['hil_over_plant_step']:.2f}   "
-          f"bridge (wall) / Plant.step {f['bridge_over_plant']:.2f}")
-    print(f"  loop CPU {f['us_cpu_per_tick_hil']:.0f} us per tick; bridge CPU / Plant CPU "
-          f"{f['bridge_cpu_over_plant_cpu']:.2f} (our process only, without the peer's turnaround)")
-    print(f"  targets: >= 40x real time -> {'met' if f['hil_lockstep_rtf'] >= 40 else 'NOT met'}; "
-          f"bridge <= 3x physics -> wall {'met' if f['bridge_over_plant'] <= 3 else 'NOT met'}, "
-          f"CPU {'met' if f['bridge_cpu_over_plant_cpu'] <= 3 else 'NOT met'}")
+    if args.seconds <= 0 or args.ticks < 1:
+        parser.error("--seconds must be > 0 and --ticks >= 1")
+    cpu = int(args.lockstep_cpu) if args.lockstep_cpu.isdigit() else args.lockstep_cpu
+
+    vehicle = load_vehicle()
+    mj, plant, bare_per_sim, _ = bench.physics(vehicle, args.seconds)
+    echo, ratio = bench.hil_echo(vehicle, args.seconds, bare_per_sim, cpu)
+    floor = bench.lockstep_floor(vehicle, args.seconds, cpu)
+    parts = bench.bridge_parts(vehicle, args.ticks)
+
+    def per_tick_us(rtf: float) -> float:
+        return 4000.0 / rtf
+
+    print(f"simulated {args.seconds:g} s per loop measurement (250 Hz sensors, 1 kHz physics)")
+    for f in (mj, plant, echo, floor):
+        print(f"  {f.name:18s} {f.value:7.1f}x real time  {per_tick_us(f.value):6.1f} us per tick   {f.what}")
+    print(f"  {ratio.name:18s} {ratio.value:7.2f}x (target <= 3x)   {ratio.what}")
+    print("one tick's stages on their own (median wall us per tick):")
+    for f in parts:
+        print(f"  {f.name:18s} {f.value:7.1f} us   {f.what}")
+    bridge_us = sum(f.value for f in parts if f.name not in ("tick_mj_step_x4",))
+    round_trip_us = per_tick_us(floor.value) - parts[0].value
+    print(f"  stages {bridge_us:.1f} us (Plant.step included) + the floor's round trip {round_trip_us:.1f} us = "
+          f"{bridge_us + round_trip_us:.1f} us; measured loop {per_tick_us(echo.value):.1f} us; "
+          f"budget at 40x {TICK_BUDGET_US:.0f} us")
+    print(f"  targets: >= 40x real time -> {'met' if echo.met else 'NOT met'}; "
+          f"bridge <= 3x physics -> {'met' if ratio.met else 'NOT met'}")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,8 @@ from click.testing import CliRunner
 from atdm_sitl.cli import main
 
 EXPECTED = {"mj_step", "plant_step", "hil_echo", "hil_over_mj_step", "hil_floor", "sitl_embedded", "wc1_both_arms", "wc1_sweep",
-            "can_round_trip", "can_devices_step", "recording_overhead"}
+            "can_round_trip", "can_devices_step", "recording_overhead", "tick_mj_step_x4", "tick_plant_step",
+            "tick_truth", "tick_sensors", "tick_encode", "tick_decode", "tick_actuate"}
 TARGETS = {"hil_echo": 40.0, "hil_over_mj_step": 3.0, "sitl_embedded": 20.0, "wc1_both_arms": 2.0, "wc1_sweep": 30.0}
 
 
