@@ -86,6 +86,11 @@ NOMINAL_DT_S = 0.004
 MAX_DT_S = 0.05
 
 
+def _frame_dt_s(dt_s: float) -> float:
+    """A frame's dt as the loops use it: the nominal IMU period for a first or bad one, at most MAX_DT_S."""
+    return NOMINAL_DT_S if not dt_s > 0.0 else min(dt_s, MAX_DT_S)
+
+
 @dataclass(frozen=True, slots=True)
 class _Gains:
     pos_p: np.ndarray
@@ -348,7 +353,7 @@ class Controller:
         velocity loops down to the attitude and thrust setpoint that :meth:`update_attitude` tracks
         (PX4 mc_pos_control publishing vehicle_attitude_setpoint). Call once per frame."""
         self._refresh_gains()
-        dt_s = NOMINAL_DT_S if not dt_s > 0.0 else min(dt_s, MAX_DT_S)
+        dt_s = _frame_dt_s(dt_s)
         sp_yaw = setpoint.yaw_rad
         yaw_changed = False
         if math.isfinite(sp_yaw):
@@ -397,7 +402,7 @@ class Controller:
         g = self._g
         if self._idle or self._thr_sp is None:
             return ControlOutput(np.full(self.model.rotor_count, g.idle), np.zeros(AUX_COUNT))
-        dt_s = NOMINAL_DT_S if not dt_s > 0.0 else min(dt_s, MAX_DT_S)
+        dt_s = _frame_dt_s(dt_s)
         # Attitude and rate loops, observer, allocation, motors: compiled (:mod:`.kernel`).
         airborne = self._airborne
         state = self._k_state
