@@ -387,7 +387,8 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
     spread on an idle machine, paired with a core to spare, else left to the scheduler). The ratio to
     bare physics pairs each 0.2 s chunk of the loop with 0.2 s of bare mj_step on the same thread
     right after it (median over the pairs): on a shared machine that is far steadier than dividing by
-    a figure measured seconds earlier (``bare_s_per_sim_s``, also shown). If the vehicle does not stay airborne the figures are NaN, not a ground figure.
+    a figure measured seconds earlier (``bare_s_per_sim_s``, also shown). If the vehicle does not
+    stay airborne the figures are NaN, not a ground figure.
     """
     from atdm_sitl.mavlink.hil_server import HilServer
     from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
@@ -508,8 +509,8 @@ def bridge_parts(vehicle, ticks: int) -> list[Figure]:
       step reuses the readout's position and velocity stages);
     - ``tick_truth``: ``Plant.truth()`` (the same-instant ``mj_forward`` and the frame conversions);
     - ``tick_sensors``, ``tick_encode``: the sensor models and the HIL_SENSOR (+ HIL_GPS) frame;
-    - ``tick_decode``, ``tick_actuate``: the reply's HIL_ACTUATOR_CONTROLS decoded, then mapped onto
-      the rotors and the arm.
+    - ``tick_decode``, ``tick_actuate``: the reply's HIL_ACTUATOR_CONTROLS decoded, then its motor
+      channels mapped onto the rotors (the loop's check for changed arm channels not included).
 
     The loop runs these in this order per tick (:mod:`atdm_sitl.sim.lockstep`); their sum plus one
     round trip is what :func:`hil_echo` should measure, give or take the caches a real loop shares
@@ -523,6 +524,7 @@ def bridge_parts(vehicle, ticks: int) -> list[Figure]:
     from atdm_sitl.mavlink.codec import MavCodec
     from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
     from atdm_sitl.sim.arm_channels import ArmChannelMap
+    from atdm_sitl.sim.lockstep import encode_sensor_frames
 
     plant, snapshot = _hovering_plant(vehicle)
     reference, _ = _hovering_plant(vehicle)
@@ -552,9 +554,7 @@ def bridge_parts(vehicle, ticks: int) -> list[Figure]:
         t3 = clock()
         frame = sensors.sample(truth)
         t4 = clock()
-        out = ours.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
-        if frame.gps is not None:
-            out += ours.encode_values(hm.HIL_GPS, hm.hil_gps_values(frame.gps))
+        encode_sensor_frames(ours, frame)
         t5 = clock()
         reply = theirs.encode_values(hm.HIL_ACTUATOR_CONTROLS, actuator_controls_values(truth.time_us, hover, True))
         t6 = clock()
@@ -567,7 +567,7 @@ def bridge_parts(vehicle, ticks: int) -> list[Figure]:
     what = {"tick_mj_step_x4": "4 bare mj_step (hover)", "tick_plant_step": "Plant.step(4) after a readout",
             "tick_truth": "Plant.truth (same-instant mj_forward + frames)", "tick_sensors": "SensorSuite.sample",
             "tick_encode": "HIL_SENSOR (+ HIL_GPS) frame", "tick_decode": "HIL_ACTUATOR_CONTROLS decoded",
-            "tick_actuate": "controls onto rotors and arm"}
+            "tick_actuate": "motor channels onto the rotors"}
     return [Figure(name, what[name] + ", median wall per tick", float(np.median(samples[name])) * 1e6, "us")
             for name in names]
 

@@ -50,8 +50,10 @@ def main() -> None:
     print("one tick's stages on their own (median wall us per tick):")
     for f in parts:
         print(f"  {f.name:18s} {f.value:7.1f} us   {f.what}")
-    bridge_us = sum(f.value for f in parts if f.name not in ("tick_mj_step_x4",))
-    round_trip_us = per_tick_us(floor.value) - parts[0].value
+    stage_us = {f.name: f.value for f in parts}
+    bare_us = stage_us.pop("tick_mj_step_x4")  # the floor is this physics plus the round trip
+    bridge_us = sum(stage_us.values())
+    round_trip_us = per_tick_us(floor.value) - bare_us
     print(f"  stages {bridge_us:.1f} us (Plant.step included) + the floor's round trip {round_trip_us:.1f} us = "
           f"{bridge_us + round_trip_us:.1f} us; measured loop {per_tick_us(echo.value):.1f} us; "
           f"budget at 40x {TICK_BUDGET_US:.0f} us")

@@ -55,9 +55,18 @@ from atdm_sitl.mavlink.codec import CodecStats, MavCodec, mavlink
 from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.cadence import Cadence
-from atdm_sitl.sensors.suite import SensorSuite
+from atdm_sitl.sensors.suite import SensorFrame, SensorSuite
 from atdm_sitl.sim.arm_channels import GRIPPER_CHANNEL, JOINT_CHANNELS, ArmChannelMap
 from atdm_sitl.sim.pacing import Pacer
+
+
+def encode_sensor_frames(codec: MavCodec, frame: SensorFrame) -> bytes:
+    """One tick's sensor messages: HIL_SENSOR, then HIL_GPS when the receiver reported. Hand-packed
+    (same bytes as pymavlink, tests/test_hil_fastpath.py)."""
+    out = codec.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
+    if frame.gps is not None:
+        out += codec.encode_values(hm.HIL_GPS, hm.hil_gps_values(frame.gps))
+    return out
 
 
 class PlantLike(Protocol):
@@ -199,11 +208,7 @@ class LockstepLoop:
         frame = self.sensors.sample(truth)
         assert self._codec is not None
         codec = self._codec
-        # The per-tick messages are hand-packed (same bytes as pymavlink, tests/test_hil_fastpath.py).
-        out = codec.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
-        if frame.gps is not None:
-            out += codec.encode_values(hm.HIL_GPS, hm.hil_gps_values(frame.gps))
-        self.server.send(out, self.config.send_timeout_s)
+        self.server.send(encode_sensor_frames(codec, frame), self.config.send_timeout_s)
         if self._gt_cadence is not None and self._gt_cadence.due(truth.time_us):
             # The ground truth is for the flight stack's log, not for its reply: sent second, it is
             # built while the flight stack already works on the sensors (same order on the wire).
