@@ -312,6 +312,9 @@ def _hovering_plant(vehicle):
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     snapshot = np.empty(mujoco.mj_stateSize(plant.model, spec))
     mujoco.mj_getState(plant.model, plant.data, snapshot, spec)
+    # Collision detection back on in the model: a bare mj_step of it is MuJoCo's default physics
+    # (the plant skips the broadphase in flight again at its next step, Plant(contact_culling=...)).
+    plant.state_changed()
     return plant, snapshot
 
 

@@ -254,3 +254,76 @@ def test_rotor_commands_are_clipped_to_the_unit_interval(vehicle):
     rotors = RotorModel(vehicle.rotors)
     rotors.set_commands(np.array([-0.5, 0.0, 0.25, 1.0, 1.5, 0.75]))
     np.testing.assert_array_equal(rotors._target, np.array([0.0, 0.0, 0.25, 1.0, 1.0, 0.75]) * vehicle.rotors.max_omega_rad_s)
+
+
+def _flight_with_touchdown(p: Plant) -> np.ndarray:
+    """From 3 m: climb, swing the arm, then rotors off: the vehicle falls through the culling height,
+    lands on its gear and tips over onto the arm (contacts on the gear, then the arm). Every tick's
+    state, sensors and contact count."""
+    rows = []
+    for i in range(450):
+        if i == 0:
+            p.set_rotor_commands(np.full(6, 1.1 * p.hover_command()))
+        elif i == 30:
+            p.set_arm_targets(np.array([1.2, 0.6, -0.8, 1.0]), 0.0)
+        elif i == 100:
+            p.set_rotor_commands(np.zeros(6))
+        elif i == 300:
+            p.set_rotor_commands(np.array([0.9, 0.0, 0.9, 0.0, 0.9, 0.0]))  # thrown over on the ground
+        p.truth()
+        p.step(4)
+        d = p.data
+        rows.append(np.concatenate([d.qpos, d.qvel, d.qacc, d.sensordata, [d.ncon]]))
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("variant", ["atdm", "serial"])
+def test_contact_culling_changes_no_bit_of_a_flight_that_lands(vehicle, variant):
+    """Collision detection skipped while the vehicle is clear of the ground: the same flight bit for
+    bit as with it always on, through the take-off height, a touchdown and a tip-over."""
+    def plant(culling: bool) -> Plant:
+        scene = SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 3.0))  # type: ignore[arg-type]
+        return Plant(vehicle, variant, scene=scene, contact_culling=culling)
+
+    culled, reference = plant(True), plant(False)
+    got, want = _flight_with_touchdown(culled), _flight_with_touchdown(reference)
+    assert want[:, -1].max() > 0 and want[0, -1] == 0  # the run has contacts, but not from the start
+    assert reference.steps_without_collisions == 0
+    assert 0 < culled.steps_without_collisions < 1800  # culled in the air, detected near the ground
+    assert np.array_equal(got, want)
+
+
+def test_contact_reach_bounds_every_collidable_geom_in_any_pose(vehicle):
+    """The culling bound (contact_reach_m) holds over random joint configurations within the limits."""
+    import mujoco
+
+    from atdm_sitl.plant.plant import contact_reach_m
+
+    p = Plant(vehicle, scene=SceneOptions(start_position_nwu_m=(0.0, 0.0, 5.0)))
+    m, d = p.model, p.data
+    uav = m.body("uav").id
+    reach = contact_reach_m(m, uav, m.geom("ground").id)
+    assert reach is not None
+    collidable = [g for g in range(m.ngeom) if m.geom_bodyid[g] != 0 and (m.geom_contype[g] or m.geom_conaffinity[g])]
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for _ in range(300):
+        for j in range(m.njnt):
+            if m.jnt_type[j] != int(mujoco.mjtJoint.mjJNT_FREE):
+                lo, hi = m.jnt_range[j] if m.jnt_limited[j] else (-np.pi, np.pi)
+                d.qpos[m.jnt_qposadr[j]] = rng.uniform(lo, hi)
+        mujoco.mj_kinematics(m, d)
+        dist = np.linalg.norm(d.geom_xpos[collidable] - d.xpos[uav], axis=1) + m.geom_rbound[collidable]
+        worst = max(worst, float(dist.max()))
+    assert 0.5 * reach < worst <= reach
+
+
+def test_contact_culling_is_off_with_objects_in_the_scene_or_a_welded_uav(vehicle):
+    box = (("box", (0.05, 0.05, 0.05), (0.5, 0.0, 0.05), 0.2),)
+    with_objects = Plant(vehicle, scene=SceneOptions(start_position_nwu_m=(0.0, 0.0, 5.0), objects=box))
+    welded = Plant(vehicle, fix_uav=True)
+    for p in (with_objects, welded):
+        p.set_rotor_commands(np.full(6, p.hover_command()))
+        p.truth()
+        p.step(40)
+        assert p.steps_without_collisions == 0

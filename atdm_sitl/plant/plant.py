@@ -40,6 +40,11 @@ from atdm_sitl.vehicle.config import QddModelConfig, VehicleConfig
 SERIAL_SHAFT_RATIO = np.array([2.0, 1.0, 2.0, 1.0])
 #: Ideal-servo bandwidth (Hz): our choice, a typical position-loop bandwidth of such drives.
 SERVO_BANDWIDTH_HZ = 20.0
+#: Collision detection is skipped while the vehicle's bounding sphere stays this far above the ground
+#: for the whole call (see :func:`contact_reach_m`). 0.1 m covers the fall of a tick (4 ms) under any
+#: acceleration below 10^4 m/s^2 beyond the velocity term.
+CONTACT_CLEARANCE_M = 0.1
+_DSBL_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,6 +53,56 @@ class TendonState:
     tensions_n: np.ndarray
     broken: tuple[bool, ...]
     capstan_angles_rad: np.ndarray
+
+
+def contact_reach_m(model: mujoco.MjModel, body: int, ground_geom: int) -> float | None:
+    """A bound on the distance from ``body``'s origin to any point of a collidable geom of its
+    subtree, over every joint configuration; None if a contact could involve anything else.
+
+    While that sphere is clear of the ground by more than the geom margins, MuJoCo's collision
+    detection finds nothing, so skipping it (``mjDSBL_CONTACT``) gives bit-identical physics: in
+    flight that is ~1.5 us of a ~11 us hover ``mj_step`` of this model (its broadphase). The bound is
+    the triangle inequality down the kinematic tree: a child's origin is within ``|body_pos|`` of
+    its parent's, plus twice ``|jnt_pos|`` for each hinge or ball (it turns about that anchor) and
+    the range of each limited slide; a geom adds ``|geom_pos| + geom_rbound``. None when the ground
+    is not a level plane, another world geom or a body outside the subtree can collide (scene
+    objects: the arm may touch them anywhere), or a joint of the subtree is free or an unlimited slide.
+    """
+    if model.geom_type[ground_geom] != int(mujoco.mjtGeom.mjGEOM_PLANE) or model.geom_bodyid[ground_geom] != 0 \
+            or not np.allclose(model.geom_quat[ground_geom], (1.0, 0.0, 0.0, 0.0)):
+        return None
+    origin_bound: dict[int, float] = {body: 0.0}
+
+    def bound(b: int) -> float | None:
+        if b in origin_bound:
+            return origin_bound[b]
+        parent = int(model.body_parentid[b])
+        if parent == b or b == 0:  # the world: not in the subtree
+            return None
+        up = bound(parent)
+        if up is None:
+            return None
+        r = up + float(np.linalg.norm(model.body_pos[b]))
+        for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b]):
+            kind = int(model.jnt_type[j])
+            if kind in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_BALL)):
+                r += 2.0 * float(np.linalg.norm(model.jnt_pos[j]))
+            elif kind == int(mujoco.mjtJoint.mjJNT_SLIDE) and model.jnt_limited[j]:
+                r += float(np.max(np.abs(model.jnt_range[j])))
+            else:
+                return None
+        origin_bound[b] = r
+        return r
+
+    reach = 0.0
+    for g in range(model.ngeom):
+        if g == ground_geom or not (model.geom_contype[g] or model.geom_conaffinity[g]):
+            continue
+        r = bound(int(model.geom_bodyid[g]))
+        if r is None:
+            return None
+        reach = max(reach, r + float(np.linalg.norm(model.geom_pos[g])) + float(model.geom_rbound[g]))
+    return reach + float(np.max(model.geom_margin))
 
 
 def _resolve(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
@@ -65,7 +120,10 @@ class Plant:
     """MuJoCo physics of the vehicle. Not thread-safe: step it from one thread."""
 
     def __init__(self, vehicle: VehicleConfig, variant: str = "atdm", *, physics_dt_s: float = 0.001,
-                 fix_uav: bool = False, scene: SceneOptions | None = None, drive: ArmDrive | None = None) -> None:
+                 fix_uav: bool = False, scene: SceneOptions | None = None, drive: ArmDrive | None = None,
+                 contact_culling: bool = True) -> None:
+        """``contact_culling``: skip collision detection while no contact is possible (same physics,
+        bit for bit; :func:`contact_reach_m`). Off only to measure or test that claim."""
         if scene is None:
             scene = SceneOptions(variant=variant, physics_dt_s=physics_dt_s, fix_uav=fix_uav)  # type: ignore[arg-type]
         self.vehicle = vehicle
@@ -94,12 +152,19 @@ class Plant:
         self._hinge_dof = np.array([m.jnt_dofadr[j] for j in self._hinges])
         self._finger_qpos = m.jnt_qposadr[_resolve(m, J, "finger_left")]
         self._free_dof = None if scene.fix_uav else m.jnt_dofadr[_resolve(m, J, "uav_free")]
+        self._free_qpos = None if scene.fix_uav else m.jnt_qposadr[_resolve(m, J, "uav_free")]
         adr = lambda name: m.sensor_adr[_resolve(m, SE, name)]  # noqa: E731 - local shorthand
         self._s_force, self._s_torque, self._s_acc, self._s_gyro = (adr("mount_force"), adr("mount_torque"),
                                                                      adr("imu_accel"), adr("imu_gyro"))
         self._foot_geoms = {_resolve(m, mujoco.mjtObj.mjOBJ_GEOM, f"gear_foot{i}")
                             for i in range(len(vehicle.uav.gear_foot_positions_m))}
         self._ground_geom = _resolve(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
+        # Collision detection only near the ground (contact_reach_m); None: always.
+        self._contact_reach_m = (contact_reach_m(m, self._uav_body, self._ground_geom)
+                                 if contact_culling and not scene.fix_uav else None)
+        self._ground_z_m = float(m.geom_pos[self._ground_geom][2])
+        self._collisions_on = True
+        self._steps_without_collisions = 0
         links = vehicle.arm.links
         # Spread a generalised force on th_k over the hinges that carry it: Q_i = sign_i Q / count.
         self._spread = np.zeros((7, 4))
@@ -190,6 +255,11 @@ class Plant:
     def time_s(self) -> float:
         return self.time_us * 1e-6
 
+    @property
+    def steps_without_collisions(self) -> int:
+        """Physics steps so far that skipped collision detection, no contact being possible."""
+        return self._steps_without_collisions
+
     def reset(self, angles_rad: Sequence[float] | None = None) -> None:
         """Back to the start pose (UAV on its gear or where the scene put it, arm in ``angles_rad``
         or the scene's start angles or the stow pose); the clock restarts at 0."""
@@ -203,6 +273,7 @@ class Plant:
             self.transmission.reset()
         self.drive.set_shaft_targets(self._shaft_targets(th))
         self._step_count = 0
+        self._set_collisions(True)
         mujoco.mj_forward(self.model, self.data)
         self._forward_fresh = True
 
@@ -283,6 +354,9 @@ class Plant:
         # computed, and no input changes them: the first step only needs mj_step's second half.
         first_is_step2 = self._forward_fresh
         self._forward_fresh = False
+        self._select_collisions(n)
+        if not self._collisions_on:
+            self._steps_without_collisions += n
         thrusts = self.rotors.advance(n, dt)
         qpos, qvel, qfrc, ctrl = self._views
         ji, sg, hi, hw = self._layout_args
@@ -330,6 +404,7 @@ class Plant:
         # for the current state (controls held) so every readout is of one instant. Exactly mj_step's
         # first half (checks, then mj_forward), so the next step may run only its second half.
         if not self._forward_fresh:
+            self._select_collisions(0)
             c = self._mj_c
             if c is not None:
                 kernel.checked_forward(c.mj_checkPos, c.mj_checkVel, c.mj_forward, self._model_ptr, self._data_ptr)
@@ -340,10 +415,28 @@ class Plant:
                 mujoco.mj_forward(m, d)
             self._forward_fresh = True
 
+    def _select_collisions(self, n: int) -> None:
+        """Collision detection on unless the vehicle's bounding sphere stays clear of the ground for
+        the next ``n`` steps at its present vertical speed (exact: MuJoCo would find no contact)."""
+        if self._contact_reach_m is None:
+            return
+        qpos, qvel = self._views[0], self._views[1]
+        clear_m = (qpos[self._free_qpos + 2] - self._ground_z_m - self._contact_reach_m
+                   - abs(qvel[self._free_dof + 2]) * n * self.physics_dt_s)
+        self._set_collisions(clear_m <= CONTACT_CLEARANCE_M)
+
+    def _set_collisions(self, on: bool) -> None:
+        if on != self._collisions_on:
+            opt = self.model.opt
+            opt.disableflags = opt.disableflags & ~_DSBL_CONTACT if on else opt.disableflags | _DSBL_CONTACT
+            self._collisions_on = on
+
     def state_changed(self) -> None:
         """Call after writing ``self.data``'s state directly (``mj_setState``, qpos/qvel): the next step
-        and readout then start from that state instead of reusing the last readout's stages."""
+        and readout then start from that state instead of reusing the last readout's stages (and
+        collision detection is back on until the plant has looked at the new state)."""
         self._forward_fresh = False
+        self._set_collisions(True)
 
     # ---- readouts -----------------------------------------------------------------------------
 
