@@ -327,3 +327,44 @@ def test_contact_culling_is_off_with_objects_in_the_scene_or_a_welded_uav(vehicl
         p.truth()
         p.step(40)
         assert p.steps_without_collisions == 0
+
+
+@pytest.mark.parametrize("variant", ["atdm", "serial"])
+def test_sensor_stage_in_the_last_step_only_changes_no_readout(vehicle, variant, monkeypatch):
+    """Steps skip MuJoCo's sensor stage except the last of each call: every tick's readouts and the
+    final state equal those of plain mj_steps with every sensor computed; the caller's own
+    mjDSBL_SENSOR setting survives a call."""
+    import mujoco
+
+    from atdm_sitl.plant import plant as plant_module
+
+    def flight(p: Plant) -> np.ndarray:
+        rows = []
+        for i in range(200):
+            if i == 0:
+                p.set_rotor_commands(np.full(6, 1.05 * p.hover_command()))
+            elif i == 20:
+                p.set_arm_targets(np.array([0.8, 0.4, -0.5, 0.7]), 0.3)
+            t, w = p.truth(), p.mount_wrench()
+            rows.append(np.concatenate([t.specific_force_frd_m_s2, t.acceleration_ned_m_s2, w.force_frd_n,
+                                        w.torque_frd_n_m]))
+            p.step(4)
+        d = p.data
+        return np.concatenate([np.ravel(rows), d.qpos, d.qvel, d.qacc, d.sensordata])
+
+    scene = SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 4.0))  # type: ignore[arg-type]
+    fast = flight(Plant(vehicle, variant, scene=scene))
+    with monkeypatch.context() as mp:
+        mp.setattr(plant_module, "_sensor_stage_flags", lambda flags, k, n: flags)
+        plain = Plant(vehicle, variant, scene=scene)
+        plain._mj_c = None  # the Python loop, now with every sensor in every step
+        reference = flight(plain)
+    assert np.array_equal(fast, reference)
+
+    p = Plant(vehicle, variant, scene=scene)
+    sensor_bit = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+    p.step(4)
+    assert not p.model.opt.disableflags & sensor_bit
+    p.model.opt.disableflags |= sensor_bit
+    p.step(4)
+    assert p.model.opt.disableflags & sensor_bit

@@ -29,7 +29,8 @@ import mujoco
 
 @dataclass(frozen=True, slots=True)
 class EntryPoints:
-    """Addresses of ``void f(const mjModel*, mjData*)`` functions of the bindings' libmujoco."""
+    """Addresses of ``void f(const mjModel*, mjData*)`` functions of the bindings' libmujoco, and
+    where an ``mjModel`` keeps ``opt.disableflags``."""
 
     mj_step: int
     #: The second half of a step (acceleration stage, checks, integration), for a state whose
@@ -39,6 +40,32 @@ class EntryPoints:
     mj_checkPos: int
     mj_checkVel: int
     mj_forward: int
+    #: Byte offset of the int ``opt.disableflags`` in ``mjModel`` (the same for every model of this
+    #: library): a compiled loop switches MuJoCo's sensor stage off for the steps nobody reads.
+    disableflags_offset: int
+
+
+#: int32 patterns written through the bindings to find ``opt.disableflags`` in the struct.
+_FLAG_PROBES = ((0, 0x2A5), (0x15A, 0x0F0F))
+#: How far into mjModel to look: its size fields and ``opt`` come first (1072 bytes in MuJoCo 3.3-4.0).
+_PROBE_BYTES = 8192
+
+
+def _disableflags_offset() -> int | None:
+    """The offset of ``opt.disableflags`` in ``mjModel``: the one int32 that reads each probe value
+    after the bindings wrote it (they expose no address for the option struct)."""
+    model = mujoco.MjModel.from_xml_string("<mujoco/>")
+    found: set[int] | None = None
+    for before, after in _FLAG_PROBES:
+        model.opt.disableflags = before
+        a = ctypes.string_at(model._address, _PROBE_BYTES)
+        model.opt.disableflags = after
+        b = ctypes.string_at(model._address, _PROBE_BYTES)
+        hits = {i for i in range(0, _PROBE_BYTES - 3, 4)
+                if int.from_bytes(a[i:i + 4], "little") == before and int.from_bytes(b[i:i + 4], "little") == after}
+        found = hits if found is None else found & hits
+    model.opt.disableflags = 0
+    return found.pop() if found is not None and len(found) == 1 else None
 
 
 @cache
@@ -49,8 +76,12 @@ def entry_points() -> EntryPoints | None:
     paths = glob.glob(os.path.join(os.path.dirname(mujoco.__file__), f"libmujoco.so.{mujoco.__version__}"))
     if len(paths) != 1:
         return None
+    offset = _disableflags_offset()
+    if offset is None:
+        return None
     try:
         lib = ctypes.CDLL(paths[0])
-        return EntryPoints(*(ctypes.cast(getattr(lib, name), ctypes.c_void_p).value for name in EntryPoints.__slots__))
+        functions = [ctypes.cast(getattr(lib, name), ctypes.c_void_p).value for name in EntryPoints.__slots__[:-1]]
     except (OSError, AttributeError):
         return None
+    return EntryPoints(*functions, disableflags_offset=offset)

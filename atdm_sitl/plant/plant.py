@@ -12,6 +12,11 @@ thrusts and arm forces in one compiled call (:mod:`atdm_sitl.plant.step_kernel`;
 the built-in :class:`ServoDrive`, e.g. the CAN device models, is asked for its torques in Python
 between the two) and calls ``mj_step``.
 
+Two stages of ``mj_step`` whose results nobody can see are skipped, the trajectory bit for bit the
+same (tests/test_plant_step.py): MuJoCo's sensors in all but the last step of a call (readouts run
+their own forward pass), and collision detection while the vehicle is too high for any contact
+(:func:`contact_reach_m`). Together ~25 % of a hover step of this model.
+
 The plant knows nothing of MAVLink, CAN or wall time. Everything it hands out is NED/FRD
 (:mod:`atdm_sitl.plant.state`); MJCF names are resolved once here and fail fast with the valid names.
 """
@@ -45,6 +50,7 @@ SERVO_BANDWIDTH_HZ = 20.0
 #: acceleration below 10^4 m/s^2 beyond the velocity term.
 CONTACT_CLEARANCE_M = 0.1
 _DSBL_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+_DSBL_SENSOR = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,6 +109,12 @@ def contact_reach_m(model: mujoco.MjModel, body: int, ground_geom: int) -> float
             return None
         reach = max(reach, r + float(np.linalg.norm(model.geom_pos[g])) + float(model.geom_rbound[g]))
     return reach + float(np.max(model.geom_margin))
+
+
+def _sensor_stage_flags(flags: int, k: int, n: int) -> int:
+    """``opt.disableflags`` for step k of n: MuJoCo's sensor stage in the last step only (as the
+    compiled loop does it, :func:`atdm_sitl.plant.step_kernel._mj_step`)."""
+    return flags | _DSBL_SENSOR if k < n - 1 else flags
 
 
 def _resolve(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
@@ -205,9 +217,10 @@ class Plant:
         self._truth_views = (d.site_xpos[self._imu_site], fixed if f is None else d.qvel[f:f + 3],
                              fixed if f is None else d.qacc[f:f + 3], d.xquat[self._uav_body],
                              fixed if f is None else d.qvel[f + 3:f + 6], d.sensordata[self._s_acc:self._s_acc + 3])
-        self._model_ptr = self._data_ptr = 0
+        self._model_ptr = self._data_ptr = self._flags_ptr = 0
         if self._mj_c is not None:
             self._model_ptr, self._data_ptr = self.model._address, self.data._address
+            self._flags_ptr = self._model_ptr + self._mj_c.disableflags_offset
         self._layout_args = self._layout.args()
         self.drive: ArmDrive = drive if drive is not None else self._default_drive()
         self.reset()
@@ -363,17 +376,21 @@ class Plant:
         ra, drive, tr, c = self._rotor_act_i64, self.drive, self.transmission, self._mj_c
         if type(drive) is ServoDrive and c is not None:
             # All n steps in one compiled call. Explicit arguments, not *args: the call's cost is Python's.
-            sp, ss, mp, dp = drive.params, drive.state, self._model_ptr, self._data_ptr
+            sp, ss, mp, dp, fp = drive.params, drive.state, self._model_ptr, self._data_ptr, self._flags_ptr
             if tr is not None:
-                kernel.servo_tendon_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, qpos, qvel, qfrc, ji, sg, hi,
-                                          hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt, tr.params, tr.broken_flags)
+                kernel.servo_tendon_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, fp, _DSBL_SENSOR, qpos, qvel,
+                                          qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt, tr.params,
+                                          tr.broken_flags)
             else:
-                kernel.servo_serial_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, qpos, qvel, qfrc, ji, sg, hi,
-                                          hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt, SERIAL_SHAFT_RATIO)
+                kernel.servo_serial_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, fp, _DSBL_SENSOR, qpos, qvel,
+                                          qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt,
+                                          SERIAL_SHAFT_RATIO)
         elif type(drive) is ServoDrive:
             # No C entry points on this platform: the same steps, one Python call each.
             sp, ss = drive.params, drive.state
+            flags, opt = m.opt.disableflags, m.opt
             for k in range(n):
+                opt.disableflags = _sensor_stage_flags(flags, k, n)
                 if tr is not None:
                     kernel.servo_tendon_substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss,
                                                 dt, tr.params, tr.broken_flags)
@@ -384,7 +401,9 @@ class Plant:
         else:
             # Any other ArmDrive (the CAN device models): its torques from Python, the rest compiled.
             cap_q, cap_v = self._cap_qpos, self._cap_dof
+            flags, opt = m.opt.disableflags, m.opt
             for k in range(n):
+                opt.disableflags = _sensor_stage_flags(flags, k, n)
                 kernel.set_rotor_thrusts(ctrl, ra, thrusts, k)
                 if tr is not None:
                     shafts, rates = qpos[cap_q], qvel[cap_v]
@@ -404,7 +423,8 @@ class Plant:
         # for the current state (controls held) so every readout is of one instant. Exactly mj_step's
         # first half (checks, then mj_forward), so the next step may run only its second half.
         if not self._forward_fresh:
-            self._select_collisions(0)
+            # Collision detection as the last step chose (its clearance covered this end state), or
+            # on after a reset or state_changed().
             c = self._mj_c
             if c is not None:
                 kernel.checked_forward(c.mj_checkPos, c.mj_checkVel, c.mj_forward, self._model_ptr, self._data_ptr)

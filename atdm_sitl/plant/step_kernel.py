@@ -332,6 +332,32 @@ def call_model_data(typingctx, fn_address, model_address, data_address):
     return types.void(fn_address, model_address, data_address), codegen
 
 
+@intrinsic
+def load_int32(typingctx, address):
+    """The int32 at ``address`` (a plain integer)."""
+    if not isinstance(address, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.load(builder.inttoptr(args[0], ir.IntType(32).as_pointer()))
+
+    return types.int32(address), codegen
+
+
+@intrinsic
+def store_int32(typingctx, address, value):
+    """Write ``value`` as an int32 at ``address`` (both plain integers)."""
+    if not (isinstance(address, types.Integer) and isinstance(value, types.Integer)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        value = context.cast(builder, args[1], signature.args[1], types.int32)
+        builder.store(value, builder.inttoptr(args[0], ir.IntType(32).as_pointer()))
+        return context.get_dummy_value()
+
+    return types.void(address, value), codegen
+
+
 @njit(cache=True)
 def checked_forward(mj_check_pos, mj_check_vel, mj_forward, model_ptr, data_ptr):
     """mj_step's first half for a readout: the state's checks, then mj_forward."""
@@ -341,9 +367,16 @@ def checked_forward(mj_check_pos, mj_check_vel, mj_forward, model_ptr, data_ptr)
 
 
 @njit(cache=True)
-def _mj_step(k, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr):
-    """Step k of a loop: the second half of a step if the first one's position and velocity stages
-    are already computed (a readout's mj_forward of the same state), else the whole mj_step."""
+def _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit):
+    """Step k of n: the second half of a step if the first one's position and velocity stages are
+    already computed (a readout's mj_forward of the same state), else the whole mj_step.
+
+    MuJoCo's sensor stage (``sensor_bit``: mjDSBL_SENSOR, written into ``opt.disableflags`` at
+    ``flags_ptr`` on top of the caller's ``flags``) runs in the last step only: the sensors feed
+    nothing back into the dynamics, and after a call ``sensordata`` holds what it always held, the
+    readings of the last step's forward pass. Those of the steps before are never seen (readouts
+    compute their own), and they are ~15 % of a hover step (the force sensors' RNE pass)."""
+    store_int32(flags_ptr, flags | sensor_bit if k < n - 1 else flags)
     if k == 0 and first_is_step2:
         call_model_data(mj_step2, model_ptr, data_ptr)
     else:
@@ -351,24 +384,28 @@ def _mj_step(k, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr):
 
 
 @njit(cache=True)
-def servo_tendon_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, qpos, qvel, qfrc, joint_idx, ind_sign,
-                       hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m, servo_params, servo_state, dt_s,
-                       tendon_params, broken):
+def servo_tendon_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, sensor_bit, qpos, qvel,
+                       qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m,
+                       servo_params, servo_state, dt_s, tendon_params, broken):
     """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
     :func:`servo_tendon_substep` then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
-    for k in range(thrusts_n.shape[0]):
+    n, flags = thrusts_n.shape[0], load_int32(flags_ptr)
+    skip = 0 if flags & sensor_bit else sensor_bit  # the caller's own setting is left alone
+    for k in range(n):
         servo_tendon_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
                              ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken)
-        _mj_step(k, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr)
+        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, skip)
 
 
 @njit(cache=True)
-def servo_serial_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, qpos, qvel, qfrc, joint_idx, ind_sign,
-                       hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m, servo_params, servo_state, dt_s,
-                       shaft_ratio):
+def servo_serial_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, sensor_bit, qpos, qvel,
+                       qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m,
+                       servo_params, servo_state, dt_s, shaft_ratio):
     """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
     :func:`servo_serial_substep` then the step."""
-    for k in range(thrusts_n.shape[0]):
+    n, flags = thrusts_n.shape[0], load_int32(flags_ptr)
+    skip = 0 if flags & sensor_bit else sensor_bit
+    for k in range(n):
         servo_serial_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
                              ext_n_m, servo_params, servo_state, dt_s, shaft_ratio)
-        _mj_step(k, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr)
+        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, skip)
