@@ -36,6 +36,11 @@ class FrameSpec:
     name: str
     crc_extra: int
     payload: struct.Struct
+    #: ``crc_extra`` as the one byte the CRC runs over last (built once, not per frame).
+    crc_extra_byte: bytes = b""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "crc_extra_byte", self.crc_extra.to_bytes(1, "little"))
 
 
 def frame_spec(cls: type) -> FrameSpec:
@@ -51,7 +56,7 @@ def pack_frame(spec: FrameSpec, seq: int, system_id: int, component_id: int, val
     payload = spec.payload.pack(*values).rstrip(b"\0") or b"\0"
     body = _HEADER_V2.pack(MAGIC_V2, len(payload), 0, 0, seq, system_id, component_id, spec.msg_id & 0xFFFF,
                            spec.msg_id >> 16) + payload
-    crc = mcrf4xx(spec.crc_extra.to_bytes(1, "little"), mcrf4xx(memoryview(body)[1:]))
+    crc = mcrf4xx(spec.crc_extra_byte, mcrf4xx(memoryview(body)[1:]))
     return body + _CRC.pack(crc)
 
 
@@ -143,14 +148,16 @@ class MavCodec:
             if decoder is None or stop + 2 > end or n > decoder.spec.payload.size:
                 break
             spec = decoder.spec
-            crc = mcrf4xx(spec.crc_extra.to_bytes(1, "little"), mcrf4xx(view[i + 1:stop]))
+            crc = mcrf4xx(spec.crc_extra_byte, mcrf4xx(view[i + 1:stop]))
             if crc != data[stop] | data[stop + 1] << 8:
                 break
             if decoder.build is not None:  # None: a skipped id
-                payload = bytes(view[i + HEADER_LEN_V2:stop])
-                if n < spec.payload.size:  # MAVLink 2 cut trailing zeros: put them back
-                    payload += bytes(spec.payload.size - n)
-                out.append(decoder.build(spec.payload.unpack(payload)))
+                layout = spec.payload
+                if n == layout.size:
+                    values = layout.unpack_from(data, i + HEADER_LEN_V2)
+                else:  # MAVLink 2 cut trailing zeros: put them back
+                    values = layout.unpack(bytes(view[i + HEADER_LEN_V2:stop]) + bytes(layout.size - n))
+                out.append(decoder.build(values))
             self.stats.messages_in += 1
             self.stats.by_type_in[spec.name] = self.stats.by_type_in.get(spec.name, 0) + 1
             i = stop + 2

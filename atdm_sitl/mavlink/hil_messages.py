@@ -140,7 +140,7 @@ def hil_state_quaternion(truth: VehicleTruth, position: Geodetic) -> mavlink.MAV
     )
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: one per tick (see atdm_sitl.plant.state.VehicleTruth)
 class ActuatorControls:
     """One HIL_ACTUATOR_CONTROLS from the flight stack.
 

@@ -49,7 +49,7 @@ class BaroConfig:
     temperature_noise_sigma_degc: float = 0.02
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built at 50 Hz (see VehicleTruth)
 class BaroSample:
     time_us: int
     pressure_hpa: float

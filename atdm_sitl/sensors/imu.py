@@ -33,7 +33,7 @@ class ImuConfig:
     gyro_turn_on_bias_sigma_rad_s: float = 0.0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built every tick (see VehicleTruth)
 class ImuSample:
     time_us: int
     accel_frd_m_s2: np.ndarray

@@ -33,7 +33,7 @@ class MagConfig:
     decimal_year: float = 2026.0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built at 100 Hz (see VehicleTruth)
 class MagSample:
     time_us: int
     field_frd_gauss: np.ndarray

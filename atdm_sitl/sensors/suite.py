@@ -25,7 +25,7 @@ class SensorsConfig:
     gps: GpsConfig = field(default_factory=GpsConfig)
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: built every tick (see VehicleTruth)
 class SensorFrame:
     """What the sensors produced at one tick; ``mag``/``baro``/``gps`` are None when not updated."""
 
