@@ -157,9 +157,11 @@ class EchoFlightStack:
     HIL_SENSOR at once with a valid HIL_ACTUATOR_CONTROLS (armed, lockstep flag) for that time. To
     keep the vehicle in the air for the whole benchmark it runs a tiny PID hold of level attitude
     (yaw 0) and of the first reported altitude on the ground truth, through a fixed pseudo-inverse
-    mixer: scalar Python, a few microseconds. It parses only what it needs: frames are split by their
-    length byte and only HIL_SENSOR's time_usec and HIL_STATE_QUATERNION's fields are read; CRCs are
-    not checked (the plant on loopback is trusted; the plant's own decoder is what is under test).
+    mixer: scalar Python, a few microseconds, in :meth:`settle`, which the peer calls after the
+    replies went out (as PX4's rate loop answers with the controls it has). It parses only what it
+    needs: frames are split by their length byte and only HIL_SENSOR's time_usec and
+    HIL_STATE_QUATERNION's fields are read; CRCs are not checked (the plant on loopback is trusted;
+    the plant's own decoder is what is under test).
     """
 
     # Gains as accelerations: attitude w_n 15 rad/s, zeta 0.8 (the rotor lag, 12.5/25 ms, is well
@@ -187,6 +189,7 @@ class EchoFlightStack:
         self._integ = [0.0, 0.0, 0.0, 0.0]
         self._alt_ref: float | None = None
         self._last_gt_us = 0
+        self._truths: list[bytes] = []  # HIL_STATE_QUATERNION payloads fed, not yet settled
         self._buf = b""
         self._seq = 0
         self.replies = 0
@@ -202,7 +205,8 @@ class EchoFlightStack:
                     self.params.ground_truth_interval_us, 0, 0, 0, 0, 0)))
 
     def feed(self, data: bytes) -> bytes:
-        """Bytes from the plant in; one HIL_ACTUATOR_CONTROLS per complete HIL_SENSOR out."""
+        """Bytes from the plant in; one HIL_ACTUATOR_CONTROLS per complete HIL_SENSOR out, with the
+        controls as of the last :meth:`settle`."""
         buf = self._buf + data if self._buf else data
         i, n, times = 0, len(buf), []
         while n - i >= 12:
@@ -217,7 +221,7 @@ class EchoFlightStack:
             if msg_id == self._sensor_id:
                 times.append(self._time_usec.unpack_from(buf, i + 10)[0])
             elif msg_id == self._gt_id:
-                self._control(self._gt.unpack(buf[i + 10:i + 10 + length] + bytes(self._gt.size - length)))
+                self._truths.append(buf[i + 10:i + 10 + length])
             i = stop
         self._buf = buf[i:]
         out = b""
@@ -226,6 +230,12 @@ class EchoFlightStack:
             self._seq = (self._seq + 1) & 0xFF
         self.replies += len(times)
         return out
+
+    def settle(self) -> None:
+        """Run the hover controller on the ground truth fed since the last call."""
+        for payload in self._truths:
+            self._control(self._gt.unpack(payload + bytes(self._gt.size - len(payload))))
+        self._truths.clear()
 
     def _control(self, v: tuple) -> None:
         """PID on one HIL_STATE_QUATERNION (wire order: time, q wxyz, p q r, lat lon alt, vx vy vz, ...)."""
@@ -277,6 +287,7 @@ def _echo_peer(params: EchoPeerParams, ready) -> None:
         out = stack.feed(data) if data else b""
         if out and send_all(sock, out, 5.0) is None:
             return
+        stack.settle()  # the reply is out: now the controller, while the plant steps
 
 
 @contextmanager

@@ -42,6 +42,7 @@ def test_echo_peer_replies_to_every_sensor_frame_and_holds_a_hover(vehicle):
             out += tx.encode_values(hm.HIL_STATE_QUATERNION,
                                     hm.hil_state_quaternion_values(truth, sensors.geodetic.linear(truth.position_ned_m)))
         (reply,) = rx.decode(stack.feed(out[:17]) + stack.feed(out[17:]))  # a frame split across reads
+        stack.settle()
         assert reply.get_type() == "HIL_ACTUATOR_CONTROLS" and reply.time_usec == truth.time_us
         controls = hm.actuator_controls(reply)
         assert controls.armed and controls.lockstep
