@@ -27,6 +27,8 @@ class PeerLog:
     sensors: list = field(default_factory=list)
     gps: list = field(default_factory=list)
     ground_truth: list = field(default_factory=list)
+    #: For each ground truth message: how many HIL_SENSOR had arrived before it (stream order).
+    ground_truth_after_sensors: list = field(default_factory=list)
     acks: list = field(default_factory=list)
     replies: int = 0
 
@@ -117,6 +119,7 @@ class ScriptedPeer(threading.Thread):
                         self.log.gps.append(msg)
                     elif kind == "HIL_STATE_QUATERNION":
                         self.log.ground_truth.append(msg)
+                        self.log.ground_truth_after_sensors.append(len(self.log.sensors))
                     elif kind == "COMMAND_ACK":
                         self.log.acks.append(msg)
                     elif kind == "HIL_SENSOR":

@@ -87,6 +87,10 @@ def test_handshake_free_run_then_lockstep(session):
     span_s = (times[-1] - gt_times[0]) * 1e-6
     assert len(gt_times) == pytest.approx(200 * span_s, abs=3)
     assert np.all(np.diff(gt_times) >= 4000)
+    # Each ground truth comes after the HIL_SENSOR of its instant and before the next one, where
+    # PX4's clock still reads that instant (lockstep.py's docstring).
+    latest = [peer.log.sensors[n - 1].time_usec for n in peer.log.ground_truth_after_sensors]
+    assert latest == list(gt_times)
 
 
 def test_lockstep_waits_for_a_slow_peer(session):

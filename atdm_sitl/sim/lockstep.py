@@ -4,11 +4,17 @@ One tick = one IMU period (4 ms at 250 Hz = 4 physics steps at 1 kHz)::
 
     truth  = plant.truth()                      # state at sim time t
     frame  = sensors.sample(truth)              # IMU always; mag / baro / GPS when due
-    send HIL_SENSOR(t) [+ HIL_GPS]
-    send HIL_STATE_QUATERNION(t) at the interval PX4 asked for   # built while the flight stack computes
+    send [HIL_STATE_QUATERNION(t - tick)] HIL_SENSOR(t) [+ HIL_GPS]   # one write
+    build HIL_STATE_QUATERNION(t) at the interval PX4 asked for      # while the flight stack computes
     lockstep: wait (deadline) for HIL_ACTUATOR_CONTROLS with time_usec >= t; free-run: poll
     plant.set_*(latest controls); plant.step(n)  # advance to t + tick
     pacer.wait(t + tick)
+
+The ground truth of tick t travels in front of the next tick's HIL_SENSOR. PX4 reads it for its
+``*_groundtruth`` topics (logging) and stamps it with its own clock, which is still t then
+(``SimulatorMavlink::handle_message_hil_state_quaternion``, and the clock only moves with the next
+HIL_SENSOR): the same stamps as if it had come right after HIL_SENSOR(t), one socket write less per
+tick, and the frame is built in the time the loop would spend waiting for the reply.
 
 Phases of a connection:
 
@@ -161,6 +167,7 @@ class LockstepLoop:
         self._lockstep = False
         self._controls: hm.ActuatorControls | None = None
         self._gt_cadence: Cadence | None = None
+        self._ground_truth = b""  # the last tick's HIL_STATE_QUATERNION frame, sent with the next HIL_SENSOR
         self._last_rx_wall = 0.0
         self._ever_connected = False
         self._arm_key = b""
@@ -208,12 +215,12 @@ class LockstepLoop:
         frame = self.sensors.sample(truth)
         assert self._codec is not None
         codec = self._codec
-        self.server.send(encode_sensor_frames(codec, frame), self.config.send_timeout_s)
+        self.server.send(self._ground_truth + encode_sensor_frames(codec, frame), self.config.send_timeout_s)
+        self._ground_truth = b""
         if self._gt_cadence is not None and self._gt_cadence.due(truth.time_us):
-            # The ground truth is for the flight stack's log, not for its reply: sent second, it is
-            # built while the flight stack already works on the sensors (same order on the wire).
-            self.server.send(codec.encode_values(hm.HIL_STATE_QUATERNION, hm.hil_state_quaternion_values(
-                truth, self.sensors.geodetic.linear(truth.position_ned_m))), self.config.send_timeout_s)
+            # For the flight stack's log, not for its reply: goes out with the next tick (module docstring).
+            self._ground_truth = codec.encode_values(hm.HIL_STATE_QUATERNION, hm.hil_state_quaternion_values(
+                truth, self.sensors.geodetic.linear(truth.position_ned_m)))
         if self._lockstep:
             self._await_reply(truth.time_us)
         else:
@@ -261,6 +268,7 @@ class LockstepLoop:
         self._lockstep = False
         self._controls = None
         self._gt_cadence = None
+        self._ground_truth = b""
         self._last_rx_wall = self._clock()
         self._free_run_pacer.reset(self.plant.time_us)
         self.log.info("flight stack connected from %s at sim time %.3f s: free-running until its first "
@@ -276,6 +284,7 @@ class LockstepLoop:
         self._lockstep = False
         self._controls = None
         self._gt_cadence = None
+        self._ground_truth = b""
         self._apply_idle()
         self.log.warning("flight stack disconnected at sim time %.3f s; rotors off, plant paused, listening again",
                          self.plant.time_us * 1e-6)
