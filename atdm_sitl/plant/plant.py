@@ -163,8 +163,8 @@ class Plant:
         self._hinge_qpos = np.array([m.jnt_qposadr[j] for j in self._hinges])
         self._hinge_dof = np.array([m.jnt_dofadr[j] for j in self._hinges])
         self._finger_qpos = m.jnt_qposadr[_resolve(m, J, "finger_left")]
-        self._free_dof = None if scene.fix_uav else m.jnt_dofadr[_resolve(m, J, "uav_free")]
-        self._free_qpos = None if scene.fix_uav else m.jnt_qposadr[_resolve(m, J, "uav_free")]
+        self._free_dof = None if scene.fix_uav else int(m.jnt_dofadr[_resolve(m, J, "uav_free")])
+        self._free_qpos = None if scene.fix_uav else int(m.jnt_qposadr[_resolve(m, J, "uav_free")])
         adr = lambda name: m.sensor_adr[_resolve(m, SE, name)]  # noqa: E731 - local shorthand
         self._s_force, self._s_torque, self._s_acc, self._s_gyro = (adr("mount_force"), adr("mount_torque"),
                                                                      adr("imu_accel"), adr("imu_gyro"))
@@ -440,13 +440,15 @@ class Plant:
         the next ``n`` steps at its present vertical speed (exact: MuJoCo would find no contact)."""
         if self._contact_reach_m is None:
             return
-        qpos, qvel = self._views[0], self._views[1]
-        clear_m = (qpos[self._free_qpos + 2] - self._ground_z_m - self._contact_reach_m
-                   - abs(qvel[self._free_dof + 2]) * n * self.physics_dt_s)
-        self._set_collisions(clear_m <= CONTACT_CLEARANCE_M)
+        # Plain floats (item()): numpy scalar arithmetic would cost more than the rest of this check.
+        clear_m = (self._views[0].item(self._free_qpos + 2) - self._ground_z_m - self._contact_reach_m
+                   - abs(self._views[1].item(self._free_dof + 2)) * n * self.physics_dt_s)
+        on = clear_m <= CONTACT_CLEARANCE_M
+        if on is not self._collisions_on:
+            self._set_collisions(on)
 
     def _set_collisions(self, on: bool) -> None:
-        if on != self._collisions_on:
+        if on is not self._collisions_on:
             opt = self.model.opt
             opt.disableflags = opt.disableflags & ~_DSBL_CONTACT if on else opt.disableflags | _DSBL_CONTACT
             self._collisions_on = on
