@@ -175,17 +175,23 @@ class EchoFlightStack:
         import struct
 
         from atdm_sitl.mavlink import hil_messages as hm
-        from atdm_sitl.mavlink.codec import mavlink, pack_frame
+        from atdm_sitl.mavlink.codec import frame_of_payload, mavlink
 
         self.params = params
-        self._pack_frame = pack_frame
+        self._frame = frame_of_payload
         self._sensor_id = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
         self._gt_id = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
         self._gt = hm.HIL_STATE_QUATERNION.payload
         self._time_usec = struct.Struct("<Q")
         self._reply = hm.HIL_ACTUATOR_CONTROLS
         self._mode, self._flags = hm.MODE_FLAG_CUSTOM | hm.MODE_FLAG_ARMED, hm.FLAG_LOCKSTEP
+        # The reply's payload in wire order is time_usec, flags (8 bytes each), then controls and mode:
+        # that tail is packed when the controls change (settle), not for every reply.
+        self._head = struct.Struct("<QQ")
+        self._tail_layout = struct.Struct("<16fB")
+        assert self._head.size + self._tail_layout.size == self._reply.payload.size
         self.controls = [0.0] * 16
+        self._tail = self._tail_layout.pack(*self.controls, self._mode)
         self._integ = [0.0, 0.0, 0.0, 0.0]
         self._alt_ref: float | None = None
         self._last_gt_us = 0
@@ -226,16 +232,19 @@ class EchoFlightStack:
         self._buf = buf[i:]
         out = b""
         for t_us in times:
-            out += self._pack_frame(self._reply, self._seq, 1, 1, (t_us, self._flags, *self.controls, self._mode))
+            out += self._frame(self._reply, self._seq, 1, 1, self._head.pack(t_us, self._flags) + self._tail)
             self._seq = (self._seq + 1) & 0xFF
         self.replies += len(times)
         return out
 
     def settle(self) -> None:
         """Run the hover controller on the ground truth fed since the last call."""
+        if not self._truths:
+            return
         for payload in self._truths:
             self._control(self._gt.unpack(payload + bytes(self._gt.size - len(payload))))
         self._truths.clear()
+        self._tail = self._tail_layout.pack(*self.controls, self._mode)
 
     def _control(self, v: tuple) -> None:
         """PID on one HIL_STATE_QUATERNION (wire order: time, q wxyz, p q r, lat lon alt, vx vy vz, ...)."""

@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import development as mavlink
 
-__all__ = ["mavlink", "MavCodec", "CodecStats", "FrameSpec", "FastDecoder", "pack_frame", "frame_spec"]
+__all__ = ["mavlink", "MavCodec", "CodecStats", "FrameSpec", "FastDecoder", "pack_frame", "frame_of_payload",
+           "frame_spec"]
 
 #: MAVLink 2 framing (mavlink.io/en/guide/serialization.html): magic 0xFD, payload length,
 #: incompat flags, compat flags, seq, sysid, compid, 24-bit message id, payload, CRC-16/MCRF4XX
@@ -49,11 +50,16 @@ def frame_spec(cls: type) -> FrameSpec:
 
 
 def pack_frame(spec: FrameSpec, seq: int, system_id: int, component_id: int, values: tuple) -> bytes:
-    """A complete MAVLink 2 frame of ``values`` (wire order), byte for byte what pymavlink packs.
+    """A complete MAVLink 2 frame of ``values`` (wire order), byte for byte what pymavlink packs."""
+    return frame_of_payload(spec, seq, system_id, component_id, spec.payload.pack(*values))
+
+
+def frame_of_payload(spec: FrameSpec, seq: int, system_id: int, component_id: int, payload: bytes) -> bytes:
+    """A complete MAVLink 2 frame of an already packed, full-length payload (``spec.payload``'s layout).
 
     Like pymavlink (and the C library) the payload's trailing zero bytes are cut, keeping at least one.
     """
-    payload = spec.payload.pack(*values).rstrip(b"\0") or b"\0"
+    payload = payload.rstrip(b"\0") or b"\0"
     body = _HEADER_V2.pack(MAGIC_V2, len(payload), 0, 0, seq, system_id, component_id, spec.msg_id & 0xFFFF,
                            spec.msg_id >> 16) + payload
     crc = mcrf4xx(spec.crc_extra_byte, mcrf4xx(memoryview(body)[1:]))
