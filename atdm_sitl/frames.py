@@ -27,7 +27,7 @@ def nwu_to_ned(v_nwu: np.ndarray) -> np.ndarray:
     """A world vector (or stack of vectors, last axis 3) from MuJoCo NWU to NED (a new array).
 
     Called several times per sensor tick: one ufunc on a read-only constant, no intermediate arrays."""
-    return np.multiply(v_nwu, _FLIP_YZ_DIAG, dtype=float)
+    return np.multiply(v_nwu, _FLIP_YZ_DIAG)  # float64: the constant is
 
 
 ned_to_nwu = nwu_to_ned  # the map is an involution
@@ -77,7 +77,7 @@ def quat_nwu_flu_to_ned_frd(q_wxyz: np.ndarray) -> np.ndarray:
 
     Conjugating by a rotation of pi about x maps (w, x, y, z) to (w, x, -y, -z).
     """
-    return np.multiply(q_wxyz, _QUAT_FLIP, dtype=float)
+    return np.multiply(q_wxyz, _QUAT_FLIP)
 
 
 quat_ned_frd_to_nwu_flu = quat_nwu_flu_to_ned_frd  # also an involution
