@@ -123,9 +123,9 @@ def hil_state_quaternion_values(truth: VehicleTruth, position: Geodetic) -> tupl
     p, q_rate, r = truth.angular_velocity_frd_rad_s.tolist()
     vn, ve, vd = truth.velocity_ned_m_s.tolist()
     an, ae, ad = truth.acceleration_ned_m_s2.tolist()
-    airspeed_cm_s = min(65535, int(round(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0)))
+    airspeed_cm_s = min(65535, round(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0))  # round(float) is an int
     return (int(truth.time_us), q[0], q[1], q[2], q[3], p, q_rate, r,
-            int(round(position.lat_deg * 1e7)), int(round(position.lon_deg * 1e7)), int(round(position.alt_m * 1000.0)),
+            round(position.lat_deg * 1e7), round(position.lon_deg * 1e7), round(position.alt_m * 1000.0),
             _clip_int(vn * 100.0), _clip_int(ve * 100.0), _clip_int(vd * 100.0), airspeed_cm_s, airspeed_cm_s,
             _clip_int(an / _G0_M_S2 * 1000.0), _clip_int(ae / _G0_M_S2 * 1000.0), _clip_int(ad / _G0_M_S2 * 1000.0))
 

@@ -477,6 +477,8 @@ class Plant:
         )
 
     def _feet_on_ground(self) -> bool:
+        if not self._collisions_on:
+            return False  # the readout's forward skipped collision detection: no contact was possible
         d = self.data
         for i in range(d.ncon):
             c = d.contact[i]

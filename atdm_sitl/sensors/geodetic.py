@@ -24,7 +24,7 @@ _A_M = 6378137.0
 _E2 = 6.69437999014e-3
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # not frozen: one per ground-truth message (see atdm_sitl.plant.state.VehicleTruth)
 class Geodetic:
     lat_deg: float
     lon_deg: float
@@ -51,7 +51,7 @@ class GeodeticFrame:
         return Geodetic(float(lat), float(lon), float(alt))
 
     def linear(self, position_ned_m: np.ndarray) -> Geodetic:
-        n, e, d = np.asarray(position_ned_m, dtype=float).tolist()
+        n, e, d = (position_ned_m if isinstance(position_ned_m, np.ndarray) else np.asarray(position_ned_m)).tolist()
         return Geodetic(self.home_lat_deg + n * self._deg_per_north_m,
                         self.home_lon_deg + e * self._deg_per_east_m,
                         self.home_alt_m - d)
