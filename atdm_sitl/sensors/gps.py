@@ -112,8 +112,9 @@ class Gps:
         position = self.geodetic.linear(measured_ned) if near else self.geodetic.exact(measured_ned)
         velocity = truth.velocity_ned_m_s + c.velocity_noise_sigma_m_s * noise[3:6]
         # A receiver's accuracy estimate itself fluctuates; 2 % keeps eph/epv from repeating.
-        eph *= 1.0 + 0.02 * noise[6]
-        epv *= 1.0 + 0.02 * noise[7]
+        eph_noise, epv_noise = noise[6:8].tolist()  # plain floats: numpy scalars reach the wire slowly
+        eph *= 1.0 + 0.02 * eph_noise
+        epv *= 1.0 + 0.02 * epv_noise
         return GpsSample(truth.time_us + self.delay_us, truth.time_us, position.lat_deg, position.lon_deg,
                          position.alt_m, velocity, eph, epv, c.satellites_visible, c.fix_type)
 
