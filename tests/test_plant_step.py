@@ -355,7 +355,7 @@ def test_sensor_stage_in_the_last_step_only_changes_no_readout(vehicle, variant,
     scene = SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 4.0))  # type: ignore[arg-type]
     fast = flight(Plant(vehicle, variant, scene=scene))
     with monkeypatch.context() as mp:
-        mp.setattr(plant_module, "_sensor_stage_flags", lambda flags, k, n: flags)
+        mp.setattr(plant_module, "_sensor_stage_flags", lambda flags, k, n, last_sensors=True: flags)
         plain = Plant(vehicle, variant, scene=scene)
         plain._mj_c = None  # the Python loop, now with every sensor in every step
         reference = flight(plain)
@@ -368,3 +368,28 @@ def test_sensor_stage_in_the_last_step_only_changes_no_readout(vehicle, variant,
     p.model.opt.disableflags |= sensor_bit
     p.step(4)
     assert p.model.opt.disableflags & sensor_bit
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_steps_without_sensordata_leave_the_readouts_and_the_flags_alone(vehicle, compiled):
+    """step(n, sensordata=False) (the lockstep loop's) skips the sensor stage in every step, the
+    trajectory and every readout as with sensordata=True, the caller's flags restored after."""
+    import mujoco
+
+    def flight(sensordata: bool) -> tuple[np.ndarray, np.ndarray]:
+        p = Plant(vehicle, scene=SceneOptions(start_position_nwu_m=(0.0, 0.0, 4.0)))
+        if not compiled:
+            p._mj_c = None
+        rows = []
+        p.set_rotor_commands(np.full(6, 1.05 * p.hover_command()))
+        p.set_arm_targets(np.array([0.8, 0.4, -0.5, 0.7]), 0.3)
+        for _ in range(100):
+            t, w = p.truth(), p.mount_wrench()
+            rows.append(np.concatenate([t.specific_force_frd_m_s2, w.force_frd_n, w.torque_frd_n_m, p.data.qpos]))
+            p.step(4, sensordata=sensordata)
+            assert not p.model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+        return np.array(rows), p.data.sensordata.copy()
+
+    (with_rows, with_sens), (without_rows, without_sens) = flight(True), flight(False)
+    assert np.array_equal(with_rows, without_rows)
+    assert not np.array_equal(with_sens, without_sens)  # after the steps: the last readout's, not the last step's

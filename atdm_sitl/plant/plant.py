@@ -111,10 +111,10 @@ def contact_reach_m(model: mujoco.MjModel, body: int, ground_geom: int) -> float
     return reach + float(np.max(model.geom_margin))
 
 
-def _sensor_stage_flags(flags: int, k: int, n: int) -> int:
-    """``opt.disableflags`` for step k of n: MuJoCo's sensor stage in the last step only (as the
-    compiled loop does it, :func:`atdm_sitl.plant.step_kernel._mj_step`)."""
-    return flags | _DSBL_SENSOR if k < n - 1 else flags
+def _sensor_stage_flags(flags: int, k: int, n: int, last_sensors: bool = True) -> int:
+    """``opt.disableflags`` for step k of n: MuJoCo's sensor stage in the last step only, if at all
+    (as the compiled loop does it, :func:`atdm_sitl.plant.step_kernel._mj_step`)."""
+    return flags if k == n - 1 and last_sensors else flags | _DSBL_SENSOR
 
 
 def _resolve(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
@@ -340,10 +340,15 @@ class Plant:
 
     # ---- stepping -----------------------------------------------------------------------------
 
-    def step(self, n: int = 1) -> None:
+    def step(self, n: int = 1, *, sensordata: bool = True) -> None:
         """Advance n physics steps with the present rotor commands and arm targets (see the module
-        docstring for what one step does)."""
-        self._advance(n, self._no_torques)
+        docstring for what one step does).
+
+        ``data.sensordata`` then holds the last step's readings (of the state before it, as after
+        ``mj_step``); ``sensordata=False`` skips MuJoCo's sensor stage in that step too, for a caller
+        that reads sensors only through the readouts (:meth:`truth`, :meth:`mount_wrench`), which
+        compute their own (the lockstep loop)."""
+        self._advance(n, self._no_torques, sensordata)
 
     def apply_joint_torques(self, torques_n_m: np.ndarray) -> None:
         """Add external generalised forces on th1..th4 (N m) for the next step (tests, studies).
@@ -359,7 +364,7 @@ class Plant:
             raise ValueError(f"expected 4 joint torques (th1..th4), got shape {ext.shape}")
         self._advance(n, ext)
 
-    def _advance(self, n: int, ext_n_m: np.ndarray) -> None:
+    def _advance(self, n: int, ext_n_m: np.ndarray, last_sensors: bool = True) -> None:
         m, d, dt = self.model, self.data, self.physics_dt_s
         if n < 1:
             return
@@ -378,44 +383,50 @@ class Plant:
             # All n steps in one compiled call. Explicit arguments, not *args: the call's cost is Python's.
             sp, ss, mp, dp, fp = drive.params, drive.state, self._model_ptr, self._data_ptr, self._flags_ptr
             if tr is not None:
-                kernel.servo_tendon_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, fp, _DSBL_SENSOR, qpos, qvel,
-                                          qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt, tr.params,
-                                          tr.broken_flags)
+                kernel.servo_tendon_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, fp, _DSBL_SENSOR, last_sensors,
+                                          qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt,
+                                          tr.params, tr.broken_flags)
             else:
-                kernel.servo_serial_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, fp, _DSBL_SENSOR, qpos, qvel,
-                                          qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt,
+                kernel.servo_serial_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, fp, _DSBL_SENSOR, last_sensors,
+                                          qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt,
                                           SERIAL_SHAFT_RATIO)
         elif type(drive) is ServoDrive:
             # No C entry points on this platform: the same steps, one Python call each.
             sp, ss = drive.params, drive.state
             flags, opt = m.opt.disableflags, m.opt
-            for k in range(n):
-                opt.disableflags = _sensor_stage_flags(flags, k, n)
-                if tr is not None:
-                    kernel.servo_tendon_substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss,
-                                                dt, tr.params, tr.broken_flags)
-                else:
-                    kernel.servo_serial_substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp, ss,
-                                                dt, SERIAL_SHAFT_RATIO)
-                (mujoco.mj_step2 if k == 0 and first_is_step2 else mujoco.mj_step)(m, d)
+            try:
+                for k in range(n):
+                    opt.disableflags = _sensor_stage_flags(flags, k, n, last_sensors)
+                    if tr is not None:
+                        kernel.servo_tendon_substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp,
+                                                    ss, dt, tr.params, tr.broken_flags)
+                    else:
+                        kernel.servo_serial_substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp,
+                                                    ss, dt, SERIAL_SHAFT_RATIO)
+                    (mujoco.mj_step2 if k == 0 and first_is_step2 else mujoco.mj_step)(m, d)
+            finally:
+                opt.disableflags = flags
         else:
             # Any other ArmDrive (the CAN device models): its torques from Python, the rest compiled.
             cap_q, cap_v = self._cap_qpos, self._cap_dof
             flags, opt = m.opt.disableflags, m.opt
-            for k in range(n):
-                opt.disableflags = _sensor_stage_flags(flags, k, n)
-                kernel.set_rotor_thrusts(ctrl, ra, thrusts, k)
-                if tr is not None:
-                    shafts, rates = qpos[cap_q], qvel[cap_v]
-                else:
-                    shafts, rates = kernel.serial_shafts(qpos, qvel, ji, sg, SERIAL_SHAFT_RATIO)
-                motor = np.asarray(drive.output_torques_n_m(dt, shafts.tolist(), rates.tolist()), dtype=float)
-                if tr is not None:
-                    kernel.tendon_arm_forces(qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, tr.params,
-                                             tr.broken_flags)
-                else:
-                    kernel.serial_arm_forces(qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, SERIAL_SHAFT_RATIO)
-                (mujoco.mj_step2 if k == 0 and first_is_step2 else mujoco.mj_step)(m, d)
+            try:
+                for k in range(n):
+                    opt.disableflags = _sensor_stage_flags(flags, k, n, last_sensors)
+                    kernel.set_rotor_thrusts(ctrl, ra, thrusts, k)
+                    if tr is not None:
+                        shafts, rates = qpos[cap_q], qvel[cap_v]
+                    else:
+                        shafts, rates = kernel.serial_shafts(qpos, qvel, ji, sg, SERIAL_SHAFT_RATIO)
+                    motor = np.asarray(drive.output_torques_n_m(dt, shafts.tolist(), rates.tolist()), dtype=float)
+                    if tr is not None:
+                        kernel.tendon_arm_forces(qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, tr.params,
+                                                 tr.broken_flags)
+                    else:
+                        kernel.serial_arm_forces(qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, SERIAL_SHAFT_RATIO)
+                    (mujoco.mj_step2 if k == 0 and first_is_step2 else mujoco.mj_step)(m, d)
+            finally:
+                opt.disableflags = flags  # the caller's flags, also when a device model raised
         self._step_count += n
 
     def _forward(self) -> None:

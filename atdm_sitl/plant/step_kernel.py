@@ -367,16 +367,18 @@ def checked_forward(mj_check_pos, mj_check_vel, mj_forward, model_ptr, data_ptr)
 
 
 @njit(cache=True)
-def _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit):
+def _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit,
+             last_sensors):
     """Step k of n: the second half of a step if the first one's position and velocity stages are
     already computed (a readout's mj_forward of the same state), else the whole mj_step.
 
     MuJoCo's sensor stage (``sensor_bit``: mjDSBL_SENSOR, written into ``opt.disableflags`` at
-    ``flags_ptr`` on top of the caller's ``flags``) runs in the last step only: the sensors feed
-    nothing back into the dynamics, and after a call ``sensordata`` holds what it always held, the
-    readings of the last step's forward pass. Those of the steps before are never seen (readouts
-    compute their own), and they are ~15 % of a hover step (the force sensors' RNE pass)."""
-    store_int32(flags_ptr, flags | sensor_bit if k < n - 1 else flags)
+    ``flags_ptr`` on top of the caller's ``flags``) runs in the last step only, and there only if
+    ``last_sensors``: the sensors feed nothing back into the dynamics, and after a call
+    ``sensordata`` holds what it always held, the readings of the last step's forward pass. Those of
+    the steps before are never seen (readouts compute their own), and they are ~15 % of a hover
+    step (the force sensors' RNE pass)."""
+    store_int32(flags_ptr, flags if k == n - 1 and last_sensors else flags | sensor_bit)
     if k == 0 and first_is_step2:
         call_model_data(mj_step2, model_ptr, data_ptr)
     else:
@@ -384,8 +386,8 @@ def _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags
 
 
 @njit(cache=True)
-def servo_tendon_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, sensor_bit, qpos, qvel,
-                       qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m,
+def servo_tendon_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, sensor_bit, last_sensors,
+                       qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m,
                        servo_params, servo_state, dt_s, tendon_params, broken):
     """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
     :func:`servo_tendon_substep` then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
@@ -394,12 +396,13 @@ def servo_tendon_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, f
     for k in range(n):
         servo_tendon_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
                              ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken)
-        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, skip)
+        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, skip, last_sensors)
+    store_int32(flags_ptr, flags)  # the caller's flags, whatever the last step ran with
 
 
 @njit(cache=True)
-def servo_serial_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, sensor_bit, qpos, qvel,
-                       qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m,
+def servo_serial_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, sensor_bit, last_sensors,
+                       qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m,
                        servo_params, servo_state, dt_s, shaft_ratio):
     """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
     :func:`servo_serial_substep` then the step."""
@@ -408,4 +411,5 @@ def servo_serial_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, f
     for k in range(n):
         servo_serial_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
                              ext_n_m, servo_params, servo_state, dt_s, shaft_ratio)
-        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, skip)
+        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, skip, last_sensors)
+    store_int32(flags_ptr, flags)
