@@ -45,8 +45,15 @@ def send_all(sock: socket.socket, data: bytes, timeout_s: float) -> int | None:
     the socket is full. The number of bytes written (``len(data)``), or None if the socket failed or
     stayed full: the caller must then drop the connection, since a partly written frame would
     corrupt the stream for the peer's parser."""
+    try:
+        written = sock.send(data)  # the usual case: a few hundred bytes into an empty socket buffer
+    except BlockingIOError:
+        written = 0
+    except OSError:
+        return None
+    if written == len(data):
+        return written
     view = memoryview(data)
-    written = 0
     while written < len(data):
         try:
             written += sock.send(view[written:])
