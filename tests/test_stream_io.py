@@ -58,14 +58,16 @@ def test_bytes_that_arrive_while_polling_keep_it_polling(pair):
     assert time.thread_time() - t0 > 0.02  # it spent the wait on the CPU (polling), not asleep
 
 
-def test_a_wait_longer_than_the_budget_sleeps_and_the_next_one_starts_asleep(pair):
+def test_two_waits_longer_than_the_budget_sleep_and_the_next_one_starts_asleep(pair):
     ours, theirs = pair
     clock = StepClock(0.0005)
     wait = BusyWait(0.001, clock)  # the budget is spent after two polls
-    timer = threading.Timer(0.2, theirs.sendall, args=(b"late",))
-    timer.start()
-    assert wait.receive(ours, 5.0) == b"late"
-    timer.join()
+    for late in (b"late", b"later"):
+        assert wait.polling  # one long wait is a hiccup: the next one still polls first
+        timer = threading.Timer(0.2, theirs.sendall, args=(late,))
+        timer.start()
+        assert wait.receive(ours, 5.0) == late
+        timer.join()
     assert not wait.polling  # e.g. a paced run: the next wait sleeps at once
     theirs.sendall(b"prompt")
     time.sleep(0.05)

@@ -24,9 +24,11 @@ evicting each other from one: the simulator's tick against the benchmark's echo 
 (plant + embedded autopilot) ~204-217 us against ~295 us (same host, back to back).
 
 Polling costs a core while it lasts, so :class:`BusyWait` polls only for ``budget_s`` and only while
-the other end keeps answering within that budget: a wait that outlasts it (a paced run, where the
-simulator sleeps most of each tick; a stalled peer) makes the next wait sleep at once, and a wait
-that ends within the budget turns polling back on.
+the other end keeps answering within that budget: two waits in a row that outlast it (a paced run,
+where the simulator sleeps most of each tick; a stalled peer) make the next wait sleep at once, and
+a wait that ends within the budget turns polling back on. One long wait alone is a hiccup (a GPS
+fix, a log flush, the host taking the core away): the wait after it still polls, since sleeping
+there costs a wake-up (~90 us) for nothing.
 """
 
 from __future__ import annotations
@@ -38,6 +40,8 @@ from collections.abc import Callable
 
 #: Bytes taken from the socket per read: several ticks' worth of HIL frames (~100-300 bytes each).
 READ_SIZE = 65536
+#: Consecutive waits longer than the poll budget after which BusyWait stops polling.
+LONG_WAITS_BEFORE_SLEEPING = 2
 
 
 def send_all(sock: socket.socket, data: bytes, timeout_s: float) -> int | None:
@@ -76,7 +80,7 @@ class BusyWait:
     the peer keeps answering within it, see the module docstring), then sleeps in ``select``.
     ``budget_s = 0`` never polls. One per socket user; not thread-safe."""
 
-    __slots__ = ("budget_s", "_clock", "_poll_next")
+    __slots__ = ("budget_s", "_clock", "_poll_next", "_long_waits")
 
     def __init__(self, budget_s: float = 0.0, clock: Callable[[], float] = time.perf_counter) -> None:
         if not budget_s >= 0.0:
@@ -84,6 +88,7 @@ class BusyWait:
         self.budget_s = float(budget_s)
         self._clock = clock
         self._poll_next = self.budget_s > 0.0
+        self._long_waits = 0
 
     @property
     def polling(self) -> bool:
@@ -107,7 +112,9 @@ class BusyWait:
             stop = start + min(budget, timeout_s)
             while True:
                 try:
-                    return _eof_is_none(sock.recv(READ_SIZE))  # within the budget: poll next time too
+                    data = sock.recv(READ_SIZE)
+                    self._long_waits = 0  # within the budget: poll next time too
+                    return _eof_is_none(data)
                 except BlockingIOError:
                     if clock() >= stop:
                         break
@@ -117,7 +124,8 @@ class BusyWait:
             ready, _, _ = select.select([sock], [], [], max(0.0, timeout_s - (clock() - start)))
         except (OSError, ValueError):  # closed under us
             return None
-        self._poll_next = budget > 0.0 and clock() - start < budget
+        self._long_waits = 0 if clock() - start < budget else self._long_waits + 1
+        self._poll_next = budget > 0.0 and self._long_waits < LONG_WAITS_BEFORE_SLEEPING
         if not ready:
             return b""
         try:
