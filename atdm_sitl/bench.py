@@ -7,15 +7,16 @@ where there is one:
 ==========================  =================================================  ===========================
 row                         what                                               target (issue)
 ==========================  =================================================  ===========================
-``mj_step``                 bare ``mujoco.mj_step`` of the atdm model,         (the physics floor)
-                            hovering at 10 m (no contacts)
-``plant_step``              ``Plant.step`` (rotor lag, tendons, drives) +
-                            truth, hovering
+``mj_step``                 bare ``mujoco.mj_step`` of the atdm model,         (the physics, MuJoCo's
+                            hovering at 10 m (no contacts)                     defaults)
+``plant_step``              ``Plant.step`` (rotor lag, tendons, drives; no
+                            collision detection in flight, sensors left to
+                            the readout) + truth, hovering
 ``hil_echo``                plant + sensors + HIL server in lockstep against   >= 40x real time; bridge
                             an echo peer process that keeps it hovering;       <= 3x the physics
                             placed like the embedded autopilot
                             (``--lockstep-cpu auto``)
-``hil_floor``               4 bare mj_step + one lockstep round trip with the  (the ceiling of hil_echo)
+``hil_floor``               4 bare mj_step + one lockstep round trip with the  (hil_echo without the bridge)
                             echo peer per tick, no bridge work
 ``tick_*``                  each stage of a tick on its own (physics, readout,
                             sensors, encode, decode, actuation), us per tick
@@ -397,7 +398,8 @@ def physics(vehicle, sim_s: float) -> tuple[Figure, Figure, float, float]:
     sim = steps * 1e-3
     where = f"hovering at {BENCH_ALTITUDE_M:g} m" + (f", {contacts} contacts!" if contacts else ", no contacts")
     return (Figure("mj_step", f"bare mujoco.mj_step, atdm model, {where}", sim / t_bare, "x real time"),
-            Figure("plant_step", f"Plant.step + truth (rotors, tendons, drives), {where}", sim / t_plant, "x real time"),
+            Figure("plant_step", f"Plant.step + truth (rotors, tendons, drives; collision detection and sensors "
+                   f"skipped where nothing sees them), {where}", sim / t_plant, "x real time"),
             t_bare / sim, t_plant / sim)
 
 
@@ -475,9 +477,10 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
 def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> Figure:
     """What any bridge costs at the least against the echo peer: per tick four bare ``mj_step`` of
     the hovering model plus one lockstep round trip (a HIL_SENSOR packed and sent, the peer's reply
-    read) -- no truth, sensors, decoding or actuation. Its real-time factor is the ceiling of the
-    ``hil_echo`` loop on this machine, whatever the bridge does; interleaved with bare physics in
-    chunks like :func:`hil_echo`, same pinning."""
+    read) -- no truth, sensors, decoding or actuation: the loop with MuJoCo's default step and no
+    bridge. (Not a strict ceiling of ``hil_echo``: the plant's steps skip what nobody sees, collision
+    detection in flight and the sensor stage, which a bare mj_step computes.) Interleaved with bare
+    physics in chunks like :func:`hil_echo`, same pinning."""
     import mujoco
 
     from atdm_sitl.mavlink import hil_messages as hm
@@ -518,7 +521,7 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
                 bare_walls.append(_bare_steps_wall(reference, snapshot, 4 * ticks)[0])
                 done_s += ticks * 0.004
     ratios = sorted(f / b for f, b in zip(floor_walls, bare_walls))
-    return Figure("hil_floor", f"lower bound of any bridge vs the echo peer: 4 bare mj_step + one lockstep round "
+    return Figure("hil_floor", f"no bridge vs the echo peer: 4 bare mj_step (MuJoCo's defaults) + one lockstep round "
                   f"trip per tick, no bridge work, {placement.name}; {ratios[len(ratios) // 2]:.2f}x the wall of bare mj_step "
                   f"(median of {len(ratios)} interleaved chunks)", done_s / sum(floor_walls), "x real time")
 

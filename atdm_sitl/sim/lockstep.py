@@ -38,7 +38,10 @@ it; a plant reset therefore means restarting the flight stack.
 
 Cost: at 40x real time a tick has ~100 us of wall time, four mj_steps included. The per-tick frames
 (HIL_SENSOR, HIL_STATE_QUATERNION out, HIL_ACTUATOR_CONTROLS in) are therefore hand-packed by the
-codec (same bytes as pymavlink); everything else goes through pymavlink. The hand-off itself is
+codec (same bytes as pymavlink); everything else goes through pymavlink. The tick's physics steps
+leave MuJoCo's sensor stage to the readout that starts the next tick (``Plant.step(n,
+sensordata=False)``), and the plant skips collision detection while no contact is possible
+(:func:`atdm_sitl.plant.plant.contact_reach_m`). The hand-off itself is
 cheapest with the two ends on their own cores, each polling for the other (the server's busy wait,
 :mod:`atdm_sitl.mavlink.stream_io`), or else on one core (:mod:`atdm_sitl.sim.affinity`; the runner's
 ``on_connect`` hook pins the flight stack's HIL thread when it connects).
