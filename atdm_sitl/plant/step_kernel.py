@@ -126,9 +126,15 @@ TARGET, INTEGRAL = range(2)
 def servo_torques_n_m(params, state, dt_s, shaft_angles_rad, shaft_rates_rad_s):
     """One evaluation of the cascaded servos (see :class:`ServoGains`): output torques (N m) for the
     next step of dt_s; advances the integrals in ``state`` in place (only while unsaturated)."""
-    n = state.shape[1]
-    out = np.empty(n)
-    for i in range(n):
+    out = np.empty(state.shape[1])
+    _servo_torques_into(params, state, dt_s, shaft_angles_rad, shaft_rates_rad_s, out)
+    return out
+
+
+@njit(cache=True)
+def _servo_torques_into(params, state, dt_s, shaft_angles_rad, shaft_rates_rad_s, out):
+    """:func:`servo_torques_n_m` into ``out`` (the step loop's scratch: no allocation per step)."""
+    for i in range(state.shape[1]):
         err = state[TARGET, i] - shaft_angles_rad[i]
         v_cmd = params[KP, i] * err
         v_stop = math.sqrt(2.0 * params[DECEL, i] * abs(err))
@@ -146,7 +152,6 @@ def servo_torques_n_m(params, state, dt_s, shaft_angles_rad, shaft_rates_rad_s):
         else:
             state[INTEGRAL, i] += v_err * dt_s  # conditional anti-windup: integrate only while unsaturated
         out[i] = raw
-    return out
 
 
 # ---- tendons ------------------------------------------------------------------------------------
@@ -176,6 +181,14 @@ def tendon_forces(params, broken, th, th_dot, psi, psi_dot):
     """Cable tensions and the generalised forces they exert for joint state (th, th_dot) and capstan
     state (psi, psi_dot), all length-4 arrays. Latches breaks into ``broken`` (8 flags, CABLE_NAMES
     order). Returns (joint_n_m (4), capstan_n_m (4), tensions_n (8)) as arrays."""
+    joint, capstan, t = np.empty(4), np.empty(4), np.empty(8)
+    _tendon_forces_into(params, broken, th, th_dot, psi, psi_dot, joint, capstan, t)
+    return joint, capstan, t
+
+
+@njit(cache=True)
+def _tendon_forces_into(params, broken, th, th_dot, psi, psi_dot, joint, capstan, t):
+    """:func:`tendon_forces` into ``joint``, ``capstan`` and ``t`` (the step loop's scratch)."""
     elbow_m, wrist_m, roll_m = params[0], params[1], params[2]
     rc_e, rc_w, rc_r, two_r, d_e = params[3], params[4], params[5], 2 * params[6], params[7]
     k_elbow, k_wrist, k_roll, pre, brk = params[8], params[9], params[10], params[11], params[12]
@@ -196,7 +209,6 @@ def tendon_forces(params, broken, th, th_dot, psi, psi_dot):
     x_p = (rc_w * psi[1] - dl_p) + tau * (rc_w * psi_dot[1] - dlp_d2 * th_dot[1] - dlp_d3 * th_dot[2])
     x_y = (rc_w * psi[2] - dl_y) + tau * (rc_w * psi_dot[2] - dly_d2 * th_dot[1] - dly_d3 * th_dot[2])
     x_r = (rc_r * psi[3] - dl_r) + tau * (rc_r * psi_dot[3] - dlr_d4 * th_dot[3])
-    t = np.empty(8)
     t[0] = _cable_tension_n(pre + k_e_plus * x_e, 0, broken, brk)
     t[1] = _cable_tension_n(pre - k_e_minus * x_e, 1, broken, brk)
     t[2] = _cable_tension_n(pre + k_wrist * x_p, 2, broken, brk)
@@ -206,14 +218,11 @@ def tendon_forces(params, broken, th, th_dot, psi, psi_dot):
     t[6] = _cable_tension_n(pre + k_roll * x_r, 6, broken, brk)
     t[7] = _cable_tension_n(pre - k_roll * x_r, 7, broken, brk)
     d_el, d_p, d_y, d_r = t[0] - t[1], t[2] - t[3], t[4] - t[5], t[6] - t[7]
-    joint = np.empty(4)
     joint[0] = d_el * dle_d1
     joint[1] = d_p * dlp_d2 + d_y * dly_d2
     joint[2] = d_p * dlp_d3 + d_y * dly_d3
     joint[3] = d_r * dlr_d4
-    capstan = np.empty(4)
     capstan[0], capstan[1], capstan[2], capstan[3] = -d_el * rc_e, -d_p * rc_w, -d_y * rc_w, -d_r * rc_r
-    return joint, capstan, t
 
 
 # ---- one physics step's arm forces ---------------------------------------------------------------
@@ -236,19 +245,33 @@ class ArmLayout:
 @njit(cache=True)
 def _joint_state(qpos, qvel, joint_idx, ind_sign):
     th, th_dot = np.empty(4), np.empty(4)
-    for k in range(4):
-        th[k] = qpos[joint_idx[IND_Q, k]] * ind_sign[k]
-        th_dot[k] = qvel[joint_idx[IND_V, k]] * ind_sign[k]
+    _joint_state_into(qpos, qvel, joint_idx, ind_sign, th, th_dot)
     return th, th_dot
 
 
 @njit(cache=True)
-def _capstan_state(qpos, qvel, joint_idx):
-    psi, psi_dot = np.empty(4), np.empty(4)
+def _joint_state_into(qpos, qvel, joint_idx, ind_sign, th, th_dot):
+    for k in range(4):
+        th[k] = qpos[joint_idx[IND_Q, k]] * ind_sign[k]
+        th_dot[k] = qvel[joint_idx[IND_V, k]] * ind_sign[k]
+
+
+@njit(cache=True)
+def _capstan_state_into(qpos, qvel, joint_idx, psi, psi_dot):
     for k in range(4):
         psi[k] = qpos[joint_idx[CAP_Q, k]]
         psi_dot[k] = qvel[joint_idx[CAP_V, k]]
-    return psi, psi_dot
+
+
+#: Rows of the atdm step's scratch (:func:`tendon_scratch`): th, th_dot, psi, psi_dot, drive torques,
+#: joint and capstan forces (4 each), then the eight tensions.
+_TH, _TH_DOT, _PSI, _PSI_DOT, _MOTOR, _JOINT, _CAPSTAN = range(7)
+
+
+@njit(cache=True)
+def tendon_scratch():
+    """Work arrays of :func:`_servo_tendon_substep_into`, made once per call of the step loop."""
+    return np.empty((7, 4)), np.empty(8)
 
 
 @njit(cache=True)
@@ -270,12 +293,24 @@ def tendon_arm_forces(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w,
                       tendon_params, broken):
     """atdm: qfrc_applied = capstans: drive torque + cable reaction; hinges: the cables' generalised
     forces (+ ext) spread over the coupled hinges; every other dof zero. Latches cable breaks."""
-    th, th_dot = _joint_state(qpos, qvel, joint_idx, ind_sign)
-    psi, psi_dot = _capstan_state(qpos, qvel, joint_idx)
-    joint, capstan, _ = tendon_forces(tendon_params, broken, th, th_dot, psi, psi_dot)
+    rows, tensions = tendon_scratch()
+    _capstan_state_into(qpos, qvel, joint_idx, rows[_PSI], rows[_PSI_DOT])
+    rows[_MOTOR, :] = motor_n_m
+    _tendon_arm_forces_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params,
+                            broken, rows, tensions)
+
+
+@njit(cache=True)
+def _tendon_arm_forces_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params,
+                            broken, rows, tensions):
+    """:func:`tendon_arm_forces` on the scratch ``rows`` (capstan state and drive torques filled in)."""
+    _joint_state_into(qpos, qvel, joint_idx, ind_sign, rows[_TH], rows[_TH_DOT])
+    joint, capstan = rows[_JOINT], rows[_CAPSTAN]
+    _tendon_forces_into(tendon_params, broken, rows[_TH], rows[_TH_DOT], rows[_PSI], rows[_PSI_DOT], joint, capstan,
+                        tensions)
     qfrc[:] = 0.0
     for k in range(4):
-        qfrc[joint_idx[CAP_V, k]] = motor_n_m[k] + capstan[k]
+        qfrc[joint_idx[CAP_V, k]] = rows[_MOTOR, k] + capstan[k]
     _spread(qfrc, hinge_idx, hinge_w, joint, ext_n_m)
 
 
@@ -298,10 +333,21 @@ def serial_arm_forces(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w,
 def servo_tendon_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
                          ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken):
     """atdm with the built-in servo drive: one physics step's inputs (rotors, drives, cables)."""
+    rows, tensions = tendon_scratch()
+    _servo_tendon_substep_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n,
+                               k, ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken, rows, tensions)
+
+
+@njit(cache=True)
+def _servo_tendon_substep_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n,
+                               k, ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken, rows, tensions):
+    """:func:`servo_tendon_substep` on scratch arrays (:func:`tendon_scratch`): ~25 small arrays a step
+    otherwise, a third of this function's time."""
     set_rotor_thrusts(ctrl, rotor_act, thrusts_n, k)
-    psi, psi_dot = _capstan_state(qpos, qvel, joint_idx)
-    motor = servo_torques_n_m(servo_params, servo_state, dt_s, psi, psi_dot)
-    tendon_arm_forces(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, motor, ext_n_m, tendon_params, broken)
+    _capstan_state_into(qpos, qvel, joint_idx, rows[_PSI], rows[_PSI_DOT])
+    _servo_torques_into(servo_params, servo_state, dt_s, rows[_PSI], rows[_PSI_DOT], rows[_MOTOR])
+    _tendon_arm_forces_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params, broken,
+                            rows, tensions)
 
 
 @njit(cache=True)
@@ -393,9 +439,10 @@ def servo_tendon_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, f
     :func:`servo_tendon_substep` then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
     n, flags = thrusts_n.shape[0], load_int32(flags_ptr)
     skip = 0 if flags & sensor_bit else sensor_bit  # the caller's own setting is left alone
+    rows, tensions = tendon_scratch()
     for k in range(n):
-        servo_tendon_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
-                             ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken)
+        _servo_tendon_substep_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n,
+                                   k, ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken, rows, tensions)
         _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, skip, last_sensors)
     store_int32(flags_ptr, flags)  # the caller's flags, whatever the last step ran with
 
