@@ -197,6 +197,8 @@ class EchoFlightStack:
         self._alt_ref: float | None = None
         self._last_gt_us = 0
         self._truths: list[bytes] = []  # HIL_STATE_QUATERNION payloads fed, not yet settled
+        self._last_sensor_us = self._period_us = 0
+        self._next: tuple[int, bytes] | None = None  # (time_usec, reply frame) built ahead by settle()
         self._buf = b""
         self._seq = 0
         self.replies = 0
@@ -233,19 +235,32 @@ class EchoFlightStack:
         self._buf = buf[i:]
         out = b""
         for t_us in times:
-            out += self._frame(self._reply, self._seq, 1, 1, self._head.pack(t_us, self._flags) + self._tail)
+            if self._next is not None and self._next[0] == t_us:
+                out += self._next[1]  # the frame settle() built for this time, with this sequence number
+            else:
+                out += self._reply_frame(t_us)
             self._seq = (self._seq + 1) & 0xFF
+            if self._last_sensor_us:
+                self._period_us = t_us - self._last_sensor_us
+            self._last_sensor_us = t_us
+        self._next = None
         self.replies += len(times)
         return out
 
     def settle(self) -> None:
-        """Run the hover controller on the ground truth fed since the last call."""
-        if not self._truths:
-            return
-        for payload in self._truths:
-            self._control(self._gt.unpack(payload + bytes(self._gt.size - len(payload))))
-        self._truths.clear()
-        self._tail = self._tail_layout.pack(*self.controls, self._mode)
+        """Run the hover controller on the ground truth fed since the last call, then build the
+        reply to the next HIL_SENSOR expected (one period on), so that reply leaves without work."""
+        if self._truths:
+            for payload in self._truths:
+                self._control(self._gt.unpack(payload + bytes(self._gt.size - len(payload))))
+            self._truths.clear()
+            self._tail = self._tail_layout.pack(*self.controls, self._mode)
+        if self._period_us > 0:
+            t_us = self._last_sensor_us + self._period_us
+            self._next = (t_us, self._reply_frame(t_us))
+
+    def _reply_frame(self, t_us: int) -> bytes:
+        return self._frame(self._reply, self._seq, 1, 1, self._head.pack(t_us, self._flags) + self._tail)
 
     def _control(self, v: tuple) -> None:
         """PID on one HIL_STATE_QUATERNION (wire order: time, q wxyz, p q r, lat lon alt, vx vy vz, ...)."""
