@@ -424,11 +424,16 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
 
     ``lockstep_cpu`` (:mod:`atdm_sitl.sim.affinity`): where the simulation thread and the peer run and
     how they wait, resolved as ``atdm-sitl run`` resolves it for the embedded autopilot (``auto``:
-    spread on an idle machine, paired with a core to spare, else left to the scheduler). The ratio to
-    bare physics pairs each 0.2 s chunk of the loop with 0.2 s of bare mj_step on the same thread
-    right after it (median over the pairs): on a shared machine that is far steadier than dividing by
-    a figure measured seconds earlier (``bare_s_per_sim_s``, also shown). If the vehicle does not
-    stay airborne the figures are NaN, not a ground figure.
+    spread on an idle machine, paired with a core to spare, else left to the scheduler).
+
+    Two measurements of ``sim_s`` each, one after the other. The real-time factor is the loop as a
+    session runs it: ``sim_s`` of lockstep without a pause. The ratio to bare physics pairs each
+    0.2 s chunk of the loop with 0.2 s of bare mj_step on the same thread right after it (median
+    over the pairs): on a shared machine that is far steadier than dividing by a figure measured
+    seconds earlier (``bare_s_per_sim_s``, also shown). Those chunks are not the real-time factor
+    (their own is shown beside the ratio): in every bare chunk the peer's wait outlasts its poll
+    budget, so the chunk's first tick wakes a sleeping peer (~0.1 ms). If the vehicle does not stay
+    airborne the figures are NaN, not a ground figure.
     """
     from atdm_sitl.mavlink.hil_server import HilServer
     from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
@@ -446,25 +451,30 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
             loop.run(0.05)  # connect; the free-run phase is paced at real time, not measured
             if not loop.lockstep:
                 loop.run(0.5)
-            # The loop and its reference interleaved in short chunks on the same (pinned or not) thread,
-            # so a load spike from another process hits both alike; the ratio is the median of the
-            # per-chunk ratios. The peer is idle (asleep in its wait) while the bare chunks run.
             loop_walls, bare_walls, done_s = [], [], 0.0
-            loop_cpu = bare_cpu = 0.0
-            peer_cpu0 = _process_cpu_s(peer.pid)
+            bare_cpu = 0.0
             with ThreadPin(placement.plant_cpu):
+                # The loop as a session runs it. CPU time is far less sensitive to other processes
+                # than wall time: the simulation thread's and the echo peer process's.
+                peer_cpu0 = _process_cpu_s(peer.pid)
+                t, c = time.perf_counter(), time.thread_time()
+                loop.run(sim_s)
+                wall = time.perf_counter() - t
+                loop_cpu = time.thread_time() - c
+                peer_cpu = _process_cpu_s(peer.pid) - peer_cpu0
+                # The loop and its reference interleaved in short chunks on the same (pinned or not)
+                # thread, so a load spike from another process hits both alike; the ratio is the
+                # median of the per-chunk ratios. The peer is idle (asleep in its wait) while the
+                # bare chunks run.
                 while done_s < sim_s - 1e-9:
                     chunk_s = min(_CHUNK_S, sim_s - done_s)
-                    t, c = time.perf_counter(), time.thread_time()
+                    t = time.perf_counter()
                     loop.run(chunk_s)
                     loop_walls.append(time.perf_counter() - t)
-                    loop_cpu += time.thread_time() - c
                     c = time.thread_time()
                     bare_walls.append(_bare_steps_wall(reference, snapshot, max(1, round(chunk_s * 1000)))[0])
                     bare_cpu += time.thread_time() - c
                     done_s += chunk_s
-            peer_cpu = _process_cpu_s(peer.pid) - peer_cpu0
-            wall = sum(loop_walls)
             truth = plant.truth()
     per_sim = wall / sim_s
     height_m = -float(truth.position_ned_m[2])
@@ -483,10 +493,12 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
                 f" vs bare mj_step x4 {bare_cpu / ticks * 1e6:.0f} us = {(loop_cpu + peer_cpu) / max(bare_cpu, 1e-9):.2f}x")
     ratios = sorted(lw / bw for lw, bw in zip(loop_walls, bare_walls))
     ratio = ratios[len(ratios) // 2] if math.isfinite(per_sim) else float("nan")
+    chunked_x = sim_s / sum(loop_walls)
     return [Figure("hil_echo", what, 1 / per_sim, "x real time", 40.0, "min"),
             Figure("hil_over_mj_step", f"HIL loop wall / bare mj_step wall, same flight state, median of "
-                   f"{len(ratios)} interleaved {_CHUNK_S:g} s chunks (vs the separate mj_step row: "
-                   f"{per_sim / bare_s_per_sim_s:.2f}){cpu_note}", ratio, "x", 3.0, "max")]
+                   f"{len(ratios)} interleaved {_CHUNK_S:g} s chunks (the loop's chunks ran at {chunked_x:.1f}x; "
+                   f"vs the separate mj_step row: {per_sim / bare_s_per_sim_s:.2f}){cpu_note}", ratio, "x", 3.0,
+                   "max")]
 
 
 def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> Figure:
