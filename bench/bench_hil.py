@@ -5,9 +5,9 @@ wall time) and the bridge costing at most 3x the bare physics. Printed, all in o
 hover state (``atdm_sitl.bench``; ``atdm-sitl bench`` prints the same rows among the others):
 
 - bare ``mujoco.mj_step`` and ``Plant.step`` + truth, as real-time factors;
-- the lockstep loop against the echo peer process (``hil_echo``) and its wall over bare physics,
-  interleaved in 0.2 s chunks (``hil_over_mj_step``);
-- the floor: four bare ``mj_step`` + one lockstep round trip with no bridge work (``hil_floor``);
+- the lockstep loop against the echo peer process, uninterrupted (``hil_echo``), and its wall over
+  bare physics, interleaved with it in 0.2 s chunks (``hil_over_mj_step``);
+- no bridge: four bare ``mj_step`` + one lockstep round trip per tick (``hil_floor``);
 - each stage of a tick on its own (``tick_*``, median us), and what they add up to beside the
   100 us a tick may take at 40x.
 
