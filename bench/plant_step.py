@@ -60,6 +60,7 @@ def measure_once(variant: str, scene_name: str, steps: int, chunk: int) -> dict[
         m.opt.gravity[:] = 0.0  # the flight without a controller: nothing to tip it over or bring it down
     plant.set_rotor_commands(np.full(6, plant.hover_command() if scene_name == "hover" else 0.0))
     plant.step(300)
+    plant.state_changed()  # collision detection back on: "bare" is MuJoCo's default mj_step
     d = copy.copy(plant.data)
     calls = steps // chunk
     t = time.process_time()
