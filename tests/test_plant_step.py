@@ -116,6 +116,13 @@ def test_mujoco_c_entry_points_are_in_use(vehicle):
     assert entry_points() is not None
     p = Plant(vehicle)
     assert p._mj_c is entry_points() and p._data_ptr == p.data._address
+    # The loop writes opt.disableflags through its address: it must read back what the bindings set.
+    import ctypes
+
+    for flags in (0, 0x3C, 1 << 14):
+        p.model.opt.disableflags = flags
+        assert ctypes.c_int32.from_address(p._flags_ptr).value == flags
+    p.model.opt.disableflags = 0
 
 
 def _ticks(p: Plant, *, reuse_readout: bool) -> np.ndarray:
