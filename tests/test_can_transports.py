@@ -286,3 +286,54 @@ def test_log_and_replay_determinism(vehicle, tmp_path, suffix):
     b = run(tmp_path / f"b{suffix}")
     assert len(a) > 300 and a == b
     assert any(e for *_, e in a)  # the error frames are in the log
+
+
+def test_dynamixel_driver_drops_the_late_status_of_a_retried_command():
+    """Protocol 2.0 status packets carry no sequence number. A servo that answers the first copy of
+    a write after the SDK's status timeout gets the write twice; the driver takes the first status
+    and must not let the second one answer its next command. A scripted servo on a real pty: the
+    first write's status comes 60 ms late, the retry's 5 ms later with an error code, the next
+    write's at once."""
+    import os
+    import threading
+    import time
+    import tty
+
+    from atdm_sitl.can import dynamixel_codec as dc
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    path = os.ttyname(slave)
+    writes, stop = [], threading.Event()
+
+    def servo() -> None:
+        parser = dc.PacketParser()
+        os.set_blocking(master, False)
+        while not stop.is_set():
+            try:
+                data = os.read(master, 4096)
+            except BlockingIOError:
+                time.sleep(0.001)
+                continue
+            for pkt in parser.feed(data):
+                if not isinstance(pkt, dc.Packet) or pkt.instruction != dc.Instruction.WRITE:
+                    continue
+                writes.append(pkt)
+                delay_s, error = {1: (0.06, 0), 2: (0.005, dc.StatusError.DATA_LIMIT)}.get(len(writes), (0.0, 0))
+                time.sleep(delay_s)
+                os.write(master, dc.status(pkt.device_id, error).encode())
+
+    thread = threading.Thread(target=servo, daemon=True)
+    thread.start()
+    drv = DynamixelDriver(path)
+    try:
+        drv.write(2, "led", 1)  # answered late: retransmitted once, the first status taken
+        assert drv.retransmissions == 1 and len(writes) == 2
+        drv.write(2, "led", 0)  # its own status, not the retry's late DATA_LIMIT
+        assert len(writes) == 3
+    finally:
+        drv.close()
+        stop.set()
+        thread.join(2.0)
+        os.close(master)
+        os.close(slave)

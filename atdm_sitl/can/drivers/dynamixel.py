@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import select
+import time
 from dataclasses import dataclass
 
 import dynamixel_sdk as sdk
@@ -26,6 +27,11 @@ PRESENT_BLOCK = (ADDR["present_current"], 10)  # current(2) velocity(4) position
 #: Longest single wait for status bytes inside :meth:`WaitingPortHandler.readPort` (s). The SDK
 #: re-checks its own packet timeout between reads, so this only bounds one wait.
 MAX_READ_WAIT_S = 0.01
+#: After a retransmission succeeds, how long the driver waits for the timed-out attempt's status
+#: before it discards it (s): Protocol 2.0 status packets carry no sequence number, so a late one
+#: would be taken for the next command's reply (a servo that answered 30-90 ms late on a loaded
+#: host, beyond the SDK's ~34 ms status timeout, was seen here). Paid only after a retry.
+LATE_STATUS_GRACE_S = 0.1
 
 
 class WaitingPortHandler(sdk.PortHandler):
@@ -97,14 +103,23 @@ class DynamixelDriver:
         return math.floor(self.working_load_n * self.capstan_radius_m / self.kt / dc.CURRENT_UNIT_A)
 
     def _txrx(self, fn, *args):
-        """Call an SDK TxRx function; retry a lost or corrupt status (every access here is idempotent)."""
+        """Call an SDK TxRx function; retry a lost or corrupt status (every access here is idempotent).
+        A status that is only late still comes: after a retry it is awaited and dropped, so that it
+        cannot answer the next command (:data:`LATE_STATUS_GRACE_S`)."""
         for attempt in range(self.retries + 1):
             result = fn(self.port, *args)
             comm = result[-2]
             if comm not in (sdk.COMM_RX_TIMEOUT, sdk.COMM_RX_CORRUPT):
+                if attempt:
+                    self._drop_late_status()
                 return result
             self.retransmissions += 1
+        self._drop_late_status()
         return result
+
+    def _drop_late_status(self) -> None:
+        time.sleep(LATE_STATUS_GRACE_S)
+        self.port.clearPort()
 
     # ------------------------------------------------------------------ register access
     def ping(self, dxl_id: int) -> int:
