@@ -107,8 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=600.0)
     args = ap.parse_args(argv)
 
-    from atdm_sitl.signals import sigterm_as_interrupt
     from atdm_sitl.scenarios.scenario import load_scenario
+    from atdm_sitl.signals import sigterm_as_interrupt
     from atdm_sitl.sim.runner import RunOptions, run_session
     from atdm_sitl.vehicle.config import load_vehicle
 

@@ -336,6 +336,25 @@ def test_contact_culling_is_off_with_objects_in_the_scene_or_a_welded_uav(vehicl
         assert p.steps_without_collisions == 0
 
 
+def _readout_flight(p: Plant, ticks: int, *, sensordata: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Climb with the arm moving, a readout (truth, mount wrench) every tick, then 4 steps: every
+    tick's readings and qpos, and the final state with ``sensordata``. After each call the sensor
+    stage's flag is back as it was (clear)."""
+    import mujoco
+
+    rows = []
+    p.set_rotor_commands(np.full(6, 1.05 * p.hover_command()))
+    p.set_arm_targets(np.array([0.8, 0.4, -0.5, 0.7]), 0.3)
+    for _ in range(ticks):
+        t, w = p.truth(), p.mount_wrench()
+        rows.append(np.concatenate([t.specific_force_frd_m_s2, t.acceleration_ned_m_s2, w.force_frd_n,
+                                    w.torque_frd_n_m, p.data.qpos]))
+        p.step(4, sensordata=sensordata)
+        assert not p.model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+    d = p.data
+    return np.array(rows), np.concatenate([d.qpos, d.qvel, d.qacc, d.sensordata])
+
+
 @pytest.mark.parametrize("variant", ["atdm", "serial"])
 def test_sensor_stage_in_the_last_step_only_changes_no_readout(vehicle, variant, monkeypatch):
     """Steps skip MuJoCo's sensor stage except the last of each call: every tick's readouts and the
@@ -345,28 +364,14 @@ def test_sensor_stage_in_the_last_step_only_changes_no_readout(vehicle, variant,
 
     from atdm_sitl.plant import plant as plant_module
 
-    def flight(p: Plant) -> np.ndarray:
-        rows = []
-        for i in range(200):
-            if i == 0:
-                p.set_rotor_commands(np.full(6, 1.05 * p.hover_command()))
-            elif i == 20:
-                p.set_arm_targets(np.array([0.8, 0.4, -0.5, 0.7]), 0.3)
-            t, w = p.truth(), p.mount_wrench()
-            rows.append(np.concatenate([t.specific_force_frd_m_s2, t.acceleration_ned_m_s2, w.force_frd_n,
-                                        w.torque_frd_n_m]))
-            p.step(4)
-        d = p.data
-        return np.concatenate([np.ravel(rows), d.qpos, d.qvel, d.qacc, d.sensordata])
-
     scene = SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 4.0))  # type: ignore[arg-type]
-    fast = flight(Plant(vehicle, variant, scene=scene))
+    fast_rows, fast_end = _readout_flight(Plant(vehicle, variant, scene=scene), 200)
     with monkeypatch.context() as mp:
-        mp.setattr(plant_module, "_sensor_stage_flags", lambda flags, k, n, last_sensors=True: flags)
+        mp.setattr(plant_module, "sensor_stage_flags", lambda flags, k, n, last_sensors, sensor_bit: flags)
         plain = Plant(vehicle, variant, scene=scene)
         plain._mj_c = None  # the Python loop, now with every sensor in every step
-        reference = flight(plain)
-    assert np.array_equal(fast, reference)
+        plain_rows, plain_end = _readout_flight(plain, 200)
+    assert np.array_equal(fast_rows, plain_rows) and np.array_equal(fast_end, plain_end)
 
     p = Plant(vehicle, variant, scene=scene)
     sensor_bit = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
@@ -381,21 +386,12 @@ def test_sensor_stage_in_the_last_step_only_changes_no_readout(vehicle, variant,
 def test_steps_without_sensordata_leave_the_readouts_and_the_flags_alone(vehicle, compiled):
     """step(n, sensordata=False) (the lockstep loop's) skips the sensor stage in every step, the
     trajectory and every readout as with sensordata=True, the caller's flags restored after."""
-    import mujoco
-
     def flight(sensordata: bool) -> tuple[np.ndarray, np.ndarray]:
         p = Plant(vehicle, scene=SceneOptions(start_position_nwu_m=(0.0, 0.0, 4.0)))
         if not compiled:
             p._mj_c = None
-        rows = []
-        p.set_rotor_commands(np.full(6, 1.05 * p.hover_command()))
-        p.set_arm_targets(np.array([0.8, 0.4, -0.5, 0.7]), 0.3)
-        for _ in range(100):
-            t, w = p.truth(), p.mount_wrench()
-            rows.append(np.concatenate([t.specific_force_frd_m_s2, w.force_frd_n, w.torque_frd_n_m, p.data.qpos]))
-            p.step(4, sensordata=sensordata)
-            assert not p.model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
-        return np.array(rows), p.data.sensordata.copy()
+        rows, end = _readout_flight(p, 100, sensordata=sensordata)
+        return rows, end[-p.model.nsensordata:]
 
     (with_rows, with_sens), (without_rows, without_sens) = flight(True), flight(False)
     assert np.array_equal(with_rows, without_rows)

@@ -38,7 +38,7 @@ class FrameSpec:
     crc_extra: int
     payload: struct.Struct
     #: ``crc_extra`` as the one byte the CRC runs over last (built once, not per frame).
-    crc_extra_byte: bytes = b""
+    crc_extra_byte: bytes = field(init=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "crc_extra_byte", self.crc_extra.to_bytes(1, "little"))

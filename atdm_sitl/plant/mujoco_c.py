@@ -47,7 +47,7 @@ class EntryPoints:
 
 #: int32 patterns written through the bindings to find ``opt.disableflags`` in the struct.
 _FLAG_PROBES = ((0, 0x2A5), (0x15A, 0x0F0F))
-#: How far into mjModel to look: its size fields and ``opt`` come first (1072 bytes in MuJoCo 3.3-4.0).
+#: How far into mjModel to look: its size fields and ``opt`` come first (the flags at byte 1072 in MuJoCo 4.0.1).
 _PROBE_BYTES = 8192
 
 

@@ -37,6 +37,7 @@ from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, SceneOptions, build_mjcf
 from atdm_sitl.plant.mujoco_c import entry_points
 from atdm_sitl.plant.rotors import RotorModel
 from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTruth
+from atdm_sitl.plant.step_kernel import sensor_stage_flags
 from atdm_sitl.plant.tendons import CABLE_NAMES, TendonTransmission
 from atdm_sitl.vehicle.config import QddModelConfig, VehicleConfig
 
@@ -109,12 +110,6 @@ def contact_reach_m(model: mujoco.MjModel, body: int, ground_geom: int) -> float
             return None
         reach = max(reach, r + float(np.linalg.norm(model.geom_pos[g])) + float(model.geom_rbound[g]))
     return reach + float(np.max(model.geom_margin))
-
-
-def _sensor_stage_flags(flags: int, k: int, n: int, last_sensors: bool = True) -> int:
-    """``opt.disableflags`` for step k of n: MuJoCo's sensor stage in the last step only, if at all
-    (as the compiled loop does it, :func:`atdm_sitl.plant.step_kernel._mj_step`)."""
-    return flags if k == n - 1 and last_sensors else flags | _DSBL_SENSOR
 
 
 def _resolve(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
@@ -396,7 +391,7 @@ class Plant:
             flags, opt = m.opt.disableflags, m.opt
             try:
                 for k in range(n):
-                    opt.disableflags = _sensor_stage_flags(flags, k, n, last_sensors)
+                    opt.disableflags = sensor_stage_flags(flags, k, n, last_sensors, _DSBL_SENSOR)
                     if tr is not None:
                         kernel.servo_tendon_substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp,
                                                     ss, dt, tr.params, tr.broken_flags)
@@ -412,7 +407,7 @@ class Plant:
             flags, opt = m.opt.disableflags, m.opt
             try:
                 for k in range(n):
-                    opt.disableflags = _sensor_stage_flags(flags, k, n, last_sensors)
+                    opt.disableflags = sensor_stage_flags(flags, k, n, last_sensors, _DSBL_SENSOR)
                     kernel.set_rotor_thrusts(ctrl, ra, thrusts, k)
                     if tr is not None:
                         shafts, rates = qpos[cap_q], qvel[cap_v]
@@ -454,9 +449,7 @@ class Plant:
         # Plain floats (item()): numpy scalar arithmetic would cost more than the rest of this check.
         clear_m = (self._views[0].item(self._free_qpos + 2) - self._ground_z_m - self._contact_reach_m
                    - abs(self._views[1].item(self._free_dof + 2)) * n * self.physics_dt_s)
-        on = clear_m <= CONTACT_CLEARANCE_M
-        if on is not self._collisions_on:
-            self._set_collisions(on)
+        self._set_collisions(clear_m <= CONTACT_CLEARANCE_M)
 
     def _set_collisions(self, on: bool) -> None:
         if on is not self._collisions_on:

@@ -413,6 +413,14 @@ def checked_forward(mj_check_pos, mj_check_vel, mj_forward, model_ptr, data_ptr)
 
 
 @njit(cache=True)
+def sensor_stage_flags(flags, k, n, last_sensors, sensor_bit):
+    """``opt.disableflags`` for step k of n: the caller's ``flags``, with MuJoCo's sensor stage
+    (``sensor_bit``: mjDSBL_SENSOR) disabled in every step but the last, and in that one too unless
+    ``last_sensors``. The compiled loop and the plant's Python loops both use it."""
+    return flags if k == n - 1 and last_sensors else flags | sensor_bit
+
+
+@njit(cache=True)
 def _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit,
              last_sensors):
     """Step k of n: the second half of a step if the first one's position and velocity stages are
@@ -424,7 +432,7 @@ def _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags
     ``sensordata`` holds what it always held, the readings of the last step's forward pass. Those of
     the steps before are never seen (readouts compute their own), and they are ~15 % of a hover
     step (the force sensors' RNE pass)."""
-    store_int32(flags_ptr, flags if k == n - 1 and last_sensors else flags | sensor_bit)
+    store_int32(flags_ptr, sensor_stage_flags(flags, k, n, last_sensors, sensor_bit))
     if k == 0 and first_is_step2:
         call_model_data(mj_step2, model_ptr, data_ptr)
     else:
@@ -438,12 +446,11 @@ def servo_tendon_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, f
     """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
     :func:`servo_tendon_substep` then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
     n, flags = thrusts_n.shape[0], load_int32(flags_ptr)
-    skip = 0 if flags & sensor_bit else sensor_bit  # the caller's own setting is left alone
     rows, tensions = tendon_scratch()
     for k in range(n):
         _servo_tendon_substep_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n,
                                    k, ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken, rows, tensions)
-        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, skip, last_sensors)
+        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit, last_sensors)
     store_int32(flags_ptr, flags)  # the caller's flags, whatever the last step ran with
 
 
@@ -454,9 +461,8 @@ def servo_serial_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, f
     """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
     :func:`servo_serial_substep` then the step."""
     n, flags = thrusts_n.shape[0], load_int32(flags_ptr)
-    skip = 0 if flags & sensor_bit else sensor_bit
     for k in range(n):
         servo_serial_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
                              ext_n_m, servo_params, servo_state, dt_s, shaft_ratio)
-        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, skip, last_sensors)
+        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit, last_sensors)
     store_int32(flags_ptr, flags)
