@@ -26,13 +26,29 @@ def _frame(f) -> SensorFrame:
     gps = None
     if f.gps is not None:
         g = f.gps
-        gps = GpsSample(g.time_us, g.lat_deg, g.lon_deg, g.alt_m, g.velocity_ned_m_s, g.eph_m, g.epv_m, g.fix_type,
-                        g.satellites_visible)
+        gps = GpsSample(
+            g.time_us,
+            g.lat_deg,
+            g.lon_deg,
+            g.alt_m,
+            g.velocity_ned_m_s,
+            g.eph_m,
+            g.epv_m,
+            g.fix_type,
+            g.satellites_visible,
+        )
     mag = None if f.mag is None else f.mag.field_frd_gauss
     b = f.baro
-    return SensorFrame(f.time_us, f.imu.accel_frd_m_s2, f.imu.gyro_frd_rad_s, mag,
-                       None if b is None else b.pressure_hpa, None if b is None else b.temperature_degc,
-                       None if b is None else b.pressure_altitude_m, gps)
+    return SensorFrame(
+        f.time_us,
+        f.imu.accel_frd_m_s2,
+        f.imu.gyro_frd_rad_s,
+        mag,
+        None if b is None else b.pressure_hpa,
+        None if b is None else b.temperature_degc,
+        None if b is None else b.pressure_altitude_m,
+        gps,
+    )
 
 
 def run(seconds: float = 20.0) -> dict[str, float]:
@@ -63,8 +79,11 @@ def run(seconds: float = 20.0) -> dict[str, float]:
         if armed:
             t_ctl.append(d - c)
         t_plant.append((b - a) + (e - d))
-    out = {"estimator_us": 1e6 * float(np.median(t_est)), "controller_us": 1e6 * float(np.median(t_ctl)),
-           "plant_and_sensors_us": 1e6 * float(np.median(t_plant))}
+    out = {
+        "estimator_us": 1e6 * float(np.median(t_est)),
+        "controller_us": 1e6 * float(np.median(t_ctl)),
+        "plant_and_sensors_us": 1e6 * float(np.median(t_plant)),
+    }
     out["core_real_time_factor"] = 4000.0 / (out["estimator_us"] + out["controller_us"])
     return out
 

@@ -44,20 +44,58 @@ def _wire(n: int) -> list[bytes]:
         fields = hm.FIELDS_ACCEL | hm.FIELDS_GYRO | (hm.FIELDS_MAG if k % 2 == 0 else 0)
         fields |= hm.FIELDS_BARO if k % 5 == 0 else 0
         v = rng.normal(size=13)
-        data = tx.encode(mavlink.MAVLink_hil_sensor_message(
-            time_usec=t, xacc=v[0], yacc=v[1], zacc=-9.8 + v[2], xgyro=v[3], ygyro=v[4], zgyro=v[5], xmag=v[6],
-            ymag=v[7], zmag=v[8], abs_pressure=955.0, diff_pressure=0.0, pressure_alt=488.0, temperature=11.8,
-            fields_updated=fields, id=0))
+        data = tx.encode(
+            mavlink.MAVLink_hil_sensor_message(
+                time_usec=t,
+                xacc=v[0],
+                yacc=v[1],
+                zacc=-9.8 + v[2],
+                xgyro=v[3],
+                ygyro=v[4],
+                zgyro=v[5],
+                xmag=v[6],
+                ymag=v[7],
+                zmag=v[8],
+                abs_pressure=955.0,
+                diff_pressure=0.0,
+                pressure_alt=488.0,
+                temperature=11.8,
+                fields_updated=fields,
+                id=0,
+            )
+        )
         if k % 25 == 0:
-            data += tx.encode(mavlink.MAVLink_hil_gps_message(
-                time_usec=t, fix_type=3, lat=473977420, lon=85455940, alt=488000, eph=80, epv=120, vel=0, vn=1,
-                ve=-2, vd=0, cog=0, satellites_visible=14, id=0, yaw=0))
+            data += tx.encode(
+                mavlink.MAVLink_hil_gps_message(
+                    time_usec=t,
+                    fix_type=3,
+                    lat=473977420,
+                    lon=85455940,
+                    alt=488000,
+                    eph=80,
+                    epv=120,
+                    vel=0,
+                    vn=1,
+                    ve=-2,
+                    vd=0,
+                    cog=0,
+                    satellites_visible=14,
+                    id=0,
+                    yaw=0,
+                )
+            )
         if k % 5:
             q = rng.normal(size=4)
-            truth = VehicleTruth(time_us=t, position_ned_m=rng.normal(size=3), velocity_ned_m_s=rng.normal(size=3),
-                                 acceleration_ned_m_s2=rng.normal(size=3), quat_ned_frd=q / np.linalg.norm(q),
-                                 angular_velocity_frd_rad_s=rng.normal(size=3),
-                                 specific_force_frd_m_s2=rng.normal(size=3), on_ground=False)
+            truth = VehicleTruth(
+                time_us=t,
+                position_ned_m=rng.normal(size=3),
+                velocity_ned_m_s=rng.normal(size=3),
+                acceleration_ned_m_s2=rng.normal(size=3),
+                quat_ned_frd=q / np.linalg.norm(q),
+                angular_velocity_frd_rad_s=rng.normal(size=3),
+                specific_force_frd_m_s2=rng.normal(size=3),
+                on_ground=False,
+            )
             data += tx.encode(hm.hil_state_quaternion(truth, Geodetic(47.4, 8.5, 490.0)))
         out.append(data)
     return out
@@ -84,8 +122,9 @@ def _fast_tick(codec: MavCodec, data: bytes, control: ControlOutput) -> int:
             gps = hc.gps_sample_fast(m)
         elif type(m) is hm.HilSensor:
             frame = hc.sensor_frame_fast(m, gps)
-            n += len(codec.encode_values(hm.HIL_ACTUATOR_CONTROLS,
-                                         hc.actuator_controls_values(frame.time_us, control, True)))
+            n += len(
+                codec.encode_values(hm.HIL_ACTUATOR_CONTROLS, hc.actuator_controls_values(frame.time_us, control, True))
+            )
     return n
 
 
@@ -104,16 +143,21 @@ def run(chunks: int = 20) -> dict[str, float]:
         slow_us.append((b - a) / CHUNK * 1e6)
         fast_us.append((c - b) / CHUNK * 1e6)
         ratios.append(slow_us[-1] / max(fast_us[-1], 1e-9))
-    return {"pymavlink_us_per_tick": statistics.median(slow_us), "fast_us_per_tick": statistics.median(fast_us),
-            "ratio_median": statistics.median(ratios)}
+    return {
+        "pymavlink_us_per_tick": statistics.median(slow_us),
+        "fast_us_per_tick": statistics.median(fast_us),
+        "ratio_median": statistics.median(ratios),
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--chunks", type=int, default=20)
     r = run(parser.parse_args().chunks)
-    print(f"autopilot HIL codec per tick (CPU, median of chunks): pymavlink {r['pymavlink_us_per_tick']:.1f} us, "
-          f"fast path {r['fast_us_per_tick']:.1f} us, ratio {r['ratio_median']:.1f}x")
+    print(
+        f"autopilot HIL codec per tick (CPU, median of chunks): pymavlink {r['pymavlink_us_per_tick']:.1f} us, "
+        f"fast path {r['fast_us_per_tick']:.1f} us, ratio {r['ratio_median']:.1f}x"
+    )
 
 
 if __name__ == "__main__":

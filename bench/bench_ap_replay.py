@@ -129,8 +129,10 @@ def record(path: Path, seconds: float) -> None:
             if frame.gps is not None:
                 out += tx.encode(hm.hil_gps(frame.gps))
             if gt.due(truth.time_us):
-                out += tx.encode_values(hm.HIL_STATE_QUATERNION, hm.hil_state_quaternion_values(
-                    truth, sensors.geodetic.linear(truth.position_ned_m)))
+                out += tx.encode_values(
+                    hm.HIL_STATE_QUATERNION,
+                    hm.hil_state_quaternion_values(truth, sensors.geodetic.linear(truth.position_ned_m)),
+                )
             ticks.append(out)
             t_s = truth.time_us * 1e-6
             if ready_at is None and app.commander.status().ready_to_arm:
@@ -145,9 +147,13 @@ def record(path: Path, seconds: float) -> None:
                     armed_at = t_s
                     est = app.commander.status().estimate
                     lat, lon = _geo_offset(est, 3.0, 3.0)
-                    schedule += [(armed_at + REPOSITION_AFTER_ARM_S, (192, -1.0, 1.0, 0.0, float("nan"), lat, lon,
-                                                                      float("nan"))),
-                                 (armed_at + LAND_AFTER_ARM_S, (21,))]
+                    schedule += [
+                        (
+                            armed_at + REPOSITION_AFTER_ARM_S,
+                            (192, -1.0, 1.0, 0.0, float("nan"), lat, lon, float("nan")),
+                        ),
+                        (armed_at + LAND_AFTER_ARM_S, (21,)),
+                    ]
             conn.sendall(out)
             for f in app.hil.receive(timeout_s=1.0):
                 o, armed = app.step(f)
@@ -166,24 +172,34 @@ def record(path: Path, seconds: float) -> None:
         app.hil.close()
         app.link.close()
     st = app.commander.status()
-    print(f"recorded {len(ticks)} ticks, {len(commands)} commands; end: armed {st.armed}, landed {st.landed_state!r}, "
-          f"truth z {plant.truth().position_ned_m[2]:.3f} m")
+    print(
+        f"recorded {len(ticks)} ticks, {len(commands)} commands; end: armed {st.armed}, landed {st.landed_state!r}, "
+        f"truth z {plant.truth().position_ned_m[2]:.3f} m"
+    )
     h = np.array(hover)
-    for lo, hi, what in ((8.0, REPOSITION_AFTER_ARM_S, "hover after take-off"),
-                         (REPOSITION_AFTER_ARM_S + 8.0, LAND_AFTER_ARM_S, "hover after the reposition")):
+    for lo, hi, what in (
+        (8.0, REPOSITION_AFTER_ARM_S, "hover after take-off"),
+        (REPOSITION_AFTER_ARM_S + 8.0, LAND_AFTER_ARM_S, "hover after the reposition"),
+    ):
         seg = h[(h[:, 0] >= lo) & (h[:, 0] < hi), 1:]
         if len(seg):
             dev = seg - seg.mean(axis=0)
-            print(f"  {what} ({lo:g}-{hi:g} s after arming): truth within {np.hypot(dev[:, 0], dev[:, 1]).max():.4f} m "
-                  f"horizontally, {np.abs(dev[:, 2]).max():.4f} m vertically of its mean")
+            print(
+                f"  {what} ({lo:g}-{hi:g} s after arming): truth within {np.hypot(dev[:, 0], dev[:, 1]).max():.4f} m "
+                f"horizontally, {np.abs(dev[:, 2]).max():.4f} m vertically of its mean"
+            )
     path.write_bytes(pickle.dumps({"ticks": ticks, "commands": commands}))
 
 
 def _geo_offset(est, north_m: float, east_m: float) -> tuple[float, float]:
     from atdm_sitl.autopilot.geo import ned_to_geo
 
-    lat, lon = ned_to_geo(est.origin.lat_deg, est.origin.lon_deg, float(est.position_ned_m[0]) + north_m,
-                          float(est.position_ned_m[1]) + east_m)
+    lat, lon = ned_to_geo(
+        est.origin.lat_deg,
+        est.origin.lon_deg,
+        float(est.position_ned_m[0]) + north_m,
+        float(est.position_ned_m[1]) + east_m,
+    )
     return lat, lon  # COMMAND_LONG carries degrees (only COMMAND_INT's x/y are deg*1e7)
 
 
@@ -207,7 +223,7 @@ def _feed(ticks: list[bytes], lsock: socket.socket, cpu: int | None, plant_load:
         sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(1))
         tx = MavCodec(1, 200)
         plant.step(4)  # the HIL clock starts above zero
-        load = lambda: tx.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(sensors.sample(plant.truth())))  # noqa: E731
+        load = lambda: tx.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(sensors.sample(plant.truth())))
     rx = MavCodec(1, 200, fast=(hm.ACTUATOR_CONTROLS_DECODER,))
     conn, _ = lsock.accept()
     conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -224,8 +240,9 @@ def _feed(ticks: list[bytes], lsock: socket.socket, cpu: int | None, plant_load:
     conn.close()
 
 
-def replay(path: Path, out: Path | None, *, separate: bool = False, cpu: int | None = None,
-           plant_load: bool = False) -> dict[str, float]:
+def replay(
+    path: Path, out: Path | None, *, separate: bool = False, cpu: int | None = None, plant_load: bool = False
+) -> dict[str, float]:
     """See the module docstring. ``separate``: the plant's end runs in a child process (as in the
     full SITL, where the hand-off between processes costs wake-ups and caches); ``cpu``: both ends
     pinned to that core."""
@@ -251,9 +268,17 @@ def replay(path: Path, out: Path | None, *, separate: bool = False, cpu: int | N
     for k, cmd in commands:
         cmd_at.setdefault(k, []).append(cmd)
     n = len(ticks)
-    log = {"motors": np.zeros((n, 6)), "aux": np.zeros((n, 6)), "armed": np.zeros(n, bool),
-           "sp_pos": np.zeros((n, 3)), "sp_vel": np.zeros((n, 3)), "sp_yaw": np.zeros(n),
-           "est_pos": np.zeros((n, 3)), "est_vel": np.zeros((n, 3)), "est_quat": np.zeros((n, 4))}
+    log = {
+        "motors": np.zeros((n, 6)),
+        "aux": np.zeros((n, 6)),
+        "armed": np.zeros(n, bool),
+        "sp_pos": np.zeros((n, 3)),
+        "sp_vel": np.zeros((n, 3)),
+        "sp_yaw": np.zeros(n),
+        "est_pos": np.zeros((n, 3)),
+        "est_vel": np.zeros((n, 3)),
+        "est_quat": np.zeros((n, 4)),
+    }
     t_rx, t_step, t_tx, t_after = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
     clock = time.thread_time
     # The work the reply does not wait for (newer apps): the estimator's filter side, the commander,
@@ -284,9 +309,16 @@ def replay(path: Path, out: Path | None, *, separate: bool = False, cpu: int | N
             st = app.commander.status()
             sp, est = st.setpoint, app.last_estimate
             if sp is not None:
-                log["sp_pos"][k], log["sp_vel"][k], log["sp_yaw"][k] = sp.position_ned_m, sp.velocity_ned_m_s, sp.yaw_rad
-            log["est_pos"][k], log["est_vel"][k], log["est_quat"][k] = (est.position_ned_m, est.velocity_ned_m_s,
-                                                                        est.quat_ned_frd)
+                log["sp_pos"][k], log["sp_vel"][k], log["sp_yaw"][k] = (
+                    sp.position_ned_m,
+                    sp.velocity_ned_m_s,
+                    sp.yaw_rad,
+                )
+            log["est_pos"][k], log["est_vel"][k], log["est_quat"][k] = (
+                est.position_ned_m,
+                est.velocity_ned_m_s,
+                est.quat_ned_frd,
+            )
     finally:
         if conn is not None:
             conn.close()
@@ -301,14 +333,20 @@ def replay(path: Path, out: Path | None, *, separate: bool = False, cpu: int | N
         np.savez(out, **log)
     total = (t_rx + t_step + t_tx + t_after) * 1e6
     armed = log["armed"]
-    res = {"ticks": n, "armed_ticks": int(armed.sum()),
-           "core_mean_us": float(total.mean()), "core_median_us": float(np.median(total)),
-           "core_max_us": float(total.max()),  # a compile in flight would show here (ms)
-           "armed_core_mean_us": float(total[armed].mean()) if armed.any() else float("nan"),
-           "receive_mean_us": float(t_rx.mean() * 1e6), "step_mean_us": float(t_step.mean() * 1e6),
-           "reply_mean_us": float(t_tx.mean() * 1e6), "after_reply_mean_us": float(t_after.mean() * 1e6),
-           "to_reply_mean_us": float((t_rx + t_step + t_tx).mean() * 1e6),
-           "armed_step_mean_us": float(t_step[armed].mean() * 1e6) if armed.any() else float("nan")}
+    res = {
+        "ticks": n,
+        "armed_ticks": int(armed.sum()),
+        "core_mean_us": float(total.mean()),
+        "core_median_us": float(np.median(total)),
+        "core_max_us": float(total.max()),  # a compile in flight would show here (ms)
+        "armed_core_mean_us": float(total[armed].mean()) if armed.any() else float("nan"),
+        "receive_mean_us": float(t_rx.mean() * 1e6),
+        "step_mean_us": float(t_step.mean() * 1e6),
+        "reply_mean_us": float(t_tx.mean() * 1e6),
+        "after_reply_mean_us": float(t_after.mean() * 1e6),
+        "to_reply_mean_us": float((t_rx + t_step + t_tx).mean() * 1e6),
+        "armed_step_mean_us": float(t_step[armed].mean() * 1e6) if armed.any() else float("nan"),
+    }
     return res
 
 
@@ -320,8 +358,10 @@ def compare(a: Path, b: Path) -> None:
         d = np.where(both_nan, 0.0, np.abs(u - v))
         d = np.where(np.isnan(d), np.inf, d)
         worst = np.unravel_index(np.argmax(d), d.shape) if d.size else ()
-        print(f"  {key:8s} max |diff| {float(d.max()):.3e}  (at {worst}; {int((d > 0).sum())} differing values "
-              f"of {d.size})")
+        print(
+            f"  {key:8s} max |diff| {float(d.max()):.3e}  (at {worst}; {int((d > 0).sum())} differing values "
+            f"of {d.size})"
+        )
 
 
 def main() -> None:
@@ -344,12 +384,17 @@ def main() -> None:
     if args.cmd == "record":
         record(args.path, args.seconds)
     elif args.cmd == "replay":
-        runs = [replay(args.path, args.out, separate=args.separate, cpu=args.cpu,
-                       plant_load=args.plant_load) for _ in range(args.repeat)]
+        runs = [
+            replay(args.path, args.out, separate=args.separate, cpu=args.cpu, plant_load=args.plant_load)
+            for _ in range(args.repeat)
+        ]
         for k in runs[0]:
             vals = [r[k] for r in runs]
-            print(f"{k:22s} " + "  ".join(f"{v:9.1f}" for v in vals)
-                  + (f"   median {statistics.median(vals):9.1f}" if len(vals) > 1 else ""))
+            print(
+                f"{k:22s} "
+                + "  ".join(f"{v:9.1f}" for v in vals)
+                + (f"   median {statistics.median(vals):9.1f}" if len(vals) > 1 else "")
+            )
     else:
         compare(args.a, args.b)
 

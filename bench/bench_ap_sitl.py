@@ -52,15 +52,25 @@ TICK_S = 0.004  # one IMU period: one HIL_SENSOR / HIL_ACTUATOR_CONTROLS round t
 
 
 def start(args: list[str], log: Path, profile: Path | None = None, pythonpath: Path | None = None) -> subprocess.Popen:
-    cmd = CLI + args if profile is None else [sys.executable, "-m", "cProfile", "-o", str(profile),
-                                               str(CLI_SCRIPT), *args]
+    cmd = (
+        CLI + args
+        if profile is None
+        else [sys.executable, "-m", "cProfile", "-o", str(profile), str(CLI_SCRIPT), *args]
+    )
     env = None
     if pythonpath is not None:  # another checkout's atdm_sitl first on the path (A/B of a change)
         paths = [str(pythonpath), os.environ.get("PYTHONPATH", "")]
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in paths if p))
     # cwd outside any checkout: `python -c` puts the cwd first on sys.path, ahead of PYTHONPATH.
-    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=open(log, "wb"), stderr=subprocess.STDOUT,
-                            start_new_session=True, env=env, cwd=log.parent)
+    return subprocess.Popen(
+        cmd,
+        stdin=subprocess.DEVNULL,
+        stdout=open(log, "wb"),
+        stderr=subprocess.STDOUT,
+        start_new_session=True,
+        env=env,
+        cwd=log.parent,
+    )
 
 
 def cpu_s(pid: int) -> float:
@@ -107,8 +117,7 @@ def stop(proc: subprocess.Popen) -> None:
             continue
 
 
-def hover_clock(instance: int, hover_s: float, deadline_s: float,
-                on_edge=lambda: None) -> tuple[float, float, float]:
+def hover_clock(instance: int, hover_s: float, deadline_s: float, on_edge=lambda: None) -> tuple[float, float, float]:
     """(sim seconds, wall seconds, max horizontal drift of the estimate in m) over the hover;
     ``on_edge()`` runs at its start and at its end (CPU snapshots)."""
     from atdm_sitl.mavlink.codec import MavCodec
@@ -181,15 +190,34 @@ def codec_cost_per_tick_us(ticks: int = 5000) -> dict[str, float]:
     from atdm_sitl.mavlink.codec import MavCodec, mavlink
 
     sensor = mavlink.MAVLink_hil_sensor_message(
-        time_usec=1, xacc=0.1, yacc=-0.2, zacc=-9.8, xgyro=0.01, ygyro=0.02, zgyro=0.03, xmag=0.2, ymag=0.01,
-        zmag=0.4, abs_pressure=1013.2, diff_pressure=0.0, pressure_alt=5.1, temperature=20.0, fields_updated=4095, id=0)
-    quat = mavlink.MAVLink_hil_state_quaternion_message(1, [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3, 473977000, 85456000,
-                                                        488000, 1, 2, 3, 4, 5, 6, 7, 8)
+        time_usec=1,
+        xacc=0.1,
+        yacc=-0.2,
+        zacc=-9.8,
+        xgyro=0.01,
+        ygyro=0.02,
+        zgyro=0.03,
+        xmag=0.2,
+        ymag=0.01,
+        zmag=0.4,
+        abs_pressure=1013.2,
+        diff_pressure=0.0,
+        pressure_alt=5.1,
+        temperature=20.0,
+        fields_updated=4095,
+        id=0,
+    )
+    quat = mavlink.MAVLink_hil_state_quaternion_message(
+        1, [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3, 473977000, 85456000, 488000, 1, 2, 3, 4, 5, 6, 7, 8
+    )
     gps = mavlink.MAVLink_hil_gps_message(1, 3, 473977000, 85456000, 488000, 80, 120, 5, 1, 2, 3, 0, 14, 0, 0)
     controls = mavlink.MAVLink_hil_actuator_controls_message(1, [0.5] * 6 + [0.0] * 10, 129, 1)
     out = {}
     original = dialect.x25crc
-    impls = [("pure Python", getattr(dialect, "_x25crc_slow", None)), ("fastcrc", getattr(dialect, "_x25crc_fast", None))]
+    impls = [
+        ("pure Python", getattr(dialect, "_x25crc_slow", None)),
+        ("fastcrc", getattr(dialect, "_x25crc_fast", None)),
+    ]
     try:
         for name, impl in impls:
             if impl is None or (name == "fastcrc" and original is not impl):
@@ -198,7 +226,11 @@ def codec_cost_per_tick_us(ticks: int = 5000) -> dict[str, float]:
             plant, ap = MavCodec(1, 200), MavCodec(13, 1)
             t = time.process_time()
             for k in range(ticks):
-                wire = plant.encode(sensor) + (plant.encode(quat) if k % 5 else b"") + (plant.encode(gps) if k % 25 == 0 else b"")
+                wire = (
+                    plant.encode(sensor)
+                    + (plant.encode(quat) if k % 5 else b"")
+                    + (plant.encode(gps) if k % 25 == 0 else b"")
+                )
                 ap.decode(wire)
                 plant.decode(ap.encode(controls))
             out[name] = (time.process_time() - t) / ticks * 1e6
@@ -219,25 +251,35 @@ LAYERS = {
         "physics (Plant.step: rotors, tendons, drives, 4 x mj_step)": [("plant/plant.py", "step", 238)],
         "truth (mj_forward + readouts)": [("plant/plant.py", "truth", 0)],
         "sensors (IMU, mag, baro, GPS models)": [("sensors/suite.py", "sample", 0)],
-        "HIL frames: build (hil_messages)": [("mavlink/hil_messages.py", "hil_sensor", 0),
-                                             ("mavlink/hil_messages.py", "hil_gps", 0),
-                                             ("mavlink/hil_messages.py", "hil_state_quaternion", 0)],
+        "HIL frames: build (hil_messages)": [
+            ("mavlink/hil_messages.py", "hil_sensor", 0),
+            ("mavlink/hil_messages.py", "hil_gps", 0),
+            ("mavlink/hil_messages.py", "hil_state_quaternion", 0),
+        ],
         "HIL frames: pack + parse (codec)": [("mavlink/codec.py", "encode", 0), ("mavlink/codec.py", "decode", 0)],
         "actuation (controls -> rotors/arm)": [("sim/lockstep.py", "_apply_controls", 0)],
-        "socket wait + syscalls (select, send)": [("~", "<built-in method select.select>", 0),
-                                                  ("~", "<method 'send' of '_socket.socket' objects>", 0)],
+        "socket wait + syscalls (select, send)": [
+            ("~", "<built-in method select.select>", 0),
+            ("~", "<method 'send' of '_socket.socket' objects>", 0),
+        ],
     },
     "autopilot": {
         "estimator (EKF)": [("estimation/estimator.py", "update", 0)],
         "controller (cascade, observers, allocation)": [("control/controller.py", "update", -1)],
         "commander + navigator": [("autopilot/commander.py", "step", 0)],
-        "HIL frames: parse (codec) + unpack": [("mavlink/codec.py", "decode", 0),
-                                               ("autopilot/hil_client.py", "sensor_frame_fast", 0),
-                                               ("autopilot/hil_client.py", "gps_sample_fast", 0)],
-        "HIL reply: build + pack": [("autopilot/hil_client.py", "actuator_controls_values", 0),
-                                    ("mavlink/codec.py", "encode_values", 0)],
-        "socket wait + syscalls (select, sendall)": [("~", "<built-in method select.select>", 0),
-                                                     ("~", "<method 'sendall' of '_socket.socket' objects>", 0)],
+        "HIL frames: parse (codec) + unpack": [
+            ("mavlink/codec.py", "decode", 0),
+            ("autopilot/hil_client.py", "sensor_frame_fast", 0),
+            ("autopilot/hil_client.py", "gps_sample_fast", 0),
+        ],
+        "HIL reply: build + pack": [
+            ("autopilot/hil_client.py", "actuator_controls_values", 0),
+            ("mavlink/codec.py", "encode_values", 0),
+        ],
+        "socket wait + syscalls (select, sendall)": [
+            ("~", "<built-in method select.select>", 0),
+            ("~", "<method 'sendall' of '_socket.socket' objects>", 0),
+        ],
     },
 }
 
@@ -248,9 +290,12 @@ def _layer_us(stats: dict, keys, ticks: int) -> float:
     classes of the file share, e.g. Controller.update around _Eso.update)."""
     total = 0.0
     for suffix, name, want_line in keys:
-        found = [v[3] for (file, line, func), v in stats.items()
-                 if func == name and file.endswith(suffix) and want_line in (0, -1, line)]
-        total += (max(found, default=0.0) if want_line == -1 else sum(found))
+        found = [
+            v[3]
+            for (file, line, func), v in stats.items()
+            if func == name and file.endswith(suffix) and want_line in (0, -1, line)
+        ]
+        total += max(found, default=0.0) if want_line == -1 else sum(found)
     return total / ticks * 1e6
 
 
@@ -265,8 +310,10 @@ def print_profile(path: Path, name: str, top: int = 18) -> None:
     file_end, func_name = TICK_FUNCTIONS[name]
     ticks = max((v[1] for k, v in st.stats.items() if k[0].endswith(file_end) and k[2] == func_name), default=1)
     rows = sorted(st.stats.items(), key=lambda kv: kv[1][2], reverse=True)[:top]
-    print(f"{name}: cProfile over the whole process life ({ticks} ticks, {total:.1f} s own time; cProfile "
-          f"inflates every Python call, so read the split, not the totals); top by own time, us per tick:")
+    print(
+        f"{name}: cProfile over the whole process life ({ticks} ticks, {total:.1f} s own time; cProfile "
+        f"inflates every Python call, so read the split, not the totals); top by own time, us per tick:"
+    )
     for (file, line, func), (cc, nc, tt, ct, _) in rows:
         where = f"{Path(file).name}:{line}" if line else file
         print(f"  {tt / ticks * 1e6:8.1f} us/tick own  {ct / ticks * 1e6:8.1f} cum  {nc:>9}  {func}  ({where})")
@@ -279,15 +326,29 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hover", type=float, default=60.0, help="simulated seconds of hover to time")
     parser.add_argument("--instance", type=int, default=12)
-    parser.add_argument("--profile", type=Path, default=None, metavar="DIR",
-                        help="run both processes under cProfile and print their top functions")
-    parser.add_argument("--lockstep-cpu", default="auto", metavar="auto|spread|pair|none|N",
-                        help="where the plant's simulation thread and the autopilot's flight-core thread run, "
-                             "as `atdm-sitl run` places them for the embedded autopilot (auto: the runner's "
-                             "policy for it)")
-    parser.add_argument("--autopilot-path", type=Path, default=None, metavar="DIR",
-                        help="run the autopilot from another checkout (its atdm_sitl first on PYTHONPATH), the "
-                             "plant from this one: an A/B of an autopilot change on the same plant")
+    parser.add_argument(
+        "--profile",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="run both processes under cProfile and print their top functions",
+    )
+    parser.add_argument(
+        "--lockstep-cpu",
+        default="auto",
+        metavar="auto|spread|pair|none|N",
+        help="where the plant's simulation thread and the autopilot's flight-core thread run, "
+        "as `atdm-sitl run` places them for the embedded autopilot (auto: the runner's "
+        "policy for it)",
+    )
+    parser.add_argument(
+        "--autopilot-path",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="run the autopilot from another checkout (its atdm_sitl first on PYTHONPATH), the "
+        "plant from this one: an A/B of an autopilot change on the same plant",
+    )
     args = parser.parse_args()
     from atdm_sitl.sim import affinity
 
@@ -296,8 +357,9 @@ def main() -> None:
     # (the flight core, tid == pid) itself, after its ground-link thread exists, as the runner does,
     # and tells both ends how long to poll.
     placement = affinity.resolve_placement(affinity.parse_lockstep_cpu(args.lockstep_cpu), "embedded")
-    plant_policy = ("none" if placement.plant_cpu is None else "spread" if placement.busy_wait_s > 0
-                    else str(placement.plant_cpu))
+    plant_policy = (
+        "none" if placement.plant_cpu is None else "spread" if placement.busy_wait_s > 0 else str(placement.plant_cpu)
+    )
     busy_wait_us = str(round(placement.busy_wait_s * 1e6))
     if args.profile is not None:
         args.profile.mkdir(parents=True, exist_ok=True)
@@ -305,11 +367,29 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         poll = ["--busy-wait-us", busy_wait_us] if placement.busy_wait_s > 0 else []  # older checkouts lack it
-        autopilot = start(["autopilot", "--instance", str(args.instance), *poll],
-                          tmp / "autopilot.log", prof("autopilot"), args.autopilot_path)
-        plant = start(["run", "--autopilot", "external", "--instance", str(args.instance), "--duration", "100000",
-                       "--lockstep-cpu", plant_policy,
-                       "--out", str(tmp / "run")], tmp / "plant.log", prof("plant"))
+        autopilot = start(
+            ["autopilot", "--instance", str(args.instance), *poll],
+            tmp / "autopilot.log",
+            prof("autopilot"),
+            args.autopilot_path,
+        )
+        plant = start(
+            [
+                "run",
+                "--autopilot",
+                "external",
+                "--instance",
+                str(args.instance),
+                "--duration",
+                "100000",
+                "--lockstep-cpu",
+                plant_policy,
+                "--out",
+                str(tmp / "run"),
+            ],
+            tmp / "plant.log",
+            prof("plant"),
+        )
         snaps: list[tuple[float, float, dict[int, float]]] = []
         try:
             asyncio.run(take_off(args.instance))
@@ -317,17 +397,29 @@ def main() -> None:
             if cpu is not None and not affinity.pin_thread(autopilot.pid, cpu):
                 raise RuntimeError("the autopilot process went away")
             sim_s, wall_s, drift_m = hover_clock(
-                args.instance, args.hover, deadline_s=args.hover * 10 + 60,
-                on_edge=lambda: snaps.append((cpu_s(plant.pid), cpu_s(autopilot.pid), thread_cpu_s(autopilot.pid),
-                                              user_sys_s(plant.pid), user_sys_s(autopilot.pid))))
+                args.instance,
+                args.hover,
+                deadline_s=args.hover * 10 + 60,
+                on_edge=lambda: snaps.append(
+                    (
+                        cpu_s(plant.pid),
+                        cpu_s(autopilot.pid),
+                        thread_cpu_s(autopilot.pid),
+                        user_sys_s(plant.pid),
+                        user_sys_s(autopilot.pid),
+                    )
+                ),
+            )
         finally:
             stop(plant)
             stop(autopilot)
     load1, _, _ = os.getloadavg()
     ticks = round(sim_s / TICK_S)
     x = sim_s / wall_s
-    print(f"hover: {sim_s:.1f} sim s in {wall_s:.1f} wall s = {x:.2f}x real time "
-          f"(target >= {TARGET_X:g}x: {'met' if x >= TARGET_X else f'NOT met, {TARGET_X / x:.1f}x short'})")
+    print(
+        f"hover: {sim_s:.1f} sim s in {wall_s:.1f} wall s = {x:.2f}x real time "
+        f"(target >= {TARGET_X:g}x: {'met' if x >= TARGET_X else f'NOT met, {TARGET_X / x:.1f}x short'})"
+    )
     (p0, a0, th0, pus0, aus0), (p1, a1, th1, pus1, aus1) = snaps
     plant_us, ap_us, wall_us = (p1 - p0) / ticks * 1e6, (a1 - a0) / ticks * 1e6, wall_s / ticks * 1e6
     # The main thread (tid = pid) runs the flight core; the others are the ground link (wall-clock
@@ -336,23 +428,33 @@ def main() -> None:
     if placement.busy_wait_s > 0:
         # Both ends poll while the other computes: each one's CPU is about the wall time, and the work
         # overlaps (the autopilot's fusion step and commander run while the plant steps).
-        print(f"per 4 ms tick ({ticks} ticks): wall {wall_us:.0f} us; CPU, polling included: plant process "
-              f"{plant_us:.0f} us, autopilot process {ap_us:.0f} us")
+        print(
+            f"per 4 ms tick ({ticks} ticks): wall {wall_us:.0f} us; CPU, polling included: plant process "
+            f"{plant_us:.0f} us, autopilot process {ap_us:.0f} us"
+        )
     else:
-        print(f"per 4 ms tick ({ticks} ticks): wall {wall_us:.0f} us = plant process CPU {plant_us:.0f} us + "
-              f"autopilot process CPU {ap_us:.0f} us + {wall_us - plant_us - ap_us:.0f} us neither "
-              f"(socket round trips, scheduling, the other jobs on the machine; minus the overlap)")
+        print(
+            f"per 4 ms tick ({ticks} ticks): wall {wall_us:.0f} us = plant process CPU {plant_us:.0f} us + "
+            f"autopilot process CPU {ap_us:.0f} us + {wall_us - plant_us - ap_us:.0f} us neither "
+            f"(socket round trips, scheduling, the other jobs on the machine; minus the overlap)"
+        )
     print(f"  autopilot: flight-core thread {core_us:.0f} us, ground-link and other threads {ap_us - core_us:.0f} us")
-    per_tick = lambda a, b: (b - a) / ticks * 1e6  # noqa: E731
-    print(f"  user / system CPU: plant {per_tick(pus0[0], pus1[0]):.0f} / {per_tick(pus0[1], pus1[1]):.0f} us, "
-          f"autopilot {per_tick(aus0[0], aus1[0]):.0f} / {per_tick(aus0[1], aus1[1]):.0f} us")
+    per_tick = lambda a, b: (b - a) / ticks * 1e6
+    print(
+        f"  user / system CPU: plant {per_tick(pus0[0], pus1[0]):.0f} / {per_tick(pus0[1], pus1[1]):.0f} us, "
+        f"autopilot {per_tick(aus0[0], aus1[0]):.0f} / {per_tick(aus0[1], aus1[1]):.0f} us"
+    )
     if placement.busy_wait_s == 0:
-        print(f"  ceiling if the other process cost nothing: plant alone {TICK_S * 1e6 / plant_us:.1f}x, "
-              f"autopilot alone {TICK_S * 1e6 / ap_us:.1f}x real time")
+        print(
+            f"  ceiling if the other process cost nothing: plant alone {TICK_S * 1e6 / plant_us:.1f}x, "
+            f"autopilot alone {TICK_S * 1e6 / ap_us:.1f}x real time"
+        )
     costs = codec_cost_per_tick_us()
-    print("HIL frames per tick, both ends together (pack + parse, CPU): "
-          + ", ".join(f"CRC {k} {v:.0f} us" for k, v in costs.items())
-          + ("" if "fastcrc" in costs else "  (install fastcrc: pymavlink uses it when present)"))
+    print(
+        "HIL frames per tick, both ends together (pack + parse, CPU): "
+        + ", ".join(f"CRC {k} {v:.0f} us" for k, v in costs.items())
+        + ("" if "fastcrc" in costs else "  (install fastcrc: pymavlink uses it when present)")
+    )
     print(f"estimated horizontal drift during the hover: {drift_m:.3f} m")
     print(f"load average {load1:.2f} on {os.cpu_count()} cores; lockstep ends {placement.name}")
     if args.profile is not None:

@@ -92,6 +92,7 @@ def run() -> dict:
 
     from atdm_sitl.can.plant_drive import CanArmDrive
     from atdm_sitl.plant.plant import Plant
+
     plant = Plant(vehicle, "atdm")
     n = 5000
     out["mj_step_atdm_us"] = best_of(lambda: [mujoco.mj_step(plant.model, plant.data) for _ in range(n)]) / n * 1e6
@@ -114,6 +115,7 @@ def run() -> dict:
         tau = call(dt_s, angles, rates)
         inside["s"] += time.perf_counter() - t1
         return tau
+
     drive.output_torques_n_m = timed
     steps = 2000
 
@@ -121,6 +123,7 @@ def run() -> dict:
         inside["s"] = 0.0
         plant.step(steps)
         return inside["s"]
+
     out["plant_drive_idle_us"] = best_of(idle, timer=False) / steps * 1e6
     states = {ch: drv.read_cvps(ids[ch]) for ch, drv in drivers.items()}
     t_plant = best_of(lambda: plant.step(steps)) / steps * 1e6
@@ -134,6 +137,7 @@ def run() -> dict:
             for ch, drv in drivers.items():
                 drv.cycle_finish(pend[ch])
         return inside["s"]
+
     out["plant_drive_traffic_us"] = best_of(traffic, timer=False) / steps * 1e6
     for h in hosts.values():
         h.shutdown()
@@ -144,16 +148,24 @@ def run() -> dict:
 
 if __name__ == "__main__":
     r = run()
-    print(f"host round trip (CVP read) : {r['round_trip_wall_us']:8.1f} us wall, {r['round_trip_sim_us']:.1f} us of bus time")
+    print(
+        f"host round trip (CVP read) : {r['round_trip_wall_us']:8.1f} us wall, {r['round_trip_sim_us']:.1f} us of bus time"
+    )
     print(f"rig step, 5 devices, idle  : {r['step_idle_us']:8.1f} us wall per 1 ms physics step")
-    print(f"rig step + 1 kHz CAN cycles: {r['step_with_traffic_us']:8.1f} us wall per step (host drivers included), "
-          f"{r['rig_step_with_traffic_us']:.1f} us of it in the rig (devices + buses, "
-          f"{r['frames_per_step']:.1f} frames per step)")
+    print(
+        f"rig step + 1 kHz CAN cycles: {r['step_with_traffic_us']:8.1f} us wall per step (host drivers included), "
+        f"{r['rig_step_with_traffic_us']:.1f} us of it in the rig (devices + buses, "
+        f"{r['frames_per_step']:.1f} frames per step)"
+    )
     mj = r["mj_step_atdm_us"]
-    print(f"bare mj_step (atdm model)  : {mj:8.1f} us  -> rig / mj_step = "
-          f"{r['step_idle_us'] / mj:.2f}x idle, {r['rig_step_with_traffic_us'] / mj:.2f}x with traffic "
-          f"({r['step_with_traffic_us'] / mj:.2f}x with the host drivers)")
-    print(f"MuJoCo plant + CanArmDrive : {r['plant_step_can_idle_us']:8.1f} us per plant.step (idle bus); in the drive "
-          f"(buses + 5 devices): {r['plant_drive_idle_us']:.1f} us idle = {r['plant_drive_idle_us'] / mj:.2f}x mj_step, "
-          f"{r['plant_drive_traffic_us']:.1f} us with 1 kHz cycles on both buses = "
-          f"{r['plant_drive_traffic_us'] / mj:.2f}x mj_step")
+    print(
+        f"bare mj_step (atdm model)  : {mj:8.1f} us  -> rig / mj_step = "
+        f"{r['step_idle_us'] / mj:.2f}x idle, {r['rig_step_with_traffic_us'] / mj:.2f}x with traffic "
+        f"({r['step_with_traffic_us'] / mj:.2f}x with the host drivers)"
+    )
+    print(
+        f"MuJoCo plant + CanArmDrive : {r['plant_step_can_idle_us']:8.1f} us per plant.step (idle bus); in the drive "
+        f"(buses + 5 devices): {r['plant_drive_idle_us']:.1f} us idle = {r['plant_drive_idle_us'] / mj:.2f}x mj_step, "
+        f"{r['plant_drive_traffic_us']:.1f} us with 1 kHz cycles on both buses = "
+        f"{r['plant_drive_traffic_us'] / mj:.2f}x mj_step"
+    )

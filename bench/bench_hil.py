@@ -22,7 +22,8 @@ TICK_BUDGET_US = 100.0  # 4 ms of simulation at 40x real time
 
 
 def main() -> None:
-    from atdm_sitl import bench
+    import harness as bench  # bench/harness.py, beside this script
+
     from atdm_sitl.vehicle.config import load_vehicle
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -54,11 +55,15 @@ def main() -> None:
     bare_us = stage_us.pop("tick_mj_step_x4")  # the floor is this physics plus the round trip
     bridge_us = sum(stage_us.values())
     round_trip_us = per_tick_us(floor.value) - bare_us
-    print(f"  stages {bridge_us:.1f} us (Plant.step included) + the floor's round trip {round_trip_us:.1f} us = "
-          f"{bridge_us + round_trip_us:.1f} us; measured loop {per_tick_us(echo.value):.1f} us; "
-          f"budget at 40x {TICK_BUDGET_US:.0f} us")
-    print(f"  targets: >= 40x real time -> {'met' if echo.met else 'NOT met'}; "
-          f"bridge <= 3x physics -> {'met' if ratio.met else 'NOT met'}")
+    print(
+        f"  stages {bridge_us:.1f} us (Plant.step included) + the floor's round trip {round_trip_us:.1f} us = "
+        f"{bridge_us + round_trip_us:.1f} us; measured loop {per_tick_us(echo.value):.1f} us; "
+        f"budget at 40x {TICK_BUDGET_US:.0f} us"
+    )
+    print(
+        f"  targets: >= 40x real time -> {'met' if echo.met else 'NOT met'}; "
+        f"bridge <= 3x physics -> {'met' if ratio.met else 'NOT met'}"
+    )
 
 
 if __name__ == "__main__":

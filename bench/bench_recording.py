@@ -73,10 +73,19 @@ def run_recorded(plant: Plant, n_steps: int, options: RecorderOptions, path: Pat
     t0 = time.perf_counter()
     rec.close()
     close_s = time.perf_counter() - t0
-    return dict(wall=time.perf_counter() - w, cpu=time.process_time() - c, open=open_s, close=close_s,
-                due=due, per_sample=t_due / due, flush_per_sample=flush[0] / due, flushes=flush[1],
-                flush_each=flush[0] / max(flush[1], 1), not_due=t_not_due / max(not_due, 1),
-                size=path.stat().st_size)
+    return dict(
+        wall=time.perf_counter() - w,
+        cpu=time.process_time() - c,
+        open=open_s,
+        close=close_s,
+        due=due,
+        per_sample=t_due / due,
+        flush_per_sample=flush[0] / due,
+        flushes=flush[1],
+        flush_each=flush[0] / max(flush[1], 1),
+        not_due=t_not_due / max(not_due, 1),
+        size=path.stat().st_size,
+    )
 
 
 def main() -> None:
@@ -92,22 +101,33 @@ def main() -> None:
     options = RecorderOptions(sample_rate_hz=args.rate_hz)
     plain = min((run_plain(plant, n_steps) for _ in range(args.repeats)), key=lambda r: r[1])
     with tempfile.TemporaryDirectory() as tmp:
-        rec = min((run_recorded(plant, n_steps, options, Path(tmp) / f"bench{i}.rrd") for i in range(args.repeats)),
-                  key=lambda r: r["cpu"])
+        rec = min(
+            (run_recorded(plant, n_steps, options, Path(tmp) / f"bench{i}.rrd") for i in range(args.repeats)),
+            key=lambda r: r["cpu"],
+        )
     sim = args.sim_seconds
-    print(f"{sim:g} sim s, physics dt {plant.physics_dt_s * 1e3:g} ms, samples at {args.rate_hz:g} Hz, "
-          f"best of {args.repeats}")
+    print(
+        f"{sim:g} sim s, physics dt {plant.physics_dt_s * 1e3:g} ms, samples at {args.rate_hz:g} Hz, "
+        f"best of {args.repeats}"
+    )
     wall_pct, cpu_pct = (rec["wall"] / plain[0] - 1) * 100, (rec["cpu"] / plain[1] - 1) * 100
-    print(f"plant alone:        wall {plain[0]:6.2f} s  cpu {plain[1]:6.2f} s   "
-          f"({plain[0] / n_steps * 1e6:.1f} us/step)")
+    print(
+        f"plant alone:        wall {plain[0]:6.2f} s  cpu {plain[1]:6.2f} s   ({plain[0] / n_steps * 1e6:.1f} us/step)"
+    )
     print(f"plant + recorder:   wall {rec['wall']:6.2f} s  cpu {rec['cpu']:6.2f} s   (incl. close)")
-    print(f"recording overhead: wall {wall_pct:+6.1f} %   cpu {cpu_pct:+6.1f} %"
-          f"   ({(rec['cpu'] - plain[1]) / sim * 1e3:.1f} ms CPU per sim s)")
+    print(
+        f"recording overhead: wall {wall_pct:+6.1f} %   cpu {cpu_pct:+6.1f} %"
+        f"   ({(rec['cpu'] - plain[1]) / sim * 1e3:.1f} ms CPU per sim s)"
+    )
     print(f"due sample:         {rec['per_sample'] * 1e6:7.1f} us in the loop's thread ({rec['due']} samples)")
-    print(f"  batched writes:   {rec['flush_per_sample'] * 1e6:7.1f} us per sample "
-          f"({rec['flushes']} flushes, {rec['flush_each'] * 1e3:.2f} ms each)")
-    print(f"  plant readouts:   {(rec['per_sample'] - rec['flush_per_sample']) * 1e6:7.1f} us per sample "
-          "(truth, mount wrench, rotors, arm, tendons, shafts, body poses)")
+    print(
+        f"  batched writes:   {rec['flush_per_sample'] * 1e6:7.1f} us per sample "
+        f"({rec['flushes']} flushes, {rec['flush_each'] * 1e3:.2f} ms each)"
+    )
+    print(
+        f"  plant readouts:   {(rec['per_sample'] - rec['flush_per_sample']) * 1e6:7.1f} us per sample "
+        "(truth, mount wrench, rotors, arm, tendons, shafts, body poses)"
+    )
     print(f"sample() not due:   {rec['not_due'] * 1e6:7.3f} us")
     print(f"recorder open:      {rec['open'] * 1e3:7.1f} ms (static scene + blueprint)")
     print(f"close:              {rec['close'] * 1e3:7.1f} ms (drain + footer)")

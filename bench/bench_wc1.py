@@ -46,8 +46,10 @@ def run(duration_s: float = 20.0, repeats: int = 3, sweep: bool = True, profile:
     options = wc1.Wc1Options(duration_s=duration_s)
     motion = motions.working_condition_1()
     steps = round((duration_s - motion.start_time_s) / options.physics_dt_s)
-    print(f"working condition 1: {duration_s:g} s of motion + {-motion.start_time_s:g} s smooth start "
-          f"= {steps} steps per arm at {1 / options.physics_dt_s:g} Hz; best of {repeats}")
+    print(
+        f"working condition 1: {duration_s:g} s of motion + {-motion.start_time_s:g} s smooth start "
+        f"= {steps} steps per arm at {1 / options.physics_dt_s:g} Hz; best of {repeats}"
+    )
     figures = {}
     for variant in ("atdm", "serial"):
         plant = Plant(vehicle, variant, fix_uav=True)
@@ -67,18 +69,23 @@ def run(duration_s: float = 20.0, repeats: int = 3, sweep: bool = True, profile:
         t_step = _best(stepped, repeats)[0] / n
         wall, cpu, _ = _best(lambda: wc1.simulate_arm(vehicle, variant, motion, options), repeats)
         figures[variant] = wall
-        print(f"  {variant:6s}: mj_step {t_bare * 1e6:6.1f} us, Plant.step {t_step * 1e6:6.1f} us, "
-              f"study {wall / steps * 1e6:6.1f} us/step -> run {wall:5.2f} s wall ({cpu:5.2f} s CPU), "
-              f"{steps * options.physics_dt_s / wall:5.1f}x real time; physics is {t_bare * steps / wall:4.0%} of it")
+        print(
+            f"  {variant:6s}: mj_step {t_bare * 1e6:6.1f} us, Plant.step {t_step * 1e6:6.1f} us, "
+            f"study {wall / steps * 1e6:6.1f} us/step -> run {wall:5.2f} s wall ({cpu:5.2f} s CPU), "
+            f"{steps * options.physics_dt_s / wall:5.1f}x real time; physics is {t_bare * steps / wall:4.0%} of it"
+        )
 
     wall, cpu, result = _best(lambda: wc1.run_wc1(vehicle, options), repeats)
-    print(f"both arms (run_wc1, models and metrics included): {wall:.2f} s wall, {cpu:.2f} s CPU "
-          f"(target < 2 s)")
-    print(f"  ATDM/serial: |F| MAV {result.force_ratio.mav:.4f} RMSV {result.force_ratio.rmsv:.4f}; "
-          f"|tau| MAV {result.torque_ratio.mav:.4f} RMSV {result.torque_ratio.rmsv:.4f}")
-    print(f"  model vs sensor (rel. RMS): atdm F {result.atdm.model_force_error:.2e} tau "
-          f"{result.atdm.model_torque_error:.2e}; serial F {result.serial.model_force_error:.2e} tau "
-          f"{result.serial.model_torque_error:.2e}")
+    print(f"both arms (run_wc1, models and metrics included): {wall:.2f} s wall, {cpu:.2f} s CPU (target < 2 s)")
+    print(
+        f"  ATDM/serial: |F| MAV {result.force_ratio.mav:.4f} RMSV {result.force_ratio.rmsv:.4f}; "
+        f"|tau| MAV {result.torque_ratio.mav:.4f} RMSV {result.torque_ratio.rmsv:.4f}"
+    )
+    print(
+        f"  model vs sensor (rel. RMS): atdm F {result.atdm.model_force_error:.2e} tau "
+        f"{result.atdm.model_torque_error:.2e}; serial F {result.serial.model_force_error:.2e} tau "
+        f"{result.serial.model_torque_error:.2e}"
+    )
     figures["both"] = wall
     if profile:
         prof = cProfile.Profile()
@@ -90,8 +97,10 @@ def run(duration_s: float = 20.0, repeats: int = 3, sweep: bool = True, profile:
     if sweep:
         wall, cpu, res = _best(lambda: wc1.run_sweep(vehicle, options), 1)
         ratios = [r.torque_ratio.rmsv for r in res.rows]
-        print(f"sweep: {len(res.rows)} cases in {wall:.2f} s wall, {cpu:.2f} s CPU (target < 30 s); "
-              f"|tau| RMSV ratio from {min(ratios):.3f} to {max(ratios):.3f}")
+        print(
+            f"sweep: {len(res.rows)} cases in {wall:.2f} s wall, {cpu:.2f} s CPU (target < 30 s); "
+            f"|tau| RMSV ratio from {min(ratios):.3f} to {max(ratios):.3f}"
+        )
         figures["sweep"] = wall
     return figures
 

@@ -2,7 +2,7 @@
 """Aerial grasp: where the finger tips really are vs where the script believes they are, decomposed.
 
 Flies the grasp mission (``missions.aerial_grasp.run``, MAVSDK + CAN, in this process) against a
-simulator session that records the plant's truth (``tests/grasp_session.py``, its own process), with
+simulator session that records the plant's truth (``tests/support/grasp_session.py``, its own process), with
 the script's trace (:class:`atdm_sitl.missions.aerial_grasp.TraceSample`: the estimate it received
 and the joint angles the drives reported, every tick of its arm loop). Then, at each event (the
 touches, the gripper closed) and averaged over the hover before it, it prints the tip error the
@@ -69,11 +69,14 @@ def static_offsets(vehicle) -> dict[str, float]:
     f0_rot = r.T @ (np.diag([1.0, -1.0, -1.0]) @ d.xmat[f0.id].reshape(3, 3))  # frame 0 axes in FRD
     imu_frd = r.T @ (nwu_to_ned(d.site("imu").xpos) - uav)
     com_frd = r.T @ (nwu_to_ned(d.xipos[p.model.body("uav").id]) - uav)
-    return {"mount_position_error_mm": float(np.linalg.norm(geo.mount_frd - f0_frd)) * 1e3,
-            "mount_rotation_error_deg": math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(geo.r_frd_0.T @ f0_rot)
-                                                                                   - 1) / 2)))),
-            "imu_from_body_origin_mm": float(np.linalg.norm(imu_frd)) * 1e3,
-            "uav_body_com_from_origin_mm": float(np.linalg.norm(com_frd)) * 1e3}
+    return {
+        "mount_position_error_mm": float(np.linalg.norm(geo.mount_frd - f0_frd)) * 1e3,
+        "mount_rotation_error_deg": math.degrees(
+            math.acos(max(-1.0, min(1.0, (np.trace(geo.r_frd_0.T @ f0_rot) - 1) / 2)))
+        ),
+        "imu_from_body_origin_mm": float(np.linalg.norm(imu_frd)) * 1e3,
+        "uav_body_com_from_origin_mm": float(np.linalg.norm(com_frd)) * 1e3,
+    }
 
 
 def _used(s, use_estimated_tilt: bool) -> np.ndarray:
@@ -130,7 +133,7 @@ def decompose(truth, trace, geo, use_estimated_tilt: bool) -> list[dict]:
         if s.event == "track":
             continue
         now = terms(s)
-        before = [terms(x) for x in trace[max(0, k - 20):k] if x.event == "track" and s.time_us - x.time_us < 1.0e6]
+        before = [terms(x) for x in trace[max(0, k - 20) : k] if x.event == "track" and s.time_us - x.time_us < 1.0e6]
         mean = {key: np.mean([b[key] for b in before], axis=0) for key in now if before}
         events.append({"event": s.event, "time_s": s.time_us * 1e-6, "now": now, "mean_1s_before": mean})
     return events
@@ -173,9 +176,21 @@ def main(argv: list[str] | None = None) -> int:
         report(np.load(out / "truth.npz"), trace, ag.ArmGeometry(vehicle), args)
         return 0
     out = args.out or Path(tempfile.mkdtemp(prefix="grasp_decomp_"))
-    proc = subprocess.Popen([sys.executable, str(ROOT / "tests" / "grasp_session.py"), "--instance",
-                             str(args.instance), "--out", str(out), "--seed", str(args.seed)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            str(ROOT / "tests" / "support" / "grasp_session.py"),
+            "--instance",
+            str(args.instance),
+            "--out",
+            str(out),
+            "--seed",
+            str(args.seed),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     trace: list = []
     t0 = time.monotonic()
     outcome = "ok"
@@ -187,8 +202,14 @@ def main(argv: list[str] | None = None) -> int:
                 raise RuntimeError("the session wrote no buses.json")
             time.sleep(0.2)
         try:
-            result = ag.run(scenario, out / "buses.json", url_for_instance(args.instance), timeout_s=args.timeout,
-                            use_estimated_tilt=args.tilt, trace=trace)
+            result = ag.run(
+                scenario,
+                out / "buses.json",
+                url_for_instance(args.instance),
+                timeout_s=args.timeout,
+                use_estimated_tilt=args.tilt,
+                trace=trace,
+            )
         except (MissionError, AtdmError) as exc:
             outcome = f"{type(exc).__name__}: {exc}"
     finally:
@@ -213,8 +234,15 @@ def report(truth, trace, geo, args) -> None:
             if not d:
                 continue
             print(f"  -- {label} (NED, m)")
-            for key in ("total", "a_position", "a_position_vs_vehicle_com", "b_attitude", "c_joints", "d_model",
-                        "pads_mid_minus_site"):
+            for key in (
+                "total",
+                "a_position",
+                "a_position_vs_vehicle_com",
+                "b_attitude",
+                "c_joints",
+                "d_model",
+                "pads_mid_minus_site",
+            ):
                 print(f"    {key:28s} {_fmt(d[key])}")
             print(f"    {'euler est (r,p,y deg)':28s} {_fmt(d['euler_est_deg'])}")
             print(f"    {'euler true (r,p,y deg)':28s} {_fmt(d['euler_true_deg'])}")
@@ -224,17 +252,23 @@ def report(truth, trace, geo, args) -> None:
             print(f"    {'tip true':28s} {_fmt(d['tip_true'])}")
             print(f"    {'hand on object/fixture (N)':28s} {_fmt([d['hand_on_object_n'], d['hand_on_fixture_n']])}")
     if args.timeline:
-        print("\ntimeline: t, event, target, tips (script: reported angles), tips (script: commanded angles), "
-              "true tips; commanded vs reported angles")
-        for s in [x for x in trace if args.t0 <= x.time_us * 1e-6 <= args.t1][::args.timeline]:
+        print(
+            "\ntimeline: t, event, target, tips (script: reported angles), tips (script: commanded angles), "
+            "true tips; commanded vs reported angles"
+        )
+        for s in [x for x in trace if args.t0 <= x.time_us * 1e-6 <= args.t1][:: args.timeline]:
             i = int(np.argmin(np.abs(truth["time_us"] - s.time_us)))
             r = _used(s, args.tilt)
-            print(f"{s.time_us * 1e-6:7.2f} {s.event:6s} {_fmt(s.tip_target_ned_m)} {_fmt(s.position_ned_m + r @ geo.tip_body_frd(s.angles_rad))} "
-                  f"{_fmt(s.position_ned_m + r @ geo.tip_body_frd(s.command_rad))} {_fmt(truth['tip_ned_m'][i])} "
-                  f"{_fmt(s.command_rad[:3])} {_fmt(s.angles_rad[:3])}")
+            print(
+                f"{s.time_us * 1e-6:7.2f} {s.event:6s} {_fmt(s.tip_target_ned_m)} {_fmt(s.position_ned_m + r @ geo.tip_body_frd(s.angles_rad))} "
+                f"{_fmt(s.position_ned_m + r @ geo.tip_body_frd(s.command_rad))} {_fmt(truth['tip_ned_m'][i])} "
+                f"{_fmt(s.command_rad[:3])} {_fmt(s.angles_rad[:3])}"
+            )
     box = truth["object_ned_m"]
-    print(f"\nbox: start {np.round(box[0], 3).tolist()} end {np.round(box[-1], 3).tolist()}, "
-          f"highest {-box[:, 2].min():.3f} m; vehicle end {np.round(truth['uav_ned_m'][-1], 2).tolist()}")
+    print(
+        f"\nbox: start {np.round(box[0], 3).tolist()} end {np.round(box[-1], 3).tolist()}, "
+        f"highest {-box[:, 2].min():.3f} m; vehicle end {np.round(truth['uav_ned_m'][-1], 2).tolist()}"
+    )
 
 
 if __name__ == "__main__":

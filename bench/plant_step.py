@@ -81,8 +81,14 @@ def _child(src: str | None, variant: str, scene_name: str, steps: int, chunk: in
     env = dict(os.environ)
     if src is not None:
         env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
-    out = subprocess.run([sys.executable, __file__, "--child", variant, scene_name, str(steps), str(chunk)],
-                         env=env, capture_output=True, text=True, timeout=600, check=True)
+    out = subprocess.run(
+        [sys.executable, __file__, "--child", variant, scene_name, str(steps), str(chunk)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -108,13 +114,21 @@ def startup_s(cache_dir: str, src: str | None = None) -> float:
     if src is not None:
         env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
     # cwd outside the checkout: `python -c` puts the working directory first on sys.path
-    out = subprocess.run([sys.executable, "-c", _STARTUP], env=env, capture_output=True, text=True, timeout=600,
-                         check=True, cwd=cache_dir)
+    out = subprocess.run(
+        [sys.executable, "-c", _STARTUP],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=True,
+        cwd=cache_dir,
+    )
     return float(out.stdout.strip().splitlines()[-1])
 
 
-def run(steps: int = 2000, repeats: int = 3, chunk: int = 4, baseline: str | None = None,
-        compile_times: bool = False) -> dict:
+def run(
+    steps: int = 2000, repeats: int = 3, chunk: int = 4, baseline: str | None = None, compile_times: bool = False
+) -> dict:
     versions: dict[str, str | None] = {"now": None}
     if baseline is not None:
         versions = {"before": str(Path(baseline).resolve()), "now": None}
@@ -123,8 +137,9 @@ def run(steps: int = 2000, repeats: int = 3, chunk: int = 4, baseline: str | Non
         for case in CASES:
             for name, src in versions.items():
                 got.setdefault((*case, name), []).append(_child(src, *case, steps, chunk))
-    print(f"per physics step (us CPU), median of {repeats} fresh processes x {steps} steps, "
-          f"Plant.step({chunk}) per call")
+    print(
+        f"per physics step (us CPU), median of {repeats} fresh processes x {steps} steps, Plant.step({chunk}) per call"
+    )
     head = f"{'variant':7s} {'scene':6s} {'mj_step':>8s}"
     for name in versions:
         head += f" {'plant ' + name:>12s} {'extra':>7s} {'ratio':>6s}"
@@ -156,13 +171,18 @@ def run(steps: int = 2000, repeats: int = 3, chunk: int = 4, baseline: str | Non
                 warm.append(startup_s(cache))
                 if baseline is not None:
                     before.append(startup_s(cache, versions["before"]))
-        line = (f"start-up (import + both variants built + first steps), wall: empty numba cache {cold:.2f} s, "
-                f"cache filled {statistics.median(warm):.2f} s")
+        line = (
+            f"start-up (import + both variants built + first steps), wall: empty numba cache {cold:.2f} s, "
+            f"cache filled {statistics.median(warm):.2f} s"
+        )
         if before:
             line += f", before {statistics.median(before):.2f} s"
         print(line + " (medians of 3)")
-        table["startup_s"] = {"cold": cold, "cached": statistics.median(warm),
-                              "before": statistics.median(before) if before else None}
+        table["startup_s"] = {
+            "cold": cold,
+            "cached": statistics.median(warm),
+            "before": statistics.median(before) if before else None,
+        }
     return table
 
 

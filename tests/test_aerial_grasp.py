@@ -1,6 +1,6 @@
 """Aerial grasp: the scenario file, the arm geometry and IK against the MuJoCo model, and the whole
 mission end to end: the session of ``atdm-sitl run --autopilot embedded --scenario grasp --can`` in a
-subprocess (tests/grasp_session.py, which also records the box's true pose from MuJoCo),
+subprocess (tests/support/grasp_session.py, which also records the box's true pose from MuJoCo),
 ``missions.aerial_grasp.run`` in this process (MAVSDK for the flight, python-can socketcand and
 dynamixel-sdk on the pty for the arm)."""
 
@@ -35,8 +35,9 @@ from atdm_sitl.plant.plant import Plant
 from atdm_sitl.scenarios.scenario import ScenarioError, load_scenario, parse_scenario
 
 GOOD = {
-    "objects": [{"name": "box", "half_size_m": [0.015, 0.04, 0.04], "position_ned_m": [5.0, 0.0, -1.04],
-                 "mass_kg": 0.1}],
+    "objects": [
+        {"name": "box", "half_size_m": [0.015, 0.04, 0.04], "position_ned_m": [5.0, 0.0, -1.04], "mass_kg": 0.1}
+    ],
     "fixtures": [{"name": "ped", "half_size_m": [0.15, 0.15, 0.5], "position_ned_m": [5.0, 0.0, -0.5]}],
     "pick": {"object": "box"},
     "place": {"position_ned_m": [0.0, 5.0, -1.04]},
@@ -48,7 +49,7 @@ def test_packaged_scenario_converts_ned_to_the_mujoco_world(vehicle):
     assert sc.pick.name == "box" and sc.sensors.gps.fix_type == 6 and sc.sensors.gps.eph_final_m < 0.05
     assert sc.apply_to(vehicle).gripper.finger_travel_m == pytest.approx(0.10)
     assert vehicle.gripper.finger_travel_m == pytest.approx(0.04)  # the vehicle file itself is unchanged
-    (name, _half, pos_nwu, mass), = sc.scene_objects()
+    ((name, _half, pos_nwu, mass),) = sc.scene_objects()
     assert name == "box" and mass == pytest.approx(0.1)
     assert pos_nwu == pytest.approx((5.0, 0.0, 1.025))  # 5 m north, 1.025 m up
     east = {f[0]: f[2] for f in sc.scene_fixtures()}["place_pedestal"]
@@ -67,21 +68,24 @@ def test_packaged_scenario_converts_ned_to_the_mujoco_world(vehicle):
         ag.check_graspable(sc.pick, vehicle)
 
 
-@pytest.mark.parametrize("mutate, needle", [
-    (lambda r: r["objects"][0].update(colour="red"), "unknown key(s) colour"),
-    (lambda r: r["pick"].update(object="ball"), "no object 'ball'"),
-    (lambda r: r["objects"][0].update(position_ned_m=[5.0, 0.0, 0.5]), "below the ground"),
-    (lambda r: r["objects"][0].update(mass_kg=-1), "mass_kg: must be > 0"),
-    (lambda r: r["objects"][0].update(half_size_m=[0.1, 0.1]), "list of three numbers"),
-    (lambda r: r.pop("place"), "missing place"),
-    (lambda r: r.update(sensors={"gps": {"eph_finl_m": 0.1}}), "unknown key(s) eph_finl_m"),
-    (lambda r: r.update(sensors={"gps": {"fix_type": 6.5}}), "fix_type: must be an integer"),
-    (lambda r: r["fixtures"].append(dict(r["fixtures"][0])), "duplicate box name(s) ped"),
-    (lambda r: r.update(vehicle={"gripper": {"finger_travl_m": 0.1}}), "unknown key(s) finger_travl_m"),
-    (lambda r: r.update(vehicle={"rotors": {}}), "unknown key(s) rotors"),
-    (lambda r: r["objects"][0].update(friction=0.5), "unknown key(s) friction"),
-    (lambda r: r["fixtures"][0].update(friction=-0.5), "friction: must be > 0"),
-])
+@pytest.mark.parametrize(
+    "mutate, needle",
+    [
+        (lambda r: r["objects"][0].update(colour="red"), "unknown key(s) colour"),
+        (lambda r: r["pick"].update(object="ball"), "no object 'ball'"),
+        (lambda r: r["objects"][0].update(position_ned_m=[5.0, 0.0, 0.5]), "below the ground"),
+        (lambda r: r["objects"][0].update(mass_kg=-1), "mass_kg: must be > 0"),
+        (lambda r: r["objects"][0].update(half_size_m=[0.1, 0.1]), "list of three numbers"),
+        (lambda r: r.pop("place"), "missing place"),
+        (lambda r: r.update(sensors={"gps": {"eph_finl_m": 0.1}}), "unknown key(s) eph_finl_m"),
+        (lambda r: r.update(sensors={"gps": {"fix_type": 6.5}}), "fix_type: must be an integer"),
+        (lambda r: r["fixtures"].append(dict(r["fixtures"][0])), "duplicate box name(s) ped"),
+        (lambda r: r.update(vehicle={"gripper": {"finger_travl_m": 0.1}}), "unknown key(s) finger_travl_m"),
+        (lambda r: r.update(vehicle={"rotors": {}}), "unknown key(s) rotors"),
+        (lambda r: r["objects"][0].update(friction=0.5), "unknown key(s) friction"),
+        (lambda r: r["fixtures"][0].update(friction=-0.5), "friction: must be > 0"),
+    ],
+)
 def test_scenario_mistakes_are_usage_errors_naming_the_key(mutate, needle):
     raw = json.loads(json.dumps(GOOD))
     mutate(raw)
@@ -135,7 +139,11 @@ def test_ik_compensates_the_hover_wander_within_the_limits(vehicle):
         pitch, yaw = rng.normal(0, math.radians(3), 2)  # in-plane: pitch, and yaw (the plane turns with it)
         r = matrix_from_euler_zyx(0.0, pitch, yaw)
         fwd = r @ np.array([1.0, 0.0, 0.0])
-        target = geo.tip_ned(ag.NOMINAL_ANGLES_RAD, vehicle_ned, r) + rng.uniform(-0.05, 0.05) * fwd + np.array([0, 0, rng.uniform(-0.05, 0.05)])
+        target = (
+            geo.tip_ned(ag.NOMINAL_ANGLES_RAD, vehicle_ned, r)
+            + rng.uniform(-0.05, 0.05) * fwd
+            + np.array([0, 0, rng.uniform(-0.05, 0.05)])
+        )
         th, residual = geo.solve(target, vehicle_ned, r, ag.NOMINAL_ANGLES_RAD, iterations=60)
         assert np.all(th >= geo.lower - 1e-12) and np.all(th <= geo.upper + 1e-12)
         assert residual < 2e-3
@@ -154,11 +162,23 @@ def test_ik_compensates_the_hover_wander_within_the_limits(vehicle):
 
 
 def _start_session(tmp_path, instance: int, seed: int):
-    """The simulator with the plant's truth recorded (tests/grasp_session.py) in its own process."""
+    """The simulator with the plant's truth recorded (tests/support/grasp_session.py) in its own process."""
     out = tmp_path / f"run{instance}"
-    proc = subprocess.Popen([sys.executable, str(Path(__file__).with_name("grasp_session.py")), "--instance",
-                             str(instance), "--out", str(out), "--seed", str(seed)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            str(Path(__file__).parent / "support" / "grasp_session.py"),
+            "--instance",
+            str(instance),
+            "--out",
+            str(out),
+            "--seed",
+            str(seed),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     return out, proc
 
 

@@ -54,8 +54,9 @@ class Proc:
     def __init__(self, args: list[str], log: Path) -> None:
         self.log = log
         self._out = open(log, "wb")
-        self.proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=self._out, stderr=subprocess.STDOUT,
-                                     start_new_session=True)
+        self.proc = subprocess.Popen(
+            args, stdin=subprocess.DEVNULL, stdout=self._out, stderr=subprocess.STDOUT, start_new_session=True
+        )
 
     def stop(self) -> None:
         for sig, wait_s in ((signal.SIGINT, 15.0), (signal.SIGKILL, 5.0)):
@@ -77,6 +78,7 @@ async def first_value(gen, predicate=lambda v: True, timeout_s: float = 10.0):
         async for value in gen:
             if predicate(value):
                 return value
+
     return await asyncio.wait_for(scan(), timeout_s)
 
 
@@ -84,8 +86,18 @@ def square_plan(lat0: float, lon0: float) -> list[MissionItem]:
     items = []
     for n, e in [(20.0, 0.0), (20.0, 20.0), (0.0, 20.0), (0.0, 0.0)]:
         lat, lon = ned_to_geo(lat0, lon0, n, e)
-        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=10.0, speed_m_s=5.0,
-                                 is_fly_through=False, acceptance_radius_m=1.0, loiter_time_s=0.0, yaw_deg=math.nan))
+        items.append(
+            MissionItem(
+                latitude_deg=lat,
+                longitude_deg=lon,
+                relative_altitude_m=10.0,
+                speed_m_s=5.0,
+                is_fly_through=False,
+                acceptance_radius_m=1.0,
+                loiter_time_s=0.0,
+                yaw_deg=math.nan,
+            )
+        )
     return items
 
 
@@ -98,8 +110,11 @@ async def connect(instance: int, mav: Mavsdk, started_at: float):
 
 async def refused_before_convergence(system) -> None:
     telemetry, action = TelemetryAsync(system), ActionAsync(system)
-    text = asyncio.create_task(first_value(telemetry.subscribe_status_text(), 
-                                          lambda t: "arm" in t.text.lower() or "preflight" in t.text.lower(), 10))
+    text = asyncio.create_task(
+        first_value(
+            telemetry.subscribe_status_text(), lambda t: "arm" in t.text.lower() or "preflight" in t.text.lower(), 10
+        )
+    )
     await asyncio.sleep(0.5)
     with pytest.raises(ActionError) as refused:
         await action.arm()
@@ -125,15 +140,17 @@ async def fly(system, *, check_refusal: bool) -> None:
     home = await first_value(telemetry.subscribe_home())
     await action.arm()
     await action.takeoff()
-    await first_value(telemetry.subscribe_position(),
-                      lambda p: abs(p.relative_altitude_m - takeoff_alt) < 0.5, timeout_s=120)
+    await first_value(
+        telemetry.subscribe_position(), lambda p: abs(p.relative_altitude_m - takeoff_alt) < 0.5, timeout_s=120
+    )
     await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, timeout_s=60)
 
     await mission.set_return_to_launch_after_mission(True)
     await mission.upload_mission(MissionPlan(square_plan(home.latitude_deg, home.longitude_deg)))
     await start_mission(system)  # PX4 validates an upload asynchronously: retry until it is in Mission
-    last = await first_value(mission.subscribe_mission_progress(), lambda p: p.total > 0 and p.current >= p.total - 1,
-                             timeout_s=300)
+    last = await first_value(
+        mission.subscribe_mission_progress(), lambda p: p.total > 0 and p.current >= p.total - 1, timeout_s=300
+    )
     assert last.total == 4
     finished = False
     deadline = time.monotonic() + 300
@@ -155,6 +172,7 @@ def test_embedded_autopilot_flies_the_square_mission(tmp_path):
     autopilot = Proc(CLI + ["autopilot", "--instance", str(instance), "--verbose"], tmp_path / "autopilot.log")
     plant = None
     try:
+
         async def scenario():
             nonlocal plant
             config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
@@ -162,8 +180,21 @@ def test_embedded_autopilot_flies_the_square_mission(tmp_path):
                 system = await connect(instance, mav, started_at)
                 # No simulator yet, so no sensor data: the refusal is certain and has a reason.
                 await refused_before_convergence(system)
-                plant = Proc(CLI + ["run", "--autopilot", "external", "--instance", str(instance), "--duration", "900",
-                                    "--out", str(tmp_path / "run")], tmp_path / "plant.log")
+                plant = Proc(
+                    CLI
+                    + [
+                        "run",
+                        "--autopilot",
+                        "external",
+                        "--instance",
+                        str(instance),
+                        "--duration",
+                        "900",
+                        "--out",
+                        str(tmp_path / "run"),
+                    ],
+                    tmp_path / "plant.log",
+                )
                 await fly(system, check_refusal=False)
 
         asyncio.run(asyncio.wait_for(scenario(), 900))
@@ -178,9 +209,25 @@ def test_embedded_autopilot_flies_the_square_mission(tmp_path):
 def test_px4_flies_the_same_scenario(tmp_path):
     instance = 8
     started_at = time.monotonic()
-    session = Proc(CLI + ["run", "--autopilot", "px4", "--px4-bin", os.environ["PX4_SITL_BIN"], "--instance",
-                          str(instance), "--duration", "900", "--out", str(tmp_path / "run")], tmp_path / "run.log")
+    session = Proc(
+        CLI
+        + [
+            "run",
+            "--autopilot",
+            "px4",
+            "--px4-bin",
+            os.environ["PX4_SITL_BIN"],
+            "--instance",
+            str(instance),
+            "--duration",
+            "900",
+            "--out",
+            str(tmp_path / "run"),
+        ],
+        tmp_path / "run.log",
+    )
     try:
+
         async def scenario():
             config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
             async with Mavsdk(config) as mav:

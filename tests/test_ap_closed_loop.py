@@ -1,7 +1,7 @@
 """Closed loop, in process: the REAL MuJoCo plant (1 kHz) -> the REAL sensor models -> HIL message
 builders -> Estimator -> Controller (250 Hz, lockstep like PX4 SITL) -> rotor commands. Every figure
 is measured against the plant's ground truth (or, where stated, in the estimator's frame), never fed
-back. See tests/ap_harness.py for the loop.
+back. See tests/support/ap_harness.py for the loop.
 
 Flights (module fixtures, each simulated once):
 
@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+from support.ap_harness import ClosedLoop
 
-from ap_harness import ClosedLoop
 from atdm_sitl.autopilot.estimation import quaternion as quat
 from atdm_sitl.autopilot.interfaces import EstimatorOutput, Setpoint
 from atdm_sitl.sensors.gps import GpsConfig
@@ -51,8 +51,9 @@ class Profile:
         t = (est.time_us - self.t0_us) * 1e-6
         z = max(self.target[2], self.start[2] - self.climb * t)
         vz = -self.climb if z > self.target[2] else 0.0
-        return Setpoint(est.time_us, np.array([self.target[0], self.target[1], z]), np.array([np.nan, np.nan, vz]),
-                        self.yaw_rad)
+        return Setpoint(
+            est.time_us, np.array([self.target[0], self.target[1], z]), np.array([np.nan, np.nan, vz]), self.yaw_rad
+        )
 
 
 @dataclass
@@ -217,10 +218,15 @@ def test_hover_through_working_condition_2_stays_stable(flight):
 
 @pytest.fixture(scope="module", params=[0, 1], ids=["pid", "eso"])
 def still_air(request, vehicle):
-    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0,
-                    vertical_random_walk_m_rt_s=0.0)
-    loop = ClosedLoop(vehicle, seed=5, sensors=SensorsConfig(gps=gps),
-                      overrides={"ATDM_ESO_EN": float(request.param), "EKF2_REQ_GPS_H": 2.0})
+    gps = GpsConfig(
+        eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0, vertical_random_walk_m_rt_s=0.0
+    )
+    loop = ClosedLoop(
+        vehicle,
+        seed=5,
+        sensors=SensorsConfig(gps=gps),
+        overrides={"ATDM_ESO_EN": float(request.param), "EKF2_REQ_GPS_H": 2.0},
+    )
     _converge(loop, 6.0)
     loop.armed = True
     profile = Profile(loop.est, loop.params.get("MPC_TKO_SPEED"))
@@ -285,10 +291,12 @@ def test_commander_takeoff_land_and_auto_disarm(vehicle):
 
 
 def _elbow_step_deviation(vehicle, eso: int) -> tuple[float, float]:
-    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0,
-                    vertical_random_walk_m_rt_s=0.0)
-    loop = ClosedLoop(vehicle, seed=5, sensors=SensorsConfig(gps=gps),
-                      overrides={"ATDM_ESO_EN": float(eso), "EKF2_REQ_GPS_H": 2.0})
+    gps = GpsConfig(
+        eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0, vertical_random_walk_m_rt_s=0.0
+    )
+    loop = ClosedLoop(
+        vehicle, seed=5, sensors=SensorsConfig(gps=gps), overrides={"ATDM_ESO_EN": float(eso), "EKF2_REQ_GPS_H": 2.0}
+    )
     _converge(loop, 6.0)
     loop.armed = True
     profile = Profile(loop.est, loop.params.get("MPC_TKO_SPEED"))
@@ -314,8 +322,9 @@ def test_disturbance_observer_rejects_the_arms_elbow_step(vehicle):
 
 def _wc3_deviation(vehicle, variant: str) -> tuple[float, float, float, float]:
     gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2)
-    loop = ClosedLoop(vehicle, variant=variant, seed=5, sensors=SensorsConfig(gps=gps),
-                      overrides={"EKF2_REQ_GPS_H": 2.0})
+    loop = ClosedLoop(
+        vehicle, variant=variant, seed=5, sensors=SensorsConfig(gps=gps), overrides={"EKF2_REQ_GPS_H": 2.0}
+    )
     _converge(loop, 6.0)
     loop.armed = True
     profile = Profile(loop.est, loop.params.get("MPC_TKO_SPEED"))
@@ -325,7 +334,12 @@ def _wc3_deviation(vehicle, variant: str) -> tuple[float, float, float, float]:
     dev = np.linalg.norm(lg["est_pos"][ph.s] - profile.target, axis=1)
     half = len(dev) // 2
     assert loop.plant.warnings() == {}
-    return float(dev.max()), float(dev[:half].max()), float(dev[half:].max()), float(_tilt_deg(lg["truth_quat"][ph.s]).max())
+    return (
+        float(dev.max()),
+        float(dev[:half].max()),
+        float(dev[half:].max()),
+        float(_tilt_deg(lg["truth_quat"][ph.s]).max()),
+    )
 
 
 def test_working_condition_3_both_arms_stable_atdm_disturbs_less(vehicle):

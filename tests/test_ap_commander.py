@@ -12,6 +12,7 @@ import math
 
 import numpy as np
 import pytest
+from support.ap_follower import DT_US, ORIGIN, Follower
 
 from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot import mission as ms
@@ -20,7 +21,7 @@ from atdm_sitl.autopilot.interfaces import EstimatorHealth
 from atdm_sitl.autopilot.navigator import MissionState
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.autopilot.px4_modes import FlightMode
-from ap_follower import DT_US, ORIGIN, Follower
+
 
 def make():
     params = ParamStore(NAVIGATION_PARAMS)
@@ -99,8 +100,22 @@ def square_plan():
     items = []
     for seq, (n, e) in enumerate([(d, 0), (d, d), (0, d), (0, 0)]):
         lat, lon = ned_to_geo(ORIGIN.lat_deg, ORIGIN.lon_deg, n, e)
-        items.append(ms.MissionItem(seq, ms.FRAME_GLOBAL_RELATIVE_ALT_INT, ms.CMD_NAV_WAYPOINT, int(seq == 0), 1,
-                                    0.0, 1.0, 0.0, math.nan, round(lat * 1e7), round(lon * 1e7), 10.0))
+        items.append(
+            ms.MissionItem(
+                seq,
+                ms.FRAME_GLOBAL_RELATIVE_ALT_INT,
+                ms.CMD_NAV_WAYPOINT,
+                int(seq == 0),
+                1,
+                0.0,
+                1.0,
+                0.0,
+                math.nan,
+                round(lat * 1e7),
+                round(lon * 1e7),
+                10.0,
+            )
+        )
     items.insert(1, ms.MissionItem(1, ms.FRAME_MISSION, ms.CMD_DO_CHANGE_SPEED, 0, 1, 1.0, 4.0, -1, 0, 0, 0, 0))
     items = [ms.MissionItem(i, *(getattr(it, f) for f in ms.MissionItem.__slots__[1:])) for i, it in enumerate(items)]
     items.append(ms.MissionItem(len(items), ms.FRAME_MISSION, ms.CMD_NAV_RETURN_TO_LAUNCH, 0, 1, 0, 0, 0, 0, 0, 0, 0))
@@ -167,8 +182,17 @@ def test_reposition_moves_hold_target():
     commander, vehicle, _ = make()
     take_off_to_hold(commander, vehicle)
     lat, lon = ned_to_geo(ORIGIN.lat_deg, ORIGIN.lon_deg, 5.0, -5.0)
-    goto = cm.CommandRequest(cm.CMD_DO_REPOSITION, -1.0, 1.0, 0.0, math.nan, round(lat * 1e7), round(lon * 1e7),
-                             ORIGIN.alt_msl_m + 4.0, frame=6)
+    goto = cm.CommandRequest(
+        cm.CMD_DO_REPOSITION,
+        -1.0,
+        1.0,
+        0.0,
+        math.nan,
+        round(lat * 1e7),
+        round(lon * 1e7),
+        ORIGIN.alt_msl_m + 4.0,
+        frame=6,
+    )
     assert commander.handle_command(goto).result == cm.RESULT_ACCEPTED
     run(commander, vehicle, 15)
     assert vehicle.pos == pytest.approx([5.0, -5.0, -4.0], abs=0.05)
@@ -176,8 +200,9 @@ def test_reposition_moves_hold_target():
 
 def _quat_roll_pitch(roll_deg: float, pitch_deg: float) -> np.ndarray:
     r, p = math.radians(roll_deg) / 2, math.radians(pitch_deg) / 2
-    return np.array([math.cos(r) * math.cos(p), math.sin(r) * math.cos(p), math.cos(r) * math.sin(p),
-                     -math.sin(r) * math.sin(p)])
+    return np.array(
+        [math.cos(r) * math.cos(p), math.sin(r) * math.cos(p), math.cos(r) * math.sin(p), -math.sin(r) * math.sin(p)]
+    )
 
 
 def _hold(commander, vehicle, seconds, **estimate_fields):
@@ -188,11 +213,14 @@ def _hold(commander, vehicle, seconds, **estimate_fields):
         vehicle.t_us += DT_US
 
 
-@pytest.mark.parametrize("axis, roll_deg, pitch_deg, limit", [
-    ("roll", 76.0, 0.0, "FD_FAIL_R"),     # on its side: two feet and the body edge (76 deg)
-    ("roll", -180.0, 0.0, "FD_FAIL_R"),   # inverted
-    ("pitch", 0.0, -65.0, "FD_FAIL_P"),
-])
+@pytest.mark.parametrize(
+    "axis, roll_deg, pitch_deg, limit",
+    [
+        ("roll", 76.0, 0.0, "FD_FAIL_R"),  # on its side: two feet and the body edge (76 deg)
+        ("roll", -180.0, 0.0, "FD_FAIL_R"),  # inverted
+        ("pitch", 0.0, -65.0, "FD_FAIL_P"),
+    ],
+)
 def test_arming_refused_while_tilted_with_a_reason(axis, roll_deg, pitch_deg, limit):
     commander, vehicle, params = make()
     vehicle.converged = True
@@ -212,12 +240,16 @@ def test_arming_refused_while_tilted_with_a_reason(axis, roll_deg, pitch_deg, li
     assert arm(commander).result == cm.RESULT_ACCEPTED
 
 
-@pytest.mark.parametrize("moving", [
-    {"velocity_ned_m_s": np.array([0.0, 0.0, 0.6])},     # still falling / bouncing
-    {"velocity_ned_m_s": np.array([2.0, 0.0, 0.0])},     # sliding
-    {"angular_velocity_frd_rad_s": np.array([0.0, 0.8, 0.0])},  # tumbling
-    {"velocity_ned_m_s": np.array([np.nan, 0.0, 0.0])},  # no velocity at all
-], ids=["vertical", "horizontal", "rotating", "nan"])
+@pytest.mark.parametrize(
+    "moving",
+    [
+        {"velocity_ned_m_s": np.array([0.0, 0.0, 0.6])},  # still falling / bouncing
+        {"velocity_ned_m_s": np.array([2.0, 0.0, 0.0])},  # sliding
+        {"angular_velocity_frd_rad_s": np.array([0.0, 0.8, 0.0])},  # tumbling
+        {"velocity_ned_m_s": np.array([np.nan, 0.0, 0.0])},  # no velocity at all
+    ],
+    ids=["vertical", "horizontal", "rotating", "nan"],
+)
 def test_arming_refused_until_the_vehicle_has_been_at_rest(moving):
     commander, vehicle, params = make()
     vehicle.converged = True

@@ -25,8 +25,10 @@ def model(vehicle) -> VehicleModel:
 
 @pytest.fixture(scope="module")
 def allocator(model) -> Allocator:
-    return Allocator(effectiveness_matrix(model.rotor_positions_frd_m, model.rotor_directions,
-                                          model.moment_coefficient_m), model.max_thrust_n)
+    return Allocator(
+        effectiveness_matrix(model.rotor_positions_frd_m, model.rotor_directions, model.moment_coefficient_m),
+        model.max_thrust_n,
+    )
 
 
 def _store(**overrides: float) -> ParamStore:
@@ -36,10 +38,20 @@ def _store(**overrides: float) -> ParamStore:
     return store
 
 
-def _estimate(q=(1.0, 0.0, 0.0, 0.0), pos=(0.0, 0.0, -5.0), vel=(0.0, 0.0, 0.0), rate=(0.0, 0.0, 0.0),
-              t_us=1_000_000) -> EstimatorOutput:
-    return EstimatorOutput(t_us, np.array(pos, float), np.array(vel, float), np.array(q, float), np.array(rate, float),
-                           np.zeros(3), GeoOrigin(47.4, 8.5, 488.0), EstimatorHealth(*(True,) * 8), True)
+def _estimate(
+    q=(1.0, 0.0, 0.0, 0.0), pos=(0.0, 0.0, -5.0), vel=(0.0, 0.0, 0.0), rate=(0.0, 0.0, 0.0), t_us=1_000_000
+) -> EstimatorOutput:
+    return EstimatorOutput(
+        t_us,
+        np.array(pos, float),
+        np.array(vel, float),
+        np.array(q, float),
+        np.array(rate, float),
+        np.zeros(3),
+        GeoOrigin(47.4, 8.5, 488.0),
+        EstimatorHealth(*(True,) * 8),
+        True,
+    )
 
 
 def test_effectiveness_times_allocation_is_identity(allocator):

@@ -8,8 +8,8 @@ import math
 
 import numpy as np
 import pytest
+from support.ap_harness import ClosedLoop, decode_frame
 
-from ap_harness import ClosedLoop, decode_frame
 from atdm_sitl.autopilot import estimation
 from atdm_sitl.autopilot.estimation import quaternion as quat
 from atdm_sitl.autopilot.estimation.estimator import magnetic_declination_rad
@@ -47,16 +47,18 @@ def test_refuses_with_reasons_until_converged(ground_run):
     assert not any(converged[:first])
     assert all(r == "" for t, r in reasons if t > t_first)  # stays converged at rest
     h = loop.est.health
-    assert all((h.gyro_ok, h.accel_ok, h.mag_ok, h.baro_ok, h.gps_ok, h.attitude_ok, h.local_position_ok,
-                h.global_position_ok))
+    assert all(
+        (h.gyro_ok, h.accel_ok, h.mag_ok, h.baro_ok, h.gps_ok, h.attitude_ok, h.local_position_ok, h.global_position_ok)
+    )
 
 
 def test_tracks_truth_at_rest(ground_run):
     loop, _ = ground_run
     lg = loop.log.arrays()
     after_align = lg["time_s"] > 1.0
-    att_err = np.degrees([quat.rotation_angle_rad(a, b) for a, b in
-                          zip(lg["est_quat"][after_align], lg["truth_quat"][after_align])])
+    att_err = np.degrees(
+        [quat.rotation_angle_rad(a, b) for a, b in zip(lg["est_quat"][after_align], lg["truth_quat"][after_align])]
+    )
     assert att_err.max() < 2.0
     conv = lg["converged"]
     pos_err = np.linalg.norm(lg["est_pos"][conv] - lg["truth_pos_local"][conv], axis=1)
@@ -80,8 +82,9 @@ def test_origin_is_where_the_vehicle_stands(ground_run, vehicle):
 def test_declination_is_the_wmm_value_at_home(vehicle):
     env = vehicle.environment
     # WMM2025 at Zurich for 2026.0: about 3.5 deg east (NOAA's calculator gives 3 deg 33').
-    assert math.degrees(magnetic_declination_rad(env.home_lat_deg, env.home_lon_deg, env.home_alt_m)) == \
-        pytest.approx(3.55, abs=0.1)
+    assert math.degrees(magnetic_declination_rad(env.home_lat_deg, env.home_lon_deg, env.home_alt_m)) == pytest.approx(
+        3.55, abs=0.1
+    )
 
 
 def test_without_gps_the_estimator_never_converges(vehicle):
@@ -92,8 +95,18 @@ def test_without_gps_the_estimator_never_converges(vehicle):
     for _ in range(int(3.0 / loop.dt_s)):
         truth = loop.plant.truth()
         f = decode_frame(loop.sensors.sample(truth))
-        last = est.update(SensorFrame(f.time_us, f.accel_frd_m_s2, f.gyro_frd_rad_s, f.mag_frd_gauss,
-                                      f.baro_pressure_hpa, f.baro_temperature_c, f.baro_pressure_alt_m, None))
+        last = est.update(
+            SensorFrame(
+                f.time_us,
+                f.accel_frd_m_s2,
+                f.gyro_frd_rad_s,
+                f.mag_frd_gauss,
+                f.baro_pressure_hpa,
+                f.baro_temperature_c,
+                f.baro_pressure_alt_m,
+                None,
+            )
+        )
         loop.plant.step(loop.steps_per_tick)
     assert last is not None and not last.converged
     assert last.health.attitude_ok and not last.health.local_position_ok
@@ -175,8 +188,9 @@ def _synthetic_run(vehicle, delay_ms: float) -> tuple[float, float]:
             xm, vm, _ = truth(t_us - lag_us)
             lat, lon = ned_to_geo(env.home_lat_deg, env.home_lon_deg, xm, 0.0)
             gps = GpsSample(t_us, lat, lon, env.home_alt_m, np.array([vm, 0.0, 0.0]), 0.8, 1.2, 3, 12)
-        frame = SensorFrame(t_us, np.array([a, 0.0, -g]), np.zeros(3), field if k % 2 == 0 else None,
-                            955.7, 11.8, env.home_alt_m, gps)
+        frame = SensorFrame(
+            t_us, np.array([a, 0.0, -g]), np.zeros(3), field if k % 2 == 0 else None, 955.7, 11.8, env.home_alt_m, gps
+        )
         out = est.update(frame)
         if t_us > 7.0e6:
             errors_p.append(abs(out.position_ned_m[0] - x))
@@ -238,7 +252,7 @@ def test_compiled_covariance_prediction_is_the_dense_product():
     ptr, col = ekf._nz_ptr, ekf._nz_col
     covered = np.zeros((15, 15), dtype=bool)
     for i in range(15):
-        covered[i, col[ptr[i]:ptr[i + 1]]] = True
+        covered[i, col[ptr[i] : ptr[i + 1]]] = True
     assert not np.any((phi != 0) & ~covered)
     expected = phi @ p0 @ phi.T + np.diag(ekf._q_diag)
     np.testing.assert_allclose(ekf.covariance, 0.5 * (expected + expected.T), rtol=1e-12, atol=1e-12)

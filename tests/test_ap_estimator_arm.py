@@ -1,6 +1,6 @@
 """The embedded estimator's accuracy against TRUTH while hovering with the arm reaching out (the
 aerial grasp's pose), in still air: the real MuJoCo plant and sensor models, estimator and controller
-in process (tests/ap_harness.py); truth is only compared with, never fed back.
+in process (tests/support/ap_harness.py); truth is only compared with, never fed back.
 
 Seed 0 is the IMU noise realisation whose accelerometer bias walks ~0.07 m/s^2 vertically within a
 minute: with the filter's bias random walk at PX4's 0.003 (30x slower than the simulated sensor's),
@@ -22,8 +22,8 @@ import math
 
 import numpy as np
 import pytest
+from support.ap_harness import ClosedLoop
 
-from ap_harness import ClosedLoop
 from atdm_sitl.autopilot.interfaces import Setpoint
 from atdm_sitl.frames import quat_wxyz_to_matrix
 from atdm_sitl.scenarios.scenario import load_scenario
@@ -54,7 +54,7 @@ def _reach_hover(vehicle, sensors: SensorsConfig, overrides: dict[str, float]):
     ground = len(loop.log.time_s) - 1
     loop.armed = True
     target = loop.est.position_ned_m + np.array([0.0, 0.0, -HOVER_M])
-    setpoint = lambda est: Setpoint(est.time_us, target)  # noqa: E731
+    setpoint = lambda est: Setpoint(est.time_us, target)
     loop.run(8.0, setpoint)
     loop.plant.set_arm_targets(REACH_RAD)
     loop.run(5.0, setpoint)
@@ -68,8 +68,9 @@ def _reach_hover(vehicle, sensors: SensorsConfig, overrides: dict[str, float]):
 def reach_hover(vehicle):
     # GPS without random walk (white noise only, converged from power-on), as the still-air tests;
     # the default height reference (baro, GPS height fused with its offset estimated).
-    gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0,
-                    vertical_random_walk_m_rt_s=0.0)
+    gps = GpsConfig(
+        eph_initial_m=0.8, epv_initial_m=1.2, horizontal_random_walk_m_rt_s=0.0, vertical_random_walk_m_rt_s=0.0
+    )
     return _reach_hover(vehicle, SensorsConfig(gps=gps), {})
 
 

@@ -8,9 +8,9 @@ import socket
 import time
 
 import pytest
+from support.ap_follower import Follower
 
-from ap_follower import Follower
-from atdm_sitl.autopilot.commander import CommandRequest, Commander
+from atdm_sitl.autopilot.commander import Commander, CommandRequest
 from atdm_sitl.autopilot.ground_link import API_BASE_PORT, CAPABILITIES, GCS_BASE_PORT, GroundLink
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
@@ -136,8 +136,11 @@ def test_sys_status_health_follows_the_estimate_and_goes_stale_without_sensors()
     vehicle.converged = True
     api = Gcs(API_BASE_PORT + instance)
     with GroundLink(instance, commander, params):
-        healthy = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_GPS | \
-            mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        healthy = (
+            mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | mavlink.MAV_SYS_STATUS_SENSOR_GPS
+            | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        )
         end = time.monotonic() + 3.0
         status = None
         while time.monotonic() < end:  # a live flight core: steps keep the sim clock moving
@@ -182,7 +185,7 @@ def test_heartbeat_every_simulated_second_when_faster_than_real_time():
             commander.step(vehicle.estimate())
             wall[0] += DT_US_STEP * 1e-6 / 20.0
             gl.tick(wall[0])
-        while (msgs := api.recv(0.2)):
+        while msgs := api.recv(0.2):
             beats += [m for m in msgs if m.get_type() == "HEARTBEAT"]
         assert 5 <= len(beats) <= 7, len(beats)  # the first, then one per simulated second
         n = len(beats)
@@ -190,7 +193,7 @@ def test_heartbeat_every_simulated_second_when_faster_than_real_time():
         vehicle.t_us += DT_US_STEP
         commander.step(vehicle.estimate())
         gl.tick(wall[0] + 0.001)
-        while (msgs := api.recv(0.2)):
+        while msgs := api.recv(0.2):
             beats += [m for m in msgs if m.get_type() == "HEARTBEAT"]
         assert ack.result == 0 and len(beats) == n + 1 and beats[-1].custom_mode != beats[0].custom_mode
     finally:

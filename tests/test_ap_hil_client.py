@@ -9,8 +9,8 @@ import time
 
 import numpy as np
 import pytest
+from support.ap_follower import GOOD, ORIGIN
 
-from ap_follower import GOOD, ORIGIN
 from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot.app import AutopilotApp
 from atdm_sitl.autopilot.hil_client import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, HilClient
@@ -21,15 +21,43 @@ from atdm_sitl.mavlink.hil_server import HilServer
 
 def hil_sensor(time_us, fields):
     return mavlink.MAVLink_hil_sensor_message(
-        time_usec=time_us, xacc=0.1, yacc=-0.2, zacc=-9.8, xgyro=0.01, ygyro=0.02, zgyro=-0.03,
-        xmag=0.21, ymag=0.02, zmag=0.43, abs_pressure=955.5, diff_pressure=0.0, pressure_alt=488.2,
-        temperature=21.5, fields_updated=fields, id=0)
+        time_usec=time_us,
+        xacc=0.1,
+        yacc=-0.2,
+        zacc=-9.8,
+        xgyro=0.01,
+        ygyro=0.02,
+        zgyro=-0.03,
+        xmag=0.21,
+        ymag=0.02,
+        zmag=0.43,
+        abs_pressure=955.5,
+        diff_pressure=0.0,
+        pressure_alt=488.2,
+        temperature=21.5,
+        fields_updated=fields,
+        id=0,
+    )
 
 
 def hil_gps(time_us):
     return mavlink.MAVLink_hil_gps_message(
-        time_usec=time_us, fix_type=3, lat=473977420, lon=85455940, alt=488000, eph=150, epv=250, vel=100,
-        vn=100, ve=-50, vd=10, cog=0, satellites_visible=12, id=0, yaw=0)
+        time_usec=time_us,
+        fix_type=3,
+        lat=473977420,
+        lon=85455940,
+        alt=488000,
+        eph=150,
+        epv=250,
+        vel=100,
+        vn=100,
+        ve=-50,
+        vd=10,
+        cog=0,
+        satellites_visible=12,
+        id=0,
+        yaw=0,
+    )
 
 
 def pump(server: HilServer, codec: MavCodec, timeout_s: float = 2.0, want: str | None = None):
@@ -60,8 +88,12 @@ def test_handshake_decoding_and_replies(server):
     assert (hello[1].param1, hello[1].param2) == (115.0, 5000.0)
 
     all_fields = FIELDS_ACCEL | FIELDS_GYRO | FIELDS_MAG | FIELDS_BARO
-    server.send(sim.encode(hil_sensor(4000, all_fields)) + sim.encode(hil_gps(4000))
-                + sim.encode(hil_sensor(8000, FIELDS_ACCEL | FIELDS_GYRO | 512)), 1.0)
+    server.send(
+        sim.encode(hil_sensor(4000, all_fields))
+        + sim.encode(hil_gps(4000))
+        + sim.encode(hil_sensor(8000, FIELDS_ACCEL | FIELDS_GYRO | 512)),
+        1.0,
+    )
     frames = []
     end = time.monotonic() + 2.0
     while len(frames) < 2 and time.monotonic() < end:
@@ -127,8 +159,17 @@ class StillEstimator:
 
     def update(self, frame, *, defer_filter: bool = False) -> EstimatorOutput:
         self.updates += 1
-        return EstimatorOutput(frame.time_us, np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3),
-                               np.zeros(3), ORIGIN, GOOD, True)
+        return EstimatorOutput(
+            frame.time_us,
+            np.zeros(3),
+            np.zeros(3),
+            np.array([1.0, 0, 0, 0]),
+            np.zeros(3),
+            np.zeros(3),
+            ORIGIN,
+            GOOD,
+            True,
+        )
 
     def complete(self) -> None:
         pass
@@ -156,7 +197,7 @@ def test_app_replies_before_the_fusion_step_and_the_commander_which_run_after_it
     app = AutopilotApp(vehicle, instance=42, estimator_factory=LoggingEstimator, controller_factory=ConstantController)
     real_step = app.commander.step
     monkeypatch.setattr(app.commander, "step", lambda est: log.append(("commander", est.time_us)) or real_step(est))
-    frame = lambda t: SensorFrame(t, np.array([0.0, 0.0, -9.81]), np.zeros(3))  # noqa: E731
+    frame = lambda t: SensorFrame(t, np.array([0.0, 0.0, -9.81]), np.zeros(3))
 
     out, armed = app.step(frame(4000))
     assert not armed and not out.motors.any()  # nothing commanded yet: disarmed, zeros
@@ -218,23 +259,36 @@ def test_app_runs_the_attitude_loops_before_the_reply_and_the_position_loops_aft
     app = AutopilotApp(vehicle, instance=43, estimator_factory=StillEstimator, controller_factory=LoggingController)
     real_step = app.commander.step
     monkeypatch.setattr(app.commander, "step", lambda est: log.append(("commander", est.time_us)) or real_step(est))
-    frame = lambda t: SensorFrame(t, np.array([0.0, 0.0, -9.81]), np.zeros(3))  # noqa: E731
+    frame = lambda t: SensorFrame(t, np.array([0.0, 0.0, -9.81]), np.zeros(3))
     assert app.params.set("LNDMC_TRIG_TIME", 0.1)
     for t in range(4000, 4000 * 11, 4000):  # disarmed: 40 ms at rest, so the commander may arm
         app.step(frame(t))
         app.after_reply()
     assert all(entry[0] == "commander" for entry in log)
     log.clear()
-    assert app.commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result \
+    assert (
+        app.commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result
         == cm.RESULT_ACCEPTED
+    )
     for t in (44000, 48000, 56000):  # a dropped frame at 52 ms: the position loop gets its 8 ms
         out, armed = app.step(frame(t))
         assert armed and out.motors[0] == pytest.approx(0.3)
         log.append(("reply", t))
         app.after_reply()
-    assert log == [("reset",), ("update", 44000), ("reply", 44000), ("commander", 44000),
-                   ("attitude", 48000), ("reply", 48000), ("commander", 48000), ("position", 48000, 4000),
-                   ("attitude", 56000), ("reply", 56000), ("commander", 56000), ("position", 56000, 8000)]
+    assert log == [
+        ("reset",),
+        ("update", 44000),
+        ("reply", 44000),
+        ("commander", 44000),
+        ("attitude", 48000),
+        ("reply", 48000),
+        ("commander", 48000),
+        ("position", 48000, 4000),
+        ("attitude", 56000),
+        ("reply", 56000),
+        ("commander", 56000),
+        ("position", 56000, 8000),
+    ]
 
 
 def test_app_replies_once_per_sensor_with_its_time_and_restarts_on_clock_reset(server, vehicle):
@@ -255,12 +309,19 @@ def test_app_replies_once_per_sensor_with_its_time_and_restarts_on_clock_reset(s
         replies = []
         for i, t in enumerate(times):
             if i == 12:
-                assert app.commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result \
+                assert (
+                    app.commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result
                     == cm.RESULT_ACCEPTED
-                app.commander.handle_command(cm.CommandRequest(cm.CMD_DO_SET_ACTUATOR, 0.25, math.nan, math.nan,
-                                                               math.nan, math.nan, math.nan, 0.0))
+                )
+                app.commander.handle_command(
+                    cm.CommandRequest(
+                        cm.CMD_DO_SET_ACTUATOR, 0.25, math.nan, math.nan, math.nan, math.nan, math.nan, 0.0
+                    )
+                )
             server.send(sim.encode(hil_sensor(t, FIELDS_ACCEL | FIELDS_GYRO)), 1.0)
-            got = [m for m in pump(server, sim, want="HIL_ACTUATOR_CONTROLS") if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+            got = [
+                m for m in pump(server, sim, want="HIL_ACTUATOR_CONTROLS") if m.get_type() == "HIL_ACTUATOR_CONTROLS"
+            ]
             assert len(got) == 1  # exactly one reply per sensor frame (lockstep)
             replies.append(got[0])
         assert [r.time_usec for r in replies] == times
@@ -290,9 +351,16 @@ def test_ground_truth_skipped_split_frames_and_batched_replies(server):
     client = HilClient(0, port=server.port)
     assert client.connect(time.monotonic() + 2.0) and server.accept(2.0)
     pump(server, sim, want="COMMAND_LONG")
-    truth = VehicleTruth(time_us=4000, position_ned_m=np.zeros(3), velocity_ned_m_s=np.zeros(3),
-                         acceleration_ned_m_s2=np.zeros(3), quat_ned_frd=np.array([1.0, 0, 0, 0]),
-                         angular_velocity_frd_rad_s=np.zeros(3), specific_force_frd_m_s2=np.zeros(3), on_ground=True)
+    truth = VehicleTruth(
+        time_us=4000,
+        position_ned_m=np.zeros(3),
+        velocity_ned_m_s=np.zeros(3),
+        acceleration_ned_m_s2=np.zeros(3),
+        quat_ned_frd=np.array([1.0, 0, 0, 0]),
+        angular_velocity_frd_rad_s=np.zeros(3),
+        specific_force_frd_m_s2=np.zeros(3),
+        on_ground=True,
+    )
     gt = sim.encode(hm.hil_state_quaternion(truth, Geodetic(47.4, 8.5, 488.0)))
     imu1 = hil_sensor(4000, FIELDS_ACCEL | FIELDS_GYRO)
     imu1.id = 1
@@ -343,5 +411,10 @@ def test_reply_values_clip_as_the_pymavlink_message_does():
                 assert values[:2] == (msg.time_usec, msg.flags) and values[-1] == msg.mode
                 got, want = values[2:-1], list(msg.controls)
                 assert len(got) == len(want) == hc.CONTROL_CHANNELS
-                assert all(g == w and math.copysign(1.0, g) == math.copysign(1.0, w) for g, w in zip(got, want)), \
-                    (motors, aux, armed, got, want)
+                assert all(g == w and math.copysign(1.0, g) == math.copysign(1.0, w) for g, w in zip(got, want)), (
+                    motors,
+                    aux,
+                    armed,
+                    got,
+                    want,
+                )

@@ -2,7 +2,7 @@
 health, arming refusal with a reason, parameters, mission upload/download/clear, and a mission
 flown end to end by the commander/navigator.
 
-The flight dynamics are replaced at the lowest seam by an ideal setpoint follower (tests/ap_follower.py)
+The flight dynamics are replaced at the lowest seam by an ideal setpoint follower (tests/support/ap_follower.py)
 stepping the real Commander in a thread; the ground link runs in its own thread, as in the app.
 Each test uses its own instance number (UDP 14540+N) so tests never share ports.
 """
@@ -13,8 +13,8 @@ import asyncio
 import math
 
 import pytest
+from support.ap_follower import ORIGIN, FlightCoreThread, Follower
 
-from ap_follower import ORIGIN, FlightCoreThread, Follower
 from atdm_sitl.autopilot.commander import Commander
 from atdm_sitl.autopilot.geo import ned_to_geo
 from atdm_sitl.autopilot.ground_link import API_BASE_PORT, GroundLink
@@ -60,6 +60,7 @@ async def first_value(gen, predicate=lambda v: True, timeout_s: float = 10.0):
         async for value in gen:
             if predicate(value):
                 return value
+
     return await asyncio.wait_for(scan(), timeout_s)
 
 
@@ -88,8 +89,9 @@ def test_connect_health_arming_refused_then_takeoff_land_disarm():
             assert health.is_gyrometer_calibration_ok and not health.is_armable
             assert not health.is_global_position_ok
             # Subscribe before arming: the STATUSTEXT comes with the refusal.
-            text_task = asyncio.create_task(first_value(telemetry.subscribe_status_text(),
-                                                        lambda t: "Arming denied" in t.text))
+            text_task = asyncio.create_task(
+                first_value(telemetry.subscribe_status_text(), lambda t: "Arming denied" in t.text)
+            )
             await asyncio.sleep(0.5)
             with pytest.raises(ActionError) as refused:
                 await action.arm()
@@ -107,8 +109,9 @@ def test_connect_health_arming_refused_then_takeoff_land_disarm():
             # (2.5 m at 3x real time) can fall between two of them: ask for 10 Hz, as a ground station
             # watching a short state does (SET_MESSAGE_INTERVAL on EXTENDED_SYS_STATE).
             await telemetry.set_rate_landed_state(10.0)
-            taking_off = asyncio.create_task(first_value(telemetry.subscribe_landed_state(),
-                                                         lambda s: s == LandedState.TAKING_OFF))
+            taking_off = asyncio.create_task(
+                first_value(telemetry.subscribe_landed_state(), lambda s: s == LandedState.TAKING_OFF)
+            )
             await asyncio.sleep(0.3)
             await action.takeoff()
             await taking_off
@@ -159,9 +162,18 @@ def square_items(side_m: float = 20.0, alt_m: float = 10.0):
     items = []
     for n, e in [(side_m, 0.0), (side_m, side_m), (0.0, side_m), (0.0, 0.0)]:
         lat, lon = ned_to_geo(ORIGIN.lat_deg, ORIGIN.lon_deg, n, e)
-        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=alt_m, speed_m_s=5.0,
-                                 is_fly_through=False, acceptance_radius_m=1.0, loiter_time_s=0.0,
-                                 yaw_deg=math.nan))
+        items.append(
+            MissionItem(
+                latitude_deg=lat,
+                longitude_deg=lon,
+                relative_altitude_m=alt_m,
+                speed_m_s=5.0,
+                is_fly_through=False,
+                acceptance_radius_m=1.0,
+                loiter_time_s=0.0,
+                yaw_deg=math.nan,
+            )
+        )
     return items
 
 
@@ -231,8 +243,10 @@ def test_offboard_position_then_body_velocity():
             await offboard.set_position_ned(PositionNedYaw(2.0, 1.0, -3.0, 90.0))
             await offboard.start()
             await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.OFFBOARD)
-            await first_value(telemetry.subscribe_position_velocity_ned(),
-                              lambda pv: abs(pv.position.down_m + 3.0) < 0.1 and abs(pv.position.north_m - 2.0) < 0.1)
+            await first_value(
+                telemetry.subscribe_position_velocity_ned(),
+                lambda pv: abs(pv.position.down_m + 3.0) < 0.1 and abs(pv.position.north_m - 2.0) < 0.1,
+            )
             assert await first_value(telemetry.subscribe_in_air())
             heading = await first_value(telemetry.subscribe_heading())
             assert heading.heading_deg == pytest.approx(90.0, abs=1.0)
@@ -273,11 +287,15 @@ def test_posctl_sticks_take_off_fly_forward_hold_and_land():
                 await first_value(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 3.0)
                 assert await first_value(telemetry.subscribe_in_air())
                 sticks[2], sticks[0] = 0.5, 1.0  # hold altitude, full forward (heading north)
-                pv = await first_value(telemetry.subscribe_position_velocity_ned(), lambda pv: pv.velocity.north_m_s > 4.0)
+                pv = await first_value(
+                    telemetry.subscribe_position_velocity_ned(), lambda pv: pv.velocity.north_m_s > 4.0
+                )
                 assert abs(pv.velocity.down_m_s) < 0.2
                 sticks[0] = 0.0  # centred: stop and hold
-                await first_value(telemetry.subscribe_position_velocity_ned(),
-                                  lambda pv: math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s) < 0.05)
+                await first_value(
+                    telemetry.subscribe_position_velocity_ned(),
+                    lambda pv: math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s) < 0.05,
+                )
                 sticks[2] = 0.1  # throttle down: descend, touch down, auto-disarm
                 await first_value(telemetry.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 30)
                 await first_value(telemetry.subscribe_armed(), lambda a: not a, 30)
@@ -300,9 +318,14 @@ def test_goto_location_then_return_to_launch():
             await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 20)
             lat, lon = ned_to_geo(ORIGIN.lat_deg, ORIGIN.lon_deg, 8.0, -6.0)
             await action.goto_location(lat, lon, ORIGIN.alt_msl_m + 5.0, 0.0)
-            await first_value(telemetry.subscribe_position_velocity_ned(),
-                              lambda pv: math.hypot(pv.position.north_m - 8.0, pv.position.east_m + 6.0) < 0.1
-                              and abs(pv.position.down_m + 5.0) < 0.1, 30)
+            await first_value(
+                telemetry.subscribe_position_velocity_ned(),
+                lambda pv: (
+                    math.hypot(pv.position.north_m - 8.0, pv.position.east_m + 6.0) < 0.1
+                    and abs(pv.position.down_m + 5.0) < 0.1
+                ),
+                30,
+            )
             await action.return_to_launch()
             await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.RETURN_TO_LAUNCH)
             await first_value(telemetry.subscribe_armed(), lambda a: not a, 60)

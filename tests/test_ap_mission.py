@@ -23,17 +23,36 @@ def from_gcs(msg):
 
 def wp(seq, lat, lon, alt, hold=0.0, radius=1.0, yaw=math.nan):
     return mavlink.MAVLink_mission_item_int_message(
-        SYS, COMP, seq, ms.FRAME_GLOBAL_RELATIVE_ALT_INT, ms.CMD_NAV_WAYPOINT, int(seq == 0), 1,
-        hold, radius, 0.0, yaw, int(round(lat * 1e7)), int(round(lon * 1e7)), alt, 0)
+        SYS,
+        COMP,
+        seq,
+        ms.FRAME_GLOBAL_RELATIVE_ALT_INT,
+        ms.CMD_NAV_WAYPOINT,
+        int(seq == 0),
+        1,
+        hold,
+        radius,
+        0.0,
+        yaw,
+        int(round(lat * 1e7)),
+        int(round(lon * 1e7)),
+        alt,
+        0,
+    )
 
 
 def square_plus_rtl():
     lat0, lon0 = 47.397742, 8.545594
     d = 20.0 / 111_320.0
-    items = [wp(i, lat0 + dy * d, lon0 + dx * d / math.cos(math.radians(lat0)), 10.0, hold=0.5)
-             for i, (dy, dx) in enumerate([(1, 0), (1, 1), (0, 1), (0, 0)])]
-    items.append(mavlink.MAVLink_mission_item_int_message(
-        SYS, COMP, 4, ms.FRAME_MISSION, ms.CMD_NAV_RETURN_TO_LAUNCH, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0))
+    items = [
+        wp(i, lat0 + dy * d, lon0 + dx * d / math.cos(math.radians(lat0)), 10.0, hold=0.5)
+        for i, (dy, dx) in enumerate([(1, 0), (1, 1), (0, 1), (0, 0)])
+    ]
+    items.append(
+        mavlink.MAVLink_mission_item_int_message(
+            SYS, COMP, 4, ms.FRAME_MISSION, ms.CMD_NAV_RETURN_TO_LAUNCH, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     return items
 
 

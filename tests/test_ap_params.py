@@ -22,7 +22,14 @@ from atdm_sitl.autopilot.params import (
 def test_navigation_params_have_px4_defaults_where_px4_has_them():
     store = ParamStore(NAVIGATION_PARAMS)
     assert store.get("MIS_TAKEOFF_ALT") == 2.5
-    for name in ("RTL_RETURN_ALT", "MPC_XY_CRUISE", "MPC_Z_VEL_MAX_UP", "MPC_LAND_SPEED", "COM_DISARM_LAND", "NAV_ACC_RAD"):
+    for name in (
+        "RTL_RETURN_ALT",
+        "MPC_XY_CRUISE",
+        "MPC_Z_VEL_MAX_UP",
+        "MPC_LAND_SPEED",
+        "COM_DISARM_LAND",
+        "NAV_ACC_RAD",
+    ):
         assert name in store.names()
 
 
@@ -39,7 +46,10 @@ def test_set_checks_range_and_bumps_version():
 
 
 def test_contributed_specs_and_duplicates():
-    extra = (ParamSpec("MC_ROLL_P", 6.5, min_value=0.0), ParamSpec("MC_AIRMODE", 0, kind="int", min_value=0, max_value=2))
+    extra = (
+        ParamSpec("MC_ROLL_P", 6.5, min_value=0.0),
+        ParamSpec("MC_AIRMODE", 0, kind="int", min_value=0, max_value=2),
+    )
     store = ParamStore(NAVIGATION_PARAMS + extra)
     assert store.count == len(NAVIGATION_PARAMS) + 2
     wire = store.wire("MC_AIRMODE")

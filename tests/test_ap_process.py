@@ -6,11 +6,11 @@ from __future__ import annotations
 import logging
 
 import pytest
+from test_ap_acceptance import _has_controller
+from test_ap_ground_link import Gcs
 
 from atdm_sitl.autopilot.ground_link import API_BASE_PORT
 from atdm_sitl.autopilot.process import EmbeddedAutopilotProcess
-from test_ap_acceptance import _has_controller
-from test_ap_ground_link import Gcs
 
 
 @pytest.mark.skipif(not _has_controller(), reason="needs atdm_sitl.autopilot.estimation and .control")

@@ -11,9 +11,26 @@ from click.testing import CliRunner
 
 from atdm_sitl.cli import main
 
-EXPECTED = {"mj_step", "plant_step", "hil_echo", "hil_over_mj_step", "hil_floor", "sitl_embedded", "wc1_both_arms", "wc1_sweep",
-            "can_round_trip", "can_devices_step", "recording_overhead", "tick_mj_step_x4", "tick_plant_step",
-            "tick_truth", "tick_sensors", "tick_encode", "tick_decode", "tick_actuate"}
+EXPECTED = {
+    "mj_step",
+    "plant_step",
+    "hil_echo",
+    "hil_over_mj_step",
+    "hil_floor",
+    "sitl_embedded",
+    "wc1_both_arms",
+    "wc1_sweep",
+    "can_round_trip",
+    "can_devices_step",
+    "recording_overhead",
+    "tick_mj_step_x4",
+    "tick_plant_step",
+    "tick_truth",
+    "tick_sensors",
+    "tick_encode",
+    "tick_decode",
+    "tick_actuate",
+}
 TARGETS = {"hil_echo": 40.0, "hil_over_mj_step": 3.0, "sitl_embedded": 20.0, "wc1_both_arms": 2.0, "wc1_sweep": 30.0}
 
 
@@ -27,7 +44,7 @@ def test_bench_quick_json_reports_every_figure_with_its_target():
     for name, f in figures.items():
         assert set(f) >= {"name", "what", "value", "unit", "target", "target_kind", "met", "ratio"}, name
         assert f["name"] == name and f["what"] and f["unit"]
-        assert math.isfinite(f["value"]) and f["value"] > 0 or name == "recording_overhead", (name, f)
+        assert (math.isfinite(f["value"]) and f["value"] > 0) or name == "recording_overhead", (name, f)
         if f["target"] is not None:
             assert f["met"] in (True, False) and f["ratio"] == f["value"] / f["target"], (name, f)
     for name, target in TARGETS.items():

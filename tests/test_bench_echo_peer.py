@@ -1,15 +1,15 @@
-"""The benchmark's echo peer (atdm_sitl.bench.EchoFlightStack), sans I/O against the real plant,
+"""The benchmark's echo peer (bench/harness.py: EchoFlightStack), sans I/O against the real plant,
 sensors and codec: it speaks valid MAVLink back and really keeps the vehicle hovering."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from atdm_sitl import bench
 from atdm_sitl.mavlink import hil_messages as hm
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.sim.arm_channels import ArmChannelMap
+from bench import harness as bench
 
 
 def test_handshake_is_px4s_heartbeat_and_ground_truth_request(vehicle):
@@ -39,8 +39,10 @@ def test_echo_peer_replies_to_every_sensor_frame_and_holds_a_hover(vehicle):
         frame = sensors.sample(truth)
         out = tx.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
         if k % 5:  # ~HIL_STATE_QUATERNION at 5 ms against 4 ms ticks
-            out += tx.encode_values(hm.HIL_STATE_QUATERNION,
-                                    hm.hil_state_quaternion_values(truth, sensors.geodetic.linear(truth.position_ned_m)))
+            out += tx.encode_values(
+                hm.HIL_STATE_QUATERNION,
+                hm.hil_state_quaternion_values(truth, sensors.geodetic.linear(truth.position_ned_m)),
+            )
         (reply,) = rx.decode(stack.feed(out[:17]) + stack.feed(out[17:]))  # a frame split across reads
         stack.settle()
         assert reply.get_type() == "HIL_ACTUATOR_CONTROLS" and reply.time_usec == truth.time_us

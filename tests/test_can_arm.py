@@ -20,13 +20,21 @@ def test_transmission_round_trip_and_jacobian(vehicle):
     tr = Transmission.from_vehicle(vehicle)
     rng = np.random.default_rng(0)
     for _ in range(200):
-        q = np.array([rng.uniform(tr.reachable_lower_rad[0], tr.reachable_upper_rad[0]),
-                      rng.uniform(-0.78, 0.78), rng.uniform(0.01, 0.78), rng.uniform(-3, 3), rng.uniform(0, 1)])
+        q = np.array(
+            [
+                rng.uniform(tr.reachable_lower_rad[0], tr.reachable_upper_rad[0]),
+                rng.uniform(-0.78, 0.78),
+                rng.uniform(0.01, 0.78),
+                rng.uniform(-3, 3),
+                rng.uniform(0, 1),
+            ]
+        )
         assert np.allclose(tr.joint_angles(tr.capstan_angles(q)), q, atol=1e-9)
         J = tr.jacobian(q)
         eps = 1e-6
-        num = np.column_stack([(tr.capstan_angles(q + eps * e) - tr.capstan_angles(q - eps * e)) / (2 * eps)
-                               for e in np.eye(5)])
+        num = np.column_stack(
+            [(tr.capstan_angles(q + eps * e) - tr.capstan_angles(q - eps * e)) / (2 * eps) for e in np.eye(5)]
+        )
         assert np.allclose(J, num, atol=1e-5)
 
 
@@ -70,8 +78,15 @@ def test_closed_loop_tracks_a_joint_trajectory(vehicle):
         errs, t = [], 0.0
         # Joint rates stay within the drives' 6000 rpm: th1 <= 0.47 rad/s through the elbow's 37:1 tendon.
         while t < 3.0:
-            q = np.array([0.2 * math.sin(2 * math.pi * t / 4.0), 0.2 * math.sin(2 * math.pi * t / 3.0),
-                          0.2 + 0.1 * math.sin(2 * math.pi * t / 3.0), 0.0, 0.0])
+            q = np.array(
+                [
+                    0.2 * math.sin(2 * math.pi * t / 4.0),
+                    0.2 * math.sin(2 * math.pi * t / 3.0),
+                    0.2 + 0.1 * math.sin(2 * math.pi * t / 3.0),
+                    0.0,
+                    0.0,
+                ]
+            )
             st = arm.command(q)
             t = (rig.now_ns - t0) / 1e9
             if t > 1.0:

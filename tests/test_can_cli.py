@@ -7,14 +7,19 @@ import threading
 
 from click.testing import CliRunner
 
-from atdm_sitl.cli import main
 from atdm_sitl.can.serve import CanSimulator
+from atdm_sitl.cli import main
 
 
 def test_help_on_every_can_command():
     r = CliRunner()
-    for args in (["can", "--help"], ["can", "monitor", "--help"], ["can", "send", "--help"],
-                 ["can", "bus-load", "--help"], ["can", "serve", "--help"]):
+    for args in (
+        ["can", "--help"],
+        ["can", "monitor", "--help"],
+        ["can", "send", "--help"],
+        ["can", "bus-load", "--help"],
+        ["can", "serve", "--help"],
+    ):
         res = r.invoke(main, args)
         assert res.exit_code == 0, res.output
 
@@ -51,6 +56,7 @@ def test_send_and_monitor_against_a_running_simulator(vehicle):
             b.send(can.Message(arbitration_id=1, data=b"\x53", is_extended_id=False))
             time.sleep(0.3)
             b.shutdown()
+
         th = threading.Thread(target=poke)
         th.start()
         res = r.invoke(main, ["can", "monitor", "--port", port, "--count", "2", "--duration", "8"])

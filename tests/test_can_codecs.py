@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
 from atdm_sitl.can import bitstuff as bs
 from atdm_sitl.can import dynamixel_codec as dc
@@ -48,7 +49,7 @@ def test_cvp_worked_frame():
 
 
 def test_no_reply_set_is_the_three_setpoints():
-    assert ic.NO_REPLY_COMMANDS == {0x08, 0x09, 0x0A}
+    assert {0x08, 0x09, 0x0A} == ic.NO_REPLY_COMMANDS
     with pytest.raises(ic.InnfosDecodeError):
         ic.decode_reply(bytes.fromhex("0A 3C 00 00 00"))
 
@@ -82,7 +83,7 @@ def test_out_of_range_is_an_error_not_a_wrap():
 @given(st.floats(-127.99, 127.99))
 def test_position_round_trip(x):
     req = ic.decode_request(ic.make_position(x))
-    assert abs(req.value - x) <= 2 ** -25
+    assert abs(req.value - x) <= 2**-25
 
 
 # ---------------------------------------------------------------- Dynamixel Protocol 2.0
@@ -99,7 +100,7 @@ def test_emanual_read_example():
 def test_stuffing_round_trip_and_length():
     pkt = dc.write(1, 116, bytes.fromhex("FF FF FD 00"))
     raw = pkt.encode()
-    assert b"\xFF\xFF\xFD\xFD" in raw[7:]
+    assert b"\xff\xff\xfd\xfd" in raw[7:]
     assert raw[5] | raw[6] << 8 == len(raw) - 7
     assert dc.decode(raw) == pkt
 
@@ -114,8 +115,8 @@ def test_crc_error_detected():
 def test_parser_resyncs_on_garbage():
     p = dc.PacketParser()
     good = dc.ping(3).encode()
-    out = p.feed(b"\x00\xFF\x12\xFF\xFF\xFD\x00\x99" + good[:5])
-    out += p.feed(good[5:] + b"\xFF")
+    out = p.feed(b"\x00\xff\x12\xff\xff\xfd\x00\x99" + good[:5])
+    out += p.feed(good[5:] + b"\xff")
     pkts = [o for o in out if isinstance(o, dc.Packet)]
     assert pkts == [dc.ping(3)]
 
@@ -131,7 +132,10 @@ def test_sdk_packet_handler_agrees():
 
     class Port:
         is_using = False
-        def clearPort(self): pass
+
+        def clearPort(self):
+            pass
+
         def writePort(self, packet):
             self.sent = bytes(packet)
             return len(packet)
@@ -168,6 +172,7 @@ def test_stuff_count_rule():
 
 def test_fast_paths_match_the_typed_codec():
     from atdm_sitl.can import innfos_codec as ic
+
     # The worked CVP frame (motors-can.md): 10.5 R, raw velocity 0x0333, raw current 0x07C2 at 16.5 A.
     args = (10.5, 0x0333 / 16384 * 6000, 0x07C2 / 16384 * 16.5, 16.5)
     assert ic.encode_cvp(*args) == bytes.fromhex("940A8000033307C2") == ic.CvpReply.from_values(*args).encode()
@@ -175,5 +180,5 @@ def test_fast_paths_match_the_typed_codec():
         assert ic.encode_cvp(*args) == ic.CvpReply.from_values(*args).encode()
     for data in [ic.make_position(60.0), ic.make_position(-0.3), ic.make_velocity(100.0), ic.make_current(2.0, 16.5)]:
         assert ic.decode_setpoint(data) == (data[0], ic.decode_request(data).value)
-    assert ic.decode_setpoint(b"\x0A\x3C\x00\x00") is None  # wrong DLC: the typed path rejects it
+    assert ic.decode_setpoint(b"\x0a\x3c\x00\x00") is None  # wrong DLC: the typed path rejects it
     assert ic.decode_setpoint(ic.make_read(ic.Cmd.READ_CVP)) is None

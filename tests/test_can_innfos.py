@@ -51,7 +51,7 @@ def test_happy_path(rig):
     assert d.target_position_r == 0.5
     d.step(0.001, 0.3 * 2 * np.pi / 36, 0.0)  # the plant moved the shaft to 0.3 R (motor side)
     st = drv.read_cvp(1)
-    assert st.position_r == pytest.approx(0.3, abs=2 ** -14)
+    assert st.position_r == pytest.approx(0.3, abs=2**-14)
     assert st.time_s == pytest.approx(rig.medium.now_ns / 1e9, abs=2e-4)
     drv.power(1, False)
     assert not d.powered
@@ -133,6 +133,7 @@ def test_timeout_then_late_reply_is_not_mistaken():
 
 def test_retry_recovers_from_a_dropped_request():
     from atdm_sitl.can.simbus import FaultPlan
+
     r = Rig()
     try:
         r.medium.faults = FaultPlan(drop_probability=1.0, senders=frozenset({"host"}))
@@ -144,6 +145,7 @@ def test_retry_recovers_from_a_dropped_request():
             if calls["n"] > 1:
                 r.medium.faults = None
             return orig(node, msg, at_ns)
+
         r.medium.submit = submit
         assert r.driver.handshake(1)
         assert r.driver.retransmissions == 1
@@ -227,6 +229,7 @@ def test_undervoltage(rig):
 
 def test_lite_variant_and_config_check(vehicle):
     from dataclasses import replace
+
     std = QddParams.from_config(vehicle.qdd)
     assert std.max_current_a == pytest.approx(16.5, rel=1e-3)
     lite_cfg = replace(vehicle.qdd, variant="lite", peak_torque_n_m=10.0, rated_torque_n_m=2.3)
@@ -239,7 +242,7 @@ def test_lite_variant_and_config_check(vehicle):
 def test_encoder_quantisation():
     d = QddNe30(1)
     d.step(0.001, (0.3 + 1e-6) * 2 * np.pi / 36, 0.0)
-    assert d.measured_position_r * 2 ** 14 == int(d.measured_position_r * 2 ** 14)
+    assert d.measured_position_r * 2**14 == int(d.measured_position_r * 2**14)
 
 
 def test_three_drives_one_cycle_timing():

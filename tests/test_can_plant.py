@@ -35,11 +35,16 @@ class Arm:
 
     def __init__(self, vehicle, variant="atdm"):
         self.plant = Plant(vehicle, variant, fix_uav=True)
-        self.rig = ActuatorRig(vehicle, rng=np.random.default_rng(0),
-                               qdd_params=serial_qdd_params(vehicle) if variant == "serial" else None)
+        self.rig = ActuatorRig(
+            vehicle,
+            rng=np.random.default_rng(0),
+            qdd_params=serial_qdd_params(vehicle) if variant == "serial" else None,
+        )
         self.drive = CanArmDrive(self.plant, self.rig)
-        self.hosts = {ch: can.Bus(interface="atdm_sim", network=self.rig.network, channel=ch, node_name=f"host-{ch}")
-                      for ch in self.rig.network.media}
+        self.hosts = {
+            ch: can.Bus(interface="atdm_sim", network=self.rig.network, channel=ch, node_name=f"host-{ch}")
+            for ch in self.rig.network.media
+        }
         self.innfos = {ch: InnfosDriver(h) for ch, h in self.hosts.items()}
         self.bus_of = {a.role: a.bus for a in vehicle.actuators}
         self.ids = {a.role: a.device_id for a in vehicle.actuators}
@@ -62,8 +67,9 @@ def test_arm_follows_a_joint_trajectory_over_can_in_mujoco(arm, vehicle):
     """ArmController -> InnfosDriver (can0, can1) and DynamixelDriver (ISO-TP gateway) -> device models
     -> MuJoCo capstans and fingers. Stated tracking error: every joint within 10 mrad of the command
     during a 4 s smooth move (roll 20 mrad, gripper 0.03), within 2 mrad 0.5 s after it ends."""
-    dxl = DynamixelDriver(IsotpPortHandler(arm.hosts[arm.rig.layout.gateway_can]),
-                          working_load_n=vehicle.cable.working_load_n)
+    dxl = DynamixelDriver(
+        IsotpPortHandler(arm.hosts[arm.rig.layout.gateway_can]), working_load_n=vehicle.cable.working_load_n
+    )
     ctl = ArmController(vehicle, {r: arm.innfos[arm.bus_of[r]] for r in ("elbow", "wrist_pitch", "wrist_yaw")}, dxl)
     ctl.configure()
     s0 = ctl.read()
@@ -99,8 +105,9 @@ def test_elbow_cable_break_reaches_the_driver_as_an_alarm(arm, vehicle):
     drv, eid = arm.innfos[arm.bus_of["elbow"]], arm.ids["elbow"]
     drv.configure(eid, Mode.CURRENT)
     assert drv.request(eid, ic.make_current_limit(6.0, 16.5)) == ic.WriteAck(Cmd.SET_CURRENT_LIMIT, True)
-    arm.hosts[arm.bus_of["elbow"]].send(can.Message(arbitration_id=eid, data=ic.make_current(6.0, 16.5),
-                                                    is_extended_id=False))
+    arm.hosts[arm.bus_of["elbow"]].send(
+        can.Message(arbitration_id=eid, data=ic.make_current(6.0, 16.5), is_extended_id=False)
+    )
     for _ in range(200):
         arm.plant.step()
         if any(arm.plant.transmission.broken):
@@ -183,13 +190,15 @@ def test_session_socketcand_client_in_a_subprocess_moves_the_mujoco_elbow(vehicl
                 lag = t0 + plant.time_s - time.monotonic()
                 if lag > 0:
                     time.sleep(lag)
+
         sim = threading.Thread(target=run, name="plant", daemon=True)
         sim.start()
         script = tmp_path / "client.py"
         script.write_text(CLIENT)
         try:
-            r = subprocess.run([sys.executable, str(script), str(tmp_path / "buses.json")], capture_output=True,
-                               text=True, timeout=60)
+            r = subprocess.run(
+                [sys.executable, str(script), str(tmp_path / "buses.json")], capture_output=True, text=True, timeout=60
+            )
         finally:
             stop.set()
             sim.join(timeout=5)
@@ -222,8 +231,9 @@ def test_roll_cable_break_reaches_the_dynamixel_driver_as_a_hardware_alert(arm, 
     """A roll cable cut in the plant (its latched break flag: the lowest seam; a real break by
     over-tension is the elbow test above) reaches the host through the gateway as an XM430 hardware
     alert, and it stays while the cable is broken, even across a REBOOT."""
-    dxl = DynamixelDriver(IsotpPortHandler(arm.hosts[arm.rig.layout.gateway_can]),
-                          working_load_n=vehicle.cable.working_load_n)
+    dxl = DynamixelDriver(
+        IsotpPortHandler(arm.hosts[arm.rig.layout.gateway_can]), working_load_n=vehicle.cable.working_load_n
+    )
     rid = arm.ids["wrist_roll"]
     dxl.configure([rid])
     assert dxl.read(rid, "hardware_error_status") == 0

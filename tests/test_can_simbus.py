@@ -35,7 +35,8 @@ def test_entry_point_and_no_echo(medium):
     got = b.recv(timeout=0.001)
     assert got is not None and got.arbitration_id == 1 and bytes(got.data) == b"\x94"
     assert a.recv(timeout=0.001) is None  # the sender never hears its own frame
-    a.shutdown(); b.shutdown()
+    a.shutdown()
+    b.shutdown()
 
 
 def test_timestamps_are_simulation_time_and_wire_time_exact(medium):
@@ -46,14 +47,18 @@ def test_timestamps_are_simulation_time_and_wire_time_exact(medium):
     got = b.recv(timeout=0.001)
     bits = bs.frame_bit_count(1, data)
     assert got.timestamp == pytest.approx((5_000_000 + bits * 1000) / 1e9, abs=1e-12)
-    a.shutdown(); b.shutdown()
+    a.shutdown()
+    b.shutdown()
 
 
-@pytest.mark.parametrize("bad", [
-    dict(arbitration_id=0x800, data=b"\x00", is_extended_id=False),
-    dict(arbitration_id=0x1234567, data=b"\x00", is_extended_id=True),
-    dict(arbitration_id=1, data=bytes(9), is_extended_id=False),
-])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(arbitration_id=0x800, data=b"\x00", is_extended_id=False),
+        dict(arbitration_id=0x1234567, data=b"\x00", is_extended_id=True),
+        dict(arbitration_id=1, data=bytes(9), is_extended_id=False),
+    ],
+)
 def test_invalid_frames_rejected(medium, bad):
     a = bus(medium, "a")
     with pytest.raises(InvalidFrameError) as ei:
@@ -68,7 +73,8 @@ def test_virtual_bus_does_not_validate_but_ours_does():
     v2 = can.Bus(interface="virtual", channel="t")
     v1.send(can.Message(arbitration_id=1, data=bytes(9), is_extended_id=False, check=False))
     assert v2.recv(timeout=1.0) is not None
-    v1.shutdown(); v2.shutdown()
+    v1.shutdown()
+    v2.shutdown()
 
 
 def test_arbitration_lowest_id_first(medium):
@@ -92,7 +98,8 @@ def test_bus_load_accounting(medium):
     busy = sum(bs.frame_bit_count(1, bytes(8)) for _ in range(10)) * 1000
     assert s1.busy_ns - s0.busy_ns == busy
     assert s1.load_since(s0) == pytest.approx(busy / 10_000_000)
-    a.shutdown(); b.shutdown()
+    a.shutdown()
+    b.shutdown()
 
 
 def test_corruption_error_frames_to_bus_off_and_recovery(medium):
@@ -121,7 +128,8 @@ def test_corruption_error_frames_to_bus_off_and_recovery(medium):
     assert bad.error_state == ErrorState.ACTIVE and bad.tec == 0
     # The frame queued before bus-off is sent after recovery.
     assert good.recv(timeout=0.01) is not None
-    bad.shutdown(); good.shutdown()
+    bad.shutdown()
+    good.shutdown()
 
 
 def test_error_passive_after_16_errors(medium):
@@ -133,7 +141,8 @@ def test_error_passive_after_16_errors(medium):
         t += 10_000
         medium.step_to(t)
     assert bad.error_state == ErrorState.PASSIVE and bad.state == can.BusState.PASSIVE
-    bad.shutdown(); good.shutdown()
+    bad.shutdown()
+    good.shutdown()
 
 
 def test_manual_restart(medium):
@@ -145,13 +154,17 @@ def test_manual_restart(medium):
     assert bad.error_state == ErrorState.BUS_OFF  # no auto recovery
     bad.restart()
     assert bad.error_state == ErrorState.ACTIVE
-    bad.shutdown(); good.shutdown()
+    bad.shutdown()
+    good.shutdown()
 
 
 def test_drop_and_delay_faults_are_seeded(medium):
     def run(seed):
-        m = CanMedium("can0", rng=np.random.default_rng(seed),
-                      faults=FaultPlan(drop_probability=0.3, delay_probability=0.3, delay_ns=500_000))
+        m = CanMedium(
+            "can0",
+            rng=np.random.default_rng(seed),
+            faults=FaultPlan(drop_probability=0.3, delay_probability=0.3, delay_ns=500_000),
+        )
         a = SimCanBus(medium=m, node_name="a")
         b = SimCanBus(medium=m, node_name="b")
         for i in range(50):
@@ -160,8 +173,10 @@ def test_drop_and_delay_faults_are_seeded(medium):
         out = []
         while (r := b.recv(timeout=0)) is not None:
             out.append((r.arbitration_id, r.timestamp))
-        a.shutdown(); b.shutdown()
+        a.shutdown()
+        b.shutdown()
         return out
+
     first, again, other = run(1), run(1), run(2)
     assert first == again and first != other
     assert 20 < len(first) < 50
@@ -175,7 +190,8 @@ def test_babbling_node_starves_lower_priority(medium):
     while got is None or got.arbitration_id == 0:
         got = b.recv(timeout=0.02)
     assert got.arbitration_id == 1 and got.timestamp >= 5e-3
-    a.shutdown(); b.shutdown()
+    a.shutdown()
+    b.shutdown()
 
 
 def test_tx_queue_overflow_is_an_error(medium):

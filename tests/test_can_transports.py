@@ -11,6 +11,7 @@ import textwrap
 import can
 import numpy as np
 import pytest
+from support.can_sim import running_can_simulator
 
 from atdm_sitl.can import dynamixel_codec as dc
 from atdm_sitl.can.devices.xm430 import Xm430
@@ -20,7 +21,6 @@ from atdm_sitl.can.isotp_gateway import DynamixelGateway, IsotpPortHandler
 from atdm_sitl.can.simbus import CanMedium, SimCanBus
 from atdm_sitl.can.ttlbus import TtlBus
 from atdm_sitl.errors import LimitError
-from can_sim import running_can_simulator
 
 
 @pytest.fixture
@@ -67,8 +67,9 @@ CLIENT = textwrap.dedent("""
 def test_socketcand_client_in_another_process(running_sim, tmp_path):
     script = tmp_path / "client.py"
     script.write_text(CLIENT)
-    r = subprocess.run([sys.executable, str(script), str(running_sim.server.port)], capture_output=True,
-                       text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, str(script), str(running_sim.server.port)], capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["handshake"] is True and out["full_scale"] == 16.5
@@ -93,6 +94,7 @@ def test_socketcand_two_clients_see_each_other_not_themselves(running_sim):
     b = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="can1")
     try:
         import time
+
         time.sleep(0.2)
         a.send(can.Message(arbitration_id=0x7AB, data=b"\x01\x02", is_extended_id=False))
         got = b.recv(timeout=2.0)
@@ -116,11 +118,13 @@ def test_dynamixel_sdk_over_pty(running_sim, vehicle):
             drv.write(1, "goal_current", 1000)
         drv.set_positions({1: 300, 2: -200})
         import time
+
         time.sleep(0.4)
         st = drv.read_states([1, 2])
         assert abs(st[1].position_ticks - 300) < 20 and abs(st[2].position_ticks + 200) < 20
         # Broadcast ping: every servo answers, in ID order.
         import dynamixel_sdk as sdk
+
         found, comm = drv.ph.broadcastPing(drv.port)
         assert comm == sdk.COMM_SUCCESS and sorted(found) == [1, 2]
     finally:
@@ -134,6 +138,7 @@ def test_dynamixel_watchdog_and_shutdown_until_reboot(running_sim, vehicle):
         drv.configure([2])
         drv.write(2, "bus_watchdog", 5)  # 100 ms
         import time
+
         time.sleep(0.4)
         assert servo.watchdog_tripped
         with pytest.raises(CommandRejectedError):
@@ -184,7 +189,7 @@ def test_crc_error_and_garbage_resync():
     bus, port, s1, _ = ttl_pair()
     bad = bytearray(dc.ping(1).encode())
     bad[-1] ^= 0xFF
-    out = exchange(bus, port, b"\x00\x13\xFF" + bytes(bad) + dc.ping(2).encode())
+    out = exchange(bus, port, b"\x00\x13\xff" + bytes(bad) + dc.ping(2).encode())
     pkts = dc.PacketParser().feed(out)
     assert [p.device_id for p in pkts if isinstance(p, dc.Packet)] == [2]
     assert bus.crc_errors == 1
@@ -202,10 +207,10 @@ def test_broadcast_write_no_status_and_sync_read_order():
 def test_stuffed_goal_position_round_trip():
     bus, port, s1, _ = ttl_pair()
     exchange(bus, port, dc.write(1, dc.ADDR["torque_enable"], b"\x01").encode())
-    value = int.from_bytes(b"\xFD\xFF\xFF\x00", "little")  # the little-endian bytes contain FF FF FD? no:
+    value = int.from_bytes(b"\xfd\xff\xff\x00", "little")  # the little-endian bytes contain FF FF FD? no:
     pkt = dc.write(1, dc.ADDR["goal_position"], (0x00FDFFFF).to_bytes(4, "little"))
     raw = pkt.encode()
-    assert b"\xFF\xFF\xFD\xFD" in raw
+    assert b"\xff\xff\xfd\xfd" in raw
     out = exchange(bus, port, raw)
     assert dc.decode(out).error == dc.StatusError.DATA_RANGE  # 16.6 M ticks is out of range: but parsed
     del value
@@ -217,7 +222,7 @@ def test_reg_write_action_factory_reset():
     assert s1.table.get("led") == 0
     exchange(bus, port, dc.action().encode())
     assert s1.table.get("led") == 1
-    exchange(bus, port, dc.write(1, dc.ADDR["return_delay_time"], b"\x0A").encode())
+    exchange(bus, port, dc.write(1, dc.ADDR["return_delay_time"], b"\x0a").encode())
     exchange(bus, port, dc.factory_reset(1, 0x02).encode())
     assert s1.table.get("return_delay_time") == 250 and s1.device_id == 1
 
@@ -237,6 +242,7 @@ def test_gateway_over_isotp_with_the_sdk(vehicle):
         gw.pump(t)
         s1.step(1e-4, 0.0, 0.0)
         ticks["t"] += 1
+
     medium.advance = advance
     host = SimCanBus(medium=medium, node_name="host")
     try:
@@ -244,7 +250,7 @@ def test_gateway_over_isotp_with_the_sdk(vehicle):
         assert drv.ping(1) == 1020
         drv.write(1, "torque_enable", 1)
         with pytest.raises(CommandRejectedError):
-            drv.write(1, "operating_mode", 1)   # EEPROM lock, through the gateway
+            drv.write(1, "operating_mode", 1)  # EEPROM lock, through the gateway
         assert drv.read(1, "present_temperature") == 25
         assert gw.tunnelled_in >= 4 and gw.tunnelled_out >= 4
     finally:
@@ -255,8 +261,8 @@ def test_gateway_over_isotp_with_the_sdk(vehicle):
 # ---------------------------------------------------------------- logging and replay
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
 def test_log_and_replay_determinism(vehicle, tmp_path, suffix):
-    from atdm_sitl.can.rig import ActuatorRig
     from atdm_sitl.can.drivers.innfos import InnfosDriver
+    from atdm_sitl.can.rig import ActuatorRig
     from atdm_sitl.can.simbus import FaultPlan
 
     def run(path):
@@ -279,8 +285,10 @@ def test_log_and_replay_determinism(vehicle, tmp_path, suffix):
         host.shutdown()
         rig.close()
         logger.stop()
-        return [(round(msg.timestamp, 6), msg.arbitration_id, bytes(msg.data), msg.is_error_frame)
-                for msg in can.LogReader(str(path))]
+        return [
+            (round(msg.timestamp, 6), msg.arbitration_id, bytes(msg.data), msg.is_error_frame)
+            for msg in can.LogReader(str(path))
+        ]
 
     a = run(tmp_path / f"a{suffix}")
     b = run(tmp_path / f"b{suffix}")

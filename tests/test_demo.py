@@ -12,22 +12,34 @@ CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
 
 def test_demo_flies_the_mission_and_writes_a_complete_recording(tmp_path):
     out = tmp_path / "demo"
-    proc = subprocess.run(CLI + ["demo", "--instance", "43", "--out", str(out), "--side", "10", "--altitude", "5"],
-                          capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        CLI + ["demo", "--instance", "43", "--out", str(out), "--side", "10", "--altitude", "5"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert "mission: 4/4 waypoints" in proc.stdout
     landed_m = float(proc.stdout.split("landed ")[1].split(" m")[0])
     assert landed_m < 1.0
     rrd = out / "flight.rrd"
     assert f"recording: {rrd}" in proc.stdout
-    verify = subprocess.run([str(Path(sys.executable).with_name("rerun")), "rrd", "verify", str(rrd)],
-                            capture_output=True, text=True, timeout=60)
+    verify = subprocess.run(
+        [str(Path(sys.executable).with_name("rerun")), "rrd", "verify", str(rrd)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert verify.returncode == 0, verify.stderr
 
     from rerun.chunk import RrdReader
 
-    texts = [t[0] for c in RrdReader(rrd).stream().to_chunks() if c.entity_path == "/events"
-             for t in c.to_record_batch().column("TextLog:text").to_pylist()]
+    texts = [
+        t[0]
+        for c in RrdReader(rrd).stream().to_chunks()
+        if c.entity_path == "/events"
+        for t in c.to_record_batch().column("TextLog:text").to_pylist()
+    ]
     assert "armed" in texts and "landed and disarmed" in texts
     assert any(t.startswith("mission item 4/4") for t in texts), texts
     assert any("flight mode MISSION" in t for t in texts), texts

@@ -26,8 +26,9 @@ def test_crossing_point_lies_on_the_ellipse_with_foci_at_the_ground_pivots(h, l)
         assert np.linalg.norm((pose.d_mm - pose.c_mm) - (pose.b_mm - pose.a_mm)) > 1e-6
         x, y = pose.p_mm
         assert x**2 / (l / 2) ** 2 + (y - h) ** 2 / b2 == pytest.approx(1.0, abs=1e-9)
-        assert (np.linalg.norm(pose.p_mm - pose.a_mm) + np.linalg.norm(pose.p_mm - pose.c_mm)
-                == pytest.approx(l, abs=1e-9))
+        assert np.linalg.norm(pose.p_mm - pose.a_mm) + np.linalg.norm(pose.p_mm - pose.c_mm) == pytest.approx(
+            l, abs=1e-9
+        )
 
 
 def test_crossing_point_is_on_the_plus_branch():
@@ -46,6 +47,7 @@ def test_crossing_point_is_on_the_plus_branch():
 
 def test_polar_radius_scales_with_size_unlike_the_printed_formula():
     """Scaling every length by k must scale r_e by k; the reference's printed root does not."""
+
     def printed(t, h, l, w):
         b2 = l * l - 4 * w * w
         a = math.cos(t) ** 2 / b2 + math.sin(t) ** 2 / l**2
@@ -59,7 +61,7 @@ def test_polar_radius_scales_with_size_unlike_the_printed_formula():
 
 def test_fit_is_a_local_optimum_and_reports_its_error_honestly():
     f = ap.fit(40.0, W)
-    assert 2 * W < f.l_mm and 0 < f.h_mm < 40.0
+    assert f.l_mm > 2 * W and 0 < f.h_mm < 40.0
     t = np.linspace(-math.pi / 4, math.pi / 4, 4001)
 
     def l1(h, l):
@@ -97,13 +99,17 @@ def test_cli_antiparallelogram_json_and_png(tmp_path):
 
     from atdm_sitl.cli import main
 
-    result = CliRunner().invoke(main, ["design", "antiparallelogram", "--rc", "40", "--w", "12", "--json",
-                                       "-o", str(tmp_path)])
+    result = CliRunner().invoke(
+        main, ["design", "antiparallelogram", "--rc", "40", "--w", "12", "--json", "-o", str(tmp_path)]
+    )
     assert result.exit_code == 0, result.stderr
     out = json.loads(result.stdout)
     f = ap.fit(40.0, W)
     assert (out["h_mm"], out["l_mm"], out["max_error_mm"]) == (
-        pytest.approx(f.h_mm), pytest.approx(f.l_mm), pytest.approx(f.max_error_mm))
+        pytest.approx(f.h_mm),
+        pytest.approx(f.l_mm),
+        pytest.approx(f.max_error_mm),
+    )
     png = tmp_path / "antiparallelogram_error.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

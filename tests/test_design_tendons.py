@@ -35,11 +35,13 @@ def test_elbow_stiffness_hand_values(vehicle):
     # theta = pi/2: 0.165888 * 0.5 * 56000 * 2 * 0.045^2 / (4 * 0.045^2 - 4.608e-3 * 0.5)
     #             = 4644.864 * 0.00405 / 0.005796 = 3245.63 N m/rad.
     assert td.elbow_stiffness_n_m_rad(math.pi / 2, e, K_ELBOW_CABLE) == pytest.approx(
-        4644.864 * 0.00405 / 0.005796, rel=1e-12)
+        4644.864 * 0.00405 / 0.005796, rel=1e-12
+    )
     # It is the reference's printed expression times 2R (which restores units of N m/rad).
     theta = np.linspace(-math.pi / 2, math.pi / 2, 7)
-    printed = (NE_DE_SQ * np.cos(theta / 2) ** 2 * K_ELBOW_CABLE * 0.045
-               / (4 * 0.045**2 - 4.608e-3 * np.sin(theta / 2) ** 2))
+    printed = (
+        NE_DE_SQ * np.cos(theta / 2) ** 2 * K_ELBOW_CABLE * 0.045 / (4 * 0.045**2 - 4.608e-3 * np.sin(theta / 2) ** 2)
+    )
     np.testing.assert_allclose(td.elbow_stiffness_n_m_rad(theta, e, K_ELBOW_CABLE), printed * 2 * 0.045, rtol=1e-12)
 
 
@@ -54,7 +56,8 @@ def test_elbow_stiffness_is_sum_of_tendon_springs(vehicle):
         assert d_ago == pytest.approx(-td.elbow_moment_arm_m(theta, e), rel=1e-6)
         assert d_ant == pytest.approx(td.elbow_moment_arm_m(theta, e), rel=1e-6)
         assert k_ago * d_ago**2 + k_ant * d_ant**2 == pytest.approx(
-            td.elbow_stiffness_n_m_rad(theta, e, K_ELBOW_CABLE), rel=1e-6)
+            td.elbow_stiffness_n_m_rad(theta, e, K_ELBOW_CABLE), rel=1e-6
+        )
 
 
 def test_elbow_lengths_hand_values_and_cancel(vehicle):
@@ -79,15 +82,25 @@ def test_wrist_geometry_and_stiffness(vehicle):
     rng = np.random.default_rng(3)
     for phi, theta in rng.uniform([-math.pi, -math.pi / 2], [math.pi, math.pi / 2], size=(10, 2)):
         jac = td.wrist_tendon_jacobian_m(phi, theta, w)
-        fd = np.column_stack([
-            (np.array(td.wrist_tendon_length_changes_m(phi + eps, theta, w))
-             - np.array(td.wrist_tendon_length_changes_m(phi - eps, theta, w))) / (2 * eps),
-            (np.array(td.wrist_tendon_length_changes_m(phi, theta + eps, w))
-             - np.array(td.wrist_tendon_length_changes_m(phi, theta - eps, w))) / (2 * eps)])
+        fd = np.column_stack(
+            [
+                (
+                    np.array(td.wrist_tendon_length_changes_m(phi + eps, theta, w))
+                    - np.array(td.wrist_tendon_length_changes_m(phi - eps, theta, w))
+                )
+                / (2 * eps),
+                (
+                    np.array(td.wrist_tendon_length_changes_m(phi, theta + eps, w))
+                    - np.array(td.wrist_tendon_length_changes_m(phi, theta - eps, w))
+                )
+                / (2 * eps),
+            ]
+        )
         np.testing.assert_allclose(jac, fd, atol=1e-8)
         # Four tendons (two antagonistic pairs), each a spring k_cable: K_theta = 2 k |dL/dtheta|^2.
         assert 2 * K_WRIST_CABLE * (jac[:, 1] @ jac[:, 1]) == pytest.approx(
-            td.wrist_stiffness_n_m_rad(theta, w, K_WRIST_CABLE), rel=1e-12)
+            td.wrist_stiffness_n_m_rad(theta, w, K_WRIST_CABLE), rel=1e-12
+        )
 
 
 def test_roll_hand_values(vehicle):
@@ -145,7 +158,9 @@ def test_default_design_is_cable_limited_with_hand_values(vehicle):
 
 
 def test_weak_motor_is_motor_limited(vehicle):
-    weak = dataclasses.replace(vehicle, qdd=dataclasses.replace(vehicle.qdd, peak_torque_n_m=0.55, rated_torque_n_m=0.3))
+    weak = dataclasses.replace(
+        vehicle, qdd=dataclasses.replace(vehicle.qdd, peak_torque_n_m=0.55, rated_torque_n_m=0.3)
+    )
     elbow = _joint(td.analyse(weak), "elbow")
     peak, rated = elbow.tat.torque_limits
     # 0.55 N m / 11 mm = 50 N < 135 N.
@@ -156,8 +171,7 @@ def test_weak_motor_is_motor_limited(vehicle):
 
 
 def test_roll_on_a_qdd_reports_peak_and_rated(vehicle):
-    acts = tuple(dataclasses.replace(a, kind="qdd_ne30_36") if a.role == "wrist_roll" else a
-                 for a in vehicle.actuators)
+    acts = tuple(dataclasses.replace(a, kind="qdd_ne30_36") if a.role == "wrist_roll" else a for a in vehicle.actuators)
     roll = _joint(td.analyse(dataclasses.replace(vehicle, actuators=acts)), "roll")
     assert [lim.level for lim in roll.tat.torque_limits] == ["peak", "rated"]
 

@@ -51,8 +51,11 @@ def test_motion_derivatives_are_analytic_and_the_start_is_smooth():
     # C2 at both ends of the lead-in: no jump in angle, rate or acceleration
     for t0 in (-m.lead_in_s, 0.0):
         a, b = m.sample(t0 - 1e-9), m.sample(t0 + 1e-9)
-        for x, y in ((a.angles_rad, b.angles_rad), (a.rates_rad_s, b.rates_rad_s),
-                     (a.accelerations_rad_s2, b.accelerations_rad_s2)):
+        for x, y in (
+            (a.angles_rad, b.angles_rad),
+            (a.rates_rad_s, b.rates_rad_s),
+            (a.accelerations_rad_s2, b.accelerations_rad_s2),
+        ):
             assert np.abs(x - y).max() < 1e-6
     rest = m.sample(np.array([m.start_time_s]))
     assert np.allclose(rest.angles_rad[0], m.start_angles_rad()) and np.all(rest.rates_rad_s == 0)
@@ -81,7 +84,7 @@ def test_capstan_motion_is_the_plants_tendon_geometry_and_its_derivatives(vehicl
         assert np.allclose(psi[k], plant.transmission.capstan_angles_for(th[k]), rtol=1e-12, atol=1e-12)
     # along a path th(t) = th + th_d t + th_dd t^2 / 2: finite differences of the plant's map
     h = 1e-5
-    f = lambda t: np.array([plant.transmission.capstan_angles_for(x) for x in th + th_d * t + th_dd * t**2 / 2])  # noqa: E731
+    f = lambda t: np.array([plant.transmission.capstan_angles_for(x) for x in th + th_d * t + th_dd * t**2 / 2])
     assert np.abs((f(h) - f(-h)) / (2 * h) - psi_d).max() < 1e-5
     assert np.abs((f(h) - 2 * f(0) + f(-h)) / h**2 - psi_dd).max() < 1e-2
     assert np.allclose(shaft_targets(plant, th), [plant.shaft_targets_for(x) for x in th], atol=1e-12)
@@ -132,7 +135,9 @@ def test_reference_formula_force_vanishes_with_a_still_uav_and_its_completion_is
     assert np.abs(full.inertial.force_frd_n).max() > 0.5  # ... while the true force is not small
     assert np.allclose(ref.force_completed_frd_n, full.inertial.force_frd_n, atol=1e-10)
     # the printed torque misses the links' own angular momentum and mass spread: a visible difference
-    assert relative_rms_error(ref.torque_printed_frd_n_m - ref.torque_gravity_frd_n_m, full.inertial.torque_frd_n_m) > 0.1
+    assert (
+        relative_rms_error(ref.torque_printed_frd_n_m - ref.torque_gravity_frd_n_m, full.inertial.torque_frd_n_m) > 0.1
+    )
 
 
 # ---- the complete model: a moving UAV -------------------------------------------------------------
@@ -149,8 +154,14 @@ def test_complete_model_with_a_moving_uav_matches_the_mount_sensor_in_free_fall(
     hinge = [mujoco.mj_name2id(m, J, f"j{i}") for i in range(1, 8)]
     hq, hv = m.jnt_qposadr[hinge], m.jnt_dofadr[hinge]
     free = m.jnt_dofadr[mujoco.mj_name2id(m, J, "uav_free")]
-    caps = [m.jnt_dofadr[mujoco.mj_name2id(m, J, f"capstan_{r}")] for r in ("elbow", "wrist_pitch", "wrist_yaw",
-                                                                             "wrist_roll")] if variant == "atdm" else []
+    caps = (
+        [
+            m.jnt_dofadr[mujoco.mj_name2id(m, J, f"capstan_{r}")]
+            for r in ("elbow", "wrist_pitch", "wrist_yaw", "wrist_roll")
+        ]
+        if variant == "atdm"
+        else []
+    )
     uav = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "uav")
     site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "arm_mount")
     sf = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, "mount_force")]
@@ -170,12 +181,12 @@ def test_complete_model_with_a_moving_uav_matches_the_mount_sensor_in_free_fall(
         rot = rot.reshape(3, 3)
         rows["q"].append(q[hq]), rows["qd"].append(qd[hv]), rows["qdd"].append(d.qacc[hv].copy())
         rows["cv"].append(qd[caps]), rows["ca"].append(d.qacc[caps].copy())
-        rows["w"].append(qd[free + 3:free + 6]), rows["dw"].append(d.qacc[free + 3:free + 6].copy())
-        rows["a"].append(rot.T @ d.qacc[free:free + 3]), rows["v"].append(rot.T @ qd[free:free + 3])
+        rows["w"].append(qd[free + 3 : free + 6]), rows["dw"].append(d.qacc[free + 3 : free + 6].copy())
+        rows["a"].append(rot.T @ d.qacc[free : free + 3]), rows["v"].append(rot.T @ qd[free : free + 3])
         rows["g"].append(rot.T @ np.array([0.0, 0.0, -g]))
         # site frame = UAV body frame (the base is welded without rotation), torque about the site
         p_site = m.body_pos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "base")] + m.site_pos[site]
-        f_site, t_site = d.sensordata[sf:sf + 3].copy(), d.sensordata[st:st + 3].copy()
+        f_site, t_site = d.sensordata[sf : sf + 3].copy(), d.sensordata[st : st + 3].copy()
         rows["F"].append(flu_to_frd(-f_site)), rows["T"].append(flu_to_frd(-(t_site + np.cross(p_site, f_site))))
     a = {k: np.array(v) for k, v in rows.items()}
     assert np.abs(a["w"]).max() > 0.05 and np.abs(a["dw"]).max() > 0.5  # the UAV really rotates

@@ -33,8 +33,8 @@ import click
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from support.hil_peer import REPLY, SILENT, ScriptedPeer
 
-from hil_peer import REPLY, SILENT, ScriptedPeer
 from atdm_sitl.cli import main
 from atdm_sitl.mavlink.hil_server import port_for_instance
 from atdm_sitl.sim.lockstep import LockstepConfig
@@ -89,6 +89,7 @@ async def _first(gen, predicate, timeout_s: float):
         async for value in gen:
             if predicate(value):
                 return value
+
     return await asyncio.wait_for(scan(), timeout_s)
 
 
@@ -105,8 +106,9 @@ async def _our_autopilot(mav, instance: int, timeout_s: float):
     raise AssertionError(f"no heartbeat from system {instance + 1} within {timeout_s} s")
 
 
-async def _fly_a_cycle(instance: int, altitude_m: float, kill_height_m: float,
-                       descend: str = "reposition", true_height_m=None) -> tuple[float, list[str]]:
+async def _fly_a_cycle(
+    instance: int, altitude_m: float, kill_height_m: float, descend: str = "reposition", true_height_m=None
+) -> tuple[float, list[str]]:
     """MAVSDK: connect, wait until the new stack reports armable (estimator converged, vehicle upright
     and at rest), arm, take off past 80 % of ``altitude_m``, then come down to ``kill_height_m``
     above home: ``descend="reposition"`` holds a hover there (goto_location), ``"land"`` returns as
@@ -138,7 +140,7 @@ async def _fly_a_cycle(instance: int, altitude_m: float, kill_height_m: float,
             except TimeoutError:
                 try:  # say why: the refusal carries the reason
                     await action.arm()
-                except Exception as exc:  # noqa: BLE001 - reported below
+                except Exception as exc:
                     texts.append(f"arm: {exc!r}")
                 await asyncio.sleep(0.5)
                 raise AssertionError(f"never armable; status texts {texts}") from None
@@ -150,10 +152,12 @@ async def _fly_a_cycle(instance: int, altitude_m: float, kill_height_m: float,
             await _first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 60)
             if descend == "reposition":
                 home = await telemetry.home()
-                await action.goto_location(pos.latitude_deg, pos.longitude_deg,
-                                           home.absolute_altitude_m + kill_height_m, math.nan)
-                await _first(telemetry.subscribe_position(),
-                             lambda p: abs(p.relative_altitude_m - kill_height_m) < 0.05, 60)
+                await action.goto_location(
+                    pos.latitude_deg, pos.longitude_deg, home.absolute_altitude_m + kill_height_m, math.nan
+                )
+                await _first(
+                    telemetry.subscribe_position(), lambda p: abs(p.relative_altitude_m - kill_height_m) < 0.05, 60
+                )
                 await _first(telemetry.subscribe_velocity_ned(), lambda v: abs(v.down_m_s) < 0.05, 30)
             else:  # on the landing approach (MPC_LAND_SPEED), killed as it passes kill_height_m
                 await action.land()
@@ -172,7 +176,9 @@ def _pose(plant) -> str:
     t = plant.truth()
     w, x, y, z = t.quat_ned_frd
     tilt = np.degrees(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1, 1)))
-    return f"vehicle at NED {np.round(t.position_ned_m, 2).tolist()} m, tilted {tilt:.0f} deg, sim t {plant.time_s:.1f} s"
+    return (
+        f"vehicle at NED {np.round(t.position_ned_m, 2).tolist()} m, tilted {tilt:.0f} deg, sim t {plant.time_s:.1f} s"
+    )
 
 
 def _log_count(path: Path, text: str) -> int:
@@ -184,9 +190,13 @@ class _EmbeddedStack:
 
     def __init__(self, instance: int, log_path: Path) -> None:
         self._log = open(log_path, "wb")
-        self._proc = subprocess.Popen(CLI + ["autopilot", "--instance", str(instance), "--verbose"],
-                                      stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT,
-                                      start_new_session=True)
+        self._proc = subprocess.Popen(
+            CLI + ["autopilot", "--instance", str(instance), "--verbose"],
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
 
     def alive(self) -> bool:
         return self._proc.poll() is None
@@ -219,10 +229,15 @@ class _Px4Stack:
         self._px4.stop(10.0)
 
 
-@pytest.mark.parametrize("stack", [
-    "embedded",
-    pytest.param("px4", marks=pytest.mark.skipif(not os.environ.get("PX4_SITL_BIN"), reason="PX4_SITL_BIN not set")),
-])
+@pytest.mark.parametrize(
+    "stack",
+    [
+        "embedded",
+        pytest.param(
+            "px4", marks=pytest.mark.skipif(not os.environ.get("PX4_SITL_BIN"), reason="PX4_SITL_BIN not set")
+        ),
+    ],
+)
 def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_path, stack):
     """CYCLES times: start the flight stack, wait until it is armable, arm, take off to ALTITUDE_M,
     come down to a hover at KILL_HEIGHT_M and SIGKILL it there. The vehicle falls with its rotors
@@ -248,11 +263,19 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
     def session() -> None:
         try:
             box["summary"] = run_session(
-                RunOptions(autopilot="external", out_dir=tmp_path / "run", instance=instance, duration_s=36000,
-                           lockstep=LockstepConfig(connect_timeout_s=120)),
-                vehicle, stop_when=stop.is_set, on_start=lambda plant: box.setdefault("plant", plant),
-                on_tick=on_tick)
-        except BaseException as exc:  # noqa: BLE001 - surfaced to the test
+                RunOptions(
+                    autopilot="external",
+                    out_dir=tmp_path / "run",
+                    instance=instance,
+                    duration_s=36000,
+                    lockstep=LockstepConfig(connect_timeout_s=120),
+                ),
+                vehicle,
+                stop_when=stop.is_set,
+                on_start=lambda plant: box.setdefault("plant", plant),
+                on_tick=on_tick,
+            )
+        except BaseException as exc:
             box["error"] = exc
 
     plant = threading.Thread(target=session, name="plant", daemon=True)
@@ -261,16 +284,29 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
     try:
         for cycle in range(cycles):
             t0 = time.monotonic()
-            ap = _EmbeddedStack(instance, tmp_path / f"autopilot{cycle}.log") if stack == "embedded" else \
-                _Px4Stack(instance, tmp_path / f"px4_{cycle}")
+            ap = (
+                _EmbeddedStack(instance, tmp_path / f"autopilot{cycle}.log")
+                if stack == "embedded"
+                else _Px4Stack(instance, tmp_path / f"px4_{cycle}")
+            )
             try:
                 try:
-                    alt, texts = asyncio.run(asyncio.wait_for(_fly_a_cycle(
-                        instance, ALTITUDE_M, KILL_HEIGHT_M, descend,
-                        true_height_m=lambda: heights["now"] - heights["rest"]), 240))
-                except Exception as exc:  # noqa: BLE001 - re-raised with the vehicle pose
-                    raise AssertionError(f"cycle {cycle}: the new stack did not fly ({exc}); "
-                                         f"{_pose(box['plant'])}") from exc
+                    alt, texts = asyncio.run(
+                        asyncio.wait_for(
+                            _fly_a_cycle(
+                                instance,
+                                ALTITUDE_M,
+                                KILL_HEIGHT_M,
+                                descend,
+                                true_height_m=lambda: heights["now"] - heights["rest"],
+                            ),
+                            240,
+                        )
+                    )
+                except Exception as exc:
+                    raise AssertionError(
+                        f"cycle {cycle}: the new stack did not fly ({exc}); {_pose(box['plant'])}"
+                    ) from exc
                 assert ap.alive(), f"cycle {cycle}: the flight stack exited by itself"
                 # This cycle's stack is a new connection (the first one, or a reconnect after a kill).
                 assert _log_count(run_log, "flight stack connected") == cycle + 1, f"cycle {cycle}"
@@ -286,9 +322,11 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
         plant.join(60)
     tendons = box["plant"].tendon_state()
     broken = [n for n, b in zip(tendons.names, tendons.broken) if b] if tendons is not None else []
-    print(f"\n{stack}: {cycles} kill/restart cycles (take-off to {ALTITUDE_M} m, killed at {KILL_HEIGHT_M} m, {descend}): "
-          f"altitudes {[round(a, 2) for a in reached]}, wall s per cycle {[round(w, 1) for w in walls]}, "
-          f"broken cables {broken or 'none'}")
+    print(
+        f"\n{stack}: {cycles} kill/restart cycles (take-off to {ALTITUDE_M} m, killed at {KILL_HEIGHT_M} m, {descend}): "
+        f"altitudes {[round(a, 2) for a in reached]}, wall s per cycle {[round(w, 1) for w in walls]}, "
+        f"broken cables {broken or 'none'}"
+    )
     assert "error" not in box, box.get("error")
     summary = box["summary"]
     assert len(reached) == cycles and all(a > 0.8 * ALTITUDE_M for a in reached)
@@ -300,6 +338,7 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
 # ---------------------------------------------------------------------------------------------------
 # A peer that stops answering in lockstep
 
+
 def test_silent_peer_in_lockstep_is_bounded_counted_and_reported(vehicle, tmp_path):
     instance = 84
     answered = 100
@@ -307,8 +346,10 @@ def test_silent_peer_in_lockstep_is_bounded_counted_and_reported(vehicle, tmp_pa
     peer.start()
     config = LockstepConfig(reply_deadline_s=0.05, peer_lost_after_s=1.0, connect_timeout_s=2.0)
     t0 = time.monotonic()
-    summary = run_session(RunOptions(autopilot="external", out_dir=tmp_path / "run", instance=instance,
-                                     duration_s=3600, lockstep=config), vehicle)
+    summary = run_session(
+        RunOptions(autopilot="external", out_dir=tmp_path / "run", instance=instance, duration_s=3600, lockstep=config),
+        vehicle,
+    )
     wall = time.monotonic() - t0
     peer.stop()
     peer.join(5)
@@ -328,6 +369,7 @@ def test_silent_peer_in_lockstep_is_bounded_counted_and_reported(vehicle, tmp_pa
 
 # ---------------------------------------------------------------------------------------------------
 # SIGINT / SIGTERM at random moments during a recorded run
+
 
 def _wait_for(path: Path, text: str, timeout_s: float) -> bool:
     end = time.monotonic() + timeout_s
@@ -376,8 +418,9 @@ def test_sigint_and_sigterm_at_random_moments_leave_verified_recordings(tmp_path
             args += ["--can", "--can-log", str(can_log)]
         stderr_path = tmp_path / f"stderr{k}.txt"
         with open(stderr_path, "wb") as err:
-            proc = subprocess.Popen(args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err,
-                                    start_new_session=True)
+            proc = subprocess.Popen(
+                args, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True
+            )
             try:
                 # The moment: from just after the session started (recorder open) into the flight.
                 assert _wait_for(stderr_path, "session:", 60), stderr_path.read_text()
@@ -409,6 +452,7 @@ def test_sigint_and_sigterm_at_random_moments_leave_verified_recordings(tmp_path
 
 # ---------------------------------------------------------------------------------------------------
 # Bad vehicle files
+
 
 def _packaged_toml() -> str:
     from importlib.resources import files
@@ -454,6 +498,7 @@ def test_bad_vehicle_file_through_the_real_process_has_no_traceback(tmp_path):
 
 # ---------------------------------------------------------------------------------------------------
 # Bad CLI values
+
 
 def _every_command():
     ctx = click.Context(main, info_name="atdm-sitl")
@@ -539,6 +584,7 @@ def test_out_of_range_values_are_one_clear_line_and_exit_2(args, tmp_path):
 # ---------------------------------------------------------------------------------------------------
 # Ports already in use
 
+
 def _occupy(port: int) -> socket.socket:
     s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     s.bind(("127.0.0.1", port))
@@ -551,12 +597,29 @@ def test_port_in_use_is_one_clear_line_and_exit_2(what, tmp_path):
     if what == "hil":
         instance = 93
         held = _occupy(port_for_instance(instance))
-        args = ["run", "--autopilot", "external", "--instance", str(instance), "--duration", "1",
-                "--out", str(tmp_path / "o")]
+        args = [
+            "run",
+            "--autopilot",
+            "external",
+            "--instance",
+            str(instance),
+            "--duration",
+            "1",
+            "--out",
+            str(tmp_path / "o"),
+        ]
     else:
         held = _occupy(0)
-        args = ["can", "serve", "--port", str(held.getsockname()[1]), "--duration", "1",
-                "--buses-json", str(tmp_path / "b.json")]
+        args = [
+            "can",
+            "serve",
+            "--port",
+            str(held.getsockname()[1]),
+            "--duration",
+            "1",
+            "--buses-json",
+            str(tmp_path / "b.json"),
+        ]
     try:
         r = subprocess.run(CLI + args, capture_output=True, text=True, timeout=60)
     finally:
@@ -564,17 +627,19 @@ def test_port_in_use_is_one_clear_line_and_exit_2(what, tmp_path):
     assert r.returncode == 2, (args, r.returncode, r.stderr)
     assert "Traceback" not in r.stderr, r.stderr
     errors = [ln for ln in r.stderr.splitlines() if ln.startswith("Error:")]
-    assert len(errors) == 1 and "in use" in errors[0].lower() or "cannot listen" in errors[0], r.stderr
+    assert (len(errors) == 1 and "in use" in errors[0].lower()) or "cannot listen" in errors[0], r.stderr
 
 
 # ---------------------------------------------------------------------------------------------------
 # A stack that boots under a toppled vehicle
 
+
 def test_a_toppled_vehicle_is_refused_arming_by_the_real_flight_core(vehicle):
     """The real plant lying on its side (what a hard fall leaves), the real sensors and estimator:
     once the estimator has converged the commander still refuses to arm, saying why (an upright
     vehicle arming through the same flight core: test_ap_closed_loop)."""
-    from ap_harness import ClosedLoop
+    from support.ap_harness import ClosedLoop
+
     from atdm_sitl.autopilot import commander as cm
     from atdm_sitl.sensors.gps import GpsConfig
     from atdm_sitl.sensors.suite import SensorsConfig
@@ -586,7 +651,7 @@ def test_a_toppled_vehicle_is_refused_arming_by_the_real_flight_core(vehicle):
     m, d = loop.plant.model, loop.plant.data
     q0 = m.joint("uav_free").qposadr[0]
     d.qpos[q0 + 2] = 0.4
-    d.qpos[q0 + 3:q0 + 7] = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]  # rolled 90 deg
+    d.qpos[q0 + 3 : q0 + 7] = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]  # rolled 90 deg
     arm = cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
     for _ in range(300):  # it falls over onto its side and lies still; the estimator converges
         loop.run(0.1)

@@ -32,8 +32,8 @@ import time
 import can
 import numpy as np
 import pytest
+from support.hil_peer import REPLY, ScriptedPeer
 
-from hil_peer import REPLY, ScriptedPeer
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
 from atdm_sitl.mavlink.hil_server import port_for_instance
 from atdm_sitl.sim.lockstep import LockstepConfig
@@ -47,6 +47,7 @@ MARKERS = (mavlink.PROTOCOL_MARKER_V2, mavlink.PROTOCOL_MARKER_V1)
 
 # ---------------------------------------------------------------------------------------------------
 # MAVLink corpus and mutators (pure: a Generator in, bytes out)
+
 
 def _random_floats(rng: np.random.Generator, n: int) -> list[float]:
     """Mostly ordinary numbers, sometimes the values a parser must survive: NaN, +-inf, huge."""
@@ -67,25 +68,49 @@ def real_frames(codec: MavCodec, rng: np.random.Generator) -> list[bytes]:
         m.MAVLink_command_long_message(1, 1, int(rng.integers(0, 65536)), 0, *f[0:7]),
         m.MAVLink_command_long_message(0, 0, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0, *f[7:14]),
         m.MAVLink_command_long_message(1, 1, m.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 21196, 0, 0, 0, 0, 0),
-        m.MAVLink_command_int_message(1, 1, 0, int(rng.integers(0, 65536)), 0, 0, *f[14:18],
-                                      int(rng.integers(-2**31, 2**31)), int(rng.integers(-2**31, 2**31)), f[18]),
+        m.MAVLink_command_int_message(
+            1,
+            1,
+            0,
+            int(rng.integers(0, 65536)),
+            0,
+            0,
+            *f[14:18],
+            int(rng.integers(-(2**31), 2**31)),
+            int(rng.integers(-(2**31), 2**31)),
+            f[18],
+        ),
         m.MAVLink_hil_sensor_message(int(rng.integers(0, 2**63)), *f[19:32], 0x1FFF, 0),
         m.MAVLink_param_request_read_message(1, 1, b"MIS_TAKEOFF_ALT", -1),
-        m.MAVLink_param_request_read_message(1, 1, bytes(rng.integers(1, 128, 16, dtype=np.uint8)),
-                                             int(rng.integers(-32768, 32768))),
+        m.MAVLink_param_request_read_message(
+            1, 1, bytes(rng.integers(1, 128, 16, dtype=np.uint8)), int(rng.integers(-32768, 32768))
+        ),
         m.MAVLink_param_set_message(1, 1, b"MPC_XY_VEL_MAX", f[32], 9),
         m.MAVLink_param_request_list_message(1, 1),
         m.MAVLink_mission_count_message(1, 1, int(rng.integers(0, 65536)), 0),
-        m.MAVLink_mission_item_int_message(1, 1, int(rng.integers(0, 65536)), 6, 16, 0, 1, *f[33:37],
-                                           int(rng.integers(-2**31, 2**31)), int(rng.integers(-2**31, 2**31)),
-                                           f[37], 0),
+        m.MAVLink_mission_item_int_message(
+            1,
+            1,
+            int(rng.integers(0, 65536)),
+            6,
+            16,
+            0,
+            1,
+            *f[33:37],
+            int(rng.integers(-(2**31), 2**31)),
+            int(rng.integers(-(2**31), 2**31)),
+            f[37],
+            0,
+        ),
         m.MAVLink_mission_request_int_message(1, 1, int(rng.integers(0, 65536)), 0),
         m.MAVLink_mission_ack_message(1, 1, int(rng.integers(0, 256)), 0),
         m.MAVLink_set_mode_message(1, int(rng.integers(0, 256)), int(rng.integers(0, 2**32))),
-        m.MAVLink_manual_control_message(1, *(int(v) for v in rng.integers(-32768, 32768, 4)),
-                                         int(rng.integers(0, 65536))),
-        m.MAVLink_set_position_target_local_ned_message(0, 1, 1, int(rng.integers(1, 20)),
-                                                        int(rng.integers(0, 65536)), *f[38:49]),
+        m.MAVLink_manual_control_message(
+            1, *(int(v) for v in rng.integers(-32768, 32768, 4)), int(rng.integers(0, 65536))
+        ),
+        m.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, int(rng.integers(1, 20)), int(rng.integers(0, 65536)), *f[38:49]
+        ),
         m.MAVLink_hil_gps_message(int(rng.integers(0, 2**63)), 3, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 10),
         m.MAVLink_system_time_message(int(rng.integers(0, 2**63)), 0),
         m.MAVLink_statustext_message(6, b"fuzz"),
@@ -99,12 +124,15 @@ def nasty_frames(codec: MavCodec) -> list[bytes]:
     OverflowError) and HIL_ACTUATOR_CONTROLS from the future (made every later lockstep wait
     succeed at once, so the loop stopped reading the peer)."""
     m, nan, inf = mavlink, float("nan"), float("inf")
-    return [codec.encode(msg) for msg in (
-        m.MAVLink_command_long_message(0, 0, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0, nan, 5000, 0, 0, 0, 0, 0),
-        m.MAVLink_command_long_message(0, 0, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 115, inf, 0, 0, 0, 0, 0),
-        m.MAVLink_command_long_message(0, 0, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0, -inf, nan, 0, 0, 0, 0, 0),
-        m.MAVLink_hil_actuator_controls_message(2**62, [1.0] * 16, 129, 1),
-    )]
+    return [
+        codec.encode(msg)
+        for msg in (
+            m.MAVLink_command_long_message(0, 0, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0, nan, 5000, 0, 0, 0, 0, 0),
+            m.MAVLink_command_long_message(0, 0, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 115, inf, 0, 0, 0, 0, 0),
+            m.MAVLink_command_long_message(0, 0, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0, -inf, nan, 0, 0, 0, 0, 0),
+            m.MAVLink_hil_actuator_controls_message(2**62, [1.0] * 16, 129, 1),
+        )
+    ]
 
 
 def mutate(frame: bytes, corpus: list[bytes], rng: np.random.Generator) -> bytes:
@@ -116,15 +144,16 @@ def mutate(frame: bytes, corpus: list[bytes], rng: np.random.Generator) -> bytes
         for i in rng.integers(0, len(b), int(rng.integers(1, 5))):
             b[i] ^= int(rng.integers(1, 256))
     elif kind == 1:  # truncated frame
-        b = b[:int(rng.integers(1, len(b)))]
+        b = b[: int(rng.integers(1, len(b)))]
     elif kind == 2:  # splice: the head of one frame, the tail of another
         other = corpus[int(rng.integers(0, len(corpus)))]
-        b = b[:int(rng.integers(1, len(b)))] + bytearray(other[int(rng.integers(0, len(other))):])
+        b = b[: int(rng.integers(1, len(b)))] + bytearray(other[int(rng.integers(0, len(other))) :])
     elif kind == 3:  # bogus payload length (claims more or less than follows)
         b[1] = int(rng.integers(0, 256))
     elif kind == 4:  # a start marker followed by random bytes
-        b = bytearray([MARKERS[int(rng.integers(0, 2))]]) + bytearray(rng.integers(0, 256, int(rng.integers(0, 300)),
-                                                                                    dtype=np.uint8).tobytes())
+        b = bytearray([MARKERS[int(rng.integers(0, 2))]]) + bytearray(
+            rng.integers(0, 256, int(rng.integers(0, 300)), dtype=np.uint8).tobytes()
+        )
     elif kind == 5:  # pure noise
         b = bytearray(rng.integers(0, 256, int(rng.integers(1, 400)), dtype=np.uint8).tobytes())
     elif kind == 6:  # bogus message id with a (now wrong) CRC, MAVLink 2 only
@@ -146,6 +175,7 @@ def hostile_stream(rng: np.random.Generator, codec: MavCodec, chunk_limit: int):
 # ---------------------------------------------------------------------------------------------------
 # (a) the HIL server while a session runs
 
+
 class FuzzingPeer(threading.Thread):
     """A flight stack that answers every HIL_SENSOR with lockstep controls, preceded by hostile bytes.
 
@@ -166,7 +196,7 @@ class FuzzingPeer(threading.Thread):
     def run(self) -> None:
         try:
             self._run()
-        except BaseException as exc:  # noqa: BLE001 - surfaced to the test
+        except BaseException as exc:
             self.error = exc
 
     def _run(self) -> None:
@@ -197,8 +227,9 @@ class FuzzingPeer(threading.Thread):
                     self.sim_times_us.append(msg.time_usec)
                     junk = next(chunks)
                     self.sent += len(junk)
-                    reply = self.codec.encode(mavlink.MAVLink_hil_actuator_controls_message(
-                        msg.time_usec, [0.0] * 16, 1, 1))
+                    reply = self.codec.encode(
+                        mavlink.MAVLink_hil_actuator_controls_message(msg.time_usec, [0.0] * 16, 1, 1)
+                    )
                     sock.sendall(junk + reply)
                 if not data:  # nothing arrived: a stalled exchange; hostile bytes keep coming
                     junk = next(chunks)
@@ -221,10 +252,15 @@ def test_hil_server_survives_hostile_streams_and_a_real_peer_flies_after(vehicle
         peer.start()
 
     def done() -> bool:
-        return peer.is_alive() is False and peer.ident is not None or peer.log.replies >= 500
+        return (peer.is_alive() is False and peer.ident is not None) or peer.log.replies >= 500
 
-    options = RunOptions(autopilot="external", out_dir=tmp_path / "run", instance=instance, duration_s=3600,
-                         lockstep=LockstepConfig(reply_deadline_s=0.02, connect_timeout_s=30))
+    options = RunOptions(
+        autopilot="external",
+        out_dir=tmp_path / "run",
+        instance=instance,
+        duration_s=3600,
+        lockstep=LockstepConfig(reply_deadline_s=0.02, connect_timeout_s=30),
+    )
     fuzzer.start()
     threading.Thread(target=next_peer, daemon=True).start()
     summary = run_session(options, vehicle, stop_when=done)
@@ -254,6 +290,7 @@ def test_hil_server_survives_hostile_streams_and_a_real_peer_flies_after(vehicle
 
 # ---------------------------------------------------------------------------------------------------
 # (b) the embedded autopilot's ground link while it flies
+
 
 class RawGcs:
     """A raw-socket ground station on 127.0.0.1:14540+N (where the autopilot sends), counting what
@@ -328,8 +365,9 @@ def test_ground_link_keeps_flying_and_answering_under_hostile_udp(vehicle, tmp_p
             gcs.command(sysid, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
             ack = gcs.wait_ack(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 5)
             assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED, ack
-            gcs.command(sysid, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"),
-                        float("nan"))
+            gcs.command(
+                sysid, mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"), float("nan"), float("nan")
+            )
             ack = gcs.wait_ack(mavlink.MAV_CMD_NAV_TAKEOFF, 5)
             assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED, ack
             end = time.monotonic() + 60
@@ -363,16 +401,21 @@ def test_ground_link_keeps_flying_and_answering_under_hostile_udp(vehicle, tmp_p
                 if state["ack_after"] is not None:
                     break
             state["command_attempts"] = attempt + 1
-            gaps = np.diff([t for t, _ in gcs.heartbeats[hb_before - 1:]])
+            gaps = np.diff([t for t, _ in gcs.heartbeats[hb_before - 1 :]])
             state["max_heartbeat_gap_s"] = float(gaps.max()) if gaps.size else float("inf")
-        except BaseException as exc:  # noqa: BLE001 - surfaced to the test
+        except BaseException as exc:
             state["error"] = exc
         finally:
             state["done"] = True
 
     flyer = threading.Thread(target=fly, daemon=True)
-    options = RunOptions(autopilot="embedded", out_dir=run_dir, instance=instance, duration_s=3600,
-                         lockstep=LockstepConfig(connect_timeout_s=60))
+    options = RunOptions(
+        autopilot="embedded",
+        out_dir=run_dir,
+        instance=instance,
+        duration_s=3600,
+        lockstep=LockstepConfig(connect_timeout_s=60),
+    )
     try:
         flyer.start()
         summary = run_session(options, vehicle, stop_when=lambda: state.get("done", False))
@@ -393,6 +436,7 @@ def test_ground_link_keeps_flying_and_answering_under_hostile_udp(vehicle, tmp_p
 
 # ---------------------------------------------------------------------------------------------------
 # (c) CAN: malformed frames onto the simulated bus, and through socketcand
+
 
 def hostile_can_frames(rng: np.random.Generator, n: int, device_ids: list[int]):
     """``n`` frames a broken or hostile host could hand a controller: bad DLC, unknown IDs and
@@ -487,7 +531,7 @@ def test_simulated_can_bus_survives_malformed_frames_floods_and_error_frames(veh
 
 @pytest.fixture
 def running_can_sim(vehicle):
-    from can_sim import running_can_simulator
+    from support.can_sim import running_can_simulator
 
     with running_can_simulator(vehicle, SEED) as sim:
         yield sim
@@ -541,7 +585,7 @@ def test_socketcand_survives_malformed_lines_and_a_real_client_still_drives(runn
         raw.sendall(b"< rawmode >")
         assert raw.recv(64) == b"< ok >"
         for k in range(0, len(lines), 50):
-            raw.sendall(b"".join(lines[k:k + 50]))
+            raw.sendall(b"".join(lines[k : k + 50]))
             while select.select([raw], [], [], 0.0)[0] and raw.recv(65536):
                 pass  # replies and frames: read so the server never blocks on us
         raw.sendall(b"< echo >")
@@ -569,24 +613,32 @@ def test_socketcand_survives_malformed_lines_and_a_real_client_still_drives(runn
 # ---------------------------------------------------------------------------------------------------
 # (d) Dynamixel: garbage and truncated packets onto the ptys
 
+
 def hostile_dynamixel(rng: np.random.Generator, budget: int):
     """Chunks of garbage and mutated Dynamixel 2.0 packets (never a valid write of ID or baud: the
     servos must still be reachable at their address afterwards)."""
     from atdm_sitl.can import dynamixel_codec as dc
 
     def packets() -> list[bytes]:
-        return [p.encode() if hasattr(p, "encode") else bytes(p) for p in (
-            dc.ping(int(rng.integers(0, 256)) % 0xFD), dc.read(1, 132, 4), dc.read(2, int(rng.integers(0, 700)), 4),
-            dc.write(1, 65, b"\x01"), dc.write(2, 116, int(rng.integers(0, 4096)).to_bytes(4, "little")),
-            dc.sync_read(132, 4, [1, 2]), dc.action(),
-        )]
+        return [
+            p.encode() if hasattr(p, "encode") else bytes(p)
+            for p in (
+                dc.ping(int(rng.integers(0, 256)) % 0xFD),
+                dc.read(1, 132, 4),
+                dc.read(2, int(rng.integers(0, 700)), 4),
+                dc.write(1, 65, b"\x01"),
+                dc.write(2, 116, int(rng.integers(0, 4096)).to_bytes(4, "little")),
+                dc.sync_read(132, 4, [1, 2]),
+                dc.action(),
+            )
+        ]
 
     sent = 0
     while sent < budget:
         pk = bytearray(packets()[int(rng.integers(0, 7))])
         kind = int(rng.integers(0, 5))
         if kind == 0:
-            pk = pk[:int(rng.integers(1, len(pk)))]  # truncated
+            pk = pk[: int(rng.integers(1, len(pk)))]  # truncated
         elif kind == 1:
             for i in rng.integers(0, len(pk), int(rng.integers(1, 4))):
                 pk[i] ^= int(rng.integers(1, 256))  # corrupted (CRC fails)
@@ -616,7 +668,7 @@ def test_ptys_survive_garbage_and_truncated_dynamixel_packets(running_can_sim, v
                 view = memoryview(chunk)
                 while view:
                     try:
-                        view = view[os.write(fd, view):]
+                        view = view[os.write(fd, view) :]
                     except BlockingIOError:
                         time.sleep(0.001)  # the simulated line drains at the servo's baud
                     try:

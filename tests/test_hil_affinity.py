@@ -13,8 +13,10 @@ from atdm_sitl.errors import UsageError
 from atdm_sitl.sim import affinity
 from atdm_sitl.sim.affinity import BUSY_WAIT_S, LockstepPlacement
 
-pytestmark = pytest.mark.skipif(not affinity.supported() or len(os.sched_getaffinity(0)) < 2,
-                                reason="needs sched_setaffinity and at least 2 usable CPUs")
+pytestmark = pytest.mark.skipif(
+    not affinity.supported() or len(os.sched_getaffinity(0)) < 2,
+    reason="needs sched_setaffinity and at least 2 usable CPUs",
+)
 
 
 def test_auto_spreads_our_own_flight_stacks_on_an_idle_machine_pairs_with_one_core_to_spare_else_nothing():
@@ -39,7 +41,8 @@ def test_explicit_policies_apply_whatever_the_load():
     assert affinity.resolve_placement("none", "embedded", busy=0.1) == LockstepPlacement()
     assert affinity.resolve_placement("pair", "embedded", busy=busy) == LockstepPlacement(allowed[-1], allowed[-1])
     assert affinity.resolve_placement("spread", "embedded", busy=busy) == LockstepPlacement(
-        allowed[-1], allowed[-2], BUSY_WAIT_S)
+        allowed[-1], allowed[-2], BUSY_WAIT_S
+    )
     # Another flight stack under spread: only the plant's end is pinned and polls.
     assert affinity.resolve_placement("spread", "px4") == LockstepPlacement(allowed[-1], None, BUSY_WAIT_S)
     assert affinity.resolve_placement(allowed[0], "px4", busy=busy) == LockstepPlacement(allowed[0], allowed[0])
@@ -69,8 +72,9 @@ def test_placement_names_say_what_was_done():
     assert LockstepPlacement(1, 0, 0.001).name == "spread: plant on core 1, flight stack on core 0, polling 1000 us"
 
 
-@pytest.mark.parametrize("text, want", [("auto", "auto"), (" NONE ", "none"), ("Spread", "spread"), ("pair", "pair"),
-                                        ("1", 1)])
+@pytest.mark.parametrize(
+    "text, want", [("auto", "auto"), (" NONE ", "none"), ("Spread", "spread"), ("pair", "pair"), ("1", 1)]
+)
 def test_parse_lockstep_cpu(text, want):
     assert affinity.parse_lockstep_cpu(text) == want
 
@@ -118,12 +122,22 @@ def _observe_session(tmp_path: Path, vehicle, lockstep_cpu, instance: int):
         state["ticks"] += 1
         if state["ticks"] == 400:
             pid = _autopilot_pid(tmp_path / "run" / "run.log")
-            observed.append((affinity.thread_cpus(), pid,
-                             {tid: affinity.thread_cpus(tid) for tid in affinity.thread_ids(pid)},
-                             Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")))
+            observed.append(
+                (
+                    affinity.thread_cpus(),
+                    pid,
+                    {tid: affinity.thread_cpus(tid) for tid in affinity.thread_ids(pid)},
+                    Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0"),
+                )
+            )
 
-    summary = run_session(RunOptions(autopilot="embedded", out_dir=tmp_path / "run", instance=instance,
-                                     duration_s=3.0, lockstep_cpu=lockstep_cpu), vehicle, on_tick=on_tick)
+    summary = run_session(
+        RunOptions(
+            autopilot="embedded", out_dir=tmp_path / "run", instance=instance, duration_s=3.0, lockstep_cpu=lockstep_cpu
+        ),
+        vehicle,
+        on_tick=on_tick,
+    )
     assert summary.ended_by == "duration" and summary.lockstep_ticks > 100
     assert summary.lockstep_timeouts == 0
     assert observed, "the session never reached 400 ticks"

@@ -26,12 +26,22 @@ def _reference_hil_state_quaternion(truth: VehicleTruth, position: Geodetic):
     acc_mg = [hm._clip_int(a / hm._G0_M_S2 * 1000.0) for a in truth.acceleration_ned_m_s2]
     airspeed_cm_s = min(65535, int(round(float(np.linalg.norm(truth.velocity_ned_m_s)) * 100.0)))
     return mavlink.MAVLink_hil_state_quaternion_message(
-        time_usec=int(truth.time_us), attitude_quaternion=q, rollspeed=p, pitchspeed=q_rate, yawspeed=r,
-        lat=int(round(position.lat_deg * 1e7)), lon=int(round(position.lon_deg * 1e7)),
+        time_usec=int(truth.time_us),
+        attitude_quaternion=q,
+        rollspeed=p,
+        pitchspeed=q_rate,
+        yawspeed=r,
+        lat=int(round(position.lat_deg * 1e7)),
+        lon=int(round(position.lon_deg * 1e7)),
         alt=int(round(position.alt_m * 1000.0)),
-        vx=vel_cm_s[0], vy=vel_cm_s[1], vz=vel_cm_s[2],
-        ind_airspeed=airspeed_cm_s, true_airspeed=airspeed_cm_s,
-        xacc=acc_mg[0], yacc=acc_mg[1], zacc=acc_mg[2],
+        vx=vel_cm_s[0],
+        vy=vel_cm_s[1],
+        vz=vel_cm_s[2],
+        ind_airspeed=airspeed_cm_s,
+        true_airspeed=airspeed_cm_s,
+        xacc=acc_mg[0],
+        yacc=acc_mg[1],
+        zacc=acc_mg[2],
     )
 
 
@@ -42,10 +52,16 @@ def _random_truth(rng: np.random.Generator, k: int) -> VehicleTruth:
     vel = rng.normal(size=3) * scale
     if k % 7 == 0:
         vel = np.round(vel * 100.0) / 100.0 + 0.005
-    return VehicleTruth(time_us=4000 * (k + 1), position_ned_m=rng.normal(size=3) * 50,
-                        velocity_ned_m_s=vel, acceleration_ned_m_s2=rng.normal(size=3) * scale,
-                        quat_ned_frd=q / np.linalg.norm(q), angular_velocity_frd_rad_s=rng.normal(size=3),
-                        specific_force_frd_m_s2=rng.normal(size=3), on_ground=False)
+    return VehicleTruth(
+        time_us=4000 * (k + 1),
+        position_ned_m=rng.normal(size=3) * 50,
+        velocity_ned_m_s=vel,
+        acceleration_ned_m_s2=rng.normal(size=3) * scale,
+        quat_ned_frd=q / np.linalg.norm(q),
+        angular_velocity_frd_rad_s=rng.normal(size=3),
+        specific_force_frd_m_s2=rng.normal(size=3),
+        on_ground=False,
+    )
 
 
 def test_hil_state_quaternion_bytes_unchanged():
@@ -64,8 +80,9 @@ def test_fastcrc_frames_equal_pure_python_crc(monkeypatch):
         pytest.skip("fastcrc is not installed: pymavlink uses its pure-Python CRC")
     rng = np.random.default_rng(4)
     msgs = [hm.hil_state_quaternion(_random_truth(rng, k), Geodetic(47.4, 8.5, 488.0)) for k in range(200)]
-    msgs += [mavlink.MAVLink_hil_actuator_controls_message(k + 1, rng.uniform(0, 1, 16).tolist(), 129, 1)
-             for k in range(200)]
+    msgs += [
+        mavlink.MAVLink_hil_actuator_controls_message(k + 1, rng.uniform(0, 1, 16).tolist(), 129, 1) for k in range(200)
+    ]
     fast = MavCodec(1, 200)
     wire_fast = [fast.encode(m) for m in msgs]
     monkeypatch.setattr(dialect, "x25crc", dialect._x25crc_slow)
@@ -86,6 +103,7 @@ def test_fastcrc_frames_equal_pure_python_crc(monkeypatch):
 
 
 # -- hand-packed per-tick frames (MavCodec.encode_values / FastDecoder) ------------------------------
+
 
 def _random_sensor_frame(rng: np.random.Generator, k: int):
     from atdm_sitl.sensors.baro import BaroSample
@@ -121,15 +139,21 @@ def _reference_hil_gps(sample, gps_id: int = 0):
     ground_speed = math.hypot(vn, ve)
     cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
     return mavlink.MAVLink_hil_gps_message(
-        time_usec=int(sample.time_us), fix_type=int(sample.fix_type),
-        lat=int(round(sample.lat_deg * 1e7)), lon=int(round(sample.lon_deg * 1e7)),
+        time_usec=int(sample.time_us),
+        fix_type=int(sample.fix_type),
+        lat=int(round(sample.lat_deg * 1e7)),
+        lon=int(round(sample.lon_deg * 1e7)),
         alt=int(round(sample.alt_m * 1000.0)),
         eph=min(65534, max(1, int(round(sample.eph_m * 100.0)))),
         epv=min(65534, max(1, int(round(sample.epv_m * 100.0)))),
         vel=min(65534, int(round(ground_speed * 100.0))),
-        vn=int(max(-32767, min(32767, round(vn * 100.0)))), ve=int(max(-32767, min(32767, round(ve * 100.0)))),
+        vn=int(max(-32767, min(32767, round(vn * 100.0)))),
+        ve=int(max(-32767, min(32767, round(ve * 100.0)))),
         vd=int(max(-32767, min(32767, round(vd * 100.0)))),
-        cog=cog_cdeg, satellites_visible=int(sample.satellites_visible), id=gps_id, yaw=0,
+        cog=cog_cdeg,
+        satellites_visible=int(sample.satellites_visible),
+        id=gps_id,
+        yaw=0,
     )
 
 
@@ -141,9 +165,18 @@ def test_hil_gps_hand_packed_frames_equal_the_pymavlink_builder():
     for k in range(600):
         scale = 10.0 ** rng.uniform(-3, 3)  # up to 1 km/s: the int16 cm/s fields clip
         vel = np.zeros(3) if k % 9 == 0 else rng.normal(size=3) * scale
-        g = GpsSample(4000 * (k + 1), 4000 * k, 47.4 + rng.uniform(-1, 1), 8.5 + rng.uniform(-1, 1),
-                      488.0 + rng.normal() * 100, vel, 10.0 ** rng.uniform(-3, 3), 10.0 ** rng.uniform(-3, 3),
-                      int(rng.integers(0, 30)), int(rng.integers(0, 7)))
+        g = GpsSample(
+            4000 * (k + 1),
+            4000 * k,
+            47.4 + rng.uniform(-1, 1),
+            8.5 + rng.uniform(-1, 1),
+            488.0 + rng.normal() * 100,
+            vel,
+            10.0 ** rng.uniform(-3, 3),
+            10.0 ** rng.uniform(-3, 3),
+            int(rng.integers(0, 30)),
+            int(rng.integers(0, 7)),
+        )
         gps_id = k % 2
         wire = fast.encode_values(hm.HIL_GPS, hm.hil_gps_values(g, gps_id))
         assert wire == ref.encode(_reference_hil_gps(g, gps_id)) == builder.encode(hm.hil_gps(g, gps_id))
@@ -156,8 +189,9 @@ def test_hil_state_quaternion_hand_packed_frames_equal_pymavlink():
     for k in range(1000):
         truth = _random_truth(rng, k)
         pos = Geodetic(47.0 + rng.uniform(-1, 1), 8.0 + rng.uniform(-1, 1), 400 + rng.uniform(-50, 50))
-        assert (fast.encode_values(hm.HIL_STATE_QUATERNION, hm.hil_state_quaternion_values(truth, pos))
-                == ref.encode(_reference_hil_state_quaternion(truth, pos)))
+        assert fast.encode_values(hm.HIL_STATE_QUATERNION, hm.hil_state_quaternion_values(truth, pos)) == ref.encode(
+            _reference_hil_state_quaternion(truth, pos)
+        )
 
 
 def _random_controls(rng: np.random.Generator, k: int) -> list[float]:
@@ -176,14 +210,20 @@ def test_actuator_controls_hand_packed_and_fast_decoded_equal_pymavlink():
         controls, mode, flags = _random_controls(rng, k), (129, 0, 1)[k % 3], k % 2
         msg = mavlink.MAVLink_hil_actuator_controls_message(k + 1, controls, mode, flags)
         wire = tx.encode(msg)
-        assert wire == pack_frame(hm.HIL_ACTUATOR_CONTROLS, k % 256, 1, 1,
-                                  hm.actuator_controls_values(k + 1, controls, mode, flags))
+        assert wire == pack_frame(
+            hm.HIL_ACTUATOR_CONTROLS, k % 256, 1, 1, hm.actuator_controls_values(k + 1, controls, mode, flags)
+        )
         (got,) = fast_rx.decode(wire)
         (ref_msg,) = ref_rx.decode(wire)
         want = hm.actuator_controls(ref_msg)
         assert isinstance(got, hm.ActuatorControls)
         assert (got.time_us, got.armed, got.lockstep, got.mode, got.flags) == (
-            want.time_us, want.armed, want.lockstep, want.mode, want.flags)
+            want.time_us,
+            want.armed,
+            want.lockstep,
+            want.mode,
+            want.flags,
+        )
         np.testing.assert_array_equal(got.controls, want.controls)  # NaN == NaN here; bitwise float32
     assert fast_rx.stats.by_type_in == ref_rx.stats.by_type_in == {"HIL_ACTUATOR_CONTROLS": 400}
 
@@ -201,11 +241,15 @@ def test_fast_decoder_in_a_hostile_stream_matches_pymavlink():
         elif kind == 1:
             parts.append(bytes(rng.integers(0, 256, int(rng.integers(1, 40)), dtype=np.uint8)))
         elif kind == 2:
-            bad = bytearray(tx.encode(mavlink.MAVLink_hil_actuator_controls_message(k, _random_controls(rng, k), 129, 1)))
+            bad = bytearray(
+                tx.encode(mavlink.MAVLink_hil_actuator_controls_message(k, _random_controls(rng, k), 129, 1))
+            )
             bad[int(rng.integers(10, len(bad) - 2))] ^= 0x40
             parts.append(bytes(bad))
         elif kind == 3:
-            odd = bytearray(tx.encode(mavlink.MAVLink_hil_actuator_controls_message(k, _random_controls(rng, k), 129, 1)))
+            odd = bytearray(
+                tx.encode(mavlink.MAVLink_hil_actuator_controls_message(k, _random_controls(rng, k), 129, 1))
+            )
             odd[2] = 0x02  # an incompat flag we do not know: pymavlink's decision, not the fast path's
             parts.append(bytes(odd))
         else:
@@ -213,11 +257,15 @@ def test_fast_decoder_in_a_hostile_stream_matches_pymavlink():
     stream = b"".join(parts)
 
     def summary(msgs):
-        return [("HIL_ACTUATOR_CONTROLS", m.time_us) if isinstance(m, hm.ActuatorControls)
-                else (m.get_type(), m.time_usec if m.get_type() == "HIL_ACTUATOR_CONTROLS" else None) for m in msgs]
+        return [
+            ("HIL_ACTUATOR_CONTROLS", m.time_us)
+            if isinstance(m, hm.ActuatorControls)
+            else (m.get_type(), m.time_usec if m.get_type() == "HIL_ACTUATOR_CONTROLS" else None)
+            for m in msgs
+        ]
 
     for chunk in (None, len(stream), 1, 7, 81, 93):  # None: one message per read, as a socket delivers
-        chunks = parts if chunk is None else [stream[i:i + chunk] for i in range(0, len(stream), chunk)]
+        chunks = parts if chunk is None else [stream[i : i + chunk] for i in range(0, len(stream), chunk)]
         fast, ref = MavCodec(2, 200, fast=(hm.ACTUATOR_CONTROLS_DECODER,)), MavCodec(2, 200)
         got, want = [], []
         for piece in chunks:
@@ -227,7 +275,11 @@ def test_fast_decoder_in_a_hostile_stream_matches_pymavlink():
         if chunk is None:  # the fast path really ran (it steps aside whenever pymavlink holds bytes)
             assert sum(isinstance(m, hm.ActuatorControls) for m in got) >= 50
         assert (fast.stats.messages_in, fast.stats.bad_crc, fast.stats.bad_bytes, fast.stats.by_type_in) == (
-            ref.stats.messages_in, ref.stats.bad_crc, ref.stats.bad_bytes, ref.stats.by_type_in)
+            ref.stats.messages_in,
+            ref.stats.bad_crc,
+            ref.stats.bad_bytes,
+            ref.stats.by_type_in,
+        )
     assert sum(1 for name, _ in summary(got) if name == "HIL_ACTUATOR_CONTROLS") >= 100
 
 
@@ -257,18 +309,43 @@ def _random_hil_sensor(rng: np.random.Generator, k: int):
     if k % 11 == 0:
         v[6:9] = 0.0  # trailing zeros inside the payload
     return mavlink.MAVLink_hil_sensor_message(
-        time_usec=4000 * (k + 1), xacc=v[0], yacc=v[1], zacc=v[2], xgyro=v[3], ygyro=v[4], zgyro=v[5],
-        xmag=v[6], ymag=v[7], zmag=v[8], abs_pressure=v[9], diff_pressure=v[10], pressure_alt=v[11],
-        temperature=v[12], fields_updated=fields, id=k % 2 if k % 13 == 0 else 0)
+        time_usec=4000 * (k + 1),
+        xacc=v[0],
+        yacc=v[1],
+        zacc=v[2],
+        xgyro=v[3],
+        ygyro=v[4],
+        zgyro=v[5],
+        xmag=v[6],
+        ymag=v[7],
+        zmag=v[8],
+        abs_pressure=v[9],
+        diff_pressure=v[10],
+        pressure_alt=v[11],
+        temperature=v[12],
+        fields_updated=fields,
+        id=k % 2 if k % 13 == 0 else 0,
+    )
 
 
 def _random_hil_gps(rng: np.random.Generator, k: int):
     return mavlink.MAVLink_hil_gps_message(
-        time_usec=4000 * (k + 1), fix_type=int(rng.integers(0, 7)), lat=int(rng.integers(-900_000_000, 900_000_000)),
-        lon=int(rng.integers(-1_800_000_000, 1_800_000_000)), alt=int(rng.integers(-10_000, 9_000_000)),
-        eph=int(rng.integers(1, 65535)), epv=int(rng.integers(1, 65535)), vel=int(rng.integers(0, 65535)),
-        vn=int(rng.integers(-32767, 32767)), ve=int(rng.integers(-32767, 32767)), vd=int(rng.integers(-32767, 32767)),
-        cog=int(rng.integers(0, 36000)), satellites_visible=int(rng.integers(0, 30)), id=int(k % 3 == 0), yaw=k % 7)
+        time_usec=4000 * (k + 1),
+        fix_type=int(rng.integers(0, 7)),
+        lat=int(rng.integers(-900_000_000, 900_000_000)),
+        lon=int(rng.integers(-1_800_000_000, 1_800_000_000)),
+        alt=int(rng.integers(-10_000, 9_000_000)),
+        eph=int(rng.integers(1, 65535)),
+        epv=int(rng.integers(1, 65535)),
+        vel=int(rng.integers(0, 65535)),
+        vn=int(rng.integers(-32767, 32767)),
+        ve=int(rng.integers(-32767, 32767)),
+        vd=int(rng.integers(-32767, 32767)),
+        cog=int(rng.integers(0, 36000)),
+        satellites_visible=int(rng.integers(0, 30)),
+        id=int(k % 3 == 0),
+        yaw=k % 7,
+    )
 
 
 def test_hil_sensor_and_gps_fast_decoders_equal_pymavlink():
@@ -294,10 +371,39 @@ def test_hil_sensor_and_gps_fast_decoders_equal_pymavlink():
             assert f.baro == ((r.abs_pressure, r.temperature, r.pressure_alt) if has_baro else None)
         else:
             assert isinstance(f, hm.HilGps)
-            assert (f.time_us, f.lat_e7, f.lon_e7, f.alt_mm, f.eph_cm, f.epv_cm, f.vel_cm_s, f.vn_cm_s, f.ve_cm_s,
-                    f.vd_cm_s, f.cog_cdeg, f.fix_type, f.satellites_visible, f.gps_id, f.yaw_cdeg) == (
-                r.time_usec, r.lat, r.lon, r.alt, r.eph, r.epv, r.vel, r.vn, r.ve, r.vd, r.cog, r.fix_type,
-                r.satellites_visible, r.id, r.yaw)
+            assert (
+                f.time_us,
+                f.lat_e7,
+                f.lon_e7,
+                f.alt_mm,
+                f.eph_cm,
+                f.epv_cm,
+                f.vel_cm_s,
+                f.vn_cm_s,
+                f.ve_cm_s,
+                f.vd_cm_s,
+                f.cog_cdeg,
+                f.fix_type,
+                f.satellites_visible,
+                f.gps_id,
+                f.yaw_cdeg,
+            ) == (
+                r.time_usec,
+                r.lat,
+                r.lon,
+                r.alt,
+                r.eph,
+                r.epv,
+                r.vel,
+                r.vn,
+                r.ve,
+                r.vd,
+                r.cog,
+                r.fix_type,
+                r.satellites_visible,
+                r.id,
+                r.yaw,
+            )
 
 
 def test_autopilot_frames_from_the_fast_path_equal_the_pymavlink_path():
@@ -352,5 +458,6 @@ def test_actuator_controls_values_pack_the_same_bytes_as_the_pymavlink_message()
             aux[k % 6] = np.inf
         control = None if k % 17 == 0 else ControlOutput(motors, aux)
         armed = k % 4 != 0
-        assert (a.encode_values(hm.HIL_ACTUATOR_CONTROLS, hc.actuator_controls_values(4000 * k + 1, control, armed))
-                == b.encode(hc.actuator_controls_message(4000 * k + 1, control, armed)))
+        assert a.encode_values(
+            hm.HIL_ACTUATOR_CONTROLS, hc.actuator_controls_values(4000 * k + 1, control, armed)
+        ) == b.encode(hc.actuator_controls_message(4000 * k + 1, control, armed))

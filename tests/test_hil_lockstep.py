@@ -7,6 +7,7 @@ import socket
 
 import numpy as np
 import pytest
+from support.hil_peer import HANG_UP, REPLY, SILENT, ScriptedPeer, hover_controls
 
 from atdm_sitl.errors import DeadlineError, PortInUseError
 from atdm_sitl.mavlink import hil_messages as hm
@@ -15,7 +16,6 @@ from atdm_sitl.plant.plant import Plant
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.sim.arm_channels import ArmChannelMap
 from atdm_sitl.sim.lockstep import LockstepConfig, LockstepLoop
-from hil_peer import HANG_UP, REPLY, SILENT, ScriptedPeer, hover_controls
 
 FREE_RUN = 25  # sensors the peer lets pass unanswered, like PX4 booting
 
@@ -31,8 +31,9 @@ def session(vehicle):
         servers.append(server)
         cfg = LockstepConfig(**{"reply_deadline_s": 0.5, "connect_timeout_s": 5.0, **config})
         sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(42))
-        loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), config=cfg,
-                            log=logging.getLogger("test.lockstep"))
+        loop = LockstepLoop(
+            plant, sensors, server, ArmChannelMap(vehicle), config=cfg, log=logging.getLogger("test.lockstep")
+        )
         return loop, plant
 
     yield make
@@ -267,9 +268,8 @@ def test_garbage_bytes_are_counted_and_harmless(session):
 
 
 def test_port_in_use_is_a_usage_error():
-    with HilServer(0) as first:
-        with pytest.raises(PortInUseError, match="already in use"):
-            HilServer(first.port)
+    with HilServer(0) as first, pytest.raises(PortInUseError, match="already in use"):
+        HilServer(first.port)
 
 
 def test_server_survives_a_peer_that_connects_and_leaves(session):

@@ -70,9 +70,16 @@ def test_hil_gps_units():
 
 
 def test_hil_state_quaternion_units():
-    t = VehicleTruth(8000, np.zeros(3), np.array([1.5, 0.0, -0.2]), np.array([0.0, 0.0, -9.80665]),
-                     np.array([0.9, 0.1, 0.0, 0.4]) / np.linalg.norm([0.9, 0.1, 0.0, 0.4]),
-                     np.array([0.1, 0.2, 0.3]), np.zeros(3), False)
+    t = VehicleTruth(
+        8000,
+        np.zeros(3),
+        np.array([1.5, 0.0, -0.2]),
+        np.array([0.0, 0.0, -9.80665]),
+        np.array([0.9, 0.1, 0.0, 0.4]) / np.linalg.norm([0.9, 0.1, 0.0, 0.4]),
+        np.array([0.1, 0.2, 0.3]),
+        np.zeros(3),
+        False,
+    )
     m = roundtrip(hm.hil_state_quaternion(t, Geodetic(47.4, 8.5, 500.0)))
     assert list(m.attitude_quaternion) == pytest.approx(list(t.quat_ned_frd), abs=1e-7)
     assert (m.vx, m.vy, m.vz) == (150, 0, -20)
@@ -86,13 +93,16 @@ def test_actuator_controls_armed_and_lockstep_bits():
     c = hm.actuator_controls(m)
     assert c.armed and c.lockstep and c.time_us == 1234
     np.testing.assert_allclose(c.controls, controls, atol=1e-7)
-    c = hm.actuator_controls(roundtrip(mavlink.MAVLink_hil_actuator_controls_message(
-        time_usec=1, controls=[0.0] * 16, mode=1, flags=0)))
+    c = hm.actuator_controls(
+        roundtrip(mavlink.MAVLink_hil_actuator_controls_message(time_usec=1, controls=[0.0] * 16, mode=1, flags=0))
+    )
     assert not c.armed and not c.lockstep
 
 
 def test_set_message_interval_request():
-    cmd = mavlink.MAVLink_command_long_message(0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 115.0, 5000.0, 0, 0, 0, 0, 0)
+    cmd = mavlink.MAVLink_command_long_message(
+        0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 115.0, 5000.0, 0, 0, 0, 0, 0
+    )
     assert hm.message_interval_request(roundtrip(cmd)) == hm.MessageIntervalRequest(115, 5000)
     other = mavlink.MAVLink_command_long_message(0, 0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
     assert hm.message_interval_request(roundtrip(other)) is None
@@ -105,8 +115,10 @@ def test_arm_channel_mapping(vehicle):
     np.testing.assert_allclose(cmap.joint_targets(np.zeros(4)), stow)  # zero = stowed, safe on the ground
     np.testing.assert_allclose(cmap.joint_targets(np.ones(4)), hi)
     np.testing.assert_allclose(cmap.joint_targets(-np.ones(4)), lo)
-    np.testing.assert_allclose(cmap.joint_targets(np.array([5.0, -5.0, np.nan, 0.5])),
-                               [hi[0], lo[1], stow[2], stow[3] + 0.5 * (hi[3] - stow[3])])
+    np.testing.assert_allclose(
+        cmap.joint_targets(np.array([5.0, -5.0, np.nan, 0.5])),
+        [hi[0], lo[1], stow[2], stow[3] + 0.5 * (hi[3] - stow[3])],
+    )
     target = np.array([0.1, -0.3, 0.2, 1.0])
     u = cmap.channels_for(target, 0.75)
     c = np.zeros(16)

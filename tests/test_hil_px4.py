@@ -59,6 +59,7 @@ async def fly(instance: int, reached: threading.Event, done: threading.Event) ->
             async for value in gen:
                 if predicate(value):
                     return value
+
         try:
             return await asyncio.wait_for(scan(), timeout_s)
         except TimeoutError:
@@ -78,8 +79,12 @@ async def fly(instance: int, reached: threading.Event, done: threading.Event) ->
         await asyncio.wait_for(action.set_takeoff_altitude(TAKEOFF_M), 10.0)
         await asyncio.wait_for(action.arm(), 20.0)
         await asyncio.wait_for(action.takeoff(), 20.0)
-        await first(telemetry.subscribe_position(), lambda p: p.relative_altitude_m > TAKEOFF_M - 0.3, 90.0,
-                    "reached take-off altitude")
+        await first(
+            telemetry.subscribe_position(),
+            lambda p: p.relative_altitude_m > TAKEOFF_M - 0.3,
+            90.0,
+            "reached take-off altitude",
+        )
         reached.set()
         # Hover in PX4's take-off hold until the loop thread has recorded settle + hold time.
         await asyncio.wait_for(asyncio.to_thread(done.wait), SETTLE_S + HOLD_S + 60.0)
@@ -95,8 +100,15 @@ def test_px4_arms_takes_off_and_holds_5m(vehicle, tmp_path: Path, restart: bool)
     sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(1))
     server = HilServer(BASE_PORT + instance)
     # Real time: MAVSDK's and PX4's link timers run on wall clocks.
-    loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), speed=1.0,
-                        config=LockstepConfig(connect_timeout_s=60.0), log=log)
+    loop = LockstepLoop(
+        plant,
+        sensors,
+        server,
+        ArmChannelMap(vehicle),
+        speed=1.0,
+        config=LockstepConfig(connect_timeout_s=60.0),
+        log=log,
+    )
     px4 = Px4Process(Path(PX4_BIN), instance, tmp_path / "px4")
     reached, done, stop = threading.Event(), threading.Event(), threading.Event()
     samples: list[tuple[int, float]] = []
@@ -120,7 +132,7 @@ def test_px4_arms_takes_off_and_holds_5m(vehicle, tmp_path: Path, restart: bool)
     def run_loop() -> None:
         try:
             loop.run(600.0, should_stop)
-        except BaseException as exc:  # noqa: BLE001 - re-raised in the test thread
+        except BaseException as exc:
             errors.append(exc)
 
     thread = threading.Thread(target=run_loop, daemon=True)
@@ -153,7 +165,9 @@ def test_px4_arms_takes_off_and_holds_5m(vehicle, tmp_path: Path, restart: bool)
     hold = np.array([z for t, z in samples if h0 <= t <= h0 + HOLD_S * 1e6])
     assert len(hold) >= HOLD_S * 10 - 2
     altitude = z0 - hold  # metres above the take-off point, from ground truth
-    print(f"hold over {HOLD_S:g} s: altitude {altitude.min():.3f}..{altitude.max():.3f} m, "
-          f"rms error {np.sqrt(np.mean((altitude - TAKEOFF_M) ** 2)):.3f} m; "
-          f"lockstep timeouts {loop.counters.lockstep_timeouts}")
+    print(
+        f"hold over {HOLD_S:g} s: altitude {altitude.min():.3f}..{altitude.max():.3f} m, "
+        f"rms error {np.sqrt(np.mean((altitude - TAKEOFF_M) ** 2)):.3f} m; "
+        f"lockstep timeouts {loop.counters.lockstep_timeouts}"
+    )
     assert np.all(np.abs(altitude - TAKEOFF_M) <= 0.3), (altitude.min(), altitude.max())

@@ -9,11 +9,11 @@ import stat
 
 import pytest
 from click.testing import CliRunner
+from support.hil_peer import REPLY, SILENT, ScriptedPeer
 
 from atdm_sitl.cli import main
 from atdm_sitl.mavlink.hil_server import BASE_PORT, HilServer
 from atdm_sitl.sim import px4_process
-from hil_peer import REPLY, SILENT, ScriptedPeer
 
 
 def free_instance() -> int:
@@ -45,8 +45,9 @@ def test_external_run_writes_summary_and_log(cli, tmp_path):
     peer = ScriptedPeer(BASE_PORT + instance, lambda i, m: SILENT if i < 25 else REPLY, connect_timeout_s=30.0)
     peer.start()
     out = tmp_path / "run"
-    result = cli.invoke(main, ["run", "--autopilot", "external", "--instance", str(instance),
-                               "--duration", "2", "--out", str(out)])
+    result = cli.invoke(
+        main, ["run", "--autopilot", "external", "--instance", str(instance), "--duration", "2", "--out", str(out)]
+    )
     peer.stop()
     peer.join(5.0)
     assert result.exit_code == 0, result.output
@@ -56,7 +57,8 @@ def test_external_run_writes_summary_and_log(cli, tmp_path):
     assert summary["ended_by"] == "duration"
     assert summary["sim_time_s"] >= 2.0
     assert summary["wall_time_s"] > 0 and summary["real_time_factor"] == pytest.approx(
-        summary["sim_time_s"] / summary["wall_time_s"])
+        summary["sim_time_s"] / summary["wall_time_s"]
+    )
     assert summary["lockstep_timeouts"] == 0 and summary["reconnects"] == 0
     assert summary["messages_out"]["HIL_SENSOR"] == summary["ticks"] == len(peer.log.sensors)
     assert summary["messages_in"]["HIL_ACTUATOR_CONTROLS"] == peer.log.replies
@@ -68,8 +70,20 @@ def test_external_run_writes_summary_and_log(cli, tmp_path):
 def test_port_in_use_exits_2_with_a_clear_message(cli, tmp_path):
     instance = free_instance()
     with HilServer(BASE_PORT + instance):
-        result = cli.invoke(main, ["run", "--autopilot", "external", "--instance", str(instance),
-                                   "--duration", "1", "--out", str(tmp_path / "r")])
+        result = cli.invoke(
+            main,
+            [
+                "run",
+                "--autopilot",
+                "external",
+                "--instance",
+                str(instance),
+                "--duration",
+                "1",
+                "--out",
+                str(tmp_path / "r"),
+            ],
+        )
     assert result.exit_code == 2
     assert "already in use" in result.stderr
     assert "Traceback" not in result.output
@@ -77,20 +91,37 @@ def test_port_in_use_exits_2_with_a_clear_message(cli, tmp_path):
 
 def test_no_peer_is_reported(cli, tmp_path):
     instance = free_instance()
-    result = cli.invoke(main, ["run", "--autopilot", "external", "--instance", str(instance), "--duration", "1",
-                               "--peer-timeout", "0.3", "--out", str(tmp_path / "r")])
+    result = cli.invoke(
+        main,
+        [
+            "run",
+            "--autopilot",
+            "external",
+            "--instance",
+            str(instance),
+            "--duration",
+            "1",
+            "--peer-timeout",
+            "0.3",
+            "--out",
+            str(tmp_path / "r"),
+        ],
+    )
     assert result.exit_code == 1
     assert "no flight stack connected" in result.stderr
     assert json.loads((tmp_path / "r" / "summary.json").read_text())["ended_by"] == "no_peer"
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--autopilot", "nope"], "is not one of"),
-    (["--autopilot", "px4"], "needs --px4-bin"),
-    (["--autopilot", "px4", "--px4-bin", "/nonexistent/px4"], "not an executable file"),
-    (["--autopilot", "external", "--speed", "0"], "--speed must be > 0"),
-    (["--autopilot", "external", "--duration", "-1"], "--duration must be > 0"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--autopilot", "nope"], "is not one of"),
+        (["--autopilot", "px4"], "needs --px4-bin"),
+        (["--autopilot", "px4", "--px4-bin", "/nonexistent/px4"], "not an executable file"),
+        (["--autopilot", "external", "--speed", "0"], "--speed must be > 0"),
+        (["--autopilot", "external", "--duration", "-1"], "--duration must be > 0"),
+    ],
+)
 def test_bad_input_exits_2(cli, tmp_path, args, message):
     result = cli.invoke(main, ["run", *args, "--instance", str(free_instance()), "--out", str(tmp_path / "r")])
     assert result.exit_code == 2, result.output
@@ -107,7 +138,8 @@ def fake_px4_build(root):
     airframes.mkdir(parents=True)
     (root / "etc" / "init.d-posix" / "rcS").write_text("# rcS\n")
     (root / "etc" / "init.d-posix" / "px4-rc.mavlinksim").write_text(
-        "param set-default EKF2_GPS_DELAY 10\nsimulator_mavlink start -c $simulator_tcp_port\n")
+        "param set-default EKF2_GPS_DELAY 10\nsimulator_mavlink start -c $simulator_tcp_port\n"
+    )
     (airframes / "10040_sihsim_quadx").write_text("# stock\n")
     return binary
 
@@ -120,13 +152,16 @@ def test_px4_workdir_is_a_private_copy_with_our_airframe(tmp_path):
     assert before == after  # the user's tree is untouched
     assert not etc.is_symlink() and etc.is_dir()  # PX4 leaves a real etc/ alone (no symlink to the tree)
     airframe = etc / "init.d-posix" / "airframes" / px4_process.AIRFRAME_NAME
-    assert airframe.read_text() == (px4_process.firmware_cfg_dir() / "airframes" / px4_process.AIRFRAME_NAME).read_text()
+    assert (
+        airframe.read_text() == (px4_process.firmware_cfg_dir() / "airframes" / px4_process.AIRFRAME_NAME).read_text()
+    )
     assert (etc / "init.d-posix" / "airframes" / "10040_sihsim_quadx").is_file()
     rc = (etc / "init.d-posix" / "px4-rc.mavlinksim").read_text()
     # Our simulator parameters come after PX4's simulator defaults, so they win.
     assert rc.index("EKF2_GPS_DELAY 10") < rc.index("EKF2_GPS_DELAY 120")
     assert (tmp_path / "build" / "px4_sitl_default" / "etc" / "init.d-posix" / "px4-rc.mavlinksim").read_text().count(
-        "EKF2_GPS_DELAY") == 1
+        "EKF2_GPS_DELAY"
+    ) == 1
     proc = px4_process.Px4Process(binary, 3, tmp_path / "work2")
     cmd = proc.command()
     assert cmd[1:5] == ["-d", "-i", "3", "-w"] and cmd[-3:-1] == ["-s", "etc/init.d-posix/rcS"]

@@ -174,9 +174,17 @@ def test_cli_fk_bad_angle_is_a_usage_error(angles, message):
     assert "Traceback" not in result.stderr
 
 
-@pytest.mark.parametrize("args", [["kinematics", "--help"], ["kinematics", "fk", "--help"], ["design", "--help"],
-                                  ["design", "tendons", "--help"], ["design", "antiparallelogram", "--help"],
-                                  ["workspace", "--help"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["kinematics", "--help"],
+        ["kinematics", "fk", "--help"],
+        ["design", "--help"],
+        ["design", "tendons", "--help"],
+        ["design", "antiparallelogram", "--help"],
+        ["workspace", "--help"],
+    ],
+)
 def test_cli_help_of_kinematics_design_and_workspace(args):
     result = _run(args)
     assert result.exit_code == 0, result.stderr

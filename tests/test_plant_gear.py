@@ -25,8 +25,14 @@ def _quat_wxyz(roll: float, pitch: float, yaw: float) -> np.ndarray:
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
 
 
 def _tilt_deg(plant: Plant) -> float:
@@ -34,8 +40,9 @@ def _tilt_deg(plant: Plant) -> float:
     return math.degrees(math.acos(float(np.clip(1 - 2 * (x * x + y * y), -1.0, 1.0))))
 
 
-def _drop(plant: Plant, height_m: float, rng: np.random.Generator,
-          climb_m_s: tuple[float, float] = (-0.5, 1.0)) -> tuple[float, float, float]:
+def _drop(
+    plant: Plant, height_m: float, rng: np.random.Generator, climb_m_s: tuple[float, float] = (-0.5, 1.0)
+) -> tuple[float, float, float]:
     """One fall from ``height_m`` (feet above the ground), starting with an upward speed drawn from
     ``climb_m_s`` (the default: killed while climbing or sinking a little); returns (final tilt deg,
     rebound m, COM height error at rest m)."""
@@ -46,10 +53,10 @@ def _drop(plant: Plant, height_m: float, rng: np.random.Generator,
     rest_z = resting_height_m(plant.vehicle)
     d.qpos[q0 + 2] = rest_z + height_m
     roll, pitch = rng.normal(0.0, math.radians(2.0), 2)
-    d.qpos[q0 + 3:q0 + 7] = _quat_wxyz(roll, pitch, rng.uniform(-math.pi, math.pi))
-    d.qvel[v0:v0 + 2] = rng.normal(0.0, 0.3, 2)
+    d.qpos[q0 + 3 : q0 + 7] = _quat_wxyz(roll, pitch, rng.uniform(-math.pi, math.pi))
+    d.qvel[v0 : v0 + 2] = rng.normal(0.0, 0.3, 2)
     d.qvel[v0 + 2] = rng.uniform(*climb_m_s)
-    d.qvel[v0 + 3:v0 + 6] = rng.normal(0.0, 0.15, 3)
+    d.qvel[v0 + 3 : v0 + 6] = rng.normal(0.0, 0.15, 3)
     plant.set_rotor_commands(np.zeros(6))
     touched_z = None
     rebound = 0.0
@@ -70,8 +77,10 @@ def test_a_fall_with_the_rotors_stopped_lands_on_the_feet(vehicle, height_m, min
     results = [_drop(plant, height_m, rng) for _ in range(DROPS)]
     tilts = [r[0] for r in results]
     upright = [r for r in results if r[0] < 10.0]
-    print(f"\nfalls from {height_m} m: upright {len(upright)}/{DROPS}, final tilt deg "
-          f"{[round(t) for t in tilts]}, max rebound {max(r[1] for r in results) * 1000:.0f} mm")
+    print(
+        f"\nfalls from {height_m} m: upright {len(upright)}/{DROPS}, final tilt deg "
+        f"{[round(t) for t in tilts]}, max rebound {max(r[1] for r in results) * 1000:.0f} mm"
+    )
     assert len(upright) >= min_upright * DROPS, tilts
     # Standing on its gear again, where it started: the gear's compliance is dynamic only.
     assert all(abs(r[2]) < 0.01 for r in upright), [r[2] for r in upright]

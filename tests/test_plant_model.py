@@ -134,10 +134,14 @@ def test_coupled_virtual_joints_stay_within_1e_3_rad_in_wc1_motion(vehicle):
         worst = 0.0
         for k in range(5000):
             t = k * p.physics_dt_s
-            th = np.array([math.pi / 4 * math.sin(2 * math.pi * t / 5),
-                           math.pi / 4 * math.sin(2 * math.pi * t / 10),
-                           math.pi / 4 * math.sin(2 * math.pi * t / 10),
-                           math.pi / 2 * math.sin(2 * math.pi * t / 10)])
+            th = np.array(
+                [
+                    math.pi / 4 * math.sin(2 * math.pi * t / 5),
+                    math.pi / 4 * math.sin(2 * math.pi * t / 10),
+                    math.pi / 4 * math.sin(2 * math.pi * t / 10),
+                    math.pi / 2 * math.sin(2 * math.pi * t / 10),
+                ]
+            )
             p.set_arm_targets(th)
             p.step()
             worst = max(worst, p.coupling_error_rad())

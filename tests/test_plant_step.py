@@ -50,8 +50,12 @@ def test_rotor_lag_closed_form_equals_the_step_by_step_recursion(vehicle):
 
 
 def _hover_plant(vehicle, variant: str, drive=None) -> Plant:
-    p = Plant(vehicle, variant, scene=SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 5.0)),  # type: ignore[arg-type]
-              drive=drive)
+    p = Plant(
+        vehicle,
+        variant,
+        scene=SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 5.0)),  # type: ignore[arg-type]
+        drive=drive,
+    )
     return p
 
 
@@ -150,6 +154,7 @@ def _ticks(p: Plant, *, reuse_readout: bool) -> np.ndarray:
 def test_compiled_loop_and_readout_reuse_equal_plain_mj_steps_bit_for_bit(vehicle, variant):
     """The compiled loop (C mj_step/mj_step2) with the readout's stages reused for the next step, the
     Python fall-back doing the same, and plain mujoco.mj_step every step: one flight, bit for bit."""
+
     def plant(compiled: bool) -> Plant:
         p = Plant(vehicle, variant, scene=SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 0.6)))  # type: ignore[arg-type]
         if not compiled:
@@ -247,8 +252,9 @@ def test_compiled_cables_use_the_python_geometry(vehicle):
         np.testing.assert_allclose(np.delete(t, [2, 3]), vehicle.cable.pretension_n, rtol=1e-9)
 
 
-@pytest.mark.parametrize("bad", [np.zeros(5), np.zeros((6, 1)), np.zeros((2, 3)), [0.1] * 5 + [float("nan")],
-                                 [0.1] * 5 + [float("inf")]])
+@pytest.mark.parametrize(
+    "bad", [np.zeros(5), np.zeros((6, 1)), np.zeros((2, 3)), [0.1] * 5 + [float("nan")], [0.1] * 5 + [float("inf")]]
+)
 def test_rotor_commands_of_the_wrong_shape_or_not_finite_are_refused(vehicle, bad):
     rotors = RotorModel(vehicle.rotors)
     rotors.set_commands(np.full(vehicle.rotors.count, 0.5))
@@ -260,7 +266,9 @@ def test_rotor_commands_of_the_wrong_shape_or_not_finite_are_refused(vehicle, ba
 def test_rotor_commands_are_clipped_to_the_unit_interval(vehicle):
     rotors = RotorModel(vehicle.rotors)
     rotors.set_commands(np.array([-0.5, 0.0, 0.25, 1.0, 1.5, 0.75]))
-    np.testing.assert_array_equal(rotors._target, np.array([0.0, 0.0, 0.25, 1.0, 1.0, 0.75]) * vehicle.rotors.max_omega_rad_s)
+    np.testing.assert_array_equal(
+        rotors._target, np.array([0.0, 0.0, 0.25, 1.0, 1.0, 0.75]) * vehicle.rotors.max_omega_rad_s
+    )
 
 
 def _flight_with_touchdown(p: Plant) -> np.ndarray:
@@ -288,6 +296,7 @@ def _flight_with_touchdown(p: Plant) -> np.ndarray:
 def test_contact_culling_changes_no_bit_of_a_flight_that_lands(vehicle, variant):
     """Collision detection skipped while the vehicle is clear of the ground: the same flight bit for
     bit as with it always on, through the take-off height, a touchdown and a tip-over."""
+
     def plant(culling: bool) -> Plant:
         scene = SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 3.0))  # type: ignore[arg-type]
         return Plant(vehicle, variant, scene=scene, contact_culling=culling)
@@ -347,8 +356,11 @@ def _readout_flight(p: Plant, ticks: int, *, sensordata: bool = True) -> tuple[n
     p.set_arm_targets(np.array([0.8, 0.4, -0.5, 0.7]), 0.3)
     for _ in range(ticks):
         t, w = p.truth(), p.mount_wrench()
-        rows.append(np.concatenate([t.specific_force_frd_m_s2, t.acceleration_ned_m_s2, w.force_frd_n,
-                                    w.torque_frd_n_m, p.data.qpos]))
+        rows.append(
+            np.concatenate(
+                [t.specific_force_frd_m_s2, t.acceleration_ned_m_s2, w.force_frd_n, w.torque_frd_n_m, p.data.qpos]
+            )
+        )
         p.step(4, sensordata=sensordata)
         assert not p.model.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
     d = p.data
@@ -386,12 +398,13 @@ def test_sensor_stage_in_the_last_step_only_changes_no_readout(vehicle, variant,
 def test_steps_without_sensordata_leave_the_readouts_and_the_flags_alone(vehicle, compiled):
     """step(n, sensordata=False) (the lockstep loop's) skips the sensor stage in every step, the
     trajectory and every readout as with sensordata=True, the caller's flags restored after."""
+
     def flight(sensordata: bool) -> tuple[np.ndarray, np.ndarray]:
         p = Plant(vehicle, scene=SceneOptions(start_position_nwu_m=(0.0, 0.0, 4.0)))
         if not compiled:
             p._mj_c = None
         rows, end = _readout_flight(p, 100, sensordata=sensordata)
-        return rows, end[-p.model.nsensordata:]
+        return rows, end[-p.model.nsensordata :]
 
     (with_rows, with_sens), (without_rows, without_sens) = flight(True), flight(False)
     assert np.array_equal(with_rows, without_rows)

@@ -74,8 +74,9 @@ def test_elbow_stiffness_in_simulation_matches_the_design_formula(plant, vehicle
     assert k_sim == pytest.approx(k_design, rel=0.03)
 
 
-@pytest.mark.parametrize(("th1", "th2", "th3"), [(0.0, 0.0, -0.7), (0.3, 0.4, -0.35), (0.0, 0.0, 0.05),
-                                                 (0.6, -0.5, 0.35), (0.3, 0.7, 0.7)])
+@pytest.mark.parametrize(
+    ("th1", "th2", "th3"), [(0.0, 0.0, -0.7), (0.3, 0.4, -0.35), (0.0, 0.0, 0.05), (0.6, -0.5, 0.35), (0.3, 0.7, 0.7)]
+)
 def test_wrist_bending_stiffness_in_simulation_matches_the_design_formula(plant, vehicle, th1, th2, th3):
     """Across bend and direction (and elbow angles: the figure-8 pulley makes it independent of th1)."""
     k_sim = _measured_stiffness(plant, np.array([th1, th2, th3, 0.0]), 2, 1.0)
@@ -154,8 +155,14 @@ def test_roll_torque_limit_is_the_cable_limited_design_value(plant, vehicle):
 
 
 def test_drive_torque_limits_are_the_cable_working_load_at_the_capstans(plant, vehicle):
-    radii = np.array([vehicle.tendons.elbow.capstan_radius_m, vehicle.tendons.wrist.capstan_radius_m,
-                      vehicle.tendons.wrist.capstan_radius_m, vehicle.tendons.roll.drive_capstan_radius_m])
+    radii = np.array(
+        [
+            vehicle.tendons.elbow.capstan_radius_m,
+            vehicle.tendons.wrist.capstan_radius_m,
+            vehicle.tendons.wrist.capstan_radius_m,
+            vehicle.tendons.roll.drive_capstan_radius_m,
+        ]
+    )
     assert np.allclose(plant.drive.gains.torque_limit_n_m, vehicle.cable.working_load_n * radii)
 
 
@@ -260,6 +267,10 @@ def test_capstan_ratios_are_the_simulated_transmission(vehicle):
     k_e, k_w, k_r = capstan_ratios(vehicle.tendons)
     th = np.array([0.3, -0.4, 0.5, 1.2])
     psi = TendonTransmission(vehicle).capstan_angles_for(th)
-    expected = [k_e * math.sin(th[0]), k_w * math.cos(th[1]) * math.sin(th[2]),
-                k_w * math.sin(th[1]) * math.sin(th[2]), k_r * th[3]]
+    expected = [
+        k_e * math.sin(th[0]),
+        k_w * math.cos(th[1]) * math.sin(th[2]),
+        k_w * math.sin(th[1]) * math.sin(th[2]),
+        k_r * th[3],
+    ]
     assert np.allclose(psi, expected, rtol=1e-12, atol=0)

@@ -37,8 +37,13 @@ THRUST_ARROW_M_PER_N = 0.015
 
 
 def verify(path: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([str(RERUN), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "RERUN_APP_ONLY": "true"})
+    return subprocess.run(
+        [str(RERUN), "rrd", "verify", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "RERUN_APP_ONLY": "true"},
+    )
 
 
 def readline_within(proc: subprocess.Popen, timeout_s: float) -> str:
@@ -91,23 +96,37 @@ def recorded(tmp_path_factory, vehicle):
 
     def source(rec: FlightRecorder, t: int) -> None:  # polled by the recorder on every sample
         assert t == plant.time_us and t not in truth
-        truth[t] = (plant.data.xpos[uav_body].copy(), plant.rotor_state().thrust_n.copy(),
-                    plant.data.site_xpos[ee_site].copy(), plant.mount_wrench().force_frd_n.copy())
+        truth[t] = (
+            plant.data.xpos[uav_body].copy(),
+            plant.rotor_state().thrust_n.copy(),
+            plant.data.site_xpos[ee_site].copy(),
+            plant.mount_wrench().force_frd_n.copy(),
+        )
         if t % 100_000 == 0:
             alarm = 0x0008 if 1_000_000 <= t < 1_500_000 else 0
-            rec.log_actuators(t, [ActuatorSample("elbow", 1.5 + t * 1e-6, 30.0 + t * 1e-6, alarm,
-                                                 "OVER_TEMPERATURE" if alarm else ""),
-                                  ActuatorSample("gripper", 0.2, 28.0)])
+            rec.log_actuators(
+                t,
+                [
+                    ActuatorSample(
+                        "elbow", 1.5 + t * 1e-6, 30.0 + t * 1e-6, alarm, "OVER_TEMPERATURE" if alarm else ""
+                    ),
+                    ActuatorSample("gripper", 0.2, 28.0),
+                ],
+            )
             rec.log_bus(t, 0.25, t // 500_000)
             rec.log_link(t, 3.5, 0)
         if t == 500_000:
             rec.log_event(t, "info", "mode: MISSION")
 
-    run = record_plant_run(plant, DURATION_S, path, arm_motion=sine_sweep(),
-                           rotor_commands=lambda t_s: np.full(6, 1.05 * hover),
-                           options=RecorderOptions(sample_rate_hz=50.0, flush_interval_s=0.5,
-                                                   thrust_arrow_m_per_n=THRUST_ARROW_M_PER_N),
-                           sources=[source])
+    run = record_plant_run(
+        plant,
+        DURATION_S,
+        path,
+        arm_motion=sine_sweep(),
+        rotor_commands=lambda t_s: np.full(6, 1.05 * hover),
+        options=RecorderOptions(sample_rate_hz=50.0, flush_interval_s=0.5, thrust_arrow_m_per_n=THRUST_ARROW_M_PER_N),
+        sources=[source],
+    )
     return path, read_chunks(path), truth, run, plant
 
 
@@ -122,14 +141,36 @@ def test_entity_tree_mirrors_the_vehicle(recorded):
     paths = {c.entity_path for c in chunks}
     arm = "/world/uav/base/arm"
     chain = [arm + "".join(f"/link{k}" for k in range(1, i + 1)) for i in range(1, 8)]
-    expected = {"/world", "/world/ground", "/world/uav", "/world/uav/base", arm, *chain,
-                chain[-1] + "/end_effector", chain[-1] + "/finger_left", "/world/objects/crate",
-                *(f"/world/uav/rotors/rotor{i}" for i in range(6)), "/world/uav/rotors/thrust", "/" + bp.SHAFTS,
-                "/world/uav/base/capstans/elbow", "/world/uav/disturbance/force", "/world/uav/disturbance/torque",
-                "/" + bp.ROTOR_THRUST, "/" + bp.DIST_FORCE, "/" + bp.DIST_TORQUE, "/" + bp.TENDONS,
-                "/" + bp.joint_path("elbow", "actual"), "/" + bp.joint_path("elbow", "target"),
-                "/" + bp.ACT_CURRENT + "/elbow", "/" + bp.ACT_TEMPERATURE + "/gripper", "/" + bp.ACT_ALARMS + "/elbow",
-                "/" + bp.CAN + "/can0/load_fraction", "/" + bp.LINK_RTF, "/" + bp.LINK_TIMEOUTS, "/" + bp.EVENTS}
+    expected = {
+        "/world",
+        "/world/ground",
+        "/world/uav",
+        "/world/uav/base",
+        arm,
+        *chain,
+        chain[-1] + "/end_effector",
+        chain[-1] + "/finger_left",
+        "/world/objects/crate",
+        *(f"/world/uav/rotors/rotor{i}" for i in range(6)),
+        "/world/uav/rotors/thrust",
+        "/" + bp.SHAFTS,
+        "/world/uav/base/capstans/elbow",
+        "/world/uav/disturbance/force",
+        "/world/uav/disturbance/torque",
+        "/" + bp.ROTOR_THRUST,
+        "/" + bp.DIST_FORCE,
+        "/" + bp.DIST_TORQUE,
+        "/" + bp.TENDONS,
+        "/" + bp.joint_path("elbow", "actual"),
+        "/" + bp.joint_path("elbow", "target"),
+        "/" + bp.ACT_CURRENT + "/elbow",
+        "/" + bp.ACT_TEMPERATURE + "/gripper",
+        "/" + bp.ACT_ALARMS + "/elbow",
+        "/" + bp.CAN + "/can0/load_fraction",
+        "/" + bp.LINK_RTF,
+        "/" + bp.LINK_TIMEOUTS,
+        "/" + bp.EVENTS,
+    }
     assert expected <= paths, sorted(expected - paths)
     # Every geom of the model is drawn, once, statically.
     shape_components = {"Boxes3D:half_sizes", "Ellipsoids3D:half_sizes", "Capsules3D:lengths", "Cylinders3D:lengths"}
@@ -154,8 +195,9 @@ def test_uav_pose_and_thrust_match_the_plant(recorded):
     assert max(max(r) for r in thrust) > 1.0
     times, arrows = column(chunks, "world/uav/rotors/thrust", "Arrows3D:vectors")
     for t, row in zip(times, arrows):  # six arrows per sample, along the rotor axes, scaled
-        np.testing.assert_allclose(np.asarray(row), np.outer(truth[t][1] * THRUST_ARROW_M_PER_N, [0, 0, 1]),
-                                   rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(
+            np.asarray(row), np.outer(truth[t][1] * THRUST_ARROW_M_PER_N, [0, 0, 1]), rtol=1e-6, atol=1e-7
+        )
     times, force = column(chunks, bp.DIST_FORCE, "Scalars:scalars")
     for t, row in zip(times, force):
         np.testing.assert_allclose(row, truth[t][3], rtol=1e-12)
@@ -163,9 +205,13 @@ def test_uav_pose_and_thrust_match_the_plant(recorded):
 
 def _quat_xyzw_to_matrix(q):
     x, y, z, w = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def test_transform_chain_composes_to_mujoco_end_effector(recorded):
@@ -213,8 +259,10 @@ class _Poses:
                 continue
             path = c.entity_path.lstrip("/")
             if c.is_static:
-                self.static[path] = (rb.column("Transform3D:translation").to_pylist()[-1][0],
-                                     rb.column("Transform3D:quaternion").to_pylist()[-1][0])
+                self.static[path] = (
+                    rb.column("Transform3D:translation").to_pylist()[-1][0],
+                    rb.column("Transform3D:quaternion").to_pylist()[-1][0],
+                )
         for path in {c.entity_path.lstrip("/") for c in chunks if not c.is_static}:
             times, tr = column(chunks, path, "Transform3D:translation")
             if len(times):
@@ -254,8 +302,13 @@ def test_every_geom_is_drawn_where_mujoco_has_it(recorded):
     checked = 0
     for g in range(m.ngeom):
         name = m.geom(g).name
-        matches = [p for p in geom_paths if p.endswith("/" + name) or (name.startswith("prop") and p.endswith(
-            f"rotor{name.removeprefix('prop')}/prop")) or (name == "ground" and p == "world/ground")]
+        matches = [
+            p
+            for p in geom_paths
+            if p.endswith("/" + name)
+            or (name.startswith("prop") and p.endswith(f"rotor{name.removeprefix('prop')}/prop"))
+            or (name == "ground" and p == "world/ground")
+        ]
         assert len(matches) == 1, (name, matches)
         pos, rot = poses.world(matches[0], run.sim_time_us)
         np.testing.assert_allclose(pos, d.geom_xpos[g], atol=3e-5, err_msg=name)
@@ -314,8 +367,9 @@ _CHILD = textwrap.dedent("""
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
 def test_signal_mid_run_leaves_a_complete_file(tmp_path, sig):
     path = tmp_path / "signalled.rrd"
-    proc = subprocess.Popen([sys.executable, "-c", _CHILD, str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, cwd=REPO)
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _CHILD, str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO
+    )
     try:
         line = readline_within(proc, 60)  # the child has recorded 60 samples (or died)
         assert line.strip() == "recording", proc.stderr.read()
@@ -369,7 +423,9 @@ def test_web_recording_binds_loopback_only_and_stops_its_viewer(tmp_path, vehicl
     target = RecordTarget(path=tmp_path / "live.rrd", viewer="web", grpc_port=ports.grpc_port, web_port=ports.web_port)
     with FlightRecorder(plant, target) as rec:
         assert _listening_addresses({ports.grpc_port, ports.web_port}) == {
-            ("0100007F", ports.grpc_port), ("0100007F", ports.web_port)}
+            ("0100007F", ports.grpc_port),
+            ("0100007F", ports.web_port),
+        }
         assert rec.viewer_url.startswith(f"http://127.0.0.1:{ports.web_port}/")
         with urllib.request.urlopen(f"http://127.0.0.1:{ports.web_port}/", timeout=10) as page:
             assert page.status == 200
@@ -407,16 +463,33 @@ def test_review_web_serves_the_file_on_loopback_then_stops(recorded):
     path, *_ = recorded
     ports = WebPorts.pick()
     cli = str(Path(sys.executable).parent / "atdm-sitl")
-    proc = subprocess.Popen([cli, "review", str(path), "--web", "--duration", "30",
-                             "--web-port", str(ports.web_port), "--grpc-port", str(ports.grpc_port)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    proc = subprocess.Popen(
+        [
+            cli,
+            "review",
+            str(path),
+            "--web",
+            "--duration",
+            "30",
+            "--web-port",
+            str(ports.web_port),
+            "--grpc-port",
+            str(ports.grpc_port),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=REPO,
+    )
     try:
         line = readline_within(proc, 60)
         assert line.startswith("web viewer (pid "), proc.stderr.read()
         viewer_pid = int(line.split("pid ")[1].split(")")[0])
         assert f"http://127.0.0.1:{ports.web_port}/" in line
         assert _listening_addresses({ports.grpc_port, ports.web_port}) == {
-            ("0100007F", ports.grpc_port), ("0100007F", ports.web_port)}
+            ("0100007F", ports.grpc_port),
+            ("0100007F", ports.web_port),
+        }
         with urllib.request.urlopen(f"http://127.0.0.1:{ports.web_port}/", timeout=10) as page:
             assert page.status == 200
         proc.send_signal(signal.SIGTERM)
@@ -478,6 +551,7 @@ def test_serial_variant_records_without_tendons(tmp_path, vehicle):
 def test_recording_does_not_perturb_the_physics(tmp_path, vehicle):
     """Sampling refreshes MuJoCo's derived quantities (mj_forward through the plant's readouts) but
     must leave the trajectory bit-identical: a study may record without changing its results."""
+
     def controls(plant):
         hover = plant.hover_command()
         return (lambda t_s: np.full(6, 1.05 * hover)), sine_sweep()

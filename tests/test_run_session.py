@@ -14,8 +14,12 @@ CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
 def test_default_run_flies_lockstep_with_the_embedded_autopilot_and_records(tmp_path):
     out = tmp_path / "run"
     rrd = tmp_path / "flight.rrd"
-    proc = subprocess.run(CLI + ["run", "--instance", "41", "--duration", "6", "--out", str(out), "--record", str(rrd)],
-                          capture_output=True, text=True, timeout=240)
+    proc = subprocess.run(
+        CLI + ["run", "--instance", "41", "--duration", "6", "--out", str(out), "--record", str(rrd)],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert proc.returncode == 0, proc.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["autopilot"] == "embedded"

@@ -17,12 +17,21 @@ from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 G = 9.80665
 
 
-def truth_at(time_us: int, *, position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0),
-             rates=(0.0, 0.0, 0.0)) -> VehicleTruth:
+def truth_at(
+    time_us: int, *, position=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0)
+) -> VehicleTruth:
     rot = matrix_from_euler_zyx(*rpy)
     specific_force = rot.T @ np.array([0.0, 0.0, -G])  # at rest: minus gravity, in the body
-    return VehicleTruth(time_us, np.array(position, float), np.array(velocity, float), np.zeros(3),
-                        matrix_to_quat_wxyz(rot), np.array(rates, float), specific_force, True)
+    return VehicleTruth(
+        time_us,
+        np.array(position, float),
+        np.array(velocity, float),
+        np.zeros(3),
+        matrix_to_quat_wxyz(rot),
+        np.array(rates, float),
+        specific_force,
+        True,
+    )
 
 
 def run(suite: SensorSuite, seconds: float, start_s: float = 0.0, **kw) -> list:
@@ -41,15 +50,17 @@ def test_accelerometer_reads_minus_gravity_at_rest_level_and_rolled(vehicle):
     mean = np.mean([f.imu.accel_frd_m_s2 for f in level], axis=0)
     np.testing.assert_allclose(mean, [0.0, 0.0, -G], atol=0.02)
     # Rolled right by 90 deg, body +y points down: the accelerometer reads -g along +y.
-    rolled = run(SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(2)), 1.0,
-                 rpy=(math.pi / 2, 0.0, 0.0))
+    rolled = run(
+        SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(2)), 1.0, rpy=(math.pi / 2, 0.0, 0.0)
+    )
     mean = np.mean([f.imu.accel_frd_m_s2 for f in rolled], axis=0)
     np.testing.assert_allclose(mean, [0.0, -G, 0.0], atol=0.03)
 
 
 def test_gyro_reads_body_rates(vehicle):
-    frames = run(SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(3)), 2.0,
-                 rates=(0.1, -0.2, 0.3))
+    frames = run(
+        SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(3)), 2.0, rates=(0.1, -0.2, 0.3)
+    )
     np.testing.assert_allclose(np.mean([f.imu.gyro_frd_rad_s for f in frames], axis=0), [0.1, -0.2, 0.3], atol=2e-3)
 
 
@@ -64,8 +75,14 @@ def test_imu_white_noise_matches_the_density(vehicle):
 
 
 def test_bias_random_walk_drifts(vehicle):
-    cfg = SensorsConfig(imu=ImuConfig(accel_noise_density_m_s2_rt_hz=0.0, gyro_noise_density_rad_s_rt_hz=0.0,
-                                      gyro_bias_random_walk_rad_s2_rt_hz=1e-2, gyro_bias_correlation_time_s=math.inf))
+    cfg = SensorsConfig(
+        imu=ImuConfig(
+            accel_noise_density_m_s2_rt_hz=0.0,
+            gyro_noise_density_rad_s_rt_hz=0.0,
+            gyro_bias_random_walk_rad_s2_rt_hz=1e-2,
+            gyro_bias_correlation_time_s=math.inf,
+        )
+    )
     frames = run(SensorSuite(cfg, vehicle.environment, np.random.default_rng(5)), 4.0)
     gyr = np.array([f.imu.gyro_frd_rad_s for f in frames])
     # A random walk of 1e-2 rad/s/sqrt(s) over 4 s ends ~0.02 rad/s away; the first sample is ~6e-4 off.
@@ -169,7 +186,9 @@ def _recursion(rng_seed: int, dim: int, n: int, dt: float, white, density, tau, 
     from atdm_sitl.sensors.noise import GaussMarkov
 
     rng = np.random.default_rng(rng_seed)
-    white, density, tau, initial = (np.broadcast_to(np.asarray(x, float), (dim,)) for x in (white, density, tau, initial))
+    white, density, tau, initial = (
+        np.broadcast_to(np.asarray(x, float), (dim,)) for x in (white, density, tau, initial)
+    )
     b = initial * rng.standard_normal(dim) if np.any(initial > 0) else np.zeros(dim)
     out = []
     block = 250
@@ -188,8 +207,15 @@ def test_block_noise_is_the_gauss_markov_recursion(tau):
     from atdm_sitl.sensors.noise import BlockNoise
 
     dim, dt, n = 3, 0.004, 700  # across block boundaries
-    noise = BlockNoise(np.random.default_rng(11), dim, dt, white_sigma=[0.1, 0.0, 0.02],
-                       random_walk_density=[0.5, 0.05, 0.0], tau_s=tau, initial_sigma=[0.3, 0.0, 0.1])
+    noise = BlockNoise(
+        np.random.default_rng(11),
+        dim,
+        dt,
+        white_sigma=[0.1, 0.0, 0.02],
+        random_walk_density=[0.5, 0.05, 0.0],
+        tau_s=tau,
+        initial_sigma=[0.3, 0.0, 0.1],
+    )
     got = np.array([noise.next().copy() for _ in range(n)])
     want = _recursion(11, dim, n, dt, [0.1, 0.0, 0.02], [0.5, 0.05, 0.0], tau, [0.3, 0.0, 0.1])
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
@@ -202,10 +228,12 @@ def test_no_sensor_channel_repeats_a_value_px4_would_call_stale(vehicle):
 
     s = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(12))
     frames = run(s, 4.0)
-    channels = {"imu": [hm.hil_sensor_values(f)[1:7] for f in frames],
-                "mag": [hm.hil_sensor_values(f)[7:10] for f in frames if f.mag is not None],
-                "baro": [hm.hil_sensor_values(f)[10:14:2] for f in frames if f.baro is not None],
-                "gps": [(f.gps.lat_deg, f.gps.lon_deg, f.gps.alt_m, f.gps.eph_m) for f in frames if f.gps is not None]}
+    channels = {
+        "imu": [hm.hil_sensor_values(f)[1:7] for f in frames],
+        "mag": [hm.hil_sensor_values(f)[7:10] for f in frames if f.mag is not None],
+        "baro": [hm.hil_sensor_values(f)[10:14:2] for f in frames if f.baro is not None],
+        "gps": [(f.gps.lat_deg, f.gps.lon_deg, f.gps.alt_m, f.gps.eph_m) for f in frames if f.gps is not None],
+    }
     for name, rows in channels.items():
         values = np.asarray(rows, dtype=np.float32 if name != "gps" else np.float64)
         assert len(values) > 10, name

@@ -23,10 +23,9 @@ from atdm_sitl.signals import signals_deferred, sigterm_as_interrupt
 
 def test_a_signal_inside_the_block_is_delivered_when_it_ends():
     ran = []
-    with pytest.raises(KeyboardInterrupt):
-        with signals_deferred():
-            signal.raise_signal(signal.SIGINT)
-            ran.append("after the signal")  # the block goes on to its end
+    with pytest.raises(KeyboardInterrupt), signals_deferred():
+        signal.raise_signal(signal.SIGINT)
+        ran.append("after the signal")  # the block goes on to its end
     assert ran == ["after the signal"]
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
@@ -35,31 +34,26 @@ def test_a_signal_sent_from_another_thread_is_held_too():
     # A process-directed signal may be taken by any thread that does not block it; the hold must not
     # depend on which one (why the handlers are swapped instead of the main thread's mask blocked).
     sender = threading.Thread(target=os.kill, args=(os.getpid(), signal.SIGINT))
-    with pytest.raises(KeyboardInterrupt):
-        with signals_deferred():
-            sender.start()
-            sender.join(5.0)
-            deadline = time.monotonic() + 0.5
-            while time.monotonic() < deadline:  # long enough for Python to have run a handler
-                pass
+    with pytest.raises(KeyboardInterrupt), signals_deferred():
+        sender.start()
+        sender.join(5.0)
+        deadline = time.monotonic() + 0.5
+        while time.monotonic() < deadline:  # long enough for Python to have run a handler
+            pass
     assert not sender.is_alive()
 
 
 def test_sigterm_held_then_raised_as_an_interrupt():
-    with sigterm_as_interrupt():
-        with pytest.raises(KeyboardInterrupt, match="SIGTERM"):
-            with signals_deferred():
-                signal.raise_signal(signal.SIGTERM)
+    with sigterm_as_interrupt(), pytest.raises(KeyboardInterrupt, match="SIGTERM"), signals_deferred():
+        signal.raise_signal(signal.SIGTERM)
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL
 
 
 def test_nothing_is_raised_without_a_signal_and_nesting_delivers_once():
     with signals_deferred():
         pass
-    with pytest.raises(KeyboardInterrupt):
-        with signals_deferred():
-            with signals_deferred():
-                signal.raise_signal(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt), signals_deferred(), signals_deferred():
+        signal.raise_signal(signal.SIGINT)
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
@@ -76,14 +70,14 @@ class _InterruptMidCompile(numba_event.Listener):
 def _fresh_kernel():
     def add_one(x):
         return x + 1.0
+
     return njit(add_one)  # not cached: every call of a fresh one compiles
 
 
 def _interrupted_compile():
     kernel = _fresh_kernel()
-    with numba_event.install_listener("numba:compile", _InterruptMidCompile()):
-        with pytest.raises(KeyboardInterrupt):
-            kernel(1.0)
+    with numba_event.install_listener("numba:compile", _InterruptMidCompile()), pytest.raises(KeyboardInterrupt):
+        kernel(1.0)
     return kernel
 
 

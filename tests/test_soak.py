@@ -19,8 +19,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from test_fuzz import RawGcs
+
 from atdm_sitl.mavlink.codec import mavlink
 from atdm_sitl.sim.lockstep import LockstepConfig
 from atdm_sitl.sim.runner import RunOptions, run_session
@@ -50,8 +50,8 @@ def child_pids() -> list[int]:
 
 def growth(samples: list[int], warm: int) -> float:
     """Relative growth of the last tenth of the samples (max) over the first ones after warm-up (median)."""
-    base = float(np.median(samples[warm:warm + max(3, len(samples) // 10)]))
-    tail = max(samples[-max(3, len(samples) // 10):])
+    base = float(np.median(samples[warm : warm + max(3, len(samples) // 10)]))
+    tail = max(samples[-max(3, len(samples) // 10) :])
     return tail / base - 1.0
 
 
@@ -79,7 +79,7 @@ def test_soak_hover_with_arm_motion_rss_flat(vehicle, tmp_path):
             state["airborne"] = True
             while not state.get("done"):
                 gcs.pump(0.5)  # keep reading: the autopilot must not block on us
-        except BaseException as exc:  # noqa: BLE001 - surfaced to the test
+        except BaseException as exc:
             state["error"] = exc
             state["done"] = True
 
@@ -105,9 +105,18 @@ def test_soak_hover_with_arm_motion_rss_flat(vehicle, tmp_path):
     flyer.start()
     t0 = time.monotonic()
     try:
-        summary = run_session(RunOptions(autopilot="embedded", out_dir=tmp_path / "run", instance=instance,
-                                         duration_s=SOAK_S + 600, lockstep=LockstepConfig(connect_timeout_s=60)),
-                              vehicle, on_tick=on_tick, stop_when=lambda: state.get("done", False))
+        summary = run_session(
+            RunOptions(
+                autopilot="embedded",
+                out_dir=tmp_path / "run",
+                instance=instance,
+                duration_s=SOAK_S + 600,
+                lockstep=LockstepConfig(connect_timeout_s=60),
+            ),
+            vehicle,
+            on_tick=on_tick,
+            stop_when=lambda: state.get("done", False),
+        )
     finally:
         state["done"] = True
         flyer.join(10)
@@ -118,10 +127,12 @@ def test_soak_hover_with_arm_motion_rss_flat(vehicle, tmp_path):
     warm = max(6, len(ours) // 5)
     assert len(ours) > warm + 3, f"only {len(ours)} samples"
     g_ours, g_theirs = growth(ours, warm), growth(theirs, warm)
-    print(f"\nsoak: {SOAK_S:g} sim s airborne in {wall:.0f} s wall ({summary.real_time_factor:.1f}x), "
-          f"altitude at end {gcs.relative_alt_m:.2f} m; RSS plant {ours[0]} (airborne), {ours[warm]} (after "
-          f"warm-up) -> {ours[-1]} KiB ({g_ours:+.1%}), autopilot {theirs[0]}, {theirs[warm]} -> {theirs[-1]} KiB "
-          f"({g_theirs:+.1%}); "
-          f"{summary.lockstep_timeouts} lockstep timeouts")
+    print(
+        f"\nsoak: {SOAK_S:g} sim s airborne in {wall:.0f} s wall ({summary.real_time_factor:.1f}x), "
+        f"altitude at end {gcs.relative_alt_m:.2f} m; RSS plant {ours[0]} (airborne), {ours[warm]} (after "
+        f"warm-up) -> {ours[-1]} KiB ({g_ours:+.1%}), autopilot {theirs[0]}, {theirs[warm]} -> {theirs[-1]} KiB "
+        f"({g_theirs:+.1%}); "
+        f"{summary.lockstep_timeouts} lockstep timeouts"
+    )
     assert gcs.relative_alt_m > 1.0, "the vehicle did not hold its hover"
     assert g_ours < 0.10 and g_theirs < 0.10, (ours, theirs)

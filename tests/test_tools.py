@@ -30,9 +30,25 @@ class Sitl:
         self.out = out
         self.instance = instance
         self.proc = subprocess.Popen(
-            [sys.executable, "-c", "from atdm_sitl.cli import main; main()", "run", "--autopilot", "embedded",
-             "--instance", str(instance), "--duration", str(duration_s), "--out", str(out), *extra],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            [
+                sys.executable,
+                "-c",
+                "from atdm_sitl.cli import main; main()",
+                "run",
+                "--autopilot",
+                "embedded",
+                "--instance",
+                str(instance),
+                "--duration",
+                str(duration_s),
+                "--out",
+                str(out),
+                *extra,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
 
     @property
     def url(self) -> str:

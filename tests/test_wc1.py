@@ -37,7 +37,7 @@ def test_the_run_is_the_commanded_motion_with_tight_virtual_couplings(result):
         # tracking, rigid cables) is then within a few per cent of the measured one.
         meas = run.measured("rest").window(run.window)
         ideal = run.model("rest", commanded=True).window(run.window)
-        rms = lambda x: float(np.sqrt(np.mean(np.sum(x**2, axis=1))))  # noqa: E731
+        rms = lambda x: float(np.sqrt(np.mean(np.sum(x**2, axis=1))))
         assert rms(ideal.force_frd_n) == pytest.approx(rms(meas.force_frd_n), rel=0.03)
         assert rms(ideal.torque_frd_n_m) == pytest.approx(rms(meas.torque_frd_n_m), rel=0.03)
         assert run.time_s[run.window][0] == pytest.approx(0.0, abs=1e-9)
@@ -54,7 +54,7 @@ def test_gravity_modes_differ_only_by_the_arms_weight(result, vehicle):
         # but the torque keeps the moment of the moving weight in "rest", and it dominates at WC1's pace
         # (compared as RMS magnitudes, the metric the study reports: the peaks of the two coincide in
         # time only by chance of the capstans' reaction sense)
-        rms = lambda x: float(np.sqrt(np.mean(np.sum(x**2, axis=1))))  # noqa: E731
+        rms = lambda x: float(np.sqrt(np.mean(np.sum(x**2, axis=1))))
         assert rms(rest.torque_frd_n_m) > 3 * rms(inertial.torque_frd_n_m)
 
 
@@ -100,8 +100,16 @@ def test_cli_json_has_the_documented_shape(tmp_path):
             assert set(out[key][q]) == {"mav", "rmsv"} and all(np.isfinite(list(out[key][q].values())))
     assert out["ratio"]["force"]["mav"] == pytest.approx(out["atdm"]["force"]["mav"] / out["serial"]["force"]["mav"])
     a = out["assumptions"]
-    for key in ("gravity", "link_com", "serial_actuator_placement", "actuator_kinds", "mount", "duration_s",
-                "physics_dt_s", "motion"):
+    for key in (
+        "gravity",
+        "link_com",
+        "serial_actuator_placement",
+        "actuator_kinds",
+        "mount",
+        "duration_s",
+        "physics_dt_s",
+        "motion",
+    ):
         assert key in a
     assert a["duration_s"] == 0.5 and a["gravity"] == "rest"
     assert (tmp_path / "wc1_serial.csv").exists()
@@ -119,10 +127,12 @@ def test_cli_table_and_bad_input(tmp_path):
 
 
 def test_sweep_varies_the_open_choices_and_reuses_runs(vehicle):
-    cases = (wc1.SweepCase("qdd_ne30_36", "link_com", "midpoint", "rest"),
-             wc1.SweepCase("qdd_ne30_36", "link_com", "midpoint", "inertial"),
-             wc1.SweepCase("qdd_ne30_36", "joint", "midpoint", "rest"),
-             wc1.SweepCase("xm430_w350", "link_com", "origin", "rest"))
+    cases = (
+        wc1.SweepCase("qdd_ne30_36", "link_com", "midpoint", "rest"),
+        wc1.SweepCase("qdd_ne30_36", "link_com", "midpoint", "inertial"),
+        wc1.SweepCase("qdd_ne30_36", "joint", "midpoint", "rest"),
+        wc1.SweepCase("xm430_w350", "link_com", "origin", "rest"),
+    )
     res = wc1.run_sweep(vehicle, wc1.Wc1Options(duration_s=1.0), cases)
     rows = res.rows
     assert len(rows) == 4 and len(wc1.sweep_cases()) == 16

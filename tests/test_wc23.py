@@ -56,8 +56,12 @@ def _verify_rrd(path: Path) -> None:
 def wc3_cli(tmp_path_factory):
     out = tmp_path_factory.mktemp("wc3")
     # Two periods of the motion: the growth test compares whole periods (studies.hover, Instability).
-    proc = subprocess.run(CLI + ["experiment", "wc3", "--json", "-o", str(out), "--duration", "20",
-                                 "--instance", "86"], capture_output=True, text=True, timeout=400)
+    proc = subprocess.run(
+        CLI + ["experiment", "wc3", "--json", "-o", str(out), "--duration", "20", "--instance", "86"],
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout), out, proc.stderr
 
@@ -114,8 +118,14 @@ def test_wc2_library_both_arms_bounded(vehicle, tmp_path):
 @pytest.mark.px4
 @pytest.mark.skipif(not os.environ.get("PX4_SITL_BIN"), reason="PX4_SITL_BIN not set")
 def test_wc3_with_px4(vehicle, tmp_path):
-    options = hover.HoverOptions(condition="wc3", duration_s=10.0, settle_s=5.0, instance=74, autopilot="px4",
-                                 px4_bin=Path(os.environ["PX4_SITL_BIN"]))
+    options = hover.HoverOptions(
+        condition="wc3",
+        duration_s=10.0,
+        settle_s=5.0,
+        instance=74,
+        autopilot="px4",
+        px4_bin=Path(os.environ["PX4_SITL_BIN"]),
+    )
     result = hover.run_hover(vehicle, options, tmp_path, record=True)
     doc = result.to_json()
     print(json.dumps({k: doc[k] for k in ("atdm", "serial", "ratio", "instability", "sessions")}, indent=1))
@@ -129,8 +139,16 @@ def test_wc3_with_px4(vehicle, tmp_path):
 # ---- fast: options and the instability criterion on synthetic runs ---------------------------------
 
 
-@pytest.mark.parametrize("args", [["--duration", "0"], ["--duration", "nan"], ["--instance", "-1"],
-                                  ["--autopilot", "px4"], ["--autopilot", "gazebo"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--duration", "0"],
+        ["--duration", "nan"],
+        ["--instance", "-1"],
+        ["--autopilot", "px4"],
+        ["--autopilot", "gazebo"],
+    ],
+)
 def test_bad_values_are_usage_errors(args, monkeypatch):
     monkeypatch.delenv("PX4_SITL_BIN", raising=False)
     for wc in ("wc2", "wc3"):
@@ -145,8 +163,22 @@ def _synthetic_run(growth_1_s: float, duration_s: float = 30.0, climb_m_s: float
     att = 0.01 * np.exp(growth_1_s * np.clip(t, 0, None)) * (1.1 + np.sin(2 * np.pi * t / 10))
     n = len(t)
     rpy = np.column_stack([att, 0 * t, 0.001 * t])  # tilt = att, plus a steady heading drift of 0.057 deg/s
-    return hover.HoverRun("atdm", t, (t >= 0) & (t < duration_s), dp, np.zeros(3), dp, att, rpy, att,
-                          np.zeros((n, 4)), np.zeros((n, 4)), False, {}, None)
+    return hover.HoverRun(
+        "atdm",
+        t,
+        (t >= 0) & (t < duration_s),
+        dp,
+        np.zeros(3),
+        dp,
+        att,
+        rpy,
+        att,
+        np.zeros((n, 4)),
+        np.zeros((n, 4)),
+        False,
+        {},
+        None,
+    )
 
 
 def test_instability_flags_growth_not_a_steady_oscillation():

@@ -67,8 +67,9 @@ def test_vertical_sweep_merges_overlaps_and_keeps_gaps():
     """Two bands z in [0, 0.1] and [0.3, 0.4] at 0.1 < rho < 0.3: a sweep of +/-0.05 m leaves the gap
     (height 2 x 0.2 = 0.4 m), +/-0.15 m closes it (one band from -0.15 to 0.55 m, 0.7 m)."""
     rng = np.random.default_rng(2)
-    pts = np.vstack([_filled_rectangle(rng, 10000, (0.1, 0.3), (0.0, 0.1)),
-                     _filled_rectangle(rng, 10000, (0.1, 0.3), (0.3, 0.4))])
+    pts = np.vstack(
+        [_filled_rectangle(rng, 10000, (0.1, 0.3), (0.0, 0.1)), _filled_rectangle(rng, 10000, (0.1, 0.3), (0.3, 0.4))]
+    )
     tri = ws.alpha_shape_triangles_2d(pts, alpha_m=0.02)
     ring = math.pi * (0.3**2 - 0.1**2)
     assert ws.revolved_volume_m3(tri) == pytest.approx(ring * 0.2, rel=0.015)
@@ -85,8 +86,11 @@ def test_study_cases_nest_and_are_consistent(vehicle):
         assert np.all(w.points_m >= np.array(w.bbox_min_m) - 1e-12)
         assert np.all(w.points_m <= np.array(w.bbox_max_m) + 1e-12)
     # Same seed, same joint samples: the yaw cloud is the hover cloud turned about z.
-    np.testing.assert_allclose(np.hypot(yaw.points_m[:, 0], yaw.points_m[:, 1]),
-                               np.hypot(hover.points_m[:, 0], hover.points_m[:, 1]), atol=1e-12)
+    np.testing.assert_allclose(
+        np.hypot(yaw.points_m[:, 0], yaw.points_m[:, 1]),
+        np.hypot(hover.points_m[:, 0], hover.points_m[:, 1]),
+        atol=1e-12,
+    )
     np.testing.assert_allclose(yaw.points_m[:, 2], hover.points_m[:, 2], atol=1e-12)
     assert 0 < hover.volume_m3 < yaw.volume_m3 < vert.volume_m3
     # The vertical sweep adds at least the 1 m tall cylinder over the meridian's rho range, minus
@@ -108,8 +112,9 @@ def test_cli_workspace_writes_files_and_json(tmp_path, vehicle):
 
     from atdm_sitl.cli import main
 
-    result = CliRunner().invoke(main, ["workspace", "--case", "yaw", "-o", str(tmp_path), "--json",
-                                       "--samples", "2048", "--seed", "4"])
+    result = CliRunner().invoke(
+        main, ["workspace", "--case", "yaw", "-o", str(tmp_path), "--json", "--samples", "2048", "--seed", "4"]
+    )
     assert result.exit_code == 0, result.stderr
     out = json.loads(result.stdout)
     assert out["points"] == 2048
@@ -120,7 +125,7 @@ def test_cli_workspace_writes_files_and_json(tmp_path, vehicle):
     np.testing.assert_allclose(npz["points_m"], direct.points_m)
     ply = (tmp_path / "workspace_yaw.ply").read_text().splitlines()
     assert ply[0] == "ply" and "element vertex 2048" in ply
-    body = np.loadtxt(ply[ply.index("end_header") + 1:])
+    body = np.loadtxt(ply[ply.index("end_header") + 1 :])
     np.testing.assert_allclose(body, direct.points_m, atol=1e-6)
     assert (tmp_path / "workspace_yaw.png").read_bytes()[:4] == b"\x89PNG"
 

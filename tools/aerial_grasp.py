@@ -19,8 +19,12 @@ from atdm_sitl.missions.aerial_grasp import run as _run
 from atdm_sitl.missions.common import DEFAULT_URL
 
 
-def run(scenario: str | Path = "grasp", buses_json: Path = Path("runs/latest/buses.json"), url: str = DEFAULT_URL,
-        timeout_s: float = 120.0) -> GraspResult:
+def run(
+    scenario: str | Path = "grasp",
+    buses_json: Path = Path("runs/latest/buses.json"),
+    url: str = DEFAULT_URL,
+    timeout_s: float = 120.0,
+) -> GraspResult:
     from atdm_sitl.scenarios.scenario import load_scenario
 
     return _run(load_scenario(scenario), Path(buses_json), url, timeout_s=timeout_s)
@@ -30,8 +34,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--url", default=DEFAULT_URL, help="MAVSDK connection URL (default %(default)s)")
     ap.add_argument("--scenario", default="grasp", help="scenario TOML file or packaged name (default %(default)s)")
-    ap.add_argument("--buses", type=Path, default=Path("runs/latest/buses.json"),
-                    help="buses.json of `atdm-sitl run --can` (default %(default)s)")
+    ap.add_argument(
+        "--buses",
+        type=Path,
+        default=Path("runs/latest/buses.json"),
+        help="buses.json of `atdm-sitl run --can` (default %(default)s)",
+    )
     ap.add_argument("--timeout", type=float, default=120.0, help="deadline of each step in s (default %(default)s)")
     ap.add_argument("-v", "--verbose", action="store_true", help="log each step")
     args = ap.parse_args(argv)
@@ -40,10 +48,12 @@ def main(argv: list[str] | None = None) -> int:
 
         logging.basicConfig(level=logging.INFO, format="%(asctime)s %(message)s")
     result = run(args.scenario, args.buses, args.url, args.timeout)
-    print(f"carried {result.picked}: pick surface found {result.pick_surface_offset_m * 100:+.1f} cm off the "
-          f"scenario's, held at opening {result.grip_opening:.3f} (expected {result.expected_grip_opening:.3f}), "
-          f"place surface {result.place_surface_offset_m * 100:+.1f} cm off; landed "
-          f"{result.landed_distance_from_home_m:.2f} m from home")
+    print(
+        f"carried {result.picked}: pick surface found {result.pick_surface_offset_m * 100:+.1f} cm off the "
+        f"scenario's, held at opening {result.grip_opening:.3f} (expected {result.expected_grip_opening:.3f}), "
+        f"place surface {result.place_surface_offset_m * 100:+.1f} cm off; landed "
+        f"{result.landed_distance_from_home_m:.2f} m from home"
+    )
     return 0
 
 

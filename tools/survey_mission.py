@@ -16,8 +16,9 @@ from atdm_sitl.missions.survey import SurveyResult, Waypoint, read_waypoints, sq
 from atdm_sitl.missions.survey import run as _run
 
 
-def run(url: str = DEFAULT_URL, waypoints: list[Waypoint] | None = None, speed_m_s: float = 5.0,
-        timeout_s: float = 600.0) -> SurveyResult:
+def run(
+    url: str = DEFAULT_URL, waypoints: list[Waypoint] | None = None, speed_m_s: float = 5.0, timeout_s: float = 600.0
+) -> SurveyResult:
     return _run(url, waypoints, speed_m_s=speed_m_s, timeout_s=timeout_s)
 
 
@@ -33,7 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     waypoints = read_waypoints(args.waypoints) if args.waypoints else square(args.square, args.altitude)
     result = run(args.url, waypoints, args.speed, args.timeout)
-    print(f"flew {result.reached}/{result.waypoints} waypoints, landed {result.landed_distance_from_home_m:.2f} m from home")
+    print(
+        f"flew {result.reached}/{result.waypoints} waypoints, landed {result.landed_distance_from_home_m:.2f} m from home"
+    )
     return 0
 
 

@@ -15,8 +15,9 @@ from atdm_sitl.missions.takeoff_land import TakeoffLandResult
 from atdm_sitl.missions.takeoff_land import run as _run
 
 
-def run(url: str = DEFAULT_URL, altitude_m: float | None = None, hover_s: float = 5.0,
-        timeout_s: float = 180.0) -> TakeoffLandResult:
+def run(
+    url: str = DEFAULT_URL, altitude_m: float | None = None, hover_s: float = 5.0, timeout_s: float = 180.0
+) -> TakeoffLandResult:
     return _run(url, altitude_m=altitude_m, hover_s=hover_s, timeout_s=timeout_s)
 
 
@@ -28,8 +29,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--timeout", type=float, default=180.0, help="deadline of each step in s (default %(default)s)")
     args = ap.parse_args(argv)
     result = run(args.url, args.altitude, args.hover, args.timeout)
-    print(f"took off to {result.reached_altitude_m:.2f} m (target {result.takeoff_altitude_m:.2f} m), "
-          f"landed {result.landed_distance_from_home_m:.2f} m from home")
+    print(
+        f"took off to {result.reached_altitude_m:.2f} m (target {result.takeoff_altitude_m:.2f} m), "
+        f"landed {result.landed_distance_from_home_m:.2f} m from home"
+    )
     return 0
 
 

@@ -43,8 +43,8 @@ from atdm_sitl.autopilot.ground_link import FlightTelemetry, GroundLink
 from atdm_sitl.autopilot.hil_client import HilClient
 from atdm_sitl.autopilot.interfaces import (
     MOTOR_COUNT,
-    ControlOutput,
     Controller,
+    ControlOutput,
     Estimator,
     EstimatorOutput,
     ParamSpec,
@@ -81,9 +81,17 @@ def _component(module: str, cls: str) -> tuple[Callable, tuple[ParamSpec, ...]]:
 class AutopilotApp:
     """One embedded autopilot instance (see the module docstring)."""
 
-    def __init__(self, vehicle, instance: int = 0, *, estimator_factory: EstimatorFactory | None = None,
-                 controller_factory: ControllerFactory | None = None,
-                 extra_params: Sequence[ParamSpec] = (), host: str = "127.0.0.1", busy_wait_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        vehicle,
+        instance: int = 0,
+        *,
+        estimator_factory: EstimatorFactory | None = None,
+        controller_factory: ControllerFactory | None = None,
+        extra_params: Sequence[ParamSpec] = (),
+        host: str = "127.0.0.1",
+        busy_wait_s: float = 0.0,
+    ) -> None:
         specs: list[ParamSpec] = list(NAVIGATION_PARAMS)
         if estimator_factory is None:
             estimator_factory, est_params = _component("atdm_sitl.autopilot.estimation", "Estimator")
@@ -199,5 +207,11 @@ class AutopilotApp:
         return self.stats()
 
     def stats(self) -> AppStats:
-        return AppStats(self.hil.frames_in, self.hil.replies_out, self.hil.connects, self.hil.disconnects,
-                        self._clock_restarts, (self._last_time_us or 0) * 1e-6)
+        return AppStats(
+            self.hil.frames_in,
+            self.hil.replies_out,
+            self.hil.connects,
+            self.hil.disconnects,
+            self._clock_restarts,
+            (self._last_time_us or 0) * 1e-6,
+        )

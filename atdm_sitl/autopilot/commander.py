@@ -191,8 +191,12 @@ class Commander:
         8 ms of simulation time); arming and disarming themselves take effect at once (``armed``).
         """
         last = self._last_run_us
-        if last is not None and self._setpoint is not None and not est.local_position_updated \
-                and 0 <= est.time_us - last < MONITORING_INTERVAL_US:
+        if (
+            last is not None
+            and self._setpoint is not None
+            and not est.local_position_updated
+            and 0 <= est.time_us - last < MONITORING_INTERVAL_US
+        ):
             return self._setpoint
         with self._lock:
             self._last_run_us = est.time_us
@@ -207,9 +211,12 @@ class Commander:
                 self._enter(mode, **kwargs)
             self._failsafe_check(est)
             self._manual_takeoff()
-            if self._mode in (FlightMode.OFFBOARD, FlightMode.POSCTL) and self._landed is LandedState.TAKEOFF \
-                    and self._home is not None \
-                    and float(self._home.position_ned_m[2] - est.position_ned_m[2]) > OFFBOARD_IN_AIR_ALT_M:
+            if (
+                self._mode in (FlightMode.OFFBOARD, FlightMode.POSCTL)
+                and self._landed is LandedState.TAKEOFF
+                and self._home is not None
+                and float(self._home.position_ned_m[2] - est.position_ned_m[2]) > OFFBOARD_IN_AIR_ALT_M
+            ):
                 self._landed = LandedState.IN_AIR
             idle = not self._armed or self._landed is LandedState.ON_GROUND
             if self._mode is FlightMode.OFFBOARD and self._offboard_target is not None and not idle:
@@ -259,8 +266,18 @@ class Commander:
         with self._lock:
             ready, reason = self._arming_check()
             return VehicleStatus(
-                self._time_us, self._armed, self._mode, self._landed, self._est, self._home,
-                self._nav.mission_progress(self._mode), ready, reason, tuple(self._aux), self._setpoint)
+                self._time_us,
+                self._armed,
+                self._mode,
+                self._landed,
+                self._est,
+                self._home,
+                self._nav.mission_progress(self._mode),
+                ready,
+                reason,
+                tuple(self._aux),
+                self._setpoint,
+            )
 
     def drain_events(self) -> list[CommanderEvent]:
         with self._lock:
@@ -276,8 +293,9 @@ class Commander:
         with self._lock:
             return self._nav.set_mission_current(seq)
 
-    def set_offboard_target(self, position_ned_m: np.ndarray, velocity_ned_m_s: np.ndarray, yaw_rad: float,
-                            *, body_velocity: bool = False) -> None:
+    def set_offboard_target(
+        self, position_ned_m: np.ndarray, velocity_ned_m_s: np.ndarray, yaw_rad: float, *, body_velocity: bool = False
+    ) -> None:
         """SET_POSITION_TARGET_LOCAL_NED content (NaN = not controlled); needed before Offboard.
 
         ``body_velocity``: the velocity is in MAV_FRAME_BODY_NED (MAVSDK ``set_velocity_body``):
@@ -358,13 +376,19 @@ class Commander:
         if mode is FlightMode.MISSION and not self._nav.has_mission:
             return CommandResult(RESULT_DENIED, "Mission denied: no valid mission", SEVERITY_CRITICAL)
         if mode is FlightMode.OFFBOARD and self._offboard_target is None:
-            return CommandResult(RESULT_TEMPORARILY_REJECTED, "Offboard denied: no setpoint received", SEVERITY_CRITICAL)
+            return CommandResult(
+                RESULT_TEMPORARILY_REJECTED, "Offboard denied: no setpoint received", SEVERITY_CRITICAL
+            )
         if mode is FlightMode.RTL and self._home is None:
             return CommandResult(RESULT_TEMPORARILY_REJECTED, "RTL denied: no home position", SEVERITY_CRITICAL)
-        if mode in (FlightMode.MISSION, FlightMode.TAKEOFF) and self._armed and (
-                self._est is None or not self._est.converged):
-            return CommandResult(RESULT_TEMPORARILY_REJECTED, "Mode change denied: no position estimate",
-                                 SEVERITY_CRITICAL)
+        if (
+            mode in (FlightMode.MISSION, FlightMode.TAKEOFF)
+            and self._armed
+            and (self._est is None or not self._est.converged)
+        ):
+            return CommandResult(
+                RESULT_TEMPORARILY_REJECTED, "Mode change denied: no position estimate", SEVERITY_CRITICAL
+            )
         self._request_mode(mode)
         return CommandResult(RESULT_ACCEPTED)
 
@@ -423,9 +447,14 @@ class Commander:
         if not est.converged:
             return False, est.reason or "estimator not converged"
         h = est.health
-        for ok, what in ((h.gyro_ok, "gyro"), (h.accel_ok, "accelerometer"), (h.mag_ok, "magnetometer"),
-                         (h.attitude_ok, "attitude estimate"), (h.local_position_ok, "local position"),
-                         (h.global_position_ok, "global position")):
+        for ok, what in (
+            (h.gyro_ok, "gyro"),
+            (h.accel_ok, "accelerometer"),
+            (h.mag_ok, "magnetometer"),
+            (h.attitude_ok, "attitude estimate"),
+            (h.local_position_ok, "local position"),
+            (h.global_position_ok, "global position"),
+        ):
             if not ok:
                 return False, f"{what} not ok"
         if self._home is None:
@@ -435,8 +464,10 @@ class Commander:
             limit = self._params.get(name)
             if limit > 0 and not abs(angle) <= limit:  # NaN counts as tilted
                 return False, f"vehicle tilted, {axis} {angle:.0f} deg > {limit:.0f}"
-        if self._at_rest_since_us is None or \
-                (est.time_us - self._at_rest_since_us) * 1e-6 < self._params.get("LNDMC_TRIG_TIME") / 3:
+        if (
+            self._at_rest_since_us is None
+            or (est.time_us - self._at_rest_since_us) * 1e-6 < self._params.get("LNDMC_TRIG_TIME") / 3
+        ):
             return False, "vehicle not at rest"
         return True, ""
 
@@ -492,8 +523,13 @@ class Commander:
                 self._landed = LandedState.IN_AIR
             if self._mode is FlightMode.TAKEOFF:
                 self._mode = FlightMode.HOLD  # PX4: Takeoff ends in Hold (loiter)
-                self._nav.enter(FlightMode.HOLD, self._est, self._home, on_ground=False,
-                                target_ned_m=self._setpoint_position_or_none())
+                self._nav.enter(
+                    FlightMode.HOLD,
+                    self._est,
+                    self._home,
+                    on_ground=False,
+                    target_ned_m=self._setpoint_position_or_none(),
+                )
         elif isinstance(event, nv.ItemReached):
             self._events.append(MissionItemReached(event.seq))
         elif isinstance(event, nv.MissionFinished):
@@ -514,8 +550,14 @@ class Commander:
     def _manual_takeoff(self) -> None:
         """Posctl on the ground: throttle above STICK_TAKEOFF takes off (PX4's manual take-off)."""
         sticks = self._nav.manual
-        if self._mode is FlightMode.POSCTL and self._armed and self._landed is LandedState.ON_GROUND \
-                and self._landed_since_us is None and sticks is not None and sticks.z > nv.STICK_TAKEOFF:
+        if (
+            self._mode is FlightMode.POSCTL
+            and self._armed
+            and self._landed is LandedState.ON_GROUND
+            and self._landed_since_us is None
+            and sticks is not None
+            and sticks.z > nv.STICK_TAKEOFF
+        ):
             self._landed = LandedState.TAKEOFF
             self._nav.enter(FlightMode.POSCTL, self._est, self._home, on_ground=False)
 
@@ -541,23 +583,30 @@ class Commander:
         rate = math.sqrt(wx * wx + wy * wy + wz * wz)  # scalar: np.linalg.norm costs ~2 us per tick
         get = self._params.get
         # Written so that NaN anywhere counts as moving.
-        still = abs(vd) < get("LNDMC_Z_VEL_MAX") and math.hypot(vn, ve) < get("LNDMC_XY_VEL_MAX") and \
-            rate < math.radians(get("LNDMC_ROT_MAX"))
+        still = (
+            abs(vd) < get("LNDMC_Z_VEL_MAX")
+            and math.hypot(vn, ve) < get("LNDMC_XY_VEL_MAX")
+            and rate < math.radians(get("LNDMC_ROT_MAX"))
+        )
         if not still:
             self._at_rest_since_us = None
         elif self._at_rest_since_us is None:
             self._at_rest_since_us = est.time_us
 
     def _landing_detector(self, est: EstimatorOutput, setpoint: Setpoint) -> None:
-        if self._mode in (FlightMode.LAND, FlightMode.RTL, FlightMode.POSCTL) and setpoint.landing and \
-                self._landed in (LandedState.IN_AIR, LandedState.TAKEOFF):
+        if (
+            self._mode in (FlightMode.LAND, FlightMode.RTL, FlightMode.POSCTL)
+            and setpoint.landing
+            and self._landed in (LandedState.IN_AIR, LandedState.TAKEOFF)
+        ):
             self._landed = LandedState.LANDING
         if not self._armed or self._landed is LandedState.ON_GROUND or not setpoint.landing:
             self._land_candidate_since_us = None
             return
         v = np.asarray(est.velocity_ned_m_s, dtype=float)
-        still = abs(float(v[2])) < self._params.get("LNDMC_Z_VEL_MAX") and \
-            float(np.hypot(v[0], v[1])) < self._params.get("LNDMC_XY_VEL_MAX")
+        still = abs(float(v[2])) < self._params.get("LNDMC_Z_VEL_MAX") and float(
+            np.hypot(v[0], v[1])
+        ) < self._params.get("LNDMC_XY_VEL_MAX")
         if not still:
             self._land_candidate_since_us = None
             return

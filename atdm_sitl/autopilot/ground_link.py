@@ -144,9 +144,16 @@ class GroundLink:
     without blocking (the app stores a frozen snapshot in an attribute).
     """
 
-    def __init__(self, instance: int, commander: cm.Commander, params: ParamStore, *,
-                 telemetry: Callable[[], FlightTelemetry] = FlightTelemetry,
-                 host: str = "127.0.0.1", clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        instance: int,
+        commander: cm.Commander,
+        params: ParamStore,
+        *,
+        telemetry: Callable[[], FlightTelemetry] = FlightTelemetry,
+        host: str = "127.0.0.1",
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         if not 0 <= instance <= 253:
             raise LinkError(f"instance must be 0..253 (sysid = instance + 1), got {instance}")
         self.instance = instance
@@ -212,7 +219,7 @@ class GroundLink:
                 if readable:
                     self._receive_all()
                 self.tick(self._clock())
-            except Exception:  # noqa: BLE001 - the thread boundary: a bug must not silence the link
+            except Exception:
                 # A dead link thread would look like a lost vehicle to MAVSDK (no heartbeats); log
                 # the bug with its traceback, count it, and keep serving.
                 self.stats.errors += 1
@@ -263,7 +270,8 @@ class GroundLink:
             self._last_mission_current = key
             self._broadcast(self._mission_current(status))
             self._next_due[mavlink.MAVLINK_MSG_ID_MISSION_CURRENT] = now + self._intervals_s.get(
-                mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0)
+                mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0
+            )
         beat = (status.armed, status.mode)
         sim_since_beat_us = status.time_us - self._heartbeat_sim_us
         if beat != self._last_heartbeat_key or not 0 <= sim_since_beat_us < HEARTBEAT_SIM_INTERVAL_US:
@@ -311,7 +319,11 @@ class GroundLink:
             return self._on_command(msg)
         if name == "PARAM_REQUEST_READ" and self._for_us(msg):
             name_id = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
-            wire = self._params.wire_at(msg.param_index) if msg.param_index >= 0 else self._params.wire(name_id.rstrip("\0"))
+            wire = (
+                self._params.wire_at(msg.param_index)
+                if msg.param_index >= 0
+                else self._params.wire(name_id.rstrip("\0"))
+            )
             return [] if wire is None else [self._param_value(wire)]
         if name == "PARAM_REQUEST_LIST" and self._for_us(msg):
             return [self._param_value(self._params.wire_at(i)) for i in range(self._params.count)]
@@ -323,7 +335,8 @@ class GroundLink:
         if name == "MANUAL_CONTROL" and msg.target in (0, self.system_id):
             # x/y/r in [-1000, 1000], z in [0, 1000] (MAVSDK ManualControl: z 0..1 scaled by 1000).
             self._commander.set_manual_input(
-                ManualInput(msg.x / 1000.0, msg.y / 1000.0, msg.z / 1000.0, msg.r / 1000.0))
+                ManualInput(msg.x / 1000.0, msg.y / 1000.0, msg.z / 1000.0, msg.r / 1000.0)
+            )
             self._manual_at = now
             return []
         if name == "TIMESYNC" and msg.tc1 == 0:
@@ -342,8 +355,9 @@ class GroundLink:
         p5 = float(msg.x) if is_int else msg.param5
         p6 = float(msg.y) if is_int else msg.param6
         p7 = msg.z if is_int else msg.param7
-        request = cm.CommandRequest(msg.command, msg.param1, msg.param2, msg.param3, msg.param4, p5, p6, p7,
-                                    frame=msg.frame if is_int else None)
+        request = cm.CommandRequest(
+            msg.command, msg.param1, msg.param2, msg.param3, msg.param4, p5, p6, p7, frame=msg.frame if is_int else None
+        )
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         extra: list = []
         link_commands = (CMD_SET_MESSAGE_INTERVAL, CMD_GET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE)
@@ -354,7 +368,9 @@ class GroundLink:
         elif msg.command == CMD_GET_MESSAGE_INTERVAL:
             mid = int(request.param1)
             interval = self._intervals_s.get(mid)
-            extra.append(mavlink.MAVLink_message_interval_message(mid, -1 if interval is None else round(interval * 1e6)))
+            extra.append(
+                mavlink.MAVLink_message_interval_message(mid, -1 if interval is None else round(interval * 1e6))
+            )
             result = cm.CommandResult(cm.RESULT_ACCEPTED)
         elif msg.command == CMD_REQUEST_MESSAGE:
             reply = self._requested_message(int(request.param1))
@@ -406,9 +422,12 @@ class GroundLink:
             value = decode_wire_value(msg.param_value, msg.param_type)
             if not self._params.set(name, value):
                 spec = self._params.spec(name)
-                return [self._param_value(self._params.wire(name)),
-                        self._statustext(cm.SEVERITY_WARNING,
-                                         f"{name}: {value:g} outside [{spec.min_value:g}, {spec.max_value:g}]")]
+                return [
+                    self._param_value(self._params.wire(name)),
+                    self._statustext(
+                        cm.SEVERITY_WARNING, f"{name}: {value:g} outside [{spec.min_value:g}, {spec.max_value:g}]"
+                    ),
+                ]
         # A wrong type is answered with the current value and type (MAVSDK reports WrongType).
         return [self._param_value(self._params.wire(name))]
 
@@ -457,8 +476,9 @@ class GroundLink:
         return mavlink.MAVLink_statustext_message(severity, text[:STATUSTEXT_LEN].encode())
 
     def _param_value(self, wire):
-        return mavlink.MAVLink_param_value_message(wire.name.encode(), wire.value_field, wire.param_type,
-                                                   wire.count, wire.index)
+        return mavlink.MAVLink_param_value_message(
+            wire.name.encode(), wire.value_field, wire.param_type, wire.count, wire.index
+        )
 
     def _mission_current(self, status: cm.VehicleStatus):
         """MISSION_CURRENT as PX4 fills it (``MavlinkMissionManager::send_mission_current``): total
@@ -471,7 +491,8 @@ class GroundLink:
     def _autopilot_version(self):
         uid = (0x4154444D << 16) | self.system_id  # "ATDM" + sysid: unique per instance
         return mavlink.MAVLink_autopilot_version_message(
-            CAPABILITIES, flight_sw_version(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid)
+            CAPABILITIES, flight_sw_version(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
+        )
 
     def _stream_message(self, mid: int, status: cm.VehicleStatus, telemetry: FlightTelemetry):
         """The message ``mid`` built from the snapshot, or None if there is nothing valid to say."""
@@ -479,13 +500,21 @@ class GroundLink:
         time_boot_ms = (status.time_us // 1000) & 0xFFFFFFFF
         if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             if status.armed:
-                state = mavlink.MAV_STATE_CRITICAL if status.estimate is not None and not \
-                    status.estimate.health.local_position_ok else mavlink.MAV_STATE_ACTIVE
+                state = (
+                    mavlink.MAV_STATE_CRITICAL
+                    if status.estimate is not None and not status.estimate.health.local_position_ok
+                    else mavlink.MAV_STATE_ACTIVE
+                )
             else:
                 state = mavlink.MAV_STATE_STANDBY
             return mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, heartbeat_base_mode(status.armed),
-                status.mode.custom_mode, state, 3)
+                mavlink.MAV_TYPE_HEXAROTOR,
+                mavlink.MAV_AUTOPILOT_PX4,
+                heartbeat_base_mode(status.armed),
+                status.mode.custom_mode,
+                state,
+                3,
+            )
         if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
             health = 0
             # No sensor frame for SENSOR_TIMEOUT_S of wall time (simulator gone or stalled): nothing
@@ -499,10 +528,13 @@ class GroundLink:
             if status.ready_to_arm and not stale:
                 health |= PREARM_CHECK
             # No battery model: voltage UINT16_MAX, current -1, remaining -1 = "not sent" (MAVLink).
-            return mavlink.MAVLink_sys_status_message(SENSORS_PRESENT, SENSORS_PRESENT, health, 0, 0xFFFF, -1, -1,
-                                                      0, 0, 0, 0, 0, 0)
+            return mavlink.MAVLink_sys_status_message(
+                SENSORS_PRESENT, SENSORS_PRESENT, health, 0, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0
+            )
         if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, int(status.landed_state))
+            return mavlink.MAVLink_extended_sys_state_message(
+                mavlink.MAV_VTOL_STATE_UNDEFINED, int(status.landed_state)
+            )
         if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
             return self._mission_current(status)
         if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
@@ -512,20 +544,42 @@ class GroundLink:
             p = home.position_ned_m
             q = [math.cos(home.yaw_rad / 2), 0.0, 0.0, math.sin(home.yaw_rad / 2)]
             return mavlink.MAVLink_home_position_message(
-                round(home.lat_deg * 1e7), round(home.lon_deg * 1e7), round(home.alt_msl_m * 1e3),
-                float(p[0]), float(p[1]), float(p[2]), q, 0.0, 0.0, 0.0, status.time_us)
+                round(home.lat_deg * 1e7),
+                round(home.lon_deg * 1e7),
+                round(home.alt_msl_m * 1e3),
+                float(p[0]),
+                float(p[1]),
+                float(p[2]),
+                q,
+                0.0,
+                0.0,
+                0.0,
+                status.time_us,
+            )
         if mid == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
             gps = telemetry.gps
             if gps is None:
-                return mavlink.MAVLink_gps_raw_int_message(status.time_us, mavlink.GPS_FIX_TYPE_NO_GPS, 0, 0, 0,
-                                                           0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF, 0)
+                return mavlink.MAVLink_gps_raw_int_message(
+                    status.time_us, mavlink.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF, 0
+                )
             vn, ve = float(gps.velocity_ned_m_s[0]), float(gps.velocity_ned_m_s[1])
             speed = math.hypot(vn, ve)
             cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100) % 36000 if speed > 0.2 else 0xFFFF
             return mavlink.MAVLink_gps_raw_int_message(
-                gps.time_us, gps.fix_type, round(gps.lat_deg * 1e7), round(gps.lon_deg * 1e7),
-                round(gps.alt_msl_m * 1e3), _u16(gps.eph_m * 100), _u16(gps.epv_m * 100), _u16(speed * 100), cog,
-                min(gps.satellites_visible, 255), 0, _u32(gps.eph_m * 1e3), _u32(gps.epv_m * 1e3))
+                gps.time_us,
+                gps.fix_type,
+                round(gps.lat_deg * 1e7),
+                round(gps.lon_deg * 1e7),
+                round(gps.alt_msl_m * 1e3),
+                _u16(gps.eph_m * 100),
+                _u16(gps.epv_m * 100),
+                _u16(speed * 100),
+                cog,
+                min(gps.satellites_visible, 255),
+                0,
+                _u32(gps.eph_m * 1e3),
+                _u32(gps.epv_m * 1e3),
+            )
         if est is None:
             return None
         pos, vel = est.position_ned_m, est.velocity_ned_m_s
@@ -535,15 +589,19 @@ class GroundLink:
             w = est.angular_velocity_frd_rad_s
             if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
                 q = [float(c) for c in est.quat_ned_frd]
-                return mavlink.MAVLink_attitude_quaternion_message(time_boot_ms, *q, float(w[0]), float(w[1]),
-                                                                   float(w[2]), [0.0] * 4)
+                return mavlink.MAVLink_attitude_quaternion_message(
+                    time_boot_ms, *q, float(w[0]), float(w[1]), float(w[2]), [0.0] * 4
+                )
             roll, pitch, yaw = euler_zyx_from_matrix(quat_wxyz_to_matrix(est.quat_ned_frd))
-            return mavlink.MAVLink_attitude_message(time_boot_ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2]))
+            return mavlink.MAVLink_attitude_message(
+                time_boot_ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2])
+            )
         if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             if not est.health.local_position_ok:
                 return None
-            return mavlink.MAVLink_local_position_ned_message(time_boot_ms, *(float(v) for v in pos),
-                                                              *(float(v) for v in vel))
+            return mavlink.MAVLink_local_position_ned_message(
+                time_boot_ms, *(float(v) for v in pos), *(float(v) for v in vel)
+            )
         home_z = float(status.home.position_ned_m[2]) if status.home is not None else 0.0
         if mid == mavlink.MAVLINK_MSG_ID_VFR_HUD:
             throttle = 0
@@ -551,9 +609,14 @@ class GroundLink:
                 throttle = round(100 * float(np.mean(telemetry.control.motors)))
             heading = round(math.degrees(est.yaw_rad) % 360.0) % 360
             speed = float(math.hypot(vel[0], vel[1]))
-            return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, throttle,
-                                                   float(est.origin.alt_msl_m - pos[2]) if est.origin else float(-pos[2]),
-                                                   float(-vel[2]))
+            return mavlink.MAVLink_vfr_hud_message(
+                speed,
+                speed,
+                heading,
+                throttle,
+                float(est.origin.alt_msl_m - pos[2]) if est.origin else float(-pos[2]),
+                float(-vel[2]),
+            )
         if est.origin is None or not est.health.global_position_ok:
             return None
         lat, lon = ned_to_geo(est.origin.lat_deg, est.origin.lon_deg, float(pos[0]), float(pos[1]))
@@ -561,11 +624,20 @@ class GroundLink:
         if mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             hdg = round(math.degrees(est.yaw_rad) % 360.0 * 100) % 36000
             return mavlink.MAVLink_global_position_int_message(
-                time_boot_ms, round(lat * 1e7), round(lon * 1e7), round(alt_msl * 1e3),
-                round((home_z - float(pos[2])) * 1e3), _i16(vel[0] * 100), _i16(vel[1] * 100), _i16(vel[2] * 100), hdg)
+                time_boot_ms,
+                round(lat * 1e7),
+                round(lon * 1e7),
+                round(alt_msl * 1e3),
+                round((home_z - float(pos[2])) * 1e3),
+                _i16(vel[0] * 100),
+                _i16(vel[1] * 100),
+                _i16(vel[2] * 100),
+                hdg,
+            )
         if mid == mavlink.MAVLINK_MSG_ID_ALTITUDE:
-            return mavlink.MAVLink_altitude_message(status.time_us, alt_msl, alt_msl, float(-pos[2]),
-                                                    home_z - float(pos[2]), math.nan, math.nan)
+            return mavlink.MAVLink_altitude_message(
+                status.time_us, alt_msl, alt_msl, float(-pos[2]), home_z - float(pos[2]), math.nan, math.nan
+            )
         return None
 
 

@@ -31,7 +31,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from atdm_sitl.autopilot.interfaces import MOTOR_COUNT, AUX_FIRST_CHANNEL, ControlOutput, GpsSample, SensorFrame
+from atdm_sitl.autopilot.interfaces import AUX_FIRST_CHANNEL, MOTOR_COUNT, ControlOutput, GpsSample, SensorFrame
 from atdm_sitl.autopilot.px4_modes import MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_FLAG_SAFETY_ARMED
 from atdm_sitl.mavlink import hil_messages as hm
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
@@ -74,27 +74,44 @@ def sensor_frame_fast(s: hm.HilSensor, gps: GpsSample | None = None) -> SensorFr
     """SensorFrame of a hand-decoded HIL_SENSOR (same values as :func:`sensor_frame`)."""
     baro = s.baro
     mag = s.mag_frd_gauss
-    return SensorFrame(s.time_us, np.array(s.accel_frd_m_s2), np.array(s.gyro_frd_rad_s),
-                       None if mag is None else np.array(mag),
-                       None if baro is None else baro[0], None if baro is None else baro[1],
-                       None if baro is None else baro[2], gps)
+    return SensorFrame(
+        s.time_us,
+        np.array(s.accel_frd_m_s2),
+        np.array(s.gyro_frd_rad_s),
+        None if mag is None else np.array(mag),
+        None if baro is None else baro[0],
+        None if baro is None else baro[1],
+        None if baro is None else baro[2],
+        gps,
+    )
 
 
 def gps_sample_fast(g: hm.HilGps) -> GpsSample:
     """GpsSample of a hand-decoded HIL_GPS (same values as :func:`gps_sample`)."""
     return GpsSample(
-        time_us=g.time_us, lat_deg=g.lat_e7 * 1e-7, lon_deg=g.lon_e7 * 1e-7, alt_msl_m=g.alt_mm * 1e-3,
+        time_us=g.time_us,
+        lat_deg=g.lat_e7 * 1e-7,
+        lon_deg=g.lon_e7 * 1e-7,
+        alt_msl_m=g.alt_mm * 1e-3,
         velocity_ned_m_s=np.array([g.vn_cm_s, g.ve_cm_s, g.vd_cm_s], dtype=float) * 1e-2,
-        eph_m=g.eph_cm * 1e-2, epv_m=g.epv_cm * 1e-2, fix_type=g.fix_type, satellites_visible=g.satellites_visible,
+        eph_m=g.eph_cm * 1e-2,
+        epv_m=g.epv_cm * 1e-2,
+        fix_type=g.fix_type,
+        satellites_visible=g.satellites_visible,
     )
 
 
 def gps_sample(msg) -> GpsSample:
     """GpsSample of one HIL_GPS (PX4 reads eph/epv as cm)."""
     return GpsSample(
-        time_us=int(msg.time_usec), lat_deg=msg.lat * 1e-7, lon_deg=msg.lon * 1e-7, alt_msl_m=msg.alt * 1e-3,
+        time_us=int(msg.time_usec),
+        lat_deg=msg.lat * 1e-7,
+        lon_deg=msg.lon * 1e-7,
+        alt_msl_m=msg.alt * 1e-3,
         velocity_ned_m_s=np.array([msg.vn, msg.ve, msg.vd], dtype=float) * 1e-2,
-        eph_m=msg.eph * 1e-2, epv_m=msg.epv * 1e-2, fix_type=int(msg.fix_type),
+        eph_m=msg.eph * 1e-2,
+        epv_m=msg.epv * 1e-2,
+        fix_type=int(msg.fix_type),
         satellites_visible=int(msg.satellites_visible),
     )
 
@@ -112,8 +129,9 @@ def actuator_controls_message(time_us: int, control: ControlOutput | None, armed
         for i, v in enumerate(np.asarray(control.aux, dtype=float).tolist()[: CONTROL_CHANNELS - AUX_FIRST_CHANNEL]):
             controls[AUX_FIRST_CHANNEL + i] = min(1.0, max(-1.0, v)) if math.isfinite(v) else 0.0
     mode = MODE_FLAG_CUSTOM_MODE_ENABLED | (MODE_FLAG_SAFETY_ARMED if armed else 0)
-    return mavlink.MAVLink_hil_actuator_controls_message(time_usec=int(time_us), controls=controls, mode=mode,
-                                                         flags=FLAG_LOCKSTEP)
+    return mavlink.MAVLink_hil_actuator_controls_message(
+        time_usec=int(time_us), controls=controls, mode=mode, flags=FLAG_LOCKSTEP
+    )
 
 
 def actuator_controls_values(time_us: int, control: ControlOutput | None, armed: bool) -> tuple:
@@ -131,21 +149,38 @@ def actuator_controls_values(time_us: int, control: ControlOutput | None, armed:
     motors = [v if 0.0 < v <= 1.0 else (1.0 if 1.0 < v < inf else 0.0) for v in motors]  # -0.0 -> 0.0 as max(0.0, .)
     aux = [v if -1.0 <= v <= 1.0 else (1.0 if 1.0 < v < inf else (-1.0 if -inf < v < -1.0 else 0.0)) for v in aux]
     pad = CONTROL_CHANNELS - AUX_FIRST_CHANNEL - len(aux)
-    return (int(time_us), FLAG_LOCKSTEP, *motors, *([0.0] * (AUX_FIRST_CHANNEL - len(motors))), *aux, *([0.0] * pad),
-            mode)
+    return (
+        int(time_us),
+        FLAG_LOCKSTEP,
+        *motors,
+        *([0.0] * (AUX_FIRST_CHANNEL - len(motors))),
+        *aux,
+        *([0.0] * pad),
+        mode,
+    )
 
 
 def _codec(system_id: int, component_id: int) -> MavCodec:
-    return MavCodec(system_id, component_id, fast=(hm.HIL_SENSOR_DECODER, hm.HIL_GPS_DECODER),
-                    skip=(hm.HIL_STATE_QUATERNION,))
+    return MavCodec(
+        system_id, component_id, fast=(hm.HIL_SENSOR_DECODER, hm.HIL_GPS_DECODER), skip=(hm.HIL_STATE_QUATERNION,)
+    )
 
 
 class HilClient:
     """TCP client toward the simulator of instance ``instance``. Not thread-safe (the flight core's)."""
 
-    def __init__(self, instance: int, host: str = "127.0.0.1", *, port: int | None = None,
-                 attempt_timeout_s: float = 1.0, retry_interval_s: float = 0.2, send_timeout_s: float = 1.0,
-                 busy_wait_s: float = 0.0, clock: Callable[[], float] = time.monotonic) -> None:
+    def __init__(
+        self,
+        instance: int,
+        host: str = "127.0.0.1",
+        *,
+        port: int | None = None,
+        attempt_timeout_s: float = 1.0,
+        retry_interval_s: float = 0.2,
+        send_timeout_s: float = 1.0,
+        busy_wait_s: float = 0.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.instance = instance
         self.address = (host, BASE_PORT + instance if port is None else port)
         self._codec = _codec(instance + 1, 1)
@@ -188,11 +223,27 @@ class HilClient:
             self._codec = _codec(self._codec.system_id, self._codec.component_id)  # fresh parser state
             self._pending_gps = None
             self._out = []
-            hello = mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                                      MODE_FLAG_CUSTOM_MODE_ENABLED, 0, mavlink.MAV_STATE_STANDBY, 3)
+            hello = mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_HEXAROTOR,
+                mavlink.MAV_AUTOPILOT_PX4,
+                MODE_FLAG_CUSTOM_MODE_ENABLED,
+                0,
+                mavlink.MAV_STATE_STANDBY,
+                3,
+            )
             interval = mavlink.MAVLink_command_long_message(
-                0, 0, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                float(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION), float(STATE_QUATERNION_INTERVAL_US), 0, 0, 0, 0, 0)
+                0,
+                0,
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                0,
+                float(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION),
+                float(STATE_QUATERNION_INTERVAL_US),
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
             self._send(self._codec.encode(hello) + self._codec.encode(interval))
         return self._sock is not None
 
@@ -256,8 +307,9 @@ class HilClient:
         """Pack the HIL_ACTUATOR_CONTROLS for ``time_us``; it goes out with the next :meth:`flush`."""
         if self._sock is None:
             return False
-        self._out.append(self._codec.encode_values(hm.HIL_ACTUATOR_CONTROLS,
-                                                   actuator_controls_values(time_us, control, armed)))
+        self._out.append(
+            self._codec.encode_values(hm.HIL_ACTUATOR_CONTROLS, actuator_controls_values(time_us, control, armed))
+        )
         return True
 
     def flush(self) -> bool:

@@ -66,7 +66,9 @@ class ParamSpec:
         if not 0 < len(self.name) <= 16:
             raise ValueError(f"parameter name {self.name!r} must be 1..16 characters (MAVLink param_id)")
         if not self.min_value <= self.default <= self.max_value:
-            raise ValueError(f"parameter {self.name}: default {self.default} outside [{self.min_value}, {self.max_value}]")
+            raise ValueError(
+                f"parameter {self.name}: default {self.default} outside [{self.min_value}, {self.max_value}]"
+            )
 
 
 class ParamReader(Protocol):

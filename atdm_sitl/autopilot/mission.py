@@ -82,25 +82,58 @@ class MissionItem:
     @classmethod
     def from_msg(cls, msg) -> MissionItem:
         return cls(
-            int(msg.seq), int(msg.frame), int(msg.command), int(msg.current), int(msg.autocontinue),
-            float(msg.param1), float(msg.param2), float(msg.param3), float(msg.param4),
-            int(msg.x), int(msg.y), float(msg.z),
+            int(msg.seq),
+            int(msg.frame),
+            int(msg.command),
+            int(msg.current),
+            int(msg.autocontinue),
+            float(msg.param1),
+            float(msg.param2),
+            float(msg.param3),
+            float(msg.param4),
+            int(msg.x),
+            int(msg.y),
+            float(msg.z),
         )
 
     def to_msg(self, target_system: int, target_component: int) -> mavlink.MAVLink_mission_item_int_message:
         return mavlink.MAVLink_mission_item_int_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x, self.y,
-            self.z, MISSION_TYPE_MISSION,
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x,
+            self.y,
+            self.z,
+            MISSION_TYPE_MISSION,
         )
 
     def to_float_msg(self, target_system: int, target_component: int) -> mavlink.MAVLink_mission_item_message:
         """The legacy MISSION_ITEM (float lat/lon) for a plain MISSION_REQUEST."""
         scale = 1e-7 if self.frame in POSITION_FRAMES else 1.0
         return mavlink.MAVLink_mission_item_message(
-            target_system, target_component, self.seq, self.frame, self.command, self.current,
-            self.autocontinue, self.param1, self.param2, self.param3, self.param4, self.x * scale,
-            self.y * scale, self.z, MISSION_TYPE_MISSION,
+            target_system,
+            target_component,
+            self.seq,
+            self.frame,
+            self.command,
+            self.current,
+            self.autocontinue,
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.x * scale,
+            self.y * scale,
+            self.z,
+            MISSION_TYPE_MISSION,
         )
 
 
@@ -293,8 +326,13 @@ class MissionServer:
     def _on_mission_count(self, msg, src, now_s):
         count = int(msg.count)
         t = self._transfer
-        retried = (t is not None and t.kind == "upload" and (t.partner_sysid, t.partner_compid) == src
-                   and t.next_seq == 0 and t.count == count)
+        retried = (
+            t is not None
+            and t.kind == "upload"
+            and (t.partner_sysid, t.partner_compid) == src
+            and t.next_seq == 0
+            and t.count == count
+        )
         if retried:
             # MAVSDK re-sends MISSION_COUNT until item 0 is requested: same transfer, ask again.
             t.last_rx_s = t.last_tx_s = now_s
@@ -391,13 +429,22 @@ class MissionServer:
     # ---- message builders -------------------------------------------------------------------------
     def _request(self, t: _Transfer):
         return mavlink.MAVLink_mission_request_int_message(
-            t.partner_sysid, t.partner_compid, t.next_seq, MISSION_TYPE_MISSION)
+            t.partner_sysid, t.partner_compid, t.next_seq, MISSION_TYPE_MISSION
+        )
 
     def _ack(self, src, result: int, mission_type: int = MISSION_TYPE_MISSION):
         return mavlink.MAVLink_mission_ack_message(src[0], src[1], result, mission_type)
 
 
-_HANDLED = frozenset({
-    "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT",
-    "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
-})
+_HANDLED = frozenset(
+    {
+        "MISSION_COUNT",
+        "MISSION_ITEM_INT",
+        "MISSION_REQUEST_LIST",
+        "MISSION_REQUEST_INT",
+        "MISSION_REQUEST",
+        "MISSION_ACK",
+        "MISSION_CLEAR_ALL",
+        "MISSION_SET_CURRENT",
+    }
+)

@@ -126,8 +126,9 @@ def _wrap_pi(a: float) -> float:
 class _Segment:
     """A point moving from ``start`` to ``end`` with a trapezoidal speed profile."""
 
-    def __init__(self, start: np.ndarray, end: np.ndarray, speed_xy: float, speed_up: float,
-                 speed_down: float, accel: float) -> None:
+    def __init__(
+        self, start: np.ndarray, end: np.ndarray, speed_xy: float, speed_up: float, speed_down: float, accel: float
+    ) -> None:
         self.start = np.asarray(start, dtype=float).copy()
         self.end = np.asarray(end, dtype=float).copy()
         delta = self.end - self.start
@@ -224,9 +225,17 @@ class Navigator:
         self._cruise_override = min(speed_m_s, self._params.get("MPC_XY_VEL_MAX")) if ok else None
 
     # ---- modes -----------------------------------------------------------------------------------
-    def enter(self, mode: FlightMode, est: EstimatorOutput, home: HomePosition | None, *,
-              on_ground: bool, target_ned_m: np.ndarray | None = None, yaw_rad: float = math.nan,
-              takeoff_alt_rel_m: float | None = None) -> None:
+    def enter(
+        self,
+        mode: FlightMode,
+        est: EstimatorOutput,
+        home: HomePosition | None,
+        *,
+        on_ground: bool,
+        target_ned_m: np.ndarray | None = None,
+        yaw_rad: float = math.nan,
+        takeoff_alt_rel_m: float | None = None,
+    ) -> None:
         """Start ``mode`` from the current estimate. ``target_ned_m`` is a Hold/reposition target;
         ``takeoff_alt_rel_m`` the take-off altitude above home (default MIS_TAKEOFF_ALT)."""
         self._mode = mode
@@ -253,8 +262,9 @@ class Navigator:
             if self._items:
                 self._mission_state = MissionState.ACTIVE
             if on_ground:
-                self._task = _TakeoffTask(self, pos, self._home_z(home, pos) - self._params.get("MIS_TAKEOFF_ALT"),
-                                          implicit=True)
+                self._task = _TakeoffTask(
+                    self, pos, self._home_z(home, pos) - self._params.get("MIS_TAKEOFF_ALT"), implicit=True
+                )
 
     def restart_clock(self) -> None:
         self._last_time_us = None
@@ -268,8 +278,11 @@ class Navigator:
 
     def on_landed(self) -> tuple[NavEvent, ...]:
         """The commander detected touchdown: a mission ending in NAV_LAND completes now."""
-        if self._mode is FlightMode.MISSION and isinstance(self._task, _LandTask) and \
-                self._mission_state is MissionState.ACTIVE:
+        if (
+            self._mode is FlightMode.MISSION
+            and isinstance(self._task, _LandTask)
+            and self._mission_state is MissionState.ACTIVE
+        ):
             seq = self._mission_seq
             self._mission_state = MissionState.COMPLETE
             self._mission_seq = len(self._items)
@@ -292,7 +305,9 @@ class Navigator:
             self._task = self._next_mission_task(est, home, events)
         if self._task is None:
             # Nothing to fly (an empty or finished mission): hold where we are.
-            self._task = _GotoTask(self, np.asarray(est.position_ned_m, dtype=float).copy(), math.nan, hold_forever=True)
+            self._task = _GotoTask(
+                self, np.asarray(est.position_ned_m, dtype=float).copy(), math.nan, hold_forever=True
+            )
         pos_sp, vel_sp, yaw_target, landing, done = self._task.step(est, dt)
         if done:
             events.extend(self._task_done(est, home))
@@ -345,8 +360,9 @@ class Navigator:
                 self._mission_state = MissionState.COMPLETE
                 self._mission_seq = len(self._items)
                 events.append(MissionFinished(then_rtl=isinstance(item, ms.ReturnToLaunchItem)))
-                self._task = _GotoTask(self, np.asarray(est.position_ned_m, dtype=float).copy(), math.nan,
-                                       hold_forever=True)
+                self._task = _GotoTask(
+                    self, np.asarray(est.position_ned_m, dtype=float).copy(), math.nan, hold_forever=True
+                )
             return events
         return []
 
@@ -361,15 +377,23 @@ class Navigator:
                 return _GotoTask(self, target, math.radians(item.yaw_deg), hold_s=item.hold_s, acceptance_m=radius)
             if isinstance(item, ms.TakeoffItem):
                 alt = item.target.alt_m if math.isfinite(item.target.alt_m) else self._params.get("MIS_TAKEOFF_ALT")
-                z = self._home_z(home, pos) - alt if item.target.alt_relative else \
-                    (-(alt - est.origin.alt_msl_m) if est.origin is not None else self._home_z(home, pos) - alt)
-                return _GotoTask(self, np.array([pos[0], pos[1], min(z, pos[2])]), math.radians(item.yaw_deg),
-                                 acceptance_m=self._params.get("NAV_ACC_RAD"))
+                z = (
+                    self._home_z(home, pos) - alt
+                    if item.target.alt_relative
+                    else (-(alt - est.origin.alt_msl_m) if est.origin is not None else self._home_z(home, pos) - alt)
+                )
+                return _GotoTask(
+                    self,
+                    np.array([pos[0], pos[1], min(z, pos[2])]),
+                    math.radians(item.yaw_deg),
+                    acceptance_m=self._params.get("NAV_ACC_RAD"),
+                )
             if isinstance(item, ms.LandItem):
                 xy = pos[:2].copy()
                 if math.isfinite(item.target.lat_deg) and est.origin is not None:
-                    xy = np.array(geo_to_ned(est.origin.lat_deg, est.origin.lon_deg, item.target.lat_deg,
-                                             item.target.lon_deg))
+                    xy = np.array(
+                        geo_to_ned(est.origin.lat_deg, est.origin.lon_deg, item.target.lat_deg, item.target.lon_deg)
+                    )
                 return _LandTask(self, xy)
             if isinstance(item, ms.DelayItem):
                 return _GotoTask(self, pos.copy(), math.nan, hold_s=item.delay_s, acceptance_m=math.inf)
@@ -390,8 +414,9 @@ class Navigator:
         return None
 
     @staticmethod
-    def _local(target: ms.GlobalTarget, origin: GeoOrigin | None, home: HomePosition | None,
-               pos: np.ndarray) -> np.ndarray:
+    def _local(
+        target: ms.GlobalTarget, origin: GeoOrigin | None, home: HomePosition | None, pos: np.ndarray
+    ) -> np.ndarray:
         if origin is None:
             return pos.copy()
         if math.isfinite(target.lat_deg):
@@ -419,8 +444,16 @@ class _Task:
 class _GotoTask(_Task):
     """Fly a straight segment to ``target``, be within ``acceptance_m``, hold ``hold_s``, done."""
 
-    def __init__(self, nav: Navigator, target: np.ndarray, yaw_rad: float, *, hold_s: float = 0.0,
-                 acceptance_m: float = math.inf, hold_forever: bool = False) -> None:
+    def __init__(
+        self,
+        nav: Navigator,
+        target: np.ndarray,
+        yaw_rad: float,
+        *,
+        hold_s: float = 0.0,
+        acceptance_m: float = math.inf,
+        hold_forever: bool = False,
+    ) -> None:
         self.nav = nav
         self.target = np.asarray(target, dtype=float)
         self.yaw = yaw_rad
@@ -444,9 +477,10 @@ class _GotoTask(_Task):
         if not self.hold_forever and self.segment.done:
             if not self.reached:
                 err = self.target - pos
-                self.reached = (float(np.hypot(err[0], err[1])) <= self.acceptance_m
-                                and abs(float(err[2])) <= self.nav._params.get("NAV_MC_ALT_RAD")) \
-                    or not math.isfinite(self.acceptance_m)
+                self.reached = (
+                    float(np.hypot(err[0], err[1])) <= self.acceptance_m
+                    and abs(float(err[2])) <= self.nav._params.get("NAV_MC_ALT_RAD")
+                ) or not math.isfinite(self.acceptance_m)
             if self.reached:
                 self.held_s += dt
                 done = self.held_s >= self.hold_s

@@ -41,54 +41,134 @@ MAV_PARAM_TYPE_REAL32 = 9
 
 #: The commander's and navigator's parameters: PX4 names and PX4 defaults unless the comment says.
 NAVIGATION_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("MIS_TAKEOFF_ALT", 2.5, min_value=0.0, max_value=80.0,
-              description="Take-off altitude above home (m); MAV_CMD_NAV_TAKEOFF with NaN altitude uses it"),
+    ParamSpec(
+        "MIS_TAKEOFF_ALT",
+        2.5,
+        min_value=0.0,
+        max_value=80.0,
+        description="Take-off altitude above home (m); MAV_CMD_NAV_TAKEOFF with NaN altitude uses it",
+    ),
     # PX4's default is 60 m; ours 10 m: the studies fly small patterns close to home, and a
     # 60 m climb would dominate every simulated RTL.
-    ParamSpec("RTL_RETURN_ALT", 10.0, min_value=0.0, max_value=150.0,
-              description="Return-to-launch: climb to at least this altitude above home before returning (m)"),
-    ParamSpec("MPC_XY_CRUISE", 5.0, min_value=0.1, max_value=20.0,
-              description="Horizontal cruise speed in auto modes (m/s)"),
-    ParamSpec("MPC_XY_VEL_MAX", 12.0, min_value=0.1, max_value=20.0,
-              description="Horizontal speed limit (m/s), caps DO_CHANGE_SPEED"),
+    ParamSpec(
+        "RTL_RETURN_ALT",
+        10.0,
+        min_value=0.0,
+        max_value=150.0,
+        description="Return-to-launch: climb to at least this altitude above home before returning (m)",
+    ),
+    ParamSpec(
+        "MPC_XY_CRUISE", 5.0, min_value=0.1, max_value=20.0, description="Horizontal cruise speed in auto modes (m/s)"
+    ),
+    ParamSpec(
+        "MPC_XY_VEL_MAX",
+        12.0,
+        min_value=0.1,
+        max_value=20.0,
+        description="Horizontal speed limit (m/s), caps DO_CHANGE_SPEED",
+    ),
     ParamSpec("MPC_Z_VEL_MAX_UP", 3.0, min_value=0.5, max_value=8.0, description="Climb speed limit (m/s)"),
     ParamSpec("MPC_Z_VEL_MAX_DN", 1.5, min_value=0.5, max_value=4.0, description="Descent speed limit (m/s)"),
     ParamSpec("MPC_TKO_SPEED", 1.5, min_value=1.0, max_value=5.0, description="Take-off climb speed (m/s)"),
-    ParamSpec("MPC_LAND_SPEED", 0.7, min_value=0.6, max_value=4.0,
-              description="Landing descent speed below MPC_LAND_ALT1 (m/s)"),
-    ParamSpec("MPC_LAND_ALT1", 10.0, min_value=0.0, max_value=122.0,
-              description="Below this altitude above home descend at MPC_LAND_SPEED (m)"),
-    ParamSpec("MPC_VEL_MANUAL", 5.0, min_value=1.0, max_value=20.0,
-              description="Posctl: horizontal speed at full stick (m/s); PX4 10, ours 5 for a vehicle with an arm"),
-    ParamSpec("MPC_YAWRAUTO_MAX", 45.0, min_value=5.0, max_value=360.0,
-              description="Yaw rate limit of auto modes (deg/s)"),
-    ParamSpec("NAV_ACC_RAD", 2.0, min_value=0.05, max_value=200.0,
-              description="Default waypoint acceptance radius (m)"),
-    ParamSpec("NAV_MC_ALT_RAD", 0.8, min_value=0.05, max_value=200.0,
-              description="Waypoint vertical acceptance radius (m)"),
-    ParamSpec("COM_DISARM_LAND", 2.0, min_value=-1.0, max_value=20.0,
-              description="Auto-disarm this long after landing (s); < 0 disables"),
-    ParamSpec("COM_DISARM_PRFLT", 10.0, min_value=-1.0, max_value=20.0,
-              description="Auto-disarm this long after arming without taking off (s); < 0 disables"),
-    ParamSpec("LNDMC_Z_VEL_MAX", 0.25, min_value=0.1, max_value=2.0,
-              description="Landing detector: max vertical speed on the ground (m/s); PX4 0.5, ours lower "
-                          "for an earlier, cleaner touchdown"),
-    ParamSpec("LNDMC_XY_VEL_MAX", 1.5, min_value=0.1, max_value=5.0,
-              description="Landing detector: max horizontal speed on the ground (m/s)"),
-    ParamSpec("LNDMC_TRIG_TIME", 1.0, min_value=0.1, max_value=10.0,
-              description="Landing detector: conditions must hold this long (s)"),
-    ParamSpec("LNDMC_ROT_MAX", 20.0, min_value=5.0, max_value=360.0,
-              description="Arming check, at rest: max body rotation rate (deg/s); PX4's land detector "
-                          "limit"),
+    ParamSpec(
+        "MPC_LAND_SPEED",
+        0.7,
+        min_value=0.6,
+        max_value=4.0,
+        description="Landing descent speed below MPC_LAND_ALT1 (m/s)",
+    ),
+    ParamSpec(
+        "MPC_LAND_ALT1",
+        10.0,
+        min_value=0.0,
+        max_value=122.0,
+        description="Below this altitude above home descend at MPC_LAND_SPEED (m)",
+    ),
+    ParamSpec(
+        "MPC_VEL_MANUAL",
+        5.0,
+        min_value=1.0,
+        max_value=20.0,
+        description="Posctl: horizontal speed at full stick (m/s); PX4 10, ours 5 for a vehicle with an arm",
+    ),
+    ParamSpec(
+        "MPC_YAWRAUTO_MAX", 45.0, min_value=5.0, max_value=360.0, description="Yaw rate limit of auto modes (deg/s)"
+    ),
+    ParamSpec(
+        "NAV_ACC_RAD", 2.0, min_value=0.05, max_value=200.0, description="Default waypoint acceptance radius (m)"
+    ),
+    ParamSpec(
+        "NAV_MC_ALT_RAD", 0.8, min_value=0.05, max_value=200.0, description="Waypoint vertical acceptance radius (m)"
+    ),
+    ParamSpec(
+        "COM_DISARM_LAND",
+        2.0,
+        min_value=-1.0,
+        max_value=20.0,
+        description="Auto-disarm this long after landing (s); < 0 disables",
+    ),
+    ParamSpec(
+        "COM_DISARM_PRFLT",
+        10.0,
+        min_value=-1.0,
+        max_value=20.0,
+        description="Auto-disarm this long after arming without taking off (s); < 0 disables",
+    ),
+    ParamSpec(
+        "LNDMC_Z_VEL_MAX",
+        0.25,
+        min_value=0.1,
+        max_value=2.0,
+        description="Landing detector: max vertical speed on the ground (m/s); PX4 0.5, ours lower "
+        "for an earlier, cleaner touchdown",
+    ),
+    ParamSpec(
+        "LNDMC_XY_VEL_MAX",
+        1.5,
+        min_value=0.1,
+        max_value=5.0,
+        description="Landing detector: max horizontal speed on the ground (m/s)",
+    ),
+    ParamSpec(
+        "LNDMC_TRIG_TIME",
+        1.0,
+        min_value=0.1,
+        max_value=10.0,
+        description="Landing detector: conditions must hold this long (s)",
+    ),
+    ParamSpec(
+        "LNDMC_ROT_MAX",
+        20.0,
+        min_value=5.0,
+        max_value=360.0,
+        description="Arming check, at rest: max body rotation rate (deg/s); PX4's land detector limit",
+    ),
     # PX4's arming refusal for a tilted vehicle is its failure detector's attitude flag ("Preflight
     # Fail: Attitude failure (roll)", src/modules/commander/failure_detector). We implement only that
     # arming part, not the in-flight termination the same parameters trigger in PX4.
-    ParamSpec("FD_FAIL_R", 60, kind="int", min_value=0, max_value=180,
-              description="Arming refused while |roll| exceeds this (deg); 0 disables"),
-    ParamSpec("FD_FAIL_P", 60, kind="int", min_value=0, max_value=180,
-              description="Arming refused while |pitch| exceeds this (deg); 0 disables"),
-    ParamSpec("COM_POS_FS_DELAY", 1.0, min_value=0.0, max_value=100.0,
-              description="Estimator loss must last this long before the failsafe lands (s)"),
+    ParamSpec(
+        "FD_FAIL_R",
+        60,
+        kind="int",
+        min_value=0,
+        max_value=180,
+        description="Arming refused while |roll| exceeds this (deg); 0 disables",
+    ),
+    ParamSpec(
+        "FD_FAIL_P",
+        60,
+        kind="int",
+        min_value=0,
+        max_value=180,
+        description="Arming refused while |pitch| exceeds this (deg); 0 disables",
+    ),
+    ParamSpec(
+        "COM_POS_FS_DELAY",
+        1.0,
+        min_value=0.0,
+        max_value=100.0,
+        description="Estimator loss must last this long before the failsafe lands (s)",
+    ),
 )
 
 

@@ -21,8 +21,9 @@ from atdm_sitl.sim.child import die_with_parent, stop_process_group
 class EmbeddedAutopilotProcess:
     name = "embedded"
 
-    def __init__(self, instance: int, console_log: Path, *, vehicle_path: Path | None = None,
-                 busy_wait_s: float = 0.0) -> None:
+    def __init__(
+        self, instance: int, console_log: Path, *, vehicle_path: Path | None = None, busy_wait_s: float = 0.0
+    ) -> None:
         self.instance = instance
         self.busy_wait_s = busy_wait_s
         self.console_log = Path(console_log)
@@ -43,8 +44,14 @@ class EmbeddedAutopilotProcess:
         cmd = self.command()
         log.info("starting the embedded autopilot: %s (console %s)", " ".join(cmd), self.console_log)
         with open(self.console_log, "wb") as out:
-            self._proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
-                                          start_new_session=True, preexec_fn=die_with_parent)
+            self._proc = subprocess.Popen(
+                cmd,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                preexec_fn=die_with_parent,
+            )
 
     @property
     def pid(self) -> int | None:

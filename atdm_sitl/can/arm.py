@@ -61,8 +61,10 @@ class ArmJointState:
 
 def tension_limits(vehicle, transmission: Transmission) -> dict[str, TensionLimit]:
     kt = vehicle.qdd.torque_constant_n_m_a
-    return {role: TensionLimit(transmission.capstan_radius_m[ROLES.index(role)], vehicle.cable.working_load_n, kt)
-            for role in INNFOS_ROLES}
+    return {
+        role: TensionLimit(transmission.capstan_radius_m[ROLES.index(role)], vehicle.cable.working_load_n, kt)
+        for role in INNFOS_ROLES
+    }
 
 
 class ArmController:
@@ -119,8 +121,10 @@ class ArmController:
         for role, r in targets.items():
             last = self._last.get(role)
             if last is not None and abs(r - last.position_r) > MAX_STEP_R:
-                raise LimitError(f"arm target refused: {role} would step {r - last.position_r:+.2f} motor "
-                                 f"revolutions (> {MAX_STEP_R} R; the drive ignores steps > 1 R): send a trajectory")
+                raise LimitError(
+                    f"arm target refused: {role} would step {r - last.position_r:+.2f} motor "
+                    f"revolutions (> {MAX_STEP_R} R; the drive ignores steps > 1 R): send a trajectory"
+                )
         self._set_servos(phi)
         self._cycle(targets)
         return self._state()
@@ -159,8 +163,7 @@ class ArmController:
                 # reply and the next setpoint: an arm in contact, measured in flight) is limp: clear
                 # the alarm once (the drive then holds where it is) and go on from there.
                 cleared = True
-                stepped = [r for r in INNFOS_ROLES
-                           if self.innfos[r].read_alarms(self.ids[r]) == Alarm.POSITION_STEP]
+                stepped = [r for r in INNFOS_ROLES if self.innfos[r].read_alarms(self.ids[r]) == Alarm.POSITION_STEP]
                 for r in stepped:
                     self.innfos[r].clear_alarms(self.ids[r])
                     self._sent.pop(r, None)
@@ -171,13 +174,17 @@ class ArmController:
             if time.monotonic() > deadline:
                 # Name the alarms of the drives still outside their window: a blocked drive has none,
                 # one that alarmed (and so went limp) says why.
-                alarms = {r: self.innfos[r].read_alarms(self.ids[r]) for r, (lo, hi) in window.items()
-                          if not lo <= targets[r] <= hi}
+                alarms = {
+                    r: self.innfos[r].read_alarms(self.ids[r])
+                    for r, (lo, hi) in window.items()
+                    if not lo <= targets[r] <= hi
+                }
                 raise ArmBlockedError(
                     f"the arm did not reach {np.round(q, 3).tolist()} within {timeout_s:g} s (motors at "
                     f"{[round(self._last[r].position_r, 2) for r in INNFOS_ROLES]} R, targets "
                     f"{[round(targets[r], 2) for r in INNFOS_ROLES]} R; alarms "
-                    f"{ {r: repr(a) for r, a in alarms.items()} })")
+                    f"{ {r: repr(a) for r, a in alarms.items()} })"
+                )
             steps = {}
             for r, (lo, hi) in window.items():
                 present = self._last[r].position_r
@@ -213,8 +220,10 @@ class ArmController:
 
     def _cycle(self, targets: dict[str, float]) -> None:
         # Start every bus's cycle before waiting on any, so the buses run in parallel.
-        started = [(drv, roles, drv.cycle_begin({self.ids[r]: targets[r] for r in roles}))
-                   for drv, roles in self._buses().values()]
+        started = [
+            (drv, roles, drv.cycle_begin({self.ids[r]: targets[r] for r in roles}))
+            for drv, roles in self._buses().values()
+        ]
         for drv, roles, pending in started:
             states = drv.cycle_finish(pending)
             for r in roles:
@@ -254,5 +263,4 @@ class ArmController:
             phi[3:] = -np.asarray(self.tr.zero_offset_rad)[3:]
         q = self.tr.joint_angles(phi)
         qd = self.tr.joint_rates(q, phi_dot)
-        return ArmJointState(t, q[:4], qd[:4], float(q[4]), self.tr.joint_forces(q, tau),
-                             self.tr.strand_tension_n(tau))
+        return ArmJointState(t, q[:4], qd[:4], float(q[4]), self.tr.joint_forces(q, tau), self.tr.strand_tension_n(tau))

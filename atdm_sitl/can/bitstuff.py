@@ -37,7 +37,9 @@ def _bits(value: int, width: int) -> list[int]:
     return [(value >> (width - 1 - i)) & 1 for i in range(width)]
 
 
-def frame_bits_unstuffed(arbitration_id: int, data: bytes, *, remote: bool = False, dlc: int | None = None) -> list[int]:
+def frame_bits_unstuffed(
+    arbitration_id: int, data: bytes, *, remote: bool = False, dlc: int | None = None
+) -> list[int]:
     """SOF..CRC of a standard (11-bit) frame, MSB first, dominant = 0."""
     n = len(data) if dlc is None else dlc
     bits = [0] + _bits(arbitration_id, 11) + [1 if remote else 0, 0, 0] + _bits(n, 4)

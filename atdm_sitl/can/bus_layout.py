@@ -51,22 +51,34 @@ class BusLayout:
             d = BusDevice(a.role, a.kind, a.device_id)
             if a.kind == "qdd_ne30_36":
                 if a.bus.startswith("ttl"):
-                    raise VehicleConfigError(vehicle.source, f"actuators.{a.role}.bus", "an INNFOS drive needs a CAN bus")
+                    raise VehicleConfigError(
+                        vehicle.source, f"actuators.{a.role}.bus", "an INNFOS drive needs a CAN bus"
+                    )
                 if not 1 <= a.device_id <= 0xFF:
-                    raise VehicleConfigError(vehicle.source, f"actuators.{a.role}.device_id",
-                                             "INNFOS addresses are 0x01-0xFF (0 is broadcast)")
+                    raise VehicleConfigError(
+                        vehicle.source,
+                        f"actuators.{a.role}.device_id",
+                        "INNFOS addresses are 0x01-0xFF (0 is broadcast)",
+                    )
                 can_buses.setdefault(a.bus, []).append(d)
             else:
                 if not a.bus.startswith("ttl"):
-                    raise VehicleConfigError(vehicle.source, f"actuators.{a.role}.bus",
-                                             "an XM430 sits on a TTL bus (ttlN); the CAN gateway reaches it")
+                    raise VehicleConfigError(
+                        vehicle.source,
+                        f"actuators.{a.role}.bus",
+                        "an XM430 sits on a TTL bus (ttlN); the CAN gateway reaches it",
+                    )
                 if not 0 <= a.device_id <= dc.MAX_ID:
                     raise VehicleConfigError(vehicle.source, f"actuators.{a.role}.device_id", "Dynamixel IDs are 0-252")
                 ttl.setdefault(a.bus, []).append(d)
         gw_can = min(can_buses, key=lambda c: (len(can_buses[c]), c)) if can_buses and ttl else None
         gw_ttl = sorted(ttl)[0] if ttl else None
-        return cls({k: tuple(v) for k, v in sorted(can_buses.items())},
-                   {k: tuple(v) for k, v in sorted(ttl.items())}, gw_can, gw_ttl)
+        return cls(
+            {k: tuple(v) for k, v in sorted(can_buses.items())},
+            {k: tuple(v) for k, v in sorted(ttl.items())},
+            gw_can,
+            gw_ttl,
+        )
 
 
 def innfos_cycle_bits() -> int:
@@ -106,8 +118,13 @@ class BusLoadRow:
     note: str
 
 
-def load_report(layout: BusLayout, *, bitrate_bit_s: int = 1_000_000, innfos_rate_hz: float = DEFAULT_INNFOS_RATE_HZ,
-                servo_rate_hz: float = DEFAULT_SERVO_RATE_HZ) -> list[BusLoadRow]:
+def load_report(
+    layout: BusLayout,
+    *,
+    bitrate_bit_s: int = 1_000_000,
+    innfos_rate_hz: float = DEFAULT_INNFOS_RATE_HZ,
+    servo_rate_hz: float = DEFAULT_SERVO_RATE_HZ,
+) -> list[BusLoadRow]:
     """One row per CAN bus of the layout, then the counterfactual "all INNFOS on one bus"."""
     rows = []
     n_servos = sum(len(v) for v in layout.ttl.values())
@@ -122,7 +139,8 @@ def load_report(layout: BusLayout, *, bitrate_bit_s: int = 1_000_000, innfos_rat
     for name, devs in layout.can.items():
         gw = name == layout.gateway_can
         label = ", ".join(f"{d.role}(0x{d.device_id:02X})" for d in devs) + (
-            f", dynamixel gateway ({n_servos} servos)" if gw else "")
+            f", dynamixel gateway ({n_servos} servos)" if gw else ""
+        )
         rows.append(row(name, len(devs), gw, label, "layout"))
     n_all = sum(len(v) for v in layout.can.values())
     if n_all > 1:

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 from atdm_sitl.errors import ProtocolError
 
-HEADER = b"\xFF\xFF\xFD\x00"
+HEADER = b"\xff\xff\xfd\x00"
 BROADCAST_ID = 0xFE
 MAX_ID = 0xFC  # 253 is reserved, 254 broadcast
 
@@ -93,7 +93,7 @@ def stuff(body: bytes) -> bytes:
     out = bytearray()
     for b in body:
         out.append(b)
-        if len(out) >= 3 and out[-3:] == b"\xFF\xFF\xFD":
+        if len(out) >= 3 and out[-3:] == b"\xff\xff\xfd":
             out.append(0xFD)
     return bytes(out)
 
@@ -103,7 +103,7 @@ def unstuff(body: bytes) -> bytes:
     i = 0
     while i < len(body):
         out.append(body[i])
-        if len(out) >= 3 and out[-3:] == b"\xFF\xFF\xFD" and i + 1 < len(body) and body[i + 1] == 0xFD:
+        if len(out) >= 3 and out[-3:] == b"\xff\xff\xfd" and i + 1 < len(body) and body[i + 1] == 0xFD:
             i += 1  # drop the stuffing byte
         i += 1
     return bytes(out)
@@ -186,7 +186,7 @@ class PacketParser:
         while True:
             start = self._buf.find(HEADER[:3])
             if start < 0:
-                keep = 2 if self._buf.endswith(b"\xFF\xFF") else (1 if self._buf.endswith(b"\xFF") else 0)
+                keep = 2 if self._buf.endswith(b"\xff\xff") else (1 if self._buf.endswith(b"\xff") else 0)
                 self.skipped_bytes += len(self._buf) - keep
                 del self._buf[: len(self._buf) - keep]
                 return out
@@ -254,7 +254,7 @@ def factory_reset(device_id: int, option: int = 0xFF) -> Packet:
 
 
 def clear_multiturn(device_id: int) -> Packet:
-    return Packet(device_id, Instruction.CLEAR, b"\x01\x44\x58\x4C\x22")
+    return Packet(device_id, Instruction.CLEAR, b"\x01\x44\x58\x4c\x22")
 
 
 def sync_read(address: int, length: int, ids: list[int]) -> Packet:
@@ -272,14 +272,18 @@ def sync_write(address: int, length: int, items: dict[int, bytes]) -> Packet:
 
 def bulk_read(items: list[tuple[int, int, int]]) -> Packet:
     """items: (id, address, length)."""
-    return Packet(BROADCAST_ID, Instruction.BULK_READ,
-                  b"".join(bytes([i]) + struct.pack("<HH", a, n) for i, a, n in items))
+    return Packet(
+        BROADCAST_ID, Instruction.BULK_READ, b"".join(bytes([i]) + struct.pack("<HH", a, n) for i, a, n in items)
+    )
 
 
 def bulk_write(items: list[tuple[int, int, bytes]]) -> Packet:
     """items: (id, address, data)."""
-    return Packet(BROADCAST_ID, Instruction.BULK_WRITE,
-                  b"".join(bytes([i]) + struct.pack("<HH", a, len(d)) + bytes(d) for i, a, d in items))
+    return Packet(
+        BROADCAST_ID,
+        Instruction.BULK_WRITE,
+        b"".join(bytes([i]) + struct.pack("<HH", a, len(d)) + bytes(d) for i, a, d in items),
+    )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -308,64 +312,75 @@ class Item:
         return self.address < 64
 
 
-def _i(name: str, address: int, size: int, access: str, initial: int, lo: int | None = None,
-       hi: int | None = None, signed: bool = False) -> Item:
+def _i(
+    name: str,
+    address: int,
+    size: int,
+    access: str,
+    initial: int,
+    lo: int | None = None,
+    hi: int | None = None,
+    signed: bool = False,
+) -> Item:
     return Item(name, address, size, Access(access), initial, lo, hi, signed)
 
 
 #: Address -> item. Values: XM430-W350 factory defaults; ranges as the e-manual gives them.
-XM430_CONTROL_TABLE: dict[int, Item] = {it.address: it for it in (
-    _i("model_number", 0, 2, "R", 1020),
-    _i("model_information", 2, 4, "R", 0),
-    _i("firmware_version", 6, 1, "R", 48),
-    _i("id", 7, 1, "RW", 1, 0, 252),
-    _i("baud_rate", 8, 1, "RW", 1, 0, 7),
-    _i("return_delay_time", 9, 1, "RW", 250, 0, 254),
-    _i("drive_mode", 10, 1, "RW", 0, 0, 13),
-    _i("operating_mode", 11, 1, "RW", 3, 0, 16),
-    _i("secondary_id", 12, 1, "RW", 255, 0, 255),
-    _i("protocol_type", 13, 1, "RW", 2, 1, 2),
-    _i("homing_offset", 20, 4, "RW", 0, -1044479, 1044479, True),
-    _i("moving_threshold", 24, 4, "RW", 10, 0, 1023),
-    _i("temperature_limit", 31, 1, "RW", 80, 0, 100),
-    _i("max_voltage_limit", 32, 2, "RW", 160, 95, 160),
-    _i("min_voltage_limit", 34, 2, "RW", 95, 95, 160),
-    _i("pwm_limit", 36, 2, "RW", 885, 0, 885),
-    _i("current_limit", 38, 2, "RW", 1193, 0, 1193),
-    _i("velocity_limit", 44, 4, "RW", 200, 0, 1023),
-    _i("max_position_limit", 48, 4, "RW", 4095, 0, 4095),
-    _i("min_position_limit", 52, 4, "RW", 0, 0, 4095),
-    _i("startup_configuration", 60, 1, "RW", 0, 0, 3),
-    _i("shutdown", 63, 1, "RW", 52, 0, 255),
-    _i("torque_enable", 64, 1, "RW", 0, 0, 1),
-    _i("led", 65, 1, "RW", 0, 0, 1),
-    _i("status_return_level", 68, 1, "RW", 2, 0, 2),
-    _i("registered_instruction", 69, 1, "R", 0),
-    _i("hardware_error_status", 70, 1, "R", 0),
-    _i("velocity_i_gain", 76, 2, "RW", 1920, 0, 16383),
-    _i("velocity_p_gain", 78, 2, "RW", 100, 0, 16383),
-    _i("position_d_gain", 80, 2, "RW", 0, 0, 16383),
-    _i("position_i_gain", 82, 2, "RW", 0, 0, 16383),
-    _i("position_p_gain", 84, 2, "RW", 800, 0, 16383),
-    _i("bus_watchdog", 98, 1, "RW", 0, 0, 127),
-    _i("goal_pwm", 100, 2, "RW", 0, -885, 885, True),
-    _i("goal_current", 102, 2, "RW", 0, -1193, 1193, True),
-    _i("goal_velocity", 104, 4, "RW", 0, -1023, 1023, True),
-    _i("profile_acceleration", 108, 4, "RW", 0, 0, 32767),
-    _i("profile_velocity", 112, 4, "RW", 0, 0, 32767),
-    _i("goal_position", 116, 4, "RW", 0, -1048575, 1048575, True),
-    _i("realtime_tick", 120, 2, "R", 0),
-    _i("moving", 122, 1, "R", 0),
-    _i("moving_status", 123, 1, "R", 0),
-    _i("present_pwm", 124, 2, "R", 0, signed=True),
-    _i("present_current", 126, 2, "R", 0, signed=True),
-    _i("present_velocity", 128, 4, "R", 0, signed=True),
-    _i("present_position", 132, 4, "R", 0, signed=True),
-    _i("velocity_trajectory", 136, 4, "R", 0, signed=True),
-    _i("position_trajectory", 140, 4, "R", 0, signed=True),
-    _i("present_input_voltage", 144, 2, "R", 120),
-    _i("present_temperature", 146, 1, "R", 25),
-)}
+XM430_CONTROL_TABLE: dict[int, Item] = {
+    it.address: it
+    for it in (
+        _i("model_number", 0, 2, "R", 1020),
+        _i("model_information", 2, 4, "R", 0),
+        _i("firmware_version", 6, 1, "R", 48),
+        _i("id", 7, 1, "RW", 1, 0, 252),
+        _i("baud_rate", 8, 1, "RW", 1, 0, 7),
+        _i("return_delay_time", 9, 1, "RW", 250, 0, 254),
+        _i("drive_mode", 10, 1, "RW", 0, 0, 13),
+        _i("operating_mode", 11, 1, "RW", 3, 0, 16),
+        _i("secondary_id", 12, 1, "RW", 255, 0, 255),
+        _i("protocol_type", 13, 1, "RW", 2, 1, 2),
+        _i("homing_offset", 20, 4, "RW", 0, -1044479, 1044479, True),
+        _i("moving_threshold", 24, 4, "RW", 10, 0, 1023),
+        _i("temperature_limit", 31, 1, "RW", 80, 0, 100),
+        _i("max_voltage_limit", 32, 2, "RW", 160, 95, 160),
+        _i("min_voltage_limit", 34, 2, "RW", 95, 95, 160),
+        _i("pwm_limit", 36, 2, "RW", 885, 0, 885),
+        _i("current_limit", 38, 2, "RW", 1193, 0, 1193),
+        _i("velocity_limit", 44, 4, "RW", 200, 0, 1023),
+        _i("max_position_limit", 48, 4, "RW", 4095, 0, 4095),
+        _i("min_position_limit", 52, 4, "RW", 0, 0, 4095),
+        _i("startup_configuration", 60, 1, "RW", 0, 0, 3),
+        _i("shutdown", 63, 1, "RW", 52, 0, 255),
+        _i("torque_enable", 64, 1, "RW", 0, 0, 1),
+        _i("led", 65, 1, "RW", 0, 0, 1),
+        _i("status_return_level", 68, 1, "RW", 2, 0, 2),
+        _i("registered_instruction", 69, 1, "R", 0),
+        _i("hardware_error_status", 70, 1, "R", 0),
+        _i("velocity_i_gain", 76, 2, "RW", 1920, 0, 16383),
+        _i("velocity_p_gain", 78, 2, "RW", 100, 0, 16383),
+        _i("position_d_gain", 80, 2, "RW", 0, 0, 16383),
+        _i("position_i_gain", 82, 2, "RW", 0, 0, 16383),
+        _i("position_p_gain", 84, 2, "RW", 800, 0, 16383),
+        _i("bus_watchdog", 98, 1, "RW", 0, 0, 127),
+        _i("goal_pwm", 100, 2, "RW", 0, -885, 885, True),
+        _i("goal_current", 102, 2, "RW", 0, -1193, 1193, True),
+        _i("goal_velocity", 104, 4, "RW", 0, -1023, 1023, True),
+        _i("profile_acceleration", 108, 4, "RW", 0, 0, 32767),
+        _i("profile_velocity", 112, 4, "RW", 0, 0, 32767),
+        _i("goal_position", 116, 4, "RW", 0, -1048575, 1048575, True),
+        _i("realtime_tick", 120, 2, "R", 0),
+        _i("moving", 122, 1, "R", 0),
+        _i("moving_status", 123, 1, "R", 0),
+        _i("present_pwm", 124, 2, "R", 0, signed=True),
+        _i("present_current", 126, 2, "R", 0, signed=True),
+        _i("present_velocity", 128, 4, "R", 0, signed=True),
+        _i("present_position", 132, 4, "R", 0, signed=True),
+        _i("velocity_trajectory", 136, 4, "R", 0, signed=True),
+        _i("position_trajectory", 140, 4, "R", 0, signed=True),
+        _i("present_input_voltage", 144, 2, "R", 120),
+        _i("present_temperature", 146, 1, "R", 25),
+    )
+}
 
 #: Control-table size in bytes (the indirect-address area 168.. is not modelled).
 XM430_TABLE_SIZE = 147
@@ -416,7 +431,7 @@ class ControlTable:
         old_id, old_baud = self.image[7], self.image[8]
         self.image[:] = bytes(XM430_TABLE_SIZE)
         for it in XM430_CONTROL_TABLE.values():
-            self.image[it.address: it.address + it.size] = encode_value(it, it.initial)
+            self.image[it.address : it.address + it.size] = encode_value(it, it.initial)
         if keep_id:
             self.image[7] = old_id
         if keep_baud:
@@ -425,17 +440,17 @@ class ControlTable:
 
     def get(self, name: str) -> int:
         a, n, signed = _LAYOUT[name]
-        return int.from_bytes(self.image[a: a + n], "little", signed=signed)
+        return int.from_bytes(self.image[a : a + n], "little", signed=signed)
 
     def set(self, name: str, value: int) -> None:
         a, n, signed = _LAYOUT[name]
-        self.image[a: a + n] = int(value).to_bytes(n, "little", signed=signed)
+        self.image[a : a + n] = int(value).to_bytes(n, "little", signed=signed)
         self.generation += 1
 
     def write(self, address: int, data: bytes) -> None:
         """Raw bytes at ``address`` (a WRITE packet's payload, already validated by the servo)."""
-        self.image[address: address + len(data)] = data
+        self.image[address : address + len(data)] = data
         self.generation += 1
 
     def read(self, address: int, length: int) -> bytes:
-        return bytes(self.image[address: address + length])
+        return bytes(self.image[address : address + length])

@@ -131,8 +131,15 @@ class Layout(enum.Enum):
     CVP = "cvp"  # int24 + int16 + int16
 
 
-_LAYOUT_SIZE = {Layout.NONE: 0, Layout.U8: 1, Layout.I16: 2, Layout.I32: 4, Layout.U16: 2,
-                Layout.SERIAL: 4, Layout.CVP: 7}
+_LAYOUT_SIZE = {
+    Layout.NONE: 0,
+    Layout.U8: 1,
+    Layout.I16: 2,
+    Layout.I32: 4,
+    Layout.U16: 2,
+    Layout.SERIAL: 4,
+    Layout.CVP: 7,
+}
 
 
 class Quantity(enum.Enum):
@@ -171,53 +178,57 @@ def _r(cmd: Cmd, reply: Layout, q: int | None = None, quantity: Quantity = Quant
     return CommandSpec(int(cmd), cmd.name, False, Layout.NONE, reply, q, quantity)
 
 
-def _w(cmd: Cmd, request: Layout, q: int | None = None, quantity: Quantity = Quantity.RAW,
-       no_reply: bool = False) -> CommandSpec:
+def _w(
+    cmd: Cmd, request: Layout, q: int | None = None, quantity: Quantity = Quantity.RAW, no_reply: bool = False
+) -> CommandSpec:
     return CommandSpec(int(cmd), cmd.name, True, request, Layout.U8, q, quantity, no_reply)
 
 
 #: Every command this codec knows, by code. Anything else is "unknown" (a drive ignores it).
-COMMANDS: dict[int, CommandSpec] = {s.cmd: s for s in (
-    _r(Cmd.HEARTBEAT, Layout.U8),
-    _r(Cmd.SERIAL_NUMBER, Layout.SERIAL),
-    _r(Cmd.READ_CURRENT, Layout.I32, 24, Quantity.CURRENT),
-    _r(Cmd.READ_VELOCITY, Layout.I32, 24, Quantity.VELOCITY),
-    _r(Cmd.READ_POSITION, Layout.I32, 24, Quantity.POSITION),
-    _w(Cmd.SET_MODE, Layout.U8),
-    _w(Cmd.SET_CURRENT, Layout.I32, 24, Quantity.CURRENT, no_reply=True),
-    _w(Cmd.SET_VELOCITY, Layout.I32, 24, Quantity.VELOCITY, no_reply=True),
-    _w(Cmd.SET_POSITION, Layout.I32, 24, Quantity.POSITION, no_reply=True),
-    _w(Cmd.SAVE, Layout.NONE),
-    _w(Cmd.SET_POWER, Layout.U8),
-    _r(Cmd.READ_POWER, Layout.U8),
-    _r(Cmd.READ_VOLTAGE, Layout.U16, 10, Quantity.VOLT),
-    _r(Cmd.READ_CURRENT_FULL_SCALE, Layout.I16, 8, Quantity.AMPERE),
-    _r(Cmd.READ_MODE, Layout.U8),
-    _w(Cmd.SET_CURRENT_LIMIT, Layout.I32, 24, Quantity.CURRENT),
-    _r(Cmd.READ_CURRENT_LIMIT, Layout.I32, 24, Quantity.CURRENT),
-    _w(Cmd.SET_VELOCITY_LIMIT, Layout.I32, 24, Quantity.VELOCITY),
-    _r(Cmd.READ_VELOCITY_LIMIT, Layout.I32, 24, Quantity.VELOCITY),
-    _r(Cmd.READ_MOTOR_TEMP, Layout.I16, 8, Quantity.CELSIUS),
-    _r(Cmd.READ_INVERTER_TEMP, Layout.I16, 8, Quantity.CELSIUS),
-    _w(Cmd.SET_INVERTER_PROTECT_TEMP, Layout.I16, 8, Quantity.CELSIUS),
-    _r(Cmd.READ_INVERTER_PROTECT_TEMP, Layout.I16, 8, Quantity.CELSIUS),
-    _w(Cmd.SET_INVERTER_RECOVER_TEMP, Layout.I16, 8, Quantity.CELSIUS),
-    _r(Cmd.READ_INVERTER_RECOVER_TEMP, Layout.I16, 8, Quantity.CELSIUS),
-    _w(Cmd.SET_MOTOR_PROTECT_TEMP, Layout.I16, 8, Quantity.CELSIUS),
-    _r(Cmd.READ_MOTOR_PROTECT_TEMP, Layout.I16, 8, Quantity.CELSIUS),
-    _w(Cmd.SET_MOTOR_RECOVER_TEMP, Layout.I16, 8, Quantity.CELSIUS),
-    _r(Cmd.READ_MOTOR_RECOVER_TEMP, Layout.I16, 8, Quantity.CELSIUS),
-    _w(Cmd.SET_POSITION_LIMIT_HIGH, Layout.I32, 24, Quantity.POSITION),
-    _w(Cmd.SET_POSITION_LIMIT_LOW, Layout.I32, 24, Quantity.POSITION),
-    _r(Cmd.READ_POSITION_LIMIT_HIGH, Layout.I32, 24, Quantity.POSITION),
-    _r(Cmd.READ_POSITION_LIMIT_LOW, Layout.I32, 24, Quantity.POSITION),
-    _r(Cmd.READ_POSITION_LIMIT_ENABLE, Layout.U8),
-    _w(Cmd.SET_POSITION_LIMIT_ENABLE, Layout.U8),
-    _r(Cmd.READ_CVP, Layout.CVP),
-    _r(Cmd.READ_LAST_STATE, Layout.U8),
-    _w(Cmd.CLEAR_ALARM, Layout.NONE),
-    _r(Cmd.READ_ALARM, Layout.U16),
-)}
+COMMANDS: dict[int, CommandSpec] = {
+    s.cmd: s
+    for s in (
+        _r(Cmd.HEARTBEAT, Layout.U8),
+        _r(Cmd.SERIAL_NUMBER, Layout.SERIAL),
+        _r(Cmd.READ_CURRENT, Layout.I32, 24, Quantity.CURRENT),
+        _r(Cmd.READ_VELOCITY, Layout.I32, 24, Quantity.VELOCITY),
+        _r(Cmd.READ_POSITION, Layout.I32, 24, Quantity.POSITION),
+        _w(Cmd.SET_MODE, Layout.U8),
+        _w(Cmd.SET_CURRENT, Layout.I32, 24, Quantity.CURRENT, no_reply=True),
+        _w(Cmd.SET_VELOCITY, Layout.I32, 24, Quantity.VELOCITY, no_reply=True),
+        _w(Cmd.SET_POSITION, Layout.I32, 24, Quantity.POSITION, no_reply=True),
+        _w(Cmd.SAVE, Layout.NONE),
+        _w(Cmd.SET_POWER, Layout.U8),
+        _r(Cmd.READ_POWER, Layout.U8),
+        _r(Cmd.READ_VOLTAGE, Layout.U16, 10, Quantity.VOLT),
+        _r(Cmd.READ_CURRENT_FULL_SCALE, Layout.I16, 8, Quantity.AMPERE),
+        _r(Cmd.READ_MODE, Layout.U8),
+        _w(Cmd.SET_CURRENT_LIMIT, Layout.I32, 24, Quantity.CURRENT),
+        _r(Cmd.READ_CURRENT_LIMIT, Layout.I32, 24, Quantity.CURRENT),
+        _w(Cmd.SET_VELOCITY_LIMIT, Layout.I32, 24, Quantity.VELOCITY),
+        _r(Cmd.READ_VELOCITY_LIMIT, Layout.I32, 24, Quantity.VELOCITY),
+        _r(Cmd.READ_MOTOR_TEMP, Layout.I16, 8, Quantity.CELSIUS),
+        _r(Cmd.READ_INVERTER_TEMP, Layout.I16, 8, Quantity.CELSIUS),
+        _w(Cmd.SET_INVERTER_PROTECT_TEMP, Layout.I16, 8, Quantity.CELSIUS),
+        _r(Cmd.READ_INVERTER_PROTECT_TEMP, Layout.I16, 8, Quantity.CELSIUS),
+        _w(Cmd.SET_INVERTER_RECOVER_TEMP, Layout.I16, 8, Quantity.CELSIUS),
+        _r(Cmd.READ_INVERTER_RECOVER_TEMP, Layout.I16, 8, Quantity.CELSIUS),
+        _w(Cmd.SET_MOTOR_PROTECT_TEMP, Layout.I16, 8, Quantity.CELSIUS),
+        _r(Cmd.READ_MOTOR_PROTECT_TEMP, Layout.I16, 8, Quantity.CELSIUS),
+        _w(Cmd.SET_MOTOR_RECOVER_TEMP, Layout.I16, 8, Quantity.CELSIUS),
+        _r(Cmd.READ_MOTOR_RECOVER_TEMP, Layout.I16, 8, Quantity.CELSIUS),
+        _w(Cmd.SET_POSITION_LIMIT_HIGH, Layout.I32, 24, Quantity.POSITION),
+        _w(Cmd.SET_POSITION_LIMIT_LOW, Layout.I32, 24, Quantity.POSITION),
+        _r(Cmd.READ_POSITION_LIMIT_HIGH, Layout.I32, 24, Quantity.POSITION),
+        _r(Cmd.READ_POSITION_LIMIT_LOW, Layout.I32, 24, Quantity.POSITION),
+        _r(Cmd.READ_POSITION_LIMIT_ENABLE, Layout.U8),
+        _w(Cmd.SET_POSITION_LIMIT_ENABLE, Layout.U8),
+        _r(Cmd.READ_CVP, Layout.CVP),
+        _r(Cmd.READ_LAST_STATE, Layout.U8),
+        _w(Cmd.CLEAR_ALARM, Layout.NONE),
+        _r(Cmd.READ_ALARM, Layout.U16),
+    )
+}
 
 #: Setpoint writes that the drive never answers (wiki A.2.3, "no return data").
 NO_REPLY_COMMANDS = frozenset(c for c, s in COMMANDS.items() if s.no_reply)
@@ -398,7 +409,8 @@ class CvpReply:
     def encode(self) -> bytes:
         p = self.position_raw & 0xFFFFFF
         return bytes([Cmd.READ_CVP, p >> 16, (p >> 8) & 0xFF, p & 0xFF]) + struct.pack(
-            ">hh", self.velocity_raw, self.current_raw)
+            ">hh", self.velocity_raw, self.current_raw
+        )
 
 
 Reply = ValueReply | WriteAck | AlarmReply | SerialReply | CvpReply
@@ -424,7 +436,6 @@ def decode_setpoint(data: bytes) -> tuple[int, float] | None:
     if len(data) == 5 and data[0] in _SETPOINT_CMDS:
         return data[0], int.from_bytes(data[1:5], "big", signed=True) / _IQ24
     return None
-
 
 
 def _spec_for(data: bytes) -> CommandSpec:

@@ -40,7 +40,9 @@ def _to_can(msg: isotp.CanMessage) -> can.Message:
 
 
 class DynamixelGateway:
-    def __init__(self, medium: CanMedium, ttl: TtlBus, *, rx_id: int = GATEWAY_RX_ID, tx_id: int = GATEWAY_TX_ID) -> None:
+    def __init__(
+        self, medium: CanMedium, ttl: TtlBus, *, rx_id: int = GATEWAY_RX_ID, tx_id: int = GATEWAY_TX_ID
+    ) -> None:
         self.medium = medium
         self.ttl = ttl.open_port()
         self.rx_id = rx_id
@@ -104,14 +106,22 @@ class IsotpPortHandler:
     #: up-to-one-step forwarding delay and ISO-TP flow control.
     TIMEOUT_MS = 20.0
 
-    def __init__(self, bus: can.BusABC, *, rx_id: int = GATEWAY_TX_ID, tx_id: int = GATEWAY_RX_ID,
-                 clock: Callable[[], float] | None = None, port_name: str = "isotp") -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        *,
+        rx_id: int = GATEWAY_TX_ID,
+        tx_id: int = GATEWAY_RX_ID,
+        clock: Callable[[], float] | None = None,
+        port_name: str = "isotp",
+    ) -> None:
         self.bus = bus
         self.clock = clock or getattr(bus, "sim_clock", None) or time.monotonic
         addr = isotp.Address(isotp.AddressingMode.Normal_11bits, rxid=rx_id, txid=tx_id)
         self._frames: deque[isotp.CanMessage] = deque()
-        self.tp = isotp.TransportLayerLogic(rxfn=self._rxfn, txfn=lambda m: bus.send(_to_can(m)), address=addr,
-                                            params=ISOTP_PARAMS)
+        self.tp = isotp.TransportLayerLogic(
+            rxfn=self._rxfn, txfn=lambda m: bus.send(_to_can(m)), address=addr, params=ISOTP_PARAMS
+        )
         self.rx_id = rx_id
         self._buf = bytearray()
         self.is_open = False

@@ -22,8 +22,9 @@ DEFAULT_RESPONSE_LATENCY_NS = 50_000
 class InnfosNode:
     """Puts one :class:`QddNe30` on a medium under its device ID."""
 
-    def __init__(self, drive: QddNe30, medium: CanMedium, *,
-                 response_latency_ns: int = DEFAULT_RESPONSE_LATENCY_NS) -> None:
+    def __init__(
+        self, drive: QddNe30, medium: CanMedium, *, response_latency_ns: int = DEFAULT_RESPONSE_LATENCY_NS
+    ) -> None:
         self.drive = drive
         self.response_latency_ns = response_latency_ns
         self.bus = SimCanBus(medium=medium, node_name=f"innfos-{drive.device_id}")

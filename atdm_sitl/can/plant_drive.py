@@ -100,8 +100,7 @@ class CanArmDrive:
         self._finger_travel_m = vehicle.gripper.finger_travel_m / 2  # per finger (the plant's convention)
         finger_mass = vehicle.gripper.finger_mass_kg
         r_g = 0.011  # the gripper capstan radius of Transmission (GRIPPER_CAPSTAN_RADIUS_M)
-        self._grip_inertia = (vehicle.xm430.rotor_inertia_kg_m2 * vehicle.xm430.gear_ratio ** 2
-                              + 2 * finger_mass * r_g ** 2)
+        self._grip_inertia = vehicle.xm430.rotor_inertia_kg_m2 * vehicle.xm430.gear_ratio**2 + 2 * finger_mass * r_g**2
         self._grip_phi = self.tr.k_gripper * self.finger_opening()
         self._grip_phi_dot = 0.0
         self.requested_shaft_targets_rad: np.ndarray | None = None
@@ -117,8 +116,9 @@ class CanArmDrive:
         on reset with the start pose, and ``plant.set_arm_targets`` would; neither moves the arm)."""
         self.requested_shaft_targets_rad = np.array(shaft_angles_rad, dtype=float)
 
-    def output_torques_n_m(self, dt_s: float, shaft_angles_rad: Sequence[float],
-                           shaft_rates_rad_s: Sequence[float]) -> list[float]:
+    def output_torques_n_m(
+        self, dt_s: float, shaft_angles_rad: Sequence[float], shaft_rates_rad_s: Sequence[float]
+    ) -> list[float]:
         rig = self.rig
         self._latch_breaks()
         t_ns = rig.now_ns + round(dt_s * 1e9)
@@ -127,10 +127,20 @@ class CanArmDrive:
         # The gripper servo reads the fingers (see the module docstring, step 4).
         k_grip = self.tr.k_gripper / self._finger_travel_m
         d = self.plant.data
-        phi = [shaft_angles_rad[0] - z[0], shaft_angles_rad[1] - z[1], shaft_angles_rad[2] - z[2],
-               shaft_angles_rad[3] - z[3], k_grip * float(d.qpos[self._finger_qpos])]
-        rates = [shaft_rates_rad_s[0], shaft_rates_rad_s[1], shaft_rates_rad_s[2], shaft_rates_rad_s[3],
-                 k_grip * float(d.qvel[self._finger_dof])]
+        phi = [
+            shaft_angles_rad[0] - z[0],
+            shaft_angles_rad[1] - z[1],
+            shaft_angles_rad[2] - z[2],
+            shaft_angles_rad[3] - z[3],
+            k_grip * float(d.qpos[self._finger_qpos]),
+        ]
+        rates = [
+            shaft_rates_rad_s[0],
+            shaft_rates_rad_s[1],
+            shaft_rates_rad_s[2],
+            shaft_rates_rad_s[3],
+            k_grip * float(d.qvel[self._finger_dof]),
+        ]
         tau = rig.step_devices(dt_s, phi, rates)
         rig.now_ns = t_ns
         self._move_gripper(dt_s, tau[4])

@@ -47,8 +47,8 @@ class RigidCapstanLoad:
     @classmethod
     def for_vehicle(cls, vehicle) -> RigidCapstanLoad:
         g_q, g_x = vehicle.qdd.gear_ratio, vehicle.xm430.gear_ratio
-        rot_q = vehicle.qdd.rotor_inertia_kg_m2 * g_q ** 2
-        rot_x = vehicle.xm430.rotor_inertia_kg_m2 * g_x ** 2
+        rot_q = vehicle.qdd.rotor_inertia_kg_m2 * g_q**2
+        rot_x = vehicle.xm430.rotor_inertia_kg_m2 * g_x**2
         # Our stand-in link inertias seen at the capstans (order of magnitude of the arm's links
         # through the tendon ratios) and a gentle spring like gravity about the hanging pose.
         J = np.array([rot_q + 4e-4, rot_q + 5e-5, rot_q + 5e-5, rot_x + 1e-5, rot_x + 1e-5])
@@ -73,9 +73,16 @@ class RigidCapstanLoad:
 class ActuatorRig:
     """Buses, devices and nodes of one vehicle. Time is integer ns, owned by :meth:`step`."""
 
-    def __init__(self, vehicle, *, rng: np.random.Generator, physics_dt_s: float = 1e-3,
-                 load: RigidCapstanLoad | None = None, ttl_baud_bit_s: int = 1_000_000,
-                 qdd_params: dict[str, QddParams] | None = None) -> None:
+    def __init__(
+        self,
+        vehicle,
+        *,
+        rng: np.random.Generator,
+        physics_dt_s: float = 1e-3,
+        load: RigidCapstanLoad | None = None,
+        ttl_baud_bit_s: int = 1_000_000,
+        qdd_params: dict[str, QddParams] | None = None,
+    ) -> None:
         """``qdd_params``: per-role drive parameters instead of the vehicle file's (a drive tuned for
         another load, e.g. :func:`atdm_sitl.can.plant_drive.serial_qdd_params`)."""
         self.vehicle = vehicle

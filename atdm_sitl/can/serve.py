@@ -22,7 +22,6 @@ from atdm_sitl.can.simbus import CanNetwork
 from atdm_sitl.can.socketcand import SocketcandServer
 from atdm_sitl.errors import UsageError
 
-
 #: CAN log formats (python-can writers, chosen by the file's suffix).
 LOG_SUFFIXES = (".blf", ".asc", ".log")
 
@@ -33,8 +32,9 @@ def open_can_log(path: Path, network: CanNetwork):
     import can
 
     if path.suffix.lower() not in LOG_SUFFIXES:
-        raise UsageError(f"CAN log {path}: unsupported format {path.suffix or '(no suffix)'!r}; "
-                         f"use one of {', '.join(LOG_SUFFIXES)}")
+        raise UsageError(
+            f"CAN log {path}: unsupported format {path.suffix or '(no suffix)'!r}; use one of {', '.join(LOG_SUFFIXES)}"
+        )
     logger = can.Logger(str(path))
     for m in network.media.values():
         m.add_tap(logger.on_message_received)
@@ -53,9 +53,14 @@ def bus_endpoints(rig: ActuatorRig, server: SocketcandServer, ptys: dict[str, Pt
     return {
         "socketcand": server.endpoint(),
         "ptys": {ch: p.path for ch, p in ptys.items()},
-        "dynamixel_gateway": None if rig.gateway is None else {
-            "can": rig.layout.gateway_can, "ttl": rig.layout.gateway_ttl,
-            "host_to_gateway_id": GATEWAY_RX_ID, "gateway_to_host_id": GATEWAY_TX_ID},
+        "dynamixel_gateway": None
+        if rig.gateway is None
+        else {
+            "can": rig.layout.gateway_can,
+            "ttl": rig.layout.gateway_ttl,
+            "host_to_gateway_id": GATEWAY_RX_ID,
+            "gateway_to_host_id": GATEWAY_TX_ID,
+        },
         "devices": devices,
     }
 
@@ -63,8 +68,16 @@ def bus_endpoints(rig: ActuatorRig, server: SocketcandServer, ptys: dict[str, Pt
 class CanSimulator:
     """Rig + transports. :meth:`run` paces :meth:`ActuatorRig.step` at ``speed`` x real time."""
 
-    def __init__(self, vehicle, *, host: str = "127.0.0.1", port: int = 0, seed: int = 0,
-                 physics_dt_s: float = 1e-3, log_path: Path | None = None) -> None:
+    def __init__(
+        self,
+        vehicle,
+        *,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        seed: int = 0,
+        physics_dt_s: float = 1e-3,
+        log_path: Path | None = None,
+    ) -> None:
         self.rig = ActuatorRig(vehicle, rng=np.random.default_rng(seed), physics_dt_s=physics_dt_s)
         self.server = SocketcandServer(self.rig.network, host, port)
         self.rig.add_io(self.server)

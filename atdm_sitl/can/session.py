@@ -43,8 +43,17 @@ class CanSession:
     """See the module docstring. Not thread-safe: construct, step (through the plant) and close it
     from the simulation thread."""
 
-    def __init__(self, plant, vehicle, out_dir: Path, can_log: Path | None = None, host: str = "127.0.0.1",
-                 port: int = 0, *, seed: int = 0) -> None:
+    def __init__(
+        self,
+        plant,
+        vehicle,
+        out_dir: Path,
+        can_log: Path | None = None,
+        host: str = "127.0.0.1",
+        port: int = 0,
+        *,
+        seed: int = 0,
+    ) -> None:
         self.plant = plant
         self._previous_drive = plant.drive
         self.rig = ActuatorRig(vehicle, rng=np.random.default_rng(seed), physics_dt_s=plant.physics_dt_s)

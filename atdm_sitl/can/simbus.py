@@ -118,13 +118,21 @@ class WireFrame:
     :class:`can.Message`'s, so a listener (a device node, the socketcand bridge, the ISO-TP gateway)
     reads either alike."""
 
-    __slots__ = ("arbitration_id", "data", "dlc", "is_remote_frame", "timestamp_ns", "channel", "is_rx")
+    __slots__ = ("arbitration_id", "channel", "data", "dlc", "is_remote_frame", "is_rx", "timestamp_ns")
     is_extended_id = False
     is_error_frame = False
     is_fd = False
 
-    def __init__(self, arbitration_id: int, data: bytes, dlc: int, is_remote_frame: bool, timestamp_ns: int,
-                 channel: str, is_rx: bool = True) -> None:
+    def __init__(
+        self,
+        arbitration_id: int,
+        data: bytes,
+        dlc: int,
+        is_remote_frame: bool,
+        timestamp_ns: int,
+        channel: str,
+        is_rx: bool = True,
+    ) -> None:
         self.arbitration_id = arbitration_id
         self.data = data
         self.dlc = dlc
@@ -139,9 +147,17 @@ class WireFrame:
         return self.timestamp_ns / 1e9
 
     def to_message(self) -> can.Message:
-        return can.Message(timestamp=self.timestamp_ns / 1e9, arbitration_id=self.arbitration_id, data=self.data,
-                           dlc=self.dlc, is_extended_id=False, is_remote_frame=self.is_remote_frame,
-                           channel=self.channel, is_rx=self.is_rx, check=False)
+        return can.Message(
+            timestamp=self.timestamp_ns / 1e9,
+            arbitration_id=self.arbitration_id,
+            data=self.data,
+            dlc=self.dlc,
+            is_extended_id=False,
+            is_remote_frame=self.is_remote_frame,
+            channel=self.channel,
+            is_rx=self.is_rx,
+            check=False,
+        )
 
 
 @dataclass(slots=True, eq=False)
@@ -211,9 +227,16 @@ def validate_frame(msg: can.Message) -> None:
 class CanMedium:
     """The wire of one CAN bus, in simulation time (integer ns). See the module docstring."""
 
-    def __init__(self, channel: str, *, rng: np.random.Generator | None = None,
-                 bitrate_bit_s: int = DEFAULT_BITRATE_BIT_S, faults: FaultPlan | None = None,
-                 advance: Callable[[int], None] | None = None, start_ns: int = 0) -> None:
+    def __init__(
+        self,
+        channel: str,
+        *,
+        rng: np.random.Generator | None = None,
+        bitrate_bit_s: int = DEFAULT_BITRATE_BIT_S,
+        faults: FaultPlan | None = None,
+        advance: Callable[[int], None] | None = None,
+        start_ns: int = 0,
+    ) -> None:
         if faults is not None and rng is None:
             raise UsageError("a FaultPlan needs a seeded rng (numpy Generator)")
         self.channel = channel
@@ -272,8 +295,11 @@ class CanMedium:
         return round(bits * self.bit_ns)
 
     def frame_time_ns(self, msg: can.Message) -> int:
-        return self.bits_to_ns(frame_bit_count(msg.arbitration_id, bytes(msg.data), msg.is_remote_frame,
-                                               msg.dlc if msg.is_remote_frame else None))
+        return self.bits_to_ns(
+            frame_bit_count(
+                msg.arbitration_id, bytes(msg.data), msg.is_remote_frame, msg.dlc if msg.is_remote_frame else None
+            )
+        )
 
     def submit(self, node: Node, msg: can.Message, at_ns: int | None = None) -> None:
         """Queue ``msg`` for transmission by ``node`` at ``at_ns`` (default: now). The host edge:
@@ -318,8 +344,9 @@ class CanMedium:
 
     # ------------------------------------------------------------------ time
     def stats(self) -> BusStats:
-        return BusStats(self.now_ns, self._busy_ns, self._frames, self._error_frames, self._dropped,
-                        self._max_latency_ns)
+        return BusStats(
+            self.now_ns, self._busy_ns, self._frames, self._error_frames, self._dropped, self._max_latency_ns
+        )
 
     def _release_until(self, t_ns: int) -> None:
         """Move frames whose ready time has come into their node's arbitration heap."""
@@ -502,8 +529,14 @@ class CanMedium:
                 winner.recovery_sequences = 0
             self._finish_frame(winner, end)
             if self._taps or self._error_taps:
-                err = can.Message(timestamp=end / 1e9, arbitration_id=0x20000004, is_error_frame=True,
-                                  is_extended_id=True, data=bytes(8), channel=self.channel)
+                err = can.Message(
+                    timestamp=end / 1e9,
+                    arbitration_id=0x20000004,
+                    is_error_frame=True,
+                    is_extended_id=True,
+                    data=bytes(8),
+                    channel=self.channel,
+                )
                 for fn in self._taps:
                     fn(err)
                 for fn in self._error_taps:
@@ -596,10 +629,19 @@ class SimCanBus(can.BusABC):
 
     _names = itertools.count()
 
-    def __init__(self, channel: str | None = None, can_filters=None, *, medium: CanMedium | None = None,
-                 network: CanNetwork | None = None, node_name: str | None = None,
-                 receive_own_messages: bool = False, tx_queue_len: int = DEFAULT_TX_QUEUE,
-                 auto_recover: bool = True, **kwargs) -> None:
+    def __init__(
+        self,
+        channel: str | None = None,
+        can_filters=None,
+        *,
+        medium: CanMedium | None = None,
+        network: CanNetwork | None = None,
+        node_name: str | None = None,
+        receive_own_messages: bool = False,
+        tx_queue_len: int = DEFAULT_TX_QUEUE,
+        auto_recover: bool = True,
+        **kwargs,
+    ) -> None:
         if (medium is None) == (network is None):
             raise UsageError("SimCanBus needs exactly one of medium= (a CanMedium) or network= (a CanNetwork)")
         if network is not None:
@@ -610,8 +652,12 @@ class SimCanBus(can.BusABC):
         if channel is not None and channel != medium.channel:
             raise UsageError(f"channel {channel!r} does not match the medium's channel {medium.channel!r}")
         self.medium = medium
-        self.node = medium.attach(node_name or f"host-{next(self._names)}", tx_queue_len=tx_queue_len,
-                                  auto_recover=auto_recover, receive_own=receive_own_messages)
+        self.node = medium.attach(
+            node_name or f"host-{next(self._names)}",
+            tx_queue_len=tx_queue_len,
+            auto_recover=auto_recover,
+            receive_own=receive_own_messages,
+        )
         self.channel_info = f"atdm_sim {medium.channel} node {self.node.name}"
         super().__init__(channel=medium.channel, can_filters=can_filters, **kwargs)
         self._is_shutdown = False
@@ -646,7 +692,9 @@ class SimCanBus(can.BusABC):
         """Like :meth:`can.BusABC.recv`, but ``timeout`` is simulation seconds (None: wait forever,
         which only a self-advancing medium with traffic pending can satisfy; prefer a timeout)."""
         # A positive timeout waits at least 1 ns, so a caller looping on "time left" always progresses.
-        deadline = None if timeout is None else self.medium.now_ns + (max(1, math.ceil(timeout * 1e9)) if timeout > 0 else 0)
+        deadline = (
+            None if timeout is None else self.medium.now_ns + (max(1, math.ceil(timeout * 1e9)) if timeout > 0 else 0)
+        )
         while True:
             while self.node.rx:
                 msg = self.node.rx.popleft().to_message()  # python-can at the edge
@@ -672,7 +720,8 @@ class SimCanBus(can.BusABC):
     def state(self) -> can.BusState:
         s = self.node.state
         return {ErrorState.ACTIVE: can.BusState.ACTIVE, ErrorState.PASSIVE: can.BusState.PASSIVE}.get(
-            s, can.BusState.ERROR)
+            s, can.BusState.ERROR
+        )
 
     @property
     def error_state(self) -> str:

@@ -80,11 +80,11 @@ class _Client:
 def _commands(buf: str) -> tuple[list[str], str]:
     """Split complete ``< ... >`` commands off ``buf``; returns (bodies, rest)."""
     bodies = []
-    while "<" in buf and ">" in buf[buf.index("<"):]:
+    while "<" in buf and ">" in buf[buf.index("<") :]:
         start = buf.index("<")
         end = buf.index(">", start)
-        bodies.append(buf[start + 1:end].strip())
-        buf = buf[end + 1:]
+        bodies.append(buf[start + 1 : end].strip())
+        buf = buf[end + 1 :]
     if len(buf) > 4096:
         buf = ""  # garbage without a closing '>'
     return bodies, buf
@@ -153,7 +153,7 @@ class SocketcandServer:
                 for i, body in enumerate(bodies):
                     self._command(c, body, negotiating=True)
                     if c.raw_since is not None:  # anything after rawmode is the sim thread's
-                        buf = "".join(f"< {b} >" for b in bodies[i + 1:]) + buf
+                        buf = "".join(f"< {b} >" for b in bodies[i + 1 :]) + buf
                         break
             if c.raw_since is None:
                 raise ConnectionAbortedError("server stopping")
@@ -288,8 +288,7 @@ class SocketcandServer:
                     c.out.append(msg)
 
     def endpoint(self) -> dict:
-        return {"interface": "socketcand", "host": self.host, "port": self.port,
-                "channels": sorted(self.network.media)}
+        return {"interface": "socketcand", "host": self.host, "port": self.port, "channels": sorted(self.network.media)}
 
     def close(self) -> None:
         """Stop accepting, join the threads (2 s deadline each), close every client."""

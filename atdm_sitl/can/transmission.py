@@ -74,11 +74,25 @@ class Transmission:
         reach_hi = list(hi)
         reach_lo[0] = max(lo[0], math.asin(low_sin))
         reach_hi[0] = min(hi[0], math.asin(min(1.0, (offset_e + span) / k_e)))
-        return cls(k_e, k_w, k_r, k_g,
-                   (e.capstan_radius_m, w.capstan_radius_m, w.capstan_radius_m, r.drive_capstan_radius_m,
-                    GRIPPER_CAPSTAN_RADIUS_M),
-                   (offset_e, 0.0, 0.0, 0.0, 0.0), lo, hi, tuple(reach_lo), tuple(reach_hi),  # type: ignore[arg-type]
-                   geometry)
+        return cls(
+            k_e,
+            k_w,
+            k_r,
+            k_g,
+            (
+                e.capstan_radius_m,
+                w.capstan_radius_m,
+                w.capstan_radius_m,
+                r.drive_capstan_radius_m,
+                GRIPPER_CAPSTAN_RADIUS_M,
+            ),
+            (offset_e, 0.0, 0.0, 0.0, 0.0),
+            lo,
+            hi,
+            tuple(reach_lo),
+            tuple(reach_hi),  # type: ignore[arg-type]
+            geometry,
+        )
 
     # ------------------------------------------------------------------ positions
     def capstan_angles(self, q) -> np.ndarray:
@@ -96,8 +110,10 @@ class Transmission:
     def jacobian(self, q) -> np.ndarray:
         """dphi/dq (5 x 5)."""
         J = np.zeros((5, 5))
-        J[:4, :4] = self.geometry.path_change_jacobian_m(np.asarray(q, dtype=float)[:4]) / np.array(
-            self.geometry.capstan_radii_m)[:, None]
+        J[:4, :4] = (
+            self.geometry.path_change_jacobian_m(np.asarray(q, dtype=float)[:4])
+            / np.array(self.geometry.capstan_radii_m)[:, None]
+        )
         J[4, 4] = self.k_gripper
         return J
 
@@ -119,6 +135,8 @@ class Transmission:
             v = float(q[i])
             if not self.reachable_lower_rad[i] - 1e-12 <= v <= self.reachable_upper_rad[i] + 1e-12:
                 why = "joint limit" if not self.lower_rad[i] <= v <= self.upper_rad[i] else "INNFOS position counter"
-                return (f"{role} target {v:.4f} is outside [{self.reachable_lower_rad[i]:.4f}, "
-                        f"{self.reachable_upper_rad[i]:.4f}] ({why})")
+                return (
+                    f"{role} target {v:.4f} is outside [{self.reachable_lower_rad[i]:.4f}, "
+                    f"{self.reachable_upper_rad[i]:.4f}] ({why})"
+                )
         return None

@@ -8,14 +8,32 @@ from atdm_sitl.errors import UsageError
 
 
 @click.command("autopilot")
-@click.option("--instance", type=click.IntRange(0, 99), default=0, show_default=True,
-              help="Vehicle instance: simulator TCP 4560+N, MAVLink UDP 14540+N (API) and 14550+N (GCS), sysid N+1.")
-@click.option("--duration", "duration_s", type=float, default=None, metavar="S",
-              help="Stop after S wall seconds. Default: run until interrupted.")
-@click.option("--busy-wait-us", "busy_wait_us", type=click.IntRange(0, 100_000), default=0, show_default=True,
-              metavar="US", help="Poll up to US microseconds for the next HIL_SENSOR before sleeping: "
-              "faster lockstep when the simulator runs on another core (atdm-sitl run sets it under "
-              "--lockstep-cpu spread). 0 = always sleep.")
+@click.option(
+    "--instance",
+    type=click.IntRange(0, 99),
+    default=0,
+    show_default=True,
+    help="Vehicle instance: simulator TCP 4560+N, MAVLink UDP 14540+N (API) and 14550+N (GCS), sysid N+1.",
+)
+@click.option(
+    "--duration",
+    "duration_s",
+    type=float,
+    default=None,
+    metavar="S",
+    help="Stop after S wall seconds. Default: run until interrupted.",
+)
+@click.option(
+    "--busy-wait-us",
+    "busy_wait_us",
+    type=click.IntRange(0, 100_000),
+    default=0,
+    show_default=True,
+    metavar="US",
+    help="Poll up to US microseconds for the next HIL_SENSOR before sleeping: "
+    "faster lockstep when the simulator runs on another core (atdm-sitl run sets it under "
+    "--lockstep-cpu spread). 0 = always sleep.",
+)
 @click.option("-v", "--verbose", is_flag=True, help="Log connection events to stderr.")
 @click.pass_obj
 def autopilot(obj, instance: int, duration_s: float | None, busy_wait_us: int, verbose: bool) -> None:
@@ -45,5 +63,7 @@ def autopilot(obj, instance: int, duration_s: float | None, busy_wait_us: int, v
         stats = app.stats()
     finally:
         signal.signal(signal.SIGTERM, previous)
-    click.echo(f"autopilot {instance}: {stats.frames} sensor frames, {stats.replies} replies, "
-               f"sim {stats.sim_time_s:.2f} s, {stats.connects} connects, {stats.clock_restarts} clock restarts")
+    click.echo(
+        f"autopilot {instance}: {stats.frames} sensor frames, {stats.replies} replies, "
+        f"sim {stats.sim_time_s:.2f} s, {stats.connects} connects, {stats.clock_restarts} clock restarts"
+    )

@@ -15,12 +15,31 @@ import click
 
 from atdm_sitl.errors import UsageError
 
-_host = click.option("--host", default="127.0.0.1", envvar="ATDM_CAN_HOST", show_default=True, metavar="ADDR",
-                     help="socketcand host. Env: ATDM_CAN_HOST.")
-_port = click.option("--port", default=29536, type=int, envvar="ATDM_CAN_PORT", show_default=True, metavar="PORT",
-                     help="socketcand port. Env: ATDM_CAN_PORT.")
-_channel = click.option("--channel", default="can0", envvar="ATDM_CAN_CHANNEL", show_default=True, metavar="CH",
-                        help="CAN channel. Env: ATDM_CAN_CHANNEL.")
+_host = click.option(
+    "--host",
+    default="127.0.0.1",
+    envvar="ATDM_CAN_HOST",
+    show_default=True,
+    metavar="ADDR",
+    help="socketcand host. Env: ATDM_CAN_HOST.",
+)
+_port = click.option(
+    "--port",
+    default=29536,
+    type=int,
+    envvar="ATDM_CAN_PORT",
+    show_default=True,
+    metavar="PORT",
+    help="socketcand port. Env: ATDM_CAN_PORT.",
+)
+_channel = click.option(
+    "--channel",
+    default="can0",
+    envvar="ATDM_CAN_CHANNEL",
+    show_default=True,
+    metavar="CH",
+    help="CAN channel. Env: ATDM_CAN_CHANNEL.",
+)
 
 
 @click.group()
@@ -42,7 +61,9 @@ def _connect(host: str, port: int, channel: str):
 @_port
 @_channel
 @click.option("--count", type=int, default=0, metavar="N", help="Stop after N frames (0: until --duration or Ctrl-C).")
-@click.option("--duration", type=float, default=0.0, metavar="S", help="Stop after S seconds of wall time (0: no limit).")
+@click.option(
+    "--duration", type=float, default=0.0, metavar="S", help="Stop after S seconds of wall time (0: no limit)."
+)
 def monitor(host: str, port: int, channel: str, count: int, duration: float) -> None:
     """Print every frame on CHANNEL, decoded as INNFOS where it can be."""
     from atdm_sitl.can import innfos_codec as ic
@@ -93,10 +114,18 @@ def send(host: str, port: int, channel: str, frame: str) -> None:
 
 
 @can.command("bus-load")
-@click.option("--rate", "rate_hz", type=float, default=1000.0, show_default=True, metavar="HZ",
-              help="INNFOS control rate.")
-@click.option("--servo-rate", "servo_rate_hz", type=float, default=100.0, show_default=True, metavar="HZ",
-              help="Dynamixel cycle rate through the gateway.")
+@click.option(
+    "--rate", "rate_hz", type=float, default=1000.0, show_default=True, metavar="HZ", help="INNFOS control rate."
+)
+@click.option(
+    "--servo-rate",
+    "servo_rate_hz",
+    type=float,
+    default=100.0,
+    show_default=True,
+    metavar="HZ",
+    help="Dynamixel cycle rate through the gateway.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @click.pass_obj
 def bus_load(obj, rate_hz: float, servo_rate_hz: float, as_json: bool) -> None:
@@ -110,25 +139,52 @@ def bus_load(obj, rate_hz: float, servo_rate_hz: float, as_json: bool) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"CAN bus load at {rate_hz:g} Hz (INNFOS) / {servo_rate_hz:g} Hz (servos), 1 Mbit/s, worst-case stuffing")
+    t = Table(
+        title=f"CAN bus load at {rate_hz:g} Hz (INNFOS) / {servo_rate_hz:g} Hz (servos), 1 Mbit/s, worst-case stuffing"
+    )
     for col in ("bus", "devices", "frames/s", "load", "budget", "fits"):
         t.add_column(col)
     for r in rows:
-        t.add_row(r.bus, r.devices, f"{r.frames_per_s:,.0f}", f"{r.load:.1%}", f"{r.budget:.0%}",
-                  "yes" if r.fits else "[bold red]NO[/]")
+        t.add_row(
+            r.bus,
+            r.devices,
+            f"{r.frames_per_s:,.0f}",
+            f"{r.load:.1%}",
+            f"{r.budget:.0%}",
+            "yes" if r.fits else "[bold red]NO[/]",
+        )
     Console().print(t)
-    click.echo("One INNFOS cycle = position write (5 B) + CVP request (1 B) + CVP reply (8 B) "
-               "= 305 bit times worst case.")
+    click.echo(
+        "One INNFOS cycle = position write (5 B) + CVP request (1 B) + CVP reply (8 B) = 305 bit times worst case."
+    )
 
 
 @can.command()
-@click.option("--port", default=29536, type=int, envvar="ATDM_CAN_PORT", show_default=True, metavar="PORT",
-              help="socketcand port to serve on 127.0.0.1 (0: any free). Env: ATDM_CAN_PORT.")
-@click.option("--buses-json", type=click.Path(dir_okay=False, path_type=Path), default=Path("buses.json"),
-              show_default=True, metavar="FILE", help="Where to write the endpoints.")
+@click.option(
+    "--port",
+    default=29536,
+    type=int,
+    envvar="ATDM_CAN_PORT",
+    show_default=True,
+    metavar="PORT",
+    help="socketcand port to serve on 127.0.0.1 (0: any free). Env: ATDM_CAN_PORT.",
+)
+@click.option(
+    "--buses-json",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("buses.json"),
+    show_default=True,
+    metavar="FILE",
+    help="Where to write the endpoints.",
+)
 @click.option("--duration", type=float, default=None, metavar="S", help="Stop after S seconds (default: Ctrl-C).")
-@click.option("--can-log", type=click.Path(dir_okay=False, path_type=Path), default=None, metavar="FILE",
-              help="Log every CAN frame (.blf, .asc, .log, .csv).")
+@click.option(
+    "--can-log",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    metavar="FILE",
+    help="Log every CAN frame (.blf, .asc, .log, .csv).",
+)
 @click.pass_obj
 def serve(obj, port: int, buses_json: Path, duration: float | None, can_log: Path | None) -> None:
     """Run the actuator rig alone (rigid capstan load, no MuJoCo) behind socketcand and ptys."""

@@ -8,21 +8,53 @@ import click
 
 
 @click.command("demo")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/demo"),
-              show_default=True, metavar="DIR", envvar="ATDM_OUT",
-              help="Where the recording (flight.rrd), summary.json and logs go. Env: ATDM_OUT.")
-@click.option("--instance", type=click.IntRange(0, 99), default=0, show_default=True,
-              help="Vehicle instance: HIL port 4560+N, MAVSDK on udp 14540+N.")
-@click.option("--speed", type=float, default=None, metavar="X",
-              help="Pace at X times real time. Default: as fast as lockstep allows.")
-@click.option("--side", "side_m", type=click.FloatRange(min=2.0), default=20.0, show_default=True, metavar="M",
-              help="Side of the square survey (m).")
-@click.option("--altitude", "altitude_m", type=click.FloatRange(min=2.0), default=10.0, show_default=True,
-              metavar="M", help="Survey altitude above home (m).")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs/demo"),
+    show_default=True,
+    metavar="DIR",
+    envvar="ATDM_OUT",
+    help="Where the recording (flight.rrd), summary.json and logs go. Env: ATDM_OUT.",
+)
+@click.option(
+    "--instance",
+    type=click.IntRange(0, 99),
+    default=0,
+    show_default=True,
+    help="Vehicle instance: HIL port 4560+N, MAVSDK on udp 14540+N.",
+)
+@click.option(
+    "--speed",
+    type=float,
+    default=None,
+    metavar="X",
+    help="Pace at X times real time. Default: as fast as lockstep allows.",
+)
+@click.option(
+    "--side",
+    "side_m",
+    type=click.FloatRange(min=2.0),
+    default=20.0,
+    show_default=True,
+    metavar="M",
+    help="Side of the square survey (m).",
+)
+@click.option(
+    "--altitude",
+    "altitude_m",
+    type=click.FloatRange(min=2.0),
+    default=10.0,
+    show_default=True,
+    metavar="M",
+    help="Survey altitude above home (m).",
+)
 @click.option("--no-record", is_flag=True, help="Fly without writing a Rerun recording.")
 @click.pass_obj
-def demo(obj, out_dir: Path, instance: int, speed: float | None, side_m: float, altitude_m: float,
-         no_record: bool) -> None:
+def demo(
+    obj, out_dir: Path, instance: int, speed: float | None, side_m: float, altitude_m: float, no_record: bool
+) -> None:
     """Start the plant and the embedded autopilot, fly a square survey with MAVSDK, return to
     launch, land, and write a Rerun recording of the whole flight."""
     from rich.console import Console
@@ -37,19 +69,32 @@ def demo(obj, out_dir: Path, instance: int, speed: float | None, side_m: float, 
         raise UsageError(f"--speed must be > 0, got {speed}")
     console = Console(stderr=True)
     with console.status("starting the plant and the embedded autopilot ...") as status:
+
         def progress(p: DemoProgress) -> None:
             rtf = p.sim_time_s / p.wall_time_s if p.wall_time_s > 0 else 0.0
             status.update(f"sim {p.sim_time_s:6.1f} s  ({rtf:4.1f}x real time)  {p.last_event}")
 
         with sigterm_as_interrupt(), mavsdk_log_to(out_dir / "mavsdk.log"):
-            result = run_demo(obj.vehicle(), out_dir, vehicle_path=obj.vehicle_path, instance=instance, speed=speed,
-                              record=not no_record, waypoints=square(side_m, altitude_m), on_progress=progress)
+            result = run_demo(
+                obj.vehicle(),
+                out_dir,
+                vehicle_path=obj.vehicle_path,
+                instance=instance,
+                speed=speed,
+                record=not no_record,
+                waypoints=square(side_m, altitude_m),
+                on_progress=progress,
+            )
     s = result.summary
-    click.echo(f"flight: {s.sim_time_s:.1f} s of simulation in {s.wall_time_s:.1f} s ({s.real_time_factor:.1f}x real "
-               f"time), {s.lockstep_timeouts} lockstep timeouts")
+    click.echo(
+        f"flight: {s.sim_time_s:.1f} s of simulation in {s.wall_time_s:.1f} s ({s.real_time_factor:.1f}x real "
+        f"time), {s.lockstep_timeouts} lockstep timeouts"
+    )
     if result.mission is not None:
         m = result.mission
-        click.echo(f"mission: {m.reached}/{m.waypoints} waypoints, landed {m.landed_distance_from_home_m:.2f} m from home")
+        click.echo(
+            f"mission: {m.reached}/{m.waypoints} waypoints, landed {m.landed_distance_from_home_m:.2f} m from home"
+        )
     click.echo(f"summary: {result.out_dir / 'run' / 'summary.json'}")
     if result.recording is not None:
         click.echo(f"recording: {result.recording}")

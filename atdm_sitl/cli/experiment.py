@@ -25,20 +25,43 @@ def _fmt(x: float) -> str:
 
 @experiment.command("wc1")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
-@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              metavar="DIR", help="Write time-series CSV, PNG plots and one Rerun recording per arm (or the sweep CSV) to DIR.")
-@click.option("--sweep", is_flag=True,
-              help="Run the study over the choices the paper leaves open and print one table of ratios "
-                   "(with --json: {\"cases\": [...], \"assumptions\": {...}}).")
-@click.option("--duration", "duration_s", type=click.FloatRange(min=0.0, min_open=True, max=3600.0), default=20.0,
-              show_default=True, metavar="S", help="Seconds of motion the metrics cover (after a 1.5 s smooth start).")
-@click.option("--gravity", type=click.Choice(["rest", "inertial", "total"]), default="rest", show_default=True,
-              help="rest: gravity in, the rest pose's static wrench subtracted; inertial: gravity out; "
-                   "total: the raw mount wrench, weight included. (The sweep shows rest and inertial.)")
+@click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    metavar="DIR",
+    help="Write time-series CSV, PNG plots and one Rerun recording per arm (or the sweep CSV) to DIR.",
+)
+@click.option(
+    "--sweep",
+    is_flag=True,
+    help="Run the study over the choices the paper leaves open and print one table of ratios "
+    '(with --json: {"cases": [...], "assumptions": {...}}).',
+)
+@click.option(
+    "--duration",
+    "duration_s",
+    type=click.FloatRange(min=0.0, min_open=True, max=3600.0),
+    default=20.0,
+    show_default=True,
+    metavar="S",
+    help="Seconds of motion the metrics cover (after a 1.5 s smooth start).",
+)
+@click.option(
+    "--gravity",
+    type=click.Choice(["rest", "inertial", "total"]),
+    default="rest",
+    show_default=True,
+    help="rest: gravity in, the rest pose's static wrench subtracted; inertial: gravity out; "
+    "total: the raw mount wrench, weight included. (The sweep shows rest and inertial.)",
+)
 @click.option("--no-record", is_flag=True, help="With -o DIR: skip the Rerun recordings (DIR/wc1_<arm>.rrd).")
 @click.pass_obj
-def wc1(obj, as_json: bool, out_dir: Path | None, sweep: bool, duration_s: float, gravity: str,
-        no_record: bool) -> None:
+def wc1(
+    obj, as_json: bool, out_dir: Path | None, sweep: bool, duration_s: float, gravity: str, no_record: bool
+) -> None:
     """Working condition 1: UAV held fixed, elbow (5 s) and wrist (10 s) sinusoids of amplitude pi/2.
 
     Both arms; the disturbance is the wrench the mount force/torque sensor measures, with the
@@ -79,33 +102,80 @@ def _console():
 def _print_wc1(result) -> None:
     from rich.table import Table
 
-    t = Table(title=f"Working condition 1, UAV fixed — disturbance on the UAV (gravity: {result.options.gravity}; "
-                    f"{result.options.duration_s:g} s)")
-    for col in ("arm", "source", "|F| MAV [N]", "|F| RMSV [N]", "|tau| MAV [N m]", "|tau| RMSV [N m]",
-                "model err F", "model err tau"):
+    t = Table(
+        title=f"Working condition 1, UAV fixed — disturbance on the UAV (gravity: {result.options.gravity}; "
+        f"{result.options.duration_s:g} s)"
+    )
+    for col in (
+        "arm",
+        "source",
+        "|F| MAV [N]",
+        "|F| RMSV [N]",
+        "|tau| MAV [N m]",
+        "|tau| RMSV [N m]",
+        "model err F",
+        "model err tau",
+    ):
         t.add_column(col, justify="left" if col in ("arm", "source") else "right")
     for r in (result.atdm, result.serial):
-        t.add_row(r.variant, "mount sensor", _fmt(r.force.mav), _fmt(r.force.rmsv), _fmt(r.torque.mav),
-                  _fmt(r.torque.rmsv), "", "")
-        t.add_row("", "complete model", _fmt(r.model_force.mav), _fmt(r.model_force.rmsv), _fmt(r.model_torque.mav),
-                  _fmt(r.model_torque.rmsv), f"{100 * r.model_force_error:.2f} %", f"{100 * r.model_torque_error:.2f} %")
-        t.add_row("", "ref. §2 (printed tau, F + m r_oc'')", _fmt(r.reference_force_completed.mav),
-                  _fmt(r.reference_force_completed.rmsv), _fmt(r.reference_torque.mav), _fmt(r.reference_torque.rmsv),
-                  "", "")
-    t.add_row("ATDM/serial", "mount sensor", _fmt(result.force_ratio.mav), _fmt(result.force_ratio.rmsv),
-              _fmt(result.torque_ratio.mav), _fmt(result.torque_ratio.rmsv), "", "", style="bold")
+        t.add_row(
+            r.variant,
+            "mount sensor",
+            _fmt(r.force.mav),
+            _fmt(r.force.rmsv),
+            _fmt(r.torque.mav),
+            _fmt(r.torque.rmsv),
+            "",
+            "",
+        )
+        t.add_row(
+            "",
+            "complete model",
+            _fmt(r.model_force.mav),
+            _fmt(r.model_force.rmsv),
+            _fmt(r.model_torque.mav),
+            _fmt(r.model_torque.rmsv),
+            f"{100 * r.model_force_error:.2f} %",
+            f"{100 * r.model_torque_error:.2f} %",
+        )
+        t.add_row(
+            "",
+            "ref. §2 (printed tau, F + m r_oc'')",
+            _fmt(r.reference_force_completed.mav),
+            _fmt(r.reference_force_completed.rmsv),
+            _fmt(r.reference_torque.mav),
+            _fmt(r.reference_torque.rmsv),
+            "",
+            "",
+        )
+    t.add_row(
+        "ATDM/serial",
+        "mount sensor",
+        _fmt(result.force_ratio.mav),
+        _fmt(result.force_ratio.rmsv),
+        _fmt(result.torque_ratio.mav),
+        _fmt(result.torque_ratio.rmsv),
+        "",
+        "",
+        style="bold",
+    )
     con = _console()
     con.print(t)
     a = result.atdm
-    con.print(f"atdm capstan reaction (J_out psi'', part of |tau|): MAV {_fmt(a.capstan_reaction_torque.mav)} N m, "
-              f"RMSV {_fmt(a.capstan_reaction_torque.rmsv)} N m")
+    con.print(
+        f"atdm capstan reaction (J_out psi'', part of |tau|): MAV {_fmt(a.capstan_reaction_torque.mav)} N m, "
+        f"RMSV {_fmt(a.capstan_reaction_torque.rmsv)} N m"
+    )
     for r in (result.atdm, result.serial):
-        con.print(f"{r.variant}: coupling error max {r.coupling_error_max_rad:.2e} rad, "
-                  f"tracking error max {r.tracking_error_max_rad:.3f} rad")
+        con.print(
+            f"{r.variant}: coupling error max {r.coupling_error_max_rad:.2e} rad, "
+            f"tracking error max {r.tracking_error_max_rad:.3f} rad"
+        )
     s = result.assumptions
-    con.print(f"gravity: {s['gravity_meaning']}; link COM: {s['link_com']}; serial actuators at: "
-              f"{s['serial_actuator_placement']}; actuators: "
-              + ", ".join(f"{k}={v}" for k, v in s["actuator_kinds"].items()))
+    con.print(
+        f"gravity: {s['gravity_meaning']}; link COM: {s['link_com']}; serial actuators at: "
+        f"{s['serial_actuator_placement']}; actuators: " + ", ".join(f"{k}={v}" for k, v in s["actuator_kinds"].items())
+    )
     con.print(f"motion: {s['motion']['mapping']}; metrics over {s['metrics_window']}")
 
 
@@ -113,23 +183,48 @@ def _print_sweep(result) -> None:
     from rich.table import Table
 
     t = Table(title="Working condition 1 sweep — ATDM / serial ratios (published ratios deliberately not used)")
-    for col in ("wrist drives", "serial act. at", "link COM", "gravity", "|F| RMSV atdm / serial [N]",
-                "|tau| RMSV atdm / serial [N m]", "F MAV", "F RMSV", "tau MAV", "tau RMSV", "model err"):
-        t.add_column(col, justify="left" if col in ("wrist drives", "serial act. at", "link COM", "gravity") else "right")
+    for col in (
+        "wrist drives",
+        "serial act. at",
+        "link COM",
+        "gravity",
+        "|F| RMSV atdm / serial [N]",
+        "|tau| RMSV atdm / serial [N m]",
+        "F MAV",
+        "F RMSV",
+        "tau MAV",
+        "tau RMSV",
+        "model err",
+    ):
+        t.add_column(
+            col, justify="left" if col in ("wrist drives", "serial act. at", "link COM", "gravity") else "right"
+        )
     for i, r in enumerate(result.rows):
         c = r.case
-        err = max(r.atdm.model_force_error, r.atdm.model_torque_error, r.serial.model_force_error,
-                  r.serial.model_torque_error)
-        t.add_row(c.wrist_drive, c.placement, c.link_com, c.gravity,
-                  f"{_fmt(r.atdm.force.rmsv)} / {_fmt(r.serial.force.rmsv)}",
-                  f"{_fmt(r.atdm.torque.rmsv)} / {_fmt(r.serial.torque.rmsv)}",
-                  _fmt(r.force_ratio.mav), _fmt(r.force_ratio.rmsv), _fmt(r.torque_ratio.mav),
-                  _fmt(r.torque_ratio.rmsv), f"{100 * err:.2f} %", style="bold" if i == 0 else None,
-                  end_section=c.gravity == "inertial" and i % 4 == 3)
+        err = max(
+            r.atdm.model_force_error, r.atdm.model_torque_error, r.serial.model_force_error, r.serial.model_torque_error
+        )
+        t.add_row(
+            c.wrist_drive,
+            c.placement,
+            c.link_com,
+            c.gravity,
+            f"{_fmt(r.atdm.force.rmsv)} / {_fmt(r.serial.force.rmsv)}",
+            f"{_fmt(r.atdm.torque.rmsv)} / {_fmt(r.serial.torque.rmsv)}",
+            _fmt(r.force_ratio.mav),
+            _fmt(r.force_ratio.rmsv),
+            _fmt(r.torque_ratio.mav),
+            _fmt(r.torque_ratio.rmsv),
+            f"{100 * err:.2f} %",
+            style="bold" if i == 0 else None,
+            end_section=c.gravity == "inertial" and i % 4 == 3,
+        )
     con = _console()
     con.print(t)
-    con.print("first row = the packaged vehicle's defaults; model err = worst relative RMS error of the complete "
-              "analytic model against the mount sensor over the four series of that row")
+    con.print(
+        "first row = the packaged vehicle's defaults; model err = worst relative RMS error of the complete "
+        "analytic model against the mount sensor over the four series of that row"
+    )
 
 
 # ---- working conditions 2 and 3: hovering under a flight stack (atdm_sitl.studies.hover) --------------
@@ -139,19 +234,49 @@ def _hover_options(f):
     """The options wc2 and wc3 share."""
     options = [
         click.option("--json", "as_json", is_flag=True, help="Print one JSON object (stdout) instead of tables."),
-        click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-                     metavar="DIR", help="Write CSV, PNG plots, one Rerun recording per arm (DIR/<arm>.rrd) and "
-                                         "the sessions' logs (DIR/<arm>/) to DIR."),
-        click.option("--autopilot", type=click.Choice(["embedded", "px4"]), default="embedded", show_default=True,
-                     help="Flight stack: our embedded autopilot, or a real PX4 SITL binary (--px4-bin)."),
-        click.option("--px4-bin", type=click.Path(dir_okay=False, path_type=Path), envvar="PX4_SITL_BIN",
-                     default=None, metavar="PATH", help="PX4 SITL binary (build/px4_sitl_default/bin/px4) "
-                                                        "[env PX4_SITL_BIN]."),
-        click.option("--duration", "duration_s", type=float, default=30.0, show_default=True, metavar="S",
-                     help="Seconds of arm motion the metrics cover (whole 10 s periods recommended), after "
-                          "a 10 s settle with the arm at rest and a 1.5 s smooth start."),
-        click.option("--instance", type=int, default=0, show_default=True, metavar="N",
-                     help="SITL instance: HIL port 4560+N, MAVSDK on UDP 14540+N."),
+        click.option(
+            "-o",
+            "--output",
+            "out_dir",
+            type=click.Path(file_okay=False, path_type=Path),
+            default=None,
+            metavar="DIR",
+            help="Write CSV, PNG plots, one Rerun recording per arm (DIR/<arm>.rrd) and "
+            "the sessions' logs (DIR/<arm>/) to DIR.",
+        ),
+        click.option(
+            "--autopilot",
+            type=click.Choice(["embedded", "px4"]),
+            default="embedded",
+            show_default=True,
+            help="Flight stack: our embedded autopilot, or a real PX4 SITL binary (--px4-bin).",
+        ),
+        click.option(
+            "--px4-bin",
+            type=click.Path(dir_okay=False, path_type=Path),
+            envvar="PX4_SITL_BIN",
+            default=None,
+            metavar="PATH",
+            help="PX4 SITL binary (build/px4_sitl_default/bin/px4) [env PX4_SITL_BIN].",
+        ),
+        click.option(
+            "--duration",
+            "duration_s",
+            type=float,
+            default=30.0,
+            show_default=True,
+            metavar="S",
+            help="Seconds of arm motion the metrics cover (whole 10 s periods recommended), after "
+            "a 10 s settle with the arm at rest and a 1.5 s smooth start.",
+        ),
+        click.option(
+            "--instance",
+            type=int,
+            default=0,
+            show_default=True,
+            metavar="N",
+            help="SITL instance: HIL port 4560+N, MAVSDK on UDP 14540+N.",
+        ),
         click.option("--no-record", is_flag=True, help="Do not write the Rerun recordings."),
     ]
     for option in reversed(options):
@@ -159,8 +284,17 @@ def _hover_options(f):
     return f
 
 
-def _run_hover(obj, condition: str, as_json: bool, out_dir: Path | None, autopilot: str, px4_bin: Path | None,
-               duration_s: float, instance: int, no_record: bool) -> None:
+def _run_hover(
+    obj,
+    condition: str,
+    as_json: bool,
+    out_dir: Path | None,
+    autopilot: str,
+    px4_bin: Path | None,
+    duration_s: float,
+    instance: int,
+    no_record: bool,
+) -> None:
     import tempfile
 
     from rich.console import Console
@@ -168,15 +302,27 @@ def _run_hover(obj, condition: str, as_json: bool, out_dir: Path | None, autopil
 
     from atdm_sitl.studies import hover as study
 
-    options = study.HoverOptions(condition=condition, duration_s=duration_s, autopilot=autopilot,  # type: ignore[arg-type]
-                                 px4_bin=px4_bin if autopilot == "px4" else None, instance=instance)
+    options = study.HoverOptions(
+        condition=condition,
+        duration_s=duration_s,
+        autopilot=autopilot,  # type: ignore[arg-type]
+        px4_bin=px4_bin if autopilot == "px4" else None,
+        instance=instance,
+    )
     vehicle = obj.vehicle()
     err = Console(stderr=True, highlight=False)
     with contextlib.ExitStack() as stack:
         work = out_dir if out_dir is not None else Path(stack.enter_context(tempfile.TemporaryDirectory()))
-        progress = stack.enter_context(Progress(
-            TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[info]}"), TimeElapsedColumn(),
-            console=err, transient=False))
+        progress = stack.enter_context(
+            Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                TextColumn("{task.fields[info]}"),
+                TimeElapsedColumn(),
+                console=err,
+                transient=False,
+            )
+        )
         tasks: dict[str, int] = {}
 
         def on_progress(p) -> None:
@@ -188,8 +334,9 @@ def _run_hover(obj, condition: str, as_json: bool, out_dir: Path | None, autopil
             done = options.duration_s if p.phase in ("stow", "landing") else max(0.0, p.motion_time_s or 0.0)
             progress.update(tasks[p.arm], completed=min(done, options.duration_s), info=info)
 
-        result = study.run_hover(vehicle, options, work, record=out_dir is not None and not no_record,
-                                 progress=on_progress)
+        result = study.run_hover(
+            vehicle, options, work, record=out_dir is not None and not no_record, progress=on_progress
+        )
         paths = study.write_outputs(result, out_dir) if out_dir is not None else []
     if as_json:
         click.echo(json.dumps(result.to_json()))
@@ -205,20 +352,53 @@ def _print_hover(result) -> None:
     from rich.table import Table
 
     o = result.options
-    t = Table(title=f"Working condition {o.condition[-1]}, hovering ({o.autopilot} autopilot, "
-                    f"{o.duration_s:g} s of motion) — deviation from the settled hover (truth)")
-    for col in ("arm", "|dp| MAV [m]", "|dp| RMSV [m]", "|dp| max [m]", "att MAV [deg]", "att RMSV [deg]",
-                "att max [deg]", "tilt RMSV [deg]", "heading RMSV [deg]", "unstable", "real time"):
+    t = Table(
+        title=f"Working condition {o.condition[-1]}, hovering ({o.autopilot} autopilot, "
+        f"{o.duration_s:g} s of motion) — deviation from the settled hover (truth)"
+    )
+    for col in (
+        "arm",
+        "|dp| MAV [m]",
+        "|dp| RMSV [m]",
+        "|dp| max [m]",
+        "att MAV [deg]",
+        "att RMSV [deg]",
+        "att max [deg]",
+        "tilt RMSV [deg]",
+        "heading RMSV [deg]",
+        "unstable",
+        "real time",
+    ):
         t.add_column(col, justify="left" if col == "arm" else "right")
     deg = math.degrees
     for r, run in zip((result.atdm, result.serial), result.runs):
-        t.add_row(r.arm, _fmt(r.position.mav), _fmt(r.position.rmsv), _fmt(r.position_max_m),
-                  _fmt(deg(r.attitude.mav)), _fmt(deg(r.attitude.rmsv)), _fmt(deg(r.attitude_max_rad)),
-                  _fmt(deg(r.tilt.rmsv)), _fmt(deg(r.heading.rmsv)),
-                  "YES" if r.stability.unstable else "no", f"{run.session['real_time_factor']:.1f}x")
-    t.add_row("ATDM/serial", _fmt(result.position_ratio.mav), _fmt(result.position_ratio.rmsv), "",
-              _fmt(result.attitude_ratio.mav), _fmt(result.attitude_ratio.rmsv), "", _fmt(result.tilt_ratio.rmsv),
-              _fmt(result.heading_ratio.rmsv), "", "", style="bold")
+        t.add_row(
+            r.arm,
+            _fmt(r.position.mav),
+            _fmt(r.position.rmsv),
+            _fmt(r.position_max_m),
+            _fmt(deg(r.attitude.mav)),
+            _fmt(deg(r.attitude.rmsv)),
+            _fmt(deg(r.attitude_max_rad)),
+            _fmt(deg(r.tilt.rmsv)),
+            _fmt(deg(r.heading.rmsv)),
+            "YES" if r.stability.unstable else "no",
+            f"{run.session['real_time_factor']:.1f}x",
+        )
+    t.add_row(
+        "ATDM/serial",
+        _fmt(result.position_ratio.mav),
+        _fmt(result.position_ratio.rmsv),
+        "",
+        _fmt(result.attitude_ratio.mav),
+        _fmt(result.attitude_ratio.rmsv),
+        "",
+        _fmt(result.tilt_ratio.rmsv),
+        _fmt(result.heading_ratio.rmsv),
+        "",
+        "",
+        style="bold",
+    )
     for r in (result.atdm, result.serial):
         con_note = f"{r.arm}: heading drift {r.stability.heading_drift_deg_s:+.3f} deg/s over the window"
         t.caption = (t.caption + "; " if t.caption else "") + con_note

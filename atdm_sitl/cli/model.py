@@ -13,10 +13,21 @@ def model() -> None:
 
 
 @model.command("export")
-@click.option("--variant", type=click.Choice(["atdm", "serial"]), default="atdm", show_default=True,
-              help="atdm: every actuator on the base, tendon-driven; serial: actuators in the arm.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True, metavar="FILE",
-              help="Where to write the MJCF (open it with `python -m mujoco.viewer --mjcf FILE`).")
+@click.option(
+    "--variant",
+    type=click.Choice(["atdm", "serial"]),
+    default="atdm",
+    show_default=True,
+    help="atdm: every actuator on the base, tendon-driven; serial: actuators in the arm.",
+)
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    required=True,
+    metavar="FILE",
+    help="Where to write the MJCF (open it with `python -m mujoco.viewer --mjcf FILE`).",
+)
 @click.option("--fix-uav", is_flag=True, help="Weld the UAV to the world (as in working condition 1).")
 @click.pass_obj
 def export(obj, variant: str, output: Path, fix_uav: bool) -> None:
@@ -30,4 +41,6 @@ def export(obj, variant: str, output: Path, fix_uav: bool) -> None:
     m = mujoco.MjModel.from_xml_string(xml)  # fail here, not in the user's viewer
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(xml, encoding="utf-8")
-    click.echo(f"wrote {output} ({variant}: {m.nbody} bodies, {m.nv} dofs, total mass {float(m.body_mass.sum()):.3f} kg)")
+    click.echo(
+        f"wrote {output} ({variant}: {m.nbody} bodies, {m.nv} dofs, total mass {float(m.body_mass.sum()):.3f} kg)"
+    )

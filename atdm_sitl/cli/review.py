@@ -9,17 +9,40 @@ import click
 
 @click.command()
 @click.argument("recording", type=click.Path(path_type=Path), metavar="FILE.rrd")
-@click.option("--web", is_flag=True, envvar="ATDM_REVIEW_WEB",
-              help="Serve the web viewer on 127.0.0.1 instead of opening a native window. Env: ATDM_REVIEW_WEB.")
-@click.option("--web-port", type=click.IntRange(0, 65535), default=0, show_default="a free port", metavar="PORT",
-              help="HTTP port of the web viewer (with --web).")
-@click.option("--grpc-port", type=click.IntRange(0, 65535), default=0, show_default="a free port", metavar="PORT",
-              help="Port of the viewer's own gRPC server (127.0.0.1).")
+@click.option(
+    "--web",
+    is_flag=True,
+    envvar="ATDM_REVIEW_WEB",
+    help="Serve the web viewer on 127.0.0.1 instead of opening a native window. Env: ATDM_REVIEW_WEB.",
+)
+@click.option(
+    "--web-port",
+    type=click.IntRange(0, 65535),
+    default=0,
+    show_default="a free port",
+    metavar="PORT",
+    help="HTTP port of the web viewer (with --web).",
+)
+@click.option(
+    "--grpc-port",
+    type=click.IntRange(0, 65535),
+    default=0,
+    show_default="a free port",
+    metavar="PORT",
+    help="Port of the viewer's own gRPC server (127.0.0.1).",
+)
 @click.option("--open-browser", is_flag=True, help="With --web, also open the page in the default browser.")
-@click.option("--duration", "duration_s", type=click.FloatRange(min=0.0, min_open=True), default=None,
-              metavar="SECONDS", help="Stop the viewer after this long (default: until it is closed or Ctrl-C).")
-def review(recording: Path, web: bool, web_port: int, grpc_port: int, open_browser: bool,
-           duration_s: float | None) -> None:
+@click.option(
+    "--duration",
+    "duration_s",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=None,
+    metavar="SECONDS",
+    help="Stop the viewer after this long (default: until it is closed or Ctrl-C).",
+)
+def review(
+    recording: Path, web: bool, web_port: int, grpc_port: int, open_browser: bool, duration_s: float | None
+) -> None:
     """Open a recording (FILE.rrd written by --record or the experiments).
 
     The web viewer and the viewer's gRPC server are bound to 127.0.0.1 only; from another machine use
@@ -38,7 +61,14 @@ def review(recording: Path, web: bool, web_port: int, grpc_port: int, open_brows
 
     try:
         with sigterm_as_interrupt():
-            open_review(recording, web=web, grpc_port=grpc_port, web_port=web_port, open_browser=open_browser,
-                        duration_s=duration_s, on_ready=ready)
+            open_review(
+                recording,
+                web=web,
+                grpc_port=grpc_port,
+                web_port=web_port,
+                open_browser=open_browser,
+                duration_s=duration_s,
+                on_ready=ready,
+            )
     except KeyboardInterrupt:
         click.echo("viewer stopped.")

@@ -26,8 +26,14 @@ def record_options(f):
     """--record/--spawn/--web, shared by every command that can record a flight."""
     f = click.option("--web", is_flag=True, help="Serve a Rerun web viewer on 127.0.0.1 and print its address.")(f)
     f = click.option("--spawn", is_flag=True, help="Open a native Rerun viewer window (needs a display).")(f)
-    f = click.option("--record", "record_path", type=click.Path(dir_okay=False, path_type=Path), metavar="FILE.rrd",
-                     envvar="ATDM_RECORD", help="Record the flight to a Rerun file. Env: ATDM_RECORD.")(f)
+    f = click.option(
+        "--record",
+        "record_path",
+        type=click.Path(dir_okay=False, path_type=Path),
+        metavar="FILE.rrd",
+        envvar="ATDM_RECORD",
+        help="Record the flight to a Rerun file. Env: ATDM_RECORD.",
+    )(f)
     return f
 
 
@@ -43,45 +49,126 @@ def record_target(record_path: Path | None, spawn: bool, web: bool):
 
 
 @click.command("run")
-@click.option("--autopilot", type=_AutopilotChoice(), default="embedded", show_default=True, metavar="NAME",
-              help="Flight stack: 'embedded' starts ours (MAVSDK on udp 14540+N); 'external' waits for any "
-                   "stack on 127.0.0.1:4560+N; 'px4' starts --px4-bin.")
-@click.option("--variant", type=click.Choice(["atdm", "serial"]), default="atdm", show_default=True,
-              help="The arm: atdm (tendon-driven, actuators on the base) or the serial comparison arm.")
-@click.option("--px4-bin", type=click.Path(dir_okay=False, path_type=Path), envvar="PX4_SITL_BIN",
-              metavar="PATH", help="PX4 SITL binary (build/px4_sitl_default/bin/px4). Env: PX4_SITL_BIN.")
-@click.option("--instance", type=click.IntRange(0, 99), default=0, show_default=True,
-              help="Vehicle instance: HIL TCP port 4560+N, PX4 MAVLink ports 14540+N.")
-@click.option("--speed", type=float, default=None, metavar="X",
-              help="Pace at X times real time (1 = real time). Default: as fast as lockstep allows.")
-@click.option("--duration", "duration_s", type=float, default=60.0, show_default=True, metavar="S",
-              help="Simulation seconds to run.")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("runs/latest"),
-              show_default=True, metavar="DIR", help="Where summary.json, run.log and PX4's files go.")
+@click.option(
+    "--autopilot",
+    type=_AutopilotChoice(),
+    default="embedded",
+    show_default=True,
+    metavar="NAME",
+    help="Flight stack: 'embedded' starts ours (MAVSDK on udp 14540+N); 'external' waits for any "
+    "stack on 127.0.0.1:4560+N; 'px4' starts --px4-bin.",
+)
+@click.option(
+    "--variant",
+    type=click.Choice(["atdm", "serial"]),
+    default="atdm",
+    show_default=True,
+    help="The arm: atdm (tendon-driven, actuators on the base) or the serial comparison arm.",
+)
+@click.option(
+    "--px4-bin",
+    type=click.Path(dir_okay=False, path_type=Path),
+    envvar="PX4_SITL_BIN",
+    metavar="PATH",
+    help="PX4 SITL binary (build/px4_sitl_default/bin/px4). Env: PX4_SITL_BIN.",
+)
+@click.option(
+    "--instance",
+    type=click.IntRange(0, 99),
+    default=0,
+    show_default=True,
+    help="Vehicle instance: HIL TCP port 4560+N, PX4 MAVLink ports 14540+N.",
+)
+@click.option(
+    "--speed",
+    type=float,
+    default=None,
+    metavar="X",
+    help="Pace at X times real time (1 = real time). Default: as fast as lockstep allows.",
+)
+@click.option(
+    "--duration",
+    "duration_s",
+    type=float,
+    default=60.0,
+    show_default=True,
+    metavar="S",
+    help="Simulation seconds to run.",
+)
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("runs/latest"),
+    show_default=True,
+    metavar="DIR",
+    help="Where summary.json, run.log and PX4's files go.",
+)
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of every sensor noise source.")
-@click.option("--peer-timeout", "peer_timeout_s", type=float, default=120.0, show_default=True, metavar="S",
-              help="Wall seconds to wait for the flight stack to connect (and to reconnect).")
-@click.option("--scenario", metavar="FILE|NAME", envvar="ATDM_SCENARIO",
-              help="Objects, fixtures and sensor overrides from a scenario TOML file, or a packaged one "
-                   "('grasp'). Env: ATDM_SCENARIO.")
-@click.option("--can", "can", is_flag=True,
-              help="Drive the arm through the simulated CAN/TTL devices, served on socketcand (127.0.0.1) "
-                   "and ptys; endpoints in DIR/buses.json.")
-@click.option("--can-log", type=click.Path(dir_okay=False, path_type=Path), metavar="FILE",
-              help="Log every CAN frame to FILE (.blf, .asc or .log); needs --can.")
-@click.option("--lockstep-cpu", "lockstep_cpu", default="auto", show_default=True,
-              metavar="auto|spread|pair|none|N", envvar="ATDM_LOCKSTEP_CPU",
-              help="Where the simulation thread and the flight stack's HIL thread run. 'spread': each on its "
-                   "own core, each polling for the other's next message before it sleeps (fastest; busy "
-                   "while the simulation runs flat out). 'pair': both on one core, sleeping in turn. "
-                   "'auto': spread or pair for the embedded autopilot, by how idle the machine is; "
-                   "nothing for other autopilots. 'none': never pin. N: pair on core N, for any autopilot "
-                   "(PX4: all its threads). Env: ATDM_LOCKSTEP_CPU.")
+@click.option(
+    "--peer-timeout",
+    "peer_timeout_s",
+    type=float,
+    default=120.0,
+    show_default=True,
+    metavar="S",
+    help="Wall seconds to wait for the flight stack to connect (and to reconnect).",
+)
+@click.option(
+    "--scenario",
+    metavar="FILE|NAME",
+    envvar="ATDM_SCENARIO",
+    help="Objects, fixtures and sensor overrides from a scenario TOML file, or a packaged one "
+    "('grasp'). Env: ATDM_SCENARIO.",
+)
+@click.option(
+    "--can",
+    "can",
+    is_flag=True,
+    help="Drive the arm through the simulated CAN/TTL devices, served on socketcand (127.0.0.1) "
+    "and ptys; endpoints in DIR/buses.json.",
+)
+@click.option(
+    "--can-log",
+    type=click.Path(dir_okay=False, path_type=Path),
+    metavar="FILE",
+    help="Log every CAN frame to FILE (.blf, .asc or .log); needs --can.",
+)
+@click.option(
+    "--lockstep-cpu",
+    "lockstep_cpu",
+    default="auto",
+    show_default=True,
+    metavar="auto|spread|pair|none|N",
+    envvar="ATDM_LOCKSTEP_CPU",
+    help="Where the simulation thread and the flight stack's HIL thread run. 'spread': each on its "
+    "own core, each polling for the other's next message before it sleeps (fastest; busy "
+    "while the simulation runs flat out). 'pair': both on one core, sleeping in turn. "
+    "'auto': spread or pair for the embedded autopilot, by how idle the machine is; "
+    "nothing for other autopilots. 'none': never pin. N: pair on core N, for any autopilot "
+    "(PX4: all its threads). Env: ATDM_LOCKSTEP_CPU.",
+)
 @record_options
 @click.pass_obj
-def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, speed: float | None,
-        duration_s: float, out_dir: Path, seed: int, peer_timeout_s: float, scenario: str | None, can: bool,
-        can_log: Path | None, lockstep_cpu: str, record_path: Path | None, spawn: bool, web: bool) -> None:
+def run(
+    obj,
+    autopilot: str,
+    variant: str,
+    px4_bin: Path | None,
+    instance: int,
+    speed: float | None,
+    duration_s: float,
+    out_dir: Path,
+    seed: int,
+    peer_timeout_s: float,
+    scenario: str | None,
+    can: bool,
+    can_log: Path | None,
+    lockstep_cpu: str,
+    record_path: Path | None,
+    spawn: bool,
+    web: bool,
+) -> None:
     """Run a HIL session and write DIR/summary.json and DIR/run.log."""
     import logging
 
@@ -93,8 +180,11 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
         raise UsageError(f"--speed must be > 0, got {speed}")
     if not duration_s > 0:
         raise UsageError(f"--duration must be > 0, got {duration_s}")
-    if autopilot != "px4" and px4_bin is not None and click.get_current_context().get_parameter_source(
-            "px4_bin") == click.core.ParameterSource.COMMANDLINE:
+    if (
+        autopilot != "px4"
+        and px4_bin is not None
+        and click.get_current_context().get_parameter_source("px4_bin") == click.core.ParameterSource.COMMANDLINE
+    ):
         raise UsageError("--px4-bin only applies to --autopilot px4")
     if can_log is not None and not can:
         raise UsageError("--can-log needs --can")
@@ -108,11 +198,23 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
         sc = load_scenario(scenario)
         world = {"objects": sc.scene_objects(), "fixtures": sc.scene_fixtures(), "sensors": sc.sensors}
         vehicle = sc.apply_to(vehicle)  # the plant's gripper (the flight stack needs none of it)
-    options = RunOptions(autopilot=autopilot, out_dir=out_dir, instance=instance, speed=speed,
-                         duration_s=duration_s, px4_bin=px4_bin, seed=seed, variant=variant,
-                         lockstep=LockstepConfig(connect_timeout_s=peer_timeout_s),
-                         vehicle_path=obj.vehicle_path, record=record_target(record_path, spawn, web),
-                         can=can, can_log=can_log, lockstep_cpu=cpu_policy, **world)
+    options = RunOptions(
+        autopilot=autopilot,
+        out_dir=out_dir,
+        instance=instance,
+        speed=speed,
+        duration_s=duration_s,
+        px4_bin=px4_bin,
+        seed=seed,
+        variant=variant,
+        lockstep=LockstepConfig(connect_timeout_s=peer_timeout_s),
+        vehicle_path=obj.vehicle_path,
+        record=record_target(record_path, spawn, web),
+        can=can,
+        can_log=can_log,
+        lockstep_cpu=cpu_policy,
+        **world,
+    )
 
     def echo_to_terminal(log: logging.Logger) -> None:
         h = logging.StreamHandler()
@@ -124,8 +226,12 @@ def run(obj, autopilot: str, variant: str, px4_bin: Path | None, instance: int, 
     with sigterm_as_interrupt():  # SIGTERM ends the run like Ctrl-C: summary and recording complete
         summary = run_session(options, vehicle, on_log=echo_to_terminal)
     if summary.ended_by == "no_peer":
-        raise click.ClickException(f"no flight stack connected to 127.0.0.1:{summary.port} within "
-                                   f"{peer_timeout_s:g} s (summary in {out_dir / 'summary.json'})")
-    click.echo(f"{out_dir / 'summary.json'}: sim {summary.sim_time_s:.2f} s in {summary.wall_time_s:.2f} s "
-               f"({summary.real_time_factor:.1f}x), {summary.lockstep_timeouts} lockstep timeouts, "
-               f"{summary.reconnects} reconnects, ended by {summary.ended_by}")
+        raise click.ClickException(
+            f"no flight stack connected to 127.0.0.1:{summary.port} within "
+            f"{peer_timeout_s:g} s (summary in {out_dir / 'summary.json'})"
+        )
+    click.echo(
+        f"{out_dir / 'summary.json'}: sim {summary.sim_time_s:.2f} s in {summary.wall_time_s:.2f} s "
+        f"({summary.real_time_factor:.1f}x), {summary.lockstep_timeouts} lockstep timeouts, "
+        f"{summary.reconnects} reconnects, ended by {summary.ended_by}"
+    )

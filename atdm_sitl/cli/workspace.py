@@ -9,21 +9,50 @@ import click
 
 
 @click.command()
-@click.option("--case", type=click.Choice(["hover", "yaw", "yaw-vertical"]), required=True,
-              help="hover: UAV still; yaw: plus free yaw; yaw-vertical: plus vertical motion.")
-@click.option("-o", "--output", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
-              metavar="DIR", help="Directory for workspace_<case>.npz/.ply/.png.")
-@click.option("--samples", type=click.IntRange(min=16), default=2**17, show_default=True,
-              help="Joint-space samples (rounded up to a power of two for the Sobol' sequence).")
+@click.option(
+    "--case",
+    type=click.Choice(["hover", "yaw", "yaw-vertical"]),
+    required=True,
+    help="hover: UAV still; yaw: plus free yaw; yaw-vertical: plus vertical motion.",
+)
+@click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    metavar="DIR",
+    help="Directory for workspace_<case>.npz/.ply/.png.",
+)
+@click.option(
+    "--samples",
+    type=click.IntRange(min=16),
+    default=2**17,
+    show_default=True,
+    help="Joint-space samples (rounded up to a power of two for the Sobol' sequence).",
+)
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the sampling Generator.")
-@click.option("--vertical-m", "vertical_m", type=click.FloatRange(min=0), default=0.5, show_default=True,
-              help="Vertical half range of the UAV for case yaw-vertical (m).")
-@click.option("--alpha-m", "alpha_m", type=click.FloatRange(min=0, min_open=True), default=0.02,
-              show_default=True, help="Alpha-shape resolution for the volume (m).")
+@click.option(
+    "--vertical-m",
+    "vertical_m",
+    type=click.FloatRange(min=0),
+    default=0.5,
+    show_default=True,
+    help="Vertical half range of the UAV for case yaw-vertical (m).",
+)
+@click.option(
+    "--alpha-m",
+    "alpha_m",
+    type=click.FloatRange(min=0, min_open=True),
+    default=0.02,
+    show_default=True,
+    help="Alpha-shape resolution for the volume (m).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
 @click.pass_obj
-def workspace(obj, case: str, out_dir: Path, samples: int, seed: int, vertical_m: float, alpha_m: float,
-              as_json: bool) -> None:
+def workspace(
+    obj, case: str, out_dir: Path, samples: int, seed: int, vertical_m: float, alpha_m: float, as_json: bool
+) -> None:
     """Sample the reachable end-effector set, write the cloud (NPZ, PLY) and a plot, print its size.
 
     Positions are in the frame of the UAV's initial hover pose (body FLU, origin at the UAV COM).
@@ -43,14 +72,27 @@ def workspace(obj, case: str, out_dir: Path, samples: int, seed: int, vertical_m
     write_ply(ws.points_m, files["ply"], f"ATDM workspace case {case}, frame H (hover pose, FLU), seed {seed}")
     plot(ws, files["png"], rng)
     if as_json:
-        click.echo(json.dumps({
-            "case": case, "points": int(len(ws.points_m)), "volume_m3": ws.volume_m3,
-            "bbox_m": {"min": list(ws.bbox_min_m), "max": list(ws.bbox_max_m)},
-            "method": ws.method, "seed": seed, "files": {k: str(v) for k, v in files.items()}}))
+        click.echo(
+            json.dumps(
+                {
+                    "case": case,
+                    "points": int(len(ws.points_m)),
+                    "volume_m3": ws.volume_m3,
+                    "bbox_m": {"min": list(ws.bbox_min_m), "max": list(ws.bbox_max_m)},
+                    "method": ws.method,
+                    "seed": seed,
+                    "files": {k: str(v) for k, v in files.items()},
+                }
+            )
+        )
         return
     click.echo(f"case {case}: {len(ws.points_m)} points")
-    click.echo("bbox_m: min " + " ".join(f"{v:+.3f}" for v in ws.bbox_min_m)
-               + "  max " + " ".join(f"{v:+.3f}" for v in ws.bbox_max_m))
+    click.echo(
+        "bbox_m: min "
+        + " ".join(f"{v:+.3f}" for v in ws.bbox_min_m)
+        + "  max "
+        + " ".join(f"{v:+.3f}" for v in ws.bbox_max_m)
+    )
     click.echo(f"volume_m3: {ws.volume_m3:.5f}  ({ws.method})")
     for v in files.values():
         click.echo(f"wrote {v}")

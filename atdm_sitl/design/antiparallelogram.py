@@ -53,8 +53,9 @@ _FIT_POINTS = 2001
 _REPORT_POINTS = 20001
 
 
-def ellipse_polar_radius_mm(t_rad: float | np.ndarray, h_mm: float, l_mm: float, w_mm: float,
-                            branch: int = +1) -> np.ndarray:
+def ellipse_polar_radius_mm(
+    t_rad: float | np.ndarray, h_mm: float, l_mm: float, w_mm: float, branch: int = +1
+) -> np.ndarray:
     """r_e(t): distance from the origin to the centrode ellipse in direction t (from +y); NaN if none."""
     t = np.asarray(t_rad, dtype=float)
     b2 = l_mm**2 - 4 * w_mm**2
@@ -108,6 +109,7 @@ def four_bar_pose(alpha_rad: float, h_mm: float, l_mm: float, w_mm: float) -> Fo
 
 def crossing_point_mm(rolling_angle_rad: float, h_mm: float, l_mm: float, w_mm: float) -> FourBarPose:
     """Solve the four-bar for a rolling angle in (-pi, pi) (the rolling angle grows with alpha)."""
+
     def residual(alpha: float) -> float:
         return four_bar_pose(alpha, h_mm, l_mm, w_mm).rolling_angle_rad - rolling_angle_rad
 
@@ -147,8 +149,9 @@ def initial_guess(r_c_mm: float, w_mm: float) -> tuple[float, float]:
     return h, 2 * math.sqrt(b * b + w_mm * w_mm)
 
 
-def fit(r_c_mm: float, w_mm: float, *, objective: Objective = "l1",
-        arc_half_angle_rad: float = math.pi / 4) -> AntiparallelogramFit:
+def fit(
+    r_c_mm: float, w_mm: float, *, objective: Objective = "l1", arc_half_angle_rad: float = math.pi / 4
+) -> AntiparallelogramFit:
     """Choose h and l so the centrode arc |t| < arc_half_angle best matches the circle r_c."""
     h0, l0 = initial_guess(r_c_mm, w_mm)
     t_fit = np.linspace(-arc_half_angle_rad, arc_half_angle_rad, _FIT_POINTS)
@@ -164,19 +167,28 @@ def fit(r_c_mm: float, w_mm: float, *, objective: Objective = "l1",
             return float(np.abs(err).max())
         return float(np.trapezoid(np.abs(err), t_fit))
 
-    res = optimize.minimize(cost, np.array([h0, l0]), method="Nelder-Mead",
-                            options={"xatol": 1e-10, "fatol": 1e-15, "maxiter": 20000})
+    res = optimize.minimize(
+        cost, np.array([h0, l0]), method="Nelder-Mead", options={"xatol": 1e-10, "fatol": 1e-15, "maxiter": 20000}
+    )
     h, l = float(res.x[0]), float(res.x[1])
     t = np.linspace(-arc_half_angle_rad, arc_half_angle_rad, _REPORT_POINTS)
     err = ellipse_polar_radius_mm(t, h, l, w_mm) - r_c_mm
     limits = tuple(float(math.atan2(*crossing_point_mm(s * math.pi / 2, h, l, w_mm).p_mm)) for s in (-1, 1))
     used = np.abs(t) <= max(abs(a) for a in limits)
     return AntiparallelogramFit(
-        circle_radius_mm=r_c_mm, half_width_mm=w_mm, objective=objective, h_mm=h, l_mm=l,
-        arc_half_angle_rad=arc_half_angle_rad, max_error_mm=float(np.abs(err).max()),
+        circle_radius_mm=r_c_mm,
+        half_width_mm=w_mm,
+        objective=objective,
+        h_mm=h,
+        l_mm=l,
+        arc_half_angle_rad=arc_half_angle_rad,
+        max_error_mm=float(np.abs(err).max()),
         mean_abs_error_mm=float(np.trapezoid(np.abs(err), t) / (2 * arc_half_angle_rad)),
-        t_rad=t, error_mm=err, arc_at_rolling_limits_rad=(limits[0], limits[1]),
-        max_error_rolling_range_mm=float(np.abs(err[used]).max()))
+        t_rad=t,
+        error_mm=err,
+        arc_at_rolling_limits_rad=(limits[0], limits[1]),
+        max_error_rolling_range_mm=float(np.abs(err[used]).max()),
+    )
 
 
 def plot_error(fits: list[AntiparallelogramFit], path) -> None:
@@ -189,8 +201,11 @@ def plot_error(fits: list[AntiparallelogramFit], path) -> None:
     fig = Figure(figsize=(7, 4), layout="constrained")
     ax = fig.add_subplot()
     for f in fits:
-        ax.plot(np.degrees(f.t_rad), f.error_mm * 1e3,
-                label=f"{f.objective}: h = {f.h_mm:.3f} mm, l = {f.l_mm:.3f} mm, max |e| = {f.max_error_mm:.4f} mm")
+        ax.plot(
+            np.degrees(f.t_rad),
+            f.error_mm * 1e3,
+            label=f"{f.objective}: h = {f.h_mm:.3f} mm, l = {f.l_mm:.3f} mm, max |e| = {f.max_error_mm:.4f} mm",
+        )
     ax.axhline(0.0, color="0.5", lw=0.8)
     ax.set_xlabel("polar angle t about the circle centre [deg]")
     ax.set_ylabel("r_e(t) - r_c [um]")

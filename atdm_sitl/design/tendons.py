@@ -110,8 +110,9 @@ def elbow_moment_arm_m(theta_rad: ArrayLike, tendon: ElbowTendonConfig) -> Array
     return geo.elbow_path_partial_m(geo.elbow_factor_m(tendon), _half(theta_rad)) / 2
 
 
-def elbow_tendon_stiffnesses_n_m(theta_rad: ArrayLike, tendon: ElbowTendonConfig,
-                                 k_cable_n_m: float) -> tuple[ArrayLike, ArrayLike]:
+def elbow_tendon_stiffnesses_n_m(
+    theta_rad: ArrayLike, tendon: ElbowTendonConfig, k_cable_n_m: float
+) -> tuple[ArrayLike, ArrayLike]:
     """Axial stiffness (k_ago, k_ant) of the two elbow tendons at elbow angle theta.
 
     Inversely proportional to each tendon's in-joint length and equal to ``k_cable_n_m`` at theta = 0
@@ -122,8 +123,9 @@ def elbow_tendon_stiffnesses_n_m(theta_rad: ArrayLike, tendon: ElbowTendonConfig
     return k_cable_n_m * l_0 / l_ago, k_cable_n_m * l_0 / l_ant
 
 
-def wrist_tendon_length_changes_m(phi_rad: ArrayLike, theta_rad: ArrayLike,
-                                  tendon: WristTendonConfig) -> tuple[ArrayLike, ArrayLike]:
+def wrist_tendon_length_changes_m(
+    phi_rad: ArrayLike, theta_rad: ArrayLike, tendon: WristTendonConfig
+) -> tuple[ArrayLike, ArrayLike]:
     """(dL_pitch, dL_yaw): length change of the pitch and yaw tendons for bend (phi, theta).
 
     ``dL_pitch = 2 N_w w cos(phi) sin(theta/2)``, ``dL_yaw = 2 N_w w sin(phi) sin(theta/2)`` (reference §5;
@@ -132,14 +134,14 @@ def wrist_tendon_length_changes_m(phi_rad: ArrayLike, theta_rad: ArrayLike,
     by dL.
     """
     phi = np.asarray(phi_rad, dtype=float)
-    return geo.wrist_path_changes_m(geo.wrist_factor_m(tendon), float(phi) if phi.ndim == 0 else phi,
-                                    _half(theta_rad))
+    return geo.wrist_path_changes_m(geo.wrist_factor_m(tendon), float(phi) if phi.ndim == 0 else phi, _half(theta_rad))
 
 
 def wrist_tendon_jacobian_m(phi_rad: float, theta_rad: float, tendon: WristTendonConfig) -> np.ndarray:
     """d(dL_pitch, dL_yaw) / d(phi, theta) (2x2, rows pitch/yaw, columns phi/theta)."""
-    dp_d2, dp_d3, dy_d2, dy_d3 = geo.wrist_path_partials_m(geo.wrist_factor_m(tendon), float(phi_rad),
-                                                           float(theta_rad) / 2)
+    dp_d2, dp_d3, dy_d2, dy_d3 = geo.wrist_path_partials_m(
+        geo.wrist_factor_m(tendon), float(phi_rad), float(theta_rad) / 2
+    )
     return np.array([[dp_d2, dp_d3 / 2], [dy_d2, dy_d3 / 2]])  # d/dtheta = (1/2) d/dth3
 
 
@@ -186,13 +188,22 @@ def elbow_torque_n_m(theta_rad: ArrayLike, delta_tension_n: float, tendon: Elbow
     return elbow_moment_arm_m(theta_rad, tendon) * delta_tension_n
 
 
-def wrist_torque_n_m(phi_rad: ArrayLike, theta_rad: ArrayLike, delta_tension_pitch_n: float,
-                     delta_tension_yaw_n: float, tendon: WristTendonConfig) -> ArrayLike:
+def wrist_torque_n_m(
+    phi_rad: ArrayLike,
+    theta_rad: ArrayLike,
+    delta_tension_pitch_n: float,
+    delta_tension_yaw_n: float,
+    tendon: WristTendonConfig,
+) -> ArrayLike:
     """tau_wrist2 = N_w w cos(theta/2) (dT_pitch |sin phi| + dT_yaw |cos phi|), as the reference prints it."""
     phi = np.asarray(phi_rad, dtype=float)
     theta = np.asarray(theta_rad, dtype=float)
-    return tendon.windings * tendon.offset_m * np.cos(theta / 2) * (
-        delta_tension_pitch_n * np.abs(np.sin(phi)) + delta_tension_yaw_n * np.abs(np.cos(phi)))
+    return (
+        tendon.windings
+        * tendon.offset_m
+        * np.cos(theta / 2)
+        * (delta_tension_pitch_n * np.abs(np.sin(phi)) + delta_tension_yaw_n * np.abs(np.cos(phi)))
+    )
 
 
 def roll_torque_n_m(delta_tension_n: float, tendon: RollTendonConfig) -> float:
@@ -299,25 +310,35 @@ def motor_ratings(vehicle: VehicleConfig, role: str) -> dict[RatingLevel, MotorR
     """
     kind = vehicle.actuator(role).kind
     if kind == "qdd_ne30_36":
-        return {"peak": MotorRating(role, kind, "peak", vehicle.qdd.peak_torque_n_m),
-                "rated": MotorRating(role, kind, "rated", vehicle.qdd.rated_torque_n_m)}
+        return {
+            "peak": MotorRating(role, kind, "peak", vehicle.qdd.peak_torque_n_m),
+            "rated": MotorRating(role, kind, "rated", vehicle.qdd.rated_torque_n_m),
+        }
     return {"peak": MotorRating(role, kind, "peak", vehicle.xm430.stall_torque_n_m)}
 
 
-def _limit(vehicle: VehicleConfig, level: RatingLevel, motor_torque_n_m: float, capstan_radius_m: float,
-           torque_of_dt) -> TorqueLimit:
+def _limit(
+    vehicle: VehicleConfig, level: RatingLevel, motor_torque_n_m: float, capstan_radius_m: float, torque_of_dt
+) -> TorqueLimit:
     cable = vehicle.cable
     motor_dt = motor_torque_n_m / capstan_radius_m
     cable_dt = max_delta_tension_n(cable.working_load_n, cable.pretension_n)
     dt = min(motor_dt, cable_dt)
     t_min, t_max = torque_of_dt(dt)
     ago, ant = antagonistic_tensions_n(dt, cable.pretension_n)
-    return TorqueLimit(level=level, motor_torque_n_m=motor_torque_n_m, motor_delta_tension_n=motor_dt,
-                       cable_delta_tension_n=cable_dt, delta_tension_n=dt,
-                       limited_by="cable" if cable_dt <= motor_dt else "motor",
-                       torque_min_n_m=float(t_min), torque_max_n_m=float(t_max),
-                       agonist_tension_n=ago, antagonist_tension_n=ant,
-                       breaking_safety_factor=cable.breaking_load_n / ago)
+    return TorqueLimit(
+        level=level,
+        motor_torque_n_m=motor_torque_n_m,
+        motor_delta_tension_n=motor_dt,
+        cable_delta_tension_n=cable_dt,
+        delta_tension_n=dt,
+        limited_by="cable" if cable_dt <= motor_dt else "motor",
+        torque_min_n_m=float(t_min),
+        torque_max_n_m=float(t_max),
+        agonist_tension_n=ago,
+        antagonist_tension_n=ant,
+        breaking_safety_factor=cable.breaking_load_n / ago,
+    )
 
 
 def _grid(lo: float, hi: float, points: int) -> np.ndarray:
@@ -342,18 +363,31 @@ def analyse(vehicle: VehicleConfig, *, points: int = 9) -> TransmissionAnalysis:
         def torque(dt: float) -> tuple[float, float]:
             tau = elbow_torque_n_m(elbow_theta, dt, cfg)
             return tau.min(), tau.max()
+
         return JointTransmission(
-            "elbow", cfg.windings, cfg.capstan_radius_m, k_e, tuple(elbow_theta.tolist()),
+            "elbow",
+            cfg.windings,
+            cfg.capstan_radius_m,
+            k_e,
+            tuple(elbow_theta.tolist()),
             tuple(elbow_stiffness_n_m_rad(elbow_theta, cfg, k_e).tolist()),
-            tuple(_limit(vehicle, lv, m.torque_n_m, cfg.capstan_radius_m, torque) for lv, m in elbow_motor.items()))
+            tuple(_limit(vehicle, lv, m.torque_n_m, cfg.capstan_radius_m, torque) for lv, m in elbow_motor.items()),
+        )
 
     out.append(JointComparison(elbow(t.elbow), elbow(dataclasses.replace(t.elbow, windings=1)), ("elbow",)))
 
     # Wrist: pitch and yaw motors each drive one antagonistic pair. The torque about the bending
     # direction depends on phi through |sin phi| and |cos phi|; min/max over the phi and theta ranges.
     phi_range, _ = wrist_bend(np.linspace(lo[1], hi[1], 4 * points + 1), 0.0)
-    phi_range = np.unique(np.concatenate([phi_range, [0.0] if lo[1] < 0 < hi[1] else [],
-                                          [p for p in (-math.pi / 4, math.pi / 4) if lo[1] <= p <= hi[1]]]))
+    phi_range = np.unique(
+        np.concatenate(
+            [
+                phi_range,
+                [0.0] if lo[1] < 0 < hi[1] else [],
+                [p for p in (-math.pi / 4, math.pi / 4) if lo[1] <= p <= hi[1]],
+            ]
+        )
+    )
     _, wrist_theta = wrist_bend(0.0, _grid(lo[2], hi[2], points))
     k_w = cable_stiffness_n_m(vehicle, "wrist")
     pitch, yaw = motor_ratings(vehicle, "wrist_pitch"), motor_ratings(vehicle, "wrist_yaw")
@@ -370,14 +404,22 @@ def analyse(vehicle: VehicleConfig, *, points: int = 9) -> TransmissionAnalysis:
                 p, th = np.meshgrid(phi_range, wrist_theta)
                 tau = wrist_torque_n_m(p, th, dt_pitch, dt_yaw, cfg)
                 return tau.min(), tau.max()
+
             # Reported for the pitch motor; the yaw motor's dT enters the torque through dt_yaw.
             limits.append(_limit(vehicle, level, pitch[level].torque_n_m, cfg.capstan_radius_m, torque))
         return JointTransmission(
-            "wrist", cfg.windings, cfg.capstan_radius_m, k_w, tuple(wrist_theta.tolist()),
-            tuple(wrist_stiffness_n_m_rad(wrist_theta, cfg, k_w).tolist()), tuple(limits))
+            "wrist",
+            cfg.windings,
+            cfg.capstan_radius_m,
+            k_w,
+            tuple(wrist_theta.tolist()),
+            tuple(wrist_stiffness_n_m_rad(wrist_theta, cfg, k_w).tolist()),
+            tuple(limits),
+        )
 
-    out.append(JointComparison(wrist(t.wrist), wrist(dataclasses.replace(t.wrist, windings=1)),
-                               ("wrist_pitch", "wrist_yaw")))
+    out.append(
+        JointComparison(wrist(t.wrist), wrist(dataclasses.replace(t.wrist, windings=1)), ("wrist_pitch", "wrist_yaw"))
+    )
 
     # Roll: the motor's capstan (R_capstan) pulls the tendon that turns the roll capstan (R_roll),
     # which drives the joint through the planetary stage N_r. Stiffness is the same at every angle.
@@ -389,15 +431,27 @@ def analyse(vehicle: VehicleConfig, *, points: int = 9) -> TransmissionAnalysis:
         def torque(dt: float) -> tuple[float, float]:
             tau = roll_torque_n_m(dt, cfg)
             return tau, tau
+
         k = roll_stiffness_n_m_rad(cfg, k_r)
         return JointTransmission(
-            "roll", cfg.planetary_ratio, cfg.drive_capstan_radius_m, k_r, tuple(roll_theta.tolist()),
+            "roll",
+            cfg.planetary_ratio,
+            cfg.drive_capstan_radius_m,
+            k_r,
+            tuple(roll_theta.tolist()),
             (k,) * len(roll_theta),
-            tuple(_limit(vehicle, lv, m.torque_n_m, cfg.drive_capstan_radius_m, torque) for lv, m in roll_motor.items()))
+            tuple(
+                _limit(vehicle, lv, m.torque_n_m, cfg.drive_capstan_radius_m, torque) for lv, m in roll_motor.items()
+            ),
+        )
 
     out.append(JointComparison(roll(t.roll), roll(dataclasses.replace(t.roll, planetary_ratio=1)), ("wrist_roll",)))
 
     c = vehicle.cable
-    return TransmissionAnalysis(breaking_load_n=c.breaking_load_n, max_tension_n=c.working_load_n,
-                                pretension_n=c.pretension_n, axial_rigidity_n=c.axial_rigidity_n,
-                                joints=tuple(out))
+    return TransmissionAnalysis(
+        breaking_load_n=c.breaking_load_n,
+        max_tension_n=c.working_load_n,
+        pretension_n=c.pretension_n,
+        axial_rigidity_n=c.axial_rigidity_n,
+        joints=tuple(out),
+    )

@@ -137,8 +137,11 @@ def alpha_shape_volume_3d_m3(points_m: np.ndarray, alpha_m: float) -> float:
     a, b, c = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0], x[:, 3] - x[:, 0]
     det = np.einsum("ij,ij->i", a, np.cross(b, c))  # 6 x signed volume
     # Circumcentre offset from vertex 0: (|a|^2 b x c + |b|^2 c x a + |c|^2 a x b) / (2 det).
-    num = (np.sum(a * a, 1)[:, None] * np.cross(b, c) + np.sum(b * b, 1)[:, None] * np.cross(c, a)
-           + np.sum(c * c, 1)[:, None] * np.cross(a, b))
+    num = (
+        np.sum(a * a, 1)[:, None] * np.cross(b, c)
+        + np.sum(b * b, 1)[:, None] * np.cross(c, a)
+        + np.sum(c * c, 1)[:, None] * np.cross(a, b)
+    )
     keep = np.linalg.norm(num, axis=1) < alpha_m * np.abs(2 * det)  # no division: flat tetrahedra drop out
     return float(np.abs(det[keep]).sum() / 6)
 
@@ -150,8 +153,9 @@ def alpha_shape_triangles_2d(points: np.ndarray, alpha_m: float) -> np.ndarray:
     a, b, c = x[:, 1] - x[:, 0], x[:, 2] - x[:, 0], x[:, 2] - x[:, 1]
     cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]  # 2 x signed area
     # R = |a| |b| |c| / (4 area) = |a| |b| |c| / (2 |cross|).
-    keep = (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1) * np.linalg.norm(c, axis=1)
-            < alpha_m * 2 * np.abs(cross))
+    keep = np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1) * np.linalg.norm(c, axis=1) < alpha_m * 2 * np.abs(
+        cross
+    )
     return x[keep]
 
 
@@ -215,8 +219,16 @@ def study(arm: ArmConfig, spec: WorkspaceSpec, rng: np.random.Generator) -> Work
     n = len(hover)
     if spec.case == "hover":
         volume = alpha_shape_volume_3d_m3(hover, spec.alpha_m)
-        return Workspace(spec, th, hover, hover, volume, tuple(hover.min(0)), tuple(hover.max(0)),
-                         f"3-D alpha shape, alpha = {spec.alpha_m:g} m, {n} Sobol' samples")
+        return Workspace(
+            spec,
+            th,
+            hover,
+            hover,
+            volume,
+            tuple(hover.min(0)),
+            tuple(hover.max(0)),
+            f"3-D alpha shape, alpha = {spec.alpha_m:g} m, {n} Sobol' samples",
+        )
 
     psi = rng.uniform(-math.pi, math.pi, n)
     c, s = np.cos(psi), np.sin(psi)
@@ -228,8 +240,10 @@ def study(arm: ArmConfig, spec: WorkspaceSpec, rng: np.random.Generator) -> Work
     triangles = alpha_shape_triangles_2d(meridian, spec.alpha_m)
     if v > 0:
         volume = revolved_swept_volume_m3(triangles, v, spec.column_m)
-        method = (f"meridian 2-D alpha shape (alpha = {spec.alpha_m:g} m) swept +/- {v:g} m along z and "
-                  f"revolved, rho columns of {spec.column_m:g} m, {n} Sobol' samples")
+        method = (
+            f"meridian 2-D alpha shape (alpha = {spec.alpha_m:g} m) swept +/- {v:g} m along z and "
+            f"revolved, rho columns of {spec.column_m:g} m, {n} Sobol' samples"
+        )
     else:
         volume = revolved_volume_m3(triangles)
         method = f"meridian 2-D alpha shape (alpha = {spec.alpha_m:g} m) revolved (Pappus), {n} Sobol' samples"
@@ -246,17 +260,25 @@ def study(arm: ArmConfig, spec: WorkspaceSpec, rng: np.random.Generator) -> Work
 
 
 def write_npz(ws: Workspace, path: Path) -> None:
-    np.savez_compressed(path, points_m=ws.points_m, hover_points_m=ws.hover_points_m,
-                        joint_angles_rad=ws.joint_angles_rad, volume_m3=ws.volume_m3,
-                        bbox_min_m=np.array(ws.bbox_min_m), bbox_max_m=np.array(ws.bbox_max_m))
+    np.savez_compressed(
+        path,
+        points_m=ws.points_m,
+        hover_points_m=ws.hover_points_m,
+        joint_angles_rad=ws.joint_angles_rad,
+        volume_m3=ws.volume_m3,
+        bbox_min_m=np.array(ws.bbox_min_m),
+        bbox_max_m=np.array(ws.bbox_max_m),
+    )
 
 
 def write_ply(points_m: np.ndarray, path: Path, comment: str) -> None:
     """ASCII PLY point cloud (x, y, z in metres, frame H)."""
-    header = ("ply\nformat ascii 1.0\n"
-              f"comment {comment}\n"
-              f"element vertex {len(points_m)}\n"
-              "property float x\nproperty float y\nproperty float z\nend_header\n")
+    header = (
+        "ply\nformat ascii 1.0\n"
+        f"comment {comment}\n"
+        f"element vertex {len(points_m)}\n"
+        "property float x\nproperty float y\nproperty float z\nend_header\n"
+    )
     with open(path, "w", encoding="ascii") as f:
         f.write(header)
         np.savetxt(f, points_m, fmt="%.6f")
@@ -273,8 +295,11 @@ def plot(ws: Workspace, path: Path, rng: np.random.Generator, max_points: int = 
     if len(pts) > max_points:
         pts = pts[rng.choice(len(pts), max_points, replace=False)]
     fig = Figure(figsize=(13, 4.6), layout="constrained")
-    views = (("x forward [m]", 0, "z up [m]", 2, "side"), ("y left [m]", 1, "z up [m]", 2, "front"),
-             ("x forward [m]", 0, "y left [m]", 1, "top"))
+    views = (
+        ("x forward [m]", 0, "z up [m]", 2, "side"),
+        ("y left [m]", 1, "z up [m]", 2, "front"),
+        ("x forward [m]", 0, "y left [m]", 1, "top"),
+    )
     for k, (xl, i, yl, j, name) in enumerate(views):
         ax = fig.add_subplot(1, 3, k + 1)
         ax.scatter(pts[:, i], pts[:, j], s=0.2, alpha=0.25, color="tab:blue", rasterized=True)
@@ -284,6 +309,8 @@ def plot(ws: Workspace, path: Path, rng: np.random.Generator, max_points: int = 
         ax.set_title(f"{name} view")
         ax.set_aspect("equal")
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f"ATDM end-effector workspace, case {ws.spec.case}: {len(ws.points_m)} points, "
-                 f"volume {ws.volume_m3:.4f} m^3 (frame H: hover pose, FLU, + = UAV COM)")
+    fig.suptitle(
+        f"ATDM end-effector workspace, case {ws.spec.case}: {len(ws.points_m)} points, "
+        f"volume {ws.volume_m3:.4f} m^3 (frame H: hover pose, FLU, + = UAV COM)"
+    )
     fig.savefig(path, dpi=110)

@@ -14,8 +14,16 @@ from dataclasses import dataclass, field
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import development as mavlink
 
-__all__ = ["mavlink", "MavCodec", "CodecStats", "FrameSpec", "FastDecoder", "pack_frame", "frame_of_payload",
-           "frame_spec"]
+__all__ = [
+    "CodecStats",
+    "FastDecoder",
+    "FrameSpec",
+    "MavCodec",
+    "frame_of_payload",
+    "frame_spec",
+    "mavlink",
+    "pack_frame",
+]
 
 #: MAVLink 2 framing (mavlink.io/en/guide/serialization.html): magic 0xFD, payload length,
 #: incompat flags, compat flags, seq, sysid, compid, 24-bit message id, payload, CRC-16/MCRF4XX
@@ -60,8 +68,12 @@ def frame_of_payload(spec: FrameSpec, seq: int, system_id: int, component_id: in
     Like pymavlink (and the C library) the payload's trailing zero bytes are cut, keeping at least one.
     """
     payload = payload.rstrip(b"\0") or b"\0"
-    body = _HEADER_V2.pack(MAGIC_V2, len(payload), 0, 0, seq, system_id, component_id, spec.msg_id & 0xFFFF,
-                           spec.msg_id >> 16) + payload
+    body = (
+        _HEADER_V2.pack(
+            MAGIC_V2, len(payload), 0, 0, seq, system_id, component_id, spec.msg_id & 0xFFFF, spec.msg_id >> 16
+        )
+        + payload
+    )
     crc = mcrf4xx(spec.crc_extra_byte, mcrf4xx(memoryview(body)[1:]))
     return body + _CRC.pack(crc)
 
@@ -97,8 +109,9 @@ class MavCodec:
     CRC failures are counted in :attr:`stats`, never raised: a byte stream from a peer is untrusted.
     """
 
-    def __init__(self, system_id: int, component_id: int, *, fast: tuple[FastDecoder, ...] = (),
-                 skip: tuple[FrameSpec, ...] = ()) -> None:
+    def __init__(
+        self, system_id: int, component_id: int, *, fast: tuple[FastDecoder, ...] = (), skip: tuple[FrameSpec, ...] = ()
+    ) -> None:
         """``fast``: ids decoded by hand (see :class:`FastDecoder`). ``skip``: ids whose frames are
         CRC-checked, counted and dropped without decoding (on the fast path, i.e. whole unsigned
         MAVLink 2 frames while no partial frame is pending; otherwise pymavlink returns them)."""
@@ -154,7 +167,7 @@ class MavCodec:
             if decoder is None or stop + 2 > end or n > decoder.spec.payload.size:
                 break
             spec = decoder.spec
-            crc = mcrf4xx(spec.crc_extra_byte, mcrf4xx(view[i + 1:stop]))
+            crc = mcrf4xx(spec.crc_extra_byte, mcrf4xx(view[i + 1 : stop]))
             if crc != data[stop] | data[stop + 1] << 8:
                 break
             if decoder.build is not None:  # None: a skipped id
@@ -162,7 +175,7 @@ class MavCodec:
                 if n == layout.size:
                     values = layout.unpack_from(data, i + HEADER_LEN_V2)
                 else:  # MAVLink 2 cut trailing zeros: put them back
-                    values = layout.unpack(bytes(view[i + HEADER_LEN_V2:stop]) + bytes(layout.size - n))
+                    values = layout.unpack(bytes(view[i + HEADER_LEN_V2 : stop]) + bytes(layout.size - n))
                 out.append(decoder.build(values))
             self.stats.messages_in += 1
             self.stats.by_type_in[spec.name] = self.stats.by_type_in.get(spec.name, 0) + 1

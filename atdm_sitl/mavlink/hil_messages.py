@@ -73,17 +73,46 @@ def hil_sensor_values(frame: SensorFrame, sensor_id: int = 0) -> tuple:
         abs_pressure = float(frame.baro.pressure_hpa)
         pressure_alt = float(frame.baro.pressure_altitude_m)
         temperature = float(frame.baro.temperature_degc)
-    return (int(frame.time_us), xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag,
-            abs_pressure, 0.0, pressure_alt, temperature, fields, sensor_id)
+    return (
+        int(frame.time_us),
+        xacc,
+        yacc,
+        zacc,
+        xgyro,
+        ygyro,
+        zgyro,
+        xmag,
+        ymag,
+        zmag,
+        abs_pressure,
+        0.0,
+        pressure_alt,
+        temperature,
+        fields,
+        sensor_id,
+    )
 
 
 def hil_sensor(frame: SensorFrame, sensor_id: int = 0) -> mavlink.MAVLink_hil_sensor_message:
     """HIL_SENSOR for one tick as a pymavlink message (same values as :func:`hil_sensor_values`)."""
     v = hil_sensor_values(frame, sensor_id)
     return mavlink.MAVLink_hil_sensor_message(
-        time_usec=v[0], xacc=v[1], yacc=v[2], zacc=v[3], xgyro=v[4], ygyro=v[5], zgyro=v[6],
-        xmag=v[7], ymag=v[8], zmag=v[9], abs_pressure=v[10], diff_pressure=v[11], pressure_alt=v[12],
-        temperature=v[13], fields_updated=v[14], id=v[15],
+        time_usec=v[0],
+        xacc=v[1],
+        yacc=v[2],
+        zacc=v[3],
+        xgyro=v[4],
+        ygyro=v[5],
+        zgyro=v[6],
+        xmag=v[7],
+        ymag=v[8],
+        zmag=v[9],
+        abs_pressure=v[10],
+        diff_pressure=v[11],
+        pressure_alt=v[12],
+        temperature=v[13],
+        fields_updated=v[14],
+        id=v[15],
     )
 
 
@@ -99,19 +128,45 @@ def hil_gps_values(sample: GpsSample, gps_id: int = 0) -> tuple:
     vn, ve, vd = np.asarray(sample.velocity_ned_m_s, dtype=float).tolist()
     ground_speed = math.hypot(vn, ve)
     cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
-    return (int(sample.time_us), int(round(sample.lat_deg * 1e7)), int(round(sample.lon_deg * 1e7)),
-            int(round(sample.alt_m * 1000.0)), min(65534, max(1, int(round(sample.eph_m * 100.0)))),
-            min(65534, max(1, int(round(sample.epv_m * 100.0)))), min(65534, int(round(ground_speed * 100.0))),
-            _clip_int(vn * 100.0), _clip_int(ve * 100.0), _clip_int(vd * 100.0), cog_cdeg, int(sample.fix_type),
-            int(sample.satellites_visible), gps_id, 0)
+    return (
+        int(sample.time_us),
+        int(round(sample.lat_deg * 1e7)),
+        int(round(sample.lon_deg * 1e7)),
+        int(round(sample.alt_m * 1000.0)),
+        min(65534, max(1, int(round(sample.eph_m * 100.0)))),
+        min(65534, max(1, int(round(sample.epv_m * 100.0)))),
+        min(65534, int(round(ground_speed * 100.0))),
+        _clip_int(vn * 100.0),
+        _clip_int(ve * 100.0),
+        _clip_int(vd * 100.0),
+        cog_cdeg,
+        int(sample.fix_type),
+        int(sample.satellites_visible),
+        gps_id,
+        0,
+    )
 
 
 def hil_gps(sample: GpsSample, gps_id: int = 0) -> mavlink.MAVLink_hil_gps_message:
     """HIL_GPS as a pymavlink message (same values as :func:`hil_gps_values`)."""
     v = hil_gps_values(sample, gps_id)
     return mavlink.MAVLink_hil_gps_message(
-        time_usec=v[0], lat=v[1], lon=v[2], alt=v[3], eph=v[4], epv=v[5], vel=v[6], vn=v[7], ve=v[8], vd=v[9],
-        cog=v[10], fix_type=v[11], satellites_visible=v[12], id=v[13], yaw=v[14])
+        time_usec=v[0],
+        lat=v[1],
+        lon=v[2],
+        alt=v[3],
+        eph=v[4],
+        epv=v[5],
+        vel=v[6],
+        vn=v[7],
+        ve=v[8],
+        vd=v[9],
+        cog=v[10],
+        fix_type=v[11],
+        satellites_visible=v[12],
+        id=v[13],
+        yaw=v[14],
+    )
 
 
 def hil_state_quaternion_values(truth: VehicleTruth, position: Geodetic) -> tuple:
@@ -124,19 +179,49 @@ def hil_state_quaternion_values(truth: VehicleTruth, position: Geodetic) -> tupl
     vn, ve, vd = truth.velocity_ned_m_s.tolist()
     an, ae, ad = truth.acceleration_ned_m_s2.tolist()
     airspeed_cm_s = min(65535, round(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0))  # round(float) is an int
-    return (int(truth.time_us), q[0], q[1], q[2], q[3], p, q_rate, r,
-            round(position.lat_deg * 1e7), round(position.lon_deg * 1e7), round(position.alt_m * 1000.0),
-            _clip_int(vn * 100.0), _clip_int(ve * 100.0), _clip_int(vd * 100.0), airspeed_cm_s, airspeed_cm_s,
-            _clip_int(an / _G0_M_S2 * 1000.0), _clip_int(ae / _G0_M_S2 * 1000.0), _clip_int(ad / _G0_M_S2 * 1000.0))
+    return (
+        int(truth.time_us),
+        q[0],
+        q[1],
+        q[2],
+        q[3],
+        p,
+        q_rate,
+        r,
+        round(position.lat_deg * 1e7),
+        round(position.lon_deg * 1e7),
+        round(position.alt_m * 1000.0),
+        _clip_int(vn * 100.0),
+        _clip_int(ve * 100.0),
+        _clip_int(vd * 100.0),
+        airspeed_cm_s,
+        airspeed_cm_s,
+        _clip_int(an / _G0_M_S2 * 1000.0),
+        _clip_int(ae / _G0_M_S2 * 1000.0),
+        _clip_int(ad / _G0_M_S2 * 1000.0),
+    )
 
 
 def hil_state_quaternion(truth: VehicleTruth, position: Geodetic) -> mavlink.MAVLink_hil_state_quaternion_message:
     """Ground truth: attitude, rates, WGS-84 position, NED velocity (cm/s) and acceleration (mG)."""
     v = hil_state_quaternion_values(truth, position)
     return mavlink.MAVLink_hil_state_quaternion_message(
-        time_usec=v[0], attitude_quaternion=list(v[1:5]), rollspeed=v[5], pitchspeed=v[6], yawspeed=v[7],
-        lat=v[8], lon=v[9], alt=v[10], vx=v[11], vy=v[12], vz=v[13], ind_airspeed=v[14], true_airspeed=v[15],
-        xacc=v[16], yacc=v[17], zacc=v[18],
+        time_usec=v[0],
+        attitude_quaternion=list(v[1:5]),
+        rollspeed=v[5],
+        pitchspeed=v[6],
+        yawspeed=v[7],
+        lat=v[8],
+        lon=v[9],
+        alt=v[10],
+        vx=v[11],
+        vy=v[12],
+        vz=v[13],
+        ind_airspeed=v[14],
+        true_airspeed=v[15],
+        xacc=v[16],
+        yacc=v[17],
+        zacc=v[18],
     )
 
 
@@ -160,8 +245,9 @@ class ActuatorControls:
 def _actuator_controls_from_values(v: tuple) -> ActuatorControls:
     # Wire order: time_usec, flags, controls[16], mode. (Positional: the per-tick path.)
     mode, flags = v[18], v[1]
-    return ActuatorControls(v[0], np.array(v[2:18]), mode & MODE_FLAG_ARMED != 0, flags & FLAG_LOCKSTEP != 0, mode,
-                            flags)
+    return ActuatorControls(
+        v[0], np.array(v[2:18]), mode & MODE_FLAG_ARMED != 0, flags & FLAG_LOCKSTEP != 0, mode, flags
+    )
 
 
 #: For ``MavCodec(..., fast=(ACTUATOR_CONTROLS_DECODER,))``: HIL_ACTUATOR_CONTROLS straight to
@@ -179,8 +265,12 @@ def actuator_controls(msg: mavlink.MAVLink_hil_actuator_controls_message) -> Act
     if controls.shape != (16,):
         raise ProtocolError(f"HIL_ACTUATOR_CONTROLS carries 16 controls, got {controls.shape}")
     return ActuatorControls(
-        time_us=int(msg.time_usec), controls=controls, armed=bool(msg.mode & MODE_FLAG_ARMED),
-        lockstep=bool(msg.flags & FLAG_LOCKSTEP), mode=int(msg.mode), flags=int(msg.flags),
+        time_us=int(msg.time_usec),
+        controls=controls,
+        armed=bool(msg.mode & MODE_FLAG_ARMED),
+        lockstep=bool(msg.flags & FLAG_LOCKSTEP),
+        mode=int(msg.mode),
+        flags=int(msg.flags),
     )
 
 
@@ -201,10 +291,18 @@ def message_interval_request(msg: mavlink.MAVLink_message) -> MessageIntervalReq
     return MessageIntervalRequest(message_id=int(msg.param1), interval_us=int(msg.param2))
 
 
-def command_ack(command: int, accepted: bool, target_system: int, target_component: int) -> mavlink.MAVLink_command_ack_message:
+def command_ack(
+    command: int, accepted: bool, target_system: int, target_component: int
+) -> mavlink.MAVLink_command_ack_message:
     result = mavlink.MAV_RESULT_ACCEPTED if accepted else mavlink.MAV_RESULT_UNSUPPORTED
-    return mavlink.MAVLink_command_ack_message(command=command, result=result, progress=0, result_param2=0,
-                                               target_system=target_system, target_component=target_component)
+    return mavlink.MAVLink_command_ack_message(
+        command=command,
+        result=result,
+        progress=0,
+        result_param2=0,
+        target_system=target_system,
+        target_component=target_component,
+    )
 
 
 # ---- the flight stack's side: HIL_SENSOR and HIL_GPS without pymavlink (per-tick fast path) ----------
@@ -229,8 +327,15 @@ class HilSensor:
 def _hil_sensor_from_values(v: tuple) -> HilSensor:
     # Wire order: see hil_sensor_values.
     f = v[14]
-    return HilSensor(v[0], v[1:4], v[4:7], v[7:10] if f & FIELDS_MAG == FIELDS_MAG else None,
-                     (v[10], v[13], v[12]) if f & FIELDS_BARO == FIELDS_BARO else None, f, v[15])
+    return HilSensor(
+        v[0],
+        v[1:4],
+        v[4:7],
+        v[7:10] if f & FIELDS_MAG == FIELDS_MAG else None,
+        (v[10], v[13], v[12]) if f & FIELDS_BARO == FIELDS_BARO else None,
+        f,
+        v[15],
+    )
 
 
 #: For ``MavCodec(..., fast=(HIL_SENSOR_DECODER, ...))``: HIL_SENSOR straight to :class:`HilSensor`.

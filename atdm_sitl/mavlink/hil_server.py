@@ -56,7 +56,8 @@ class HilServer:
             if exc.errno in (errno.EADDRINUSE, errno.EACCES):
                 raise PortInUseError(
                     f"TCP port {port} on {host} is already in use (another simulator or PX4 link?); "
-                    f"stop it or choose another --instance") from exc
+                    f"stop it or choose another --instance"
+                ) from exc
             raise LinkError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
         self._listener.listen(1)
         self.host = host

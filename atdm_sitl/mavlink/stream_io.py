@@ -80,7 +80,7 @@ class BusyWait:
     the peer keeps answering within it, see the module docstring), then sleeps in ``select``.
     ``budget_s = 0`` never polls. One per socket user; not thread-safe."""
 
-    __slots__ = ("budget_s", "_clock", "_poll_next", "_long_waits")
+    __slots__ = ("_clock", "_long_waits", "_poll_next", "budget_s")
 
     def __init__(self, budget_s: float = 0.0, clock: Callable[[], float] = time.perf_counter) -> None:
         if not budget_s >= 0.0:

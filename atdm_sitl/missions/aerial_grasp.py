@@ -270,11 +270,13 @@ def quat_to_matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
     """Rotation matrix of a unit quaternion; for MAVLink's attitude: body FRD -> NED."""
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 _FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
@@ -310,9 +312,19 @@ class ArmGeometry:
     def tip_ned(self, th: np.ndarray, vehicle_ned_m: np.ndarray, r_ned_frd: np.ndarray) -> np.ndarray:
         return np.asarray(vehicle_ned_m) + r_ned_frd @ self.tip_body_frd(th)
 
-    def solve(self, target_ned_m: np.ndarray, vehicle_ned_m: np.ndarray, r_ned_frd: np.ndarray,
-              seed_rad: np.ndarray, *, iterations: int = 30, damping: float = 0.03, posture: float = 0.01,
-              lateral_weight: float = LATERAL_WEIGHT, tolerance_m: float = 1e-4) -> tuple[np.ndarray, float]:
+    def solve(
+        self,
+        target_ned_m: np.ndarray,
+        vehicle_ned_m: np.ndarray,
+        r_ned_frd: np.ndarray,
+        seed_rad: np.ndarray,
+        *,
+        iterations: int = 30,
+        damping: float = 0.03,
+        posture: float = 0.01,
+        lateral_weight: float = LATERAL_WEIGHT,
+        tolerance_m: float = 1e-4,
+    ) -> tuple[np.ndarray, float]:
         """Joint angles (th1..th4, within the limits) putting the tips on ``target_ned_m``, and the
         residual (m).
 
@@ -391,8 +403,7 @@ class CanArm:
                 if ch not in drivers:
                     # tcp_tune: TCP_NODELAY. Without it a setpoint and the request behind it meet Nagle and
                     # delayed ACK: ~50 ms per cycle instead of ~1 ms (measured).
-                    bus = can.Bus(interface="socketcand", host=ep["host"], port=ep["port"], channel=ch,
-                                  tcp_tune=True)
+                    bus = can.Bus(interface="socketcand", host=ep["host"], port=ep["port"], channel=ch, tcp_tune=True)
                     self._buses.append(bus)
                     drivers[ch] = InnfosDriver(bus, timeout_s=timeout_s, retries=3)
             # retries: the SDK waits 34 ms for a status; on a loaded machine the simulator (which
@@ -491,8 +502,18 @@ async def _set_hover(action, home, point_ned: np.ndarray, yaw_deg: float, restin
     await action.goto_location(lat, lon, alt, yaw_deg)
 
 
-async def _goto(action, feed: PoseFeed, home, point_ned: np.ndarray, yaw_deg: float, resting_height_m: float,
-                *, tolerance_m: float, timeout_s: float, settle_s: float) -> None:
+async def _goto(
+    action,
+    feed: PoseFeed,
+    home,
+    point_ned: np.ndarray,
+    yaw_deg: float,
+    resting_height_m: float,
+    *,
+    tolerance_m: float,
+    timeout_s: float,
+    settle_s: float,
+) -> None:
     """goto_location to a scenario-frame point, then wait until within tolerance for settle_s."""
     log.info("goto %s (scenario NED)", np.round(point_ned, 3).tolist())
     await _set_hover(action, home, point_ned, yaw_deg, resting_height_m)
@@ -501,8 +522,10 @@ async def _goto(action, feed: PoseFeed, home, point_ned: np.ndarray, yaw_deg: fl
     while True:
         now = time.monotonic()
         if now > deadline:
-            raise MissionError(f"did not hold {np.round(point_ned, 2).tolist()} within {tolerance_m} m "
-                               f"in {timeout_s:g} s (at {np.round(feed.position_ned_m, 2).tolist()})")
+            raise MissionError(
+                f"did not hold {np.round(point_ned, 2).tolist()} within {tolerance_m} m "
+                f"in {timeout_s:g} s (at {np.round(feed.position_ned_m, 2).tolist()})"
+            )
         if float(np.linalg.norm(feed.position_ned_m - point_ned)) < tolerance_m:
             inside_since = inside_since or now
             if now - inside_since >= settle_s:
@@ -526,10 +549,18 @@ class ArmTracker:
         if self.trace is None:
             return
         f, st = self.feed, self.arm.state
-        self.trace.append(TraceSample(int(f.attitude_time_us), event, f.position_ned_m.copy(), f.quat_wxyz.copy(),
-                                      np.array(st.angles_rad, dtype=float), self.arm.q[:4].copy(),
-                                      float(st.gripper_opening),
-                                      np.array(target_ned, dtype=float)))
+        self.trace.append(
+            TraceSample(
+                int(f.attitude_time_us),
+                event,
+                f.position_ned_m.copy(),
+                f.quat_wxyz.copy(),
+                np.array(st.angles_rad, dtype=float),
+                self.arm.q[:4].copy(),
+                float(st.gripper_opening),
+                np.array(target_ned, dtype=float),
+            )
+        )
 
     def tips_ned(self) -> np.ndarray:
         """Where the tips are: the drives' joint state and the estimated pose."""
@@ -550,9 +581,18 @@ class ArmTracker:
         step = MAX_JOINT_RATE_RAD_S * dt
         return seed + np.clip(th - seed, -step, step)
 
-    async def move(self, start_ned: np.ndarray, end_ned: np.ndarray, gripper: float | tuple[float, float],
-                   duration_s: float, *, hover_ned: np.ndarray | None = None, timeout_s: float = 60.0,
-                   vehicle_down_ref_m: float | None = None, tips_within_m: float | None = None) -> None:
+    async def move(
+        self,
+        start_ned: np.ndarray,
+        end_ned: np.ndarray,
+        gripper: float | tuple[float, float],
+        duration_s: float,
+        *,
+        hover_ned: np.ndarray | None = None,
+        timeout_s: float = 60.0,
+        vehicle_down_ref_m: float | None = None,
+        tips_within_m: float | None = None,
+    ) -> None:
         """Move the tips from start to end (scenario frame) in duration_s of progress, compensating the
         vehicle's motion. Progress advances only while the vehicle is within DESCEND_WITHIN_M of
         ``hover_ned`` (when given). ArmBlockedError when the drives do not follow (a contact).
@@ -578,14 +618,22 @@ class ArmTracker:
         blocked = 0
         seed = self.arm.q[:4].copy()
         gated_s = 0.0
-        log.info("arm: tips %s -> %s in %.1f s, gripper %.2f; vehicle at %s (autopilot time %.2f s)",
-                 np.round(start_ned, 3).tolist(), np.round(end_ned, 3).tolist(), duration_s, g1,
-                 np.round(self.feed.position_ned_m, 3).tolist(), self.feed.attitude_time_us * 1e-6)
+        log.info(
+            "arm: tips %s -> %s in %.1f s, gripper %.2f; vehicle at %s (autopilot time %.2f s)",
+            np.round(start_ned, 3).tolist(),
+            np.round(end_ned, 3).tolist(),
+            duration_s,
+            g1,
+            np.round(self.feed.position_ned_m, 3).tolist(),
+            self.feed.attitude_time_us * 1e-6,
+        )
         while True:
             now = time.monotonic()
             if now > deadline:
-                raise MissionError(f"the vehicle did not stay within {DESCEND_WITHIN_M} m of its hover point "
-                                   f"long enough to move the arm in {timeout_s:g} s")
+                raise MissionError(
+                    f"the vehicle did not stay within {DESCEND_WITHIN_M} m of its hover point "
+                    f"long enough to move the arm in {timeout_s:g} s"
+                )
             off = 0.0 if hover_ned is None else float(np.linalg.norm((self.feed.position_ned_m - hover_ned)[:2]))
             ahead = start_ned + (end_ned - start_ned) * (min(1.0, progress_s / duration_s) if duration_s > 0 else 1.0)
             behind = 0.0 if tips_within_m is None else float(np.linalg.norm((self.tips_ned() - ahead)[:2]))
@@ -594,8 +642,9 @@ class ArmTracker:
             elif off < DESCEND_WITHIN_M:
                 gated_s += now - last
                 if gated_s > GATE_MAX_S:
-                    log.warning("arm: the tips stayed %.1f cm from the target for %.0f s; going on", behind * 100,
-                                GATE_MAX_S)
+                    log.warning(
+                        "arm: the tips stayed %.1f cm from the target for %.0f s; going on", behind * 100, GATE_MAX_S
+                    )
                     tips_within_m = None
             last = now
             s = min(1.0, progress_s / duration_s) if duration_s > 0 else 1.0
@@ -626,9 +675,18 @@ class ArmTracker:
         r, p = self.feed.r_ned_frd, self.feed.position_ned_m
         return float(self.geo.tip_ned(commanded_rad, p, r)[2] - self.geo.tip_ned(self.arm.state.angles_rad, p, r)[2])
 
-    async def descend(self, set_hover, xy_ned: np.ndarray, tip_offset_ned: np.ndarray, start_hover: np.ndarray,
-                      end_hover: np.ndarray, gripper: float, *, speed_m_s: float = DESCENT_SPEED_M_S,
-                      timeout_s: float = 60.0) -> tuple[np.ndarray, np.ndarray] | None:
+    async def descend(
+        self,
+        set_hover,
+        xy_ned: np.ndarray,
+        tip_offset_ned: np.ndarray,
+        start_hover: np.ndarray,
+        end_hover: np.ndarray,
+        gripper: float,
+        *,
+        speed_m_s: float = DESCENT_SPEED_M_S,
+        timeout_s: float = 60.0,
+    ) -> tuple[np.ndarray, np.ndarray] | None:
         """The vertical search by touch, carried by the VEHICLE: its hover setpoint goes from
         ``start_hover`` to ``end_hover`` at ``speed_m_s`` (a new goto every HOVER_STEP_M) while the arm
         keeps the tips at ``tip_offset_ned`` below the setpoint, over ``xy_ned``, compensating the
@@ -647,8 +705,13 @@ class ArmTracker:
         seed = self.arm.q[:4].copy()
         sent = start_hover.copy()
         hits = 0
-        log.info("descent: hover %s -> %s in %.1f s, tips %s below it", np.round(start_hover, 3).tolist(),
-                 np.round(end_hover, 3).tolist(), duration_s, np.round(tip_offset_ned, 3).tolist())
+        log.info(
+            "descent: hover %s -> %s in %.1f s, tips %s below it",
+            np.round(start_hover, 3).tolist(),
+            np.round(end_hover, 3).tolist(),
+            duration_s,
+            np.round(tip_offset_ned, 3).tolist(),
+        )
         await set_hover(sent)
         progress_s, last = 0.0, t0
         while True:
@@ -683,11 +746,20 @@ class ArmTracker:
             held = blocked and max(lift, short) > CONTACT_BLOCKED_M
             hits = CONTACT_TICKS if held else hits + 1 if lift > CONTACT_LIFT_M or short > CONTACT_SHORT_M else 0
             if blocked:
-                log.info("descent: a drive lagged %.1f s (tips %.1f cm above the command, %.1f cm above "
-                         "the target)", BLOCKED_S, lift * 100, short * 100)
+                log.info(
+                    "descent: a drive lagged %.1f s (tips %.1f cm above the command, %.1f cm above the target)",
+                    BLOCKED_S,
+                    lift * 100,
+                    short * 100,
+                )
             if hits >= CONTACT_TICKS:
-                log.info("descent: contact at %s (hand %.1f cm above its command, %.1f cm above its target), "
-                         "hover %s", np.round(at, 3).tolist(), lift * 100, short * 100, np.round(sent, 3).tolist())
+                log.info(
+                    "descent: contact at %s (hand %.1f cm above its command, %.1f cm above its target), hover %s",
+                    np.round(at, 3).tolist(),
+                    lift * 100,
+                    short * 100,
+                    np.round(sent, 3).tolist(),
+                )
                 self.arm.q[:4] = self.arm.state.angles_rad  # hold where the arm is, not where it was sent
                 # The vehicle hovers where it is now (propped by the arm, above its setpoint), pressing
                 # PICK_PRESS_M: left at the setpoint it sank onto the hand as the push eased, and the IK
@@ -703,8 +775,9 @@ class ArmTracker:
                 return None
             await asyncio.sleep(max(0.0, period - (time.monotonic() - now)))
 
-    async def put_down(self, set_hover, start_hover: np.ndarray, end_hover: np.ndarray, *,
-                       timeout_s: float = 90.0) -> tuple[np.ndarray, np.ndarray] | None:
+    async def put_down(
+        self, set_hover, start_hover: np.ndarray, end_hover: np.ndarray, *, timeout_s: float = 90.0
+    ) -> tuple[np.ndarray, np.ndarray] | None:
         """Lower the held object onto the surface below it, check it is seated and the hand level,
         open the gripper (the guarded put-down). The arm holds NOMINAL_ANGLES_RAD (hand vertical: the
         object stands on its bottom, not on an edge); the VEHICLE settles at ``start_hover`` (SETTLE_S)
@@ -732,8 +805,9 @@ class ArmTracker:
             last = feed.position_time_us
             while True:
                 if time.monotonic() > deadline:
-                    raise MissionError(f"the put-down towards {np.round(end_hover, 3).tolist()} did not finish in "
-                                       f"{timeout_s:g} s")
+                    raise MissionError(
+                        f"the put-down towards {np.round(end_hover, 3).tolist()} did not finish in {timeout_s:g} s"
+                    )
                 await asyncio.sleep(period)
                 if feed.position_time_us != last:
                     last = feed.position_time_us
@@ -756,9 +830,12 @@ class ArmTracker:
                     log.warning("put-down: the vehicle did not settle within %.0f s (simulation time)", max_s)
                     return
 
-        log.info("put-down: settle at %s, then down to %s at %.1f cm/s (simulation time), the arm at its "
-                 "nominal posture", np.round(start_hover, 3).tolist(), np.round(end_hover, 3).tolist(),
-                 PUT_DOWN_SPEED_M_S * 100)
+        log.info(
+            "put-down: settle at %s, then down to %s at %.1f cm/s (simulation time), the arm at its nominal posture",
+            np.round(start_hover, 3).tolist(),
+            np.round(end_hover, 3).tolist(),
+            PUT_DOWN_SPEED_M_S * 100,
+        )
         await settle(SETTLE_S, SETTLE_DRIFT_M, SETTLE_MAX_S)
         offset0 = float(sp[2] - feed.position_ned_m[2])  # the vehicle's own standing error
         stalls = 0
@@ -768,8 +845,9 @@ class ArmTracker:
             stalled = False
             async for t_s, z in samples():
                 if t_prev is not None:
-                    sp[2] = min(sp[2] + PUT_DOWN_SPEED_M_S * (t_s - t_prev), z + offset0 + PUT_DOWN_LEAD_M,
-                                end_hover[2])
+                    sp[2] = min(
+                        sp[2] + PUT_DOWN_SPEED_M_S * (t_s - t_prev), z + offset0 + PUT_DOWN_LEAD_M, end_hover[2]
+                    )
                 t_prev = t_s
                 if abs(sp[2] - sent_z) >= HOVER_STEP_M or sp[2] >= end_hover[2] > sent_z:
                     sent_z = float(sp[2])
@@ -777,8 +855,11 @@ class ArmTracker:
                 window.append((t_s, z, sp[2] - z - offset0))
                 while len(window) > 2 and window[1][0] <= t_s - STALL_S:
                     window.pop(0)
-                if window[0][0] <= t_s - STALL_S and all(g >= STALL_GAP_M for _, _, g in window) \
-                        and z - window[0][1] < STALL_DESCENT_M:
+                if (
+                    window[0][0] <= t_s - STALL_S
+                    and all(g >= STALL_GAP_M for _, _, g in window)
+                    and z - window[0][1] < STALL_DESCENT_M
+                ):
                     stalled = True
                     break
                 if sp[2] >= end_hover[2] and z + offset0 >= end_hover[2] - STALL_GAP_M:
@@ -802,12 +883,18 @@ class ArmTracker:
                 if t_s - t0 >= SEAT_S:
                     break
             if z_max - z_stall < SEAT_SINK_M:
-                log.info("put-down: seated at %s (pressed %.1f cm for %.1f s, the vehicle sank %.1f cm)",
-                         np.round(touch, 3).tolist(), (sp[2] - z_stall - offset0) * 100, SEAT_S,
-                         (z_max - z_stall) * 100)
+                log.info(
+                    "put-down: seated at %s (pressed %.1f cm for %.1f s, the vehicle sank %.1f cm)",
+                    np.round(touch, 3).tolist(),
+                    (sp[2] - z_stall - offset0) * 100,
+                    SEAT_S,
+                    (z_max - z_stall) * 100,
+                )
                 break
-            log.warning("put-down: stalled but not seated (pressed, the vehicle sank %.1f cm); lowering on",
-                        (z_max - z_stall) * 100)
+            log.warning(
+                "put-down: stalled but not seated (pressed, the vehicle sank %.1f cm); lowering on",
+                (z_max - z_stall) * 100,
+            )
             if stalls >= PUT_DOWN_ATTEMPTS:
                 raise MissionError(f"the put-down found no seat in {stalls} stalls")
         # Level? The drives hold the nominal posture unless one was pushed off it or faulted.
@@ -819,8 +906,9 @@ class ArmTracker:
             log.warning("put-down: the hand is %.1f deg off vertical; its posture again", math.degrees(tilt))
             arm.state = await asyncio.to_thread(arm.command, NOMINAL_ANGLES_RAD, CLOSED, timeout_s=2.0)
         else:
-            raise MissionError(f"the hand stays {math.degrees(tilt):.1f} deg off vertical: the object would be set "
-                               "down on its edge")
+            raise MissionError(
+                f"the hand stays {math.degrees(tilt):.1f} deg off vertical: the object would be set down on its edge"
+            )
         self.record("seated", tips_target())
         log.info("put-down: level (hand %.1f deg off vertical); opening", math.degrees(tilt))
         # The press off before the fingers let go (the vehicle holds where the seated object holds it):
@@ -835,15 +923,25 @@ class ArmTracker:
         # The open hand up and clear of the object by the ARM before the vehicle moves: unloaded, the
         # vehicle lurched 10 cm forward as it climbed and the low hand swept the box over (measured,
         # seed 0 beside two busy processes).
-        clear_rad, _ = geo.solve(geo.tip_body_frd(NOMINAL_ANGLES_RAD) - np.array([0.0, 0.0, RELEASE_CLEAR_M]),
-                                 np.zeros(3), np.eye(3), NOMINAL_ANGLES_RAD, iterations=60)
+        clear_rad, _ = geo.solve(
+            geo.tip_body_frd(NOMINAL_ANGLES_RAD) - np.array([0.0, 0.0, RELEASE_CLEAR_M]),
+            np.zeros(3),
+            np.eye(3),
+            NOMINAL_ANGLES_RAD,
+            iterations=60,
+        )
         await _joint_move(arm, clear_rad, OPEN, 1.0)
         return touch, sp.copy()
 
-    async def hold(self, tip_ned: np.ndarray, gripper: float | tuple[float, float], duration_s: float, *,
-                   vehicle_down_ref_m: float | None = None) -> None:
+    async def hold(
+        self,
+        tip_ned: np.ndarray,
+        gripper: float | tuple[float, float],
+        duration_s: float,
+        *,
+        vehicle_down_ref_m: float | None = None,
+    ) -> None:
         await self.move(tip_ned, tip_ned, gripper, duration_s, vehicle_down_ref_m=vehicle_down_ref_m)
-
 
 
 #: With an RTK fix, GPS height is better than the barometer by an order of magnitude: PX4's usual RTK
@@ -864,6 +962,7 @@ async def _height_on_rtk(telemetry, param, timeout_s: float) -> None:
     await param.set_param_int("EKF2_HGT_REF", 1)
     await param.set_param_float("EKF2_GPS_P_NOISE", RTK_GPS_P_NOISE_M)
     await asyncio.sleep(RTK_SETTLE_S)  # the height settles on the new reference on the ground
+
 
 async def _joint_move(arm: CanArm, angles: np.ndarray, gripper: float, duration_s: float) -> None:
     """A straight joint-space move (no compensation): stow and unstow."""
@@ -888,17 +987,27 @@ def check_graspable(box, vehicle) -> None:
     thickness = 2 * box.half_size_m[0]
     opening = vehicle.gripper.finger_travel_m + 2 * PAD_FACE_AT_CLOSED_M
     if thickness > opening - 0.04:
-        raise MissionError(f"{box.name}: {thickness * 1000:.0f} mm thick, the open hand is {opening * 1000:.0f} mm: "
-                           "less than 2 cm of margin each side")
+        raise MissionError(
+            f"{box.name}: {thickness * 1000:.0f} mm thick, the open hand is {opening * 1000:.0f} mm: "
+            "less than 2 cm of margin each side"
+        )
     if thickness < 2 * PAD_FACE_AT_CLOSED_M + 0.004:
         raise MissionError(f"{box.name}: {thickness * 1000:.0f} mm thick: the closed fingers would not grip it")
     if 2 * box.half_size_m[2] > PALM_ABOVE_TIPS_M + GRASP_ABOVE_SURFACE_M - 0.005:
         raise MissionError(f"{box.name}: {2 * box.half_size_m[2] * 1000:.0f} mm tall: the palm would press on it")
 
 
-async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=None, yaw_deg: float = 0.0,
-              timeout_s: float = 120.0, use_estimated_tilt: bool = False,
-              trace: list[TraceSample] | None = None) -> GraspResult:
+async def fly(
+    scenario,
+    buses_json: Path,
+    url: str = DEFAULT_URL,
+    *,
+    vehicle=None,
+    yaw_deg: float = 0.0,
+    timeout_s: float = 120.0,
+    use_estimated_tilt: bool = False,
+    trace: list[TraceSample] | None = None,
+) -> GraspResult:
     """The whole mission; every step has a deadline of at most ``timeout_s`` (wall clock).
 
     ``use_estimated_tilt``: the arm compensation uses the estimated position and heading always, and
@@ -958,8 +1067,17 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 await _set_hover(action, home, point, yaw_deg, h0)
 
             async def goto(point: np.ndarray, tolerance_m: float = 0.05, settle_s: float = 2.0) -> None:
-                await _goto(action, feed, home, point, yaw_deg, h0, tolerance_m=tolerance_m, timeout_s=timeout_s,
-                            settle_s=settle_s)
+                await _goto(
+                    action,
+                    feed,
+                    home,
+                    point,
+                    yaw_deg,
+                    h0,
+                    tolerance_m=tolerance_m,
+                    timeout_s=timeout_s,
+                    settle_s=settle_s,
+                )
 
             try:
                 await feed.ready(timeout_s)
@@ -969,9 +1087,12 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 await _height_on_rtk(telemetry, param, timeout_s)
                 await action.arm()
                 await action.takeoff()
-                await first_value(telemetry.subscribe_position(),
-                                  lambda p: p.relative_altitude_m > -(hover_pick + clear)[2] - h0 - 0.3,
-                                  timeout_s=timeout_s, what="take-off")
+                await first_value(
+                    telemetry.subscribe_position(),
+                    lambda p: p.relative_altitude_m > -(hover_pick + clear)[2] - h0 - 0.3,
+                    timeout_s=timeout_s,
+                    what="take-off",
+                )
                 # Pick: from behind and above, the arm unstowed there into its nominal posture (the
                 # tips 0.5 m short of the object and CARRY_CLIMB_M above it), then over the object.
                 await goto(hover_pick + clear - 0.5 * heading, tolerance_m=0.2, settle_s=0.5)
@@ -987,13 +1108,16 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 for attempt in range(1, PICK_ATTEMPTS + 1):
                     await goto(start, settle_s=1.0)
                     await tracker.hold(approach_tip, OPEN, 1.0)
-                    found = await tracker.descend(set_hover, centre, tip_offset, start,
-                                                  hover_pick + SEEK_BELOW_SURFACE_M * -up, OPEN)
+                    found = await tracker.descend(
+                        set_hover, centre, tip_offset, start, hover_pick + SEEK_BELOW_SURFACE_M * -up, OPEN
+                    )
                     if found is None:
-                        raise MissionError("no contact down to "
-                                           f"{np.round(pick_surface + SEEK_BELOW_SURFACE_M * -up, 3).tolist()}: the "
-                                           "pick surface is not where the scenario says (or the altitude estimate is off "
-                                           f"by more than {SEEK_BELOW_SURFACE_M} m)")
+                        raise MissionError(
+                            "no contact down to "
+                            f"{np.round(pick_surface + SEEK_BELOW_SURFACE_M * -up, 3).tolist()}: the "
+                            "pick surface is not where the scenario says (or the altitude estimate is off "
+                            f"by more than {SEEK_BELOW_SURFACE_M} m)"
+                        )
                     touch, hover_grasp = found
                     # The surface as the estimate sees it (the tips stood on it beside the object).
                     pick_offset = float(touch[2] - pick_surface[2])
@@ -1004,15 +1128,18 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                     # The tips' height follows the vehicle's from here (ArmTracker.move's vehicle_down_ref_m).
                     grasp = np.array([centre[0], centre[1], touch[2]]) + GRASP_ABOVE_SURFACE_M * up
                     ref = float(hover_grasp[2]) - PICK_PRESS_M  # the vehicle's estimated down at the touch
-                    await tracker.move(grasp, grasp, (OPEN, CLOSED), 1.5, vehicle_down_ref_m=ref,
-                                       tips_within_m=CLOSE_WITHIN_M)
+                    await tracker.move(
+                        grasp, grasp, (OPEN, CLOSED), 1.5, vehicle_down_ref_m=ref, tips_within_m=CLOSE_WITHIN_M
+                    )
                     await tracker.hold(grasp, CLOSED, 0.5, vehicle_down_ref_m=ref)
                     state = arm.state = await asyncio.to_thread(arm.ctl.read)
                     tracker.record("closed", grasp)
                     if holding(state):
                         break
-                    why = (f"the gripper closed to {state.gripper_opening:.3f}, not on the {box.name} "
-                           f"(expected {expected_opening:.3f}): missed it")
+                    why = (
+                        f"the gripper closed to {state.gripper_opening:.3f}, not on the {box.name} "
+                        f"(expected {expected_opening:.3f}): missed it"
+                    )
                     if attempt == PICK_ATTEMPTS:
                         raise MissionError(f"{why} ({attempt} attempts)")
                     # Open, the tips up a little, and the whole search again from above (a touch that
@@ -1041,14 +1168,17 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
                 await goto(start, settle_s=1.0)
                 state = arm.state = await asyncio.to_thread(arm.ctl.read)
                 if not holding(state):
-                    raise MissionError(f"the {box.name} was lost during the carry (gripper at {state.gripper_opening:.3f})")
+                    raise MissionError(
+                        f"the {box.name} was lost during the carry (gripper at {state.gripper_opening:.3f})"
+                    )
                 # Put it down (ArmTracker.put_down): lowered by the vehicle with the hand vertical until the
                 # vehicle stalls on it, seated, level, released.
                 seek_end = place_grasp + PUT_DOWN_BELOW_M * -up - tip_offset
                 found = await tracker.put_down(set_hover, start, seek_end)
                 if found is None:
-                    raise MissionError(f"the {box.name} touched nothing down to "
-                                       f"{np.round(seek_end, 3).tolist()} (hover)")
+                    raise MissionError(
+                        f"the {box.name} touched nothing down to {np.round(seek_end, 3).tolist()} (hover)"
+                    )
                 touch, hover_place = found
                 place_offset = float(touch[2] - place_grasp[2]) + pick_offset
                 # Away: the open fingers straight up (the vehicle climbs), then stow.
@@ -1067,8 +1197,14 @@ async def fly(scenario, buses_json: Path, url: str = DEFAULT_URL, *, vehicle=Non
     finally:
         if arm is not None:
             arm.close()
-    return GraspResult(box.name, pick_offset, grip, expected_opening, place_offset,
-                       distance_m(home.latitude_deg, home.longitude_deg, end.latitude_deg, end.longitude_deg))
+    return GraspResult(
+        box.name,
+        pick_offset,
+        grip,
+        expected_opening,
+        place_offset,
+        distance_m(home.latitude_deg, home.longitude_deg, end.latitude_deg, end.longitude_deg),
+    )
 
 
 def run(scenario, buses_json: Path, url: str = DEFAULT_URL, **kwargs) -> GraspResult:

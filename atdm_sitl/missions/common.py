@@ -27,9 +27,11 @@ def url_for_instance(instance: int) -> str:
     return f"udpin://127.0.0.1:{14540 + instance}"
 
 
-async def first_value(gen: AsyncIterator[T], predicate: Callable[[T], bool] = lambda v: True, *,
-                      timeout_s: float, what: str) -> T:
+async def first_value(
+    gen: AsyncIterator[T], predicate: Callable[[T], bool] = lambda v: True, *, timeout_s: float, what: str
+) -> T:
     """The first item of an async stream that satisfies predicate, or MissionError after timeout_s."""
+
     async def scan() -> T:
         async for value in gen:
             if predicate(value):
@@ -107,6 +109,7 @@ def mavsdk_log_to(path: Path):
     path.parent.mkdir(parents=True, exist_ok=True)
     lock = threading.Lock()
     with open(path, "a", encoding="utf-8") as out:
+
         def handler(level, message, file, line) -> bool:
             with lock:  # called from MAVSDK's own threads
                 out.write(f"{level.name} {message}\n")
@@ -144,8 +147,9 @@ async def start_mission(system: Any, timeout_s: float = 30.0) -> None:
             await asyncio.sleep(0.5)
             continue
         try:
-            await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION,
-                              timeout_s=2.0, what="Mission mode")
+            await first_value(
+                telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION, timeout_s=2.0, what="Mission mode"
+            )
             return
         except MissionError:
             continue

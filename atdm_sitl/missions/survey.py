@@ -43,8 +43,12 @@ class SurveyResult:
 
 def square(side_m: float = 20.0, altitude_m: float = 10.0) -> list[Waypoint]:
     """The acceptance square: four corners starting north of home, back over home."""
-    return [Waypoint(side_m, 0, altitude_m), Waypoint(side_m, side_m, altitude_m),
-            Waypoint(0, side_m, altitude_m), Waypoint(0, 0, altitude_m)]
+    return [
+        Waypoint(side_m, 0, altitude_m),
+        Waypoint(side_m, side_m, altitude_m),
+        Waypoint(0, side_m, altitude_m),
+        Waypoint(0, 0, altitude_m),
+    ]
 
 
 def read_waypoints(path: Path) -> list[Waypoint]:
@@ -71,8 +75,14 @@ def read_waypoints(path: Path) -> list[Waypoint]:
     return out
 
 
-async def fly(url: str = DEFAULT_URL, waypoints: list[Waypoint] | None = None, *, speed_m_s: float = 5.0,
-              timeout_s: float = 600.0, on_event: Callable[[str], None] | None = None) -> SurveyResult:
+async def fly(
+    url: str = DEFAULT_URL,
+    waypoints: list[Waypoint] | None = None,
+    *,
+    speed_m_s: float = 5.0,
+    timeout_s: float = 600.0,
+    on_event: Callable[[str], None] | None = None,
+) -> SurveyResult:
     """Fly the survey; ``on_event(text)`` (optional, called from this coroutine's loop) hears each phase,
     flight-mode change and reached waypoint, e.g. to log them into a recording."""
     from mavsdk.asyncio.plugins.action import ActionAsync
@@ -102,8 +112,16 @@ async def watch_flight(system, say: Callable[[str], None]) -> None:
             last = mode
 
 
-async def _fly(system, telemetry, action, mission, waypoints: list[Waypoint], speed_m_s: float, timeout_s: float,
-               say: Callable[[str], None]) -> SurveyResult:
+async def _fly(
+    system,
+    telemetry,
+    action,
+    mission,
+    waypoints: list[Waypoint],
+    speed_m_s: float,
+    timeout_s: float,
+    say: Callable[[str], None],
+) -> SurveyResult:
     from mavsdk.asyncio.plugins.mission import MissionItem, MissionPlan
 
     await wait_ready(system, timeout_s)
@@ -112,9 +130,18 @@ async def _fly(system, telemetry, action, mission, waypoints: list[Waypoint], sp
     items = []
     for wp in waypoints:
         lat, lon = offset(home.latitude_deg, home.longitude_deg, wp.north_m, wp.east_m)
-        items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=wp.altitude_m,
-                                 speed_m_s=speed_m_s, is_fly_through=False, acceptance_radius_m=1.0,
-                                 loiter_time_s=0.0, yaw_deg=math.nan))
+        items.append(
+            MissionItem(
+                latitude_deg=lat,
+                longitude_deg=lon,
+                relative_altitude_m=wp.altitude_m,
+                speed_m_s=speed_m_s,
+                is_fly_through=False,
+                acceptance_radius_m=1.0,
+                loiter_time_s=0.0,
+                yaw_deg=math.nan,
+            )
+        )
     await mission.set_return_to_launch_after_mission(True)
     await mission.upload_mission(MissionPlan(items))
     say(f"mission of {len(items)} waypoints uploaded")
@@ -129,8 +156,9 @@ async def _fly(system, telemetry, action, mission, waypoints: list[Waypoint], sp
             say(f"mission item {p.current}/{p.total}")
         return p.total > 0 and p.current >= p.total
 
-    progress = await first_value(mission.subscribe_mission_progress(), reached_last,
-                                 timeout_s=timeout_s, what="the last waypoint")
+    progress = await first_value(
+        mission.subscribe_mission_progress(), reached_last, timeout_s=timeout_s, what="the last waypoint"
+    )
     deadline = asyncio.get_running_loop().time() + timeout_s
     while not await mission.is_mission_finished():
         if asyncio.get_running_loop().time() > deadline:
@@ -140,8 +168,11 @@ async def _fly(system, telemetry, action, mission, waypoints: list[Waypoint], sp
     await wait_landed_and_disarmed(system, timeout_s)
     say("landed and disarmed")
     end = await first_value(telemetry.subscribe_position(), timeout_s=10, what="position")
-    return SurveyResult(len(items), progress.current,
-                        distance_m(home.latitude_deg, home.longitude_deg, end.latitude_deg, end.longitude_deg))
+    return SurveyResult(
+        len(items),
+        progress.current,
+        distance_m(home.latitude_deg, home.longitude_deg, end.latitude_deg, end.longitude_deg),
+    )
 
 
 def run(url: str = DEFAULT_URL, waypoints: list[Waypoint] | None = None, **kwargs) -> SurveyResult:

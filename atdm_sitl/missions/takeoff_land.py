@@ -22,8 +22,9 @@ class TakeoffLandResult:
     landed_distance_from_home_m: float
 
 
-async def fly(url: str = DEFAULT_URL, *, altitude_m: float | None = None, hover_s: float = 5.0,
-              timeout_s: float = 180.0) -> TakeoffLandResult:
+async def fly(
+    url: str = DEFAULT_URL, *, altitude_m: float | None = None, hover_s: float = 5.0, timeout_s: float = 180.0
+) -> TakeoffLandResult:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -37,14 +38,21 @@ async def fly(url: str = DEFAULT_URL, *, altitude_m: float | None = None, hover_
         home = await first_value(telemetry.subscribe_home(), timeout_s=timeout_s, what="home position")
         await action.arm()
         await action.takeoff()
-        pos = await first_value(telemetry.subscribe_position(), lambda p: abs(p.relative_altitude_m - target) < 0.5,
-                                timeout_s=timeout_s, what=f"take-off to {target:g} m")
+        pos = await first_value(
+            telemetry.subscribe_position(),
+            lambda p: abs(p.relative_altitude_m - target) < 0.5,
+            timeout_s=timeout_s,
+            what=f"take-off to {target:g} m",
+        )
         await asyncio.sleep(hover_s)
         await action.land()
         await wait_landed_and_disarmed(system, timeout_s)
         end = await first_value(telemetry.subscribe_position(), timeout_s=10, what="position")
-        return TakeoffLandResult(target, pos.relative_altitude_m,
-                                 distance_m(home.latitude_deg, home.longitude_deg, end.latitude_deg, end.longitude_deg))
+        return TakeoffLandResult(
+            target,
+            pos.relative_altitude_m,
+            distance_m(home.latitude_deg, home.longitude_deg, end.latitude_deg, end.longitude_deg),
+        )
 
 
 def run(url: str = DEFAULT_URL, **kwargs) -> TakeoffLandResult:

@@ -27,13 +27,13 @@ from atdm_sitl.plant.step_kernel import TARGET, servo_torques_n_m
 
 
 class ArmDrive(Protocol):
-    def output_torques_n_m(self, dt_s: float, shaft_angles_rad: Sequence[float],
-                           shaft_rates_rad_s: Sequence[float]) -> Sequence[float]:
+    def output_torques_n_m(
+        self, dt_s: float, shaft_angles_rad: Sequence[float], shaft_rates_rad_s: Sequence[float]
+    ) -> Sequence[float]:
         """Torques (N m) on the four shafts for the next physics step (called every physics step)."""
         ...
 
-    def set_shaft_targets(self, shaft_angles_rad: np.ndarray) -> None:
-        ...
+    def set_shaft_targets(self, shaft_angles_rad: np.ndarray) -> None: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -70,9 +70,16 @@ class ServoDrive:
     def __init__(self, gains: ServoGains, initial_targets_rad: Sequence[float]) -> None:
         self.gains = gains
         g = gains
-        self.params = np.array([g.position_gain_1_s, g.inertia_kg_m2 * g.velocity_bandwidth_rad_s,
-                                g.inertia_kg_m2 * g.velocity_bandwidth_rad_s**2 / 4, g.torque_limit_n_m,
-                                0.5 * g.torque_limit_n_m / g.inertia_kg_m2], dtype=float)
+        self.params = np.array(
+            [
+                g.position_gain_1_s,
+                g.inertia_kg_m2 * g.velocity_bandwidth_rad_s,
+                g.inertia_kg_m2 * g.velocity_bandwidth_rad_s**2 / 4,
+                g.torque_limit_n_m,
+                0.5 * g.torque_limit_n_m / g.inertia_kg_m2,
+            ],
+            dtype=float,
+        )
         self.state = np.zeros((2, len(g.position_gain_1_s)))
         self.set_shaft_targets(initial_targets_rad)
 
@@ -83,7 +90,13 @@ class ServoDrive:
     def set_shaft_targets(self, shaft_angles_rad: Sequence[float]) -> None:
         self.state[TARGET] = shaft_angles_rad
 
-    def output_torques_n_m(self, dt_s: float, shaft_angles_rad: Sequence[float],
-                           shaft_rates_rad_s: Sequence[float]) -> list[float]:
-        return servo_torques_n_m(self.params, self.state, dt_s, np.asarray(shaft_angles_rad, dtype=float),
-                                 np.asarray(shaft_rates_rad_s, dtype=float)).tolist()
+    def output_torques_n_m(
+        self, dt_s: float, shaft_angles_rad: Sequence[float], shaft_rates_rad_s: Sequence[float]
+    ) -> list[float]:
+        return servo_torques_n_m(
+            self.params,
+            self.state,
+            dt_s,
+            np.asarray(shaft_angles_rad, dtype=float),
+            np.asarray(shaft_rates_rad_s, dtype=float),
+        ).tolist()

@@ -106,4 +106,10 @@ def elbow_closed_form(theta_rad: float, spacing_m: float) -> np.ndarray:
 
 def wrist_closed_form(phi_rad: float, theta_rad: float, height_m: float) -> np.ndarray:
     """2-DOF wrist: RotZ(phi) RotY(theta/2) TransZ(h) RotY(theta/2) RotZ(-phi)."""
-    return _rot("z", phi_rad) @ _rot("y", theta_rad / 2) @ _trans(z=height_m) @ _rot("y", theta_rad / 2) @ _rot("z", -phi_rad)
+    return (
+        _rot("z", phi_rad)
+        @ _rot("y", theta_rad / 2)
+        @ _trans(z=height_m)
+        @ _rot("y", theta_rad / 2)
+        @ _rot("z", -phi_rad)
+    )

@@ -153,8 +153,13 @@ def _combine(m1: float, c1, i1: np.ndarray, m2: float, c2, i2: np.ndarray) -> tu
 def _inertial_full(parent: ET.Element, pos, mass: float, inertia: np.ndarray) -> None:
     # MuJoCo's fullinertia order: ixx iyy izz ixy ixz iyz
     i = inertia
-    _sub(parent, "inertial", pos=_fmt(pos), mass=f"{mass:.10g}",
-         fullinertia=_fmt([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]))
+    _sub(
+        parent,
+        "inertial",
+        pos=_fmt(pos),
+        mass=f"{mass:.10g}",
+        fullinertia=_fmt([i[0, 0], i[1, 1], i[2, 2], i[0, 1], i[0, 2], i[1, 2]]),
+    )
 
 
 def serial_actuator_sites(vehicle: VehicleConfig) -> dict[str, tuple[int, np.ndarray]]:
@@ -193,13 +198,27 @@ def build_mjcf(vehicle: VehicleConfig, options: SceneOptions = SceneOptions()) -
     root = ET.Element("mujoco", model=f"atdm_{options.variant}")
     ET.SubElement(root, "compiler", angle="radian", autolimits="true")
     # implicitfast: stable with the stiff joint damping/gear of the capstans at 1 kHz.
-    ET.SubElement(root, "option", timestep=f"{dt:.6g}", gravity=_fmt([0, 0, -vehicle.environment.gravity_m_s2]),
-                  integrator="implicitfast")
+    ET.SubElement(
+        root,
+        "option",
+        timestep=f"{dt:.6g}",
+        gravity=_fmt([0, 0, -vehicle.environment.gravity_m_s2]),
+        integrator="implicitfast",
+    )
     vis = ET.SubElement(root, "visual")
     _sub(vis, "global", offwidth="1280", offheight="720")
     asset = ET.SubElement(root, "asset")
-    _sub(asset, "texture", name="grid", type="2d", builtin="checker", rgb1=".25 .3 .35", rgb2=".35 .4 .45",
-         width="512", height="512")
+    _sub(
+        asset,
+        "texture",
+        name="grid",
+        type="2d",
+        builtin="checker",
+        rgb1=".25 .3 .35",
+        rgb2=".35 .4 .45",
+        width="512",
+        height="512",
+    )
     _sub(asset, "material", name="grid", texture="grid", texrepeat="8 8", reflectance="0.1")
     default = ET.SubElement(root, "default")
     _sub(default, "geom", friction="1.0 0.02 0.001", solref="0.005 1")
@@ -211,13 +230,22 @@ def build_mjcf(vehicle: VehicleConfig, options: SceneOptions = SceneOptions()) -
     for name, half, pos, *friction in options.fixtures:
         # priority 2: above the finger pads' 1, so a pad on a fixture slides with the fixture's friction.
         mu = {"friction": f"{friction[0]:.6g} 0.02 0.001", "priority": "2"} if friction else {}
-        _sub(world, "geom", name=name, type="box", size=_fmt(half), pos=_fmt(pos), rgba=".6 .5 .4 1", **mu,
-             **_WORLD)
+        _sub(world, "geom", name=name, type="box", size=_fmt(half), pos=_fmt(pos), rgba=".6 .5 .4 1", **mu, **_WORLD)
     for name, half, pos, mass in options.objects:
         ob = _sub(world, "body", name=name, pos=_fmt(pos))
         _sub(ob, "freejoint", name=f"{name}_free")
-        _sub(ob, "geom", name=f"{name}_geom", type="box", size=_fmt(half), mass=f"{mass:.6g}", rgba=".9 .3 .2 1",
-             condim="4", friction="1.5 0.05 0.001", **OBJECT_COLLISION)
+        _sub(
+            ob,
+            "geom",
+            name=f"{name}_geom",
+            type="box",
+            size=_fmt(half),
+            mass=f"{mass:.6g}",
+            rgba=".9 .3 .2 1",
+            condim="4",
+            friction="1.5 0.05 0.001",
+            **OBJECT_COLLISION,
+        )
 
     _build_vehicle(world, vehicle, options)
     _build_equalities_actuators_sensors(root, vehicle, options)
@@ -240,22 +268,72 @@ def _build_vehicle(world: ET.Element, v: VehicleConfig, opt: SceneOptions) -> No
         _sub(uav, "freejoint", name="uav_free")
     _inertial(uav, (0, 0, 0), v.uav.mass_kg, v.uav.inertia_kg_m2)
     # Visual/collision shapes carry no mass (mass is in the inertial element).
-    _sub(uav, "geom", name="uav_body", type="box", size=_fmt(v.uav.body_half_size_m), rgba=".2 .2 .25 1",
-         mass="0", **_VEHICLE)
+    _sub(
+        uav,
+        "geom",
+        name="uav_body",
+        type="box",
+        size=_fmt(v.uav.body_half_size_m),
+        rgba=".2 .2 .25 1",
+        mass="0",
+        **_VEHICLE,
+    )
     _sub(uav, "site", name="imu", pos="0 0 0", size="0.01")
     for i, p in enumerate(v.rotors.positions_flu_m()):
-        _sub(uav, "geom", name=f"rotor_arm{i}", type="capsule", fromto=_fmt([0, 0, 0, *p]), size="0.012",
-             rgba=".3 .3 .3 1", mass="0", contype="0", conaffinity="0")
+        _sub(
+            uav,
+            "geom",
+            name=f"rotor_arm{i}",
+            type="capsule",
+            fromto=_fmt([0, 0, 0, *p]),
+            size="0.012",
+            rgba=".3 .3 .3 1",
+            mass="0",
+            contype="0",
+            conaffinity="0",
+        )
         color = ".2 .6 .9 0.5" if v.rotors.directions[i] > 0 else ".9 .6 .2 0.5"
-        _sub(uav, "geom", name=f"prop{i}", type="cylinder", pos=_fmt(p), size=f"{v.rotors.propeller_radius_m:.4g} 0.004",
-             rgba=color, mass="0", contype="0", conaffinity="0")
+        _sub(
+            uav,
+            "geom",
+            name=f"prop{i}",
+            type="cylinder",
+            pos=_fmt(p),
+            size=f"{v.rotors.propeller_radius_m:.4g} 0.004",
+            rgba=color,
+            mass="0",
+            contype="0",
+            conaffinity="0",
+        )
         _sub(uav, "site", name=f"thrust{i}", pos=_fmt(p), size="0.01")
     for i, f in enumerate(v.uav.gear_foot_positions_m):
-        _sub(uav, "geom", name=f"gear_leg{i}", type="capsule", fromto=_fmt([0, 0, -v.uav.body_half_size_m[2], *f]),
-             size="0.008", rgba=".3 .3 .3 1", mass="0", contype="0", conaffinity="0")
-        _sub(uav, "geom", name=f"gear_foot{i}", type="sphere", pos=_fmt(f), size=f"{v.uav.gear_foot_radius_m:.4g}",
-             rgba=".1 .1 .1 1", mass="0", condim="3", friction="1.2 0.02 0.001", priority="1",
-             solref=GEAR_SOLREF, **_VEHICLE)
+        _sub(
+            uav,
+            "geom",
+            name=f"gear_leg{i}",
+            type="capsule",
+            fromto=_fmt([0, 0, -v.uav.body_half_size_m[2], *f]),
+            size="0.008",
+            rgba=".3 .3 .3 1",
+            mass="0",
+            contype="0",
+            conaffinity="0",
+        )
+        _sub(
+            uav,
+            "geom",
+            name=f"gear_foot{i}",
+            type="sphere",
+            pos=_fmt(f),
+            size=f"{v.uav.gear_foot_radius_m:.4g}",
+            rgba=".1 .1 .1 1",
+            mass="0",
+            condim="3",
+            friction="1.2 0.02 0.001",
+            priority="1",
+            solref=GEAR_SOLREF,
+            **_VEHICLE,
+        )
 
     # The base hangs below the UAV; its top face is the arm mount (the F/T sensor site).
     mount_top = np.array(v.base.com_m) + np.array([0, 0, v.base.half_size_m[2]])
@@ -279,16 +357,34 @@ def _build_vehicle(world: ET.Element, v: VehicleConfig, opt: SceneOptions) -> No
             i_a = np.diag(v.actuator_inertia_kg_m2(role))
             base_mc = _combine(*base_mc, m_a, frame0_pos + frame0_rot @ point, frame0_rot @ i_a @ frame0_rot.T)
     _inertial_full(base, base_mc[1], base_mc[0], base_mc[2])
-    _sub(base, "geom", name="base_box", type="box", pos=_fmt(base_com), size=_fmt(v.base.half_size_m),
-         rgba=".4 .45 .5 1", mass="0", **_VEHICLE)
+    _sub(
+        base,
+        "geom",
+        name="base_box",
+        type="box",
+        pos=_fmt(base_com),
+        size=_fmt(v.base.half_size_m),
+        rgba=".4 .45 .5 1",
+        mass="0",
+        **_VEHICLE,
+    )
 
     if not serial:
         _build_capstans(base, v, base_com)
 
     # MD-H frame 0 (the arm's fixed upper-arm segment a_0 hangs from it).
     frame0 = _sub(base, "body", name="arm_frame0", pos=_fmt(frame0_pos), quat=_fmt(matrix_to_quat_wxyz(frame0_rot)))
-    _sub(frame0, "geom", name="upper_arm", type="capsule", fromto=_fmt([0, 0, 0, v.arm.links[0].a_m, 0, 0]),
-         size="0.02", rgba=".7 .7 .75 1", mass="0", **_VEHICLE)
+    _sub(
+        frame0,
+        "geom",
+        name="upper_arm",
+        type="capsule",
+        fromto=_fmt([0, 0, 0, v.arm.links[0].a_m, 0, 0]),
+        size="0.02",
+        rgba=".7 .7 .75 1",
+        mass="0",
+        **_VEHICLE,
+    )
     # A massless body is not allowed in MuJoCo; frame0 is welded to base, give it a negligible mass.
     _inertial(frame0, (0, 0, 0), 1e-6, (1e-10, 1e-10, 1e-10))
     _build_chain(frame0, v, placements)
@@ -308,10 +404,21 @@ def _build_capstans(base: ET.Element, v: VehicleConfig, base_com: np.ndarray) ->
         pos = base_com + np.array([-0.05 + 0.033 * k, 0.0, -0.01])
         cb = _sub(base, "body", name=f"capstan_{role}", pos=_fmt(pos))
         _inertial(cb, (0, 0, 0), _CAPSTAN_MASS_KG, (j_body, j_body, j_body))
-        _sub(cb, "joint", name=f"capstan_{role}", type="hinge", axis="0 1 0", damping="0",
-             armature=f"{j_armature:.10g}")
-        _sub(cb, "geom", name=f"capstan_{role}_geom", type="cylinder", size="0.011 0.006", zaxis="0 1 0",
-             rgba=".8 .7 .2 1", mass="0", contype="0", conaffinity="0")
+        _sub(
+            cb, "joint", name=f"capstan_{role}", type="hinge", axis="0 1 0", damping="0", armature=f"{j_armature:.10g}"
+        )
+        _sub(
+            cb,
+            "geom",
+            name=f"capstan_{role}_geom",
+            type="cylinder",
+            size="0.011 0.006",
+            zaxis="0 1 0",
+            rgba=".8 .7 .2 1",
+            mass="0",
+            contype="0",
+            conaffinity="0",
+        )
 
 
 def _build_chain(frame0: ET.Element, v: VehicleConfig, placements: dict[str, tuple[int, np.ndarray]]) -> None:
@@ -326,8 +433,7 @@ def _build_chain(frame0: ET.Element, v: VehicleConfig, placements: dict[str, tup
         lo, hi = arm.joints.lower_rad[lim_src], arm.joints.upper_rad[lim_src]
         if lk.theta_sign < 0:
             lo, hi = -hi, -lo
-        _sub(body, "joint", name=f"j{i + 1}", type="hinge", axis="0 0 1", range=f"{lo:.10g} {hi:.10g}",
-             ref="0")
+        _sub(body, "joint", name=f"j{i + 1}", type="hinge", axis="0 0 1", range=f"{lo:.10g} {hi:.10g}", ref="0")
         com = link_com_in_frame(v, i)
         mass = lk.mass_kg
         if i == len(arm.links) - 1:
@@ -335,15 +441,25 @@ def _build_chain(frame0: ET.Element, v: VehicleConfig, placements: dict[str, tup
         mass, c, inertia = mass, com, np.diag(lk.inertia_kg_m2)
         for role, (link_index, point) in placements.items():
             if link_index == i:
-                mass, c, inertia = _combine(mass, c, inertia, v.actuator_mass_kg(role), point,
-                                            np.diag(v.actuator_inertia_kg_m2(role)))
+                mass, c, inertia = _combine(
+                    mass, c, inertia, v.actuator_mass_kg(role), point, np.diag(v.actuator_inertia_kg_m2(role))
+                )
         _inertial_full(body, c, mass, inertia)
         far = 2 * link_com_in_frame_midpoint(v, i)
         # Link 7 is the hand: its palm and fingers are drawn by _build_gripper, and a capsule along the
         # fingers would fill the space where a grasped object goes.
         if np.linalg.norm(far) > 1e-6 and i < len(arm.links) - 1:
-            _sub(body, "geom", name=f"{lk.name}_geom", type="capsule", fromto=_fmt([0, 0, 0, *far]),
-                 size="0.015" if i in (1, 6) else "0.012", rgba=".75 .75 .8 1", mass="0", **_VEHICLE)
+            _sub(
+                body,
+                "geom",
+                name=f"{lk.name}_geom",
+                type="capsule",
+                fromto=_fmt([0, 0, 0, *far]),
+                size="0.015" if i in (1, 6) else "0.012",
+                rgba=".75 .75 .8 1",
+                mass="0",
+                **_VEHICLE,
+            )
         parent = body
     _sub(parent, "site", name="end_effector", pos=_fmt([0, 0, _GRIPPER_LENGTH_M]), size="0.01")
     _build_gripper(parent, v)
@@ -361,25 +477,53 @@ def link_com_in_frame_midpoint(v: VehicleConfig, index: int) -> np.ndarray:
 def _build_gripper(hand: ET.Element, v: VehicleConfig) -> None:
     """Two parallel fingers sliding along x7, opening symmetrically (coupled by an equality)."""
     travel = v.gripper.finger_travel_m / 2  # each finger moves half the total opening
-    _sub(hand, "geom", name="palm", type="box", pos="0 0 0.01", size="0.03 0.015 0.01", rgba=".3 .3 .35 1",
-         mass="0", **_VEHICLE)
+    _sub(
+        hand,
+        "geom",
+        name="palm",
+        type="box",
+        pos="0 0 0.01",
+        size="0.03 0.015 0.01",
+        rgba=".3 .3 .35 1",
+        mass="0",
+        **_VEHICLE,
+    )
     for side, sign in (("left", 1.0), ("right", -1.0)):
         fb = _sub(hand, "body", name=f"finger_{side}", pos=_fmt([sign * 0.006, 0, 0.02]))
         _inertial(fb, (0, 0, 0.025), v.gripper.finger_mass_kg, (2e-6, 2e-6, 5e-7))
         # The end stops sit 2 mm beyond the servo's range, so a fully open or closed finger is held by its
         # servo, not rattling against a stop while the arm swings.
-        _sub(fb, "joint", name=f"finger_{side}", type="slide", axis=_fmt([sign, 0, 0]),
-             range=f"-0.002 {travel + 0.002:.6g}",
-             damping="1")
+        _sub(
+            fb,
+            "joint",
+            name=f"finger_{side}",
+            type="slide",
+            axis=_fmt([sign, 0, 0]),
+            range=f"-0.002 {travel + 0.002:.6g}",
+            damping="1",
+        )
         # The pads' contact is harder than the default (solref 2 ms = 2 physics steps, MuJoCo's refsafe
         # raises it to 2 dt for a longer step; impedance 0.99-0.999): MuJoCo's
         # friction is soft, and with the defaults a squeezed 100 g box crept down through the pads at
         # ~3-5 mm/s and turned ~1-2 deg/s about the closing axis, so it slid out during a carry
         # (measured in flight and on a two-pad model; with these ~0.4 mm/s, ~0.1 deg/s). priority 1:
         # these govern the pad-object contacts (objects have 0; fixtures 2, their friction governs).
-        _sub(fb, "geom", name=f"finger_{side}_pad", type="box", pos=_fmt([sign * 0.004, 0, 0.035]),
-             size="0.004 0.012 0.025", rgba=".2 .2 .2 1", mass="0", condim="4", friction="2 0.05 0.001",
-             priority="1", solref="0.002 1", solimp="0.99 0.999 0.001", **_VEHICLE)
+        _sub(
+            fb,
+            "geom",
+            name=f"finger_{side}_pad",
+            type="box",
+            pos=_fmt([sign * 0.004, 0, 0.035]),
+            size="0.004 0.012 0.025",
+            rgba=".2 .2 .2 1",
+            mass="0",
+            condim="4",
+            friction="2 0.05 0.001",
+            priority="1",
+            solref="0.002 1",
+            solimp="0.99 0.999 0.001",
+            **_VEHICLE,
+        )
 
 
 def _build_equalities_actuators_sensors(root: ET.Element, v: VehicleConfig, opt: SceneOptions) -> None:
@@ -390,26 +534,65 @@ def _build_equalities_actuators_sensors(root: ET.Element, v: VehicleConfig, opt:
     solimp = "0.9999 0.9999 0.001"
     eq = ET.SubElement(root, "equality")
     _sub(eq, "joint", name="elbow_pair", joint1="j2", joint2="j1", polycoef="0 1 0 0 0", solref=solref, solimp=solimp)
-    _sub(eq, "joint", name="wrist_bend_pair", joint1="j5", joint2="j4", polycoef="0 1 0 0 0", solref=solref, solimp=solimp)
+    _sub(
+        eq,
+        "joint",
+        name="wrist_bend_pair",
+        joint1="j5",
+        joint2="j4",
+        polycoef="0 1 0 0 0",
+        solref=solref,
+        solimp=solimp,
+    )
     sign6 = v.arm.links[5].theta_sign * v.arm.links[2].theta_sign
-    _sub(eq, "joint", name="wrist_direction_pair", joint1="j6", joint2="j3", polycoef=f"0 {sign6} 0 0 0",
-         solref=solref, solimp=solimp)
-    _sub(eq, "joint", name="finger_pair", joint1="finger_right", joint2="finger_left", polycoef="0 1 0 0 0",
-         solref=solref, solimp=solimp)
+    _sub(
+        eq,
+        "joint",
+        name="wrist_direction_pair",
+        joint1="j6",
+        joint2="j3",
+        polycoef=f"0 {sign6} 0 0 0",
+        solref=solref,
+        solimp=solimp,
+    )
+    _sub(
+        eq,
+        "joint",
+        name="finger_pair",
+        joint1="finger_right",
+        joint2="finger_left",
+        polycoef="0 1 0 0 0",
+        solref=solref,
+        solimp=solimp,
+    )
 
     act = ET.SubElement(root, "actuator")
     km = v.rotors.moment_coefficient_m
     for i, d in enumerate(v.rotors.directions):
         # Thrust along the rotor axis (site z = body up) and the reaction yaw moment: a CCW rotor (d=+1,
         # PX4 KM > 0) yaws the body clockwise seen from above, i.e. -z in FLU.
-        _sub(act, "general", name=f"rotor{i}", site=f"thrust{i}", gear=_fmt([0, 0, 1, 0, 0, -d * km]),
-             ctrlrange=f"0 {v.rotors.max_thrust_n * 1.05:.6g}")
+        _sub(
+            act,
+            "general",
+            name=f"rotor{i}",
+            site=f"thrust{i}",
+            gear=_fmt([0, 0, 1, 0, 0, -d * km]),
+            ctrlrange=f"0 {v.rotors.max_thrust_n * 1.05:.6g}",
+        )
     # Gripper: a position servo on the fingers' opening, force-limited to the gripper's grip force.
     # kp = 3000 N/m saturates the 30 N limit once the fingers are 1 cm short of their target, so a
     # closed gripper squeezes an object with the full grip force (kv is integrated implicitly).
     travel = v.gripper.finger_travel_m / 2
-    _sub(act, "position", name="gripper", joint="finger_left", kp="3000", kv="20", ctrlrange=f"0 {travel:.6g}",
-         forcerange=f"{-v.gripper.max_force_n:.6g} {v.gripper.max_force_n:.6g}")
+    _sub(
+        act,
+        "position",
+        name="gripper",
+        joint="finger_left",
+        kp="3000",
+        kv="20",
+        ctrlrange=f"0 {travel:.6g}",
+        forcerange=f"{-v.gripper.max_force_n:.6g} {v.gripper.max_force_n:.6g}",
+    )
 
     sens = ET.SubElement(root, "sensor")
     _sub(sens, "force", name="mount_force", site="arm_mount")

@@ -61,8 +61,11 @@ def _disableflags_offset() -> int | None:
         a = ctypes.string_at(model._address, _PROBE_BYTES)
         model.opt.disableflags = after
         b = ctypes.string_at(model._address, _PROBE_BYTES)
-        hits = {i for i in range(0, _PROBE_BYTES - 3, 4)
-                if int.from_bytes(a[i:i + 4], "little") == before and int.from_bytes(b[i:i + 4], "little") == after}
+        hits = {
+            i
+            for i in range(0, _PROBE_BYTES - 3, 4)
+            if int.from_bytes(a[i : i + 4], "little") == before and int.from_bytes(b[i : i + 4], "little") == after
+        }
         found = hits if found is None else found & hits
     model.opt.disableflags = 0
     return found.pop() if found is not None and len(found) == 1 else None

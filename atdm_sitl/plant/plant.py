@@ -75,8 +75,11 @@ def contact_reach_m(model: mujoco.MjModel, body: int, ground_geom: int) -> float
     is not a level plane, another world geom or a body outside the subtree can collide (scene
     objects: the arm may touch them anywhere), or a joint of the subtree is free or an unlimited slide.
     """
-    if model.geom_type[ground_geom] != int(mujoco.mjtGeom.mjGEOM_PLANE) or model.geom_bodyid[ground_geom] != 0 \
-            or not np.allclose(model.geom_quat[ground_geom], (1.0, 0.0, 0.0, 0.0)):
+    if (
+        model.geom_type[ground_geom] != int(mujoco.mjtGeom.mjGEOM_PLANE)
+        or model.geom_bodyid[ground_geom] != 0
+        or not np.allclose(model.geom_quat[ground_geom], (1.0, 0.0, 0.0, 0.0))
+    ):
         return None
     origin_bound: dict[int, float] = {body: 0.0}
 
@@ -115,20 +118,35 @@ def contact_reach_m(model: mujoco.MjModel, body: int, ground_geom: int) -> float
 def _resolve(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
     idx = mujoco.mj_name2id(model, obj, name)
     if idx < 0:
-        count = {mujoco.mjtObj.mjOBJ_BODY: model.nbody, mujoco.mjtObj.mjOBJ_JOINT: model.njnt,
-                 mujoco.mjtObj.mjOBJ_SITE: model.nsite, mujoco.mjtObj.mjOBJ_ACTUATOR: model.nu,
-                 mujoco.mjtObj.mjOBJ_SENSOR: model.nsensor, mujoco.mjtObj.mjOBJ_GEOM: model.ngeom}[obj]
+        count = {
+            mujoco.mjtObj.mjOBJ_BODY: model.nbody,
+            mujoco.mjtObj.mjOBJ_JOINT: model.njnt,
+            mujoco.mjtObj.mjOBJ_SITE: model.nsite,
+            mujoco.mjtObj.mjOBJ_ACTUATOR: model.nu,
+            mujoco.mjtObj.mjOBJ_SENSOR: model.nsensor,
+            mujoco.mjtObj.mjOBJ_GEOM: model.ngeom,
+        }[obj]
         names = [mujoco.mj_id2name(model, obj, i) for i in range(count)]
-        raise ModelError(f"no {obj.name.removeprefix('mjOBJ_').lower()} named {name!r}; valid: {', '.join(n for n in names if n)}")
+        raise ModelError(
+            f"no {obj.name.removeprefix('mjOBJ_').lower()} named {name!r}; valid: {', '.join(n for n in names if n)}"
+        )
     return idx
 
 
 class Plant:
     """MuJoCo physics of the vehicle. Not thread-safe: step it from one thread."""
 
-    def __init__(self, vehicle: VehicleConfig, variant: str = "atdm", *, physics_dt_s: float = 0.001,
-                 fix_uav: bool = False, scene: SceneOptions | None = None, drive: ArmDrive | None = None,
-                 contact_culling: bool = True) -> None:
+    def __init__(
+        self,
+        vehicle: VehicleConfig,
+        variant: str = "atdm",
+        *,
+        physics_dt_s: float = 0.001,
+        fix_uav: bool = False,
+        scene: SceneOptions | None = None,
+        drive: ArmDrive | None = None,
+        contact_culling: bool = True,
+    ) -> None:
         """``contact_culling``: skip collision detection while no contact is possible (same physics,
         bit for bit; :func:`contact_reach_m`). Off only to measure or test that claim."""
         if scene is None:
@@ -147,8 +165,13 @@ class Plant:
             raise ModelError(f"MuJoCo rejected the generated model: {exc}") from exc
         self.data = mujoco.MjData(self.model)
         m = self.model
-        J, B, S, A, SE = (mujoco.mjtObj.mjOBJ_JOINT, mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_SITE,
-                          mujoco.mjtObj.mjOBJ_ACTUATOR, mujoco.mjtObj.mjOBJ_SENSOR)
+        J, B, S, A, SE = (
+            mujoco.mjtObj.mjOBJ_JOINT,
+            mujoco.mjtObj.mjOBJ_BODY,
+            mujoco.mjtObj.mjOBJ_SITE,
+            mujoco.mjtObj.mjOBJ_ACTUATOR,
+            mujoco.mjtObj.mjOBJ_SENSOR,
+        )
         self._uav_body = _resolve(m, B, "uav")
         self._imu_site = _resolve(m, S, "imu")
         self._mount_site = _resolve(m, S, "arm_mount")
@@ -160,15 +183,22 @@ class Plant:
         self._finger_qpos = m.jnt_qposadr[_resolve(m, J, "finger_left")]
         self._free_dof = None if scene.fix_uav else int(m.jnt_dofadr[_resolve(m, J, "uav_free")])
         self._free_qpos = None if scene.fix_uav else int(m.jnt_qposadr[_resolve(m, J, "uav_free")])
-        adr = lambda name: m.sensor_adr[_resolve(m, SE, name)]  # noqa: E731 - local shorthand
-        self._s_force, self._s_torque, self._s_acc, self._s_gyro = (adr("mount_force"), adr("mount_torque"),
-                                                                     adr("imu_accel"), adr("imu_gyro"))
-        self._foot_geoms = {_resolve(m, mujoco.mjtObj.mjOBJ_GEOM, f"gear_foot{i}")
-                            for i in range(len(vehicle.uav.gear_foot_positions_m))}
+        adr = lambda name: m.sensor_adr[_resolve(m, SE, name)]
+        self._s_force, self._s_torque, self._s_acc, self._s_gyro = (
+            adr("mount_force"),
+            adr("mount_torque"),
+            adr("imu_accel"),
+            adr("imu_gyro"),
+        )
+        self._foot_geoms = {
+            _resolve(m, mujoco.mjtObj.mjOBJ_GEOM, f"gear_foot{i}")
+            for i in range(len(vehicle.uav.gear_foot_positions_m))
+        }
         self._ground_geom = _resolve(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
         # Collision detection only near the ground (contact_reach_m); None: always.
-        self._contact_reach_m = (contact_reach_m(m, self._uav_body, self._ground_geom)
-                                 if contact_culling and not scene.fix_uav else None)
+        self._contact_reach_m = (
+            contact_reach_m(m, self._uav_body, self._ground_geom) if contact_culling and not scene.fix_uav else None
+        )
         self._ground_z_m = float(m.geom_pos[self._ground_geom][2])
         self._collisions_on = True
         self._steps_without_collisions = 0
@@ -197,9 +227,11 @@ class Plant:
         ind_q, ind_v = self._hinge_qpos[self._independent], self._hinge_dof[self._independent]
         caps = (self._cap_qpos, self._cap_dof) if self.transmission is not None else (np.full(4, -1),) * 2
         self._layout = kernel.ArmLayout(  # rows as step_kernel's IND_Q, IND_V, CAP_Q, CAP_V and DOF, SRC
-            joint_idx=ints([ind_q, ind_v, *caps]), ind_sign=self._independent_sign.copy(),
+            joint_idx=ints([ind_q, ind_v, *caps]),
+            ind_sign=self._independent_sign.copy(),
             hinge_idx=ints([self._hinge_dof, [lk.theta_source for lk in links]]),
-            hinge_w=np.array([self._spread[i, lk.theta_source] for i, lk in enumerate(links)]))
+            hinge_w=np.array([self._spread[i, lk.theta_source] for i, lk in enumerate(links)]),
+        )
         self._rotor_act_i64 = ints(self._rotor_act)
         self._no_torques = np.zeros(4)
         # MjData's arrays keep their memory for the data's lifetime: views taken once for the hot path.
@@ -209,9 +241,14 @@ class Plant:
         self._mj_c = entry_points()
         d, f = self.data, self._free_dof
         fixed = np.zeros(3)  # a welded UAV neither moves nor turns
-        self._truth_views = (d.site_xpos[self._imu_site], fixed if f is None else d.qvel[f:f + 3],
-                             fixed if f is None else d.qacc[f:f + 3], d.xquat[self._uav_body],
-                             fixed if f is None else d.qvel[f + 3:f + 6], d.sensordata[self._s_acc:self._s_acc + 3])
+        self._truth_views = (
+            d.site_xpos[self._imu_site],
+            fixed if f is None else d.qvel[f : f + 3],
+            fixed if f is None else d.qacc[f : f + 3],
+            d.xquat[self._uav_body],
+            fixed if f is None else d.qvel[f + 3 : f + 6],
+            d.sensordata[self._s_acc : self._s_acc + 3],
+        )
         self._model_ptr = self._data_ptr = self._flags_ptr = 0
         if self._mj_c is not None:
             self._model_ptr, self._data_ptr = self.model._address, self.data._address
@@ -250,8 +287,7 @@ class Plant:
                 load = (0.1, 0.01, 0.01, 0.001)[k]
             inertia.append(j + load)
             limits.append(limit)
-        return ServoDrive(ServoGains.for_inertia(np.array(inertia), SERVO_BANDWIDTH_HZ, np.array(limits)),
-                          np.zeros(4))
+        return ServoDrive(ServoGains.for_inertia(np.array(inertia), SERVO_BANDWIDTH_HZ, np.array(limits)), np.zeros(4))
 
     # ---- state --------------------------------------------------------------------------------
 
@@ -272,8 +308,10 @@ class Plant:
         """Back to the start pose (UAV on its gear or where the scene put it, arm in ``angles_rad``
         or the scene's start angles or the stow pose); the clock restarts at 0."""
         mujoco.mj_resetData(self.model, self.data)
-        th = np.asarray(angles_rad if angles_rad is not None else
-                        (self.scene.start_angles_rad or self.vehicle.arm.stow_angles_rad), dtype=float)
+        th = np.asarray(
+            angles_rad if angles_rad is not None else (self.scene.start_angles_rad or self.vehicle.arm.stow_angles_rad),
+            dtype=float,
+        )
         self.set_arm_angles(th)
         self.set_gripper_opening(1.0)  # start open, so nothing placed between the fingers is crushed
         self.rotors = RotorModel(self.vehicle.rotors)
@@ -378,13 +416,58 @@ class Plant:
             # All n steps in one compiled call. Explicit arguments, not *args: the call's cost is Python's.
             sp, ss, mp, dp, fp = drive.params, drive.state, self._model_ptr, self._data_ptr, self._flags_ptr
             if tr is not None:
-                kernel.servo_tendon_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, fp, _DSBL_SENSOR, last_sensors,
-                                          qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt,
-                                          tr.params, tr.broken_flags)
+                kernel.servo_tendon_steps(
+                    c.mj_step,
+                    c.mj_step2,
+                    first_is_step2,
+                    mp,
+                    dp,
+                    fp,
+                    _DSBL_SENSOR,
+                    last_sensors,
+                    qpos,
+                    qvel,
+                    qfrc,
+                    ji,
+                    sg,
+                    hi,
+                    hw,
+                    ctrl,
+                    ra,
+                    thrusts,
+                    ext_n_m,
+                    sp,
+                    ss,
+                    dt,
+                    tr.params,
+                    tr.broken_flags,
+                )
             else:
-                kernel.servo_serial_steps(c.mj_step, c.mj_step2, first_is_step2, mp, dp, fp, _DSBL_SENSOR, last_sensors,
-                                          qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, ext_n_m, sp, ss, dt,
-                                          SERIAL_SHAFT_RATIO)
+                kernel.servo_serial_steps(
+                    c.mj_step,
+                    c.mj_step2,
+                    first_is_step2,
+                    mp,
+                    dp,
+                    fp,
+                    _DSBL_SENSOR,
+                    last_sensors,
+                    qpos,
+                    qvel,
+                    qfrc,
+                    ji,
+                    sg,
+                    hi,
+                    hw,
+                    ctrl,
+                    ra,
+                    thrusts,
+                    ext_n_m,
+                    sp,
+                    ss,
+                    dt,
+                    SERIAL_SHAFT_RATIO,
+                )
         elif type(drive) is ServoDrive:
             # No C entry points on this platform: the same steps, one Python call each.
             sp, ss = drive.params, drive.state
@@ -393,11 +476,44 @@ class Plant:
                 for k in range(n):
                     opt.disableflags = sensor_stage_flags(flags, k, n, last_sensors, _DSBL_SENSOR)
                     if tr is not None:
-                        kernel.servo_tendon_substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp,
-                                                    ss, dt, tr.params, tr.broken_flags)
+                        kernel.servo_tendon_substep(
+                            qpos,
+                            qvel,
+                            qfrc,
+                            ji,
+                            sg,
+                            hi,
+                            hw,
+                            ctrl,
+                            ra,
+                            thrusts,
+                            k,
+                            ext_n_m,
+                            sp,
+                            ss,
+                            dt,
+                            tr.params,
+                            tr.broken_flags,
+                        )
                     else:
-                        kernel.servo_serial_substep(qpos, qvel, qfrc, ji, sg, hi, hw, ctrl, ra, thrusts, k, ext_n_m, sp,
-                                                    ss, dt, SERIAL_SHAFT_RATIO)
+                        kernel.servo_serial_substep(
+                            qpos,
+                            qvel,
+                            qfrc,
+                            ji,
+                            sg,
+                            hi,
+                            hw,
+                            ctrl,
+                            ra,
+                            thrusts,
+                            k,
+                            ext_n_m,
+                            sp,
+                            ss,
+                            dt,
+                            SERIAL_SHAFT_RATIO,
+                        )
                     (mujoco.mj_step2 if k == 0 and first_is_step2 else mujoco.mj_step)(m, d)
             finally:
                 opt.disableflags = flags
@@ -415,8 +531,9 @@ class Plant:
                         shafts, rates = kernel.serial_shafts(qpos, qvel, ji, sg, SERIAL_SHAFT_RATIO)
                     motor = np.asarray(drive.output_torques_n_m(dt, shafts.tolist(), rates.tolist()), dtype=float)
                     if tr is not None:
-                        kernel.tendon_arm_forces(qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, tr.params,
-                                                 tr.broken_flags)
+                        kernel.tendon_arm_forces(
+                            qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, tr.params, tr.broken_flags
+                        )
                     else:
                         kernel.serial_arm_forces(qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, SERIAL_SHAFT_RATIO)
                     (mujoco.mj_step2 if k == 0 and first_is_step2 else mujoco.mj_step)(m, d)
@@ -447,8 +564,12 @@ class Plant:
         if self._contact_reach_m is None:
             return
         # Plain floats (item()): numpy scalar arithmetic would cost more than the rest of this check.
-        clear_m = (self._views[0].item(self._free_qpos + 2) - self._ground_z_m - self._contact_reach_m
-                   - abs(self._views[1].item(self._free_dof + 2)) * n * self.physics_dt_s)
+        clear_m = (
+            self._views[0].item(self._free_qpos + 2)
+            - self._ground_z_m
+            - self._contact_reach_m
+            - abs(self._views[1].item(self._free_dof + 2)) * n * self.physics_dt_s
+        )
         self._set_collisions(clear_m <= CONTACT_CLEARANCE_M)
 
     def _set_collisions(self, on: bool) -> None:
@@ -487,7 +608,8 @@ class Plant:
         for i in range(d.ncon):
             c = d.contact[i]
             if (c.geom1 == self._ground_geom and c.geom2 in self._foot_geoms) or (
-                    c.geom2 == self._ground_geom and c.geom1 in self._foot_geoms):
+                c.geom2 == self._ground_geom and c.geom1 in self._foot_geoms
+            ):
                 return True
         return False
 
@@ -495,8 +617,8 @@ class Plant:
         """The wrench the arm (base included) exerts on the UAV, in FRD about the UAV COM."""
         self._forward()
         d = self.data
-        f_site = d.sensordata[self._s_force:self._s_force + 3]
-        t_site = d.sensordata[self._s_torque:self._s_torque + 3]
+        f_site = d.sensordata[self._s_force : self._s_force + 3]
+        t_site = d.sensordata[self._s_torque : self._s_torque + 3]
         # Site frame = UAV body frame (the base is welded without rotation); sensors give the wrench
         # the UAV exerts on the arm subtree, about the site. The UAV feels the opposite.
         r_flu = d.site_xpos[self._mount_site] - d.xpos[self._uav_body]
@@ -546,8 +668,9 @@ class Plant:
 
     def hover_command(self) -> float:
         """The rotor command that holds the whole vehicle in a level hover."""
-        return self.rotors.hover_command(float(np.sum(self.model.body_mass)) - self._world_object_mass(),
-                                         self.vehicle.environment.gravity_m_s2)
+        return self.rotors.hover_command(
+            float(np.sum(self.model.body_mass)) - self._world_object_mass(), self.vehicle.environment.gravity_m_s2
+        )
 
     def _world_object_mass(self) -> float:
         return float(sum(mass for *_, mass in self.scene.objects))

@@ -95,6 +95,7 @@ _roll_path_change_m = njit(_geo.roll_path_change_m)
 
 # ---- rotors -------------------------------------------------------------------------------------
 
+
 @njit(cache=True)
 def lag_thrusts_n(omega_rad_s, target_rad_s, alpha_up, alpha_down, k_f, out_n):
     """Advance every rotor's lag by ``out_n.shape[0]`` steps (``omega_rad_s`` updated in place) and
@@ -158,8 +159,21 @@ def _servo_torques_into(params, state, dt_s, shaft_angles_rad, shaft_rates_rad_s
 
 _LOSS_TIME_CONSTANT_S = 5e-4  # steel cable's loss time constant: see atdm_sitl.plant.tendons (Damping)
 #: The entries of :attr:`TendonTransmission.params`, in order (what :func:`tendon_forces` reads).
-PARAM_NAMES = ("elbow_m", "wrist_m", "roll_m", "rc_e", "rc_w", "rc_r", "rolling_radius_m", "d_e",
-               "k_elbow_n_m", "k_wrist_n_m", "k_roll_n_m", "pretension_n", "breaking_load_n")
+PARAM_NAMES = (
+    "elbow_m",
+    "wrist_m",
+    "roll_m",
+    "rc_e",
+    "rc_w",
+    "rc_r",
+    "rolling_radius_m",
+    "d_e",
+    "k_elbow_n_m",
+    "k_wrist_n_m",
+    "k_roll_n_m",
+    "pretension_n",
+    "breaking_load_n",
+)
 
 
 @njit(cache=True)
@@ -289,25 +303,29 @@ def set_rotor_thrusts(ctrl, rotor_act, thrusts_n, k):
 
 
 @njit(cache=True)
-def tendon_arm_forces(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, motor_n_m, ext_n_m,
-                      tendon_params, broken):
+def tendon_arm_forces(
+    qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, motor_n_m, ext_n_m, tendon_params, broken
+):
     """atdm: qfrc_applied = capstans: drive torque + cable reaction; hinges: the cables' generalised
     forces (+ ext) spread over the coupled hinges; every other dof zero. Latches cable breaks."""
     rows, tensions = tendon_scratch()
     _capstan_state_into(qpos, qvel, joint_idx, rows[_PSI], rows[_PSI_DOT])
     rows[_MOTOR, :] = motor_n_m
-    _tendon_arm_forces_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params,
-                            broken, rows, tensions)
+    _tendon_arm_forces_into(
+        qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params, broken, rows, tensions
+    )
 
 
 @njit(cache=True)
-def _tendon_arm_forces_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params,
-                            broken, rows, tensions):
+def _tendon_arm_forces_into(
+    qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params, broken, rows, tensions
+):
     """:func:`tendon_arm_forces` on the scratch ``rows`` (capstan state and drive torques filled in)."""
     _joint_state_into(qpos, qvel, joint_idx, ind_sign, rows[_TH], rows[_TH_DOT])
     joint, capstan = rows[_JOINT], rows[_CAPSTAN]
-    _tendon_forces_into(tendon_params, broken, rows[_TH], rows[_TH_DOT], rows[_PSI], rows[_PSI_DOT], joint, capstan,
-                        tensions)
+    _tendon_forces_into(
+        tendon_params, broken, rows[_TH], rows[_TH_DOT], rows[_PSI], rows[_PSI_DOT], joint, capstan, tensions
+    )
     qfrc[:] = 0.0
     for k in range(4):
         qfrc[joint_idx[CAP_V, k]] = rows[_MOTOR, k] + capstan[k]
@@ -330,29 +348,101 @@ def serial_arm_forces(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w,
 
 
 @njit(cache=True)
-def servo_tendon_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
-                         ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken):
+def servo_tendon_substep(
+    qpos,
+    qvel,
+    qfrc,
+    joint_idx,
+    ind_sign,
+    hinge_idx,
+    hinge_w,
+    ctrl,
+    rotor_act,
+    thrusts_n,
+    k,
+    ext_n_m,
+    servo_params,
+    servo_state,
+    dt_s,
+    tendon_params,
+    broken,
+):
     """atdm with the built-in servo drive: one physics step's inputs (rotors, drives, cables)."""
     rows, tensions = tendon_scratch()
-    _servo_tendon_substep_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n,
-                               k, ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken, rows, tensions)
+    _servo_tendon_substep_into(
+        qpos,
+        qvel,
+        qfrc,
+        joint_idx,
+        ind_sign,
+        hinge_idx,
+        hinge_w,
+        ctrl,
+        rotor_act,
+        thrusts_n,
+        k,
+        ext_n_m,
+        servo_params,
+        servo_state,
+        dt_s,
+        tendon_params,
+        broken,
+        rows,
+        tensions,
+    )
 
 
 @njit(cache=True)
-def _servo_tendon_substep_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n,
-                               k, ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken, rows, tensions):
+def _servo_tendon_substep_into(
+    qpos,
+    qvel,
+    qfrc,
+    joint_idx,
+    ind_sign,
+    hinge_idx,
+    hinge_w,
+    ctrl,
+    rotor_act,
+    thrusts_n,
+    k,
+    ext_n_m,
+    servo_params,
+    servo_state,
+    dt_s,
+    tendon_params,
+    broken,
+    rows,
+    tensions,
+):
     """:func:`servo_tendon_substep` on scratch arrays (:func:`tendon_scratch`): ~25 small arrays a step
     otherwise, a third of this function's time."""
     set_rotor_thrusts(ctrl, rotor_act, thrusts_n, k)
     _capstan_state_into(qpos, qvel, joint_idx, rows[_PSI], rows[_PSI_DOT])
     _servo_torques_into(servo_params, servo_state, dt_s, rows[_PSI], rows[_PSI_DOT], rows[_MOTOR])
-    _tendon_arm_forces_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params, broken,
-                            rows, tensions)
+    _tendon_arm_forces_into(
+        qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params, broken, rows, tensions
+    )
 
 
 @njit(cache=True)
-def servo_serial_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
-                         ext_n_m, servo_params, servo_state, dt_s, shaft_ratio):
+def servo_serial_substep(
+    qpos,
+    qvel,
+    qfrc,
+    joint_idx,
+    ind_sign,
+    hinge_idx,
+    hinge_w,
+    ctrl,
+    rotor_act,
+    thrusts_n,
+    k,
+    ext_n_m,
+    servo_params,
+    servo_state,
+    dt_s,
+    shaft_ratio,
+):
     """serial with the built-in servo drive: one physics step's inputs (rotors, joint drives)."""
     set_rotor_thrusts(ctrl, rotor_act, thrusts_n, k)
     shaft, shaft_rate = serial_shafts(qpos, qvel, joint_idx, ind_sign, shaft_ratio)
@@ -421,8 +511,7 @@ def sensor_stage_flags(flags, k, n, last_sensors, sensor_bit):
 
 
 @njit(cache=True)
-def _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit,
-             last_sensors):
+def _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit, last_sensors):
     """Step k of n: the second half of a step if the first one's position and velocity stages are
     already computed (a readout's mj_forward of the same state), else the whole mj_step.
 
@@ -440,29 +529,113 @@ def _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags
 
 
 @njit(cache=True)
-def servo_tendon_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, sensor_bit, last_sensors,
-                       qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m,
-                       servo_params, servo_state, dt_s, tendon_params, broken):
+def servo_tendon_steps(
+    mj_step,
+    mj_step2,
+    first_is_step2,
+    model_ptr,
+    data_ptr,
+    flags_ptr,
+    sensor_bit,
+    last_sensors,
+    qpos,
+    qvel,
+    qfrc,
+    joint_idx,
+    ind_sign,
+    hinge_idx,
+    hinge_w,
+    ctrl,
+    rotor_act,
+    thrusts_n,
+    ext_n_m,
+    servo_params,
+    servo_state,
+    dt_s,
+    tendon_params,
+    broken,
+):
     """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
     :func:`servo_tendon_substep` then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
     n, flags = thrusts_n.shape[0], load_int32(flags_ptr)
     rows, tensions = tendon_scratch()
     for k in range(n):
-        _servo_tendon_substep_into(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n,
-                                   k, ext_n_m, servo_params, servo_state, dt_s, tendon_params, broken, rows, tensions)
-        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit, last_sensors)
+        _servo_tendon_substep_into(
+            qpos,
+            qvel,
+            qfrc,
+            joint_idx,
+            ind_sign,
+            hinge_idx,
+            hinge_w,
+            ctrl,
+            rotor_act,
+            thrusts_n,
+            k,
+            ext_n_m,
+            servo_params,
+            servo_state,
+            dt_s,
+            tendon_params,
+            broken,
+            rows,
+            tensions,
+        )
+        _mj_step(
+            k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit, last_sensors
+        )
     store_int32(flags_ptr, flags)  # the caller's flags, whatever the last step ran with
 
 
 @njit(cache=True)
-def servo_serial_steps(mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, sensor_bit, last_sensors,
-                       qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, ext_n_m,
-                       servo_params, servo_state, dt_s, shaft_ratio):
+def servo_serial_steps(
+    mj_step,
+    mj_step2,
+    first_is_step2,
+    model_ptr,
+    data_ptr,
+    flags_ptr,
+    sensor_bit,
+    last_sensors,
+    qpos,
+    qvel,
+    qfrc,
+    joint_idx,
+    ind_sign,
+    hinge_idx,
+    hinge_w,
+    ctrl,
+    rotor_act,
+    thrusts_n,
+    ext_n_m,
+    servo_params,
+    servo_state,
+    dt_s,
+    shaft_ratio,
+):
     """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
     :func:`servo_serial_substep` then the step."""
     n, flags = thrusts_n.shape[0], load_int32(flags_ptr)
     for k in range(n):
-        servo_serial_substep(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ctrl, rotor_act, thrusts_n, k,
-                             ext_n_m, servo_params, servo_state, dt_s, shaft_ratio)
-        _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit, last_sensors)
+        servo_serial_substep(
+            qpos,
+            qvel,
+            qfrc,
+            joint_idx,
+            ind_sign,
+            hinge_idx,
+            hinge_w,
+            ctrl,
+            rotor_act,
+            thrusts_n,
+            k,
+            ext_n_m,
+            servo_params,
+            servo_state,
+            dt_s,
+            shaft_ratio,
+        )
+        _mj_step(
+            k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit, last_sensors
+        )
     store_int32(flags_ptr, flags)

@@ -95,9 +95,17 @@ class TendonGeometry:
 
     @classmethod
     def from_tendons(cls, t: TendonsConfig) -> TendonGeometry:
-        return cls(elbow_factor_m(t.elbow), wrist_factor_m(t.wrist), roll_factor_m(t.roll),
-                   (t.elbow.capstan_radius_m, t.wrist.capstan_radius_m, t.wrist.capstan_radius_m,
-                    t.roll.drive_capstan_radius_m))
+        return cls(
+            elbow_factor_m(t.elbow),
+            wrist_factor_m(t.wrist),
+            roll_factor_m(t.roll),
+            (
+                t.elbow.capstan_radius_m,
+                t.wrist.capstan_radius_m,
+                t.wrist.capstan_radius_m,
+                t.roll.drive_capstan_radius_m,
+            ),
+        )
 
     @property
     def capstan_ratios(self) -> tuple[float, float, float]:
@@ -109,8 +117,13 @@ class TendonGeometry:
     def path_changes_m(self, th) -> np.ndarray:
         """dL of the four DOFs (elbow, pitch, yaw, roll) at th (m)."""
         th1, th2, th3, th4 = (float(x) for x in th)
-        return np.array([elbow_path_change_m(self.elbow_m, th1), *wrist_path_changes_m(self.wrist_m, th2, th3),
-                         roll_path_change_m(self.roll_m, th4)])
+        return np.array(
+            [
+                elbow_path_change_m(self.elbow_m, th1),
+                *wrist_path_changes_m(self.wrist_m, th2, th3),
+                roll_path_change_m(self.roll_m, th4),
+            ]
+        )
 
     def path_change_jacobian_m(self, th) -> np.ndarray:
         """d(dL)/d(th) (4 x 4, rows elbow/pitch/yaw/roll, columns th1..th4)."""

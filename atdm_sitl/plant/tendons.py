@@ -108,9 +108,18 @@ class TendonTransmission:
         t = vehicle.tendons
         c = vehicle.cable
         self.geometry = TendonGeometry.from_tendons(t)
-        self.n_e, self.r_e, self.d_e, self.rc_e = t.elbow.windings, t.elbow.rolling_radius_m, t.elbow.offset_m, t.elbow.capstan_radius_m
+        self.n_e, self.r_e, self.d_e, self.rc_e = (
+            t.elbow.windings,
+            t.elbow.rolling_radius_m,
+            t.elbow.offset_m,
+            t.elbow.capstan_radius_m,
+        )
         self.n_w, self.w, self.rc_w = t.wrist.windings, t.wrist.offset_m, t.wrist.capstan_radius_m
-        self.n_r, self.r_roll, self.rc_r = t.roll.planetary_ratio, t.roll.capstan_radius_m, t.roll.drive_capstan_radius_m
+        self.n_r, self.r_roll, self.rc_r = (
+            t.roll.planetary_ratio,
+            t.roll.capstan_radius_m,
+            t.roll.drive_capstan_radius_m,
+        )
         self.k_elbow_n_m = c.axial_rigidity_n / t.elbow.free_length_m
         self.k_wrist_n_m = c.axial_rigidity_n / t.wrist.free_length_m
         self.k_roll_n_m = c.axial_rigidity_n / t.roll.free_length_m
@@ -118,10 +127,21 @@ class TendonTransmission:
         self.breaking_load_n = c.breaking_load_n
         self.capstan_radii_m = self.geometry.capstan_radii_m
         g = self.geometry
-        values = {"elbow_m": g.elbow_m, "wrist_m": g.wrist_m, "roll_m": g.roll_m, "rc_e": self.rc_e,
-                  "rc_w": self.rc_w, "rc_r": self.rc_r, "rolling_radius_m": self.r_e, "d_e": self.d_e,
-                  "k_elbow_n_m": self.k_elbow_n_m, "k_wrist_n_m": self.k_wrist_n_m, "k_roll_n_m": self.k_roll_n_m,
-                  "pretension_n": self.pretension_n, "breaking_load_n": self.breaking_load_n}
+        values = {
+            "elbow_m": g.elbow_m,
+            "wrist_m": g.wrist_m,
+            "roll_m": g.roll_m,
+            "rc_e": self.rc_e,
+            "rc_w": self.rc_w,
+            "rc_r": self.rc_r,
+            "rolling_radius_m": self.r_e,
+            "d_e": self.d_e,
+            "k_elbow_n_m": self.k_elbow_n_m,
+            "k_wrist_n_m": self.k_wrist_n_m,
+            "k_roll_n_m": self.k_roll_n_m,
+            "pretension_n": self.pretension_n,
+            "breaking_load_n": self.breaking_load_n,
+        }
         #: What :func:`tendon_forces` reads (PARAM_NAMES order) and the flags it latches.
         self.params = np.array([values[name] for name in PARAM_NAMES])
         self.broken_flags = np.zeros(len(CABLE_NAMES), dtype=np.bool_)
@@ -156,8 +176,9 @@ class TendonTransmission:
         capstan state (psi, psi_dot). Latches breaks as a side effect unless ``latch`` is False
         (a readout)."""
         flags = self.broken_flags if latch else self.broken_flags.copy()
-        joint, capstan, tensions = tendon_forces(self.params, flags, *(np.asarray(v, dtype=float)
-                                                                        for v in (th, th_dot, psi, psi_dot)))
+        joint, capstan, tensions = tendon_forces(
+            self.params, flags, *(np.asarray(v, dtype=float) for v in (th, th_dot, psi, psi_dot))
+        )
         return TendonForces(tuple(joint.tolist()), tuple(capstan.tolist()), tuple(tensions.tolist()))
 
     def reset(self) -> None:

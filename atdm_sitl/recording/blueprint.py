@@ -45,20 +45,41 @@ def build_blueprint(joint_names: Sequence[str]):
         return rrb.TimeSeriesView(origin=origin, name=name)
 
     scene = rrb.Spatial3DView(origin="world", name="Vehicle (world NWU, z up)", line_grid=rrb.LineGrid3D(visible=True))
-    disturbance = rrb.Vertical(plot(DIST_FORCE, "Arm force on UAV (FRD, N)"),
-                               plot(DIST_TORQUE, "Arm torque on UAV about COM (FRD, N m)"),
-                               plot(UAV_ATTITUDE, "UAV attitude (deg)"), name="Disturbance")
-    arm = rrb.Vertical(rrb.Grid(*(plot(f"{ARM}/{j}", f"{j}: target vs actual (rad)") for j in joint_names)),
-                       rrb.Horizontal(plot(TENDONS, "Tendon tensions (N)"), plot(SHAFTS, "Drive shaft angles (rad)"),
-                                      plot(GRIPPER, "Gripper opening")),
-                       row_shares=[3, 1], name="Arm tracking")
-    motors = rrb.Vertical(plot(ROTOR_THRUST, "Rotor thrust (N)"), plot(ACT_CURRENT, "Actuator current (A)"),
-                          plot(ACT_TEMPERATURE, "Actuator temperature (C)"), plot(ACT_ALARMS, "Actuator alarm word"),
-                          name="Motors")
-    bus = rrb.Vertical(plot(CAN, "CAN bus load and errors"), plot(LINK_RTF, "Real-time factor"),
-                       plot(LINK_TIMEOUTS, "Lockstep timeouts"), name="Bus & link")
-    flight = rrb.Vertical(plot(UAV_POSITION, "UAV position (NED, m)"), plot(ROTOR_SPEED, "Rotor speed (rad/s)"),
-                          name="Flight")
-    right = rrb.Vertical(rrb.Tabs(disturbance, arm, motors, bus, flight, active_tab=0),
-                         rrb.TextLogView(origin=EVENTS, name="Events"), row_shares=[4, 1])
+    disturbance = rrb.Vertical(
+        plot(DIST_FORCE, "Arm force on UAV (FRD, N)"),
+        plot(DIST_TORQUE, "Arm torque on UAV about COM (FRD, N m)"),
+        plot(UAV_ATTITUDE, "UAV attitude (deg)"),
+        name="Disturbance",
+    )
+    arm = rrb.Vertical(
+        rrb.Grid(*(plot(f"{ARM}/{j}", f"{j}: target vs actual (rad)") for j in joint_names)),
+        rrb.Horizontal(
+            plot(TENDONS, "Tendon tensions (N)"),
+            plot(SHAFTS, "Drive shaft angles (rad)"),
+            plot(GRIPPER, "Gripper opening"),
+        ),
+        row_shares=[3, 1],
+        name="Arm tracking",
+    )
+    motors = rrb.Vertical(
+        plot(ROTOR_THRUST, "Rotor thrust (N)"),
+        plot(ACT_CURRENT, "Actuator current (A)"),
+        plot(ACT_TEMPERATURE, "Actuator temperature (C)"),
+        plot(ACT_ALARMS, "Actuator alarm word"),
+        name="Motors",
+    )
+    bus = rrb.Vertical(
+        plot(CAN, "CAN bus load and errors"),
+        plot(LINK_RTF, "Real-time factor"),
+        plot(LINK_TIMEOUTS, "Lockstep timeouts"),
+        name="Bus & link",
+    )
+    flight = rrb.Vertical(
+        plot(UAV_POSITION, "UAV position (NED, m)"), plot(ROTOR_SPEED, "Rotor speed (rad/s)"), name="Flight"
+    )
+    right = rrb.Vertical(
+        rrb.Tabs(disturbance, arm, motors, bus, flight, active_tab=0),
+        rrb.TextLogView(origin=EVENTS, name="Events"),
+        row_shares=[4, 1],
+    )
     return rrb.Blueprint(rrb.Horizontal(scene, right, column_shares=[3, 2]), collapse_panels=False)

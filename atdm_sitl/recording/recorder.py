@@ -139,7 +139,7 @@ def _euler_zyx(q_wxyz: np.ndarray) -> np.ndarray:
 class _Block:
     """Rows of one width with their sim times, preallocated and growable (side channels may burst)."""
 
-    __slots__ = ("times_us", "values", "n")
+    __slots__ = ("n", "times_us", "values")
 
     def __init__(self, width: int, capacity: int) -> None:
         self.times_us = np.empty(capacity, dtype=np.int64)
@@ -155,7 +155,7 @@ class _Block:
         self.n += 1
 
     def take(self) -> tuple[np.ndarray, np.ndarray]:
-        out = self.times_us[:self.n].astype("timedelta64[us]"), self.values[:self.n].copy()
+        out = self.times_us[: self.n].astype("timedelta64[us]"), self.values[: self.n].copy()
         self.n = 0
         return out
 
@@ -185,8 +185,14 @@ Source = Callable[["FlightRecorder", int], None]
 class FlightRecorder:
     """Owns one explicit :class:`rerun.RecordingStream` (never the global ``rr.init`` one)."""
 
-    def __init__(self, plant: RecordablePlant, target: RecordTarget, options: RecorderOptions = RecorderOptions(),
-                 *, sources: Sequence[Source] = ()) -> None:
+    def __init__(
+        self,
+        plant: RecordablePlant,
+        target: RecordTarget,
+        options: RecorderOptions = RecorderOptions(),
+        *,
+        sources: Sequence[Source] = (),
+    ) -> None:
         import rerun as rr
 
         self._rr = rr
@@ -213,8 +219,11 @@ class FlightRecorder:
         self._parent_ids = np.array([b.parent_id for b in self._moving], dtype=int)
         self._nbody = model.nbody
         self._n_rotors = len(self.tree.rotor_paths)
-        self._thrust_scale = (options.thrust_arrow_m_per_n if options.thrust_arrow_m_per_n is not None
-                              else 0.3 / vehicle.rotors.max_thrust_n)
+        self._thrust_scale = (
+            options.thrust_arrow_m_per_n
+            if options.thrust_arrow_m_per_n is not None
+            else 0.3 / vehicle.rotors.max_thrust_n
+        )
         # Thrust arrows start at the rotor centres (the prop geoms), along the UAV's z (FLU up).
         props = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"prop{i}") for i in range(self._n_rotors)]
         self._rotor_origins = np.array([model.geom_pos[g] for g in props]).reshape(-1, 3)
@@ -233,9 +242,18 @@ class FlightRecorder:
         self._xquat = np.empty((cap, self._nbody, 4))
         # One row per sample: the plant's readouts side by side; _cols names the slices.
         nj = len(self._joint_names)
-        widths = (("thrust_n", self._n_rotors), ("omega_rad_s", self._n_rotors), ("force_frd_n", 3),
-                  ("torque_frd_n_m", 3), ("angles_rad", nj), ("gripper", 1), ("tensions_n", len(self._cable_names)),
-                  ("position_ned_m", 3), ("quat_ned_frd", 4), ("shaft_rad", nj))
+        widths = (
+            ("thrust_n", self._n_rotors),
+            ("omega_rad_s", self._n_rotors),
+            ("force_frd_n", 3),
+            ("torque_frd_n_m", 3),
+            ("angles_rad", nj),
+            ("gripper", 1),
+            ("tensions_n", len(self._cable_names)),
+            ("position_ned_m", 3),
+            ("quat_ned_frd", 4),
+            ("shaft_rad", nj),
+        )
         edges = np.cumsum([0, *(w for _, w in widths)])
         self._cols = {name: slice(int(a), int(b)) for (name, _), a, b in zip(widths, edges[:-1], edges[1:])}
         self._main = _Block(int(edges[-1]), cap)
@@ -295,8 +313,11 @@ class FlightRecorder:
         s.log(bp.DIST_TORQUE, rr.SeriesLines(names=[f"M{a} (FRD)" for a in axes]), static=True)
         for j in self._joint_names:
             s.log(bp.joint_path(j, "actual"), rr.SeriesLines(names=["actual"], widths=[2.0]), static=True)
-            s.log(bp.joint_path(j, "target"), rr.SeriesLines(names=["target"], widths=[1.0], colors=[[230, 120, 30]]),
-                  static=True)
+            s.log(
+                bp.joint_path(j, "target"),
+                rr.SeriesLines(names=["target"], widths=[1.0], colors=[[230, 120, 30]]),
+                static=True,
+            )
         s.log(bp.GRIPPER, rr.SeriesLines(names=["opening (0..1)"]), static=True)
         if self._cable_names:
             s.log(bp.TENDONS, rr.SeriesLines(names=list(self._cable_names)), static=True)
@@ -307,10 +328,16 @@ class FlightRecorder:
         s.log(self.tree.thrust_path, rr.Arrows3D.from_fields(colors=colors, radii=[0.006]), static=True)
         s.log(bp.SHAFTS, rr.SeriesLines(names=list(self._joint_names)), static=True)
         uav = self.tree.uav_path
-        s.log(f"{uav}/disturbance/force", rr.Arrows3D.from_fields(colors=[[220, 40, 40]], radii=[0.008],
-                                                                   labels=["arm force"]), static=True)
-        s.log(f"{uav}/disturbance/torque", rr.Arrows3D.from_fields(colors=[[150, 40, 220]], radii=[0.008],
-                                                                    labels=["arm torque"]), static=True)
+        s.log(
+            f"{uav}/disturbance/force",
+            rr.Arrows3D.from_fields(colors=[[220, 40, 40]], radii=[0.008], labels=["arm force"]),
+            static=True,
+        )
+        s.log(
+            f"{uav}/disturbance/torque",
+            rr.Arrows3D.from_fields(colors=[[150, 40, 220]], radii=[0.008], labels=["arm torque"]),
+            static=True,
+        )
         self._next_sample_us = self._last_flush_us = self._latest_us = plant.time_us
 
     # ---- sampling ------------------------------------------------------------------------------
@@ -341,9 +368,23 @@ class FlightRecorder:
             if tendons.broken != self._broken:
                 self._tendon_events(t, tendons.broken)
         # In the order of self._cols.
-        self._main.append(t, np.concatenate([
-            rotors.thrust_n, rotors.omega_rad_s, wrench.force_frd_n, wrench.torque_frd_n_m, arm.angles_rad,
-            (arm.gripper_opening,), tensions, truth.position_ned_m, truth.quat_ned_frd, plant.shaft_state()[0]]))
+        self._main.append(
+            t,
+            np.concatenate(
+                [
+                    rotors.thrust_n,
+                    rotors.omega_rad_s,
+                    wrench.force_frd_n,
+                    wrench.torque_frd_n_m,
+                    arm.angles_rad,
+                    (arm.gripper_opening,),
+                    tensions,
+                    truth.position_ned_m,
+                    truth.quat_ned_frd,
+                    plant.shaft_state()[0],
+                ]
+            ),
+        )
         self.samples += 1
         for source in self._sources:
             source(self, t)
@@ -445,14 +486,27 @@ class FlightRecorder:
             # Six thrust arrows per row, from the rotor centres along the UAV's z (FLU up).
             vec = np.zeros((n * nr, 3))
             vec[:, 2] = thrust.ravel() * self._thrust_scale
-            self._send(self.tree.thrust_path, index, rr.Arrows3D.columns(
-                vectors=vec, origins=np.tile(self._rotor_origins, (n, 1))).partition(np.full(n, nr)))
+            self._send(
+                self.tree.thrust_path,
+                index,
+                rr.Arrows3D.columns(vectors=vec, origins=np.tile(self._rotor_origins, (n, 1))).partition(
+                    np.full(n, nr)
+                ),
+            )
             uav = self.tree.uav_path
-            self._send(f"{uav}/disturbance/force", index, rr.Arrows3D.columns(
-                vectors=frd_to_flu(force) * self.options.force_arrow_m_per_n,
-                origins=np.broadcast_to(self._mount_in_uav, (n, 3))))
-            self._send(f"{uav}/disturbance/torque", index, rr.Arrows3D.columns(
-                vectors=frd_to_flu(torque) * self.options.torque_arrow_m_per_n_m))
+            self._send(
+                f"{uav}/disturbance/force",
+                index,
+                rr.Arrows3D.columns(
+                    vectors=frd_to_flu(force) * self.options.force_arrow_m_per_n,
+                    origins=np.broadcast_to(self._mount_in_uav, (n, 3)),
+                ),
+            )
+            self._send(
+                f"{uav}/disturbance/torque",
+                index,
+                rr.Arrows3D.columns(vectors=frd_to_flu(torque) * self.options.torque_arrow_m_per_n_m),
+            )
             self._scalars(bp.ROTOR_THRUST, index, thrust)
             self._scalars(bp.ROTOR_SPEED, index, c["omega_rad_s"])
             self._scalars(bp.DIST_FORCE, index, force)

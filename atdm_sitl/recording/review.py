@@ -49,8 +49,16 @@ class ReviewSession:
     url: str | None
 
 
-def review(path: Path, *, web: bool = False, grpc_port: int = 0, web_port: int = 0, open_browser: bool = False,
-           duration_s: float | None = None, on_ready: Callable[[ReviewSession], None] = lambda s: None) -> int | None:
+def review(
+    path: Path,
+    *,
+    web: bool = False,
+    grpc_port: int = 0,
+    web_port: int = 0,
+    open_browser: bool = False,
+    duration_s: float | None = None,
+    on_ready: Callable[[ReviewSession], None] = lambda s: None,
+) -> int | None:
     """Show ``path`` until the viewer exits, ``duration_s`` passes (None: no limit) or the caller is
     interrupted; the viewer is stopped (SIGTERM, then SIGKILL after a grace) on every way out.
 

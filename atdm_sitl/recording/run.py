@@ -38,9 +38,16 @@ def sine_sweep(amplitude_rad: float = 0.5, period_s: float = 2.0) -> ArmMotion:
     return motion
 
 
-def record_plant_run(plant, duration_s: float, target: RecordTarget | Path, *, arm_motion: ArmMotion | None = None,
-                     rotor_commands: RotorCommands | None = None, options: RecorderOptions = RecorderOptions(),
-                     sources: Sequence[Source] = ()) -> RecordedRun:
+def record_plant_run(
+    plant,
+    duration_s: float,
+    target: RecordTarget | Path,
+    *,
+    arm_motion: ArmMotion | None = None,
+    rotor_commands: RotorCommands | None = None,
+    options: RecorderOptions = RecorderOptions(),
+    sources: Sequence[Source] = (),
+) -> RecordedRun:
     """Step ``plant`` for ``duration_s`` of sim time and record it.
 
     Controls are updated once per recorder sample period (arm targets are logged as they are set).
@@ -54,6 +61,7 @@ def record_plant_run(plant, duration_s: float, target: RecordTarget | Path, *, a
     hover = plant.hover_command()
     n_rotors = plant.vehicle.rotors.count
     if rotor_commands is None:
+
         def rotor_commands(t_s: float) -> np.ndarray:
             return np.full(n_rotors, hover)
 

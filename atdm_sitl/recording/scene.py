@@ -91,8 +91,9 @@ def build_tree(model: mujoco.MjModel) -> SceneTree:
     n_rotors = sum(1 for g in range(model.ngeom) if _ROTOR_PROP.match(model.geom(g).name or ""))
     ee = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "end_effector")
     ee_path = None if ee < 0 else f"{paths[int(model.site_bodyid[ee])]}/end_effector"
-    return SceneTree(tuple(bodies), paths[uav_id], tuple(f"{paths[uav_id]}/rotors/rotor{i}" for i in range(n_rotors)),
-                     ee_path)
+    return SceneTree(
+        tuple(bodies), paths[uav_id], tuple(f"{paths[uav_id]}/rotors/rotor{i}" for i in range(n_rotors)), ee_path
+    )
 
 
 def wxyz_to_xyzw(q: np.ndarray) -> np.ndarray:
@@ -131,8 +132,12 @@ def log_static_scene(stream, model: mujoco.MjModel, tree: SceneTree) -> int:
         prop = _ROTOR_PROP.match(name)
         if kind == G.mjGEOM_PLANE:
             half = [GROUND_HALF_EXTENT_M if s <= 0 else min(float(s), GROUND_HALF_EXTENT_M) for s in size[:2]]
-            shape = rr.Boxes3D(half_sizes=[[*half, GROUND_THICKNESS_M / 2]], centers=[[0, 0, -GROUND_THICKNESS_M / 2]],
-                               colors=[color], fill_mode="solid")
+            shape = rr.Boxes3D(
+                half_sizes=[[*half, GROUND_THICKNESS_M / 2]],
+                centers=[[0, 0, -GROUND_THICKNESS_M / 2]],
+                colors=[color],
+                fill_mode="solid",
+            )
         elif kind == G.mjGEOM_BOX:
             shape = rr.Boxes3D(half_sizes=[size], colors=[color], fill_mode="solid")
         elif kind == G.mjGEOM_SPHERE:
@@ -141,8 +146,13 @@ def log_static_scene(stream, model: mujoco.MjModel, tree: SceneTree) -> int:
             shape = rr.Ellipsoids3D(half_sizes=[size], colors=[color], fill_mode="solid")
         elif kind == G.mjGEOM_CAPSULE:
             # MuJoCo: centred, half-length size[1] along z. Rerun: starts at its translation, along +z.
-            shape = rr.Capsules3D(lengths=[2 * size[1]], radii=[size[0]], translations=[[0, 0, -size[1]]],
-                                  colors=[color], fill_mode="solid")
+            shape = rr.Capsules3D(
+                lengths=[2 * size[1]],
+                radii=[size[0]],
+                translations=[[0, 0, -size[1]]],
+                colors=[color],
+                fill_mode="solid",
+            )
         elif kind == G.mjGEOM_CYLINDER:
             shape = rr.Cylinders3D(lengths=[2 * size[1]], radii=[size[0]], colors=[color], fill_mode="solid")
         else:
@@ -161,13 +171,17 @@ def log_static_scene(stream, model: mujoco.MjModel, tree: SceneTree) -> int:
     if tree.end_effector_path is not None:
         ee = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "end_effector")
         stream.log(tree.end_effector_path, _pose(rr, model.site_pos[ee], model.site_quat[ee]), static=True)
-        stream.log(tree.end_effector_path, rr.Points3D([[0, 0, 0]], radii=[0.012], colors=[[255, 60, 60]],
-                                                       labels=["end-effector"]), static=True)
+        stream.log(
+            tree.end_effector_path,
+            rr.Points3D([[0, 0, 0]], radii=[0.012], colors=[[255, 60, 60]], labels=["end-effector"]),
+            static=True,
+        )
     return count
 
 
-def relative_poses(xpos: np.ndarray, xquat: np.ndarray, child: np.ndarray, parent: np.ndarray
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def relative_poses(
+    xpos: np.ndarray, xquat: np.ndarray, child: np.ndarray, parent: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Parent-relative poses of bodies ``child`` from world poses, vectorised over samples.
 
     ``xpos`` (T, nbody, 3) and ``xquat`` (T, nbody, 4, w x y z) are MuJoCo's world (NWU) body poses.

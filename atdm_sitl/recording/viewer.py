@@ -96,8 +96,14 @@ class WebPorts:
 class ViewerProcess:
     """One ``rerun`` child process. Use as a context manager, or call :meth:`stop` yourself."""
 
-    def __init__(self, args: Sequence[str], *, wait_ports: Sequence[int] = (),
-                 start_deadline_s: float = START_DEADLINE_S, log_path: Path | None = None) -> None:
+    def __init__(
+        self,
+        args: Sequence[str],
+        *,
+        wait_ports: Sequence[int] = (),
+        start_deadline_s: float = START_DEADLINE_S,
+        log_path: Path | None = None,
+    ) -> None:
         self.args = [str(rerun_binary()), *map(str, args)]
         self.grpc_port: int | None = None
         env = dict(os.environ)
@@ -108,8 +114,9 @@ class ViewerProcess:
         try:
             # Own process group: a Ctrl-C in the terminal reaches our Python first, and we stop the
             # viewer ourselves (with a deadline) instead of racing it.
-            self._proc = subprocess.Popen(self.args, stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env,
-                                          start_new_session=True)
+            self._proc = subprocess.Popen(
+                self.args, stdin=subprocess.DEVNULL, stdout=out, stderr=out, env=env, start_new_session=True
+            )
         finally:
             if out is not subprocess.DEVNULL:
                 out.close()
@@ -173,21 +180,31 @@ class ViewerProcess:
         self.stop()
 
 
-def start_web_viewer(ports: WebPorts, inputs: Sequence[str | Path] = (), *, open_browser: bool = False,
-                     log_path: Path | None = None) -> ViewerProcess:
+def start_web_viewer(
+    ports: WebPorts, inputs: Sequence[str | Path] = (), *, open_browser: bool = False, log_path: Path | None = None
+) -> ViewerProcess:
     """The web viewer and its gRPC proxy, both bound to 127.0.0.1, optionally preloaded with files.
 
     ``--serve-web`` hosts the viewer without trying to open a browser (``--web-viewer`` also opens one).
     Returns once both ports accept connections.
     """
     mode = "--web-viewer" if open_browser else "--serve-web"
-    args = [mode, "--bind", LOOPBACK, "--port", str(ports.grpc_port), "--web-viewer-port", str(ports.web_port),
-            *map(str, inputs)]
+    args = [
+        mode,
+        "--bind",
+        LOOPBACK,
+        "--port",
+        str(ports.grpc_port),
+        "--web-viewer-port",
+        str(ports.web_port),
+        *map(str, inputs),
+    ]
     return ViewerProcess(args, wait_ports=(ports.grpc_port, ports.web_port), log_path=log_path)
 
 
-def start_native_viewer(inputs: Sequence[str | Path] = (), *, port: int = 0, expect_data: bool = False
-                        ) -> ViewerProcess:
+def start_native_viewer(
+    inputs: Sequence[str | Path] = (), *, port: int = 0, expect_data: bool = False
+) -> ViewerProcess:
     """The native viewer window (it needs a display), optionally on files.
 
     The native viewer also runs a gRPC server, by default on 0.0.0.0:9876: we bind it to 127.0.0.1 on
@@ -195,8 +212,14 @@ def start_native_viewer(inputs: Sequence[str | Path] = (), *, port: int = 0, exp
     recording can connect; ``expect_data`` fades the welcome screen in for it).
     """
     port = port or free_loopback_port()
-    args = ["--bind", LOOPBACK, "--port", str(port), *(["--expect-data-soon"] if expect_data else []),
-            *map(str, inputs)]
+    args = [
+        "--bind",
+        LOOPBACK,
+        "--port",
+        str(port),
+        *(["--expect-data-soon"] if expect_data else []),
+        *map(str, inputs),
+    ]
     hint = "no display? DISPLAY/WAYLAND_DISPLAY must be set; or use the web viewer"
     try:
         viewer = ViewerProcess(args, wait_ports=(port,))

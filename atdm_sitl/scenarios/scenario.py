@@ -78,8 +78,9 @@ class Scenario:
         for ob in self.objects:
             if ob.name == name:
                 return ob
-        raise ScenarioError(f"scenario {self.name}: no object {name!r}; objects: "
-                            f"{', '.join(o.name for o in self.objects) or 'none'}")
+        raise ScenarioError(
+            f"scenario {self.name}: no object {name!r}; objects: {', '.join(o.name for o in self.objects) or 'none'}"
+        )
 
     @property
     def pick(self) -> SceneBox:
@@ -91,8 +92,10 @@ class Scenario:
 
     def scene_fixtures(self) -> tuple:
         """``RunOptions.fixtures``: (name, half_size_m, position_nwu_m[, friction])."""
-        return tuple((f.name, f.half_size_m, f.position_nwu_m) + (() if f.friction is None else (f.friction,))
-                     for f in self.fixtures)
+        return tuple(
+            (f.name, f.half_size_m, f.position_nwu_m) + (() if f.friction is None else (f.friction,))
+            for f in self.fixtures
+        )
 
 
 def resolve(spec: str | Path) -> Path:
@@ -101,8 +104,9 @@ def resolve(spec: str | Path) -> Path:
         return Path(str(resources.files("atdm_sitl.scenarios").joinpath(f"{spec}.toml")))
     path = Path(spec)
     if not path.is_file():
-        raise ScenarioError(f"scenario {spec!r}: not a file and not one of the packaged scenarios "
-                            f"({', '.join(PACKAGED)})")
+        raise ScenarioError(
+            f"scenario {spec!r}: not a file and not one of the packaged scenarios ({', '.join(PACKAGED)})"
+        )
     return path
 
 
@@ -125,8 +129,9 @@ def _keys(where: str, table: object, required: set[str], optional: set[str] = fr
         raise ScenarioError(f"{where}: missing {', '.join(sorted(missing))}")
     unknown = table.keys() - required - optional
     if unknown:
-        raise ScenarioError(f"{where}: unknown key(s) {', '.join(sorted(unknown))}; valid: "
-                            f"{', '.join(sorted(required | optional))}")
+        raise ScenarioError(
+            f"{where}: unknown key(s) {', '.join(sorted(unknown))}; valid: {', '.join(sorted(required | optional))}"
+        )
     return table
 
 
@@ -206,10 +211,14 @@ def parse_scenario(raw: dict, name: str) -> Scenario:
     pick = _keys(f"{name}: pick", t["pick"], {"object"})
     place = _keys(f"{name}: place", t["place"], {"position_ned_m"}, {"tolerance_m"})
     scenario = Scenario(
-        name=name, objects=objects, fixtures=fixtures, pick_object=str(pick["object"]),
+        name=name,
+        objects=objects,
+        fixtures=fixtures,
+        pick_object=str(pick["object"]),
         place_position_ned_m=_vec3(f"{name}: place.position_ned_m", place["position_ned_m"]),
         place_tolerance_m=_number(f"{name}: place.tolerance_m", place.get("tolerance_m", 0.1), positive=True),
         sensors=_sensors(f"{name}: sensors", t.get("sensors", {})),
-        gripper_overrides=_gripper(f"{name}: vehicle", t.get("vehicle", {})))
+        gripper_overrides=_gripper(f"{name}: vehicle", t.get("vehicle", {})),
+    )
     scenario.object(scenario.pick_object)  # raises, listing the objects, when the pick object is missing
     return scenario

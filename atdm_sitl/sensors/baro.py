@@ -66,9 +66,13 @@ class Barometer:
         self.period_us = period_us_from_rate(config.rate_hz)
         self._cadence = Cadence(self.period_us)
         # Channel 0: pressure (white + drifting random walk), channel 1: temperature (white).
-        self._noise = BlockNoise(rng, 2, self.period_us * 1e-6,
-                                 white_sigma=[config.pressure_noise_sigma_hpa, config.temperature_noise_sigma_degc],
-                                 random_walk_density=[config.pressure_drift_random_walk_hpa_rt_s, 0.0])
+        self._noise = BlockNoise(
+            rng,
+            2,
+            self.period_us * 1e-6,
+            white_sigma=[config.pressure_noise_sigma_hpa, config.temperature_noise_sigma_degc],
+            random_walk_density=[config.pressure_drift_random_walk_hpa_rt_s, 0.0],
+        )
 
     def sample(self, truth: VehicleTruth) -> BaroSample | None:
         if not self._cadence.due(truth.time_us):

@@ -21,7 +21,7 @@ def period_us_from_rate(rate_hz: float) -> int:
 class Cadence:
     """Fires at ``first_us``, ``first_us + period_us``, ... for monotonic query times."""
 
-    __slots__ = ("period_us", "_next_us")
+    __slots__ = ("_next_us", "period_us")
 
     def __init__(self, period_us: int, first_us: int = 0) -> None:
         if period_us <= 0:

@@ -52,6 +52,8 @@ class GeodeticFrame:
 
     def linear(self, position_ned_m: np.ndarray) -> Geodetic:
         n, e, d = (position_ned_m if isinstance(position_ned_m, np.ndarray) else np.asarray(position_ned_m)).tolist()
-        return Geodetic(self.home_lat_deg + n * self._deg_per_north_m,
-                        self.home_lon_deg + e * self._deg_per_east_m,
-                        self.home_alt_m - d)
+        return Geodetic(
+            self.home_lat_deg + n * self._deg_per_north_m,
+            self.home_lon_deg + e * self._deg_per_east_m,
+            self.home_alt_m - d,
+        )

@@ -33,7 +33,6 @@ from atdm_sitl.sensors.cadence import Cadence, period_us_from_rate
 from atdm_sitl.sensors.geodetic import GeodeticFrame
 from atdm_sitl.sensors.noise import GaussMarkov
 
-
 #: Horizontal distance from home (m) within which the GPS uses the linear geodetic conversion
 #: (tests/test_sensors.py checks its agreement with pymap3d at this distance).
 LINEAR_GEODETIC_RADIUS_M = 300.0
@@ -83,20 +82,29 @@ class Gps:
         self._rng = rng
         self._cadence = Cadence(self.period_us)
         dt = self.period_us * 1e-6
-        self._walk_h = GaussMarkov(rng, 2, config.horizontal_random_walk_m_rt_s, config.random_walk_correlation_time_s, dt)
-        self._walk_v = GaussMarkov(rng, 1, config.vertical_random_walk_m_rt_s, config.random_walk_correlation_time_s, dt)
-        self._offset0 = np.concatenate([
-            0.5 * (config.eph_initial_m - config.eph_final_m) * rng.standard_normal(2),
-            0.5 * (config.epv_initial_m - config.epv_final_m) * rng.standard_normal(1),
-        ])
+        self._walk_h = GaussMarkov(
+            rng, 2, config.horizontal_random_walk_m_rt_s, config.random_walk_correlation_time_s, dt
+        )
+        self._walk_v = GaussMarkov(
+            rng, 1, config.vertical_random_walk_m_rt_s, config.random_walk_correlation_time_s, dt
+        )
+        self._offset0 = np.concatenate(
+            [
+                0.5 * (config.eph_initial_m - config.eph_final_m) * rng.standard_normal(2),
+                0.5 * (config.epv_initial_m - config.epv_final_m) * rng.standard_normal(1),
+            ]
+        )
         self._start_us: int | None = None
         self._pending: deque[GpsSample] = deque()
 
     def _accuracy(self, t_s: float) -> tuple[float, float, float]:
         c = self.config
         decay = math.exp(-t_s / c.convergence_time_constant_s)
-        return (c.eph_final_m + (c.eph_initial_m - c.eph_final_m) * decay,
-                c.epv_final_m + (c.epv_initial_m - c.epv_final_m) * decay, decay)
+        return (
+            c.eph_final_m + (c.eph_initial_m - c.eph_final_m) * decay,
+            c.epv_final_m + (c.epv_initial_m - c.epv_final_m) * decay,
+            decay,
+        )
 
     def _measure(self, truth: VehicleTruth) -> GpsSample:
         c = self.config
@@ -105,8 +113,9 @@ class Gps:
         eph, epv, decay = self._accuracy((truth.time_us - self._start_us) * 1e-6)
         noise = self._rng.standard_normal(8)
         error = self._offset0 * decay + np.concatenate([self._walk_h.step(), self._walk_v.step()])
-        error = error + noise[:3] * np.array([c.horizontal_noise_sigma_m, c.horizontal_noise_sigma_m,
-                                              c.vertical_noise_sigma_m])
+        error = error + noise[:3] * np.array(
+            [c.horizontal_noise_sigma_m, c.horizontal_noise_sigma_m, c.vertical_noise_sigma_m]
+        )
         measured_ned = truth.position_ned_m + error
         near = math.hypot(measured_ned[0], measured_ned[1]) <= LINEAR_GEODETIC_RADIUS_M
         position = self.geodetic.linear(measured_ned) if near else self.geodetic.exact(measured_ned)
@@ -115,8 +124,18 @@ class Gps:
         eph_noise, epv_noise = noise[6:8].tolist()  # plain floats: numpy scalars reach the wire slowly
         eph *= 1.0 + 0.02 * eph_noise
         epv *= 1.0 + 0.02 * epv_noise
-        return GpsSample(truth.time_us + self.delay_us, truth.time_us, position.lat_deg, position.lon_deg,
-                         position.alt_m, velocity, eph, epv, c.satellites_visible, c.fix_type)
+        return GpsSample(
+            truth.time_us + self.delay_us,
+            truth.time_us,
+            position.lat_deg,
+            position.lon_deg,
+            position.alt_m,
+            velocity,
+            eph,
+            epv,
+            c.satellites_visible,
+            c.fix_type,
+        )
 
     def sample(self, truth: VehicleTruth) -> GpsSample | None:
         """Measures when due and returns the oldest fix whose delivery time has come (or None)."""
@@ -125,6 +144,16 @@ class Gps:
         if self._pending and self._pending[0].time_us <= truth.time_us:
             fix = self._pending.popleft()
             # Deliver at the current tick: the tick grid need not hit delivery times exactly.
-            return GpsSample(truth.time_us, fix.measured_time_us, fix.lat_deg, fix.lon_deg, fix.alt_m,
-                             fix.velocity_ned_m_s, fix.eph_m, fix.epv_m, fix.satellites_visible, fix.fix_type)
+            return GpsSample(
+                truth.time_us,
+                fix.measured_time_us,
+                fix.lat_deg,
+                fix.lon_deg,
+                fix.alt_m,
+                fix.velocity_ned_m_s,
+                fix.eph_m,
+                fix.epv_m,
+                fix.satellites_visible,
+                fix.fix_type,
+            )
         return None

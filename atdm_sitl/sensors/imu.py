@@ -51,17 +51,21 @@ class Imu:
         # Channels 0-2 accel, 3-5 gyro: white noise + Gauss-Markov bias, pre-drawn per block.
         c = config
         self._noise = BlockNoise(
-            rng, 6, dt,
+            rng,
+            6,
+            dt,
             white_sigma=[white_sigma(c.accel_noise_density_m_s2_rt_hz, dt)] * 3
             + [white_sigma(c.gyro_noise_density_rad_s_rt_hz, dt)] * 3,
             random_walk_density=[c.accel_bias_random_walk_m_s3_rt_hz] * 3 + [c.gyro_bias_random_walk_rad_s2_rt_hz] * 3,
             tau_s=[c.accel_bias_correlation_time_s] * 3 + [c.gyro_bias_correlation_time_s] * 3,
-            initial_sigma=[c.accel_turn_on_bias_sigma_m_s2] * 3 + [c.gyro_turn_on_bias_sigma_rad_s] * 3)
+            initial_sigma=[c.accel_turn_on_bias_sigma_m_s2] * 3 + [c.gyro_turn_on_bias_sigma_rad_s] * 3,
+        )
 
     def sample(self, truth: VehicleTruth) -> ImuSample | None:
         """A noisy sample when due at ``truth.time_us``, else None."""
         if not self._cadence.due(truth.time_us):
             return None
         noise = self._noise.next()
-        return ImuSample(truth.time_us, truth.specific_force_frd_m_s2 + noise[:3],
-                         truth.angular_velocity_frd_rad_s + noise[3:])
+        return ImuSample(
+            truth.time_us, truth.specific_force_frd_m_s2 + noise[:3], truth.angular_velocity_frd_rad_s + noise[3:]
+        )

@@ -41,8 +41,12 @@ class MagSample:
 
 def earth_field_ned_gauss(environment: EnvironmentConfig, decimal_year: float) -> np.ndarray:
     """The WMM main field (north, east, down) at the home position, in gauss."""
-    result = GeoMag().calculate(glat=environment.home_lat_deg, glon=environment.home_lon_deg,
-                                alt=environment.home_alt_m / 1000.0, time=decimal_year)
+    result = GeoMag().calculate(
+        glat=environment.home_lat_deg,
+        glon=environment.home_lon_deg,
+        alt=environment.home_alt_m / 1000.0,
+        time=decimal_year,
+    )
     return np.array([result.x, result.y, result.z]) / _NT_PER_GAUSS
 
 
@@ -55,9 +59,14 @@ class Magnetometer:
         self.field_ned_gauss = earth_field_ned_gauss(environment, config.decimal_year)
         self._field = self.field_ned_gauss.tolist()
         self._cadence = Cadence(self.period_us)
-        self._noise = BlockNoise(rng, 3, self.period_us * 1e-6, white_sigma=config.noise_sigma_gauss,
-                                 random_walk_density=config.bias_random_walk_gauss_rt_s,
-                                 tau_s=config.bias_correlation_time_s)
+        self._noise = BlockNoise(
+            rng,
+            3,
+            self.period_us * 1e-6,
+            white_sigma=config.noise_sigma_gauss,
+            random_walk_density=config.bias_random_walk_gauss_rt_s,
+            tau_s=config.bias_correlation_time_s,
+        )
 
     def sample(self, truth: VehicleTruth) -> MagSample | None:
         if not self._cadence.due(truth.time_us):
@@ -67,9 +76,14 @@ class Magnetometer:
         w, x, y, z = truth.quat_ned_frd.tolist()
         s = 2.0 / (w * w + x * x + y * y + z * z)
         bn, be, bd = self._field
-        field = np.array([
-            (1 - s * (y * y + z * z)) * bn + s * (x * y + w * z) * be + s * (x * z - w * y) * bd,
-            s * (x * y - w * z) * bn + (1 - s * (x * x + z * z)) * be + s * (y * z + w * x) * bd,
-            s * (x * z + w * y) * bn + s * (y * z - w * x) * be + (1 - s * (x * x + y * y)) * bd,
-        ]) + self._noise.next()
+        field = (
+            np.array(
+                [
+                    (1 - s * (y * y + z * z)) * bn + s * (x * y + w * z) * be + s * (x * z - w * y) * bd,
+                    s * (x * y - w * z) * bn + (1 - s * (x * x + z * z)) * be + s * (y * z + w * x) * bd,
+                    s * (x * z + w * y) * bn + s * (y * z - w * x) * be + (1 - s * (x * x + y * y)) * bd,
+                ]
+            )
+            + self._noise.next()
+        )
         return MagSample(truth.time_us, field)

@@ -23,10 +23,17 @@ def white_sigma(noise_density: float, dt_s: float) -> float:
 class GaussMarkov:
     """A vector first-order Gauss-Markov process (a pure random walk when ``tau_s`` is infinite)."""
 
-    __slots__ = ("_rng", "_phi", "_sigma_d", "value")
+    __slots__ = ("_phi", "_rng", "_sigma_d", "value")
 
-    def __init__(self, rng: np.random.Generator, dim: int, random_walk_density: float, tau_s: float,
-                 dt_s: float, initial_sigma: float = 0.0) -> None:
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        dim: int,
+        random_walk_density: float,
+        tau_s: float,
+        dt_s: float,
+        initial_sigma: float = 0.0,
+    ) -> None:
         self._rng = rng
         if math.isinf(tau_s):
             self._phi = 1.0
@@ -57,11 +64,32 @@ class BlockNoise:
     (``k dt <= tau``) that ``phi^-k <= e`` keeps it exact to a few ulps.
     """
 
-    __slots__ = ("_rng", "_dim", "_white", "_phi", "_sigma_d", "_bias", "_bias_rows", "_block", "_sub", "_rows",
-                 "_next")
+    __slots__ = (
+        "_bias",
+        "_bias_rows",
+        "_block",
+        "_dim",
+        "_next",
+        "_phi",
+        "_rng",
+        "_rows",
+        "_sigma_d",
+        "_sub",
+        "_white",
+    )
 
-    def __init__(self, rng: np.random.Generator, dim: int, dt_s: float, *, white_sigma=0.0,
-                 random_walk_density=0.0, tau_s=math.inf, initial_sigma=0.0, block: int = 250) -> None:
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        dim: int,
+        dt_s: float,
+        *,
+        white_sigma=0.0,
+        random_walk_density=0.0,
+        tau_s=math.inf,
+        initial_sigma=0.0,
+        block: int = 250,
+    ) -> None:
         self._rng, self._dim, self._block = rng, dim, int(block)
         ones = np.ones(dim)
         self._white = np.asarray(white_sigma, dtype=float) * ones
@@ -70,8 +98,9 @@ class BlockNoise:
         finite = np.isfinite(tau)
         safe_tau = np.where(finite, tau, 1.0)
         self._phi = np.where(finite, np.exp(-dt_s / safe_tau), 1.0)
-        self._sigma_d = np.where(finite, np.sqrt(density**2 * safe_tau / 2.0 * -np.expm1(-2.0 * dt_s / safe_tau)),
-                                 density * math.sqrt(dt_s))
+        self._sigma_d = np.where(
+            finite, np.sqrt(density**2 * safe_tau / 2.0 * -np.expm1(-2.0 * dt_s / safe_tau)), density * math.sqrt(dt_s)
+        )
         shortest = float(np.min(tau[finite])) if finite.any() else math.inf
         self._sub = max(1, min(self._block, int(shortest / dt_s))) if math.isfinite(shortest) else self._block
         sigma0 = np.asarray(initial_sigma, dtype=float) * ones
@@ -91,10 +120,10 @@ class BlockNoise:
         bias = np.empty((n, dim))
         b = self._bias  # the bias before this block: b_0 of the recursion
         for s in range(0, n, self._sub):
-            w = draws[s:s + self._sub, dim:]
+            w = draws[s : s + self._sub, dim:]
             k = np.arange(1, w.shape[0] + 1, dtype=float)[:, None]
-            phi_k = self._phi ** k
-            bias[s:s + w.shape[0]] = phi_k * (b + self._sigma_d * np.cumsum(w / phi_k, axis=0))
+            phi_k = self._phi**k
+            bias[s : s + w.shape[0]] = phi_k * (b + self._sigma_d * np.cumsum(w / phi_k, axis=0))
             b = bias[s + w.shape[0] - 1]
         self._bias, self._bias_rows = b.copy(), bias
         total = bias + self._white * draws[:, :dim]

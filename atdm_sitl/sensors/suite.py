@@ -57,6 +57,7 @@ class SensorSuite:
         """Sample every due sensor at ``truth.time_us``; must be called once per tick."""
         imu = self.imu.sample(truth)
         if imu is None:
-            raise ValueError(f"SensorSuite.sample called off the IMU grid at t={truth.time_us} us "
-                             f"(tick {self.tick_us} us)")
+            raise ValueError(
+                f"SensorSuite.sample called off the IMU grid at t={truth.time_us} us (tick {self.tick_us} us)"
+            )
         return SensorFrame(truth.time_us, imu, self.mag.sample(truth), self.baro.sample(truth), self.gps.sample(truth))

@@ -68,8 +68,11 @@ class ArmChannelMap:
         th = np.clip(np.asarray(joint_targets_rad, dtype=float), self.lower_rad, self.upper_rad)
         up, down = self.upper_rad - self.stow_rad, self.stow_rad - self.lower_rad
         with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.where(th >= self.stow_rad, np.where(up > 0, (th - self.stow_rad) / up, 0.0),
-                         np.where(down > 0, (th - self.stow_rad) / down, 0.0))
+            u = np.where(
+                th >= self.stow_rad,
+                np.where(up > 0, (th - self.stow_rad) / up, 0.0),
+                np.where(down > 0, (th - self.stow_rad) / down, 0.0),
+            )
         return np.concatenate([u, [2.0 * float(np.clip(gripper_opening, 0.0, 1.0)) - 1.0]])
 
     def rotor_commands(self, controls: np.ndarray, armed: bool) -> np.ndarray:
@@ -78,8 +81,12 @@ class ArmChannelMap:
             return np.zeros(self.rotor_count)
         # Scalar Python on six values (once per tick): numpy's nan_to_num/clip cost more than the work.
         # Finite values clip to [0, 1]; NaN and +-inf become 0 (an unassigned output is off).
-        return np.array([(v if v <= 1.0 else (1.0 if v != _INF else 0.0)) if v >= 0.0 else 0.0
-                         for v in controls[MOTOR_CHANNELS].tolist()])
+        return np.array(
+            [
+                (v if v <= 1.0 else (1.0 if v != _INF else 0.0)) if v >= 0.0 else 0.0
+                for v in controls[MOTOR_CHANNELS].tolist()
+            ]
+        )
 
     def arm_command(self, controls: np.ndarray) -> tuple[np.ndarray, float]:
         """(joint targets in rad, gripper opening in [0, 1]) from channels 6..10."""

@@ -30,8 +30,9 @@ def die_with_parent() -> None:
 _ESCALATION = ((signal.SIGINT, 0.6), (signal.SIGTERM, 0.3), (signal.SIGKILL, 0.1))
 
 
-def stop_process_group(proc: subprocess.Popen, name: str, timeout_s: float = 10.0,
-                       log: logging.Logger | None = None) -> int | None:
+def stop_process_group(
+    proc: subprocess.Popen, name: str, timeout_s: float = 10.0, log: logging.Logger | None = None
+) -> int | None:
     """Stop ``proc``'s process group, escalating, every wait bounded; returns its exit code (None if
     it survived SIGKILL, which only a process stuck in the kernel does)."""
     for sig, share in _ESCALATION:

@@ -64,15 +64,30 @@ class _MissionThread(threading.Thread):
             self.done.set()
 
 
-def run_demo(vehicle: VehicleConfig, out_dir: Path, *, vehicle_path: Path | None = None, instance: int = 0,
-             speed: float | None = None, record: bool = True, waypoints: list[Waypoint] | None = None,
-             timeout_s: float = 900.0, on_progress: Callable[[DemoProgress], None] | None = None) -> DemoResult:
+def run_demo(
+    vehicle: VehicleConfig,
+    out_dir: Path,
+    *,
+    vehicle_path: Path | None = None,
+    instance: int = 0,
+    speed: float | None = None,
+    record: bool = True,
+    waypoints: list[Waypoint] | None = None,
+    timeout_s: float = 900.0,
+    on_progress: Callable[[DemoProgress], None] | None = None,
+) -> DemoResult:
     """Fly the demo mission (a 20 m square at 10 m, then return to launch) and return what happened."""
     out_dir = Path(out_dir)
     rrd = out_dir / "flight.rrd" if record else None
-    options = RunOptions(autopilot="embedded", out_dir=out_dir / "run", instance=instance, speed=speed,
-                         duration_s=timeout_s * 50, vehicle_path=vehicle_path,
-                         record=RecordTarget(path=rrd) if rrd else None)
+    options = RunOptions(
+        autopilot="embedded",
+        out_dir=out_dir / "run",
+        instance=instance,
+        speed=speed,
+        duration_s=timeout_s * 50,
+        vehicle_path=vehicle_path,
+        record=RecordTarget(path=rrd) if rrd else None,
+    )
     mission = _MissionThread(url_for_instance(instance), waypoints or square(20.0, 10.0), timeout_s)
     recorder_box: list = []
     last = {"event": "starting", "wall": 0.0}
@@ -95,8 +110,14 @@ def run_demo(vehicle: VehicleConfig, out_dir: Path, *, vehicle_path: Path | None
     def on_start(plant) -> None:
         mission.start()  # MAVSDK may connect as soon as the autopilot heartbeats
 
-    summary = run_session(options, vehicle, on_tick=on_tick, stop_when=mission.done.is_set, on_start=on_start,
-                          on_recorder=recorder_box.append)
+    summary = run_session(
+        options,
+        vehicle,
+        on_tick=on_tick,
+        stop_when=mission.done.is_set,
+        on_start=on_start,
+        on_recorder=recorder_box.append,
+    )
     mission.done.wait(timeout=5.0)
     error = mission.error
     if error is None and mission.result is None:

@@ -146,10 +146,19 @@ class LinkCounters:
 class LockstepLoop:
     """Runs the plant against one flight stack at a time over a :class:`HilServer`."""
 
-    def __init__(self, plant: PlantLike, sensors: SensorSuite, server: HilServer, channels: ArmChannelMap,
-                 *, speed: float | None = None, config: LockstepConfig | None = None,
-                 log: logging.Logger | None = None, clock: Callable[[], float] = time.monotonic,
-                 on_connect: Callable[[], None] | None = None) -> None:
+    def __init__(
+        self,
+        plant: PlantLike,
+        sensors: SensorSuite,
+        server: HilServer,
+        channels: ArmChannelMap,
+        *,
+        speed: float | None = None,
+        config: LockstepConfig | None = None,
+        log: logging.Logger | None = None,
+        clock: Callable[[], float] = time.monotonic,
+        on_connect: Callable[[], None] | None = None,
+    ) -> None:
         """``on_connect`` runs on the simulation thread each time a flight stack connects (the runner
         pins the flight stack's HIL thread there, :mod:`atdm_sitl.sim.affinity`)."""
         self.plant, self.sensors, self.server, self.channels = plant, sensors, server, channels
@@ -160,8 +169,9 @@ class LockstepLoop:
         self.tick_us = sensors.tick_us
         steps = self.tick_us * 1e-6 / plant.physics_dt_s
         if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
-            raise ValueError(f"the sensor tick ({self.tick_us} us) must be a whole number of physics steps "
-                             f"({plant.physics_dt_s} s)")
+            raise ValueError(
+                f"the sensor tick ({self.tick_us} us) must be a whole number of physics steps ({plant.physics_dt_s} s)"
+            )
         self.steps_per_tick = int(round(steps))
         self.counters = LinkCounters()
         self._lockstep_pacer = Pacer(speed)
@@ -186,8 +196,12 @@ class LockstepLoop:
     def latest_controls(self) -> hm.ActuatorControls | None:
         return self._controls
 
-    def run(self, duration_s: float, should_stop: Callable[[], bool] = lambda: False,
-            after_tick: Callable[[], None] | None = None) -> LinkCounters:
+    def run(
+        self,
+        duration_s: float,
+        should_stop: Callable[[], bool] = lambda: False,
+        after_tick: Callable[[], None] | None = None,
+    ) -> LinkCounters:
         """Simulate ``duration_s`` of simulation time (or until ``should_stop()``); returns counters.
 
         ``after_tick`` runs after every tick, on the simulation thread (recording, studies that move
@@ -222,8 +236,10 @@ class LockstepLoop:
         self._ground_truth = b""
         if self._gt_cadence is not None and self._gt_cadence.due(truth.time_us):
             # For the flight stack's log, not for its reply: goes out with the next tick (module docstring).
-            self._ground_truth = codec.encode_values(hm.HIL_STATE_QUATERNION, hm.hil_state_quaternion_values(
-                truth, self.sensors.geodetic.linear(truth.position_ned_m)))
+            self._ground_truth = codec.encode_values(
+                hm.HIL_STATE_QUATERNION,
+                hm.hil_state_quaternion_values(truth, self.sensors.geodetic.linear(truth.position_ned_m)),
+            )
         if self._lockstep:
             self._await_reply(truth.time_us)
         else:
@@ -250,13 +266,19 @@ class LockstepLoop:
 
     def _wait_for_peer(self, should_stop: Callable[[], bool]) -> bool:
         deadline = self._clock() + self.config.connect_timeout_s
-        self.log.info("listening for a flight stack on %s:%d (sim time %.3f s)", self.server.host,
-                      self.server.port, self.plant.time_us * 1e-6)
+        self.log.info(
+            "listening for a flight stack on %s:%d (sim time %.3f s)",
+            self.server.host,
+            self.server.port,
+            self.plant.time_us * 1e-6,
+        )
         while not should_stop():
             remaining = deadline - self._clock()
             if remaining <= 0:
-                raise DeadlineError(f"no flight stack connected to {self.server.host}:{self.server.port} "
-                                    f"within {self.config.connect_timeout_s:g} s")
+                raise DeadlineError(
+                    f"no flight stack connected to {self.server.host}:{self.server.port} "
+                    f"within {self.config.connect_timeout_s:g} s"
+                )
             if self.server.accept(min(0.2, remaining)):
                 self._on_connect()
                 return True
@@ -267,16 +289,18 @@ class LockstepLoop:
         if self._ever_connected:
             self.counters.reconnects += 1
         self._ever_connected = True
-        self._codec = MavCodec(self.config.system_id, self.config.component_id,
-                               fast=(hm.ACTUATOR_CONTROLS_DECODER,))
+        self._codec = MavCodec(self.config.system_id, self.config.component_id, fast=(hm.ACTUATOR_CONTROLS_DECODER,))
         self._lockstep = False
         self._controls = None
         self._gt_cadence = None
         self._ground_truth = b""
         self._last_rx_wall = self._clock()
         self._free_run_pacer.reset(self.plant.time_us)
-        self.log.info("flight stack connected from %s at sim time %.3f s: free-running until its first "
-                      "HIL_ACTUATOR_CONTROLS", self.server.peer, self.plant.time_us * 1e-6)
+        self.log.info(
+            "flight stack connected from %s at sim time %.3f s: free-running until its first HIL_ACTUATOR_CONTROLS",
+            self.server.peer,
+            self.plant.time_us * 1e-6,
+        )
         if self._on_connect_hook is not None:
             self._on_connect_hook()
 
@@ -290,8 +314,10 @@ class LockstepLoop:
         self._gt_cadence = None
         self._ground_truth = b""
         self._apply_idle()
-        self.log.warning("flight stack disconnected at sim time %.3f s; rotors off, plant paused, listening again",
-                         self.plant.time_us * 1e-6)
+        self.log.warning(
+            "flight stack disconnected at sim time %.3f s; rotors off, plant paused, listening again",
+            self.plant.time_us * 1e-6,
+        )
 
     # -- receiving --------------------------------------------------------------------------------
 
@@ -309,8 +335,13 @@ class LockstepLoop:
         self.counters.lockstep_timeouts += 1
         n = self.counters.lockstep_timeouts
         if n <= 10 or n % 100 == 0:
-            self.log.warning("lockstep timeout #%d: no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s; "
-                             "advancing with the last controls", n, time_us, self.config.reply_deadline_s)
+            self.log.warning(
+                "lockstep timeout #%d: no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s; "
+                "advancing with the last controls",
+                n,
+                time_us,
+                self.config.reply_deadline_s,
+            )
         silence = self._clock() - self._last_rx_wall
         if silence > self.config.peer_lost_after_s:
             self.counters.peers_lost += 1
@@ -337,7 +368,9 @@ class LockstepLoop:
         self.counters.actuator_controls += 1
         # A reply from the future (time_usec beyond the plant's clock: no honest peer sends one) would
         # satisfy every later lockstep wait at once, so the loop would stop reading the peer: refused.
-        if controls.time_us > self.plant.time_us or (self._controls is not None and controls.time_us < self._controls.time_us):
+        if controls.time_us > self.plant.time_us or (
+            self._controls is not None and controls.time_us < self._controls.time_us
+        ):
             self.counters.stale_replies += 1
             return
         first = self._controls is None
@@ -347,8 +380,9 @@ class LockstepLoop:
                 self._lockstep = True
                 self.counters.lockstep_since_us = self.plant.time_us + self.tick_us
                 self._lockstep_pacer.reset(self.plant.time_us)
-                self.log.info("first HIL_ACTUATOR_CONTROLS at sim time %.3f s: lockstep engaged",
-                              self.plant.time_us * 1e-6)
+                self.log.info(
+                    "first HIL_ACTUATOR_CONTROLS at sim time %.3f s: lockstep engaged", self.plant.time_us * 1e-6
+                )
             else:
                 self.log.info("first HIL_ACTUATOR_CONTROLS without the lockstep flag: staying paced")
 
@@ -386,7 +420,7 @@ class LockstepLoop:
         self.plant.set_rotor_commands(self.channels.rotor_commands(controls, armed))
         # The arm channels change rarely (a script's set_actuator), the motors every tick: map them
         # and update the plant's targets only when they changed (~20 us a tick).
-        key = controls[JOINT_CHANNELS.start:GRIPPER_CHANNEL + 1].tobytes()
+        key = controls[JOINT_CHANNELS.start : GRIPPER_CHANNEL + 1].tobytes()
         if key != self._arm_key:
             self._arm_key = key
             self.plant.set_arm_targets(*self.channels.arm_command(controls))

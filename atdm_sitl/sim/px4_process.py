@@ -58,8 +58,10 @@ def px4_data_dir(px4_bin: Path) -> Path:
         raise Px4BinaryError(f"--px4-bin {binary}: not an executable file")
     etc = binary.resolve().parent.parent / "etc"
     if not (etc / "init.d-posix" / "rcS").is_file():
-        raise Px4BinaryError(f"--px4-bin {binary}: no PX4 SITL ROMFS at {etc} "
-                             "(expected build/px4_sitl_default/bin/px4 next to build/px4_sitl_default/etc)")
+        raise Px4BinaryError(
+            f"--px4-bin {binary}: no PX4 SITL ROMFS at {etc} "
+            "(expected build/px4_sitl_default/bin/px4 next to build/px4_sitl_default/etc)"
+        )
     return etc
 
 
@@ -92,8 +94,15 @@ class Px4Process:
 
     name = "px4"
 
-    def __init__(self, px4_bin: Path, instance: int, workdir: Path, *, firmware_dir: Path | None = None,
-                 extra_env: dict[str, str] | None = None) -> None:
+    def __init__(
+        self,
+        px4_bin: Path,
+        instance: int,
+        workdir: Path,
+        *,
+        firmware_dir: Path | None = None,
+        extra_env: dict[str, str] | None = None,
+    ) -> None:
         self.px4_bin = Path(px4_bin)
         self.instance = instance
         self.workdir = Path(workdir)
@@ -103,8 +112,17 @@ class Px4Process:
         self._proc: subprocess.Popen[bytes] | None = None
 
     def command(self) -> list[str]:
-        return [str(self.px4_bin.resolve()), "-d", "-i", str(self.instance), "-w", str(self.workdir.resolve()),
-                "-s", "etc/init.d-posix/rcS", str((self.workdir / "etc").resolve())]
+        return [
+            str(self.px4_bin.resolve()),
+            "-d",
+            "-i",
+            str(self.instance),
+            "-w",
+            str(self.workdir.resolve()),
+            "-s",
+            "etc/init.d-posix/rcS",
+            str((self.workdir / "etc").resolve()),
+        ]
 
     def start(self, log: logging.Logger) -> None:
         prepare_workdir(self.px4_bin, self.workdir, self.firmware_dir)
@@ -113,9 +131,16 @@ class Px4Process:
         cmd = self.command()
         log.info("starting PX4: %s (cwd %s, console %s)", " ".join(cmd), self.workdir, self.console_log)
         with open(self.console_log, "wb") as out:
-            self._proc = subprocess.Popen(cmd, cwd=self.workdir, env=env, stdin=subprocess.DEVNULL, stdout=out,
-                                          stderr=subprocess.STDOUT, start_new_session=True,
-                                          preexec_fn=die_with_parent)
+            self._proc = subprocess.Popen(
+                cmd,
+                cwd=self.workdir,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+                preexec_fn=die_with_parent,
+            )
 
     @property
     def pid(self) -> int | None:

@@ -28,8 +28,8 @@ from typing import Protocol
 import numpy as np
 
 from atdm_sitl.errors import DeadlineError, UsageError
-from atdm_sitl.recording.recorder import RecordTarget
 from atdm_sitl.mavlink.hil_server import HilServer, port_for_instance
+from atdm_sitl.recording.recorder import RecordTarget
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.sim import affinity
 from atdm_sitl.sim.arm_channels import ArmChannelMap
@@ -107,16 +107,22 @@ def _embedded(options: RunOptions, placement: affinity.LockstepPlacement) -> Aut
     from atdm_sitl.autopilot.process import EmbeddedAutopilotProcess
 
     # It polls for HIL_SENSOR exactly when the plant polls for its replies (spread placement).
-    return EmbeddedAutopilotProcess(options.instance, options.out_dir / "autopilot.log",
-                                    vehicle_path=options.vehicle_path, busy_wait_s=placement.busy_wait_s)
+    return EmbeddedAutopilotProcess(
+        options.instance,
+        options.out_dir / "autopilot.log",
+        vehicle_path=options.vehicle_path,
+        busy_wait_s=placement.busy_wait_s,
+    )
 
 
 #: name -> factory. Immutable at run time; a new flight stack is one more line here.
-AUTOPILOTS: Mapping[str, Callable[[RunOptions, affinity.LockstepPlacement], Autopilot]] = MappingProxyType({
-    "embedded": _embedded,
-    "external": lambda options, placement: ExternalAutopilot(),
-    "px4": _px4,
-})
+AUTOPILOTS: Mapping[str, Callable[[RunOptions, affinity.LockstepPlacement], Autopilot]] = MappingProxyType(
+    {
+        "embedded": _embedded,
+        "external": lambda options, placement: ExternalAutopilot(),
+        "px4": _px4,
+    }
+)
 DEFAULT_AUTOPILOT = "embedded"
 
 
@@ -175,8 +181,10 @@ def write_object_poses(plant, names: list[str], path: Path) -> None:
     out = {}
     for name in names:
         body = plant.data.body(name)
-        out[name] = {"position_ned_m": [float(v) for v in nwu_to_ned(body.xpos)],
-                     "quat_wxyz_nwu": [float(v) for v in body.xquat]}
+        out[name] = {
+            "position_ned_m": [float(v) for v in nwu_to_ned(body.xpos)],
+            "quat_wxyz_nwu": [float(v) for v in body.xquat],
+        }
     path.write_text(json.dumps({"time_s": plant.time_s, "objects": out}, indent=2) + "\n", encoding="utf-8")
 
 
@@ -195,12 +203,16 @@ def _pin_flight_stack(autopilot: Autopilot, name: str, cpu: int, log: logging.Lo
     log.info("lockstep: %d thread(s) of the %s flight stack (pid %d) pinned to core %d", pinned, name, pid, cpu)
 
 
-def run_session(options: RunOptions, vehicle: VehicleConfig, *,
-                on_log: Callable[[logging.Logger], None] | None = None,
-                on_tick: Callable[[object], None] | None = None,
-                stop_when: Callable[[], bool] | None = None,
-                on_start: Callable[[object], None] | None = None,
-                on_recorder: Callable[[object], None] | None = None) -> RunSummary:
+def run_session(
+    options: RunOptions,
+    vehicle: VehicleConfig,
+    *,
+    on_log: Callable[[logging.Logger], None] | None = None,
+    on_tick: Callable[[object], None] | None = None,
+    stop_when: Callable[[], bool] | None = None,
+    on_start: Callable[[object], None] | None = None,
+    on_recorder: Callable[[object], None] | None = None,
+) -> RunSummary:
     """Run one session and write ``out_dir/summary.json`` and ``out_dir/run.log``.
 
     The HIL port is bound before the flight stack starts, so a taken port fails fast
@@ -240,12 +252,20 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
     if options.can_log is not None and not options.can:
         raise UsageError("--can-log needs --can")
     try:
-        log.info("lockstep cpu policy %r -> %s (%s on %d usable cores)", options.lockstep_cpu, placement.name,
-                 "load not measured" if placement.busy is None else f"{placement.busy:.2f} cores busy",
-                 len(affinity.thread_cpus()))
+        log.info(
+            "lockstep cpu policy %r -> %s (%s on %d usable cores)",
+            options.lockstep_cpu,
+            placement.name,
+            "load not measured" if placement.busy is None else f"{placement.busy:.2f} cores busy",
+            len(affinity.thread_cpus()),
+        )
         autopilot = make_autopilot(options, placement)
-        scene = SceneOptions(variant=options.variant, physics_dt_s=options.physics_dt_s,  # type: ignore[arg-type]
-                             objects=tuple(options.objects), fixtures=tuple(options.fixtures))
+        scene = SceneOptions(
+            variant=options.variant,
+            physics_dt_s=options.physics_dt_s,  # type: ignore[arg-type]
+            objects=tuple(options.objects),
+            fixtures=tuple(options.fixtures),
+        )
         plant = Plant(vehicle, scene=scene)
         sim0_us = plant.time_us
         if options.can:
@@ -257,11 +277,25 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
         pin_peer = None
         if placement.flight_stack_cpu is not None:
             cpu = placement.flight_stack_cpu
-            pin_peer = lambda: _pin_flight_stack(autopilot, options.autopilot, cpu, log)  # noqa: E731
-        loop = LockstepLoop(plant, sensors, server, ArmChannelMap(vehicle), speed=options.speed,
-                            config=options.lockstep, log=log, on_connect=pin_peer)
-        log.info("session: autopilot=%s instance=%d port=%d speed=%s duration=%g s", options.autopilot,
-                 options.instance, port, options.speed, options.duration_s)
+            pin_peer = lambda: _pin_flight_stack(autopilot, options.autopilot, cpu, log)
+        loop = LockstepLoop(
+            plant,
+            sensors,
+            server,
+            ArmChannelMap(vehicle),
+            speed=options.speed,
+            config=options.lockstep,
+            log=log,
+            on_connect=pin_peer,
+        )
+        log.info(
+            "session: autopilot=%s instance=%d port=%d speed=%s duration=%g s",
+            options.autopilot,
+            options.instance,
+            port,
+            options.speed,
+            options.duration_s,
+        )
         if options.record is not None:
             from atdm_sitl.recording.recorder import FlightRecorder
 
@@ -324,17 +358,31 @@ def run_session(options: RunOptions, vehicle: VehicleConfig, *,
             recorder.log_event(plant.time_us, "INFO", f"session ended: {ended_by}")
             recorder.close()
             if options.record is not None and options.record.path is not None:
-                log.info("recording: %s (open it with: atdm-sitl review %s)", options.record.path,
-                         options.record.path)
+                log.info("recording: %s (open it with: atdm-sitl review %s)", options.record.path, options.record.path)
         sim_s = ((plant.time_us if plant is not None else 0) - sim0_us) * 1e-6
         summary = RunSummary.from_counters(
-            counters, autopilot=options.autopilot, instance=options.instance, port=port, speed=options.speed,
-            requested_duration_s=options.duration_s, ended_by=ended_by, sim_time_s=sim_s, wall_time_s=wall_s,
-            autopilot_exit_code=exit_code, log_file=log_file)
+            counters,
+            autopilot=options.autopilot,
+            instance=options.instance,
+            port=port,
+            speed=options.speed,
+            requested_duration_s=options.duration_s,
+            ended_by=ended_by,
+            sim_time_s=sim_s,
+            wall_time_s=wall_s,
+            autopilot_exit_code=exit_code,
+            log_file=log_file,
+        )
         summary.write(out / "summary.json")
-        log.info("summary: sim %.3f s, wall %.3f s, %.1fx real time, %d lockstep timeouts, %d reconnects, ended by %s",
-                 summary.sim_time_s, summary.wall_time_s, summary.real_time_factor, summary.lockstep_timeouts,
-                 summary.reconnects, summary.ended_by)
+        log.info(
+            "summary: sim %.3f s, wall %.3f s, %.1fx real time, %d lockstep timeouts, %d reconnects, ended by %s",
+            summary.sim_time_s,
+            summary.wall_time_s,
+            summary.real_time_factor,
+            summary.lockstep_timeouts,
+            summary.reconnects,
+            summary.ended_by,
+        )
         for h in list(log.handlers):  # the file handler and whatever on_log added
             log.removeHandler(h)
             h.close()

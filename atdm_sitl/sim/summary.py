@@ -39,21 +39,46 @@ class RunSummary:
     log_file: str
 
     @classmethod
-    def from_counters(cls, counters: LinkCounters, *, autopilot: str, instance: int, port: int,
-                      speed: float | None, requested_duration_s: float, ended_by: str, sim_time_s: float,
-                      wall_time_s: float, autopilot_exit_code: int | None, log_file: Path) -> RunSummary:
+    def from_counters(
+        cls,
+        counters: LinkCounters,
+        *,
+        autopilot: str,
+        instance: int,
+        port: int,
+        speed: float | None,
+        requested_duration_s: float,
+        ended_by: str,
+        sim_time_s: float,
+        wall_time_s: float,
+        autopilot_exit_code: int | None,
+        log_file: Path,
+    ) -> RunSummary:
         return cls(
-            autopilot=autopilot, instance=instance, port=port, speed=speed,
-            requested_duration_s=requested_duration_s, ended_by=ended_by, sim_time_s=sim_time_s,
-            wall_time_s=wall_time_s, real_time_factor=sim_time_s / wall_time_s if wall_time_s > 0 else 0.0,
-            ticks=counters.ticks, free_run_ticks=counters.free_run_ticks, lockstep_ticks=counters.lockstep_ticks,
-            lockstep_timeouts=counters.lockstep_timeouts, connections=counters.connections,
-            reconnects=counters.reconnects, disconnects=counters.disconnects, peers_lost=counters.peers_lost,
+            autopilot=autopilot,
+            instance=instance,
+            port=port,
+            speed=speed,
+            requested_duration_s=requested_duration_s,
+            ended_by=ended_by,
+            sim_time_s=sim_time_s,
+            wall_time_s=wall_time_s,
+            real_time_factor=sim_time_s / wall_time_s if wall_time_s > 0 else 0.0,
+            ticks=counters.ticks,
+            free_run_ticks=counters.free_run_ticks,
+            lockstep_ticks=counters.lockstep_ticks,
+            lockstep_timeouts=counters.lockstep_timeouts,
+            connections=counters.connections,
+            reconnects=counters.reconnects,
+            disconnects=counters.disconnects,
+            peers_lost=counters.peers_lost,
             ground_truth_interval_us=counters.ground_truth_interval_us,
             messages_in=dict(sorted(counters.messages_in.items())),
             messages_out=dict(sorted(counters.messages_out.items())),
-            bad_crc=counters.bad_crc, bad_bytes=counters.bad_bytes,
-            autopilot_exit_code=autopilot_exit_code, log_file=str(log_file),
+            bad_crc=counters.bad_crc,
+            bad_bytes=counters.bad_bytes,
+            autopilot_exit_code=autopilot_exit_code,
+            log_file=str(log_file),
         )
 
     def write(self, path: Path) -> None:

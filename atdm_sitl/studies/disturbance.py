@@ -120,8 +120,10 @@ def arm_mass_model(vehicle: VehicleConfig, variant: str) -> ArmMassModel:
     arm = vehicle.arm
     r0 = arm.mount_rotation()
     p0 = np.asarray(arm.mount_position_m, dtype=float)
-    bodies = [RigidBody(lk.name, i, lk.mass_kg, link_com_in_frame(vehicle, i), np.diag(lk.inertia_kg_m2))
-              for i, lk in enumerate(arm.links)]
+    bodies = [
+        RigidBody(lk.name, i, lk.mass_kg, link_com_in_frame(vehicle, i), np.diag(lk.inertia_kg_m2))
+        for i, lk in enumerate(arm.links)
+    ]
     base_mass = vehicle.base.mass_kg
     caps: tuple[float, ...] = ()
     if variant == "serial":
@@ -135,10 +137,26 @@ def arm_mass_model(vehicle: VehicleConfig, variant: str) -> ArmMassModel:
                 bodies.append(RigidBody(f"{role}_actuator", link, m_a, np.asarray(point, dtype=float), i_a))
     else:
         caps = tuple(vehicle.drive_reaction_inertia_kg_m2(role) for role in CAPSTAN_ROLES)
-    bodies.append(RigidBody("base", -1, base_mass, np.asarray(vehicle.base.com_m, dtype=float),
-                            np.diag(vehicle.base.inertia_kg_m2) * (base_mass / vehicle.base.mass_kg)))
-    return ArmMassModel(variant, arm.links, p0, r0, tuple(bodies), caps, vehicle.tendons,
-                        vehicle.uav.mass_kg, np.diag(vehicle.uav.inertia_kg_m2))
+    bodies.append(
+        RigidBody(
+            "base",
+            -1,
+            base_mass,
+            np.asarray(vehicle.base.com_m, dtype=float),
+            np.diag(vehicle.base.inertia_kg_m2) * (base_mass / vehicle.base.mass_kg),
+        )
+    )
+    return ArmMassModel(
+        variant,
+        arm.links,
+        p0,
+        r0,
+        tuple(bodies),
+        caps,
+        vehicle.tendons,
+        vehicle.uav.mass_kg,
+        np.diag(vehicle.uav.inertia_kg_m2),
+    )
 
 
 # ---- motion inputs -------------------------------------------------------------------------------
@@ -180,8 +198,9 @@ class UavMotion:
         return cls(g, z, z, z, z)
 
 
-def capstan_motion(tendons: TendonsConfig, th: np.ndarray, th_dot: np.ndarray,
-                   th_ddot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def capstan_motion(
+    tendons: TendonsConfig, th: np.ndarray, th_dot: np.ndarray, th_ddot: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Capstan angles, rates and accelerations (n x 4) that keep every cable at pretension while the
     joint moves (th ... n x 4), from the tendon geometry of reference §5 (the same path changes as
     :meth:`atdm_sitl.plant.tendons.TendonTransmission.capstan_angles_for`, differentiated analytically):
@@ -196,27 +215,30 @@ def capstan_motion(tendons: TendonsConfig, th: np.ndarray, th_dot: np.ndarray,
     a1, a2, a3, a4 = th_ddot.T
     s1, c1, s2, c2, s3, c3 = np.sin(t1), np.cos(t1), np.sin(t2), np.cos(t2), np.sin(t3), np.cos(t3)
     psi = np.column_stack([k_e * s1, k_w * c2 * s3, k_w * s2 * s3, k_r * t4])
-    psi_d = np.column_stack([k_e * c1 * d1,
-                             k_w * (-s2 * s3 * d2 + c2 * c3 * d3),
-                             k_w * (c2 * s3 * d2 + s2 * c3 * d3),
-                             k_r * d4])
-    psi_dd = np.column_stack([
-        k_e * (c1 * a1 - s1 * d1**2),
-        k_w * (-s2 * s3 * a2 + c2 * c3 * a3 - c2 * s3 * d2**2 - c2 * s3 * d3**2 - 2 * s2 * c3 * d2 * d3),
-        k_w * (c2 * s3 * a2 + s2 * c3 * a3 - s2 * s3 * d2**2 - s2 * s3 * d3**2 + 2 * c2 * c3 * d2 * d3),
-        k_r * a4,
-    ])
+    psi_d = np.column_stack(
+        [k_e * c1 * d1, k_w * (-s2 * s3 * d2 + c2 * c3 * d3), k_w * (c2 * s3 * d2 + s2 * c3 * d3), k_r * d4]
+    )
+    psi_dd = np.column_stack(
+        [
+            k_e * (c1 * a1 - s1 * d1**2),
+            k_w * (-s2 * s3 * a2 + c2 * c3 * a3 - c2 * s3 * d2**2 - c2 * s3 * d3**2 - 2 * s2 * c3 * d2 * d3),
+            k_w * (c2 * s3 * a2 + s2 * c3 * a3 - s2 * s3 * d2**2 - s2 * s3 * d3**2 + 2 * c2 * c3 * d2 * d3),
+            k_r * a4,
+        ]
+    )
     return psi, psi_d, psi_dd
 
 
-def hinge_motion_from_angles(model: ArmMassModel, th: np.ndarray, th_dot: np.ndarray,
-                             th_ddot: np.ndarray) -> HingeMotion:
+def hinge_motion_from_angles(
+    model: ArmMassModel, th: np.ndarray, th_dot: np.ndarray, th_ddot: np.ndarray
+) -> HingeMotion:
     """Hinge motion of a perfectly coupled arm moving the independent angles th (n x 4) — e.g. the
     commanded trajectory — with the capstans where the tendon geometry puts them."""
     s = _coupling_matrix(model.links)
     caps = capstan_motion(model.tendons, th, th_dot, th_ddot) if model.capstan_inertias_kg_m2 else None
-    return HingeMotion(th @ s.T, th_dot @ s.T, th_ddot @ s.T,
-                       None if caps is None else caps[1], None if caps is None else caps[2])
+    return HingeMotion(
+        th @ s.T, th_dot @ s.T, th_ddot @ s.T, None if caps is None else caps[1], None if caps is None else caps[2]
+    )
 
 
 def _coupling_matrix(links: tuple[LinkConfig, ...]) -> np.ndarray:
@@ -313,15 +335,24 @@ def _kinematics(model: ArmMassModel, motion: HingeMotion) -> list[_BodyKinematic
     for b in model.bodies:
         if b.link < 0:
             r = np.broadcast_to(b.com_m, (n, 3))
-            out.append(_BodyKinematics(b.mass_kg, r, zeros, zeros, np.broadcast_to(b.inertia_kg_m2, (n, 3, 3)),
-                                       zeros, zeros))
+            out.append(
+                _BodyKinematics(b.mass_kg, r, zeros, zeros, np.broadcast_to(b.inertia_kg_m2, (n, 3, 3)), zeros, zeros)
+            )
             continue
         rot, pos, vel, acc, omega, alpha = frames[b.link]
         c = np.einsum("nij,j->ni", rot, b.com_m)
         w_c = _cross(omega, c)
-        out.append(_BodyKinematics(
-            b.mass_kg, pos + c, vel + w_c, acc + _cross(alpha, c) + _cross(omega, w_c),
-            rot @ b.inertia_kg_m2 @ np.transpose(rot, (0, 2, 1)), omega, alpha))
+        out.append(
+            _BodyKinematics(
+                b.mass_kg,
+                pos + c,
+                vel + w_c,
+                acc + _cross(alpha, c) + _cross(omega, w_c),
+                rot @ b.inertia_kg_m2 @ np.transpose(rot, (0, 2, 1)),
+                omega,
+                alpha,
+            )
+        )
     return out
 
 
@@ -338,8 +369,10 @@ class CouplingWrench:
 
     @property
     def total(self) -> WrenchSeries:
-        return WrenchSeries(self.inertial.force_frd_n + self.weight.force_frd_n,
-                            self.inertial.torque_frd_n_m + self.weight.torque_frd_n_m)
+        return WrenchSeries(
+            self.inertial.force_frd_n + self.weight.force_frd_n,
+            self.inertial.torque_frd_n_m + self.weight.torque_frd_n_m,
+        )
 
     def with_gravity(self, include_gravity: bool) -> WrenchSeries:
         return self.total if include_gravity else self.inertial
@@ -350,15 +383,15 @@ def coupling_wrench(model: ArmMassModel, motion: HingeMotion, uav: UavMotion) ->
     return _coupling(model, motion, uav, _kinematics(model, motion))
 
 
-def coupling_and_reference(model: ArmMassModel, motion: HingeMotion,
-                           uav: UavMotion) -> tuple[CouplingWrench, ReferenceDisturbance]:
+def coupling_and_reference(
+    model: ArmMassModel, motion: HingeMotion, uav: UavMotion
+) -> tuple[CouplingWrench, ReferenceDisturbance]:
     """:func:`coupling_wrench` and :func:`reference_disturbance` of one motion (kinematics computed once)."""
     kin = _kinematics(model, motion)
     return _coupling(model, motion, uav, kin), _reference(model, motion, uav, kin)
 
 
-def _coupling(model: ArmMassModel, motion: HingeMotion, uav: UavMotion,
-              kin: list[_BodyKinematics]) -> CouplingWrench:
+def _coupling(model: ArmMassModel, motion: HingeMotion, uav: UavMotion, kin: list[_BodyKinematics]) -> CouplingWrench:
     w, dw, a_b, g = uav.omega_flu_rad_s, uav.omega_dot_flu_rad_s2, uav.accel_flu_m_s2, uav.gravity_flu_m_s2
     force, torque = np.zeros_like(g), np.zeros_like(g)
     f_weight, t_weight = np.zeros_like(g), np.zeros_like(g)
@@ -367,8 +400,9 @@ def _coupling(model: ArmMassModel, motion: HingeMotion, uav: UavMotion,
         f = -k.mass_kg * a_in
         big_omega = w + k.omega
         big_alpha = dw + k.alpha + _cross(w, k.omega)
-        dh = (np.einsum("nij,nj->ni", k.inertia, big_alpha)
-              + _cross(big_omega, np.einsum("nij,nj->ni", k.inertia, big_omega)))
+        dh = np.einsum("nij,nj->ni", k.inertia, big_alpha) + _cross(
+            big_omega, np.einsum("nij,nj->ni", k.inertia, big_omega)
+        )
         force += f
         torque += _cross(k.r, f) - dh
         fw = k.mass_kg * g
@@ -378,8 +412,9 @@ def _coupling(model: ArmMassModel, motion: HingeMotion, uav: UavMotion,
         if motion.capstan_accel_rad_s2 is None or motion.capstan_rate_rad_s is None:
             raise ValueError("the atdm model needs the capstan motion (HingeMotion.capstan_*)")
         torque -= _capstan_momentum_rate(model, motion, w, dw)
-    return CouplingWrench(WrenchSeries(flu_to_frd(force), flu_to_frd(torque)),
-                          WrenchSeries(flu_to_frd(f_weight), flu_to_frd(t_weight)))
+    return CouplingWrench(
+        WrenchSeries(flu_to_frd(force), flu_to_frd(torque)), WrenchSeries(flu_to_frd(f_weight), flu_to_frd(t_weight))
+    )
 
 
 def _capstan_momentum_rate(model: ArmMassModel, motion: HingeMotion, w: np.ndarray, dw: np.ndarray) -> np.ndarray:
@@ -426,8 +461,9 @@ def reference_disturbance(model: ArmMassModel, motion: HingeMotion, uav: UavMoti
     return _reference(model, motion, uav, _kinematics(model, motion))
 
 
-def _reference(model: ArmMassModel, motion: HingeMotion, uav: UavMotion,
-               kin: list[_BodyKinematics]) -> ReferenceDisturbance:
+def _reference(
+    model: ArmMassModel, motion: HingeMotion, uav: UavMotion, kin: list[_BodyKinematics]
+) -> ReferenceDisturbance:
     m_man = model.mass_kg
     m = model.uav_mass_kg + m_man
     r_oc = sum(k.mass_kg * k.r for k in kin) / m
@@ -441,21 +477,29 @@ def _reference(model: ArmMassModel, motion: HingeMotion, uav: UavMotion,
         rv = np.einsum("ni,ni->n", k.r, k.v)[:, None, None]
         i_man += k.inertia + k.mass_kg * (rr * eye - np.einsum("ni,nj->nij", k.r, k.r))
         wx = _skew(k.omega)
-        i_man_dot += (wx @ k.inertia - k.inertia @ wx
-                      + k.mass_kg * (2 * rv * eye - np.einsum("ni,nj->nij", k.v, k.r) - np.einsum("ni,nj->nij", k.r, k.v)))
+        i_man_dot += (
+            wx @ k.inertia
+            - k.inertia @ wx
+            + k.mass_kg * (2 * rv * eye - np.einsum("ni,nj->nij", k.v, k.r) - np.einsum("ni,nj->nij", k.r, k.v))
+        )
     w, dw = uav.omega_flu_rad_s, uav.omega_dot_flu_rad_s2
     v_b = uav.velocity_flu_m_s
     cross = _cross
     f_printed = -m * (cross(w, cross(w, r_oc)) + cross(dw, r_oc) + 2 * cross(w, r_oc_d))
     f_completed = f_printed - m * r_oc_dd
-    mv = lambda mat, vec: np.einsum("nij,nj->ni", mat, vec)  # noqa: E731 - local shorthand
-    tau = (m * (cross(r_oc, uav.gravity_flu_m_s2 - uav.accel_flu_m_s2) + cross(r_oc_dd, v_b))
-           - mv(np.broadcast_to(model.uav_inertia_kg_m2, i_man.shape), dw) - cross(w, mv(i_man, w)) - mv(i_man_dot, w)
-           - (m**2 / m_man) * (cross(r_oc, r_oc_dd) + cross(w, cross(r_oc, r_oc_d)) + cross(v_b, r_oc_d)
-                               + cross(v_b, cross(w, r_oc_d))))
+    mv = lambda mat, vec: np.einsum("nij,nj->ni", mat, vec)
+    tau = (
+        m * (cross(r_oc, uav.gravity_flu_m_s2 - uav.accel_flu_m_s2) + cross(r_oc_dd, v_b))
+        - mv(np.broadcast_to(model.uav_inertia_kg_m2, i_man.shape), dw)
+        - cross(w, mv(i_man, w))
+        - mv(i_man_dot, w)
+        - (m**2 / m_man)
+        * (cross(r_oc, r_oc_dd) + cross(w, cross(r_oc, r_oc_d)) + cross(v_b, r_oc_d) + cross(v_b, cross(w, r_oc_d)))
+    )
     tau_g = m * cross(r_oc, uav.gravity_flu_m_s2)
-    return ReferenceDisturbance(flu_to_frd(f_printed), flu_to_frd(f_completed), flu_to_frd(tau), flu_to_frd(tau_g),
-                                flu_to_frd(r_oc))
+    return ReferenceDisturbance(
+        flu_to_frd(f_printed), flu_to_frd(f_completed), flu_to_frd(tau), flu_to_frd(tau_g), flu_to_frd(r_oc)
+    )
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -466,6 +510,19 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["ArmMassModel", "CouplingWrench", "HingeMotion", "ReferenceDisturbance", "RigidBody", "UavMotion", "WrenchSeries",
-           "arm_mass_model", "capstan_motion", "capstan_reaction_share", "coupling_and_reference", "coupling_wrench",
-           "hinge_motion_from_angles", "reference_disturbance"]
+__all__ = [
+    "ArmMassModel",
+    "CouplingWrench",
+    "HingeMotion",
+    "ReferenceDisturbance",
+    "RigidBody",
+    "UavMotion",
+    "WrenchSeries",
+    "arm_mass_model",
+    "capstan_motion",
+    "capstan_reaction_share",
+    "coupling_and_reference",
+    "coupling_wrench",
+    "hinge_motion_from_angles",
+    "reference_disturbance",
+]

@@ -155,8 +155,15 @@ def sensors_config():
     from atdm_sitl.sensors.suite import SensorsConfig
 
     g = GpsConfig()
-    return SensorsConfig(gps=dataclasses.replace(g, eph_initial_m=g.eph_final_m, epv_initial_m=g.epv_final_m,
-                                                 horizontal_random_walk_m_rt_s=0.0, vertical_random_walk_m_rt_s=0.0))
+    return SensorsConfig(
+        gps=dataclasses.replace(
+            g,
+            eph_initial_m=g.eph_final_m,
+            epv_initial_m=g.epv_final_m,
+            horizontal_random_walk_m_rt_s=0.0,
+            vertical_random_walk_m_rt_s=0.0,
+        )
+    )
 
 
 # ---- progress ----------------------------------------------------------------------------------
@@ -179,8 +186,15 @@ class Progress:
 class _PlantSide:
     """Moves the arm and samples the truth, after every sensor tick (on_tick), on simulation time only."""
 
-    def __init__(self, arm: str, motion: motions.ArmMotion, options: HoverOptions, hold_reached: threading.Event,
-                 motion_done: threading.Event, progress: Callable[[Progress], None] | None) -> None:
+    def __init__(
+        self,
+        arm: str,
+        motion: motions.ArmMotion,
+        options: HoverOptions,
+        hold_reached: threading.Event,
+        motion_done: threading.Event,
+        progress: Callable[[Progress], None] | None,
+    ) -> None:
         self.arm, self.motion, self.options = arm, motion, options
         self.hold_reached, self.motion_done = hold_reached, motion_done
         self.progress = progress
@@ -229,7 +243,9 @@ class _PlantSide:
             plant.set_arm_targets(target)
             truth = plant.truth()
             q = truth.quat_ned_frd
-            self.samples.append((tm, truth.position_ned_m.copy(), q.copy(), target, plant.arm_state().angles_rad.copy()))
+            self.samples.append(
+                (tm, truth.position_ned_m.copy(), q.copy(), target, plant.arm_state().angles_rad.copy())
+            )
             dev = np.linalg.norm(truth.position_ned_m - self._p_hover)
             # Rotation angle between unit quaternions, 2 acos |<q_hover, q>| (cheap enough per tick).
             tilt = math.degrees(2.0 * math.acos(min(1.0, abs(float(np.dot(self._q_hover, q))))))
@@ -250,8 +266,15 @@ class _PlantSide:
             self._next_progress_us = t_us + 1_000_000
             sim_s = (t_us - self._t_session_us) * 1e-6
             wall = time.monotonic() - self._wall0
-            self.progress(Progress(self.arm, self.phase, sim_s, sim_s / wall if wall > 0 else 0.0,
-                                   (t_us - self._t0_us) * 1e-6 if self.phase == "motion" else None))
+            self.progress(
+                Progress(
+                    self.arm,
+                    self.phase,
+                    sim_s,
+                    sim_s / wall if wall > 0 else 0.0,
+                    (t_us - self._t0_us) * 1e-6 if self.phase == "motion" else None,
+                )
+            )
 
     def _enter(self, phase: str, t_us: int) -> None:
         self.phase, self._t_phase_us = phase, t_us
@@ -292,7 +315,7 @@ class _GroundStation:
             asyncio.run(self._main())
         except asyncio.CancelledError:
             self.error = self.error or HoverStudyError("ground station cancelled: the session ended first")
-        except Exception as exc:  # noqa: BLE001 — handed over to the study's thread, re-raised there
+        except Exception as exc:
             self.error = exc
         finally:
             self.finished.set()
@@ -339,11 +362,18 @@ class _GroundStation:
             await asyncio.wait_for(self._arm(action), 30.0)
             self._note("armed")
             await asyncio.wait_for(action.takeoff(), 10.0)
-            await self._first(telemetry.subscribe_position(),
-                              lambda p: abs(p.relative_altitude_m - o.altitude_m) < 0.3, o.takeoff_timeout_s,
-                              f"take-off to {o.altitude_m:g} m")
-            await self._first(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, o.takeoff_timeout_s,
-                              "hold after take-off")
+            await self._first(
+                telemetry.subscribe_position(),
+                lambda p: abs(p.relative_altitude_m - o.altitude_m) < 0.3,
+                o.takeoff_timeout_s,
+                f"take-off to {o.altitude_m:g} m",
+            )
+            await self._first(
+                telemetry.subscribe_flight_mode(),
+                lambda m: m == FlightMode.HOLD,
+                o.takeoff_timeout_s,
+                "hold after take-off",
+            )
             self._note("holding at altitude")
             self.hold_reached.set()
             m = o.motion()
@@ -358,8 +388,9 @@ class _GroundStation:
             self._note("motion done")
             if o.land:
                 await asyncio.wait_for(action.land(), 10.0)
-                await self._first(telemetry.subscribe_armed(), lambda a: not a, o.land_timeout_s,
-                                  "landed and auto-disarmed")
+                await self._first(
+                    telemetry.subscribe_armed(), lambda a: not a, o.land_timeout_s, "landed and auto-disarmed"
+                )
                 self._note("landed, disarmed")
 
     async def _arm(self, action) -> None:
@@ -404,8 +435,15 @@ class HoverRun:
         return np.linalg.norm(self.position_deviation_ned_m, axis=1)
 
 
-def fly_arm(vehicle: VehicleConfig, arm: str, options: HoverOptions, session_dir: Path, *,
-            recording: Path | None = None, progress: Callable[[Progress], None] | None = None) -> HoverRun:
+def fly_arm(
+    vehicle: VehicleConfig,
+    arm: str,
+    options: HoverOptions,
+    session_dir: Path,
+    *,
+    recording: Path | None = None,
+    progress: Callable[[Progress], None] | None = None,
+) -> HoverRun:
     """One SITL session of ``options.condition`` with ``arm``; raises :class:`HoverStudyError` if the
     flight could not be completed (the session's run.log and autopilot log are in ``session_dir``)."""
     from atdm_sitl.recording.recorder import RecordTarget
@@ -417,23 +455,39 @@ def fly_arm(vehicle: VehicleConfig, arm: str, options: HoverOptions, session_dir
     hold_reached, motion_done = threading.Event(), threading.Event()
     plant_side = _PlantSide(arm, motion, options, hold_reached, motion_done, progress)
     station = _GroundStation(options, hold_reached, motion_done)
-    run_options = RunOptions(autopilot=options.autopilot, out_dir=session_dir, instance=options.instance,
-                             duration_s=options.session_cap_s(), px4_bin=options.px4_bin, seed=options.seed,
-                             variant=arm, sensors=sensors_config(),
-                             record=RecordTarget(path=recording) if recording is not None else None)
+    run_options = RunOptions(
+        autopilot=options.autopilot,
+        out_dir=session_dir,
+        instance=options.instance,
+        duration_s=options.session_cap_s(),
+        px4_bin=options.px4_bin,
+        seed=options.seed,
+        variant=arm,
+        sensors=sensors_config(),
+        record=RecordTarget(path=recording) if recording is not None else None,
+    )
     try:
         with mavsdk_log_to(Path(session_dir) / "mavsdk.log"):
-            summary = run_session(run_options, vehicle, on_tick=plant_side.on_tick,
-                                  stop_when=station.finished.is_set, on_start=lambda plant: station.start())
+            summary = run_session(
+                run_options,
+                vehicle,
+                on_tick=plant_side.on_tick,
+                stop_when=station.finished.is_set,
+                on_start=lambda plant: station.start(),
+            )
     finally:
         station.cancel_and_join()
     notes = "; ".join(station.log[-6:])
     if station.error is not None:
-        raise HoverStudyError(f"{arm}: the flight failed ({station.error}); session ended by {summary.ended_by}; "
-                              f"see {session_dir}/run.log [{notes}]") from station.error
+        raise HoverStudyError(
+            f"{arm}: the flight failed ({station.error}); session ended by {summary.ended_by}; "
+            f"see {session_dir}/run.log [{notes}]"
+        ) from station.error
     if not plant_side.samples or not motion_done.is_set():
-        raise HoverStudyError(f"{arm}: the session ended ({summary.ended_by}) before the arm motion completed; "
-                              f"see {session_dir}/run.log [{notes}]")
+        raise HoverStudyError(
+            f"{arm}: the session ended ({summary.ended_by}) before the arm motion completed; "
+            f"see {session_dir}/run.log [{notes}]"
+        )
     t = np.array([s[0] for s in plant_side.samples])
     pos = np.array([s[1] for s in plant_side.samples])
     rot = plant_side._r_hover_inv * _rotations(np.array([s[2] for s in plant_side.samples]))
@@ -441,18 +495,39 @@ def fly_arm(vehicle: VehicleConfig, arm: str, options: HoverOptions, session_dir
     p_hover = plant_side._p_hover
     half_tick = 0.5 / run_options.sensors.imu.rate_hz  # samples are one sensor tick apart
     window = (t >= -half_tick) & (t < options.duration_s - half_tick)
-    session = {"ended_by": summary.ended_by, "sim_time_s": summary.sim_time_s, "wall_time_s": summary.wall_time_s,
-               "real_time_factor": summary.real_time_factor, "lockstep_timeouts": summary.lockstep_timeouts,
-               "landed": options.land and summary.ended_by == "done", "dir": str(session_dir)}
+    session = {
+        "ended_by": summary.ended_by,
+        "sim_time_s": summary.sim_time_s,
+        "wall_time_s": summary.wall_time_s,
+        "real_time_factor": summary.real_time_factor,
+        "lockstep_timeouts": summary.lockstep_timeouts,
+        "landed": options.land and summary.ended_by == "done",
+        "dir": str(session_dir),
+    }
     last = plant_side.last_truth
     if last is not None:  # the vehicle's state at the end: the landing left it upright on its feet?
         r = last.rotation_ned_frd
-        session.update(final_on_ground=bool(last.on_ground),
-                       final_tilt_deg=math.degrees(math.acos(max(-1.0, min(1.0, float(r[2, 2]))))))
+        session.update(
+            final_on_ground=bool(last.on_ground),
+            final_tilt_deg=math.degrees(math.acos(max(-1.0, min(1.0, float(r[2, 2]))))),
+        )
     tilt = np.arccos(np.clip(rot.as_matrix()[:, 2, 2], -1.0, 1.0))
-    return HoverRun(arm, t, window, pos, p_hover, pos - p_hover, rot.magnitude(), rpy, tilt,
-                    np.array([s[3] for s in plant_side.samples]), np.array([s[4] for s in plant_side.samples]),
-                    plant_side.diverged, session, recording if recording is not None and recording.exists() else None)
+    return HoverRun(
+        arm,
+        t,
+        window,
+        pos,
+        p_hover,
+        pos - p_hover,
+        rot.magnitude(),
+        rpy,
+        tilt,
+        np.array([s[3] for s in plant_side.samples]),
+        np.array([s[4] for s in plant_side.samples]),
+        plant_side.diverged,
+        session,
+        recording if recording is not None and recording.exists() else None,
+    )
 
 
 # ---- metrics and stability ---------------------------------------------------------------------------
@@ -492,8 +567,12 @@ def stability(run: HoverRun, motion: motions.ArmMotion, duration_s: float) -> St
 
     def seg_rms(y: np.ndarray) -> np.ndarray:
         """RMS of |y - segment mean| per segment (y: n x k): the oscillation, not the offset or drift."""
-        return np.array([float(np.sqrt(np.mean(np.sum((y[sel] - y[sel].mean(axis=0)) ** 2, axis=1))))
-                         if sel.any() else math.nan for sel in sels])
+        return np.array(
+            [
+                float(np.sqrt(np.mean(np.sum((y[sel] - y[sel].mean(axis=0)) ** 2, axis=1)))) if sel.any() else math.nan
+                for sel in sels
+            ]
+        )
 
     def rate(rms: np.ndarray) -> float:
         ok = np.isfinite(rms) & (rms > 0)
@@ -503,17 +582,37 @@ def stability(run: HoverRun, motion: motions.ArmMotion, duration_s: float) -> St
         return float(np.polyfit(centres[ok], np.log(rms[ok]), 1)[0])
 
     p, a = seg_rms(run.position_deviation_ned_m), seg_rms(run.attitude_deviation_rpy_rad[:, :2])
-    drift_m = (float(np.linalg.norm(run.position_deviation_ned_m[sels[-1]].mean(axis=0)
-                                    - run.position_deviation_ned_m[sels[0]].mean(axis=0)))
-               if sels[0].any() and sels[-1].any() else math.nan)
+    drift_m = (
+        float(
+            np.linalg.norm(
+                run.position_deviation_ned_m[sels[-1]].mean(axis=0) - run.position_deviation_ned_m[sels[0]].mean(axis=0)
+            )
+        )
+        if sels[0].any() and sels[-1].any()
+        else math.nan
+    )
     if not assessed:
         growing = False  # fewer than two whole periods: no two segments of the same excitation
     else:
-        growing = bool(p[-1] > GROWTH_FACTOR * p[0] + POSITION_FLOOR_M or a[-1] > GROWTH_FACTOR * a[0] + ATTITUDE_FLOOR_RAD)
+        growing = bool(
+            p[-1] > GROWTH_FACTOR * p[0] + POSITION_FLOOR_M or a[-1] > GROWTH_FACTOR * a[0] + ATTITUDE_FLOOR_RAD
+        )
     w = run.window
     drift = float(np.polyfit(t[w], np.degrees(run.attitude_deviation_rpy_rad[w, 2]), 1)[0]) if w.sum() > 1 else math.nan
-    return Stability(growing or run.diverged, run.diverged, assessed, segment, float(p[0]), float(p[-1]), float(a[0]),
-                     float(a[-1]), rate(p), rate(a), drift, drift_m)
+    return Stability(
+        growing or run.diverged,
+        run.diverged,
+        assessed,
+        segment,
+        float(p[0]),
+        float(p[-1]),
+        float(a[0]),
+        float(a[-1]),
+        rate(p),
+        rate(a),
+        drift,
+        drift_m,
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -546,29 +645,50 @@ class HoverResult:
         """``{"atdm": {"position": {"mav", "rmsv"}, "attitude": ..}, "serial": .., "ratio": ..,
         "assumptions": .., "instability": {"atdm": bool, "serial": bool, "criterion": str, "details": ..},
         "sessions": {arm: ..}}``."""
-        arm = lambda r: {"position": r.position.as_dict(), "attitude": r.attitude.as_dict(),  # noqa: E731
-                         "tilt": r.tilt.as_dict(), "heading": r.heading.as_dict(),
-                         "position_max_m": r.position_max_m, "attitude_max_rad": r.attitude_max_rad}
+        arm = lambda r: {
+            "position": r.position.as_dict(),
+            "attitude": r.attitude.as_dict(),
+            "tilt": r.tilt.as_dict(),
+            "heading": r.heading.as_dict(),
+            "position_max_m": r.position_max_m,
+            "attitude_max_rad": r.attitude_max_rad,
+        }
         return {
             "condition": self.options.condition,
-            "atdm": arm(self.atdm), "serial": arm(self.serial),
-            "ratio": {"position": self.position_ratio.as_dict(), "attitude": self.attitude_ratio.as_dict(),
-                      "tilt": self.tilt_ratio.as_dict(), "heading": self.heading_ratio.as_dict()},
+            "atdm": arm(self.atdm),
+            "serial": arm(self.serial),
+            "ratio": {
+                "position": self.position_ratio.as_dict(),
+                "attitude": self.attitude_ratio.as_dict(),
+                "tilt": self.tilt_ratio.as_dict(),
+                "heading": self.heading_ratio.as_dict(),
+            },
             "assumptions": self.assumptions,
-            "instability": {"atdm": self.atdm.stability.unstable, "serial": self.serial.stability.unstable,
-                            "criterion": self.assumptions["instability"],
-                            "details": {r.arm: r.stability.as_dict() for r in (self.atdm, self.serial)}},
-            "sessions": {r.arm: {**r.session, "recording": str(r.recording) if r.recording else None}
-                         for r in self.runs},
+            "instability": {
+                "atdm": self.atdm.stability.unstable,
+                "serial": self.serial.stability.unstable,
+                "criterion": self.assumptions["instability"],
+                "details": {r.arm: r.stability.as_dict() for r in (self.atdm, self.serial)},
+            },
+            "sessions": {
+                r.arm: {**r.session, "recording": str(r.recording) if r.recording else None} for r in self.runs
+            },
         }
 
 
 def summarize(run: HoverRun, motion: motions.ArmMotion, duration_s: float) -> ArmHoverResult:
     w = run.window
     pos, att = run.position_deviation_m[w], run.attitude_deviation_rad[w]
-    return ArmHoverResult(run.arm, metrics(pos), metrics(att), float(pos.max()), float(att.max()),
-                          stability(run, motion, duration_s), metrics(run.tilt_deviation_rad[w]),
-                          metrics(np.abs(run.attitude_deviation_rpy_rad[w, 2])))
+    return ArmHoverResult(
+        run.arm,
+        metrics(pos),
+        metrics(att),
+        float(pos.max()),
+        float(att.max()),
+        stability(run, motion, duration_s),
+        metrics(run.tilt_deviation_rad[w]),
+        metrics(np.abs(run.attitude_deviation_rpy_rad[w, 2])),
+    )
 
 
 def assumptions(options: HoverOptions, motion: motions.ArmMotion) -> dict:
@@ -581,42 +701,67 @@ def assumptions(options: HoverOptions, motion: motions.ArmMotion) -> dict:
         "settle_s": options.settle_s,
         "duration_s": options.duration_s,
         "metrics_window": f"motion time [0, {options.duration_s:g}) s of the pure sinusoid, after the smooth start "
-                          f"({-motion.start_time_s:g} s: rest at the start pose, then a C2 lead-in)",
+        f"({-motion.start_time_s:g} s: rest at the start pose, then a C2 lead-in)",
         "position_deviation": "|p_true(t) - p_hover|, p_hover = mean true position (IMU site, NED) over the settle "
-                              "window with the arm at rest at the motion's start pose",
+        "window with the arm at rest at the motion's start pose",
         "attitude_deviation": "rotation angle of R_settled^T R_true(t) (rad), R_settled = chordal mean attitude of "
-                              "the settle window; per-axis ZYX roll/pitch/yaw in the CSV; split into 'tilt' (angle "
-                              "between the settled and current body z axes) and 'heading' (|yaw| of R_settled^T R), "
-                              "the latter carrying the flight stack's heading hold and drift",
+        "the settle window; per-axis ZYX roll/pitch/yaw in the CSV; split into 'tilt' (angle "
+        "between the settled and current body z axes) and 'heading' (|yaw| of R_settled^T R), "
+        "the latter carrying the flight stack's heading hold and drift",
         "instability": f"diverged (|dp| > {DIVERGED_M:g} m or attitude > {DIVERGED_DEG:g} deg), or, in a window of "
-                       f"two longest periods or more (growth_assessed), the RMS over the last period > "
-                       f"{GROWTH_FACTOR:g} x the first period's RMS + {POSITION_FLOOR_M:g} m for the position, or "
-                       f"+ {math.degrees(ATTITUDE_FLOOR_RAD):g} deg for the tilt (roll/pitch), each RMS about its "
-                       f"period's mean (the oscillation; slow drifts are reported as position_drift_m and "
-                       f"heading_drift_deg_s, not flagged)",
+        f"two longest periods or more (growth_assessed), the RMS over the last period > "
+        f"{GROWTH_FACTOR:g} x the first period's RMS + {POSITION_FLOOR_M:g} m for the position, or "
+        f"+ {math.degrees(ATTITUDE_FLOOR_RAD):g} deg for the tilt (roll/pitch), each RMS about its "
+        f"period's mean (the oscillation; slow drifts are reported as position_drift_m and "
+        f"heading_drift_deg_s, not flagged)",
         "sensors": "default models; GPS without random walk, start-up error at its final value",
         "arm_motion": "moved on the plant side (servo targets from atdm_sitl.studies.motions every 4 ms tick); "
-                      "the flight stack is not told",
-        "motion": {"name": motion.name, "independent_amplitudes_rad": list(motion.amplitudes_rad),
-                   "physical_amplitudes_rad": list(motion.physical_amplitudes_rad()),
-                   "periods_s": list(motion.periods_s),
-                   "start_angles_rad": motion.start_angles_rad().tolist()},
+        "the flight stack is not told",
+        "motion": {
+            "name": motion.name,
+            "independent_amplitudes_rad": list(motion.amplitudes_rad),
+            "physical_amplitudes_rad": list(motion.physical_amplitudes_rad()),
+            "periods_s": list(motion.periods_s),
+            "start_angles_rad": motion.start_angles_rad().tolist(),
+        },
     }
 
 
-def run_hover(vehicle: VehicleConfig, options: HoverOptions, out_dir: Path, *, record: bool = True,
-              progress: Callable[[Progress], None] | None = None) -> HoverResult:
+def run_hover(
+    vehicle: VehicleConfig,
+    options: HoverOptions,
+    out_dir: Path,
+    *,
+    record: bool = True,
+    progress: Callable[[Progress], None] | None = None,
+) -> HoverResult:
     """Both arms, one session each (``out_dir/<arm>/`` holds its run.log, summary.json and the flight
     stack's log; ``out_dir/<arm>.rrd`` its recording unless ``record`` is False)."""
     motion = options.motion()
     out_dir = Path(out_dir)
-    runs = tuple(fly_arm(vehicle, arm, options, out_dir / arm,
-                         recording=out_dir / f"{arm}.rrd" if record else None, progress=progress)
-                 for arm in ARMS)
+    runs = tuple(
+        fly_arm(
+            vehicle,
+            arm,
+            options,
+            out_dir / arm,
+            recording=out_dir / f"{arm}.rrd" if record else None,
+            progress=progress,
+        )
+        for arm in ARMS
+    )
     a, s = (summarize(r, motion, options.duration_s) for r in runs)
-    return HoverResult(options, a, s, a.position.ratio_to(s.position), a.attitude.ratio_to(s.attitude),
-                       a.tilt.ratio_to(s.tilt), a.heading.ratio_to(s.heading),
-                       assumptions(options, motion), runs)  # type: ignore[arg-type]
+    return HoverResult(
+        options,
+        a,
+        s,
+        a.position.ratio_to(s.position),
+        a.attitude.ratio_to(s.attitude),
+        a.tilt.ratio_to(s.tilt),
+        a.heading.ratio_to(s.heading),
+        assumptions(options, motion),
+        runs,
+    )  # type: ignore[arg-type]
 
 
 # ---- files -------------------------------------------------------------------------------------------
@@ -629,12 +774,29 @@ def write_outputs(result: HoverResult, out_dir: Path) -> list[Path]:
     paths = []
     for run in result.runs:
         path = out_dir / f"{wc}_{run.arm}.csv"
-        cols = (["time_s"] + [f"th{k}_cmd_rad" for k in range(1, 5)] + [f"th{k}_rad" for k in range(1, 5)]
-                + [f"p{a}_ned_m" for a in "xyz"] + [f"dp{a}_ned_m" for a in "xyz"] + ["dp_abs_m"]
-                + ["droll_rad", "dpitch_rad", "dyaw_rad", "dattitude_rad", "dtilt_rad", "in_metrics_window"])
-        data = np.column_stack([run.time_s, run.commanded_angles_rad, run.angles_rad, run.position_ned_m,
-                                run.position_deviation_ned_m, run.position_deviation_m, run.attitude_deviation_rpy_rad,
-                                run.attitude_deviation_rad, run.tilt_deviation_rad, run.window.astype(float)])
+        cols = (
+            ["time_s"]
+            + [f"th{k}_cmd_rad" for k in range(1, 5)]
+            + [f"th{k}_rad" for k in range(1, 5)]
+            + [f"p{a}_ned_m" for a in "xyz"]
+            + [f"dp{a}_ned_m" for a in "xyz"]
+            + ["dp_abs_m"]
+            + ["droll_rad", "dpitch_rad", "dyaw_rad", "dattitude_rad", "dtilt_rad", "in_metrics_window"]
+        )
+        data = np.column_stack(
+            [
+                run.time_s,
+                run.commanded_angles_rad,
+                run.angles_rad,
+                run.position_ned_m,
+                run.position_deviation_ned_m,
+                run.position_deviation_m,
+                run.attitude_deviation_rpy_rad,
+                run.attitude_deviation_rad,
+                run.tilt_deviation_rad,
+                run.window.astype(float),
+            ]
+        )
         np.savetxt(path, data, fmt="%.9g", delimiter=",", header=",".join(cols), comments="")
         paths.append(path)
     paths.extend(_plots(result, out_dir))
@@ -658,8 +820,10 @@ def _plots(result: HoverResult, out_dir: Path) -> list[Path]:
         ax.axvspan(result.runs[0].time_s[0], 0.0, color="0.9")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle(f"Working condition {wc[-1]}, hovering ({result.options.autopilot} autopilot): ATDM/serial RMSV "
-                 f"position {result.position_ratio.rmsv:.3f}, attitude {result.attitude_ratio.rmsv:.3f}")
+    fig.suptitle(
+        f"Working condition {wc[-1]}, hovering ({result.options.autopilot} autopilot): ATDM/serial RMSV "
+        f"position {result.position_ratio.rmsv:.3f}, attitude {result.attitude_ratio.rmsv:.3f}"
+    )
     p1 = out_dir / f"{wc}_deviation.png"
     fig.savefig(p1, dpi=110)
 
@@ -685,6 +849,22 @@ def _plots(result: HoverResult, out_dir: Path) -> list[Path]:
     return [p1, p2]
 
 
-__all__ = ["ARMS", "AUTOPILOTS", "ArmHoverResult", "CONDITIONS", "HoverOptions", "HoverResult", "HoverRun",
-           "HoverStudyError", "Progress", "Stability", "assumptions", "fly_arm", "run_hover", "sensors_config",
-           "stability", "summarize", "write_outputs"]
+__all__ = [
+    "ARMS",
+    "AUTOPILOTS",
+    "CONDITIONS",
+    "ArmHoverResult",
+    "HoverOptions",
+    "HoverResult",
+    "HoverRun",
+    "HoverStudyError",
+    "Progress",
+    "Stability",
+    "assumptions",
+    "fly_arm",
+    "run_hover",
+    "sensors_config",
+    "stability",
+    "summarize",
+    "write_outputs",
+]

@@ -111,8 +111,9 @@ class ArmMotion:
         th_lead = self.start_angles_rad() + aw * self.lead_in_s * (2.5 * u**4 - 3 * u**5 + u**6)
         rate_lead = aw * u**3 * (10 - 15 * u + 6 * u**2)
         acc_lead = aw * 30 * u**2 * (1 - u) ** 2 / self.lead_in_s
-        return MotionSample(t, np.where(lead, th_lead, th), np.where(lead, rate_lead, th_dot),
-                            np.where(lead, acc_lead, th_ddot))
+        return MotionSample(
+            t, np.where(lead, th_lead, th), np.where(lead, rate_lead, th_dot), np.where(lead, acc_lead, th_ddot)
+        )
 
     def angles_rad(self, time_s: float) -> np.ndarray:
         """The four independent angles at one motion time (the servo targets)."""
@@ -125,11 +126,13 @@ class ArmMotion:
 
 def _amplitudes(elbow: bool, wrist: bool) -> tuple[float, float, float, float]:
     quarter = PHYSICAL_AMPLITUDE_RAD / 2  # pi/4 per virtual joint of a rolling pair
-    return (quarter if elbow else 0.0,
-            # th2: the paper's pi/2 clipped to the bending direction's +/- pi/4 limit.
-            min(PHYSICAL_AMPLITUDE_RAD, math.pi / 4) if wrist else 0.0,
-            quarter if wrist else 0.0,
-            PHYSICAL_AMPLITUDE_RAD if wrist else 0.0)
+    return (
+        quarter if elbow else 0.0,
+        # th2: the paper's pi/2 clipped to the bending direction's +/- pi/4 limit.
+        min(PHYSICAL_AMPLITUDE_RAD, math.pi / 4) if wrist else 0.0,
+        quarter if wrist else 0.0,
+        PHYSICAL_AMPLITUDE_RAD if wrist else 0.0,
+    )
 
 
 def working_condition_1(lead_in_s: float = DEFAULT_LEAD_IN_S, settle_s: float = DEFAULT_SETTLE_S) -> ArmMotion:

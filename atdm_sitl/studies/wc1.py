@@ -133,17 +133,25 @@ class ArmRun:
             return dataclasses.replace(r, torque_printed_frd_n_m=r.torque_printed_frd_n_m - r.torque_gravity_frd_n_m)
         if gravity == "rest":
             z = self.reference_rest
-            return dataclasses.replace(r, force_printed_frd_n=r.force_printed_frd_n - z.force_printed_frd_n,
-                                       force_completed_frd_n=r.force_completed_frd_n - z.force_completed_frd_n,
-                                       torque_printed_frd_n_m=r.torque_printed_frd_n_m - z.torque_printed_frd_n_m)
+            return dataclasses.replace(
+                r,
+                force_printed_frd_n=r.force_printed_frd_n - z.force_printed_frd_n,
+                force_completed_frd_n=r.force_completed_frd_n - z.force_completed_frd_n,
+                torque_printed_frd_n_m=r.torque_printed_frd_n_m - z.torque_printed_frd_n_m,
+            )
         return r
 
     def capstan_reaction_n_m(self) -> np.ndarray:
         return capstan_reaction_share(self.mass_model, self.actual_motion)
 
 
-def simulate_arm(vehicle: VehicleConfig, variant: str, motion: motions.ArmMotion, options: Wc1Options,
-                 mass_model: ArmMassModel | None = None) -> ArmRun:
+def simulate_arm(
+    vehicle: VehicleConfig,
+    variant: str,
+    motion: motions.ArmMotion,
+    options: Wc1Options,
+    mass_model: ArmMassModel | None = None,
+) -> ArmRun:
     """Run ``motion`` on one arm with the UAV welded in the air, sampling every physics step.
 
     ``mass_model`` (default: :func:`arm_mass_model` of ``vehicle``) is what the analytic models use.
@@ -197,15 +205,17 @@ def simulate_arm(vehicle: VehicleConfig, variant: str, motion: motions.ArmMotion
     r_uav = d.xmat[uav].reshape(3, 3)
     r_site = r_uav.T @ d.site_xmat[site].reshape(3, 3)
     p_site = r_uav.T @ (d.site_xpos[site] - d.xpos[uav])
-    f_site = sens[:, s_f:s_f + 3] @ r_site.T  # what the UAV exerts on the arm, body axes
-    t_site = sens[:, s_t:s_t + 3] @ r_site.T
+    f_site = sens[:, s_f : s_f + 3] @ r_site.T  # what the UAV exerts on the arm, body axes
+    t_site = sens[:, s_t : s_t + 3] @ r_site.T
     measured = WrenchSeries(flu_to_frd(-f_site), flu_to_frd(-(t_site + np.cross(p_site, f_site))))
     g = vehicle.environment.gravity_m_s2
     weight_flu = np.array([0.0, 0.0, -g]) * float(m.body_subtreemass[base])
+
     def weight_at(subtree_com: np.ndarray) -> WrenchSeries:
         r_com = (np.atleast_2d(subtree_com) - d.xpos[uav]) @ r_uav
-        return WrenchSeries(flu_to_frd(np.broadcast_to(weight_flu, r_com.shape)),
-                            flu_to_frd(np.cross(r_com, weight_flu)))
+        return WrenchSeries(
+            flu_to_frd(np.broadcast_to(weight_flu, r_com.shape)), flu_to_frd(np.cross(r_com, weight_flu))
+        )
 
     mass_model = arm_mass_model(vehicle, variant) if mass_model is None else mass_model
     q = qpos[:, hq]
@@ -224,11 +234,25 @@ def simulate_arm(vehicle: VehicleConfig, variant: str, motion: motions.ArmMotion
     rest = hinge_motion_from_angles(mass_model, zero, zero, zero)
     window = t >= -0.5 * dt
     model_actual, reference_actual = coupling_and_reference(mass_model, actual, uav_still)
-    return ArmRun(variant, mass_model, t, window, cmd, th, actual, measured, weight_at(com), weight_at(com_rest),
-                  model_actual, coupling_wrench(mass_model, commanded, uav_still), reference_actual,
-                  coupling_wrench(mass_model, rest, UavMotion.fixed(1, g)).weight,
-                  reference_disturbance(mass_model, rest, UavMotion.fixed(1, g)),
-                  _coupling_error(vehicle, q), float(np.abs(th - cmd.angles_rad)[window].max()))
+    return ArmRun(
+        variant,
+        mass_model,
+        t,
+        window,
+        cmd,
+        th,
+        actual,
+        measured,
+        weight_at(com),
+        weight_at(com_rest),
+        model_actual,
+        coupling_wrench(mass_model, commanded, uav_still),
+        reference_actual,
+        coupling_wrench(mass_model, rest, UavMotion.fixed(1, g)).weight,
+        reference_disturbance(mass_model, rest, UavMotion.fixed(1, g)),
+        _coupling_error(vehicle, q),
+        float(np.abs(th - cmd.angles_rad)[window].max()),
+    )
 
 
 def shaft_targets(plant: Plant, angles_rad: np.ndarray) -> np.ndarray:
@@ -292,14 +316,17 @@ def summarize(run: ArmRun, gravity: GravityMode) -> ArmResult:
     ref = run.reference(gravity)
     return ArmResult(
         run.variant,
-        metrics(meas.force_magnitude_n), metrics(meas.torque_magnitude_n_m),
-        metrics(mod.force_magnitude_n), metrics(mod.torque_magnitude_n_m),
+        metrics(meas.force_magnitude_n),
+        metrics(meas.torque_magnitude_n_m),
+        metrics(mod.force_magnitude_n),
+        metrics(mod.torque_magnitude_n_m),
         relative_rms_error(mod.force_frd_n, meas.force_frd_n),
         relative_rms_error(mod.torque_frd_n_m, meas.torque_frd_n_m),
         metrics(np.linalg.norm(ref.torque_printed_frd_n_m[w], axis=1)),
         metrics(np.linalg.norm(ref.force_completed_frd_n[w], axis=1)),
         metrics(run.capstan_reaction_n_m()[w]),
-        run.coupling_error_max_rad, run.tracking_error_max_rad,
+        run.coupling_error_max_rad,
+        run.tracking_error_max_rad,
     )
 
 
@@ -315,10 +342,13 @@ class Wc1Result:
 
     def to_json(self) -> dict:
         """``{"atdm": {"force": {"mav", "rmsv"}, "torque": ..}, "serial": .., "ratio": .., "assumptions": ..}``."""
-        arm = lambda r: {"force": r.force.as_dict(), "torque": r.torque.as_dict()}  # noqa: E731
-        return {"atdm": arm(self.atdm), "serial": arm(self.serial),
-                "ratio": {"force": self.force_ratio.as_dict(), "torque": self.torque_ratio.as_dict()},
-                "assumptions": self.assumptions}
+        arm = lambda r: {"force": r.force.as_dict(), "torque": r.torque.as_dict()}
+        return {
+            "atdm": arm(self.atdm),
+            "serial": arm(self.serial),
+            "ratio": {"force": self.force_ratio.as_dict(), "torque": self.torque_ratio.as_dict()},
+            "assumptions": self.assumptions,
+        }
 
 
 def assumptions(vehicle: VehicleConfig, motion: motions.ArmMotion, options: Wc1Options) -> dict:
@@ -331,28 +361,34 @@ def assumptions(vehicle: VehicleConfig, motion: motions.ArmMotion, options: Wc1O
         "actuator_kinds": {role: vehicle.actuator(role).kind for role in ACTUATOR_ROLES},
         "atdm_actuators": "all on the base (fixed to the UAV); joints moved by the TAT tendons",
         "capstan_reflected_inertia_kg_m2": {role: vehicle.reflected_inertia_kg_m2(role) for role in CAPSTAN_ROLES},
-        "capstan_reacting_inertia_kg_m2": dict(zip(CAPSTAN_ROLES, arm_mass_model(vehicle, "atdm").capstan_inertias_kg_m2)),
-        "mount": {"uav": f"welded {FIXED_UAV_HEIGHT_M:g} m above the ground, level",
-                  "arm_frame0_position_flu_m": list(vehicle.arm.mount_position_m),
-                  "arm_frame0_x_axis_flu": list(vehicle.arm.mount_x_axis),
-                  "arm_frame0_z_axis_flu": list(vehicle.arm.mount_z_axis),
-                  "base_com_flu_m": list(vehicle.base.com_m)},
+        "capstan_reacting_inertia_kg_m2": dict(
+            zip(CAPSTAN_ROLES, arm_mass_model(vehicle, "atdm").capstan_inertias_kg_m2)
+        ),
+        "mount": {
+            "uav": f"welded {FIXED_UAV_HEIGHT_M:g} m above the ground, level",
+            "arm_frame0_position_flu_m": list(vehicle.arm.mount_position_m),
+            "arm_frame0_x_axis_flu": list(vehicle.arm.mount_x_axis),
+            "arm_frame0_z_axis_flu": list(vehicle.arm.mount_z_axis),
+            "base_com_flu_m": list(vehicle.base.com_m),
+        },
         "wrench": "the mount force/torque sensor, as the arm (base included) acts on the UAV, body FRD, "
-                  "torque about the UAV COM",
+        "torque about the UAV COM",
         "duration_s": options.duration_s,
         "physics_dt_s": options.physics_dt_s,
         "lead_in_s": motion.lead_in_s,
         "settle_s": motion.settle_s,
         "start_angles_rad": motion.start_angles_rad().tolist(),
         "metrics_window": f"motion time [0, {options.duration_s:g}) s, after the smooth start "
-                          "(rest at the start pose, then a C2 velocity ramp onto the sinusoid)",
-        "motion": {"name": motion.name,
-                   "independent_amplitudes_rad": list(motion.amplitudes_rad),
-                   "physical_amplitudes_rad": list(motion.physical_amplitudes_rad()),
-                   "periods_s": list(motion.periods_s),
-                   "mapping": "elbow angle = 2 th1 and wrist bend = 2 th3, so the paper's pi/2 is pi/4 per "
-                              "virtual joint (= the limits); th2 (bending direction) swings to its pi/4 limit; "
-                              "th4 (roll) pi/2; th_k = A_k sin(2 pi t / T_k), all in phase"},
+        "(rest at the start pose, then a C2 velocity ramp onto the sinusoid)",
+        "motion": {
+            "name": motion.name,
+            "independent_amplitudes_rad": list(motion.amplitudes_rad),
+            "physical_amplitudes_rad": list(motion.physical_amplitudes_rad()),
+            "periods_s": list(motion.periods_s),
+            "mapping": "elbow angle = 2 th1 and wrist bend = 2 th3, so the paper's pi/2 is pi/4 per "
+            "virtual joint (= the limits); th2 (bending direction) swings to its pi/4 limit; "
+            "th4 (roll) pi/2; th_k = A_k sin(2 pi t / T_k), all in phase",
+        },
         "drives": "ideal position servos (20 Hz) on the capstans (atdm) or the joints (serial)",
     }
 
@@ -381,11 +417,17 @@ def _result(vehicle, motion, options, runs) -> Wc1Result:
     atdm, serial = (summarize(r, options.gravity) for r in runs)
     info = assumptions(vehicle, motion, options)
     info["analytic_model_agreement"] = {
-        r.variant: {"force_rel_rms_error": r.model_force_error, "torque_rel_rms_error": r.model_torque_error,
-                    "coupling_error_max_rad": r.coupling_error_max_rad,
-                    "tracking_error_max_rad": r.tracking_error_max_rad} for r in (atdm, serial)}
-    return Wc1Result(options, atdm, serial, atdm.force.ratio_to(serial.force), atdm.torque.ratio_to(serial.torque),
-                     info, runs)
+        r.variant: {
+            "force_rel_rms_error": r.model_force_error,
+            "torque_rel_rms_error": r.model_torque_error,
+            "coupling_error_max_rad": r.coupling_error_max_rad,
+            "tracking_error_max_rad": r.tracking_error_max_rad,
+        }
+        for r in (atdm, serial)
+    }
+    return Wc1Result(
+        options, atdm, serial, atdm.force.ratio_to(serial.force), atdm.torque.ratio_to(serial.torque), info, runs
+    )
 
 
 # ---- the sweep over what the paper leaves open -------------------------------------------------
@@ -399,17 +441,27 @@ class SweepCase:
     gravity: GravityMode
 
     def vehicle(self, base: VehicleConfig) -> VehicleConfig:
-        acts = tuple(dataclasses.replace(a, kind=self.wrist_drive) if a.role in ("wrist_pitch", "wrist_yaw") else a
-                     for a in base.actuators)
+        acts = tuple(
+            dataclasses.replace(a, kind=self.wrist_drive) if a.role in ("wrist_pitch", "wrist_yaw") else a
+            for a in base.actuators
+        )
         return dataclasses.replace(
-            base, actuators=acts, arm=dataclasses.replace(base.arm, link_com=self.link_com),
-            serial_arm=dataclasses.replace(base.serial_arm, actuator_placement=self.placement))
+            base,
+            actuators=acts,
+            arm=dataclasses.replace(base.arm, link_com=self.link_com),
+            serial_arm=dataclasses.replace(base.serial_arm, actuator_placement=self.placement),
+        )
 
 
 def sweep_cases() -> tuple[SweepCase, ...]:
     """Every combination; the first is the packaged vehicle's default with the default gravity mode."""
-    return tuple(SweepCase(w, p, c, g) for w in ("qdd_ne30_36", "xm430_w350") for p in ("link_com", "joint")
-                 for c in ("midpoint", "origin") for g in ("rest", "inertial"))
+    return tuple(
+        SweepCase(w, p, c, g)
+        for w in ("qdd_ne30_36", "xm430_w350")
+        for p in ("link_com", "joint")
+        for c in ("midpoint", "origin")
+        for g in ("rest", "inertial")
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -428,17 +480,30 @@ class SweepResult:
 
     def to_json(self) -> dict:
         def arm(r: ArmResult) -> dict:
-            return {"force": r.force.as_dict(), "torque": r.torque.as_dict(),
-                    "model_force_rel_rms_error": r.model_force_error,
-                    "model_torque_rel_rms_error": r.model_torque_error}
-        return {"cases": [{**dataclasses.asdict(row.case), "atdm": arm(row.atdm), "serial": arm(row.serial),
-                           "ratio": {"force": row.force_ratio.as_dict(), "torque": row.torque_ratio.as_dict()}}
-                          for row in self.rows],
-                "assumptions": self.assumptions}
+            return {
+                "force": r.force.as_dict(),
+                "torque": r.torque.as_dict(),
+                "model_force_rel_rms_error": r.model_force_error,
+                "model_torque_rel_rms_error": r.model_torque_error,
+            }
+
+        return {
+            "cases": [
+                {
+                    **dataclasses.asdict(row.case),
+                    "atdm": arm(row.atdm),
+                    "serial": arm(row.serial),
+                    "ratio": {"force": row.force_ratio.as_dict(), "torque": row.torque_ratio.as_dict()},
+                }
+                for row in self.rows
+            ],
+            "assumptions": self.assumptions,
+        }
 
 
-def run_sweep(vehicle: VehicleConfig, options: Wc1Options = Wc1Options(),
-              cases: tuple[SweepCase, ...] | None = None) -> SweepResult:
+def run_sweep(
+    vehicle: VehicleConfig, options: Wc1Options = Wc1Options(), cases: tuple[SweepCase, ...] | None = None
+) -> SweepResult:
     """The study over :func:`sweep_cases`. Each distinct arm model is simulated once (the gravity mode
     is a way of reading the same run; the serial placement does not change the atdm arm)."""
     motion = motions.working_condition_1(options.lead_in_s, options.settle_s)
@@ -457,10 +522,12 @@ def run_sweep(vehicle: VehicleConfig, options: Wc1Options = Wc1Options(),
     info = assumptions(vehicle, motion, options)
     for key in ("gravity", "gravity_meaning", "link_com", "serial_actuator_placement", "actuator_kinds"):
         info.pop(key)
-    info["swept"] = {"wrist_drive": "kind of the wrist pitch and yaw actuators (roll and gripper stay XM430)",
-                     "placement": "serial arm: actuators at the COM of the preceding link, or at the joint",
-                     "link_com": "link COM at the segment midpoint, or at the MD-H frame origin",
-                     "gravity": GRAVITY_MODES}
+    info["swept"] = {
+        "wrist_drive": "kind of the wrist pitch and yaw actuators (roll and gripper stay XM430)",
+        "placement": "serial arm: actuators at the COM of the preceding link, or at the joint",
+        "link_com": "link COM at the segment midpoint, or at the MD-H frame origin",
+        "gravity": GRAVITY_MODES,
+    }
     return SweepResult(tuple(rows), info)
 
 
@@ -477,18 +544,38 @@ def write_outputs(result: Wc1Result, out_dir: Path) -> list[Path]:
         ref = run.reference(gravity)
         cmd_model = run.model(gravity, commanded=True)
         path = out_dir / f"wc1_{run.variant}.csv"
-        cols = (["time_s"] + [f"th{k}_cmd_rad" for k in range(1, 5)] + [f"th{k}_rad" for k in range(1, 5)]
-                + [f"F{a}_measured_frd_n" for a in "xyz"] + [f"tau{a}_measured_frd_n_m" for a in "xyz"]
-                + [f"F{a}_model_frd_n" for a in "xyz"] + [f"tau{a}_model_frd_n_m" for a in "xyz"]
-                + [f"F{a}_model_commanded_frd_n" for a in "xyz"] + [f"tau{a}_model_commanded_frd_n_m" for a in "xyz"]
-                + [f"F{a}_reference_completed_frd_n" for a in "xyz"]
-                + [f"tau{a}_reference_printed_frd_n_m" for a in "xyz"]
-                + ["F_measured_abs_n", "tau_measured_abs_n_m", "in_metrics_window"])
-        data = np.column_stack([
-            run.time_s, run.commanded.angles_rad, run.angles_rad, meas.force_frd_n, meas.torque_frd_n_m,
-            mod.force_frd_n, mod.torque_frd_n_m, cmd_model.force_frd_n, cmd_model.torque_frd_n_m,
-            ref.force_completed_frd_n, ref.torque_printed_frd_n_m, meas.force_magnitude_n,
-            meas.torque_magnitude_n_m, run.window.astype(float)])
+        cols = (
+            ["time_s"]
+            + [f"th{k}_cmd_rad" for k in range(1, 5)]
+            + [f"th{k}_rad" for k in range(1, 5)]
+            + [f"F{a}_measured_frd_n" for a in "xyz"]
+            + [f"tau{a}_measured_frd_n_m" for a in "xyz"]
+            + [f"F{a}_model_frd_n" for a in "xyz"]
+            + [f"tau{a}_model_frd_n_m" for a in "xyz"]
+            + [f"F{a}_model_commanded_frd_n" for a in "xyz"]
+            + [f"tau{a}_model_commanded_frd_n_m" for a in "xyz"]
+            + [f"F{a}_reference_completed_frd_n" for a in "xyz"]
+            + [f"tau{a}_reference_printed_frd_n_m" for a in "xyz"]
+            + ["F_measured_abs_n", "tau_measured_abs_n_m", "in_metrics_window"]
+        )
+        data = np.column_stack(
+            [
+                run.time_s,
+                run.commanded.angles_rad,
+                run.angles_rad,
+                meas.force_frd_n,
+                meas.torque_frd_n_m,
+                mod.force_frd_n,
+                mod.torque_frd_n_m,
+                cmd_model.force_frd_n,
+                cmd_model.torque_frd_n_m,
+                ref.force_completed_frd_n,
+                ref.torque_printed_frd_n_m,
+                meas.force_magnitude_n,
+                meas.torque_magnitude_n_m,
+                run.window.astype(float),
+            ]
+        )
         np.savetxt(path, data, fmt="%.9g", delimiter=",", header=",".join(cols), comments="")
         paths.append(path)
     paths.extend(_plots(result, out_dir))
@@ -504,8 +591,10 @@ def _plots(result: Wc1Result, out_dir: Path) -> list[Path]:
     colors = {"atdm": "tab:blue", "serial": "tab:red"}
     for run in result.runs:
         meas, mod = run.measured(gravity), run.model(gravity)
-        for ax, y, ym in ((axes[0], meas.force_magnitude_n, mod.force_magnitude_n),
-                          (axes[1], meas.torque_magnitude_n_m, mod.torque_magnitude_n_m)):
+        for ax, y, ym in (
+            (axes[0], meas.force_magnitude_n, mod.force_magnitude_n),
+            (axes[1], meas.torque_magnitude_n_m, mod.torque_magnitude_n_m),
+        ):
             ax.plot(run.time_s, y, color=colors[run.variant], lw=1.2, label=f"{run.variant} measured")
             ax.plot(run.time_s, ym, color="k", lw=0.7, ls="--", label=f"{run.variant} model")
     axes[0].set_ylabel("|F_dis| [N]")
@@ -515,8 +604,10 @@ def _plots(result: Wc1Result, out_dir: Path) -> list[Path]:
         ax.axvspan(result.runs[0].time_s[0], 0.0, color="0.9")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8, ncols=2)
-    fig.suptitle(f"Working condition 1, UAV fixed: coupling disturbance (gravity: {gravity}); "
-                 f"ATDM/serial RMSV F {result.force_ratio.rmsv:.3f}, tau {result.torque_ratio.rmsv:.3f}")
+    fig.suptitle(
+        f"Working condition 1, UAV fixed: coupling disturbance (gravity: {gravity}); "
+        f"ATDM/serial RMSV F {result.force_ratio.rmsv:.3f}, tau {result.torque_ratio.rmsv:.3f}"
+    )
     p1 = out_dir / "wc1_disturbance.png"
     fig.savefig(p1, dpi=110)
 
@@ -547,23 +638,79 @@ def write_sweep_csv(result: SweepResult, out_dir: Path) -> Path:
     path = out_dir / "wc1_sweep.csv"
     with path.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
-        w.writerow(["wrist_drive", "placement", "link_com", "gravity",
-                    "atdm_F_mav_n", "atdm_F_rmsv_n", "atdm_tau_mav_n_m", "atdm_tau_rmsv_n_m",
-                    "serial_F_mav_n", "serial_F_rmsv_n", "serial_tau_mav_n_m", "serial_tau_rmsv_n_m",
-                    "ratio_F_mav", "ratio_F_rmsv", "ratio_tau_mav", "ratio_tau_rmsv",
-                    "model_error_max"])
+        w.writerow(
+            [
+                "wrist_drive",
+                "placement",
+                "link_com",
+                "gravity",
+                "atdm_F_mav_n",
+                "atdm_F_rmsv_n",
+                "atdm_tau_mav_n_m",
+                "atdm_tau_rmsv_n_m",
+                "serial_F_mav_n",
+                "serial_F_rmsv_n",
+                "serial_tau_mav_n_m",
+                "serial_tau_rmsv_n_m",
+                "ratio_F_mav",
+                "ratio_F_rmsv",
+                "ratio_tau_mav",
+                "ratio_tau_rmsv",
+                "model_error_max",
+            ]
+        )
         for r in result.rows:
             c = r.case
-            err = max(r.atdm.model_force_error, r.atdm.model_torque_error, r.serial.model_force_error,
-                      r.serial.model_torque_error)
-            w.writerow([c.wrist_drive, c.placement, c.link_com, c.gravity,
-                        *(f"{x:.6g}" for x in (r.atdm.force.mav, r.atdm.force.rmsv, r.atdm.torque.mav,
-                                               r.atdm.torque.rmsv, r.serial.force.mav, r.serial.force.rmsv,
-                                               r.serial.torque.mav, r.serial.torque.rmsv, r.force_ratio.mav,
-                                               r.force_ratio.rmsv, r.torque_ratio.mav, r.torque_ratio.rmsv, err))])
+            err = max(
+                r.atdm.model_force_error,
+                r.atdm.model_torque_error,
+                r.serial.model_force_error,
+                r.serial.model_torque_error,
+            )
+            w.writerow(
+                [
+                    c.wrist_drive,
+                    c.placement,
+                    c.link_com,
+                    c.gravity,
+                    *(
+                        f"{x:.6g}"
+                        for x in (
+                            r.atdm.force.mav,
+                            r.atdm.force.rmsv,
+                            r.atdm.torque.mav,
+                            r.atdm.torque.rmsv,
+                            r.serial.force.mav,
+                            r.serial.force.rmsv,
+                            r.serial.torque.mav,
+                            r.serial.torque.rmsv,
+                            r.force_ratio.mav,
+                            r.force_ratio.rmsv,
+                            r.torque_ratio.mav,
+                            r.torque_ratio.rmsv,
+                            err,
+                        )
+                    ),
+                ]
+            )
     return path
 
 
-__all__ = ["ArmResult", "ArmRun", "GRAVITY_MODES", "SweepCase", "SweepResult", "SweepRow", "Wc1Options",
-           "Wc1Result", "assumptions", "run_sweep", "run_wc1", "simulate_arm", "summarize",
-           "sweep_cases", "write_outputs", "write_sweep_csv"]
+__all__ = [
+    "GRAVITY_MODES",
+    "ArmResult",
+    "ArmRun",
+    "SweepCase",
+    "SweepResult",
+    "SweepRow",
+    "Wc1Options",
+    "Wc1Result",
+    "assumptions",
+    "run_sweep",
+    "run_wc1",
+    "simulate_arm",
+    "summarize",
+    "sweep_cases",
+    "write_outputs",
+    "write_sweep_csv",
+]

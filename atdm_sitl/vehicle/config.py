@@ -302,8 +302,7 @@ class _Table:
         self._used.update(self.data)
         return list(self.data)
 
-    def number(self, key: str, *, gt: float | None = None, ge: float | None = None,
-               le: float | None = None) -> float:
+    def number(self, key: str, *, gt: float | None = None, ge: float | None = None, le: float | None = None) -> float:
         value = self._get(key)
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
             raise self.fail(key, f"must be a finite number, got {value!r}")
@@ -316,8 +315,9 @@ class _Table:
             raise self.fail(key, f"must be <= {le:g}, got {value:g}")
         return value
 
-    def integer(self, key: str, *, ge: int | None = None, le: int | None = None,
-                choices: tuple[int, ...] | None = None) -> int:
+    def integer(
+        self, key: str, *, ge: int | None = None, le: int | None = None, choices: tuple[int, ...] | None = None
+    ) -> int:
         value = self._get(key)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.fail(key, f"must be an integer, got {value!r}")
@@ -359,8 +359,9 @@ class _Table:
         ixx, iyy, izz = self.vec3(key, positive=True)
         for a, b, c in ((ixx, iyy, izz), (iyy, izz, ixx), (izz, ixx, iyy)):
             if a + b < c:
-                raise self.fail(key, f"violates the triangle inequality ({a:g} + {b:g} < {c:g}); "
-                                     "no rigid body has this inertia")
+                raise self.fail(
+                    key, f"violates the triangle inequality ({a:g} + {b:g} < {c:g}); no rigid body has this inertia"
+                )
         return (ixx, iyy, izz)
 
     def done(self) -> None:
@@ -463,7 +464,11 @@ def _read_arm(t: _Table) -> ArmConfig:
             raise st.fail("angles_rad", f"{names[i]} = {a} is outside [{lower[i]}, {upper[i]}]")
     x_axis = t.vec3("mount_x_axis")
     z_axis = t.vec3("mount_z_axis")
-    if abs(np.linalg.norm(x_axis) - 1) > 1e-9 or abs(np.linalg.norm(z_axis) - 1) > 1e-9 or abs(np.dot(x_axis, z_axis)) > 1e-9:
+    if (
+        abs(np.linalg.norm(x_axis) - 1) > 1e-9
+        or abs(np.linalg.norm(z_axis) - 1) > 1e-9
+        or abs(np.dot(x_axis, z_axis)) > 1e-9
+    ):
         raise t.fail("mount_z_axis", "mount_x_axis and mount_z_axis must be orthogonal unit vectors")
     theta6_sign = t.integer("theta6_sign", choices=(-1, 1))
     if links[5].theta_sign != theta6_sign:
@@ -496,8 +501,10 @@ def _read_actuators(t: _Table) -> tuple[ActuatorAssignment, ...]:
     if sorted(roles) != sorted(ACTUATOR_ROLES):
         missing = sorted(set(ACTUATOR_ROLES) - set(roles))
         extra = sorted(set(roles) - set(ACTUATOR_ROLES))
-        raise t.fail(missing[0] if missing else extra[0],
-                     ("missing" if missing else "unknown actuator role") + f" (roles: {', '.join(ACTUATOR_ROLES)})")
+        raise t.fail(
+            missing[0] if missing else extra[0],
+            ("missing" if missing else "unknown actuator role") + f" (roles: {', '.join(ACTUATOR_ROLES)})",
+        )
     out = []
     seen: set[tuple[str, int]] = set()
     for role in ACTUATOR_ROLES:
@@ -524,26 +531,59 @@ def parse_vehicle(data: dict[str, Any], source: str) -> VehicleConfig:
     rotors = _read_rotors(root.table("rotors"))
     base = _read_base(root.table("base"))
     arm = _read_arm(root.table("arm"))
-    gripper = _read_simple(root.table("gripper"), GripperConfig, {
-        "finger_travel_m": {"gt": 0}, "finger_mass_kg": {"gt": 0}, "max_force_n": {"gt": 0}})
-    cable = _read_simple(root.table("cable"), CableConfig, {
-        "diameter_m": {"gt": 0}, "breaking_load_n": {"gt": 0}, "axial_rigidity_n": {"gt": 0},
-        "working_load_n": {"gt": 0}, "pretension_n": {"ge": 0}})
+    gripper = _read_simple(
+        root.table("gripper"),
+        GripperConfig,
+        {"finger_travel_m": {"gt": 0}, "finger_mass_kg": {"gt": 0}, "max_force_n": {"gt": 0}},
+    )
+    cable = _read_simple(
+        root.table("cable"),
+        CableConfig,
+        {
+            "diameter_m": {"gt": 0},
+            "breaking_load_n": {"gt": 0},
+            "axial_rigidity_n": {"gt": 0},
+            "working_load_n": {"gt": 0},
+            "pretension_n": {"ge": 0},
+        },
+    )
     if cable.working_load_n > cable.breaking_load_n:
         raise VehicleConfigError(source, "cable.working_load_n", "must not exceed cable.breaking_load_n")
     if cable.pretension_n > cable.working_load_n:
         raise VehicleConfigError(source, "cable.pretension_n", "must not exceed cable.working_load_n")
     tt = root.table("tendons")
     tendons = TendonsConfig(
-        elbow=_read_simple(tt.table("elbow"), ElbowTendonConfig, {
-            "windings": {"kind": "integer", "ge": 1}, "rolling_radius_m": {"gt": 0}, "offset_m": {"gt": 0},
-            "capstan_radius_m": {"gt": 0}, "free_length_m": {"gt": 0}}),
-        wrist=_read_simple(tt.table("wrist"), WristTendonConfig, {
-            "windings": {"kind": "integer", "ge": 1}, "offset_m": {"gt": 0},
-            "capstan_radius_m": {"gt": 0}, "free_length_m": {"gt": 0}}),
-        roll=_read_simple(tt.table("roll"), RollTendonConfig, {
-            "capstan_radius_m": {"gt": 0}, "drive_capstan_radius_m": {"gt": 0},
-            "planetary_ratio": {"kind": "integer", "ge": 1}, "free_length_m": {"gt": 0}}),
+        elbow=_read_simple(
+            tt.table("elbow"),
+            ElbowTendonConfig,
+            {
+                "windings": {"kind": "integer", "ge": 1},
+                "rolling_radius_m": {"gt": 0},
+                "offset_m": {"gt": 0},
+                "capstan_radius_m": {"gt": 0},
+                "free_length_m": {"gt": 0},
+            },
+        ),
+        wrist=_read_simple(
+            tt.table("wrist"),
+            WristTendonConfig,
+            {
+                "windings": {"kind": "integer", "ge": 1},
+                "offset_m": {"gt": 0},
+                "capstan_radius_m": {"gt": 0},
+                "free_length_m": {"gt": 0},
+            },
+        ),
+        roll=_read_simple(
+            tt.table("roll"),
+            RollTendonConfig,
+            {
+                "capstan_radius_m": {"gt": 0},
+                "drive_capstan_radius_m": {"gt": 0},
+                "planetary_ratio": {"kind": "integer", "ge": 1},
+                "free_length_m": {"gt": 0},
+            },
+        ),
     )
     if 2 * tendons.elbow.rolling_radius_m <= tendons.elbow.offset_m * math.sin(math.pi / 4):
         raise VehicleConfigError(source, "tendons.elbow.offset_m", "must be below 2 R / sin(pi/4)")
@@ -553,23 +593,40 @@ def parse_vehicle(data: dict[str, Any], source: str) -> VehicleConfig:
     qt = mt.table("qdd_ne30_36")
     qdd = QddModelConfig(
         variant=qt.string("variant", choices=("standard", "lite")),  # type: ignore[arg-type]
-        mass_kg=qt.number("mass_kg", gt=0), inertia_kg_m2=qt.inertia("inertia_kg_m2"),
-        gear_ratio=qt.number("gear_ratio", gt=0), torque_constant_n_m_a=qt.number("torque_constant_n_m_a", gt=0),
-        rated_torque_n_m=qt.number("rated_torque_n_m", gt=0), peak_torque_n_m=qt.number("peak_torque_n_m", gt=0),
-        rotor_inertia_kg_m2=qt.number("rotor_inertia_kg_m2", gt=0))
+        mass_kg=qt.number("mass_kg", gt=0),
+        inertia_kg_m2=qt.inertia("inertia_kg_m2"),
+        gear_ratio=qt.number("gear_ratio", gt=0),
+        torque_constant_n_m_a=qt.number("torque_constant_n_m_a", gt=0),
+        rated_torque_n_m=qt.number("rated_torque_n_m", gt=0),
+        peak_torque_n_m=qt.number("peak_torque_n_m", gt=0),
+        rotor_inertia_kg_m2=qt.number("rotor_inertia_kg_m2", gt=0),
+    )
     qt.done()
     xt = mt.table("xm430_w350")
     xm = Xm430ModelConfig(
-        mass_kg=xt.number("mass_kg", gt=0), inertia_kg_m2=xt.inertia("inertia_kg_m2"),
-        gear_ratio=xt.number("gear_ratio", gt=0), stall_torque_n_m=xt.number("stall_torque_n_m", gt=0),
-        rotor_inertia_kg_m2=xt.number("rotor_inertia_kg_m2", gt=0))
+        mass_kg=xt.number("mass_kg", gt=0),
+        inertia_kg_m2=xt.inertia("inertia_kg_m2"),
+        gear_ratio=xt.number("gear_ratio", gt=0),
+        stall_torque_n_m=xt.number("stall_torque_n_m", gt=0),
+        rotor_inertia_kg_m2=xt.number("rotor_inertia_kg_m2", gt=0),
+    )
     xt.done()
     mt.done()
-    serial = _read_simple(root.table("serial_arm"), SerialArmConfig, {
-        "actuator_placement": {"kind": "string", "choices": ("link_com", "joint")}})
-    env = _read_simple(root.table("environment"), EnvironmentConfig, {
-        "gravity_m_s2": {"gt": 0}, "home_lat_deg": {"ge": -90, "le": 90},
-        "home_lon_deg": {"ge": -180, "le": 180}, "home_alt_m": {}})
+    serial = _read_simple(
+        root.table("serial_arm"),
+        SerialArmConfig,
+        {"actuator_placement": {"kind": "string", "choices": ("link_com", "joint")}},
+    )
+    env = _read_simple(
+        root.table("environment"),
+        EnvironmentConfig,
+        {
+            "gravity_m_s2": {"gt": 0},
+            "home_lat_deg": {"ge": -90, "le": 90},
+            "home_lon_deg": {"ge": -180, "le": 180},
+            "home_alt_m": {},
+        },
+    )
     root.done()
     return VehicleConfig(source, uav, rotors, base, arm, gripper, cable, tendons, actuators, qdd, xm, serial, env)
 

@@ -24,12 +24,12 @@ import numpy as np
 from atdm_sitl.autopilot.control import kernel as kn
 
 
-def effectiveness_matrix(positions_frd_m: np.ndarray, directions: np.ndarray,
-                         moment_coefficient_m: float) -> np.ndarray:
+def effectiveness_matrix(
+    positions_frd_m: np.ndarray, directions: np.ndarray, moment_coefficient_m: float
+) -> np.ndarray:
     """B (4 x n): [tau_x, tau_y, tau_z, T] = B @ rotor thrusts."""
     p = np.asarray(positions_frd_m, dtype=float)
-    return np.vstack([-p[:, 1], p[:, 0], np.asarray(directions, dtype=float) * moment_coefficient_m,
-                      np.ones(len(p))])
+    return np.vstack([-p[:, 1], p[:, 0], np.asarray(directions, dtype=float) * moment_coefficient_m, np.ones(len(p))])
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,8 +55,9 @@ class Allocator:
         self._allocation_c = np.ascontiguousarray(self.allocation)
 
     def allocate(self, torque_frd_n_m: np.ndarray, thrust_n: float) -> Allocation:
-        thrusts, rp_scale, yaw_scale, shift = self.allocate_scalar(tuple(np.asarray(torque_frd_n_m, dtype=float).tolist()),
-                                                                   float(thrust_n))
+        thrusts, rp_scale, yaw_scale, shift = self.allocate_scalar(
+            tuple(np.asarray(torque_frd_n_m, dtype=float).tolist()), float(thrust_n)
+        )
         return Allocation(np.array(thrusts), rp_scale, yaw_scale, shift)
 
     def allocate_scalar(self, torque_frd_n_m: tuple, thrust_n: float) -> tuple[list, float, float, float]:
@@ -64,6 +65,7 @@ class Allocator:
         # One implementation, compiled (the controller calls it from its per-frame kernel).
         thrusts = np.empty(self.allocation.shape[0])
         tx, ty, tz = (float(v) for v in torque_frd_n_m)
-        rp_scale, yaw_scale, shift = kn.allocate(self._allocation_c, self.max_thrust_n, tx, ty, tz, float(thrust_n),
-                                                 thrusts)
+        rp_scale, yaw_scale, shift = kn.allocate(
+            self._allocation_c, self.max_thrust_n, tx, ty, tz, float(thrust_n), thrusts
+        )
         return thrusts.tolist(), rp_scale, yaw_scale, shift

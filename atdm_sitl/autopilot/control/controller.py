@@ -128,8 +128,12 @@ class _Gains:
             vel_i=np.array([g("MPC_XY_VEL_I_ACC"), g("MPC_XY_VEL_I_ACC"), g("MPC_Z_VEL_I_ACC")]),
             vel_d=np.array([g("MPC_XY_VEL_D_ACC"), g("MPC_XY_VEL_D_ACC"), g("MPC_Z_VEL_D_ACC")]),
             veld_lp_hz=g("MPC_VELD_LP"),
-            xy_vel_max=g("MPC_XY_VEL_MAX"), z_vel_max_up=g("MPC_Z_VEL_MAX_UP"), z_vel_max_dn=g("MPC_Z_VEL_MAX_DN"),
-            thr_hover=g("MPC_THR_HOVER"), thr_min=g("MPC_THR_MIN"), thr_max=g("MPC_THR_MAX"),
+            xy_vel_max=g("MPC_XY_VEL_MAX"),
+            z_vel_max_up=g("MPC_Z_VEL_MAX_UP"),
+            z_vel_max_dn=g("MPC_Z_VEL_MAX_DN"),
+            thr_hover=g("MPC_THR_HOVER"),
+            thr_min=g("MPC_THR_MIN"),
+            thr_max=g("MPC_THR_MAX"),
             tilt_max_rad=math.radians(g("MPC_TILTMAX_AIR")),
             # PX4 AttitudeControl::setProportionalGain: yaw weight = yaw gain / roll-pitch gain, and
             # the yaw component of the gain vector becomes the roll-pitch gain.
@@ -151,7 +155,6 @@ def _lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
     if cutoff_hz <= 0.0:
         return 1.0
     return dt_s / (dt_s + 1.0 / (2.0 * math.pi * cutoff_hz))
-
 
 
 def _limit_tilt(zx: float, zy: float, zz: float, max_angle_rad: float) -> tuple[float, float, float]:
@@ -190,8 +193,14 @@ def body_z_to_attitude(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
     return np.array(_body_z_to_attitude(*body_z.tolist(), yaw_rad))
 
 
-def attitude_rate_setpoint(q: np.ndarray, q_sp: np.ndarray, gains: np.ndarray, yaw_weight: float,
-                           e_z: np.ndarray | None = None, e_z_d: np.ndarray | None = None) -> np.ndarray:
+def attitude_rate_setpoint(
+    q: np.ndarray,
+    q_sp: np.ndarray,
+    gains: np.ndarray,
+    yaw_weight: float,
+    e_z: np.ndarray | None = None,
+    e_z_d: np.ndarray | None = None,
+) -> np.ndarray:
     """PX4 ``AttitudeControl::update``: body rate setpoint (rad/s) from the attitude error, correcting
     the thrust direction first and the heading with weight ``yaw_weight``. ``e_z``/``e_z_d`` (the body
     z axes of q and q_sp in NED) may be passed when the caller has them."""
@@ -200,9 +209,16 @@ def attitude_rate_setpoint(q: np.ndarray, q_sp: np.ndarray, gains: np.ndarray, y
         e_z = quat.to_matrix(q)[:, 2]
     if e_z_d is None:
         e_z_d = quat.to_matrix(q_sp)[:, 2]
-    return np.array(kn.attitude_rate_setpoint(*q_t, *qsp_t, *np.asarray(e_z, dtype=float).tolist(),
-                                              *np.asarray(e_z_d, dtype=float).tolist(),
-                                              *np.asarray(gains, dtype=float).tolist(), float(yaw_weight)))
+    return np.array(
+        kn.attitude_rate_setpoint(
+            *q_t,
+            *qsp_t,
+            *np.asarray(e_z, dtype=float).tolist(),
+            *np.asarray(e_z_d, dtype=float).tolist(),
+            *np.asarray(gains, dtype=float).tolist(),
+            float(yaw_weight),
+        )
+    )
 
 
 class _Eso:
@@ -223,8 +239,15 @@ class _Eso:
         self.d = [0.0, 0.0, 0.0]
         self.primed = True
 
-    def update(self, measured, model_input, w: float, dt: float, limit: float,
-               frozen: tuple[bool, bool, bool] = (False, False, False)) -> None:
+    def update(
+        self,
+        measured,
+        model_input,
+        w: float,
+        dt: float,
+        limit: float,
+        frozen: tuple[bool, bool, bool] = (False, False, False),
+    ) -> None:
         if not self.primed:
             self.track(measured)
             return
@@ -257,8 +280,9 @@ class Controller:
         self._version = params.version
         self.model = VehicleModel.from_vehicle(vehicle)
         m = self.model
-        self.allocator = Allocator(effectiveness_matrix(m.rotor_positions_frd_m, m.rotor_directions,
-                                                        m.moment_coefficient_m), m.max_thrust_n)
+        self.allocator = Allocator(
+            effectiveness_matrix(m.rotor_positions_frd_m, m.rotor_directions, m.moment_coefficient_m), m.max_thrust_n
+        )
         self._inertia = m.inertia_frd_kg_m2
         self._inertia_inv = np.linalg.inv(m.inertia_frd_kg_m2)
         self._full_thrust_n = m.rotor_count * m.max_thrust_n
@@ -278,9 +302,24 @@ class Controller:
         self._no_aux.flags.writeable = False  # shared by every output
         # Compile (or load from numba's cache) now, not at the first armed frame, where it would
         # stall the lockstep for up to seconds.
-        kn.attitude_rate_step(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), NOMINAL_DT_S, self._k_att_sp,
-                              self._k_gains, self._k_j, self._k_j_inv, self._k_alloc, self._k_eff, False, False,
-                              False, self._k_state, self._k_thrusts, np.empty(m.rotor_count), self._k_out)
+        kn.attitude_rate_step(
+            np.array([1.0, 0.0, 0.0, 0.0]),
+            np.zeros(3),
+            NOMINAL_DT_S,
+            self._k_att_sp,
+            self._k_gains,
+            self._k_j,
+            self._k_j_inv,
+            self._k_alloc,
+            self._k_eff,
+            False,
+            False,
+            False,
+            self._k_state,
+            self._k_thrusts,
+            np.empty(m.rotor_count),
+            self._k_out,
+        )
         self.reset()
 
     def _read_gains(self) -> None:
@@ -291,12 +330,12 @@ class Controller:
         self._vel_i = tuple(g.vel_i.tolist())
         self._vel_d = tuple(g.vel_d.tolist())
         k = np.zeros(kn.GAINS_SIZE)
-        k[kn.G_ATT_P:kn.G_ATT_P + 3] = g.att_p
+        k[kn.G_ATT_P : kn.G_ATT_P + 3] = g.att_p
         k[kn.G_YAW_WEIGHT] = g.yaw_weight
-        k[kn.G_RATE_MAX:kn.G_RATE_MAX + 3] = g.rate_max
-        k[kn.G_RATE_P:kn.G_RATE_P + 3] = g.rate_p
-        k[kn.G_RATE_I:kn.G_RATE_I + 3] = g.rate_i
-        k[kn.G_RATE_D:kn.G_RATE_D + 3] = g.rate_d
+        k[kn.G_RATE_MAX : kn.G_RATE_MAX + 3] = g.rate_max
+        k[kn.G_RATE_P : kn.G_RATE_P + 3] = g.rate_p
+        k[kn.G_RATE_I : kn.G_RATE_I + 3] = g.rate_i
+        k[kn.G_RATE_D : kn.G_RATE_D + 3] = g.rate_d
         k[kn.G_DTERM_HZ] = g.dterm_hz
         k[kn.G_ESO_W] = g.eso_att_w
         k[kn.G_T_MAX] = self.model.max_thrust_n
@@ -316,12 +355,12 @@ class Controller:
     @property
     def rate_integrator(self) -> np.ndarray:
         """The rate loop's integral term (rad/s^2, FRD)."""
-        return self._k_state[kn.S_RATE_INT:kn.S_RATE_INT + 3].copy()
+        return self._k_state[kn.S_RATE_INT : kn.S_RATE_INT + 3].copy()
 
     @property
     def disturbance_estimates(self) -> tuple[np.ndarray, np.ndarray]:
         """The observers' (rotational rad/s^2 FRD, translational m/s^2 NED) estimates; zero when off."""
-        return self._k_state[kn.S_ESO_D:kn.S_ESO_D + 3].copy(), np.array(self._eso_trans.d)
+        return self._k_state[kn.S_ESO_D : kn.S_ESO_D + 3].copy(), np.array(self._eso_trans.d)
 
     # ------------------------------------------------------------------------------------ protocol
     def reset(self) -> None:
@@ -384,8 +423,9 @@ class Controller:
             vel_sp = self._velocity_setpoint(pos, setpoint)
             self._ground_contact(pos, vel, vel_sp, setpoint.landing, pos_dt)
             self._update_trans_observer(vel, pos_dt, setpoint.landing)
-            self._thr_sp = self._velocity_control(vel, vel_sp, est.acceleration_ned_m_s2.tolist(), pos_dt,
-                                                  setpoint.landing)
+            self._thr_sp = self._velocity_control(
+                vel, vel_sp, est.acceleration_ned_m_s2.tolist(), pos_dt, setpoint.landing
+            )
             yaw_changed = True
         if yaw_changed:
             tx, ty, tz = self._thr_sp
@@ -407,10 +447,24 @@ class Controller:
         airborne = self._airborne
         state = self._k_state
         motors = np.empty(self.model.rotor_count)
-        kn.attitude_rate_step(est.quat_ned_frd, est.angular_velocity_frd_rad_s, dt_s, self._k_att_sp, self._k_gains,
-                              self._k_j, self._k_j_inv, self._k_alloc, self._k_eff,
-                              g.eso and airborne and state[kn.S_ACCEL_VALID] != 0.0, g.eso and airborne,
-                              airborne and not g.eso, state, self._k_thrusts, motors, self._k_out)
+        kn.attitude_rate_step(
+            est.quat_ned_frd,
+            est.angular_velocity_frd_rad_s,
+            dt_s,
+            self._k_att_sp,
+            self._k_gains,
+            self._k_j,
+            self._k_j_inv,
+            self._k_alloc,
+            self._k_eff,
+            g.eso and airborne and state[kn.S_ACCEL_VALID] != 0.0,
+            g.eso and airborne,
+            airborne and not g.eso,
+            state,
+            self._k_thrusts,
+            motors,
+            self._k_out,
+        )
         return ControlOutput(motors, self._no_aux)
 
     def _refresh_gains(self) -> None:
@@ -425,11 +479,11 @@ class Controller:
 
     @property
     def last_rate_setpoint(self) -> np.ndarray:
-        return self._k_out[kn.O_RATE_SP:kn.O_RATE_SP + 3].copy()
+        return self._k_out[kn.O_RATE_SP : kn.O_RATE_SP + 3].copy()
 
     @property
     def last_torque_frd_n_m(self) -> np.ndarray:
-        return self._k_out[kn.O_TORQUE:kn.O_TORQUE + 3].copy()
+        return self._k_out[kn.O_TORQUE : kn.O_TORQUE + 3].copy()
 
     @property
     def last_thrust_n(self) -> float:
@@ -445,7 +499,7 @@ class Controller:
             self._airborne = False
             self._ground_z = pos[2]
             self._vel_int = [0.0, 0.0, 0.0]
-            self._k_state[kn.S_RATE_INT:kn.S_RATE_INT + 3] = 0.0
+            self._k_state[kn.S_RATE_INT : kn.S_RATE_INT + 3] = 0.0
             self._contact_s = 0.0
 
     def _update_trans_observer(self, vel: list, dt: float, landing: bool) -> None:
@@ -453,7 +507,7 @@ class Controller:
         if not (self._g.eso and self._airborne and state[kn.S_ACCEL_VALID] != 0.0):
             self._eso_trans.track(vel)
             return
-        accel_applied = state[kn.S_ACCEL_APPLIED:kn.S_ACCEL_APPLIED + 3].tolist()
+        accel_applied = state[kn.S_ACCEL_APPLIED : kn.S_ACCEL_APPLIED + 3].tolist()
         self._eso_trans.update(vel, accel_applied, self._g.eso_pos_w, dt, ESO_TRANS_LIMIT, (False, False, landing))
 
     def _velocity_setpoint(self, pos: list, sp: Setpoint) -> list:
@@ -519,6 +573,9 @@ class Controller:
                 e[0] = e[1] = 0.0
             vi = [self._vel_int[i] + e[i] * self._vel_i[i] * dt for i in range(3)]
             lim = VEL_INTEGRATOR_LIMIT_XY
-            self._vel_int = [min(max(vi[0], -lim), lim), min(max(vi[1], -lim), lim),
-                             min(max(vi[2], -self._gravity), self._gravity)]
+            self._vel_int = [
+                min(max(vi[0], -lim), lim),
+                min(max(vi[1], -lim), lim),
+                min(max(vi[2], -self._gravity), self._gravity),
+            ]
         return (tx, ty, tz)

@@ -79,10 +79,12 @@ OUT_SIZE = 7
 @njit(cache=True)
 def quat_multiply(p0, p1, p2, p3, q0, q1, q2, q3):
     """Hamilton product of (w, x, y, z) quaternions given as scalars (ekf.quat_multiply's order)."""
-    return (p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
-            p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
-            p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1,
-            p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0)
+    return (
+        p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
+        p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
+        p0 * q2 - p1 * q3 + p2 * q0 + p3 * q1,
+        p0 * q3 + p1 * q2 - p2 * q1 + p3 * q0,
+    )
 
 
 @njit(cache=True)
@@ -109,8 +111,9 @@ def from_two_vectors(ax, ay, az, bx, by, bz):
 
 
 @njit(cache=True)
-def attitude_rate_setpoint(q0, q1, q2, q3, s0, s1, s2, s3, ez_x, ez_y, ez_z, ezd_x, ezd_y, ezd_z,
-                           g0, g1, g2, yaw_weight):
+def attitude_rate_setpoint(
+    q0, q1, q2, q3, s0, s1, s2, s3, ez_x, ez_y, ez_z, ezd_x, ezd_y, ezd_z, g0, g1, g2, yaw_weight
+):
     """PX4 ``AttitudeControl::update``: body rate setpoint (rad/s) from attitude q to setpoint s,
     correcting the thrust direction (body z ``ez`` -> ``ezd``) first and the heading with weight
     ``yaw_weight``; gains ``g``."""
@@ -125,8 +128,9 @@ def attitude_rate_setpoint(q0, q1, q2, q3, s0, s1, s2, s3, ez_x, ez_y, ez_z, ezd
         mw, mz = -mw, -mz
     w = min(1.0, max(-1.0, mw))
     z = min(1.0, max(-1.0, mz))
-    d0, d1, d2, d3 = quat_multiply(r0, r1, r2, r3, math.cos(yaw_weight * math.acos(w)), 0.0, 0.0,
-                                   math.sin(yaw_weight * math.asin(z)))
+    d0, d1, d2, d3 = quat_multiply(
+        r0, r1, r2, r3, math.cos(yaw_weight * math.acos(w)), 0.0, 0.0, math.sin(yaw_weight * math.asin(z))
+    )
     ew, ex, ey, ez = quat_multiply(q0, -q1, -q2, -q3, d0, d1, d2, d3)
     if ew < 0.0:
         ex, ey, ez = -ex, -ey, -ez
@@ -184,8 +188,9 @@ def _lowpass_alpha(cutoff_hz, dt_s):
 
 
 @njit(cache=True)
-def attitude_rate_step(q, rate, dt, att_sp, gains, j, j_inv, alloc, eff, observers_on, eso_airborne, integrate,
-                       state, thrusts, motors, out):
+def attitude_rate_step(
+    q, rate, dt, att_sp, gains, j, j_inv, alloc, eff, observers_on, eso_airborne, integrate, state, thrusts, motors, out
+):
     """One frame of observer, attitude, rate control and allocation (see the module docstring).
 
     ``q`` (4) attitude and ``rate`` (3) body rates of the estimate; ``observers_on``: the
@@ -216,10 +221,26 @@ def attitude_rate_step(q, rate, dt, att_sp, gains, j, j_inv, alloc, eff, observe
             state[S_ESO_D + i] = min(max(d + dt * w * w * e, -limit), limit)
 
     # Attitude P -> rate setpoint, limited.
-    rsp = attitude_rate_setpoint(qw, qx, qy, qz, att_sp[A_Q_SP], att_sp[A_Q_SP + 1], att_sp[A_Q_SP + 2],
-                                 att_sp[A_Q_SP + 3], ez_x, ez_y, ez_z, att_sp[A_BODY_Z], att_sp[A_BODY_Z + 1],
-                                 att_sp[A_BODY_Z + 2], gains[G_ATT_P], gains[G_ATT_P + 1], gains[G_ATT_P + 2],
-                                 gains[G_YAW_WEIGHT])
+    rsp = attitude_rate_setpoint(
+        qw,
+        qx,
+        qy,
+        qz,
+        att_sp[A_Q_SP],
+        att_sp[A_Q_SP + 1],
+        att_sp[A_Q_SP + 2],
+        att_sp[A_Q_SP + 3],
+        ez_x,
+        ez_y,
+        ez_z,
+        att_sp[A_BODY_Z],
+        att_sp[A_BODY_Z + 1],
+        att_sp[A_BODY_Z + 2],
+        gains[G_ATT_P],
+        gains[G_ATT_P + 1],
+        gains[G_ATT_P + 2],
+        gains[G_YAW_WEIGHT],
+    )
     for i in range(3):
         rm = gains[G_RATE_MAX + i]
         out[O_RATE_SP + i] = min(max(rsp[i], -rm), rm)

@@ -73,10 +73,12 @@ def quat_multiply(p: tuple, q: tuple) -> tuple:
     """Hamilton product of two (w, x, y, z) tuples (scalar arithmetic)."""
     pw, px, py, pz = p
     qw, qx, qy, qz = q
-    return (pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw)
+    return (
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    )
 
 
 def quat_normalise(q: tuple) -> tuple:
@@ -88,20 +90,28 @@ def quat_normalise(q: tuple) -> tuple:
 def quat_to_rows(q: tuple) -> tuple:
     """The rotation matrix of a unit quaternion as a flat 9-tuple, row-major."""
     w, x, y, z = q
-    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+    return (
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - w * z),
+        2 * (x * z + w * y),
+        2 * (x * y + w * z),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - w * x),
+        2 * (x * z - w * y),
+        2 * (y * z + w * x),
+        1 - 2 * (x * x + y * y),
+    )
 
 
 def _phi_pattern() -> np.ndarray:
     """Where the transition matrix can be non-zero: identity, dp/dv = I dt, dv/dtheta, dv/dba,
     dtheta/dtheta, dtheta/dbg = -I dt (see the module docstring)."""
     m = np.eye(N_STATES)
-    m[IDX_POS:IDX_POS + 3, IDX_VEL:IDX_VEL + 3] = np.eye(3)
-    m[IDX_VEL:IDX_VEL + 3, IDX_ATT:IDX_ATT + 3] = 1.0
-    m[IDX_VEL:IDX_VEL + 3, IDX_BA:IDX_BA + 3] = 1.0
-    m[IDX_ATT:IDX_ATT + 3, IDX_ATT:IDX_ATT + 3] = 1.0
-    m[IDX_ATT:IDX_ATT + 3, IDX_BG:IDX_BG + 3] = np.eye(3)
+    m[IDX_POS : IDX_POS + 3, IDX_VEL : IDX_VEL + 3] = np.eye(3)
+    m[IDX_VEL : IDX_VEL + 3, IDX_ATT : IDX_ATT + 3] = 1.0
+    m[IDX_VEL : IDX_VEL + 3, IDX_BA : IDX_BA + 3] = 1.0
+    m[IDX_ATT : IDX_ATT + 3, IDX_ATT : IDX_ATT + 3] = 1.0
+    m[IDX_ATT : IDX_ATT + 3, IDX_BG : IDX_BG + 3] = np.eye(3)
     return m
 
 
@@ -134,8 +144,22 @@ class ErrorStateKalmanFilter:
         # Compile (or load from numba's cache) now, on scratch arrays, not at the first filter
         # update, where it would stall the lockstep for up to seconds.
         p, phi = np.eye(N_STATES), np.eye(N_STATES)
-        kn.predict_covariance(p, phi, self._nz_ptr, self._nz_col, self._q_diag, self._work, quat_to_rows(self.quat),
-                              0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        kn.predict_covariance(
+            p,
+            phi,
+            self._nz_ptr,
+            self._nz_col,
+            self._q_diag,
+            self._work,
+            quat_to_rows(self.quat),
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )
         kn.fuse_direct(p, self._ph, 0, 0.0, 1.0, 1.0, self._dx)
         kn.fuse_two(p, self._ph, 7, 8, 1.0, 1.0, 0.0, 1.0, 1.0, self._dx)
 
@@ -181,8 +205,11 @@ class ErrorStateKalmanFilter:
         end); the bias estimates are removed here."""
         bg, ba = self.gyro_bias, self.accel_bias
         ax, ay, az = (delta_angle[0] - bg[0] * dt_s, delta_angle[1] - bg[1] * dt_s, delta_angle[2] - bg[2] * dt_s)
-        fx, fy, fz = (delta_velocity[0] - ba[0] * dt_s, delta_velocity[1] - ba[1] * dt_s,
-                      delta_velocity[2] - ba[2] * dt_s)
+        fx, fy, fz = (
+            delta_velocity[0] - ba[0] * dt_s,
+            delta_velocity[1] - ba[1] * dt_s,
+            delta_velocity[2] - ba[2] * dt_s,
+        )
         q = quat_normalise(quat_multiply(self.quat, quat_exp(ax, ay, az)))
         r = quat_to_rows(q)
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
@@ -202,8 +229,9 @@ class ErrorStateKalmanFilter:
         # the off-diagonal of dtheta/dtheta = I - [da]x) and P <- Phi P Phi^T + Q, in one compiled call;
         # the constant I dt blocks are set when dt changes, in _process_noise.
         q_diag = self._process_noise(dt_s, noise)
-        kn.predict_covariance(self.covariance, self._phi, self._nz_ptr, self._nz_col, q_diag, self._work, r,
-                              fx, fy, fz, ax, ay, az, dt_s)
+        kn.predict_covariance(
+            self.covariance, self._phi, self._nz_ptr, self._nz_col, q_diag, self._work, r, fx, fy, fz, ax, ay, az, dt_s
+        )
 
     def _process_noise(self, dt_s: float, noise: ProcessNoise) -> np.ndarray:
         """Variance added over ``dt_s``: per-IMU-sample variances times the number of samples
@@ -234,19 +262,31 @@ class ErrorStateKalmanFilter:
         """Scalar update of a direct measurement of error-state component ``index`` (H = e_index)."""
         # P - K H P (H P = ph^T): symmetric by construction; predict() re-symmetrises. The Joseph form
         # costs three 15x15 products more per update for no difference we could measure in float64.
-        accepted, ratio = kn.fuse_direct(self.covariance, self._ph, int(index), float(innovation), float(variance),
-                                         float(gate_sigma), self._dx)
+        accepted, ratio = kn.fuse_direct(
+            self.covariance, self._ph, int(index), float(innovation), float(variance), float(gate_sigma), self._dx
+        )
         return self._accepted(accepted, ratio)
 
-    def fuse_sparse(self, indices: tuple[int, ...], h: tuple[float, ...], innovation: float, variance: float,
-                    gate_sigma: float) -> FusionResult:
+    def fuse_sparse(
+        self, indices: tuple[int, ...], h: tuple[float, ...], innovation: float, variance: float, gate_sigma: float
+    ) -> FusionResult:
         """Scalar update with a Jacobian whose only non-zero entries are ``h`` at ``indices`` (two of
         them, as the heading's; a direct measurement is :meth:`fuse_state`)."""
         if len(indices) != 2 or len(h) != 2:
             raise ValueError(f"fuse_sparse takes two Jacobian entries, got {len(indices)} indices, {len(h)} values")
         (i, j), (hi, hj) = indices, h
-        accepted, ratio = kn.fuse_two(self.covariance, self._ph, int(i), int(j), float(hi), float(hj),
-                                      float(innovation), float(variance), float(gate_sigma), self._dx)
+        accepted, ratio = kn.fuse_two(
+            self.covariance,
+            self._ph,
+            int(i),
+            int(j),
+            float(hi),
+            float(hj),
+            float(innovation),
+            float(variance),
+            float(gate_sigma),
+            self._dx,
+        )
         return self._accepted(accepted, ratio)
 
     def _accepted(self, accepted: bool, ratio: float) -> FusionResult:

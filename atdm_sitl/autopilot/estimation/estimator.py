@@ -132,19 +132,31 @@ class _Settings:
     def read(cls, p: ParamReader) -> _Settings:
         return cls(
             gps_delay_us=int(round(p.get("EKF2_GPS_DELAY") * 1000.0)),
-            req_eph_m=p.get("EKF2_REQ_EPH"), req_epv_m=p.get("EKF2_REQ_EPV"), req_nsats=int(p.get("EKF2_REQ_NSATS")),
+            req_eph_m=p.get("EKF2_REQ_EPH"),
+            req_epv_m=p.get("EKF2_REQ_EPV"),
+            req_nsats=int(p.get("EKF2_REQ_NSATS")),
             req_gps_hold_s=p.get("EKF2_REQ_GPS_H"),
-            gps_pos_noise_m=p.get("EKF2_GPS_P_NOISE"), gps_vel_noise_m_s=p.get("EKF2_GPS_V_NOISE"),
-            gps_pos_gate=p.get("EKF2_GPS_P_GATE"), gps_vel_gate=p.get("EKF2_GPS_V_GATE"),
-            baro_noise_m=p.get("EKF2_BARO_NOISE"), baro_gate=p.get("EKF2_BARO_GATE"),
+            gps_pos_noise_m=p.get("EKF2_GPS_P_NOISE"),
+            gps_vel_noise_m_s=p.get("EKF2_GPS_V_NOISE"),
+            gps_pos_gate=p.get("EKF2_GPS_P_GATE"),
+            gps_vel_gate=p.get("EKF2_GPS_V_GATE"),
+            baro_noise_m=p.get("EKF2_BARO_NOISE"),
+            baro_gate=p.get("EKF2_BARO_GATE"),
             head_noise_rad=p.get("EKF2_HEAD_NOISE"),
-            hgt_ref_gps=int(p.get("EKF2_HGT_REF")) == 1, gps_ctrl=int(p.get("EKF2_GPS_CTRL")),
+            hgt_ref_gps=int(p.get("EKF2_HGT_REF")) == 1,
+            gps_ctrl=int(p.get("EKF2_GPS_CTRL")),
             baro_ctrl=int(p.get("EKF2_BARO_CTRL")) == 1,
-            noise=ProcessNoise(p.get("EKF2_ACC_NOISE"), p.get("EKF2_GYR_NOISE"), p.get("EKF2_ACC_B_NOISE"),
-                               p.get("EKF2_GYR_B_NOISE"), NOMINAL_DT_S),
+            noise=ProcessNoise(
+                p.get("EKF2_ACC_NOISE"),
+                p.get("EKF2_GYR_NOISE"),
+                p.get("EKF2_ACC_B_NOISE"),
+                p.get("EKF2_GYR_B_NOISE"),
+                NOMINAL_DT_S,
+            ),
             noaid_timeout_us=int(p.get("EKF2_NOAID_TOUT")),
             predict_dt_s=p.get("EKF2_PREDICT_US") * 1e-6,
-            tau_vel_s=p.get("EKF2_TAU_VEL"), tau_pos_s=p.get("EKF2_TAU_POS"),
+            tau_vel_s=p.get("EKF2_TAU_VEL"),
+            tau_pos_s=p.get("EKF2_TAU_POS"),
             align_s=p.get("ATDM_EKF_ALIGN"),
             tilt_sd_max_rad=math.radians(p.get("ATDM_EKF_TILT_SD")),
             yaw_sd_max_rad=math.radians(p.get("ATDM_EKF_YAW_SD")),
@@ -254,7 +266,7 @@ class Estimator:
         a2 = accel[0] * accel[0] + accel[1] * accel[1] + accel[2] * accel[2]
         g2 = gyro[0] * gyro[0] + gyro[1] * gyro[1] + gyro[2] * gyro[2]
         # (NaN fails both comparisons, inf the range.)
-        self._imu_plausible = a2 < ACCEL_RANGE_M_S2 ** 2 and g2 < GYRO_RANGE_RAD_S ** 2
+        self._imu_plausible = a2 < ACCEL_RANGE_M_S2**2 and g2 < GYRO_RANGE_RAD_S**2
         mag = frame.mag_frd_gauss
         if mag is not None:
             mag = mag.tolist()
@@ -371,8 +383,14 @@ class Estimator:
         ekf = self._ekf
         c = self._buf_corr
         pos, vel = ekf.pos, ekf.vel
-        self._buf_corr = [c[0] + pos[0] - p0[0], c[1] + pos[1] - p0[1], c[2] + pos[2] - p0[2],
-                          c[3] + vel[0] - v0[0], c[4] + vel[1] - v0[1], c[5] + vel[2] - v0[2]]
+        self._buf_corr = [
+            c[0] + pos[0] - p0[0],
+            c[1] + pos[1] - p0[1],
+            c[2] + pos[2] - p0[2],
+            c[3] + vel[0] - v0[0],
+            c[4] + vel[1] - v0[1],
+            c[5] + vel[2] - v0[2],
+        ]
 
     def _gps_height_active(self, t: int) -> bool:
         """GPS height fused recently (within GPS_TIMEOUT_S): only then is GPS the height reference."""
@@ -519,8 +537,9 @@ class Estimator:
         past = self._buffered_state(t - c.gps_delay_us).tolist()
         pos_ok = hgt_ok = vel_ok = False
         if c.gps_ctrl & GPS_CTRL_POS:
-            pos_ok = self._fuse_axes(IDX_POS, [north - past[0], east - past[1]],
-                                     max(gps.eph_m, c.gps_pos_noise_m) ** 2, c.gps_pos_gate)
+            pos_ok = self._fuse_axes(
+                IDX_POS, [north - past[0], east - past[1]], max(gps.eph_m, c.gps_pos_noise_m) ** 2, c.gps_pos_gate
+            )
             past = self._buffered_state(t - c.gps_delay_us).tolist()
         if c.gps_ctrl & GPS_CTRL_HGT:
             hgt_ok = self._fuse_gps_height(gps, past[2], t)
@@ -528,8 +547,9 @@ class Estimator:
         if c.gps_ctrl & GPS_CTRL_VEL:
             # The velocity innovation against the past state as the position fusion left it.
             vn, ve, vd = gps.velocity_ned_m_s.tolist()
-            vel_ok = self._fuse_axes(IDX_VEL, [vn - past[3], ve - past[4], vd - past[5]],
-                                     c.gps_vel_noise_m_s**2, c.gps_vel_gate)
+            vel_ok = self._fuse_axes(
+                IDX_VEL, [vn - past[3], ve - past[4], vd - past[5]], c.gps_vel_noise_m_s**2, c.gps_vel_gate
+            )
         if pos_ok or hgt_ok or vel_ok:
             self._last_gps_fusion_us = t
 
@@ -548,11 +568,32 @@ class Estimator:
         health, reason = cached
         if self._aligned:
             x = self._out.state
-            return EstimatorOutput(t, x[X_POS:X_POS + 3].copy(), x[X_VEL:X_VEL + 3].copy(), x[X_QUAT:X_QUAT + 4].copy(),
-                                   x[X_RATE:X_RATE + 3].copy(), x[X_ACCEL:X_ACCEL + 3].copy(), self._origin, health,
-                                   not reason, reason, updated)
-        return EstimatorOutput(t, np.zeros(3), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), np.zeros(3),
-                               None, health, False, reason, False)
+            return EstimatorOutput(
+                t,
+                x[X_POS : X_POS + 3].copy(),
+                x[X_VEL : X_VEL + 3].copy(),
+                x[X_QUAT : X_QUAT + 4].copy(),
+                x[X_RATE : X_RATE + 3].copy(),
+                x[X_ACCEL : X_ACCEL + 3].copy(),
+                self._origin,
+                health,
+                not reason,
+                reason,
+                updated,
+            )
+        return EstimatorOutput(
+            t,
+            np.zeros(3),
+            np.zeros(3),
+            np.array([1.0, 0.0, 0.0, 0.0]),
+            np.zeros(3),
+            np.zeros(3),
+            None,
+            health,
+            False,
+            reason,
+            False,
+        )
 
     def _health(self, t: int) -> tuple[EstimatorHealth, str]:
         """Health flags and the first unmet condition. Evaluated on filter updates (125 Hz) and while
@@ -566,16 +607,19 @@ class Estimator:
         imu_ok = self._imu_plausible
         mag_ok = self._mag_plausible and fresh(self._last_mag_us, MAG_TIMEOUT_S)
         baro_ok = fresh(self._last_baro_us, BARO_TIMEOUT_S)
-        gps_ok = (fresh(self._last_gps_us, GPS_TIMEOUT_S) and self._last_gps is not None
-                  and self._last_gps.fix_type >= 3)
+        gps_ok = fresh(self._last_gps_us, GPS_TIMEOUT_S) and self._last_gps is not None and self._last_gps.fix_type >= 3
         if not self._aligned:
             self._sigmas = (math.inf, math.inf)
         elif self._filter_updates % SIGMA_DECIMATION == 0 or not math.isfinite(self._sigmas[0]):
             self._sigmas = (ekf.tilt_sigma_rad(), ekf.yaw_sigma_rad())
         tilt_sd, yaw_sd = self._sigmas
         attitude_ok = self._aligned and imu_ok and tilt_sd < c.tilt_sd_max_rad and yaw_sd < c.yaw_sd_max_rad
-        local_ok = (attitude_ok and self._origin is not None and self._last_gps_fusion_us is not None
-                    and t - self._last_gps_fusion_us <= c.noaid_timeout_us)
+        local_ok = (
+            attitude_ok
+            and self._origin is not None
+            and self._last_gps_fusion_us is not None
+            and t - self._last_gps_fusion_us <= c.noaid_timeout_us
+        )
         global_ok = local_ok and self._origin is not None
         # EstimatorHealth's field order; a new (frozen) object only when a flag changed.
         flags = (imu_ok, imu_ok, mag_ok, baro_ok, gps_ok, attitude_ok, local_ok, global_ok)
@@ -599,8 +643,10 @@ class Estimator:
         if not h.baro_ok:
             return "barometer: no data"
         if not h.attitude_ok:
-            return (f"attitude not converged: tilt sd {math.degrees(tilt_sd):.1f} deg, "
-                    f"yaw sd {math.degrees(yaw_sd):.1f} deg")
+            return (
+                f"attitude not converged: tilt sd {math.degrees(tilt_sd):.1f} deg, "
+                f"yaw sd {math.degrees(yaw_sd):.1f} deg"
+            )
         if not h.gps_ok:
             return "gps: no fix" if self._last_gps is None else "gps: no recent 3D fix"
         if self._gps_check_reason:

@@ -61,7 +61,7 @@ class ImuDownSampler:
         if not kn.downsample_add(self._d, _vec3(gyro), _vec3(accel), float(dt_s), self.target_dt_s):
             return None
         d = self._d.tolist()
-        out = (tuple(d[kn.D_ANGLE:kn.D_ANGLE + 3]), tuple(d[kn.D_VEL:kn.D_VEL + 3]), d[kn.D_DT])
+        out = (tuple(d[kn.D_ANGLE : kn.D_ANGLE + 3]), tuple(d[kn.D_VEL : kn.D_VEL + 3]), d[kn.D_DT])
         self.reset()
         return out
 
@@ -86,54 +86,56 @@ class OutputPredictor:
         """Take the filter's state as it is (after alignment and after state resets)."""
         x = self.state
         x[:] = 0.0
-        x[kn.X_QUAT:kn.X_QUAT + 4] = quat
-        x[kn.X_VEL:kn.X_VEL + 3] = vel
-        x[kn.X_POS:kn.X_POS + 3] = pos
+        x[kn.X_QUAT : kn.X_QUAT + 4] = quat
+        x[kn.X_VEL : kn.X_VEL + 3] = vel
+        x[kn.X_POS : kn.X_POS + 3] = pos
 
     @property
     def pos(self) -> list:
-        return self.state[kn.X_POS:kn.X_POS + 3].tolist()
+        return self.state[kn.X_POS : kn.X_POS + 3].tolist()
 
     @property
     def vel(self) -> list:
-        return self.state[kn.X_VEL:kn.X_VEL + 3].tolist()
+        return self.state[kn.X_VEL : kn.X_VEL + 3].tolist()
 
     @property
     def quat(self) -> tuple:
-        return tuple(self.state[kn.X_QUAT:kn.X_QUAT + 4].tolist())
+        return tuple(self.state[kn.X_QUAT : kn.X_QUAT + 4].tolist())
 
     @property
     def rate(self) -> tuple:
-        return tuple(self.state[kn.X_RATE:kn.X_RATE + 3].tolist())
+        return tuple(self.state[kn.X_RATE : kn.X_RATE + 3].tolist())
 
     @rate.setter
     def rate(self, value) -> None:
-        self.state[kn.X_RATE:kn.X_RATE + 3] = value
+        self.state[kn.X_RATE : kn.X_RATE + 3] = value
 
     @property
     def accel_ned(self) -> tuple:
-        return tuple(self.state[kn.X_ACCEL:kn.X_ACCEL + 3].tolist())
+        return tuple(self.state[kn.X_ACCEL : kn.X_ACCEL + 3].tolist())
 
     def shift_position(self, dn: float, de: float, dd: float) -> None:
         """Apply a filter position reset to the output too (PX4 resets both together)."""
         x = self.state
-        p = x[kn.X_POS:kn.X_POS + 3].tolist()
-        x[kn.X_POS:kn.X_POS + 3] = (p[0] + dn, p[1] + de, p[2] + dd)
+        p = x[kn.X_POS : kn.X_POS + 3].tolist()
+        x[kn.X_POS : kn.X_POS + 3] = (p[0] + dn, p[1] + de, p[2] + dd)
 
     def update(self, gyro, accel, dt_s: float, gyro_bias, accel_bias) -> None:
         """Integrate one IMU sample (bias-corrected with the filter's latest estimates)."""
         bg0, bg1, bg2 = gyro_bias
         ba0, ba1, ba2 = accel_bias
-        kn.output_update(self.state, _vec3(gyro), _vec3(accel), float(dt_s), bg0, bg1, bg2, ba0, ba1, ba2,
-                         self.gravity_m_s2)
+        kn.output_update(
+            self.state, _vec3(gyro), _vec3(accel), float(dt_s), bg0, bg1, bg2, ba0, ba1, ba2, self.gravity_m_s2
+        )
 
     def correct(self, quat: tuple, vel: list, pos: list, filter_dt_s: float) -> None:
         """Pull the output toward the filter state of the same instant (after a filter update)."""
         q0, q1, q2, q3 = quat
         v0, v1, v2 = vel
         p0, p1, p2 = pos
-        kn.output_correct(self.state, q0, q1, q2, q3, v0, v1, v2, p0, p1, p2, float(filter_dt_s), self.tau_vel_s,
-                          self.tau_pos_s)
+        kn.output_correct(
+            self.state, q0, q1, q2, q3, v0, v1, v2, p0, p1, p2, float(filter_dt_s), self.tau_vel_s, self.tau_pos_s
+        )
 
     def attitude_error_rad(self, quat: tuple) -> float:
         """Angle between the output attitude and ``quat`` (for tests)."""

@@ -9,8 +9,22 @@ import math
 
 import numpy as np
 
-__all__ = ["cross", "norm", "multiply", "conjugate", "exp_map", "from_two_vectors", "yaw_of", "from_yaw", "to_matrix",
-           "from_matrix", "from_rows", "canonical", "rotation_angle_rad"]
+__all__ = [
+    "canonical",
+    "conjugate",
+    "cross",
+    "exp_map",
+    "from_matrix",
+    "from_rows",
+    "from_two_vectors",
+    "from_yaw",
+    "multiply",
+    "norm",
+    "rotation_angle_rad",
+    "to_matrix",
+    "yaw_of",
+]
+
 
 def from_matrix(rot: np.ndarray) -> np.ndarray:
     """Unit quaternion (w >= 0) of a rotation matrix: :func:`atdm_sitl.frames.matrix_to_quat_wxyz`
@@ -19,8 +33,9 @@ def from_matrix(rot: np.ndarray) -> np.ndarray:
     return np.array(from_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22))
 
 
-def from_rows(m00: float, m01: float, m02: float, m10: float, m11: float, m12: float, m20: float, m21: float,
-              m22: float) -> tuple[float, float, float, float]:
+def from_rows(
+    m00: float, m01: float, m02: float, m10: float, m11: float, m12: float, m20: float, m21: float, m22: float
+) -> tuple[float, float, float, float]:
     """:func:`from_matrix` of the matrix given row by row as floats, as a (w, x, y, z) tuple (the
     controller calls it on every position-loop update: no arrays)."""
     tr = m00 + m11 + m22
@@ -47,11 +62,13 @@ def to_matrix(q: np.ndarray) -> np.ndarray:
     w, x, y, z = q
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -70,12 +87,14 @@ def multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product p (x) q (apply q first, then p)."""
     pw, px, py, pz = p.tolist()
     qw, qx, qy, qz = q.tolist()
-    return np.array([
-        pw * qw - px * qx - py * qy - pz * qz,
-        pw * qx + px * qw + py * qz - pz * qy,
-        pw * qy - px * qz + py * qw + pz * qx,
-        pw * qz + px * qy - py * qx + pz * qw,
-    ])
+    return np.array(
+        [
+            pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+        ]
+    )
 
 
 def conjugate(q: np.ndarray) -> np.ndarray:

@@ -43,8 +43,12 @@ from atdm_sitl.errors import VehicleConfigError
 
 TWO_PI = 2.0 * math.pi
 # Plain ints for the per-step mode tests (an Enum member lookup costs more than the comparison).
-_CURRENT, _POSITION, _PROFILE_POSITION, _PROFILE_VELOCITY = (int(Mode.CURRENT), int(Mode.POSITION),
-                                                             int(Mode.PROFILE_POSITION), int(Mode.PROFILE_VELOCITY))
+_CURRENT, _POSITION, _PROFILE_POSITION, _PROFILE_VELOCITY = (
+    int(Mode.CURRENT),
+    int(Mode.POSITION),
+    int(Mode.PROFILE_POSITION),
+    int(Mode.PROFILE_VELOCITY),
+)
 _RPM_TO_RAD_S = TWO_PI / 60.0
 
 
@@ -107,11 +111,19 @@ class QddParams:
         """From ``vehicle.qdd`` (:class:`atdm_sitl.vehicle.config.QddModelConfig`)."""
         ds = VARIANTS[cfg.variant]
         if cfg.peak_torque_n_m > ds.peak_torque_n_m + 1e-9:
-            raise VehicleConfigError("vehicle", "actuator_models.qdd_ne30_36.peak_torque_n_m",
-                                     f"{cfg.peak_torque_n_m} N m exceeds the {cfg.variant} variant's datasheet peak "
-                                     f"{ds.peak_torque_n_m} N m")
-        p = cls(variant=cfg.variant, gear_ratio=cfg.gear_ratio, torque_constant_n_m_a=cfg.torque_constant_n_m_a,
-                peak_torque_n_m=cfg.peak_torque_n_m, rated_torque_n_m=cfg.rated_torque_n_m)
+            raise VehicleConfigError(
+                "vehicle",
+                "actuator_models.qdd_ne30_36.peak_torque_n_m",
+                f"{cfg.peak_torque_n_m} N m exceeds the {cfg.variant} variant's datasheet peak "
+                f"{ds.peak_torque_n_m} N m",
+            )
+        p = cls(
+            variant=cfg.variant,
+            gear_ratio=cfg.gear_ratio,
+            torque_constant_n_m_a=cfg.torque_constant_n_m_a,
+            peak_torque_n_m=cfg.peak_torque_n_m,
+            rated_torque_n_m=cfg.rated_torque_n_m,
+        )
         if cfg.variant == "lite":
             p = replace(p, motor_protect_temp_c=min(p.motor_protect_temp_c, ds.motor_protect_range_c[1]))
         return replace(p, **overrides)
@@ -204,8 +216,13 @@ class QddNe30:
         """One request frame's data -> the reply's data, or None (no reply)."""
         # The 1 kHz cycle's frames first (codec fast paths, byte-identical to the typed path).
         if len(data) == 1 and data[0] == Cmd.READ_CVP:
-            return None if broadcast else ic.encode_cvp(self.measured_position_r, self.velocity_rpm, self.current_a,
-                                                        self.p.current_full_scale_a)
+            return (
+                None
+                if broadcast
+                else ic.encode_cvp(
+                    self.measured_position_r, self.velocity_rpm, self.current_a, self.p.current_full_scale_a
+                )
+            )
         sp = ic.decode_setpoint(data)
         if sp is not None:
             self._setpoint(*sp)
@@ -268,7 +285,8 @@ class QddNe30:
             raw = int(v)
         else:
             lo, hi = {ic.Layout.I16: (-(1 << 15), (1 << 15) - 1), ic.Layout.U16: (0, (1 << 16) - 1)}.get(
-                spec.reply, (-(1 << 31), (1 << 31) - 1))
+                spec.reply, (-(1 << 31), (1 << 31) - 1)
+            )
             raw = max(lo, min(hi, round(v * (1 << spec.q))))
         return ic.ValueReply(c, raw)
 
@@ -454,9 +472,15 @@ class QddNe30:
         p = self.p
         i2 = self.current_a * self.current_a
         amb = p.ambient_temp_c
-        self.motor_temp_c += dt_s * (p.winding_resistance_ohm * i2 - (self.motor_temp_c - amb)
-                                     / p.motor_thermal_resistance_k_w) / p.motor_thermal_capacity_j_k
-        self.inverter_temp_c += dt_s * (p.inverter_loss_ohm * i2 - (self.inverter_temp_c - amb)
-                                        / p.inverter_thermal_resistance_k_w) / p.inverter_thermal_capacity_j_k
+        self.motor_temp_c += (
+            dt_s
+            * (p.winding_resistance_ohm * i2 - (self.motor_temp_c - amb) / p.motor_thermal_resistance_k_w)
+            / p.motor_thermal_capacity_j_k
+        )
+        self.inverter_temp_c += (
+            dt_s
+            * (p.inverter_loss_ohm * i2 - (self.inverter_temp_c - amb) / p.inverter_thermal_resistance_k_w)
+            / p.inverter_thermal_capacity_j_k
+        )
         if self.motor_temp_c >= self.motor_protect_c or self.inverter_temp_c >= self.inverter_protect_c:
             self._raise(Alarm.OVER_TEMPERATURE)

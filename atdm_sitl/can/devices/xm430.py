@@ -44,10 +44,12 @@ STALL_TORQUE_N_M = 4.1
 STALL_CURRENT_A = 2.3
 NO_LOAD_RPM = 46.0
 GOAL_ITEMS = {ADDR[n] for n in ("goal_pwm", "goal_current", "goal_velocity", "goal_position")}
-CLEAR_MAGIC = b"\x01\x44\x58\x4C\x22"
+CLEAR_MAGIC = b"\x01\x44\x58\x4c\x22"
 _RPM_TO_RAD_S = TWO_PI / 60.0
-_PRESENT = {n: (dc.ADDR[n], dc.XM430_CONTROL_TABLE[dc.ADDR[n]].size, dc.XM430_CONTROL_TABLE[dc.ADDR[n]].signed) for n in
-            ("present_position", "present_velocity", "present_current", "present_temperature", "moving")}
+_PRESENT = {
+    n: (dc.ADDR[n], dc.XM430_CONTROL_TABLE[dc.ADDR[n]].size, dc.XM430_CONTROL_TABLE[dc.ADDR[n]].signed)
+    for n in ("present_position", "present_velocity", "present_current", "present_temperature", "moving")
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -69,16 +71,26 @@ class _StepConfig:
 
     @classmethod
     def of(cls, t: dc.ControlTable) -> _StepConfig:
-        return cls(t.get("torque_enable") == 1, t.get("bus_watchdog"), t.get("current_limit") * dc.CURRENT_UNIT_A,
-                   t.get("operating_mode"), t.get("velocity_limit") * dc.VELOCITY_UNIT_RPM * _RPM_TO_RAD_S,
-                   t.get("goal_position"), t.get("goal_velocity") * dc.VELOCITY_UNIT_RPM * _RPM_TO_RAD_S,
-                   t.get("goal_current") * dc.CURRENT_UNIT_A, t.get("goal_pwm"), t.get("homing_offset"),
-                   t.get("temperature_limit"), t.get("moving_threshold"))
+        return cls(
+            t.get("torque_enable") == 1,
+            t.get("bus_watchdog"),
+            t.get("current_limit") * dc.CURRENT_UNIT_A,
+            t.get("operating_mode"),
+            t.get("velocity_limit") * dc.VELOCITY_UNIT_RPM * _RPM_TO_RAD_S,
+            t.get("goal_position"),
+            t.get("goal_velocity") * dc.VELOCITY_UNIT_RPM * _RPM_TO_RAD_S,
+            t.get("goal_current") * dc.CURRENT_UNIT_A,
+            t.get("goal_pwm"),
+            t.get("homing_offset"),
+            t.get("temperature_limit"),
+            t.get("moving_threshold"),
+        )
 
 
 class Xm430:
-    def __init__(self, device_id: int = 1, *, stall_torque_n_m: float = STALL_TORQUE_N_M,
-                 ambient_temp_c: float = 25.0) -> None:
+    def __init__(
+        self, device_id: int = 1, *, stall_torque_n_m: float = STALL_TORQUE_N_M, ambient_temp_c: float = 25.0
+    ) -> None:
         self.table = dc.ControlTable()
         self.table.set("id", device_id)
         self.kt = stall_torque_n_m / STALL_CURRENT_A
@@ -152,8 +164,9 @@ class Xm430:
         self._since_packet_s = 0.0
         level = self.table.get("status_return_level")
         if inst == Instruction.PING:
-            return self._status(0, dc.encode_value(dc.item_at(0), dc.XM430_MODEL_NUMBER)
-                                + bytes([self.table.get("firmware_version")]))
+            return self._status(
+                0, dc.encode_value(dc.item_at(0), dc.XM430_MODEL_NUMBER) + bytes([self.table.get("firmware_version")])
+            )
         err, data = self._execute(pkt)
         if broadcast:
             return None
@@ -227,12 +240,12 @@ class Xm430:
             for k in range(0, len(body) - n, n + 1):
                 if body[k] == me:
                     self._since_packet_s = 0.0
-                    if not self._check_write(addr, body[k + 1: k + 1 + n]):
-                        self._apply_write(addr, body[k + 1: k + 1 + n])
+                    if not self._check_write(addr, body[k + 1 : k + 1 + n]):
+                        self._apply_write(addr, body[k + 1 : k + 1 + n])
             return None
         i = 0
         while i + 5 <= len(p):
-            dxl, addr, n = p[i], int.from_bytes(p[i + 1:i + 3], "little"), int.from_bytes(p[i + 3:i + 5], "little")
+            dxl, addr, n = p[i], int.from_bytes(p[i + 1 : i + 3], "little"), int.from_bytes(p[i + 3 : i + 5], "little")
             if inst == Instruction.BULK_READ:
                 if dxl == me:
                     self._since_packet_s = 0.0
@@ -241,7 +254,7 @@ class Xm430:
             else:
                 if dxl == me:
                     self._since_packet_s = 0.0
-                    data = p[i + 5:i + 5 + n]
+                    data = p[i + 5 : i + 5 + n]
                     if not self._check_write(addr, data):
                         self._apply_write(addr, data)
                 i += 5 + n
@@ -264,7 +277,7 @@ class Xm430:
                 return StatusError.ACCESS  # EEPROM lock
             if it.address in GOAL_ITEMS and self.watchdog_tripped:
                 return StatusError.ACCESS
-            v = dc.decode_value(it, data[a - addr: a - addr + it.size])
+            v = dc.decode_value(it, data[a - addr : a - addr + it.size])
             if it.lo is not None and not it.lo <= v <= it.hi:
                 return StatusError.DATA_RANGE
             err = self._check_limit(it.name, v)
@@ -281,8 +294,11 @@ class Xm430:
             return StatusError.DATA_LIMIT
         if name == "goal_velocity" and abs(v) > t.get("velocity_limit"):
             return StatusError.DATA_LIMIT
-        if name == "goal_position" and t.get("operating_mode") == dc.MODE_POSITION and not (
-                t.get("min_position_limit") <= v <= t.get("max_position_limit")):
+        if (
+            name == "goal_position"
+            and t.get("operating_mode") == dc.MODE_POSITION
+            and not (t.get("min_position_limit") <= v <= t.get("max_position_limit"))
+        ):
             return StatusError.DATA_LIMIT
         return 0
 
@@ -328,13 +344,16 @@ class Xm430:
         host always reads the state of the last step."""
         img = self.table.image
         v_units = self.velocity_rad_s / _RPM_TO_RAD_S / dc.VELOCITY_UNIT_RPM
-        values = (("present_position", self._ticks(self.angle_rad)), ("present_velocity", round(v_units)),
-                  ("present_current", round(self.current_a / dc.CURRENT_UNIT_A)),
-                  ("present_temperature", max(0, min(255, round(self.temp_c)))),
-                  ("moving", int(abs(v_units) > self._config().moving_threshold)))
+        values = (
+            ("present_position", self._ticks(self.angle_rad)),
+            ("present_velocity", round(v_units)),
+            ("present_current", round(self.current_a / dc.CURRENT_UNIT_A)),
+            ("present_temperature", max(0, min(255, round(self.temp_c)))),
+            ("moving", int(abs(v_units) > self._config().moving_threshold)),
+        )
         for name, v in values:
             a, n, signed = _PRESENT[name]
-            img[a: a + n] = int(v).to_bytes(n, "little", signed=signed)
+            img[a : a + n] = int(v).to_bytes(n, "little", signed=signed)
 
     def step(self, dt_s: float, shaft_angle_rad: float, shaft_velocity_rad_s: float) -> float:
         """Scalar math on a cached, decoded view of the control table (see :class:`_StepConfig`)."""

@@ -69,9 +69,16 @@ class ServoState:
 
 
 class DynamixelDriver:
-    def __init__(self, port, *, baud_bit_s: int = 1_000_000, capstan_radius_m: float = 0.011,
-                 working_load_n: float | None = None, torque_constant_n_m_a: float = 4.1 / 2.3,
-                 retries: int = 2) -> None:
+    def __init__(
+        self,
+        port,
+        *,
+        baud_bit_s: int = 1_000_000,
+        capstan_radius_m: float = 0.011,
+        working_load_n: float | None = None,
+        torque_constant_n_m_a: float = 4.1 / 2.3,
+        retries: int = 2,
+    ) -> None:
         self.retries = retries
         self.retransmissions = 0
         self.port = WaitingPortHandler(port) if isinstance(port, str) else port
@@ -139,11 +146,16 @@ class DynamixelDriver:
 
     def write(self, dxl_id: int, name: str, value: int) -> None:
         it = dc.XM430_CONTROL_TABLE[ADDR[name]]
-        if name in ("goal_current", "current_limit") and self.max_current_units is not None \
-                and abs(value) > self.max_current_units:
-            raise LimitError(f"XM430 {dxl_id}: {name} {abs(value) * dc.CURRENT_UNIT_A:.3f} A would pull "
-                             f"{abs(value) * dc.CURRENT_UNIT_A * self.kt / self.capstan_radius_m:.0f} N per strand, "
-                             f"above the cable working load {self.working_load_n:.0f} N; refused, not clipped")
+        if (
+            name in ("goal_current", "current_limit")
+            and self.max_current_units is not None
+            and abs(value) > self.max_current_units
+        ):
+            raise LimitError(
+                f"XM430 {dxl_id}: {name} {abs(value) * dc.CURRENT_UNIT_A:.3f} A would pull "
+                f"{abs(value) * dc.CURRENT_UNIT_A * self.kt / self.capstan_radius_m:.0f} N per strand, "
+                f"above the cable working load {self.working_load_n:.0f} N; refused, not clipped"
+            )
         raw = value & ((1 << (8 * it.size)) - 1)
         fn = {1: self.ph.write1ByteTxRx, 2: self.ph.write2ByteTxRx, 4: self.ph.write4ByteTxRx}[it.size]
         comm, err = self._txrx(fn, dxl_id, it.address, raw)
@@ -187,9 +199,11 @@ class DynamixelDriver:
             raise ReplyTimeoutError(f"sync read {ids}: {self.ph.getTxRxResult(comm)}")
         out = {}
         for i in ids:
+
             def get(addr: int, n: int) -> int:
                 v = gr.getData(i, addr, n)
                 return v - (1 << (8 * n)) if v >= 1 << (8 * n - 1) else v
+
             cur = get(ADDR["present_current"], 2) * dc.CURRENT_UNIT_A
             vel = get(ADDR["present_velocity"], 4) * dc.VELOCITY_UNIT_RPM * 2 * math.pi / 60
             out[i] = ServoState(i, get(ADDR["present_position"], 4), vel, cur, cur * self.kt)

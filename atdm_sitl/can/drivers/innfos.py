@@ -65,9 +65,15 @@ class MotorState:
 class InnfosDriver:
     """All INNFOS drives on one bus. Methods take the device ID."""
 
-    def __init__(self, bus: can.BusABC, *, timeout_s: float = 0.005, retries: int = 2,
-                 tension_limits: dict[int, TensionLimit] | None = None,
-                 clock: Callable[[], float] | None = None) -> None:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        *,
+        timeout_s: float = 0.005,
+        retries: int = 2,
+        tension_limits: dict[int, TensionLimit] | None = None,
+        clock: Callable[[], float] | None = None,
+    ) -> None:
         self.bus = bus
         self.timeout_s = timeout_s
         self.retries = retries
@@ -162,7 +168,9 @@ class InnfosDriver:
             if todo:
                 self.timeouts += len(todo)
                 names = ", ".join(f"0x{i:03X}:{ic.COMMANDS[d[0]].name}" for i, d in todo)
-                raise ReplyTimeoutError(f"no reply after {self.retries + 1} attempts of {self.timeout_s * 1e3:g} ms: {names}")
+                raise ReplyTimeoutError(
+                    f"no reply after {self.retries + 1} attempts of {self.timeout_s * 1e3:g} ms: {names}"
+                )
             return {k: self._pending[k] for k in keys}  # type: ignore[misc]
         finally:
             for k in keys:
@@ -179,8 +187,7 @@ class InnfosDriver:
         reply = self.request(device_id, data)
         assert isinstance(reply, ic.WriteAck)
         if not reply.ok:
-            raise CommandRejectedError(f"drive 0x{device_id:03X} refused {ic.COMMANDS[data[0]].name} "
-                                       f"({data.hex(' ')})")
+            raise CommandRejectedError(f"drive 0x{device_id:03X} refused {ic.COMMANDS[data[0]].name} ({data.hex(' ')})")
 
     # ------------------------------------------------------------------ commands
     def handshake(self, device_id: int) -> bool:
@@ -206,9 +213,11 @@ class InnfosDriver:
     def _check_current(self, device_id: int, current_a: float, what: str) -> None:
         lim = self.tension_limits.get(device_id)
         if lim is not None and abs(current_a) > lim.max_current_a + 1e-12:
-            raise LimitError(f"drive 0x{device_id:03X}: {what} {current_a:.3f} A would pull "
-                             f"{lim.tension_n(current_a):.0f} N per strand, above the cable working load "
-                             f"{lim.working_load_n:.0f} N (max {lim.max_current_a:.3f} A); refused, not clipped")
+            raise LimitError(
+                f"drive 0x{device_id:03X}: {what} {current_a:.3f} A would pull "
+                f"{lim.tension_n(current_a):.0f} N per strand, above the cable working load "
+                f"{lim.working_load_n:.0f} N (max {lim.max_current_a:.3f} A); refused, not clipped"
+            )
 
     def set_current_limit(self, device_id: int, current_a: float) -> None:
         self._check_current(device_id, current_a, "current limit")
@@ -226,8 +235,10 @@ class InnfosDriver:
 
     def set_position(self, device_id: int, position_r: float) -> None:
         if not -MAX_POSITION_R <= position_r <= MAX_POSITION_R:
-            raise LimitError(f"drive 0x{device_id:03X}: position {position_r:.3f} R is outside the drive's "
-                             f"+-{MAX_POSITION_R:g} R counter; refused")
+            raise LimitError(
+                f"drive 0x{device_id:03X}: position {position_r:.3f} R is outside the drive's "
+                f"+-{MAX_POSITION_R:g} R counter; refused"
+            )
         self._send(device_id, ic.make_position(position_r))
 
     def read_cvp(self, device_id: int) -> MotorState:

@@ -36,10 +36,25 @@ class TruthLog:
     def __init__(self, object_name: str) -> None:
         self.name = object_name
         self.next_us = 0
-        self.rows: dict[str, list] = {k: [] for k in ("time_s", "object_ned_m", "object_quat_wxyz_nwu", "uav_ned_m",
-                                                       "uav_quat_wxyz_nwu", "tip_ned_m", "finger_m", "time_us",
-                                                       "joint_angles_rad", "pad_left_ned_m", "pad_right_ned_m",
-                                                       "com_ned_m", "hand_on_object_n", "hand_on_fixture_n")}
+        self.rows: dict[str, list] = {
+            k: []
+            for k in (
+                "time_s",
+                "object_ned_m",
+                "object_quat_wxyz_nwu",
+                "uav_ned_m",
+                "uav_quat_wxyz_nwu",
+                "tip_ned_m",
+                "finger_m",
+                "time_us",
+                "joint_angles_rad",
+                "pad_left_ned_m",
+                "pad_right_ned_m",
+                "com_ned_m",
+                "hand_on_object_n",
+                "hand_on_fixture_n",
+            )
+        }
         self._ids: tuple[set[int], set[int], set[int]] | None = None
         self._force = np.zeros(6)
 
@@ -75,8 +90,11 @@ class TruthLog:
         m, d = plant.model, plant.data
         if self._ids is None:
             names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(m.ngeom)]
-            hand = {g for g, n in enumerate(names) if n in ("palm", "finger_left_pad", "finger_right_pad")
-                    or n.startswith("link")}
+            hand = {
+                g
+                for g, n in enumerate(names)
+                if n in ("palm", "finger_left_pad", "finger_right_pad") or n.startswith("link")
+            }
             obj = {g for g in range(m.ngeom) if int(m.geom_bodyid[g]) == m.body(self.name).id}
             fixtures = {g for g, n in enumerate(names) if n.endswith("pedestal")}
             self._ids = (hand, obj, fixtures)
@@ -113,14 +131,22 @@ def main(argv: list[str] | None = None) -> int:
     from atdm_sitl.vehicle.config import load_vehicle
 
     sc = load_scenario(args.scenario)
-    options = RunOptions(autopilot="embedded", out_dir=args.out, instance=args.instance, duration_s=args.duration,
-                         seed=args.seed, objects=sc.scene_objects(), fixtures=sc.scene_fixtures(),
-                         sensors=sc.sensors, can=True,
-                         # Not pinned: "auto" puts the simulation and the flight stack on the machine's
-                         # last core, which every other session on a shared CI box picks too; stacked
-                         # there, the flight stack missed lockstep deadlines and the arm's CAN/TTL replies
-                         # (answered in simulation time) came > 0.4 s late (measured, 2 cores).
-                         lockstep_cpu="none")
+    options = RunOptions(
+        autopilot="embedded",
+        out_dir=args.out,
+        instance=args.instance,
+        duration_s=args.duration,
+        seed=args.seed,
+        objects=sc.scene_objects(),
+        fixtures=sc.scene_fixtures(),
+        sensors=sc.sensors,
+        can=True,
+        # Not pinned: "auto" puts the simulation and the flight stack on the machine's
+        # last core, which every other session on a shared CI box picks too; stacked
+        # there, the flight stack missed lockstep deadlines and the arm's CAN/TTL replies
+        # (answered in simulation time) came > 0.4 s late (measured, 2 cores).
+        lockstep_cpu="none",
+    )
     truth = TruthLog(sc.pick.name)
     with sigterm_as_interrupt():
         summary = run_session(options, sc.apply_to(load_vehicle()), on_tick=truth)

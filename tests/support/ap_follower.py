@@ -32,10 +32,17 @@ class Follower:
     def estimate(self) -> EstimatorOutput:
         q = np.array([math.cos(self.yaw / 2), 0.0, 0.0, math.sin(self.yaw / 2)])
         return EstimatorOutput(
-            self.t_us, self.pos.copy(), self.vel.copy(), q, np.zeros(3), np.zeros(3),
+            self.t_us,
+            self.pos.copy(),
+            self.vel.copy(),
+            q,
+            np.zeros(3),
+            np.zeros(3),
             ORIGIN if self.converged else None,
             self.health if self.converged else EstimatorHealth(gyro_ok=True, accel_ok=True),
-            self.converged, "" if self.converged else "gps: eph 5.0 m > 1.0 m")
+            self.converged,
+            "" if self.converged else "gps: eph 5.0 m > 1.0 m",
+        )
 
     def advance(self, sp) -> None:
         dt = DT_US * 1e-6

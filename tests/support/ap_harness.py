@@ -28,8 +28,8 @@ from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.mavlink import hil_messages as hm
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.plant.state import VehicleTruth
-from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.sensors.suite import SensorFrame as PlantSensorFrame
+from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.vehicle.config import VehicleConfig
 
 
@@ -42,12 +42,27 @@ def decode_frame(frame: PlantSensorFrame) -> SensorFrame:
     gps = None
     if frame.gps is not None:
         g = hm.hil_gps(frame.gps)
-        gps = GpsSample(g.time_usec, g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3,
-                        np.array([g.vn, g.ve, g.vd]) * 1e-2, g.eph * 1e-2, g.epv * 1e-2, g.fix_type,
-                        g.satellites_visible)
-    return SensorFrame(s.time_usec, np.array([s.xacc, s.yacc, s.zacc]), np.array([s.xgyro, s.ygyro, s.zgyro]),
-                       mag, s.abs_pressure if baro else None, s.temperature if baro else None,
-                       s.pressure_alt if baro else None, gps)
+        gps = GpsSample(
+            g.time_usec,
+            g.lat * 1e-7,
+            g.lon * 1e-7,
+            g.alt * 1e-3,
+            np.array([g.vn, g.ve, g.vd]) * 1e-2,
+            g.eph * 1e-2,
+            g.epv * 1e-2,
+            g.fix_type,
+            g.satellites_visible,
+        )
+    return SensorFrame(
+        s.time_usec,
+        np.array([s.xacc, s.yacc, s.zacc]),
+        np.array([s.xgyro, s.ygyro, s.zgyro]),
+        mag,
+        s.abs_pressure if baro else None,
+        s.temperature if baro else None,
+        s.pressure_alt if baro else None,
+        gps,
+    )
 
 
 @dataclass
@@ -75,8 +90,15 @@ class ClosedLoop:
     """Plant + sensors + estimator + controller. ``params`` holds navigation + estimation + control
     parameters (the app's store); tests may set values before or during a run."""
 
-    def __init__(self, vehicle: VehicleConfig, *, variant: str = "atdm", seed: int = 1,
-                 sensors: SensorsConfig | None = None, overrides: dict[str, float] | None = None) -> None:
+    def __init__(
+        self,
+        vehicle: VehicleConfig,
+        *,
+        variant: str = "atdm",
+        seed: int = 1,
+        sensors: SensorsConfig | None = None,
+        overrides: dict[str, float] | None = None,
+    ) -> None:
         self.vehicle = vehicle
         self.plant = Plant(vehicle, variant)
         self.sensors = SensorSuite(sensors or SensorsConfig(), vehicle.environment, np.random.default_rng(seed))
@@ -107,8 +129,9 @@ class ClosedLoop:
         n, e = geo_to_ned(origin.lat_deg, origin.lon_deg, g.lat_deg, g.lon_deg)
         return np.array([n, e, origin.alt_msl_m - g.alt_m])
 
-    def run(self, duration_s: float, setpoint: SetpointFn | None = None,
-            on_tick: Callable[[ClosedLoop], None] | None = None) -> None:
+    def run(
+        self, duration_s: float, setpoint: SetpointFn | None = None, on_tick: Callable[[ClosedLoop], None] | None = None
+    ) -> None:
         """Simulate ``duration_s``; motors off unless ``armed`` (then the controller flies ``setpoint``).
         With :attr:`commander` set, the commander's output is the setpoint and it decides ``armed``."""
         ticks = int(round(duration_s / self.dt_s))
@@ -125,7 +148,7 @@ class ClosedLoop:
                 if self.armed and not self._was_armed:
                     self.controller.reset()
                 self._was_armed = self.armed
-                setpoint = lambda _est, _sp=sp: _sp  # noqa: E731 - this tick's commander output
+                setpoint = lambda _est, _sp=sp: _sp
             if self.armed and setpoint is not None:
                 motors = self.controller.update(est, setpoint(est), self.dt_s).motors
             else:

@@ -37,7 +37,7 @@ def hover_controls(hover: float = 0.666, arm_channels: np.ndarray | None = None)
     c = np.zeros(16)
     c[:6] = hover
     if arm_channels is not None:
-        c[6:6 + len(arm_channels)] = arm_channels
+        c[6 : 6 + len(arm_channels)] = arm_channels
     return c
 
 
@@ -49,11 +49,20 @@ class ScriptedPeer(threading.Thread):
     ``stop()``; every socket wait has a timeout.
     """
 
-    def __init__(self, port: int, policy: Callable[[int, object], str], *,
-                 controls: Callable[[int, object], np.ndarray] = lambda i, m: hover_controls(),
-                 armed: bool = True, lockstep_flag: bool = True, garbage_every: int = 0,
-                 max_sensors: int = 10**9, seed: int = 0, connect_timeout_s: float = 5.0,
-                 start_delay_s: float = 0.0) -> None:
+    def __init__(
+        self,
+        port: int,
+        policy: Callable[[int, object], str],
+        *,
+        controls: Callable[[int, object], np.ndarray] = lambda i, m: hover_controls(),
+        armed: bool = True,
+        lockstep_flag: bool = True,
+        garbage_every: int = 0,
+        max_sensors: int = 10**9,
+        seed: int = 0,
+        connect_timeout_s: float = 5.0,
+        start_delay_s: float = 0.0,
+    ) -> None:
         super().__init__(daemon=True)
         self.port, self.policy, self.controls = port, policy, controls
         self.armed, self.lockstep_flag, self.garbage_every = armed, lockstep_flag, garbage_every
@@ -76,7 +85,7 @@ class ScriptedPeer(threading.Thread):
     def run(self) -> None:
         try:
             self._run()
-        except BaseException as exc:  # noqa: BLE001 - surfaced to the test through .error
+        except BaseException as exc:
             self.error = exc
 
     def _connect(self) -> socket.socket:
@@ -97,12 +106,27 @@ class ScriptedPeer(threading.Thread):
         sock = self._connect()
         sock.settimeout(0.05)
         try:
-            hb = mavlink.MAVLink_heartbeat_message(type=mavlink.MAV_TYPE_GENERIC, autopilot=12, base_mode=0,
-                                                   custom_mode=0, system_status=0, mavlink_version=3)
+            hb = mavlink.MAVLink_heartbeat_message(
+                type=mavlink.MAV_TYPE_GENERIC,
+                autopilot=12,
+                base_mode=0,
+                custom_mode=0,
+                system_status=0,
+                mavlink_version=3,
+            )
             req = mavlink.MAVLink_command_long_message(
-                target_system=0, target_component=0, command=mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                confirmation=0, param1=float(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION), param2=5000.0,
-                param3=0, param4=0, param5=0, param6=0, param7=0)
+                target_system=0,
+                target_component=0,
+                command=mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                confirmation=0,
+                param1=float(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION),
+                param2=5000.0,
+                param3=0,
+                param4=0,
+                param5=0,
+                param6=0,
+                param7=0,
+            )
             sock.sendall(self.codec.encode(hb) + self.codec.encode(req))
             index = 0
             while not self._stop_event.is_set() and index < self.max_sensors:
@@ -139,11 +163,21 @@ class ScriptedPeer(threading.Thread):
     def _reply(self, sock: socket.socket, index: int, msg) -> None:
         mode = 1 | (128 if self.armed else 0)
         controls = self.controls(index, msg) if self.armed else np.zeros(16)
-        out = self.codec.encode(mavlink.MAVLink_hil_actuator_controls_message(
-            time_usec=msg.time_usec, controls=[float(c) for c in controls], mode=mode,
-            flags=1 if self.lockstep_flag else 0))
+        out = self.codec.encode(
+            mavlink.MAVLink_hil_actuator_controls_message(
+                time_usec=msg.time_usec,
+                controls=[float(c) for c in controls],
+                mode=mode,
+                flags=1 if self.lockstep_flag else 0,
+            )
+        )
         if self.garbage_every and index % self.garbage_every == 0:
-            junk = self._rng.integers(0, 256, size=37, dtype=np.uint8).tobytes().replace(b"\xfd", b"\x00").replace(b"\xfe", b"\x00")
+            junk = (
+                self._rng.integers(0, 256, size=37, dtype=np.uint8)
+                .tobytes()
+                .replace(b"\xfd", b"\x00")
+                .replace(b"\xfe", b"\x00")
+            )
             self.garbage_bytes_sent += len(junk)
             out = junk + out
         sock.sendall(out)

@@ -138,16 +138,30 @@ def echo_peer_params(plant, port: int, cpu: int | None, busy_wait_s: float = 0.0
     pos = rotors.positions_frd_m()
     # Thrust along -z (FRD) at r gives the moment r x (0, 0, -T) = (-y T, x T, 0); the reaction yaw
     # moment is +direction * km * T (RotorModel.yaw_moment_frd_n_m).
-    effect = np.vstack([np.ones(rotors.count), -pos[:, 1], pos[:, 0],
-                        np.asarray(rotors.directions, dtype=float) * rotors.moment_coefficient_m])
+    effect = np.vstack(
+        [
+            np.ones(rotors.count),
+            -pos[:, 1],
+            pos[:, 0],
+            np.asarray(rotors.directions, dtype=float) * rotors.moment_coefficient_m,
+        ]
+    )
     mixer = np.linalg.pinv(effect)
     full = np.zeros((plant.model.nv, plant.model.nv))
     mujoco.mj_fullM(plant.model, plant.data, full)
     dof = int(plant.model.jnt_dofadr[plant.model.joint("uav_free").id])
     inertia = tuple(float(full[dof + 3 + i, dof + 3 + i]) for i in range(3))
     mass = float(np.sum(plant.model.body_mass))
-    return EchoPeerParams(port, cpu, busy_wait_s, mass, inertia, tuple(tuple(float(v) for v in row) for row in mixer),
-                          float(rotors.max_thrust_n), float(plant.vehicle.environment.gravity_m_s2))
+    return EchoPeerParams(
+        port,
+        cpu,
+        busy_wait_s,
+        mass,
+        inertia,
+        tuple(tuple(float(v) for v in row) for row in mixer),
+        float(rotors.max_thrust_n),
+        float(plant.vehicle.environment.gravity_m_s2),
+    )
 
 
 class EchoFlightStack:
@@ -207,11 +221,23 @@ class EchoFlightStack:
         from atdm_sitl.mavlink.codec import MavCodec, mavlink
 
         codec = MavCodec(1, 1)
-        return (codec.encode(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                                               0, 0, 0, 3))
-                + codec.encode(mavlink.MAVLink_command_long_message(
-                    1, 200, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
-                    self.params.ground_truth_interval_us, 0, 0, 0, 0, 0)))
+        return codec.encode(
+            mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3)
+        ) + codec.encode(
+            mavlink.MAVLink_command_long_message(
+                1,
+                200,
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                0,
+                mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+                self.params.ground_truth_interval_us,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
 
     def feed(self, data: bytes) -> bytes:
         """Bytes from the plant in; one HIL_ACTUATOR_CONTROLS per complete HIL_SENSOR out, with the
@@ -230,7 +256,7 @@ class EchoFlightStack:
             if msg_id == self._sensor_id:
                 times.append(self._time_usec.unpack_from(buf, i + 10)[0])
             elif msg_id == self._gt_id:
-                self._truths.append(buf[i + 10:i + 10 + length])
+                self._truths.append(buf[i + 10 : i + 10 + length])
             i = stop
         self._buf = buf[i:]
         out = b""
@@ -282,8 +308,11 @@ class EchoFlightStack:
         tau_z = -iz * (self.KP_YAW * ez + self.KD_YAW * r)
         cos_tilt = max(0.5, 1.0 - 2.0 * (x * x + y * y))
         prm = self.params
-        thrust = prm.mass_kg * (prm.gravity_m_s2 + self.KP_Z * (self._alt_ref - alt_m) - self.KD_Z * climb_m_s
-                                + self.KI_Z * integ[3]) / cos_tilt
+        thrust = (
+            prm.mass_kg
+            * (prm.gravity_m_s2 + self.KP_Z * (self._alt_ref - alt_m) - self.KD_Z * climb_m_s + self.KI_Z * integ[3])
+            / cos_tilt
+        )
         t_max = prm.max_thrust_n
         for k, (a, b, c, d) in enumerate(prm.mixer):
             t = a * thrust + b * tau_x + c * tau_y + d * tau_z
@@ -412,10 +441,18 @@ def physics(vehicle, sim_s: float) -> tuple[Figure, Figure, float, float]:
         done += 4 * chunk
     sim = steps * 1e-3
     where = f"hovering at {BENCH_ALTITUDE_M:g} m" + (f", {contacts} contacts!" if contacts else ", no contacts")
-    return (Figure("mj_step", f"bare mujoco.mj_step, atdm model, {where}", sim / t_bare, "x real time"),
-            Figure("plant_step", f"Plant.step + truth (rotors, tendons, drives; collision detection and sensors "
-                   f"skipped where nothing sees them), {where}", sim / t_plant, "x real time"),
-            t_bare / sim, t_plant / sim)
+    return (
+        Figure("mj_step", f"bare mujoco.mj_step, atdm model, {where}", sim / t_bare, "x real time"),
+        Figure(
+            "plant_step",
+            f"Plant.step + truth (rotors, tendons, drives; collision detection and sensors "
+            f"skipped where nothing sees them), {where}",
+            sim / t_plant,
+            "x real time",
+        ),
+        t_bare / sim,
+        t_plant / sim,
+    )
 
 
 def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str | int = "auto") -> list[Figure]:
@@ -489,16 +526,26 @@ def hil_echo(vehicle, sim_s: float, bare_s_per_sim_s: float, lockstep_cpu: str |
     ticks = sim_s / 0.004
     # CPU time is far less sensitive to other processes than wall time: the loop's CPU (simulation
     # thread + echo peer process) over bare mj_step's CPU, and both per 4 ms tick.
-    cpu_note = (f"; CPU per tick: simulation thread {loop_cpu / ticks * 1e6:.0f} us + peer {peer_cpu / ticks * 1e6:.0f} us"
-                f" vs bare mj_step x4 {bare_cpu / ticks * 1e6:.0f} us = {(loop_cpu + peer_cpu) / max(bare_cpu, 1e-9):.2f}x")
+    cpu_note = (
+        f"; CPU per tick: simulation thread {loop_cpu / ticks * 1e6:.0f} us + peer {peer_cpu / ticks * 1e6:.0f} us"
+        f" vs bare mj_step x4 {bare_cpu / ticks * 1e6:.0f} us = {(loop_cpu + peer_cpu) / max(bare_cpu, 1e-9):.2f}x"
+    )
     ratios = sorted(lw / bw for lw, bw in zip(loop_walls, bare_walls))
     ratio = ratios[len(ratios) // 2] if math.isfinite(per_sim) else float("nan")
     chunked_x = sim_s / sum(loop_walls)
-    return [Figure("hil_echo", what, 1 / per_sim, "x real time", 40.0, "min"),
-            Figure("hil_over_mj_step", f"HIL loop wall / bare mj_step wall, same flight state, median of "
-                   f"{len(ratios)} interleaved {_CHUNK_S:g} s chunks (the loop's chunks ran at {chunked_x:.1f}x; "
-                   f"vs the separate mj_step row: {per_sim / bare_s_per_sim_s:.2f}){cpu_note}", ratio, "x", 3.0,
-                   "max")]
+    return [
+        Figure("hil_echo", what, 1 / per_sim, "x real time", 40.0, "min"),
+        Figure(
+            "hil_over_mj_step",
+            f"HIL loop wall / bare mj_step wall, same flight state, median of "
+            f"{len(ratios)} interleaved {_CHUNK_S:g} s chunks (the loop's chunks ran at {chunked_x:.1f}x; "
+            f"vs the separate mj_step row: {per_sim / bare_s_per_sim_s:.2f}){cpu_note}",
+            ratio,
+            "x",
+            3.0,
+            "max",
+        ),
+    ]
 
 
 def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> Figure:
@@ -521,8 +568,24 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     m, d = plant.model, plant.data
     # A level IMU reading with mag and baro: the payload of a typical tick (the peer reads only the time).
-    values = (0, 0.0, 0.0, -9.81, 0.0, 0.0, 0.0, 0.2, 0.0, 0.4, 1013.0, 0.0, 10.0, 15.0,
-              hm.FIELDS_ACCEL | hm.FIELDS_GYRO | hm.FIELDS_MAG | hm.FIELDS_BARO, 0)
+    values = (
+        0,
+        0.0,
+        0.0,
+        -9.81,
+        0.0,
+        0.0,
+        0.0,
+        0.2,
+        0.0,
+        0.4,
+        1013.0,
+        0.0,
+        10.0,
+        15.0,
+        hm.FIELDS_ACCEL | hm.FIELDS_GYRO | hm.FIELDS_MAG | hm.FIELDS_BARO,
+        0,
+    )
     with HilServer(0, busy_wait_s=placement.busy_wait_s) as server, _echo_peer_running(plant, server, placement):
         if not server.accept(20.0):
             return Figure("hil_floor", "echo peer did not connect", float("nan"), "x real time")
@@ -539,8 +602,9 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
                     server.send(pack_frame(hm.HIL_SENSOR, seq, 1, 200, (t_us, *values[1:])), 1.0)
                     seq = (seq + 1) & 0xFF
                     reply = server.receive(0.25)
-                    while server.connected and (len(reply) < HEADER_LEN_V2
-                                                or len(reply) < HEADER_LEN_V2 + reply[1] + 2):
+                    while server.connected and (
+                        len(reply) < HEADER_LEN_V2 or len(reply) < HEADER_LEN_V2 + reply[1] + 2
+                    ):
                         reply += server.receive(0.25)
                     for _ in range(4):
                         mujoco.mj_step(m, d)
@@ -548,9 +612,14 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
                 bare_walls.append(_bare_steps_wall(reference, snapshot, 4 * ticks)[0])
                 done_s += ticks * 0.004
     ratios = sorted(f / b for f, b in zip(floor_walls, bare_walls))
-    return Figure("hil_floor", f"no bridge vs the echo peer: 4 bare mj_step (MuJoCo's defaults) + one lockstep round "
-                  f"trip per tick, no bridge work, {placement.name}; {ratios[len(ratios) // 2]:.2f}x the wall of bare mj_step "
-                  f"(median of {len(ratios)} interleaved chunks)", done_s / sum(floor_walls), "x real time")
+    return Figure(
+        "hil_floor",
+        f"no bridge vs the echo peer: 4 bare mj_step (MuJoCo's defaults) + one lockstep round "
+        f"trip per tick, no bridge work, {placement.name}; {ratios[len(ratios) // 2]:.2f}x the wall of bare mj_step "
+        f"(median of {len(ratios)} interleaved chunks)",
+        done_s / sum(floor_walls),
+        "x real time",
+    )
 
 
 def bridge_parts(vehicle, ticks: int) -> list[Figure]:
@@ -586,8 +655,15 @@ def bridge_parts(vehicle, ticks: int) -> list[Figure]:
     ours, theirs = MavCodec(1, 200, fast=(hm.ACTUATOR_CONTROLS_DECODER,)), MavCodec(1, 1)
     channels = ArmChannelMap(vehicle)
     hover = ControlOutput(np.full(plant.vehicle.rotors.count, plant.hover_command()), np.zeros(0))
-    names = ("tick_mj_step_x4", "tick_plant_step", "tick_truth", "tick_sensors", "tick_encode", "tick_decode",
-             "tick_actuate")
+    names = (
+        "tick_mj_step_x4",
+        "tick_plant_step",
+        "tick_truth",
+        "tick_sensors",
+        "tick_encode",
+        "tick_decode",
+        "tick_actuate",
+    )
     samples = {name: [] for name in names}
     clock = time.perf_counter
     m, d = reference.model, reference.data
@@ -617,12 +693,19 @@ def bridge_parts(vehicle, ticks: int) -> list[Figure]:
         t8 = clock()
         for name, a, b in zip(names, (t0, t1, t2, t3, t4, t6, t7), (t1, t2, t3, t4, t5, t7, t8)):
             samples[name].append(b - a)
-    what = {"tick_mj_step_x4": "4 bare mj_step (hover)", "tick_plant_step": "Plant.step(4) after a readout",
-            "tick_truth": "Plant.truth (same-instant mj_forward + frames)", "tick_sensors": "SensorSuite.sample",
-            "tick_encode": "HIL_SENSOR (+ HIL_GPS) frame", "tick_decode": "HIL_ACTUATOR_CONTROLS decoded",
-            "tick_actuate": "motor channels onto the rotors"}
-    return [Figure(name, what[name] + ", median wall per tick", float(np.median(samples[name])) * 1e6, "us")
-            for name in names]
+    what = {
+        "tick_mj_step_x4": "4 bare mj_step (hover)",
+        "tick_plant_step": "Plant.step(4) after a readout",
+        "tick_truth": "Plant.truth (same-instant mj_forward + frames)",
+        "tick_sensors": "SensorSuite.sample",
+        "tick_encode": "HIL_SENSOR (+ HIL_GPS) frame",
+        "tick_decode": "HIL_ACTUATOR_CONTROLS decoded",
+        "tick_actuate": "motor channels onto the rotors",
+    }
+    return [
+        Figure(name, what[name] + ", median wall per tick", float(np.median(samples[name])) * 1e6, "us")
+        for name in names
+    ]
 
 
 class _HoverClient:
@@ -693,15 +776,18 @@ class _HoverClient:
                     continue
                 last_send = now
                 if stage == "param":  # GPS checks held 2 s instead of 10 before the origin is set
-                    msg = mavlink.MAVLink_param_set_message(sysid, 1, b"EKF2_REQ_GPS_H", 2.0,
-                                                            mavlink.MAV_PARAM_TYPE_REAL32)
+                    msg = mavlink.MAVLink_param_set_message(
+                        sysid, 1, b"EKF2_REQ_GPS_H", 2.0, mavlink.MAV_PARAM_TYPE_REAL32
+                    )
                 elif stage == "arm":  # refused (with a reason) until the estimator has converged
-                    msg = mavlink.MAVLink_command_long_message(sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                               1, 0, 0, 0, 0, 0, 0)
+                    msg = mavlink.MAVLink_command_long_message(
+                        sysid, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+                    )
                 else:
                     nan = float("nan")
-                    msg = mavlink.MAVLink_command_long_message(sysid, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0,
-                                                               nan, 0, 0, nan, nan, nan, nan)
+                    msg = mavlink.MAVLink_command_long_message(
+                        sysid, 1, mavlink.MAV_CMD_NAV_TAKEOFF, 0, nan, 0, 0, nan, nan, nan, nan
+                    )
                 sock.sendto(codec.encode(msg), peer)
             if not self.hovering.is_set() and not self.stop.is_set():
                 self.error = f"no hover within {self.deadline_s:g} s (stage {stage})"
@@ -743,22 +829,31 @@ def sitl_embedded(vehicle, sim_s: float, instance: int) -> Figure:
     client.start()
     try:
         with tempfile.TemporaryDirectory() as tmp:
-            options = RunOptions(autopilot="embedded", out_dir=Path(tmp), instance=instance,
-                                 duration_s=150.0 + sim_s, sensors=sensors)
-            summary = run_session(options, vehicle, on_tick=on_tick,
-                                  stop_when=lambda: "end" in marks or client.error is not None)
+            options = RunOptions(
+                autopilot="embedded", out_dir=Path(tmp), instance=instance, duration_s=150.0 + sim_s, sensors=sensors
+            )
+            summary = run_session(
+                options, vehicle, on_tick=on_tick, stop_when=lambda: "end" in marks or client.error is not None
+            )
     finally:
         client.close()
     if "end" not in marks:
         why = client.error or f"ended by {summary.ended_by}"
-        return Figure("sitl_embedded", f"full SITL hover, embedded autopilot ({why})", float("nan"),
-                      "x real time", 20.0, "min")
+        return Figure(
+            "sitl_embedded", f"full SITL hover, embedded autopilot ({why})", float("nan"), "x real time", 20.0, "min"
+        )
     (s0, w0), (s1, w1) = marks["start"], marks["end"]
     rtf = (s1 - s0) / max(1e-9, w1 - w0)
-    return Figure("sitl_embedded",
-                  f"full SITL, embedded autopilot process, lockstep, {s1 - s0:.0f} s hover "
-                  f"({1.0 / rtf / bare_wall_per_sim:.1f}x the wall of bare mj_step, {1.0 / bare_wall_per_sim:.0f}x "
-                  f"real time, in the same run)", rtf, "x real time", 20.0, "min")
+    return Figure(
+        "sitl_embedded",
+        f"full SITL, embedded autopilot process, lockstep, {s1 - s0:.0f} s hover "
+        f"({1.0 / rtf / bare_wall_per_sim:.1f}x the wall of bare mj_step, {1.0 / bare_wall_per_sim:.0f}x "
+        f"real time, in the same run)",
+        rtf,
+        "x real time",
+        20.0,
+        "min",
+    )
 
 
 def wc1_figures(vehicle, duration_s: float, sweep: bool) -> list[Figure]:
@@ -767,13 +862,13 @@ def wc1_figures(vehicle, duration_s: float, sweep: bool) -> list[Figure]:
     options = wc1.Wc1Options(duration_s=duration_s)
     t = time.perf_counter()
     wc1.run_wc1(vehicle, options)
-    out = [Figure("wc1_both_arms", f"WC1, both arms, {duration_s:g} s", time.perf_counter() - t, "s wall",
-                  2.0, "max")]
+    out = [Figure("wc1_both_arms", f"WC1, both arms, {duration_s:g} s", time.perf_counter() - t, "s wall", 2.0, "max")]
     if sweep:
         t = time.perf_counter()
         wc1.run_sweep(vehicle, options)
-        out.append(Figure("wc1_sweep", f"WC1 sweep, {duration_s:g} s each", time.perf_counter() - t, "s wall",
-                          30.0, "max"))
+        out.append(
+            Figure("wc1_sweep", f"WC1 sweep, {duration_s:g} s each", time.perf_counter() - t, "s wall", 30.0, "max")
+        )
     return out
 
 
@@ -805,9 +900,12 @@ def can_figures(vehicle, n: int, mj_step_us: float) -> list[Figure]:
         step_us = (time.perf_counter() - t) / n * 1e6
     finally:
         rig.close()
-    return [Figure("can_round_trip", "INNFOS CVP read round trip (driver + bus + device)", round_trip_us, "us wall"),
-            Figure("can_devices_step", "rig step: buses + 5 devices, idle, per 1 ms", step_us, "us wall",
-                   mj_step_us, "max")]
+    return [
+        Figure("can_round_trip", "INNFOS CVP read round trip (driver + bus + device)", round_trip_us, "us wall"),
+        Figure(
+            "can_devices_step", "rig step: buses + 5 devices, idle, per 1 ms", step_us, "us wall", mj_step_us, "max"
+        ),
+    ]
 
 
 def recording_overhead(vehicle, sim_s: float) -> Figure:
@@ -830,8 +928,12 @@ def recording_overhead(vehicle, sim_s: float) -> Figure:
             rec.sample(plant)
         rec.close()
         recorded = time.process_time() - cpu
-    return Figure("recording_overhead", "FlightRecorder CPU over the plant's (open + samples + close)",
-                  (recorded / max(plain, 1e-9) - 1) * 100, "% CPU")
+    return Figure(
+        "recording_overhead",
+        "FlightRecorder CPU over the plant's (open + samples + close)",
+        (recorded / max(plain, 1e-9) - 1) * 100,
+        "% CPU",
+    )
 
 
 def run_all(vehicle, *, quick: bool = False, instance: int = 90, sweep: bool = True) -> BenchReport:

@@ -1,0 +1,1 @@
+"""Benchmarks of atdm-sitl, run from a source checkout (`atdm-sitl bench` runs harness.py)."""
