@@ -31,16 +31,23 @@ def model() -> None:
 @click.option("--fix-uav", is_flag=True, help="Weld the UAV to the world (as in working condition 1).")
 @click.pass_obj
 def export(obj, variant: str, output: Path, fix_uav: bool) -> None:
-    """Write the MJCF scene of one variant and check that MuJoCo loads and steps it."""
+    """Write the MJCF scene of one variant and check that MuJoCo loads it.
+
+    The viewer opens it resting on its landing gear with the arm stowed (the start of every session);
+    keyframes `stow` and `hover` are included. The arm is passive in this file: its drives, cables
+    and rotor lag are the simulator's, so in the viewer the arm sags from its stow pose."""
     import mujoco
 
-    from atdm_sitl.plant.mjcf import SceneOptions, build_mjcf
+    from atdm_sitl.plant.mjcf import SceneOptions
+    from atdm_sitl.plant.viewer_model import viewer_mjcf
 
     vehicle = obj.vehicle()
-    xml = build_mjcf(vehicle, SceneOptions(variant=variant, fix_uav=fix_uav))
+    xml = viewer_mjcf(vehicle, SceneOptions(variant=variant, fix_uav=fix_uav))
     m = mujoco.MjModel.from_xml_string(xml)  # fail here, not in the user's viewer
     output.parent.mkdir(parents=True, exist_ok=True)
     output.write_text(xml, encoding="utf-8")
+    keys = ", ".join(m.keyframe(i).name for i in range(m.nkey))
     click.echo(
-        f"wrote {output} ({variant}: {m.nbody} bodies, {m.nv} dofs, total mass {float(m.body_mass.sum()):.3f} kg)"
+        f"wrote {output} ({variant}: {m.nbody} bodies, {m.nv} dofs, total mass {float(m.body_mass.sum()):.3f} kg;"
+        f" keyframes {keys}; the arm is passive here, its drives are the simulator's)"
     )
