@@ -98,3 +98,15 @@ def test_hover_thrust_matches_the_loaded_plant(airframe, plant, vehicle):
     weight = vehicle.total_mass_kg * vehicle.environment.gravity_m_s2
     assert hover_thrust == pytest.approx(weight / (vehicle.rotors.count * vehicle.rotors.max_thrust_n), rel=0.02)
     assert 1 / hover_thrust >= 2.0  # at least 2:1 thrust-to-weight
+
+
+def test_firmware_readme_states_the_version_word_of_the_release_it_names():
+    """PX4's ver_sw_release is major<<24 | minor<<16 | patch<<8 | type (0xFF = official release)."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "firmware_cfg" / "README.md").read_text(encoding="utf-8")
+    m = re.search(r"`ver_sw_release` (0x[0-9A-Fa-f]{8}), v(\d+)\.(\d+)\.(\d+)", text)
+    assert m, "firmware_cfg/README.md names the release's ver_sw_release"
+    major, minor, patch = (int(g) for g in m.groups()[1:])
+    assert int(m.group(1), 16) == (major << 24) | (minor << 16) | (patch << 8) | 0xFF
