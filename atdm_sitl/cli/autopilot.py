@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from atdm_sitl.cli.types import FINITE
 from atdm_sitl.errors import UsageError
 
 
@@ -18,7 +19,7 @@ from atdm_sitl.errors import UsageError
 @click.option(
     "--duration",
     "duration_s",
-    type=float,
+    type=FINITE,
     default=None,
     metavar="S",
     help="Stop after S wall seconds. Default: run until interrupted.",

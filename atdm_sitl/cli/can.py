@@ -13,6 +13,7 @@ from pathlib import Path
 
 import click
 
+from atdm_sitl.cli.types import OUTPUT_FILE, FiniteFloat
 from atdm_sitl.errors import UsageError
 
 _host = click.option(
@@ -62,7 +63,11 @@ def _connect(host: str, port: int, channel: str):
 @_channel
 @click.option("--count", type=int, default=0, metavar="N", help="Stop after N frames (0: until --duration or Ctrl-C).")
 @click.option(
-    "--duration", type=float, default=0.0, metavar="S", help="Stop after S seconds of wall time (0: no limit)."
+    "--duration",
+    type=FiniteFloat(min=0.0),
+    default=0.0,
+    metavar="S",
+    help="Stop after S seconds of wall time (0: no limit).",
 )
 def monitor(host: str, port: int, channel: str, count: int, duration: float) -> None:
     """Print every frame on CHANNEL, decoded as INNFOS where it can be."""
@@ -115,12 +120,18 @@ def send(host: str, port: int, channel: str, frame: str) -> None:
 
 @can.command("bus-load")
 @click.option(
-    "--rate", "rate_hz", type=float, default=1000.0, show_default=True, metavar="HZ", help="INNFOS control rate."
+    "--rate",
+    "rate_hz",
+    type=FiniteFloat(min=0.0, min_open=True),
+    default=1000.0,
+    show_default=True,
+    metavar="HZ",
+    help="INNFOS control rate.",
 )
 @click.option(
     "--servo-rate",
     "servo_rate_hz",
-    type=float,
+    type=FiniteFloat(min=0.0, min_open=True),
     default=100.0,
     show_default=True,
     metavar="HZ",
@@ -171,16 +182,22 @@ def bus_load(obj, rate_hz: float, servo_rate_hz: float, as_json: bool) -> None:
 )
 @click.option(
     "--buses-json",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OUTPUT_FILE,
     default=Path("buses.json"),
     show_default=True,
     metavar="FILE",
     help="Where to write the endpoints.",
 )
-@click.option("--duration", type=float, default=None, metavar="S", help="Stop after S seconds (default: Ctrl-C).")
+@click.option(
+    "--duration",
+    type=FiniteFloat(min=0.0, min_open=True),
+    default=None,
+    metavar="S",
+    help="Stop after S seconds (default: Ctrl-C).",
+)
 @click.option(
     "--can-log",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OUTPUT_FILE,
     default=None,
     metavar="FILE",
     help="Log every CAN frame (.blf, .asc, .log, .csv).",

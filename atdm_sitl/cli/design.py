@@ -8,6 +8,8 @@ from pathlib import Path
 
 import click
 
+from atdm_sitl.cli.types import FINITE, OUTPUT_DIR
+
 
 @click.group()
 def design() -> None:
@@ -82,7 +84,7 @@ def _tendons_json(a) -> dict:
 @click.option(
     "--rc",
     "r_c_mm",
-    type=float,
+    type=FINITE,
     default=40.0,
     show_default=True,
     metavar="MM",
@@ -91,7 +93,7 @@ def _tendons_json(a) -> dict:
 @click.option(
     "--w",
     "w_mm",
-    type=float,
+    type=FINITE,
     default=12.0,
     show_default=True,
     metavar="MM",
@@ -101,14 +103,13 @@ def _tendons_json(a) -> dict:
     "-o",
     "--output",
     "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("."),
-    show_default=True,
+    type=OUTPUT_DIR,
+    default=None,
     metavar="DIR",
-    help="Directory for antiparallelogram_error.png.",
+    help="Write antiparallelogram_error.png to DIR (default: no plot).",
 )
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
-def antiparallelogram(r_c_mm: float, w_mm: float, out_dir: Path, as_json: bool) -> None:
+def antiparallelogram(r_c_mm: float, w_mm: float, out_dir: Path | None, as_json: bool) -> None:
     """Fit h and l of the crossed four-bar so its elliptic centrode matches a circle (reference §6).
 
     Minimises the integral of |r_e(t) - r_c| over the arc -pi/4 < t < pi/4 and reports the maximum
@@ -120,9 +121,11 @@ def antiparallelogram(r_c_mm: float, w_mm: float, out_dir: Path, as_json: bool) 
 
     primary = fit(r_c_mm, w_mm, objective="l1")
     minimax = fit(r_c_mm, w_mm, objective="minimax")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    png = out_dir / "antiparallelogram_error.png"
-    plot_error([primary, minimax], png)
+    png = None
+    if out_dir is not None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        png = out_dir / "antiparallelogram_error.png"
+        plot_error([primary, minimax], png)
 
     def summary(f) -> dict:
         return {
@@ -144,7 +147,7 @@ def antiparallelogram(r_c_mm: float, w_mm: float, out_dir: Path, as_json: bool) 
                     "arc_at_rolling_limits_rad": list(primary.arc_at_rolling_limits_rad),
                     "max_error_rolling_range_mm": primary.max_error_rolling_range_mm,
                     "minimax": summary(minimax),
-                    "png": str(png),
+                    "png": None if png is None else str(png),
                 }
             )
         )
@@ -163,4 +166,5 @@ def antiparallelogram(r_c_mm: float, w_mm: float, out_dir: Path, as_json: bool) 
         f"rolling range [-90, 90] deg covers t from {lo:+.2f} to {hi:+.2f} deg; "
         f"max error there {primary.max_error_rolling_range_mm:.4f} mm"
     )
-    click.echo(f"wrote {png}")
+    if png is not None:
+        click.echo(f"wrote {png}")

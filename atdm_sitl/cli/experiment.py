@@ -13,6 +13,8 @@ from pathlib import Path
 
 import click
 
+from atdm_sitl.cli.types import FINITE, OUTPUT_DIR, FiniteFloat
+
 
 @click.group()
 def experiment() -> None:
@@ -29,7 +31,7 @@ def _fmt(x: float) -> str:
     "-o",
     "--output",
     "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OUTPUT_DIR,
     default=None,
     metavar="DIR",
     help="Write time-series CSV, PNG plots and one Rerun recording per arm (or the sweep CSV) to DIR.",
@@ -43,7 +45,7 @@ def _fmt(x: float) -> str:
 @click.option(
     "--duration",
     "duration_s",
-    type=click.FloatRange(min=0.0, min_open=True, max=3600.0),
+    type=FiniteFloat(min=0.0, min_open=True, max=3600.0),
     default=20.0,
     show_default=True,
     metavar="S",
@@ -238,7 +240,7 @@ def _hover_options(f):
             "-o",
             "--output",
             "out_dir",
-            type=click.Path(file_okay=False, path_type=Path),
+            type=OUTPUT_DIR,
             default=None,
             metavar="DIR",
             help="Write CSV, PNG plots, one Rerun recording per arm (DIR/<arm>.rrd) and "
@@ -262,7 +264,7 @@ def _hover_options(f):
         click.option(
             "--duration",
             "duration_s",
-            type=float,
+            type=FINITE,
             default=30.0,
             show_default=True,
             metavar="S",

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from atdm_sitl.cli.types import OUTPUT_FILE
+
 
 @click.group()
 def model() -> None:
@@ -23,7 +25,7 @@ def model() -> None:
 @click.option(
     "-o",
     "--output",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OUTPUT_FILE,
     required=True,
     metavar="FILE",
     help="Where to write the MJCF (open it with `python -m mujoco.viewer --mjcf FILE`).",

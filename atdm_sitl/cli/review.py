@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from atdm_sitl.cli.types import FiniteFloat
+
 
 @click.command()
 @click.argument("recording", type=click.Path(path_type=Path), metavar="FILE.rrd")
@@ -35,7 +37,7 @@ import click
 @click.option(
     "--duration",
     "duration_s",
-    type=click.FloatRange(min=0.0, min_open=True),
+    type=FiniteFloat(min=0.0, min_open=True),
     default=None,
     metavar="SECONDS",
     help="Stop the viewer after this long (default: until it is closed or Ctrl-C).",

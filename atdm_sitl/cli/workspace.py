@@ -7,6 +7,8 @@ from pathlib import Path
 
 import click
 
+from atdm_sitl.cli.types import OUTPUT_DIR, FiniteFloat
+
 
 @click.command()
 @click.option(
@@ -19,7 +21,7 @@ import click
     "-o",
     "--output",
     "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OUTPUT_DIR,
     required=True,
     metavar="DIR",
     help="Directory for workspace_<case>.npz/.ply/.png.",
@@ -35,7 +37,7 @@ import click
 @click.option(
     "--vertical-m",
     "vertical_m",
-    type=click.FloatRange(min=0),
+    type=FiniteFloat(min=0),
     default=0.5,
     show_default=True,
     help="Vertical half range of the UAV for case yaw-vertical (m).",
@@ -43,7 +45,7 @@ import click
 @click.option(
     "--alpha-m",
     "alpha_m",
-    type=click.FloatRange(min=0, min_open=True),
+    type=FiniteFloat(min=0, min_open=True),
     default=0.02,
     show_default=True,
     help="Alpha-shape resolution for the volume (m).",
