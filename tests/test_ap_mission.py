@@ -159,3 +159,25 @@ def test_nav_item_meaning():
     land_here = ms.MissionItem(8, ms.FRAME_GLOBAL_RELATIVE_ALT_INT, ms.CMD_NAV_LAND, 0, 1, 0, 0, 0, math.nan, 0, 0, 0)
     land = ms.nav_item(land_here)
     assert isinstance(land, ms.LandItem) and math.isnan(land.target.lat_deg)
+
+
+@pytest.mark.parametrize(
+    ("item", "result"),
+    [
+        (wp(0, 91.0, 8.5, 10.0), mavlink.MAV_MISSION_INVALID_PARAM5_X),
+        (wp(0, 47.4, 181.0, 10.0), mavlink.MAV_MISSION_INVALID_PARAM6_Y),
+        (wp(0, 47.4, 8.5, math.nan), mavlink.MAV_MISSION_INVALID_PARAM7),
+        (wp(0, 47.4, 8.5, math.inf), mavlink.MAV_MISSION_INVALID_PARAM7),
+        (wp(0, 47.4, 8.5, 10.0, hold=math.nan), mavlink.MAV_MISSION_INVALID_PARAM1),
+        (wp(0, 47.4, 8.5, 10.0, radius=math.inf), mavlink.MAV_MISSION_INVALID_PARAM2),
+    ],
+    ids=["lat>90", "lon>180", "alt nan", "alt inf", "hold nan", "radius inf"],
+)
+def test_an_item_with_a_bad_coordinate_or_parameter_is_refused_and_nothing_is_stored(item, result):
+    server = ms.MissionServer(SYS, COMP)
+    upload(server, square_plus_rtl())  # a plan is there before
+    before = server.take_new_plan()
+    (req,) = server.handle(from_gcs(mavlink.MAVLink_mission_count_message(SYS, COMP, 1, 0)), 1.0)
+    (ack,) = server.handle(from_gcs(item), 1.01)
+    assert ack.get_type() == "MISSION_ACK" and ack.type == result
+    assert server.take_new_plan() is None and server.plan == before  # the old plan stays

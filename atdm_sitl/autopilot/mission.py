@@ -242,8 +242,16 @@ def validate_item(item: MissionItem) -> int:
     if item.command in POSITIONAL_COMMANDS and not math.isfinite(item.z) and item.command != CMD_NAV_TAKEOFF:
         return mavlink.MAV_MISSION_INVALID_PARAM7
     if item.frame in POSITION_FRAMES and item.command in POSITIONAL_COMMANDS:
-        if not (-900_000_000 <= item.x <= 900_000_000 and -1_800_000_000 <= item.y <= 1_800_000_000):
+        if not -900_000_000 <= item.x <= 900_000_000:  # latitude, deg * 1e7
             return mavlink.MAV_MISSION_INVALID_PARAM5_X
+        if not -1_800_000_000 <= item.y <= 1_800_000_000:  # longitude, deg * 1e7
+            return mavlink.MAV_MISSION_INVALID_PARAM6_Y
+    if item.command == CMD_NAV_WAYPOINT:
+        # Hold time and acceptance radius must be numbers (PX4 rejects NaN there; NaN yaw = keep heading).
+        if not math.isfinite(item.param1):
+            return mavlink.MAV_MISSION_INVALID_PARAM1
+        if not math.isfinite(item.param2):
+            return mavlink.MAV_MISSION_INVALID_PARAM2
     return mavlink.MAV_MISSION_ACCEPTED
 
 
