@@ -10,6 +10,7 @@ The step order, written once (see :mod:`atdm_sitl.autopilot.interfaces`)::
     estimator.complete()                              # the deferred fusion step
     setpoint = commander.step(est)                    # navigator inside
     controller.update_position(est, setpoint, dt)     # position/velocity loops: for the next frame
+    flight_log.record(frame, est, out, setpoint, ...) # the ULog file, when asked for
 
 The reply waits only for what it needs, as in PX4, whose motor outputs come from the rate loop on
 the gyro sample while EKF2, the position controller and the commander/navigator run beside it:
@@ -31,6 +32,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -39,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atdm_sitl.autopilot.commander import Commander
+from atdm_sitl.autopilot.flight_log import FlightLog
 from atdm_sitl.autopilot.ground_link import FlightTelemetry, GroundLink
 from atdm_sitl.autopilot.hil_client import HilClient
 from atdm_sitl.autopilot.interfaces import (
@@ -91,6 +94,7 @@ class AutopilotApp:
         extra_params: Sequence[ParamSpec] = (),
         host: str = "127.0.0.1",
         busy_wait_s: float = 0.0,
+        ulog_path: str | os.PathLike | None = None,
     ) -> None:
         specs: list[ParamSpec] = list(NAVIGATION_PARAMS)
         if estimator_factory is None:
@@ -110,10 +114,13 @@ class AutopilotApp:
         self.controller = controller_factory(vehicle, self.params)
         self.hil = HilClient(instance, host, busy_wait_s=busy_wait_s)
         self.telemetry = FlightTelemetry()
-        self.link = GroundLink(instance, self.commander, self.params, telemetry=lambda: self.telemetry, host=host)
+        # The flight log (ULog) when asked for; the ground link's STATUSTEXTs go into it too.
+        self.flight_log = None if ulog_path is None else FlightLog(ulog_path, self.params, instance=instance)
+        link_commander = self.commander if self.flight_log is None else self.flight_log.tap(self.commander)
+        self.link = GroundLink(instance, link_commander, self.params, telemetry=lambda: self.telemetry, host=host)
         self._last_time_us: int | None = None
         # What step() leaves for after_reply(), and the setpoint of the last commander step.
-        self._pending: tuple[EstimatorOutput, ControlOutput, float | None] | None = None
+        self._pending: tuple[SensorFrame, EstimatorOutput, ControlOutput, float | None] | None = None
         self._setpoint: Setpoint | None = None
         self._was_armed = False
         self._outer_primed = False  # the controller's position loops ran since its last reset
@@ -156,21 +163,23 @@ class AutopilotApp:
             out = self._zeros
         if frame.gps is not None:
             self._last_gps = frame.gps
-        self._pending = (est, out, dt_s if outer_after else None)
+        self._pending = (frame, est, out, dt_s if outer_after else None)
         return out, armed
 
     def after_reply(self) -> None:
         """The last frame's work its reply did not wait for: the estimator's deferred fusion step, the
         commander and the controller's position loops (their setpoints are for the next frame) and
-        the telemetry."""
+        the telemetry and the flight log."""
         if self._pending is None:
             return
-        (est, out, outer_dt_s), self._pending = self._pending, None
+        (frame, est, out, outer_dt_s), self._pending = self._pending, None
         self.estimator.complete()
         self._setpoint = setpoint = self.commander.step(est)
         if outer_dt_s is not None and setpoint is not None:
             self.controller.update_position(est, setpoint, outer_dt_s)
         self.telemetry = FlightTelemetry(gps=self._last_gps, control=out)
+        if self.flight_log is not None:
+            self.flight_log.record(frame, est, out, setpoint, self.commander, self.controller)
 
     def _restart(self, frame: SensorFrame) -> None:
         log.warning("simulator clock went back to %d us: restarting estimator, controller and timers", frame.time_us)
@@ -204,6 +213,8 @@ class AutopilotApp:
         finally:
             self.hil.close()
             self.link.close()
+            if self.flight_log is not None:
+                self.flight_log.close()
         return self.stats()
 
     def stats(self) -> AppStats:

@@ -35,6 +35,7 @@ class EmbeddedAutopilotProcess:
         if self.vehicle_path is not None:
             cmd += ["--vehicle", str(self.vehicle_path)]
         cmd += ["autopilot", "--instance", str(self.instance), "--verbose"]
+        cmd += ["--ulog", str(self.console_log.parent / "flight.ulg")]  # the session's flight log
         if self.busy_wait_s > 0:
             cmd += ["--busy-wait-us", str(round(self.busy_wait_s * 1e6))]
         return cmd

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from atdm_sitl.errors import UsageError
@@ -34,9 +36,20 @@ from atdm_sitl.errors import UsageError
     "faster lockstep when the simulator runs on another core (atdm-sitl run sets it under "
     "--lockstep-cpu spread). 0 = always sleep.",
 )
+@click.option(
+    "--ulog",
+    "ulog_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    metavar="FILE",
+    help="Write the flight log to FILE as a PX4 ULog (pyulog, PlotJuggler, Flight Review): PX4 topics "
+    "on simulation time, every parameter, the STATUSTEXTs sent. Default: no log.",
+)
 @click.option("-v", "--verbose", is_flag=True, help="Log connection events to stderr.")
 @click.pass_obj
-def autopilot(obj, instance: int, duration_s: float | None, busy_wait_us: int, verbose: bool) -> None:
+def autopilot(
+    obj, instance: int, duration_s: float | None, busy_wait_us: int, ulog_path: Path | None, verbose: bool
+) -> None:
     """Fly the simulated vehicle: connect to the simulator like PX4 and serve MAVLink to MAVSDK."""
     import logging
     import signal
@@ -50,9 +63,11 @@ def autopilot(obj, instance: int, duration_s: float | None, busy_wait_us: int, v
     if verbose:
         logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        app = AutopilotApp(obj.vehicle(), instance, busy_wait_s=busy_wait_us * 1e-6)
+        app = AutopilotApp(obj.vehicle(), instance, busy_wait_s=busy_wait_us * 1e-6, ulog_path=ulog_path)
     except UsageError:
         raise
+    except OSError as exc:  # the --ulog file cannot be written
+        raise UsageError(f"--ulog {ulog_path}: {exc.strerror or exc}") from exc
     except AtdmError as exc:  # e.g. the estimation/control packages are missing: say so, no traceback
         raise click.ClickException(str(exc)) from exc
     stop = threading.Event()
