@@ -44,6 +44,8 @@ from atdm_sitl.autopilot.px4_modes import FlightMode
 from atdm_sitl.ulog import LogLevel, ULogWriter
 from atdm_sitl.ulog import px4_messages as pm
 
+log = logging.getLogger(__name__)
+
 #: Logger intervals (us of simulation time), PX4 logged_topics.cpp defaults; sensor_combined has
 #: none there (every sample is logged) and is written for every HIL_SENSOR (250 Hz) here.
 INTERVAL_US = {
@@ -54,7 +56,6 @@ INTERVAL_US = {
     "vehicle_rates_setpoint": 20_000,
     "vehicle_local_position_setpoint": 100_000,
     "vehicle_angular_velocity": 20_000,
-    "sensor_combined": 0,
     "vehicle_air_data": 200_000,
     "vehicle_magnetometer": 200_000,
     "vehicle_gps_position": 100_000,
@@ -241,7 +242,8 @@ class FlightLog:
     # ---- other threads ---------------------------------------------------------------------------
     def message(self, level: LogLevel, text: str) -> None:
         """Queue a log string ('L') dated now (thread-safe; written by the next :meth:`record`)."""
-        self._texts.append((self.now_us, level, text))
+        if not self._closed:
+            self._texts.append((self.now_us, level, text))
 
     def tap(self, commander) -> CommanderTap:
         """The commander to hand to the ground link, so its STATUSTEXTs reach the log."""
@@ -258,9 +260,22 @@ class FlightLog:
         controller,
     ) -> None:
         """One frame: its sensor sample, the estimate, the command sent and the next setpoint. Most
-        frames write sensor_combined only; the periodic topics come due every 5th frame at most."""
+        frames write sensor_combined only; the periodic topics come due every 5th frame at most. A
+        file that cannot be written (disk full) ends the log, not the flight."""
         if self._closed:
             return
+        try:
+            self._record(frame, est, out, setpoint, commander, controller)
+        except OSError as exc:
+            self._closed = True
+            logging.getLogger(RECORD_LOGGER).removeHandler(self._record_tap)
+            log.error("flight log stopped: %s", exc)
+            try:
+                self._writer.close()
+            except OSError:
+                pass
+
+    def _record(self, frame, est, out, setpoint, commander, controller) -> None:
         t_frame = frame.time_us
         last = self._last_frame_us
         if last is not None and t_frame <= last:

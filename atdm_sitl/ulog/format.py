@@ -190,7 +190,7 @@ class MessageFormat:
         """The flattened names a reader shows (``q[0]`` .. ``q[3]``), in data order."""
         out: list[str] = []
         for f in self.fields:
-            if f.value_count > 1:
+            if f.array_length:
                 out.extend(f"{f.name}[{i}]" for i in range(f.array_length))
             else:
                 out.append(f.name)

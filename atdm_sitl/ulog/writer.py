@@ -116,12 +116,15 @@ class ULogWriter:
         self._file.flush()
 
     def close(self) -> None:
+        """Flush and close (a file the writer opened); closed even when the last write fails."""
         if self._closed:
             return
-        self.flush()
-        self._closed = True
-        if self._owned:
-            self._file.close()
+        try:
+            self.flush()
+        finally:
+            self._closed = True
+            if self._owned:
+                self._file.close()
 
     @property
     def closed(self) -> bool:
