@@ -14,9 +14,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.ap_harness import decode_frame
 
 from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot import control, estimation
+from atdm_sitl.autopilot.app import AutopilotApp
 from atdm_sitl.autopilot.flight_log import INTERVAL_US, NAV_STATE, RECORD_LOGGER, FlightLog, solution_status_flags
 from atdm_sitl.autopilot.interfaces import (
     ControlOutput,
@@ -29,6 +31,9 @@ from atdm_sitl.autopilot.interfaces import (
 )
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.autopilot.px4_modes import FlightMode
+from atdm_sitl.plant.plant import Plant
+from atdm_sitl.sensors.gps import GpsConfig
+from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.ulog import LogLevel
 from atdm_sitl.ulog import px4_messages as pm
 
@@ -37,7 +42,8 @@ ULog = pytest.importorskip("pyulog").ULog
 CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
 FRAME_US = 4_000
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
-#: The topics a disarmed vehicle on the ground logs (the attitude and rate setpoints need armed).
+#: The topics of a disarmed vehicle on the ground (the attitude and rate setpoints need it armed,
+#: home_position a converged estimate).
 ALWAYS = {f.name for f in pm.AUTOPILOT_FORMATS} - {
     "vehicle_attitude_setpoint",
     "vehicle_rates_setpoint",
@@ -239,8 +245,6 @@ def test_a_new_simulator_clock_keeps_every_topic_increasing(tmp_path, vehicle):
 
 
 def _sample_run(app, plant, sensors, steps_per_tick: int, seconds: float) -> None:
-    from support.ap_harness import decode_frame
-
     for _ in range(int(round(seconds / (FRAME_US * 1e-6)))):
         frame = decode_frame(sensors.sample(plant.truth()))
         out, armed = app.step(frame)
@@ -253,11 +257,6 @@ def test_the_app_logs_a_take_off_over_the_real_plant(tmp_path, vehicle):
     """AutopilotApp with --ulog, flying the MuJoCo plant through the real sensor models in one
     process: arming and take-off show in vehicle_status, the attitude and rate setpoints appear
     while armed, and the ground link's "Armed" STATUSTEXT is in the log."""
-    from atdm_sitl.autopilot.app import AutopilotApp
-    from atdm_sitl.plant.plant import Plant
-    from atdm_sitl.sensors.gps import GpsConfig
-    from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
-
     path = tmp_path / "app.ulg"
     app = AutopilotApp(vehicle, 62, ulog_path=path)
     try:

@@ -232,7 +232,7 @@ class FlightLog:
         self._armed_time_us = 0
         self._mode = None
         self._mode_time_us = 0
-        self._landed = None
+        self._landed: bool | None = None
         self._home = None
         self._no_motor = [math.nan] * pm.ACTUATOR_MOTORS_CONTROLS
         self._record_tap = _RecordTap(self.message)

@@ -65,10 +65,11 @@ class ULogWriter:
         self._next_msg_id = 0
         self._batches = 0  # the first is the definitions section, where no sync marker belongs
         self.bytes_written = 0
-        if hasattr(target, "write"):
-            self._file, self._owned = target, False
-        else:
+        self._file: BinaryIO
+        if isinstance(target, str | os.PathLike):
             self._file, self._owned = open(target, "wb"), True  # noqa: SIM115 (closed by close())
+        else:
+            self._file, self._owned = target, False
         self._closed = False
         self.flush()  # the definitions are on disk even if nothing is ever logged
 
