@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pyulog import ULog
 from support.ap_harness import decode_frame
 
 from atdm_sitl.autopilot import commander as cm
@@ -36,8 +37,6 @@ from atdm_sitl.sensors.gps import GpsConfig
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.ulog import LogLevel
 from atdm_sitl.ulog import px4_messages as pm
-
-ULog = pytest.importorskip("pyulog").ULog
 
 CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
 FRAME_US = 4_000

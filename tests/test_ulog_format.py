@@ -13,11 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pyulog import ULog
 
 from atdm_sitl.ulog import Field, LogLevel, MessageFormat, ULogWriter
 from atdm_sitl.ulog import format as uf
-
-ULog = pytest.importorskip("pyulog").ULog
 
 EVERY_TYPE = MessageFormat(
     "every_type",
