@@ -3,7 +3,7 @@
 
 Flies the grasp mission (``missions.aerial_grasp.run``, MAVSDK + CAN, in this process) against a
 simulator session that records the plant's truth (``tests/support/grasp_session.py``, its own process), with
-the script's trace (:class:`atdm_sitl.missions.aerial_grasp.TraceSample`: the estimate it received
+the script's trace (:class:`atdm_sitl.missions.grasp_tracker.TraceSample`: the estimate it received
 and the joint angles the drives reported, every tick of its arm loop). Then, at each event (the
 touches, the gripper closed) and averaged over the hover before it, it prints the tip error the
 script had, split into
@@ -52,15 +52,16 @@ def static_offsets(vehicle) -> dict[str, float]:
     """(e): the script's arm mount and IMU assumptions vs the MuJoCo model built from the vehicle file."""
     import mujoco
 
-    from atdm_sitl.frames import nwu_to_ned, quat_wxyz_to_matrix, rot_nwu_flu_to_ned_frd
-    from atdm_sitl.missions.aerial_grasp import ArmGeometry
+    from atdm_sitl.frames import nwu_to_ned, rot_nwu_flu_to_ned_frd
+    from atdm_sitl.missions.aerial_grasp import grasp_arm
     from atdm_sitl.plant.plant import Plant
+    from atdm_sitl.rotations import to_matrix
 
     p = Plant(vehicle, "atdm", fix_uav=True)
     mujoco.mj_forward(p.model, p.data)
     d = p.data
-    geo = ArmGeometry(vehicle)
-    r = rot_nwu_flu_to_ned_frd(quat_wxyz_to_matrix(d.body("uav").xquat))
+    geo = grasp_arm(vehicle)
+    r = rot_nwu_flu_to_ned_frd(to_matrix(d.body("uav").xquat))
     uav = nwu_to_ned(d.body("uav").xpos)
     # Frame 0 of the chain is the parent of link1 (its first MD-H body).
     link1 = p.model.body(vehicle.arm.links[0].name)
@@ -81,27 +82,25 @@ def static_offsets(vehicle) -> dict[str, float]:
 
 def _used(s, use_estimated_tilt: bool) -> np.ndarray:
     """The attitude the script used at that tick (heading only unless use_estimated_tilt)."""
-    from atdm_sitl.missions.aerial_grasp import quat_to_matrix
+    from atdm_sitl.rotations import to_matrix, yaw_matrix
 
-    r_est = quat_to_matrix(*s.quat_wxyz_ned_frd)
+    r_est = to_matrix(s.quat_wxyz_ned_frd)
     if use_estimated_tilt:
         return r_est
-    yaw = math.atan2(r_est[1, 0], r_est[0, 0])
-    c, sn = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+    return yaw_matrix(math.atan2(r_est[1, 0], r_est[0, 0]))
 
 
 def decompose(truth, trace, geo, use_estimated_tilt: bool) -> list[dict]:
     """Per event of the trace: the error terms (m, NED) at that instant and averaged over the 1 s before."""
-    from atdm_sitl.frames import quat_wxyz_to_matrix, rot_nwu_flu_to_ned_frd
-    from atdm_sitl.missions.aerial_grasp import quat_to_matrix
+    from atdm_sitl.frames import rot_nwu_flu_to_ned_frd
+    from atdm_sitl.rotations import to_matrix
 
     t_truth = truth["time_us"]
 
     def terms(s) -> dict:
         i = int(np.argmin(np.abs(t_truth - s.time_us)))
-        r_true = rot_nwu_flu_to_ned_frd(quat_wxyz_to_matrix(truth["uav_quat_wxyz_nwu"][i]))
-        r_est = quat_to_matrix(*s.quat_wxyz_ned_frd)
+        r_true = rot_nwu_flu_to_ned_frd(to_matrix(truth["uav_quat_wxyz_nwu"][i]))
+        r_est = to_matrix(s.quat_wxyz_ned_frd)
         r_used = _used(s, use_estimated_tilt)
         q_true = truth["joint_angles_rad"][i]
         p_true = truth["uav_ned_m"][i]
@@ -173,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
         out = args.replay
         with open(out / "trace.pkl", "rb") as f:
             trace = pickle.load(f)
-        report(np.load(out / "truth.npz"), trace, ag.ArmGeometry(vehicle), args)
+        report(np.load(out / "truth.npz"), trace, ag.grasp_arm(vehicle), args)
         return 0
     out = args.out or Path(tempfile.mkdtemp(prefix="grasp_decomp_"))
     proc = subprocess.Popen(
@@ -223,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"mission: {outcome}  ({wall:.0f} s wall, session in {out})")
     if result is not None:
         print("result:", result)
-    report(truth, trace, ag.ArmGeometry(vehicle), args)
+    report(truth, trace, ag.grasp_arm(vehicle), args)
     return 0
 
 

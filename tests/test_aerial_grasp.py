@@ -22,18 +22,15 @@ import pytest
 from click.testing import CliRunner
 
 from atdm_sitl.cli import main as cli
-from atdm_sitl.frames import (
-    matrix_from_euler_zyx,
-    nwu_to_ned,
-    quat_wxyz_to_matrix,
-    rot_nwu_flu_to_ned_frd,
-)
+from atdm_sitl.frames import nwu_to_ned, rot_nwu_flu_to_ned_frd
 from atdm_sitl.missions import aerial_grasp as ag
 from atdm_sitl.missions.common import url_for_instance
 from atdm_sitl.plant.mjcf import SceneOptions
 from atdm_sitl.plant.plant import Plant
+from atdm_sitl.rotations import matrix_from_euler_zyx, to_matrix
 from atdm_sitl.scenarios.scenario import ScenarioError, load_scenario, parse_scenario
 
+TUNING = ag.GraspTuning()
 GOOD = {
     "objects": [
         {"name": "box", "half_size_m": [0.015, 0.04, 0.04], "position_ned_m": [5.0, 0.0, -1.04], "mass_kg": 0.1}
@@ -105,7 +102,7 @@ def test_run_refuses_a_bad_scenario_with_exit_code_2(tmp_path):
 
 def test_arm_geometry_matches_the_mujoco_end_effector(vehicle):
     plant = Plant(vehicle, "atdm", fix_uav=True)
-    geo = ag.ArmGeometry(vehicle)
+    geo = ag.grasp_arm(vehicle)
     rng = np.random.default_rng(3)
     lo, hi = np.array(vehicle.arm.joints.lower_rad), np.array(vehicle.arm.joints.upper_rad)
     d = plant.data
@@ -117,7 +114,7 @@ def test_arm_geometry_matches_the_mujoco_end_effector(vehicle):
         plant.model.body_quat[uav.id] /= np.linalg.norm(plant.model.body_quat[uav.id])
         plant.set_arm_angles(th)
         mujoco.mj_forward(plant.model, d)
-        r_ned_frd = rot_nwu_flu_to_ned_frd(quat_wxyz_to_matrix(d.body("uav").xquat))
+        r_ned_frd = rot_nwu_flu_to_ned_frd(to_matrix(d.body("uav").xquat))
         model_tip = geo.tip_ned(th, nwu_to_ned(d.body("uav").xpos), r_ned_frd)
         assert model_tip == pytest.approx(nwu_to_ned(d.site("end_effector").xpos), abs=1e-6)
         # The put-down's level check: the hand's axis (palm to tips) against the body's down axis.
@@ -125,26 +122,26 @@ def test_arm_geometry_matches_the_mujoco_end_effector(vehicle):
         down = -d.body("uav").xmat.reshape(3, 3)[:, 2]
         tilt = math.acos(float(axis @ down) / float(np.linalg.norm(axis)))
         assert geo.hand_tilt_rad(th) == pytest.approx(tilt, abs=1e-6)
-    assert geo.hand_tilt_rad(ag.NOMINAL_ANGLES_RAD) == pytest.approx(0.0, abs=1e-6)  # the nominal hand: vertical
+    assert geo.hand_tilt_rad(TUNING.nominal_rad) == pytest.approx(0.0, abs=1e-6)  # the nominal hand: vertical
 
 
 def test_ik_compensates_the_hover_wander_within_the_limits(vehicle):
     """In the arm's plane (forward/down, where the fingers close) the tips are put on target to the
     millimetre; sideways (only the wrist's bending direction moves them, weakly) the error shrinks."""
-    geo = ag.ArmGeometry(vehicle)
+    geo = ag.grasp_arm(vehicle)
     rng = np.random.default_rng(5)
     vehicle_ned = np.array([1.0, 2.0, -2.0])
-    home_tip = geo.tip_ned(ag.NOMINAL_ANGLES_RAD, vehicle_ned, np.eye(3))
+    home_tip = geo.tip_ned(TUNING.nominal_rad, vehicle_ned, np.eye(3))
     for _ in range(20):
         pitch, yaw = rng.normal(0, math.radians(3), 2)  # in-plane: pitch, and yaw (the plane turns with it)
         r = matrix_from_euler_zyx(0.0, pitch, yaw)
         fwd = r @ np.array([1.0, 0.0, 0.0])
         target = (
-            geo.tip_ned(ag.NOMINAL_ANGLES_RAD, vehicle_ned, r)
+            geo.tip_ned(TUNING.nominal_rad, vehicle_ned, r)
             + rng.uniform(-0.05, 0.05) * fwd
             + np.array([0, 0, rng.uniform(-0.05, 0.05)])
         )
-        th, residual = geo.solve(target, vehicle_ned, r, ag.NOMINAL_ANGLES_RAD, iterations=60)
+        th, residual = geo.solve(target, vehicle_ned, r, TUNING.nominal_rad, iterations=60)
         assert np.all(th >= geo.lower - 1e-12) and np.all(th <= geo.upper + 1e-12)
         assert residual < 2e-3
         assert float(np.linalg.norm(geo.tip_ned(th, vehicle_ned, r) - target)) == pytest.approx(residual, abs=1e-9)
@@ -152,12 +149,12 @@ def test_ik_compensates_the_hover_wander_within_the_limits(vehicle):
         # bending direction stays within the script's narrower limit (the hover does the rest)
         r = matrix_from_euler_zyx(rng.normal(0, math.radians(2)), 0.0, 0.0)
         target = home_tip + np.array([0.0, rng.uniform(-0.03, 0.03), 0.0])
-        before = float(np.linalg.norm(geo.tip_ned(ag.NOMINAL_ANGLES_RAD, vehicle_ned, r) - target))
-        th, residual = geo.solve(target, vehicle_ned, r, ag.NOMINAL_ANGLES_RAD, iterations=60)
+        before = float(np.linalg.norm(geo.tip_ned(TUNING.nominal_rad, vehicle_ned, r) - target))
+        th, residual = geo.solve(target, vehicle_ned, r, TUNING.nominal_rad, iterations=60)
         assert residual < 0.8 * before + 1e-3
-        assert abs(th[1]) <= ag.WRIST_DIRECTION_LIMIT_RAD + 1e-12
+        assert abs(th[1]) <= TUNING.wrist_direction_limit_rad + 1e-12
     # Out of reach (2 m below): the angles stay within the limits and the residual says so.
-    th, residual = geo.solve(home_tip + np.array([0, 0, 2.0]), vehicle_ned, np.eye(3), ag.NOMINAL_ANGLES_RAD)
+    th, residual = geo.solve(home_tip + np.array([0, 0, 2.0]), vehicle_ned, np.eye(3), TUNING.nominal_rad)
     assert residual > 1.0 and np.all(th >= geo.lower - 1e-12) and np.all(th <= geo.upper + 1e-12)
 
 
@@ -236,13 +233,13 @@ def test_aerial_grasp_carries_the_box_to_the_place_pedestal(tmp_path, seed):
     away = (np.linalg.norm((box - start)[:, :2], axis=1) > 1.0) & (np.linalg.norm((box - place)[:, :2], axis=1) > 1.0)
     assert away.sum() > 10, "the box never left the pick pedestal"
     assert float(np.min(-box[away, 2])) > 0.3
-    assert float(np.max(start[2] - box[:, 2])) > ag.LIFT_HEIGHT_M * 0.8  # raised off the pick pedestal
+    assert float(np.max(start[2] - box[:, 2])) > TUNING.lift_height_m * 0.8  # raised off the pick pedestal
     # Placed: on the place pedestal, within the tolerance, upright.
     assert float(np.linalg.norm((box[-1] - place)[:2])) < scenario.place_tolerance_m, box[-1]
     assert box[-1][2] == pytest.approx(place[2], abs=0.01)
-    up = quat_wxyz_to_matrix(truth["object_quat_wxyz_nwu"][-1])[:, 2]
+    up = to_matrix(truth["object_quat_wxyz_nwu"][-1])[:, 2]
     assert up[2] > 0.95
     # Landed near home (true position; the script's own figure too) and on its gear.
     assert float(np.linalg.norm(uav[-1][:2])) < 1.0
     assert result.landed_distance_from_home_m < 1.0
-    assert abs(result.grip_opening - result.expected_grip_opening) < ag.HOLD_TOLERANCE
+    assert abs(result.grip_opening - result.expected_grip_opening) < TUNING.hold_tolerance

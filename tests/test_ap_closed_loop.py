@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 from support.ap_harness import ClosedLoop
 
-from atdm_sitl.autopilot.estimation import quaternion as quat
+from atdm_sitl import rotations as quat
 from atdm_sitl.autopilot.interfaces import EstimatorOutput, Setpoint
 from atdm_sitl.sensors.gps import GpsConfig
 from atdm_sitl.sensors.suite import SensorsConfig

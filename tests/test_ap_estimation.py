@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from support.ap_harness import ClosedLoop, decode_frame
 
+from atdm_sitl import rotations as quat
 from atdm_sitl.autopilot import estimation
-from atdm_sitl.autopilot.estimation import quaternion as quat
 from atdm_sitl.autopilot.estimation.estimator import magnetic_declination_rad
 from atdm_sitl.autopilot.interfaces import SensorFrame
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
@@ -237,7 +237,7 @@ def test_compiled_covariance_prediction_is_the_dense_product():
     """The compiled prediction (sparse over Phi's non-zero pattern) equals Phi P Phi^T + Q done
     densely, for a random attitude, delta velocity and delta angle: a Phi entry outside the pattern
     would be missed and show here."""
-    from atdm_sitl.autopilot.estimation.ekf import ErrorStateKalmanFilter, ProcessNoise, quat_to_rows
+    from atdm_sitl.autopilot.estimation.ekf import ErrorStateKalmanFilter, ProcessNoise, _quat_rows_scalar
 
     rng = np.random.default_rng(3)
     ekf = ErrorStateKalmanFilter(9.81)
@@ -257,7 +257,7 @@ def test_compiled_covariance_prediction_is_the_dense_product():
     expected = phi @ p0 @ phi.T + np.diag(ekf._q_diag)
     np.testing.assert_allclose(ekf.covariance, 0.5 * (expected + expected.T), rtol=1e-12, atol=1e-12)
     assert np.array_equal(ekf.covariance, ekf.covariance.T)
-    assert quat_to_rows(ekf.quat) == ekf.rot
+    assert _quat_rows_scalar(ekf.quat) == ekf.rot
 
 
 def test_compiled_fusions_are_the_kalman_update():

@@ -25,12 +25,12 @@ import pytest
 from support.ap_harness import ClosedLoop
 
 from atdm_sitl.autopilot.interfaces import Setpoint
-from atdm_sitl.frames import quat_wxyz_to_matrix
+from atdm_sitl.rotations import to_matrix
 from atdm_sitl.scenarios.scenario import load_scenario
 from atdm_sitl.sensors.gps import GpsConfig
 from atdm_sitl.sensors.suite import SensorsConfig
 
-#: The aerial grasp's nominal reach (missions/aerial_grasp.py NOMINAL_ANGLES_RAD): elbow 0.5 rad,
+#: The aerial grasp's nominal reach (missions/grasp_tuning.py nominal_angles_rad): elbow 0.5 rad,
 #: wrist bent -0.5 rad; the tips 0.33 m ahead of and 0.84 m below the vehicle.
 REACH_RAD = np.array([0.5, 0.0, -0.5, 0.0])
 HOVER_M = 3.0
@@ -40,8 +40,8 @@ ARM_AT_S = 10.0
 
 def _tilt_error_deg(est_q: np.ndarray, truth_q: np.ndarray) -> np.ndarray:
     """Angle between the estimated and the true body z axes (the tilt part of the attitude error)."""
-    ze = np.array([quat_wxyz_to_matrix(q)[:, 2] for q in est_q])
-    zt = np.array([quat_wxyz_to_matrix(q)[:, 2] for q in truth_q])
+    ze = np.array([to_matrix(q)[:, 2] for q in est_q])
+    zt = np.array([to_matrix(q)[:, 2] for q in truth_q])
     return np.degrees(np.arccos(np.clip(np.sum(ze * zt, axis=1), -1.0, 1.0)))
 
 

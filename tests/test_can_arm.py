@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from atdm_sitl.arm.transmission import Transmission
 from atdm_sitl.can.arm import MAX_STEP_R, ArmBlockedError, ArmController
 from atdm_sitl.can.bus_layout import BusLayout, load_report, max_innfos_per_bus
 from atdm_sitl.can.drivers.innfos import InnfosDriver
 from atdm_sitl.can.rig import ActuatorRig
 from atdm_sitl.can.simbus import SimCanBus
-from atdm_sitl.can.transmission import Transmission
 from atdm_sitl.errors import LimitError
 
 

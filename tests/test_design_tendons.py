@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from atdm_sitl.arm.transmission import cable_stiffness_n_m
 from atdm_sitl.design import tendons as td
 
 # Hand-computed from atdm.toml: EA = 1.4e4 N, L_free = 0.25 m (elbow), 0.60 m (wrist, roll).
@@ -23,9 +24,9 @@ def _joint(analysis: td.TransmissionAnalysis, name: str) -> td.JointComparison:
 
 
 def test_cable_stiffness_is_axial_rigidity_over_free_length(vehicle):
-    assert td.cable_stiffness_n_m(vehicle, "elbow") == pytest.approx(K_ELBOW_CABLE)
-    assert td.cable_stiffness_n_m(vehicle, "wrist") == pytest.approx(K_WRIST_CABLE)
-    assert td.cable_stiffness_n_m(vehicle, "roll") == pytest.approx(K_WRIST_CABLE)
+    assert cable_stiffness_n_m(vehicle, "elbow") == pytest.approx(K_ELBOW_CABLE)
+    assert cable_stiffness_n_m(vehicle, "wrist") == pytest.approx(K_WRIST_CABLE)
+    assert cable_stiffness_n_m(vehicle, "roll") == pytest.approx(K_WRIST_CABLE)
 
 
 def test_elbow_stiffness_hand_values(vehicle):

@@ -81,10 +81,10 @@ def test_capstan_motion_is_the_plants_tendon_geometry_and_its_derivatives(vehicl
     th_d, th_dd = rng.normal(size=(20, 4)), rng.normal(size=(20, 4))
     psi, psi_d, psi_dd = dist.capstan_motion(vehicle.tendons, th, th_d, th_dd)
     for k in range(20):
-        assert np.allclose(psi[k], plant.transmission.capstan_angles_for(th[k]), rtol=1e-12, atol=1e-12)
+        assert np.allclose(psi[k], plant.transmission.geometry.capstan_angles(th[k]), rtol=1e-12, atol=1e-12)
     # along a path th(t) = th + th_d t + th_dd t^2 / 2: finite differences of the plant's map
     h = 1e-5
-    f = lambda t: np.array([plant.transmission.capstan_angles_for(x) for x in th + th_d * t + th_dd * t**2 / 2])
+    f = lambda t: np.array([plant.transmission.geometry.capstan_angles(x) for x in th + th_d * t + th_dd * t**2 / 2])
     assert np.abs((f(h) - f(-h)) / (2 * h) - psi_d).max() < 1e-5
     assert np.abs((f(h) - 2 * f(0) + f(-h)) / h**2 - psi_dd).max() < 1e-2
     assert np.allclose(shaft_targets(plant, th), [plant.shaft_targets_for(x) for x in th], atol=1e-12)

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from atdm_sitl.plant import kinematics as kin
+from atdm_sitl.arm import kinematics as kin
 from atdm_sitl.vehicle.config import ArmConfig
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from atdm_sitl.arm import kinematics
 from atdm_sitl.cli import main
-from atdm_sitl.plant import kinematics
 from atdm_sitl.plant.mjcf import SceneOptions, build_mjcf
 from atdm_sitl.plant.plant import Plant
 

@@ -10,13 +10,13 @@ import math
 import numpy as np
 import pytest
 
+from atdm_sitl.plant.cables import CABLE_NAMES
 from atdm_sitl.plant.drives import ServoDrive, ServoGains
 from atdm_sitl.plant.mjcf import SceneOptions
 from atdm_sitl.plant.mujoco_c import entry_points
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.plant.rotors import RotorModel
 from atdm_sitl.plant.step_kernel import INTEGRAL, servo_torques_n_m
-from atdm_sitl.plant.tendons import CABLE_NAMES
 
 
 def _recursion_thrusts(cfg, omega: list[float], target: list[float], dt: float, n: int) -> list[list[float]]:

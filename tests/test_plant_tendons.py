@@ -15,9 +15,10 @@ import mujoco
 import numpy as np
 import pytest
 
+from atdm_sitl.arm.transmission import cable_stiffness_n_m
 from atdm_sitl.design import tendons as td
+from atdm_sitl.plant.cables import CABLE_NAMES, Cables
 from atdm_sitl.plant.plant import Plant
-from atdm_sitl.plant.tendons import CABLE_NAMES, TendonTransmission
 
 #: Physical angle per independent angle (elbow 2 th1, bend 2 th3, roll th4); th2 is not loaded here.
 SCALE = (2.0, 1.0, 2.0, 1.0)
@@ -49,7 +50,7 @@ def _deflection(plant: Plant, th: np.ndarray, torques: np.ndarray) -> np.ndarray
     acc = []
     for _ in range(100):
         plant.step_with_joint_torques(torques, 1)
-        acc.append(plant.arm_state().angles_rad - plant.transmission.joint_angles_for(plant.shaft_state()[0]))
+        acc.append(plant.arm_state().angles_rad - plant.transmission.geometry.joint_angles(plant.shaft_state()[0]))
     assert not any(plant.tendon_state().broken)
     return np.mean(acc, axis=0)
 
@@ -70,7 +71,7 @@ def _measured_stiffness(plant: Plant, th: np.ndarray, k: int, q_n_m: float, base
 def test_elbow_stiffness_in_simulation_matches_the_design_formula(plant, vehicle, th1):
     th = np.array([th1, 0.0, 0.3, 0.0])
     k_sim = _measured_stiffness(plant, th, 0, 4.0)
-    k_design = td.elbow_stiffness_n_m_rad(2 * th1, vehicle.tendons.elbow, td.cable_stiffness_n_m(vehicle, "elbow"))
+    k_design = td.elbow_stiffness_n_m_rad(2 * th1, vehicle.tendons.elbow, cable_stiffness_n_m(vehicle, "elbow"))
     assert k_sim == pytest.approx(k_design, rel=0.03)
 
 
@@ -80,14 +81,14 @@ def test_elbow_stiffness_in_simulation_matches_the_design_formula(plant, vehicle
 def test_wrist_bending_stiffness_in_simulation_matches_the_design_formula(plant, vehicle, th1, th2, th3):
     """Across bend and direction (and elbow angles: the figure-8 pulley makes it independent of th1)."""
     k_sim = _measured_stiffness(plant, np.array([th1, th2, th3, 0.0]), 2, 1.0)
-    k_design = td.wrist_stiffness_n_m_rad(2 * th3, vehicle.tendons.wrist, td.cable_stiffness_n_m(vehicle, "wrist"))
+    k_design = td.wrist_stiffness_n_m_rad(2 * th3, vehicle.tendons.wrist, cable_stiffness_n_m(vehicle, "wrist"))
     assert k_sim == pytest.approx(k_design, rel=0.03)
 
 
 @pytest.mark.parametrize("th4", [-3.0, 0.0, 2.0])
 def test_roll_stiffness_in_simulation_matches_the_design_formula(plant, vehicle, th4):
     k_sim = _measured_stiffness(plant, np.array([0.2, 0.2, 0.3, th4]), 3, 1.0)
-    k_design = td.roll_stiffness_n_m_rad(vehicle.tendons.roll, td.cable_stiffness_n_m(vehicle, "roll"))
+    k_design = td.roll_stiffness_n_m_rad(vehicle.tendons.roll, cable_stiffness_n_m(vehicle, "roll"))
     assert k_sim == pytest.approx(k_design, rel=0.03)
 
 
@@ -127,7 +128,7 @@ def test_elbow_torque_limit_is_the_cable_limited_design_value(plant, vehicle, th
     lim = next(j for j in td.analyse(vehicle).joints if j.tat.joint == "elbow").tat.torque_limits[0]
     assert lim.limited_by == "cable" and lim.delta_tension_n == pytest.approx(cable.working_load_n)
     tau = td.elbow_torque_n_m(2 * th1, lim.delta_tension_n, vehicle.tendons.elbow)
-    k = td.elbow_stiffness_n_m_rad(2 * th1, vehicle.tendons.elbow, td.cable_stiffness_n_m(vehicle, "elbow"))
+    k = td.elbow_stiffness_n_m_rad(2 * th1, vehicle.tendons.elbow, cable_stiffness_n_m(vehicle, "elbow"))
     _holds_and_gives(plant, np.array([th1, 0.3, 0.4, 0.0]), 0, sign * 2 * tau, k)
 
 
@@ -143,14 +144,14 @@ def test_wrist_bending_torque_limit(plant, vehicle, phi, th3):
     tau = w.windings * w.offset_m * math.cos(th3) * t_max / max(abs(math.cos(phi)), abs(math.sin(phi)))
     if phi == 0.0:
         assert tau == pytest.approx(td.wrist_torque_n_m(phi, 2 * th3, t_max, t_max, w))
-    k = td.wrist_stiffness_n_m_rad(2 * th3, w, td.cable_stiffness_n_m(vehicle, "wrist"))
+    k = td.wrist_stiffness_n_m_rad(2 * th3, w, cable_stiffness_n_m(vehicle, "wrist"))
     _holds_and_gives(plant, np.array([0.2, phi, th3, 0.0]), 2, 2 * tau * math.copysign(1.0, th3), k)
 
 
 def test_roll_torque_limit_is_the_cable_limited_design_value(plant, vehicle):
     lim = next(j for j in td.analyse(vehicle).joints if j.tat.joint == "roll").tat.torque_limits[0]
     assert lim.limited_by == "cable"
-    k = td.roll_stiffness_n_m_rad(vehicle.tendons.roll, td.cable_stiffness_n_m(vehicle, "roll"))
+    k = td.roll_stiffness_n_m_rad(vehicle.tendons.roll, cable_stiffness_n_m(vehicle, "roll"))
     _holds_and_gives(plant, np.array([0.2, 0.2, 0.3, 1.0]), 3, lim.torque_min_n_m, k)
 
 
@@ -183,7 +184,7 @@ def test_a_cable_cannot_push_and_a_slack_cable_adds_no_stiffness(plant, vehicle)
     tensions = plant.tendon_state().tensions_n
     assert tensions[CABLE_NAMES.index("elbow+")] == 0.0
     assert tensions[CABLE_NAMES.index("elbow-")] > vehicle.cable.pretension_n
-    k_cable = td.cable_stiffness_n_m(vehicle, "elbow")
+    k_cable = cable_stiffness_n_m(vehicle, "elbow")
     _, k_minus = td.elbow_tendon_stiffnesses_n_m(2 * th1, e, k_cable)
     arm = 2 * td.elbow_moment_arm_m(2 * th1, e)  # d(path)/d(th1) = N_e d_e cos(th1)
     k_one_cable = k_minus * arm**2 / 4
@@ -194,9 +195,9 @@ def test_a_cable_cannot_push_and_a_slack_cable_adds_no_stiffness(plant, vehicle)
 
 
 def test_transmission_tensions_are_one_sided(vehicle):
-    tr = TendonTransmission(vehicle)
+    tr = Cables(vehicle)
     th = [0.0, 0.2, 0.3, 0.5]
-    psi = tr.capstan_angles_for(np.array(th)).tolist()
+    psi = tr.geometry.capstan_angles(np.array(th)).tolist()
     # turn the roll capstan so far that the '-' cable would be in compression
     over = 1.5 * vehicle.cable.pretension_n / tr.k_roll_n_m / tr.rc_r
     f = tr.forces(th, [0.0] * 4, [psi[0], psi[1], psi[2], psi[3] + over], [0.0] * 4)
@@ -239,7 +240,7 @@ def test_elbow_motion_leaves_wrist_and_roll_tendon_lengths_unchanged(plant, vehi
         th = rng.uniform(vehicle.arm.joints.lower_rad, vehicle.arm.joints.upper_rad)
         moved = th.copy()
         moved[0] = rng.uniform(-math.pi / 4, math.pi / 4)
-        assert np.array_equal(tr.path_changes_m(th)[1:], tr.path_changes_m(moved)[1:])
+        assert np.array_equal(tr.geometry.path_changes_m(th)[1:], tr.geometry.path_changes_m(moved)[1:])
     # In simulation: swing the elbow by 0.7 rad (the wrist and roll capstans keep their targets).
     th = np.array([0.0, 0.3, 0.4, 1.0])
     plant.reset(th)
@@ -259,18 +260,3 @@ def test_elbow_motion_leaves_wrist_and_roll_tendon_lengths_unchanged(plant, vehi
     # i.e. tens of newtons; what is left is the hand's weight acting on a tilted forearm (< 1 N).
     assert np.abs(after.tensions_n[2:] - before.tensions_n[2:]).max() < 1.0
     assert np.abs(plant.arm_state().angles_rad[1:] - wrist_before).max() < 1e-3
-
-
-def test_capstan_ratios_are_the_simulated_transmission(vehicle):
-    from atdm_sitl.plant.tendons import capstan_ratios
-
-    k_e, k_w, k_r = capstan_ratios(vehicle.tendons)
-    th = np.array([0.3, -0.4, 0.5, 1.2])
-    psi = TendonTransmission(vehicle).capstan_angles_for(th)
-    expected = [
-        k_e * math.sin(th[0]),
-        k_w * math.cos(th[1]) * math.sin(th[2]),
-        k_w * math.sin(th[1]) * math.sin(th[2]),
-        k_r * th[3],
-    ]
-    assert np.allclose(psi, expected, rtol=1e-12, atol=0)

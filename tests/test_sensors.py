@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from atdm_sitl.frames import matrix_from_euler_zyx, matrix_to_quat_wxyz
 from atdm_sitl.plant.state import VehicleTruth
+from atdm_sitl.rotations import from_matrix, matrix_from_euler_zyx
 from atdm_sitl.sensors.baro import isa_pressure_altitude_m, isa_pressure_hpa, isa_temperature_degc
 from atdm_sitl.sensors.geodetic import GeodeticFrame
 from atdm_sitl.sensors.imu import ImuConfig
@@ -27,7 +27,7 @@ def truth_at(
         np.array(position, float),
         np.array(velocity, float),
         np.zeros(3),
-        matrix_to_quat_wxyz(rot),
+        from_matrix(rot),
         np.array(rates, float),
         specific_force,
         True,

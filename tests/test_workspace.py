@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from atdm_sitl.arm import kinematics as kin
 from atdm_sitl.design import workspace as ws
 from atdm_sitl.errors import UsageError
-from atdm_sitl.plant import kinematics as kin
 
 
 def test_batched_positions_match_md_h_forward_kinematics(vehicle):

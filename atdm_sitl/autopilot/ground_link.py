@@ -43,8 +43,8 @@ from atdm_sitl.autopilot.navigator import ManualInput
 from atdm_sitl.autopilot.params import ParamStore, decode_wire_value
 from atdm_sitl.autopilot.px4_modes import FlightMode, heartbeat_base_mode
 from atdm_sitl.errors import LinkError
-from atdm_sitl.frames import euler_zyx_from_matrix, quat_wxyz_to_matrix
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
+from atdm_sitl.rotations import euler_zyx_from_matrix, to_matrix
 
 log = logging.getLogger(__name__)
 
@@ -592,7 +592,7 @@ class GroundLink:
                 return mavlink.MAVLink_attitude_quaternion_message(
                     time_boot_ms, *q, float(w[0]), float(w[1]), float(w[2]), [0.0] * 4
                 )
-            roll, pitch, yaw = euler_zyx_from_matrix(quat_wxyz_to_matrix(est.quat_ned_frd))
+            roll, pitch, yaw = euler_zyx_from_matrix(to_matrix(est.quat_ned_frd))
             return mavlink.MAVLink_attitude_message(
                 time_boot_ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2])
             )

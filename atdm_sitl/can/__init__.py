@@ -8,8 +8,8 @@ Layers (one module per concept, the lower never imports the upper):
 - :mod:`.devices` — ``QddNe30`` and ``Xm430`` with a plant-independent ``step()``; :mod:`.nodes`
   put them on a bus.
 - :mod:`.socketcand`, :mod:`.pty_bus`, :mod:`.isotp_gateway` — ways in from outside the process.
-- :mod:`.drivers` (host side, would run against hardware), :mod:`.transmission` (joint <-> capstan
-  mapping, shared with the plant), :mod:`.arm` (joint-space controller API).
+- :mod:`.drivers` (host side, would run against hardware), :mod:`.arm` (joint-space controller API,
+  on the joint <-> capstan mapping of :mod:`atdm_sitl.arm.transmission`).
 - :mod:`.bus_layout` — buses and devices from the vehicle file, and the bus-load report.
 - :mod:`.rig` — every bus and device of the vehicle, the step order written once;
   :mod:`.plant_drive` — ``CanArmDrive``, the MuJoCo plant's arm drive backed by the rig;

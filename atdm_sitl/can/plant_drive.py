@@ -13,7 +13,7 @@ the joint shafts 2 th1, th2, 2 th3, th4 in the serial variant), and the drive, i
 4. moves the gripper: the gripper XM430 turns a virtual capstan (rotor through 353.5:1 plus the
    fingers, seen at an 11 mm capstan — our model, the plant's fingers are a MuJoCo position
    actuator), and the plant's finger actuator is commanded to that capstan's opening
-   (``phi / k_gripper``, :class:`atdm_sitl.can.transmission.Transmission`). The servo's shaft
+   (``phi / k_gripper``, :class:`atdm_sitl.arm.transmission.Transmission`). The servo's shaft
    reading is the fingers' actual opening (``k_gripper * opening``: servo and fingers are one cable
    drive), so an object between the fingers is felt: the servo reads the opening the object leaves
    and stalls there (what a host checks a grasp by); the squeeze itself comes from the finger
@@ -21,7 +21,7 @@ the joint shafts 2 th1, th2, 2 th3, th4 in the serial variant), and the drive, i
    opening it had driven, and a host could not tell a held object from an empty hand.
 
 Device zero: the INNFOS counter spans +-22.2 rad of capstan, the elbow needs 26.2 rad; the elbow
-drive's zero is shifted by ``Transmission.zero_offset_rad`` (see :mod:`.transmission`). The drive
+drive's zero is shifted by ``Transmission.zero_offset_rad`` (see :mod:`atdm_sitl.arm.transmission`). The drive
 hands each device ``shaft - zero_offset``; the plant's capstans keep their own zero.
 
 Time: the rig's clock is the drive's; each call advances it by the step's ``dt_s`` (the plant's
@@ -42,9 +42,9 @@ from dataclasses import replace
 
 import numpy as np
 
+from atdm_sitl.arm.transmission import GRIPPER_CAPSTAN_RADIUS_M, ROLES, Transmission
 from atdm_sitl.can.devices.qdd_ne30 import QddParams
 from atdm_sitl.can.rig import ActuatorRig
-from atdm_sitl.can.transmission import ROLES, Transmission
 from atdm_sitl.errors import UsageError
 
 #: Our choice: viscous loss of the gripper's cable and finger slides seen at its capstan (N m s/rad),
@@ -99,8 +99,10 @@ class CanArmDrive:
         self._finger_dof = model.joint("finger_left").dofadr[0]
         self._finger_travel_m = vehicle.gripper.finger_travel_m / 2  # per finger (the plant's convention)
         finger_mass = vehicle.gripper.finger_mass_kg
-        r_g = 0.011  # the gripper capstan radius of Transmission (GRIPPER_CAPSTAN_RADIUS_M)
-        self._grip_inertia = vehicle.xm430.rotor_inertia_kg_m2 * vehicle.xm430.gear_ratio**2 + 2 * finger_mass * r_g**2
+        self._grip_inertia = (
+            vehicle.xm430.rotor_inertia_kg_m2 * vehicle.xm430.gear_ratio**2
+            + 2 * finger_mass * GRIPPER_CAPSTAN_RADIUS_M**2
+        )
         self._grip_phi = self.tr.k_gripper * self.finger_opening()
         self._grip_phi_dot = 0.0
         self.requested_shaft_targets_rad: np.ndarray | None = None

@@ -30,7 +30,7 @@ def fk(obj, angles: tuple[str, str, str, str], as_json: bool) -> None:
     """
     import numpy as np
 
-    from atdm_sitl.plant.kinematics import forward
+    from atdm_sitl.arm.kinematics import forward
 
     vehicle = obj.vehicle()
     th = parse_joint_angles(angles, vehicle.arm.joints)

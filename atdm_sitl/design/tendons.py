@@ -6,7 +6,7 @@ Two kinds of functions live here:
   the joint angles (:func:`elbow_tendon_lengths_m`, :func:`elbow_moment_arm_m`,
   :func:`elbow_tendon_stiffnesses_n_m`, :func:`wrist_tendon_length_changes_m`,
   :func:`wrist_tendon_jacobian_m`, :func:`roll_tendon_length_change_m`). The path-change formulas
-  are those of :mod:`atdm_sitl.plant.tendon_geometry` (the geometry the plant simulates), called with
+  are those of :mod:`atdm_sitl.arm.tendon_geometry` (the geometry the plant simulates), called with
   the design's angles. Lengths already contain the N windings, so a length change is what the cable
   between the base capstan and the joint sees.
 * **Analytics** for ``atdm-sitl design tendons``: per joint (elbow, 2-DOF wrist, roll) the
@@ -19,7 +19,8 @@ Conventions and the choices the reference leaves open (each one used once, here)
   the wrist bends by ``theta = 2 th3`` in the direction ``phi = th2`` (reference §9); the roll angle is
   ``th4``. :func:`elbow_angle_rad` and :func:`wrist_bend` map the four independent angles.
 * Cable stiffness. ``k_cable = EA / L_free`` per tendon, with EA = ``cable.axial_rigidity_n`` and
-  L_free = ``tendons.<joint>.free_length_m`` (the run from the base capstan to the joint). A tendon of
+  L_free = ``tendons.<joint>.free_length_m`` (the run from the base capstan to the joint):
+  :func:`atdm_sitl.arm.transmission.cable_stiffness_n_m`, the one the plant simulates too. A tendon of
   N windings then acts on the joint side as a spring N^2 k_cable (§5): N strands share the load and a
   joint-side displacement x stretches the cable by N x.
 * Maximum tension. ``T_max`` is ``cable.working_load_n`` (the limit the drivers enforce; the breaking
@@ -51,7 +52,8 @@ from typing import Literal
 
 import numpy as np
 
-from atdm_sitl.plant import tendon_geometry as geo
+from atdm_sitl.arm import tendon_geometry as geo
+from atdm_sitl.arm.transmission import cable_stiffness_n_m
 from atdm_sitl.vehicle.config import (
     ElbowTendonConfig,
     RollTendonConfig,
@@ -79,7 +81,7 @@ def wrist_bend(th2: ArrayLike, th3: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
 
 
 # --------------------------------------------------------------------------------------------------
-# Tendon geometry in the design's physical angles (formulas: atdm_sitl.plant.tendon_geometry)
+# Tendon geometry in the design's physical angles (formulas: atdm_sitl.arm.tendon_geometry)
 # --------------------------------------------------------------------------------------------------
 
 
@@ -94,7 +96,7 @@ def elbow_tendon_lengths_m(theta_rad: ArrayLike, tendon: ElbowTendonConfig) -> t
 
     ``L_ago = N_e (2R - d_e sin(theta/2))``, ``L_ant = N_e (2R + d_e sin(theta/2))`` (reference §5): a
     positive elbow angle shortens the agonist by the path change N_e d_e sin(theta/2)
-    (:func:`~atdm_sitl.plant.tendon_geometry.elbow_path_change_m` at th1 = theta/2). The changes
+    (:func:`~atdm_sitl.arm.tendon_geometry.elbow_path_change_m` at th1 = theta/2). The changes
     cancel, so one capstan drives both.
     """
     dl = geo.elbow_path_change_m(geo.elbow_factor_m(tendon), _half(theta_rad))
@@ -129,7 +131,7 @@ def wrist_tendon_length_changes_m(
     """(dL_pitch, dL_yaw): length change of the pitch and yaw tendons for bend (phi, theta).
 
     ``dL_pitch = 2 N_w w cos(phi) sin(theta/2)``, ``dL_yaw = 2 N_w w sin(phi) sin(theta/2)`` (reference §5;
-    :func:`~atdm_sitl.plant.tendon_geometry.wrist_path_changes_m` at th2 = phi, th3 = theta/2).
+    :func:`~atdm_sitl.arm.tendon_geometry.wrist_path_changes_m` at th2 = phi, th3 = theta/2).
     Each pair is antagonistic: one tendon shortens by dL, its partner on the opposite side lengthens
     by dL.
     """
@@ -153,12 +155,6 @@ def roll_tendon_length_change_m(roll_rad: ArrayLike, tendon: RollTendonConfig) -
 # --------------------------------------------------------------------------------------------------
 # Stiffness and torque formulas (reference §5)
 # --------------------------------------------------------------------------------------------------
-
-
-def cable_stiffness_n_m(vehicle: VehicleConfig, joint: Literal["elbow", "wrist", "roll"]) -> float:
-    """k_cable = EA / L_free for one tendon of ``joint`` (N/m)."""
-    free_length = getattr(vehicle.tendons, joint).free_length_m
-    return vehicle.cable.axial_rigidity_n / free_length
 
 
 def elbow_stiffness_n_m_rad(theta_rad: ArrayLike, tendon: ElbowTendonConfig, k_cable_n_m: float) -> ArrayLike:

@@ -44,8 +44,8 @@ import numpy as np
 from scipy.spatial import Delaunay
 from scipy.stats import qmc
 
+from atdm_sitl.arm.kinematics import coupling_matrix
 from atdm_sitl.errors import UsageError
-from atdm_sitl.plant.kinematics import coupling_matrix
 from atdm_sitl.vehicle.config import ArmConfig
 
 Case = Literal["hover", "yaw", "yaw-vertical"]
@@ -97,7 +97,7 @@ class Workspace:
 def end_effector_positions_m(arm: ArmConfig, th: np.ndarray) -> np.ndarray:
     """Frame-7 origins (n, 3) in the UAV body frame FLU for joint samples th (n, 4).
 
-    The same MD-H chain as :func:`atdm_sitl.plant.kinematics.forward` (a test checks sample by
+    The same MD-H chain as :func:`atdm_sitl.arm.kinematics.forward` (a test checks sample by
     sample), batched so a study of 10^5 samples takes a fraction of a second.
     """
     th = np.atleast_2d(np.asarray(th, dtype=float))

@@ -6,7 +6,7 @@ Two variants share every link (reference §8):
     Every arm and gripper actuator sits on the base, fixed to the UAV. The joints are moved only
     through tendons: four capstan hinges on the base (elbow, wrist pitch, wrist yaw, roll) carry the
     motors' rotor inertia reflected through their gearboxes (J_rotor G^2), of which the rotor's own
-    angular momentum (J_rotor G psi_dot) reacts on the UAV. The cable forces themselves are computed by :mod:`atdm_sitl.plant.tendons` and applied
+    angular momentum (J_rotor G psi_dot) reacts on the UAV. The cable forces themselves are computed by :mod:`atdm_sitl.plant.cables` and applied
     as generalised forces each step (MuJoCo's tendons are linear in joint space; these are not).
 ``serial``
     The conventional arm: the mass and inertia of each joint's actuator, and of the gripper's,
@@ -39,8 +39,9 @@ from typing import Literal
 
 import numpy as np
 
-from atdm_sitl.frames import matrix_to_quat_wxyz
-from atdm_sitl.plant import kinematics
+from atdm_sitl.arm import kinematics
+from atdm_sitl.arm.mounted import GRIPPER_LENGTH_M
+from atdm_sitl.rotations import from_matrix
 from atdm_sitl.vehicle.config import VehicleConfig
 
 Variant = Literal["atdm", "serial"]
@@ -83,7 +84,7 @@ GEAR_SOLREF = "0.04 2"
 
 FIXED_UAV_HEIGHT_M = 3.0
 _CAPSTAN_MASS_KG = 1e-3  # capstan bodies carry inertia, not mass: the motor mass is in the base
-_GRIPPER_LENGTH_M = 0.08  # finger length beyond frame 7: our choice for a small parallel gripper
+_GRIPPER_LENGTH_M = GRIPPER_LENGTH_M  # finger length beyond frame 7 (the arm's tips: atdm_sitl.arm.mounted)
 
 
 @dataclass(frozen=True, slots=True)
@@ -373,7 +374,7 @@ def _build_vehicle(world: ET.Element, v: VehicleConfig, opt: SceneOptions) -> No
         _build_capstans(base, v, base_com)
 
     # MD-H frame 0 (the arm's fixed upper-arm segment a_0 hangs from it).
-    frame0 = _sub(base, "body", name="arm_frame0", pos=_fmt(frame0_pos), quat=_fmt(matrix_to_quat_wxyz(frame0_rot)))
+    frame0 = _sub(base, "body", name="arm_frame0", pos=_fmt(frame0_pos), quat=_fmt(from_matrix(frame0_rot)))
     _sub(
         frame0,
         "geom",
@@ -428,7 +429,7 @@ def _build_chain(frame0: ET.Element, v: VehicleConfig, placements: dict[str, tup
         # Body frame i relative to frame i-1: RotX(alpha) TransX(a) [RotZ(offset)] TransZ(d); the joint
         # angle (minus its constant offset) is the hinge's qpos, so qpos = sign * th[source].
         fixed = kinematics.mdh_transform(lk.alpha_rad, lk.a_m, lk.theta_offset_rad, lk.d_m)
-        body = _sub(parent, "body", name=lk.name, pos=_fmt(fixed[:3, 3]), quat=_fmt(matrix_to_quat_wxyz(fixed[:3, :3])))
+        body = _sub(parent, "body", name=lk.name, pos=_fmt(fixed[:3, 3]), quat=_fmt(from_matrix(fixed[:3, :3])))
         lim_src = lk.theta_source
         lo, hi = arm.joints.lower_rad[lim_src], arm.joints.upper_rad[lim_src]
         if lk.theta_sign < 0:

@@ -32,13 +32,13 @@ import numpy as np
 from atdm_sitl.errors import ModelError
 from atdm_sitl.frames import flu_to_frd, nwu_to_ned, quat_nwu_flu_to_ned_frd
 from atdm_sitl.plant import step_kernel as kernel
+from atdm_sitl.plant.cables import CABLE_NAMES, Cables
 from atdm_sitl.plant.drives import ArmDrive, ServoDrive, ServoGains
 from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, SceneOptions, build_mjcf
 from atdm_sitl.plant.mujoco_c import entry_points
 from atdm_sitl.plant.rotors import RotorModel
 from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTruth
 from atdm_sitl.plant.step_kernel import sensor_stage_flags
-from atdm_sitl.plant.tendons import CABLE_NAMES, TendonTransmission
 from atdm_sitl.vehicle.config import QddModelConfig, VehicleConfig
 
 #: Serial variant: shaft angle = ratio * independent angle (elbow and wrist bend are pairs of
@@ -214,9 +214,9 @@ class Plant:
         self.rotors = RotorModel(vehicle.rotors)
         self._step_count = 0
         self._forward_fresh = False
-        self.transmission: TendonTransmission | None = None
+        self.transmission: Cables | None = None
         if self.variant == "atdm":
-            self.transmission = TendonTransmission(vehicle)
+            self.transmission = Cables(vehicle)
             caps = [_resolve(m, J, f"capstan_{r}") for r in CAPSTAN_ROLES]
             self._cap_qpos = np.array([m.jnt_qposadr[j] for j in caps])
             self._cap_dof = np.array([m.jnt_dofadr[j] for j in caps])
@@ -279,7 +279,7 @@ class Plant:
             j = self.vehicle.reflected_inertia_kg_m2(role)
             if self.variant == "atdm":
                 # Torque limit from the cable working load: tension per strand = tau / r_capstan.
-                limit = v.cable.working_load_n * self.transmission.capstan_radii_m[k]
+                limit = v.cable.working_load_n * self.transmission.geometry.capstan_radii_m[k]
                 load = 0.0
             else:
                 limit = mdl.peak_torque_n_m if isinstance(mdl, QddModelConfig) else mdl.stall_torque_n_m
@@ -330,7 +330,7 @@ class Plant:
             d.qpos[self._hinge_qpos[i]] = lk.theta_sign * th[lk.theta_source]
             d.qvel[self._hinge_dof[i]] = 0.0
         if self.transmission is not None:
-            d.qpos[self._cap_qpos] = self.transmission.capstan_angles_for(th)
+            d.qpos[self._cap_qpos] = self.transmission.geometry.capstan_angles(th)
             d.qvel[self._cap_dof] = 0.0
         self._forward_fresh = False
 
@@ -347,7 +347,7 @@ class Plant:
 
     def _shaft_targets(self, th: np.ndarray) -> np.ndarray:
         if self.transmission is not None:
-            return self.transmission.capstan_angles_for(th)
+            return self.transmission.geometry.capstan_angles(th)
         return SERIAL_SHAFT_RATIO * th
 
     def shaft_targets_for(self, angles_rad: np.ndarray) -> np.ndarray:

@@ -33,9 +33,9 @@ class VehicleTruth:
 
     @property
     def rotation_ned_frd(self) -> np.ndarray:
-        from atdm_sitl.frames import quat_wxyz_to_matrix
+        from atdm_sitl.rotations import to_matrix
 
-        return quat_wxyz_to_matrix(self.quat_ned_frd)
+        return to_matrix(self.quat_ned_frd)
 
 
 @dataclass(frozen=True, slots=True)

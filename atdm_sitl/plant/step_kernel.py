@@ -4,13 +4,13 @@ Per physics step, before ``mj_step``: rotor thrusts into the actuators and the a
 into ``qfrc_applied``, in one call (:func:`servo_tendon_substep`, :func:`servo_serial_substep`); the
 formulas they are made of are here once each and plain-callable (tests, and the Python interfaces
 :class:`~atdm_sitl.plant.rotors.RotorModel`, :class:`~atdm_sitl.plant.drives.ServoDrive`,
-:class:`~atdm_sitl.plant.tendons.TendonTransmission` call them):
+:class:`~atdm_sitl.plant.cables.Cables` call them):
 
 - :func:`lag_thrusts_n`: the rotor lag of all n steps of one ``Plant.step(n)`` in closed form
   (:mod:`atdm_sitl.plant.rotors`);
 - :func:`servo_torques_n_m`: the ideal cascaded servo (:class:`~atdm_sitl.plant.drives.ServoGains`);
-- :func:`tendon_forces`: the eight cables (:mod:`atdm_sitl.plant.tendons`), on the path-change geometry
-  of :mod:`atdm_sitl.plant.tendon_geometry`, whose own (numba-compatible) functions are compiled here.
+- :func:`tendon_forces`: the eight cables (:mod:`atdm_sitl.plant.cables`), on the path-change geometry
+  of :mod:`atdm_sitl.arm.tendon_geometry`, whose own (numba-compatible) functions are compiled here.
 
 Why compiled: at 1 kHz physics the scalar Python of the rotor lag, eight cables and four servos cost
 ~1.5-2.5x a hover ``mj_step``; one call here per step costs a few microseconds, most of it numba's
@@ -19,7 +19,7 @@ argument unboxing. What one step does, in order, is written once, in :mod:`atdm_
 ``cache=True``: later processes load the machine code from ``__pycache__`` (start-up figures in
 bench/plant_step.py --compile). numba keys that cache on each function's own file, which is why every
 compiled function is in this one file; the exception is the geometry, compiled here from
-:mod:`atdm_sitl.plant.tendon_geometry`'s own functions: after editing that module, delete
+:mod:`atdm_sitl.arm.tendon_geometry`'s own functions: after editing that module, delete
 ``atdm_sitl/plant/__pycache__/step_kernel.*`` (or touch this file) so the kernels are rebuilt with it
 (tests/test_plant_step.py::test_compiled_cables_use_the_python_geometry fails on a stale cache).
 
@@ -49,7 +49,7 @@ from numba import njit, types
 from numba.core import event as numba_event
 from numba.extending import intrinsic
 
-from atdm_sitl.plant import tendon_geometry as _geo
+from atdm_sitl.arm import tendon_geometry as _geo
 from atdm_sitl.signals import signals_deferred
 
 
@@ -157,8 +157,8 @@ def _servo_torques_into(params, state, dt_s, shaft_angles_rad, shaft_rates_rad_s
 
 # ---- tendons ------------------------------------------------------------------------------------
 
-_LOSS_TIME_CONSTANT_S = 5e-4  # steel cable's loss time constant: see atdm_sitl.plant.tendons (Damping)
-#: The entries of :attr:`TendonTransmission.params`, in order (what :func:`tendon_forces` reads).
+_LOSS_TIME_CONSTANT_S = 5e-4  # steel cable's loss time constant: see atdm_sitl.plant.cables (Damping)
+#: The entries of :attr:`Cables.params`, in order (what :func:`tendon_forces` reads).
 PARAM_NAMES = (
     "elbow_m",
     "wrist_m",

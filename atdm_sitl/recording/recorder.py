@@ -128,7 +128,7 @@ class RecorderOptions:
 
 def _euler_zyx(q_wxyz: np.ndarray) -> np.ndarray:
     """(roll, pitch, yaw) rad of a stack of unit quaternions (N, 4; w x y z): the same ZYX angles as
-    :func:`atdm_sitl.frames.euler_zyx_from_matrix` of their matrices, vectorised for a whole batch."""
+    :func:`atdm_sitl.rotations.euler_zyx_from_matrix` of their matrices, vectorised for a whole batch."""
     w, x, y, z = np.moveaxis(np.asarray(q_wxyz, dtype=float), -1, 0)
     roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
     pitch = np.arcsin(np.clip(2 * (w * y - x * z), -1.0, 1.0))

@@ -13,7 +13,7 @@ exerts on the UAV, about the UAV centre of mass O (all vectors in body axes)::
 with r_i the COM of body i from O, a_i its inertial acceleration, Omega_i / alpha_i its inertial
 angular velocity / acceleration and I_i its inertia about its COM in body axes. Internal forces
 (joint torques, tendon tensions, the coupling constraints) cancel in the sum, which is why only the
-motion enters. Link poses come from the MD-H chain (:func:`atdm_sitl.plant.kinematics.mdh_transform`)
+motion enters. Link poses come from the MD-H chain (:func:`atdm_sitl.arm.kinematics.mdh_transform`)
 on the ACTUAL seven hinge angles (the virtual joint pairs are separate hinges held by soft
 constraints), velocities and accelerations by the usual outward recursion. The gravity term is
 kept apart (:class:`CouplingWrench`): without it the wrench is the pure inertial coupling of the motion.
@@ -64,9 +64,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from atdm_sitl.arm.tendon_geometry import TendonGeometry
 from atdm_sitl.frames import flu_to_frd
 from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, link_com_in_frame, serial_actuator_sites
-from atdm_sitl.plant.tendons import capstan_ratios
 from atdm_sitl.vehicle.config import LinkConfig, TendonsConfig, VehicleConfig
 
 #: The atdm plant's capstans turn about body y (FLU) (:func:`atdm_sitl.plant.mjcf._build_capstans`).
@@ -203,13 +203,13 @@ def capstan_motion(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Capstan angles, rates and accelerations (n x 4) that keep every cable at pretension while the
     joint moves (th ... n x 4), from the tendon geometry of reference §5 (the same path changes as
-    :meth:`atdm_sitl.plant.tendons.TendonTransmission.capstan_angles_for`, differentiated analytically):
+    :meth:`atdm_sitl.arm.tendon_geometry.TendonGeometry.capstan_angles`, differentiated analytically):
 
     psi_e = N_e d_e sin(th1) / r_e;  psi_p = 2 N_w w cos(th2) sin(th3) / r_w;
     psi_y = 2 N_w w sin(th2) sin(th3) / r_w;  psi_r = N_r R_roll th4 / r_r.
     """
     th, th_dot, th_ddot = (np.atleast_2d(np.asarray(x, dtype=float)) for x in (th, th_dot, th_ddot))
-    k_e, k_w, k_r = capstan_ratios(tendons)
+    k_e, k_w, k_r = TendonGeometry.from_tendons(tendons).capstan_ratios
     t1, t2, t3, t4 = th.T
     d1, d2, d3, d4 = th_dot.T
     a1, a2, a3, a4 = th_ddot.T

@@ -51,11 +51,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from atdm_sitl import rotations as quat
 from atdm_sitl.autopilot.control import kernel as kn
 from atdm_sitl.autopilot.control.allocation import Allocator, effectiveness_matrix
 from atdm_sitl.autopilot.control.model import VehicleModel
 from atdm_sitl.autopilot.control.parameters import PARAMS
-from atdm_sitl.autopilot.estimation import quaternion as quat
 from atdm_sitl.autopilot.interfaces import AUX_COUNT, ControlOutput, EstimatorOutput, ParamReader, Setpoint
 from atdm_sitl.vehicle.config import VehicleConfig
 

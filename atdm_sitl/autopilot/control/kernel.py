@@ -77,8 +77,8 @@ OUT_SIZE = 7
 
 
 @njit(cache=True)
-def quat_multiply(p0, p1, p2, p3, q0, q1, q2, q3):
-    """Hamilton product of (w, x, y, z) quaternions given as scalars (ekf.quat_multiply's order)."""
+def _quat_mul_scalar(p0, p1, p2, p3, q0, q1, q2, q3):
+    """Hamilton product of (w, x, y, z) quaternions given as scalars (rotations.multiply)."""
     return (
         p0 * q0 - p1 * q1 - p2 * q2 - p3 * q3,
         p0 * q1 + p1 * q0 + p2 * q3 - p3 * q2,
@@ -88,11 +88,11 @@ def quat_multiply(p0, p1, p2, p3, q0, q1, q2, q3):
 
 
 @njit(cache=True)
-def from_two_vectors(ax, ay, az, bx, by, bz):
+def _from_two_vectors_scalar(ax, ay, az, bx, by, bz):
     """The shortest rotation taking unit vector a onto unit vector b (PX4 ``Quatf(src, dst)``)."""
     dot = ax * bx + ay * by + az * bz
     if dot < -1.0 + 1e-9:
-        # Opposite (or nearly): quaternion.from_two_vectors' path, on the normalised vectors.
+        # Opposite (or nearly): rotations.from_two_vectors' path, on the normalised vectors.
         na = math.sqrt(ax * ax + ay * ay + az * az)
         nb = math.sqrt(bx * bx + by * by + bz * bz)
         ax, ay, az = ax / na, ay / na, az / na
@@ -117,21 +117,21 @@ def attitude_rate_setpoint(
     """PX4 ``AttitudeControl::update``: body rate setpoint (rad/s) from attitude q to setpoint s,
     correcting the thrust direction (body z ``ez`` -> ``ezd``) first and the heading with weight
     ``yaw_weight``; gains ``g``."""
-    r0, r1, r2, r3 = from_two_vectors(ez_x, ez_y, ez_z, ezd_x, ezd_y, ezd_z)
+    r0, r1, r2, r3 = _from_two_vectors_scalar(ez_x, ez_y, ez_z, ezd_x, ezd_y, ezd_z)
     if abs(r1) > 1.0 - 1e-5 or abs(r2) > 1.0 - 1e-5:
         # Thrust directions exactly opposite: the reduced attitude is ill-defined; use the full one.
         r0, r1, r2, r3 = s0, s1, s2, s3
     else:
-        r0, r1, r2, r3 = quat_multiply(r0, r1, r2, r3, q0, q1, q2, q3)
-    mw, _, _, mz = quat_multiply(r0, -r1, -r2, -r3, s0, s1, s2, s3)
+        r0, r1, r2, r3 = _quat_mul_scalar(r0, r1, r2, r3, q0, q1, q2, q3)
+    mw, _, _, mz = _quat_mul_scalar(r0, -r1, -r2, -r3, s0, s1, s2, s3)
     if mw < 0.0:
         mw, mz = -mw, -mz
     w = min(1.0, max(-1.0, mw))
     z = min(1.0, max(-1.0, mz))
-    d0, d1, d2, d3 = quat_multiply(
+    d0, d1, d2, d3 = _quat_mul_scalar(
         r0, r1, r2, r3, math.cos(yaw_weight * math.acos(w)), 0.0, 0.0, math.sin(yaw_weight * math.asin(z))
     )
-    ew, ex, ey, ez = quat_multiply(q0, -q1, -q2, -q3, d0, d1, d2, d3)
+    ew, ex, ey, ez = _quat_mul_scalar(q0, -q1, -q2, -q3, d0, d1, d2, d3)
     if ew < 0.0:
         ex, ey, ez = -ex, -ey, -ez
     return 2.0 * ex * g0, 2.0 * ey * g1, 2.0 * ez * g2
@@ -200,7 +200,7 @@ def attitude_rate_step(
     """
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
     wx, wy, wz = rate[0], rate[1], rate[2]
-    # Body z of the estimate in NED (the third column of R(q), ekf.quat_to_rows).
+    # Body z of the estimate in NED (the third column of R(q), rotations.to_matrix).
     ez_x = 2 * (qx * qz + qw * qy)
     ez_y = 2 * (qy * qz - qw * qx)
     ez_z = 1 - 2 * (qx * qx + qy * qy)

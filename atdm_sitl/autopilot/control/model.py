@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atdm_sitl.plant import kinematics
+from atdm_sitl.arm import kinematics
 from atdm_sitl.vehicle.config import VehicleConfig
 
 _FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atdm_sitl.autopilot.estimation import kernel as kn
-from atdm_sitl.autopilot.estimation.kernel import quat_exp
+from atdm_sitl.autopilot.estimation.kernel import quat_exp_scalar
 
 N_STATES = 15
 #: Indices of the error state, for building measurement Jacobians.
@@ -69,8 +69,8 @@ class FusionResult:
     test_ratio: float
 
 
-def quat_multiply(p: tuple, q: tuple) -> tuple:
-    """Hamilton product of two (w, x, y, z) tuples (scalar arithmetic)."""
+def _quat_mul_scalar(p: tuple, q: tuple) -> tuple:
+    """:func:`atdm_sitl.rotations.multiply` on (w, x, y, z) tuples (the filter keeps its state in floats)."""
     pw, px, py, pz = p
     qw, qx, qy, qz = q
     return (
@@ -81,14 +81,16 @@ def quat_multiply(p: tuple, q: tuple) -> tuple:
     )
 
 
-def quat_normalise(q: tuple) -> tuple:
+def _quat_normalise_scalar(q: tuple) -> tuple:
+    """q / |q| on a (w, x, y, z) tuple."""
     w, x, y, z = q
     n = math.sqrt(w * w + x * x + y * y + z * z)
     return (w / n, x / n, y / n, z / n)
 
 
-def quat_to_rows(q: tuple) -> tuple:
-    """The rotation matrix of a unit quaternion as a flat 9-tuple, row-major."""
+def _quat_rows_scalar(q: tuple) -> tuple:
+    """:func:`atdm_sitl.rotations.to_matrix` of a unit quaternion (not normalised again) as a flat
+    9-tuple, row-major."""
     w, x, y, z = q
     return (
         1 - 2 * (y * y + z * z),
@@ -129,7 +131,7 @@ class ErrorStateKalmanFilter:
         self.pos = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
         self.quat = (1.0, 0.0, 0.0, 0.0)
-        self.rot = quat_to_rows(self.quat)
+        self.rot = _quat_rows_scalar(self.quat)
         self.gyro_bias = [0.0, 0.0, 0.0]
         self.accel_bias = [0.0, 0.0, 0.0]
         self.covariance = np.eye(N_STATES)
@@ -151,7 +153,7 @@ class ErrorStateKalmanFilter:
             self._nz_col,
             self._q_diag,
             self._work,
-            quat_to_rows(self.quat),
+            _quat_rows_scalar(self.quat),
             0.0,
             0.0,
             0.0,
@@ -193,8 +195,8 @@ class ErrorStateKalmanFilter:
         15 standard deviations ``sigmas``."""
         self.pos = [0.0, 0.0, 0.0]
         self.vel = [0.0, 0.0, 0.0]
-        self.quat = quat_normalise(tuple(float(c) for c in quat_ned_frd))
-        self.rot = quat_to_rows(self.quat)
+        self.quat = _quat_normalise_scalar(tuple(float(c) for c in quat_ned_frd))
+        self.rot = _quat_rows_scalar(self.quat)
         self.gyro_bias = [0.0, 0.0, 0.0]
         self.accel_bias = [0.0, 0.0, 0.0]
         self.covariance = np.ascontiguousarray(np.diag(np.square(np.asarray(sigmas, dtype=float))))
@@ -210,8 +212,8 @@ class ErrorStateKalmanFilter:
             delta_velocity[1] - ba[1] * dt_s,
             delta_velocity[2] - ba[2] * dt_s,
         )
-        q = quat_normalise(quat_multiply(self.quat, quat_exp(ax, ay, az)))
-        r = quat_to_rows(q)
+        q = _quat_normalise_scalar(_quat_mul_scalar(self.quat, quat_exp_scalar(ax, ay, az)))
+        r = _quat_rows_scalar(q)
         r00, r01, r02, r10, r11, r12, r20, r21, r22 = r
         dvn = r00 * fx + r01 * fy + r02 * fz
         dve = r10 * fx + r11 * fy + r12 * fz
@@ -298,8 +300,8 @@ class ErrorStateKalmanFilter:
         p, v, bg, ba = self.pos, self.vel, self.gyro_bias, self.accel_bias
         self.pos = [p[0] + dx[0], p[1] + dx[1], p[2] + dx[2]]
         self.vel = [v[0] + dx[3], v[1] + dx[4], v[2] + dx[5]]
-        self.quat = quat_normalise(quat_multiply(self.quat, quat_exp(dx[6], dx[7], dx[8])))
-        self.rot = quat_to_rows(self.quat)
+        self.quat = _quat_normalise_scalar(_quat_mul_scalar(self.quat, quat_exp_scalar(dx[6], dx[7], dx[8])))
+        self.rot = _quat_rows_scalar(self.quat)
         self.gyro_bias = [bg[0] + dx[9], bg[1] + dx[10], bg[2] + dx[11]]
         self.accel_bias = [ba[0] + dx[12], ba[1] + dx[13], ba[2] + dx[14]]
         # The reset Jacobian I - [dtheta/2]x is within 1e-3 of identity for the corrections seen

@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from pygeomag import GeoMag
 
-from atdm_sitl.autopilot.estimation import quaternion as quat
+from atdm_sitl import rotations as quat
 from atdm_sitl.autopilot.estimation.bias_estimator import BiasEstimator
 from atdm_sitl.autopilot.estimation.ekf import IDX_POS, IDX_VEL, ErrorStateKalmanFilter, ProcessNoise
 from atdm_sitl.autopilot.estimation.kernel import X_ACCEL, X_POS, X_QUAT, X_RATE, X_VEL
@@ -61,7 +61,7 @@ from atdm_sitl.autopilot.interfaces import (
     ParamReader,
     SensorFrame,
 )
-from atdm_sitl.frames import matrix_from_euler_zyx
+from atdm_sitl.rotations import matrix_from_euler_zyx
 from atdm_sitl.vehicle.config import VehicleConfig
 
 #: The date the World Magnetic Model is evaluated at (decimal year). The simulation has no calendar;

@@ -121,8 +121,8 @@ def fuse_two(p, ph, i, j, hi, hj, innovation, variance, gate_sigma, dx):
 
 
 # ---- the output predictor and the IMU down-sampler, per IMU sample -----------------------------------
-# quat_exp lives here, not in :mod:`.ekf` (which uses it from Python too), so that this module's cache
-# depends on this file alone (numba keys a cache on the compiled function's own file).
+# quat_exp_scalar lives here, not in :mod:`.ekf` (which uses it from Python too), so that this module's
+# cache depends on this file alone (numba keys a cache on the compiled function's own file).
 
 #: OutputPredictor state layout (one float64 array).
 X_POS, X_VEL, X_QUAT, X_RATE, X_ACCEL, X_ATT_CORR, X_VEL_INT, X_POS_INT = 0, 3, 6, 10, 13, 16, 19, 22
@@ -133,8 +133,8 @@ D_SIZE = 9
 
 
 @njit(cache=True)
-def quat_exp(x, y, z):
-    """Unit quaternion (w, x, y, z) of a rotation vector (rad)."""
+def quat_exp_scalar(x, y, z):
+    """:func:`atdm_sitl.rotations.exp_map` in scalars: unit quaternion (w, x, y, z) of a rotation vector (rad)."""
     angle = math.sqrt(x * x + y * y + z * z)
     if angle < 1e-9:
         n = math.sqrt(1.0 + 0.25 * angle * angle)
@@ -151,15 +151,15 @@ def output_update(x, gyro, accel, dt, bg0, bg1, bg2, ba0, ba1, ba2, gravity):
     wx, wy, wz = gyro[0] - bg0, gyro[1] - bg1, gyro[2] - bg2
     cx, cy, cz = x[X_ATT_CORR], x[X_ATT_CORR + 1], x[X_ATT_CORR + 2]
     pw, px, py, pz = x[X_QUAT], x[X_QUAT + 1], x[X_QUAT + 2], x[X_QUAT + 3]
-    qw, qx, qy, qz = quat_exp(wx * dt + cx, wy * dt + cy, wz * dt + cz)
-    # quat_normalise(quat_multiply(p, q))
+    qw, qx, qy, qz = quat_exp_scalar(wx * dt + cx, wy * dt + cy, wz * dt + cz)
+    # ekf._quat_normalise_scalar(ekf._quat_mul_scalar(p, q))
     w = pw * qw - px * qx - py * qy - pz * qz
     i = pw * qx + px * qw + py * qz - pz * qy
     j = pw * qy - px * qz + py * qw + pz * qx
     k = pw * qz + px * qy - py * qx + pz * qw
     n = math.sqrt(w * w + i * i + j * j + k * k)
     w, i, j, k = w / n, i / n, j / n, k / n
-    # quat_to_rows
+    # ekf._quat_rows_scalar
     r00, r01, r02 = 1 - 2 * (j * j + k * k), 2 * (i * j - w * k), 2 * (i * k + w * j)
     r10, r11, r12 = 2 * (i * j + w * k), 1 - 2 * (i * i + k * k), 2 * (j * k - w * i)
     r20, r21, r22 = 2 * (i * k - w * j), 2 * (j * k + w * i), 1 - 2 * (i * i + j * j)

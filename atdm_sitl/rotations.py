@@ -1,6 +1,14 @@
-"""Quaternion algebra in the autopilot's convention: (w, x, y, z), Hamilton product, ``q`` rotates
-body FRD vectors into world NED (``v_ned = q * v_frd * q^-1``), the same as PX4's ``matrix::Quatf``
-and :mod:`atdm_sitl.frames`. Pure functions on numpy arrays; shared by estimation and control.
+"""Rotations and quaternions, the one module for Python code.
+
+Convention (the same as PX4's ``matrix::Quatf`` and MuJoCo's quaternion order): quaternions are
+(w, x, y, z), the Hamilton product, and a quaternion ``q`` rotates vectors of the frame it describes
+into the reference frame (``v_ned = q * v_frd * q^-1`` for the autopilot's attitude). Which frames
+those are (NED/FRD, MuJoCo's NWU/FLU) and the conversions between them are :mod:`atdm_sitl.frames`.
+
+Pure functions on short numpy arrays (or sequences), written in scalar arithmetic: the autopilot's
+loops call several of them every tick. The numba kernels that need one of these keep a private scalar
+copy named ``_..._scalar`` beside them; tests/test_rotations.py checks every copy against this module
+and this module against ``scipy.spatial.transform.Rotation``.
 """
 
 from __future__ import annotations
@@ -13,23 +21,26 @@ __all__ = [
     "canonical",
     "conjugate",
     "cross",
+    "euler_zyx_from_matrix",
     "exp_map",
     "from_matrix",
     "from_rows",
     "from_two_vectors",
     "from_yaw",
+    "matrix_from_euler_zyx",
     "multiply",
     "norm",
     "rotation_angle_rad",
+    "skew",
     "to_matrix",
+    "yaw_matrix",
     "yaw_of",
 ]
 
 
 def from_matrix(rot: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w >= 0) of a rotation matrix: :func:`atdm_sitl.frames.matrix_to_quat_wxyz`
-    (Shepperd's method) in scalar arithmetic (:func:`from_rows`)."""
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = rot.tolist()
+    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (Shepperd's method, :func:`from_rows`)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = np.asarray(rot, dtype=float).tolist()
     return np.array(from_rows(m00, m01, m02, m10, m11, m12, m20, m21, m22))
 
 
@@ -57,8 +68,7 @@ def from_rows(
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a quaternion (normalised here), the same as
-    :func:`atdm_sitl.frames.quat_wxyz_to_matrix` in scalar arithmetic (this runs several times a tick)."""
+    """Rotation matrix of a quaternion (w, x, y, z), normalised here."""
     w, x, y, z = q
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
@@ -72,7 +82,7 @@ def to_matrix(q: np.ndarray) -> np.ndarray:
 
 
 def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for 3-vectors; scalar arithmetic (``np.cross`` costs ~20 us a call in the 250 Hz loop)."""
+    """a x b for 3-vectors (scalar arithmetic: the autopilot's 250 Hz loop calls it)."""
     ax, ay, az = a.tolist()
     bx, by, bz = b.tolist()
     return np.array([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
@@ -148,3 +158,36 @@ def rotation_angle_rad(p: np.ndarray, q: np.ndarray) -> float:
     """The angle of the rotation between two attitudes (rad, in [0, pi])."""
     d = abs(float(np.dot(p, q))) / (np.linalg.norm(p) * np.linalg.norm(q))
     return 2.0 * math.acos(min(1.0, d))
+
+
+def yaw_matrix(yaw_rad: float) -> np.ndarray:
+    """Rz(yaw): the attitude of a level body with heading ``yaw_rad``."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def euler_zyx_from_matrix(rot: np.ndarray) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) in rad of a ZYX (yaw-pitch-roll) rotation matrix."""
+    m = np.asarray(rot, dtype=float)
+    pitch = float(np.arcsin(np.clip(-m[2, 0], -1.0, 1.0)))
+    roll = float(np.arctan2(m[2, 1], m[2, 2]))
+    yaw = float(np.arctan2(m[1, 0], m[0, 0]))
+    return roll, pitch, yaw
+
+
+def matrix_from_euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """The cross-product matrix: skew(a) @ b == np.cross(a, b)."""
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])

@@ -1,4 +1,4 @@
-"""Tension-amplification tendon (TAT) transmission of the atdm variant, simulated.
+"""The cables of the atdm variant's tension-amplification tendon (TAT) transmission, simulated.
 
 Four base capstans drive the arm through eight cables (reference §5):
 
@@ -18,7 +18,8 @@ sits where the capstan puts it. Tension = pretension + k stretch + c stretch_rat
 good (latched: that cable carries nothing from then on, the joint loses that direction of actuation).
 
 **Stiffness.** One cable model for every joint, the one :mod:`atdm_sitl.design.tendons` documents
-and the design tool reports: k_cable = EA / free length of that tendon (vehicle file). Wrist and roll
+and the design tool reports: k_cable = EA / free length of that tendon
+(:func:`atdm_sitl.arm.transmission.cable_stiffness_n_m`). Wrist and roll
 cables have the rate k_cable; an elbow cable's rate is inversely proportional to its length inside
 the rolling joint, k_cable * 2R / (2R -/+ d_e sin(theta/2)). The small-deflection joint stiffness of
 the simulation is then exactly the design module's formulas (tested within 3 % across the range).
@@ -28,16 +29,17 @@ The elbow rolling radius R = 45 mm enters only these tendon equations; the kinem
 
 **Decoupling.** The wrist and roll cables pass the elbow over the figure-8 decoupling pulley, so
 their path lengths do not depend on th1 at all: none of their geometry functions takes th1, and
-:meth:`TendonTransmission.path_changes_m` makes that testable.
+:meth:`TendonGeometry.path_changes_m <atdm_sitl.arm.tendon_geometry.TendonGeometry.path_changes_m>`
+makes that testable.
 
 **Damping.** Steel cable has internal friction the paper does not give; our choice is a loss time
 constant of 0.5 ms (c = k * 0.5 ms), a damping ratio of roughly 0.2 at the elbow's ~110 Hz cable mode.
 
 Hot path: :func:`atdm_sitl.plant.step_kernel.tendon_forces` runs every physics step, compiled, on the
-transmission's parameter vector (:attr:`TendonTransmission.params`) and its latched break flags; the
-plant's per-step kernel calls it directly and :meth:`TendonTransmission.forces` wraps it for everyone
-else. The geometry (path changes, their partials, capstan <-> joint angles) is
-:mod:`atdm_sitl.plant.tendon_geometry`.
+cables' parameter vector (:attr:`Cables.params`) and their latched break flags; the plant's per-step
+kernel calls it directly and :meth:`Cables.forces` wraps it for everyone else. The geometry (path
+changes, their partials, capstan <-> joint angles) is :mod:`atdm_sitl.arm.tendon_geometry`
+(:attr:`Cables.geometry`).
 """
 
 from __future__ import annotations
@@ -47,21 +49,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from atdm_sitl.arm.tendon_geometry import TendonGeometry
+from atdm_sitl.arm.transmission import cable_stiffness_n_m
 from atdm_sitl.plant.step_kernel import PARAM_NAMES, tendon_forces
-from atdm_sitl.plant.tendon_geometry import TendonGeometry
-from atdm_sitl.vehicle.config import TendonsConfig, VehicleConfig
+from atdm_sitl.vehicle.config import VehicleConfig
 
 CABLE_NAMES = ("elbow+", "elbow-", "pitch+", "pitch-", "yaw+", "yaw-", "roll+", "roll-")
-
-
-def capstan_ratios(tendons: TendonsConfig) -> tuple[float, float, float]:
-    """(k_elbow, k_wrist, k_roll): capstan radians per unit of the joint functions that the cables follow,
-
-    psi_elbow = k_elbow sin(th1), psi_pitch = k_wrist cos(th2) sin(th3), psi_yaw = k_wrist sin(th2) sin(th3),
-    psi_roll = k_roll th4 -- i.e. N_e d_e / r_e, 2 N_w w / r_w and N_r R_roll / r_drive (reference §5),
-    from :class:`~atdm_sitl.plant.tendon_geometry.TendonGeometry`, the geometry the plant simulates.
-    """
-    return TendonGeometry.from_tendons(tendons).capstan_ratios
 
 
 class CableFlags(Sequence):
@@ -103,7 +96,9 @@ class TendonForces:
     tensions_n: tuple[float, ...]
 
 
-class TendonTransmission:
+class Cables:
+    """The eight cables' parameters (from the vehicle file), latched break flags and forces."""
+
     def __init__(self, vehicle: VehicleConfig) -> None:
         t = vehicle.tendons
         c = vehicle.cable
@@ -120,12 +115,11 @@ class TendonTransmission:
             t.roll.capstan_radius_m,
             t.roll.drive_capstan_radius_m,
         )
-        self.k_elbow_n_m = c.axial_rigidity_n / t.elbow.free_length_m
-        self.k_wrist_n_m = c.axial_rigidity_n / t.wrist.free_length_m
-        self.k_roll_n_m = c.axial_rigidity_n / t.roll.free_length_m
+        self.k_elbow_n_m = cable_stiffness_n_m(vehicle, "elbow")
+        self.k_wrist_n_m = cable_stiffness_n_m(vehicle, "wrist")
+        self.k_roll_n_m = cable_stiffness_n_m(vehicle, "roll")
         self.pretension_n = c.pretension_n
         self.breaking_load_n = c.breaking_load_n
-        self.capstan_radii_m = self.geometry.capstan_radii_m
         g = self.geometry
         values = {
             "elbow_m": g.elbow_m,
@@ -154,22 +148,6 @@ class TendonTransmission:
     @broken.setter
     def broken(self, flags: Sequence[bool]) -> None:
         self.broken_flags[:] = flags
-
-    # ---- geometry (pure functions of the joint angles) -------------------------------------------
-
-    def path_changes_m(self, th: np.ndarray) -> np.ndarray:
-        """Joint-side path change dL of the four DOFs (elbow, pitch, yaw, roll) at th (m)."""
-        return self.geometry.path_changes_m(th)
-
-    def capstan_angles_for(self, th: np.ndarray) -> np.ndarray:
-        """Capstan angles (rad) that leave every cable at pretension with the joint at th."""
-        return self.geometry.capstan_angles(th)
-
-    def joint_angles_for(self, psi: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`capstan_angles_for` (:meth:`TendonGeometry.joint_angles`: th2 in [-pi/2, pi/2])."""
-        return self.geometry.joint_angles(psi)
-
-    # ---- forces -----------------------------------------------------------------------------------
 
     def forces(self, th, th_dot, psi, psi_dot, *, latch: bool = True) -> TendonForces:
         """Cable tensions and the generalised forces they exert, for joint state (th, th_dot) and

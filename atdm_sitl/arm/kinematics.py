@@ -1,4 +1,4 @@
-"""Forward kinematics and Jacobian of the ATDM arm (modified D-H, Craig convention).
+"""Forward and inverse kinematics of the ATDM arm (modified D-H, Craig convention).
 
 The arm is a 7-link chain driven by four independent angles th = (th1, th2, th3, th4): the rolling
 elbow (links 1-2, each carrying th1, i.e. half the elbow angle), the 2-DOF "quaternion" wrist
@@ -7,7 +7,8 @@ forearm roll (link 7). Link i's joint angle is ``theta_sign * th[theta_source] +
 (from the vehicle file), with theta_6 = -th2 (reference §9; the printed +th2 twists the hand).
 
 Everything here is pure numpy on :class:`~atdm_sitl.vehicle.config.ArmConfig`, so the MJCF generator,
-the workspace study and the disturbance model share one definition of the chain.
+the workspace study, the disturbance model and the grasp's IK (:func:`solve_position`) share one
+definition of the chain.
 """
 
 from __future__ import annotations
@@ -113,3 +114,52 @@ def wrist_closed_form(phi_rad: float, theta_rad: float, height_m: float) -> np.n
         @ _rot("y", theta_rad / 2)
         @ _rot("z", -phi_rad)
     )
+
+
+# Inverse kinematics -----------------------------------------------------------------------------
+
+
+def point_position(arm: ArmConfig, th: np.ndarray, point_m: np.ndarray) -> np.ndarray:
+    """Position in frame 0 of ``point_m`` (given in frame 7) at the joint angles th."""
+    return (forward(arm, th) @ np.append(point_m, 1.0))[:3]
+
+
+def solve_position(
+    arm: ArmConfig,
+    target_m: np.ndarray,
+    seed_rad: np.ndarray,
+    *,
+    point_m: np.ndarray,
+    lower_rad: np.ndarray,
+    upper_rad: np.ndarray,
+    posture_rad: np.ndarray,
+    iterations: int = 30,
+    damping: float = 0.03,
+    posture: float = 0.01,
+    lateral_weight: float = 1.0,
+    tolerance_m: float = 1e-4,
+) -> tuple[np.ndarray, float]:
+    """Joint angles th1..th4 (within [lower_rad, upper_rad]) putting ``point_m`` (frame 7) on
+    ``target_m`` (frame 0), and the residual (m).
+
+    Damped least squares, position only, on the linear 3x4 :func:`jacobian`, each iteration
+    minimising |W (e - J d)|^2 + damping^2 |d|^2 + posture^2 |th + d - posture_rad|^2, i.e.
+    d = (J^T W J + (damping^2 + posture^2) I)^-1 (J^T W e + posture^2 (posture_rad - th)), clipped to
+    the limits. The posture term keeps the redundant arm near ``posture_rad`` instead of drifting to
+    a straight, singular arm; W = diag(1, 1, lateral_weight^2) weights the error along z0 (the elbow
+    axis: sideways, where only the wrist's bending direction moves the point, weakly). Starts from
+    ``seed_rad`` clipped to the limits; stops early once the residual is below ``tolerance_m``.
+    """
+    th = np.clip(np.asarray(seed_rad, dtype=float), lower_rad, upper_rad)
+    w = np.diag([1.0, 1.0, lateral_weight * lateral_weight])
+    reg = (damping * damping + posture * posture) * np.eye(4)
+    p2 = posture * posture
+    err = target_m - point_position(arm, th, point_m)
+    for _ in range(iterations):
+        if float(np.linalg.norm(err)) < tolerance_m:
+            break
+        j = jacobian(arm, th, point_m)[:3]
+        d = np.linalg.solve(j.T @ w @ j + reg, j.T @ w @ err + p2 * (posture_rad - th))
+        th = np.clip(th + d, lower_rad, upper_rad)
+        err = target_m - point_position(arm, th, point_m)
+    return th, float(np.linalg.norm(err))

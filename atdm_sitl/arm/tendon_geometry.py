@@ -1,9 +1,9 @@
 """Joint angles <-> cable path changes <-> capstan angles of the ATDM's tendon transmission. Pure.
 
 The one place these formulas are written (reference §5, ``[tendons.*]`` of the vehicle file): the
-plant's tendon simulation (:mod:`atdm_sitl.plant.tendons`, also inside its compiled per-step kernel),
-the CAN arm's joint <-> actuator map (:mod:`atdm_sitl.can.transmission`) and the design tool's tendon
-lengths (:mod:`atdm_sitl.design.tendons`) all call them.
+plant's cable simulation (:mod:`atdm_sitl.plant.cables`, also inside its compiled per-step kernel),
+the joint <-> actuator map of the CAN arm (:mod:`atdm_sitl.arm.transmission`) and the design tool's
+tendon lengths (:mod:`atdm_sitl.design.tendons`) all call them.
 
 With ``th`` the four independent angles of the kinematics (elbow angle 2 th1, wrist bending direction
 th2 and bending angle 2 th3, roll th4), the joint-side path change dL of each driven DOF is

@@ -1,4 +1,4 @@
-"""Joint space <-> actuator (capstan) space of the ATDM's tendon transmission. Pure; shared with the plant.
+"""Joint space <-> actuator (capstan) space of the ATDM's tendon transmission. Pure.
 
 Reference §5 (shared/docs/atdm-reference.md) and ``[tendons.*]`` of the vehicle file. ``q`` is the
 four independent angles (th1, th2, th3, th4) of the kinematics plus the gripper opening in [0, 1].
@@ -12,7 +12,7 @@ Each actuator's OUTPUT shaft carries a capstan; its angle ``phi`` (rad) pulls ca
   capstan's travel, ``phi = dL / R_capstan``.
 - Roll: tau_roll = N_r R_roll T, so the cable moves N_r R_roll per radian of th4 and the XM430's
   11 mm drive capstan turns ``phi_roll = N_r R_roll th4 / R_drive``.
-- The four tendon DOFs' formulas are :mod:`atdm_sitl.plant.tendon_geometry` (the plant simulates the
+- The four tendon DOFs' formulas are :mod:`atdm_sitl.arm.tendon_geometry` (the plant simulates the
   same geometry); only the motor zero and the gripper are added here.
 - Gripper: the fingers' cable over an 11 mm capstan (OUR CHOICE: the vehicle file has no gripper
   capstan yet); opening 1 = ``gripper.finger_travel_m`` of cable.
@@ -25,22 +25,32 @@ The INNFOS counter (+-128 motor revolutions, 36:1) spans only +-22.2 rad of caps
 ``zero_offset_rad`` to keep the upper limit (the stowed pose, th1 = pi/4) reachable; th1 below
 ``reachable_lower_rad[0]`` (about -0.51 rad) cannot be commanded in position mode. The wrist fits
 (+-20.6 rad).
+
+The cables' stiffness, k_cable = EA / free length of a tendon (:func:`cable_stiffness_n_m`), is the one
+the plant simulates and the design tool reports.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
-from atdm_sitl.plant.tendon_geometry import TendonGeometry
+from atdm_sitl.arm.tendon_geometry import TendonGeometry
 
 ROLES = ("elbow", "wrist_pitch", "wrist_yaw", "wrist_roll", "gripper")
 #: OUR CHOICE: the gripper's cable capstan radius (same 11 mm as every drive capstan).
 GRIPPER_CAPSTAN_RADIUS_M = 0.011
 #: INNFOS position counter limit used for the fit (the driver's margin: 127 of 128 R).
 INNFOS_COUNTER_R = 127.0
+
+
+def cable_stiffness_n_m(vehicle, joint: Literal["elbow", "wrist", "roll"]) -> float:
+    """k_cable = EA / L_free of one tendon of ``joint`` (N/m): EA = ``cable.axial_rigidity_n``, L_free =
+    ``tendons.<joint>.free_length_m``, the run from the base capstan to the joint."""
+    return vehicle.cable.axial_rigidity_n / getattr(vehicle.tendons, joint).free_length_m
 
 
 @dataclass(frozen=True, slots=True)
