@@ -1,4 +1,5 @@
-"""Transmission, arm controller, bus layout, and the closed loop over CAN with a rigid capstan load."""
+"""Arm controller, bus layout, and the closed loop over CAN with a rigid capstan load (the transmission
+itself: tests/test_arm_transmission.py)."""
 
 from __future__ import annotations
 
@@ -7,47 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from atdm_sitl.arm.transmission import Transmission
 from atdm_sitl.can.arm import MAX_STEP_R, ArmBlockedError, ArmController
 from atdm_sitl.can.bus_layout import BusLayout, load_report, max_innfos_per_bus
 from atdm_sitl.can.drivers.innfos import InnfosDriver
 from atdm_sitl.can.rig import ActuatorRig
 from atdm_sitl.can.simbus import SimCanBus
 from atdm_sitl.errors import LimitError
-
-
-def test_transmission_round_trip_and_jacobian(vehicle):
-    tr = Transmission.from_vehicle(vehicle)
-    rng = np.random.default_rng(0)
-    for _ in range(200):
-        q = np.array(
-            [
-                rng.uniform(tr.reachable_lower_rad[0], tr.reachable_upper_rad[0]),
-                rng.uniform(-0.78, 0.78),
-                rng.uniform(0.01, 0.78),
-                rng.uniform(-3, 3),
-                rng.uniform(0, 1),
-            ]
-        )
-        assert np.allclose(tr.joint_angles(tr.capstan_angles(q)), q, atol=1e-9)
-        J = tr.jacobian(q)
-        eps = 1e-6
-        num = np.column_stack(
-            [(tr.capstan_angles(q + eps * e) - tr.capstan_angles(q - eps * e)) / (2 * eps) for e in np.eye(5)]
-        )
-        assert np.allclose(J, num, atol=1e-5)
-
-
-def test_elbow_ratio_and_counter_fit(vehicle):
-    tr = Transmission.from_vehicle(vehicle)
-    # dl/dtheta = (N_e d_e / 2) cos(theta/2) with theta = 2 th1; capstan = dl / 11 mm.
-    assert tr.jacobian([0, 0, 0, 0, 0])[0, 0] == pytest.approx(6 * 0.048 * math.sqrt(2) / 0.011)
-    span = 127 * 2 * math.pi / 36
-    for th1 in np.linspace(tr.reachable_lower_rad[0], tr.reachable_upper_rad[0], 50):
-        assert abs(tr.capstan_angles([th1, 0, 0, 0, 0])[0]) <= span + 1e-9
-    assert tr.reachable_upper_rad[0] == pytest.approx(math.pi / 4)  # the stowed pose stays reachable
-    assert -0.6 < tr.reachable_lower_rad[0] < -0.4
-    assert tr.check_reachable([-0.7, 0, 0, 0, 0]) is not None
 
 
 def test_default_layout_fits_and_one_bus_does_not(vehicle):

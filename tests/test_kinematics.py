@@ -1,4 +1,5 @@
-"""MD-H kinematics of the ATDM arm: Jacobian vs finite differences, closed forms, the theta_6 sign."""
+"""MD-H kinematics of the ATDM arm (atdm_sitl.arm.kinematics, .mounted): Jacobian vs finite differences,
+closed forms, the theta_6 sign, the inverse kinematics round trip, the arm on the vehicle."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import numpy as np
 import pytest
 
 from atdm_sitl.arm import kinematics as kin
+from atdm_sitl.arm.mounted import TIP_IN_FRAME7_M, MountedArm
+from atdm_sitl.rotations import matrix_from_euler_zyx, yaw_matrix
 from atdm_sitl.vehicle.config import ArmConfig
 
 
@@ -131,6 +134,99 @@ def test_zero_pose_is_a_straight_arm_along_x0(vehicle):
 
 
 # CLI ---------------------------------------------------------------------------------------------
+
+
+def _reachable_poses(arm: ArmConfig, rng: np.random.Generator, n: int) -> np.ndarray:
+    """Random joint angles inside the limits (85 % of them) with the elbow and the wrist bent at least
+    0.15 rad: away from the straight, singular elbow and wrist, where no IK converges quickly."""
+    lo, hi = np.array(arm.joints.lower_rad), np.array(arm.joints.upper_rad)
+    out = []
+    while len(out) < n:
+        th = rng.uniform(0.85 * lo, 0.85 * hi)
+        if abs(th[0]) >= 0.15 and abs(th[2]) >= 0.15:
+            out.append(th)
+    return np.array(out)
+
+
+def test_ik_round_trip_on_random_reachable_poses(vehicle):
+    """FK(th) is the target; the IK, from a seed 0.1 rad off, puts the point back on it (the arm is
+    redundant for a position, so the angles themselves need not come back)."""
+    arm = vehicle.arm
+    lo, hi = np.array(arm.joints.lower_rad), np.array(arm.joints.upper_rad)
+    rng = np.random.default_rng(11)
+    for th in _reachable_poses(arm, rng, 60):
+        target = kin.point_position(arm, th, TIP_IN_FRAME7_M)
+        seed = np.clip(th + rng.normal(0.0, 0.1, 4), lo, hi)
+        sol, residual = kin.solve_position(
+            arm,
+            target,
+            seed,
+            point_m=TIP_IN_FRAME7_M,
+            lower_rad=lo,
+            upper_rad=hi,
+            posture_rad=np.zeros(4),
+            posture=0.0,
+            iterations=60,
+            tolerance_m=1e-6,
+        )
+        assert residual < 1e-5
+        assert np.all(sol >= lo) and np.all(sol <= hi)
+        assert float(np.linalg.norm(kin.point_position(arm, sol, TIP_IN_FRAME7_M) - target)) == pytest.approx(
+            residual, abs=1e-12
+        )
+
+
+def test_ik_posture_term_and_limits(vehicle):
+    """With the posture term the IK still lands within a millimetre; a narrowed range is respected,
+    and an unreachable target reports its residual."""
+    arm = vehicle.arm
+    lo, hi = np.array(arm.joints.lower_rad), np.array(arm.joints.upper_rad)
+    posture = np.array([0.55, 0.0, -0.55, 0.0])
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        target = kin.point_position(arm, np.clip(posture + rng.normal(0.0, 0.08, 4), lo, hi), TIP_IN_FRAME7_M)
+        kwargs = dict(point_m=TIP_IN_FRAME7_M, lower_rad=lo, upper_rad=hi, posture_rad=posture, iterations=60)
+        th, residual = kin.solve_position(arm, target, posture, **kwargs)
+        assert residual < 1e-3 and np.all(th >= lo) and np.all(th <= hi)
+    # At its own tips the posture is the answer: no iteration moves it.
+    home = kin.point_position(arm, posture, TIP_IN_FRAME7_M)
+    th, residual = kin.solve_position(arm, home, posture, **kwargs)
+    assert residual == 0.0 and np.array_equal(th, posture)
+    narrow_lo, narrow_hi = lo.copy(), hi.copy()
+    narrow_lo[1], narrow_hi[1] = -0.05, 0.05
+    sideways = kin.point_position(arm, posture, TIP_IN_FRAME7_M) + np.array([0.0, 0.0, 0.05])
+    th, _ = kin.solve_position(
+        arm, sideways, posture, point_m=TIP_IN_FRAME7_M, lower_rad=narrow_lo, upper_rad=narrow_hi, posture_rad=posture
+    )
+    assert -0.05 <= th[1] <= 0.05
+    far = kin.point_position(arm, posture, TIP_IN_FRAME7_M) + np.array([3.0, 0.0, 0.0])
+    th, residual = kin.solve_position(
+        arm, far, posture, point_m=TIP_IN_FRAME7_M, lower_rad=lo, upper_rad=hi, posture_rad=posture
+    )
+    assert residual > 2.0 and np.all(th >= lo) and np.all(th <= hi)
+
+
+def test_mounted_arm_places_and_solves_tips_in_the_world(vehicle):
+    """tip_ned is FK through the mount and the attitude; solve() inverts it for a tilted, moved vehicle;
+    hover_point_ned puts the posture's tips on a target at any heading."""
+    posture = np.array([0.55, 0.0, -0.55, 0.0])
+    geo = MountedArm(vehicle, posture_rad=posture)
+    rng = np.random.default_rng(13)
+    r_frd_0 = geo.r_frd_0
+    assert np.allclose(r_frd_0.T @ r_frd_0, np.eye(3), atol=1e-12)  # a rotation
+    for _ in range(20):
+        vehicle_ned = rng.normal(0.0, 3.0, 3)
+        r = matrix_from_euler_zyx(*rng.normal(0.0, 0.1, 2), rng.uniform(-np.pi, np.pi))
+        th = np.clip(posture + rng.normal(0.0, 0.08, 4), geo.lower, geo.upper)
+        tip = geo.tip_ned(th, vehicle_ned, r)
+        expected = vehicle_ned + r @ (geo.mount_frd + r_frd_0 @ kin.point_position(vehicle.arm, th, TIP_IN_FRAME7_M))
+        np.testing.assert_allclose(tip, expected, atol=1e-12)
+        sol, residual = geo.solve(tip, vehicle_ned, r, posture, iterations=60)
+        assert residual < 1e-3
+        np.testing.assert_allclose(geo.tip_ned(sol, vehicle_ned, r), tip, atol=residual + 1e-12)
+        yaw = rng.uniform(-np.pi, np.pi)
+        hover = geo.hover_point_ned(tip, yaw)
+        np.testing.assert_allclose(geo.tip_ned(posture, hover, yaw_matrix(yaw)), tip, atol=1e-12)
 
 
 def _run(args: list[str]):
