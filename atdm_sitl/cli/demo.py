@@ -59,11 +59,11 @@ def demo(
     launch, land, and write a Rerun recording of the whole flight."""
     from rich.console import Console
 
+    from atdm_sitl.cli.demo_flow import DemoProgress, run_demo
     from atdm_sitl.errors import UsageError
     from atdm_sitl.missions.common import mavsdk_log_to
     from atdm_sitl.missions.survey import square
     from atdm_sitl.signals import sigterm_as_interrupt
-    from atdm_sitl.sim.demo import DemoProgress, run_demo
 
     if speed is not None and not speed > 0:
         raise UsageError(f"--speed must be > 0, got {speed}")

@@ -10,12 +10,12 @@ from atdm_sitl.errors import UsageError
 
 
 class _AutopilotChoice(click.ParamType):
-    """Validated against the runner's registry at parse time, without importing it for --help."""
+    """Validated against the session's registry of flight stacks at parse time, without importing it for --help."""
 
     name = "autopilot"
 
     def convert(self, value, param, ctx):
-        from atdm_sitl.sim.runner import AUTOPILOTS
+        from atdm_sitl.sim.flight_stacks import AUTOPILOTS
 
         if value not in AUTOPILOTS:
             self.fail(f"{value!r} is not one of: {', '.join(AUTOPILOTS)}", param, ctx)
@@ -174,7 +174,8 @@ def run(
 
     from atdm_sitl.sim.affinity import parse_lockstep_cpu, resolve_placement
     from atdm_sitl.sim.lockstep import LockstepConfig
-    from atdm_sitl.sim.runner import RunOptions, run_session
+    from atdm_sitl.sim.options import RunOptions
+    from atdm_sitl.sim.session import Session
 
     if speed is not None and not speed > 0:
         raise UsageError(f"--speed must be > 0, got {speed}")
@@ -216,15 +217,14 @@ def run(
         **world,
     )
 
-    def echo_to_terminal(log: logging.Logger) -> None:
-        h = logging.StreamHandler()
-        h.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
-        log.addHandler(h)
+    echo_to_terminal = logging.StreamHandler()
+    echo_to_terminal.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
 
     from atdm_sitl.signals import sigterm_as_interrupt
 
-    with sigterm_as_interrupt():  # SIGTERM ends the run like Ctrl-C: summary and recording complete
-        summary = run_session(options, vehicle, on_log=echo_to_terminal)
+    # SIGTERM ends the run like Ctrl-C: summary and recording complete.
+    with sigterm_as_interrupt(), Session(options, vehicle, log_handlers=[echo_to_terminal]) as session:
+        summary = session.run()
     if summary.ended_by == "no_peer":
         raise click.ClickException(
             f"no flight stack connected to 127.0.0.1:{summary.port} within "

@@ -20,9 +20,10 @@ GPS delay) is appended to the copy's ``px4-rc.mavlinksim``, after PX4's simulato
 EKF2 starts, so our values win. Because ``WORKDIR/etc`` is then a real directory, PX4 leaves it alone.
 Parameters (``parameters.bson``), logs and ``px4.log`` (its console) stay in the working directory.
 
-PX4 runs in daemon mode (``-d``: no interactive pxh shell, which spins without a TTY) and in its own
-session, so a Ctrl-C at the terminal reaches us and we shut it down in order: SIGINT (PX4's clean
-shutdown), then SIGTERM, then SIGKILL, each with a deadline.
+PX4 runs in daemon mode (``-d``: no interactive pxh shell, which spins without a TTY) as a supervised
+child (:mod:`atdm_sitl.process.supervisor`): in its own session, so a Ctrl-C at the terminal reaches us
+and we shut it down in order (SIGINT, PX4's clean shutdown, then SIGTERM, then SIGKILL, each with a
+deadline), and dying with us.
 """
 
 from __future__ import annotations
@@ -30,11 +31,10 @@ from __future__ import annotations
 import logging
 import os
 import shutil
-import subprocess
 from pathlib import Path
 
 from atdm_sitl.errors import UsageError
-from atdm_sitl.sim.child import die_with_parent, stop_process_group
+from atdm_sitl.process.supervisor import SupervisedProcess
 
 #: Our airframe's SYS_AUTOSTART id: 22000-22999 is PX4's range for custom airframes.
 AIRFRAME_ID = 22071
@@ -90,7 +90,8 @@ def prepare_workdir(px4_bin: Path, workdir: Path, firmware_dir: Path | None = No
 
 
 class Px4Process:
-    """One PX4 SITL process; implements the runner's autopilot contract (start / poll / stop)."""
+    """One PX4 SITL process; implements the session's flight-stack contract (start / poll / stop,
+    :class:`atdm_sitl.sim.flight_stacks.Autopilot`)."""
 
     name = "px4"
 
@@ -109,7 +110,7 @@ class Px4Process:
         self.firmware_dir = firmware_dir
         self.extra_env = dict(extra_env or {})
         self.console_log = self.workdir / "px4.log"
-        self._proc: subprocess.Popen[bytes] | None = None
+        self._process = SupervisedProcess("PX4")
 
     def command(self) -> list[str]:
         return [
@@ -130,30 +131,17 @@ class Px4Process:
         env.pop("PX4_SIMULATOR", None)  # sihsim/gz would replace simulator_mavlink
         cmd = self.command()
         log.info("starting PX4: %s (cwd %s, console %s)", " ".join(cmd), self.workdir, self.console_log)
-        with open(self.console_log, "wb") as out:
-            self._proc = subprocess.Popen(
-                cmd,
-                cwd=self.workdir,
-                env=env,
-                stdin=subprocess.DEVNULL,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                start_new_session=True,
-                preexec_fn=die_with_parent,
-            )
+        self._process.start(cmd, self.console_log, cwd=self.workdir, env=env)
 
     @property
     def pid(self) -> int | None:
         """PX4's pid, or None before start."""
-        return None if self._proc is None else self._proc.pid
+        return self._process.pid
 
     def poll(self) -> int | None:
         """PX4's exit code if it has exited, else None."""
-        return None if self._proc is None else self._proc.poll()
+        return self._process.poll()
 
     def stop(self, timeout_s: float = 10.0, log: logging.Logger | None = None) -> int | None:
         """Shut PX4 down (SIGINT, then SIGTERM, then SIGKILL), each step bounded; returns its exit code."""
-        proc = self._proc
-        if proc is None:
-            return None
-        return stop_process_group(proc, "PX4", timeout_s, log)
+        return self._process.stop(timeout_s, log)

@@ -1,10 +1,11 @@
-"""The one-command demo: plant + embedded autopilot + a MAVSDK survey mission + a Rerun recording.
+"""What ``atdm-sitl demo`` does: plant + embedded autopilot + a MAVSDK survey mission + a Rerun recording.
 
-The simulation runs on the calling thread (:func:`atdm_sitl.sim.runner.run_session`); the mission,
-an asyncio MAVSDK client, runs on a second thread, as a ground station would in its own process. The
+The simulation runs on the calling thread (a :class:`atdm_sitl.sim.session.Session`); the mission, an
+asyncio MAVSDK client, runs on a second thread, as a ground station would in its own process. The
 session ends when the mission has landed and disarmed (or failed). Mission events (modes, waypoints,
 arming) cross to the simulation thread through a queue and land in the recording's event log at the
-simulation time they were seen.
+simulation time they were seen. It lives next to the command because it joins two layers the
+simulator keeps apart: the session (``sim/``) and the missions (``missions/``).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from atdm_sitl.errors import AtdmError
 from atdm_sitl.missions.common import url_for_instance
 from atdm_sitl.missions.survey import SurveyResult, Waypoint, square
 from atdm_sitl.recording.recorder import RecordTarget
-from atdm_sitl.sim.runner import RunOptions, run_session
+from atdm_sitl.sim.options import RunOptions
+from atdm_sitl.sim.session import Session
 from atdm_sitl.sim.summary import RunSummary
 from atdm_sitl.vehicle.config import VehicleConfig
 
@@ -64,6 +66,38 @@ class _MissionThread(threading.Thread):
             self.done.set()
 
 
+class _MissionObserver:
+    """The demo's side of the session: starts the mission once the plant exists, carries its events
+    into the recording at the simulation time they were seen, reports progress, and ends the session
+    when the mission has."""
+
+    def __init__(self, mission: _MissionThread, on_progress: Callable[[DemoProgress], None] | None) -> None:
+        self.mission, self.on_progress = mission, on_progress
+        self.should_stop = mission.done.is_set
+        self.last_event = "starting"
+        self._recorder = None
+        self._wall0 = time.monotonic()
+        self._last_progress_wall = 0.0
+
+    def on_start(self, session) -> None:
+        self._recorder = session.recorder
+        self.mission.start()  # MAVSDK may connect as soon as the autopilot heartbeats
+
+    def on_tick(self, plant) -> None:
+        while True:
+            try:
+                text = self.mission.events.get_nowait()
+            except queue.Empty:
+                break
+            self.last_event = text
+            if self._recorder is not None:
+                self._recorder.log_event(plant.time_us, "INFO", text)
+        now = time.monotonic()
+        if self.on_progress is not None and now - self._last_progress_wall > 0.5:
+            self._last_progress_wall = now
+            self.on_progress(DemoProgress(plant.time_us * 1e-6, now - self._wall0, self.last_event))
+
+
 def run_demo(
     vehicle: VehicleConfig,
     out_dir: Path,
@@ -89,35 +123,8 @@ def run_demo(
         record=RecordTarget(path=rrd) if rrd else None,
     )
     mission = _MissionThread(url_for_instance(instance), waypoints or square(20.0, 10.0), timeout_s)
-    recorder_box: list = []
-    last = {"event": "starting", "wall": 0.0}
-    wall0 = time.monotonic()
-
-    def on_tick(plant) -> None:
-        while True:
-            try:
-                text = mission.events.get_nowait()
-            except queue.Empty:
-                break
-            last["event"] = text
-            if recorder_box:
-                recorder_box[0].log_event(plant.time_us, "INFO", text)
-        now = time.monotonic()
-        if on_progress is not None and now - last["wall"] > 0.5:
-            last["wall"] = now
-            on_progress(DemoProgress(plant.time_us * 1e-6, now - wall0, last["event"]))
-
-    def on_start(plant) -> None:
-        mission.start()  # MAVSDK may connect as soon as the autopilot heartbeats
-
-    summary = run_session(
-        options,
-        vehicle,
-        on_tick=on_tick,
-        stop_when=mission.done.is_set,
-        on_start=on_start,
-        on_recorder=recorder_box.append,
-    )
+    with Session(options, vehicle, observers=[_MissionObserver(mission, on_progress)]) as session:
+        summary = session.run()
     mission.done.wait(timeout=5.0)
     error = mission.error
     if error is None and mission.result is None:

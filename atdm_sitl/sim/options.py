@@ -1,0 +1,42 @@
+"""What one simulation session is asked to do: :class:`RunOptions`, the ``atdm-sitl run`` options as data."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from atdm_sitl.recording.recorder import RecordTarget
+from atdm_sitl.sensors.suite import SensorsConfig
+from atdm_sitl.sim.lockstep import LockstepConfig
+
+
+@dataclass(frozen=True, slots=True)
+class RunOptions:
+    autopilot: str
+    out_dir: Path
+    instance: int = 0
+    speed: float | None = None
+    duration_s: float = 60.0
+    px4_bin: Path | None = None
+    seed: int = 0
+    variant: str = "atdm"
+    physics_dt_s: float = 0.001
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    lockstep: LockstepConfig = field(default_factory=LockstepConfig)
+    #: The vehicle file the session was loaded from (handed to a flight stack we start); None = packaged.
+    vehicle_path: Path | None = None
+    #: Record the flight to Rerun (file, native viewer or web viewer); None = no recording.
+    record: RecordTarget | None = None
+    #: Objects and fixtures in the world (variant and physics_dt_s come from these options).
+    objects: tuple = ()
+    fixtures: tuple = ()
+    #: Drive the arm through the simulated CAN/TTL devices, served on socketcand + ptys
+    #: (:class:`atdm_sitl.can.session.CanSession`; endpoints in ``out_dir/buses.json``).
+    can: bool = False
+    #: Log every CAN frame to this file (.blf/.asc/.log); needs ``can``.
+    can_log: Path | None = None
+    #: Where the simulation thread and the flight stack's HIL thread run and how they wait for each
+    #: other (``--lockstep-cpu``): ``"auto"`` (spread or pair for the embedded autopilot, nothing for
+    #: others), ``"spread"``, ``"pair"``, ``"none"``, or a core number for both (for PX4: all its
+    #: threads). Why and how: :mod:`atdm_sitl.sim.affinity`.
+    lockstep_cpu: str | int = "auto"
