@@ -20,7 +20,7 @@ row                         what                                               t
                             echo peer per tick, no bridge work
 ``tick_*``                  each stage of a tick on its own (physics, readout,
                             sensors, encode, decode, actuation), us per tick
-``sitl_embedded``           ``run_session`` with the embedded autopilot        >= 20x real time
+``sitl_embedded``           a ``Session`` with the embedded autopilot          >= 20x real time
                             (separate process, lockstep) in a hover (armed
                             and taken off by a tiny ground station)
 ``wc1_both_arms``           working condition 1, both arms                     < 2 s wall
@@ -806,7 +806,8 @@ def sitl_embedded(vehicle, sim_s: float, instance: int) -> Figure:
     instead of ~40 s; the hover itself is what any session flies."""
     from atdm_sitl.sensors.gps import GpsConfig
     from atdm_sitl.sensors.suite import SensorsConfig
-    from atdm_sitl.sim.runner import RunOptions, run_session
+    from atdm_sitl.sim.options import RunOptions
+    from atdm_sitl.sim.session import Session
 
     # Bare physics in the benchmark's flight state (hovering, no contacts), as the other rows.
     reference, snapshot = _hovering_plant(vehicle)
@@ -816,14 +817,20 @@ def sitl_embedded(vehicle, sim_s: float, instance: int) -> Figure:
     marks: dict[str, tuple[float, float]] = {}
     client = _HoverClient(instance, deadline_s=120.0)
 
-    def on_tick(plant) -> None:
-        if not client.hovering.is_set():
-            return
-        now = (plant.time_s, time.perf_counter())
-        if "start" not in marks:
-            marks["start"] = now
-        elif "end" not in marks and now[0] - marks["start"][0] >= sim_s:
-            marks["end"] = now
+    class HoverTimer:
+        """The session observer that times ``sim_s`` of hover and then ends the session."""
+
+        def on_tick(self, plant) -> None:
+            if not client.hovering.is_set():
+                return
+            now = (plant.time_s, time.perf_counter())
+            if "start" not in marks:
+                marks["start"] = now
+            elif "end" not in marks and now[0] - marks["start"][0] >= sim_s:
+                marks["end"] = now
+
+        def should_stop(self) -> bool:
+            return "end" in marks or client.error is not None
 
     sensors = SensorsConfig(gps=GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2))
     client.start()
@@ -832,9 +839,8 @@ def sitl_embedded(vehicle, sim_s: float, instance: int) -> Figure:
             options = RunOptions(
                 autopilot="embedded", out_dir=Path(tmp), instance=instance, duration_s=150.0 + sim_s, sensors=sensors
             )
-            summary = run_session(
-                options, vehicle, on_tick=on_tick, stop_when=lambda: "end" in marks or client.error is not None
-            )
+            with Session(options, vehicle, observers=[HoverTimer()]) as session:
+                summary = session.run()
     finally:
         client.close()
     if "end" not in marks:

@@ -34,11 +34,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 from support.hil_peer import REPLY, SILENT, ScriptedPeer
+from support.observers import Hooks
 
 from atdm_sitl.cli import main
 from atdm_sitl.mavlink.hil_server import port_for_instance
 from atdm_sitl.sim.lockstep import LockstepConfig
-from atdm_sitl.sim.runner import RunOptions, run_session
+from atdm_sitl.sim.options import RunOptions
+from atdm_sitl.sim.session import Session
 
 CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
 CYCLES = int(os.environ.get("ATDM_FAULT_CYCLES", "10"))
@@ -262,19 +264,20 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
 
     def session() -> None:
         try:
-            box["summary"] = run_session(
-                RunOptions(
-                    autopilot="external",
-                    out_dir=tmp_path / "run",
-                    instance=instance,
-                    duration_s=36000,
-                    lockstep=LockstepConfig(connect_timeout_s=120),
-                ),
-                vehicle,
-                stop_when=stop.is_set,
-                on_start=lambda plant: box.setdefault("plant", plant),
-                on_tick=on_tick,
+            options = RunOptions(
+                autopilot="external",
+                out_dir=tmp_path / "run",
+                instance=instance,
+                duration_s=36000,
+                lockstep=LockstepConfig(connect_timeout_s=120),
             )
+            hooks = Hooks(
+                on_tick=on_tick,
+                should_stop=stop.is_set,
+                on_start=lambda session: box.setdefault("plant", session.plant),
+            )
+            with Session(options, vehicle, observers=[hooks]) as running:
+                box["summary"] = running.run()
         except BaseException as exc:
             box["error"] = exc
 
@@ -346,10 +349,11 @@ def test_silent_peer_in_lockstep_is_bounded_counted_and_reported(vehicle, tmp_pa
     peer.start()
     config = LockstepConfig(reply_deadline_s=0.05, peer_lost_after_s=1.0, connect_timeout_s=2.0)
     t0 = time.monotonic()
-    summary = run_session(
-        RunOptions(autopilot="external", out_dir=tmp_path / "run", instance=instance, duration_s=3600, lockstep=config),
-        vehicle,
+    options = RunOptions(
+        autopilot="external", out_dir=tmp_path / "run", instance=instance, duration_s=3600, lockstep=config
     )
+    with Session(options, vehicle) as session:
+        summary = session.run()
     wall = time.monotonic() - t0
     peer.stop()
     peer.join(5)

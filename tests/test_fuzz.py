@@ -33,11 +33,13 @@ import can
 import numpy as np
 import pytest
 from support.hil_peer import REPLY, ScriptedPeer
+from support.observers import Hooks
 
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
 from atdm_sitl.mavlink.hil_server import port_for_instance
 from atdm_sitl.sim.lockstep import LockstepConfig
-from atdm_sitl.sim.runner import RunOptions, run_session
+from atdm_sitl.sim.options import RunOptions
+from atdm_sitl.sim.session import Session
 
 FUZZ_BYTES = int(os.environ.get("ATDM_FUZZ_BYTES", "30000"))
 FUZZ_FRAMES = int(os.environ.get("ATDM_FUZZ_FRAMES", "3000"))
@@ -263,7 +265,8 @@ def test_hil_server_survives_hostile_streams_and_a_real_peer_flies_after(vehicle
     )
     fuzzer.start()
     threading.Thread(target=next_peer, daemon=True).start()
-    summary = run_session(options, vehicle, stop_when=done)
+    with Session(options, vehicle, observers=[Hooks(should_stop=done)]) as session:
+        summary = session.run()
     fuzzer.join(5)
     peer.stop()
     peer.join(5)
@@ -418,7 +421,8 @@ def test_ground_link_keeps_flying_and_answering_under_hostile_udp(vehicle, tmp_p
     )
     try:
         flyer.start()
-        summary = run_session(options, vehicle, stop_when=lambda: state.get("done", False))
+        with Session(options, vehicle, observers=[Hooks(should_stop=lambda: state.get("done", False))]) as session:
+            summary = session.run()
     finally:
         flyer.join(10)
         gcs.close()

@@ -113,31 +113,32 @@ def test_thread_pin_confines_the_calling_thread_only_and_restores():
 def _observe_session(tmp_path: Path, vehicle, lockstep_cpu, instance: int):
     """Run a 3 s session with the embedded autopilot; at tick 400 (connected and in lockstep) read
     the simulation thread's cores, the autopilot's pid and every autopilot thread's cores."""
-    from atdm_sitl.sim.runner import RunOptions, run_session
+    from atdm_sitl.sim.options import RunOptions
+    from atdm_sitl.sim.session import Session
 
     observed: list[tuple] = []
-    state = {"ticks": 0}
 
-    def on_tick(plant) -> None:
-        state["ticks"] += 1
-        if state["ticks"] == 400:
-            pid = _autopilot_pid(tmp_path / "run" / "run.log")
-            observed.append(
-                (
-                    affinity.thread_cpus(),
-                    pid,
-                    {tid: affinity.thread_cpus(tid) for tid in affinity.thread_ids(pid)},
-                    Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0"),
+    class AtTick400:
+        ticks = 0
+
+        def on_tick(self, plant) -> None:
+            self.ticks += 1
+            if self.ticks == 400:
+                pid = _autopilot_pid(tmp_path / "run" / "run.log")
+                observed.append(
+                    (
+                        affinity.thread_cpus(),
+                        pid,
+                        {tid: affinity.thread_cpus(tid) for tid in affinity.thread_ids(pid)},
+                        Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0"),
+                    )
                 )
-            )
 
-    summary = run_session(
-        RunOptions(
-            autopilot="embedded", out_dir=tmp_path / "run", instance=instance, duration_s=3.0, lockstep_cpu=lockstep_cpu
-        ),
-        vehicle,
-        on_tick=on_tick,
+    options = RunOptions(
+        autopilot="embedded", out_dir=tmp_path / "run", instance=instance, duration_s=3.0, lockstep_cpu=lockstep_cpu
     )
+    with Session(options, vehicle, observers=[AtTick400()]) as session:
+        summary = session.run()
     assert summary.ended_by == "duration" and summary.lockstep_ticks > 100
     assert summary.lockstep_timeouts == 0
     assert observed, "the session never reached 400 ticks"

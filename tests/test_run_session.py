@@ -4,8 +4,11 @@ Rerun recording: the whole chain over real sockets, the recording verified by Re
 from __future__ import annotations
 
 import json
+import logging
+import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
@@ -36,3 +39,121 @@ def test_default_run_flies_lockstep_with_the_embedded_autopilot_and_records(tmp_
 
     paths = {c.entity_path for c in RrdReader(rrd).stream().to_chunks()}
     assert any(p.startswith("/world/uav") for p in paths), sorted(paths)[:20]
+
+
+# ---- a campaign: many sessions in one process leave nothing behind ------------------------------
+
+
+def _threads() -> list[str]:
+    return sorted(t.name for t in threading.enumerate())
+
+
+def _fds() -> list[str]:
+    return sorted(os.listdir("/proc/self/fd"))
+
+
+def _log_handlers() -> int:
+    loggers = [
+        logging.getLogger(),
+        *(v for v in logging.Logger.manager.loggerDict.values() if isinstance(v, logging.Logger)),
+    ]
+    return sum(len(lg.handlers) for lg in loggers)
+
+
+def _children() -> list[int]:
+    """Our live or unreaped child processes (Linux: each thread's /proc children list)."""
+    out: list[int] = []
+    for task in Path("/proc/self/task").iterdir():
+        try:
+            out += [int(pid) for pid in (task / "children").read_text().split()]
+        except FileNotFoundError:  # a thread that just ended
+            continue
+    return sorted(out)
+
+
+def _resources() -> dict:
+    return {"threads": _threads(), "fds": len(_fds()), "handlers": _log_handlers(), "children": _children()}
+
+
+class _Census:
+    """A session observer that takes the census once, mid-session (so the test would see a leak)."""
+
+    def __init__(self) -> None:
+        self.during: dict | None = None
+
+    def on_tick(self, plant) -> None:
+        if self.during is None and plant.time_us >= 500_000:
+            self.during = _resources()
+
+
+def _first_recording_of_the_process(vehicle, path: Path) -> None:
+    """The Rerun SDK starts a process-wide runtime (an event loop's epoll and eventfd, a socket pair)
+    with the first recording and keeps it for the life of the process: not a session's to tear down."""
+    from atdm_sitl.plant.plant import Plant
+    from atdm_sitl.recording.recorder import FlightRecorder, RecordTarget
+
+    with FlightRecorder(Plant(vehicle), RecordTarget(path=path)):
+        pass
+
+
+def test_a_campaign_of_sessions_in_one_process_leaks_nothing(tmp_path, vehicle):
+    """Back to back in one process: three sessions against a scripted peer with every resource a
+    session can hold (HIL port, run.log, the CAN buses' socketcand server and ptys with a frame log, a
+    Rerun recording, scene objects), then one that starts the embedded autopilot process. After each,
+    the threads, open file descriptors, log handlers and child processes are what they were before."""
+    from support.hil_peer import REPLY, ScriptedPeer
+
+    from atdm_sitl.mavlink.hil_server import port_for_instance
+    from atdm_sitl.recording.recorder import RecordTarget
+    from atdm_sitl.scenarios.scenario import load_scenario
+    from atdm_sitl.sim.lockstep import LockstepConfig
+    from atdm_sitl.sim.options import RunOptions
+    from atdm_sitl.sim.session import OBJECTS_JSON, Session
+
+    scenario = load_scenario("grasp")
+    plant_vehicle = scenario.apply_to(vehicle)
+    instance = 44
+    _first_recording_of_the_process(vehicle, tmp_path / "warm-up.rrd")
+    before = _resources()
+    for k in range(4):
+        embedded = k == 3
+        out = tmp_path / f"session{k}"
+        options = RunOptions(
+            autopilot="embedded" if embedded else "external",
+            out_dir=out,
+            instance=instance,
+            duration_s=2.0 if embedded else 1.0,
+            lockstep=LockstepConfig(connect_timeout_s=120.0 if embedded else 20.0),
+            lockstep_cpu="none",
+            record=None if embedded else RecordTarget(path=tmp_path / f"session{k}.rrd"),
+            can=not embedded,
+            can_log=None if embedded else tmp_path / f"session{k}.blf",
+            objects=scenario.scene_objects(),
+            fixtures=scenario.scene_fixtures(),
+        )
+        peer = (
+            None if embedded else ScriptedPeer(port_for_instance(instance), lambda i, m: REPLY, connect_timeout_s=30.0)
+        )
+        census = _Census()
+        if peer is not None:
+            peer.start()
+        try:
+            with Session(options, plant_vehicle if not embedded else vehicle, observers=[census]) as session:
+                summary = session.run()
+        finally:
+            if peer is not None:
+                peer.stop()
+                peer.join(10.0)
+        assert summary.ended_by == "duration" and summary.lockstep_ticks > 100, (k, summary)
+        assert (out / "summary.json").is_file() and (out / OBJECTS_JSON).is_file()
+        during = census.during
+        assert during is not None, f"session {k} never reached 0.5 s"
+        # The census sees what a session holds while it runs: the measure could see a leak.
+        assert during["fds"] > before["fds"], (k, during, before)
+        if embedded:
+            assert len(during["children"]) == 1, during
+        else:
+            assert peer.error is None, peer.error
+            assert len(during["threads"]) > len(before["threads"]), during  # the CAN transports'
+        after = _resources()
+        assert after == before, f"after session {k}: {after} != {before}"

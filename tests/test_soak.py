@@ -2,7 +2,7 @@
 
     ATDM_SOAK_S=3600 .venv/bin/python -m pytest -q -s tests/test_soak.py
 
-Full SITL as a user runs it: ``run_session`` with the embedded autopilot (its own process, lockstep),
+Full SITL as a user runs it: a ``Session`` with the embedded autopilot (its own process, lockstep),
 a raw-MAVLink ground station arms it and takes off, then the arm sweeps its joints (plant side, every
 tick) while the vehicle holds. RSS (VmRSS from /proc) of this process (plant, sensors, HIL server) and
 of the autopilot process is sampled every 10 sim seconds; after a warm-up (the first 20 % of the run,
@@ -19,11 +19,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.observers import Hooks
 from test_fuzz import RawGcs
 
 from atdm_sitl.mavlink.codec import mavlink
 from atdm_sitl.sim.lockstep import LockstepConfig
-from atdm_sitl.sim.runner import RunOptions, run_session
+from atdm_sitl.sim.options import RunOptions
+from atdm_sitl.sim.session import Session
 
 SOAK_S = float(os.environ.get("ATDM_SOAK_S", "0"))
 pytestmark = pytest.mark.skipif(SOAK_S <= 0, reason="set ATDM_SOAK_S=<sim seconds> to soak")
@@ -105,18 +107,15 @@ def test_soak_hover_with_arm_motion_rss_flat(vehicle, tmp_path):
     flyer.start()
     t0 = time.monotonic()
     try:
-        summary = run_session(
-            RunOptions(
-                autopilot="embedded",
-                out_dir=tmp_path / "run",
-                instance=instance,
-                duration_s=SOAK_S + 600,
-                lockstep=LockstepConfig(connect_timeout_s=60),
-            ),
-            vehicle,
-            on_tick=on_tick,
-            stop_when=lambda: state.get("done", False),
+        options = RunOptions(
+            autopilot="embedded",
+            out_dir=tmp_path / "run",
+            instance=instance,
+            duration_s=SOAK_S + 600,
+            lockstep=LockstepConfig(connect_timeout_s=60),
         )
+        with Session(options, vehicle, observers=[Hooks(on_tick, lambda: state.get("done", False))]) as session:
+            summary = session.run()
     finally:
         state["done"] = True
         flyer.join(10)

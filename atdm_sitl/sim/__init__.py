@@ -1,1 +1,2 @@
-"""The simulation session: lockstep step order, pacing, arm channel mapping, runner and summary."""
+"""The simulation session: lockstep step order, pacing, arm channel mapping, the flight stacks, the
+session itself and its summary."""

@@ -7,7 +7,7 @@ test)::
     python tests/grasp_session.py --instance 73 --out DIR [--scenario grasp] [--seed 0]
 
 It builds the same session as the CLI (``atdm_sitl.cli.run``: the scenario's objects, fixtures,
-sensor overrides and gripper), and its ``on_tick`` samples, every :data:`SAMPLE_PERIOD_US` of
+sensor overrides and gripper), and its observer's ``on_tick`` samples, every :data:`SAMPLE_PERIOD_US` of
 simulation time, straight from MuJoCo: the pick object's centre and orientation, the UAV's centre of
 mass and orientation, the finger tips (``end_effector`` site) and the gripper opening. The run ends on
 SIGTERM (like the CLI: summary.json written); then ``DIR/truth.npz`` holds the samples (arrays
@@ -31,7 +31,8 @@ SAMPLE_PERIOD_US = 10_000
 
 
 class TruthLog:
-    """on_tick hook: ground truth of one object and the vehicle, decimated to SAMPLE_PERIOD_US."""
+    """A session observer: ground truth of one object and the vehicle after every tick, decimated to
+    SAMPLE_PERIOD_US."""
 
     def __init__(self, object_name: str) -> None:
         self.name = object_name
@@ -58,7 +59,7 @@ class TruthLog:
         self._ids: tuple[set[int], set[int], set[int]] | None = None
         self._force = np.zeros(6)
 
-    def __call__(self, plant) -> None:
+    def on_tick(self, plant) -> None:
         from atdm_sitl.frames import nwu_to_ned
 
         if plant.time_us < self.next_us:
@@ -127,7 +128,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from atdm_sitl.scenarios.scenario import load_scenario
     from atdm_sitl.signals import sigterm_as_interrupt
-    from atdm_sitl.sim.runner import RunOptions, run_session
+    from atdm_sitl.sim.options import RunOptions
+    from atdm_sitl.sim.session import Session
     from atdm_sitl.vehicle.config import load_vehicle
 
     sc = load_scenario(args.scenario)
@@ -148,8 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         lockstep_cpu="none",
     )
     truth = TruthLog(sc.pick.name)
-    with sigterm_as_interrupt():
-        summary = run_session(options, sc.apply_to(load_vehicle()), on_tick=truth)
+    with sigterm_as_interrupt(), Session(options, sc.apply_to(load_vehicle()), observers=[truth]) as session:
+        summary = session.run()
     truth.save(args.out / "truth.npz")
     print(f"ended by {summary.ended_by}: sim {summary.sim_time_s:.1f} s, {len(truth.rows['time_s'])} samples")
     return 0
