@@ -11,6 +11,8 @@ import sys
 import threading
 from pathlib import Path
 
+from atdm_sitl.sim.session import SessionObserver
+
 CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
 
 
@@ -75,11 +77,15 @@ def _resources() -> dict:
     return {"threads": _threads(), "fds": len(_fds()), "handlers": _log_handlers(), "children": _children()}
 
 
-class _Census:
+class _Census(SessionObserver):
     """A session observer that takes the census once, mid-session (so the test would see a leak)."""
 
     def __init__(self) -> None:
         self.during: dict | None = None
+        self.summary = None
+
+    def on_end(self, summary) -> None:
+        self.summary = summary
 
     def on_tick(self, plant) -> None:
         if self.during is None and plant.time_us >= 500_000:
@@ -145,6 +151,7 @@ def test_a_campaign_of_sessions_in_one_process_leaks_nothing(tmp_path, vehicle):
                 peer.stop()
                 peer.join(10.0)
         assert summary.ended_by == "duration" and summary.lockstep_ticks > 100, (k, summary)
+        assert census.summary is summary
         assert (out / "summary.json").is_file() and (out / OBJECTS_JSON).is_file()
         during = census.during
         assert during is not None, f"session {k} never reached 0.5 s"

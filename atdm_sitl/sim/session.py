@@ -8,12 +8,14 @@
 Entering the session assembles it, each resource entered once into one :class:`contextlib.ExitStack`:
 ``run.log``, the HIL port (bound before any flight stack starts, so a taken port fails fast with
 :class:`~atdm_sitl.errors.PortInUseError`, exit code 2, and no PX4 is left behind), the flight stack
-(:mod:`atdm_sitl.sim.flight_stacks`), the plant with its scene objects, the CAN buses
+(:mod:`atdm_sitl.sim.flight_stacks`; started by ``run``), the plant with its scene objects (their
+final poses go to ``out_dir/objects.json``), the CAN buses
 (``RunOptions.can``), sensors and the lockstep loop, and the Rerun recorder (``RunOptions.record``).
 :meth:`Session.run` starts the flight stack, runs the loop, then tears everything down in reverse
 order and writes ``summary.json``; leaving the ``with`` block tears down whatever was built when
 ``run`` never ran or failed, errors and KeyboardInterrupt included. Nothing outlives a session (no
-thread, socket, file, log handler or child process), so one process can run a campaign of them.
+thread, socket, file, log handler or child process; a native Rerun viewer window asked for with
+``--spawn`` is the user's and stays open), so one process can run a campaign of them.
 
 A session ends after ``duration_s`` of simulation time (``ended_by`` "duration"), when the flight
 stack process exits ("autopilot_exited"), when an observer asks ("done"), when no flight stack
