@@ -1,4 +1,4 @@
-"""`atdm-sitl run`: the CLI, the runner's summary.json and log, and its user-facing errors."""
+"""`atdm-sitl run`: the CLI, the session's summary.json and log, and its user-facing errors."""
 
 from __future__ import annotations
 

@@ -18,7 +18,7 @@ Phases on the plant side (simulation time)::
 The study in three modules: this one (the options, the driver :func:`run_hover` and the names callers
 use), :mod:`atdm_sitl.studies.hover_flight` (one arm's session: the plant side, the ground station)
 and :mod:`atdm_sitl.studies.hover_report` (the deviations, the metrics, the instability criterion and
-the CSV/PNG outputs, where how the numbers are taken is written down).
+the CSV/PNG outputs; how each number is taken is written down there).
 
 **Sensors** (our choice): the default sensor models except the GPS receiver's random walk (0.02
 m/sqrt(s) horizontally), which is switched off and its start-up error set to its final value: the
