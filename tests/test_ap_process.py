@@ -1,4 +1,4 @@
-"""The embedded autopilot as a separate process (the session.s ``Autopilot`` contract): it starts,
+"""The embedded autopilot as a separate process (the session's ``Autopilot`` contract): it starts,
 heartbeats toward the ground station without any simulator, and stops cleanly on request."""
 
 from __future__ import annotations
