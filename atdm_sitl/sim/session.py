@@ -208,7 +208,7 @@ class Session:
         self._exit_code: int | None = None
         self._sim0_us = 0
         self._wall0 = time.monotonic()
-        self._wall_end: float | None = None  # when the loop ended (teardown is not the session's time)
+        self._wall_end: float | None = None  # when teardown began: its time is not the session's
 
     @property
     def wall_start_s(self) -> float:
@@ -311,7 +311,7 @@ class Session:
             stack.callback(self._close_recorder)
             if self.recorder.viewer_url:
                 log.info("Rerun viewer: %s", self.recorder.viewer_url)
-            self._observers = (RecordingObserver(self.recorder, self.loop, lambda: self._wall0), *self._observers)
+            self._observers = (RecordingObserver(self.recorder, self.loop, lambda: self.wall_start_s), *self._observers)
 
     # -- the run ----------------------------------------------------------------------------------
 
