@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 import threading
+from collections import Counter
 from pathlib import Path
 
 from atdm_sitl.sim.session import SessionObserver
@@ -51,7 +52,14 @@ def _threads() -> list[str]:
 
 
 def _fds() -> list[str]:
-    return sorted(os.listdir("/proc/self/fd"))
+    """Open descriptors as "fd -> what", so a descriptor number reused for another file counts as new."""
+    out = []
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            out.append(f"{fd} -> {os.readlink(f'/proc/self/fd/{fd}')}")
+        except FileNotFoundError:  # the descriptor listdir itself had open
+            continue
+    return sorted(out)
 
 
 def _log_handlers() -> int:
@@ -74,7 +82,18 @@ def _children() -> list[int]:
 
 
 def _resources() -> dict:
-    return {"threads": _threads(), "fds": len(_fds()), "handlers": _log_handlers(), "children": _children()}
+    return {"threads": _threads(), "fds": _fds(), "handlers": _log_handlers(), "children": _children()}
+
+
+def _added(now: dict, before: dict) -> dict:
+    """What ``now`` holds that ``before`` did not: threads (by name, counted), descriptors, log
+    handlers, children. Only additions: a thread or process an earlier test left may end meanwhile."""
+    return {
+        "threads": sorted((Counter(now["threads"]) - Counter(before["threads"])).elements()),
+        "fds": sorted(set(now["fds"]) - set(before["fds"])),
+        "handlers": max(0, now["handlers"] - before["handlers"]),
+        "children": sorted(set(now["children"]) - set(before["children"])),
+    }
 
 
 class _Census(SessionObserver):
@@ -106,7 +125,7 @@ def test_a_campaign_of_sessions_in_one_process_leaks_nothing(tmp_path, vehicle):
     """Back to back in one process: three sessions against a scripted peer with every resource a
     session can hold (HIL port, run.log, the CAN buses' socketcand server and ptys with a frame log, a
     Rerun recording, scene objects), then one that starts the embedded autopilot process. After each,
-    the threads, open file descriptors, log handlers and child processes are what they were before."""
+    no thread, open file descriptor, log handler or child process is left that was not there before."""
     from support.hil_peer import REPLY, ScriptedPeer
 
     from atdm_sitl.mavlink.hil_server import port_for_instance
@@ -156,11 +175,12 @@ def test_a_campaign_of_sessions_in_one_process_leaks_nothing(tmp_path, vehicle):
         during = census.during
         assert during is not None, f"session {k} never reached 0.5 s"
         # The census sees what a session holds while it runs: the measure could see a leak.
-        assert during["fds"] > before["fds"], (k, during, before)
+        held = _added(during, before)
+        assert held["fds"], (k, during, before)
         if embedded:
-            assert len(during["children"]) == 1, during
+            assert len(held["children"]) == 1, held
         else:
             assert peer.error is None, peer.error
-            assert len(during["threads"]) > len(before["threads"]), during  # the CAN transports'
-        after = _resources()
-        assert after == before, f"after session {k}: {after} != {before}"
+            assert held["threads"], held  # the CAN transports'
+        left = _added(_resources(), before)
+        assert left == {"threads": [], "fds": [], "handlers": 0, "children": []}, f"after session {k}: {left}"

@@ -158,7 +158,8 @@ class _GroundStation:
         loop, task = self._loop, self._task
         if self._thread.is_alive() and loop is not None and task is not None:
             loop.call_soon_threadsafe(task.cancel)
-        self._thread.join(timeout_s)
+        if self._thread.ident is not None:  # a session that failed to assemble never started it
+            self._thread.join(timeout_s)
 
     def _run(self) -> None:
         try:
