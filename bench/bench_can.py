@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from atdm_sitl.can.drivers.innfos import InnfosDriver
-from atdm_sitl.can.innfos_codec import Mode
+from atdm_sitl.can.innfos_commands import Mode
 from atdm_sitl.can.rig import ActuatorRig
 from atdm_sitl.can.simbus import SimCanBus
 from atdm_sitl.vehicle.config import load_vehicle

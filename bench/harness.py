@@ -874,7 +874,7 @@ def wc1_figures(vehicle, duration_s: float, sweep: bool) -> list[Figure]:
 
 def can_figures(vehicle, n: int, mj_step_us: float) -> list[Figure]:
     from atdm_sitl.can.drivers.innfos import InnfosDriver
-    from atdm_sitl.can.innfos_codec import Mode
+    from atdm_sitl.can.innfos_commands import Mode
     from atdm_sitl.can.rig import ActuatorRig
     from atdm_sitl.can.simbus import SimCanBus
 

@@ -9,14 +9,15 @@ from hypothesis import strategies as st
 from atdm_sitl.can import bitstuff as bs
 from atdm_sitl.can import dynamixel_codec as dc
 from atdm_sitl.can import innfos_codec as ic
+from atdm_sitl.can.innfos_commands import NO_REPLY_COMMANDS, Alarm, Cmd, Mode
 
 
 # ---------------------------------------------------------------- INNFOS worked frames (motors-can.md)
 def test_set_position_60_r():
     assert ic.make_position(60.0) == bytes.fromhex("0A 3C 00 00 00")
     req = ic.decode_request(bytes.fromhex("0A 3C 00 00 00"))
-    assert req.cmd == ic.Cmd.SET_POSITION and req.value == 60.0
-    assert ic.Cmd.SET_POSITION in ic.NO_REPLY_COMMANDS
+    assert req.cmd == Cmd.SET_POSITION and req.value == 60.0
+    assert Cmd.SET_POSITION in NO_REPLY_COMMANDS
 
 
 def test_set_velocity_100_rpm():
@@ -28,7 +29,7 @@ def test_set_current_2_a():
 
 
 def test_mode_write_and_ack():
-    assert ic.make_mode(ic.Mode.POSITION) == bytes.fromhex("07 03")
+    assert ic.make_mode(Mode.POSITION) == bytes.fromhex("07 03")
     assert ic.decode_reply(bytes.fromhex("07 01")) == ic.WriteAck(0x07, True)
     assert ic.decode_reply(bytes.fromhex("07 00")) == ic.WriteAck(0x07, False)
 
@@ -49,7 +50,7 @@ def test_cvp_worked_frame():
 
 
 def test_no_reply_set_is_the_three_setpoints():
-    assert {0x08, 0x09, 0x0A} == ic.NO_REPLY_COMMANDS
+    assert {0x08, 0x09, 0x0A} == NO_REPLY_COMMANDS
     with pytest.raises(ic.InnfosDecodeError):
         ic.decode_reply(bytes.fromhex("0A 3C 00 00 00"))
 
@@ -57,7 +58,7 @@ def test_no_reply_set_is_the_three_setpoints():
 def test_alarm_word_is_raw_and_bits_named():
     r = ic.decode_reply(bytes.fromhex("FF 02 05"))
     assert r.word == 0x0205
-    assert r.alarms == ic.Alarm.POSITION_STEP | ic.Alarm.LOCKED_ROTOR | ic.Alarm.OVER_VOLTAGE
+    assert r.alarms == Alarm.POSITION_STEP | Alarm.LOCKED_ROTOR | Alarm.OVER_VOLTAGE
 
 
 def test_voltage_is_iq10():
@@ -181,4 +182,4 @@ def test_fast_paths_match_the_typed_codec():
     for data in [ic.make_position(60.0), ic.make_position(-0.3), ic.make_velocity(100.0), ic.make_current(2.0, 16.5)]:
         assert ic.decode_setpoint(data) == (data[0], ic.decode_request(data).value)
     assert ic.decode_setpoint(b"\x0a\x3c\x00\x00") is None  # wrong DLC: the typed path rejects it
-    assert ic.decode_setpoint(ic.make_read(ic.Cmd.READ_CVP)) is None
+    assert ic.decode_setpoint(ic.make_read(Cmd.READ_CVP)) is None

@@ -6,13 +6,13 @@ import can
 import numpy as np
 import pytest
 
-from atdm_sitl.can import innfos_codec as ic
 from atdm_sitl.can.devices.qdd_ne30 import QddNe30, QddParams
 from atdm_sitl.can.drivers.innfos import InnfosDriver, TensionLimit
 from atdm_sitl.can.errors import AlarmError, CommandRejectedError, ReplyTimeoutError
-from atdm_sitl.can.innfos_codec import Alarm, Mode
+from atdm_sitl.can.innfos_commands import Alarm, Cmd, Mode
+from atdm_sitl.can.medium import CanMedium
 from atdm_sitl.can.nodes import InnfosNode
-from atdm_sitl.can.simbus import CanMedium, SimCanBus
+from atdm_sitl.can.simbus import SimCanBus
 from atdm_sitl.errors import LimitError, VehicleConfigError
 
 
@@ -98,7 +98,7 @@ def test_wrong_dlc_gets_no_reply(rig):
     d, drv = rig.drives[1], rig.driver
     drv.retries = 0
     with pytest.raises(ReplyTimeoutError):
-        drv.request(1, bytes([ic.Cmd.SET_MODE]))  # a class-1 write without its byte
+        drv.request(1, bytes([Cmd.SET_MODE]))  # a class-1 write without its byte
     assert d.ignored_frames == 1
 
 
@@ -120,7 +120,7 @@ def test_timeout_then_late_reply_is_not_mistaken():
         drv = r.driver
         drv.retries = 0
         with pytest.raises(ReplyTimeoutError):
-            drv.read_value(1, ic.Cmd.READ_MOTOR_TEMP)
+            drv.read_value(1, Cmd.READ_MOTOR_TEMP)
         # The late temperature reply arrives now; it must be dropped, not answer the next question.
         r.medium.step_to(r.medium.now_ns + 5_000_000)
         drv.poll()
@@ -132,7 +132,7 @@ def test_timeout_then_late_reply_is_not_mistaken():
 
 
 def test_retry_recovers_from_a_dropped_request():
-    from atdm_sitl.can.simbus import FaultPlan
+    from atdm_sitl.can.wire import FaultPlan
 
     r = Rig()
     try:
@@ -198,7 +198,7 @@ def test_thermal_cutoff_and_recovery(rig):
         t += 0.01
     assert d.alarms == Alarm.OVER_TEMPERATURE and 5 < t < 40
     assert d.motor_temp_c >= 80.0
-    assert drv.read_value(1, ic.Cmd.READ_MOTOR_TEMP) == pytest.approx(d.motor_temp_c, abs=0.01)
+    assert drv.read_value(1, Cmd.READ_MOTOR_TEMP) == pytest.approx(d.motor_temp_c, abs=0.01)
     for _ in range(10):
         assert d.step(0.01, 0.0, 0.0) == pytest.approx(0.0, abs=1e-3)  # cut off
     assert not drv.clear_alarms(1)  # still above the recover temperature
@@ -224,7 +224,7 @@ def test_undervoltage(rig):
     d, drv = rig.drives[1], rig.driver
     d.set_supply_voltage(20.0)
     assert drv.read_alarms(1) == Alarm.UNDER_VOLTAGE
-    assert drv.read_value(1, ic.Cmd.READ_VOLTAGE) == pytest.approx(20.0, abs=1e-3)
+    assert drv.read_value(1, Cmd.READ_VOLTAGE) == pytest.approx(20.0, abs=1e-3)
 
 
 def test_lite_variant_and_config_check(vehicle):

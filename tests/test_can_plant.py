@@ -21,7 +21,7 @@ from atdm_sitl.can.arm import ArmController
 from atdm_sitl.can.drivers.dynamixel import DynamixelDriver
 from atdm_sitl.can.drivers.innfos import InnfosDriver
 from atdm_sitl.can.errors import AlarmError
-from atdm_sitl.can.innfos_codec import Alarm, Cmd, Mode
+from atdm_sitl.can.innfos_commands import Alarm, Cmd, Mode
 from atdm_sitl.can.isotp_gateway import IsotpPortHandler
 from atdm_sitl.can.plant_drive import CanArmDrive, serial_qdd_params
 from atdm_sitl.can.rig import ActuatorRig
@@ -147,7 +147,7 @@ def test_serial_variant_drives_the_joints(vehicle):
 CLIENT = textwrap.dedent("""
     import json, sys, time, can
     from atdm_sitl.can.drivers.innfos import InnfosDriver
-    from atdm_sitl.can.innfos_codec import Mode
+    from atdm_sitl.can.innfos_commands import Mode
     buses = json.load(open(sys.argv[1]))
     ep, elbow = buses["socketcand"], buses["devices"]["elbow"]
     bus = can.Bus(interface="socketcand", host=ep["host"], port=ep["port"], channel=elbow["bus"])

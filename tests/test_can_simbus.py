@@ -8,7 +8,9 @@ import pytest
 
 from atdm_sitl.can import bitstuff as bs
 from atdm_sitl.can.errors import BusOffError, InvalidFrameError, TxBufferFullError
-from atdm_sitl.can.simbus import CanMedium, CanNetwork, ErrorState, FaultPlan, SimCanBus
+from atdm_sitl.can.medium import CanMedium, CanNetwork
+from atdm_sitl.can.simbus import SimCanBus
+from atdm_sitl.can.wire import ErrorState, FaultPlan
 from atdm_sitl.errors import AtdmError
 
 

@@ -18,7 +18,8 @@ from atdm_sitl.can.devices.xm430 import Xm430
 from atdm_sitl.can.drivers.dynamixel import DynamixelDriver
 from atdm_sitl.can.errors import AlarmError, CommandRejectedError
 from atdm_sitl.can.isotp_gateway import DynamixelGateway, IsotpPortHandler
-from atdm_sitl.can.simbus import CanMedium, SimCanBus
+from atdm_sitl.can.medium import CanMedium
+from atdm_sitl.can.simbus import SimCanBus
 from atdm_sitl.can.ttlbus import TtlBus
 from atdm_sitl.errors import LimitError
 
@@ -33,7 +34,7 @@ def running_sim(vehicle):
 CLIENT = textwrap.dedent("""
     import json, sys, can
     from atdm_sitl.can.drivers.innfos import InnfosDriver
-    from atdm_sitl.can.innfos_codec import Mode, Alarm
+    from atdm_sitl.can.innfos_commands import Mode, Alarm
     from atdm_sitl.can.errors import ReplyTimeoutError
     port = int(sys.argv[1])
     bus = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="can0")
@@ -263,7 +264,7 @@ def test_gateway_over_isotp_with_the_sdk(vehicle):
 def test_log_and_replay_determinism(vehicle, tmp_path, suffix):
     from atdm_sitl.can.drivers.innfos import InnfosDriver
     from atdm_sitl.can.rig import ActuatorRig
-    from atdm_sitl.can.simbus import FaultPlan
+    from atdm_sitl.can.wire import FaultPlan
 
     def run(path):
         rig = ActuatorRig(vehicle, rng=np.random.default_rng(11))

@@ -441,7 +441,7 @@ def test_ground_link_keeps_flying_and_answering_under_hostile_udp(vehicle, tmp_p
 def hostile_can_frames(rng: np.random.Generator, n: int, device_ids: list[int]):
     """``n`` frames a broken or hostile host could hand a controller: bad DLC, unknown IDs and
     commands, truncated INNFOS commands, extended/FD/error/remote frames. Yields can.Message."""
-    from atdm_sitl.can.innfos_codec import Cmd
+    from atdm_sitl.can.innfos_commands import Cmd
 
     commands = [int(c) for c in Cmd]
     for _ in range(n):
@@ -471,7 +471,7 @@ def hostile_can_frames(rng: np.random.Generator, n: int, device_ids: list[int]):
 
 
 def _check_drives_answer(driver, device_ids: list[int]) -> None:
-    from atdm_sitl.can.innfos_codec import Mode
+    from atdm_sitl.can.innfos_commands import Mode
 
     for i in device_ids:
         driver.clear_alarms(i)
@@ -484,7 +484,8 @@ def _check_drives_answer(driver, device_ids: list[int]) -> None:
 def test_simulated_can_bus_survives_malformed_frames_floods_and_error_frames(vehicle):
     from atdm_sitl.can.drivers.innfos import InnfosDriver
     from atdm_sitl.can.rig import ActuatorRig
-    from atdm_sitl.can.simbus import FaultPlan, SimCanBus
+    from atdm_sitl.can.simbus import SimCanBus
+    from atdm_sitl.can.wire import FaultPlan
 
     rng = np.random.default_rng(SEED)
     rig = ActuatorRig(vehicle, rng=np.random.default_rng(SEED + 1))

@@ -23,7 +23,7 @@ import numpy as np
 
 from atdm_sitl.can.drivers.innfos import InnfosDriver, MotorState, TensionLimit
 from atdm_sitl.can.dynamixel_codec import MODE_CURRENT_POSITION, TICKS_PER_REV
-from atdm_sitl.can.innfos_codec import Alarm, Mode
+from atdm_sitl.can.innfos_commands import Alarm, Mode
 from atdm_sitl.can.transmission import ROLES, Transmission
 from atdm_sitl.errors import LimitError
 

@@ -25,7 +25,8 @@ import isotp
 
 from atdm_sitl.can import dynamixel_codec as dc
 from atdm_sitl.can.bus_layout import GATEWAY_RX_ID, GATEWAY_TX_ID
-from atdm_sitl.can.simbus import CanMedium, SimCanBus
+from atdm_sitl.can.medium import CanMedium
+from atdm_sitl.can.simbus import SimCanBus
 from atdm_sitl.can.ttlbus import TtlBus
 
 ISOTP_PARAMS = {"blocksize": 0, "stmin": 0, "tx_data_length": 8, "max_frame_size": 4095}
@@ -65,7 +66,7 @@ class DynamixelGateway:
         self.bus.send_frame_at(msg.arbitration_id, bytes(msg.data))
 
     def _on_frame(self, msg) -> None:
-        """A frame on the wire (:class:`atdm_sitl.can.simbus.WireFrame`)."""
+        """A frame on the wire (:class:`atdm_sitl.can.wire.WireFrame`)."""
         if msg.arbitration_id != self.rx_id or msg.is_remote_frame:
             return
         self._frames.append(_to_isotp(msg))

@@ -10,7 +10,9 @@ from __future__ import annotations
 import can
 
 from atdm_sitl.can.devices.qdd_ne30 import QddNe30
-from atdm_sitl.can.simbus import CanMedium, SimCanBus, WireFrame
+from atdm_sitl.can.medium import CanMedium
+from atdm_sitl.can.simbus import SimCanBus
+from atdm_sitl.can.wire import WireFrame
 
 #: INNFOS broadcast address (wiki: "0x00 is the broadcast address"): obeyed, never answered.
 INNFOS_BROADCAST_ID = 0x00

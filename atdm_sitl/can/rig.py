@@ -25,8 +25,8 @@ from atdm_sitl.can.bus_layout import BusLayout
 from atdm_sitl.can.devices.qdd_ne30 import QddNe30, QddParams
 from atdm_sitl.can.devices.xm430 import Xm430
 from atdm_sitl.can.isotp_gateway import DynamixelGateway
+from atdm_sitl.can.medium import CanMedium, CanNetwork
 from atdm_sitl.can.nodes import InnfosNode
-from atdm_sitl.can.simbus import CanMedium, CanNetwork
 from atdm_sitl.can.transmission import ROLES
 from atdm_sitl.can.ttlbus import TtlBus
 

@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from atdm_sitl.can.bus_layout import GATEWAY_RX_ID, GATEWAY_TX_ID
+from atdm_sitl.can.medium import CanNetwork
 from atdm_sitl.can.pty_bus import PtyBus
 from atdm_sitl.can.rig import ActuatorRig
-from atdm_sitl.can.simbus import CanNetwork
 from atdm_sitl.can.socketcand import SocketcandServer
 from atdm_sitl.errors import UsageError
 

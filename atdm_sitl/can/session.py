@@ -33,8 +33,8 @@ from atdm_sitl.can.plant_drive import CanArmDrive
 from atdm_sitl.can.pty_bus import PtyBus
 from atdm_sitl.can.rig import ActuatorRig
 from atdm_sitl.can.serve import bus_endpoints, open_can_log
-from atdm_sitl.can.simbus import BusStats
 from atdm_sitl.can.socketcand import SocketcandServer
+from atdm_sitl.can.wire import BusStats
 
 BUSES_JSON = "buses.json"
 

@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 
 import can
 
-from atdm_sitl.can.simbus import CanNetwork, SimCanBus
+from atdm_sitl.can.medium import CanNetwork
+from atdm_sitl.can.simbus import SimCanBus
 from atdm_sitl.errors import PortInUseError
 
 DEFAULT_PORT = 29536
@@ -38,7 +39,7 @@ SEND_TIMEOUT_S = 2.0
 
 
 def format_frame(msg) -> str:
-    """A :class:`can.Message` or a :class:`atdm_sitl.can.simbus.WireFrame` as a socketcand line."""
+    """A :class:`can.Message` or a :class:`atdm_sitl.can.wire.WireFrame` as a socketcand line."""
     ts = f"{msg.timestamp:.6f}"
     if msg.is_error_frame:
         return f"< error {msg.arbitration_id & 0x1FFFFFFF:08X} {ts} >"

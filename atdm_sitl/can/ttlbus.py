@@ -6,7 +6,7 @@ A packet is parsed when its last byte has arrived (with resynchronisation on gar
 packet is dropped, as the servo's receiver drops it), handed to every servo, and each status packet
 is sent after the servo's Return Delay Time, when the line is free — so a broadcast PING or a
 SYNC_READ comes back in order, one status after the other. ``port.read()`` returns the bytes that have
-completely arrived at the host by now. Single-threaded, stepped like :class:`.simbus.CanMedium`.
+completely arrived at the host by now. Single-threaded, stepped like :class:`.medium.CanMedium`.
 """
 
 from __future__ import annotations

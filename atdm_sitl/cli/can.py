@@ -67,6 +67,7 @@ def _connect(host: str, port: int, channel: str):
 def monitor(host: str, port: int, channel: str, count: int, duration: float) -> None:
     """Print every frame on CHANNEL, decoded as INNFOS where it can be."""
     from atdm_sitl.can import innfos_codec as ic
+    from atdm_sitl.can.innfos_commands import COMMANDS
 
     bus = _connect(host, port, channel)
     n, t_end = 0, (time.monotonic() + duration) if duration > 0 else None
@@ -80,7 +81,7 @@ def monitor(host: str, port: int, channel: str, count: int, duration: float) -> 
                 click.echo(f"{msg.timestamp:12.6f}  ERROR FRAME")
                 continue
             data = bytes(msg.data)
-            spec = ic.COMMANDS.get(data[0]) if data else None
+            spec = COMMANDS.get(data[0]) if data else None
             reply = spec is not None and len(data) == spec.reply_dlc and len(data) != spec.request_dlc
             text = ic.describe(data, reply=reply) if msg.arbitration_id <= 0xFF else ""
             click.echo(f"{msg.timestamp:12.6f}  {msg.arbitration_id:03X}  [{len(data)}] {data.hex(' '):<23}  {text}")

@@ -38,7 +38,7 @@ import math
 from dataclasses import dataclass, replace
 
 from atdm_sitl.can import innfos_codec as ic
-from atdm_sitl.can.innfos_codec import Alarm, Cmd, Mode
+from atdm_sitl.can.innfos_commands import COMMANDS, VELOCITY_FULL_SCALE_RPM, Alarm, Cmd, Layout, Mode
 from atdm_sitl.errors import VehicleConfigError
 
 TWO_PI = 2.0 * math.pi
@@ -143,7 +143,7 @@ class QddNe30:
         self.mode = Mode.POSITION
         self.alarm_word = 0
         self.current_limit_a = self.p.max_current_a
-        self.velocity_limit_rpm = ic.VELOCITY_FULL_SCALE_RPM
+        self.velocity_limit_rpm = VELOCITY_FULL_SCALE_RPM
         self.position_limit_high_r = 127.0
         self.position_limit_low_r = -127.0
         self.position_limit_enabled = False
@@ -257,7 +257,7 @@ class QddNe30:
             return ic.AlarmReply(self.alarm_word)
         if c == Cmd.SERIAL_NUMBER:
             return ic.SerialReply(_serial_for(self.device_id))
-        spec = ic.COMMANDS[c]
+        spec = COMMANDS[c]
         values = {
             Cmd.HEARTBEAT: 1,
             Cmd.READ_POWER: int(self.powered),
@@ -265,12 +265,12 @@ class QddNe30:
             Cmd.READ_LAST_STATE: 1,
             Cmd.READ_POSITION_LIMIT_ENABLE: int(self.position_limit_enabled),
             Cmd.READ_CURRENT: self.current_a / fs,
-            Cmd.READ_VELOCITY: self.velocity_rpm / ic.VELOCITY_FULL_SCALE_RPM,
+            Cmd.READ_VELOCITY: self.velocity_rpm / VELOCITY_FULL_SCALE_RPM,
             Cmd.READ_POSITION: self.measured_position_r,
             Cmd.READ_VOLTAGE: self.supply_voltage_v,
             Cmd.READ_CURRENT_FULL_SCALE: fs,
             Cmd.READ_CURRENT_LIMIT: self.current_limit_a / fs,
-            Cmd.READ_VELOCITY_LIMIT: self.velocity_limit_rpm / ic.VELOCITY_FULL_SCALE_RPM,
+            Cmd.READ_VELOCITY_LIMIT: self.velocity_limit_rpm / VELOCITY_FULL_SCALE_RPM,
             Cmd.READ_MOTOR_TEMP: self.motor_temp_c,
             Cmd.READ_INVERTER_TEMP: self.inverter_temp_c,
             Cmd.READ_MOTOR_PROTECT_TEMP: self.motor_protect_c,
@@ -284,7 +284,7 @@ class QddNe30:
         if spec.q is None:
             raw = int(v)
         else:
-            lo, hi = {ic.Layout.I16: (-(1 << 15), (1 << 15) - 1), ic.Layout.U16: (0, (1 << 16) - 1)}.get(
+            lo, hi = {Layout.I16: (-(1 << 15), (1 << 15) - 1), Layout.U16: (0, (1 << 16) - 1)}.get(
                 spec.reply, (-(1 << 31), (1 << 31) - 1)
             )
             raw = max(lo, min(hi, round(v * (1 << spec.q))))
@@ -297,7 +297,7 @@ class QddNe30:
         if c == Cmd.SET_CURRENT:
             self.target_current_a = value * self.p.current_full_scale_a
         elif c == Cmd.SET_VELOCITY:
-            self.target_velocity_rpm = value * ic.VELOCITY_FULL_SCALE_RPM
+            self.target_velocity_rpm = value * VELOCITY_FULL_SCALE_RPM
         elif c == Cmd.SET_POSITION:
             if self.mode == Mode.POSITION and abs(value - self.position_r) > 1.0:
                 # Wiki appendix D: "If the difference between the set position and the current
@@ -337,7 +337,7 @@ class QddNe30:
         if c == Cmd.SET_VELOCITY_LIMIT:
             if not 0.0 <= v <= 1.0:
                 return False
-            self.velocity_limit_rpm = v * ic.VELOCITY_FULL_SCALE_RPM
+            self.velocity_limit_rpm = v * VELOCITY_FULL_SCALE_RPM
             return True
         if c in (Cmd.SET_MOTOR_PROTECT_TEMP, Cmd.SET_MOTOR_RECOVER_TEMP):
             lo, hi = VARIANTS[self.p.variant].motor_protect_range_c

@@ -28,7 +28,7 @@ import can
 
 from atdm_sitl.can import innfos_codec as ic
 from atdm_sitl.can.errors import AlarmError, CommandRejectedError, ReplyTimeoutError
-from atdm_sitl.can.innfos_codec import Alarm, Cmd, Mode
+from atdm_sitl.can.innfos_commands import COMMANDS, Alarm, Cmd, Mode
 from atdm_sitl.errors import LimitError
 
 #: Largest position the driver sends: the +-128 R counter less one revolution of margin.
@@ -136,10 +136,10 @@ class InnfosDriver:
         if len(set(keys)) != len(keys):
             raise ValueError("one outstanding request per (device, command)")
         for k in keys:
-            if ic.COMMANDS[k[1]].no_reply:
-                raise ValueError(f"{ic.COMMANDS[k[1]].name} gets no reply; use the setpoint methods")
+            if COMMANDS[k[1]].no_reply:
+                raise ValueError(f"{COMMANDS[k[1]].name} gets no reply; use the setpoint methods")
             if k in self._pending:
-                raise ValueError(f"a request 0x{k[0]:03X}:{ic.COMMANDS[k[1]].name} is already outstanding")
+                raise ValueError(f"a request 0x{k[0]:03X}:{COMMANDS[k[1]].name} is already outstanding")
             self._pending[k] = None
         try:
             for device_id, data in requests:
@@ -167,7 +167,7 @@ class InnfosDriver:
                     break
             if todo:
                 self.timeouts += len(todo)
-                names = ", ".join(f"0x{i:03X}:{ic.COMMANDS[d[0]].name}" for i, d in todo)
+                names = ", ".join(f"0x{i:03X}:{COMMANDS[d[0]].name}" for i, d in todo)
                 raise ReplyTimeoutError(
                     f"no reply after {self.retries + 1} attempts of {self.timeout_s * 1e3:g} ms: {names}"
                 )
@@ -187,7 +187,7 @@ class InnfosDriver:
         reply = self.request(device_id, data)
         assert isinstance(reply, ic.WriteAck)
         if not reply.ok:
-            raise CommandRejectedError(f"drive 0x{device_id:03X} refused {ic.COMMANDS[data[0]].name} ({data.hex(' ')})")
+            raise CommandRejectedError(f"drive 0x{device_id:03X} refused {COMMANDS[data[0]].name} ({data.hex(' ')})")
 
     # ------------------------------------------------------------------ commands
     def handshake(self, device_id: int) -> bool:
