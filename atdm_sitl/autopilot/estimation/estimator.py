@@ -22,18 +22,16 @@ Design (PX4 EKF2's structure, simplified; see :mod:`.ekf` for the filter):
    the velocity corrections (a tilt error makes the predicted velocity drift as g * tilt).
    Before GPS is used the vehicle is on the ground and a fake position fusion at the start point
    (EKF2's "no aiding" mode) keeps the horizontal solution bounded.
-4. **GPS delay**: a fix arrives EKF2_GPS_DELAY after it was true. The filter keeps a 0.5 s ring
-   buffer of its past position/velocity; an innovation compares the fix with the buffered state at
-   the measurement time, and every correction is applied to the current state AND to the buffered
+4. **GPS delay**: a fix arrives EKF2_GPS_DELAY after it was true. The filter keeps a 1 s ring
+   buffer of its past position/velocity (:mod:`.delayed_state`); an innovation compares the fix
+   with the buffered state at the measurement time, and every correction is applied to the current state AND to the buffered
    states (so the next fix is not compared with a state that lacks the previous correction).
    Compared with EKF2's delayed-horizon filter, this neglects how a correction would have
    propagated over the 110 ms; for position and velocity offsets that is exact to first order.
 5. **Origin**: lat/lon/alt of the first fix after the checks passed; local NED about it
    (PX4's azimuthal equidistant projection, :mod:`atdm_sitl.autopilot.geo`).
 
-``converged`` needs every sensor healthy, the attitude converged (tilt and yaw standard deviations
-under ATDM_EKF_TILT_SD / ATDM_EKF_YAW_SD), the origin set, GPS fused within EKF2_NOAID_TOUT and the
-latest fix passing the GPS checks. ``reason`` names the first unmet condition with its numbers.
+``converged`` and ``reason``: see :mod:`.health`.
 
 Simulation time only (frame.time_us); no randomness.
 """
@@ -41,17 +39,25 @@ Simulation time only (frame.time_us); no randomness.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from pygeomag import GeoMag
 
 from atdm_sitl.autopilot.estimation import quaternion as quat
 from atdm_sitl.autopilot.estimation.bias_estimator import BiasEstimator
-from atdm_sitl.autopilot.estimation.ekf import IDX_POS, IDX_VEL, ErrorStateKalmanFilter, ProcessNoise
+from atdm_sitl.autopilot.estimation.delayed_state import DelayedStateBuffer
+from atdm_sitl.autopilot.estimation.ekf import IDX_POS, IDX_VEL, ErrorStateKalmanFilter
+from atdm_sitl.autopilot.estimation.health import (
+    ACCEL_RANGE_M_S2,
+    GPS_TIMEOUT_S,
+    GYRO_RANGE_RAD_S,
+    MAG_RANGE_GAUSS,
+    SensorMonitor,
+)
 from atdm_sitl.autopilot.estimation.kernel import X_ACCEL, X_POS, X_QUAT, X_RATE, X_VEL
 from atdm_sitl.autopilot.estimation.output_predictor import ImuDownSampler, OutputPredictor
 from atdm_sitl.autopilot.estimation.parameters import PARAMS
+from atdm_sitl.autopilot.estimation.settings import NOMINAL_DT_S, EstimatorSettings
 from atdm_sitl.autopilot.geo import geo_to_ned
 from atdm_sitl.autopilot.interfaces import (
     EstimatorHealth,
@@ -68,18 +74,6 @@ from atdm_sitl.vehicle.config import VehicleConfig
 #: 2026.0 is the simulated date of the magnetometer model too (sensors/mag.py), so the declination
 #: the estimator assumes is the one the simulated field has, as with a correctly set EKF2_MAG_DECL.
 WMM_DECIMAL_YEAR = 2026.0
-#: The past filter states kept for delayed measurements: 1 s at the 125 Hz filter rate (covers
-#: EKF2_GPS_DELAY max, 300 ms).
-BUFFER_LENGTH = 128
-#: A sensor counts as updating if its last sample is younger than this (s): ~10 periods of the mag
-#: (100 Hz) and baro (50 Hz), 5 periods of a 10 Hz GPS.
-MAG_TIMEOUT_S = 0.2
-BARO_TIMEOUT_S = 0.2
-GPS_TIMEOUT_S = 0.5
-#: Plausibility bounds: the IMU's range (ADIS16448: 18 g, 1000 deg/s) and the Earth's field (0.25-0.65 G).
-ACCEL_RANGE_M_S2 = 18 * 9.80665
-GYRO_RANGE_RAD_S = math.radians(1000.0)
-MAG_RANGE_GAUSS = (0.1, 1.5)
 #: Fake position fusion before GPS is used: every 5th filter update (25 Hz), 0.5 m sigma (EKF2 uses
 #: its last position with EKF2_NOAID_NOISE-like sigma while static on the ground).
 FAKE_POS_DECIMATION = 5
@@ -97,70 +91,8 @@ SIGMA_DECIMATION = 12
 GPS_HGT_NOISE_SCALE = 1.5
 #: Bit of EKF2_GPS_CTRL (PX4: 0 lon/lat, 1 altitude, 2 3D velocity).
 GPS_CTRL_POS, GPS_CTRL_HGT, GPS_CTRL_VEL = 1, 2, 4
-#: A nominal step for the first frame and a cap for stalls (s).
-NOMINAL_DT_S = 0.004
+#: A cap on the step after a stall (s).
 MAX_DT_S = 0.05
-
-
-@dataclass(frozen=True, slots=True)
-class _Settings:
-    gps_delay_us: int
-    req_eph_m: float
-    req_epv_m: float
-    req_nsats: int
-    req_gps_hold_s: float
-    gps_pos_noise_m: float
-    gps_vel_noise_m_s: float
-    gps_pos_gate: float
-    gps_vel_gate: float
-    baro_noise_m: float
-    baro_gate: float
-    head_noise_rad: float
-    hgt_ref_gps: bool
-    gps_ctrl: int
-    baro_ctrl: bool
-    noise: ProcessNoise
-    noaid_timeout_us: int
-    predict_dt_s: float
-    tau_vel_s: float
-    tau_pos_s: float
-    align_s: float
-    tilt_sd_max_rad: float
-    yaw_sd_max_rad: float
-
-    @classmethod
-    def read(cls, p: ParamReader) -> _Settings:
-        return cls(
-            gps_delay_us=int(round(p.get("EKF2_GPS_DELAY") * 1000.0)),
-            req_eph_m=p.get("EKF2_REQ_EPH"),
-            req_epv_m=p.get("EKF2_REQ_EPV"),
-            req_nsats=int(p.get("EKF2_REQ_NSATS")),
-            req_gps_hold_s=p.get("EKF2_REQ_GPS_H"),
-            gps_pos_noise_m=p.get("EKF2_GPS_P_NOISE"),
-            gps_vel_noise_m_s=p.get("EKF2_GPS_V_NOISE"),
-            gps_pos_gate=p.get("EKF2_GPS_P_GATE"),
-            gps_vel_gate=p.get("EKF2_GPS_V_GATE"),
-            baro_noise_m=p.get("EKF2_BARO_NOISE"),
-            baro_gate=p.get("EKF2_BARO_GATE"),
-            head_noise_rad=p.get("EKF2_HEAD_NOISE"),
-            hgt_ref_gps=int(p.get("EKF2_HGT_REF")) == 1,
-            gps_ctrl=int(p.get("EKF2_GPS_CTRL")),
-            baro_ctrl=int(p.get("EKF2_BARO_CTRL")) == 1,
-            noise=ProcessNoise(
-                p.get("EKF2_ACC_NOISE"),
-                p.get("EKF2_GYR_NOISE"),
-                p.get("EKF2_ACC_B_NOISE"),
-                p.get("EKF2_GYR_B_NOISE"),
-                NOMINAL_DT_S,
-            ),
-            noaid_timeout_us=int(p.get("EKF2_NOAID_TOUT")),
-            predict_dt_s=p.get("EKF2_PREDICT_US") * 1e-6,
-            tau_vel_s=p.get("EKF2_TAU_VEL"),
-            tau_pos_s=p.get("EKF2_TAU_POS"),
-            align_s=p.get("ATDM_EKF_ALIGN"),
-            tilt_sd_max_rad=math.radians(p.get("ATDM_EKF_TILT_SD")),
-            yaw_sd_max_rad=math.radians(p.get("ATDM_EKF_YAW_SD")),
-        )
 
 
 def magnetic_declination_rad(lat_deg: float, lon_deg: float, alt_msl_m: float) -> float:
@@ -183,7 +115,7 @@ class Estimator:
             raise KeyError(f"estimator parameters missing from the store: {', '.join(missing)}")
         self._params = params
         self._param_version = params.version
-        self._cfg = _Settings.read(params)
+        self._cfg = EstimatorSettings.read(params)
         env = vehicle.environment
         self._declination_rad = magnetic_declination_rad(env.home_lat_deg, env.home_lon_deg, env.home_alt_m)
         self._ekf = ErrorStateKalmanFilter(env.gravity_m_s2)
@@ -204,7 +136,6 @@ class Estimator:
         self._frames = 0
         self._sigmas = (math.inf, math.inf)
         self._health_cache: tuple[EstimatorHealth, str] | None = None
-        self._health_flags: tuple[tuple[bool, ...], EstimatorHealth] | None = None
         # alignment
         self._aligned = False
         self._align_start_us: int | None = None
@@ -220,22 +151,10 @@ class Estimator:
         self._gps_hgt_bias = BiasEstimator()
         self._last_baro_fusion_t_us: int | None = None
         self._last_gps_hgt_fusion_us: int | None = None
-        # sensor bookkeeping
-        self._last_mag_us: int | None = None
-        self._last_baro_us: int | None = None
-        self._last_gps_us: int | None = None
-        self._last_gps: GpsSample | None = None
-        self._mag_plausible = False
-        self._imu_plausible = False
-        self._gps_checks_since_us: int | None = None
-        self._gps_check_reason = "gps: no fix received"
+        self._sensors = SensorMonitor()
         self._last_gps_fusion_us: int | None = None
         self._origin: GeoOrigin | None = None
-        # delayed-state buffer: times and [p, v] rows
-        self._buf_t = np.full(BUFFER_LENGTH, -1, dtype=np.int64)
-        self._buf_x = np.zeros((BUFFER_LENGTH, 6))
-        self._buf_i = 0
-        self._buf_corr = [0.0] * 6  # the corrections made since the start (see _shift_buffer)
+        self._buffer = DelayedStateBuffer()
 
     # ------------------------------------------------------------------------------------ public
     @property
@@ -253,7 +172,7 @@ class Estimator:
         self.complete()
         if self._params.version != self._param_version:
             self._param_version = self._params.version
-            self._cfg = _Settings.read(self._params)
+            self._cfg = EstimatorSettings.read(self._params)
         t = frame.time_us
         dt = NOMINAL_DT_S if self._last_time_us is None else (t - self._last_time_us) * 1e-6
         if dt <= 0.0:
@@ -261,25 +180,26 @@ class Estimator:
         dt = min(dt, MAX_DT_S)
         self._last_time_us = t
         self._frames += 1
+        sensors = self._sensors
         accel = frame.accel_frd_m_s2.tolist()
         gyro = frame.gyro_frd_rad_s.tolist()
         a2 = accel[0] * accel[0] + accel[1] * accel[1] + accel[2] * accel[2]
         g2 = gyro[0] * gyro[0] + gyro[1] * gyro[1] + gyro[2] * gyro[2]
         # (NaN fails both comparisons, inf the range.)
-        self._imu_plausible = a2 < ACCEL_RANGE_M_S2**2 and g2 < GYRO_RANGE_RAD_S**2
+        sensors.imu_plausible = a2 < ACCEL_RANGE_M_S2**2 and g2 < GYRO_RANGE_RAD_S**2
         mag = frame.mag_frd_gauss
         if mag is not None:
             mag = mag.tolist()
             norm = math.sqrt(mag[0] * mag[0] + mag[1] * mag[1] + mag[2] * mag[2])
-            self._mag_plausible = MAG_RANGE_GAUSS[0] <= norm <= MAG_RANGE_GAUSS[1]
-            self._last_mag_us = t
+            sensors.mag_plausible = MAG_RANGE_GAUSS[0] <= norm <= MAG_RANGE_GAUSS[1]
+            sensors.last_mag_us = t
         baro = frame.baro_pressure_alt_m
         if baro is not None and math.isfinite(baro):
-            self._last_baro_us = t
+            sensors.last_baro_us = t
         else:
             baro = None
         if frame.gps is not None:
-            self._on_gps_checks(frame.gps, t)
+            sensors.on_gps(frame.gps, t, self._cfg)
 
         updated = False
         if not self._aligned:
@@ -287,13 +207,13 @@ class Estimator:
             updated = self._aligned
             if updated:
                 self._health_cache = None  # aligned now: evaluate it for this frame's output
-        elif self._imu_plausible:
+        elif sensors.imu_plausible:
             ekf = self._ekf
             gyro_a, accel_a = frame.gyro_frd_rad_s, frame.accel_frd_m_s2
             self._out.update(gyro_a, accel_a, dt, ekf.gyro_bias, ekf.accel_bias)
             if baro is not None:
                 self._pending_baro_m = baro
-            if mag is not None and self._mag_plausible:
+            if mag is not None and sensors.mag_plausible:
                 self._pending_mag = mag
             if frame.gps is not None:
                 self._pending_gps = frame.gps
@@ -325,7 +245,7 @@ class Estimator:
         delta_angle, delta_velocity, dt = interval
         ekf.predict(delta_angle, delta_velocity, dt, self._cfg.noise)
         self._filter_updates += 1
-        self._push_buffer(t)
+        self._buffer.push(t, ekf.pos, ekf.vel)
         if self._pending_baro_m is not None:
             self._fuse_baro(self._pending_baro_m, t)
             self._pending_baro_m = None
@@ -346,10 +266,10 @@ class Estimator:
     def _align(self, frame: SensorFrame, t: int) -> None:
         if self._align_start_us is None:
             self._align_start_us = t
-        if self._imu_plausible:
+        if self._sensors.imu_plausible:
             self._accel_sum += frame.accel_frd_m_s2
             self._accel_n += 1
-        if frame.mag_frd_gauss is not None and self._mag_plausible:
+        if frame.mag_frd_gauss is not None and self._sensors.mag_plausible:
             self._mag_sum += frame.mag_frd_gauss
             self._mag_n += 1
         if frame.baro_pressure_alt_m is not None and math.isfinite(frame.baro_pressure_alt_m):
@@ -372,26 +292,9 @@ class Estimator:
         self._downsampler.reset()
         self._baro_ref_m = self._baro_sum / self._baro_n
         self._aligned = True
-        self._push_buffer(t)
+        self._buffer.push(t, self._ekf.pos, self._ekf.vel)
 
     # ------------------------------------------------------------------------------------ fusion
-    def _shift_buffer(self, p0: list, v0: list) -> None:
-        """Carry a correction into the past states the next delayed measurement is compared with.
-
-        The buffer holds each state minus the corrections made before it was pushed; a read adds the
-        corrections made so far (:meth:`_buffered_state`), so a correction costs six additions."""
-        ekf = self._ekf
-        c = self._buf_corr
-        pos, vel = ekf.pos, ekf.vel
-        self._buf_corr = [
-            c[0] + pos[0] - p0[0],
-            c[1] + pos[1] - p0[1],
-            c[2] + pos[2] - p0[2],
-            c[3] + vel[0] - v0[0],
-            c[4] + vel[1] - v0[1],
-            c[5] + vel[2] - v0[2],
-        ]
-
     def _gps_height_active(self, t: int) -> bool:
         """GPS height fused recently (within GPS_TIMEOUT_S): only then is GPS the height reference."""
         last = self._last_gps_hgt_fusion_us
@@ -418,7 +321,7 @@ class Estimator:
             bias.predict(dt, var)
             bias.fuse(z - ekf.pos[2], var + float(ekf.covariance[IDX_POS + 2, IDX_POS + 2]))
         if ekf.fuse_state(IDX_POS + 2, innovation, var, c.baro_gate).accepted:
-            self._shift_buffer(p0, v0)
+            self._buffer.carry(p0, v0, ekf.pos, ekf.vel)
 
     def _fuse_gps_height(self, gps: GpsSample, past_down_m: float, t: int) -> bool:
         """GPS height (down about the origin) against the state at the measurement time."""
@@ -454,7 +357,7 @@ class Estimator:
         p0, v0 = ekf.pos, ekf.vel
         indices, h = ekf.yaw_jacobian()
         if ekf.fuse_sparse(indices, h, innovation, self._cfg.head_noise_rad**2, 10.0).accepted:
-            self._shift_buffer(p0, v0)
+            self._buffer.carry(p0, v0, ekf.pos, ekf.vel)
 
     def _fuse_fake_position(self) -> None:
         ekf = self._ekf
@@ -464,7 +367,7 @@ class Estimator:
         if all(ekf.pos[i] ** 2 <= ekf.innovation_variance(i, var) * FAKE_POS_GATE**2 for i in (0, 1)):
             for i in (0, 1):
                 ekf.fuse_state(IDX_POS + i, -ekf.pos[i], var, math.inf)
-            self._shift_buffer(p0, v0)
+            self._buffer.carry(p0, v0, ekf.pos, ekf.vel)
 
     def _fuse_axes(self, first_index: int, innovations: list, variance: float, gate: float) -> bool:
         """Fuse direct measurements of consecutive states: gated together on the prior (all axes or
@@ -480,38 +383,8 @@ class Estimator:
             current = (ekf.pos + ekf.vel)[k]
             before = (p0 + v0)[k]
             ekf.fuse_state(k, innov - (current - before), variance, math.inf)
-        self._shift_buffer(p0, v0)
+        self._buffer.carry(p0, v0, ekf.pos, ekf.vel)
         return True
-
-    def _on_gps_checks(self, gps: GpsSample, t: int) -> None:
-        c = self._cfg
-        self._last_gps_us = t
-        self._last_gps = gps
-        if gps.fix_type < 3:
-            reason = f"gps: no 3D fix (fix type {gps.fix_type})"
-        elif gps.satellites_visible < c.req_nsats:
-            reason = f"gps: {gps.satellites_visible} satellites < {c.req_nsats}"
-        elif gps.eph_m > c.req_eph_m:
-            reason = f"gps: eph {gps.eph_m:.1f} m > {c.req_eph_m:.1f} m"
-        elif gps.epv_m > c.req_epv_m:
-            reason = f"gps: epv {gps.epv_m:.1f} m > {c.req_epv_m:.1f} m"
-        else:
-            reason = ""
-        if reason:
-            self._gps_checks_since_us = None
-        elif self._gps_checks_since_us is None:
-            self._gps_checks_since_us = t
-        self._gps_check_reason = reason
-
-    def _gps_checks_held_s(self, t: int) -> float:
-        return 0.0 if self._gps_checks_since_us is None else (t - self._gps_checks_since_us) * 1e-6
-
-    def _buffered_state(self, t_us: int) -> np.ndarray:
-        """Position/velocity (6) at the buffered time closest to t_us (the oldest if older), with the
-        corrections made since it was pushed."""
-        valid = self._buf_t >= 0
-        idx = int(np.argmin(np.where(valid, np.abs(self._buf_t - t_us), np.iinfo(np.int64).max)))
-        return self._buf_x[idx] + self._buf_corr
 
     def _on_gps_fusion(self, gps: GpsSample, t: int) -> None:
         c = self._cfg
@@ -519,31 +392,31 @@ class Estimator:
         if gps.fix_type < 3:
             return
         if self._origin is None:
-            if self._gps_check_reason or self._gps_checks_held_s(t) < c.req_gps_hold_s:
+            sensors = self._sensors
+            if sensors.gps_check_reason or sensors.gps_checks_held_s(t) < c.req_gps_hold_s:
                 return
             # Origin: the point where the vehicle was when this fix was measured, so the local
             # position continues (the horizontal position is reset onto the fix below).
-            past = self._buffered_state(t - c.gps_delay_us)
+            past = self._buffer.at(t - c.gps_delay_us)
             self._origin = GeoOrigin(gps.lat_deg, gps.lon_deg, gps.alt_msl_m + float(past[2]))
             self._declination_rad = magnetic_declination_rad(gps.lat_deg, gps.lon_deg, gps.alt_msl_m)
             dn, de = ekf.pos[0] - float(past[0]), ekf.pos[1] - float(past[1])
             n0, e0 = ekf.pos[0], ekf.pos[1]
             ekf.reset_horizontal_position(dn, de, max(gps.eph_m, c.gps_pos_noise_m))
-            corr = self._buf_corr
-            self._buf_corr = [corr[0] + ekf.pos[0] - n0, corr[1] + ekf.pos[1] - e0, *corr[2:]]
+            self._buffer.carry_horizontal(n0, e0, ekf.pos[0], ekf.pos[1])
             self._out.shift_position(ekf.pos[0] - n0, ekf.pos[1] - e0, 0.0)
         o = self._origin
         north, east = geo_to_ned(o.lat_deg, o.lon_deg, gps.lat_deg, gps.lon_deg)
-        past = self._buffered_state(t - c.gps_delay_us).tolist()
+        past = self._buffer.at(t - c.gps_delay_us).tolist()
         pos_ok = hgt_ok = vel_ok = False
         if c.gps_ctrl & GPS_CTRL_POS:
             pos_ok = self._fuse_axes(
                 IDX_POS, [north - past[0], east - past[1]], max(gps.eph_m, c.gps_pos_noise_m) ** 2, c.gps_pos_gate
             )
-            past = self._buffered_state(t - c.gps_delay_us).tolist()
+            past = self._buffer.at(t - c.gps_delay_us).tolist()
         if c.gps_ctrl & GPS_CTRL_HGT:
             hgt_ok = self._fuse_gps_height(gps, past[2], t)
-            past = self._buffered_state(t - c.gps_delay_us).tolist()
+            past = self._buffer.at(t - c.gps_delay_us).tolist()
         if c.gps_ctrl & GPS_CTRL_VEL:
             # The velocity innovation against the past state as the position fusion left it.
             vn, ve, vd = gps.velocity_ned_m_s.tolist()
@@ -553,17 +426,10 @@ class Estimator:
         if pos_ok or hgt_ok or vel_ok:
             self._last_gps_fusion_us = t
 
-    def _push_buffer(self, t: int) -> None:
-        i = self._buf_i
-        self._buf_t[i] = t
-        x, c = self._ekf.pos + self._ekf.vel, self._buf_corr
-        self._buf_x[i] = [x[k] - c[k] for k in range(6)]
-        self._buf_i = (i + 1) % BUFFER_LENGTH
-
     # ------------------------------------------------------------------------------------ output
     def _output(self, t: int, updated: bool) -> EstimatorOutput:
         cached = self._health_cache
-        if not self._aligned or cached is None or cached[0].accel_ok != self._imu_plausible:
+        if not self._aligned or cached is None or cached[0].accel_ok != self._sensors.imu_plausible:
             cached = self._health_cache = self._health(t)
         health, reason = cached
         if self._aligned:
@@ -598,64 +464,30 @@ class Estimator:
     def _health(self, t: int) -> tuple[EstimatorHealth, str]:
         """Health flags and the first unmet condition. Evaluated on filter updates (125 Hz) and while
         aligning; the frames between reuse them (timeouts are 0.2 s and longer)."""
-        c = self._cfg
         ekf = self._ekf
-
-        def fresh(last: int | None, timeout_s: float) -> bool:
-            return last is not None and (t - last) * 1e-6 <= timeout_s
-
-        imu_ok = self._imu_plausible
-        mag_ok = self._mag_plausible and fresh(self._last_mag_us, MAG_TIMEOUT_S)
-        baro_ok = fresh(self._last_baro_us, BARO_TIMEOUT_S)
-        gps_ok = fresh(self._last_gps_us, GPS_TIMEOUT_S) and self._last_gps is not None and self._last_gps.fix_type >= 3
         if not self._aligned:
             self._sigmas = (math.inf, math.inf)
         elif self._filter_updates % SIGMA_DECIMATION == 0 or not math.isfinite(self._sigmas[0]):
             self._sigmas = (ekf.tilt_sigma_rad(), ekf.yaw_sigma_rad())
         tilt_sd, yaw_sd = self._sigmas
-        attitude_ok = self._aligned and imu_ok and tilt_sd < c.tilt_sd_max_rad and yaw_sd < c.yaw_sd_max_rad
-        local_ok = (
-            attitude_ok
-            and self._origin is not None
-            and self._last_gps_fusion_us is not None
-            and t - self._last_gps_fusion_us <= c.noaid_timeout_us
+        return self._sensors.health(
+            t,
+            self._cfg,
+            alignment_reason=self._alignment_reason(),
+            tilt_sd=tilt_sd,
+            yaw_sd=yaw_sd,
+            origin=self._origin,
+            last_gps_fusion_us=self._last_gps_fusion_us,
         )
-        global_ok = local_ok and self._origin is not None
-        # EstimatorHealth's field order; a new (frozen) object only when a flag changed.
-        flags = (imu_ok, imu_ok, mag_ok, baro_ok, gps_ok, attitude_ok, local_ok, global_ok)
-        if self._health_flags is None or self._health_flags[0] != flags:
-            self._health_flags = (flags, EstimatorHealth(*flags))
-        health = self._health_flags[1]
-        return health, self._reason(t, health, tilt_sd, yaw_sd)
 
-    def _reason(self, t: int, h: EstimatorHealth, tilt_sd: float, yaw_sd: float) -> str:
-        c = self._cfg
-        if not h.accel_ok:
-            return "imu: no plausible accelerometer/gyro data"
-        if not self._aligned:
-            if not self._mag_n:
-                return "attitude not converged: waiting for magnetometer"
-            if not self._baro_n:
-                return "attitude not converged: waiting for barometer"
-            return "attitude not converged: aligning"
-        if not h.mag_ok:
-            return "magnetometer: no plausible data"
-        if not h.baro_ok:
-            return "barometer: no data"
-        if not h.attitude_ok:
-            return (
-                f"attitude not converged: tilt sd {math.degrees(tilt_sd):.1f} deg, "
-                f"yaw sd {math.degrees(yaw_sd):.1f} deg"
-            )
-        if not h.gps_ok:
-            return "gps: no fix" if self._last_gps is None else "gps: no recent 3D fix"
-        if self._gps_check_reason:
-            return self._gps_check_reason
-        if self._origin is None:
-            return f"gps: checks passing for {self._gps_checks_held_s(t):.1f} s < {c.req_gps_hold_s:.1f} s"
-        if not h.local_position_ok:
-            return "local position not valid: gps not fused recently"
-        return ""
+    def _alignment_reason(self) -> str:
+        if self._aligned:
+            return ""
+        if not self._mag_n:
+            return "attitude not converged: waiting for magnetometer"
+        if not self._baro_n:
+            return "attitude not converged: waiting for barometer"
+        return "attitude not converged: aligning"
 
 
 def _has(params: ParamReader, name: str) -> bool:
