@@ -261,26 +261,35 @@ def test_commander_takeoff_land_and_auto_disarm(vehicle):
     is refused with the estimator's reason before convergence, then take-off to MIS_TAKEOFF_ALT,
     land, auto-disarm, on the ground within 1 m of where it took off (truth)."""
     from atdm_sitl.autopilot import commander as cm
+    from atdm_sitl.autopilot.commands import (
+        CMD_COMPONENT_ARM_DISARM,
+        CMD_NAV_LAND,
+        CMD_NAV_TAKEOFF,
+        RESULT_ACCEPTED,
+        RESULT_TEMPORARILY_REJECTED,
+        CommandRequest,
+        LandedState,
+    )
 
     gps = GpsConfig(eph_initial_m=0.8, epv_initial_m=1.2)
     loop = ClosedLoop(vehicle, seed=9, sensors=SensorsConfig(gps=gps), overrides={"EKF2_REQ_GPS_H": 2.0})
     commander = cm.Commander(loop.params)
     loop.commander = commander
     loop.run(0.2)
-    refused = commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
-    assert refused.result == cm.RESULT_TEMPORARILY_REJECTED
+    refused = commander.handle_command(CommandRequest(CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
+    assert refused.result == RESULT_TEMPORARILY_REJECTED
     assert refused.text.startswith("Arming denied: attitude not converged")
     _converge(loop, 6.0)
     loop.run(0.2)  # the commander sets home on a converged estimate
     start = loop.truth.position_ned_m.copy()
-    arm = cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
-    assert commander.handle_command(arm).result == cm.RESULT_ACCEPTED
-    assert commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF)).result == cm.RESULT_ACCEPTED
+    arm = CommandRequest(CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
+    assert commander.handle_command(arm).result == RESULT_ACCEPTED
+    assert commander.handle_command(CommandRequest(CMD_NAV_TAKEOFF)).result == RESULT_ACCEPTED
     loop.run(6.0)
     climbed = -(loop.truth.position_ned_m[2] - start[2])
     assert climbed == pytest.approx(loop.params.get("MIS_TAKEOFF_ALT"), abs=0.3)
-    assert commander.status().landed_state is cm.LandedState.IN_AIR
-    assert commander.handle_command(cm.CommandRequest(cm.CMD_NAV_LAND)).result == cm.RESULT_ACCEPTED
+    assert commander.status().landed_state is LandedState.IN_AIR
+    assert commander.handle_command(CommandRequest(CMD_NAV_LAND)).result == RESULT_ACCEPTED
     for _ in range(150):
         loop.run(0.1)
         if not commander.armed:

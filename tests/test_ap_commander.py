@@ -16,6 +16,22 @@ from support.ap_follower import DT_US, ORIGIN, Follower
 
 from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot import mission as ms
+from atdm_sitl.autopilot.commands import (
+    CMD_COMPONENT_ARM_DISARM,
+    CMD_DO_REPOSITION,
+    CMD_DO_SET_ACTUATOR,
+    CMD_DO_SET_MODE,
+    CMD_NAV_LAND,
+    CMD_NAV_TAKEOFF,
+    RESULT_ACCEPTED,
+    RESULT_DENIED,
+    RESULT_TEMPORARILY_REJECTED,
+    RESULT_UNSUPPORTED,
+    CommandRequest,
+    LandedState,
+    MissionItemReached,
+    StatusText,
+)
 from atdm_sitl.autopilot.geo import ned_to_geo
 from atdm_sitl.autopilot.interfaces import EstimatorHealth
 from atdm_sitl.autopilot.navigator import MissionState
@@ -38,7 +54,7 @@ def run(commander, vehicle, seconds, until=None):
 
 
 def arm(commander):
-    return commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
+    return commander.handle_command(CommandRequest(CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
 
 
 def take_off_to_hold(commander, vehicle):
@@ -46,27 +62,27 @@ def take_off_to_hold(commander, vehicle):
     vehicle.converged = True
     run(commander, vehicle, 0.5)
     arm(commander)
-    commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF))
+    commander.handle_command(CommandRequest(CMD_NAV_TAKEOFF))
     assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
 
 
 def set_mode(commander, mode: FlightMode):
     main, sub = mode.value
-    return commander.handle_command(cm.CommandRequest(cm.CMD_DO_SET_MODE, 1.0, float(main), float(sub)))
+    return commander.handle_command(CommandRequest(CMD_DO_SET_MODE, 1.0, float(main), float(sub)))
 
 
 def test_arming_refused_with_reason_before_convergence_then_accepted():
     commander, vehicle, _ = make()
     run(commander, vehicle, 0.2)
     result = arm(commander)
-    assert result.result == cm.RESULT_TEMPORARILY_REJECTED and "eph" in result.text
+    assert result.result == RESULT_TEMPORARILY_REJECTED and "eph" in result.text
     status = commander.status()
     assert not status.armed and not status.ready_to_arm and status.home is None
     vehicle.converged = True
     run(commander, vehicle, 0.5)  # converged and at rest for LNDMC_TRIG_TIME / 3
     assert commander.status().ready_to_arm and commander.status().home is not None
-    assert arm(commander).result == cm.RESULT_ACCEPTED
-    assert arm(commander).result == cm.RESULT_ACCEPTED  # MAVSDK retry: idempotent
+    assert arm(commander).result == RESULT_ACCEPTED
+    assert arm(commander).result == RESULT_ACCEPTED  # MAVSDK retry: idempotent
     assert commander.status().armed
 
 
@@ -75,23 +91,23 @@ def test_takeoff_to_mis_takeoff_alt_then_hold_then_land_and_auto_disarm():
     vehicle.converged = True
     run(commander, vehicle, 0.5)
     arm(commander)
-    takeoff = cm.CommandRequest(cm.CMD_NAV_TAKEOFF)  # NaN altitude, as MAVSDK sends for PX4
-    assert commander.handle_command(takeoff).result == cm.RESULT_ACCEPTED
-    assert commander.handle_command(takeoff).result == cm.RESULT_ACCEPTED
+    takeoff = CommandRequest(CMD_NAV_TAKEOFF)  # NaN altitude, as MAVSDK sends for PX4
+    assert commander.handle_command(takeoff).result == RESULT_ACCEPTED
+    assert commander.handle_command(takeoff).result == RESULT_ACCEPTED
     run(commander, vehicle, 0.1)
-    assert commander.status().landed_state is cm.LandedState.TAKEOFF
+    assert commander.status().landed_state is LandedState.TAKEOFF
     assert run(commander, vehicle, 20, until=lambda s: s.mode is FlightMode.HOLD)
     status = commander.status()
-    assert status.landed_state is cm.LandedState.IN_AIR
+    assert status.landed_state is LandedState.IN_AIR
     assert -vehicle.pos[2] == pytest.approx(params.get("MIS_TAKEOFF_ALT"), abs=params.get("NAV_MC_ALT_RAD"))
     # Disarm in the air is denied without force.
-    denied = commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 0.0, 0.0))
-    assert denied.result == cm.RESULT_DENIED and denied.text
-    assert commander.handle_command(cm.CommandRequest(cm.CMD_NAV_LAND)).result == cm.RESULT_ACCEPTED
-    assert run(commander, vehicle, 20, until=lambda s: s.landed_state is cm.LandedState.ON_GROUND)
+    denied = commander.handle_command(CommandRequest(CMD_COMPONENT_ARM_DISARM, 0.0, 0.0))
+    assert denied.result == RESULT_DENIED and denied.text
+    assert commander.handle_command(CommandRequest(CMD_NAV_LAND)).result == RESULT_ACCEPTED
+    assert run(commander, vehicle, 20, until=lambda s: s.landed_state is LandedState.ON_GROUND)
     assert commander.status().armed  # COM_DISARM_LAND not over yet
     assert run(commander, vehicle, params.get("COM_DISARM_LAND") + 1.0, until=lambda s: not s.armed)
-    texts = [e.text for e in commander.drain_events() if isinstance(e, cm.StatusText)]
+    texts = [e.text for e in commander.drain_events() if isinstance(e, StatusText)]
     assert "Landing detected" in texts and "Disarmed after landing" in texts
 
 
@@ -126,20 +142,20 @@ def test_mission_from_ground_takes_off_flies_square_rtl_lands_home_disarms():
     commander, vehicle, _ = make()
     vehicle.converged = True
     run(commander, vehicle, 0.5)
-    assert set_mode(commander, FlightMode.MISSION).result == cm.RESULT_DENIED  # no mission yet
+    assert set_mode(commander, FlightMode.MISSION).result == RESULT_DENIED  # no mission yet
     plan = square_plan()
     commander.load_mission(plan)
     assert commander.status().mission.state is MissionState.NOT_STARTED
     arm(commander)
-    assert set_mode(commander, FlightMode.MISSION).result == cm.RESULT_ACCEPTED
-    assert set_mode(commander, FlightMode.MISSION).result == cm.RESULT_ACCEPTED
+    assert set_mode(commander, FlightMode.MISSION).result == RESULT_ACCEPTED
+    assert set_mode(commander, FlightMode.MISSION).result == RESULT_ACCEPTED
     run(commander, vehicle, 0.1)
-    assert commander.status().landed_state is cm.LandedState.TAKEOFF
+    assert commander.status().landed_state is LandedState.TAKEOFF
     corners = []
 
     def watch(s):
         for e in commander.drain_events():
-            if isinstance(e, cm.MissionItemReached):
+            if isinstance(e, MissionItemReached):
                 corners.append((e.seq, vehicle.pos.copy()))
         return s.mission.state is MissionState.COMPLETE
 
@@ -162,8 +178,8 @@ def test_estimator_loss_in_air_triggers_failsafe_land():
     assert commander.status().mode is FlightMode.HOLD
     run(commander, vehicle, 0.5)
     assert commander.status().mode is FlightMode.LAND
-    assert any("Failsafe" in e.text for e in commander.drain_events() if isinstance(e, cm.StatusText))
-    assert run(commander, vehicle, 30, until=lambda s: s.landed_state is cm.LandedState.ON_GROUND)
+    assert any("Failsafe" in e.text for e in commander.drain_events() if isinstance(e, StatusText))
+    assert run(commander, vehicle, 30, until=lambda s: s.landed_state is LandedState.ON_GROUND)
 
 
 def test_preflight_auto_disarm_unknown_commands_and_actuators():
@@ -171,9 +187,9 @@ def test_preflight_auto_disarm_unknown_commands_and_actuators():
     vehicle.converged = True
     run(commander, vehicle, 0.5)
     arm(commander)
-    assert commander.handle_command(cm.CommandRequest(31337)).result == cm.RESULT_UNSUPPORTED
-    act = cm.CommandRequest(cm.CMD_DO_SET_ACTUATOR, 0.5, math.nan, -2.0, math.nan, math.nan, math.nan, 0.0)
-    assert commander.handle_command(act).result == cm.RESULT_ACCEPTED
+    assert commander.handle_command(CommandRequest(31337)).result == RESULT_UNSUPPORTED
+    act = CommandRequest(CMD_DO_SET_ACTUATOR, 0.5, math.nan, -2.0, math.nan, math.nan, math.nan, 0.0)
+    assert commander.handle_command(act).result == RESULT_ACCEPTED
     assert commander.status().aux[:3] == (0.5, 0.0, -1.0)
     assert run(commander, vehicle, params.get("COM_DISARM_PRFLT") + 1.0, until=lambda s: not s.armed)
 
@@ -182,8 +198,8 @@ def test_reposition_moves_hold_target():
     commander, vehicle, _ = make()
     take_off_to_hold(commander, vehicle)
     lat, lon = ned_to_geo(ORIGIN.lat_deg, ORIGIN.lon_deg, 5.0, -5.0)
-    goto = cm.CommandRequest(
-        cm.CMD_DO_REPOSITION,
+    goto = CommandRequest(
+        CMD_DO_REPOSITION,
         -1.0,
         1.0,
         0.0,
@@ -193,7 +209,7 @@ def test_reposition_moves_hold_target():
         ORIGIN.alt_msl_m + 4.0,
         frame=6,
     )
-    assert commander.handle_command(goto).result == cm.RESULT_ACCEPTED
+    assert commander.handle_command(goto).result == RESULT_ACCEPTED
     run(commander, vehicle, 15)
     assert vehicle.pos == pytest.approx([5.0, -5.0, -4.0], abs=0.05)
 
@@ -229,7 +245,7 @@ def test_arming_refused_while_tilted_with_a_reason(axis, roll_deg, pitch_deg, li
     status = commander.status()
     assert not status.ready_to_arm and "tilted" in status.not_ready_reason and axis in status.not_ready_reason
     result = arm(commander)
-    assert result.result == cm.RESULT_TEMPORARILY_REJECTED and not commander.status().armed
+    assert result.result == RESULT_TEMPORARILY_REJECTED and not commander.status().armed
     assert result.text.startswith("Arming denied: vehicle tilted") and len(result.text) <= 50, result.text
     # The limit is the parameter: raised above the tilt (or 0 = check off), the same vehicle may arm.
     assert params.set(limit, 0)
@@ -237,7 +253,7 @@ def test_arming_refused_while_tilted_with_a_reason(axis, roll_deg, pitch_deg, li
     assert params.set(limit, 60)
     _hold(commander, vehicle, 0.1, quat_ned_frd=_quat_roll_pitch(roll_deg / 20, pitch_deg / 20))  # upright
     assert commander.status().ready_to_arm
-    assert arm(commander).result == cm.RESULT_ACCEPTED
+    assert arm(commander).result == RESULT_ACCEPTED
 
 
 @pytest.mark.parametrize(
@@ -255,25 +271,25 @@ def test_arming_refused_until_the_vehicle_has_been_at_rest(moving):
     vehicle.converged = True
     _hold(commander, vehicle, 2.0, **moving)
     result = arm(commander)
-    assert result.result == cm.RESULT_TEMPORARILY_REJECTED and result.text == "Arming denied: vehicle not at rest"
+    assert result.result == RESULT_TEMPORARILY_REJECTED and result.text == "Arming denied: vehicle not at rest"
     # Still, but not yet for the ground-contact hysteresis (LNDMC_TRIG_TIME / 3): still refused.
     dwell = params.get("LNDMC_TRIG_TIME") / 3
     run(commander, vehicle, dwell / 2)
-    assert not commander.status().ready_to_arm and arm(commander).result == cm.RESULT_TEMPORARILY_REJECTED
+    assert not commander.status().ready_to_arm and arm(commander).result == RESULT_TEMPORARILY_REJECTED
     # One moving sample restarts the hold.
     _hold(commander, vehicle, DT_US * 1e-6, **moving)
     run(commander, vehicle, dwell * 0.8)
     assert not commander.status().ready_to_arm
     run(commander, vehicle, dwell * 0.4)
     assert commander.status().ready_to_arm
-    assert arm(commander).result == cm.RESULT_ACCEPTED and commander.status().armed
+    assert arm(commander).result == RESULT_ACCEPTED and commander.status().armed
 
 
 def test_reposition_yaw_is_in_degrees():
     commander, vehicle, _ = make()
     take_off_to_hold(commander, vehicle)
     # MAVSDK goto_location(lat, lon, alt, yaw_deg=90): param4 = 90 (degrees, MAV_CMD_DO_REPOSITION).
-    goto = cm.CommandRequest(cm.CMD_DO_REPOSITION, -1.0, 1.0, 0.0, 90.0, math.nan, math.nan, math.nan)
-    assert commander.handle_command(goto).result == cm.RESULT_ACCEPTED
+    goto = CommandRequest(CMD_DO_REPOSITION, -1.0, 1.0, 0.0, 90.0, math.nan, math.nan, math.nan)
+    assert commander.handle_command(goto).result == RESULT_ACCEPTED
     run(commander, vehicle, 10)
     assert vehicle.yaw == pytest.approx(math.pi / 2, abs=0.02)

@@ -10,8 +10,10 @@ import time
 import pytest
 from support.ap_follower import Follower
 
-from atdm_sitl.autopilot.commander import Commander, CommandRequest
-from atdm_sitl.autopilot.ground_link import API_BASE_PORT, CAPABILITIES, GCS_BASE_PORT, GroundLink
+from atdm_sitl.autopilot.commander import Commander
+from atdm_sitl.autopilot.commands import CommandRequest
+from atdm_sitl.autopilot.ground_link import API_BASE_PORT, GCS_BASE_PORT, GroundLink
+from atdm_sitl.autopilot.mavlink_streams import CAPABILITIES
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from support.ap_follower import GOOD, ORIGIN
 
-from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot.app import AutopilotApp
+from atdm_sitl.autopilot.commands import CMD_COMPONENT_ARM_DISARM, CMD_DO_SET_ACTUATOR, RESULT_ACCEPTED, CommandRequest
 from atdm_sitl.autopilot.hil_client import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, HilClient
 from atdm_sitl.autopilot.interfaces import ControlOutput, EstimatorOutput
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
@@ -266,10 +266,7 @@ def test_app_runs_the_attitude_loops_before_the_reply_and_the_position_loops_aft
         app.after_reply()
     assert all(entry[0] == "commander" for entry in log)
     log.clear()
-    assert (
-        app.commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result
-        == cm.RESULT_ACCEPTED
-    )
+    assert app.commander.handle_command(CommandRequest(CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result == RESULT_ACCEPTED
     for t in (44000, 48000, 56000):  # a dropped frame at 52 ms: the position loop gets its 8 ms
         out, armed = app.step(frame(t))
         assert armed and out.motors[0] == pytest.approx(0.3)
@@ -310,13 +307,11 @@ def test_app_replies_once_per_sensor_with_its_time_and_restarts_on_clock_reset(s
         for i, t in enumerate(times):
             if i == 12:
                 assert (
-                    app.commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result
-                    == cm.RESULT_ACCEPTED
+                    app.commander.handle_command(CommandRequest(CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result
+                    == RESULT_ACCEPTED
                 )
                 app.commander.handle_command(
-                    cm.CommandRequest(
-                        cm.CMD_DO_SET_ACTUATOR, 0.25, math.nan, math.nan, math.nan, math.nan, math.nan, 0.0
-                    )
+                    CommandRequest(CMD_DO_SET_ACTUATOR, 0.25, math.nan, math.nan, math.nan, math.nan, math.nan, 0.0)
                 )
             server.send(sim.encode(hil_sensor(t, FIELDS_ACCEL | FIELDS_GYRO)), 1.0)
             got = [

@@ -641,6 +641,7 @@ def test_a_toppled_vehicle_is_refused_arming_by_the_real_flight_core(vehicle):
     from support.ap_harness import ClosedLoop
 
     from atdm_sitl.autopilot import commander as cm
+    from atdm_sitl.autopilot.commands import CMD_COMPONENT_ARM_DISARM, RESULT_TEMPORARILY_REJECTED, CommandRequest
     from atdm_sitl.sensors.gps import GpsConfig
     from atdm_sitl.sensors.suite import SensorsConfig
 
@@ -652,7 +653,7 @@ def test_a_toppled_vehicle_is_refused_arming_by_the_real_flight_core(vehicle):
     q0 = m.joint("uav_free").qposadr[0]
     d.qpos[q0 + 2] = 0.4
     d.qpos[q0 + 3 : q0 + 7] = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0]  # rolled 90 deg
-    arm = cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
+    arm = CommandRequest(CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
     for _ in range(300):  # it falls over onto its side and lies still; the estimator converges
         loop.run(0.1)
         if loop.est.converged and commander.status().not_ready_reason.startswith("vehicle tilted"):
@@ -662,7 +663,7 @@ def test_a_toppled_vehicle_is_refused_arming_by_the_real_flight_core(vehicle):
     assert tilt_deg > 60, f"the vehicle did not stay on its side ({tilt_deg:.0f} deg)"
     assert loop.est.converged, loop.est.reason
     refused = commander.handle_command(arm)
-    assert refused.result == cm.RESULT_TEMPORARILY_REJECTED, refused
+    assert refused.result == RESULT_TEMPORARILY_REJECTED, refused
     assert refused.text.startswith("Arming denied: vehicle tilted, roll"), refused.text
     assert not commander.armed
     print(f"\n{refused.text} (truth: tilted {tilt_deg:.0f} deg)")

@@ -11,72 +11,53 @@ computation, and decisions use the state of the latest step. The ground link rea
 (STATUSTEXTs and MISSION_ITEM_REACHED to send).
 
 Behaviour follows PX4's commander where MAVSDK can observe it (``src/modules/commander``):
-- Arming needs a converged estimator (local + global position, attitude), the vehicle on the
-  ground, upright and at rest; otherwise MAV_RESULT_TEMPORARILY_REJECTED and a STATUSTEXT with the
-  reason ("Arming denied: ..."). Arming an armed vehicle is ACCEPTED (MAVSDK retries commands).
-  Arming in Land/RTL switches to Hold first.
-- Upright: |roll| <= FD_FAIL_R and |pitch| <= FD_FAIL_P (estimated Euler angles; PX4's failure
-  detector flag, which PX4 turns into "Preflight Fail: Attitude failure (roll)"). A vehicle that
-  fell on its side cannot take off; spinning up its rotors would only throw it across the ground.
-- At rest: estimated |v_z| < LNDMC_Z_VEL_MAX, |v_xy| < LNDMC_XY_VEL_MAX and body rate <
-  LNDMC_ROT_MAX, held for LNDMC_TRIG_TIME / 3 (PX4's land detector's ground-contact criteria and
-  hysteresis; any hold longer than a ballistic apex, 2 LNDMC_Z_VEL_MAX / g = 51 ms, rules out a
-  bounce).
-  PX4 has no such arming check (a disarmed PX4 counts as landed); ours exists because a flight stack
-  restarted while its vehicle is still falling or bouncing would otherwise arm in mid-air.
+- Arming (:mod:`.arming`): refused with MAV_RESULT_TEMPORARILY_REJECTED and a STATUSTEXT with the
+  reason ("Arming denied: ...") unless the pre-arm checks pass. Arming an armed vehicle is ACCEPTED
+  (MAVSDK retries commands). Arming in Land/RTL switches to Hold first.
 - Disarm is allowed on the ground; in the air only with param2 = 21196 (force), else DENIED.
 - Auto-disarm COM_DISARM_LAND s after touchdown and COM_DISARM_PRFLT s after arming without
   taking off.
 - Landed state: ON_GROUND -> TAKEOFF (take-off started) -> IN_AIR (take-off altitude reached) ->
-  LANDING (Land / RTL descent) -> ON_GROUND (landing detector: descending commanded, |vz| <
-  LNDMC_Z_VEL_MAX and |v_xy| < LNDMC_XY_VEL_MAX for LNDMC_TRIG_TIME; PX4's multicopter land
-  detector without its thrust criterion, which needs hover-thrust knowledge we leave to control).
+  LANDING (Land / RTL descent) -> ON_GROUND (touchdown, :mod:`.land_detector`).
 - Failsafe: local position or attitude invalid for COM_POS_FS_DELAY while in the air -> Land.
 - Home: set at the first converged estimate on the ground and again at every arming.
 """
 
 from __future__ import annotations
 
-import enum
 import math
 import threading
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
+from atdm_sitl.autopilot import commands as mav
 from atdm_sitl.autopilot import mission as ms
 from atdm_sitl.autopilot import navigator as nv
-from atdm_sitl.autopilot.geo import geo_to_ned, ned_to_geo
+from atdm_sitl.autopilot.arming import arming_check
+from atdm_sitl.autopilot.commands import (
+    RESULT_ACCEPTED,
+    RESULT_DENIED,
+    RESULT_TEMPORARILY_REJECTED,
+    RESULT_UNSUPPORTED,
+    SEVERITY_CRITICAL,
+    SEVERITY_INFO,
+    CommanderEvent,
+    CommandRequest,
+    CommandResult,
+    LandedState,
+    MissionItemReached,
+    StatusText,
+    VehicleStatus,
+)
+from atdm_sitl.autopilot.flight_tasks import STICK_TAKEOFF, ManualInput
+from atdm_sitl.autopilot.geo import ned_to_geo
 from atdm_sitl.autopilot.interfaces import AUX_COUNT, EstimatorOutput, ParamReader, Setpoint
+from atdm_sitl.autopilot.land_detector import LandDetector
 from atdm_sitl.autopilot.px4_modes import FlightMode, UnsupportedModeError, decode_do_set_mode
 
-# MAV_RESULT
-RESULT_ACCEPTED = 0
-RESULT_TEMPORARILY_REJECTED = 1
-RESULT_DENIED = 2
-RESULT_UNSUPPORTED = 3
-RESULT_FAILED = 4
-# MAV_SEVERITY
-SEVERITY_CRITICAL = 2
-SEVERITY_WARNING = 4
-SEVERITY_NOTICE = 5
-SEVERITY_INFO = 6
-# MAV_CMD
-CMD_NAV_RETURN_TO_LAUNCH = 20
-CMD_NAV_LAND = 21
-CMD_NAV_TAKEOFF = 22
-CMD_DO_SET_MODE = 176
-CMD_DO_CHANGE_SPEED = 178
-CMD_DO_SET_ACTUATOR = 187
-CMD_DO_REPOSITION = 192
-CMD_DO_SET_MISSION_CURRENT = 224
-CMD_MISSION_START = 300
-CMD_COMPONENT_ARM_DISARM = 400
 #: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (dis)arming (MAVSDK ActionImpl::kill / disarm).
 FORCE_MAGIC = 21196.0
-#: MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
-REPOSITION_CHANGE_MODE = 1
 #: Offboard and Posctl have no take-off phase of their own: above this height over home the vehicle
 #: counts as in the air (m).
 OFFBOARD_IN_AIR_ALT_M = 1.0
@@ -85,69 +66,6 @@ MAX_EVENTS = 64
 #: PX4 Commander.hpp COMMANDER_MONITORING_INTERVAL (10 ms): the commander's checks run at least this
 #: often (us of simulation time) when no local-position update comes (before the filter aligns).
 MONITORING_INTERVAL_US = 10_000
-
-
-class LandedState(enum.IntEnum):
-    """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)."""
-
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
-
-
-@dataclass(frozen=True, slots=True)
-class CommandRequest:
-    """A COMMAND_LONG or COMMAND_INT, decoded. For COMMAND_INT x/y are lat/lon deg*1e7 and
-    ``param5``/``param6`` hold them as ints; ``frame`` is the COMMAND_INT frame (None for LONG)."""
-
-    command: int
-    param1: float = math.nan
-    param2: float = math.nan
-    param3: float = math.nan
-    param4: float = math.nan
-    param5: float = math.nan
-    param6: float = math.nan
-    param7: float = math.nan
-    frame: int | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class CommandResult:
-    result: int
-    text: str = ""  # a STATUSTEXT to send along (refusals), empty for none
-    severity: int = SEVERITY_WARNING
-
-
-@dataclass(frozen=True, slots=True)
-class StatusText:
-    severity: int
-    text: str
-
-
-@dataclass(frozen=True, slots=True)
-class MissionItemReached:
-    seq: int
-
-
-CommanderEvent = StatusText | MissionItemReached
-
-
-@dataclass(frozen=True, slots=True)
-class VehicleStatus:
-    """What the ground link reports, as one consistent snapshot."""
-
-    time_us: int
-    armed: bool
-    mode: FlightMode
-    landed_state: LandedState
-    estimate: EstimatorOutput | None
-    home: nv.HomePosition | None
-    mission: nv.MissionProgress
-    ready_to_arm: bool
-    not_ready_reason: str
-    aux: tuple[float, ...]
-    setpoint: Setpoint | None
 
 
 class Commander:
@@ -167,9 +85,8 @@ class Commander:
         self._time_us = 0
         self._armed_at_us = 0
         self._landed_since_us: int | None = None
-        self._land_candidate_since_us: int | None = None
         self._estimate_bad_since_us: int | None = None
-        self._at_rest_since_us: int | None = None
+        self._land = LandDetector(params)
         self._failsafe_active = False
         self._pending_mode: tuple[FlightMode, dict] | None = None
         self._offboard_target: tuple[np.ndarray, np.ndarray, float] | None = None
@@ -202,7 +119,7 @@ class Commander:
             self._last_run_us = est.time_us
             self._est = est
             self._time_us = est.time_us
-            self._rest_detector(est)
+            self._land.update_rest(est)
             if self._home is None and est.converged and est.origin is not None and not self._armed:
                 self._set_home(est)
             if self._pending_mode is not None:
@@ -253,8 +170,7 @@ class Commander:
             self._home = None
             self._time_us = 0
             self._estimate_bad_since_us = None
-            self._land_candidate_since_us = None
-            self._at_rest_since_us = None
+            self._land.reset()
             self._pending_mode = None
             self._mode = FlightMode.HOLD
             self._last_run_us = None
@@ -264,7 +180,7 @@ class Commander:
     # ================================================================= ground link side (wall clock)
     def status(self) -> VehicleStatus:
         with self._lock:
-            ready, reason = self._arming_check()
+            ready, reason = arming_check(self._est, self._home, self._land.at_rest_since_us, self._params)
             return VehicleStatus(
                 self._time_us,
                 self._armed,
@@ -308,7 +224,7 @@ class Commander:
                 vel[0], vel[1] = c * vel[0] - s * vel[1], s * vel[0] + c * vel[1]
             self._offboard_target = (np.asarray(position_ned_m, dtype=float).copy(), vel, float(yaw_rad))
 
-    def set_manual_input(self, sticks: nv.ManualInput | None) -> None:
+    def set_manual_input(self, sticks: ManualInput | None) -> None:
         """MANUAL_CONTROL from the ground link (None when it went stale: sticks centred)."""
         with self._lock:
             self._nav.manual = sticks
@@ -327,7 +243,7 @@ class Commander:
         if cmd.param1 >= 0.5:
             if self._armed:
                 return CommandResult(RESULT_ACCEPTED)
-            ready, reason = self._arming_check()
+            ready, reason = arming_check(self._est, self._home, self._land.at_rest_since_us, self._params)
             if not ready and not force:
                 return CommandResult(RESULT_TEMPORARILY_REJECTED, f"Arming denied: {reason}", SEVERITY_CRITICAL)
             if self._landed is not LandedState.ON_GROUND:
@@ -407,13 +323,11 @@ class Commander:
         return CommandResult(RESULT_ACCEPTED)
 
     def _cmd_set_actuator(self, cmd: CommandRequest) -> CommandResult:
-        # param1..6 = actuators 1..6 of set param7 (0 only), NaN = unchanged; values in [-1, 1].
-        if math.isfinite(cmd.param7) and int(cmd.param7) != 0:
+        values = mav.actuator_values(cmd, AUX_COUNT)
+        if values is None:
             return CommandResult(RESULT_DENIED, "DO_SET_ACTUATOR: only index 0 exists")
-        values = (cmd.param1, cmd.param2, cmd.param3, cmd.param4, cmd.param5, cmd.param6)
-        for i, v in enumerate(values[:AUX_COUNT]):
-            if math.isfinite(v):
-                self._aux[i] = max(-1.0, min(1.0, float(v)))
+        for i, v in values:
+            self._aux[i] = v
         return CommandResult(RESULT_ACCEPTED)
 
     def _cmd_reposition(self, cmd: CommandRequest) -> CommandResult:
@@ -422,55 +336,13 @@ class Commander:
             return CommandResult(RESULT_TEMPORARILY_REJECTED, "Reposition denied: no position estimate")
         if not self._armed or self._landed is LandedState.ON_GROUND:
             return CommandResult(RESULT_TEMPORARILY_REJECTED, "Reposition denied: not flying")
-        pos = np.asarray(est.position_ned_m, dtype=float)
-        target = pos.copy()
-        lat, lon = cmd.param5, cmd.param6
-        if cmd.frame is not None:  # COMMAND_INT: x, y in deg*1e7
-            lat, lon = lat * 1e-7, lon * 1e-7
-        if math.isfinite(lat) and math.isfinite(lon) and not (lat == 0 and lon == 0):
-            target[0], target[1] = geo_to_ned(est.origin.lat_deg, est.origin.lon_deg, lat, lon)
-        if math.isfinite(cmd.param7):
-            target[2] = -(cmd.param7 - est.origin.alt_msl_m)  # AMSL (MAVSDK goto_location)
+        target, yaw_rad = mav.reposition_target(cmd, est)
         if math.isfinite(cmd.param1) and cmd.param1 > 0:
             self._nav.set_cruise_speed(cmd.param1)
-        # param4 is the yaw in DEGREES (MAV_CMD_DO_REPOSITION; MAVSDK goto_location's yaw_deg); NaN keeps
-        # the current heading.
-        yaw_rad = math.radians(cmd.param4) if math.isfinite(cmd.param4) else math.nan
         self._request_mode(FlightMode.HOLD, target_ned_m=target, yaw_rad=yaw_rad, force_reenter=True)
         return CommandResult(RESULT_ACCEPTED)
 
     # ================================================================= internals (lock held)
-    def _arming_check(self) -> tuple[bool, str]:
-        est = self._est
-        if est is None:
-            return False, "no sensor data yet"
-        if not est.converged:
-            return False, est.reason or "estimator not converged"
-        h = est.health
-        for ok, what in (
-            (h.gyro_ok, "gyro"),
-            (h.accel_ok, "accelerometer"),
-            (h.mag_ok, "magnetometer"),
-            (h.attitude_ok, "attitude estimate"),
-            (h.local_position_ok, "local position"),
-            (h.global_position_ok, "global position"),
-        ):
-            if not ok:
-                return False, f"{what} not ok"
-        if self._home is None:
-            return False, "no home position"
-        roll_deg, pitch_deg = (math.degrees(a) for a in _roll_pitch_rad(est.quat_ned_frd))
-        for angle, name, axis in ((roll_deg, "FD_FAIL_R", "roll"), (pitch_deg, "FD_FAIL_P", "pitch")):
-            limit = self._params.get(name)
-            if limit > 0 and not abs(angle) <= limit:  # NaN counts as tilted
-                return False, f"vehicle tilted, {axis} {angle:.0f} deg > {limit:.0f}"
-        if (
-            self._at_rest_since_us is None
-            or (est.time_us - self._at_rest_since_us) * 1e-6 < self._params.get("LNDMC_TRIG_TIME") / 3
-        ):
-            return False, "vehicle not at rest"
-        return True, ""
-
     def _arm(self) -> None:
         self._armed = True
         self._armed_at_us = self._time_us
@@ -556,7 +428,7 @@ class Commander:
             and self._landed is LandedState.ON_GROUND
             and self._landed_since_us is None
             and sticks is not None
-            and sticks.z > nv.STICK_TAKEOFF
+            and sticks.z > STICK_TAKEOFF
         ):
             self._landed = LandedState.TAKEOFF
             self._nav.enter(FlightMode.POSCTL, self._est, self._home, on_ground=False)
@@ -576,23 +448,6 @@ class Commander:
             self._pending_mode = None
             self._enter(FlightMode.LAND)
 
-    def _rest_detector(self, est: EstimatorOutput) -> None:
-        """Track since when the estimate says the vehicle is still (for the arming check)."""
-        vn, ve, vd = est.velocity_ned_m_s.tolist()
-        wx, wy, wz = est.angular_velocity_frd_rad_s.tolist()
-        rate = math.sqrt(wx * wx + wy * wy + wz * wz)  # scalar: np.linalg.norm costs ~2 us per tick
-        get = self._params.get
-        # Written so that NaN anywhere counts as moving.
-        still = (
-            abs(vd) < get("LNDMC_Z_VEL_MAX")
-            and math.hypot(vn, ve) < get("LNDMC_XY_VEL_MAX")
-            and rate < math.radians(get("LNDMC_ROT_MAX"))
-        )
-        if not still:
-            self._at_rest_since_us = None
-        elif self._at_rest_since_us is None:
-            self._at_rest_since_us = est.time_us
-
     def _landing_detector(self, est: EstimatorOutput, setpoint: Setpoint) -> None:
         if (
             self._mode in (FlightMode.LAND, FlightMode.RTL, FlightMode.POSCTL)
@@ -600,22 +455,10 @@ class Commander:
             and self._landed in (LandedState.IN_AIR, LandedState.TAKEOFF)
         ):
             self._landed = LandedState.LANDING
-        if not self._armed or self._landed is LandedState.ON_GROUND or not setpoint.landing:
-            self._land_candidate_since_us = None
-            return
-        v = np.asarray(est.velocity_ned_m_s, dtype=float)
-        still = abs(float(v[2])) < self._params.get("LNDMC_Z_VEL_MAX") and float(
-            np.hypot(v[0], v[1])
-        ) < self._params.get("LNDMC_XY_VEL_MAX")
-        if not still:
-            self._land_candidate_since_us = None
-            return
-        if self._land_candidate_since_us is None:
-            self._land_candidate_since_us = est.time_us
-        if (est.time_us - self._land_candidate_since_us) * 1e-6 >= self._params.get("LNDMC_TRIG_TIME"):
+        descending = self._armed and self._landed is not LandedState.ON_GROUND and setpoint.landing
+        if self._land.touchdown(est, descending):
             self._landed = LandedState.ON_GROUND
             self._landed_since_us = est.time_us
-            self._land_candidate_since_us = None
             self._events.append(StatusText(SEVERITY_INFO, "Landing detected"))
             for event in self._nav.on_landed():
                 self._on_nav_event(event)
@@ -634,23 +477,15 @@ class Commander:
                 self._disarm("Disarmed: no take-off after arming")
 
 
-def _roll_pitch_rad(quat_ned_frd: np.ndarray) -> tuple[float, float]:
-    """Euler roll and pitch (ZYX, as PX4's matrix::Eulerf) of a (w, x, y, z) quaternion."""
-    w, x, y, z = (float(c) for c in quat_ned_frd)
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    return roll, pitch
-
-
 _HANDLERS = {
-    CMD_COMPONENT_ARM_DISARM: Commander._cmd_arm_disarm,
-    CMD_NAV_TAKEOFF: Commander._cmd_takeoff,
-    CMD_NAV_LAND: Commander._cmd_land,
-    CMD_NAV_RETURN_TO_LAUNCH: Commander._cmd_rtl,
-    CMD_DO_SET_MODE: Commander._cmd_set_mode,
-    CMD_MISSION_START: Commander._cmd_mission_start,
-    CMD_DO_SET_MISSION_CURRENT: Commander._cmd_set_mission_current,
-    CMD_DO_CHANGE_SPEED: Commander._cmd_change_speed,
-    CMD_DO_SET_ACTUATOR: Commander._cmd_set_actuator,
-    CMD_DO_REPOSITION: Commander._cmd_reposition,
+    mav.CMD_COMPONENT_ARM_DISARM: Commander._cmd_arm_disarm,
+    mav.CMD_NAV_TAKEOFF: Commander._cmd_takeoff,
+    mav.CMD_NAV_LAND: Commander._cmd_land,
+    mav.CMD_NAV_RETURN_TO_LAUNCH: Commander._cmd_rtl,
+    mav.CMD_DO_SET_MODE: Commander._cmd_set_mode,
+    mav.CMD_MISSION_START: Commander._cmd_mission_start,
+    mav.CMD_DO_SET_MISSION_CURRENT: Commander._cmd_set_mission_current,
+    mav.CMD_DO_CHANGE_SPEED: Commander._cmd_change_speed,
+    mav.CMD_DO_SET_ACTUATOR: Commander._cmd_set_actuator,
+    mav.CMD_DO_REPOSITION: Commander._cmd_reposition,
 }

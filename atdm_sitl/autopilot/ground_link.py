@@ -36,14 +36,30 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from atdm_sitl.autopilot import commander as cm
-from atdm_sitl.autopilot.geo import ned_to_geo
+from atdm_sitl.autopilot.commands import (
+    RESULT_ACCEPTED,
+    RESULT_DENIED,
+    RESULT_TEMPORARILY_REJECTED,
+    RESULT_UNSUPPORTED,
+    SEVERITY_WARNING,
+    CommandRequest,
+    CommandResult,
+    MissionItemReached,
+    StatusText,
+    VehicleStatus,
+)
+from atdm_sitl.autopilot.flight_tasks import ManualInput
 from atdm_sitl.autopilot.interfaces import ControlOutput, GpsSample
+from atdm_sitl.autopilot.mavlink_streams import (
+    autopilot_version,
+    mission_current,
+    param_value,
+    statustext,
+    stream_message,
+)
 from atdm_sitl.autopilot.mission import MissionServer
-from atdm_sitl.autopilot.navigator import ManualInput
 from atdm_sitl.autopilot.params import ParamStore, decode_wire_value
-from atdm_sitl.autopilot.px4_modes import FlightMode, heartbeat_base_mode
 from atdm_sitl.errors import LinkError
-from atdm_sitl.frames import euler_zyx_from_matrix, quat_wxyz_to_matrix
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
 
 log = logging.getLogger(__name__)
@@ -51,24 +67,6 @@ log = logging.getLogger(__name__)
 API_BASE_PORT = 14540
 GCS_BASE_PORT = 14550
 AUTOPILOT_COMPONENT_ID = 1
-
-# MAV_PROTOCOL_CAPABILITY bits (common.xml). No MISSION_FLOAT: uploads must use MISSION_ITEM_INT.
-CAPABILITIES = (
-    mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
-    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-)
-# MAV_SYS_STATUS_SENSOR bits we have.
-SENSOR_GYRO = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
-SENSOR_ACCEL = mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-SENSOR_MAG = mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
-SENSOR_BARO = mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-SENSOR_GPS = mavlink.MAV_SYS_STATUS_SENSOR_GPS
-PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
-SENSORS_PRESENT = SENSOR_GYRO | SENSOR_ACCEL | SENSOR_MAG | SENSOR_BARO | SENSOR_GPS | PREARM_CHECK
 
 # Commands the link answers itself.
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
@@ -102,8 +100,6 @@ PEER_TIMEOUT_S = 10.0
 SENSOR_TIMEOUT_S = 2.0
 #: MANUAL_CONTROL older than this counts as lost (s, wall clock; PX4 COM_RC_LOSS_T default 0.5 s).
 MANUAL_TIMEOUT_S = 0.5
-#: STATUSTEXT.text length (MAVLink).
-STATUSTEXT_LEN = 50
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,19 +118,6 @@ class LinkStats:
     send_errors: int = 0
     errors: int = 0
     commands: dict[int, int] = field(default_factory=dict)
-
-
-def flight_sw_version() -> int:
-    """PX4 encoding of AUTOPILOT_VERSION.flight_sw_version: major<<24 | minor<<16 | patch<<8 | 255
-    (255 = FIRMWARE_VERSION_TYPE_OFFICIAL), from our package version."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    try:
-        parts = [int(p) for p in version("atdm-sitl").split(".")[:3] if p.isdigit()]
-    except PackageNotFoundError:
-        parts = []
-    parts += [0] * (3 - len(parts))
-    return (parts[0] << 24) | (parts[1] << 16) | (parts[2] << 8) | 255
 
 
 class GroundLink:
@@ -253,10 +236,10 @@ class GroundLink:
         if status.time_us != self._last_sim_time_us:
             self._last_sim_time_us, self._sim_time_moved_at = status.time_us, now
         for event in self._commander.drain_events():
-            if isinstance(event, cm.MissionItemReached):
+            if isinstance(event, MissionItemReached):
                 self._broadcast(mavlink.MAVLink_mission_item_reached_message(event.seq))
-            elif isinstance(event, cm.StatusText):
-                self._broadcast(self._statustext(event.severity, event.text))
+            elif isinstance(event, StatusText):
+                self._broadcast(statustext(event.severity, event.text))
         if status.home is not None and status.home is not self._last_home:
             # A new home (first fix, every arming): at once, MAVSDK's "home ok" health waits for it.
             self._last_home = status.home
@@ -268,7 +251,7 @@ class GroundLink:
         if key != self._last_mission_current:
             # On change, at once (MAVSDK's progress and "finished" come from MISSION_CURRENT).
             self._last_mission_current = key
-            self._broadcast(self._mission_current(status))
+            self._broadcast(mission_current(status))
             self._next_due[mavlink.MAVLINK_MSG_ID_MISSION_CURRENT] = now + self._intervals_s.get(
                 mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0
             )
@@ -313,7 +296,7 @@ class GroundLink:
                 self._commander.load_mission(plan)
             seq = self._mission.take_set_current()
             if seq is not None and self._commander.set_mission_current(seq):
-                replies.append(self._mission_current(self._commander.status()))
+                replies.append(mission_current(self._commander.status()))
             return replies
         if name in ("COMMAND_LONG", "COMMAND_INT"):
             return self._on_command(msg)
@@ -324,9 +307,9 @@ class GroundLink:
                 if msg.param_index >= 0
                 else self._params.wire(name_id.rstrip("\0"))
             )
-            return [] if wire is None else [self._param_value(wire)]
+            return [] if wire is None else [param_value(wire)]
         if name == "PARAM_REQUEST_LIST" and self._for_us(msg):
-            return [self._param_value(self._params.wire_at(i)) for i in range(self._params.count)]
+            return [param_value(self._params.wire_at(i)) for i in range(self._params.count)]
         if name == "PARAM_SET" and self._for_us(msg):
             return self._on_param_set(msg)
         if name == "SET_POSITION_TARGET_LOCAL_NED" and self._for_us(msg):
@@ -355,14 +338,14 @@ class GroundLink:
         p5 = float(msg.x) if is_int else msg.param5
         p6 = float(msg.y) if is_int else msg.param6
         p7 = msg.z if is_int else msg.param7
-        request = cm.CommandRequest(
+        request = CommandRequest(
             msg.command, msg.param1, msg.param2, msg.param3, msg.param4, p5, p6, p7, frame=msg.frame if is_int else None
         )
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         extra: list = []
         link_commands = (CMD_SET_MESSAGE_INTERVAL, CMD_GET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE)
         if msg.command in link_commands and not (math.isfinite(request.param1) and 0 <= request.param1 < 2**24):
-            result = cm.CommandResult(cm.RESULT_DENIED)  # param1 must be a message id
+            result = CommandResult(RESULT_DENIED)  # param1 must be a message id
         elif msg.command == CMD_SET_MESSAGE_INTERVAL:
             result = self._set_interval(int(request.param1), request.param2)
         elif msg.command == CMD_GET_MESSAGE_INTERVAL:
@@ -371,33 +354,33 @@ class GroundLink:
             extra.append(
                 mavlink.MAVLink_message_interval_message(mid, -1 if interval is None else round(interval * 1e6))
             )
-            result = cm.CommandResult(cm.RESULT_ACCEPTED)
+            result = CommandResult(RESULT_ACCEPTED)
         elif msg.command == CMD_REQUEST_MESSAGE:
             reply = self._requested_message(int(request.param1))
-            result = cm.CommandResult(cm.RESULT_ACCEPTED if reply is not None else cm.RESULT_DENIED)
+            result = CommandResult(RESULT_ACCEPTED if reply is not None else RESULT_DENIED)
             if reply is not None:
                 extra.append(reply)
         elif msg.command == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
-            extra.append(self._autopilot_version())
-            result = cm.CommandResult(cm.RESULT_ACCEPTED)
+            extra.append(autopilot_version(self.system_id))
+            result = CommandResult(RESULT_ACCEPTED)
         elif msg.command == CMD_GET_HOME_POSITION:
             reply = self._requested_message(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
-            result = cm.CommandResult(cm.RESULT_ACCEPTED if reply is not None else cm.RESULT_TEMPORARILY_REJECTED)
+            result = CommandResult(RESULT_ACCEPTED if reply is not None else RESULT_TEMPORARILY_REJECTED)
             if reply is not None:
                 extra.append(reply)
         else:
             result = self._commander.handle_command(request)
         out = [mavlink.MAVLink_command_ack_message(msg.command, result.result, 0, 0, src[0], src[1])]
         if result.text:
-            out.append(self._statustext(result.severity, result.text))
+            out.append(statustext(result.severity, result.text))
         return out + extra
 
-    def _set_interval(self, mid: int, interval_us: float) -> cm.CommandResult:
+    def _set_interval(self, mid: int, interval_us: float) -> CommandResult:
         """MAV_CMD_SET_MESSAGE_INTERVAL: -1 off, 0 default, > 0 that interval."""
         if mid not in DEFAULT_RATES_HZ and mid not in (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION,):
-            return cm.CommandResult(cm.RESULT_UNSUPPORTED)
+            return CommandResult(RESULT_UNSUPPORTED)
         if not math.isfinite(interval_us):
-            return cm.CommandResult(cm.RESULT_DENIED)
+            return CommandResult(RESULT_DENIED)
         if interval_us < 0:
             self._intervals_s.pop(mid, None)
             self._next_due.pop(mid, None)
@@ -405,11 +388,11 @@ class GroundLink:
             interval_s = 1.0 / DEFAULT_RATES_HZ.get(mid, 1.0) if interval_us == 0 else interval_us * 1e-6
             self._intervals_s[mid] = max(interval_s, 0.001)
             self._next_due[mid] = self._clock()
-        return cm.CommandResult(cm.RESULT_ACCEPTED)
+        return CommandResult(RESULT_ACCEPTED)
 
     def _requested_message(self, mid: int):
         if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return self._autopilot_version()
+            return autopilot_version(self.system_id)
         return self._stream_message(mid, self._commander.status(), self._telemetry())
 
     def _on_param_set(self, msg) -> list:
@@ -417,19 +400,17 @@ class GroundLink:
         name = name.rstrip("\0")
         wire = self._params.wire(name)
         if wire is None:
-            return [self._statustext(cm.SEVERITY_WARNING, f"Parameter {name} unknown")]
+            return [statustext(SEVERITY_WARNING, f"Parameter {name} unknown")]
         if msg.param_type == wire.param_type:
             value = decode_wire_value(msg.param_value, msg.param_type)
             if not self._params.set(name, value):
                 spec = self._params.spec(name)
                 return [
-                    self._param_value(self._params.wire(name)),
-                    self._statustext(
-                        cm.SEVERITY_WARNING, f"{name}: {value:g} outside [{spec.min_value:g}, {spec.max_value:g}]"
-                    ),
+                    param_value(self._params.wire(name)),
+                    statustext(SEVERITY_WARNING, f"{name}: {value:g} outside [{spec.min_value:g}, {spec.max_value:g}]"),
                 ]
         # A wrong type is answered with the current value and type (MAVSDK reports WrongType).
-        return [self._param_value(self._params.wire(name))]
+        return [param_value(self._params.wire(name))]
 
     def _on_position_target(self, msg) -> None:
         mask = int(msg.type_mask)
@@ -472,182 +453,7 @@ class GroundLink:
             except OSError:
                 self.stats.send_errors += 1
 
-    def _statustext(self, severity: int, text: str):
-        return mavlink.MAVLink_statustext_message(severity, text[:STATUSTEXT_LEN].encode())
-
-    def _param_value(self, wire):
-        return mavlink.MAVLink_param_value_message(
-            wire.name.encode(), wire.value_field, wire.param_type, wire.count, wire.index
-        )
-
-    def _mission_current(self, status: cm.VehicleStatus):
-        """MISSION_CURRENT as PX4 fills it (``MavlinkMissionManager::send_mission_current``): total
-        UINT16_MAX without a mission; mission_mode 1 in Mission mode, 2 suspended."""
-        progress = status.mission
-        total = progress.total if progress.total > 0 else 0xFFFF
-        mission_mode = 1 if status.mode is FlightMode.MISSION else 2
-        return mavlink.MAVLink_mission_current_message(progress.seq, total, int(progress.state), mission_mode)
-
-    def _autopilot_version(self):
-        uid = (0x4154444D << 16) | self.system_id  # "ATDM" + sysid: unique per instance
-        return mavlink.MAVLink_autopilot_version_message(
-            CAPABILITIES, flight_sw_version(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
-        )
-
-    def _stream_message(self, mid: int, status: cm.VehicleStatus, telemetry: FlightTelemetry):
-        """The message ``mid`` built from the snapshot, or None if there is nothing valid to say."""
-        est = status.estimate
-        time_boot_ms = (status.time_us // 1000) & 0xFFFFFFFF
-        if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
-            if status.armed:
-                state = (
-                    mavlink.MAV_STATE_CRITICAL
-                    if status.estimate is not None and not status.estimate.health.local_position_ok
-                    else mavlink.MAV_STATE_ACTIVE
-                )
-            else:
-                state = mavlink.MAV_STATE_STANDBY
-            return mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_HEXAROTOR,
-                mavlink.MAV_AUTOPILOT_PX4,
-                heartbeat_base_mode(status.armed),
-                status.mode.custom_mode,
-                state,
-                3,
-            )
-        if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
-            health = 0
-            # No sensor frame for SENSOR_TIMEOUT_S of wall time (simulator gone or stalled): nothing
-            # is known to be healthy any more (PX4 reports sensor timeouts the same way).
-            stale = self._clock() - self._sim_time_moved_at > SENSOR_TIMEOUT_S
-            if est is not None and not stale:
-                h = est.health
-                health |= (SENSOR_GYRO if h.gyro_ok else 0) | (SENSOR_ACCEL if h.accel_ok else 0)
-                health |= (SENSOR_MAG if h.mag_ok else 0) | (SENSOR_BARO if h.baro_ok else 0)
-                health |= SENSOR_GPS if (h.gps_ok and h.global_position_ok and h.local_position_ok) else 0
-            if status.ready_to_arm and not stale:
-                health |= PREARM_CHECK
-            # No battery model: voltage UINT16_MAX, current -1, remaining -1 = "not sent" (MAVLink).
-            return mavlink.MAVLink_sys_status_message(
-                SENSORS_PRESENT, SENSORS_PRESENT, health, 0, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0
-            )
-        if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return mavlink.MAVLink_extended_sys_state_message(
-                mavlink.MAV_VTOL_STATE_UNDEFINED, int(status.landed_state)
-            )
-        if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
-            return self._mission_current(status)
-        if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
-            home = status.home
-            if home is None:
-                return None
-            p = home.position_ned_m
-            q = [math.cos(home.yaw_rad / 2), 0.0, 0.0, math.sin(home.yaw_rad / 2)]
-            return mavlink.MAVLink_home_position_message(
-                round(home.lat_deg * 1e7),
-                round(home.lon_deg * 1e7),
-                round(home.alt_msl_m * 1e3),
-                float(p[0]),
-                float(p[1]),
-                float(p[2]),
-                q,
-                0.0,
-                0.0,
-                0.0,
-                status.time_us,
-            )
-        if mid == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
-            gps = telemetry.gps
-            if gps is None:
-                return mavlink.MAVLink_gps_raw_int_message(
-                    status.time_us, mavlink.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF, 0
-                )
-            vn, ve = float(gps.velocity_ned_m_s[0]), float(gps.velocity_ned_m_s[1])
-            speed = math.hypot(vn, ve)
-            cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100) % 36000 if speed > 0.2 else 0xFFFF
-            return mavlink.MAVLink_gps_raw_int_message(
-                gps.time_us,
-                gps.fix_type,
-                round(gps.lat_deg * 1e7),
-                round(gps.lon_deg * 1e7),
-                round(gps.alt_msl_m * 1e3),
-                _u16(gps.eph_m * 100),
-                _u16(gps.epv_m * 100),
-                _u16(speed * 100),
-                cog,
-                min(gps.satellites_visible, 255),
-                0,
-                _u32(gps.eph_m * 1e3),
-                _u32(gps.epv_m * 1e3),
-            )
-        if est is None:
-            return None
-        pos, vel = est.position_ned_m, est.velocity_ned_m_s
-        if mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
-            if not est.health.attitude_ok:
-                return None
-            w = est.angular_velocity_frd_rad_s
-            if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-                q = [float(c) for c in est.quat_ned_frd]
-                return mavlink.MAVLink_attitude_quaternion_message(
-                    time_boot_ms, *q, float(w[0]), float(w[1]), float(w[2]), [0.0] * 4
-                )
-            roll, pitch, yaw = euler_zyx_from_matrix(quat_wxyz_to_matrix(est.quat_ned_frd))
-            return mavlink.MAVLink_attitude_message(
-                time_boot_ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2])
-            )
-        if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            if not est.health.local_position_ok:
-                return None
-            return mavlink.MAVLink_local_position_ned_message(
-                time_boot_ms, *(float(v) for v in pos), *(float(v) for v in vel)
-            )
-        home_z = float(status.home.position_ned_m[2]) if status.home is not None else 0.0
-        if mid == mavlink.MAVLINK_MSG_ID_VFR_HUD:
-            throttle = 0
-            if telemetry.control is not None and status.armed:
-                throttle = round(100 * float(np.mean(telemetry.control.motors)))
-            heading = round(math.degrees(est.yaw_rad) % 360.0) % 360
-            speed = float(math.hypot(vel[0], vel[1]))
-            return mavlink.MAVLink_vfr_hud_message(
-                speed,
-                speed,
-                heading,
-                throttle,
-                float(est.origin.alt_msl_m - pos[2]) if est.origin else float(-pos[2]),
-                float(-vel[2]),
-            )
-        if est.origin is None or not est.health.global_position_ok:
-            return None
-        lat, lon = ned_to_geo(est.origin.lat_deg, est.origin.lon_deg, float(pos[0]), float(pos[1]))
-        alt_msl = est.origin.alt_msl_m - float(pos[2])
-        if mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            hdg = round(math.degrees(est.yaw_rad) % 360.0 * 100) % 36000
-            return mavlink.MAVLink_global_position_int_message(
-                time_boot_ms,
-                round(lat * 1e7),
-                round(lon * 1e7),
-                round(alt_msl * 1e3),
-                round((home_z - float(pos[2])) * 1e3),
-                _i16(vel[0] * 100),
-                _i16(vel[1] * 100),
-                _i16(vel[2] * 100),
-                hdg,
-            )
-        if mid == mavlink.MAVLINK_MSG_ID_ALTITUDE:
-            return mavlink.MAVLink_altitude_message(
-                status.time_us, alt_msl, alt_msl, float(-pos[2]), home_z - float(pos[2]), math.nan, math.nan
-            )
-        return None
-
-
-def _u16(v: float) -> int:
-    return int(min(max(round(v), 0), 0xFFFE))
-
-
-def _u32(v: float) -> int:
-    return int(min(max(round(v), 0), 0xFFFFFFFE))
-
-
-def _i16(v: float) -> int:
-    return int(min(max(round(float(v)), -32767), 32767))
+    def _stream_message(self, mid: int, status: VehicleStatus, telemetry: FlightTelemetry):
+        # No sensor frame for SENSOR_TIMEOUT_S of wall time: the simulator is gone or stalled.
+        stale = mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS and self._clock() - self._sim_time_moved_at > SENSOR_TIMEOUT_S
+        return stream_message(mid, status, telemetry, sensors_stale=stale)

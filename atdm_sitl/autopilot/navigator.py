@@ -1,7 +1,8 @@
 """The navigator: turns the active mode (and the mission) into one position/velocity/yaw Setpoint per
 step. Simulation time only; single-threaded (the commander owns it and serialises access).
 
-What each mode flies (PX4 ``src/modules/navigator`` and ``flight_mode_manager`` behaviour, simplified):
+What each mode flies (PX4 ``src/modules/navigator`` and ``flight_mode_manager`` behaviour,
+simplified; the flight tasks are in :mod:`.flight_tasks`):
 
 - Hold / Posctl: hold the position and heading captured on entry (or a DO_REPOSITION target).
 - Takeoff: climb vertically at MPC_TKO_SPEED to the take-off altitude above home, then report
@@ -17,7 +18,7 @@ What each mode flies (PX4 ``src/modules/navigator`` and ``flight_mode_manager`` 
   to MIS_TAKEOFF_ALT.
 
 Motion between points follows a straight segment with a trapezoidal speed profile (acceleration
-MPC_ACC_HOR), so the position setpoint moves smoothly and carries the matching velocity
+MPC_ACC_HOR, :mod:`.trajectory`), so the position setpoint moves smoothly and carries the matching velocity
 feed-forward: the controller never sees a step. Yaw moves at most MPC_YAWRAUTO_MAX; without an
 explicit yaw a waypoint leg faces its direction of travel (PX4 MPC_YAW_MODE 0).
 """
@@ -31,15 +32,19 @@ from dataclasses import dataclass
 import numpy as np
 
 from atdm_sitl.autopilot import mission as ms
+from atdm_sitl.autopilot.flight_tasks import (
+    FlightTask,
+    GotoTask,
+    LandTask,
+    ManualInput,
+    PosctlTask,
+    RtlTask,
+    TakeoffTask,
+)
 from atdm_sitl.autopilot.geo import geo_to_ned
 from atdm_sitl.autopilot.interfaces import EstimatorOutput, GeoOrigin, ParamReader, Setpoint
 from atdm_sitl.autopilot.px4_modes import FlightMode
-
-#: Horizontal acceleration of the path profile (PX4 MPC_ACC_HOR default 3 m/s^2; ours 2 m/s^2 so a
-#: freshly tuned cascade with the arm's coupling is not pushed to its limits).
-PATH_ACCEL_M_S2 = 2.0
-#: Legs shorter than this keep the current heading instead of facing the travel direction (m).
-MIN_LEG_FOR_YAW_M = 2.0
+from atdm_sitl.autopilot.trajectory import PATH_ACCEL_M_S2, PathSegment, wrap_pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,23 +66,6 @@ class MissionState(enum.IntEnum):
     ACTIVE = 3
     PAUSED = 4
     COMPLETE = 5
-
-
-@dataclass(frozen=True, slots=True)
-class ManualInput:
-    """MANUAL_CONTROL sticks, normalised: ``x`` forward, ``y`` right, ``r`` yaw right in [-1, 1];
-    ``z`` throttle in [0, 1] (0.5 = hold altitude), as MAVSDK's ManualControl plugin sends them."""
-
-    x: float
-    y: float
-    z: float
-    r: float
-
-
-#: Stick deadband around centre (PX4 MAN_DEADZONE 0.1).
-STICK_DEADBAND = 0.1
-#: Posctl: throttle above this on the ground takes off (PX4 "MPC_TKO_RAMP" start at 65 % stick).
-STICK_TAKEOFF = 0.65
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,73 +104,17 @@ class NavStep:
     events: tuple[NavEvent, ...] = ()
 
 
-# ---- motion primitives ------------------------------------------------------------------------------
-
-
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-class _Segment:
-    """A point moving from ``start`` to ``end`` with a trapezoidal speed profile."""
-
-    def __init__(
-        self, start: np.ndarray, end: np.ndarray, speed_xy: float, speed_up: float, speed_down: float, accel: float
-    ) -> None:
-        self.start = np.asarray(start, dtype=float).copy()
-        self.end = np.asarray(end, dtype=float).copy()
-        delta = self.end - self.start
-        self.length = float(np.linalg.norm(delta))
-        self.unit = delta / self.length if self.length > 1e-9 else np.zeros(3)
-        # The fastest speed along the segment that respects the horizontal and vertical limits.
-        limits = []
-        h = math.hypot(self.unit[0], self.unit[1])
-        if h > 1e-9:
-            limits.append(speed_xy / h)
-        if self.unit[2] < -1e-9:
-            limits.append(speed_up / -self.unit[2])
-        elif self.unit[2] > 1e-9:
-            limits.append(speed_down / self.unit[2])
-        self.v_max = min(limits) if limits else 0.0
-        self.accel = accel
-        self.s = 0.0
-        self.v = 0.0
-        self._at_end: tuple[np.ndarray, np.ndarray] | None = None
-
-    @property
-    def done(self) -> bool:
-        return self.s >= self.length - 1e-6
-
-    def step(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
-        remaining = self.length - self.s
-        if remaining <= 1e-6:
-            self.s, self.v = self.length, 0.0
-            # At the end the setpoint no longer moves (a Hold sits here for minutes): the same two
-            # read-only arrays every step instead of two numpy operations per 4 ms tick.
-            if self._at_end is None:
-                pos, vel = self.start + self.unit * self.s, self.unit * self.v
-                pos.flags.writeable = vel.flags.writeable = False
-                self._at_end = (pos, vel)
-            return self._at_end
-        v_stop = math.sqrt(2.0 * self.accel * remaining)
-        self.v = min(self.v + self.accel * dt, self.v_max, v_stop)
-        self.s = min(self.length, self.s + self.v * dt)
-        if self.s >= self.length:
-            self.v = 0.0
-        return self.start + self.unit * self.s, self.unit * self.v
-
-
 class Navigator:
     """One per vehicle; driven by the commander (see the module docstring)."""
 
     def __init__(self, params: ParamReader) -> None:
-        self._params = params
+        self.params = params
         self._items: tuple[ms.NavItem, ...] = ()
         self._mission_seq = 0
         self._mission_state = MissionState.NO_MISSION
         self._cruise_override: float | None = None
         self._mode: FlightMode | None = None
-        self._task: _Task | None = None
+        self._task: FlightTask | None = None
         self._yaw_sp = math.nan
         self._last_time_us: int | None = None
         self._last_pos_sp: np.ndarray | None = None
@@ -222,7 +154,7 @@ class Navigator:
     def set_cruise_speed(self, speed_m_s: float) -> None:
         """DO_CHANGE_SPEED: <= 0 or NaN returns to MPC_XY_CRUISE."""
         ok = math.isfinite(speed_m_s) and speed_m_s > 0
-        self._cruise_override = min(speed_m_s, self._params.get("MPC_XY_VEL_MAX")) if ok else None
+        self._cruise_override = min(speed_m_s, self.params.get("MPC_XY_VEL_MAX")) if ok else None
 
     # ---- modes -----------------------------------------------------------------------------------
     def enter(
@@ -243,18 +175,18 @@ class Navigator:
             self._yaw_sp = est.yaw_rad
         pos = np.asarray(est.position_ned_m, dtype=float)
         if mode is FlightMode.POSCTL:
-            self._task = _PosctlTask(self, pos.copy(), self._yaw_sp)
+            self._task = PosctlTask(self, pos.copy(), self._yaw_sp)
         elif mode in (FlightMode.HOLD, FlightMode.OFFBOARD):
             target = pos.copy() if target_ned_m is None else np.asarray(target_ned_m, dtype=float).copy()
             target = np.where(np.isfinite(target), target, pos)
-            self._task = _GotoTask(self, target, yaw_rad, hold_forever=True)
+            self._task = GotoTask(self, target, yaw_rad, hold_forever=True)
         elif mode is FlightMode.TAKEOFF:
-            alt = self._params.get("MIS_TAKEOFF_ALT") if takeoff_alt_rel_m is None else takeoff_alt_rel_m
-            self._task = _TakeoffTask(self, pos, self._home_z(home, pos) - alt)
+            alt = self.params.get("MIS_TAKEOFF_ALT") if takeoff_alt_rel_m is None else takeoff_alt_rel_m
+            self._task = TakeoffTask(self, pos, self._home_z(home, pos) - alt)
         elif mode is FlightMode.LAND:
-            self._task = _LandTask(self, pos[:2].copy())
+            self._task = LandTask(self, pos[:2].copy())
         elif mode is FlightMode.RTL:
-            self._task = _RtlTask(self, home)
+            self._task = RtlTask(self, home)
         elif mode is FlightMode.MISSION:
             self._task = None
             if self._mission_state is MissionState.COMPLETE:
@@ -262,8 +194,8 @@ class Navigator:
             if self._items:
                 self._mission_state = MissionState.ACTIVE
             if on_ground:
-                self._task = _TakeoffTask(
-                    self, pos, self._home_z(home, pos) - self._params.get("MIS_TAKEOFF_ALT"), implicit=True
+                self._task = TakeoffTask(
+                    self, pos, self._home_z(home, pos) - self.params.get("MIS_TAKEOFF_ALT"), implicit=True
                 )
 
     def restart_clock(self) -> None:
@@ -280,7 +212,7 @@ class Navigator:
         """The commander detected touchdown: a mission ending in NAV_LAND completes now."""
         if (
             self._mode is FlightMode.MISSION
-            and isinstance(self._task, _LandTask)
+            and isinstance(self._task, LandTask)
             and self._mission_state is MissionState.ACTIVE
         ):
             seq = self._mission_seq
@@ -293,7 +225,7 @@ class Navigator:
         """The setpoint for this step. ``idle``: armed on the ground, waiting (motors at idle)."""
         dt = 0.0 if self._last_time_us is None else max(0.0, (est.time_us - self._last_time_us) * 1e-6)
         self._last_time_us = est.time_us
-        self._ctx_est, self._ctx_home, self._ctx_dt = est, home, dt
+        self.step_home = home
         if not math.isfinite(self._yaw_sp):
             self._yaw_sp = est.yaw_rad
         if idle:
@@ -305,9 +237,7 @@ class Navigator:
             self._task = self._next_mission_task(est, home, events)
         if self._task is None:
             # Nothing to fly (an empty or finished mission): hold where we are.
-            self._task = _GotoTask(
-                self, np.asarray(est.position_ned_m, dtype=float).copy(), math.nan, hold_forever=True
-            )
+            self._task = GotoTask(self, np.asarray(est.position_ned_m, dtype=float).copy(), math.nan, hold_forever=True)
         pos_sp, vel_sp, yaw_target, landing, done = self._task.step(est, dt)
         if done:
             events.extend(self._task_done(est, home))
@@ -319,16 +249,16 @@ class Navigator:
     def _rate_limited_yaw(self, target: float, dt: float) -> float:
         if not math.isfinite(target):
             return self._yaw_sp
-        max_step = math.radians(self._params.get("MPC_YAWRAUTO_MAX")) * dt
-        err = _wrap_pi(target - self._yaw_sp)
-        return _wrap_pi(self._yaw_sp + max(-max_step, min(max_step, err)))
+        max_step = math.radians(self.params.get("MPC_YAWRAUTO_MAX")) * dt
+        err = wrap_pi(target - self._yaw_sp)
+        return wrap_pi(self._yaw_sp + max(-max_step, min(max_step, err)))
 
     @staticmethod
     def _home_z(home: HomePosition | None, pos: np.ndarray) -> float:
         return float(home.position_ned_m[2]) if home is not None else float(pos[2])
 
     def cruise_m_s(self) -> float:
-        return self._cruise_override if self._cruise_override is not None else self._params.get("MPC_XY_CRUISE")
+        return self._cruise_override if self._cruise_override is not None else self.params.get("MPC_XY_CRUISE")
 
     def start_point(self, pos: np.ndarray) -> np.ndarray:
         """Where a new segment starts: the last position setpoint if it is valid and close to the
@@ -338,17 +268,17 @@ class Navigator:
             return last.copy()
         return np.asarray(pos, dtype=float).copy()
 
-    def segment(self, start: np.ndarray, end: np.ndarray, *, vertical_speed_up: float | None = None) -> _Segment:
-        up = self._params.get("MPC_Z_VEL_MAX_UP") if vertical_speed_up is None else vertical_speed_up
-        return _Segment(start, end, self.cruise_m_s(), up, self._params.get("MPC_Z_VEL_MAX_DN"), PATH_ACCEL_M_S2)
+    def segment(self, start: np.ndarray, end: np.ndarray, *, vertical_speed_up: float | None = None) -> PathSegment:
+        up = self.params.get("MPC_Z_VEL_MAX_UP") if vertical_speed_up is None else vertical_speed_up
+        return PathSegment(start, end, self.cruise_m_s(), up, self.params.get("MPC_Z_VEL_MAX_DN"), PATH_ACCEL_M_S2)
 
     def _task_done(self, est: EstimatorOutput, home: HomePosition | None) -> list[NavEvent]:
         task = self._task
-        if isinstance(task, _TakeoffTask):
+        if isinstance(task, TakeoffTask):
             if task.implicit and self._mode is FlightMode.MISSION:
                 self._task = None  # go on with the mission items
             else:
-                self._task = _GotoTask(self, task.end_position(), math.nan, hold_forever=True)
+                self._task = GotoTask(self, task.end_position(), math.nan, hold_forever=True)
             return [TakeoffDone()]
         if self._mode is FlightMode.MISSION and self._mission_state is MissionState.ACTIVE:
             seq = self._mission_seq
@@ -360,7 +290,7 @@ class Navigator:
                 self._mission_state = MissionState.COMPLETE
                 self._mission_seq = len(self._items)
                 events.append(MissionFinished(then_rtl=isinstance(item, ms.ReturnToLaunchItem)))
-                self._task = _GotoTask(
+                self._task = GotoTask(
                     self, np.asarray(est.position_ned_m, dtype=float).copy(), math.nan, hold_forever=True
                 )
             return events
@@ -373,20 +303,20 @@ class Navigator:
             pos = np.asarray(est.position_ned_m, dtype=float)
             if isinstance(item, ms.WaypointItem):
                 target = self._local(item.target, est.origin, home, pos)
-                radius = item.acceptance_radius_m if item.acceptance_radius_m > 0 else self._params.get("NAV_ACC_RAD")
-                return _GotoTask(self, target, math.radians(item.yaw_deg), hold_s=item.hold_s, acceptance_m=radius)
+                radius = item.acceptance_radius_m if item.acceptance_radius_m > 0 else self.params.get("NAV_ACC_RAD")
+                return GotoTask(self, target, math.radians(item.yaw_deg), hold_s=item.hold_s, acceptance_m=radius)
             if isinstance(item, ms.TakeoffItem):
-                alt = item.target.alt_m if math.isfinite(item.target.alt_m) else self._params.get("MIS_TAKEOFF_ALT")
+                alt = item.target.alt_m if math.isfinite(item.target.alt_m) else self.params.get("MIS_TAKEOFF_ALT")
                 z = (
                     self._home_z(home, pos) - alt
                     if item.target.alt_relative
                     else (-(alt - est.origin.alt_msl_m) if est.origin is not None else self._home_z(home, pos) - alt)
                 )
-                return _GotoTask(
+                return GotoTask(
                     self,
                     np.array([pos[0], pos[1], min(z, pos[2])]),
                     math.radians(item.yaw_deg),
-                    acceptance_m=self._params.get("NAV_ACC_RAD"),
+                    acceptance_m=self.params.get("NAV_ACC_RAD"),
                 )
             if isinstance(item, ms.LandItem):
                 xy = pos[:2].copy()
@@ -394,9 +324,9 @@ class Navigator:
                     xy = np.array(
                         geo_to_ned(est.origin.lat_deg, est.origin.lon_deg, item.target.lat_deg, item.target.lon_deg)
                     )
-                return _LandTask(self, xy)
+                return LandTask(self, xy)
             if isinstance(item, ms.DelayItem):
-                return _GotoTask(self, pos.copy(), math.nan, hold_s=item.delay_s, acceptance_m=math.inf)
+                return GotoTask(self, pos.copy(), math.nan, hold_s=item.delay_s, acceptance_m=math.inf)
             if isinstance(item, ms.ChangeSpeedItem):
                 self.set_cruise_speed(item.speed_m_s)
             if isinstance(item, ms.ReturnToLaunchItem):
@@ -430,184 +360,3 @@ class Navigator:
         else:
             down = -(target.alt_m - origin.alt_msl_m)
         return np.array([north, east, down])
-
-
-# ---- tasks ------------------------------------------------------------------------------------------
-# Each returns (position_sp, velocity_sp, yaw_target, landing, done) per step.
-
-
-class _Task:
-    def step(self, est: EstimatorOutput, dt: float):  # pragma: no cover - interface
-        raise NotImplementedError
-
-
-class _GotoTask(_Task):
-    """Fly a straight segment to ``target``, be within ``acceptance_m``, hold ``hold_s``, done."""
-
-    def __init__(
-        self,
-        nav: Navigator,
-        target: np.ndarray,
-        yaw_rad: float,
-        *,
-        hold_s: float = 0.0,
-        acceptance_m: float = math.inf,
-        hold_forever: bool = False,
-    ) -> None:
-        self.nav = nav
-        self.target = np.asarray(target, dtype=float)
-        self.yaw = yaw_rad
-        self.hold_s = hold_s
-        self.acceptance_m = acceptance_m
-        self.hold_forever = hold_forever
-        self.segment: _Segment | None = None
-        self.held_s = 0.0
-        self.reached = False
-
-    def step(self, est, dt):
-        pos = np.asarray(est.position_ned_m, dtype=float)
-        if self.segment is None:
-            # Start from the current setpoint-free estimate; face the leg if no yaw was given.
-            self.segment = self.nav.segment(self.nav.start_point(pos), self.target)
-            leg = self.target[:2] - pos[:2]
-            if not math.isfinite(self.yaw) and float(np.hypot(*leg)) >= MIN_LEG_FOR_YAW_M and not self.hold_forever:
-                self.yaw = math.atan2(leg[1], leg[0])
-        pos_sp, vel_sp = self.segment.step(dt)
-        done = False
-        if not self.hold_forever and self.segment.done:
-            if not self.reached:
-                err = self.target - pos
-                self.reached = (
-                    float(np.hypot(err[0], err[1])) <= self.acceptance_m
-                    and abs(float(err[2])) <= self.nav._params.get("NAV_MC_ALT_RAD")
-                ) or not math.isfinite(self.acceptance_m)
-            if self.reached:
-                self.held_s += dt
-                done = self.held_s >= self.hold_s
-        return pos_sp, vel_sp, self.yaw, False, done
-
-
-class _TakeoffTask(_Task):
-    """Vertical climb at MPC_TKO_SPEED from ``start`` to local altitude ``target_z``."""
-
-    def __init__(self, nav: Navigator, start: np.ndarray, target_z: float, *, implicit: bool = False) -> None:
-        self.nav = nav
-        self.implicit = implicit
-        start = np.asarray(start, dtype=float)
-        self.end = np.array([start[0], start[1], min(target_z, start[2])])
-        self.segment = nav.segment(start, self.end, vertical_speed_up=nav._params.get("MPC_TKO_SPEED"))
-
-    def end_position(self) -> np.ndarray:
-        return self.end.copy()
-
-    def step(self, est, dt):
-        pos_sp, vel_sp = self.segment.step(dt)
-        err_z = abs(float(est.position_ned_m[2]) - self.end[2])
-        done = self.segment.done and err_z <= self.nav._params.get("NAV_MC_ALT_RAD")
-        return pos_sp, vel_sp, math.nan, False, done
-
-
-class _LandTask(_Task):
-    """Hold x/y (if the position is valid), descend by velocity; never done by itself."""
-
-    def __init__(self, nav: Navigator, xy: np.ndarray) -> None:
-        self.nav = nav
-        self.xy = np.asarray(xy, dtype=float)
-        self.approach: _Segment | None = None
-
-    def step(self, est, dt):
-        pos = np.asarray(est.position_ned_m, dtype=float)
-        home = self.nav._ctx_home
-        alt_above_home = (float(home.position_ned_m[2]) if home is not None else 0.0) - float(pos[2])
-        p = self.nav._params
-        speed = p.get("MPC_LAND_SPEED") if alt_above_home < p.get("MPC_LAND_ALT1") else p.get("MPC_Z_VEL_MAX_DN")
-        if not est.health.local_position_ok:
-            # Failsafe landing without a position: level, no horizontal drift command, descend.
-            return np.full(3, np.nan), np.array([0.0, 0.0, speed]), math.nan, True, False
-        if float(np.hypot(*(self.xy - pos[:2]))) > p.get("NAV_ACC_RAD") and self.approach is None:
-            # Land somewhere else (NAV_LAND with a position): first fly there at this altitude.
-            start = self.nav.start_point(pos)
-            self.approach = self.nav.segment(start, np.array([self.xy[0], self.xy[1], start[2]]))
-        if self.approach is not None and not self.approach.done:
-            pos_sp, vel_sp = self.approach.step(dt)
-            return pos_sp, vel_sp, math.nan, False, False
-        return np.array([self.xy[0], self.xy[1], np.nan]), np.array([0.0, 0.0, speed]), math.nan, True, False
-
-
-class _RtlTask(_Task):
-    """Climb to the return altitude, fly home, land (PX4 RTL without the loiter delays)."""
-
-    def __init__(self, nav: Navigator, home: HomePosition | None) -> None:
-        self.nav = nav
-        self.home = home
-        self.phase = "climb"
-        self.segment: _Segment | None = None
-        self.land: _LandTask | None = None
-
-    def step(self, est, dt):
-        pos = np.asarray(est.position_ned_m, dtype=float)
-        home_pos = self.home.position_ned_m if self.home is not None else pos
-        if self.phase == "climb" and self.segment is None:
-            z = min(float(pos[2]), float(home_pos[2]) - self.nav._params.get("RTL_RETURN_ALT"))
-            start = self.nav.start_point(pos)
-            self.segment = self.nav.segment(start, np.array([start[0], start[1], z]))
-        if self.phase == "climb" and self.segment.done:
-            self.phase = "return"
-            start = self.segment.end
-            self.segment = self.nav.segment(start, np.array([home_pos[0], home_pos[1], start[2]]))
-        if self.phase == "return" and self.segment.done:
-            self.phase = "land"
-            self.land = _LandTask(self.nav, np.asarray(home_pos[:2], dtype=float))
-        if self.phase == "land":
-            return self.land.step(est, dt)
-        pos_sp, vel_sp = self.segment.step(dt)
-        yaw = math.nan
-        if self.phase == "return":
-            leg = self.segment.end[:2] - self.segment.start[:2]
-            if float(np.hypot(*leg)) >= MIN_LEG_FOR_YAW_M:
-                yaw = math.atan2(leg[1], leg[0])
-        return pos_sp, vel_sp, yaw, False, False
-
-
-def _deadband(v: float) -> float:
-    """Stick value with the centre deadband removed and rescaled to [-1, 1]."""
-    if abs(v) <= STICK_DEADBAND:
-        return 0.0
-    return math.copysign((abs(v) - STICK_DEADBAND) / (1.0 - STICK_DEADBAND), v)
-
-
-class _PosctlTask(_Task):
-    """Position control with sticks (PX4 Posctl): sticks command body-frame velocity, climb rate and
-    yaw; centred sticks hold position, altitude and heading. No sticks (no MANUAL_CONTROL) = hold."""
-
-    def __init__(self, nav: Navigator, hold: np.ndarray, yaw: float) -> None:
-        self.nav = nav
-        self.hold = np.asarray(hold, dtype=float)
-        self.yaw = yaw
-
-    def step(self, est, dt):
-        p = self.nav._params
-        pos = np.asarray(est.position_ned_m, dtype=float)
-        sticks = self.nav.manual or ManualInput(0.0, 0.0, 0.5, 0.0)
-        fwd, right = _deadband(sticks.x), _deadband(sticks.y)
-        climb = _deadband(2.0 * sticks.z - 1.0)
-        yaw_rate = _deadband(sticks.r) * math.radians(p.get("MPC_YAWRAUTO_MAX"))
-        if not math.isfinite(self.yaw):
-            self.yaw = est.yaw_rad
-        self.yaw = _wrap_pi(self.yaw + yaw_rate * dt)
-        pos_sp = self.hold.copy()
-        vel_sp = np.zeros(3)
-        if fwd or right:
-            c, s = math.cos(est.yaw_rad), math.sin(est.yaw_rad)
-            v = p.get("MPC_VEL_MANUAL")
-            vel_sp[0], vel_sp[1] = v * (c * fwd - s * right), v * (s * fwd + c * right)
-            pos_sp[:2] = np.nan
-            self.hold[:2] = pos[:2]
-        if climb:
-            vel_sp[2] = -climb * (p.get("MPC_Z_VEL_MAX_UP") if climb > 0 else p.get("MPC_Z_VEL_MAX_DN"))
-            pos_sp[2] = np.nan
-            self.hold[2] = pos[2]
-        home = self.nav._ctx_home
-        near_ground = home is not None and float(home.position_ned_m[2]) - float(pos[2]) < 1.0
-        landing = climb < 0 and near_ground
-        return pos_sp, vel_sp, self.yaw, landing, False

@@ -1,0 +1,237 @@
+"""The MAVLink messages the ground link sends, built from the commander's status snapshot and the
+app's telemetry. Pure: a snapshot in, a pymavlink message out (or None when there is nothing valid
+to say); the link (:mod:`.ground_link`) decides when and to whom.
+
+What each field says follows PX4's mavlink module where MAVSDK reads it (see :mod:`.ground_link`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from atdm_sitl.autopilot.commands import VehicleStatus
+from atdm_sitl.autopilot.geo import ned_to_geo
+from atdm_sitl.autopilot.px4_modes import FlightMode, heartbeat_base_mode
+from atdm_sitl.frames import euler_zyx_from_matrix, quat_wxyz_to_matrix
+from atdm_sitl.mavlink.codec import mavlink
+
+if TYPE_CHECKING:
+    from atdm_sitl.autopilot.ground_link import FlightTelemetry
+
+# MAV_PROTOCOL_CAPABILITY bits (common.xml). No MISSION_FLOAT: uploads must use MISSION_ITEM_INT.
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+# MAV_SYS_STATUS_SENSOR bits we have.
+SENSOR_GYRO = mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+SENSOR_ACCEL = mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+SENSOR_MAG = mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+SENSOR_BARO = mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+SENSOR_GPS = mavlink.MAV_SYS_STATUS_SENSOR_GPS
+PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+SENSORS_PRESENT = SENSOR_GYRO | SENSOR_ACCEL | SENSOR_MAG | SENSOR_BARO | SENSOR_GPS | PREARM_CHECK
+
+#: STATUSTEXT.text length (MAVLink).
+STATUSTEXT_LEN = 50
+
+
+def flight_sw_version() -> int:
+    """PX4 encoding of AUTOPILOT_VERSION.flight_sw_version: major<<24 | minor<<16 | patch<<8 | 255
+    (255 = FIRMWARE_VERSION_TYPE_OFFICIAL), from our package version."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        parts = [int(p) for p in version("atdm-sitl").split(".")[:3] if p.isdigit()]
+    except PackageNotFoundError:
+        parts = []
+    parts += [0] * (3 - len(parts))
+    return (parts[0] << 24) | (parts[1] << 16) | (parts[2] << 8) | 255
+
+
+def statustext(severity: int, text: str):
+    return mavlink.MAVLink_statustext_message(severity, text[:STATUSTEXT_LEN].encode())
+
+
+def param_value(wire):
+    return mavlink.MAVLink_param_value_message(
+        wire.name.encode(), wire.value_field, wire.param_type, wire.count, wire.index
+    )
+
+
+def mission_current(status: VehicleStatus):
+    """MISSION_CURRENT as PX4 fills it (``MavlinkMissionManager::send_mission_current``): total
+    UINT16_MAX without a mission; mission_mode 1 in Mission mode, 2 suspended."""
+    progress = status.mission
+    total = progress.total if progress.total > 0 else 0xFFFF
+    mission_mode = 1 if status.mode is FlightMode.MISSION else 2
+    return mavlink.MAVLink_mission_current_message(progress.seq, total, int(progress.state), mission_mode)
+
+
+def autopilot_version(system_id: int):
+    uid = (0x4154444D << 16) | system_id  # "ATDM" + sysid: unique per instance
+    return mavlink.MAVLink_autopilot_version_message(
+        CAPABILITIES, flight_sw_version(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, uid
+    )
+
+
+def stream_message(mid: int, status: VehicleStatus, telemetry: FlightTelemetry, *, sensors_stale: bool = False):
+    """The message ``mid`` built from the snapshot, or None if there is nothing valid to say.
+    ``sensors_stale``: no sensor frame for a while (SYS_STATUS then reports nothing healthy)."""
+    est = status.estimate
+    time_boot_ms = (status.time_us // 1000) & 0xFFFFFFFF
+    if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+        if status.armed:
+            state = (
+                mavlink.MAV_STATE_CRITICAL
+                if status.estimate is not None and not status.estimate.health.local_position_ok
+                else mavlink.MAV_STATE_ACTIVE
+            )
+        else:
+            state = mavlink.MAV_STATE_STANDBY
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_HEXAROTOR,
+            mavlink.MAV_AUTOPILOT_PX4,
+            heartbeat_base_mode(status.armed),
+            status.mode.custom_mode,
+            state,
+            3,
+        )
+    if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+        health = 0
+        # Simulator gone or stalled: nothing is known to be healthy any more (PX4 reports sensor
+        # timeouts the same way).
+        if est is not None and not sensors_stale:
+            h = est.health
+            health |= (SENSOR_GYRO if h.gyro_ok else 0) | (SENSOR_ACCEL if h.accel_ok else 0)
+            health |= (SENSOR_MAG if h.mag_ok else 0) | (SENSOR_BARO if h.baro_ok else 0)
+            health |= SENSOR_GPS if (h.gps_ok and h.global_position_ok and h.local_position_ok) else 0
+        if status.ready_to_arm and not sensors_stale:
+            health |= PREARM_CHECK
+        # No battery model: voltage UINT16_MAX, current -1, remaining -1 = "not sent" (MAVLink).
+        return mavlink.MAVLink_sys_status_message(
+            SENSORS_PRESENT, SENSORS_PRESENT, health, 0, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0
+        )
+    if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, int(status.landed_state))
+    if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
+        return mission_current(status)
+    if mid == mavlink.MAVLINK_MSG_ID_HOME_POSITION:
+        home = status.home
+        if home is None:
+            return None
+        p = home.position_ned_m
+        q = [math.cos(home.yaw_rad / 2), 0.0, 0.0, math.sin(home.yaw_rad / 2)]
+        return mavlink.MAVLink_home_position_message(
+            round(home.lat_deg * 1e7),
+            round(home.lon_deg * 1e7),
+            round(home.alt_msl_m * 1e3),
+            float(p[0]),
+            float(p[1]),
+            float(p[2]),
+            q,
+            0.0,
+            0.0,
+            0.0,
+            status.time_us,
+        )
+    if mid == mavlink.MAVLINK_MSG_ID_GPS_RAW_INT:
+        gps = telemetry.gps
+        if gps is None:
+            return mavlink.MAVLink_gps_raw_int_message(
+                status.time_us, mavlink.GPS_FIX_TYPE_NO_GPS, 0, 0, 0, 0xFFFF, 0xFFFF, 0xFFFF, 0xFFFF, 0
+            )
+        vn, ve = float(gps.velocity_ned_m_s[0]), float(gps.velocity_ned_m_s[1])
+        speed = math.hypot(vn, ve)
+        cog = round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100) % 36000 if speed > 0.2 else 0xFFFF
+        return mavlink.MAVLink_gps_raw_int_message(
+            gps.time_us,
+            gps.fix_type,
+            round(gps.lat_deg * 1e7),
+            round(gps.lon_deg * 1e7),
+            round(gps.alt_msl_m * 1e3),
+            _u16(gps.eph_m * 100),
+            _u16(gps.epv_m * 100),
+            _u16(speed * 100),
+            cog,
+            min(gps.satellites_visible, 255),
+            0,
+            _u32(gps.eph_m * 1e3),
+            _u32(gps.epv_m * 1e3),
+        )
+    if est is None:
+        return None
+    pos, vel = est.position_ned_m, est.velocity_ned_m_s
+    if mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION):
+        if not est.health.attitude_ok:
+            return None
+        w = est.angular_velocity_frd_rad_s
+        if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            q = [float(c) for c in est.quat_ned_frd]
+            return mavlink.MAVLink_attitude_quaternion_message(
+                time_boot_ms, *q, float(w[0]), float(w[1]), float(w[2]), [0.0] * 4
+            )
+        roll, pitch, yaw = euler_zyx_from_matrix(quat_wxyz_to_matrix(est.quat_ned_frd))
+        return mavlink.MAVLink_attitude_message(time_boot_ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2]))
+    if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+        if not est.health.local_position_ok:
+            return None
+        return mavlink.MAVLink_local_position_ned_message(
+            time_boot_ms, *(float(v) for v in pos), *(float(v) for v in vel)
+        )
+    home_z = float(status.home.position_ned_m[2]) if status.home is not None else 0.0
+    if mid == mavlink.MAVLINK_MSG_ID_VFR_HUD:
+        throttle = 0
+        if telemetry.control is not None and status.armed:
+            throttle = round(100 * float(np.mean(telemetry.control.motors)))
+        heading = round(math.degrees(est.yaw_rad) % 360.0) % 360
+        speed = float(math.hypot(vel[0], vel[1]))
+        return mavlink.MAVLink_vfr_hud_message(
+            speed,
+            speed,
+            heading,
+            throttle,
+            float(est.origin.alt_msl_m - pos[2]) if est.origin else float(-pos[2]),
+            float(-vel[2]),
+        )
+    if est.origin is None or not est.health.global_position_ok:
+        return None
+    lat, lon = ned_to_geo(est.origin.lat_deg, est.origin.lon_deg, float(pos[0]), float(pos[1]))
+    alt_msl = est.origin.alt_msl_m - float(pos[2])
+    if mid == mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+        hdg = round(math.degrees(est.yaw_rad) % 360.0 * 100) % 36000
+        return mavlink.MAVLink_global_position_int_message(
+            time_boot_ms,
+            round(lat * 1e7),
+            round(lon * 1e7),
+            round(alt_msl * 1e3),
+            round((home_z - float(pos[2])) * 1e3),
+            _i16(vel[0] * 100),
+            _i16(vel[1] * 100),
+            _i16(vel[2] * 100),
+            hdg,
+        )
+    if mid == mavlink.MAVLINK_MSG_ID_ALTITUDE:
+        return mavlink.MAVLink_altitude_message(
+            status.time_us, alt_msl, alt_msl, float(-pos[2]), home_z - float(pos[2]), math.nan, math.nan
+        )
+    return None
+
+
+def _u16(v: float) -> int:
+    return int(min(max(round(v), 0), 0xFFFE))
+
+
+def _u32(v: float) -> int:
+    return int(min(max(round(v), 0), 0xFFFFFFFE))
+
+
+def _i16(v: float) -> int:
+    return int(min(max(round(float(v)), -32767), 32767))
