@@ -19,7 +19,7 @@ from atdm_sitl.autopilot.interfaces import GpsSample, SensorFrame, Setpoint
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
-from atdm_sitl.vehicle.config import load_vehicle
+from atdm_sitl.vehicle.loader import load_vehicle
 
 
 def _frame(f) -> SensorFrame:

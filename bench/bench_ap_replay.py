@@ -56,7 +56,7 @@ def _server() -> tuple[socket.socket, int]:
 def _app(port: int):
     from atdm_sitl.autopilot.app import AutopilotApp
     from atdm_sitl.autopilot.hil_client import HilClient
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
 
     app = AutopilotApp(load_vehicle(), instance=0)
     app.hil = HilClient(0, port=port)
@@ -92,7 +92,7 @@ def _recv_reply(conn: socket.socket, rx, time_us: int):
 
 
 def _command(app, cmd: tuple):
-    from atdm_sitl.autopilot.commander import CommandRequest
+    from atdm_sitl.autopilot.commands import CommandRequest
 
     return app.commander.handle_command(CommandRequest(*cmd))
 
@@ -103,7 +103,7 @@ def record(path: Path, seconds: float) -> None:
     from atdm_sitl.plant.plant import Plant
     from atdm_sitl.sensors.cadence import Cadence
     from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
 
     vehicle = load_vehicle()
     plant = Plant(vehicle, "atdm")
@@ -216,7 +216,7 @@ def _feed(ticks: list[bytes], lsock: socket.socket, cpu: int | None, plant_load:
     if plant_load:
         from atdm_sitl.plant.plant import Plant
         from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
-        from atdm_sitl.vehicle.config import load_vehicle
+        from atdm_sitl.vehicle.loader import load_vehicle
 
         vehicle = load_vehicle()
         plant = Plant(vehicle, "atdm")

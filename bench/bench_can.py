@@ -16,7 +16,7 @@ from atdm_sitl.can.drivers.innfos import InnfosDriver
 from atdm_sitl.can.innfos_commands import Mode
 from atdm_sitl.can.rig import ActuatorRig
 from atdm_sitl.can.simbus import SimCanBus
-from atdm_sitl.vehicle.config import load_vehicle
+from atdm_sitl.vehicle.loader import load_vehicle
 
 
 def best_of(fn, repeats: int = 3, timer: bool = True) -> float:

@@ -24,7 +24,7 @@ TICK_BUDGET_US = 100.0  # 4 ms of simulation at 40x real time
 def main() -> None:
     import harness as bench  # bench/harness.py, beside this script
 
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="simulation seconds per loop measurement")

@@ -21,7 +21,7 @@ import rerun  # noqa: F401 - imported up front so "recorder open" measures the r
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.recording.recorder import FlightRecorder, RecorderOptions, RecordTarget
 from atdm_sitl.recording.run import sine_sweep
-from atdm_sitl.vehicle.config import load_vehicle
+from atdm_sitl.vehicle.loader import load_vehicle
 
 CONTROL_EVERY = 20  # arm targets at 50 Hz, as the CAN drivers' position loop would update them
 

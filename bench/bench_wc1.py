@@ -40,7 +40,7 @@ def _best(fn, repeats: int) -> tuple[float, float, object]:
 def run(duration_s: float = 20.0, repeats: int = 3, sweep: bool = True, profile: bool = False) -> dict:
     from atdm_sitl.plant.plant import Plant
     from atdm_sitl.studies import motions, wc1
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
 
     vehicle = load_vehicle()
     options = wc1.Wc1Options(duration_s=duration_s)

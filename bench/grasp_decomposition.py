@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     from atdm_sitl.missions import aerial_grasp as ag
     from atdm_sitl.missions.common import MissionError, url_for_instance
     from atdm_sitl.scenarios.scenario import load_scenario
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
 
     scenario = load_scenario("grasp")
     vehicle = scenario.apply_to(load_vehicle())

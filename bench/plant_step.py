@@ -51,7 +51,7 @@ def measure_once(variant: str, scene_name: str, steps: int, chunk: int) -> dict[
 
     from atdm_sitl.plant.mjcf import SceneOptions
     from atdm_sitl.plant.plant import Plant
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
 
     start = (0.0, 0.0, 50.0) if scene_name == "hover" else None
     plant = Plant(load_vehicle(), variant, scene=SceneOptions(variant=variant, start_position_nwu_m=start))  # type: ignore[arg-type]
@@ -97,7 +97,7 @@ import time
 t = time.perf_counter()
 import numpy as np
 from atdm_sitl.plant.plant import Plant
-from atdm_sitl.vehicle.config import load_vehicle
+from atdm_sitl.vehicle.loader import load_vehicle
 v = load_vehicle()
 for variant in ("atdm", "serial"):
     p = Plant(v, variant)

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from atdm_sitl.vehicle.config import VehicleConfig, load_vehicle
+from atdm_sitl.vehicle.config import VehicleConfig
+from atdm_sitl.vehicle.loader import load_vehicle
 
 
 @pytest.fixture(scope="session")

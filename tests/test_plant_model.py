@@ -157,7 +157,7 @@ def test_model_export_cli_writes_a_loadable_scene(tmp_path):
 
 
 def test_bad_vehicle_file_is_exit_code_2_and_names_the_key(tmp_path):
-    from atdm_sitl.vehicle.config import default_vehicle_path
+    from atdm_sitl.vehicle.loader import default_vehicle_path
 
     bad = tmp_path / "v.toml"
     bad.write_text(default_vehicle_path().read_text().replace("mass_kg = 2.711", "mass_kg = -2.711"))

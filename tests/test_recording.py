@@ -345,7 +345,7 @@ _CHILD = textwrap.dedent("""
     import sys
     from pathlib import Path
     import numpy as np
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
     from atdm_sitl.plant.plant import Plant
     from atdm_sitl.recording.recorder import FlightRecorder, RecordTarget
     from atdm_sitl.signals import sigterm_as_interrupt

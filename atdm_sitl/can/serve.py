@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     """``python -m atdm_sitl.can.serve --port P --buses-json FILE [--duration S]`` (tests spawn this)."""
     import argparse
 
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--port", type=int, default=0)

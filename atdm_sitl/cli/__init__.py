@@ -38,7 +38,7 @@ class CliContext:
     vehicle_path: Path | None
 
     def vehicle(self):
-        from atdm_sitl.vehicle.config import load_vehicle
+        from atdm_sitl.vehicle.loader import load_vehicle
 
         return load_vehicle(self.vehicle_path)
 

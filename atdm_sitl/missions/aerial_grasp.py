@@ -1024,7 +1024,7 @@ async def fly(
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
     from atdm_sitl.plant.mjcf import resting_height_m
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
 
     vehicle = scenario.apply_to(vehicle or load_vehicle())  # the gripper the run's plant has
     h0 = resting_height_m(vehicle)

@@ -128,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     from atdm_sitl.scenarios.scenario import load_scenario
     from atdm_sitl.signals import sigterm_as_interrupt
     from atdm_sitl.sim.runner import RunOptions, run_session
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
 
     sc = load_scenario(args.scenario)
     options = RunOptions(
