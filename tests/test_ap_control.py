@@ -10,7 +10,7 @@ import pytest
 
 from atdm_sitl.autopilot import control, estimation
 from atdm_sitl.autopilot.control.allocation import Allocator, effectiveness_matrix
-from atdm_sitl.autopilot.control.controller import attitude_rate_setpoint, body_z_to_attitude, limit_tilt
+from atdm_sitl.autopilot.control.control_math import attitude_rate_setpoint, body_z_to_attitude, limit_tilt
 from atdm_sitl.autopilot.control.model import VehicleModel
 from atdm_sitl.autopilot.estimation import quaternion as quat
 from atdm_sitl.autopilot.interfaces import EstimatorHealth, EstimatorOutput, GeoOrigin, Setpoint

@@ -47,15 +47,16 @@ the 12.5 ms motor lag appears to them as a small transient disturbance.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from atdm_sitl.autopilot.control import kernel as kn
 from atdm_sitl.autopilot.control.allocation import Allocator, effectiveness_matrix
+from atdm_sitl.autopilot.control.control_math import body_z_to_attitude_components, limit_tilt_components, lowpass_alpha
+from atdm_sitl.autopilot.control.eso import ExtendedStateObserver
+from atdm_sitl.autopilot.control.gains import ControllerGains
 from atdm_sitl.autopilot.control.model import VehicleModel
 from atdm_sitl.autopilot.control.parameters import PARAMS
-from atdm_sitl.autopilot.estimation import quaternion as quat
 from atdm_sitl.autopilot.interfaces import AUX_COUNT, ControlOutput, EstimatorOutput, ParamReader, Setpoint
 from atdm_sitl.vehicle.config import VehicleConfig
 
@@ -91,181 +92,12 @@ def _frame_dt_s(dt_s: float) -> float:
     return NOMINAL_DT_S if not dt_s > 0.0 else min(dt_s, MAX_DT_S)
 
 
-@dataclass(frozen=True, slots=True)
-class _Gains:
-    pos_p: np.ndarray
-    vel_p: np.ndarray
-    vel_i: np.ndarray
-    vel_d: np.ndarray
-    veld_lp_hz: float
-    xy_vel_max: float
-    z_vel_max_up: float
-    z_vel_max_dn: float
-    thr_hover: float
-    thr_min: float
-    thr_max: float
-    tilt_max_rad: float
-    att_p: np.ndarray  # roll, pitch, roll-pitch again for yaw (PX4), with yaw_weight separate
-    yaw_weight: float
-    rate_max: np.ndarray
-    rate_p: np.ndarray
-    rate_i: np.ndarray
-    rate_d: np.ndarray
-    dterm_hz: float
-    idle: float
-    eso: bool
-    eso_att_w: float
-    eso_pos_w: float
-
-    @classmethod
-    def read(cls, p: ParamReader) -> _Gains:
-        g = p.get
-        roll_p, pitch_p, yaw_p = g("MC_ROLL_P"), g("MC_PITCH_P"), g("MC_YAW_P")
-        rp = 0.5 * (roll_p + pitch_p)
-        return cls(
-            pos_p=np.array([g("MPC_XY_P"), g("MPC_XY_P"), g("MPC_Z_P")]),
-            vel_p=np.array([g("MPC_XY_VEL_P_ACC"), g("MPC_XY_VEL_P_ACC"), g("MPC_Z_VEL_P_ACC")]),
-            vel_i=np.array([g("MPC_XY_VEL_I_ACC"), g("MPC_XY_VEL_I_ACC"), g("MPC_Z_VEL_I_ACC")]),
-            vel_d=np.array([g("MPC_XY_VEL_D_ACC"), g("MPC_XY_VEL_D_ACC"), g("MPC_Z_VEL_D_ACC")]),
-            veld_lp_hz=g("MPC_VELD_LP"),
-            xy_vel_max=g("MPC_XY_VEL_MAX"),
-            z_vel_max_up=g("MPC_Z_VEL_MAX_UP"),
-            z_vel_max_dn=g("MPC_Z_VEL_MAX_DN"),
-            thr_hover=g("MPC_THR_HOVER"),
-            thr_min=g("MPC_THR_MIN"),
-            thr_max=g("MPC_THR_MAX"),
-            tilt_max_rad=math.radians(g("MPC_TILTMAX_AIR")),
-            # PX4 AttitudeControl::setProportionalGain: yaw weight = yaw gain / roll-pitch gain, and
-            # the yaw component of the gain vector becomes the roll-pitch gain.
-            att_p=np.array([roll_p, pitch_p, rp]),
-            yaw_weight=min(1.0, max(0.0, yaw_p / rp)) if rp > 0 else 0.0,
-            rate_max=np.radians([g("MC_ROLLRATE_MAX"), g("MC_PITCHRATE_MAX"), g("MC_YAWRATE_MAX")]),
-            rate_p=np.array([g("MC_ROLLRATE_P"), g("MC_PITCHRATE_P"), g("MC_YAWRATE_P")]),
-            rate_i=np.array([g("MC_ROLLRATE_I"), g("MC_PITCHRATE_I"), g("MC_YAWRATE_I")]),
-            rate_d=np.array([g("MC_ROLLRATE_D"), g("MC_PITCHRATE_D"), g("MC_YAWRATE_D")]),
-            dterm_hz=g("MC_DTERM_CUTOFF"),
-            idle=g("ATDM_MOT_IDLE"),
-            eso=g("ATDM_ESO_EN") >= 0.5,
-            eso_att_w=g("ATDM_ESO_ATT_W"),
-            eso_pos_w=g("ATDM_ESO_POS_W"),
-        )
-
-
-def _lowpass_alpha(cutoff_hz: float, dt_s: float) -> float:
-    if cutoff_hz <= 0.0:
-        return 1.0
-    return dt_s / (dt_s + 1.0 / (2.0 * math.pi * cutoff_hz))
-
-
-def _limit_tilt(zx: float, zy: float, zz: float, max_angle_rad: float) -> tuple[float, float, float]:
-    angle = math.acos(min(1.0, max(-1.0, zz)))
-    if angle <= max_angle_rad:
-        return zx, zy, zz
-    n = math.hypot(zx, zy)
-    if n < 1e-9:
-        return 0.0, 0.0, 1.0
-    s = math.sin(max_angle_rad) / n
-    return zx * s, zy * s, math.cos(max_angle_rad)
-
-
-def limit_tilt(body_z: np.ndarray, max_angle_rad: float) -> np.ndarray:
-    """PX4 ``ControlMath::limitTilt`` about world down (0, 0, 1): body z within max_angle of it."""
-    return np.array(_limit_tilt(*body_z.tolist(), max_angle_rad))
-
-
-def _body_z_to_attitude(zx: float, zy: float, zz: float, yaw_rad: float) -> tuple:
-    n = math.sqrt(zx * zx + zy * zy + zz * zz)
-    zx, zy, zz = zx / n, zy / n, zz / n
-    cx, cy = -math.sin(yaw_rad), math.cos(yaw_rad)  # y_C = (-sin yaw, cos yaw, 0)
-    xx, xy, xz = cy * zz, -cx * zz, cx * zy - cy * zx  # y_C x body_z
-    if zz < 0.0:
-        xx, xy, xz = -xx, -xy, -xz
-    if abs(zz) < 1e-6:
-        xx, xy, xz = 0.0, 0.0, 1.0
-    n = math.sqrt(xx * xx + xy * xy + xz * xz)
-    xx, xy, xz = xx / n, xy / n, xz / n
-    yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx  # body_z x body_x
-    return quat.from_rows(xx, yx, zx, xy, yy, zy, xz, yz, zz)  # the matrix with columns x, y, z
-
-
-def body_z_to_attitude(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
-    """PX4 ``ControlMath::bodyzToAttitude``: the attitude (quaternion) with this body z axis and yaw."""
-    return np.array(_body_z_to_attitude(*body_z.tolist(), yaw_rad))
-
-
-def attitude_rate_setpoint(
-    q: np.ndarray,
-    q_sp: np.ndarray,
-    gains: np.ndarray,
-    yaw_weight: float,
-    e_z: np.ndarray | None = None,
-    e_z_d: np.ndarray | None = None,
-) -> np.ndarray:
-    """PX4 ``AttitudeControl::update``: body rate setpoint (rad/s) from the attitude error, correcting
-    the thrust direction first and the heading with weight ``yaw_weight``. ``e_z``/``e_z_d`` (the body
-    z axes of q and q_sp in NED) may be passed when the caller has them."""
-    q_t, qsp_t = np.asarray(q, dtype=float).tolist(), np.asarray(q_sp, dtype=float).tolist()
-    if e_z is None:
-        e_z = quat.to_matrix(q)[:, 2]
-    if e_z_d is None:
-        e_z_d = quat.to_matrix(q_sp)[:, 2]
-    return np.array(
-        kn.attitude_rate_setpoint(
-            *q_t,
-            *qsp_t,
-            *np.asarray(e_z, dtype=float).tolist(),
-            *np.asarray(e_z_d, dtype=float).tolist(),
-            *np.asarray(gains, dtype=float).tolist(),
-            float(yaw_weight),
-        )
-    )
-
-
-class _Eso:
-    """Per-axis linear extended state observer on dx/dt = u + d (bandwidth w: gains 2w, w^2), in
-    scalar arithmetic (lists of three floats)."""
-
-    def __init__(self) -> None:
-        self.reset()
-
-    def reset(self) -> None:
-        self.x = [0.0, 0.0, 0.0]
-        self.d = [0.0, 0.0, 0.0]
-        self.primed = False
-
-    def track(self, measured) -> None:
-        """Follow the measurement without estimating a disturbance (on the ground)."""
-        self.x = list(measured)
-        self.d = [0.0, 0.0, 0.0]
-        self.primed = True
-
-    def update(
-        self,
-        measured,
-        model_input,
-        w: float,
-        dt: float,
-        limit: float,
-        frozen: tuple[bool, bool, bool] = (False, False, False),
-    ) -> None:
-        if not self.primed:
-            self.track(measured)
-            return
-        x, d = self.x, self.d
-        nx, nd = [0.0] * 3, [0.0] * 3
-        for i in range(3):
-            e = measured[i] - x[i]
-            nx[i] = x[i] + dt * (model_input[i] + d[i] + 2.0 * w * e)
-            nd[i] = d[i] if frozen[i] else min(max(d[i] + dt * w * w * e, -limit), limit)
-        self.x, self.d = nx, nd
-
-
 class Controller:
     """Implements :class:`atdm_sitl.autopilot.interfaces.Controller`. ``params`` must hold
     :data:`atdm_sitl.autopilot.control.PARAMS` and the navigation limits (MPC_XY_VEL_MAX, ...).
 
     The hot path (every frame) is scalar Python arithmetic on floats and tuples: the 3-vectors and the
-    6 x 4 allocation are too small for numpy's per-call cost (~1 us) to pay off."""
+    6 x 4 allocation are too small for numpy's per-call overhead to pay off."""
 
     def __init__(self, vehicle: VehicleConfig, params: ParamReader) -> None:
         missing = []
@@ -297,7 +129,7 @@ class Controller:
         self._k_out = np.zeros(kn.OUT_SIZE)
         self._k_thrusts = np.zeros(m.rotor_count)
         self._read_gains()
-        self._eso_trans = _Eso()
+        self._eso_trans = ExtendedStateObserver()
         self._no_aux = np.zeros(AUX_COUNT)
         self._no_aux.flags.writeable = False  # shared by every output
         # Compile (or load from numba's cache) now, not at the first armed frame, where it would
@@ -323,7 +155,7 @@ class Controller:
         self.reset()
 
     def _read_gains(self) -> None:
-        g = self._g = _Gains.read(self._params)
+        g = self._g = ControllerGains.read(self._params)
         # Scalar copies for the hot path.
         self._pos_p = tuple(g.pos_p.tolist())
         self._vel_p = tuple(g.vel_p.tolist())
@@ -431,7 +263,7 @@ class Controller:
             tx, ty, tz = self._thr_sp
             n = math.sqrt(tx * tx + ty * ty + tz * tz)
             self._body_z_sp = (-tx / n, -ty / n, -tz / n) if n > 1e-6 else (0.0, 0.0, 1.0)
-            self._q_sp = _body_z_to_attitude(*self._body_z_sp, self._yaw_hold)
+            self._q_sp = body_z_to_attitude_components(*self._body_z_sp, self._yaw_hold)
             self._k_att_sp[:] = (*self._q_sp, *self._body_z_sp, n)
 
     def update_attitude(self, est: EstimatorOutput, dt_s: float) -> ControlOutput:
@@ -527,7 +359,7 @@ class Controller:
         """PX4 PositionControl::_velocityControl + _accelerationControl; returns the normalised thrust
         vector in NED (|.| = collective thrust / full thrust)."""
         g = self._g
-        a_lp = _lowpass_alpha(g.veld_lp_hz, dt)
+        a_lp = lowpass_alpha(g.veld_lp_hz, dt)
         if self._acc_filtered is None:
             self._acc_filtered = list(acc_est)
         else:
@@ -542,7 +374,7 @@ class Controller:
         # _accelerationControl
         bx, by, bz = -acc_sp[0], -acc_sp[1], self._gravity
         n = math.sqrt(bx * bx + by * by + bz * bz)
-        bx, by, bz = _limit_tilt(bx / n, by / n, bz / n, g.tilt_max_rad)
+        bx, by, bz = limit_tilt_components(bx / n, by / n, bz / n, g.tilt_max_rad)
         collective = acc_sp[2] * (g.thr_hover / self._gravity) - g.thr_hover
         collective /= bz
         collective = min(collective, -g.thr_min)
