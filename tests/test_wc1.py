@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from atdm_sitl.cli import main
-from atdm_sitl.studies import wc1
+from atdm_sitl.studies import wc1, wc1_report
 from atdm_sitl.studies.metrics import relative_rms_error
 
 # One whole wrist period (10 s) after the smooth start: the metrics cover whole periods.
@@ -77,7 +77,7 @@ def test_atdm_disturbs_less_than_the_serial_arm_and_ratios_are_derived(result):
 
 
 def test_outputs_are_written(result, tmp_path):
-    paths = wc1.write_outputs(result, tmp_path)
+    paths = wc1_report.write_outputs(result, tmp_path)
     names = {p.name for p in paths}
     assert names == {"wc1_atdm.csv", "wc1_serial.csv", "wc1_disturbance.png", "wc1_components.png"}
     header = (tmp_path / "wc1_atdm.csv").read_text().splitlines()[0].split(",")

@@ -69,20 +69,21 @@ def wc1(
     ATDM/serial ratios.
     """
     from atdm_sitl.studies import wc1 as study
+    from atdm_sitl.studies import wc1_report
 
     vehicle = obj.vehicle()
     record_dir = None if (out_dir is None or no_record or sweep) else out_dir
     options = study.Wc1Options(duration_s=duration_s, gravity=gravity, record_dir=record_dir)  # type: ignore[arg-type]
     if sweep:
         result = study.run_sweep(vehicle, options)
-        paths = [study.write_sweep_csv(result, out_dir)] if out_dir is not None else []
+        paths = [wc1_report.write_sweep_csv(result, out_dir)] if out_dir is not None else []
         if as_json:
             click.echo(json.dumps(result.to_json()))
             return
         _print_sweep(result)
     else:
         result = study.run_wc1(vehicle, options)
-        paths = study.write_outputs(result, out_dir) if out_dir is not None else []
+        paths = wc1_report.write_outputs(result, out_dir) if out_dir is not None else []
         if record_dir is not None:
             paths += [record_dir / f"wc1_{v}.rrd" for v in ("atdm", "serial")]
         if as_json:

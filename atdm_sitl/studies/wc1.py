@@ -26,13 +26,13 @@ second ``mj_forward`` per step.
 ``total``
     Everything the sensor measures, the constant weight included.
 
-Metrics (MAV and RMSV of |F| and |tau|) are taken over motion time [0, duration), i.e. whole
-periods of the pure sinusoid after the smooth start (:mod:`atdm_sitl.studies.motions`).
+Metrics (MAV and RMSV of |F| and |tau|, :mod:`.wc1_report`) are taken over motion time
+[0, duration), i.e. whole periods of the pure sinusoid after the smooth start
+(:mod:`atdm_sitl.studies.motions`).
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
@@ -61,7 +61,7 @@ from atdm_sitl.studies.disturbance import (
     hinge_motion_from_angles,
     reference_disturbance,
 )
-from atdm_sitl.studies.metrics import Metrics, metrics, relative_rms_error
+from atdm_sitl.studies.wc1_report import SweepResult, SweepRow, Wc1Result, summarize
 from atdm_sitl.vehicle.config import ACTUATOR_ROLES, VehicleConfig
 
 GravityMode = Literal["rest", "inertial", "total"]
@@ -287,70 +287,6 @@ def _independent_sign(vehicle: VehicleConfig) -> np.ndarray:
     return np.array([links[i].theta_sign for i in _independent(vehicle)], dtype=float)
 
 
-# ---- results --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class ArmResult:
-    """Metrics of one arm's disturbance (measured), the analytic model's, and their agreement."""
-
-    variant: str
-    force: Metrics
-    torque: Metrics
-    model_force: Metrics
-    model_torque: Metrics
-    #: RMS of |model - measured| over RMS of |measured|, in the metrics window.
-    model_force_error: float
-    model_torque_error: float
-    reference_torque: Metrics  # the printed tau_dis
-    reference_force_completed: Metrics  # printed F_dis (zero here) - m r_oc_ddot
-    capstan_reaction_torque: Metrics  # the capstans' J_out psi_ddot (atdm), part of the torque
-    coupling_error_max_rad: float
-    tracking_error_max_rad: float
-
-
-def summarize(run: ArmRun, gravity: GravityMode) -> ArmResult:
-    w = run.window
-    meas = run.measured(gravity).window(w)
-    mod = run.model(gravity).window(w)
-    ref = run.reference(gravity)
-    return ArmResult(
-        run.variant,
-        metrics(meas.force_magnitude_n),
-        metrics(meas.torque_magnitude_n_m),
-        metrics(mod.force_magnitude_n),
-        metrics(mod.torque_magnitude_n_m),
-        relative_rms_error(mod.force_frd_n, meas.force_frd_n),
-        relative_rms_error(mod.torque_frd_n_m, meas.torque_frd_n_m),
-        metrics(np.linalg.norm(ref.torque_printed_frd_n_m[w], axis=1)),
-        metrics(np.linalg.norm(ref.force_completed_frd_n[w], axis=1)),
-        metrics(run.capstan_reaction_n_m()[w]),
-        run.coupling_error_max_rad,
-        run.tracking_error_max_rad,
-    )
-
-
-@dataclass(frozen=True, slots=True)
-class Wc1Result:
-    options: Wc1Options
-    atdm: ArmResult
-    serial: ArmResult
-    force_ratio: Metrics  # ATDM / serial
-    torque_ratio: Metrics
-    assumptions: dict
-    runs: tuple[ArmRun, ArmRun]
-
-    def to_json(self) -> dict:
-        """``{"atdm": {"force": {"mav", "rmsv"}, "torque": ..}, "serial": .., "ratio": .., "assumptions": ..}``."""
-        arm = lambda r: {"force": r.force.as_dict(), "torque": r.torque.as_dict()}
-        return {
-            "atdm": arm(self.atdm),
-            "serial": arm(self.serial),
-            "ratio": {"force": self.force_ratio.as_dict(), "torque": self.torque_ratio.as_dict()},
-            "assumptions": self.assumptions,
-        }
-
-
 def assumptions(vehicle: VehicleConfig, motion: motions.ArmMotion, options: Wc1Options) -> dict:
     """Every choice behind the numbers (JSON-ready; the CLI prints it with the results)."""
     return {
@@ -464,43 +400,6 @@ def sweep_cases() -> tuple[SweepCase, ...]:
     )
 
 
-@dataclass(frozen=True, slots=True)
-class SweepRow:
-    case: SweepCase
-    atdm: ArmResult
-    serial: ArmResult
-    force_ratio: Metrics
-    torque_ratio: Metrics
-
-
-@dataclass(frozen=True, slots=True)
-class SweepResult:
-    rows: tuple[SweepRow, ...]
-    assumptions: dict
-
-    def to_json(self) -> dict:
-        def arm(r: ArmResult) -> dict:
-            return {
-                "force": r.force.as_dict(),
-                "torque": r.torque.as_dict(),
-                "model_force_rel_rms_error": r.model_force_error,
-                "model_torque_rel_rms_error": r.model_torque_error,
-            }
-
-        return {
-            "cases": [
-                {
-                    **dataclasses.asdict(row.case),
-                    "atdm": arm(row.atdm),
-                    "serial": arm(row.serial),
-                    "ratio": {"force": row.force_ratio.as_dict(), "torque": row.torque_ratio.as_dict()},
-                }
-                for row in self.rows
-            ],
-            "assumptions": self.assumptions,
-        }
-
-
 def run_sweep(
     vehicle: VehicleConfig, options: Wc1Options = Wc1Options(), cases: tuple[SweepCase, ...] | None = None
 ) -> SweepResult:
@@ -531,186 +430,14 @@ def run_sweep(
     return SweepResult(tuple(rows), info)
 
 
-# ---- files ------------------------------------------------------------------------------------------
-
-
-def write_outputs(result: Wc1Result, out_dir: Path) -> list[Path]:
-    """Time-series CSV per arm (disturbance per the result's gravity mode) and two PNG plots."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    gravity = result.options.gravity
-    paths = []
-    for run in result.runs:
-        meas, mod = run.measured(gravity), run.model(gravity)
-        ref = run.reference(gravity)
-        cmd_model = run.model(gravity, commanded=True)
-        path = out_dir / f"wc1_{run.variant}.csv"
-        cols = (
-            ["time_s"]
-            + [f"th{k}_cmd_rad" for k in range(1, 5)]
-            + [f"th{k}_rad" for k in range(1, 5)]
-            + [f"F{a}_measured_frd_n" for a in "xyz"]
-            + [f"tau{a}_measured_frd_n_m" for a in "xyz"]
-            + [f"F{a}_model_frd_n" for a in "xyz"]
-            + [f"tau{a}_model_frd_n_m" for a in "xyz"]
-            + [f"F{a}_model_commanded_frd_n" for a in "xyz"]
-            + [f"tau{a}_model_commanded_frd_n_m" for a in "xyz"]
-            + [f"F{a}_reference_completed_frd_n" for a in "xyz"]
-            + [f"tau{a}_reference_printed_frd_n_m" for a in "xyz"]
-            + ["F_measured_abs_n", "tau_measured_abs_n_m", "in_metrics_window"]
-        )
-        data = np.column_stack(
-            [
-                run.time_s,
-                run.commanded.angles_rad,
-                run.angles_rad,
-                meas.force_frd_n,
-                meas.torque_frd_n_m,
-                mod.force_frd_n,
-                mod.torque_frd_n_m,
-                cmd_model.force_frd_n,
-                cmd_model.torque_frd_n_m,
-                ref.force_completed_frd_n,
-                ref.torque_printed_frd_n_m,
-                meas.force_magnitude_n,
-                meas.torque_magnitude_n_m,
-                run.window.astype(float),
-            ]
-        )
-        np.savetxt(path, data, fmt="%.9g", delimiter=",", header=",".join(cols), comments="")
-        paths.append(path)
-    paths.extend(_plots(result, out_dir))
-    return paths
-
-
-def _plots(result: Wc1Result, out_dir: Path) -> list[Path]:
-    from matplotlib.figure import Figure  # no pyplot: no global state, Agg canvas on savefig
-
-    gravity = result.options.gravity
-    fig = Figure(figsize=(11, 6.5), layout="constrained")
-    axes = fig.subplots(2, 1, sharex=True)
-    colors = {"atdm": "tab:blue", "serial": "tab:red"}
-    for run in result.runs:
-        meas, mod = run.measured(gravity), run.model(gravity)
-        for ax, y, ym in (
-            (axes[0], meas.force_magnitude_n, mod.force_magnitude_n),
-            (axes[1], meas.torque_magnitude_n_m, mod.torque_magnitude_n_m),
-        ):
-            ax.plot(run.time_s, y, color=colors[run.variant], lw=1.2, label=f"{run.variant} measured")
-            ax.plot(run.time_s, ym, color="k", lw=0.7, ls="--", label=f"{run.variant} model")
-    axes[0].set_ylabel("|F_dis| [N]")
-    axes[1].set_ylabel("|tau_dis| [N m]")
-    axes[1].set_xlabel("motion time [s] (shaded: rest and lead-in, outside the metrics)")
-    for ax in axes:
-        ax.axvspan(result.runs[0].time_s[0], 0.0, color="0.9")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, ncols=2)
-    fig.suptitle(
-        f"Working condition 1, UAV fixed: coupling disturbance (gravity: {gravity}); "
-        f"ATDM/serial RMSV F {result.force_ratio.rmsv:.3f}, tau {result.torque_ratio.rmsv:.3f}"
-    )
-    p1 = out_dir / "wc1_disturbance.png"
-    fig.savefig(p1, dpi=110)
-
-    fig = Figure(figsize=(11, 8), layout="constrained")
-    axes = fig.subplots(3, 2, sharex=True)
-    for col, run in enumerate(result.runs):
-        meas = run.measured(gravity)
-        for a, name in enumerate("xyz"):
-            axes[0, col].plot(run.time_s, meas.force_frd_n[:, a], lw=1, label=f"F{name}")
-            axes[1, col].plot(run.time_s, meas.torque_frd_n_m[:, a], lw=1, label=f"tau{name}")
-        for k in range(4):
-            axes[2, col].plot(run.time_s, run.angles_rad[:, k], lw=1, label=f"th{k + 1}")
-        axes[0, col].set_title(run.variant)
-        axes[0, col].set_ylabel("force FRD [N]")
-        axes[1, col].set_ylabel("torque FRD [N m]")
-        axes[2, col].set_ylabel("joint angle [rad]")
-        axes[2, col].set_xlabel("motion time [s]")
-        for ax in axes[:, col]:
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=7, ncols=4)
-    p2 = out_dir / "wc1_components.png"
-    fig.savefig(p2, dpi=100)
-    return [p1, p2]
-
-
-def write_sweep_csv(result: SweepResult, out_dir: Path) -> Path:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "wc1_sweep.csv"
-    with path.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(
-            [
-                "wrist_drive",
-                "placement",
-                "link_com",
-                "gravity",
-                "atdm_F_mav_n",
-                "atdm_F_rmsv_n",
-                "atdm_tau_mav_n_m",
-                "atdm_tau_rmsv_n_m",
-                "serial_F_mav_n",
-                "serial_F_rmsv_n",
-                "serial_tau_mav_n_m",
-                "serial_tau_rmsv_n_m",
-                "ratio_F_mav",
-                "ratio_F_rmsv",
-                "ratio_tau_mav",
-                "ratio_tau_rmsv",
-                "model_error_max",
-            ]
-        )
-        for r in result.rows:
-            c = r.case
-            err = max(
-                r.atdm.model_force_error,
-                r.atdm.model_torque_error,
-                r.serial.model_force_error,
-                r.serial.model_torque_error,
-            )
-            w.writerow(
-                [
-                    c.wrist_drive,
-                    c.placement,
-                    c.link_com,
-                    c.gravity,
-                    *(
-                        f"{x:.6g}"
-                        for x in (
-                            r.atdm.force.mav,
-                            r.atdm.force.rmsv,
-                            r.atdm.torque.mav,
-                            r.atdm.torque.rmsv,
-                            r.serial.force.mav,
-                            r.serial.force.rmsv,
-                            r.serial.torque.mav,
-                            r.serial.torque.rmsv,
-                            r.force_ratio.mav,
-                            r.force_ratio.rmsv,
-                            r.torque_ratio.mav,
-                            r.torque_ratio.rmsv,
-                            err,
-                        )
-                    ),
-                ]
-            )
-    return path
-
-
 __all__ = [
     "GRAVITY_MODES",
-    "ArmResult",
     "ArmRun",
     "SweepCase",
-    "SweepResult",
-    "SweepRow",
     "Wc1Options",
-    "Wc1Result",
     "assumptions",
     "run_sweep",
     "run_wc1",
     "simulate_arm",
-    "summarize",
     "sweep_cases",
-    "write_outputs",
-    "write_sweep_csv",
 ]
