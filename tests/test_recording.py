@@ -572,7 +572,7 @@ def test_recording_does_not_perturb_the_physics(tmp_path, vehicle):
 
 def test_batch_attitude_matches_the_frames_module():
     from atdm_sitl.frames import euler_zyx_from_matrix, matrix_from_euler_zyx, matrix_to_quat_wxyz
-    from atdm_sitl.recording.recorder import _euler_zyx
+    from atdm_sitl.recording.layout import _euler_zyx
 
     rng = np.random.default_rng(7)
     angles = rng.uniform([-3, -1.5, -3], [3, 1.5, 3], size=(50, 3))

@@ -23,9 +23,9 @@ Contract for whoever owns the loop (the sim runner, the studies, the demo)::
   poses) and otherwise returns at once. A due sample reads the plant (truth, mount wrench, rotors, arm,
   tendons and MuJoCo's body poses) into preallocated buffers; nothing reaches Rerun then.
 * Every series is buffered and written with ``send_columns`` in batches (every ``flush_interval_s``
-  of sim time or ``flush_rows`` samples): ``rr.log`` costs ~75 us per call; a ``send_columns`` costs
-  about that per entity whatever its number of rows, and a flush covers ~30 entities. Static geometry is
-  logged once, at construction; events (rare) are logged directly.
+  of sim time or ``flush_rows`` samples; :mod:`.batching`): one call per entity whatever its number
+  of rows, where ``rr.log`` would be one call per entity and sample. What is logged where is
+  :mod:`.layout`'s. Static geometry is logged once, at construction; events (rare) are logged directly.
 * A due sample goes through the plant's readouts, which run ``mj_forward`` for the current state:
   MuJoCo's derived quantities (``qacc``, ``sensordata``, ``cfrc_*``) then describe the state after
   the last step, not the one before it. The trajectory itself is unchanged (bit-identical, tested);
@@ -56,11 +56,12 @@ import mujoco
 import numpy as np
 
 from atdm_sitl.errors import UsageError
-from atdm_sitl.frames import frd_to_flu
 from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTruth
 from atdm_sitl.recording import blueprint as bp
+from atdm_sitl.recording.batching import ColumnWriter, RowBlock
+from atdm_sitl.recording.layout import FlightLayout
 from atdm_sitl.recording.samples import ActuatorSample
-from atdm_sitl.recording.scene import SceneTree, build_tree, log_static_scene, relative_poses
+from atdm_sitl.recording.scene import SceneTree
 from atdm_sitl.recording.viewer import ViewerProcess, WebPorts, grpc_url, start_native_viewer, start_web_viewer
 from atdm_sitl.signals import signals_deferred
 from atdm_sitl.vehicle.config import VehicleConfig
@@ -103,8 +104,8 @@ class RecorderOptions:
     #: Samples per second of sim time; the issue asks poses at >= 50 Hz.
     sample_rate_hz: float = 50.0
     #: Batches go out every this much sim time (a viewer attached live lags by at most this) ...
-    #: A flush costs a few ms whatever its length (~30 entities; bench/bench_recording.py), so the
-    #: interval sets the per-sample share: 1 s = 50 rows at 50 Hz, ~100 us per sample on this machine.
+    #: A flush costs about the same whatever its length (one call per entity; bench/bench_recording.py),
+    #: so the interval sets the per-sample share: 1 s = 50 rows at 50 Hz.
     flush_interval_s: float = 1.0
     #: ... or after this many samples, whichever comes first (bounds the buffers' memory).
     flush_rows: int = 512
@@ -124,40 +125,6 @@ class RecorderOptions:
             raise UsageError(f"sample_rate_hz must be > 0, got {self.sample_rate_hz}")
         if not self.flush_interval_s > 0 or self.flush_rows < 1:
             raise UsageError("flush_interval_s must be > 0 and flush_rows >= 1")
-
-
-def _euler_zyx(q_wxyz: np.ndarray) -> np.ndarray:
-    """(roll, pitch, yaw) rad of a stack of unit quaternions (N, 4; w x y z): the same ZYX angles as
-    :func:`atdm_sitl.frames.euler_zyx_from_matrix` of their matrices, vectorised for a whole batch."""
-    w, x, y, z = np.moveaxis(np.asarray(q_wxyz, dtype=float), -1, 0)
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - x * z), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.stack([roll, pitch, yaw], axis=-1)
-
-
-class _Block:
-    """Rows of one width with their sim times, preallocated and growable (side channels may burst)."""
-
-    __slots__ = ("n", "times_us", "values")
-
-    def __init__(self, width: int, capacity: int) -> None:
-        self.times_us = np.empty(capacity, dtype=np.int64)
-        self.values = np.empty((capacity, width))
-        self.n = 0
-
-    def append(self, time_us: int, row) -> None:
-        if self.n == len(self.times_us):
-            self.times_us = np.concatenate([self.times_us, np.empty_like(self.times_us)])
-            self.values = np.concatenate([self.values, np.empty_like(self.values)])
-        self.times_us[self.n] = time_us
-        self.values[self.n] = row
-        self.n += 1
-
-    def take(self) -> tuple[np.ndarray, np.ndarray]:
-        out = self.times_us[: self.n].astype("timedelta64[us]"), self.values[: self.n].copy()
-        self.n = 0
-        return out
 
 
 class RecordablePlant(Protocol):
@@ -210,64 +177,28 @@ class FlightRecorder:
         self._window: ViewerProcess | None = None
         self.viewer_url: str | None = None
 
-        model = plant.model
-        vehicle = plant.vehicle
-        self.tree: SceneTree = build_tree(model)
-        self._joint_names = tuple(vehicle.arm.joints.names)
-        self._moving = self.tree.moving
-        self._child_ids = np.array([b.body_id for b in self._moving], dtype=int)
-        self._parent_ids = np.array([b.parent_id for b in self._moving], dtype=int)
-        self._nbody = model.nbody
-        self._n_rotors = len(self.tree.rotor_paths)
-        self._thrust_scale = (
-            options.thrust_arrow_m_per_n
-            if options.thrust_arrow_m_per_n is not None
-            else 0.3 / vehicle.rotors.max_thrust_n
-        )
-        # Thrust arrows start at the rotor centres (the prop geoms), along the UAV's z (FLU up).
-        props = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"prop{i}") for i in range(self._n_rotors)]
-        self._rotor_origins = np.array([model.geom_pos[g] for g in props]).reshape(-1, 3)
-        # The mount site in the UAV frame (constant: the base is welded to the UAV).
-        site = model.site("arm_mount")
-        base = int(site.bodyid[0])
-        self._mount_in_uav = np.zeros(3)
-        mujoco.mju_rotVecQuat(self._mount_in_uav, np.asarray(site.pos, dtype=float), model.body_quat[base])
-        self._mount_in_uav += model.body_pos[base]
         tendons = plant.tendon_state()
-        self._cable_names = tuple(tendons.names) if tendons is not None else ()
-        self._broken = tuple(tendons.broken) if tendons is not None else ()
-
-        cap = options.flush_rows
-        self._xpos = np.empty((cap, self._nbody, 3))
-        self._xquat = np.empty((cap, self._nbody, 4))
-        # One row per sample: the plant's readouts side by side; _cols names the slices.
-        nj = len(self._joint_names)
-        widths = (
-            ("thrust_n", self._n_rotors),
-            ("omega_rad_s", self._n_rotors),
-            ("force_frd_n", 3),
-            ("torque_frd_n_m", 3),
-            ("angles_rad", nj),
-            ("gripper", 1),
-            ("tensions_n", len(self._cable_names)),
-            ("position_ned_m", 3),
-            ("quat_ned_frd", 4),
-            ("shaft_rad", nj),
+        layout = self._layout = FlightLayout(
+            plant.model, plant.vehicle, options, tuple(tendons.names) if tendons is not None else ()
         )
-        edges = np.cumsum([0, *(w for _, w in widths)])
-        self._cols = {name: slice(int(a), int(b)) for (name, _), a, b in zip(widths, edges[:-1], edges[1:])}
-        self._main = _Block(int(edges[-1]), cap)
-        self._targets = _Block(nj, 64)
-        self._actuators: dict[str, _Block] = {}
+        self.tree: SceneTree = layout.tree
+        self._broken = tuple(tendons.broken) if tendons is not None else ()
+        cap = options.flush_rows
+        self._xpos = np.empty((cap, layout.nbody, 3))
+        self._xquat = np.empty((cap, layout.nbody, 4))
+        self._main = RowBlock(layout.row_width, cap)  # one row per sample, in the order of layout.cols
+        self._targets = RowBlock(len(layout.joint_names), 64)
+        self._actuators: dict[str, RowBlock] = {}
         self._alarm_bits: dict[str, int] = {}
-        self._buses: dict[str, _Block] = {}
-        self._link = _Block(2, 64)
+        self._buses: dict[str, RowBlock] = {}
+        self._link = RowBlock(2, 64)
 
         self.stream = rr.RecordingStream(options.application_id, recording_id=uuid.uuid4())
         try:
             self._connect(target)
             self.stream.set_log_time_enabled(False)
             self.stream.set_log_tick_enabled(False)
+            self._columns = ColumnWriter(rr, self.stream)
             if options.recording_name:
                 self.stream.send_recording_name(options.recording_name)
             self._log_static(plant)
@@ -298,46 +229,10 @@ class FlightRecorder:
             self.viewer_pid = viewer.pid
             self.viewer_url = grpc_url(viewer.grpc_port)
             sinks.append(rr.GrpcSink(self.viewer_url))
-        self.stream.set_sinks(*sinks, default_blueprint=bp.build_blueprint(self._joint_names))
+        self.stream.set_sinks(*sinks, default_blueprint=bp.build_blueprint(self._layout.joint_names))
 
     def _log_static(self, plant) -> None:
-        rr, s = self._rr, self.stream
-        log_static_scene(s, plant.model, self.tree)
-        axes = ["x", "y", "z"]
-        s.log(bp.UAV_POSITION, rr.SeriesLines(names=["north", "east", "down"]), static=True)
-        s.log(bp.UAV_ATTITUDE, rr.SeriesLines(names=["roll", "pitch", "yaw"]), static=True)
-        rotors = [f"rotor{i}" for i in range(self._n_rotors)]
-        s.log(bp.ROTOR_THRUST, rr.SeriesLines(names=rotors), static=True)
-        s.log(bp.ROTOR_SPEED, rr.SeriesLines(names=rotors), static=True)
-        s.log(bp.DIST_FORCE, rr.SeriesLines(names=[f"F{a} (FRD)" for a in axes]), static=True)
-        s.log(bp.DIST_TORQUE, rr.SeriesLines(names=[f"M{a} (FRD)" for a in axes]), static=True)
-        for j in self._joint_names:
-            s.log(bp.joint_path(j, "actual"), rr.SeriesLines(names=["actual"], widths=[2.0]), static=True)
-            s.log(
-                bp.joint_path(j, "target"),
-                rr.SeriesLines(names=["target"], widths=[1.0], colors=[[230, 120, 30]]),
-                static=True,
-            )
-        s.log(bp.GRIPPER, rr.SeriesLines(names=["opening (0..1)"]), static=True)
-        if self._cable_names:
-            s.log(bp.TENDONS, rr.SeriesLines(names=list(self._cable_names)), static=True)
-        s.log(bp.LINK_RTF, rr.SeriesLines(names=["real-time factor"]), static=True)
-        s.log(bp.LINK_TIMEOUTS, rr.SeriesLines(names=["timeouts (cumulative)"]), static=True)
-        # Only the arrows' styling is static: a static component would hide the temporal vectors.
-        colors = [[60, 150, 230] if d > 0 else [230, 150, 60] for d in plant.vehicle.rotors.directions]
-        s.log(self.tree.thrust_path, rr.Arrows3D.from_fields(colors=colors, radii=[0.006]), static=True)
-        s.log(bp.SHAFTS, rr.SeriesLines(names=list(self._joint_names)), static=True)
-        uav = self.tree.uav_path
-        s.log(
-            f"{uav}/disturbance/force",
-            rr.Arrows3D.from_fields(colors=[[220, 40, 40]], radii=[0.008], labels=["arm force"]),
-            static=True,
-        )
-        s.log(
-            f"{uav}/disturbance/torque",
-            rr.Arrows3D.from_fields(colors=[[150, 40, 220]], radii=[0.008], labels=["arm torque"]),
-            static=True,
-        )
+        self._layout.log_static(self._rr, self.stream, plant.model)
         self._next_sample_us = self._last_flush_us = self._latest_us = plant.time_us
 
     # ---- sampling ------------------------------------------------------------------------------
@@ -367,7 +262,7 @@ class FlightRecorder:
             tensions = tendons.tensions_n
             if tendons.broken != self._broken:
                 self._tendon_events(t, tendons.broken)
-        # In the order of self._cols.
+        # In the order of the layout's cols.
         self._main.append(
             t,
             np.concatenate(
@@ -393,7 +288,7 @@ class FlightRecorder:
         return True
 
     def _tendon_events(self, time_us: int, broken: tuple[bool, ...]) -> None:
-        for name, was, now in zip(self._cable_names, self._broken, broken):
+        for name, was, now in zip(self._layout.cable_names, self._broken, broken):
             if now != was:
                 self.log_event(time_us, "ERROR" if now else "INFO", f"tendon {name} {'broke' if now else 'restored'}")
         self._broken = broken
@@ -401,8 +296,9 @@ class FlightRecorder:
     def log_arm_targets(self, time_us: int, angles_rad: Sequence[float]) -> None:
         """The joint targets (rad, th1..th4 in the vehicle's joint order) commanded at ``time_us``."""
         angles = np.asarray(angles_rad, dtype=float)
-        if angles.shape != (len(self._joint_names),):
-            raise ValueError(f"expected {len(self._joint_names)} joint targets, got shape {angles.shape}")
+        n_joints = len(self._layout.joint_names)
+        if angles.shape != (n_joints,):
+            raise ValueError(f"expected {n_joints} joint targets, got shape {angles.shape}")
         self._targets.append(time_us, angles)
         self._maybe_flush(time_us)
 
@@ -411,7 +307,7 @@ class FlightRecorder:
         for s in samples:
             block = self._actuators.get(s.name)
             if block is None:
-                block = self._actuators[s.name] = _Block(3, 64)
+                block = self._actuators[s.name] = RowBlock(3, 64)
                 self._alarm_bits[s.name] = 0
             block.append(time_us, (s.current_a, s.temperature_c, s.alarm_bits))
             if s.alarm_bits != self._alarm_bits[s.name]:
@@ -427,10 +323,8 @@ class FlightRecorder:
         """A CAN bus's load (0..1 of its bit rate) and cumulative error-frame count."""
         block = self._buses.get(bus)
         if block is None:
-            block = self._buses[bus] = _Block(2, 64)
-            rr = self._rr
-            self.stream.log(f"{bp.CAN}/{bus}/load_fraction", rr.SeriesLines(names=[f"{bus} load"]), static=True)
-            self.stream.log(f"{bp.CAN}/{bus}/errors", rr.SeriesLines(names=[f"{bus} errors"]), static=True)
+            block = self._buses[bus] = RowBlock(2, 64)
+            self._layout.log_bus_static(self._rr, self.stream, bus)
         block.append(time_us, (load_fraction, errors))
         self._maybe_flush(time_us)
 
@@ -456,88 +350,26 @@ class FlightRecorder:
 
     # ---- batching ------------------------------------------------------------------------------
 
-    def _take(self, block: _Block) -> tuple[list, np.ndarray]:
-        """A block's rows and their time index, built once for all the entities that share it."""
-        times, values = block.take()
-        return [self._rr.TimeColumn(bp.TIMELINE, duration=times)], values
-
-    def _send(self, path: str, index: list, columns) -> None:
-        self.stream.send_columns(path, indexes=index, columns=columns)
-
-    def _scalars(self, path: str, index: list, values: np.ndarray) -> None:
-        # (N,) or (N, k): k series of one entity, one row per time.
-        self._send(path, index, self._rr.Scalars.columns(scalars=values))
-
     def _flush_all(self, time_us: int | None = None) -> None:
-        """Every pending block, one ``send_columns`` per entity (~40 us each, whatever the rows)."""
-        rr = self._rr
+        """Every pending block, one ``send_columns`` per entity whatever the number of rows."""
+        w, layout = self._columns, self._layout
         if time_us is not None:
             self._last_flush_us = time_us
         if self._main.n:
             n = self._main.n
             xpos, xquat = self._xpos[:n], self._xquat[:n]
-            index, v = self._take(self._main)
-            trans, quats = relative_poses(xpos, xquat, self._child_ids, self._parent_ids)
-            for k, body in enumerate(self._moving):
-                self._send(body.path, index, rr.Transform3D.columns(translation=trans[:, k], quaternion=quats[:, k]))
-            c = {name: v[:, sl] for name, sl in self._cols.items()}
-            nr = self._n_rotors
-            thrust, force, torque = c["thrust_n"], c["force_frd_n"], c["torque_frd_n_m"]
-            # Six thrust arrows per row, from the rotor centres along the UAV's z (FLU up).
-            vec = np.zeros((n * nr, 3))
-            vec[:, 2] = thrust.ravel() * self._thrust_scale
-            self._send(
-                self.tree.thrust_path,
-                index,
-                rr.Arrows3D.columns(vectors=vec, origins=np.tile(self._rotor_origins, (n, 1))).partition(
-                    np.full(n, nr)
-                ),
-            )
-            uav = self.tree.uav_path
-            self._send(
-                f"{uav}/disturbance/force",
-                index,
-                rr.Arrows3D.columns(
-                    vectors=frd_to_flu(force) * self.options.force_arrow_m_per_n,
-                    origins=np.broadcast_to(self._mount_in_uav, (n, 3)),
-                ),
-            )
-            self._send(
-                f"{uav}/disturbance/torque",
-                index,
-                rr.Arrows3D.columns(vectors=frd_to_flu(torque) * self.options.torque_arrow_m_per_n_m),
-            )
-            self._scalars(bp.ROTOR_THRUST, index, thrust)
-            self._scalars(bp.ROTOR_SPEED, index, c["omega_rad_s"])
-            self._scalars(bp.DIST_FORCE, index, force)
-            self._scalars(bp.DIST_TORQUE, index, torque)
-            for k, j in enumerate(self._joint_names):
-                self._scalars(bp.joint_path(j, "actual"), index, c["angles_rad"][:, k])
-            self._scalars(bp.GRIPPER, index, c["gripper"][:, 0])
-            self._scalars(bp.SHAFTS, index, c["shaft_rad"])
-            if self._cable_names:
-                self._scalars(bp.TENDONS, index, c["tensions_n"])
-            self._scalars(bp.UAV_POSITION, index, c["position_ned_m"])
-            self._scalars(bp.UAV_ATTITUDE, index, np.degrees(_euler_zyx(c["quat_ned_frd"])))
+            index, v = w.take(self._main)
+            layout.send_samples(w, index, v, xpos, xquat)
         if self._targets.n:
-            index, v = self._take(self._targets)
-            for k, j in enumerate(self._joint_names):
-                self._scalars(bp.joint_path(j, "target"), index, v[:, k])
+            layout.send_targets(w, *w.take(self._targets))
         for name, block in self._actuators.items():
             if block.n:
-                index, v = self._take(block)
-                self._scalars(f"{bp.ACT_CURRENT}/{name}", index, v[:, 0])
-                self._scalars(f"{bp.ACT_TEMPERATURE}/{name}", index, v[:, 1])
-                self._scalars(f"{bp.ACT_ALARMS}/{name}", index, v[:, 2])
+                layout.send_actuator(w, name, *w.take(block))
         for bus, block in self._buses.items():
             if block.n:
-                index, v = self._take(block)
-                self._scalars(f"{bp.CAN}/{bus}/load_fraction", index, v[:, 0])
-                self._scalars(f"{bp.CAN}/{bus}/errors", index, v[:, 1])
+                layout.send_bus(w, bus, *w.take(block))
         if self._link.n:
-            index, v = self._take(self._link)
-            self._scalars(bp.LINK_RTF, index, v[:, 0])
-            self._scalars(bp.LINK_TIMEOUTS, index, v[:, 1])
+            layout.send_link(w, *w.take(self._link))
 
     # ---- shutdown ------------------------------------------------------------------------------
 
