@@ -52,7 +52,12 @@ from typing import Literal
 import numpy as np
 
 from atdm_sitl.plant import tendon_geometry as geo
-from atdm_sitl.vehicle.config import ElbowTendonConfig, RollTendonConfig, VehicleConfig, WristTendonConfig
+from atdm_sitl.vehicle.config import (
+    ElbowTendonConfig,
+    RollTendonConfig,
+    VehicleConfig,
+    WristTendonConfig,
+)
 
 ArrayLike = float | np.ndarray
 RatingLevel = Literal["peak", "rated"]

@@ -34,7 +34,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atdm_sitl.vehicle.config import ElbowTendonConfig, RollTendonConfig, TendonsConfig, WristTendonConfig
+from atdm_sitl.vehicle.config import (
+    ElbowTendonConfig,
+    RollTendonConfig,
+    TendonsConfig,
+    WristTendonConfig,
+)
 
 
 def elbow_factor_m(tendon: ElbowTendonConfig) -> float:
