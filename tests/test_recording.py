@@ -345,7 +345,7 @@ _CHILD = textwrap.dedent("""
     import sys
     from pathlib import Path
     import numpy as np
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
     from atdm_sitl.plant.plant import Plant
     from atdm_sitl.recording.recorder import FlightRecorder, RecordTarget
     from atdm_sitl.signals import sigterm_as_interrupt
@@ -571,7 +571,7 @@ def test_recording_does_not_perturb_the_physics(tmp_path, vehicle):
 
 
 def test_batch_attitude_matches_the_frames_module():
-    from atdm_sitl.recording.recorder import _euler_zyx
+    from atdm_sitl.recording.layout import _euler_zyx
     from atdm_sitl.rotations import euler_zyx_from_matrix, from_matrix, matrix_from_euler_zyx
 
     rng = np.random.default_rng(7)

@@ -130,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
     from atdm_sitl.signals import sigterm_as_interrupt
     from atdm_sitl.sim.options import RunOptions
     from atdm_sitl.sim.session import Session
-    from atdm_sitl.vehicle.config import load_vehicle
+    from atdm_sitl.vehicle.loader import load_vehicle
 
     sc = load_scenario(args.scenario)
     options = RunOptions(
