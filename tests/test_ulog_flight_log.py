@@ -18,6 +18,7 @@ from pyulog import ULog
 from support.ap_harness import decode_frame
 
 from atdm_sitl.autopilot import commander as cm
+from atdm_sitl.autopilot import commands as cmds
 from atdm_sitl.autopilot import control, estimation
 from atdm_sitl.autopilot.app import AutopilotApp
 from atdm_sitl.autopilot.flight_log import INTERVAL_US, NAV_STATE, RECORD_LOGGER, FlightLog, solution_status_flags
@@ -120,8 +121,8 @@ def test_topics_values_intervals_parameters_and_messages(tmp_path, vehicle):
         est = _estimate(i, frame.time_us)
         if i == 200:
             params.set("MPC_XY_CRUISE", 7.5)
-            refused = tap.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
-            assert refused.result == cm.RESULT_TEMPORARILY_REJECTED and refused.text
+            refused = tap.handle_command(cmds.CommandRequest(cmds.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
+            assert refused.result == cmds.RESULT_TEMPORARILY_REJECTED and refused.text
             logging.getLogger(f"{RECORD_LOGGER}.test").warning("simulated warning %d", 7)
         flight_log.record(frame, est, ControlOutput(motors, aux), setpoint, commander, controller)
     flight_log.close()
@@ -266,9 +267,9 @@ def test_the_app_logs_a_take_off_over_the_real_plant(tmp_path, vehicle):
         steps = round(sensors.tick_us * 1e-6 / plant.physics_dt_s)
         plant.step(steps)
         _sample_run(app, plant, sensors, steps, 7.0)
-        arm = app.commander.handle_command(cm.CommandRequest(cm.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
-        assert arm.result == cm.RESULT_ACCEPTED, arm.text
-        assert app.commander.handle_command(cm.CommandRequest(cm.CMD_NAV_TAKEOFF)).result == cm.RESULT_ACCEPTED
+        arm = app.commander.handle_command(cmds.CommandRequest(cmds.CMD_COMPONENT_ARM_DISARM, 1.0, 0.0))
+        assert arm.result == cmds.RESULT_ACCEPTED, arm.text
+        assert app.commander.handle_command(cmds.CommandRequest(cmds.CMD_NAV_TAKEOFF)).result == cmds.RESULT_ACCEPTED
         app.link.tick(time.monotonic())  # the ground link sends (and so logs) the "Armed" STATUSTEXT
         _sample_run(app, plant, sensors, steps, 2.0)
     finally:
@@ -347,6 +348,7 @@ sys.path.insert(0, {str(Path(__file__).parent)!r})
 import numpy as np
 from test_ulog_flight_log import _estimate, _frame, _params
 from atdm_sitl.autopilot import commander as cm
+from atdm_sitl.autopilot import commands as cmds
 from atdm_sitl.autopilot.flight_log import FlightLog
 from atdm_sitl.autopilot.interfaces import ControlOutput
 signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails (EFBIG) instead

@@ -30,7 +30,7 @@ import platform
 from collections import deque
 from importlib.metadata import PackageNotFoundError, version
 
-from atdm_sitl.autopilot.commander import LandedState, StatusText
+from atdm_sitl.autopilot.commands import LandedState, StatusText
 from atdm_sitl.autopilot.geo import ned_to_geo
 from atdm_sitl.autopilot.interfaces import (
     ControlOutput,
