@@ -6,10 +6,11 @@ tick as the sensor rates give), one HIL_GPS every 25th, and ~0.8 HIL_STATE_QUATE
 truth PX4 asks for at 200 Hz, here every tick but every 5th). The autopilot decodes them into
 SensorFrames and packs one HIL_ACTUATOR_CONTROLS:
 
-- "pymavlink": ``MavCodec.decode`` (every frame through pymavlink) + ``sensor_frame``/``gps_sample``
-  + ``MavCodec.encode(actuator_controls_message(...))`` (the autopilot before the fast path);
-- "fast": the HIL client's codec (HIL_SENSOR / HIL_GPS hand-unpacked, HIL_STATE_QUATERNION dropped
-  by id after its CRC) + ``sensor_frame_fast``/``gps_sample_fast`` + ``encode_values``.
+- "pymavlink": ``MavCodec.decode`` without a vocabulary (every frame through pymavlink), the values
+  built from pymavlink's messages, the reply packed by pymavlink (the autopilot before the
+  hand-packed path);
+- "fast": the HIL client's codec (HIL_SENSOR / HIL_GPS hand-unpacked into their value classes,
+  HIL_STATE_QUATERNION dropped by id after its CRC) + ``actuator_controls`` + ``encode_value``.
 
 The two alternate in chunks of 500 ticks on the same thread; the median of the per-chunk ratios is
 quoted (load on this shared machine changes between seconds).
@@ -28,9 +29,11 @@ import numpy as np
 from atdm_sitl.autopilot import hil_client as hc
 from atdm_sitl.autopilot.interfaces import ControlOutput
 from atdm_sitl.mavlink import hil_messages as hm
+from atdm_sitl.mavlink import hil_protocol as hp
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.geodetic import Geodetic
+from atdm_sitl.sim.hil_convert import hil_state_quaternion
 
 CHUNK = 500
 
@@ -41,8 +44,8 @@ def _wire(n: int) -> list[bytes]:
     out = []
     for k in range(n):
         t = 4000 * (k + 1)
-        fields = hm.FIELDS_ACCEL | hm.FIELDS_GYRO | (hm.FIELDS_MAG if k % 2 == 0 else 0)
-        fields |= hm.FIELDS_BARO if k % 5 == 0 else 0
+        fields = hp.FIELDS_ACCEL | hp.FIELDS_GYRO | (hp.FIELDS_MAG if k % 2 == 0 else 0)
+        fields |= hp.FIELDS_BARO if k % 5 == 0 else 0
         v = rng.normal(size=13)
         data = tx.encode(
             mavlink.MAVLink_hil_sensor_message(
@@ -96,7 +99,7 @@ def _wire(n: int) -> list[bytes]:
                 specific_force_frd_m_s2=rng.normal(size=3),
                 on_ground=False,
             )
-            data += tx.encode(hm.hil_state_quaternion(truth, Geodetic(47.4, 8.5, 490.0)))
+            data += tx.encode_value(hil_state_quaternion(truth, Geodetic(47.4, 8.5, 490.0)))
         out.append(data)
     return out
 
@@ -107,10 +110,39 @@ def _pymavlink_tick(codec: MavCodec, data: bytes, control: ControlOutput) -> int
     for m in codec.decode(data):
         name = m.get_type()
         if name == "HIL_GPS":
-            gps = hc.gps_sample(m)
+            gps = hm.HilGps(
+                int(m.time_usec),
+                m.lat * 1e-7,
+                m.lon * 1e-7,
+                m.alt * 1e-3,
+                np.array([m.vn, m.ve, m.vd], dtype=float) * 1e-2,
+                m.eph * 1e-2,
+                m.epv * 1e-2,
+                int(m.fix_type),
+                int(m.satellites_visible),
+            )
         elif name == "HIL_SENSOR":
-            frame = hc.sensor_frame(m, gps)
-            n += len(codec.encode(hc.actuator_controls_message(frame.time_us, control, True)))
+            f = int(m.fields_updated)
+            baro = f & hp.FIELDS_BARO == hp.FIELDS_BARO
+            frame = hm.HilSensor(
+                int(m.time_usec),
+                np.array([m.xacc, m.yacc, m.zacc], dtype=float),
+                np.array([m.xgyro, m.ygyro, m.zgyro], dtype=float),
+                np.array([m.xmag, m.ymag, m.zmag], dtype=float) if f & hp.FIELDS_MAG == hp.FIELDS_MAG else None,
+                float(m.abs_pressure) if baro else None,
+                float(m.temperature) if baro else None,
+                float(m.pressure_alt) if baro else None,
+                gps,
+            )
+            gps = None
+            reply = hc.actuator_controls(frame.time_us, control, True)
+            n += len(
+                codec.encode(
+                    mavlink.MAVLink_hil_actuator_controls_message(
+                        time_usec=reply.time_us, controls=list(reply.controls), mode=reply.mode, flags=reply.flags
+                    )
+                )
+            )
     return n
 
 
@@ -118,13 +150,12 @@ def _fast_tick(codec: MavCodec, data: bytes, control: ControlOutput) -> int:
     gps = None
     n = 0
     for m in codec.decode(data):
-        if type(m) is hm.HilGps:
-            gps = hc.gps_sample_fast(m)
-        elif type(m) is hm.HilSensor:
-            frame = hc.sensor_frame_fast(m, gps)
-            n += len(
-                codec.encode_values(hm.HIL_ACTUATOR_CONTROLS, hc.actuator_controls_values(frame.time_us, control, True))
-            )
+        match m:
+            case hm.HilGps():
+                gps = m
+            case hm.HilSensor():
+                m.gps, gps = gps, None
+                n += len(codec.encode_value(hc.actuator_controls(m.time_us, control, True)))
     return n
 
 

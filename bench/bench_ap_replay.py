@@ -103,6 +103,8 @@ def record(path: Path, seconds: float) -> None:
     from atdm_sitl.plant.plant import Plant
     from atdm_sitl.sensors.cadence import Cadence
     from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
+    from atdm_sitl.sim.hil_convert import hil_state_quaternion
+    from atdm_sitl.sim.lockstep import encode_sensor_frames
     from atdm_sitl.vehicle.config import load_vehicle
 
     vehicle = load_vehicle()
@@ -111,7 +113,7 @@ def record(path: Path, seconds: float) -> None:
     steps = round(TICK_US * 1e-6 / plant.physics_dt_s)
     plant.step(steps)
     tx = MavCodec(1, 200)
-    rx = MavCodec(1, 200, fast=(hm.ACTUATOR_CONTROLS_DECODER,))
+    rx = MavCodec(1, 200, vocabulary=(hm.ActuatorControls,))
     gt = Cadence(5000, plant.time_us)
     lsock, port = _server()
     app = _app(port)
@@ -125,14 +127,9 @@ def record(path: Path, seconds: float) -> None:
         for k in range(int(round(seconds * 1e6 / TICK_US))):
             truth = plant.truth()
             frame = sensors.sample(truth)
-            out = tx.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
-            if frame.gps is not None:
-                out += tx.encode(hm.hil_gps(frame.gps))
+            out = encode_sensor_frames(tx, frame)
             if gt.due(truth.time_us):
-                out += tx.encode_values(
-                    hm.HIL_STATE_QUATERNION,
-                    hm.hil_state_quaternion_values(truth, sensors.geodetic.linear(truth.position_ned_m)),
-                )
+                out += tx.encode_value(hil_state_quaternion(truth, sensors.geodetic.linear(truth.position_ned_m)))
             ticks.append(out)
             t_s = truth.time_us * 1e-6
             if ready_at is None and app.commander.status().ready_to_arm:
@@ -216,6 +213,7 @@ def _feed(ticks: list[bytes], lsock: socket.socket, cpu: int | None, plant_load:
     if plant_load:
         from atdm_sitl.plant.plant import Plant
         from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
+        from atdm_sitl.sim.hil_convert import hil_sensor
         from atdm_sitl.vehicle.config import load_vehicle
 
         vehicle = load_vehicle()
@@ -223,8 +221,8 @@ def _feed(ticks: list[bytes], lsock: socket.socket, cpu: int | None, plant_load:
         sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(1))
         tx = MavCodec(1, 200)
         plant.step(4)  # the HIL clock starts above zero
-        load = lambda: tx.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(sensors.sample(plant.truth())))
-    rx = MavCodec(1, 200, fast=(hm.ACTUATOR_CONTROLS_DECODER,))
+        load = lambda: tx.encode_value(hil_sensor(sensors.sample(plant.truth())))
+    rx = MavCodec(1, 200, vocabulary=(hm.ActuatorControls,))
     conn, _ = lsock.accept()
     conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     conn.settimeout(5.0)
@@ -263,7 +261,7 @@ def replay(
         conn = None
     else:
         conn = _connect(app, lsock)
-    rx = MavCodec(1, 200, fast=(hm.ACTUATOR_CONTROLS_DECODER,))
+    rx = MavCodec(1, 200, vocabulary=(hm.ActuatorControls,))
     cmd_at: dict[int, list[tuple]] = {}
     for k, cmd in commands:
         cmd_at.setdefault(k, []).append(cmd)

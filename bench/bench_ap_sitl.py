@@ -251,12 +251,17 @@ LAYERS = {
         "physics (Plant.step: rotors, tendons, drives, 4 x mj_step)": [("plant/plant.py", "step", 238)],
         "truth (mj_forward + readouts)": [("plant/plant.py", "truth", 0)],
         "sensors (IMU, mag, baro, GPS models)": [("sensors/suite.py", "sample", 0)],
-        "HIL frames: build (hil_messages)": [
-            ("mavlink/hil_messages.py", "hil_sensor", 0),
-            ("mavlink/hil_messages.py", "hil_gps", 0),
-            ("mavlink/hil_messages.py", "hil_state_quaternion", 0),
+        "HIL frames: build (hil_convert + hil_messages)": [
+            ("sim/hil_convert.py", "hil_sensor", 0),
+            ("sim/hil_convert.py", "hil_gps", 0),
+            ("sim/hil_convert.py", "hil_state_quaternion", 0),
+            ("mavlink/hil_messages.py", "to_payload", 0),
         ],
-        "HIL frames: pack + parse (codec)": [("mavlink/codec.py", "encode", 0), ("mavlink/codec.py", "decode", 0)],
+        "HIL frames: pack + parse (codec)": [
+            ("mavlink/codec.py", "encode", 0),
+            ("mavlink/codec.py", "encode_value", 0),
+            ("mavlink/codec.py", "decode", 0),
+        ],
         "actuation (controls -> rotors/arm)": [("sim/lockstep.py", "_apply_controls", 0)],
         "socket wait + syscalls (select, send)": [
             ("~", "<built-in method select.select>", 0),
@@ -269,12 +274,10 @@ LAYERS = {
         "commander + navigator": [("autopilot/commander.py", "step", 0)],
         "HIL frames: parse (codec) + unpack": [
             ("mavlink/codec.py", "decode", 0),
-            ("autopilot/hil_client.py", "sensor_frame_fast", 0),
-            ("autopilot/hil_client.py", "gps_sample_fast", 0),
         ],
         "HIL reply: build + pack": [
-            ("autopilot/hil_client.py", "actuator_controls_values", 0),
-            ("mavlink/codec.py", "encode_values", 0),
+            ("autopilot/hil_client.py", "actuator_controls", 0),
+            ("mavlink/codec.py", "encode_value", 0),
         ],
         "socket wait + syscalls (select, sendall)": [
             ("~", "<built-in method select.select>", 0),

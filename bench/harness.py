@@ -190,16 +190,17 @@ class EchoFlightStack:
         import struct
 
         from atdm_sitl.mavlink import hil_messages as hm
-        from atdm_sitl.mavlink.codec import frame_of_payload, mavlink
+        from atdm_sitl.mavlink import hil_protocol as hp
+        from atdm_sitl.mavlink.codec import frame_of_payload
 
         self.params = params
         self._frame = frame_of_payload
-        self._sensor_id = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
-        self._gt_id = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
-        self._gt = hm.HIL_STATE_QUATERNION.payload
+        self._sensor_id = hm.HilSensor.SPEC.msg_id
+        self._gt_id = hm.HilStateQuaternion.SPEC.msg_id
+        self._gt = hm.HilStateQuaternion.SPEC.payload
         self._time_usec = struct.Struct("<Q")
-        self._reply = hm.HIL_ACTUATOR_CONTROLS
-        self._mode, self._flags = hm.MODE_FLAG_CUSTOM | hm.MODE_FLAG_ARMED, hm.FLAG_LOCKSTEP
+        self._reply = hm.ActuatorControls.SPEC
+        self._mode, self._flags = hp.MODE_FLAG_CUSTOM | hp.MODE_FLAG_ARMED, hp.FLAG_LOCKSTEP
         # The reply's payload in wire order is time_usec, flags (8 bytes each), then controls and mode:
         # that tail is packed when the controls change (settle), not for every reply.
         self._head = struct.Struct("<QQ")
@@ -218,24 +219,19 @@ class EchoFlightStack:
         self.replies = 0
 
     def handshake(self) -> bytes:
+        from atdm_sitl.mavlink import hil_messages as hm
         from atdm_sitl.mavlink.codec import MavCodec, mavlink
 
         codec = MavCodec(1, 1)
-        return codec.encode(
-            mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3)
-        ) + codec.encode(
-            mavlink.MAVLink_command_long_message(
+        return codec.encode_value(
+            hm.Heartbeat(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3)
+        ) + codec.encode_value(
+            hm.CommandLong(
                 1,
                 200,
                 mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                0,
-                mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
-                self.params.ground_truth_interval_us,
-                0,
-                0,
-                0,
-                0,
-                0,
+                param1=float(hm.HilStateQuaternion.SPEC.msg_id),
+                param2=float(self.params.ground_truth_interval_us),
             )
         )
 
@@ -558,6 +554,7 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
     import mujoco
 
     from atdm_sitl.mavlink import hil_messages as hm
+    from atdm_sitl.mavlink import hil_protocol as hp
     from atdm_sitl.mavlink.codec import HEADER_LEN_V2, pack_frame
     from atdm_sitl.mavlink.hil_server import HilServer
     from atdm_sitl.sim.affinity import ThreadPin, resolve_placement
@@ -583,7 +580,7 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
         0.0,
         10.0,
         15.0,
-        hm.FIELDS_ACCEL | hm.FIELDS_GYRO | hm.FIELDS_MAG | hm.FIELDS_BARO,
+        hp.FIELDS_ACCEL | hp.FIELDS_GYRO | hp.FIELDS_MAG | hp.FIELDS_BARO,
         0,
     )
     with HilServer(0, busy_wait_s=placement.busy_wait_s) as server, _echo_peer_running(plant, server, placement):
@@ -599,7 +596,7 @@ def lockstep_floor(vehicle, sim_s: float, lockstep_cpu: str | int = "auto") -> F
                     if k % (_RESTART_STEPS // 4) == 0:
                         mujoco.mj_setState(m, d, snapshot, spec)  # stay in the hover state
                     t_us += 4000
-                    server.send(pack_frame(hm.HIL_SENSOR, seq, 1, 200, (t_us, *values[1:])), 1.0)
+                    server.send(pack_frame(hm.HilSensor.SPEC, seq, 1, 200, (t_us, *values[1:])), 1.0)
                     seq = (seq + 1) & 0xFF
                     reply = server.receive(0.25)
                     while server.connected and (
@@ -640,7 +637,7 @@ def bridge_parts(vehicle, ticks: int) -> list[Figure]:
     """
     import mujoco
 
-    from atdm_sitl.autopilot.hil_client import actuator_controls_values
+    from atdm_sitl.autopilot.hil_client import actuator_controls
     from atdm_sitl.autopilot.interfaces import ControlOutput
     from atdm_sitl.mavlink import hil_messages as hm
     from atdm_sitl.mavlink.codec import MavCodec
@@ -652,7 +649,7 @@ def bridge_parts(vehicle, ticks: int) -> list[Figure]:
     reference, _ = _hovering_plant(vehicle)
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(0))
-    ours, theirs = MavCodec(1, 200, fast=(hm.ACTUATOR_CONTROLS_DECODER,)), MavCodec(1, 1)
+    ours, theirs = MavCodec(1, 200, vocabulary=(hm.ActuatorControls,)), MavCodec(1, 1)
     channels = ArmChannelMap(vehicle)
     hover = ControlOutput(np.full(plant.vehicle.rotors.count, plant.hover_command()), np.zeros(0))
     names = (
@@ -685,7 +682,7 @@ def bridge_parts(vehicle, ticks: int) -> list[Figure]:
         t4 = clock()
         encode_sensor_frames(ours, frame)
         t5 = clock()
-        reply = theirs.encode_values(hm.HIL_ACTUATOR_CONTROLS, actuator_controls_values(truth.time_us, hover, True))
+        reply = theirs.encode_value(actuator_controls(truth.time_us, hover, True))
         t6 = clock()
         controls = ours.decode(reply)[0]
         t7 = clock()

@@ -13,9 +13,10 @@ from support.ap_follower import GOOD, ORIGIN
 
 from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot.app import AutopilotApp
-from atdm_sitl.autopilot.hil_client import FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, HilClient
-from atdm_sitl.autopilot.interfaces import ControlOutput, EstimatorOutput
+from atdm_sitl.autopilot.hil_client import HilClient
+from atdm_sitl.autopilot.interfaces import AUX_FIRST_CHANNEL, MOTOR_COUNT, ControlOutput, EstimatorOutput
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
+from atdm_sitl.mavlink.hil_protocol import CONTROL_CHANNELS, FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG
 from atdm_sitl.mavlink.hil_server import HilServer
 
 
@@ -343,9 +344,9 @@ def test_ground_truth_skipped_split_frames_and_batched_replies(server):
     """HIL_STATE_QUATERNION is dropped by id (counted, never a frame); a burst split mid-frame
     across two reads (pymavlink's path for the rest) still gives each HIL_SENSOR its GPS; a second
     IMU (id 1) is not the clock; replies queued for one read go out together."""
-    from atdm_sitl.mavlink import hil_messages as hm
     from atdm_sitl.plant.state import VehicleTruth
     from atdm_sitl.sensors.geodetic import Geodetic
+    from atdm_sitl.sim.hil_convert import hil_state_quaternion
 
     sim = MavCodec(1, 51)
     client = HilClient(0, port=server.port)
@@ -361,7 +362,7 @@ def test_ground_truth_skipped_split_frames_and_batched_replies(server):
         specific_force_frd_m_s2=np.zeros(3),
         on_ground=True,
     )
-    gt = sim.encode(hm.hil_state_quaternion(truth, Geodetic(47.4, 8.5, 488.0)))
+    gt = sim.encode_value(hil_state_quaternion(truth, Geodetic(47.4, 8.5, 488.0)))
     imu1 = hil_sensor(4000, FIELDS_ACCEL | FIELDS_GYRO)
     imu1.id = 1
     fields = FIELDS_ACCEL | FIELDS_GYRO
@@ -392,25 +393,40 @@ def test_ground_truth_skipped_split_frames_and_batched_replies(server):
     client.close()
 
 
+def _reference_actuator_controls(time_us: int, control: ControlOutput | None, armed: bool):
+    """HIL_ACTUATOR_CONTROLS as the pymavlink message the client once built: min/max/isfinite."""
+    controls = [0.0] * CONTROL_CHANNELS
+    if armed and control is not None:
+        for i, v in enumerate(np.asarray(control.motors, dtype=float).tolist()[:MOTOR_COUNT]):
+            controls[i] = min(1.0, max(0.0, v)) if math.isfinite(v) else 0.0
+        for i, v in enumerate(np.asarray(control.aux, dtype=float).tolist()[: CONTROL_CHANNELS - AUX_FIRST_CHANNEL]):
+            controls[AUX_FIRST_CHANNEL + i] = min(1.0, max(-1.0, v)) if math.isfinite(v) else 0.0
+    return mavlink.MAVLink_hil_actuator_controls_message(
+        time_usec=int(time_us), controls=controls, mode=1 | (128 if armed else 0), flags=1
+    )
+
+
 def test_reply_values_clip_as_the_pymavlink_message_does():
-    """The per-tick HIL_ACTUATOR_CONTROLS payload (actuator_controls_values, comparisons only) equals
-    actuator_controls_message's (min/max/isfinite) for motors and aux with NaN, +-inf, out-of-range
-    values and -0.0 (its sign too: it is a different float32 on the wire), short and long vectors,
-    arrays and sequences, armed and disarmed."""
+    """The per-tick HIL_ACTUATOR_CONTROLS (actuator_controls, comparisons only) equals the reference
+    message's (min/max/isfinite) for motors and aux with NaN, +-inf, out-of-range values and -0.0
+    (its sign too: it is a different float32 on the wire), short and long vectors, arrays and
+    sequences, armed and disarmed; and its frame is the reference's, byte for byte."""
     from atdm_sitl.autopilot import hil_client as hc
 
     specials = [0.0, -0.0, 0.5, 1.0, 1.5, -0.5, -1.0, -1.5, 2.0, -2.0, 1e-300, math.nan, math.inf, -math.inf]
     rng = np.random.default_rng(5)
+    ours, ref = MavCodec(1, 1), MavCodec(1, 1)
     for _ in range(2000):
         motors = rng.choice(specials, size=rng.integers(0, 8))
         aux = rng.choice(specials, size=rng.integers(0, 12))
         for control in (ControlOutput(motors, aux), ControlOutput(list(motors), tuple(aux)), None):
             for armed in (True, False):
-                values = hc.actuator_controls_values(42, control, armed)
-                msg = hc.actuator_controls_message(42, control, armed)
-                assert values[:2] == (msg.time_usec, msg.flags) and values[-1] == msg.mode
-                got, want = values[2:-1], list(msg.controls)
-                assert len(got) == len(want) == hc.CONTROL_CHANNELS
+                value = hc.actuator_controls(42, control, armed)
+                msg = _reference_actuator_controls(42, control, armed)
+                assert (value.time_us, value.flags, value.mode) == (msg.time_usec, msg.flags, msg.mode)
+                assert value.armed == armed and value.lockstep
+                got, want = list(value.controls), list(msg.controls)
+                assert len(got) == len(want) == CONTROL_CHANNELS
                 assert all(g == w and math.copysign(1.0, g) == math.copysign(1.0, w) for g, w in zip(got, want)), (
                     motors,
                     aux,
@@ -418,3 +434,4 @@ def test_reply_values_clip_as_the_pymavlink_message_does():
                     got,
                     want,
                 )
+                assert ours.encode_value(value) == ref.encode(msg)

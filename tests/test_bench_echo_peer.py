@@ -9,25 +9,29 @@ from atdm_sitl.mavlink import hil_messages as hm
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.sim.arm_channels import ArmChannelMap
+from atdm_sitl.sim.hil_convert import hil_state_quaternion
+from atdm_sitl.sim.lockstep import encode_sensor_frames
 from bench import harness as bench
 
 
 def test_handshake_is_px4s_heartbeat_and_ground_truth_request(vehicle):
     plant, _ = bench._hovering_plant(vehicle)
     stack = bench.EchoFlightStack(bench.echo_peer_params(plant, 0, None))
-    hb, cmd = MavCodec(1, 200).decode(stack.handshake())
-    assert hb.get_type() == "HEARTBEAT"
+    hb, cmd = MavCodec(1, 200, vocabulary=hm.HIL_VOCABULARY).decode(stack.handshake())
+    assert hb == hm.Heartbeat(mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3)
+    assert isinstance(cmd, hm.CommandLong) and (cmd.target_system, cmd.target_component) == (1, 200)
     request = hm.message_interval_request(cmd)
     assert request == hm.MessageIntervalRequest(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, 5000)
 
 
 def test_echo_peer_replies_to_every_sensor_frame_and_holds_a_hover(vehicle):
     """Closed loop without sockets: plant -> sensors -> HIL frames -> peer -> HIL_ACTUATOR_CONTROLS
-    (decoded by pymavlink) -> rotors, for 3 s of simulation starting at BENCH_ALTITUDE_M."""
+    (decoded by the simulator's codec) -> rotors, for 3 s of simulation starting at BENCH_ALTITUDE_M."""
     plant, _ = bench._hovering_plant(vehicle)
     stack = bench.EchoFlightStack(bench.echo_peer_params(plant, 0, None))
     sensors = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(0))
-    tx, rx, channels = MavCodec(1, 200), MavCodec(2, 1), ArmChannelMap(vehicle)
+    tx, channels = MavCodec(1, 200), ArmChannelMap(vehicle)
+    rx = MavCodec(2, 1, vocabulary=(hm.ActuatorControls,))
     start_m = -float(plant.truth().position_ned_m[2])
     heights, tilts = [], []
     steps = plant.physics_dt_s
@@ -37,16 +41,12 @@ def test_echo_peer_replies_to_every_sensor_frame_and_holds_a_hover(vehicle):
             plant.step(1)
             continue
         frame = sensors.sample(truth)
-        out = tx.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
+        out = encode_sensor_frames(tx, frame)
         if k % 5:  # ~HIL_STATE_QUATERNION at 5 ms against 4 ms ticks
-            out += tx.encode_values(
-                hm.HIL_STATE_QUATERNION,
-                hm.hil_state_quaternion_values(truth, sensors.geodetic.linear(truth.position_ned_m)),
-            )
-        (reply,) = rx.decode(stack.feed(out[:17]) + stack.feed(out[17:]))  # a frame split across reads
+            out += tx.encode_value(hil_state_quaternion(truth, sensors.geodetic.linear(truth.position_ned_m)))
+        (controls,) = rx.decode(stack.feed(out[:17]) + stack.feed(out[17:]))  # a frame split across reads
         stack.settle()
-        assert reply.get_type() == "HIL_ACTUATOR_CONTROLS" and reply.time_usec == truth.time_us
-        controls = hm.actuator_controls(reply)
+        assert isinstance(controls, hm.ActuatorControls) and controls.time_us == truth.time_us
         assert controls.armed and controls.lockstep
         plant.set_rotor_commands(channels.rotor_commands(controls.controls, controls.armed))
         plant.step(int(round(0.004 / steps)))

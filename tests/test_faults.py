@@ -36,7 +36,7 @@ from click.testing import CliRunner
 from support.hil_peer import REPLY, SILENT, ScriptedPeer
 
 from atdm_sitl.cli import main
-from atdm_sitl.mavlink.hil_server import port_for_instance
+from atdm_sitl.mavlink.hil_protocol import port_for_instance
 from atdm_sitl.sim.lockstep import LockstepConfig
 from atdm_sitl.sim.runner import RunOptions, run_session
 

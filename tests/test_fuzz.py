@@ -35,7 +35,7 @@ import pytest
 from support.hil_peer import REPLY, ScriptedPeer
 
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
-from atdm_sitl.mavlink.hil_server import port_for_instance
+from atdm_sitl.mavlink.hil_protocol import port_for_instance
 from atdm_sitl.sim.lockstep import LockstepConfig
 from atdm_sitl.sim.runner import RunOptions, run_session
 

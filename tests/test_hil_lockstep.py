@@ -10,7 +10,7 @@ import pytest
 from support.hil_peer import HANG_UP, REPLY, SILENT, ScriptedPeer, hover_controls
 
 from atdm_sitl.errors import DeadlineError, PortInUseError
-from atdm_sitl.mavlink import hil_messages as hm
+from atdm_sitl.mavlink import hil_protocol as hp
 from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
@@ -122,16 +122,16 @@ def test_fields_updated_groups_and_rates(session):
     loop.run(2.0)
     finish(peer)
     fields = np.array([m.fields_updated for m in peer.log.sensors])
-    assert np.all(fields & hm.FIELDS_ACCEL == hm.FIELDS_ACCEL)
-    assert np.all(fields & hm.FIELDS_GYRO == hm.FIELDS_GYRO)
-    baro = fields & hm.FIELDS_BARO
-    mag = fields & hm.FIELDS_MAG
-    assert set(baro.tolist()) == {0, hm.FIELDS_BARO}  # all three baro bits or none
-    assert set(mag.tolist()) == {0, hm.FIELDS_MAG}
+    assert np.all(fields & hp.FIELDS_ACCEL == hp.FIELDS_ACCEL)
+    assert np.all(fields & hp.FIELDS_GYRO == hp.FIELDS_GYRO)
+    baro = fields & hp.FIELDS_BARO
+    mag = fields & hp.FIELDS_MAG
+    assert set(baro.tolist()) == {0, hp.FIELDS_BARO}  # all three baro bits or none
+    assert set(mag.tolist()) == {0, hp.FIELDS_MAG}
     n = len(fields)
     assert np.count_nonzero(baro) == pytest.approx(n / 5, abs=1)  # 50 Hz of 250 Hz
     assert np.count_nonzero(mag) == pytest.approx(n * 100 / 250, abs=1)
-    with_baro = [m for m in peer.log.sensors if m.fields_updated & hm.FIELDS_BARO]
+    with_baro = [m for m in peer.log.sensors if m.fields_updated & hp.FIELDS_BARO]
     # Units: hPa, degC and metres land in the right fields (keyword arguments, not positions).
     assert all(950.0 < m.abs_pressure < 960.0 for m in with_baro)
     assert all(10.0 < m.temperature < 13.0 for m in with_baro)
@@ -156,8 +156,8 @@ def test_no_sensor_repeats_a_bit_identical_value(session):
     # Values as PX4 decodes them (float32 on the wire).
     assert max_run([(m.xacc, m.yacc, m.zacc) for m in s]) == 1
     assert max_run([(m.xgyro, m.ygyro, m.zgyro) for m in s]) == 1
-    assert max_run([(m.xmag, m.ymag, m.zmag) for m in s if m.fields_updated & hm.FIELDS_MAG]) == 1
-    assert max_run([(m.abs_pressure, m.temperature) for m in s if m.fields_updated & hm.FIELDS_BARO]) == 1
+    assert max_run([(m.xmag, m.ymag, m.zmag) for m in s if m.fields_updated & hp.FIELDS_MAG]) == 1
+    assert max_run([(m.abs_pressure, m.temperature) for m in s if m.fields_updated & hp.FIELDS_BARO]) == 1
     assert max_run([(g.lat, g.lon, g.alt, g.vn, g.ve, g.vd, g.eph) for g in peer.log.gps]) < 3
 
 

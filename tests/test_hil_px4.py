@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from atdm_sitl.mavlink.hil_server import BASE_PORT, HilServer
+from atdm_sitl.mavlink.hil_protocol import BASE_PORT
+from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.sim.arm_channels import ArmChannelMap

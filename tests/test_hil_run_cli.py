@@ -12,7 +12,8 @@ from click.testing import CliRunner
 from support.hil_peer import REPLY, SILENT, ScriptedPeer
 
 from atdm_sitl.cli import main
-from atdm_sitl.mavlink.hil_server import BASE_PORT, HilServer
+from atdm_sitl.mavlink.hil_protocol import BASE_PORT
+from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.sim import px4_process
 
 

@@ -37,6 +37,8 @@ from typing import Literal, Protocol
 
 import numpy as np
 
+from atdm_sitl.mavlink.hil_messages import HilGps, HilSensor
+
 #: Motors occupy HIL_ACTUATOR_CONTROLS.controls[0:6] in PX4's hexa-x rotor order, in [0, 1]
 #: (PX4 output functions 101..106). The arm/gripper channels follow, in [-1, 1]
 #: (PX4 "offboard actuator set" functions 301..306, which DO_SET_ACTUATOR drives).
@@ -84,41 +86,16 @@ class ParamReader(Protocol):
         ...
 
 
-@dataclass(frozen=True, slots=True)
-class GpsSample:
-    """A decoded HIL_GPS. Altitude is MSL; eph/epv are 1-sigma accuracies in metres (HIL_GPS carries
-    cm, see px4-hil-protocol.md); velocity NED; ``fix_type`` as GPS_FIX_TYPE (3 = 3D)."""
+#: A decoded HIL_GPS: altitude MSL, eph/epv 1-sigma accuracies in metres, velocity NED, ``fix_type``
+#: as GPS_FIX_TYPE (3 = 3D). The message's value class itself (one type per message).
+GpsSample = HilGps
 
-    time_us: int
-    lat_deg: float
-    lon_deg: float
-    alt_msl_m: float
-    velocity_ned_m_s: np.ndarray
-    eph_m: float
-    epv_m: float
-    fix_type: int
-    satellites_visible: int
-
-
-@dataclass(frozen=True, slots=True)
-class SensorFrame:
-    """One HIL_SENSOR (the clock), with the groups that updated on this sample and the latest GPS
-    sample if a new one arrived since the previous frame.
-
-    ``mag_frd_gauss`` is None unless all three mag bits were set; the ``baro_*`` fields are None
-    unless the full baro group (abs pressure, pressure alt, temperature) was set.
-    ``time_us`` is strictly increasing; ``dt`` to the previous frame is the estimator's step.
-    Never carries ground truth.
-    """
-
-    time_us: int
-    accel_frd_m_s2: np.ndarray
-    gyro_frd_rad_s: np.ndarray
-    mag_frd_gauss: np.ndarray | None = None
-    baro_pressure_hpa: float | None = None
-    baro_temperature_c: float | None = None
-    baro_pressure_alt_m: float | None = None
-    gps: GpsSample | None = None
+#: One decoded HIL_SENSOR (the clock), with the groups that updated on this sample and the HIL_GPS
+#: that arrived with it (``gps``) or since the previous frame. ``mag_frd_gauss`` is None unless all
+#: three mag bits were set; the ``baro_*`` fields are None unless the full baro group (abs pressure,
+#: pressure alt, temperature) was set. ``time_us`` is strictly increasing; ``dt`` to the previous
+#: frame is the estimator's step. Never carries ground truth. The message's value class itself.
+SensorFrame = HilSensor
 
 
 @dataclass(frozen=True, slots=True)

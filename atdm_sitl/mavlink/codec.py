@@ -1,24 +1,30 @@
-"""A pure MAVLink 2 codec: bytes in, typed pymavlink messages out. No sockets, clocks or threads.
+"""A pure MAVLink 2 codec: bytes in, typed messages out. No sockets, clocks or threads.
 
 PX4 SITL is built with the ``development`` dialect (a superset of ``common``), so that is what we
 speak. ``pymavlink.mavutil`` is deliberately not used: it mutates process-global state
 (``os.environ['MAVLINK20']`` and its dialect binding), which library code must not do.
+
+Two kinds of message go through a :class:`MavCodec`: *value classes* (a vocabulary such as
+:mod:`atdm_sitl.mavlink.hil_messages`), each packed and unpacked by hand with one struct, and
+pymavlink's generated message classes for everything else.
 """
 
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
+from typing import ClassVar, Protocol
 
 from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import development as mavlink
 
 __all__ = [
     "CodecStats",
-    "FastDecoder",
     "FrameSpec",
     "MavCodec",
+    "MessageValue",
+    "OtherMessage",
     "frame_of_payload",
     "frame_spec",
     "mavlink",
@@ -27,9 +33,11 @@ __all__ = [
 
 #: MAVLink 2 framing (mavlink.io/en/guide/serialization.html): magic 0xFD, payload length,
 #: incompat flags, compat flags, seq, sysid, compid, 24-bit message id, payload, CRC-16/MCRF4XX
-#: over everything after the magic plus the message's CRC_EXTRA byte.
+#: over everything after the magic plus the message's CRC_EXTRA byte. MAVLink 1 (magic 0xFE) has a
+#: 6-byte header (no flags, 8-bit id).
 MAGIC_V2 = 0xFD
 HEADER_LEN_V2 = 10
+HEADER_LEN_V1 = 6
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 
@@ -78,15 +86,32 @@ def frame_of_payload(spec: FrameSpec, seq: int, system_id: int, component_id: in
     return body + _CRC.pack(crc)
 
 
-@dataclass(frozen=True, slots=True)
-class FastDecoder:
-    """Decode one message id without pymavlink: ``build`` turns the unpacked payload tuple (wire
-    order) into the caller's typed value; ``build`` None drops the frames (``MavCodec``'s ``skip``).
-    Frames it cannot take (signed, longer than the payload struct, i.e. with extensions it does not
-    know) go to pymavlink."""
+class MessageValue(Protocol):
+    """A value class of a vocabulary: its message's layout, its one encoder and its one decoder.
 
-    spec: FrameSpec
-    build: Callable[[tuple], object] | None
+    ``to_payload()`` gives the payload in wire order (units converted, values clipped as the message
+    defines them); ``from_payload(values, system_id, component_id)`` builds the value from the
+    unpacked payload and the sender's ids from the frame header.
+    """
+
+    SPEC: ClassVar[FrameSpec]
+
+    def to_payload(self) -> tuple: ...
+
+    @staticmethod
+    def from_payload(values: tuple, system_id: int, component_id: int) -> MessageValue: ...
+
+
+@dataclass(frozen=True, slots=True)
+class OtherMessage:
+    """A message outside the codec's vocabulary, as pymavlink decoded it (a codec built with a
+    vocabulary yields only values: its classes and this one)."""
+
+    msg_id: int
+    name: str
+    system_id: int
+    component_id: int
+    message: mavlink.MAVLink_message
 
 
 @dataclass(slots=True)
@@ -101,25 +126,35 @@ class CodecStats:
     by_type_out: dict[str, int] = field(default_factory=dict)
 
 
+_Decoder = tuple[FrameSpec, Callable[[tuple, int, int], object] | None]
+
+
 class MavCodec:
     """Encoder/decoder for one MAVLink identity (sysid/compid).
 
-    ``encode(msg)`` returns the wire bytes; ``decode(data)`` feeds any number of bytes (partial
-    frames are kept for the next call) and returns the complete, CRC-valid messages. Garbage and
-    CRC failures are counted in :attr:`stats`, never raised: a byte stream from a peer is untrusted.
+    ``encode_value(value)`` / ``encode(msg)`` return the wire bytes of a value class / a pymavlink
+    message; ``decode(data)`` feeds any number of bytes (partial frames are kept for the next call)
+    and returns the complete, CRC-valid messages. Garbage and CRC failures are counted in
+    :attr:`stats`, never raised: a byte stream from a peer is untrusted.
     """
 
     def __init__(
-        self, system_id: int, component_id: int, *, fast: tuple[FastDecoder, ...] = (), skip: tuple[FrameSpec, ...] = ()
+        self,
+        system_id: int,
+        component_id: int,
+        *,
+        vocabulary: Iterable[type[MessageValue]] = (),
+        skip: Iterable[type[MessageValue]] = (),
     ) -> None:
-        """``fast``: ids decoded by hand (see :class:`FastDecoder`). ``skip``: ids whose frames are
-        CRC-checked, counted and dropped without decoding (on the fast path, i.e. whole unsigned
-        MAVLink 2 frames while no partial frame is pending; otherwise pymavlink returns them)."""
+        """``vocabulary``: the value classes :meth:`decode` yields; with one, every other message
+        comes as an :class:`OtherMessage` (without, as pymavlink's message). ``skip``: classes whose
+        frames are CRC-checked, counted and dropped without decoding."""
         self._mav = mavlink.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
         self._mav.robust_parsing = True
         self.stats = CodecStats()
-        self._fast = {d.spec.msg_id: d for d in fast}
-        self._fast.update({spec.msg_id: FastDecoder(spec, None) for spec in skip})
+        self._decoders: dict[int, _Decoder] = {cls.SPEC.msg_id: (cls.SPEC, cls.from_payload) for cls in vocabulary}
+        self._decoders.update({cls.SPEC.msg_id: (cls.SPEC, None) for cls in skip})
+        self._wrap_others = bool(self._decoders)
 
     @property
     def system_id(self) -> int:
@@ -130,6 +165,7 @@ class MavCodec:
         return self._mav.srcComponent
 
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
+        """A pymavlink message's frame (the messages no vocabulary has a value class for)."""
         data = bytes(msg.pack(self._mav))
         self._mav.seq = (self._mav.seq + 1) % 256
         self.stats.messages_out += 1
@@ -137,57 +173,62 @@ class MavCodec:
         self.stats.by_type_out[name] = self.stats.by_type_out.get(name, 0) + 1
         return data
 
-    def encode_values(self, spec: FrameSpec, values: tuple) -> bytes:
-        """Like :meth:`encode` for a message given as its payload tuple in wire order (no pymavlink
-        object: ~3 us instead of ~12 us for HIL_SENSOR). Same bytes, same sequence numbers and counts."""
+    def encode_value(self, value: MessageValue) -> bytes:
+        """A value class's frame: its payload packed by hand, the same bytes pymavlink would send,
+        with this codec's sequence numbers and counts."""
         mav = self._mav
-        data = pack_frame(spec, mav.seq, mav.srcSystem, mav.srcComponent, values)
+        spec = value.SPEC
+        data = frame_of_payload(spec, mav.seq, mav.srcSystem, mav.srcComponent, spec.payload.pack(*value.to_payload()))
         mav.seq = (mav.seq + 1) % 256
         stats = self.stats
         stats.messages_out += 1
         stats.by_type_out[spec.name] = stats.by_type_out.get(spec.name, 0) + 1
         return data
 
-    def _decode_fast(self, data: bytes) -> tuple[list, int]:
-        """Frames at the front of ``data`` that a :class:`FastDecoder` takes: (values, bytes used).
+    def _decode_direct(self, data: bytes) -> tuple[list, int]:
+        """Frames of the vocabulary at the front of ``data``, unpacked here: (values, bytes used).
 
         Only while pymavlink holds no partial frame (else byte order would break), only whole,
-        unsigned MAVLink 2 frames with a valid CRC; the first frame that is anything else, and all
-        after it, go to pymavlink, which keeps its robust handling (and counting) of garbage.
+        unsigned MAVLink 2 frames with a valid CRC and no extensions beyond the known layout; the
+        first frame that is anything else, and all after it, go to pymavlink, which keeps its robust
+        handling (and counting) of garbage.
         """
         out: list = []
         if self._mav.buf_len():
             return out, 0
-        i, end, fast, view = 0, len(data), self._fast, memoryview(data)
+        i, end, decoders, view = 0, len(data), self._decoders, memoryview(data)
         # Incompat flags must be 0: signed frames (and flags we do not know) are pymavlink's.
         while end - i >= HEADER_LEN_V2 + 2 and data[i] == MAGIC_V2 and data[i + 2] == 0:
-            decoder = fast.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+            decoder = decoders.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
             n = data[i + 1]
             stop = i + HEADER_LEN_V2 + n
-            if decoder is None or stop + 2 > end or n > decoder.spec.payload.size:
+            if decoder is None or stop + 2 > end:
                 break
-            spec = decoder.spec
+            spec, build = decoder
+            layout = spec.payload
+            if n > layout.size:
+                break
             crc = mcrf4xx(spec.crc_extra_byte, mcrf4xx(view[i + 1 : stop]))
             if crc != data[stop] | data[stop + 1] << 8:
                 break
-            if decoder.build is not None:  # None: a skipped id
-                layout = spec.payload
+            if build is not None:  # None: a skipped id
                 if n == layout.size:
                     values = layout.unpack_from(data, i + HEADER_LEN_V2)
                 else:  # MAVLink 2 cut trailing zeros: put them back
                     values = layout.unpack(bytes(view[i + HEADER_LEN_V2 : stop]) + bytes(layout.size - n))
-                out.append(decoder.build(values))
+                out.append(build(values, data[i + 5], data[i + 6]))
             self.stats.messages_in += 1
             self.stats.by_type_in[spec.name] = self.stats.by_type_in.get(spec.name, 0) + 1
             i = stop + 2
         return out, i
 
     def decode(self, data: bytes) -> list:
-        """Complete, CRC-valid messages in ``data``: pymavlink messages, or for the ids given as
-        ``fast`` decoders their typed values, in stream order."""
+        """Complete, CRC-valid messages in ``data``, in stream order: the vocabulary's values (also
+        for frames pymavlink had to parse: split across reads, signed, MAVLink 1), and the rest as
+        :class:`OtherMessage` (a codec without a vocabulary: pymavlink's messages)."""
         out: list = []
-        if self._fast and data:
-            out, used = self._decode_fast(data)
+        if self._decoders and data:
+            out, used = self._decode_direct(data)
             if used == len(data):
                 return out
             data = data[used:]
@@ -208,5 +249,24 @@ class MavCodec:
                 continue
             self.stats.messages_in += 1
             self.stats.by_type_in[name] = self.stats.by_type_in.get(name, 0) + 1
-            out.append(m)
+            if not self._wrap_others:
+                out.append(m)
+                continue
+            decoder = self._decoders.get(m.get_msgId())
+            if decoder is None:
+                out.append(OtherMessage(m.get_msgId(), name, m.get_srcSystem(), m.get_srcComponent(), m))
+            elif decoder[1] is not None:
+                out.append(_decode_parsed(m, *decoder))
         return out
+
+
+def _decode_parsed(m: mavlink.MAVLink_message, spec: FrameSpec, build: Callable[[tuple, int, int], object]) -> object:
+    """A vocabulary value of a frame pymavlink parsed (and CRC-checked): its raw payload through the
+    same decoder as the direct path, zero-padded to the known layout (MAVLink 2 cut trailing zeros,
+    MAVLink 1 has no extensions) or cut to it (extensions newer than our dialect)."""
+    buf = m.get_msgbuf()
+    start = HEADER_LEN_V2 if buf[0] == MAGIC_V2 else HEADER_LEN_V1
+    size = spec.payload.size
+    payload = bytes(buf[start : start + min(buf[1], size)])
+    values = spec.payload.unpack(payload + bytes(size - len(payload)))
+    return build(values, m.get_srcSystem(), m.get_srcComponent())

@@ -1,119 +1,59 @@
-"""Pure builders and readers of PX4's simulator (HIL) messages: typed values in, pymavlink messages out.
+"""The HIL vocabulary: one value class per message PX4's simulator link carries, each with its one
+encoder (``to_payload``: wire order, PX4's units) and its one decoder (``from_payload``), both by
+hand with the message's struct (same bytes as pymavlink, tests/test_hil_fastpath.py).
 
-Facts restated from PX4 ``src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp``
-(see shared/docs/px4-hil-protocol.md):
+Units on the wire (docs/hil-protocol.md; PX4 ``SimulatorMavlink.cpp``): HIL_SENSOR SI and FRD
+(m/s^2, rad/s, gauss), ``abs_pressure`` hPa, ``temperature`` degC; HIL_GPS lat/lon degE7, alt mm
+MSL, eph/epv **cm** (PX4: ``eph * 1e-2f``), velocities cm/s, cog cdeg; HIL_STATE_QUATERNION
+attitude (w, x, y, z) FRD->NED, lat/lon degE7, alt mm, velocity cm/s, acceleration mG. The values
+hold SI units; the encoder converts (rounding, clipping to the field's range), the decoder scales
+back.
 
-- HIL_SENSOR ``fields_updated`` groups count only when *all* their bits are set (``(f & G) == G``):
-  accel 0b111, gyro 0b111000, mag 0b111000000, baro 512 | 2048 | 4096. ``abs_pressure`` is hPa
-  (PX4 multiplies by 100), ``temperature`` degC. Sensor id 0 drives PX4's lockstep clock.
-- HIL_GPS: lat/lon degE7, alt mm, eph/epv **cm** (PX4: ``eph * 1e-2f``), vel/vn/ve/vd cm/s,
-  cog cdeg (65535 = unknown).
-- HIL_STATE_QUATERNION: attitude (w, x, y, z) FRD->NED, rates rad/s, lat/lon degE7, alt mm,
-  velocity cm/s, acceleration mG (we send the NED kinematic acceleration).
-- HIL_ACTUATOR_CONTROLS: ``mode`` = 1 (custom) | 128 (armed); ``flags`` bit 0 = lockstep;
-  controls are all zero while disarmed.
-
-Every message is built with keyword arguments: pymavlink's HIL_SENSOR constructor is positional and
-``temperature`` precedes ``fields_updated`` (a known simulator shipped GPS altitude as temperature).
+Mutable slotted classes: one or more are built per tick on both ends, and the receiver of a
+HIL_SENSOR attaches the tick's HIL_GPS to it before handing it on; nobody changes one after that.
+``eq=False`` where a field is a numpy array (``==`` of arrays has no single truth value).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
 from atdm_sitl.errors import ProtocolError
-from atdm_sitl.mavlink.codec import FastDecoder, frame_spec, mavlink
-from atdm_sitl.plant.state import VehicleTruth
-from atdm_sitl.sensors.geodetic import Geodetic
-from atdm_sitl.sensors.gps import GpsSample
-from atdm_sitl.sensors.suite import SensorFrame
+from atdm_sitl.mavlink.codec import FrameSpec, frame_spec, mavlink
+from atdm_sitl.mavlink.hil_protocol import (
+    FIELDS_ACCEL,
+    FIELDS_BARO,
+    FIELDS_GYRO,
+    FIELDS_MAG,
+    FLAG_LOCKSTEP,
+    G0_M_S2,
+    MODE_FLAG_ARMED,
+)
 
-FIELDS_ACCEL = 0b111
-FIELDS_GYRO = 0b111000
-FIELDS_MAG = 0b111000000
-FIELDS_BARO = 512 | 2048 | 4096  # abs_pressure | pressure_alt | temperature
-FIELDS_DIFF_PRESSURE = 1024
-MODE_FLAG_CUSTOM = 1
-MODE_FLAG_ARMED = 128
-FLAG_LOCKSTEP = 1
-#: Standard gravity for the mG unit of HIL_STATE_QUATERNION.
-_G0_M_S2 = 9.80665
+__all__ = [
+    "HIL_VOCABULARY",
+    "ActuatorControls",
+    "CommandAck",
+    "CommandLong",
+    "Heartbeat",
+    "HilGps",
+    "HilSensor",
+    "HilStateQuaternion",
+    "MessageIntervalRequest",
+    "command_ack",
+    "message_interval_request",
+]
+
 _INT16_MAX = 32767
-
-
-#: Wire layouts of the per-tick messages, taken from pymavlink's classes (one source for the layout).
-HIL_SENSOR = frame_spec(mavlink.MAVLink_hil_sensor_message)
-HIL_STATE_QUATERNION = frame_spec(mavlink.MAVLink_hil_state_quaternion_message)
-HIL_ACTUATOR_CONTROLS = frame_spec(mavlink.MAVLink_hil_actuator_controls_message)
-HIL_GPS = frame_spec(mavlink.MAVLink_hil_gps_message)
-
-
-def hil_sensor_values(frame: SensorFrame, sensor_id: int = 0) -> tuple:
-    """HIL_SENSOR's payload in wire order, for :meth:`MavCodec.encode_values` (the per-tick fast path).
-
-    IMU always; mag and baro only when they updated this tick. Wire order (pymavlink's
-    ``ordered_fieldnames``): time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag,
-    abs_pressure, diff_pressure, pressure_alt, temperature, fields_updated, id.
-    """
-    if frame.time_us <= 0:
-        raise ProtocolError(f"HIL_SENSOR time_usec must be > 0 (it is PX4's clock), got {frame.time_us}")
-    fields = FIELDS_ACCEL | FIELDS_GYRO
-    xacc, yacc, zacc = frame.imu.accel_frd_m_s2.tolist()
-    xgyro, ygyro, zgyro = frame.imu.gyro_frd_rad_s.tolist()
-    xmag = ymag = zmag = 0.0
-    abs_pressure = pressure_alt = temperature = 0.0
-    if frame.mag is not None:
-        fields |= FIELDS_MAG
-        xmag, ymag, zmag = frame.mag.field_frd_gauss.tolist()
-    if frame.baro is not None:
-        fields |= FIELDS_BARO
-        abs_pressure = float(frame.baro.pressure_hpa)
-        pressure_alt = float(frame.baro.pressure_altitude_m)
-        temperature = float(frame.baro.temperature_degc)
-    return (
-        int(frame.time_us),
-        xacc,
-        yacc,
-        zacc,
-        xgyro,
-        ygyro,
-        zgyro,
-        xmag,
-        ymag,
-        zmag,
-        abs_pressure,
-        0.0,
-        pressure_alt,
-        temperature,
-        fields,
-        sensor_id,
-    )
-
-
-def hil_sensor(frame: SensorFrame, sensor_id: int = 0) -> mavlink.MAVLink_hil_sensor_message:
-    """HIL_SENSOR for one tick as a pymavlink message (same values as :func:`hil_sensor_values`)."""
-    v = hil_sensor_values(frame, sensor_id)
-    return mavlink.MAVLink_hil_sensor_message(
-        time_usec=v[0],
-        xacc=v[1],
-        yacc=v[2],
-        zacc=v[3],
-        xgyro=v[4],
-        ygyro=v[5],
-        zgyro=v[6],
-        xmag=v[7],
-        ymag=v[8],
-        zmag=v[9],
-        abs_pressure=v[10],
-        diff_pressure=v[11],
-        pressure_alt=v[12],
-        temperature=v[13],
-        fields_updated=v[14],
-        id=v[15],
-    )
+#: HIL_GPS eph/epv/vel are uint16 with 65535 = unknown: a known value stays at most 65534.
+_UINT16_KNOWN_MAX = 65534
+_UINT16_MAX = 65535
+_SENSOR_GROUPS = FIELDS_ACCEL | FIELDS_GYRO
 
 
 def _clip_int(value: float, limit: int = _INT16_MAX) -> int:
@@ -121,157 +61,331 @@ def _clip_int(value: float, limit: int = _INT16_MAX) -> int:
     return limit if v > limit else -limit if v < -limit else v
 
 
-def hil_gps_values(sample: GpsSample, gps_id: int = 0) -> tuple:
-    """HIL_GPS's payload in wire order, in PX4's units (eph/epv in cm, velocities in cm/s, course in
-    cdeg), for :meth:`MavCodec.encode_values`: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd,
-    cog, fix_type, satellites_visible, id, yaw."""
-    vn, ve, vd = np.asarray(sample.velocity_ned_m_s, dtype=float).tolist()
-    ground_speed = math.hypot(vn, ve)
-    cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
-    return (
-        int(sample.time_us),
-        int(round(sample.lat_deg * 1e7)),
-        int(round(sample.lon_deg * 1e7)),
-        int(round(sample.alt_m * 1000.0)),
-        min(65534, max(1, int(round(sample.eph_m * 100.0)))),
-        min(65534, max(1, int(round(sample.epv_m * 100.0)))),
-        min(65534, int(round(ground_speed * 100.0))),
-        _clip_int(vn * 100.0),
-        _clip_int(ve * 100.0),
-        _clip_int(vd * 100.0),
-        cog_cdeg,
-        int(sample.fix_type),
-        int(sample.satellites_visible),
-        gps_id,
-        0,
-    )
+@dataclass(slots=True, eq=False)
+class HilSensor:
+    """HIL_SENSOR (simulator -> flight stack, the flight stack's clock): one IMU sample, plus mag and
+    baro when they updated. ``mag_frd_gauss`` / ``baro_*`` are None unless their ``fields_updated``
+    group is set in full (PX4's rule; the encoder sets a group iff its values are given).
 
-
-def hil_gps(sample: GpsSample, gps_id: int = 0) -> mavlink.MAVLink_hil_gps_message:
-    """HIL_GPS as a pymavlink message (same values as :func:`hil_gps_values`)."""
-    v = hil_gps_values(sample, gps_id)
-    return mavlink.MAVLink_hil_gps_message(
-        time_usec=v[0],
-        lat=v[1],
-        lon=v[2],
-        alt=v[3],
-        eph=v[4],
-        epv=v[5],
-        vel=v[6],
-        vn=v[7],
-        ve=v[8],
-        vd=v[9],
-        cog=v[10],
-        fix_type=v[11],
-        satellites_visible=v[12],
-        id=v[13],
-        yaw=v[14],
-    )
-
-
-def hil_state_quaternion_values(truth: VehicleTruth, position: Geodetic) -> tuple:
-    """Ground truth in HIL_STATE_QUATERNION's wire order: time_usec, attitude (w, x, y, z), roll/pitch/
-    yaw speed, lat, lon, alt, vx, vy, vz, ind_airspeed, true_airspeed, xacc, yacc, zacc."""
-    # tolist(): plain Python floats. round() of a numpy float64 costs ~3 us (numpy's __round__), ten of
-    # them per message made this builder ~90 us; the arithmetic is unchanged (same bytes on the wire).
-    q = truth.quat_ned_frd.tolist()
-    p, q_rate, r = truth.angular_velocity_frd_rad_s.tolist()
-    vn, ve, vd = truth.velocity_ned_m_s.tolist()
-    an, ae, ad = truth.acceleration_ned_m_s2.tolist()
-    airspeed_cm_s = min(65535, round(math.sqrt(vn * vn + ve * ve + vd * vd) * 100.0))  # round(float) is an int
-    return (
-        int(truth.time_us),
-        q[0],
-        q[1],
-        q[2],
-        q[3],
-        p,
-        q_rate,
-        r,
-        round(position.lat_deg * 1e7),
-        round(position.lon_deg * 1e7),
-        round(position.alt_m * 1000.0),
-        _clip_int(vn * 100.0),
-        _clip_int(ve * 100.0),
-        _clip_int(vd * 100.0),
-        airspeed_cm_s,
-        airspeed_cm_s,
-        _clip_int(an / _G0_M_S2 * 1000.0),
-        _clip_int(ae / _G0_M_S2 * 1000.0),
-        _clip_int(ad / _G0_M_S2 * 1000.0),
-    )
-
-
-def hil_state_quaternion(truth: VehicleTruth, position: Geodetic) -> mavlink.MAVLink_hil_state_quaternion_message:
-    """Ground truth: attitude, rates, WGS-84 position, NED velocity (cm/s) and acceleration (mG)."""
-    v = hil_state_quaternion_values(truth, position)
-    return mavlink.MAVLink_hil_state_quaternion_message(
-        time_usec=v[0],
-        attitude_quaternion=list(v[1:5]),
-        rollspeed=v[5],
-        pitchspeed=v[6],
-        yawspeed=v[7],
-        lat=v[8],
-        lon=v[9],
-        alt=v[10],
-        vx=v[11],
-        vy=v[12],
-        vz=v[13],
-        ind_airspeed=v[14],
-        true_airspeed=v[15],
-        xacc=v[16],
-        yacc=v[17],
-        zacc=v[18],
-    )
-
-
-@dataclass(slots=True)  # not frozen: one per tick (see atdm_sitl.plant.state.VehicleTruth)
-class ActuatorControls:
-    """One HIL_ACTUATOR_CONTROLS from the flight stack.
-
-    ``controls`` are the 16 output channels as PX4 sends them: motors in [0, 1], servos and
-    offboard actuators in [-1, 1], NaN possible for unassigned outputs. ``time_us`` equals the
-    HIL_SENSOR time PX4 last consumed (its clock) when lockstep is on.
+    ``gps`` is not part of the message: the receiver attaches the HIL_GPS that came with this tick
+    (the estimator's frame is one HIL_SENSOR with its GPS). ``sensor_id`` 0 drives PX4's lockstep
+    clock; ``time_us`` must be > 0 and strictly increasing. diff_pressure (an airspeed sensor) is
+    neither sent (0) nor kept: a multicopter has none.
     """
 
+    SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_hil_sensor_message)
+
     time_us: int
-    controls: np.ndarray
-    armed: bool
-    lockstep: bool
+    accel_frd_m_s2: np.ndarray
+    gyro_frd_rad_s: np.ndarray
+    mag_frd_gauss: np.ndarray | None = None
+    baro_pressure_hpa: float | None = None
+    baro_temperature_c: float | None = None
+    baro_pressure_alt_m: float | None = None
+    gps: HilGps | None = None
+    sensor_id: int = 0
+
+    def to_payload(self) -> tuple:
+        """Wire order: time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag,
+        abs_pressure, diff_pressure, pressure_alt, temperature, fields_updated, id."""
+        if self.time_us <= 0:
+            raise ProtocolError(f"HIL_SENSOR time_usec must be > 0 (it is PX4's clock), got {self.time_us}")
+        fields = _SENSOR_GROUPS
+        xacc, yacc, zacc = self.accel_frd_m_s2.tolist()
+        xgyro, ygyro, zgyro = self.gyro_frd_rad_s.tolist()
+        mag = self.mag_frd_gauss
+        if mag is None:
+            xmag = ymag = zmag = 0.0
+        else:
+            fields |= FIELDS_MAG
+            xmag, ymag, zmag = mag.tolist()
+        if self.baro_pressure_hpa is None:
+            abs_pressure = pressure_alt = temperature = 0.0
+        else:
+            fields |= FIELDS_BARO
+            abs_pressure = float(self.baro_pressure_hpa)
+            pressure_alt = float(self.baro_pressure_alt_m)
+            temperature = float(self.baro_temperature_c)
+        return (
+            int(self.time_us),
+            xacc,
+            yacc,
+            zacc,
+            xgyro,
+            ygyro,
+            zgyro,
+            xmag,
+            ymag,
+            zmag,
+            abs_pressure,
+            0.0,
+            pressure_alt,
+            temperature,
+            fields,
+            self.sensor_id,
+        )
+
+    @staticmethod
+    def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> HilSensor:
+        f = v[14]
+        mag = np.array(v[7:10]) if f & FIELDS_MAG == FIELDS_MAG else None
+        if f & FIELDS_BARO == FIELDS_BARO:
+            return HilSensor(v[0], np.array(v[1:4]), np.array(v[4:7]), mag, v[10], v[13], v[12], None, v[15])
+        return HilSensor(v[0], np.array(v[1:4]), np.array(v[4:7]), mag, None, None, None, None, v[15])
+
+
+@dataclass(slots=True, eq=False)
+class HilGps:
+    """HIL_GPS (simulator -> flight stack): one fix. Altitude MSL; ``eph_m``/``epv_m`` 1-sigma
+    accuracies (cm on the wire); velocity NED; ``fix_type`` as GPS_FIX_TYPE (3 = 3D).
+
+    The message's ``vel`` and ``cog`` are by definition the horizontal speed and direction of
+    ``velocity_ned_m_s``: the encoder derives them, the decoder does not keep them. ``yaw`` is sent 0
+    (not available: a single-antenna receiver) and not kept.
+    """
+
+    SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_hil_gps_message)
+
+    time_us: int
+    lat_deg: float
+    lon_deg: float
+    alt_msl_m: float
+    velocity_ned_m_s: np.ndarray
+    eph_m: float
+    epv_m: float
+    fix_type: int
+    satellites_visible: int
+    gps_id: int = 0
+
+    def to_payload(self) -> tuple:
+        """Wire order: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix_type,
+        satellites_visible, id, yaw."""
+        vn, ve, vd = self.velocity_ned_m_s.tolist()
+        ground_speed = math.hypot(vn, ve)
+        cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
+        return (
+            int(self.time_us),
+            int(round(self.lat_deg * 1e7)),
+            int(round(self.lon_deg * 1e7)),
+            int(round(self.alt_msl_m * 1000.0)),
+            min(_UINT16_KNOWN_MAX, max(1, int(round(self.eph_m * 100.0)))),
+            min(_UINT16_KNOWN_MAX, max(1, int(round(self.epv_m * 100.0)))),
+            min(_UINT16_KNOWN_MAX, int(round(ground_speed * 100.0))),
+            _clip_int(vn * 100.0),
+            _clip_int(ve * 100.0),
+            _clip_int(vd * 100.0),
+            cog_cdeg,
+            int(self.fix_type),
+            int(self.satellites_visible),
+            self.gps_id,
+            0,
+        )
+
+    @staticmethod
+    def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> HilGps:
+        return HilGps(
+            v[0],
+            v[1] * 1e-7,
+            v[2] * 1e-7,
+            v[3] * 1e-3,
+            np.array(v[7:10], dtype=float) * 1e-2,
+            v[4] * 1e-2,
+            v[5] * 1e-2,
+            v[11],
+            v[12],
+            v[13],
+        )
+
+
+@dataclass(slots=True)
+class HilStateQuaternion:
+    """HIL_STATE_QUATERNION (simulator -> flight stack): ground truth, which PX4 logs as its
+    ``*_groundtruth`` topics and never flies on. Vectors are plain float sequences (the sender converts
+    once; nobody computes with them): attitude (w, x, y, z) FRD->NED, body rates, WGS-84 position,
+    NED velocity and kinematic acceleration (mG on the wire), indicated and true airspeed."""
+
+    SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_hil_state_quaternion_message)
+
+    time_us: int
+    quat_ned_frd: Sequence[float]
+    angular_velocity_frd_rad_s: Sequence[float]
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    velocity_ned_m_s: Sequence[float]
+    ind_airspeed_m_s: float
+    true_airspeed_m_s: float
+    acceleration_ned_m_s2: Sequence[float]
+
+    def to_payload(self) -> tuple:
+        """Wire order: time_usec, attitude (w, x, y, z), roll/pitch/yaw speed, lat, lon, alt, vx, vy,
+        vz, ind_airspeed, true_airspeed, xacc, yacc, zacc."""
+        qw, qx, qy, qz = self.quat_ned_frd
+        p, q, r = self.angular_velocity_frd_rad_s
+        vn, ve, vd = self.velocity_ned_m_s
+        an, ae, ad = self.acceleration_ned_m_s2
+        return (
+            int(self.time_us),
+            qw,
+            qx,
+            qy,
+            qz,
+            p,
+            q,
+            r,
+            round(self.lat_deg * 1e7),
+            round(self.lon_deg * 1e7),
+            round(self.alt_m * 1000.0),
+            _clip_int(vn * 100.0),
+            _clip_int(ve * 100.0),
+            _clip_int(vd * 100.0),
+            min(_UINT16_MAX, round(self.ind_airspeed_m_s * 100.0)),
+            min(_UINT16_MAX, round(self.true_airspeed_m_s * 100.0)),
+            _clip_int(an / G0_M_S2 * 1000.0),
+            _clip_int(ae / G0_M_S2 * 1000.0),
+            _clip_int(ad / G0_M_S2 * 1000.0),
+        )
+
+    @staticmethod
+    def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> HilStateQuaternion:
+        mg = 1e-3 * G0_M_S2
+        return HilStateQuaternion(
+            v[0],
+            v[1:5],
+            v[5:8],
+            v[8] * 1e-7,
+            v[9] * 1e-7,
+            v[10] * 1e-3,
+            (v[11] * 1e-2, v[12] * 1e-2, v[13] * 1e-2),
+            v[14] * 1e-2,
+            v[15] * 1e-2,
+            (v[16] * mg, v[17] * mg, v[18] * mg),
+        )
+
+
+@dataclass(slots=True, eq=False)
+class ActuatorControls:
+    """HIL_ACTUATOR_CONTROLS (flight stack -> simulator): the reply to one HIL_SENSOR.
+
+    ``controls`` are the 16 output channels: motors in [0, 1], servos and offboard actuators in
+    [-1, 1], NaN possible for unassigned outputs; decoded as a float array (the simulator maps
+    channels with numpy), sent from any sequence of 16 floats. ``time_us`` equals the HIL_SENSOR
+    time the flight stack last consumed (its clock) when lockstep is on. ``armed`` and ``lockstep``
+    are ``mode``'s and ``flags``' bits, kept as fields for the per-tick reader.
+    """
+
+    SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_hil_actuator_controls_message)
+
+    time_us: int
+    controls: np.ndarray | Sequence[float]
     mode: int
     flags: int
+    armed: bool = field(init=False)
+    lockstep: bool = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.armed = self.mode & MODE_FLAG_ARMED != 0
+        self.lockstep = self.flags & FLAG_LOCKSTEP != 0
+
+    def to_payload(self) -> tuple:
+        """Wire order: time_usec, flags, controls[16], mode."""
+        return (self.time_us, self.flags, *self.controls, self.mode)
+
+    @staticmethod
+    def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> ActuatorControls:
+        return ActuatorControls(v[0], np.array(v[2:18]), v[18], v[1])
 
 
-def _actuator_controls_from_values(v: tuple) -> ActuatorControls:
-    # Wire order: time_usec, flags, controls[16], mode. (Positional: the per-tick path.)
-    mode, flags = v[18], v[1]
-    return ActuatorControls(
-        v[0], np.array(v[2:18]), mode & MODE_FLAG_ARMED != 0, flags & FLAG_LOCKSTEP != 0, mode, flags
-    )
+@dataclass(frozen=True, slots=True)
+class Heartbeat:
+    """HEARTBEAT: PX4 sends one when its simulator link connects (MAV_TYPE, MAV_AUTOPILOT,
+    MAV_MODE_FLAG bits, custom mode, MAV_STATE, MAVLink version 3)."""
+
+    SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_heartbeat_message)
+
+    type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    mavlink_version: int = 3
+
+    def to_payload(self) -> tuple:
+        """Wire order: custom_mode, type, autopilot, base_mode, system_status, mavlink_version."""
+        return (self.custom_mode, self.type, self.autopilot, self.base_mode, self.system_status, self.mavlink_version)
+
+    @staticmethod
+    def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> Heartbeat:
+        return Heartbeat(v[1], v[2], v[3], v[0], v[4], v[5])
 
 
-#: For ``MavCodec(..., fast=(ACTUATOR_CONTROLS_DECODER,))``: HIL_ACTUATOR_CONTROLS straight to
-#: :class:`ActuatorControls` (~3 us instead of ~12 us through pymavlink + :func:`actuator_controls`).
-ACTUATOR_CONTROLS_DECODER = FastDecoder(HIL_ACTUATOR_CONTROLS, _actuator_controls_from_values)
+@dataclass(frozen=True, slots=True)
+class CommandLong:
+    """COMMAND_LONG: on this link PX4's SET_MESSAGE_INTERVAL request for ground truth (see
+    :func:`message_interval_request`). ``source_system``/``source_component`` are the sender's ids
+    from the frame header (decoded, for the acknowledgement; the encoder stamps its codec's own)."""
+
+    SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_command_long_message)
+
+    target_system: int
+    target_component: int
+    command: int
+    confirmation: int = 0
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    param5: float = 0.0
+    param6: float = 0.0
+    param7: float = 0.0
+    source_system: int = 0
+    source_component: int = 0
+
+    def to_payload(self) -> tuple:
+        """Wire order: param1..param7, command, target_system, target_component, confirmation."""
+        return (
+            self.param1,
+            self.param2,
+            self.param3,
+            self.param4,
+            self.param5,
+            self.param6,
+            self.param7,
+            self.command,
+            self.target_system,
+            self.target_component,
+            self.confirmation,
+        )
+
+    @staticmethod
+    def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> CommandLong:
+        return CommandLong(v[8], v[9], v[7], v[10], *v[0:7], system_id, component_id)
 
 
-def actuator_controls_values(time_us: int, controls, mode: int, flags: int) -> tuple:
-    """HIL_ACTUATOR_CONTROLS in wire order (for peers and tests that send one without pymavlink)."""
-    return (int(time_us), int(flags), *(float(c) for c in controls), int(mode))
+@dataclass(frozen=True, slots=True)
+class CommandAck:
+    """COMMAND_ACK: the simulator's answer to a COMMAND_LONG (MAV_RESULT)."""
+
+    SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_command_ack_message)
+
+    command: int
+    result: int
+    progress: int = 0
+    result_param2: int = 0
+    target_system: int = 0
+    target_component: int = 0
+
+    def to_payload(self) -> tuple:
+        """Wire order: command, result, progress, result_param2, target_system, target_component."""
+        return (self.command, self.result, self.progress, self.result_param2, self.target_system, self.target_component)
+
+    @staticmethod
+    def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> CommandAck:
+        return CommandAck(*v)
 
 
-def actuator_controls(msg: mavlink.MAVLink_hil_actuator_controls_message) -> ActuatorControls:
-    controls = np.asarray(msg.controls, dtype=float)
-    if controls.shape != (16,):
-        raise ProtocolError(f"HIL_ACTUATOR_CONTROLS carries 16 controls, got {controls.shape}")
-    return ActuatorControls(
-        time_us=int(msg.time_usec),
-        controls=controls,
-        armed=bool(msg.mode & MODE_FLAG_ARMED),
-        lockstep=bool(msg.flags & FLAG_LOCKSTEP),
-        mode=int(msg.mode),
-        flags=int(msg.flags),
-    )
+#: Every value class of the simulator link (what either end may receive).
+HIL_VOCABULARY = (HilSensor, HilGps, HilStateQuaternion, ActuatorControls, Heartbeat, CommandLong, CommandAck)
 
 
 @dataclass(frozen=True, slots=True)
@@ -282,88 +396,16 @@ class MessageIntervalRequest:
     interval_us: int
 
 
-def message_interval_request(msg: mavlink.MAVLink_message) -> MessageIntervalRequest | None:
-    """The request carried by a COMMAND_LONG, or None if it is another command."""
-    if msg.get_type() != "COMMAND_LONG" or msg.command != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+def message_interval_request(cmd: CommandLong) -> MessageIntervalRequest | None:
+    """The request a COMMAND_LONG carries, or None if it is another command."""
+    if cmd.command != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
         return None
-    if not (math.isfinite(msg.param1) and math.isfinite(msg.param2)):
+    if not (math.isfinite(cmd.param1) and math.isfinite(cmd.param2)):
         return None  # NaN/inf from a hostile or broken peer: no request (answered UNSUPPORTED), not a crash
-    return MessageIntervalRequest(message_id=int(msg.param1), interval_us=int(msg.param2))
+    return MessageIntervalRequest(message_id=int(cmd.param1), interval_us=int(cmd.param2))
 
 
-def command_ack(
-    command: int, accepted: bool, target_system: int, target_component: int
-) -> mavlink.MAVLink_command_ack_message:
+def command_ack(cmd: CommandLong, accepted: bool) -> CommandAck:
+    """The acknowledgement of ``cmd``, addressed to its sender."""
     result = mavlink.MAV_RESULT_ACCEPTED if accepted else mavlink.MAV_RESULT_UNSUPPORTED
-    return mavlink.MAVLink_command_ack_message(
-        command=command,
-        result=result,
-        progress=0,
-        result_param2=0,
-        target_system=target_system,
-        target_component=target_component,
-    )
-
-
-# ---- the flight stack's side: HIL_SENSOR and HIL_GPS without pymavlink (per-tick fast path) ----------
-
-
-@dataclass(frozen=True, slots=True)
-class HilSensor:
-    """One HIL_SENSOR as it is on the wire (SI units and FRD as the message defines them: m/s^2,
-    rad/s, gauss, hPa, m, degC). ``mag_frd_gauss`` / ``baro`` are None unless ALL bits of their
-    ``fields_updated`` group are set (PX4's rule); ``baro`` = (abs_pressure_hpa, temperature_degc,
-    pressure_alt_m)."""
-
-    time_us: int
-    accel_frd_m_s2: tuple[float, float, float]
-    gyro_frd_rad_s: tuple[float, float, float]
-    mag_frd_gauss: tuple[float, float, float] | None
-    baro: tuple[float, float, float] | None
-    fields_updated: int
-    sensor_id: int
-
-
-def _hil_sensor_from_values(v: tuple) -> HilSensor:
-    # Wire order: see hil_sensor_values.
-    f = v[14]
-    return HilSensor(
-        v[0],
-        v[1:4],
-        v[4:7],
-        v[7:10] if f & FIELDS_MAG == FIELDS_MAG else None,
-        (v[10], v[13], v[12]) if f & FIELDS_BARO == FIELDS_BARO else None,
-        f,
-        v[15],
-    )
-
-
-#: For ``MavCodec(..., fast=(HIL_SENSOR_DECODER, ...))``: HIL_SENSOR straight to :class:`HilSensor`.
-HIL_SENSOR_DECODER = FastDecoder(HIL_SENSOR, _hil_sensor_from_values)
-
-
-@dataclass(frozen=True, slots=True)
-class HilGps:
-    """One HIL_GPS in its wire units (lat/lon degE7, alt mm MSL, eph/epv cm, velocities cm/s NED,
-    cog cdeg); the reader converts (PX4 reads eph/epv as cm)."""
-
-    time_us: int
-    lat_e7: int
-    lon_e7: int
-    alt_mm: int
-    eph_cm: int
-    epv_cm: int
-    vel_cm_s: int
-    vn_cm_s: int
-    ve_cm_s: int
-    vd_cm_s: int
-    cog_cdeg: int
-    fix_type: int
-    satellites_visible: int
-    gps_id: int
-    yaw_cdeg: int
-
-
-#: For ``MavCodec(..., fast=(HIL_GPS_DECODER, ...))``: HIL_GPS straight to :class:`HilGps` (the
-#: dataclass takes the wire-order tuple as it is).
-HIL_GPS_DECODER = FastDecoder(HIL_GPS, lambda v: HilGps(*v))
+    return CommandAck(cmd.command, result, 0, 0, cmd.source_system, cmd.source_component)

@@ -1,9 +1,10 @@
 """The simulator end of PX4's HIL link: a thin TCP listener for one flight stack at a time.
 
 PX4 (``simulator_mavlink``) is the TCP client and retries ``connect()`` to 127.0.0.1:4560+instance
-until accepted, so the simulator listens. This class only moves bytes: it never parses MAVLink
-(:class:`atdm_sitl.mavlink.codec.MavCodec` does) and never decides when to wait (the lockstep loop
-does). Every call that can block takes a timeout.
+(:func:`atdm_sitl.mavlink.hil_protocol.port_for_instance`) until accepted, so the simulator listens.
+This class only moves bytes: it never parses MAVLink (:class:`atdm_sitl.mavlink.codec.MavCodec`
+does) and never decides when to wait (the lockstep loop does). Every call that can block takes a
+timeout.
 
 A frame is never half-written and then abandoned while the link stays up: :meth:`send` writes all
 bytes or, if the socket cannot take them within the timeout, drops the *connection* (a partially
@@ -20,15 +21,6 @@ from dataclasses import dataclass
 
 from atdm_sitl.errors import LinkError, PortInUseError
 from atdm_sitl.mavlink.stream_io import BusyWait, send_all
-
-#: PX4's simulator TCP port for instance 0 (instance i uses 4560 + i).
-BASE_PORT = 4560
-
-
-def port_for_instance(instance: int) -> int:
-    if not 0 <= instance <= 999:
-        raise PortInUseError(f"--instance must be in 0..999, got {instance}")
-    return BASE_PORT + instance
 
 
 @dataclass(slots=True)

@@ -5,30 +5,17 @@ Both lockstep ends use this (the simulator's :class:`~atdm_sitl.mavlink.hil_serv
 embedded autopilot's :class:`~atdm_sitl.autopilot.hil_client.HilClient`). Nothing here parses MAVLink.
 
 Why poll at all: lockstep is a strict ping-pong, and the hand-off is where the time goes when the two
-ends are on different cores. A Python TCP ping-pong on loopback on this 2-core VM (150 bytes out,
-50 back, 20,000 round trips):
-
-=====================================  ==================  ====================
-placement, wait                        round trip, no work  with 15 us of work
-=====================================  ==================  ====================
-same core, both sleep in recv/select   7.6 us               24.0 us
-different cores, both sleep            97.4 us              104.2 us
-different cores, both poll             11.7 us              24.5 us
-=====================================  ==================  ====================
-
-A core that went idle while its end slept must be woken by the other core (~90 us here, a virtual
-machine's inter-processor interrupt); an end that polls never lets its core go idle. Polling on
-separate cores also keeps each end's code and data in its own core's caches instead of the two
-evicting each other from one: the simulator's tick against the benchmark's echo peer measured
-~120 us per tick on separate polling cores against ~160 us sharing one core, and the full SITL
-(plant + embedded autopilot) ~204-217 us against ~295 us (same host, back to back).
+ends are on different cores. A core that went idle while its end slept must be woken by the other
+core (an inter-processor interrupt, which on a virtual machine costs about as much as a whole tick's
+work); an end that polls never lets its core go idle. Polling on separate cores also keeps each end's
+code and data in its own core's caches instead of the two evicting each other from one.
 
 Polling costs a core while it lasts, so :class:`BusyWait` polls only for ``budget_s`` and only while
 the other end keeps answering within that budget: two waits in a row that outlast it (a paced run,
 where the simulator sleeps most of each tick; a stalled peer) make the next wait sleep at once, and
 a wait that ends within the budget turns polling back on. One long wait alone is a hiccup (a GPS
 fix, a log flush, the host taking the core away): the wait after it still polls, since sleeping
-there costs a wake-up (~90 us) for nothing.
+there costs a wake-up for nothing.
 """
 
 from __future__ import annotations

@@ -1,6 +1,5 @@
-"""THE step order of a HIL session, written once.
-
-One tick = one IMU period (4 ms at 250 Hz = 4 physics steps at 1 kHz)::
+"""THE step order of a HIL session, written once. One tick = one IMU period (4 ms at 250 Hz = 4
+physics steps at 1 kHz)::
 
     truth  = plant.truth()                      # state at sim time t
     frame  = sensors.sample(truth)              # IMU always; mag / baro / GPS when due
@@ -10,41 +9,12 @@ One tick = one IMU period (4 ms at 250 Hz = 4 physics steps at 1 kHz)::
     plant.set_*(latest controls); plant.step(n)  # advance to t + tick
     pacer.wait(t + tick)
 
-The ground truth of tick t travels in front of the next tick's HIL_SENSOR. PX4 reads it for its
-``*_groundtruth`` topics (logging) and stamps it with its own clock, which is still t then
-(``SimulatorMavlink::handle_message_hil_state_quaternion``, and the clock only moves with the next
-HIL_SENSOR): the same stamps as if it had come right after HIL_SENSOR(t), one socket write less per
-tick, and the frame is built in the time the loop would spend waiting for the reply.
-
-Phases of a connection:
-
-- **free-run** from connect until the first HIL_ACTUATOR_CONTROLS: PX4's startup script blocks until
-  the first HIL_SENSOR, so sensors go out without waiting, paced at real time (x ``--speed``; 1x when
-  unpaced: PX4 boots in wall time and its boot-time timeouts are in sim time). Silence is normal here.
-- **lockstep** once controls arrive with the lockstep flag (``flags & 1``): the plant advances only
-  after the reply for the current time. Each wait has a deadline (``reply_deadline_s``); a miss is
-  counted (``lockstep_timeouts``), logged, and the plant advances with the last controls, so a stalled
-  peer never deadlocks the simulation. After ``peer_lost_after_s`` without a byte the peer is
-  reported lost and dropped. A flight stack built without lockstep (flag clear) stays paced.
-- **disconnected**: the peer closed or was dropped. Rotor commands go to zero (ESCs lose their
-  signal) and the plant *pauses* (nothing to simulate against); the server listens again.
-
-PX4's clock is ``HIL_SENSOR.time_usec`` and must be non-zero and strictly increasing. The plant starts
-at t = 0, so the session first advances one tick. A restarted PX4 sets its clock from the first
-HIL_SENSOR it receives (``px4_clock_settime`` in ``SimulatorMavlink::handle_message_hil_sensor``), so
-the sim clock simply **continues** across reconnects: the new PX4 boots at, say, t = 73.2 s and its
-clock is strictly increasing from there. Resetting the plant to t = 0 under a running PX4 would stall
-it; a plant reset therefore means restarting the flight stack.
-
-Cost: at 40x real time a tick has ~100 us of wall time, four mj_steps included. The per-tick frames
-(HIL_SENSOR, HIL_STATE_QUATERNION out, HIL_ACTUATOR_CONTROLS in) are therefore hand-packed by the
-codec (same bytes as pymavlink); everything else goes through pymavlink. The tick's physics steps
-leave MuJoCo's sensor stage to the readout that starts the next tick (``Plant.step(n,
-sensordata=False)``), and the plant skips collision detection while no contact is possible
-(:func:`atdm_sitl.plant.plant.contact_reach_m`). The hand-off itself is
-cheapest with the two ends on their own cores, each polling for the other (the server's busy wait,
-:mod:`atdm_sitl.mavlink.stream_io`), or else on one core (:mod:`atdm_sitl.sim.affinity`; the runner's
-``on_connect`` hook pins the flight stack's HIL thread when it connects).
+Phases of a connection: **free-run** from connect until the first HIL_ACTUATOR_CONTROLS (sensors go
+out paced at real time x ``--speed``, unanswered); **lockstep** once controls arrive with the
+lockstep flag (the plant advances only after the reply for the current time, each wait with a
+deadline); **disconnected** (rotors off, plant paused, listening again). The sim clock continues
+across reconnects. Why each rule (ground truth one tick late, the clock, the deadlines): the
+protocol in docs/hil-protocol.md and :class:`LockstepLoop`.
 """
 
 from __future__ import annotations
@@ -59,22 +29,34 @@ from typing import Protocol
 import numpy as np
 
 from atdm_sitl.errors import DeadlineError
-from atdm_sitl.mavlink import hil_messages as hm
-from atdm_sitl.mavlink.codec import CodecStats, MavCodec, mavlink
+from atdm_sitl.mavlink.codec import CodecStats, MavCodec
+from atdm_sitl.mavlink.hil_messages import (
+    ActuatorControls,
+    CommandLong,
+    Heartbeat,
+    HilStateQuaternion,
+    command_ack,
+    message_interval_request,
+)
+from atdm_sitl.mavlink.hil_protocol import CONTROL_CHANNELS
 from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.cadence import Cadence
 from atdm_sitl.sensors.suite import SensorFrame, SensorSuite
 from atdm_sitl.sim.arm_channels import GRIPPER_CHANNEL, JOINT_CHANNELS, ArmChannelMap
+from atdm_sitl.sim.hil_convert import hil_gps, hil_sensor, hil_state_quaternion
 from atdm_sitl.sim.pacing import Pacer
+
+#: What the simulator end receives: the flight stack's replies and its handshake. The ground truth it
+#: sends PX4 never comes back; anything else arrives as an OtherMessage and is ignored.
+_VOCABULARY = (ActuatorControls, Heartbeat, CommandLong)
 
 
 def encode_sensor_frames(codec: MavCodec, frame: SensorFrame) -> bytes:
-    """One tick's sensor messages: HIL_SENSOR, then HIL_GPS when the receiver reported. Hand-packed
-    (same bytes as pymavlink, tests/test_hil_fastpath.py)."""
-    out = codec.encode_values(hm.HIL_SENSOR, hm.hil_sensor_values(frame))
+    """One tick's sensor messages: HIL_SENSOR, then HIL_GPS when the receiver reported."""
+    out = codec.encode_value(hil_sensor(frame))
     if frame.gps is not None:
-        out += codec.encode_values(hm.HIL_GPS, hm.hil_gps_values(frame.gps))
+        out += codec.encode_value(hil_gps(frame.gps))
     return out
 
 
@@ -144,7 +126,35 @@ class LinkCounters:
 
 
 class LockstepLoop:
-    """Runs the plant against one flight stack at a time over a :class:`HilServer`."""
+    """Runs the plant against one flight stack at a time over a :class:`HilServer`.
+
+    The ground truth of tick t travels in front of the next tick's HIL_SENSOR. PX4 reads it for its
+    ``*_groundtruth`` topics (logging) and stamps it with its own clock, which is still t then
+    (``SimulatorMavlink::handle_message_hil_state_quaternion``; the clock only moves with the next
+    HIL_SENSOR): the same stamps as if it had come right after HIL_SENSOR(t), one socket write less
+    per tick, and the frame is built in the time the loop would otherwise spend waiting.
+
+    Free-run: PX4's startup script blocks until the first HIL_SENSOR, so sensors go out without
+    waiting, paced at real time (x ``speed``; 1x when unpaced: PX4 boots in wall time and its
+    boot-time timeouts are in sim time); silence is normal. Lockstep starts with the first
+    HIL_ACTUATOR_CONTROLS that has the lockstep flag; a flight stack built without it stays paced.
+    A missed reply deadline is counted (``lockstep_timeouts``) and the plant advances with the last
+    controls, so a stalled peer never deadlocks the simulation; after ``peer_lost_after_s`` without a
+    byte the peer is dropped. Disconnected: rotor commands go to zero (ESCs lose their signal) and
+    the plant pauses.
+
+    PX4's clock is ``HIL_SENSOR.time_usec``, non-zero and strictly increasing: the plant starts at
+    t = 0, so a session first advances one tick. A restarted PX4 sets its clock from the first
+    HIL_SENSOR it receives (``px4_clock_settime`` in ``SimulatorMavlink::handle_message_hil_sensor``),
+    so the sim clock continues across reconnects; resetting the plant under a running PX4 would stall
+    it, so a plant reset means restarting the flight stack.
+
+    The per-tick messages are hand-packed value classes (:mod:`atdm_sitl.mavlink.hil_messages`).
+    The tick's physics steps leave MuJoCo's sensor stage to the readout that starts the next tick
+    (``Plant.step(n, sensordata=False)``). The hand-off is cheapest with the two ends on their own
+    cores, each polling for the other (:mod:`atdm_sitl.mavlink.stream_io`), or else on one core
+    (:mod:`atdm_sitl.sim.affinity`; ``on_connect`` pins the flight stack's HIL thread).
+    """
 
     def __init__(
         self,
@@ -178,7 +188,7 @@ class LockstepLoop:
         self._free_run_pacer = Pacer(speed if speed is not None else 1.0)
         self._codec: MavCodec | None = None
         self._lockstep = False
-        self._controls: hm.ActuatorControls | None = None
+        self._controls: ActuatorControls | None = None
         self._gt_cadence: Cadence | None = None
         self._ground_truth = b""  # the last tick's HIL_STATE_QUATERNION frame, sent with the next HIL_SENSOR
         self._last_rx_wall = 0.0
@@ -193,7 +203,7 @@ class LockstepLoop:
         return self._lockstep
 
     @property
-    def latest_controls(self) -> hm.ActuatorControls | None:
+    def latest_controls(self) -> ActuatorControls | None:
         return self._controls
 
     def run(
@@ -236,9 +246,8 @@ class LockstepLoop:
         self._ground_truth = b""
         if self._gt_cadence is not None and self._gt_cadence.due(truth.time_us):
             # For the flight stack's log, not for its reply: goes out with the next tick (module docstring).
-            self._ground_truth = codec.encode_values(
-                hm.HIL_STATE_QUATERNION,
-                hm.hil_state_quaternion_values(truth, self.sensors.geodetic.linear(truth.position_ned_m)),
+            self._ground_truth = codec.encode_value(
+                hil_state_quaternion(truth, self.sensors.geodetic.linear(truth.position_ned_m))
             )
         if self._lockstep:
             self._await_reply(truth.time_us)
@@ -289,7 +298,7 @@ class LockstepLoop:
         if self._ever_connected:
             self.counters.reconnects += 1
         self._ever_connected = True
-        self._codec = MavCodec(self.config.system_id, self.config.component_id, fast=(hm.ACTUATOR_CONTROLS_DECODER,))
+        self._codec = MavCodec(self.config.system_id, self.config.component_id, vocabulary=_VOCABULARY)
         self._lockstep = False
         self._controls = None
         self._gt_cadence = None
@@ -353,18 +362,15 @@ class LockstepLoop:
             return
         self._last_rx_wall = self._clock()
         for msg in self._codec.decode(data):
-            if isinstance(msg, hm.ActuatorControls):  # the codec's fast decoder (the per-tick reply)
-                self._on_controls(msg)
-                continue
-            kind = msg.get_type()
-            if kind == "HIL_ACTUATOR_CONTROLS":  # one the fast decoder left to pymavlink
-                self._on_controls(hm.actuator_controls(msg))
-            elif kind == "HEARTBEAT":
-                self.counters.heartbeats += 1
-            elif kind == "COMMAND_LONG":
-                self._on_command(msg)
+            match msg:
+                case ActuatorControls():
+                    self._on_controls(msg)
+                case Heartbeat():
+                    self.counters.heartbeats += 1
+                case CommandLong():
+                    self._on_command(msg)
 
-    def _on_controls(self, controls: hm.ActuatorControls) -> None:
+    def _on_controls(self, controls: ActuatorControls) -> None:
         self.counters.actuator_controls += 1
         # A reply from the future (time_usec beyond the plant's clock: no honest peer sends one) would
         # satisfy every later lockstep wait at once, so the loop would stop reading the peer: refused.
@@ -386,10 +392,10 @@ class LockstepLoop:
             else:
                 self.log.info("first HIL_ACTUATOR_CONTROLS without the lockstep flag: staying paced")
 
-    def _on_command(self, msg: mavlink.MAVLink_command_long_message) -> None:
-        request = hm.message_interval_request(msg)
+    def _on_command(self, cmd: CommandLong) -> None:
+        request = message_interval_request(cmd)
         accepted = False
-        if request is not None and request.message_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+        if request is not None and request.message_id == HilStateQuaternion.SPEC.msg_id:
             accepted = True
             if request.interval_us > 0:
                 self._gt_cadence = Cadence(request.interval_us, self.plant.time_us)
@@ -402,8 +408,7 @@ class LockstepLoop:
                 self.counters.ground_truth_interval_us = self.tick_us
             self.log.info("HIL_STATE_QUATERNION interval set to %d us", request.interval_us)
         assert self._codec is not None
-        ack = hm.command_ack(msg.command, accepted, msg.get_srcSystem(), msg.get_srcComponent())
-        self.server.send(self._codec.encode(ack), self.config.send_timeout_s)
+        self.server.send(self._codec.encode_value(command_ack(cmd, accepted)), self.config.send_timeout_s)
 
     # -- actuation --------------------------------------------------------------------------------
 
@@ -414,12 +419,12 @@ class LockstepLoop:
         self._actuate(self._controls.controls, self._controls.armed)
 
     def _apply_idle(self) -> None:
-        self._actuate(np.zeros(16), armed=False)
+        self._actuate(np.zeros(CONTROL_CHANNELS), armed=False)
 
     def _actuate(self, controls: np.ndarray, armed: bool) -> None:
         self.plant.set_rotor_commands(self.channels.rotor_commands(controls, armed))
         # The arm channels change rarely (a script's set_actuator), the motors every tick: map them
-        # and update the plant's targets only when they changed (~20 us a tick).
+        # and update the plant's targets only when they changed.
         key = controls[JOINT_CHANNELS.start : GRIPPER_CHANNEL + 1].tobytes()
         if key != self._arm_key:
             self._arm_key = key

@@ -28,7 +28,8 @@ from typing import Protocol
 import numpy as np
 
 from atdm_sitl.errors import DeadlineError, UsageError
-from atdm_sitl.mavlink.hil_server import HilServer, port_for_instance
+from atdm_sitl.mavlink.hil_protocol import port_for_instance
+from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.recording.recorder import RecordTarget
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.sim import affinity

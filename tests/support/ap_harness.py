@@ -25,44 +25,21 @@ from atdm_sitl.autopilot import control, estimation
 from atdm_sitl.autopilot.geo import geo_to_ned
 from atdm_sitl.autopilot.interfaces import EstimatorOutput, GpsSample, SensorFrame, Setpoint
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
-from atdm_sitl.mavlink import hil_messages as hm
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.suite import SensorFrame as PlantSensorFrame
 from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
+from atdm_sitl.sim.hil_convert import hil_gps, hil_sensor
 from atdm_sitl.vehicle.config import VehicleConfig
 
 
 def decode_frame(frame: PlantSensorFrame) -> SensorFrame:
-    """A SensorFrame as a HIL client decodes it from HIL_SENSOR (+ HIL_GPS)."""
-    s = hm.hil_sensor(frame)
-    f = s.fields_updated
-    mag = np.array([s.xmag, s.ymag, s.zmag]) if (f & hm.FIELDS_MAG) == hm.FIELDS_MAG else None
-    baro = (f & hm.FIELDS_BARO) == hm.FIELDS_BARO
-    gps = None
+    """A SensorFrame as a HIL client decodes it from HIL_SENSOR (+ HIL_GPS): the values through the
+    messages' encoders and decoders, without the float32 rounding of the wire."""
+    s = SensorFrame.from_payload(hil_sensor(frame).to_payload())
     if frame.gps is not None:
-        g = hm.hil_gps(frame.gps)
-        gps = GpsSample(
-            g.time_usec,
-            g.lat * 1e-7,
-            g.lon * 1e-7,
-            g.alt * 1e-3,
-            np.array([g.vn, g.ve, g.vd]) * 1e-2,
-            g.eph * 1e-2,
-            g.epv * 1e-2,
-            g.fix_type,
-            g.satellites_visible,
-        )
-    return SensorFrame(
-        s.time_usec,
-        np.array([s.xacc, s.yacc, s.zacc]),
-        np.array([s.xgyro, s.ygyro, s.zgyro]),
-        mag,
-        s.abs_pressure if baro else None,
-        s.temperature if baro else None,
-        s.pressure_alt if baro else None,
-        gps,
-    )
+        s.gps = GpsSample.from_payload(hil_gps(frame.gps).to_payload())
+    return s
 
 
 @dataclass

@@ -18,6 +18,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
+from atdm_sitl.mavlink.hil_protocol import (
+    CONTROL_CHANNELS,
+    FLAG_LOCKSTEP,
+    MODE_FLAG_ARMED,
+    MODE_FLAG_CUSTOM,
+    STATE_QUATERNION_INTERVAL_US,
+)
 
 REPLY, SILENT, HANG_UP = "reply", "silent", "hang_up"
 
@@ -34,7 +41,7 @@ class PeerLog:
 
 
 def hover_controls(hover: float = 0.666, arm_channels: np.ndarray | None = None) -> np.ndarray:
-    c = np.zeros(16)
+    c = np.zeros(CONTROL_CHANNELS)
     c[:6] = hover
     if arm_channels is not None:
         c[6 : 6 + len(arm_channels)] = arm_channels
@@ -120,7 +127,7 @@ class ScriptedPeer(threading.Thread):
                 command=mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                 confirmation=0,
                 param1=float(mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION),
-                param2=5000.0,
+                param2=float(STATE_QUATERNION_INTERVAL_US),
                 param3=0,
                 param4=0,
                 param5=0,
@@ -161,14 +168,14 @@ class ScriptedPeer(threading.Thread):
             sock.close()
 
     def _reply(self, sock: socket.socket, index: int, msg) -> None:
-        mode = 1 | (128 if self.armed else 0)
-        controls = self.controls(index, msg) if self.armed else np.zeros(16)
+        mode = MODE_FLAG_CUSTOM | (MODE_FLAG_ARMED if self.armed else 0)
+        controls = self.controls(index, msg) if self.armed else np.zeros(CONTROL_CHANNELS)
         out = self.codec.encode(
             mavlink.MAVLink_hil_actuator_controls_message(
                 time_usec=msg.time_usec,
                 controls=[float(c) for c in controls],
                 mode=mode,
-                flags=1 if self.lockstep_flag else 0,
+                flags=FLAG_LOCKSTEP if self.lockstep_flag else 0,
             )
         )
         if self.garbage_every and index % self.garbage_every == 0:
