@@ -255,7 +255,7 @@ LAYERS = {
             ("sim/hil_convert.py", "hil_sensor", 0),
             ("sim/hil_convert.py", "hil_gps", 0),
             ("sim/hil_convert.py", "hil_state_quaternion", 0),
-            ("mavlink/hil_messages.py", "to_payload", 0),
+            ("mavlink/hil_messages.py", "pack_payload", 0),
         ],
         "HIL frames: pack + parse (codec)": [
             ("mavlink/codec.py", "encode", 0),

@@ -224,14 +224,17 @@ def test_block_noise_is_the_gauss_markov_recursion(tau):
 def test_no_sensor_channel_repeats_a_value_px4_would_call_stale(vehicle):
     """PX4 flags a sensor stale when it repeats a bit-identical value (as sent: float32) for 100
     samples; at constant truth every channel must keep changing."""
+    from atdm_sitl.mavlink.hil_messages import HilSensor
     from atdm_sitl.sim.hil_convert import hil_sensor
+
+    wire = lambda f: HilSensor.SPEC.payload.unpack(hil_sensor(f).pack_payload())  # as sent: float32
 
     s = SensorSuite(SensorsConfig(), vehicle.environment, np.random.default_rng(12))
     frames = run(s, 4.0)
     channels = {
-        "imu": [hil_sensor(f).to_payload()[1:7] for f in frames],
-        "mag": [hil_sensor(f).to_payload()[7:10] for f in frames if f.mag is not None],
-        "baro": [hil_sensor(f).to_payload()[10:14:2] for f in frames if f.baro is not None],
+        "imu": [wire(f)[1:7] for f in frames],
+        "mag": [wire(f)[7:10] for f in frames if f.mag is not None],
+        "baro": [wire(f)[10:14:2] for f in frames if f.baro is not None],
         "gps": [(f.gps.lat_deg, f.gps.lon_deg, f.gps.alt_m, f.gps.eph_m) for f in frames if f.gps is not None],
     }
     for name, rows in channels.items():

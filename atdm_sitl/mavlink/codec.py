@@ -38,7 +38,10 @@ __all__ = [
 MAGIC_V2 = 0xFD
 HEADER_LEN_V2 = 10
 HEADER_LEN_V1 = 6
-_HEADER_V2 = struct.Struct("<BBBBBBBHB")
+_MAGIC_V2_BYTE = bytes((MAGIC_V2,))
+#: The MAVLink 2 header after the magic (what the CRC covers): len, incompat, compat, seq, sysid,
+#: compid, message id as its low 16 and high 8 bits.
+_HEADER_V2_AFTER_MAGIC = struct.Struct("<BBBBBBHB")
 _CRC = struct.Struct("<H")
 
 
@@ -53,11 +56,16 @@ class FrameSpec:
     name: str
     crc_extra: int
     payload: struct.Struct
-    #: ``crc_extra`` as the one byte the CRC runs over last (built once, not per frame).
+    #: ``crc_extra`` as the one byte the CRC runs over last, and the id's low 16 / high 8 bits as the
+    #: header has them (built once, not per frame).
     crc_extra_byte: bytes = field(init=False)
+    msg_id_low: int = field(init=False)
+    msg_id_high: int = field(init=False)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "crc_extra_byte", self.crc_extra.to_bytes(1, "little"))
+        object.__setattr__(self, "msg_id_low", self.msg_id & 0xFFFF)
+        object.__setattr__(self, "msg_id_high", self.msg_id >> 16)
 
 
 def frame_spec(cls: type) -> FrameSpec:
@@ -77,26 +85,24 @@ def frame_of_payload(spec: FrameSpec, seq: int, system_id: int, component_id: in
     """
     payload = payload.rstrip(b"\0") or b"\0"
     body = (
-        _HEADER_V2.pack(
-            MAGIC_V2, len(payload), 0, 0, seq, system_id, component_id, spec.msg_id & 0xFFFF, spec.msg_id >> 16
-        )
+        _HEADER_V2_AFTER_MAGIC.pack(len(payload), 0, 0, seq, system_id, component_id, spec.msg_id_low, spec.msg_id_high)
         + payload
     )
-    crc = mcrf4xx(spec.crc_extra_byte, mcrf4xx(memoryview(body)[1:]))
-    return body + _CRC.pack(crc)
+    return _MAGIC_V2_BYTE + body + _CRC.pack(mcrf4xx(spec.crc_extra_byte, mcrf4xx(body)))
 
 
 class MessageValue(Protocol):
     """A value class of a vocabulary: its message's layout, its one encoder and its one decoder.
 
-    ``to_payload()`` gives the payload in wire order (units converted, values clipped as the message
-    defines them); ``from_payload(values, system_id, component_id)`` builds the value from the
-    unpacked payload and the sender's ids from the frame header.
+    ``pack_payload()`` gives the full-length payload, packed with ``SPEC.payload`` in wire order
+    (units converted, values clipped as the message defines them); ``from_payload(values, system_id,
+    component_id)`` builds the value from the unpacked payload and the sender's ids from the frame
+    header.
     """
 
     SPEC: ClassVar[FrameSpec]
 
-    def to_payload(self) -> tuple: ...
+    def pack_payload(self) -> bytes: ...
 
     @staticmethod
     def from_payload(values: tuple, system_id: int, component_id: int) -> MessageValue: ...
@@ -178,7 +184,7 @@ class MavCodec:
         with this codec's sequence numbers and counts."""
         mav = self._mav
         spec = value.SPEC
-        data = frame_of_payload(spec, mav.seq, mav.srcSystem, mav.srcComponent, spec.payload.pack(*value.to_payload()))
+        data = frame_of_payload(spec, mav.seq, mav.srcSystem, mav.srcComponent, value.pack_payload())
         mav.seq = (mav.seq + 1) % 256
         stats = self.stats
         stats.messages_out += 1

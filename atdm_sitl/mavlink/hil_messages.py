@@ -1,6 +1,7 @@
 """The HIL vocabulary: one value class per message PX4's simulator link carries, each with its one
-encoder (``to_payload``: wire order, PX4's units) and its one decoder (``from_payload``), both by
-hand with the message's struct (same bytes as pymavlink, tests/test_hil_fastpath.py).
+encoder (``pack_payload``: the payload in wire order, PX4's units) and its one decoder
+(``from_payload``: the unpacked payload tuple), both by hand with the message's struct (same bytes
+as pymavlink, tests/test_hil_fastpath.py).
 
 Units on the wire (docs/hil-protocol.md; PX4 ``SimulatorMavlink.cpp``): HIL_SENSOR SI and FRD
 (m/s^2, rad/s, gauss), ``abs_pressure`` hPa, ``temperature`` degC; HIL_GPS lat/lon degE7, alt mm
@@ -18,7 +19,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
@@ -85,7 +86,7 @@ class HilSensor:
     gps: HilGps | None = None
     sensor_id: int = 0
 
-    def to_payload(self) -> tuple:
+    def pack_payload(self) -> bytes:
         """Wire order: time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag,
         abs_pressure, diff_pressure, pressure_alt, temperature, fields_updated, id."""
         if self.time_us <= 0:
@@ -106,7 +107,7 @@ class HilSensor:
             abs_pressure = float(self.baro_pressure_hpa)
             pressure_alt = float(self.baro_pressure_alt_m)
             temperature = float(self.baro_temperature_c)
-        return (
+        return self.SPEC.payload.pack(
             int(self.time_us),
             xacc,
             yacc,
@@ -157,13 +158,13 @@ class HilGps:
     satellites_visible: int
     gps_id: int = 0
 
-    def to_payload(self) -> tuple:
+    def pack_payload(self) -> bytes:
         """Wire order: time_usec, lat, lon, alt, eph, epv, vel, vn, ve, vd, cog, fix_type,
         satellites_visible, id, yaw."""
         vn, ve, vd = self.velocity_ned_m_s.tolist()
         ground_speed = math.hypot(vn, ve)
         cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
-        return (
+        return self.SPEC.payload.pack(
             int(self.time_us),
             int(round(self.lat_deg * 1e7)),
             int(round(self.lon_deg * 1e7)),
@@ -217,14 +218,14 @@ class HilStateQuaternion:
     true_airspeed_m_s: float
     acceleration_ned_m_s2: Sequence[float]
 
-    def to_payload(self) -> tuple:
+    def pack_payload(self) -> bytes:
         """Wire order: time_usec, attitude (w, x, y, z), roll/pitch/yaw speed, lat, lon, alt, vx, vy,
         vz, ind_airspeed, true_airspeed, xacc, yacc, zacc."""
         qw, qx, qy, qz = self.quat_ned_frd
         p, q, r = self.angular_velocity_frd_rad_s
         vn, ve, vd = self.velocity_ned_m_s
         an, ae, ad = self.acceleration_ned_m_s2
-        return (
+        return self.SPEC.payload.pack(
             int(self.time_us),
             qw,
             qx,
@@ -263,7 +264,7 @@ class HilStateQuaternion:
         )
 
 
-@dataclass(slots=True, eq=False)
+@dataclass(slots=True, eq=False, init=False)
 class ActuatorControls:
     """HIL_ACTUATOR_CONTROLS (flight stack -> simulator): the reply to one HIL_SENSOR.
 
@@ -271,7 +272,8 @@ class ActuatorControls:
     [-1, 1], NaN possible for unassigned outputs; decoded as a float array (the simulator maps
     channels with numpy), sent from any sequence of 16 floats. ``time_us`` equals the HIL_SENSOR
     time the flight stack last consumed (its clock) when lockstep is on. ``armed`` and ``lockstep``
-    are ``mode``'s and ``flags``' bits, kept as fields for the per-tick reader.
+    are ``mode``'s and ``flags``' bits, set by the constructor and kept as fields for the per-tick
+    reader.
     """
 
     SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_hil_actuator_controls_message)
@@ -280,16 +282,17 @@ class ActuatorControls:
     controls: np.ndarray | Sequence[float]
     mode: int
     flags: int
-    armed: bool = field(init=False)
-    lockstep: bool = field(init=False)
+    armed: bool
+    lockstep: bool
 
-    def __post_init__(self) -> None:
-        self.armed = self.mode & MODE_FLAG_ARMED != 0
-        self.lockstep = self.flags & FLAG_LOCKSTEP != 0
+    def __init__(self, time_us: int, controls: np.ndarray | Sequence[float], mode: int, flags: int) -> None:
+        self.time_us, self.controls, self.mode, self.flags = time_us, controls, mode, flags
+        self.armed = mode & MODE_FLAG_ARMED != 0
+        self.lockstep = flags & FLAG_LOCKSTEP != 0
 
-    def to_payload(self) -> tuple:
+    def pack_payload(self) -> bytes:
         """Wire order: time_usec, flags, controls[16], mode."""
-        return (self.time_us, self.flags, *self.controls, self.mode)
+        return self.SPEC.payload.pack(self.time_us, self.flags, *self.controls, self.mode)
 
     @staticmethod
     def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> ActuatorControls:
@@ -310,9 +313,11 @@ class Heartbeat:
     system_status: int
     mavlink_version: int = 3
 
-    def to_payload(self) -> tuple:
+    def pack_payload(self) -> bytes:
         """Wire order: custom_mode, type, autopilot, base_mode, system_status, mavlink_version."""
-        return (self.custom_mode, self.type, self.autopilot, self.base_mode, self.system_status, self.mavlink_version)
+        return self.SPEC.payload.pack(
+            self.custom_mode, self.type, self.autopilot, self.base_mode, self.system_status, self.mavlink_version
+        )
 
     @staticmethod
     def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> Heartbeat:
@@ -341,9 +346,9 @@ class CommandLong:
     source_system: int = 0
     source_component: int = 0
 
-    def to_payload(self) -> tuple:
+    def pack_payload(self) -> bytes:
         """Wire order: param1..param7, command, target_system, target_component, confirmation."""
-        return (
+        return self.SPEC.payload.pack(
             self.param1,
             self.param2,
             self.param3,
@@ -375,9 +380,11 @@ class CommandAck:
     target_system: int = 0
     target_component: int = 0
 
-    def to_payload(self) -> tuple:
+    def pack_payload(self) -> bytes:
         """Wire order: command, result, progress, result_param2, target_system, target_component."""
-        return (self.command, self.result, self.progress, self.result_param2, self.target_system, self.target_component)
+        return self.SPEC.payload.pack(
+            self.command, self.result, self.progress, self.result_param2, self.target_system, self.target_component
+        )
 
     @staticmethod
     def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> CommandAck:

@@ -34,11 +34,13 @@ from atdm_sitl.vehicle.config import VehicleConfig
 
 
 def decode_frame(frame: PlantSensorFrame) -> SensorFrame:
-    """A SensorFrame as a HIL client decodes it from HIL_SENSOR (+ HIL_GPS): the values through the
-    messages' encoders and decoders, without the float32 rounding of the wire."""
-    s = SensorFrame.from_payload(hil_sensor(frame).to_payload())
+    """A SensorFrame as a HIL client gets it from HIL_SENSOR (+ HIL_GPS): the message values, the
+    GPS through its encoder and decoder (its wire units: degE7, mm, cm), the IMU without the float32
+    rounding of the wire."""
+    s = hil_sensor(frame)
     if frame.gps is not None:
-        s.gps = GpsSample.from_payload(hil_gps(frame.gps).to_payload())
+        layout = GpsSample.SPEC.payload
+        s.gps = GpsSample.from_payload(layout.unpack(hil_gps(frame.gps).pack_payload()))
     return s
 
 
