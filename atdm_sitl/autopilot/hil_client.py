@@ -48,6 +48,8 @@ from atdm_sitl.mavlink.stream_io import BusyWait, send_all
 
 _ZERO_CONTROLS = (0.0,) * CONTROL_CHANNELS
 _AUX_SLOTS = CONTROL_CHANNELS - AUX_FIRST_CHANNEL
+#: Zero padding by length, for channels a ControlOutput leaves out (built once).
+_PADS = tuple((0.0,) * n for n in range(CONTROL_CHANNELS + 1))
 
 
 def actuator_controls(time_us: int, control: ControlOutput | None, armed: bool) -> ActuatorControls:
@@ -67,12 +69,7 @@ def actuator_controls(time_us: int, control: ControlOutput | None, armed: bool) 
     inf = math.inf
     motors = [v if 0.0 < v <= 1.0 else (1.0 if 1.0 < v < inf else 0.0) for v in motors]
     aux = [v if -1.0 <= v <= 1.0 else (1.0 if 1.0 < v < inf else (-1.0 if -inf < v < -1.0 else 0.0)) for v in aux]
-    controls = (
-        *motors,
-        *([0.0] * (AUX_FIRST_CHANNEL - len(motors))),
-        *aux,
-        *([0.0] * (_AUX_SLOTS - len(aux))),
-    )
+    controls = (*motors, *_PADS[AUX_FIRST_CHANNEL - len(motors)], *aux, *_PADS[_AUX_SLOTS - len(aux)])
     return ActuatorControls(int(time_us), controls, mode, FLAG_LOCKSTEP)
 
 

@@ -10,15 +10,17 @@ attitude (w, x, y, z) FRD->NED, lat/lon degE7, alt mm, velocity cm/s, accelerati
 hold SI units; the encoder converts (rounding, clipping to the field's range), the decoder scales
 back.
 
-Mutable slotted classes: one or more are built per tick on both ends, and the receiver of a
-HIL_SENSOR attaches the tick's HIL_GPS to it before handing it on; nobody changes one after that.
-``eq=False`` where a field is a numpy array (``==`` of arrays has no single truth value).
+Each class's ``SPEC`` is its message's layout (from pymavlink's class) and ``_pack`` that layout's
+``pack``, looked up once. Mutable slotted classes: one or more are built per tick on both ends, and
+the receiver of a HIL_SENSOR attaches the tick's HIL_GPS to it before handing it on; nobody changes
+one after that. ``eq=False`` where a field is a numpy array (``==`` of arrays has no single truth
+value).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -75,6 +77,7 @@ class HilSensor:
     """
 
     SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_hil_sensor_message)
+    _pack: ClassVar[Callable[..., bytes]] = SPEC.payload.pack
 
     time_us: int
     accel_frd_m_s2: np.ndarray
@@ -107,7 +110,7 @@ class HilSensor:
             abs_pressure = float(self.baro_pressure_hpa)
             pressure_alt = float(self.baro_pressure_alt_m)
             temperature = float(self.baro_temperature_c)
-        return self.SPEC.payload.pack(
+        return self._pack(
             int(self.time_us),
             xacc,
             yacc,
@@ -146,6 +149,7 @@ class HilGps:
     """
 
     SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_hil_gps_message)
+    _pack: ClassVar[Callable[..., bytes]] = SPEC.payload.pack
 
     time_us: int
     lat_deg: float
@@ -164,7 +168,7 @@ class HilGps:
         vn, ve, vd = self.velocity_ned_m_s.tolist()
         ground_speed = math.hypot(vn, ve)
         cog_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
-        return self.SPEC.payload.pack(
+        return self._pack(
             int(self.time_us),
             int(round(self.lat_deg * 1e7)),
             int(round(self.lon_deg * 1e7)),
@@ -206,6 +210,7 @@ class HilStateQuaternion:
     NED velocity and kinematic acceleration (mG on the wire), indicated and true airspeed."""
 
     SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_hil_state_quaternion_message)
+    _pack: ClassVar[Callable[..., bytes]] = SPEC.payload.pack
 
     time_us: int
     quat_ned_frd: Sequence[float]
@@ -225,7 +230,7 @@ class HilStateQuaternion:
         p, q, r = self.angular_velocity_frd_rad_s
         vn, ve, vd = self.velocity_ned_m_s
         an, ae, ad = self.acceleration_ned_m_s2
-        return self.SPEC.payload.pack(
+        return self._pack(
             int(self.time_us),
             qw,
             qx,
@@ -277,6 +282,7 @@ class ActuatorControls:
     """
 
     SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_hil_actuator_controls_message)
+    _pack: ClassVar[Callable[..., bytes]] = SPEC.payload.pack
 
     time_us: int
     controls: np.ndarray | Sequence[float]
@@ -292,7 +298,7 @@ class ActuatorControls:
 
     def pack_payload(self) -> bytes:
         """Wire order: time_usec, flags, controls[16], mode."""
-        return self.SPEC.payload.pack(self.time_us, self.flags, *self.controls, self.mode)
+        return self._pack(self.time_us, self.flags, *self.controls, self.mode)
 
     @staticmethod
     def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> ActuatorControls:
@@ -305,6 +311,7 @@ class Heartbeat:
     MAV_MODE_FLAG bits, custom mode, MAV_STATE, MAVLink version 3)."""
 
     SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_heartbeat_message)
+    _pack: ClassVar[Callable[..., bytes]] = SPEC.payload.pack
 
     type: int
     autopilot: int
@@ -315,7 +322,7 @@ class Heartbeat:
 
     def pack_payload(self) -> bytes:
         """Wire order: custom_mode, type, autopilot, base_mode, system_status, mavlink_version."""
-        return self.SPEC.payload.pack(
+        return self._pack(
             self.custom_mode, self.type, self.autopilot, self.base_mode, self.system_status, self.mavlink_version
         )
 
@@ -331,6 +338,7 @@ class CommandLong:
     from the frame header (decoded, for the acknowledgement; the encoder stamps its codec's own)."""
 
     SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_command_long_message)
+    _pack: ClassVar[Callable[..., bytes]] = SPEC.payload.pack
 
     target_system: int
     target_component: int
@@ -348,7 +356,7 @@ class CommandLong:
 
     def pack_payload(self) -> bytes:
         """Wire order: param1..param7, command, target_system, target_component, confirmation."""
-        return self.SPEC.payload.pack(
+        return self._pack(
             self.param1,
             self.param2,
             self.param3,
@@ -372,6 +380,7 @@ class CommandAck:
     """COMMAND_ACK: the simulator's answer to a COMMAND_LONG (MAV_RESULT)."""
 
     SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_command_ack_message)
+    _pack: ClassVar[Callable[..., bytes]] = SPEC.payload.pack
 
     command: int
     result: int
@@ -382,7 +391,7 @@ class CommandAck:
 
     def pack_payload(self) -> bytes:
         """Wire order: command, result, progress, result_param2, target_system, target_component."""
-        return self.SPEC.payload.pack(
+        return self._pack(
             self.command, self.result, self.progress, self.result_param2, self.target_system, self.target_component
         )
 
