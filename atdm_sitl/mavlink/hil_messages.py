@@ -226,19 +226,12 @@ class HilStateQuaternion:
     def pack_payload(self) -> bytes:
         """Wire order: time_usec, attitude (w, x, y, z), roll/pitch/yaw speed, lat, lon, alt, vx, vy,
         vz, ind_airspeed, true_airspeed, xacc, yacc, zacc."""
-        qw, qx, qy, qz = self.quat_ned_frd
-        p, q, r = self.angular_velocity_frd_rad_s
         vn, ve, vd = self.velocity_ned_m_s
         an, ae, ad = self.acceleration_ned_m_s2
         return self._pack(
             int(self.time_us),
-            qw,
-            qx,
-            qy,
-            qz,
-            p,
-            q,
-            r,
+            *self.quat_ned_frd,
+            *self.angular_velocity_frd_rad_s,
             round(self.lat_deg * 1e7),
             round(self.lon_deg * 1e7),
             round(self.alt_m * 1000.0),
