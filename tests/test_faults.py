@@ -37,7 +37,7 @@ from support.hil_peer import REPLY, SILENT, ScriptedPeer
 from support.observers import Hooks
 
 from atdm_sitl.cli import main
-from atdm_sitl.mavlink.hil_server import port_for_instance
+from atdm_sitl.mavlink.hil_protocol import port_for_instance
 from atdm_sitl.sim.lockstep import LockstepConfig
 from atdm_sitl.sim.options import RunOptions
 from atdm_sitl.sim.session import Session

@@ -36,7 +36,7 @@ from support.hil_peer import REPLY, ScriptedPeer
 from support.observers import Hooks
 
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
-from atdm_sitl.mavlink.hil_server import port_for_instance
+from atdm_sitl.mavlink.hil_protocol import port_for_instance
 from atdm_sitl.sim.lockstep import LockstepConfig
 from atdm_sitl.sim.options import RunOptions
 from atdm_sitl.sim.session import Session

@@ -128,7 +128,7 @@ def test_a_campaign_of_sessions_in_one_process_leaks_nothing(tmp_path, vehicle):
     no thread, open file descriptor, log handler or child process is left that was not there before."""
     from support.hil_peer import REPLY, ScriptedPeer
 
-    from atdm_sitl.mavlink.hil_server import port_for_instance
+    from atdm_sitl.mavlink.hil_protocol import port_for_instance
     from atdm_sitl.recording.recorder import RecordTarget
     from atdm_sitl.scenarios.scenario import load_scenario
     from atdm_sitl.sim.lockstep import LockstepConfig

@@ -40,7 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from atdm_sitl.errors import AtdmError, DeadlineError, UsageError
-from atdm_sitl.mavlink.hil_server import HilServer, port_for_instance
+from atdm_sitl.mavlink.hil_protocol import port_for_instance
+from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.sensors.suite import SensorSuite
 from atdm_sitl.sim import affinity
 from atdm_sitl.sim.arm_channels import ArmChannelMap
