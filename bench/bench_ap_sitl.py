@@ -379,6 +379,8 @@ def main() -> None:
         plant = start(
             [
                 "run",
+                "--speed",
+                "max",
                 "--autopilot",
                 "external",
                 "--instance",

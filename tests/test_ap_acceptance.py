@@ -184,6 +184,8 @@ def test_embedded_autopilot_flies_the_square_mission(tmp_path):
                     CLI
                     + [
                         "run",
+                        "--speed",
+                        "max",
                         "--autopilot",
                         "external",
                         "--instance",
@@ -213,6 +215,8 @@ def test_px4_flies_the_same_scenario(tmp_path):
         CLI
         + [
             "run",
+            "--speed",
+            "max",
             "--autopilot",
             "px4",
             "--px4-bin",

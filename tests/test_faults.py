@@ -417,7 +417,19 @@ def test_sigint_and_sigterm_at_random_moments_leave_verified_recordings(tmp_path
         sig = (signal.SIGINT, signal.SIGTERM)[k % 2]
         out, rrd = tmp_path / f"run{k}", tmp_path / f"run{k}.rrd"
         can_log = tmp_path / f"can{k}.blf" if k % 4 >= 2 else None
-        args = CLI + ["run", "--instance", str(85), "--duration", "600", "--out", str(out), "--record", str(rrd)]
+        args = CLI + [
+            "run",
+            "--speed",
+            "max",
+            "--instance",
+            str(85),
+            "--duration",
+            "600",
+            "--out",
+            str(out),
+            "--record",
+            str(rrd),
+        ]
         if can_log is not None:
             args += ["--can", "--can-log", str(can_log)]
         stderr_path = tmp_path / f"stderr{k}.txt"
@@ -494,7 +506,10 @@ def test_bad_vehicle_file_is_one_clear_line_and_exit_2(tmp_path, case):
 def test_bad_vehicle_file_through_the_real_process_has_no_traceback(tmp_path):
     path = tmp_path / "vehicle.toml"
     path.write_text(_bad_vehicles(_packaged_toml())["negative mass"], encoding="utf-8")
-    for args in (["run", "--duration", "1", "--out", str(tmp_path / "o")], ["autopilot", "--duration", "1"]):
+    for args in (
+        ["run", "--speed", "max", "--duration", "1", "--out", str(tmp_path / "o")],
+        ["autopilot", "--duration", "1"],
+    ):
         r = subprocess.run(CLI + ["--vehicle", str(path), *args], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, (args, r.stderr)
         assert "Traceback" not in r.stderr and "mass_kg" in r.stderr, (args, r.stderr)
@@ -603,6 +618,8 @@ def test_port_in_use_is_one_clear_line_and_exit_2(what, tmp_path):
         held = _occupy(port_for_instance(instance))
         args = [
             "run",
+            "--speed",
+            "max",
             "--autopilot",
             "external",
             "--instance",

@@ -47,7 +47,20 @@ def test_external_run_writes_summary_and_log(cli, tmp_path):
     peer.start()
     out = tmp_path / "run"
     result = cli.invoke(
-        main, ["run", "--autopilot", "external", "--instance", str(instance), "--duration", "2", "--out", str(out)]
+        main,
+        [
+            "run",
+            "--speed",
+            "max",
+            "--autopilot",
+            "external",
+            "--instance",
+            str(instance),
+            "--duration",
+            "2",
+            "--out",
+            str(out),
+        ],
     )
     peer.stop()
     peer.join(5.0)
@@ -75,6 +88,8 @@ def test_port_in_use_exits_2_with_a_clear_message(cli, tmp_path):
             main,
             [
                 "run",
+                "--speed",
+                "max",
                 "--autopilot",
                 "external",
                 "--instance",
@@ -96,6 +111,8 @@ def test_no_peer_is_reported(cli, tmp_path):
         main,
         [
             "run",
+            "--speed",
+            "max",
             "--autopilot",
             "external",
             "--instance",
@@ -117,14 +134,20 @@ def test_no_peer_is_reported(cli, tmp_path):
     "args, message",
     [
         (["--autopilot", "nope"], "is not one of"),
-        (["--autopilot", "px4"], "needs --px4-bin"),
-        (["--autopilot", "px4", "--px4-bin", "/nonexistent/px4"], "not an executable file"),
-        (["--autopilot", "external", "--speed", "0"], "--speed must be > 0"),
-        (["--autopilot", "external", "--duration", "-1"], "--duration must be > 0"),
+        (["--autopilot", "px4", "--instance", "9"], "needs --px4-bin"),
+        (["--autopilot", "px4", "--instance", "9", "--px4-bin", "/nonexistent/px4"], "not an executable file"),
+        (["--autopilot", "px4", "--instance", "10", "--px4-bin", "/bin/true"], "same MAVLink API port (14549)"),
+        (["--autopilot", "external", "--speed", "0"], "'--speed': 0.0 is not in the range x>0.0"),
+        (["--autopilot", "external", "--speed", "inf"], "'--speed': 'inf' is not a finite number"),
+        (["--autopilot", "external", "--duration", "-1"], "'--duration': -1.0 is not in the range x>0.0"),
+        (["--autopilot", "external", "--duration", "inf"], "'--duration': 'inf' is not a finite number"),
+        (["--autopilot", "external", "--peer-timeout", "-1"], "'--peer-timeout': -1.0 is not in the range x>0.0"),
+        (["--autopilot", "external", "--can-port", "29536"], "--can-port needs --can"),
     ],
 )
 def test_bad_input_exits_2(cli, tmp_path, args, message):
-    result = cli.invoke(main, ["run", *args, "--instance", str(free_instance()), "--out", str(tmp_path / "r")])
+    instance = [] if "--instance" in args else ["--instance", str(free_instance())]
+    result = cli.invoke(main, ["run", *args, *instance, "--out", str(tmp_path / "r")])
     assert result.exit_code == 2, result.output
     assert message in result.stderr
 

@@ -21,7 +21,7 @@ def test_default_run_flies_lockstep_with_the_embedded_autopilot_and_records(tmp_
     out = tmp_path / "run"
     rrd = tmp_path / "flight.rrd"
     proc = subprocess.run(
-        CLI + ["run", "--instance", "41", "--duration", "6", "--out", str(out), "--record", str(rrd)],
+        CLI + ["run", "--speed", "max", "--instance", "41", "--duration", "6", "--out", str(out), "--record", str(rrd)],
         capture_output=True,
         text=True,
         timeout=240,

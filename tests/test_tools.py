@@ -7,6 +7,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import signal
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -35,6 +36,8 @@ class Sitl:
                 "-c",
                 "from atdm_sitl.cli import main; main()",
                 "run",
+                "--speed",
+                "max",
                 "--autopilot",
                 "embedded",
                 "--instance",
@@ -103,3 +106,71 @@ def test_survey_script_flies_a_square_and_returns(sitl_factory):
     sitl.stop()
     assert result.waypoints == 4 and result.reached == 4
     assert result.landed_distance_from_home_m < 1.5  # return to launch, then land
+
+
+def _script(name: str, *args: str, timeout_s: float, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(ROOT / "tools" / f"{name}.py"), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout_s,
+        cwd=cwd,
+    )
+
+
+@pytest.mark.parametrize("name", ["takeoff_land", "survey_mission", "aerial_grasp"])
+def test_a_mission_script_without_an_autopilot_ends_with_one_line_and_exit_1(name):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:  # a port nobody serves: bound, then freed
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    r = _script(name, "--url", f"udpin://127.0.0.1:{port}", "--connect-timeout", "1", timeout_s=60)
+    assert r.returncode == 1, r.stderr
+    assert "Traceback" not in r.stderr and r.stdout == ""
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert lines[0] == f"{name}.py: mission failed: no autopilot on udpin://127.0.0.1:{port} within 1 s " + (
+        "(is `atdm-sitl run` running, with this instance?)"
+    )
+
+
+@pytest.mark.slow
+def test_the_readme_two_terminal_flow(tmp_path):
+    """README, "Connecting MAVSDK or QGroundControl": terminal 1 `atdm-sitl run --instance N` (real
+    time, no end), terminal 2 the mission script on udpin 14540+N; the run outlives the mission and
+    ends with Ctrl-C."""
+    instance = 47
+    atdm_sitl = Path(sys.executable).parent / "atdm-sitl"
+    run = subprocess.Popen(
+        [str(atdm_sitl), "run", "--instance", str(instance)],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        mission = _script(
+            "takeoff_land",
+            "--url",
+            f"udpin://127.0.0.1:{14540 + instance}",
+            "--altitude",
+            "2",
+            "--hover",
+            "1",
+            timeout_s=240,
+            cwd=tmp_path,
+        )
+        assert mission.returncode == 0, mission.stderr
+        assert mission.stdout.startswith("took off to "), mission.stdout
+        assert run.poll() is None, "the run ended before it was interrupted"
+        run.send_signal(signal.SIGINT)
+        out, _ = run.communicate(timeout=60)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait(timeout=10)
+    assert run.returncode == 0, out
+    summary = json.loads((tmp_path / "runs" / "latest" / "summary.json").read_text())
+    assert summary["ended_by"] == "interrupted"
+    assert summary["speed"] == 1.0 and summary["requested_duration_s"] is None
+    assert 0.5 < summary["real_time_factor"] < 1.2  # paced at real time
+    assert summary["flight_log"] == "flight.ulg" and (tmp_path / "runs" / "latest" / "flight.ulg").is_file()

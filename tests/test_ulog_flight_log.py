@@ -304,7 +304,7 @@ def test_a_session_writes_flight_ulg(tmp_path):
     timestamps that increase in every topic."""
     out = tmp_path / "run"
     proc = subprocess.run(
-        CLI + ["run", "--instance", "63", "--duration", "5", "--out", str(out)],
+        CLI + ["run", "--speed", "max", "--instance", "63", "--duration", "5", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=240,

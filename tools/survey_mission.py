@@ -4,6 +4,8 @@ launch — MAVSDK 4 (native API). Works unchanged against the embedded autopilot
 
     python tools/survey_mission.py --url udpin://127.0.0.1:14540 --square 20 --altitude 10
     python tools/survey_mission.py --waypoints my_survey.csv     # header: north_m,east_m,altitude_m
+
+Ends with one line: the result (exit 0), or why the mission failed (stderr, exit 1).
 """
 
 from __future__ import annotations
@@ -11,15 +13,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from atdm_sitl.missions.common import DEFAULT_URL
+from atdm_sitl.missions.common import CONNECT_TIMEOUT_S, DEFAULT_URL, script_main
 from atdm_sitl.missions.survey import SurveyResult, Waypoint, read_waypoints, square
 from atdm_sitl.missions.survey import run as _run
 
 
 def run(
-    url: str = DEFAULT_URL, waypoints: list[Waypoint] | None = None, speed_m_s: float = 5.0, timeout_s: float = 600.0
+    url: str = DEFAULT_URL,
+    waypoints: list[Waypoint] | None = None,
+    speed_m_s: float = 5.0,
+    timeout_s: float = 600.0,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
 ) -> SurveyResult:
-    return _run(url, waypoints, speed_m_s=speed_m_s, timeout_s=timeout_s)
+    return _run(url, waypoints, speed_m_s=speed_m_s, timeout_s=timeout_s, connect_timeout_s=connect_timeout_s)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -31,13 +37,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--altitude", type=float, default=10.0, help="altitude of the square in m (default %(default)s)")
     ap.add_argument("--speed", type=float, default=5.0, help="cruise speed in m/s (default %(default)s)")
     ap.add_argument("--timeout", type=float, default=600.0, help="deadline of the mission in s (default %(default)s)")
-    args = ap.parse_args(argv)
-    waypoints = read_waypoints(args.waypoints) if args.waypoints else square(args.square, args.altitude)
-    result = run(args.url, waypoints, args.speed, args.timeout)
-    print(
-        f"flew {result.reached}/{result.waypoints} waypoints, landed {result.landed_distance_from_home_m:.2f} m from home"
+    ap.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=CONNECT_TIMEOUT_S,
+        help="how long to wait for an autopilot on --url, in s (default %(default)s)",
     )
-    return 0
+    args = ap.parse_args(argv)
+
+    def fly() -> str:
+        waypoints = read_waypoints(args.waypoints) if args.waypoints else square(args.square, args.altitude)
+        result = run(args.url, waypoints, args.speed, args.timeout, args.connect_timeout)
+        return (
+            f"flew {result.reached}/{result.waypoints} waypoints, "
+            f"landed {result.landed_distance_from_home_m:.2f} m from home"
+        )
+
+    return script_main(ap.prog, fly)
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ class EmbeddedAutopilotProcess:
         self.instance = instance
         self.busy_wait_s = busy_wait_s
         self.console_log = Path(console_log)
+        self.ulog_path = self.console_log.parent / "flight.ulg"
         self.vehicle_path = vehicle_path
         self._process = SupervisedProcess("the embedded autopilot")
 
@@ -35,7 +36,7 @@ class EmbeddedAutopilotProcess:
         if self.vehicle_path is not None:
             cmd += ["--vehicle", str(self.vehicle_path)]
         cmd += ["autopilot", "--instance", str(self.instance), "--verbose"]
-        cmd += ["--ulog", str(self.console_log.parent / "flight.ulg")]  # the session's flight log
+        cmd += ["--ulog", str(self.ulog_path)]  # the session's flight log
         if self.busy_wait_s > 0:
             cmd += ["--busy-wait-us", str(round(self.busy_wait_s * 1e6))]
         return cmd
@@ -49,6 +50,10 @@ class EmbeddedAutopilotProcess:
     def pid(self) -> int | None:
         """The child's pid (its main thread runs the HIL loop), or None before start."""
         return self._process.pid
+
+    def flight_log(self) -> Path | None:
+        """The ULog it wrote (``--ulog``), once it exists."""
+        return self.ulog_path if self.ulog_path.is_file() else None
 
     def poll(self) -> int | None:
         return self._process.poll()

@@ -3,8 +3,13 @@
 It builds the :class:`~atdm_sitl.can.rig.ActuatorRig` of the vehicle file, attaches a
 :class:`~atdm_sitl.can.plant_drive.CanArmDrive` to the plant (so the device models' torques turn
 the capstans), serves the CAN buses over socketcand on ``host:port`` and each TTL bus on a pty,
-writes ``out_dir/buses.json`` (see :func:`atdm_sitl.can.serve.bus_endpoints`), and logs every CAN
-frame with python-can's writer for ``can_log``'s suffix (.blf, .asc, .log) when one is given.
+writes ``out_dir/buses.json`` (see :func:`atdm_sitl.can.serve.bus_endpoints`; at once, or with
+``publish=False`` when :meth:`CanSession.publish` is called), and logs every CAN frame with
+python-can's writer for ``can_log``'s suffix (.blf, .asc, .log) when one is given.
+
+The devices run on simulation time: they answer only while something steps the plant. A HIL session
+(:class:`atdm_sitl.sim.session.Session`) therefore publishes ``buses.json`` when the flight stack
+engages lockstep, so a client that finds the file is answered.
 
 It is driven entirely through the plant's physics step: each ``plant.step()`` calls the drive,
 which pumps the transports (socketcand, ptys), advances the buses to the step's end and steps the
@@ -53,6 +58,7 @@ class CanSession:
         port: int = 0,
         *,
         seed: int = 0,
+        publish: bool = True,
     ) -> None:
         self.plant = plant
         self._previous_drive = plant.drive
@@ -78,11 +84,18 @@ class CanSession:
             out_dir = Path(out_dir)
             out_dir.mkdir(parents=True, exist_ok=True)
             self.buses_json = out_dir / BUSES_JSON
-            self.buses_json.write_text(json.dumps(self.endpoints(), indent=2) + "\n", encoding="utf-8")
+            self.published = False
+            if publish:
+                self.publish()
         except BaseException:
             self.close()
             raise
         self._closed = False
+
+    def publish(self) -> None:
+        """Write ``buses.json``: from now on clients that read it are answered."""
+        self.buses_json.write_text(json.dumps(self.endpoints(), indent=2) + "\n", encoding="utf-8")
+        self.published = True
 
     def endpoints(self) -> dict:
         """The content of ``buses.json``."""

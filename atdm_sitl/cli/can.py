@@ -1,8 +1,10 @@
 """``atdm-sitl can``: watch and poke the arm's CAN buses, and the bus-load report.
 
 ``monitor`` and ``send`` talk to a running simulator's socketcand port (``atdm-sitl can serve``, or
-``atdm-sitl run`` once the plant glue lands; host/port/channel from the options or ATDM_CAN_HOST /
-ATDM_CAN_PORT / ATDM_CAN_CHANNEL). ``bus-load`` needs no simulator.
+``atdm-sitl run --can``): ``--port`` (or ATDM_CAN_PORT) names it, or else the simulator's
+``buses.json`` does (``--buses``; by default ``./buses.json``, which ``can serve`` writes, then
+``runs/latest/buses.json``, which ``run --can`` writes once its flight stack engages lockstep).
+``bus-load`` needs no simulator.
 """
 
 from __future__ import annotations
@@ -16,6 +18,9 @@ import click
 from atdm_sitl.cli.types import OUTPUT_FILE, FiniteFloat
 from atdm_sitl.errors import UsageError
 
+#: Where ``--buses`` looks when not given: ``can serve``'s default, then ``run``'s default ``--out``.
+DEFAULT_BUSES = (Path("buses.json"), Path("runs/latest/buses.json"))
+
 _host = click.option(
     "--host",
     default="127.0.0.1",
@@ -26,12 +31,20 @@ _host = click.option(
 )
 _port = click.option(
     "--port",
-    default=29536,
-    type=int,
+    default=None,
+    type=click.IntRange(1, 65535),
     envvar="ATDM_CAN_PORT",
-    show_default=True,
     metavar="PORT",
-    help="socketcand port. Env: ATDM_CAN_PORT.",
+    help="socketcand port. Default: the one in --buses. Env: ATDM_CAN_PORT.",
+)
+_buses = click.option(
+    "--buses",
+    "buses_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    metavar="FILE",
+    help="buses.json of the running simulator, read when --port is not given. "
+    "Default: ./buses.json, else runs/latest/buses.json.",
 )
 _channel = click.option(
     "--channel",
@@ -48,18 +61,44 @@ def can() -> None:
     """The arm's CAN buses: monitor, send, bus-load, serve."""
 
 
-def _connect(host: str, port: int, channel: str):
+def _port_from_buses(buses_path: Path | None) -> tuple[int, str]:
+    """socketcand's port from a buses.json, and where it came from (for the messages)."""
+    candidates = (buses_path,) if buses_path is not None else DEFAULT_BUSES
+    path = next((p for p in candidates if p.is_file()), None)
+    if path is None:
+        tried = (
+            f"{candidates[0]} does not exist"
+            if len(candidates) == 1
+            else ("neither " + " nor ".join(str(p) for p in candidates) + " exists")
+        )
+        raise UsageError(
+            f"no --port given and no buses.json found ({tried}): start `atdm-sitl run --can` "
+            "(it writes DIR/buses.json once its flight stack engages lockstep) or `atdm-sitl can serve`, "
+            "then pass --buses DIR/buses.json or --port PORT"
+        )
+    try:
+        port = int(json.loads(path.read_text(encoding="utf-8"))["socketcand"]["port"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise UsageError(f"{path}: not a buses.json of atdm-sitl run --can / can serve ({exc})") from exc
+    return port, f" (from {path})"
+
+
+def _connect(host: str, port: int | None, channel: str, buses_path: Path | None):
     import can as pycan
 
+    source = ""
+    if port is None:
+        port, source = _port_from_buses(buses_path)
     try:
         return pycan.Bus(interface="socketcand", host=host, port=port, channel=channel)
     except (OSError, TimeoutError, pycan.CanError) as exc:
-        raise UsageError(f"cannot reach socketcand at {host}:{port} channel {channel}: {exc}") from exc
+        raise UsageError(f"cannot reach socketcand at {host}:{port}{source} channel {channel}: {exc}") from exc
 
 
 @can.command()
 @_host
 @_port
+@_buses
 @_channel
 @click.option("--count", type=int, default=0, metavar="N", help="Stop after N frames (0: until --duration or Ctrl-C).")
 @click.option(
@@ -69,12 +108,12 @@ def _connect(host: str, port: int, channel: str):
     metavar="S",
     help="Stop after S seconds of wall time (0: no limit).",
 )
-def monitor(host: str, port: int, channel: str, count: int, duration: float) -> None:
+def monitor(host: str, port: int | None, buses_path: Path | None, channel: str, count: int, duration: float) -> None:
     """Print every frame on CHANNEL, decoded as INNFOS where it can be."""
     from atdm_sitl.can import innfos_codec as ic
     from atdm_sitl.can.innfos_commands import COMMANDS
 
-    bus = _connect(host, port, channel)
+    bus = _connect(host, port, channel, buses_path)
     n, t_end = 0, (time.monotonic() + duration) if duration > 0 else None
     try:
         while (count == 0 or n < count) and (t_end is None or time.monotonic() < t_end):
@@ -99,9 +138,10 @@ def monitor(host: str, port: int, channel: str, count: int, duration: float) -> 
 @can.command()
 @_host
 @_port
+@_buses
 @_channel
 @click.argument("frame", metavar="ID#HEX")
-def send(host: str, port: int, channel: str, frame: str) -> None:
+def send(host: str, port: int | None, buses_path: Path | None, channel: str, frame: str) -> None:
     """Send one frame, candump style: ``001#0A3C000000`` (position 60 R to drive 1)."""
     import can as pycan
 
@@ -110,7 +150,7 @@ def send(host: str, port: int, channel: str, frame: str) -> None:
         msg = pycan.Message(arbitration_id=int(arb, 16), data=bytes.fromhex(hexdata), is_extended_id=False)
     except ValueError as exc:
         raise UsageError(f"frame must look like 001#0A3C000000, got {frame!r}") from exc
-    bus = _connect(host, port, channel)
+    bus = _connect(host, port, channel, buses_path)
     try:
         bus.send(msg)
         time.sleep(0.05)  # let the TCP write reach the server before the socket closes

@@ -6,12 +6,14 @@ from pathlib import Path
 
 import click
 
+from atdm_sitl.cli.types import OUTPUT_DIR, SPEED, FiniteFloat
+
 
 @click.command("demo")
 @click.option(
     "--out",
     "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OUTPUT_DIR,
     default=Path("runs/demo"),
     show_default=True,
     metavar="DIR",
@@ -27,15 +29,16 @@ import click
 )
 @click.option(
     "--speed",
-    type=float,
-    default=None,
-    metavar="X",
-    help="Pace at X times real time. Default: as fast as lockstep allows.",
+    type=SPEED,
+    default="max",
+    show_default=True,
+    metavar="X|max",
+    help="Pace at X times real time; 'max': as fast as lockstep allows.",
 )
 @click.option(
     "--side",
     "side_m",
-    type=click.FloatRange(min=2.0),
+    type=FiniteFloat(min=2.0),
     default=20.0,
     show_default=True,
     metavar="M",
@@ -44,7 +47,7 @@ import click
 @click.option(
     "--altitude",
     "altitude_m",
-    type=click.FloatRange(min=2.0),
+    type=FiniteFloat(min=2.0),
     default=10.0,
     show_default=True,
     metavar="M",
@@ -60,13 +63,10 @@ def demo(
     from rich.console import Console
 
     from atdm_sitl.cli.demo_flow import DemoProgress, run_demo
-    from atdm_sitl.errors import UsageError
     from atdm_sitl.missions.common import mavsdk_log_to
     from atdm_sitl.missions.survey import square
     from atdm_sitl.signals import sigterm_as_interrupt
 
-    if speed is not None and not speed > 0:
-        raise UsageError(f"--speed must be > 0, got {speed}")
     console = Console(stderr=True)
     with console.status("starting the plant and the embedded autopilot ...") as status:
 

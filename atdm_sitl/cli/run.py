@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from atdm_sitl.cli.types import OUTPUT_DIR, OUTPUT_FILE, SPEED, FiniteFloat
 from atdm_sitl.errors import UsageError
 
 
@@ -29,7 +30,7 @@ def record_options(f):
     f = click.option(
         "--record",
         "record_path",
-        type=click.Path(dir_okay=False, path_type=Path),
+        type=OUTPUT_FILE,
         metavar="FILE.rrd",
         envvar="ATDM_RECORD",
         help="Record the flight to a Rerun file. Env: ATDM_RECORD.",
@@ -81,24 +82,24 @@ def record_target(record_path: Path | None, spawn: bool, web: bool):
 )
 @click.option(
     "--speed",
-    type=float,
-    default=None,
-    metavar="X",
-    help="Pace at X times real time (1 = real time). Default: as fast as lockstep allows.",
+    type=SPEED,
+    default="1",
+    show_default=True,
+    metavar="X|max",
+    help="Pace at X times real time (1 = real time, as PX4 SITL and Gazebo run); 'max': as fast as lockstep allows.",
 )
 @click.option(
     "--duration",
     "duration_s",
-    type=float,
-    default=60.0,
-    show_default=True,
+    type=FiniteFloat(min=0.0, min_open=True),
+    default=None,
     metavar="S",
-    help="Simulation seconds to run.",
+    help="Simulation seconds to run. Default: until Ctrl-C, SIGTERM or the flight stack's end.",
 )
 @click.option(
     "--out",
     "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    type=OUTPUT_DIR,
     default=Path("runs/latest"),
     show_default=True,
     metavar="DIR",
@@ -108,7 +109,7 @@ def record_target(record_path: Path | None, spawn: bool, web: bool):
 @click.option(
     "--peer-timeout",
     "peer_timeout_s",
-    type=float,
+    type=FiniteFloat(min=0.0, min_open=True),
     default=120.0,
     show_default=True,
     metavar="S",
@@ -126,11 +127,19 @@ def record_target(record_path: Path | None, spawn: bool, web: bool):
     "can",
     is_flag=True,
     help="Drive the arm through the simulated CAN/TTL devices, served on socketcand (127.0.0.1) "
-    "and ptys; endpoints in DIR/buses.json.",
+    "and ptys; endpoints in DIR/buses.json, written once the flight stack engages lockstep.",
+)
+@click.option(
+    "--can-port",
+    type=click.IntRange(0, 65535),
+    default=0,
+    show_default=True,
+    metavar="PORT",
+    help="socketcand's port with --can (0: any free one; buses.json names it).",
 )
 @click.option(
     "--can-log",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OUTPUT_FILE,
     metavar="FILE",
     help="Log every CAN frame to FILE (.blf, .asc or .log); needs --can.",
 )
@@ -157,19 +166,23 @@ def run(
     px4_bin: Path | None,
     instance: int,
     speed: float | None,
-    duration_s: float,
+    duration_s: float | None,
     out_dir: Path,
     seed: int,
     peer_timeout_s: float,
     scenario: str | None,
     can: bool,
+    can_port: int,
     can_log: Path | None,
     lockstep_cpu: str,
     record_path: Path | None,
     spawn: bool,
     web: bool,
 ) -> None:
-    """Run a HIL session and write DIR/summary.json and DIR/run.log."""
+    """Run a HIL session and write DIR/summary.json and DIR/run.log.
+
+    Without --duration it runs in real time until Ctrl-C (or SIGTERM, or the flight stack's end), so
+    a mission script or a ground station can fly it from another terminal."""
     import logging
 
     from atdm_sitl.sim.affinity import parse_lockstep_cpu, resolve_placement
@@ -177,10 +190,6 @@ def run(
     from atdm_sitl.sim.options import RunOptions
     from atdm_sitl.sim.session import Session
 
-    if speed is not None and not speed > 0:
-        raise UsageError(f"--speed must be > 0, got {speed}")
-    if not duration_s > 0:
-        raise UsageError(f"--duration must be > 0, got {duration_s}")
     if (
         autopilot != "px4"
         and px4_bin is not None
@@ -189,6 +198,8 @@ def run(
         raise UsageError("--px4-bin only applies to --autopilot px4")
     if can_log is not None and not can:
         raise UsageError("--can-log needs --can")
+    if can_port and not can:
+        raise UsageError("--can-port needs --can")
     cpu_policy = parse_lockstep_cpu(lockstep_cpu)
     resolve_placement(cpu_policy, autopilot, busy=0.0)  # a core this process may not use: exit 2 before anything starts
     world = {}
@@ -213,6 +224,7 @@ def run(
         record=record_target(record_path, spawn, web),
         can=can,
         can_log=can_log,
+        can_port=can_port,
         lockstep_cpu=cpu_policy,
         **world,
     )

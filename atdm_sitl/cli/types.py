@@ -78,3 +78,18 @@ class OutputPath(click.Path):
 
 OUTPUT_DIR = OutputPath(dir=True)
 OUTPUT_FILE = OutputPath(dir=False)
+
+
+class Speed(click.ParamType):
+    """``--speed``: ``max`` (None: as fast as lockstep allows) or a finite factor of real time > 0."""
+
+    name = "speed"
+    _factor = FiniteFloat(min=0.0, min_open=True)
+
+    def convert(self, value, param, ctx):
+        if value is None or (isinstance(value, str) and value.strip().lower() == "max"):
+            return None
+        return self._factor.convert(value, param, ctx)
+
+
+SPEED = Speed()

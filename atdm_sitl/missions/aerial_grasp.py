@@ -60,6 +60,7 @@ from atdm_sitl.arm.mounted import PAD_FACE_AT_CLOSED_M, PALM_ABOVE_TIPS_M, Mount
 from atdm_sitl.errors import LimitError
 from atdm_sitl.missions import grasp_link as link
 from atdm_sitl.missions.common import (
+    CONNECT_TIMEOUT_S,
     DEFAULT_URL,
     MissionError,
     connected,
@@ -151,6 +152,7 @@ async def fly(
     use_estimated_tilt: bool = False,
     trace: list[TraceSample] | None = None,
     tuning: GraspTuning = GraspTuning(),
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
 ) -> GraspResult:
     """The whole mission; every step has a deadline of at most ``timeout_s`` (wall clock).
 
@@ -196,7 +198,7 @@ async def fly(
 
     arm = None
     try:
-        async with connected(url) as system:
+        async with connected(url, connect_timeout_s) as system:
             telemetry, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
             await wait_ready(system, timeout_s)
             # The arm's buses after the autopilot: the simulator steps (and its drives answer) only

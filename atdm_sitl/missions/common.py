@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import sys
 from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -17,6 +18,8 @@ T = TypeVar("T")
 
 #: MAVSDK's usual connection URL for instance N of a SITL (PX4 sends to 14540 + N).
 DEFAULT_URL = "udpin://127.0.0.1:14540"
+#: How long a script waits for an autopilot to heartbeat on its URL (wall seconds).
+CONNECT_TIMEOUT_S = 20.0
 
 
 class MissionError(AtdmError):
@@ -45,7 +48,7 @@ async def first_value(
 
 
 @contextlib.asynccontextmanager
-async def connected(url: str, timeout_s: float = 20.0) -> AsyncIterator[Any]:
+async def connected(url: str, timeout_s: float = CONNECT_TIMEOUT_S) -> AsyncIterator[Any]:
     """A MAVSDK ground-station instance connected to the first autopilot on ``url``."""
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 
@@ -54,8 +57,41 @@ async def connected(url: str, timeout_s: float = 20.0) -> AsyncIterator[Any]:
         await mav.add_any_connection(url)
         system = await mav.first_autopilot(timeout_s=timeout_s)
         if system is None:
-            raise MissionError(f"no autopilot on {url} within {timeout_s:g} s")
+            raise MissionError(
+                f"no autopilot on {url} within {timeout_s:g} s (is `atdm-sitl run` running, with this instance?)"
+            )
         yield system
+
+
+def script_main(prog: str, fly: Callable[[], str]) -> int:
+    """A mission script's end: ``fly()``'s one-line result on stdout and exit code 0, or one line on
+    stderr and exit code 1 when the mission failed (a :class:`MissionError`, a refused MAVSDK command,
+    a deadline, a lost link), 2 for a bad input of ours (:class:`~atdm_sitl.errors.UsageError`), 130
+    on Ctrl-C. Never a traceback: these are the outcomes a person flying by hand has to read."""
+    from mavsdk.exceptions import MavsdkError
+    from mavsdk.logging import LogLevel, log_subscribe, log_unsubscribe
+
+    from atdm_sitl.errors import UsageError
+
+    # MAVSDK's core logs its version and every connection at INFO on stderr: kept off the terminal,
+    # its warnings and errors still reach it.
+    log_subscribe(lambda level, message, file, line: level < LogLevel.WARN)
+    try:
+        line = fly()
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted", file=sys.stderr)
+        return 130
+    except UsageError as exc:
+        print(f"{prog}: {exc}", file=sys.stderr)
+        return 2
+    except (AtdmError, MavsdkError, TimeoutError, OSError) as exc:
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        print(f"{prog}: mission failed: {text}", file=sys.stderr)
+        return 1
+    finally:
+        log_unsubscribe()
+    print(line)
+    return 0
 
 
 @dataclass(frozen=True, slots=True)

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from atdm_sitl.errors import UsageError
 from atdm_sitl.missions.common import (
+    CONNECT_TIMEOUT_S,
     DEFAULT_URL,
     MissionError,
     connected,
@@ -82,6 +83,7 @@ async def fly(
     speed_m_s: float = 5.0,
     timeout_s: float = 600.0,
     on_event: Callable[[str], None] | None = None,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
 ) -> SurveyResult:
     """Fly the survey; ``on_event(text)`` (optional, called from this coroutine's loop) hears each phase,
     flight-mode change and reached waypoint, e.g. to log them into a recording."""
@@ -91,7 +93,7 @@ async def fly(
 
     waypoints = waypoints or square()
     say = on_event or (lambda text: None)
-    async with connected(url) as system:
+    async with connected(url, connect_timeout_s) as system:
         telemetry, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
         watcher = asyncio.ensure_future(watch_flight(system, say)) if on_event else None
         try:

@@ -6,6 +6,7 @@ import asyncio
 from dataclasses import dataclass
 
 from atdm_sitl.missions.common import (
+    CONNECT_TIMEOUT_S,
     DEFAULT_URL,
     connected,
     distance_m,
@@ -23,13 +24,18 @@ class TakeoffLandResult:
 
 
 async def fly(
-    url: str = DEFAULT_URL, *, altitude_m: float | None = None, hover_s: float = 5.0, timeout_s: float = 180.0
+    url: str = DEFAULT_URL,
+    *,
+    altitude_m: float | None = None,
+    hover_s: float = 5.0,
+    timeout_s: float = 180.0,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
 ) -> TakeoffLandResult:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 
-    async with connected(url) as system:
+    async with connected(url, connect_timeout_s) as system:
         telemetry, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
         await wait_ready(system, timeout_s)
         if altitude_m is not None:

@@ -168,11 +168,14 @@ class LockstepLoop:
         log: logging.Logger | None = None,
         clock: Callable[[], float] = time.monotonic,
         on_connect: Callable[[], None] | None = None,
+        on_lockstep: Callable[[], None] | None = None,
     ) -> None:
         """``on_connect`` runs on the simulation thread each time a flight stack connects (the runner
-        pins the flight stack's HIL thread there, :mod:`atdm_sitl.sim.affinity`)."""
+        pins the flight stack's HIL thread there, :mod:`atdm_sitl.sim.affinity`); ``on_lockstep`` each
+        time a connection engages lockstep (from then on the plant advances with the flight stack)."""
         self.plant, self.sensors, self.server, self.channels = plant, sensors, server, channels
         self._on_connect_hook = on_connect
+        self._on_lockstep_hook = on_lockstep
         self.config = config or LockstepConfig()
         self.log = log or logging.getLogger("atdm_sitl.lockstep")
         self._clock = clock
@@ -208,11 +211,12 @@ class LockstepLoop:
 
     def run(
         self,
-        duration_s: float,
+        duration_s: float | None,
         should_stop: Callable[[], bool] = lambda: False,
         after_tick: Callable[[], None] | None = None,
     ) -> LinkCounters:
-        """Simulate ``duration_s`` of simulation time (or until ``should_stop()``); returns counters.
+        """Simulate ``duration_s`` of simulation time (None: no end) or until ``should_stop()``;
+        returns counters.
 
         ``after_tick`` runs after every tick, on the simulation thread (recording, studies that move
         the arm on the plant side). Raises :class:`DeadlineError` if no flight stack connects within
@@ -220,8 +224,8 @@ class LockstepLoop:
         """
         if self.plant.time_us == 0:
             self.plant.step(self.steps_per_tick)  # PX4's clock must start above zero
-        end_us = self.plant.time_us + int(round(duration_s * 1e6))
-        while self.plant.time_us < end_us and not should_stop():
+        end_us = None if duration_s is None else self.plant.time_us + int(round(duration_s * 1e6))
+        while (end_us is None or self.plant.time_us < end_us) and not should_stop():
             if not self.server.connected and not self._wait_for_peer(should_stop):
                 break
             self.tick()
@@ -389,6 +393,8 @@ class LockstepLoop:
                 self.log.info(
                     "first HIL_ACTUATOR_CONTROLS at sim time %.3f s: lockstep engaged", self.plant.time_us * 1e-6
                 )
+                if self._on_lockstep_hook is not None:
+                    self._on_lockstep_hook()
             else:
                 self.log.info("first HIL_ACTUATOR_CONTROLS without the lockstep flag: staying paced")
 

@@ -15,8 +15,10 @@ class RunOptions:
     autopilot: str
     out_dir: Path
     instance: int = 0
+    #: Times real time; None = as fast as lockstep allows (what studies and tests run at).
     speed: float | None = None
-    duration_s: float = 60.0
+    #: Simulation seconds; None = no end (Ctrl-C, SIGTERM, the flight stack exiting or an observer).
+    duration_s: float | None = 60.0
     px4_bin: Path | None = None
     seed: int = 0
     variant: str = "atdm"
@@ -35,6 +37,8 @@ class RunOptions:
     can: bool = False
     #: Log every CAN frame to this file (.blf/.asc/.log); needs ``can``.
     can_log: Path | None = None
+    #: socketcand's TCP port on 127.0.0.1 (0: any free one, named in ``buses.json``).
+    can_port: int = 0
     #: Where the simulation thread and the flight stack's HIL thread run and how they wait for each
     #: other (``--lockstep-cpu``): ``"auto"`` (spread or pair for the embedded autopilot, nothing for
     #: others), ``"spread"``, ``"pair"``, ``"none"``, or a core number for both (for PX4: all its

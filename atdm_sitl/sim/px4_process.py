@@ -142,6 +142,12 @@ class Px4Process:
         """PX4's exit code if it has exited, else None."""
         return self._process.poll()
 
+    def flight_log(self) -> Path | None:
+        """PX4's newest ULog: its logger writes ``log/YYYY-MM-DD/HH_MM_SS.ulg`` under the working
+        directory (the names sort by time), complete once PX4 has stopped."""
+        logs = sorted((self.workdir / "log").glob("*/*.ulg"))
+        return logs[-1] if logs else None
+
     def stop(self, timeout_s: float = 10.0, log: logging.Logger | None = None) -> int | None:
         """Shut PX4 down (SIGINT, then SIGTERM, then SIGKILL), each step bounded; returns its exit code."""
         return self._process.stop(timeout_s, log)

@@ -17,7 +17,7 @@ order and writes ``summary.json``; leaving the ``with`` block tears down whateve
 thread, socket, file, log handler or child process; a native Rerun viewer window asked for with
 ``--spawn`` is the user's and stays open), so one process can run a campaign of them.
 
-A session ends after ``duration_s`` of simulation time (``ended_by`` "duration"), when the flight
+A session ends after ``duration_s`` of simulation time (``ended_by`` "duration"; None: no end), when the flight
 stack process exits ("autopilot_exited"), when an observer asks ("done"), when no flight stack
 connects within the connect deadline ("no_peer"), or on Ctrl-C ("interrupted", also while starting
 up); the summary says which.
@@ -26,6 +26,14 @@ Callers watch and steer a session through observers (:class:`SessionObserver`): 
 the plant exists, ``on_tick`` on the simulation thread after every sensor tick (studies that move the
 arm on the plant side, the demo's progress), ``should_stop`` every tick, ``on_end`` with the summary.
 The recorder's own bookkeeping (arming changes, lockstep metrics) is one such observer.
+``on_lockstep`` marks the moment the flight stack engages lockstep: only from then on does the plant
+(and with it every simulated CAN/TTL device, which runs on simulation time) advance, so that is when
+the session writes ``buses.json`` (``RunOptions.can``) for clients to connect.
+
+The session names the flight stack's log in ``summary.json`` (``flight_log``, relative to
+``out_dir``; null when there is none): the embedded autopilot writes ``flight.ulg`` there itself; of
+PX4 the session copies its newest ``.ulg`` (``log/YYYY-MM-DD/HH_MM_SS.ulg`` under its working
+directory) to ``px4.ulg`` once PX4 has stopped.
 """
 
 from __future__ import annotations
@@ -33,6 +41,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import shutil
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -52,6 +61,19 @@ from atdm_sitl.sim.summary import RunSummary
 from atdm_sitl.vehicle.config import VehicleConfig
 
 OBJECTS_JSON = "objects.json"
+#: The MAVLink UDP ports of instance N: the API link (MAVSDK) on 14540+N, a ground station on
+#: 14550+N. PX4 SITL's px4-rc.mavlink sends the API link of every instance from 10 on to 14549
+#: (``[ "$px4_instance" -gt 9 ] && udp_offboard_port_remote=14549``); ours keeps 14540+N, which from
+#: 10 on is instance N-10's ground-station port.
+API_PORT_BASE = 14540
+GCS_PORT_BASE = 14550
+SHARED_PORT_INSTANCE = 10
+
+
+def api_port(instance: int) -> int:
+    return API_PORT_BASE + instance
+
+
 #: The flight stack's process is polled for an exit once per this many stop checks (one per tick):
 #: a waitpid per tick would do, but a fifth of a simulated second is soon enough to notice.
 AUTOPILOT_POLL_TICKS = 50
@@ -65,6 +87,7 @@ class SessionObserver:
       and the recorder exist (``session.plant``, ``session.recorder``) and before the flight stack
       starts (a ground station may connect as soon as it heartbeats).
     - ``on_tick(plant)``: after every sensor tick, on the simulation thread.
+    - ``on_lockstep(session)``: on the simulation thread, each time a flight stack engages lockstep.
     - ``should_stop() -> bool``: checked every tick; True ends the session (``ended_by`` "done").
     - ``on_end(summary)``: once, after everything is torn down and ``summary.json`` is written.
     """
@@ -73,6 +96,9 @@ class SessionObserver:
         pass
 
     def on_tick(self, plant) -> None:
+        pass
+
+    def on_lockstep(self, session: Session) -> None:
         pass
 
     def should_stop(self) -> bool:
@@ -180,10 +206,16 @@ class Session:
         observers: Sequence[object] = (),
         log_handlers: Sequence[logging.Handler] = (),
     ) -> None:
-        if not options.duration_s > 0:
-            raise UsageError(f"--duration must be > 0 s, got {options.duration_s}")
-        if options.speed is not None and not options.speed > 0:
-            raise UsageError(f"--speed must be > 0, got {options.speed}")
+        if options.duration_s is not None and not 0 < options.duration_s < float("inf"):
+            raise UsageError(f"--duration must be a finite number > 0 s (or none), got {options.duration_s}")
+        if options.speed is not None and not 0 < options.speed < float("inf"):
+            raise UsageError(f"--speed must be a finite number > 0, got {options.speed}")
+        if options.autopilot == "px4" and options.instance >= SHARED_PORT_INSTANCE:
+            raise UsageError(
+                f"--autopilot px4 --instance {options.instance}: PX4 SITL gives every instance from "
+                f"{SHARED_PORT_INSTANCE} on the same MAVLink API port ({api_port(SHARED_PORT_INSTANCE - 1)}), "
+                f"so no ground station could tell them apart; use an instance below {SHARED_PORT_INSTANCE}"
+            )
         if options.can_log is not None and not options.can:
             raise UsageError("--can-log needs --can")
         self.options, self.vehicle = options, vehicle
@@ -207,6 +239,7 @@ class Session:
         self._ended_by = "duration"
         self._counters = LinkCounters()
         self._exit_code: int | None = None
+        self._flight_log: str | None = None
         self._sim0_us = 0
         self._wall0 = time.monotonic()
         self._wall_end: float | None = None  # when teardown began: its time is not the session's
@@ -239,6 +272,18 @@ class Session:
         for handler in self._log_handlers:
             log.addHandler(handler)
         self.log = log
+        if options.autopilot == "embedded" and options.instance >= SHARED_PORT_INSTANCE:
+            n = options.instance
+            log.warning(
+                "instance %d: the embedded autopilot's MAVLink API port %d is instance %d's ground-station "
+                "port (%d + %d); do not run QGroundControl against instance %d at the same time",
+                n,
+                api_port(n),
+                n - SHARED_PORT_INSTANCE,
+                GCS_PORT_BASE,
+                n - SHARED_PORT_INSTANCE,
+                n - SHARED_PORT_INSTANCE,
+            )
         self.placement = placement = affinity.resolve_placement(options.lockstep_cpu, options.autopilot)
         self.server = stack.enter_context(HilServer(self.port, busy_wait_s=placement.busy_wait_s))
         stack.callback(self._write_summary)  # from here on every end writes summary.json
@@ -279,9 +324,22 @@ class Session:
             from atdm_sitl.can.session import CanSession
 
             self.can = stack.enter_context(
-                CanSession(plant, vehicle, self.out_dir, can_log=options.can_log, seed=options.seed)
+                CanSession(
+                    plant,
+                    vehicle,
+                    self.out_dir,
+                    can_log=options.can_log,
+                    port=options.can_port,
+                    seed=options.seed,
+                    publish=False,
+                )
             )
-            log.info("CAN: arm driven over the simulated buses; endpoints in %s", self.can.buses_json)
+            log.info(
+                "CAN: arm driven over the simulated buses, socketcand on 127.0.0.1:%d; endpoints in %s once "
+                "the flight stack engages lockstep (the devices run on simulation time)",
+                self.can.server.port,
+                self.can.buses_json,
+            )
         sensors = SensorSuite(options.sensors, vehicle.environment, np.random.default_rng(options.seed))
         pin_peer = None
         if placement.flight_stack_cpu is not None:
@@ -296,14 +354,17 @@ class Session:
             config=options.lockstep,
             log=log,
             on_connect=pin_peer,
+            on_lockstep=self._on_lockstep,
         )
         log.info(
-            "session: autopilot=%s instance=%d port=%d speed=%s duration=%g s",
+            "session: autopilot=%s instance=%d port=%d speed=%s duration=%s",
             options.autopilot,
             options.instance,
             self.port,
-            options.speed,
-            options.duration_s,
+            "max" if options.speed is None else f"{options.speed:g}",
+            "none (until Ctrl-C or the flight stack ends)"
+            if options.duration_s is None
+            else f"{options.duration_s:g} s",
         )
         if options.record is not None:
             from atdm_sitl.recording.recorder import FlightRecorder
@@ -313,6 +374,14 @@ class Session:
             if self.recorder.viewer_url:
                 log.info("Rerun viewer: %s", self.recorder.viewer_url)
             self._observers = (RecordingObserver(self.recorder, self.loop, lambda: self.wall_start_s), *self._observers)
+
+    def _on_lockstep(self) -> None:
+        if self.can is not None and not self.can.published:
+            self.can.publish()
+            assert self.log is not None
+            self.log.info("CAN: lockstep engaged, the devices answer; endpoints in %s", self.can.buses_json)
+        for hook in _hooks(self._observers, "on_lockstep"):
+            hook(self)
 
     # -- the run ----------------------------------------------------------------------------------
 
@@ -389,6 +458,26 @@ class Session:
     def _stop_flight_stack(self) -> None:
         assert self.autopilot is not None
         self._exit_code = self.autopilot.stop(10.0, self.log)
+        self._flight_log = self._collect_flight_log()
+
+    def _collect_flight_log(self) -> str | None:
+        """The flight stack's log as a name in ``out_dir`` (copied there when it was written elsewhere)."""
+        assert self.autopilot is not None and self.log is not None
+        find = getattr(self.autopilot, "flight_log", None)
+        source = find() if find is not None else None
+        if source is None:
+            return None
+        source = Path(source)
+        if source.parent.resolve() == self.out_dir.resolve():
+            return source.name
+        target = self.out_dir / f"{self.autopilot.name}.ulg"
+        try:
+            shutil.copyfile(source, target)
+        except OSError as exc:
+            self.log.warning("could not copy the flight log %s to %s: %s", source, target, exc)
+            return None
+        self.log.info("flight log: %s (from %s)", target, source)
+        return target.name
 
     def _close_recorder(self) -> None:
         recorder, options = self.recorder, self.options
@@ -414,6 +503,7 @@ class Session:
             wall_time_s=wall_end - self._wall0,
             autopilot_exit_code=self._exit_code,
             log_file=self.log_file,
+            flight_log=self._flight_log,
         )
         summary.write(self.out_dir / "summary.json")
         self.log.info(

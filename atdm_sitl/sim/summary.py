@@ -17,7 +17,7 @@ class RunSummary:
     instance: int
     port: int
     speed: float | None  # None = as fast as lockstep allows
-    requested_duration_s: float
+    requested_duration_s: float | None  # None = no end was set
     ended_by: str  # "duration" | "done" (the caller's stop_when) | "interrupted" | "no_peer" | "autopilot_exited"
     sim_time_s: float
     wall_time_s: float
@@ -37,6 +37,8 @@ class RunSummary:
     bad_bytes: int
     autopilot_exit_code: int | None
     log_file: str
+    #: The flight stack's ULog in the run directory ("flight.ulg", "px4.ulg"), None when there is none.
+    flight_log: str | None = None
 
     @classmethod
     def from_counters(
@@ -47,12 +49,13 @@ class RunSummary:
         instance: int,
         port: int,
         speed: float | None,
-        requested_duration_s: float,
+        requested_duration_s: float | None,
         ended_by: str,
         sim_time_s: float,
         wall_time_s: float,
         autopilot_exit_code: int | None,
         log_file: Path,
+        flight_log: str | None = None,
     ) -> RunSummary:
         return cls(
             autopilot=autopilot,
@@ -79,6 +82,7 @@ class RunSummary:
             bad_bytes=counters.bad_bytes,
             autopilot_exit_code=autopilot_exit_code,
             log_file=str(log_file),
+            flight_log=flight_log,
         )
 
     def write(self, path: Path) -> None:
