@@ -190,3 +190,45 @@ def test_px4_workdir_is_a_private_copy_with_our_airframe(tmp_path):
     cmd = proc.command()
     assert cmd[1:5] == ["-d", "-i", "3", "-w"] and cmd[-3:-1] == ["-s", "etc/init.d-posix/rcS"]
     assert os.path.basename(cmd[-1]) == "etc"
+
+
+def test_the_session_copies_px4s_newest_ulog_into_the_run_directory(vehicle, tmp_path):
+    """PX4 SITL writes log/YYYY-MM-DD/HH_MM_SS.ulg under its working directory; once it has stopped,
+    the session copies the newest one to DIR/px4.ulg and names it in summary.json. The 'PX4' here is
+    a script with PX4's log layout that exits at once (the real one: tests/test_hil_px4.py)."""
+    from atdm_sitl.sim.lockstep import LockstepConfig
+    from atdm_sitl.sim.options import RunOptions
+    from atdm_sitl.sim.session import Session
+
+    binary = fake_px4_build(tmp_path / "build" / "px4_sitl_default")
+    binary.write_text(
+        "#!/bin/sh\nmkdir -p log/2026-12-23 log/2026-12-24\n"
+        "printf older > log/2026-12-23/23_59_59.ulg\nprintf newest > log/2026-12-24/08_00_00.ulg\nexit 0\n"
+    )
+    instance = next((n for n in range(10) if _tcp_port_free(BASE_PORT + n)), None)
+    if instance is None:
+        pytest.skip("no free HIL port of instances 0..9")
+    out = tmp_path / "run"
+    options = RunOptions(
+        autopilot="px4",
+        out_dir=out,
+        instance=instance,
+        px4_bin=binary,
+        duration_s=5.0,
+        lockstep=LockstepConfig(connect_timeout_s=60.0),
+        lockstep_cpu="none",
+    )
+    with Session(options, vehicle) as session:
+        summary = session.run()
+    assert summary.ended_by == "autopilot_exited" and summary.flight_log == "px4.ulg"
+    assert (out / "px4.ulg").read_text() == "newest"
+    assert json.loads((out / "summary.json").read_text())["flight_log"] == "px4.ulg"
+
+
+def _tcp_port_free(port: int) -> bool:
+    with socket.socket() as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True

@@ -5,6 +5,7 @@ log records with their levels; then a flight of the real app over the real plant
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 import subprocess
@@ -311,6 +312,10 @@ def test_a_session_writes_flight_ulg(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     path = out / "flight.ulg"
+    assert json.loads((out / "summary.json").read_text())["flight_log"] == "flight.ulg"
+    # Instance 63's API port 14603 is instance 53's ground-station port: said on stderr and in run.log.
+    warning = "instance 63: the embedded autopilot's MAVLink API port 14603 is instance 53's ground-station port"
+    assert warning in proc.stderr and warning in (out / "run.log").read_text()
     log = ULog(str(path))
     assert not log.file_corruption
     names = {d.name for d in log.data_list}
