@@ -7,6 +7,7 @@ then armable), arms, takes off to 5 m and must hold 5 m within 0.3 m of ground t
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import os
 import socket
@@ -172,3 +173,51 @@ def test_px4_arms_takes_off_and_holds_5m(vehicle, tmp_path: Path, restart: bool)
         f"lockstep timeouts {loop.counters.lockstep_timeouts}"
     )
     assert np.all(np.abs(altitude - TAKEOFF_M) <= 0.3), (altitude.min(), altitude.max())
+
+
+def test_a_px4_session_names_px4s_own_ulog_in_summary_json(vehicle, tmp_path: Path):
+    """A real PX4 session flown by the take-off/land mission (PX4 logs while armed): once PX4 has
+    stopped, its newest log/YYYY-MM-DD/HH_MM_SS.ulg is DIR/px4.ulg, named in summary.json."""
+    from atdm_sitl.missions.takeoff_land import run as takeoff_land
+    from atdm_sitl.sim.options import RunOptions
+    from atdm_sitl.sim.session import Session
+
+    instance = free_px4_instance()
+    out = tmp_path / "run"
+    flown: dict = {}
+
+    class FlyOnce:
+        def __init__(self) -> None:
+            self.done = threading.Event()
+
+        def on_start(self, session) -> None:
+            def fly_it() -> None:
+                try:
+                    flown["result"] = takeoff_land(
+                        f"udpin://127.0.0.1:{14540 + instance}", altitude_m=2.0, hover_s=1.0, timeout_s=120.0
+                    )
+                except BaseException as exc:
+                    flown["error"] = exc
+                finally:
+                    self.done.set()
+
+            threading.Thread(target=fly_it, name="mission", daemon=True).start()
+
+        def should_stop(self) -> bool:
+            return self.done.is_set()
+
+    options = RunOptions(
+        autopilot="px4",
+        out_dir=out,
+        instance=instance,
+        px4_bin=Path(PX4_BIN),
+        speed=1.0,  # MAVSDK's and PX4's link timers run on wall clocks
+        duration_s=600.0,
+        lockstep=LockstepConfig(connect_timeout_s=60.0),
+    )
+    with Session(options, vehicle, observers=[FlyOnce()]) as session:
+        summary = session.run()
+    assert "error" not in flown, flown.get("error")
+    assert summary.ended_by == "done" and summary.flight_log == "px4.ulg"
+    assert (out / "px4.ulg").read_bytes()[:7] == b"ULog\x01\x12\x35"
+    assert json.loads((out / "summary.json").read_text())["flight_log"] == "px4.ulg"
