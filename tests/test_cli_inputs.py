@@ -19,6 +19,15 @@ NON_FINITE = [
     ["experiment", "wc2", "--duration", "inf"],
     ["workspace", "--case", "hover", "-o", "out", "--alpha-m", "nan"],
     ["autopilot", "--duration", "nan"],
+    ["run", "--duration", "inf"],
+    ["run", "--duration", "nan"],
+    ["run", "--speed", "inf"],
+    ["run", "--speed", "-1"],
+    ["run", "--peer-timeout", "-1"],
+    ["run", "--peer-timeout", "nan"],
+    ["demo", "--side", "nan"],
+    ["demo", "--altitude", "inf"],
+    ["demo", "--speed", "nan"],
 ]
 
 
@@ -38,6 +47,10 @@ UNWRITABLE = [
     ["workspace", "--case", "hover", "-o", "/proc/ws"],
     ["experiment", "wc1", "-o", "/proc/wc1"],
     ["can", "serve", "--buses-json", "/proc/buses.json"],
+    ["run", "--out", "/proc/run"],
+    ["run", "--record", "/proc/flight.rrd"],
+    ["run", "--can", "--can-log", "/proc/can.blf"],
+    ["demo", "--out", "/proc/demo"],
 ]
 
 
