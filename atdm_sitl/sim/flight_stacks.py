@@ -8,13 +8,16 @@ the same way, as a TCP client of the HIL server on 127.0.0.1:4560+instance:
 - ``external``: start nothing; wait for any flight stack (a PX4 started by hand, a test peer).
 - ``px4``: start the given PX4 SITL binary with the ATDM airframe (:mod:`atdm_sitl.sim.px4_process`).
 
-A new flight stack is one more factory in the registry.
+A new flight stack is one more factory in the registry. One that writes a flight log names it with
+a ``flight_log() -> Path | None`` method (read after it has stopped).
 """
 
 from __future__ import annotations
 
 import logging
+import shutil
 from collections.abc import Callable, Mapping
+from pathlib import Path
 from types import MappingProxyType
 from typing import Protocol
 
@@ -100,3 +103,55 @@ def pin_flight_stack(autopilot: Autopilot, name: str, cpu: int, log: logging.Log
     else:
         pinned = affinity.pin_process(pid, cpu)
     log.info("lockstep: %d thread(s) of the %s flight stack (pid %d) pinned to core %d", pinned, name, pid, cpu)
+
+
+#: The MAVLink UDP ports of instance N: the API link (MAVSDK) on 14540+N, a ground station on
+#: 14550+N. PX4 SITL's px4-rc.mavlink sends the API link of every instance from 10 on to 14549
+#: (``[ "$px4_instance" -gt 9 ] && udp_offboard_port_remote=14549``); ours keeps 14540+N, which from
+#: 10 on is instance N-10's ground-station port.
+API_PORT_BASE = 14540
+GCS_PORT_BASE = 14550
+SHARED_PORT_INSTANCE = 10
+PX4_SHARED_API_PORT = 14549
+
+
+def check_instance(autopilot: str, instance: int) -> None:
+    """UsageError for an instance whose MAVLink ports ``autopilot`` cannot give it."""
+    if autopilot == "px4" and instance >= SHARED_PORT_INSTANCE:
+        raise UsageError(
+            f"--autopilot px4 --instance {instance}: PX4 SITL gives every instance from "
+            f"{SHARED_PORT_INSTANCE} on the same MAVLink API port ({PX4_SHARED_API_PORT}), "
+            f"so no ground station could tell them apart; use an instance below {SHARED_PORT_INSTANCE}"
+        )
+
+
+def shared_port_warning(autopilot: str, instance: int) -> str | None:
+    """What to tell the user when the embedded autopilot's API port is another instance's GCS port."""
+    if autopilot != "embedded" or instance < SHARED_PORT_INSTANCE:
+        return None
+    other = instance - SHARED_PORT_INSTANCE
+    return (
+        f"instance {instance}: the embedded autopilot's MAVLink API port {API_PORT_BASE + instance} is "
+        f"instance {other}'s ground-station port ({GCS_PORT_BASE} + {other}); do not run QGroundControl "
+        f"against instance {other} at the same time"
+    )
+
+
+def collect_flight_log(autopilot: Autopilot, out_dir: Path, log: logging.Logger) -> str | None:
+    """The stopped flight stack's log as a name in ``out_dir``: where it wrote it, or a copy named
+    ``<autopilot>.ulg`` (``px4.ulg``) when it wrote it elsewhere; None when there is none."""
+    find = getattr(autopilot, "flight_log", None)
+    source = find() if find is not None else None
+    if source is None:
+        return None
+    source = Path(source)
+    if source.parent.resolve() == Path(out_dir).resolve():
+        return source.name
+    target = Path(out_dir) / f"{autopilot.name}.ulg"
+    try:
+        shutil.copyfile(source, target)
+    except OSError as exc:
+        log.warning("could not copy the flight log %s to %s: %s", source, target, exc)
+        return None
+    log.info("flight log: %s (from %s)", target, source)
+    return target.name

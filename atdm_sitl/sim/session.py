@@ -41,7 +41,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import shutil
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -54,25 +53,20 @@ from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.sensors.suite import SensorSuite
 from atdm_sitl.sim import affinity
 from atdm_sitl.sim.arm_channels import ArmChannelMap
-from atdm_sitl.sim.flight_stacks import Autopilot, make_autopilot, pin_flight_stack
+from atdm_sitl.sim.flight_stacks import (
+    Autopilot,
+    check_instance,
+    collect_flight_log,
+    make_autopilot,
+    pin_flight_stack,
+    shared_port_warning,
+)
 from atdm_sitl.sim.lockstep import LinkCounters, LockstepLoop
 from atdm_sitl.sim.options import RunOptions
 from atdm_sitl.sim.summary import RunSummary
 from atdm_sitl.vehicle.config import VehicleConfig
 
 OBJECTS_JSON = "objects.json"
-#: The MAVLink UDP ports of instance N: the API link (MAVSDK) on 14540+N, a ground station on
-#: 14550+N. PX4 SITL's px4-rc.mavlink sends the API link of every instance from 10 on to 14549
-#: (``[ "$px4_instance" -gt 9 ] && udp_offboard_port_remote=14549``); ours keeps 14540+N, which from
-#: 10 on is instance N-10's ground-station port.
-API_PORT_BASE = 14540
-GCS_PORT_BASE = 14550
-SHARED_PORT_INSTANCE = 10
-
-
-def api_port(instance: int) -> int:
-    return API_PORT_BASE + instance
-
 
 #: The flight stack's process is polled for an exit once per this many stop checks (one per tick):
 #: a waitpid per tick would do, but a fifth of a simulated second is soon enough to notice.
@@ -210,12 +204,7 @@ class Session:
             raise UsageError(f"--duration must be a finite number > 0 s (or none), got {options.duration_s}")
         if options.speed is not None and not 0 < options.speed < float("inf"):
             raise UsageError(f"--speed must be a finite number > 0, got {options.speed}")
-        if options.autopilot == "px4" and options.instance >= SHARED_PORT_INSTANCE:
-            raise UsageError(
-                f"--autopilot px4 --instance {options.instance}: PX4 SITL gives every instance from "
-                f"{SHARED_PORT_INSTANCE} on the same MAVLink API port ({api_port(SHARED_PORT_INSTANCE - 1)}), "
-                f"so no ground station could tell them apart; use an instance below {SHARED_PORT_INSTANCE}"
-            )
+        check_instance(options.autopilot, options.instance)
         if options.can_log is not None and not options.can:
             raise UsageError("--can-log needs --can")
         self.options, self.vehicle = options, vehicle
@@ -272,18 +261,8 @@ class Session:
         for handler in self._log_handlers:
             log.addHandler(handler)
         self.log = log
-        if options.autopilot == "embedded" and options.instance >= SHARED_PORT_INSTANCE:
-            n = options.instance
-            log.warning(
-                "instance %d: the embedded autopilot's MAVLink API port %d is instance %d's ground-station "
-                "port (%d + %d); do not run QGroundControl against instance %d at the same time",
-                n,
-                api_port(n),
-                n - SHARED_PORT_INSTANCE,
-                GCS_PORT_BASE,
-                n - SHARED_PORT_INSTANCE,
-                n - SHARED_PORT_INSTANCE,
-            )
+        if (warning := shared_port_warning(options.autopilot, options.instance)) is not None:
+            log.warning("%s", warning)
         self.placement = placement = affinity.resolve_placement(options.lockstep_cpu, options.autopilot)
         self.server = stack.enter_context(HilServer(self.port, busy_wait_s=placement.busy_wait_s))
         stack.callback(self._write_summary)  # from here on every end writes summary.json
@@ -458,26 +437,8 @@ class Session:
     def _stop_flight_stack(self) -> None:
         assert self.autopilot is not None
         self._exit_code = self.autopilot.stop(10.0, self.log)
-        self._flight_log = self._collect_flight_log()
-
-    def _collect_flight_log(self) -> str | None:
-        """The flight stack's log as a name in ``out_dir`` (copied there when it was written elsewhere)."""
-        assert self.autopilot is not None and self.log is not None
-        find = getattr(self.autopilot, "flight_log", None)
-        source = find() if find is not None else None
-        if source is None:
-            return None
-        source = Path(source)
-        if source.parent.resolve() == self.out_dir.resolve():
-            return source.name
-        target = self.out_dir / f"{self.autopilot.name}.ulg"
-        try:
-            shutil.copyfile(source, target)
-        except OSError as exc:
-            self.log.warning("could not copy the flight log %s to %s: %s", source, target, exc)
-            return None
-        self.log.info("flight log: %s (from %s)", target, source)
-        return target.name
+        assert self.log is not None
+        self._flight_log = collect_flight_log(self.autopilot, self.out_dir, self.log)
 
     def _close_recorder(self) -> None:
         recorder, options = self.recorder, self.options
