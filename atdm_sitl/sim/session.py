@@ -67,7 +67,6 @@ from atdm_sitl.sim.summary import RunSummary
 from atdm_sitl.vehicle.config import VehicleConfig
 
 OBJECTS_JSON = "objects.json"
-
 #: The flight stack's process is polled for an exit once per this many stop checks (one per tick):
 #: a waitpid per tick would do, but a fifth of a simulated second is soon enough to notice.
 AUTOPILOT_POLL_TICKS = 50
