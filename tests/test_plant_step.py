@@ -15,7 +15,8 @@ from atdm_sitl.plant.mjcf import SceneOptions
 from atdm_sitl.plant.mujoco_c import entry_points
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.plant.rotors import RotorModel
-from atdm_sitl.plant.step_kernel import INTEGRAL, servo_torques_n_m
+from atdm_sitl.plant.step_kernel import plain as record_bytes
+from atdm_sitl.plant.step_kernel import servo_torques_n_m
 from atdm_sitl.plant.tendons import CABLE_NAMES
 
 
@@ -111,21 +112,24 @@ def test_compiled_servo_path_equals_the_generic_arm_drive_path(vehicle, variant)
     generic.reset()
     a, b = _script(fast), _script(generic)
     assert wrapper.calls == 40 + 30 * 4 + 25 + 5
-    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+    assert np.array_equal(a, b)  # the same servo law and cables, compiled in either loop: bit for bit
     assert fast.data.qpos[2] > 4.0  # still in the air: no contacts in either run
 
 
 def test_mujoco_c_entry_points_are_in_use(vehicle):
     """On this platform the compiled step loop is in use (a silent fall-back would only be slower)."""
     assert entry_points() is not None
-    p = Plant(vehicle)
-    assert p._mj_c is entry_points() and p._data_ptr == p.data._address
-    # The loop writes opt.disableflags through its address: it must read back what the bindings set.
     import ctypes
 
+    for variant in ("atdm", "serial"):
+        p = Plant(vehicle, variant)
+        c = p._kernel.mujoco[0]
+        assert p._kernel.entry_points is entry_points() and c["data"] == p.data._address
+        assert p._kernel.advance.__name__ == f"_servo_{'tendon' if variant == 'atdm' else 'serial'}_steps"
+    # The loop writes opt.disableflags through its address: it must read back what the bindings set.
     for flags in (0, 0x3C, 1 << 14):
         p.model.opt.disableflags = flags
-        assert ctypes.c_int32.from_address(p._flags_ptr).value == flags
+        assert ctypes.c_int32.from_address(int(c["disableflags"])).value == flags
     p.model.opt.disableflags = 0
 
 
@@ -150,15 +154,24 @@ def _ticks(p: Plant, *, reuse_readout: bool) -> np.ndarray:
     return np.concatenate([d.qpos, d.qvel, d.qacc, d.sensordata, p.rotors.omega_rad_s, [d.ncon]])
 
 
+def _without_c_entry_points(monkeypatch) -> None:
+    """Plants built from now on find no C entry points (another platform): they take the Python loop."""
+    from atdm_sitl.plant import plant as plant_module
+
+    monkeypatch.setattr(plant_module, "entry_points", lambda: None)
+
+
 @pytest.mark.parametrize("variant", ["atdm", "serial"])
-def test_compiled_loop_and_readout_reuse_equal_plain_mj_steps_bit_for_bit(vehicle, variant):
+def test_compiled_loop_and_readout_reuse_equal_plain_mj_steps_bit_for_bit(vehicle, variant, monkeypatch):
     """The compiled loop (C mj_step/mj_step2) with the readout's stages reused for the next step, the
     Python fall-back doing the same, and plain mujoco.mj_step every step: one flight, bit for bit."""
 
     def plant(compiled: bool) -> Plant:
-        p = Plant(vehicle, variant, scene=SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 0.6)))  # type: ignore[arg-type]
-        if not compiled:
-            p._mj_c = None  # the plant's fall-back when the C entry points are unavailable
+        with monkeypatch.context() as mp:
+            if not compiled:
+                _without_c_entry_points(mp)
+            p = Plant(vehicle, variant, scene=SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 0.6)))  # type: ignore[arg-type]
+        assert (p._kernel.mujoco is not None) == compiled
         return p
 
     reference = _ticks(plant(compiled=False), reuse_readout=False)
@@ -197,13 +210,13 @@ def test_servo_profile_limit_and_anti_windup():
     v1 = math.sqrt(2 * decel[1] * 2.0)
     assert v1 < gains.position_gain_1_s[1] * 2.0
     angles, rates = np.zeros(4), np.array([0.0, v1 - 1.0, 0.0, 0.0])
-    before = drive.state[INTEGRAL].copy()
-    tau = servo_torques_n_m(drive.params, drive.state, 1e-3, angles, rates)
+    before = drive.shafts["integral_rad"].copy()
+    tau = servo_torques_n_m(record_bytes(drive.shafts), 1e-3, angles, rates)
     assert tau[0] == pytest.approx(kv[0] * v0) and tau[1] == pytest.approx(kv[1] * 1.0)
-    np.testing.assert_allclose(drive.state[INTEGRAL][:2], before[:2] + np.array([v0, 1.0]) * 1e-3)
+    np.testing.assert_allclose(drive.shafts["integral_rad"][:2], before[:2] + np.array([v0, 1.0]) * 1e-3)
     # shafts 2, 3: saturated either way, integrals held
     assert tau[2] == 0.01 and tau[3] == -0.01
-    assert np.array_equal(drive.state[INTEGRAL][2:], before[2:])
+    assert np.array_equal(drive.shafts["integral_rad"][2:], before[2:])
 
 
 def test_a_readout_never_latches_a_break_and_a_set_flag_cuts_the_cable(vehicle):
@@ -313,7 +326,7 @@ def test_contact_reach_bounds_every_collidable_geom_in_any_pose(vehicle):
     """The culling bound (contact_reach_m) holds over random joint configurations within the limits."""
     import mujoco
 
-    from atdm_sitl.plant.plant import contact_reach_m
+    from atdm_sitl.plant.contacts import contact_reach_m
 
     p = Plant(vehicle, scene=SceneOptions(start_position_nwu_m=(0.0, 0.0, 5.0)))
     m, d = p.model, p.data
@@ -374,15 +387,14 @@ def test_sensor_stage_in_the_last_step_only_changes_no_readout(vehicle, variant,
     mjDSBL_SENSOR setting survives a call."""
     import mujoco
 
-    from atdm_sitl.plant import plant as plant_module
+    from atdm_sitl.plant import kernel as kernel_module
 
     scene = SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 4.0))  # type: ignore[arg-type]
     fast_rows, fast_end = _readout_flight(Plant(vehicle, variant, scene=scene), 200)
     with monkeypatch.context() as mp:
-        mp.setattr(plant_module, "sensor_stage_flags", lambda flags, k, n, last_sensors, sensor_bit: flags)
-        plain = Plant(vehicle, variant, scene=scene)
-        plain._mj_c = None  # the Python loop, now with every sensor in every step
-        plain_rows, plain_end = _readout_flight(plain, 200)
+        mp.setattr(kernel_module, "sensor_stage_flags", lambda flags, k, n, last_sensors, sensor_bit: flags)
+        _without_c_entry_points(mp)  # the Python loop, now with every sensor in every step
+        plain_rows, plain_end = _readout_flight(Plant(vehicle, variant, scene=scene), 200)
     assert np.array_equal(fast_rows, plain_rows) and np.array_equal(fast_end, plain_end)
 
     p = Plant(vehicle, variant, scene=scene)
@@ -395,14 +407,14 @@ def test_sensor_stage_in_the_last_step_only_changes_no_readout(vehicle, variant,
 
 
 @pytest.mark.parametrize("compiled", [True, False])
-def test_steps_without_sensordata_leave_the_readouts_and_the_flags_alone(vehicle, compiled):
+def test_steps_without_sensordata_leave_the_readouts_and_the_flags_alone(vehicle, compiled, monkeypatch):
     """step(n, sensordata=False) (the lockstep loop's) skips the sensor stage in every step, the
     trajectory and every readout as with sensordata=True, the caller's flags restored after."""
+    if not compiled:
+        _without_c_entry_points(monkeypatch)
 
     def flight(sensordata: bool) -> tuple[np.ndarray, np.ndarray]:
         p = Plant(vehicle, scene=SceneOptions(start_position_nwu_m=(0.0, 0.0, 4.0)))
-        if not compiled:
-            p._mj_c = None
         rows, end = _readout_flight(p, 100, sensordata=sensordata)
         return rows, end[-p.model.nsensordata :]
 

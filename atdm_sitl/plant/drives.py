@@ -11,8 +11,9 @@ source, as the issue asks for until the device models replace it). The CAN layer
 same interface, backed by the byte-faithful INNFOS and Dynamixel device models.
 
 The servo law is one compiled function (:func:`atdm_sitl.plant.step_kernel.servo_torques_n_m`) on the
-drive's gain and state arrays: the plant's per-step kernel calls it directly for a :class:`ServoDrive`, and
-:meth:`ServoDrive.output_torques_n_m` (the :class:`ArmDrive` interface) calls the same function.
+drive's per-shaft records of gains and state (:attr:`ServoDrive.shafts`): the plant's compiled step
+calls it directly for a :class:`ServoDrive`, and :meth:`ServoDrive.output_torques_n_m` (the
+:class:`ArmDrive` interface) calls the same function.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Protocol
 
 import numpy as np
 
-from atdm_sitl.plant.step_kernel import TARGET, servo_torques_n_m
+from atdm_sitl.plant.step_kernel import SERVO, plain, servo_torques_n_m
 
 
 class ArmDrive(Protocol):
@@ -64,38 +65,33 @@ class ServoGains:
 class ServoDrive:
     """Ideal position servos (see :class:`ServoGains`), evaluated every physics step.
 
-    ``params`` (rows ``step_kernel.KP`` .. ``DECEL``) and ``state`` (rows ``step_kernel.TARGET``, ``INTEGRAL``)
-    are the arrays :func:`servo_torques_n_m` works on; the plant passes them to its compiled step."""
+    ``shafts``: one :data:`~atdm_sitl.plant.step_kernel.SERVO` record per shaft, the gains the servo law
+    reads and its state (``target_rad``, ``integral_rad``), which :func:`servo_torques_n_m` and the
+    plant's compiled step update in place."""
 
     def __init__(self, gains: ServoGains, initial_targets_rad: Sequence[float]) -> None:
-        self.gains = gains
-        g = gains
-        self.params = np.array(
-            [
-                g.position_gain_1_s,
-                g.inertia_kg_m2 * g.velocity_bandwidth_rad_s,
-                g.inertia_kg_m2 * g.velocity_bandwidth_rad_s**2 / 4,
-                g.torque_limit_n_m,
-                0.5 * g.torque_limit_n_m / g.inertia_kg_m2,
-            ],
-            dtype=float,
-        )
-        self.state = np.zeros((2, len(g.position_gain_1_s)))
+        self.gains = g = gains
+        self.shafts = np.zeros(len(g.position_gain_1_s), SERVO)
+        self.shafts["kp_1_s"] = g.position_gain_1_s
+        self.shafts["kv_n_m_s"] = g.inertia_kg_m2 * g.velocity_bandwidth_rad_s
+        self.shafts["ki_n_m"] = g.inertia_kg_m2 * g.velocity_bandwidth_rad_s**2 / 4
+        self.shafts["limit_n_m"] = g.torque_limit_n_m
+        self.shafts["decel_rad_s2"] = 0.5 * g.torque_limit_n_m / g.inertia_kg_m2
+        self._shaft_bytes = plain(self.shafts)
         self.set_shaft_targets(initial_targets_rad)
 
     @property
     def targets_rad(self) -> np.ndarray:
-        return self.state[TARGET].copy()
+        return self.shafts["target_rad"].copy()
 
     def set_shaft_targets(self, shaft_angles_rad: Sequence[float]) -> None:
-        self.state[TARGET] = shaft_angles_rad
+        self.shafts["target_rad"] = shaft_angles_rad
 
     def output_torques_n_m(
         self, dt_s: float, shaft_angles_rad: Sequence[float], shaft_rates_rad_s: Sequence[float]
     ) -> list[float]:
         return servo_torques_n_m(
-            self.params,
-            self.state,
+            self._shaft_bytes,
             dt_s,
             np.asarray(shaft_angles_rad, dtype=float),
             np.asarray(shaft_rates_rad_s, dtype=float),

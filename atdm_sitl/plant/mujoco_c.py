@@ -1,11 +1,13 @@
 """MuJoCo's own stepping functions as C addresses, so a compiled loop can call them between its steps.
 
 ``Plant.step(n)`` runs n physics steps, each "arm and rotor inputs, then ``mj_step``". From Python
-every ``mujoco.mj_step`` and every kernel call costs a few microseconds of binding overhead, a
-fifth of a hover ``mj_step`` of this model. Called from numba (an indirect call to the address,
-:func:`atdm_sitl.plant.step_kernel.call_model_data`) the same C function on the same
-``mjModel``/``mjData`` costs nothing extra, so the plant's step loop is one compiled call
-(:func:`atdm_sitl.plant.step_kernel.servo_tendon_steps`).
+every ``mujoco.mj_step`` and every kernel call pays the bindings' overhead, a good fraction of a
+hover ``mj_step`` of this model. Called from numba (an indirect call to the address,
+:func:`call_model_data`; :func:`load_int32` and :func:`store_int32` read and write the model's
+flags) the same C function on the same ``mjModel``/``mjData`` costs nothing extra, so the plant's
+step loop is one compiled call (:func:`atdm_sitl.plant.step_kernel.servo_tendon_steps`). These
+intrinsics are compiled into the kernels that call them, and cached with them: after editing one,
+touch ``step_kernel.py``.
 
 It is the very library the ``mujoco`` bindings use: the package ships ``libmujoco.so.<version>``
 beside its extension modules, which link it by that name, and ``dlopen`` of an already loaded file
@@ -18,6 +20,10 @@ and MJX use). Anything missing (another platform's file name, another bindings v
 
 from __future__ import annotations
 
+from atdm_sitl import _numba_cache  # noqa: F401  (before numba: it reads its cache directory once)
+
+# isort: split
+
 import ctypes
 import glob
 import os
@@ -25,6 +31,9 @@ from dataclasses import dataclass
 from functools import cache
 
 import mujoco
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,3 +97,47 @@ def entry_points() -> EntryPoints | None:
     except (OSError, AttributeError):
         return None
     return EntryPoints(*functions, disableflags_offset=offset)
+
+
+# ---- calling them from compiled code (numba intrinsics) ------------------------------------------
+
+
+@intrinsic
+def call_model_data(typingctx, fn_address, model_address, data_address):
+    """Call ``void f(const mjModel*, mjData*)`` at ``fn_address`` (all three plain integers)."""
+    if not all(isinstance(a, types.Integer) for a in (fn_address, model_address, data_address)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        ptr = ir.IntType(8).as_pointer()
+        fn = builder.inttoptr(args[0], ir.FunctionType(ir.VoidType(), [ptr, ptr]).as_pointer())
+        builder.call(fn, [builder.inttoptr(args[1], ptr), builder.inttoptr(args[2], ptr)])
+        return context.get_dummy_value()
+
+    return types.void(fn_address, model_address, data_address), codegen
+
+
+@intrinsic
+def load_int32(typingctx, address):
+    """The int32 at ``address`` (a plain integer)."""
+    if not isinstance(address, types.Integer):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.load(builder.inttoptr(args[0], ir.IntType(32).as_pointer()))
+
+    return types.int32(address), codegen
+
+
+@intrinsic
+def store_int32(typingctx, address, value):
+    """Write ``value`` as an int32 at ``address`` (both plain integers)."""
+    if not (isinstance(address, types.Integer) and isinstance(value, types.Integer)):
+        return None
+
+    def codegen(context, builder, signature, args):
+        value = context.cast(builder, args[1], signature.args[1], types.int32)
+        builder.store(value, builder.inttoptr(args[0], ir.IntType(32).as_pointer()))
+        return context.get_dummy_value()
+
+    return types.void(address, value), codegen

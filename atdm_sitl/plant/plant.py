@@ -7,15 +7,15 @@ One physics step, in order (the only place this order is written)::
     mj_step
 
 ``Plant.step(n)`` holds the rotor commands and arm targets for its n steps, so the rotor lag of all n
-steps is advanced first in closed form (:meth:`RotorModel.advance`, exact); then each step sets its
-thrusts and arm forces in one compiled call (:mod:`atdm_sitl.plant.step_kernel`; a drive other than
-the built-in :class:`ServoDrive`, e.g. the CAN device models, is asked for its torques in Python
-between the two) and calls ``mj_step``.
+steps is advanced first in closed form (:meth:`RotorModel.advance`, exact); then the plant's
+:class:`~atdm_sitl.plant.kernel.StepKernel` runs the n steps: each sets its thrusts and arm forces
+and calls ``mj_step`` (one compiled call for all n with the built-in :class:`ServoDrive`; a drive
+other than that, e.g. the CAN device models, is asked for its torques in Python every step).
 
 Two stages of ``mj_step`` whose results nobody can see are skipped, the trajectory bit for bit the
 same (tests/test_plant_step.py): MuJoCo's sensors in all but the last step of a call (readouts run
 their own forward pass), and collision detection while the vehicle is too high for any contact
-(:func:`contact_reach_m`). Together ~25 % of a hover step of this model.
+(:mod:`atdm_sitl.plant.contacts`). Together about a quarter of a hover step of this model.
 
 The plant knows nothing of MAVLink, CAN or wall time. Everything it hands out is NED/FRD
 (:mod:`atdm_sitl.plant.state`); MJCF names are resolved once here and fail fast with the valid names.
@@ -31,13 +31,13 @@ import numpy as np
 
 from atdm_sitl.errors import ModelError
 from atdm_sitl.frames import flu_to_frd, nwu_to_ned, quat_nwu_flu_to_ned_frd
-from atdm_sitl.plant import step_kernel as kernel
+from atdm_sitl.plant.contacts import ContactCulling, contact_reach_m
 from atdm_sitl.plant.drives import ArmDrive, ServoDrive, ServoGains
+from atdm_sitl.plant.kernel import StepKernel, arm_records
 from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, SceneOptions, build_mjcf
 from atdm_sitl.plant.mujoco_c import entry_points
 from atdm_sitl.plant.rotors import RotorModel
 from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTruth
-from atdm_sitl.plant.step_kernel import sensor_stage_flags
 from atdm_sitl.plant.tendons import CABLE_NAMES, TendonTransmission
 from atdm_sitl.vehicle.config import QddModelConfig, VehicleConfig
 
@@ -46,12 +46,6 @@ from atdm_sitl.vehicle.config import QddModelConfig, VehicleConfig
 SERIAL_SHAFT_RATIO = np.array([2.0, 1.0, 2.0, 1.0])
 #: Ideal-servo bandwidth (Hz): our choice, a typical position-loop bandwidth of such drives.
 SERVO_BANDWIDTH_HZ = 20.0
-#: Collision detection is skipped while the vehicle's bounding sphere stays this far above the ground
-#: for the whole call (see :func:`contact_reach_m`). 0.1 m covers the fall of a tick (4 ms) under any
-#: acceleration below 10^4 m/s^2 beyond the velocity term.
-CONTACT_CLEARANCE_M = 0.1
-_DSBL_CONTACT = int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
-_DSBL_SENSOR = int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
 
 
 @dataclass(frozen=True, slots=True)
@@ -60,59 +54,6 @@ class TendonState:
     tensions_n: np.ndarray
     broken: tuple[bool, ...]
     capstan_angles_rad: np.ndarray
-
-
-def contact_reach_m(model: mujoco.MjModel, body: int, ground_geom: int) -> float | None:
-    """A bound on the distance from ``body``'s origin to any point of a collidable geom of its
-    subtree, over every joint configuration; None if a contact could involve anything else.
-
-    While that sphere is clear of the ground by more than the geom margins, MuJoCo's collision
-    detection finds nothing, so skipping it (``mjDSBL_CONTACT``) gives bit-identical physics: in
-    flight that is ~1.5 us of a ~11 us hover ``mj_step`` of this model (its broadphase). The bound is
-    the triangle inequality down the kinematic tree: a child's origin is within ``|body_pos|`` of
-    its parent's, plus twice ``|jnt_pos|`` for each hinge or ball (it turns about that anchor) and
-    the range of each limited slide; a geom adds ``|geom_pos| + geom_rbound``. None when the ground
-    is not a level plane, another world geom or a body outside the subtree can collide (scene
-    objects: the arm may touch them anywhere), or a joint of the subtree is free or an unlimited slide.
-    """
-    if (
-        model.geom_type[ground_geom] != int(mujoco.mjtGeom.mjGEOM_PLANE)
-        or model.geom_bodyid[ground_geom] != 0
-        or not np.allclose(model.geom_quat[ground_geom], (1.0, 0.0, 0.0, 0.0))
-    ):
-        return None
-    origin_bound: dict[int, float] = {body: 0.0}
-
-    def bound(b: int) -> float | None:
-        if b in origin_bound:
-            return origin_bound[b]
-        parent = int(model.body_parentid[b])
-        if parent == b or b == 0:  # the world: not in the subtree
-            return None
-        up = bound(parent)
-        if up is None:
-            return None
-        r = up + float(np.linalg.norm(model.body_pos[b]))
-        for j in range(model.body_jntadr[b], model.body_jntadr[b] + model.body_jntnum[b]):
-            kind = int(model.jnt_type[j])
-            if kind in (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_BALL)):
-                r += 2.0 * float(np.linalg.norm(model.jnt_pos[j]))
-            elif kind == int(mujoco.mjtJoint.mjJNT_SLIDE) and model.jnt_limited[j]:
-                r += float(np.max(np.abs(model.jnt_range[j])))
-            else:
-                return None
-        origin_bound[b] = r
-        return r
-
-    reach = 0.0
-    for g in range(model.ngeom):
-        if g == ground_geom or not (model.geom_contype[g] or model.geom_conaffinity[g]):
-            continue
-        r = bound(int(model.geom_bodyid[g]))
-        if r is None:
-            return None
-        reach = max(reach, r + float(np.linalg.norm(model.geom_pos[g])) + float(model.geom_rbound[g]))
-    return reach + float(np.max(model.geom_margin))
 
 
 def _resolve(model: mujoco.MjModel, obj: mujoco.mjtObj, name: str) -> int:
@@ -196,12 +137,13 @@ class Plant:
         }
         self._ground_geom = _resolve(m, mujoco.mjtObj.mjOBJ_GEOM, "ground")
         # Collision detection only near the ground (contact_reach_m); None: always.
-        self._contact_reach_m = (
+        reach_m = (
             contact_reach_m(m, self._uav_body, self._ground_geom) if contact_culling and not scene.fix_uav else None
         )
-        self._ground_z_m = float(m.geom_pos[self._ground_geom][2])
-        self._collisions_on = True
-        self._steps_without_collisions = 0
+        ground_z_m = float(m.geom_pos[self._ground_geom][2])
+        self._contacts = ContactCulling(
+            m, self.data, reach_m, self._free_qpos, self._free_dof, ground_z_m, self.physics_dt_s
+        )
         links = vehicle.arm.links
         # Spread a generalised force on th_k over the hinges that carry it: Q_i = sign_i Q / count.
         self._spread = np.zeros((7, 4))
@@ -223,22 +165,6 @@ class Plant:
         else:
             self._cap_qpos = self._cap_dof = np.zeros(0, dtype=int)
             self._apply_serial_armature()
-        ints = lambda a: np.ascontiguousarray(a, dtype=np.int64)  # the kernels' index type
-        ind_q, ind_v = self._hinge_qpos[self._independent], self._hinge_dof[self._independent]
-        caps = (self._cap_qpos, self._cap_dof) if self.transmission is not None else (np.full(4, -1),) * 2
-        self._layout = kernel.ArmLayout(  # rows as step_kernel's IND_Q, IND_V, CAP_Q, CAP_V and DOF, SRC
-            joint_idx=ints([ind_q, ind_v, *caps]),
-            ind_sign=self._independent_sign.copy(),
-            hinge_idx=ints([self._hinge_dof, [lk.theta_source for lk in links]]),
-            hinge_w=np.array([self._spread[i, lk.theta_source] for i, lk in enumerate(links)]),
-        )
-        self._rotor_act_i64 = ints(self._rotor_act)
-        self._no_torques = np.zeros(4)
-        # MjData's arrays keep their memory for the data's lifetime: views taken once for the hot path.
-        self._views = (self.data.qpos, self.data.qvel, self.data.qfrc_applied, self.data.ctrl)
-        # MuJoCo's step functions as C addresses for the compiled step loop (None: the Python loop, same
-        # physics). The pointers stay valid as long as self.model / self.data, which the plant never replaces.
-        self._mj_c = entry_points()
         d, f = self.data, self._free_dof
         fixed = np.zeros(3)  # a welded UAV neither moves nor turns
         self._truth_views = (
@@ -249,12 +175,29 @@ class Plant:
             fixed if f is None else d.qvel[f + 3 : f + 6],
             d.sensordata[self._s_acc : self._s_acc + 3],
         )
-        self._model_ptr = self._data_ptr = self._flags_ptr = 0
-        if self._mj_c is not None:
-            self._model_ptr, self._data_ptr = self.model._address, self.data._address
-            self._flags_ptr = self._model_ptr + self._mj_c.disableflags_offset
-        self._layout_args = self._layout.args()
-        self.drive: ArmDrive = drive if drive is not None else self._default_drive()
+        angles, hinges = arm_records(
+            self._hinge_qpos,
+            self._hinge_dof,
+            [lk.theta_source for lk in links],
+            [self._spread[i, lk.theta_source] for i, lk in enumerate(links)],
+            self._independent,
+            self._independent_sign,
+            (self._cap_qpos, self._cap_dof) if self.transmission is not None else None,
+            SERIAL_SHAFT_RATIO if self.transmission is None else None,
+        )
+        self._no_torques = np.zeros(4)
+        self._kernel = StepKernel(
+            m,
+            self.data,
+            angles=angles,
+            hinges=hinges,
+            rotor_actuators=self._rotor_act,
+            transmission=self.transmission,
+            dt_s=self.physics_dt_s,
+            # MuJoCo's step functions as C addresses for the compiled loop (None: the Python loop, same physics).
+            entry_points=entry_points(),
+            drive=drive if drive is not None else self._default_drive(),
+        )
         self.reset()
 
     # ---- construction helpers ----------------------------------------------------------------
@@ -292,6 +235,15 @@ class Plant:
     # ---- state --------------------------------------------------------------------------------
 
     @property
+    def drive(self) -> ArmDrive:
+        """What turns the arm's four shafts (the built-in :class:`ServoDrive` unless one was attached)."""
+        return self._kernel.drive
+
+    @drive.setter
+    def drive(self, drive: ArmDrive) -> None:
+        self._kernel.use_drive(drive)
+
+    @property
     def time_us(self) -> int:
         return self._step_count * self._dt_us
 
@@ -302,7 +254,7 @@ class Plant:
     @property
     def steps_without_collisions(self) -> int:
         """Physics steps so far that skipped collision detection, no contact being possible."""
-        return self._steps_without_collisions
+        return self._contacts.steps_without_collisions
 
     def reset(self, angles_rad: Sequence[float] | None = None) -> None:
         """Back to the start pose (UAV on its gear or where the scene put it, arm in ``angles_rad``
@@ -319,7 +271,7 @@ class Plant:
             self.transmission.reset()
         self.drive.set_shaft_targets(self._shaft_targets(th))
         self._step_count = 0
-        self._set_collisions(True)
+        self._contacts.set(True)
         mujoco.mj_forward(self.model, self.data)
         self._forward_fresh = True
 
@@ -398,192 +350,30 @@ class Plant:
         self._advance(n, ext)
 
     def _advance(self, n: int, ext_n_m: np.ndarray, last_sensors: bool = True) -> None:
-        m, d, dt = self.model, self.data, self.physics_dt_s
         if n < 1:
             return
         # After a readout (truth, mount_wrench) the position and velocity stages of this very state are
         # computed, and no input changes them: the first step only needs mj_step's second half.
-        first_is_step2 = self._forward_fresh
-        self._forward_fresh = False
-        self._select_collisions(n)
-        if not self._collisions_on:
-            self._steps_without_collisions += n
-        thrusts = self.rotors.advance(n, dt)
-        qpos, qvel, qfrc, ctrl = self._views
-        ji, sg, hi, hw = self._layout_args
-        ra, drive, tr, c = self._rotor_act_i64, self.drive, self.transmission, self._mj_c
-        if type(drive) is ServoDrive and c is not None:
-            # All n steps in one compiled call. Explicit arguments, not *args: the call's cost is Python's.
-            sp, ss, mp, dp, fp = drive.params, drive.state, self._model_ptr, self._data_ptr, self._flags_ptr
-            if tr is not None:
-                kernel.servo_tendon_steps(
-                    c.mj_step,
-                    c.mj_step2,
-                    first_is_step2,
-                    mp,
-                    dp,
-                    fp,
-                    _DSBL_SENSOR,
-                    last_sensors,
-                    qpos,
-                    qvel,
-                    qfrc,
-                    ji,
-                    sg,
-                    hi,
-                    hw,
-                    ctrl,
-                    ra,
-                    thrusts,
-                    ext_n_m,
-                    sp,
-                    ss,
-                    dt,
-                    tr.params,
-                    tr.broken_flags,
-                )
-            else:
-                kernel.servo_serial_steps(
-                    c.mj_step,
-                    c.mj_step2,
-                    first_is_step2,
-                    mp,
-                    dp,
-                    fp,
-                    _DSBL_SENSOR,
-                    last_sensors,
-                    qpos,
-                    qvel,
-                    qfrc,
-                    ji,
-                    sg,
-                    hi,
-                    hw,
-                    ctrl,
-                    ra,
-                    thrusts,
-                    ext_n_m,
-                    sp,
-                    ss,
-                    dt,
-                    SERIAL_SHAFT_RATIO,
-                )
-        elif type(drive) is ServoDrive:
-            # No C entry points on this platform: the same steps, one Python call each.
-            sp, ss = drive.params, drive.state
-            flags, opt = m.opt.disableflags, m.opt
-            try:
-                for k in range(n):
-                    opt.disableflags = sensor_stage_flags(flags, k, n, last_sensors, _DSBL_SENSOR)
-                    if tr is not None:
-                        kernel.servo_tendon_substep(
-                            qpos,
-                            qvel,
-                            qfrc,
-                            ji,
-                            sg,
-                            hi,
-                            hw,
-                            ctrl,
-                            ra,
-                            thrusts,
-                            k,
-                            ext_n_m,
-                            sp,
-                            ss,
-                            dt,
-                            tr.params,
-                            tr.broken_flags,
-                        )
-                    else:
-                        kernel.servo_serial_substep(
-                            qpos,
-                            qvel,
-                            qfrc,
-                            ji,
-                            sg,
-                            hi,
-                            hw,
-                            ctrl,
-                            ra,
-                            thrusts,
-                            k,
-                            ext_n_m,
-                            sp,
-                            ss,
-                            dt,
-                            SERIAL_SHAFT_RATIO,
-                        )
-                    (mujoco.mj_step2 if k == 0 and first_is_step2 else mujoco.mj_step)(m, d)
-            finally:
-                opt.disableflags = flags
-        else:
-            # Any other ArmDrive (the CAN device models): its torques from Python, the rest compiled.
-            cap_q, cap_v = self._cap_qpos, self._cap_dof
-            flags, opt = m.opt.disableflags, m.opt
-            try:
-                for k in range(n):
-                    opt.disableflags = sensor_stage_flags(flags, k, n, last_sensors, _DSBL_SENSOR)
-                    kernel.set_rotor_thrusts(ctrl, ra, thrusts, k)
-                    if tr is not None:
-                        shafts, rates = qpos[cap_q], qvel[cap_v]
-                    else:
-                        shafts, rates = kernel.serial_shafts(qpos, qvel, ji, sg, SERIAL_SHAFT_RATIO)
-                    motor = np.asarray(drive.output_torques_n_m(dt, shafts.tolist(), rates.tolist()), dtype=float)
-                    if tr is not None:
-                        kernel.tendon_arm_forces(
-                            qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, tr.params, tr.broken_flags
-                        )
-                    else:
-                        kernel.serial_arm_forces(qpos, qvel, qfrc, ji, sg, hi, hw, motor, ext_n_m, SERIAL_SHAFT_RATIO)
-                    (mujoco.mj_step2 if k == 0 and first_is_step2 else mujoco.mj_step)(m, d)
-            finally:
-                opt.disableflags = flags  # the caller's flags, also when a device model raised
+        first_is_step2, self._forward_fresh = self._forward_fresh, False
+        self._contacts.select(n)
+        self._kernel.advance(first_is_step2, last_sensors, self.rotors.advance(n, self.physics_dt_s), ext_n_m)
         self._step_count += n
 
     def _forward(self) -> None:
         # After mj_step, sensordata and accelerations describe the state BEFORE the step; refresh them
         # for the current state (controls held) so every readout is of one instant. Exactly mj_step's
-        # first half (checks, then mj_forward), so the next step may run only its second half.
+        # first half, so the next step may run only its second half. Collision detection as the last
+        # step chose (its clearance covered this end state), or on after a reset or state_changed().
         if not self._forward_fresh:
-            # Collision detection as the last step chose (its clearance covered this end state), or
-            # on after a reset or state_changed().
-            c = self._mj_c
-            if c is not None:
-                kernel.checked_forward(c.mj_checkPos, c.mj_checkVel, c.mj_forward, self._model_ptr, self._data_ptr)
-            else:
-                m, d = self.model, self.data
-                mujoco.mj_checkPos(m, d)
-                mujoco.mj_checkVel(m, d)
-                mujoco.mj_forward(m, d)
+            self._kernel.forward()
             self._forward_fresh = True
-
-    def _select_collisions(self, n: int) -> None:
-        """Collision detection on unless the vehicle's bounding sphere stays clear of the ground for
-        the next ``n`` steps at its present vertical speed (exact: MuJoCo would find no contact)."""
-        if self._contact_reach_m is None:
-            return
-        # Plain floats (item()): numpy scalar arithmetic would cost more than the rest of this check.
-        clear_m = (
-            self._views[0].item(self._free_qpos + 2)
-            - self._ground_z_m
-            - self._contact_reach_m
-            - abs(self._views[1].item(self._free_dof + 2)) * n * self.physics_dt_s
-        )
-        self._set_collisions(clear_m <= CONTACT_CLEARANCE_M)
-
-    def _set_collisions(self, on: bool) -> None:
-        if on is not self._collisions_on:
-            opt = self.model.opt
-            opt.disableflags = opt.disableflags & ~_DSBL_CONTACT if on else opt.disableflags | _DSBL_CONTACT
-            self._collisions_on = on
 
     def state_changed(self) -> None:
         """Call after writing ``self.data``'s state directly (``mj_setState``, qpos/qvel): the next step
         and readout then start from that state instead of reusing the last readout's stages (and
         collision detection is back on until the plant has looked at the new state)."""
         self._forward_fresh = False
-        self._set_collisions(True)
+        self._contacts.set(True)
 
     # ---- readouts -----------------------------------------------------------------------------
 
@@ -602,7 +392,7 @@ class Plant:
         )
 
     def _feet_on_ground(self) -> bool:
-        if not self._collisions_on:
+        if not self._contacts.on:
             return False  # the readout's forward skipped collision detection: no contact was possible
         d = self.data
         for i in range(d.ncon):

@@ -1,36 +1,28 @@
-"""The plant's compiled physics: everything numba compiles lives in this one module.
+"""The plant's compiled physics: everything numba compiles for the plant lives in this one module.
 
 Per physics step, before ``mj_step``: rotor thrusts into the actuators and the arm's generalised forces
-into ``qfrc_applied``, in one call (:func:`servo_tendon_substep`, :func:`servo_serial_substep`); the
-formulas they are made of are here once each and plain-callable (tests, and the Python interfaces
-:class:`~atdm_sitl.plant.rotors.RotorModel`, :class:`~atdm_sitl.plant.drives.ServoDrive`,
-:class:`~atdm_sitl.plant.tendons.TendonTransmission` call them):
+into ``qfrc_applied``. :func:`servo_tendon_steps` and :func:`servo_serial_steps` run n such steps with
+MuJoCo's own C step functions in one call; their one caller is
+:class:`atdm_sitl.plant.kernel.StepKernel`. The formulas are here once each and plain-callable (tests,
+:class:`~atdm_sitl.plant.rotors.RotorModel`, :class:`~atdm_sitl.plant.drives.ServoDrive` and
+:class:`~atdm_sitl.plant.tendons.TendonTransmission` call them): :func:`lag_thrusts_n`, the rotor lag
+of all n steps in closed form; :func:`servo_torques_n_m`, the ideal cascaded servo; :func:`tendon_forces`,
+the eight cables on the path-change geometry of :mod:`atdm_sitl.plant.tendon_geometry`. Why compiled:
+at 1 kHz physics their scalar Python would cost more than a hover ``mj_step`` (bench/plant_step.py).
 
-- :func:`lag_thrusts_n`: the rotor lag of all n steps of one ``Plant.step(n)`` in closed form
-  (:mod:`atdm_sitl.plant.rotors`);
-- :func:`servo_torques_n_m`: the ideal cascaded servo (:class:`~atdm_sitl.plant.drives.ServoGains`);
-- :func:`tendon_forces`: the eight cables (:mod:`atdm_sitl.plant.tendons`), on the path-change geometry
-  of :mod:`atdm_sitl.plant.tendon_geometry`, whose own (numba-compatible) functions are compiled here.
+**Records.** The plant's layout and the drive's state are numpy structured arrays, one record per
+independent angle (:data:`ANGLE`), hinge (:data:`HINGE`) or drive shaft (:data:`SERVO`), and single
+records for the cables' constants (:data:`TENDON`) and MuJoCo's C entry points (:data:`MUJOCO`), so
+the code reads ``servo.integral_rad``, not a row number. A function called from Python takes each as
+a plain array of the same memory (:func:`plain`; the cables' float vector as it is) and views it back
+with its dtype: numba's dispatcher types plain arrays on its fast path, structured ones on a slower one.
 
-Why compiled: at 1 kHz physics the scalar Python of the rotor lag, eight cables and four servos cost
-~1.5-2.5x a hover ``mj_step``; one call here per step costs a few microseconds, most of it numba's
-argument unboxing. What one step does, in order, is written once, in :mod:`atdm_sitl.plant.plant`.
-
-``cache=True``: later processes load the machine code from ``__pycache__`` (start-up figures in
-bench/plant_step.py --compile). numba keys that cache on each function's own file, which is why every
-compiled function is in this one file; the exception is the geometry, compiled here from
-:mod:`atdm_sitl.plant.tendon_geometry`'s own functions: after editing that module, delete
-``atdm_sitl/plant/__pycache__/step_kernel.*`` (or touch this file) so the kernels are rebuilt with it
+``cache=True``: later processes load the machine code from numba's cache, in the user's cache
+directory (:mod:`atdm_sitl._numba_cache`, imported first). numba keys a cached function on its own
+file only, which is why all the plant's compiled functions are in this one; what it compiles from
+elsewhere (:mod:`~atdm_sitl.plant.tendon_geometry`'s functions, :mod:`~atdm_sitl.plant.mujoco_c`'s
+intrinsics) is cached here, so after editing those, touch this file
 (tests/test_plant_step.py::test_compiled_cables_use_the_python_geometry fails on a stale cache).
-
-The arm functions take MuJoCo's own arrays (``qpos``, ``qvel``, ``qfrc_applied``, ``ctrl`` views) and the
-plant's index arrays (:class:`ArmLayout`), resolved once from MJCF names:
-
-- ``joint_idx`` (4 x 4 int): rows :data:`IND_Q`, :data:`IND_V` (qpos/dof address of the hinge that
-  carries each independent angle th1..th4), :data:`CAP_Q`, :data:`CAP_V` (the four capstans; atdm only);
-- ``ind_sign`` (4): the sign of that hinge's angle;
-- ``hinge_idx`` (2 x 7 int): rows :data:`DOF`, :data:`SRC` (each hinge's dof and the independent angle
-  it carries) and ``hinge_w`` (7): its share ``sign / count`` of a generalised force on that angle.
 
 ``ext_n_m`` is an external generalised force on th1..th4 (zeros for a plain step), added as
 :meth:`~atdm_sitl.plant.plant.Plant.apply_joint_torques` adds it.
@@ -38,18 +30,21 @@ plant's index arrays (:class:`ArmLayout`), resolved once from MJCF names:
 
 from __future__ import annotations
 
+from atdm_sitl import _numba_cache  # noqa: F401  (before numba: it reads its cache directory once)
+
+# isort: split
+
 import math
 import threading
 from contextlib import ExitStack
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
+from numba import njit
 from numba.core import event as numba_event
-from numba.extending import intrinsic
 
 from atdm_sitl.plant import tendon_geometry as _geo
+from atdm_sitl.plant.mujoco_c import call_model_data, load_int32, store_int32
 from atdm_sitl.signals import signals_deferred
 
 
@@ -81,9 +76,43 @@ class _SignalsHeldWhileCompiling(numba_event.Listener):
 SIGNALS_HELD_WHILE_COMPILING = _SignalsHeldWhileCompiling()
 numba_event.register("numba:compiler_lock", SIGNALS_HELD_WHILE_COMPILING)
 
-# Rows of ArmLayout.joint_idx and ArmLayout.hinge_idx.
-IND_Q, IND_V, CAP_Q, CAP_V = range(4)
-DOF, SRC = range(2)
+_F, _I = np.float64, np.int64
+
+
+def _record(kind: type, names: str) -> np.dtype:
+    """A record of fields of one numeric ``kind``, named by the words of ``names``."""
+    return np.dtype([(name, kind) for name in names.split()])
+
+
+#: Per independent angle th1..th4: the hinge that carries it (qpos and dof address, and the sign of its
+#: angle), and its drive's shaft: a capstan (atdm; -1 in serial) or the joint itself, turning
+#: ``shaft_ratio`` times the angle (serial; NaN in atdm, which never reads it).
+ANGLE = np.dtype(
+    [("qpos", _I), ("dof", _I), ("sign", _F), ("capstan_qpos", _I), ("capstan_dof", _I), ("shaft_ratio", _F)]
+)
+#: Per hinge j1..j7: its dof, the independent angle it carries, and its share (sign / number of hinges
+#: carrying that angle) of a generalised force on the angle.
+HINGE = np.dtype([("dof", _I), ("angle", _I), ("share", _F)])
+#: Per drive shaft, the servo's constants (see :class:`~atdm_sitl.plant.drives.ServoGains`): position
+#: gain, velocity-loop P and I, torque limit, profile deceleration (half the torque-limited one); then
+#: its state: the shaft target and the velocity-error integral.
+SERVO = _record(_F, "kp_1_s kv_n_m_s ki_n_m limit_n_m decel_rad_s2 target_rad integral_rad")
+#: :attr:`TendonTransmission.params` as a record (:func:`tendon_forces`); PARAM_NAMES: its entries in order.
+TENDON = _record(
+    _F,
+    "elbow_m wrist_m roll_m rc_e rc_w rc_r rolling_radius_m d_e k_elbow_n_m k_wrist_n_m k_roll_n_m pretension_n "
+    "breaking_load_n",
+)
+PARAM_NAMES = TENDON.names
+#: MuJoCo's C step functions (:class:`~atdm_sitl.plant.mujoco_c.EntryPoints`), the model and data
+#: they run on, the address of the model's ``opt.disableflags`` and the sensor stage's bit in it.
+MUJOCO = _record(_I, "mj_step mj_step2 mj_check_pos mj_check_vel mj_forward model data disableflags sensor_bit")
+
+
+def plain(records: np.ndarray) -> np.ndarray:
+    """``records``' memory as a plain byte array, the form the compiled functions take them in."""
+    return records.view(np.uint8)  # shares the memory: writes in compiled code land in ``records``
+
 
 # The geometry's own functions, compiled for tendon_forces (one implementation: tendon_geometry's).
 _elbow_path_change_m = njit(_geo.elbow_path_change_m)
@@ -114,66 +143,53 @@ def lag_thrusts_n(omega_rad_s, target_rad_s, alpha_up, alpha_down, k_f, out_n):
         omega_rad_s[i] = w
 
 
-# ---- servo drive --------------------------------------------------------------------------------
+@njit(cache=True)
+def set_rotor_thrusts(ctrl, rotor_act, thrusts_n, k):
+    """ctrl[rotor actuators] = the k-th step's thrusts (N)."""
+    for i in range(rotor_act.shape[0]):
+        ctrl[rotor_act[i]] = thrusts_n[k, i]
 
-#: Rows of :attr:`ServoDrive.params`: position gain (1/s), velocity-loop P (N m s), its I (N m), torque
-#: limit (N m), profile deceleration (rad/s^2, half the torque-limited one; see :class:`ServoGains`).
-KP, KV, KI, LIMIT, DECEL = range(5)
-#: Rows of :attr:`ServoDrive.state`: shaft targets (rad), velocity-error integrals (rad).
-TARGET, INTEGRAL = range(2)
+
+# ---- servo drive --------------------------------------------------------------------------------
 
 
 @njit(cache=True)
-def servo_torques_n_m(params, state, dt_s, shaft_angles_rad, shaft_rates_rad_s):
-    """One evaluation of the cascaded servos (see :class:`ServoGains`): output torques (N m) for the
-    next step of dt_s; advances the integrals in ``state`` in place (only while unsaturated)."""
-    out = np.empty(state.shape[1])
-    _servo_torques_into(params, state, dt_s, shaft_angles_rad, shaft_rates_rad_s, out)
+def servo_torques_n_m(servo_bytes, dt_s, shaft_angles_rad, shaft_rates_rad_s):
+    """One evaluation of the cascaded servos (:data:`SERVO` records, as :func:`plain` bytes): output
+    torques (N m) for the next step of dt_s; advances the integrals in place (only while unsaturated)."""
+    servo = servo_bytes.view(SERVO)
+    out = np.empty(servo.shape[0])
+    _servo_torques_into(servo, dt_s, shaft_angles_rad, shaft_rates_rad_s, out)
     return out
 
 
 @njit(cache=True)
-def _servo_torques_into(params, state, dt_s, shaft_angles_rad, shaft_rates_rad_s, out):
-    """:func:`servo_torques_n_m` into ``out`` (the step loop's scratch: no allocation per step)."""
-    for i in range(state.shape[1]):
-        err = state[TARGET, i] - shaft_angles_rad[i]
-        v_cmd = params[KP, i] * err
-        v_stop = math.sqrt(2.0 * params[DECEL, i] * abs(err))
+def _servo_torques_into(servo, dt_s, shaft_angles_rad, shaft_rates_rad_s, out):
+    """:func:`servo_torques_n_m` into ``out`` (the step loop's work array: no allocation per step)."""
+    for i in range(servo.shape[0]):
+        s = servo[i]
+        err = s.target_rad - shaft_angles_rad[i]
+        v_cmd = s.kp_1_s * err
+        v_stop = math.sqrt(2.0 * s.decel_rad_s2 * abs(err))
         if v_cmd > v_stop:
             v_cmd = v_stop
         elif v_cmd < -v_stop:
             v_cmd = -v_stop
         v_err = v_cmd - shaft_rates_rad_s[i]
-        raw = params[KV, i] * v_err + params[KI, i] * state[INTEGRAL, i]
-        lim = params[LIMIT, i]
+        raw = s.kv_n_m_s * v_err + s.ki_n_m * s.integral_rad
+        lim = s.limit_n_m
         if raw > lim:
             raw = lim
         elif raw < -lim:
             raw = -lim
         else:
-            state[INTEGRAL, i] += v_err * dt_s  # conditional anti-windup: integrate only while unsaturated
+            s.integral_rad += v_err * dt_s  # conditional anti-windup: integrate only while unsaturated
         out[i] = raw
 
 
 # ---- tendons ------------------------------------------------------------------------------------
 
 _LOSS_TIME_CONSTANT_S = 5e-4  # steel cable's loss time constant: see atdm_sitl.plant.tendons (Damping)
-#: The entries of :attr:`TendonTransmission.params`, in order (what :func:`tendon_forces` reads).
-PARAM_NAMES = (
-    "elbow_m",
-    "wrist_m",
-    "roll_m",
-    "rc_e",
-    "rc_w",
-    "rc_r",
-    "rolling_radius_m",
-    "d_e",
-    "k_elbow_n_m",
-    "k_wrist_n_m",
-    "k_roll_n_m",
-    "pretension_n",
-    "breaking_load_n",
-)
 
 
 @njit(cache=True)
@@ -193,19 +209,19 @@ def _cable_tension_n(raw_n, index, broken, breaking_load_n):
 @njit(cache=True)
 def tendon_forces(params, broken, th, th_dot, psi, psi_dot):
     """Cable tensions and the generalised forces they exert for joint state (th, th_dot) and capstan
-    state (psi, psi_dot), all length-4 arrays. Latches breaks into ``broken`` (8 flags, CABLE_NAMES
-    order). Returns (joint_n_m (4), capstan_n_m (4), tensions_n (8)) as arrays."""
+    state (psi, psi_dot), all length-4 arrays; ``params`` in :data:`PARAM_NAMES` order. Latches breaks
+    into ``broken`` (8 flags, CABLE_NAMES order). Returns (joint_n_m (4), capstan_n_m (4), tensions_n (8))."""
     joint, capstan, t = np.empty(4), np.empty(4), np.empty(8)
-    _tendon_forces_into(params, broken, th, th_dot, psi, psi_dot, joint, capstan, t)
+    _tendon_forces_into(params.view(TENDON)[0], broken, th, th_dot, psi, psi_dot, joint, capstan, t)
     return joint, capstan, t
 
 
 @njit(cache=True)
-def _tendon_forces_into(params, broken, th, th_dot, psi, psi_dot, joint, capstan, t):
-    """:func:`tendon_forces` into ``joint``, ``capstan`` and ``t`` (the step loop's scratch)."""
-    elbow_m, wrist_m, roll_m = params[0], params[1], params[2]
-    rc_e, rc_w, rc_r, two_r, d_e = params[3], params[4], params[5], 2 * params[6], params[7]
-    k_elbow, k_wrist, k_roll, pre, brk = params[8], params[9], params[10], params[11], params[12]
+def _tendon_forces_into(p, broken, th, th_dot, psi, psi_dot, joint, capstan, t):
+    """:func:`tendon_forces` of the :data:`TENDON` record ``p`` into ``joint``, ``capstan`` and ``t``."""
+    elbow_m, wrist_m, roll_m = p.elbow_m, p.wrist_m, p.roll_m
+    rc_e, rc_w, rc_r, two_r, d_e = p.rc_e, p.rc_w, p.rc_r, 2 * p.rolling_radius_m, p.d_e
+    k_elbow, k_wrist, k_roll, pre, brk = p.k_elbow_n_m, p.k_wrist_n_m, p.k_roll_n_m, p.pretension_n, p.breaking_load_n
     th1, th2, th3, th4 = th[0], th[1], th[2], th[3]
     # dL of each DOF and its partial derivatives w.r.t. (th1..th4).
     dl_e, dle_d1 = _elbow_path_change_m(elbow_m, th1), _elbow_path_partial_m(elbow_m, th1)
@@ -242,264 +258,162 @@ def _tendon_forces_into(params, broken, th, th_dot, psi, psi_dot, joint, capstan
 # ---- one physics step's arm forces ---------------------------------------------------------------
 
 
-@dataclass(frozen=True, slots=True)
-class ArmLayout:
-    """The plant's index arrays for the kernels (see the module docstring)."""
+class TendonWork(NamedTuple):
+    """The atdm step's work arrays, made once per call (:func:`_tendon_work`): per independent angle
+    its joint and capstan state, drive torque and the cables' forces on joint and capstan; the tensions."""
 
-    joint_idx: np.ndarray
-    ind_sign: np.ndarray
-    hinge_idx: np.ndarray
-    hinge_w: np.ndarray
-
-    def args(self) -> tuple[np.ndarray, ...]:
-        """The layout arrays in the order the arm functions take them after (qpos, qvel, qfrc)."""
-        return self.joint_idx, self.ind_sign, self.hinge_idx, self.hinge_w
-
-
-@njit(cache=True)
-def _joint_state(qpos, qvel, joint_idx, ind_sign):
-    th, th_dot = np.empty(4), np.empty(4)
-    _joint_state_into(qpos, qvel, joint_idx, ind_sign, th, th_dot)
-    return th, th_dot
+    th: np.ndarray
+    th_dot: np.ndarray
+    psi: np.ndarray
+    psi_dot: np.ndarray
+    motor_n_m: np.ndarray
+    joint_n_m: np.ndarray
+    capstan_n_m: np.ndarray
+    tensions_n: np.ndarray
 
 
-@njit(cache=True)
-def _joint_state_into(qpos, qvel, joint_idx, ind_sign, th, th_dot):
-    for k in range(4):
-        th[k] = qpos[joint_idx[IND_Q, k]] * ind_sign[k]
-        th_dot[k] = qvel[joint_idx[IND_V, k]] * ind_sign[k]
+class SerialWork(NamedTuple):
+    """The serial step's work arrays, made once per call (:func:`_serial_work`): per independent angle
+    its state, its drive shaft's state, the drive torque and the generalised force it makes."""
+
+    th: np.ndarray
+    th_dot: np.ndarray
+    shaft_rad: np.ndarray
+    shaft_rate_rad_s: np.ndarray
+    motor_n_m: np.ndarray
+    joint_n_m: np.ndarray
 
 
 @njit(cache=True)
-def _capstan_state_into(qpos, qvel, joint_idx, psi, psi_dot):
-    for k in range(4):
-        psi[k] = qpos[joint_idx[CAP_Q, k]]
-        psi_dot[k] = qvel[joint_idx[CAP_V, k]]
-
-
-#: Rows of the atdm step's scratch (:func:`tendon_scratch`): th, th_dot, psi, psi_dot, drive torques,
-#: joint and capstan forces (4 each), then the eight tensions.
-_TH, _TH_DOT, _PSI, _PSI_DOT, _MOTOR, _JOINT, _CAPSTAN = range(7)
+def _tendon_work():
+    rows = np.empty((7, 4))
+    return TendonWork(rows[0], rows[1], rows[2], rows[3], rows[4], rows[5], rows[6], np.empty(8))
 
 
 @njit(cache=True)
-def tendon_scratch():
-    """Work arrays of :func:`_servo_tendon_substep_into`, made once per call of the step loop."""
-    return np.empty((7, 4)), np.empty(8)
+def _serial_work():
+    rows = np.empty((6, 4))
+    return SerialWork(rows[0], rows[1], rows[2], rows[3], rows[4], rows[5])
 
 
 @njit(cache=True)
-def _spread(qfrc, hinge_idx, hinge_w, q_th, ext_n_m):
-    for i in range(hinge_idx.shape[1]):
-        w, src = hinge_w[i], hinge_idx[SRC, i]
-        qfrc[hinge_idx[DOF, i]] = w * q_th[src] + w * ext_n_m[src]
+def _joint_state_into(qpos, qvel, angles, th, th_dot):
+    for k in range(angles.shape[0]):
+        a = angles[k]
+        th[k] = qpos[a.qpos] * a.sign
+        th_dot[k] = qvel[a.dof] * a.sign
 
 
 @njit(cache=True)
-def set_rotor_thrusts(ctrl, rotor_act, thrusts_n, k):
-    """ctrl[rotor actuators] = the k-th step's thrusts (N)."""
-    for i in range(rotor_act.shape[0]):
-        ctrl[rotor_act[i]] = thrusts_n[k, i]
+def _capstan_state_into(qpos, qvel, angles, psi, psi_dot):
+    for k in range(angles.shape[0]):
+        a = angles[k]
+        psi[k] = qpos[a.capstan_qpos]
+        psi_dot[k] = qvel[a.capstan_dof]
 
 
 @njit(cache=True)
-def tendon_arm_forces(
-    qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, motor_n_m, ext_n_m, tendon_params, broken
-):
-    """atdm: qfrc_applied = capstans: drive torque + cable reaction; hinges: the cables' generalised
-    forces (+ ext) spread over the coupled hinges; every other dof zero. Latches cable breaks."""
-    rows, tensions = tendon_scratch()
-    _capstan_state_into(qpos, qvel, joint_idx, rows[_PSI], rows[_PSI_DOT])
-    rows[_MOTOR, :] = motor_n_m
-    _tendon_arm_forces_into(
-        qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params, broken, rows, tensions
-    )
-
-
-@njit(cache=True)
-def _tendon_arm_forces_into(
-    qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params, broken, rows, tensions
-):
-    """:func:`tendon_arm_forces` on the scratch ``rows`` (capstan state and drive torques filled in)."""
-    _joint_state_into(qpos, qvel, joint_idx, ind_sign, rows[_TH], rows[_TH_DOT])
-    joint, capstan = rows[_JOINT], rows[_CAPSTAN]
-    _tendon_forces_into(
-        tendon_params, broken, rows[_TH], rows[_TH_DOT], rows[_PSI], rows[_PSI_DOT], joint, capstan, tensions
-    )
-    qfrc[:] = 0.0
-    for k in range(4):
-        qfrc[joint_idx[CAP_V, k]] = rows[_MOTOR, k] + capstan[k]
-    _spread(qfrc, hinge_idx, hinge_w, joint, ext_n_m)
-
-
-@njit(cache=True)
-def serial_shafts(qpos, qvel, joint_idx, ind_sign, shaft_ratio):
+def _serial_shafts_into(qpos, qvel, angles, w):
     """Serial drive shafts: angle and rate = ratio x the independent angle's."""
-    th, th_dot = _joint_state(qpos, qvel, joint_idx, ind_sign)
-    return shaft_ratio * th, shaft_ratio * th_dot
+    _joint_state_into(qpos, qvel, angles, w.th, w.th_dot)
+    for k in range(angles.shape[0]):
+        w.shaft_rad[k] = angles[k].shaft_ratio * w.th[k]
+        w.shaft_rate_rad_s[k] = angles[k].shaft_ratio * w.th_dot[k]
 
 
 @njit(cache=True)
-def serial_arm_forces(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, motor_n_m, ext_n_m, shaft_ratio):
-    """serial: the joint drives' torques (shaft = ratio x independent angle, so Q = ratio x torque)
-    spread over the coupled hinges (+ ext); every other dof zero."""
+def _spread(qfrc, hinges, q_th, ext_n_m):
+    for i in range(hinges.shape[0]):
+        h = hinges[i]
+        qfrc[h.dof] = h.share * q_th[h.angle] + h.share * ext_n_m[h.angle]
+
+
+@njit(cache=True)
+def _tendon_arm_forces_into(qpos, qvel, qfrc, angles, hinges, ext_n_m, p, broken, w):
+    """atdm: qfrc_applied = capstans: drive torque + cable reaction; hinges: the cables' generalised
+    forces (+ ext) spread over the coupled hinges; every other dof zero. Latches cable breaks. The
+    capstan state and drive torques are in ``w`` already."""
+    _joint_state_into(qpos, qvel, angles, w.th, w.th_dot)
+    _tendon_forces_into(p, broken, w.th, w.th_dot, w.psi, w.psi_dot, w.joint_n_m, w.capstan_n_m, w.tensions_n)
     qfrc[:] = 0.0
-    _spread(qfrc, hinge_idx, hinge_w, shaft_ratio * motor_n_m, ext_n_m)
+    for k in range(angles.shape[0]):
+        qfrc[angles[k].capstan_dof] = w.motor_n_m[k] + w.capstan_n_m[k]
+    _spread(qfrc, hinges, w.joint_n_m, ext_n_m)
 
 
 @njit(cache=True)
-def servo_tendon_substep(
-    qpos,
-    qvel,
-    qfrc,
-    joint_idx,
-    ind_sign,
-    hinge_idx,
-    hinge_w,
-    ctrl,
-    rotor_act,
-    thrusts_n,
-    k,
-    ext_n_m,
-    servo_params,
-    servo_state,
-    dt_s,
-    tendon_params,
-    broken,
-):
-    """atdm with the built-in servo drive: one physics step's inputs (rotors, drives, cables)."""
-    rows, tensions = tendon_scratch()
-    _servo_tendon_substep_into(
-        qpos,
-        qvel,
-        qfrc,
-        joint_idx,
-        ind_sign,
-        hinge_idx,
-        hinge_w,
-        ctrl,
-        rotor_act,
-        thrusts_n,
-        k,
-        ext_n_m,
-        servo_params,
-        servo_state,
-        dt_s,
-        tendon_params,
-        broken,
-        rows,
-        tensions,
-    )
+def _serial_arm_forces_into(qfrc, angles, hinges, ext_n_m, w):
+    """serial: the joint drives' torques (in ``w``; shaft = ratio x independent angle, so Q = ratio x
+    torque) spread over the coupled hinges (+ ext); every other dof zero."""
+    for k in range(angles.shape[0]):
+        w.joint_n_m[k] = angles[k].shaft_ratio * w.motor_n_m[k]
+    qfrc[:] = 0.0
+    _spread(qfrc, hinges, w.joint_n_m, ext_n_m)
 
 
 @njit(cache=True)
 def _servo_tendon_substep_into(
-    qpos,
-    qvel,
-    qfrc,
-    joint_idx,
-    ind_sign,
-    hinge_idx,
-    hinge_w,
-    ctrl,
-    rotor_act,
-    thrusts_n,
-    k,
-    ext_n_m,
-    servo_params,
-    servo_state,
-    dt_s,
-    tendon_params,
-    broken,
-    rows,
-    tensions,
+    qpos, qvel, qfrc, ctrl, angles, hinges, rotor_act, thrusts_n, k, ext_n_m, servo, dt_s, p, broken, w
 ):
-    """:func:`servo_tendon_substep` on scratch arrays (:func:`tendon_scratch`): ~25 small arrays a step
-    otherwise, a third of this function's time."""
+    """atdm with the built-in servo drive: step k's inputs (rotors, drives, cables)."""
     set_rotor_thrusts(ctrl, rotor_act, thrusts_n, k)
-    _capstan_state_into(qpos, qvel, joint_idx, rows[_PSI], rows[_PSI_DOT])
-    _servo_torques_into(servo_params, servo_state, dt_s, rows[_PSI], rows[_PSI_DOT], rows[_MOTOR])
+    _capstan_state_into(qpos, qvel, angles, w.psi, w.psi_dot)
+    _servo_torques_into(servo, dt_s, w.psi, w.psi_dot, w.motor_n_m)
+    _tendon_arm_forces_into(qpos, qvel, qfrc, angles, hinges, ext_n_m, p, broken, w)
+
+
+@njit(cache=True)
+def _servo_serial_substep_into(
+    qpos, qvel, qfrc, ctrl, angles, hinges, rotor_act, thrusts_n, k, ext_n_m, servo, dt_s, w
+):
+    """serial with the built-in servo drive: step k's inputs (rotors, joint drives)."""
+    set_rotor_thrusts(ctrl, rotor_act, thrusts_n, k)
+    _serial_shafts_into(qpos, qvel, angles, w)
+    _servo_torques_into(servo, dt_s, w.shaft_rad, w.shaft_rate_rad_s, w.motor_n_m)
+    _serial_arm_forces_into(qfrc, angles, hinges, ext_n_m, w)
+
+
+# One physics step's arm forces from Python, around any other ArmDrive's torques (asked for in Python
+# between reading the shafts and applying the forces), and the step loop without MuJoCo's C entry points.
+
+
+@njit(cache=True)
+def serial_shafts(qpos, qvel, angle_bytes):
+    """Serial drive shafts' angles and rates (ratio x the independent angle's)."""
+    w = _serial_work()
+    _serial_shafts_into(qpos, qvel, angle_bytes.view(ANGLE), w)
+    return w.shaft_rad, w.shaft_rate_rad_s
+
+
+@njit(cache=True)
+def tendon_arm_forces(qpos, qvel, qfrc, angle_bytes, hinge_bytes, motor_n_m, ext_n_m, params, broken):
+    """atdm: qfrc_applied from the drive torques ``motor_n_m`` and the cables (latching breaks)."""
+    angles, w = angle_bytes.view(ANGLE), _tendon_work()
+    _capstan_state_into(qpos, qvel, angles, w.psi, w.psi_dot)
+    w.motor_n_m[:] = motor_n_m
     _tendon_arm_forces_into(
-        qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, ext_n_m, tendon_params, broken, rows, tensions
+        qpos, qvel, qfrc, angles, hinge_bytes.view(HINGE), ext_n_m, params.view(TENDON)[0], broken, w
     )
 
 
 @njit(cache=True)
-def servo_serial_substep(
-    qpos,
-    qvel,
-    qfrc,
-    joint_idx,
-    ind_sign,
-    hinge_idx,
-    hinge_w,
-    ctrl,
-    rotor_act,
-    thrusts_n,
-    k,
-    ext_n_m,
-    servo_params,
-    servo_state,
-    dt_s,
-    shaft_ratio,
-):
-    """serial with the built-in servo drive: one physics step's inputs (rotors, joint drives)."""
-    set_rotor_thrusts(ctrl, rotor_act, thrusts_n, k)
-    shaft, shaft_rate = serial_shafts(qpos, qvel, joint_idx, ind_sign, shaft_ratio)
-    motor = servo_torques_n_m(servo_params, servo_state, dt_s, shaft, shaft_rate)
-    serial_arm_forces(qpos, qvel, qfrc, joint_idx, ind_sign, hinge_idx, hinge_w, motor, ext_n_m, shaft_ratio)
+def serial_arm_forces(qfrc, angle_bytes, hinge_bytes, motor_n_m, ext_n_m):
+    """serial: qfrc_applied from the joint drives' torques ``motor_n_m``."""
+    w = _serial_work()
+    w.motor_n_m[:] = motor_n_m
+    _serial_arm_forces_into(qfrc, angle_bytes.view(ANGLE), hinge_bytes.view(HINGE), ext_n_m, w)
 
 
 # ---- n physics steps in one call (MuJoCo's C step functions, atdm_sitl.plant.mujoco_c) ----------
 
 
-@intrinsic
-def call_model_data(typingctx, fn_address, model_address, data_address):
-    """Call ``void f(const mjModel*, mjData*)`` at ``fn_address`` (all three plain integers)."""
-    if not all(isinstance(a, types.Integer) for a in (fn_address, model_address, data_address)):
-        return None
-
-    def codegen(context, builder, signature, args):
-        ptr = ir.IntType(8).as_pointer()
-        fn = builder.inttoptr(args[0], ir.FunctionType(ir.VoidType(), [ptr, ptr]).as_pointer())
-        builder.call(fn, [builder.inttoptr(args[1], ptr), builder.inttoptr(args[2], ptr)])
-        return context.get_dummy_value()
-
-    return types.void(fn_address, model_address, data_address), codegen
-
-
-@intrinsic
-def load_int32(typingctx, address):
-    """The int32 at ``address`` (a plain integer)."""
-    if not isinstance(address, types.Integer):
-        return None
-
-    def codegen(context, builder, signature, args):
-        return builder.load(builder.inttoptr(args[0], ir.IntType(32).as_pointer()))
-
-    return types.int32(address), codegen
-
-
-@intrinsic
-def store_int32(typingctx, address, value):
-    """Write ``value`` as an int32 at ``address`` (both plain integers)."""
-    if not (isinstance(address, types.Integer) and isinstance(value, types.Integer)):
-        return None
-
-    def codegen(context, builder, signature, args):
-        value = context.cast(builder, args[1], signature.args[1], types.int32)
-        builder.store(value, builder.inttoptr(args[0], ir.IntType(32).as_pointer()))
-        return context.get_dummy_value()
-
-    return types.void(address, value), codegen
-
-
 @njit(cache=True)
-def checked_forward(mj_check_pos, mj_check_vel, mj_forward, model_ptr, data_ptr):
-    """mj_step's first half for a readout: the state's checks, then mj_forward."""
-    call_model_data(mj_check_pos, model_ptr, data_ptr)
-    call_model_data(mj_check_vel, model_ptr, data_ptr)
-    call_model_data(mj_forward, model_ptr, data_ptr)
+def checked_forward(mujoco_bytes):
+    """mj_step's first half for a readout: the state's checks, then mj_forward (:data:`MUJOCO` record)."""
+    c = mujoco_bytes.view(MUJOCO)[0]
+    call_model_data(c.mj_check_pos, c.model, c.data)
+    call_model_data(c.mj_check_vel, c.model, c.data)
+    call_model_data(c.mj_forward, c.model, c.data)
 
 
 @njit(cache=True)
@@ -511,131 +425,79 @@ def sensor_stage_flags(flags, k, n, last_sensors, sensor_bit):
 
 
 @njit(cache=True)
-def _mj_step(k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit, last_sensors):
+def _mj_step(c, k, n, first_is_step2, flags, last_sensors):
     """Step k of n: the second half of a step if the first one's position and velocity stages are
     already computed (a readout's mj_forward of the same state), else the whole mj_step.
 
-    MuJoCo's sensor stage (``sensor_bit``: mjDSBL_SENSOR, written into ``opt.disableflags`` at
-    ``flags_ptr`` on top of the caller's ``flags``) runs in the last step only, and there only if
-    ``last_sensors``: the sensors feed nothing back into the dynamics, and after a call
-    ``sensordata`` holds what it always held, the readings of the last step's forward pass. Those of
-    the steps before are never seen (readouts compute their own), and they are ~15 % of a hover
-    step (the force sensors' RNE pass)."""
-    store_int32(flags_ptr, sensor_stage_flags(flags, k, n, last_sensors, sensor_bit))
+    MuJoCo's sensor stage (``c.sensor_bit``, written into ``opt.disableflags`` on top of the caller's
+    ``flags``) runs in the last step only, and there only if ``last_sensors``: the sensors feed
+    nothing back into the dynamics, and after a call ``sensordata`` holds what it always held, the
+    readings of the last step's forward pass. Those of the steps before are never seen (readouts
+    compute their own), and they are a good part of a hover step (the force sensors' RNE pass)."""
+    store_int32(c.disableflags, sensor_stage_flags(flags, k, n, last_sensors, c.sensor_bit))
     if k == 0 and first_is_step2:
-        call_model_data(mj_step2, model_ptr, data_ptr)
+        call_model_data(c.mj_step2, c.model, c.data)
     else:
-        call_model_data(mj_step, model_ptr, data_ptr)
+        call_model_data(c.mj_step, c.model, c.data)
 
 
 @njit(cache=True)
 def servo_tendon_steps(
-    mj_step,
-    mj_step2,
+    mujoco_bytes,
     first_is_step2,
-    model_ptr,
-    data_ptr,
-    flags_ptr,
-    sensor_bit,
     last_sensors,
     qpos,
     qvel,
     qfrc,
-    joint_idx,
-    ind_sign,
-    hinge_idx,
-    hinge_w,
     ctrl,
+    angle_bytes,
+    hinge_bytes,
     rotor_act,
     thrusts_n,
     ext_n_m,
-    servo_params,
-    servo_state,
+    servo_bytes,
     dt_s,
-    tendon_params,
+    params,
     broken,
 ):
-    """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
-    :func:`servo_tendon_substep` then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
-    n, flags = thrusts_n.shape[0], load_int32(flags_ptr)
-    rows, tensions = tendon_scratch()
+    """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each step's inputs
+    (:func:`servo_tendon_substep`) then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
+    c, angles, hinges = mujoco_bytes.view(MUJOCO)[0], angle_bytes.view(ANGLE), hinge_bytes.view(HINGE)
+    servo, p, w = servo_bytes.view(SERVO), params.view(TENDON)[0], _tendon_work()
+    n, flags = thrusts_n.shape[0], load_int32(c.disableflags)
     for k in range(n):
         _servo_tendon_substep_into(
-            qpos,
-            qvel,
-            qfrc,
-            joint_idx,
-            ind_sign,
-            hinge_idx,
-            hinge_w,
-            ctrl,
-            rotor_act,
-            thrusts_n,
-            k,
-            ext_n_m,
-            servo_params,
-            servo_state,
-            dt_s,
-            tendon_params,
-            broken,
-            rows,
-            tensions,
+            qpos, qvel, qfrc, ctrl, angles, hinges, rotor_act, thrusts_n, k, ext_n_m, servo, dt_s, p, broken, w
         )
-        _mj_step(
-            k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit, last_sensors
-        )
-    store_int32(flags_ptr, flags)  # the caller's flags, whatever the last step ran with
+        _mj_step(c, k, n, first_is_step2, flags, last_sensors)
+    store_int32(c.disableflags, flags)  # the caller's flags, whatever the last step ran with
 
 
 @njit(cache=True)
 def servo_serial_steps(
-    mj_step,
-    mj_step2,
+    mujoco_bytes,
     first_is_step2,
-    model_ptr,
-    data_ptr,
-    flags_ptr,
-    sensor_bit,
     last_sensors,
     qpos,
     qvel,
     qfrc,
-    joint_idx,
-    ind_sign,
-    hinge_idx,
-    hinge_w,
     ctrl,
+    angle_bytes,
+    hinge_bytes,
     rotor_act,
     thrusts_n,
     ext_n_m,
-    servo_params,
-    servo_state,
+    servo_bytes,
     dt_s,
-    shaft_ratio,
 ):
-    """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each
-    :func:`servo_serial_substep` then the step."""
-    n, flags = thrusts_n.shape[0], load_int32(flags_ptr)
+    """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each step's inputs
+    (:func:`servo_serial_substep`) then the step."""
+    c, angles, hinges = mujoco_bytes.view(MUJOCO)[0], angle_bytes.view(ANGLE), hinge_bytes.view(HINGE)
+    servo, w = servo_bytes.view(SERVO), _serial_work()
+    n, flags = thrusts_n.shape[0], load_int32(c.disableflags)
     for k in range(n):
-        servo_serial_substep(
-            qpos,
-            qvel,
-            qfrc,
-            joint_idx,
-            ind_sign,
-            hinge_idx,
-            hinge_w,
-            ctrl,
-            rotor_act,
-            thrusts_n,
-            k,
-            ext_n_m,
-            servo_params,
-            servo_state,
-            dt_s,
-            shaft_ratio,
+        _servo_serial_substep_into(
+            qpos, qvel, qfrc, ctrl, angles, hinges, rotor_act, thrusts_n, k, ext_n_m, servo, dt_s, w
         )
-        _mj_step(
-            k, n, mj_step, mj_step2, first_is_step2, model_ptr, data_ptr, flags_ptr, flags, sensor_bit, last_sensors
-        )
-    store_int32(flags_ptr, flags)
+        _mj_step(c, k, n, first_is_step2, flags, last_sensors)
+    store_int32(c.disableflags, flags)

@@ -18,7 +18,7 @@ arithmetic is written in the same order as the Python it replaced (commit histor
 to rounding (bench/bench_ap_replay.py compares a recorded flight). The position and velocity loops
 (125 Hz, branchy, cheap) stay in Python.
 
-``cache=True``: later processes load the machine code from ``__pycache__``.
+``cache=True``: later processes load the machine code from numba's cache (:mod:`atdm_sitl._numba_cache`).
 
 Layouts (indices below): ``gains`` (read-only per parameter version), ``state`` (owned by the
 controller, updated in place; zeros = reset), ``att_sp`` (the attitude setpoint the position loop
@@ -26,6 +26,10 @@ left) and ``out``.
 """
 
 from __future__ import annotations
+
+from atdm_sitl import _numba_cache  # noqa: F401  (before numba: it reads its cache directory once)
+
+# isort: split
 
 import math
 

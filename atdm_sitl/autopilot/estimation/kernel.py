@@ -21,10 +21,14 @@ prediction's sums run in another order than BLAS (equal to rounding).
   the filter's down-sampler (every frame, 250 Hz), on their state arrays; :func:`output_correct`:
   the output predictor's pull toward the filter after a filter update.
 
-``cache=True``: later processes load the machine code from ``__pycache__``.
+``cache=True``: later processes load the machine code from numba's cache (:mod:`atdm_sitl._numba_cache`).
 """
 
 from __future__ import annotations
+
+from atdm_sitl import _numba_cache  # noqa: F401  (before numba: it reads its cache directory once)
+
+# isort: split
 
 import math
 
