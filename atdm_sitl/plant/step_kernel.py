@@ -36,8 +36,8 @@ from atdm_sitl import _numba_cache  # noqa: F401  (before numba: it reads its ca
 
 import math
 import threading
+from collections import namedtuple
 from contextlib import ExitStack
-from typing import NamedTuple
 
 import numpy as np
 from numba import njit
@@ -258,30 +258,12 @@ def _tendon_forces_into(p, broken, th, th_dot, psi, psi_dot, joint, capstan, t):
 # ---- one physics step's arm forces ---------------------------------------------------------------
 
 
-class TendonWork(NamedTuple):
-    """The atdm step's work arrays, made once per call (:func:`_tendon_work`): per independent angle
-    its joint and capstan state, drive torque and the cables' forces on joint and capstan; the tensions."""
-
-    th: np.ndarray
-    th_dot: np.ndarray
-    psi: np.ndarray
-    psi_dot: np.ndarray
-    motor_n_m: np.ndarray
-    joint_n_m: np.ndarray
-    capstan_n_m: np.ndarray
-    tensions_n: np.ndarray
-
-
-class SerialWork(NamedTuple):
-    """The serial step's work arrays, made once per call (:func:`_serial_work`): per independent angle
-    its state, its drive shaft's state, the drive torque and the generalised force it makes."""
-
-    th: np.ndarray
-    th_dot: np.ndarray
-    shaft_rad: np.ndarray
-    shaft_rate_rad_s: np.ndarray
-    motor_n_m: np.ndarray
-    joint_n_m: np.ndarray
+#: The atdm step's work arrays, made once per call (:func:`_tendon_work`): per independent angle its
+#: joint and capstan state, the drive torque and the cables' forces on joint and capstan; the tensions.
+TendonWork = namedtuple("TendonWork", "th th_dot psi psi_dot motor_n_m joint_n_m capstan_n_m tensions_n")
+#: The serial step's work arrays (:func:`_serial_work`): per independent angle its state, its drive
+#: shaft's state, the drive torque and the generalised force that makes.
+SerialWork = namedtuple("SerialWork", "th th_dot shaft_rad shaft_rate_rad_s motor_n_m joint_n_m")
 
 
 @njit(cache=True)
@@ -460,8 +442,8 @@ def servo_tendon_steps(
     params,
     broken,
 ):
-    """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each step's inputs
-    (:func:`servo_tendon_substep`) then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
+    """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each its inputs
+    (rotors, drives, cables) then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
     c, angles, hinges = mujoco_bytes.view(MUJOCO)[0], angle_bytes.view(ANGLE), hinge_bytes.view(HINGE)
     servo, p, w = servo_bytes.view(SERVO), params.view(TENDON)[0], _tendon_work()
     n, flags = thrusts_n.shape[0], load_int32(c.disableflags)
@@ -490,8 +472,8 @@ def servo_serial_steps(
     servo_bytes,
     dt_s,
 ):
-    """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each step's inputs
-    (:func:`servo_serial_substep`) then the step."""
+    """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each its inputs
+    (rotors, joint drives) then the step."""
     c, angles, hinges = mujoco_bytes.view(MUJOCO)[0], angle_bytes.view(ANGLE), hinge_bytes.view(HINGE)
     servo, w = servo_bytes.view(SERVO), _serial_work()
     n, flags = thrusts_n.shape[0], load_int32(c.disableflags)
