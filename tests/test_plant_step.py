@@ -406,15 +406,17 @@ def test_sensor_stage_in_the_last_step_only_changes_no_readout(vehicle, variant,
     assert p.model.opt.disableflags & sensor_bit
 
 
+@pytest.mark.parametrize("variant", ["atdm", "serial"])
 @pytest.mark.parametrize("compiled", [True, False])
-def test_steps_without_sensordata_leave_the_readouts_and_the_flags_alone(vehicle, compiled, monkeypatch):
+def test_steps_without_sensordata_leave_the_readouts_and_the_flags_alone(vehicle, compiled, variant, monkeypatch):
     """step(n, sensordata=False) (the lockstep loop's) skips the sensor stage in every step, the
     trajectory and every readout as with sensordata=True, the caller's flags restored after."""
     if not compiled:
         _without_c_entry_points(monkeypatch)
 
     def flight(sensordata: bool) -> tuple[np.ndarray, np.ndarray]:
-        p = Plant(vehicle, scene=SceneOptions(start_position_nwu_m=(0.0, 0.0, 4.0)))
+        scene = SceneOptions(variant=variant, start_position_nwu_m=(0.0, 0.0, 4.0))  # type: ignore[arg-type]
+        p = Plant(vehicle, variant, scene=scene)
         rows, end = _readout_flight(p, 100, sensordata=sensordata)
         return rows, end[-p.model.nsensordata :]
 

@@ -1,4 +1,4 @@
-"""The plant's step kernel: what runs n physics steps' inputs and ``mj_step`` s, behind one method.
+"""The plant's step kernel: n physics steps, each its inputs then ``mj_step``, behind one method.
 
 :class:`StepKernel` is built once per plant. It holds the arm's layout as records
 (:data:`~atdm_sitl.plant.step_kernel.ANGLE`, :data:`~atdm_sitl.plant.step_kernel.HINGE`), MuJoCo's C

@@ -402,7 +402,7 @@ def checked_forward(mujoco_bytes):
 def sensor_stage_flags(flags, k, n, last_sensors, sensor_bit):
     """``opt.disableflags`` for step k of n: the caller's ``flags``, with MuJoCo's sensor stage
     (``sensor_bit``: mjDSBL_SENSOR) disabled in every step but the last, and in that one too unless
-    ``last_sensors``. The compiled loop and the plant's Python loops both use it."""
+    ``last_sensors``. The compiled loops and the kernel's Python loop both use it."""
     return flags if k == n - 1 and last_sensors else flags | sensor_bit
 
 
