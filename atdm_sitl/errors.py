@@ -16,6 +16,22 @@ class UsageError(AtdmError):
     """Bad input from the user: a file, a value or a port. The CLI reports it and exits with code 2."""
 
 
+class MissingExtraError(UsageError):
+    """A feature needs an optional dependency group (a pyproject extra) that is not installed.
+
+    The message names the feature, the missing module and the install command, e.g.
+    ``atdm-sitl review needs the 'record' extra (module 'rerun' is not installed): ...``.
+    """
+
+    def __init__(self, extra: str, module: str, needed_for: str) -> None:
+        self.extra = extra
+        self.module = module
+        super().__init__(
+            f"{needed_for} needs the '{extra}' extra (module '{module}' is not installed): "
+            f"pip install 'atdm-sitl[{extra}]' (in a source checkout: pip install -e '.[{extra}]')"
+        )
+
+
 class VehicleConfigError(UsageError):
     """A vehicle parameter file is unreadable or invalid.
 

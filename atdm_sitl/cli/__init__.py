@@ -2,7 +2,8 @@
 
 Commands are imported lazily, so ``atdm-sitl --help`` stays fast and a heavy dependency (MuJoCo,
 Rerun, MAVSDK) loads only for the command that needs it. Errors derived from
-:class:`atdm_sitl.errors.UsageError` become a one-line message and exit code 2, never a traceback.
+:class:`atdm_sitl.errors.UsageError` become a one-line message and exit code 2, never a traceback; so does
+an import of an optional extra's module that is not installed (the message names the extra).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 import click
 
 from atdm_sitl.errors import UsageError
+from atdm_sitl.extras import missing_extra
 
 #: command name -> "module:attribute" of its click command, relative to this package.
 COMMANDS: dict[str, str] = {
@@ -60,6 +62,12 @@ class LazyGroup(click.Group):
             return super().invoke(ctx)
         except UsageError as exc:
             raise CliUsageError(str(exc)) from exc
+        except ImportError as exc:
+            # An extra's module that is not installed, found only where the command imports it.
+            missing = missing_extra(exc, f"atdm-sitl {ctx.invoked_subcommand or ''}".rstrip())
+            if missing is None:
+                raise
+            raise CliUsageError(str(missing)) from exc
 
 
 class CliUsageError(click.ClickException):

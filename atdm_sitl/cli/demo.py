@@ -60,6 +60,7 @@ def demo(
     from rich.console import Console
 
     from atdm_sitl.errors import UsageError
+    from atdm_sitl.extras import require_extra
     from atdm_sitl.missions.common import mavsdk_log_to
     from atdm_sitl.missions.survey import square
     from atdm_sitl.signals import sigterm_as_interrupt
@@ -67,6 +68,9 @@ def demo(
 
     if speed is not None and not speed > 0:
         raise UsageError(f"--speed must be > 0, got {speed}")
+    require_extra("missions", "mavsdk", "atdm-sitl demo")
+    if not no_record:
+        require_extra("record", "rerun", "atdm-sitl demo (its recording; --no-record flies without one)")
     console = Console(stderr=True)
     with console.status("starting the plant and the embedded autopilot ...") as status:
 

@@ -117,7 +117,9 @@ def antiparallelogram(r_c_mm: float, w_mm: float, out_dir: Path, as_json: bool) 
     import math
 
     from atdm_sitl.design.antiparallelogram import fit, plot_error
+    from atdm_sitl.extras import require_extra
 
+    require_extra("plots", "matplotlib", "atdm-sitl design antiparallelogram (its error plot)")
     primary = fit(r_c_mm, w_mm, objective="l1")
     minimax = fit(r_c_mm, w_mm, objective="minimax")
     out_dir.mkdir(parents=True, exist_ok=True)

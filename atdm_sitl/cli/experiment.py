@@ -72,6 +72,7 @@ def wc1(
 
     vehicle = obj.vehicle()
     record_dir = None if (out_dir is None or no_record or sweep) else out_dir
+    _require_output_extras(out_dir is not None and not sweep, record_dir is not None)
     options = study.Wc1Options(duration_s=duration_s, gravity=gravity, record_dir=record_dir)  # type: ignore[arg-type]
     if sweep:
         result = study.run_sweep(vehicle, options)
@@ -91,6 +92,16 @@ def wc1(
         _print_wc1(result)
     for p in paths:
         click.echo(f"wrote {p}")
+
+
+def _require_output_extras(plots: bool, record: bool) -> None:
+    """Fail before a study runs, not after, when its -o DIR outputs need an extra that is missing."""
+    from atdm_sitl.extras import require_extra
+
+    if plots:
+        require_extra("plots", "matplotlib", "atdm-sitl experiment -o DIR (its plots)")
+    if record:
+        require_extra("record", "rerun", "atdm-sitl experiment -o DIR (its recordings; --no-record skips them)")
 
 
 def _console():
@@ -300,8 +311,11 @@ def _run_hover(
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from atdm_sitl.extras import require_extra
     from atdm_sitl.studies import hover as study
 
+    require_extra("missions", "mavsdk", f"atdm-sitl experiment {condition} (MAVSDK flies the hover)")
+    _require_output_extras(out_dir is not None, out_dir is not None and not no_record)
     options = study.HoverOptions(
         condition=condition,
         duration_s=duration_s,

@@ -48,6 +48,9 @@ def review(
     The web viewer and the viewer's gRPC server are bound to 127.0.0.1 only; from another machine use
     an SSH tunnel. Ctrl-C (or SIGTERM) stops the viewer.
     """
+    from atdm_sitl.extras import require_extra
+
+    require_extra("record", "rerun", "atdm-sitl review")
     from atdm_sitl.recording.review import ReviewSession
     from atdm_sitl.recording.review import review as open_review
     from atdm_sitl.signals import sigterm_as_interrupt

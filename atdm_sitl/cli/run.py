@@ -39,12 +39,14 @@ def record_options(f):
 
 def record_target(record_path: Path | None, spawn: bool, web: bool):
     """The RecordTarget of those options, or None when nothing is to be recorded."""
+    from atdm_sitl.extras import require_extra
     from atdm_sitl.recording.recorder import RecordTarget
 
     if spawn and web:
         raise UsageError("--spawn and --web are exclusive: pick one viewer")
     if record_path is None and not (spawn or web):
         return None
+    require_extra("record", "rerun", "recording a flight (--record/--spawn/--web)")
     return RecordTarget(path=record_path, viewer="spawn" if spawn else "web" if web else "none")
 
 
@@ -188,6 +190,10 @@ def run(
         raise UsageError("--px4-bin only applies to --autopilot px4")
     if can_log is not None and not can:
         raise UsageError("--can-log needs --can")
+    if can:
+        from atdm_sitl.extras import require_extra
+
+        require_extra("can", "can", "atdm-sitl run --can")
     cpu_policy = parse_lockstep_cpu(lockstep_cpu)
     resolve_placement(cpu_policy, autopilot, busy=0.0)  # a core this process may not use: exit 2 before anything starts
     world = {}

@@ -60,7 +60,9 @@ def workspace(
     import numpy as np
 
     from atdm_sitl.design.workspace import WorkspaceSpec, plot, study, write_npz, write_ply
+    from atdm_sitl.extras import require_extra
 
+    require_extra("plots", "matplotlib", "atdm-sitl workspace (its plot)")
     vehicle = obj.vehicle()
     spec = WorkspaceSpec(case=case, samples=samples, vertical_half_range_m=vertical_m, alpha_m=alpha_m)
     rng = np.random.default_rng(seed)

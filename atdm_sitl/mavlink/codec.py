@@ -11,8 +11,12 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import development as mavlink
+
+try:
+    from fastcrc.crc16 import mcrf4xx  # compiled (the [fast] extra)
+except ImportError:
+    from atdm_sitl.mavlink.crc import mcrf4xx
 
 __all__ = [
     "CodecStats",

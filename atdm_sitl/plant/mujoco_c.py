@@ -26,6 +26,8 @@ from functools import cache
 
 import mujoco
 
+from atdm_sitl.jit import HAVE_NUMBA
+
 
 @dataclass(frozen=True, slots=True)
 class EntryPoints:
@@ -73,7 +75,10 @@ def _disableflags_offset() -> int | None:
 
 @cache
 def entry_points() -> EntryPoints | None:
-    """The C entry points, or None if this platform's bindings do not expose them."""
+    """The C entry points, or None if this platform's bindings do not expose them (or numba, which the
+    loop that calls them needs, is not installed)."""
+    if not HAVE_NUMBA:
+        return None
     if not (hasattr(mujoco.MjModel, "_address") and hasattr(mujoco.MjData, "_address")):
         return None
     paths = glob.glob(os.path.join(os.path.dirname(mujoco.__file__), f"libmujoco.so.{mujoco.__version__}"))

@@ -44,11 +44,8 @@ from contextlib import ExitStack
 from dataclasses import dataclass
 
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
-from numba.core import event as numba_event
-from numba.extending import intrinsic
 
+from atdm_sitl.jit import intrinsic, ir, njit, numba_event, types  # numba if installed (the [fast] extra)
 from atdm_sitl.plant import tendon_geometry as _geo
 from atdm_sitl.signals import signals_deferred
 

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from atdm_sitl.jit import njit  # numba if installed (the [fast] extra), else plain Python
 
 # ---- gains[] ------------------------------------------------------------------------------------
 G_ATT_P = 0  # 3: roll, pitch, roll-pitch (PX4's yaw slot)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 
-from numba import njit
+from atdm_sitl.jit import njit  # numba if installed (the [fast] extra), else plain Python
 
 
 def sparsity(pattern):
