@@ -9,7 +9,6 @@ install without the extra. Real CLI, real plant, real codecs.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import textwrap
@@ -25,13 +24,8 @@ from atdm_sitl.mavlink.crc import mcrf4xx as python_mcrf4xx
 def _child(code: str, hidden: tuple[str, ...], timeout_s: float = 240.0) -> subprocess.CompletedProcess:
     """Run ``code`` in a fresh interpreter in which the modules ``hidden`` cannot be imported."""
     prelude = f"import sys\nfor _name in {hidden!r}:\n    sys.modules[_name] = None\n"
-    env = {**os.environ, "PYTHONHASHSEED": "0"}
     return subprocess.run(
-        [sys.executable, "-c", prelude + textwrap.dedent(code)],
-        capture_output=True,
-        text=True,
-        timeout=timeout_s,
-        env=env,
+        [sys.executable, "-c", prelude + textwrap.dedent(code)], capture_output=True, text=True, timeout=timeout_s
     )
 
 
