@@ -16,8 +16,12 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import ClassVar, Protocol
 
-from fastcrc.crc16 import mcrf4xx
 from pymavlink.dialects.v20 import development as mavlink
+
+try:
+    from fastcrc.crc16 import mcrf4xx  # compiled (the [fast] extra)
+except ImportError:
+    from atdm_sitl.mavlink.crc import mcrf4xx
 
 __all__ = [
     "CodecStats",

@@ -31,9 +31,8 @@ from dataclasses import dataclass
 from functools import cache
 
 import mujoco
-from llvmlite import ir
-from numba import types
-from numba.extending import intrinsic
+
+from atdm_sitl.jit import HAVE_NUMBA, intrinsic, ir, types  # numba if installed (the [fast] extra)
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,7 +81,10 @@ def _disableflags_offset() -> int | None:
 
 @cache
 def entry_points() -> EntryPoints | None:
-    """The C entry points, or None if this platform's bindings do not expose them."""
+    """The C entry points, or None if this platform's bindings do not expose them (or numba, which the
+    loop that calls them needs, is not installed)."""
+    if not HAVE_NUMBA:
+        return None
     if not (hasattr(mujoco.MjModel, "_address") and hasattr(mujoco.MjData, "_address")):
         return None
     paths = glob.glob(os.path.join(os.path.dirname(mujoco.__file__), f"libmujoco.so.{mujoco.__version__}"))

@@ -40,10 +40,9 @@ from collections import namedtuple
 from contextlib import ExitStack
 
 import numpy as np
-from numba import njit
-from numba.core import event as numba_event
 
 from atdm_sitl.arm import tendon_geometry as _geo
+from atdm_sitl.jit import njit, numba_event  # numba if installed (the [fast] extra)
 from atdm_sitl.plant.mujoco_c import call_model_data, load_int32, store_int32
 from atdm_sitl.signals import signals_deferred
 

@@ -33,7 +33,7 @@ from atdm_sitl import _numba_cache  # noqa: F401  (before numba: it reads its ca
 
 import math
 
-from numba import njit
+from atdm_sitl.jit import njit  # numba if installed (the [fast] extra), else plain Python
 
 # ---- gains[] ------------------------------------------------------------------------------------
 G_ATT_P = 0  # 3: roll, pitch, roll-pitch (PX4's yaw slot)

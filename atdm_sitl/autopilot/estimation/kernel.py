@@ -32,7 +32,7 @@ from atdm_sitl import _numba_cache  # noqa: F401  (before numba: it reads its ca
 
 import math
 
-from numba import njit
+from atdm_sitl.jit import njit  # numba if installed (the [fast] extra), else plain Python
 
 
 def sparsity(pattern):
