@@ -122,7 +122,7 @@ _HOVER_STEPS = """
     plant.set_arm_targets(np.array([0.3, 0.1, -0.2, 0.4]), 0.5)
     for _ in range(25):
         plant.step(4)
-    print(json.dumps({"qpos": plant.data.qpos.tolist(), "qvel": plant.data.qvel.tolist(), "compiled": plant._mj_c is not None}))
+    print(json.dumps({"qpos": plant.data.qpos.tolist(), "qvel": plant.data.qvel.tolist(), "compiled": plant._kernel.entry_points is not None}))
 """
 
 
@@ -149,13 +149,13 @@ def test_the_autopilot_kernels_import_and_run_without_numba():
         assert not jit.HAVE_NUMBA
         from atdm_sitl.autopilot.control import kernel as control_kernel
         from atdm_sitl.autopilot.estimation import kernel as estimation_kernel
-        from atdm_sitl.plant import step_kernel
-        for fn in (control_kernel.quat_multiply, estimation_kernel.sparsity, step_kernel.sensor_stage_flags):
+        from atdm_sitl.plant import mujoco_c, step_kernel
+        for fn in (control_kernel._quat_mul_scalar, estimation_kernel.sparsity, step_kernel.sensor_stage_flags):
             assert type(fn).__name__ == "function", type(fn)  # plain Python, not a numba dispatcher
-        assert control_kernel.quat_multiply(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0) == (0.0, 1.0, 0.0, 0.0)
+        assert control_kernel._quat_mul_scalar(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0) == (0.0, 1.0, 0.0, 0.0)
         assert step_kernel.sensor_stage_flags(0, 0, 4, True, 8) == 8
         try:
-            step_kernel.call_model_data(0, 0, 0)
+            mujoco_c.call_model_data(0, 0, 0)
         except Exception as exc:
             print(type(exc).__name__, exc)
     """

@@ -42,7 +42,7 @@ from contextlib import ExitStack
 import numpy as np
 
 from atdm_sitl.arm import tendon_geometry as _geo
-from atdm_sitl.jit import njit, numba_event  # numba if installed (the [fast] extra)
+from atdm_sitl.jit import HAVE_NUMBA, njit, numba_event  # numba if installed (the [fast] extra)
 from atdm_sitl.plant.mujoco_c import call_model_data, load_int32, store_int32
 from atdm_sitl.signals import signals_deferred
 
@@ -108,6 +108,16 @@ PARAM_NAMES = TENDON.names
 MUJOCO = _record(_I, "mj_step mj_step2 mj_check_pos mj_check_vel mj_forward model data disableflags sensor_bit")
 
 
+def _viewed(dtype: np.dtype) -> np.dtype:
+    """The dtype the functions below view their byte arguments as: the record itself under numba,
+    which gives its elements attribute access; numpy's ``np.record`` flavour of it when they run as
+    plain Python (without the [fast] extra), whose elements have the same attributes."""
+    return dtype if HAVE_NUMBA else np.dtype((np.record, dtype))
+
+
+_ANGLE_V, _HINGE_V, _SERVO_V, _TENDON_V, _MUJOCO_V = (_viewed(d) for d in (ANGLE, HINGE, SERVO, TENDON, MUJOCO))
+
+
 def plain(records: np.ndarray) -> np.ndarray:
     """``records``' memory as a plain byte array, the form the compiled functions take them in."""
     return records.view(np.uint8)  # shares the memory: writes in compiled code land in ``records``
@@ -156,7 +166,7 @@ def set_rotor_thrusts(ctrl, rotor_act, thrusts_n, k):
 def servo_torques_n_m(servo_bytes, dt_s, shaft_angles_rad, shaft_rates_rad_s):
     """One evaluation of the cascaded servos (:data:`SERVO` records, as :func:`plain` bytes): output
     torques (N m) for the next step of dt_s; advances the integrals in place (only while unsaturated)."""
-    servo = servo_bytes.view(SERVO)
+    servo = servo_bytes.view(_SERVO_V)
     out = np.empty(servo.shape[0])
     _servo_torques_into(servo, dt_s, shaft_angles_rad, shaft_rates_rad_s, out)
     return out
@@ -211,7 +221,7 @@ def tendon_forces(params, broken, th, th_dot, psi, psi_dot):
     state (psi, psi_dot), all length-4 arrays; ``params`` in :data:`PARAM_NAMES` order. Latches breaks
     into ``broken`` (8 flags, CABLE_NAMES order). Returns (joint_n_m (4), capstan_n_m (4), tensions_n (8))."""
     joint, capstan, t = np.empty(4), np.empty(4), np.empty(8)
-    _tendon_forces_into(params.view(TENDON)[0], broken, th, th_dot, psi, psi_dot, joint, capstan, t)
+    _tendon_forces_into(params.view(_TENDON_V)[0], broken, th, th_dot, psi, psi_dot, joint, capstan, t)
     return joint, capstan, t
 
 
@@ -362,18 +372,18 @@ def _servo_serial_substep_into(
 def serial_shafts(qpos, qvel, angle_bytes):
     """Serial drive shafts' angles and rates (ratio x the independent angle's)."""
     w = _serial_work()
-    _serial_shafts_into(qpos, qvel, angle_bytes.view(ANGLE), w)
+    _serial_shafts_into(qpos, qvel, angle_bytes.view(_ANGLE_V), w)
     return w.shaft_rad, w.shaft_rate_rad_s
 
 
 @njit(cache=True)
 def tendon_arm_forces(qpos, qvel, qfrc, angle_bytes, hinge_bytes, motor_n_m, ext_n_m, params, broken):
     """atdm: qfrc_applied from the drive torques ``motor_n_m`` and the cables (latching breaks)."""
-    angles, w = angle_bytes.view(ANGLE), _tendon_work()
+    angles, w = angle_bytes.view(_ANGLE_V), _tendon_work()
     _capstan_state_into(qpos, qvel, angles, w.psi, w.psi_dot)
     w.motor_n_m[:] = motor_n_m
     _tendon_arm_forces_into(
-        qpos, qvel, qfrc, angles, hinge_bytes.view(HINGE), ext_n_m, params.view(TENDON)[0], broken, w
+        qpos, qvel, qfrc, angles, hinge_bytes.view(_HINGE_V), ext_n_m, params.view(_TENDON_V)[0], broken, w
     )
 
 
@@ -382,7 +392,7 @@ def serial_arm_forces(qfrc, angle_bytes, hinge_bytes, motor_n_m, ext_n_m):
     """serial: qfrc_applied from the joint drives' torques ``motor_n_m``."""
     w = _serial_work()
     w.motor_n_m[:] = motor_n_m
-    _serial_arm_forces_into(qfrc, angle_bytes.view(ANGLE), hinge_bytes.view(HINGE), ext_n_m, w)
+    _serial_arm_forces_into(qfrc, angle_bytes.view(_ANGLE_V), hinge_bytes.view(_HINGE_V), ext_n_m, w)
 
 
 # ---- n physics steps in one call (MuJoCo's C step functions, atdm_sitl.plant.mujoco_c) ----------
@@ -391,7 +401,7 @@ def serial_arm_forces(qfrc, angle_bytes, hinge_bytes, motor_n_m, ext_n_m):
 @njit(cache=True)
 def checked_forward(mujoco_bytes):
     """mj_step's first half for a readout: the state's checks, then mj_forward (:data:`MUJOCO` record)."""
-    c = mujoco_bytes.view(MUJOCO)[0]
+    c = mujoco_bytes.view(_MUJOCO_V)[0]
     call_model_data(c.mj_check_pos, c.model, c.data)
     call_model_data(c.mj_check_vel, c.model, c.data)
     call_model_data(c.mj_forward, c.model, c.data)
@@ -443,8 +453,8 @@ def servo_tendon_steps(
 ):
     """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each its inputs
     (rotors, drives, cables) then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
-    c, angles, hinges = mujoco_bytes.view(MUJOCO)[0], angle_bytes.view(ANGLE), hinge_bytes.view(HINGE)
-    servo, p, w = servo_bytes.view(SERVO), params.view(TENDON)[0], _tendon_work()
+    c, angles, hinges = mujoco_bytes.view(_MUJOCO_V)[0], angle_bytes.view(_ANGLE_V), hinge_bytes.view(_HINGE_V)
+    servo, p, w = servo_bytes.view(_SERVO_V), params.view(_TENDON_V)[0], _tendon_work()
     n, flags = thrusts_n.shape[0], load_int32(c.disableflags)
     for k in range(n):
         _servo_tendon_substep_into(
@@ -473,8 +483,8 @@ def servo_serial_steps(
 ):
     """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each its inputs
     (rotors, joint drives) then the step."""
-    c, angles, hinges = mujoco_bytes.view(MUJOCO)[0], angle_bytes.view(ANGLE), hinge_bytes.view(HINGE)
-    servo, w = servo_bytes.view(SERVO), _serial_work()
+    c, angles, hinges = mujoco_bytes.view(_MUJOCO_V)[0], angle_bytes.view(_ANGLE_V), hinge_bytes.view(_HINGE_V)
+    servo, w = servo_bytes.view(_SERVO_V), _serial_work()
     n, flags = thrusts_n.shape[0], load_int32(c.disableflags)
     for k in range(n):
         _servo_serial_substep_into(
