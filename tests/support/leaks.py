@@ -1,0 +1,232 @@
+"""What a test leaves behind: threads, file descriptors (sockets among them) and child processes.
+
+``snapshot()`` records what this process has open; ``wait_for_leaks(before)`` compares a later state
+against it, giving what is exiting a short grace period, and ``describe(leaks)`` says what is left
+in words a failing test can show. The autouse fixture in tests/conftest.py wires these around every
+test, after the test's session- and module-scoped fixtures are set up (pytest sets up the wider
+scopes first) and after its function-scoped fixtures are torn down (they were set up after it).
+
+Some resources are process-wide and created once, on first use, by a library rather than by a test;
+they are named in ``PROCESS_WIDE_THREADS`` with the most instances that may exist, so a second one
+(a real leak) is still reported.
+"""
+
+from __future__ import annotations
+
+import gc
+import importlib.util
+import os
+import re
+import threading
+import time
+from dataclasses import dataclass, field
+
+import psutil
+
+#: How long what a test stopped may take to finish going away (a thread returning from its last
+#: timed wait, a child being reaped) before it counts as leaked.
+GRACE_S = 3.0
+_POLL_S = 0.05
+
+
+def load_process_wide_libraries() -> None:
+    """Loads, before any test, the libraries that start a thread pool per process when loaded.
+
+    numpy's and scipy's bundled OpenBLAS each start their workers (unnamed native threads, one
+    per core but one) when the library loads; rerun starts its tokio runtime and jemalloc's
+    background thread on import. Whichever test happened to load them first would otherwise be
+    blamed for threads that live as long as the process, and their counts follow the machine.
+    """
+    # multiprocessing's resource tracker: one child per process (and the pipe to it), started by the
+    # first semaphore a spawned child shares (the bench's echo peer), alive until the process exits.
+    from multiprocessing import resource_tracker
+
+    import numpy  # noqa: F401
+    import rerun  # noqa: F401
+    import scipy.linalg  # noqa: F401
+
+    resource_tracker.ensure_running()
+
+
+@dataclass(frozen=True)
+class ProcessWideThread:
+    """A thread a library starts and keeps for the life of the process, recognised by its exact name."""
+
+    name: re.Pattern[str]
+    #: How many may be alive at once; None: as many as the library makes (a leak of its own, documented).
+    max_alive: int | None
+    why: str
+
+
+#: Threads (Python or native, by name) that outlive every test by design.
+PROCESS_WIDE_THREADS: tuple[ProcessWideThread, ...] = tuple(
+    ProcessWideThread(re.compile(re.escape(name)), None, why)
+    for name, why in (
+        # rerun never frees the stream a blueprint is built in (rerun.blueprint.api's
+        # create_in_memory_blueprint, run by every set_sinks(default_blueprint=...)): its chunk
+        # batcher and its sender thread stay for the process (rerun-io/rerun#2116, "Dropped unused
+        # python recordings"). A recorder's own stream is released on close; test_recording checks it.
+        ("ChunkBatcher::c", "rerun blueprint stream"),
+        ("RecordingStream", "rerun blueprint stream"),
+    )
+)
+
+
+def _process_wide_fd(target: str) -> bool:
+    """matplotlib keeps each font file it has rendered with open in its FT2Font cache
+    (font_manager._get_font, an lru_cache) for the life of the process."""
+    return target.startswith(_MPL_FONTS)
+
+
+def _matplotlib_fonts_dir() -> str:
+    spec = importlib.util.find_spec("matplotlib")
+    if spec is None or not spec.submodule_search_locations:
+        return "\0"  # no matplotlib: no path starts with this
+    return os.path.join(os.path.realpath(spec.submodule_search_locations[0]), "mpl-data", "fonts", "")
+
+
+_MPL_FONTS = _matplotlib_fonts_dir()
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    #: Python threads: ident -> (name, "'name' (target)").
+    threads: dict[int, tuple[str, str]]
+    #: Threads the interpreter does not know (started by C/C++ libraries): tid -> comm.
+    native_threads: dict[int, str]
+    #: Open descriptors: fd -> what it refers to ("socket:[1234]", "/tmp/x", "pipe:[5]", ...).
+    fds: dict[int, str]
+    #: Child processes (any depth): (pid, create_time) -> "cmdline [status]".
+    children: dict[tuple[int, float], str]
+
+
+@dataclass
+class Leaks:
+    threads: list[str] = field(default_factory=list)
+    native_threads: list[str] = field(default_factory=list)
+    fds: list[str] = field(default_factory=list)
+    children: list[str] = field(default_factory=list)
+
+    def __bool__(self) -> bool:
+        return bool(self.threads or self.native_threads or self.fds or self.children)
+
+
+def _target_name(t: threading.Thread) -> str:
+    target = getattr(t, "_target", None)
+    if target is None:
+        # A Thread subclass overriding run(): name the class, which is where the code lives.
+        return f"{type(t).__module__}.{type(t).__qualname__}.run"
+    return f"{getattr(target, '__module__', '?')}.{getattr(target, '__qualname__', repr(target))}"
+
+
+def _python_threads() -> tuple[dict[int, tuple[str, str]], set[int]]:
+    threads, native_ids = {}, set()
+    for t in threading.enumerate():
+        if t is threading.main_thread() or t.ident is None:
+            continue
+        threads[t.ident] = (t.name, f"{t.name!r} ({_target_name(t)}{', daemon' if t.daemon else ''})")
+        if t.native_id is not None:
+            native_ids.add(t.native_id)
+    return threads, native_ids
+
+
+def _native_threads(python_ids: set[int]) -> dict[int, str]:
+    out = {}
+    main = os.getpid()
+    for entry in os.listdir("/proc/self/task"):
+        tid = int(entry)
+        if tid == main or tid in python_ids:
+            continue
+        try:
+            with open(f"/proc/self/task/{entry}/comm") as f:
+                out[tid] = f.read().strip()
+        except OSError:  # exited between the listing and the read
+            continue
+    return out
+
+
+def _fds() -> dict[int, str]:
+    out = {}
+    for entry in os.listdir("/proc/self/fd"):
+        try:
+            out[int(entry)] = os.readlink(f"/proc/self/fd/{entry}")
+        except OSError:  # the directory listing's own descriptor, already closed
+            continue
+    return out
+
+
+def _children() -> dict[tuple[int, float], str]:
+    out = {}
+    for child in psutil.Process().children(recursive=True):
+        try:
+            with child.oneshot():
+                key = (child.pid, child.create_time())
+                try:
+                    out[key] = f"pid {child.pid}: {' '.join(child.cmdline()) or child.name()} [{child.status()}]"
+                except psutil.ZombieProcess:  # exited, never waited for (a subclass of NoSuchProcess)
+                    out[key] = f"pid {child.pid}: {child.name()} [zombie: exited, never waited for]"
+        except psutil.NoSuchProcess:  # gone between the listing and the look
+            continue
+    return out
+
+
+def snapshot() -> Snapshot:
+    threads, native_ids = _python_threads()
+    return Snapshot(threads, _native_threads(native_ids), _fds(), _children())
+
+
+def _process_wide(names: list[str]) -> set[int]:
+    """Indices into ``names`` (all threads alive now) that the allowance in PROCESS_WIDE_THREADS covers."""
+    covered: set[int] = set()
+    for allowed in PROCESS_WIDE_THREADS:
+        matching = [i for i, n in enumerate(names) if allowed.name.fullmatch(n)]
+        if allowed.max_alive is None or len(matching) <= allowed.max_alive:
+            covered.update(matching)
+    return covered
+
+
+def leaks_since(before: Snapshot, after: Snapshot) -> Leaks:
+    new_threads = {k: v for k, v in after.threads.items() if before.threads.get(k) != v}
+    new_native = {k: v for k, v in after.native_threads.items() if before.native_threads.get(k) != v}
+    # Allowances count every thread alive now, not just the new ones: a singleton's second copy leaks.
+    py_names = [name for name, _ in after.threads.values()]
+    all_names = py_names + list(after.native_threads.values())
+    covered = _process_wide(all_names)
+    allowed_py = {k for i, k in enumerate(after.threads) if i in covered}
+    allowed_native = {k for i, k in enumerate(after.native_threads) if i + len(py_names) in covered}
+    return Leaks(
+        threads=[v[1] for k, v in new_threads.items() if k not in allowed_py],
+        native_threads=[f"tid {k}: {v!r}" for k, v in new_native.items() if k not in allowed_native],
+        fds=[
+            f"fd {k} -> {v}" for k, v in sorted(after.fds.items()) if before.fds.get(k) != v and not _process_wide_fd(v)
+        ],
+        children=[v for k, v in after.children.items() if k not in before.children],
+    )
+
+
+def wait_for_leaks(before: Snapshot, grace_s: float = GRACE_S) -> Leaks:
+    """What is still open ``grace_s`` after the call that was not open at ``before``; empty if none.
+
+    The garbage collector runs once first, so what only a reference cycle still holds (an
+    exception's traceback keeping a socket alive) is judged the same way on every run.
+    """
+    gc.collect()
+    deadline = time.monotonic() + grace_s
+    while True:
+        leaks = leaks_since(before, snapshot())
+        if not leaks or time.monotonic() >= deadline:
+            return leaks
+        time.sleep(_POLL_S)
+
+
+def describe(leaks: Leaks) -> str:
+    parts = []
+    for title, items in (
+        ("threads", leaks.threads),
+        ("native threads", leaks.native_threads),
+        ("file descriptors", leaks.fds),
+        ("child processes", leaks.children),
+    ):
+        if items:
+            parts.append(f"{title}:\n" + "\n".join(f"    {i}" for i in items))
+    return "the test left these behind:\n  " + "\n  ".join(parts)
