@@ -364,6 +364,33 @@ _CHILD = textwrap.dedent("""
 """)
 
 
+def _rerun_stream_threads() -> int:
+    names = []
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            names.append(Path(f"/proc/self/task/{tid}/comm").read_text().strip())
+        except OSError:
+            continue
+    return sum(n in ("ChunkBatcher::c", "RecordingStream") for n in names)
+
+
+def test_close_releases_the_streams_threads(tmp_path, vehicle):
+    """rerun keeps a dropped stream's batcher and sender threads until a sweep of orphaned recordings;
+    close() drops the recorder's and sweeps, so only the blueprint stream's pair is left (a rerun leak
+    of its own, rerun-io/rerun#2116) and the count does not grow by four a recorder."""
+    plant = Plant(vehicle, fix_uav=True)
+    before = _rerun_stream_threads()
+    for k in range(2):
+        with FlightRecorder(plant, RecordTarget(path=tmp_path / f"r{k}.rrd")) as rec:
+            assert _rerun_stream_threads() == before + 2 * k + 4  # its stream and the blueprint's, two each
+            plant.step(10)
+            rec.sample(plant)
+        assert not hasattr(rec, "stream")
+        rec.log_bus(plant.time_us, 0.5, 0)  # after close: nowhere to go, and no error
+        rec.log_link(plant.time_us, 1.0, 0)
+        assert _rerun_stream_threads() == before + 2 * k + 2
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["sigterm", "ctrl-c"])
 def test_signal_mid_run_leaves_a_complete_file(tmp_path, sig):
     path = tmp_path / "signalled.rrd"

@@ -427,6 +427,8 @@ class FlightRecorder:
         """A CAN bus's load (0..1 of its bit rate) and cumulative error-frame count."""
         block = self._buses.get(bus)
         if block is None:
+            if self._closed:
+                return
             block = self._buses[bus] = _Block(2, 64)
             rr = self._rr
             self.stream.log(f"{bp.CAN}/{bus}/load_fraction", rr.SeriesLines(names=[f"{bus} load"]), static=True)
@@ -450,6 +452,8 @@ class FlightRecorder:
         self.stream.log(bp.EVENTS, self._rr.TextLog(text, level=level))
 
     def _maybe_flush(self, time_us: int) -> None:
+        if self._closed:  # the stream is released: what comes after close() has nowhere to go
+            return
         self._latest_us = max(self._latest_us, time_us)
         if time_us - self._last_flush_us >= self._flush_us:
             self._flush_all(time_us)
@@ -569,6 +573,11 @@ class FlightRecorder:
             try:
                 self.stream.disconnect()  # closes the file sink: writes the footer
             finally:
+                # rerun keeps a dropped stream, with its batcher and sender threads (and those of the
+                # blueprint stream set_sinks made), until a sweep of orphaned recordings: without one,
+                # every recorder of a long study would leave four threads behind.
+                del self.stream
+                self._rr.bindings.flush_and_cleanup_orphaned_recordings()
                 if self.viewer is not None:
                     self.viewer.stop()
 
