@@ -144,6 +144,12 @@ def _session_logger(log_file: Path) -> logging.Logger:
     return log
 
 
+def _close_log(log: logging.Logger) -> None:
+    for h in list(log.handlers):  # the file handler and whatever on_log added
+        log.removeHandler(h)
+        h.close()
+
+
 class _SessionRecording:
     """The recorder of a session and what it learns from the link: arming changes and lockstep metrics."""
 
@@ -234,11 +240,15 @@ def run_session(
     out.mkdir(parents=True, exist_ok=True)
     log_file = out / "run.log"
     log = _session_logger(log_file)
-    if on_log is not None:
-        on_log(log)
-    port = port_for_instance(options.instance)
-    placement = affinity.resolve_placement(options.lockstep_cpu, options.autopilot)
-    server = HilServer(port, busy_wait_s=placement.busy_wait_s)
+    try:
+        if on_log is not None:
+            on_log(log)
+        port = port_for_instance(options.instance)
+        placement = affinity.resolve_placement(options.lockstep_cpu, options.autopilot)
+        server = HilServer(port, busy_wait_s=placement.busy_wait_s)
+    except BaseException:  # a taken port, a bad placement: the log file is closed all the same
+        _close_log(log)
+        raise
     autopilot: Autopilot | None = None
     counters = LinkCounters()
     ended_by = "duration"
@@ -250,6 +260,8 @@ def run_session(
     recorder = None
     can_session = None
     if options.can_log is not None and not options.can:
+        server.close()
+        _close_log(log)
         raise UsageError("--can-log needs --can")
     try:
         log.info(
@@ -383,7 +395,5 @@ def run_session(
             summary.reconnects,
             summary.ended_by,
         )
-        for h in list(log.handlers):  # the file handler and whatever on_log added
-            log.removeHandler(h)
-            h.close()
+        _close_log(log)
     return summary
