@@ -1,179 +1,155 @@
-"""The leak check of tests/conftest.py, run on small test files in a separate pytest process.
+"""The leak check of tests/conftest.py, run on a small test file in a separate pytest process.
 
 The inner run uses the real conftest (and so the real fixture); it runs in a subprocess so what its
-tests leak dies with it instead of landing in this test's own check.
+tests leak dies with it instead of landing in this test's own check. One inner run holds every case
+(a pytest start-up costs seconds here); its report lists the failing ones in file order.
 """
 
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import textwrap
 from pathlib import Path
 
 import pytest
 
-pytest_plugins = ["pytester"]
-
 REPO = Path(__file__).resolve().parents[1]
 
+INNER = """
+import atexit
+import socket
+import subprocess
+import threading
+import time
 
-@pytest.fixture
-def inner(pytester: pytest.Pytester, monkeypatch: pytest.MonkeyPatch) -> pytest.Pytester:
-    pytester.makeconftest((REPO / "tests" / "conftest.py").read_text())
-    pytester.makepyprojecttoml(
-        textwrap.dedent(
-            """
-            [tool.pytest.ini_options]
-            addopts = "--strict-markers -p no:cacheprovider"
-            markers = ["allow_leaks(reason): may leave resources behind"]
-            """
+import pytest
+
+stop = threading.Event()
+kept = []
+
+
+def spin():
+    stop.wait(30)
+
+
+def test_starts_a_thread():
+    threading.Thread(target=spin, name="left-behind", daemon=True).start()
+
+
+def test_opens_a_socket():
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    s.bind(("127.0.0.1", 0))
+    kept.append(s)
+
+
+def test_spawns_sleep():
+    p = subprocess.Popen(["sleep", "30"])
+    atexit.register(p.kill)  # after the check has looked, so no stray sleep outlives the run
+
+
+def test_never_waits_for_its_child():
+    kept.append(subprocess.Popen(["true"]))
+
+
+@pytest.mark.allow_leaks
+def test_allow_leaks_without_a_reason():
+    pass
+
+
+def test_drops_a_socket_in_a_cycle():
+    # the check collects garbage before it judges: not at the mercy of when a collection runs
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    cycle = [s]
+    cycle.append(cycle)
+
+
+def test_thread_still_returning():
+    threading.Thread(target=time.sleep, args=(0.5,), name="finishing").start()
+
+
+def test_child_reaped_by_another_thread():
+    p = subprocess.Popen(["sleep", "0.5"])
+    threading.Thread(target=p.wait, name="reaper").start()
+
+
+def test_closes_what_it_opens():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+    p = subprocess.Popen(["true"])
+    p.wait(10)
+    t = threading.Thread(target=time.sleep, args=(0.01,))
+    t.start()
+    t.join(10)
+
+
+@pytest.mark.allow_leaks("this inner test keeps a socket for the whole run")
+def test_allowed():
+    kept.append(socket.socket())
+"""
+
+
+@pytest.fixture(scope="module")
+def inner_run(tmp_path_factory) -> tuple[subprocess.CompletedProcess, pytest.LineMatcher]:
+    """The inner file run once through the real conftest (the module's tests only read its report)."""
+    with pytest.MonkeyPatch.context() as mp:
+        d = tmp_path_factory.mktemp("inner")
+        (d / "conftest.py").write_text((REPO / "tests" / "conftest.py").read_text())
+        (d / "pyproject.toml").write_text(
+            textwrap.dedent(
+                """
+                [tool.pytest.ini_options]
+                addopts = "--strict-markers -p no:cacheprovider"
+                markers = ["allow_leaks(reason): may leave resources behind"]
+                """
+            )
         )
+        (d / "test_inner.py").write_text(INNER)
+        mp.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+        proc = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-rA", "test_inner.py"],
+            cwd=d,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+    return proc, pytest.LineMatcher(proc.stdout.splitlines())
+
+
+def test_reports_each_kind_of_leak_with_what_it_was(inner_run) -> None:
+    proc, out = inner_run
+    out.fnmatch_lines(
+        [
+            "*ERROR at teardown of test_starts_a_thread*",
+            "*threads:*",
+            "*'left-behind' (test_inner.spin, daemon)*",
+            "*ERROR at teardown of test_opens_a_socket*",
+            "*file descriptors:*",
+            "*fd * -> socket:[[]*[]]*",
+            "*ERROR at teardown of test_spawns_sleep*",
+            "*child processes:*",
+            "*pid *: sleep 30 *",
+            "*ERROR at teardown of test_never_waits_for_its_child*",
+            "*child processes:*",
+            "*pid *: true [[]zombie: exited, never waited for[]]*",
+            "*ERROR at setup of test_allow_leaks_without_a_reason*",
+            "*allow_leaks*needs its reason*",
+        ]
     )
-    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
-    return pytester
+    assert proc.returncode != 0, proc.stdout
 
 
-def run(inner: pytest.Pytester, source: str) -> pytest.RunResult:
-    inner.makepyfile(test_inner=textwrap.dedent(source))
-    return inner.runpytest_subprocess("-q", timeout=120)
-
-
-def test_reports_a_thread_left_running(inner: pytest.Pytester) -> None:
-    result = run(
-        inner,
-        """
-        import threading
-
-        stop = threading.Event()
-
-        def spin():
-            stop.wait(30)
-
-        def test_starts_a_thread():
-            threading.Thread(target=spin, name="left-behind", daemon=True).start()
-        """,
-    )
-    result.assert_outcomes(passed=1, errors=1)
-    result.stdout.fnmatch_lines(["*threads:*", "*'left-behind' (test_inner.spin, daemon)*"])
-
-
-def test_reports_a_socket_left_open(inner: pytest.Pytester) -> None:
-    result = run(
-        inner,
-        """
-        import socket
-
-        kept = []
-
-        def test_opens_a_socket():
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            s.bind(("127.0.0.1", 0))
-            kept.append(s)
-        """,
-    )
-    result.assert_outcomes(passed=1, errors=1)
-    result.stdout.fnmatch_lines(["*file descriptors:*", "*fd * -> socket:[[]*[]]*"])
-
-
-def test_collects_garbage_before_judging(inner: pytest.Pytester) -> None:
-    """The garbage collector closes it before the check looks: the check must not depend on when it runs."""
-    result = run(
-        inner,
-        """
-        import socket
-
-        def test_drops_a_socket_in_a_cycle():
-            s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            cycle = [s]
-            cycle.append(cycle)
-        """,
-    )
-    result.assert_outcomes(passed=1)
-
-
-def test_reports_a_child_process_not_reaped(inner: pytest.Pytester) -> None:
-    result = run(
-        inner,
-        """
-        import atexit
-        import subprocess
-
-        def test_spawns_sleep():
-            p = subprocess.Popen(["sleep", "30"])
-            atexit.register(p.kill)  # after the check has looked, so no stray sleep outlives the run
-        """,
-    )
-    result.assert_outcomes(passed=1, errors=1)
-    result.stdout.fnmatch_lines(["*child processes:*", "*pid *: sleep 30 *"])
-
-
-def test_grace_period_lets_a_stopping_thread_finish(inner: pytest.Pytester) -> None:
-    result = run(
-        inner,
-        """
-        import threading
-        import time
-
-        def test_thread_still_returning():
-            threading.Thread(target=time.sleep, args=(0.5,), name="finishing").start()
-
-        def test_child_reaped_by_another_thread():
-            import subprocess
-            p = subprocess.Popen(["sleep", "0.5"])
-            threading.Thread(target=p.wait, name="reaper").start()
-        """,
-    )
-    result.assert_outcomes(passed=2)
-
-
-def test_reports_a_child_that_exited_but_was_never_waited_for(inner: pytest.Pytester) -> None:
-    result = run(
-        inner,
-        """
-        import subprocess
-
-        kept = []
-
-        def test_never_waits():
-            kept.append(subprocess.Popen(["true"]))
-        """,
-    )
-    result.assert_outcomes(passed=1, errors=1)
-    result.stdout.fnmatch_lines(["*child processes:*", "*pid *zombie*"])
-
-
-def test_clean_test_and_allow_leaks_pass(inner: pytest.Pytester) -> None:
-    result = run(
-        inner,
-        """
-        import socket
-        import threading
-        import pytest
-
-        kept = []
-
-        def test_closes_what_it_opens():
-            with socket.socket() as s:
-                s.bind(("127.0.0.1", 0))
-
-        @pytest.mark.allow_leaks("the inner test keeps a socket for the whole run")
-        def test_allowed():
-            kept.append(socket.socket())
-        """,
-    )
-    result.assert_outcomes(passed=2)
-
-
-def test_allow_leaks_needs_a_reason(inner: pytest.Pytester) -> None:
-    result = run(
-        inner,
-        """
-        import pytest
-
-        @pytest.mark.allow_leaks
-        def test_no_reason():
-            pass
-        """,
-    )
-    assert result.ret != 0
-    result.stdout.fnmatch_lines(["*allow_leaks*needs its reason*"])
+def test_lets_through_what_is_gone_in_the_grace_period_or_allowed(inner_run) -> None:
+    proc, out = inner_run
+    for name in (
+        "test_drops_a_socket_in_a_cycle",
+        "test_thread_still_returning",
+        "test_child_reaped_by_another_thread",
+        "test_closes_what_it_opens",
+        "test_allowed",
+    ):
+        out.fnmatch_lines([f"PASSED test_inner.py::{name}"])
+        assert f"of {name} " not in proc.stdout, proc.stdout
+    # the four leaks (passed, then an error at teardown) and the reasonless marker, nothing else
+    out.fnmatch_lines(["*9 passed, 5 errors*"])

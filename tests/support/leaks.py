@@ -155,10 +155,32 @@ def _fds() -> dict[int, str]:
     return out
 
 
+def _child_pids(pid: int) -> list[int]:
+    """Children of ``pid`` at any depth, from each thread's /proc children list (psutil's
+    children() reads every process on the machine instead, tens of ms on a busy one)."""
+    found, todo = [], [pid]
+    while todo:
+        parent = todo.pop()
+        try:
+            tasks = os.listdir(f"/proc/{parent}/task")
+        except OSError:  # exited meanwhile
+            continue
+        for task in tasks:
+            try:
+                with open(f"/proc/{parent}/task/{task}/children") as f:
+                    kids = [int(p) for p in f.read().split()]
+            except OSError:
+                continue
+            found.extend(kids)
+            todo.extend(kids)
+    return found
+
+
 def _children() -> dict[tuple[int, float], str]:
     out = {}
-    for child in psutil.Process().children(recursive=True):
+    for pid in _child_pids(os.getpid()):
         try:
+            child = psutil.Process(pid)
             with child.oneshot():
                 key = (child.pid, child.create_time())
                 try:
@@ -207,9 +229,13 @@ def leaks_since(before: Snapshot, after: Snapshot) -> Leaks:
 def wait_for_leaks(before: Snapshot, grace_s: float = GRACE_S) -> Leaks:
     """What is still open ``grace_s`` after the call that was not open at ``before``; empty if none.
 
-    The garbage collector runs once first, so what only a reference cycle still holds (an
-    exception's traceback keeping a socket alive) is judged the same way on every run.
+    If something is left, the garbage collector runs once before the wait, so what only a reference
+    cycle still holds (an exception's traceback keeping a socket alive) is judged the same way
+    whether or not an automatic collection happened to run first.
     """
+    leaks = leaks_since(before, snapshot())
+    if not leaks:
+        return leaks
     gc.collect()
     deadline = time.monotonic() + grace_s
     while True:
