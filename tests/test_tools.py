@@ -64,7 +64,10 @@ class Sitl:
             self.proc.wait(timeout=10)
             raise
         finally:
-            self.log = self.proc.stdout.read() if self.proc.stdout else ""
+            out = self.proc.stdout
+            self.log = out.read() if out and not out.closed else ""
+            if out:
+                out.close()
         return json.loads((self.out / "summary.json").read_text())
 
 
@@ -82,6 +85,8 @@ def sitl_factory(tmp_path):
         if s.proc.poll() is None:
             s.proc.kill()
             s.proc.wait(timeout=10)
+        if s.proc.stdout:
+            s.proc.stdout.close()
 
 
 def test_takeoff_land_script_flies_the_embedded_autopilot(sitl_factory):

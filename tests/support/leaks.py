@@ -6,9 +6,11 @@ in words a failing test can show. The autouse fixture in tests/conftest.py wires
 test, after the test's session- and module-scoped fixtures are set up (pytest sets up the wider
 scopes first) and after its function-scoped fixtures are torn down (they were set up after it).
 
-Some resources are process-wide and created once, on first use, by a library rather than by a test;
-they are named in ``PROCESS_WIDE_THREADS`` with the most instances that may exist, so a second one
-(a real leak) is still reported.
+Some resources belong to the process, not to a test: a library makes them once and keeps them.
+What is made on loading is made before the first test (``load_process_wide_libraries``); the
+threads made later are named exactly in ``PROCESS_WIDE_THREADS``, each with how many may be alive
+(a second copy of a singleton is a leak), and matplotlib's cached font files are recognised by
+their directory.
 """
 
 from __future__ import annotations
@@ -30,15 +32,14 @@ _POLL_S = 0.05
 
 
 def load_process_wide_libraries() -> None:
-    """Loads, before any test, the libraries that start a thread pool per process when loaded.
+    """Starts, before any test, what a library starts once per process and keeps until it exits.
 
-    numpy's and scipy's bundled OpenBLAS each start their workers (unnamed native threads, one
-    per core but one) when the library loads; rerun starts its tokio runtime and jemalloc's
-    background thread on import. Whichever test happened to load them first would otherwise be
-    blamed for threads that live as long as the process, and their counts follow the machine.
+    numpy's and scipy's bundled OpenBLAS each start their workers (unnamed native threads, one per
+    core but one) when the library loads; rerun starts its tokio runtime and jemalloc's background
+    thread on import; multiprocessing starts its resource tracker (a child, and the pipe to it) for
+    the first semaphore a spawned child shares (the bench's echo peer). Whichever test happened to
+    do it first would otherwise be blamed for them, and their counts follow the machine.
     """
-    # multiprocessing's resource tracker: one child per process (and the pipe to it), started by the
-    # first semaphore a spawned child shares (the bench's echo peer), alive until the process exits.
     from multiprocessing import resource_tracker
 
     import numpy  # noqa: F401
