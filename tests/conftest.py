@@ -15,8 +15,22 @@ def vehicle() -> VehicleConfig:
     return load_vehicle()
 
 
+@pytest.fixture(scope="module", autouse=True)
+def no_module_leaks(request: pytest.FixtureRequest):
+    """Fails a module whose tests and module-scoped fixtures, together, leave something behind.
+
+    Autouse, so pytest sets it up before the module's other module-scoped fixtures and tears it
+    down after them; what a single test was already blamed for is not counted again.
+    """
+    baseline = leaks.snapshot()
+    yield baseline
+    left, _ = leaks.wait_for_leaks(baseline)
+    if left:
+        pytest.fail(leaks.describe(left, f"{request.node.name} (its module-scoped fixtures)"), pytrace=False)
+
+
 @pytest.fixture(autouse=True)
-def no_leaks(request: pytest.FixtureRequest):
+def no_leaks(request: pytest.FixtureRequest, no_module_leaks: leaks.Snapshot):
     """Fails a test that leaves a thread, a file descriptor or a child process behind.
 
     Function-scoped and autouse, so pytest sets it up after the session- and module-scoped
@@ -29,7 +43,9 @@ def no_leaks(request: pytest.FixtureRequest):
     before = leaks.snapshot()
     yield
     if marker is not None:
+        leaks.adopt(no_module_leaks, before, leaks.snapshot())
         return
-    left = leaks.wait_for_leaks(before)
+    left, after = leaks.wait_for_leaks(before)
     if left:
+        leaks.adopt(no_module_leaks, before, after)
         pytest.fail(leaks.describe(left), pytrace=False)

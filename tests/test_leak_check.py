@@ -87,6 +87,17 @@ def test_closes_what_it_opens():
 @pytest.mark.allow_leaks("this inner test keeps a socket for the whole run")
 def test_allowed():
     kept.append(socket.socket())
+
+
+@pytest.fixture(scope="module")
+def leaky_module_fixture():
+    t = threading.Thread(target=spin, name="module-fixture-thread", daemon=True)
+    t.start()
+    return t  # no teardown: the thread outlives the module
+
+
+def test_uses_a_leaky_module_fixture(leaky_module_fixture):
+    assert leaky_module_fixture.is_alive()
 """
 
 
@@ -137,6 +148,17 @@ def test_reports_each_kind_of_leak_with_what_it_was(inner_run) -> None:
             "*allow_leaks*needs its reason*",
         ]
     )
+    # The module's own report: only its fixture's thread, not what its tests were blamed for (or allowed).
+    out.fnmatch_lines(
+        [
+            "*ERROR at teardown of test_uses_a_leaky_module_fixture*",
+            "test_inner.py (its module-scoped fixtures) left these behind:",
+            "  threads:",
+            "    'module-fixture-thread' (test_inner.spin, daemon)",
+            "=*PASSES*",
+        ],
+        consecutive=True,
+    )
     assert proc.returncode != 0, proc.stdout
 
 
@@ -148,8 +170,10 @@ def test_lets_through_what_is_gone_in_the_grace_period_or_allowed(inner_run) -> 
         "test_child_reaped_by_another_thread",
         "test_closes_what_it_opens",
         "test_allowed",
+        "test_uses_a_leaky_module_fixture",
     ):
         out.fnmatch_lines([f"PASSED test_inner.py::{name}"])
-        assert f"of {name} " not in proc.stdout, proc.stdout
-    # the four leaks (passed, then an error at teardown) and the reasonless marker, nothing else
-    out.fnmatch_lines(["*9 passed, 5 errors*"])
+        if name != "test_uses_a_leaky_module_fixture":  # the module's report comes at its teardown
+            assert f"of {name} " not in proc.stdout, proc.stdout
+    # the four leaks (passed, then an error at teardown), the reasonless marker and the module's leak
+    out.fnmatch_lines(["*10 passed, 6 errors*"])

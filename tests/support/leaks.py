@@ -2,9 +2,11 @@
 
 ``snapshot()`` records what this process has open; ``wait_for_leaks(before)`` compares a later state
 against it, giving what is exiting a short grace period, and ``describe(leaks)`` says what is left
-in words a failing test can show. The autouse fixture in tests/conftest.py wires these around every
-test, after the test's session- and module-scoped fixtures are set up (pytest sets up the wider
-scopes first) and after its function-scoped fixtures are torn down (they were set up after it).
+in words a failing test can show. The autouse fixtures in tests/conftest.py wire these around
+every test, after the test's session- and module-scoped fixtures are set up (pytest sets up the
+wider scopes first) and after its function-scoped fixtures are torn down (they were set up after
+it), and around every module, before its module-scoped fixtures are set up and after they are torn
+down (autouse fixtures come first within a scope).
 
 Some resources belong to the process, not to a test: a library makes them once and keeps them.
 What is made on loading is made before the first test (``load_process_wide_libraries``); the
@@ -227,26 +229,37 @@ def leaks_since(before: Snapshot, after: Snapshot) -> Leaks:
     )
 
 
-def wait_for_leaks(before: Snapshot, grace_s: float = GRACE_S) -> Leaks:
-    """What is still open ``grace_s`` after the call that was not open at ``before``; empty if none.
+def adopt(baseline: Snapshot, before: Snapshot, after: Snapshot) -> None:
+    """Adds to ``baseline`` what is in ``after`` but not in ``before``: what one test was already
+    blamed for (or allowed to keep) is not reported again by a wider check that spans it."""
+    for name in ("threads", "native_threads", "fds", "children"):
+        old, new, into = getattr(before, name), getattr(after, name), getattr(baseline, name)
+        into.update({k: v for k, v in new.items() if old.get(k) != v})
+
+
+def wait_for_leaks(before: Snapshot, grace_s: float = GRACE_S) -> tuple[Leaks, Snapshot]:
+    """What is still open ``grace_s`` after the call that was not open at ``before`` (empty if
+    nothing is), and the state it was judged on.
 
     If something is left, the garbage collector runs once before the wait, so what only a reference
     cycle still holds (an exception's traceback keeping a socket alive) is judged the same way
     whether or not an automatic collection happened to run first.
     """
-    leaks = leaks_since(before, snapshot())
+    now = snapshot()
+    leaks = leaks_since(before, now)
     if not leaks:
-        return leaks
+        return leaks, now
     gc.collect()
     deadline = time.monotonic() + grace_s
     while True:
-        leaks = leaks_since(before, snapshot())
+        now = snapshot()
+        leaks = leaks_since(before, now)
         if not leaks or time.monotonic() >= deadline:
-            return leaks
+            return leaks, now
         time.sleep(_POLL_S)
 
 
-def describe(leaks: Leaks) -> str:
+def describe(leaks: Leaks, who: str = "the test") -> str:
     parts = []
     for title, items in (
         ("threads", leaks.threads),
@@ -256,4 +269,4 @@ def describe(leaks: Leaks) -> str:
     ):
         if items:
             parts.append(f"{title}:\n" + "\n".join(f"    {i}" for i in items))
-    return "the test left these behind:\n  " + "\n  ".join(parts)
+    return f"{who} left these behind:\n  " + "\n  ".join(parts)
