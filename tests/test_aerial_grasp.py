@@ -191,6 +191,8 @@ def _stop_session(proc, timeout_s: float = 30.0) -> None:
         proc.kill()
         proc.wait(timeout=10)
         raise
+    finally:  # a failed test's traceback keeps proc alive, and with it the pipe
+        proc.stdout.close()
 
 
 #: Seeds of the end-to-end flight: one in CI (a flight takes ~1 min of wall time on 2 cores);
