@@ -114,6 +114,18 @@ class CanMedium:
                 self._n_bus_off -= 1
             self.nodes.remove(node)
 
+    def reattach(self, node: Node) -> None:
+        """Put a detached node back on the wire (a cable plugged in again), its counters reset."""
+        if node.attached:
+            return
+        if any(n.name == node.name for n in self.nodes):
+            raise UsageError(f"{self.channel}: a node named {node.name!r} is already attached")
+        node.attached = True
+        node.tec = node.rec = 0
+        node.bus_off_since_ns = None
+        node.recovery_sequences = 0
+        self.nodes.append(node)
+
     def add_tap(self, fn: Callable[[can.Message], None], *, errors_only: bool = False) -> None:
         """Called with every frame and error frame on the wire as a :class:`can.Message` (loggers, the
         monitor), or with error frames only (``errors_only``: no Message is built for ordinary frames)."""
@@ -310,6 +322,30 @@ class CanMedium:
         """Manual restart of a bus-off controller (like ``ip link set can0 type can restart``)."""
         if node.bus_off_since_ns is not None:
             self._restart(node)
+
+    def force_bus_off(self, node: Node) -> None:
+        """Fault injection: ``node`` goes bus-off now, as after its 32nd failed transmission (TEC 256).
+
+        It then recovers like any bus-off node: after 128 x 11 recessive bits when it auto-recovers,
+        else on :meth:`restart`. Its recovery counts idle bits from now, not from the last frame."""
+        if node.bus_off_since_ns is not None or not node.attached:
+            return
+        if self._n_bus_off and self._inflight is None:
+            self._account_idle(self.now_ns)  # the other bus-off nodes keep the idle bits seen so far
+        self._gap_accounted_ns = max(self._gap_accounted_ns, self.now_ns)
+        node.tec = BUS_OFF_LIMIT + 1
+        node.bus_off_since_ns = self.now_ns
+        node.recovery_sequences = 0
+        self._n_bus_off += 1
+
+    def node(self, name: str) -> Node:
+        """The attached node called ``name`` (a device node is ``innfos-<id>``, a socketcand client
+        ``socketcand-<n>``, the Dynamixel gateway ``dxl-gateway-<ttl channel>``)."""
+        for n in self.nodes:
+            if n.name == name:
+                return n
+        names = ", ".join(n.name for n in self.nodes)
+        raise UsageError(f"{self.channel}: no node named {name!r} (nodes: {names})")
 
     def _start_transmission(self) -> bool:
         start = self.now_ns

@@ -15,6 +15,8 @@ plant's drive call.
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import queue
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -40,6 +42,11 @@ class RigidCapstanLoad:
     damping_n_m_s_rad: np.ndarray
     phi: list = field(default_factory=lambda: [0.0] * 5)
     phi_dot: list = field(default_factory=lambda: [0.0] * 5)
+    #: The drive's own part of each capstan's inertia (its rotor through the gearbox): what is left
+    #: on the shaft when the cable is cut (None: the whole inertia stays).
+    rotor_inertia_kg_m2: np.ndarray | None = None
+    #: Per actuator: its cable is cut (:meth:`cut`).
+    broken: list = field(default_factory=lambda: [False] * 5)
     _j: list = field(default_factory=list, repr=False)
     _k: list = field(default_factory=list, repr=False)
     _c: list = field(default_factory=list, repr=False)
@@ -52,7 +59,23 @@ class RigidCapstanLoad:
         # Our stand-in link inertias seen at the capstans (order of magnitude of the arm's links
         # through the tendon ratios) and a gentle spring like gravity about the hanging pose.
         J = np.array([rot_q + 4e-4, rot_q + 5e-5, rot_q + 5e-5, rot_x + 1e-5, rot_x + 1e-5])
-        return cls(J, np.array([0.05, 0.01, 0.01, 0.0, 0.0]), np.full(5, 2e-3))
+        rotor = np.array([rot_q, rot_q, rot_q, rot_x, rot_x])
+        return cls(J, np.array([0.05, 0.01, 0.01, 0.0, 0.0]), np.full(5, 2e-3), rotor_inertia_kg_m2=rotor)
+
+    def cut(self, i: int) -> None:
+        """Actuator ``i``'s cable breaks: the link and its spring leave the capstan, the rotor (and
+        the viscous bearing) stay. The rig's caller tells the device (``set_load_lost``), as the
+        MuJoCo drive does from the plant's break flags."""
+        self.broken[i] = True
+        if self.rotor_inertia_kg_m2 is not None:
+            self._j[i] = float(self.rotor_inertia_kg_m2[i])
+        self._k[i] = 0.0
+
+    def splice(self, i: int) -> None:
+        """Actuator ``i``'s cable is whole again (its link and spring back on the capstan)."""
+        self.broken[i] = False
+        self._j[i] = float(self.inertia_kg_m2[i])
+        self._k[i] = float(self.stiffness_n_m_rad[i])
 
     def integrate(self, dt_s: float, torque_n_m) -> None:
         # Scalar on purpose (five values every step: numpy's per-call overhead would dominate).
@@ -68,6 +91,7 @@ class RigidCapstanLoad:
         self._c = [float(x) for x in self.damping_n_m_s_rad]
         self.phi = [float(x) for x in self.phi]
         self.phi_dot = [float(x) for x in self.phi_dot]
+        self.broken = list(self.broken)
 
 
 class ActuatorRig:
@@ -114,6 +138,8 @@ class ActuatorRig:
         self._ordered = [self.devices[role] for role in ROLES]
         self._io: list = []  # transports polled at each step (socketcand bridges, ptys)
         self._calls: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self._timers: list[tuple[int, int, Callable[[], None]]] = []  # heap of (time_ns, seq, fn)
+        self._timer_seq = itertools.count()
 
     def add_io(self, transport) -> None:
         """A transport with ``pump(now_ns)`` (called at the start of every step, in the sim thread)."""
@@ -126,7 +152,15 @@ class ActuatorRig:
         without racing the step's read-modify-write of the same attributes."""
         self._calls.put(fn)
 
+    def call_at(self, time_ns: int, fn: Callable[[], None]) -> None:
+        """Run ``fn()`` at the start of the first step that begins at or after ``time_ns`` of
+        simulation time (the end of a timed fault). Simulation thread only (from another thread, wrap
+        it in :meth:`call_soon`)."""
+        heapq.heappush(self._timers, (time_ns, next(self._timer_seq), fn))
+
     def _run_calls(self) -> None:
+        while self._timers and self._timers[0][0] <= self.now_ns:
+            heapq.heappop(self._timers)[2]()
         if self._calls.empty():
             return
         while True:

@@ -31,6 +31,7 @@ class TtlBus:
         self._parsers: dict[int, dc.PacketParser] = {}
         self._seq = itertools.count()
         self._ports: list[TtlPort] = []
+        self._taps: list = []
         self.crc_errors = 0
         self.packets = 0
         self.bytes_on_wire = 0
@@ -51,6 +52,11 @@ class TtlBus:
         self._ports.append(port)
         return port
 
+    def add_tap(self, fn) -> None:
+        """``fn(time_ns, data, from_host)`` for every chunk of bytes when it has crossed the line: a
+        host's write (``from_host``) or a servo's status packet (loggers, the test harness)."""
+        self._taps.append(fn)
+
     def next_event_ns(self) -> int | None:
         c = [q[0][0] for q in (self._incoming, self._outgoing) if q]
         return min(c) if c else None
@@ -67,9 +73,13 @@ class TtlBus:
             self.now_ns = max(self.now_ns, nxt)
             if self._incoming and self._incoming[0][0] == nxt:
                 _, _, data, source = heapq.heappop(self._incoming)
+                for fn in self._taps:
+                    fn(nxt, data, True)
                 self._receive(data, nxt, source)
             else:
                 _, _, data, source = heapq.heappop(self._outgoing)
+                for fn in self._taps:
+                    fn(nxt, data, False)
                 for port in self._ports if source is None else [source]:
                     port.buffer += data
         self.now_ns = max(self.now_ns, t_ns)

@@ -17,7 +17,9 @@ Alarms (latched; the drive is inoperable — zero current — until 0xFE clears 
 clears a bit whose cause has passed): position step > 1 R in position mode (the target is ignored),
 over-temperature at the protect temperature (clearable below the recover temperature), under/over
 voltage (supply outside 24-45 V), and the simulator-only ``SIM_LOAD_LOST``. Locked-rotor, sensor and
-gate-driver alarms exist in the codec but are not caused by this model.
+gate-driver alarms exist in the codec but are not caused by this model; :meth:`QddNe30.inject_alarm`
+raises any of them as a fault (the INNFOS alarm word has no over-current bit: a drive that trips on
+current reports it as locked rotor).
 
 Loops, like the real drive's cascade (our gains; the drive's own P/I registers 0x0E-0x13 are not
 modelled): position (P, motor revolutions -> velocity command, limited by the velocity limit
@@ -155,6 +157,8 @@ class QddNe30:
         self.inverter_temp_c = self.p.ambient_temp_c
         self.supply_voltage_v = self.p.supply_voltage_v
         self.load_lost = False
+        #: Alarm bits whose cause an injected fault keeps present (0xFE cannot clear them).
+        self.held_alarms = 0
         # Setpoints (motor side) and loop state.
         self.target_current_a = 0.0
         self.target_velocity_rpm = 0.0
@@ -200,6 +204,18 @@ class QddNe30:
         self.load_lost = flag
         if flag:
             self._raise(Alarm.SIM_LOAD_LOST)
+
+    def inject_alarm(self, bits: int, *, hold: bool = False) -> None:
+        """A fault the model does not cause itself (locked rotor, an over-current trip, a sensor
+        failure): latch ``bits`` like any alarm; with ``hold`` the cause stays (0xFE keeps them) until
+        :meth:`release_alarm`."""
+        self._raise(Alarm(bits))
+        if hold:
+            self.held_alarms |= int(bits)
+
+    def release_alarm(self, bits: int | None = None) -> None:
+        """The injected cause of ``bits`` (default: all) has passed; 0xFE can clear them now."""
+        self.held_alarms &= 0 if bits is None else ~int(bits)
 
     def set_supply_voltage(self, volts: float) -> None:
         self.supply_voltage_v = volts
@@ -375,6 +391,7 @@ class QddNe30:
             keep |= Alarm.OVER_TEMPERATURE
         if self.load_lost:
             keep |= Alarm.SIM_LOAD_LOST
+        keep |= self.held_alarms
         if self.supply_voltage_v < 24.0:
             keep |= Alarm.UNDER_VOLTAGE
         if self.supply_voltage_v > 45.0:

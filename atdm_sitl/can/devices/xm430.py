@@ -107,6 +107,8 @@ class Xm430:
         self.watchdog_tripped = False
         self.registered: tuple[int, bytes] | None = None
         self.load_lost = False
+        #: Hardware error bits whose cause an injected fault keeps present (REBOOT sets them again).
+        self.held_errors = 0
         self.reboots = 0
         self.crc_errors = 0
         self._lag_dt_s, self._lag_a = 0.0, 0.0
@@ -133,6 +135,20 @@ class Xm430:
     def set_load_lost(self, flag: bool = True) -> None:
         self.load_lost = flag
         self._hw_error(HardwareError.SIM_LOAD_LOST, flag)
+
+    def inject_alarm(self, bits: int, *, hold: bool = False) -> None:
+        """A hardware error the model does not cause itself (electrical shock, an encoder fault), or
+        one it does, now: set ``bits`` in Hardware Error Status (a Shutdown bit turns the torque off);
+        with ``hold`` the cause stays across REBOOT until :meth:`release_alarm`."""
+        for bit in HardwareError:
+            if bits & bit:
+                self._hw_error(bit)
+        if hold:
+            self.held_errors |= int(bits)
+
+    def release_alarm(self, bits: int | None = None) -> None:
+        """The injected cause of ``bits`` (default: all) has passed; a REBOOT clears them now."""
+        self.held_errors &= 0 if bits is None else ~int(bits)
 
     def _hw_error(self, bit: int, on: bool = True) -> None:
         v = self.hardware_error
@@ -325,6 +341,8 @@ class Xm430:
         self.reboots += 1
         if self.load_lost:
             self._hw_error(HardwareError.SIM_LOAD_LOST, True)
+        if self.held_errors:
+            self.inject_alarm(self.held_errors)
         self._refresh_present()
 
     # ------------------------------------------------------------------ physics
