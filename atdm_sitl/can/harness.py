@@ -48,10 +48,12 @@ class RigClock:
     in the calling thread (deterministic, as fast as the machine goes); running, it waits for the
     simulation thread to get there. ``speed`` scales real time (2.0: twice as fast)."""
 
-    def __init__(self, rig: ActuatorRig, *, speed: float = 1.0) -> None:
+    def __init__(self, rig: ActuatorRig, *, speed: float = 1.0, in_use: Callable[[], str | None] | None = None) -> None:
+        """``in_use()``: why the rig may not run on its own now (None: it may)."""
         if speed <= 0:
             raise UsageError(f"clock speed must be > 0 (got {speed})")
         self.rig = rig
+        self._in_use = in_use
         self.speed = speed
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -78,6 +80,9 @@ class RigClock:
             self.speed = speed
         if self._thread is not None:
             return
+        why = self._in_use() if self._in_use is not None else None
+        if why:
+            raise UsageError(f"the clock cannot run in real time: {why}")
         self._stop.clear()
         self._thread = threading.Thread(target=self._run, name="atdm-rig-clock", daemon=True)
         self._thread.start()
@@ -186,7 +191,7 @@ class RigBench:
         self._sim_buses: list[SimCanBus] = []
         self._closed = False
         try:
-            self.clock = RigClock(self.rig, speed=speed)
+            self.clock = RigClock(self.rig, speed=speed, in_use=self._open_sim_buses)
             self.frames = FrameLog(self.rig)
             self.faults = RigFaults(self.rig, self.clock)
             if socketcand:
@@ -245,6 +250,10 @@ class RigBench:
         bus = SimCanBus(network=self.rig.network, channel=channel, node_name=node_name, **kwargs)
         self._sim_buses.append(bus)
         return bus
+
+    def _open_sim_buses(self) -> str | None:
+        names = [b.node.name for b in self._sim_buses if not b._is_shutdown]
+        return f"atdm_sim handles {', '.join(names)} are open (they step the rig themselves)" if names else None
 
     def endpoints(self) -> dict:
         """What ``atdm-sitl can serve`` writes to ``buses.json``."""

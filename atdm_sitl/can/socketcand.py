@@ -108,6 +108,9 @@ class SocketcandServer:
         except OSError as exc:
             raise PortInUseError(f"socketcand: cannot listen on {host}:{port}: {exc.strerror or exc}") from exc
         self.host, self.port = self._sock.getsockname()[:2]
+        # Set here, not in the acceptor: a server closed before that thread first runs would leave
+        # it a closed socket to configure.
+        self._sock.settimeout(0.1)
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._clients: list[_Client] = []  # with a bus (simulation thread)
         self._raw: list[_Client] = []  # in raw mode, served by pump (simulation thread)
@@ -123,7 +126,6 @@ class SocketcandServer:
 
     # ------------------------------------------------------------------ transport threads
     def _accept(self) -> None:
-        self._sock.settimeout(0.1)
         while not self._stop.is_set():
             try:
                 s, addr = self._sock.accept()
