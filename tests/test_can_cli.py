@@ -7,7 +7,6 @@ import threading
 
 from click.testing import CliRunner
 
-from atdm_sitl.can.serve import CanSimulator
 from atdm_sitl.cli import main
 
 
@@ -36,37 +35,30 @@ def test_bus_load_json_and_table():
     assert res.exit_code == 0 and "NO" in res.stdout
 
 
-def test_send_and_monitor_against_a_running_simulator(vehicle):
-    sim = CanSimulator(vehicle, port=0)
-    t = threading.Thread(target=sim.run, daemon=True)
-    t.start()
-    try:
-        r = CliRunner()
-        port = str(sim.server.port)
-        res = r.invoke(main, ["can", "send", "--port", port, "001#00"])
-        assert res.exit_code == 0, res.output
-        import time
+def test_send_and_monitor_against_a_running_simulator(atdm_rig):
+    """The rig runs in real time in its own thread (the plugin's default); the CLI connects to it."""
+    r = CliRunner()
+    port = str(atdm_rig.port)
+    res = r.invoke(main, ["can", "send", "--port", port, "001#00"])
+    assert res.exit_code == 0, res.output
+    import time
 
-        import can
+    import can
 
-        def poke():  # another process-like client: a plain python-can socketcand bus
-            time.sleep(0.7)
-            b = can.Bus(interface="socketcand", host="127.0.0.1", port=int(port), channel="can0")
-            time.sleep(0.1)
-            b.send(can.Message(arbitration_id=1, data=b"\x53", is_extended_id=False))
-            time.sleep(0.3)
-            b.shutdown()
+    def poke():  # another process-like client: a plain python-can socketcand bus
+        time.sleep(0.7)
+        b = can.Bus(interface="socketcand", host="127.0.0.1", port=int(port), channel="can0")
+        time.sleep(0.1)
+        b.send(can.Message(arbitration_id=1, data=b"\x53", is_extended_id=False))
+        time.sleep(0.3)
+        b.shutdown()
 
-        th = threading.Thread(target=poke)
-        th.start()
-        res = r.invoke(main, ["can", "monitor", "--port", port, "--count", "2", "--duration", "8"])
-        th.join(timeout=10)
-        assert res.exit_code == 0, res.output
-        assert "READ_CURRENT_FULL_SCALE = 16.5" in res.stdout, res.stdout
-    finally:
-        sim.stop()
-        t.join(timeout=5)
-        sim.close()
+    th = threading.Thread(target=poke)
+    th.start()
+    res = r.invoke(main, ["can", "monitor", "--port", port, "--count", "2", "--duration", "8"])
+    th.join(timeout=10)
+    assert res.exit_code == 0, res.output
+    assert "READ_CURRENT_FULL_SCALE = 16.5" in res.stdout, res.stdout
 
 
 def test_unreachable_port_is_a_usage_error():

@@ -9,26 +9,19 @@ import sys
 import textwrap
 
 import can
-import numpy as np
 import pytest
-from support.can_sim import running_can_simulator
 
 from atdm_sitl.can import dynamixel_codec as dc
 from atdm_sitl.can.devices.xm430 import Xm430
 from atdm_sitl.can.drivers.dynamixel import DynamixelDriver
 from atdm_sitl.can.errors import AlarmError, CommandRejectedError
-from atdm_sitl.can.isotp_gateway import DynamixelGateway, IsotpPortHandler
-from atdm_sitl.can.medium import CanMedium
-from atdm_sitl.can.simbus import SimCanBus
+from atdm_sitl.can.harness import RigBench
+from atdm_sitl.can.isotp_gateway import IsotpPortHandler
 from atdm_sitl.can.ttlbus import TtlBus
 from atdm_sitl.errors import LimitError
 
-
-@pytest.fixture
-def running_sim(vehicle):
-    """The rig served on 127.0.0.1 and on ptys, stepped in real time in its own (simulation) thread."""
-    with running_can_simulator(vehicle) as sim:
-        yield sim
+# The rig of the tests below that take ``atdm_rig``: served on 127.0.0.1 and on ptys, stepped in real
+# time in its own (simulation) thread (the pytest plugin's default).
 
 
 CLIENT = textwrap.dedent("""
@@ -65,12 +58,10 @@ CLIENT = textwrap.dedent("""
 """)
 
 
-def test_socketcand_client_in_another_process(running_sim, tmp_path):
+def test_socketcand_client_in_another_process(atdm_rig, tmp_path):
     script = tmp_path / "client.py"
     script.write_text(CLIENT)
-    r = subprocess.run(
-        [sys.executable, str(script), str(running_sim.server.port)], capture_output=True, text=True, timeout=60
-    )
+    r = subprocess.run([sys.executable, str(script), str(atdm_rig.port)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["handshake"] is True and out["full_scale"] == 16.5
@@ -80,19 +71,18 @@ def test_socketcand_client_in_another_process(running_sim, tmp_path):
     assert out["unknown_id_timeout"] is True
 
 
-def test_buses_json(running_sim, tmp_path):
+def test_buses_json(atdm_rig, tmp_path):
     p = tmp_path / "buses.json"
-    running_sim.write_buses_json(p)
+    atdm_rig.write_buses_json(p)
     d = json.loads(p.read_text())
     assert d["socketcand"]["host"] == "127.0.0.1" and d["socketcand"]["channels"] == ["can0", "can1"]
     assert d["devices"]["elbow"] == {"kind": "qdd_ne30_36", "bus": "can0", "device_id": 1}
     assert d["ptys"]["ttl0"].startswith("/dev/pts/")
 
 
-def test_socketcand_two_clients_see_each_other_not_themselves(running_sim):
-    port = running_sim.server.port
-    a = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="can1")
-    b = can.Bus(interface="socketcand", host="127.0.0.1", port=port, channel="can1")
+def test_socketcand_two_clients_see_each_other_not_themselves(atdm_rig):
+    a = can.Bus(**atdm_rig.socketcand_config("can1"))
+    b = can.Bus(**atdm_rig.socketcand_config("can1"))
     try:
         import time
 
@@ -106,9 +96,8 @@ def test_socketcand_two_clients_see_each_other_not_themselves(running_sim):
         b.shutdown()
 
 
-def test_dynamixel_sdk_over_pty(running_sim, vehicle):
-    path = running_sim.ptys["ttl0"].path
-    drv = DynamixelDriver(path, working_load_n=vehicle.cable.working_load_n)
+def test_dynamixel_sdk_over_pty(atdm_dynamixel_pty, vehicle):
+    drv = DynamixelDriver(atdm_dynamixel_pty.path, working_load_n=vehicle.cable.working_load_n)
     try:
         assert drv.ping(1) == dc.XM430_MODEL_NUMBER and drv.ping(2) == dc.XM430_MODEL_NUMBER
         drv.configure([1, 2])
@@ -132,9 +121,9 @@ def test_dynamixel_sdk_over_pty(running_sim, vehicle):
         drv.close()
 
 
-def test_dynamixel_watchdog_and_shutdown_until_reboot(running_sim, vehicle):
-    drv = DynamixelDriver(running_sim.ptys["ttl0"].path)
-    servo = running_sim.rig.devices["gripper"]
+def test_dynamixel_watchdog_and_shutdown_until_reboot(atdm_rig, atdm_dynamixel_pty, atdm_faults):
+    drv = DynamixelDriver(atdm_dynamixel_pty.path)
+    servo = atdm_rig.devices["gripper"]
     try:
         drv.configure([2])
         drv.write(2, "bus_watchdog", 5)  # 100 ms
@@ -147,12 +136,12 @@ def test_dynamixel_watchdog_and_shutdown_until_reboot(running_sim, vehicle):
         drv.write(2, "bus_watchdog", 0)
         drv.write(2, "goal_position", 100)
         # Device state changes go through the simulation thread (no race with the step's thermal update).
-        running_sim.rig.call_soon(lambda: setattr(servo, "temp_c", 99.0))  # overheat -> shutdown (0x34)
+        atdm_faults.overheat("gripper", 99.0)  # -> shutdown (0x34)
         time.sleep(0.05)
         with pytest.raises(AlarmError, match="OVERHEATING"):
             drv.write(2, "led", 1)
         assert servo.table.get("torque_enable") == 0
-        running_sim.rig.call_soon(lambda: setattr(servo, "temp_c", 30.0))
+        atdm_faults.cool("gripper", 30.0)
         time.sleep(0.05)
         drv.reboot(2)
         time.sleep(0.05)
@@ -228,64 +217,40 @@ def test_reg_write_action_factory_reset():
     assert s1.table.get("return_delay_time") == 250 and s1.device_id == 1
 
 
-def test_gateway_over_isotp_with_the_sdk(vehicle):
-    """The official PacketHandler through IsotpPortHandler -> CAN -> gateway -> TTL -> XM430."""
-    medium = CanMedium("can1")
-    s1 = Xm430(1)
-    ttl = TtlBus("ttl0", [s1])
-    gw = DynamixelGateway(medium, ttl)
-    ticks = {"t": 0}
-
-    def advance(deadline_ns):  # the rig's lockstep, minimal: wire, TTL, gateway, servo, 100 us steps
-        t = medium.now_ns + 100_000
-        medium.step_to(t)
-        ttl.step_to(t)
-        gw.pump(t)
-        s1.step(1e-4, 0.0, 0.0)
-        ticks["t"] += 1
-
-    medium.advance = advance
-    host = SimCanBus(medium=medium, node_name="host")
-    try:
-        drv = DynamixelDriver(IsotpPortHandler(host))
-        assert drv.ping(1) == 1020
-        drv.write(1, "torque_enable", 1)
-        with pytest.raises(CommandRejectedError):
-            drv.write(1, "operating_mode", 1)  # EEPROM lock, through the gateway
-        assert drv.read(1, "present_temperature") == 25
-        assert gw.tunnelled_in >= 4 and gw.tunnelled_out >= 4
-    finally:
-        host.shutdown()
-        gw.close()
+@pytest.mark.atdm_rig(clock="manual")
+def test_gateway_over_isotp_with_the_sdk(atdm_rig):
+    """The official PacketHandler through IsotpPortHandler -> CAN -> gateway -> TTL -> XM430, in
+    lockstep: the handle's waits step the rig (wire, TTL, gateway, servos)."""
+    host = atdm_rig.sim_bus(atdm_rig.rig.layout.gateway_can, node_name="host")
+    gw = atdm_rig.rig.gateway
+    drv = DynamixelDriver(IsotpPortHandler(host))
+    assert drv.ping(1) == 1020
+    drv.write(1, "torque_enable", 1)
+    with pytest.raises(CommandRejectedError):
+        drv.write(1, "operating_mode", 1)  # EEPROM lock, through the gateway
+    assert drv.read(1, "present_temperature") == 25
+    assert gw.tunnelled_in >= 4 and gw.tunnelled_out >= 4
 
 
 # ---------------------------------------------------------------- logging and replay
 @pytest.mark.parametrize("suffix", [".blf", ".asc", ".log"])
 def test_log_and_replay_determinism(vehicle, tmp_path, suffix):
     from atdm_sitl.can.drivers.innfos import InnfosDriver
-    from atdm_sitl.can.rig import ActuatorRig
-    from atdm_sitl.can.wire import FaultPlan
 
     def run(path):
-        rig = ActuatorRig(vehicle, rng=np.random.default_rng(11))
-        m = rig.network["can0"]
-        m.faults = FaultPlan(corrupt_probability=0.05, drop_probability=0.02)
-        logger = can.Logger(str(path))
-        m.add_tap(logger.on_message_received)
-        host = SimCanBus(medium=m, node_name="host")
-        drv = InnfosDriver(host, retries=3)
-        drv.configure(1)
-        drv.configure(2)
-        for k in range(100):
-            try:
-                drv.cycle({1: 0.001 * k, 2: -0.001 * k})
-            except can.CanError:
-                pass
-            except Exception as exc:  # ReplyTimeoutError under the injected faults is allowed
-                assert "no reply" in str(exc)
-        host.shutdown()
-        rig.close()
-        logger.stop()
+        with RigBench(vehicle, seed=11, clock="manual", socketcand=False, ptys=False) as bench:
+            bench.faults.frames("can0", corrupt=0.05, drop=0.02)
+            drv = InnfosDriver(bench.sim_bus("can0", node_name="host"), retries=3)
+            drv.configure(1)
+            drv.configure(2)
+            for k in range(100):
+                try:
+                    drv.cycle({1: 0.001 * k, 2: -0.001 * k})
+                except can.CanError:
+                    pass
+                except Exception as exc:  # ReplyTimeoutError under the injected faults is allowed
+                    assert "no reply" in str(exc)
+            bench.frames.save(path)
         return [
             (round(msg.timestamp, 6), msg.arbitration_id, bytes(msg.data), msg.is_error_frame)
             for msg in can.LogReader(str(path))
