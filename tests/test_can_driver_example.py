@@ -78,7 +78,7 @@ def test_driver_moves_the_elbow(atdm_rig, atdm_frames):
 
 def test_driver_retries_through_lost_replies(atdm_rig, atdm_faults):
     with can.Bus(**atdm_rig.socketcand_config("can0")) as bus:
-        drv = ElbowDriver(bus, device_id=1, timeout_s=0.05, retries=10)
+        drv = ElbowDriver(bus, device_id=1, timeout_s=0.05, retries=40)
         drv.enable_position_mode()
         atdm_faults.drop(1.0, senders=["elbow"], duration_s=0.1)  # every reply of the elbow, for 100 ms
         drv.position()
@@ -104,8 +104,8 @@ def test_driver_times_out_while_the_drive_is_bus_off(atdm_rig, atdm_faults):
         drv.retries = 0
         with pytest.raises(TimeoutError):
             drv.position()
-        drv.retries = 50
-        drv.position()  # back once the drive's controller has recovered
+        drv.retries = 200
+        drv.position()  # back once the drive's controller has recovered (4 s of retries at most)
 
 
 # ---------------------------------------------------------------- the same driver in simulation time

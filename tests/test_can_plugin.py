@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from pathlib import Path
 
 import can
 import numpy as np
@@ -226,3 +227,12 @@ def test_fault_plans_are_seeded(vehicle):
     first, again = run(), run()
     assert first == again and len(first) > 40
     assert np.isfinite([t for t, *_ in first]).all()
+
+
+def test_the_guide_shows_the_worked_example_as_the_suite_runs_it():
+    root = Path(__file__).resolve().parents[1]
+    guide = (root / "docs" / "testing-your-driver.md").read_text(encoding="utf-8")
+    start = "<!-- example: tests/test_can_driver_example.py -->\n```python\n"
+    assert start in guide
+    shown = guide.split(start, 1)[1].split("```\n<!-- end example -->", 1)[0]
+    assert shown == (root / "tests" / "test_can_driver_example.py").read_text(encoding="utf-8")
