@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -236,3 +238,42 @@ def test_the_guide_shows_the_worked_example_as_the_suite_runs_it():
     assert start in guide
     shown = guide.split(start, 1)[1].split("```\n<!-- end example -->", 1)[0]
     assert shown == (root / "tests" / "test_can_driver_example.py").read_text(encoding="utf-8")
+
+
+OUTSIDE_TEST = """
+import can
+import pytest
+
+
+@pytest.mark.atdm_rig(clock="manual", seed=2)
+def test_heartbeat(atdm_rig, atdm_frames):
+    bus = atdm_rig.sim_bus("can0")
+    bus.send(can.Message(arbitration_id=1, data=b"\\x00", is_extended_id=False))
+    reply = bus.recv(timeout=0.01)
+    assert reply is not None and bytes(reply.data) == b"\\x00\\x01"
+    assert len(atdm_frames) == 2
+
+
+@pytest.mark.atdm_rig(clock="sundial")
+def test_unknown_option(atdm_rig):
+    pass
+"""
+
+
+def test_a_project_of_its_own_gets_the_fixtures_and_the_marker(tmp_path):
+    """A user's test directory, no conftest.py: the fixtures come from the installed plugin (its entry
+    point; by ``-p`` where the installed metadata predates it) and ``--strict-markers`` knows the marker."""
+    from importlib.metadata import entry_points
+
+    (tmp_path / "test_outside.py").write_text(OUTSIDE_TEST, encoding="utf-8")
+    installed = any(ep.name == "atdm_sitl" for ep in entry_points(group="pytest11"))
+    args = [] if installed else ["-p", "atdm_sitl.can.pytest_plugin"]
+    r = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "--strict-markers", "-p", "no:cacheprovider", *args, str(tmp_path)],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert "1 passed, 1 error" in r.stdout, r.stdout + r.stderr
+    assert "clock must be 'realtime' or 'manual' (got 'sundial')" in r.stdout
