@@ -17,9 +17,8 @@ Alarms (latched; the drive is inoperable — zero current — until 0xFE clears 
 clears a bit whose cause has passed): position step > 1 R in position mode (the target is ignored),
 over-temperature at the protect temperature (clearable below the recover temperature), under/over
 voltage (supply outside 24-45 V), and the simulator-only ``SIM_LOAD_LOST``. Locked-rotor, sensor and
-gate-driver alarms exist in the codec but are not caused by this model; :meth:`QddNe30.inject_alarm`
-raises any of them as a fault (the INNFOS alarm word has no over-current bit: a drive that trips on
-current reports it as locked rotor).
+gate-driver alarms exist in the codec but are not caused by this model (:meth:`QddNe30.inject_alarm`
+raises them as faults; the alarm word has no over-current bit, a current trip reads as locked rotor).
 
 Loops, like the real drive's cascade (our gains; the drive's own P/I registers 0x0E-0x13 are not
 modelled): position (P, motor revolutions -> velocity command, limited by the velocity limit
@@ -157,8 +156,7 @@ class QddNe30:
         self.inverter_temp_c = self.p.ambient_temp_c
         self.supply_voltage_v = self.p.supply_voltage_v
         self.load_lost = False
-        #: Alarm bits whose cause an injected fault keeps present (0xFE cannot clear them).
-        self.held_alarms = 0
+        self.held_alarms = 0  # alarm bits whose injected cause is still present (0xFE keeps them)
         # Setpoints (motor side) and loop state.
         self.target_current_a = 0.0
         self.target_velocity_rpm = 0.0
@@ -206,9 +204,8 @@ class QddNe30:
             self._raise(Alarm.SIM_LOAD_LOST)
 
     def inject_alarm(self, bits: int, *, hold: bool = False) -> None:
-        """A fault the model does not cause itself (locked rotor, an over-current trip, a sensor
-        failure): latch ``bits`` like any alarm; with ``hold`` the cause stays (0xFE keeps them) until
-        :meth:`release_alarm`."""
+        """A fault the model does not cause itself (locked rotor, a sensor): latch ``bits`` like any
+        alarm; with ``hold`` the cause stays (0xFE keeps them) until :meth:`release_alarm`."""
         self._raise(Alarm(bits))
         if hold:
             self.held_alarms |= int(bits)
