@@ -55,9 +55,6 @@ class DynamixelPty:
     baud_bit_s: int
     ids: tuple[int, ...]
 
-    def __fspath__(self) -> str:
-        return self.path
-
 
 @pytest.fixture(scope="session")
 def atdm_vehicle():
