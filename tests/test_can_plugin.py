@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import can
@@ -45,7 +46,7 @@ def test_realtime_clock_runs_and_pauses(atdm_rig, rig_clock):
     assert rig_clock.now_ns >= t0 + 50_000_000
     rig_clock.pause()
     frozen = rig_clock.now_ns
-    threading.Event().wait(0.05)
+    time.sleep(0.05)
     assert rig_clock.now_ns == frozen and not rig_clock.running
     rig_clock.advance(0.002)
     assert rig_clock.now_ns == frozen + 2_000_000
@@ -95,7 +96,7 @@ def test_frame_log_saves_a_python_can_log(atdm_rig, atdm_frames, tmp_path):
 def test_bus_off_of_a_socketcand_client_and_its_recovery(atdm_rig, atdm_faults, rig_clock):
     cfg = atdm_rig.socketcand_config("can1")
     with can.Bus(**cfg) as a, can.Bus(**cfg) as b:
-        threading.Event().wait(0.2)  # both clients in raw mode
+        time.sleep(0.2)  # both clients in raw mode
         names = atdm_faults.node_names("can1")["can1"]
         assert sum(n.startswith("socketcand-") for n in names) == 2
         a.send(can.Message(arbitration_id=0x7AB, data=b"\x01", is_extended_id=False))
