@@ -4,7 +4,7 @@ plant's ground truth recorded — what the aerial-grasp test asserts on.
 Run as a script in its own process (the simulator must not share a GIL with the MAVSDK script under
 test)::
 
-    python tests/grasp_session.py --instance 73 --out DIR [--scenario grasp] [--seed 0]
+    python tests/support/grasp_session.py --instance 73 --out DIR [--scenario grasp] [--seed 0]
 
 It builds the same session as the CLI (``atdm_sitl.cli.run``: the scenario's objects, fixtures,
 sensor overrides and gripper), and its observer's ``on_tick`` samples, every :data:`SAMPLE_PERIOD_US` of
