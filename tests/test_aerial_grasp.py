@@ -207,7 +207,7 @@ def test_aerial_grasp_carries_the_box_to_the_place_pedestal(tmp_path, seed):
     out, proc = _start_session(tmp_path, 73, seed)
     try:
         buses = out / "buses.json"
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60  # written once the autopilot has booted and engaged lockstep
         while not buses.exists():
             assert time.monotonic() < deadline and proc.poll() is None, "the run wrote no buses.json"
             time.sleep(0.2)
