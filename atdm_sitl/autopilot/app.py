@@ -37,6 +37,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -56,6 +57,7 @@ from atdm_sitl.autopilot.interfaces import (
 )
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.errors import AtdmError
+from atdm_sitl.mavlink.tlog import TlogWriter
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +97,7 @@ class AutopilotApp:
         host: str = "127.0.0.1",
         busy_wait_s: float = 0.0,
         ulog_path: str | os.PathLike | None = None,
+        tlog_path: str | os.PathLike | None = None,
     ) -> None:
         specs: list[ParamSpec] = list(NAVIGATION_PARAMS)
         if estimator_factory is None:
@@ -117,7 +120,11 @@ class AutopilotApp:
         # The flight log (ULog) when asked for; the ground link's STATUSTEXTs go into it too.
         self.flight_log = None if ulog_path is None else FlightLog(ulog_path, self.params, instance=instance)
         link_commander = self.commander if self.flight_log is None else self.flight_log.tap(self.commander)
-        self.link = GroundLink(instance, link_commander, self.params, telemetry=lambda: self.telemetry, host=host)
+        # The ground link's own telemetry log (.tlog) when asked for: every frame it sends and parses.
+        self.tlog = None if tlog_path is None else TlogWriter(Path(tlog_path))
+        self.link = GroundLink(
+            instance, link_commander, self.params, telemetry=lambda: self.telemetry, host=host, tlog=self.tlog
+        )
         self._last_time_us: int | None = None
         # What step() leaves for after_reply(), and the setpoint of the last commander step.
         self._pending: tuple[SensorFrame, EstimatorOutput, ControlOutput, float | None] | None = None
@@ -215,6 +222,8 @@ class AutopilotApp:
             self.link.close()
             if self.flight_log is not None:
                 self.flight_log.close()
+            if self.tlog is not None:
+                self.tlog.close()  # after the link's thread, its only writer, stopped
         return self.stats()
 
     def stats(self) -> AppStats:

@@ -20,6 +20,10 @@ Identity and facts (shared/docs/mavsdk-autopilot-checklist.md, checked in MAVSDK
 - COMMAND_ACK from 1/1 at once; commands are idempotent (MAVSDK retries); unknown ->
   UNSUPPORTED; refusals come with a STATUSTEXT.
 - Parameters use PX4's bytewise encoding (see :mod:`atdm_sitl.autopilot.params`).
+
+With a :class:`~atdm_sitl.mavlink.tlog.TlogWriter` every frame the link sends and every frame it
+parses goes into that telemetry log, one record per frame, stamped with the wall time it was seen
+(what QGroundControl would have logged on this link).
 """
 
 from __future__ import annotations
@@ -61,6 +65,7 @@ from atdm_sitl.autopilot.mission import MissionServer
 from atdm_sitl.autopilot.params import ParamStore, decode_wire_value
 from atdm_sitl.errors import LinkError
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
+from atdm_sitl.mavlink.tlog import TlogWriter
 
 log = logging.getLogger(__name__)
 
@@ -136,6 +141,7 @@ class GroundLink:
         telemetry: Callable[[], FlightTelemetry] = FlightTelemetry,
         host: str = "127.0.0.1",
         clock: Callable[[], float] = time.monotonic,
+        tlog: TlogWriter | None = None,
     ) -> None:
         if not 0 <= instance <= 253:
             raise LinkError(f"instance must be 0..253 (sysid = instance + 1), got {instance}")
@@ -145,6 +151,7 @@ class GroundLink:
         self._params = params
         self._telemetry = telemetry
         self._clock = clock
+        self._tlog = tlog
         self._codec = MavCodec(self.system_id, AUTOPILOT_COMPONENT_ID)
         self._mission = MissionServer(self.system_id, AUTOPILOT_COMPONENT_ID)
         self._destinations = [(host, API_BASE_PORT + instance), (host, GCS_BASE_PORT + instance)]
@@ -222,6 +229,8 @@ class GroundLink:
             self._peers[addr] = now
             for msg in self._codec.decode(data):
                 self.stats.messages_in += 1
+                if self._tlog is not None:
+                    self._tlog.write(time.time_ns() // 1000, bytes(msg.get_msgbuf()))
                 for reply in self.handle(msg, now):
                     self._send(reply, addr)
 
@@ -431,9 +440,15 @@ class GroundLink:
         self._commander.set_offboard_target(pos, vel, yaw, body_velocity=body)
 
     # ---- outgoing --------------------------------------------------------------------------------
+    def _log_sent(self, data: bytes) -> None:
+        if self._tlog is not None:
+            self._tlog.write(time.time_ns() // 1000, data)
+
     def _send(self, msg, addr) -> None:
+        data = self._codec.encode(msg)
+        self._log_sent(data)
         try:
-            self._sock.sendto(self._codec.encode(msg), addr)
+            self._sock.sendto(data, addr)
             self.stats.messages_out += 1
         except OSError:
             self.stats.send_errors += 1
@@ -445,6 +460,7 @@ class GroundLink:
 
     def _broadcast(self, msg) -> None:
         data = self._codec.encode(msg)
+        self._log_sent(data)  # one frame, however many peers it goes to
         targets = set(self._destinations) | set(self._peers)
         for addr in targets:
             try:

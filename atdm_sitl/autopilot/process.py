@@ -22,9 +22,16 @@ class EmbeddedAutopilotProcess:
     name = "embedded"
 
     def __init__(
-        self, instance: int, console_log: Path, *, vehicle_path: Path | None = None, busy_wait_s: float = 0.0
+        self,
+        instance: int,
+        console_log: Path,
+        *,
+        vehicle_path: Path | None = None,
+        busy_wait_s: float = 0.0,
+        tlog_path: Path | None = None,
     ) -> None:
         self.instance = instance
+        self.tlog_path = tlog_path
         self.busy_wait_s = busy_wait_s
         self.console_log = Path(console_log)
         self.vehicle_path = vehicle_path
@@ -36,6 +43,8 @@ class EmbeddedAutopilotProcess:
             cmd += ["--vehicle", str(self.vehicle_path)]
         cmd += ["autopilot", "--instance", str(self.instance), "--verbose"]
         cmd += ["--ulog", str(self.console_log.parent / "flight.ulg")]  # the session's flight log
+        if self.tlog_path is not None:
+            cmd += ["--tlog", str(self.tlog_path)]  # the ground link's telemetry log
         if self.busy_wait_s > 0:
             cmd += ["--busy-wait-us", str(round(self.busy_wait_s * 1e6))]
         return cmd

@@ -46,10 +46,25 @@ from atdm_sitl.errors import UsageError
     help="Write the flight log to FILE as a PX4 ULog (pyulog, PlotJuggler, Flight Review): PX4 topics "
     "on simulation time, every parameter, the STATUSTEXTs sent. Default: no log.",
 )
+@click.option(
+    "--tlog",
+    "tlog_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    metavar="FILE",
+    help="Record the ground link (every MAVLink frame sent and received on the API and GCS links) to "
+    "FILE as a telemetry log that QGroundControl and pymavlink replay. Default: no log.",
+)
 @click.option("-v", "--verbose", is_flag=True, help="Log connection events to stderr.")
 @click.pass_obj
 def autopilot(
-    obj, instance: int, duration_s: float | None, busy_wait_us: int, ulog_path: Path | None, verbose: bool
+    obj,
+    instance: int,
+    duration_s: float | None,
+    busy_wait_us: int,
+    ulog_path: Path | None,
+    tlog_path: Path | None,
+    verbose: bool,
 ) -> None:
     """Fly the simulated vehicle: connect to the simulator like PX4 and serve MAVLink to MAVSDK."""
     import logging
@@ -64,11 +79,14 @@ def autopilot(
     if verbose:
         logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
-        app = AutopilotApp(obj.vehicle(), instance, busy_wait_s=busy_wait_us * 1e-6, ulog_path=ulog_path)
+        app = AutopilotApp(
+            obj.vehicle(), instance, busy_wait_s=busy_wait_us * 1e-6, ulog_path=ulog_path, tlog_path=tlog_path
+        )
     except UsageError:
         raise
-    except OSError as exc:  # the --ulog file cannot be written
-        raise UsageError(f"--ulog {ulog_path}: {exc.strerror or exc}") from exc
+    except OSError as exc:  # the --ulog or --tlog file cannot be written
+        option, path = ("--tlog", tlog_path) if str(exc.filename) == str(tlog_path) else ("--ulog", ulog_path)
+        raise UsageError(f"{option} {path}: {exc.strerror or exc}") from exc
     except AtdmError as exc:  # e.g. the estimation/control packages are missing: say so, no traceback
         raise click.ClickException(str(exc)) from exc
     stop = threading.Event()

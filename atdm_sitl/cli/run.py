@@ -150,6 +150,13 @@ def record_target(record_path: Path | None, spawn: bool, web: bool):
     "nothing for other autopilots. 'none': never pin. N: pair on core N, for any autopilot "
     "(PX4: all its threads). Env: ATDM_LOCKSTEP_CPU.",
 )
+@click.option(
+    "--tlog",
+    type=click.Path(dir_okay=False, path_type=Path),
+    metavar="FILE",
+    help="Record the embedded autopilot's ground link (every MAVLink frame on its API and GCS links) to "
+    "FILE as a telemetry log that QGroundControl and pymavlink replay. Embedded autopilot only.",
+)
 @record_options
 @click.pass_obj
 def run(
@@ -167,6 +174,7 @@ def run(
     can: bool,
     can_log: Path | None,
     lockstep_cpu: str,
+    tlog: Path | None,
     record_path: Path | None,
     spawn: bool,
     web: bool,
@@ -189,6 +197,10 @@ def run(
         and click.get_current_context().get_parameter_source("px4_bin") == click.core.ParameterSource.COMMANDLINE
     ):
         raise UsageError("--px4-bin only applies to --autopilot px4")
+    if tlog is not None and autopilot != "embedded":
+        from atdm_sitl.sim.flight_stacks import TLOG_NEEDS_EMBEDDED
+
+        raise UsageError(TLOG_NEEDS_EMBEDDED)
     if can_log is not None and not can:
         raise UsageError("--can-log needs --can")
     if can:
@@ -220,6 +232,7 @@ def run(
         can=can,
         can_log=can_log,
         lockstep_cpu=cpu_policy,
+        tlog=tlog,
         **world,
     )
 

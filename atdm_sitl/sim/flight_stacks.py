@@ -48,12 +48,27 @@ class ExternalAutopilot:
         return None
 
 
+#: Why ``--tlog`` is refused with another flight stack: the ground link it records is the embedded one's.
+TLOG_NEEDS_EMBEDDED = (
+    "--tlog records the embedded autopilot's ground link; other flight stacks serve their own MAVLink: "
+    "use QGroundControl's telemetry logging instead (Application Settings > MAVLink > Save log after each flight)"
+)
+
+
 def _px4(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
     from atdm_sitl.sim.px4_process import Px4Process
 
     if options.px4_bin is None:
         raise UsageError("--autopilot px4 needs --px4-bin PATH (build/px4_sitl_default/bin/px4)")
+    if options.tlog is not None:
+        raise UsageError(TLOG_NEEDS_EMBEDDED)
     return Px4Process(options.px4_bin, options.instance, options.out_dir / "px4")
+
+
+def _external(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
+    if options.tlog is not None:
+        raise UsageError(TLOG_NEEDS_EMBEDDED)
+    return ExternalAutopilot()
 
 
 def _embedded(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
@@ -65,6 +80,7 @@ def _embedded(options: RunOptions, placement: affinity.LockstepPlacement) -> Aut
         options.out_dir / "autopilot.log",
         vehicle_path=options.vehicle_path,
         busy_wait_s=placement.busy_wait_s,
+        tlog_path=options.tlog,
     )
 
 
@@ -72,7 +88,7 @@ def _embedded(options: RunOptions, placement: affinity.LockstepPlacement) -> Aut
 AUTOPILOTS: Mapping[str, Callable[[RunOptions, affinity.LockstepPlacement], Autopilot]] = MappingProxyType(
     {
         "embedded": _embedded,
-        "external": lambda options, placement: ExternalAutopilot(),
+        "external": _external,
         "px4": _px4,
     }
 )

@@ -40,3 +40,5 @@ class RunOptions:
     #: others), ``"spread"``, ``"pair"``, ``"none"``, or a core number for both (for PX4: all its
     #: threads). Why and how: :mod:`atdm_sitl.sim.affinity`.
     lockstep_cpu: str | int = "auto"
+    #: Record the embedded autopilot's ground link to this telemetry log (.tlog); None = no log.
+    tlog: Path | None = None
