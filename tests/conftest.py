@@ -50,3 +50,12 @@ def no_leaks(request: pytest.FixtureRequest, no_module_leaks: leaks.Snapshot):
     if left:
         leaks.adopt(no_module_leaks, before, after)
         pytest.fail(leaks.describe(left), pytrace=False)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # The CAN fixtures are a plugin installed with the package (the pytest11 entry point); an
+    # environment whose installed metadata predates it, or that turns plugin autoload off, gets it here.
+    if not config.pluginmanager.has_plugin("atdm_sitl"):
+        from atdm_sitl.can import pytest_plugin
+
+        config.pluginmanager.register(pytest_plugin, "atdm_sitl")
