@@ -56,7 +56,7 @@ def test_a_session_records_both_directions_of_the_ground_link(tmp_path):
     ours = [m for m in msgs if m.get_srcSystem() == instance + 1]
     theirs = [m for m in msgs if m.get_srcSystem() == 255]
     assert sum(m.get_type() == "HEARTBEAT" for m in ours) >= 3
-    assert {"SYS_STATUS", "ATTITUDE", "GLOBAL_POSITION_INT"} <= {m.get_type() for m in ours}
+    assert {"SYS_STATUS", "ATTITUDE", "GPS_RAW_INT"} <= {m.get_type() for m in ours}
     sent = [m for m in theirs if m.get_type() == "COMMAND_LONG"]
     assert sent and all(m.command == CMD_REQUEST_AUTOPILOT_CAPABILITIES for m in sent)
     acks = [m for m in ours if m.get_type() == "COMMAND_ACK" and m.command == CMD_REQUEST_AUTOPILOT_CAPABILITIES]
