@@ -164,6 +164,41 @@ def write_outputs(result: Wc1Result, out_dir: Path) -> list[Path]:
     return paths
 
 
+def _steady_limits(window: np.ndarray, *series: np.ndarray, floor_zero: bool = False) -> tuple[float, float]:
+    """y limits that show the curves over the metrics window: the smooth start's transient (the arm
+    settling onto its start pose, many times the steady disturbance) would otherwise set the scale.
+    The room above the curves is for the legend and the clipping note."""
+    values = np.concatenate([np.asarray(y)[window].ravel() for y in series])
+    lo, hi = float(values.min()), float(values.max())
+    span = max(hi - lo, 1e-9)
+    return (0.0 if floor_zero else lo - 0.08 * span), hi + 0.3 * span
+
+
+def _note_clipped(ax, window: np.ndarray, limits: tuple[float, float], *series: np.ndarray) -> None:
+    """Say so where the transient outside the metrics goes past the axis (its farthest value)."""
+    outside = np.concatenate([np.asarray(y)[~window].ravel() for y in series])
+    beyond = outside[(outside > limits[1]) | (outside < limits[0])]
+    if beyond.size:
+        peak = beyond[np.argmax(np.abs(beyond))]
+        ax.annotate(
+            f"start transient to {peak:.3g} (clipped)",
+            xy=(0.01, 0.97),
+            xycoords="axes fraction",
+            va="top",
+            fontsize=7,
+            color="0.35",
+        )
+
+
+#: The joints' line styles: th2 and th3 follow the same sinusoid, so th3 is drawn dashed over a wide th2.
+_JOINT_STYLES = (
+    {"lw": 1.0, "ls": "-"},
+    {"lw": 3.2, "ls": "-", "alpha": 0.45},
+    {"lw": 1.2, "ls": (0, (4, 2))},
+    {"lw": 1.0, "ls": "-."},
+)
+
+
 def _plots(result: Wc1Result, out_dir: Path) -> list[Path]:
     from matplotlib.figure import Figure  # no pyplot: no global state, Agg canvas on savefig
 
@@ -171,21 +206,39 @@ def _plots(result: Wc1Result, out_dir: Path) -> list[Path]:
     fig = Figure(figsize=(11, 6.5), layout="constrained")
     axes = fig.subplots(2, 1, sharex=True)
     colors = {"atdm": "tab:blue", "serial": "tab:red"}
+    model_colors = {"atdm": "navy", "serial": "darkred"}
+    panels: list[list[tuple]] = [[], []]
     for run in result.runs:
         meas, mod = run.measured(gravity), run.model(gravity)
-        for ax, y, ym in (
-            (axes[0], meas.force_magnitude_n, mod.force_magnitude_n),
-            (axes[1], meas.torque_magnitude_n_m, mod.torque_magnitude_n_m),
+        for i, (y, ym) in enumerate(
+            ((meas.force_magnitude_n, mod.force_magnitude_n), (meas.torque_magnitude_n_m, mod.torque_magnitude_n_m))
         ):
-            ax.plot(run.time_s, y, color=colors[run.variant], lw=1.2, label=f"{run.variant} measured")
-            ax.plot(run.time_s, ym, color="k", lw=0.7, ls="--", label=f"{run.variant} model")
+            ax = axes[i]
+            # Measured on top and translucent, the model thin and dashed beneath: where they agree
+            # (almost everywhere) both stay visible.
+            ax.plot(
+                run.time_s, y, color=colors[run.variant], lw=1.6, alpha=0.75, zorder=3, label=f"{run.variant} measured"
+            )
+            ax.plot(
+                run.time_s,
+                ym,
+                color=model_colors[run.variant],
+                lw=0.8,
+                ls=(0, (3, 2)),
+                zorder=2,
+                label=f"{run.variant} model",
+            )
+            panels[i].append((run, y, ym))
     axes[0].set_ylabel("|F_dis| [N]")
     axes[1].set_ylabel("|tau_dis| [N m]")
     axes[1].set_xlabel("motion time [s] (shaded: rest and lead-in, outside the metrics)")
-    for ax in axes:
-        ax.axvspan(result.runs[0].time_s[0], 0.0, color="0.9")
+    for ax, curves in zip(axes, panels, strict=True):
+        limits = _steady_limits(curves[0][0].window, *(c for _, y, ym in curves for c in (y, ym)), floor_zero=True)
+        ax.set_ylim(*limits)
+        _note_clipped(ax, curves[0][0].window, limits, *(y for _, y, _ in curves))
+        ax.axvspan(result.runs[0].time_s[0], 0.0, color="0.9", zorder=0)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8, ncols=2)
+        ax.legend(fontsize=8, ncols=2, loc="upper right")
     fig.suptitle(
         f"Working condition 1, UAV fixed: coupling disturbance (gravity: {gravity}); "
         f"ATDM/serial RMSV F {result.force_ratio.rmsv:.3f}, tau {result.torque_ratio.rmsv:.3f}"
@@ -201,15 +254,21 @@ def _plots(result: Wc1Result, out_dir: Path) -> list[Path]:
             axes[0, col].plot(run.time_s, meas.force_frd_n[:, a], lw=1, label=f"F{name}")
             axes[1, col].plot(run.time_s, meas.torque_frd_n_m[:, a], lw=1, label=f"tau{name}")
         for k in range(4):
-            axes[2, col].plot(run.time_s, run.angles_rad[:, k], lw=1, label=f"th{k + 1}")
+            axes[2, col].plot(run.time_s, run.angles_rad[:, k], label=f"th{k + 1}", **_JOINT_STYLES[k])
+        for row, data in ((0, meas.force_frd_n), (1, meas.torque_frd_n_m)):
+            limits = _steady_limits(run.window, data)
+            axes[row, col].set_ylim(*limits)
+            _note_clipped(axes[row, col], run.window, limits, data)
+        axes[2, col].set_ylim(*_steady_limits(np.ones(len(run.time_s), dtype=bool), run.angles_rad))
         axes[0, col].set_title(run.variant)
         axes[0, col].set_ylabel("force FRD [N]")
         axes[1, col].set_ylabel("torque FRD [N m]")
         axes[2, col].set_ylabel("joint angle [rad]")
-        axes[2, col].set_xlabel("motion time [s]")
+        axes[2, col].set_xlabel("motion time [s] (shaded: rest and lead-in)")
         for ax in axes[:, col]:
+            ax.axvspan(run.time_s[0], 0.0, color="0.9", zorder=0)
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=7, ncols=4)
+            ax.legend(fontsize=7, ncols=4, loc="upper right")
     p2 = out_dir / "wc1_components.png"
     fig.savefig(p2, dpi=100)
     return [p1, p2]
