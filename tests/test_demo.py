@@ -22,6 +22,14 @@ def test_demo_flies_the_mission_and_writes_a_complete_recording(tmp_path):
     assert "mission: 4/4 waypoints" in proc.stdout
     landed_m = float(proc.stdout.split("landed ")[1].split(" m")[0])
     assert landed_m < 1.0
+    # Piped, the progress comes as plain lines (no status-line escapes): sim time, real-time factor,
+    # the mission's last event.
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("demo: sim ")]
+    assert len(lines) >= 2, proc.stderr
+    assert all("x real time)" in ln for ln in lines) and "\x1b" not in proc.stderr
+    sims = [float(ln.split()[2]) for ln in lines]
+    assert sims == sorted(sims) and sims[-1] > sims[0]
+    assert any("mission item" in ln or "flight mode" in ln or "armed" in ln for ln in lines), lines
     rrd = out / "flight.rrd"
     assert f"recording: {rrd}" in proc.stdout
     verify = subprocess.run(

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from pathlib import Path
 
 import click
+
+#: Wall seconds between the progress lines when stderr is not a terminal.
+PIPED_PROGRESS_S = 3.0
 
 
 @click.command("demo")
@@ -72,11 +76,21 @@ def demo(
     if not no_record:
         require_extra("record", "rerun", "atdm-sitl demo (its recording; --no-record flies without one)")
     console = Console(stderr=True)
-    with console.status("starting the plant and the embedded autopilot ...") as status:
+    # On a terminal a status line that updates in place; piped (a log, CI) a plain line every
+    # PIPED_PROGRESS_S of wall time, so a long flight shows it is alive without flooding the log.
+    interactive = console.is_terminal
+    last_line_at = [-PIPED_PROGRESS_S]
+    status_ctx = console.status("starting the plant and the embedded autopilot ...") if interactive else nullcontext()
+    with status_ctx as status:
 
         def progress(p: DemoProgress) -> None:
             rtf = p.sim_time_s / p.wall_time_s if p.wall_time_s > 0 else 0.0
-            status.update(f"sim {p.sim_time_s:6.1f} s  ({rtf:4.1f}x real time)  {p.last_event}")
+            line = f"sim {p.sim_time_s:6.1f} s  ({rtf:4.1f}x real time)  {p.last_event}"
+            if status is not None:
+                status.update(line)
+            elif p.wall_time_s - last_line_at[0] >= PIPED_PROGRESS_S:
+                last_line_at[0] = p.wall_time_s
+                click.echo(f"demo: {line}", err=True)
 
         with sigterm_as_interrupt(), mavsdk_log_to(out_dir / "mavsdk.log"):
             result = run_demo(

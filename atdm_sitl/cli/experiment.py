@@ -78,14 +78,16 @@ def wc1(
     _require_output_extras(out_dir is not None and not sweep, record_dir is not None)
     options = study.Wc1Options(duration_s=duration_s, gravity=gravity, record_dir=record_dir)  # type: ignore[arg-type]
     if sweep:
-        result = study.run_sweep(vehicle, options)
+        with _progress_bar("wc1 sweep") as progress:
+            result = study.run_sweep(vehicle, options, progress=progress)
         paths = [wc1_report.write_sweep_csv(result, out_dir)] if out_dir is not None else []
         if as_json:
             click.echo(json.dumps(result.to_json()))
             return
         _print_sweep(result)
     else:
-        result = study.run_wc1(vehicle, options)
+        with _progress_bar("wc1") as progress:
+            result = study.run_wc1(vehicle, options, progress=progress)
         paths = wc1_report.write_outputs(result, out_dir) if out_dir is not None else []
         if record_dir is not None:
             paths += [record_dir / f"wc1_{v}.rrd" for v in ("atdm", "serial")]
@@ -95,6 +97,30 @@ def wc1(
         _print_wc1(result)
     for p in paths:
         click.echo(f"wrote {p}")
+
+
+@contextlib.contextmanager
+def _progress_bar(title: str):
+    """A progress bar on stderr while a study runs, given to it as its ``progress`` callback, on a
+    terminal only: piped (a log, a script reading --json) the output stays exactly the results."""
+    import sys
+
+    if not sys.stderr.isatty():
+        yield None
+        return
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
+
+    columns = (
+        TextColumn(title),
+        BarColumn(),
+        TaskProgressColumn(),
+        TimeElapsedColumn(),
+        TextColumn("{task.fields[info]}"),
+    )
+    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
+        task = bar.add_task(title, total=1.0, info="")
+        yield lambda label, fraction: bar.update(task, completed=fraction, info=label)
 
 
 def _require_output_extras(plots: bool, record: bool) -> None:

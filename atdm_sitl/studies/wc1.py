@@ -34,6 +34,7 @@ Metrics (MAV and RMSV of |F| and |tau|, :mod:`.wc1_report`) are taken over motio
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -145,16 +146,24 @@ class ArmRun:
         return capstan_reaction_share(self.mass_model, self.actual_motion)
 
 
+#: What a study reports as it goes: what it is simulating now and the whole study's fraction done, 0..1.
+StudyProgress = Callable[[str, float], None]
+#: Physics steps between two progress reports of one arm run (a second of simulation at 1 kHz).
+PROGRESS_STEPS = 1000
+
+
 def simulate_arm(
     vehicle: VehicleConfig,
     variant: str,
     motion: motions.ArmMotion,
     options: Wc1Options,
     mass_model: ArmMassModel | None = None,
+    progress: Callable[[float], None] | None = None,
 ) -> ArmRun:
     """Run ``motion`` on one arm with the UAV welded in the air, sampling every physics step.
 
     ``mass_model`` (default: :func:`arm_mass_model` of ``vehicle``) is what the analytic models use.
+    ``progress``, if given, is called with the fraction of the steps done every :data:`PROGRESS_STEPS`.
     """
     if variant not in VARIANTS:
         raise UsageError(f"variant must be one of {', '.join(VARIANTS)}; got {variant!r}")
@@ -186,20 +195,24 @@ def simulate_arm(
     set_shafts, step = plant.drive.set_shaft_targets, plant.step
     # MjData's arrays are views of its buffers for its lifetime: resolve them once.
     d_qpos, d_qvel, d_qacc, d_sens, d_com = d.qpos, d.qvel, d.qacc, d.sensordata, d.subtree_com
+    chunk = n if progress is None else PROGRESS_STEPS  # the step loop itself stays free of reporting
     with _recorder(plant, options, variant) as rec:
-        for k in range(n):
-            set_shafts(shafts[k])  # = plant.set_arm_targets(cmd.angles_rad[k]), precomputed for speed
-            qpos[k] = d_qpos
-            qvel[k] = d_qvel
-            step()
-            # mj_step's forward pass was evaluated at the state saved above (see module docstring).
-            qacc[k] = d_qacc
-            sens[k] = d_sens
-            com[k] = d_com[base]
-            # After this step's reads: a due sample refreshes MuJoCo's derived quantities (it does not
-            # change the trajectory, recording/recorder.py), which the next step recomputes anyway.
-            if rec is not None and rec.sample(plant):
-                rec.log_arm_targets(plant.time_us, cmd.angles_rad[k])
+        for first in range(0, n, chunk):
+            for k in range(first, min(first + chunk, n)):
+                set_shafts(shafts[k])  # = plant.set_arm_targets(cmd.angles_rad[k]), precomputed for speed
+                qpos[k] = d_qpos
+                qvel[k] = d_qvel
+                step()
+                # mj_step's forward pass was evaluated at the state saved above (see module docstring).
+                qacc[k] = d_qacc
+                sens[k] = d_sens
+                com[k] = d_com[base]
+                # After this step's reads: a due sample refreshes MuJoCo's derived quantities (it does
+                # not change the trajectory, recording/recorder.py), which the next step recomputes anyway.
+                if rec is not None and rec.sample(plant):
+                    rec.log_arm_targets(plant.time_us, cmd.angles_rad[k])
+            if progress is not None:
+                progress(min(first + chunk, n) / n)
 
     # Welded UAV: the site and body frames are constant; take them from the last forward pass.
     r_uav = d.xmat[uav].reshape(3, 3)
@@ -342,10 +355,23 @@ def _recorder(plant: Plant, options: Wc1Options, variant: str):
     return FlightRecorder(plant, RecordTarget(path=path), RecorderOptions(recording_name=f"wc1 {variant}"))
 
 
-def run_wc1(vehicle: VehicleConfig, options: Wc1Options = Wc1Options()) -> Wc1Result:
+def _share(progress: StudyProgress | None, label: str, index: int, count: int) -> Callable[[float], None] | None:
+    """One arm run's progress as its share of a study of ``count`` runs."""
+    if progress is None:
+        return None
+    return lambda fraction: progress(label, (index + fraction) / count)
+
+
+def run_wc1(
+    vehicle: VehicleConfig, options: Wc1Options = Wc1Options(), progress: StudyProgress | None = None
+) -> Wc1Result:
     """Both arms through working condition 1; the disturbance per ``options.gravity``."""
     motion = motions.working_condition_1(options.lead_in_s, options.settle_s)
-    runs = tuple(simulate_arm(vehicle, v, motion, options) for v in ("atdm", "serial"))
+    variants = ("atdm", "serial")
+    runs = tuple(
+        simulate_arm(vehicle, v, motion, options, progress=_share(progress, v, i, len(variants)))
+        for i, v in enumerate(variants)
+    )
     return _result(vehicle, motion, options, runs)  # type: ignore[arg-type]
 
 
@@ -400,21 +426,35 @@ def sweep_cases() -> tuple[SweepCase, ...]:
     )
 
 
+def _arm_key(case: SweepCase, variant: str) -> tuple:
+    """What makes an arm run distinct in the sweep: the serial placement does not change the atdm arm."""
+    return (variant, case.wrist_drive, case.link_com, case.placement if variant == "serial" else None)
+
+
 def run_sweep(
-    vehicle: VehicleConfig, options: Wc1Options = Wc1Options(), cases: tuple[SweepCase, ...] | None = None
+    vehicle: VehicleConfig,
+    options: Wc1Options = Wc1Options(),
+    cases: tuple[SweepCase, ...] | None = None,
+    progress: StudyProgress | None = None,
 ) -> SweepResult:
     """The study over :func:`sweep_cases`. Each distinct arm model is simulated once (the gravity mode
     is a way of reading the same run; the serial placement does not change the atdm arm)."""
     motion = motions.working_condition_1(options.lead_in_s, options.settle_s)
+    cases = cases or sweep_cases()
+    count = len({_arm_key(c, v) for c in cases for v in ("atdm", "serial")})
     cache: dict[tuple, ArmRun] = {}
     rows = []
-    for case in cases or sweep_cases():
+    for case in cases:
         v = case.vehicle(vehicle)
         results = []
         for variant in ("atdm", "serial"):
-            key = (variant, case.wrist_drive, case.link_com, case.placement if variant == "serial" else None)
+            key = _arm_key(case, variant)
             if key not in cache:
-                cache[key] = simulate_arm(v, variant, motion, options)
+                label = f"{variant}, wrist {case.wrist_drive}, link COM {case.link_com}"
+                if variant == "serial":
+                    label += f", actuators at {case.placement}"
+                share = _share(progress, label, len(cache), count)
+                cache[key] = simulate_arm(v, variant, motion, options, progress=share)
             results.append(summarize(cache[key], case.gravity))
         a, s = results
         rows.append(SweepRow(case, a, s, a.force.ratio_to(s.force), a.torque.ratio_to(s.torque)))
@@ -433,6 +473,7 @@ def run_sweep(
 __all__ = [
     "GRAVITY_MODES",
     "ArmRun",
+    "StudyProgress",
     "SweepCase",
     "Wc1Options",
     "assumptions",
