@@ -64,6 +64,7 @@ def demo(
     from rich.console import Console
 
     from atdm_sitl.cli.demo_flow import DemoProgress, run_demo
+    from atdm_sitl.cli.progress import compile_status, interactive
     from atdm_sitl.errors import UsageError
     from atdm_sitl.extras import require_extra
     from atdm_sitl.missions.common import mavsdk_log_to
@@ -78,9 +79,8 @@ def demo(
     console = Console(stderr=True)
     # On a terminal a status line that updates in place; piped (a log, CI) a plain line every
     # PIPED_PROGRESS_S of wall time, so a long flight shows it is alive without flooding the log.
-    interactive = console.is_terminal
     last_line_at = [-PIPED_PROGRESS_S]
-    status_ctx = console.status("starting the plant and the embedded autopilot ...") if interactive else nullcontext()
+    status_ctx = console.status("starting the plant and the embedded autopilot ...") if interactive() else nullcontext()
     with status_ctx as status:
 
         def progress(p: DemoProgress) -> None:
@@ -92,7 +92,8 @@ def demo(
                 last_line_at[0] = p.wall_time_s
                 click.echo(f"demo: {line}", err=True)
 
-        with sigterm_as_interrupt(), mavsdk_log_to(out_dir / "mavsdk.log"):
+        show = None if status is None else status.update
+        with sigterm_as_interrupt(), mavsdk_log_to(out_dir / "mavsdk.log"), compile_status(show):
             result = run_demo(
                 obj.vehicle(),
                 out_dir,

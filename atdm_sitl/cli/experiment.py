@@ -78,7 +78,7 @@ def wc1(
     _require_output_extras(out_dir is not None and not sweep, record_dir is not None)
     options = study.Wc1Options(duration_s=duration_s, gravity=gravity, record_dir=record_dir)  # type: ignore[arg-type]
     if sweep:
-        with _progress_bar("wc1 sweep") as progress:
+        with _study_progress("wc1 sweep") as progress:
             result = study.run_sweep(vehicle, options, progress=progress)
         paths = [wc1_report.write_sweep_csv(result, out_dir)] if out_dir is not None else []
         if as_json:
@@ -86,7 +86,7 @@ def wc1(
             return
         _print_sweep(result)
     else:
-        with _progress_bar("wc1") as progress:
+        with _study_progress("wc1") as progress:
             result = study.run_wc1(vehicle, options, progress=progress)
         paths = wc1_report.write_outputs(result, out_dir) if out_dir is not None else []
         if record_dir is not None:
@@ -100,27 +100,14 @@ def wc1(
 
 
 @contextlib.contextmanager
-def _progress_bar(title: str):
-    """A progress bar on stderr while a study runs, given to it as its ``progress`` callback, on a
-    terminal only: piped (a log, a script reading --json) the output stays exactly the results."""
-    import sys
+def _study_progress(title: str):
+    """The study's progress bar (on a terminal; None piped), which also tells of a first numba compile."""
+    from atdm_sitl.cli.progress import compile_status, progress_bar
 
-    if not sys.stderr.isatty():
-        yield None
-        return
-    from rich.console import Console
-    from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
-
-    columns = (
-        TextColumn(title),
-        BarColumn(),
-        TaskProgressColumn(),
-        TimeElapsedColumn(),
-        TextColumn("{task.fields[info]}"),
-    )
-    with Progress(*columns, console=Console(stderr=True), transient=True) as bar:
-        task = bar.add_task(title, total=1.0, info="")
-        yield lambda label, fraction: bar.update(task, completed=fraction, info=label)
+    with progress_bar(title) as progress:
+        show = None if progress is None else (lambda text: progress(text, None))
+        with compile_status(show):
+            yield progress
 
 
 def _require_output_extras(plots: bool, record: bool) -> None:

@@ -239,10 +239,15 @@ def run(
     echo_to_terminal = logging.StreamHandler()
     echo_to_terminal.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
 
+    from atdm_sitl.cli.progress import compile_status
     from atdm_sitl.signals import sigterm_as_interrupt
 
     # SIGTERM ends the run like Ctrl-C: summary and recording complete.
-    with sigterm_as_interrupt(), Session(options, vehicle, log_handlers=[echo_to_terminal]) as session:
+    with (
+        sigterm_as_interrupt(),
+        compile_status(),
+        Session(options, vehicle, log_handlers=[echo_to_terminal]) as session,
+    ):
         summary = session.run()
     if summary.ended_by == "no_peer":
         raise click.ClickException(

@@ -61,6 +61,7 @@ def workspace(
     """
     import numpy as np
 
+    from atdm_sitl.cli.progress import status_line
     from atdm_sitl.design.workspace import WorkspaceSpec, plot, study, write_npz, write_ply
     from atdm_sitl.extras import require_extra
 
@@ -68,13 +69,16 @@ def workspace(
     vehicle = obj.vehicle()
     spec = WorkspaceSpec(case=case, samples=samples, vertical_half_range_m=vertical_m, alpha_m=alpha_m)
     rng = np.random.default_rng(seed)
-    ws = study(vehicle.arm, spec, rng)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    stem = out_dir / f"workspace_{case}"
-    files = {"npz": stem.with_suffix(".npz"), "ply": stem.with_suffix(".ply"), "png": stem.with_suffix(".png")}
-    write_npz(ws, files["npz"])
-    write_ply(ws.points_m, files["ply"], f"ATDM workspace case {case}, frame H (hover pose, FLU), seed {seed}")
-    plot(ws, files["png"], rng)
+    with status_line(f"workspace {case}: {samples} joint-space samples, alpha-shape volume ...") as status:
+        ws = study(vehicle.arm, spec, rng)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        stem = out_dir / f"workspace_{case}"
+        files = {"npz": stem.with_suffix(".npz"), "ply": stem.with_suffix(".ply"), "png": stem.with_suffix(".png")}
+        status(f"workspace {case}: writing the point cloud ...")
+        write_npz(ws, files["npz"])
+        write_ply(ws.points_m, files["ply"], f"ATDM workspace case {case}, frame H (hover pose, FLU), seed {seed}")
+        status(f"workspace {case}: plotting ...")
+        plot(ws, files["png"], rng)
     if as_json:
         click.echo(
             json.dumps(
