@@ -78,14 +78,16 @@ def wc1(
     _require_output_extras(out_dir is not None and not sweep, record_dir is not None)
     options = study.Wc1Options(duration_s=duration_s, gravity=gravity, record_dir=record_dir)  # type: ignore[arg-type]
     if sweep:
-        result = study.run_sweep(vehicle, options)
+        with _study_progress("wc1 sweep") as progress:
+            result = study.run_sweep(vehicle, options, progress=progress)
         paths = [wc1_report.write_sweep_csv(result, out_dir)] if out_dir is not None else []
         if as_json:
             click.echo(json.dumps(result.to_json()))
             return
         _print_sweep(result)
     else:
-        result = study.run_wc1(vehicle, options)
+        with _study_progress("wc1") as progress:
+            result = study.run_wc1(vehicle, options, progress=progress)
         paths = wc1_report.write_outputs(result, out_dir) if out_dir is not None else []
         if record_dir is not None:
             paths += [record_dir / f"wc1_{v}.rrd" for v in ("atdm", "serial")]
@@ -95,6 +97,17 @@ def wc1(
         _print_wc1(result)
     for p in paths:
         click.echo(f"wrote {p}")
+
+
+@contextlib.contextmanager
+def _study_progress(title: str):
+    """The study's progress bar (on a terminal; None piped), which also tells of a first numba compile."""
+    from atdm_sitl.cli.progress import compile_status, progress_bar
+
+    with progress_bar(title) as progress:
+        show = None if progress is None else (lambda text: progress(text, None))
+        with compile_status(show):
+            yield progress
 
 
 def _require_output_extras(plots: bool, record: bool) -> None:

@@ -159,6 +159,13 @@ def record_target(record_path: Path | None, spawn: bool, web: bool):
     "nothing for other autopilots. 'none': never pin. N: pair on core N, for any autopilot "
     "(PX4: all its threads). Env: ATDM_LOCKSTEP_CPU.",
 )
+@click.option(
+    "--tlog",
+    type=OUTPUT_FILE,
+    metavar="FILE",
+    help="Record the embedded autopilot's ground link (every MAVLink frame on its API and GCS links) to "
+    "FILE as a telemetry log that QGroundControl and pymavlink replay. Embedded autopilot only.",
+)
 @record_options
 @click.pass_obj
 def run(
@@ -177,6 +184,7 @@ def run(
     can_port: int,
     can_log: Path | None,
     lockstep_cpu: str,
+    tlog: Path | None,
     record_path: Path | None,
     spawn: bool,
     web: bool,
@@ -198,6 +206,10 @@ def run(
         and click.get_current_context().get_parameter_source("px4_bin") == click.core.ParameterSource.COMMANDLINE
     ):
         raise UsageError("--px4-bin only applies to --autopilot px4")
+    if tlog is not None and autopilot != "embedded":
+        from atdm_sitl.sim.flight_stacks import TLOG_NEEDS_EMBEDDED
+
+        raise UsageError(TLOG_NEEDS_EMBEDDED)
     if can_log is not None and not can:
         raise UsageError("--can-log needs --can")
     if can_port and not can:
@@ -232,16 +244,22 @@ def run(
         can_log=can_log,
         can_port=can_port,
         lockstep_cpu=cpu_policy,
+        tlog=tlog,
         **world,
     )
 
     echo_to_terminal = logging.StreamHandler()
     echo_to_terminal.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
 
+    from atdm_sitl.cli.progress import compile_status
     from atdm_sitl.signals import sigterm_as_interrupt
 
     # SIGTERM ends the run like Ctrl-C: summary and recording complete.
-    with sigterm_as_interrupt(), Session(options, vehicle, log_handlers=[echo_to_terminal]) as session:
+    with (
+        sigterm_as_interrupt(),
+        compile_status(),
+        Session(options, vehicle, log_handlers=[echo_to_terminal]) as session,
+    ):
         summary = session.run()
     if summary.ended_by == "no_peer":
         raise click.ClickException(
