@@ -281,6 +281,12 @@ def test_hil_server_survives_hostile_streams_and_a_real_peer_flies_after(vehicle
     on_disk = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert on_disk["bad_bytes"] + on_disk["bad_crc"] > 0, ctx
     assert on_disk["bad_bytes"] == summary.bad_bytes and on_disk["bad_crc"] == summary.bad_crc
+    # Frames of ids the dialect does not know are one count, not one key per id: the summary stays
+    # small whatever a peer sends (messages_in names only messages of the dialect).
+    assert on_disk["unknown_messages"] == summary.unknown_messages > 0, ctx
+    assert not [k for k in on_disk["messages_in"] if k.startswith("UNKNOWN_")], on_disk["messages_in"]
+    assert set(on_disk["messages_in"]) <= set(mavlink.mavlink_map[i].msgname for i in mavlink.mavlink_map), ctx
+    assert len(json.dumps(on_disk)) < 4096, on_disk["messages_in"]
     # And the next flight stack was served normally, in lockstep, on the same running plant.
     assert summary.ended_by == "done", ctx
     assert summary.connections == 2 and summary.reconnects == 1, ctx

@@ -171,13 +171,18 @@ def run(
     spawn: bool,
     web: bool,
 ) -> None:
-    """Run a HIL session and write DIR/summary.json and DIR/run.log."""
+    """Run a HIL session and write DIR/summary.json and DIR/run.log.
+
+    Exit code 0 when the session ran (faults it met are in run.log and summary.json), 1 when no
+    flight stack connected, 2 for a usage error, 3 when the flight stack crashed (killed by a
+    signal or a non-zero exit; summary.json has autopilot_exit_code and autopilot_signal).
+    """
     import logging
 
     from atdm_sitl.sim.affinity import parse_lockstep_cpu, resolve_placement
     from atdm_sitl.sim.lockstep import LockstepConfig
     from atdm_sitl.sim.options import RunOptions
-    from atdm_sitl.sim.session import Session
+    from atdm_sitl.sim.session import EXIT_FLIGHT_STACK_CRASHED, Session
 
     if speed is not None and not speed > 0:
         raise UsageError(f"--speed must be > 0, got {speed}")
@@ -241,3 +246,13 @@ def run(
         f"({summary.real_time_factor:.1f}x), {summary.lockstep_timeouts} lockstep timeouts, "
         f"{summary.reconnects} reconnects, ended by {summary.ended_by}"
     )
+    if summary.autopilot_crashed:
+        how = (
+            f"killed by {summary.autopilot_signal}"
+            if summary.autopilot_signal
+            else f"exit code {summary.autopilot_exit_code}"
+        )
+        click.echo(
+            f"error: the flight stack ({summary.autopilot}) crashed: {how} (see {out_dir / 'run.log'})", err=True
+        )
+        click.get_current_context().exit(EXIT_FLIGHT_STACK_CRASHED)

@@ -50,6 +50,8 @@ from atdm_sitl.sim.pacing import Pacer
 #: What the simulator end receives: the flight stack's replies and its handshake. The ground truth it
 #: sends PX4 never comes back; anything else arrives as an OtherMessage and is ignored.
 _VOCABULARY = (ActuatorControls, Heartbeat, CommandLong)
+#: How pymavlink names a CRC-valid frame whose id its dialect does not have.
+UNKNOWN_MESSAGE_PREFIX = "UNKNOWN_"
 
 
 def encode_sensor_frames(codec: MavCodec, frame: SensorFrame) -> bytes:
@@ -115,9 +117,15 @@ class LinkCounters:
     messages_out: dict[str, int] = field(default_factory=dict)
     bad_crc: int = 0
     bad_bytes: int = 0
+    #: CRC-valid frames of ids our dialect does not know (pymavlink's ``UNKNOWN_<id>``): one count,
+    #: not one ``messages_in`` key per id, so a hostile peer cannot grow the summary.
+    unknown_messages: int = 0
 
     def absorb(self, stats: CodecStats) -> None:
         for name, n in stats.by_type_in.items():
+            if name.startswith(UNKNOWN_MESSAGE_PREFIX):
+                self.unknown_messages += n
+                continue
             self.messages_in[name] = self.messages_in.get(name, 0) + n
         for name, n in stats.by_type_out.items():
             self.messages_out[name] = self.messages_out.get(name, 0) + n

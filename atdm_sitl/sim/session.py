@@ -25,7 +25,12 @@ up); the summary says which.
 Callers watch and steer a session through observers (:class:`SessionObserver`): ``on_start`` once
 the plant exists, ``on_tick`` on the simulation thread after every sensor tick (studies that move the
 arm on the plant side, the demo's progress), ``should_stop`` every tick, ``on_end`` with the summary.
-The recorder's own bookkeeping (arming changes, lockstep metrics) is one such observer.
+The recorder's own bookkeeping (arming changes, lockstep metrics) is one such observer, and so is
+the session's :class:`~atdm_sitl.sim.faults.FaultMonitor` (broken or slack cables, joints past their
+limits, drive alarms, lockstep timeouts, a lost peer: run.log, STATUSTEXT, recording, ``faults`` in
+summary.json). A flight stack that ends on its own by a signal or a non-zero exit is a crash: an
+ERROR in run.log and ``autopilot_crashed`` in the summary (``atdm-sitl run`` then exits with
+:data:`EXIT_FLIGHT_STACK_CRASHED`).
 """
 
 from __future__ import annotations
@@ -45,16 +50,20 @@ from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.sensors.suite import SensorSuite
 from atdm_sitl.sim import affinity
 from atdm_sitl.sim.arm_channels import ArmChannelMap
+from atdm_sitl.sim.faults import FAULT_KINDS, FaultMonitor
 from atdm_sitl.sim.flight_stacks import Autopilot, make_autopilot, pin_flight_stack
 from atdm_sitl.sim.lockstep import LinkCounters, LockstepLoop
 from atdm_sitl.sim.options import RunOptions
-from atdm_sitl.sim.summary import RunSummary
+from atdm_sitl.sim.status_text import StatusTextSender
+from atdm_sitl.sim.summary import RunSummary, signal_name
 from atdm_sitl.vehicle.config import VehicleConfig
 
 OBJECTS_JSON = "objects.json"
 #: The flight stack's process is polled for an exit once per this many stop checks (one per tick):
 #: a waitpid per tick would do, but a fifth of a simulated second is soon enough to notice.
 AUTOPILOT_POLL_TICKS = 50
+#: ``atdm-sitl run``'s exit code when the flight stack crashed (1 is click's error, 2 a usage error).
+EXIT_FLIGHT_STACK_CRASHED = 3
 
 
 class SessionObserver:
@@ -200,6 +209,7 @@ class Session:
         self.can = None
         self.loop: LockstepLoop | None = None
         self.recorder = None
+        self.faults: FaultMonitor | None = None
         self.summary: RunSummary | None = None
         self._stack: contextlib.ExitStack | None = None
         self._entered = False
@@ -207,6 +217,7 @@ class Session:
         self._ended_by = "duration"
         self._counters = LinkCounters()
         self._exit_code: int | None = None
+        self._autopilot_crashed = False
         self._sim0_us = 0
         self._wall0 = time.monotonic()
         self._wall_end: float | None = None  # when teardown began: its time is not the session's
@@ -313,6 +324,9 @@ class Session:
             if self.recorder.viewer_url:
                 log.info("Rerun viewer: %s", self.recorder.viewer_url)
             self._observers = (RecordingObserver(self.recorder, self.loop, lambda: self.wall_start_s), *self._observers)
+        notices = stack.enter_context(StatusTextSender(options.instance, self.loop.config.component_id))
+        self.faults = FaultMonitor(log, notices)
+        self._observers = (self.faults, *self._observers)
 
     # -- the run ----------------------------------------------------------------------------------
 
@@ -371,6 +385,9 @@ class Session:
             self._ended_by = "interrupted"
             self._counters = loop.report()
             log.warning("interrupted")
+        finally:
+            if self.faults is not None:
+                self.faults.check()  # what the last ticks did, before the recorder closes
 
     # -- teardown (ExitStack callbacks, in reverse order of assembly) ------------------------------
 
@@ -387,8 +404,18 @@ class Session:
                 hook(self.summary)
 
     def _stop_flight_stack(self) -> None:
-        assert self.autopilot is not None
+        assert self.autopilot is not None and self.log is not None
+        on_its_own = self.autopilot.poll()  # exited before we stop it
         self._exit_code = self.autopilot.stop(10.0, self.log)
+        if on_its_own is not None and on_its_own != 0:
+            self._autopilot_crashed = True
+            sig = signal_name(on_its_own)
+            self.log.error(
+                "the flight stack (%s) crashed: %s at sim time %.3f s",
+                self.options.autopilot,
+                f"killed by {sig}" if sig else f"exit code {on_its_own}",
+                (self.plant.time_us if self.plant is not None else 0) * 1e-6,
+            )
 
     def _close_recorder(self) -> None:
         recorder, options = self.recorder, self.options
@@ -414,6 +441,8 @@ class Session:
             wall_time_s=wall_end - self._wall0,
             autopilot_exit_code=self._exit_code,
             log_file=self.log_file,
+            autopilot_crashed=self._autopilot_crashed,
+            faults=self.faults.counts if self.faults is not None else dict.fromkeys(FAULT_KINDS, 0),
         )
         summary.write(self.out_dir / "summary.json")
         self.log.info(
@@ -425,6 +454,8 @@ class Session:
             summary.reconnects,
             summary.ended_by,
         )
+        if any(summary.faults.values()):
+            self.log.warning("faults: %s", ", ".join(f"{k} {n}" for k, n in summary.faults.items() if n))
         self.summary = summary
 
     @staticmethod

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass
+import signal
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from atdm_sitl.sim.lockstep import LinkCounters
@@ -35,8 +36,16 @@ class RunSummary:
     messages_out: dict[str, int]
     bad_crc: int
     bad_bytes: int
-    autopilot_exit_code: int | None
+    autopilot_exit_code: int | None  # Popen's: negative = killed by that signal
     log_file: str
+    #: CRC-valid messages of ids the dialect does not know (one count whatever the ids).
+    unknown_messages: int = 0
+    #: The signal that ended the flight stack ("SIGKILL"), None when it exited (or never ran).
+    autopilot_signal: str | None = None
+    #: The flight stack ended on its own, by a signal or a non-zero exit, before the session stopped it.
+    autopilot_crashed: bool = False
+    #: Faults of the session by kind (atdm_sitl.sim.faults.FAULT_KINDS), zeros included.
+    faults: dict[str, int] = field(default_factory=dict)
 
     @classmethod
     def from_counters(
@@ -53,6 +62,8 @@ class RunSummary:
         wall_time_s: float,
         autopilot_exit_code: int | None,
         log_file: Path,
+        autopilot_crashed: bool = False,
+        faults: dict[str, int] | None = None,
     ) -> RunSummary:
         return cls(
             autopilot=autopilot,
@@ -79,10 +90,24 @@ class RunSummary:
             bad_bytes=counters.bad_bytes,
             autopilot_exit_code=autopilot_exit_code,
             log_file=str(log_file),
+            unknown_messages=counters.unknown_messages,
+            autopilot_signal=signal_name(autopilot_exit_code),
+            autopilot_crashed=autopilot_crashed,
+            faults=dict(faults or {}),
         )
 
     def write(self, path: Path) -> None:
         path.write_text(json.dumps(asdict(self), indent=2) + "\n", encoding="utf-8")
+
+
+def signal_name(exit_code: int | None) -> str | None:
+    """ "SIGKILL" for Popen's -9; None for an exit code (>= 0) or no code."""
+    if exit_code is None or exit_code >= 0:
+        return None
+    try:
+        return signal.Signals(-exit_code).name
+    except ValueError:
+        return f"signal {-exit_code}"
 
 
 def read_summary(path: Path) -> RunSummary:
