@@ -9,8 +9,8 @@ The kinds (docs/faults.md has the numbers behind them):
 
 - ``cable_broken``: a cable's latched break flag came up (the plant cuts a cable whose tension
   exceeds the breaking load, :mod:`atdm_sitl.plant.cables`). Once per cable: a break is for good.
-- ``cable_slack``: an intact cable read below :data:`SLACK_BELOW_N` at every check for at least
-  :data:`HOLD_US` of simulation time. Every intact cable of the pretensioned transmission carries
+- ``cable_slack``: an intact cable read below :data:`SLACK_BELOW_N` at every check over at least
+  :data:`HOLD_US` of simulation time (two checks in a row). Every intact cable of the pretensioned transmission carries
   its pretension at rest, so a cable at zero has been unloaded by a tension difference beyond
   twice the pretension (a drive or a contact overpowering the pair) or by its antagonist breaking.
   It counts again only after its tension came back above half the pretension (hysteresis).
@@ -39,11 +39,12 @@ from atdm_sitl.sim.status_text import SEVERITY_CRITICAL, SEVERITY_WARNING, Statu
 
 FAULT_KINDS = ("cable_broken", "cable_slack", "joint_limit", "drive_alarm", "lockstep_timeout", "peer_lost")
 
-#: How often the plant-side conditions are read: 40 ms of simulation time, ten 250 Hz ticks.
-CHECK_PERIOD_US = 40_000
-#: How long a slack cable or a joint past its limit must persist to be a fault: at least three
-#: checks in a row, so one noisy step (a contact impulse, a saturated drive's single step) is not.
-HOLD_US = 80_000
+#: How often the plant-side conditions are read: every 100 ms of simulation time (25 ticks of the
+#: 250 Hz loop), soon enough for a person at a ground station, rare enough to cost the loop nothing.
+CHECK_PERIOD_US = 100_000
+#: How long a slack cable or a joint past its limit must persist to be a fault: seen at two checks
+#: in a row, so a single noisy step (a contact impulse, one saturated drive step) is not one.
+HOLD_US = CHECK_PERIOD_US
 #: "Zero" tension: the plant clips a cable that would push to exactly 0 N; 1 N leaves room for the
 #: damping term of a cable just going slack.
 SLACK_BELOW_N = 1.0
@@ -121,8 +122,14 @@ class FaultMonitor:
         joints = plant.vehicle.arm.joints
         self._lower_rad = np.asarray(joints.lower_rad[:4], dtype=float)
         self._upper_rad = np.asarray(joints.upper_rad[:4], dtype=float)
+        # |th - mid| > half + margin: past a limit by more than the margin, one vector test per check.
+        self._mid_rad = 0.5 * (self._lower_rad + self._upper_rad)
+        self._reach_rad = 0.5 * (self._upper_rad - self._lower_rad) + JOINT_LIMIT_MARGIN_RAD
         self._joints = [_Held() for _ in range(4)]
         tr = plant.transmission
+        if tr is not None:
+            # What the tension readout works in (the break flags copied in: a readout latches nothing).
+            self._flags_scratch = tr.broken_flags.copy()
         self._cables = None if tr is None else [_Held() for _ in range(len(tr.broken_flags))]
         self._broken = [] if tr is None else [bool(b) for b in tr.broken_flags]  # a cable cut before: not news
         self._broken_seen = sum(self._broken)
@@ -166,12 +173,18 @@ class FaultMonitor:
         plant = self._plant
         t = plant.time_us
         tr = plant.transmission
+        arm = plant.arm_state()
         if tr is not None:
             flags = tr.broken_flags
             if flags.sum() != self._broken_seen:
                 self._breaks(t, plant)
-            self._slack(t, plant)
-        self._joint_limits(t, plant.arm_state().angles_rad)
+            self._slack(t, plant, arm)
+        th = arm.angles_rad
+        if (
+            any(h.since_us >= 0 or h.active for h in self._joints)
+            or (np.abs(th - self._mid_rad) > self._reach_rad).any()
+        ):
+            self._joint_limits(t, th)
         if self._drives:
             self._drive_alarms(t)
 
@@ -184,15 +197,22 @@ class FaultMonitor:
                 self._broken[i] = True  # latched: never reported again, never slack
                 self._report(
                     Fault("cable_broken", t, f"SIM: cable {name} broken", critical=True),
-                    f"cable {name} broken at sim time {t * 1e-6:.3f} s (tension above its "
+                    f"cable {name} broken at sim time {t * 1e-6:.3f} s (the plant cuts a cable pulled past its "
                     f"{self._breaking_load_n:g} N breaking load); that joint direction is no longer actuated",
                 )
         self._broken_seen = int(flags.sum())
 
-    def _slack(self, t: int, plant) -> None:
+    def _slack(self, t: int, plant, arm) -> None:
         from atdm_sitl.plant.cables import CABLE_NAMES
+        from atdm_sitl.plant.step_kernel import tendon_forces
 
-        tensions = plant.tendon_state().tensions_n
+        tr = plant.transmission
+        psi, psi_dot = plant.shaft_state()
+        np.copyto(self._flags_scratch, tr.broken_flags)
+        tensions = tendon_forces(tr.params, self._flags_scratch, arm.angles_rad, arm.rates_rad_s, psi, psi_dot)[2]
+        if tensions.min() >= SLACK_BELOW_N and not any(h.since_us >= 0 or h.active for h in self._cables):
+            return  # every cable carries load and none was slack: nothing to follow
+        tensions = tensions.tolist()
         rearm = 0.5 * self._pretension_n
         for i, held in enumerate(self._cables):
             if self._broken[i]:
@@ -209,8 +229,9 @@ class FaultMonitor:
         from atdm_sitl.arm.transmission import ROLES
 
         margin = JOINT_LIMIT_MARGIN_RAD
+        angles = angles_rad.tolist()
         for k, held in enumerate(self._joints):
-            a, lo, hi = angles_rad[k], self._lower_rad[k], self._upper_rad[k]
+            a, lo, hi = angles[k], float(self._lower_rad[k]), float(self._upper_rad[k])
             past = a > hi + margin or a < lo - margin
             back = lo - 0.5 * margin <= a <= hi + 0.5 * margin
             if held.update(t, past, back):
