@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 from support.hil_peer import REPLY, SILENT, ScriptedPeer, hover_controls
 from support.observers import Hooks
 
@@ -204,9 +205,13 @@ def _autopilot_pid(pid: int) -> int:
     raise AssertionError(f"process {pid} has no autopilot child")
 
 
-def test_sigkilled_flight_stack_makes_run_exit_3_with_its_status_in_the_summary(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["sigkill-crash", "sigterm-clean-exit"])
+def test_a_crashed_flight_stack_makes_run_exit_3_and_a_clean_exit_stays_0(tmp_path, sig):
+    """SIGKILL: the flight stack crashed (exit 3, its status in the summary and on stderr). SIGTERM:
+    the embedded autopilot stops cleanly with code 0, which ends the session as before (exit 0)."""
     out = tmp_path / "run"
-    cmd = [*CLI, "run", "--autopilot", "embedded", "--instance", "45", "--duration", "600", "--out", str(out)]
+    instance = "45" if sig == signal.SIGKILL else "47"
+    cmd = [*CLI, "run", "--autopilot", "embedded", "--instance", instance, "--duration", "600", "--out", str(out)]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         end = time.monotonic() + 120
@@ -214,16 +219,23 @@ def test_sigkilled_flight_stack_makes_run_exit_3_with_its_status_in_the_summary(
         while time.monotonic() < end and "lockstep engaged" not in (log.read_text() if log.exists() else ""):
             time.sleep(0.1)
         assert "lockstep engaged" in log.read_text()
-        os.kill(_autopilot_pid(proc.pid), signal.SIGKILL)
+        os.kill(_autopilot_pid(proc.pid), sig)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait(timeout=10)
-    assert proc.returncode == EXIT_FLIGHT_STACK_CRASHED, (stdout, stderr)
-    assert "crashed: killed by SIGKILL" in stderr and "Traceback" not in stderr, stderr
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["ended_by"] == "autopilot_exited"
-    assert summary["autopilot_crashed"] is True
-    assert summary["autopilot_exit_code"] == -signal.SIGKILL and summary["autopilot_signal"] == "SIGKILL"
-    assert " ERROR the flight stack (embedded) crashed: killed by SIGKILL" in (out / "run.log").read_text()
+    assert summary["ended_by"] == "autopilot_exited", summary
+    assert "Traceback" not in stderr, stderr
+    if sig == signal.SIGKILL:
+        assert proc.returncode == EXIT_FLIGHT_STACK_CRASHED, (stdout, stderr)
+        assert "crashed: killed by SIGKILL" in stderr, stderr
+        assert summary["autopilot_crashed"] is True
+        assert summary["autopilot_exit_code"] == -signal.SIGKILL and summary["autopilot_signal"] == "SIGKILL"
+        assert " ERROR the flight stack (embedded) crashed: killed by SIGKILL" in log.read_text()
+    else:
+        assert proc.returncode == 0, (stdout, stderr)
+        assert "flight stack (embedded) crashed" not in stderr + log.read_text()
+        assert summary["autopilot_crashed"] is False
+        assert summary["autopilot_exit_code"] == 0 and summary["autopilot_signal"] is None
