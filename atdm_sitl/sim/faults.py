@@ -113,6 +113,12 @@ class FaultMonitor:
     # -- observer hooks ---------------------------------------------------------------------------
 
     def on_start(self, session) -> None:
+        # The plant's modules load with the plant (numba), not with this module.
+        from atdm_sitl.arm.transmission import ROLES
+        from atdm_sitl.plant.cables import CABLE_NAMES
+        from atdm_sitl.plant.step_kernel import tendon_forces
+
+        self._roles, self._cable_names, self._tendon_forces = ROLES, CABLE_NAMES, tendon_forces
         plant, loop = session.plant, session.loop
         self._plant, self._loop, self._recorder = plant, loop, session.recorder
         self._ticks_per_check = max(1, CHECK_PERIOD_US // loop.tick_us)
@@ -189,10 +195,8 @@ class FaultMonitor:
             self._drive_alarms(t)
 
     def _breaks(self, t: int, plant) -> None:
-        from atdm_sitl.plant.cables import CABLE_NAMES
-
         flags = plant.transmission.broken_flags
-        for i, name in enumerate(CABLE_NAMES):
+        for i, name in enumerate(self._cable_names):
             if flags[i] and not self._broken[i]:
                 self._broken[i] = True  # latched: never reported again, never slack
                 self._report(
@@ -203,13 +207,10 @@ class FaultMonitor:
         self._broken_seen = int(flags.sum())
 
     def _slack(self, t: int, plant, arm) -> None:
-        from atdm_sitl.plant.cables import CABLE_NAMES
-        from atdm_sitl.plant.step_kernel import tendon_forces
-
         tr = plant.transmission
         psi, psi_dot = plant.shaft_state()
         np.copyto(self._flags_scratch, tr.broken_flags)
-        tensions = tendon_forces(tr.params, self._flags_scratch, arm.angles_rad, arm.rates_rad_s, psi, psi_dot)[2]
+        tensions = self._tendon_forces(tr.params, self._flags_scratch, arm.angles_rad, arm.rates_rad_s, psi, psi_dot)[2]
         if tensions.min() >= SLACK_BELOW_N and not any(h.since_us >= 0 or h.active for h in self._cables):
             return  # every cable carries load and none was slack: nothing to follow
         tensions = tensions.tolist()
@@ -220,14 +221,12 @@ class FaultMonitor:
             tension = tensions[i]
             if held.update(t, tension < SLACK_BELOW_N, tension > rearm):
                 self._report(
-                    Fault("cable_slack", t, f"SIM: cable {CABLE_NAMES[i]} slack"),
-                    f"cable {CABLE_NAMES[i]} slack at sim time {t * 1e-6:.3f} s (below {SLACK_BELOW_N:g} N for "
+                    Fault("cable_slack", t, f"SIM: cable {self._cable_names[i]} slack"),
+                    f"cable {self._cable_names[i]} slack at sim time {t * 1e-6:.3f} s (below {SLACK_BELOW_N:g} N for "
                     f"{HOLD_US / 1000:g} ms; pretension {self._pretension_n:g} N)",
                 )
 
     def _joint_limits(self, t: int, angles_rad: np.ndarray) -> None:
-        from atdm_sitl.arm.transmission import ROLES
-
         margin = JOINT_LIMIT_MARGIN_RAD
         angles = angles_rad.tolist()
         for k, held in enumerate(self._joints):
@@ -237,8 +236,8 @@ class FaultMonitor:
             if held.update(t, past, back):
                 limit = hi if a > hi else lo
                 self._report(
-                    Fault("joint_limit", t, f"SIM: {ROLES[k]} past limit {a:.2f} rad"),
-                    f"{ROLES[k]} at {a:.3f} rad, past its limit {limit:.3f} rad, at sim time {t * 1e-6:.3f} s",
+                    Fault("joint_limit", t, f"SIM: {self._roles[k]} past limit {a:.2f} rad"),
+                    f"{self._roles[k]} at {a:.3f} rad, past its limit {limit:.3f} rad, at sim time {t * 1e-6:.3f} s",
                 )
 
     def _drive_alarms(self, t: int) -> None:
