@@ -101,7 +101,8 @@ class RunSummary:
 
 
 def signal_name(exit_code: int | None) -> str | None:
-    """ "SIGKILL" for Popen's -9; None for an exit code (>= 0) or no code."""
+    """The name of the signal of Popen's negative exit code ("SIGKILL" for -9); None for an exit
+    code (>= 0) or no code."""
     if exit_code is None or exit_code >= 0:
         return None
     try:
