@@ -217,6 +217,8 @@ def test_a_crashed_flight_stack_makes_run_exit_3_and_a_clean_exit_stays_0(tmp_pa
         end = time.monotonic() + 120
         log = out / "run.log"
         while time.monotonic() < end and "lockstep engaged" not in (log.read_text() if log.exists() else ""):
+            if proc.poll() is not None:  # e.g. the instance's port taken by another run on this machine
+                raise AssertionError(f"the run ended before the flight stack flew: {proc.communicate()}")
             time.sleep(0.1)
         assert "lockstep engaged" in log.read_text()
         os.kill(_autopilot_pid(proc.pid), sig)
