@@ -25,7 +25,13 @@ up); the summary says which.
 Callers watch and steer a session through observers (:class:`SessionObserver`): ``on_start`` once
 the plant exists, ``on_tick`` on the simulation thread after every sensor tick (studies that move the
 arm on the plant side, the demo's progress), ``should_stop`` every tick, ``on_end`` with the summary.
-The recorder's own bookkeeping (arming changes, lockstep metrics) is one such observer.
+The recorder's own bookkeeping (arming changes, lockstep metrics) is one such observer, and so is
+the session's :class:`~atdm_sitl.sim.faults.FaultMonitor` (broken or slack cables, joints past their
+limits, drive alarms, lockstep timeouts, a lost peer: run.log, STATUSTEXT, recording, ``faults`` in
+summary.json). A flight stack that ends on its own by a signal or a non-zero exit is a crash: an
+ERROR in run.log and ``autopilot_crashed`` in the summary (``atdm-sitl run`` then exits with
+:data:`EXIT_FLIGHT_STACK_CRASHED`).
+
 ``on_lockstep`` marks the moment the flight stack engages lockstep: only from then on does the plant
 (and with it every simulated CAN/TTL device, which runs on simulation time) advance, so that is when
 the session writes ``buses.json`` (``RunOptions.can``) for clients to connect.
@@ -53,6 +59,7 @@ from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.sensors.suite import SensorSuite
 from atdm_sitl.sim import affinity
 from atdm_sitl.sim.arm_channels import ArmChannelMap
+from atdm_sitl.sim.faults import FAULT_KINDS, FaultMonitor
 from atdm_sitl.sim.flight_stacks import (
     Autopilot,
     check_instance,
@@ -63,13 +70,16 @@ from atdm_sitl.sim.flight_stacks import (
 )
 from atdm_sitl.sim.lockstep import LinkCounters, LockstepLoop
 from atdm_sitl.sim.options import RunOptions
-from atdm_sitl.sim.summary import RunSummary
+from atdm_sitl.sim.status_text import StatusTextSender
+from atdm_sitl.sim.summary import RunSummary, signal_name
 from atdm_sitl.vehicle.config import VehicleConfig
 
 OBJECTS_JSON = "objects.json"
 #: The flight stack's process is polled for an exit once per this many stop checks (one per tick):
 #: a waitpid per tick would do, but a fifth of a simulated second is soon enough to notice.
 AUTOPILOT_POLL_TICKS = 50
+#: ``atdm-sitl run``'s exit code when the flight stack crashed (1 is click's error, 2 a usage error).
+EXIT_FLIGHT_STACK_CRASHED = 3
 
 
 class SessionObserver:
@@ -220,6 +230,7 @@ class Session:
         self.can = None
         self.loop: LockstepLoop | None = None
         self.recorder = None
+        self.faults: FaultMonitor | None = None
         self.summary: RunSummary | None = None
         self._stack: contextlib.ExitStack | None = None
         self._entered = False
@@ -228,6 +239,7 @@ class Session:
         self._counters = LinkCounters()
         self._exit_code: int | None = None
         self._flight_log: str | None = None
+        self._autopilot_crashed = False
         self._sim0_us = 0
         self._wall0 = time.monotonic()
         self._wall_end: float | None = None  # when teardown began: its time is not the session's
@@ -352,6 +364,9 @@ class Session:
             if self.recorder.viewer_url:
                 log.info("Rerun viewer: %s", self.recorder.viewer_url)
             self._observers = (RecordingObserver(self.recorder, self.loop, lambda: self.wall_start_s), *self._observers)
+        notices = stack.enter_context(StatusTextSender(options.instance, self.loop.config.component_id))
+        self.faults = FaultMonitor(log, notices)
+        self._observers = (self.faults, *self._observers)
 
     def _on_lockstep(self) -> None:
         if self.can is not None and not self.can.published:
@@ -418,6 +433,9 @@ class Session:
             self._ended_by = "interrupted"
             self._counters = loop.report()
             log.warning("interrupted")
+        finally:
+            if self.faults is not None:
+                self.faults.check()  # what the last ticks did, before the recorder closes
 
     # -- teardown (ExitStack callbacks, in reverse order of assembly) ------------------------------
 
@@ -434,8 +452,18 @@ class Session:
                 hook(self.summary)
 
     def _stop_flight_stack(self) -> None:
-        assert self.autopilot is not None
+        assert self.autopilot is not None and self.log is not None
+        on_its_own = self.autopilot.poll()  # exited before we stop it
         self._exit_code = self.autopilot.stop(10.0, self.log)
+        if on_its_own is not None and on_its_own != 0:
+            self._autopilot_crashed = True
+            sig = signal_name(on_its_own)
+            self.log.error(
+                "the flight stack (%s) crashed: %s at sim time %.3f s",
+                self.options.autopilot,
+                f"killed by {sig}" if sig else f"exit code {on_its_own}",
+                (self.plant.time_us if self.plant is not None else 0) * 1e-6,
+            )
         assert self.log is not None
         self._flight_log = collect_flight_log(self.autopilot, self.out_dir, self.log)
 
@@ -464,6 +492,8 @@ class Session:
             autopilot_exit_code=self._exit_code,
             log_file=self.log_file,
             flight_log=self._flight_log,
+            autopilot_crashed=self._autopilot_crashed,
+            faults=self.faults.counts if self.faults is not None else dict.fromkeys(FAULT_KINDS, 0),
         )
         summary.write(self.out_dir / "summary.json")
         self.log.info(
@@ -475,6 +505,8 @@ class Session:
             summary.reconnects,
             summary.ended_by,
         )
+        if any(summary.faults.values()):
+            self.log.warning("faults: %s", ", ".join(f"{k} {n}" for k, n in summary.faults.items() if n))
         self.summary = summary
 
     @staticmethod
