@@ -47,6 +47,11 @@ class VehicleConfigError(UsageError):
         super().__init__(f"{where}: {problem}")
 
 
+class CampaignFileError(VehicleConfigError):
+    """A campaign file is unreadable or invalid; the message names the file, the dotted key and the
+    problem, in the vehicle file's words (``wc.toml: design.values.seed: must be a non-empty array``)."""
+
+
 class ModelError(AtdmError):
     """The MuJoCo model could not be built or a name in it could not be resolved."""
 
