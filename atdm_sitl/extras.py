@@ -25,6 +25,7 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "numba": "fast",
     "llvmlite": "fast",
     "fastcrc": "fast",
+    "pyarrow": "campaign",
 }
 
 
