@@ -30,6 +30,7 @@ COMMANDS: dict[str, str] = {
     "can": "can:can",
     "demo": "demo:demo",
     "bench": "bench:bench",
+    "campaign": "campaign:campaign",
 }
 
 
