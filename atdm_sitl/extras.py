@@ -26,6 +26,7 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "llvmlite": "fast",
     "fastcrc": "fast",
     "pyarrow": "campaign",
+    "ray": "ray",
 }
 
 

@@ -15,21 +15,9 @@ from atdm_sitl.campaign.backends import LocalBackend
 from atdm_sitl.campaign.runner import run_campaign
 from atdm_sitl.campaign.spec import load_campaign
 from atdm_sitl.cli import main
+from tests.support import arrow_pools
 
-
-def _start_arrow_thread_pools() -> None:
-    """Arrow starts its CPU and I/O thread pools on first use and keeps them for the process; started
-    here, at import, they are there before any test's leak snapshot."""
-    import io
-
-    import pyarrow as pa
-
-    buf = io.BytesIO()
-    pq.write_table(pa.table({"x": [1]}), buf)
-    pq.read_table(io.BytesIO(buf.getvalue()))
-
-
-_start_arrow_thread_pools()
+arrow_pools.start()
 
 WC1 = """
 name = "wc1-short"
@@ -143,3 +131,15 @@ cases = [{autopilot = "embedded"}, {autopilot = "px4"}]
         assert session["sim_time_s"] > 0
     assert px4["status"] == "failed" and "PX4_SITL_BIN" in px4["reason"]
     assert math.isnan(px4["position_ratio_rmsv"])
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["nope"], "no such file, nor a packaged campaign"),
+        (["wc1-sweep", "--address", "auto"], "--address is for --backend ray"),
+    ],
+)
+def test_usage_errors_are_one_line_and_exit_2(tmp_path, args, message):
+    result = CliRunner().invoke(main, ["campaign", "run", *args, "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2 and message in result.output and "Traceback" not in result.output

@@ -124,13 +124,13 @@ def run_campaign(
     skipped = len(results)
     t0 = time.monotonic()
     done = failed = 0
-    jobs = getattr(backend, "jobs", 1)
 
     def report() -> None:
         if progress is None:
             return
         elapsed = time.monotonic() - t0
         eta = elapsed / done * (len(todo) - done) if done else math.nan
+        jobs = getattr(backend, "jobs", 1)  # the Ray backend knows its cluster's size only once it runs
         progress(CampaignProgress(len(todo), done, failed, min(jobs, len(todo) - done), eta))
 
     report()

@@ -36,10 +36,17 @@ def campaign() -> None:
 )
 @click.option(
     "--backend",
-    type=click.Choice(["local"]),
+    type=click.Choice(["local", "ray"]),
     default="local",
     show_default=True,
-    help="Where the cases run: local = a pool of worker processes on this machine.",
+    help="Where the cases run: local = a pool of worker processes on this machine; ray = Ray tasks "
+    "(the ray extra), each declaring the CPUs its case keeps busy.",
+)
+@click.option(
+    "--address",
+    default=None,
+    metavar="ADDR",
+    help="Ray cluster to join: auto, HOST:PORT or ray://HOST:PORT. Default: start Ray on this machine.",
 )
 @click.option(
     "--jobs",
@@ -51,18 +58,36 @@ def campaign() -> None:
 )
 @click.option("--limit", type=click.IntRange(min=1), default=None, metavar="N", help="Run only the first N cases.")
 @click.option("--resume", is_flag=True, help="Keep the cases of DIR that completed ok; run the others.")
-def run(source: str, out_dir: Path | None, backend: str, jobs: int, limit: int | None, resume: bool) -> None:
+def run(
+    source: str,
+    out_dir: Path | None,
+    backend: str,
+    address: str | None,
+    jobs: int,
+    limit: int | None,
+    resume: bool,
+) -> None:
     """Run the campaign FILE (TOML) or the packaged campaign NAME (wc23-seeds, wc1-sweep)."""
     from atdm_sitl.campaign.backends import LocalBackend
     from atdm_sitl.campaign.runner import ProgressDisplay, run_campaign
     from atdm_sitl.campaign.spec import load_campaign
+    from atdm_sitl.errors import UsageError
     from atdm_sitl.extras import require_extra
 
     require_extra("campaign", "pyarrow", "atdm-sitl campaign run")
+    if backend == "ray":
+        require_extra("ray", "ray", "atdm-sitl campaign run --backend ray")
+        from atdm_sitl.campaign.ray_backend import RayBackend
+
+        runner = RayBackend(address)
+    else:
+        if address is not None:
+            raise UsageError("--address is for --backend ray")
+        runner = LocalBackend(jobs)
     spec = load_campaign(source)
     out_dir = out_dir or Path(f"campaign-{spec.name}")
     with ProgressDisplay(f"campaign {spec.name}") as display:
-        outcome = run_campaign(spec, out_dir, LocalBackend(jobs), limit=limit, resume=resume, progress=display)
+        outcome = run_campaign(spec, out_dir, runner, limit=limit, resume=resume, progress=display)
     kept = f", {outcome.skipped} kept from before" if outcome.skipped else ""
     click.echo(
         f"{outcome.cases} cases ({outcome.failed} failed{kept}) in {outcome.wall_s:.1f} s; "
