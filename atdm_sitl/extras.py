@@ -25,6 +25,8 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "numba": "fast",
     "llvmlite": "fast",
     "fastcrc": "fast",
+    "pyarrow": "campaign",
+    "ray": "ray",
 }
 
 
