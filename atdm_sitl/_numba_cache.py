@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import sys
 from pathlib import Path
+from typing import Any
 
 
 def cache_dir() -> Path:
@@ -31,6 +32,6 @@ if not os.environ.get("NUMBA_CACHE_DIR"):
     os.environ["NUMBA_CACHE_DIR"] = str(cache_dir())
     # numba already imported (by the application, before this package): its configuration was read
     # without the variable, so tell it directly; it looks the directory up when a kernel is decorated.
-    _config = sys.modules.get("numba.core.config")
+    _config: Any = sys.modules.get("numba.core.config")  # a module of settings read as attributes
     if _config is not None and not _config.CACHE_DIR:
         _config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]

@@ -13,7 +13,9 @@ nowhere else, so this is the one place that knows whether numba is installed.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from types import SimpleNamespace
+from typing import Any
 
 from atdm_sitl.errors import MissingExtraError
 
@@ -21,14 +23,18 @@ try:
     from llvmlite import ir
     from numba import njit, types
     from numba.core import event as numba_event
-    from numba.extending import intrinsic
+    from numba.extending import intrinsic as _numba_intrinsic
+
+    # numba's stubs type an intrinsic's calls with the typing context first; numba supplies that
+    # argument itself, so the kernels call intrinsics without it.
+    intrinsic: Callable[[Callable[..., Any]], Callable[..., Any]] = _numba_intrinsic
 
     HAVE_NUMBA = True
 except ImportError:  # the [fast] extra is not installed
     HAVE_NUMBA = False
-    ir = types = None  # read only inside intrinsics' typing functions, which only numba calls
+    ir = types = None  # type: ignore[assignment]  # read only inside intrinsics' typing functions, which only numba calls
 
-    def njit(*args, **options):
+    def njit(*args, **options):  # type: ignore[no-redef]
         """``@njit`` and ``@njit(cache=True, ...)`` without numba: the function itself, uncompiled."""
         if len(args) == 1 and callable(args[0]) and not options:
             return args[0]
@@ -44,6 +50,8 @@ except ImportError:  # the [fast] extra is not installed
         return unavailable
 
     # numba's compiler-event API as far as the kernels use it: no compiler, no events to listen to.
-    numba_event = SimpleNamespace(Listener=object, Event=object, register=lambda kind, listener: None)
+    numba_event = SimpleNamespace(  # type: ignore[assignment]
+        Listener=object, Event=object, register=lambda kind, listener: None
+    )
 
 __all__ = ["HAVE_NUMBA", "intrinsic", "ir", "njit", "numba_event", "types"]

@@ -100,7 +100,7 @@ class Transmission:
             lo,
             hi,
             tuple(reach_lo),
-            tuple(reach_hi),  # type: ignore[arg-type]
+            tuple(reach_hi),
             geometry,
         )
 

@@ -37,6 +37,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -50,6 +51,7 @@ from atdm_sitl.autopilot.interfaces import (
     ControlOutput,
     Estimator,
     EstimatorOutput,
+    GpsSample,
     ParamSpec,
     SensorFrame,
     Setpoint,
@@ -116,7 +118,10 @@ class AutopilotApp:
         self.telemetry = FlightTelemetry()
         # The flight log (ULog) when asked for; the ground link's STATUSTEXTs go into it too.
         self.flight_log = None if ulog_path is None else FlightLog(ulog_path, self.params, instance=instance)
-        link_commander = self.commander if self.flight_log is None else self.flight_log.tap(self.commander)
+        link_commander = self.commander
+        if self.flight_log is not None:
+            # The tap forwards every attribute to the commander: the same interface.
+            link_commander = cast(Commander, self.flight_log.tap(self.commander))
         self.link = GroundLink(instance, link_commander, self.params, telemetry=lambda: self.telemetry, host=host)
         self._last_time_us: int | None = None
         # What step() leaves for after_reply(), and the setpoint of the last commander step.
@@ -124,7 +129,7 @@ class AutopilotApp:
         self._setpoint: Setpoint | None = None
         self._was_armed = False
         self._outer_primed = False  # the controller's position loops ran since its last reset
-        self._last_gps = None
+        self._last_gps: GpsSample | None = None
         self._clock_restarts = 0
         self._zeros = ControlOutput(np.zeros(MOTOR_COUNT))
         self._aux_key: tuple | None = None

@@ -366,6 +366,7 @@ class Commander:
 
     def _set_home(self, est: EstimatorOutput) -> None:
         pos = np.asarray(est.position_ned_m, dtype=float).copy()
+        assert est.origin is not None  # home is set once the estimate has its origin
         lat, lon = ned_to_geo(est.origin.lat_deg, est.origin.lon_deg, float(pos[0]), float(pos[1]))
         self._home = nv.HomePosition(pos, lat, lon, est.origin.alt_msl_m - float(pos[2]), est.yaw_rad)
 
@@ -395,6 +396,7 @@ class Commander:
                 self._landed = LandedState.IN_AIR
             if self._mode is FlightMode.TAKEOFF:
                 self._mode = FlightMode.HOLD  # PX4: Takeoff ends in Hold (loiter)
+                assert self._est is not None  # the navigator reports only while it steps on an estimate
                 self._nav.enter(
                     FlightMode.HOLD,
                     self._est,
@@ -416,6 +418,7 @@ class Commander:
         return sp.position_ned_m
 
     def _offboard_setpoint(self, est: EstimatorOutput) -> Setpoint:
+        assert self._offboard_target is not None  # offboard setpoints follow a target only
         pos, vel, yaw = self._offboard_target
         return Setpoint(est.time_us, pos.copy(), np.where(np.isfinite(vel), vel, np.nan), yaw)
 
@@ -431,6 +434,7 @@ class Commander:
             and sticks.z > STICK_TAKEOFF
         ):
             self._landed = LandedState.TAKEOFF
+            assert self._est is not None  # manual sticks are read on an estimate's tick
             self._nav.enter(FlightMode.POSCTL, self._est, self._home, on_ground=False)
 
     def _failsafe_check(self, est: EstimatorOutput) -> None:

@@ -115,6 +115,7 @@ def reposition_target(cmd: CommandRequest, est: EstimatorOutput) -> tuple[np.nda
     """MAV_CMD_DO_REPOSITION: the target (NED about ``est.origin``; unset fields keep the current
     position) and yaw (rad; NaN keeps the current heading)."""
     target = np.asarray(est.position_ned_m, dtype=float).copy()
+    assert est.origin is not None  # the commander takes commands only once the estimate has its origin
     lat, lon = cmd.param5, cmd.param6
     if cmd.frame is not None:  # COMMAND_INT: x, y in deg*1e7
         lat, lon = lat * 1e-7, lon * 1e-7

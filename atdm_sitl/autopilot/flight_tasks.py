@@ -154,6 +154,7 @@ class RtlTask(FlightTask):
             z = min(float(pos[2]), float(home_pos[2]) - self.nav.params.get("RTL_RETURN_ALT"))
             start = self.nav.start_point(pos)
             self.segment = self.nav.segment(start, np.array([start[0], start[1], z]))
+        assert self.segment is not None  # the climb's segment exists from the first step on
         if self.phase == "climb" and self.segment.done:
             self.phase = "return"
             start = self.segment.end
@@ -162,6 +163,7 @@ class RtlTask(FlightTask):
             self.phase = "land"
             self.land = LandTask(self.nav, np.asarray(home_pos[:2], dtype=float))
         if self.phase == "land":
+            assert self.land is not None  # made on entering the phase
             return self.land.step(est, dt)
         pos_sp, vel_sp = self.segment.step(dt)
         yaw = math.nan

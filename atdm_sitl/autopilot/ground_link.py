@@ -58,6 +58,7 @@ from atdm_sitl.autopilot.mavlink_streams import (
     stream_message,
 )
 from atdm_sitl.autopilot.mission import MissionServer
+from atdm_sitl.autopilot.navigator import HomePosition
 from atdm_sitl.autopilot.params import ParamStore, decode_wire_value
 from atdm_sitl.errors import LinkError
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
@@ -157,7 +158,7 @@ class GroundLink:
         self._last_mission_current: tuple[int, int, int] | None = None
         self._last_heartbeat_key: tuple | None = None
         self._heartbeat_sim_us = 0
-        self._last_home = None
+        self._last_home: HomePosition | None = None
         self._manual_at: float | None = None
         self._last_sim_time_us = -1
         self._sim_time_moved_at = clock()

@@ -342,6 +342,7 @@ class MissionServer:
             and t.count == count
         )
         if retried:
+            assert t is not None  # retried implies it
             # MAVSDK re-sends MISSION_COUNT until item 0 is requested: same transfer, ask again.
             t.last_rx_s = t.last_tx_s = now_s
             return [self._request(t)]

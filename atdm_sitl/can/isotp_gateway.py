@@ -53,7 +53,12 @@ class DynamixelGateway:
         self.bus.set_acceptance({rx_id})
         self._frames: deque[isotp.CanMessage] = deque()
         addr = isotp.Address(isotp.AddressingMode.Normal_11bits, rxid=rx_id, txid=tx_id)
-        self.tp = isotp.TransportLayerLogic(rxfn=self._rxfn, txfn=self._txfn, address=addr, params=ISOTP_PARAMS)
+        self.tp = isotp.TransportLayerLogic(
+            rxfn=self._rxfn,  # type: ignore[arg-type]  # a no-argument rxfn is non-blocking (isotp inspects it)
+            txfn=self._txfn,
+            address=addr,
+            params=ISOTP_PARAMS,
+        )
         self._parser = dc.PacketParser()
         self.tunnelled_in = 0
         self.tunnelled_out = 0
@@ -121,7 +126,10 @@ class IsotpPortHandler:
         addr = isotp.Address(isotp.AddressingMode.Normal_11bits, rxid=rx_id, txid=tx_id)
         self._frames: deque[isotp.CanMessage] = deque()
         self.tp = isotp.TransportLayerLogic(
-            rxfn=self._rxfn, txfn=lambda m: bus.send(_to_can(m)), address=addr, params=ISOTP_PARAMS
+            rxfn=self._rxfn,  # type: ignore[arg-type]  # a no-argument rxfn is non-blocking (isotp inspects it)
+            txfn=lambda m: bus.send(_to_can(m)),
+            address=addr,
+            params=ISOTP_PARAMS,
         )
         self.rx_id = rx_id
         self._buf = bytearray()

@@ -128,7 +128,7 @@ class SimCanBus(can.BusABC):
         msg = self.recv(timeout)
         return msg, True
 
-    @property
+    @property  # type: ignore[misc]  # BusABC.state is settable; here it follows the error counters
     def state(self) -> can.BusState:
         s = self.node.state
         return {ErrorState.ACTIVE: can.BusState.ACTIVE, ErrorState.PASSIVE: can.BusState.PASSIVE}.get(

@@ -235,7 +235,7 @@ class SocketcandServer:
                     bodies, c.buf = _commands(c.buf + chunk.decode("ascii", "replace"))
                     for body in bodies:
                         self._command(c, body)
-                if c.out and now - c.raw_since >= RAW_MODE_SETTLE_S:
+                if c.out and now - c.raw_since >= RAW_MODE_SETTLE_S:  # type: ignore[operator]  # _raw holds raw-mode clients only
                     c.pending += "".join(format_frame(m) for m in c.out).encode("ascii")
                     c.out.clear()
                 if c.pending:

@@ -10,10 +10,14 @@ from __future__ import annotations
 import contextlib
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from atdm_sitl.cli.types import FINITE, OUTPUT_DIR, FiniteFloat
+
+if TYPE_CHECKING:
+    from atdm_sitl.studies.hover import Condition
 
 
 @click.group()
@@ -300,7 +304,7 @@ def _hover_options(f):
 
 def _run_hover(
     obj,
-    condition: str,
+    condition: Condition,
     as_json: bool,
     out_dir: Path | None,
     autopilot: str,
@@ -312,7 +316,7 @@ def _run_hover(
     import tempfile
 
     from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
     from atdm_sitl.extras import require_extra
     from atdm_sitl.studies import hover as study
@@ -322,7 +326,7 @@ def _run_hover(
     options = study.HoverOptions(
         condition=condition,
         duration_s=duration_s,
-        autopilot=autopilot,  # type: ignore[arg-type]
+        autopilot=autopilot,
         px4_bin=px4_bin if autopilot == "px4" else None,
         instance=instance,
     )
@@ -340,7 +344,7 @@ def _run_hover(
                 transient=False,
             )
         )
-        tasks: dict[str, int] = {}
+        tasks: dict[str, TaskID] = {}
 
         def on_progress(p) -> None:
             if p.arm not in tasks:

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from atdm_sitl.cli.types import OUTPUT_FILE
+
+if TYPE_CHECKING:
+    from atdm_sitl.plant.mjcf import Variant
 
 
 @click.group()
@@ -32,7 +36,7 @@ def model() -> None:
 )
 @click.option("--fix-uav", is_flag=True, help="Weld the UAV to the world (as in working condition 1).")
 @click.pass_obj
-def export(obj, variant: str, output: Path, fix_uav: bool) -> None:
+def export(obj, variant: Variant, output: Path, fix_uav: bool) -> None:
     """Write the MJCF scene of one variant and check that MuJoCo loads it.
 
     The viewer opens it resting on its landing gear with the arm stowed (the start of every session);

@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import click
 
 from atdm_sitl.errors import UsageError
+
+if TYPE_CHECKING:
+    from atdm_sitl.plant.mjcf import Variant
 
 
 class _AutopilotChoice(click.ParamType):
@@ -155,7 +159,7 @@ def record_target(record_path: Path | None, spawn: bool, web: bool):
 def run(
     obj,
     autopilot: str,
-    variant: str,
+    variant: Variant,
     px4_bin: Path | None,
     instance: int,
     speed: float | None,
@@ -197,7 +201,7 @@ def run(
         require_extra("can", "can", "atdm-sitl run --can")
     cpu_policy = parse_lockstep_cpu(lockstep_cpu)
     resolve_placement(cpu_policy, autopilot, busy=0.0)  # a core this process may not use: exit 2 before anything starts
-    world = {}
+    world: dict[str, Any] = {}
     vehicle = obj.vehicle()
     if scenario is not None:
         from atdm_sitl.scenarios.scenario import load_scenario

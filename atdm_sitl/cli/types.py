@@ -68,7 +68,7 @@ class OutputPath(click.Path):
         self._dir = dir
 
     def convert(self, value, param, ctx):
-        path = super().convert(value, param, ctx)
+        path: Path = super().convert(value, param, ctx)  # type: ignore[assignment]  # path_type=Path above
         try:
             (check_writable_dir if self._dir else check_writable_file)(path)
         except OSError as exc:

@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
 from atdm_sitl.cli.types import OUTPUT_DIR, FiniteFloat
+
+if TYPE_CHECKING:
+    from atdm_sitl.design.workspace import Case
 
 
 @click.command()
@@ -53,7 +57,7 @@ from atdm_sitl.cli.types import OUTPUT_DIR, FiniteFloat
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
 @click.pass_obj
 def workspace(
-    obj, case: str, out_dir: Path, samples: int, seed: int, vertical_m: float, alpha_m: float, as_json: bool
+    obj, case: Case, out_dir: Path, samples: int, seed: int, vertical_m: float, alpha_m: float, as_json: bool
 ) -> None:
     """Sample the reachable end-effector set, write the cloud (NPZ, PLY) and a plot, print its size.
 

@@ -357,7 +357,7 @@ def analyse(vehicle: VehicleConfig, *, points: int = 9) -> TransmissionAnalysis:
 
     def elbow(cfg: ElbowTendonConfig) -> JointTransmission:
         def torque(dt: float) -> tuple[float, float]:
-            tau = elbow_torque_n_m(elbow_theta, dt, cfg)
+            tau = np.asarray(elbow_torque_n_m(elbow_theta, dt, cfg))
             return tau.min(), tau.max()
 
         return JointTransmission(
@@ -366,7 +366,7 @@ def analyse(vehicle: VehicleConfig, *, points: int = 9) -> TransmissionAnalysis:
             cfg.capstan_radius_m,
             k_e,
             tuple(elbow_theta.tolist()),
-            tuple(elbow_stiffness_n_m_rad(elbow_theta, cfg, k_e).tolist()),
+            tuple(np.asarray(elbow_stiffness_n_m_rad(elbow_theta, cfg, k_e)).tolist()),
             tuple(_limit(vehicle, lv, m.torque_n_m, cfg.capstan_radius_m, torque) for lv, m in elbow_motor.items()),
         )
 
@@ -398,7 +398,7 @@ def analyse(vehicle: VehicleConfig, *, points: int = 9) -> TransmissionAnalysis:
 
             def torque(dt_pitch: float) -> tuple[float, float]:
                 p, th = np.meshgrid(phi_range, wrist_theta)
-                tau = wrist_torque_n_m(p, th, dt_pitch, dt_yaw, cfg)
+                tau = np.asarray(wrist_torque_n_m(p, th, dt_pitch, dt_yaw, cfg))
                 return tau.min(), tau.max()
 
             # Reported for the pitch motor; the yaw motor's dT enters the torque through dt_yaw.
@@ -409,7 +409,7 @@ def analyse(vehicle: VehicleConfig, *, points: int = 9) -> TransmissionAnalysis:
             cfg.capstan_radius_m,
             k_w,
             tuple(wrist_theta.tolist()),
-            tuple(wrist_stiffness_n_m_rad(wrist_theta, cfg, k_w).tolist()),
+            tuple(np.asarray(wrist_stiffness_n_m_rad(wrist_theta, cfg, k_w)).tolist()),
             tuple(limits),
         )
 

@@ -21,7 +21,7 @@ from pymavlink.dialects.v20 import development as mavlink
 try:
     from fastcrc.crc16 import mcrf4xx  # compiled (the [fast] extra)
 except ImportError:
-    from atdm_sitl.mavlink.crc import mcrf4xx
+    from atdm_sitl.mavlink.crc import mcrf4xx  # type: ignore[assignment]  # fastcrc types initial as optional
 
 __all__ = [
     "CodecStats",
@@ -72,7 +72,7 @@ class FrameSpec:
         object.__setattr__(self, "msg_id_high", self.msg_id >> 16)
 
 
-def frame_spec(cls: type) -> FrameSpec:
+def frame_spec(cls: type[mavlink.MAVLink_message]) -> FrameSpec:
     """The :class:`FrameSpec` of a pymavlink message class (e.g. ``mavlink.MAVLink_hil_sensor_message``)."""
     return FrameSpec(cls.id, cls.msgname, cls.crc_extra, struct.Struct(cls.unpacker.format))
 
@@ -266,7 +266,7 @@ class MavCodec:
             if decoder is None:
                 out.append(OtherMessage(m.get_msgId(), name, m.get_srcSystem(), m.get_srcComponent(), m))
             elif decoder[1] is not None:
-                out.append(_decode_parsed(m, *decoder))
+                out.append(_decode_parsed(m, decoder[0], decoder[1]))
         return out
 
 

@@ -108,8 +108,9 @@ class HilSensor:
         else:
             fields |= FIELDS_BARO
             abs_pressure = float(self.baro_pressure_hpa)
-            pressure_alt = float(self.baro_pressure_alt_m)
-            temperature = float(self.baro_temperature_c)
+            # One barometer reading sets all three fields (sensors/baro.py).
+            pressure_alt = float(self.baro_pressure_alt_m)  # type: ignore[arg-type]
+            temperature = float(self.baro_temperature_c)  # type: ignore[arg-type]
         return self._pack(
             int(self.time_us),
             xacc,
@@ -365,7 +366,7 @@ class CommandLong:
 
     @staticmethod
     def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> CommandLong:
-        return CommandLong(v[8], v[9], v[7], v[10], *v[0:7], system_id, component_id)
+        return CommandLong(v[8], v[9], v[7], v[10], v[0], v[1], v[2], v[3], v[4], v[5], v[6], system_id, component_id)
 
 
 @dataclass(frozen=True, slots=True)

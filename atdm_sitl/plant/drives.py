@@ -69,7 +69,7 @@ class ServoDrive:
     reads and its state (``target_rad``, ``integral_rad``), which :func:`servo_torques_n_m` and the
     plant's compiled step update in place."""
 
-    def __init__(self, gains: ServoGains, initial_targets_rad: Sequence[float]) -> None:
+    def __init__(self, gains: ServoGains, initial_targets_rad: Sequence[float] | np.ndarray) -> None:
         self.gains = g = gains
         self.shafts = np.zeros(len(g.position_gain_1_s), SERVO)
         self.shafts["kp_1_s"] = g.position_gain_1_s
@@ -84,7 +84,7 @@ class ServoDrive:
     def targets_rad(self) -> np.ndarray:
         return self.shafts["target_rad"].copy()
 
-    def set_shaft_targets(self, shaft_angles_rad: Sequence[float]) -> None:
+    def set_shaft_targets(self, shaft_angles_rad: Sequence[float] | np.ndarray) -> None:
         self.shafts["target_rad"] = shaft_angles_rad
 
     def output_torques_n_m(

@@ -84,7 +84,7 @@ class StepKernel:
         *,
         angles: np.ndarray,
         hinges: np.ndarray,
-        rotor_actuators: Sequence[int],
+        rotor_actuators: Sequence[int] | np.ndarray,
         transmission: Cables | None,
         dt_s: float,
         entry_points: EntryPoints | None,
@@ -101,6 +101,8 @@ class StepKernel:
         self._arrays = (data.qpos, data.qvel, data.qfrc_applied, data.ctrl)
         self._layout = (plain(angles), plain(hinges), np.ascontiguousarray(rotor_actuators, dtype=np.int64))
         self._cables = (transmission.params, transmission.broken_flags) if transmission is not None else None
+        # What the compiled tendon loop reads (it runs only with a transmission; empty without one).
+        self._cable_arrays = self._cables or (np.zeros(0), np.zeros(0, dtype=np.bool_))
         self._capstans = (angles["capstan_qpos"].copy(), angles["capstan_dof"].copy())
         self.mujoco: np.ndarray | None = None
         if entry_points is not None:
@@ -124,7 +126,7 @@ class StepKernel:
         """Step ``drive`` from now on, in the loop it needs (see the module docstring)."""
         self.drive = drive
         if type(drive) is ServoDrive and self.entry_points is not None:
-            self._servo_bytes = plain(drive.shafts)
+            self._servo_bytes: np.ndarray = plain(drive.shafts)
             self.advance = self._servo_tendon_steps if self.transmission is not None else self._servo_serial_steps
         else:
             self.advance = self._python_steps
@@ -134,7 +136,7 @@ class StepKernel:
     def _servo_tendon_steps(self, first_is_step2, last_sensors, thrusts_n, ext_n_m) -> None:
         qpos, qvel, qfrc, ctrl = self._arrays
         angles, hinges, rotors = self._layout
-        params, broken = self._cables
+        params, broken = self._cable_arrays
         servo_tendon_steps(
             self._mujoco_bytes,
             first_is_step2,
@@ -177,7 +179,7 @@ class StepKernel:
     def _python_steps(self, first_is_step2, last_sensors, thrusts_n, ext_n_m) -> None:
         m, d, dt, drive = self.model, self.data, self.dt_s, self.drive
         tendons = self._cables is not None
-        params, broken = self._cables if tendons else (None, None)
+        params, broken = self._cables if self._cables is not None else (None, None)
         qpos, qvel, qfrc, ctrl = self._arrays
         angles, hinges, rotors = self._layout
         capstan_qpos, capstan_dof = self._capstans

@@ -95,10 +95,13 @@ def entry_points() -> EntryPoints | None:
         return None
     try:
         lib = ctypes.CDLL(paths[0])
-        functions = [ctypes.cast(getattr(lib, name), ctypes.c_void_p).value for name in EntryPoints.__slots__[:-1]]
+        functions = [ctypes.cast(getattr(lib, name), ctypes.c_void_p).value or 0 for name in EntryPoints.__slots__[:-1]]
     except (OSError, AttributeError):
         return None
-    return EntryPoints(*functions, disableflags_offset=offset)
+    if not all(functions):
+        return None  # a missing symbol: no C entry points on this build
+    step, step2, check_pos, check_vel, forward = functions
+    return EntryPoints(step, step2, check_pos, check_vel, forward, offset)
 
 
 # ---- calling them from compiled code (numba intrinsics) ------------------------------------------

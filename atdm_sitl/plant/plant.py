@@ -221,6 +221,7 @@ class Plant:
             mdl = self.vehicle.drive_model(role)
             j = self.vehicle.reflected_inertia_kg_m2(role)
             if self.variant == "atdm":
+                assert self.transmission is not None  # the atdm arm always has its cables
                 # Torque limit from the cable working load: tension per strand = tau / r_capstan.
                 limit = v.cable.working_load_n * self.transmission.geometry.capstan_radii_m[k]
                 load = 0.0
@@ -256,7 +257,7 @@ class Plant:
         """Physics steps so far that skipped collision detection, no contact being possible."""
         return self._contacts.steps_without_collisions
 
-    def reset(self, angles_rad: Sequence[float] | None = None) -> None:
+    def reset(self, angles_rad: Sequence[float] | np.ndarray | None = None) -> None:
         """Back to the start pose (UAV on its gear or where the scene put it, arm in ``angles_rad``
         or the scene's start angles or the stow pose); the clock restarts at 0."""
         mujoco.mj_resetData(self.model, self.data)

@@ -102,7 +102,7 @@ TENDON = _record(
     "elbow_m wrist_m roll_m rc_e rc_w rc_r rolling_radius_m d_e k_elbow_n_m k_wrist_n_m k_roll_n_m pretension_n "
     "breaking_load_n",
 )
-PARAM_NAMES = TENDON.names
+PARAM_NAMES: tuple[str, ...] = TENDON.names or ()
 #: MuJoCo's C step functions (:class:`~atdm_sitl.plant.mujoco_c.EntryPoints`), the model and data
 #: they run on, the address of the model's ``opt.disableflags`` and the sensor stage's bit in it.
 MUJOCO = _record(_I, "mj_step mj_step2 mj_check_pos mj_check_vel mj_forward model data disableflags sensor_bit")

@@ -227,7 +227,7 @@ class FlightRecorder:
             viewer = start_native_viewer(port=target.spawn_port, expect_data=True)
             self._window = viewer  # held, never stopped by us
             self.viewer_pid = viewer.pid
-            self.viewer_url = grpc_url(viewer.grpc_port)
+            self.viewer_url = grpc_url(viewer.grpc_port)  # type: ignore[arg-type]  # set once the viewer started
             sinks.append(rr.GrpcSink(self.viewer_url))
         self.stream.set_sinks(*sinks, default_blueprint=bp.build_blueprint(self._layout.joint_names))
 
@@ -293,7 +293,7 @@ class FlightRecorder:
                 self.log_event(time_us, "ERROR" if now else "INFO", f"tendon {name} {'broke' if now else 'restored'}")
         self._broken = broken
 
-    def log_arm_targets(self, time_us: int, angles_rad: Sequence[float]) -> None:
+    def log_arm_targets(self, time_us: int, angles_rad: Sequence[float] | np.ndarray) -> None:
         """The joint targets (rad, th1..th4 in the vehicle's joint order) commanded at ``time_us``."""
         angles = np.asarray(angles_rad, dtype=float)
         n_joints = len(self._layout.joint_names)

@@ -132,7 +132,7 @@ def log_static_scene(stream, model: mujoco.MjModel, tree: SceneTree) -> int:
         prop = _ROTOR_PROP.match(name)
         if kind == G.mjGEOM_PLANE:
             half = [GROUND_HALF_EXTENT_M if s <= 0 else min(float(s), GROUND_HALF_EXTENT_M) for s in size[:2]]
-            shape = rr.Boxes3D(
+            shape: rr.AsComponents = rr.Boxes3D(
                 half_sizes=[[*half, GROUND_THICKNESS_M / 2]],
                 centers=[[0, 0, -GROUND_THICKNESS_M / 2]],
                 colors=[color],

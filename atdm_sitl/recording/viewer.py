@@ -119,7 +119,7 @@ class ViewerProcess:
             )
         finally:
             if out is not subprocess.DEVNULL:
-                out.close()
+                out.close()  # type: ignore[union-attr]  # mypy does not narrow by identity: DEVNULL is the only int
         try:
             self._wait_ports(wait_ports, start_deadline_s)
         except BaseException:

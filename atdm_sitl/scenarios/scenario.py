@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Set as AbstractSet
 from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
@@ -121,7 +122,7 @@ def load_scenario(spec: str | Path) -> Scenario:
     return parse_scenario(raw, str(path))
 
 
-def _keys(where: str, table: object, required: set[str], optional: set[str] = frozenset()) -> dict:
+def _keys(where: str, table: object, required: AbstractSet[str], optional: AbstractSet[str] = frozenset()) -> dict:
     if not isinstance(table, dict):
         raise ScenarioError(f"{where}: must be a table")
     missing = required - table.keys()
@@ -173,7 +174,7 @@ def _sensors(where: str, table: object) -> SensorsConfig:
         default = groups[group]
         valid = {f.name: f for f in fields(default)}
         o = _keys(f"{where}.{group}", overrides, set(), set(valid))
-        values = {}
+        values: dict[str, float] = {}
         for key, value in o.items():
             kind = type(getattr(default, key))
             if kind is int:

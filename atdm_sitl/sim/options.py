@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from atdm_sitl.plant.mjcf import Variant
 from atdm_sitl.recording.recorder import RecordTarget
 from atdm_sitl.sensors.suite import SensorsConfig
 from atdm_sitl.sim.lockstep import LockstepConfig
@@ -19,7 +20,7 @@ class RunOptions:
     duration_s: float = 60.0
     px4_bin: Path | None = None
     seed: int = 0
-    variant: str = "atdm"
+    variant: Variant = "atdm"
     physics_dt_s: float = 0.001
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
     lockstep: LockstepConfig = field(default_factory=LockstepConfig)

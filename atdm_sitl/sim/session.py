@@ -266,7 +266,7 @@ class Session:
         self.autopilot = autopilot = make_autopilot(options, placement)
         scene = SceneOptions(
             variant=options.variant,
-            physics_dt_s=options.physics_dt_s,  # type: ignore[arg-type]
+            physics_dt_s=options.physics_dt_s,
             objects=tuple(options.objects),
             fixtures=tuple(options.fixtures),
         )

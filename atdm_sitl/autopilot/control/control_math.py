@@ -34,7 +34,8 @@ def limit_tilt_components(zx: float, zy: float, zz: float, max_angle_rad: float)
 
 def limit_tilt(body_z: np.ndarray, max_angle_rad: float) -> np.ndarray:
     """PX4 ``ControlMath::limitTilt`` about world down (0, 0, 1): body z within max_angle of it."""
-    return np.array(limit_tilt_components(*body_z.tolist(), max_angle_rad))
+    zx, zy, zz = body_z.tolist()
+    return np.array(limit_tilt_components(zx, zy, zz, max_angle_rad))
 
 
 def body_z_to_attitude_components(zx: float, zy: float, zz: float, yaw_rad: float) -> tuple:
@@ -54,7 +55,13 @@ def body_z_to_attitude_components(zx: float, zy: float, zz: float, yaw_rad: floa
 
 def body_z_to_attitude(body_z: np.ndarray, yaw_rad: float) -> np.ndarray:
     """PX4 ``ControlMath::bodyzToAttitude``: the attitude (quaternion) with this body z axis and yaw."""
-    return np.array(body_z_to_attitude_components(*body_z.tolist(), yaw_rad))
+    zx, zy, zz = body_z.tolist()
+    return np.array(body_z_to_attitude_components(zx, zy, zz, yaw_rad))
+
+
+def _xyz(v: np.ndarray) -> tuple[float, float, float]:
+    x, y, z = np.asarray(v, dtype=float).tolist()
+    return x, y, z
 
 
 def attitude_rate_setpoint(
@@ -68,18 +75,25 @@ def attitude_rate_setpoint(
     """PX4 ``AttitudeControl::update``: body rate setpoint (rad/s) from the attitude error, correcting
     the thrust direction first and the heading with weight ``yaw_weight``. ``e_z``/``e_z_d`` (the body
     z axes of q and q_sp in NED) may be passed when the caller has them."""
-    q_t, qsp_t = np.asarray(q, dtype=float).tolist(), np.asarray(q_sp, dtype=float).tolist()
+    q0, q1, q2, q3 = np.asarray(q, dtype=float).tolist()
+    s0, s1, s2, s3 = np.asarray(q_sp, dtype=float).tolist()
     if e_z is None:
         e_z = quat.to_matrix(q)[:, 2]
     if e_z_d is None:
         e_z_d = quat.to_matrix(q_sp)[:, 2]
     return np.array(
         kn.attitude_rate_setpoint(
-            *q_t,
-            *qsp_t,
-            *np.asarray(e_z, dtype=float).tolist(),
-            *np.asarray(e_z_d, dtype=float).tolist(),
-            *np.asarray(gains, dtype=float).tolist(),
+            q0,
+            q1,
+            q2,
+            q3,
+            s0,
+            s1,
+            s2,
+            s3,
+            *_xyz(e_z),
+            *_xyz(e_z_d),
+            *_xyz(gains),
             float(yaw_weight),
         )
     )

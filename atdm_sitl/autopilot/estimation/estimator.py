@@ -39,6 +39,7 @@ Simulation time only (frame.time_us); no randomness.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from pygeomag import GeoMag
@@ -327,6 +328,7 @@ class Estimator:
         """GPS height (down about the origin) against the state at the measurement time."""
         c = self._cfg
         ekf = self._ekf
+        assert self._origin is not None  # the first GPS fix sets it, before any height fusion
         z = self._origin.alt_msl_m - gps.alt_msl_m
         var = max(gps.epv_m, GPS_HGT_NOISE_SCALE * c.gps_pos_noise_m) ** 2
         if c.hgt_ref_gps:
@@ -343,7 +345,7 @@ class Estimator:
             self._last_gps_hgt_fusion_us = t
         return ok
 
-    def _fuse_heading(self, mag_frd_gauss: list) -> None:
+    def _fuse_heading(self, mag_frd_gauss: Sequence[float]) -> None:
         ekf = self._ekf
         r = ekf.rot
         mx, my, mz = mag_frd_gauss

@@ -165,7 +165,8 @@ class Xm430:
         level = self.table.get("status_return_level")
         if inst == Instruction.PING:
             return self._status(
-                0, dc.encode_value(dc.item_at(0), dc.XM430_MODEL_NUMBER) + bytes([self.table.get("firmware_version")])
+                0,
+                dc.encode_value(dc.item_at(0), dc.XM430_MODEL_NUMBER),  # type: ignore[arg-type]  # address 0 is model_number + bytes([self.table.get("firmware_version")])
             )
         err, data = self._execute(pkt)
         if broadcast:
@@ -278,7 +279,7 @@ class Xm430:
             if it.address in GOAL_ITEMS and self.watchdog_tripped:
                 return StatusError.ACCESS
             v = dc.decode_value(it, data[a - addr : a - addr + it.size])
-            if it.lo is not None and not it.lo <= v <= it.hi:
+            if it.lo is not None and not it.lo <= v <= it.hi:  # type: ignore[operator]  # lo and hi are set together
                 return StatusError.DATA_RANGE
             err = self._check_limit(it.name, v)
             if err:
