@@ -82,12 +82,12 @@ def wc1(
     _require_output_extras(out_dir is not None and not sweep, record_dir is not None)
     options = study.Wc1Options(duration_s=duration_s, gravity=gravity, record_dir=record_dir)  # type: ignore[arg-type]
     if sweep:
-        result = study.run_sweep(vehicle, options)
-        paths = [wc1_report.write_sweep_csv(result, out_dir)] if out_dir is not None else []
+        sweep_result = study.run_sweep(vehicle, options)
+        paths = [wc1_report.write_sweep_csv(sweep_result, out_dir)] if out_dir is not None else []
         if as_json:
-            click.echo(json.dumps(result.to_json()))
+            click.echo(json.dumps(sweep_result.to_json()))
             return
-        _print_sweep(result)
+        _print_sweep(sweep_result)
     else:
         result = study.run_wc1(vehicle, options)
         paths = wc1_report.write_outputs(result, out_dir) if out_dir is not None else []

@@ -408,7 +408,7 @@ def analyse(vehicle: VehicleConfig, *, points: int = 9) -> TransmissionAnalysis:
             cfg.windings,
             cfg.capstan_radius_m,
             k_w,
-            tuple(wrist_theta.tolist()),
+            tuple(np.asarray(wrist_theta).tolist()),
             tuple(np.asarray(wrist_stiffness_n_m_rad(wrist_theta, cfg, k_w)).tolist()),
             tuple(limits),
         )

@@ -90,21 +90,43 @@ class CanArm:
         self._buses.clear()
 
 
+def _received(value: np.ndarray | None, stream: str) -> np.ndarray:
+    if value is None:
+        raise MissionError(f"no {stream} telemetry yet (PoseFeed.ready() waits for it)")
+    return value
+
+
 class PoseFeed:
     """The latest estimated pose from telemetry (background tasks), in the scenario's frame."""
 
     def __init__(self, telemetry, home, resting_height_m: float, *, use_estimated_tilt: bool = False) -> None:
         self._t, self._home, self._h0 = telemetry, home, resting_height_m
         self._tilt = use_estimated_tilt
-        self.position_ned_m: np.ndarray | None = None
-        self.r_ned_frd: np.ndarray | None = None
-        self.quat_wxyz: np.ndarray | None = None  # the estimated attitude as received (FRD -> NED)
+        # None until the first message of each stream (ready() waits for them).
+        self._position_ned_m: np.ndarray | None = None
+        self._r_ned_frd: np.ndarray | None = None
+        self._quat_wxyz: np.ndarray | None = None
         self.attitude_time_us = 0  # the autopilot's time stamp of the attitude in use
         #: Simulation time of the latest position (us): MAVSDK's Position carries no time stamp, so it is
         #: the latest attitude's (that stream runs at 50 Hz, the position's at 20 Hz, both in wall time:
         #: within ~20 ms of wall clock, a few tens of ms of simulation time at the usual 2-4x real time).
         self.position_time_us = 0
         self._tasks: list[asyncio.Task] = []
+
+    @property
+    def position_ned_m(self) -> np.ndarray:
+        """The latest estimated position (scenario frame)."""
+        return _received(self._position_ned_m, "position")
+
+    @property
+    def r_ned_frd(self) -> np.ndarray:
+        """The latest attitude in use (FRD -> NED; heading only unless use_estimated_tilt)."""
+        return _received(self._r_ned_frd, "attitude")
+
+    @property
+    def quat_wxyz(self) -> np.ndarray:
+        """The latest estimated attitude as received (FRD -> NED)."""
+        return _received(self._quat_wxyz, "attitude")
 
     def start(self) -> None:
         self._tasks = [asyncio.create_task(self._positions()), asyncio.create_task(self._attitudes())]
@@ -114,21 +136,21 @@ class PoseFeed:
 
         async for p in self._t.subscribe_position():
             n, e = geo_to_ned(self._home.latitude_deg, self._home.longitude_deg, p.latitude_deg, p.longitude_deg)
-            self.position_ned_m = np.array([n, e, -(p.relative_altitude_m + self._h0)])
+            self._position_ned_m = np.array([n, e, -(p.relative_altitude_m + self._h0)])
             self.position_time_us = self.attitude_time_us
 
     async def _attitudes(self) -> None:
         async for q in self._t.subscribe_attitude_quaternion():
-            self.quat_wxyz = np.array([q.w, q.x, q.y, q.z])
-            r = to_matrix(self.quat_wxyz)
+            self._quat_wxyz = np.array([q.w, q.x, q.y, q.z])
+            r = to_matrix(self._quat_wxyz)
             if not self._tilt:  # heading only: see fly()'s use_estimated_tilt
                 r = yaw_matrix(math.atan2(r[1, 0], r[0, 0]))
-            self.r_ned_frd = r
+            self._r_ned_frd = r
             self.attitude_time_us = q.timestamp_us
 
     async def ready(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
-        while self.position_ned_m is None or self.r_ned_frd is None:
+        while self._position_ned_m is None or self._r_ned_frd is None:
             if time.monotonic() > deadline:
                 raise MissionError(f"no position/attitude telemetry within {timeout_s:g} s")
             await asyncio.sleep(0.05)

@@ -416,7 +416,8 @@ class LockstepLoop:
         if self._controls is None:
             self._apply_idle()
             return
-        self._actuate(self._controls.controls, self._controls.armed)
+        # Decoded controls are an array (ActuatorControls.from_payload); tuples are the encoder side's.
+        self._actuate(self._controls.controls, self._controls.armed)  # type: ignore[arg-type]
 
     def _apply_idle(self) -> None:
         self._actuate(np.zeros(CONTROL_CHANNELS), armed=False)

@@ -36,6 +36,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -50,6 +51,11 @@ from atdm_sitl.sim.lockstep import LinkCounters, LockstepLoop
 from atdm_sitl.sim.options import RunOptions
 from atdm_sitl.sim.summary import RunSummary
 from atdm_sitl.vehicle.config import VehicleConfig
+
+if TYPE_CHECKING:
+    from atdm_sitl.can.session import CanSession
+    from atdm_sitl.plant.plant import Plant
+    from atdm_sitl.recording.recorder import FlightRecorder
 
 OBJECTS_JSON = "objects.json"
 #: The flight stack's process is polled for an exit once per this many stop checks (one per tick):
@@ -196,10 +202,10 @@ class Session:
         self.placement: affinity.LockstepPlacement | None = None
         self.server: HilServer | None = None
         self.autopilot: Autopilot | None = None
-        self.plant = None
-        self.can = None
+        self.plant: Plant | None = None
+        self.can: CanSession | None = None
         self.loop: LockstepLoop | None = None
-        self.recorder = None
+        self.recorder: FlightRecorder | None = None
         self.summary: RunSummary | None = None
         self._stack: contextlib.ExitStack | None = None
         self._entered = False
@@ -290,7 +296,7 @@ class Session:
         self.loop = LockstepLoop(
             plant,
             sensors,
-            self.server,
+            self.server,  # type: ignore[arg-type]  # bound in the step before this one
             ArmChannelMap(vehicle),
             speed=options.speed,
             config=options.lockstep,
@@ -391,9 +397,10 @@ class Session:
         self._exit_code = self.autopilot.stop(10.0, self.log)
 
     def _close_recorder(self) -> None:
+        # Registered on the exit stack only once the recorder exists (the plant before it).
         recorder, options = self.recorder, self.options
-        recorder.log_event(self.plant.time_us, "INFO", f"session ended: {self._ended_by}")
-        recorder.close()
+        recorder.log_event(self.plant.time_us, "INFO", f"session ended: {self._ended_by}")  # type: ignore[union-attr]
+        recorder.close()  # type: ignore[union-attr]
         if options.record is not None and options.record.path is not None:
             assert self.log is not None
             self.log.info("recording: %s (open it with: atdm-sitl review %s)", options.record.path, options.record.path)

@@ -466,9 +466,10 @@ def _reference(
 ) -> ReferenceDisturbance:
     m_man = model.mass_kg
     m = model.uav_mass_kg + m_man
-    r_oc = sum(k.mass_kg * k.r for k in kin) / m
-    r_oc_d = sum(k.mass_kg * k.v for k in kin) / m
-    r_oc_dd = sum(k.mass_kg * k.a for k in kin) / m
+    # np.asarray: sum() of arrays is an array (the chain has bodies), typed as possibly the int 0.
+    r_oc = np.asarray(sum(k.mass_kg * k.r for k in kin)) / m
+    r_oc_d = np.asarray(sum(k.mass_kg * k.v for k in kin)) / m
+    r_oc_dd = np.asarray(sum(k.mass_kg * k.a for k in kin)) / m
     eye = np.eye(3)
     i_man = np.zeros((motion.count, 3, 3))
     i_man_dot = np.zeros((motion.count, 3, 3))

@@ -32,7 +32,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from atdm_sitl.errors import AtdmError, UsageError
 from atdm_sitl.studies import motions
@@ -53,12 +53,15 @@ from atdm_sitl.studies.hover_report import (
 )
 from atdm_sitl.vehicle.config import VehicleConfig
 
+if TYPE_CHECKING:
+    from atdm_sitl.plant.mjcf import Variant
+
 Condition = Literal["wc2", "wc3"]
 CONDITIONS: dict[str, Callable[[], motions.ArmMotion]] = {
     "wc2": motions.working_condition_2,
     "wc3": motions.working_condition_3,
 }
-ARMS = ("atdm", "serial")
+ARMS: tuple[Variant, Variant] = ("atdm", "serial")
 AUTOPILOTS = ("embedded", "px4")
 
 
@@ -188,8 +191,8 @@ def run_hover(
         a.tilt.ratio_to(s.tilt),
         a.heading.ratio_to(s.heading),
         assumptions(options, motion),
-        runs,
-    )  # type: ignore[arg-type]
+        (runs[0], runs[1]),
+    )
 
 
 __all__ = [

@@ -17,6 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from atdm_sitl.errors import UsageError
 from atdm_sitl.missions.common import mavsdk_log_to
+from atdm_sitl.plant.mjcf import Variant
 from atdm_sitl.studies import motions
 from atdm_sitl.studies.hover import ARMS, HoverOptions, HoverStudyError, Progress, sensors_config
 from atdm_sitl.studies.hover_report import DIVERGED_DEG, DIVERGED_M, HoverRun
@@ -264,7 +265,7 @@ class _GroundStation:
 
 def fly_arm(
     vehicle: VehicleConfig,
-    arm: str,
+    arm: Variant,
     options: HoverOptions,
     session_dir: Path,
     *,
@@ -318,9 +319,10 @@ def fly_arm(
     rot = plant_side._r_hover_inv * _rotations(np.array([s[2] for s in plant_side.samples]))
     rpy = rot.as_euler("ZYX")[:, ::-1]  # intrinsic yaw-pitch-roll -> (roll, pitch, yaw)
     p_hover = plant_side._p_hover
+    assert p_hover is not None  # set when the settle phase ended, before the motion that completed
     half_tick = 0.5 / run_options.sensors.imu.rate_hz  # samples are one sensor tick apart
     window = (t >= -half_tick) & (t < options.duration_s - half_tick)
-    session = {
+    session_info = {
         "ended_by": summary.ended_by,
         "sim_time_s": summary.sim_time_s,
         "wall_time_s": summary.wall_time_s,
@@ -332,7 +334,7 @@ def fly_arm(
     last = plant_side.last_truth
     if last is not None:  # the vehicle's state at the end: the landing left it upright on its feet?
         r = last.rotation_ned_frd
-        session.update(
+        session_info.update(
             final_on_ground=bool(last.on_ground),
             final_tilt_deg=math.degrees(math.acos(max(-1.0, min(1.0, float(r[2, 2]))))),
         )
@@ -350,6 +352,6 @@ def fly_arm(
         np.array([s[3] for s in plant_side.samples]),
         np.array([s[4] for s in plant_side.samples]),
         plant_side.diverged,
-        session,
+        session_info,
         recording if recording is not None and recording.exists() else None,
     )

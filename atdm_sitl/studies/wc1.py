@@ -346,7 +346,7 @@ def run_wc1(vehicle: VehicleConfig, options: Wc1Options = Wc1Options()) -> Wc1Re
     """Both arms through working condition 1; the disturbance per ``options.gravity``."""
     motion = motions.working_condition_1(options.lead_in_s, options.settle_s)
     runs = tuple(simulate_arm(vehicle, v, motion, options) for v in ("atdm", "serial"))
-    return _result(vehicle, motion, options, runs)  # type: ignore[arg-type]
+    return _result(vehicle, motion, options, runs)
 
 
 def _result(vehicle, motion, options, runs) -> Wc1Result:
@@ -419,7 +419,7 @@ def run_sweep(
         a, s = results
         rows.append(SweepRow(case, a, s, a.force.ratio_to(s.force), a.torque.ratio_to(s.torque)))
     info = assumptions(vehicle, motion, options)
-    for key in ("gravity", "gravity_meaning", "link_com", "serial_actuator_placement", "actuator_kinds"):
+    for key in ("gravity", "gravity_meaning", "link_com", "serial_actuator_placement", "actuator_kinds"):  # type: ignore[assignment]  # a name reused for the info keys
         info.pop(key)
     info["swept"] = {
         "wrist_drive": "kind of the wrist pitch and yaw actuators (roll and gripper stay XM430)",
