@@ -1,4 +1,4 @@
-"""Benchmark: full SITL with the embedded autopilot (issue 5): plant and autopilot in separate
+"""Benchmark: full SITL with the embedded autopilot (bench/RESULTS.md): plant and autopilot in separate
 processes over real sockets, MAVSDK flying, sim seconds per wall second over a hover.
 
 Starts ``atdm-sitl autopilot`` and ``atdm-sitl run --autopilot external``, arms and takes off with

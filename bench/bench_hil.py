@@ -1,6 +1,6 @@
 """Benchmark: the plant + HIL bridge in lockstep against the echo peer, and where its tick goes.
 
-Issue 3's targets: >= 40x real time at 250 Hz sensors / 1 kHz physics (a 4 ms tick in <= 100 us of
+The targets (bench/RESULTS.md): >= 40x real time at 250 Hz sensors / 1 kHz physics (a 4 ms tick in <= 100 us of
 wall time) and the bridge costing at most 3x the bare physics. Printed, all in one run on the same
 hover state (``atdm_sitl.bench``; ``atdm-sitl bench`` prints the same rows among the others):
 

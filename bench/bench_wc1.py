@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/bench_wc1.py [--duration 20] [--repeats 3] [--no-sweep] [--profile]
 
-Prints figures and ratios, no pass/fail. Targets (issue 2): both arms under 2 s wall on one core, the
+Prints figures and ratios, no pass/fail. Targets (bench/RESULTS.md): both arms under 2 s wall on one core, the
 whole sweep (16 cases, 12 distinct arm runs) under 30 s. Each figure is the best of ``--repeats``
 (the machine is shared; the least disturbed run is the minimum); process CPU time is printed beside
 wall time. The split shows where the time goes:

@@ -1,11 +1,11 @@
 """Benchmarks measured side by side in one run (``atdm-sitl bench``): what each layer costs on this machine.
 
 Every measurement uses the real components (the real atdm MuJoCo model, real loopback sockets, the
-embedded autopilot as its own process) and returns :class:`Figure` rows, each with the issue's target
+embedded autopilot as its own process) and returns :class:`Figure` rows, each with its target (bench/RESULTS.md)
 where there is one:
 
 ==========================  =================================================  ===========================
-row                         what                                               target (issue)
+row                         what                                               target
 ==========================  =================================================  ===========================
 ``mj_step``                 bare ``mujoco.mj_step`` of the atdm model,         (the physics, MuJoCo's
                             hovering at 10 m (no contacts)                     defaults)

@@ -3,7 +3,7 @@
     .venv/bin/python bench/plant_step.py [--steps 2000] [--repeats 3] [--chunk 4]
                                          [--baseline DIR] [--compile]
 
-Prints figures and ratios, no pass/fail. Issue 3's Benchmark wants plant + HIL server >= 40x real time
+Prints figures and ratios, no pass/fail. The targets (bench/RESULTS.md) want plant + HIL server >= 40x real time
 at 1 kHz physics and at most 3x bare mj_step, so the plant's own cost per physics step must be a small
 fraction of a hover mj_step (~9 us on this kind of machine).
 
@@ -11,7 +11,7 @@ Scenes, per variant (atdm, serial):
 
 - ``hover``: the UAV placed at 50 m with gravity off (open loop it would tilt and fall within a few
   seconds), rotors at the hover command, arm stowed and held by its drives; warmed up 300 steps so the
-  rotors have spun up. No contacts: the flight case of issue 3's benchmark.
+  rotors have spun up. No contacts: the flight case of the HIL benchmark.
 - ``ground``: resting on the landing gear, rotors off (four foot contacts every step).
 
 Each measurement starts both loops from the same state: bare ``mj_step`` on a copy of the plant's

@@ -4,7 +4,7 @@ Everything real and in separate processes, over real sockets: the plant and HIL 
 (``atdm-sitl run --autopilot external``) and the autopilot (``atdm-sitl autopilot``). The same
 MAVSDK scenario runs against real PX4 when ``PX4_SITL_BIN`` is set (``atdm-sitl run --autopilot px4``).
 
-Scenario (issue 5): connect within 10 s of start; arm refused with a reason before the estimator has
+Scenario (docs/mavlink-ground-link.md): connect within 10 s of start; arm refused with a reason before the estimator has
 converged; health all OK; arm; take off to MIS_TAKEOFF_ALT; upload a 4-waypoint square (20 m sides,
 10 m relative altitude) plus return to launch; start; progress reaches the last item; mission
 reported complete; lands within 1 m of home; disarms by itself; parameter get/set round-trips.

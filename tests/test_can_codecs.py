@@ -1,4 +1,4 @@
-"""Golden bytes: every worked frame of motors-can.md, the Dynamixel PING, and codec round trips."""
+"""Golden bytes: every worked frame of docs/can-protocols.md §1.3, the Dynamixel PING, and codec round trips."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from atdm_sitl.can import innfos_codec as ic
 from atdm_sitl.can.innfos_commands import NO_REPLY_COMMANDS, Alarm, Cmd, Mode
 
 
-# ---------------------------------------------------------------- INNFOS worked frames (motors-can.md)
+# ---------------------------------------------------------------- INNFOS worked frames (docs/can-protocols.md §1.3)
 def test_set_position_60_r():
     assert ic.make_position(60.0) == bytes.fromhex("0A 3C 00 00 00")
     req = ic.decode_request(bytes.fromhex("0A 3C 00 00 00"))
@@ -174,7 +174,7 @@ def test_stuff_count_rule():
 def test_fast_paths_match_the_typed_codec():
     from atdm_sitl.can import innfos_codec as ic
 
-    # The worked CVP frame (motors-can.md): 10.5 R, raw velocity 0x0333, raw current 0x07C2 at 16.5 A.
+    # The worked CVP frame (docs/can-protocols.md §1.3): 10.5 R, raw velocity 0x0333, raw current 0x07C2 at 16.5 A.
     args = (10.5, 0x0333 / 16384 * 6000, 0x07C2 / 16384 * 16.5, 16.5)
     assert ic.encode_cvp(*args) == bytes.fromhex("940A8000033307C2") == ic.CvpReply.from_values(*args).encode()
     for args in [(-3.25, -7000.0, 20.0, 16.5), (0.0, 1e-3, -1e-3, 16.5), (127.9, 6000.0, -16.5, 16.5)]:

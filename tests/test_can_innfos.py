@@ -1,4 +1,4 @@
-"""QddNe30 on the simulated bus, driven by the host InnfosDriver: every motors-can.md scenario."""
+"""QddNe30 on the simulated bus, driven by the host InnfosDriver: every behaviour of docs/can-protocols.md §1.5."""
 
 from __future__ import annotations
 

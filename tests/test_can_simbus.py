@@ -70,7 +70,7 @@ def test_invalid_frames_rejected(medium, bad):
 
 
 def test_virtual_bus_does_not_validate_but_ours_does():
-    """motors-can.md: python-can's virtual bus accepts a 9-byte classic frame; ours refuses it."""
+    """docs/toolchain.md §5: python-can's virtual bus accepts a 9-byte classic frame; ours refuses it."""
     v1 = can.Bus(interface="virtual", channel="t", receive_own_messages=False)
     v2 = can.Bus(interface="virtual", channel="t")
     v1.send(can.Message(arbitration_id=1, data=bytes(9), is_extended_id=False, check=False))

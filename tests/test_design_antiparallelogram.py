@@ -46,7 +46,7 @@ def test_crossing_point_is_on_the_plus_branch():
 
 
 def test_polar_radius_scales_with_size_unlike_the_printed_formula():
-    """Scaling every length by k must scale r_e by k; the reference's printed root does not."""
+    """Scaling every length by k must scale r_e by k; the paper's printed root does not (docs/paper-inconsistencies.md §7)."""
 
     def printed(t, h, l, w):
         b2 = l * l - 4 * w * w

@@ -38,7 +38,7 @@ def test_elbow_stiffness_hand_values(vehicle):
     assert td.elbow_stiffness_n_m_rad(math.pi / 2, e, K_ELBOW_CABLE) == pytest.approx(
         4644.864 * 0.00405 / 0.005796, rel=1e-12
     )
-    # It is the reference's printed expression times 2R (which restores units of N m/rad).
+    # It is the paper's printed expression times 2R (which restores units of N m/rad).
     theta = np.linspace(-math.pi / 2, math.pi / 2, 7)
     printed = (
         NE_DE_SQ * np.cos(theta / 2) ** 2 * K_ELBOW_CABLE * 0.045 / (4 * 0.045**2 - 4.608e-3 * np.sin(theta / 2) ** 2)

@@ -78,7 +78,7 @@ def test_elbow_chain_equals_rolling_closed_form(vehicle):
     """Frames 0 -> 2 = TransX(a_0) . elbow(2 th1, spacing a_1) . RotZ(+pi/2) (link 2's offset)."""
     arm = vehicle.arm
     a0, a1 = arm.links[0].a_m, arm.links[1].a_m
-    assert (a0, a1) == (0.200, 0.080)  # the reference's table; the check below relies on it
+    assert (a0, a1) == (0.200, 0.080)  # the paper's table (docs/model.md §3.1); the check below relies on it
     rng = np.random.default_rng(7)
     for th in _random_angles(arm, rng, 50):
         t_0_2 = kin.frames(arm, th)[1]
@@ -101,7 +101,7 @@ def test_wrist_chain_equals_bending_closed_form(vehicle):
 
 
 def test_printed_plus_th2_sign_twists_the_hand(vehicle):
-    """Reference §9: with theta_6 = +th2 (as printed) changing only the bending direction at zero bend
+    """docs/paper-inconsistencies.md §1: with theta_6 = +th2 (as printed) changing only the bending direction at zero bend
     rotates the hand about its axis by 2 th2; with -th2 the hand does not move."""
     arm = vehicle.arm
     links = list(arm.links)

@@ -37,7 +37,7 @@ def test_both_variants_have_the_papers_total_mass(vehicle):
     for variant in ("atdm", "serial"):
         m = mujoco.MjModel.from_xml_string(build_mjcf(vehicle, SceneOptions(variant=variant)))
         masses.append(float(m.body_mass.sum()))
-    # UAV 2.711 + base 1.899 (all actuators) + moving links 0.818 (reference §3)
+    # UAV 2.711 + base 1.899 (all actuators) + moving links 0.818 (docs/model.md §2)
     assert masses[0] == pytest.approx(2.711 + 1.899 + 0.81832, abs=1e-5)
     assert masses[1] == pytest.approx(masses[0], abs=1e-9)
 

@@ -2,7 +2,7 @@
 loading the joints, the torque limit, slack (no push), the latched break, and the elbow's decoupling
 of the wrist and roll tendons. Everything runs the real plant with the UAV welded (fix_uav=True).
 
-Conventions (reference §4, §9; atdm_sitl.design.tendons): the elbow angle is 2 th1 and the wrist bend
+Conventions (docs/model.md §3.2, docs/paper-inconsistencies.md §1; atdm_sitl.design.tendons): the elbow angle is 2 th1 and the wrist bend
 2 th3, so a generalised force Q on th1 (th3) is 2 x the physical joint torque and a deflection of th1
 (th3) is half the physical one: k_physical = Q / (4 d_th). The roll angle is th4 itself.
 """

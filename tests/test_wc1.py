@@ -1,5 +1,5 @@
 """Working condition 1 on the real plant: the complete analytic model against the mount sensor, the
-gravity modes, the reference formula, and the ``experiment wc1`` command."""
+gravity modes, the paper's formula (docs/model.md §7.1), and the ``experiment wc1`` command."""
 
 from __future__ import annotations
 

@@ -4,7 +4,7 @@ The arm is a 7-link chain driven by four independent angles th = (th1, th2, th3,
 elbow (links 1-2, each carrying th1, i.e. half the elbow angle), the 2-DOF "quaternion" wrist
 (links 3-6; th2 = bending direction, th3 = half the bending angle on each of links 4 and 5) and the
 forearm roll (link 7). Link i's joint angle is ``theta_sign * th[theta_source] + theta_offset``
-(from the vehicle file), with theta_6 = -th2 (reference §9; the printed +th2 twists the hand).
+(from the vehicle file), with theta_6 = -th2 (docs/paper-inconsistencies.md §1; the printed +th2 twists the hand).
 
 Everything here is pure numpy on :class:`~atdm_sitl.vehicle.config.ArmConfig`, so the MJCF generator,
 the workspace study, the disturbance model and the grasp's IK (:func:`solve_position`) share one
@@ -79,7 +79,7 @@ def jacobian(arm: ArmConfig, th: np.ndarray, point_m: np.ndarray | None = None) 
     return j7 @ coupling_matrix(arm)
 
 
-# Closed forms the chain must reproduce (reference §4) -------------------------------------------
+# Closed forms the chain must reproduce (docs/model.md §3.3) ---------------------------------------
 
 
 def _rot(axis: str, angle: float) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Joint angles <-> cable path changes <-> capstan angles of the ATDM's tendon transmission. Pure.
 
-The one place these formulas are written (reference §5, ``[tendons.*]`` of the vehicle file): the
+The one place these formulas are written (docs/model.md §5, ``[tendons.*]`` of the vehicle file): the
 plant's cable simulation (:mod:`atdm_sitl.plant.cables`, also inside its compiled per-step kernel),
 the joint <-> actuator map of the CAN arm (:mod:`atdm_sitl.arm.transmission`) and the design tool's
 tendon lengths (:mod:`atdm_sitl.design.tendons`) all call them.

@@ -1,13 +1,13 @@
 """Joint space <-> actuator (capstan) space of the ATDM's tendon transmission. Pure.
 
-Reference §5 (shared/docs/atdm-reference.md) and ``[tendons.*]`` of the vehicle file. ``q`` is the
+docs/model.md §5.7 and ``[tendons.*]`` of the vehicle file. ``q`` is the
 four independent angles (th1, th2, th3, th4) of the kinematics plus the gripper opening in [0, 1].
 Each actuator's OUTPUT shaft carries a capstan; its angle ``phi`` (rad) pulls cable ``r_capstan phi``.
 
 - Elbow (rolling pair, elbow angle theta = 2 th1): the antagonistic lengths change by
   ``+-N_e d_e sin(theta/2)``, so dl/dtheta = (N_e d_e / 2) cos(theta/2) and
   ``phi_elbow = N_e d_e sin(th1) / R_capstan``.
-- Wrist (bending direction phi = th2, bending angle theta = 2 th3, reference §9):
+- Wrist (bending direction phi = th2, bending angle theta = 2 th3, docs/model.md §3.2):
   ``dL_pitch = 2 N_w w cos(th2) sin(th3)``, ``dL_yaw = 2 N_w w sin(th2) sin(th3)``; each is one
   capstan's travel, ``phi = dL / R_capstan``.
 - Roll: tau_roll = N_r R_roll T, so the cable moves N_r R_roll per radian of th4 and the XM430's
@@ -18,7 +18,7 @@ Each actuator's OUTPUT shaft carries a capstan; its angle ``phi`` (rad) pulls ca
   capstan yet); opening 1 = ``gripper.finger_travel_m`` of cable.
 
 Generalised forces follow from virtual work: ``tau_q = J^T tau_shaft`` with ``J = dphi/dq``; the
-strand tension of actuator i is ``tau_shaft_i / r_capstan_i`` (motors-can.md).
+strand tension of actuator i is ``tau_shaft_i / r_capstan_i`` (docs/model.md §5.2).
 
 The INNFOS counter (+-128 motor revolutions, 36:1) spans only +-22.2 rad of capstan; the elbow needs
 +-26.2 rad over th1 in [-pi/4, pi/4] (N_e d_e / R_c = 37.0). So the elbow's motor zero is shifted by

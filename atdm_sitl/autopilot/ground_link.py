@@ -6,7 +6,7 @@ the simulation is paused or slow. The flight core is reached only through thread
 return at once (:class:`~atdm_sitl.autopilot.commander.Commander`, :class:`ParamStore`) and
 through :class:`FlightTelemetry` snapshots the app publishes.
 
-Identity and facts (shared/docs/mavsdk-autopilot-checklist.md, checked in MAVSDK's
+Identity and facts (docs/mavlink-ground-link.md, checked in MAVSDK's
 ``core/system_impl.cpp``, ``plugins/telemetry/telemetry_impl.cpp``, ``core/mavlink_parameter_client.cpp``):
 - sysid N+1, compid 1 (MAVSDK only treats compid 1 as the autopilot); our socket is bound to
   127.0.0.1 on an ephemeral port; we send to 127.0.0.1:14540+N and :14550+N and to every peer

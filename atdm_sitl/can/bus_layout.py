@@ -1,6 +1,6 @@
 """The arm's buses from the vehicle file's ``[actuators.*]``, and the bus-load report.
 
-Load model per control cycle (motors-can.md "Realism"): an INNFOS drive at ``rate_hz`` costs a
+Load model per control cycle (docs/can-protocols.md §5): an INNFOS drive at ``rate_hz`` costs a
 position write (5 bytes), a CVP request (1 byte) and its reply (8 bytes). The Dynamixel gateway
 (ISO-TP over CAN, :mod:`.isotp_gateway`) carries at ``servo_rate_hz`` one SYNC_WRITE of the goal
 positions and one SYNC_READ of the present positions with one status per servo, each segmented

@@ -3,7 +3,7 @@
 A declarative table: the frame codec (:mod:`.innfos_codec`) reads it, the drive model and the host
 driver name commands by it.
 
-Sources (restated in shared/docs/motors-can.md): innfos/wiki ``en/pages/CAN_Communication_Protocol.md``
+Sources (restated in docs/can-protocols.md §1): innfos/wiki ``en/pages/CAN_Communication_Protocol.md``
 (frame classes, command tables A.1/A.2, mode table B, alarm table C, worked examples D) and
 mintasca/INNFOS_CAN_SDK_STM32 ``SCA/SCA_Protocol.h`` / ``SCA_Protocol.c`` (the command codes the
 wiki omits: 0x45 voltage, 0x53 current full scale, 0x5F/0x60 temperatures, 0x58/0x59 and 0x5A/0x5B
@@ -32,7 +32,7 @@ drive reports with 0x53, 16.5 A for the NE30); position is in motor revolutions 
 gearbox), +-128 R. Voltage (0x45) is IQ10: the STM32 SDK reads it into an int16, which tops out at
 32 V below the 42 V nominal supply, so we carry it unsigned (uint16 IQ10, 0-64 V). The alarm word: the wiki lists 0xFF among the IQ8 reads but calls it "special";
 the STM32 SDK divides it by 2**8 before testing bits 0x0001..0x0400, which cannot work for the low
-bits, so we carry it raw (uint16), as motors-can.md states.
+bits, so we carry it raw (uint16), as docs/can-protocols.md §1.3 states.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""``atdm-sitl bench``: every layer's cost measured side by side in one run, against the issues' targets."""
+"""``atdm-sitl bench``: every layer's cost measured side by side in one run, against their targets (bench/RESULTS.md)."""
 
 from __future__ import annotations
 

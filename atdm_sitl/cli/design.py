@@ -110,7 +110,7 @@ def _tendons_json(a) -> dict:
 )
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
 def antiparallelogram(r_c_mm: float, w_mm: float, out_dir: Path | None, as_json: bool) -> None:
-    """Fit h and l of the crossed four-bar so its elliptic centrode matches a circle (reference §6).
+    """Fit h and l of the crossed four-bar so its elliptic centrode matches a circle (docs/model.md §9).
 
     Minimises the integral of |r_e(t) - r_c| over the arc -pi/4 < t < pi/4 and reports the maximum
     error; the minimax fit (least maximum error) is printed beside it for comparison.

@@ -1,4 +1,4 @@
-"""``atdm-sitl experiment``: the paper's working conditions (reference §8), one subcommand each.
+"""``atdm-sitl experiment``: the paper's working conditions (docs/model.md §8), one subcommand each.
 
 Each subcommand is a thin shell over ``atdm_sitl.studies.wcN`` (which returns typed results and
 writes the files); this module only parses options and prints. To add working condition N: write
@@ -158,7 +158,7 @@ def _print_wc1(result) -> None:
         )
         t.add_row(
             "",
-            "ref. §2 (printed tau, F + m r_oc'')",
+            "paper (printed tau, F + m r_oc'')",  # docs/model.md §7.1
             _fmt(r.reference_force_completed.mav),
             _fmt(r.reference_force_completed.rmsv),
             _fmt(r.reference_torque.mav),

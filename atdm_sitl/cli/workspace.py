@@ -1,4 +1,4 @@
-"""``atdm-sitl workspace``: the end-effector's reachable set for the three cases of reference §4."""
+"""``atdm-sitl workspace``: the end-effector's reachable set for the three cases of docs/model.md §3.5."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Antiparallelogram rolling joint: fit its elliptic centrode to a circle (reference §6).
+"""Antiparallelogram rolling joint: fit its elliptic centrode to a circle (docs/model.md §9).
 
 Geometry (all lengths in millimetres, the design's unit). The ground link AC and the coupler BD have
 length 2w; the crossed links AB and CD have length l. With A = (-w, h) and C = (w, h) the crossing
@@ -18,13 +18,13 @@ Polar radius. Substituting x, y into the ellipse gives the quadratic
 
     r_e(t) = [ h cos t / (l^2 - 4w^2) + sqrt( (h cos t / (l^2 - 4w^2))^2 - A (h^2 / (l^2 - 4w^2) - 1/4) ) ] / A.
 
-The reference prints ``[h cos t +/- sqrt(h^2 cos^2 t - 4A(4h^2/(l^2-4w^2) - 1))] / (4A)``, which is not
+The paper prints (docs/paper-inconsistencies.md §7) ``[h cos t +/- sqrt(h^2 cos^2 t - 4A(4h^2/(l^2-4w^2) - 1))] / (4A)``, which is not
 dimensionally consistent (h^2 in mm^2 minus a term in 1/mm^2); we use the root of the stated
 ellipse instead. Branch: the physical one is "+". With the origin inside the ellipse (|h| < b, as in
 every fit here) the "-" root is negative, i.e. it is the point in direction t + pi; and the
 four-bar's crossing point lies on the "+" root (tests construct the linkage and check both).
 
-Fit. ``fit`` minimises ``integral_{-t_max}^{t_max} |r_e(t) - r_c| dt`` (the reference's criterion,
+Fit. ``fit`` minimises ``integral_{-t_max}^{t_max} |r_e(t) - r_c| dt`` (the paper's criterion,
 t_max = pi/4) over (h, l) with scipy's Nelder-Mead, subject to l > 2w and a real r_e on the whole arc
 (infeasible points get an infinite cost). The start is the curvature match at the vertex: r_e(0) =
 h + b = r_c and radius of curvature a^2 / b = r_c, i.e. b = (r_c + sqrt(r_c^2 - 4 w^2)) / 2, h = w^2 / b;

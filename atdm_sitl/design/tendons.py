@@ -1,4 +1,4 @@
-"""Tension-amplification tendon (TAT) transmission: geometry, torque limits and stiffness (reference §5).
+"""Tension-amplification tendon (TAT) transmission: geometry, torque limits and stiffness (docs/model.md §5).
 
 Two kinds of functions live here:
 
@@ -13,23 +13,23 @@ Two kinds of functions live here:
   amplification N, the torque limit (cable- or motor-limited), the stiffness across the joint range
   and the tension per strand, each beside the single-wrap (N = 1) baseline (:func:`analyse`).
 
-Conventions and the choices the reference leaves open (each one used once, here):
+Conventions and the choices the paper leaves open (each one used once, here):
 
 * Joint angles. The elbow angle is ``theta = 2 th1`` (each of the two virtual joints carries half);
-  the wrist bends by ``theta = 2 th3`` in the direction ``phi = th2`` (reference §9); the roll angle is
+  the wrist bends by ``theta = 2 th3`` in the direction ``phi = th2`` (docs/model.md §3.2); the roll angle is
   ``th4``. :func:`elbow_angle_rad` and :func:`wrist_bend` map the four independent angles.
 * Cable stiffness. ``k_cable = EA / L_free`` per tendon, with EA = ``cable.axial_rigidity_n`` and
   L_free = ``tendons.<joint>.free_length_m`` (the run from the base capstan to the joint):
   :func:`atdm_sitl.arm.transmission.cable_stiffness_n_m`, the one the plant simulates too. A tendon of
-  N windings then acts on the joint side as a spring N^2 k_cable (§5): N strands share the load and a
+  N windings then acts on the joint side as a spring N^2 k_cable (docs/model.md §5.2): N strands share the load and a
   joint-side displacement x stretches the cable by N x.
 * Maximum tension. ``T_max`` is ``cable.working_load_n`` (the limit the drivers enforce; the breaking
   load is reported beside it as the safety margin). Antagonistic tendons carry the pretension T0;
   a tension difference dT raises one by dT/2 and lowers the other by dT/2 until it goes slack. The
-  agonist reaches T_max at dT = T_max when T0 <= T_max / 2 (the reference's pretension of half the
+  agonist reaches T_max at dT = T_max when T0 <= T_max / 2 (the paper's pretension of half the
   maximum load is exactly that edge: the antagonist goes slack as the agonist reaches T_max), else at
-  dT = 2 (T_max - T0). This is the reference's ``dT = min(T_max_cable, tau_motor / R_capstan)``.
-* Elbow stiffness. The reference prints
+  dT = 2 (T_max - T0). This is the paper's ``dT = min(T_max_cable, tau_motor / R_capstan)``.
+* Elbow stiffness (docs/paper-inconsistencies.md §6). The paper prints
   ``k_elbow = (N_e d_e cos(theta/2))^2 k_cable R / (4R^2 - d_e^2 sin^2(theta/2))``, which has units of N,
   not N m / rad, when k_cable is in N/m. Its denominator is ``1/L_ago + 1/L_ant`` with
   ``L = 2R -/+ d_e sin(theta/2)``: each tendon's stiffness is inversely proportional to its length in
@@ -37,7 +37,7 @@ Conventions and the choices the reference leaves open (each one used once, here)
   ``k_i(theta) = k_cable L_i(0) / L_i(theta)``, ``k_elbow = sum_i k_i (dL_i/dtheta)^2``
   ``= (N_e d_e cos(theta/2))^2 k_cable 2R^2 / (4R^2 - d_e^2 sin^2(theta/2))`` — the printed formula times
   2R. At theta = 0 it equals the constant-stiffness result (N_e d_e)^2 k_cable / 2.
-* Wrist and roll stiffness are the reference's formulas verbatim (they are dimensionally sound and
+* Wrist and roll stiffness are the paper's formulas verbatim (they are dimensionally sound and
   equal ``sum_i k_cable (dL_i/dtheta)^2`` over the exported tendon geometry; a test checks that).
 * The single-wrap baseline is the same formulas with N = 1: one winding on the elbow and wrist, and no
   planetary stage (N_r = 1) on the roll.
@@ -76,7 +76,7 @@ def elbow_angle_rad(th1: ArrayLike) -> ArrayLike:
 
 
 def wrist_bend(th2: ArrayLike, th3: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
-    """(phi, theta) of the 2-DOF wrist: bending direction phi = th2, bending angle theta = 2 th3 (§9)."""
+    """(phi, theta) of the 2-DOF wrist: bending direction phi = th2, bending angle theta = 2 th3 (docs/model.md §3.2)."""
     return np.asarray(th2, dtype=float), 2.0 * np.asarray(th3, dtype=float)
 
 
@@ -94,7 +94,7 @@ def _half(theta_rad: ArrayLike) -> ArrayLike:
 def elbow_tendon_lengths_m(theta_rad: ArrayLike, tendon: ElbowTendonConfig) -> tuple[ArrayLike, ArrayLike]:
     """In-joint lengths (L_ago, L_ant) of the elbow's antagonistic pair at elbow angle theta.
 
-    ``L_ago = N_e (2R - d_e sin(theta/2))``, ``L_ant = N_e (2R + d_e sin(theta/2))`` (reference §5): a
+    ``L_ago = N_e (2R - d_e sin(theta/2))``, ``L_ant = N_e (2R + d_e sin(theta/2))`` (docs/model.md §5.3): a
     positive elbow angle shortens the agonist by the path change N_e d_e sin(theta/2)
     (:func:`~atdm_sitl.arm.tendon_geometry.elbow_path_change_m` at th1 = theta/2). The changes
     cancel, so one capstan drives both.
@@ -118,7 +118,7 @@ def elbow_tendon_stiffnesses_n_m(
     """Axial stiffness (k_ago, k_ant) of the two elbow tendons at elbow angle theta.
 
     Inversely proportional to each tendon's in-joint length and equal to ``k_cable_n_m`` at theta = 0
-    (the model behind the reference's ``4R^2 - d_e^2 sin^2`` denominator; see the module docstring).
+    (the model behind the paper's ``4R^2 - d_e^2 sin^2`` denominator; see the module docstring).
     """
     l_ago, l_ant = elbow_tendon_lengths_m(theta_rad, tendon)
     l_0 = 2 * tendon.windings * tendon.rolling_radius_m
@@ -130,7 +130,7 @@ def wrist_tendon_length_changes_m(
 ) -> tuple[ArrayLike, ArrayLike]:
     """(dL_pitch, dL_yaw): length change of the pitch and yaw tendons for bend (phi, theta).
 
-    ``dL_pitch = 2 N_w w cos(phi) sin(theta/2)``, ``dL_yaw = 2 N_w w sin(phi) sin(theta/2)`` (reference §5;
+    ``dL_pitch = 2 N_w w cos(phi) sin(theta/2)``, ``dL_yaw = 2 N_w w sin(phi) sin(theta/2)`` (docs/model.md §5.4;
     :func:`~atdm_sitl.arm.tendon_geometry.wrist_path_changes_m` at th2 = phi, th3 = theta/2).
     Each pair is antagonistic: one tendon shortens by dL, its partner on the opposite side lengthens
     by dL.
@@ -153,14 +153,14 @@ def roll_tendon_length_change_m(roll_rad: ArrayLike, tendon: RollTendonConfig) -
 
 
 # --------------------------------------------------------------------------------------------------
-# Stiffness and torque formulas (reference §5)
+# Stiffness and torque formulas (docs/model.md §5.3-§5.6)
 # --------------------------------------------------------------------------------------------------
 
 
 def elbow_stiffness_n_m_rad(theta_rad: ArrayLike, tendon: ElbowTendonConfig, k_cable_n_m: float) -> ArrayLike:
     """k_elbow = (N_e d_e cos(theta/2))^2 k_cable 2R^2 / (4R^2 - d_e^2 sin^2(theta/2)) (N m / rad).
 
-    Equals ``sum_i k_i (dL_i/dtheta)^2`` with :func:`elbow_tendon_stiffnesses_n_m`; it is the reference's
+    Equals ``sum_i k_i (dL_i/dtheta)^2`` with :func:`elbow_tendon_stiffnesses_n_m`; it is the paper's
     expression times 2R (module docstring).
     """
     theta = np.asarray(theta_rad, dtype=float)
@@ -191,7 +191,7 @@ def wrist_torque_n_m(
     delta_tension_yaw_n: float,
     tendon: WristTendonConfig,
 ) -> ArrayLike:
-    """tau_wrist2 = N_w w cos(theta/2) (dT_pitch |sin phi| + dT_yaw |cos phi|), as the reference prints it."""
+    """tau_wrist2 = N_w w cos(theta/2) (dT_pitch |sin phi| + dT_yaw |cos phi|), as the paper prints it (docs/paper-inconsistencies.md §8)."""
     phi = np.asarray(phi_rad, dtype=float)
     theta = np.asarray(theta_rad, dtype=float)
     return (

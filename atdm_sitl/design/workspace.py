@@ -1,4 +1,4 @@
-"""Reachable workspace of the end-effector (reference §4, three cases).
+"""Reachable workspace of the end-effector (docs/model.md §3.5, three cases).
 
 Frame. Positions are in a frame H fixed to the hovering UAV's initial pose: body FLU (x forward,
 y left, z up) with its origin at the UAV's COM. The end-effector point is the origin of MD-H frame 7,

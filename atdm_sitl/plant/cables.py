@@ -1,6 +1,6 @@
 """The cables of the atdm variant's tension-amplification tendon (TAT) transmission, simulated.
 
-Four base capstans drive the arm through eight cables (reference §5):
+Four base capstans drive the arm through eight cables (docs/model.md §5.8):
 
 ========  ===========================  ============================================
 DOF       cables                        joint-side path change (th = independent angles)
@@ -25,7 +25,7 @@ the rolling joint, k_cable * 2R / (2R -/+ d_e sin(theta/2)). The small-deflectio
 the simulation is then exactly the design module's formulas (tested within 3 % across the range).
 
 The elbow rolling radius R = 45 mm enters only these tendon equations; the kinematics use the
-80 mm axis spacing of the D-H table, as published (reference §9).
+80 mm axis spacing of the D-H table, as published (docs/paper-inconsistencies.md §2).
 
 **Decoupling.** The wrist and roll cables pass the elbow over the figure-8 decoupling pulley, so
 their path lengths do not depend on th1 at all: none of their geometry functions takes th1, and

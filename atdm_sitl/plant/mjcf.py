@@ -1,6 +1,6 @@
 """MJCF of the ATDM hexrotor and its arm, generated from the vehicle file.
 
-Two variants share every link (reference §8):
+Two variants share every link (docs/model.md §6.1):
 
 ``atdm``
     Every arm and gripper actuator sits on the base, fixed to the UAV. The joints are moved only
@@ -24,8 +24,8 @@ Structure (names are the contract with :mod:`atdm_sitl.plant.plant`; resolved on
           ├─ capstan_<dof> (hinge, atdm only)
           └─ link1 … link7 (MD-H chain, hinges j1..j7) ─ fingers (slides)
 
-Coupled virtual joints (reference §4): q2 = q1 (rolling elbow), q5 = q4 (wrist bend) and
-q6 = -q3 (wrist direction, theta_6 = -th2 per §9) are joint equality constraints with a stiff
+Coupled virtual joints (docs/model.md §3.4): q2 = q1 (rolling elbow), q5 = q4 (wrist bend) and
+q6 = -q3 (wrist direction, theta_6 = -th2 per docs/paper-inconsistencies.md §1) are joint equality constraints with a stiff
 ``solref`` (time constant 2 physics steps, the fastest MuJoCo integrates stably, impedance 0.9999), which
 keeps the coupling error near 2e-5 rad in the WC1 motion (tested: below 1e-3 rad).
 """

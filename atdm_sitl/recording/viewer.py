@@ -1,7 +1,7 @@
 """The Rerun viewer as a child process we own: the native window or the web viewer on 127.0.0.1.
 
 Why not ``rr.serve_web_viewer`` / ``rr.serve_grpc``: those in-process servers bind every interface
-(toolchain-notes). The ``rerun`` CLI takes ``--bind 127.0.0.1``. We start the Rust binary that ships in
+(docs/toolchain.md §4). The ``rerun`` CLI takes ``--bind 127.0.0.1``. We start the Rust binary that ships in
 the wheel (``rerun_cli/rerun``) directly rather than the ``.venv/bin/rerun`` Python shim, because
 killing the shim leaves its Rust child running; this way the PID we hold is the process that listens.
 

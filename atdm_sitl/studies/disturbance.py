@@ -34,7 +34,7 @@ the comparison with the measured mount wrench also checks the generated MJCF:
   the rest of the reflected inertia J_rotor G^2 is joint-space armature that reacts nothing) turns
   about body y (the plant's capstan axis): dH/dt = J_rotor G psi_ddot y. The capstan motion is read from the
   plant (MuJoCo's capstan qvel/qacc) or, for a commanded trajectory, from the tendon geometry
-  (:func:`capstan_motion`, reference §5; cable stretch neglected). The geometry applied to the ACTUAL
+  (:func:`capstan_motion`, docs/model.md §5.7; cable stretch neglected). The geometry applied to the ACTUAL
   joint accelerations is not good enough: they carry the cable-mode vibration the capstans on their
   servos do not follow, and the torque would be off by 5 % RMS (33 % without gravity).
   Note that a geared motor's housing physically feels the rotor's momentum rate J_rotor G psi_ddot,
@@ -47,9 +47,9 @@ the comparison with the measured mount wrench also checks the generated MJCF:
 
 UAV motion (:class:`UavMotion`) is general; working condition 1 uses :meth:`UavMotion.fixed`.
 
-**The reference §2 formula** (:func:`reference_disturbance`), as printed, evaluated in body axes.
+**The paper's formula** (docs/model.md §7.1) (:func:`reference_disturbance`), as printed, evaluated in body axes.
 With the UAV held still every term of the printed F_dis contains the UAV's angular rate or
-acceleration, so F_dis vanishes identically (reference §9); the complete expression has the extra
+acceleration, so F_dis vanishes identically (docs/paper-inconsistencies.md §4); the complete expression has the extra
 term -(m_UAV + m_MAN) r_oc_ddot = -sum m_i a_i, reported beside it as ``force_completed``. The
 printed tau_dis keeps only the manipulator's COM motion (m^2/m_MAN) r_oc x r_oc_ddot and drops the
 links' own angular momentum and the spread of the masses about their common COM.
@@ -202,7 +202,7 @@ def capstan_motion(
     tendons: TendonsConfig, th: np.ndarray, th_dot: np.ndarray, th_ddot: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Capstan angles, rates and accelerations (n x 4) that keep every cable at pretension while the
-    joint moves (th ... n x 4), from the tendon geometry of reference §5 (the same path changes as
+    joint moves (th ... n x 4), from the tendon geometry of docs/model.md §5.7 (the same path changes as
     :meth:`atdm_sitl.arm.tendon_geometry.TendonGeometry.capstan_angles`, differentiated analytically):
 
     psi_e = N_e d_e sin(th1) / r_e;  psi_p = 2 N_w w cos(th2) sin(th3) / r_w;
@@ -434,12 +434,12 @@ def capstan_reaction_share(model: ArmMassModel, motion: HingeMotion) -> np.ndarr
     return np.linalg.norm(_capstan_momentum_rate(model, motion, z, z), axis=1)
 
 
-# ---- the reference §2 formula -------------------------------------------------------------------
+# ---- the paper's formula (docs/model.md §7.1) ------------------------------------------------------
 
 
 @dataclass(frozen=True, slots=True)
 class ReferenceDisturbance:
-    """Reference §2 evaluated in body axes (FRD): the printed F_dis and tau_dis, and the force with the
+    """The paper's formula (docs/model.md §7.1) evaluated in body axes (FRD): the printed F_dis and tau_dis, and the force with the
     missing -(m_UAV + m_MAN) r_oc_ddot term added (``force_completed``). Also r_oc (FRD, m)."""
 
     force_printed_frd_n: np.ndarray
@@ -451,7 +451,7 @@ class ReferenceDisturbance:
 
 
 def reference_disturbance(model: ArmMassModel, motion: HingeMotion, uav: UavMotion) -> ReferenceDisturbance:
-    """F_dis and tau_dis exactly as reference §2 prints them, in body axes.
+    """F_dis and tau_dis exactly as the paper prints them (docs/model.md §7.1), in body axes.
 
     Readings of the printed symbols (the rest verbatim): m = m_UAV + m_MAN with m_MAN the whole arm
     subtree (base included, so r_oc is the COM of UAV + arm from the UAV COM); R_B is dropped (the

@@ -1,4 +1,4 @@
-"""Working conditions 2 and 3 (reference §8): the UAV hovers under its flight controller while the arm moves.
+"""Working conditions 2 and 3 (docs/model.md §8.3, §8.4): the UAV hovers under its flight controller while the arm moves.
 
 One full SITL session per arm (``atdm``, then ``serial``; :class:`atdm_sitl.sim.session.Session`):
 plant + sensors + lockstep HIL server + a flight stack process (our ``embedded`` autopilot, or a real

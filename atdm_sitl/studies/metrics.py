@@ -1,4 +1,4 @@
-"""The comparison metrics of reference §8, applied to a magnitude series y (e.g. |F_dis(t)|)."""
+"""The comparison metrics of docs/model.md §8, applied to a magnitude series y (e.g. |F_dis(t)|)."""
 
 from __future__ import annotations
 

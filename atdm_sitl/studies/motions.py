@@ -1,4 +1,4 @@
-"""Arm motions of the paper's working conditions (reference §8), mapped onto the virtual joints.
+"""Arm motions of the paper's working conditions (docs/model.md §8.1), mapped onto the virtual joints.
 
 This is the ONE place that says what "amplitude pi/2" means for the four independent angles
 th = (th1, th2, th3, th4) of the plant:
@@ -14,7 +14,7 @@ th4        forearm roll                           pi/2             the physical 
 
 Each rolling joint (elbow pair, wrist pair) carries its physical angle split over two virtual
 joints, so a physical amplitude of pi/2 is pi/4 per virtual joint — exactly the joint limits of
-reference §4. The bending direction th2 is not a rolling pair; the paper's pi/2 cannot be reached
+docs/model.md §3.2. The bending direction th2 is not a rolling pair; the paper's pi/2 cannot be reached
 within its +/- pi/4 limit, so it swings to its limit.
 
 Periods: working condition 1 (and 3) swings the elbow with a 5 s period and the three wrist angles
@@ -41,9 +41,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-#: The paper's amplitude of the physical joint angles (reference §8).
+#: The paper's amplitude of the physical joint angles (docs/model.md §8.1).
 PHYSICAL_AMPLITUDE_RAD = math.pi / 2
-#: Physical angle = this x independent angle (elbow = 2 th1, wrist bend = 2 th3; reference §4, §9).
+#: Physical angle = this x independent angle (elbow = 2 th1, wrist bend = 2 th3; docs/model.md §3.2).
 PHYSICAL_PER_VIRTUAL = (2.0, 1.0, 2.0, 1.0)
 #: Lead-in of the smooth start (s): our choice, long against the 20 Hz servo, short against the
 #: periods, and short enough that the start pose -A w T / 2 stays within the joint limits.

@@ -1,13 +1,13 @@
-"""Working condition 1 (reference §8): the coupling disturbance with the UAV held fixed.
+"""Working condition 1 (docs/model.md §8.2): the coupling disturbance with the UAV held fixed.
 
 Both arms (``atdm``: every actuator on the base; ``serial``: actuators in the links) run the motion of
 :func:`atdm_sitl.studies.motions.working_condition_1` on a welded UAV. The TRUE disturbance is the
 wrench the mount force/torque sensor measures (turned into the wrench on the UAV, about its COM, FRD);
 the complete analytic model of :mod:`atdm_sitl.studies.disturbance`, fed the ACTUAL hinge motion, is
-computed beside it, and so is the reference §2 formula as printed.
+computed beside it, and so is the paper's formula as printed (docs/model.md §7.1).
 
 **Sampling.** The plant's sensors and accelerations after ``mj_step`` describe the state before that
-step (toolchain notes). So each sample k pairs the state (qpos, qvel) saved just before step k with
+step (docs/toolchain.md §1.2). So each sample k pairs the state (qpos, qvel) saved just before step k with
 the sensor readings, qacc and subtree COM that step computed from it: one consistent instant, with no
 second ``mj_forward`` per step.
 
@@ -16,7 +16,7 @@ second ``mj_forward`` per step.
 ``rest`` (default)
     Gravity included, the static wrench of the rest pose (the arm hanging at th = 0, at rest: its
     weight, and the small moment of the weight about the UAV COM) subtracted. This is the change of the mount wrench the hovering UAV has to reject: the
-    inertial coupling plus the moment of the arm's weight as its COM moves (the reference's tau_dis
+    inertial coupling plus the moment of the arm's weight as its COM moves (the paper's tau_dis
     has that term, m r_oc x g; at the rest pose r_oc lies under the UAV COM, so the subtracted torque
     is nearly zero and the subtracted force is exactly the weight).
 ``inertial``
@@ -110,7 +110,9 @@ class ArmRun:
     measured_rest: WrenchSeries  # that weight wrench with the arm at rest at th = 0 (one sample)
     model_actual: CouplingWrench  # the complete model on the actual hinge and capstan motion
     model_commanded: CouplingWrench  # ... on the commanded trajectory (perfect tracking, rigid cables)
-    reference_actual: ReferenceDisturbance  # reference §2 as printed, actual motion, gravity included
+    reference_actual: (
+        ReferenceDisturbance  # the paper's formula as printed (docs/model.md §7.1), actual motion, gravity included
+    )
     model_rest: WrenchSeries  # the complete model's weight wrench at th = 0 (one sample)
     reference_rest: ReferenceDisturbance  # the printed formula at rest at th = 0 (one sample)
     coupling_error_max_rad: float
@@ -127,7 +129,7 @@ class ArmRun:
         return w.minus(self.model_rest) if gravity == "rest" else w
 
     def reference(self, gravity: GravityMode) -> ReferenceDisturbance:
-        """Reference §2 as printed, on the actual motion (``force_completed`` adds -m r_oc_ddot)."""
+        """The paper's formula as printed (docs/model.md §7.1), on the actual motion (``force_completed`` adds -m r_oc_ddot)."""
         r = self.reference_actual
         if gravity == "inertial":
             return dataclasses.replace(r, torque_printed_frd_n_m=r.torque_printed_frd_n_m - r.torque_gravity_frd_n_m)
