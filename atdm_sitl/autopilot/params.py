@@ -220,7 +220,7 @@ class ParamStore:
 
     def get(self, name: str) -> float:
         # No lock: one dict read is atomic in CPython, and set() only replaces a float under its
-        # lock. The flight core calls this a few dozen times per 4 ms tick (0.2 us saved each).
+        # lock. The flight core calls this a few dozen times per 4 ms tick.
         return self._values[name]
 
     # ---- server side -----------------------------------------------------------------------------

@@ -6,8 +6,8 @@ slave (non-blocking, on the master side), puts it on the simulated TTL line at t
 simulation time, and writes the servos' status bytes that have arrived back to the master. The pty
 has no baud rate: the wire time is charged by :class:`atdm_sitl.can.ttlbus.TtlBus` at the servo's baud.
 
-Why no transport thread: the pty's I/O is a few non-blocking syscalls on one descriptor (a
-``poll(0)`` of ~1 us when idle), while a thread adds two GIL hand-offs to every request/status round
+Why no transport thread: the pty's I/O is a few non-blocking syscalls on one descriptor (one
+``poll(0)`` when idle), while a thread adds two GIL hand-offs to every request/status round
 trip (client -> pty thread -> simulation -> pty thread -> client) and woke every 0.5 ms to poll. Each
 hand-off is where a client in the same process that polls its port in a loop (the stock
 ``dynamixel_sdk``, see :class:`atdm_sitl.can.drivers.dynamixel.WaitingPortHandler`) could starve the

@@ -39,7 +39,8 @@ class RotorModel:
 
     def set_commands(self, commands: np.ndarray) -> None:
         """Normalised commands in [0, 1] (PX4 motor outputs); out-of-range values are a bug upstream."""
-        # Every HIL tick: scalar checks on six floats (numpy's asarray/isfinite/clip cost ~5 us here).
+        # Every HIL tick: scalar checks on six floats (numpy's asarray/isfinite/clip on six values
+        # cost more than the checks themselves; bench/RESULTS.md).
         values = commands.tolist() if isinstance(commands, np.ndarray) else list(commands)
         if len(values) != self._cfg.count or (values and isinstance(values[0], list)):
             raise ValueError(f"expected {self._cfg.count} rotor commands, got shape {np.shape(commands)}")

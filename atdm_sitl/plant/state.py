@@ -15,7 +15,7 @@ import numpy as np
 class VehicleTruth:
     """Ground truth of the UAV body at one instant of simulation time. Treat it as immutable; it is
     not frozen because one is built every sensor tick, and a frozen dataclass's ``__init__`` (one
-    ``object.__setattr__`` per field) costs ~4x a plain one (1.2 against 0.3 us here).
+    ``object.__setattr__`` per field) is several times dearer than a plain one (bench/RESULTS.md).
 
     ``position_ned_m`` is the IMU site relative to the world origin (the home position, on the
     ground); ``specific_force_frd_m_s2`` is what an ideal accelerometer at the IMU site reads

@@ -2,8 +2,8 @@
 
 The plant's world origin is the home point on the ground (``vehicle.environment``). The 200 Hz ground
 truth (HIL_STATE_QUATERNION) uses the tangent-plane linearisation about home (meridian and
-prime-vertical radii of curvature), because pymap3d costs ~90 us a call and 200 calls per simulated
-second would eat a third of the bridge's budget at 40x real time; the GPS uses it within 300 m of
+prime-vertical radii of curvature), because pymap3d's exact conversion 200 times per simulated
+second would eat a large part of the bridge's budget at 40x real time (bench/RESULTS.md); the GPS uses it within 300 m of
 home and pymap3d's exact ``ned2geodetic`` beyond (:mod:`atdm_sitl.sensors.gps`). At 360 m the two
 differ by less than 1 cm horizontally and 2 cm vertically (tests check it); the vertical gap is the
 Earth's curvature, d^2 / 2R, ~8 cm at 1 km.

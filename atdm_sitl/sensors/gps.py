@@ -16,8 +16,8 @@ preflight checks are tuned for):
 "t" is the time since the first sample (receiver power-on). Positions are WGS-84: within
 ``LINEAR_GEODETIC_RADIUS_M`` of home the tangent-plane linearisation (``GeodeticFrame.linear``,
 < 1 cm horizontally and < 2 cm vertically from the exact conversion there, far below the receiver's
-modelled noise), beyond it pymap3d's exact ``ned2geodetic`` (~90-150 us a call: at 10 Hz that alone
-was 4-6 us of every 4 ms sensor tick).
+modelled noise), beyond it pymap3d's exact ``ned2geodetic`` (accurate everywhere, but too dear per
+call for every fix near home; bench/RESULTS.md).
 """
 
 from __future__ import annotations

@@ -71,8 +71,8 @@ class Magnetometer:
     def sample(self, truth: VehicleTruth) -> MagSample | None:
         if not self._cadence.due(truth.time_us):
             return None
-        # B_frd = R^T B_ned with R = R(q) written out in scalars (~1 us; building R through
-        # VehicleTruth.rotation_ned_frd and a matmul costs ~10 us, at 100 Hz in a ~100 us tick budget).
+        # B_frd = R^T B_ned with R = R(q) written out in scalars: building R through
+        # VehicleTruth.rotation_ned_frd and a matmul is small-array numpy, dear at 100 Hz in a HIL tick.
         w, x, y, z = truth.quat_ned_frd.tolist()
         s = 2.0 / (w * w + x * x + y * y + z * z)
         bn, be, bd = self._field

@@ -52,8 +52,8 @@ class GaussMarkov:
 class BlockNoise:
     """Per-sample noise of a group of channels: white noise plus a Gauss-Markov bias per channel,
     pre-drawn from the Generator in blocks (one draw and a few vector operations per ``block``
-    samples instead of several small numpy calls per sample: the sensors run every tick of a loop
-    whose whole budget is ~100 us).
+    samples instead of several small numpy calls per sample: the sensors run every tick of the
+    lockstep loop, whose budget at 40x real time is a 4 ms tick in 100 us).
 
     Same model and statistics as :func:`white_sigma` + :class:`GaussMarkov` sampled one by one; the
     sequence differs (another order of draws from the same seeded Generator) and is just as

@@ -3,20 +3,18 @@
 Lockstep is strictly sequential: the plant sends HIL_SENSOR and waits for the flight stack's
 HIL_ACTUATOR_CONTROLS; the flight stack waits for the next HIL_SENSOR. Only one end computes at a
 time, so the speed is set by the hand-off and by how warm each end's caches are. Two placements
-work well (``--lockstep-cpu``); measured on this 2-core VM (:mod:`atdm_sitl.mavlink.stream_io` has the
-ping-pong figures behind them):
+work well (``--lockstep-cpu``); the measurements behind them are in bench/RESULTS.md ("Where the
+lockstep ends run"):
 
 - ``spread``: each end on its own core, each **polling** for the other's next message for up to
   :data:`BUSY_WAIT_S` before it sleeps. No core ever goes idle during a hand-off, so none has to be
-  woken (~90 us per wake-up here), and each end keeps its own caches. The fastest: the benchmark's
-  echo loop ~120 us per tick (33x real time) against ~160 us paired; the full SITL with the embedded
-  autopilot 18.5-19.6x against 13.6x paired, in back-to-back runs on a quiet host (before the
-  autopilot's reply-first order, which overlaps its work with the plant's only when spread). It
-  occupies both cores while the simulation runs flat out.
+  woken (a wake-up is dearer than a whole tick's hand-off), and each end keeps its own caches. The
+  fastest, for the echo loop and the full SITL alike (the autopilot's reply-first order overlaps its
+  work with the plant's only when spread). It occupies both cores while the simulation runs flat out.
 - ``pair``: both ends on one core, both sleeping while the other computes: a hand-off is a context
-  switch on that core (~8 us), the other cores stay free; the two ends evict each other's caches.
-- Not pinned, sleeping (``none``): every hand-off may cross cores and wake one (~100 us); the
-  slowest (the full SITL ran at 7.6x), but it never pins anything.
+  switch on that core, the other cores stay free; the two ends evict each other's caches.
+- Not pinned, sleeping (``none``): every hand-off may cross cores and wake one; the slowest, but it
+  never pins anything.
 
 What gets pinned: only the *threads* that take part in the hand-off, i.e. the simulation thread of
 the plant process and the HIL thread of the flight stack. Threads that really run in parallel (the
@@ -49,8 +47,8 @@ from atdm_sitl.errors import UsageError
 
 #: Flight stacks whose HIL end is a single known thread we may pin and make poll under ``auto``.
 OWN_FLIGHT_STACKS = frozenset({"embedded", "echo"})
-#: ``spread``: how long an end polls for the other's next message before it sleeps (s). A tick of
-#: either end takes ~50-250 us here; 1 ms covers a slow tick (a GPS fix, a garbage collection), and a
+#: ``spread``: how long an end polls for the other's next message before it sleeps (s). Several
+#: ordinary ticks of either end; 1 ms covers a slow tick (a GPS fix, a garbage collection), and a
 #: longer wait (a paced run) turns polling off until the waits are short again (stream_io.BusyWait).
 BUSY_WAIT_S = 0.001
 POLICIES = ("auto", "pair", "spread", "none")

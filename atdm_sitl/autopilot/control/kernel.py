@@ -12,8 +12,9 @@ in :meth:`atdm_sitl.autopilot.control.controller.Controller.update`:
                           observers at the next frame
     motors                u = sqrt(T_i / T_max)
 
-Why compiled: in scalar Python this part cost ~25 us per frame, a tenth of the whole lockstep tick
-budget at 20x real time; here it is one call of ~2-3 us, most of it numba's argument unboxing. The
+Why compiled: in scalar Python this part was a tenth of the whole lockstep tick budget at 20x real
+time; compiled it is one call, most of it numba's argument unboxing (bench/bench_ap_core.py, figures
+in bench/RESULTS.md). The
 arithmetic is written in the same order as the Python it replaced (commit history), so results agree
 to rounding (bench/bench_ap_replay.py compares a recorded flight). The position and velocity loops
 (125 Hz, branchy, cheap) stay in Python.

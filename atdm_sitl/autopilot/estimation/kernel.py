@@ -12,8 +12,9 @@ place, one call each:
   one unit entry (a state measured directly) or two entries (the heading); the state correction
   K * innovation goes to ``dx`` for the caller to inject.
 
-Why compiled: with numpy each of these was a dozen small-array calls (~6-10 us per prediction or
-fusion at ~1 us per numpy call); here one call costs ~1-2 us, most of it argument unboxing. The
+Why compiled: with numpy each of these was a dozen small-array calls per prediction or fusion, each
+call's overhead larger than its arithmetic; compiled it is one call, most of it argument unboxing
+(bench/bench_ap_core.py, figures in bench/RESULTS.md). The
 fusions are the same element-wise arithmetic as numpy's ``outer`` / ``-=`` (equal to the bit); the
 prediction's sums run in another order than BLAS (equal to rounding).
 

@@ -19,8 +19,9 @@ through PX4's PD-like feedback with time constants EKF2_TAU_VEL / EKF2_TAU_POS. 
 smooth states at 250 Hz, and fusion steps (10 Hz GPS) reach them filtered over ~0.25 s, as in PX4.
 
 Both keep their state in one float64 array and run their per-sample arithmetic compiled
-(:func:`.kernel.output_update`, :func:`.kernel.downsample_add`, :func:`.kernel.output_correct`): in
-scalar Python the two cost ~7 us per 4 ms frame.
+(:func:`.kernel.output_update`, :func:`.kernel.downsample_add`, :func:`.kernel.output_correct`): they
+run every 4 ms frame, where scalar Python was a noticeable part of the autopilot's tick
+(bench/bench_ap_core.py).
 """
 
 from __future__ import annotations
