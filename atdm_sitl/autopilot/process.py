@@ -15,10 +15,10 @@ import logging
 import sys
 from pathlib import Path
 
-from atdm_sitl.process.supervisor import SupervisedProcess
+from atdm_sitl.process.supervisor import SupervisedChild
 
 
-class EmbeddedAutopilotProcess:
+class EmbeddedAutopilotProcess(SupervisedChild):
     name = "embedded"
 
     def __init__(
@@ -28,7 +28,7 @@ class EmbeddedAutopilotProcess:
         self.busy_wait_s = busy_wait_s
         self.console_log = Path(console_log)
         self.vehicle_path = vehicle_path
-        self._process = SupervisedProcess("the embedded autopilot")
+        super().__init__("the embedded autopilot")
 
     def command(self) -> list[str]:
         cmd = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
@@ -44,14 +44,3 @@ class EmbeddedAutopilotProcess:
         cmd = self.command()
         log.info("starting the embedded autopilot: %s (console %s)", " ".join(cmd), self.console_log)
         self._process.start(cmd, self.console_log)
-
-    @property
-    def pid(self) -> int | None:
-        """The child's pid (its main thread runs the HIL loop), or None before start."""
-        return self._process.pid
-
-    def poll(self) -> int | None:
-        return self._process.poll()
-
-    def stop(self, timeout_s: float = 10.0, log: logging.Logger | None = None) -> int | None:
-        return self._process.stop(timeout_s, log)

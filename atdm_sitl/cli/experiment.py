@@ -101,6 +101,20 @@ def wc1(
         click.echo(f"wrote {p}")
 
 
+def _mav_rmsv_row(arm: str, source: str, force, torque, force_error: str = "", torque_error: str = "") -> tuple:
+    """One row of the WC1 table: the force's and torque's MAV and RMSV, then the model errors (if any)."""
+    return (
+        arm,
+        source,
+        _fmt(force.mav),
+        _fmt(force.rmsv),
+        _fmt(torque.mav),
+        _fmt(torque.rmsv),
+        force_error,
+        torque_error,
+    )
+
+
 def _require_output_extras(plots: bool, record: bool) -> None:
     """Fail before a study runs, not after, when its -o DIR outputs need an extra that is missing."""
     from atdm_sitl.extras import require_extra
@@ -136,47 +150,22 @@ def _print_wc1(result) -> None:
     ):
         t.add_column(col, justify="left" if col in ("arm", "source") else "right")
     for r in (result.atdm, result.serial):
+        t.add_row(*_mav_rmsv_row(r.variant, "mount sensor", r.force, r.torque))
         t.add_row(
-            r.variant,
-            "mount sensor",
-            _fmt(r.force.mav),
-            _fmt(r.force.rmsv),
-            _fmt(r.torque.mav),
-            _fmt(r.torque.rmsv),
-            "",
-            "",
+            *_mav_rmsv_row(
+                "",
+                "complete model",
+                r.model_force,
+                r.model_torque,
+                f"{100 * r.model_force_error:.2f} %",
+                f"{100 * r.model_torque_error:.2f} %",
+            )
         )
+        # The paper's formula (docs/model.md §7.1), completed with the -m r_oc'' force.
         t.add_row(
-            "",
-            "complete model",
-            _fmt(r.model_force.mav),
-            _fmt(r.model_force.rmsv),
-            _fmt(r.model_torque.mav),
-            _fmt(r.model_torque.rmsv),
-            f"{100 * r.model_force_error:.2f} %",
-            f"{100 * r.model_torque_error:.2f} %",
+            *_mav_rmsv_row("", "paper (printed tau, F + m r_oc'')", r.reference_force_completed, r.reference_torque)
         )
-        t.add_row(
-            "",
-            "paper (printed tau, F + m r_oc'')",  # docs/model.md §7.1
-            _fmt(r.reference_force_completed.mav),
-            _fmt(r.reference_force_completed.rmsv),
-            _fmt(r.reference_torque.mav),
-            _fmt(r.reference_torque.rmsv),
-            "",
-            "",
-        )
-    t.add_row(
-        "ATDM/serial",
-        "mount sensor",
-        _fmt(result.force_ratio.mav),
-        _fmt(result.force_ratio.rmsv),
-        _fmt(result.torque_ratio.mav),
-        _fmt(result.torque_ratio.rmsv),
-        "",
-        "",
-        style="bold",
-    )
+    t.add_row(*_mav_rmsv_row("ATDM/serial", "mount sensor", result.force_ratio, result.torque_ratio), style="bold")
     con = _console()
     con.print(t)
     a = result.atdm

@@ -114,3 +114,24 @@ class SupervisedProcess:
         if self._proc is None:
             return None
         return stop_process_group(self._proc, self.name, timeout_s, log)
+
+
+class SupervisedChild:
+    """A flight stack run as one supervised child (the embedded autopilot, PX4): its pid, poll and
+    bounded stop are those of its :class:`SupervisedProcess`; subclasses say how to start it."""
+
+    def __init__(self, name: str) -> None:
+        self._process = SupervisedProcess(name)
+
+    @property
+    def pid(self) -> int | None:
+        """The child's pid (its main thread runs the HIL loop), or None before start."""
+        return self._process.pid
+
+    def poll(self) -> int | None:
+        """The child's exit code once it has exited, else None."""
+        return self._process.poll()
+
+    def stop(self, timeout_s: float = 10.0, log: logging.Logger | None = None) -> int | None:
+        """Stop the child (SIGINT, then SIGTERM, then SIGKILL), each step bounded; its exit code."""
+        return self._process.stop(timeout_s, log)

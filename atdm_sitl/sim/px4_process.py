@@ -34,7 +34,7 @@ import shutil
 from pathlib import Path
 
 from atdm_sitl.errors import UsageError
-from atdm_sitl.process.supervisor import SupervisedProcess
+from atdm_sitl.process.supervisor import SupervisedChild
 
 #: Our airframe's SYS_AUTOSTART id: 22000-22999 is PX4's range for custom airframes.
 AIRFRAME_ID = 22071
@@ -89,7 +89,7 @@ def prepare_workdir(px4_bin: Path, workdir: Path, firmware_dir: Path | None = No
     return etc
 
 
-class Px4Process:
+class Px4Process(SupervisedChild):
     """One PX4 SITL process; implements the session's flight-stack contract (start / poll / stop,
     :class:`atdm_sitl.sim.flight_stacks.Autopilot`)."""
 
@@ -110,7 +110,7 @@ class Px4Process:
         self.firmware_dir = firmware_dir
         self.extra_env = dict(extra_env or {})
         self.console_log = self.workdir / "px4.log"
-        self._process = SupervisedProcess("PX4")
+        super().__init__("PX4")
 
     def command(self) -> list[str]:
         return [
@@ -132,16 +132,3 @@ class Px4Process:
         cmd = self.command()
         log.info("starting PX4: %s (cwd %s, console %s)", " ".join(cmd), self.workdir, self.console_log)
         self._process.start(cmd, self.console_log, cwd=self.workdir, env=env)
-
-    @property
-    def pid(self) -> int | None:
-        """PX4's pid, or None before start."""
-        return self._process.pid
-
-    def poll(self) -> int | None:
-        """PX4's exit code if it has exited, else None."""
-        return self._process.poll()
-
-    def stop(self, timeout_s: float = 10.0, log: logging.Logger | None = None) -> int | None:
-        """Shut PX4 down (SIGINT, then SIGTERM, then SIGKILL), each step bounded; returns its exit code."""
-        return self._process.stop(timeout_s, log)

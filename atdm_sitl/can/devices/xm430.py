@@ -166,7 +166,8 @@ class Xm430:
         if inst == Instruction.PING:
             return self._status(
                 0,
-                dc.encode_value(dc.item_at(0), dc.XM430_MODEL_NUMBER),  # type: ignore[arg-type]  # address 0 is model_number + bytes([self.table.get("firmware_version")])
+                dc.encode_value(dc.item_at(0), dc.XM430_MODEL_NUMBER)  # type: ignore[arg-type]  # address 0 is model_number
+                + bytes([self.table.get("firmware_version")]),
             )
         err, data = self._execute(pkt)
         if broadcast:
