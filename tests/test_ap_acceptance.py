@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import pytest
+from support.cli_runs import first_value, run_args
 
 from atdm_sitl.autopilot.geo import geo_to_ned, ned_to_geo
 from atdm_sitl.missions.common import start_mission
@@ -71,15 +72,6 @@ class Proc:
             except subprocess.TimeoutExpired:
                 continue
         self._out.close()
-
-
-async def first_value(gen, predicate=lambda v: True, timeout_s: float = 10.0):
-    async def scan():
-        async for value in gen:
-            if predicate(value):
-                return value
-
-    return await asyncio.wait_for(scan(), timeout_s)
 
 
 def square_plan(lat0: float, lon0: float) -> list[MissionItem]:
@@ -181,18 +173,7 @@ def test_embedded_autopilot_flies_the_square_mission(tmp_path):
                 # No simulator yet, so no sensor data: the refusal is certain and has a reason.
                 await refused_before_convergence(system)
                 plant = Proc(
-                    CLI
-                    + [
-                        "run",
-                        "--autopilot",
-                        "external",
-                        "--instance",
-                        str(instance),
-                        "--duration",
-                        "900",
-                        "--out",
-                        str(tmp_path / "run"),
-                    ],
+                    CLI + run_args("external", instance, 900, tmp_path / "run"),
                     tmp_path / "plant.log",
                 )
                 await fly(system, check_refusal=False)
@@ -210,20 +191,7 @@ def test_px4_flies_the_same_scenario(tmp_path):
     instance = 8
     started_at = time.monotonic()
     session = Proc(
-        CLI
-        + [
-            "run",
-            "--autopilot",
-            "px4",
-            "--px4-bin",
-            os.environ["PX4_SITL_BIN"],
-            "--instance",
-            str(instance),
-            "--duration",
-            "900",
-            "--out",
-            str(tmp_path / "run"),
-        ],
+        CLI + run_args("px4", instance, 900, tmp_path / "run", "--px4-bin", os.environ["PX4_SITL_BIN"]),
         tmp_path / "run.log",
     )
     try:

@@ -14,6 +14,7 @@ import math
 
 import pytest
 from support.ap_follower import ORIGIN, FlightCoreThread, Follower
+from support.cli_runs import first_value
 
 from atdm_sitl.autopilot.commander import Commander
 from atdm_sitl.autopilot.geo import ned_to_geo
@@ -53,15 +54,6 @@ class Vehicle:
     def __exit__(self, *exc):
         self.link.close()
         self.core.__exit__()
-
-
-async def first_value(gen, predicate=lambda v: True, timeout_s: float = 10.0):
-    async def scan():
-        async for value in gen:
-            if predicate(value):
-                return value
-
-    return await asyncio.wait_for(scan(), timeout_s)
 
 
 async def connect(instance: int, mav: Mavsdk):

@@ -33,6 +33,7 @@ import click
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from support.cli_runs import run_args
 from support.hil_peer import REPLY, SILENT, ScriptedPeer
 from support.observers import Hooks
 
@@ -601,17 +602,7 @@ def test_port_in_use_is_one_clear_line_and_exit_2(what, tmp_path):
     if what == "hil":
         instance = 93
         held = _occupy(port_for_instance(instance))
-        args = [
-            "run",
-            "--autopilot",
-            "external",
-            "--instance",
-            str(instance),
-            "--duration",
-            "1",
-            "--out",
-            str(tmp_path / "o"),
-        ]
+        args = run_args("external", instance, 1, tmp_path / "o")
     else:
         held = _occupy(0)
         args = [

@@ -9,6 +9,7 @@ import stat
 
 import pytest
 from click.testing import CliRunner
+from support.cli_runs import run_args
 from support.hil_peer import REPLY, SILENT, ScriptedPeer
 
 from atdm_sitl.cli import main
@@ -71,20 +72,7 @@ def test_external_run_writes_summary_and_log(cli, tmp_path):
 def test_port_in_use_exits_2_with_a_clear_message(cli, tmp_path):
     instance = free_instance()
     with HilServer(BASE_PORT + instance):
-        result = cli.invoke(
-            main,
-            [
-                "run",
-                "--autopilot",
-                "external",
-                "--instance",
-                str(instance),
-                "--duration",
-                "1",
-                "--out",
-                str(tmp_path / "r"),
-            ],
-        )
+        result = cli.invoke(main, run_args("external", instance, 1, tmp_path / "r"))
     assert result.exit_code == 2
     assert "already in use" in result.stderr
     assert "Traceback" not in result.output
@@ -92,22 +80,7 @@ def test_port_in_use_exits_2_with_a_clear_message(cli, tmp_path):
 
 def test_no_peer_is_reported(cli, tmp_path):
     instance = free_instance()
-    result = cli.invoke(
-        main,
-        [
-            "run",
-            "--autopilot",
-            "external",
-            "--instance",
-            str(instance),
-            "--duration",
-            "1",
-            "--peer-timeout",
-            "0.3",
-            "--out",
-            str(tmp_path / "r"),
-        ],
-    )
+    result = cli.invoke(main, run_args("external", instance, 1, tmp_path / "r", "--peer-timeout", "0.3"))
     assert result.exit_code == 1
     assert "no flight stack connected" in result.stderr
     assert json.loads((tmp_path / "r" / "summary.json").read_text())["ended_by"] == "no_peer"

@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from support.cli_runs import run_args
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -34,16 +35,7 @@ class Sitl:
                 sys.executable,
                 "-c",
                 "from atdm_sitl.cli import main; main()",
-                "run",
-                "--autopilot",
-                "embedded",
-                "--instance",
-                str(instance),
-                "--duration",
-                str(duration_s),
-                "--out",
-                str(out),
-                *extra,
+                *run_args("embedded", instance, duration_s, out, *extra),
             ],
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,

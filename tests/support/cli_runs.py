@@ -1,0 +1,33 @@
+"""The ``atdm-sitl run`` command lines the tests start, and waiting on a MAVSDK stream."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+
+
+def run_args(autopilot: str, instance: int, duration_s: float | str, out: Path, *extra: str) -> list[str]:
+    """``run --autopilot AUTOPILOT --instance N --duration S --out DIR`` plus ``extra`` before ``--out``."""
+    return [
+        "run",
+        "--autopilot",
+        autopilot,
+        "--instance",
+        str(instance),
+        "--duration",
+        str(duration_s),
+        *extra,
+        "--out",
+        str(out),
+    ]
+
+
+async def first_value(gen, predicate=lambda v: True, timeout_s: float = 10.0):
+    """The first value of an async stream (a MAVSDK subscription) that satisfies ``predicate``."""
+
+    async def scan():
+        async for value in gen:
+            if predicate(value):
+                return value
+
+    return await asyncio.wait_for(scan(), timeout_s)
