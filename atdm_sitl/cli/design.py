@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from atdm_sitl.cli.types import FINITE, OUTPUT_DIR
+from atdm_sitl.cli.types import FINITE, output_dir_option
 
 
 @click.group()
@@ -99,15 +99,7 @@ def _tendons_json(a) -> dict:
     metavar="MM",
     help="Half the ground/coupler link length, AC = BD = 2w (mm).",
 )
-@click.option(
-    "-o",
-    "--output",
-    "out_dir",
-    type=OUTPUT_DIR,
-    default=None,
-    metavar="DIR",
-    help="Write antiparallelogram_error.png to DIR (default: no plot).",
-)
+@output_dir_option("Write antiparallelogram_error.png to DIR (default: no plot).")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
 def antiparallelogram(r_c_mm: float, w_mm: float, out_dir: Path | None, as_json: bool) -> None:
     """Fit h and l of the crossed four-bar so its elliptic centrode matches a circle (docs/model.md §9).

@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from atdm_sitl.cli.types import FINITE, OUTPUT_DIR, FiniteFloat
+from atdm_sitl.cli.types import FINITE, FiniteFloat, output_dir_option
 
 if TYPE_CHECKING:
     from atdm_sitl.studies.hover import Condition
@@ -31,15 +31,7 @@ def _fmt(x: float) -> str:
 
 @experiment.command("wc1")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
-@click.option(
-    "-o",
-    "--output",
-    "out_dir",
-    type=OUTPUT_DIR,
-    default=None,
-    metavar="DIR",
-    help="Write time-series CSV, PNG plots and one Rerun recording per arm (or the sweep CSV) to DIR.",
-)
+@output_dir_option("Write time-series CSV, PNG plots and one Rerun recording per arm (or the sweep CSV) to DIR.")
 @click.option(
     "--sweep",
     is_flag=True,
@@ -241,15 +233,9 @@ def _hover_options(f):
     """The options wc2 and wc3 share."""
     options = [
         click.option("--json", "as_json", is_flag=True, help="Print one JSON object (stdout) instead of tables."),
-        click.option(
-            "-o",
-            "--output",
-            "out_dir",
-            type=OUTPUT_DIR,
-            default=None,
-            metavar="DIR",
-            help="Write CSV, PNG plots, one Rerun recording per arm (DIR/<arm>.rrd) and "
-            "the sessions' logs (DIR/<arm>/) to DIR.",
+        output_dir_option(
+            "Write CSV, PNG plots, one Rerun recording per arm (DIR/<arm>.rrd) and "
+            "the sessions' logs (DIR/<arm>/) to DIR."
         ),
         click.option(
             "--autopilot",

@@ -78,3 +78,8 @@ class OutputPath(click.Path):
 
 OUTPUT_DIR = OutputPath(dir=True)
 OUTPUT_FILE = OutputPath(dir=False)
+
+
+def output_dir_option(help: str, *, required: bool = False):
+    """``-o/--output DIR`` into the command's ``out_dir`` (None when not given), checked writable."""
+    return click.option("-o", "--output", "out_dir", type=OUTPUT_DIR, required=required, metavar="DIR", help=help)

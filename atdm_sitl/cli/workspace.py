@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from atdm_sitl.cli.types import OUTPUT_DIR, FiniteFloat
+from atdm_sitl.cli.types import FiniteFloat, output_dir_option
 
 if TYPE_CHECKING:
     from atdm_sitl.design.workspace import Case
@@ -21,15 +21,7 @@ if TYPE_CHECKING:
     required=True,
     help="hover: UAV still; yaw: plus free yaw; yaw-vertical: plus vertical motion.",
 )
-@click.option(
-    "-o",
-    "--output",
-    "out_dir",
-    type=OUTPUT_DIR,
-    required=True,
-    metavar="DIR",
-    help="Directory for workspace_<case>.npz/.ply/.png.",
-)
+@output_dir_option("Directory for workspace_<case>.npz/.ply/.png.", required=True)
 @click.option(
     "--samples",
     type=click.IntRange(min=16),
