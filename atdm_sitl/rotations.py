@@ -64,8 +64,7 @@ def from_rows(
         q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
     n = math.sqrt(sum(c * c for c in q))
     sign = 1.0 if q[0] >= 0 else -1.0
-    k = sign / n
-    return (k * q[0], k * q[1], k * q[2], k * q[3])
+    return (sign * q[0] / n, sign * q[1] / n, sign * q[2] / n, sign * q[3] / n)
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
