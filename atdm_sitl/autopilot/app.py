@@ -38,6 +38,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -51,6 +52,7 @@ from atdm_sitl.autopilot.interfaces import (
     ControlOutput,
     Estimator,
     EstimatorOutput,
+    GpsSample,
     ParamSpec,
     SensorFrame,
     Setpoint,
@@ -119,7 +121,10 @@ class AutopilotApp:
         self.telemetry = FlightTelemetry()
         # The flight log (ULog) when asked for; the ground link's STATUSTEXTs go into it too.
         self.flight_log = None if ulog_path is None else FlightLog(ulog_path, self.params, instance=instance)
-        link_commander = self.commander if self.flight_log is None else self.flight_log.tap(self.commander)
+        link_commander = self.commander
+        if self.flight_log is not None:
+            # The tap forwards every attribute to the commander: the same interface.
+            link_commander = cast(Commander, self.flight_log.tap(self.commander))
         # The ground link's own telemetry log (.tlog) when asked for: every frame it sends and parses.
         self.tlog = None if tlog_path is None else TlogWriter(Path(tlog_path))
         self.link = GroundLink(
@@ -131,7 +136,7 @@ class AutopilotApp:
         self._setpoint: Setpoint | None = None
         self._was_armed = False
         self._outer_primed = False  # the controller's position loops ran since its last reset
-        self._last_gps = None
+        self._last_gps: GpsSample | None = None
         self._clock_restarts = 0
         self._zeros = ControlOutput(np.zeros(MOTOR_COUNT))
         self._aux_key: tuple | None = None

@@ -6,7 +6,7 @@ the simulation is paused or slow. The flight core is reached only through thread
 return at once (:class:`~atdm_sitl.autopilot.commander.Commander`, :class:`ParamStore`) and
 through :class:`FlightTelemetry` snapshots the app publishes.
 
-Identity and facts (shared/docs/mavsdk-autopilot-checklist.md, checked in MAVSDK's
+Identity and facts (docs/mavlink-ground-link.md, checked in MAVSDK's
 ``core/system_impl.cpp``, ``plugins/telemetry/telemetry_impl.cpp``, ``core/mavlink_parameter_client.cpp``):
 - sysid N+1, compid 1 (MAVSDK only treats compid 1 as the autopilot); our socket is bound to
   127.0.0.1 on an ephemeral port; we send to 127.0.0.1:14540+N and :14550+N and to every peer
@@ -62,6 +62,7 @@ from atdm_sitl.autopilot.mavlink_streams import (
     stream_message,
 )
 from atdm_sitl.autopilot.mission import MissionServer
+from atdm_sitl.autopilot.navigator import HomePosition
 from atdm_sitl.autopilot.params import ParamStore, decode_wire_value
 from atdm_sitl.errors import LinkError
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
@@ -164,7 +165,7 @@ class GroundLink:
         self._last_mission_current: tuple[int, int, int] | None = None
         self._last_heartbeat_key: tuple | None = None
         self._heartbeat_sim_us = 0
-        self._last_home = None
+        self._last_home: HomePosition | None = None
         self._manual_at: float | None = None
         self._last_sim_time_us = -1
         self._sim_time_moved_at = clock()

@@ -15,10 +15,10 @@ import logging
 import sys
 from pathlib import Path
 
-from atdm_sitl.process.supervisor import SupervisedProcess
+from atdm_sitl.process.supervisor import SupervisedChild
 
 
-class EmbeddedAutopilotProcess:
+class EmbeddedAutopilotProcess(SupervisedChild):
     name = "embedded"
 
     def __init__(
@@ -36,7 +36,7 @@ class EmbeddedAutopilotProcess:
         self.console_log = Path(console_log)
         self.ulog_path = self.console_log.parent / "flight.ulg"
         self.vehicle_path = vehicle_path
-        self._process = SupervisedProcess("the embedded autopilot")
+        super().__init__("the embedded autopilot")
 
     def command(self) -> list[str]:
         cmd = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
@@ -55,17 +55,6 @@ class EmbeddedAutopilotProcess:
         log.info("starting the embedded autopilot: %s (console %s)", " ".join(cmd), self.console_log)
         self._process.start(cmd, self.console_log)
 
-    @property
-    def pid(self) -> int | None:
-        """The child's pid (its main thread runs the HIL loop), or None before start."""
-        return self._process.pid
-
     def flight_log(self) -> Path | None:
         """The ULog it wrote (``--ulog``), once it exists."""
         return self.ulog_path if self.ulog_path.is_file() else None
-
-    def poll(self) -> int | None:
-        return self._process.poll()
-
-    def stop(self, timeout_s: float = 10.0, log: logging.Logger | None = None) -> int | None:
-        return self._process.stop(timeout_s, log)

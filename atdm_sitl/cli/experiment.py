@@ -1,4 +1,4 @@
-"""``atdm-sitl experiment``: the paper's working conditions (reference §8), one subcommand each.
+"""``atdm-sitl experiment``: the paper's working conditions (docs/model.md §8), one subcommand each.
 
 Each subcommand is a thin shell over ``atdm_sitl.studies.wcN`` (which returns typed results and
 writes the files); this module only parses options and prints. To add working condition N: write
@@ -10,10 +10,14 @@ from __future__ import annotations
 import contextlib
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
-from atdm_sitl.cli.types import FINITE, OUTPUT_DIR, FiniteFloat
+from atdm_sitl.cli.types import FINITE, FiniteFloat, output_dir_option
+
+if TYPE_CHECKING:
+    from atdm_sitl.studies.hover import Condition
 
 
 @click.group()
@@ -27,15 +31,7 @@ def _fmt(x: float) -> str:
 
 @experiment.command("wc1")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of tables.")
-@click.option(
-    "-o",
-    "--output",
-    "out_dir",
-    type=OUTPUT_DIR,
-    default=None,
-    metavar="DIR",
-    help="Write time-series CSV, PNG plots and one Rerun recording per arm (or the sweep CSV) to DIR.",
-)
+@output_dir_option("Write time-series CSV, PNG plots and one Rerun recording per arm (or the sweep CSV) to DIR.")
 @click.option(
     "--sweep",
     is_flag=True,
@@ -79,12 +75,12 @@ def wc1(
     options = study.Wc1Options(duration_s=duration_s, gravity=gravity, record_dir=record_dir)  # type: ignore[arg-type]
     if sweep:
         with _study_progress("wc1 sweep") as progress:
-            result = study.run_sweep(vehicle, options, progress=progress)
-        paths = [wc1_report.write_sweep_csv(result, out_dir)] if out_dir is not None else []
+            sweep_result = study.run_sweep(vehicle, options, progress=progress)
+        paths = [wc1_report.write_sweep_csv(sweep_result, out_dir)] if out_dir is not None else []
         if as_json:
-            click.echo(json.dumps(result.to_json()))
+            click.echo(json.dumps(sweep_result.to_json()))
             return
-        _print_sweep(result)
+        _print_sweep(sweep_result)
     else:
         with _study_progress("wc1") as progress:
             result = study.run_wc1(vehicle, options, progress=progress)
@@ -108,6 +104,20 @@ def _study_progress(title: str):
         show = None if progress is None else (lambda text: progress(text, None))
         with compile_status(show):
             yield progress
+
+
+def _mav_rmsv_row(arm: str, source: str, force, torque, force_error: str = "", torque_error: str = "") -> tuple:
+    """One row of the WC1 table: the force's and torque's MAV and RMSV, then the model errors (if any)."""
+    return (
+        arm,
+        source,
+        _fmt(force.mav),
+        _fmt(force.rmsv),
+        _fmt(torque.mav),
+        _fmt(torque.rmsv),
+        force_error,
+        torque_error,
+    )
 
 
 def _require_output_extras(plots: bool, record: bool) -> None:
@@ -145,47 +155,22 @@ def _print_wc1(result) -> None:
     ):
         t.add_column(col, justify="left" if col in ("arm", "source") else "right")
     for r in (result.atdm, result.serial):
+        t.add_row(*_mav_rmsv_row(r.variant, "mount sensor", r.force, r.torque))
         t.add_row(
-            r.variant,
-            "mount sensor",
-            _fmt(r.force.mav),
-            _fmt(r.force.rmsv),
-            _fmt(r.torque.mav),
-            _fmt(r.torque.rmsv),
-            "",
-            "",
+            *_mav_rmsv_row(
+                "",
+                "complete model",
+                r.model_force,
+                r.model_torque,
+                f"{100 * r.model_force_error:.2f} %",
+                f"{100 * r.model_torque_error:.2f} %",
+            )
         )
+        # The paper's formula (docs/model.md §7.1), completed with the -m r_oc'' force.
         t.add_row(
-            "",
-            "complete model",
-            _fmt(r.model_force.mav),
-            _fmt(r.model_force.rmsv),
-            _fmt(r.model_torque.mav),
-            _fmt(r.model_torque.rmsv),
-            f"{100 * r.model_force_error:.2f} %",
-            f"{100 * r.model_torque_error:.2f} %",
+            *_mav_rmsv_row("", "paper (printed tau, F + m r_oc'')", r.reference_force_completed, r.reference_torque)
         )
-        t.add_row(
-            "",
-            "ref. §2 (printed tau, F + m r_oc'')",
-            _fmt(r.reference_force_completed.mav),
-            _fmt(r.reference_force_completed.rmsv),
-            _fmt(r.reference_torque.mav),
-            _fmt(r.reference_torque.rmsv),
-            "",
-            "",
-        )
-    t.add_row(
-        "ATDM/serial",
-        "mount sensor",
-        _fmt(result.force_ratio.mav),
-        _fmt(result.force_ratio.rmsv),
-        _fmt(result.torque_ratio.mav),
-        _fmt(result.torque_ratio.rmsv),
-        "",
-        "",
-        style="bold",
-    )
+    t.add_row(*_mav_rmsv_row("ATDM/serial", "mount sensor", result.force_ratio, result.torque_ratio), style="bold")
     con = _console()
     con.print(t)
     a = result.atdm
@@ -261,15 +246,9 @@ def _hover_options(f):
     """The options wc2 and wc3 share."""
     options = [
         click.option("--json", "as_json", is_flag=True, help="Print one JSON object (stdout) instead of tables."),
-        click.option(
-            "-o",
-            "--output",
-            "out_dir",
-            type=OUTPUT_DIR,
-            default=None,
-            metavar="DIR",
-            help="Write CSV, PNG plots, one Rerun recording per arm (DIR/<arm>.rrd) and "
-            "the sessions' logs (DIR/<arm>/) to DIR.",
+        output_dir_option(
+            "Write CSV, PNG plots, one Rerun recording per arm (DIR/<arm>.rrd) and "
+            "the sessions' logs (DIR/<arm>/) to DIR."
         ),
         click.option(
             "--autopilot",
@@ -313,7 +292,7 @@ def _hover_options(f):
 
 def _run_hover(
     obj,
-    condition: str,
+    condition: Condition,
     as_json: bool,
     out_dir: Path | None,
     autopilot: str,
@@ -325,7 +304,7 @@ def _run_hover(
     import tempfile
 
     from rich.console import Console
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
     from atdm_sitl.extras import require_extra
     from atdm_sitl.studies import hover as study
@@ -335,7 +314,7 @@ def _run_hover(
     options = study.HoverOptions(
         condition=condition,
         duration_s=duration_s,
-        autopilot=autopilot,  # type: ignore[arg-type]
+        autopilot=autopilot,
         px4_bin=px4_bin if autopilot == "px4" else None,
         instance=instance,
     )
@@ -353,7 +332,7 @@ def _run_hover(
                 transient=False,
             )
         )
-        tasks: dict[str, int] = {}
+        tasks: dict[str, TaskID] = {}
 
         def on_progress(p) -> None:
             if p.arm not in tasks:

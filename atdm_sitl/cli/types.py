@@ -68,7 +68,7 @@ class OutputPath(click.Path):
         self._dir = dir
 
     def convert(self, value, param, ctx):
-        path = super().convert(value, param, ctx)
+        path: Path = super().convert(value, param, ctx)  # type: ignore[assignment]  # path_type=Path above
         try:
             (check_writable_dir if self._dir else check_writable_file)(path)
         except OSError as exc:
@@ -93,3 +93,8 @@ class Speed(click.ParamType):
 
 
 SPEED = Speed()
+
+
+def output_dir_option(help: str, *, required: bool = False):
+    """``-o/--output DIR`` into the command's ``out_dir`` (None when not given), checked writable."""
+    return click.option("-o", "--output", "out_dir", type=OUTPUT_DIR, required=required, metavar="DIR", help=help)

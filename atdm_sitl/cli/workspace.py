@@ -1,13 +1,17 @@
-"""``atdm-sitl workspace``: the end-effector's reachable set for the three cases of reference §4."""
+"""``atdm-sitl workspace``: the end-effector's reachable set for the three cases of docs/model.md §3.5."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
-from atdm_sitl.cli.types import OUTPUT_DIR, FiniteFloat
+from atdm_sitl.cli.types import FiniteFloat, output_dir_option
+
+if TYPE_CHECKING:
+    from atdm_sitl.design.workspace import Case
 
 
 @click.command()
@@ -17,15 +21,7 @@ from atdm_sitl.cli.types import OUTPUT_DIR, FiniteFloat
     required=True,
     help="hover: UAV still; yaw: plus free yaw; yaw-vertical: plus vertical motion.",
 )
-@click.option(
-    "-o",
-    "--output",
-    "out_dir",
-    type=OUTPUT_DIR,
-    required=True,
-    metavar="DIR",
-    help="Directory for workspace_<case>.npz/.ply/.png.",
-)
+@output_dir_option("Directory for workspace_<case>.npz/.ply/.png.", required=True)
 @click.option(
     "--samples",
     type=click.IntRange(min=16),
@@ -53,7 +49,7 @@ from atdm_sitl.cli.types import OUTPUT_DIR, FiniteFloat
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object instead of text.")
 @click.pass_obj
 def workspace(
-    obj, case: str, out_dir: Path, samples: int, seed: int, vertical_m: float, alpha_m: float, as_json: bool
+    obj, case: Case, out_dir: Path, samples: int, seed: int, vertical_m: float, alpha_m: float, as_json: bool
 ) -> None:
     """Sample the reachable end-effector set, write the cloud (NPZ, PLY) and a plot, print its size.
 

@@ -1,7 +1,7 @@
 """The Rerun viewer as a child process we own: the native window or the web viewer on 127.0.0.1.
 
 Why not ``rr.serve_web_viewer`` / ``rr.serve_grpc``: those in-process servers bind every interface
-(toolchain-notes). The ``rerun`` CLI takes ``--bind 127.0.0.1``. We start the Rust binary that ships in
+(docs/toolchain.md §4). The ``rerun`` CLI takes ``--bind 127.0.0.1``. We start the Rust binary that ships in
 the wheel (``rerun_cli/rerun``) directly rather than the ``.venv/bin/rerun`` Python shim, because
 killing the shim leaves its Rust child running; this way the PID we hold is the process that listens.
 
@@ -119,7 +119,7 @@ class ViewerProcess:
             )
         finally:
             if out is not subprocess.DEVNULL:
-                out.close()
+                out.close()  # type: ignore[union-attr]  # mypy does not narrow by identity: DEVNULL is the only int
         try:
             self._wait_ports(wait_ports, start_deadline_s)
         except BaseException:
