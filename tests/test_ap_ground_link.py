@@ -7,6 +7,7 @@ from __future__ import annotations
 import socket
 import time
 
+import numpy as np
 import pytest
 from support.ap_follower import Follower
 
@@ -205,3 +206,51 @@ def test_heartbeat_every_simulated_second_when_faster_than_real_time():
 
 #: The test's frame period (us of simulation time).
 DT_US_STEP = 4000
+
+
+def test_onboard_stream_sends_estimate_and_setpoints_to_the_payload_port():
+    """Like PX4 SITL's payload link (px4-rc.mavlink: ``-m onboard -o 14030+N``): LOCAL_POSITION_NED,
+    ATTITUDE_QUATERNION, POSITION_TARGET_LOCAL_NED and ATTITUDE_TARGET reach UDP 14030+N, from the
+    vehicle's system id, carrying the commander's estimate and setpoint and the controller's attitude
+    setpoint, on the flight stack's (simulation) clock."""
+    from support.ap_follower import DT_US
+
+    from atdm_sitl.autopilot.commands import CMD_COMPONENT_ARM_DISARM
+    from atdm_sitl.autopilot.onboard_stream import onboard_port
+
+    instance = 47
+    params = ParamStore(NAVIGATION_PARAMS)
+    commander = Commander(params)
+    vehicle = Follower()
+    vehicle.converged = True
+    vehicle.pos[:] = (1.5, -2.0, -0.25)
+    for _ in range(int(0.5e6 / DT_US)):
+        vehicle.advance(commander.step(vehicle.estimate()))
+    assert commander.handle_command(CommandRequest(CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)).result == 0
+    commander.step(vehicle.estimate())
+    q_sp = (0.9961946980917455, 0.0, 0.08715574274765817, 0.0)  # 10 deg pitch
+    onboard = Gcs(onboard_port(instance))
+    gl = GroundLink(instance, commander, params, attitude_setpoint=lambda: q_sp).start()
+    try:
+        got = {}
+        end = time.monotonic() + 5.0
+        wanted = {"LOCAL_POSITION_NED", "ATTITUDE_QUATERNION", "POSITION_TARGET_LOCAL_NED", "ATTITUDE_TARGET"}
+        while time.monotonic() < end and not wanted <= set(got):
+            for m in onboard.recv(0.2):
+                got.setdefault(m.get_type(), m)
+    finally:
+        gl.close()
+        onboard.close()
+    assert wanted <= set(got), sorted(got)
+    assert {m.get_srcSystem() for m in got.values()} == {instance + 1}
+    t_ms = commander.status().time_us // 1000
+    assert all(m.time_boot_ms == t_ms for m in got.values())
+    lp = got["LOCAL_POSITION_NED"]
+    assert (lp.x, lp.y, lp.z) == pytest.approx(tuple(vehicle.pos), abs=1e-4)
+    att = got["ATTITUDE_QUATERNION"]
+    assert (att.q1, att.q2, att.q3, att.q4) == pytest.approx((1.0, 0.0, 0.0, 0.0), abs=1e-6)
+    sp = commander.status().setpoint
+    target = got["POSITION_TARGET_LOCAL_NED"]
+    assert target.coordinate_frame == mavlink.MAV_FRAME_LOCAL_NED
+    np.testing.assert_allclose((target.x, target.y, target.z), sp.position_ned_m, atol=1e-4)  # NaN == NaN here
+    assert list(got["ATTITUDE_TARGET"].q) == pytest.approx(q_sp, abs=1e-6)

@@ -598,11 +598,11 @@ def test_recording_does_not_perturb_the_physics(tmp_path, vehicle):
 
 
 def test_batch_attitude_matches_the_frames_module():
-    from atdm_sitl.recording.layout import _euler_zyx
+    from atdm_sitl.recording.layout import euler_zyx
     from atdm_sitl.rotations import euler_zyx_from_matrix, from_matrix, matrix_from_euler_zyx
 
     rng = np.random.default_rng(7)
     angles = rng.uniform([-3, -1.5, -3], [3, 1.5, 3], size=(50, 3))
     quats = np.array([from_matrix(matrix_from_euler_zyx(*a)) for a in angles])
     expected = np.array([euler_zyx_from_matrix(matrix_from_euler_zyx(*a)) for a in angles])
-    np.testing.assert_allclose(_euler_zyx(quats), expected, atol=1e-9)
+    np.testing.assert_allclose(euler_zyx(quats), expected, atol=1e-9)

@@ -117,7 +117,14 @@ class AutopilotApp:
         # The flight log (ULog) when asked for; the ground link's STATUSTEXTs go into it too.
         self.flight_log = None if ulog_path is None else FlightLog(ulog_path, self.params, instance=instance)
         link_commander = self.commander if self.flight_log is None else self.flight_log.tap(self.commander)
-        self.link = GroundLink(instance, link_commander, self.params, telemetry=lambda: self.telemetry, host=host)
+        self.link = GroundLink(
+            instance,
+            link_commander,
+            self.params,
+            telemetry=lambda: self.telemetry,
+            attitude_setpoint=self._attitude_setpoint,
+            host=host,
+        )
         self._last_time_us: int | None = None
         # What step() leaves for after_reply(), and the setpoint of the last commander step.
         self._pending: tuple[SensorFrame, EstimatorOutput, ControlOutput, float | None] | None = None
@@ -191,6 +198,13 @@ class AutopilotApp:
         self._setpoint = None
         self._was_armed = False
         self._outer_primed = False
+
+    def _attitude_setpoint(self):
+        """The controller's attitude setpoint for the ground link's onboard stream (its thread): None
+        until the position loops ran since arming, or for a controller that does not expose one."""
+        if not (self._outer_primed and self.commander.armed):
+            return None
+        return getattr(self.controller, "last_attitude_setpoint", None)
 
     # ---- the process loop --------------------------------------------------------------------------
     def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> AppStats:

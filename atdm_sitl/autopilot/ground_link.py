@@ -1,4 +1,5 @@
-"""The ground link: MAVLink 2 over UDP toward MAVSDK (API, 14540+N) and a ground station (14550+N).
+"""The ground link: MAVLink 2 over UDP toward MAVSDK (API, 14540+N) and a ground station (14550+N),
+and the onboard stream of estimate and setpoints to 14030+N (:mod:`.onboard_stream`).
 
 Runs in its own thread on the WALL clock: MAVSDK's timeouts (heartbeat loss after 3 s, command
 retries, mission re-requests) are wall-clock, so heartbeats and answers must keep coming while
@@ -58,6 +59,7 @@ from atdm_sitl.autopilot.mavlink_streams import (
     stream_message,
 )
 from atdm_sitl.autopilot.mission import MissionServer
+from atdm_sitl.autopilot.onboard_stream import OnboardStream, onboard_port
 from atdm_sitl.autopilot.params import ParamStore, decode_wire_value
 from atdm_sitl.errors import LinkError
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
@@ -124,7 +126,8 @@ class GroundLink:
     """One vehicle's MAVLink ground link. ``start()`` spawns the thread; ``close()`` stops it.
 
     ``telemetry`` is called from the link thread and must return the latest FlightTelemetry
-    without blocking (the app stores a frozen snapshot in an attribute).
+    without blocking (the app stores a frozen snapshot in an attribute); so must
+    ``attitude_setpoint`` (the controller's, w x y z, or None) for the onboard stream.
     """
 
     def __init__(
@@ -134,6 +137,7 @@ class GroundLink:
         params: ParamStore,
         *,
         telemetry: Callable[[], FlightTelemetry] = FlightTelemetry,
+        attitude_setpoint: Callable[[], object] = lambda: None,
         host: str = "127.0.0.1",
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
@@ -149,6 +153,8 @@ class GroundLink:
         self._mission = MissionServer(self.system_id, AUTOPILOT_COMPONENT_ID)
         self._destinations = [(host, API_BASE_PORT + instance), (host, GCS_BASE_PORT + instance)]
         self._peers: dict[tuple[str, int], float] = {}
+        self._onboard = OnboardStream(attitude_setpoint)
+        self._onboard_address = (host, onboard_port(instance))
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, 0))
         self._sock.setblocking(False)
@@ -196,7 +202,8 @@ class GroundLink:
     def _run(self) -> None:
         while not self._stop.is_set():
             now = self._clock()
-            wait = max(0.0, min(TICK_S, min(self._next_due.values(), default=now + TICK_S) - now))
+            due = min(min(self._next_due.values(), default=now + TICK_S), self._onboard.next_due())
+            wait = max(0.0, min(TICK_S, due - now))
             readable, _, _ = select.select([self._sock], [], [], wait)
             try:
                 if readable:
@@ -281,6 +288,9 @@ class GroundLink:
             msg = self._stream_message(mid, status, telemetry)
             if msg is not None:
                 self._broadcast(msg)
+        if now >= self._onboard.next_due():
+            for msg in self._onboard.due(now, status, telemetry or self._telemetry()):
+                self._send(msg, self._onboard_address)
         cutoff = now - PEER_TIMEOUT_S
         for addr in [a for a, seen in self._peers.items() if seen < cutoff]:
             del self._peers[addr]

@@ -235,3 +235,54 @@ def _u32(v: float) -> int:
 
 def _i16(v: float) -> int:
     return int(min(max(round(float(v)), -32767), 32767))
+
+
+#: POSITION_TARGET_LOCAL_NED.type_mask bits (common.xml POSITION_TARGET_TYPEMASK).
+_IGNORE_POSITION = 0x007
+_IGNORE_VELOCITY = 0x038
+_IGNORE_ACCELERATION = 0x1C0
+_IGNORE_YAW = 0x400
+_IGNORE_YAW_RATE = 0x800
+#: ATTITUDE_TARGET.type_mask: body roll, pitch and yaw rates ignored (we send the attitude and thrust).
+_IGNORE_BODY_RATES = 0x07
+
+
+def position_target_local_ned(status: VehicleStatus):
+    """The navigator's setpoint in the local NED frame, as PX4's stream of
+    ``vehicle_local_position_setpoint`` sends it; None without one (disarmed, no estimate). NaN
+    components stay NaN and their group is flagged ignored in ``type_mask`` (velocity-controlled
+    axes have no position target)."""
+    sp = status.setpoint
+    if sp is None:
+        return None
+    pos, vel = sp.position_ned_m, sp.velocity_ned_m_s
+    mask = _IGNORE_ACCELERATION | _IGNORE_YAW_RATE
+    if not np.isfinite(pos).all():
+        mask |= _IGNORE_POSITION
+    if not np.isfinite(vel).all():
+        mask |= _IGNORE_VELOCITY
+    if not math.isfinite(sp.yaw_rad):
+        mask |= _IGNORE_YAW
+    return mavlink.MAVLink_position_target_local_ned_message(
+        (status.time_us // 1000) & 0xFFFFFFFF,
+        mavlink.MAV_FRAME_LOCAL_NED,
+        mask,
+        *(float(v) for v in pos),
+        *(float(v) for v in vel),
+        0.0,
+        0.0,
+        0.0,
+        float(sp.yaw_rad),
+        0.0,
+    )
+
+
+def attitude_target(status: VehicleStatus, quat_ned_frd, thrust: float):
+    """The attitude setpoint (w, x, y, z; NED to FRD) of the position loops and the collective
+    thrust in [0, 1]; None while disarmed or without a setpoint (the position loops then hold none)."""
+    if not status.armed or quat_ned_frd is None:
+        return None
+    q = [float(c) for c in quat_ned_frd]
+    return mavlink.MAVLink_attitude_target_message(
+        (status.time_us // 1000) & 0xFFFFFFFF, _IGNORE_BODY_RATES, q, 0.0, 0.0, 0.0, float(thrust)
+    )

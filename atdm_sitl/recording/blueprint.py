@@ -2,7 +2,13 @@
 
 The blueprint is built in code and sent with the recording (the file's default blueprint), so a
 recording opens ready to read: the 3D scene on the left, tabs of plots on the right, the event log
-below them.
+below them (every event: arming, tendon breaks, actuator alarms, the fault monitor's faults).
+
+One frame convention per view, named in its title: the 3D scene is MuJoCo's world, NWU with z up
+(FLU bodies); the vehicle's time series are NED like PX4's logs (positions ``_ned``, attitude as
+ZYX Euler angles of the NED to FRD rotation, forces and moments FRD about the UAV). The flight
+stack's estimate and setpoints (its onboard MAVLink stream) are children of the truth's entities,
+so truth, estimate and setpoint share one view and one frame.
 """
 
 from __future__ import annotations
@@ -12,6 +18,10 @@ from collections.abc import Sequence
 SERIES = "series"
 UAV_POSITION = f"{SERIES}/uav/position_ned_m"
 UAV_ATTITUDE = f"{SERIES}/uav/attitude_deg"
+EST_POSITION = f"{UAV_POSITION}/estimate"
+EST_ATTITUDE = f"{UAV_ATTITUDE}/estimate"
+SP_POSITION = f"{UAV_POSITION}/setpoint"
+SP_ATTITUDE = f"{UAV_ATTITUDE}/setpoint"
 ROTOR_THRUST = f"{SERIES}/rotors/thrust_n"
 ROTOR_SPEED = f"{SERIES}/rotors/omega_rad_s"
 DIST_FORCE = f"{SERIES}/disturbance/force_frd_n"
@@ -44,15 +54,19 @@ def build_blueprint(joint_names: Sequence[str]):
     def plot(origin: str, name: str):
         return rrb.TimeSeriesView(origin=origin, name=name)
 
-    scene = rrb.Spatial3DView(origin="world", name="Vehicle (world NWU, z up)", line_grid=rrb.LineGrid3D(visible=True))
+    scene = rrb.Spatial3DView(
+        origin="world", name="Vehicle (world NWU, z up; bodies FLU)", line_grid=rrb.LineGrid3D(visible=True)
+    )
+    position = "UAV position: truth, estimate, setpoint (NED, m)"
+    attitude = "UAV attitude: truth, estimate, setpoint (NED to FRD, ZYX Euler, deg)"
     disturbance = rrb.Vertical(
         plot(DIST_FORCE, "Arm force on UAV (FRD, N)"),
         plot(DIST_TORQUE, "Arm torque on UAV about COM (FRD, N m)"),
-        plot(UAV_ATTITUDE, "UAV attitude (deg)"),
+        plot(UAV_ATTITUDE, attitude),
         name="Disturbance",
     )
     arm = rrb.Vertical(
-        rrb.Grid(*(plot(f"{ARM}/{j}", f"{j}: target vs actual (rad)") for j in joint_names)),
+        rrb.Grid(*(plot(f"{ARM}/{j}", f"{j}: target vs actual (joint angle, rad)") for j in joint_names)),
         rrb.Horizontal(
             plot(TENDONS, "Tendon tensions (N)"),
             plot(SHAFTS, "Drive shaft angles (rad)"),
@@ -74,11 +88,10 @@ def build_blueprint(joint_names: Sequence[str]):
         plot(LINK_TIMEOUTS, "Lockstep timeouts"),
         name="Bus & link",
     )
-    flight = rrb.Vertical(
-        plot(UAV_POSITION, "UAV position (NED, m)"), plot(ROTOR_SPEED, "Rotor speed (rad/s)"), name="Flight"
-    )
+    flight = rrb.Vertical(plot(UAV_POSITION, position), plot(ROTOR_SPEED, "Rotor speed (rad/s)"), name="Flight")
+    estimator = rrb.Vertical(plot(UAV_POSITION, position), plot(UAV_ATTITUDE, attitude), name="Estimate vs truth")
     right = rrb.Vertical(
-        rrb.Tabs(disturbance, arm, motors, bus, flight, active_tab=0),
+        rrb.Tabs(disturbance, arm, motors, bus, flight, estimator, active_tab=0),
         rrb.TextLogView(origin=EVENTS, name="Events"),
         row_shares=[4, 1],
     )

@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from atdm_sitl.vehicle.config import VehicleConfig
 
 
-def _euler_zyx(q_wxyz: np.ndarray) -> np.ndarray:
+def euler_zyx(q_wxyz: np.ndarray) -> np.ndarray:
     """(roll, pitch, yaw) rad of a stack of unit quaternions (N, 4; w x y z): the same ZYX angles as
     :func:`atdm_sitl.rotations.euler_zyx_from_matrix` of their matrices, vectorised for a whole batch."""
     w, x, y, z = np.moveaxis(np.asarray(q_wxyz, dtype=float), -1, 0)
@@ -86,6 +86,15 @@ class FlightLayout:
         axes = ["x", "y", "z"]
         s.log(bp.UAV_POSITION, rr.SeriesLines(names=["north", "east", "down"]), static=True)
         s.log(bp.UAV_ATTITUDE, rr.SeriesLines(names=["roll", "pitch", "yaw"]), static=True)
+        # The flight stack's estimate and setpoints of the same quantities, thinner lines, in the same views.
+        for path, names in (
+            (bp.EST_POSITION, ("north", "east", "down")),
+            (bp.EST_ATTITUDE, ("roll", "pitch", "yaw")),
+            (bp.SP_POSITION, ("north", "east", "down")),
+            (bp.SP_ATTITUDE, ("roll", "pitch", "yaw")),
+        ):
+            which = path.rsplit("/", 1)[1]
+            s.log(path, rr.SeriesLines(names=[f"{n} ({which})" for n in names], widths=[1.0]), static=True)
         rotors = [f"rotor{i}" for i in range(self.n_rotors)]
         s.log(bp.ROTOR_THRUST, rr.SeriesLines(names=rotors), static=True)
         s.log(bp.ROTOR_SPEED, rr.SeriesLines(names=rotors), static=True)
@@ -166,7 +175,7 @@ class FlightLayout:
         if self.cable_names:
             w.scalars(bp.TENDONS, index, c["tensions_n"])
         w.scalars(bp.UAV_POSITION, index, c["position_ned_m"])
-        w.scalars(bp.UAV_ATTITUDE, index, np.degrees(_euler_zyx(c["quat_ned_frd"])))
+        w.scalars(bp.UAV_ATTITUDE, index, np.degrees(euler_zyx(c["quat_ned_frd"])))
 
     def send_targets(self, w: ColumnWriter, index: list, v: np.ndarray) -> None:
         for k, j in enumerate(self.joint_names):

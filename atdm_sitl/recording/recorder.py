@@ -12,6 +12,8 @@ Contract for whoever owns the loop (the sim runner, the studies, the demo)::
             rec.log_actuators(time_us, [ActuatorSample(...)])  # the CAN layer, at its own rate
             rec.log_bus(time_us, load_fraction, errors)        # CAN bus load
             rec.log_link(time_us, real_time_factor, timeouts)  # lockstep metrics
+            rec.log_estimate(time_us, position_ned_m, quat_ned_frd)  # the flight stack's estimate
+            rec.log_setpoint(time_us, position_ned_m, quat_ned_frd)  # ... and its setpoints
             rec.log_event(time_us, "INFO", "armed")            # modes, arming, mission events
     # or poll side channels at recording rate: FlightRecorder(plant, target, sources=[
     #     lambda rec, t: rec.log_bus(t, bus.load_fraction(), bus.error_count())])
@@ -59,7 +61,7 @@ from atdm_sitl.errors import UsageError
 from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTruth
 from atdm_sitl.recording import blueprint as bp
 from atdm_sitl.recording.batching import ColumnWriter, RowBlock
-from atdm_sitl.recording.layout import FlightLayout
+from atdm_sitl.recording.layout import FlightLayout, euler_zyx
 from atdm_sitl.recording.samples import ActuatorSample
 from atdm_sitl.recording.scene import SceneTree
 from atdm_sitl.recording.viewer import ViewerProcess, WebPorts, grpc_url, start_native_viewer, start_web_viewer
@@ -192,6 +194,9 @@ class FlightRecorder:
         self._alarm_bits: dict[str, int] = {}
         self._buses: dict[str, RowBlock] = {}
         self._link = RowBlock(2, 64)
+        self._stack = {
+            path: RowBlock(3, 64) for path in (bp.EST_POSITION, bp.EST_ATTITUDE, bp.SP_POSITION, bp.SP_ATTITUDE)
+        }
 
         self.stream = rr.RecordingStream(options.application_id, recording_id=uuid.uuid4())
         try:
@@ -335,6 +340,23 @@ class FlightRecorder:
         self._link.append(time_us, (real_time_factor, timeouts))
         self._maybe_flush(time_us)
 
+    def log_estimate(self, time_us: int, position_ned_m=None, quat_ned_frd=None) -> None:
+        """The flight stack's estimate at ``time_us``: position (NED, m) and/or attitude (w x y z, NED
+        to FRD), plotted with the truth in its views (the same frames)."""
+        self._log_stack(time_us, bp.EST_POSITION, position_ned_m, bp.EST_ATTITUDE, quat_ned_frd)
+
+    def log_setpoint(self, time_us: int, position_ned_m=None, quat_ned_frd=None) -> None:
+        """The flight stack's setpoints at ``time_us``: position (NED, m; NaN on axes it does not
+        control by position) and/or attitude (w x y z, NED to FRD)."""
+        self._log_stack(time_us, bp.SP_POSITION, position_ned_m, bp.SP_ATTITUDE, quat_ned_frd)
+
+    def _log_stack(self, time_us: int, position_path: str, position, attitude_path: str, quat) -> None:
+        if position is not None:
+            self._stack[position_path].append(time_us, position)
+        if quat is not None:
+            self._stack[attitude_path].append(time_us, np.degrees(euler_zyx(np.asarray(quat, dtype=float))))
+        self._maybe_flush(time_us)
+
     def log_event(self, time_us: int, level: str, text: str) -> None:
         """A flight-mode change, arming, a mission event ...: one line in the text log, at once."""
         level = level.upper()
@@ -374,6 +396,9 @@ class FlightRecorder:
                 layout.send_bus(w, bus, *w.take(block))
         if self._link.n:
             layout.send_link(w, *w.take(self._link))
+        for path, block in self._stack.items():
+            if block.n:
+                w.scalars(path, *w.take(block))
 
     # ---- shutdown ------------------------------------------------------------------------------
 
