@@ -118,6 +118,7 @@ class RecordingObserver(SessionObserver):
         self._idle_controls = np.zeros(CONTROL_CHANNELS)  # what the loop actuates before any reply
         self._last_controls: np.ndarray | None = None
         self._arm_key = b""
+        self._arm_targets: np.ndarray | None = None
 
     def on_tick(self, plant) -> None:
         rec, t = self.rec, plant.time_us
@@ -132,9 +133,12 @@ class RecordingObserver(SessionObserver):
         if u is not self._last_controls:
             self._last_controls = u
             key = u[JOINT_CHANNELS].tobytes()
-            if key != self._arm_key:
+            if key != self._arm_key:  # the channels changed; the targets may not (NaN and 0 both stow)
                 self._arm_key = key
-                rec.log_arm_targets(t, self.loop.channels.joint_targets(u[JOINT_CHANNELS]))
+                targets = self.loop.channels.joint_targets(u[JOINT_CHANNELS])
+                if self._arm_targets is None or not np.array_equal(targets, self._arm_targets):
+                    self._arm_targets = targets
+                    rec.log_arm_targets(t, targets)
         if self._can is not None:
             self._can.poll(rec, t)
         if self._onboard is not None and t >= self._next_onboard_us:
