@@ -4,10 +4,14 @@ PX4 SITL (``ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink``, v1.16) starts an 
 instance for a payload computer: ``mavlink start -x -u 14280+N -r 4000 -f -m onboard -o 14030+N``.
 Its stream set (``streams_mode_onboard`` in ``src/modules/mavlink/mavlink_main.cpp``) carries
 LOCAL_POSITION_NED at 30 Hz, ATTITUDE_QUATERNION at 50 Hz, ATTITUDE_TARGET and
-POSITION_TARGET_LOCAL_NED at 10 Hz; PX4 scales those rates down to fit the link's 4000 B/s. The
-embedded autopilot sends the same four messages to the same port at the configured rates (its
-streams are wall-time paced, like the ground link's): the simulator's recorder listens there
-(:mod:`atdm_sitl.recording.onboard`) and plots estimate against truth and the setpoints.
+POSITION_TARGET_LOCAL_NED at 10 Hz; PX4 scales every stream of a link down to fit its data rate,
+so at 4000 B/s these come a few times a second. It is the one link that streams all four to a port
+nobody else binds: the API link (14540+N, the same onboard set at 4 MB/s) is MAVSDK's port, and the
+GCS link's 50 Hz streams of them (``mavlink stream -r 50 ... -u 18570+N``) go to 14550, shared by
+every instance. The embedded autopilot sends the same four messages to the same port at the
+configured rates (its streams are wall-time paced, like the ground link's): the simulator's
+recorder listens there (:mod:`atdm_sitl.recording.onboard`) and plots estimate against truth and
+the setpoints.
 
 The stream is one-way: nothing is read from the port, and a destination nobody listens on costs a
 send that the kernel drops.

@@ -36,7 +36,8 @@ Contract for whoever owns the loop (the sim runner, the studies, the demo)::
 * Times are ``time_us`` of simulation time, logged on the ``sim_time`` duration timeline. Log-time
   and log-tick timelines are off: wall time is not part of a recording.
 * Frames: the 3D scene is MuJoCo's NWU world (z up) with FLU bodies; plotted vectors keep the frame in
-  their name (``force_frd_n``, ``position_ned_m``), as the plant reports them.
+  their name (``force_frd_n``, ``position_ned_m``), as the plant reports them; the flight stack's
+  estimate and setpoints go under the truth's entities, in its frames (:mod:`.blueprint`).
 
 * One recorder per run: sample times must not go back (a ``plant.reset()`` starts a new recorder).
 * ``--web``: print ``rec.viewer_url`` for the user; the viewer is ours and stops on close, so record
