@@ -25,7 +25,9 @@ up); the summary says which.
 Callers watch and steer a session through observers (:class:`SessionObserver`): ``on_start`` once
 the plant exists, ``on_tick`` on the simulation thread after every sensor tick (studies that move the
 arm on the plant side, the demo's progress), ``should_stop`` every tick, ``on_end`` with the summary.
-The recorder's own bookkeeping (arming changes, lockstep metrics) is one such observer.
+The recorder's own bookkeeping (arming changes, arm targets, lockstep metrics, the CAN rig's drives
+and buses, the flight stack's onboard stream) is one such observer
+(:class:`~atdm_sitl.recording.session_observer.RecordingObserver`).
 """
 
 from __future__ import annotations
@@ -40,11 +42,11 @@ from pathlib import Path
 import numpy as np
 
 from atdm_sitl.errors import AtdmError, DeadlineError, UsageError
-from atdm_sitl.mavlink.hil_protocol import CONTROL_CHANNELS, port_for_instance
+from atdm_sitl.mavlink.hil_protocol import port_for_instance
 from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.sensors.suite import SensorSuite
 from atdm_sitl.sim import affinity
-from atdm_sitl.sim.arm_channels import JOINT_CHANNELS, ArmChannelMap
+from atdm_sitl.sim.arm_channels import ArmChannelMap
 from atdm_sitl.sim.flight_stacks import Autopilot, make_autopilot, pin_flight_stack
 from atdm_sitl.sim.lockstep import LinkCounters, LockstepLoop
 from atdm_sitl.sim.options import RunOptions
@@ -52,8 +54,6 @@ from atdm_sitl.sim.summary import RunSummary
 from atdm_sitl.vehicle.config import VehicleConfig
 
 OBJECTS_JSON = "objects.json"
-#: The onboard stream is read every this much sim time: the recorder's 50 Hz sample grid.
-ONBOARD_POLL_US = 20_000
 #: The flight stack's process is polled for an exit once per this many stop checks (one per tick):
 #: a waitpid per tick would do, but a fifth of a simulated second is soon enough to notice.
 AUTOPILOT_POLL_TICKS = 50
@@ -93,62 +93,6 @@ def _hooks(observers: Sequence[object], name: str) -> list[Callable]:
         if hook is not None and getattr(hook, "__func__", None) is not base:
             hooks.append(hook)
     return hooks
-
-
-class RecordingObserver(SessionObserver):
-    """The recorder of a session and what it learns from the link: a sample per tick (the recorder
-    decimates), arming changes as events, the arm targets of the flight stack's arm channels when
-    they change (in ``--can`` runs the host's commands over the buses move the arm, these stay what
-    the flight stack asked), the lockstep metrics once per simulated second; with ``can``, the
-    drives and buses (:class:`~atdm_sitl.recording.can_feed.CanFeed`); with ``onboard``, the flight
-    stack's estimate and setpoints (:class:`~atdm_sitl.recording.onboard.OnboardListener`), read
-    every :data:`ONBOARD_POLL_US` of sim time."""
-
-    def __init__(
-        self, recorder, loop: LockstepLoop, wall_start_s: Callable[[], float], *, can=None, onboard=None
-    ) -> None:
-        from atdm_sitl.recording.can_feed import CanFeed
-
-        self.rec, self.loop, self._wall_start_s = recorder, loop, wall_start_s
-        self._armed: bool | None = None
-        self._next_link_us = 0
-        self._can = CanFeed(can) if can is not None else None
-        self._onboard = onboard
-        self._next_onboard_us = 0
-        self._idle_controls = np.zeros(CONTROL_CHANNELS)  # what the loop actuates before any reply
-        self._last_controls: np.ndarray | None = None
-        self._arm_key = b""
-        self._arm_targets: np.ndarray | None = None
-
-    def on_tick(self, plant) -> None:
-        rec, t = self.rec, plant.time_us
-        rec.sample(plant)
-        controls = self.loop.latest_controls
-        armed = None if controls is None else controls.armed
-        if armed != self._armed:
-            if armed is not None:
-                rec.log_event(t, "INFO", "armed" if armed else "disarmed")
-            self._armed = armed
-        u = self._idle_controls if controls is None else controls.controls
-        if u is not self._last_controls:
-            self._last_controls = u
-            key = u[JOINT_CHANNELS].tobytes()
-            if key != self._arm_key:  # the channels changed; the targets may not (NaN and 0 both stow)
-                self._arm_key = key
-                targets = self.loop.channels.joint_targets(u[JOINT_CHANNELS])
-                if self._arm_targets is None or not np.array_equal(targets, self._arm_targets):
-                    self._arm_targets = targets
-                    rec.log_arm_targets(t, targets)
-        if self._can is not None:
-            self._can.poll(rec, t)
-        if self._onboard is not None and t >= self._next_onboard_us:
-            self._next_onboard_us = t + ONBOARD_POLL_US
-            self._onboard.poll(rec, t)
-        if t >= self._next_link_us:
-            wall = time.monotonic() - self._wall_start_s()
-            c = self.loop.counters
-            rec.log_link(t, (t * 1e-6) / wall if wall > 0 else 0.0, c.lockstep_timeouts)
-            self._next_link_us = t + 1_000_000
 
 
 class _StopCheck:
@@ -346,6 +290,7 @@ class Session:
             if self.recorder.viewer_url:
                 log.info("Rerun viewer: %s", self.recorder.viewer_url)
             from atdm_sitl.recording.onboard import OnboardListener
+            from atdm_sitl.recording.session_observer import RecordingObserver
 
             onboard = OnboardListener.open(options.instance, log)
             if onboard is not None:
