@@ -10,6 +10,7 @@ import os
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -219,3 +220,47 @@ def test_fault_events_show_in_the_event_view(can_session_recording):
             kind = rb.column("ViewBlueprint:class_identifier").to_pylist()[-1][0]
             origins.append((kind, rb.column("ViewBlueprint:space_origin").to_pylist()[-1][0]))
     assert ("TextLog", bp.EVENTS) in origins, origins
+
+
+def test_onboard_listener_reads_a_bounded_batch_of_its_own_vehicle_on_the_flight_stacks_clock(tmp_path, vehicle):
+    from rerun.chunk import RrdReader
+
+    from atdm_sitl.autopilot.onboard_stream import onboard_port
+    from atdm_sitl.plant.plant import Plant
+    from atdm_sitl.recording.onboard import MAX_DATAGRAMS_PER_POLL, OnboardListener
+    from atdm_sitl.recording.recorder import FlightRecorder
+
+    instance = 53
+    plant = Plant(vehicle)
+    plant.step(1000)  # 1 s
+    now_us = plant.time_us
+    rrd = tmp_path / "onboard.rrd"
+    ours, foreign = MavCodec(instance + 1, 1), MavCodec(instance + 7, 1)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener = OnboardListener(instance)
+    try:
+        with FlightRecorder(plant, RecordTarget(path=rrd)) as rec:
+            dest = ("127.0.0.1", onboard_port(instance))
+            tx.sendto(foreign.encode(mavlink.MAVLink_local_position_ned_message(100, 9, 9, 9, 0, 0, 0)), dest)
+            for k in range(MAX_DATAGRAMS_PER_POLL + 3):
+                msg = mavlink.MAVLink_local_position_ned_message(100 + k, 1.0 + k, -2.0, -0.5, 0, 0, 0)
+                tx.sendto(ours.encode(msg), dest)
+            # From the future (a free-running peer's clock): logged at the plant's time instead.
+            q = [0.9961946980917455, 0.0, 0.08715574274765817, 0.0]
+            tx.sendto(ours.encode(mavlink.MAVLink_attitude_target_message(5_000, 7, q, 0, 0, 0, 0.5)), dest)
+            deadline = time.monotonic() + 5.0
+            polls = []
+            while sum(polls) < MAX_DATAGRAMS_PER_POLL + 4 and time.monotonic() < deadline:
+                polls.append(listener.poll(rec, now_us))
+                time.sleep(0.01)
+    finally:
+        listener.close()
+        tx.close()
+    assert max(polls) <= MAX_DATAGRAMS_PER_POLL and sum(polls) == MAX_DATAGRAMS_PER_POLL + 4, polls
+    chunks = RrdReader(rrd).stream().to_chunks()
+    t, pos = series(chunks, bp.EST_POSITION)
+    np.testing.assert_array_equal(t, [(100 + k) * 1000 for k in range(MAX_DATAGRAMS_PER_POLL + 3)])
+    np.testing.assert_allclose(pos[:, 0], [1.0 + k for k in range(MAX_DATAGRAMS_PER_POLL + 3)])  # not 9: foreign
+    t, att = series(chunks, bp.SP_ATTITUDE)
+    assert list(t) == [now_us]
+    np.testing.assert_allclose(att[0], [0.0, 10.0, 0.0], atol=1e-4)  # roll, pitch, yaw (deg)
