@@ -155,6 +155,11 @@ class GroundLink:
         self._peers: dict[tuple[str, int], float] = {}
         self._onboard = OnboardStream(attitude_setpoint)
         self._onboard_address = (host, onboard_port(instance))
+        # Its own socket, like PX4's own instance for the link: the ICMP "port unreachable" of a
+        # stream nobody listens to would otherwise fail the next send of this one (a COMMAND_ACK).
+        self._onboard_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._onboard_sock.bind((host, 0))
+        self._onboard_sock.setblocking(False)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, 0))
         self._sock.setblocking(False)
@@ -191,6 +196,7 @@ class GroundLink:
                 raise LinkError(f"ground link thread did not stop within {timeout_s} s")
             self._thread = None
         self._sock.close()
+        self._onboard_sock.close()
 
     def __enter__(self) -> GroundLink:
         return self.start()
@@ -290,7 +296,11 @@ class GroundLink:
                 self._broadcast(msg)
         if now >= self._onboard.next_due():
             for msg in self._onboard.due(now, status, telemetry or self._telemetry()):
-                self._send(msg, self._onboard_address)
+                try:
+                    self._onboard_sock.sendto(self._codec.encode(msg), self._onboard_address)
+                    self.stats.messages_out += 1
+                except OSError:  # nobody listening (a pending ICMP error), or a full buffer
+                    self.stats.send_errors += 1
         cutoff = now - PEER_TIMEOUT_S
         for addr in [a for a, seen in self._peers.items() if seen < cutoff]:
             del self._peers[addr]
