@@ -128,7 +128,13 @@ class AutopilotApp:
         # The ground link's own telemetry log (.tlog) when asked for: every frame it sends and parses.
         self.tlog = None if tlog_path is None else TlogWriter(Path(tlog_path))
         self.link = GroundLink(
-            instance, link_commander, self.params, telemetry=lambda: self.telemetry, host=host, tlog=self.tlog
+            instance,
+            link_commander,
+            self.params,
+            telemetry=lambda: self.telemetry,
+            attitude_setpoint=self._attitude_setpoint,
+            host=host,
+            tlog=self.tlog,
         )
         self._last_time_us: int | None = None
         # What step() leaves for after_reply(), and the setpoint of the last commander step.
@@ -203,6 +209,13 @@ class AutopilotApp:
         self._setpoint = None
         self._was_armed = False
         self._outer_primed = False
+
+    def _attitude_setpoint(self):
+        """The controller's attitude setpoint for the ground link's onboard stream (its thread): None
+        until the position loops ran since arming, or for a controller that does not expose one."""
+        if not (self._outer_primed and self.commander.armed):
+            return None
+        return getattr(self.controller, "last_attitude_setpoint", None)
 
     # ---- the process loop --------------------------------------------------------------------------
     def run(self, stop: threading.Event | None = None, duration_s: float | None = None) -> AppStats:

@@ -26,10 +26,11 @@ import socket
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 from atdm_sitl.campaign.design import Case
 
@@ -91,7 +92,7 @@ def run_wc1_case(case: Case, case_dir: Path, record: bool) -> JobOutput:
     from atdm_sitl.studies.wc1 import SweepCase, Wc1Options, run_wc1
     from atdm_sitl.vehicle.loader import load_vehicle
 
-    f = case.factors
+    f: Mapping[str, Any] = case.factors  # each factor's type was checked by the campaign loader
     vehicle = SweepCase(f["wrist_drive"], f["placement"], f["link_com"], f["gravity"]).vehicle(load_vehicle(None))
     options = Wc1Options(duration_s=f["duration_s"], gravity=f["gravity"], record_dir=case_dir if record else None)
     result = run_wc1(vehicle, options)
@@ -110,7 +111,7 @@ def _hover_case(condition: str) -> Callable[[Case, Path, bool], JobOutput]:
         from atdm_sitl.studies.hover import HoverOptions, run_hover
         from atdm_sitl.vehicle.loader import load_vehicle
 
-        f = case.factors
+        f: Mapping[str, Any] = case.factors  # each factor's type was checked by the campaign loader
         px4 = f["autopilot"] == "px4"
         px4_bin = os.environ.get("PX4_SITL_BIN") if px4 else None
         if px4 and not px4_bin:

@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from atdm_sitl.campaign.backends import CaseTask, LocalBackend
 from atdm_sitl.campaign.design import Case, expand, varied_factors
@@ -57,8 +58,8 @@ def case_dir(out_dir: Path, case: Case) -> Path:
 def table_rows(cases: list[Case], results: dict[str, CaseResult]) -> list[dict]:
     """One flat row per case that has a result, in campaign order; every row has every column."""
     metric_names: list[str] = []
-    for r in results.values():
-        metric_names += [k for k in r.metrics if k not in metric_names]
+    for result in results.values():
+        metric_names += [k for k in result.metrics if k not in metric_names]
     rows = []
     for c in cases:
         r = results.get(c.case_id)
@@ -150,8 +151,8 @@ class ProgressDisplay:
     def __init__(self, title: str, stream=None) -> None:
         self.stream = stream or sys.stderr
         self.enabled = self.stream.isatty()
-        self._progress = None
-        self._task = None
+        self._progress: Any = None  # a rich Progress on a terminal
+        self._task: Any = None
         self.title = title
 
     def __enter__(self) -> ProgressDisplay:

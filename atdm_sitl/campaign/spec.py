@@ -13,7 +13,7 @@ import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from atdm_sitl.errors import CampaignFileError
 
@@ -202,7 +202,8 @@ def _random(t: _Table, factors: dict[str, Factor], kinds: tuple[str, ...]) -> Ra
             raise rt.fail(key, f"is not a numeric factor of {'/'.join(kinds)}")
         if not isinstance(raw, list) or len(raw) != 2:
             raise rt.fail(key, f"must be [low, high], got {raw!r}")
-        lo, hi = (_value(rt, key, v, factors, kinds) for v in raw)
+        # A numeric factor (checked above): its bounds are numbers.
+        lo, hi = (cast(float, _value(rt, key, v, factors, kinds)) for v in raw)
         if not lo <= hi:
             raise rt.fail(key, f"must have low <= high, got {raw!r}")
         ranges.append((key, (lo, hi)))

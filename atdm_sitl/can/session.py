@@ -97,6 +97,12 @@ class CanSession:
         self.buses_json.write_text(json.dumps(self.endpoints(), indent=2) + "\n", encoding="utf-8")
         self.published = True
 
+    @property
+    def port(self) -> int:
+        """The socketcand server's TCP port on 127.0.0.1."""
+        assert self.server is not None  # made in __init__; None only while it is being built
+        return self.server.port
+
     def endpoints(self) -> dict:
         """The content of ``buses.json``."""
         assert self.server is not None

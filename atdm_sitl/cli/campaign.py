@@ -79,7 +79,7 @@ def run(
         require_extra("ray", "ray", "atdm-sitl campaign run --backend ray")
         from atdm_sitl.campaign.ray_backend import RayBackend
 
-        runner = RayBackend(address)
+        runner: RayBackend | LocalBackend = RayBackend(address)
     else:
         if address is not None:
             raise UsageError("--address is for --backend ray")

@@ -11,6 +11,7 @@ import contextlib
 import sys
 import threading
 from collections.abc import Callable, Iterator
+from typing import Any
 
 
 def interactive() -> bool:
@@ -76,7 +77,7 @@ class _CompileStatus:
     def __init__(self, show: Callable[[str], None] | None) -> None:
         self._show = show
         self._depth = 0
-        self._status = None
+        self._status: Any = None  # a rich Status while a compile is shown
 
     def on_start(self, event) -> None:
         if threading.current_thread() is not threading.main_thread():

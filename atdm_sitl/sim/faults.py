@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -104,7 +105,10 @@ class FaultMonitor:
         self.log, self.notices = log, notices
         self.counts: dict[str, int] = dict.fromkeys(FAULT_KINDS, 0)
         self.faults: list[Fault] = []
-        self._plant = self._loop = self._recorder = None
+        # Set by on_start; the hooks that read them run only after it.
+        self._plant: Any = None
+        self._loop: Any = None
+        self._recorder: Any = None
         self._ticks_per_check = 1
         self._countdown = 1
         self._timeouts = 0
@@ -136,7 +140,8 @@ class FaultMonitor:
         if tr is not None:
             # What the tension readout works in (the break flags copied in: a readout latches nothing).
             self._flags_scratch = tr.broken_flags.copy()
-        self._cables = None if tr is None else [_Held() for _ in range(len(tr.broken_flags))]
+        # Slack cables are followed only on the tendon arm (the serial arm has none).
+        self._cables: list[_Held] = [] if tr is None else [_Held() for _ in range(len(tr.broken_flags))]
         self._broken = [] if tr is None else [bool(b) for b in tr.broken_flags]  # a cable cut before: not news
         self._broken_seen = sum(self._broken)
         self._pretension_n = 0.0 if tr is None else float(tr.pretension_n)

@@ -25,7 +25,9 @@ up); the summary says which.
 Callers watch and steer a session through observers (:class:`SessionObserver`): ``on_start`` once
 the plant exists, ``on_tick`` on the simulation thread after every sensor tick (studies that move the
 arm on the plant side, the demo's progress), ``should_stop`` every tick, ``on_end`` with the summary.
-The recorder's own bookkeeping (arming changes, lockstep metrics) is one such observer, and so is
+The recorder's own bookkeeping (arming changes, arm targets, lockstep metrics, the CAN rig's drives
+and buses, the flight stack's onboard stream) is one such observer
+(:class:`~atdm_sitl.sim.recording_observer.RecordingObserver`), and so is
 the session's :class:`~atdm_sitl.sim.faults.FaultMonitor` (broken or slack cables, joints past their
 limits, drive alarms, lockstep timeouts, a lost peer: run.log, STATUSTEXT, recording, ``faults`` in
 summary.json). A flight stack that ends on its own by a signal or a non-zero exit is a crash: an
@@ -126,31 +128,6 @@ def _hooks(observers: Sequence[object], name: str) -> list[Callable]:
         if hook is not None and getattr(hook, "__func__", None) is not base:
             hooks.append(hook)
     return hooks
-
-
-class RecordingObserver(SessionObserver):
-    """The recorder of a session and what it learns from the link: a sample per tick (the recorder
-    decimates), arming changes as events, the lockstep metrics once per simulated second."""
-
-    def __init__(self, recorder, loop: LockstepLoop, wall_start_s: Callable[[], float]) -> None:
-        self.rec, self.loop, self._wall_start_s = recorder, loop, wall_start_s
-        self._armed: bool | None = None
-        self._next_link_us = 0
-
-    def on_tick(self, plant) -> None:
-        rec, t = self.rec, plant.time_us
-        rec.sample(plant)
-        controls = self.loop.latest_controls
-        armed = None if controls is None else controls.armed
-        if armed != self._armed:
-            if armed is not None:
-                rec.log_event(t, "INFO", "armed" if armed else "disarmed")
-            self._armed = armed
-        if t >= self._next_link_us:
-            wall = time.monotonic() - self._wall_start_s()
-            c = self.loop.counters
-            rec.log_link(t, (t * 1e-6) / wall if wall > 0 else 0.0, c.lockstep_timeouts)
-            self._next_link_us = t + 1_000_000
 
 
 class _StopCheck:
@@ -333,7 +310,7 @@ class Session:
             log.info(
                 "CAN: arm driven over the simulated buses, socketcand on 127.0.0.1:%d; endpoints in %s once "
                 "the flight stack engages lockstep (the devices run on simulation time)",
-                self.can.server.port,
+                self.can.port,
                 self.can.buses_json,
             )
         sensors = SensorSuite(options.sensors, vehicle.environment, np.random.default_rng(options.seed))
@@ -369,7 +346,16 @@ class Session:
             stack.callback(self._close_recorder)
             if self.recorder.viewer_url:
                 log.info("Rerun viewer: %s", self.recorder.viewer_url)
-            self._observers = (RecordingObserver(self.recorder, self.loop, lambda: self.wall_start_s), *self._observers)
+            from atdm_sitl.recording.onboard import OnboardListener
+            from atdm_sitl.sim.recording_observer import RecordingObserver
+
+            onboard = OnboardListener.open(options.instance, log)
+            if onboard is not None:
+                stack.callback(onboard.close)
+            observer = RecordingObserver(
+                self.recorder, self.loop, lambda: self.wall_start_s, can=self.can, onboard=onboard
+            )
+            self._observers = (observer, *self._observers)
         notices = stack.enter_context(StatusTextSender(options.instance, self.loop.config.component_id))
         self.faults = FaultMonitor(log, notices)
         self._observers = (self.faults, *self._observers)
