@@ -167,6 +167,9 @@ class GroundLink:
         # stream nobody listens to would otherwise fail the next send of this one (a COMMAND_ACK).
         self._onboard_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._onboard_sock.bind((host, 0))
+        # ... and its own sequence numbers, as each of PX4's MAVLink instances counts its own: a reader
+        # of the ground link (its telemetry log) sees no gap for frames that went to another link.
+        self._onboard_codec = MavCodec(self.system_id, AUTOPILOT_COMPONENT_ID)
         self._onboard_sock.setblocking(False)
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind((host, 0))
@@ -307,7 +310,7 @@ class GroundLink:
         if now >= self._onboard.next_due():
             for msg in self._onboard.due(now, status, telemetry or self._telemetry()):
                 try:
-                    self._onboard_sock.sendto(self._codec.encode(msg), self._onboard_address)
+                    self._onboard_sock.sendto(self._onboard_codec.encode(msg), self._onboard_address)
                     self.stats.messages_out += 1
                 except OSError:  # nobody listening (a pending ICMP error), or a full buffer
                     self.stats.send_errors += 1
