@@ -132,8 +132,9 @@ def test_a_campaign_of_sessions_in_one_process_leaks_nothing(tmp_path, vehicle):
     from atdm_sitl.recording.recorder import RecordTarget
     from atdm_sitl.scenarios.scenario import load_scenario
     from atdm_sitl.sim.lockstep import LockstepConfig
+    from atdm_sitl.sim.objects import OBJECTS_JSON
     from atdm_sitl.sim.options import RunOptions
-    from atdm_sitl.sim.session import OBJECTS_JSON, Session
+    from atdm_sitl.sim.session import Session
 
     scenario = load_scenario("grasp")
     plant_vehicle = scenario.apply_to(vehicle)

@@ -47,7 +47,6 @@ directory) to ``px4.ulg`` once PX4 has stopped.
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -72,6 +71,7 @@ from atdm_sitl.sim.flight_stacks import (
     shared_port_warning,
 )
 from atdm_sitl.sim.lockstep import LinkCounters, LockstepLoop
+from atdm_sitl.sim.objects import OBJECTS_JSON, write_object_poses
 from atdm_sitl.sim.options import RunOptions
 from atdm_sitl.sim.status_text import StatusTextSender
 from atdm_sitl.sim.summary import RunSummary, signal_name
@@ -82,7 +82,6 @@ if TYPE_CHECKING:
     from atdm_sitl.plant.plant import Plant
     from atdm_sitl.recording.recorder import FlightRecorder
 
-OBJECTS_JSON = "objects.json"
 #: The flight stack's process is polled for an exit once per this many stop checks (one per tick):
 #: a waitpid per tick would do, but a fifth of a simulated second is soon enough to notice.
 AUTOPILOT_POLL_TICKS = 50
@@ -151,21 +150,6 @@ class _StopCheck:
             return False
         self._checks_to_poll = AUTOPILOT_POLL_TICKS
         return self._autopilot.poll() is not None
-
-
-def write_object_poses(plant, names: list[str], path: Path) -> None:
-    """``{name: {"position_ned_m": [n, e, d], "quat_wxyz_nwu": [...]}}`` of the scene's free objects,
-    read from MuJoCo (local NED relative to home, like the scenario's poses)."""
-    from atdm_sitl.frames import nwu_to_ned
-
-    out = {}
-    for name in names:
-        body = plant.data.body(name)
-        out[name] = {
-            "position_ned_m": [float(v) for v in nwu_to_ned(body.xpos)],
-            "quat_wxyz_nwu": [float(v) for v in body.xquat],
-        }
-    path.write_text(json.dumps({"time_s": plant.time_s, "objects": out}, indent=2) + "\n", encoding="utf-8")
 
 
 def _session_logger(log_file: Path) -> logging.Logger:

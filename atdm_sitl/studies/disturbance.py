@@ -22,7 +22,7 @@ Mass properties come from the vehicle file (:func:`arm_mass_model`), not from th
 the comparison with the measured mount wrench also checks the generated MJCF:
 
 * links: mass and diagonal inertia of the vehicle file, COM per ``arm.link_com``
-  (:func:`atdm_sitl.plant.mjcf.link_com_in_frame`); link 7 includes the gripper, as in the paper's
+  (:func:`atdm_sitl.plant.mjcf_arm.link_com_in_frame`); link 7 includes the gripper, as in the paper's
   mass table. The plant splits two 10 g fingers off it and places them 4.5 cm beyond frame 7, 2.6 cm
   apart from the axis when open; that is the model's only approximation (measured in working
   condition 1: 0.06 % RMS with midpoint COMs, up to 1.4 % with COMs at the frame origins, where the
@@ -66,7 +66,8 @@ import numpy as np
 
 from atdm_sitl.arm.tendon_geometry import TendonGeometry
 from atdm_sitl.frames import flu_to_frd
-from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, link_com_in_frame, serial_actuator_sites
+from atdm_sitl.plant.mjcf import CAPSTAN_ROLES, serial_actuator_sites
+from atdm_sitl.plant.mjcf_arm import link_com_in_frame
 from atdm_sitl.vehicle.config import LinkConfig, TendonsConfig, VehicleConfig
 
 #: The atdm plant's capstans turn about body y (FLU) (:func:`atdm_sitl.plant.mjcf._build_capstans`).
