@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from atdm_sitl.cli.types import FINITE
+from atdm_sitl.cli.types import FiniteFloat
 from atdm_sitl.errors import UsageError
 
 
@@ -21,7 +21,7 @@ from atdm_sitl.errors import UsageError
 @click.option(
     "--duration",
     "duration_s",
-    type=FINITE,
+    type=FiniteFloat(min=0.0, min_open=True),
     default=None,
     metavar="S",
     help="Stop after S wall seconds. Default: run until interrupted.",
@@ -74,8 +74,6 @@ def autopilot(
     from atdm_sitl.autopilot.app import AutopilotApp
     from atdm_sitl.errors import AtdmError
 
-    if duration_s is not None and not duration_s > 0:
-        raise UsageError(f"--duration must be > 0, got {duration_s}")
     if verbose:
         logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
