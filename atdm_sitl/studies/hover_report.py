@@ -44,6 +44,7 @@ import numpy as np
 
 from atdm_sitl.studies import motions
 from atdm_sitl.studies.metrics import Metrics, metrics
+from atdm_sitl.studies.report_files import ARM_COLORS, label_column, vector_columns, write_arm_csv
 
 if TYPE_CHECKING:
     from atdm_sitl.studies.hover import HoverOptions
@@ -288,32 +289,16 @@ def write_outputs(result: HoverResult, out_dir: Path) -> list[Path]:
     wc = result.options.condition
     paths = []
     for run in result.runs:
+        columns = [
+            (vector_columns("p", "_ned_m"), run.position_ned_m),
+            (vector_columns("dp", "_ned_m"), run.position_deviation_ned_m),
+            (["dp_abs_m"], run.position_deviation_m),
+            (["droll_rad", "dpitch_rad", "dyaw_rad"], run.attitude_deviation_rpy_rad),
+            (["dattitude_rad"], run.attitude_deviation_rad),
+            (["dtilt_rad"], run.tilt_deviation_rad),
+        ]
         path = out_dir / f"{wc}_{run.arm}.csv"
-        cols = (
-            ["time_s"]
-            + [f"th{k}_cmd_rad" for k in range(1, 5)]
-            + [f"th{k}_rad" for k in range(1, 5)]
-            + [f"p{a}_ned_m" for a in "xyz"]
-            + [f"dp{a}_ned_m" for a in "xyz"]
-            + ["dp_abs_m"]
-            + ["droll_rad", "dpitch_rad", "dyaw_rad", "dattitude_rad", "dtilt_rad", "in_metrics_window"]
-        )
-        data = np.column_stack(
-            [
-                run.time_s,
-                run.commanded_angles_rad,
-                run.angles_rad,
-                run.position_ned_m,
-                run.position_deviation_ned_m,
-                run.position_deviation_m,
-                run.attitude_deviation_rpy_rad,
-                run.attitude_deviation_rad,
-                run.tilt_deviation_rad,
-                run.window.astype(float),
-            ]
-        )
-        np.savetxt(path, data, fmt="%.9g", delimiter=",", header=",".join(cols), comments="")
-        paths.append(path)
+        paths.append(write_arm_csv(path, run.time_s, run.commanded_angles_rad, run.angles_rad, columns, run.window))
     paths.extend(_plots(result, out_dir))
     return paths
 
@@ -322,7 +307,7 @@ def _plots(result: HoverResult, out_dir: Path) -> list[Path]:
     from matplotlib.figure import Figure  # no pyplot: no global state, Agg canvas on savefig
 
     wc = result.options.condition
-    colors = {"atdm": "tab:blue", "serial": "tab:red"}
+    colors = ARM_COLORS
     fig = Figure(figsize=(11, 6.5), layout="constrained")
     axes = fig.subplots(2, 1, sharex=True)
     for run in result.runs:
@@ -351,11 +336,8 @@ def _plots(result: HoverResult, out_dir: Path) -> list[Path]:
             axes[1, col].plot(run.time_s, np.degrees(run.attitude_deviation_rpy_rad[:, a]), lw=1, label=name)
         for k in range(4):
             axes[2, col].plot(run.time_s, run.angles_rad[:, k], lw=1, label=f"th{k + 1}")
-        axes[0, col].set_title(run.arm)
-        axes[0, col].set_ylabel("position deviation NED [cm]")
-        axes[1, col].set_ylabel("attitude deviation [deg]")
-        axes[2, col].set_ylabel("joint angle [rad]")
-        axes[2, col].set_xlabel("motion time [s]")
+        ylabels = ("position deviation NED [cm]", "attitude deviation [deg]", "joint angle [rad]")
+        label_column(axes, col, run.arm, ylabels, "motion time [s]")
         for ax in axes[:, col]:
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7, ncols=4)

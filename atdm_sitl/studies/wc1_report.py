@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from atdm_sitl.studies.metrics import Metrics, metrics, relative_rms_error
+from atdm_sitl.studies.report_files import ARM_COLORS, label_column, vector_columns, write_arm_csv
 
 if TYPE_CHECKING:
     from atdm_sitl.studies.wc1 import ArmRun, GravityMode, SweepCase, Wc1Options
@@ -125,41 +126,20 @@ def write_outputs(result: Wc1Result, out_dir: Path) -> list[Path]:
         meas, mod = run.measured(gravity), run.model(gravity)
         ref = run.reference(gravity)
         cmd_model = run.model(gravity, commanded=True)
+        columns = [
+            (vector_columns("F", "_measured_frd_n"), meas.force_frd_n),
+            (vector_columns("tau", "_measured_frd_n_m"), meas.torque_frd_n_m),
+            (vector_columns("F", "_model_frd_n"), mod.force_frd_n),
+            (vector_columns("tau", "_model_frd_n_m"), mod.torque_frd_n_m),
+            (vector_columns("F", "_model_commanded_frd_n"), cmd_model.force_frd_n),
+            (vector_columns("tau", "_model_commanded_frd_n_m"), cmd_model.torque_frd_n_m),
+            (vector_columns("F", "_reference_completed_frd_n"), ref.force_completed_frd_n),
+            (vector_columns("tau", "_reference_printed_frd_n_m"), ref.torque_printed_frd_n_m),
+            (["F_measured_abs_n"], meas.force_magnitude_n),
+            (["tau_measured_abs_n_m"], meas.torque_magnitude_n_m),
+        ]
         path = out_dir / f"wc1_{run.variant}.csv"
-        cols = (
-            ["time_s"]
-            + [f"th{k}_cmd_rad" for k in range(1, 5)]
-            + [f"th{k}_rad" for k in range(1, 5)]
-            + [f"F{a}_measured_frd_n" for a in "xyz"]
-            + [f"tau{a}_measured_frd_n_m" for a in "xyz"]
-            + [f"F{a}_model_frd_n" for a in "xyz"]
-            + [f"tau{a}_model_frd_n_m" for a in "xyz"]
-            + [f"F{a}_model_commanded_frd_n" for a in "xyz"]
-            + [f"tau{a}_model_commanded_frd_n_m" for a in "xyz"]
-            + [f"F{a}_reference_completed_frd_n" for a in "xyz"]
-            + [f"tau{a}_reference_printed_frd_n_m" for a in "xyz"]
-            + ["F_measured_abs_n", "tau_measured_abs_n_m", "in_metrics_window"]
-        )
-        data = np.column_stack(
-            [
-                run.time_s,
-                run.commanded.angles_rad,
-                run.angles_rad,
-                meas.force_frd_n,
-                meas.torque_frd_n_m,
-                mod.force_frd_n,
-                mod.torque_frd_n_m,
-                cmd_model.force_frd_n,
-                cmd_model.torque_frd_n_m,
-                ref.force_completed_frd_n,
-                ref.torque_printed_frd_n_m,
-                meas.force_magnitude_n,
-                meas.torque_magnitude_n_m,
-                run.window.astype(float),
-            ]
-        )
-        np.savetxt(path, data, fmt="%.9g", delimiter=",", header=",".join(cols), comments="")
-        paths.append(path)
+        paths.append(write_arm_csv(path, run.time_s, run.commanded.angles_rad, run.angles_rad, columns, run.window))
     paths.extend(_plots(result, out_dir))
     return paths
 
@@ -205,7 +185,7 @@ def _plots(result: Wc1Result, out_dir: Path) -> list[Path]:
     gravity = result.options.gravity
     fig = Figure(figsize=(11, 6.5), layout="constrained")
     axes = fig.subplots(2, 1, sharex=True)
-    colors = {"atdm": "tab:blue", "serial": "tab:red"}
+    colors = ARM_COLORS
     model_colors = {"atdm": "navy", "serial": "darkred"}
     panels: list[list[tuple]] = [[], []]
     for run in result.runs:
@@ -260,11 +240,8 @@ def _plots(result: Wc1Result, out_dir: Path) -> list[Path]:
             axes[row, col].set_ylim(*limits)
             _note_clipped(axes[row, col], run.window, limits, data)
         axes[2, col].set_ylim(*_steady_limits(np.ones(len(run.time_s), dtype=bool), run.angles_rad))
-        axes[0, col].set_title(run.variant)
-        axes[0, col].set_ylabel("force FRD [N]")
-        axes[1, col].set_ylabel("torque FRD [N m]")
-        axes[2, col].set_ylabel("joint angle [rad]")
-        axes[2, col].set_xlabel("motion time [s] (shaded: rest and lead-in)")
+        ylabels = ("force FRD [N]", "torque FRD [N m]", "joint angle [rad]")
+        label_column(axes, col, run.variant, ylabels, "motion time [s] (shaded: rest and lead-in)")
         for ax in axes[:, col]:
             ax.axvspan(run.time_s[0], 0.0, color="0.9", zorder=0)
             ax.grid(alpha=0.3)
