@@ -6,6 +6,7 @@ anti-windup and profile limit, and readouts that never latch a cable break. Real
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from atdm_sitl.plant.mujoco_c import entry_points
 from atdm_sitl.plant.plant import Plant
 from atdm_sitl.plant.rotors import RotorModel
 from atdm_sitl.plant.step_kernel import plain as record_bytes
-from atdm_sitl.plant.step_kernel import servo_torques_n_m
+from atdm_sitl.plant.step_kernel import servo_steps, servo_torques_n_m
 
 
 def _recursion_thrusts(cfg, omega: list[float], target: list[float], dt: float, n: int) -> list[list[float]]:
@@ -125,7 +126,10 @@ def test_mujoco_c_entry_points_are_in_use(vehicle):
         p = Plant(vehicle, variant)
         c = p._kernel.mujoco[0]
         assert p._kernel.entry_points is entry_points() and c["data"] == p.data._address
-        assert p._kernel.advance.__name__ == f"_servo_{'tendon' if variant == 'atdm' else 'serial'}_steps"
+        # The compiled loop, with the atdm arm's cables or (serial) none.
+        advance = p._kernel.advance
+        assert isinstance(advance, partial) and advance.func is servo_steps
+        assert (advance.args[-2] is None) == (variant == "serial")
     # The loop writes opt.disableflags through its address: it must read back what the bindings set.
     for flags in (0, 0x3C, 1 << 14):
         p.model.opt.disableflags = flags

@@ -7,8 +7,8 @@ entry points with the model and data they run on (:data:`~atdm_sitl.plant.step_k
 drive is set (:meth:`StepKernel.use_drive`), not per call:
 
 - the built-in :class:`~atdm_sitl.plant.drives.ServoDrive` with the C entry points: all n steps in one
-  compiled call (:func:`~atdm_sitl.plant.step_kernel.servo_tendon_steps` for the atdm arm,
-  :func:`~atdm_sitl.plant.step_kernel.servo_serial_steps` for the serial one);
+  compiled call (:func:`~atdm_sitl.plant.step_kernel.servo_steps`, with the atdm arm's cables or
+  without them for the serial one);
 - any other :class:`~atdm_sitl.plant.drives.ArmDrive` (the CAN device models), or no C entry points on
   this platform: a Python loop that asks the drive for its torques every step, the arm forces compiled,
   ``mj_step`` through the bindings. The same physics, bit for bit (tests/test_plant_step.py).
@@ -17,6 +17,7 @@ drive is set (:meth:`StepKernel.use_drive`), not per call:
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from functools import partial
 
 import mujoco
 import numpy as np
@@ -33,8 +34,7 @@ from atdm_sitl.plant.step_kernel import (
     sensor_stage_flags,
     serial_arm_forces,
     serial_shafts,
-    servo_serial_steps,
-    servo_tendon_steps,
+    servo_steps,
     set_rotor_thrusts,
     tendon_arm_forces,
 )
@@ -101,8 +101,6 @@ class StepKernel:
         self._arrays = (data.qpos, data.qvel, data.qfrc_applied, data.ctrl)
         self._layout = (plain(angles), plain(hinges), np.ascontiguousarray(rotor_actuators, dtype=np.int64))
         self._cables = (transmission.params, transmission.broken_flags) if transmission is not None else None
-        # What the compiled tendon loop reads (it runs only with a transmission; empty without one).
-        self._cable_arrays = self._cables or (np.zeros(0), np.zeros(0, dtype=np.bool_))
         self._capstans = (angles["capstan_qpos"].copy(), angles["capstan_dof"].copy())
         self.mujoco: np.ndarray | None = None
         if entry_points is not None:
@@ -127,54 +125,12 @@ class StepKernel:
         self.drive = drive
         if type(drive) is ServoDrive and self.entry_points is not None:
             self._servo_bytes: np.ndarray = plain(drive.shafts)
-            self.advance = self._servo_tendon_steps if self.transmission is not None else self._servo_serial_steps
+            # Bound once: the compiled loop's arguments fixed for this drive's lifetime, and no cables
+            # (None: numba compiles the serial arm's loop alone) without a transmission.
+            fixed = (self._mujoco_bytes, *self._arrays, *self._layout, self._servo_bytes, self.dt_s)
+            self.advance = partial(servo_steps, *fixed, *(self._cables or (None, None)))
         else:
             self.advance = self._python_steps
-
-    # Explicit arguments, not *args: the call's cost is Python's, the arguments' unboxing numba's.
-
-    def _servo_tendon_steps(self, first_is_step2, last_sensors, thrusts_n, ext_n_m) -> None:
-        qpos, qvel, qfrc, ctrl = self._arrays
-        angles, hinges, rotors = self._layout
-        params, broken = self._cable_arrays
-        servo_tendon_steps(
-            self._mujoco_bytes,
-            first_is_step2,
-            last_sensors,
-            qpos,
-            qvel,
-            qfrc,
-            ctrl,
-            angles,
-            hinges,
-            rotors,
-            thrusts_n,
-            ext_n_m,
-            self._servo_bytes,
-            self.dt_s,
-            params,
-            broken,
-        )
-
-    def _servo_serial_steps(self, first_is_step2, last_sensors, thrusts_n, ext_n_m) -> None:
-        qpos, qvel, qfrc, ctrl = self._arrays
-        angles, hinges, rotors = self._layout
-        servo_serial_steps(
-            self._mujoco_bytes,
-            first_is_step2,
-            last_sensors,
-            qpos,
-            qvel,
-            qfrc,
-            ctrl,
-            angles,
-            hinges,
-            rotors,
-            thrusts_n,
-            ext_n_m,
-            self._servo_bytes,
-            self.dt_s,
-        )
 
     def _python_steps(self, first_is_step2, last_sensors, thrusts_n, ext_n_m) -> None:
         m, d, dt, drive = self.model, self.data, self.dt_s, self.drive

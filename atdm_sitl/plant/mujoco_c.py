@@ -5,7 +5,7 @@ every ``mujoco.mj_step`` and every kernel call pays the bindings' overhead, a go
 hover ``mj_step`` of this model. Called from numba (an indirect call to the address,
 :func:`call_model_data`; :func:`load_int32` and :func:`store_int32` read and write the model's
 flags) the same C function on the same ``mjModel``/``mjData`` costs nothing extra, so the plant's
-step loop is one compiled call (:func:`atdm_sitl.plant.step_kernel.servo_tendon_steps`). These
+step loop is one compiled call (:func:`atdm_sitl.plant.step_kernel.servo_steps`). These
 intrinsics are compiled into the kernels that call them, and cached with them: after editing one,
 touch ``step_kernel.py``.
 

@@ -1,7 +1,7 @@
 """The plant's compiled physics: everything numba compiles for the plant lives in this one module.
 
 Per physics step, before ``mj_step``: rotor thrusts into the actuators and the arm's generalised forces
-into ``qfrc_applied``. :func:`servo_tendon_steps` and :func:`servo_serial_steps` run n such steps with
+into ``qfrc_applied``. :func:`servo_steps` runs n such steps (either arm) with
 MuJoCo's own C step functions in one call; their one caller is
 :class:`atdm_sitl.plant.kernel.StepKernel`. The formulas are here once each and plain-callable (tests,
 :class:`~atdm_sitl.plant.rotors.RotorModel`, :class:`~atdm_sitl.plant.drives.ServoDrive` and
@@ -433,10 +433,8 @@ def _mj_step(c, k, n, first_is_step2, flags, last_sensors):
 
 
 @njit(cache=True)
-def servo_tendon_steps(
+def servo_steps(
     mujoco_bytes,
-    first_is_step2,
-    last_sensors,
     qpos,
     qvel,
     qfrc,
@@ -444,51 +442,49 @@ def servo_tendon_steps(
     angle_bytes,
     hinge_bytes,
     rotor_act,
-    thrusts_n,
-    ext_n_m,
     servo_bytes,
     dt_s,
     params,
     broken,
-):
-    """atdm with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each its inputs
-    (rotors, drives, cables) then the step (the order of :mod:`atdm_sitl.plant.plant`)."""
-    c, angles, hinges = mujoco_bytes.view(_MUJOCO_V)[0], angle_bytes.view(_ANGLE_V), hinge_bytes.view(_HINGE_V)
-    servo, p, w = servo_bytes.view(_SERVO_V), params.view(_TENDON_V)[0], _tendon_work()
-    n, flags = thrusts_n.shape[0], load_int32(c.disableflags)
-    for k in range(n):
-        _servo_tendon_substep_into(
-            qpos, qvel, qfrc, ctrl, angles, hinges, rotor_act, thrusts_n, k, ext_n_m, servo, dt_s, p, broken, w
-        )
-        _mj_step(c, k, n, first_is_step2, flags, last_sensors)
-    store_int32(c.disableflags, flags)  # the caller's flags, whatever the last step ran with
-
-
-@njit(cache=True)
-def servo_serial_steps(
-    mujoco_bytes,
     first_is_step2,
     last_sensors,
-    qpos,
-    qvel,
-    qfrc,
-    ctrl,
-    angle_bytes,
-    hinge_bytes,
-    rotor_act,
     thrusts_n,
     ext_n_m,
-    servo_bytes,
-    dt_s,
 ):
-    """serial with the built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each its inputs
-    (rotors, joint drives) then the step."""
+    """The built-in servo drive: ``thrusts_n.shape[0]`` physics steps, each its inputs then the step
+    (the order of :mod:`atdm_sitl.plant.plant`): rotors, drives and the atdm arm's cables (``params``,
+    ``broken``), or without cables (both None) rotors and the serial arm's joint drives. numba compiles
+    one loop per case (``is None`` on an argument is decided when it compiles). The arguments fixed
+    for a drive's lifetime come first, bound once (:meth:`atdm_sitl.plant.kernel.StepKernel.use_drive`)."""
     c, angles, hinges = mujoco_bytes.view(_MUJOCO_V)[0], angle_bytes.view(_ANGLE_V), hinge_bytes.view(_HINGE_V)
-    servo, w = servo_bytes.view(_SERVO_V), _serial_work()
+    servo = servo_bytes.view(_SERVO_V)
     n, flags = thrusts_n.shape[0], load_int32(c.disableflags)
-    for k in range(n):
-        _servo_serial_substep_into(
-            qpos, qvel, qfrc, ctrl, angles, hinges, rotor_act, thrusts_n, k, ext_n_m, servo, dt_s, w
-        )
-        _mj_step(c, k, n, first_is_step2, flags, last_sensors)
-    store_int32(c.disableflags, flags)
+    if params is not None:
+        p, tendon_work = params.view(_TENDON_V)[0], _tendon_work()
+        for k in range(n):
+            _servo_tendon_substep_into(
+                qpos,
+                qvel,
+                qfrc,
+                ctrl,
+                angles,
+                hinges,
+                rotor_act,
+                thrusts_n,
+                k,
+                ext_n_m,
+                servo,
+                dt_s,
+                p,
+                broken,
+                tendon_work,
+            )
+            _mj_step(c, k, n, first_is_step2, flags, last_sensors)
+    else:
+        serial_work = _serial_work()
+        for k in range(n):
+            _servo_serial_substep_into(
+                qpos, qvel, qfrc, ctrl, angles, hinges, rotor_act, thrusts_n, k, ext_n_m, servo, dt_s, serial_work
+            )
+            _mj_step(c, k, n, first_is_step2, flags, last_sensors)
+    store_int32(c.disableflags, flags)  # the caller's flags, whatever the last step ran with
