@@ -32,6 +32,7 @@ at most 16 characters (the MAVLink param_id limit).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -84,6 +85,18 @@ class ParamReader(Protocol):
     def get(self, name: str) -> float:
         """The current value (ints come back as float). Unknown name -> KeyError (a bug, fail fast)."""
         ...
+
+
+def require_params(params: ParamReader, names: Iterable[str], user: str) -> None:
+    """KeyError naming every one of ``names`` the store lacks: what a component checks when it is built."""
+    missing = []
+    for name in names:
+        try:
+            params.get(name)
+        except KeyError:
+            missing.append(name)
+    if missing:
+        raise KeyError(f"{user} parameters missing from the store: {', '.join(missing)}")
 
 
 #: A decoded HIL_GPS: altitude MSL, eph/epv 1-sigma accuracies in metres, velocity NED, ``fix_type``

@@ -57,7 +57,14 @@ from atdm_sitl.autopilot.control.eso import ExtendedStateObserver
 from atdm_sitl.autopilot.control.gains import ControllerGains
 from atdm_sitl.autopilot.control.model import VehicleModel
 from atdm_sitl.autopilot.control.parameters import PARAMS
-from atdm_sitl.autopilot.interfaces import AUX_COUNT, ControlOutput, EstimatorOutput, ParamReader, Setpoint
+from atdm_sitl.autopilot.interfaces import (
+    AUX_COUNT,
+    ControlOutput,
+    EstimatorOutput,
+    ParamReader,
+    Setpoint,
+    require_params,
+)
 from atdm_sitl.vehicle.config import VehicleConfig
 
 #: Read from the navigation parameters (declared there; PX4 names).
@@ -87,6 +94,21 @@ NOMINAL_DT_S = 0.004
 MAX_DT_S = 0.05
 
 
+class _KernelVector:
+    """A read-only attribute: a copy of the 3-vector at ``start`` of one of the compiled loops' flat
+    arrays (the instance attribute ``array``)."""
+
+    def __init__(self, array: str, start: int, doc: str) -> None:
+        self.array, self.start, self.__doc__ = array, start, doc
+
+    @staticmethod
+    def read(values: np.ndarray, start: int) -> np.ndarray:
+        return values[start : start + 3].copy()
+
+    def __get__(self, obj: object, owner: type | None = None) -> np.ndarray:
+        return self.read(getattr(obj, self.array), self.start)
+
+
 def _frame_dt_s(dt_s: float) -> float:
     """A frame's dt as the loops use it: the nominal IMU period for a first or bad one, at most MAX_DT_S."""
     return NOMINAL_DT_S if not dt_s > 0.0 else min(dt_s, MAX_DT_S)
@@ -100,14 +122,7 @@ class Controller:
     6 x 4 allocation are too small for numpy's per-call overhead to pay off."""
 
     def __init__(self, vehicle: VehicleConfig, params: ParamReader) -> None:
-        missing = []
-        for name in (*(s.name for s in PARAMS), *NAVIGATION_LIMITS):
-            try:
-                params.get(name)
-            except KeyError:
-                missing.append(name)
-        if missing:
-            raise KeyError(f"controller parameters missing from the store: {', '.join(missing)}")
+        require_params(params, (*(s.name for s in PARAMS), *NAVIGATION_LIMITS), "controller")
         self._params = params
         self._version = params.version
         self.model = VehicleModel.from_vehicle(vehicle)
@@ -179,20 +194,28 @@ class Controller:
         self._k_gains = k
 
     # ------------------------------------------------------------------------------------ readouts
+    # Read by tests and logs: the loops' internals, copies of the latest values.
+    rate_integrator = _KernelVector("_k_state", kn.S_RATE_INT, "The rate loop's integral term (rad/s^2, FRD).")
+    last_rate_setpoint = _KernelVector("_k_out", kn.O_RATE_SP, "The rate setpoint (rad/s, FRD).")
+    last_torque_frd_n_m = _KernelVector("_k_out", kn.O_TORQUE, "The torque demand (N m, FRD).")
+
     @property
     def velocity_integrator(self) -> np.ndarray:
         """The velocity loop's integral term (m/s^2, NED)."""
         return np.array(self._vel_int)
 
     @property
-    def rate_integrator(self) -> np.ndarray:
-        """The rate loop's integral term (rad/s^2, FRD)."""
-        return self._k_state[kn.S_RATE_INT : kn.S_RATE_INT + 3].copy()
-
-    @property
     def disturbance_estimates(self) -> tuple[np.ndarray, np.ndarray]:
         """The observers' (rotational rad/s^2 FRD, translational m/s^2 NED) estimates; zero when off."""
-        return self._k_state[kn.S_ESO_D : kn.S_ESO_D + 3].copy(), np.array(self._eso_trans.d)
+        return _KernelVector.read(self._k_state, kn.S_ESO_D), np.array(self._eso_trans.d)
+
+    @property
+    def last_attitude_setpoint(self) -> np.ndarray:
+        return np.array(self._q_sp)
+
+    @property
+    def last_thrust_n(self) -> float:
+        return float(self._k_out[kn.O_THRUST_N])
 
     # ------------------------------------------------------------------------------------ protocol
     def reset(self) -> None:
@@ -303,23 +326,6 @@ class Controller:
         if self._params.version != self._version:
             self._version = self._params.version
             self._read_gains()
-
-    # Read by tests and logs: the latest internals.
-    @property
-    def last_attitude_setpoint(self) -> np.ndarray:
-        return np.array(self._q_sp)
-
-    @property
-    def last_rate_setpoint(self) -> np.ndarray:
-        return self._k_out[kn.O_RATE_SP : kn.O_RATE_SP + 3].copy()
-
-    @property
-    def last_torque_frd_n_m(self) -> np.ndarray:
-        return self._k_out[kn.O_TORQUE : kn.O_TORQUE + 3].copy()
-
-    @property
-    def last_thrust_n(self) -> float:
-        return float(self._k_out[kn.O_THRUST_N])
 
     # ------------------------------------------------------------------------------------ loops
     def _ground_contact(self, pos: list, vel: list, vel_sp: list, landing: bool, dt: float) -> None:

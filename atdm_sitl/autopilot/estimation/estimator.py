@@ -67,6 +67,7 @@ from atdm_sitl.autopilot.interfaces import (
     GpsSample,
     ParamReader,
     SensorFrame,
+    require_params,
 )
 from atdm_sitl.rotations import matrix_from_euler_zyx
 from atdm_sitl.vehicle.config import VehicleConfig
@@ -111,9 +112,7 @@ class Estimator:
     :data:`atdm_sitl.autopilot.estimation.PARAMS`. Single-threaded; feed every SensorFrame in order."""
 
     def __init__(self, vehicle: VehicleConfig, params: ParamReader) -> None:
-        missing = [s.name for s in PARAMS if not _has(params, s.name)]
-        if missing:
-            raise KeyError(f"estimator parameters missing from the store: {', '.join(missing)}")
+        require_params(params, (s.name for s in PARAMS), "estimator")
         self._params = params
         self._param_version = params.version
         self._cfg = EstimatorSettings.read(params)
@@ -490,11 +489,3 @@ class Estimator:
         if not self._baro_n:
             return "attitude not converged: waiting for barometer"
         return "attitude not converged: aligning"
-
-
-def _has(params: ParamReader, name: str) -> bool:
-    try:
-        params.get(name)
-    except KeyError:
-        return False
-    return True
