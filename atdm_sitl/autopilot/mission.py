@@ -96,23 +96,14 @@ class MissionItem:
             float(msg.z),
         )
 
+    def _command_fields(self) -> tuple[int, int, int, int, int, float, float, float, float]:
+        """The fields MISSION_ITEM and MISSION_ITEM_INT share, in their order: all but x, y, z."""
+        p = (self.param1, self.param2, self.param3, self.param4)
+        return (self.seq, self.frame, self.command, self.current, self.autocontinue, *p)
+
     def to_msg(self, target_system: int, target_component: int) -> mavlink.MAVLink_mission_item_int_message:
         return mavlink.MAVLink_mission_item_int_message(
-            target_system,
-            target_component,
-            self.seq,
-            self.frame,
-            self.command,
-            self.current,
-            self.autocontinue,
-            self.param1,
-            self.param2,
-            self.param3,
-            self.param4,
-            self.x,
-            self.y,
-            self.z,
-            MISSION_TYPE_MISSION,
+            target_system, target_component, *self._command_fields(), self.x, self.y, self.z, MISSION_TYPE_MISSION
         )
 
     def to_float_msg(self, target_system: int, target_component: int) -> mavlink.MAVLink_mission_item_message:
@@ -121,15 +112,7 @@ class MissionItem:
         return mavlink.MAVLink_mission_item_message(
             target_system,
             target_component,
-            self.seq,
-            self.frame,
-            self.command,
-            self.current,
-            self.autocontinue,
-            self.param1,
-            self.param2,
-            self.param3,
-            self.param4,
+            *self._command_fields(),
             self.x * scale,
             self.y * scale,
             self.z,

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -337,6 +338,25 @@ def _limit(
     )
 
 
+def _one_motor_joint(
+    vehicle: VehicleConfig,
+    joint: Literal["elbow", "roll"],
+    ratings: dict[RatingLevel, MotorRating],
+    amplification: int,
+    capstan_radius_m: float,
+    k_cable_n_m: float,
+    theta_rad: np.ndarray,
+    stiffness_n_m_rad: Sequence[float],
+    torque,
+) -> JointTransmission:
+    """A joint one motor drives through its capstan: its limits at each of the motor's ratings."""
+    limits = tuple(_limit(vehicle, lv, m.torque_n_m, capstan_radius_m, torque) for lv, m in ratings.items())
+    theta = tuple(theta_rad.tolist())
+    return JointTransmission(
+        joint, amplification, capstan_radius_m, k_cable_n_m, theta, tuple(stiffness_n_m_rad), limits
+    )
+
+
 def _grid(lo: float, hi: float, points: int) -> np.ndarray:
     return np.unique(np.concatenate([np.linspace(lo, hi, points), [0.0] if lo < 0 < hi else []]))
 
@@ -360,14 +380,9 @@ def analyse(vehicle: VehicleConfig, *, points: int = 9) -> TransmissionAnalysis:
             tau = np.asarray(elbow_torque_n_m(elbow_theta, dt, cfg))
             return tau.min(), tau.max()
 
-        return JointTransmission(
-            "elbow",
-            cfg.windings,
-            cfg.capstan_radius_m,
-            k_e,
-            tuple(elbow_theta.tolist()),
-            tuple(np.asarray(elbow_stiffness_n_m_rad(elbow_theta, cfg, k_e)).tolist()),
-            tuple(_limit(vehicle, lv, m.torque_n_m, cfg.capstan_radius_m, torque) for lv, m in elbow_motor.items()),
+        stiffness = np.asarray(elbow_stiffness_n_m_rad(elbow_theta, cfg, k_e)).tolist()
+        return _one_motor_joint(
+            vehicle, "elbow", elbow_motor, cfg.windings, cfg.capstan_radius_m, k_e, elbow_theta, stiffness, torque
         )
 
     out.append(JointComparison(elbow(t.elbow), elbow(dataclasses.replace(t.elbow, windings=1)), ("elbow",)))
@@ -428,17 +443,10 @@ def analyse(vehicle: VehicleConfig, *, points: int = 9) -> TransmissionAnalysis:
             tau = roll_torque_n_m(dt, cfg)
             return tau, tau
 
-        k = roll_stiffness_n_m_rad(cfg, k_r)
-        return JointTransmission(
-            "roll",
-            cfg.planetary_ratio,
-            cfg.drive_capstan_radius_m,
-            k_r,
-            tuple(roll_theta.tolist()),
-            (k,) * len(roll_theta),
-            tuple(
-                _limit(vehicle, lv, m.torque_n_m, cfg.drive_capstan_radius_m, torque) for lv, m in roll_motor.items()
-            ),
+        stiffness = (roll_stiffness_n_m_rad(cfg, k_r),) * len(roll_theta)
+        radius_m = cfg.drive_capstan_radius_m
+        return _one_motor_joint(
+            vehicle, "roll", roll_motor, cfg.planetary_ratio, radius_m, k_r, roll_theta, stiffness, torque
         )
 
     out.append(JointComparison(roll(t.roll), roll(dataclasses.replace(t.roll, planetary_ratio=1)), ("wrist_roll",)))
