@@ -39,6 +39,7 @@ import math
 from dataclasses import dataclass, replace
 
 from atdm_sitl.can import innfos_codec as ic
+from atdm_sitl.can.devices.actuator import ActuatorModel
 from atdm_sitl.can.innfos_commands import COMMANDS, VELOCITY_FULL_SCALE_RPM, Alarm, Cmd, Layout, Mode
 from atdm_sitl.errors import VehicleConfigError
 
@@ -134,12 +135,13 @@ def _serial_for(device_id: int) -> bytes:
     return bytes([0x51, 0xDD, 0x30, device_id & 0xFF])
 
 
-class QddNe30:
+class QddNe30(ActuatorModel):
     """One drive. All state is plain attributes so tests and the plant can read it."""
 
     def __init__(self, device_id: int, params: QddParams | None = None) -> None:
         self.device_id = device_id
         self.p = params or QddParams()
+        super().__init__(self.p.current_time_constant_s)
         self.powered = False
         self.mode = Mode.POSITION
         self.alarm_word = 0
@@ -155,8 +157,6 @@ class QddNe30:
         self.motor_temp_c = self.p.ambient_temp_c
         self.inverter_temp_c = self.p.ambient_temp_c
         self.supply_voltage_v = self.p.supply_voltage_v
-        self.load_lost = False
-        self.held_alarms = 0  # alarm bits whose injected cause is still present (0xFE keeps them)
         # Setpoints (motor side) and loop state.
         self.target_current_a = 0.0
         self.target_velocity_rpm = 0.0
@@ -164,14 +164,12 @@ class QddNe30:
         self._profile_pos_r = 0.0
         self._profile_vel_rpm = 0.0
         self._vel_integral_a = 0.0
-        self.current_a = 0.0
         # Last shaft state from the plant (motor side).
         self.position_r = 0.0
         self.velocity_rpm = 0.0
         self.ignored_frames = 0
         self.unknown_commands = 0
         self.ignored_setpoints = 0
-        self._lag_dt_s, self._lag_a = 0.0, 0.0  # current-loop lag factor, cached per dt
         self._max_current_a = self.p.max_current_a  # a property of frozen params: computed once
 
     # ------------------------------------------------------------------ measurements
@@ -207,12 +205,7 @@ class QddNe30:
         """A fault the model does not cause itself (locked rotor, a sensor): latch ``bits`` like any
         alarm; with ``hold`` the cause stays (0xFE keeps them) until :meth:`release_alarm`."""
         self._raise(Alarm(bits))
-        if hold:
-            self.held_alarms |= int(bits)
-
-    def release_alarm(self, bits: int | None = None) -> None:
-        """The injected cause of ``bits`` (default: all) has passed; 0xFE can clear them now."""
-        self.held_alarms &= 0 if bits is None else ~int(bits)
+        self._remember_held(bits, hold)
 
     def set_supply_voltage(self, volts: float) -> None:
         self.supply_voltage_v = volts
@@ -388,7 +381,7 @@ class QddNe30:
             keep |= Alarm.OVER_TEMPERATURE
         if self.load_lost:
             keep |= Alarm.SIM_LOAD_LOST
-        keep |= self.held_alarms
+        keep |= self.held_faults
         if self.supply_voltage_v < 24.0:
             keep |= Alarm.UNDER_VOLTAGE
         if self.supply_voltage_v > 45.0:
@@ -428,7 +421,7 @@ class QddNe30:
             self._vel_integral_a = 0.0
         if current_cmd != 0.0 or self.current_a != 0.0:
             if dt_s != self._lag_dt_s:
-                self._lag_dt_s, self._lag_a = dt_s, 1.0 - math.exp(-dt_s / p.current_time_constant_s)
+                self._lag_for(dt_s)
             self.current_a += self._lag_a * (current_cmd - self.current_a)
         amb = p.ambient_temp_c
         if self.current_a != 0.0 or self.motor_temp_c != amb or self.inverter_temp_c != amb:

@@ -37,12 +37,15 @@ import math
 from dataclasses import dataclass
 
 from atdm_sitl.can import dynamixel_codec as dc
+from atdm_sitl.can.devices.actuator import ActuatorModel
 from atdm_sitl.can.dynamixel_codec import ADDR, BROADCAST_ID, HardwareError, Instruction, StatusError
 
 TWO_PI = 2.0 * math.pi
 STALL_TORQUE_N_M = 4.1
 STALL_CURRENT_A = 2.3
 NO_LOAD_RPM = 46.0
+#: The current loop as a first-order lag (s): our choice, well inside one 1 kHz physics step.
+CURRENT_TIME_CONSTANT_S = 0.5e-3
 GOAL_ITEMS = {ADDR[n] for n in ("goal_pwm", "goal_current", "goal_velocity", "goal_position")}
 CLEAR_MAGIC = b"\x01\x44\x58\x4c\x22"
 _RPM_TO_RAD_S = TWO_PI / 60.0
@@ -87,10 +90,11 @@ class _StepConfig:
         )
 
 
-class Xm430:
+class Xm430(ActuatorModel):
     def __init__(
         self, device_id: int = 1, *, stall_torque_n_m: float = STALL_TORQUE_N_M, ambient_temp_c: float = 25.0
     ) -> None:
+        super().__init__(CURRENT_TIME_CONSTANT_S)
         self.table = dc.ControlTable()
         self.table.set("id", device_id)
         self.kt = stall_torque_n_m / STALL_CURRENT_A
@@ -98,7 +102,6 @@ class Xm430:
         self.no_load_rad_s = NO_LOAD_RPM * TWO_PI / 60.0
         self.ambient_c = ambient_temp_c
         self.temp_c = ambient_temp_c
-        self.current_a = 0.0
         self.angle_rad = 0.0
         self.velocity_rad_s = 0.0
         self._vel_i = 0.0
@@ -106,12 +109,8 @@ class Xm430:
         self._stall_s = 0.0
         self.watchdog_tripped = False
         self.registered: tuple[int, bytes] | None = None
-        self.load_lost = False
-        #: Hardware error bits whose cause an injected fault keeps present (REBOOT sets them again).
-        self.held_errors = 0
         self.reboots = 0
         self.crc_errors = 0
-        self._lag_dt_s, self._lag_a = 0.0, 0.0
         self._cfg = _StepConfig.of(self.table)
         self._cfg_generation = self.table.generation
 
@@ -143,12 +142,7 @@ class Xm430:
         for bit in HardwareError:
             if bits & bit:
                 self._hw_error(bit)
-        if hold:
-            self.held_errors |= int(bits)
-
-    def release_alarm(self, bits: int | None = None) -> None:
-        """The injected cause of ``bits`` (default: all) has passed; a REBOOT clears them now."""
-        self.held_errors &= 0 if bits is None else ~int(bits)
+        self._remember_held(bits, hold)
 
     def _hw_error(self, bit: int, on: bool = True) -> None:
         v = self.hardware_error
@@ -343,8 +337,8 @@ class Xm430:
         self.reboots += 1
         if self.load_lost:
             self._hw_error(HardwareError.SIM_LOAD_LOST, True)
-        if self.held_errors:
-            self.inject_alarm(self.held_errors)
+        if self.held_faults:
+            self.inject_alarm(self.held_faults)
         self._refresh_present()
 
     # ------------------------------------------------------------------ physics
@@ -402,7 +396,7 @@ class Xm430:
             cmd = max(-avail, min(avail, cmd))
         if cmd != 0.0 or self.current_a != 0.0:
             if dt_s != self._lag_dt_s:
-                self._lag_dt_s, self._lag_a = dt_s, 1.0 - math.exp(-dt_s / 0.5e-3)
+                self._lag_for(dt_s)
             self.current_a += self._lag_a * (cmd - self.current_a)
         self._thermal(dt_s, c.temperature_limit_c)
         stalled = c.torque_on and abs(self.current_a) >= 0.95 * limit_a and abs(w) < 0.05
