@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atdm_sitl.plant.state import VehicleTruth
-from atdm_sitl.sensors.cadence import Cadence, period_us_from_rate
+from atdm_sitl.sensors.cadence import PeriodicSensor
 from atdm_sitl.sensors.noise import BlockNoise
 
 ISA_T0_K = 288.15
@@ -57,19 +57,18 @@ class BaroSample:
     pressure_altitude_m: float
 
 
-class Barometer:
+class Barometer(PeriodicSensor):
     """Reads the altitude ``home_alt_m - truth.position_ned_m[2]``."""
 
     def __init__(self, config: BaroConfig, home_alt_m: float, rng: np.random.Generator) -> None:
+        super().__init__(config.rate_hz)
         self.config = config
         self.home_alt_m = home_alt_m
-        self.period_us = period_us_from_rate(config.rate_hz)
-        self._cadence = Cadence(self.period_us)
         # Channel 0: pressure (white + drifting random walk), channel 1: temperature (white).
         self._noise = BlockNoise(
             rng,
             2,
-            self.period_us * 1e-6,
+            self.period_s,
             white_sigma=[config.pressure_noise_sigma_hpa, config.temperature_noise_sigma_degc],
             random_walk_density=[config.pressure_drift_random_walk_hpa_rt_s, 0.0],
         )

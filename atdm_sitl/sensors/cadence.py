@@ -44,3 +44,16 @@ class Cadence:
         missed = (time_us - self._next_us) // self.period_us
         self._next_us += (missed + 1) * self.period_us
         return True
+
+
+class PeriodicSensor:
+    """Base of the sensor models: ``period_us`` from the rate, the cadence ``sample`` asks whether it
+    is due, and ``period_s``, the step its noise processes are drawn for."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_us = period_us_from_rate(rate_hz)
+        self._cadence = Cadence(self.period_us)
+
+    @property
+    def period_s(self) -> float:
+        return self.period_us * 1e-6

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atdm_sitl.plant.state import VehicleTruth
-from atdm_sitl.sensors.cadence import Cadence, period_us_from_rate
+from atdm_sitl.sensors.cadence import PeriodicSensor
 from atdm_sitl.sensors.geodetic import GeodeticFrame
 from atdm_sitl.sensors.noise import GaussMarkov
 
@@ -73,15 +73,14 @@ class GpsSample:
     fix_type: int
 
 
-class Gps:
+class Gps(PeriodicSensor):
     def __init__(self, config: GpsConfig, geodetic: GeodeticFrame, rng: np.random.Generator) -> None:
+        super().__init__(config.rate_hz)
         self.config = config
         self.geodetic = geodetic
-        self.period_us = period_us_from_rate(config.rate_hz)
         self.delay_us = int(round(config.delay_s * 1e6))
         self._rng = rng
-        self._cadence = Cadence(self.period_us)
-        dt = self.period_us * 1e-6
+        dt = self.period_s
         self._walk_h = GaussMarkov(
             rng, 2, config.horizontal_random_walk_m_rt_s, config.random_walk_correlation_time_s, dt
         )

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atdm_sitl.plant.state import VehicleTruth
-from atdm_sitl.sensors.cadence import Cadence, period_us_from_rate
+from atdm_sitl.sensors.cadence import PeriodicSensor
 from atdm_sitl.sensors.noise import BlockNoise, white_sigma
 
 
@@ -40,14 +40,13 @@ class ImuSample:
     gyro_frd_rad_s: np.ndarray
 
 
-class Imu:
+class Imu(PeriodicSensor):
     """Reads ``truth.specific_force_frd_m_s2`` and ``truth.angular_velocity_frd_rad_s``."""
 
     def __init__(self, config: ImuConfig, rng: np.random.Generator) -> None:
+        super().__init__(config.rate_hz)
         self.config = config
-        self.period_us = period_us_from_rate(config.rate_hz)
-        dt = self.period_us * 1e-6
-        self._cadence = Cadence(self.period_us)
+        dt = self.period_s
         # Channels 0-2 accel, 3-5 gyro: white noise + Gauss-Markov bias, pre-drawn per block.
         c = config
         self._noise = BlockNoise(

@@ -16,7 +16,7 @@ import numpy as np
 from pygeomag import GeoMag
 
 from atdm_sitl.plant.state import VehicleTruth
-from atdm_sitl.sensors.cadence import Cadence, period_us_from_rate
+from atdm_sitl.sensors.cadence import PeriodicSensor
 from atdm_sitl.sensors.noise import BlockNoise
 from atdm_sitl.vehicle.config import EnvironmentConfig
 
@@ -50,19 +50,18 @@ def earth_field_ned_gauss(environment: EnvironmentConfig, decimal_year: float) -
     return np.array([result.x, result.y, result.z]) / _NT_PER_GAUSS
 
 
-class Magnetometer:
+class Magnetometer(PeriodicSensor):
     """Rotates the home field into the body: ``B_frd = R_ned_frd^T B_ned`` plus noise and bias."""
 
     def __init__(self, config: MagConfig, environment: EnvironmentConfig, rng: np.random.Generator) -> None:
+        super().__init__(config.rate_hz)
         self.config = config
-        self.period_us = period_us_from_rate(config.rate_hz)
         self.field_ned_gauss = earth_field_ned_gauss(environment, config.decimal_year)
         self._field = self.field_ned_gauss.tolist()
-        self._cadence = Cadence(self.period_us)
         self._noise = BlockNoise(
             rng,
             3,
-            self.period_us * 1e-6,
+            self.period_s,
             white_sigma=config.noise_sigma_gauss,
             random_walk_density=config.bias_random_walk_gauss_rt_s,
             tau_s=config.bias_correlation_time_s,
