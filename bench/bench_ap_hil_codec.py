@@ -34,6 +34,7 @@ from atdm_sitl.mavlink.codec import MavCodec, mavlink
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.geodetic import Geodetic
 from atdm_sitl.sim.hil_convert import hil_state_quaternion
+from atdm_sitl.sim.hil_frames import hil_gps, hil_sensor
 
 CHUNK = 500
 
@@ -47,46 +48,10 @@ def _wire(n: int) -> list[bytes]:
         fields = hp.FIELDS_ACCEL | hp.FIELDS_GYRO | (hp.FIELDS_MAG if k % 2 == 0 else 0)
         fields |= hp.FIELDS_BARO if k % 5 == 0 else 0
         v = rng.normal(size=13)
-        data = tx.encode(
-            mavlink.MAVLink_hil_sensor_message(
-                time_usec=t,
-                xacc=v[0],
-                yacc=v[1],
-                zacc=-9.8 + v[2],
-                xgyro=v[3],
-                ygyro=v[4],
-                zgyro=v[5],
-                xmag=v[6],
-                ymag=v[7],
-                zmag=v[8],
-                abs_pressure=955.0,
-                diff_pressure=0.0,
-                pressure_alt=488.0,
-                temperature=11.8,
-                fields_updated=fields,
-                id=0,
-            )
-        )
+        values = (v[0], v[1], -9.8 + v[2], *v[3:9], 955.0, 0.0, 488.0, 11.8)
+        data = tx.encode(hil_sensor(t, fields, values))
         if k % 25 == 0:
-            data += tx.encode(
-                mavlink.MAVLink_hil_gps_message(
-                    time_usec=t,
-                    fix_type=3,
-                    lat=473977420,
-                    lon=85455940,
-                    alt=488000,
-                    eph=80,
-                    epv=120,
-                    vel=0,
-                    vn=1,
-                    ve=-2,
-                    vd=0,
-                    cog=0,
-                    satellites_visible=14,
-                    id=0,
-                    yaw=0,
-                )
-            )
+            data += tx.encode(hil_gps(t))
         if k % 5:
             q = rng.normal(size=4)
             truth = VehicleTruth(

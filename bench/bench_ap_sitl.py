@@ -188,25 +188,9 @@ def codec_cost_per_tick_us(ticks: int = 5000) -> dict[str, float]:
     from pymavlink.dialects.v20 import development as dialect
 
     from atdm_sitl.mavlink.codec import MavCodec, mavlink
+    from atdm_sitl.sim.hil_frames import hil_sensor
 
-    sensor = mavlink.MAVLink_hil_sensor_message(
-        time_usec=1,
-        xacc=0.1,
-        yacc=-0.2,
-        zacc=-9.8,
-        xgyro=0.01,
-        ygyro=0.02,
-        zgyro=0.03,
-        xmag=0.2,
-        ymag=0.01,
-        zmag=0.4,
-        abs_pressure=1013.2,
-        diff_pressure=0.0,
-        pressure_alt=5.1,
-        temperature=20.0,
-        fields_updated=4095,
-        id=0,
-    )
+    sensor = hil_sensor(1, 4095)
     quat = mavlink.MAVLink_hil_state_quaternion_message(
         1, [1.0, 0.0, 0.0, 0.0], 0.1, 0.2, 0.3, 473977000, 85456000, 488000, 1, 2, 3, 4, 5, 6, 7, 8
     )

@@ -18,47 +18,7 @@ from atdm_sitl.autopilot.interfaces import AUX_FIRST_CHANNEL, MOTOR_COUNT, Contr
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
 from atdm_sitl.mavlink.hil_protocol import CONTROL_CHANNELS, FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG
 from atdm_sitl.mavlink.hil_server import HilServer
-
-
-def hil_sensor(time_us, fields):
-    return mavlink.MAVLink_hil_sensor_message(
-        time_usec=time_us,
-        xacc=0.1,
-        yacc=-0.2,
-        zacc=-9.8,
-        xgyro=0.01,
-        ygyro=0.02,
-        zgyro=-0.03,
-        xmag=0.21,
-        ymag=0.02,
-        zmag=0.43,
-        abs_pressure=955.5,
-        diff_pressure=0.0,
-        pressure_alt=488.2,
-        temperature=21.5,
-        fields_updated=fields,
-        id=0,
-    )
-
-
-def hil_gps(time_us):
-    return mavlink.MAVLink_hil_gps_message(
-        time_usec=time_us,
-        fix_type=3,
-        lat=473977420,
-        lon=85455940,
-        alt=488000,
-        eph=150,
-        epv=250,
-        vel=100,
-        vn=100,
-        ve=-50,
-        vd=10,
-        cog=0,
-        satellites_visible=12,
-        id=0,
-        yaw=0,
-    )
+from atdm_sitl.sim.hil_frames import hil_gps, hil_sensor
 
 
 def pump(server: HilServer, codec: MavCodec, timeout_s: float = 2.0, want: str | None = None):

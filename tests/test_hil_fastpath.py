@@ -18,6 +18,7 @@ from atdm_sitl.mavlink.codec import MavCodec, OtherMessage, mavlink
 from atdm_sitl.plant.state import VehicleTruth
 from atdm_sitl.sensors.geodetic import Geodetic
 from atdm_sitl.sim import hil_convert
+from atdm_sitl.sim.hil_frames import hil_sensor
 
 
 def _clip16(v: float) -> int:
@@ -161,24 +162,10 @@ def _reference_hil_sensor(frame, sensor_id: int):
         fields |= 512 | 2048 | 4096
         baro = frame.baro
     a, g = frame.imu.accel_frd_m_s2, frame.imu.gyro_frd_rad_s
-    return mavlink.MAVLink_hil_sensor_message(
-        time_usec=frame.time_us,
-        xacc=float(a[0]),
-        yacc=float(a[1]),
-        zacc=float(a[2]),
-        xgyro=float(g[0]),
-        ygyro=float(g[1]),
-        zgyro=float(g[2]),
-        xmag=0.0 if mag is None else float(mag[0]),
-        ymag=0.0 if mag is None else float(mag[1]),
-        zmag=0.0 if mag is None else float(mag[2]),
-        abs_pressure=0.0 if baro is None else baro.pressure_hpa,
-        diff_pressure=0.0,
-        pressure_alt=0.0 if baro is None else baro.pressure_altitude_m,
-        temperature=0.0 if baro is None else baro.temperature_degc,
-        fields_updated=fields,
-        id=sensor_id,
-    )
+    values = [*map(float, a), *map(float, g)]
+    values += [0.0] * 3 if mag is None else [float(b) for b in mag]
+    values += [0.0] * 4 if baro is None else [baro.pressure_hpa, 0.0, baro.pressure_altitude_m, baro.temperature_degc]
+    return hil_sensor(frame.time_us, fields, values, sensor_id)
 
 
 def test_hil_sensor_hand_packed_frames_equal_pymavlink():
@@ -199,24 +186,7 @@ def _random_hil_sensor(rng: np.random.Generator, k: int):
     v = rng.normal(size=13) * 10.0 ** rng.uniform(-3, 3)
     if k % 11 == 0:
         v[6:9] = 0.0  # trailing zeros inside the payload
-    return mavlink.MAVLink_hil_sensor_message(
-        time_usec=4000 * (k + 1),
-        xacc=v[0],
-        yacc=v[1],
-        zacc=v[2],
-        xgyro=v[3],
-        ygyro=v[4],
-        zgyro=v[5],
-        xmag=v[6],
-        ymag=v[7],
-        zmag=v[8],
-        abs_pressure=v[9],
-        diff_pressure=v[10],
-        pressure_alt=v[11],
-        temperature=v[12],
-        fields_updated=fields,
-        id=k % 2 if k % 13 == 0 else 0,
-    )
+    return hil_sensor(4000 * (k + 1), fields, v, k % 2 if k % 13 == 0 else 0)
 
 
 def _assert_sensor_equals(f, r) -> None:
