@@ -12,12 +12,11 @@ Ends with one line: the result (exit 0), or why the mission failed (stderr, exit
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from atdm_sitl.missions.aerial_grasp import GraspResult
 from atdm_sitl.missions.aerial_grasp import run as _run
-from atdm_sitl.missions.common import CONNECT_TIMEOUT_S, DEFAULT_URL, script_main
+from atdm_sitl.missions.common import CONNECT_TIMEOUT_S, DEFAULT_URL, add_deadlines, script_main, script_parser
 
 
 def run(
@@ -35,8 +34,7 @@ def run(
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--url", default=DEFAULT_URL, help="MAVSDK connection URL (default %(default)s)")
+    ap = script_parser(__doc__)
     ap.add_argument("--scenario", default="grasp", help="scenario TOML file or packaged name (default %(default)s)")
     ap.add_argument(
         "--buses",
@@ -44,13 +42,7 @@ def main(argv: list[str] | None = None) -> int:
         default=Path("runs/latest/buses.json"),
         help="buses.json of `atdm-sitl run --can` (default %(default)s)",
     )
-    ap.add_argument("--timeout", type=float, default=120.0, help="deadline of each step in s (default %(default)s)")
-    ap.add_argument(
-        "--connect-timeout",
-        type=float,
-        default=CONNECT_TIMEOUT_S,
-        help="how long to wait for an autopilot on --url, in s (default %(default)s)",
-    )
+    add_deadlines(ap, 120.0, "each step")
     ap.add_argument("-v", "--verbose", action="store_true", help="log each step")
     args = ap.parse_args(argv)
     if args.verbose:

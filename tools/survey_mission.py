@@ -10,44 +10,29 @@ Ends with one line: the result (exit 0), or why the mission failed (stderr, exit
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from atdm_sitl.missions.common import CONNECT_TIMEOUT_S, DEFAULT_URL, script_main
-from atdm_sitl.missions.survey import SurveyResult, Waypoint, read_waypoints, square
-from atdm_sitl.missions.survey import run as _run
+from atdm_sitl.missions.common import add_deadlines, script_main, script_parser
+from atdm_sitl.missions.survey import read_waypoints, run, square
 
-
-def run(
-    url: str = DEFAULT_URL,
-    waypoints: list[Waypoint] | None = None,
-    speed_m_s: float = 5.0,
-    timeout_s: float = 600.0,
-    connect_timeout_s: float = CONNECT_TIMEOUT_S,
-) -> SurveyResult:
-    return _run(url, waypoints, speed_m_s=speed_m_s, timeout_s=timeout_s, connect_timeout_s=connect_timeout_s)
+__all__ = ["main", "run"]
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--url", default=DEFAULT_URL, help="MAVSDK connection URL (default %(default)s)")
+    ap = script_parser(__doc__)
     src = ap.add_mutually_exclusive_group()
     src.add_argument("--waypoints", type=Path, help="CSV file with north_m,east_m,altitude_m (relative to home)")
     src.add_argument("--square", type=float, default=20.0, help="side of a square survey in m (default %(default)s)")
     ap.add_argument("--altitude", type=float, default=10.0, help="altitude of the square in m (default %(default)s)")
     ap.add_argument("--speed", type=float, default=5.0, help="cruise speed in m/s (default %(default)s)")
-    ap.add_argument("--timeout", type=float, default=600.0, help="deadline of the mission in s (default %(default)s)")
-    ap.add_argument(
-        "--connect-timeout",
-        type=float,
-        default=CONNECT_TIMEOUT_S,
-        help="how long to wait for an autopilot on --url, in s (default %(default)s)",
-    )
+    add_deadlines(ap, 600.0, "the mission")
     args = ap.parse_args(argv)
 
     def fly() -> str:
         waypoints = read_waypoints(args.waypoints) if args.waypoints else square(args.square, args.altitude)
-        result = run(args.url, waypoints, args.speed, args.timeout, args.connect_timeout)
+        result = run(
+            args.url, waypoints, speed_m_s=args.speed, timeout_s=args.timeout, connect_timeout_s=args.connect_timeout
+        )
         return (
             f"flew {result.reached}/{result.waypoints} waypoints, "
             f"landed {result.landed_distance_from_home_m:.2f} m from home"

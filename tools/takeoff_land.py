@@ -10,39 +10,27 @@ Ends with one line: the result (exit 0), or why the mission failed (stderr, exit
 
 from __future__ import annotations
 
-import argparse
+from atdm_sitl.missions.common import add_deadlines, script_main, script_parser
+from atdm_sitl.missions.takeoff_land import run
 
-from atdm_sitl.missions.common import CONNECT_TIMEOUT_S, DEFAULT_URL, script_main
-from atdm_sitl.missions.takeoff_land import TakeoffLandResult
-from atdm_sitl.missions.takeoff_land import run as _run
-
-
-def run(
-    url: str = DEFAULT_URL,
-    altitude_m: float | None = None,
-    hover_s: float = 5.0,
-    timeout_s: float = 180.0,
-    connect_timeout_s: float = CONNECT_TIMEOUT_S,
-) -> TakeoffLandResult:
-    return _run(url, altitude_m=altitude_m, hover_s=hover_s, timeout_s=timeout_s, connect_timeout_s=connect_timeout_s)
+__all__ = ["main", "run"]
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--url", default=DEFAULT_URL, help="MAVSDK connection URL (default %(default)s)")
+    ap = script_parser(__doc__)
     ap.add_argument("--altitude", type=float, default=None, help="take-off altitude in m (default: MIS_TAKEOFF_ALT)")
     ap.add_argument("--hover", type=float, default=5.0, help="hover time in s (default %(default)s)")
-    ap.add_argument("--timeout", type=float, default=180.0, help="deadline of each step in s (default %(default)s)")
-    ap.add_argument(
-        "--connect-timeout",
-        type=float,
-        default=CONNECT_TIMEOUT_S,
-        help="how long to wait for an autopilot on --url, in s (default %(default)s)",
-    )
+    add_deadlines(ap, 180.0, "each step")
     args = ap.parse_args(argv)
 
     def fly() -> str:
-        result = run(args.url, args.altitude, args.hover, args.timeout, args.connect_timeout)
+        result = run(
+            args.url,
+            altitude_m=args.altitude,
+            hover_s=args.hover,
+            timeout_s=args.timeout,
+            connect_timeout_s=args.connect_timeout,
+        )
         return (
             f"took off to {result.reached_altitude_m:.2f} m (target {result.takeoff_altitude_m:.2f} m), "
             f"landed {result.landed_distance_from_home_m:.2f} m from home"

@@ -3,6 +3,7 @@ helpers. MAVSDK's own timeouts run on wall clock; so do these."""
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import contextlib
 import math
@@ -61,6 +62,24 @@ async def connected(url: str, timeout_s: float = CONNECT_TIMEOUT_S) -> AsyncIter
                 f"no autopilot on {url} within {timeout_s:g} s (is `atdm-sitl run` running, with this instance?)"
             )
         yield system
+
+
+def script_parser(doc: str) -> argparse.ArgumentParser:
+    """A mission script's command line: described by the first line of its docstring, with --url."""
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--url", default=DEFAULT_URL, help="MAVSDK connection URL (default %(default)s)")
+    return ap
+
+
+def add_deadlines(ap: argparse.ArgumentParser, timeout_s: float, of: str) -> None:
+    """--timeout, the deadline ``of`` the mission's steps or of all of it, and --connect-timeout."""
+    ap.add_argument("--timeout", type=float, default=timeout_s, help=f"deadline of {of} in s (default %(default)s)")
+    ap.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=CONNECT_TIMEOUT_S,
+        help="how long to wait for an autopilot on --url, in s (default %(default)s)",
+    )
 
 
 def script_main(prog: str, fly: Callable[[], str]) -> int:
