@@ -22,15 +22,15 @@ import time
 from pathlib import Path
 
 import pytest
-from support.cli_runs import first_value, run_args
+from support.cli_runs import first_value, run_args, square_mission
 
-from atdm_sitl.autopilot.geo import geo_to_ned, ned_to_geo
+from atdm_sitl.autopilot.geo import geo_to_ned
 from atdm_sitl.missions.common import start_mission
 
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.asyncio.plugins.mission import MissionAsync, MissionPlan  # noqa: E402
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.plugins.action import ActionError, ActionResult  # noqa: E402
@@ -72,25 +72,6 @@ class Proc:
             except subprocess.TimeoutExpired:
                 continue
         self._out.close()
-
-
-def square_plan(lat0: float, lon0: float) -> list[MissionItem]:
-    items = []
-    for n, e in [(20.0, 0.0), (20.0, 20.0), (0.0, 20.0), (0.0, 0.0)]:
-        lat, lon = ned_to_geo(lat0, lon0, n, e)
-        items.append(
-            MissionItem(
-                latitude_deg=lat,
-                longitude_deg=lon,
-                relative_altitude_m=10.0,
-                speed_m_s=5.0,
-                is_fly_through=False,
-                acceptance_radius_m=1.0,
-                loiter_time_s=0.0,
-                yaw_deg=math.nan,
-            )
-        )
-    return items
 
 
 async def connect(instance: int, mav: Mavsdk, started_at: float):
@@ -138,7 +119,7 @@ async def fly(system, *, check_refusal: bool) -> None:
     await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, timeout_s=60)
 
     await mission.set_return_to_launch_after_mission(True)
-    await mission.upload_mission(MissionPlan(square_plan(home.latitude_deg, home.longitude_deg)))
+    await mission.upload_mission(MissionPlan(square_mission(home.latitude_deg, home.longitude_deg)))
     await start_mission(system)  # PX4 validates an upload asynchronously: retry until it is in Mission
     last = await first_value(
         mission.subscribe_mission_progress(), lambda p: p.total > 0 and p.current >= p.total - 1, timeout_s=300

@@ -10,11 +10,12 @@ Each test uses its own instance number (UDP 14540+N) so tests never share ports.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 
 import pytest
 from support.ap_follower import ORIGIN, FlightCoreThread, Follower
-from support.cli_runs import first_value
+from support.cli_runs import first_value, square_mission
 
 from atdm_sitl.autopilot.commander import Commander
 from atdm_sitl.autopilot.geo import ned_to_geo
@@ -25,7 +26,7 @@ from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 mavsdk = pytest.importorskip("mavsdk.asyncio")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.asyncio.plugins.mission import MissionAsync, MissionPlan  # noqa: E402
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.plugins.action import ActionError, ActionResult  # noqa: E402
@@ -61,6 +62,18 @@ async def connect(instance: int, mav: Mavsdk):
     system = await mav.first_autopilot(timeout_s=10.0)
     assert system is not None, "no autopilot within 10 s"
     return system
+
+
+@contextlib.asynccontextmanager
+async def ready_to_fly(vehicle: Vehicle):
+    """A ground station on ``vehicle`` once its estimate has converged and MAVSDK reports health all
+    OK: the system with its telemetry and action plugins."""
+    async with Mavsdk(gcs_config()) as mav:
+        system = await connect(vehicle.instance, mav)
+        telemetry, action = TelemetryAsync(system), ActionAsync(system)
+        vehicle.follower.converged = True
+        await first_value(telemetry.subscribe_health_all_ok(), bool)
+        yield system, telemetry, action
 
 
 def gcs_config():
@@ -150,32 +163,13 @@ def test_param_get_set_round_trip_float_and_int():
         run(scenario(vehicle))
 
 
-def square_items(side_m: float = 20.0, alt_m: float = 10.0):
-    items = []
-    for n, e in [(side_m, 0.0), (side_m, side_m), (0.0, side_m), (0.0, 0.0)]:
-        lat, lon = ned_to_geo(ORIGIN.lat_deg, ORIGIN.lon_deg, n, e)
-        items.append(
-            MissionItem(
-                latitude_deg=lat,
-                longitude_deg=lon,
-                relative_altitude_m=alt_m,
-                speed_m_s=5.0,
-                is_fly_through=False,
-                acceptance_radius_m=1.0,
-                loiter_time_s=0.0,
-                yaw_deg=math.nan,
-            )
-        )
-    return items
-
-
 def test_mission_upload_download_clear_round_trip():
     async def scenario(vehicle: Vehicle):
         async with Mavsdk(gcs_config()) as mav:
             system = await connect(vehicle.instance, mav)
             mission = MissionAsync(system)
             await mission.set_return_to_launch_after_mission(True)
-            items = square_items()
+            items = square_mission(ORIGIN.lat_deg, ORIGIN.lon_deg)
             await mission.upload_mission(MissionPlan(items))
             plan = vehicle.link._mission.plan
             commands = [i.command for i in plan.items]
@@ -198,13 +192,10 @@ def test_mission_upload_download_clear_round_trip():
 
 def test_mission_flown_to_completion_then_rtl_lands_home_and_disarms():
     async def scenario(vehicle: Vehicle):
-        async with Mavsdk(gcs_config()) as mav:
-            system = await connect(vehicle.instance, mav)
-            telemetry, action, mission = TelemetryAsync(system), ActionAsync(system), MissionAsync(system)
-            vehicle.follower.converged = True
-            await first_value(telemetry.subscribe_health_all_ok(), bool)
+        async with ready_to_fly(vehicle) as (system, telemetry, action):
+            mission = MissionAsync(system)
             await mission.set_return_to_launch_after_mission(True)
-            await mission.upload_mission(MissionPlan(square_items()))
+            await mission.upload_mission(MissionPlan(square_mission(ORIGIN.lat_deg, ORIGIN.lon_deg)))
             await action.arm()
             await mission.start_mission()
             await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.MISSION)
@@ -226,11 +217,8 @@ def test_offboard_position_then_body_velocity():
     from mavsdk.asyncio.plugins.offboard import OffboardAsync, PositionNedYaw, VelocityBodyYawspeed
 
     async def scenario(vehicle: Vehicle):
-        async with Mavsdk(gcs_config()) as mav:
-            system = await connect(vehicle.instance, mav)
-            telemetry, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
-            vehicle.follower.converged = True
-            await first_value(telemetry.subscribe_health_all_ok(), bool)
+        async with ready_to_fly(vehicle) as (system, telemetry, action):
+            offboard = OffboardAsync(system)
             await action.arm()
             await offboard.set_position_ned(PositionNedYaw(2.0, 1.0, -3.0, 90.0))
             await offboard.start()
@@ -257,11 +245,8 @@ def test_posctl_sticks_take_off_fly_forward_hold_and_land():
     from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
 
     async def scenario(vehicle: Vehicle):
-        async with Mavsdk(gcs_config()) as mav:
-            system = await connect(vehicle.instance, mav)
-            telemetry, action, manual = TelemetryAsync(system), ActionAsync(system), ManualControlAsync(system)
-            vehicle.follower.converged = True
-            await first_value(telemetry.subscribe_health_all_ok(), bool)
+        async with ready_to_fly(vehicle) as (system, telemetry, action):
+            manual = ManualControlAsync(system)
             sticks = [0.0, 0.0, 0.5, 0.0]
 
             async def stream():  # MANUAL_CONTROL at 20 Hz, as a joystick would send it
@@ -300,11 +285,7 @@ def test_posctl_sticks_take_off_fly_forward_hold_and_land():
 
 def test_goto_location_then_return_to_launch():
     async def scenario(vehicle: Vehicle):
-        async with Mavsdk(gcs_config()) as mav:
-            system = await connect(vehicle.instance, mav)
-            telemetry, action = TelemetryAsync(system), ActionAsync(system)
-            vehicle.follower.converged = True
-            await first_value(telemetry.subscribe_health_all_ok(), bool)
+        async with ready_to_fly(vehicle) as (system, telemetry, action):
             await action.arm()
             await action.takeoff()
             await first_value(telemetry.subscribe_flight_mode(), lambda m: m == FlightMode.HOLD, 20)

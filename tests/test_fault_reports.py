@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from support.cli_runs import external_run
 from support.hil_peer import REPLY, SILENT, ScriptedPeer, hover_controls
 from support.observers import Hooks
 
@@ -101,14 +102,7 @@ def test_arm_driven_into_the_ground_breaks_a_cable_and_says_so_everywhere(vehicl
         port_for_instance(instance), lambda i, m: REPLY, controls=lambda i, m: elbow_down if i < 150 else stowed
     )
     rrd = tmp_path / "strike.rrd"
-    options = RunOptions(
-        autopilot="external",
-        out_dir=tmp_path / "run",
-        instance=instance,
-        duration_s=1.4,
-        lockstep=LockstepConfig(connect_timeout_s=30),
-        record=RecordTarget(path=rrd),
-    )
+    options = external_run(tmp_path / "run", instance, 1.4, record=RecordTarget(path=rrd))
     summary, gcs, api = _run_with_ground(options, vehicle, peer)
     assert peer.error is None, peer.error
     faults = summary.faults
@@ -139,13 +133,7 @@ def test_a_quiet_session_reports_no_faults(vehicle, tmp_path):
     """Hover controls on the ground, arm stowed: nothing breaks, nothing is slack, nothing is said."""
     instance = 39
     peer = ScriptedPeer(port_for_instance(instance), lambda i, m: REPLY, controls=lambda i, m: hover_controls(0.0))
-    options = RunOptions(
-        autopilot="external",
-        out_dir=tmp_path / "run",
-        instance=instance,
-        duration_s=1.0,
-        lockstep=LockstepConfig(connect_timeout_s=30),
-    )
+    options = external_run(tmp_path / "run", instance, 1.0)
     summary, gcs, api = _run_with_ground(options, vehicle, peer)
     assert summary.faults == dict.fromkeys(FAULT_KINDS, 0), summary.faults
     assert gcs == [] and api == []
@@ -162,14 +150,7 @@ def test_a_cut_cable_in_a_can_run_is_a_break_and_a_drive_alarm(vehicle, tmp_path
         if plant.time_us >= 200_000 and not plant.transmission.broken[0]:
             plant.transmission.broken[0] = True
 
-    options = RunOptions(
-        autopilot="external",
-        out_dir=tmp_path / "run",
-        instance=instance,
-        duration_s=0.6,
-        lockstep=LockstepConfig(connect_timeout_s=30),
-        can=True,
-    )
+    options = external_run(tmp_path / "run", instance, 0.6, can=True)
     summary, gcs, _ = _run_with_ground(options, vehicle, peer, observers=[Hooks(on_tick=cut)])
     assert summary.faults["cable_broken"] == 1 and summary.faults["drive_alarm"] >= 1, summary.faults
     log = (tmp_path / "run" / "run.log").read_text()

@@ -33,7 +33,7 @@ import click
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from support.cli_runs import run_args
+from support.cli_runs import external_run, run_args
 from support.hil_peer import REPLY, SILENT, ScriptedPeer
 from support.observers import Hooks
 
@@ -265,13 +265,7 @@ def test_flight_stack_killed_mid_flight_and_restarted_on_one_plant(vehicle, tmp_
 
     def session() -> None:
         try:
-            options = RunOptions(
-                autopilot="external",
-                out_dir=tmp_path / "run",
-                instance=instance,
-                duration_s=36000,
-                lockstep=LockstepConfig(connect_timeout_s=120),
-            )
+            options = external_run(tmp_path / "run", instance, 36000, connect_timeout_s=120)
             hooks = Hooks(
                 on_tick=on_tick,
                 should_stop=stop.is_set,

@@ -6,18 +6,16 @@ Any other flight stack serves its own link: ``--tlog`` is refused there, before 
 from __future__ import annotations
 
 import subprocess
-import sys
 import time
 
 import pytest
 from pymavlink import mavutil
+from support.cli_runs import CLI, assert_unwritable_log_is_a_usage_error
 from test_ap_acceptance import _has_controller
 from test_ap_ground_link import Gcs
 
 from atdm_sitl.autopilot.ground_link import API_BASE_PORT, CMD_REQUEST_AUTOPILOT_CAPABILITIES
 from atdm_sitl.mavlink.codec import mavlink
-
-CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
 
 
 @pytest.mark.skipif(not _has_controller(), reason="needs atdm_sitl.autopilot.estimation and .control")
@@ -84,11 +82,4 @@ def test_tlog_with_another_flight_stack_is_refused(tmp_path, autopilot):
 
 def test_an_unwritable_tlog_file_is_a_usage_error(tmp_path):
     missing = tmp_path / "no" / "such" / "dir" / "link.tlog"
-    proc = subprocess.run(
-        CLI + ["autopilot", "--instance", "49", "--duration", "1", "--tlog", str(missing)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert f"--tlog {missing}" in proc.stderr and "Traceback" not in proc.stderr
+    assert_unwritable_log_is_a_usage_error("--tlog", missing, 49)

@@ -47,22 +47,7 @@ def test_external_run_writes_summary_and_log(cli, tmp_path):
     peer = ScriptedPeer(BASE_PORT + instance, lambda i, m: SILENT if i < 25 else REPLY, connect_timeout_s=30.0)
     peer.start()
     out = tmp_path / "run"
-    result = cli.invoke(
-        main,
-        [
-            "run",
-            "--speed",
-            "max",
-            "--autopilot",
-            "external",
-            "--instance",
-            str(instance),
-            "--duration",
-            "2",
-            "--out",
-            str(out),
-        ],
-    )
+    result = cli.invoke(main, run_args("external", instance, 2, out))
     peer.stop()
     peer.join(5.0)
     assert result.exit_code == 0, result.output

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from pyulog import ULog
 from support.ap_harness import decode_frame
+from support.cli_runs import CLI, assert_unwritable_log_is_a_usage_error
 
 from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot import commands as cmds
@@ -40,7 +41,6 @@ from atdm_sitl.sensors.suite import SensorsConfig, SensorSuite
 from atdm_sitl.ulog import LogLevel
 from atdm_sitl.ulog import px4_messages as pm
 
-CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
 FRAME_US = 4_000
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
 #: The topics of a disarmed vehicle on the ground (the attitude and rate setpoints need it armed,
@@ -333,14 +333,7 @@ def test_a_session_writes_flight_ulg(tmp_path):
 
 def test_an_unwritable_ulog_file_is_a_usage_error(tmp_path):
     missing = tmp_path / "no" / "such" / "dir" / "flight.ulg"
-    proc = subprocess.run(
-        CLI + ["autopilot", "--instance", "61", "--duration", "1", "--ulog", str(missing)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert f"--ulog {missing}" in proc.stderr and "Traceback" not in proc.stderr
+    assert_unwritable_log_is_a_usage_error("--ulog", missing, 61)
 
 
 def test_a_file_that_can_no_longer_be_written_ends_the_log_not_the_flight(tmp_path):

@@ -1,9 +1,32 @@
-"""The ``atdm-sitl run`` command lines the tests start, and waiting on a MAVSDK stream."""
+"""The ``atdm-sitl run`` command lines the tests start, waiting on a MAVSDK stream, and the square
+mission the MAVSDK tests upload."""
 
 from __future__ import annotations
 
 import asyncio
+import math
+import subprocess
+import sys
 from pathlib import Path
+
+from atdm_sitl.autopilot.geo import ned_to_geo
+from atdm_sitl.sim.lockstep import LockstepConfig
+from atdm_sitl.sim.options import RunOptions
+
+#: ``atdm-sitl`` as a subprocess, from the interpreter running the tests.
+CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
+
+
+def external_run(
+    out_dir: Path, instance: int, duration_s: float, connect_timeout_s: float = 30.0, **more
+) -> RunOptions:
+    """What ``run --autopilot external --instance N --duration S --out DIR`` runs, for a
+    :class:`~atdm_sitl.sim.session.Session` in the test's process: waiting ``connect_timeout_s`` for
+    the flight stack (a scripted peer, PX4); ``more``: other RunOptions fields."""
+    lockstep = LockstepConfig(connect_timeout_s=connect_timeout_s)
+    return RunOptions(
+        autopilot="external", out_dir=out_dir, instance=instance, duration_s=duration_s, lockstep=lockstep, **more
+    )
 
 
 def run_args(autopilot: str, instance: int, duration_s: float | str, out: Path, *extra: str) -> list[str]:
@@ -34,3 +57,40 @@ async def first_value(gen, predicate=lambda v: True, timeout_s: float = 10.0):
                 return value
 
     return await asyncio.wait_for(scan(), timeout_s)
+
+
+def square_mission(lat0_deg: float, lon0_deg: float, side_m: float = 20.0, alt_m: float = 10.0) -> list:
+    """A MAVSDK mission: the corners of a square north then east of (lat0, lon0), ending there, at
+    ``alt_m`` above home, 5 m/s, stopping at each corner (mavsdk imported here: the tests skip
+    without it)."""
+    from mavsdk.asyncio.plugins.mission import MissionItem
+
+    items = []
+    for n, e in [(side_m, 0.0), (side_m, side_m), (0.0, side_m), (0.0, 0.0)]:
+        lat, lon = ned_to_geo(lat0_deg, lon0_deg, n, e)
+        items.append(
+            MissionItem(
+                latitude_deg=lat,
+                longitude_deg=lon,
+                relative_altitude_m=alt_m,
+                speed_m_s=5.0,
+                is_fly_through=False,
+                acceptance_radius_m=1.0,
+                loiter_time_s=0.0,
+                yaw_deg=math.nan,
+            )
+        )
+    return items
+
+
+def assert_unwritable_log_is_a_usage_error(option: str, path: Path, instance: int) -> None:
+    """``atdm-sitl autopilot OPTION PATH`` with PATH in no existing directory exits 2 before flying:
+    a usage error naming the option and the file, no traceback."""
+    proc = subprocess.run(
+        CLI + ["autopilot", "--instance", str(instance), "--duration", "1", option, str(path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert f"{option} {path}" in proc.stderr and "Traceback" not in proc.stderr
