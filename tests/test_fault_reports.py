@@ -23,6 +23,7 @@ import pytest
 from support.cli_runs import external_run
 from support.hil_peer import REPLY, SILENT, ScriptedPeer, hover_controls
 from support.observers import Hooks
+from support.processes import reap
 
 from atdm_sitl.mavlink.codec import MavCodec, mavlink
 from atdm_sitl.mavlink.hil_protocol import port_for_instance
@@ -205,9 +206,7 @@ def test_a_crashed_flight_stack_makes_run_exit_3_and_a_clean_exit_stays_0(tmp_pa
         os.kill(_autopilot_pid(proc.pid), sig)
         stdout, stderr = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
+        reap(proc)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["ended_by"] == "autopilot_exited", summary
     assert "Traceback" not in stderr, stderr

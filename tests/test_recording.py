@@ -17,6 +17,7 @@ import mujoco
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from support.processes import reap
 
 from atdm_sitl.cli import main
 from atdm_sitl.errors import UsageError
@@ -403,9 +404,7 @@ def test_signal_mid_run_leaves_a_complete_file(tmp_path, sig):
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=60)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
+        reap(proc)
     assert proc.returncode == 130, err
     samples = int(out.split()[-1])
     assert verify(path).returncode == 0
@@ -522,9 +521,7 @@ def test_review_web_serves_the_file_on_loopback_then_stops(recorded):
         proc.send_signal(signal.SIGTERM)
         out, err = proc.communicate(timeout=30)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=10)
+        reap(proc)
     assert proc.returncode == 0, err
     assert "viewer stopped." in out
     assert not Path(f"/proc/{viewer_pid}").exists() or "zombie" in Path(f"/proc/{viewer_pid}/status").read_text()

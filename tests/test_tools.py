@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from support.cli_runs import run_args
+from support.processes import reap
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -75,9 +76,7 @@ def sitl_factory(tmp_path):
 
     yield start
     for s in started:  # never leave a simulator behind, whatever the test did
-        if s.proc.poll() is None:
-            s.proc.kill()
-            s.proc.wait(timeout=10)
+        reap(s.proc)
         if s.proc.stdout:
             s.proc.stdout.close()
 
@@ -160,9 +159,7 @@ def test_the_readme_two_terminal_flow(tmp_path):
         run.send_signal(signal.SIGINT)
         out, _ = run.communicate(timeout=60)
     finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait(timeout=10)
+        reap(run)
     assert run.returncode == 0, out
     summary = json.loads((tmp_path / "runs" / "latest" / "summary.json").read_text())
     assert summary["ended_by"] == "interrupted"

@@ -216,20 +216,17 @@ class RigFaults:
     def cut_cable(self, role: str) -> None:
         """Actuator ``role``'s cable breaks: its capstan runs free and the device reports its load lost
         (INNFOS ``SIM_LOAD_LOST``, XM430 hardware error ``SIM_LOAD_LOST``)."""
-        i, dev = self._load_index(role), self._device(role)
-
-        def apply() -> None:
-            self.rig.load.cut(i)
-            dev.set_load_lost(True)
-
-        self.clock.in_sim(apply)
+        self._set_cable(role, broken=True)
 
     def splice_cable(self, role: str) -> None:
+        self._set_cable(role, broken=False)
+
+    def _set_cable(self, role: str, *, broken: bool) -> None:
         i, dev = self._load_index(role), self._device(role)
 
         def apply() -> None:
-            self.rig.load.splice(i)
-            dev.set_load_lost(False)
+            (self.rig.load.cut if broken else self.rig.load.splice)(i)
+            dev.set_load_lost(broken)
 
         self.clock.in_sim(apply)
 
