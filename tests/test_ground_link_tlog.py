@@ -80,15 +80,3 @@ def test_tlog_with_another_flight_stack_is_refused(tmp_path, autopilot):
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "QGroundControl" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "x.tlog").exists()
-
-
-def test_an_unwritable_tlog_file_is_a_usage_error(tmp_path):
-    missing = tmp_path / "no" / "such" / "dir" / "link.tlog"
-    proc = subprocess.run(
-        CLI + ["autopilot", "--instance", "49", "--duration", "1", "--tlog", str(missing)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert f"--tlog {missing}" in proc.stderr and "Traceback" not in proc.stderr

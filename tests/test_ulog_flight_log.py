@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 from pyulog import ULog
 from support.ap_harness import decode_frame
+from support.cli_runs import leased_instance
 
 from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot import commands as cmds
@@ -331,16 +332,41 @@ def test_a_session_writes_flight_ulg(tmp_path):
     assert info.returncode == 0 and "vehicle_local_position (0, 91)" in info.stdout, info.stdout + info.stderr
 
 
-def test_an_unwritable_ulog_file_is_a_usage_error(tmp_path):
-    missing = tmp_path / "no" / "such" / "dir" / "flight.ulg"
-    proc = subprocess.run(
-        CLI + ["autopilot", "--instance", "61", "--duration", "1", "--ulog", str(missing)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+@pytest.mark.parametrize("option", ["--ulog", "--tlog"])
+def test_an_unwritable_log_file_is_refused_when_the_options_are_parsed(tmp_path, option):
+    """A path under a regular file can never be created: click's usage error (exit 2) names the
+    option and the reason before the autopilot builds anything."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    path = blocker / "flight.log"
+    with leased_instance() as instance:
+        proc = subprocess.run(
+            CLI + ["autopilot", "--instance", str(instance), "--duration", "1", option, str(path)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
     assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert f"--ulog {missing}" in proc.stderr and "Traceback" not in proc.stderr
+    assert f"Invalid value for '{option}'" in proc.stderr and "Not a directory" in proc.stderr, proc.stderr
+    assert "Traceback" not in proc.stderr and "sensor frames" not in proc.stdout
+
+
+def test_missing_directories_of_the_log_files_are_made(tmp_path):
+    """Directories that do not exist yet are made (as ``run --out`` makes its own): both logs are
+    written, the ULog with its definitions section even without a simulator."""
+    ulog, tlog = tmp_path / "no" / "such" / "flight.ulg", tmp_path / "other" / "dir" / "link.tlog"
+    with leased_instance() as instance:
+        proc = subprocess.run(
+            CLI
+            + ["autopilot", "--instance", str(instance), "--duration", "0.5", "--ulog", str(ulog), "--tlog", str(tlog)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    assert proc.returncode == 0, proc.stderr
+    assert tlog.exists()
+    log = ULog(str(ulog))
+    assert set(log.initial_parameters) == set(_params().names())
 
 
 def test_a_file_that_can_no_longer_be_written_ends_the_log_not_the_flight(tmp_path):

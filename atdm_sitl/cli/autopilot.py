@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from atdm_sitl.cli.types import FiniteFloat
+from atdm_sitl.cli.types import OUTPUT_FILE, FiniteFloat
 from atdm_sitl.errors import UsageError
 
 
@@ -40,7 +40,7 @@ from atdm_sitl.errors import UsageError
 @click.option(
     "--ulog",
     "ulog_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OUTPUT_FILE,
     default=None,
     metavar="FILE",
     help="Write the flight log to FILE as a PX4 ULog (pyulog, PlotJuggler, Flight Review): PX4 topics "
@@ -49,7 +49,7 @@ from atdm_sitl.errors import UsageError
 @click.option(
     "--tlog",
     "tlog_path",
-    type=click.Path(dir_okay=False, path_type=Path),
+    type=OUTPUT_FILE,
     default=None,
     metavar="FILE",
     help="Record the ground link (every MAVLink frame sent and received on the API and GCS links) to "
@@ -77,12 +77,15 @@ def autopilot(
     if verbose:
         logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
+        for output in (ulog_path, tlog_path):
+            if output is not None:  # checked creatable when parsed; its directory is made here
+                output.parent.mkdir(parents=True, exist_ok=True)
         app = AutopilotApp(
             obj.vehicle(), instance, busy_wait_s=busy_wait_us * 1e-6, ulog_path=ulog_path, tlog_path=tlog_path
         )
     except UsageError:
         raise
-    except OSError as exc:  # the --ulog or --tlog file cannot be written
+    except OSError as exc:  # the --ulog or --tlog file became unwritable after the options were parsed
         option, path = ("--tlog", tlog_path) if str(exc.filename) == str(tlog_path) else ("--ulog", ulog_path)
         raise UsageError(f"{option} {path}: {exc.strerror or exc}") from exc
     except AtdmError as exc:  # e.g. the estimation/control packages are missing: say so, no traceback
