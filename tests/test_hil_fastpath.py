@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from atdm_sitl.errors import ProtocolError
 from atdm_sitl.mavlink import hil_messages as hm
 from atdm_sitl.mavlink import hil_protocol as hp
 from atdm_sitl.mavlink.codec import MavCodec, OtherMessage, mavlink
@@ -407,6 +408,33 @@ def test_handshake_and_command_messages_both_ways():
                 assert getattr(got, name) == getattr(r, name), name
             if isinstance(got, hm.CommandLong):
                 assert (got.source_system, got.source_component) == (r.get_srcSystem(), r.get_srcComponent()) == (3, 1)
+
+
+# ---- DEBUG_FLOAT_ARRAY (the simulator's arm telemetry) ------------------------------------------------
+
+
+def test_debug_float_array_both_ways():
+    """Any length up to 58 floats, NaN-padded on the wire: the frames equal pymavlink's (its array
+    padded the same way), and the decoder gives pymavlink's values, all 58 of them."""
+    rng = np.random.default_rng(13)
+    ours, ref = MavCodec(1, 200), MavCodec(1, 200)
+    rx = MavCodec(2, 1, vocabulary=(hm.DebugFloatArray,))
+    for k in range(200):
+        n = int(rng.integers(0, hp.FLOAT_ARRAY_LEN + 1))
+        data = [float(np.float32(v)) for v in rng.normal(size=n) * 100.0]
+        name, array_id = ((hp.ARM_ARRAY_NAME, hp.ARM_ARRAY_ID), (hp.DRIVES_ARRAY_NAME, hp.DRIVES_ARRAY_ID))[k % 2]
+        padded = data + [math.nan] * (hp.FLOAT_ARRAY_LEN - n)
+        msg = mavlink.MAVLink_debug_float_array_message(k + 1, name.encode(), array_id, padded)
+        wire = ours.encode_value(hm.DebugFloatArray(k + 1, array_id, name, data))
+        assert wire == ref.encode(msg)
+        (got,) = rx.decode(wire)
+        (r,) = _pymavlink(wire)
+        assert isinstance(got, hm.DebugFloatArray)
+        assert (got.time_us, got.array_id, got.name) == (r.time_usec, r.array_id, r.name) == (k + 1, array_id, name)
+        np.testing.assert_array_equal(got.data, r.data)
+        np.testing.assert_array_equal(got.data, padded)
+    with pytest.raises(ProtocolError, match="58 floats"):
+        hm.DebugFloatArray(1, 1, "ARM", [0.0] * 59).pack_payload()
 
 
 # ---- the codec: direct path, pymavlink fallback, skipped ids -----------------------------------------

@@ -23,6 +23,7 @@ from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot import commands as cmds
 from atdm_sitl.autopilot import control, estimation
 from atdm_sitl.autopilot.app import AutopilotApp
+from atdm_sitl.autopilot.battery import BATTERY_PARAMS
 from atdm_sitl.autopilot.flight_log import INTERVAL_US, NAV_STATE, RECORD_LOGGER, FlightLog, solution_status_flags
 from atdm_sitl.autopilot.interfaces import (
     ControlOutput,
@@ -44,17 +45,24 @@ from atdm_sitl.ulog import px4_messages as pm
 CLI = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
 FRAME_US = 4_000
 ORIGIN = GeoOrigin(47.397742, 8.545594, 488.0)
+#: The arm's topics: only when the simulator sends its arm telemetry (tests/test_ulog_arm_battery.py).
+ARM = {f.name for f in pm.ARM_FORMATS}
 #: The topics of a disarmed vehicle on the ground (the attitude and rate setpoints need it armed,
-#: home_position a converged estimate).
-ALWAYS = {f.name for f in pm.AUTOPILOT_FORMATS} - {
-    "vehicle_attitude_setpoint",
-    "vehicle_rates_setpoint",
-    "home_position",
-}
+#: home_position a converged estimate, battery_status the app's battery simulator).
+ALWAYS = (
+    {f.name for f in pm.AUTOPILOT_FORMATS}
+    - ARM
+    - {
+        "vehicle_attitude_setpoint",
+        "vehicle_rates_setpoint",
+        "home_position",
+        "battery_status",
+    }
+)
 
 
 def _params() -> ParamStore:
-    return ParamStore((*NAVIGATION_PARAMS, *estimation.PARAMS, *control.PARAMS))
+    return ParamStore((*NAVIGATION_PARAMS, *BATTERY_PARAMS, *estimation.PARAMS, *control.PARAMS))
 
 
 def _frame(i: int) -> SensorFrame:
@@ -280,7 +288,7 @@ def test_the_app_logs_a_take_off_over_the_real_plant(tmp_path, vehicle):
     log = ULog(str(path))
     assert not log.file_corruption
     names = {d.name for d in log.data_list}
-    assert names == {f.name for f in pm.AUTOPILOT_FORMATS}, sorted(names)
+    assert names == {f.name for f in pm.AUTOPILOT_FORMATS} - ARM, sorted(names)
     _assert_monotonic(log)
     st = _dataset(log, "vehicle_status")
     armed_at = int(st["timestamp"][list(st["arming_state"]).index(2)])
@@ -321,6 +329,8 @@ def test_a_session_writes_flight_ulg(tmp_path):
     assert not log.file_corruption
     names = {d.name for d in log.data_list}
     assert ALWAYS - {"vehicle_global_position"} <= names, sorted(ALWAYS - names)
+    # The simulator's arm telemetry (no CAN rig here: no drives, no buses) and the battery.
+    assert {"battery_status", "arm_joints", "arm_tendons"} <= names and not {"arm_drives", "can_bus"} & names
     _assert_monotonic(log)
     sc = _dataset(log, "sensor_combined")["timestamp"]
     assert sc[-1] >= 4.9e6 and len(sc) >= 0.95 * sc[-1] / FRAME_US  # every frame of the session

@@ -10,6 +10,7 @@ The step order, written once (see :mod:`atdm_sitl.autopilot.interfaces`)::
     estimator.complete()                              # the deferred fusion step
     setpoint = commander.step(est)                    # navigator inside
     controller.update_position(est, setpoint, dt)     # position/velocity loops: for the next frame
+    battery.update(frame.time_us, armed)              # the battery simulator (100 Hz of sim time)
     flight_log.record(frame, est, out, setpoint, ...) # the ULog file, when asked for
 
 The reply waits only for what it needs, as in PX4, whose motor outputs come from the rate loop on
@@ -42,6 +43,7 @@ from typing import cast
 
 import numpy as np
 
+from atdm_sitl.autopilot.battery import BATTERY_PARAMS, BatterySimulator
 from atdm_sitl.autopilot.commander import Commander
 from atdm_sitl.autopilot.flight_log import FlightLog
 from atdm_sitl.autopilot.ground_link import FlightTelemetry, GroundLink
@@ -101,7 +103,7 @@ class AutopilotApp:
         ulog_path: str | os.PathLike | None = None,
         tlog_path: str | os.PathLike | None = None,
     ) -> None:
-        specs: list[ParamSpec] = list(NAVIGATION_PARAMS)
+        specs: list[ParamSpec] = [*NAVIGATION_PARAMS, *BATTERY_PARAMS]
         if estimator_factory is None:
             estimator_factory, est_params = _component("atdm_sitl.autopilot.estimation", "Estimator")
             specs += est_params
@@ -113,6 +115,7 @@ class AutopilotApp:
         self.instance = instance
         self.params = ParamStore(specs)
         self.commander = Commander(self.params)
+        self.battery = BatterySimulator(self.params)
         self._estimator_factory = estimator_factory
         self._controller_factory = controller_factory
         self.estimator = estimator_factory(vehicle, self.params)
@@ -195,15 +198,19 @@ class AutopilotApp:
         self._setpoint = setpoint = self.commander.step(est)
         if outer_dt_s is not None and setpoint is not None:
             self.controller.update_position(est, setpoint, outer_dt_s)
-        self.telemetry = FlightTelemetry(gps=self._last_gps, control=out)
+        self.battery.update(frame.time_us, self.commander.armed)
+        battery = self.battery.status
+        self.telemetry = FlightTelemetry(gps=self._last_gps, control=out, battery=battery)
+        arm = self.hil.drain_arm() if self.hil.arm_arrays else ()
         if self.flight_log is not None:
-            self.flight_log.record(frame, est, out, setpoint, self.commander, self.controller)
+            self.flight_log.record(frame, est, out, setpoint, self.commander, self.controller, battery, arm)
 
     def _restart(self, frame: SensorFrame) -> None:
         log.warning("simulator clock went back to %d us: restarting estimator, controller and timers", frame.time_us)
         self._clock_restarts += 1
         self.estimator = self._estimator_factory(self.vehicle, self.params)
         self.controller = self._controller_factory(self.vehicle, self.params)
+        self.battery = BatterySimulator(self.params)
         self.commander.restart_clock()
         self._last_time_us = None
         self._setpoint = None

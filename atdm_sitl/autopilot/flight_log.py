@@ -13,6 +13,10 @@ The intervals are PX4's default logger profile (``src/modules/logger/logged_topi
   ``vehicle_attitude_setpoint`` and ``vehicle_rates_setpoint``; ``actuator_motors`` (the motor
   commands sent), ``atdm_arm_status`` (the arm/gripper commands sent); ``vehicle_status``,
   ``vehicle_land_detected`` and ``home_position`` (the last two when they change);
+* ``battery_status``: the battery simulator's readings (:mod:`.battery`);
+* the arm as the simulator measures it, from its HIL arm telemetry when it sends one:
+  ``arm_joints``, ``arm_tendons``, and in ``--can`` runs ``arm_drives`` and ``can_bus``
+  (:mod:`.arm_log`; each array as it arrives);
 * every parameter ('P', with 'Q' defaults for those that differ; a change in flight is logged when
   it happens), the STATUSTEXTs the ground link sends and the autopilot's log records ('L').
 
@@ -28,9 +32,12 @@ import math
 import os
 import platform
 from collections import deque
+from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 
-from atdm_sitl.autopilot.commands import LandedState, StatusText
+from atdm_sitl.autopilot.arm_log import ArmTopics
+from atdm_sitl.autopilot.battery import BatteryStatus
+from atdm_sitl.autopilot.commands import LandedState
 from atdm_sitl.autopilot.geo import ned_to_geo
 from atdm_sitl.autopilot.interfaces import (
     ControlOutput,
@@ -39,8 +46,10 @@ from atdm_sitl.autopilot.interfaces import (
     SensorFrame,
     Setpoint,
 )
+from atdm_sitl.autopilot.log_taps import CommanderTap, RecordTap
 from atdm_sitl.autopilot.params import ParamStore
 from atdm_sitl.autopilot.px4_modes import FlightMode
+from atdm_sitl.mavlink.hil_messages import DebugFloatArray
 from atdm_sitl.ulog import LogLevel, ULogWriter
 from atdm_sitl.ulog import px4_messages as pm
 
@@ -63,6 +72,7 @@ INTERVAL_US = {
     "vehicle_status": 500_000,  # PX4's commander publishes it at 2 Hz, and at once on arming
     "estimator_status": 200_000,
     "atdm_arm_status": 100_000,
+    "battery_status": 200_000,
 }
 #: msg/VehicleStatus.msg NAVIGATION_STATE_* of our modes.
 NAV_STATE = {
@@ -92,16 +102,6 @@ RESTART_GAP_US = 4_000
 RECORD_LOGGER = "atdm_sitl.autopilot"
 
 
-def _level(levelno: int) -> LogLevel:
-    if levelno >= logging.CRITICAL:
-        return LogLevel.CRITICAL
-    if levelno >= logging.ERROR:
-        return LogLevel.ERROR
-    if levelno >= logging.WARNING:
-        return LogLevel.WARNING
-    return LogLevel.INFO if levelno >= logging.INFO else LogLevel.DEBUG
-
-
 def _vertical_ok(h: EstimatorHealth) -> bool:
     """Height and vertical velocity are fused from the alignment on (baro until GPS is used)."""
     return h.local_position_ok or (h.attitude_ok and h.baro_ok)
@@ -120,45 +120,6 @@ def solution_status_flags(h: EstimatorHealth) -> int:
     if h.global_position_ok:
         flags |= SOL_POS_HORIZ_ABS | SOL_PRED_POS_HORIZ_ABS
     return flags
-
-
-class _RecordTap(logging.Handler):
-    """The autopilot's log records into the flight log's queue (any thread)."""
-
-    def __init__(self, sink) -> None:
-        super().__init__(logging.INFO)
-        self._sink = sink
-
-    def emit(self, record: logging.LogRecord) -> None:
-        try:
-            self._sink(_level(record.levelno), record.getMessage())
-        except Exception:
-            self.handleError(record)
-
-
-class CommanderTap:
-    """The commander as the ground link sees it: the same object, except that the STATUSTEXTs it
-    hands over (events and command refusals) are also written to the flight log."""
-
-    def __init__(self, commander, sink) -> None:
-        self._commander = commander
-        self._sink = sink
-
-    def __getattr__(self, name: str):
-        return getattr(self._commander, name)
-
-    def drain_events(self):
-        events = self._commander.drain_events()
-        for event in events:
-            if isinstance(event, StatusText):
-                self._sink(LogLevel.from_mav_severity(event.severity), event.text)
-        return events
-
-    def handle_command(self, cmd):
-        result = self._commander.handle_command(cmd)
-        if result.text:
-            self._sink(LogLevel.from_mav_severity(result.severity), result.text)
-        return result
 
 
 def _typed(value: float, kind: str) -> int | float:
@@ -198,7 +159,10 @@ class FlightLog:
             },
         )
         w = self._writer
-        self._enc = {fmt.name: w.subscribe(fmt.name) for fmt in pm.AUTOPILOT_FORMATS}
+        self._enc = {fmt.name: w.subscribe(fmt.name) for fmt in pm.AUTOPILOT_FORMATS if fmt not in pm.ARM_FORMATS}
+        self._arm = ArmTopics(w)  # subscribes the arm's topics when the simulator first sends them
+        self._battery: BatteryStatus | None = None
+        self._battery_due_us = 0
         self._sensor_combined = self._enc["sensor_combined"].encode
         # (interval, writer) of the periodic topics, their due times and the earliest of them.
         self._periodic = [
@@ -235,7 +199,7 @@ class FlightLog:
         self._landed: bool | None = None
         self._home = None
         self._no_motor = [math.nan] * pm.ACTUATOR_MOTORS_CONTROLS
-        self._record_tap = _RecordTap(self.message)
+        self._record_tap = RecordTap(self.message)
         logging.getLogger(RECORD_LOGGER).addHandler(self._record_tap)
         self._closed = False
 
@@ -258,14 +222,21 @@ class FlightLog:
         setpoint: Setpoint | None,
         commander,
         controller,
+        battery: BatteryStatus | None = None,
+        arm: Sequence[DebugFloatArray] = (),
     ) -> None:
-        """One frame: its sensor sample, the estimate, the command sent and the next setpoint. Most
-        frames write sensor_combined only; the periodic topics come due every 5th frame at most. A
-        file that cannot be written (disk full) ends the log, not the flight."""
+        """One frame: its sensor sample, the estimate, the command sent and the next setpoint, the
+        battery's latest reading and the arm telemetry that came with the frame. Most frames write
+        sensor_combined only; the periodic topics come due every 5th frame at most. A file that
+        cannot be written (disk full) ends the log, not the flight."""
         if self._closed:
             return
         try:
             self._record(frame, est, out, setpoint, commander, controller)
+            if battery is not None and battery is not self._battery and self.now_us >= self._battery_due_us:
+                self._write_battery(battery)
+            for array in arm:
+                self._arm.write(array, self._offset_us)
         except OSError as exc:
             self._closed = True
             logging.getLogger(RECORD_LOGGER).removeHandler(self._record_tap)
@@ -467,6 +438,28 @@ class FlightLog:
                     now, home.lat_deg, home.lon_deg, home.alt_msl_m, x, y, z, home.yaw_rad, True, True, True
                 )
             )
+
+    def _write_battery(self, b: BatteryStatus) -> None:
+        self._battery, now = b, self.now_us
+        self._battery_due_us = now + INTERVAL_US["battery_status"]
+        self._writer.write(
+            self._enc["battery_status"].encode(
+                now,
+                b.voltage_v,
+                b.current_a,
+                b.discharged_mah,
+                b.remaining,
+                b.scale,
+                b.time_remaining_s,
+                b.temperature_c,
+                b.faults,
+                b.connected,
+                b.cell_count,
+                b.source,
+                b.battery_id,
+                b.warning,
+            )
+        )
 
     def _write_texts(self) -> None:
         texts = self._texts

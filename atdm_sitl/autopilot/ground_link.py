@@ -17,7 +17,8 @@ Identity and facts (docs/mavlink-ground-link.md, checked in MAVSDK's
   flight modes only for PX4/ArduPilot), base_mode custom | armed, PX4 custom_mode.
 - SYS_STATUS: MAVSDK's health: gyro/accel/mag from the sensor bits, global AND local position
   from the GPS bit (present & enabled & healthy), "armable" from PREARM_CHECK; receiving
-  LOCAL_POSITION_NED also sets local-position health, so it is sent only while valid.
+  LOCAL_POSITION_NED also sets local-position health, so it is sent only while valid. Its battery
+  fields and BATTERY_STATUS (MAVSDK's ``telemetry.battery()``) carry the battery simulator's reading.
 - COMMAND_ACK from 1/1 at once; commands are idempotent (MAVSDK retries); unknown ->
   UNSUPPORTED; refusals come with a STATUSTEXT.
 - Parameters use PX4's bytewise encoding (see :mod:`atdm_sitl.autopilot.params`).
@@ -54,8 +55,8 @@ from atdm_sitl.autopilot.commands import (
     VehicleStatus,
 )
 from atdm_sitl.autopilot.flight_tasks import ManualInput
-from atdm_sitl.autopilot.interfaces import ControlOutput, GpsSample
 from atdm_sitl.autopilot.mavlink_streams import (
+    FlightTelemetry,
     autopilot_version,
     mission_current,
     param_value,
@@ -87,6 +88,7 @@ CMD_REQUEST_MESSAGE = 512
 DEFAULT_RATES_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
     mavlink.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
     mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 20.0,
@@ -108,15 +110,6 @@ PEER_TIMEOUT_S = 10.0
 SENSOR_TIMEOUT_S = 2.0
 #: MANUAL_CONTROL older than this counts as lost (s, wall clock; PX4 COM_RC_LOSS_T default 0.5 s).
 MANUAL_TIMEOUT_S = 0.5
-
-
-@dataclass(frozen=True, slots=True)
-class FlightTelemetry:
-    """What the app publishes besides the commander's status: the latest raw GPS sample and the
-    latest actuator command (for GPS_RAW_INT and VFR_HUD throttle)."""
-
-    gps: GpsSample | None = None
-    control: ControlOutput | None = None
 
 
 @dataclass(slots=True)

@@ -12,7 +12,8 @@ PX4 ``src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp`` (docs/hil-
   the simulator's parser); a lost simulator is reconnected by calling :meth:`connect` again.
 
 The messages are the value classes of :mod:`atdm_sitl.mavlink.hil_messages`: a decoded HIL_SENSOR
-(with its tick's HIL_GPS attached) is the estimator's SensorFrame. Replies to the frames of one read
+(with its tick's HIL_GPS attached) is the estimator's SensorFrame; the simulator's arm telemetry
+(DEBUG_FLOAT_ARRAY, ours: PX4 ignores it) is kept for the flight log (:meth:`HilClient.drain_arm`). Replies to the frames of one read
 go out in one send (:meth:`HilClient.queue_reply` + :meth:`HilClient.flush`).
 """
 
@@ -31,6 +32,7 @@ from atdm_sitl.mavlink.hil_messages import (
     ActuatorControls,
     CommandAck,
     CommandLong,
+    DebugFloatArray,
     Heartbeat,
     HilGps,
     HilSensor,
@@ -74,7 +76,9 @@ def actuator_controls(time_us: int, control: ControlOutput | None, armed: bool) 
 
 
 def _codec(system_id: int, component_id: int) -> MavCodec:
-    return MavCodec(system_id, component_id, vocabulary=(HilSensor, HilGps, CommandAck), skip=(HilStateQuaternion,))
+    return MavCodec(
+        system_id, component_id, vocabulary=(HilSensor, HilGps, CommandAck, DebugFloatArray), skip=(HilStateQuaternion,)
+    )
 
 
 def _handshake() -> tuple[Heartbeat, CommandLong]:
@@ -121,6 +125,8 @@ class HilClient:
         self._clock = clock
         self._sock: socket.socket | None = None
         self._pending_gps: HilGps | None = None
+        #: The simulator's arm telemetry received since the last :meth:`drain_arm` (oldest first).
+        self.arm_arrays: list[DebugFloatArray] = []
         self.connects = 0
         self.disconnects = 0
         self.frames_in = 0
@@ -199,9 +205,16 @@ class HilClient:
                         last.gps = msg
                     else:
                         self._pending_gps = msg
+                case DebugFloatArray():
+                    self.arm_arrays.append(msg)
             # HIL_STATE_QUATERNION (ground truth, skipped by id) and COMMAND_ACK are ignored.
         self.frames_in += len(frames)
         return frames
+
+    def drain_arm(self) -> list[DebugFloatArray]:
+        """The arm telemetry received since the last call, oldest first."""
+        arrays, self.arm_arrays = self.arm_arrays, []
+        return arrays
 
     def reply(self, time_us: int, control: ControlOutput | None, armed: bool) -> bool:
         """Send the one HIL_ACTUATOR_CONTROLS for the HIL_SENSOR of ``time_us`` (with any queued)."""

@@ -8,18 +8,29 @@ What each field says follows PX4's mavlink module where MAVSDK reads it (see :mo
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
 
 import numpy as np
 
+from atdm_sitl.autopilot.battery import WARNING_CRITICAL, WARNING_EMERGENCY, WARNING_LOW, BatteryStatus
 from atdm_sitl.autopilot.commands import VehicleStatus
 from atdm_sitl.autopilot.geo import ned_to_geo
+from atdm_sitl.autopilot.interfaces import ControlOutput, GpsSample
 from atdm_sitl.autopilot.px4_modes import FlightMode, heartbeat_base_mode
 from atdm_sitl.mavlink.codec import mavlink
 from atdm_sitl.rotations import euler_zyx_from_matrix, to_matrix
 
-if TYPE_CHECKING:
-    from atdm_sitl.autopilot.ground_link import FlightTelemetry
+
+@dataclass(frozen=True, slots=True)
+class FlightTelemetry:
+    """What the app publishes besides the commander's status: the latest raw GPS sample, the latest
+    actuator command (GPS_RAW_INT, VFR_HUD throttle) and the battery's latest reading (SYS_STATUS,
+    BATTERY_STATUS; None: no battery simulated)."""
+
+    gps: GpsSample | None = None
+    control: ControlOutput | None = None
+    battery: BatteryStatus | None = None
+
 
 # MAV_PROTOCOL_CAPABILITY bits (common.xml). No MISSION_FLOAT: uploads must use MISSION_ITEM_INT.
 CAPABILITIES = (
@@ -36,6 +47,7 @@ SENSOR_ACCEL = mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
 SENSOR_MAG = mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
 SENSOR_BARO = mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
 SENSOR_GPS = mavlink.MAV_SYS_STATUS_SENSOR_GPS
+SENSOR_BATTERY = mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
 PREARM_CHECK = mavlink.MAV_SYS_STATUS_PREARM_CHECK
 SENSORS_PRESENT = SENSOR_GYRO | SENSOR_ACCEL | SENSOR_MAG | SENSOR_BARO | SENSOR_GPS | PREARM_CHECK
 
@@ -115,10 +127,18 @@ def stream_message(mid: int, status: VehicleStatus, telemetry: FlightTelemetry, 
             health |= SENSOR_GPS if (h.gps_ok and h.global_position_ok and h.local_position_ok) else 0
         if status.ready_to_arm and not sensors_stale:
             health |= PREARM_CHECK
-        # No battery model: voltage UINT16_MAX, current -1, remaining -1 = "not sent" (MAVLink).
+        present, voltage_mv, current_ca, remaining_pct = SENSORS_PRESENT, 0xFFFF, -1, -1  # MAVLink's "unknown"
+        bat = telemetry.battery
+        if bat is not None and bat.connected:
+            # PX4's SYS_STATUS stream: present and enabled with a battery, healthy without a warning.
+            present |= SENSOR_BATTERY
+            health |= SENSOR_BATTERY if bat.warning == 0 and not sensors_stale else 0
+            voltage_mv, current_ca, remaining_pct = _battery_fields(bat)
         return mavlink.MAVLink_sys_status_message(
-            SENSORS_PRESENT, SENSORS_PRESENT, health, 0, 0xFFFF, -1, -1, 0, 0, 0, 0, 0, 0
+            present, present, health, 0, voltage_mv, current_ca, remaining_pct, 0, 0, 0, 0, 0, 0
         )
+    if mid == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
+        return battery_status(telemetry.battery)
     if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
         return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, int(status.landed_state))
     if mid == mavlink.MAVLINK_MSG_ID_MISSION_CURRENT:
@@ -223,6 +243,54 @@ def stream_message(mid: int, status: VehicleStatus, telemetry: FlightTelemetry, 
             status.time_us, alt_msl, alt_msl, float(-pos[2]), home_z - float(pos[2]), math.nan, math.nan
         )
     return None
+
+
+#: msg/BatteryStatus.msg warning -> MAV_BATTERY_CHARGE_STATE (PX4's BATTERY_STATUS stream).
+_CHARGE_STATE = {
+    WARNING_LOW: mavlink.MAV_BATTERY_CHARGE_STATE_LOW,
+    WARNING_CRITICAL: mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL,
+    WARNING_EMERGENCY: mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY,
+}
+
+
+def _battery_fields(bat: BatteryStatus) -> tuple[int, int, int]:
+    """(voltage mV, current cA, remaining %) as SYS_STATUS and BATTERY_STATUS carry them; a current
+    below 0 (no sensor) is MAVLink's -1, "not measured"."""
+    current_ca = round(bat.current_a * 100.0) if bat.current_a >= 0 else -1
+    return min(round(bat.voltage_v * 1000.0), 0xFFFE), current_ca, round(bat.remaining * 100.0)
+
+
+def battery_status(bat: BatteryStatus | None):
+    """BATTERY_STATUS as PX4's stream fills it (``streams/BATTERY_STATUS.hpp``): id = battery id - 1,
+    function ALL, type LIPO; no per-cell voltages, so the pack voltage goes in the first cell (in
+    UINT16_MAX - 1 mV pieces if larger), the other cells UINT16_MAX; temperature INT16_MAX and
+    time_remaining 0 when unknown. None without a connected battery (PX4 sends none then)."""
+    if bat is None or not bat.connected:
+        return None
+    voltage_mv, current_ca, remaining_pct = _battery_fields(bat)
+    cells = [0xFFFF] * 10
+    i, rest = 0, round(bat.voltage_v * 1000.0)
+    while rest > 0xFFFE and i < 9:
+        cells[i], rest, i = 0xFFFE, rest - 0xFFFE, i + 1
+    cells[i] = rest
+    temperature = round(bat.temperature_c * 100.0) if math.isfinite(bat.temperature_c) else 0x7FFF
+    time_remaining = max(int(bat.time_remaining_s), 1) if math.isfinite(bat.time_remaining_s) else 0
+    return mavlink.MAVLink_battery_status_message(
+        bat.battery_id - 1,
+        mavlink.MAV_BATTERY_FUNCTION_ALL,
+        mavlink.MAV_BATTERY_TYPE_LIPO,
+        temperature,
+        cells,
+        current_ca,
+        round(bat.discharged_mah) if bat.discharged_mah >= 0 else -1,
+        -1,
+        remaining_pct,
+        time_remaining,
+        _CHARGE_STATE.get(bat.warning, mavlink.MAV_BATTERY_CHARGE_STATE_OK),
+        [0, 0, 0, 0],
+        mavlink.MAV_BATTERY_MODE_UNKNOWN,
+        bat.faults,
+    )
 
 
 def _u16(v: float) -> int:

@@ -34,6 +34,7 @@ from atdm_sitl.mavlink.hil_protocol import (
     FIELDS_GYRO,
     FIELDS_MAG,
     FLAG_LOCKSTEP,
+    FLOAT_ARRAY_LEN,
     G0_M_S2,
     MODE_FLAG_ARMED,
 )
@@ -43,6 +44,7 @@ __all__ = [
     "ActuatorControls",
     "CommandAck",
     "CommandLong",
+    "DebugFloatArray",
     "Heartbeat",
     "HilGps",
     "HilSensor",
@@ -394,8 +396,47 @@ class CommandAck:
         return CommandAck(*v)
 
 
+@dataclass(slots=True, eq=False)
+class DebugFloatArray:
+    """DEBUG_FLOAT_ARRAY (simulator -> flight stack): one array of the simulator's arm telemetry
+    (layout: :mod:`atdm_sitl.mavlink.hil_protocol`, ``ARM_*`` / ``DRIVES_*``), stamped with the
+    simulation time. ``data``: up to FLOAT_ARRAY_LEN floats, sent NaN-padded, decoded as all of them."""
+
+    SPEC: ClassVar[FrameSpec] = frame_spec(mavlink.MAVLink_debug_float_array_message)
+    _pack: ClassVar[Callable[..., bytes]] = SPEC.payload.pack
+
+    time_us: int
+    array_id: int
+    name: str
+    data: Sequence[float]
+
+    def pack_payload(self) -> bytes:
+        """Wire order: time_usec, array_id, name (char[10]), data[58]."""
+        data = self.data
+        if len(data) > FLOAT_ARRAY_LEN:
+            raise ProtocolError(f"DEBUG_FLOAT_ARRAY holds {FLOAT_ARRAY_LEN} floats, got {len(data)}")
+        return self._pack(
+            int(self.time_us), self.array_id, self.name.encode("ascii"), *data, *_NAN_PADS[FLOAT_ARRAY_LEN - len(data)]
+        )
+
+    @staticmethod
+    def from_payload(v: tuple, system_id: int = 0, component_id: int = 0) -> DebugFloatArray:
+        return DebugFloatArray(v[0], v[1], v[2].rstrip(b"\0").decode("ascii", "replace"), v[3:])
+
+
+_NAN_PADS = tuple((math.nan,) * n for n in range(FLOAT_ARRAY_LEN + 1))
+
 #: Every value class of the simulator link (what either end may receive).
-HIL_VOCABULARY = (HilSensor, HilGps, HilStateQuaternion, ActuatorControls, Heartbeat, CommandLong, CommandAck)
+HIL_VOCABULARY = (
+    HilSensor,
+    HilGps,
+    HilStateQuaternion,
+    ActuatorControls,
+    Heartbeat,
+    CommandLong,
+    CommandAck,
+    DebugFloatArray,
+)
 
 
 @dataclass(frozen=True, slots=True)

@@ -35,6 +35,30 @@ CONTROL_CHANNELS = 16
 #: COMMAND_LONG SET_MESSAGE_INTERVAL right after its HEARTBEAT.
 STATE_QUATERNION_INTERVAL_US = 5000
 
+#: The simulator's arm telemetry (ours; docs/hil-protocol.md "Arm telemetry"): DEBUG_FLOAT_ARRAY
+#: frames, which ``SimulatorMavlink::handle_message`` has no case for (PX4 drops them), every
+#: ARM_TELEMETRY_INTERVAL_US of simulation time (50 Hz), one per array: "ARM" from the plant, "DRIVES"
+#: when the session runs the CAN rig. FLOAT_ARRAY_LEN is the message's data length; unused slots NaN.
+ARM_TELEMETRY_INTERVAL_US = 20_000
+FLOAT_ARRAY_LEN = 58
+ARM_ARRAY_ID, ARM_ARRAY_NAME = 1, "ARM"
+DRIVES_ARRAY_ID, DRIVES_ARRAY_NAME = 2, "DRIVES"
+#: "ARM": joint targets th1..th4 (rad) and the gripper opening target (0..1), the same measured,
+#: the joint rates (rad/s), the cable tensions (N, CABLE_NAMES order; NaN without tendons) and the
+#: broken cables as a bit mask (bit i = cable i).
+ARM_TARGETS = slice(0, 5)
+ARM_ACTUALS = slice(5, 10)
+ARM_RATES = slice(10, 14)
+ARM_TENSIONS = slice(14, 22)
+ARM_BROKEN = 22
+#: "DRIVES": per drive in ROLES order (elbow, wrist pitch, yaw, roll, gripper) its current (A),
+#: temperature (degC) and alarm word (INNFOS alarm / XM430 hardware error bits), then per CAN channel
+#: (bus-layout order, at most DRIVES_CAN_CHANNELS) its load (busy fraction since the last array) and
+#: error frames (cumulative).
+DRIVES_COUNT, DRIVE_FIELDS = 5, 3
+DRIVES_CAN_FIRST = DRIVES_COUNT * DRIVE_FIELDS
+DRIVES_CAN_CHANNELS, CAN_FIELDS = 4, 2
+
 #: Standard gravity, for HIL_STATE_QUATERNION's acceleration unit (mG).
 G0_M_S2 = 9.80665
 

@@ -36,6 +36,24 @@ def actuator_sample(role: str, device) -> ActuatorSample:
     return ActuatorSample(role, float(device.current_a), float(device.temp_c), word, _flag_names(HardwareError, word))
 
 
+class BusLoads:
+    """Each CAN channel's load (the wire's busy fraction since the last reading) and error frames."""
+
+    def __init__(self, can_session) -> None:
+        self._can = can_session
+        self._last = can_session.stats()
+
+    def read(self) -> list[tuple[str, float, int]]:
+        """(channel, load, cumulative error frames) per channel, in the bus layout's order."""
+        stats = self._can.stats()
+        out = []
+        for channel, now in stats.items():
+            before = self._last.get(channel)
+            out.append((channel, now.load_since(before) if before is not None else 0.0, now.error_frames))
+        self._last = stats
+        return out
+
+
 class CanFeed:
     """Polled every tick (cheap when not due); reads and logs every ``1 / rate_hz`` of sim time."""
 
@@ -44,17 +62,13 @@ class CanFeed:
         self._devices = tuple(can_session.rig.devices.items())
         self._period_us = max(1, round(1e6 / rate_hz))
         self._next_us = 0
-        self._last = can_session.stats()
+        self._loads = BusLoads(can_session)
 
     def poll(self, recorder, time_us: int) -> bool:
         if time_us < self._next_us:
             return False
         self._next_us = time_us + self._period_us
         recorder.log_actuators(time_us, [actuator_sample(role, dev) for role, dev in self._devices])
-        stats = self._can.stats()
-        for channel, now in stats.items():
-            before = self._last.get(channel)
-            load = now.load_since(before) if before is not None else 0.0
-            recorder.log_bus(time_us, load, now.error_frames, bus=channel)
-        self._last = stats
+        for channel, load, errors in self._loads.read():
+            recorder.log_bus(time_us, load, errors, bus=channel)
         return True

@@ -4,9 +4,13 @@ in the vocabulary of :mod:`atdm_sitl.mavlink.hil_messages` (which knows nothing 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
-from atdm_sitl.mavlink.hil_messages import HilGps, HilSensor, HilStateQuaternion
-from atdm_sitl.plant.state import VehicleTruth
+from atdm_sitl.mavlink import hil_protocol as hp
+from atdm_sitl.mavlink.hil_messages import DebugFloatArray, HilGps, HilSensor, HilStateQuaternion
+from atdm_sitl.plant.plant import TendonState
+from atdm_sitl.plant.state import ArmState, VehicleTruth
+from atdm_sitl.recording.samples import ActuatorSample
 from atdm_sitl.sensors.geodetic import Geodetic
 from atdm_sitl.sensors.gps import GpsSample
 from atdm_sitl.sensors.suite import SensorFrame
@@ -73,3 +77,33 @@ def hil_state_quaternion(truth: VehicleTruth, position: Geodetic) -> HilStateQua
         airspeed_m_s,
         truth.acceleration_ned_m_s2.tolist(),
     )
+
+
+_NO_TENSIONS = (math.nan,) * (hp.ARM_TENSIONS.stop - hp.ARM_TENSIONS.start)
+
+
+def arm_array(time_us: int, targets: Sequence[float], arm: ArmState, tendons: TendonState | None) -> DebugFloatArray:
+    """The "ARM" array: the joint and gripper targets the simulator holds (th1..th4 rad, opening),
+    the measured angles and opening, the joint rates, the cable tensions and the broken-cable mask
+    (layout: :mod:`atdm_sitl.mavlink.hil_protocol`)."""
+    data = [*targets, *arm.angles_rad.tolist(), arm.gripper_opening, *arm.rates_rad_s.tolist()]
+    if tendons is None:
+        data += _NO_TENSIONS
+        data.append(0.0)
+    else:
+        data += tendons.tensions_n.tolist()
+        data.append(float(sum(1 << i for i, broken in enumerate(tendons.broken) if broken)))
+    return DebugFloatArray(time_us, hp.ARM_ARRAY_ID, hp.ARM_ARRAY_NAME, data)
+
+
+def drives_array(time_us: int, drives: Sequence[ActuatorSample], buses: Sequence[tuple[float, int]]) -> DebugFloatArray:
+    """The "DRIVES" array: each drive's current, temperature and alarm word (ROLES order), then each
+    CAN channel's (load, error frames); a channel beyond DRIVES_CAN_CHANNELS is left out."""
+    if len(drives) != hp.DRIVES_COUNT:
+        raise ValueError(f"the DRIVES array holds {hp.DRIVES_COUNT} drives, got {len(drives)}")
+    data: list[float] = []
+    for d in drives:
+        data += (d.current_a, d.temperature_c, float(d.alarm_bits))
+    for load, errors in buses[: hp.DRIVES_CAN_CHANNELS]:
+        data += (load, float(errors))
+    return DebugFloatArray(time_us, hp.DRIVES_ARRAY_ID, hp.DRIVES_ARRAY_NAME, data)

@@ -3,7 +3,7 @@ physics steps at 1 kHz)::
 
     truth  = plant.truth()                      # state at sim time t
     frame  = sensors.sample(truth)              # IMU always; mag / baro / GPS when due
-    send [HIL_STATE_QUATERNION(t - tick)] HIL_SENSOR(t) [+ HIL_GPS]   # one write
+    send [HIL_STATE_QUATERNION(t - tick)] HIL_SENSOR(t) [+ HIL_GPS] [+ arm telemetry]   # one write
     build HIL_STATE_QUATERNION(t) at the interval PX4 asked for      # while the flight stack computes
     lockstep: wait (deadline) for HIL_ACTUATOR_CONTROLS with time_usec >= t; free-run: poll
     plant.set_*(latest controls); plant.step(n)  # advance to t + tick
@@ -22,7 +22,7 @@ from __future__ import annotations
 import copy
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -33,6 +33,7 @@ from atdm_sitl.mavlink.codec import CodecStats, MavCodec
 from atdm_sitl.mavlink.hil_messages import (
     ActuatorControls,
     CommandLong,
+    DebugFloatArray,
     Heartbeat,
     HilStateQuaternion,
     command_ack,
@@ -60,6 +61,18 @@ def encode_sensor_frames(codec: MavCodec, frame: SensorFrame) -> bytes:
     if frame.gps is not None:
         out += codec.encode_value(hil_gps(frame.gps))
     return out
+
+
+class ArmTelemetrySource(Protocol):
+    """What the loop needs of :class:`atdm_sitl.sim.arm_telemetry.ArmTelemetry`."""
+
+    interval_us: int
+
+    def arrays(self, time_us: int, targets: Sequence[float]) -> list[DebugFloatArray]: ...
+
+
+#: The arm telemetry's due time without a source: never.
+_NEVER_US = 1 << 62
 
 
 class PlantLike(Protocol):
@@ -177,10 +190,12 @@ class LockstepLoop:
         clock: Callable[[], float] = time.monotonic,
         on_connect: Callable[[], None] | None = None,
         on_lockstep: Callable[[], None] | None = None,
+        arm_telemetry: ArmTelemetrySource | None = None,
     ) -> None:
         """``on_connect`` runs on the simulation thread each time a flight stack connects (the runner
         pins the flight stack's HIL thread there, :mod:`atdm_sitl.sim.affinity`); ``on_lockstep`` each
-        time a connection engages lockstep (from then on the plant advances with the flight stack)."""
+        time a connection engages lockstep (from then on the plant advances with the flight stack).
+        ``arm_telemetry``: its arrays go out with the sensors every ``interval_us`` of sim time."""
         self.plant, self.sensors, self.server, self.channels = plant, sensors, server, channels
         self._on_connect_hook = on_connect
         self._on_lockstep_hook = on_lockstep
@@ -205,6 +220,9 @@ class LockstepLoop:
         self._last_rx_wall = 0.0
         self._ever_connected = False
         self._arm_key = b""
+        self._arm_targets: list[float] = []
+        self._arm_telemetry = arm_telemetry
+        self._arm_due_us = 0 if arm_telemetry is not None else _NEVER_US
         self._apply_idle()
 
     # -- public -----------------------------------------------------------------------------------
@@ -254,7 +272,10 @@ class LockstepLoop:
         frame = self.sensors.sample(truth)
         assert self._codec is not None
         codec = self._codec
-        self.server.send(self._ground_truth + encode_sensor_frames(codec, frame), self.config.send_timeout_s)
+        out = self._ground_truth + encode_sensor_frames(codec, frame)
+        if truth.time_us >= self._arm_due_us:
+            out += self._encode_arm_telemetry(codec, truth.time_us)
+        self.server.send(out, self.config.send_timeout_s)
         self._ground_truth = b""
         if self._gt_cadence is not None and self._gt_cadence.due(truth.time_us):
             # For the flight stack's log, not for its reply: goes out with the next tick (module docstring).
@@ -282,6 +303,12 @@ class LockstepLoop:
         else:
             self.counters.free_run_ticks += 1
             self._free_run_pacer.wait(self.plant.time_us)
+
+    def _encode_arm_telemetry(self, codec: MavCodec, time_us: int) -> bytes:
+        source = self._arm_telemetry
+        assert source is not None
+        self._arm_due_us = time_us + source.interval_us
+        return b"".join(codec.encode_value(a) for a in source.arrays(time_us, self._arm_targets))
 
     # -- connection lifecycle ---------------------------------------------------------------------
 
@@ -443,4 +470,6 @@ class LockstepLoop:
         key = controls[JOINT_CHANNELS.start : GRIPPER_CHANNEL + 1].tobytes()
         if key != self._arm_key:
             self._arm_key = key
-            self.plant.set_arm_targets(*self.channels.arm_command(controls))
+            angles, opening = self.channels.arm_command(controls)
+            self._arm_targets = [*angles.tolist(), opening]
+            self.plant.set_arm_targets(angles, opening)

@@ -41,7 +41,8 @@ the session writes ``buses.json`` (``RunOptions.can``) for clients to connect.
 The session names the flight stack's log in ``summary.json`` (``flight_log``, relative to
 ``out_dir``; null when there is none): the embedded autopilot writes ``flight.ulg`` there itself; of
 PX4 the session copies its newest ``.ulg`` (``log/YYYY-MM-DD/HH_MM_SS.ulg`` under its working
-directory) to ``px4.ulg`` once PX4 has stopped.
+directory) to ``px4.ulg`` once PX4 has stopped; and ``arm_log``, the arm's topics it writes itself
+for a flight stack that does not log them (:mod:`atdm_sitl.sim.arm_telemetry`).
 """
 
 from __future__ import annotations
@@ -61,6 +62,7 @@ from atdm_sitl.mavlink.hil_server import HilServer
 from atdm_sitl.sensors.suite import SensorSuite
 from atdm_sitl.sim import affinity
 from atdm_sitl.sim.arm_channels import ArmChannelMap
+from atdm_sitl.sim.arm_telemetry import session_arm_telemetry
 from atdm_sitl.sim.faults import FAULT_KINDS, FaultMonitor
 from atdm_sitl.sim.flight_stacks import (
     Autopilot,
@@ -206,6 +208,7 @@ class Session:
         self._counters = LinkCounters()
         self._exit_code: int | None = None
         self._flight_log: str | None = None
+        self._arm_log: str | None = None
         self._autopilot_crashed = False
         self._sim0_us = 0
         self._wall0 = time.monotonic()
@@ -298,6 +301,7 @@ class Session:
                 self.can.buses_json,
             )
         sensors = SensorSuite(options.sensors, vehicle.environment, np.random.default_rng(options.seed))
+        arm_telemetry, self._arm_log = session_arm_telemetry(stack, plant, self.can, options.autopilot, self.out_dir)
         pin_peer = None
         if placement.flight_stack_cpu is not None:
             cpu = placement.flight_stack_cpu
@@ -312,6 +316,7 @@ class Session:
             log=log,
             on_connect=pin_peer,
             on_lockstep=self._on_lockstep,
+            arm_telemetry=arm_telemetry,
         )
         log.info(
             "session: autopilot=%s instance=%d port=%d speed=%s duration=%s",
@@ -469,6 +474,7 @@ class Session:
             autopilot_exit_code=self._exit_code,
             log_file=self.log_file,
             flight_log=self._flight_log,
+            arm_log=self._arm_log,
             autopilot_crashed=self._autopilot_crashed,
             faults=self.faults.counts if self.faults is not None else dict.fromkeys(FAULT_KINDS, 0),
         )

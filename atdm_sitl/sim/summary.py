@@ -40,6 +40,9 @@ class RunSummary:
     log_file: str
     #: The flight stack's ULog in the run directory ("flight.ulg", "px4.ulg"), None when there is none.
     flight_log: str | None = None
+    #: The arm's topics the session logged itself ("arm.ulg") for a flight stack that does not log
+    #: them (every one but the embedded autopilot); None when there is none.
+    arm_log: str | None = None
     #: CRC-valid messages of ids the dialect does not know (one count whatever the ids).
     unknown_messages: int = 0
     #: The signal that ended the flight stack ("SIGKILL"), None when it exited (or never ran).
@@ -65,6 +68,7 @@ class RunSummary:
         autopilot_exit_code: int | None,
         log_file: Path,
         flight_log: str | None = None,
+        arm_log: str | None = None,
         autopilot_crashed: bool = False,
         faults: dict[str, int] | None = None,
     ) -> RunSummary:
@@ -94,6 +98,7 @@ class RunSummary:
             autopilot_exit_code=autopilot_exit_code,
             log_file=str(log_file),
             flight_log=flight_log,
+            arm_log=arm_log,
             unknown_messages=counters.unknown_messages,
             autopilot_signal=signal_name(autopilot_exit_code),
             autopilot_crashed=autopilot_crashed,

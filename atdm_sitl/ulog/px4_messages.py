@@ -1,5 +1,5 @@
 """The message formats our flight logs carry: PX4 uORB topics (names, field names and types as in
-PX4-Autopilot ``msg/*.msg``) and our own arm topic. Declarative.
+PX4-Autopilot ``msg/*.msg``) and our own arm topics. Declarative.
 
 Each PX4 format holds the subset of the message's fields that we have values for (a reader sees
 only what is filled, no zeros standing in for unknowns), in the order PX4's message generator lays
@@ -9,6 +9,7 @@ them out: largest type first, declaration order within a size. ``float32`` is UL
 
 from __future__ import annotations
 
+from atdm_sitl.arm.transmission import ROLES
 from atdm_sitl.ulog.format import Field, MessageFormat
 
 
@@ -215,6 +216,74 @@ ATDM_ARM_STATUS = _fmt(
     "float gripper_target",
 )
 
+# msg/BatteryStatus.msg (battery 1 of the battery simulator, atdm_sitl/autopilot/battery.py):
+# current_a -1 = no current sensor; time_remaining_s and temperature NaN = unknown.
+BATTERY_STATUS = _fmt(
+    "battery_status",
+    "uint64_t timestamp",
+    "float voltage_v",
+    "float current_a",
+    "float discharged_mah",
+    "float remaining",
+    "float scale",
+    "float time_remaining_s",
+    "float temperature",
+    "uint16_t faults",
+    "bool connected",
+    "uint8_t cell_count",
+    "uint8_t source",
+    "uint8_t id",
+    "uint8_t warning",
+)
+
+# Ours: the arm as the simulator measures it (its HIL arm telemetry, docs/hil-protocol.md; written by
+# atdm_sitl/autopilot/arm_log.py). Joint targets are what the simulator derived from the arm channels.
+ARM_JOINTS = _fmt(
+    "arm_joints",
+    "uint64_t timestamp",
+    "float th1_target_rad",
+    "float th2_target_rad",
+    "float th3_target_rad",
+    "float th4_target_rad",
+    "float gripper_target",
+    "float th1_rad",
+    "float th2_rad",
+    "float th3_rad",
+    "float th4_rad",
+    "float gripper_opening",
+    "float th1_rate_rad_s",
+    "float th2_rate_rad_s",
+    "float th3_rate_rad_s",
+    "float th4_rate_rad_s",
+)
+#: arm_tendons.tension_n: the cables in atdm_sitl/plant/cables.py CABLE_NAMES order (elbow+, elbow-,
+#: pitch+, pitch-, yaw+, yaw-, roll+, roll-); broken_mask bit i = cable i broken.
+ARM_CABLES = 8
+ARM_TENDONS = _fmt(
+    "arm_tendons",
+    "uint64_t timestamp",
+    f"float[{ARM_CABLES}] tension_n",
+    "uint8_t broken_mask",
+)
+#: arm_drives: per drive role (atdm_sitl/arm/transmission.py ROLES) its current, temperature and
+#: alarm word (INNFOS alarm bits / XM430 hardware error bits).
+ARM_DRIVES = MessageFormat(
+    "arm_drives",
+    [Field("uint64_t", "timestamp")]
+    + [Field("float", f"{role}_current_a") for role in ROLES]
+    + [Field("float", f"{role}_temperature_c") for role in ROLES]
+    + [Field("uint32_t", f"{role}_alarm_word") for role in ROLES],
+)
+#: can_bus: one instance (multi_id) per CAN channel, in the bus layout's order.
+CAN_BUS = _fmt(
+    "can_bus",
+    "uint64_t timestamp",
+    "uint32_t error_frames",
+    "float load_fraction",
+)
+#: The arm's topics, in the embedded autopilot's flight.ulg and the session's arm.ulg alike.
+ARM_FORMATS: tuple[MessageFormat, ...] = (ARM_JOINTS, ARM_TENDONS, ARM_DRIVES, CAN_BUS)
+
 #: Everything the embedded autopilot's log declares, in the order of its definitions section.
 AUTOPILOT_FORMATS: tuple[MessageFormat, ...] = (
     VEHICLE_LOCAL_POSITION,
@@ -234,4 +303,6 @@ AUTOPILOT_FORMATS: tuple[MessageFormat, ...] = (
     HOME_POSITION,
     ESTIMATOR_STATUS,
     ATDM_ARM_STATUS,
+    BATTERY_STATUS,
+    *ARM_FORMATS,
 )

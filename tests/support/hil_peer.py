@@ -37,6 +37,8 @@ class PeerLog:
     #: For each ground truth message: how many HIL_SENSOR had arrived before it (stream order).
     ground_truth_after_sensors: list = field(default_factory=list)
     acks: list = field(default_factory=list)
+    #: The simulator's arm telemetry (DEBUG_FLOAT_ARRAY), as pymavlink decoded it.
+    arm: list = field(default_factory=list)
     replies: int = 0
 
 
@@ -153,6 +155,8 @@ class ScriptedPeer(threading.Thread):
                         self.log.ground_truth_after_sensors.append(len(self.log.sensors))
                     elif kind == "COMMAND_ACK":
                         self.log.acks.append(msg)
+                    elif kind == "DEBUG_FLOAT_ARRAY":
+                        self.log.arm.append(msg)
                     elif kind == "HIL_SENSOR":
                         self.log.sensors.append(msg)
                         if answered_in_batch:
