@@ -44,7 +44,8 @@ from atdm_sitl.errors import UsageError
     default=None,
     metavar="FILE",
     help="Write the flight log to FILE as a PX4 ULog (pyulog, PlotJuggler, Flight Review): PX4 topics "
-    "on simulation time, every parameter, the STATUSTEXTs sent. Default: no log.",
+    "on simulation time (battery_status included), the arm as the simulator reports it, every parameter, "
+    "the STATUSTEXTs sent. Default: no log.",
 )
 @click.option(
     "--tlog",
