@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -26,12 +27,13 @@ from atdm_sitl.autopilot import commander as cm
 from atdm_sitl.autopilot.arm_log import ArmLogFile
 from atdm_sitl.autopilot.flight_log import INTERVAL_US, FlightLog
 from atdm_sitl.autopilot.ground_link import API_BASE_PORT, GroundLink
+from atdm_sitl.autopilot.hil_client import HilClient
 from atdm_sitl.autopilot.interfaces import ControlOutput
 from atdm_sitl.autopilot.mavlink_streams import FlightTelemetry, battery_status, stream_message
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.mavlink import hil_protocol as hp
-from atdm_sitl.mavlink.codec import mavlink
-from atdm_sitl.mavlink.hil_messages import DebugFloatArray
+from atdm_sitl.mavlink.codec import MavCodec, mavlink
+from atdm_sitl.mavlink.hil_messages import DebugFloatArray, HilSensor
 from atdm_sitl.plant.cables import CABLE_NAMES
 from atdm_sitl.ulog import px4_messages as pm
 
@@ -366,3 +368,36 @@ def test_a_run_can_session_leaves_the_arm_and_the_battery_in_flight_ulg(tmp_path
     assert info.returncode == 0 and "arm_joints (0," in info.stdout and "battery_status (0," in info.stdout, (
         info.stdout + info.stderr
     )
+
+
+@pytest.mark.parametrize("keep", [True, False])
+def test_the_hil_client_keeps_the_arm_telemetry_only_for_a_log(keep):
+    """The autopilot's end of the link: the arrays that came with a read are handed over once by
+    drain_arm; an app without a flight log drops them unread (CRC-checked and counted)."""
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        client = HilClient(165, port=server.getsockname()[1], arm_telemetry=keep)
+        try:
+            assert client.connect(deadline_s=float("inf"))
+            peer, _ = server.accept()
+            with peer:
+                sim = MavCodec(1, 200)
+                arrays = _arm_arrays(3, 1)[:2]
+                sensor = HilSensor(20_000, np.array([0.0, 0.0, -9.8]), np.zeros(3))
+                peer.sendall(sim.encode_value(sensor) + b"".join(sim.encode_value(a) for a in arrays))
+                frames = []
+                for _ in range(50):
+                    frames += client.receive(0.1)
+                    if frames and (client.arm_arrays or not keep):
+                        break
+                assert [f.time_us for f in frames] == [20_000]
+                got = client.drain_arm()
+                assert client.drain_arm() == []
+                if keep:
+                    assert [(a.time_us, a.array_id, a.name) for a in got] == [
+                        (a.time_us, a.array_id, a.name) for a in arrays
+                    ]
+                    np.testing.assert_array_equal(got[0].data[: len(arrays[0].data)], [F32(v) for v in arrays[0].data])
+                else:
+                    assert got == []
+        finally:
+            client.close()

@@ -120,7 +120,8 @@ class AutopilotApp:
         self._controller_factory = controller_factory
         self.estimator = estimator_factory(vehicle, self.params)
         self.controller = controller_factory(vehicle, self.params)
-        self.hil = HilClient(instance, host, busy_wait_s=busy_wait_s)
+        # The simulator's arm telemetry only goes into the flight log: without one it is dropped unread.
+        self.hil = HilClient(instance, host, busy_wait_s=busy_wait_s, arm_telemetry=ulog_path is not None)
         self.telemetry = FlightTelemetry()
         # The flight log (ULog) when asked for; the ground link's STATUSTEXTs go into it too.
         self.flight_log = None if ulog_path is None else FlightLog(ulog_path, self.params, instance=instance)

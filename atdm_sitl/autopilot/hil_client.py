@@ -75,10 +75,12 @@ def actuator_controls(time_us: int, control: ControlOutput | None, armed: bool) 
     return ActuatorControls(int(time_us), controls, mode, FLAG_LOCKSTEP)
 
 
-def _codec(system_id: int, component_id: int) -> MavCodec:
-    return MavCodec(
-        system_id, component_id, vocabulary=(HilSensor, HilGps, CommandAck, DebugFloatArray), skip=(HilStateQuaternion,)
-    )
+def _codec(system_id: int, component_id: int, arm_telemetry: bool) -> MavCodec:
+    """The link's codec; without ``arm_telemetry`` (nobody logs it) the arm's frames are dropped by
+    id after their CRC check, as the ground truth always is."""
+    keep = (DebugFloatArray,) if arm_telemetry else ()
+    skip = (HilStateQuaternion,) if arm_telemetry else (HilStateQuaternion, DebugFloatArray)
+    return MavCodec(system_id, component_id, vocabulary=(HilSensor, HilGps, CommandAck, *keep), skip=skip)
 
 
 def _handshake() -> tuple[Heartbeat, CommandLong]:
@@ -111,10 +113,13 @@ class HilClient:
         send_timeout_s: float = 1.0,
         busy_wait_s: float = 0.0,
         clock: Callable[[], float] = time.monotonic,
+        arm_telemetry: bool = True,
     ) -> None:
+        """``arm_telemetry``: keep the simulator's arm telemetry (:meth:`drain_arm`); False drops it."""
         self.instance = instance
         self.address = (host, BASE_PORT + instance if port is None else port)
-        self._codec = _codec(instance + 1, 1)
+        self._arm_telemetry = arm_telemetry
+        self._codec = _codec(instance + 1, 1, arm_telemetry)
         self._out: list[bytes] = []
         self._attempt_timeout_s = attempt_timeout_s
         self._retry_interval_s = retry_interval_s
@@ -153,7 +158,7 @@ class HilClient:
             sock.setblocking(False)  # from now on every wait has its own deadline (stream_io)
             self._sock = sock
             self.connects += 1
-            self._codec = _codec(self._codec.system_id, self._codec.component_id)  # fresh parser state
+            self._codec = _codec(self._codec.system_id, self._codec.component_id, self._arm_telemetry)  # fresh state
             self._pending_gps = None
             self._out = []
             hello, interval = _handshake()
