@@ -52,7 +52,14 @@ class ArmTelemetry:
     def arrays(self, time_us: int, targets: Sequence[float]) -> list[DebugFloatArray]:
         """This instant's arrays; ``targets``: the joint and gripper targets the simulator holds."""
         plant = self._plant
-        out = [arm_array(time_us, targets, plant.arm_state(), plant.tendon_state())]
+        arm = plant.arm_state()
+        cables = plant.transmission
+        if cables is None:  # a serial arm: no tendons
+            out = [arm_array(time_us, targets, arm, None)]
+        else:  # the tensions of this state (Plant.tendon_state's, without reading the joints twice)
+            psi, psi_dot = plant.shaft_state()
+            forces = cables.forces(arm.angles_rad, arm.rates_rad_s, psi, psi_dot, latch=False)
+            out = [arm_array(time_us, targets, arm, forces.tensions_n, cables.broken_flags.tolist())]
         if self._drives is not None:
             drives = [self._sample(role, device) for role, device in self._drives]
             buses = [(load, errors) for _, load, errors in self._loads.read()]

@@ -8,7 +8,6 @@ from collections.abc import Sequence
 
 from atdm_sitl.mavlink import hil_protocol as hp
 from atdm_sitl.mavlink.hil_messages import DebugFloatArray, HilGps, HilSensor, HilStateQuaternion
-from atdm_sitl.plant.plant import TendonState
 from atdm_sitl.plant.state import ArmState, VehicleTruth
 from atdm_sitl.recording.samples import ActuatorSample
 from atdm_sitl.sensors.geodetic import Geodetic
@@ -82,17 +81,19 @@ def hil_state_quaternion(truth: VehicleTruth, position: Geodetic) -> HilStateQua
 _NO_TENSIONS = (math.nan,) * (hp.ARM_TENSIONS.stop - hp.ARM_TENSIONS.start)
 
 
-def arm_array(time_us: int, targets: Sequence[float], arm: ArmState, tendons: TendonState | None) -> DebugFloatArray:
+def arm_array(
+    time_us: int,
+    targets: Sequence[float],
+    arm: ArmState,
+    tensions_n: Sequence[float] | None,
+    broken: Sequence[bool] = (),
+) -> DebugFloatArray:
     """The "ARM" array: the joint and gripper targets the simulator holds (th1..th4 rad, opening),
-    the measured angles and opening, the joint rates, the cable tensions and the broken-cable mask
-    (layout: :mod:`atdm_sitl.mavlink.hil_protocol`)."""
+    the measured angles and opening, the joint rates, the cable tensions (None: no tendons) and the
+    broken-cable mask (layout: :mod:`atdm_sitl.mavlink.hil_protocol`)."""
     data = [*targets, *arm.angles_rad.tolist(), arm.gripper_opening, *arm.rates_rad_s.tolist()]
-    if tendons is None:
-        data += _NO_TENSIONS
-        data.append(0.0)
-    else:
-        data += tendons.tensions_n.tolist()
-        data.append(float(sum(1 << i for i, broken in enumerate(tendons.broken) if broken)))
+    data += _NO_TENSIONS if tensions_n is None else tensions_n
+    data.append(float(sum(1 << i for i, b in enumerate(broken) if b)))
     return DebugFloatArray(time_us, hp.ARM_ARRAY_ID, hp.ARM_ARRAY_NAME, data)
 
 
