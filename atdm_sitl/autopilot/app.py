@@ -46,7 +46,7 @@ import numpy as np
 from atdm_sitl.autopilot.battery import BATTERY_PARAMS, BatterySimulator
 from atdm_sitl.autopilot.commander import Commander
 from atdm_sitl.autopilot.flight_log import FlightLog
-from atdm_sitl.autopilot.ground_link import FlightTelemetry, GroundLink
+from atdm_sitl.autopilot.ground_link import GroundLink
 from atdm_sitl.autopilot.hil_client import HilClient
 from atdm_sitl.autopilot.interfaces import (
     MOTOR_COUNT,
@@ -59,6 +59,7 @@ from atdm_sitl.autopilot.interfaces import (
     SensorFrame,
     Setpoint,
 )
+from atdm_sitl.autopilot.mavlink_streams import FlightTelemetry
 from atdm_sitl.autopilot.params import NAVIGATION_PARAMS, ParamStore
 from atdm_sitl.errors import AtdmError
 from atdm_sitl.mavlink.tlog import TlogWriter
