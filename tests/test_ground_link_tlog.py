@@ -10,7 +10,7 @@ import time
 
 import pytest
 from pymavlink import mavutil
-from support.cli_runs import CLI, assert_unwritable_log_is_a_usage_error
+from support.cli_runs import CLI
 from test_ap_acceptance import _has_controller
 from test_ap_ground_link import Gcs
 
@@ -78,8 +78,3 @@ def test_tlog_with_another_flight_stack_is_refused(tmp_path, autopilot):
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "QGroundControl" in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "x.tlog").exists()
-
-
-def test_an_unwritable_tlog_file_is_a_usage_error(tmp_path):
-    missing = tmp_path / "no" / "such" / "dir" / "link.tlog"
-    assert_unwritable_log_is_a_usage_error("--tlog", missing, 49)

@@ -12,7 +12,8 @@ PX4 ``src/modules/simulation/simulator_mavlink/SimulatorMavlink.cpp`` (docs/hil-
   the simulator's parser); a lost simulator is reconnected by calling :meth:`connect` again.
 
 The messages are the value classes of :mod:`atdm_sitl.mavlink.hil_messages`: a decoded HIL_SENSOR
-(with its tick's HIL_GPS attached) is the estimator's SensorFrame. Replies to the frames of one read
+(with its tick's HIL_GPS attached) is the estimator's SensorFrame; the simulator's arm telemetry
+(DEBUG_FLOAT_ARRAY, ours: PX4 ignores it) is kept for the flight log (:meth:`HilClient.drain_arm`). Replies to the frames of one read
 go out in one send (:meth:`HilClient.queue_reply` + :meth:`HilClient.flush`).
 """
 
@@ -31,6 +32,7 @@ from atdm_sitl.mavlink.hil_messages import (
     ActuatorControls,
     CommandAck,
     CommandLong,
+    DebugFloatArray,
     Heartbeat,
     HilGps,
     HilSensor,
@@ -73,8 +75,12 @@ def actuator_controls(time_us: int, control: ControlOutput | None, armed: bool) 
     return ActuatorControls(int(time_us), controls, mode, FLAG_LOCKSTEP)
 
 
-def _codec(system_id: int, component_id: int) -> MavCodec:
-    return MavCodec(system_id, component_id, vocabulary=(HilSensor, HilGps, CommandAck), skip=(HilStateQuaternion,))
+def _codec(system_id: int, component_id: int, arm_telemetry: bool) -> MavCodec:
+    """The link's codec; without ``arm_telemetry`` (nobody logs it) the arm's frames are dropped by
+    id after their CRC check, as the ground truth always is."""
+    keep = (DebugFloatArray,) if arm_telemetry else ()
+    skip = (HilStateQuaternion,) if arm_telemetry else (HilStateQuaternion, DebugFloatArray)
+    return MavCodec(system_id, component_id, vocabulary=(HilSensor, HilGps, CommandAck, *keep), skip=skip)
 
 
 def _handshake() -> tuple[Heartbeat, CommandLong]:
@@ -107,10 +113,13 @@ class HilClient:
         send_timeout_s: float = 1.0,
         busy_wait_s: float = 0.0,
         clock: Callable[[], float] = time.monotonic,
+        arm_telemetry: bool = True,
     ) -> None:
+        """``arm_telemetry``: keep the simulator's arm telemetry (:meth:`drain_arm`); False drops it."""
         self.instance = instance
         self.address = (host, BASE_PORT + instance if port is None else port)
-        self._codec = _codec(instance + 1, 1)
+        self._arm_telemetry = arm_telemetry
+        self._codec = _codec(instance + 1, 1, arm_telemetry)
         self._out: list[bytes] = []
         self._attempt_timeout_s = attempt_timeout_s
         self._retry_interval_s = retry_interval_s
@@ -121,6 +130,8 @@ class HilClient:
         self._clock = clock
         self._sock: socket.socket | None = None
         self._pending_gps: HilGps | None = None
+        #: The simulator's arm telemetry received since the last :meth:`drain_arm` (oldest first).
+        self.arm_arrays: list[DebugFloatArray] = []
         self.connects = 0
         self.disconnects = 0
         self.frames_in = 0
@@ -147,7 +158,7 @@ class HilClient:
             sock.setblocking(False)  # from now on every wait has its own deadline (stream_io)
             self._sock = sock
             self.connects += 1
-            self._codec = _codec(self._codec.system_id, self._codec.component_id)  # fresh parser state
+            self._codec = _codec(self._codec.system_id, self._codec.component_id, self._arm_telemetry)  # fresh state
             self._pending_gps = None
             self._out = []
             hello, interval = _handshake()
@@ -199,9 +210,16 @@ class HilClient:
                         last.gps = msg
                     else:
                         self._pending_gps = msg
+                case DebugFloatArray():
+                    self.arm_arrays.append(msg)
             # HIL_STATE_QUATERNION (ground truth, skipped by id) and COMMAND_ACK are ignored.
         self.frames_in += len(frames)
         return frames
+
+    def drain_arm(self) -> list[DebugFloatArray]:
+        """The arm telemetry received since the last call, oldest first."""
+        arrays, self.arm_arrays = self.arm_arrays, []
+        return arrays
 
     def reply(self, time_us: int, control: ControlOutput | None, armed: bool) -> bool:
         """Send the one HIL_ACTUATOR_CONTROLS for the HIL_SENSOR of ``time_us`` (with any queued)."""

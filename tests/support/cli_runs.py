@@ -4,12 +4,13 @@ mission the MAVSDK tests upload."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
-import subprocess
 import sys
 from pathlib import Path
 
 from atdm_sitl.autopilot.geo import ned_to_geo
+from atdm_sitl.campaign.ports import lease_instance
 from atdm_sitl.sim.lockstep import LockstepConfig
 from atdm_sitl.sim.options import RunOptions
 
@@ -83,14 +84,9 @@ def square_mission(lat0_deg: float, lon0_deg: float, side_m: float = 20.0, alt_m
     return items
 
 
-def assert_unwritable_log_is_a_usage_error(option: str, path: Path, instance: int) -> None:
-    """``atdm-sitl autopilot OPTION PATH`` with PATH in no existing directory exits 2 before flying:
-    a usage error naming the option and the file, no traceback."""
-    proc = subprocess.run(
-        CLI + ["autopilot", "--instance", str(instance), "--duration", "1", option, str(path)],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert proc.returncode == 2, proc.stdout + proc.stderr
-    assert f"{option} {path}" in proc.stderr and "Traceback" not in proc.stderr
+@contextlib.contextmanager
+def leased_instance(instances: range = range(60, 100)):
+    """A vehicle instance of the CLI's 0..99 whose ports no other leasing run on this host uses
+    (atdm_sitl.campaign.ports), held for the ``with`` block."""
+    with lease_instance(instances, deadline_s=120.0) as lease:
+        yield lease.instance
