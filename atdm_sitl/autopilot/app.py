@@ -9,6 +9,7 @@ The step order, written once (see :mod:`atdm_sitl.autopilot.interfaces`)::
     # then, while the simulator steps its physics (AutopilotApp.after_reply):
     estimator.complete()                              # the deferred fusion step
     setpoint = commander.step(est)                    # navigator inside
+    takeoff.step(commander, est.time_us)              # the scripted take-off, when given one
     controller.update_position(est, setpoint, dt)     # position/velocity loops: for the next frame
     flight_log.record(frame, est, out, setpoint, ...) # the ULog file, when asked for
 
@@ -24,7 +25,9 @@ The estimator and controller come from ``atdm_sitl.autopilot.estimation`` / ``.c
 when the app is built; each package exports its class and ``PARAMS``), or are passed in. The
 ground link reads the commander's snapshot and a :class:`FlightTelemetry` the loop publishes by
 plain attribute assignment (atomic in CPython), so a stalled simulation never stalls MAVLink.
-A simulator that goes away is reconnected; a simulator clock that jumps backwards (a new plant)
+The scripted take-off (:mod:`atdm_sitl.autopilot.flight_script`) arms and takes off on the flight
+core's simulation time, so a flight that needs no ground station before its landing comes out the
+same on every run. A simulator that goes away is reconnected; a simulator clock that jumps backwards (a new plant)
 restarts the estimator, controller and the commander's timers, as a PX4 reboot would.
 """
 
@@ -44,6 +47,7 @@ import numpy as np
 
 from atdm_sitl.autopilot.commander import Commander
 from atdm_sitl.autopilot.flight_log import FlightLog
+from atdm_sitl.autopilot.flight_script import FlightScript, ScriptedTakeoff
 from atdm_sitl.autopilot.ground_link import FlightTelemetry, GroundLink
 from atdm_sitl.autopilot.hil_client import HilClient
 from atdm_sitl.autopilot.interfaces import (
@@ -100,6 +104,7 @@ class AutopilotApp:
         busy_wait_s: float = 0.0,
         ulog_path: str | os.PathLike | None = None,
         tlog_path: str | os.PathLike | None = None,
+        flight_script: FlightScript | None = None,
     ) -> None:
         specs: list[ParamSpec] = list(NAVIGATION_PARAMS)
         if estimator_factory is None:
@@ -136,6 +141,9 @@ class AutopilotApp:
             host=host,
             tlog=self.tlog,
         )
+        # The scripted take-off (flight_script.py) while it is still to fly; None without a script.
+        self._flight_script = flight_script
+        self._takeoff = None if flight_script is None else ScriptedTakeoff(flight_script)
         self._last_time_us: int | None = None
         # What step() leaves for after_reply(), and the setpoint of the last commander step.
         self._pending: tuple[SensorFrame, EstimatorOutput, ControlOutput, float | None] | None = None
@@ -193,11 +201,23 @@ class AutopilotApp:
         (frame, est, out, outer_dt_s), self._pending = self._pending, None
         self.estimator.complete()
         self._setpoint = setpoint = self.commander.step(est)
+        if self._takeoff is not None:
+            self._step_script(est.time_us)
         if outer_dt_s is not None and setpoint is not None:
             self.controller.update_position(est, setpoint, outer_dt_s)
         self.telemetry = FlightTelemetry(gps=self._last_gps, control=out)
         if self.flight_log is not None:
             self.flight_log.record(frame, est, out, setpoint, self.commander, self.controller)
+
+    def _step_script(self, time_us: int) -> None:
+        takeoff = self._takeoff
+        assert takeoff is not None
+        if takeoff.step(self.commander, time_us):
+            log.info("scripted take-off: armed and taking off at sim time %.3f s", time_us * 1e-6)
+        if not takeoff.pending:
+            if takeoff.stood_down:
+                log.info("scripted take-off stood down: the vehicle was armed by command first")
+            self._takeoff = None
 
     def _restart(self, frame: SensorFrame) -> None:
         log.warning("simulator clock went back to %d us: restarting estimator, controller and timers", frame.time_us)
@@ -205,6 +225,8 @@ class AutopilotApp:
         self.estimator = self._estimator_factory(self.vehicle, self.params)
         self.controller = self._controller_factory(self.vehicle, self.params)
         self.commander.restart_clock()
+        if self._flight_script is not None:  # a reboot flies its script again
+            self._takeoff = ScriptedTakeoff(self._flight_script)
         self._last_time_us = None
         self._setpoint = None
         self._was_armed = False

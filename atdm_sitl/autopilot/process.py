@@ -15,6 +15,7 @@ import logging
 import sys
 from pathlib import Path
 
+from atdm_sitl.autopilot.flight_script import FlightScript
 from atdm_sitl.process.supervisor import SupervisedChild
 
 
@@ -29,8 +30,10 @@ class EmbeddedAutopilotProcess(SupervisedChild):
         vehicle_path: Path | None = None,
         busy_wait_s: float = 0.0,
         tlog_path: Path | None = None,
+        flight_script: FlightScript | None = None,
     ) -> None:
         self.instance = instance
+        self.flight_script = flight_script
         self.tlog_path = tlog_path
         self.busy_wait_s = busy_wait_s
         self.console_log = Path(console_log)
@@ -46,6 +49,8 @@ class EmbeddedAutopilotProcess(SupervisedChild):
         cmd += ["--ulog", str(self.ulog_path)]  # the session's flight log
         if self.tlog_path is not None:
             cmd += ["--tlog", str(self.tlog_path)]  # the ground link's telemetry log
+        if self.flight_script is not None:
+            cmd += self.flight_script.cli_args()  # the scripted take-off (flight_script.py)
         if self.busy_wait_s > 0:
             cmd += ["--busy-wait-us", str(round(self.busy_wait_s * 1e6))]
         return cmd

@@ -55,6 +55,24 @@ from atdm_sitl.errors import UsageError
     help="Record the ground link (every MAVLink frame sent and received on the API and GCS links) to "
     "FILE as a telemetry log that QGroundControl and pymavlink replay. Default: no log.",
 )
+@click.option(
+    "--takeoff-at",
+    "takeoff_at_s",
+    type=FiniteFloat(min=0.0),
+    default=None,
+    metavar="S",
+    help="Scripted take-off: arm and take off by itself at simulation time S s, or as soon after it as "
+    "the pre-arm checks pass, then hold (no ground station needed; the same flight on every run). "
+    "Default: wait for a ground station's commands.",
+)
+@click.option(
+    "--takeoff-alt",
+    "takeoff_alt_m",
+    type=FiniteFloat(min=0.5, max=80.0),
+    default=None,
+    metavar="M",
+    help="Altitude above home of the scripted take-off (needs --takeoff-at). Default: MIS_TAKEOFF_ALT.",
+)
 @click.option("-v", "--verbose", is_flag=True, help="Log connection events to stderr.")
 @click.pass_obj
 def autopilot(
@@ -64,6 +82,8 @@ def autopilot(
     busy_wait_us: int,
     ulog_path: Path | None,
     tlog_path: Path | None,
+    takeoff_at_s: float | None,
+    takeoff_alt_m: float | None,
     verbose: bool,
 ) -> None:
     """Fly the simulated vehicle: connect to the simulator like PX4 and serve MAVLink to MAVSDK."""
@@ -72,13 +92,22 @@ def autopilot(
     import threading
 
     from atdm_sitl.autopilot.app import AutopilotApp
+    from atdm_sitl.autopilot.flight_script import FlightScript
     from atdm_sitl.errors import AtdmError
 
+    if takeoff_alt_m is not None and takeoff_at_s is None:
+        raise UsageError("--takeoff-alt needs --takeoff-at (the scripted take-off)")
+    script = None if takeoff_at_s is None else FlightScript(takeoff_at_s, takeoff_alt_m)
     if verbose:
         logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         app = AutopilotApp(
-            obj.vehicle(), instance, busy_wait_s=busy_wait_us * 1e-6, ulog_path=ulog_path, tlog_path=tlog_path
+            obj.vehicle(),
+            instance,
+            busy_wait_s=busy_wait_us * 1e-6,
+            ulog_path=ulog_path,
+            tlog_path=tlog_path,
+            flight_script=script,
         )
     except UsageError:
         raise

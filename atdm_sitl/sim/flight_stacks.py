@@ -56,6 +56,18 @@ TLOG_NEEDS_EMBEDDED = (
     "--tlog records the embedded autopilot's ground link; other flight stacks serve their own MAVLink: "
     "use QGroundControl's telemetry logging instead (Application Settings > MAVLink > Save log after each flight)"
 )
+#: Why a scripted take-off is refused with another flight stack.
+SCRIPT_NEEDS_EMBEDDED = (
+    "a scripted take-off (flight_script) is the embedded autopilot's; other flight stacks take off on a "
+    "ground station's commands"
+)
+
+
+def _only_embedded(options: RunOptions) -> None:
+    if options.tlog is not None:
+        raise UsageError(TLOG_NEEDS_EMBEDDED)
+    if options.flight_script is not None:
+        raise UsageError(SCRIPT_NEEDS_EMBEDDED)
 
 
 def _px4(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
@@ -63,14 +75,12 @@ def _px4(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilo
 
     if options.px4_bin is None:
         raise UsageError("--autopilot px4 needs --px4-bin PATH (build/px4_sitl_default/bin/px4)")
-    if options.tlog is not None:
-        raise UsageError(TLOG_NEEDS_EMBEDDED)
+    _only_embedded(options)
     return Px4Process(options.px4_bin, options.instance, options.out_dir / "px4")
 
 
 def _external(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
-    if options.tlog is not None:
-        raise UsageError(TLOG_NEEDS_EMBEDDED)
+    _only_embedded(options)
     return ExternalAutopilot()
 
 
@@ -84,6 +94,7 @@ def _embedded(options: RunOptions, placement: affinity.LockstepPlacement) -> Aut
         vehicle_path=options.vehicle_path,
         busy_wait_s=placement.busy_wait_s,
         tlog_path=options.tlog,
+        flight_script=options.flight_script,
     )
 
 

@@ -89,6 +89,11 @@ class LockstepConfig:
     connect_timeout_s: float = 120.0
     #: A send that cannot complete within this drops the connection (never a half frame).
     send_timeout_s: float = 1.0
+    #: Never advance without the reply: a reply later than ``reply_deadline_s`` is waited for, up to
+    #: ``peer_lost_after_s``, and a peer silent that long is dropped. For flights that must come out the
+    #: same on every run (studies, campaigns): a deadline missed under load would otherwise step the
+    #: plant with the last controls, at a moment set by the wall clock.
+    strict: bool = False
     #: PX4 system/component ids of the simulator end (PX4's own simulator uses sysid 1, comp 51?
     #: any id works: simulator_mavlink does not filter by source).
     system_id: int = 1
@@ -148,7 +153,8 @@ class LockstepLoop:
     HIL_ACTUATOR_CONTROLS that has the lockstep flag; a flight stack built without it stays paced.
     A missed reply deadline is counted (``lockstep_timeouts``) and the plant advances with the last
     controls, so a stalled peer never deadlocks the simulation; after ``peer_lost_after_s`` without a
-    byte the peer is dropped. Disconnected: rotor commands go to zero (ESCs lose their signal) and
+    byte the peer is dropped. Under ``LockstepConfig.strict`` the plant never advances without the
+    reply: it waits up to ``peer_lost_after_s`` and then drops the peer (same flight on every run). Disconnected: rotor commands go to zero (ESCs lose their signal) and
     the plant pauses.
 
     PX4's clock is ``HIL_SENSOR.time_usec``, non-zero and strictly increasing: the plant starts at
@@ -195,6 +201,8 @@ class LockstepLoop:
             )
         self.steps_per_tick = int(round(steps))
         self.counters = LinkCounters()
+        cfg = self.config
+        self._reply_wait_s = cfg.peer_lost_after_s if cfg.strict else cfg.reply_deadline_s
         self._lockstep_pacer = Pacer(speed)
         self._free_run_pacer = Pacer(speed if speed is not None else 1.0)
         self._codec: MavCodec | None = None
@@ -343,7 +351,7 @@ class LockstepLoop:
     # -- receiving --------------------------------------------------------------------------------
 
     def _await_reply(self, time_us: int) -> None:
-        deadline = self._clock() + self.config.reply_deadline_s
+        deadline = self._clock() + self._reply_wait_s
         while self.server.connected:
             if self._controls is not None and self._controls.time_us >= time_us:
                 return
@@ -355,16 +363,17 @@ class LockstepLoop:
             return
         self.counters.lockstep_timeouts += 1
         n = self.counters.lockstep_timeouts
+        strict = self.config.strict
         if n <= 10 or n % 100 == 0:
             self.log.warning(
-                "lockstep timeout #%d: no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s; "
-                "advancing with the last controls",
+                "lockstep timeout #%d: no HIL_ACTUATOR_CONTROLS for t=%d us within %.3f s; %s",
                 n,
                 time_us,
-                self.config.reply_deadline_s,
+                self._reply_wait_s,
+                "dropping the flight stack (strict lockstep)" if strict else "advancing with the last controls",
             )
         silence = self._clock() - self._last_rx_wall
-        if silence > self.config.peer_lost_after_s:
+        if strict or silence > self.config.peer_lost_after_s:
             self.counters.peers_lost += 1
             self.log.error("flight stack lost: silent for %.1f s in lockstep; dropping it", silence)
             self.server.disconnect()

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from atdm_sitl.autopilot.flight_script import FlightScript
 from atdm_sitl.plant.mjcf import Variant
 from atdm_sitl.recording.recorder import RecordTarget
 from atdm_sitl.sensors.suite import SensorsConfig
@@ -47,3 +48,6 @@ class RunOptions:
     lockstep_cpu: str | int = "auto"
     #: Record the embedded autopilot's ground link to this telemetry log (.tlog); None = no log.
     tlog: Path | None = None
+    #: The embedded autopilot's scripted take-off, on simulation time (a flight no ground station's
+    #: wall-clock timing reaches, :mod:`atdm_sitl.autopilot.flight_script`); None = commands only.
+    flight_script: FlightScript | None = None

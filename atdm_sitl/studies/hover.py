@@ -2,12 +2,23 @@
 
 One full SITL session per arm (``atdm``, then ``serial``; :class:`atdm_sitl.sim.session.Session`):
 plant + sensors + lockstep HIL server + a flight stack process (our ``embedded`` autopilot, or a real
-PX4 SITL binary). A MAVSDK ground station (a thread of its own, every wait with a deadline) waits for
-health, sets the take-off altitude, arms, takes off, and tells the plant side once the vehicle holds
-at altitude. **The arm is moved on the plant side** (an observer's ``on_tick``, the simulation thread,
-:meth:`Plant.set_arm_targets` following :mod:`atdm_sitl.studies.motions`), so the same study runs
-with PX4, which knows nothing of the arm. After the motion the ground station lands the vehicle,
-waits for the auto-disarm, and the session ends (the ground station's ``should_stop``).
+PX4 SITL binary). **The arm is moved on the plant side** (an observer's ``on_tick``, the simulation
+thread, :meth:`Plant.set_arm_targets` following :mod:`atdm_sitl.studies.motions`), so the same study
+runs with PX4, which knows nothing of the arm. A MAVSDK ground station (a thread of its own, every
+wait with a deadline) lands the vehicle after the motion, waits for the auto-disarm, and the session
+ends (the ground station's ``should_stop``).
+
+**The take-off, and so the whole measured flight, runs on simulation time with the embedded
+autopilot**: the autopilot takes off by itself (its scripted take-off,
+:mod:`atdm_sitl.autopilot.flight_script`: at the first simulation time the pre-arm checks pass, to
+``altitude_m``), the plant side decides from the truth that the vehicle holds at altitude (within
+:data:`HOLD_TOLERANCE_M` of it, slower than :data:`HOLD_SPEED_M_S`, for :data:`HOLD_TIME_S`), and the
+lockstep is strict (the plant never advances without the autopilot's reply). Every phase up to the
+landing starts at the same simulation time on every run, and the same options give bit-identical
+truth, metrics and ratios; only the landing (MAVSDK's command, after the measured window) is on wall
+time. **With PX4** the ground station flies the take-off as before (health, take-off altitude, arm,
+take off, Hold seen in telemetry, all on wall time) and tells the plant side when it holds: the
+simulation time at which the motion starts, and the state then, vary from run to run.
 
 Phases on the plant side (simulation time)::
 
@@ -63,6 +74,14 @@ CONDITIONS: dict[str, Callable[[], motions.ArmMotion]] = {
 }
 ARMS: tuple[Variant, Variant] = ("atdm", "serial")
 AUTOPILOTS = ("embedded", "px4")
+#: The embedded autopilot's scripted take-off: at the first simulation time the pre-arm checks pass.
+TAKEOFF_AT_S = 0.0
+#: "Holding at altitude" on the plant side (embedded autopilot): the truth's height above where the
+#: session started within HOLD_TOLERANCE_M of ``altitude_m`` (the 0.3 m the ground station allowed
+#: the estimate's relative altitude) and its speed below HOLD_SPEED_M_S, for HOLD_TIME_S without a break.
+HOLD_TOLERANCE_M = 0.3
+HOLD_SPEED_M_S = 0.1
+HOLD_TIME_S = 2.0
 
 
 class HoverStudyError(AtdmError):
@@ -107,6 +126,11 @@ class HoverOptions:
             raise UsageError(f"hover altitude must be in [1, 50] m, got {self.altitude_m}")
         if not (self.settle_s > 0 and self.pose_s >= 0):
             raise UsageError(f"need settle_s > 0 and pose_s >= 0, got {self.settle_s}, {self.pose_s}")
+
+    @property
+    def scripted_takeoff(self) -> bool:
+        """The autopilot takes off by itself, on simulation time (module docstring)."""
+        return self.autopilot == "embedded"
 
     def motion(self) -> motions.ArmMotion:
         return CONDITIONS[self.condition]()
@@ -203,7 +227,11 @@ __all__ = [
     "DIVERGED_DEG",
     "DIVERGED_M",
     "GROWTH_FACTOR",
+    "HOLD_SPEED_M_S",
+    "HOLD_TIME_S",
+    "HOLD_TOLERANCE_M",
     "POSITION_FLOOR_M",
+    "TAKEOFF_AT_S",
     "ArmHoverResult",
     "HoverOptions",
     "HoverResult",

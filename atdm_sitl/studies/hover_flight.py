@@ -1,6 +1,6 @@
 """One arm's hover session (:mod:`atdm_sitl.studies.hover`): the plant side moves the arm and samples
-the truth on the simulation thread, the MAVSDK ground station flies the vehicle on a thread of its own,
-both observers of one :class:`atdm_sitl.sim.session.Session`.
+the truth on the simulation thread, the MAVSDK ground station lands the vehicle (and with PX4 also
+takes off) on a thread of its own, both observers of one :class:`atdm_sitl.sim.session.Session`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from atdm_sitl.errors import UsageError
 from atdm_sitl.missions.common import mavsdk_log_to
 from atdm_sitl.plant.mjcf import Variant
-from atdm_sitl.studies import motions
+from atdm_sitl.studies import hover, motions
 from atdm_sitl.studies.hover import ARMS, HoverOptions, HoverStudyError, Progress, sensors_config
 from atdm_sitl.studies.hover_report import DIVERGED_DEG, DIVERGED_M, HoverRun
 from atdm_sitl.vehicle.config import VehicleConfig
@@ -28,14 +28,16 @@ from atdm_sitl.vehicle.config import VehicleConfig
 
 class _PlantSide:
     """The session observer that moves the arm and samples the truth after every sensor tick
-    (``on_tick``, the simulation thread), on simulation time only."""
+    (``on_tick``, the simulation thread), on simulation time only. ``hold_reached`` is the ground
+    station's word that the vehicle holds at altitude (PX4); None: the plant side tells it from the
+    truth (the embedded autopilot's scripted take-off, :func:`_holding`)."""
 
     def __init__(
         self,
         arm: str,
         motion: motions.ArmMotion,
         options: HoverOptions,
-        hold_reached: threading.Event,
+        hold_reached: threading.Event | None,
         motion_done: threading.Event,
         progress: Callable[[Progress], None] | None,
     ) -> None:
@@ -56,6 +58,26 @@ class _PlantSide:
         self.last_truth = None
         self._r_hover_inv: Rotation | None = None
         self._q_hover = np.array([1.0, 0.0, 0.0, 0.0])
+        self._z_start_m: float | None = None  # the truth's down position when the session started
+        self._steady_since_us: int | None = None
+
+    def _holding(self, plant, t_us: int) -> bool:
+        """The ground station says so (PX4), or the truth has held the take-off altitude for
+        HOLD_TIME_S (the thresholds in :mod:`atdm_sitl.studies.hover`)."""
+        if self.hold_reached is not None:
+            return self.hold_reached.is_set()
+        truth = plant.truth()
+        z = float(truth.position_ned_m[2])
+        if self._z_start_m is None:
+            self._z_start_m = z
+        height_m = self._z_start_m - z
+        speed = float(np.linalg.norm(truth.velocity_ned_m_s))
+        if abs(height_m - self.options.altitude_m) > hover.HOLD_TOLERANCE_M or speed > hover.HOLD_SPEED_M_S:
+            self._steady_since_us = None
+            return False
+        if self._steady_since_us is None:
+            self._steady_since_us = t_us
+        return t_us - self._steady_since_us >= round(hover.HOLD_TIME_S * 1e6)
 
     def on_tick(self, plant) -> None:
         t_us = plant.time_us
@@ -63,7 +85,7 @@ class _PlantSide:
             self._t_session_us, self._wall0 = t_us, time.monotonic()
         phase = self.phase
         if phase == "flight stack":
-            if self.hold_reached.is_set():
+            if self._holding(plant, t_us):
                 plant.set_arm_targets(self.motion.start_angles_rad())
                 self._enter("pose", t_us)
         elif phase == "pose":
@@ -132,8 +154,10 @@ def _rotations(q_wxyz: np.ndarray) -> Rotation:
 
 
 class _GroundStation:
-    """MAVSDK flying the hover: health, take-off altitude, arm, take off, hold, then (after the motion)
-    land and wait for the auto-disarm. Runs in a thread; its outcome is read after the session."""
+    """MAVSDK flying the hover: with PX4 health, take-off altitude, arm, take off, hold; then (after
+    the motion) land and wait for the auto-disarm. With the embedded autopilot, which takes off by
+    itself, it only connects, waits for the motion and lands: nothing it does on wall time reaches
+    the measured window. Runs in a thread; its outcome is read after the session."""
 
     def __init__(self, options: HoverOptions, hold_reached: threading.Event, motion_done: threading.Event) -> None:
         self.options = options
@@ -196,7 +220,6 @@ class _GroundStation:
         from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-        from mavsdk.plugins.telemetry import FlightMode
 
         o = self.options
         url = o.api_url()
@@ -208,42 +231,58 @@ class _GroundStation:
                 raise HoverStudyError(f"no autopilot on {url} within {o.connect_timeout_s:g} s")
             self._note("autopilot discovered")
             telemetry, action = TelemetryAsync(system), ActionAsync(system)
-            await self._first(telemetry.subscribe_health_all_ok(), bool, o.ready_timeout_s, "health all OK")
-            await self._first(telemetry.subscribe_health(), lambda h: h.is_armable, o.ready_timeout_s, "armable")
-            await asyncio.wait_for(action.set_takeoff_altitude(o.altitude_m), 10.0)
-            await asyncio.wait_for(self._arm(action), 30.0)
-            self._note("armed")
-            await asyncio.wait_for(action.takeoff(), 10.0)
-            await self._first(
-                telemetry.subscribe_position(),
-                lambda p: abs(p.relative_altitude_m - o.altitude_m) < 0.3,
-                o.takeoff_timeout_s,
-                f"take-off to {o.altitude_m:g} m",
-            )
-            await self._first(
-                telemetry.subscribe_flight_mode(),
-                lambda m: m == FlightMode.HOLD,
-                o.takeoff_timeout_s,
-                "hold after take-off",
-            )
-            self._note("holding at altitude")
-            self.hold_reached.set()
-            m = o.motion()
-            # The plant side runs pose + settle + motion in simulation time; at >= 1x real time this
-            # wall deadline is generous (and a slower machine still gets 3x the sim seconds).
-            budget = 3.0 * (2 * o.pose_s + o.settle_s - m.start_time_s + o.duration_s) + 60.0
-            deadline = time.monotonic() + budget
-            while not self.motion_done.is_set():
-                if time.monotonic() > deadline:
-                    raise HoverStudyError(f"the arm motion did not finish within {budget:g} s (wall)")
-                await asyncio.sleep(0.05)
-            self._note("motion done")
+            if o.scripted_takeoff:
+                self._note("the autopilot takes off by itself (scripted, simulation time)")
+                await self._motion_done(o.ready_timeout_s + o.takeoff_timeout_s)
+            else:
+                await self._take_off(telemetry, action)
+                self.hold_reached.set()
+                await self._motion_done(0.0)
             if o.land:
                 await asyncio.wait_for(action.land(), 10.0)
                 await self._first(
                     telemetry.subscribe_armed(), lambda a: not a, o.land_timeout_s, "landed and auto-disarmed"
                 )
                 self._note("landed, disarmed")
+
+    async def _take_off(self, telemetry, action) -> None:
+        """Health, take-off altitude, arm, take off, Hold in telemetry (PX4; all on wall time)."""
+        from mavsdk.plugins.telemetry import FlightMode
+
+        o = self.options
+        await self._first(telemetry.subscribe_health_all_ok(), bool, o.ready_timeout_s, "health all OK")
+        await self._first(telemetry.subscribe_health(), lambda h: h.is_armable, o.ready_timeout_s, "armable")
+        await asyncio.wait_for(action.set_takeoff_altitude(o.altitude_m), 10.0)
+        await asyncio.wait_for(self._arm(action), 30.0)
+        self._note("armed")
+        await asyncio.wait_for(action.takeoff(), 10.0)
+        await self._first(
+            telemetry.subscribe_position(),
+            lambda p: abs(p.relative_altitude_m - o.altitude_m) < 0.3,
+            o.takeoff_timeout_s,
+            f"take-off to {o.altitude_m:g} m",
+        )
+        await self._first(
+            telemetry.subscribe_flight_mode(),
+            lambda m: m == FlightMode.HOLD,
+            o.takeoff_timeout_s,
+            "hold after take-off",
+        )
+        self._note("holding at altitude")
+
+    async def _motion_done(self, extra_s: float) -> None:
+        """Wait for the plant side's motion (and the take-off, ``extra_s`` of it, when that is not ours)."""
+        o = self.options
+        m = o.motion()
+        # The plant side runs pose + settle + motion in simulation time; at >= 1x real time this
+        # wall deadline is generous (and a slower machine still gets 3x the sim seconds).
+        budget = 3.0 * (2 * o.pose_s + o.settle_s - m.start_time_s + o.duration_s) + 60.0 + extra_s
+        deadline = time.monotonic() + budget
+        while not self.motion_done.is_set():
+            if time.monotonic() > deadline:
+                raise HoverStudyError(f"the arm motion did not finish within {budget:g} s (wall)")
+            await asyncio.sleep(0.05)
+        self._note("motion done")
 
     async def _arm(self, action) -> None:
         """Arm, retrying while the flight stack says temporarily rejected (pre-arm checks settling)."""
@@ -274,7 +313,9 @@ def fly_arm(
 ) -> HoverRun:
     """One SITL session of ``options.condition`` with ``arm``; raises :class:`HoverStudyError` if the
     flight could not be completed (the session's run.log and autopilot log are in ``session_dir``)."""
+    from atdm_sitl.autopilot.flight_script import FlightScript
     from atdm_sitl.recording.recorder import RecordTarget
+    from atdm_sitl.sim.lockstep import LockstepConfig
     from atdm_sitl.sim.options import RunOptions
     from atdm_sitl.sim.session import Session
 
@@ -282,7 +323,8 @@ def fly_arm(
         raise UsageError(f"arm must be one of {', '.join(ARMS)}; got {arm!r}")
     motion = options.motion()
     hold_reached, motion_done = threading.Event(), threading.Event()
-    plant_side = _PlantSide(arm, motion, options, hold_reached, motion_done, progress)
+    scripted = options.scripted_takeoff
+    plant_side = _PlantSide(arm, motion, options, None if scripted else hold_reached, motion_done, progress)
     station = _GroundStation(options, hold_reached, motion_done)
     run_options = RunOptions(
         autopilot=options.autopilot,
@@ -294,6 +336,9 @@ def fly_arm(
         variant=arm,
         sensors=sensors_config(),
         record=RecordTarget(path=recording) if recording is not None else None,
+        # The embedded autopilot's flight on simulation time, step for step (studies/hover.py).
+        flight_script=FlightScript(hover.TAKEOFF_AT_S, options.altitude_m) if scripted else None,
+        lockstep=LockstepConfig(strict=True) if scripted else LockstepConfig(),
     )
     try:
         with (
@@ -309,6 +354,11 @@ def fly_arm(
             f"{arm}: the flight failed ({station.error}); session ended by {summary.ended_by}; "
             f"see {session_dir}/run.log [{notes}]"
         ) from station.error
+    if scripted and summary.lockstep_timeouts:
+        raise HoverStudyError(
+            f"{arm}: the autopilot missed a lockstep reply (strict lockstep: the session lost it), "
+            f"so this is not the flight the options define; see {session_dir}/run.log [{notes}]"
+        )
     if not plant_side.samples or not motion_done.is_set():
         raise HoverStudyError(
             f"{arm}: the session ended ({summary.ended_by}) before the arm motion completed; "
