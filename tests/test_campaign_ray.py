@@ -1,6 +1,7 @@
 """The Ray backend on a real two-node Ray cluster on 127.0.0.1 (ray.cluster_utils.Cluster: a head and a
 second node): a small WC1 campaign whose cases land on both nodes, artifacts back in the driver's
-directory, the node of each case in the table, and the same figures as the local backend.
+directory, the node of each case in the table, and the same figures as the local backend; and a
+short WC2 case (full SITL sessions on a Ray worker) whose truth trace is bit-identical to a local run's.
 
 The cluster and the driver run in a child process: Ray's own processes and threads are that child's,
 and all of them are gone when it ends."""
@@ -31,6 +32,22 @@ gravity = ["rest", "inertial", "total"]
 link_com = ["midpoint", "origin"]
 """
 
+WC2 = """
+name = "wc2-ray"
+kind = "wc2"
+deadline_s = 600
+[factors]
+duration_s = 2.0
+settle_s = 2.0
+pose_s = 1.0
+seed = 5
+[design]
+type = "list"
+cases = [{autopilot = "embedded"}]
+"""
+
+# Runs each (campaign file, output directory) pair of its arguments on one cluster, one campaign after
+# the other; prints "cases failed" per campaign.
 _DRIVER = """
 import sys
 from pathlib import Path
@@ -43,22 +60,33 @@ cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_
 cluster.add_node(num_cpus=1)
 cluster.wait_for_nodes()
 try:
-    outcome = run_campaign(load_campaign(sys.argv[1]), Path(sys.argv[2]), RayBackend(cluster.address), limit=4)
-    print(outcome.cases, outcome.failed, flush=True)
+    args = sys.argv[1:]
+    for spec, out in zip(args[::2], args[1::2]):
+        outcome = run_campaign(load_campaign(spec), Path(out), RayBackend(cluster.address), limit=4)
+        print(outcome.cases, outcome.failed, flush=True)
 finally:
     cluster.shutdown()
 """
 
 
-def test_cases_land_on_both_nodes_of_a_two_node_cluster(tmp_path):
-    spec = tmp_path / "wc1.toml"
-    spec.write_text(WC1)
-    out = tmp_path / "out"
-    proc = subprocess.run(
-        [sys.executable, "-c", _DRIVER, str(spec), str(out)], capture_output=True, text=True, timeout=600
-    )
+@pytest.fixture(scope="module")
+def ray_campaigns(tmp_path_factory):
+    """WC1 (4 cases) and WC2 (1 case) run on one two-node cluster: {kind: (spec, out)}."""
+    root = tmp_path_factory.mktemp("ray")
+    runs = {}
+    for kind, text in (("wc1", WC1), ("wc2", WC2)):
+        spec = root / f"{kind}.toml"
+        spec.write_text(text)
+        runs[kind] = (spec, root / f"out-{kind}")
+    argv = [str(p) for pair in runs.values() for p in pair]
+    proc = subprocess.run([sys.executable, "-c", _DRIVER, *argv], capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert proc.stdout.split()[-2:] == ["4", "0"]
+    assert proc.stdout.split()[-4:] == ["4", "0", "1", "0"]
+    return runs
+
+
+def test_cases_land_on_both_nodes_of_a_two_node_cluster(ray_campaigns, tmp_path):
+    spec, out = ray_campaigns["wc1"]
     rows = pq.read_table(out / "results.parquet").to_pylist()
     assert len(rows) == 4 and all(r["status"] == "ok" for r in rows)
     nodes = {r["node"] for r in rows}
@@ -78,3 +106,20 @@ def test_cases_land_on_both_nodes_of_a_two_node_cluster(tmp_path):
     ray_row = next(r for r in rows if r["case_id"] == first.case_id)
     assert local.trace_sha256 == ray_row["trace_sha256"]
     assert local.metrics["force_ratio_rmsv"] == ray_row["force_ratio_rmsv"]
+
+
+def test_a_wc2_case_flies_the_same_truth_on_a_ray_worker_as_locally(ray_campaigns, tmp_path):
+    pytest.importorskip("mavsdk.asyncio")
+    from atdm_sitl.campaign.design import expand
+    from atdm_sitl.campaign.jobs import run_case
+    from atdm_sitl.campaign.spec import load_campaign
+
+    spec, out = ray_campaigns["wc2"]
+    (ray_row,) = pq.read_table(out / "results.parquet").to_pylist()
+    assert ray_row["status"] == "ok", ray_row["reason"]
+    (case,) = expand(load_campaign(spec))
+    local = run_case(case, tmp_path / "local")
+    assert local.status == "ok", local.reason
+    assert local.trace_sha256 == ray_row["trace_sha256"] and len(local.trace_sha256) == 64
+    for name, value in local.metrics.items():
+        assert ray_row[name] == value, name  # bit-identical metrics, through parquet's float64

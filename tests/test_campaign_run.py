@@ -133,6 +133,38 @@ cases = [{autopilot = "embedded"}, {autopilot = "px4"}]
     assert math.isnan(px4["position_ratio_rmsv"])
 
 
+WC2_SHORT = """
+name = "wc2-twice"
+kind = "wc2"
+deadline_s = 600
+[factors]
+duration_s = 2.0
+settle_s = 2.0
+pose_s = 1.0
+seed = 3
+[design]
+type = "list"
+cases = [{autopilot = "embedded"}]
+"""
+
+
+def test_a_wc2_case_run_twice_gives_the_same_trace_and_metrics(tmp_path):
+    """The embedded autopilot takes off on simulation time (studies/hover.py): two runs of one case,
+    each with its own sessions, autopilot processes and MAVSDK, fly bit-identical truth."""
+    pytest.importorskip("mavsdk.asyncio")
+    from atdm_sitl.campaign.design import expand
+    from atdm_sitl.campaign.jobs import run_case
+
+    spec = tmp_path / "wc2.toml"
+    spec.write_text(WC2_SHORT)
+    (case,) = expand(load_campaign(spec))
+    first, second = (run_case(case, tmp_path / name) for name in ("first", "second"))
+    assert first.status == second.status == "ok", (first.reason, second.reason)
+    assert len(first.trace_sha256) == 64 and first.trace_sha256 == second.trace_sha256
+    assert first.metrics == second.metrics  # every metric, to the last bit
+    assert all(math.isfinite(v) for v in first.metrics.values())
+
+
 @pytest.mark.parametrize(
     ("args", "message"),
     [

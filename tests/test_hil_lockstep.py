@@ -206,6 +206,39 @@ def test_silent_peer_is_reported_lost_and_dropped(session):
     assert loop.counters.lockstep_timeouts >= 3  # 0.2 s of silence at 0.02 s per wait
 
 
+def test_strict_lockstep_waits_past_the_reply_deadline_never_advancing_without_the_reply(session):
+    import time
+
+    loop, plant = session(reply_deadline_s=0.02, peer_lost_after_s=2.0, strict=True)
+
+    def late(index: int, msg) -> str:
+        if FREE_RUN + 20 <= index < FREE_RUN + 25:
+            time.sleep(0.1)  # five times the reply deadline: strict lockstep waits for it
+        return free_run_then_reply(index, msg)
+
+    peer = start_peer(loop, late)
+    counters = loop.run(0.5)
+    finish(peer)
+    assert counters.lockstep_timeouts == 0 and counters.peers_lost == 0
+    assert lockstep_breaches(peer, loop) == []
+    assert peer.log.replies == counters.ticks - FREE_RUN
+
+
+def test_strict_lockstep_drops_a_peer_that_stops_answering(session):
+    loop, plant = session(reply_deadline_s=0.02, peer_lost_after_s=0.3, connect_timeout_s=0.3, strict=True)
+
+    def stop(index: int, msg) -> str:
+        return REPLY if FREE_RUN <= index < FREE_RUN + 50 else SILENT
+
+    peer = start_peer(loop, stop)
+    with pytest.raises(DeadlineError, match="no flight stack connected"):
+        loop.run(5.0)
+    finish(peer)
+    # One wait of peer_lost_after_s, then the peer dropped: not one advance with the last controls per
+    # missed reply deadline.
+    assert loop.counters.lockstep_timeouts == 1 and loop.counters.peers_lost == 1
+
+
 def test_disconnect_spins_down_and_a_new_peer_flies_on_the_same_clock(session, vehicle):
     loop, plant = session()
     first = start_peer(loop, lambda i, m: HANG_UP if i == FREE_RUN + 300 else free_run_then_reply(i, m))
