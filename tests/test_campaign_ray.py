@@ -1,7 +1,8 @@
-"""The Ray backend on a real two-node Ray cluster on 127.0.0.1 (ray.cluster_utils.Cluster: a head and a
-second node): a small WC1 campaign whose cases land on both nodes, artifacts back in the driver's
-directory, the node of each case in the table, and the same figures as the local backend; and a
-short WC2 case (full SITL sessions on a Ray worker) whose truth trace is bit-identical to a local run's.
+"""The Ray backend on a real two-node Ray cluster on 127.0.0.1 (ray.cluster_utils.Cluster: a head with
+one CPU and a second node with two): a small WC1 campaign whose cases land on both nodes, artifacts
+back in the driver's directory, the node of each case in the table, and the same figures as the local
+backend; and a short WC2 case (full SITL sessions on a Ray worker) whose truth trace and metrics are
+bit-identical to a local run's.
 
 The cluster and the driver run in a child process: Ray's own processes and threads are that child's,
 and all of them are gone when it ends."""
@@ -16,6 +17,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from tests.support import arrow_pools
+from tests.support.campaign_specs import short_wc2
 
 arrow_pools.start()
 
@@ -32,20 +34,6 @@ gravity = ["rest", "inertial", "total"]
 link_com = ["midpoint", "origin"]
 """
 
-WC2 = """
-name = "wc2-ray"
-kind = "wc2"
-deadline_s = 600
-[factors]
-duration_s = 2.0
-settle_s = 2.0
-pose_s = 1.0
-seed = 5
-[design]
-type = "list"
-cases = [{autopilot = "embedded"}]
-"""
-
 # Runs each (campaign file, output directory) pair of its arguments on one cluster, one campaign after
 # the other; prints "cases failed" per campaign.
 _DRIVER = """
@@ -57,7 +45,7 @@ from atdm_sitl.campaign.runner import run_campaign
 from atdm_sitl.campaign.spec import load_campaign
 
 cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False})
-cluster.add_node(num_cpus=1)
+cluster.add_node(num_cpus=2)  # a WC2 case asks for 2 CPUs on one node (ray_backend.CPUS_OF_KIND)
 cluster.wait_for_nodes()
 try:
     args = sys.argv[1:]
@@ -74,7 +62,7 @@ def ray_campaigns(tmp_path_factory):
     """WC1 (4 cases) and WC2 (1 case) run on one two-node cluster: {kind: (spec, out)}."""
     root = tmp_path_factory.mktemp("ray")
     runs = {}
-    for kind, text in (("wc1", WC1), ("wc2", WC2)):
+    for kind, text in (("wc1", WC1), ("wc2", short_wc2("wc2-ray", 5))):
         spec = root / f"{kind}.toml"
         spec.write_text(text)
         runs[kind] = (spec, root / f"out-{kind}")

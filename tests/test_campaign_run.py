@@ -16,6 +16,7 @@ from atdm_sitl.campaign.runner import run_campaign
 from atdm_sitl.campaign.spec import load_campaign
 from atdm_sitl.cli import main
 from tests.support import arrow_pools
+from tests.support.campaign_specs import short_wc2
 
 arrow_pools.start()
 
@@ -105,21 +106,7 @@ def test_a_wc2_session_case_and_a_case_that_cannot_run(tmp_path, monkeypatch):
     pytest.importorskip("mavsdk.asyncio")
     monkeypatch.delenv("PX4_SITL_BIN", raising=False)
     spec = tmp_path / "wc2.toml"
-    spec.write_text(
-        """
-name = "wc2-short"
-kind = "wc2"
-deadline_s = 600
-[factors]
-duration_s = 2.0
-settle_s = 2.0
-pose_s = 1.0
-seed = 7
-[design]
-type = "list"
-cases = [{autopilot = "embedded"}, {autopilot = "px4"}]
-"""
-    )
+    spec.write_text(short_wc2("wc2-short", 7, ("embedded", "px4")))
     outcome = run_campaign(load_campaign(spec), tmp_path / "out", LocalBackend(2))
     assert (outcome.cases, outcome.failed) == (2, 1)
     ok, px4 = pq.read_table(tmp_path / "out" / "results.parquet").to_pylist()
@@ -133,21 +120,6 @@ cases = [{autopilot = "embedded"}, {autopilot = "px4"}]
     assert math.isnan(px4["position_ratio_rmsv"])
 
 
-WC2_SHORT = """
-name = "wc2-twice"
-kind = "wc2"
-deadline_s = 600
-[factors]
-duration_s = 2.0
-settle_s = 2.0
-pose_s = 1.0
-seed = 3
-[design]
-type = "list"
-cases = [{autopilot = "embedded"}]
-"""
-
-
 def test_a_wc2_case_run_twice_gives_the_same_trace_and_metrics(tmp_path):
     """The embedded autopilot takes off on simulation time (studies/hover.py): two runs of one case,
     each with its own sessions, autopilot processes and MAVSDK, fly bit-identical truth."""
@@ -156,7 +128,7 @@ def test_a_wc2_case_run_twice_gives_the_same_trace_and_metrics(tmp_path):
     from atdm_sitl.campaign.jobs import run_case
 
     spec = tmp_path / "wc2.toml"
-    spec.write_text(WC2_SHORT)
+    spec.write_text(short_wc2("wc2-twice", 3))
     (case,) = expand(load_campaign(spec))
     first, second = (run_case(case, tmp_path / name) for name in ("first", "second"))
     assert first.status == second.status == "ok", (first.reason, second.reason)
