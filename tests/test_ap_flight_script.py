@@ -95,3 +95,19 @@ def test_the_session_hands_the_script_to_the_autopilot_process(tmp_path):
 def test_cli_takeoff_alt_needs_takeoff_at():
     result = CliRunner().invoke(main, ["autopilot", "--takeoff-alt", "5", "--duration", "0.1"])
     assert result.exit_code == 2 and "--takeoff-alt needs --takeoff-at" in result.output
+
+
+@pytest.mark.parametrize("autopilot", ["external", "px4"])
+def test_only_the_embedded_autopilot_takes_a_script(autopilot, tmp_path):
+    from atdm_sitl.sim.affinity import LockstepPlacement
+    from atdm_sitl.sim.flight_stacks import make_autopilot
+    from atdm_sitl.sim.options import RunOptions
+
+    px4_bin = tmp_path / "px4" if autopilot == "px4" else None
+    options = RunOptions(autopilot, tmp_path, px4_bin=px4_bin, flight_script=FlightScript(0.0, 5.0))
+    with pytest.raises(UsageError, match="scripted take-off"):
+        make_autopilot(options, LockstepPlacement())
+    embedded = make_autopilot(
+        RunOptions("embedded", tmp_path, flight_script=FlightScript(0.0, 5.0)), LockstepPlacement()
+    )
+    assert "--takeoff-at" in embedded.command()
