@@ -30,7 +30,7 @@ class _PlantSide:
     """The session observer that moves the arm and samples the truth after every sensor tick
     (``on_tick``, the simulation thread), on simulation time only. ``hold_reached`` is the ground
     station's word that the vehicle holds at altitude (PX4); None: the plant side tells it from the
-    truth (the embedded autopilot's scripted take-off, :func:`_holding`)."""
+    truth (the embedded autopilot's scripted take-off, :meth:`_holding`)."""
 
     def __init__(
         self,
