@@ -27,8 +27,9 @@ ground link reads the commander's snapshot and a :class:`FlightTelemetry` the lo
 plain attribute assignment (atomic in CPython), so a stalled simulation never stalls MAVLink.
 The scripted take-off (:mod:`atdm_sitl.autopilot.flight_script`) arms and takes off on the flight
 core's simulation time, so a flight that needs no ground station before its landing comes out the
-same on every run. A simulator that goes away is reconnected; a simulator clock that jumps backwards (a new plant)
-restarts the estimator, controller and the commander's timers, as a PX4 reboot would.
+same on every run. A simulator that goes away is reconnected; a simulator clock that jumps
+backwards (a new plant) restarts the estimator, controller and the commander's timers, as a PX4
+reboot would (and the scripted take-off flies again).
 """
 
 from __future__ import annotations

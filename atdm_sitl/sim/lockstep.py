@@ -154,8 +154,8 @@ class LockstepLoop:
     A missed reply deadline is counted (``lockstep_timeouts``) and the plant advances with the last
     controls, so a stalled peer never deadlocks the simulation; after ``peer_lost_after_s`` without a
     byte the peer is dropped. Under ``LockstepConfig.strict`` the plant never advances without the
-    reply: it waits up to ``peer_lost_after_s`` and then drops the peer (same flight on every run). Disconnected: rotor commands go to zero (ESCs lose their signal) and
-    the plant pauses.
+    reply: it waits up to ``peer_lost_after_s`` and then drops the peer (same flight on every run).
+    Disconnected: rotor commands go to zero (ESCs lose their signal) and the plant pauses.
 
     PX4's clock is ``HIL_SENSOR.time_usec``, non-zero and strictly increasing: the plant starts at
     t = 0, so a session first advances one tick. A restarted PX4 sets its clock from the first
