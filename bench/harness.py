@@ -30,6 +30,13 @@ row                         what                                               t
 ``can_devices_step``        the actuator rig's buses + 5 devices per 1 ms      < one mj_step
                             step, idle
 ``recording_overhead``      plant + FlightRecorder vs plant alone (CPU)
+``case_overhead_s``         a campaign worker's case beyond its simulation:    <= 0.5 s wall (warm)
+                            start to lockstep engaged + teardown, warm (and
+                            ``case_overhead_cold_s``, its first case;
+                            bench/bench_campaign.py)
+``campaign_scaling``        the same WC2 cases with ``--jobs 2`` over          >= 1.7 on 2 cores
+                            ``--jobs 1``, simulated s per wall s (each in
+                            ``campaign_jobs1_rtf``, ``campaign_jobs2_rtf``)
 ==========================  =================================================  ===========================
 
 ``quick=True`` shrinks every duration so the whole run takes seconds (for tests: figures then mean
@@ -952,4 +959,7 @@ def run_all(vehicle, *, quick: bool = False, instance: int = 90, sweep: bool = T
     figures += wc1_figures(vehicle, 0.5 if quick else 20.0, sweep=sweep)
     figures += can_figures(vehicle, 50 if quick else 5000, bare_per_sim * 1e3)  # us per 1 ms step
     figures.append(recording_overhead(vehicle, sim_s))
+    from bench import bench_campaign
+
+    figures += bench_campaign.figures(instance, quick=quick)
     return BenchReport(info, tuple(figures))

@@ -30,8 +30,21 @@ EXPECTED = {
     "tick_encode",
     "tick_decode",
     "tick_actuate",
+    "case_overhead_s",
+    "case_overhead_cold_s",
+    "campaign_jobs1_rtf",
+    "campaign_jobs2_rtf",
+    "campaign_scaling",
 }
-TARGETS = {"hil_echo": 40.0, "hil_over_mj_step": 3.0, "sitl_embedded": 20.0, "wc1_both_arms": 2.0, "wc1_sweep": 30.0}
+TARGETS = {
+    "hil_echo": 40.0,
+    "hil_over_mj_step": 3.0,
+    "sitl_embedded": 20.0,
+    "wc1_both_arms": 2.0,
+    "wc1_sweep": 30.0,
+    "case_overhead_s": 0.5,
+    "campaign_scaling": 1.7,
+}
 
 
 def test_bench_quick_json_reports_every_figure_with_its_target():

@@ -7,6 +7,11 @@ server exactly as PX4 would. :meth:`EmbeddedAutopilotProcess.command` is the one
 is built. The child is supervised like PX4 (:mod:`atdm_sitl.process.supervisor`: its own session,
 stopped in order SIGINT (its clean shutdown: the CLI catches KeyboardInterrupt), SIGTERM, SIGKILL, each
 with a deadline, and dying with us). Its console goes to ``console_log``.
+
+A process that starts many of them (a campaign worker, one per case) forks each from a template
+process instead (``zygote``, :func:`autopilot_zygote`), which has imported the flight stack and loaded
+its compiled kernels once (:func:`warm_up`): the same command line, run by the same CLI, without
+an interpreter's start-up per child.
 """
 
 from __future__ import annotations
@@ -16,6 +21,26 @@ import sys
 from pathlib import Path
 
 from atdm_sitl.process.supervisor import SupervisedChild
+from atdm_sitl.process.zygote import Zygote
+
+#: What the child runs: the CLI's entry point, given :meth:`EmbeddedAutopilotProcess.cli_args`.
+CLI_ENTRY = "atdm_sitl.cli:main"
+
+
+def warm_up() -> None:
+    """What a zygote of embedded autopilots runs once before it forks any: the flight stack built
+    against the packaged vehicle (and let go), so that its modules are imported and numba has loaded
+    its compiled kernels for every child. Binds nothing but two UDP sockets on ephemeral ports,
+    closed again."""
+    from atdm_sitl.autopilot.app import AutopilotApp
+    from atdm_sitl.vehicle.loader import load_vehicle
+
+    AutopilotApp(load_vehicle(None)).link.close()
+
+
+def autopilot_zygote() -> Zygote:
+    """A template process for :class:`EmbeddedAutopilotProcess` (not started: enter it or call ``start``)."""
+    return Zygote(preload=("atdm_sitl.cli", "atdm_sitl.cli.autopilot"), warm_up=(f"{__name__}:warm_up",))
 
 
 class EmbeddedAutopilotProcess(SupervisedChild):
@@ -29,8 +54,12 @@ class EmbeddedAutopilotProcess(SupervisedChild):
         vehicle_path: Path | None = None,
         busy_wait_s: float = 0.0,
         tlog_path: Path | None = None,
+        zygote: Zygote | None = None,
     ) -> None:
+        """``zygote``: fork the child from this (running) template process instead of starting a
+        fresh interpreter."""
         self.instance = instance
+        self.zygote = zygote
         self.tlog_path = tlog_path
         self.busy_wait_s = busy_wait_s
         self.console_log = Path(console_log)
@@ -39,7 +68,13 @@ class EmbeddedAutopilotProcess(SupervisedChild):
         super().__init__("the embedded autopilot")
 
     def command(self) -> list[str]:
-        cmd = [sys.executable, "-c", "from atdm_sitl.cli import main; main()"]
+        """The command line of a fresh interpreter running it."""
+        module, function = CLI_ENTRY.split(":")
+        return [sys.executable, "-c", f"from {module} import {function}; {function}()", *self.cli_args()]
+
+    def cli_args(self) -> list[str]:
+        """Its ``atdm-sitl`` arguments."""
+        cmd: list[str] = []
         if self.vehicle_path is not None:
             cmd += ["--vehicle", str(self.vehicle_path)]
         cmd += ["autopilot", "--instance", str(self.instance), "--verbose"]
@@ -51,6 +86,16 @@ class EmbeddedAutopilotProcess(SupervisedChild):
         return cmd
 
     def start(self, log: logging.Logger) -> None:
+        if self.zygote is not None:
+            args = self.cli_args()
+            log.info(
+                "forking the embedded autopilot from its template process (pid %s): atdm-sitl %s (console %s)",
+                self.zygote.pid,
+                " ".join(args),
+                self.console_log,
+            )
+            self._process.start_forked(self.zygote, CLI_ENTRY, args, self.console_log)
+            return
         cmd = self.command()
         log.info("starting the embedded autopilot: %s (console %s)", " ".join(cmd), self.console_log)
         self._process.start(cmd, self.console_log)

@@ -1,7 +1,9 @@
 """Where a campaign's cases run. ``local``: a pool of worker processes on this machine.
 
 Workers are started with the ``spawn`` method (a fresh interpreter: no MuJoCo or thread state copied
-from the driver) and reused across cases, so a worker pays its imports once. Each case runs under
+from the driver) and reused across cases, so a worker pays its imports once, and the template process
+its embedded autopilots are forked from; each takes a slot that says where its cases' lockstep ends
+run (:mod:`atdm_sitl.campaign.worker`). Each case runs under
 :func:`atdm_sitl.campaign.jobs.run_case_in_worker`; a worker that dies (a crash, or a case past its
 deadline) breaks the pool, which is replaced: the cases it was running are recorded as failed with
 the reason, the ones it had not started are run again.
@@ -18,6 +20,7 @@ from pathlib import Path
 
 from atdm_sitl.campaign.design import Case
 from atdm_sitl.campaign.jobs import CaseResult, read_result, run_case_in_worker
+from atdm_sitl.campaign.worker import init_worker
 
 #: Called when a case starts being queued to a worker: (case) -> None.
 Started = Callable[[Case], None]
@@ -49,7 +52,11 @@ class LocalBackend:
         self.jobs = jobs
 
     def _pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(max_workers=self.jobs, mp_context=multiprocessing.get_context("spawn"))
+        context = multiprocessing.get_context("spawn")
+        slots = context.Value("i", 0)  # each worker takes the next (init_worker)
+        return ProcessPoolExecutor(
+            max_workers=self.jobs, mp_context=context, initializer=init_worker, initargs=(slots, self.jobs)
+        )
 
     def run(self, tasks: list[CaseTask]) -> Iterator[CaseResult]:
         """Yield each task's result as it completes (not in order)."""

@@ -107,6 +107,7 @@ def run_wc1_case(case: Case, case_dir: Path, record: bool) -> JobOutput:
 
 def _hover_case(condition: str) -> Callable[[Case, Path, bool], JobOutput]:
     def run(case: Case, case_dir: Path, record: bool) -> JobOutput:
+        from atdm_sitl.campaign import worker
         from atdm_sitl.campaign.ports import DEFAULT_INSTANCES, lease_instance
         from atdm_sitl.studies.hover import HoverOptions, run_hover
         from atdm_sitl.vehicle.loader import load_vehicle
@@ -129,7 +130,15 @@ def _hover_case(condition: str) -> Callable[[Case, Path, bool], JobOutput]:
                 settle_s=f["settle_s"],
                 seed=f["seed"],
             )
-            result = run_hover(load_vehicle(None), options, case_dir, record=record)
+            here = worker.current()  # a backend's worker: its zygote and its cases' lockstep placement
+            result = run_hover(
+                load_vehicle(None),
+                options,
+                case_dir,
+                record=record,
+                zygote=here.zygote() if here is not None and f["autopilot"] == "embedded" else None,
+                lockstep_cpu=here.lockstep_cpu if here is not None else "auto",
+            )
         m: dict[str, float] = {}
         for arm in (result.atdm, result.serial):
             for name in ("position", "attitude", "tilt", "heading"):

@@ -24,8 +24,12 @@ import subprocess
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Protocol
 
 from atdm_sitl.errors import AtdmError
+
+if TYPE_CHECKING:
+    from atdm_sitl.process.zygote import Zygote
 
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
@@ -45,8 +49,18 @@ _ESCALATION = ((signal.SIGINT, 0.6), (signal.SIGTERM, 0.3), (signal.SIGKILL, 0.1
 _MIN_WAIT_S = 0.5
 
 
+class Child(Protocol):
+    """What supervising a child needs of it: :class:`subprocess.Popen`, or a child forked by a
+    zygote (:class:`atdm_sitl.process.zygote.ForkedChild`). ``wait`` raises ``subprocess.TimeoutExpired``."""
+
+    @property
+    def pid(self) -> int: ...
+    def poll(self) -> int | None: ...
+    def wait(self, timeout: float | None = None) -> int: ...
+
+
 def stop_process_group(
-    proc: subprocess.Popen, name: str, timeout_s: float = 10.0, log: logging.Logger | None = None
+    proc: Child, name: str, timeout_s: float = 10.0, log: logging.Logger | None = None
 ) -> int | None:
     """Stop ``proc``'s process group, escalating, every wait bounded; returns its exit code (None if
     it survived SIGKILL, which only a process stuck in the kernel does)."""
@@ -73,7 +87,7 @@ class SupervisedProcess:
 
     def __init__(self, name: str) -> None:
         self.name = name
-        self._proc: subprocess.Popen[bytes] | None = None
+        self._proc: Child | None = None
 
     def start(
         self,
@@ -84,8 +98,7 @@ class SupervisedProcess:
         env: Mapping[str, str] | None = None,
     ) -> None:
         """Start ``cmd`` with stdin closed and stdout and stderr to ``console_log``."""
-        if self._proc is not None:
-            raise AtdmError(f"{self.name} was already started (pid {self._proc.pid})")
+        self._check_not_started()
         console_log = Path(console_log)
         console_log.parent.mkdir(parents=True, exist_ok=True)
         with open(console_log, "wb") as out:  # the child holds its own copy of the descriptor
@@ -99,6 +112,16 @@ class SupervisedProcess:
                 start_new_session=True,
                 preexec_fn=die_with_parent,
             )
+
+    def start_forked(self, zygote: Zygote, target: str, args: Sequence[str], console_log: Path) -> None:
+        """Fork the child from ``zygote`` (already warm) to run ``target(args)``, supervised the same
+        way: its own session, stdin closed, stdout and stderr to ``console_log``, dying with its parent."""
+        self._check_not_started()
+        self._proc = zygote.spawn(target, args, console_log)
+
+    def _check_not_started(self) -> None:
+        if self._proc is not None:
+            raise AtdmError(f"{self.name} was already started (pid {self._proc.pid})")
 
     @property
     def pid(self) -> int | None:

@@ -8,7 +8,10 @@ the same way, as a TCP client of the HIL server on 127.0.0.1:4560+instance:
 - ``external``: start nothing; wait for any flight stack (a PX4 started by hand, a test peer).
 - ``px4``: start the given PX4 SITL binary with the ATDM airframe (:mod:`atdm_sitl.sim.px4_process`).
 
-A new flight stack is one more factory in the registry. One that writes a flight log names it with
+A new flight stack is one more factory in the registry, given the run's options, the lockstep
+placement and the session's template process (a :class:`~atdm_sitl.process.zygote.Zygote` the
+embedded autopilot is forked from in a process that runs many sessions; None: a fresh
+interpreter). One that writes a flight log names it with
 a ``flight_log() -> Path | None`` method (read after it has stopped).
 """
 
@@ -19,11 +22,14 @@ import shutil
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from types import MappingProxyType
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from atdm_sitl.errors import UsageError
 from atdm_sitl.sim import affinity
 from atdm_sitl.sim.options import RunOptions
+
+if TYPE_CHECKING:
+    from atdm_sitl.process.zygote import Zygote
 
 
 class Autopilot(Protocol):
@@ -58,7 +64,7 @@ TLOG_NEEDS_EMBEDDED = (
 )
 
 
-def _px4(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
+def _px4(options: RunOptions, placement: affinity.LockstepPlacement, zygote: Zygote | None) -> Autopilot:
     from atdm_sitl.sim.px4_process import Px4Process
 
     if options.px4_bin is None:
@@ -68,13 +74,13 @@ def _px4(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilo
     return Px4Process(options.px4_bin, options.instance, options.out_dir / "px4")
 
 
-def _external(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
+def _external(options: RunOptions, placement: affinity.LockstepPlacement, zygote: Zygote | None) -> Autopilot:
     if options.tlog is not None:
         raise UsageError(TLOG_NEEDS_EMBEDDED)
     return ExternalAutopilot()
 
 
-def _embedded(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
+def _embedded(options: RunOptions, placement: affinity.LockstepPlacement, zygote: Zygote | None) -> Autopilot:
     from atdm_sitl.autopilot.process import EmbeddedAutopilotProcess
 
     # It polls for HIL_SENSOR exactly when the plant polls for its replies (spread placement).
@@ -84,26 +90,31 @@ def _embedded(options: RunOptions, placement: affinity.LockstepPlacement) -> Aut
         vehicle_path=options.vehicle_path,
         busy_wait_s=placement.busy_wait_s,
         tlog_path=options.tlog,
+        zygote=zygote,
     )
 
 
 #: name -> factory. Immutable at run time.
-AUTOPILOTS: Mapping[str, Callable[[RunOptions, affinity.LockstepPlacement], Autopilot]] = MappingProxyType(
-    {
-        "embedded": _embedded,
-        "external": _external,
-        "px4": _px4,
-    }
+AUTOPILOTS: Mapping[str, Callable[[RunOptions, affinity.LockstepPlacement, Zygote | None], Autopilot]] = (
+    MappingProxyType(
+        {
+            "embedded": _embedded,
+            "external": _external,
+            "px4": _px4,
+        }
+    )
 )
 DEFAULT_AUTOPILOT = "embedded"
 
 
-def make_autopilot(options: RunOptions, placement: affinity.LockstepPlacement) -> Autopilot:
+def make_autopilot(
+    options: RunOptions, placement: affinity.LockstepPlacement, zygote: Zygote | None = None
+) -> Autopilot:
     try:
         factory = AUTOPILOTS[options.autopilot]
     except KeyError:
         raise UsageError(f"unknown autopilot {options.autopilot!r}; choose one of {', '.join(AUTOPILOTS)}") from None
-    return factory(options, placement)
+    return factory(options, placement, zygote)
 
 
 def pin_flight_stack(autopilot: Autopilot, name: str, cpu: int, log: logging.Logger) -> None:

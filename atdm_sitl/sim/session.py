@@ -80,6 +80,7 @@ from atdm_sitl.vehicle.config import VehicleConfig
 if TYPE_CHECKING:
     from atdm_sitl.can.session import CanSession
     from atdm_sitl.plant.plant import Plant
+    from atdm_sitl.process.zygote import Zygote
     from atdm_sitl.recording.recorder import FlightRecorder
 
 #: The flight stack's process is polled for an exit once per this many stop checks (one per tick):
@@ -166,7 +167,9 @@ def _session_logger(log_file: Path) -> logging.Logger:
 
 class Session:
     """One HIL session (module docstring). ``log_handlers`` also receive ``run.log``'s lines (the CLI
-    echoes them to the terminal); the session removes and closes them when it ends."""
+    echoes them to the terminal); the session removes and closes them when it ends. ``zygote``: a
+    running template process the embedded autopilot is forked from instead of a fresh interpreter
+    (:func:`atdm_sitl.autopilot.process.autopilot_zygote`; its owner keeps it across sessions)."""
 
     def __init__(
         self,
@@ -175,6 +178,7 @@ class Session:
         *,
         observers: Sequence[object] = (),
         log_handlers: Sequence[logging.Handler] = (),
+        zygote: Zygote | None = None,
     ) -> None:
         if options.duration_s is not None and not 0 < options.duration_s < float("inf"):
             raise UsageError(f"--duration must be a finite number > 0 s (or none), got {options.duration_s}")
@@ -189,6 +193,7 @@ class Session:
         self.port = port_for_instance(options.instance)
         self._observers = tuple(observers)
         self._log_handlers = tuple(log_handlers)
+        self._zygote = zygote
         self.log: logging.Logger | None = None
         self.placement: affinity.LockstepPlacement | None = None
         self.server: HilServer | None = None
@@ -265,7 +270,7 @@ class Session:
             "load not measured" if placement.busy is None else f"{placement.busy:.2f} cores busy",
             len(affinity.thread_cpus()),
         )
-        self.autopilot = autopilot = make_autopilot(options, placement)
+        self.autopilot = autopilot = make_autopilot(options, placement, self._zygote)
         scene = SceneOptions(
             variant=options.variant,
             physics_dt_s=options.physics_dt_s,

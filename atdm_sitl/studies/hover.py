@@ -55,6 +55,7 @@ from atdm_sitl.vehicle.config import VehicleConfig
 
 if TYPE_CHECKING:
     from atdm_sitl.plant.mjcf import Variant
+    from atdm_sitl.process.zygote import Zygote
 
 Condition = Literal["wc2", "wc3"]
 CONDITIONS: dict[str, Callable[[], motions.ArmMotion]] = {
@@ -163,9 +164,13 @@ def run_hover(
     *,
     record: bool = True,
     progress: Callable[[Progress], None] | None = None,
+    zygote: Zygote | None = None,
+    lockstep_cpu: str | int = "auto",
 ) -> HoverResult:
     """Both arms, one session each (``out_dir/<arm>/`` holds its run.log, summary.json and the flight
-    stack's log; ``out_dir/<arm>.rrd`` its recording unless ``record`` is False)."""
+    stack's log; ``out_dir/<arm>.rrd`` its recording unless ``record`` is False). ``zygote`` and
+    ``lockstep_cpu``: how each session starts the embedded autopilot and places its lockstep ends
+    (:class:`atdm_sitl.sim.session.Session`, ``RunOptions.lockstep_cpu``; a campaign worker's)."""
     from atdm_sitl.studies.hover_flight import fly_arm
 
     motion = options.motion()
@@ -178,6 +183,8 @@ def run_hover(
             out_dir / arm,
             recording=out_dir / f"{arm}.rrd" if record else None,
             progress=progress,
+            zygote=zygote,
+            lockstep_cpu=lockstep_cpu,
         )
         for arm in ARMS
     )

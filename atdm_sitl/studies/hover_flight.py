@@ -11,6 +11,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -22,6 +23,9 @@ from atdm_sitl.studies import motions
 from atdm_sitl.studies.hover import ARMS, HoverOptions, HoverStudyError, Progress, sensors_config
 from atdm_sitl.studies.hover_report import DIVERGED_DEG, DIVERGED_M, HoverRun
 from atdm_sitl.vehicle.config import VehicleConfig
+
+if TYPE_CHECKING:
+    from atdm_sitl.process.zygote import Zygote
 
 # ---- the plant side (simulation thread) -----------------------------------------------------------
 
@@ -271,9 +275,12 @@ def fly_arm(
     *,
     recording: Path | None = None,
     progress: Callable[[Progress], None] | None = None,
+    zygote: Zygote | None = None,
+    lockstep_cpu: str | int = "auto",
 ) -> HoverRun:
     """One SITL session of ``options.condition`` with ``arm``; raises :class:`HoverStudyError` if the
-    flight could not be completed (the session's run.log and autopilot log are in ``session_dir``)."""
+    flight could not be completed (the session's run.log and autopilot log are in ``session_dir``).
+    ``zygote``, ``lockstep_cpu``: as :func:`atdm_sitl.studies.hover.run_hover`'s."""
     from atdm_sitl.recording.recorder import RecordTarget
     from atdm_sitl.sim.options import RunOptions
     from atdm_sitl.sim.session import Session
@@ -294,11 +301,12 @@ def fly_arm(
         variant=arm,
         sensors=sensors_config(),
         record=RecordTarget(path=recording) if recording is not None else None,
+        lockstep_cpu=lockstep_cpu,
     )
     try:
         with (
             mavsdk_log_to(Path(session_dir) / "mavsdk.log"),
-            Session(run_options, vehicle, observers=[plant_side, station]) as session,
+            Session(run_options, vehicle, observers=[plant_side, station], zygote=zygote) as session,
         ):
             summary = session.run()
     finally:
