@@ -81,11 +81,11 @@ def case_overhead(instance: int, cases: int = 6) -> list[Figure]:
     from atdm_sitl.campaign.worker import init_worker
 
     context = multiprocessing.get_context("spawn")
+    slots = context.SimpleQueue()
+    slots.put(0)
     with (
         tempfile.TemporaryDirectory() as tmp,
-        ProcessPoolExecutor(
-            1, mp_context=context, initializer=init_worker, initargs=(context.Value("i", 0), 1)
-        ) as pool,
+        ProcessPoolExecutor(1, mp_context=context, initializer=init_worker, initargs=(slots, 1)) as pool,
     ):
         overheads = pool.submit(_session_overheads, max(2, cases), instance, tmp).result()
     warm = overheads[1:]

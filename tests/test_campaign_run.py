@@ -128,7 +128,10 @@ cases = [{autopilot = "embedded"}, {autopilot = "px4"}]
     assert ok["sim_time_s"] > 20 and len(ok["trace_sha256"]) == 64
     for arm in ("atdm", "serial"):
         session = json.loads((tmp_path / "out" / "cases" / ok["case_id"] / arm / "summary.json").read_text())
-        assert session["sim_time_s"] > 0
+        assert session["sim_time_s"] > 0 and session["autopilot_exit_code"] == 0
+        # The worker forked its autopilot from its template process, not from a fresh interpreter.
+        run_log = (tmp_path / "out" / "cases" / ok["case_id"] / arm / "run.log").read_text()
+        assert "forking the embedded autopilot from its template process" in run_log
     assert px4["status"] == "failed" and "PX4_SITL_BIN" in px4["reason"]
     assert math.isnan(px4["position_ratio_rmsv"])
 

@@ -53,7 +53,9 @@ class LocalBackend:
 
     def _pool(self) -> ProcessPoolExecutor:
         context = multiprocessing.get_context("spawn")
-        slots = context.Value("i", 0)  # each worker takes the next (init_worker)
+        slots = context.SimpleQueue()  # each worker takes one (init_worker); a pool starts no more than jobs
+        for slot in range(self.jobs):
+            slots.put(slot)
         return ProcessPoolExecutor(
             max_workers=self.jobs, mp_context=context, initializer=init_worker, initargs=(slots, self.jobs)
         )

@@ -64,12 +64,11 @@ class WorkerContext:
 _current: WorkerContext | None = None
 
 
-def init_worker(counter: Any, jobs: int) -> None:
-    """The pool's initializer: takes the next slot of ``counter`` (a shared ``multiprocessing.Value``)."""
+def init_worker(slots: Any, jobs: int) -> None:
+    """The pool's initializer: takes its slot from ``slots`` (a ``multiprocessing.SimpleQueue`` of
+    ``range(jobs)``)."""
     global _current
-    with counter.get_lock():
-        slot = counter.value
-        counter.value += 1
+    slot = slots.get()
     cpus = tuple(sorted(os.sched_getaffinity(0))) if hasattr(os, "sched_getaffinity") else ()
     _current = WorkerContext(slot, jobs, lockstep_cpu_for(slot, jobs, cpus))
 

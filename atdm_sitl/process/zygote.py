@@ -225,12 +225,14 @@ def _exit_code(exc: SystemExit) -> int:
     return 1
 
 
-def _run_child(request: dict, close_fds: Sequence[int]) -> None:
-    """In the forked child: become a supervised child, run the target, exit. Never returns."""
+def _run_child(request: dict, started_fd: int, close_fds: Sequence[int]) -> None:
+    """In the forked child: become a supervised child (``started_fd`` closed once it leads its own
+    session), run the target, exit. Never returns."""
     code = 1
     try:
         os.setsid()
         die_with_parent()
+        os.close(started_fd)
         signal.set_wakeup_fd(-1)
         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
         signal.signal(signal.SIGINT, signal.default_int_handler)  # the child's clean stop: KeyboardInterrupt
@@ -327,9 +329,15 @@ def serve() -> None:
             sock.send(json.dumps({"error": "a fork request carries its status pipe"}).encode())
             continue
         status_w = fds[0]
+        # The child closes its end once it leads its own session: only then may the owner signal its group.
+        started_r, started_w = os.pipe()
         pid = os.fork()
         if pid == 0:
-            _run_child(json.loads(data), (sock.fileno(), wake_r, wake_w, *statuses.values(), status_w))
+            os.close(started_r)
+            _run_child(json.loads(data), started_w, (sock.fileno(), wake_r, wake_w, *statuses.values(), status_w))
+        os.close(started_w)
+        os.read(started_r, 1)  # b"" at the close (or at the child's end, should it fail first)
+        os.close(started_r)
         statuses[pid] = status_w
         sock.send(json.dumps({"pid": pid}).encode())
     os._exit(0)
