@@ -10,6 +10,9 @@ Stopping escalates SIGINT (the child's clean shutdown: PX4's, or our CLI catchin
 KeyboardInterrupt), then SIGTERM, then SIGKILL, each step bounded by its share of one deadline; the
 child is reaped, so a stopped child leaves no zombie behind.
 
+A child is started from a command line (a fresh process) or forked from a warm template process
+(:meth:`SupervisedProcess.start_forked`, :mod:`atdm_sitl.process.zygote`); both are supervised alike.
+
 The bottom layer of process handling: it knows commands, files and signals, and of the package only
 the exception hierarchy.
 """

@@ -15,7 +15,9 @@ final poses go to ``out_dir/objects.json``), the CAN buses
 order and writes ``summary.json``; leaving the ``with`` block tears down whatever was built when
 ``run`` never ran or failed, errors and KeyboardInterrupt included. Nothing outlives a session (no
 thread, socket, file, log handler or child process; a native Rerun viewer window asked for with
-``--spawn`` is the user's and stays open), so one process can run a campaign of them.
+``--spawn`` is the user's and stays open), so one process can run a campaign of them; what such a
+process keeps between sessions is its own to pass in (``zygote``, the template process the embedded
+autopilot is forked from).
 
 A session ends after ``duration_s`` of simulation time (``ended_by`` "duration"; None: no end), when the flight
 stack process exits ("autopilot_exited"), when an observer asks ("done"), when no flight stack
@@ -167,9 +169,8 @@ def _session_logger(log_file: Path) -> logging.Logger:
 
 class Session:
     """One HIL session (module docstring). ``log_handlers`` also receive ``run.log``'s lines (the CLI
-    echoes them to the terminal); the session removes and closes them when it ends. ``zygote``: a
-    running template process the embedded autopilot is forked from instead of a fresh interpreter
-    (:func:`atdm_sitl.autopilot.process.autopilot_zygote`; its owner keeps it across sessions)."""
+    echoes them to the terminal); the session removes and closes them when it ends. ``zygote``: the
+    embedded autopilot is forked from it (:func:`atdm_sitl.autopilot.process.autopilot_zygote`)."""
 
     def __init__(
         self,
