@@ -52,6 +52,7 @@ class WorkerContext:
         if self._zygote is None or not self._zygote.running:
             from atdm_sitl.autopilot.process import autopilot_zygote
 
+            self.close()  # one that died (killed from outside): its socket goes too
             self._zygote = autopilot_zygote().start()
         return self._zygote
 

@@ -31,6 +31,7 @@ import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Sequence
@@ -121,6 +122,7 @@ class Zygote:
         self.ready_timeout_s = ready_timeout_s
         self._proc: subprocess.Popen[bytes] | None = None
         self._sock: socket.socket | None = None
+        self._lock = threading.Lock()  # one request and its reply at a time on the control socket
 
     @property
     def pid(self) -> int | None:
@@ -178,14 +180,12 @@ class Zygote:
         }
         status_r, status_w = os.pipe()
         try:
-            socket.send_fds(self._sock, [json.dumps(request).encode()], [status_w])
-        except BaseException:
-            os.close(status_r)
-            raise
-        finally:
-            os.close(status_w)
-        try:
-            reply = _receive(self._sock, 10.0, "a fork request")
+            with self._lock:
+                try:
+                    socket.send_fds(self._sock, [json.dumps(request).encode()], [status_w])
+                finally:
+                    os.close(status_w)
+                reply = _receive(self._sock, 10.0, "a fork request")
         except BaseException:
             os.close(status_r)
             raise
