@@ -1,7 +1,7 @@
 """What a campaign pays per case beyond its simulation, and how its throughput scales with ``--jobs``.
 
 ``case_overhead_s`` (warm) and ``case_overhead_cold_s``: one worker process of the local backend
-(spawned, its slot taken as the backend's workers take theirs) runs short sessions with the embedded
+(spawned and initialised as the backend's workers are) runs short sessions with the embedded
 autopilot, one after the other, as a campaign's cases would (a fresh plant, sensors, HIL server and
 autopilot process each; the autopilot forked from the worker's template process). A case's overhead
 is its wall time from the start (``Session`` made) to lockstep engaged, plus its teardown (from the
@@ -13,8 +13,8 @@ station, no arming: the pre-arm settle of a real case is simulation, not overhea
 ``autopilot_factors``) through :class:`atdm_sitl.campaign.backends.LocalBackend` with ``--jobs 1``
 and ``--jobs 2``; each run's simulated seconds (summed over its cases) per wall second, and their
 ratio. Where the lockstep ends go is :func:`atdm_sitl.campaign.worker.lockstep_cpu_for`'s: one job
-``auto`` (spread over two idle cores, both ends polling), two jobs on two cores each worker's
-simulation thread and autopilot HIL thread paired on a core of their own (sleeping in turn).
+``auto`` (the simulation thread and the autopilot's HIL thread spread over two idle cores, both
+polling; on a busy machine neither), two jobs ``none`` (nothing pinned, both ends sleeping).
 """
 
 from __future__ import annotations
@@ -81,11 +81,9 @@ def case_overhead(instance: int, cases: int = 6) -> list[Figure]:
     from atdm_sitl.campaign.worker import init_worker
 
     context = multiprocessing.get_context("spawn")
-    slots = context.SimpleQueue()
-    slots.put(0)
     with (
         tempfile.TemporaryDirectory() as tmp,
-        ProcessPoolExecutor(1, mp_context=context, initializer=init_worker, initargs=(slots, 1)) as pool,
+        ProcessPoolExecutor(1, mp_context=context, initializer=init_worker, initargs=(1,)) as pool,
     ):
         overheads = pool.submit(_session_overheads, max(2, cases), instance, tmp).result()
     warm = overheads[1:]
@@ -131,22 +129,19 @@ def campaign_scaling(cases: int = 4) -> list[Figure]:
     defaults = {name: factor.default for name, factor in KINDS["wc2"].items()}
     points = [{**defaults, **SCALING_FACTORS, "autopilot": "embedded", "seed": seed} for seed in range(cases)]
     work = [Case("wc2", f, 0, case_id("wc2", f, 0)) for f in points]
-    cpus = tuple(sorted(os.sched_getaffinity(0))) if hasattr(os, "sched_getaffinity") else ()
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     rates = {}
     with tempfile.TemporaryDirectory() as tmp:
         for jobs in (1, 2):
             sim_s, wall_s = _campaign_rate(work, jobs, Path(tmp) / f"jobs{jobs}")
             rates[jobs] = sim_s / wall_s
-    placement = {jobs: ", ".join(str(lockstep_cpu_for(slot, jobs, cpus)) for slot in range(jobs)) for jobs in (1, 2)}
     what = f"{cases} WC2 cases (both arms, embedded autopilot), simulated s per wall s"
     return [
-        Figure("campaign_jobs1_rtf", f"{what}, --jobs 1 (lockstep-cpu {placement[1]})", rates[1], "x real time"),
-        Figure(
-            "campaign_jobs2_rtf", f"{what}, --jobs 2 (lockstep-cpu per worker: {placement[2]})", rates[2], "x real time"
-        ),
+        Figure("campaign_jobs1_rtf", f"{what}, --jobs 1 (lockstep-cpu {lockstep_cpu_for(1)})", rates[1], "x real time"),
+        Figure("campaign_jobs2_rtf", f"{what}, --jobs 2 (lockstep-cpu {lockstep_cpu_for(2)})", rates[2], "x real time"),
         Figure(
             "campaign_scaling",
-            f"--jobs 2 over --jobs 1 throughput on {len(cpus) or os.cpu_count()} usable cores",
+            f"--jobs 2 over --jobs 1 throughput on {cpus} usable cores",
             rates[2] / rates[1],
             "x",
             1.7,

@@ -98,16 +98,6 @@ def test_sessions_fork_their_autopilot_from_one_zygote(zygote, vehicle, tmp_path
     assert pids[0] != pids[1]
 
 
-@pytest.mark.parametrize(
-    ("slot", "jobs", "cpus", "expected"),
-    [
-        (0, 1, (0, 1), "auto"),  # one worker: auto spreads over both cores
-        (0, 2, (0, 1), 1),  # two workers on two cores: a core each, highest first
-        (1, 2, (0, 1), 0),
-        (2, 2, (0, 1), 1),  # a replacement worker takes a slot's core again
-        (0, 3, (0, 1), "none"),  # more workers than cores: nothing pinned, nobody polls
-        (1, 2, (), "auto"),  # no affinity here: nothing to choose
-    ],
-)
-def test_each_worker_pairs_its_cases_on_a_core_of_its_own(slot, jobs, cpus, expected):
-    assert lockstep_cpu_for(slot, jobs, cpus) == expected
+def test_one_worker_spreads_and_several_sleep_unpinned():
+    assert lockstep_cpu_for(1) == "auto"  # alone: spread over two idle cores, polling
+    assert lockstep_cpu_for(2) == lockstep_cpu_for(8) == "none"  # beside each other: nothing pinned, nobody polls

@@ -2,8 +2,8 @@
 
 Workers are started with the ``spawn`` method (a fresh interpreter: no MuJoCo or thread state copied
 from the driver) and reused across cases, so a worker pays its imports once, and the template process
-its embedded autopilots are forked from; each takes a slot that says where its cases' lockstep ends
-run (:mod:`atdm_sitl.campaign.worker`). Each case runs under
+its embedded autopilots are forked from; the pool's size says where its cases' lockstep ends run
+(:mod:`atdm_sitl.campaign.worker`). Each case runs under
 :func:`atdm_sitl.campaign.jobs.run_case_in_worker`; a worker that dies (a crash, or a case past its
 deadline) breaks the pool, which is replaced: the cases it was running are recorded as failed with
 the reason, the ones it had not started are run again.
@@ -52,12 +52,11 @@ class LocalBackend:
         self.jobs = jobs
 
     def _pool(self) -> ProcessPoolExecutor:
-        context = multiprocessing.get_context("spawn")
-        slots = context.SimpleQueue()  # each worker takes one (init_worker); a pool starts no more than jobs
-        for slot in range(self.jobs):
-            slots.put(slot)
         return ProcessPoolExecutor(
-            max_workers=self.jobs, mp_context=context, initializer=init_worker, initargs=(slots, self.jobs)
+            max_workers=self.jobs,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=init_worker,
+            initargs=(self.jobs,),
         )
 
     def run(self, tasks: list[CaseTask]) -> Iterator[CaseResult]:

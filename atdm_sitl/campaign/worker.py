@@ -7,12 +7,13 @@ case that needs it, ended with the worker). Nothing else outlives a case: each s
 own plant, sensors, sockets and flight stack.
 
 **Where the two lockstep ends of a case run** (:mod:`atdm_sitl.sim.affinity`): a single worker
-leaves it to ``auto`` (spread over two idle cores, each end polling for the other). Two or more
-workers must not each do that: two cases sampling the load at the same moment both find the cores
-idle, both spread, and four polling ends share two cores, each end then waiting for its peer to be
-scheduled. So with ``jobs`` workers on as many cores or more, worker ``k`` pairs both ends of its
-cases on a core of its own (sleeping in turn: a hand-off is a context switch on that core, and the
-cases never meet), and with more workers than cores nothing is pinned and nobody polls (``none``).
+leaves it to ``auto`` (spread over two idle cores, each end polling for the other). With two or more
+workers nothing is pinned and nobody polls (``none``): ``auto`` in each case would sample a load
+that the other workers' cases make at unpredictable moments, and two cases that sample it at the
+same moment both find the cores idle, both spread, and four polling ends share two cores, pinned
+where they cannot escape each other. Pinning each worker's pair to a core of its own instead keeps
+the cases apart but, as any pinning, cannot escape other load (``auto``'s reason to pin nothing on a
+busy machine); on the shared 2-core VM it was measured no faster (bench/RESULTS.md).
 
 The worker's context is process-wide by nature (one per worker process, set by the pool's
 initializer, :func:`init_worker`); outside a worker (:func:`current` is None) a case runs as a
@@ -21,28 +22,22 @@ single session would.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from atdm_sitl.process.zygote import Zygote
 
 
-def lockstep_cpu_for(slot: int, jobs: int, cpus: tuple[int, ...]) -> str | int:
-    """The ``--lockstep-cpu`` of worker ``slot`` of ``jobs`` on ``cpus`` (module docstring)."""
-    if jobs <= 1 or not cpus:
-        return "auto"
-    if jobs > len(cpus):
-        return "none"
-    return cpus[-1 - slot % jobs]  # from the highest-numbered core down: core 0 takes the most interrupts
+def lockstep_cpu_for(jobs: int) -> str:
+    """The ``--lockstep-cpu`` of every case of a pool of ``jobs`` workers (module docstring)."""
+    return "auto" if jobs <= 1 else "none"
 
 
 @dataclass(slots=True)
 class WorkerContext:
-    """One worker process's: its slot among ``jobs``, its cases' lockstep placement, its zygote."""
+    """One worker process's: the pool's size, its cases' lockstep placement, its zygote."""
 
-    slot: int
     jobs: int
     lockstep_cpu: str | int
     _zygote: Zygote | None = field(default=None, repr=False)
@@ -65,13 +60,10 @@ class WorkerContext:
 _current: WorkerContext | None = None
 
 
-def init_worker(slots: Any, jobs: int) -> None:
-    """The pool's initializer: takes its slot from ``slots`` (a ``multiprocessing.SimpleQueue`` of
-    ``range(jobs)``)."""
+def init_worker(jobs: int) -> None:
+    """The pool's initializer, in each worker process of a pool of ``jobs``."""
     global _current
-    slot = slots.get()
-    cpus = tuple(sorted(os.sched_getaffinity(0))) if hasattr(os, "sched_getaffinity") else ()
-    _current = WorkerContext(slot, jobs, lockstep_cpu_for(slot, jobs, cpus))
+    _current = WorkerContext(jobs, lockstep_cpu_for(jobs))
 
 
 def current() -> WorkerContext | None:

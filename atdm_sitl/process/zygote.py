@@ -14,7 +14,9 @@ thread that happens to start it ends with its case.)
 The zygote is the children's parent, so it reaps them and reports each exit over a pipe of the
 child's own, whose read end the owner holds (:class:`ForkedChild`): the same ``pid``/``poll``/``wait``
 as :class:`subprocess.Popen`, exit codes included (``-N``: killed by signal N). Children share
-nothing with each other or with later ones but what the zygote had loaded before they were forked.
+nothing with each other or with later ones but what the zygote had loaded before they were forked;
+each runs in its owner's working directory at the request, with the environment the owner had when
+it started the zygote.
 
 Requests and replies are JSON over a ``SOCK_SEQPACKET`` Unix socket pair, the status pipe's write
 end passed along (``SCM_RIGHTS``).
