@@ -10,7 +10,7 @@ the template process, numba loading its kernels); warm: the median of the cases 
 station, no arming: the pre-arm settle of a real case is simulation, not overhead.
 
 ``campaign_scaling``: the same short hover cases (WC2, both arms each, the embedded autopilot,
-``autopilot_factors``) through :class:`atdm_sitl.campaign.backends.LocalBackend` with ``--jobs 1``
+``SCALING_FACTORS``) through :class:`atdm_sitl.campaign.backends.LocalBackend` with ``--jobs 1``
 and ``--jobs 2``; each run's simulated seconds (summed over its cases) per wall second, and their
 ratio. Where the lockstep ends go is :func:`atdm_sitl.campaign.worker.lockstep_cpu_for`'s: one job
 ``auto`` (the simulation thread and the autopilot's HIL thread spread over two idle cores, both
