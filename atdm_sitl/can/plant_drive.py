@@ -103,6 +103,8 @@ class CanArmDrive:
             vehicle.xm430.rotor_inertia_kg_m2 * vehicle.xm430.gear_ratio**2
             + 2 * finger_mass * GRIPPER_CAPSTAN_RADIUS_M**2
         )
+        # The gripper servo reads the fingers (see the module docstring, step 4): capstan rad per metre.
+        self._k_grip = self.tr.k_gripper / self._finger_travel_m
         self._grip_phi = self.tr.k_gripper * self.finger_opening()
         self._grip_phi_dot = 0.0
         self.requested_shaft_targets_rad: np.ndarray | None = None
@@ -126,8 +128,7 @@ class CanArmDrive:
         t_ns = rig.now_ns + round(dt_s * 1e9)
         rig.advance_buses(t_ns)
         z = self._zero
-        # The gripper servo reads the fingers (see the module docstring, step 4).
-        k_grip = self.tr.k_gripper / self._finger_travel_m
+        k_grip = self._k_grip
         d = self.plant.data
         phi = [
             shaft_angles_rad[0] - z[0],
@@ -158,7 +159,7 @@ class CanArmDrive:
         tr = self.plant.transmission
         if tr is None:
             return
-        b = tr.broken
+        b = tr.broken_flags.tolist()  # one read of the latched flags (the CableFlags view reads per item)
         for k in range(4):
             lost = b[2 * k] or b[2 * k + 1]
             if lost != self._broken_seen[k]:

@@ -61,9 +61,8 @@ class PtyBus:
                 self._port.write(data, now_ns)
                 if len(data) < _READ_CHUNK:
                     break
-        out = self._port.read()
-        if out:
-            self._pending += out
+        if self._port.buffer:
+            self._pending += self._port.read()
         if self._pending:
             try:
                 n = os.write(self._master, self._pending)

@@ -114,6 +114,10 @@ class SocketcandServer:
         self._events: queue.SimpleQueue = queue.SimpleQueue()
         self._clients: list[_Client] = []  # with a bus (simulation thread)
         self._raw: list[_Client] = []  # in raw mode, served by pump (simulation thread)
+        # The raw clients' sockets, registered once: each step asks the kernel with one poll(0) of a
+        # standing set instead of building select()'s lists anew.
+        self._poll = select.poll()
+        self._by_fd: dict[int, _Client] = {}
         self._ids = itertools.count(1)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
@@ -224,31 +228,43 @@ class SocketcandServer:
         if not self._raw:
             return
         try:
-            readable, _, _ = select.select([c.sock for c in self._raw], [], [], 0.0)
-        except (OSError, ValueError):
-            readable = [c.sock for c in self._raw]  # a closed socket: let recv tell which
-        now = time.monotonic()
-        for c in list(self._raw):
+            ready = self._poll.poll(0)
+        except OSError:
+            ready = [(fd, select.POLLIN) for fd in self._by_fd]  # let recv tell which failed
+        for fd, _ in ready:
+            c = self._by_fd.get(fd)
+            if c is None:
+                continue
             try:
-                if c.sock in readable:
-                    chunk = c.sock.recv(65536)
-                    if not chunk:
-                        raise ConnectionResetError("client closed")
-                    bodies, c.buf = _commands(c.buf + chunk.decode("ascii", "replace"))
-                    for body in bodies:
-                        self._command(c, body)
-                if c.out and now - c.raw_since >= RAW_MODE_SETTLE_S:  # type: ignore[operator]  # _raw holds raw-mode clients only
-                    c.pending += "".join(format_frame(m) for m in c.out).encode("ascii")
-                    c.out.clear()
-                if c.pending:
-                    n = c.sock.send(c.pending)
-                    c.pending = c.pending[n:]
-                    if len(c.pending) > MAX_PENDING_OUTPUT:
-                        raise ConnectionAbortedError("client does not read")
+                chunk = c.sock.recv(65536)
+                if not chunk:
+                    raise ConnectionResetError("client closed")
+                bodies, c.buf = _commands(c.buf + chunk.decode("ascii", "replace"))
+                for body in bodies:
+                    self._command(c, body)
             except BlockingIOError:
                 pass
             except OSError:
                 self._drop(c)
+        for c in self._raw[:]:  # a copy: a failed send drops the client from _raw
+            if c.out or c.pending:
+                self._flush(c)
+
+    def _flush(self, c: _Client) -> None:
+        """Frames the client's bus node received, out to its socket (after the raw-mode settle)."""
+        try:
+            if c.out and time.monotonic() - c.raw_since >= RAW_MODE_SETTLE_S:  # type: ignore[operator]  # _raw holds raw-mode clients only
+                c.pending += "".join(format_frame(m) for m in c.out).encode("ascii")
+                c.out.clear()
+            if c.pending:
+                n = c.sock.send(c.pending)
+                c.pending = c.pending[n:]
+                if len(c.pending) > MAX_PENDING_OUTPUT:
+                    raise ConnectionAbortedError("client does not read")
+        except BlockingIOError:
+            pass
+        except OSError:
+            self._drop(c)
 
     def _take_events(self) -> None:
         while True:
@@ -264,6 +280,8 @@ class SocketcandServer:
                 self._transmit(c, msg)
             elif kind == "raw" and not c.closed:
                 self._raw.append(c)
+                self._by_fd[c.sock.fileno()] = c
+                self._poll.register(c.sock, select.POLLIN)
                 bodies, c.buf = _commands(c.buf)
                 for body in bodies:
                     self._command(c, body)
@@ -274,6 +292,10 @@ class SocketcandServer:
         c.closed = True
         if c in self._raw:
             self._raw.remove(c)
+            fd = next((fd for fd, other in self._by_fd.items() if other is c), None)
+            if fd is not None:
+                del self._by_fd[fd]
+                self._poll.unregister(fd)
         if c.bus is not None:
             c.bus.shutdown()
             c.bus = None
