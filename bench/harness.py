@@ -30,6 +30,12 @@ row                         what                                               t
 ``can_devices_step``        the actuator rig's buses + 5 devices per 1 ms      < one mj_step
                             step, idle
 ``recording_overhead``      plant + FlightRecorder vs plant alone (CPU)
+``grasp_session``           one aerial-grasp flight (``atdm-sitl run --scenario  >= 25x real time
+                            grasp --can``, the mission script flying it):
+                            sim s / wall s (bench/bench_grasp.py)
+``grasp_cpu_*``             where that flight's wall time goes: CPU seconds
+                            of the simulator, the autopilot and the mission
+                            script per wall second
 ==========================  =================================================  ===========================
 
 ``quick=True`` shrinks every duration so the whole run takes seconds (for tests: figures then mean
@@ -939,8 +945,36 @@ def recording_overhead(vehicle, sim_s: float) -> Figure:
     )
 
 
-def run_all(vehicle, *, quick: bool = False, instance: int = 90, sweep: bool = True) -> BenchReport:
-    """Every measurement, one after the other in this process (and its children)."""
+def grasp_figures(instance: int) -> list[Figure]:
+    """One aerial-grasp flight (bench/bench_grasp.py): its speed, and each process's share of the wall."""
+    from bench.bench_grasp import TARGET_X_REAL_TIME, describe, fly_grasp
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t = fly_grasp(instance, Path(tmp) / "grasp")
+    shares = {
+        "grasp_cpu_simulator": ("the simulator process (plant, CAN rig, HIL server)", t.simulator_cpu_s),
+        "grasp_cpu_autopilot": ("the embedded autopilot process", t.autopilot_cpu_s),
+        "grasp_cpu_mission": ("the mission script (MAVSDK, CAN and TTL drivers, IK)", t.mission_cpu_s),
+    }
+    return [
+        Figure(
+            "grasp_session",
+            f"aerial grasp flight: {describe(t)}",
+            t.x_real_time,
+            "x real time",
+            TARGET_X_REAL_TIME,
+            "min",
+        ),
+        *(
+            Figure(name, f"grasp flight: CPU of {what} per wall second", cpu / t.wall_s, "cores")
+            for name, (what, cpu) in shares.items()
+        ),
+    ]
+
+
+def run_all(vehicle, *, quick: bool = False, instance: int = 90, sweep: bool = True, grasp: bool = True) -> BenchReport:
+    """Every measurement, one after the other in this process (and its children). ``grasp``: fly the
+    aerial grasp too (a whole mission, minutes of wall time even with ``quick``)."""
     info = machine()
     sim_s = 0.2 if quick else 20.0
     mj, plant, bare_per_sim, _ = physics(vehicle, sim_s)
@@ -952,4 +986,6 @@ def run_all(vehicle, *, quick: bool = False, instance: int = 90, sweep: bool = T
     figures += wc1_figures(vehicle, 0.5 if quick else 20.0, sweep=sweep)
     figures += can_figures(vehicle, 50 if quick else 5000, bare_per_sim * 1e3)  # us per 1 ms step
     figures.append(recording_overhead(vehicle, sim_s))
+    if grasp:
+        figures += grasp_figures(instance)
     return BenchReport(info, tuple(figures))

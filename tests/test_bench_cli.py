@@ -30,8 +30,19 @@ EXPECTED = {
     "tick_encode",
     "tick_decode",
     "tick_actuate",
+    "grasp_session",
+    "grasp_cpu_simulator",
+    "grasp_cpu_autopilot",
+    "grasp_cpu_mission",
 }
-TARGETS = {"hil_echo": 40.0, "hil_over_mj_step": 3.0, "sitl_embedded": 20.0, "wc1_both_arms": 2.0, "wc1_sweep": 30.0}
+TARGETS = {
+    "hil_echo": 40.0,
+    "hil_over_mj_step": 3.0,
+    "sitl_embedded": 20.0,
+    "wc1_both_arms": 2.0,
+    "wc1_sweep": 30.0,
+    "grasp_session": 25.0,
+}
 
 
 def test_bench_quick_json_reports_every_figure_with_its_target():

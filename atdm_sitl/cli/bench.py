@@ -28,22 +28,24 @@ def _harness():
 @click.option("--json", "as_json", is_flag=True, help="Print the figures as JSON instead of a table.")
 @click.option("--quick", is_flag=True, help="Tiny durations (seconds in all): checks the plumbing, not the speed.")
 @click.option("--no-sweep", is_flag=True, help="Skip the WC1 sweep (the longest measurement).")
+@click.option("--no-grasp", is_flag=True, help="Skip the aerial-grasp flight (a whole mission, also with --quick).")
 @click.option(
     "--instance",
     type=click.IntRange(0, 99),
     default=90,
     show_default=True,
-    help="Instance of the full-SITL measurement (HIL TCP 4560+N, MAVLink UDP 14540+N).",
+    help="Instance of the full-SITL measurements, the hover and the grasp (HIL TCP 4560+N, MAVLink UDP 14540+N).",
 )
 @click.pass_obj
-def bench(obj, as_json: bool, quick: bool, no_sweep: bool, instance: int) -> None:
+def bench(obj, as_json: bool, quick: bool, no_sweep: bool, no_grasp: bool, instance: int) -> None:
     """Measure bare mj_step, the plant, plant + HIL server (echo peer), full SITL with the embedded
-    autopilot, WC1 and its sweep, the CAN round trip and the recording overhead, in one run."""
+    autopilot, WC1 and its sweep, the CAN round trip, the recording overhead and an aerial-grasp
+    flight, in one run."""
     import json
 
     run_all = _harness().run_all
 
-    report = run_all(obj.vehicle(), quick=quick, instance=instance, sweep=not no_sweep)
+    report = run_all(obj.vehicle(), quick=quick, instance=instance, sweep=not no_sweep, grasp=not no_grasp)
     if as_json:
         click.echo(json.dumps(report.as_dict(), indent=2))
         return
