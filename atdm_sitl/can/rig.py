@@ -161,8 +161,6 @@ class ActuatorRig:
     def _run_calls(self) -> None:
         while self._timers and self._timers[0][0] <= self.now_ns:
             heapq.heappop(self._timers)[2]()
-        if self._calls.empty():
-            return
         while True:
             try:
                 fn = self._calls.get_nowait()
@@ -173,7 +171,8 @@ class ActuatorRig:
     def advance_buses(self, t_ns: int) -> None:
         """First half of a step: queued calls, transports, then every wire event up to ``t_ns``
         (requests reach the devices, replies the hosts). Does not move :attr:`now_ns`."""
-        self._run_calls()
+        if self._timers or not self._calls.empty():
+            self._run_calls()
         for io in self._io:
             io.pump(self.now_ns)
         self.network.step_to(t_ns)
