@@ -32,7 +32,15 @@ SAMPLE_PERIOD_US = 10_000
 
 class TruthLog:
     """A session observer: ground truth of one object and the vehicle after every tick, decimated to
-    SAMPLE_PERIOD_US."""
+    SAMPLE_PERIOD_US.
+
+    Each sample copies MuJoCo's arrays by index (names resolved once) and converts NWU to NED when
+    saved, all rows at once: at 100 samples per simulated second the observer runs beside a session
+    many times faster than real time, and name look-ups and per-contact objects each sample cost a
+    sizeable part of the plant's own step."""
+
+    #: Rows kept in MuJoCo's NWU world frame while sampling, saved in NED.
+    _NED_ROWS = ("object_ned_m", "uav_ned_m", "tip_ned_m", "pad_left_ned_m", "pad_right_ned_m", "com_ned_m")
 
     def __init__(self, object_name: str) -> None:
         self.name = object_name
@@ -56,30 +64,51 @@ class TruthLog:
                 "hand_on_fixture_n",
             )
         }
-        self._ids: tuple[set[int], set[int], set[int]] | None = None
+        self._ids: dict | None = None
         self._force = np.zeros(6)
 
-    def on_tick(self, plant) -> None:
-        from atdm_sitl.frames import nwu_to_ned
+    def _resolve(self, plant) -> dict:
+        """Indices of everything sampled, and the geom masks of the hand, the object and the fixtures."""
+        import mujoco
 
+        m = plant.model
+        names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(m.ngeom)]
+        object_id = m.body(self.name).id
+        hand = np.array(
+            [n in ("palm", "finger_left_pad", "finger_right_pad") or n.startswith("link") for n in names], dtype=bool
+        )
+        return {
+            "object": object_id,
+            "uav": m.body("uav").id,
+            "tip": m.site("end_effector").id,
+            "finger_qpos": int(m.joint("finger_left").qposadr[0]),
+            "pad_left": m.geom("finger_left_pad").id,
+            "pad_right": m.geom("finger_right_pad").id,
+            "hand": hand,
+            "object_geoms": np.asarray(m.geom_bodyid) == object_id,
+            "fixtures": np.array([n.endswith("pedestal") for n in names], dtype=bool),
+        }
+
+    def on_tick(self, plant) -> None:
         if plant.time_us < self.next_us:
             return
         self.next_us = plant.time_us + SAMPLE_PERIOD_US
-        d = plant.data
-        ob, uav = d.body(self.name), d.body("uav")
-        r = self.rows
+        if self._ids is None:
+            self._ids = self._resolve(plant)
+        ids, d, r = self._ids, plant.data, self.rows
+        xpos, xquat, geom_xpos = d.xpos, d.xquat, d.geom_xpos
         r["time_s"].append(plant.time_s)
-        r["object_ned_m"].append(nwu_to_ned(ob.xpos))
-        r["object_quat_wxyz_nwu"].append(np.array(ob.xquat))
-        r["uav_ned_m"].append(nwu_to_ned(uav.xpos))
-        r["uav_quat_wxyz_nwu"].append(np.array(uav.xquat))
-        r["tip_ned_m"].append(nwu_to_ned(d.site("end_effector").xpos))
-        r["finger_m"].append(float(d.joint("finger_left").qpos[0]))
+        r["object_ned_m"].append(xpos[ids["object"]].copy())
+        r["object_quat_wxyz_nwu"].append(xquat[ids["object"]].copy())
+        r["uav_ned_m"].append(xpos[ids["uav"]].copy())
+        r["uav_quat_wxyz_nwu"].append(xquat[ids["uav"]].copy())
+        r["tip_ned_m"].append(d.site_xpos[ids["tip"]].copy())
+        r["finger_m"].append(float(d.qpos[ids["finger_qpos"]]))
         r["time_us"].append(plant.time_us)
         r["joint_angles_rad"].append(plant.arm_state().angles_rad)
-        r["pad_left_ned_m"].append(nwu_to_ned(d.geom("finger_left_pad").xpos))
-        r["pad_right_ned_m"].append(nwu_to_ned(d.geom("finger_right_pad").xpos))
-        r["com_ned_m"].append(nwu_to_ned(d.subtree_com[uav.id]))
+        r["pad_left_ned_m"].append(geom_xpos[ids["pad_left"]].copy())
+        r["pad_right_ned_m"].append(geom_xpos[ids["pad_right"]].copy())
+        r["com_ned_m"].append(d.subtree_com[ids["uav"]].copy())
         on_object, on_fixture = self._hand_contacts(plant)
         r["hand_on_object_n"].append(on_object)
         r["hand_on_fixture_n"].append(on_fixture)
@@ -89,32 +118,31 @@ class TruthLog:
         import mujoco
 
         m, d = plant.model, plant.data
-        if self._ids is None:
-            names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(m.ngeom)]
-            hand = {
-                g
-                for g, n in enumerate(names)
-                if n in ("palm", "finger_left_pad", "finger_right_pad") or n.startswith("link")
-            }
-            obj = {g for g in range(m.ngeom) if int(m.geom_bodyid[g]) == m.body(self.name).id}
-            fixtures = {g for g, n in enumerate(names) if n.endswith("pedestal")}
-            self._ids = (hand, obj, fixtures)
-        hand, obj, fixtures = self._ids
+        if d.ncon == 0:
+            return 0.0, 0.0
+        ids = self._ids
+        assert ids is not None  # resolved by on_tick
+        pairs = np.asarray(d.contact.geom)
+        hand, obj, fixtures = ids["hand"], ids["object_geoms"], ids["fixtures"]
         on_object = on_fixture = 0.0
-        for i in range(d.ncon):
-            c = d.contact[i]
-            g = {int(c.geom1), int(c.geom2)}
-            if not g & hand:
-                continue
-            mujoco.mj_contactForce(m, d, i, self._force)
-            if g & obj:
+        for i in np.flatnonzero(hand[pairs].any(axis=1)):
+            g1, g2 = int(pairs[i, 0]), int(pairs[i, 1])
+            if obj[g1] or obj[g2]:
+                mujoco.mj_contactForce(m, d, int(i), self._force)
                 on_object += float(self._force[0])
-            elif g & fixtures:
+            elif fixtures[g1] or fixtures[g2]:
+                mujoco.mj_contactForce(m, d, int(i), self._force)
                 on_fixture += float(self._force[0])
         return on_object, on_fixture
 
     def save(self, path: Path) -> None:
-        np.savez(path, **{k: np.array(v, dtype=float) for k, v in self.rows.items()})
+        from atdm_sitl.frames import nwu_to_ned
+
+        out = {k: np.array(v, dtype=float) for k, v in self.rows.items()}
+        for k in self._NED_ROWS:
+            if len(out[k]):
+                out[k] = nwu_to_ned(out[k])
+        np.savez(path, **out)
 
 
 def main(argv: list[str] | None = None) -> int:
