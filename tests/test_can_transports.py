@@ -96,6 +96,31 @@ def test_socketcand_two_clients_see_each_other_not_themselves(atdm_rig):
         b.shutdown()
 
 
+def test_socketcand_serves_a_new_client_after_one_hung_up(atdm_rig):
+    """A raw-mode client that closes its socket leaves the server's poll set; the next client (the
+    kernel hands it the freed descriptor number first) is served, and so is the one that stayed."""
+    import time
+
+    stays = can.Bus(**atdm_rig.socketcand_config("can1"))
+    leaves = can.Bus(**atdm_rig.socketcand_config("can1"))
+    try:
+        time.sleep(0.2)
+        leaves.shutdown()
+        comes = can.Bus(**atdm_rig.socketcand_config("can1"))
+        try:
+            time.sleep(0.2)
+            comes.send(can.Message(arbitration_id=0x7AC, data=b"\x05", is_extended_id=False))
+            got = stays.recv(timeout=2.0)
+            assert got is not None and got.arbitration_id == 0x7AC and bytes(got.data) == b"\x05"
+            stays.send(can.Message(arbitration_id=0x7AD, data=b"\x06", is_extended_id=False))
+            got = comes.recv(timeout=2.0)
+            assert got is not None and got.arbitration_id == 0x7AD and bytes(got.data) == b"\x06"
+        finally:
+            comes.shutdown()
+    finally:
+        stays.shutdown()
+
+
 def test_dynamixel_sdk_over_pty(atdm_dynamixel_pty, vehicle):
     drv = DynamixelDriver(atdm_dynamixel_pty.path, working_load_n=vehicle.cable.working_load_n)
     try:
