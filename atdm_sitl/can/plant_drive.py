@@ -95,8 +95,10 @@ class CanArmDrive:
         # Gripper: finger actuator and joint, resolved once by name on the plant's public model.
         model = plant.model
         self._grip_act = model.actuator("gripper").id
-        self._finger_qpos = model.joint("finger_left").qposadr[0]
-        self._finger_dof = model.joint("finger_left").dofadr[0]
+        self._finger_qpos = int(model.joint("finger_left").qposadr[0])
+        self._finger_dof = int(model.joint("finger_left").dofadr[0])
+        # The plant's MjData lives as long as the plant (its step kernel keeps the same views).
+        self._qpos, self._qvel, self._ctrl = plant.data.qpos, plant.data.qvel, plant.data.ctrl
         self._finger_travel_m = vehicle.gripper.finger_travel_m / 2  # per finger (the plant's convention)
         finger_mass = vehicle.gripper.finger_mass_kg
         self._grip_inertia = (
@@ -129,20 +131,19 @@ class CanArmDrive:
         rig.advance_buses(t_ns)
         z = self._zero
         k_grip = self._k_grip
-        d = self.plant.data
         phi = [
             shaft_angles_rad[0] - z[0],
             shaft_angles_rad[1] - z[1],
             shaft_angles_rad[2] - z[2],
             shaft_angles_rad[3] - z[3],
-            k_grip * float(d.qpos[self._finger_qpos]),
+            k_grip * float(self._qpos[self._finger_qpos]),
         ]
         rates = [
             shaft_rates_rad_s[0],
             shaft_rates_rad_s[1],
             shaft_rates_rad_s[2],
             shaft_rates_rad_s[3],
-            k_grip * float(d.qvel[self._finger_dof]),
+            k_grip * float(self._qvel[self._finger_dof]),
         ]
         tau = rig.step_devices(dt_s, phi, rates)
         rig.now_ns = t_ns
@@ -180,7 +181,7 @@ class CanArmDrive:
         if self._grip_phi < lo or self._grip_phi > hi:
             self._grip_phi = min(max(self._grip_phi, lo), hi)
             self._grip_phi_dot = 0.0
-        self.plant.data.ctrl[self._grip_act] = self._grip_phi / k * self._finger_travel_m
+        self._ctrl[self._grip_act] = self._grip_phi / k * self._finger_travel_m
 
     @property
     def gripper_capstan_rad(self) -> float:
