@@ -606,3 +606,21 @@ def test_batch_attitude_matches_the_frames_module():
     quats = np.array([from_matrix(matrix_from_euler_zyx(*a)) for a in angles])
     expected = np.array([euler_zyx_from_matrix(matrix_from_euler_zyx(*a)) for a in angles])
     np.testing.assert_allclose(euler_zyx(quats), expected, atol=1e-9)
+
+
+def test_can_feed_names_the_alarm_flags_of_each_drive(vehicle):
+    """The recorder's actuator readout: no alarm reads as an empty name, a latched one by its flags."""
+    from atdm_sitl.can.devices.qdd_ne30 import QddNe30, QddParams
+    from atdm_sitl.can.devices.xm430 import Xm430
+    from atdm_sitl.can.dynamixel_codec import HardwareError
+    from atdm_sitl.can.innfos_commands import Alarm
+    from atdm_sitl.sim.can_feed import actuator_sample
+
+    qdd = QddNe30(1, QddParams.from_config(vehicle.qdd))
+    xm = Xm430(4, stall_torque_n_m=vehicle.xm430.stall_torque_n_m)
+    assert actuator_sample("elbow", qdd).alarm_text == "" and actuator_sample("elbow", qdd).alarm_bits == 0
+    assert actuator_sample("roll", xm).alarm_text == ""
+    qdd.inject_alarm(int(Alarm.POSITION_STEP | Alarm.OVER_VOLTAGE))
+    xm.inject_alarm(int(HardwareError.OVERHEATING))
+    assert set(actuator_sample("elbow", qdd).alarm_text.split("|")) == {"POSITION_STEP", "OVER_VOLTAGE"}
+    assert actuator_sample("roll", xm).alarm_text == "OVERHEATING"

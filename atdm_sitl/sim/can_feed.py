@@ -23,6 +23,8 @@ CAN_FEED_RATE_HZ = 20.0
 
 
 def _flag_names(flags: type[enum.IntFlag], word: int) -> str:
+    if not word:  # the usual reading: no alarm, and no pass over the flag class's members
+        return ""
     return "|".join(f.name for f in flags if f & word and f.name)
 
 
