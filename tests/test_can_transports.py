@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 import textwrap
+import time
 
 import can
 import pytest
@@ -80,16 +81,19 @@ def test_buses_json(atdm_rig, tmp_path):
     assert d["ptys"]["ttl0"].startswith("/dev/pts/")
 
 
+def _heard(sender, receiver, arbitration_id: int, data: bytes) -> None:
+    """``sender``'s frame reaches ``receiver`` over the server, as sent."""
+    sender.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+    got = receiver.recv(timeout=2.0)
+    assert got is not None and got.arbitration_id == arbitration_id and bytes(got.data) == data
+
+
 def test_socketcand_two_clients_see_each_other_not_themselves(atdm_rig):
     a = can.Bus(**atdm_rig.socketcand_config("can1"))
     b = can.Bus(**atdm_rig.socketcand_config("can1"))
     try:
-        import time
-
         time.sleep(0.2)
-        a.send(can.Message(arbitration_id=0x7AB, data=b"\x01\x02", is_extended_id=False))
-        got = b.recv(timeout=2.0)
-        assert got is not None and got.arbitration_id == 0x7AB and bytes(got.data) == b"\x01\x02"
+        _heard(a, b, 0x7AB, b"\x01\x02")
         assert a.recv(timeout=0.2) is None
     finally:
         a.shutdown()
@@ -99,8 +103,6 @@ def test_socketcand_two_clients_see_each_other_not_themselves(atdm_rig):
 def test_socketcand_serves_a_new_client_after_one_hung_up(atdm_rig):
     """A raw-mode client that closes its socket leaves the server's poll set; the next client (the
     kernel hands it the freed descriptor number first) is served, and so is the one that stayed."""
-    import time
-
     stays = can.Bus(**atdm_rig.socketcand_config("can1"))
     leaves = can.Bus(**atdm_rig.socketcand_config("can1"))
     try:
@@ -109,12 +111,8 @@ def test_socketcand_serves_a_new_client_after_one_hung_up(atdm_rig):
         comes = can.Bus(**atdm_rig.socketcand_config("can1"))
         try:
             time.sleep(0.2)
-            comes.send(can.Message(arbitration_id=0x7AC, data=b"\x05", is_extended_id=False))
-            got = stays.recv(timeout=2.0)
-            assert got is not None and got.arbitration_id == 0x7AC and bytes(got.data) == b"\x05"
-            stays.send(can.Message(arbitration_id=0x7AD, data=b"\x06", is_extended_id=False))
-            got = comes.recv(timeout=2.0)
-            assert got is not None and got.arbitration_id == 0x7AD and bytes(got.data) == b"\x06"
+            _heard(comes, stays, 0x7AC, b"\x05")
+            _heard(stays, comes, 0x7AD, b"\x06")
         finally:
             comes.shutdown()
     finally:
