@@ -30,16 +30,17 @@ row                         what                                               t
 ``can_devices_step``        the actuator rig's buses + 5 devices per 1 ms      < one mj_step
                             step, idle
 ``recording_overhead``      plant + FlightRecorder vs plant alone (CPU)
-``grasp_session``           one aerial-grasp flight (``atdm-sitl run --scenario  >= 25x real time
-                            grasp --can``, the mission script flying it):
-                            sim s / wall s (bench/bench_grasp.py)
+``grasp_session``           one aerial-grasp flight (the session of ``atdm-sitl  >= 25x real time
+                            run --scenario grasp --can``, the mission script
+                            flying it): sim s / wall s (bench/bench_grasp.py)
 ``grasp_cpu_*``             where that flight's wall time goes: CPU seconds
                             of the simulator, the autopilot and the mission
                             script per wall second
 ==========================  =================================================  ===========================
 
 ``quick=True`` shrinks every duration so the whole run takes seconds (for tests: figures then mean
-little). Wall time is used for pacing figures only; nothing here asserts on them.
+little), except the grasp flight, a whole mission (``grasp=False`` skips it). Wall time is used for
+pacing figures only; nothing here asserts on them.
 """
 
 from __future__ import annotations
