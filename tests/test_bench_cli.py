@@ -35,6 +35,10 @@ EXPECTED = {
     "campaign_jobs1_rtf",
     "campaign_jobs2_rtf",
     "campaign_scaling",
+    "grasp_session",
+    "grasp_cpu_simulator",
+    "grasp_cpu_autopilot",
+    "grasp_cpu_mission",
 }
 TARGETS = {
     "hil_echo": 40.0,
@@ -44,6 +48,7 @@ TARGETS = {
     "wc1_sweep": 30.0,
     "case_overhead_s": 0.5,
     "campaign_scaling": 1.7,
+    "grasp_session": 25.0,
 }
 
 

@@ -7,6 +7,7 @@ import json
 import subprocess
 import sys
 import textwrap
+import time
 
 import can
 import pytest
@@ -80,20 +81,42 @@ def test_buses_json(atdm_rig, tmp_path):
     assert d["ptys"]["ttl0"].startswith("/dev/pts/")
 
 
+def _heard(sender, receiver, arbitration_id: int, data: bytes) -> None:
+    """``sender``'s frame reaches ``receiver`` over the server, as sent."""
+    sender.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
+    got = receiver.recv(timeout=2.0)
+    assert got is not None and got.arbitration_id == arbitration_id and bytes(got.data) == data
+
+
 def test_socketcand_two_clients_see_each_other_not_themselves(atdm_rig):
     a = can.Bus(**atdm_rig.socketcand_config("can1"))
     b = can.Bus(**atdm_rig.socketcand_config("can1"))
     try:
-        import time
-
         time.sleep(0.2)
-        a.send(can.Message(arbitration_id=0x7AB, data=b"\x01\x02", is_extended_id=False))
-        got = b.recv(timeout=2.0)
-        assert got is not None and got.arbitration_id == 0x7AB and bytes(got.data) == b"\x01\x02"
+        _heard(a, b, 0x7AB, b"\x01\x02")
         assert a.recv(timeout=0.2) is None
     finally:
         a.shutdown()
         b.shutdown()
+
+
+def test_socketcand_serves_a_new_client_after_one_hung_up(atdm_rig):
+    """A raw-mode client that closes its socket leaves the server's poll set; the next client (the
+    kernel hands it the freed descriptor number first) is served, and so is the one that stayed."""
+    stays = can.Bus(**atdm_rig.socketcand_config("can1"))
+    leaves = can.Bus(**atdm_rig.socketcand_config("can1"))
+    try:
+        time.sleep(0.2)
+        leaves.shutdown()
+        comes = can.Bus(**atdm_rig.socketcand_config("can1"))
+        try:
+            time.sleep(0.2)
+            _heard(comes, stays, 0x7AC, b"\x05")
+            _heard(stays, comes, 0x7AD, b"\x06")
+        finally:
+            comes.shutdown()
+    finally:
+        stays.shutdown()
 
 
 def test_dynamixel_sdk_over_pty(atdm_dynamixel_pty, vehicle):
