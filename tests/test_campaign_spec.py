@@ -80,7 +80,7 @@ cases = [{gravity = "rest"}, {gravity = "total", duration_s = 3.0}]
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
-        (lambda d: d.update(kind="grasp"), "c.toml: kind: must be one of wc1, wc2, wc3"),
+        (lambda d: d.update(kind="paint"), "c.toml: kind: must be one of wc1, wc2, wc3, grasp, survey"),
         (lambda d: d.update(kind=["wc1", "wc2"]), "c.toml: kind: kinds of one campaign must share"),
         (lambda d: d.update(colour="red"), "c.toml: colour: unknown key"),
         (lambda d: d["factors"].update(duration_s=-1.0), "c.toml: factors.duration_s: must be in [0.1, 3600]"),

@@ -64,6 +64,7 @@ def expand(spec: CampaignSpec) -> list[Case]:
     points = _points(spec)
     for kind in spec.kinds:
         base = {k: f.default for k, f in KINDS[kind].items()}
+        base.update({k: f.default for k, f in spec.prefixed})
         base.update(dict(spec.fixed))
         for point in points:
             factors = {**base, **point}

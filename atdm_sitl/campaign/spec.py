@@ -33,6 +33,10 @@ class Factor:
 
     def check(self, value: Any) -> str | None:
         """None if ``value`` is allowed, else the problem in the loader's words."""
+        if self.kind is object:  # a script's argument: any number or string
+            if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+                return f"must be a number or a string, got {value!r}"
+            return None if isinstance(value, str) or math.isfinite(value) else f"must be finite, got {value!r}"
         if self.kind is str:
             if not isinstance(value, str) or (self.choices and value not in self.choices):
                 return f"must be one of {', '.join(self.choices or ())}; got {value!r}"
@@ -49,6 +53,10 @@ class Factor:
 
     def normalise(self, value: FactorValue) -> FactorValue:
         return float(value) if self.kind is float else value
+
+    @property
+    def numeric(self) -> bool:
+        return self.kind is not str
 
 
 # Defaults are the studies' own (studies/wc1.py Wc1Options and SweepCase's packaged vehicle values,
@@ -68,8 +76,54 @@ _HOVER = {
     "settle_s": Factor(float, 10.0, low=0.1, high=600.0),
     "pose_s": Factor(float, 3.0, low=0.0, high=60.0),
 }
-#: Job kind -> its factors. Only kinds with a job (atdm_sitl/campaign/jobs.py) are listed.
-KINDS: dict[str, dict[str, Factor]] = {"wc1": _WC1, "wc2": _HOVER, "wc3": _HOVER}
+# The missions' factors: defaults are those of the packaged scripts (tools/*.py) and the grasp scenario.
+_FLIGHT = {
+    "seed": Factor(int, 0, low=0, high=2**63 - 1),
+    "autopilot": Factor(str, "embedded", choices=("embedded", "px4")),
+}
+_GRASP = {
+    **_FLIGHT,
+    "arm": Factor(str, "atdm", choices=("atdm", "serial")),
+    # Offsets of the pick object from the scenario's pose (the jitter of a reliability campaign); the
+    # pedestal's top is 0.3 m square and the box 0.16 m long: +-0.06 m keeps it on the pedestal.
+    "object.x_m": Factor(float, 0.0, low=-0.06, high=0.06),
+    "object.y_m": Factor(float, 0.0, low=-0.06, high=0.06),
+    "object.yaw_deg": Factor(float, 0.0, low=-45.0, high=45.0),
+    "timeout_s": Factor(float, 90.0, low=10.0, high=600.0),  # each step's wall deadline
+}
+_SURVEY = {
+    **_FLIGHT,
+    "side_m": Factor(float, 20.0, low=2.0, high=500.0),
+    "altitude_m": Factor(float, 10.0, low=1.0, high=100.0),
+    "speed_m_s": Factor(float, 5.0, low=0.5, high=15.0),
+}
+_TAKEOFF_LAND = {
+    **_FLIGHT,
+    "altitude_m": Factor(float, 5.0, low=1.0, high=80.0),
+    "hover_s": Factor(float, 5.0, low=0.0, high=600.0),
+}
+_HOVER_MISSION = {**_TAKEOFF_LAND, "hover_s": Factor(float, 30.0, low=1.0, high=3600.0)}
+# The script: the file (resolved relative to the campaign file), its arguments as ``args.<name>``.
+_SCRIPT = {**_FLIGHT, "script": Factor(str, "")}
+#: Job kind -> its factors. Only kinds with a job (atdm_sitl/campaign/jobs/) are listed.
+KINDS: dict[str, dict[str, Factor]] = {
+    "wc1": _WC1,
+    "wc2": _HOVER,
+    "wc3": _HOVER,
+    "grasp": _GRASP,
+    "survey": _SURVEY,
+    "takeoff-land": _TAKEOFF_LAND,
+    "hover": _HOVER_MISSION,
+    "script": _SCRIPT,
+}
+#: Job kind -> the prefixes of the factors it takes by name (atdm_sitl/campaign/factors.py).
+PREFIXED: dict[str, tuple[str, ...]] = {
+    "grasp": ("vehicle.", "params."),
+    "survey": ("vehicle.", "params."),
+    "takeoff-land": ("vehicle.", "params."),
+    "hover": ("vehicle.", "params."),
+    "script": ("vehicle.", "params.", "args."),
+}
 DESIGNS = ("grid", "random", "list")
 #: Wall seconds a case may take unless the file says otherwise.
 DEFAULT_DEADLINE_S = 1800.0
@@ -101,10 +155,13 @@ class CampaignSpec:
     repeats: int = 1
     deadline_s: float = DEFAULT_DEADLINE_S
     record: bool = False
+    #: Factors named by a prefix (``vehicle.``, ``params.``, ``args.``) that the campaign sets.
+    prefixed: tuple[tuple[str, Factor], ...] = ()
 
     def factors(self) -> dict[str, Factor]:
-        """The factors every kind of the campaign accepts (a list of kinds shares one schema)."""
-        return KINDS[self.kinds[0]]
+        """The factors every kind of the campaign accepts (a list of kinds shares one schema), with
+        the prefixed ones it sets."""
+        return {**KINDS[self.kinds[0]], **dict(self.prefixed)}
 
 
 class _Table:
@@ -165,22 +222,63 @@ def _kinds(t: _Table) -> tuple[str, ...]:
         raise t.fail("kind", f"must be one of {', '.join(KINDS)} (or an array of them); got {raw!r}")
     if len(set(kinds)) != len(kinds):
         raise t.fail("kind", f"names a kind twice: {raw!r}")
-    if any(KINDS[k] is not KINDS[kinds[0]] for k in kinds):
+    if any(KINDS[k] is not KINDS[kinds[0]] or PREFIXED.get(k) != PREFIXED.get(kinds[0]) for k in kinds):
         raise t.fail("kind", f"kinds of one campaign must share their factors; {raw!r} do not")
     return kinds
 
 
-def _value(t: _Table, key: str, value: Any, factors: dict[str, Factor], kinds: tuple[str, ...]) -> FactorValue:
-    factor = factors.get(key)
-    if factor is None:
-        raise t.fail(key, f"is not a factor of {'/'.join(kinds)} (factors: {', '.join(sorted(factors))})")
+class _Schema(dict):
+    """The factors of a campaign's kinds: the listed ones, and those named by a prefix the kinds
+    accept, added as the file names them (atdm_sitl/campaign/factors.py)."""
+
+    def __init__(self, kinds: tuple[str, ...], base_dir: Path | None) -> None:
+        super().__init__(KINDS[kinds[0]])
+        self.kinds, self.base_dir = kinds, base_dir
+        self.prefixes = PREFIXED.get(kinds[0], ())
+        self.prefixed: dict[str, Factor] = {}
+
+    def lookup(self, t: _Table, key: str) -> Factor:
+        from atdm_sitl.campaign.factors import dynamic_factor
+
+        factor = self.get(key)
+        if factor is not None:
+            return factor
+        found = dynamic_factor(self.prefixes, key)
+        if isinstance(found, str):
+            raise t.fail(key, found)
+        if found is None:
+            named = f"; and {', '.join(p + '<name>' for p in self.prefixes)}" if self.prefixes else ""
+            raise t.fail(key, f"is not a factor of {'/'.join(self.kinds)} (factors: {', '.join(sorted(self))}{named})")
+        self[key] = self.prefixed[key] = found
+        return found
+
+    def script(self, t: _Table, key: str, value: str) -> str:
+        """A script's file, resolved relative to the campaign file; it must exist."""
+        path = Path(value)
+        if not path.is_absolute() and self.base_dir is not None:
+            path = self.base_dir / path
+        if path.suffix != ".py" or not path.is_file():
+            raise t.fail(key, f"must name a Python file with a run(...) function; {str(path)!r} is none")
+        return str(path.resolve())
+
+
+def _value(t: _Table, key: str, value: Any, factors: _Schema, kinds: tuple[str, ...]) -> FactorValue:
+    from atdm_sitl.campaign.factors import VEHICLE, vehicle_problem
+
+    factor = factors.lookup(t, key)
     problem = factor.check(value)
     if problem:
         raise t.fail(key, problem)
+    if key.startswith(VEHICLE):
+        problem = vehicle_problem(key, value)
+        if problem:
+            raise t.fail(key, problem)
+    if key == "script":
+        return factors.script(t, key, value)
     return factor.normalise(value)
 
 
-def _values(t: _Table, key: str, factors: dict[str, Factor], kinds: tuple[str, ...]) -> tuple[FactorValue, ...]:
+def _values(t: _Table, key: str, factors: _Schema, kinds: tuple[str, ...]) -> tuple[FactorValue, ...]:
     raw = t.get(key)
     if not isinstance(raw, list) or not raw:
         raise t.fail(key, f"must be a non-empty array of values, got {raw!r}")
@@ -190,15 +288,16 @@ def _values(t: _Table, key: str, factors: dict[str, Factor], kinds: tuple[str, .
     return out
 
 
-def _random(t: _Table, factors: dict[str, Factor], kinds: tuple[str, ...]) -> RandomDesign:
+def _random(t: _Table, factors: _Schema, kinds: tuple[str, ...]) -> RandomDesign:
     samples = t.integer("samples", ge=1)
     seed = t.integer("seed")
     rt, ct = t.table("ranges", optional=True), t.table("choices", optional=True)
     ranges = []
     for key in rt.keys_all():
         raw = rt.get(key)
-        factor = factors.get(key)
-        if factor is None or factor.kind is str:
+        if key not in factors and not any(key.startswith(p) for p in factors.prefixes):
+            raise rt.fail(key, f"is not a numeric factor of {'/'.join(kinds)}")
+        if not factors.lookup(rt, key).numeric:
             raise rt.fail(key, f"is not a numeric factor of {'/'.join(kinds)}")
         if not isinstance(raw, list) or len(raw) != 2:
             raise rt.fail(key, f"must be [low, high], got {raw!r}")
@@ -216,15 +315,16 @@ def _random(t: _Table, factors: dict[str, Factor], kinds: tuple[str, ...]) -> Ra
     return RandomDesign(samples, seed, tuple(ranges), tuple(choices))
 
 
-def parse_campaign(data: dict, source: str) -> CampaignSpec:
-    """Validate a parsed TOML document (``source`` names it in errors)."""
+def parse_campaign(data: dict, source: str, base_dir: Path | None = None) -> CampaignSpec:
+    """Validate a parsed TOML document (``source`` names it in errors; a script's file is resolved
+    relative to ``base_dir``, the campaign file's directory)."""
     t = _Table(source, "", data)
     name = t.string("name")
     description = t.get("description", "")
     if not isinstance(description, str):
         raise t.fail("description", f"must be a string, got {description!r}")
     kinds = _kinds(t)
-    factors = KINDS[kinds[0]]
+    factors = _Schema(kinds, base_dir)
     ft = t.table("factors", optional=True)
     fixed = tuple((k, _value(ft, k, ft.get(k), factors, kinds)) for k in ft.keys_all())
     dt = t.table("design")
@@ -267,8 +367,22 @@ def parse_campaign(data: dict, source: str) -> CampaignSpec:
     if not isinstance(record, bool):
         raise t.fail("record", f"must be true or false, got {record!r}")
     t.done()
+    if "script" in factors and "script" not in varied | {k for k, _ in fixed}:
+        raise ft.fail("script", f"missing: kind {kinds[0]} needs the mission script's file (a .py with run(...))")
     return CampaignSpec(
-        name, source, description, kinds, fixed, design, grid, cases, random, repeats, float(deadline), record
+        name,
+        source,
+        description,
+        kinds,
+        fixed,
+        design,
+        grid,
+        cases,
+        random,
+        repeats,
+        float(deadline),
+        record,
+        tuple(factors.prefixed.items()),
     )
 
 
@@ -294,4 +408,4 @@ def load_campaign(file_or_name: str | Path) -> CampaignSpec:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise CampaignFileError(source, "", f"not valid TOML: {exc}") from exc
-    return parse_campaign(data, source)
+    return parse_campaign(data, source, path.parent if path.is_file() else None)

@@ -51,6 +51,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,6 +75,7 @@ from atdm_sitl.missions.grasp_tracker import ArmTracker, TraceSample
 from atdm_sitl.missions.grasp_tuning import CLOSED, OPEN, GraspTuning
 
 __all__ = [
+    "STEPS",
     "GraspResult",
     "GraspTuning",
     "TraceSample",
@@ -85,6 +87,20 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: The mission's steps in order, as ``fly(on_step=...)`` names them.
+STEPS = (
+    "connect",
+    "arm link",
+    "take-off",
+    "approach",
+    "search",
+    "grasp",
+    "lift",
+    "carry",
+    "put down",
+    "return and land",
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,6 +169,7 @@ async def fly(
     trace: list[TraceSample] | None = None,
     tuning: GraspTuning = GraspTuning(),
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
+    on_step: Callable[[str], None] | None = None,
 ) -> GraspResult:
     """The whole mission; every step has a deadline of at most ``timeout_s`` (wall clock).
 
@@ -164,7 +181,8 @@ async def fly(
     (PX4's EKF2) pass True.
 
     ``trace``: when given, every tick of the arm loop is appended to it (:class:`TraceSample`), also
-    when the mission fails. ``tuning``: the mission's numbers (:class:`GraspTuning`)."""
+    when the mission fails. ``tuning``: the mission's numbers (:class:`GraspTuning`). ``on_step(name)``
+    hears each step as it begins (:data:`STEPS`), so a caller knows at which one a failure happened."""
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -196,11 +214,14 @@ async def fly(
     def holding(state) -> bool:
         return abs(state.gripper_opening - expected_opening) < tuning.hold_tolerance
 
+    step = on_step or (lambda name: None)
     arm = None
     try:
+        step("connect")
         async with connected(url, connect_timeout_s) as system:
             telemetry, action, param = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
             await wait_ready(system, timeout_s)
+            step("arm link")
             # The arm's buses after the autopilot: the simulator steps (and its drives answer) only
             # once a flight stack is in lockstep with it.
             arm = await asyncio.to_thread(link.CanArm, vehicle, buses_json)
@@ -228,6 +249,7 @@ async def fly(
             try:
                 await feed.ready(timeout_s)
                 await link.joint_move(arm, stow, OPEN, 0.5, tuning.arm_rate_hz)
+                step("take-off")
                 await param.set_param_float("MPC_XY_CRUISE", tuning.carry_speed_m_s)
                 await param.set_param_float("MIS_TAKEOFF_ALT", float(-(hover_pick + clear)[2] - h0))
                 await link.height_on_rtk(telemetry, param, timeout_s, tuning)
@@ -239,6 +261,7 @@ async def fly(
                     timeout_s=timeout_s,
                     what="take-off",
                 )
+                step("approach")
                 # Pick: from behind and above, the arm unstowed there into its nominal posture (the
                 # tips 0.5 m short of the object and carry_climb_m above it), then over the object.
                 await goto(hover_pick + clear - 0.5 * heading, tolerance_m=0.2, settle_s=0.5)
@@ -252,6 +275,7 @@ async def fly(
                 # pace by IK outran the drives.)
                 approach_tip = np.array([centre[0], centre[1], (start + tip_offset)[2]])
                 for attempt in range(1, tuning.pick_attempts + 1):
+                    step("search")
                     await goto(start, settle_s=1.0)
                     await tracker.hold(approach_tip, OPEN, 1.0)
                     found = await tracker.descend(
@@ -265,6 +289,7 @@ async def fly(
                             f"by more than {tuning.seek_below_surface_m} m)"
                         )
                     touch, hover_grasp = found
+                    step("grasp")
                     # The surface as the estimate sees it (the tips stood on it beside the object).
                     pick_offset = float(touch[2] - pick_surface[2])
                     # Close at once, the tips where they touched: the altitude estimate's error drifts
@@ -293,6 +318,7 @@ async def fly(
                     log.warning("%s; again from above", why)
                     await tracker.move(grasp, grasp, (CLOSED, OPEN), 1.0, vehicle_down_ref_m=ref)
                     await tracker.move(grasp, grasp + 0.03 * up, OPEN, 0.5, vehicle_down_ref_m=ref)
+                step("lift")
                 # The press off (the vehicle holds where the hand holds it), then the arm lifts the box.
                 await set_hover(np.array([hover_grasp[0], hover_grasp[1], feed.position_ned_m[2]]))
                 lifted = grasp + tuning.lift_height_m * up
@@ -302,6 +328,7 @@ async def fly(
                 grip = state.gripper_opening
                 if not holding(state):
                     raise MissionError(f"the {box.name} slipped out while lifting (gripper at {grip:.3f})")
+                step("carry")
                 # Carry: the arm holds its joint angles; the UAV climbs, flies, comes down.
                 await goto(hover_grasp + clear, tolerance_m=0.1, settle_s=0.5)
                 # The altitude estimate's error found at the pick is the estimator's, so it holds at the
@@ -317,6 +344,7 @@ async def fly(
                     raise MissionError(
                         f"the {box.name} was lost during the carry (gripper at {state.gripper_opening:.3f})"
                     )
+                step("put down")
                 # Put it down (grasp_put_down.put_down): lowered by the vehicle with the hand vertical until the
                 # vehicle stalls on it, seated, level, released.
                 seek_end = place_grasp + tuning.put_down_below_m * -up - tip_offset
@@ -327,6 +355,7 @@ async def fly(
                     )
                 touch, hover_place = found
                 place_offset = float(touch[2] - place_grasp[2]) + pick_offset
+                step("return and land")
                 # Away: the open fingers straight up (the vehicle climbs), then stow.
                 await goto(hover_place + tuning.carry_climb_m * up, tolerance_m=0.1, settle_s=0.5)
                 await link.joint_move(arm, stow, OPEN, 3.0, tuning.arm_rate_hz)

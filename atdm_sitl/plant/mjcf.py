@@ -32,6 +32,7 @@ keeps the coupling error near 2e-5 rad in the WC1 motion (tested: below 1e-3 rad
 
 from __future__ import annotations
 
+import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from typing import Literal
@@ -103,8 +104,9 @@ class SceneOptions:
     #: (or FIXED_UAV_HEIGHT_M above it when the UAV is welded).
     start_position_nwu_m: tuple[float, float, float] | None = None
     start_angles_rad: tuple[float, float, float, float] | None = None  # None = the stow pose
-    #: (name, size_m (half extents), position_nwu_m, mass_kg) of free boxes to grasp.
-    objects: tuple[tuple[str, tuple[float, float, float], tuple[float, float, float], float], ...] = ()
+    #: (name, size_m (half extents), position_nwu_m, mass_kg[, yaw_rad]) of free boxes to grasp; the
+    #: optional yaw turns the box about the world's up axis (counter-clockwise, NWU).
+    objects: tuple[tuple, ...] = ()
     #: (name, size_m (half extents), position_nwu_m[, friction]) of static boxes (tables, pedestals).
     #: The optional sliding friction governs every contact with the fixture (geom priority 1; MuJoCo
     #: otherwise takes the larger of the two geoms' coefficients); without it, the default 1.0.
@@ -180,8 +182,9 @@ def build_mjcf(vehicle: VehicleConfig, options: SceneOptions = SceneOptions()) -
         # priority 2: above the finger pads' 1, so a pad on a fixture slides with the fixture's friction.
         mu = {"friction": f"{friction[0]:.6g} 0.02 0.001", "priority": "2"} if friction else {}
         _sub(world, "geom", name=name, type="box", size=_fmt(half), pos=_fmt(pos), rgba=".6 .5 .4 1", **mu, **_WORLD)
-    for name, half, pos, mass in options.objects:
-        ob = _sub(world, "body", name=name, pos=_fmt(pos))
+    for name, half, pos, mass, *yaw in options.objects:
+        turn = {"quat": _fmt([math.cos(yaw[0] / 2), 0.0, 0.0, math.sin(yaw[0] / 2)])} if yaw else {}
+        ob = _sub(world, "body", name=name, pos=_fmt(pos), **turn)
         _sub(ob, "freejoint", name=f"{name}_free")
         _sub(
             ob,

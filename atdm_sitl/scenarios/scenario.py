@@ -50,6 +50,8 @@ class SceneBox:
     position_ned_m: tuple[float, float, float]
     mass_kg: float | None = None
     friction: float | None = None
+    #: Heading of the box's x axis (deg, clockwise from north seen from above, as a vehicle's yaw).
+    yaw_deg: float = 0.0
 
     @property
     def position_nwu_m(self) -> tuple[float, float, float]:
@@ -88,8 +90,22 @@ class Scenario:
         return self.object(self.pick_object)
 
     def scene_objects(self) -> tuple:
-        """``RunOptions.objects`` / ``SceneOptions.objects``: (name, half_size_m, position_nwu_m, mass_kg)."""
-        return tuple((o.name, o.half_size_m, o.position_nwu_m, o.mass_kg) for o in self.objects)
+        """``RunOptions.objects`` / ``SceneOptions.objects``: (name, half_size_m, position_nwu_m, mass_kg[,
+        yaw_nwu_rad]); the yaw only for a turned box (about the world's up axis, counter-clockwise)."""
+        return tuple(
+            (o.name, o.half_size_m, o.position_nwu_m, o.mass_kg) + ((-math.radians(o.yaw_deg),) if o.yaw_deg else ())
+            for o in self.objects
+        )
+
+    def with_pick_offset(self, north_m: float = 0.0, east_m: float = 0.0, yaw_deg: float = 0.0) -> Scenario:
+        """This scenario with the pick object moved by (north_m, east_m) and turned by yaw_deg (a pose's
+        jitter: a campaign's ``object.x_m``, ``object.y_m``, ``object.yaw_deg``)."""
+        if not (north_m or east_m or yaw_deg):
+            return self
+        pick = self.pick
+        n, e, d = pick.position_ned_m
+        moved = replace(pick, position_ned_m=(n + north_m, e + east_m, d), yaw_deg=pick.yaw_deg + yaw_deg)
+        return replace(self, objects=tuple(moved if o.name == pick.name else o for o in self.objects))
 
     def scene_fixtures(self) -> tuple:
         """``RunOptions.fixtures``: (name, half_size_m, position_nwu_m[, friction])."""

@@ -7,8 +7,8 @@ test)::
     python tests/support/grasp_session.py --instance 73 --out DIR [--scenario grasp] [--seed 0]
 
 It builds the same session as the CLI (``atdm_sitl.cli.run``: the scenario's objects, fixtures,
-sensor overrides and gripper), and its observer's ``on_tick`` samples, every :data:`SAMPLE_PERIOD_US` of
-simulation time, straight from MuJoCo: the pick object's centre and orientation, the UAV's centre of
+sensor overrides and gripper), and its observer (:class:`atdm_sitl.sim.truth_log.TruthLog`) samples,
+every :data:`SAMPLE_PERIOD_US` of simulation time, straight from MuJoCo: the pick object's centre and orientation, the UAV's centre of
 mass and orientation, the finger tips (``end_effector`` site) and the gripper opening. The run ends on
 SIGTERM (like the CLI: summary.json written); then ``DIR/truth.npz`` holds the samples (arrays
 ``time_s``, ``object_ned_m``, ``object_quat_wxyz_nwu``, ``uav_ned_m``, ``uav_quat_wxyz_nwu``,
@@ -23,98 +23,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
+from atdm_sitl.sim.truth_log import SAMPLE_PERIOD_US, TruthLog
 
-#: 100 Hz of simulation time: enough to see a lift, a carry and a fall, and to match the script's
-#: 20 Hz samples of the estimate to within 5 ms (the hover moves < 1 mm in that time).
-SAMPLE_PERIOD_US = 10_000
-
-
-class TruthLog:
-    """A session observer: ground truth of one object and the vehicle after every tick, decimated to
-    SAMPLE_PERIOD_US."""
-
-    def __init__(self, object_name: str) -> None:
-        self.name = object_name
-        self.next_us = 0
-        self.rows: dict[str, list] = {
-            k: []
-            for k in (
-                "time_s",
-                "object_ned_m",
-                "object_quat_wxyz_nwu",
-                "uav_ned_m",
-                "uav_quat_wxyz_nwu",
-                "tip_ned_m",
-                "finger_m",
-                "time_us",
-                "joint_angles_rad",
-                "pad_left_ned_m",
-                "pad_right_ned_m",
-                "com_ned_m",
-                "hand_on_object_n",
-                "hand_on_fixture_n",
-            )
-        }
-        self._ids: tuple[set[int], set[int], set[int]] | None = None
-        self._force = np.zeros(6)
-
-    def on_tick(self, plant) -> None:
-        from atdm_sitl.frames import nwu_to_ned
-
-        if plant.time_us < self.next_us:
-            return
-        self.next_us = plant.time_us + SAMPLE_PERIOD_US
-        d = plant.data
-        ob, uav = d.body(self.name), d.body("uav")
-        r = self.rows
-        r["time_s"].append(plant.time_s)
-        r["object_ned_m"].append(nwu_to_ned(ob.xpos))
-        r["object_quat_wxyz_nwu"].append(np.array(ob.xquat))
-        r["uav_ned_m"].append(nwu_to_ned(uav.xpos))
-        r["uav_quat_wxyz_nwu"].append(np.array(uav.xquat))
-        r["tip_ned_m"].append(nwu_to_ned(d.site("end_effector").xpos))
-        r["finger_m"].append(float(d.joint("finger_left").qpos[0]))
-        r["time_us"].append(plant.time_us)
-        r["joint_angles_rad"].append(plant.arm_state().angles_rad)
-        r["pad_left_ned_m"].append(nwu_to_ned(d.geom("finger_left_pad").xpos))
-        r["pad_right_ned_m"].append(nwu_to_ned(d.geom("finger_right_pad").xpos))
-        r["com_ned_m"].append(nwu_to_ned(d.subtree_com[uav.id]))
-        on_object, on_fixture = self._hand_contacts(plant)
-        r["hand_on_object_n"].append(on_object)
-        r["hand_on_fixture_n"].append(on_fixture)
-
-    def _hand_contacts(self, plant) -> tuple[float, float]:
-        """Total normal force (N) of the hand's geoms (palm, pads, link 7) on the object and on the fixtures."""
-        import mujoco
-
-        m, d = plant.model, plant.data
-        if self._ids is None:
-            names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or "" for g in range(m.ngeom)]
-            hand = {
-                g
-                for g, n in enumerate(names)
-                if n in ("palm", "finger_left_pad", "finger_right_pad") or n.startswith("link")
-            }
-            obj = {g for g in range(m.ngeom) if int(m.geom_bodyid[g]) == m.body(self.name).id}
-            fixtures = {g for g, n in enumerate(names) if n.endswith("pedestal")}
-            self._ids = (hand, obj, fixtures)
-        hand, obj, fixtures = self._ids
-        on_object = on_fixture = 0.0
-        for i in range(d.ncon):
-            c = d.contact[i]
-            g = {int(c.geom1), int(c.geom2)}
-            if not g & hand:
-                continue
-            mujoco.mj_contactForce(m, d, i, self._force)
-            if g & obj:
-                on_object += float(self._force[0])
-            elif g & fixtures:
-                on_fixture += float(self._force[0])
-        return on_object, on_fixture
-
-    def save(self, path: Path) -> None:
-        np.savez(path, **{k: np.array(v, dtype=float) for k, v in self.rows.items()})
+__all__ = ["SAMPLE_PERIOD_US", "TruthLog", "main"]
 
 
 def main(argv: list[str] | None = None) -> int:
