@@ -1,7 +1,8 @@
 """A campaign's design expanded into cases, each with every factor resolved and a stable id.
 
 Order: kinds (as the file lists them), then the design's points (a grid in the file's key order, the
-last key fastest; a list as written; random samples as drawn), then repeats. A case's id is the
+last key fastest; a list as written; random samples as drawn, each with every combination of the
+design's ``cross`` values in turn), then repeats. A case's id is the
 SHA-256 of its kind, resolved factors and repeat index (canonical JSON), so the same case has the
 same id in every campaign and every run, and ``--resume`` can find its results by it.
 """
@@ -54,7 +55,9 @@ def _points(spec: CampaignSpec) -> list[dict[str, FactorValue]]:
                 point[key] = float(rng.uniform(lo, hi))
         for key, values in d.choices:
             point[key] = values[int(rng.integers(len(values)))]
-        points.append(point)
+        keys = [k for k, _ in d.cross]
+        for combo in itertools.product(*(v for _, v in d.cross)):
+            points.append({**point, **dict(zip(keys, combo, strict=True))})
     return points
 
 

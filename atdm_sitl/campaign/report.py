@@ -1,8 +1,9 @@
 """A campaign's grouped statistics: per group of cases, each metric's mean with its 95 % interval and
 the success rate with Wilson's (:mod:`.stats`), and PNG plots comparing the groups.
 
-A group is the cases that share every varied factor except ``seed`` (seeds are the samples a mean is
-taken over) and the repeat index. The report reads what the runner wrote (``campaign.json`` and each
+A group is the cases that share every varied factor except ``seed`` and the factors a random design
+draws from ranges (a pose's jitter): those are the samples a mean is taken over, as is the repeat
+index. The report reads what the runner wrote (``campaign.json`` and each
 case's ``result.json``), so it also reports a campaign that is still running or was cut short.
 """
 
@@ -28,6 +29,20 @@ class Group:
     n: int
     successes: int
     metrics: dict[str, list[float]]  # metric -> the values of the group's successful cases
+    #: failure class (the failing step) -> the reasons of the group's failed cases, in campaign order
+    failures: dict[str, list[str]]
+
+
+def failure_class(result: CaseResult) -> str:
+    """What a failed case is counted under: the step it failed at (a mission's step, ``outcome``), else
+    the kind of failure (``deadline``, ``worker died``, the exception's type)."""
+    if result.step:
+        return result.step
+    if result.reason.startswith("deadline:"):
+        return "deadline"
+    if result.reason.startswith("worker process died"):
+        return "worker died"
+    return result.reason.split(":", 1)[0] or "unknown"
 
 
 def _load(out_dir: Path) -> tuple[dict, list[tuple[Case, CaseResult]]]:
@@ -45,19 +60,22 @@ def _load(out_dir: Path) -> tuple[dict, list[tuple[Case, CaseResult]]]:
 
 
 def groups(doc: dict, pairs: list[tuple[Case, CaseResult]]) -> list[Group]:
-    keys = [k for k in doc["varied"] if k not in _SAMPLE_FACTORS]
+    samples = set(_SAMPLE_FACTORS) | set(doc.get("sampled", ()))
+    keys = [k for k in doc["varied"] if k not in samples]
     out: dict[tuple, Group] = {}
     for case, result in pairs:
         values = {k: (case.kind if k == "kind" else case.factors[k]) for k in keys}
         if "kind" not in values:
             values = {"kind": case.kind, **values}
         key = tuple(values.items())
-        g = out.setdefault(key, Group(values, 0, 0, {}))
+        g = out.setdefault(key, Group(values, 0, 0, {}, {}))
         ok = result.status == "ok"
-        g = Group(g.factors, g.n + 1, g.successes + ok, g.metrics)
+        g = Group(g.factors, g.n + 1, g.successes + ok, g.metrics, g.failures)
         if ok:
             for name, v in result.metrics.items():
                 g.metrics.setdefault(name, []).append(v)
+        else:
+            g.failures.setdefault(failure_class(result), []).append(result.reason)
         out[key] = g
     return list(out.values())
 
@@ -68,7 +86,9 @@ def _num(x: float) -> float | None:
 
 def report_json(out_dir: Path) -> dict:
     """``{"cases": N, "failed": k, "groups": [{"factors", "n", "success_rate", "success_ci95",
-    "metrics": {NAME: {"mean", "ci95"}}}]}`` (a figure that cannot be estimated is null)."""
+    "metrics": {NAME: {"mean", "ci95"}}, "failures": [{"step", "n", "reasons"}]}]}`` (a figure that
+    cannot be estimated is null; ``failures`` per failure class, most frequent first, with the
+    distinct reasons of its cases)."""
     doc, pairs = _load(out_dir)
     out = []
     for g in groups(doc, pairs):
@@ -84,6 +104,10 @@ def report_json(out_dir: Path) -> dict:
                 "success_rate": _num(rate.estimate),
                 "success_ci95": [_num(rate.low), _num(rate.high)],
                 "metrics": metrics,
+                "failures": [
+                    {"step": step, "n": len(reasons), "reasons": list(dict.fromkeys(reasons))}
+                    for step, reasons in sorted(g.failures.items(), key=lambda kv: -len(kv[1]))
+                ],
             }
         )
     return {"cases": len(pairs), "failed": sum(r.status != "ok" for _, r in pairs), "groups": out}

@@ -5,8 +5,8 @@ Layout of ``--out DIR``::
     campaign.json           the campaign (name, source, kinds) and every case run (id, kind, factors)
     cases/<case_id>/        one directory per case (atdm_sitl/campaign/jobs.py)
     results.csv             one row per case: case_id, kind, repeat, the factors, status, reason,
-    results.parquet         node, wall_s, sim_time_s, trace_sha256, then the metrics (NaN where a
-                            case has none)
+    results.parquet         step (where a failed case failed), node, wall_s, sim_time_s,
+                            trace_sha256, then the metrics (NaN where a case has none)
 
 ``--resume`` keeps every case whose result.json says ``ok`` and runs the others again; without it a
 case's directory is cleared before it runs.
@@ -29,7 +29,7 @@ from atdm_sitl.campaign.design import Case, expand, varied_factors
 from atdm_sitl.campaign.jobs import CaseResult, read_result
 from atdm_sitl.campaign.spec import CampaignSpec
 
-_FIXED_COLUMNS = ("status", "reason", "node", "wall_s", "sim_time_s", "trace_sha256")
+_FIXED_COLUMNS = ("status", "reason", "step", "node", "wall_s", "sim_time_s", "trace_sha256")
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,6 +108,7 @@ def run_campaign(
         "source": spec.source,
         "kinds": list(spec.kinds),
         "varied": varied_factors(cases),
+        "sampled": spec.sampled(),
         "cases": [c.to_json() for c in cases],
     }
     (out_dir / "campaign.json").write_text(json.dumps(doc, indent=2) + "\n")

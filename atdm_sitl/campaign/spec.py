@@ -137,6 +137,9 @@ class RandomDesign:
     ranges: tuple[tuple[str, tuple[float, float]], ...]
     #: factor -> values drawn uniformly
     choices: tuple[tuple[str, tuple[FactorValue, ...]], ...]
+    #: factor -> values every sample is run with (a grid crossed with the samples: the same draws
+    #: for each value, e.g. both arms on the same seeds and poses)
+    cross: tuple[tuple[str, tuple[FactorValue, ...]], ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -157,6 +160,10 @@ class CampaignSpec:
     record: bool = False
     #: Factors named by a prefix (``vehicle.``, ``params.``, ``args.``) that the campaign sets.
     prefixed: tuple[tuple[str, Factor], ...] = ()
+
+    def sampled(self) -> list[str]:
+        """Factors drawn from ranges: samples a mean is taken over, like seeds (not groups)."""
+        return [k for k, _ in self.random.ranges] if self.random is not None else []
 
     def factors(self) -> dict[str, Factor]:
         """The factors every kind of the campaign accepts (a list of kinds shares one schema), with
@@ -292,6 +299,7 @@ def _random(t: _Table, factors: _Schema, kinds: tuple[str, ...]) -> RandomDesign
     samples = t.integer("samples", ge=1)
     seed = t.integer("seed")
     rt, ct = t.table("ranges", optional=True), t.table("choices", optional=True)
+    xt = t.table("cross", optional=True)
     ranges = []
     for key in rt.keys_all():
         raw = rt.get(key)
@@ -312,7 +320,12 @@ def _random(t: _Table, factors: _Schema, kinds: tuple[str, ...]) -> RandomDesign
     clash = {k for k, _ in ranges} & {k for k, _ in choices}
     if clash:
         raise ct.fail(sorted(clash)[0], "is also in ranges")
-    return RandomDesign(samples, seed, tuple(ranges), tuple(choices))
+    cross = [(key, _values(xt, key, factors, kinds)) for key in xt.keys_all()]
+    clash = {k for k, _ in cross} & ({k for k, _ in ranges} | {k for k, _ in choices})
+    if clash:
+        raise xt.fail(sorted(clash)[0], "is also drawn (ranges or choices)")
+    xt.done()
+    return RandomDesign(samples, seed, tuple(ranges), tuple(choices), tuple(cross))
 
 
 def parse_campaign(data: dict, source: str, base_dir: Path | None = None) -> CampaignSpec:
@@ -353,7 +366,7 @@ def parse_campaign(data: dict, source: str, base_dir: Path | None = None) -> Cam
         where = dt
     else:
         random = _random(dt, factors, kinds)
-        varied = {k for k, _ in random.ranges} | {k for k, _ in random.choices}
+        varied = {k for k, _ in random.ranges} | {k for k, _ in random.choices} | {k for k, _ in random.cross}
         where = dt
     dt.done()
     both = sorted(varied & {k for k, _ in fixed})

@@ -19,6 +19,7 @@ import asyncio
 import dataclasses
 import importlib.util
 import json
+import logging
 import sys
 import time
 import traceback
@@ -91,7 +92,7 @@ def fly(spec: dict[str, Any], step) -> Any:
         scenario = load_scenario(spec["scenario"]).with_pick_offset(*spec["pick_offset"])
         vehicle = load_vehicle(spec.get("vehicle"))
         buses = Path(spec["buses"])
-        step("connect")
+        step("lockstep")
         _wait_for(buses, BUSES_TIMEOUT_S)
         return aerial_grasp.run(
             scenario,
@@ -130,6 +131,8 @@ def main(argv: list[str] | None = None) -> int:
     spec_path, out_path = (argv if argv is not None else sys.argv[1:])[:2]
     spec = json.loads(Path(spec_path).read_text())
     steps: list[str] = []
+    # The missions log each step and retry at INFO: to this process's console (mission.log).
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from atdm_sitl.missions.common import mavsdk_log_to
 
     try:

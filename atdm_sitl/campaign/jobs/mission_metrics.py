@@ -10,7 +10,8 @@ the vehicle's body above that. Definitions:
   ``place_error_m``: horizontal distance of the box's final centre from the place point;
   ``held``: 1 when the box was carried (more than 1 m from both pedestals and 0.3 m above the ground,
   as tests/test_aerial_grasp.py judges it); ``peak_tilt_deg`` and ``peak_excursion_m`` while the arm
-  moves (a joint rate above :data:`ARM_MOVING_RAD_S`): the body's largest tilt from level, and its
+  moves in flight (a joint rate above :data:`ARM_MOVING_RAD_S`, the body :data:`AIRBORNE_M` up): the
+  body's largest tilt from level, and its
   largest distance from the centred :data:`RUNNING_MEAN_S` running mean of its own position (the
   mission's commanded moves, straight at the autopilot's pace, stay in that mean; the arm's
   disturbance does not).
@@ -32,6 +33,8 @@ import numpy as np
 ARM_MOVING_RAD_S = 0.05
 #: Window of the running mean the excursion is measured from (s, centred).
 RUNNING_MEAN_S = 2.0
+#: In flight: the body this far above where it stood (m); the touch-down's jolt moves the joints too.
+AIRBORNE_M = 0.5
 #: The box counts as lifted once it is this far above its start (m).
 LIFTED_M = 0.01
 
@@ -64,11 +67,12 @@ def arm_moving(tr: dict[str, np.ndarray]) -> np.ndarray:
 
 
 def disturbance(tr: dict[str, np.ndarray]) -> dict[str, float]:
-    """Peak tilt and position excursion while the arm moves (NaN if it never moved)."""
-    moving = arm_moving(tr)
+    """Peak tilt and position excursion while the arm moves in flight (NaN if it never did)."""
+    uav = tr["uav_ned_m"]
+    moving = arm_moving(tr) & (uav[0, 2] - uav[:, 2] > AIRBORNE_M)
     if not moving.any():
         return {"peak_tilt_deg": math.nan, "peak_excursion_m": math.nan}
-    t, uav = tr["time_s"], tr["uav_ned_m"]
+    t = tr["time_s"]
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
     dev = np.linalg.norm(uav - _running_mean(uav, max(1, round(RUNNING_MEAN_S / dt))), axis=1)
     tilt = tilt_rad(tr["uav_quat_wxyz_nwu"])
