@@ -464,7 +464,7 @@ class Plant:
         )
 
     def _world_object_mass(self) -> float:
-        return float(sum(mass for *_, mass in self.scene.objects))
+        return float(sum(ob[3] for ob in self.scene.objects))  # (name, half, pos, mass[, yaw])
 
     def warnings(self) -> dict[str, int]:
         """MuJoCo warnings raised so far (name -> count); a healthy run has none."""
