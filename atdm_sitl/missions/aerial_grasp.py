@@ -51,6 +51,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -119,6 +120,23 @@ class GraspResult:
     #: the altitude estimate's error, and the held box's bottom a little below the tips).
     place_surface_offset_m: float
     landed_distance_from_home_m: float
+
+
+async def settled_grip(tracker: ArmTracker, tip_ned: np.ndarray, vehicle_down_ref_m: float, tuning: GraspTuning):
+    """The arm's state once the closing gripper has stopped (GraspTuning.grip_settle_s: the fingers
+    move on simulation time, which may run slower than the mission's wall clock); the hand is held
+    at ``tip_ned`` meanwhile."""
+    arm = tracker.arm
+    state = await asyncio.to_thread(arm.ctl.read)
+    end = time.monotonic() + tuning.grip_settle_s
+    while time.monotonic() < end:
+        await tracker.hold(tip_ned, CLOSED, tuning.grip_settle_step_s, vehicle_down_ref_m=vehicle_down_ref_m)
+        now = await asyncio.to_thread(arm.ctl.read)
+        moved = abs(now.gripper_opening - state.gripper_opening)
+        state = now
+        if moved < tuning.grip_settle_moved:
+            break
+    return state
 
 
 def grasp_arm(vehicle, tuning: GraspTuning = GraspTuning()) -> MountedArm:
@@ -303,7 +321,7 @@ async def fly(
                         grasp, grasp, (OPEN, CLOSED), 1.5, vehicle_down_ref_m=ref, tips_within_m=tuning.close_within_m
                     )
                     await tracker.hold(grasp, CLOSED, 0.5, vehicle_down_ref_m=ref)
-                    state = arm.state = await asyncio.to_thread(arm.ctl.read)
+                    state = arm.state = await settled_grip(tracker, grasp, ref, tuning)
                     tracker.record("closed", grasp)
                     if holding(state):
                         break

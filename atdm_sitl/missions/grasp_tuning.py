@@ -140,6 +140,14 @@ class GraspTuning:
     #: ... and the hold counts as verified when the gripper stops within this of the object's thickness
     #: (fraction of the opening; the fingers squeeze a little into the pads' soft contact).
     hold_tolerance: float = 0.12
+    #: The gripper runs on simulation time, the mission's holds on wall time: where the simulation
+    #: runs slower than real time (a loaded machine: 0.45-0.5x measured with four sessions on 2 cores)
+    #: the close's fixed hold ended while the fingers were still closing (read at 0.42-0.88, not the
+    #: box's 0.18: "missed it"). Before judging, the hand is held on in steps of grip_settle_step_s
+    #: until the opening moves less than grip_settle_moved between two reads, for at most grip_settle_s.
+    grip_settle_s: float = 10.0
+    grip_settle_step_s: float = 0.25
+    grip_settle_moved: float = 0.005
     #: The nominal grasp pose (th1..th4): elbow bent 1.1 rad forward, the wrist bent back as much, so the fingers
     #: point straight down 0.36 m ahead of and 0.81 m below the vehicle's centre. At a fixed hover the
     #: tips go only ~+-5 cm up or down with the hand within ~12 deg of vertical (the arm has no
