@@ -278,3 +278,25 @@ cases = [{seed = 0, "object.x_m" = 0.03, "object.y_m" = -0.02, "object.yaw_deg" 
     done = json.loads((tmp_path / "case" / "mission_result.json").read_text())
     assert done["steps"][-1] == "return and land" and "grasp" in done["steps"]
     assert (tmp_path / "case" / "session" / "buses.json").is_file()
+
+
+def test_serial_arm_host_mapping_matches_the_plants_joint_shafts(vehicle):
+    """The host's view of the serial arm's drives (grasp_link.CanArm with arm="serial") turns joint
+    angles into the shaft angles the serial plant's drives turn, and back."""
+    from atdm_sitl.arm.serial_shafts import SerialShafts
+    from atdm_sitl.plant.plant import Plant
+
+    plant = Plant(vehicle, "serial")
+    shafts = SerialShafts.from_vehicle(vehicle)
+    rng = np.random.default_rng(1)
+    lo, hi = np.array(vehicle.arm.joints.lower_rad), np.array(vehicle.arm.joints.upper_rad)
+    for _ in range(5):
+        th = rng.uniform(lo, hi)
+        plant.set_arm_angles(th)
+        q = np.append(th, 0.4)
+        phi = shafts.capstan_angles(q)
+        assert phi[:4] == pytest.approx(plant.shaft_state()[0], abs=1e-9)
+        assert phi[:4] == pytest.approx(plant.shaft_targets_for(th), abs=1e-12)
+        assert shafts.joint_angles(phi) == pytest.approx(q, abs=1e-12)
+        assert shafts.check_reachable(q) is None
+    assert "wrist_pitch target" in shafts.check_reachable(np.array([0.0, 2.0, 0.0, 0.0, 0.5]))

@@ -68,9 +68,11 @@ def tension_limits(vehicle, transmission: Transmission) -> dict[str, TensionLimi
 
 
 class ArmController:
-    def __init__(self, vehicle, innfos: dict[str, InnfosDriver], dynamixel=None) -> None:
-        """``innfos``: role -> the driver of the bus that role's drive is on (several roles may share one)."""
-        self.tr = Transmission.from_vehicle(vehicle)
+    def __init__(self, vehicle, innfos: dict[str, InnfosDriver], dynamixel=None, *, transmission=None) -> None:
+        """``innfos``: role -> the driver of the bus that role's drive is on (several roles may share one).
+        ``transmission``: joint space <-> drive shafts, the ATDM's tendons unless given (the serial
+        arm's joint drives: :class:`atdm_sitl.arm.serial_shafts.SerialShafts`)."""
+        self.tr = transmission or Transmission.from_vehicle(vehicle)
         self.gear = vehicle.qdd.gear_ratio
         self.ids = {a.role: a.device_id for a in vehicle.actuators}
         self.innfos = innfos

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from atdm_sitl.can.plant_drive import CanArmDrive
+from atdm_sitl.can.plant_drive import CanArmDrive, serial_qdd_params
 from atdm_sitl.can.pty_bus import PtyBus
 from atdm_sitl.can.rig import ActuatorRig
 from atdm_sitl.can.serve import bus_endpoints, open_can_log
@@ -62,7 +62,11 @@ class CanSession:
     ) -> None:
         self.plant = plant
         self._previous_drive = plant.drive
-        self.rig = ActuatorRig(vehicle, rng=np.random.default_rng(seed), physics_dt_s=plant.physics_dt_s)
+        # The serial arm's drives are tuned for the joints they turn (CanArmDrive's contract).
+        qdd = serial_qdd_params(vehicle) if plant.variant == "serial" else None
+        self.rig = ActuatorRig(
+            vehicle, rng=np.random.default_rng(seed), physics_dt_s=plant.physics_dt_s, qdd_params=qdd
+        )
         self._closers: list = [self.rig.close]
         self.server: SocketcandServer | None = None
         self.ptys: dict[str, PtyBus] = {}

@@ -188,6 +188,7 @@ async def fly(
     tuning: GraspTuning = GraspTuning(),
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
     on_step: Callable[[str], None] | None = None,
+    arm_variant: str = "atdm",
 ) -> GraspResult:
     """The whole mission; every step has a deadline of at most ``timeout_s`` (wall clock).
 
@@ -200,7 +201,8 @@ async def fly(
 
     ``trace``: when given, every tick of the arm loop is appended to it (:class:`TraceSample`), also
     when the mission fails. ``tuning``: the mission's numbers (:class:`GraspTuning`). ``on_step(name)``
-    hears each step as it begins (:data:`STEPS`), so a caller knows at which one a failure happened."""
+    hears each step as it begins (:data:`STEPS`), so a caller knows at which one a failure happened.
+    ``arm_variant``: the arm the session simulates ("serial": the comparison arm's joint drives)."""
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
     from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
@@ -242,7 +244,7 @@ async def fly(
             step("arm link")
             # The arm's buses after the autopilot: the simulator steps (and its drives answer) only
             # once a flight stack is in lockstep with it.
-            arm = await asyncio.to_thread(link.CanArm, vehicle, buses_json)
+            arm = await asyncio.to_thread(link.CanArm, vehicle, buses_json, arm=arm_variant)
             home = await first_value(telemetry.subscribe_home(), timeout_s=timeout_s, what="home position")
             feed = link.PoseFeed(telemetry, home, h0, use_estimated_tilt=use_estimated_tilt)
             feed.start()

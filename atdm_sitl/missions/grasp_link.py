@@ -33,7 +33,7 @@ class CanArm:
     :class:`ArmController` on top (its ``approach`` turns every target into a trajectory that
     respects the drives' 1 R step rule from their PRESENT positions)."""
 
-    def __init__(self, vehicle, buses_json: Path, *, timeout_s: float = 0.1) -> None:
+    def __init__(self, vehicle, buses_json: Path, *, timeout_s: float = 0.1, arm: str = "atdm") -> None:
         import can
 
         from atdm_sitl.can.arm import ArmController
@@ -62,7 +62,12 @@ class CanArm:
             # answers in simulation time) stalls longer now and then (a flight ended on a lost status).
             self.dxl = DynamixelDriver(tty, retries=8)
             innfos = {r: drivers[devices[r]["bus"]] for r in INNFOS_ROLES}
-            self.ctl = ArmController(vehicle, innfos, self.dxl)
+            shafts = None
+            if arm == "serial":  # the comparison arm: its drives turn the joints
+                from atdm_sitl.arm.serial_shafts import SerialShafts
+
+                shafts = SerialShafts.from_vehicle(vehicle)
+            self.ctl = ArmController(vehicle, innfos, self.dxl, transmission=shafts)
             self.ctl.configure()
             self.state = self.ctl.read()  # the last joint state the drives and servos reported
             self.q = np.append(self.state.angles_rad, self.state.gripper_opening)  # the last command

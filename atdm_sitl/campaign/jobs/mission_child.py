@@ -101,6 +101,7 @@ def fly(spec: dict[str, Any], step) -> Any:
             vehicle=vehicle,
             yaw_deg=scenario.pick.yaw_deg,
             on_step=step,
+            arm_variant=spec.get("arm", "atdm"),
             connect_timeout_s=connect_timeout_s,
             **args,
         )

@@ -203,7 +203,7 @@ def run_grasp_case(case: Case, case_dir: Path, record: bool) -> JobOutput:
         "grasp",
         {"timeout_s": f["timeout_s"]},
         SESSION_ALLOWANCE_S + 600.0,
-        {"scenario": "grasp", "pick_offset": list(offset)},
+        {"scenario": "grasp", "pick_offset": list(offset), "arm": f["arm"]},
         scenario=sc,
         variant=f["arm"],
     )
