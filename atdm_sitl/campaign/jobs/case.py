@@ -61,9 +61,11 @@ class CaseFailure(AtdmError):
     """A case's job could not complete: ``step`` names where (a mission's step, "outcome" when the
     simulation's truth refutes a mission that reported success)."""
 
-    def __init__(self, step: str, reason: str) -> None:
+    def __init__(self, step: str, reason: str, sim_time_s: float = math.nan) -> None:
         super().__init__(f"{step}: {reason}")
         self.step = step
+        #: How far the case's simulation got (its session's summary), when it ran one.
+        self.sim_time_s = sim_time_s
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,8 +120,9 @@ def run_case(case: Case, case_dir: Path, *, record: bool = False) -> CaseResult:
         out = JOBS[case.kind](case, case_dir, record)
     except Exception as exc:
         (case_dir / "error.txt").write_text(traceback.format_exc())
-        step = getattr(exc, "step", "")
-        result = CaseResult(case.case_id, "failed", _reason(exc), node=node, wall_s=time.monotonic() - t0, step=step)
+        step, sim = getattr(exc, "step", ""), getattr(exc, "sim_time_s", math.nan)
+        wall = time.monotonic() - t0
+        result = CaseResult(case.case_id, "failed", _reason(exc), node=node, wall_s=wall, sim_time_s=sim, step=step)
     else:
         _write_json(case_dir / "summary.json", out.summary)
         result = CaseResult(

@@ -168,14 +168,15 @@ def fly_session(case: Case, case_dir: Path, record: bool, plan: MissionPlan):
             child.close()
     tr = truth.arrays()
     np.savez(case_dir / "truth.npz", **tr)  # type: ignore[arg-type]  # savez's stubs type only its first keyword
+    sim = float(summary.sim_time_s)
     if not result_path.is_file():
         why = "timed out" if child.timed_out else f"ended by {summary.ended_by}"
-        raise CaseFailure("mission", f"the mission process left no result ({why}; see mission.log)")
+        raise CaseFailure("mission", f"the mission process left no result ({why}; see mission.log)", sim)
     outcome = json.loads(result_path.read_text())
     if outcome["status"] != "ok":
-        raise CaseFailure(outcome["step"], outcome["reason"])
+        raise CaseFailure(outcome["step"], outcome["reason"], sim)
     if len(tr["time_s"]) < 2:
-        raise CaseFailure("outcome", "the session recorded no truth")
+        raise CaseFailure("outcome", "the session recorded no truth", sim)
     return outcome["result"], tr, summary
 
 
@@ -213,7 +214,7 @@ def run_grasp_case(case: Case, case_dir: Path, record: bool) -> JobOutput:
     metrics["pick_surface_offset_m"] = float(result["pick_surface_offset_m"])
     metrics["place_surface_offset_m"] = float(result["place_surface_offset_m"])
     if why is not None:
-        raise CaseFailure("outcome", why)
+        raise CaseFailure("outcome", why, float(summary.sim_time_s))
     return _output(tr, summary, metrics, result)
 
 
