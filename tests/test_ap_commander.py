@@ -285,11 +285,11 @@ def test_arming_refused_until_the_vehicle_has_been_at_rest(moving):
     assert arm(commander).result == RESULT_ACCEPTED and commander.status().armed
 
 
-def test_reposition_yaw_is_in_degrees():
+def test_reposition_yaw_is_in_radians():
     commander, vehicle, _ = make()
     take_off_to_hold(commander, vehicle)
-    # MAVSDK goto_location(lat, lon, alt, yaw_deg=90): param4 = 90 (degrees, MAV_CMD_DO_REPOSITION).
-    goto = CommandRequest(CMD_DO_REPOSITION, -1.0, 1.0, 0.0, 90.0, math.nan, math.nan, math.nan)
+    # MAVSDK goto_location(lat, lon, alt, yaw_deg=90): param4 = pi/2 (MAVSDK converts to radians).
+    goto = CommandRequest(CMD_DO_REPOSITION, -1.0, 1.0, 0.0, math.pi / 2, math.nan, math.nan, math.nan)
     assert commander.handle_command(goto).result == RESULT_ACCEPTED
     run(commander, vehicle, 10)
     assert vehicle.yaw == pytest.approx(math.pi / 2, abs=0.02)

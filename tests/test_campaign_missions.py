@@ -275,6 +275,11 @@ cases = [{seed = 0, "object.x_m" = 0.03, "object.y_m" = -0.02, "object.yaw_deg" 
     assert truth["object_ned_m"][0][:2] == pytest.approx([5.03, -0.02], abs=2e-3)
     w, z = truth["object_quat_wxyz_nwu"][0][[0, 3]]
     assert math.degrees(2 * math.atan2(-z, w)) == pytest.approx(10.0, abs=0.2)
+    # ... and the vehicle turned with it (goto_location's yaw reached the autopilot) while it held it.
+    box = truth["object_ned_m"]
+    lifted = np.flatnonzero(box[0, 2] - box[:, 2] > 0.01)[0]
+    w, z = truth["uav_quat_wxyz_nwu"][lifted][[0, 3]]
+    assert math.degrees(2 * math.atan2(-z, w)) == pytest.approx(10.0, abs=3.0)
     done = json.loads((tmp_path / "case" / "mission_result.json").read_text())
     assert done["steps"][-1] == "return and land" and "grasp" in done["steps"]
     assert (tmp_path / "case" / "session" / "buses.json").is_file()

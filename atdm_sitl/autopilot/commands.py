@@ -123,6 +123,7 @@ def reposition_target(cmd: CommandRequest, est: EstimatorOutput) -> tuple[np.nda
         target[0], target[1] = geo_to_ned(est.origin.lat_deg, est.origin.lon_deg, lat, lon)
     if math.isfinite(cmd.param7):
         target[2] = -(cmd.param7 - est.origin.alt_msl_m)  # AMSL (MAVSDK goto_location)
-    # param4 is the yaw in DEGREES (MAVSDK goto_location's yaw_deg).
-    yaw_rad = math.radians(cmd.param4) if math.isfinite(cmd.param4) else math.nan
+    # param4 is the yaw in RADIANS: MAVSDK's goto_location(yaw_deg) converts its degrees before it
+    # sends (measured: yaw_deg=12 arrived as 0.2094), as PX4's navigator reads it.
+    yaw_rad = float(cmd.param4) if math.isfinite(cmd.param4) else math.nan
     return target, yaw_rad
