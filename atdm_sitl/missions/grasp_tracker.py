@@ -21,6 +21,12 @@ from atdm_sitl.missions.grasp_tuning import GraspTuning
 
 log = logging.getLogger(__name__)
 
+#: Wall seconds over which ArmTracker.sim_rate is measured.
+RATE_WINDOW_S = 5.0
+#: The slowest simulation the drive waits stretch for (a tenth of real time): beyond it a wait
+#: would be as good as none.
+MIN_SIM_RATE = 0.1
+
 
 @dataclass(frozen=True, slots=True)
 class TraceSample:
@@ -56,6 +62,27 @@ class ArmTracker:
         self.tuning = tuning
         self.trace = trace
         self._last_solve = time.monotonic()
+        # (wall s, autopilot s) of the attitude samples seen: how fast simulated time runs here.
+        self._clock: list[tuple[float, float]] = []
+
+    def sim_rate(self) -> float:
+        """Simulated seconds per wall second over the last RATE_WINDOW_S of wall time (1.0 until
+        known). The drives run on simulation time; a wait for them measured in wall time is that
+        much shorter in their time where the simulation runs slower than real time."""
+        now, sim = time.monotonic(), self.feed.attitude_time_us * 1e-6
+        if sim > 0 and (not self._clock or sim > self._clock[-1][1]):
+            self._clock.append((now, sim))
+        while len(self._clock) > 2 and now - self._clock[1][0] > RATE_WINDOW_S:
+            self._clock.pop(0)
+        if len(self._clock) < 2 or now - self._clock[0][0] < 0.5:
+            return 1.0
+        (w0, s0), (w1, s1) = self._clock[0], self._clock[-1]
+        return (s1 - s0) / (w1 - w0) if w1 > w0 else 1.0
+
+    def drive_wait_s(self, sim_s: float) -> float:
+        """A wall-clock wait that gives the drives ``sim_s`` of their (simulated) time: longer where
+        the simulation runs slower than real time, never shorter than ``sim_s``."""
+        return sim_s / min(1.0, max(MIN_SIM_RATE, self.sim_rate()))
 
     def record(self, event: str, target_ned: np.ndarray) -> None:
         """Append what the script sees now to the trace (when one was given)."""
@@ -170,7 +197,8 @@ class ArmTracker:
                 target = target + np.array([0.0, 0.0, float(self.feed.position_ned_m[2]) - vehicle_down_ref_m])
             th = self._solve(target, seed)
             try:
-                await asyncio.to_thread(self.arm.command, th, g0 + (g1 - g0) * s, timeout_s=2.0)
+                wait = self.drive_wait_s(2.0)
+                await asyncio.to_thread(self.arm.command, th, g0 + (g1 - g0) * s, timeout_s=wait)
                 blocked = 0
             except ArmBlockedError:
                 # Behind (a fast wander) or held: read where it is and go on; three in a row is a fault.
@@ -253,7 +281,9 @@ class ArmTracker:
             th = self._solve(target, seed)
             blocked = False
             try:
-                await asyncio.to_thread(self.arm.command, th, gripper, timeout_s=tune.blocked_s)
+                # blocked_s of the drives' time (a loaded machine's slow simulation stretches it).
+                wait = self.drive_wait_s(tune.blocked_s)
+                await asyncio.to_thread(self.arm.command, th, gripper, timeout_s=wait)
             except ArmBlockedError:
                 self.arm.state = await asyncio.to_thread(self.arm.ctl.read)
                 blocked = True
