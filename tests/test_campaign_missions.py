@@ -244,7 +244,7 @@ cases = [{seed = 1}, {seed = 2, autopilot = "px4"}]
     doc = report_json(out)
     by_autopilot = {g["factors"]["autopilot"]: g for g in doc["groups"]}
     assert by_autopilot["px4"]["failures"][0]["step"] == "start" and by_autopilot["px4"]["failures"][0]["n"] == 1
-    assert math.isclose(by_autopilot["embedded"]["success_rate"], 1.0)
+    assert math.isclose(by_autopilot["embedded"]["success_rate"], 1.0) and "failures" not in by_autopilot["embedded"]
     r = CliRunner().invoke(main, ["campaign", "report", str(out), "--no-plots"])
     assert r.exit_code == 0 and "failed at start: 1 case(s)" in r.output
 

@@ -86,9 +86,9 @@ def _num(x: float) -> float | None:
 
 def report_json(out_dir: Path) -> dict:
     """``{"cases": N, "failed": k, "groups": [{"factors", "n", "success_rate", "success_ci95",
-    "metrics": {NAME: {"mean", "ci95"}}, "failures": [{"step", "n", "reasons"}]}]}`` (a figure that
-    cannot be estimated is null; ``failures`` per failure class, most frequent first, with the
-    distinct reasons of its cases)."""
+    "metrics": {NAME: {"mean", "ci95"}}}]}`` (a figure that cannot be estimated is null); a group with
+    failed cases also has ``"failures": [{"step", "n", "reasons"}]``, per failure class, most frequent
+    first, with the distinct reasons of its cases."""
     doc, pairs = _load(out_dir)
     out = []
     for g in groups(doc, pairs):
@@ -97,19 +97,19 @@ def report_json(out_dir: Path) -> dict:
         for name, values in g.metrics.items():
             iv = mean_interval(values)
             metrics[name] = {"mean": _num(iv.estimate), "ci95": [_num(iv.low), _num(iv.high)]}
-        out.append(
-            {
-                "factors": g.factors,
-                "n": g.n,
-                "success_rate": _num(rate.estimate),
-                "success_ci95": [_num(rate.low), _num(rate.high)],
-                "metrics": metrics,
-                "failures": [
-                    {"step": step, "n": len(reasons), "reasons": list(dict.fromkeys(reasons))}
-                    for step, reasons in sorted(g.failures.items(), key=lambda kv: -len(kv[1]))
-                ],
-            }
-        )
+        entry = {
+            "factors": g.factors,
+            "n": g.n,
+            "success_rate": _num(rate.estimate),
+            "success_ci95": [_num(rate.low), _num(rate.high)],
+            "metrics": metrics,
+        }
+        if g.failures:  # only where there are any: a group without failures keeps the plain shape
+            entry["failures"] = [
+                {"step": step, "n": len(reasons), "reasons": list(dict.fromkeys(reasons))}
+                for step, reasons in sorted(g.failures.items(), key=lambda kv: -len(kv[1]))
+            ]
+        out.append(entry)
     return {"cases": len(pairs), "failed": sum(r.status != "ok" for _, r in pairs), "groups": out}
 
 

@@ -127,7 +127,7 @@ def report(out_dir: Path, as_json: bool, no_plots: bool) -> None:
         for name, m in g["metrics"].items():
             table.add_row(name, _fmt(m["mean"]), f"[{_fmt(m['ci95'][0])}, {_fmt(m['ci95'][1])}]")
         console.print(table)
-        for fail in g["failures"]:
+        for fail in g.get("failures", ()):
             console.print(f"  failed at {fail['step']}: {fail['n']} case(s)", markup=False)
             for reason in fail["reasons"][:3]:
                 console.print(f"    {reason}", markup=False)
