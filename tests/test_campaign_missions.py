@@ -305,3 +305,10 @@ def test_serial_arm_host_mapping_matches_the_plants_joint_shafts(vehicle):
         assert shafts.joint_angles(phi) == pytest.approx(q, abs=1e-12)
         assert shafts.check_reachable(q) is None
     assert "wrist_pitch target" in shafts.check_reachable(np.array([0.0, 2.0, 0.0, 0.0, 0.5]))
+
+
+def test_every_kind_declares_its_cpus_for_ray():
+    from atdm_sitl.campaign.ray_backend import CPUS_OF_KIND
+    from atdm_sitl.campaign.spec import KINDS
+
+    assert set(CPUS_OF_KIND) == set(KINDS)

@@ -29,7 +29,18 @@ from atdm_sitl.campaign.design import Case
 from atdm_sitl.campaign.jobs import CaseResult, run_case
 
 #: CPUs a case keeps busy, by kind (see the module docstring).
-CPUS_OF_KIND = {"wc1": 1, "wc2": 2, "wc3": 2}
+CPUS_OF_KIND = {
+    "wc1": 1,
+    "wc2": 2,
+    "wc3": 2,
+    # A mission case: the session and its embedded autopilot in lockstep (two cores), the mission's own
+    # process mostly waiting on them.
+    "grasp": 2,
+    "survey": 2,
+    "takeoff-land": 2,
+    "hover": 2,
+    "script": 2,
+}
 
 
 def _case_on_node(case_doc: dict, record: bool) -> tuple[dict, bytes]:
