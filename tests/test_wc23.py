@@ -21,6 +21,7 @@ import pytest
 from click.testing import CliRunner
 
 from atdm_sitl.cli import main
+from atdm_sitl.errors import UsageError
 from atdm_sitl.studies import hover, motions
 
 pytest.importorskip("mavsdk.asyncio")
@@ -118,15 +119,19 @@ def test_wc2_library_both_arms_bounded(vehicle, tmp_path):
 @pytest.mark.px4
 @pytest.mark.skipif(not os.environ.get("PX4_SITL_BIN"), reason="PX4_SITL_BIN not set")
 def test_wc3_with_px4(vehicle, tmp_path):
-    options = hover.HoverOptions(
-        condition="wc3",
-        duration_s=10.0,
-        settle_s=5.0,
-        instance=74,
-        autopilot="px4",
-        px4_bin=Path(os.environ["PX4_SITL_BIN"]),
-    )
-    result = hover.run_hover(vehicle, options, tmp_path, record=True)
+    from atdm_sitl.campaign.ports import lease_instance
+
+    # PX4 gives each instance its own API port only below 10 (HoverOptions refuses the others).
+    with lease_instance(range(10), deadline_s=120.0) as lease:
+        options = hover.HoverOptions(
+            condition="wc3",
+            duration_s=10.0,
+            settle_s=5.0,
+            instance=lease.instance,
+            autopilot="px4",
+            px4_bin=Path(os.environ["PX4_SITL_BIN"]),
+        )
+        result = hover.run_hover(vehicle, options, tmp_path, record=True)
     doc = result.to_json()
     print(json.dumps({k: doc[k] for k in ("atdm", "serial", "ratio", "instability", "sessions")}, indent=1))
     # PX4's landing sometimes tips the serial-arm vehicle over at touchdown ("Attitude failure (roll)"):
@@ -154,6 +159,22 @@ def test_bad_values_are_usage_errors(args, monkeypatch):
     for wc in ("wc2", "wc3"):
         result = CliRunner().invoke(main, ["experiment", wc, *args])
         assert result.exit_code == 2, result.output
+
+
+def test_px4_instances_from_10_on_are_refused_before_any_session(tmp_path, monkeypatch):
+    """From instance 10 on PX4 sends every instance's API link to one port (14549): the options
+    refuse it before either arm's session starts; below 10 MAVSDK listens on 14540+N."""
+    monkeypatch.delenv("PX4_SITL_BIN", raising=False)
+    px4_bin = tmp_path / "px4"
+    px4_bin.write_text("")
+    with pytest.raises(UsageError, match="use an instance below 10"):
+        hover.HoverOptions(condition="wc3", autopilot="px4", px4_bin=px4_bin, instance=10)
+    assert hover.HoverOptions(autopilot="px4", px4_bin=px4_bin, instance=9).api_url() == "udpin://127.0.0.1:14549"
+    assert hover.HoverOptions(instance=12).api_url() == "udpin://127.0.0.1:14552"
+    result = CliRunner().invoke(
+        main, ["experiment", "wc3", "--autopilot", "px4", "--px4-bin", str(px4_bin), "--instance", "10"]
+    )
+    assert result.exit_code == 2 and "use an instance below 10" in result.output, result.output
 
 
 def _synthetic_run(growth_1_s: float, duration_s: float = 30.0, climb_m_s: float = 0.0) -> hover.HoverRun:

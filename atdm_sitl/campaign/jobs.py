@@ -116,7 +116,7 @@ def _hover_case(condition: str) -> Callable[[Case, Path, bool], JobOutput]:
         px4_bin = os.environ.get("PX4_SITL_BIN") if px4 else None
         if px4 and not px4_bin:
             raise RuntimeError("autopilot px4 needs PX4_SITL_BIN (a PX4 SITL binary) on the node running the case")
-        # PX4 sends its API link to 14540+N only for N <= 9 (studies/hover.py, HoverOptions.api_url).
+        # PX4 sends its API link to 14540+N only for N <= 9 (sim/flight_stacks.py, check_instance).
         with lease_instance(range(10) if px4 else DEFAULT_INSTANCES, deadline_s=300.0) as lease:
             options = HoverOptions(
                 condition=condition,  # type: ignore[arg-type]

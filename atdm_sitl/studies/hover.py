@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 from atdm_sitl.errors import AtdmError, UsageError
+from atdm_sitl.sim.flight_stacks import API_PORT_BASE, check_instance
 from atdm_sitl.studies import motions
 from atdm_sitl.studies.hover_report import (
     ATTITUDE_FLOOR_RAD,
@@ -103,6 +104,7 @@ class HoverOptions:
                 raise UsageError(f"PX4 binary not found: {self.px4_bin}")
         if not 0 <= self.instance <= 99:
             raise UsageError(f"--instance must be in 0..99, got {self.instance}")
+        check_instance(self.autopilot, self.instance)  # the session's rule, before either arm's session starts
         if not (math.isfinite(self.altitude_m) and 1.0 <= self.altitude_m <= 50.0):
             raise UsageError(f"hover altitude must be in [1, 50] m, got {self.altitude_m}")
         if not (self.settle_s > 0 and self.pose_s >= 0):
@@ -112,11 +114,9 @@ class HoverOptions:
         return CONDITIONS[self.condition]()
 
     def api_url(self) -> str:
-        """Where MAVSDK listens: 14540+N. PX4 sends its offboard (API) link there only for instances
-        0..9; above 9 every instance sends to 14549 (PX4 ROMFS init.d-posix/px4-rc.mavlink:
-        ``[ "$px4_instance" -gt 9 ] && udp_offboard_port_remote=14549``). Ours always uses 14540+N."""
-        n = min(self.instance, 9) if self.autopilot == "px4" else self.instance
-        return f"udpin://127.0.0.1:{14540 + n}"
+        """Where MAVSDK listens: 14540+N, the API link of both flight stacks (PX4 only for the
+        instances 0..9 the options accept with it, :func:`atdm_sitl.sim.flight_stacks.check_instance`)."""
+        return f"udpin://127.0.0.1:{API_PORT_BASE + self.instance}"
 
     def session_cap_s(self) -> float:
         """Simulation seconds after which a session is given up (start-up, take-off and landing
