@@ -8,9 +8,9 @@
 Entering the session assembles it, each resource entered once into one :class:`contextlib.ExitStack`:
 ``run.log``, the HIL port (bound before any flight stack starts, so a taken port fails fast with
 :class:`~atdm_sitl.errors.PortInUseError`, exit code 2, and no PX4 is left behind), the flight stack
-(:mod:`atdm_sitl.sim.flight_stacks`; started by ``run``), the plant with its scene objects (their
-final poses go to ``out_dir/objects.json``), the CAN buses
-(``RunOptions.can``), sensors and the lockstep loop, and the Rerun recorder (``RunOptions.record``).
+(:mod:`atdm_sitl.sim.flight_stacks`; started by ``run``), the plant with its scene objects (final
+poses in ``out_dir/objects.json``), the CAN buses (``RunOptions.can``), sensors and the lockstep
+loop, and the Rerun recorder (``RunOptions.record``).
 :meth:`Session.run` starts the flight stack, runs the loop, then tears everything down in reverse
 order and writes ``summary.json``; leaving the ``with`` block tears down whatever was built when
 ``run`` never ran or failed, errors and KeyboardInterrupt included. Nothing outlives a session (no
@@ -19,10 +19,9 @@ thread, socket, file, log handler or child process; a native Rerun viewer window
 process keeps between sessions is its own to pass in (``zygote``, the template process the embedded
 autopilot is forked from).
 
-A session ends after ``duration_s`` of simulation time (``ended_by`` "duration"; None: no end), when the flight
-stack process exits ("autopilot_exited"), when an observer asks ("done"), when no flight stack
-connects within the connect deadline ("no_peer"), or on Ctrl-C ("interrupted", also while starting
-up); the summary says which.
+A session ends after ``duration_s`` of simulation time (``ended_by`` "duration"; None: no end), when
+the flight stack exits ("autopilot_exited"), when an observer asks ("done"), when no flight stack
+connects in time ("no_peer"), or on Ctrl-C ("interrupted", also while starting up).
 
 Callers watch and steer a session through observers (:class:`SessionObserver`): ``on_start`` once
 the plant exists, ``on_tick`` on the simulation thread after every sensor tick (studies that move the
@@ -40,11 +39,10 @@ ERROR in run.log and ``autopilot_crashed`` in the summary (``atdm-sitl run`` the
 (and with it every simulated CAN/TTL device, which runs on simulation time) advance, so that is when
 the session writes ``buses.json`` (``RunOptions.can``) for clients to connect.
 
-The session names the flight stack's log in ``summary.json`` (``flight_log``, relative to
-``out_dir``; null when there is none): the embedded autopilot writes ``flight.ulg`` there itself; of
-PX4 the session copies its newest ``.ulg`` (``log/YYYY-MM-DD/HH_MM_SS.ulg`` under its working
-directory) to ``px4.ulg`` once PX4 has stopped; and ``arm_log``, the arm's topics it writes itself
-for a flight stack that does not log them (:mod:`atdm_sitl.sim.arm_telemetry`).
+``summary.json`` names the flight stack's log (``flight_log``, relative to ``out_dir``, or null):
+the embedded autopilot writes ``flight.ulg`` itself; PX4's newest ``.ulg`` is copied to ``px4.ulg``
+once PX4 has stopped; ``arm_log`` is the arm's topics the session logs for a flight stack that does
+not (:mod:`atdm_sitl.sim.arm_telemetry`).
 """
 
 from __future__ import annotations
