@@ -105,20 +105,16 @@ class SessionObserver:
     - ``on_end(summary)``: once, after everything is torn down and ``summary.json`` is written.
     """
 
-    def on_start(self, session: Session) -> None:
-        pass
+    def on_start(self, session: Session) -> None: ...
 
-    def on_tick(self, plant) -> None:
-        pass
+    def on_tick(self, plant) -> None: ...
 
-    def on_lockstep(self, session: Session) -> None:
-        pass
+    def on_lockstep(self, session: Session) -> None: ...
 
     def should_stop(self) -> bool:
         return False
 
-    def on_end(self, summary: RunSummary) -> None:
-        pass
+    def on_end(self, summary: RunSummary) -> None: ...
 
 
 def _hooks(observers: Sequence[object], name: str) -> list[Callable]:
