@@ -67,7 +67,8 @@ def run(
     limit: int | None,
     resume: bool,
 ) -> None:
-    """Run the campaign FILE (TOML) or the packaged campaign NAME (wc23-seeds, wc1-sweep)."""
+    """Run the campaign FILE (TOML) or the packaged campaign NAME (grasp-reliability, grasp-atdm-vs-serial,
+    wc23-seeds, wc1-sweep)."""
     from atdm_sitl.campaign.backends import LocalBackend
     from atdm_sitl.campaign.runner import ProgressDisplay, run_campaign
     from atdm_sitl.campaign.spec import load_campaign
