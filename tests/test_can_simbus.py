@@ -22,8 +22,14 @@ def medium():
         m.detach(n)
 
 
-def bus(medium, name):
-    return can.Bus(interface="atdm_sim", channel="can0", medium=medium, node_name=name)
+def bus(medium, name, **options):
+    return can.Bus(interface="atdm_sim", channel="can0", medium=medium, node_name=name, **options)
+
+
+def corrupting_sender(medium, **bad_options):
+    """Buses "bad" and "good" on a medium that corrupts every frame "bad" sends."""
+    medium.faults = FaultPlan(corrupt_probability=1.0, senders=frozenset({"bad"}))
+    return bus(medium, "bad", **bad_options), bus(medium, "good")
 
 
 def msg(arb, data):
@@ -105,8 +111,7 @@ def test_bus_load_accounting(medium):
 
 
 def test_corruption_error_frames_to_bus_off_and_recovery(medium):
-    medium.faults = FaultPlan(corrupt_probability=1.0, senders=frozenset({"bad"}))
-    bad, good = bus(medium, "bad"), bus(medium, "good")
+    bad, good = corrupting_sender(medium)
     bad.send(msg(0x010, b"\x01"))
     medium.step_to(200_000)  # a few attempts
     assert good.recv(timeout=0) is None  # a corrupted frame is never delivered
@@ -135,8 +140,7 @@ def test_corruption_error_frames_to_bus_off_and_recovery(medium):
 
 
 def test_error_passive_after_16_errors(medium):
-    medium.faults = FaultPlan(corrupt_probability=1.0, senders=frozenset({"bad"}))
-    bad, good = bus(medium, "bad"), bus(medium, "good")
+    bad, good = corrupting_sender(medium)
     bad.send(msg(0x010, b"\x01"))
     t = 0
     while bad.tec < 128:
@@ -148,9 +152,7 @@ def test_error_passive_after_16_errors(medium):
 
 
 def test_manual_restart(medium):
-    medium.faults = FaultPlan(corrupt_probability=1.0, senders=frozenset({"bad"}))
-    bad = can.Bus(interface="atdm_sim", channel="can0", medium=medium, node_name="bad", auto_recover=False)
-    good = bus(medium, "good")
+    bad, good = corrupting_sender(medium, auto_recover=False)
     bad.send(msg(0x010, b"\x01"))
     medium.step_to(50_000_000)
     assert bad.error_state == ErrorState.BUS_OFF  # no auto recovery
