@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from atdm_sitl.missions.common import add_deadlines, script_main, script_parser
+from atdm_sitl.missions.common import add_deadlines, landed_from_home, script_main, script_parser
 from atdm_sitl.missions.survey import read_waypoints, run, square
 
 __all__ = ["main", "run"]
@@ -33,10 +33,8 @@ def main(argv: list[str] | None = None) -> int:
         result = run(
             args.url, waypoints, speed_m_s=args.speed, timeout_s=args.timeout, connect_timeout_s=args.connect_timeout
         )
-        return (
-            f"flew {result.reached}/{result.waypoints} waypoints, "
-            f"landed {result.landed_distance_from_home_m:.2f} m from home"
-        )
+        flown = f"flew {result.reached}/{result.waypoints} waypoints"
+        return f"{flown}, {landed_from_home(result.landed_distance_from_home_m)}"
 
     return script_main(ap.prog, fly)
 

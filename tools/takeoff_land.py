@@ -10,7 +10,7 @@ Ends with one line: the result (exit 0), or why the mission failed (stderr, exit
 
 from __future__ import annotations
 
-from atdm_sitl.missions.common import add_deadlines, script_main, script_parser
+from atdm_sitl.missions.common import add_deadlines, landed_from_home, script_main, script_parser
 from atdm_sitl.missions.takeoff_land import run
 
 __all__ = ["main", "run"]
@@ -31,10 +31,8 @@ def main(argv: list[str] | None = None) -> int:
             timeout_s=args.timeout,
             connect_timeout_s=args.connect_timeout,
         )
-        return (
-            f"took off to {result.reached_altitude_m:.2f} m (target {result.takeoff_altitude_m:.2f} m), "
-            f"landed {result.landed_distance_from_home_m:.2f} m from home"
-        )
+        took_off = f"took off to {result.reached_altitude_m:.2f} m (target {result.takeoff_altitude_m:.2f} m)"
+        return f"{took_off}, {landed_from_home(result.landed_distance_from_home_m)}"
 
     return script_main(ap.prog, fly)
 

@@ -82,6 +82,11 @@ def add_deadlines(ap: argparse.ArgumentParser, timeout_s: float, of: str) -> Non
     )
 
 
+def landed_from_home(distance_m: float) -> str:
+    """The end of a mission script's result line: where the vehicle landed."""
+    return f"landed {distance_m:.2f} m from home"
+
+
 def script_main(prog: str, fly: Callable[[], str]) -> int:
     """A mission script's end: ``fly()``'s one-line result on stdout and exit code 0, or one line on
     stderr and exit code 1 when the mission failed (a :class:`MissionError`, a refused MAVSDK command,
