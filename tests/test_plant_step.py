@@ -137,16 +137,25 @@ def test_mujoco_c_entry_points_are_in_use(vehicle):
     p.model.opt.disableflags = 0
 
 
+def _climb_swing_cut(
+    p: Plant, tick: int, *, climb: float, swing_at: int, joints_rad: list[float], gripper: float, cut_at: int
+) -> None:
+    """The commands of tick ``tick`` of a flight: rotors at ``climb`` times the hover command from the
+    first tick, the arm sent to ``joints_rad`` and ``gripper`` at tick ``swing_at``, rotors cut at tick
+    ``cut_at``."""
+    if tick == 0:
+        p.set_rotor_commands(np.full(6, climb * p.hover_command()))
+    elif tick == swing_at:
+        p.set_arm_targets(np.array(joints_rad), gripper)
+    elif tick == cut_at:
+        p.set_rotor_commands(np.zeros(6))
+
+
 def _ticks(p: Plant, *, reuse_readout: bool) -> np.ndarray:
     """A lockstep-like session: a readout per tick, then new inputs and 4 steps. Rotors up, the arm
     moving, an external load, rotors cut: the vehicle falls onto its gear (contacts)."""
     for i in range(400):
-        if i == 0:
-            p.set_rotor_commands(np.full(6, 1.05 * p.hover_command()))
-        elif i == 40:
-            p.set_arm_targets(np.array([0.3, 0.2, -0.3, 0.5]), 0.2)
-        elif i == 150:
-            p.set_rotor_commands(np.zeros(6))
+        _climb_swing_cut(p, i, climb=1.05, swing_at=40, joints_rad=[0.3, 0.2, -0.3, 0.5], gripper=0.2, cut_at=150)
         p.truth()
         if not reuse_readout:
             p.state_changed()  # every step a whole mj_step, as with no readout in between
@@ -294,13 +303,8 @@ def _flight_with_touchdown(p: Plant) -> np.ndarray:
     state, sensors and contact count."""
     rows = []
     for i in range(450):
-        if i == 0:
-            p.set_rotor_commands(np.full(6, 1.1 * p.hover_command()))
-        elif i == 30:
-            p.set_arm_targets(np.array([1.2, 0.6, -0.8, 1.0]), 0.0)
-        elif i == 100:
-            p.set_rotor_commands(np.zeros(6))
-        elif i == 300:
+        _climb_swing_cut(p, i, climb=1.1, swing_at=30, joints_rad=[1.2, 0.6, -0.8, 1.0], gripper=0.0, cut_at=100)
+        if i == 300:
             p.set_rotor_commands(np.array([0.9, 0.0, 0.9, 0.0, 0.9, 0.0]))  # thrown over on the ground
         p.truth()
         p.step(4)
