@@ -28,6 +28,16 @@ RATE_WINDOW_S = 5.0
 MIN_SIM_RATE = 0.1
 
 
+def _mm(ned_m: np.ndarray) -> list[float]:
+    """A position as the log shows it: to the millimetre."""
+    return np.round(ned_m, 3).tolist()
+
+
+def _move(start_ned: np.ndarray, end_ned: np.ndarray, duration_s: float) -> str:
+    """A straight move as the log shows it."""
+    return f"{_mm(start_ned)} -> {_mm(end_ned)} in {duration_s:.1f} s"
+
+
 @dataclass(frozen=True, slots=True)
 class TraceSample:
     """One tick of the arm loop as the script saw it (for comparison with the plant's truth offline:
@@ -161,12 +171,10 @@ class ArmTracker:
         seed = self.arm.q[:4].copy()
         gated_s = 0.0
         log.info(
-            "arm: tips %s -> %s in %.1f s, gripper %.2f; vehicle at %s (autopilot time %.2f s)",
-            np.round(start_ned, 3).tolist(),
-            np.round(end_ned, 3).tolist(),
-            duration_s,
+            "arm: tips %s, gripper %.2f; vehicle at %s (autopilot time %.2f s)",
+            _move(start_ned, end_ned, duration_s),
             g1,
-            np.round(self.feed.position_ned_m, 3).tolist(),
+            _mm(self.feed.position_ned_m),
             self.feed.attitude_time_us * 1e-6,
         )
         while True:
@@ -253,19 +261,13 @@ class ArmTracker:
         seed = self.arm.q[:4].copy()
         sent = start_hover.copy()
         hits = 0
-        log.info(
-            "descent: hover %s -> %s in %.1f s, tips %s below it",
-            np.round(start_hover, 3).tolist(),
-            np.round(end_hover, 3).tolist(),
-            duration_s,
-            np.round(tip_offset_ned, 3).tolist(),
-        )
+        log.info("descent: hover %s, tips %s below it", _move(start_hover, end_hover, duration_s), _mm(tip_offset_ned))
         await set_hover(sent)
         progress_s, last = 0.0, t0
         while True:
             now = time.monotonic()
             if now > deadline:
-                raise MissionError(f"the descent to {np.round(end_hover, 3).tolist()} did not finish in time")
+                raise MissionError(f"the descent to {_mm(end_hover)} did not finish in time")
             off = float(np.linalg.norm((self.feed.position_ned_m - sent)[:2]))
             if off < tune.descend_within_m:
                 progress_s += now - last
@@ -313,10 +315,10 @@ class ArmTracker:
             if hits >= tune.contact_ticks:
                 log.info(
                     "descent: contact at %s (hand %.1f cm above its command, %.1f cm above its target), hover %s",
-                    np.round(at, 3).tolist(),
+                    _mm(at),
                     lift * 100,
                     short * 100,
-                    np.round(sent, 3).tolist(),
+                    _mm(sent),
                 )
                 self.arm.q[:4] = self.arm.state.angles_rad  # hold where the arm is, not where it was sent
                 # The vehicle hovers where it is now (propped by the arm, above its setpoint), pressing
