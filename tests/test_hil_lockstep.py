@@ -191,16 +191,22 @@ def test_deadline_counts_timeouts_and_continues(session):
     assert np.all(np.diff(times) == 4000)
 
 
-def test_silent_peer_is_reported_lost_and_dropped(session):
-    loop, plant = session(reply_deadline_s=0.02, peer_lost_after_s=0.2, connect_timeout_s=0.3)
+def fly_a_peer_that_falls_silent(loop) -> None:
+    """A peer that answers the first 50 sensors after the free run, then nothing: the loop drops it and,
+    no other connecting within connect_timeout_s, ends with DeadlineError."""
 
-    def die(index: int, msg) -> str:
+    def falls_silent(index: int, msg) -> str:
         return REPLY if FREE_RUN <= index < FREE_RUN + 50 else SILENT
 
-    peer = start_peer(loop, die)
+    peer = start_peer(loop, falls_silent)
     with pytest.raises(DeadlineError, match="no flight stack connected"):
         loop.run(5.0)
     finish(peer)
+
+
+def test_silent_peer_is_reported_lost_and_dropped(session):
+    loop, plant = session(reply_deadline_s=0.02, peer_lost_after_s=0.2, connect_timeout_s=0.3)
+    fly_a_peer_that_falls_silent(loop)
     assert loop.counters.peers_lost == 1
     assert loop.counters.disconnects == 1
     assert loop.counters.lockstep_timeouts >= 3  # 0.2 s of silence at 0.02 s per wait
@@ -226,14 +232,7 @@ def test_strict_lockstep_waits_past_the_reply_deadline_never_advancing_without_t
 
 def test_strict_lockstep_drops_a_peer_that_stops_answering(session):
     loop, plant = session(reply_deadline_s=0.02, peer_lost_after_s=0.3, connect_timeout_s=0.3, strict=True)
-
-    def stop(index: int, msg) -> str:
-        return REPLY if FREE_RUN <= index < FREE_RUN + 50 else SILENT
-
-    peer = start_peer(loop, stop)
-    with pytest.raises(DeadlineError, match="no flight stack connected"):
-        loop.run(5.0)
-    finish(peer)
+    fly_a_peer_that_falls_silent(loop)
     # One wait of peer_lost_after_s, then the peer dropped: not one advance with the last controls per
     # missed reply deadline.
     assert loop.counters.lockstep_timeouts == 1 and loop.counters.peers_lost == 1

@@ -280,21 +280,12 @@ def test_a_session_with_another_flight_stack_writes_arm_ulg(vehicle, tmp_path):
     does) with the CAN rig: the session writes arm.ulg itself, names it in summary.json, and each
     value there is what the peer received on the wire (pymavlink's reading), at 50 Hz."""
     from atdm_sitl.mavlink.hil_protocol import port_for_instance
-    from atdm_sitl.sim.lockstep import LockstepConfig
-    from atdm_sitl.sim.options import RunOptions
     from atdm_sitl.sim.session import Session
+    from tests.support.cli_runs import external_run
 
     instance = 164
     out = tmp_path / "run"
-    options = RunOptions(
-        autopilot="external",
-        out_dir=out,
-        instance=instance,
-        duration_s=2.0,
-        lockstep=LockstepConfig(connect_timeout_s=30.0),
-        lockstep_cpu="none",
-        can=True,
-    )
+    options = external_run(out, instance, 2.0, lockstep_cpu="none", can=True)
     peer = ScriptedPeer(port_for_instance(instance), lambda i, m: REPLY, connect_timeout_s=30.0)
     peer.start()
     try:
