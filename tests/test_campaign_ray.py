@@ -17,22 +17,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from tests.support import arrow_pools
-from tests.support.campaign_specs import short_wc2
+from tests.support.campaign_specs import short_wc1, short_wc2
 
 arrow_pools.start()
-
-WC1 = """
-name = "wc1-ray"
-kind = "wc1"
-deadline_s = 600
-[factors]
-duration_s = 1.0
-[design]
-type = "grid"
-[design.values]
-gravity = ["rest", "inertial", "total"]
-link_com = ["midpoint", "origin"]
-"""
 
 # Runs each (campaign file, output directory) pair of its arguments on one cluster, one campaign after
 # the other; prints "cases failed" per campaign.
@@ -62,7 +49,7 @@ def ray_campaigns(tmp_path_factory):
     """WC1 (4 cases) and WC2 (1 case) run on one two-node cluster: {kind: (spec, out)}."""
     root = tmp_path_factory.mktemp("ray")
     runs = {}
-    for kind, text in (("wc1", WC1), ("wc2", short_wc2("wc2-ray", 5))):
+    for kind, text in (("wc1", short_wc1("wc1-ray", deadline_s=600, link_com=True)), ("wc2", short_wc2("wc2-ray", 5))):
         spec = root / f"{kind}.toml"
         spec.write_text(text)
         runs[kind] = (spec, root / f"out-{kind}")

@@ -16,28 +16,16 @@ from atdm_sitl.campaign.runner import run_campaign
 from atdm_sitl.campaign.spec import load_campaign
 from atdm_sitl.cli import main
 from tests.support import arrow_pools
-from tests.support.campaign_specs import short_wc2
+from tests.support.campaign_specs import short_wc1, short_wc2
 
 arrow_pools.start()
-
-WC1 = """
-name = "wc1-short"
-kind = "wc1"
-{extra}
-[factors]
-duration_s = 1.0
-[design]
-type = "grid"
-[design.values]
-gravity = ["rest", "inertial", "total"]
-"""
 
 
 @pytest.fixture(scope="module")
 def wc1_campaign(tmp_path_factory):
     root = tmp_path_factory.mktemp("wc1")
     spec = root / "wc1.toml"
-    spec.write_text(WC1.format(extra=""))
+    spec.write_text(short_wc1("wc1-short"))
     out = root / "out"
     result = CliRunner().invoke(main, ["campaign", "run", str(spec), "--out", str(out), "--jobs", "2", "--limit", "2"])
     assert result.exit_code == 0, result.output
@@ -94,7 +82,7 @@ def test_report_json_shape_and_plots(wc1_campaign):
 
 def test_a_case_past_its_deadline_fails_and_the_campaign_goes_on(tmp_path):
     spec = tmp_path / "slow.toml"
-    spec.write_text(WC1.format(extra="deadline_s = 0.5"))
+    spec.write_text(short_wc1("wc1-short", deadline_s=0.5))
     outcome = run_campaign(load_campaign(spec), tmp_path / "out", LocalBackend(1), limit=2)
     assert (outcome.cases, outcome.failed) == (2, 2)
     rows = pq.read_table(tmp_path / "out" / "results.parquet").to_pylist()
