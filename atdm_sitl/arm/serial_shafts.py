@@ -19,9 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from atdm_sitl.arm.transmission import GRIPPER_CAPSTAN_RADIUS_M, ROLES
+from atdm_sitl.arm.transmission import GRIPPER_CAPSTAN_RADIUS_M, ROLES, strand_tension_n
 
-#: Shaft angle per joint angle (th1..th4): the plant's serial variant (plant/plant.py).
+#: Shaft angle per joint angle (th1..th4) of the serial arm; the plant's serial variant steps with
+#: these too (plant/plant.py SERIAL_SHAFT_RATIO).
 SHAFT_RATIO = (2.0, 1.0, 2.0, 1.0)
 
 
@@ -64,7 +65,7 @@ class SerialShafts:
         return self._ratio * np.asarray(shaft_torque_n_m, dtype=float)
 
     def strand_tension_n(self, shaft_torque_n_m) -> np.ndarray:
-        return np.abs(np.asarray(shaft_torque_n_m, dtype=float)) / np.asarray(self.capstan_radius_m)
+        return strand_tension_n(shaft_torque_n_m, self.capstan_radius_m)
 
     def check_reachable(self, q) -> str | None:
         for i, role in enumerate(ROLES):

@@ -53,6 +53,11 @@ def cable_stiffness_n_m(vehicle, joint: Literal["elbow", "wrist", "roll"]) -> fl
     return vehicle.cable.axial_rigidity_n / getattr(vehicle.tendons, joint).free_length_m
 
 
+def strand_tension_n(shaft_torque_n_m, capstan_radius_m) -> np.ndarray:
+    """The tension a shaft torque puts in a strand wound on a capstan of the given radius."""
+    return np.abs(np.asarray(shaft_torque_n_m, dtype=float)) / np.asarray(capstan_radius_m)
+
+
 @dataclass(frozen=True, slots=True)
 class Transmission:
     k_elbow: float  # N_e d_e / R_c (rad of capstan per unit sin th1)
@@ -137,7 +142,7 @@ class Transmission:
         return self.jacobian(q).T @ np.asarray(shaft_torque_n_m, dtype=float)
 
     def strand_tension_n(self, shaft_torque_n_m) -> np.ndarray:
-        return np.abs(np.asarray(shaft_torque_n_m, dtype=float)) / np.asarray(self.capstan_radius_m)
+        return strand_tension_n(shaft_torque_n_m, self.capstan_radius_m)
 
     def check_reachable(self, q) -> str | None:
         """None if q can be commanded, else why not (the arm controller raises LimitError with it)."""

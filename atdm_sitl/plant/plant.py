@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from atdm_sitl.arm.serial_shafts import SHAFT_RATIO
 from atdm_sitl.errors import ModelError
 from atdm_sitl.frames import flu_to_frd, nwu_to_ned, quat_nwu_flu_to_ned_frd
 from atdm_sitl.plant.cables import CABLE_NAMES, Cables
@@ -42,8 +43,8 @@ from atdm_sitl.plant.state import ArmState, MountWrench, RotorState, VehicleTrut
 from atdm_sitl.vehicle.config import QddModelConfig, VehicleConfig
 
 #: Serial variant: shaft angle = ratio * independent angle (elbow and wrist bend are pairs of
-#: virtual joints each carrying half the physical angle).
-SERIAL_SHAFT_RATIO = np.array([2.0, 1.0, 2.0, 1.0])
+#: virtual joints each carrying half the physical angle); the host's drivers use the same ratios.
+SERIAL_SHAFT_RATIO = np.array(SHAFT_RATIO)
 #: Ideal-servo bandwidth (Hz): our choice, a typical position-loop bandwidth of such drives.
 SERVO_BANDWIDTH_HZ = 20.0
 
